@@ -1,0 +1,153 @@
+//! From gusts to disturbance accelerations (SPEC 4.3).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::dryden::{DrydenTurbulence, Gust, TurbulenceError};
+use crate::dynamics::Disturbance;
+use crate::params::{require_non_negative, require_positive, InvalidParameter, VehicleParams};
+use crate::state::State;
+
+/// How the Dryden outputs become disturbance accelerations (SPEC 4.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CouplingMode {
+    /// Only where the paper's P-11..P-14 put them: d_z = -K_t w_g, d_rot = K_r (p, q, r).
+    #[default]
+    Paper,
+    /// Linear drag on the air-relative velocity, with a mean wind that ramps in.
+    Drag,
+}
+
+/// The `[wind]` section of the configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WindParams {
+    /// W20, wind speed at 6 m (20 ft), m/s; 0 turns the wind off.
+    pub w20: f64,
+    /// Mean-wind direction, rad from +x towards +y.
+    pub direction: f64,
+    pub coupling: CouplingMode,
+    /// With `paper` coupling, also push sideways with K_t (u_g, v_g).
+    pub horizontal_gusts: bool,
+    /// K_t, 1/s.
+    pub translational_gain: f64,
+    /// K_r, 1/s.
+    pub rotational_gain: f64,
+    /// k_d, N s/m (`drag` coupling).
+    pub drag_coefficient: f64,
+    /// k_tau, N m s (`drag` coupling).
+    pub rotational_drag_coefficient: f64,
+    /// Time over which the mean wind ramps in, s (`drag` coupling).
+    pub ramp_time: f64,
+    /// z0, surface roughness of the log wind profile, m (`drag` coupling).
+    pub roughness_length: f64,
+    /// Ts, how long each noise sample is held, s; 0 means one plant step.
+    pub noise_sample_time: f64,
+}
+
+impl Default for WindParams {
+    fn default() -> Self {
+        Self {
+            w20: 10.0,
+            direction: 0.0,
+            coupling: CouplingMode::Paper,
+            horizontal_gusts: false,
+            translational_gain: 1.0,
+            rotational_gain: 1.0,
+            drag_coefficient: 0.8,
+            rotational_drag_coefficient: 0.01,
+            ramp_time: 5.0,
+            roughness_length: 0.046,
+            noise_sample_time: 0.0,
+        }
+    }
+}
+
+/// Height of the W20 reference, 20 ft in metres.
+const REFERENCE_HEIGHT: f64 = 6.096;
+
+impl WindParams {
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        require_non_negative("w20", self.w20)?;
+        if !self.direction.is_finite() {
+            return Err(InvalidParameter::new("direction", self.direction, "a finite angle in rad"));
+        }
+        require_non_negative("translational_gain", self.translational_gain)?;
+        require_non_negative("rotational_gain", self.rotational_gain)?;
+        require_non_negative("drag_coefficient", self.drag_coefficient)?;
+        require_non_negative("rotational_drag_coefficient", self.rotational_drag_coefficient)?;
+        require_non_negative("ramp_time", self.ramp_time)?;
+        require_positive("roughness_length", self.roughness_length)?;
+        require_non_negative("noise_sample_time", self.noise_sample_time)?;
+        Ok(())
+    }
+
+    /// Number of plant steps of `dt` that one noise sample is held.
+    pub fn noise_hold_steps(&self, dt: f64) -> u32 {
+        if self.noise_sample_time <= 0.0 {
+            1
+        } else {
+            ((self.noise_sample_time / dt).round() as u32).max(1)
+        }
+    }
+}
+
+/// The wind acting on the vehicle: turbulence plus the chosen coupling.
+#[derive(Debug, Clone)]
+pub struct Wind {
+    params: WindParams,
+    turbulence: DrydenTurbulence,
+    /// The true vehicle, for the drag coupling's mass and inertia.
+    vehicle: VehicleParams,
+}
+
+impl Wind {
+    pub fn new(params: WindParams, vehicle: &VehicleParams, dt: f64, z: f64, seed: u64) -> Result<Self, TurbulenceError> {
+        let turbulence =
+            DrydenTurbulence::new(params.w20, vehicle.span, dt, params.noise_hold_steps(dt), z, seed)?;
+        Ok(Self { params, turbulence, vehicle: *vehicle })
+    }
+
+    pub fn params(&self) -> &WindParams {
+        &self.params
+    }
+
+    /// The gust and the disturbance held over the step that starts at time `t` in `state`.
+    pub fn step(&mut self, t: f64, state: &State) -> Result<(Gust, Disturbance), TurbulenceError> {
+        let gust = self.turbulence.step(state.position.z)?;
+        let p = &self.params;
+        let (sin_dir, cos_dir) = p.direction.sin_cos();
+        // Gust frame (u downwind, v to its left, w down) to the z-up inertial frame.
+        let gust_inertial =
+            Vector3::new(gust.u * cos_dir - gust.v * sin_dir, gust.u * sin_dir + gust.v * cos_dir, -gust.w);
+        let rates = Vector3::new(gust.p, gust.q, gust.r);
+        let disturbance = match p.coupling {
+            CouplingMode::Paper => {
+                let mut translational = Vector3::new(0.0, 0.0, p.translational_gain * gust_inertial.z);
+                if p.horizontal_gusts {
+                    translational.x = p.translational_gain * gust_inertial.x;
+                    translational.y = p.translational_gain * gust_inertial.y;
+                }
+                Disturbance { translational, angular: p.rotational_gain * rates }
+            }
+            CouplingMode::Drag => {
+                let height = state.position.z.max(crate::dryden::MINIMUM_ALTITUDE);
+                let profile = (height / p.roughness_length).ln() / (REFERENCE_HEIGHT / p.roughness_length).ln();
+                let ramp = if p.ramp_time > 0.0 { (t / p.ramp_time).clamp(0.0, 1.0) } else { 1.0 };
+                let mean = ramp * p.w20 * profile * Vector3::new(cos_dir, sin_dir, 0.0);
+                let air_relative = mean + gust_inertial - state.velocity;
+                let v = &self.vehicle;
+                Disturbance {
+                    translational: air_relative * (p.drag_coefficient / v.mass),
+                    angular: Vector3::new(
+                        rates.x / v.inertia_x,
+                        rates.y / v.inertia_y,
+                        rates.z / v.inertia_z,
+                    ) * p.rotational_drag_coefficient,
+                }
+            }
+        };
+        Ok((gust, disturbance))
+    }
+}
