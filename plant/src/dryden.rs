@@ -68,7 +68,8 @@ impl TurbulenceScales {
     /// The scales for wind speed `w20` (at 6 m) at altitude `z`.
     pub fn new(w20: f64, z: f64) -> Result<Self, TurbulenceError> {
         let altitude = z.max(MINIMUM_ALTITUDE);
-        if altitude.is_nan() || altitude >= MAXIMUM_ALTITUDE {
+        // `max` drops a NaN operand, so the NaN check must look at `z` itself.
+        if z.is_nan() || altitude >= MAXIMUM_ALTITUDE {
             return Err(TurbulenceError::AltitudeAboveModel(z));
         }
         let altitude_ft = altitude / FEET;
