@@ -1,0 +1,184 @@
+//! The control math of Kestrel (SPEC 6.2-6.5): scenario references, the x/y outer loop, the
+//! attitude command filter, the three altitude/attitude laws (DSMNDOBC and our PD and SMC
+//! baselines), the mixer and the thrust clamp.
+//!
+//! Pure and allocation-free: [`Controller::step`] is the whole per-tick work of the
+//! `controller` role (ARCHITECTURE 1), whatever law it carries.
+
+pub mod command_filter;
+pub mod laws;
+pub mod outer_loop;
+pub mod reference;
+
+use plant::nominal::NominalModel;
+use plant::{clamp_thrusts, mix, InvalidParameter, State, Thrusts};
+use serde::{Deserialize, Serialize};
+
+pub use command_filter::{CommandFilter, CommandFilterConfig};
+pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, Smc, SurfaceSign};
+pub use outer_loop::{attitude_for_acceleration, OuterLoopConfig};
+pub use reference::{Quintic, ReferenceSample, Setpoint, Trajectory};
+
+/// The `[controller]` section: everything but the choice of law.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    pub outer_loop: OuterLoopConfig,
+    pub command_filter: CommandFilterConfig,
+    pub dsmndobc: Dsmndobc,
+    pub pd: Pd,
+    pub smc: Smc,
+}
+
+impl ControllerConfig {
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        let prefix = |section: &str, e: InvalidParameter| InvalidParameter { key: format!("{section}.{}", e.key), ..e };
+        self.outer_loop.validate().map_err(|e| prefix("outer_loop", e))?;
+        let f = &self.command_filter;
+        if !(f.natural_frequency.is_finite() && f.natural_frequency > 0.0) {
+            return Err(InvalidParameter::new(
+                "command_filter.natural_frequency",
+                f.natural_frequency,
+                "a finite frequency > 0 rad/s",
+            ));
+        }
+        if !(f.damping.is_finite() && f.damping > 0.0) {
+            return Err(InvalidParameter::new("command_filter.damping", f.damping, "a finite damping ratio > 0"));
+        }
+        self.dsmndobc.validate().map_err(|e| prefix("dsmndobc", e))?;
+        self.pd.validate().map_err(|e| prefix("pd", e))?;
+        self.smc.validate().map_err(|e| prefix("smc", e))
+    }
+
+    /// The law of `kind` with this configuration's gains.
+    pub fn law(&self, kind: LawKind) -> Law {
+        match kind {
+            LawKind::Dsmndobc => Law::Dsmndobc(self.dsmndobc),
+            LawKind::Pd => Law::Pd(self.pd),
+            LawKind::Smc => Law::Smc(self.smc),
+        }
+    }
+}
+
+/// What a controller sends at tick k: the thrusts, and the references they track (so that the
+/// monitor scores what was really tracked, ARCHITECTURE 2).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Command {
+    pub thrusts: Thrusts,
+    /// Whether the mixer asked for a thrust outside [0, T_max] (SPEC 8, rotor saturation).
+    pub saturated: bool,
+    /// x_d, y_d, z_d.
+    pub position_reference: [f64; 3],
+    /// psi_d.
+    pub yaw_reference: f64,
+    /// The filtered attitude references phi_d^f, theta_d^f the attitude loop tracks.
+    pub attitude_reference: [f64; 2],
+}
+
+/// The state every law shares, handed over on a swap (ARCHITECTURE 6): the command filters.
+/// The reference phase is the simulated time, which travels in every message.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SharedState {
+    pub roll_filter: [f64; 2],
+    pub pitch_filter: [f64; 2],
+}
+
+/// A controller: reference, outer loop, command filters, one law, mixer and clamp.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    law: Law,
+    trajectory: Trajectory,
+    model: NominalModel,
+    outer_loop: OuterLoopConfig,
+    roll_filter: CommandFilter,
+    pitch_filter: CommandFilter,
+    /// Replace the outer loop's attitude references by fixed ones (tests of the inner loop).
+    held_attitude: Option<(f64, f64)>,
+}
+
+impl Controller {
+    /// A controller at hover: the command filters at rest at level attitude.
+    pub fn new(law: Law, config: &ControllerConfig, trajectory: Trajectory, model: NominalModel, dt: f64) -> Self {
+        Self {
+            law,
+            trajectory,
+            model,
+            outer_loop: config.outer_loop,
+            roll_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
+            pitch_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
+            held_attitude: None,
+        }
+    }
+
+    pub fn law(&self) -> &Law {
+        &self.law
+    }
+
+    /// Hold the raw attitude references at (phi, theta) instead of the outer loop's.
+    pub fn hold_attitude_reference(&mut self, phi: f64, theta: f64) {
+        self.held_attitude = Some((phi, theta));
+    }
+
+    pub fn shared_state(&self) -> SharedState {
+        SharedState { roll_filter: self.roll_filter.state(), pitch_filter: self.pitch_filter.state() }
+    }
+
+    pub fn set_shared_state(&mut self, state: &SharedState) {
+        self.roll_filter.set_state(state.roll_filter);
+        self.pitch_filter.set_state(state.pitch_filter);
+    }
+
+    /// Tick k at simulated time `time`: the measured state and the observer's d_hat_k.
+    pub fn step(&mut self, time: f64, measured: &State, disturbance_estimate: &[f64; 4]) -> Command {
+        let reference = self.trajectory.sample(time);
+        let [x_ref, y_ref, z_ref] = reference.position;
+        let z = ChannelError {
+            error: z_ref.value - measured.position.z,
+            error_rate: z_ref.rate - measured.velocity.z,
+            reference_acceleration: z_ref.acceleration,
+        };
+        let g = self.model.params.gravity;
+        let (phi_raw, theta_raw) = match self.held_attitude {
+            Some(held) => held,
+            None => {
+                let horizontal = self.outer_loop.horizontal_acceleration(
+                    [x_ref.value - measured.position.x, y_ref.value - measured.position.y],
+                    [x_ref.rate - measured.velocity.x, y_ref.rate - measured.velocity.y],
+                    [x_ref.acceleration, y_ref.acceleration],
+                );
+                // SPEC 6.3: U_zc without d_hat_z, floored at 0.3 g.
+                let vertical = (self.law.vertical_feedback(&z) + g).max(self.outer_loop.min_vertical_acceleration * g);
+                let (phi, theta) = attitude_for_acceleration(horizontal, vertical, measured.attitude.z);
+                let limit = self.outer_loop.max_tilt;
+                (phi.clamp(-limit, limit), theta.clamp(-limit, limit))
+            }
+        };
+        let roll = self.roll_filter.step(phi_raw);
+        let pitch = self.pitch_filter.step(theta_raw);
+        let channel = |r: Setpoint, y: f64, ydot: f64| ChannelError {
+            error: r.value - y,
+            error_rate: r.rate - ydot,
+            reference_acceleration: r.acceleration,
+        };
+        let errors = [
+            z,
+            channel(roll, measured.attitude.x, measured.attitude_rate.x),
+            channel(pitch, measured.attitude.y, measured.attitude_rate.y),
+            channel(reference.yaw, measured.attitude.z, measured.attitude_rate.z),
+        ];
+        let wrench = self.law.wrench(&LawInput {
+            errors,
+            disturbance_estimate: *disturbance_estimate,
+            measured,
+            model: &self.model,
+        });
+        let (thrusts, saturated) = clamp_thrusts(&mix(&wrench, &self.model.params), self.model.params.thrust_max);
+        Command {
+            thrusts,
+            saturated,
+            position_reference: [x_ref.value, y_ref.value, z_ref.value],
+            yaw_reference: reference.yaw.value,
+            attitude_reference: [roll.value, pitch.value],
+        }
+    }
+}

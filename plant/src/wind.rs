@@ -23,7 +23,9 @@ pub enum CouplingMode {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct WindParams {
-    /// W20, wind speed at 6 m (20 ft), m/s; 0 turns the wind off.
+    /// W20, wind speed at 6 m (20 ft), m/s; 0 turns the wind off. Not a key of `[wind]`: a
+    /// run's W20 belongs to its scenario (`[scenario] wind`, or `--wind`), so it has one home.
+    #[serde(skip)]
     pub w20: f64,
     /// Mean-wind direction, rad from +x towards +y.
     pub direction: f64,

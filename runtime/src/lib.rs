@@ -1,0 +1,12 @@
+//! What Kestrel's roles share (ARCHITECTURE 1): the run configuration, the scenarios, the
+//! metrics, and the execution modes that drive the pure `plant`, `observer` and `controller`
+//! step functions. This crate is the glue; it holds no physics and no control math.
+
+pub mod config;
+pub mod inprocess;
+pub mod metrics;
+pub mod scenario;
+
+pub use config::{Config, ConfigError};
+pub use inprocess::{run_batch, run_inprocess, Divergence, Job, RunError, RunOutcome, TickRecord};
+pub use scenario::{Scenario, ScenarioId};

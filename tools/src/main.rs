@@ -1,7 +1,15 @@
 //! `kestrel`: the supervisor CLI. It parses the command line, builds what each command needs
 //! from the libraries, and reports; the physics and control live in the pure crates.
 
+mod config_cmd;
 mod open_loop;
+mod plots;
+mod progress;
+mod record;
+mod report_json;
+mod sim;
+mod summary;
+mod sweep;
 mod wind;
 
 use clap::{Parser, Subcommand};
@@ -19,12 +27,32 @@ enum Command {
     Wind(wind::WindArgs),
     /// Drive the plant open loop from a CSV of rotor thrusts and write the true state.
     OpenLoop(open_loop::OpenLoopArgs),
+    /// Run scenarios in process, controllers side by side, in the layout of the paper's tables.
+    Sim(sim::SimArgs),
+    /// Sweep the wind speed: divergence, error and rotor saturation per controller.
+    Sweep(sweep::SweepArgs),
+    /// Print the default configuration, or check a configuration file.
+    Config(config_cmd::ConfigArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            // One message a person can act on: the error and its causes, no backtrace.
+            eprintln!("error: {error:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Wind(args) => wind::run(args),
         Command::OpenLoop(args) => open_loop::run(args),
+        Command::Sim(args) => sim::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Config(args) => config_cmd::run(args),
     }
 }

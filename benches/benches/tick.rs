@@ -1,0 +1,51 @@
+//! Per-tick compute of the observer, the controller and one whole in-process tick (issue 3's
+//! performance targets: a whole tick under 1.5 µs).
+
+use controller::LawKind;
+use criterion::{criterion_group, criterion_main, Criterion};
+use runtime::inprocess::Loop;
+use runtime::Config;
+
+fn s1_config() -> Config {
+    let mut config = Config::default();
+    config.scenario.name = "s1".into();
+    config.scenario.wind = Some(20.0);
+    config
+}
+
+fn bench_tick(c: &mut Criterion) {
+    let config = s1_config();
+    let Loop { mut plant, mut observer, mut controller, .. } = Loop::new(&config, LawKind::Dsmndobc).expect("s1 builds");
+    // Warm the loop up so that every state is a flight state, not the initial hover.
+    for _ in 0..1000 {
+        let sample = plant.sample().expect("wind");
+        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+        let command = controller.step(sample.time, &sample.measured, &estimate);
+        plant.apply(&command.thrusts);
+    }
+    let sample = plant.sample().expect("wind");
+    let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+
+    c.bench_function("observer step (4 channels)", |b| {
+        let mut observer = observer.clone();
+        b.iter(|| observer.update(std::hint::black_box(&sample.measured), &sample.applied_thrusts))
+    });
+    for law in LawKind::ALL {
+        let Loop { controller: law_controller, .. } = Loop::new(&config, law).expect("s1 builds");
+        let mut law_controller = law_controller;
+        c.bench_function(&format!("controller step ({})", law.name()), |b| {
+            b.iter(|| law_controller.step(sample.time, std::hint::black_box(&sample.measured), &estimate))
+        });
+    }
+    c.bench_function("whole in-process tick (plant + observer + dsmndobc)", |b| {
+        b.iter(|| {
+            let sample = plant.sample().expect("wind");
+            let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+            let command = controller.step(sample.time, &sample.measured, &estimate);
+            plant.apply(std::hint::black_box(&command.thrusts))
+        })
+    });
+}
+
+criterion_group!(benches, bench_tick);
+criterion_main!(benches);

@@ -1,0 +1,286 @@
+//! The altitude/attitude control laws: DSMNDOBC (SPEC 6.4) and our PD and SMC baselines
+//! (SPEC 6.5), behind one trait.
+
+use plant::nominal::NominalModel;
+use plant::{InvalidParameter, State, Wrench};
+use serde::{Deserialize, Serialize};
+
+/// One channel's tracking error: e = r - y, edot = rdot - ydot, and the reference's second
+/// derivative (the feed-forward).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ChannelError {
+    pub error: f64,
+    pub error_rate: f64,
+    pub reference_acceleration: f64,
+}
+
+/// What every law sees at a tick.
+#[derive(Debug, Clone, Copy)]
+pub struct LawInput<'a> {
+    /// z, phi, theta, psi.
+    pub errors: [ChannelError; 4],
+    /// d_hat for z, phi, theta, psi (zero for laws that ignore it).
+    pub disturbance_estimate: [f64; 4],
+    pub measured: &'a State,
+    pub model: &'a NominalModel,
+}
+
+/// A control law: the outer loop asks it for its vertical feedback, then it computes the wrench.
+pub trait ControlLaw {
+    /// U_zc of SPEC 6.3: the z law's feedback acceleration without d_hat_z and without g.
+    fn vertical_feedback(&self, z: &ChannelError) -> f64;
+    /// U1..U4.
+    fn wrench(&self, input: &LawInput) -> Wrench;
+}
+
+/// The sliding-surface sign (SPEC 9.5). `Printed` (s = edot - k1 e) is unstable and exists only
+/// so that a test can show it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SurfaceSign {
+    #[default]
+    Corrected,
+    Printed,
+}
+
+fn check_gains(key: &str, gains: &[f64; 4]) -> Result<(), InvalidParameter> {
+    for (i, &g) in gains.iter().enumerate() {
+        if !(g.is_finite() && g >= 0.0) {
+            return Err(InvalidParameter::new(&format!("{key}[{i}]"), g, "a finite gain >= 0"));
+        }
+    }
+    Ok(())
+}
+
+/// Express a desired channel acceleration as the channel's input: u = (a - f) / b.
+fn inputs_for(accelerations: [f64; 4], input: &LawInput) -> Wrench {
+    let drift = input.model.drift(input.measured);
+    let gain = input.model.input_gain(input.measured);
+    let u = |i: usize| (accelerations[i] - drift[i]) / gain[i];
+    Wrench { thrust: u(0), roll_torque: u(1), pitch_torque: u(2), yaw_torque: u(3) }
+}
+
+/// DSMNDOBC gains (SPEC 6.4), per channel z, phi, theta, psi.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Dsmndobc {
+    pub k1: [f64; 4],
+    pub k2: [f64; 4],
+    pub sigma: [f64; 4],
+    pub surface: SurfaceSign,
+}
+
+impl Default for Dsmndobc {
+    fn default() -> Self {
+        Self { k1: [5.0; 4], k2: [30.0, 10.0, 10.0, 10.0], sigma: [50.0, 10.0, 10.0, 10.0], surface: SurfaceSign::Corrected }
+    }
+}
+
+impl Dsmndobc {
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        check_gains("k1", &self.k1)?;
+        check_gains("k2", &self.k2)?;
+        check_gains("sigma", &self.sigma)
+    }
+
+    /// k1 edot + k2 s + sigma edot with s = edot +- k1 e.
+    fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {
+        let sign = match self.surface {
+            SurfaceSign::Corrected => 1.0,
+            SurfaceSign::Printed => -1.0,
+        };
+        let surface = e.error_rate + sign * self.k1[channel] * e.error;
+        self.k1[channel] * e.error_rate + self.k2[channel] * surface + self.sigma[channel] * e.error_rate
+    }
+}
+
+impl ControlLaw for Dsmndobc {
+    fn vertical_feedback(&self, z: &ChannelError) -> f64 {
+        z.reference_acceleration + self.feedback(0, z)
+    }
+
+    /// U_a = (r_dd - f_a - d_hat_a + k1 edot + k2 s + sigma edot) / b_a (SPEC 6.4).
+    fn wrench(&self, input: &LawInput) -> Wrench {
+        let acceleration = |i: usize| {
+            let e = &input.errors[i];
+            e.reference_acceleration - input.disturbance_estimate[i] + self.feedback(i, e)
+        };
+        inputs_for([0, 1, 2, 3].map(acceleration), input)
+    }
+}
+
+/// PD baseline (ours, SPEC 6.5): DSMNDOBC's nominal poles, no feed-forward, no ground effect,
+/// no observer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Pd {
+    pub kp: [f64; 4],
+    pub kd: [f64; 4],
+}
+
+impl Default for Pd {
+    /// kp = k1 k2 and kd = k1 + k2 + sigma of DSMNDOBC's default gains.
+    fn default() -> Self {
+        let d = Dsmndobc::default();
+        Self {
+            kp: [0, 1, 2, 3].map(|i| d.k1[i] * d.k2[i]),
+            kd: [0, 1, 2, 3].map(|i| d.k1[i] + d.k2[i] + d.sigma[i]),
+        }
+    }
+}
+
+impl Pd {
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        check_gains("kp", &self.kp)?;
+        check_gains("kd", &self.kd)
+    }
+
+    fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {
+        self.kp[channel] * e.error + self.kd[channel] * e.error_rate
+    }
+}
+
+impl ControlLaw for Pd {
+    fn vertical_feedback(&self, z: &ChannelError) -> f64 {
+        self.feedback(0, z)
+    }
+
+    /// U1 = M/(cos phi cos theta) (g + kp e + kd edot), U2..U4 = I (kp e + kd edot).
+    fn wrench(&self, input: &LawInput) -> Wrench {
+        let p = &input.model.params;
+        let attitude = &input.measured.attitude;
+        let tilt = attitude.x.cos() * attitude.y.cos();
+        let fb = |i: usize| self.feedback(i, &input.errors[i]);
+        Wrench {
+            thrust: p.mass / tilt * (p.gravity + fb(0)),
+            roll_torque: p.inertia_x * fb(1),
+            pitch_torque: p.inertia_y * fb(2),
+            yaw_torque: p.inertia_z * fb(3),
+        }
+    }
+}
+
+/// SMC baseline (ours, SPEC 6.5): DSMNDOBC without d_hat and without sigma edot, plus a
+/// boundary-layer switching term K sat(s / Phi).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Smc {
+    pub k1: [f64; 4],
+    pub k2: [f64; 4],
+    /// K per channel.
+    pub switching_gain: [f64; 4],
+    /// Phi, the boundary-layer width (a pure sign function chatters at 1 kHz).
+    pub boundary_layer: f64,
+}
+
+impl Default for Smc {
+    fn default() -> Self {
+        let d = Dsmndobc::default();
+        Self { k1: d.k1, k2: d.k2, switching_gain: [3.0, 2.0, 2.0, 1.0], boundary_layer: 0.05 }
+    }
+}
+
+impl Smc {
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        check_gains("k1", &self.k1)?;
+        check_gains("k2", &self.k2)?;
+        check_gains("switching_gain", &self.switching_gain)?;
+        if !(self.boundary_layer.is_finite() && self.boundary_layer > 0.0) {
+            return Err(InvalidParameter::new("boundary_layer", self.boundary_layer, "a finite width > 0"));
+        }
+        Ok(())
+    }
+
+    fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {
+        let surface = e.error_rate + self.k1[channel] * e.error;
+        let saturated = (surface / self.boundary_layer).clamp(-1.0, 1.0);
+        self.k1[channel] * e.error_rate + self.k2[channel] * surface + self.switching_gain[channel] * saturated
+    }
+}
+
+impl ControlLaw for Smc {
+    fn vertical_feedback(&self, z: &ChannelError) -> f64 {
+        z.reference_acceleration + self.feedback(0, z)
+    }
+
+    fn wrench(&self, input: &LawInput) -> Wrench {
+        let acceleration = |i: usize| input.errors[i].reference_acceleration + self.feedback(i, &input.errors[i]);
+        inputs_for([0, 1, 2, 3].map(acceleration), input)
+    }
+}
+
+/// Which law a controller carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, PartialOrd, Ord, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawKind {
+    Dsmndobc,
+    Pd,
+    Smc,
+}
+
+impl LawKind {
+    pub const ALL: [LawKind; 3] = [LawKind::Dsmndobc, LawKind::Pd, LawKind::Smc];
+    pub const ALLOWED: &'static str = "dsmndobc, pd or smc";
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Dsmndobc => "dsmndobc",
+            Self::Pd => "pd",
+            Self::Smc => "smc",
+        }
+    }
+
+    /// The name in reports: the baselines are ours, not the paper's (SPEC 6.5).
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Dsmndobc => "DSMNDOBC",
+            Self::Pd => "PD (ours)",
+            Self::Smc => "SMC (ours)",
+        }
+    }
+
+    pub fn parse(text: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == text)
+    }
+
+    /// Whether the law uses the observer's estimate.
+    pub fn uses_observer(self) -> bool {
+        matches!(self, Self::Dsmndobc)
+    }
+}
+
+/// Any of the three laws, by value (no allocation, copyable for hand-over).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Law {
+    Dsmndobc(Dsmndobc),
+    Pd(Pd),
+    Smc(Smc),
+}
+
+impl Law {
+    pub fn kind(&self) -> LawKind {
+        match self {
+            Self::Dsmndobc(_) => LawKind::Dsmndobc,
+            Self::Pd(_) => LawKind::Pd,
+            Self::Smc(_) => LawKind::Smc,
+        }
+    }
+}
+
+impl ControlLaw for Law {
+    fn vertical_feedback(&self, z: &ChannelError) -> f64 {
+        match self {
+            Self::Dsmndobc(l) => l.vertical_feedback(z),
+            Self::Pd(l) => l.vertical_feedback(z),
+            Self::Smc(l) => l.vertical_feedback(z),
+        }
+    }
+
+    fn wrench(&self, input: &LawInput) -> Wrench {
+        match self {
+            Self::Dsmndobc(l) => l.wrench(input),
+            Self::Pd(l) => l.wrench(input),
+            Self::Smc(l) => l.wrench(input),
+        }
+    }
+}

@@ -1,0 +1,67 @@
+//! The x/y outer loop (SPEC 6.3): position PD, then the exact inversion of the translational
+//! equations into roll and pitch references.
+
+use serde::{Deserialize, Serialize};
+
+use plant::InvalidParameter;
+
+/// The `[controller.outer_loop]` section.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OuterLoopConfig {
+    /// kp for x and y.
+    pub kp: [f64; 2],
+    /// kd for x and y (on the velocity error, SPEC 9.8).
+    pub kd: [f64; 2],
+    /// Clamp of phi_d and theta_d, rad (30 degrees).
+    pub max_tilt: f64,
+    /// Floor of the vertical specific force a_z, in units of g (keeps the inversion away from
+    /// its singularity).
+    pub min_vertical_acceleration: f64,
+}
+
+impl Default for OuterLoopConfig {
+    fn default() -> Self {
+        Self { kp: [3.5, 4.0], kd: [4.0, 3.5], max_tilt: 0.52, min_vertical_acceleration: 0.3 }
+    }
+}
+
+impl OuterLoopConfig {
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        for (name, gains) in [("kp", &self.kp), ("kd", &self.kd)] {
+            for (i, &g) in gains.iter().enumerate() {
+                if !(g.is_finite() && g >= 0.0) {
+                    return Err(InvalidParameter::new(&format!("{name}[{i}]"), g, "a finite gain >= 0"));
+                }
+            }
+        }
+        if !(self.max_tilt > 0.0 && self.max_tilt < std::f64::consts::FRAC_PI_2) {
+            return Err(InvalidParameter::new("max_tilt", self.max_tilt, "an angle in (0, pi/2) rad"));
+        }
+        if !(self.min_vertical_acceleration > 0.0 && self.min_vertical_acceleration.is_finite()) {
+            return Err(InvalidParameter::new(
+                "min_vertical_acceleration",
+                self.min_vertical_acceleration,
+                "a finite fraction of g > 0",
+            ));
+        }
+        Ok(())
+    }
+
+    /// U_x, U_y: the requested horizontal accelerations.
+    pub fn horizontal_acceleration(&self, error: [f64; 2], error_rate: [f64; 2], feed_forward: [f64; 2]) -> [f64; 2] {
+        [0, 1].map(|i| self.kp[i] * error[i] + self.kd[i] * error_rate[i] + feed_forward[i])
+    }
+}
+
+/// Roll and pitch that point the thrust along (U_x, U_y, a_z) at yaw `psi` (SPEC 6.3),
+/// unclamped: phi = asin((U_x sin psi - U_y cos psi)/a), theta = atan2(U_x cos psi + U_y sin
+/// psi, a_z), the exact inverse of the translational rows of SPEC 2.
+pub fn attitude_for_acceleration(horizontal: [f64; 2], vertical: f64, psi: f64) -> (f64, f64) {
+    let [ux, uy] = horizontal;
+    let magnitude = (ux * ux + uy * uy + vertical * vertical).sqrt();
+    let (sin_psi, cos_psi) = psi.sin_cos();
+    let phi = ((ux * sin_psi - uy * cos_psi) / magnitude).clamp(-1.0, 1.0).asin();
+    let theta = (ux * cos_psi + uy * sin_psi).atan2(vertical);
+    (phi, theta)
+}

@@ -1,0 +1,156 @@
+//! The one configuration file of a run (ARCHITECTURE 7): every field has a default, every value
+//! is validated before anything starts, and a bad key or value gets one message naming the key,
+//! the value and what is allowed.
+
+use controller::ControllerConfig;
+use observer::ObserverConfig;
+use plant::{InvalidParameter, PlantConfig, SensorNoiseParams, VehicleParams, WindParams};
+use serde::{Deserialize, Serialize};
+
+use crate::scenario::ScenarioId;
+
+/// A configuration that cannot be used, with what to do about it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read configuration file {path}: {reason}")]
+    Read { path: String, reason: String },
+    #[error("configuration {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("configuration key `{key}` = {value} is not allowed: expected {allowed}")]
+    Invalid { key: String, value: String, allowed: String },
+}
+
+impl ConfigError {
+    fn invalid(section: &str, error: InvalidParameter) -> Self {
+        let key = if section.is_empty() { error.key } else { format!("{section}.{}", error.key) };
+        Self::Invalid { key, value: error.value, allowed: error.allowed }
+    }
+}
+
+/// `[scenario]`: which scenario, and its two free parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// s1, s2, s3+, s3-, land or sweep (SPEC 7).
+    pub name: String,
+    /// W20, m/s; when absent, the scenario's own (SPEC 7).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wind: Option<f64>,
+    /// Run length, s; when absent, the scenario's own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f64>,
+    /// Divergence: largest |phi| or |theta|, rad (SPEC 7).
+    pub max_tilt: f64,
+    /// Divergence: largest 3-D position error, m (SPEC 7).
+    pub max_position_error: f64,
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self { name: "s1".into(), wind: None, duration: None, max_tilt: 1.2, max_position_error: 5.0 }
+    }
+}
+
+/// The whole configuration of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// The one seed every random stream derives from (SPEC 4.2).
+    pub seed: u64,
+    pub scenario: ScenarioConfig,
+    pub plant: PlantConfig,
+    /// The *nominal* vehicle; scenario uncertainty makes the true one differ (SPEC 1, 7).
+    pub vehicle: VehicleParams,
+    pub wind: WindParams,
+    pub noise: SensorNoiseParams,
+    pub observer: ObserverConfig,
+    pub controller: ControllerConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            scenario: ScenarioConfig::default(),
+            plant: PlantConfig::default(),
+            vehicle: VehicleParams::default(),
+            wind: WindParams::default(),
+            noise: SensorNoiseParams::default(),
+            observer: ObserverConfig::default(),
+            controller: ControllerConfig::default(),
+        }
+    }
+}
+
+impl Config {
+    /// Parse and validate TOML text; `origin` names it in messages (a path, or "defaults").
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.message().to_string() + &location(text, e.span()),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Read, parse and validate a configuration file.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Read { path: path.display().to_string(), reason: e.to_string() })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// The configuration as TOML, every field written out (what a run directory keeps).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a configuration always serialises")
+    }
+
+    /// Check every value; the first bad one is reported with its full key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if ScenarioId::parse(&self.scenario.name).is_none() {
+            return Err(ConfigError::Invalid {
+                key: "scenario.name".into(),
+                value: format!("{:?}", self.scenario.name),
+                allowed: ScenarioId::ALLOWED.into(),
+            });
+        }
+        let positive = |key: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(ConfigError::Invalid { key: key.into(), value: value.to_string(), allowed: "a finite number > 0".into() })
+            }
+        };
+        if let Some(wind) = self.scenario.wind {
+            if !(wind.is_finite() && wind >= 0.0) {
+                return Err(ConfigError::Invalid {
+                    key: "scenario.wind".into(),
+                    value: wind.to_string(),
+                    allowed: "a wind speed W20 >= 0 m/s".into(),
+                });
+            }
+        }
+        if let Some(duration) = self.scenario.duration {
+            positive("scenario.duration", duration)?;
+        }
+        positive("scenario.max_tilt", self.scenario.max_tilt)?;
+        positive("scenario.max_position_error", self.scenario.max_position_error)?;
+        self.plant.validate().map_err(|e| ConfigError::invalid("plant", e))?;
+        self.vehicle.validate().map_err(|e| ConfigError::invalid("vehicle", e))?;
+        self.wind.validate().map_err(|e| ConfigError::invalid("wind", e))?;
+        self.noise.validate().map_err(|e| ConfigError::invalid("noise", e))?;
+        self.observer.validate().map_err(|e| ConfigError::invalid("observer", e))?;
+        self.controller.validate().map_err(|e| ConfigError::invalid("controller", e))?;
+        Ok(())
+    }
+}
+
+/// " at line L: `the line`" for a byte span of `text`, so that the message shows the key and
+/// the value as written.
+fn location(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    let Some(span) = span else { return String::new() };
+    let start = span.start.min(text.len());
+    let line_number = text[..start].matches('\n').count() + 1;
+    let line = text.lines().nth(line_number - 1).unwrap_or("").trim();
+    format!(" at line {line_number}: `{line}`")
+}

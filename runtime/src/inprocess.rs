@@ -1,0 +1,234 @@
+//! The `inprocess` execution mode (ARCHITECTURE 3): no processes and no shared memory; the
+//! step functions of the plant, the observer and the controller called in tick order in one
+//! thread. It computes the same truth digest as the multi-process modes.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use controller::{Command, Controller, LawKind};
+use observer::DisturbanceObserver;
+use plant::nominal::NominalModel;
+use plant::{ground_effect_factor, Digest, Plant, State, StepSample, Touchdown, TurbulenceError};
+
+use crate::config::Config;
+use crate::metrics::{tracking_errors, EstimateStats, TrackingMetrics};
+use crate::scenario::{Scenario, LAND_AFTER_TOUCHDOWN};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    #[error("the wind model cannot continue: {0}")]
+    Turbulence(#[from] TurbulenceError),
+}
+
+/// Why and when a run stopped early (SPEC 7).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Divergence {
+    pub tick: u64,
+    pub time: f64,
+    pub cause: String,
+}
+
+/// Everything one tick produced, for recorders (trajectory CSV, plots).
+#[derive(Debug, Clone, Copy)]
+pub struct TickRecord<'a> {
+    pub sample: &'a StepSample,
+    pub estimate: &'a [f64; 4],
+    pub command: &'a Command,
+}
+
+/// The figures of one run (SPEC 8).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    pub law: LawKind,
+    pub seed: u64,
+    /// Ticks run (ticks scored: `tracking.ticks`).
+    pub ticks: u64,
+    pub tracking: TrackingMetrics,
+    /// d_hat against the injected disturbance, per channel z, phi, theta, psi.
+    pub observer_injected: [EstimateStats; 4],
+    /// d_hat against the lumped disturbance (true channel acceleration minus the nominal model).
+    pub observer_lumped: [EstimateStats; 4],
+    pub divergence: Option<Divergence>,
+    pub touchdown: Option<Touchdown>,
+    pub truth_digest: Digest,
+    pub command_digest: Digest,
+}
+
+/// The SPEC 7 divergence rule for the truth at one tick.
+fn divergence_cause(config: &Config, scenario: &Scenario, sample: &StepSample, command: &Command) -> Option<String> {
+    let truth = &sample.truth;
+    if !truth.is_finite() {
+        return Some("non-finite state".into());
+    }
+    let limit = config.scenario.max_tilt;
+    if truth.attitude.x.abs() > limit || truth.attitude.y.abs() > limit {
+        return Some(format!("tilt above {limit} rad (phi {:.3}, theta {:.3})", truth.attitude.x, truth.attitude.y));
+    }
+    let position_error = tracking_errors(truth, command)[6];
+    if position_error > config.scenario.max_position_error {
+        return Some(format!("position error {position_error:.2} m above {} m", config.scenario.max_position_error));
+    }
+    if sample.on_ground && !scenario.landing {
+        return Some("fell to the ground".into());
+    }
+    None
+}
+
+/// The plant, observer and controller of a run, built from a validated configuration.
+pub struct Loop {
+    pub scenario: Scenario,
+    pub plant: Plant,
+    pub observer: DisturbanceObserver,
+    pub controller: Controller,
+    pub model: NominalModel,
+}
+
+impl Loop {
+    pub fn new(config: &Config, law: LawKind) -> Result<Self, RunError> {
+        let scenario = Scenario::resolve(config);
+        let (mass_error, inertia_error) = scenario.uncertainty;
+        let true_vehicle = config.vehicle.with_uncertainty(mass_error, inertia_error);
+        let (start, yaw) = scenario.trajectory.start();
+        let delta = ground_effect_factor(config.plant.ground_effect, start.z, true_vehicle.rotor_radius, true_vehicle.rotor_spacing);
+        let wind = plant::WindParams { w20: scenario.wind_speed, ..config.wind };
+        let plant = Plant::new(
+            true_vehicle,
+            config.plant,
+            &wind,
+            &scenario.noise,
+            State::at_rest(start, yaw),
+            [true_vehicle.hover_thrust(delta); 4],
+            config.seed,
+        )?
+        .latch_on_touchdown(scenario.landing);
+        let model = NominalModel { params: config.vehicle, ground_effect: config.plant.ground_effect };
+        let dt = config.plant.dt;
+        Ok(Self {
+            observer: DisturbanceObserver::new(&config.observer, model, dt),
+            controller: Controller::new(config.controller.law(law), &config.controller, scenario.trajectory, model, dt),
+            scenario,
+            plant,
+            model,
+        })
+    }
+}
+
+/// Run one configuration with one law to its end, calling `record` at every tick.
+pub fn run_inprocess(config: &Config, law: LawKind, mut record: impl FnMut(&TickRecord)) -> Result<RunOutcome, RunError> {
+    let Loop { scenario, mut plant, mut observer, mut controller, model } = Loop::new(config, law)?;
+    let dt = config.plant.dt;
+    let ticks = scenario.ticks(dt);
+    let mut tracking = TrackingMetrics::default();
+    let mut observer_injected = [EstimateStats::default(); 4];
+    let mut observer_lumped = [EstimateStats::default(); 4];
+    let mut previous: Option<StepSample> = None;
+    let mut divergence = None;
+    let mut end_tick = ticks;
+    let mut tick = 0;
+    while tick < end_tick {
+        if !plant.state().is_finite() {
+            // Checked before sampling: the wind model refuses a non-finite altitude.
+            divergence = Some(Divergence { tick, time: plant.time(), cause: "non-finite state".into() });
+            break;
+        }
+        let sample = plant.sample()?;
+        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+        let command = controller.step(sample.time, &sample.measured, &estimate);
+        record(&TickRecord { sample: &sample, estimate: &estimate, command: &command });
+        let landed = plant.touchdown().is_some();
+        if !landed {
+            tracking.record(&sample.truth, &command);
+            if let Some(previous) = &previous {
+                score_observer(&model, previous, &sample, &estimate, dt, &mut observer_injected, &mut observer_lumped);
+            }
+        }
+        if let Some(cause) = divergence_cause(config, &scenario, &sample, &command) {
+            divergence = Some(Divergence { tick: sample.tick, time: sample.time, cause });
+            break;
+        }
+        plant.apply(&command.thrusts);
+        if scenario.landing && end_tick == ticks {
+            if let Some(touchdown) = plant.touchdown() {
+                let after = (LAND_AFTER_TOUCHDOWN / dt).round() as u64;
+                end_tick = (touchdown.tick + after).min(ticks);
+            }
+        }
+        previous = Some(sample);
+        tick += 1;
+    }
+    Ok(RunOutcome {
+        law,
+        seed: config.seed,
+        ticks: tick,
+        tracking,
+        observer_injected,
+        observer_lumped,
+        divergence,
+        touchdown: plant.touchdown().copied(),
+        truth_digest: plant.truth_digest(),
+        command_digest: plant.command_digest(),
+    })
+}
+
+/// d_hat_k against the disturbance held over [t_{k-1}, t_k] (the one the observer could have
+/// seen at tick k), and against the lumped disturbance over that step.
+fn score_observer(
+    model: &NominalModel,
+    previous: &StepSample,
+    sample: &StepSample,
+    estimate: &[f64; 4],
+    dt: f64,
+    injected: &mut [EstimateStats; 4],
+    lumped: &mut [EstimateStats; 4],
+) {
+    let d = &previous.disturbance;
+    let held = [d.translational.z, d.angular.x, d.angular.y, d.angular.z];
+    let before = NominalModel::channel_velocities(&previous.truth);
+    let after = NominalModel::channel_velocities(&sample.truth);
+    let drift = model.drift(&previous.truth);
+    let gain = model.input_gain(&previous.truth);
+    let inputs = NominalModel::channel_inputs(&plant::Wrench::from_thrusts(&sample.applied_thrusts, &model.params));
+    for i in 0..4 {
+        injected[i].record(estimate[i], held[i]);
+        let acceleration = (after[i] - before[i]) / dt;
+        lumped[i].record(estimate[i], acceleration - drift[i] - gain[i] * inputs[i]);
+    }
+}
+
+/// One run of a batch.
+#[derive(Debug, Clone)]
+pub struct Job {
+    pub config: Config,
+    pub law: LawKind,
+}
+
+/// Run `jobs` on `threads` worker threads (one run per thread at a time), in any order; the
+/// results come back in job order and do not depend on the number of threads. `progress` is
+/// told of every 10,000 ticks done.
+pub fn run_batch(jobs: &[Job], threads: usize, progress: &(dyn Fn(u64) + Sync)) -> Vec<Result<RunOutcome, RunError>> {
+    const REPORT_EVERY: u64 = 10_000;
+    let next = AtomicUsize::new(0);
+    let mut results: Vec<Option<Result<RunOutcome, RunError>>> = vec![None; jobs.len()];
+    let slots: Vec<std::sync::Mutex<&mut Option<Result<RunOutcome, RunError>>>> =
+        results.iter_mut().map(std::sync::Mutex::new).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1).min(jobs.len().max(1)) {
+            scope.spawn(|| loop {
+                let index = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(index) else { break };
+                let mut counted = 0u64;
+                let outcome = run_inprocess(&job.config, job.law, |tick| {
+                    if tick.sample.tick % REPORT_EVERY == REPORT_EVERY - 1 {
+                        progress(REPORT_EVERY);
+                        counted += REPORT_EVERY;
+                    }
+                });
+                if let Ok(outcome) = &outcome {
+                    progress(outcome.ticks.saturating_sub(counted));
+                }
+                **slots[index].lock().expect("no worker panics while holding a result slot") = Some(outcome);
+            });
+        }
+    });
+    drop(slots);
+    results.into_iter().map(|r| r.expect("every job ran")).collect()
+}

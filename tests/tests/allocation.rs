@@ -1,0 +1,75 @@
+//! The per-tick code of every role allocates nothing (the real-time path rule): a counting
+//! global allocator watches the plant, observer and controller steps of every law over flight
+//! ticks, including the land scenario, whose descent makes the Dryden filters recompute their
+//! coefficients as the altitude changes.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use controller::LawKind;
+use runtime::inprocess::Loop;
+use runtime::Config;
+
+struct CountingAllocator;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+/// Count allocations over `ticks` ticks of plant sample, observer update, controller step and
+/// plant apply — exactly the per-tick work of the three roles.
+fn allocations_per_run(scenario: &str, law: LawKind, ticks: u64) -> u64 {
+    let mut config = Config::default();
+    config.scenario.name = scenario.into();
+    config.scenario.wind = Some(20.0);
+    let Loop { mut plant, mut observer, mut controller, .. } = Loop::new(&config, law).expect("scenario builds");
+    ALLOCATIONS.store(0, Ordering::SeqCst);
+    COUNTING.store(true, Ordering::SeqCst);
+    for _ in 0..ticks {
+        let sample = plant.sample().expect("wind model");
+        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+        let command = controller.step(sample.time, &sample.measured, &estimate);
+        plant.apply(&command.thrusts);
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    ALLOCATIONS.load(Ordering::SeqCst)
+}
+
+#[test]
+fn per_tick_code_of_every_role_allocates_nothing() {
+    // One test function: the counter is global, so the cases must not run concurrently.
+    for law in LawKind::ALL {
+        assert_eq!(allocations_per_run("s1", law, 5_000), 0, "s1 with {}", law.name());
+        assert_eq!(allocations_per_run("s3+", law, 5_000), 0, "s3+ (sensor noise) with {}", law.name());
+        // 25 s of land: hover, then the descent through many Dryden coefficient updates.
+        assert_eq!(allocations_per_run("land", law, 25_000), 0, "land with {}", law.name());
+    }
+    // The counter itself works: a Vec allocates.
+    COUNTING.store(true, Ordering::SeqCst);
+    let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
+    COUNTING.store(false, Ordering::SeqCst);
+    drop(v);
+    assert!(ALLOCATIONS.load(Ordering::SeqCst) > 0, "the counting allocator must see an allocation");
+}

@@ -1,0 +1,75 @@
+//! The machine-readable figures of `kestrel sim` and `kestrel sweep`.
+
+use runtime::metrics::TRACKED;
+use runtime::{Scenario, ScenarioId};
+use serde_json::{json, Value};
+
+use crate::summary::LawRuns;
+
+fn number(x: f64) -> Value {
+    // JSON has no NaN: an undefined figure (a constant signal's correlation) is null.
+    serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
+}
+
+/// One scenario: per controller and channel `rms` and `max` (mean, sd and per seed), the seeds,
+/// divergence and digests.
+pub fn scenario_json(id: ScenarioId, scenario: &Scenario, laws: &[LawRuns]) -> Value {
+    let controllers: Vec<Value> = laws
+        .iter()
+        .map(|law| {
+            let mut channels = serde_json::Map::new();
+            for (c, name) in TRACKED.iter().enumerate() {
+                let rms = law.rms(c);
+                let max = law.max(c);
+                channels.insert(
+                    (*name).into(),
+                    json!({
+                        "rms": number(rms.mean), "rms_sd": number(rms.sd),
+                        "max": number(max.mean), "max_sd": number(max.sd),
+                        "rms_per_seed": law.runs.iter().map(|r| number(r.tracking.rms()[c])).collect::<Vec<_>>(),
+                        "max_per_seed": law.runs.iter().map(|r| number(r.tracking.max()[c])).collect::<Vec<_>>(),
+                    }),
+                );
+            }
+            let runs: Vec<Value> = law
+                .runs
+                .iter()
+                .map(|r| {
+                    json!({
+                        "seed": r.seed,
+                        "ticks": r.ticks,
+                        "saturation": number(r.tracking.saturation()),
+                        "divergence": r.divergence.as_ref().map(|d| json!({"tick": d.tick, "time": d.time, "cause": d.cause})),
+                        "touchdown": r.touchdown.map(|t| json!({
+                            "time": t.time, "distance": (t.position.x.powi(2) + t.position.y.powi(2)).sqrt(),
+                            "vertical_speed": t.vertical_speed })),
+                        "observer": TRACKED[..4].iter().enumerate().map(|(i, ch)| json!({
+                            "channel": ch,
+                            "rms_error": number(r.observer_injected[i].rms_error()),
+                            "correlation": number(r.observer_injected[i].correlation()),
+                            "lumped_rms_error": number(r.observer_lumped[i].rms_error()),
+                            "lumped_correlation": number(r.observer_lumped[i].correlation()),
+                        })).collect::<Vec<_>>(),
+                        "truth_digest": r.truth_digest.hex(),
+                        "command_digest": r.command_digest.hex(),
+                    })
+                })
+                .collect();
+            json!({
+                "controller": law.law.name(),
+                "label": law.law.label(),
+                "channels": channels,
+                "saturation": number(law.saturation().mean),
+                "diverged": law.diverged(),
+                "runs": runs,
+            })
+        })
+        .collect();
+    json!({
+        "scenario": id.name(),
+        "wind": scenario.wind_speed,
+        "duration": scenario.duration,
+        "seeds": laws.first().map(|l| l.runs.iter().map(|r| r.seed).collect::<Vec<_>>()).unwrap_or_default(),
+        "controllers": controllers,
+    })
+}

@@ -1,0 +1,234 @@
+//! `kestrel sim`: the paper's scenarios in process, controllers side by side (SPEC 7-8).
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::Args;
+use controller::LawKind;
+use runtime::metrics::TRACKED;
+use runtime::{Config, Job, RunOutcome, ScenarioId};
+
+use crate::record::Recorder;
+use crate::summary::{mean_sd, paper_rms, tracking_table, LawRuns};
+
+#[derive(Args, Debug, Clone)]
+pub struct SimArgs {
+    /// Scenario: s1, s2, s3 (both uncertainty signs), s3+, s3-, land or sweep.
+    #[arg(long, default_value = "s1")]
+    pub scenario: String,
+    /// W20 wind speed at 6 m, m/s (default: the scenario's own).
+    #[arg(long)]
+    pub wind: Option<f64>,
+    /// Controllers: all, or a comma-separated list of dsmndobc, pd, smc.
+    #[arg(long, default_value = "all")]
+    pub controller: String,
+    /// Number of seeds, run as seed, seed + 1, ...
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
+    /// First seed (default: the configuration's `seed`, 1).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run length, s (default: the scenario's own).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Configuration file (TOML); flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write every tick of one run (the first controller, the first seed) as CSV.
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
+    /// Write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write PNG figures of one run (the first controller, the first seed) into this folder.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+/// Parse `--controller`.
+pub fn parse_laws(text: &str) -> anyhow::Result<Vec<LawKind>> {
+    if text == "all" {
+        return Ok(LawKind::ALL.to_vec());
+    }
+    let mut laws = Vec::new();
+    for name in text.split(',') {
+        match LawKind::parse(name.trim()) {
+            Some(law) if !laws.contains(&law) => laws.push(law),
+            Some(_) => {}
+            None => bail!("--controller {name:?} is not a controller: expected all, or a comma-separated list of {}", LawKind::ALLOWED),
+        }
+    }
+    Ok(laws)
+}
+
+/// Parse `--scenario`; `s3` means both uncertainty signs.
+pub fn parse_scenarios(text: &str) -> anyhow::Result<Vec<ScenarioId>> {
+    if text == "s3" {
+        return Ok(vec![ScenarioId::S3Plus, ScenarioId::S3Minus]);
+    }
+    match ScenarioId::parse(text) {
+        Some(id) => Ok(vec![id]),
+        None => bail!("--scenario {text:?} is not a scenario: expected s3 (both signs) or {}", ScenarioId::ALLOWED),
+    }
+}
+
+/// The base configuration: the file if given, else the defaults, validated.
+pub fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
+    match path {
+        Some(path) => Ok(Config::from_file(path)?),
+        None => Ok(Config::default()),
+    }
+}
+
+/// The configuration of one scenario with the command-line overrides, validated.
+pub fn scenario_config(base: &Config, scenario: ScenarioId, wind: Option<f64>, duration: Option<f64>, seed: u64) -> anyhow::Result<Config> {
+    let mut config = base.clone();
+    config.scenario.name = scenario.name().to_string();
+    if wind.is_some() {
+        config.scenario.wind = wind;
+    }
+    if duration.is_some() {
+        config.scenario.duration = duration;
+    }
+    config.seed = seed;
+    config.validate().map_err(|e| anyhow::anyhow!(e.to_string().replace("configuration key `scenario.wind`", "--wind").replace("configuration key `scenario.duration`", "--duration")))?;
+    Ok(config)
+}
+
+pub fn run(args: SimArgs) -> anyhow::Result<()> {
+    let base = load_config(args.config.as_ref())?;
+    let scenarios = parse_scenarios(&args.scenario)?;
+    let laws = parse_laws(&args.controller)?;
+    if args.seeds == 0 {
+        bail!("--seeds 0: expected at least one seed");
+    }
+    let first_seed = args.seed.unwrap_or(base.seed);
+    let seeds: Vec<u64> = (0..args.seeds).map(|i| first_seed.wrapping_add(i)).collect();
+    let mut jobs = Vec::new();
+    for &scenario in &scenarios {
+        for &law in &laws {
+            for &seed in &seeds {
+                jobs.push(Job { config: scenario_config(&base, scenario, args.wind, args.duration, seed)?, law });
+            }
+        }
+    }
+    if let Some(path) = &args.trajectory {
+        Recorder::check_writable(path)?;
+    }
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let outcomes = crate::progress::run_with_progress(&jobs, threads)?;
+
+    let mut report = serde_json::Map::new();
+    let mut json_scenarios = Vec::new();
+    for &scenario in &scenarios {
+        let of_scenario: Vec<(&Job, &RunOutcome)> =
+            jobs.iter().zip(&outcomes).filter(|(job, _)| job.config.scenario.name == scenario.name()).collect();
+        let config = &of_scenario[0].0.config;
+        let resolved = runtime::Scenario::resolve(config);
+        println!(
+            "\nScenario {} — W20 = {} m/s, {} s, dt = {} s, seeds {:?}",
+            scenario.name(),
+            resolved.wind_speed,
+            resolved.duration,
+            config.plant.dt,
+            seeds
+        );
+        let by_law: Vec<LawRuns> = laws
+            .iter()
+            .map(|&law| LawRuns { law, runs: of_scenario.iter().filter(|(j, _)| j.law == law).map(|(_, o)| *o).collect() })
+            .collect();
+        print!("{}", render_scenario(scenario, resolved.wind_speed, &by_law));
+        json_scenarios.push(crate::report_json::scenario_json(scenario, &resolved, &by_law));
+    }
+    report.insert("scenarios".into(), serde_json::Value::Array(json_scenarios));
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&serde_json::Value::Object(report))?;
+        std::fs::write(path, text + "\n").with_context(|| format!("cannot write --json {}", path.display()))?;
+        println!("\nfigures written to {}", path.display());
+    }
+    if args.trajectory.is_some() || args.plot.is_some() {
+        let job = &jobs[0];
+        let mut recorder = Recorder::new(args.trajectory.as_deref(), args.plot.is_some(), &job.config)?;
+        let outcome = runtime::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
+        recorder.finish()?;
+        if let Some(path) = &args.trajectory {
+            println!("trajectory of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
+        }
+        if let Some(dir) = &args.plot {
+            let files = crate::plots::write_run_plots(dir, &recorder.series, &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed))?;
+            println!("plots of {} seed {} written to {}: {}", job.law.name(), job.config.seed, dir.display(), files.join(", "));
+        }
+    }
+    std::io::stdout().flush()?;
+    Ok(())
+}
+
+/// The text tables of one scenario.
+pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> String {
+    let mut out = String::new();
+    let paper = paper_rms(scenario, wind);
+    out += &tracking_table("E_RMS", laws, |l, c| l.rms(c), paper);
+    out += &tracking_table("E_MAX", laws, |l, c| l.max(c), None);
+    out += &format!("{:<16}", "saturation");
+    for law in laws {
+        let s = law.saturation();
+        out += &format!("{:>24}", format!("{:.2}% ± {:.2}%", 100.0 * s.mean, 100.0 * s.sd));
+    }
+    out += "\n";
+    if paper.is_none() {
+        out += "  (the paper published no figures for this scenario and wind)\n";
+    } else {
+        out += "  PD and SMC are our baselines (SPEC 6.5); the paper's columns come from its own gains and random streams.\n";
+    }
+    out += "Observer (d_hat against the injected disturbance): RMS of d_hat - d / correlation\n";
+    for law in laws.iter().filter(|l| l.law.uses_observer()) {
+        for (i, channel) in TRACKED[..4].iter().enumerate() {
+            let rms = mean_sd(law.runs.iter().map(|r| r.observer_injected[i].rms_error()));
+            let corr = mean_sd(law.runs.iter().map(|r| r.observer_injected[i].correlation()));
+            out += &format!("  {:<8} {:>12.5} / {:.4}", channel, rms.mean, corr.mean);
+            if matches!(scenario, ScenarioId::S3Plus | ScenarioId::S3Minus) {
+                let rms = mean_sd(law.runs.iter().map(|r| r.observer_lumped[i].rms_error()));
+                let corr = mean_sd(law.runs.iter().map(|r| r.observer_lumped[i].correlation()));
+                out += &format!("   lumped: {:>10.5} / {:.4}", rms.mean, corr.mean);
+            }
+            out += "\n";
+        }
+    }
+    if scenario == ScenarioId::Land {
+        out += "Touchdown: time (s), distance from the pad (m), vertical speed (m/s)\n";
+        for law in laws {
+            for run in &law.runs {
+                match &run.touchdown {
+                    Some(t) => out += &format!(
+                        "  {:<12} seed {:<4} {:>8.3} {:>10.4} {:>10.4}\n",
+                        law.law.label(),
+                        run.seed,
+                        t.time,
+                        (t.position.x.powi(2) + t.position.y.powi(2)).sqrt(),
+                        t.vertical_speed
+                    ),
+                    None => out += &format!("  {:<12} seed {:<4} did not touch down\n", law.law.label(), run.seed),
+                }
+            }
+        }
+    }
+    for law in laws {
+        for run in &law.runs {
+            if let Some(d) = &run.divergence {
+                out += &format!("  DIVERGED: {} seed {} at tick {} (t = {:.3} s): {}\n", law.law.label(), run.seed, d.tick, d.time, d.cause);
+            }
+        }
+    }
+    out += "Truth digests:";
+    for law in laws {
+        for run in &law.runs {
+            out += &format!(" {}/{}={}", law.law.name(), run.seed, run.truth_digest.hex());
+        }
+    }
+    out += "\n";
+    out
+}

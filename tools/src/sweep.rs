@@ -1,0 +1,152 @@
+//! `kestrel sweep`: wind speed against divergence, error and rotor saturation (SPEC 7 `sweep`).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::Args;
+use runtime::{Job, ScenarioId};
+use serde_json::json;
+
+use crate::sim::{load_config, parse_laws, scenario_config};
+use crate::summary::{mean_sd, LawRuns};
+
+/// The wind speed beyond which the paper's vehicle diverged, m/s.
+const PAPER_BOUND: f64 = 26.0;
+
+#[derive(Args, Debug, Clone)]
+pub struct SweepArgs {
+    /// Wind speeds W20 as FROM:TO:STEP in m/s (inclusive).
+    #[arg(long, default_value = "20:80:5")]
+    pub wind: String,
+    /// Controllers: all, or a comma-separated list of dsmndobc, pd, smc.
+    #[arg(long, default_value = "all")]
+    pub controller: String,
+    /// Seeds per speed and controller.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// First seed (default: the configuration's `seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run length, s (default: the scenario's 80 s).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// Parse FROM:TO:STEP into the speeds it names.
+pub fn parse_speeds(text: &str) -> anyhow::Result<Vec<f64>> {
+    let parts: Vec<&str> = text.split(':').collect();
+    let numbers: Option<Vec<f64>> = parts.iter().map(|p| p.trim().parse::<f64>().ok()).collect();
+    let allowed = "FROM:TO:STEP in m/s with 0 <= FROM <= TO and STEP > 0 (e.g. 20:80:5), or one speed";
+    let speeds = match numbers.as_deref() {
+        Some([single]) if single.is_finite() && *single >= 0.0 => vec![*single],
+        Some([from, to, step]) if from.is_finite() && to.is_finite() && *from >= 0.0 && to >= from && *step > 0.0 => {
+            let count = ((to - from) / step + 1e-9).floor() as usize + 1;
+            (0..count).map(|i| from + i as f64 * step).collect()
+        }
+        _ => bail!("--wind {text:?}: expected {allowed}"),
+    };
+    if speeds.len() > 1000 {
+        bail!("--wind {text:?} names {} speeds: at most 1000", speeds.len());
+    }
+    Ok(speeds)
+}
+
+pub fn run(args: SweepArgs) -> anyhow::Result<()> {
+    let base = load_config(args.config.as_ref())?;
+    let speeds = parse_speeds(&args.wind)?;
+    let laws = parse_laws(&args.controller)?;
+    if args.seeds == 0 {
+        bail!("--seeds 0: expected at least one seed");
+    }
+    let first_seed = args.seed.unwrap_or(base.seed);
+    let mut jobs = Vec::new();
+    for &speed in &speeds {
+        for &law in &laws {
+            for i in 0..args.seeds {
+                let config = scenario_config(&base, ScenarioId::Sweep, Some(speed), args.duration, first_seed.wrapping_add(i))?;
+                jobs.push(Job { config, law });
+            }
+        }
+    }
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let outcomes = crate::progress::run_with_progress(&jobs, threads)?;
+
+    println!("Sweep (s1 geometry, 80 s), {} seeds from {first_seed} per speed and controller", args.seeds);
+    print!("{:>8}", "W20");
+    for law in &laws {
+        print!("  {:>42}", format!("{}: diverged, E_RMS z (m), saturation", law.label()));
+    }
+    println!();
+    let mut rows = Vec::new();
+    let mut bounded_up_to: Vec<Option<f64>> = vec![None; laws.len()];
+    let mut still_bounded = vec![true; laws.len()];
+    for &speed in &speeds {
+        print!("{speed:>8.1}");
+        let mut row = Vec::new();
+        for (l, &law) in laws.iter().enumerate() {
+            let runs = LawRuns {
+                law,
+                runs: jobs
+                    .iter()
+                    .zip(&outcomes)
+                    .filter(|(j, _)| j.law == law && j.config.scenario.wind == Some(speed))
+                    .map(|(_, o)| o)
+                    .collect(),
+            };
+            let diverged = runs.diverged();
+            let rms = mean_sd(runs.runs.iter().filter(|r| r.divergence.is_none()).map(|r| r.tracking.rms()[0]));
+            let saturation = runs.saturation();
+            if diverged == 0 && still_bounded[l] {
+                bounded_up_to[l] = Some(speed);
+            } else {
+                still_bounded[l] = false;
+            }
+            print!("  {:>42}", format!("{}/{}, {:.5}, {:.2}%", diverged, runs.runs.len(), rms.mean, 100.0 * saturation.mean));
+            let causes: Vec<_> = runs
+                .runs
+                .iter()
+                .filter_map(|r| r.divergence.as_ref().map(|d| json!({"seed": r.seed, "tick": d.tick, "time": d.time, "cause": d.cause})))
+                .collect();
+            row.push(json!({
+                "controller": law.name(), "diverged": diverged, "runs": runs.runs.len(),
+                "divergences": causes, "rms_z": rms.mean, "saturation": saturation.mean,
+            }));
+        }
+        println!();
+        for (l, &law) in laws.iter().enumerate() {
+            for r in jobs.iter().zip(&outcomes).filter(|(j, _)| j.law == law && j.config.scenario.wind == Some(speed)) {
+                if let Some(d) = &r.1.divergence {
+                    println!("{:>8}  {} seed {} diverged at t = {:.3} s: {}", "", laws[l].label(), r.1.seed, d.time, d.cause);
+                }
+            }
+        }
+        rows.push(json!({"wind": speed, "controllers": row}));
+    }
+    println!("\nLargest W20 up to which every seed stayed bounded (the paper's bound: {PAPER_BOUND} m/s, diverged at 27):");
+    for (l, law) in laws.iter().enumerate() {
+        match bounded_up_to[l] {
+            Some(speed) if speed == *speeds.last().expect("at least one speed") => {
+                println!("  {:<12} {speed} m/s — bounded over the whole sweep", law.label())
+            }
+            Some(speed) => println!("  {:<12} {speed} m/s", law.label()),
+            None => println!("  {:<12} none: diverged at the lowest speed", law.label()),
+        }
+    }
+    println!("  (SPEC 7: under this model the disturbances grow linearly with W20 and no such boundary is expected.)");
+    if let Some(path) = &args.json {
+        let report = json!({
+            "speeds": speeds, "seeds": args.seeds, "first_seed": first_seed, "paper_bound": PAPER_BOUND,
+            "rows": rows,
+            "bounded_up_to": laws.iter().zip(&bounded_up_to).map(|(l, b)| json!({"controller": l.name(), "wind": b})).collect::<Vec<_>>(),
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n").with_context(|| format!("cannot write --json {}", path.display()))?;
+    }
+    Ok(())
+}
