@@ -133,7 +133,11 @@ fn command_filter_matches_the_continuous_filter() {
             .max((out.acceleration - acceleration).abs() / config.natural_frequency.powi(2));
         assert!((out.value - reference[0]).abs() < 1e-11, "tick {k}: value {} vs {}", out.value, reference[0]);
         assert!((out.rate - reference[1]).abs() < 1e-10, "tick {k}: rate {} vs {}", out.rate, reference[1]);
-        assert!((out.acceleration - acceleration).abs() < 1e-8, "tick {k}: acceleration {} vs {acceleration}", out.acceleration);
+        assert!(
+            (out.acceleration - acceleration).abs() < 1e-8,
+            "tick {k}: acceleration {} vs {acceleration}",
+            out.acceleration
+        );
         reference = rk4(&config, reference, u, dt, 200);
         let state = filter.state();
         assert!((state[0] - reference[0]).abs() < 1e-11 && (state[1] - reference[1]).abs() < 1e-10, "tick {k}");
@@ -151,14 +155,15 @@ fn command_filter_matches_the_continuous_filter() {
     let acceleration_range = outputs.iter().map(|o| o.acceleration.abs()).fold(0.0, f64::max);
     for k in 1000..2999 {
         let difference = (outputs[k + 1].value - outputs[k - 1].value) / (2.0 * dt);
-        assert!((difference - outputs[k].rate).abs() < 1e-4 * rate_range, "tick {k}: {difference} vs {}", outputs[k].rate);
+        assert!(
+            (difference - outputs[k].rate).abs() < 1e-4 * rate_range,
+            "tick {k}: {difference} vs {}",
+            outputs[k].rate
+        );
         let next = [outputs[k + 1].value, outputs[k + 1].rate];
         let trapezoid = 0.5 * (outputs[k].acceleration + filter_rhs(&config, next, smooth(k))[1]);
         let difference = (outputs[k + 1].rate - outputs[k].rate) / dt;
-        assert!(
-            (difference - trapezoid).abs() < 2e-3 * acceleration_range,
-            "tick {k}: {difference} vs {trapezoid}"
-        );
+        assert!((difference - trapezoid).abs() < 2e-3 * acceleration_range, "tick {k}: {difference} vs {trapezoid}");
     }
 }
 
@@ -195,7 +200,11 @@ fn quintic_meets_its_end_conditions() {
     let cases = [
         (Setpoint::constant(0.0), Setpoint::constant(10.0), 80.0),
         (Setpoint::constant(2.0), Setpoint { value: 0.0, rate: -0.1, acceleration: 0.0 }, 15.0),
-        (Setpoint { value: -1.0, rate: 0.5, acceleration: -0.2 }, Setpoint { value: 3.0, rate: -0.25, acceleration: 0.4 }, 4.0),
+        (
+            Setpoint { value: -1.0, rate: 0.5, acceleration: -0.2 },
+            Setpoint { value: 3.0, rate: -0.25, acceleration: 0.4 },
+            4.0,
+        ),
     ];
     for (start, end, duration) in cases {
         let q = Quintic::new(start, end, duration);
@@ -215,7 +224,10 @@ fn quintic_meets_its_end_conditions() {
     let line = Trajectory::line(Vector3::new(0.0, 0.0, 2.0), Vector3::new(10.0, 10.0, 2.0), 80.0, 0.0);
     let end = line.sample(80.0);
     for (axis, target) in end.position.iter().zip([10.0, 10.0, 2.0]) {
-        assert!((axis.value - target).abs() < 1e-12 && axis.rate.abs() < 1e-12 && axis.acceleration.abs() < 1e-12, "{axis:?}");
+        assert!(
+            (axis.value - target).abs() < 1e-12 && axis.rate.abs() < 1e-12 && axis.acceleration.abs() < 1e-12,
+            "{axis:?}"
+        );
     }
     assert_eq!(line.start(), (Vector3::new(0.0, 0.0, 2.0), 0.0));
 }
