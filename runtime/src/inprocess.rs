@@ -53,24 +53,72 @@ pub struct RunOutcome {
     pub command_digest: Digest,
 }
 
-/// The SPEC 7 divergence rule for the truth at one tick.
-fn divergence_cause(config: &Config, scenario: &Scenario, sample: &StepSample, command: &Command) -> Option<String> {
-    let truth = &sample.truth;
-    if !truth.is_finite() {
-        return Some("non-finite state".into());
+/// When a run ends and when it diverges (SPEC 7), the same in every execution mode.
+#[derive(Debug, Clone)]
+pub struct RunRules {
+    max_tilt: f64,
+    max_position_error: f64,
+    landing: bool,
+    dt: f64,
+    ticks: u64,
+    end_tick: u64,
+}
+
+impl RunRules {
+    pub fn new(config: &Config, scenario: &Scenario) -> Self {
+        let ticks = scenario.ticks(config.plant.dt);
+        Self {
+            max_tilt: config.scenario.max_tilt,
+            max_position_error: config.scenario.max_position_error,
+            landing: scenario.landing,
+            dt: config.plant.dt,
+            ticks,
+            end_tick: ticks,
+        }
     }
-    let limit = config.scenario.max_tilt;
-    if truth.attitude.x.abs() > limit || truth.attitude.y.abs() > limit {
-        return Some(format!("tilt above {limit} rad (phi {:.3}, theta {:.3})", truth.attitude.x, truth.attitude.y));
+
+    /// The tick at which the run ends (it moves earlier once a landing touches down).
+    pub fn end_tick(&self) -> u64 {
+        self.end_tick
     }
-    let position_error = tracking_errors(truth, command)[6];
-    if position_error > config.scenario.max_position_error {
-        return Some(format!("position error {position_error:.2} m above {} m", config.scenario.max_position_error));
+
+    /// Before sampling tick `tick`: a non-finite state ends the run (the wind model refuses a
+    /// non-finite altitude, so this is checked before the sample is drawn).
+    pub fn check_state(&self, plant: &Plant) -> Option<Divergence> {
+        (!plant.state().is_finite())
+            .then(|| Divergence { tick: plant.tick(), time: plant.time(), cause: "non-finite state".into() })
     }
-    if sample.on_ground && !scenario.landing {
-        return Some("fell to the ground".into());
+
+    /// The SPEC 7 divergence rule for the truth at one tick and the command built for it.
+    pub fn check(&self, sample: &StepSample, command: &Command) -> Option<Divergence> {
+        let truth = &sample.truth;
+        let diverged = |cause: String| Some(Divergence { tick: sample.tick, time: sample.time, cause });
+        if !truth.is_finite() {
+            return diverged("non-finite state".into());
+        }
+        let limit = self.max_tilt;
+        if truth.attitude.x.abs() > limit || truth.attitude.y.abs() > limit {
+            return diverged(format!("tilt above {limit} rad (phi {:.3}, theta {:.3})", truth.attitude.x, truth.attitude.y));
+        }
+        let position_error = tracking_errors(truth, command)[6];
+        if position_error > self.max_position_error {
+            return diverged(format!("position error {position_error:.2} m above {} m", self.max_position_error));
+        }
+        if sample.on_ground && !self.landing {
+            return diverged("fell to the ground".into());
+        }
+        None
     }
-    None
+
+    /// After the plant applied a tick: `land` ends two seconds after touchdown.
+    pub fn after_apply(&mut self, plant: &Plant) {
+        if self.landing && self.end_tick == self.ticks {
+            if let Some(touchdown) = plant.touchdown() {
+                let after = (LAND_AFTER_TOUCHDOWN / self.dt).round() as u64;
+                self.end_tick = (touchdown.tick + after).min(self.ticks);
+            }
+        }
+    }
 }
 
 /// The plant, observer and controller of a run, built from a validated configuration.
@@ -116,42 +164,34 @@ impl Loop {
 pub fn run_inprocess(config: &Config, law: LawKind, mut record: impl FnMut(&TickRecord)) -> Result<RunOutcome, RunError> {
     let Loop { scenario, mut plant, mut observer, mut controller, model } = Loop::new(config, law)?;
     let dt = config.plant.dt;
-    let ticks = scenario.ticks(dt);
+    let mut rules = RunRules::new(config, &scenario);
     let mut tracking = TrackingMetrics::default();
     let mut observer_injected = [EstimateStats::default(); 4];
     let mut observer_lumped = [EstimateStats::default(); 4];
     let mut previous: Option<StepSample> = None;
     let mut divergence = None;
-    let mut end_tick = ticks;
     let mut tick = 0;
-    while tick < end_tick {
-        if !plant.state().is_finite() {
-            // Checked before sampling: the wind model refuses a non-finite altitude.
-            divergence = Some(Divergence { tick, time: plant.time(), cause: "non-finite state".into() });
+    while tick < rules.end_tick() {
+        if let Some(diverged) = rules.check_state(&plant) {
+            divergence = Some(diverged);
             break;
         }
         let sample = plant.sample()?;
         let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
         let command = controller.step(sample.time, &sample.measured, &estimate);
         record(&TickRecord { sample: &sample, estimate: &estimate, command: &command });
-        let landed = plant.touchdown().is_some();
-        if !landed {
+        if plant.touchdown().is_none() {
             tracking.record(&sample.truth, &command);
             if let Some(previous) = &previous {
                 score_observer(&model, previous, &sample, &estimate, dt, &mut observer_injected, &mut observer_lumped);
             }
         }
-        if let Some(cause) = divergence_cause(config, &scenario, &sample, &command) {
-            divergence = Some(Divergence { tick: sample.tick, time: sample.time, cause });
+        if let Some(diverged) = rules.check(&sample, &command) {
+            divergence = Some(diverged);
             break;
         }
         plant.apply(&command.thrusts);
-        if scenario.landing && end_tick == ticks {
-            if let Some(touchdown) = plant.touchdown() {
-                let after = (LAND_AFTER_TOUCHDOWN / dt).round() as u64;
-                end_tick = (touchdown.tick + after).min(ticks);
-            }
-        }
+        rules.after_apply(&plant);
         previous = Some(sample);
         tick += 1;
     }

@@ -2,8 +2,12 @@
 //! metrics, and the execution modes that drive the pure `plant`, `observer` and `controller`
 //! step functions. This crate is the glue; it holds no physics and no control math.
 
+pub mod clock;
 pub mod config;
 pub mod inprocess;
+pub mod ipc;
+pub mod messages;
+pub mod roles;
 pub mod metrics;
 pub mod scenario;
 

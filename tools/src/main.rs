@@ -2,6 +2,7 @@
 //! from the libraries, and reports; the physics and control live in the pure crates.
 
 mod config_cmd;
+mod fly;
 mod open_loop;
 mod plots;
 mod progress;
@@ -33,6 +34,11 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Print the default configuration, or check a configuration file.
     Config(config_cmd::ConfigArgs),
+    /// Fly the process graph: plant, observer and controller as processes over iceoryx2.
+    Fly(fly::FlyArgs),
+    /// One role process of a flight (started by `kestrel fly`).
+    #[command(hide = true)]
+    Role(fly::RoleArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,5 +60,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Sim(args) => sim::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Config(args) => config_cmd::run(args),
+        Command::Fly(args) => fly::run(args),
+        Command::Role(args) => fly::run_role(args),
     }
 }

@@ -1,0 +1,235 @@
+//! Channels over iceoryx2 (ARCHITECTURE 2): each publish-subscribe service paired with an event
+//! service for wake-ups, all under one namespace per run (iceoryx2 prefix and root path), and
+//! the namespace's cleanup.
+
+use std::fmt::Debug;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::messages::Header;
+
+/// Any iceoryx2 failure, with what Kestrel was doing.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {context}: {detail}")]
+pub struct IpcError {
+    pub context: String,
+    pub detail: String,
+}
+
+fn ipc_error(context: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IpcError {
+    let context = context.into();
+    move |detail| IpcError { context, detail: format!("{detail:?}") }
+}
+
+macro_rules! ipc {
+    ($expr:expr, $($context:tt)*) => {
+        $expr.map_err(|e| ipc_error(format!($($context)*))(&e))
+    };
+}
+
+/// Subscriber buffer: deep enough that a monitor in lockstep never drops (back-pressure
+/// applies there), and that a realtime consumer one tick behind still finds its sample.
+pub const BUFFER: usize = 1024;
+
+/// The shared-memory namespace of one run.
+#[derive(Debug, Clone)]
+pub struct Namespace {
+    pub run_id: String,
+    config: iceoryx2::config::Config,
+}
+
+impl Namespace {
+    /// The iceoryx2 prefix of a run: `kestrel_<run-id>_`.
+    pub fn prefix(run_id: &str) -> String {
+        format!("kestrel_{run_id}_")
+    }
+
+    /// The iceoryx2 root path of a run.
+    pub fn root(run_id: &str) -> std::path::PathBuf {
+        std::env::temp_dir().join("kestrel-iceoryx2").join(run_id)
+    }
+
+    pub fn new(run_id: &str) -> Result<Self, IpcError> {
+        // Kestrel configures iceoryx2 in code; its notice about a missing config file is noise.
+        set_log_level(LogLevel::Error);
+        let mut config = iceoryx2::config::Config::default();
+        config.global.prefix = ipc!(FileName::new(Self::prefix(run_id).as_bytes()), "prefix for run {run_id}")?;
+        let root = Self::root(run_id);
+        let root_text = format!("{}/", root.display());
+        config.global.set_root_path(&ipc!(Path::new(root_text.as_bytes()), "root path {root_text}")?);
+        Ok(Self { run_id: run_id.to_string(), config })
+    }
+
+    /// A node of this namespace that leaves signals to Kestrel.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        let node_name = ipc!(NodeName::new(name), "node name {name}")?;
+        ipc!(
+            NodeBuilder::new()
+                .name(&node_name)
+                .config(&self.config)
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<ipc::Service>(),
+            "create node {name} in run {}",
+            self.run_id
+        )
+    }
+
+    /// Remove everything the run left in `/dev/shm` and its root path. Call it when no process
+    /// of the run is alive.
+    pub fn cleanup(run_id: &str) {
+        let prefix = Self::prefix(run_id);
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for entry in entries.flatten() {
+                if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(entry.path());
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(Self::root(run_id));
+    }
+
+    /// What the run still holds in `/dev/shm` (empty after a clean exit).
+    pub fn leftovers(run_id: &str) -> Vec<String> {
+        let prefix = Self::prefix(run_id);
+        std::fs::read_dir("/dev/shm")
+            .map(|entries| {
+                entries
+                    .flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&prefix))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
+fn service_name(run_id: &str, channel: &str) -> Result<ServiceName, IpcError> {
+    let name = format!("kestrel/{run_id}/{channel}");
+    ipc!(ServiceName::new(&name), "service name {name}")
+}
+
+/// The writing end of a channel.
+pub struct Sender<T: Debug + ZeroCopySend + Copy + 'static> {
+    publisher: Publisher<ipc::Service, T, Header>,
+    notifier: Notifier<ipc::Service>,
+}
+
+/// The reading end of a channel.
+pub struct Receiver<T: Debug + ZeroCopySend + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, Header>,
+    listener: Listener<ipc::Service>,
+}
+
+/// Open (or create) the publish-subscribe service of `channel` and its event service.
+fn services<T: Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    channel: &str,
+) -> Result<
+    (
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, Header>,
+        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    ),
+    IpcError,
+> {
+    let data = ipc!(
+        node.service_builder(&service_name(run_id, channel)?)
+            .publish_subscribe::<T>()
+            .user_header::<Header>()
+            .max_publishers(4)
+            .max_subscribers(8)
+            .subscriber_max_buffer_size(BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create(),
+        "channel {channel}"
+    )?;
+    let event = ipc!(
+        node.service_builder(&service_name(run_id, &format!("{channel}.event"))?)
+            .event()
+            .max_notifiers(4)
+            .max_listeners(8)
+            .disable_notifier_created_event()
+            .disable_notifier_dropped_event()
+            .open_or_create(),
+        "event of channel {channel}"
+    )?;
+    Ok((data, event))
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Sender<T> {
+    /// `blocking`: wait for a full subscriber buffer to drain (lockstep back-pressure) rather
+    /// than drop the sample for it (realtime).
+    pub fn new(node: &Node<ipc::Service>, run_id: &str, channel: &str, blocking: bool) -> Result<Self, IpcError> {
+        let (data, event) = services::<T>(node, run_id, channel)?;
+        let strategy = if blocking { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
+        let publisher = ipc!(data.publisher_builder().backpressure_strategy(strategy).create(), "publisher of {channel}")?;
+        let notifier = ipc!(event.notifier_builder().create(), "notifier of {channel}")?;
+        Ok(Self { publisher, notifier })
+    }
+
+    /// Publish `payload` with `header` (its `publish_ns` stamped now) and wake the readers.
+    pub fn send(&self, mut header: Header, payload: T) -> Result<(), IpcError> {
+        let mut sample = ipc!(self.publisher.loan_uninit(), "loan")?;
+        header.publish_ns = crate::clock::monotonic_ns();
+        *sample.user_header_mut() = header;
+        let sample = sample.write_payload(payload);
+        ipc!(sample.send(), "send")?;
+        ipc!(self.notifier.notify(), "notify")?;
+        Ok(())
+    }
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
+    pub fn new(node: &Node<ipc::Service>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
+        let (data, event) = services::<T>(node, run_id, channel)?;
+        let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {channel}")?;
+        let listener = ipc!(event.listener_builder().create(), "listener of {channel}")?;
+        Ok(Self { subscriber, listener })
+    }
+
+    /// The next sample, if one is there.
+    pub fn try_receive(&self) -> Result<Option<(Header, T)>, IpcError> {
+        let sample = ipc!(self.subscriber.receive(), "receive")?;
+        Ok(sample.map(|s| (*s.user_header(), *s.payload())))
+    }
+
+    /// Wait for a wake-up until CLOCK_MONOTONIC reaches `deadline_ns`, with `ppoll` on the
+    /// listener's file descriptor: iceoryx2's own timed waits cannot wait less than a few
+    /// milliseconds (IceoryxNotes).
+    pub fn wait_until_ns(&self, deadline_ns: u64) -> Result<(), IpcError> {
+        let now = crate::clock::monotonic_ns();
+        let remaining = deadline_ns.saturating_sub(now);
+        let timeout = libc::timespec {
+            tv_sec: (remaining / 1_000_000_000) as libc::time_t,
+            tv_nsec: (remaining % 1_000_000_000) as libc::c_long,
+        };
+        let mut poll = libc::pollfd {
+            fd: unsafe { self.listener.file_descriptor().native_handle() },
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd and a valid timeout; no signal mask change.
+        let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) };
+        if ready > 0 {
+            // Consume the notifications so the next poll waits again.
+            ipc!(self.listener.try_wait(|_| {}), "wait")?;
+        }
+        Ok(())
+    }
+
+    /// Wait for a wake-up, at most `timeout` (None: forever). Spurious wake-ups are fine: the
+    /// caller receives by tick.
+    pub fn wait(&self, timeout: Option<Duration>) -> Result<(), IpcError> {
+        match timeout {
+            Some(timeout) => ipc!(self.listener.timed_wait(|_| {}, timeout), "wait")?,
+            None => ipc!(self.listener.blocking_wait(|_| {}), "wait")?,
+        };
+        Ok(())
+    }
+}

@@ -1,0 +1,106 @@
+//! The channel messages of ARCHITECTURE 2: `#[repr(C)]`, fixed size, `ZeroCopySend`, defined
+//! once here for every role. Timestamps travel in the user header, never in the payload, so the
+//! payloads carry simulated values only.
+
+use iceoryx2::prelude::*;
+
+/// The user header of every message (ARCHITECTURE 2): the tick, the simulated time and the
+/// CLOCK_MONOTONIC nanoseconds of the events its writer saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.Header")]
+pub struct Header {
+    pub tick: u64,
+    pub sim_time: f64,
+    /// Controller generation (commands), 0 otherwise.
+    pub generation: u64,
+    /// [`Header::STOP`]: the last message of a run.
+    pub flags: u64,
+    /// When the writer woke for this tick.
+    pub wake_ns: u64,
+    /// When the writer received its inputs.
+    pub receive_ns: u64,
+    /// When the writer published.
+    pub publish_ns: u64,
+    /// A time only the receiver of the previous message knows (the plant's receive of
+    /// command k-1 travels in sensors k).
+    pub previous_receive_ns: u64,
+}
+
+impl Header {
+    /// The run is over; consumers finish and exit.
+    pub const STOP: u64 = 1;
+
+    pub fn is_stop(&self) -> bool {
+        self.flags & Self::STOP != 0
+    }
+}
+
+/// `sensors`: the measured state and the thrusts applied over the previous step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.Sensors")]
+pub struct Sensors {
+    /// x, y, z, vx, vy, vz, phi, theta, psi, phidot, thetadot, psidot.
+    pub measured: [f64; 12],
+    pub applied_thrusts: [f64; 4],
+}
+
+/// `truth`: for the monitor only.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.Truth")]
+pub struct Truth {
+    pub state: [f64; 12],
+    /// d_x, d_y, d_z, d_phi, d_theta, d_psi held over the step that starts now.
+    pub disturbance: [f64; 6],
+    pub ground_effect: f64,
+    pub on_ground: u64,
+}
+
+/// `estimate`: d_hat for z, phi, theta, psi.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.Estimate")]
+pub struct Estimate {
+    pub disturbance: [f64; 4],
+}
+
+/// `command`: thrusts and the references they track.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.Command")]
+pub struct CommandMessage {
+    pub thrusts: [f64; 4],
+    pub saturated: u64,
+    pub position_reference: [f64; 3],
+    pub yaw_reference: f64,
+    pub attitude_reference: [f64; 2],
+}
+
+impl CommandMessage {
+    pub fn from_command(command: &controller::Command) -> Self {
+        Self {
+            thrusts: command.thrusts,
+            saturated: u64::from(command.saturated),
+            position_reference: command.position_reference,
+            yaw_reference: command.yaw_reference,
+            attitude_reference: command.attitude_reference,
+        }
+    }
+
+    pub fn to_command(&self) -> controller::Command {
+        controller::Command {
+            thrusts: self.thrusts,
+            saturated: self.saturated != 0,
+            position_reference: self.position_reference,
+            yaw_reference: self.yaw_reference,
+            attitude_reference: self.attitude_reference,
+        }
+    }
+
+    /// Bad commands are refused at the plant (ARCHITECTURE 6).
+    pub fn is_finite(&self) -> bool {
+        self.thrusts.iter().all(|t| t.is_finite())
+    }
+}

@@ -1,0 +1,312 @@
+//! The role processes' loops (ARCHITECTURE 1, 3): plant, observer and controller, each in its
+//! own process, exchanging `sensors`, `truth`, `estimate` and `command` over iceoryx2. The
+//! step functions are the same as `inprocess`, so `lockstep` reproduces its truth digest bit
+//! for bit. The per-tick code here only moves data: it receives by tick, steps, publishes.
+
+use std::time::Duration;
+
+use controller::{Controller, LawKind};
+use observer::DisturbanceObserver;
+use plant::State;
+
+use crate::clock::{monotonic_ns, set_minimal_timer_slack, sleep_until_ns};
+use crate::config::Config;
+use crate::inprocess::{Divergence, Loop, RunError, RunRules};
+use crate::ipc::{IpcError, Namespace, Receiver, Sender};
+use crate::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
+
+/// How the plant keeps time (ARCHITECTURE 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// On the wall clock with a command deadline.
+    Realtime,
+    /// As fast as the loop allows; the plant waits for every command.
+    Lockstep,
+}
+
+impl Mode {
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "realtime" => Some(Self::Realtime),
+            "lockstep" => Some(Self::Lockstep),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Realtime => "realtime",
+            Self::Lockstep => "lockstep",
+        }
+    }
+}
+
+/// A role could not continue.
+#[derive(Debug, thiserror::Error)]
+pub enum RoleError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error("lockstep watchdog: no {what} for tick {tick} within {seconds} s (is a peer hung or dead?)")]
+    Watchdog { what: &'static str, tick: u64, seconds: u64 },
+}
+
+/// Lockstep: a peer silent this long is an error, not a wait.
+pub const WATCHDOG: Duration = Duration::from_secs(5);
+
+/// Counts of inputs that were not the expected tick (ARCHITECTURE 2: read by tick).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SequenceCounts {
+    /// Ticks skipped.
+    pub gaps: u64,
+    /// The same tick twice.
+    pub duplicates: u64,
+    /// A tick older than the one expected.
+    pub stale: u64,
+}
+
+impl SequenceCounts {
+    /// Account `tick` against `expected`; true when it is the expected one.
+    fn account(&mut self, tick: u64, expected: u64) -> bool {
+        if tick == expected {
+            true
+        } else if tick + 1 == expected {
+            self.duplicates += 1;
+            false
+        } else if tick < expected {
+            self.stale += 1;
+            false
+        } else {
+            self.gaps += tick - expected;
+            false
+        }
+    }
+}
+
+/// What the plant process reports at the end of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantReport {
+    pub ticks: u64,
+    pub truth_digest: String,
+    pub command_digest: String,
+    pub divergence: Option<Divergence>,
+    /// Realtime: ticks whose command was not there by the budget (the last one was held).
+    pub misses: u64,
+    /// Misses whose plant wake-up was already later than the budget.
+    pub platform_misses: u64,
+    pub refused_commands: u64,
+    pub sequence: SequenceCounts,
+    /// Realtime: wake-up lateness and end-to-end latency per tick, ns, in tick order.
+    pub wake_lateness_ns: Vec<u64>,
+    pub end_to_end_ns: Vec<u64>,
+}
+
+fn state_array(state: &State) -> [f64; 12] {
+    state.to_array()
+}
+
+/// The plant role: owns time and the truth.
+pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready: impl FnOnce()) -> Result<PlantReport, RoleError> {
+    let Loop { scenario, mut plant, .. } = Loop::new(config, law)?;
+    let mut rules = RunRules::new(config, &scenario);
+    let namespace = Namespace::new(run_id)?;
+    let node = namespace.node("plant")?;
+    let lockstep = mode == Mode::Lockstep;
+    let sensors = Sender::<Sensors>::new(&node, run_id, "sensors", lockstep)?;
+    let truth = Sender::<Truth>::new(&node, run_id, "truth", lockstep)?;
+    let commands = Receiver::<CommandMessage>::new(&node, run_id, "command")?;
+    set_minimal_timer_slack();
+    let period_ns = (config.plant.dt * 1e9).round() as u64;
+    let budget_ns = period_ns * 8 / 10;
+    let capacity = if lockstep { 0 } else { rules.end_tick() as usize };
+    let mut report = PlantReport {
+        ticks: 0,
+        truth_digest: String::new(),
+        command_digest: String::new(),
+        divergence: None,
+        misses: 0,
+        platform_misses: 0,
+        refused_commands: 0,
+        sequence: SequenceCounts::default(),
+        wake_lateness_ns: Vec::with_capacity(capacity),
+        end_to_end_ns: Vec::with_capacity(capacity),
+    };
+    ready();
+    let start_ns = monotonic_ns() + 2 * period_ns;
+    let mut last_command: Option<CommandMessage> = None;
+    let mut previous_receive_ns = 0;
+    let mut tick = 0;
+    while tick < rules.end_tick() {
+        let scheduled_ns = start_ns + tick * period_ns;
+        if !lockstep {
+            sleep_until_ns(scheduled_ns);
+        }
+        let wake_ns = monotonic_ns();
+        if let Some(diverged) = rules.check_state(&plant) {
+            report.divergence = Some(diverged);
+            break;
+        }
+        let sample = plant.sample().map_err(RunError::from)?;
+        let header = Header { tick, sim_time: sample.time, wake_ns, previous_receive_ns, ..Header::default() };
+        let d = &sample.disturbance;
+        truth.send(
+            header,
+            Truth {
+                state: state_array(&sample.truth),
+                disturbance: [d.translational.x, d.translational.y, d.translational.z, d.angular.x, d.angular.y, d.angular.z],
+                ground_effect: sample.ground_effect,
+                on_ground: u64::from(sample.on_ground),
+            },
+        )?;
+        sensors.send(header, Sensors { measured: state_array(&sample.measured), applied_thrusts: sample.applied_thrusts })?;
+        let publish_ns = monotonic_ns();
+        let deadline_ns = scheduled_ns + budget_ns;
+        let command = receive_command(&commands, tick, lockstep, deadline_ns, &mut report)?;
+        let receive_ns = monotonic_ns();
+        let command = match command {
+            Some(command) => {
+                if !lockstep {
+                    report.end_to_end_ns.push(receive_ns.saturating_sub(publish_ns));
+                }
+                last_command = Some(command);
+                command
+            }
+            None => {
+                report.misses += 1;
+                if wake_ns > deadline_ns {
+                    report.platform_misses += 1;
+                }
+                // Hold command[k-1] (ARCHITECTURE 3); before any command, hover as started.
+                last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() })
+            }
+        };
+        if !lockstep {
+            report.wake_lateness_ns.push(wake_ns.saturating_sub(scheduled_ns));
+        }
+        if let Some(diverged) = rules.check(&sample, &command.to_command()) {
+            report.divergence = Some(diverged);
+            break;
+        }
+        plant.apply(&command.thrusts);
+        rules.after_apply(&plant);
+        previous_receive_ns = receive_ns;
+        tick += 1;
+    }
+    let stop = Header { tick, sim_time: plant.time(), flags: Header::STOP, ..Header::default() };
+    sensors.send(stop, Sensors::default())?;
+    truth.send(stop, Truth::default())?;
+    report.ticks = tick;
+    report.truth_digest = plant.truth_digest().hex();
+    report.command_digest = plant.command_digest().hex();
+    Ok(report)
+}
+
+/// Take command[k]: lockstep waits for it (with the watchdog); realtime waits until the
+/// deadline with `ppoll` on the listener and returns None on a miss.
+fn receive_command(
+    commands: &Receiver<CommandMessage>,
+    tick: u64,
+    lockstep: bool,
+    deadline_ns: u64,
+    report: &mut PlantReport,
+) -> Result<Option<CommandMessage>, RoleError> {
+    loop {
+        while let Some((header, command)) = commands.try_receive()? {
+            if report.sequence.account(header.tick, tick) {
+                if command.is_finite() {
+                    return Ok(Some(command));
+                }
+                report.refused_commands += 1;
+            }
+        }
+        if lockstep {
+            let before = monotonic_ns();
+            commands.wait(Some(WATCHDOG))?;
+            if monotonic_ns() - before >= WATCHDOG.as_nanos() as u64 {
+                return Err(RoleError::Watchdog { what: "command", tick, seconds: WATCHDOG.as_secs() });
+            }
+        } else {
+            let now = monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(None);
+            }
+            commands.wait_until_ns(deadline_ns)?;
+        }
+    }
+}
+
+/// The observer role: sensors in, estimate out.
+pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnce()) -> Result<SequenceCounts, RoleError> {
+    let Loop { model, .. } = Loop::new(config, LawKind::Dsmndobc)?;
+    let mut observer = DisturbanceObserver::new(&config.observer, model, config.plant.dt);
+    let namespace = Namespace::new(run_id)?;
+    let node = namespace.node("observer")?;
+    let sensors = Receiver::<Sensors>::new(&node, run_id, "sensors")?;
+    let estimates = Sender::<Estimate>::new(&node, run_id, "estimate", mode == Mode::Lockstep)?;
+    let mut counts = SequenceCounts::default();
+    let mut expected = 0;
+    ready();
+    loop {
+        while let Some((header, message)) = sensors.try_receive()? {
+            if header.is_stop() {
+                estimates.send(header, Estimate::default())?;
+                return Ok(counts);
+            }
+            let receive_ns = monotonic_ns();
+            counts.account(header.tick, expected);
+            let estimate = observer.update(&State::from_array(&message.measured), &message.applied_thrusts);
+            estimates.send(Header { receive_ns, ..header }, Estimate { disturbance: estimate })?;
+            expected = header.tick + 1;
+        }
+        sensors.wait(None)?;
+    }
+}
+
+/// The controller role: sensors and estimate in, command out, with its generation.
+pub fn run_controller(
+    config: &Config,
+    law: LawKind,
+    generation: u64,
+    run_id: &str,
+    mode: Mode,
+    ready: impl FnOnce(),
+) -> Result<SequenceCounts, RoleError> {
+    let Loop { scenario, model, .. } = Loop::new(config, law)?;
+    let mut controller = Controller::new(config.controller.law(law), &config.controller, scenario.trajectory, model, config.plant.dt);
+    let namespace = Namespace::new(run_id)?;
+    let node = namespace.node(&format!("controller-{generation}"))?;
+    let sensors = Receiver::<Sensors>::new(&node, run_id, "sensors")?;
+    let estimates = Receiver::<Estimate>::new(&node, run_id, "estimate")?;
+    let commands = Sender::<CommandMessage>::new(&node, run_id, "command", mode == Mode::Lockstep)?;
+    let mut counts = SequenceCounts::default();
+    let mut latest_sensors: Option<(Header, Sensors)> = None;
+    ready();
+    loop {
+        while let Some((header, estimate)) = estimates.try_receive()? {
+            if header.is_stop() {
+                return Ok(counts);
+            }
+            // sensors[k] was published before estimate[k]: it is already in the buffer.
+            while latest_sensors.is_none_or(|(h, _)| h.tick < header.tick) {
+                match sensors.try_receive()? {
+                    Some(received) => latest_sensors = Some(received),
+                    None => break,
+                }
+            }
+            let Some((sensor_header, measured)) = latest_sensors.filter(|(h, _)| h.tick == header.tick) else {
+                counts.gaps += 1;
+                continue;
+            };
+            let receive_ns = monotonic_ns();
+            let command =
+                controller.step(sensor_header.sim_time, &State::from_array(&measured.measured), &estimate.disturbance);
+            commands.send(
+                Header { receive_ns, generation, ..sensor_header },
+                CommandMessage::from_command(&command),
+            )?;
+        }
+        estimates.wait(None)?;
+    }
+}
+
