@@ -48,7 +48,10 @@ pub fn ground_effect_factor(mode: GroundEffectMode, z: f64, rotor_radius: f64, r
     };
     let four_s2 = 4.0 * square_root_height * square_root_height;
     let own_rotor = (r / (4.0 * h)).powi(2);
-    let adjacent = r * r * h / (d2 + four_s2).powf(1.5);
-    let diagonal = 0.5 * r * r * h / (2.0 * d2 + four_s2).powf(1.5);
+    // x^(3/2) as x sqrt(x): the same value as powf(1.5) to rounding, at a fraction of the cost
+    // (delta is evaluated in each of the four RK4 stages of every step).
+    let three_halves = |x: f64| x * x.sqrt();
+    let adjacent = r * r * h / three_halves(d2 + four_s2);
+    let diagonal = 0.5 * r * r * h / three_halves(2.0 * d2 + four_s2);
     1.0 / (1.0 - own_rotor - adjacent - diagonal)
 }
