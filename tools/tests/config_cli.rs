@@ -1,0 +1,43 @@
+//! A bad configuration key or value is refused at the binary edge with one message naming the
+//! key, the value and what is allowed, a non-zero exit, and nothing run (ARCHITECTURE 7).
+
+use std::process::Command;
+
+fn sim_with_config(name: &str, text: &str) -> (bool, String, String) {
+    let path = std::env::temp_dir().join(format!("kestrel-config-cli-{name}-{}.toml", std::process::id()));
+    std::fs::write(&path, text).expect("temp file");
+    let output = Command::new(env!("CARGO_BIN_EXE_kestrel"))
+        .args(["sim", "--scenario", "s1", "--duration", "1", "--config"])
+        .arg(&path)
+        .output()
+        .expect("kestrel runs");
+    let _ = std::fs::remove_file(&path);
+    (output.status.success(), String::from_utf8_lossy(&output.stdout).into_owned(), String::from_utf8_lossy(&output.stderr).into_owned())
+}
+
+#[test]
+fn unknown_key_is_refused_with_its_name_and_the_allowed_keys() {
+    let (ok, stdout, stderr) = sim_with_config("key", "[vehicle]\nmas = 2.7\n");
+    assert!(!ok, "a bad key must fail");
+    assert!(stderr.contains("`mas`") && stderr.contains("`mass`") && stderr.contains("mas = 2.7"), "message: {stderr}");
+    assert_eq!(stderr.lines().count(), 1, "one message: {stderr}");
+    assert!(!stdout.contains("E_RMS"), "nothing ran: {stdout}");
+}
+
+#[test]
+fn out_of_range_value_is_refused_with_key_value_and_allowed_range() {
+    let (ok, stdout, stderr) = sim_with_config("value", "[observer]\nw0 = 0.0\n");
+    assert!(!ok, "a bad value must fail");
+    assert!(stderr.contains("observer.w0") && stderr.contains("= 0") && stderr.contains("> 0"), "message: {stderr}");
+    assert_eq!(stderr.lines().count(), 1, "one message: {stderr}");
+    assert!(!stdout.contains("E_RMS"), "nothing ran: {stdout}");
+}
+
+#[test]
+fn defaults_printed_by_the_cli_parse_back_to_the_defaults() {
+    let output = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(["config", "--print-defaults"]).output().expect("runs");
+    assert!(output.status.success());
+    let text = String::from_utf8(output.stdout).expect("utf-8");
+    let parsed = runtime::Config::from_toml(&text, "printed defaults").expect("printed defaults parse");
+    assert_eq!(parsed, runtime::Config::default());
+}
