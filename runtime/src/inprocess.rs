@@ -121,6 +121,12 @@ impl RunRules {
     }
 }
 
+/// The model the observer and controllers assume: the nominal vehicle, the plant's
+/// ground-effect mode (SPEC 6).
+pub fn nominal_model(config: &Config) -> NominalModel {
+    NominalModel { params: config.vehicle, ground_effect: config.plant.ground_effect }
+}
+
 /// The plant, observer and controller of a run, built from a validated configuration.
 pub struct Loop {
     pub scenario: Scenario,
@@ -148,7 +154,7 @@ impl Loop {
             config.seed,
         )?
         .latch_on_touchdown(scenario.landing);
-        let model = NominalModel { params: config.vehicle, ground_effect: config.plant.ground_effect };
+        let model = nominal_model(config);
         let dt = config.plant.dt;
         Ok(Self {
             observer: DisturbanceObserver::new(&config.observer, model, dt),

@@ -11,7 +11,8 @@ use plant::State;
 
 use crate::clock::{monotonic_ns, set_minimal_timer_slack, sleep_until_ns};
 use crate::config::Config;
-use crate::inprocess::{Divergence, Loop, RunError, RunRules};
+use crate::inprocess::{nominal_model, Divergence, Loop, RunError, RunRules};
+use crate::scenario::Scenario;
 use crate::ipc::{IpcError, Namespace, Receiver, Sender};
 use crate::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
 
@@ -102,10 +103,6 @@ pub struct PlantReport {
     pub end_to_end_ns: Vec<u64>,
 }
 
-fn state_array(state: &State) -> [f64; 12] {
-    state.to_array()
-}
-
 /// The plant role: owns time and the truth.
 pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready: impl FnOnce()) -> Result<PlantReport, RoleError> {
     let Loop { scenario, mut plant, .. } = Loop::new(config, law)?;
@@ -153,13 +150,13 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
         truth.send(
             header,
             Truth {
-                state: state_array(&sample.truth),
+                state: sample.truth.to_array(),
                 disturbance: [d.translational.x, d.translational.y, d.translational.z, d.angular.x, d.angular.y, d.angular.z],
                 ground_effect: sample.ground_effect,
                 on_ground: u64::from(sample.on_ground),
             },
         )?;
-        sensors.send(header, Sensors { measured: state_array(&sample.measured), applied_thrusts: sample.applied_thrusts })?;
+        sensors.send(header, Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts })?;
         let publish_ns = monotonic_ns();
         let deadline_ns = scheduled_ns + budget_ns;
         let command = receive_command(&commands, tick, lockstep, deadline_ns, &mut report)?;
@@ -238,8 +235,7 @@ fn receive_command(
 
 /// The observer role: sensors in, estimate out.
 pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnce()) -> Result<SequenceCounts, RoleError> {
-    let Loop { model, .. } = Loop::new(config, LawKind::Dsmndobc)?;
-    let mut observer = DisturbanceObserver::new(&config.observer, model, config.plant.dt);
+    let mut observer = DisturbanceObserver::new(&config.observer, nominal_model(config), config.plant.dt);
     let namespace = Namespace::new(run_id)?;
     let node = namespace.node("observer")?;
     let sensors = Receiver::<Sensors>::new(&node, run_id, "sensors")?;
@@ -272,8 +268,9 @@ pub fn run_controller(
     mode: Mode,
     ready: impl FnOnce(),
 ) -> Result<SequenceCounts, RoleError> {
-    let Loop { scenario, model, .. } = Loop::new(config, law)?;
-    let mut controller = Controller::new(config.controller.law(law), &config.controller, scenario.trajectory, model, config.plant.dt);
+    let trajectory = Scenario::resolve(config).trajectory;
+    let mut controller =
+        Controller::new(config.controller.law(law), &config.controller, trajectory, nominal_model(config), config.plant.dt);
     let namespace = Namespace::new(run_id)?;
     let node = namespace.node(&format!("controller-{generation}"))?;
     let sensors = Receiver::<Sensors>::new(&node, run_id, "sensors")?;

@@ -20,12 +20,25 @@ pub struct SimArgs {
     /// W20 wind speed at 6 m, m/s (default: the scenario's own).
     #[arg(long)]
     pub wind: Option<f64>,
-    /// Controllers: all, or a comma-separated list of dsmndobc, pd, smc.
-    #[arg(long, default_value = "all")]
-    pub controller: String,
     /// Number of seeds, run as seed, seed + 1, ...
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
+    #[command(flatten)]
+    pub batch: BatchArgs,
+    /// Write every tick of one run (the first controller, the first seed) as CSV.
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
+    /// Write PNG figures of one run (the first controller, the first seed) into this folder.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+/// The flags `sim` and `sweep` share: which controllers, seeds, configuration and workers.
+#[derive(Args, Debug, Clone)]
+pub struct BatchArgs {
+    /// Controllers: all, or a comma-separated list of dsmndobc, pd, smc.
+    #[arg(long, default_value = "all")]
+    pub controller: String,
     /// First seed (default: the configuration's `seed`, 1).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -38,15 +51,26 @@ pub struct SimArgs {
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Write every tick of one run (the first controller, the first seed) as CSV.
-    #[arg(long)]
-    pub trajectory: Option<PathBuf>,
     /// Write the figures as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// Write PNG figures of one run (the first controller, the first seed) into this folder.
-    #[arg(long)]
-    pub plot: Option<PathBuf>,
+}
+
+impl BatchArgs {
+    /// The base configuration, the controllers and the `count` seeds, all checked.
+    pub fn resolve(&self, count: u64) -> anyhow::Result<(Config, Vec<LawKind>, Vec<u64>)> {
+        let base = load_config(self.config.as_ref())?;
+        let laws = parse_laws(&self.controller)?;
+        if count == 0 {
+            bail!("--seeds 0: expected at least one seed");
+        }
+        let first = self.seed.unwrap_or(base.seed);
+        Ok((base, laws, (0..count).map(|i| first.wrapping_add(i)).collect()))
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
 }
 
 /// Parse `--controller`.
@@ -100,27 +124,20 @@ pub fn scenario_config(base: &Config, scenario: ScenarioId, wind: Option<f64>, d
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
-    let base = load_config(args.config.as_ref())?;
+    let (base, laws, seeds) = args.batch.resolve(args.seeds)?;
     let scenarios = parse_scenarios(&args.scenario)?;
-    let laws = parse_laws(&args.controller)?;
-    if args.seeds == 0 {
-        bail!("--seeds 0: expected at least one seed");
-    }
-    let first_seed = args.seed.unwrap_or(base.seed);
-    let seeds: Vec<u64> = (0..args.seeds).map(|i| first_seed.wrapping_add(i)).collect();
     let mut jobs = Vec::new();
     for &scenario in &scenarios {
         for &law in &laws {
             for &seed in &seeds {
-                jobs.push(Job { config: scenario_config(&base, scenario, args.wind, args.duration, seed)?, law });
+                jobs.push(Job { config: scenario_config(&base, scenario, args.wind, args.batch.duration, seed)?, law });
             }
         }
     }
     if let Some(path) = &args.trajectory {
         Recorder::check_writable(path)?;
     }
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let outcomes = crate::progress::run_with_progress(&jobs, threads)?;
+    let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
 
     let mut report = serde_json::Map::new();
     let mut json_scenarios = Vec::new();
@@ -145,7 +162,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         json_scenarios.push(crate::report_json::scenario_json(scenario, &resolved, &by_law));
     }
     report.insert("scenarios".into(), serde_json::Value::Array(json_scenarios));
-    if let Some(path) = &args.json {
+    if let Some(path) = &args.batch.json {
         let text = serde_json::to_string_pretty(&serde_json::Value::Object(report))?;
         std::fs::write(path, text + "\n").with_context(|| format!("cannot write --json {}", path.display()))?;
         println!("\nfigures written to {}", path.display());

@@ -1,13 +1,12 @@
 //! `kestrel sweep`: wind speed against divergence, error and rotor saturation (SPEC 7 `sweep`).
 
-use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::Args;
 use runtime::{Job, ScenarioId};
 use serde_json::json;
 
-use crate::sim::{load_config, parse_laws, scenario_config};
+use crate::sim::{scenario_config, BatchArgs};
 use crate::summary::{mean_sd, LawRuns};
 
 /// The wind speed beyond which the paper's vehicle diverged, m/s.
@@ -18,25 +17,11 @@ pub struct SweepArgs {
     /// Wind speeds W20 as FROM:TO:STEP in m/s (inclusive).
     #[arg(long, default_value = "20:80:5")]
     pub wind: String,
-    /// Controllers: all, or a comma-separated list of dsmndobc, pd, smc.
-    #[arg(long, default_value = "all")]
-    pub controller: String,
     /// Seeds per speed and controller.
     #[arg(long, default_value_t = 10)]
     pub seeds: u64,
-    /// First seed (default: the configuration's `seed`).
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Run length, s (default: the scenario's 80 s).
-    #[arg(long)]
-    pub duration: Option<f64>,
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Write the figures as JSON.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub batch: BatchArgs,
 }
 
 /// Parse FROM:TO:STEP into the speeds it names.
@@ -59,24 +44,19 @@ pub fn parse_speeds(text: &str) -> anyhow::Result<Vec<f64>> {
 }
 
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
-    let base = load_config(args.config.as_ref())?;
+    let (base, laws, seeds) = args.batch.resolve(args.seeds)?;
     let speeds = parse_speeds(&args.wind)?;
-    let laws = parse_laws(&args.controller)?;
-    if args.seeds == 0 {
-        bail!("--seeds 0: expected at least one seed");
-    }
-    let first_seed = args.seed.unwrap_or(base.seed);
+    let first_seed = seeds[0];
     let mut jobs = Vec::new();
     for &speed in &speeds {
         for &law in &laws {
-            for i in 0..args.seeds {
-                let config = scenario_config(&base, ScenarioId::Sweep, Some(speed), args.duration, first_seed.wrapping_add(i))?;
+            for &seed in &seeds {
+                let config = scenario_config(&base, ScenarioId::Sweep, Some(speed), args.batch.duration, seed)?;
                 jobs.push(Job { config, law });
             }
         }
     }
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let outcomes = crate::progress::run_with_progress(&jobs, threads)?;
+    let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
 
     println!("Sweep (s1 geometry, 80 s), {} seeds from {first_seed} per speed and controller", args.seeds);
     print!("{:>8}", "W20");
@@ -140,7 +120,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         }
     }
     println!("  (SPEC 7: under this model the disturbances grow linearly with W20 and no such boundary is expected.)");
-    if let Some(path) = &args.json {
+    if let Some(path) = &args.batch.json {
         let report = json!({
             "speeds": speeds, "seeds": args.seeds, "first_seed": first_seed, "paper_bound": PAPER_BOUND,
             "rows": rows,
