@@ -9,6 +9,7 @@ pub mod ipc;
 pub mod messages;
 pub mod roles;
 pub mod metrics;
+pub mod placement;
 pub mod scenario;
 
 pub use config::{Config, ConfigError};
