@@ -90,7 +90,12 @@ impl Namespace {
                 }
             }
         }
-        let _ = std::fs::remove_dir_all(Self::root(run_id));
+        let root = Self::root(run_id);
+        let _ = std::fs::remove_dir_all(&root);
+        // The parent holds every run's root; it goes with the last one.
+        if let Some(parent) = root.parent() {
+            let _ = std::fs::remove_dir(parent);
+        }
     }
 
     /// What the run still holds in `/dev/shm` (empty after a clean exit).
@@ -119,10 +124,12 @@ pub struct Sender<T: Debug + ZeroCopySend + Copy + 'static> {
     notifier: Notifier<ipc::Service>,
 }
 
-/// The reading end of a channel.
+/// The reading end of a channel. A waiting receiver has a listener on the channel's event
+/// service; a polling one (monitor, supervisor, a second input read after the first) has none,
+/// so that the writer's notify wakes only those who wait.
 pub struct Receiver<T: Debug + ZeroCopySend + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, Header>,
-    listener: Listener<ipc::Service>,
+    listener: Option<Listener<ipc::Service>>,
 }
 
 /// Open (or create) the publish-subscribe service of `channel` and its event service.
@@ -186,11 +193,23 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sender<T> {
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
+    /// A receiver that waits for the writer's wake-ups.
     pub fn new(node: &Node<ipc::Service>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
         let (data, event) = services::<T>(node, run_id, channel)?;
         let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {channel}")?;
         let listener = ipc!(event.listener_builder().create(), "listener of {channel}")?;
-        Ok(Self { subscriber, listener })
+        Ok(Self { subscriber, listener: Some(listener) })
+    }
+
+    /// A receiver that only polls: it never waits, and no writer wakes it.
+    pub fn polling(node: &Node<ipc::Service>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
+        let (data, _) = services::<T>(node, run_id, channel)?;
+        let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {channel}")?;
+        Ok(Self { subscriber, listener: None })
+    }
+
+    fn listener(&self) -> &Listener<ipc::Service> {
+        self.listener.as_ref().expect("only a waiting receiver (Receiver::new) waits")
     }
 
     /// The next sample, if one is there.
@@ -210,7 +229,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
             tv_nsec: (remaining % 1_000_000_000) as libc::c_long,
         };
         let mut poll = libc::pollfd {
-            fd: unsafe { self.listener.file_descriptor().native_handle() },
+            fd: unsafe { self.listener().file_descriptor().native_handle() },
             events: libc::POLLIN,
             revents: 0,
         };
@@ -218,7 +237,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) };
         if ready > 0 {
             // Consume the notifications so the next poll waits again.
-            ipc!(self.listener.try_wait(|_| {}), "wait")?;
+            ipc!(self.listener().try_wait(|_| {}), "wait")?;
         }
         Ok(())
     }
@@ -227,8 +246,8 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// caller receives by tick.
     pub fn wait(&self, timeout: Option<Duration>) -> Result<(), IpcError> {
         match timeout {
-            Some(timeout) => ipc!(self.listener.timed_wait(|_| {}, timeout), "wait")?,
-            None => ipc!(self.listener.blocking_wait(|_| {}), "wait")?,
+            Some(timeout) => ipc!(self.listener().timed_wait(|_| {}, timeout), "wait")?,
+            None => ipc!(self.listener().blocking_wait(|_| {}), "wait")?,
         };
         Ok(())
     }

@@ -9,8 +9,10 @@ pub mod ipc;
 pub mod messages;
 pub mod roles;
 pub mod metrics;
+pub mod monitor;
 pub mod placement;
 pub mod scenario;
+pub mod trajectory;
 
 pub use config::{Config, ConfigError};
 pub use inprocess::{run_batch, run_inprocess, Divergence, Job, RunError, RunOutcome, TickRecord};

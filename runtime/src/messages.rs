@@ -16,6 +16,8 @@ pub struct Header {
     pub generation: u64,
     /// [`Header::STOP`]: the last message of a run.
     pub flags: u64,
+    /// When the writer should have woken for this tick (the plant's clock; 0 in lockstep).
+    pub scheduled_ns: u64,
     /// When the writer woke for this tick.
     pub wake_ns: u64,
     /// When the writer received its inputs.
@@ -28,11 +30,28 @@ pub struct Header {
 }
 
 impl Header {
-    /// The run is over; consumers finish and exit.
+    /// The run is over; consumers finish and exit. A `sensors` STOP carries the thrusts
+    /// applied over the last step, with `tick` the number of ticks applied.
     pub const STOP: u64 = 1;
+    /// On `sensors[k]`: command[k-1] missed its deadline and command[k-2] was held.
+    pub const MISSED_PREVIOUS: u64 = 2;
+    /// On `sensors[k]`: that miss was a platform miss (the plant woke after the budget).
+    pub const PLATFORM_MISS_PREVIOUS: u64 = 4;
+
+    /// A warm-up round before the clock starts: it connects every port and touches every code
+    /// path once, so that tick 0 costs what any tick costs. Not part of the run's record.
+    pub const WARMUP: u64 = 8;
+
+    pub fn is_warmup(&self) -> bool {
+        self.flags & Self::WARMUP != 0
+    }
 
     pub fn is_stop(&self) -> bool {
         self.flags & Self::STOP != 0
+    }
+
+    pub fn has(&self, flag: u64) -> bool {
+        self.flags & flag != 0
     }
 }
 
@@ -103,4 +122,17 @@ impl CommandMessage {
     pub fn is_finite(&self) -> bool {
         self.thrusts.iter().all(|t| t.is_finite())
     }
+}
+
+/// `control`: requests from the supervisor to the plant (ARCHITECTURE 2, 7).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.Control")]
+pub struct Control {
+    pub kind: u64,
+}
+
+impl Control {
+    /// Stop the clock: the plant ends the run after the current tick and tells every role.
+    pub const STOP: u64 = 1;
 }

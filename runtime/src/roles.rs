@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::inprocess::{nominal_model, Divergence, Loop, RunError, RunRules};
 use crate::scenario::Scenario;
 use crate::ipc::{IpcError, Namespace, Receiver, Sender};
-use crate::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
+use crate::messages::{CommandMessage, Control, Estimate, Header, Sensors, Truth};
 
 /// How the plant keeps time (ARCHITECTURE 3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,6 +53,32 @@ pub enum RoleError {
     Watchdog { what: &'static str, tick: u64, seconds: u64 },
 }
 
+thread_local! {
+    static HOT_PATH: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether this thread is inside a role's per-tick loop. A counting allocator reads it to prove
+/// that the real-time path allocates nothing (tests/tests/allocation.rs).
+pub fn in_hot_path() -> bool {
+    HOT_PATH.with(|h| h.get())
+}
+
+/// Marks the per-tick loop of a role for as long as it lives.
+struct HotPath;
+
+impl HotPath {
+    fn enter() -> Self {
+        HOT_PATH.with(|h| h.set(true));
+        Self
+    }
+}
+
+impl Drop for HotPath {
+    fn drop(&mut self) {
+        HOT_PATH.with(|h| h.set(false));
+    }
+}
+
 /// Lockstep: a peer silent this long is an error, not a wait.
 pub const WATCHDOG: Duration = Duration::from_secs(5);
 
@@ -85,6 +111,25 @@ impl SequenceCounts {
     }
 }
 
+/// Commands the plant refused, by reason (ARCHITECTURE 6).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Refusals {
+    pub non_finite: u64,
+    pub inactive_generation: u64,
+    /// Of the active generation, but not for the current tick.
+    pub wrong_tick: u64,
+}
+
+impl Refusals {
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.inactive_generation + self.wrong_tick
+    }
+}
+
+/// The generation whose commands the plant applies; the supervisor alone changes it
+/// (ARCHITECTURE 6). Until swaps exist, the first controller's.
+pub const FIRST_GENERATION: u64 = 1;
+
 /// What the plant process reports at the end of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlantReport {
@@ -96,11 +141,11 @@ pub struct PlantReport {
     pub misses: u64,
     /// Misses whose plant wake-up was already later than the budget.
     pub platform_misses: u64,
-    pub refused_commands: u64,
+    /// Commands refused at the plant, never applied (ARCHITECTURE 6).
+    pub refused: Refusals,
     pub sequence: SequenceCounts,
-    /// Realtime: wake-up lateness and end-to-end latency per tick, ns, in tick order.
-    pub wake_lateness_ns: Vec<u64>,
-    pub end_to_end_ns: Vec<u64>,
+    /// The supervisor asked the plant to stop the clock early (Ctrl-C, SIGTERM, a dead peer).
+    pub stopped_early: bool,
 }
 
 /// The plant role: owns time and the truth.
@@ -113,10 +158,10 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
     let sensors = Sender::<Sensors>::new(&node, run_id, "sensors", lockstep)?;
     let truth = Sender::<Truth>::new(&node, run_id, "truth", lockstep)?;
     let commands = Receiver::<CommandMessage>::new(&node, run_id, "command")?;
+    let control = Receiver::<Control>::polling(&node, run_id, "control")?;
     set_minimal_timer_slack();
     let period_ns = (config.plant.dt * 1e9).round() as u64;
     let budget_ns = period_ns * 8 / 10;
-    let capacity = if lockstep { 0 } else { rules.end_tick() as usize };
     let mut report = PlantReport {
         ticks: 0,
         truth_digest: String::new(),
@@ -124,18 +169,29 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
         divergence: None,
         misses: 0,
         platform_misses: 0,
-        refused_commands: 0,
+        refused: Refusals::default(),
         sequence: SequenceCounts::default(),
-        wake_lateness_ns: Vec::with_capacity(capacity),
-        end_to_end_ns: Vec::with_capacity(capacity),
+        stopped_early: false,
     };
     ready();
+    warm_up(&sensors, &commands)?;
     let start_ns = monotonic_ns() + 2 * period_ns;
     let mut last_command: Option<CommandMessage> = None;
+    let mut last_applied = [0.0; 4];
     let mut previous_receive_ns = 0;
+    let mut previous_flags = 0;
     let mut tick = 0;
+    // Start-up ends with the first tick: by then every port has connected.
+    let mut hot: Option<HotPath> = None;
     while tick < rules.end_tick() {
-        let scheduled_ns = start_ns + tick * period_ns;
+        // A shared-memory read, no syscall: the supervisor's stop request (ARCHITECTURE 7).
+        while let Some((_, request)) = control.try_receive()? {
+            report.stopped_early |= request.kind == Control::STOP;
+        }
+        if report.stopped_early {
+            break;
+        }
+        let scheduled_ns = if lockstep { 0 } else { start_ns + tick * period_ns };
         if !lockstep {
             sleep_until_ns(scheduled_ns);
         }
@@ -145,7 +201,15 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
             break;
         }
         let sample = plant.sample().map_err(RunError::from)?;
-        let header = Header { tick, sim_time: sample.time, wake_ns, previous_receive_ns, ..Header::default() };
+        let header = Header {
+            tick,
+            sim_time: sample.time,
+            flags: previous_flags,
+            scheduled_ns,
+            wake_ns,
+            previous_receive_ns,
+            ..Header::default()
+        };
         let d = &sample.disturbance;
         truth.send(
             header,
@@ -157,46 +221,76 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
             },
         )?;
         sensors.send(header, Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts })?;
-        let publish_ns = monotonic_ns();
         let deadline_ns = scheduled_ns + budget_ns;
         let command = receive_command(&commands, tick, lockstep, deadline_ns, &mut report)?;
         let receive_ns = monotonic_ns();
+        let mut flags = 0;
         let command = match command {
             Some(command) => {
-                if !lockstep {
-                    report.end_to_end_ns.push(receive_ns.saturating_sub(publish_ns));
-                }
                 last_command = Some(command);
                 command
             }
             None => {
                 report.misses += 1;
+                flags |= Header::MISSED_PREVIOUS;
                 if wake_ns > deadline_ns {
                     report.platform_misses += 1;
+                    flags |= Header::PLATFORM_MISS_PREVIOUS;
                 }
                 // Hold command[k-1] (ARCHITECTURE 3); before any command, hover as started.
                 last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() })
             }
         };
-        if !lockstep {
-            report.wake_lateness_ns.push(wake_ns.saturating_sub(scheduled_ns));
-        }
         if let Some(diverged) = rules.check(&sample, &command.to_command()) {
             report.divergence = Some(diverged);
             break;
         }
-        plant.apply(&command.thrusts);
+        last_applied = plant.apply(&command.thrusts);
         rules.after_apply(&plant);
+        // What only the plant knows of command[k] travels in its next message.
+        previous_flags = flags;
         previous_receive_ns = receive_ns;
         tick += 1;
+        hot.get_or_insert_with(HotPath::enter);
     }
-    let stop = Header { tick, sim_time: plant.time(), flags: Header::STOP, ..Header::default() };
-    sensors.send(stop, Sensors::default())?;
+    drop(hot);
+    let stop = Header {
+        tick,
+        sim_time: plant.time(),
+        flags: Header::STOP | previous_flags,
+        previous_receive_ns,
+        ..Header::default()
+    };
+    sensors.send(stop, Sensors { applied_thrusts: last_applied, ..Sensors::default() })?;
     truth.send(stop, Truth::default())?;
     report.ticks = tick;
     report.truth_digest = plant.truth_digest().hex();
     report.command_digest = plant.command_digest().hex();
     Ok(report)
+}
+
+/// Rounds of the warm-up before the clock starts.
+const WARMUP_ROUNDS: u64 = 10;
+
+/// Send warm-up sensors through the chain and wait for each warm-up command (ARCHITECTURE 7:
+/// the whole graph confirms it is connected before the plant starts the clock).
+fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>) -> Result<(), RoleError> {
+    for round in 0..WARMUP_ROUNDS {
+        sensors.send(Header { tick: round, flags: Header::WARMUP, ..Header::default() }, Sensors::default())?;
+        let started = monotonic_ns();
+        'wait: loop {
+            while let Some((header, _)) = commands.try_receive()? {
+                if header.is_warmup() && header.tick == round {
+                    break 'wait;
+                }
+            }
+            commands.wait(Some(WATCHDOG))?;
+            if monotonic_ns() - started >= WATCHDOG.as_nanos() as u64 {
+                return Err(RoleError::Watchdog { what: "warm-up command", tick: round, seconds: WATCHDOG.as_secs() });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Take command[k]: lockstep waits for it (with the watchdog); realtime waits until the
@@ -210,11 +304,17 @@ fn receive_command(
 ) -> Result<Option<CommandMessage>, RoleError> {
     loop {
         while let Some((header, command)) = commands.try_receive()? {
-            if report.sequence.account(header.tick, tick) {
-                if command.is_finite() {
-                    return Ok(Some(command));
-                }
-                report.refused_commands += 1;
+            if header.is_warmup() {
+                continue;
+            }
+            if header.generation != FIRST_GENERATION {
+                report.refused.inactive_generation += 1;
+            } else if !report.sequence.account(header.tick, tick) {
+                report.refused.wrong_tick += 1;
+            } else if !command.is_finite() {
+                report.refused.non_finite += 1;
+            } else {
+                return Ok(Some(command));
             }
         }
         if lockstep {
@@ -243,17 +343,23 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
     let mut counts = SequenceCounts::default();
     let mut expected = 0;
     ready();
+    let mut hot: Option<HotPath> = None;
     loop {
         while let Some((header, message)) = sensors.try_receive()? {
             if header.is_stop() {
                 estimates.send(header, Estimate::default())?;
                 return Ok(counts);
             }
+            if header.is_warmup() {
+                estimates.send(header, Estimate::default())?;
+                continue;
+            }
             let receive_ns = monotonic_ns();
             counts.account(header.tick, expected);
             let estimate = observer.update(&State::from_array(&message.measured), &message.applied_thrusts);
             estimates.send(Header { receive_ns, ..header }, Estimate { disturbance: estimate })?;
             expected = header.tick + 1;
+            hot.get_or_insert_with(HotPath::enter);
         }
         sensors.wait(None)?;
     }
@@ -273,20 +379,27 @@ pub fn run_controller(
         Controller::new(config.controller.law(law), &config.controller, trajectory, nominal_model(config), config.plant.dt);
     let namespace = Namespace::new(run_id)?;
     let node = namespace.node(&format!("controller-{generation}"))?;
-    let sensors = Receiver::<Sensors>::new(&node, run_id, "sensors")?;
+    // Woken by estimate[k], which follows sensors[k]: sensors is only polled.
+    let sensors = Receiver::<Sensors>::polling(&node, run_id, "sensors")?;
     let estimates = Receiver::<Estimate>::new(&node, run_id, "estimate")?;
     let commands = Sender::<CommandMessage>::new(&node, run_id, "command", mode == Mode::Lockstep)?;
     let mut counts = SequenceCounts::default();
     let mut latest_sensors: Option<(Header, Sensors)> = None;
     ready();
+    let mut hot: Option<HotPath> = None;
     loop {
         while let Some((header, estimate)) = estimates.try_receive()? {
             if header.is_stop() {
                 return Ok(counts);
             }
+            if header.is_warmup() {
+                commands.send(Header { generation, ..header }, CommandMessage::default())?;
+                continue;
+            }
             // sensors[k] was published before estimate[k]: it is already in the buffer.
             while latest_sensors.is_none_or(|(h, _)| h.tick < header.tick) {
                 match sensors.try_receive()? {
+                    Some((h, _)) if h.is_warmup() => {}
                     Some(received) => latest_sensors = Some(received),
                     None => break,
                 }
@@ -302,8 +415,22 @@ pub fn run_controller(
                 Header { receive_ns, generation, ..sensor_header },
                 CommandMessage::from_command(&command),
             )?;
+            hot.get_or_insert_with(HotPath::enter);
         }
         estimates.wait(None)?;
     }
 }
 
+
+/// Process hygiene for a role started by the supervisor: signals belong to the supervisor,
+/// which stops the clock through the `control` channel (ARCHITECTURE 7), so a terminal's
+/// Ctrl-C reaching the whole process group does not tear a role down mid-tick; and a role dies
+/// with its supervisor rather than outliving it.
+pub fn prepare_role_process() {
+    // SAFETY: installing SIG_IGN and setting the parent-death signal have no memory effects.
+    unsafe {
+        libc::signal(libc::SIGINT, libc::SIG_IGN);
+        libc::signal(libc::SIGTERM, libc::SIG_IGN);
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0);
+    }
+}

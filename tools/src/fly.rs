@@ -1,18 +1,27 @@
-//! `kestrel fly` and the hidden `kestrel role`: the process graph of ARCHITECTURE 1-3 over
-//! iceoryx2. The supervisor owns the namespace, starts the roles in dependency order with
-//! readiness confirmation, and reaps and cleans up after them.
+//! `kestrel fly` and the hidden `kestrel role`: the process graph of ARCHITECTURE 1-4 and 7
+//! over iceoryx2. The supervisor owns the namespace, starts the roles in dependency order with
+//! readiness confirmation (monitor, observer, controller, then the plant, which starts the
+//! clock), shows the live status, notices a child's death, stops the clock on Ctrl-C or
+//! SIGTERM through the `control` channel, reaps every child, cleans the namespace and writes
+//! the run directory.
 
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::io::{BufRead, BufReader, IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
 use clap::Args;
 use controller::LawKind;
-use runtime::ipc::Namespace;
+use crossbeam_channel::{Receiver as LineReceiver, RecvTimeoutError};
+use runtime::ipc::{Namespace, Receiver, Sender};
+use runtime::messages::{Control, Header, Sensors};
+use runtime::monitor::{run_monitor, Status};
+use runtime::placement::{self, Environment, GraphPlacement, Role as RoleName, RolePlacement};
 use runtime::roles::{self, Mode, PlantReport};
 use runtime::{Config, ScenarioId};
-use serde_json::json;
+use serde_json::{json, Value};
 
 use crate::sim::{load_config, scenario_config};
 
@@ -39,11 +48,20 @@ pub struct FlyArgs {
     /// Where run directories go.
     #[arg(long, default_value = "runs")]
     pub run_dir: PathBuf,
+    /// Core placement overrides, `role=core` items (plant, observer, controller, monitor,
+    /// supervisor or all; a core number or `any`). Default: plant, observer and controller on
+    /// the first core, monitor and supervisor on the second.
+    #[arg(long)]
+    pub placement: Option<String>,
+    /// Scheduling overrides: `role=N` (SCHED_FIFO 1-99), `role=normal`, `lock=on|off`, or
+    /// `none`. Default: SCHED_FIFO 80, 79, 78 for plant, observer, controller, memory locked.
+    #[arg(long)]
+    pub priority: Option<String>,
 }
 
 #[derive(Args, Debug, Clone)]
 pub struct RoleArgs {
-    /// plant, observer or controller.
+    /// plant, observer, controller or monitor.
     pub role: String,
     #[arg(long)]
     pub run_id: String,
@@ -55,6 +73,12 @@ pub struct RoleArgs {
     pub mode: String,
     #[arg(long, default_value_t = 1)]
     pub generation: u64,
+    /// The run directory (monitor: where it writes the trajectory and histograms).
+    #[arg(long)]
+    pub run_dir: PathBuf,
+    /// This role's placement, as `RolePlacement::to_arg` writes it.
+    #[arg(long)]
+    pub placement: String,
 }
 
 fn parse_mode(text: &str) -> anyhow::Result<Mode> {
@@ -65,25 +89,7 @@ fn parse_law(text: &str) -> anyhow::Result<LawKind> {
     LawKind::parse(text).ok_or_else(|| anyhow!("--controller {text:?} is not a controller: expected {}", LawKind::ALLOWED))
 }
 
-/// Percentile of sorted values.
-fn percentile(sorted: &[u64], p: f64) -> u64 {
-    if sorted.is_empty() {
-        return 0;
-    }
-    sorted[((p * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
-}
-
-fn latency_summary(values: &[u64]) -> serde_json::Value {
-    let mut sorted = values.to_vec();
-    sorted.sort_unstable();
-    json!({
-        "count": sorted.len(),
-        "p50_ns": percentile(&sorted, 0.5), "p99_ns": percentile(&sorted, 0.99),
-        "p999_ns": percentile(&sorted, 0.999), "max_ns": sorted.last().copied().unwrap_or(0),
-    })
-}
-
-fn plant_json(report: &PlantReport) -> serde_json::Value {
+fn plant_json(report: &PlantReport) -> Value {
     json!({
         "ticks": report.ticks,
         "truth_digest": report.truth_digest,
@@ -92,91 +98,78 @@ fn plant_json(report: &PlantReport) -> serde_json::Value {
         "misses": report.misses,
         "platform_misses": report.platform_misses,
         "runtime_misses": report.misses - report.platform_misses,
-        "refused_commands": report.refused_commands,
+        "refused": {"non_finite": report.refused.non_finite, "inactive_generation": report.refused.inactive_generation,
+                    "wrong_tick": report.refused.wrong_tick, "total": report.refused.total()},
+        "stopped_early": report.stopped_early,
         "gaps": report.sequence.gaps, "duplicates": report.sequence.duplicates, "stale": report.sequence.stale,
-        "wake_lateness": latency_summary(&report.wake_lateness_ns),
-        "end_to_end": latency_summary(&report.end_to_end_ns),
     })
 }
 
-/// `kestrel role ...`: one role process. It prints `ready` once its ports exist, then one JSON
-/// line with its figures when the run ends.
+fn counts_json(counts: &roles::SequenceCounts) -> Value {
+    json!({"gaps": counts.gaps, "duplicates": counts.duplicates, "stale": counts.stale})
+}
+
+/// `kestrel role ...`: one role process. It prints `ready` once its ports exist, `status ...`
+/// lines (monitor), then one JSON line with its figures when the run ends.
 pub fn run_role(args: RoleArgs) -> anyhow::Result<()> {
+    roles::prepare_role_process();
     let config = Config::from_file(&args.config)?;
     let mode = parse_mode(&args.mode)?;
     let law = parse_law(&args.law)?;
-    let ready = || println!("ready");
-    let result = match args.role.as_str() {
-        "plant" => plant_json(&roles::run_plant(&config, law, &args.run_id, mode, ready)?),
-        "observer" => {
-            let counts = roles::run_observer(&config, &args.run_id, mode, ready)?;
-            json!({"gaps": counts.gaps, "duplicates": counts.duplicates, "stale": counts.stale})
-        }
-        "controller" => {
-            let counts = roles::run_controller(&config, law, args.generation, &args.run_id, mode, ready)?;
-            json!({"gaps": counts.gaps, "duplicates": counts.duplicates, "stale": counts.stale})
-        }
-        other => bail!("role {other:?}: expected plant, observer or controller"),
+    let placement = RolePlacement::from_arg(&args.placement)?;
+    // Applied on the loop's own thread once its ports exist (so their memory is locked too),
+    // read back, and reported with the readiness confirmation.
+    let ready = || {
+        let granted = placement::apply(&placement);
+        println!("ready {}", serde_json::to_string(&granted).expect("granted serialises"));
+        let _ = std::io::stdout().flush();
     };
+    let mut result = match args.role.as_str() {
+        "plant" => plant_json(&roles::run_plant(&config, law, &args.run_id, mode, ready)?),
+        "observer" => counts_json(&roles::run_observer(&config, &args.run_id, mode, ready)?),
+        "controller" => counts_json(&roles::run_controller(&config, law, args.generation, &args.run_id, mode, ready)?),
+        "monitor" => {
+            let report = run_monitor(&args.run_id, &args.run_dir, Duration::from_millis(250), ready, |status| {
+                println!("status {}", serde_json::to_string(status).expect("status serialises"));
+            })?;
+            serde_json::to_value(report)?
+        }
+        other => bail!("role {other:?}: expected plant, observer, controller or monitor"),
+    };
+    result["pid"] = json!(std::process::id());
     println!("{result}");
+    std::io::stdout().flush()?;
     Ok(())
 }
 
-/// A started role and the pipe it reports on.
+/// A line a role printed, or its pipe closing.
+enum Line {
+    Text(usize, String),
+    Closed(usize),
+}
+
+/// A started role.
 struct Role {
     name: &'static str,
     child: Child,
-    output: BufReader<ChildStdout>,
-}
-
-impl Role {
-    fn start(name: &'static str, run_id: &str, config: &std::path::Path, law: LawKind, mode: Mode) -> anyhow::Result<Self> {
-        let exe = std::env::current_exe().context("cannot find the kestrel executable")?;
-        let mut child = Command::new(exe)
-            .args(["role", name, "--run-id", run_id, "--law", law.name(), "--mode", mode.name()])
-            .arg("--config")
-            .arg(config)
-            .stdout(Stdio::piped())
-            .stdin(Stdio::null())
-            .spawn()
-            .with_context(|| format!("cannot start the {name} process"))?;
-        let output = BufReader::new(child.stdout.take().expect("stdout is piped"));
-        let mut role = Self { name, child, output };
-        let line = role.line()?;
-        if line.trim() != "ready" {
-            bail!("the {name} process did not confirm it was ready (said {line:?})");
-        }
-        Ok(role)
-    }
-
-    /// The next line the role prints; its death is an error naming its exit status.
-    fn line(&mut self) -> anyhow::Result<String> {
-        let mut line = String::new();
-        self.output.read_line(&mut line)?;
-        if line.is_empty() {
-            let status = self.child.wait()?;
-            bail!("the {} process ended without reporting ({status})", self.name);
-        }
-        Ok(line)
-    }
-
-    fn finish(mut self) -> anyhow::Result<serde_json::Value> {
-        let line = self.line()?;
-        let status = self.child.wait()?;
-        if !status.success() {
-            bail!("the {} process failed ({status})", self.name);
-        }
-        Ok(serde_json::from_str(&line).with_context(|| format!("the {} process reported {line:?}", self.name))?)
-    }
+    /// The last JSON line it printed (its report), once it has.
+    report: Option<Value>,
+    exit: Option<ExitStatus>,
+    /// Its stdout closed: every line it printed has been read.
+    closed: bool,
+    /// Its end has been judged (a clean end, or a death).
+    judged: bool,
+    /// What placement and priority it was granted, as it read them back.
+    granted: Value,
 }
 
 impl Drop for Role {
     fn drop(&mut self) {
         // Reap: a zombie still holds its iceoryx2 port slots.
-        if matches!(self.child.try_wait(), Ok(None)) {
+        if self.exit.is_none() {
             let _ = self.child.kill();
+            let _ = self.child.wait();
         }
-        let _ = self.child.wait();
     }
 }
 
@@ -186,6 +179,122 @@ fn new_run_id() -> String {
     format!("{seconds}-{}", std::process::id())
 }
 
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+fn catch_signals() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// The graph of one flight, as the supervisor sees it.
+struct Flight {
+    run_id: String,
+    roles: Vec<Role>,
+    lines: LineReceiver<Line>,
+    sender: crossbeam_channel::Sender<Line>,
+    status: Option<Status>,
+    live: bool,
+}
+
+impl Flight {
+    fn start(
+        &mut self,
+        name: &'static str,
+        config: &Path,
+        law: LawKind,
+        mode: Mode,
+        run_dir: &Path,
+        placement: &RolePlacement,
+    ) -> anyhow::Result<()> {
+        let exe = std::env::current_exe().context("cannot find the kestrel executable")?;
+        let mut child = Command::new(exe)
+            .args(["role", name, "--run-id", &self.run_id, "--law", law.name(), "--mode", mode.name()])
+            .arg("--config")
+            .arg(config)
+            .arg("--run-dir")
+            .arg(run_dir)
+            .args(["--placement", &placement.to_arg()])
+            .stdout(Stdio::piped())
+            .stdin(Stdio::null())
+            .spawn()
+            .with_context(|| format!("cannot start the {name} process"))?;
+        let stdout = child.stdout.take().expect("stdout is piped");
+        let index = self.roles.len();
+        let sender = self.sender.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines() {
+                match line {
+                    Ok(line) => {
+                        if sender.send(Line::Text(index, line)).is_err() {
+                            return;
+                        }
+                    }
+                    Err(_) => break,
+                }
+            }
+            let _ = sender.send(Line::Closed(index));
+        });
+        self.roles.push(Role { name, child, report: None, exit: None, closed: false, judged: false, granted: Value::Null });
+        // Readiness confirmation: the role's ports exist before anything depends on them.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            match self.lines.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+                Ok(Line::Text(i, text)) if i == index && text.starts_with("ready") => {
+                    self.roles[i].granted = serde_json::from_str(text["ready".len()..].trim()).unwrap_or(Value::Null);
+                    return Ok(());
+                }
+                Ok(Line::Text(i, text)) if i == index => bail!("the {name} process said {text:?} before it was ready"),
+                // A role started earlier goes on talking (the monitor's status lines).
+                Ok(Line::Text(i, text)) => self.take_line(i, &text),
+                Ok(Line::Closed(i)) => {
+                    let status = self.roles[i].child.wait()?;
+                    self.roles[i].exit = Some(status);
+                    bail!("the {} process ended before it was ready ({status})", self.roles[i].name)
+                }
+                Err(_) => bail!("the {name} process did not confirm it was ready within 20 s"),
+            }
+        }
+    }
+
+    /// A line from a running role: a status line for the live view, or its final report.
+    fn take_line(&mut self, index: usize, text: &str) {
+        if let Some(status) = text.strip_prefix("status ") {
+            self.status = serde_json::from_str(status).ok();
+        } else if let Ok(value) = serde_json::from_str::<Value>(text) {
+            self.roles[index].report = Some(value);
+        }
+    }
+
+    fn show_status(&self) {
+        if let (true, Some(s)) = (self.live, &self.status) {
+            eprint!(
+                "\rtick {:>7}  misses {} (platform {}, runtime {})  end-to-end p99 {:>7.1} µs  position error {:.4} m   ",
+                s.tick,
+                s.misses,
+                s.platform_misses,
+                s.runtime_misses,
+                s.end_to_end_p99_ns as f64 / 1000.0,
+                s.position_error
+            );
+        }
+    }
+}
+
+/// A child that ended without its report, or with a failure.
+#[derive(Debug, Clone)]
+struct Death {
+    role: &'static str,
+    tick: u64,
+    status: String,
+}
+
 pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     let mode = parse_mode(&args.mode)?;
     let law = parse_law(&args.controller)?;
@@ -193,40 +302,146 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         .ok_or_else(|| anyhow!("--scenario {:?} is not a scenario: expected {}", args.scenario, ScenarioId::ALLOWED))?;
     let base = load_config(args.config.as_ref())?;
     let config = scenario_config(&base, scenario, args.wind, Some(args.duration), args.seed.unwrap_or(base.seed))?;
+    // Parsed before the supervisor pins itself: the cores offered are the process's own.
+    let mut graph = GraphPlacement::default();
+    if let Some(spec) = &args.placement {
+        graph.with_placement(spec)?;
+    }
+    if let Some(spec) = &args.priority {
+        graph.with_priority(spec)?;
+    }
     let run_id = new_run_id();
     let run_dir = args.run_dir.join(&run_id);
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
     let config_path = run_dir.join("config.toml");
     std::fs::write(&config_path, config.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
-    Namespace::cleanup(&run_id);
-    println!("run {run_id}: {} {} W20 = {:?} seed {} for {} s, {} mode", scenario.name(), law.label(), config.scenario.wind, config.seed, args.duration, mode.name());
-    let result = fly(&run_id, &config_path, law, mode);
-    Namespace::cleanup(&run_id);
-    let report = result?;
-    let plant = &report["plant"];
+    let resolved = runtime::Scenario::resolve(&config);
     println!(
-        "ticks {}  misses {} (platform {}, runtime {})  truth digest {}  command digest {}",
-        plant["ticks"], plant["misses"], plant["platform_misses"], plant["runtime_misses"], plant["truth_digest"], plant["command_digest"]
+        "run {run_id}: {} with {}, W20 = {} m/s, seed {}, {} s, {} mode",
+        scenario.name(),
+        law.label(),
+        resolved.wind_speed,
+        config.seed,
+        args.duration,
+        mode.name()
     );
-    if mode == Mode::Realtime {
-        println!("end to end (ns): {}\nplant wake-up lateness (ns): {}", plant["end_to_end"], plant["wake_lateness"]);
+    catch_signals();
+    Namespace::cleanup(&run_id);
+    let supervisor = placement::apply(graph.get(RoleName::Supervisor));
+    let outcome = fly(&run_id, &config_path, &run_dir, law, mode, &graph);
+    Namespace::cleanup(&run_id);
+    let leftovers = Namespace::leftovers(&run_id);
+    let mut report = outcome?;
+    report["run_id"] = json!(run_id);
+    report["scenario"] = json!(scenario.name());
+    report["wind"] = json!(resolved.wind_speed);
+    report["seed"] = json!(config.seed);
+    report["duration"] = json!(args.duration);
+    report["namespace_leftovers"] = json!(leftovers);
+    report["placement"]["supervisor"] = serde_json::to_value(&supervisor)?;
+    report["environment"] = serde_json::to_value(Environment::capture())?;
+    let text = crate::fly_report::render(&report);
+    std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report)? + "\n")?;
+    std::fs::write(run_dir.join("report.txt"), &text)?;
+    print!("{text}");
+    println!("run directory: {}", run_dir.display());
+    if !report["deaths"].as_array().is_none_or(|d| d.is_empty()) {
+        bail!("the flight lost a process: see {}", run_dir.join("report.txt").display());
     }
-    let path = run_dir.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
-    println!("report written to {}", path.display());
     Ok(())
 }
 
-/// Start observer and controller, then the plant, which starts the clock; collect reports.
-fn fly(run_id: &str, config: &std::path::Path, law: LawKind, mode: Mode) -> anyhow::Result<serde_json::Value> {
-    let observer = Role::start("observer", run_id, config, law, mode)?;
-    let controller = Role::start("controller", run_id, config, law, mode)?;
-    let plant = Role::start("plant", run_id, config, law, mode)?;
-    let plant_report = plant.finish()?;
-    let observer_report = observer.finish()?;
-    let controller_report = controller.finish()?;
+/// Start the graph, supervise it to its end, and collect every role's report.
+fn fly(run_id: &str, config: &Path, run_dir: &Path, law: LawKind, mode: Mode, graph: &GraphPlacement) -> anyhow::Result<Value> {
+    let (sender, lines) = crossbeam_channel::unbounded();
+    let mut flight = Flight {
+        run_id: run_id.to_string(),
+        roles: Vec::new(),
+        lines,
+        sender,
+        status: None,
+        live: std::io::stderr().is_terminal(),
+    };
+    let namespace = Namespace::new(run_id)?;
+    let node = namespace.node("supervisor")?;
+    let control = Sender::<Control>::new(&node, run_id, "control", false)?;
+    // The supervisor reads `sensors` only to know the current tick when a child dies.
+    let ticks = Receiver::<Sensors>::polling(&node, run_id, "sensors")?;
+    for role in [RoleName::Monitor, RoleName::Observer, RoleName::Controller, RoleName::Plant] {
+        flight.start(role.name(), config, law, mode, run_dir, graph.get(role))?;
+    }
+    let plant = flight.roles.len() - 1;
+    let mut tick = 0;
+    let mut deaths: Vec<Death> = Vec::new();
+    let mut stop_sent = false;
+    let mut interrupted = false;
+    let mut open_pipes = flight.roles.len();
+    let mut last_live = Instant::now();
+    while open_pipes > 0 || flight.roles.iter().any(|r| r.exit.is_none()) {
+        match flight.lines.recv_timeout(Duration::from_micros(200)) {
+            Ok(Line::Text(i, text)) => flight.take_line(i, &text),
+            Ok(Line::Closed(i)) => {
+                open_pipes -= 1;
+                flight.roles[i].closed = true;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => open_pipes = 0,
+        }
+        while let Some((header, _)) = ticks.try_receive()? {
+            if !header.is_stop() && !header.is_warmup() {
+                tick = header.tick;
+            }
+        }
+        if INTERRUPTED.load(Ordering::SeqCst) && !interrupted {
+            interrupted = true;
+        }
+        // A child's death is seen at its exit, within this loop's 200 µs.
+        for role in flight.roles.iter_mut() {
+            if role.exit.is_none() {
+                role.exit = role.child.try_wait()?;
+            }
+            if let (Some(status), false) = (role.exit, role.judged) {
+                // A failure is a death at once; a clean exit is judged once its last line is in.
+                if !status.success() || role.closed {
+                    role.judged = true;
+                    if !status.success() || role.report.is_none() {
+                        deaths.push(Death { role: role.name, tick, status: status.to_string() });
+                    }
+                }
+            }
+        }
+        let plant_alive = flight.roles[plant].exit.is_none();
+        if (interrupted || !deaths.is_empty()) && !stop_sent && plant_alive {
+            // Stop the clock first; the plant's STOP then ends every other role.
+            control.send(Header::default(), Control { kind: Control::STOP })?;
+            stop_sent = true;
+        }
+        if !plant_alive && flight.roles[plant].judged && flight.roles[plant].report.is_none() {
+            // The plant is gone without its STOP: nobody else will ever be told to end.
+            for role in flight.roles.iter_mut().filter(|r| r.exit.is_none()) {
+                let _ = role.child.kill();
+                role.exit = role.child.wait().ok();
+            }
+        }
+        if last_live.elapsed() >= Duration::from_millis(250) {
+            flight.show_status();
+            last_live = Instant::now();
+        }
+    }
+    if flight.live {
+        eprintln!();
+    }
+    let report_of = |name: &str| flight.roles.iter().find(|r| r.name == name).and_then(|r| r.report.clone()).unwrap_or(Value::Null);
     Ok(json!({
-        "run_id": run_id, "mode": mode.name(), "controller": law.name(),
-        "plant": plant_report, "observer": observer_report, "controller_process": controller_report,
+        "mode": mode.name(),
+        "controller": law.name(),
+        "supervisor_pid": std::process::id(),
+        "interrupted": interrupted,
+        "deaths": deaths.iter().map(|d| json!({"role": d.role, "tick": d.tick, "status": d.status})).collect::<Vec<_>>(),
+        "plant": report_of("plant"),
+        "observer": report_of("observer"),
+        "controller_process": report_of("controller"),
+        "monitor": report_of("monitor"),
+        "placement": flight.roles.iter().map(|r| (r.name.to_string(), r.granted.clone())).collect::<serde_json::Map<_, _>>(),
     }))
 }

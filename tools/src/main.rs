@@ -3,6 +3,7 @@
 
 mod config_cmd;
 mod fly;
+mod fly_report;
 mod open_loop;
 mod plots;
 mod progress;

@@ -6,11 +6,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::Context;
-use runtime::{Config, TickRecord};
-
-/// The CSV header of a trajectory (the same columns for every execution mode).
-pub const TRAJECTORY_HEADER: &str = "t,x_d,y_d,z_d,phi_d,theta_d,psi_d,x,y,z,vx,vy,vz,phi,theta,psi,phidot,thetadot,psidot,\
-x_m,y_m,z_m,phi_m,theta_m,psi_m,d_x,d_y,d_z,d_phi,d_theta,d_psi,dhat_z,dhat_phi,dhat_theta,dhat_psi,T1,T2,T3,T4,ground_effect";
+use runtime::{trajectory, Config, TickRecord};
 
 /// Most points a plotted series keeps (longer runs are decimated).
 const PLOT_POINTS: usize = 20_000;
@@ -48,7 +44,7 @@ impl Recorder {
         let csv = match csv {
             Some(path) => {
                 let mut file = BufWriter::new(File::create(path).with_context(|| format!("cannot write {}", path.display()))?);
-                writeln!(file, "{TRAJECTORY_HEADER}")?;
+                writeln!(file, "{}", trajectory::HEADER)?;
                 Some(file)
             }
             None => None,
@@ -92,32 +88,24 @@ impl Recorder {
     }
 }
 
-/// One row of [`TRAJECTORY_HEADER`]: every value at time t, full precision.
-pub fn write_row(out: &mut impl Write, tick: &TickRecord, thrust_max: f64) -> std::io::Result<()> {
+/// One row of the trajectory CSV for an in-process tick: the plant applies the command's
+/// thrusts after its own clamp.
+fn write_row(out: &mut impl Write, tick: &TickRecord, thrust_max: f64) -> std::io::Result<()> {
     let s = tick.sample;
-    let c = tick.command;
-    let (applied, _) = plant::clamp_thrusts(&c.thrusts, thrust_max);
+    let (applied, _) = plant::clamp_thrusts(&tick.command.thrusts, thrust_max);
     let d = &s.disturbance;
-    let mut values: Vec<f64> = Vec::with_capacity(40);
-    values.push(s.time);
-    values.extend_from_slice(&c.position_reference);
-    values.extend_from_slice(&c.attitude_reference);
-    values.push(c.yaw_reference);
-    values.extend_from_slice(&s.truth.to_array());
-    values.extend_from_slice(s.measured.position.as_slice());
-    values.extend_from_slice(s.measured.attitude.as_slice());
-    values.extend_from_slice(d.translational.as_slice());
-    values.extend_from_slice(d.angular.as_slice());
-    values.extend_from_slice(tick.estimate);
-    values.extend_from_slice(&applied);
-    values.push(s.ground_effect);
-    let mut first = true;
-    for v in values {
-        if !first {
-            out.write_all(b",")?;
-        }
-        first = false;
-        write!(out, "{v}")?;
-    }
-    out.write_all(b"\n")
+    let disturbance = [d.translational.x, d.translational.y, d.translational.z, d.angular.x, d.angular.y, d.angular.z];
+    trajectory::write_row(
+        out,
+        &trajectory::Row {
+            time: s.time,
+            command: tick.command,
+            truth: &s.truth,
+            measured: &s.measured,
+            disturbance: &disturbance,
+            estimate: tick.estimate,
+            applied: &applied,
+            ground_effect: s.ground_effect,
+        },
+    )
 }

@@ -1,0 +1,54 @@
+//! The per-tick trajectory CSV, the same columns for every execution mode: `kestrel sim
+//! --trajectory` writes it from the in-process loop, the monitor of `kestrel fly` from the
+//! channel messages.
+
+use std::io::Write;
+
+use controller::Command;
+use plant::{State, Thrusts};
+
+/// The CSV header.
+pub const HEADER: &str = "t,x_d,y_d,z_d,phi_d,theta_d,psi_d,x,y,z,vx,vy,vz,phi,theta,psi,phidot,thetadot,psidot,\
+x_m,y_m,z_m,phi_m,theta_m,psi_m,d_x,d_y,d_z,d_phi,d_theta,d_psi,dhat_z,dhat_phi,dhat_theta,dhat_psi,T1,T2,T3,T4,ground_effect";
+
+/// Every value at time t: references of the command, true and measured state, the disturbance
+/// held over the step that starts at t (d_x, d_y, d_z, d_phi, d_theta, d_psi), d_hat, and the
+/// thrusts applied over that step.
+#[derive(Debug, Clone, Copy)]
+pub struct Row<'a> {
+    pub time: f64,
+    pub command: &'a Command,
+    pub truth: &'a State,
+    pub measured: &'a State,
+    pub disturbance: &'a [f64; 6],
+    pub estimate: &'a [f64; 4],
+    pub applied: &'a Thrusts,
+    pub ground_effect: f64,
+}
+
+/// Write one row, full precision (shortest round-trip form), without allocating.
+pub fn write_row(out: &mut impl Write, row: &Row) -> std::io::Result<()> {
+    let c = row.command;
+    let groups: [&[f64]; 11] = [
+        &[row.time],
+        &c.position_reference,
+        &c.attitude_reference,
+        &[c.yaw_reference],
+        &row.truth.to_array(),
+        row.measured.position.as_slice(),
+        row.measured.attitude.as_slice(),
+        row.disturbance,
+        row.estimate,
+        row.applied,
+        &[row.ground_effect],
+    ];
+    let mut first = true;
+    for value in groups.iter().flat_map(|g| g.iter()) {
+        if !first {
+            out.write_all(b",")?;
+        }
+        first = false;
+        write!(out, "{value:?}")?;
+    }
+    out.write_all(b"\n")
+}
