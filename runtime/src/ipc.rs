@@ -12,6 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use crate::messages::Header;
+use crate::service::KestrelService;
 
 /// Any iceoryx2 failure, with what Kestrel was doing.
 #[derive(Debug, thiserror::Error)]
@@ -66,14 +67,14 @@ impl Namespace {
     }
 
     /// A node of this namespace that leaves signals to Kestrel.
-    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    pub fn node(&self, name: &str) -> Result<Node<KestrelService>, IpcError> {
         let node_name = ipc!(NodeName::new(name), "node name {name}")?;
         ipc!(
             NodeBuilder::new()
                 .name(&node_name)
                 .config(&self.config)
                 .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<ipc::Service>(),
+                .create::<KestrelService>(),
             "create node {name} in run {}",
             self.run_id
         )
@@ -120,27 +121,27 @@ fn service_name(run_id: &str, channel: &str) -> Result<ServiceName, IpcError> {
 
 /// The writing end of a channel.
 pub struct Sender<T: Debug + ZeroCopySend + Copy + 'static> {
-    publisher: Publisher<ipc::Service, T, Header>,
-    notifier: Notifier<ipc::Service>,
+    publisher: Publisher<KestrelService, T, Header>,
+    notifier: Notifier<KestrelService>,
 }
 
 /// The reading end of a channel. A waiting receiver has a listener on the channel's event
 /// service; a polling one (monitor, supervisor, a second input read after the first) has none,
 /// so that the writer's notify wakes only those who wait.
 pub struct Receiver<T: Debug + ZeroCopySend + Copy + 'static> {
-    subscriber: Subscriber<ipc::Service, T, Header>,
-    listener: Option<Listener<ipc::Service>>,
+    subscriber: Subscriber<KestrelService, T, Header>,
+    listener: Option<Listener<KestrelService>>,
 }
 
 /// Open (or create) the publish-subscribe service of `channel` and its event service.
 fn services<T: Debug + ZeroCopySend + Copy + 'static>(
-    node: &Node<ipc::Service>,
+    node: &Node<KestrelService>,
     run_id: &str,
     channel: &str,
 ) -> Result<
     (
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, Header>,
-        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<KestrelService, T, Header>,
+        iceoryx2::service::port_factory::event::PortFactory<KestrelService>,
     ),
     IpcError,
 > {
@@ -172,7 +173,7 @@ fn services<T: Debug + ZeroCopySend + Copy + 'static>(
 impl<T: Debug + ZeroCopySend + Copy + 'static> Sender<T> {
     /// `blocking`: wait for a full subscriber buffer to drain (lockstep back-pressure) rather
     /// than drop the sample for it (realtime).
-    pub fn new(node: &Node<ipc::Service>, run_id: &str, channel: &str, blocking: bool) -> Result<Self, IpcError> {
+    pub fn new(node: &Node<KestrelService>, run_id: &str, channel: &str, blocking: bool) -> Result<Self, IpcError> {
         let (data, event) = services::<T>(node, run_id, channel)?;
         let strategy = if blocking { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
         let publisher = ipc!(data.publisher_builder().backpressure_strategy(strategy).create(), "publisher of {channel}")?;
@@ -194,7 +195,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sender<T> {
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// A receiver that waits for the writer's wake-ups.
-    pub fn new(node: &Node<ipc::Service>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
+    pub fn new(node: &Node<KestrelService>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
         let (data, event) = services::<T>(node, run_id, channel)?;
         let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {channel}")?;
         let listener = ipc!(event.listener_builder().create(), "listener of {channel}")?;
@@ -202,13 +203,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     }
 
     /// A receiver that only polls: it never waits, and no writer wakes it.
-    pub fn polling(node: &Node<ipc::Service>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
+    pub fn polling(node: &Node<KestrelService>, run_id: &str, channel: &str) -> Result<Self, IpcError> {
         let (data, _) = services::<T>(node, run_id, channel)?;
         let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {channel}")?;
         Ok(Self { subscriber, listener: None })
     }
 
-    fn listener(&self) -> &Listener<ipc::Service> {
+    fn listener(&self) -> &Listener<KestrelService> {
         self.listener.as_ref().expect("only a waiting receiver (Receiver::new) waits")
     }
 

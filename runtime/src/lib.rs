@@ -12,6 +12,7 @@ pub mod metrics;
 pub mod monitor;
 pub mod placement;
 pub mod scenario;
+pub mod service;
 pub mod trajectory;
 
 pub use config::{Config, ConfigError};

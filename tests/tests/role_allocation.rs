@@ -1,14 +1,12 @@
-//! The role processes' per-tick loops: what allocates, measured with a counting global
-//! allocator while each thread is inside its per-tick loop (`runtime::roles::in_hot_path`).
-//! The plant, observer and controller loops of `runtime::roles` run here as three threads over
-//! a real iceoryx2 namespace, in lockstep.
+//! The role processes' per-tick loops allocate nothing after start-up: a counting global
+//! allocator counts every allocation made while a thread is inside its per-tick loop
+//! (`runtime::roles::in_hot_path`, entered after each role's first tick). The plant, observer
+//! and controller loops of `runtime::roles` run here as three threads over a real iceoryx2
+//! namespace, in lockstep — iceoryx2's loan, send, notify, receive and wait included.
 //!
-//! Kestrel's own per-tick code allocates nothing. iceoryx2 0.10 itself allocates one small
-//! block per loaned sample (`Publisher::loan_uninit` wraps each chunk's shared state in an
-//! `Rc`, `port/details/chunk_mut_shared_state.rs`), so a tick, with its four publishes (truth,
-//! sensors, estimate, command), allocates exactly four such blocks. This test pins that down
-//! exactly: it measures what a bare iceoryx2 send allocates, then shows that a longer flight
-//! allocates only that, exactly once per publish per tick, and nothing else per tick.
+//! iceoryx2 0.10's `ipc::Service` allocates an `Rc` per loaned sample; Kestrel's own service
+//! type (`runtime::service::KestrelService`) recycles those blocks; the bare-send check below
+//! would catch a regression to the plain `Rc` (one allocation per send).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -123,26 +121,19 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
 }
 
 #[test]
-fn per_tick_allocations_are_only_iceoryx2s_one_per_loaned_sample() {
+fn per_tick_code_of_every_role_allocates_nothing_after_start_up() {
     // One test function: the counters are global.
     let bare = bare_sends(100);
-    let per_send: Vec<(usize, u64)> = bare.0.iter().enumerate().filter(|(_, &n)| n > 0).map(|(s, &n)| (s, n)).collect();
-    assert_eq!(bare.1, 0, "a bare send makes no large allocation");
-    assert_eq!(per_send.len(), 1, "a bare send allocates in one size class: {per_send:?}");
-    let (loan_class, loans) = per_send[0];
-    assert_eq!(loans, 100, "iceoryx2 0.10 allocates exactly once per loaned sample");
+    assert_eq!(bare.0.iter().sum::<u64>() + bare.1, 0, "a warmed-up send through KestrelService allocates nothing");
 
     let short = flight(1.0, "short");
     let long = flight(3.0, "long");
-    let extra_ticks = 2000;
-    let publishes_per_tick = 4;
-    for class in 0..BY_SIZE.len() {
-        let growth = long.0[class] as i64 - short.0[class] as i64;
-        if class == loan_class {
-            assert_eq!(growth, publishes_per_tick * extra_ticks, "one loan allocation per publish per tick");
-        } else {
-            assert_eq!(growth, 0, "Kestrel's per-tick code allocates nothing ({} bytes grew by {growth})", class * 8);
-        }
-    }
-    assert_eq!(long.1, short.1, "no large allocation per tick");
+    let allocated = |counts: &(Vec<u64>, u64)| counts.0.iter().sum::<u64>() + counts.1;
+    assert_eq!(allocated(&long), 0, "allocations inside the per-tick loops of a 3 s flight: {:?}", nonzero(&long));
+    assert_eq!(allocated(&short), 0, "allocations inside the per-tick loops of a 1 s flight: {:?}", nonzero(&short));
+}
+
+/// (bytes, count) of the size classes that allocated.
+fn nonzero(counts: &(Vec<u64>, u64)) -> Vec<(usize, u64)> {
+    counts.0.iter().enumerate().filter(|(_, &n)| n > 0).map(|(class, &n)| (class * 8, n)).collect()
 }
