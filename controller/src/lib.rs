@@ -114,6 +114,13 @@ impl Controller {
         &self.law
     }
 
+    /// Carry another law from now on, keeping the shared state (filters, reference): the
+    /// in-process equivalent of a hot swap at this tick (ARCHITECTURE 6). The laws themselves
+    /// are stateless, so this is exactly where a new controller handed the snapshot stands.
+    pub fn set_law(&mut self, law: Law) {
+        self.law = law;
+    }
+
     /// Hold the raw attitude references at (phi, theta) instead of the outer loop's.
     pub fn hold_attitude_reference(&mut self, phi: f64, theta: f64) {
         self.held_attitude = Some((phi, theta));

@@ -65,6 +65,23 @@ pub struct Config {
     pub noise: SensorNoiseParams,
     pub observer: ObserverConfig,
     pub controller: ControllerConfig,
+    pub swap: SwapConfig,
+}
+
+/// `[swap]`: hot swaps (ARCHITECTURE 6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SwapConfig {
+    /// N: consecutive on-time shadow commands before a switch.
+    pub shadow_commands: u64,
+    /// Largest thrust difference between old and new over the shadow window, N.
+    pub tolerance: f64,
+}
+
+impl Default for SwapConfig {
+    fn default() -> Self {
+        Self { shadow_commands: 200, tolerance: 5.0 }
+    }
 }
 
 impl Default for Config {
@@ -78,6 +95,7 @@ impl Default for Config {
             noise: SensorNoiseParams::default(),
             observer: ObserverConfig::default(),
             controller: ControllerConfig::default(),
+            swap: SwapConfig::default(),
         }
     }
 }
@@ -141,6 +159,20 @@ impl Config {
         self.noise.validate().map_err(|e| ConfigError::invalid("noise", e))?;
         self.observer.validate().map_err(|e| ConfigError::invalid("observer", e))?;
         self.controller.validate().map_err(|e| ConfigError::invalid("controller", e))?;
+        if self.swap.shadow_commands == 0 || self.swap.shadow_commands > 1000 {
+            return Err(ConfigError::Invalid {
+                key: "swap.shadow_commands".into(),
+                value: self.swap.shadow_commands.to_string(),
+                allowed: "an integer from 1 to 1000 (the plant keeps 1024 ticks of history)".into(),
+            });
+        }
+        if !(self.swap.tolerance.is_finite() && self.swap.tolerance >= 0.0) {
+            return Err(ConfigError::Invalid {
+                key: "swap.tolerance".into(),
+                value: self.swap.tolerance.to_string(),
+                allowed: "a finite thrust difference >= 0 N".into(),
+            });
+        }
         Ok(())
     }
 }

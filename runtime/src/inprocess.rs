@@ -167,7 +167,26 @@ impl Loop {
 }
 
 /// Run one configuration with one law to its end, calling `record` at every tick.
-pub fn run_inprocess(config: &Config, law: LawKind, mut record: impl FnMut(&TickRecord)) -> Result<RunOutcome, RunError> {
+pub fn run_inprocess(config: &Config, law: LawKind, record: impl FnMut(&TickRecord)) -> Result<RunOutcome, RunError> {
+    run_inprocess_with_swaps(config, law, &[], record)
+}
+
+/// A law change at a tick: from `tick` on, the controller carries `law` (ARCHITECTURE 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LawChange {
+    pub tick: u64,
+    pub law: LawKind,
+}
+
+/// As [`run_inprocess`], changing law at the given ticks (in tick order): what a multi-process
+/// flight with scheduled swaps must reproduce.
+pub fn run_inprocess_with_swaps(
+    config: &Config,
+    law: LawKind,
+    changes: &[LawChange],
+    mut record: impl FnMut(&TickRecord),
+) -> Result<RunOutcome, RunError> {
+    let mut changes = changes.iter().peekable();
     let Loop { scenario, mut plant, mut observer, mut controller, model } = Loop::new(config, law)?;
     let dt = config.plant.dt;
     let mut rules = RunRules::new(config, &scenario);
@@ -184,6 +203,9 @@ pub fn run_inprocess(config: &Config, law: LawKind, mut record: impl FnMut(&Tick
         }
         let sample = plant.sample()?;
         let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+        while let Some(change) = changes.next_if(|c| c.tick <= sample.tick) {
+            controller.set_law(config.controller.law(change.law));
+        }
         let command = controller.step(sample.time, &sample.measured, &estimate);
         record(&TickRecord { sample: &sample, estimate: &estimate, command: &command });
         if plant.touchdown().is_none() {

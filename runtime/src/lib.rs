@@ -4,6 +4,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod inbox;
 pub mod inprocess;
 pub mod ipc;
 pub mod messages;
@@ -16,5 +17,5 @@ pub mod service;
 pub mod trajectory;
 
 pub use config::{Config, ConfigError};
-pub use inprocess::{run_batch, run_inprocess, Divergence, Job, RunError, RunOutcome, TickRecord};
+pub use inprocess::{run_batch, run_inprocess, run_inprocess_with_swaps, LawChange, Divergence, Job, RunError, RunOutcome, TickRecord};
 pub use scenario::{Scenario, ScenarioId};

@@ -95,17 +95,26 @@ pub struct CommandMessage {
     pub position_reference: [f64; 3],
     pub yaw_reference: f64,
     pub attitude_reference: [f64; 2],
+    /// The controller's shared state after this step (roll filter x, x', pitch filter x, x'):
+    /// the fixed-size snapshot a shadow controller is brought to the live state with.
+    pub filter_state: [f64; 4],
 }
 
 impl CommandMessage {
-    pub fn from_command(command: &controller::Command) -> Self {
+    pub fn from_command(command: &controller::Command, shared: &controller::SharedState) -> Self {
         Self {
             thrusts: command.thrusts,
             saturated: u64::from(command.saturated),
             position_reference: command.position_reference,
             yaw_reference: command.yaw_reference,
             attitude_reference: command.attitude_reference,
+            filter_state: [shared.roll_filter[0], shared.roll_filter[1], shared.pitch_filter[0], shared.pitch_filter[1]],
         }
+    }
+
+    pub fn shared_state(&self) -> controller::SharedState {
+        let f = self.filter_state;
+        controller::SharedState { roll_filter: [f[0], f[1]], pitch_filter: [f[2], f[3]] }
     }
 
     pub fn to_command(&self) -> controller::Command {
@@ -124,15 +133,35 @@ impl CommandMessage {
     }
 }
 
-/// `control`: requests from the supervisor to the plant (ARCHITECTURE 2, 7).
+/// `control` (supervisor to plant and controllers) and `control_ack` (plant to supervisor and
+/// monitor): requests and their acknowledgements (ARCHITECTURE 2, 6, 7).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("kestrel.Control")]
 pub struct Control {
     pub kind: u64,
+    pub generation: u64,
+    pub tick: u64,
+    /// SWAPPED / ROLLED_BACK: the largest thrust difference between the generations over the
+    /// shadow window, N.
+    pub value: f64,
+    /// ROLLED_BACK: consecutive on-time shadow commands before the switch tick.
+    pub count: u64,
 }
 
 impl Control {
     /// Stop the clock: the plant ends the run after the current tick and tells every role.
     pub const STOP: u64 = 1;
+    /// Switch to `generation` at `tick` if its shadow is ready then.
+    pub const SWAP_AT: u64 = 2;
+    /// The controller of `generation` stops cleanly.
+    pub const STOP_CONTROLLER: u64 = 3;
+    /// Ack: `generation` is active from `tick`.
+    pub const SWAPPED: u64 = 10;
+    /// Ack: at `tick` the shadow `generation` had too few consecutive on-time commands.
+    pub const ROLLED_BACK_NOT_READY: u64 = 11;
+    /// Ack: at `tick` the shadow `generation` disagreed beyond the tolerance.
+    pub const ROLLED_BACK_DISAGREED: u64 = 12;
+    /// Ack: at `tick` the shadow `generation` sent a non-finite command.
+    pub const ROLLED_BACK_NON_FINITE: u64 = 13;
 }

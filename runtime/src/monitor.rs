@@ -19,7 +19,7 @@ use plant::{Digest, State};
 use serde::{Deserialize, Serialize};
 
 use crate::ipc::{IpcError, Namespace, Receiver};
-use crate::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
+use crate::messages::{CommandMessage, Control, Estimate, Header, Sensors, Truth};
 use crate::metrics::{tracking_errors, TrackingMetrics, TRACKED};
 use crate::trajectory;
 
@@ -105,7 +105,23 @@ struct Slot {
     sensors: Option<(Header, Sensors)>,
     truth: Option<(Header, Truth)>,
     estimate: Option<(Header, Estimate)>,
+    /// Commands of up to two generations (the active one and a shadow).
+    commands: [Option<(Header, CommandMessage)>; 2],
+    /// The active generation's command, chosen when the tick is finished.
     command: Option<(Header, CommandMessage)>,
+}
+
+impl Slot {
+    fn command_of(&self, generation: u64) -> Option<(Header, CommandMessage)> {
+        self.commands.iter().flatten().find(|(h, _)| h.generation == generation).copied()
+    }
+
+    fn store_command(&mut self, header: Header, command: CommandMessage) {
+        let free = self.commands.iter().position(|c| c.is_none_or(|(h, _)| h.generation == header.generation));
+        if let Some(i) = free {
+            self.commands[i] = Some((header, command));
+        }
+    }
 }
 
 fn histogram() -> Histogram<u64> {
@@ -141,6 +157,9 @@ struct Monitor {
     dropped: [u64; 4],
     position_error: f64,
     trajectory: Option<BufWriter<File>>,
+    /// (tick, generation) of every switch the plant acknowledged, in order.
+    activations: [(u64, u64); 8],
+    activation_count: usize,
     /// The newest tick whose sensors arrived.
     latest_sensors_tick: u64,
     /// The command the plant applied last (held on a miss).
@@ -170,7 +189,8 @@ impl Monitor {
                 _ => None,
             };
             let Some((next_header, applied)) = applied_over_k else { return Ok(()) };
-            let slot = self.ring[(k % RING as u64) as usize];
+            let mut slot = self.ring[(k % RING as u64) as usize];
+            slot.command = slot.command_of(self.active_generation_at(k));
             // A late estimate or command of a missed tick still arrives after sensors[k+1]:
             // give it GRACE ticks before counting it as dropped (the STOP ends the wait).
             let complete = slot.tick == k
@@ -281,6 +301,11 @@ impl Monitor {
         d.u64(truth.on_ground);
     }
 
+    /// The generation whose commands the plant applied at tick `k`.
+    fn active_generation_at(&self, k: u64) -> u64 {
+        self.activations[..self.activation_count].iter().rev().find(|(tick, _)| *tick <= k).map_or(1, |(_, g)| *g)
+    }
+
     fn status(&self) -> Status {
         Status {
             tick: self.next_to_finish,
@@ -308,6 +333,7 @@ pub fn run_monitor(
     let truth = Receiver::<Truth>::polling(&node, run_id, "truth")?;
     let estimates = Receiver::<Estimate>::polling(&node, run_id, "estimate")?;
     let commands = Receiver::<CommandMessage>::polling(&node, run_id, "command")?;
+    let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
     let csv_path = run_dir.join("trajectory.csv");
     let mut csv = BufWriter::new(File::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e))?);
     writeln!(csv, "{}", trajectory::HEADER).map_err(|e| MonitorError::io(&csv_path, e))?;
@@ -325,6 +351,8 @@ pub fn run_monitor(
         position_error: 0.0,
         trajectory: Some(csv),
         last_applied_command: None,
+        activations: [(0, crate::roles::FIRST_GENERATION); 8],
+        activation_count: 1,
         latest_sensors_tick: 0,
         stop: None,
     };
@@ -345,6 +373,13 @@ pub fn run_monitor(
                 monitor.slot(header.tick).sensors = Some((header, message));
             }
         }
+        // Acknowledged switches: the plant sends each before sensors[K+1], so after the sensors.
+        while let Some((_, ack)) = acks.try_receive()? {
+            if ack.kind == Control::SWAPPED && monitor.activation_count < monitor.activations.len() {
+                monitor.activations[monitor.activation_count] = (ack.tick, ack.generation);
+                monitor.activation_count += 1;
+            }
+        }
         while let Some((header, message)) = truth.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
                 monitor.truth_arrived(&header, &message);
@@ -358,7 +393,7 @@ pub fn run_monitor(
         }
         while let Some((header, message)) = commands.try_receive()? {
             if !header.is_warmup() {
-                monitor.slot(header.tick).command = Some((header, message));
+                monitor.slot(header.tick).store_command(header, message);
             }
         }
         monitor.finish_ready().map_err(|e| MonitorError::io(&csv_path, e))?;

@@ -5,12 +5,13 @@
 
 use std::time::Duration;
 
-use controller::{Controller, LawKind};
+use controller::{Controller, LawKind, SharedState};
 use observer::DisturbanceObserver;
 use plant::State;
 
 use crate::clock::{monotonic_ns, set_minimal_timer_slack, sleep_until_ns};
 use crate::config::Config;
+use crate::inbox::{Inbox, SwapDecision};
 use crate::inprocess::{nominal_model, Divergence, Loop, RunError, RunRules};
 use crate::scenario::Scenario;
 use crate::ipc::{IpcError, Namespace, Receiver, Sender};
@@ -95,7 +96,7 @@ pub struct SequenceCounts {
 
 impl SequenceCounts {
     /// Account `tick` against `expected`; true when it is the expected one.
-    fn account(&mut self, tick: u64, expected: u64) -> bool {
+    pub(crate) fn account(&mut self, tick: u64, expected: u64) -> bool {
         if tick == expected {
             true
         } else if tick + 1 == expected {
@@ -146,10 +147,31 @@ pub struct PlantReport {
     pub sequence: SequenceCounts,
     /// The supervisor asked the plant to stop the clock early (Ctrl-C, SIGTERM, a dead peer).
     pub stopped_early: bool,
+    /// Every switch decision, in order (at most [`MAX_SWAPS`]).
+    pub swaps: [Option<SwapDecision>; MAX_SWAPS],
 }
 
+/// Swap decisions a plant report holds.
+pub const MAX_SWAPS: usize = 8;
+
 /// The plant role: owns time and the truth.
-pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready: impl FnOnce()) -> Result<PlantReport, RoleError> {
+/// A switch the plant knows before it starts the clock (`kestrel fly --swap-at`): exact in
+/// every mode, since no message has to race the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScheduledSwitch {
+    pub generation: u64,
+    pub tick: u64,
+}
+
+pub fn run_plant(
+    config: &Config,
+    law: LawKind,
+    scheduled: Option<ScheduledSwitch>,
+    run_id: &str,
+    mode: Mode,
+    ready: impl FnOnce(),
+) -> Result<PlantReport, RoleError> {
+    let swap = config.swap;
     let Loop { scenario, mut plant, .. } = Loop::new(config, law)?;
     let mut rules = RunRules::new(config, &scenario);
     let namespace = Namespace::new(run_id)?;
@@ -159,6 +181,7 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
     let truth = Sender::<Truth>::new(&node, run_id, "truth", lockstep)?;
     let commands = Receiver::<CommandMessage>::new(&node, run_id, "command")?;
     let control = Receiver::<Control>::polling(&node, run_id, "control")?;
+    let acks = Sender::<Control>::new(&node, run_id, "control_ack", false)?;
     set_minimal_timer_slack();
     let period_ns = (config.plant.dt * 1e9).round() as u64;
     let budget_ns = period_ns * 8 / 10;
@@ -172,7 +195,13 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
         refused: Refusals::default(),
         sequence: SequenceCounts::default(),
         stopped_early: false,
+        swaps: [None; MAX_SWAPS],
     };
+    let mut inbox = Inbox::new(FIRST_GENERATION, swap.shadow_commands, swap.tolerance);
+    if let Some(switch) = scheduled {
+        inbox.schedule(&Control { kind: Control::SWAP_AT, generation: switch.generation, tick: switch.tick, ..Control::default() });
+    }
+    let mut swaps = 0;
     ready();
     warm_up(&sensors, &commands)?;
     let start_ns = monotonic_ns() + 2 * period_ns;
@@ -186,8 +215,13 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
     while tick < rules.end_tick() {
         // A shared-memory read, no syscall: the supervisor's stop request (ARCHITECTURE 7).
         while let Some((_, request)) = control.try_receive()? {
-            report.stopped_early |= request.kind == Control::STOP;
+            match request.kind {
+                Control::STOP => report.stopped_early = true,
+                Control::SWAP_AT => inbox.schedule(&request),
+                _ => {}
+            }
         }
+        inbox.begin(tick);
         if report.stopped_early {
             break;
         }
@@ -222,7 +256,26 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
         )?;
         sensors.send(header, Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts })?;
         let deadline_ns = scheduled_ns + budget_ns;
-        let command = receive_command(&commands, tick, lockstep, deadline_ns, &mut report)?;
+        let deadline_of = |k: u64| start_ns + k * period_ns + budget_ns;
+        receive_command(&commands, &mut inbox, tick, lockstep, deadline_ns, deadline_of)?;
+        let mut command = inbox.current();
+        if inbox.switching() {
+            if let Some((chosen, decision)) = inbox.decide() {
+                command = chosen;
+                let ack = Control {
+                    kind: decision.outcome,
+                    generation: decision.generation,
+                    tick: decision.tick,
+                    value: decision.max_difference,
+                    count: decision.consecutive,
+                };
+                acks.send(Header { tick, ..Header::default() }, ack)?;
+                if swaps < MAX_SWAPS {
+                    report.swaps[swaps] = Some(decision);
+                    swaps += 1;
+                }
+            }
+        }
         let receive_ns = monotonic_ns();
         let mut flags = 0;
         let command = match command {
@@ -263,6 +316,8 @@ pub fn run_plant(config: &Config, law: LawKind, run_id: &str, mode: Mode, ready:
     };
     sensors.send(stop, Sensors { applied_thrusts: last_applied, ..Sensors::default() })?;
     truth.send(stop, Truth::default())?;
+    report.refused = inbox.refused;
+    report.sequence = inbox.sequence;
     report.ticks = tick;
     report.truth_digest = plant.truth_digest().hex();
     report.command_digest = plant.command_digest().hex();
@@ -293,45 +348,47 @@ fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>) -> Re
     Ok(())
 }
 
-/// Take command[k]: lockstep waits for it (with the watchdog); realtime waits until the
-/// deadline with `ppoll` on the listener and returns None on a miss.
+/// Receive until the inbox has command[k] (and, at a switch tick, the shadow's): lockstep
+/// waits for it (with the watchdog; a missing shadow candidate only waits [`CANDIDATE_WAIT`]
+/// and then rolls the swap back); realtime waits until the deadline with `ppoll` on the
+/// listener and leaves the miss to the caller.
 fn receive_command(
     commands: &Receiver<CommandMessage>,
+    inbox: &mut Inbox,
     tick: u64,
     lockstep: bool,
     deadline_ns: u64,
-    report: &mut PlantReport,
-) -> Result<Option<CommandMessage>, RoleError> {
+    deadline_of: impl Fn(u64) -> u64,
+) -> Result<(), RoleError> {
+    let started = monotonic_ns();
     loop {
         while let Some((header, command)) = commands.try_receive()? {
-            if header.is_warmup() {
-                continue;
-            }
-            if header.generation != FIRST_GENERATION {
-                report.refused.inactive_generation += 1;
-            } else if !report.sequence.account(header.tick, tick) {
-                report.refused.wrong_tick += 1;
-            } else if !command.is_finite() {
-                report.refused.non_finite += 1;
-            } else {
-                return Ok(Some(command));
-            }
+            let on_time = lockstep || header.publish_ns <= deadline_of(header.tick);
+            inbox.receive(&header, &command, on_time);
+        }
+        if inbox.complete() {
+            return Ok(());
         }
         if lockstep {
-            let before = monotonic_ns();
-            commands.wait(Some(WATCHDOG))?;
-            if monotonic_ns() - before >= WATCHDOG.as_nanos() as u64 {
+            let waited = monotonic_ns() - started;
+            if inbox.current().is_some() && waited >= CANDIDATE_WAIT.as_nanos() as u64 {
+                return Ok(());
+            }
+            if waited >= WATCHDOG.as_nanos() as u64 {
                 return Err(RoleError::Watchdog { what: "command", tick, seconds: WATCHDOG.as_secs() });
             }
+            commands.wait(Some(if inbox.current().is_some() { CANDIDATE_WAIT } else { WATCHDOG }))?;
         } else {
-            let now = monotonic_ns();
-            if now >= deadline_ns {
-                return Ok(None);
+            if monotonic_ns() >= deadline_ns {
+                return Ok(());
             }
             commands.wait_until_ns(deadline_ns)?;
         }
     }
 }
+
+/// Lockstep: how long the plant waits for a shadow's command at its switch tick.
+pub const CANDIDATE_WAIT: Duration = Duration::from_secs(1);
 
 /// The observer role: sensors in, estimate out.
 pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnce()) -> Result<SequenceCounts, RoleError> {
@@ -366,10 +423,25 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
 }
 
 /// The controller role: sensors and estimate in, command out, with its generation.
+/// A shadow controller follows the active generation until its switch tick: before each step
+/// up to and including that tick it takes the active controller's shared state (the fixed-size
+/// snapshot in its previous command), so that it starts exactly where the old one stands
+/// (ARCHITECTURE 6).
+/// Ticks of the followed controller's shared state a shadow keeps: more than a subscriber
+/// buffer, so the one it needs is always there.
+const FOLLOW_RING: u64 = 2 * crate::ipc::BUFFER as u64;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Follow {
+    pub generation: u64,
+    pub until_tick: u64,
+}
+
 pub fn run_controller(
     config: &Config,
     law: LawKind,
     generation: u64,
+    follow: Option<Follow>,
     run_id: &str,
     mode: Mode,
     ready: impl FnOnce(),
@@ -383,11 +455,31 @@ pub fn run_controller(
     let sensors = Receiver::<Sensors>::polling(&node, run_id, "sensors")?;
     let estimates = Receiver::<Estimate>::new(&node, run_id, "estimate")?;
     let commands = Sender::<CommandMessage>::new(&node, run_id, "command", mode == Mode::Lockstep)?;
+    let control = Receiver::<Control>::polling(&node, run_id, "control")?;
+    let followed = match follow {
+        Some(_) => Some(Receiver::<CommandMessage>::polling(&node, run_id, "command")?),
+        None => None,
+    };
     let mut counts = SequenceCounts::default();
     let mut latest_sensors: Option<(Header, Sensors)> = None;
+    // The followed generation's shared state by tick: a shadow may lag the active controller by
+    // up to a subscriber buffer (nothing waits for it before its switch tick).
+    let mut followed_states = [(u64::MAX, SharedState::default()); FOLLOW_RING as usize];
     ready();
     let mut hot: Option<HotPath> = None;
     loop {
+        while let Some((_, request)) = control.try_receive()? {
+            if request.kind == Control::STOP_CONTROLLER && request.generation == generation {
+                // Leave the real-time core's priority before tearing down: an exiting
+                // SCHED_FIFO process would hold the core against the controller now active.
+                crate::placement::apply(&crate::placement::RolePlacement {
+                    core: None,
+                    priority: crate::placement::Priority::Normal,
+                    lock_memory: false,
+                });
+                return Ok(counts);
+            }
+        }
         while let Some((header, estimate)) = estimates.try_receive()? {
             if header.is_stop() {
                 return Ok(counts);
@@ -409,11 +501,27 @@ pub fn run_controller(
                 continue;
             };
             let receive_ns = monotonic_ns();
+            if let (Some(follow), Some(followed)) = (follow, &followed) {
+                // The active generation's command[k-1] was received by the plant before
+                // sensors[k] was published: it is in the buffer. Drained every tick, so that
+                // this subscriber never holds the old controller back.
+                while let Some((h, c)) = followed.try_receive()? {
+                    if h.generation == follow.generation && !h.is_warmup() {
+                        followed_states[(h.tick % FOLLOW_RING) as usize] = (h.tick, c.shared_state());
+                    }
+                }
+                if header.tick <= follow.until_tick {
+                    let slot = &followed_states[((header.tick + FOLLOW_RING - 1) % FOLLOW_RING) as usize];
+                    if slot.0 + 1 == header.tick {
+                        controller.set_shared_state(&slot.1);
+                    }
+                }
+            }
             let command =
                 controller.step(sensor_header.sim_time, &State::from_array(&measured.measured), &estimate.disturbance);
             commands.send(
                 Header { receive_ns, generation, ..sensor_header },
-                CommandMessage::from_command(&command),
+                CommandMessage::from_command(&command, &controller.shared_state()),
             )?;
             hot.get_or_insert_with(HotPath::enter);
         }

@@ -106,11 +106,11 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         };
         let controller = {
             let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
-            scope.spawn(move || run_controller(config, LawKind::Dsmndobc, 1, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
+            scope.spawn(move || run_controller(config, LawKind::Dsmndobc, 1, None, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
         };
         ready_rx.recv().unwrap();
         ready_rx.recv().unwrap();
-        let plant = run_plant(&config, LawKind::Dsmndobc, &run_id, Mode::Lockstep, || {}).expect("plant runs");
+        let plant = run_plant(&config, LawKind::Dsmndobc, None, &run_id, Mode::Lockstep, || {}).expect("plant runs");
         observer.join().unwrap().expect("observer runs");
         controller.join().unwrap().expect("controller runs");
         plant.ticks

@@ -57,6 +57,11 @@ pub struct FlyArgs {
     /// `none`. Default: SCHED_FIFO 80, 79, 78 for plant, observer, controller, memory locked.
     #[arg(long)]
     pub priority: Option<String>,
+    /// Hot-swap the controller mid-flight: `TIME:LAW`, TIME in seconds (`20s`) or ticks
+    /// (`20000`). The new controller shadows from the start and takes over at that tick after
+    /// `[swap] shadow_commands` consecutive on-time commands, or the swap is rolled back.
+    #[arg(long)]
+    pub swap_at: Option<String>,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -73,6 +78,16 @@ pub struct RoleArgs {
     pub mode: String,
     #[arg(long, default_value_t = 1)]
     pub generation: u64,
+    /// A shadow controller: the generation it follows until `--follow-until`.
+    #[arg(long)]
+    pub follow_generation: Option<u64>,
+    #[arg(long)]
+    pub follow_until: Option<u64>,
+    /// The plant: switch to `--switch-generation` at `--switch-tick`.
+    #[arg(long)]
+    pub switch_generation: Option<u64>,
+    #[arg(long)]
+    pub switch_tick: Option<u64>,
     /// The run directory (monitor: where it writes the trajectory and histograms).
     #[arg(long)]
     pub run_dir: PathBuf,
@@ -101,8 +116,22 @@ fn plant_json(report: &PlantReport) -> Value {
         "refused": {"non_finite": report.refused.non_finite, "inactive_generation": report.refused.inactive_generation,
                     "wrong_tick": report.refused.wrong_tick, "total": report.refused.total()},
         "stopped_early": report.stopped_early,
+        "swaps": report.swaps.iter().flatten().map(|d| json!({
+            "tick": d.tick, "generation": d.generation, "outcome": outcome_name(d.outcome),
+            "max_command_difference": d.max_difference, "consecutive_shadow_commands": d.consecutive,
+        })).collect::<Vec<_>>(),
         "gaps": report.sequence.gaps, "duplicates": report.sequence.duplicates, "stale": report.sequence.stale,
     })
+}
+
+fn outcome_name(kind: u64) -> &'static str {
+    match kind {
+        Control::SWAPPED => "swapped",
+        Control::ROLLED_BACK_NOT_READY => "rolled back: the shadow was not ready (too few consecutive on-time commands)",
+        Control::ROLLED_BACK_DISAGREED => "rolled back: the shadow disagreed beyond the tolerance",
+        Control::ROLLED_BACK_NON_FINITE => "rolled back: the shadow sent a non-finite command",
+        _ => "unknown",
+    }
 }
 
 fn counts_json(counts: &roles::SequenceCounts) -> Value {
@@ -125,9 +154,21 @@ pub fn run_role(args: RoleArgs) -> anyhow::Result<()> {
         let _ = std::io::stdout().flush();
     };
     let mut result = match args.role.as_str() {
-        "plant" => plant_json(&roles::run_plant(&config, law, &args.run_id, mode, ready)?),
+        "plant" => {
+            let scheduled = match (args.switch_generation, args.switch_tick) {
+                (Some(generation), Some(tick)) => Some(roles::ScheduledSwitch { generation, tick }),
+                _ => None,
+            };
+            plant_json(&roles::run_plant(&config, law, scheduled, &args.run_id, mode, ready)?)
+        }
         "observer" => counts_json(&roles::run_observer(&config, &args.run_id, mode, ready)?),
-        "controller" => counts_json(&roles::run_controller(&config, law, args.generation, &args.run_id, mode, ready)?),
+        "controller" => {
+            let follow = match (args.follow_generation, args.follow_until) {
+                (Some(generation), Some(until_tick)) => Some(roles::Follow { generation, until_tick }),
+                _ => None,
+            };
+            counts_json(&roles::run_controller(&config, law, args.generation, follow, &args.run_id, mode, ready)?)
+        }
         "monitor" => {
             let report = run_monitor(&args.run_id, &args.run_dir, Duration::from_millis(250), ready, |status| {
                 println!("status {}", serde_json::to_string(status).expect("status serialises"));
@@ -204,9 +245,12 @@ struct Flight {
 }
 
 impl Flight {
+    #[allow(clippy::too_many_arguments)]
     fn start(
         &mut self,
         name: &'static str,
+        role: &str,
+        extra: &[String],
         config: &Path,
         law: LawKind,
         mode: Mode,
@@ -215,7 +259,8 @@ impl Flight {
     ) -> anyhow::Result<()> {
         let exe = std::env::current_exe().context("cannot find the kestrel executable")?;
         let mut child = Command::new(exe)
-            .args(["role", name, "--run-id", &self.run_id, "--law", law.name(), "--mode", mode.name()])
+            .args(["role", role, "--run-id", &self.run_id, "--law", law.name(), "--mode", mode.name()])
+            .args(extra)
             .arg("--config")
             .arg(config)
             .arg("--run-dir")
@@ -310,6 +355,8 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     if let Some(spec) = &args.priority {
         graph.with_priority(spec)?;
     }
+    let ticks = runtime::Scenario::resolve(&config).ticks(config.plant.dt);
+    let swap = args.swap_at.as_deref().map(|text| parse_swap(text, config.plant.dt, ticks)).transpose()?;
     let run_id = new_run_id();
     let run_dir = args.run_dir.join(&run_id);
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
@@ -328,7 +375,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     catch_signals();
     Namespace::cleanup(&run_id);
     let supervisor = placement::apply(graph.get(RoleName::Supervisor));
-    let outcome = fly(&run_id, &config_path, &run_dir, law, mode, &graph);
+    let outcome = fly(&run_id, &config_path, &run_dir, law, mode, &graph, swap);
     Namespace::cleanup(&run_id);
     let leftovers = Namespace::leftovers(&run_id);
     let mut report = outcome?;
@@ -352,7 +399,37 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
 }
 
 /// Start the graph, supervise it to its end, and collect every role's report.
-fn fly(run_id: &str, config: &Path, run_dir: &Path, law: LawKind, mode: Mode, graph: &GraphPlacement) -> anyhow::Result<Value> {
+/// A scheduled swap: from `tick` on, generation 2 carrying `law`.
+#[derive(Debug, Clone, Copy)]
+struct ScheduledSwap {
+    tick: u64,
+    law: LawKind,
+}
+
+/// `TIME:LAW` with TIME in seconds (`20s`, `1.5s`) or ticks (`20000`).
+fn parse_swap(text: &str, dt: f64, ticks: u64) -> anyhow::Result<ScheduledSwap> {
+    let allowed = "TIME:LAW, TIME in seconds (20s) or ticks (20000) inside the flight, LAW one of dsmndobc, pd, smc";
+    let (time, law) = text.split_once(':').ok_or_else(|| anyhow!("--swap-at {text:?}: expected {allowed}"))?;
+    let tick = match time.strip_suffix('s') {
+        Some(seconds) => seconds.parse::<f64>().ok().filter(|s| s.is_finite() && *s > 0.0).map(|s| (s / dt).round() as u64),
+        None => time.parse::<u64>().ok(),
+    };
+    let law = LawKind::parse(law);
+    match (tick, law) {
+        (Some(tick), Some(law)) if tick > 0 && tick < ticks => Ok(ScheduledSwap { tick, law }),
+        _ => bail!("--swap-at {text:?}: expected {allowed}"),
+    }
+}
+
+fn fly(
+    run_id: &str,
+    config: &Path,
+    run_dir: &Path,
+    law: LawKind,
+    mode: Mode,
+    graph: &GraphPlacement,
+    swap: Option<ScheduledSwap>,
+) -> anyhow::Result<Value> {
     let (sender, lines) = crossbeam_channel::unbounded();
     let mut flight = Flight {
         run_id: run_id.to_string(),
@@ -367,10 +444,22 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, law: LawKind, mode: Mode, gr
     let control = Sender::<Control>::new(&node, run_id, "control", false)?;
     // The supervisor reads `sensors` only to know the current tick when a child dies.
     let ticks = Receiver::<Sensors>::polling(&node, run_id, "sensors")?;
-    for role in [RoleName::Monitor, RoleName::Observer, RoleName::Controller, RoleName::Plant] {
-        flight.start(role.name(), config, law, mode, run_dir, graph.get(role))?;
+    for role in [RoleName::Monitor, RoleName::Observer, RoleName::Controller] {
+        flight.start(role.name(), role.name(), &[], config, law, mode, run_dir, graph.get(role))?;
     }
-    let plant = flight.roles.len() - 1;
+    if let Some(swap) = &swap {
+        let extra = ["--generation", "2", "--follow-generation", "1", "--follow-until"].map(String::from);
+        let mut extra = extra.to_vec();
+        extra.push(swap.tick.to_string());
+        flight.start("shadow", "controller", &extra, config, swap.law, mode, run_dir, graph.get(RoleName::Controller))?;
+    }
+    let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
+    let switch: Vec<String> = match &swap {
+        Some(swap) => ["--switch-generation".into(), "2".into(), "--switch-tick".into(), swap.tick.to_string()].to_vec(),
+        None => Vec::new(),
+    };
+    flight.start("plant", "plant", &switch, config, law, mode, run_dir, graph.get(RoleName::Plant))?;
+    let plant = flight.roles.iter().position(|r| r.name == "plant").expect("the plant was started");
     let mut tick = 0;
     let mut deaths: Vec<Death> = Vec::new();
     let mut stop_sent = false;
@@ -386,6 +475,15 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, law: LawKind, mode: Mode, gr
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => open_pipes = 0,
+        }
+        while let Some((_, ack)) = acks.try_receive()? {
+            // The switch is done or abandoned: the generation that lost stops cleanly.
+            let retired = if ack.kind == Control::SWAPPED { 1 } else { ack.generation };
+            control.send(Header::default(), Control { kind: Control::STOP_CONTROLLER, generation: retired, ..Control::default() })?;
+            if !flight.live {
+                continue;
+            }
+            eprintln!("\ntick {}: {} (generation {})", ack.tick, outcome_name(ack.kind), ack.generation);
         }
         while let Some((header, _)) = ticks.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
@@ -413,7 +511,7 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, law: LawKind, mode: Mode, gr
         let plant_alive = flight.roles[plant].exit.is_none();
         if (interrupted || !deaths.is_empty()) && !stop_sent && plant_alive {
             // Stop the clock first; the plant's STOP then ends every other role.
-            control.send(Header::default(), Control { kind: Control::STOP })?;
+            control.send(Header::default(), Control { kind: Control::STOP, ..Control::default() })?;
             stop_sent = true;
         }
         if !plant_alive && flight.roles[plant].judged && flight.roles[plant].report.is_none() {
@@ -441,6 +539,7 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, law: LawKind, mode: Mode, gr
         "plant": report_of("plant"),
         "observer": report_of("observer"),
         "controller_process": report_of("controller"),
+        "shadow_process": report_of("shadow"),
         "monitor": report_of("monitor"),
         "placement": flight.roles.iter().map(|r| (r.name.to_string(), r.granted.clone())).collect::<serde_json::Map<_, _>>(),
     }))

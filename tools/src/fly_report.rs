@@ -70,6 +70,20 @@ pub fn render(report: &Value) -> String {
             death["status"].as_str().unwrap_or("?")
         );
     }
+    for swap in plant["swaps"].as_array().into_iter().flatten() {
+        out += &format!(
+            "swap at tick {} to generation {}: {}; {} consecutive on-time shadow commands, largest command difference over the window {:.4} N\n",
+            swap["tick"],
+            swap["generation"],
+            swap["outcome"].as_str().unwrap_or("?"),
+            swap["consecutive_shadow_commands"],
+            swap["max_command_difference"].as_f64().unwrap_or(f64::NAN)
+        );
+        if let (Some(tick), Some(misses)) = (swap["tick"].as_u64(), monitor["miss_ticks"].as_array()) {
+            let near: Vec<u64> = misses.iter().filter_map(|t| t.as_u64()).filter(|t| t.abs_diff(tick) <= 100).collect();
+            out += &format!("  misses within 100 ticks of it: {near:?}\n");
+        }
+    }
     let same = |a: &Value, b: &Value| if a == b { "equal" } else { "DIFFERENT" };
     out += &format!(
         "truth digest:   plant {}  monitor {}  ({})\ncommand digest: plant {}  monitor {}  ({})\n",
@@ -91,8 +105,10 @@ pub fn render(report: &Value) -> String {
         plant["refused"]["wrong_tick"]
     );
     out += "processes:";
-    for (name, key) in [("plant", "plant"), ("observer", "observer"), ("controller", "controller_process"), ("monitor", "monitor")] {
-        out += &format!("  {name} pid {}", report[key]["pid"]);
+    for (name, key) in [("plant", "plant"), ("observer", "observer"), ("controller", "controller_process"), ("shadow", "shadow_process"), ("monitor", "monitor")] {
+        if !report[key].is_null() {
+            out += &format!("  {name} pid {}", report[key]["pid"]);
+        }
     }
     out += &format!("  supervisor pid {}\n", report["supervisor_pid"]);
     out += "inputs not of the expected tick (gaps / duplicates / stale):";

@@ -1,0 +1,92 @@
+//! Hot swaps in lockstep (ARCHITECTURE 6): a swap to the same law with the same gains is
+//! invisible in the truth digest, and a swap between laws equals an `inprocess` run that
+//! changes law at the same tick. The old controller stops cleanly and nothing is left behind.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use controller::LawKind;
+use runtime::ipc::Namespace;
+use runtime::{run_inprocess_with_swaps, Config, LawChange};
+use serde_json::Value;
+
+const DURATION: f64 = 3.0;
+const SWAP_TICK: u64 = 1500;
+
+fn fly(law: LawKind, swap: Option<&str>, name: &str) -> Value {
+    let dir = std::env::temp_dir().join(format!("kestrel-swap-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
+    command
+        .args(["fly", "--scenario", "s1", "--wind", "20", "--controller", law.name(), "--mode", "lockstep"])
+        .args(["--seed", "4", "--duration", &DURATION.to_string()])
+        .arg("--run-dir")
+        .arg(&dir);
+    if let Some(swap) = swap {
+        command.args(["--swap-at", swap]);
+    }
+    let output = command.output().expect("kestrel runs");
+    assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let run_id = stdout.lines().next().and_then(|l| l.strip_prefix("run ")).and_then(|l| l.split(':').next()).expect("run id");
+    assert!(Namespace::leftovers(run_id).is_empty(), "left in /dev/shm");
+    let path: PathBuf = dir.join(run_id).join("report.json");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("json");
+    let _ = std::fs::remove_dir_all(&dir);
+    report
+}
+
+fn assert_swapped(report: &Value) {
+    let swaps = report["plant"]["swaps"].as_array().expect("swaps");
+    assert_eq!(swaps.len(), 1, "{report}");
+    assert_eq!(swaps[0]["outcome"], "swapped", "{}", swaps[0]);
+    assert_eq!(swaps[0]["tick"], SWAP_TICK);
+    assert_eq!(swaps[0]["generation"], 2);
+    assert!(swaps[0]["consecutive_shadow_commands"].as_u64().unwrap() >= 200, "N on-time shadow commands first");
+    assert!(report["deaths"].as_array().unwrap().is_empty(), "the old controller stopped cleanly: {report}");
+    assert!(report["controller_process"]["pid"].is_u64() && report["shadow_process"]["pid"].is_u64(), "both reported");
+    assert_eq!(report["monitor"]["truth_digest"], report["plant"]["truth_digest"]);
+    assert_eq!(report["monitor"]["command_digest"], report["plant"]["command_digest"], "the monitor followed the switch");
+}
+
+#[test]
+fn a_swap_to_the_same_law_is_invisible() {
+    let plain = fly(LawKind::Dsmndobc, None, "plain");
+    let swapped = fly(LawKind::Dsmndobc, Some("1.5s:dsmndobc"), "same");
+    assert_swapped(&swapped);
+    assert_eq!(swapped["plant"]["swaps"][0]["max_command_difference"], 0.0, "identical commands over the shadow window");
+    assert_eq!(swapped["plant"]["truth_digest"], plain["plant"]["truth_digest"], "the swap cannot be seen in the truth");
+    assert_eq!(swapped["plant"]["command_digest"], plain["plant"]["command_digest"]);
+}
+
+#[test]
+fn a_swap_between_laws_equals_an_inprocess_law_change_at_the_same_tick() {
+    let swapped = fly(LawKind::Dsmndobc, Some(&format!("{SWAP_TICK}:smc")), "laws");
+    assert_swapped(&swapped);
+    let mut config = Config::default();
+    config.scenario.name = "s1".into();
+    config.scenario.wind = Some(20.0);
+    config.scenario.duration = Some(DURATION);
+    config.seed = 4;
+    let changed = run_inprocess_with_swaps(&config, LawKind::Dsmndobc, &[LawChange { tick: SWAP_TICK, law: LawKind::Smc }], |_| {})
+        .expect("runs");
+    let unchanged = runtime::run_inprocess(&config, LawKind::Dsmndobc, |_| {}).expect("runs");
+    assert_eq!(swapped["plant"]["truth_digest"], changed.truth_digest.hex(), "lockstep swap = inprocess law change");
+    assert_ne!(changed.truth_digest, unchanged.truth_digest, "and the law change is visible");
+}
+
+#[test]
+fn a_bad_swap_request_is_refused_before_anything_starts() {
+    for bad in ["20:unknown", "0:smc", "99999s:smc", "smc", "x:pd"] {
+        let output = Command::new(env!("CARGO_BIN_EXE_kestrel"))
+            .args(["fly", "--mode", "lockstep", "--duration", "2", "--swap-at", bad, "--run-dir"])
+            .arg(std::env::temp_dir().join("kestrel-swap-test-never"))
+            .output()
+            .expect("kestrel runs");
+        assert!(!output.status.success(), "{bad} accepted");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains("--swap-at") && stderr.contains("TIME:LAW"), "{bad}: {stderr}");
+        assert!(!String::from_utf8_lossy(&output.stdout).contains("run "), "{bad}: nothing started");
+    }
+    assert!(!std::env::temp_dir().join("kestrel-swap-test-never").exists(), "no run directory made");
+}
