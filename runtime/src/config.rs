@@ -66,6 +66,24 @@ pub struct Config {
     pub observer: ObserverConfig,
     pub controller: ControllerConfig,
     pub swap: SwapConfig,
+    pub failover: FailoverConfig,
+}
+
+/// `[failover]`: what the plant does when the active controller misses (ARCHITECTURE 6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FailoverConfig {
+    /// M: consecutive misses after which the standby takes over, or, without one, after which
+    /// the plant stops holding the last command and applies the safe command.
+    pub misses: u64,
+    /// The safe command's thrust per rotor, N; 0 means the nominal hover thrust M g / 4.
+    pub safe_thrust: f64,
+}
+
+impl Default for FailoverConfig {
+    fn default() -> Self {
+        Self { misses: 3, safe_thrust: 0.0 }
+    }
 }
 
 /// `[swap]`: hot swaps (ARCHITECTURE 6).
@@ -96,6 +114,7 @@ impl Default for Config {
             observer: ObserverConfig::default(),
             controller: ControllerConfig::default(),
             swap: SwapConfig::default(),
+            failover: FailoverConfig::default(),
         }
     }
 }
@@ -164,6 +183,20 @@ impl Config {
                 key: "swap.shadow_commands".into(),
                 value: self.swap.shadow_commands.to_string(),
                 allowed: "an integer from 1 to 1000 (the plant keeps 1024 ticks of history)".into(),
+            });
+        }
+        if self.failover.misses == 0 || self.failover.misses > 1000 {
+            return Err(ConfigError::Invalid {
+                key: "failover.misses".into(),
+                value: self.failover.misses.to_string(),
+                allowed: "an integer from 1 to 1000".into(),
+            });
+        }
+        if !(self.failover.safe_thrust.is_finite() && self.failover.safe_thrust >= 0.0) {
+            return Err(ConfigError::Invalid {
+                key: "failover.safe_thrust".into(),
+                value: self.failover.safe_thrust.to_string(),
+                allowed: "a thrust per rotor >= 0 N (0: the nominal hover thrust)".into(),
             });
         }
         if !(self.swap.tolerance.is_finite() && self.swap.tolerance >= 0.0) {

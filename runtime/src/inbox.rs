@@ -27,6 +27,19 @@ pub struct Shadow {
     pub non_finite: bool,
 }
 
+/// What the plant applies at a tick whose wait is over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Resolution {
+    /// The active generation's command.
+    Served(CommandMessage),
+    /// The standby's command: it is the active generation from now on.
+    FailedOver { command: CommandMessage, generation: u64 },
+    /// Missed: hold the last command.
+    Hold,
+    /// Missed more than allowed with no standby to take over: the safe command.
+    Safe,
+}
+
 /// What the plant does at the switch tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SwapDecision {
@@ -48,6 +61,12 @@ pub struct Inbox {
     pub tolerance: f64,
     pub refused: Refusals,
     pub sequence: SequenceCounts,
+    /// A permanent shadow that takes over by itself (ARCHITECTURE 6, failover).
+    pub standby: Option<u64>,
+    /// The standby's on-time command of the current tick, once it arrived.
+    standby_current: Option<CommandMessage>,
+    /// Consecutive ticks the active generation missed.
+    pub active_misses: u64,
     /// The active command of the current tick, once it arrived.
     current: Option<CommandMessage>,
     current_tick: u64,
@@ -70,6 +89,9 @@ impl Inbox {
             tolerance,
             refused: Refusals::default(),
             sequence: SequenceCounts::default(),
+            standby: None,
+            standby_current: None,
+            active_misses: 0,
             current: None,
             current_tick: 0,
             active_thrusts: [[0.0; 4]; HISTORY],
@@ -83,6 +105,7 @@ impl Inbox {
     pub fn begin(&mut self, tick: u64) {
         self.current_tick = tick;
         self.current = None;
+        self.standby_current = None;
         if let Some(shadow) = &mut self.shadow {
             if shadow.switch_tick == tick {
                 shadow.candidate = None;
@@ -128,6 +151,12 @@ impl Inbox {
             }
             return;
         }
+        if Some(header.generation) == self.standby {
+            if header.tick == self.current_tick && on_time && command.is_finite() {
+                self.standby_current = Some(*command);
+            }
+            return;
+        }
         if header.generation != self.active {
             self.refused.inactive_generation += 1;
         } else if !self.sequence.account(header.tick, self.current_tick) {
@@ -138,6 +167,36 @@ impl Inbox {
             self.current = Some(*command);
             self.active_thrusts[slot] = command.thrusts;
             self.active_ticks[slot] = header.tick;
+        }
+    }
+
+    /// Whether the standby's command for this tick is there (a failover could use it).
+    pub fn standby_ready(&self) -> bool {
+        self.standby_current.is_some()
+    }
+
+    /// The end of the tick's wait: a command arrived (`Served`), or the active generation
+    /// missed. On its `allowed`-th consecutive miss with the standby's command there, the
+    /// standby takes over at once (`FailedOver`); without a standby the plant holds for
+    /// `allowed` misses and then applies its safe command.
+    pub fn resolve(&mut self, allowed: u64) -> Resolution {
+        if let Some(command) = self.current {
+            self.active_misses = 0;
+            return Resolution::Served(command);
+        }
+        self.active_misses += 1;
+        match (self.standby, self.standby_current) {
+            (Some(standby), Some(command)) if self.active_misses >= allowed => {
+                self.active = standby;
+                self.standby = None;
+                self.active_misses = 0;
+                self.current = Some(command);
+                Resolution::FailedOver { command, generation: standby }
+            }
+            // With a standby the plant holds until the standby answers: the safe command is for
+            // a flight with no controller left to take over.
+            _ if self.active_misses > allowed && self.standby.is_none() => Resolution::Safe,
+            _ => Resolution::Hold,
         }
     }
 

@@ -164,4 +164,10 @@ impl Control {
     pub const ROLLED_BACK_DISAGREED: u64 = 12;
     /// Ack: at `tick` the shadow `generation` sent a non-finite command.
     pub const ROLLED_BACK_NON_FINITE: u64 = 13;
+    /// Ack: the active controller missed `count` consecutive deadlines; the standby
+    /// `generation` is active from `tick`.
+    pub const FAILED_OVER: u64 = 20;
+    /// Ack: the active controller missed more than allowed and there is no standby: the safe
+    /// command is applied from `tick`.
+    pub const SAFE_COMMAND: u64 = 21;
 }

@@ -375,7 +375,7 @@ pub fn run_monitor(
         }
         // Acknowledged switches: the plant sends each before sensors[K+1], so after the sensors.
         while let Some((_, ack)) = acks.try_receive()? {
-            if ack.kind == Control::SWAPPED && monitor.activation_count < monitor.activations.len() {
+            if (ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER) && monitor.activation_count < monitor.activations.len() {
                 monitor.activations[monitor.activation_count] = (ack.tick, ack.generation);
                 monitor.activation_count += 1;
             }

@@ -11,7 +11,7 @@ use plant::State;
 
 use crate::clock::{monotonic_ns, set_minimal_timer_slack, sleep_until_ns};
 use crate::config::Config;
-use crate::inbox::{Inbox, SwapDecision};
+use crate::inbox::{Inbox, Resolution, SwapDecision};
 use crate::inprocess::{nominal_model, Divergence, Loop, RunError, RunRules};
 use crate::scenario::Scenario;
 use crate::ipc::{IpcError, Namespace, Receiver, Sender};
@@ -149,6 +149,13 @@ pub struct PlantReport {
     pub stopped_early: bool,
     /// Every switch decision, in order (at most [`MAX_SWAPS`]).
     pub swaps: [Option<SwapDecision>; MAX_SWAPS],
+    /// (tick, generation) of the failover to the standby, if one happened.
+    pub failover: Option<(u64, u64)>,
+    /// Ticks on which the last command was held after a miss.
+    pub held_ticks: u64,
+    /// Ticks on which the safe command was applied, and the first of them.
+    pub safe_command_ticks: u64,
+    pub safe_command_from: Option<u64>,
 }
 
 /// Swap decisions a plant report holds.
@@ -167,6 +174,7 @@ pub fn run_plant(
     config: &Config,
     law: LawKind,
     scheduled: Option<ScheduledSwitch>,
+    standby: Option<u64>,
     run_id: &str,
     mode: Mode,
     ready: impl FnOnce(),
@@ -196,8 +204,23 @@ pub fn run_plant(
         sequence: SequenceCounts::default(),
         stopped_early: false,
         swaps: [None; MAX_SWAPS],
+        failover: None,
+        held_ticks: 0,
+        safe_command_ticks: 0,
+        safe_command_from: None,
     };
     let mut inbox = Inbox::new(FIRST_GENERATION, swap.shadow_commands, swap.tolerance);
+    inbox.standby = standby;
+    let allowed_misses = config.failover.misses;
+    let safe = CommandMessage {
+        thrusts: [if config.failover.safe_thrust > 0.0 {
+            config.failover.safe_thrust
+        } else {
+            config.vehicle.hover_thrust(1.0)
+        }; 4],
+        ..CommandMessage::default()
+    };
+    let mut on_safe_command = false;
     if let Some(switch) = scheduled {
         inbox.schedule(&Control { kind: Control::SWAP_AT, generation: switch.generation, tick: switch.tick, ..Control::default() });
     }
@@ -258,10 +281,8 @@ pub fn run_plant(
         let deadline_ns = scheduled_ns + budget_ns;
         let deadline_of = |k: u64| start_ns + k * period_ns + budget_ns;
         receive_command(&commands, &mut inbox, tick, lockstep, deadline_ns, deadline_of)?;
-        let mut command = inbox.current();
         if inbox.switching() {
-            if let Some((chosen, decision)) = inbox.decide() {
-                command = chosen;
+            if let Some((_, decision)) = inbox.decide() {
                 let ack = Control {
                     kind: decision.outcome,
                     generation: decision.generation,
@@ -278,20 +299,44 @@ pub fn run_plant(
         }
         let receive_ns = monotonic_ns();
         let mut flags = 0;
-        let command = match command {
-            Some(command) => {
+        // After a switch decision the inbox's current command is the chosen one.
+        let resolution = inbox.resolve(allowed_misses);
+        let command = match resolution {
+            Resolution::Served(command) => {
+                on_safe_command = false;
                 last_command = Some(command);
                 command
             }
-            None => {
+            Resolution::FailedOver { command, generation } => {
+                // ARCHITECTURE 6: on the M-th consecutive miss the standby takes over at once.
+                let ack = Control { kind: Control::FAILED_OVER, generation, tick, count: allowed_misses, ..Control::default() };
+                acks.send(Header { tick, ..Header::default() }, ack)?;
+                report.failover = Some((tick, generation));
+                on_safe_command = false;
+                last_command = Some(command);
+                command
+            }
+            Resolution::Hold | Resolution::Safe => {
                 report.misses += 1;
                 flags |= Header::MISSED_PREVIOUS;
                 if wake_ns > deadline_ns {
                     report.platform_misses += 1;
                     flags |= Header::PLATFORM_MISS_PREVIOUS;
                 }
-                // Hold command[k-1] (ARCHITECTURE 3); before any command, hover as started.
-                last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() })
+                if resolution == Resolution::Safe {
+                    if !on_safe_command {
+                        let ack = Control { kind: Control::SAFE_COMMAND, tick, count: allowed_misses, ..Control::default() };
+                        acks.send(Header { tick, ..Header::default() }, ack)?;
+                        report.safe_command_from.get_or_insert(tick);
+                    }
+                    on_safe_command = true;
+                    report.safe_command_ticks += 1;
+                    safe
+                } else {
+                    report.held_ticks += 1;
+                    // Hold command[k-1] (ARCHITECTURE 3); before any command, hover as started.
+                    last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() })
+                }
             }
         };
         if let Some(diverged) = rules.check(&sample, &command.to_command()) {
@@ -374,10 +419,14 @@ fn receive_command(
             if inbox.current().is_some() && waited >= CANDIDATE_WAIT.as_nanos() as u64 {
                 return Ok(());
             }
+            // A standby answered and the active did not: count a miss (M of them fail over).
+            if inbox.current().is_none() && inbox.standby_ready() && waited >= FAILOVER_WAIT.as_nanos() as u64 {
+                return Ok(());
+            }
             if waited >= WATCHDOG.as_nanos() as u64 {
                 return Err(RoleError::Watchdog { what: "command", tick, seconds: WATCHDOG.as_secs() });
             }
-            commands.wait(Some(if inbox.current().is_some() { CANDIDATE_WAIT } else { WATCHDOG }))?;
+            commands.wait(Some(if inbox.current().is_some() || inbox.standby_ready() { FAILOVER_WAIT } else { WATCHDOG }))?;
         } else {
             if monotonic_ns() >= deadline_ns {
                 return Ok(());
@@ -386,6 +435,9 @@ fn receive_command(
         }
     }
 }
+
+/// Lockstep: how long the plant waits for the active controller when the standby has answered.
+pub const FAILOVER_WAIT: Duration = Duration::from_millis(20);
 
 /// Lockstep: how long the plant waits for a shadow's command at its switch tick.
 pub const CANDIDATE_WAIT: Duration = Duration::from_secs(1);
@@ -456,6 +508,8 @@ pub fn run_controller(
     let estimates = Receiver::<Estimate>::new(&node, run_id, "estimate")?;
     let commands = Sender::<CommandMessage>::new(&node, run_id, "command", mode == Mode::Lockstep)?;
     let control = Receiver::<Control>::polling(&node, run_id, "control")?;
+    let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
+    let mut follow = follow;
     let followed = match follow {
         Some(_) => Some(Receiver::<CommandMessage>::polling(&node, run_id, "command")?),
         None => None,
@@ -480,6 +534,12 @@ pub fn run_controller(
                 return Ok(counts);
             }
         }
+        while let Some((_, ack)) = acks.try_receive()? {
+            // Once active, a former standby stands on its own.
+            if ack.kind == Control::FAILED_OVER && ack.generation == generation {
+                follow = None;
+            }
+        }
         while let Some((header, estimate)) = estimates.try_receive()? {
             if header.is_stop() {
                 return Ok(counts);
@@ -501,16 +561,17 @@ pub fn run_controller(
                 continue;
             };
             let receive_ns = monotonic_ns();
-            if let (Some(follow), Some(followed)) = (follow, &followed) {
+            if let Some(followed) = &followed {
                 // The active generation's command[k-1] was received by the plant before
                 // sensors[k] was published: it is in the buffer. Drained every tick, so that
                 // this subscriber never holds the old controller back.
+                let followed_generation = follow.map_or(u64::MAX, |f| f.generation);
                 while let Some((h, c)) = followed.try_receive()? {
-                    if h.generation == follow.generation && !h.is_warmup() {
+                    if h.generation == followed_generation && !h.is_warmup() {
                         followed_states[(h.tick % FOLLOW_RING) as usize] = (h.tick, c.shared_state());
                     }
                 }
-                if header.tick <= follow.until_tick {
+                if follow.is_some_and(|f| header.tick <= f.until_tick) {
                     let slot = &followed_states[((header.tick + FOLLOW_RING - 1) % FOLLOW_RING) as usize];
                     if slot.0 + 1 == header.tick {
                         controller.set_shared_state(&slot.1);

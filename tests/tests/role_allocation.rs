@@ -110,7 +110,7 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         };
         ready_rx.recv().unwrap();
         ready_rx.recv().unwrap();
-        let plant = run_plant(&config, LawKind::Dsmndobc, None, &run_id, Mode::Lockstep, || {}).expect("plant runs");
+        let plant = run_plant(&config, LawKind::Dsmndobc, None, None, &run_id, Mode::Lockstep, || {}).expect("plant runs");
         observer.join().unwrap().expect("observer runs");
         controller.join().unwrap().expect("controller runs");
         plant.ticks

@@ -62,6 +62,10 @@ pub struct FlyArgs {
     /// `[swap] shadow_commands` consecutive on-time commands, or the swap is rolled back.
     #[arg(long)]
     pub swap_at: Option<String>,
+    /// A standby controller (dsmndobc, pd or smc): a permanent shadow that takes over by itself
+    /// when the active controller misses `[failover] misses` consecutive deadlines or dies.
+    #[arg(long)]
+    pub standby: Option<String>,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -88,6 +92,9 @@ pub struct RoleArgs {
     pub switch_generation: Option<u64>,
     #[arg(long)]
     pub switch_tick: Option<u64>,
+    /// The plant: the standby's generation.
+    #[arg(long)]
+    pub standby_generation: Option<u64>,
     /// The run directory (monitor: where it writes the trajectory and histograms).
     #[arg(long)]
     pub run_dir: PathBuf,
@@ -116,6 +123,10 @@ fn plant_json(report: &PlantReport) -> Value {
         "refused": {"non_finite": report.refused.non_finite, "inactive_generation": report.refused.inactive_generation,
                     "wrong_tick": report.refused.wrong_tick, "total": report.refused.total()},
         "stopped_early": report.stopped_early,
+        "failover": report.failover.map(|(tick, generation)| json!({"tick": tick, "generation": generation})),
+        "held_ticks": report.held_ticks,
+        "safe_command_ticks": report.safe_command_ticks,
+        "safe_command_from": report.safe_command_from,
         "swaps": report.swaps.iter().flatten().map(|d| json!({
             "tick": d.tick, "generation": d.generation, "outcome": outcome_name(d.outcome),
             "max_command_difference": d.max_difference, "consecutive_shadow_commands": d.consecutive,
@@ -130,6 +141,8 @@ fn outcome_name(kind: u64) -> &'static str {
         Control::ROLLED_BACK_NOT_READY => "rolled back: the shadow was not ready (too few consecutive on-time commands)",
         Control::ROLLED_BACK_DISAGREED => "rolled back: the shadow disagreed beyond the tolerance",
         Control::ROLLED_BACK_NON_FINITE => "rolled back: the shadow sent a non-finite command",
+        Control::FAILED_OVER => "failed over to the standby",
+        Control::SAFE_COMMAND => "no controller answered: the safe command is applied",
         _ => "unknown",
     }
 }
@@ -159,7 +172,7 @@ pub fn run_role(args: RoleArgs) -> anyhow::Result<()> {
                 (Some(generation), Some(tick)) => Some(roles::ScheduledSwitch { generation, tick }),
                 _ => None,
             };
-            plant_json(&roles::run_plant(&config, law, scheduled, &args.run_id, mode, ready)?)
+            plant_json(&roles::run_plant(&config, law, scheduled, args.standby_generation, &args.run_id, mode, ready)?)
         }
         "observer" => counts_json(&roles::run_observer(&config, &args.run_id, mode, ready)?),
         "controller" => {
@@ -357,6 +370,10 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     }
     let ticks = runtime::Scenario::resolve(&config).ticks(config.plant.dt);
     let swap = args.swap_at.as_deref().map(|text| parse_swap(text, config.plant.dt, ticks)).transpose()?;
+    let standby = args.standby.as_deref().map(parse_law).transpose()?;
+    if swap.is_some() && standby.is_some() {
+        bail!("--swap-at and --standby together are not supported yet: give one of them");
+    }
     let run_id = new_run_id();
     let run_dir = args.run_dir.join(&run_id);
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
@@ -375,7 +392,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     catch_signals();
     Namespace::cleanup(&run_id);
     let supervisor = placement::apply(graph.get(RoleName::Supervisor));
-    let outcome = fly(&run_id, &config_path, &run_dir, law, mode, &graph, swap);
+    let outcome = fly(&run_id, &config_path, &run_dir, law, mode, &graph, swap, standby);
     Namespace::cleanup(&run_id);
     let leftovers = Namespace::leftovers(&run_id);
     let mut report = outcome?;
@@ -392,7 +409,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     std::fs::write(run_dir.join("report.txt"), &text)?;
     print!("{text}");
     println!("run directory: {}", run_dir.display());
-    if !report["deaths"].as_array().is_none_or(|d| d.is_empty()) {
+    if report["unhandled_deaths"].as_u64().unwrap_or(0) > 0 {
         bail!("the flight lost a process: see {}", run_dir.join("report.txt").display());
     }
     Ok(())
@@ -429,6 +446,7 @@ fn fly(
     mode: Mode,
     graph: &GraphPlacement,
     swap: Option<ScheduledSwap>,
+    standby: Option<LawKind>,
 ) -> anyhow::Result<Value> {
     let (sender, lines) = crossbeam_channel::unbounded();
     let mut flight = Flight {
@@ -453,15 +471,24 @@ fn fly(
         extra.push(swap.tick.to_string());
         flight.start("shadow", "controller", &extra, config, swap.law, mode, run_dir, graph.get(RoleName::Controller))?;
     }
+    if let Some(standby) = standby {
+        let extra = ["--generation", "2", "--follow-generation", "1", "--follow-until", &u64::MAX.to_string()].map(String::from);
+        flight.start("standby", "controller", &extra, config, standby, mode, run_dir, graph.get(RoleName::Controller))?;
+    }
     let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
-    let switch: Vec<String> = match &swap {
+    let mut switch: Vec<String> = match &swap {
         Some(swap) => ["--switch-generation".into(), "2".into(), "--switch-tick".into(), swap.tick.to_string()].to_vec(),
         None => Vec::new(),
     };
+    if standby.is_some() {
+        switch.extend(["--standby-generation".into(), "2".into()]);
+    }
+    let mut events: Vec<Value> = Vec::new();
     flight.start("plant", "plant", &switch, config, law, mode, run_dir, graph.get(RoleName::Plant))?;
     let plant = flight.roles.iter().position(|r| r.name == "plant").expect("the plant was started");
     let mut tick = 0;
     let mut deaths: Vec<Death> = Vec::new();
+    let mut handled_deaths = 0;
     let mut stop_sent = false;
     let mut interrupted = false;
     let mut open_pipes = flight.roles.len();
@@ -477,6 +504,17 @@ fn fly(
             Err(RecvTimeoutError::Disconnected) => open_pipes = 0,
         }
         while let Some((_, ack)) = acks.try_receive()? {
+            events.push(json!({"tick": ack.tick, "generation": ack.generation, "event": outcome_name(ack.kind)}));
+            if ack.kind == Control::FAILED_OVER || ack.kind == Control::SAFE_COMMAND {
+                if ack.kind == Control::FAILED_OVER {
+                    // The old active controller, if it still runs, is retired.
+                    control.send(Header::default(), Control { kind: Control::STOP_CONTROLLER, generation: 1, ..Control::default() })?;
+                }
+                if flight.live {
+                    eprintln!("\ntick {}: {}", ack.tick, outcome_name(ack.kind));
+                }
+                continue;
+            }
             // The switch is done or abandoned: the generation that lost stops cleanly.
             let retired = if ack.kind == Control::SWAPPED { 1 } else { ack.generation };
             control.send(Header::default(), Control { kind: Control::STOP_CONTROLLER, generation: retired, ..Control::default() })?;
@@ -505,11 +543,16 @@ fn fly(
                     if !status.success() || role.report.is_none() {
                         deaths.push(Death { role: role.name, tick, status: status.to_string() });
                     }
+                    if role.name == "controller" {
+                        // The plant handles its controller's death itself (ARCHITECTURE 6):
+                        // failover to the standby, or hold and then the safe command.
+                        handled_deaths += usize::from(!status.success() || role.report.is_none());
+                    }
                 }
             }
         }
         let plant_alive = flight.roles[plant].exit.is_none();
-        if (interrupted || !deaths.is_empty()) && !stop_sent && plant_alive {
+        if (interrupted || deaths.len() > handled_deaths) && !stop_sent && plant_alive {
             // Stop the clock first; the plant's STOP then ends every other role.
             control.send(Header::default(), Control { kind: Control::STOP, ..Control::default() })?;
             stop_sent = true;
@@ -540,6 +583,9 @@ fn fly(
         "observer": report_of("observer"),
         "controller_process": report_of("controller"),
         "shadow_process": report_of("shadow"),
+        "standby_process": report_of("standby"),
+        "events": events,
+        "unhandled_deaths": deaths.len() - handled_deaths,
         "monitor": report_of("monitor"),
         "placement": flight.roles.iter().map(|r| (r.name.to_string(), r.granted.clone())).collect::<serde_json::Map<_, _>>(),
     }))

@@ -212,24 +212,25 @@ fn ctrl_c_stops_the_clock_and_still_writes_the_report() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Without a standby, the plant handles its controller's death (ARCHITECTURE 6): it holds the
+/// last command, then applies the safe command; the supervisor reports the death with its tick
+/// and exit status, and everything is cleaned up. (Failover: tests/failover.rs.)
 #[test]
 fn sigkill_of_the_controller_is_noticed_and_cleaned_up() {
     let dir = run_dir("sigkill");
-    let flight = start(LawKind::Dsmndobc, 1, "realtime", 20.0, &dir);
+    let flight = start(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
     std::thread::sleep(Duration::from_millis(1500));
     let pid = controller_pid(&flight.run_id).expect("the controller process is running");
     // SAFETY: kill with a valid pid and signal.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-    let (ok, report) = flight.finish();
-    assert!(!ok, "a lost process fails the flight");
+    let (_, report) = flight.finish();
     let deaths = report["deaths"].as_array().expect("deaths");
     assert_eq!(deaths.len(), 1, "{report}");
     assert_eq!(deaths[0]["role"], "controller");
     assert!(deaths[0]["status"].as_str().unwrap().contains("SIGKILL"), "exit status reported: {}", deaths[0]);
     let death_tick = deaths[0]["tick"].as_u64().unwrap();
-    let ticks = report["plant"]["ticks"].as_u64().unwrap();
-    assert!(death_tick > 0 && ticks >= death_tick && ticks < 20_000, "noticed mid-flight: death {death_tick}, flown {ticks}");
-    assert_eq!(report["plant"]["stopped_early"], true, "the clock was stopped");
+    assert!(death_tick > 0, "noticed mid-flight: {death_tick}");
+    assert!(report["plant"]["safe_command_from"].as_u64().is_some_and(|t| t >= death_tick), "safe command after the death: {report}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,0 +1,86 @@
+//! Failover (ARCHITECTURE 6), in realtime, in its own test binary so that no other flight
+//! shares the real-time core: SIGKILL of the active controller with a standby running puts the
+//! plant on the standby within M ticks, nothing non-finite reaches the plant and the flight
+//! ends within normal tracking bounds; without a standby the plant holds the last command for
+//! exactly M consecutive missed ticks and then applies the configured safe command.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+const MISSES: u64 = 3; // [failover] misses, the default
+
+/// The active controller: `role controller` of the run without `--generation` (the standby,
+/// generation 2, has one).
+fn active_controller_pid(run_id: &str) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|entry| {
+        let pid = entry.file_name().to_string_lossy().parse::<u32>().ok()?;
+        let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
+        let args: Vec<String> = String::from_utf8_lossy(&cmdline).split('\0').map(String::from).collect();
+        let has = |pair: [&str; 2]| args.windows(2).any(|w| w[0] == pair[0] && w[1] == pair[1]);
+        (has(["role", "controller"]) && has(["--run-id", run_id]) && !args.iter().any(|a| a == "--generation")).then_some(pid)
+    })
+}
+
+/// Fly 6 s realtime, SIGKILL the active DSMNDOBC controller after 2 s, return the report.
+fn fly_and_kill(standby: Option<&str>, name: &str) -> Value {
+    let dir = std::env::temp_dir().join(format!("kestrel-failover-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
+    command.args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime", "--duration", "6"]);
+    if let Some(standby) = standby {
+        command.args(["--standby", standby]);
+    }
+    let mut child = command.arg("--run-dir").arg(&dir).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("starts");
+    let mut first = String::new();
+    BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
+    let run_id = first.strip_prefix("run ").and_then(|l| l.split(':').next()).expect("run id").to_string();
+    std::thread::sleep(Duration::from_secs(2));
+    let pid = active_controller_pid(&run_id).expect("the active controller runs");
+    // SAFETY: kill with a valid pid and signal.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let status = child.wait().expect("ends");
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(&run_id).join("report.json")).expect("report")).expect("json");
+    assert!(runtime::ipc::Namespace::leftovers(&run_id).is_empty(), "nothing left in /dev/shm");
+    assert!(status.success(), "a handled death is not a failed flight: {report}");
+    let _ = std::fs::remove_dir_all(&dir);
+    report
+}
+
+#[test]
+fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
+    let report = fly_and_kill(Some("pd"), "standby");
+    let plant = &report["plant"];
+    let death = report["deaths"][0]["tick"].as_u64().expect("the death is reported");
+    let failover = plant["failover"]["tick"].as_u64().expect("a failover happened");
+    assert_eq!(plant["failover"]["generation"], 2);
+    assert!(failover >= death.saturating_sub(1) && failover <= death + MISSES, "death at {death}, failover at {failover}");
+    assert_eq!(plant["refused"]["non_finite"], 0, "nothing non-finite offered");
+    assert!(plant["divergence"].is_null(), "{report}");
+    assert_eq!(plant["ticks"], 6000, "the flight flew to its end");
+    assert_eq!(plant["safe_command_ticks"], 0, "with a standby the safe command is never needed");
+    let position_max = report["monitor"]["tracking_max"].as_array().unwrap().iter().find(|e| e[0] == "position").unwrap()[1]
+        .as_f64()
+        .unwrap();
+    assert!(position_max < 0.1, "within normal tracking bounds: max position error {position_max} m");
+    assert_eq!(report["monitor"]["truth_digest"], plant["truth_digest"], "the monitor followed the failover");
+}
+
+#[test]
+fn without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command() {
+    let report = fly_and_kill(None, "safe");
+    let plant = &report["plant"];
+    let safe_from = plant["safe_command_from"].as_u64().expect("the safe command was applied");
+    let misses: Vec<u64> = report["monitor"]["miss_ticks"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
+    // The M ticks before the safe command were consecutive misses with the last command held.
+    for tick in safe_from - MISSES..safe_from {
+        assert!(misses.contains(&tick), "tick {tick} before the safe command was a held miss");
+    }
+    assert!(plant["held_ticks"].as_u64().unwrap() >= MISSES);
+    let events = report["events"].as_array().expect("events");
+    assert!(events.iter().any(|e| e["tick"] == safe_from && e["event"].as_str().unwrap().contains("safe command")), "{events:?}");
+    assert!(plant["failover"].is_null());
+}
