@@ -50,7 +50,13 @@ fn fly_and_kill(standby: Option<&str>, name: &str) -> Value {
     report
 }
 
+/// The two cases run one after the other, so that only one flight holds the real-time core.
 #[test]
+fn failover_and_safe_command() {
+    the_standby_takes_over_within_m_ticks_of_the_active_controllers_death();
+    without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command();
+}
+
 fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
     let report = fly_and_kill(Some("pd"), "standby");
     let plant = &report["plant"];
@@ -61,7 +67,9 @@ fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
     assert_eq!(plant["refused"]["non_finite"], 0, "nothing non-finite offered");
     assert!(plant["divergence"].is_null(), "{report}");
     assert_eq!(plant["ticks"], 6000, "the flight flew to its end");
-    assert_eq!(plant["safe_command_ticks"], 0, "with a standby the safe command is never needed");
+    // Until the failover the standby stood by, so the plant held rather than go safe; after it
+    // there is no standby left, and a long host stall could rightly end in the safe command.
+    assert!(plant["safe_command_from"].as_u64().is_none_or(|t| t > failover), "no safe command while a standby stood by: {plant}");
     let position_max = report["monitor"]["tracking_max"].as_array().unwrap().iter().find(|e| e[0] == "position").unwrap()[1]
         .as_f64()
         .unwrap();
@@ -69,7 +77,6 @@ fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
     assert_eq!(report["monitor"]["truth_digest"], plant["truth_digest"], "the monitor followed the failover");
 }
 
-#[test]
 fn without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command() {
     let report = fly_and_kill(None, "safe");
     let plant = &report["plant"];
