@@ -4,6 +4,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod flight_log;
 pub mod inbox;
 pub mod inprocess;
 pub mod ipc;

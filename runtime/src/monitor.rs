@@ -18,6 +18,7 @@ use hdrhistogram::Histogram;
 use plant::{Digest, State};
 use serde::{Deserialize, Serialize};
 
+use crate::flight_log::{FinishedTick, FlightLog, FlightLogError, Source};
 use crate::ipc::{IpcError, Namespace, Receiver};
 use crate::messages::{CommandMessage, Control, Estimate, Header, Sensors, Truth};
 use crate::metrics::{tracking_errors, TrackingMetrics, TRACKED};
@@ -131,6 +132,8 @@ fn histogram() -> Histogram<u64> {
 
 struct Ledger {
     histograms: Vec<Histogram<u64>>,
+    /// The values of the tick being finished (0: none), for the flight log's ledger row.
+    this_tick: [u64; LEDGER.len()],
 }
 
 impl Ledger {
@@ -139,6 +142,7 @@ impl Ledger {
             // Saturate at the histogram's bounds rather than lose an outlier.
             let value = later_ns.saturating_sub(earlier_ns).clamp(1, 100_000_000_000);
             self.histograms[index].saturating_record(value);
+            self.this_tick[index] = value;
         }
     }
 }
@@ -157,6 +161,7 @@ struct Monitor {
     dropped: [u64; 4],
     position_error: f64,
     trajectory: Option<BufWriter<File>>,
+    flight_log: Option<FlightLog>,
     /// (tick, generation) of every switch the plant acknowledged, in order.
     activations: [(u64, u64); 8],
     activation_count: usize,
@@ -209,6 +214,8 @@ impl Monitor {
     fn finish(&mut self, k: u64, slot: Slot, next: &Header, applied: &[f64; 4]) -> std::io::Result<()> {
         let missing = [slot.sensors.is_none(), slot.truth.is_none(), slot.estimate.is_none(), slot.command.is_none()];
         let missed = next.has(Header::MISSED_PREVIOUS);
+        self.ledger.this_tick = [0; LEDGER.len()];
+        let mut tracked = false;
         for (channel, absent) in missing.iter().enumerate() {
             // A missed command may simply never have been sent; that is a miss, not a drop.
             if *absent && !(channel == 3 && missed) {
@@ -266,6 +273,7 @@ impl Monitor {
             if applied_command.is_some() {
                 if truth.on_ground == 0 || k == 0 {
                     self.tracking.record(&state, &command);
+                    tracked = true;
                 }
                 self.position_error = tracking_errors(&state, &command)[6];
             }
@@ -286,6 +294,21 @@ impl Monitor {
                     },
                 )?;
             }
+        }
+        if let Some(log) = &mut self.flight_log {
+            log.finished_tick(&FinishedTick {
+                tick: k,
+                sensors: slot.sensors.as_ref(),
+                truth: slot.truth.as_ref(),
+                estimate: slot.estimate.as_ref(),
+                commands: &slot.commands,
+                missed,
+                platform_miss: next.has(Header::PLATFORM_MISS_PREVIOUS),
+                applied_generation: if missed { None } else { slot.command.map(|(h, _)| h.generation) },
+                tracked,
+                saturated: applied_command.is_some_and(|c| c.saturated != 0),
+                latency_ns: &self.ledger.this_tick,
+            });
         }
         Ok(())
     }
@@ -318,8 +341,9 @@ impl Monitor {
     }
 }
 
-/// Run the monitor until the plant's STOP; write the trajectory CSV and the histogram log
-/// into `run_dir`, call `status` about every `status_every`.
+/// Run the monitor until the plant's STOP; write the trajectory CSV, the flight log
+/// (`flight.mcap`, [`crate::flight_log`]) and the histogram log into `run_dir`, call
+/// `status` about every `status_every`.
 pub fn run_monitor(
     run_id: &str,
     run_dir: &Path,
@@ -337,10 +361,11 @@ pub fn run_monitor(
     let csv_path = run_dir.join("trajectory.csv");
     let mut csv = BufWriter::new(File::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e))?);
     writeln!(csv, "{}", trajectory::HEADER).map_err(|e| MonitorError::io(&csv_path, e))?;
+    let flight_log = FlightLog::create(&run_dir.join("flight.mcap"), Source::Monitor)?;
     let mut monitor = Monitor {
         ring: vec![Slot { tick: u64::MAX, ..Slot::default() }; RING],
         next_to_finish: 0,
-        ledger: Ledger { histograms: LEDGER.iter().map(|_| histogram()).collect() },
+        ledger: Ledger { histograms: LEDGER.iter().map(|_| histogram()).collect(), this_tick: [0; LEDGER.len()] },
         tracking: TrackingMetrics::default(),
         truth_digest: Digest::new(),
         command_digest: Digest::new(),
@@ -350,6 +375,7 @@ pub fn run_monitor(
         dropped: [0; 4],
         position_error: 0.0,
         trajectory: Some(csv),
+        flight_log: Some(flight_log),
         last_applied_command: None,
         activations: [(0, crate::roles::FIRST_GENERATION); 8],
         activation_count: 1,
@@ -374,7 +400,10 @@ pub fn run_monitor(
             }
         }
         // Acknowledged switches: the plant sends each before sensors[K+1], so after the sensors.
-        while let Some((_, ack)) = acks.try_receive()? {
+        while let Some((header, ack)) = acks.try_receive()? {
+            if let Some(log) = &mut monitor.flight_log {
+                log.event(&header, &ack);
+            }
             if (ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER) && monitor.activation_count < monitor.activations.len() {
                 monitor.activations[monitor.activation_count] = (ack.tick, ack.generation);
                 monitor.activation_count += 1;
@@ -410,6 +439,9 @@ pub fn run_monitor(
     }
     if let Some(mut csv) = monitor.trajectory.take() {
         csv.flush().map_err(|e| MonitorError::io(&csv_path, e))?;
+    }
+    if let Some(log) = monitor.flight_log.take() {
+        log.finish()?;
     }
     write_histogram_log(&run_dir.join("histograms.hlog"), &monitor.ledger.histograms, start.elapsed())?;
     let rms = monitor.tracking.rms();
@@ -454,6 +486,8 @@ fn write_histogram_log(path: &Path, histograms: &[Histogram<u64>], length: Durat
 pub enum MonitorError {
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error(transparent)]
+    FlightLog(#[from] FlightLogError),
     #[error("cannot write {path}: {source}")]
     Io { path: String, source: std::io::Error },
 }
