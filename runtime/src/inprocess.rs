@@ -33,6 +33,8 @@ pub struct TickRecord<'a> {
     pub sample: &'a StepSample,
     pub estimate: &'a [f64; 4],
     pub command: &'a Command,
+    /// The controller's shared state after this step (what `command` messages carry).
+    pub shared: &'a controller::SharedState,
 }
 
 /// The figures of one run (SPEC 8).
@@ -207,7 +209,7 @@ pub fn run_inprocess_with_swaps(
             controller.set_law(config.controller.law(change.law));
         }
         let command = controller.step(sample.time, &sample.measured, &estimate);
-        record(&TickRecord { sample: &sample, estimate: &estimate, command: &command });
+        record(&TickRecord { sample: &sample, estimate: &estimate, command: &command, shared: &controller.shared_state() });
         if plant.touchdown().is_none() {
             tracking.record(&sample.truth, &command);
             if let Some(previous) = &previous {

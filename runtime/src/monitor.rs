@@ -57,7 +57,7 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
-    fn of(h: &Histogram<u64>) -> Self {
+    pub fn of(h: &Histogram<u64>) -> Self {
         Self {
             count: h.len(),
             p50: h.value_at_quantile(0.5),
@@ -125,7 +125,8 @@ impl Slot {
     }
 }
 
-fn histogram() -> Histogram<u64> {
+/// A ledger histogram: the bounds and precision of every distribution the monitor keeps.
+pub fn histogram() -> Histogram<u64> {
     // 1 ns .. 100 s at 3 significant digits: allocated once, recording never allocates.
     Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds")
 }

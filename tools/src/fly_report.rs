@@ -1,7 +1,12 @@
 //! The text report of a flight, rendered from its `report.json` (so that the two never
-//! disagree).
+//! disagree), and its tables (ARCHITECTURE 4 and 8, SPEC 8), which `report.html` shows too.
 
+use controller::LawKind;
+use runtime::ScenarioId;
 use serde_json::Value;
+
+use crate::summary::{paper_column, paper_rms, UNITS};
+use crate::table::Table;
 
 fn us(ns: &Value) -> String {
     ns.as_f64().map_or("—".into(), |v| format!("{:.1}", v / 1000.0))
@@ -28,36 +33,8 @@ pub fn render(report: &Value) -> String {
         out += "  (interrupted by a signal)";
     }
     out += "\n";
-    if let Some(placement) = report["placement"].as_object() {
-        out += "placement and priority as granted (read back):\n";
-        for (role, granted) in placement {
-            out += &format!(
-                "  {:<11} cores {}, {} {}, memory locked {}, timer slack {} ns",
-                role,
-                granted["cores"].as_array().map(|c| c.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")).unwrap_or_default(),
-                granted["policy"].as_str().unwrap_or("?"),
-                granted["priority"],
-                granted["memory_locked"],
-                granted["timer_slack_ns"]
-            );
-            for refusal in granted["refused"].as_array().into_iter().flatten() {
-                out += &format!("; REFUSED {}", refusal.as_str().unwrap_or("?"));
-            }
-            out += "\n";
-        }
-    }
-    if let Some(env) = report["environment"].as_object() {
-        out += &format!(
-            "environment: kernel {}, preemption {}, {} ({} cores), governor {}, idle driver {}, isolated cores {}, sched_rt_runtime_us {}\n",
-            env["kernel"].as_str().unwrap_or("?"),
-            env["preemption"].as_str().unwrap_or("?"),
-            env["cpu_model"].as_str().unwrap_or("?"),
-            env["cores"],
-            env["governor"].as_str().unwrap_or("?"),
-            env["cpuidle_driver"].as_str().unwrap_or("?"),
-            env["isolated_cores"].as_str().unwrap_or("?"),
-            env["sched_rt_runtime_us"].as_str().unwrap_or("?"),
-        );
+    for table in tables(report).iter().filter(|t| t.title.starts_with("placement") || t.title == "environment") {
+        out += &table.to_text();
     }
     if let Some(d) = plant["divergence"].as_object() {
         out += &format!("DIVERGED at tick {} (t = {} s): {}\n", d["tick"], d["time"], d["cause"].as_str().unwrap_or("?"));
@@ -123,29 +100,81 @@ pub fn render(report: &Value) -> String {
             dropped[0], dropped[1], dropped[2], dropped[3]
         );
     }
-    if let Some(ledger) = monitor["ledger"].as_array() {
-        out += &format!("\n{:<30}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}\n", "deadline ledger (µs)", "count", "p50", "p99", "p99.9", "p99.99", "max");
-        for entry in ledger {
-            let (name, p) = (&entry[0], &entry[1]);
-            out += &format!(
-                "  {:<28}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
-                name.as_str().unwrap_or("?"),
-                p["count"],
-                us(&p["p50"]),
-                us(&p["p99"]),
-                us(&p["p999"]),
-                us(&p["p9999"]),
-                us(&p["max"])
-            );
-        }
-        out += "  (lockstep has no clock: wake-up lateness is not recorded there)\n";
-    }
-    if let (Some(rms), Some(max)) = (monitor["tracking_rms"].as_array(), monitor["tracking_max"].as_array()) {
-        out += &format!("\n{:<16}{:>12}{:>12}\n", "tracking (SPEC 8)", "E_RMS", "E_MAX");
-        for (r, m) in rms.iter().zip(max) {
-            out += &format!("  {:<14}{:>12.6}{:>12.6}\n", r[0].as_str().unwrap_or("?"), r[1].as_f64().unwrap_or(f64::NAN), m[1].as_f64().unwrap_or(f64::NAN));
-        }
-        out += &format!("  rotor saturation {:.2}%\n", 100.0 * monitor["saturation"].as_f64().unwrap_or(0.0));
+    for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
+        out += "\n";
+        out += &table.to_text();
     }
     out
+}
+
+/// The tables of a flight's report, in report order: placement and priority as granted, the
+/// environment, the deadline ledger, and tracking in the layout of the paper's tables with the
+/// paper's published E_RMS beside ours where the paper has the experiment.
+pub fn tables(report: &Value) -> Vec<Table> {
+    let mut tables = Vec::new();
+    if let Some(placement) = report["placement"].as_object() {
+        let mut table = Table::new("placement and priority as granted (read back)", &["cores", "policy", "priority", "memory locked", "timer slack (ns)", "refused"]);
+        for (role, granted) in placement {
+            let cores = granted["cores"].as_array().map(|c| c.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")).unwrap_or_default();
+            let refused: Vec<&str> = granted["refused"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
+            table.row(vec![
+                role.clone(),
+                cores,
+                granted["policy"].as_str().unwrap_or("?").to_string(),
+                granted["priority"].to_string(),
+                granted["memory_locked"].to_string(),
+                granted["timer_slack_ns"].to_string(),
+                if refused.is_empty() { "—".into() } else { refused.join("; ") },
+            ]);
+        }
+        tables.push(table);
+    }
+    if let Some(env) = report["environment"].as_object() {
+        let mut table = Table::new("environment", &["value"]);
+        for (key, value) in env {
+            table.row(vec![key.clone(), value.as_str().map_or_else(|| value.to_string(), str::to_string)]);
+        }
+        tables.push(table);
+    }
+    let monitor = &report["monitor"];
+    if let Some(ledger) = monitor["ledger"].as_array() {
+        let mut table = Table::new("deadline ledger (µs)", &["count", "p50", "p99", "p99.9", "p99.99", "max"]);
+        for entry in ledger {
+            let (name, p) = (&entry[0], &entry[1]);
+            let mut row = vec![name.as_str().unwrap_or("?").to_string(), p["count"].to_string()];
+            row.extend(["p50", "p99", "p999", "p9999", "max"].iter().map(|q| us(&p[*q])));
+            table.row(row);
+        }
+        table.note = Some("lockstep has no clock: wake-up lateness is not recorded there".into());
+        tables.push(table);
+    }
+    if let (Some(rms), Some(max)) = (monitor["tracking_rms"].as_array(), monitor["tracking_max"].as_array()) {
+        let law = report["controller"].as_str().and_then(LawKind::parse);
+        let scenario = report["scenario"].as_str().and_then(ScenarioId::parse);
+        let paper = scenario.zip(report["wind"].as_f64()).and_then(|(s, w)| paper_rms(s, w)).zip(law);
+        let mut columns = vec!["E_RMS", "E_MAX"];
+        let paper_title = law.map(|l| format!("paper's published E_RMS ({})", l.name().to_uppercase()));
+        if let (Some(_), Some(title)) = (&paper, &paper_title) {
+            columns.push(title);
+        }
+        let mut table = Table::new("tracking (SPEC 8)", &columns);
+        for (i, (r, m)) in rms.iter().zip(max).enumerate() {
+            let mut row = vec![
+                format!("{} ({})", r[0].as_str().unwrap_or("?"), UNITS.get(i).copied().unwrap_or("?")),
+                format!("{:.6}", r[1].as_f64().unwrap_or(f64::NAN)),
+                format!("{:.6}", m[1].as_f64().unwrap_or(f64::NAN)),
+            ];
+            if let Some((figures, law)) = &paper {
+                row.push(figures.get(i).map_or("—".into(), |f| format!("{:.4}", f[paper_column(*law)])));
+            }
+            table.row(row);
+        }
+        let mut note = format!("rotor saturation {:.2}%", 100.0 * monitor["saturation"].as_f64().unwrap_or(0.0));
+        if paper.is_some() {
+            note += "; the paper's figures come from its own gains and random streams: context, never a target";
+        }
+        table.note = Some(note);
+        tables.push(table);
+    }
+    tables
 }

@@ -11,6 +11,7 @@ mod record;
 mod report_json;
 mod sim;
 mod summary;
+mod table;
 mod sweep;
 mod wind;
 

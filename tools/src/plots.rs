@@ -1,9 +1,12 @@
-//! PNG figures of one run (plotters): tracking as the paper's Figures 5-6 and 8-9, the 3-D path
-//! (Figures 7, 10), and the disturbance with its estimate (Figure 4).
+//! PNG figures of a run (plotters, ARCHITECTURE 8): tracking as the paper's Figures 5-6 and
+//! 8-9, the 3-D path (Figures 7, 10), the disturbance with its estimate (Figure 4), the latency
+//! percentile distribution and the misses over a flight (ARCHITECTURE 4), the window around
+//! each swap or failover (ARCHITECTURE 6), and two runs overlaid.
 
 use std::path::Path;
 
 use anyhow::Context;
+use hdrhistogram::Histogram;
 use plotters::prelude::*;
 
 use crate::record::PlotPoint;
@@ -20,40 +23,79 @@ fn range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     (lo - pad)..(hi + pad)
 }
 
-/// Four stacked panels, each with two series over time.
-fn panels(
-    path: &Path,
-    title: &str,
-    labels: [&str; 4],
-    names: (&str, &str),
-    series: &[PlotPoint],
-    first: impl Fn(&PlotPoint, usize) -> f64,
-    second: impl Fn(&PlotPoint, usize) -> f64,
-) -> anyhow::Result<()> {
+/// One line of a panel plot: its name, colour, points and the value it draws of panel `i`.
+pub struct Line<'a> {
+    pub name: String,
+    pub color: RGBColor,
+    pub points: &'a [PlotPoint],
+    pub value: &'a dyn Fn(&PlotPoint, usize) -> f64,
+}
+
+/// Four stacked panels, one per channel, each with every line over time.
+pub fn panels(path: &Path, title: &str, labels: [&str; 4], lines: &[Line]) -> anyhow::Result<()> {
     let root = BitMapBackend::new(path, (1200, 1400)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 24))?;
-    let t_end = series.last().map_or(1.0, |p| p.t.max(1e-3));
+    let time = range(lines.iter().flat_map(|l| l.points.iter().map(|p| p.t)));
     for (i, area) in root.split_evenly((4, 1)).iter().enumerate() {
-        let y = range(series.iter().flat_map(|p| [first(p, i), second(p, i)]));
+        let y = range(lines.iter().flat_map(|l| l.points.iter().map(|p| (l.value)(p, i))));
         let mut chart = ChartBuilder::on(area)
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(80)
-            .build_cartesian_2d(0.0..t_end, y)?;
+            .build_cartesian_2d(time.clone(), y)?;
         chart.configure_mesh().x_desc("t (s)").y_desc(labels[i]).draw()?;
-        chart
-            .draw_series(LineSeries::new(series.iter().map(|p| (p.t, first(p, i))), &BLACK))?
-            .label(names.0)
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK));
-        chart
-            .draw_series(LineSeries::new(series.iter().map(|p| (p.t, second(p, i))), &RED))?
-            .label(names.1)
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
+        for line in lines {
+            let color = line.color;
+            chart
+                .draw_series(LineSeries::new(line.points.iter().map(|p| (p.t, (line.value)(p, i))).filter(|(_, v)| v.is_finite()), &color))?
+                .label(line.name.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+        }
         chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
     }
     root.present().with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
+}
+
+/// The tracking panels (z, phi, theta, psi) of one run: reference and actual.
+pub fn tracking(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Result<()> {
+    panels(
+        path,
+        &format!("{title}: reference and actual"),
+        CHANNELS,
+        &[
+            Line { name: "reference".into(), color: BLACK, points: series, value: &|p, i| p.reference[i] },
+            Line { name: "actual".into(), color: RED, points: series, value: &|p, i| p.actual[i] },
+        ],
+    )
+}
+
+/// Two runs' tracking overlaid: the first run's reference and both runs' actual values.
+pub fn tracking_compare(path: &Path, title: &str, (name_a, a): (&str, &[PlotPoint]), (name_b, b): (&str, &[PlotPoint])) -> anyhow::Result<()> {
+    panels(
+        path,
+        &format!("{title}: reference and both runs"),
+        CHANNELS,
+        &[
+            Line { name: format!("reference ({name_a})"), color: BLACK, points: a, value: &|p, i| p.reference[i] },
+            Line { name: name_a.to_string(), color: RED, points: a, value: &|p, i| p.actual[i] },
+            Line { name: name_b.to_string(), color: BLUE, points: b, value: &|p, i| p.actual[i] },
+        ],
+    )
+}
+
+/// The disturbance and its estimate (Figure 4).
+pub fn disturbance(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Result<()> {
+    panels(
+        path,
+        &format!("{title}: disturbance and its estimate"),
+        DISTURBANCES,
+        &[
+            Line { name: "d (injected)".into(), color: BLACK, points: series, value: &|p, i| p.disturbance[i] },
+            Line { name: "d_hat (observer)".into(), color: RED, points: series, value: &|p, i| p.estimate[i] },
+        ],
+    )
 }
 
 fn path_3d(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Result<()> {
@@ -89,25 +131,128 @@ fn path_3d(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Result<()>
 
 /// Write `tracking.png`, `path3d.png` and `disturbance.png` into `dir`; returns the file names.
 pub fn write_run_plots(dir: &Path, series: &[PlotPoint], title: &str) -> anyhow::Result<Vec<String>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create --plot folder {}", dir.display()))?;
-    panels(
-        &dir.join("tracking.png"),
-        &format!("{title}: reference and actual"),
-        CHANNELS,
-        ("reference", "actual"),
-        series,
-        |p, i| p.reference[i],
-        |p, i| p.actual[i],
-    )?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the plot folder {}", dir.display()))?;
+    tracking(&dir.join("tracking.png"), title, series)?;
     path_3d(&dir.join("path3d.png"), &format!("{title}: 3-D path"), series)?;
-    panels(
-        &dir.join("disturbance.png"),
-        &format!("{title}: disturbance and its estimate"),
-        DISTURBANCES,
-        ("d (injected)", "d_hat (observer)"),
-        series,
-        |p, i| p.disturbance[i],
-        |p, i| p.estimate[i],
-    )?;
+    disturbance(&dir.join("disturbance.png"), title, series)?;
     Ok(vec!["tracking.png".into(), "path3d.png".into(), "disturbance.png".into()])
+}
+
+/// How far along the distribution the latency plot reaches: 1 - 10^-NINES (p99.999).
+const NINES: f64 = 5.0;
+
+/// Latency against percentile (HdrHistogram's percentile distribution): x is the number of
+/// nines, so that the tail gets the room it deserves; y is logarithmic, µs.
+pub fn latency_distribution(path: &Path, title: &str, curves: &[(String, &Histogram<u64>)]) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let curves: Vec<&(String, &Histogram<u64>)> = curves.iter().filter(|(_, h)| !h.is_empty()).collect();
+    let steps = (NINES * 20.0) as usize;
+    let quantile = |step: usize| 1.0 - 10f64.powf(-(step as f64) / 20.0);
+    let lo = curves.iter().map(|(_, h)| h.min().max(1)).min().unwrap_or(1) as f64 / 1000.0;
+    let hi = curves.iter().map(|(_, h)| h.max().max(2)).max().unwrap_or(2) as f64 / 1000.0;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(20)
+        .x_label_area_size(40)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..NINES, ((lo * 0.8)..(hi * 1.25)).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("percentile")
+        .y_desc("latency (µs)")
+        .x_label_formatter(&|x| {
+            let percent = 100.0 * (1.0 - 10f64.powf(-x));
+            format!("{percent:.3}").trim_end_matches('0').trim_end_matches('.').to_string()
+        })
+        .draw()?;
+    if curves.is_empty() {
+        root.draw(&Text::new("no latency recorded", (500, 400), ("sans-serif", 24)))?;
+    }
+    for (i, (name, histogram)) in curves.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let points = (0..=steps).map(|s| (s as f64 / 20.0, histogram.value_at_quantile(quantile(s)).max(1) as f64 / 1000.0));
+        chart
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))?
+            .label(name.as_str())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart.configure_series_labels().position(SeriesLabelPosition::UpperLeft).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    root.present().with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// Misses over the flight: cumulative platform and runtime misses against simulated time.
+pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], runtime: &[f64]) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let top = (platform.len().max(runtime.len()).max(1) as f64) * 1.1;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{title}: misses ({} platform, {} runtime)", platform.len(), runtime.len()), ("sans-serif", 24))
+        .margin(20)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..duration.max(1e-3), 0.0..top)?;
+    chart.configure_mesh().x_desc("t (s)").y_desc("misses so far").draw()?;
+    for (name, times, color) in [("platform misses", platform, BLUE), ("runtime misses", runtime, RED)] {
+        // A step up at every miss.
+        let mut points = vec![(0.0, 0.0)];
+        for (n, t) in times.iter().enumerate() {
+            points.push((*t, n as f64));
+            points.push((*t, n as f64 + 1.0));
+        }
+        points.push((duration, times.len() as f64));
+        chart
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+        chart.draw_series(times.iter().enumerate().map(|(n, t)| Circle::new((*t, n as f64 + 1.0), 3, color.filled())))?;
+    }
+    chart.configure_series_labels().position(SeriesLabelPosition::UpperLeft).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    root.present().with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// The commands of one generation in an event window: (t, T1..T4).
+pub type GenerationCommands = (u64, Vec<(f64, [f64; 4])>);
+
+/// The window around a swap or failover at `event_time`: each generation's commanded thrusts
+/// (one panel per generation) and the tracking error before and after.
+pub fn event_window(path: &Path, title: &str, event_time: f64, commands: &[GenerationCommands], series: &[PlotPoint]) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (1200, 400 * (commands.len() + 1) as u32)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 24))?;
+    let time = range(series.iter().map(|p| p.t).chain(commands.iter().flat_map(|(_, c)| c.iter().map(|(t, _)| *t))));
+    let areas = root.split_evenly((commands.len() + 1, 1));
+    let marker = |y: &std::ops::Range<f64>| PathElement::new([(event_time, y.start), (event_time, y.end)], BLACK.stroke_width(1));
+    for ((generation, points), area) in commands.iter().zip(&areas) {
+        let y = range(points.iter().flat_map(|(_, t)| t.iter().copied()));
+        let mut chart = ChartBuilder::on(area).margin(10).x_label_area_size(35).y_label_area_size(80).build_cartesian_2d(time.clone(), y.clone())?;
+        chart.configure_mesh().x_desc("t (s)").y_desc(format!("generation {generation} thrust (N)")).draw()?;
+        for rotor in 0..4 {
+            let color = Palette99::pick(rotor).to_rgba();
+            chart
+                .draw_series(LineSeries::new(points.iter().map(|(t, th)| (*t, th[rotor])), color))?
+                .label(format!("T{}", rotor + 1))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+        }
+        chart.draw_series(std::iter::once(marker(&y)))?;
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    }
+    let area = areas.last().expect("one area for the tracking error");
+    let error_z = |p: &PlotPoint| p.reference[0] - p.actual[0];
+    let error_position = |p: &PlotPoint| (0..3).map(|a| (p.position_reference[a] - p.position[a]).powi(2)).sum::<f64>().sqrt();
+    let y = range(series.iter().flat_map(|p| [error_z(p), error_position(p)]));
+    let mut chart = ChartBuilder::on(area).margin(10).x_label_area_size(35).y_label_area_size(80).build_cartesian_2d(time, y.clone())?;
+    chart.configure_mesh().x_desc("t (s)").y_desc("tracking error (m)").draw()?;
+    for (name, color, f) in [("e_z", RED, &error_z as &dyn Fn(&PlotPoint) -> f64), ("3-D position error", BLUE, &error_position)] {
+        chart
+            .draw_series(LineSeries::new(series.iter().map(|p| (p.t, f(p))).filter(|(_, v)| v.is_finite()), &color))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+    }
+    chart.draw_series(std::iter::once(marker(&y)))?;
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    root.present().with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
 }

@@ -1,11 +1,14 @@
-//! Per-tick records of one run: the trajectory CSV of `kestrel sim --trajectory` and the
-//! decimated series its plots draw.
+//! Per-tick records of one in-process run: the trajectory CSV of `kestrel sim --trajectory`,
+//! the flight log of `kestrel sim --flight-log` (ARCHITECTURE 8) and the decimated series its
+//! plots draw.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::Context;
+use runtime::flight_log::{FlightLog, Source};
+use runtime::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
 use runtime::{trajectory, Config, TickRecord};
 
 /// Most points a plotted series keeps (longer runs are decimated).
@@ -27,6 +30,7 @@ pub struct PlotPoint {
 
 pub struct Recorder {
     csv: Option<BufWriter<File>>,
+    flight_log: Option<FlightLog>,
     plot: bool,
     decimation: u64,
     thrust_max: f64,
@@ -36,11 +40,11 @@ pub struct Recorder {
 impl Recorder {
     /// Fail early, before any run, when `path` cannot be created.
     pub fn check_writable(path: &Path) -> anyhow::Result<()> {
-        File::create(path).with_context(|| format!("cannot write --trajectory {}", path.display()))?;
+        File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
     }
 
-    pub fn new(csv: Option<&Path>, plot: bool, config: &Config) -> anyhow::Result<Self> {
+    pub fn new(csv: Option<&Path>, flight_log: Option<&Path>, plot: bool, config: &Config) -> anyhow::Result<Self> {
         let csv = match csv {
             Some(path) => {
                 let mut file = BufWriter::new(File::create(path).with_context(|| format!("cannot write {}", path.display()))?);
@@ -52,6 +56,7 @@ impl Recorder {
         let ticks = runtime::Scenario::resolve(config).ticks(config.plant.dt);
         Ok(Self {
             csv,
+            flight_log: flight_log.map(|path| FlightLog::create(path, Source::InProcess)).transpose()?,
             plot,
             decimation: (ticks / PLOT_POINTS as u64).max(1),
             thrust_max: config.vehicle.thrust_max,
@@ -63,6 +68,9 @@ impl Recorder {
         if let Some(csv) = &mut self.csv {
             // Write errors surface at `finish` through the BufWriter's flush.
             let _ = write_row(csv, tick, self.thrust_max);
+        }
+        if let Some(log) = &mut self.flight_log {
+            log_tick(log, tick);
         }
         if self.plot && tick.sample.tick % self.decimation == 0 {
             let s = tick.sample;
@@ -84,8 +92,37 @@ impl Recorder {
         if let Some(csv) = &mut self.csv {
             csv.flush().context("cannot finish writing the trajectory")?;
         }
+        if let Some(log) = self.flight_log.take() {
+            log.finish()?;
+        }
         Ok(())
     }
+}
+
+/// One in-process tick as the four Kestrel channels would carry it. There is no clock: the
+/// publish time is the CLOCK_MONOTONIC stamp of the moment the tick was recorded.
+fn log_tick(log: &mut FlightLog, tick: &TickRecord) {
+    let s = tick.sample;
+    let header = Header {
+        tick: s.tick,
+        sim_time: s.time,
+        generation: runtime::roles::FIRST_GENERATION,
+        publish_ns: runtime::clock::monotonic_ns(),
+        ..Header::default()
+    };
+    let d = &s.disturbance;
+    log.sensors(&header, &Sensors { measured: s.measured.to_array(), applied_thrusts: s.applied_thrusts });
+    log.truth(
+        &header,
+        &Truth {
+            state: s.truth.to_array(),
+            disturbance: [d.translational.x, d.translational.y, d.translational.z, d.angular.x, d.angular.y, d.angular.z],
+            ground_effect: s.ground_effect,
+            on_ground: u64::from(s.on_ground),
+        },
+    );
+    log.estimate(&header, &Estimate { disturbance: *tick.estimate });
+    log.command(&header, &CommandMessage::from_command(tick.command, tick.shared));
 }
 
 /// One row of the trajectory CSV for an in-process tick: the plant applies the command's

@@ -31,6 +31,10 @@ pub struct SimArgs {
     /// Write PNG figures of one run (the first controller, the first seed) into this folder.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Write the flight log of one run (the first controller, the first seed) as MCAP, to open
+    /// in Foxglove or PlotJuggler.
+    #[arg(long)]
+    pub flight_log: Option<PathBuf>,
 }
 
 /// The flags `sim` and `sweep` share: which controllers, seeds, configuration and workers.
@@ -134,7 +138,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             }
         }
     }
-    if let Some(path) = &args.trajectory {
+    for path in args.trajectory.iter().chain(&args.flight_log) {
         Recorder::check_writable(path)?;
     }
     let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
@@ -167,13 +171,16 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         std::fs::write(path, text + "\n").with_context(|| format!("cannot write --json {}", path.display()))?;
         println!("\nfigures written to {}", path.display());
     }
-    if args.trajectory.is_some() || args.plot.is_some() {
+    if args.trajectory.is_some() || args.plot.is_some() || args.flight_log.is_some() {
         let job = &jobs[0];
-        let mut recorder = Recorder::new(args.trajectory.as_deref(), args.plot.is_some(), &job.config)?;
+        let mut recorder = Recorder::new(args.trajectory.as_deref(), args.flight_log.as_deref(), args.plot.is_some(), &job.config)?;
         let outcome = runtime::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
         recorder.finish()?;
         if let Some(path) = &args.trajectory {
             println!("trajectory of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
+        }
+        if let Some(path) = &args.flight_log {
+            println!("flight log of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
         }
         if let Some(dir) = &args.plot {
             let files = crate::plots::write_run_plots(dir, &recorder.series, &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed))?;
