@@ -8,7 +8,8 @@
 //! This module writes the log (the monitor of `kestrel fly`, and `kestrel sim --flight-log` from
 //! the in-process loop) and reads it back for `kestrel report`, naming the file and the byte
 //! offset of whatever it cannot read. Writing reuses one buffer and never blocks on the loop:
-//! the monitor calls it after it has finished a tick, off the real-time core.
+//! the monitor logs each message as it drains it and each ledger row as it finishes a tick,
+//! off the real-time core.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -439,15 +440,12 @@ pub fn schemas() -> [(&'static str, Value); 6] {
     ]
 }
 
-/// Everything the monitor knows of one finished tick.
+/// The monitor's ledger of one finished tick.
 #[derive(Debug, Clone, Copy)]
 pub struct FinishedTick<'a> {
     pub tick: u64,
-    pub sensors: Option<&'a (Header, Sensors)>,
-    pub truth: Option<&'a (Header, Truth)>,
-    pub estimate: Option<&'a (Header, Estimate)>,
-    /// Every generation's command of the tick (the active one, and a shadow's).
-    pub commands: &'a [Option<(Header, CommandMessage)>],
+    /// The tick's simulated time, from any of its messages that arrived.
+    pub sim_time: Option<f64>,
     pub missed: bool,
     pub platform_miss: bool,
     pub applied_generation: Option<u64>,
@@ -609,32 +607,11 @@ impl FlightLog {
         self.write(EVENTS, sim_time, header.publish_ns, &message);
     }
 
-    /// Every message of a tick the monitor has finished, its ledger row, and the
-    /// acknowledgements about it or earlier ticks.
+    /// The ledger row of a tick the monitor has finished, and the acknowledgements about it or
+    /// earlier ticks. (The channel messages are logged as they arrive, every generation's
+    /// command included, whether or not it came before its tick was finished.)
     pub fn finished_tick(&mut self, tick: &FinishedTick) {
-        if let Some((h, m)) = tick.sensors {
-            self.sensors(h, m);
-        }
-        if let Some((h, m)) = tick.truth {
-            self.truth(h, m);
-        }
-        if let Some((h, m)) = tick.estimate {
-            self.estimate(h, m);
-        }
-        let mut commands: [Option<&(Header, CommandMessage)>; 4] = [None; 4];
-        for (slot, command) in commands.iter_mut().zip(tick.commands.iter().flatten()) {
-            *slot = Some(command);
-        }
-        // In generation order, so that a reader sees the same sequence in every run.
-        commands.sort_by_key(|c| c.map_or(u64::MAX, |(h, _)| h.generation));
-        for (h, m) in commands.into_iter().flatten() {
-            self.command(h, m);
-        }
-        let sim_time = [tick.sensors.map(|(h, _)| h.sim_time), tick.truth.map(|(h, _)| h.sim_time), tick.estimate.map(|(h, _)| h.sim_time)]
-            .into_iter()
-            .flatten()
-            .next()
-            .unwrap_or(self.seconds_per_tick * tick.tick as f64);
+        let sim_time = tick.sim_time.unwrap_or(self.seconds_per_tick * tick.tick as f64);
         let row = LedgerJson {
             tick: tick.tick,
             sim_time: Num(sim_time),
@@ -802,17 +779,14 @@ mod tests {
         let path = std::env::temp_dir().join(format!("kestrel-flight-log-unit-{}.mcap", std::process::id()));
         let mut log = FlightLog::create(&path, Source::Monitor).expect("created");
         let header = Header { tick: 1, sim_time: 0.001, generation: 1, publish_ns: 42, ..Header::default() };
-        let sensors = (header, Sensors { measured: [0.5; 12], applied_thrusts: [4.0; 4] });
-        let truth = (header, Truth { state: [0.25; 12], disturbance: [f64::NAN, 1.0, 2.0, 3.0, 4.0, 5.0], ground_effect: 1.0, on_ground: 0 });
-        let estimate = (header, Estimate { disturbance: [0.1; 4] });
-        let commands = [Some((header, CommandMessage::default())), None];
+        log.sensors(&header, &Sensors { measured: [0.5; 12], applied_thrusts: [4.0; 4] });
+        log.truth(&header, &Truth { state: [0.25; 12], disturbance: [f64::NAN, 1.0, 2.0, 3.0, 4.0, 5.0], ground_effect: 1.0, on_ground: 0 });
+        log.estimate(&header, &Estimate { disturbance: [0.1; 4] });
+        log.command(&header, &CommandMessage::default());
         log.event(&header, &Control { kind: 99, tick: 1, ..Control::default() });
         log.finished_tick(&FinishedTick {
             tick: 1,
-            sensors: Some(&sensors),
-            truth: Some(&truth),
-            estimate: Some(&estimate),
-            commands: &commands,
+            sim_time: Some(header.sim_time),
             missed: false,
             platform_miss: false,
             applied_generation: Some(1),

@@ -299,10 +299,7 @@ impl Monitor {
         if let Some(log) = &mut self.flight_log {
             log.finished_tick(&FinishedTick {
                 tick: k,
-                sensors: slot.sensors.as_ref(),
-                truth: slot.truth.as_ref(),
-                estimate: slot.estimate.as_ref(),
-                commands: &slot.commands,
+                sim_time: slot.truth.map(|(h, _)| h.sim_time).or(slot.sensors.map(|(h, _)| h.sim_time)),
                 missed,
                 platform_miss: next.has(Header::PLATFORM_MISS_PREVIOUS),
                 applied_generation: if missed { None } else { slot.command.map(|(h, _)| h.generation) },
@@ -397,6 +394,7 @@ pub fn run_monitor(
                 monitor.stop = Some((header, message.applied_thrusts));
             } else {
                 monitor.latest_sensors_tick = monitor.latest_sensors_tick.max(header.tick);
+                if let Some(log) = &mut monitor.flight_log { log.sensors(&header, &message) }
                 monitor.slot(header.tick).sensors = Some((header, message));
             }
         }
@@ -413,16 +411,19 @@ pub fn run_monitor(
         while let Some((header, message)) = truth.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
                 monitor.truth_arrived(&header, &message);
+                if let Some(log) = &mut monitor.flight_log { log.truth(&header, &message) }
                 monitor.slot(header.tick).truth = Some((header, message));
             }
         }
         while let Some((header, message)) = estimates.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
+                if let Some(log) = &mut monitor.flight_log { log.estimate(&header, &message) }
                 monitor.slot(header.tick).estimate = Some((header, message));
             }
         }
         while let Some((header, message)) = commands.try_receive()? {
             if !header.is_warmup() {
+                if let Some(log) = &mut monitor.flight_log { log.command(&header, &message) }
                 monitor.slot(header.tick).store_command(header, message);
             }
         }

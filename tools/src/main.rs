@@ -8,6 +8,7 @@ mod open_loop;
 mod plots;
 mod progress;
 mod record;
+mod report;
 mod report_json;
 mod sim;
 mod summary;
@@ -38,6 +39,9 @@ enum Command {
     Config(config_cmd::ConfigArgs),
     /// Fly the process graph: plant, observer and controller as processes over iceoryx2.
     Fly(fly::FlyArgs),
+    /// Rebuild a run directory's report, tables, plots and HTML page without re-running it;
+    /// `--compare RUN_A RUN_B` sets two runs side by side.
+    Report(report::ReportArgs),
     /// One role process of a flight (started by `kestrel fly`).
     #[command(hide = true)]
     Role(fly::RoleArgs),
@@ -63,6 +67,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Sweep(args) => sweep::run(args),
         Command::Config(args) => config_cmd::run(args),
         Command::Fly(args) => fly::run(args),
+        Command::Report(args) => report::run(args),
         Command::Role(args) => fly::run_role(args),
     }
 }

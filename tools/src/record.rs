@@ -12,7 +12,7 @@ use runtime::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
 use runtime::{trajectory, Config, TickRecord};
 
 /// Most points a plotted series keeps (longer runs are decimated).
-const PLOT_POINTS: usize = 20_000;
+pub const PLOT_POINTS: usize = 20_000;
 
 /// One plotted tick.
 #[derive(Debug, Clone, Copy)]

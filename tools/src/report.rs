@@ -1,0 +1,490 @@
+//! `kestrel report`: what a run directory holds (ARCHITECTURE 8), rebuilt without re-running.
+//! The figures — tracking (SPEC 8), the deadline ledger and the misses (ARCHITECTURE 4), the
+//! truth digest (ARCHITECTURE 5) — are recomputed from the flight log (`flight.mcap`) and set
+//! against the run's own `report.json`; the text report is rendered from them by
+//! [`crate::fly_report::render`]; the plots and a self-contained `report.html` are written
+//! beside. `--compare` sets two runs side by side: their tables, overlaid plots, and whether
+//! their truth streams are equal or from which tick they differ.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use base64::Engine;
+use clap::Args;
+use hdrhistogram::Histogram;
+use plant::{Digest, State};
+use runtime::flight_log::{self, CommandJson, FlightRecord, TruthJson};
+use runtime::metrics::{TrackingMetrics, TRACKED};
+use runtime::monitor::{histogram, Percentiles, LEDGER};
+use serde_json::{json, Value};
+
+use crate::record::{PlotPoint, PLOT_POINTS};
+use crate::table::{escape, Table};
+
+#[derive(Args, Debug, Clone)]
+pub struct ReportArgs {
+    /// The run directory that `kestrel fly` wrote; with --compare, two of them.
+    #[arg(required = true, num_args = 1..=2, value_name = "RUN")]
+    pub runs: Vec<PathBuf>,
+    /// Set two runs side by side: `kestrel report --compare RUN_A RUN_B`.
+    #[arg(long)]
+    pub compare: bool,
+    /// Where the plots, `rebuilt.json` and the HTML page go (default: the run directory; with
+    /// --compare, `RUN_A/compare-<name of RUN_B>`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The figures of a run as recomputed from its flight log, under the names `report.json` gives
+/// them in its `monitor` section.
+#[derive(Debug, Clone)]
+pub struct Rebuilt {
+    pub ticks: u64,
+    pub tracking: TrackingMetrics,
+    pub histograms: Vec<Histogram<u64>>,
+    pub miss_ticks: Vec<u64>,
+    pub platform_miss_ticks: Vec<u64>,
+    pub truth_digest: String,
+    /// Every tick with its truth: references of the applied command, truth, d and d_hat.
+    pub series: Vec<PlotPoint>,
+    /// Simulated seconds per tick.
+    pub dt: f64,
+}
+
+/// One run directory, read back.
+pub struct Run {
+    pub name: String,
+    pub report: Value,
+    pub config: String,
+    pub flight: FlightRecord,
+    pub rebuilt: Rebuilt,
+}
+
+impl Run {
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        let report_path = dir.join("report.json");
+        let text = std::fs::read_to_string(&report_path)
+            .with_context(|| format!("cannot read {}: is {} a run directory of `kestrel fly`?", report_path.display(), dir.display()))?;
+        let report: Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", report_path.display()))?;
+        let config_path = dir.join("config.toml");
+        let config = std::fs::read_to_string(&config_path).with_context(|| format!("cannot read {}", config_path.display()))?;
+        let flight = flight_log::read(&dir.join("flight.mcap"))?;
+        let rebuilt = rebuild(&flight);
+        let name = report["run_id"].as_str().map(String::from).unwrap_or_else(|| dir.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned()));
+        Ok(Self { name, report, config, flight, rebuilt })
+    }
+
+    /// The run's figures as rebuilt, in `report.json`'s `monitor` layout.
+    pub fn figures(&self) -> Value {
+        let r = &self.rebuilt;
+        let platform = r.platform_miss_ticks.len() as u64;
+        json!({
+            "ticks": r.ticks,
+            "tracking_rms": TRACKED.iter().zip(r.tracking.rms()).map(|(n, v)| json!([n, v])).collect::<Vec<_>>(),
+            "tracking_max": TRACKED.iter().zip(r.tracking.max()).map(|(n, v)| json!([n, v])).collect::<Vec<_>>(),
+            "saturation": r.tracking.saturation(),
+            "ledger": LEDGER.iter().zip(&r.histograms).map(|(n, h)| json!([n, Percentiles::of(h)])).collect::<Vec<_>>(),
+            "misses": r.miss_ticks.len(),
+            "platform_misses": platform,
+            "runtime_misses": r.miss_ticks.len() as u64 - platform,
+            "miss_ticks": r.miss_ticks,
+            "truth_digest": r.truth_digest,
+        })
+    }
+
+    /// The figures that differ from the run's own `report.json` (none: the records reproduce it).
+    pub fn disagreements(&self) -> Vec<String> {
+        let figures = self.figures();
+        let monitor = &self.report["monitor"];
+        figures.as_object().expect("an object").iter().filter(|(key, value)| &monitor[key.as_str()] != *value).map(|(key, _)| key.clone()).collect()
+    }
+
+    /// `report.json` with its monitor figures replaced by the rebuilt ones.
+    fn rebuilt_report(&self) -> Value {
+        let mut report = self.report.clone();
+        for (key, value) in self.figures().as_object().expect("an object") {
+            report["monitor"][key] = value.clone();
+        }
+        report
+    }
+
+    fn title(&self) -> String {
+        let r = &self.report;
+        format!(
+            "{} {} seed {} ({})",
+            r["scenario"].as_str().unwrap_or("?"),
+            r["controller"].as_str().unwrap_or("?"),
+            r["seed"],
+            r["mode"].as_str().unwrap_or("?")
+        )
+    }
+}
+
+/// Recompute a run's figures from its flight log, tick by tick in the monitor's order: the
+/// command scored at tick k is the applied generation's command[k], or on a miss the command
+/// applied before (the plant held it).
+pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
+    let truth: HashMap<u64, &TruthJson> = flight.truth.iter().map(|t| (t.header.tick, t)).collect();
+    let estimate: HashMap<u64, [f64; 4]> = flight.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
+    let commands: HashMap<(u64, u64), &CommandJson> = flight.command.iter().map(|c| ((c.header.tick, c.header.generation), c)).collect();
+    let mut tracking = TrackingMetrics::default();
+    let mut histograms: Vec<Histogram<u64>> = LEDGER.iter().map(|_| histogram()).collect();
+    let mut miss_ticks = Vec::new();
+    let mut platform_miss_ticks = Vec::new();
+    let mut series = Vec::with_capacity(flight.ledger.len());
+    let mut applied: Option<controller::Command> = None;
+    for row in &flight.ledger {
+        let k = row.tick;
+        for (h, value) in histograms.iter_mut().zip(row.latency_ns.0) {
+            if value != 0 {
+                h.saturating_record(value);
+            }
+        }
+        if row.missed {
+            miss_ticks.push(k);
+            if row.platform_miss {
+                platform_miss_ticks.push(k);
+            }
+        } else {
+            let this = row.applied_generation.and_then(|g| commands.get(&(k, g))).map(|c| c.to_command());
+            applied = this.or(applied);
+        }
+        let Some(truth) = truth.get(&k) else { continue };
+        let state = State::from_array(&truth.state.to_array());
+        if row.tracked {
+            if let Some(command) = &applied {
+                tracking.record(&state, command);
+            }
+        }
+        let command = applied.unwrap_or(controller::Command {
+            position_reference: [f64::NAN; 3],
+            yaw_reference: f64::NAN,
+            attitude_reference: [f64::NAN; 2],
+            ..controller::Command::default()
+        });
+        let d = truth.disturbance_array();
+        series.push(PlotPoint {
+            t: truth.header.sim_time.0,
+            reference: [command.position_reference[2], command.attitude_reference[0], command.attitude_reference[1], command.yaw_reference],
+            actual: [state.position.z, state.attitude.x, state.attitude.y, state.attitude.z],
+            position: [state.position.x, state.position.y, state.position.z],
+            position_reference: command.position_reference,
+            disturbance: [d[2], d[3], d[4], d[5]],
+            estimate: estimate.get(&k).copied().unwrap_or([f64::NAN; 4]),
+        });
+    }
+    // The same bytes in the same order as the plant's digest (ARCHITECTURE 5).
+    let mut digest = Digest::new();
+    for t in &flight.truth {
+        digest.u64(t.header.tick);
+        digest.f64(t.header.sim_time.0);
+        digest.f64s(&t.state.to_array());
+        digest.f64s(&t.disturbance_array());
+        digest.f64(t.ground_effect.0);
+        digest.u64(u64::from(t.on_ground));
+    }
+    let dt = flight.truth.iter().find(|t| t.header.tick > 0).map_or(0.001, |t| t.header.sim_time.0 / t.header.tick as f64);
+    Rebuilt { ticks: flight.ledger.len() as u64, tracking, histograms, miss_ticks, platform_miss_ticks, truth_digest: digest.hex(), series, dt }
+}
+
+/// At most [`PLOT_POINTS`] evenly spaced points of a series, for whole-run plots.
+fn decimated(series: &[PlotPoint]) -> Vec<PlotPoint> {
+    let step = series.len().div_ceil(PLOT_POINTS).max(1);
+    series.iter().step_by(step).copied().collect()
+}
+
+/// The distributions the latency plot draws: the loop's own (the monitor's lag is not the loop's).
+fn loop_distributions<'a>(run: &'a Run, prefix: &str) -> Vec<(String, &'a Histogram<u64>)> {
+    LEDGER.iter().zip(&run.rebuilt.histograms).filter(|(n, _)| **n != "monitor_lag").map(|(n, h)| (format!("{prefix}{n}"), h)).collect()
+}
+
+/// Ticks either side of an event that its window shows.
+const EVENT_WINDOW: u64 = 300;
+
+/// Every plot of one run into `dir`; (file, caption) of each.
+fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
+    let title = run.title();
+    let series = decimated(&run.rebuilt.series);
+    let mut files: Vec<(String, String)> = crate::plots::write_run_plots(dir, &series, &title)?
+        .into_iter()
+        .zip(["tracking of z, phi, theta and psi against the reference", "the 3-D path", "the disturbance d and the observer's d_hat"])
+        .map(|(f, c)| (f, c.to_string()))
+        .collect();
+    crate::plots::latency_distribution(&dir.join("latency.png"), &format!("{title}: latency percentile distribution"), &loop_distributions(run, ""))?;
+    files.push(("latency.png".into(), "latency percentile distribution of the deadline ledger".into()));
+    let dt = run.rebuilt.dt;
+    let runtime: Vec<f64> = run.rebuilt.miss_ticks.iter().filter(|k| !run.rebuilt.platform_miss_ticks.contains(k)).map(|k| *k as f64 * dt).collect();
+    let platform: Vec<f64> = run.rebuilt.platform_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
+    crate::plots::misses(&dir.join("misses.png"), &title, run.rebuilt.ticks as f64 * dt, &platform, &runtime)?;
+    files.push(("misses.png".into(), "misses over the flight".into()));
+    for event in &run.flight.events {
+        let (from, to) = (event.tick.saturating_sub(EVENT_WINDOW), event.tick + EVENT_WINDOW);
+        let window: Vec<PlotPoint> = run.rebuilt.series.iter().filter(|p| ((p.t / dt).round() as u64) >= from && ((p.t / dt).round() as u64) <= to).copied().collect();
+        let mut generations: Vec<crate::plots::GenerationCommands> = Vec::new();
+        for c in run.flight.command.iter().filter(|c| c.header.tick >= from && c.header.tick <= to) {
+            let point = (c.header.sim_time.0, c.thrusts.to_array());
+            match generations.iter_mut().find(|(g, _)| *g == c.header.generation) {
+                Some((_, points)) => points.push(point),
+                None => generations.push((c.header.generation, vec![point])),
+            }
+        }
+        generations.sort_by_key(|(g, _)| *g);
+        let file = format!("event-{}-{}.png", event.tick, event.kind);
+        let caption = format!("tick {} ({:.3} s): {} (generation {}), ±{EVENT_WINDOW} ticks", event.tick, event.sim_time.0, event.name, event.generation);
+        crate::plots::event_window(&dir.join(&file), &format!("{title}: {caption}"), event.sim_time.0, &generations, &window)?;
+        files.push((file, caption));
+    }
+    Ok(files)
+}
+
+/// The flight log's topics and message counts, and its events.
+fn flight_log_table(run: &Run) -> Table {
+    let f = &run.flight;
+    let mut table = Table::new("flight log (flight.mcap)", &["messages"]);
+    for (topic, count) in flight_log::TOPICS.iter().zip([f.sensors.len(), f.truth.len(), f.estimate.len(), f.command.len(), f.ledger.len(), f.events.len()]) {
+        if f.topics.iter().any(|t| t == topic) {
+            table.row(vec![topic.to_string(), count.to_string()]);
+        }
+    }
+    table
+}
+
+fn events_table(run: &Run) -> Table {
+    let mut table = Table::new("swap and failover events", &["time (s)", "kind", "event", "generation", "value", "count"]);
+    for e in &run.flight.events {
+        table.row(vec![
+            format!("tick {}", e.tick),
+            format!("{:.3}", e.sim_time.0),
+            e.kind.to_string(),
+            e.name.clone(),
+            e.generation.to_string(),
+            format!("{:.4}", e.value.0),
+            e.count.to_string(),
+        ]);
+    }
+    if run.flight.events.is_empty() {
+        table.note = Some("none in this flight".into());
+    }
+    table
+}
+
+fn agreement(run: &Run) -> String {
+    let differ = run.disagreements();
+    if differ.is_empty() {
+        "figures rebuilt from flight.mcap (ticks, tracking, saturation, deadline ledger, misses, truth digest): equal to report.json".into()
+    } else {
+        format!("figures rebuilt from flight.mcap DIFFER from report.json in: {}", differ.join(", "))
+    }
+}
+
+/// One HTML page, every image embedded as a data URI: no request leaves the file.
+fn html_page(title: &str, sections: &[(String, String)], images: &[(PathBuf, String)]) -> anyhow::Result<String> {
+    let mut page = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{}</title>\n<style>\n\
+         body {{ font-family: sans-serif; margin: 2em; max-width: 1300px; }}\n\
+         table {{ border-collapse: collapse; margin: 1em 0; }}\n\
+         caption {{ font-weight: bold; text-align: left; padding: 0.3em 0; }}\n\
+         th, td {{ border: 1px solid #bbb; padding: 0.2em 0.6em; }}\n\
+         td {{ text-align: right; font-family: monospace; }}\n\
+         thead th {{ background: #eee; }}\n\
+         tbody th {{ text-align: left; font-weight: normal; font-family: monospace; }}\n\
+         .note {{ color: #555; font-size: 0.9em; }}\n\
+         img {{ max-width: 100%; border: 1px solid #ddd; }}\n\
+         pre {{ background: #f6f6f6; padding: 1em; overflow-x: auto; }}\n\
+         </style>\n</head>\n<body>\n<h1>{}</h1>\n",
+        escape(title),
+        escape(title)
+    );
+    for (heading, body) in sections {
+        page += &format!("<h2>{}</h2>\n{body}", escape(heading));
+    }
+    if !images.is_empty() {
+        page += "<h2>Plots</h2>\n";
+    }
+    for (path, caption) in images {
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read the plot {}", path.display()))?;
+        page += &format!(
+            "<figure>\n<img alt=\"{}\" src=\"data:image/png;base64,{}\">\n<figcaption>{}</figcaption>\n</figure>\n",
+            escape(caption),
+            base64::engine::general_purpose::STANDARD.encode(bytes),
+            escape(caption)
+        );
+    }
+    page += "</body>\n</html>\n";
+    Ok(page)
+}
+
+fn tables_html(tables: &[Table]) -> String {
+    tables.iter().map(Table::to_html).collect()
+}
+
+fn pre(text: &str) -> String {
+    format!("<pre>{}</pre>\n", escape(text))
+}
+
+fn write(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+pub fn run(args: ReportArgs) -> anyhow::Result<()> {
+    match (args.compare, args.runs.as_slice()) {
+        (false, [dir]) => report(dir, args.out.as_deref()),
+        (true, [a, b]) => compare(a, b, args.out.as_deref()),
+        (false, _) => bail!("kestrel report takes one run directory; to set two side by side: kestrel report --compare RUN_A RUN_B"),
+        (true, _) => bail!("--compare takes two run directories: kestrel report --compare RUN_A RUN_B"),
+    }
+}
+
+fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+    let run = Run::load(dir)?;
+    let out = out.unwrap_or(dir);
+    let plots_dir = out.join("plots");
+    let rebuilt = run.rebuilt_report();
+    let text = crate::fly_report::render(&rebuilt);
+    let mut tables = crate::fly_report::tables(&rebuilt);
+    tables.push(flight_log_table(&run));
+    tables.push(events_table(&run));
+    let verdict = agreement(&run);
+    print!("{text}");
+    for table in &tables[tables.len() - 2..] {
+        println!();
+        print!("{}", table.to_text());
+    }
+    println!("\n{verdict}");
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    write(&out.join("rebuilt.json"), &(serde_json::to_string_pretty(&run.figures())? + "\n"))?;
+    let plots = run_plots(&run, &plots_dir)?;
+    let images: Vec<(PathBuf, String)> = plots.iter().map(|(f, c)| (plots_dir.join(f), c.clone())).collect();
+    let page = html_page(
+        &format!("Kestrel run {}: {}", run.name, run.title()),
+        &[
+            ("Rebuilt from the records".into(), format!("<p>{}</p>\n", escape(&verdict))),
+            ("Tables".into(), tables_html(&tables)),
+            ("Configuration (config.toml)".into(), pre(&run.config)),
+            ("Text report".into(), pre(&text)),
+        ],
+        &images,
+    )?;
+    let html = out.join("report.html");
+    write(&html, &page)?;
+    println!("plots in {}: {}", plots_dir.display(), plots.iter().map(|(f, _)| f.as_str()).collect::<Vec<_>>().join(", "));
+    println!("page: {} (one file, images embedded)", html.display());
+    Ok(())
+}
+
+/// The first tick at which two truth streams differ, and how; None when they are equal.
+pub fn first_difference(a: &[TruthJson], b: &[TruthJson]) -> Option<(u64, String)> {
+    let bits = |t: &TruthJson| {
+        let mut v = vec![t.header.sim_time.0.to_bits()];
+        v.extend(t.state.to_array().map(f64::to_bits));
+        v.extend(t.disturbance_array().map(f64::to_bits));
+        v.push(t.ground_effect.0.to_bits());
+        v.push(u64::from(t.on_ground));
+        v
+    };
+    let names: Vec<String> = ["sim_time"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(plant::State::COLUMNS.iter().map(|c| format!("state.{c}")))
+        .chain(["x", "y", "z", "phi", "theta", "psi"].iter().map(|c| format!("disturbance.{c}")))
+        .chain(["ground_effect".to_string(), "on_ground".to_string()])
+        .collect();
+    for (ta, tb) in a.iter().zip(b) {
+        if ta.header.tick != tb.header.tick {
+            let tick = ta.header.tick.min(tb.header.tick);
+            return Some((tick, format!("only one run has the truth of tick {tick}")));
+        }
+        let (va, vb) = (bits(ta), bits(tb));
+        if let Some(i) = va.iter().zip(&vb).position(|(x, y)| x != y) {
+            return Some((
+                ta.header.tick,
+                format!("{} is {:?} in A and {:?} in B (t = {} s)", names[i], f64::from_bits(va[i]), f64::from_bits(vb[i]), ta.header.sim_time.0),
+            ));
+        }
+    }
+    match a.len().cmp(&b.len()) {
+        std::cmp::Ordering::Equal => None,
+        _ => {
+            let tick = a.len().min(b.len()) as u64;
+            Some((tick, format!("A has {} truth samples, B {}: only one run flew tick {tick}", a.len(), b.len())))
+        }
+    }
+}
+
+/// The two runs' tables side by side.
+fn compare_tables(a: &Run, b: &Run) -> Vec<Table> {
+    let (fa, fb) = (a.figures(), b.figures());
+    let columns = ["A E_RMS", "B E_RMS", "A E_MAX", "B E_MAX"];
+    let mut tracking = Table::new("tracking (SPEC 8), A against B", &columns);
+    for (i, name) in TRACKED.iter().enumerate() {
+        let cell = |f: &Value, key: &str| format!("{:.6}", f[key][i][1].as_f64().unwrap_or(f64::NAN));
+        tracking.row(vec![
+            format!("{name} ({})", crate::summary::UNITS[i]),
+            cell(&fa, "tracking_rms"),
+            cell(&fb, "tracking_rms"),
+            cell(&fa, "tracking_max"),
+            cell(&fb, "tracking_max"),
+        ]);
+    }
+    tracking.note = Some(format!("rotor saturation A {:.2}%, B {:.2}%", 100.0 * a.rebuilt.tracking.saturation(), 100.0 * b.rebuilt.tracking.saturation()));
+    let mut ledger = Table::new("deadline ledger (µs), A against B", &["A p50", "B p50", "A p99", "B p99", "A p99.99", "B p99.99", "A max", "B max"]);
+    for (i, name) in LEDGER.iter().enumerate() {
+        let (ha, hb) = (&a.rebuilt.histograms[i], &b.rebuilt.histograms[i]);
+        let us = |h: &Histogram<u64>, q: f64| if h.is_empty() { "—".to_string() } else { format!("{:.1}", h.value_at_quantile(q) as f64 / 1000.0) };
+        let max = |h: &Histogram<u64>| if h.is_empty() { "—".to_string() } else { format!("{:.1}", h.max() as f64 / 1000.0) };
+        ledger.row(vec![name.to_string(), us(ha, 0.5), us(hb, 0.5), us(ha, 0.99), us(hb, 0.99), us(ha, 0.9999), us(hb, 0.9999), max(ha), max(hb)]);
+    }
+    let mut runs = Table::new("runs", &["A", "B"]);
+    for (label, key) in [("run", "run_id"), ("scenario", "scenario"), ("controller", "controller"), ("seed", "seed"), ("wind (m/s)", "wind"), ("mode", "mode")] {
+        let cell = |r: &Run| r.report[key].as_str().map_or_else(|| r.report[key].to_string(), String::from);
+        runs.row(vec![label.into(), cell(a), cell(b)]);
+    }
+    runs.row(vec!["ticks".into(), a.rebuilt.ticks.to_string(), b.rebuilt.ticks.to_string()]);
+    let misses = |r: &Run| format!("{} ({} platform)", r.rebuilt.miss_ticks.len(), r.rebuilt.platform_miss_ticks.len());
+    runs.row(vec!["misses".into(), misses(a), misses(b)]);
+    runs.row(vec!["truth digest".into(), a.rebuilt.truth_digest.clone(), b.rebuilt.truth_digest.clone()]);
+    vec![runs, tracking, ledger]
+}
+
+fn compare(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+    let a = Run::load(dir_a)?;
+    let b = Run::load(dir_b)?;
+    let out = out.map(Path::to_path_buf).unwrap_or_else(|| dir_a.join(format!("compare-{}", b.name)));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let tables = compare_tables(&a, &b);
+    let mut text = String::new();
+    for table in &tables {
+        text += "\n";
+        text += &table.to_text();
+    }
+    let digests = match first_difference(&a.flight.truth, &b.flight.truth) {
+        None if a.rebuilt.truth_digest == b.rebuilt.truth_digest => format!("truth digests equal ({}): the runs are bit-identical", a.rebuilt.truth_digest),
+        None => format!("truth digests DIFFER ({} against {}) though every truth sample is equal", a.rebuilt.truth_digest, b.rebuilt.truth_digest),
+        Some((tick, how)) => format!("truth digests DIFFER ({} against {}): first differing tick {tick}: {how}", a.rebuilt.truth_digest, b.rebuilt.truth_digest),
+    };
+    text += &format!("\n{digests}\nA: {}\nB: {}\n", agreement(&a), agreement(&b));
+    print!("{text}");
+    let (sa, sb) = (decimated(&a.rebuilt.series), decimated(&b.rebuilt.series));
+    let title = format!("A {} / B {}", a.title(), b.title());
+    crate::plots::tracking_compare(&out.join("tracking-compare.png"), &title, ("A", &sa), ("B", &sb))?;
+    let mut curves = loop_distributions(&a, "A ");
+    curves.retain(|(n, _)| n.ends_with("end_to_end") || n.ends_with("data_age"));
+    let mut of_b = loop_distributions(&b, "B ");
+    of_b.retain(|(n, _)| n.ends_with("end_to_end") || n.ends_with("data_age"));
+    curves.extend(of_b);
+    crate::plots::latency_distribution(&out.join("latency-compare.png"), &format!("{title}: latency"), &curves)?;
+    let images = vec![
+        (out.join("tracking-compare.png"), "tracking of both runs overlaid on A's reference".to_string()),
+        (out.join("latency-compare.png"), "end to end and data age of both runs".to_string()),
+    ];
+    let page = html_page(
+        &format!("Kestrel runs {} and {}", a.name, b.name),
+        &[("Digests".into(), format!("<p>{}</p>\n", escape(&digests))), ("Tables".into(), tables_html(&tables))],
+        &images,
+    )?;
+    write(&out.join("compare.html"), &page)?;
+    write(&out.join("compare.txt"), &text)?;
+    println!("plots and compare.html in {}", out.display());
+    Ok(())
+}
