@@ -668,65 +668,134 @@ pub struct FlightRecord {
     pub topics: Vec<String>,
 }
 
-/// Read a flight log whole, in file order, checking every record. Whatever cannot be read is
-/// named with the file and the byte offset of the record (for a record inside a compressed
-/// chunk, the chunk's offset).
-pub fn read(path: &Path) -> Result<FlightRecord, FlightLogError> {
-    let bytes = std::fs::read(path).map_err(|source| FlightLogError::Open { path: path.display().to_string(), source })?;
-    let damaged = |offset: u64, problem: String| FlightLogError::Damaged { path: path.display().to_string(), offset, problem };
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(damaged(0, "it does not start with the MCAP magic bytes: not an MCAP file".into()));
-    }
-    let mut record = FlightRecord::default();
-    let mut topic_of: BTreeMap<u16, usize> = BTreeMap::new();
-    let mut offset = MAGIC.len();
-    let mut data_end = false;
-    loop {
-        if offset == bytes.len() {
-            let problem = if data_end { "it ends without the footer and closing magic bytes: truncated" } else { "it ends in the data section: truncated (the writer did not finish)" };
-            return Err(damaged(offset as u64, problem.into()));
-        }
-        if bytes.len() - offset == MAGIC.len() && &bytes[offset..] == MAGIC {
-            if !data_end {
-                return Err(damaged(offset as u64, "the closing magic bytes come before the data end record".into()));
-            }
-            break;
-        }
-        if bytes.len() - offset < 9 {
-            return Err(damaged(offset as u64, format!("only {} bytes left where a record header takes 9: truncated", bytes.len() - offset)));
-        }
-        let opcode = bytes[offset];
-        let length = u64::from_le_bytes(bytes[offset + 1..offset + 9].try_into().expect("8 bytes"));
-        let body_start = offset + 9;
-        let available = (bytes.len() - body_start) as u64;
-        if length > available {
-            return Err(damaged(offset as u64, format!("record (opcode {opcode:#04x}) says it is {length} bytes long but only {available} remain: truncated")));
-        }
-        let body = &bytes[body_start..body_start + length as usize];
-        let parsed = mcap::read::parse_record(opcode, body).map_err(|e| damaged(offset as u64, format!("record (opcode {opcode:#04x}) cannot be parsed: {e}")))?;
-        match parsed {
-            Record::Chunk { header, data } => {
-                let chunk = mcap::read::ChunkReader::new(header, &data).map_err(|e| damaged(offset as u64, format!("chunk: {e}")))?;
-                for inner in chunk {
-                    let inner = inner.map_err(|e| damaged(offset as u64, format!("inside the chunk: {e}")))?;
-                    take(inner, offset as u64, &mut record, &mut topic_of, &damaged)?;
-                }
-            }
-            Record::DataEnd(_) => data_end = true,
-            other => take(other, offset as u64, &mut record, &mut topic_of, &damaged)?,
-        }
-        offset = body_start + length as usize;
-    }
-    Ok(record)
+/// The record kinds of MCAP (its specification's opcodes) that a reader meets.
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const DATA_END: u8 = 0x0F;
+    /// Opcodes from here on are private records, which a reader skips.
+    pub const PRIVATE: u8 = 0x80;
 }
 
-fn take(
-    record: Record,
-    offset: u64,
-    into: &mut FlightRecord,
-    topic_of: &mut BTreeMap<u16, usize>,
-    damaged: &dyn Fn(u64, String) -> FlightLogError,
-) -> Result<(), FlightLogError> {
+/// The largest chunk this reader inflates: Kestrel writes 1 MiB chunks; a damaged size field
+/// must not become an allocation of exabytes.
+const MAX_CHUNK: u64 = 256 << 20;
+
+/// A footer record: opcode, length, and its 20-byte body.
+const FOOTER_RECORD: usize = 1 + 8 + 20;
+
+/// Read a flight log whole, in file order, checking every record. Whatever cannot be read is
+/// named with the file and the byte offset of the record (for a record inside a compressed
+/// chunk, the chunk's offset and the record's place in the chunk's data). A chunk is inflated
+/// and its CRC checked before any of its records is parsed, so that damaged bytes are refused
+/// rather than decoded.
+pub fn read(path: &Path) -> Result<FlightRecord, FlightLogError> {
+    let bytes = std::fs::read(path).map_err(|source| FlightLogError::Open { path: path.display().to_string(), source })?;
+    parse(path, &bytes)
+}
+
+/// [`read`] of a log already in memory; `path` names it in errors.
+pub fn parse(path: &Path, bytes: &[u8]) -> Result<FlightRecord, FlightLogError> {
+    let damaged = |offset: u64, problem: String| FlightLogError::Damaged { path: path.display().to_string(), offset, problem };
+    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(damaged(0, "it does not start with the MCAP magic bytes: not an MCAP file (or empty)".into()));
+    }
+    let mut into = FlightRecord::default();
+    let mut topic_of: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut offset = MAGIC.len();
+    loop {
+        if offset == bytes.len() {
+            return Err(damaged(offset as u64, "it ends in the data section, before the data end record: truncated (the writer did not finish)".into()));
+        }
+        let (opcode, body) = record_at(bytes, offset).map_err(|problem| damaged(offset as u64, problem))?;
+        match opcode {
+            op::SCHEMA | op::CHANNEL | op::MESSAGE => take(opcode, body, &mut into, &mut topic_of).map_err(|problem| damaged(offset as u64, problem))?,
+            op::CHUNK => {
+                let records = inflate_chunk(body).map_err(|problem| damaged(offset as u64, format!("chunk: {problem}")))?;
+                let mut at = 0;
+                while at < records.len() {
+                    let inside = |problem: String| damaged(offset as u64, format!("inside the chunk, at byte {at} of its data: {problem}"));
+                    let (opcode, body) = record_at(&records, at).map_err(inside)?;
+                    match opcode {
+                        op::SCHEMA | op::CHANNEL | op::MESSAGE => take(opcode, body, &mut into, &mut topic_of).map_err(inside)?,
+                        other => return Err(inside(format!("a record of kind {other:#04x}, which a chunk does not hold"))),
+                    }
+                    at += 9 + body.len();
+                }
+            }
+            op::DATA_END => {
+                // The summary (indexes, statistics) is not needed to read in order: check that
+                // it ends with a footer and the closing magic bytes, as a finished file does.
+                let end = offset + 9 + body.len();
+                let finished = bytes.len() >= end + FOOTER_RECORD + MAGIC.len()
+                    && &bytes[bytes.len() - MAGIC.len()..] == MAGIC
+                    && bytes[bytes.len() - MAGIC.len() - FOOTER_RECORD] == op::FOOTER;
+                if !finished {
+                    return Err(damaged(bytes.len() as u64, "it ends without the footer and the closing magic bytes: truncated".into()));
+                }
+                return Ok(into);
+            }
+            op::HEADER | 0x07..=0x0E => {}
+            o if o >= op::PRIVATE => {}
+            other => return Err(damaged(offset as u64, format!("{other:#04x} is not an MCAP record kind"))),
+        }
+        offset += 9 + body.len();
+    }
+}
+
+/// The record at `offset` of `bytes`: its opcode and body, bounds checked.
+fn record_at(bytes: &[u8], offset: usize) -> Result<(u8, &[u8]), String> {
+    let left = bytes.len() - offset;
+    if left < 9 {
+        return Err(format!("only {left} bytes left where a record header takes 9: truncated"));
+    }
+    let opcode = bytes[offset];
+    let length = u64::from_le_bytes(bytes[offset + 1..offset + 9].try_into().expect("8 bytes"));
+    let available = (left - 9) as u64;
+    if length > available {
+        return Err(format!("a record (kind {opcode:#04x}) says it is {length} bytes long but only {available} follow: truncated or damaged"));
+    }
+    Ok((opcode, &bytes[offset + 9..offset + 9 + length as usize]))
+}
+
+/// A chunk's records, inflated and checked against the chunk's CRC.
+fn inflate_chunk(body: &[u8]) -> Result<Vec<u8>, String> {
+    let short = || "its header is cut short".to_string();
+    let u64_at = |at: usize| body.get(at..at + 8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))).ok_or_else(short);
+    let uncompressed_size = u64_at(16)?;
+    let crc = body.get(24..28).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).ok_or_else(short)?;
+    let name_length = body.get(28..32).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).ok_or_else(short)? as usize;
+    let name = body.get(32..32usize.saturating_add(name_length)).ok_or_else(short)?;
+    let compressed_size = u64_at(32 + name_length)?;
+    let data = &body[40 + name_length..];
+    if compressed_size != data.len() as u64 {
+        return Err(format!("its data is {} bytes where its header says {compressed_size}", data.len()));
+    }
+    if uncompressed_size > MAX_CHUNK {
+        return Err(format!("it says it inflates to {uncompressed_size} bytes, more than any chunk a flight log has ({MAX_CHUNK})"));
+    }
+    let records = match name {
+        b"" => data.to_vec(),
+        b"zstd" => zstd::bulk::decompress(data, uncompressed_size as usize).map_err(|e| format!("its zstd data cannot be inflated: {e}"))?,
+        other => return Err(format!("it is compressed with {:?}, which a Kestrel flight log never is", String::from_utf8_lossy(other))),
+    };
+    if records.len() as u64 != uncompressed_size {
+        return Err(format!("it inflates to {} bytes where its header says {uncompressed_size}", records.len()));
+    }
+    let calculated = crc32fast::hash(&records);
+    if crc != 0 && crc != calculated {
+        return Err(format!("its CRC does not match (stored {crc:08x}, computed {calculated:08x})"));
+    }
+    Ok(records)
+}
+
+/// A schema, channel or message record, decoded into the record of the flight.
+fn take(opcode: u8, body: &[u8], into: &mut FlightRecord, topic_of: &mut BTreeMap<u16, usize>) -> Result<(), String> {
+    let record = mcap::read::parse_record(opcode, body).map_err(|e| format!("a record of kind {opcode:#04x} cannot be parsed: {e}"))?;
     match record {
         Record::Channel(channel) => {
             if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic) {
@@ -737,20 +806,21 @@ fn take(
         }
         Record::Message { header, data } => {
             let Some(&topic) = topic_of.get(&header.channel_id) else {
-                return Err(damaged(offset, format!("a message of channel {} that was never declared", header.channel_id)));
+                return Err(format!("a message of channel {}, which was never declared", header.channel_id));
             };
-            fn decode<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<T, serde_json::Error> {
-                serde_json::from_slice(data)
+            fn decode<T: for<'de> Deserialize<'de>>(data: &[u8], target: &mut Vec<T>) -> Result<(), serde_json::Error> {
+                target.push(serde_json::from_slice(data)?);
+                Ok(())
             }
-            let bad = |e: serde_json::Error| damaged(offset, format!("message {} on {} is not a valid {} message: {e}", header.sequence, TOPICS[topic], TOPICS[topic]));
             match topic {
-                SENSORS => into.sensors.push(decode(&data).map_err(bad)?),
-                TRUTH => into.truth.push(decode(&data).map_err(bad)?),
-                ESTIMATE => into.estimate.push(decode(&data).map_err(bad)?),
-                COMMAND => into.command.push(decode(&data).map_err(bad)?),
-                LEDGER_TOPIC => into.ledger.push(decode(&data).map_err(bad)?),
-                _ => into.events.push(decode(&data).map_err(bad)?),
+                SENSORS => decode(&data, &mut into.sensors),
+                TRUTH => decode(&data, &mut into.truth),
+                ESTIMATE => decode(&data, &mut into.estimate),
+                COMMAND => decode(&data, &mut into.command),
+                LEDGER_TOPIC => decode(&data, &mut into.ledger),
+                _ => decode(&data, &mut into.events),
             }
+            .map_err(|e| format!("message {} on {} is not a valid {} message: {e}", header.sequence, TOPICS[topic], &TOPICS[topic][1..]))?;
         }
         _ => {}
     }
@@ -772,6 +842,57 @@ mod tests {
         for key in properties.keys() {
             assert!(object.contains_key(key), "{at}.{key} is in the schema but not in the message");
         }
+    }
+
+    fn small_log(path: &Path) -> Vec<u8> {
+        let mut log = FlightLog::create(path, Source::Monitor).expect("created");
+        for tick in 0..40u64 {
+            let header = Header { tick, sim_time: tick as f64 * 0.001, generation: 1, publish_ns: 1000 + tick, ..Header::default() };
+            log.sensors(&header, &Sensors { measured: [tick as f64 * 0.1; 12], applied_thrusts: [4.0; 4] });
+            log.truth(&header, &Truth { state: [tick as f64 / 3.0; 12], ..Truth::default() });
+            log.finished_tick(&FinishedTick {
+                tick,
+                sim_time: Some(header.sim_time),
+                missed: false,
+                platform_miss: false,
+                applied_generation: Some(1),
+                tracked: true,
+                saturated: false,
+                latency_ns: &[tick + 1; LEDGER.len()],
+            });
+        }
+        log.finish().expect("finished");
+        std::fs::read(path).expect("written")
+    }
+
+    /// Damage anywhere — a flipped byte at every position, a cut at every length — is an error
+    /// naming the file and an offset inside it, never a panic or an abort.
+    #[test]
+    fn damage_anywhere_is_an_error_with_file_and_offset() {
+        let path = std::env::temp_dir().join(format!("kestrel-flight-log-damage-{}.mcap", std::process::id()));
+        let good = small_log(&path);
+        assert_eq!(read(&path).expect("the intact log reads").truth.len(), 40);
+        let named = Path::new("damaged.mcap");
+        let check = |bytes: &[u8], what: &str| match parse(named, bytes) {
+            Err(FlightLogError::Damaged { path, offset, problem }) => {
+                assert_eq!(path, "damaged.mcap", "{what}");
+                assert!(offset <= bytes.len() as u64, "{what}: offset {offset} inside the file: {problem}");
+            }
+            Err(other) => panic!("{what}: {other}"),
+            // A flipped bit in a part nobody reads (an index, the statistics) may go unseen.
+            Ok(_) => {}
+        };
+        // Every byte of the header, the schemas and the first records; then every seventh.
+        let positions = || (0..good.len()).filter(|at| *at < 2048 || at % 7 == 0);
+        for cut in positions() {
+            assert!(matches!(parse(named, &good[..cut]), Err(FlightLogError::Damaged { .. })), "cut at {cut} is refused");
+        }
+        for at in positions() {
+            let mut bytes = good.clone();
+            bytes[at] ^= 0xa5;
+            check(&bytes, &format!("byte {at} flipped"));
+        }
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]

@@ -159,6 +159,7 @@ pub fn latency_distribution(path: &Path, title: &str, curves: &[(String, &Histog
         .build_cartesian_2d(0.0..NINES, ((lo * 0.8)..(hi * 1.25)).log_scale())?;
     chart
         .configure_mesh()
+        .x_labels(6)
         .x_desc("percentile")
         .y_desc("latency (µs)")
         .x_label_formatter(&|x| {

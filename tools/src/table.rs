@@ -27,7 +27,7 @@ impl Table {
         let count = self.columns.len() + 1;
         let mut widths = vec![0usize; count];
         let width = |s: &str| s.chars().count();
-        let first = self.rows.iter().filter_map(|r| r.first()).map(|c| width(c) + 2).max().unwrap_or(0);
+        let first = self.rows.iter().filter_map(|r| r.first()).map(|c| width(c) + 2).max().unwrap_or(0).max(2);
         // A title much wider than the row names goes on a line of its own.
         let title_apart = width(&self.title) > first + 8;
         widths[0] = if title_apart { first } else { width(&self.title) };

@@ -1,0 +1,311 @@
+//! Run records (ARCHITECTURE 8, issue 7): the MCAP flight log read back with the `mcap` crate's
+//! own reader (every channel, a message per tick, truth bit-equal to the CSV), `kestrel report`
+//! reproducing the run's `report.json` from its records, `--compare` naming equal digests or the
+//! first differing tick, the HTML page (one file, every table, nothing fetched), and a damaged
+//! flight log refused with its file and offset. Each flight has its own run directory and
+//! leaves nothing in /dev/shm; flights run one at a time.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Mutex, OnceLock};
+
+use runtime::ipc::Namespace;
+use serde_json::Value;
+
+const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
+const DURATION: &str = "2";
+
+/// One flight at a time: the loop's timing is not shared with another flight's.
+static FLYING: Mutex<()> = Mutex::new(());
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("kestrel-report-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+fn kestrel(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("kestrel runs")
+}
+
+/// Fly and return the run directory; asserts the flight succeeded and left nothing behind.
+fn fly(dir: &Path, mode: &str, controller: &str, seed: u64) -> PathBuf {
+    let _one = FLYING.lock().unwrap_or_else(|e| e.into_inner());
+    let output = kestrel(&[
+        "fly", "--scenario", "s1", "--wind", "20", "--controller", controller, "--seed", &seed.to_string(),
+        "--mode", mode, "--duration", DURATION, "--run-dir", dir.to_str().expect("utf-8 path"),
+    ]);
+    assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let run_id = stdout.lines().next().and_then(|l| l.strip_prefix("run ")).and_then(|l| l.split(':').next()).expect("run id line");
+    assert!(Namespace::leftovers(run_id).is_empty(), "run {run_id} left in /dev/shm: {:?}", Namespace::leftovers(run_id));
+    dir.join(run_id)
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).expect("JSON")
+}
+
+/// A realtime flight shared by the tests that only read it.
+fn realtime_run() -> &'static PathBuf {
+    static RUN: OnceLock<PathBuf> = OnceLock::new();
+    RUN.get_or_init(|| fly(&temp_dir("realtime"), "realtime", "dsmndobc", 5))
+}
+
+/// CSV rows as (header name -> column index, rows of text cells).
+fn csv(path: &Path) -> (BTreeMap<String, usize>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).expect("csv");
+    let mut lines = text.lines();
+    let header = lines.next().expect("header").split(',').enumerate().map(|(i, n)| (n.to_string(), i)).collect();
+    (header, lines.map(|l| l.split(',').map(String::from).collect()).collect())
+}
+
+/// The messages of each topic, as the `mcap` crate's reader yields them.
+fn read_with_mcap(path: &Path) -> (Vec<String>, BTreeMap<String, Vec<(u64, u64, Value)>>) {
+    let bytes = std::fs::read(path).expect("flight log");
+    let summary = mcap::Summary::read(&bytes).expect("a summary").expect("the writer wrote one");
+    let mut channels: Vec<String> = summary.channels.values().map(|c| c.topic.clone()).collect();
+    channels.sort();
+    for channel in summary.channels.values() {
+        let schema = channel.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema", "{}: a schema generic tools decode", channel.topic);
+        assert_eq!(channel.message_encoding, "json", "{}", channel.topic);
+        let parsed: Value = serde_json::from_slice(&schema.data).expect("the schema is JSON");
+        assert_eq!(parsed["type"], "object");
+    }
+    let mut messages: BTreeMap<String, Vec<(u64, u64, Value)>> = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).expect("a stream") {
+        let message = message.expect("every message reads");
+        let value: Value = serde_json::from_slice(&message.data).expect("a JSON message");
+        messages.entry(message.channel.topic.clone()).or_default().push((message.log_time, message.publish_time, value));
+    }
+    (channels, messages)
+}
+
+/// The truth columns of the CSV against the truth messages, bit for bit.
+fn assert_truth_equals_csv(messages: &[(u64, u64, Value)], csv_path: &Path) {
+    let (columns, rows) = csv(csv_path);
+    assert_eq!(messages.len(), rows.len(), "a truth message per CSV row");
+    let state = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot"];
+    let disturbance = [("d_x", "x"), ("d_y", "y"), ("d_z", "z"), ("d_phi", "phi"), ("d_theta", "theta"), ("d_psi", "psi")];
+    for ((log_time, publish_time, truth), row) in messages.iter().zip(&rows) {
+        let cell = |name: &str| row[columns[name]].parse::<f64>().expect("a number").to_bits();
+        let bits = |v: &Value| v.as_f64().expect("a number").to_bits();
+        let time = truth["header"]["sim_time"].as_f64().expect("sim_time");
+        assert_eq!(time.to_bits(), cell("t"), "tick {}", truth["header"]["tick"]);
+        assert_eq!(*log_time, (time * 1e9).round() as u64, "log time is the simulated time");
+        assert_eq!(Some(*publish_time), truth["header"]["publish_ns"].as_u64(), "publish time is the monotonic stamp");
+        for name in state {
+            assert_eq!(bits(&truth["state"][name]), cell(name), "tick {} state {name}", truth["header"]["tick"]);
+        }
+        for (column, name) in disturbance {
+            assert_eq!(bits(&truth["disturbance"][name]), cell(column), "tick {} disturbance {name}", truth["header"]["tick"]);
+        }
+        assert_eq!(bits(&truth["ground_effect"]), cell("ground_effect"));
+    }
+}
+
+#[test]
+fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_truth_equal_to_the_csv() {
+    let dir = temp_dir("lockstep");
+    let run = fly(&dir, "lockstep", "dsmndobc", 1);
+    let report = json(&run.join("report.json"));
+    let ticks = report["plant"]["ticks"].as_u64().expect("ticks");
+    assert_eq!(ticks, 2000);
+    let (channels, messages) = read_with_mcap(&run.join("flight.mcap"));
+    let mut expected: Vec<String> = TOPICS.map(String::from).to_vec();
+    expected.sort();
+    assert_eq!(channels, expected, "every channel present");
+    for topic in &TOPICS[..5] {
+        let of = &messages[*topic];
+        assert_eq!(of.len() as u64, ticks, "{topic}: a message per tick");
+        let field = if *topic == "/deadline_ledger" { "tick" } else { "header" };
+        let tick_of = |v: &Value| if field == "tick" { v["tick"].as_u64() } else { v["header"]["tick"].as_u64() };
+        assert!(of.iter().enumerate().all(|(k, (_, _, v))| tick_of(v) == Some(k as u64)), "{topic}: in tick order, none missing");
+    }
+    assert!(!messages.contains_key("/events"), "no swap, no event");
+    assert_truth_equals_csv(&messages["/truth"], &run.join("trajectory.csv"));
+    let ledger = &messages["/deadline_ledger"];
+    assert!(ledger.iter().all(|(_, _, row)| row["missed"] == false && row["applied_generation"] == 1), "lockstep: no miss, generation 1");
+    assert!(ledger.iter().all(|(_, _, row)| row["latency_ns"]["end_to_end"].as_u64().is_some_and(|v| v > 0)), "end to end measured every tick");
+
+    // `kestrel sim --flight-log`: the same four channels from the in-process loop.
+    let (mcap_path, csv_path) = (dir.join("sim.mcap"), dir.join("sim.csv"));
+    let output = kestrel(&[
+        "sim", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--duration", "1", "--threads", "1",
+        "--trajectory", csv_path.to_str().unwrap(), "--flight-log", mcap_path.to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "sim failed: {}", String::from_utf8_lossy(&output.stderr));
+    let (channels, messages) = read_with_mcap(&mcap_path);
+    assert_eq!(channels, ["/command", "/estimate", "/sensors", "/truth"]);
+    for topic in &channels {
+        assert_eq!(messages[topic].len(), 1000, "{topic}: a message per tick");
+    }
+    assert_truth_equals_csv(&messages["/truth"], &csv_path);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn report_rebuilds_the_runs_own_report_json_figures_exactly() {
+    let run = realtime_run();
+    let out = temp_dir("rebuilt");
+    let output = kestrel(&["report", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(output.status.success(), "report failed: {}", String::from_utf8_lossy(&output.stderr));
+    let report = json(&run.join("report.json"));
+    let rebuilt = json(&out.join("rebuilt.json"));
+    let monitor = &report["monitor"];
+    for key in ["ticks", "tracking_rms", "tracking_max", "saturation", "ledger", "misses", "platform_misses", "runtime_misses", "miss_ticks", "truth_digest"] {
+        assert!(!rebuilt[key].is_null(), "rebuilt.json has {key}");
+        assert_eq!(rebuilt[key], monitor[key], "{key}: rebuilt from flight.mcap = report.json");
+    }
+    if report["monitor"]["dropped"] == serde_json::json!([0, 0, 0, 0]) {
+        assert_eq!(rebuilt["truth_digest"], report["plant"]["truth_digest"], "nothing dropped: the plant's own digest");
+    }
+    // The text report rebuilt from the records is the flight's own, line for line.
+    let text = String::from_utf8_lossy(&output.stdout);
+    let original = std::fs::read_to_string(run.join("report.txt")).expect("report.txt");
+    assert!(text.starts_with(&original), "the rebuilt text report equals report.txt:\n{text}\n---\n{original}");
+    assert!(text.contains("equal to report.json"), "{text}");
+    for plot in ["tracking", "path3d", "disturbance", "latency", "misses"] {
+        let bytes = std::fs::read(out.join("plots").join(format!("{plot}.png"))).unwrap_or_else(|e| panic!("{plot}.png: {e}"));
+        assert!(bytes.starts_with(b"\x89PNG"), "{plot}.png is a PNG");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+fn escape(text: &str) -> String {
+    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+#[test]
+fn html_page_is_one_file_with_every_table_of_the_text_report_and_nothing_to_fetch() {
+    let run = realtime_run();
+    let out = temp_dir("html");
+    let output = kestrel(&["report", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(output.status.success(), "report failed: {}", String::from_utf8_lossy(&output.stderr));
+    let html = std::fs::read_to_string(out.join("report.html")).expect("report.html");
+    assert!(!html.contains("http://") && !html.contains("https://"), "no address to fetch");
+    assert!(!html.contains("<link") && !html.contains("<script") && !html.contains("url("), "no stylesheet, script or font from elsewhere");
+    let sources: Vec<&str> = html.split("src=\"").skip(1).collect();
+    assert!(sources.len() >= 5, "the plots are in the page");
+    for source in &sources {
+        let data = source.strip_prefix("data:image/png;base64,").expect("every image is embedded as a data URI");
+        let encoded = &data[..data.find('"').expect("closing quote")];
+        assert!(encoded.starts_with("iVBORw0KGgo"), "a base64 PNG");
+    }
+    // Every table of the text report, row by row, cell by cell.
+    let text = String::from_utf8_lossy(&output.stdout);
+    let titles = ["placement and priority as granted (read back)", "environment", "deadline ledger (µs)", "tracking (SPEC 8)", "flight log (flight.mcap)", "swap and failover events"];
+    let lines: Vec<&str> = text.lines().collect();
+    for title in titles {
+        assert!(html.contains(&format!("<caption>{}</caption>", escape(title))), "the page has the table {title:?}");
+        let start = lines.iter().position(|l| l.starts_with(title)).unwrap_or_else(|| panic!("the text report has {title:?}"));
+        // Rows are indented by exactly two spaces; the column names under a title that stands
+        // on its own line by more, and a note is in parentheses.
+        let rows = lines[start + 1..]
+            .iter()
+            .take_while(|l| l.starts_with("  "))
+            .filter(|l| !l[2..].starts_with(' ') && !l[2..].starts_with('('));
+        let mut count = 0;
+        for row in rows {
+            let cells: Vec<&str> = row.trim().split("  ").map(str::trim).filter(|c| !c.is_empty()).collect();
+            let mut expected = format!("<tr><th>{}</th>", escape(cells[0]));
+            for cell in &cells[1..] {
+                expected += &format!("<td>{}</td>", escape(cell));
+            }
+            expected += "</tr>";
+            assert!(html.contains(&expected), "table {title:?}: the page has the row {expected}");
+            count += 1;
+        }
+        assert!(count > 0 || title == "swap and failover events", "table {title:?} has rows in the text");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The first tick at which two trajectory CSVs differ in their truth columns, found apart from
+/// `kestrel report`: the CSV writes the shortest round-trip form, so equal text is equal bits.
+fn first_differing_truth_row(a: &Path, b: &Path) -> Option<u64> {
+    let (columns, rows_a) = csv(&a.join("trajectory.csv"));
+    let (_, rows_b) = csv(&b.join("trajectory.csv"));
+    let truth: Vec<usize> = ["t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot", "d_x", "d_y", "d_z", "d_phi", "d_theta", "d_psi", "ground_effect"]
+        .iter()
+        .map(|c| columns[*c])
+        .collect();
+    rows_a.iter().zip(&rows_b).position(|(ra, rb)| truth.iter().any(|&i| ra[i] != rb[i])).map(|k| k as u64)
+}
+
+#[test]
+fn compare_reports_equal_digests_or_names_the_first_differing_tick() {
+    let dir = temp_dir("compare");
+    let first = fly(&dir, "lockstep", "dsmndobc", 1);
+    let again = fly(&dir, "lockstep", "dsmndobc", 1);
+    let other_seed = fly(&dir, "lockstep", "dsmndobc", 2);
+    let other_law = fly(&dir, "lockstep", "pd", 1);
+    let compare = |a: &Path, b: &Path| {
+        let out = dir.join(format!("compare-{}", b.file_name().unwrap().to_string_lossy()));
+        let output = kestrel(&["report", "--compare", a.to_str().unwrap(), b.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert!(output.status.success(), "compare failed: {}", String::from_utf8_lossy(&output.stderr));
+        for file in ["tracking-compare.png", "latency-compare.png", "compare.html"] {
+            assert!(out.join(file).exists(), "{file} written");
+        }
+        String::from_utf8_lossy(&output.stdout).into_owned()
+    };
+    let same = compare(&first, &again);
+    let digest = json(&first.join("report.json"))["plant"]["truth_digest"].as_str().expect("digest").to_string();
+    assert!(same.contains(&format!("truth digests equal ({digest})")), "same seed: equal digests\n{same}");
+    for (other, what) in [(&other_seed, "another seed"), (&other_law, "another controller")] {
+        let text = compare(&first, other);
+        let expected = first_differing_truth_row(&first, other).expect("the runs differ");
+        assert!(text.contains("truth digests DIFFER"), "{what}: {text}");
+        assert!(text.contains(&format!("first differing tick {expected}:")), "{what}: names tick {expected}\n{text}");
+        assert!(text.contains("tracking (SPEC 8), A against B"), "{what}: the tables side by side");
+        if what == "another controller" {
+            assert!(expected > 0, "the same seed starts from the same truth");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_damaged_flight_log_gets_an_error_naming_the_file_and_the_offset() {
+    let source = realtime_run();
+    let bytes = std::fs::read(source.join("flight.mcap")).expect("flight log");
+    let dir = temp_dir("damaged");
+    let mut mid_chunk = bytes.clone();
+    // Past the header and the schemas, well inside the first compressed chunk.
+    for byte in &mut mid_chunk[4000..4100] {
+        *byte ^= 0x5a;
+    }
+    let cases: [(&str, Vec<u8>); 5] = [
+        ("truncated in the data", bytes[..bytes.len() / 2].to_vec()),
+        ("truncated in the summary", bytes[..bytes.len() - 20].to_vec()),
+        ("corrupt inside a chunk", mid_chunk),
+        ("not an MCAP file", b"t,x,y,z\n0,0,0,2\n".to_vec()),
+        ("empty", Vec::new()),
+    ];
+    for (case, content) in cases {
+        let run = dir.join(case.replace(' ', "-"));
+        std::fs::create_dir_all(&run).expect("run dir");
+        for file in ["report.json", "config.toml"] {
+            std::fs::copy(source.join(file), run.join(file)).expect("copy");
+        }
+        let log = run.join("flight.mcap");
+        std::fs::write(&log, &content).expect("damaged copy");
+        let output = kestrel(&["report", run.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{case}: a clear failure\n{stderr}");
+        assert!(!stderr.contains("panicked"), "{case}: no panic\n{stderr}");
+        assert!(stderr.contains(&log.display().to_string()), "{case}: names the file\n{stderr}");
+        let offset: u64 = stderr
+            .split("byte offset ")
+            .nth(1)
+            .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{case}: names the offset\n{stderr}"));
+        assert!(offset <= content.len() as u64, "{case}: offset {offset} inside the {} bytes", content.len());
+        assert!(!run.join("report.html").exists(), "{case}: nothing written from a damaged log");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
