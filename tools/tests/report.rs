@@ -62,8 +62,11 @@ fn csv(path: &Path) -> (BTreeMap<String, usize>, Vec<Vec<String>>) {
     (header, lines.map(|l| l.split(',').map(String::from).collect()).collect())
 }
 
-/// The messages of each topic, as the `mcap` crate's reader yields them.
-fn read_with_mcap(path: &Path) -> (Vec<String>, BTreeMap<String, Vec<(u64, u64, Value)>>) {
+/// Per topic, its messages as (log time, publish time, decoded JSON).
+type Messages = BTreeMap<String, Vec<(u64, u64, Value)>>;
+
+/// The channels and the messages of each topic, as the `mcap` crate's reader yields them.
+fn read_with_mcap(path: &Path) -> (Vec<String>, Messages) {
     let bytes = std::fs::read(path).expect("flight log");
     let summary = mcap::Summary::read(&bytes).expect("a summary").expect("the writer wrote one");
     let mut channels: Vec<String> = summary.channels.values().map(|c| c.topic.clone()).collect();
@@ -75,7 +78,7 @@ fn read_with_mcap(path: &Path) -> (Vec<String>, BTreeMap<String, Vec<(u64, u64, 
         let parsed: Value = serde_json::from_slice(&schema.data).expect("the schema is JSON");
         assert_eq!(parsed["type"], "object");
     }
-    let mut messages: BTreeMap<String, Vec<(u64, u64, Value)>> = BTreeMap::new();
+    let mut messages = Messages::new();
     for message in mcap::MessageStream::new(&bytes).expect("a stream") {
         let message = message.expect("every message reads");
         let value: Value = serde_json::from_slice(&message.data).expect("a JSON message");
