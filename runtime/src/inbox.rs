@@ -1,8 +1,9 @@
 //! The plant's command inbox (ARCHITECTURE 3, 6): which command the plant applies at a tick.
 //! It applies only the active generation's command for the current tick and refuses every other
-//! (non-finite, wrong tick, inactive generation), counting each refusal; it accounts a shadow
+//! (non-finite, wrong tick, inactive generation), counting each refusal; it accounts each shadow
 //! generation's commands (consecutive on-time commands, largest disagreement with the active
-//! one) and decides the switch at the tick the supervisor named. Pure logic, allocation-free:
+//! one) and decides each switch at the tick the supervisor named, up to [`MAX_SHADOWS`]
+//! pending at once. Pure logic, allocation-free:
 //! the plant role feeds it what it receives.
 
 use crate::messages::{CommandMessage, Control, Header};
@@ -10,6 +11,9 @@ use crate::roles::{Refusals, SequenceCounts};
 
 /// Ticks of active-command thrusts kept to compare a shadow's commands with.
 const HISTORY: usize = 1024;
+
+/// Swaps that can be pending at once (`--swap-at` repeated, `kestrel swap` mid-flight).
+pub const MAX_SHADOWS: usize = 4;
 
 /// A controller generation shadowing the active one until its switch tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,6 +29,8 @@ pub struct Shadow {
     /// The shadow's command for the switch tick, once it arrived.
     pub candidate: Option<CommandMessage>,
     pub non_finite: bool,
+    /// Switch as soon as ready: `switch_tick` is the deadline until N commands are in.
+    pub when_ready: bool,
 }
 
 /// What the plant applies at a tick whose wait is over.
@@ -46,15 +52,30 @@ pub struct SwapDecision {
     /// `Control::SWAPPED` or one of the `ROLLED_BACK_*` kinds.
     pub outcome: u64,
     pub generation: u64,
+    /// The generation that was active until the decision.
+    pub previous: u64,
     pub tick: u64,
     pub max_difference: f64,
     pub consecutive: u64,
 }
 
+/// Why a swap or standby request was refused: nothing changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// The switch tick is not in the future.
+    TickPassed,
+    /// Another swap is due at the same tick.
+    TickTaken,
+    /// The generation is already active, standby or shadowing.
+    GenerationInUse,
+    /// [`MAX_SHADOWS`] swaps are pending.
+    TooManyPending,
+}
+
 #[derive(Debug, Clone)]
 pub struct Inbox {
     pub active: u64,
-    pub shadow: Option<Shadow>,
+    pub shadows: [Option<Shadow>; MAX_SHADOWS],
     /// Shadow commands that must come before a switch.
     pub required: u64,
     /// Largest tolerated thrust difference between the generations, N.
@@ -70,10 +91,12 @@ pub struct Inbox {
     /// The active command of the current tick, once it arrived.
     current: Option<CommandMessage>,
     current_tick: u64,
+    /// (generation, switch tick) of an as-soon-as-ready shadow that just became ready.
+    newly_scheduled: Option<(u64, u64)>,
     active_thrusts: [[f64; 4]; HISTORY],
     active_ticks: [u64; HISTORY],
-    shadow_thrusts: [[f64; 4]; HISTORY],
-    shadow_ticks: [u64; HISTORY],
+    shadow_thrusts: [[[f64; 4]; HISTORY]; MAX_SHADOWS],
+    shadow_ticks: [[u64; HISTORY]; MAX_SHADOWS],
 }
 
 fn max_difference(a: &[f64; 4], b: &[f64; 4]) -> f64 {
@@ -84,7 +107,7 @@ impl Inbox {
     pub fn new(active: u64, required: u64, tolerance: f64) -> Self {
         Self {
             active,
-            shadow: None,
+            shadows: [None; MAX_SHADOWS],
             required,
             tolerance,
             refused: Refusals::default(),
@@ -94,10 +117,11 @@ impl Inbox {
             active_misses: 0,
             current: None,
             current_tick: 0,
+            newly_scheduled: None,
             active_thrusts: [[0.0; 4]; HISTORY],
             active_ticks: [u64::MAX; HISTORY],
-            shadow_thrusts: [[0.0; 4]; HISTORY],
-            shadow_ticks: [u64::MAX; HISTORY],
+            shadow_thrusts: [[[0.0; 4]; HISTORY]; MAX_SHADOWS],
+            shadow_ticks: [[u64::MAX; HISTORY]; MAX_SHADOWS],
         }
     }
 
@@ -106,24 +130,72 @@ impl Inbox {
         self.current_tick = tick;
         self.current = None;
         self.standby_current = None;
-        if let Some(shadow) = &mut self.shadow {
-            if shadow.switch_tick == tick {
-                shadow.candidate = None;
-            }
+        for shadow in self.shadows.iter_mut().flatten().filter(|s| s.switch_tick == tick) {
+            shadow.candidate = None;
         }
     }
 
-    /// A `SWAP_AT` request from the supervisor.
-    pub fn schedule(&mut self, request: &Control) {
-        self.shadow = Some(Shadow {
+    fn in_use(&self, generation: u64) -> bool {
+        generation == self.active
+            || self.standby == Some(generation)
+            || self.shadows.iter().flatten().any(|s| s.generation == generation)
+    }
+
+    /// A `SWAP_AT` request from the supervisor, received before tick `next_tick` begins:
+    /// returns the switch tick, or None for [`Control::AS_SOON_AS_READY`] (the tick is named
+    /// once the shadow is ready: [`Inbox::take_newly_scheduled`]).
+    pub fn schedule(&mut self, request: &Control, next_tick: u64) -> Result<Option<u64>, Refusal> {
+        let when_ready = request.tick == Control::AS_SOON_AS_READY;
+        let switch_tick = if when_ready {
+            let within = if request.count == 0 { Control::READY_WITHIN } else { request.count };
+            next_tick + within.max(self.required + Control::SWAP_LEAD)
+        } else {
+            request.tick
+        };
+        if switch_tick < next_tick {
+            return Err(Refusal::TickPassed);
+        }
+        if self.shadows.iter().flatten().any(|s| s.switch_tick == switch_tick) {
+            return Err(Refusal::TickTaken);
+        }
+        if self.in_use(request.generation) {
+            return Err(Refusal::GenerationInUse);
+        }
+        let slot = self.shadows.iter().position(Option::is_none).ok_or(Refusal::TooManyPending)?;
+        self.shadows[slot] = Some(Shadow {
             generation: request.generation,
-            switch_tick: request.tick,
+            switch_tick,
             consecutive: 0,
             next_tick: 0,
             max_difference: 0.0,
             candidate: None,
             non_finite: false,
+            when_ready,
         });
+        self.shadow_ticks[slot] = [u64::MAX; HISTORY];
+        Ok((!when_ready).then_some(switch_tick))
+    }
+
+    /// The switch tick an as-soon-as-ready shadow was given this tick, once (the plant
+    /// acknowledges it).
+    pub fn take_newly_scheduled(&mut self) -> Option<(u64, u64)> {
+        self.newly_scheduled.take()
+    }
+
+    /// A `SET_STANDBY` request: `generation` takes over by itself from now on; generation 0:
+    /// there is no standby any more (it died), so a miss ends in the safe command again.
+    pub fn set_standby(&mut self, generation: u64) -> Result<(), Refusal> {
+        if generation == 0 {
+            self.standby = None;
+            self.standby_current = None;
+            return Ok(());
+        }
+        if self.in_use(generation) {
+            return Err(Refusal::GenerationInUse);
+        }
+        self.standby = Some(generation);
+        self.standby_current = None;
+        Ok(())
     }
 
     /// Take one received command; `on_time` says whether it was published before its own tick's
@@ -133,9 +205,21 @@ impl Inbox {
             return;
         }
         let slot = (header.tick % HISTORY as u64) as usize;
-        if let Some(shadow) = self.shadow.as_mut().filter(|s| s.generation == header.generation) {
+        if let Some(index) = self.shadows.iter().position(|s| s.is_some_and(|s| s.generation == header.generation)) {
+            let shadow = self.shadows[index].as_mut().expect("found above");
             let finite = command.is_finite();
             shadow.non_finite |= !finite;
+            if !finite && shadow.when_ready {
+                // It can never be ready: decided (rolled back) at the next free tick.
+                shadow.when_ready = false;
+                let mut tick = self.current_tick + 1;
+                while self.shadows.iter().flatten().any(|s| s.switch_tick == tick) {
+                    tick += 1;
+                }
+                self.shadows[index].as_mut().expect("found above").switch_tick = tick;
+                return;
+            }
+            let shadow = self.shadows[index].as_mut().expect("found above");
             if header.tick == shadow.switch_tick {
                 shadow.candidate = Some(*command);
             } else if header.tick < shadow.switch_tick {
@@ -146,8 +230,22 @@ impl Inbox {
                     (false, _) => 0,
                 };
                 shadow.next_tick = header.tick + 1;
-                self.shadow_thrusts[slot] = command.thrusts;
-                self.shadow_ticks[slot] = header.tick;
+                self.shadow_thrusts[index][slot] = command.thrusts;
+                self.shadow_ticks[index][slot] = header.tick;
+                if shadow.when_ready && shadow.consecutive >= self.required {
+                    // Ready: the switch a few ticks ahead, on a tick no other swap holds, and
+                    // never later than the deadline it had.
+                    let mut tick = header.tick.max(self.current_tick) + Control::SWAP_LEAD;
+                    while self.shadows.iter().flatten().any(|s| s.switch_tick == tick) {
+                        tick += 1;
+                    }
+                    let shadow = self.shadows[index].as_mut().expect("found above");
+                    if tick < shadow.switch_tick {
+                        shadow.switch_tick = tick;
+                        shadow.when_ready = false;
+                        self.newly_scheduled = Some((shadow.generation, tick));
+                    }
+                }
             }
             return;
         }
@@ -191,6 +289,9 @@ impl Inbox {
                 self.standby = None;
                 self.active_misses = 0;
                 self.current = Some(command);
+                let slot = (self.current_tick % HISTORY as u64) as usize;
+                self.active_thrusts[slot] = command.thrusts;
+                self.active_ticks[slot] = self.current_tick;
                 Resolution::FailedOver { command, generation: standby }
             }
             // With a standby the plant holds until the standby answers: the safe command is for
@@ -205,29 +306,34 @@ impl Inbox {
         self.current
     }
 
+    fn switching_index(&self) -> Option<usize> {
+        self.shadows.iter().position(|s| s.is_some_and(|s| s.switch_tick == self.current_tick))
+    }
+
     /// Whether the current tick is a switch tick (then the shadow's candidate matters too).
     pub fn switching(&self) -> bool {
-        self.shadow.is_some_and(|s| s.switch_tick == self.current_tick)
+        self.switching_index().is_some()
     }
 
     /// Whether the current tick has all it waits for: the active command, and at a switch tick
     /// also the shadow's candidate.
     pub fn complete(&self) -> bool {
-        self.current.is_some() && (!self.switching() || self.shadow.is_some_and(|s| s.candidate.is_some()))
+        self.current.is_some()
+            && self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.candidate.is_some()))
     }
 
     /// At the switch tick: decide, and return the command to apply now with the decision.
     /// Without a candidate or with too few on-time shadow commands the swap is rolled back.
     pub fn decide(&mut self) -> Option<(Option<CommandMessage>, SwapDecision)> {
-        let mut shadow = self.shadow.filter(|s| s.switch_tick == self.current_tick)?;
-        self.shadow = None;
+        let index = self.switching_index()?;
+        let mut shadow = self.shadows[index].take()?;
         // The disagreement over the shadow window: the N ticks before the switch.
         let window = shadow.switch_tick.saturating_sub(self.required)..shadow.switch_tick;
         shadow.max_difference = window
             .filter_map(|tick| {
                 let slot = (tick % HISTORY as u64) as usize;
-                (self.active_ticks[slot] == tick && self.shadow_ticks[slot] == tick)
-                    .then(|| max_difference(&self.active_thrusts[slot], &self.shadow_thrusts[slot]))
+                (self.active_ticks[slot] == tick && self.shadow_ticks[index][slot] == tick)
+                    .then(|| max_difference(&self.active_thrusts[slot], &self.shadow_thrusts[index][slot]))
             })
             .fold(0.0, f64::max);
         let ready = shadow.consecutive >= self.required && shadow.next_tick == shadow.switch_tick;
@@ -241,6 +347,7 @@ impl Inbox {
         let decision = SwapDecision {
             outcome,
             generation: shadow.generation,
+            previous: self.active,
             tick: self.current_tick,
             max_difference: shadow.max_difference,
             consecutive: shadow.consecutive,

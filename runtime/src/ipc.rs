@@ -37,6 +37,11 @@ macro_rules! ipc {
 /// applies there), and that a realtime consumer one tick behind still finds its sample.
 pub const BUFFER: usize = 1024;
 
+/// Writers per channel: the command channel has the active controller, shadows of pending
+/// swaps, a standby and a replacement, and a dead controller holds its slot until iceoryx2
+/// cleans dead nodes (IceoryxNotes). Readers: twice that.
+pub const MAX_PORTS: usize = 8;
+
 /// The shared-memory namespace of one run.
 #[derive(Debug, Clone)]
 pub struct Namespace {
@@ -99,6 +104,21 @@ impl Namespace {
         }
     }
 
+    /// Whether a run's `channel` exists, without creating it: how `kestrel swap` tells a running
+    /// flight from an unknown run id.
+    pub fn has_channel(&self, channel: &str) -> Result<bool, IpcError> {
+        let name = service_name(&self.run_id, channel)?;
+        ipc!(
+            <KestrelService as iceoryx2::service::Service>::does_exist(
+                &name,
+                &self.config,
+                iceoryx2::service::messaging_pattern::MessagingPattern::PublishSubscribe
+            ),
+            "look up channel {channel} of run {}",
+            self.run_id
+        )
+    }
+
     /// What the run still holds in `/dev/shm` (empty after a clean exit).
     pub fn leftovers(run_id: &str) -> Vec<String> {
         let prefix = Self::prefix(run_id);
@@ -149,8 +169,8 @@ fn services<T: Debug + ZeroCopySend + Copy + 'static>(
         node.service_builder(&service_name(run_id, channel)?)
             .publish_subscribe::<T>()
             .user_header::<Header>()
-            .max_publishers(4)
-            .max_subscribers(8)
+            .max_publishers(MAX_PORTS)
+            .max_subscribers(2 * MAX_PORTS)
             .subscriber_max_buffer_size(BUFFER)
             .history_size(0)
             .enable_safe_overflow(false)
@@ -160,8 +180,8 @@ fn services<T: Debug + ZeroCopySend + Copy + 'static>(
     let event = ipc!(
         node.service_builder(&service_name(run_id, &format!("{channel}.event"))?)
             .event()
-            .max_notifiers(4)
-            .max_listeners(8)
+            .max_notifiers(MAX_PORTS)
+            .max_listeners(2 * MAX_PORTS)
             .disable_notifier_created_event()
             .disable_notifier_dropped_event()
             .open_or_create(),

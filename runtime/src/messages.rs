@@ -63,6 +63,10 @@ pub struct Sensors {
     /// x, y, z, vx, vy, vz, phi, theta, psi, phidot, thetadot, psidot.
     pub measured: [f64; 12],
     pub applied_thrusts: [f64; 4],
+    /// The shared state (`CommandMessage::filter_state`) of the command applied over the
+    /// previous step: what a shadow or standby controller adopts before each step, so that it
+    /// stands exactly where the controller the plant follows stands (ARCHITECTURE 6).
+    pub applied_filter_state: [f64; 4],
 }
 
 /// `truth`: for the monitor only.
@@ -156,6 +160,20 @@ impl Control {
     pub const SWAP_AT: u64 = 2;
     /// The controller of `generation` stops cleanly.
     pub const STOP_CONTROLLER: u64 = 3;
+    /// `generation` is the standby from now on (a replacement brought up by `--restart`).
+    pub const SET_STANDBY: u64 = 4;
+    /// `SWAP_AT` with this tick: switch as soon as the shadow is ready (ARCHITECTURE 6, step
+    /// 2): once it has sent N consecutive on-time commands the plant names a switch tick
+    /// [`Control::SWAP_LEAD`] ticks ahead; a shadow not ready within `count` ticks (0:
+    /// [`Control::READY_WITHIN`]) is rolled back. A request sent at any moment, lockstep
+    /// included, so never names a tick already gone.
+    pub const AS_SOON_AS_READY: u64 = 0;
+    /// Ticks between the shadow becoming ready and the switch ("a few ticks ahead").
+    pub const SWAP_LEAD: u64 = 5;
+    /// Ticks an as-soon-as-ready shadow gets to become ready by default.
+    pub const READY_WITHIN: u64 = 5000;
+    /// Ack: the swap to `generation` is scheduled at `tick`.
+    pub const SCHEDULED: u64 = 9;
     /// Ack: `generation` is active from `tick`.
     pub const SWAPPED: u64 = 10;
     /// Ack: at `tick` the shadow `generation` had too few consecutive on-time commands.
@@ -170,4 +188,113 @@ impl Control {
     /// Ack: the active controller missed more than allowed and there is no standby: the safe
     /// command is applied from `tick`.
     pub const SAFE_COMMAND: u64 = 21;
+    /// Ack: `generation` is the standby from `tick`.
+    pub const STANDBY_SET: u64 = 22;
+    /// Ack: the request for `generation` was refused (another swap is pending at that tick, or
+    /// too many are pending); nothing changed.
+    pub const REFUSED: u64 = 23;
+}
+
+const ARGUMENT_SEPARATOR: &str = "\u{1f}";
+
+/// Bytes of a path or an argument list in a swap request.
+pub const SWAP_TEXT: usize = 4096;
+
+/// `swap_request` (`kestrel swap` to the supervisor of a running flight): which controller to
+/// bring in. Text travels NUL-terminated in fixed arrays, as
+/// every message here is fixed-size.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.SwapRequest")]
+pub struct SwapRequest {
+    /// Chosen by the requester; every reply carries it.
+    pub request_id: u64,
+    /// `LawKind` as `SwapRequest::law_code` writes it; 0 for an external executable.
+    pub law: u64,
+    /// A configuration file whose `[controller]` table the new controller uses ("" for the
+    /// flight's own).
+    pub config: [u8; SWAP_TEXT],
+    /// An external controller: the executable and its arguments, separated by U+001F (the
+    /// ASCII unit separator, which no argument may contain).
+    pub exec: [u8; SWAP_TEXT],
+}
+
+/// `swap_reply` (supervisor to `kestrel swap`): what became of a request, in order: `SCHEDULED`,
+/// then the outcome (a `Control` ack kind), or [`SwapReply::FAILED_TO_START`] or `REFUSED`.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kestrel.SwapReply")]
+pub struct SwapReply {
+    pub request_id: u64,
+    pub kind: u64,
+    pub generation: u64,
+    pub tick: u64,
+    /// The largest command difference over the shadow window, N.
+    pub value: f64,
+    /// Why, in words, for a failure.
+    pub message: [u8; 512],
+}
+
+impl SwapReply {
+    /// The new controller never confirmed it was ready: nothing changed.
+    pub const FAILED_TO_START: u64 = 30;
+
+    pub fn new(request_id: u64, kind: u64, generation: u64, tick: u64, value: f64, message: &str) -> Self {
+        let mut reply = Self { request_id, kind, generation, tick, value, message: [0; 512] };
+        write_text(&mut reply.message, message.as_bytes());
+        reply
+    }
+
+    pub fn message(&self) -> String {
+        read_text(&self.message)
+    }
+}
+
+/// Copy `bytes` into a fixed field, cut to fit and NUL-terminated.
+pub fn write_text(field: &mut [u8], bytes: &[u8]) {
+    let length = bytes.len().min(field.len() - 1);
+    field[..length].copy_from_slice(&bytes[..length]);
+    field[length..].fill(0);
+}
+
+/// The text of a fixed field up to its first NUL.
+pub fn read_text(field: &[u8]) -> String {
+    let end = field.iter().position(|b| *b == 0).unwrap_or(field.len());
+    String::from_utf8_lossy(&field[..end]).into_owned()
+}
+
+impl SwapRequest {
+    pub fn law_code(law: controller::LawKind) -> u64 {
+        controller::LawKind::ALL.iter().position(|l| *l == law).map_or(0, |i| i as u64 + 1)
+    }
+
+    pub fn law(&self) -> Option<controller::LawKind> {
+        (self.law as usize).checked_sub(1).and_then(|i| controller::LawKind::ALL.get(i).copied())
+    }
+
+    /// A request, or None when a text does not fit its field.
+    pub fn new(request_id: u64, law: Option<controller::LawKind>, config: &str, exec: &[String]) -> Option<Self> {
+        let joined = exec.join(ARGUMENT_SEPARATOR);
+        let bad = |a: &String| a.contains('\0') || a.contains(ARGUMENT_SEPARATOR);
+        if config.len() >= SWAP_TEXT || joined.len() >= SWAP_TEXT || exec.iter().any(bad) || config.contains('\0') {
+            return None;
+        }
+        let mut request = Self { request_id, law: law.map_or(0, Self::law_code), config: [0; SWAP_TEXT], exec: [0; SWAP_TEXT] };
+        write_text(&mut request.config, config.as_bytes());
+        write_text(&mut request.exec, joined.as_bytes());
+        Some(request)
+    }
+
+    pub fn config(&self) -> String {
+        read_text(&self.config)
+    }
+
+    pub fn exec(&self) -> Vec<String> {
+        let text = read_text(&self.exec);
+        if text.is_empty() {
+            Vec::new()
+        } else {
+            text.split(ARGUMENT_SEPARATOR).map(String::from).collect()
+        }
+    }
 }

@@ -98,6 +98,10 @@ pub struct Status {
     pub position_error: f64,
 }
 
+/// Controller generations publishing at once: the active one, the pending swaps' shadows and a
+/// standby.
+const COMMAND_GENERATIONS: usize = crate::inbox::MAX_SHADOWS + 2;
+
 /// One tick's messages as they arrive.
 #[derive(Debug, Clone, Copy, Default)]
 struct Slot {
@@ -105,8 +109,8 @@ struct Slot {
     sensors: Option<(Header, Sensors)>,
     truth: Option<(Header, Truth)>,
     estimate: Option<(Header, Estimate)>,
-    /// Commands of up to two generations (the active one and a shadow).
-    commands: [Option<(Header, CommandMessage)>; 2],
+    /// Commands of up to [`COMMAND_GENERATIONS`] generations (the active one, shadows, a standby).
+    commands: [Option<(Header, CommandMessage)>; COMMAND_GENERATIONS],
     /// The active generation's command, chosen when the tick is finished.
     command: Option<(Header, CommandMessage)>,
 }

@@ -474,6 +474,18 @@ impl fmt::Display for Granted {
 pub fn apply(requested: &RolePlacement) -> Granted {
     let mut refused = Vec::new();
 
+    // Memory is locked first, where the process still runs (the supervisor's core, the normal
+    // scheduler): faulting in every page takes milliseconds, and on the real-time core at a
+    // real-time priority it would hold off a running pipeline — a controller joining mid-flight
+    // made the active one miss four deadlines in a row before this order.
+    let mlockall_result = requested.lock_memory.then(|| {
+        // SAFETY: mlockall takes flags only.
+        match unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } {
+            0 => 0,
+            _ => io::Error::last_os_error().raw_os_error().unwrap_or(-1),
+        }
+    });
+
     let affinity_error = match requested.core {
         Some(core) if core >= libc::CPU_SETSIZE as usize => {
             Some(format!("pin to core {core}: beyond the {} cores a CPU set can name", libc::CPU_SETSIZE))
@@ -492,14 +504,6 @@ pub fn apply(requested: &RolePlacement) -> Granted {
     // SAFETY: PR_SET_TIMERSLACK takes one integer argument and affects only the calling thread.
     let slack_error = (unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } != 0)
         .then(|| format!("timer slack 1 ns: {}", io::Error::last_os_error()));
-
-    let mlockall_result = requested.lock_memory.then(|| {
-        // SAFETY: mlockall takes flags only.
-        match unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } {
-            0 => 0,
-            _ => io::Error::last_os_error().raw_os_error().unwrap_or(-1),
-        }
-    });
 
     let cores = current_cores().unwrap_or_else(|e| {
         refused.push(format!("read back the affinity: {e}"));

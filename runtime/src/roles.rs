@@ -52,6 +52,8 @@ pub enum RoleError {
     Run(#[from] RunError),
     #[error("lockstep watchdog: no {what} for tick {tick} within {seconds} s (is a peer hung or dead?)")]
     Watchdog { what: &'static str, tick: u64, seconds: u64 },
+    #[error("the swap to generation {generation} at tick {tick} cannot be scheduled: another swap is due at that tick, the generation is in use, or more than {max} are pending", max = crate::inbox::MAX_SHADOWS)]
+    Schedule { generation: u64, tick: u64 },
 }
 
 thread_local! {
@@ -149,7 +151,8 @@ pub struct PlantReport {
     pub stopped_early: bool,
     /// Every switch decision, in order (at most [`MAX_SWAPS`]).
     pub swaps: [Option<SwapDecision>; MAX_SWAPS],
-    /// (tick, generation) of the failover to the standby, if one happened.
+    /// (tick, generation) of the first failover to a standby, if one happened (every one is
+    /// acknowledged on `control_ack`).
     pub failover: Option<(u64, u64)>,
     /// Ticks on which the last command was held after a miss.
     pub held_ticks: u64,
@@ -173,7 +176,7 @@ pub struct ScheduledSwitch {
 pub fn run_plant(
     config: &Config,
     law: LawKind,
-    scheduled: Option<ScheduledSwitch>,
+    scheduled: &[ScheduledSwitch],
     standby: Option<u64>,
     run_id: &str,
     mode: Mode,
@@ -221,8 +224,11 @@ pub fn run_plant(
         ..CommandMessage::default()
     };
     let mut on_safe_command = false;
-    if let Some(switch) = scheduled {
-        inbox.schedule(&Control { kind: Control::SWAP_AT, generation: switch.generation, tick: switch.tick, ..Control::default() });
+    for switch in scheduled {
+        let request = Control { kind: Control::SWAP_AT, generation: switch.generation, tick: switch.tick, ..Control::default() };
+        if inbox.schedule(&request, 0).is_err() {
+            return Err(RoleError::Schedule { generation: switch.generation, tick: switch.tick });
+        }
     }
     let mut swaps = 0;
     ready();
@@ -230,6 +236,7 @@ pub fn run_plant(
     let start_ns = monotonic_ns() + 2 * period_ns;
     let mut last_command: Option<CommandMessage> = None;
     let mut last_applied = [0.0; 4];
+    let mut applied_filter_state = [0.0; 4];
     let mut previous_receive_ns = 0;
     let mut previous_flags = 0;
     let mut tick = 0;
@@ -238,10 +245,25 @@ pub fn run_plant(
     while tick < rules.end_tick() {
         // A shared-memory read, no syscall: the supervisor's stop request (ARCHITECTURE 7).
         while let Some((_, request)) = control.try_receive()? {
-            match request.kind {
-                Control::STOP => report.stopped_early = true,
-                Control::SWAP_AT => inbox.schedule(&request),
-                _ => {}
+            let answer = match request.kind {
+                Control::STOP => {
+                    report.stopped_early = true;
+                    None
+                }
+                Control::SWAP_AT => match inbox.schedule(&request, tick) {
+                    Ok(Some(switch_tick)) => Some(Control { kind: Control::SCHEDULED, tick: switch_tick, ..request }),
+                    // Acknowledged once the shadow is ready and its tick is named.
+                    Ok(None) => None,
+                    Err(_) => Some(Control { kind: Control::REFUSED, tick, ..request }),
+                },
+                Control::SET_STANDBY => Some(match inbox.set_standby(request.generation) {
+                    Ok(()) => Control { kind: Control::STANDBY_SET, tick, ..request },
+                    Err(_) => Control { kind: Control::REFUSED, tick, ..request },
+                }),
+                _ => None,
+            };
+            if let Some(answer) = answer {
+                acks.send(Header { tick, ..Header::default() }, answer)?;
             }
         }
         inbox.begin(tick);
@@ -277,10 +299,17 @@ pub fn run_plant(
                 on_ground: u64::from(sample.on_ground),
             },
         )?;
-        sensors.send(header, Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts })?;
+        sensors.send(
+            header,
+            Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts, applied_filter_state },
+        )?;
         let deadline_ns = scheduled_ns + budget_ns;
         let deadline_of = |k: u64| start_ns + k * period_ns + budget_ns;
         receive_command(&commands, &mut inbox, tick, lockstep, deadline_ns, deadline_of)?;
+        if let Some((generation, switch_tick)) = inbox.take_newly_scheduled() {
+            let ack = Control { kind: Control::SCHEDULED, generation, tick: switch_tick, ..Control::default() };
+            acks.send(Header { tick, ..Header::default() }, ack)?;
+        }
         if inbox.switching() {
             if let Some((_, decision)) = inbox.decide() {
                 let ack = Control {
@@ -311,7 +340,7 @@ pub fn run_plant(
                 // ARCHITECTURE 6: on the M-th consecutive miss the standby takes over at once.
                 let ack = Control { kind: Control::FAILED_OVER, generation, tick, count: allowed_misses, ..Control::default() };
                 acks.send(Header { tick, ..Header::default() }, ack)?;
-                report.failover = Some((tick, generation));
+                report.failover.get_or_insert((tick, generation));
                 on_safe_command = false;
                 last_command = Some(command);
                 command
@@ -344,6 +373,7 @@ pub fn run_plant(
             break;
         }
         last_applied = plant.apply(&command.thrusts);
+        applied_filter_state = command.filter_state;
         rules.after_apply(&plant);
         // What only the plant knows of command[k] travels in its next message.
         previous_flags = flags;
@@ -475,25 +505,17 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
 }
 
 /// The controller role: sensors and estimate in, command out, with its generation.
-/// A shadow controller follows the active generation until its switch tick: before each step
-/// up to and including that tick it takes the active controller's shared state (the fixed-size
-/// snapshot in its previous command), so that it starts exactly where the old one stands
-/// (ARCHITECTURE 6).
-/// Ticks of the followed controller's shared state a shadow keeps: more than a subscriber
-/// buffer, so the one it needs is always there.
-const FOLLOW_RING: u64 = 2 * crate::ipc::BUFFER as u64;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Follow {
-    pub generation: u64,
-    pub until_tick: u64,
-}
-
+/// A controller started as a shadow or standby (`following`) is not the one the plant applies:
+/// before each step it adopts the shared state of the command the plant applied over the
+/// previous step (carried in `sensors`), so that whenever it takes over it starts exactly where
+/// the controller the plant followed stands (ARCHITECTURE 6). It stops following when the
+/// plant acknowledges that its generation is active (a switch or a failover).
 pub fn run_controller(
     config: &Config,
     law: LawKind,
     generation: u64,
-    follow: Option<Follow>,
+    following: bool,
+    fault: Option<Fault>,
     run_id: &str,
     mode: Mode,
     ready: impl FnOnce(),
@@ -509,16 +531,9 @@ pub fn run_controller(
     let commands = Sender::<CommandMessage>::new(&node, run_id, "command", mode == Mode::Lockstep)?;
     let control = Receiver::<Control>::polling(&node, run_id, "control")?;
     let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
-    let mut follow = follow;
-    let followed = match follow {
-        Some(_) => Some(Receiver::<CommandMessage>::polling(&node, run_id, "command")?),
-        None => None,
-    };
+    let mut following = following;
     let mut counts = SequenceCounts::default();
     let mut latest_sensors: Option<(Header, Sensors)> = None;
-    // The followed generation's shared state by tick: a shadow may lag the active controller by
-    // up to a subscriber buffer (nothing waits for it before its switch tick).
-    let mut followed_states = [(u64::MAX, SharedState::default()); FOLLOW_RING as usize];
     ready();
     let mut hot: Option<HotPath> = None;
     loop {
@@ -534,12 +549,6 @@ pub fn run_controller(
                 return Ok(counts);
             }
         }
-        while let Some((_, ack)) = acks.try_receive()? {
-            // Once active, a former standby stands on its own.
-            if ack.kind == Control::FAILED_OVER && ack.generation == generation {
-                follow = None;
-            }
-        }
         while let Some((header, estimate)) = estimates.try_receive()? {
             if header.is_stop() {
                 return Ok(counts);
@@ -547,6 +556,13 @@ pub fn run_controller(
             if header.is_warmup() {
                 commands.send(Header { generation, ..header }, CommandMessage::default())?;
                 continue;
+            }
+            // The plant acknowledged a switch at tick k before it published sensors[k+1]: the
+            // ack is in its buffer before estimate[k+1] is in ours.
+            while let Some((_, ack)) = acks.try_receive()? {
+                if (ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER) && ack.generation == generation {
+                    following = false;
+                }
             }
             // sensors[k] was published before estimate[k]: it is already in the buffer.
             while latest_sensors.is_none_or(|(h, _)| h.tick < header.tick) {
@@ -561,35 +577,37 @@ pub fn run_controller(
                 continue;
             };
             let receive_ns = monotonic_ns();
-            if let Some(followed) = &followed {
-                // The active generation's command[k-1] was received by the plant before
-                // sensors[k] was published: it is in the buffer. Drained every tick, so that
-                // this subscriber never holds the old controller back.
-                let followed_generation = follow.map_or(u64::MAX, |f| f.generation);
-                while let Some((h, c)) = followed.try_receive()? {
-                    if h.generation == followed_generation && !h.is_warmup() {
-                        followed_states[(h.tick % FOLLOW_RING) as usize] = (h.tick, c.shared_state());
-                    }
-                }
-                if follow.is_some_and(|f| header.tick <= f.until_tick) {
-                    let slot = &followed_states[((header.tick + FOLLOW_RING - 1) % FOLLOW_RING) as usize];
-                    if slot.0 + 1 == header.tick {
-                        controller.set_shared_state(&slot.1);
-                    }
-                }
+            // sensors[0] follows no applied command: every controller starts at rest.
+            if following && sensor_header.tick > 0 {
+                let f = measured.applied_filter_state;
+                controller.set_shared_state(&SharedState { roll_filter: [f[0], f[1]], pitch_filter: [f[2], f[3]] });
             }
             let command =
                 controller.step(sensor_header.sim_time, &State::from_array(&measured.measured), &estimate.disturbance);
-            commands.send(
-                Header { receive_ns, generation, ..sensor_header },
-                CommandMessage::from_command(&command, &controller.shared_state()),
-            )?;
+            let mut message = CommandMessage::from_command(&command, &controller.shared_state());
+            if fault == Some(Fault::NonFinite) {
+                message.thrusts = [f64::NAN; 4];
+            }
+            commands.send(Header { receive_ns, generation, ..sensor_header }, message)?;
             hot.get_or_insert_with(HotPath::enter);
         }
         estimates.wait(None)?;
     }
 }
 
+/// A fault a controller process can be started with, to prove that the plant refuses what it
+/// should (`kestrel role controller --fault ...`; the rollback tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// Every command's thrusts are NaN.
+    NonFinite,
+}
+
+impl Fault {
+    pub fn parse(text: &str) -> Option<Self> {
+        (text == "non-finite").then_some(Self::NonFinite)
+    }
+}
 
 /// Process hygiene for a role started by the supervisor: signals belong to the supervisor,
 /// which stops the clock through the `control` channel (ARCHITECTURE 7), so a terminal's

@@ -3,7 +3,7 @@
 //! the named tick only after N consecutive on-time finite shadow commands that agree within the
 //! tolerance, and is rolled back otherwise, leaving the old generation active.
 
-use runtime::inbox::Inbox;
+use runtime::inbox::{Inbox, Refusal};
 use runtime::messages::{CommandMessage, Control, Header};
 
 fn command(thrust: f64) -> CommandMessage {
@@ -24,7 +24,8 @@ fn fly(
     on_time: impl Fn(u64) -> bool,
 ) -> (Inbox, u64, Option<CommandMessage>) {
     let mut inbox = Inbox::new(1, required, 1.0);
-    inbox.schedule(&Control { kind: Control::SWAP_AT, generation: 2, tick: switch, ..Control::default() });
+    let scheduled = inbox.schedule(&Control { kind: Control::SWAP_AT, generation: 2, tick: switch, ..Control::default() }, 0);
+    assert_eq!(scheduled, Ok(Some(switch)));
     for k in 0..=switch {
         inbox.begin(k);
         inbox.receive(&header(k, 1), &command(6.0), true);
@@ -92,4 +93,133 @@ fn bad_commands_are_refused_by_kind_and_never_current() {
     assert_eq!((inbox.refused.inactive_generation, inbox.refused.wrong_tick, inbox.refused.non_finite), (1, 1, 1));
     inbox.receive(&header(10, 1), &command(6.0), true);
     assert_eq!(inbox.current(), Some(command(6.0)));
+}
+
+fn swap_at(generation: u64, tick: u64) -> Control {
+    Control { kind: Control::SWAP_AT, generation, tick, ..Control::default() }
+}
+
+#[test]
+fn successive_swaps_chain_generations_and_each_compares_with_the_one_active_then() {
+    // Generation 2 takes over at 300; generation 3, shadowing all along, takes over from 2 at
+    // 600. Each is compared with whoever is active at the time.
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    assert_eq!(inbox.schedule(&swap_at(2, 300), 0), Ok(Some(300)));
+    assert_eq!(inbox.schedule(&swap_at(3, 600), 0), Ok(Some(600)));
+    let mut decisions = Vec::new();
+    for k in 0..=600 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 1), &command(6.0), true);
+        inbox.receive(&header(k, 2), &command(6.5), true);
+        inbox.receive(&header(k, 3), &command(7.0), true);
+        if inbox.switching() {
+            assert!(inbox.complete(), "tick {k}: the candidate is in");
+            decisions.push(inbox.decide().expect("a decision"));
+        }
+        assert!(inbox.current().is_some());
+    }
+    let outcomes: Vec<_> = decisions.iter().map(|(_, d)| (d.tick, d.previous, d.generation, d.outcome)).collect();
+    assert_eq!(outcomes, [(300, 1, 2, Control::SWAPPED), (600, 2, 3, Control::SWAPPED)]);
+    assert_eq!(decisions[1].1.max_difference, 0.5, "3 compared with 2 over 400..600, not with 1");
+    assert_eq!(inbox.active, 3);
+    // Generation 1 retired at 300: its commands from then on are refused as inactive.
+    assert_eq!(inbox.refused.inactive_generation, 300);
+}
+
+#[test]
+fn an_as_soon_as_ready_shadow_switches_a_few_ticks_after_its_nth_on_time_command() {
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    let request = Control { count: 1000, ..swap_at(2, Control::AS_SOON_AS_READY) };
+    assert_eq!(inbox.schedule(&request, 5000), Ok(None), "no tick named before the shadow is ready");
+    let mut named = None;
+    for k in 5000..5400 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 1), &command(6.0), true);
+        // The shadow joins at 5010 and is late once, at 5050: 200 on-time ones end at 5250.
+        if k >= 5010 {
+            inbox.receive(&header(k, 2), &command(6.1), k != 5050);
+        }
+        if let Some(scheduled) = inbox.take_newly_scheduled() {
+            assert!(named.is_none(), "named once");
+            named = Some((k, scheduled));
+        }
+        if inbox.switching() {
+            let (_, decision) = inbox.decide().expect("decision");
+            assert_eq!((decision.tick, decision.outcome), (5250 + Control::SWAP_LEAD, Control::SWAPPED));
+            break;
+        }
+    }
+    assert_eq!(named, Some((5250, (2, 5250 + Control::SWAP_LEAD))));
+    assert_eq!(inbox.active, 2);
+}
+
+#[test]
+fn an_as_soon_as_ready_shadow_never_ready_is_rolled_back_at_its_deadline() {
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    let request = Control { count: 1000, ..swap_at(2, Control::AS_SOON_AS_READY) };
+    assert_eq!(inbox.schedule(&request, 0), Ok(None));
+    for k in 0..=1000 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 1), &command(6.0), true);
+        // Late every 100th tick: never 200 in a row.
+        inbox.receive(&header(k, 2), &command(6.0), k % 100 != 0);
+        assert_eq!(inbox.take_newly_scheduled(), None);
+        if inbox.switching() {
+            let (applied, decision) = inbox.decide().expect("decision");
+            assert_eq!((k, decision.outcome, applied), (1000, Control::ROLLED_BACK_NOT_READY, Some(command(6.0))));
+        }
+    }
+    assert_eq!(inbox.active, 1);
+}
+
+#[test]
+fn conflicting_swap_and_standby_requests_are_refused_and_change_nothing() {
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    assert_eq!(inbox.schedule(&swap_at(2, 99), 100), Err(Refusal::TickPassed));
+    assert_eq!(inbox.schedule(&swap_at(1, 500), 100), Err(Refusal::GenerationInUse), "the active generation");
+    assert_eq!(inbox.schedule(&swap_at(2, 500), 100), Ok(Some(500)));
+    assert_eq!(inbox.schedule(&swap_at(3, 500), 100), Err(Refusal::TickTaken));
+    assert_eq!(inbox.schedule(&swap_at(2, 700), 100), Err(Refusal::GenerationInUse), "already shadowing");
+    for (generation, tick) in [(3, 600), (4, 700), (5, 800)] {
+        assert_eq!(inbox.schedule(&swap_at(generation, tick), 100), Ok(Some(tick)));
+    }
+    assert_eq!(inbox.schedule(&swap_at(6, 900), 100), Err(Refusal::TooManyPending));
+    assert_eq!(inbox.set_standby(4), Err(Refusal::GenerationInUse));
+    assert_eq!(inbox.set_standby(6), Ok(()));
+    assert_eq!((inbox.active, inbox.standby), (1, Some(6)));
+}
+
+#[test]
+fn a_standby_set_mid_flight_takes_over_on_the_mth_miss() {
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    inbox.set_standby(3).expect("accepted");
+    for k in 0..3 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 3), &command(6.2), true);
+        let resolution = inbox.resolve(3);
+        if k < 2 {
+            assert_eq!(resolution, runtime::inbox::Resolution::Hold, "tick {k}: hold before the M-th miss");
+        } else {
+            assert_eq!(resolution, runtime::inbox::Resolution::FailedOver { command: command(6.2), generation: 3 });
+        }
+    }
+    assert_eq!((inbox.active, inbox.standby), (3, None));
+}
+
+#[test]
+fn an_as_soon_as_ready_shadow_sending_a_non_finite_command_is_rolled_back_at_the_next_tick() {
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    assert_eq!(inbox.schedule(&swap_at(2, Control::AS_SOON_AS_READY), 0), Ok(None));
+    let mut decided = None;
+    for k in 0..100 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 1), &command(6.0), true);
+        inbox.receive(&header(k, 2), &command(if k == 40 { f64::NAN } else { 6.0 }), true);
+        if inbox.switching() {
+            decided = inbox.decide().map(|(applied, d)| (k, d.outcome, applied));
+            break;
+        }
+    }
+    assert_eq!(decided, Some((41, Control::ROLLED_BACK_NON_FINITE, Some(command(6.0)))));
+    assert_eq!(inbox.active, 1);
 }

@@ -106,13 +106,22 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         };
         let controller = {
             let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
-            scope.spawn(move || run_controller(config, LawKind::Dsmndobc, 1, None, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
+            scope.spawn(move || {
+                run_controller(config, LawKind::Dsmndobc, 1, false, None, run_id, Mode::Lockstep, || ready.send(()).unwrap())
+            })
         };
-        ready_rx.recv().unwrap();
-        ready_rx.recv().unwrap();
-        let plant = run_plant(&config, LawKind::Dsmndobc, None, None, &run_id, Mode::Lockstep, || {}).expect("plant runs");
+        // A standby following the applied state: the shadow's per-tick path too.
+        let standby = {
+            let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
+            scope.spawn(move || run_controller(config, LawKind::Smc, 2, true, None, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
+        };
+        for _ in 0..3 {
+            ready_rx.recv().unwrap();
+        }
+        let plant = run_plant(&config, LawKind::Dsmndobc, &[], Some(2), &run_id, Mode::Lockstep, || {}).expect("plant runs");
         observer.join().unwrap().expect("observer runs");
         controller.join().unwrap().expect("controller runs");
+        standby.join().unwrap().expect("standby runs");
         plant.ticks
     });
     Namespace::cleanup(&run_id);

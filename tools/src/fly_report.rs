@@ -1,7 +1,7 @@
 //! The text report of a flight, rendered from its `report.json` (so that the two never
 //! disagree).
 
-use serde_json::Value;
+use serde_json::{json, Value};
 
 fn us(ns: &Value) -> String {
     ns.as_f64().map_or("—".into(), |v| format!("{:.1}", v / 1000.0))
@@ -63,25 +63,34 @@ pub fn render(report: &Value) -> String {
         out += &format!("DIVERGED at tick {} (t = {} s): {}\n", d["tick"], d["time"], d["cause"].as_str().unwrap_or("?"));
     }
     for death in report["deaths"].as_array().into_iter().flatten() {
+        let generation = death["generation"].as_u64().map_or(String::new(), |g| format!(" (generation {g})"));
+        let handled = if death["handled"] == true { "; the plant carried on without it" } else { "" };
         out += &format!(
-            "PROCESS LOST: {} at tick {} ({})\n",
+            "PROCESS LOST: {}{generation} at tick {} ({}){handled}\n",
             death["role"].as_str().unwrap_or("?"),
             death["tick"],
             death["status"].as_str().unwrap_or("?")
         );
     }
-    for swap in plant["swaps"].as_array().into_iter().flatten() {
-        out += &format!(
-            "swap at tick {} to generation {}: {}; {} consecutive on-time shadow commands, largest command difference over the window {:.4} N\n",
-            swap["tick"],
-            swap["generation"],
-            swap["outcome"].as_str().unwrap_or("?"),
-            swap["consecutive_shadow_commands"],
-            swap["max_command_difference"].as_f64().unwrap_or(f64::NAN)
-        );
-        if let (Some(tick), Some(misses)) = (swap["tick"].as_u64(), monitor["miss_ticks"].as_array()) {
-            let near: Vec<u64> = misses.iter().filter_map(|t| t.as_u64()).filter(|t| t.abs_diff(tick) <= 100).collect();
-            out += &format!("  misses within 100 ticks of it: {near:?}\n");
+    for event in report["events"].as_array().into_iter().flatten() {
+        out += &format!("tick {}: {}", event["tick"], event["event"].as_str().unwrap_or("?"));
+        match (event["previous_generation"].as_u64(), event["generation"].as_u64()) {
+            (Some(previous), Some(generation)) => out += &format!(" (generation {previous} -> {generation})"),
+            (None, Some(generation)) if generation > 0 => out += &format!(" (generation {generation})"),
+            _ => {}
+        }
+        if let Some(difference) = event["max_command_difference"].as_f64() {
+            out += &format!(
+                "; {} consecutive on-time shadow commands, largest command difference over the shadow window {difference:.4} N",
+                event["consecutive_shadow_commands"]
+            );
+        }
+        out += "\n";
+        if let (Some(before), Some(after)) = (event["position_error_rms_before"].as_f64(), event["position_error_rms_after"].as_f64()) {
+            out += &format!("  position error RMS in the second before {before:.6} m, in the second after {after:.6} m\n");
+        }
+        if let Some(near) = event["misses_within_100_ticks"].as_array() {
+            out += &format!("  misses within 100 ticks of it: {:?}\n", near.iter().filter_map(Value::as_u64).collect::<Vec<_>>());
         }
     }
     let same = |a: &Value, b: &Value| if a == b { "equal" } else { "DIFFERENT" };
@@ -105,10 +114,19 @@ pub fn render(report: &Value) -> String {
         plant["refused"]["wrong_tick"]
     );
     out += "processes:";
-    for (name, key) in [("plant", "plant"), ("observer", "observer"), ("controller", "controller_process"), ("shadow", "shadow_process"), ("monitor", "monitor")] {
+    for (name, key) in [("plant", "plant"), ("observer", "observer"), ("monitor", "monitor")] {
         if !report[key].is_null() {
             out += &format!("  {name} pid {}", report[key]["pid"]);
         }
+    }
+    for controller in report["controllers"].as_array().into_iter().flatten() {
+        out += &format!(
+            "  controller {} ({}, started as {}) pid {}",
+            controller["generation"],
+            controller["program"].as_str().unwrap_or("?"),
+            controller["started_as"].as_str().unwrap_or("?"),
+            controller["pid"]
+        );
     }
     out += &format!("  supervisor pid {}\n", report["supervisor_pid"]);
     out += "inputs not of the expected tick (gaps / duplicates / stale):";
@@ -148,4 +166,50 @@ pub fn render(report: &Value) -> String {
         out += &format!("  rotor saturation {:.2}%\n", 100.0 * monitor["saturation"].as_f64().unwrap_or(0.0));
     }
     out
+}
+
+/// Ticks either side of an event whose misses the report lists (ISSUE 5: "any miss within 100
+/// ticks of it").
+const MISS_WINDOW: u64 = 100;
+
+/// Add to every swap, rollback, failover and safe-command event the position error RMS over the
+/// second before it and the second from it (from the run's `trajectory.csv`, one row per tick)
+/// and the misses within [`MISS_WINDOW`] ticks of it (from the monitor's miss ticks).
+pub fn add_event_windows(report: &mut Value, trajectory: &std::path::Path, dt: f64) {
+    let errors = position_errors(trajectory).unwrap_or_default();
+    let second = (1.0 / dt).round() as usize;
+    let misses: Vec<u64> = report["monitor"]["miss_ticks"].as_array().into_iter().flatten().filter_map(Value::as_u64).collect();
+    let rms = |range: std::ops::Range<usize>| {
+        let window = errors.get(range)?;
+        (!window.is_empty()).then(|| (window.iter().map(|e| e * e).sum::<f64>() / window.len() as f64).sqrt())
+    };
+    let Some(events) = report["events"].as_array_mut() else { return };
+    for event in events.iter_mut() {
+        let (Some(tick), Some(kind)) = (event["tick"].as_u64(), event["kind"].as_str()) else { continue };
+        if !matches!(kind, "swap" | "rollback" | "failover" | "safe command") {
+            continue;
+        }
+        let k = tick as usize;
+        event["position_error_rms_before"] = json!(rms(k.saturating_sub(second)..k));
+        event["position_error_rms_after"] = json!(rms(k..(k + second).min(errors.len())));
+        let near: Vec<u64> = misses.iter().copied().filter(|t| t.abs_diff(tick) <= MISS_WINDOW).collect();
+        event["misses_within_100_ticks"] = json!(near);
+    }
+}
+
+/// |p_ref - p| per tick from a trajectory CSV (`trajectory::HEADER` columns).
+fn position_errors(path: &std::path::Path) -> Option<Vec<f64>> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut lines = text.lines();
+    let columns: Vec<&str> = lines.next()?.split(',').collect();
+    let index = |name: &str| columns.iter().position(|c| *c == name);
+    let pairs: Vec<(usize, usize)> =
+        [("x_d", "x"), ("y_d", "y"), ("z_d", "z")].iter().map(|(r, v)| Some((index(r)?, index(v)?))).collect::<Option<_>>()?;
+    lines
+        .map(|line| {
+            let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+            let squared: f64 = pairs.iter().map(|(r, v)| Some((values.get(*r)? - values.get(*v)?).powi(2))).sum::<Option<f64>>()?;
+            Some(squared.sqrt())
+        })
+        .collect()
 }

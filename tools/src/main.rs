@@ -11,6 +11,7 @@ mod record;
 mod report_json;
 mod sim;
 mod summary;
+mod swap_cmd;
 mod sweep;
 mod wind;
 
@@ -37,6 +38,8 @@ enum Command {
     Config(config_cmd::ConfigArgs),
     /// Fly the process graph: plant, observer and controller as processes over iceoryx2.
     Fly(fly::FlyArgs),
+    /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
+    Swap(swap_cmd::SwapArgs),
     /// One role process of a flight (started by `kestrel fly`).
     #[command(hide = true)]
     Role(fly::RoleArgs),
@@ -62,6 +65,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Sweep(args) => sweep::run(args),
         Command::Config(args) => config_cmd::run(args),
         Command::Fly(args) => fly::run(args),
+        Command::Swap(args) => swap_cmd::run(args),
         Command::Role(args) => fly::run_role(args),
     }
 }

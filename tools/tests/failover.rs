@@ -12,15 +12,14 @@ use serde_json::Value;
 
 const MISSES: u64 = 3; // [failover] misses, the default
 
-/// The active controller: `role controller` of the run without `--generation` (the standby,
-/// generation 2, has one).
-fn active_controller_pid(run_id: &str) -> Option<u32> {
+/// The controller of `generation` in the run.
+fn controller_pid(run_id: &str, generation: u64) -> Option<u32> {
     std::fs::read_dir("/proc").ok()?.flatten().find_map(|entry| {
         let pid = entry.file_name().to_string_lossy().parse::<u32>().ok()?;
         let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
         let args: Vec<String> = String::from_utf8_lossy(&cmdline).split('\0').map(String::from).collect();
         let has = |pair: [&str; 2]| args.windows(2).any(|w| w[0] == pair[0] && w[1] == pair[1]);
-        (has(["role", "controller"]) && has(["--run-id", run_id]) && !args.iter().any(|a| a == "--generation")).then_some(pid)
+        (has(["role", "controller"]) && has(["--run-id", run_id]) && has(["--generation", &generation.to_string()])).then_some(pid)
     })
 }
 
@@ -38,7 +37,7 @@ fn fly_and_kill(standby: Option<&str>, name: &str) -> Value {
     BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
     let run_id = first.strip_prefix("run ").and_then(|l| l.split(':').next()).expect("run id").to_string();
     std::thread::sleep(Duration::from_secs(2));
-    let pid = active_controller_pid(&run_id).expect("the active controller runs");
+    let pid = controller_pid(&run_id, 1).expect("the active controller runs");
     // SAFETY: kill with a valid pid and signal.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     let status = child.wait().expect("ends");

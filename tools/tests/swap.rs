@@ -44,7 +44,8 @@ fn assert_swapped(report: &Value) {
     assert_eq!(swaps[0]["generation"], 2);
     assert!(swaps[0]["consecutive_shadow_commands"].as_u64().unwrap() >= 200, "N on-time shadow commands first");
     assert!(report["deaths"].as_array().unwrap().is_empty(), "the old controller stopped cleanly: {report}");
-    assert!(report["controller_process"]["pid"].is_u64() && report["shadow_process"]["pid"].is_u64(), "both reported");
+    let controllers = report["controllers"].as_array().expect("controllers");
+    assert!(controllers.iter().all(|c| c["report"]["pid"].is_u64()), "both reported: {controllers:?}");
     assert_eq!(report["monitor"]["truth_digest"], report["plant"]["truth_digest"]);
     assert_eq!(report["monitor"]["command_digest"], report["plant"]["command_digest"], "the monitor followed the switch");
 }
