@@ -91,3 +91,43 @@ fn a_bad_swap_request_is_refused_before_anything_starts() {
     }
     assert!(!std::env::temp_dir().join("kestrel-swap-test-never").exists(), "no run directory made");
 }
+
+#[test]
+fn repeated_swaps_with_a_standby_chain_generations_like_inprocess_law_changes() {
+    let dir = std::env::temp_dir().join(format!("kestrel-swap-test-chain-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let output = Command::new(env!("CARGO_BIN_EXE_kestrel"))
+        .args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "lockstep"])
+        .args(["--seed", "4", "--duration", &DURATION.to_string()])
+        .args(["--swap-at", "2000:pd", "--swap-at", "1000:smc", "--standby", "dsmndobc", "--run-dir"])
+        .arg(&dir)
+        .output()
+        .expect("kestrel runs");
+    assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let run_id = stdout.lines().next().and_then(|l| l.strip_prefix("run ")).and_then(|l| l.split(':').next()).expect("run id");
+    assert!(Namespace::leftovers(run_id).is_empty(), "left in /dev/shm");
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(run_id).join("report.json")).expect("report")).expect("json");
+    let _ = std::fs::remove_dir_all(&dir);
+    // Generation 2 is the standby; the swaps, in tick order, are 3 (smc) and 4 (pd).
+    let swaps: Vec<(u64, u64, u64, String)> = report["plant"]["swaps"]
+        .as_array()
+        .expect("swaps")
+        .iter()
+        .map(|s| (s["tick"].as_u64().unwrap(), s["previous_generation"].as_u64().unwrap(), s["generation"].as_u64().unwrap(), s["outcome"].as_str().unwrap().to_string()))
+        .collect();
+    assert_eq!(swaps, [(1000, 1, 3, "swapped".to_string()), (2000, 3, 4, "swapped".to_string())], "{report}");
+    assert_eq!(report["active_generation"], 4);
+    assert!(report["deaths"].as_array().unwrap().is_empty(), "every retired controller stopped cleanly: {report}");
+    assert!(report["plant"]["failover"].is_null(), "the standby never had to take over");
+    let mut config = Config::default();
+    config.scenario.name = "s1".into();
+    config.scenario.wind = Some(20.0);
+    config.scenario.duration = Some(DURATION);
+    config.seed = 4;
+    let changes = [LawChange { tick: 1000, law: LawKind::Smc }, LawChange { tick: 2000, law: LawKind::Pd }];
+    let changed = run_inprocess_with_swaps(&config, LawKind::Dsmndobc, &changes, |_| {}).expect("runs");
+    assert_eq!(report["plant"]["truth_digest"], changed.truth_digest.hex(), "two lockstep swaps = two inprocess law changes");
+    assert_eq!(report["monitor"]["truth_digest"], report["plant"]["truth_digest"], "the monitor followed both switches");
+}
