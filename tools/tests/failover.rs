@@ -23,23 +23,31 @@ fn controller_pid(run_id: &str, generation: u64) -> Option<u32> {
     })
 }
 
-/// Fly 6 s realtime, SIGKILL the active DSMNDOBC controller after 2 s, return the report.
-fn fly_and_kill(standby: Option<&str>, name: &str) -> Value {
+/// Fly realtime with `extra` flags, SIGKILL controller generations at the given seconds into the
+/// flight (each waited for until it runs), return the report.
+fn fly_and_kill_at(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> Value {
     let dir = std::env::temp_dir().join(format!("kestrel-failover-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
-    command.args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime", "--duration", "6"]);
-    if let Some(standby) = standby {
-        command.args(["--standby", standby]);
-    }
+    command.args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime"]);
+    command.args(["--duration", &duration.to_string()]).args(extra);
     let mut child = command.arg("--run-dir").arg(&dir).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("starts");
     let mut first = String::new();
     BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
     let run_id = first.strip_prefix("run ").and_then(|l| l.split(':').next()).expect("run id").to_string();
-    std::thread::sleep(Duration::from_secs(2));
-    let pid = controller_pid(&run_id, 1).expect("the active controller runs");
-    // SAFETY: kill with a valid pid and signal.
-    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let started = std::time::Instant::now();
+    for &(at, generation) in kills {
+        std::thread::sleep(Duration::from_secs_f64(at).saturating_sub(started.elapsed()));
+        let pid = loop {
+            if let Some(pid) = controller_pid(&run_id, generation) {
+                break pid;
+            }
+            assert!(started.elapsed().as_secs_f64() < duration, "controller {generation} never ran");
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        // SAFETY: kill with a valid pid and signal.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    }
     let status = child.wait().expect("ends");
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join(&run_id).join("report.json")).expect("report")).expect("json");
@@ -49,11 +57,47 @@ fn fly_and_kill(standby: Option<&str>, name: &str) -> Value {
     report
 }
 
+/// Fly 6 s realtime, SIGKILL the active DSMNDOBC controller after 2 s, return the report.
+fn fly_and_kill(standby: Option<&str>, name: &str) -> Value {
+    let extra: Vec<&str> = standby.map(|s| vec!["--standby", s]).unwrap_or_default();
+    fly_and_kill_at(&extra, 6.0, &[(2.0, 1)], name)
+}
+
 /// The two cases run one after the other, so that only one flight holds the real-time core.
 #[test]
 fn failover_and_safe_command() {
     the_standby_takes_over_within_m_ticks_of_the_active_controllers_death();
     without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command();
+    with_restart_a_replacement_becomes_the_standby_and_takes_over_at_the_next_death();
+}
+
+fn with_restart_a_replacement_becomes_the_standby_and_takes_over_at_the_next_death() {
+    // Generation 1 (dsmndobc) dies at 2 s: standby 2 (pd) takes over and dsmndobc comes back as
+    // standby 3; generation 2 dies at 4 s: 3 takes over, and pd comes back as standby 4.
+    let report = fly_and_kill_at(&["--standby", "pd", "--restart"], 6.0, &[(2.0, 1), (4.0, 2)], "restart");
+    let plant = &report["plant"];
+    let events: Vec<(String, u64)> = report["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| (e["kind"].as_str().unwrap().to_string(), e["generation"].as_u64().unwrap()))
+        .collect();
+    let expected = [("failover", 2), ("standby", 3), ("failover", 3), ("standby", 4)].map(|(k, g)| (k.to_string(), g));
+    assert_eq!(events, expected, "{report}");
+    assert_eq!(report["active_generation"], 3);
+    let deaths: Vec<u64> = report["deaths"].as_array().unwrap().iter().map(|d| d["generation"].as_u64().unwrap()).collect();
+    assert_eq!(deaths, [1, 2], "the two killed, and no other");
+    let programs: Vec<&str> = report["controllers"].as_array().unwrap().iter().map(|c| c["program"].as_str().unwrap()).collect();
+    assert_eq!(programs, ["dsmndobc", "pd", "dsmndobc", "pd"], "each replacement runs the program that died");
+    assert_eq!(plant["refused"]["non_finite"], 0);
+    assert!(plant["divergence"].is_null(), "{report}");
+    assert_eq!(plant["ticks"], 6000, "the flight flew to its end");
+    // Each failover followed its death within M ticks.
+    let death_ticks: Vec<u64> = report["deaths"].as_array().unwrap().iter().map(|d| d["tick"].as_u64().unwrap()).collect();
+    let failover_ticks: Vec<u64> = report["events"].as_array().unwrap().iter().filter(|e| e["kind"] == "failover").map(|e| e["tick"].as_u64().unwrap()).collect();
+    for (death, failover) in death_ticks.iter().zip(&failover_ticks) {
+        assert!(*failover >= death.saturating_sub(1) && *failover <= death + MISSES, "death at {death}, failover at {failover}");
+    }
 }
 
 fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
