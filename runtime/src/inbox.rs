@@ -276,11 +276,17 @@ impl Inbox {
     /// The end of the tick's wait: a command arrived (`Served`), or the active generation
     /// missed. On its `allowed`-th consecutive miss with the standby's command there, the
     /// standby takes over at once (`FailedOver`); without a standby the plant holds for
-    /// `allowed` misses and then applies its safe command.
-    pub fn resolve(&mut self, allowed: u64) -> Resolution {
+    /// `allowed` misses and then applies its safe command. A `platform` miss (the plant itself
+    /// woke after the budget) is held but not counted against the active controller: no
+    /// controller had its chance, and failing over a healthy one for the host's stall would
+    /// swap controllers for nothing.
+    pub fn resolve(&mut self, allowed: u64, platform: bool) -> Resolution {
         if let Some(command) = self.current {
             self.active_misses = 0;
             return Resolution::Served(command);
+        }
+        if platform {
+            return Resolution::Hold;
         }
         self.active_misses += 1;
         match (self.standby, self.standby_current) {

@@ -9,6 +9,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
 use crate::messages::Header;
@@ -37,10 +38,23 @@ macro_rules! ipc {
 /// applies there), and that a realtime consumer one tick behind still finds its sample.
 pub const BUFFER: usize = 1024;
 
-/// Writers per channel: the command channel has the active controller, shadows of pending
-/// swaps, a standby and a replacement, and a dead controller holds its slot until iceoryx2
-/// cleans dead nodes (IceoryxNotes). Readers: twice that.
+/// Writers or readers a channel admits at most. The command channel has the active
+/// controller, the shadows of pending swaps, a standby and a replacement, and a dead controller
+/// holds its slot until iceoryx2 cleans dead nodes (IceoryxNotes); each controller reads
+/// sensors, estimate, control and control_ack.
 pub const MAX_PORTS: usize = 8;
+
+/// (writers, readers) of a channel. A publisher's data segment holds readers x [`BUFFER`]
+/// samples, and every reader maps it: the plant maps each new controller's command segment
+/// when it connects, mid-flight for a swap, so the command channel admits only the readers it
+/// has (plant, monitor) and a spare — a quarter of the memory to map and lock.
+fn ports(channel: &str) -> (usize, usize) {
+    match channel {
+        "command" => (MAX_PORTS, 4),
+        "swap_request" => (MAX_PORTS, 2),
+        _ => (2, 2 * MAX_PORTS),
+    }
+}
 
 /// The shared-memory namespace of one run.
 #[derive(Debug, Clone)]
@@ -169,8 +183,8 @@ fn services<T: Debug + ZeroCopySend + Copy + 'static>(
         node.service_builder(&service_name(run_id, channel)?)
             .publish_subscribe::<T>()
             .user_header::<Header>()
-            .max_publishers(MAX_PORTS)
-            .max_subscribers(2 * MAX_PORTS)
+            .max_publishers(ports(channel).0)
+            .max_subscribers(ports(channel).1)
             .subscriber_max_buffer_size(BUFFER)
             .history_size(0)
             .enable_safe_overflow(false)
@@ -180,8 +194,8 @@ fn services<T: Debug + ZeroCopySend + Copy + 'static>(
     let event = ipc!(
         node.service_builder(&service_name(run_id, &format!("{channel}.event"))?)
             .event()
-            .max_notifiers(MAX_PORTS)
-            .max_listeners(2 * MAX_PORTS)
+            .max_notifiers(ports(channel).0)
+            .max_listeners(ports(channel).1)
             .disable_notifier_created_event()
             .disable_notifier_dropped_event()
             .open_or_create(),
@@ -199,6 +213,15 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sender<T> {
         let publisher = ipc!(data.publisher_builder().backpressure_strategy(strategy).create(), "publisher of {channel}")?;
         let notifier = ipc!(event.notifier_builder().create(), "notifier of {channel}")?;
         Ok(Self { publisher, notifier })
+    }
+
+    /// Connect to readers that came or went since the last call. `send` does it too, but a
+    /// role calls this in its slack after the tick's work, so that mapping a newcomer's memory
+    /// (a controller joining mid-flight) never delays a deadline.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        ipc!(self.publisher.update_connections(), "update connections")?;
+        ipc!(self.notifier.update_connections(), "update connections")?;
+        Ok(())
     }
 
     /// Publish `payload` with `header` (its `publish_ns` stamped now) and wake the readers.
@@ -231,6 +254,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
 
     fn listener(&self) -> &Listener<KestrelService> {
         self.listener.as_ref().expect("only a waiting receiver (Receiver::new) waits")
+    }
+
+    /// Connect to writers that came or went since the last call (see
+    /// [`Sender::update_connections`]).
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        ipc!(self.subscriber.update_connections(), "update connections")?;
+        Ok(())
     }
 
     /// The next sample, if one is there.

@@ -591,6 +591,28 @@ fn set_normal() -> io::Result<()> {
     }
 }
 
+/// A process leaving the graph (a retired controller): the normal scheduler, and every core but
+/// the ones it ran on, so that its teardown — unmapping and freeing locked memory, kernel work
+/// that is not preempted on a non-RT kernel — happens beside the real-time pipeline, not on its
+/// core. Best effort: with a single core allowed, it stays where it is.
+pub fn leave_current_cores() {
+    let _ = set_normal();
+    let Ok(current) = current_cores() else { return };
+    // SAFETY: sysconf takes a name only.
+    let configured = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }.clamp(1, libc::CPU_SETSIZE as libc::c_long);
+    // SAFETY: an all-zero cpu_set_t is an empty set; CPU_SET is given indices below CPU_SETSIZE.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let mut any = false;
+    for cpu in (0..configured as usize).filter(|cpu| !current.contains(cpu)) {
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+        any = true;
+    }
+    if any {
+        // SAFETY: pid 0 is the calling thread; the set is valid for its size.
+        unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+    }
+}
+
 /// Set the calling thread's affinity to every configured CPU; the kernel keeps those it allows.
 fn allow_every_core() -> io::Result<()> {
     // SAFETY: sysconf takes a name only.

@@ -328,8 +328,9 @@ pub fn run_plant(
         }
         let receive_ns = monotonic_ns();
         let mut flags = 0;
-        // After a switch decision the inbox's current command is the chosen one.
-        let resolution = inbox.resolve(allowed_misses);
+        // After a switch decision the inbox's current command is the chosen one. A plant that
+        // woke after the budget gave no controller its chance: that miss is the platform's.
+        let resolution = inbox.resolve(allowed_misses, wake_ns > deadline_ns);
         let command = match resolution {
             Resolution::Served(command) => {
                 on_safe_command = false;
@@ -375,6 +376,13 @@ pub fn run_plant(
         last_applied = plant.apply(&command.thrusts);
         applied_filter_state = command.filter_state;
         rules.after_apply(&plant);
+        // In the slack before the next wake: connect to processes that came or went (a
+        // controller joining or leaving mid-flight), so that no deadline pays for it.
+        for port in [sensors.update_connections(), truth.update_connections(), acks.update_connections()] {
+            port?;
+        }
+        commands.update_connections()?;
+        control.update_connections()?;
         // What only the plant knows of command[k] travels in its next message.
         previous_flags = flags;
         previous_receive_ns = receive_ns;
@@ -497,6 +505,9 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
             counts.account(header.tick, expected);
             let estimate = observer.update(&State::from_array(&message.measured), &message.applied_thrusts);
             estimates.send(Header { receive_ns, ..header }, Estimate { disturbance: estimate })?;
+            // In the slack: a newcomer's connection costs no deadline (see the plant).
+            estimates.update_connections()?;
+            sensors.update_connections()?;
             expected = header.tick + 1;
             hot.get_or_insert_with(HotPath::enter);
         }
@@ -539,13 +550,10 @@ pub fn run_controller(
     loop {
         while let Some((_, request)) = control.try_receive()? {
             if request.kind == Control::STOP_CONTROLLER && request.generation == generation {
-                // Leave the real-time core's priority before tearing down: an exiting
-                // SCHED_FIFO process would hold the core against the controller now active.
-                crate::placement::apply(&crate::placement::RolePlacement {
-                    core: None,
-                    priority: crate::placement::Priority::Normal,
-                    lock_memory: false,
-                });
+                // Leave the real-time core and its priority before tearing down: unmapping and
+                // freeing locked memory is kernel work that the pipeline on that core would
+                // otherwise wait for (a retiring controller cost the plant 3-4 deadlines).
+                crate::placement::leave_current_cores();
                 return Ok(counts);
             }
         }
@@ -589,6 +597,9 @@ pub fn run_controller(
                 message.thrusts = [f64::NAN; 4];
             }
             commands.send(Header { receive_ns, generation, ..sensor_header }, message)?;
+            // In the slack: a newcomer's connection costs no deadline (see the plant).
+            commands.update_connections()?;
+            estimates.update_connections()?;
             hot.get_or_insert_with(HotPath::enter);
         }
         estimates.wait(None)?;

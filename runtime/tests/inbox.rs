@@ -196,7 +196,7 @@ fn a_standby_set_mid_flight_takes_over_on_the_mth_miss() {
     for k in 0..3 {
         inbox.begin(k);
         inbox.receive(&header(k, 3), &command(6.2), true);
-        let resolution = inbox.resolve(3);
+        let resolution = inbox.resolve(3, false);
         if k < 2 {
             assert_eq!(resolution, runtime::inbox::Resolution::Hold, "tick {k}: hold before the M-th miss");
         } else {
@@ -222,4 +222,22 @@ fn an_as_soon_as_ready_shadow_sending_a_non_finite_command_is_rolled_back_at_the
     }
     assert_eq!(decided, Some((41, Control::ROLLED_BACK_NON_FINITE, Some(command(6.0)))));
     assert_eq!(inbox.active, 1);
+}
+
+#[test]
+fn a_platform_miss_is_held_but_not_counted_against_the_active_controller() {
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    inbox.set_standby(2).expect("accepted");
+    // Two runtime misses, a platform one (the plant woke late), then a third runtime one: only
+    // then, on the third miss that was the controller's, does the standby take over.
+    for (k, platform) in [(0, false), (1, false), (2, true), (3, false)] {
+        inbox.begin(k);
+        inbox.receive(&header(k, 2), &command(6.2), true);
+        let resolution = inbox.resolve(3, platform);
+        if k < 3 {
+            assert_eq!(resolution, runtime::inbox::Resolution::Hold, "tick {k}");
+        } else {
+            assert_eq!(resolution, runtime::inbox::Resolution::FailedOver { command: command(6.2), generation: 2 });
+        }
+    }
 }

@@ -1,8 +1,9 @@
 //! The role processes' per-tick loops allocate nothing after start-up: a counting global
 //! allocator counts every allocation made while a thread is inside its per-tick loop
-//! (`runtime::roles::in_hot_path`, entered after each role's first tick). The plant, observer
-//! and controller loops of `runtime::roles` run here as three threads over a real iceoryx2
-//! namespace, in lockstep — iceoryx2's loan, send, notify, receive and wait included.
+//! (`runtime::roles::in_hot_path`, entered after each role's first tick). The plant, observer,
+//! controller and standby-controller loops of `runtime::roles` run here as four threads over a
+//! real iceoryx2 namespace, in lockstep — iceoryx2's loan, send, notify, receive, wait and
+//! per-tick connection check included, and the standby's adoption of the applied state.
 //!
 //! iceoryx2 0.10's `ipc::Service` allocates an `Rc` per loaned sample; Kestrel's own service
 //! type (`runtime::service::KestrelService`) recycles those blocks; the bare-send check below
