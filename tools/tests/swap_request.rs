@@ -82,6 +82,11 @@ fn requests_that_cannot_complete_change_nothing() {
     assert_refused(&flight.swap(&["--to", "lqr"]), &["--to", "lqr", "dsmndobc, pd or smc"]);
     assert_refused(&flight.swap(&["--exec", "/nonexistent/controller"]), &["--exec", "/nonexistent/controller", "no such executable"]);
     assert_refused(&flight.swap(&["--exec", "no-such-controller-on-path"]), &["no-such-controller-on-path", "PATH"]);
+    let bad_config = std::env::temp_dir().join(format!("kestrel-swap-request-bad-{}.toml", std::process::id()));
+    std::fs::write(&bad_config, "[controller.smc]\nsurface_gain = 3.0\n").expect("write");
+    let refused = flight.swap(&["--to", "smc", "--config", bad_config.to_str().unwrap()]);
+    let _ = std::fs::remove_file(&bad_config);
+    assert!(!refused.status.success() && stderr(&refused).contains("surface_gain"), "names the key: {}", stderr(&refused));
     let exits = flight.swap(&["--exec", "false"]);
     assert_refused(&exits, &["ended before it was ready", "stays"]);
     let non_finite = flight.swap(&["--exec", KESTREL, "role", "controller", "--law", "dsmndobc", "--fault", "non-finite"]);
