@@ -14,17 +14,21 @@ const DURATION: f64 = 3.0;
 const SWAP_TICK: u64 = 1500;
 
 fn fly(law: LawKind, swap: Option<&str>, name: &str) -> Value {
+    let extra: Vec<&str> = swap.map(|swap| vec!["--swap-at", swap]).unwrap_or_default();
+    fly_with(law, &extra, name)
+}
+
+/// A 3 s lockstep s1 flight (W20 = 20, seed 4) with `extra` flags; its report.
+fn fly_with(law: LawKind, extra: &[&str], name: &str) -> Value {
     let dir = std::env::temp_dir().join(format!("kestrel-swap-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
     command
         .args(["fly", "--scenario", "s1", "--wind", "20", "--controller", law.name(), "--mode", "lockstep"])
         .args(["--seed", "4", "--duration", &DURATION.to_string()])
+        .args(extra)
         .arg("--run-dir")
         .arg(&dir);
-    if let Some(swap) = swap {
-        command.args(["--swap-at", swap]);
-    }
     let output = command.output().expect("kestrel runs");
     assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -94,22 +98,8 @@ fn a_bad_swap_request_is_refused_before_anything_starts() {
 
 #[test]
 fn repeated_swaps_with_a_standby_chain_generations_like_inprocess_law_changes() {
-    let dir = std::env::temp_dir().join(format!("kestrel-swap-test-chain-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let output = Command::new(env!("CARGO_BIN_EXE_kestrel"))
-        .args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "lockstep"])
-        .args(["--seed", "4", "--duration", &DURATION.to_string()])
-        .args(["--swap-at", "2000:pd", "--swap-at", "1000:smc", "--standby", "dsmndobc", "--run-dir"])
-        .arg(&dir)
-        .output()
-        .expect("kestrel runs");
-    assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    let run_id = stdout.lines().next().and_then(|l| l.strip_prefix("run ")).and_then(|l| l.split(':').next()).expect("run id");
-    assert!(Namespace::leftovers(run_id).is_empty(), "left in /dev/shm");
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join(run_id).join("report.json")).expect("report")).expect("json");
-    let _ = std::fs::remove_dir_all(&dir);
+    let extra = ["--swap-at", "2000:pd", "--swap-at", "1000:smc", "--standby", "dsmndobc"];
+    let report = fly_with(LawKind::Dsmndobc, &extra, "chain");
     // Generation 2 is the standby; the swaps, in tick order, are 3 (smc) and 4 (pd).
     let swaps: Vec<(u64, u64, u64, String)> = report["plant"]["swaps"]
         .as_array()
