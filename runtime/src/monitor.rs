@@ -161,7 +161,7 @@ struct Monitor {
     dropped: [u64; 4],
     position_error: f64,
     trajectory: Option<BufWriter<File>>,
-    /// (tick, generation) of every switch the plant acknowledged, in order.
+    /// (tick, generation) of the latest switches the plant acknowledged, in order.
     activations: [(u64, u64); 8],
     activation_count: usize,
     /// The newest tick whose sensors arrived.
@@ -379,7 +379,13 @@ pub fn run_monitor(
         }
         // Acknowledged switches: the plant sends each before sensors[K+1], so after the sensors.
         while let Some((_, ack)) = acks.try_receive()? {
-            if (ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER) && monitor.activation_count < monitor.activations.len() {
+            if ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER {
+                // Only the latest switches matter to ticks still to finish: when full, the
+                // oldest goes (a flight may swap any number of times).
+                if monitor.activation_count == monitor.activations.len() {
+                    monitor.activations.rotate_left(1);
+                    monitor.activation_count -= 1;
+                }
                 monitor.activations[monitor.activation_count] = (ack.tick, ack.generation);
                 monitor.activation_count += 1;
             }
