@@ -168,6 +168,8 @@ pub struct SensorsJson {
     pub header: HeaderJson,
     pub measured: StateJson,
     pub applied_thrusts: ThrustsJson,
+    /// The shared state of the command applied over the previous step.
+    pub applied_filter_state: FilterStateJson,
 }
 
 /// The disturbance accelerations held over the step that starts at the tick (SPEC 4.3).
@@ -321,15 +323,19 @@ pub struct EventJson {
     pub sent_at_tick: u64,
 }
 
-/// The name of an acknowledgement kind; kinds added later read as `kind N`.
+/// The name of an acknowledgement kind (`Control`'s ack kinds); kinds added later read as
+/// `kind N`.
 pub fn event_name(kind: u64) -> String {
     match kind {
+        Control::SCHEDULED => "swap scheduled".into(),
         Control::SWAPPED => "swapped".into(),
         Control::ROLLED_BACK_NOT_READY => "rolled back: shadow not ready".into(),
         Control::ROLLED_BACK_DISAGREED => "rolled back: shadow disagreed".into(),
         Control::ROLLED_BACK_NON_FINITE => "rolled back: shadow non-finite".into(),
         Control::FAILED_OVER => "failed over to the standby".into(),
         Control::SAFE_COMMAND => "safe command".into(),
+        Control::STANDBY_SET => "standby set".into(),
+        Control::REFUSED => "request refused".into(),
         other => format!("kind {other}"),
     }
 }
@@ -368,11 +374,18 @@ pub fn schemas() -> [(&'static str, Value); 6] {
     let state = || numbers("state, SI units, angles in rad", &plant::State::COLUMNS);
     let thrusts = || numbers("rotor thrusts, N", &["T1", "T2", "T3", "T4"]);
     let boolean = || json!({"type": "boolean"});
+    let filters = || numbers("command filters (the controller's shared state)", &["roll", "roll_rate", "pitch", "pitch_rate"]);
     let latencies: Vec<(&str, Value)> = LEDGER.iter().map(|n| (*n, json!({"type": ["integer", "null"], "minimum": 0}))).collect();
     let mut latency_ns = object("latency_ns", latencies);
     latency_ns.as_object_mut().expect("object").remove("$schema");
     [
-        ("kestrel.Sensors", object("kestrel.Sensors", vec![("header", header_schema()), ("measured", state()), ("applied_thrusts", thrusts())])),
+        (
+            "kestrel.Sensors",
+            object(
+                "kestrel.Sensors",
+                vec![("header", header_schema()), ("measured", state()), ("applied_thrusts", thrusts()), ("applied_filter_state", filters())],
+            ),
+        ),
         (
             "kestrel.Truth",
             object(
@@ -401,7 +414,7 @@ pub fn schemas() -> [(&'static str, Value); 6] {
                     ("position_reference", numbers("m", &["x", "y", "z"])),
                     ("yaw_reference", number()),
                     ("attitude_reference", numbers("rad", &["phi", "theta"])),
-                    ("filter_state", numbers("command filters", &["roll", "roll_rate", "pitch", "pitch_rate"])),
+                    ("filter_state", filters()),
                 ],
             ),
         ),
@@ -542,10 +555,12 @@ impl FlightLog {
 
     pub fn sensors(&mut self, header: &Header, sensors: &Sensors) {
         self.learn_tick_length(header);
+        let [roll, roll_rate, pitch, pitch_rate] = nums(&sensors.applied_filter_state);
         let message = SensorsJson {
             header: header.into(),
             measured: StateJson::from_array(&sensors.measured),
             applied_thrusts: ThrustsJson::from_array(&sensors.applied_thrusts),
+            applied_filter_state: FilterStateJson { roll, roll_rate, pitch, pitch_rate },
         };
         self.write(SENSORS, header.sim_time, header.publish_ns, &message);
     }
@@ -848,7 +863,7 @@ mod tests {
         let mut log = FlightLog::create(path, Source::Monitor).expect("created");
         for tick in 0..40u64 {
             let header = Header { tick, sim_time: tick as f64 * 0.001, generation: 1, publish_ns: 1000 + tick, ..Header::default() };
-            log.sensors(&header, &Sensors { measured: [tick as f64 * 0.1; 12], applied_thrusts: [4.0; 4] });
+            log.sensors(&header, &Sensors { measured: [tick as f64 * 0.1; 12], applied_thrusts: [4.0; 4], applied_filter_state: [0.5; 4] });
             log.truth(&header, &Truth { state: [tick as f64 / 3.0; 12], ..Truth::default() });
             log.finished_tick(&FinishedTick {
                 tick,
@@ -900,7 +915,7 @@ mod tests {
         let path = std::env::temp_dir().join(format!("kestrel-flight-log-unit-{}.mcap", std::process::id()));
         let mut log = FlightLog::create(&path, Source::Monitor).expect("created");
         let header = Header { tick: 1, sim_time: 0.001, generation: 1, publish_ns: 42, ..Header::default() };
-        log.sensors(&header, &Sensors { measured: [0.5; 12], applied_thrusts: [4.0; 4] });
+        log.sensors(&header, &Sensors { measured: [0.5; 12], applied_thrusts: [4.0; 4], applied_filter_state: [0.5; 4] });
         log.truth(&header, &Truth { state: [0.25; 12], disturbance: [f64::NAN, 1.0, 2.0, 3.0, 4.0, 5.0], ground_effect: 1.0, on_ground: 0 });
         log.estimate(&header, &Estimate { disturbance: [0.1; 4] });
         log.command(&header, &CommandMessage::default());

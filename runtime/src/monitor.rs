@@ -99,6 +99,10 @@ pub struct Status {
     pub position_error: f64,
 }
 
+/// Controller generations publishing at once: the active one, the pending swaps' shadows and a
+/// standby.
+const COMMAND_GENERATIONS: usize = crate::inbox::MAX_SHADOWS + 2;
+
 /// One tick's messages as they arrive.
 #[derive(Debug, Clone, Copy, Default)]
 struct Slot {
@@ -106,8 +110,8 @@ struct Slot {
     sensors: Option<(Header, Sensors)>,
     truth: Option<(Header, Truth)>,
     estimate: Option<(Header, Estimate)>,
-    /// Commands of up to two generations (the active one and a shadow).
-    commands: [Option<(Header, CommandMessage)>; 2],
+    /// Commands of up to [`COMMAND_GENERATIONS`] generations (the active one, shadows, a standby).
+    commands: [Option<(Header, CommandMessage)>; COMMAND_GENERATIONS],
     /// The active generation's command, chosen when the tick is finished.
     command: Option<(Header, CommandMessage)>,
 }
@@ -163,7 +167,7 @@ struct Monitor {
     position_error: f64,
     trajectory: Option<BufWriter<File>>,
     flight_log: Option<FlightLog>,
-    /// (tick, generation) of every switch the plant acknowledged, in order.
+    /// (tick, generation) of the latest switches the plant acknowledged, in order.
     activations: [(u64, u64); 8],
     activation_count: usize,
     /// The newest tick whose sensors arrived.
@@ -403,7 +407,13 @@ pub fn run_monitor(
             if let Some(log) = &mut monitor.flight_log {
                 log.event(&header, &ack);
             }
-            if (ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER) && monitor.activation_count < monitor.activations.len() {
+            if ack.kind == Control::SWAPPED || ack.kind == Control::FAILED_OVER {
+                // Only the latest switches matter to ticks still to finish: when full, the
+                // oldest goes (a flight may swap any number of times).
+                if monitor.activation_count == monitor.activations.len() {
+                    monitor.activations.rotate_left(1);
+                    monitor.activation_count -= 1;
+                }
                 monitor.activations[monitor.activation_count] = (ack.tick, ack.generation);
                 monitor.activation_count += 1;
             }

@@ -474,6 +474,18 @@ impl fmt::Display for Granted {
 pub fn apply(requested: &RolePlacement) -> Granted {
     let mut refused = Vec::new();
 
+    // Memory is locked first, where the process still runs (the supervisor's core, the normal
+    // scheduler): faulting in every page takes milliseconds, and on the real-time core at a
+    // real-time priority it would hold off a running pipeline — a controller joining mid-flight
+    // made the active one miss four deadlines in a row before this order.
+    let mlockall_result = requested.lock_memory.then(|| {
+        // SAFETY: mlockall takes flags only.
+        match unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } {
+            0 => 0,
+            _ => io::Error::last_os_error().raw_os_error().unwrap_or(-1),
+        }
+    });
+
     let affinity_error = match requested.core {
         Some(core) if core >= libc::CPU_SETSIZE as usize => {
             Some(format!("pin to core {core}: beyond the {} cores a CPU set can name", libc::CPU_SETSIZE))
@@ -492,14 +504,6 @@ pub fn apply(requested: &RolePlacement) -> Granted {
     // SAFETY: PR_SET_TIMERSLACK takes one integer argument and affects only the calling thread.
     let slack_error = (unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } != 0)
         .then(|| format!("timer slack 1 ns: {}", io::Error::last_os_error()));
-
-    let mlockall_result = requested.lock_memory.then(|| {
-        // SAFETY: mlockall takes flags only.
-        match unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } {
-            0 => 0,
-            _ => io::Error::last_os_error().raw_os_error().unwrap_or(-1),
-        }
-    });
 
     let cores = current_cores().unwrap_or_else(|e| {
         refused.push(format!("read back the affinity: {e}"));
@@ -584,6 +588,28 @@ fn set_normal() -> io::Result<()> {
     match unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } {
         0 => Ok(()),
         _ => Err(io::Error::last_os_error()),
+    }
+}
+
+/// A process leaving the graph (a retired controller): the normal scheduler, and every core but
+/// the ones it ran on, so that its teardown — unmapping and freeing locked memory, kernel work
+/// that is not preempted on a non-RT kernel — happens beside the real-time pipeline, not on its
+/// core. Best effort: with a single core allowed, it stays where it is.
+pub fn leave_current_cores() {
+    let _ = set_normal();
+    let Ok(current) = current_cores() else { return };
+    // SAFETY: sysconf takes a name only.
+    let configured = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }.clamp(1, libc::CPU_SETSIZE as libc::c_long);
+    // SAFETY: an all-zero cpu_set_t is an empty set; CPU_SET is given indices below CPU_SETSIZE.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let mut any = false;
+    for cpu in (0..configured as usize).filter(|cpu| !current.contains(cpu)) {
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+        any = true;
+    }
+    if any {
+        // SAFETY: pid 0 is the calling thread; the set is valid for its size.
+        unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
     }
 }
 

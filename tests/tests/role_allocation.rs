@@ -1,8 +1,9 @@
 //! The role processes' per-tick loops allocate nothing after start-up: a counting global
 //! allocator counts every allocation made while a thread is inside its per-tick loop
-//! (`runtime::roles::in_hot_path`, entered after each role's first tick). The plant, observer
-//! and controller loops of `runtime::roles` run here as three threads over a real iceoryx2
-//! namespace, in lockstep — iceoryx2's loan, send, notify, receive and wait included.
+//! (`runtime::roles::in_hot_path`, entered after each role's first tick). The plant, observer,
+//! controller and standby-controller loops of `runtime::roles` run here as four threads over a
+//! real iceoryx2 namespace, in lockstep — iceoryx2's loan, send, notify, receive, wait and
+//! per-tick connection check included, and the standby's adoption of the applied state.
 //!
 //! iceoryx2 0.10's `ipc::Service` allocates an `Rc` per loaned sample; Kestrel's own service
 //! type (`runtime::service::KestrelService`) recycles those blocks; the bare-send check below
@@ -106,13 +107,22 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         };
         let controller = {
             let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
-            scope.spawn(move || run_controller(config, LawKind::Dsmndobc, 1, None, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
+            scope.spawn(move || {
+                run_controller(config, LawKind::Dsmndobc, 1, false, None, run_id, Mode::Lockstep, || ready.send(()).unwrap())
+            })
         };
-        ready_rx.recv().unwrap();
-        ready_rx.recv().unwrap();
-        let plant = run_plant(&config, LawKind::Dsmndobc, None, None, &run_id, Mode::Lockstep, || {}).expect("plant runs");
+        // A standby following the applied state: the shadow's per-tick path too.
+        let standby = {
+            let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
+            scope.spawn(move || run_controller(config, LawKind::Smc, 2, true, None, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
+        };
+        for _ in 0..3 {
+            ready_rx.recv().unwrap();
+        }
+        let plant = run_plant(&config, LawKind::Dsmndobc, &[], Some(2), &run_id, Mode::Lockstep, || {}).expect("plant runs");
         observer.join().unwrap().expect("observer runs");
         controller.join().unwrap().expect("controller runs");
+        standby.join().unwrap().expect("standby runs");
         plant.ticks
     });
     Namespace::cleanup(&run_id);

@@ -12,8 +12,9 @@ mod report;
 mod report_json;
 mod sim;
 mod summary;
-mod table;
+mod swap_cmd;
 mod sweep;
+mod table;
 mod wind;
 
 use clap::{Parser, Subcommand};
@@ -42,6 +43,8 @@ enum Command {
     /// Rebuild a run directory's report, tables, plots and HTML page without re-running it;
     /// `--compare RUN_A RUN_B` sets two runs side by side.
     Report(report::ReportArgs),
+    /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
+    Swap(swap_cmd::SwapArgs),
     /// One role process of a flight (started by `kestrel fly`).
     #[command(hide = true)]
     Role(fly::RoleArgs),
@@ -68,6 +71,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Config(args) => config_cmd::run(args),
         Command::Fly(args) => fly::run(args),
         Command::Report(args) => report::run(args),
+        Command::Swap(args) => swap_cmd::run(args),
         Command::Role(args) => fly::run_role(args),
     }
 }

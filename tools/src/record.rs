@@ -31,6 +31,9 @@ pub struct PlotPoint {
 pub struct Recorder {
     csv: Option<BufWriter<File>>,
     flight_log: Option<FlightLog>,
+    /// The shared state of the command applied over the previous step, as the plant carries it
+    /// in `sensors` (zero before the first command, as the plant's).
+    applied_filter_state: [f64; 4],
     plot: bool,
     decimation: u64,
     thrust_max: f64,
@@ -57,6 +60,7 @@ impl Recorder {
         Ok(Self {
             csv,
             flight_log: flight_log.map(|path| FlightLog::create(path, Source::InProcess)).transpose()?,
+            applied_filter_state: [0.0; 4],
             plot,
             decimation: (ticks / PLOT_POINTS as u64).max(1),
             thrust_max: config.vehicle.thrust_max,
@@ -70,7 +74,7 @@ impl Recorder {
             let _ = write_row(csv, tick, self.thrust_max);
         }
         if let Some(log) = &mut self.flight_log {
-            log_tick(log, tick);
+            self.applied_filter_state = log_tick(log, tick, self.applied_filter_state);
         }
         if self.plot && tick.sample.tick % self.decimation == 0 {
             let s = tick.sample;
@@ -99,9 +103,10 @@ impl Recorder {
     }
 }
 
-/// One in-process tick as the four Kestrel channels would carry it. There is no clock: the
-/// publish time is the CLOCK_MONOTONIC stamp of the moment the tick was recorded.
-fn log_tick(log: &mut FlightLog, tick: &TickRecord) {
+/// One in-process tick as the four Kestrel channels would carry it; returns the command's
+/// shared state (the next tick's `applied_filter_state`). There is no clock: the publish time
+/// is the CLOCK_MONOTONIC stamp of the moment the tick was recorded.
+fn log_tick(log: &mut FlightLog, tick: &TickRecord, applied_filter_state: [f64; 4]) -> [f64; 4] {
     let s = tick.sample;
     let header = Header {
         tick: s.tick,
@@ -111,7 +116,7 @@ fn log_tick(log: &mut FlightLog, tick: &TickRecord) {
         ..Header::default()
     };
     let d = &s.disturbance;
-    log.sensors(&header, &Sensors { measured: s.measured.to_array(), applied_thrusts: s.applied_thrusts });
+    log.sensors(&header, &Sensors { measured: s.measured.to_array(), applied_thrusts: s.applied_thrusts, applied_filter_state });
     log.truth(
         &header,
         &Truth {
@@ -122,7 +127,9 @@ fn log_tick(log: &mut FlightLog, tick: &TickRecord) {
         },
     );
     log.estimate(&header, &Estimate { disturbance: *tick.estimate });
-    log.command(&header, &CommandMessage::from_command(tick.command, tick.shared));
+    let command = CommandMessage::from_command(tick.command, tick.shared);
+    log.command(&header, &command);
+    command.filter_state
 }
 
 /// One row of the trajectory CSV for an in-process tick: the plant applies the command's

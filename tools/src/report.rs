@@ -15,6 +15,7 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use plant::{Digest, State};
 use runtime::flight_log::{self, CommandJson, FlightRecord, TruthJson};
+use runtime::messages::Control;
 use runtime::metrics::{TrackingMetrics, TRACKED};
 use runtime::monitor::{histogram, Percentiles, LEDGER};
 use serde_json::{json, Value};
@@ -218,7 +219,10 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
     let platform: Vec<f64> = run.rebuilt.platform_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
     crate::plots::misses(&dir.join("misses.png"), &title, run.rebuilt.ticks as f64 * dt, &platform, &runtime)?;
     files.push(("misses.png".into(), "misses over the flight".into()));
-    for event in &run.flight.events {
+    // A window for each event that changes what flies (ARCHITECTURE 6): a swap, a rollback,
+    // a failover, the safe command; a scheduling or a refusal changes nothing.
+    let changes_what_flies = |kind: u64| matches!(kind, Control::SWAPPED..=Control::ROLLED_BACK_NON_FINITE | Control::FAILED_OVER | Control::SAFE_COMMAND);
+    for event in run.flight.events.iter().filter(|e| changes_what_flies(e.kind)) {
         let (from, to) = (event.tick.saturating_sub(EVENT_WINDOW), event.tick + EVENT_WINDOW);
         let window: Vec<PlotPoint> = run.rebuilt.series.iter().filter(|p| ((p.t / dt).round() as u64) >= from && ((p.t / dt).round() as u64) <= to).copied().collect();
         let mut generations: Vec<crate::plots::GenerationCommands> = Vec::new();

@@ -14,17 +14,21 @@ const DURATION: f64 = 3.0;
 const SWAP_TICK: u64 = 1500;
 
 fn fly(law: LawKind, swap: Option<&str>, name: &str) -> Value {
+    let extra: Vec<&str> = swap.map(|swap| vec!["--swap-at", swap]).unwrap_or_default();
+    fly_with(law, &extra, name)
+}
+
+/// A 3 s lockstep s1 flight (W20 = 20, seed 4) with `extra` flags; its report.
+fn fly_with(law: LawKind, extra: &[&str], name: &str) -> Value {
     let dir = std::env::temp_dir().join(format!("kestrel-swap-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
     command
         .args(["fly", "--scenario", "s1", "--wind", "20", "--controller", law.name(), "--mode", "lockstep"])
         .args(["--seed", "4", "--duration", &DURATION.to_string()])
+        .args(extra)
         .arg("--run-dir")
         .arg(&dir);
-    if let Some(swap) = swap {
-        command.args(["--swap-at", swap]);
-    }
     let output = command.output().expect("kestrel runs");
     assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -44,7 +48,8 @@ fn assert_swapped(report: &Value) {
     assert_eq!(swaps[0]["generation"], 2);
     assert!(swaps[0]["consecutive_shadow_commands"].as_u64().unwrap() >= 200, "N on-time shadow commands first");
     assert!(report["deaths"].as_array().unwrap().is_empty(), "the old controller stopped cleanly: {report}");
-    assert!(report["controller_process"]["pid"].is_u64() && report["shadow_process"]["pid"].is_u64(), "both reported");
+    let controllers = report["controllers"].as_array().expect("controllers");
+    assert!(controllers.iter().all(|c| c["report"]["pid"].is_u64()), "both reported: {controllers:?}");
     assert_eq!(report["monitor"]["truth_digest"], report["plant"]["truth_digest"]);
     assert_eq!(report["monitor"]["command_digest"], report["plant"]["command_digest"], "the monitor followed the switch");
 }
@@ -89,4 +94,30 @@ fn a_bad_swap_request_is_refused_before_anything_starts() {
         assert!(!String::from_utf8_lossy(&output.stdout).contains("run "), "{bad}: nothing started");
     }
     assert!(!std::env::temp_dir().join("kestrel-swap-test-never").exists(), "no run directory made");
+}
+
+#[test]
+fn repeated_swaps_with_a_standby_chain_generations_like_inprocess_law_changes() {
+    let extra = ["--swap-at", "2000:pd", "--swap-at", "1000:smc", "--standby", "dsmndobc"];
+    let report = fly_with(LawKind::Dsmndobc, &extra, "chain");
+    // Generation 2 is the standby; the swaps, in tick order, are 3 (smc) and 4 (pd).
+    let swaps: Vec<(u64, u64, u64, String)> = report["plant"]["swaps"]
+        .as_array()
+        .expect("swaps")
+        .iter()
+        .map(|s| (s["tick"].as_u64().unwrap(), s["previous_generation"].as_u64().unwrap(), s["generation"].as_u64().unwrap(), s["outcome"].as_str().unwrap().to_string()))
+        .collect();
+    assert_eq!(swaps, [(1000, 1, 3, "swapped".to_string()), (2000, 3, 4, "swapped".to_string())], "{report}");
+    assert_eq!(report["active_generation"], 4);
+    assert!(report["deaths"].as_array().unwrap().is_empty(), "every retired controller stopped cleanly: {report}");
+    assert!(report["plant"]["failover"].is_null(), "the standby never had to take over");
+    let mut config = Config::default();
+    config.scenario.name = "s1".into();
+    config.scenario.wind = Some(20.0);
+    config.scenario.duration = Some(DURATION);
+    config.seed = 4;
+    let changes = [LawChange { tick: 1000, law: LawKind::Smc }, LawChange { tick: 2000, law: LawKind::Pd }];
+    let changed = run_inprocess_with_swaps(&config, LawKind::Dsmndobc, &changes, |_| {}).expect("runs");
+    assert_eq!(report["plant"]["truth_digest"], changed.truth_digest.hex(), "two lockstep swaps = two inprocess law changes");
+    assert_eq!(report["monitor"]["truth_digest"], report["plant"]["truth_digest"], "the monitor followed both switches");
 }
