@@ -361,7 +361,10 @@ pub fn run_plant(
                     }
                     on_safe_command = true;
                     report.safe_command_ticks += 1;
-                    safe
+                    // The safe thrusts with the last command's references and filter state: the
+                    // references are still what the flight tracks (and what the divergence rule
+                    // and the monitor measure against), not the origin.
+                    CommandMessage { thrusts: safe.thrusts, saturated: 0, ..last_command.unwrap_or(safe) }
                 } else {
                     report.held_ticks += 1;
                     // Hold command[k-1] (ARCHITECTURE 3); before any command, hover as started.
