@@ -7,6 +7,7 @@ use observer::ObserverConfig;
 use plant::{InvalidParameter, PlantConfig, SensorNoiseParams, VehicleParams, WindParams};
 use serde::{Deserialize, Serialize};
 
+use crate::ipc::WaitStrategy;
 use crate::scenario::ScenarioId;
 
 /// A configuration that cannot be used, with what to do about it.
@@ -67,6 +68,50 @@ pub struct Config {
     pub controller: ControllerConfig,
     pub swap: SwapConfig,
     pub failover: FailoverConfig,
+    pub runtime: RuntimeConfig,
+}
+
+/// `[runtime]`: how the role processes run (ARCHITECTURE 4). It travels to every role in the
+/// run's `config.toml`, so a strategy needs no supervisor flag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// How plant, observer and controller wait for their input: "event" (the default) or
+    /// "busy" (poll and yield, for the normal scheduler; `kestrel bench` measures both).
+    pub wait: WaitStrategy,
+}
+
+/// The key [`WaitStrategy`]'s parse errors name.
+const WAIT_KEY: &str = "runtime.wait";
+
+impl TryFrom<String> for WaitStrategy {
+    type Error = String;
+
+    /// The message names the key, the value and what is allowed (ARCHITECTURE 7); the parse
+    /// error around it adds the file and the line.
+    fn try_from(text: String) -> Result<Self, String> {
+        WaitStrategy::parse(&text)
+            .ok_or_else(|| format!("key `{WAIT_KEY}` = {text:?} is not allowed: expected {}", WaitStrategy::ALLOWED))
+    }
+}
+
+impl From<WaitStrategy> for String {
+    fn from(strategy: WaitStrategy) -> String {
+        strategy.name().to_string()
+    }
+}
+
+impl Serialize for WaitStrategy {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for WaitStrategy {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        WaitStrategy::try_from(text).map_err(serde::de::Error::custom)
+    }
 }
 
 /// `[failover]`: what the plant does when the active controller misses (ARCHITECTURE 6).
@@ -115,6 +160,7 @@ impl Default for Config {
             controller: ControllerConfig::default(),
             swap: SwapConfig::default(),
             failover: FailoverConfig::default(),
+            runtime: RuntimeConfig::default(),
         }
     }
 }

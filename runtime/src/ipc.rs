@@ -33,6 +33,50 @@ macro_rules! ipc {
     };
 }
 
+/// How a role waits for its input (`[runtime] wait`; ARCHITECTURE 4, IceoryxNotes "Latency
+/// by waiting strategy"). Measured against each other by `kestrel bench`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WaitStrategy {
+    /// Sleep on the channel's event service until the writer notifies (the default).
+    #[default]
+    Event,
+    /// Poll the subscriber, yielding the CPU between polls; for the normal scheduler only.
+    Busy,
+}
+
+impl WaitStrategy {
+    /// Every strategy, as written in the configuration.
+    pub const ALL: [WaitStrategy; 2] = [WaitStrategy::Event, WaitStrategy::Busy];
+
+    /// What a configuration or a flag may say.
+    pub const ALLOWED: &'static str =
+        "\"event\" (sleep until the writer notifies) or \"busy\" (poll and yield; under the normal scheduler only)";
+
+    /// "event" or "busy".
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitStrategy::Event => "event",
+            WaitStrategy::Busy => "busy",
+        }
+    }
+
+    /// The strategy named `text`, if any.
+    pub fn parse(text: &str) -> Option<WaitStrategy> {
+        Self::ALL.into_iter().find(|s| s.name() == text)
+    }
+}
+
+/// How long [`Receiver::wait_for_input`] may wait.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitLimit {
+    /// Until input comes.
+    Forever,
+    /// At most this long (watchdogs, in whole milliseconds at best with events: IceoryxNotes).
+    For(Duration),
+    /// Until CLOCK_MONOTONIC reaches this, ns (a command deadline).
+    UntilNs(u64),
+}
+
 /// Subscriber buffer: deep enough that a monitor in lockstep never drops (back-pressure
 /// applies there), and that a realtime consumer one tick behind still finds its sample.
 pub const BUFFER: usize = 1024;
@@ -182,14 +226,20 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sender<T> {
     }
 
     /// Publish `payload` with `header` (its `publish_ns` stamped now) and wake the readers.
-    pub fn send(&self, mut header: Header, payload: T) -> Result<(), IpcError> {
+    pub fn send(&self, header: Header, payload: T) -> Result<(), IpcError> {
+        self.send_stamped(header, payload).map(|_| ())
+    }
+
+    /// [`Sender::send`], returning the `publish_ns` it stamped: for a writer that measures its
+    /// own round trip (the transport floor of `kestrel bench`, ARCHITECTURE 4).
+    pub fn send_stamped(&self, mut header: Header, payload: T) -> Result<u64, IpcError> {
         let mut sample = ipc!(self.publisher.loan_uninit(), "loan")?;
         header.publish_ns = crate::clock::monotonic_ns();
         *sample.user_header_mut() = header;
         let sample = sample.write_payload(payload);
         ipc!(sample.send(), "send")?;
         ipc!(self.notifier.notify(), "notify")?;
-        Ok(())
+        Ok(header.publish_ns)
     }
 }
 
@@ -241,6 +291,48 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
             ipc!(self.listener().try_wait(|_| {}), "wait")?;
         }
         Ok(())
+    }
+
+    /// Wait for input by `strategy`, at most until `limit`: the one waiting helper of the role
+    /// loops (`[runtime] wait`, ARCHITECTURE 4). Returns on a wake-up, on a sample, or at the
+    /// limit; spurious returns are fine, since every caller receives by tick and checks its own
+    /// deadline or watchdog.
+    ///
+    /// - [`WaitStrategy::Event`]: sleep on the listener ([`Receiver::wait_until_ns`] for a
+    ///   deadline, [`Receiver::wait`] otherwise).
+    /// - [`WaitStrategy::Busy`]: poll the subscriber and yield the CPU between polls. The yield
+    ///   is what lets a peer on the same core run: a pure spin starves it (IceoryxNotes:
+    ///   "unusable, p50 8 ms"), a `yield_now` loop hands over in about 2 µs. Only under the normal
+    ///   scheduler: a SCHED_FIFO spinner yields only to its own priority, and the kernel
+    ///   throttles it (`sched_rt_runtime_us`). The writer still notifies; the notifications are
+    ///   drained when a sample is found, so that the listener's socket never fills.
+    pub fn wait_for_input(&self, strategy: WaitStrategy, limit: WaitLimit) -> Result<(), IpcError> {
+        match (strategy, limit) {
+            (WaitStrategy::Event, WaitLimit::Forever) => self.wait(None),
+            (WaitStrategy::Event, WaitLimit::For(timeout)) => self.wait(Some(timeout)),
+            (WaitStrategy::Event, WaitLimit::UntilNs(deadline_ns)) => self.wait_until_ns(deadline_ns),
+            (WaitStrategy::Busy, limit) => {
+                let end_ns = match limit {
+                    WaitLimit::Forever => u64::MAX,
+                    WaitLimit::For(timeout) => {
+                        crate::clock::monotonic_ns().saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64)
+                    }
+                    WaitLimit::UntilNs(deadline_ns) => deadline_ns,
+                };
+                loop {
+                    if ipc!(self.subscriber.has_samples(), "poll")? {
+                        if let Some(listener) = &self.listener {
+                            ipc!(listener.try_wait(|_| {}), "drain notifications")?;
+                        }
+                        return Ok(());
+                    }
+                    if crate::clock::monotonic_ns() >= end_ns {
+                        return Ok(());
+                    }
+                    std::thread::yield_now();
+                }
+            }
+        }
     }
 
     /// Wait for a wake-up, at most `timeout` (None: forever). Spurious wake-ups are fine: the

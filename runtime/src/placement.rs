@@ -674,6 +674,20 @@ pub struct Environment {
     pub sched_rt_runtime_us: String,
     /// Cores online (`sysconf(_SC_NPROCESSORS_ONLN)`).
     pub cores: usize,
+    /// The kernel's tick rate, `CONFIG_HZ` of `/boot/config-<release>` or `/proc/config.gz`
+    /// (250 on the development machines: a jiffy is 4 ms, which is what iceoryx2's timed waits
+    /// round to, IceoryxNotes).
+    #[serde(default = "unknown")]
+    pub hz: String,
+    /// The timer slack of the capturing thread, ns (`PR_GET_TIMERSLACK`): what a process under
+    /// the normal scheduler gets unless it asks (50000 by default). The roles ask for 1 ns
+    /// ([`apply`]); their [`Granted::timer_slack_ns`] says what they got.
+    #[serde(default = "unknown")]
+    pub timer_slack_ns: String,
+}
+
+fn unknown() -> String {
+    UNKNOWN.into()
 }
 
 const UNKNOWN: &str = "unknown";
@@ -690,7 +704,7 @@ impl Environment {
         // SAFETY: sysconf takes a name only.
         let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
         Environment {
-            kernel: release.unwrap_or_else(|| UNKNOWN.into()),
+            kernel: release.clone().unwrap_or_else(|| UNKNOWN.into()),
             preemption,
             cpu_model: cpu_model.unwrap_or_else(|| UNKNOWN.into()),
             governor: known(read_trimmed("/sys/devices/system/cpu/cpu0/cpufreq/scaling_governor")),
@@ -702,8 +716,32 @@ impl Environment {
             },
             sched_rt_runtime_us: known(read_trimmed("/proc/sys/kernel/sched_rt_runtime_us")),
             cores: if online >= 1 { online as usize } else { available_cores().len().max(1) },
+            hz: release.as_deref().and_then(kernel_hz).unwrap_or_else(|| UNKNOWN.into()),
+            // SAFETY: PR_GET_TIMERSLACK takes no argument and returns the calling thread's slack.
+            timer_slack_ns: match unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) } {
+                slack if slack >= 0 => slack.to_string(),
+                _ => UNKNOWN.into(),
+            },
         }
     }
+}
+
+/// `CONFIG_HZ` of the running kernel (`release` is `uname -r`): from `/boot/config-<release>`,
+/// else from `/proc/config.gz`; `None` if neither is readable.
+fn kernel_hz(release: &str) -> Option<String> {
+    let text = std::fs::read_to_string(format!("/boot/config-{release}")).ok().or_else(|| {
+        use std::io::Read;
+        let file = std::fs::File::open("/proc/config.gz").ok()?;
+        let mut text = String::new();
+        flate2::read::GzDecoder::new(file).read_to_string(&mut text).ok()?;
+        Some(text)
+    })?;
+    config_hz(&text)
+}
+
+/// The `CONFIG_HZ=` value of a kernel configuration text.
+pub fn config_hz(kernel_config: &str) -> Option<String> {
+    kernel_config.lines().find_map(|line| line.strip_prefix("CONFIG_HZ=")).map(|hz| hz.trim().to_string())
 }
 
 fn known(value: Option<String>) -> String {

@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::inbox::{Inbox, Resolution, SwapDecision};
 use crate::inprocess::{nominal_model, Divergence, Loop, RunError, RunRules};
 use crate::scenario::Scenario;
-use crate::ipc::{IpcError, Namespace, Receiver, Sender};
+use crate::ipc::{IpcError, Namespace, Receiver, Sender, WaitLimit, WaitStrategy};
 use crate::messages::{CommandMessage, Control, Estimate, Header, Sensors, Truth};
 
 /// How the plant keeps time (ARCHITECTURE 3).
@@ -226,7 +226,7 @@ pub fn run_plant(
     }
     let mut swaps = 0;
     ready();
-    warm_up(&sensors, &commands)?;
+    warm_up(&sensors, &commands, config.runtime.wait)?;
     let start_ns = monotonic_ns() + 2 * period_ns;
     let mut last_command: Option<CommandMessage> = None;
     let mut last_applied = [0.0; 4];
@@ -280,7 +280,7 @@ pub fn run_plant(
         sensors.send(header, Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts })?;
         let deadline_ns = scheduled_ns + budget_ns;
         let deadline_of = |k: u64| start_ns + k * period_ns + budget_ns;
-        receive_command(&commands, &mut inbox, tick, lockstep, deadline_ns, deadline_of)?;
+        receive_command(&commands, config.runtime.wait, &mut inbox, tick, lockstep, deadline_ns, deadline_of)?;
         if inbox.switching() {
             if let Some((_, decision)) = inbox.decide() {
                 let ack = Control {
@@ -374,7 +374,7 @@ const WARMUP_ROUNDS: u64 = 10;
 
 /// Send warm-up sensors through the chain and wait for each warm-up command (ARCHITECTURE 7:
 /// the whole graph confirms it is connected before the plant starts the clock).
-fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>) -> Result<(), RoleError> {
+fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>, wait: WaitStrategy) -> Result<(), RoleError> {
     for round in 0..WARMUP_ROUNDS {
         sensors.send(Header { tick: round, flags: Header::WARMUP, ..Header::default() }, Sensors::default())?;
         let started = monotonic_ns();
@@ -384,7 +384,7 @@ fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>) -> Re
                     break 'wait;
                 }
             }
-            commands.wait(Some(WATCHDOG))?;
+            commands.wait_for_input(wait, WaitLimit::For(WATCHDOG))?;
             if monotonic_ns() - started >= WATCHDOG.as_nanos() as u64 {
                 return Err(RoleError::Watchdog { what: "warm-up command", tick: round, seconds: WATCHDOG.as_secs() });
             }
@@ -399,6 +399,7 @@ fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>) -> Re
 /// listener and leaves the miss to the caller.
 fn receive_command(
     commands: &Receiver<CommandMessage>,
+    wait: WaitStrategy,
     inbox: &mut Inbox,
     tick: u64,
     lockstep: bool,
@@ -426,12 +427,12 @@ fn receive_command(
             if waited >= WATCHDOG.as_nanos() as u64 {
                 return Err(RoleError::Watchdog { what: "command", tick, seconds: WATCHDOG.as_secs() });
             }
-            commands.wait(Some(if inbox.current().is_some() || inbox.standby_ready() { FAILOVER_WAIT } else { WATCHDOG }))?;
+            commands.wait_for_input(wait, WaitLimit::For(if inbox.current().is_some() || inbox.standby_ready() { FAILOVER_WAIT } else { WATCHDOG }))?;
         } else {
             if monotonic_ns() >= deadline_ns {
                 return Ok(());
             }
-            commands.wait_until_ns(deadline_ns)?;
+            commands.wait_for_input(wait, WaitLimit::UntilNs(deadline_ns))?;
         }
     }
 }
@@ -470,7 +471,7 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
             expected = header.tick + 1;
             hot.get_or_insert_with(HotPath::enter);
         }
-        sensors.wait(None)?;
+        sensors.wait_for_input(config.runtime.wait, WaitLimit::Forever)?;
     }
 }
 
@@ -586,7 +587,7 @@ pub fn run_controller(
             )?;
             hot.get_or_insert_with(HotPath::enter);
         }
-        estimates.wait(None)?;
+        estimates.wait_for_input(config.runtime.wait, WaitLimit::Forever)?;
     }
 }
 

@@ -1,6 +1,8 @@
 //! `kestrel`: the supervisor CLI. It parses the command line, builds what each command needs
 //! from the libraries, and reports; the physics and control live in the pure crates.
 
+mod bench;
+mod bench_role;
 mod config_cmd;
 mod fly;
 mod fly_report;
@@ -37,6 +39,12 @@ enum Command {
     Config(config_cmd::ConfigArgs),
     /// Fly the process graph: plant, observer and controller as processes over iceoryx2.
     Fly(fly::FlyArgs),
+    /// Latency and deadline compliance of the graph against the machine's own timer and
+    /// transport floors, per waiting strategy and placement.
+    Bench(bench::BenchArgs),
+    /// One bare process of `kestrel bench`'s floors (started by `kestrel bench`).
+    #[command(hide = true)]
+    BenchRole(bench_role::BenchRoleArgs),
     /// One role process of a flight (started by `kestrel fly`).
     #[command(hide = true)]
     Role(fly::RoleArgs),
@@ -63,5 +71,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Config(args) => config_cmd::run(args),
         Command::Fly(args) => fly::run(args),
         Command::Role(args) => fly::run_role(args),
+        Command::Bench(args) => bench::run(args),
+        Command::BenchRole(args) => bench_role::run(args),
     }
 }

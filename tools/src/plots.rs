@@ -111,3 +111,79 @@ pub fn write_run_plots(dir: &Path, series: &[PlotPoint], title: &str) -> anyhow:
     )?;
     Ok(vec!["tracking.png".into(), "path3d.png".into(), "disturbance.png".into()])
 }
+
+/// One distribution of a percentile plot: its label and its (percentile, µs) points.
+pub struct PercentileSeries {
+    pub label: String,
+    /// (percentile in [0, 1), latency µs), increasing in percentile.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// The (percentile, µs) points of an HDR histogram of ns values, as HdrHistogram's plotter
+/// samples them: quantile iteration, 5 ticks per half distance, up to the largest value.
+pub fn percentile_points(histogram: &hdrhistogram::Histogram<u64>) -> Vec<(f64, f64)> {
+    let mut points: Vec<(f64, f64)> = histogram
+        .iter_quantiles(5)
+        .map(|v| (v.quantile_iterated_to(), histogram.highest_equivalent(v.value_iterated_to()) as f64 / 1000.0))
+        .filter(|(q, _)| *q < 1.0)
+        .collect();
+    // The maximum, at the last percentile the count can resolve (1 - 1/count).
+    if histogram.len() > 0 {
+        let last = 1.0 - 1.0 / histogram.len() as f64;
+        points.push((last.max(points.last().map_or(0.0, |p| p.0)), histogram.max() as f64 / 1000.0));
+    }
+    points
+}
+
+/// A percentile plot as HdrHistogram's plotter draws it (ARCHITECTURE 4): latency against
+/// 1/(1 - percentile) on a logarithmic x axis labelled in percentiles. The latency axis is
+/// logarithmic too (HdrHistogram's is linear), so that a median of tens of µs stays readable
+/// beside a host preemption of milliseconds; nothing is trimmed.
+pub fn percentile_plot(path: &Path, title: &str, series: &[PercentileSeries]) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let x_max = series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|(q, _)| 1.0 / (1.0 - q)))
+        .fold(10.0f64, f64::max)
+        .max(10.0);
+    let values = || series.iter().flat_map(|s| s.points.iter().map(|p| p.1));
+    let y_max = values().fold(1.0f64, f64::max) * 1.2;
+    let y_min = values().filter(|v| *v > 0.0).fold(f64::INFINITY, f64::min).min(y_max / 10.0) * 0.8;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d((1.0f64..x_max).log_scale(), (y_min..y_max).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("percentile")
+        .y_desc("latency (µs)")
+        .x_label_formatter(&|x| {
+            let percentile = 100.0 * (1.0 - 1.0 / x);
+            if percentile < 99.0 {
+                format!("{percentile:.0}%")
+            } else {
+                let digits = (-(1.0 - percentile / 100.0).log10()).round() as usize;
+                format!("{percentile:.*}%", digits.saturating_sub(2))
+            }
+        })
+        .draw()?;
+    let colours = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK, RGBColor(255, 140, 0), RGBColor(128, 0, 128)];
+    for (i, s) in series.iter().enumerate() {
+        let colour = colours[i % colours.len()];
+        chart
+            .draw_series(LineSeries::new(s.points.iter().map(|(q, v)| (1.0 / (1.0 - q), *v)), colour.stroke_width(2)))?
+            .label(s.label.as_str())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present().with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

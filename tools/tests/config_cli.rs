@@ -41,3 +41,22 @@ fn defaults_printed_by_the_cli_parse_back_to_the_defaults() {
     let parsed = runtime::Config::from_toml(&text, "printed defaults").expect("printed defaults parse");
     assert_eq!(parsed, runtime::Config::default());
 }
+
+#[test]
+fn unknown_wait_strategy_is_refused_with_key_value_and_the_strategies() {
+    let (ok, stdout, stderr) = sim_with_config("wait", "[runtime]\nwait = \"spin\"\n");
+    assert!(!ok, "a bad waiting strategy must fail");
+    assert!(
+        stderr.contains("runtime.wait") && stderr.contains("\"spin\"") && stderr.contains("\"event\"") && stderr.contains("\"busy\""),
+        "message: {stderr}"
+    );
+    assert_eq!(stderr.lines().count(), 1, "one message: {stderr}");
+    assert!(!stdout.contains("E_RMS"), "nothing ran: {stdout}");
+}
+
+#[test]
+fn busy_wait_strategy_parses_and_prints_back() {
+    let config = runtime::Config::from_toml("[runtime]\nwait = \"busy\"\n", "test").expect("busy is allowed");
+    assert_eq!(config.runtime.wait, runtime::ipc::WaitStrategy::Busy);
+    assert!(config.to_toml().contains("wait = \"busy\""), "{}", config.to_toml());
+}
