@@ -7,7 +7,7 @@
 //! locking (process-wide) is not applied here, only its `VmLck` parser is tested.
 
 use runtime::placement::{
-    apply, available_cores, cpu_model, preempt_mode, preemption_from_uname, vmlck_kb, Environment, Granted,
+    apply, available_cores, config_hz, cpu_model, preempt_mode, preemption_from_uname, vmlck_kb, Environment, Granted,
     GraphPlacement, PlacementError, Priority, Role, RolePlacement,
 };
 
@@ -392,6 +392,8 @@ fn platform_text_is_parsed() {
     let cpuinfo = "processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC\nflags\t: fpu\n";
     assert_eq!(cpu_model(cpuinfo).as_deref(), Some("AMD EPYC"));
     assert_eq!(cpu_model("processor\t: 0\n"), None);
+    assert_eq!(config_hz("# CONFIG_HZ_100 is not set\nCONFIG_HZ_250=y\nCONFIG_HZ=250\n").as_deref(), Some("250"));
+    assert_eq!(config_hz("CONFIG_HZ_250=y\n"), None);
 }
 
 #[test]
@@ -408,6 +410,8 @@ fn environment_is_captured() {
         &env.cpuidle_driver,
         &env.isolated_cores,
         &env.sched_rt_runtime_us,
+        &env.hz,
+        &env.timer_slack_ns,
     ] {
         assert!(!value.trim().is_empty(), "an empty value instead of \"unknown\": {env:?}");
     }
