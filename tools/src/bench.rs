@@ -377,6 +377,26 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
     Ok(floor)
 }
 
+/// `[failover] misses` of the bench's flights: the largest allowed.
+const GRAPH_FAILOVER_MISSES: u64 = 1000;
+
+/// Misses grouped into bursts: ticks at most `GAP` apart belong to one burst. A burst longer
+/// than one tick is a stall of milliseconds, the host's signature (ARCHITECTURE 4).
+fn miss_bursts(miss_ticks: &[u64]) -> Vec<Value> {
+    const GAP: u64 = 20;
+    let mut bursts: Vec<(u64, u64, u64)> = Vec::new();
+    for &tick in miss_ticks {
+        match bursts.last_mut() {
+            Some((_, last, count)) if tick <= *last + GAP => {
+                *last = tick;
+                *count += 1;
+            }
+            _ => bursts.push((tick, tick, 1)),
+        }
+    }
+    bursts.into_iter().map(|(first, last, misses)| json!({"first_tick": first, "last_tick": last, "misses": misses})).collect()
+}
+
 struct GraphRun {
     report: Value,
     ledger: Vec<(String, Histogram<u64>)>,
@@ -387,6 +407,11 @@ fn graph_flight(plan: &Plan, kind: StrategyKind, placement: &Option<String>, pri
     let mut config = Config::default();
     config.runtime.wait = kind.wait();
     config.plant.dt = 1.0 / f64::from(plan.rate);
+    // The bench measures the loop, not the failover: the plant holds the last command through a
+    // burst of misses instead of switching to the safe command after M = 3. (The safe command
+    // carries zero references, which the plant's divergence check reads as a position error of
+    // the whole distance flown, and the flight ends early.) Misses are counted the same way.
+    config.failover.misses = GRAPH_FAILOVER_MISSES;
     config.validate()?;
     let config_path = dir.join("graph-config.toml");
     std::fs::write(&config_path, config.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
@@ -656,6 +681,9 @@ fn strategy_json(
                 "runtime_per_million": per_million(runtime_misses, ticks),
             },
             "wake_beyond_budget": graph_beyond,
+            "miss_bursts": miss_bursts(&graph.report["monitor"]["miss_ticks"].as_array().map(|t| t.iter().filter_map(Value::as_u64).collect::<Vec<_>>()).unwrap_or_default()),
+            "divergence": plant["divergence"],
+            "failover_misses": GRAPH_FAILOVER_MISSES,
             "truth_digest": plant["truth_digest"],
             "granted": graph.report["placement"],
             "namespace_leftovers": graph.report["namespace_leftovers"],
@@ -679,13 +707,14 @@ fn strategy_json(
     }))
 }
 
-/// The strategy these measurements support as the default: fewest runtime misses, then fewest
-/// misses of any kind, then the lowest end-to-end p99 (the tail is what users pick by).
+/// The strategy these measurements support as the default: fewest misses of any kind (a held
+/// command is a held command to the vehicle, whoever took the CPU), then fewest runtime misses,
+/// then the lowest end-to-end p99 (the tail is what users pick by).
 fn recommend(strategies: &[Value]) -> Value {
     let key = |s: &Value| {
         (
-            s["graph"]["misses"]["runtime_per_million"].as_f64().unwrap_or(f64::INFINITY),
             s["graph"]["misses"]["total_per_million"].as_f64().unwrap_or(f64::INFINITY),
+            s["graph"]["misses"]["runtime_per_million"].as_f64().unwrap_or(f64::INFINITY),
             s["graph"]["ledger"]["end_to_end"]["p99"].as_f64().unwrap_or(f64::INFINITY),
         )
     };
@@ -693,7 +722,7 @@ fn recommend(strategies: &[Value]) -> Value {
     match best {
         Some(best) => json!({
             "strategy": best["name"],
-            "rule": "fewest runtime misses per million, then fewest misses of any kind, then the lowest graph end-to-end p99",
+            "rule": "fewest misses of any kind per million, then fewest runtime misses, then the lowest graph end-to-end p99",
             "runtime_misses_per_million": best["graph"]["misses"]["runtime_per_million"],
             "misses_per_million": best["graph"]["misses"]["total_per_million"],
             "end_to_end_p99_us": best["graph"]["ledger"]["end_to_end"]["p99"],
@@ -777,6 +806,16 @@ fn render(bench: &Value) -> String {
             m["total_per_million"], m["platform_per_million"], m["runtime_per_million"], m["total"], s["graph"]["ticks"],
             s["transport_floor"]["misses_per_million"], s["timer_floor"]["beyond_budget_per_million"],
         );
+        let bursts: Vec<String> = s["graph"]["miss_bursts"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|b| format!("{}@{}", b["misses"], b["first_tick"]))
+            .collect();
+        out += &format!("  graph misses in bursts (misses@first tick): {}\n", if bursts.is_empty() { "none".into() } else { bursts.join(" ") });
+        if !s["graph"]["divergence"].is_null() {
+            out += &format!("  the flight diverged: {}\n", s["graph"]["divergence"]);
+        }
         out += &format!("  targets: {}\n", s["targets"]);
     }
     out += &format!("\nthe default these measurements support: {}\n", bench["recommended_default"]);
