@@ -613,6 +613,9 @@ fn strategy_json(
     let within = |ratio: &Value, key: &str, limit: f64| ratio[key].as_f64().map(|r| r <= limit);
     let timer_beyond = count_above(&timer.lateness, budget_ns);
     let graph_beyond = count_above(wake, budget_ns);
+    let miss_ticks: Vec<u64> =
+        graph.report["monitor"]["miss_ticks"].as_array().map(|t| t.iter().filter_map(Value::as_u64).collect()).unwrap_or_default();
+    let bursts = miss_bursts(&miss_ticks);
     let ledger_json: serde_json::Map<String, Value> = graph.ledger.iter().map(|(t, h)| (t.clone(), summary(h))).collect();
 
     // The per-strategy histogram log (floors and graph, ns) and plot.
@@ -681,7 +684,8 @@ fn strategy_json(
                 "runtime_per_million": per_million(runtime_misses, ticks),
             },
             "wake_beyond_budget": graph_beyond,
-            "miss_bursts": miss_bursts(&graph.report["monitor"]["miss_ticks"].as_array().map(|t| t.iter().filter_map(Value::as_u64).collect::<Vec<_>>()).unwrap_or_default()),
+            "miss_bursts": bursts,
+            "miss_bursts_per_million": per_million(bursts.len() as u64, ticks),
             "divergence": plant["divergence"],
             "failover_misses": GRAPH_FAILOVER_MISSES,
             "truth_digest": plant["truth_digest"],
@@ -707,14 +711,19 @@ fn strategy_json(
     }))
 }
 
-/// The strategy these measurements support as the default: fewest misses of any kind (a held
-/// command is a held command to the vehicle, whoever took the CPU), then fewest runtime misses,
-/// then the lowest end-to-end p99 (the tail is what users pick by).
+/// The strategy these measurements support as the default: fewest miss bursts per million
+/// ticks, then fewest misses of any kind (a held command is a held command to the vehicle,
+/// whoever took the CPU), then the lowest end-to-end p99 (the tail is what users pick by).
+///
+/// Bursts first: the misses of one burst are not independent. One host preemption of 10 ms
+/// makes about ten misses whatever the strategy, so in a 60 s run the miss count is decided by
+/// which strategy's minute the host's longest stall fell into; how often the loop is hit is
+/// what a strategy changes.
 fn recommend(strategies: &[Value]) -> Value {
     let key = |s: &Value| {
         (
+            s["graph"]["miss_bursts_per_million"].as_f64().unwrap_or(f64::INFINITY),
             s["graph"]["misses"]["total_per_million"].as_f64().unwrap_or(f64::INFINITY),
-            s["graph"]["misses"]["runtime_per_million"].as_f64().unwrap_or(f64::INFINITY),
             s["graph"]["ledger"]["end_to_end"]["p99"].as_f64().unwrap_or(f64::INFINITY),
         )
     };
@@ -722,7 +731,8 @@ fn recommend(strategies: &[Value]) -> Value {
     match best {
         Some(best) => json!({
             "strategy": best["name"],
-            "rule": "fewest misses of any kind per million, then fewest runtime misses, then the lowest graph end-to-end p99",
+            "rule": "fewest miss bursts (misses at most 20 ticks apart) per million ticks, then fewest misses of any kind, then the lowest graph end-to-end p99",
+            "miss_bursts_per_million": best["graph"]["miss_bursts_per_million"],
             "runtime_misses_per_million": best["graph"]["misses"]["runtime_per_million"],
             "misses_per_million": best["graph"]["misses"]["total_per_million"],
             "end_to_end_p99_us": best["graph"]["ledger"]["end_to_end"]["p99"],
@@ -734,7 +744,7 @@ fn recommend(strategies: &[Value]) -> Value {
 fn row(name: &str, s: &Value) -> String {
     let f = |k: &str| s[k].as_f64().map_or("-".to_string(), |v| format!("{v:.1}"));
     format!(
-        "  {name:<38}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
+        "  {name:<46}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
         s["count"].as_u64().unwrap_or(0),
         f("p50"),
         f("p99"),
@@ -771,7 +781,7 @@ fn render(bench: &Value) -> String {
             )
         };
         out += &format!("  granted: timer floor {}; graph plant {}\n", granted(&s["timer_floor"]["granted"]), granted(&s["graph"]["granted"]["plant"]));
-        out += &format!("  {:<38}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n", "distribution (µs)", "count", "p50", "p99", "p99.9", "p99.99", "max");
+        out += &format!("  {:<46}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n", "distribution (µs)", "count", "p50", "p99", "p99.9", "p99.99", "max");
         out += &row("timer floor: wake-up lateness", &s["timer_floor"]["wake_lateness"]);
         out += &row("graph: plant wake-up lateness", &s["graph"]["ledger"]["plant_wake_lateness"]);
         out += &row("transport floor: end to end", &s["transport_floor"]["end_to_end"]);
@@ -812,7 +822,12 @@ fn render(bench: &Value) -> String {
             .flatten()
             .map(|b| format!("{}@{}", b["misses"], b["first_tick"]))
             .collect();
-        out += &format!("  graph misses in bursts (misses@first tick): {}\n", if bursts.is_empty() { "none".into() } else { bursts.join(" ") });
+        out += &format!(
+            "  graph miss bursts: {} ({} per million ticks; misses@first tick: {})\n",
+            bursts.len(),
+            s["graph"]["miss_bursts_per_million"],
+            if bursts.is_empty() { "none".into() } else { bursts.join(" ") }
+        );
         if !s["graph"]["divergence"].is_null() {
             out += &format!("  the flight diverged: {}\n", s["graph"]["divergence"]);
         }
