@@ -711,30 +711,35 @@ fn strategy_json(
     }))
 }
 
-/// The strategy these measurements support as the default: fewest miss bursts per million
-/// ticks, then fewest misses of any kind (a held command is a held command to the vehicle,
-/// whoever took the CPU), then the lowest end-to-end p99 (the tail is what users pick by).
+/// The strategy these measurements support as the default (ARCHITECTURE 4: the default is to
+/// be chosen by measurement).
 ///
-/// Bursts first: the misses of one burst are not independent. One host preemption of 10 ms
-/// makes about ten misses whatever the strategy, so in a 60 s run the miss count is decided by
-/// which strategy's minute the host's longest stall fell into; how often the loop is hit is
-/// what a strategy changes.
+/// Miss bursts first: the misses of one burst are not independent. One host preemption of
+/// 10 ms makes about ten misses whatever the strategy, so in a 60 s run the miss count is
+/// decided by which strategy's minute the host's longest stall fell into; how often the loop is
+/// hit is what a strategy changes. Burst counts are Poisson: a strategy whose bursts exceed the
+/// fewest by no more than two standard deviations (2 √(a + b)) is tied with it. Among the tied,
+/// the current default stays unless it is not among them (a change of default needs evidence);
+/// otherwise the lowest graph end-to-end p99 wins.
 fn recommend(strategies: &[Value]) -> Value {
-    let key = |s: &Value| {
-        (
-            s["graph"]["miss_bursts_per_million"].as_f64().unwrap_or(f64::INFINITY),
-            s["graph"]["misses"]["total_per_million"].as_f64().unwrap_or(f64::INFINITY),
-            s["graph"]["ledger"]["end_to_end"]["p99"].as_f64().unwrap_or(f64::INFINITY),
-        )
-    };
-    let best = strategies.iter().min_by(|a, b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal));
+    let ticks = |s: &Value| s["graph"]["ticks"].as_u64().unwrap_or(0).max(1) as f64;
+    let bursts = |s: &Value| s["graph"]["miss_bursts"].as_array().map_or(f64::INFINITY, |b| b.len() as f64);
+    let p99 = |s: &Value| s["graph"]["ledger"]["end_to_end"]["p99"].as_f64().unwrap_or(f64::INFINITY);
+    let Some(reference_ticks) = strategies.iter().map(ticks).reduce(f64::max) else { return Value::Null };
+    // Bursts scaled to the longest flight, so that a shorter one is not favoured.
+    let scaled = |s: &Value| bursts(s) * reference_ticks / ticks(s);
+    let fewest = strategies.iter().map(scaled).fold(f64::INFINITY, f64::min);
+    let tied: Vec<&Value> = strategies.iter().filter(|s| scaled(s) - fewest <= 2.0 * (scaled(s) + fewest).sqrt()).collect();
+    let default = tied.iter().find(|s| s["name"] == StrategyKind::Default.name());
+    let best = default.copied().or_else(|| tied.iter().copied().min_by(|a, b| p99(a).total_cmp(&p99(b))));
     match best {
         Some(best) => json!({
             "strategy": best["name"],
-            "rule": "fewest miss bursts (misses at most 20 ticks apart) per million ticks, then fewest misses of any kind, then the lowest graph end-to-end p99",
-            "miss_bursts_per_million": best["graph"]["miss_bursts_per_million"],
-            "runtime_misses_per_million": best["graph"]["misses"]["runtime_per_million"],
+            "rule": "fewest miss bursts (misses at most 20 ticks apart); strategies within two Poisson standard deviations of the fewest are tied; among the tied the default stays, else the lowest graph end-to-end p99",
+            "tied": tied.iter().map(|s| s["name"].clone()).collect::<Vec<_>>(),
+            "miss_bursts": best["graph"]["miss_bursts"].as_array().map_or(0, |b| b.len()),
             "misses_per_million": best["graph"]["misses"]["total_per_million"],
+            "runtime_misses_per_million": best["graph"]["misses"]["runtime_per_million"],
             "end_to_end_p99_us": best["graph"]["ledger"]["end_to_end"]["p99"],
         }),
         None => Value::Null,
