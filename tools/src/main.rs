@@ -1,6 +1,8 @@
 //! `kestrel`: the supervisor CLI. It parses the command line, builds what each command needs
 //! from the libraries, and reports; the physics and control live in the pure crates.
 
+mod bench;
+mod bench_role;
 mod config_cmd;
 mod fly;
 mod fly_report;
@@ -45,6 +47,12 @@ enum Command {
     Report(report::ReportArgs),
     /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
     Swap(swap_cmd::SwapArgs),
+    /// Latency and deadline compliance of the graph against the machine's own timer and
+    /// transport floors, per waiting strategy and placement.
+    Bench(bench::BenchArgs),
+    /// One bare process of `kestrel bench`'s floors (started by `kestrel bench`).
+    #[command(hide = true)]
+    BenchRole(bench_role::BenchRoleArgs),
     /// One role process of a flight (started by `kestrel fly`).
     #[command(hide = true)]
     Role(fly::RoleArgs),
@@ -73,5 +81,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Report(args) => report::run(args),
         Command::Swap(args) => swap_cmd::run(args),
         Command::Role(args) => fly::run_role(args),
+        Command::Bench(args) => bench::run(args),
+        Command::BenchRole(args) => bench_role::run(args),
     }
 }

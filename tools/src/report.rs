@@ -20,6 +20,7 @@ use runtime::metrics::{TrackingMetrics, TRACKED};
 use runtime::monitor::{histogram, Percentiles, LEDGER};
 use serde_json::{json, Value};
 
+use crate::plots::{percentile_points, PercentileSeries};
 use crate::record::{PlotPoint, PLOT_POINTS};
 use crate::table::{escape, Table};
 
@@ -195,9 +196,15 @@ fn decimated(series: &[PlotPoint]) -> Vec<PlotPoint> {
     series.iter().step_by(step).copied().collect()
 }
 
-/// The distributions the latency plot draws: the loop's own (the monitor's lag is not the loop's).
-fn loop_distributions<'a>(run: &'a Run, prefix: &str) -> Vec<(String, &'a Histogram<u64>)> {
-    LEDGER.iter().zip(&run.rebuilt.histograms).filter(|(n, _)| **n != "monitor_lag").map(|(n, h)| (format!("{prefix}{n}"), h)).collect()
+/// The distributions the latency plot draws: the loop's own that have samples (the monitor's
+/// lag is not the loop's; lockstep has no wake-up lateness).
+fn loop_distributions(run: &Run, prefix: &str) -> Vec<PercentileSeries> {
+    LEDGER
+        .iter()
+        .zip(&run.rebuilt.histograms)
+        .filter(|(n, h)| **n != "monitor_lag" && !h.is_empty())
+        .map(|(n, h)| PercentileSeries { label: format!("{prefix}{n}"), points: percentile_points(h) })
+        .collect()
 }
 
 /// Ticks either side of an event that its window shows.
@@ -212,7 +219,7 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
         .zip(["tracking of z, phi, theta and psi against the reference", "the 3-D path", "the disturbance d and the observer's d_hat"])
         .map(|(f, c)| (f, c.to_string()))
         .collect();
-    crate::plots::latency_distribution(&dir.join("latency.png"), &format!("{title}: latency percentile distribution"), &loop_distributions(run, ""))?;
+    crate::plots::percentile_plot(&dir.join("latency.png"), &format!("{title}: latency percentile distribution"), &loop_distributions(run, ""))?;
     files.push(("latency.png".into(), "latency percentile distribution of the deadline ledger".into()));
     let dt = run.rebuilt.dt;
     let runtime: Vec<f64> = run.rebuilt.miss_ticks.iter().filter(|k| !run.rebuilt.platform_miss_ticks.contains(k)).map(|k| *k as f64 * dt).collect();
@@ -472,12 +479,9 @@ fn compare(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()>
     let (sa, sb) = (decimated(&a.rebuilt.series), decimated(&b.rebuilt.series));
     let title = format!("A {} / B {}", a.title(), b.title());
     crate::plots::tracking_compare(&out.join("tracking-compare.png"), &title, ("A", &sa), ("B", &sb))?;
-    let mut curves = loop_distributions(&a, "A ");
-    curves.retain(|(n, _)| n.ends_with("end_to_end") || n.ends_with("data_age"));
-    let mut of_b = loop_distributions(&b, "B ");
-    of_b.retain(|(n, _)| n.ends_with("end_to_end") || n.ends_with("data_age"));
-    curves.extend(of_b);
-    crate::plots::latency_distribution(&out.join("latency-compare.png"), &format!("{title}: latency"), &curves)?;
+    let end_to_end = |s: &PercentileSeries| s.label.ends_with("end_to_end") || s.label.ends_with("data_age");
+    let curves: Vec<PercentileSeries> = loop_distributions(&a, "A ").into_iter().chain(loop_distributions(&b, "B ")).filter(end_to_end).collect();
+    crate::plots::percentile_plot(&out.join("latency-compare.png"), &format!("{title}: latency"), &curves)?;
     let images = vec![
         (out.join("tracking-compare.png"), "tracking of both runs overlaid on A's reference".to_string()),
         (out.join("latency-compare.png"), "end to end and data age of both runs".to_string()),
