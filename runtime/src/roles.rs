@@ -468,7 +468,7 @@ fn receive_command(
             if waited >= WATCHDOG.as_nanos() as u64 {
                 return Err(RoleError::Watchdog { what: "command", tick, seconds: WATCHDOG.as_secs() });
             }
-            commands.wait_for_input(wait, WaitLimit::For(if inbox.current().is_some() || inbox.standby_ready() { FAILOVER_WAIT } else { WATCHDOG }))?;
+            commands.wait_for_input(wait, WaitLimit::For(if inbox.current().is_some() || inbox.standby_ready() { POLL_SLICE } else { WATCHDOG }))?;
         } else {
             if monotonic_ns() >= deadline_ns {
                 return Ok(());
@@ -478,8 +478,15 @@ fn receive_command(
     }
 }
 
-/// Lockstep: how long the plant waits for the active controller when the standby has answered.
-pub const FAILOVER_WAIT: Duration = Duration::from_millis(20);
+/// Lockstep: how long the plant waits for the active controller when the standby has answered
+/// before it counts a miss. Lockstep promises the in-process digest, so a slow machine must
+/// never pass for a dead controller: a full second (20 ms was seen to be crossed under a
+/// loaded test run, which held a tick and changed the digest).
+pub const FAILOVER_WAIT: Duration = Duration::from_secs(1);
+
+/// Lockstep: the slice a wait lasts while a shadow's or the active controller's command is
+/// still due and another has arrived.
+const POLL_SLICE: Duration = Duration::from_millis(20);
 
 /// Lockstep: how long the plant waits for a shadow's command at its switch tick.
 pub const CANDIDATE_WAIT: Duration = Duration::from_secs(1);

@@ -118,6 +118,7 @@ fn repeated_swaps_with_a_standby_chain_generations_like_inprocess_law_changes() 
     config.seed = 4;
     let changes = [LawChange { tick: 1000, law: LawKind::Smc }, LawChange { tick: 2000, law: LawKind::Pd }];
     let changed = run_inprocess_with_swaps(&config, LawKind::Dsmndobc, &changes, |_| {}).expect("runs");
+    assert_eq!(report["plant"]["misses"], 0, "lockstep never misses, standby or not: {}", report["plant"]);
     assert_eq!(report["plant"]["truth_digest"], changed.truth_digest.hex(), "two lockstep swaps = two inprocess law changes");
     assert_eq!(report["monitor"]["truth_digest"], report["plant"]["truth_digest"], "the monitor followed both switches");
 }
