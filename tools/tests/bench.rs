@@ -26,8 +26,14 @@ fn summary_is_complete(summary: &Value, what: &str) {
     }
 }
 
+/// The flights of this file, one at a time: a busy-waiting lockstep flight under the normal
+/// scheduler beside the smoke run's SCHED_FIFO processes on the same core was starved past the
+/// 5 s watchdog once.
+static ONE_FLIGHT_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn smoke_run_writes_bench_json_logs_and_plots() {
+    let _alone = ONE_FLIGHT_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = temp_dir("smoke");
     let out_text = out.display().to_string();
     let (ok, stdout, stderr) = kestrel(&["bench", "--duration", "2", "--strategies", "default,busy", "--out", &out_text]);
@@ -119,6 +125,7 @@ fn lockstep_digest(dir: &Path, config: Option<&Path>) -> String {
 #[test]
 fn busy_waiting_reproduces_the_event_driven_lockstep_digest() {
     // Under the normal scheduler: a SCHED_FIFO spinner would starve its lower-priority peers.
+    let _alone = ONE_FLIGHT_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let (event_dir, busy_dir) = (temp_dir("event"), temp_dir("busy"));
     let config = temp_dir("busy-config").with_extension("toml");
     std::fs::write(&config, "[runtime]\nwait = \"busy\"\n").expect("config");
