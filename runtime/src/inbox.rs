@@ -176,6 +176,14 @@ impl Inbox {
         Ok((!when_ready).then_some(switch_tick))
     }
 
+    /// The first tick from `tick` on that no pending swap is due at.
+    fn free_tick_from(&self, mut tick: u64) -> u64 {
+        while self.shadows.iter().flatten().any(|s| s.switch_tick == tick) {
+            tick += 1;
+        }
+        tick
+    }
+
     /// The switch tick an as-soon-as-ready shadow was given this tick, once (the plant
     /// acknowledges it).
     pub fn take_newly_scheduled(&mut self) -> Option<(u64, u64)> {
@@ -212,10 +220,7 @@ impl Inbox {
             if !finite && shadow.when_ready {
                 // It can never be ready: decided (rolled back) at the next free tick.
                 shadow.when_ready = false;
-                let mut tick = self.current_tick + 1;
-                while self.shadows.iter().flatten().any(|s| s.switch_tick == tick) {
-                    tick += 1;
-                }
+                let tick = self.free_tick_from(self.current_tick + 1);
                 self.shadows[index].as_mut().expect("found above").switch_tick = tick;
                 return;
             }
@@ -235,10 +240,7 @@ impl Inbox {
                 if shadow.when_ready && shadow.consecutive >= self.required {
                     // Ready: the switch a few ticks ahead, on a tick no other swap holds, and
                     // never later than the deadline it had.
-                    let mut tick = header.tick.max(self.current_tick) + Control::SWAP_LEAD;
-                    while self.shadows.iter().flatten().any(|s| s.switch_tick == tick) {
-                        tick += 1;
-                    }
+                    let tick = self.free_tick_from(header.tick.max(self.current_tick) + Control::SWAP_LEAD);
                     let shadow = self.shadows[index].as_mut().expect("found above");
                     if tick < shadow.switch_tick {
                         shadow.switch_tick = tick;

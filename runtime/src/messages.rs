@@ -104,6 +104,12 @@ pub struct CommandMessage {
     pub filter_state: [f64; 4],
 }
 
+/// A controller's shared state from its fixed-size snapshot (`filter_state`,
+/// `applied_filter_state`): roll filter x, x', pitch filter x, x'.
+pub fn shared_state_of(f: &[f64; 4]) -> controller::SharedState {
+    controller::SharedState { roll_filter: [f[0], f[1]], pitch_filter: [f[2], f[3]] }
+}
+
 impl CommandMessage {
     pub fn from_command(command: &controller::Command, shared: &controller::SharedState) -> Self {
         Self {
@@ -117,8 +123,7 @@ impl CommandMessage {
     }
 
     pub fn shared_state(&self) -> controller::SharedState {
-        let f = self.filter_state;
-        controller::SharedState { roll_filter: [f[0], f[1]], pitch_filter: [f[2], f[3]] }
+        shared_state_of(&self.filter_state)
     }
 
     pub fn to_command(&self) -> controller::Command {

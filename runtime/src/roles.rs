@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use controller::{Controller, LawKind, SharedState};
+use controller::{Controller, LawKind};
 use observer::DisturbanceObserver;
 use plant::State;
 
@@ -130,7 +130,7 @@ impl Refusals {
 }
 
 /// The generation whose commands the plant applies; the supervisor alone changes it
-/// (ARCHITECTURE 6). Until swaps exist, the first controller's.
+/// (ARCHITECTURE 6). This is the first controller's.
 pub const FIRST_GENERATION: u64 = 1;
 
 /// What the plant process reports at the end of a run.
@@ -164,7 +164,6 @@ pub struct PlantReport {
 /// Swap decisions a plant report holds.
 pub const MAX_SWAPS: usize = 8;
 
-/// The plant role: owns time and the truth.
 /// A switch the plant knows before it starts the clock (`kestrel fly --swap-at`): exact in
 /// every mode, since no message has to race the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -173,6 +172,7 @@ pub struct ScheduledSwitch {
     pub tick: u64,
 }
 
+/// The plant role: owns time and the truth.
 pub fn run_plant(
     config: &Config,
     law: LawKind,
@@ -598,8 +598,7 @@ pub fn run_controller(
             let receive_ns = monotonic_ns();
             // sensors[0] follows no applied command: every controller starts at rest.
             if following && sensor_header.tick > 0 {
-                let f = measured.applied_filter_state;
-                controller.set_shared_state(&SharedState { roll_filter: [f[0], f[1]], pitch_filter: [f[2], f[3]] });
+                controller.set_shared_state(&crate::messages::shared_state_of(&measured.applied_filter_state));
             }
             let command =
                 controller.step(sensor_header.sim_time, &State::from_array(&measured.measured), &estimate.disturbance);

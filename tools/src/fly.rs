@@ -570,11 +570,6 @@ fn parse_swap(text: &str, dt: f64, ticks: u64, required: u64) -> anyhow::Result<
     }
 }
 
-/// A `kestrel swap` request the supervisor is carrying out.
-struct PendingRequest {
-    request_id: u64,
-}
-
 /// Bring up a controller as the new standby and tell the plant; a replacement that does not
 /// start is an event, not the end of the flight.
 fn bring_up_standby(flight: &mut Flight, program: &Program, control: &Sender<Control>, events: &mut Vec<Value>, tick: u64) -> anyhow::Result<()> {
@@ -602,7 +597,7 @@ fn start_requested_swap(
     request: &SwapRequest,
     control: &Sender<Control>,
     replies: &Sender<SwapReply>,
-    pending: &mut BTreeMap<u64, PendingRequest>,
+    pending: &mut BTreeMap<u64, u64>,
 ) -> anyhow::Result<()> {
     let generation = flight.next_generation;
     flight.next_generation += 1;
@@ -641,7 +636,7 @@ fn start_requested_swap(
         Ok(_) => {
             let request_tick = Control::AS_SOON_AS_READY;
             control.send(Header::default(), Control { kind: Control::SWAP_AT, generation, tick: request_tick, ..Control::default() })?;
-            pending.insert(generation, PendingRequest { request_id: request.request_id });
+            pending.insert(generation, request.request_id);
         }
         Err(error) => {
             let message = format!("{error:#}; the active controller (generation {}) stays", flight.active);
@@ -697,7 +692,8 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
         plant_args.extend(["--switch".into(), format!("{generation}:{}", swap.tick)]);
     }
     let mut events: Vec<Value> = Vec::new();
-    let mut pending: BTreeMap<u64, PendingRequest> = BTreeMap::new();
+    // The `kestrel swap` requests being carried out: generation -> request id.
+    let mut pending: BTreeMap<u64, u64> = BTreeMap::new();
     let plant = flight.start_role(RoleName::Plant, plan.law, &plant_args, graph.get(RoleName::Plant))?;
     let mut tick = 0;
     let mut deaths: Vec<Death> = Vec::new();
@@ -765,8 +761,8 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
                 let of = if generation > 0 { format!(" (generation {generation})") } else { String::new() };
                 flight.note(&format!("tick {}: {name}{of}", ack.tick));
             }
-            if let Some(request) = pending.get(&generation) {
-                replies.send(Header::default(), SwapReply::new(request.request_id, ack.kind, generation, ack.tick, ack.value, name))?;
+            if let Some(&request_id) = pending.get(&generation) {
+                replies.send(Header::default(), SwapReply::new(request_id, ack.kind, generation, ack.tick, ack.value, name))?;
                 if ack.kind != Control::SCHEDULED {
                     pending.remove(&generation);
                 }
@@ -856,8 +852,8 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
         eprintln!();
     }
     // Requests still open when the flight ended are answered, so that no requester waits on.
-    for (generation, request) in &pending {
-        let reply = SwapReply::new(request.request_id, Control::ROLLED_BACK_NOT_READY, *generation, tick, 0.0, "the flight ended before the switch");
+    for (generation, &request_id) in &pending {
+        let reply = SwapReply::new(request_id, Control::ROLLED_BACK_NOT_READY, *generation, tick, 0.0, "the flight ended before the switch");
         replies.send(Header::default(), reply)?;
     }
     let report_of = |name: &str| flight.roles.iter().find(|r| r.name == name).and_then(|r| r.report.clone()).unwrap_or(Value::Null);
