@@ -1,5 +1,12 @@
 //! CLOCK_MONOTONIC time and the absolute-deadline sleep of the plant's clock (ARCHITECTURE 3).
 
+/// The budget B of a tick of `period_ns` (ARCHITECTURE 3: command[k] counts only if it reaches
+/// the plant by t0 + k P + B, B = 0.8 P): the part of the period the chain may use, leaving
+/// the rest for the plant's integration step before the next wake.
+pub fn budget_ns(period_ns: u64) -> u64 {
+    period_ns * 8 / 10
+}
+
 /// CLOCK_MONOTONIC now, ns.
 pub fn monotonic_ns() -> u64 {
     let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };

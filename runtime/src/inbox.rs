@@ -38,8 +38,9 @@ pub struct Shadow {
 pub enum Resolution {
     /// The active generation's command.
     Served(CommandMessage),
-    /// The standby's command: it is the active generation from now on.
-    FailedOver { command: CommandMessage, generation: u64 },
+    /// The standby's command: it is the active generation from now on. `misses`: the active's
+    /// misses that counted against it (fewer than allowed if the supervisor reported it dead).
+    FailedOver { command: CommandMessage, generation: u64, misses: u64 },
     /// Missed: hold the last command.
     Hold,
     /// Missed more than allowed with no standby to take over: the safe command.
@@ -86,8 +87,10 @@ pub struct Inbox {
     pub standby: Option<u64>,
     /// The standby's on-time command of the current tick, once it arrived.
     standby_current: Option<CommandMessage>,
-    /// Consecutive ticks the active generation missed.
+    /// The active generation's misses in a row that count against it (see [`Inbox::resolve`]).
     pub active_misses: u64,
+    /// The last generation the supervisor reported dead (`Control::CONTROLLER_DIED`).
+    dead: Option<u64>,
     /// The active command of the current tick, once it arrived.
     current: Option<CommandMessage>,
     current_tick: u64,
@@ -115,6 +118,7 @@ impl Inbox {
             standby: None,
             standby_current: None,
             active_misses: 0,
+            dead: None,
             current: None,
             current_tick: 0,
             newly_scheduled: None,
@@ -270,18 +274,33 @@ impl Inbox {
         }
     }
 
+    /// The supervisor saw the controller of `generation` exit (`Control::CONTROLLER_DIED`). If
+    /// it is the active one, the standby takes over at the first tick its command is on time,
+    /// without waiting for M misses (ARCHITECTURE 6: "or its process dies").
+    pub fn controller_died(&mut self, generation: u64) {
+        self.dead = Some(generation);
+    }
+
     /// Whether the standby's command for this tick is there (a failover could use it).
     pub fn standby_ready(&self) -> bool {
         self.standby_current.is_some()
     }
 
     /// The end of the tick's wait: a command arrived (`Served`), or the active generation
-    /// missed. On its `allowed`-th consecutive miss with the standby's command there, the
-    /// standby takes over at once (`FailedOver`); without a standby the plant holds for
-    /// `allowed` misses and then applies its safe command. A `platform` miss (the plant itself
-    /// woke after the budget) is held but not counted against the active controller: no
-    /// controller had its chance, and failing over a healthy one for the host's stall would
-    /// swap controllers for nothing.
+    /// missed. With a standby, the active's miss counts toward failover only when the standby's
+    /// command for the same tick arrived on time, and on the `allowed`-th such miss in a row the
+    /// standby takes over at once (`FailedOver`), or on the first one once the supervisor has
+    /// reported the active dead; without a standby the plant holds for `allowed` misses and
+    /// then applies its safe command.
+    ///
+    /// What is not counted against the active controller (ARCHITECTURE 6 says "misses M
+    /// consecutive deadlines"; these are deadlines no controller could meet, so failing over
+    /// for them would swap a healthy controller for one just as late):
+    /// - a `platform` miss: the plant itself woke after the budget, and no controller had its
+    ///   chance;
+    /// - a miss the standby shared: both late on the same tick means a cause they share (the
+    ///   core, the host's stall, the observer), not a failing active controller. Such a tick
+    ///   is held and leaves the count as it was; only a command from the active resets it.
     pub fn resolve(&mut self, allowed: u64, platform: bool) -> Resolution {
         if let Some(command) = self.current {
             self.active_misses = 0;
@@ -290,9 +309,13 @@ impl Inbox {
         if platform {
             return Resolution::Hold;
         }
-        self.active_misses += 1;
         match (self.standby, self.standby_current) {
-            (Some(standby), Some(command)) if self.active_misses >= allowed => {
+            (Some(standby), Some(command)) => {
+                self.active_misses += 1;
+                if self.active_misses < allowed && self.dead != Some(self.active) {
+                    return Resolution::Hold;
+                }
+                let misses = self.active_misses;
                 self.active = standby;
                 self.standby = None;
                 self.active_misses = 0;
@@ -300,12 +323,19 @@ impl Inbox {
                 let slot = (self.current_tick % HISTORY as u64) as usize;
                 self.active_thrusts[slot] = command.thrusts;
                 self.active_ticks[slot] = self.current_tick;
-                Resolution::FailedOver { command, generation: standby }
+                Resolution::FailedOver { command, generation: standby, misses }
             }
             // With a standby the plant holds until the standby answers: the safe command is for
             // a flight with no controller left to take over.
-            _ if self.active_misses > allowed && self.standby.is_none() => Resolution::Safe,
-            _ => Resolution::Hold,
+            (Some(_), None) => Resolution::Hold,
+            (None, _) => {
+                self.active_misses += 1;
+                if self.active_misses > allowed {
+                    Resolution::Safe
+                } else {
+                    Resolution::Hold
+                }
+            }
         }
     }
 

@@ -167,6 +167,11 @@ impl Control {
     pub const STOP_CONTROLLER: u64 = 3;
     /// `generation` is the standby from now on (a replacement brought up by `--restart`).
     pub const SET_STANDBY: u64 = 4;
+    /// The supervisor saw the controller of `generation` exit: if it is the active one, the
+    /// plant fails over to the standby at the first tick the standby's command is on time,
+    /// rather than after M misses (ARCHITECTURE 6: "misses M consecutive deadlines or its
+    /// process dies").
+    pub const CONTROLLER_DIED: u64 = 5;
     /// `SWAP_AT` with this tick: switch as soon as the shadow is ready (ARCHITECTURE 6, step
     /// 2): once it has sent N consecutive on-time commands the plant names a switch tick
     /// [`Control::SWAP_LEAD`] ticks ahead; a shadow not ready within `count` ticks (0:
@@ -187,8 +192,8 @@ impl Control {
     pub const ROLLED_BACK_DISAGREED: u64 = 12;
     /// Ack: at `tick` the shadow `generation` sent a non-finite command.
     pub const ROLLED_BACK_NON_FINITE: u64 = 13;
-    /// Ack: the active controller missed `count` consecutive deadlines; the standby
-    /// `generation` is active from `tick`.
+    /// Ack: the active controller missed `count` consecutive deadlines (fewer than M when the
+    /// supervisor reported it dead); the standby `generation` is active from `tick`.
     pub const FAILED_OVER: u64 = 20;
     /// Ack: the active controller missed more than allowed and there is no standby: the safe
     /// command is applied from `tick`.

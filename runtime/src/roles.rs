@@ -195,7 +195,7 @@ pub fn run_plant(
     let acks = Sender::<Control>::new(&node, run_id, "control_ack", false)?;
     set_minimal_timer_slack();
     let period_ns = (config.plant.dt * 1e9).round() as u64;
-    let budget_ns = period_ns * 8 / 10;
+    let budget_ns = crate::clock::budget_ns(period_ns);
     let mut report = PlantReport {
         ticks: 0,
         truth_digest: String::new(),
@@ -233,6 +233,12 @@ pub fn run_plant(
     let mut swaps = 0;
     ready();
     warm_up(&sensors, &commands, config.runtime.wait)?;
+    // Every port connects before the clock starts, so that tick 0 maps no one's memory.
+    for port in [sensors.update_connections(), truth.update_connections(), acks.update_connections()] {
+        port?;
+    }
+    commands.update_connections()?;
+    control.update_connections()?;
     let start_ns = monotonic_ns() + 2 * period_ns;
     let mut last_command: Option<CommandMessage> = None;
     let mut last_applied = [0.0; 4];
@@ -256,6 +262,10 @@ pub fn run_plant(
                     Ok(None) => None,
                     Err(_) => Some(Control { kind: Control::REFUSED, tick, ..request }),
                 },
+                Control::CONTROLLER_DIED => {
+                    inbox.controller_died(request.generation);
+                    None
+                }
                 Control::SET_STANDBY => Some(match inbox.set_standby(request.generation) {
                     Ok(()) => Control { kind: Control::STANDBY_SET, tick, ..request },
                     Err(_) => Control { kind: Control::REFUSED, tick, ..request },
@@ -337,9 +347,10 @@ pub fn run_plant(
                 last_command = Some(command);
                 command
             }
-            Resolution::FailedOver { command, generation } => {
-                // ARCHITECTURE 6: on the M-th consecutive miss the standby takes over at once.
-                let ack = Control { kind: Control::FAILED_OVER, generation, tick, count: allowed_misses, ..Control::default() };
+            Resolution::FailedOver { command, generation, misses } => {
+                // ARCHITECTURE 6: on the M-th consecutive miss, or once the active is reported
+                // dead, the standby takes over at once.
+                let ack = Control { kind: Control::FAILED_OVER, generation, tick, count: misses, ..Control::default() };
                 acks.send(Header { tick, ..Header::default() }, ack)?;
                 report.failover.get_or_insert((tick, generation));
                 on_safe_command = false;
@@ -414,7 +425,9 @@ pub fn run_plant(
 const WARMUP_ROUNDS: u64 = 10;
 
 /// Send warm-up sensors through the chain and wait for each warm-up command (ARCHITECTURE 7:
-/// the whole graph confirms it is connected before the plant starts the clock).
+/// the whole graph confirms it is connected before the plant starts the clock). Each role
+/// updates the connections of all its ports while it answers the warm-up: a port first used at
+/// tick 0 (a polled one) would otherwise connect, and map its writer's segments, in tick 0.
 fn warm_up(sensors: &Sender<Sensors>, commands: &Receiver<CommandMessage>, wait: WaitStrategy) -> Result<(), RoleError> {
     for round in 0..WARMUP_ROUNDS {
         sensors.send(Header { tick: round, flags: Header::WARMUP, ..Header::default() }, Sensors::default())?;
@@ -510,6 +523,9 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
             }
             if header.is_warmup() {
                 estimates.send(header, Estimate::default())?;
+                // Every port connects during the warm-up, not at tick 0 (see `warm_up`).
+                estimates.update_connections()?;
+                sensors.update_connections()?;
                 continue;
             }
             let receive_ns = monotonic_ns();
@@ -553,6 +569,20 @@ pub fn run_controller(
     let commands = Sender::<CommandMessage>::new(&node, run_id, "command", mode == Mode::Lockstep)?;
     let control = Receiver::<Control>::polling(&node, run_id, "control")?;
     let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
+    // Connect every port: before `ready` (which moves the process to the real-time core) for a
+    // controller joining a running flight, whose writers exist already, so that mapping their
+    // segments is done on the core it started on; and in each warm-up round for the first
+    // ones, whose writers come after them, so that tick 0 maps nothing.
+    let connect = || -> Result<(), RoleError> {
+        for port in [commands.update_connections(), estimates.update_connections(), sensors.update_connections()] {
+            port?;
+        }
+        for port in [control.update_connections(), acks.update_connections()] {
+            port?;
+        }
+        Ok(())
+    };
+    connect()?;
     let mut following = following;
     let mut counts = SequenceCounts::default();
     let mut latest_sensors: Option<(Header, Sensors)> = None;
@@ -574,6 +604,9 @@ pub fn run_controller(
             }
             if header.is_warmup() {
                 commands.send(Header { generation, ..header }, CommandMessage::default())?;
+                // The polled ports too, whose first receive would otherwise map the plant's
+                // segments (7 MB, populated under mlockall) inside tick 0's deadline.
+                connect()?;
                 continue;
             }
             // The plant acknowledged a switch at tick k before it published sensors[k+1]: the

@@ -200,7 +200,7 @@ fn a_standby_set_mid_flight_takes_over_on_the_mth_miss() {
         if k < 2 {
             assert_eq!(resolution, runtime::inbox::Resolution::Hold, "tick {k}: hold before the M-th miss");
         } else {
-            assert_eq!(resolution, runtime::inbox::Resolution::FailedOver { command: command(6.2), generation: 3 });
+            assert_eq!(resolution, runtime::inbox::Resolution::FailedOver { command: command(6.2), generation: 3, misses: 3 });
         }
     }
     assert_eq!((inbox.active, inbox.standby), (3, None));
@@ -237,7 +237,65 @@ fn a_platform_miss_is_held_but_not_counted_against_the_active_controller() {
         if k < 3 {
             assert_eq!(resolution, runtime::inbox::Resolution::Hold, "tick {k}");
         } else {
-            assert_eq!(resolution, runtime::inbox::Resolution::FailedOver { command: command(6.2), generation: 2 });
+            assert_eq!(resolution, runtime::inbox::Resolution::FailedOver { command: command(6.2), generation: 2, misses: 3 });
         }
     }
+}
+
+#[test]
+fn a_miss_the_standby_shared_is_held_and_not_counted_against_the_active_controller() {
+    use runtime::inbox::Resolution;
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    inbox.set_standby(2).expect("accepted");
+    // The active misses every tick from 0 on. At ticks 1, 2 and 3 the standby is late too (a
+    // stall they share, as a host stealing the core makes): those are held without counting.
+    // Misses with the standby on time at 0, 4 and 5: the third of them fails over, at tick 5.
+    let standby_on_time = |k: u64| !(1..=3).contains(&k);
+    for k in 0..6 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 2), &command(6.2), standby_on_time(k));
+        let resolution = inbox.resolve(3, false);
+        if k < 5 {
+            assert_eq!(resolution, Resolution::Hold, "tick {k}");
+        } else {
+            assert_eq!(resolution, Resolution::FailedOver { command: command(6.2), generation: 2, misses: 3 });
+        }
+    }
+    // A command from the active resets the count: two misses, a served tick, two misses hold.
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    inbox.set_standby(2).expect("accepted");
+    for k in 0..5 {
+        inbox.begin(k);
+        if k == 2 {
+            inbox.receive(&header(k, 1), &command(6.0), true);
+        }
+        inbox.receive(&header(k, 2), &command(6.2), true);
+        let resolution = inbox.resolve(3, false);
+        let expected = if k == 2 { Resolution::Served(command(6.0)) } else { Resolution::Hold };
+        assert_eq!(resolution, expected, "tick {k}");
+    }
+    assert_eq!(inbox.active, 1);
+}
+
+#[test]
+fn a_death_reported_by_the_supervisor_fails_over_at_the_first_on_time_standby_command() {
+    use runtime::inbox::Resolution;
+    let mut inbox = Inbox::new(1, 200, 1.0);
+    inbox.set_standby(2).expect("accepted");
+    // The death of a generation that is not active changes nothing.
+    inbox.controller_died(7);
+    inbox.begin(0);
+    inbox.receive(&header(0, 2), &command(6.2), true);
+    assert_eq!(inbox.resolve(3, false), Resolution::Hold, "one miss of three");
+    // The active is reported dead; tick 1's standby command is late (the dying process's
+    // teardown on the same core), tick 2's is on time: the standby takes over at tick 2, on the
+    // second miss that counted, not the third.
+    inbox.controller_died(1);
+    for (k, on_time) in [(1, false), (2, true)] {
+        inbox.begin(k);
+        inbox.receive(&header(k, 2), &command(6.2), on_time);
+        let expected = if on_time { Resolution::FailedOver { command: command(6.2), generation: 2, misses: 2 } } else { Resolution::Hold };
+        assert_eq!(inbox.resolve(3, false), expected, "tick {k}");
+    }
+    assert_eq!((inbox.active, inbox.standby), (2, None));
 }

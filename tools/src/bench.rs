@@ -602,7 +602,7 @@ fn strategy_json(
     let end_to_end = ledger("end_to_end").ok_or_else(|| anyhow!("the flight's histograms.hlog has no end_to_end"))?;
     let wake = ledger("plant_wake_lateness").ok_or_else(|| anyhow!("the flight's histograms.hlog has no plant_wake_lateness"))?;
     let period_ns = (1e9 / f64::from(plan.rate)).round() as u64;
-    let budget_ns = period_ns * 8 / 10;
+    let budget_ns = runtime::clock::budget_ns(period_ns);
     let plant = &graph.report["plant"];
     let ticks = plant["ticks"].as_u64().unwrap_or(0);
     let misses = plant["misses"].as_u64().unwrap_or(0);
@@ -919,7 +919,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         "duration_s": plan.duration,
         "rate_hz": plan.rate,
         "ticks_per_measurement": plan.ticks,
-        "budget_us": us((1e9 / f64::from(plan.rate)).round() as u64 * 8 / 10),
+        "budget_us": us(runtime::clock::budget_ns((1e9 / f64::from(plan.rate)).round() as u64)),
         "load": if plan.load {
             json!({"kind": "cpu", "core": other_core, "duty": LOAD_ON.as_secs_f64() / (LOAD_ON + LOAD_OFF).as_secs_f64(), "period_ms": (LOAD_ON + LOAD_OFF).as_millis() as u64})
         } else {

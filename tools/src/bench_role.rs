@@ -184,7 +184,7 @@ fn transport_plant(
         }
     }
     let period = period_ns(rate);
-    let budget = period * 8 / 10;
+    let budget = runtime::clock::budget_ns(period);
     let started = std::time::Instant::now();
     let start_ns = monotonic_ns() + 2 * period;
     let mut misses = 0u64;

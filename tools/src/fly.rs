@@ -281,6 +281,9 @@ struct Role {
     judged: bool,
     /// What placement and priority it was granted, as it read them back.
     granted: Value,
+    /// Killed by the supervisor after the plant ended, because nothing could tell it to stop:
+    /// not a death of its own.
+    killed_after_the_plant: bool,
 }
 
 impl Drop for Role {
@@ -311,6 +314,20 @@ fn catch_signals() {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
         libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
     }
+}
+
+/// How long the other roles have to end after the plant has: the STOP passes down the chain
+/// in milliseconds, and the monitor writes its files in well under this.
+const END_GRACE: Duration = Duration::from_secs(10);
+
+/// Say on stderr which role is killed because the chain no longer reaches it.
+fn say_killed_after_the_plant(role: &Role, after: Duration) {
+    eprintln!(
+        "the {} process (pid {}) was still running {:.1} s after the plant ended, and nothing can tell it to stop: killed",
+        role.name,
+        role.child.id(),
+        after.as_secs_f64()
+    );
 }
 
 /// How long a started role has to confirm it is ready.
@@ -363,7 +380,7 @@ impl Flight {
             }
             let _ = sender.send(Line::Closed(index));
         });
-        self.roles.push(Role { name, generation, duty, program, child, report: None, exit: None, closed: false, judged: false, granted: Value::Null });
+        self.roles.push(Role { name, generation, duty, program, child, report: None, exit: None, closed: false, judged: false, granted: Value::Null, killed_after_the_plant: false });
         // Readiness confirmation: the role's ports exist before anything depends on them.
         let deadline = Instant::now() + READY_TIMEOUT;
         let failure = loop {
@@ -673,9 +690,8 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
     // The supervisor reads `sensors` only to know the current tick when a child dies.
     let ticks = Receiver::<Sensors>::polling(&node, run_id, "sensors")?;
     let acks = Receiver::<Control>::polling(&node, run_id, "control_ack")?;
-    for role in [RoleName::Monitor, RoleName::Observer] {
-        flight.start_role(role, plan.law, &[], graph.get(role))?;
-    }
+    flight.start_role(RoleName::Monitor, plan.law, &[], graph.get(RoleName::Monitor))?;
+    let observer = flight.start_role(RoleName::Observer, plan.law, &[], graph.get(RoleName::Observer))?;
     flight.start_controller(roles::FIRST_GENERATION, &Program::Law(plan.law), "active", config)?;
     let mut plant_args: Vec<String> = Vec::new();
     if let Some(standby) = plan.standby {
@@ -698,6 +714,7 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
     let mut tick = 0;
     let mut deaths: Vec<Death> = Vec::new();
     let mut stop_sent = false;
+    let mut plant_ended: Option<Instant> = None;
     let mut interrupted = false;
     let mut last_live = Instant::now();
     while flight.roles.iter().any(|r| !r.closed || r.exit.is_none()) {
@@ -798,8 +815,8 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
                 if !status.success() || role.closed {
                     role.judged = true;
                     if !status.success() || role.report.is_none() {
-                        // The plant handles a controller's death itself (ARCHITECTURE 6):
-                        // failover to the standby, or hold and then the safe command.
+                        // The plant handles a controller's death (ARCHITECTURE 6), told of it
+                        // below: failover to the standby, or hold and then the safe command.
                         let handled = role.generation.is_some();
                         deaths.push(Death { role: role.name, generation: role.generation, tick, status: status.to_string(), handled });
                         if let Some(generation) = role.generation {
@@ -810,6 +827,9 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
             }
         }
         for generation in lost_controllers {
+            // The plant fails over at once on a death it is told of (ARCHITECTURE 6); it
+            // ignores the notice for a generation that is not active.
+            control.send(Header::default(), Control { kind: Control::CONTROLLER_DIED, generation, ..Control::default() })?;
             let program = flight.program_of(generation);
             if flight.standby == Some(generation) {
                 // A dead standby cannot take over: the plant must not wait for it.
@@ -842,6 +862,22 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
         }
         if !plant_alive {
             stop_sent = true;
+            // Every role ends on the plant's STOP as it passes down the chain; a role the chain
+            // no longer reaches is killed: a controller at once if the observer, which passes
+            // the STOP on to it, failed (a clean exit passed it on); any role once the rest have
+            // had their time.
+            let ended = *plant_ended.get_or_insert_with(Instant::now);
+            let observer_failed = flight.roles[observer].exit.is_some_and(|status| !status.success());
+            let unreachable = |role: &Role| ended.elapsed() >= END_GRACE || (observer_failed && role.generation.is_some());
+            for role in flight.roles.iter_mut().filter(|r| r.exit.is_none()) {
+                if unreachable(role) {
+                    say_killed_after_the_plant(role, ended.elapsed());
+                    let _ = role.child.kill();
+                    role.exit = role.child.wait().ok();
+                    role.judged = true;
+                    role.killed_after_the_plant = true;
+                }
+            }
         }
         if last_live.elapsed() >= Duration::from_millis(250) {
             flight.show_status();
@@ -868,6 +904,7 @@ fn fly(run_id: &str, config: &Path, run_dir: &Path, mode: Mode, graph: &GraphPla
                 "program": r.program.as_ref().map(Program::describe),
                 "pid": r.child.id(),
                 "exit": r.exit.map(|s| s.to_string()),
+                "killed_after_the_plant_ended": r.killed_after_the_plant,
                 "report": r.report,
             }))
         })

@@ -6,55 +6,97 @@
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+mod common;
+
 const MISSES: u64 = 3; // [failover] misses, the default
 
-/// The controller of `generation` in the run.
-fn controller_pid(run_id: &str, generation: u64) -> Option<u32> {
-    std::fs::read_dir("/proc").ok()?.flatten().find_map(|entry| {
-        let pid = entry.file_name().to_string_lossy().parse::<u32>().ok()?;
-        let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
-        let args: Vec<String> = String::from_utf8_lossy(&cmdline).split('\0').map(String::from).collect();
-        let has = |pair: [&str; 2]| args.windows(2).any(|w| w[0] == pair[0] && w[1] == pair[1]);
-        (has(["role", "controller"]) && has(["--run-id", run_id]) && has(["--generation", &generation.to_string()])).then_some(pid)
-    })
-}
+/// Roles get 10 s each to confirm they are ready (the supervisor's READY_TIMEOUT); a process
+/// not seen by then will not come.
+const ROLE_START_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// How many flights a case may take: see [`fly_and_kill_at`].
+const ATTEMPTS: usize = 3;
 
 /// Fly realtime with `extra` flags, SIGKILL controller generations at the given seconds into the
-/// flight (each waited for until it runs), return the report.
+/// flight, return the report. The kills are timed from the plant's start, the last role's, so
+/// that a slow start on a loaded machine moves them with the flight.
+///
+/// Each generation to be killed must still be the one running when its time comes. On this
+/// host a stall can rightly fail a controller over before the test kills it (ARCHITECTURE 6:
+/// M misses the standby did not share), and the retired controller exits: that flight cannot
+/// show the death the case is about. It is checked to be exactly that (a failover away from the
+/// generation, no death of it), reported, and flown again, at most [`ATTEMPTS`] flights in
+/// all. Nothing the cases assert is relaxed.
 fn fly_and_kill_at(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> Value {
+    for attempt in 1..=ATTEMPTS {
+        match fly_once(extra, duration, kills, name) {
+            Ok(report) => return report,
+            Err(why) => println!("{name}, flight {attempt} of at most {ATTEMPTS}: {why}"),
+        }
+    }
+    panic!("{name}: in {ATTEMPTS} flights a failover came before the kill every time");
+}
+
+/// One flight of [`fly_and_kill_at`]: the report, or why the flight could not show the kills.
+fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> Result<Value, String> {
     let dir = std::env::temp_dir().join(format!("kestrel-failover-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("run directory");
+    let stderr_log = dir.join("supervisor.stderr");
     let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
     command.args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime"]);
     command.args(["--duration", &duration.to_string()]).args(extra);
-    let mut child = command.arg("--run-dir").arg(&dir).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("starts");
+    let stderr = std::fs::File::create(&stderr_log).expect("stderr log");
+    let mut child = command.arg("--run-dir").arg(&dir).stdout(Stdio::piped()).stderr(stderr).spawn().expect("starts");
     let mut first = String::new();
     BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
     let run_id = first.strip_prefix("run ").and_then(|l| l.split(':').next()).expect("run id").to_string();
-    let started = std::time::Instant::now();
-    for &(at, generation) in kills {
-        std::thread::sleep(Duration::from_secs_f64(at).saturating_sub(started.elapsed()));
-        let pid = loop {
-            if let Some(pid) = controller_pid(&run_id, generation) {
-                break pid;
-            }
-            assert!(started.elapsed().as_secs_f64() < duration, "controller {generation} never ran");
-            std::thread::sleep(Duration::from_millis(10));
-        };
+    common::wait_for_role(&mut child, &run_id, "plant", None, ROLE_START_TIMEOUT, Some(&stderr_log));
+    let flying = Instant::now();
+    // Every generation to be killed runs before the plant starts (active or standby).
+    let targets: Vec<(f64, u64, u32)> = kills
+        .iter()
+        .map(|&(at, generation)| (at, generation, common::wait_for_role(&mut child, &run_id, "controller", Some(generation), ROLE_START_TIMEOUT, Some(&stderr_log))))
+        .collect();
+    let mut retired_early = None;
+    for &(at, generation, pid) in &targets {
+        std::thread::sleep(Duration::from_secs_f64(at).saturating_sub(flying.elapsed()));
+        if common::role_pid(&run_id, "controller", Some(generation)) != Some(pid) {
+            retired_early = Some(generation);
+            break;
+        }
         // SAFETY: kill with a valid pid and signal.
         unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     }
     let status = child.wait().expect("ends");
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join(&run_id).join("report.json")).expect("report")).expect("json");
+    let report_path = dir.join(&run_id).join("report.json");
+    let report: Value = match std::fs::read_to_string(&report_path) {
+        Ok(text) => serde_json::from_str(&text).expect("json"),
+        Err(e) => panic!("no {} ({e}); the supervisor ({status}) said:\n{}", report_path.display(), std::fs::read_to_string(&stderr_log).unwrap_or_default()),
+    };
     assert!(runtime::ipc::Namespace::leftovers(&run_id).is_empty(), "nothing left in /dev/shm");
     assert!(status.success(), "a handled death is not a failed flight: {report}");
     let _ = std::fs::remove_dir_all(&dir);
-    report
+    let Some(generation) = retired_early else { return Ok(report) };
+    // The only way a controller leaves before its kill: failed over and retired, not dead.
+    let failover = report["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["kind"] == "failover" && e["previous_generation"] == generation)
+        .unwrap_or_else(|| panic!("controller {generation} ended before its kill without a failover: {report}"));
+    assert!(
+        report["deaths"].as_array().unwrap().iter().all(|d| d["generation"] != generation),
+        "controller {generation} died before its kill: {report}"
+    );
+    Err(format!(
+        "controller {generation} was failed over at tick {} before its kill (misses around it: {}), so it was not running to be killed",
+        failover["tick"], failover["misses_within_100_ticks"]
+    ))
 }
 
 /// Fly 6 s realtime, SIGKILL the active DSMNDOBC controller after 2 s, return the report.

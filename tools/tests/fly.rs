@@ -15,6 +15,8 @@ use runtime::messages::{CommandMessage, Header, Sensors};
 use runtime::{run_inprocess, Config};
 use serde_json::Value;
 
+mod common;
+
 const DURATION: f64 = 3.0;
 
 fn run_dir(name: &str) -> PathBuf {
@@ -62,29 +64,15 @@ impl Flight {
     }
 }
 
-/// PIDs of processes whose command line names the run.
-fn processes_of(run_id: &str) -> Vec<u32> {
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").expect("/proc").flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
-        if let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) {
-            if String::from_utf8_lossy(&cmdline).split('\0').any(|arg| arg == run_id) {
-                found.push(pid);
-            }
-        }
-    }
-    found
-}
-
 fn assert_nothing_left(run_id: &str) {
     assert!(Namespace::leftovers(run_id).is_empty(), "run {run_id} left in /dev/shm: {:?}", Namespace::leftovers(run_id));
     assert!(!Namespace::root(run_id).exists(), "run {run_id} left its iceoryx2 root {}", Namespace::root(run_id).display());
     // Reaped children vanish from /proc at once; allow the kernel a moment.
     let deadline = Instant::now() + Duration::from_secs(2);
-    while !processes_of(run_id).is_empty() && Instant::now() < deadline {
+    while !common::processes_of(run_id).is_empty() && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(processes_of(run_id).is_empty(), "run {run_id} left processes: {:?}", processes_of(run_id));
+    assert!(common::processes_of(run_id).is_empty(), "run {run_id} left processes:\n{}", common::describe_processes(run_id));
 }
 
 fn fly(law: LawKind, seed: u64, mode: &str, dir: &Path) -> Value {
@@ -186,18 +174,11 @@ fn realtime_roles_are_separate_processes_and_account_for_every_tick() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn controller_pid(run_id: &str) -> Option<u32> {
-    processes_of(run_id).into_iter().find(|pid| {
-        std::fs::read(format!("/proc/{pid}/cmdline"))
-            .map(|c| String::from_utf8_lossy(&c).split('\0').collect::<Vec<_>>().windows(2).any(|w| w == ["role", "controller"]))
-            .unwrap_or(false)
-    })
-}
-
 #[test]
 fn ctrl_c_stops_the_clock_and_still_writes_the_report() {
     let dir = run_dir("sigint");
-    let flight = start(LawKind::Dsmndobc, 1, "realtime", 20.0, &dir);
+    let mut flight = start(LawKind::Dsmndobc, 1, "realtime", 20.0, &dir);
+    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
     std::thread::sleep(Duration::from_millis(1500));
     // SAFETY: kill with a valid pid and signal.
     unsafe { libc::kill(flight.child.id() as i32, libc::SIGINT) };
@@ -212,15 +193,41 @@ fn ctrl_c_stops_the_clock_and_still_writes_the_report() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The observer's death is a lost process, not one the plant can handle: the flight stops and
+/// fails, and the controller, which only the observer's STOP could have ended, is killed by the
+/// supervisor rather than left waiting; nothing of the run is left behind.
+#[test]
+fn sigkill_of_the_observer_fails_the_flight_and_leaves_nothing_behind() {
+    let dir = run_dir("observer-death");
+    let mut flight = start(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
+    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
+    std::thread::sleep(Duration::from_millis(1000));
+    let pid = common::role_pid(&flight.run_id, "observer", None).expect("the observer process is running");
+    // SAFETY: kill with a valid pid and signal.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let (ok, report) = flight.finish();
+    assert!(!ok, "a lost observer fails the flight: {report}");
+    let deaths = report["deaths"].as_array().expect("deaths");
+    assert_eq!(deaths.len(), 1, "the observer's, and no other: {report}");
+    assert_eq!((deaths[0]["role"].as_str(), deaths[0]["handled"].as_bool()), (Some("observer"), Some(false)));
+    assert_eq!(report["unhandled_deaths"], 1);
+    assert_eq!(report["plant"]["stopped_early"], true, "the supervisor stopped the clock");
+    let controller = &report["controllers"][0];
+    assert_eq!(controller["killed_after_the_plant_ended"], true, "{controller}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Without a standby, the plant handles its controller's death (ARCHITECTURE 6): it holds the
 /// last command, then applies the safe command; the supervisor reports the death with its tick
 /// and exit status, and everything is cleaned up. (Failover: tests/failover.rs.)
 #[test]
 fn sigkill_of_the_controller_is_noticed_and_cleaned_up() {
     let dir = run_dir("sigkill");
-    let flight = start(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
+    let mut flight = start(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
+    // Timed from the plant's start, the last role's, so that a slow start moves the kill along.
+    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
     std::thread::sleep(Duration::from_millis(1500));
-    let pid = controller_pid(&flight.run_id).expect("the controller process is running");
+    let pid = common::role_pid(&flight.run_id, "controller", None).expect("the controller process is running");
     // SAFETY: kill with a valid pid and signal.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     let (_, report) = flight.finish();
@@ -259,13 +266,15 @@ fn two_flights_at_once_do_not_interfere() {
 #[test]
 fn malformed_commands_are_refused_and_counted() {
     let dir = run_dir("refusals");
-    let flight = start(LawKind::Dsmndobc, 1, "realtime", DURATION, &dir);
+    let mut flight = start(LawKind::Dsmndobc, 1, "realtime", DURATION, &dir);
+    // The flights of this file start side by side: a start can take seconds.
+    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
     let namespace = Namespace::new(&flight.run_id).expect("namespace");
     let node = namespace.node("intruder").expect("node");
     let commands = Sender::<CommandMessage>::new(&node, &flight.run_id, "command", false).expect("publisher");
     let sensors = Receiver::<Sensors>::polling(&node, &flight.run_id, "sensors").expect("subscriber");
     let mut tick = None;
-    let deadline = Instant::now() + Duration::from_secs(5);
+    let deadline = Instant::now() + Duration::from_secs(20);
     while tick.is_none_or(|t| t < 500) && Instant::now() < deadline {
         while let Some((header, _)) = sensors.try_receive().expect("receive") {
             tick = Some(header.tick);
