@@ -92,7 +92,8 @@ pub struct RolePlacement {
     /// The one core to pin to; `None` lets the process run on every core the kernel allows.
     pub core: Option<usize>,
     pub priority: Priority,
-    /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page fault in the loop.
+    /// `mlockall`: every page mapped when the role starts is faulted in and locked, so that the
+    /// loop takes no major fault; later mappings are locked as they are touched (see [`apply`]).
     pub lock_memory: bool,
 }
 
@@ -478,11 +479,23 @@ pub fn apply(requested: &RolePlacement) -> Granted {
     // scheduler): faulting in every page takes milliseconds, and on the real-time core at a
     // real-time priority it would hold off a running pipeline — a controller joining mid-flight
     // made the active one miss four deadlines in a row before this order.
+    //
+    // Two steps. Every page mapped now (the role's ports included: `apply` runs once they
+    // exist) is faulted in and locked. Pages mapped later are locked as they are first touched
+    // (MCL_ONFAULT), not faulted in whole at the mmap: iceoryx2 maps a peer's segments when it
+    // connects to a process that joined mid-flight, implicitly inside a `receive` or `send` if
+    // the peer came after the slack's `update_connections`, and populating a megabyte-sized
+    // segment there held the plant for 0.77 ms with the observer waiting (measured with `perf
+    // sched` at a requested swap). A few minor faults on already-resident shared pages cost
+    // microseconds instead.
     let mlockall_result = requested.lock_memory.then(|| {
         // SAFETY: mlockall takes flags only.
-        match unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } {
-            0 => 0,
-            _ => io::Error::last_os_error().raw_os_error().unwrap_or(-1),
+        let locked = unsafe { libc::mlockall(libc::MCL_CURRENT) } == 0
+            && unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) } == 0;
+        if locked {
+            0
+        } else {
+            io::Error::last_os_error().raw_os_error().unwrap_or(-1)
         }
     });
 
@@ -551,7 +564,7 @@ pub fn apply(requested: &RolePlacement) -> Granted {
         Some(0) if locked_kb == 0 => refused.push("mlockall: accepted, but VmLck reads 0 kB".into()),
         Some(0) | None => {}
         Some(errno) => {
-            refused.push(format!("mlockall(MCL_CURRENT | MCL_FUTURE): {}", io::Error::from_raw_os_error(errno)))
+            refused.push(format!("mlockall(MCL_CURRENT, then MCL_FUTURE | MCL_ONFAULT): {}", io::Error::from_raw_os_error(errno)))
         }
     }
 
