@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import signal
 import statistics
 import subprocess
@@ -40,7 +41,10 @@ def finish(flight, run_dir, run_id):
     flight.stdout.read()
     flight.wait()
     with open(os.path.join(run_dir, run_id, "report.json")) as f:
-        return json.load(f)
+        report = json.load(f)
+    # The figures are printed from the report; the run directory (hundreds of MB of logs) goes.
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return report
 
 
 def controller_pid(run_id, generation):

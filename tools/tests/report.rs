@@ -8,6 +8,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
 
 use runtime::ipc::Namespace;
@@ -48,10 +49,35 @@ fn json(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).expect("JSON")
 }
 
-/// A realtime flight shared by the tests that only read it.
-fn realtime_run() -> &'static PathBuf {
+/// The tests that read the shared realtime flight: the last of them to finish removes it.
+const SHARED_RUN_READERS: usize = 3;
+static SHARED_RUN_READERS_LEFT: AtomicUsize = AtomicUsize::new(SHARED_RUN_READERS);
+
+/// A realtime flight shared by the tests that only read it, flown by the first of them. Each
+/// holds it for its duration; when the last one lets go (even by a panic), the flight's
+/// directory goes. A filtered run (`cargo test NAME`) that leaves readers out leaves it behind.
+struct SharedRun(&'static PathBuf);
+
+impl std::ops::Deref for SharedRun {
+    type Target = PathBuf;
+    fn deref(&self) -> &PathBuf {
+        self.0
+    }
+}
+
+impl Drop for SharedRun {
+    fn drop(&mut self) {
+        if SHARED_RUN_READERS_LEFT.fetch_sub(1, Ordering::SeqCst) == 1 {
+            if let Some(dir) = self.0.parent() {
+                let _ = std::fs::remove_dir_all(dir);
+            }
+        }
+    }
+}
+
+fn realtime_run() -> SharedRun {
     static RUN: OnceLock<PathBuf> = OnceLock::new();
-    RUN.get_or_init(|| fly(&temp_dir("realtime"), "realtime", "dsmndobc", 5))
+    SharedRun(RUN.get_or_init(|| fly(&temp_dir("realtime"), "realtime", "dsmndobc", 5)))
 }
 
 /// CSV rows as (header name -> column index, rows of text cells).
