@@ -231,14 +231,20 @@ pub fn run_plant(
         }
     }
     let mut swaps = 0;
+    // Connect every port to processes that came or went: before the clock starts, so that tick
+    // 0 maps no one's memory, and in each tick's slack before the next wake (a controller
+    // joining or leaving mid-flight), so that no deadline pays for it.
+    let connect = || -> Result<(), RoleError> {
+        for port in [sensors.update_connections(), truth.update_connections(), acks.update_connections()] {
+            port?;
+        }
+        commands.update_connections()?;
+        control.update_connections()?;
+        Ok(())
+    };
     ready();
     warm_up(&sensors, &commands, config.runtime.wait)?;
-    // Every port connects before the clock starts, so that tick 0 maps no one's memory.
-    for port in [sensors.update_connections(), truth.update_connections(), acks.update_connections()] {
-        port?;
-    }
-    commands.update_connections()?;
-    control.update_connections()?;
+    connect()?;
     let start_ns = monotonic_ns() + 2 * period_ns;
     let mut last_command: Option<CommandMessage> = None;
     let mut last_applied = [0.0; 4];
@@ -390,13 +396,7 @@ pub fn run_plant(
         last_applied = plant.apply(&command.thrusts);
         applied_filter_state = command.filter_state;
         rules.after_apply(&plant);
-        // In the slack before the next wake: connect to processes that came or went (a
-        // controller joining or leaving mid-flight), so that no deadline pays for it.
-        for port in [sensors.update_connections(), truth.update_connections(), acks.update_connections()] {
-            port?;
-        }
-        commands.update_connections()?;
-        control.update_connections()?;
+        connect()?;
         // What only the plant knows of command[k] travels in its next message.
         previous_flags = flags;
         previous_receive_ns = receive_ns;
@@ -513,6 +513,13 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
     let estimates = Sender::<Estimate>::new(&node, run_id, "estimate", mode == Mode::Lockstep)?;
     let mut counts = SequenceCounts::default();
     let mut expected = 0;
+    // In each warm-up round, so that tick 0 maps nothing (see `warm_up`), and in each tick's
+    // slack, so that a newcomer's connection costs no deadline (see the plant).
+    let connect = || -> Result<(), RoleError> {
+        estimates.update_connections()?;
+        sensors.update_connections()?;
+        Ok(())
+    };
     ready();
     let mut hot: Option<HotPath> = None;
     loop {
@@ -523,18 +530,14 @@ pub fn run_observer(config: &Config, run_id: &str, mode: Mode, ready: impl FnOnc
             }
             if header.is_warmup() {
                 estimates.send(header, Estimate::default())?;
-                // Every port connects during the warm-up, not at tick 0 (see `warm_up`).
-                estimates.update_connections()?;
-                sensors.update_connections()?;
+                connect()?;
                 continue;
             }
             let receive_ns = monotonic_ns();
             counts.account(header.tick, expected);
             let estimate = observer.update(&State::from_array(&message.measured), &message.applied_thrusts);
             estimates.send(Header { receive_ns, ..header }, Estimate { disturbance: estimate })?;
-            // In the slack: a newcomer's connection costs no deadline (see the plant).
-            estimates.update_connections()?;
-            sensors.update_connections()?;
+            connect()?;
             expected = header.tick + 1;
             hot.get_or_insert_with(HotPath::enter);
         }

@@ -71,8 +71,7 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
             retired_early = Some(generation);
             break;
         }
-        // SAFETY: kill with a valid pid and signal.
-        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        common::sigkill(pid);
     }
     let status = child.wait().expect("ends");
     let report_path = dir.join(&run_id).join("report.json");
@@ -195,11 +194,8 @@ fn without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command() {
 /// from the flight log and printed, never asserted.
 fn failover_was_prompt(log: &FlightRecord, death: u64, failover: u64, standby: u64) {
     assert!(failover + 1 >= death, "the failover at {failover} came before the death at {death}");
-    let budget_ns = runtime::clock::budget_ns((runtime::Config::default().plant.dt * 1e9).round() as u64);
     let standby_on_time = (death..failover)
-        .filter(|&tick| {
-            log.command.iter().any(|c| c.header.tick == tick && c.header.generation == standby && c.header.publish_ns <= c.header.scheduled_ns + budget_ns)
-        })
+        .filter(|&tick| log.command.iter().any(|c| c.header.tick == tick && c.header.generation == standby && common::on_time(&c.header)))
         .count() as u64;
     println!("death at tick {death}, failover to {standby} at {failover}: the standby was on time at {standby_on_time} ticks between");
     assert!(standby_on_time <= MISSES, "death at {death}, failover at {failover}: {standby_on_time} ticks with the standby on time before it");

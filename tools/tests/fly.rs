@@ -49,6 +49,21 @@ fn start(law: LawKind, seed: u64, mode: &str, duration: f64, dir: &Path) -> Flig
 }
 
 impl Flight {
+    /// Wait for the plant, the last role started: the flights of this file start side by side,
+    /// and a start can take seconds.
+    fn wait_for_plant(&mut self) {
+        common::wait_for_role(&mut self.child, &self.run_id, "plant", None, Duration::from_secs(30), None);
+    }
+
+    /// `after` the plant's start, SIGKILL the run's `role`: timed from the plant's start, so
+    /// that a slow start moves the kill along.
+    fn kill_after_start(&mut self, role: &str, after: Duration) {
+        self.wait_for_plant();
+        std::thread::sleep(after);
+        let pid = common::role_pid(&self.run_id, role, None).unwrap_or_else(|| panic!("the {role} process is running"));
+        common::sigkill(pid);
+    }
+
     /// Wait for the supervisor; its exit success and the run's report.json.
     fn finish(mut self) -> (bool, Value) {
         let output = std::mem::replace(&mut self.child, Command::new("true").spawn().expect("true runs"))
@@ -178,7 +193,7 @@ fn realtime_roles_are_separate_processes_and_account_for_every_tick() {
 fn ctrl_c_stops_the_clock_and_still_writes_the_report() {
     let dir = run_dir("sigint");
     let mut flight = start(LawKind::Dsmndobc, 1, "realtime", 20.0, &dir);
-    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
+    flight.wait_for_plant();
     std::thread::sleep(Duration::from_millis(1500));
     // SAFETY: kill with a valid pid and signal.
     unsafe { libc::kill(flight.child.id() as i32, libc::SIGINT) };
@@ -200,11 +215,7 @@ fn ctrl_c_stops_the_clock_and_still_writes_the_report() {
 fn sigkill_of_the_observer_fails_the_flight_and_leaves_nothing_behind() {
     let dir = run_dir("observer-death");
     let mut flight = start(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
-    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
-    std::thread::sleep(Duration::from_millis(1000));
-    let pid = common::role_pid(&flight.run_id, "observer", None).expect("the observer process is running");
-    // SAFETY: kill with a valid pid and signal.
-    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    flight.kill_after_start("observer", Duration::from_millis(1000));
     let (ok, report) = flight.finish();
     assert!(!ok, "a lost observer fails the flight: {report}");
     let deaths = report["deaths"].as_array().expect("deaths");
@@ -224,12 +235,7 @@ fn sigkill_of_the_observer_fails_the_flight_and_leaves_nothing_behind() {
 fn sigkill_of_the_controller_is_noticed_and_cleaned_up() {
     let dir = run_dir("sigkill");
     let mut flight = start(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
-    // Timed from the plant's start, the last role's, so that a slow start moves the kill along.
-    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
-    std::thread::sleep(Duration::from_millis(1500));
-    let pid = common::role_pid(&flight.run_id, "controller", None).expect("the controller process is running");
-    // SAFETY: kill with a valid pid and signal.
-    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    flight.kill_after_start("controller", Duration::from_millis(1500));
     let (_, report) = flight.finish();
     let deaths = report["deaths"].as_array().expect("deaths");
     assert_eq!(deaths.len(), 1, "{report}");
@@ -267,8 +273,7 @@ fn two_flights_at_once_do_not_interfere() {
 fn malformed_commands_are_refused_and_counted() {
     let dir = run_dir("refusals");
     let mut flight = start(LawKind::Dsmndobc, 1, "realtime", DURATION, &dir);
-    // The flights of this file start side by side: a start can take seconds.
-    common::wait_for_role(&mut flight.child, &flight.run_id, "plant", None, Duration::from_secs(30), None);
+    flight.wait_for_plant();
     let namespace = Namespace::new(&flight.run_id).expect("namespace");
     let node = namespace.node("intruder").expect("node");
     let commands = Sender::<CommandMessage>::new(&node, &flight.run_id, "command", false).expect("publisher");

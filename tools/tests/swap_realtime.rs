@@ -12,6 +12,8 @@ use std::process::Command;
 use runtime::flight_log::FlightRecord;
 use serde_json::Value;
 
+mod common;
+
 const SWITCH_TICK: u64 = 1500;
 
 /// Flights the case may take: a host stall in the N ticks before the switch rightly rolls the
@@ -68,12 +70,8 @@ fn a_realtime_swap_records_no_runtime_miss_at_the_swap() {
     }
     // A miss at the switch tick or the next, neither the platform's nor shared with the old
     // generation, is the swap's.
-    let period_ns = (runtime::Config::default().plant.dt * 1e9).round() as u64; // the flight's: default config
     let late = |tick: u64, generation: u64| {
-        log.command
-            .iter()
-            .find(|c| c.header.tick == tick && c.header.generation == generation)
-            .is_none_or(|c| c.header.publish_ns > c.header.scheduled_ns + runtime::clock::budget_ns(period_ns))
+        log.command.iter().find(|c| c.header.tick == tick && c.header.generation == generation).is_none_or(|c| !common::on_time(&c.header))
     };
     for tick in SWITCH_TICK..=SWITCH_TICK + 1 {
         let entry = applied(tick);

@@ -38,6 +38,20 @@ pub fn processes_of(run_id: &str) -> Vec<RoleProcess> {
     found
 }
 
+/// SIGKILL `pid`: a death the process cannot see coming or clean up after.
+pub fn sigkill(pid: u32) {
+    // SAFETY: kill with a pid and a signal number has no memory effects.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+}
+
+/// Whether a logged command reached its deadline: published by the plant's budget after its
+/// tick's scheduled wake (ARCHITECTURE 3), the plant's own test, for a flight with the default
+/// config's rate.
+pub fn on_time(header: &runtime::flight_log::HeaderJson) -> bool {
+    let period_ns = (runtime::Config::default().plant.dt * 1e9).round() as u64;
+    header.publish_ns <= header.scheduled_ns + runtime::clock::budget_ns(period_ns)
+}
+
 /// The pid of the run's `role` process (of `generation`, if given), if it is running.
 pub fn role_pid(run_id: &str, role: &str, generation: Option<u64>) -> Option<u32> {
     processes_of(run_id).into_iter().find(|p| p.is(role, generation)).map(|p| p.pid)
