@@ -37,8 +37,7 @@ fn plant_step(c: &mut Criterion) {
     // altitude has moved by 1 cm) are never recomputed.
     let still = WindParams { w20: 0.0, ..WindParams::default() };
     let hover_config = PlantConfig { ground_effect: plant::GroundEffectMode::Off, ..config };
-    let mut calm = Plant::new(vehicle, hover_config, &still, &SensorNoiseParams::default(), start, [hover; 4], 1)
-        .expect("plant at 2 m");
+    let mut calm = Plant::new(vehicle, hover_config, &still, &SensorNoiseParams::default(), start, [hover; 4], 1).expect("plant at 2 m");
     c.bench_function("plant_step (sample + apply, still air, perfect sensors, dt = 1 ms)", |b| {
         b.iter(|| {
             let sample = calm.sample().expect("altitude within the Dryden model");

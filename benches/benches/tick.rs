@@ -3,8 +3,8 @@
 
 use controller::LawKind;
 use criterion::{criterion_group, criterion_main, Criterion};
-use runtime::inprocess::Loop;
-use runtime::Config;
+use graph::inprocess::Loop;
+use graph::Config;
 
 fn s1_config() -> Config {
     let mut config = Config::default();

@@ -1,31 +1,30 @@
-//! One iceoryx2 publish/receive of each message of ARCHITECTURE 2, in one process, over
-//! Kestrel's own channels (`runtime::ipc` on `KestrelService`, user header, the event
-//! service's notify included): loan, write, send, notify, then the subscriber's receive and copy
-//! out. The cost a hop adds before any scheduling; `kestrel bench` measures the hops between
-//! processes, wake-ups included (ARCHITECTURE 4).
+//! One iceoryx2 publish/receive of each message of a flight, in one process, over Kestrel's own
+//! typed channels (`runtime::channel` on `KestrelService`, user header, the event service's
+//! notify included): loan, write, send, notify, then the subscriber's receive and copy out.
+//! The cost a hop adds before any scheduling; `kestrel bench` measures the hops between
+//! processes, wake-ups included.
 //!
 //! The receiver only polls, so the notify wakes nobody and never fills a listener's socket.
-//! The namespace is this process's own and is removed at the end (IceoryxNotes: delete
-//! `/dev/shm/<prefix>*` on teardown).
+//! The namespace is this process's own and is removed at the end.
 
 use std::fmt::Debug;
 use std::hint::black_box;
 
 use criterion::{criterion_group, Criterion};
-use iceoryx2::prelude::ZeroCopySend;
-use runtime::ipc::{Namespace, Receiver, Sender};
-use runtime::messages::{CommandMessage, Control, Estimate, Header, Sensors, Truth};
+use graph::channels::{COMMAND, ESTIMATE, SENSORS, TRUTH};
+use runtime::channel::{Channel, Delivery, Namespace};
+use runtime::protocol::CONTROL;
+use runtime::wire::Header;
 
 fn run_id() -> String {
     format!("cb{}", std::process::id())
 }
 
-fn publish_receive<T: Debug + ZeroCopySend + Copy + Default + 'static>(c: &mut Criterion, namespace: &Namespace, channel: &str) {
-    let run_id = &namespace.run_id;
-    let node = namespace.node(&format!("bench-{channel}")).expect("node");
-    let sender = Sender::<T>::new(&node, run_id, channel, false).expect("sender");
-    let receiver = Receiver::<T>::polling(&node, run_id, channel).expect("receiver");
-    let name = format!("publish + receive: {channel} ({} B payload + {} B header)", size_of::<T>(), size_of::<Header>());
+fn publish_receive<T: Debug + bytemuck::Pod + Default>(c: &mut Criterion, namespace: &Namespace, channel: &Channel<T>) {
+    let node = namespace.node(&format!("bench-{}", channel.name())).expect("node");
+    let sender = node.sender(channel, Delivery::Lossy).expect("sender");
+    let receiver = node.polling_receiver(channel).expect("receiver");
+    let name = format!("publish + receive: {} ({} B payload + {} B header)", channel.name(), size_of::<T>(), size_of::<Header>());
     let mut tick = 0;
     c.bench_function(&name, |b| {
         b.iter(|| {
@@ -38,11 +37,11 @@ fn publish_receive<T: Debug + ZeroCopySend + Copy + Default + 'static>(c: &mut C
 
 fn transport(c: &mut Criterion) {
     let namespace = Namespace::new(&run_id()).expect("namespace");
-    publish_receive::<Sensors>(c, &namespace, "sensors");
-    publish_receive::<Truth>(c, &namespace, "truth");
-    publish_receive::<Estimate>(c, &namespace, "estimate");
-    publish_receive::<CommandMessage>(c, &namespace, "command");
-    publish_receive::<Control>(c, &namespace, "control");
+    publish_receive(c, &namespace, &SENSORS);
+    publish_receive(c, &namespace, &TRUTH);
+    publish_receive(c, &namespace, &ESTIMATE);
+    publish_receive(c, &namespace, &COMMAND);
+    publish_receive(c, &namespace, &CONTROL);
 }
 
 criterion_group!(benches, transport);

@@ -1,9 +1,9 @@
 //! The altitude/attitude control laws: DSMNDOBC (SPEC 6.4) and our PD and SMC baselines
 //! (SPEC 6.5), behind one trait.
 
-use plant::nominal::NominalModel;
-use plant::{InvalidParameter, State, Wrench};
 use serde::{Deserialize, Serialize};
+use vehicle::NominalModel;
+use vehicle::{InvalidParameter, State, Wrench};
 
 /// One channel's tracking error: e = r - y, edot = rdot - ydot, and the reference's second
 /// derivative (the feed-forward).
@@ -33,8 +33,10 @@ pub trait ControlLaw {
     fn wrench(&self, input: &LawInput) -> Wrench;
 }
 
-/// The sliding-surface sign (SPEC 9.5). `Printed` (s = edot - k1 e) is unstable and exists only
-/// so that a test can show it.
+/// The sliding-surface sign (docs/model.md, departure 5). `Printed` (s = edot - k1 e, as the
+/// paper prints it) is unstable and exists only so that a test can show it: a test hook, only
+/// with the `test-hooks` feature.
+#[cfg(feature = "test-hooks")]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum SurfaceSign {
@@ -67,12 +69,20 @@ pub struct Dsmndobc {
     pub k1: [f64; 4],
     pub k2: [f64; 4],
     pub sigma: [f64; 4],
+    /// The printed surface sign, for the test that shows it unstable (`test-hooks` only).
+    #[cfg(feature = "test-hooks")]
     pub surface: SurfaceSign,
 }
 
 impl Default for Dsmndobc {
     fn default() -> Self {
-        Self { k1: [5.0; 4], k2: [30.0, 10.0, 10.0, 10.0], sigma: [50.0, 10.0, 10.0, 10.0], surface: SurfaceSign::Corrected }
+        Self {
+            k1: [5.0; 4],
+            k2: [30.0, 10.0, 10.0, 10.0],
+            sigma: [50.0, 10.0, 10.0, 10.0],
+            #[cfg(feature = "test-hooks")]
+            surface: SurfaceSign::Corrected,
+        }
     }
 }
 
@@ -85,10 +95,13 @@ impl Dsmndobc {
 
     /// k1 edot + k2 s + sigma edot with s = edot +- k1 e.
     fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {
+        #[cfg(feature = "test-hooks")]
         let sign = match self.surface {
             SurfaceSign::Corrected => 1.0,
             SurfaceSign::Printed => -1.0,
         };
+        #[cfg(not(feature = "test-hooks"))]
+        let sign = 1.0;
         let surface = e.error_rate + sign * self.k1[channel] * e.error;
         self.k1[channel] * e.error_rate + self.k2[channel] * surface + self.sigma[channel] * e.error_rate
     }
@@ -122,10 +135,7 @@ impl Default for Pd {
     /// kp = k1 k2 and kd = k1 + k2 + sigma of DSMNDOBC's default gains.
     fn default() -> Self {
         let d = Dsmndobc::default();
-        Self {
-            kp: [0, 1, 2, 3].map(|i| d.k1[i] * d.k2[i]),
-            kd: [0, 1, 2, 3].map(|i| d.k1[i] + d.k2[i] + d.sigma[i]),
-        }
+        Self { kp: [0, 1, 2, 3].map(|i| d.k1[i] * d.k2[i]), kd: [0, 1, 2, 3].map(|i| d.k1[i] + d.k2[i] + d.sigma[i]) }
     }
 }
 
@@ -212,6 +222,7 @@ impl ControlLaw for Smc {
 /// Which law a controller carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, PartialOrd, Ord, Hash)]
 #[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum LawKind {
     Dsmndobc,
     Pd,

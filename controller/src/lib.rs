@@ -1,23 +1,31 @@
-//! The control math of Kestrel (SPEC 6.2-6.5): scenario references, the x/y outer loop, the
-//! attitude command filter, the three altitude/attitude laws (DSMNDOBC and our PD and SMC
-//! baselines), the mixer and the thrust clamp.
+//! The control math of Kestrel (docs/model.md, sections 10-13): scenario references, the x/y
+//! outer loop, the attitude command filter, the three altitude/attitude laws (DSMNDOBC and our
+//! PD and SMC baselines), the mixer and the thrust clamp.
 //!
-//! Pure and allocation-free: [`Controller::step`] is the whole per-tick work of the
-//! `controller` role (ARCHITECTURE 1), whatever law it carries.
+//! Pure and allocation-free: [`Controller::step`] is the whole per-tick work of a controller
+//! process, whatever law it carries. Two small parts face the outside: [`wire`], the plain-data
+//! messages a controller process reads and writes, and [`setup`], the file in which the
+//! supervisor tells a controller process what to build. With them and `kestrel-runtime`, a
+//! controller of one's own is a short program (`examples/external_pd`).
 
 pub mod command_filter;
 pub mod laws;
 pub mod outer_loop;
 pub mod reference;
+pub mod setup;
+pub mod wire;
 
-use plant::nominal::NominalModel;
-use plant::{clamp_thrusts, mix, InvalidParameter, State, Thrusts};
 use serde::{Deserialize, Serialize};
+use vehicle::NominalModel;
+use vehicle::{clamp_thrusts, mix, InvalidParameter, State, Thrusts};
 
 pub use command_filter::{CommandFilter, CommandFilterConfig};
-pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, Smc, SurfaceSign};
+#[cfg(feature = "test-hooks")]
+pub use laws::SurfaceSign;
+pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, Smc};
 pub use outer_loop::{attitude_for_acceleration, OuterLoopConfig};
-pub use reference::{Quintic, ReferenceSample, Setpoint, Trajectory};
+pub use reference::{Quintic, Reference, ReferenceSample, Setpoint, Trajectory};
+pub use setup::{ControllerSetup, SetupError};
 
 /// The `[controller]` section: everything but the choice of law.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -36,11 +44,7 @@ impl ControllerConfig {
         self.outer_loop.validate().map_err(|e| prefix("outer_loop", e))?;
         let f = &self.command_filter;
         if !(f.natural_frequency.is_finite() && f.natural_frequency > 0.0) {
-            return Err(InvalidParameter::new(
-                "command_filter.natural_frequency",
-                f.natural_frequency,
-                "a finite frequency > 0 rad/s",
-            ));
+            return Err(InvalidParameter::new("command_filter.natural_frequency", f.natural_frequency, "a finite frequency > 0 rad/s"));
         }
         if !(f.damping.is_finite() && f.damping > 0.0) {
             return Err(InvalidParameter::new("command_filter.damping", f.damping, "a finite damping ratio > 0"));
@@ -75,12 +79,25 @@ pub struct Command {
     pub attitude_reference: [f64; 2],
 }
 
-/// The state every law shares, handed over on a swap (ARCHITECTURE 6): the command filters.
-/// The reference phase is the simulated time, which travels in every message.
+/// The state every law shares, handed over on a swap (docs/architecture.md, "Swap and
+/// failover"): the command filters. The reference phase is the simulated time, which travels in
+/// every message.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SharedState {
     pub roll_filter: [f64; 2],
     pub pitch_filter: [f64; 2],
+}
+
+impl SharedState {
+    /// The fixed-size snapshot the wire carries: roll filter x, x', pitch filter x, x'.
+    pub fn to_array(&self) -> [f64; 4] {
+        [self.roll_filter[0], self.roll_filter[1], self.pitch_filter[0], self.pitch_filter[1]]
+    }
+
+    /// The shared state of a snapshot written by [`SharedState::to_array`].
+    pub fn from_array(f: &[f64; 4]) -> Self {
+        Self { roll_filter: [f[0], f[1]], pitch_filter: [f[2], f[3]] }
+    }
 }
 
 /// A controller: reference, outer loop, command filters, one law, mixer and clamp.
@@ -93,6 +110,7 @@ pub struct Controller {
     roll_filter: CommandFilter,
     pitch_filter: CommandFilter,
     /// Replace the outer loop's attitude references by fixed ones (tests of the inner loop).
+    #[cfg(feature = "test-hooks")]
     held_attitude: Option<(f64, f64)>,
 }
 
@@ -106,6 +124,7 @@ impl Controller {
             outer_loop: config.outer_loop,
             roll_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
             pitch_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
+            #[cfg(feature = "test-hooks")]
             held_attitude: None,
         }
     }
@@ -121,7 +140,9 @@ impl Controller {
         self.law = law;
     }
 
-    /// Hold the raw attitude references at (phi, theta) instead of the outer loop's.
+    /// Hold the raw attitude references at (phi, theta) instead of the outer loop's: a test
+    /// hook for the inner loop's decay, only with the `test-hooks` feature.
+    #[cfg(feature = "test-hooks")]
     pub fn hold_attitude_reference(&mut self, phi: f64, theta: f64) {
         self.held_attitude = Some((phi, theta));
     }
@@ -145,21 +166,22 @@ impl Controller {
             reference_acceleration: z_ref.acceleration,
         };
         let g = self.model.params.gravity;
-        let (phi_raw, theta_raw) = match self.held_attitude {
-            Some(held) => held,
-            None => {
-                let horizontal = self.outer_loop.horizontal_acceleration(
-                    [x_ref.value - measured.position.x, y_ref.value - measured.position.y],
-                    [x_ref.rate - measured.velocity.x, y_ref.rate - measured.velocity.y],
-                    [x_ref.acceleration, y_ref.acceleration],
-                );
-                // SPEC 6.3: U_zc without d_hat_z, floored at 0.3 g.
-                let vertical = (self.law.vertical_feedback(&z) + g).max(self.outer_loop.min_vertical_acceleration * g);
-                let (phi, theta) = attitude_for_acceleration(horizontal, vertical, measured.attitude.z);
-                let limit = self.outer_loop.max_tilt;
-                (phi.clamp(-limit, limit), theta.clamp(-limit, limit))
-            }
+        let outer_loop = || {
+            let horizontal = self.outer_loop.horizontal_acceleration(
+                [x_ref.value - measured.position.x, y_ref.value - measured.position.y],
+                [x_ref.rate - measured.velocity.x, y_ref.rate - measured.velocity.y],
+                [x_ref.acceleration, y_ref.acceleration],
+            );
+            // docs/model.md, section 11: U_zc without d_hat_z, floored at 0.3 g.
+            let vertical = (self.law.vertical_feedback(&z) + g).max(self.outer_loop.min_vertical_acceleration * g);
+            let (phi, theta) = attitude_for_acceleration(horizontal, vertical, measured.attitude.z);
+            let limit = self.outer_loop.max_tilt;
+            (phi.clamp(-limit, limit), theta.clamp(-limit, limit))
         };
+        #[cfg(feature = "test-hooks")]
+        let (phi_raw, theta_raw) = self.held_attitude.unwrap_or_else(outer_loop);
+        #[cfg(not(feature = "test-hooks"))]
+        let (phi_raw, theta_raw) = outer_loop();
         let roll = self.roll_filter.step(phi_raw);
         let pitch = self.pitch_filter.step(theta_raw);
         let channel = |r: Setpoint, y: f64, ydot: f64| ChannelError {
@@ -173,12 +195,7 @@ impl Controller {
             channel(pitch, measured.attitude.y, measured.attitude_rate.y),
             channel(reference.yaw, measured.attitude.z, measured.attitude_rate.z),
         ];
-        let wrench = self.law.wrench(&LawInput {
-            errors,
-            disturbance_estimate: *disturbance_estimate,
-            measured,
-            model: &self.model,
-        });
+        let wrench = self.law.wrench(&LawInput { errors, disturbance_estimate: *disturbance_estimate, measured, model: &self.model });
         let (thrusts, saturated) = clamp_thrusts(&mix(&wrench, &self.model.params), self.model.params.thrust_max);
         Command {
             thrusts,

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use plant::InvalidParameter;
+use vehicle::InvalidParameter;
 
 /// The `[controller.outer_loop]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -39,11 +39,7 @@ impl OuterLoopConfig {
             return Err(InvalidParameter::new("max_tilt", self.max_tilt, "an angle in (0, pi/2) rad"));
         }
         if !(self.min_vertical_acceleration > 0.0 && self.min_vertical_acceleration.is_finite()) {
-            return Err(InvalidParameter::new(
-                "min_vertical_acceleration",
-                self.min_vertical_acceleration,
-                "a finite fraction of g > 0",
-            ));
+            return Err(InvalidParameter::new("min_vertical_acceleration", self.min_vertical_acceleration, "a finite fraction of g > 0"));
         }
         Ok(())
     }

@@ -1,6 +1,7 @@
-//! Analytic references with first and second derivatives (SPEC 6.2, SPEC 7).
+//! Analytic references with first and second derivatives (docs/model.md, sections 10 and 14).
 
 use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
 
 /// A reference value with its first and second time derivatives.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -36,15 +37,17 @@ impl Quintic {
     pub fn new(start: Setpoint, end: Setpoint, duration: f64) -> Self {
         let (p0, v0, a0) = (start.value, start.rate, start.acceleration);
         let t = duration;
-        let rhs = Vector3::new(
-            end.value - (p0 + v0 * t + 0.5 * a0 * t * t),
-            end.rate - (v0 + a0 * t),
-            end.acceleration - a0,
-        );
+        let rhs = Vector3::new(end.value - (p0 + v0 * t + 0.5 * a0 * t * t), end.rate - (v0 + a0 * t), end.acceleration - a0);
         let system = Matrix3::new(
-            t.powi(3), t.powi(4), t.powi(5),
-            3.0 * t * t, 4.0 * t.powi(3), 5.0 * t.powi(4),
-            6.0 * t, 12.0 * t * t, 20.0 * t.powi(3),
+            t.powi(3),
+            t.powi(4),
+            t.powi(5),
+            3.0 * t * t,
+            4.0 * t.powi(3),
+            5.0 * t.powi(4),
+            6.0 * t,
+            12.0 * t * t,
+            20.0 * t.powi(3),
         );
         let high = system.lu().solve(&rhs).expect("a quintic over a positive duration is always solvable");
         Self { coefficients: [p0, v0, 0.5 * a0, high.x, high.y, high.z], duration }
@@ -90,24 +93,18 @@ impl Trajectory {
     /// SPEC 7 `land`: from hover at `position`, hold `hold` s, descend to z = 0 over `descent`
     /// s arriving at `-descent_rate` with zero acceleration, then continue at that rate.
     pub fn land(position: Vector3<f64>, hold: f64, descent: f64, descent_rate: f64, yaw: f64) -> Self {
-        let profile = Quintic::new(
-            Setpoint::constant(position.z),
-            Setpoint { value: 0.0, rate: -descent_rate, acceleration: 0.0 },
-            descent,
-        );
+        let profile =
+            Quintic::new(Setpoint::constant(position.z), Setpoint { value: 0.0, rate: -descent_rate, acceleration: 0.0 }, descent);
         Self::Land { position, hold, descent: profile, yaw }
     }
 
     /// The reference at time `t`.
     pub fn sample(&self, t: f64) -> ReferenceSample {
         match *self {
-            Self::Hold { position, yaw } => ReferenceSample {
-                position: [0, 1, 2].map(|i| Setpoint::constant(position[i])),
-                yaw: Setpoint::constant(yaw),
-            },
-            Self::Line { axes, yaw } => {
-                ReferenceSample { position: axes.map(|axis| axis.sample(t)), yaw: Setpoint::constant(yaw) }
+            Self::Hold { position, yaw } => {
+                ReferenceSample { position: [0, 1, 2].map(|i| Setpoint::constant(position[i])), yaw: Setpoint::constant(yaw) }
             }
+            Self::Line { axes, yaw } => ReferenceSample { position: axes.map(|axis| axis.sample(t)), yaw: Setpoint::constant(yaw) },
             Self::Circle { radius, angular_rate: w, altitude, yaw } => {
                 let (sin, cos) = (w * t).sin_cos();
                 ReferenceSample {
@@ -133,5 +130,36 @@ impl Trajectory {
     pub fn start(&self) -> (Vector3<f64>, f64) {
         let s = self.sample(0.0);
         (Vector3::new(s.position[0].value, s.position[1].value, s.position[2].value), s.yaw.value)
+    }
+}
+
+/// A reference as a scenario defines it: the few numbers [`Trajectory`] is built from. This is
+/// what travels to a controller process in its [`crate::ControllerSetup`]: each process builds
+/// its trajectory from the same definition with the same arithmetic, so that every controller
+/// of a flight tracks bit-identical references.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Reference {
+    /// Hold `position` (m) at heading `yaw` (rad).
+    Hold { position: [f64; 3], yaw: f64 },
+    /// A rest-to-rest line from `from` to `to` (m) over `duration` s at heading `yaw`.
+    Line { from: [f64; 3], to: [f64; 3], duration: f64, yaw: f64 },
+    /// x = R sin(w t), y = R cos(w t), z = `altitude`.
+    Circle { radius: f64, angular_rate: f64, altitude: f64, yaw: f64 },
+    /// Hover at `position`, hold `hold` s, descend over `descent` s to the pad arriving at
+    /// `descent_rate` m/s, then straight on down.
+    Land { position: [f64; 3], hold: f64, descent: f64, descent_rate: f64, yaw: f64 },
+}
+
+impl Reference {
+    /// The trajectory this definition describes.
+    pub fn trajectory(&self) -> Trajectory {
+        let v = |p: [f64; 3]| Vector3::new(p[0], p[1], p[2]);
+        match *self {
+            Self::Hold { position, yaw } => Trajectory::Hold { position: v(position), yaw },
+            Self::Line { from, to, duration, yaw } => Trajectory::line(v(from), v(to), duration, yaw),
+            Self::Circle { radius, angular_rate, altitude, yaw } => Trajectory::Circle { radius, angular_rate, altitude, yaw },
+            Self::Land { position, hold, descent, descent_rate, yaw } => Trajectory::land(v(position), hold, descent, descent_rate, yaw),
+        }
     }
 }

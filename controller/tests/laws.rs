@@ -19,14 +19,7 @@ use plant::{Disturbance, GroundEffectMode, State, VehicleParams, Wrench};
 #[test]
 fn outer_loop_inversion_reproduces_the_requested_acceleration() {
     let params = VehicleParams::default();
-    let requests = [
-        (0.0, 0.0, 9.81),
-        (1.5, -0.7, 9.81),
-        (-3.0, 2.0, 12.0),
-        (4.0, 4.0, 4.0),
-        (-0.2, -5.0, 2.943),
-        (7.0, -6.0, 20.0),
-    ];
+    let requests = [(0.0, 0.0, 9.81), (1.5, -0.7, 9.81), (-3.0, 2.0, 12.0), (4.0, 4.0, 4.0), (-0.2, -5.0, 2.943), (7.0, -6.0, 20.0)];
     for psi in [0.0, 1.0] {
         for &(ux, uy, az) in &requests {
             let (phi, theta) = attitude_for_acceleration([ux, uy], az, psi);
@@ -64,10 +57,7 @@ fn rk4(config: &CommandFilterConfig, mut x: [f64; 2], u: f64, span: f64, steps: 
         let k2 = filter_rhs(config, add(x, k1, 0.5 * h), u);
         let k3 = filter_rhs(config, add(x, k2, 0.5 * h), u);
         let k4 = filter_rhs(config, add(x, k3, h), u);
-        x = [
-            x[0] + h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-            x[1] + h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-        ];
+        x = [x[0] + h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]), x[1] + h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])];
     }
     x
 }
@@ -133,11 +123,7 @@ fn command_filter_matches_the_continuous_filter() {
             .max((out.acceleration - acceleration).abs() / config.natural_frequency.powi(2));
         assert!((out.value - reference[0]).abs() < 1e-11, "tick {k}: value {} vs {}", out.value, reference[0]);
         assert!((out.rate - reference[1]).abs() < 1e-10, "tick {k}: rate {} vs {}", out.rate, reference[1]);
-        assert!(
-            (out.acceleration - acceleration).abs() < 1e-8,
-            "tick {k}: acceleration {} vs {acceleration}",
-            out.acceleration
-        );
+        assert!((out.acceleration - acceleration).abs() < 1e-8, "tick {k}: acceleration {} vs {acceleration}", out.acceleration);
         reference = rk4(&config, reference, u, dt, 200);
         let state = filter.state();
         assert!((state[0] - reference[0]).abs() < 1e-11 && (state[1] - reference[1]).abs() < 1e-10, "tick {k}");
@@ -155,11 +141,7 @@ fn command_filter_matches_the_continuous_filter() {
     let acceleration_range = outputs.iter().map(|o| o.acceleration.abs()).fold(0.0, f64::max);
     for k in 1000..2999 {
         let difference = (outputs[k + 1].value - outputs[k - 1].value) / (2.0 * dt);
-        assert!(
-            (difference - outputs[k].rate).abs() < 1e-4 * rate_range,
-            "tick {k}: {difference} vs {}",
-            outputs[k].rate
-        );
+        assert!((difference - outputs[k].rate).abs() < 1e-4 * rate_range, "tick {k}: {difference} vs {}", outputs[k].rate);
         let next = [outputs[k + 1].value, outputs[k + 1].rate];
         let trapezoid = 0.5 * (outputs[k].acceleration + filter_rhs(&config, next, smooth(k))[1]);
         let difference = (outputs[k + 1].rate - outputs[k].rate) / dt;
@@ -200,11 +182,7 @@ fn quintic_meets_its_end_conditions() {
     let cases = [
         (Setpoint::constant(0.0), Setpoint::constant(10.0), 80.0),
         (Setpoint::constant(2.0), Setpoint { value: 0.0, rate: -0.1, acceleration: 0.0 }, 15.0),
-        (
-            Setpoint { value: -1.0, rate: 0.5, acceleration: -0.2 },
-            Setpoint { value: 3.0, rate: -0.25, acceleration: 0.4 },
-            4.0,
-        ),
+        (Setpoint { value: -1.0, rate: 0.5, acceleration: -0.2 }, Setpoint { value: 3.0, rate: -0.25, acceleration: 0.4 }, 4.0),
     ];
     for (start, end, duration) in cases {
         let q = Quintic::new(start, end, duration);
@@ -224,10 +202,7 @@ fn quintic_meets_its_end_conditions() {
     let line = Trajectory::line(Vector3::new(0.0, 0.0, 2.0), Vector3::new(10.0, 10.0, 2.0), 80.0, 0.0);
     let end = line.sample(80.0);
     for (axis, target) in end.position.iter().zip([10.0, 10.0, 2.0]) {
-        assert!(
-            (axis.value - target).abs() < 1e-12 && axis.rate.abs() < 1e-12 && axis.acceleration.abs() < 1e-12,
-            "{axis:?}"
-        );
+        assert!((axis.value - target).abs() < 1e-12 && axis.rate.abs() < 1e-12 && axis.acceleration.abs() < 1e-12, "{axis:?}");
     }
     assert_eq!(line.start(), (Vector3::new(0.0, 0.0, 2.0), 0.0));
 }

@@ -6,9 +6,9 @@
 //! `observer` role (ARCHITECTURE 1).
 
 use nalgebra::{Matrix2, Matrix4, Vector2};
-use plant::nominal::NominalModel;
-use plant::{InvalidParameter, State, Thrusts, Wrench};
 use serde::{Deserialize, Serialize};
+use vehicle::NominalModel;
+use vehicle::{InvalidParameter, State, Thrusts, Wrench};
 
 /// The disturbance model the observer assumes (SPEC 6.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -136,11 +136,7 @@ pub struct DisturbanceObserver {
 impl DisturbanceObserver {
     pub fn new(config: &ObserverConfig, model: NominalModel, dt: f64) -> Self {
         let a = config.model_matrix();
-        Self {
-            model,
-            channels: config.eta.map(|eta| ChannelObserver::new(a, config.gains(eta), dt)),
-            previous: None,
-        }
+        Self { model, channels: config.eta.map(|eta| ChannelObserver::new(a, config.gains(eta), dt)), previous: None }
     }
 
     /// Tick k: the measured state x_k and the thrusts applied over [t_{k-1}, t_k]; returns

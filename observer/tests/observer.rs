@@ -12,10 +12,8 @@
 
 use nalgebra::Vector3;
 use observer::{DisturbanceObserver, ObserverConfig, ObserverMode};
-use plant::nominal::NominalModel;
-use plant::{
-    mix, Disturbance, GroundEffectMode, Plant, PlantConfig, SensorNoiseParams, State, VehicleParams, WindParams, Wrench,
-};
+use plant::{mix, Disturbance, GroundEffectMode, Plant, PlantConfig, SensorNoiseParams, State, VehicleParams, WindParams, Wrench};
+use vehicle::NominalModel;
 
 const DT: f64 = 0.001;
 const ALTITUDE: f64 = 100.0;
@@ -132,14 +130,7 @@ fn linear_fit_relative_residual(t: &[f64], y: &[f64]) -> f64 {
 fn fitted_double_pole_rate(trace: &Trace, tail: f64, lo: f64, hi: f64) -> (f64, f64, usize) {
     let error = trace.error();
     let end_time = *trace.time.last().unwrap();
-    let floor = trace
-        .time
-        .iter()
-        .zip(&error)
-        .filter(|(t, _)| **t >= end_time - tail)
-        .map(|(_, e)| e.abs())
-        .fold(0.0, f64::max)
-        .max(1e-300);
+    let floor = trace.time.iter().zip(&error).filter(|(t, _)| **t >= end_time - tail).map(|(_, e)| e.abs()).fold(0.0, f64::max).max(1e-300);
     let last = error.iter().rposition(|e| e.abs() > 1e2 * floor).expect("a transient above the floor");
     let (t, e) = (&trace.time[..=last], &error[..=last]);
     let cost = |lambda: f64| {
@@ -186,9 +177,7 @@ fn harmonic_error_decays_at_configured_eta_on_roll() {
         let w0 = config.w0;
         let trace = run(&config, Channel::Phi, Drive::Damped, 2500, |t| 3.0 * (w0 * t).cos());
         let (lambda, floor, points) = fitted_double_pole_rate(&trace, 0.5, 0.2 * eta, 4.0 * eta);
-        println!(
-            "phi channel, eta = {eta}: fitted rate {lambda:.3} rad/s over {points} ticks, error floor {floor:.2e}"
-        );
+        println!("phi channel, eta = {eta}: fitted rate {lambda:.3} rad/s over {points} ticks, error floor {floor:.2e}");
         assert!((lambda - eta).abs() < 0.1 * eta, "fitted decay rate {lambda} rad/s, expected eta = {eta} within 10%");
     }
     // The z channel at eta = 15 too, so that each channel is seen at two gains.
@@ -202,8 +191,7 @@ fn harmonic_error_decays_at_configured_eta_on_roll() {
 /// Mean of the estimate over the last second of a trace, divided by the constant disturbance.
 fn steady_ratio(trace: &Trace, value: f64) -> f64 {
     let end = *trace.time.last().unwrap();
-    let tail: Vec<f64> =
-        trace.time.iter().zip(&trace.estimate).filter(|(t, _)| **t > end - 1.0).map(|(_, e)| *e).collect();
+    let tail: Vec<f64> = trace.time.iter().zip(&trace.estimate).filter(|(t, _)| **t > end - 1.0).map(|(_, e)| *e).collect();
     tail.iter().sum::<f64>() / tail.len() as f64 / value
 }
 

@@ -233,14 +233,8 @@ impl DrydenTurbulence {
             let scales = TurbulenceScales::new(self.w20, z)?;
             self.set_coefficients(scales);
         }
-        let gust = Gust {
-            u: self.u.output(),
-            v: self.v_r.gust(),
-            w: self.w_q.gust(),
-            p: self.p.output(),
-            q: self.w_q.rate(),
-            r: self.v_r.rate(),
-        };
+        let gust =
+            Gust { u: self.u.output(), v: self.v_r.gust(), w: self.w_q.gust(), p: self.p.output(), q: self.w_q.rate(), r: self.v_r.rate() };
         if self.step_in_hold == 0 {
             for (noise, stream) in self.noise.iter_mut().zip(self.streams.iter_mut()) {
                 *noise = self.noise_scale * stream.standard_normal();

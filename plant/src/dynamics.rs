@@ -2,10 +2,10 @@
 
 use nalgebra::Vector3;
 
-use crate::ground_effect::{ground_effect_factor, GroundEffectMode};
-use crate::params::VehicleParams;
-use crate::rotors::Wrench;
-use crate::state::State;
+use vehicle::ground_effect::{ground_effect_factor, GroundEffectMode};
+use vehicle::params::VehicleParams;
+use vehicle::rotors::Wrench;
+use vehicle::state::State;
 
 /// Disturbance accelerations added to the equations of motion (SPEC 4.3): translational
 /// (d_x, d_y, d_z) in m/s^2 and angular (d_phi, d_theta, d_psi) in rad/s^2.
@@ -13,6 +13,14 @@ use crate::state::State;
 pub struct Disturbance {
     pub translational: Vector3<f64>,
     pub angular: Vector3<f64>,
+}
+
+impl Disturbance {
+    /// d_x, d_y, d_z, d_phi, d_theta, d_psi: the order of the `truth` message and the digest.
+    pub fn to_array(&self) -> [f64; 6] {
+        let (t, a) = (&self.translational, &self.angular);
+        [t.x, t.y, t.z, a.x, a.y, a.z]
+    }
 }
 
 /// The state derivative of SPEC 2 for a held wrench and disturbance. `ground_effect` is
@@ -43,12 +51,7 @@ pub fn state_derivative(
         (iz - ix) / iy * phidot * psidot + wrench.pitch_torque / iy,
         (ix - iy) / iz * phidot * thetadot + wrench.yaw_torque / iz,
     ) + disturbance.angular;
-    State {
-        position: state.velocity,
-        velocity: acceleration,
-        attitude: state.attitude_rate,
-        attitude_rate: angular_acceleration,
-    }
+    State { position: state.velocity, velocity: acceleration, attitude: state.attitude_rate, attitude_rate: angular_acceleration }
 }
 
 /// Classical RK4 over one plant step with the wrench and disturbance held (zero-order hold),

@@ -4,15 +4,15 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::digest::Digest;
+use crate::digest::{Digest, TruthRecord};
 use crate::dryden::{Gust, TurbulenceError};
 use crate::dynamics::{Disturbance, Integrator};
-use crate::ground_effect::{ground_effect_factor, GroundEffectMode};
-use crate::params::{require_positive, InvalidParameter, VehicleParams};
-use crate::rotors::{clamp_thrusts, Thrusts, Wrench};
 use crate::sensors::{SensorNoise, SensorNoiseParams};
-use crate::state::State;
 use crate::wind::{Wind, WindParams};
+use vehicle::ground_effect::{ground_effect_factor, GroundEffectMode};
+use vehicle::params::{require_positive, InvalidParameter, VehicleParams};
+use vehicle::rotors::{clamp_thrusts, Thrusts, Wrench};
+use vehicle::state::State;
 
 /// The `[plant]` section: integration and ground settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -173,8 +173,9 @@ impl Plant {
     }
 
     /// Step 1 of the tick with a disturbance chosen by the caller instead of the wind (tests
-    /// and experiments that inject a known disturbance). The wind still advances, so that the
-    /// streams stay aligned with an ordinary run.
+    /// that inject a known disturbance). The wind still advances, so that the streams stay
+    /// aligned with an ordinary run. A test hook: only with the `test-hooks` feature.
+    #[cfg(feature = "test-hooks")]
     pub fn sample_with_disturbance(&mut self, disturbance: Disturbance) -> Result<StepSample, TurbulenceError> {
         let time = self.time();
         let (gust, _) = self.wind.step(time, &self.state)?;
@@ -183,12 +184,8 @@ impl Plant {
     }
 
     fn publish(&mut self, gust: Gust) -> StepSample {
-        let ground_effect = ground_effect_factor(
-            self.config.ground_effect,
-            self.state.position.z,
-            self.vehicle.rotor_radius,
-            self.vehicle.rotor_spacing,
-        );
+        let ground_effect =
+            ground_effect_factor(self.config.ground_effect, self.state.position.z, self.vehicle.rotor_radius, self.vehicle.rotor_spacing);
         let sample = StepSample {
             tick: self.tick,
             time: self.time(),
@@ -200,14 +197,14 @@ impl Plant {
             ground_effect,
             on_ground: self.on_ground,
         };
-        let digest = &mut self.truth_digest;
-        digest.u64(sample.tick);
-        digest.f64(sample.time);
-        digest.f64s(&sample.truth.to_array());
-        digest.f64s(sample.disturbance.translational.as_slice());
-        digest.f64s(sample.disturbance.angular.as_slice());
-        digest.f64(ground_effect);
-        digest.u64(u64::from(sample.on_ground));
+        self.truth_digest.record_truth(&TruthRecord {
+            tick: sample.tick,
+            time: sample.time,
+            state: sample.truth.to_array(),
+            disturbance: sample.disturbance.to_array(),
+            ground_effect,
+            on_ground: sample.on_ground,
+        });
         sample
     }
 
@@ -215,17 +212,10 @@ impl Plant {
     /// the disturbance held, resolve ground contact. Returns the thrusts actually applied.
     pub fn apply(&mut self, requested: &Thrusts) -> Thrusts {
         let (thrusts, _) = if self.latched { ([0.0; 4], true) } else { clamp_thrusts(requested, self.vehicle.thrust_max) };
-        self.command_digest.u64(self.tick);
-        self.command_digest.f64s(&thrusts);
+        self.command_digest.record_command(self.tick, &thrusts);
         if !self.latched {
             let wrench = Wrench::from_thrusts(&thrusts, &self.vehicle);
-            let next = self.integrator.step(
-                &self.vehicle,
-                self.config.ground_effect,
-                &self.state,
-                &wrench,
-                &self.disturbance,
-            );
+            let next = self.integrator.step(&self.vehicle, self.config.ground_effect, &self.state, &wrench, &self.disturbance);
             self.state = next;
             self.on_ground = false;
             if next.position.z < 0.0 {

@@ -4,9 +4,9 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::params::{require_non_negative, require_positive, InvalidParameter};
 use crate::rng::Stream;
-use crate::state::State;
+use vehicle::params::{require_non_negative, require_positive, InvalidParameter};
+use vehicle::state::State;
 
 /// The `[noise]` section: standard deviations per channel group (0 = perfect sensor).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -59,11 +59,7 @@ impl ChannelGroup {
     fn new(seed: u64, names: [&str; 3], sigma: f64, correlation: f64) -> Self {
         let mut streams = names.map(|name| Stream::new(seed, name));
         // n_0 ~ N(0, sigma^2): the process starts in its stationary distribution.
-        let error = if sigma > 0.0 {
-            Vector3::from_fn(|i, _| sigma * streams[i].standard_normal())
-        } else {
-            Vector3::zeros()
-        };
+        let error = if sigma > 0.0 { Vector3::from_fn(|i, _| sigma * streams[i].standard_normal()) } else { Vector3::zeros() };
         Self { sigma, correlation, error, streams }
     }
 

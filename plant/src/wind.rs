@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::dryden::{DrydenTurbulence, Gust, TurbulenceError};
 use crate::dynamics::Disturbance;
-use crate::params::{require_non_negative, require_positive, InvalidParameter, VehicleParams};
-use crate::state::State;
+use vehicle::params::{require_non_negative, require_positive, InvalidParameter, VehicleParams};
+use vehicle::state::State;
 
 /// How the Dryden outputs become disturbance accelerations (SPEC 4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -106,8 +106,7 @@ pub struct Wind {
 
 impl Wind {
     pub fn new(params: WindParams, vehicle: &VehicleParams, dt: f64, z: f64, seed: u64) -> Result<Self, TurbulenceError> {
-        let turbulence =
-            DrydenTurbulence::new(params.w20, vehicle.span, dt, params.noise_hold_steps(dt), z, seed)?;
+        let turbulence = DrydenTurbulence::new(params.w20, vehicle.span, dt, params.noise_hold_steps(dt), z, seed)?;
         Ok(Self { params, turbulence, vehicle: *vehicle })
     }
 
@@ -121,8 +120,7 @@ impl Wind {
         let p = &self.params;
         let (sin_dir, cos_dir) = p.direction.sin_cos();
         // Gust frame (u downwind, v to its left, w down) to the z-up inertial frame.
-        let gust_inertial =
-            Vector3::new(gust.u * cos_dir - gust.v * sin_dir, gust.u * sin_dir + gust.v * cos_dir, -gust.w);
+        let gust_inertial = Vector3::new(gust.u * cos_dir - gust.v * sin_dir, gust.u * sin_dir + gust.v * cos_dir, -gust.w);
         let rates = Vector3::new(gust.p, gust.q, gust.r);
         let disturbance = match p.coupling {
             CouplingMode::Paper => {
@@ -142,11 +140,8 @@ impl Wind {
                 let v = &self.vehicle;
                 Disturbance {
                     translational: air_relative * (p.drag_coefficient / v.mass),
-                    angular: Vector3::new(
-                        rates.x / v.inertia_x,
-                        rates.y / v.inertia_y,
-                        rates.z / v.inertia_z,
-                    ) * p.rotational_drag_coefficient,
+                    angular: Vector3::new(rates.x / v.inertia_x, rates.y / v.inertia_y, rates.z / v.inertia_z)
+                        * p.rotational_drag_coefficient,
                 }
             }
         };

@@ -12,18 +12,13 @@ fn run(seed: u64, noise: &SensorNoiseParams, ticks: usize) -> (Plant, Vec<StepSa
     let wind = WindParams { w20: 20.0, horizontal_gusts: true, ..WindParams::default() };
     let start = State::at_rest(Vector3::new(0.0, 0.0, 30.0), 0.0);
     let hover = vehicle.hover_thrust(1.0);
-    let mut plant =
-        Plant::new(vehicle, PlantConfig::default(), &wind, noise, start, [hover; 4], seed).expect("valid altitude");
+    let mut plant = Plant::new(vehicle, PlantConfig::default(), &wind, noise, start, [hover; 4], seed).expect("valid altitude");
     let mut samples = Vec::with_capacity(ticks);
     for k in 0..ticks {
         let t = k as f64 * 1e-3;
         samples.push(plant.sample().expect("valid altitude"));
-        let wrench = Wrench {
-            thrust: 4.0 * hover,
-            roll_torque: 0.002 * (3.0 * t).sin(),
-            pitch_torque: 0.002 * (2.0 * t).cos(),
-            yaw_torque: 0.0005,
-        };
+        let wrench =
+            Wrench { thrust: 4.0 * hover, roll_torque: 0.002 * (3.0 * t).sin(), pitch_torque: 0.002 * (2.0 * t).cos(), yaw_torque: 0.0005 };
         plant.apply(&mix(&wrench, &vehicle));
     }
     (plant, samples)

@@ -67,8 +67,7 @@ impl Model {
             2 => self.second_order(self.sigma_w, self.length_w, omega),
             3 => {
                 let a = 4.0 * b / (PI * v) * omega;
-                self.sigma_w.powi(2) * (0.8 / v) * (PI / (4.0 * b)).powf(1.0 / 3.0)
-                    / (self.length_w.powf(2.0 / 3.0) * (1.0 + a * a))
+                self.sigma_w.powi(2) * (0.8 / v) * (PI / (4.0 * b)).powf(1.0 / 3.0) / (self.length_w.powf(2.0 / 3.0) * (1.0 + a * a))
             }
             4 => {
                 let a = 4.0 * b / (PI * v) * omega;
@@ -124,7 +123,13 @@ fn integrate_positive_axis(f: impl Fn(f64) -> f64) -> f64 {
     for i in 0..=n {
         let x = lo + i as f64 * h;
         let w = x.exp();
-        let weight = if i == 0 || i == n { 1.0 } else if i % 2 == 1 { 4.0 } else { 2.0 };
+        let weight = if i == 0 || i == n {
+            1.0
+        } else if i % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
         sum += weight * f(w) * w;
     }
     sum * h / 3.0
@@ -212,8 +217,7 @@ struct Welch {
 
 impl Welch {
     fn new(channels: usize, segment: usize) -> Self {
-        let window: Vec<f64> =
-            (0..segment).map(|n| 0.5 - 0.5 * (2.0 * PI * n as f64 / segment as f64).cos()).collect();
+        let window: Vec<f64> = (0..segment).map(|n| 0.5 - 0.5 * (2.0 * PI * n as f64 / segment as f64).cos()).collect();
         let window_power = window.iter().map(|w| w * w).sum();
         Self {
             segment,
@@ -288,12 +292,10 @@ fn welch_spectra_match_the_continuous_filters() {
     // Nine octaves: [0.1, 0.2), [0.2, 0.4), ..., [25.6, 51.2) Hz.
     while band_low * 2.0 <= 52.0 {
         let band_high = band_low * 2.0;
-        let bins: Vec<usize> =
-            ((band_low / bin_width).ceil() as usize..).take_while(|&k| (k as f64) * bin_width < band_high).collect();
+        let bins: Vec<usize> = ((band_low / bin_width).ceil() as usize..).take_while(|&k| (k as f64) * bin_width < band_high).collect();
         for (c, name) in CHANNELS.iter().enumerate() {
             let measured: f64 = bins.iter().map(|&k| welch.psd(c, k, dt)).sum::<f64>() / bins.len() as f64;
-            let expected: f64 =
-                bins.iter().map(|&k| model.one_sided_psd(c, k as f64 * bin_width)).sum::<f64>() / bins.len() as f64;
+            let expected: f64 = bins.iter().map(|&k| model.one_sided_psd(c, k as f64 * bin_width)).sum::<f64>() / bins.len() as f64;
             let error_db = 10.0 * (measured / expected).log10();
             assert!(
                 error_db.abs() < 1.0,

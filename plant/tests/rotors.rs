@@ -14,10 +14,7 @@ fn close(a: f64, b: f64, scale: f64) -> bool {
 #[test]
 fn mixer_and_wrench_round_trip() {
     let mut stream = Stream::new(42, "test.mixer");
-    let vehicles = [
-        VehicleParams::default(),
-        VehicleParams { arm_length: 0.31, drag_torque_ratio: 0.023, ..VehicleParams::default() },
-    ];
+    let vehicles = [VehicleParams::default(), VehicleParams { arm_length: 0.31, drag_torque_ratio: 0.023, ..VehicleParams::default() }];
     for vehicle in &vehicles {
         for _ in 0..200 {
             let wrench = Wrench {

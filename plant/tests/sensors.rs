@@ -33,7 +33,9 @@ fn gauss_markov_errors_have_the_configured_std_and_correlation() {
     let series = errors(&params, dt, 9, n);
     let relative_std_of_s = ((2.0 / n as f64) * (1.0 + a * a) / (1.0 - a * a)).sqrt() / 2.0;
     let std_of_r1 = ((1.0 - a * a) / n as f64).sqrt();
-    for (c, sigma) in [(0, params.position), (1, params.position), (2, params.position), (3, params.velocity), (4, params.velocity), (5, params.velocity)] {
+    for (c, sigma) in
+        [(0, params.position), (1, params.position), (2, params.position), (3, params.velocity), (4, params.velocity), (5, params.velocity)]
+    {
         let (variance, r1) = statistics(&series, c);
         let s = variance.sqrt();
         assert!((s / sigma - 1.0).abs() <= 4.0 * relative_std_of_s, "channel {}: s = {s}, sigma = {sigma}", State::COLUMNS[c]);
@@ -70,7 +72,9 @@ fn attitude_and_rate_errors_are_white_with_the_configured_std() {
     let params = SensorNoiseParams::scenario3();
     let n = 1_000_000;
     let series = errors(&params, 0.001, 4, n);
-    for (c, sigma) in [(6, params.attitude), (7, params.attitude), (8, params.attitude), (9, params.rate), (10, params.rate), (11, params.rate)] {
+    for (c, sigma) in
+        [(6, params.attitude), (7, params.attitude), (8, params.attitude), (9, params.rate), (10, params.rate), (11, params.rate)]
+    {
         let (variance, r1) = statistics(&series, c);
         let s = variance.sqrt();
         assert!((s / sigma - 1.0).abs() <= 4.0 * (0.5 / n as f64).sqrt(), "channel {}: s = {s}, sigma = {sigma}", State::COLUMNS[c]);

@@ -1,10 +1,35 @@
-//! CLOCK_MONOTONIC time and the absolute-deadline sleep of the plant's clock (ARCHITECTURE 3).
+//! CLOCK_MONOTONIC time, the absolute-deadline sleep of the plant's clock, and the two ways
+//! the plant keeps time (docs/architecture.md, "The tick").
 
-/// The budget B of a tick of `period_ns` (ARCHITECTURE 3: command[k] counts only if it reaches
-/// the plant by t0 + k P + B, B = 0.8 P): the part of the period the chain may use, leaving
-/// the rest for the plant's integration step before the next wake.
-pub fn budget_ns(period_ns: u64) -> u64 {
-    period_ns * 8 / 10
+use serde::{Deserialize, Serialize};
+
+/// How the plant keeps time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// On the wall clock with a command deadline.
+    Realtime,
+    /// As fast as the loop allows; the plant waits for every command.
+    Lockstep,
+}
+
+impl Mode {
+    /// The mode named `text`.
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "realtime" => Some(Self::Realtime),
+            "lockstep" => Some(Self::Lockstep),
+            _ => None,
+        }
+    }
+
+    /// "realtime" or "lockstep".
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Realtime => "realtime",
+            Self::Lockstep => "lockstep",
+        }
+    }
 }
 
 /// CLOCK_MONOTONIC now, ns.
@@ -18,15 +43,11 @@ pub fn monotonic_ns() -> u64 {
 /// Sleep until CLOCK_MONOTONIC reaches `deadline_ns` (TIMER_ABSTIME: no drift), retrying after
 /// a signal interrupts the sleep.
 pub fn sleep_until_ns(deadline_ns: u64) {
-    let deadline = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
+    let deadline =
+        libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t, tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long };
     loop {
         // SAFETY: the deadline is a valid timespec; the remainder is unused with TIMER_ABSTIME.
-        let result = unsafe {
-            libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &deadline, std::ptr::null_mut())
-        };
+        let result = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &deadline, std::ptr::null_mut()) };
         if result != libc::EINTR {
             break;
         }

@@ -1,33 +1,64 @@
-//! The plant's command inbox (ARCHITECTURE 3, 6): which command the plant applies at a tick.
-//! It applies only the active generation's command for the current tick and refuses every other
-//! (non-finite, wrong tick, inactive generation), counting each refusal; it accounts each shadow
-//! generation's commands (consecutive on-time commands, largest disagreement with the active
-//! one) and decides each switch at the tick the supervisor named, up to [`MAX_SHADOWS`]
-//! pending at once. Pure logic, allocation-free:
-//! the plant role feeds it what it receives.
+//! The plant's command inbox (docs/architecture.md, "The tick", "Swap and failover"): which
+//! command the plant applies at a tick. It applies only the active generation's command for
+//! the current tick and refuses every other (non-finite, wrong tick, inactive generation),
+//! counting each refusal; it accounts each shadow generation's commands (consecutive on-time
+//! commands, largest disagreement with the active one) and decides each switch at the tick the
+//! supervisor named, up to [`MAX_SHADOWS`] pending at once; it fails over to a standby. Pure
+//! logic, allocation-free after construction: the plant role feeds it what it receives.
+//!
+//! The inbox is generic over the command type `C`: it needs only the command's actuator values
+//! (a function given at construction), which it checks for finiteness and compares between
+//! generations.
 
-use crate::messages::{CommandMessage, Control, Header};
-use crate::roles::{Refusals, SequenceCounts};
+use serde::{Deserialize, Serialize};
 
-/// Ticks of active-command thrusts kept to compare a shadow's commands with.
+use crate::protocol::{AckKind, ControlRequest, AS_SOON_AS_READY, READY_WITHIN, SWAP_LEAD};
+use crate::wire::{Header, SequenceCounts};
+
+/// Ticks of active commands kept to compare a shadow's commands with.
 const HISTORY: usize = 1024;
 
 /// Swaps that can be pending at once (`--swap-at` repeated, `kestrel swap` mid-flight).
 pub const MAX_SHADOWS: usize = 4;
 
+/// Commands the plant refused, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Refusals {
+    /// A non-finite actuator value.
+    pub non_finite: u64,
+    /// Of a generation that is neither active, standby nor shadowing.
+    pub inactive_generation: u64,
+    /// Of the active generation, but not for the current tick.
+    pub wrong_tick: u64,
+}
+
+impl Refusals {
+    /// All refusals.
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.inactive_generation + self.wrong_tick
+    }
+}
+
+/// The actuator values of a command: what the inbox checks and compares.
+pub type Actuators<C> = fn(&C) -> &[f64];
+
 /// A controller generation shadowing the active one until its switch tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Shadow {
+pub struct Shadow<C> {
+    /// The shadow's generation.
     pub generation: u64,
+    /// The tick of the decision.
     pub switch_tick: u64,
     /// Consecutive on-time, finite shadow commands ending at `next_tick - 1`.
     pub consecutive: u64,
+    /// The tick after the shadow's last command.
     pub next_tick: u64,
-    /// Largest thrust difference from the active generation over the shadow window (set at
+    /// Largest actuator difference from the active generation over the shadow window (set at
     /// the decision).
     pub max_difference: f64,
     /// The shadow's command for the switch tick, once it arrived.
-    pub candidate: Option<CommandMessage>,
+    pub candidate: Option<C>,
+    /// It sent a non-finite command.
     pub non_finite: bool,
     /// Switch as soon as ready: `switch_tick` is the deadline until N commands are in.
     pub when_ready: bool,
@@ -35,12 +66,19 @@ pub struct Shadow {
 
 /// What the plant applies at a tick whose wait is over.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Resolution {
+pub enum Resolution<C> {
     /// The active generation's command.
-    Served(CommandMessage),
-    /// The standby's command: it is the active generation from now on. `misses`: the active's
-    /// misses that counted against it (fewer than allowed if the supervisor reported it dead).
-    FailedOver { command: CommandMessage, generation: u64, misses: u64 },
+    Served(C),
+    /// The standby's command: it is the active generation from now on.
+    FailedOver {
+        /// The standby's command for this tick.
+        command: C,
+        /// The standby's generation, active from now on.
+        generation: u64,
+        /// The active's misses that counted against it (fewer than allowed if the supervisor
+        /// reported it dead).
+        misses: u64,
+    },
     /// Missed: hold the last command.
     Hold,
     /// Missed more than allowed with no standby to take over: the safe command.
@@ -48,15 +86,19 @@ pub enum Resolution {
 }
 
 /// What the plant does at the switch tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SwapDecision {
-    /// `Control::SWAPPED` or one of the `ROLLED_BACK_*` kinds.
-    pub outcome: u64,
+    /// `Swapped` or one of the rollbacks.
+    pub outcome: AckKind,
+    /// The shadow's generation.
     pub generation: u64,
     /// The generation that was active until the decision.
     pub previous: u64,
+    /// The switch tick.
     pub tick: u64,
+    /// Largest actuator difference over the shadow window.
     pub max_difference: f64,
+    /// Consecutive on-time shadow commands before the switch tick.
     pub consecutive: u64,
 }
 
@@ -73,41 +115,55 @@ pub enum Refusal {
     TooManyPending,
 }
 
+/// The plant's command inbox.
 #[derive(Debug, Clone)]
-pub struct Inbox {
+pub struct Inbox<C> {
+    /// The generation whose commands the plant applies.
     pub active: u64,
-    pub shadows: [Option<Shadow>; MAX_SHADOWS],
+    /// The pending swaps.
+    pub shadows: [Option<Shadow<C>>; MAX_SHADOWS],
     /// Shadow commands that must come before a switch.
     pub required: u64,
-    /// Largest tolerated thrust difference between the generations, N.
+    /// Largest tolerated actuator difference between the generations.
     pub tolerance: f64,
+    /// Commands refused so far.
     pub refused: Refusals,
+    /// The active generation's commands that were not of the current tick.
     pub sequence: SequenceCounts,
     /// A permanent shadow that takes over by itself (ARCHITECTURE 6, failover).
     pub standby: Option<u64>,
     /// The standby's on-time command of the current tick, once it arrived.
-    standby_current: Option<CommandMessage>,
+    standby_current: Option<C>,
     /// The active generation's misses in a row that count against it (see [`Inbox::resolve`]).
     pub active_misses: u64,
-    /// The last generation the supervisor reported dead (`Control::CONTROLLER_DIED`).
+    /// The last generation the supervisor reported dead (`ControllerDied`).
     dead: Option<u64>,
     /// The active command of the current tick, once it arrived.
-    current: Option<CommandMessage>,
+    current: Option<C>,
     current_tick: u64,
     /// (generation, switch tick) of an as-soon-as-ready shadow that just became ready.
     newly_scheduled: Option<(u64, u64)>,
-    active_thrusts: [[f64; 4]; HISTORY],
-    active_ticks: [u64; HISTORY],
-    shadow_thrusts: [[[f64; 4]; HISTORY]; MAX_SHADOWS],
-    shadow_ticks: [[u64; HISTORY]; MAX_SHADOWS],
+    actuators: Actuators<C>,
+    active_history: Box<[C; HISTORY]>,
+    active_ticks: Box<[u64; HISTORY]>,
+    shadow_history: Box<[[C; HISTORY]; MAX_SHADOWS]>,
+    shadow_ticks: Box<[[u64; HISTORY]; MAX_SHADOWS]>,
 }
 
-fn max_difference(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+fn max_difference(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
-impl Inbox {
-    pub fn new(active: u64, required: u64, tolerance: f64) -> Self {
+/// A boxed array built on the heap, never on the stack (the histories are large).
+fn boxed<T: Copy, const N: usize>(value: T) -> Box<[T; N]> {
+    vec![value; N].into_boxed_slice().try_into().unwrap_or_else(|_| unreachable!("a vector of N elements"))
+}
+
+impl<C: Copy + Default> Inbox<C> {
+    /// An inbox applying `active`'s commands, switching after `required` consecutive on-time
+    /// shadow commands that agree within `tolerance`, reading each command's actuator values
+    /// with `actuators`.
+    pub fn new(active: u64, required: u64, tolerance: f64, actuators: Actuators<C>) -> Self {
         Self {
             active,
             shadows: [None; MAX_SHADOWS],
@@ -122,11 +178,16 @@ impl Inbox {
             current: None,
             current_tick: 0,
             newly_scheduled: None,
-            active_thrusts: [[0.0; 4]; HISTORY],
-            active_ticks: [u64::MAX; HISTORY],
-            shadow_thrusts: [[[0.0; 4]; HISTORY]; MAX_SHADOWS],
-            shadow_ticks: [[u64::MAX; HISTORY]; MAX_SHADOWS],
+            actuators,
+            active_history: boxed(C::default()),
+            active_ticks: boxed(u64::MAX),
+            shadow_history: boxed([C::default(); HISTORY]),
+            shadow_ticks: boxed([u64::MAX; HISTORY]),
         }
+    }
+
+    fn finite(&self, command: &C) -> bool {
+        (self.actuators)(command).iter().all(|v| v.is_finite())
     }
 
     /// A new tick begins: nothing has arrived for it yet.
@@ -140,19 +201,17 @@ impl Inbox {
     }
 
     fn in_use(&self, generation: u64) -> bool {
-        generation == self.active
-            || self.standby == Some(generation)
-            || self.shadows.iter().flatten().any(|s| s.generation == generation)
+        generation == self.active || self.standby == Some(generation) || self.shadows.iter().flatten().any(|s| s.generation == generation)
     }
 
-    /// A `SWAP_AT` request from the supervisor, received before tick `next_tick` begins:
-    /// returns the switch tick, or None for [`Control::AS_SOON_AS_READY`] (the tick is named
-    /// once the shadow is ready: [`Inbox::take_newly_scheduled`]).
-    pub fn schedule(&mut self, request: &Control, next_tick: u64) -> Result<Option<u64>, Refusal> {
-        let when_ready = request.tick == Control::AS_SOON_AS_READY;
+    /// A `SwapAt` request from the supervisor, received before tick `next_tick` begins:
+    /// returns the switch tick, or None for [`AS_SOON_AS_READY`] (the tick is named once the
+    /// shadow is ready: [`Inbox::take_newly_scheduled`]).
+    pub fn schedule(&mut self, request: &ControlRequest, next_tick: u64) -> Result<Option<u64>, Refusal> {
+        let when_ready = request.tick == AS_SOON_AS_READY;
         let switch_tick = if when_ready {
-            let within = if request.count == 0 { Control::READY_WITHIN } else { request.count };
-            next_tick + within.max(self.required + Control::SWAP_LEAD)
+            let within = if request.count == 0 { READY_WITHIN } else { request.count };
+            next_tick + within.max(self.required + SWAP_LEAD)
         } else {
             request.tick
         };
@@ -212,14 +271,14 @@ impl Inbox {
 
     /// Take one received command; `on_time` says whether it was published before its own tick's
     /// deadline (always, in lockstep).
-    pub fn receive(&mut self, header: &Header, command: &CommandMessage, on_time: bool) {
+    pub fn receive(&mut self, header: &Header, command: &C, on_time: bool) {
         if header.is_warmup() {
             return;
         }
         let slot = (header.tick % HISTORY as u64) as usize;
         if let Some(index) = self.shadows.iter().position(|s| s.is_some_and(|s| s.generation == header.generation)) {
+            let finite = self.finite(command);
             let shadow = self.shadows[index].as_mut().expect("found above");
-            let finite = command.is_finite();
             shadow.non_finite |= !finite;
             if !finite && shadow.when_ready {
                 // It can never be ready: decided (rolled back) at the next free tick.
@@ -239,12 +298,12 @@ impl Inbox {
                     (false, _) => 0,
                 };
                 shadow.next_tick = header.tick + 1;
-                self.shadow_thrusts[index][slot] = command.thrusts;
+                self.shadow_history[index][slot] = *command;
                 self.shadow_ticks[index][slot] = header.tick;
                 if shadow.when_ready && shadow.consecutive >= self.required {
                     // Ready: the switch a few ticks ahead, on a tick no other swap holds, and
                     // never later than the deadline it had.
-                    let tick = self.free_tick_from(header.tick.max(self.current_tick) + Control::SWAP_LEAD);
+                    let tick = self.free_tick_from(header.tick.max(self.current_tick) + SWAP_LEAD);
                     let shadow = self.shadows[index].as_mut().expect("found above");
                     if tick < shadow.switch_tick {
                         shadow.switch_tick = tick;
@@ -256,7 +315,7 @@ impl Inbox {
             return;
         }
         if Some(header.generation) == self.standby {
-            if header.tick == self.current_tick && on_time && command.is_finite() {
+            if header.tick == self.current_tick && on_time && self.finite(command) {
                 self.standby_current = Some(*command);
             }
             return;
@@ -265,16 +324,16 @@ impl Inbox {
             self.refused.inactive_generation += 1;
         } else if !self.sequence.account(header.tick, self.current_tick) {
             self.refused.wrong_tick += 1;
-        } else if !command.is_finite() {
+        } else if !self.finite(command) {
             self.refused.non_finite += 1;
         } else {
             self.current = Some(*command);
-            self.active_thrusts[slot] = command.thrusts;
+            self.active_history[slot] = *command;
             self.active_ticks[slot] = header.tick;
         }
     }
 
-    /// The supervisor saw the controller of `generation` exit (`Control::CONTROLLER_DIED`). If
+    /// The supervisor saw the controller of `generation` exit (`ControllerDied`). If
     /// it is the active one, the standby takes over at the first tick its command is on time,
     /// without waiting for M misses (ARCHITECTURE 6: "or its process dies").
     pub fn controller_died(&mut self, generation: u64) {
@@ -301,7 +360,7 @@ impl Inbox {
     /// - a miss the standby shared: both late on the same tick means a cause they share (the
     ///   core, the host's stall, the observer), not a failing active controller. Such a tick
     ///   is held and leaves the count as it was; only a command from the active resets it.
-    pub fn resolve(&mut self, allowed: u64, platform: bool) -> Resolution {
+    pub fn resolve(&mut self, allowed: u64, platform: bool) -> Resolution<C> {
         if let Some(command) = self.current {
             self.active_misses = 0;
             return Resolution::Served(command);
@@ -321,7 +380,7 @@ impl Inbox {
                 self.active_misses = 0;
                 self.current = Some(command);
                 let slot = (self.current_tick % HISTORY as u64) as usize;
-                self.active_thrusts[slot] = command.thrusts;
+                self.active_history[slot] = command;
                 self.active_ticks[slot] = self.current_tick;
                 Resolution::FailedOver { command, generation: standby, misses }
             }
@@ -340,7 +399,7 @@ impl Inbox {
     }
 
     /// The active command of the current tick, if it has arrived.
-    pub fn current(&self) -> Option<CommandMessage> {
+    pub fn current(&self) -> Option<C> {
         self.current
     }
 
@@ -356,13 +415,12 @@ impl Inbox {
     /// Whether the current tick has all it waits for: the active command, and at a switch tick
     /// also the shadow's candidate.
     pub fn complete(&self) -> bool {
-        self.current.is_some()
-            && self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.candidate.is_some()))
+        self.current.is_some() && self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.candidate.is_some()))
     }
 
     /// At the switch tick: decide, and return the command to apply now with the decision.
     /// Without a candidate or with too few on-time shadow commands the swap is rolled back.
-    pub fn decide(&mut self) -> Option<(Option<CommandMessage>, SwapDecision)> {
+    pub fn decide(&mut self) -> Option<(Option<C>, SwapDecision)> {
         let index = self.switching_index()?;
         let mut shadow = self.shadows[index].take()?;
         // The disagreement over the shadow window: the N ticks before the switch.
@@ -370,17 +428,18 @@ impl Inbox {
         shadow.max_difference = window
             .filter_map(|tick| {
                 let slot = (tick % HISTORY as u64) as usize;
-                (self.active_ticks[slot] == tick && self.shadow_ticks[index][slot] == tick)
-                    .then(|| max_difference(&self.active_thrusts[slot], &self.shadow_thrusts[index][slot]))
+                (self.active_ticks[slot] == tick && self.shadow_ticks[index][slot] == tick).then(|| {
+                    max_difference((self.actuators)(&self.active_history[slot]), (self.actuators)(&self.shadow_history[index][slot]))
+                })
             })
             .fold(0.0, f64::max);
         let ready = shadow.consecutive >= self.required && shadow.next_tick == shadow.switch_tick;
         let outcome = match shadow.candidate {
-            _ if shadow.non_finite => Control::ROLLED_BACK_NON_FINITE,
-            Some(_) if !ready => Control::ROLLED_BACK_NOT_READY,
-            None => Control::ROLLED_BACK_NOT_READY,
-            Some(_) if shadow.max_difference > self.tolerance => Control::ROLLED_BACK_DISAGREED,
-            Some(_) => Control::SWAPPED,
+            _ if shadow.non_finite => AckKind::RolledBackNonFinite,
+            Some(_) if !ready => AckKind::RolledBackNotReady,
+            None => AckKind::RolledBackNotReady,
+            Some(_) if shadow.max_difference > self.tolerance => AckKind::RolledBackDisagreed,
+            Some(_) => AckKind::Swapped,
         };
         let decision = SwapDecision {
             outcome,
@@ -390,7 +449,7 @@ impl Inbox {
             max_difference: shadow.max_difference,
             consecutive: shadow.consecutive,
         };
-        if outcome == Control::SWAPPED {
+        if outcome == AckKind::Swapped {
             self.active = shadow.generation;
             self.current = shadow.candidate;
         }

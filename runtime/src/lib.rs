@@ -1,22 +1,34 @@
-//! What Kestrel's roles share (ARCHITECTURE 1): the run configuration, the scenarios, the
-//! metrics, and the execution modes that drive the pure `plant`, `observer` and `controller`
-//! step functions. This crate is the glue; it holds no physics and no control math.
+//! Kestrel's runtime: a real-time shared-memory control runtime, and nothing of any vehicle.
+//!
+//! A flight is a pipeline of processes — a plant that owns time, an observer, one active
+//! controller and any number of shadows or a standby, a monitor — exchanging fixed-size
+//! messages over zero-copy iceoryx2 shared memory at a fixed rate, under a supervisor. This
+//! crate is what every such pipeline needs, whatever it controls:
+//!
+//! - [`channel`]: typed channels, declared once (name, payload, port counts), in a namespace per
+//!   run; [`wire`]: the header every message carries; [`protocol`]: the requests and
+//!   acknowledgements between supervisor, plant and controllers, as enums.
+//! - [`pipeline`]: the pipeline's channels and one endpoint per role, which speaks the protocol
+//!   (warm-up, the clock and its deadline, generations, the stop), so that a role's loop only
+//!   steps; [`inbox`]: which command the plant applies at a tick, swaps and failover.
+//! - [`clock`], [`placement`]: absolute-deadline sleeps, cores, priorities, locked memory, and
+//!   what the kernel granted; [`ledger`]: the deadline ledger's histograms.
+//! - [`role`]: a role process's side of its lifecycle; [`supervise`]: child processes and the
+//!   supervisor's one event loop.
+//! - [`service`]: the iceoryx2 service type every process of a run uses.
+//!
+//! docs/architecture.md describes the contract these implement.
 
+#![deny(missing_docs)]
+
+pub mod channel;
 pub mod clock;
-pub mod config;
-pub mod flight_log;
 pub mod inbox;
-pub mod inprocess;
-pub mod ipc;
-pub mod messages;
-pub mod roles;
-pub mod metrics;
-pub mod monitor;
+pub mod ledger;
+pub mod pipeline;
 pub mod placement;
-pub mod scenario;
+pub mod protocol;
+pub mod role;
 pub mod service;
-pub mod trajectory;
-
-pub use config::{Config, ConfigError};
-pub use inprocess::{run_batch, run_inprocess, run_inprocess_with_swaps, LawChange, Divergence, Job, RunError, RunOutcome, TickRecord};
-pub use scenario::{Scenario, ScenarioId};
+pub mod supervise;
+pub mod wire;

@@ -16,9 +16,7 @@ use std::fmt;
 use std::io;
 
 use serde::{Deserialize, Serialize};
-use thread_priority::unix::{
-    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadSchedulePolicy,
-};
+use thread_priority::unix::{set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadSchedulePolicy};
 use thread_priority::{ThreadPriority, ThreadPriorityValue};
 
 // ---------------------------------------------------------------------------------------------
@@ -29,10 +27,15 @@ use thread_priority::{ThreadPriority, ThreadPriorityValue};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
+    /// Owns time and the physical truth.
     Plant,
+    /// Estimates the disturbances.
     Observer,
+    /// Computes the commands (every generation).
     Controller,
+    /// Records every tick, off the critical path.
     Monitor,
+    /// Launches, watches and ends the others.
     Supervisor,
 }
 
@@ -91,6 +94,7 @@ impl fmt::Display for Priority {
 pub struct RolePlacement {
     /// The one core to pin to; `None` lets the process run on every core the kernel allows.
     pub core: Option<usize>,
+    /// The scheduling policy.
     pub priority: Priority,
     /// `mlockall`: every page mapped when the role starts is faulted in and locked, so that the
     /// loop takes no major fault; later mappings are locked as they are touched (see [`apply`]).
@@ -139,9 +143,7 @@ impl RolePlacement {
                     })
                 }
                 "lock" if lock.is_some() => return Err(duplicate()),
-                "lock" => {
-                    lock = Some(parse_on_off(value).ok_or_else(|| invalid(format!("`{value}` is neither on nor off")))?)
-                }
+                "lock" => lock = Some(parse_on_off(value).ok_or_else(|| invalid(format!("`{value}` is neither on nor off")))?),
                 _ => return Err(invalid(format!("unknown key `{key}`"))),
             }
         }
@@ -166,10 +168,15 @@ impl fmt::Display for RolePlacement {
 /// may use ([`available_cores`]).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GraphPlacement {
+    /// The plant's.
     pub plant: RolePlacement,
+    /// The observer's.
     pub observer: RolePlacement,
+    /// Every controller generation's.
     pub controller: RolePlacement,
+    /// The monitor's.
     pub monitor: RolePlacement,
+    /// The supervisor's own.
     pub supervisor: RolePlacement,
 }
 
@@ -239,8 +246,7 @@ impl GraphPlacement {
             let invalid = |problem: String| PlacementError::invalid(PLACEMENT_FLAG, item, problem, PLACEMENT_ALLOWED);
             let (key, value) = split_item(item).ok_or_else(|| invalid("not a role=core pair".into()))?;
             let roles = target_roles(key).ok_or_else(|| invalid(format!("unknown role `{key}`")))?;
-            let core =
-                parse_core(value).ok_or_else(|| invalid(format!("`{value}` is neither a core number nor `any`")))?;
+            let core = parse_core(value).ok_or_else(|| invalid(format!("`{value}` is neither a core number nor `any`")))?;
             if let Some(core) = core {
                 if !cores.contains(&core) {
                     return Err(PlacementError::NoSuchCore {
@@ -282,11 +288,8 @@ impl GraphPlacement {
                 continue;
             }
             let roles = target_roles(key).ok_or_else(|| invalid(format!("unknown role `{key}`")))?;
-            let priority = if value.eq_ignore_ascii_case("normal") {
-                Priority::Normal
-            } else {
-                Priority::Fifo(parse_fifo(value).map_err(invalid)?)
-            };
+            let priority =
+                if value.eq_ignore_ascii_case("normal") { Priority::Normal } else { Priority::Fifo(parse_fifo(value).map_err(invalid)?) };
             for role in roles {
                 next.get_mut(role).priority = priority;
             }
@@ -321,13 +324,33 @@ impl GraphPlacement {
 /// item and what is allowed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum PlacementError {
+    /// A core this process may not use.
     #[error(
         "{flag} `{item}`: core {core} is not available on this machine; cores available: {}, or `any` for no pinning",
         list(.available)
     )]
-    NoSuchCore { flag: &'static str, item: String, core: usize, available: Vec<usize> },
+    NoSuchCore {
+        /// The flag.
+        flag: &'static str,
+        /// The item that names the core.
+        item: String,
+        /// The core.
+        core: usize,
+        /// The cores this process may use.
+        available: Vec<usize>,
+    },
+    /// An item that cannot be read.
     #[error("{flag} `{item}`: {problem}; expected {allowed}")]
-    Invalid { flag: &'static str, item: String, problem: String, allowed: &'static str },
+    Invalid {
+        /// The flag.
+        flag: &'static str,
+        /// The item.
+        item: String,
+        /// What is wrong with it.
+        problem: String,
+        /// What is allowed.
+        allowed: &'static str,
+    },
 }
 
 impl PlacementError {
@@ -350,12 +373,7 @@ fn spec_items<'a>(flag: &'static str, spec: &'a str, allowed: &'static str) -> R
     }
     let items: Vec<&str> = spec.split(',').collect();
     if items.iter().any(|item| item.trim().is_empty()) {
-        return Err(PlacementError::invalid(
-            flag,
-            spec,
-            "an item is empty (two commas in a row, or a trailing comma)".into(),
-            allowed,
-        ));
+        return Err(PlacementError::invalid(flag, spec, "an item is empty (two commas in a row, or a trailing comma)".into(), allowed));
     }
     Ok(items)
 }
@@ -429,6 +447,7 @@ pub struct Granted {
     /// `None` if memory locking was not asked; `Some(0)` if `mlockall` succeeded, else
     /// `Some(errno)`.
     pub mlockall_result: Option<i32>,
+    /// What was asked.
     pub requested: RolePlacement,
     /// One line per request that was not granted, with the OS error or what was read back.
     pub refused: Vec<String>,

@@ -1,10 +1,30 @@
-//! The plant's command inbox (ARCHITECTURE 3, 6): only the active generation's command for the
-//! current tick is applied; everything else is refused and counted by kind; a switch happens at
-//! the named tick only after N consecutive on-time finite shadow commands that agree within the
-//! tolerance, and is rolled back otherwise, leaving the old generation active.
+//! The plant's command inbox (docs/architecture.md, "Swap and failover"): only the active
+//! generation's command for the current tick is applied; everything else is refused and counted
+//! by kind; a switch happens at the named tick only after N consecutive on-time finite shadow
+//! commands that agree within the tolerance, and is rolled back otherwise, leaving the old
+//! generation active. The inbox is generic: these tests give it a command of their own.
 
 use runtime::inbox::{Inbox, Refusal};
-use runtime::messages::{CommandMessage, Control, Header};
+use runtime::protocol::{AckKind, ControlRequest, AS_SOON_AS_READY, SWAP_LEAD};
+use runtime::wire::Header;
+
+/// A command of four actuators and a word the inbox never reads.
+#[derive(Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct CommandMessage {
+    thrusts: [f64; 4],
+    tag: u64,
+}
+
+impl CommandMessage {
+    fn actuators(&self) -> &[f64] {
+        &self.thrusts
+    }
+}
+
+fn new_inbox(active: u64, required: u64, tolerance: f64) -> Inbox<CommandMessage> {
+    Inbox::new(active, required, tolerance, CommandMessage::actuators)
+}
 
 fn command(thrust: f64) -> CommandMessage {
     CommandMessage { thrusts: [thrust; 4], ..CommandMessage::default() }
@@ -22,9 +42,9 @@ fn fly(
     required: u64,
     shadow: impl Fn(u64) -> Option<CommandMessage>,
     on_time: impl Fn(u64) -> bool,
-) -> (Inbox, u64, Option<CommandMessage>) {
-    let mut inbox = Inbox::new(1, required, 1.0);
-    let scheduled = inbox.schedule(&Control { kind: Control::SWAP_AT, generation: 2, tick: switch, ..Control::default() }, 0);
+) -> (Inbox<CommandMessage>, AckKind, Option<CommandMessage>) {
+    let mut inbox = new_inbox(1, required, 1.0);
+    let scheduled = inbox.schedule(&ControlRequest::swap_at(2, switch, 0), 0);
     assert_eq!(scheduled, Ok(Some(switch)));
     for k in 0..=switch {
         inbox.begin(k);
@@ -45,7 +65,7 @@ fn fly(
 #[test]
 fn a_ready_agreeing_shadow_takes_over_exactly_at_the_switch_tick() {
     let (inbox, outcome, applied) = fly(300, 200, |_| Some(command(6.5)), |_| true);
-    assert_eq!(outcome, Control::SWAPPED);
+    assert_eq!(outcome, AckKind::Swapped);
     assert_eq!(applied, Some(command(6.5)), "the shadow's command for the switch tick is applied");
     assert_eq!(inbox.active, 2);
     assert_eq!(inbox.refused.total(), 0, "shadow commands are not refusals");
@@ -55,7 +75,7 @@ fn a_ready_agreeing_shadow_takes_over_exactly_at_the_switch_tick() {
 fn too_few_consecutive_on_time_commands_roll_back() {
     // Late at tick 250: only 49 consecutive on-time commands before the switch at 300.
     let (inbox, outcome, applied) = fly(300, 200, |_| Some(command(6.5)), |k| k != 250);
-    assert_eq!(outcome, Control::ROLLED_BACK_NOT_READY);
+    assert_eq!(outcome, AckKind::RolledBackNotReady);
     assert_eq!(applied, Some(command(6.0)), "the old controller's command is applied");
     assert_eq!(inbox.active, 1, "the old generation stays active");
 }
@@ -63,7 +83,7 @@ fn too_few_consecutive_on_time_commands_roll_back() {
 #[test]
 fn a_shadow_that_never_starts_rolls_back() {
     let (inbox, outcome, applied) = fly(300, 200, |_| None, |_| true);
-    assert_eq!(outcome, Control::ROLLED_BACK_NOT_READY);
+    assert_eq!(outcome, AckKind::RolledBackNotReady);
     assert_eq!((applied, inbox.active), (Some(command(6.0)), 1));
 }
 
@@ -71,20 +91,20 @@ fn a_shadow_that_never_starts_rolls_back() {
 fn a_non_finite_shadow_command_rolls_back() {
     let shadow = |k: u64| Some(if k == 150 { command(f64::NAN) } else { command(6.5) });
     let (inbox, outcome, applied) = fly(400, 200, shadow, |_| true);
-    assert_eq!(outcome, Control::ROLLED_BACK_NON_FINITE);
+    assert_eq!(outcome, AckKind::RolledBackNonFinite);
     assert_eq!((applied, inbox.active), (Some(command(6.0)), 1));
 }
 
 #[test]
 fn a_disagreeing_shadow_rolls_back() {
     let (inbox, outcome, _) = fly(300, 200, |_| Some(command(8.0)), |_| true);
-    assert_eq!(outcome, Control::ROLLED_BACK_DISAGREED, "2 N apart with a 1 N tolerance");
+    assert_eq!(outcome, AckKind::RolledBackDisagreed, "2 N apart with a 1 N tolerance");
     assert_eq!(inbox.active, 1);
 }
 
 #[test]
 fn bad_commands_are_refused_by_kind_and_never_current() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     inbox.begin(10);
     inbox.receive(&header(10, 7), &command(6.0), true);
     inbox.receive(&header(12, 1), &command(6.0), true);
@@ -95,15 +115,15 @@ fn bad_commands_are_refused_by_kind_and_never_current() {
     assert_eq!(inbox.current(), Some(command(6.0)));
 }
 
-fn swap_at(generation: u64, tick: u64) -> Control {
-    Control { kind: Control::SWAP_AT, generation, tick, ..Control::default() }
+fn swap_at(generation: u64, tick: u64) -> ControlRequest {
+    ControlRequest::swap_at(generation, tick, 0)
 }
 
 #[test]
 fn successive_swaps_chain_generations_and_each_compares_with_the_one_active_then() {
     // Generation 2 takes over at 300; generation 3, shadowing all along, takes over from 2 at
     // 600. Each is compared with whoever is active at the time.
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     assert_eq!(inbox.schedule(&swap_at(2, 300), 0), Ok(Some(300)));
     assert_eq!(inbox.schedule(&swap_at(3, 600), 0), Ok(Some(600)));
     let mut decisions = Vec::new();
@@ -119,7 +139,7 @@ fn successive_swaps_chain_generations_and_each_compares_with_the_one_active_then
         assert!(inbox.current().is_some());
     }
     let outcomes: Vec<_> = decisions.iter().map(|(_, d)| (d.tick, d.previous, d.generation, d.outcome)).collect();
-    assert_eq!(outcomes, [(300, 1, 2, Control::SWAPPED), (600, 2, 3, Control::SWAPPED)]);
+    assert_eq!(outcomes, [(300, 1, 2, AckKind::Swapped), (600, 2, 3, AckKind::Swapped)]);
     assert_eq!(decisions[1].1.max_difference, 0.5, "3 compared with 2 over 400..600, not with 1");
     assert_eq!(inbox.active, 3);
     // Generation 1 retired at 300: its commands from then on are refused as inactive.
@@ -128,8 +148,8 @@ fn successive_swaps_chain_generations_and_each_compares_with_the_one_active_then
 
 #[test]
 fn an_as_soon_as_ready_shadow_switches_a_few_ticks_after_its_nth_on_time_command() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
-    let request = Control { count: 1000, ..swap_at(2, Control::AS_SOON_AS_READY) };
+    let mut inbox = new_inbox(1, 200, 1.0);
+    let request = ControlRequest { count: 1000, ..swap_at(2, AS_SOON_AS_READY) };
     assert_eq!(inbox.schedule(&request, 5000), Ok(None), "no tick named before the shadow is ready");
     let mut named = None;
     for k in 5000..5400 {
@@ -145,18 +165,18 @@ fn an_as_soon_as_ready_shadow_switches_a_few_ticks_after_its_nth_on_time_command
         }
         if inbox.switching() {
             let (_, decision) = inbox.decide().expect("decision");
-            assert_eq!((decision.tick, decision.outcome), (5250 + Control::SWAP_LEAD, Control::SWAPPED));
+            assert_eq!((decision.tick, decision.outcome), (5250 + SWAP_LEAD, AckKind::Swapped));
             break;
         }
     }
-    assert_eq!(named, Some((5250, (2, 5250 + Control::SWAP_LEAD))));
+    assert_eq!(named, Some((5250, (2, 5250 + SWAP_LEAD))));
     assert_eq!(inbox.active, 2);
 }
 
 #[test]
 fn an_as_soon_as_ready_shadow_never_ready_is_rolled_back_at_its_deadline() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
-    let request = Control { count: 1000, ..swap_at(2, Control::AS_SOON_AS_READY) };
+    let mut inbox = new_inbox(1, 200, 1.0);
+    let request = ControlRequest { count: 1000, ..swap_at(2, AS_SOON_AS_READY) };
     assert_eq!(inbox.schedule(&request, 0), Ok(None));
     for k in 0..=1000 {
         inbox.begin(k);
@@ -166,7 +186,7 @@ fn an_as_soon_as_ready_shadow_never_ready_is_rolled_back_at_its_deadline() {
         assert_eq!(inbox.take_newly_scheduled(), None);
         if inbox.switching() {
             let (applied, decision) = inbox.decide().expect("decision");
-            assert_eq!((k, decision.outcome, applied), (1000, Control::ROLLED_BACK_NOT_READY, Some(command(6.0))));
+            assert_eq!((k, decision.outcome, applied), (1000, AckKind::RolledBackNotReady, Some(command(6.0))));
         }
     }
     assert_eq!(inbox.active, 1);
@@ -174,7 +194,7 @@ fn an_as_soon_as_ready_shadow_never_ready_is_rolled_back_at_its_deadline() {
 
 #[test]
 fn conflicting_swap_and_standby_requests_are_refused_and_change_nothing() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     assert_eq!(inbox.schedule(&swap_at(2, 99), 100), Err(Refusal::TickPassed));
     assert_eq!(inbox.schedule(&swap_at(1, 500), 100), Err(Refusal::GenerationInUse), "the active generation");
     assert_eq!(inbox.schedule(&swap_at(2, 500), 100), Ok(Some(500)));
@@ -191,7 +211,7 @@ fn conflicting_swap_and_standby_requests_are_refused_and_change_nothing() {
 
 #[test]
 fn a_standby_set_mid_flight_takes_over_on_the_mth_miss() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     inbox.set_standby(3).expect("accepted");
     for k in 0..3 {
         inbox.begin(k);
@@ -208,8 +228,8 @@ fn a_standby_set_mid_flight_takes_over_on_the_mth_miss() {
 
 #[test]
 fn an_as_soon_as_ready_shadow_sending_a_non_finite_command_is_rolled_back_at_the_next_tick() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
-    assert_eq!(inbox.schedule(&swap_at(2, Control::AS_SOON_AS_READY), 0), Ok(None));
+    let mut inbox = new_inbox(1, 200, 1.0);
+    assert_eq!(inbox.schedule(&swap_at(2, AS_SOON_AS_READY), 0), Ok(None));
     let mut decided = None;
     for k in 0..100 {
         inbox.begin(k);
@@ -220,13 +240,13 @@ fn an_as_soon_as_ready_shadow_sending_a_non_finite_command_is_rolled_back_at_the
             break;
         }
     }
-    assert_eq!(decided, Some((41, Control::ROLLED_BACK_NON_FINITE, Some(command(6.0)))));
+    assert_eq!(decided, Some((41, AckKind::RolledBackNonFinite, Some(command(6.0)))));
     assert_eq!(inbox.active, 1);
 }
 
 #[test]
 fn a_platform_miss_is_held_but_not_counted_against_the_active_controller() {
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     inbox.set_standby(2).expect("accepted");
     // Two runtime misses, a platform one (the plant woke late), then a third runtime one: only
     // then, on the third miss that was the controller's, does the standby take over.
@@ -245,7 +265,7 @@ fn a_platform_miss_is_held_but_not_counted_against_the_active_controller() {
 #[test]
 fn a_miss_the_standby_shared_is_held_and_not_counted_against_the_active_controller() {
     use runtime::inbox::Resolution;
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     inbox.set_standby(2).expect("accepted");
     // The active misses every tick from 0 on. At ticks 1, 2 and 3 the standby is late too (a
     // stall they share, as a host stealing the core makes): those are held without counting.
@@ -262,7 +282,7 @@ fn a_miss_the_standby_shared_is_held_and_not_counted_against_the_active_controll
         }
     }
     // A command from the active resets the count: two misses, a served tick, two misses hold.
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     inbox.set_standby(2).expect("accepted");
     for k in 0..5 {
         inbox.begin(k);
@@ -280,7 +300,7 @@ fn a_miss_the_standby_shared_is_held_and_not_counted_against_the_active_controll
 #[test]
 fn a_death_reported_by_the_supervisor_fails_over_at_the_first_on_time_standby_command() {
     use runtime::inbox::Resolution;
-    let mut inbox = Inbox::new(1, 200, 1.0);
+    let mut inbox = new_inbox(1, 200, 1.0);
     inbox.set_standby(2).expect("accepted");
     // The death of a generation that is not active changes nothing.
     inbox.controller_died(7);

@@ -7,8 +7,8 @@
 //! locking (process-wide) is not applied here, only its `VmLck` parser is tested.
 
 use runtime::placement::{
-    apply, available_cores, config_hz, cpu_model, preempt_mode, preemption_from_uname, vmlck_kb, Environment, Granted,
-    GraphPlacement, PlacementError, Priority, Role, RolePlacement,
+    apply, available_cores, config_hz, cpu_model, preempt_mode, preemption_from_uname, vmlck_kb, Environment, Granted, GraphPlacement,
+    PlacementError, Priority, Role, RolePlacement,
 };
 
 const TWO_CORES: [usize; 2] = [0, 1];
@@ -159,27 +159,16 @@ fn malformed_placement_specs_name_the_item() {
     let error = graph.with_placement_among("plant=0,observer=2", &TWO_CORES).unwrap_err();
     assert_eq!(
         error,
-        PlacementError::NoSuchCore {
-            flag: "--placement",
-            item: "observer=2".into(),
-            core: 2,
-            available: TWO_CORES.to_vec()
-        }
+        PlacementError::NoSuchCore { flag: "--placement", item: "observer=2".into(), core: 2, available: TWO_CORES.to_vec() }
     );
     let text = message(error, "--placement", "observer=2");
-    assert!(
-        text.contains("core 2 is not available on this machine") && text.contains("cores available: 0, 1"),
-        "{text:?}"
-    );
+    assert!(text.contains("core 2 is not available on this machine") && text.contains("cores available: 0, 1"), "{text:?}");
     assert_eq!(graph, defaults);
 
     let cores = available_cores();
     let missing = (0..).find(|core| !cores.contains(core)).unwrap();
-    let text = message(
-        GraphPlacement::default().with_placement(&format!("all={missing}")).unwrap_err(),
-        "--placement",
-        &format!("all={missing}"),
-    );
+    let text =
+        message(GraphPlacement::default().with_placement(&format!("all={missing}")).unwrap_err(), "--placement", &format!("all={missing}"));
     let listed = cores.iter().map(usize::to_string).collect::<Vec<_>>().join(", ");
     assert!(text.contains(&format!("cores available: {listed}")), "{text:?}");
 }
@@ -324,11 +313,7 @@ fn apply_pins_and_prioritises_then_reads_back() {
     let fifo = RolePlacement { core: Some(core), priority: Priority::Fifo(10), lock_memory: false };
     let back = RolePlacement { core: None, priority: Priority::Normal, lock_memory: false };
     let granted = apply_in_thread(vec![fifo, back]);
-    println!(
-        "fifo: {}\nnormal: {}",
-        serde_json::to_string(&granted[0]).unwrap(),
-        serde_json::to_string(&granted[1]).unwrap()
-    );
+    println!("fifo: {}\nnormal: {}", serde_json::to_string(&granted[0]).unwrap(), serde_json::to_string(&granted[1]).unwrap());
 
     assert_eq!(granted[0].requested, fifo);
     check_consistent(&granted[0], &allowed);

@@ -7,8 +7,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use controller::LawKind;
-use runtime::inprocess::Loop;
-use runtime::Config;
+use graph::inprocess::Loop;
+use graph::Config;
 
 struct CountingAllocator;
 

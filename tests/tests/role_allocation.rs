@@ -1,7 +1,7 @@
 //! The role processes' per-tick loops allocate nothing after start-up: a counting global
 //! allocator counts every allocation made while a thread is inside its per-tick loop
-//! (`runtime::roles::in_hot_path`, entered after each role's first tick). The plant, observer,
-//! controller and standby-controller loops of `runtime::roles` run here as four threads over a
+//! (`runtime::role::in_hot_path`, entered after each role's first tick). The plant, observer,
+//! controller and standby-controller loops of `graph::roles` run here as four threads over a
 //! real iceoryx2 namespace, in lockstep — iceoryx2's loan, send, notify, receive, wait and
 //! per-tick connection check included, and the standby's adoption of the applied state.
 //!
@@ -13,11 +13,16 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use controller::wire::Sensors;
 use controller::LawKind;
-use runtime::ipc::{Namespace, Receiver, Sender};
-use runtime::messages::{Header, Sensors};
-use runtime::roles::{in_hot_path, run_controller, run_observer, run_plant, Mode};
-use runtime::Config;
+use graph::channels::SENSORS;
+use graph::roles::{run_controller, run_observer, PlantArgs, PlantRole};
+use graph::Config;
+use runtime::channel::{Delivery, Namespace, WaitStrategy};
+use runtime::pipeline::{Mode, TickReader};
+use runtime::placement::{Priority, RolePlacement};
+use runtime::role::{in_hot_path, RoleArgs};
+use runtime::wire::Header;
 
 /// Allocation counts by size class (bytes / 8, up to 4 KiB), while counting.
 static BY_SIZE: [AtomicU64; 512] = [const { AtomicU64::new(0) }; 512];
@@ -71,8 +76,8 @@ fn bare_sends(sends: u64) -> (Vec<u64>, u64) {
     Namespace::cleanup(&run_id);
     let namespace = Namespace::new(&run_id).expect("namespace");
     let node = namespace.node("bare").expect("node");
-    let sender = Sender::<Sensors>::new(&node, &run_id, "sensors", true).expect("sender");
-    let receiver = Receiver::<Sensors>::new(&node, &run_id, "sensors").expect("receiver");
+    let sender = node.sender(&SENSORS, Delivery::Blocking).expect("sender");
+    let receiver = node.receiver(&SENSORS).expect("receiver");
     for tick in 0..10 {
         sender.send(Header { tick, ..Header::default() }, Sensors::default()).expect("send");
         while receiver.try_receive().expect("receive").is_some() {}
@@ -94,38 +99,58 @@ fn bare_sends(sends: u64) -> (Vec<u64>, u64) {
 fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
     let run_id = format!("alloc-{name}-{}", std::process::id());
     Namespace::cleanup(&run_id);
+    let dir = std::env::temp_dir().join(format!("kestrel-{run_id}"));
+    std::fs::create_dir_all(&dir).expect("run directory");
     let mut config = Config::default();
     config.scenario.name = "s1".into();
     config.scenario.wind = Some(20.0);
     config.scenario.duration = Some(seconds);
+    let write = |file: &str, text: String| {
+        let path = dir.join(file);
+        std::fs::write(&path, text).expect("written");
+        path
+    };
+    let config_path = write("config.toml", config.to_toml());
+    let active_setup = write("controller-1.toml", config.controller_setup(LawKind::Dsmndobc).to_toml());
+    let standby_setup = write("controller-2.toml", config.controller_setup(LawKind::Smc).to_toml());
+    let args = |config: &std::path::Path, generation: u64, following: bool| RoleArgs {
+        run_id: run_id.clone(),
+        mode: Mode::Lockstep,
+        wait: WaitStrategy::Event,
+        config: config.to_path_buf(),
+        run_dir: dir.clone(),
+        placement: RolePlacement { core: None, priority: Priority::Normal, lock_memory: false },
+        generation,
+        following,
+    };
+    // The supervisor's part: the tick board the plant writes.
+    let node = Namespace::new(&run_id).expect("namespace").node("test-supervisor").expect("node");
+    let board = TickReader::create(&node).expect("tick board");
     let before = snapshot();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let ticks = std::thread::scope(|scope| {
-        let observer = {
-            let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
-            scope.spawn(move || run_observer(config, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
-        };
-        let controller = {
-            let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
-            scope.spawn(move || {
-                run_controller(config, LawKind::Dsmndobc, 1, false, None, run_id, Mode::Lockstep, || ready.send(()).unwrap())
-            })
-        };
+        let (observer_args, ready) = (args(&config_path, 0, false), ready_tx.clone());
+        let observer = scope.spawn(move || run_observer(&observer_args, |_| ready.send(()).unwrap()).expect("observer runs"));
+        let (controller_args, ready) = (args(&active_setup, 1, false), ready_tx.clone());
+        let controller = scope.spawn(move || run_controller(&controller_args, |_| ready.send(()).unwrap()).expect("controller runs"));
         // A standby following the applied state: the shadow's per-tick path too.
-        let standby = {
-            let (config, run_id, ready) = (&config, &run_id, ready_tx.clone());
-            scope.spawn(move || run_controller(config, LawKind::Smc, 2, true, None, run_id, Mode::Lockstep, || ready.send(()).unwrap()))
-        };
+        let (standby_args, ready) = (args(&standby_setup, 2, true), ready_tx.clone());
+        let standby = scope.spawn(move || run_controller(&standby_args, |_| ready.send(()).unwrap()).expect("standby runs"));
+        // As the supervisor does: the plant starts once every other role's ports exist.
         for _ in 0..3 {
             ready_rx.recv().unwrap();
         }
-        let plant = run_plant(&config, LawKind::Dsmndobc, &[], Some(2), &run_id, Mode::Lockstep, || {}).expect("plant runs");
-        observer.join().unwrap().expect("observer runs");
-        controller.join().unwrap().expect("controller runs");
-        standby.join().unwrap().expect("standby runs");
+        let plant_args = PlantArgs { switches: Vec::new(), standby: Some(2) };
+        let plant = PlantRole::new(&args(&config_path, 0, false), &plant_args).expect("plant builds").run(|_| {}).expect("plant runs");
+        observer.join().unwrap();
+        controller.join().unwrap();
+        standby.join().unwrap();
         plant.ticks
     });
+    assert_eq!(board.tick() + 1, ticks, "the tick board followed the plant");
+    drop((board, node));
     Namespace::cleanup(&run_id);
+    let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(ticks, (seconds * 1000.0) as u64, "the whole flight ran");
     difference(&snapshot(), &before)
 }

@@ -9,33 +9,41 @@
 //! 2. the **transport floor**: a bare three-hop ping-pong over iceoryx2 between three processes
 //!    placed as plant, observer and controller, with the graph's messages and waiting strategy
 //!    (`kestrel bench-role transport-*`, a namespace of its own, removed afterwards);
-//! 3. the **graph**: a realtime `s1` flight, `kestrel fly` as a subprocess with its own run
-//!    directory, whose `report.json` and `histograms.hlog` give every figure of the deadline
-//!    ledger.
+//! 3. the **graph**: a realtime `s1` flight flown by the flight library (`kestrel::flight`) in
+//!    a run directory of its own, whose typed [`FlightReport`] and `histograms.hlog` give every
+//!    figure of the deadline ledger.
 //!
-//! It writes `bench.json`, `bench.txt`, one HdrHistogram interval log per strategy (floors and
-//! graph, ns) and PNG percentile plots, then checks that what it wrote is complete. It asserts no
-//! timing: the targets are evaluated and reported, never enforced.
+//! It writes `bench.json` (a [`BenchReport`], read back with the same type), `bench.txt`, one
+//! HdrHistogram interval log per strategy (floors and graph, ns) and PNG percentile plots, then
+//! checks that what it wrote is complete. It asserts no timing: the targets are evaluated and
+//! reported, never enforced.
 
-use std::io::{BufRead, BufReader, Read};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
-use base64::Engine;
-use clap::Args;
-use crossbeam_channel::Receiver as LineReceiver;
-use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
-use hdrhistogram::serialization::Deserializer;
+use clap::{Args, ValueEnum};
+use controller::LawKind;
+use graph::monitor::MonitorReport;
+use graph::roles::PlantReport;
+use graph::{Config, Divergence, ScenarioId};
 use hdrhistogram::Histogram;
-use runtime::ipc::{Namespace, WaitStrategy};
-use runtime::placement::{self, available_cores, Environment, GraphPlacement, Priority, Role, RolePlacement};
-use runtime::Config;
-use serde_json::{json, Value};
+use runtime::channel::{Namespace, WaitStrategy};
+use runtime::ledger::{read_log, write_log, Percentiles, Stage};
+use runtime::pipeline::{budget_ns, Mode};
+use runtime::placement::{self, available_cores, Environment, Granted, GraphPlacement, Priority, Role, RolePlacement};
+use runtime::role::RoleLine;
+use runtime::supervise::{ChildLine, ChildProcess, Event, EventLoop};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 
+use crate::bench_role::{FloorProcess, HopReport, TimerReport, TransportPlantReport};
+use crate::flight::{Death, Flight, FlightPlan, FlightReport, Program};
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
 
+/// `kestrel bench`'s flags.
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
     /// Seconds of each measurement (timer floor, transport floor, graph) per strategy; 2 is
@@ -45,12 +53,12 @@ pub struct BenchArgs {
     /// Ticks per second of the plant, the timer floor and the transport floor.
     #[arg(long, default_value_t = 1000)]
     pub rate: u32,
-    /// Comma-separated strategies: default, busy, cross-core, dma-latency.
-    #[arg(long, default_value = "default,busy,cross-core,dma-latency")]
-    pub strategies: String,
-    /// none, or cpu: a bounded CPU load (50 % duty) on the core the graph does not use.
-    #[arg(long, default_value = "none")]
-    pub load: String,
+    /// Comma-separated strategies, each once.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "default,busy,cross-core,dma-latency")]
+    pub strategies: Vec<StrategyKind>,
+    /// A load beside the measurements.
+    #[arg(long, value_enum, default_value_t = LoadKind::None)]
+    pub load: LoadKind,
     /// The directory bench.json, the histogram logs, the plots and the flights go to.
     #[arg(long, default_value = "bench")]
     pub out: PathBuf,
@@ -58,7 +66,8 @@ pub struct BenchArgs {
 
 /// A waiting strategy and placement to measure (ARCHITECTURE 4: "other placements and waiting
 /// strategies ... are options, measured by `kestrel bench`").
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
 pub enum StrategyKind {
     /// Event-driven hand-offs on one core under SCHED_FIFO 80/79/78, memory locked: the
     /// runtime's default.
@@ -72,10 +81,12 @@ pub enum StrategyKind {
 }
 
 impl StrategyKind {
-    const ALL: [StrategyKind; 4] = [StrategyKind::Default, StrategyKind::Busy, StrategyKind::CrossCore, StrategyKind::DmaLatency];
+    /// Every strategy, in the order the bench measures them by default.
+    pub const ALL: [StrategyKind; 4] = [StrategyKind::Default, StrategyKind::Busy, StrategyKind::CrossCore, StrategyKind::DmaLatency];
     const ALLOWED: &'static str = "comma-separated strategies, each once, from default, busy, cross-core, dma-latency";
 
-    fn name(self) -> &'static str {
+    /// Its name on the command line, in bench.json and in file names (`cross-core.hlog`).
+    pub fn name(self) -> &'static str {
         match self {
             StrategyKind::Default => "default",
             StrategyKind::Busy => "busy",
@@ -94,7 +105,8 @@ impl StrategyKind {
         }
     }
 
-    fn description(self) -> &'static str {
+    /// What it is, in words.
+    pub fn description(self) -> &'static str {
         match self {
             StrategyKind::Default => "event-driven, plant/observer/controller on one core, SCHED_FIFO 80/79/78, memory locked",
             StrategyKind::Busy => "busy polling (poll and yield), same core, normal scheduler, memory locked",
@@ -103,16 +115,17 @@ impl StrategyKind {
         }
     }
 
-    fn wait(self) -> WaitStrategy {
+    /// How its roles wait for their input.
+    pub fn wait(self) -> WaitStrategy {
         match self {
             StrategyKind::Busy => WaitStrategy::Busy,
             _ => WaitStrategy::Event,
         }
     }
 
-    /// The `kestrel fly --placement` and `--priority` of this strategy on a machine whose
-    /// usable cores are `cores` (None: the graph's default).
-    fn fly_flags(self, cores: &[usize]) -> (Option<String>, Option<String>) {
+    /// Its `--placement` and `--priority` specs, as `kestrel fly` takes them, on a machine
+    /// whose usable cores are `cores` (None: the graph's default).
+    pub fn fly_flags(self, cores: &[usize]) -> (Option<String>, Option<String>) {
         match self {
             StrategyKind::Default | StrategyKind::DmaLatency => (None, None),
             // Everyone under the normal scheduler (a SCHED_FIFO spinner yields only to its own
@@ -126,14 +139,41 @@ impl StrategyKind {
     }
 }
 
+/// `--load`: what runs beside the measurements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LoadKind {
+    /// Nothing.
+    None,
+    /// A bounded CPU load (50 % duty) on the core the graph does not use.
+    Cpu,
+}
+
+impl LoadKind {
+    /// Its name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LoadKind::None => "none",
+            LoadKind::Cpu => "cpu",
+        }
+    }
+}
+
+/// One strategy to measure, its flags resolved into the graph's placement.
+struct StrategyPlan {
+    kind: StrategyKind,
+    placement: GraphPlacement,
+    fly_placement: Option<String>,
+    fly_priority: Option<String>,
+}
+
 /// Every flag checked before anything starts: one message naming the flag, the value and what
 /// is allowed.
 struct Plan {
     duration: f64,
     rate: u32,
     ticks: u64,
-    strategies: Vec<(StrategyKind, GraphPlacement, Option<String>, Option<String>)>,
-    load: bool,
+    strategies: Vec<StrategyPlan>,
+    load: LoadKind,
     cores: Vec<usize>,
     out: PathBuf,
 }
@@ -145,24 +185,19 @@ fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
     if !(10..=10_000).contains(&args.rate) {
         bail!("--rate {} is not allowed: expected ticks per second from 10 to 10000", args.rate);
     }
-    let load = match args.load.as_str() {
-        "none" => false,
-        "cpu" => true,
-        other => bail!("--load {other:?} is not allowed: expected none or cpu"),
-    };
-    let cores = available_cores();
-    let mut kinds = Vec::new();
-    for item in args.strategies.split(',') {
-        let kind = StrategyKind::ALL
-            .into_iter()
-            .find(|k| k.name() == item.trim())
-            .ok_or_else(|| anyhow!("--strategies {:?}: `{}` is not a strategy; expected {}", args.strategies, item.trim(), StrategyKind::ALLOWED))?;
-        if kinds.contains(&kind) {
-            bail!("--strategies {:?}: `{}` is given twice; expected {}", args.strategies, kind.name(), StrategyKind::ALLOWED);
-        }
-        kinds.push(kind);
+    // clap has refused any value that is not a strategy; what is left to refuse is a list that
+    // names one twice, or none.
+    let given = args.strategies.iter().map(|k| k.name()).collect::<Vec<_>>().join(",");
+    if args.strategies.is_empty() {
+        bail!("--strategies {given:?} is not allowed: expected {}", StrategyKind::ALLOWED);
     }
-    let second_core_needed = kinds.contains(&StrategyKind::CrossCore) || load;
+    for (i, kind) in args.strategies.iter().enumerate() {
+        if args.strategies[..i].contains(kind) {
+            bail!("--strategies {given:?}: `{}` is given twice; expected {}", kind.name(), StrategyKind::ALLOWED);
+        }
+    }
+    let cores = available_cores();
+    let second_core_needed = args.strategies.contains(&StrategyKind::CrossCore) || args.load == LoadKind::Cpu;
     if second_core_needed && cores.len() < 2 {
         bail!(
             "--strategies cross-core and --load cpu need two cores; this process may use [{}]",
@@ -170,114 +205,129 @@ fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
         );
     }
     let mut strategies = Vec::new();
-    for kind in kinds {
-        let (placement, priority) = kind.fly_flags(&cores);
-        let mut graph = GraphPlacement::default();
-        if let Some(spec) = &placement {
-            graph.with_placement(spec)?;
+    for &kind in &args.strategies {
+        // Parsed now, before any flight pins a thread of this process: the cores offered are
+        // the process's own.
+        let (fly_placement, fly_priority) = kind.fly_flags(&cores);
+        let mut placement = GraphPlacement::default();
+        if let Some(spec) = &fly_placement {
+            placement.with_placement(spec)?;
         }
-        if let Some(spec) = &priority {
-            graph.with_priority(spec)?;
+        if let Some(spec) = &fly_priority {
+            placement.with_priority(spec)?;
         }
-        strategies.push((kind, graph, placement, priority));
+        strategies.push(StrategyPlan { kind, placement, fly_placement, fly_priority });
     }
     let ticks = (args.duration * f64::from(args.rate)).round() as u64;
-    Ok(Plan { duration: args.duration, rate: args.rate, ticks, strategies, load, cores, out: args.out.clone() })
+    Ok(Plan { duration: args.duration, rate: args.rate, ticks, strategies, load: args.load, cores, out: args.out.clone() })
 }
 
 // ---------------------------------------------------------------------------------------------
 // Child processes
 // ---------------------------------------------------------------------------------------------
 
-/// A `kestrel bench-role` process: its stdout lines arrive on a channel, so that a silent child
-/// cannot hang the bench.
+/// How long a `kestrel bench-role` process has to confirm it is ready.
+const READY_TIMEOUT: Duration = Duration::from_secs(20);
+
+/// A `kestrel bench-role` process, read through the runtime's non-blocking child handling, so
+/// that a silent child cannot hang the bench: it prints `ready {granted}`, then `report {json}`
+/// as it ends.
 struct RoleProcess {
     name: String,
-    child: Child,
-    lines: LineReceiver<String>,
-    granted: Value,
+    child: ChildProcess,
+    events: EventLoop,
+    granted: Option<Granted>,
+    report: Option<String>,
+    /// A line before `ready` that was not of the role protocol.
+    garbage_before_ready: Option<String>,
+    exited: bool,
+    closed: bool,
 }
 
 impl RoleProcess {
-    fn start(name: &str, args: &[String]) -> anyhow::Result<RoleProcess> {
+    fn start(name: &str, kind: FloorProcess, args: &[String]) -> anyhow::Result<RoleProcess> {
         let exe = std::env::current_exe().context("cannot find the kestrel executable")?;
-        let mut child = Command::new(exe)
-            .arg("bench-role")
-            .args(args)
-            .stdout(Stdio::piped())
-            .stdin(Stdio::null())
-            .spawn()
-            .with_context(|| format!("cannot start the {name} process"))?;
-        let stdout = child.stdout.take().expect("stdout is piped");
-        let (sender, lines) = crossbeam_channel::unbounded();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if sender.send(line).is_err() {
-                    return;
-                }
+        let mut command = Command::new(exe);
+        command.arg("bench-role").arg(kind.name()).args(args);
+        let child = ChildProcess::spawn(&mut command).with_context(|| format!("cannot start the {name} process"))?;
+        let events = EventLoop::new(&[]).with_context(|| format!("cannot watch the {name} process"))?;
+        let mut process = RoleProcess {
+            name: name.to_string(),
+            child,
+            events,
+            granted: None,
+            report: None,
+            garbage_before_ready: None,
+            exited: false,
+            closed: false,
+        };
+        let deadline = Instant::now() + READY_TIMEOUT;
+        while process.granted.is_none() {
+            if let Some(line) = &process.garbage_before_ready {
+                bail!("the {name} process said {line:?} before it was ready");
             }
-        });
-        let mut process = RoleProcess { name: name.to_string(), child, lines, granted: Value::Null };
-        match process.lines.recv_timeout(Duration::from_secs(20)) {
-            Ok(line) if line.starts_with("ready") => {
-                process.granted = serde_json::from_str(line["ready".len()..].trim()).unwrap_or(Value::Null);
-                Ok(process)
+            if process.exited || process.closed || Instant::now() >= deadline {
+                bail!(
+                    "the {name} process did not confirm it was ready within {} s ({})",
+                    READY_TIMEOUT.as_secs(),
+                    process.child.exit().map_or("still running".to_string(), |status| status.to_string())
+                );
             }
-            Ok(line) => bail!("the {name} process said {line:?} before it was ready"),
-            Err(_) => bail!("the {name} process did not confirm it was ready within 20 s ({:?})", process.child.try_wait()),
+            process.pump(deadline)?;
         }
+        Ok(process)
     }
 
-    /// Its final JSON line, once it exits successfully within `timeout`.
-    fn finish(mut self, timeout: Duration) -> anyhow::Result<(Value, Value)> {
-        let deadline = Instant::now() + timeout;
-        let mut last = None;
-        loop {
-            match self.lines.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
-                Ok(line) => last = Some(line),
-                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
-                Err(crossbeam_channel::RecvTimeoutError::Timeout) => bail!("the {} process did not finish in time", self.name),
+    /// Wait for what the child does next, at most until `until`, and take it in.
+    fn pump(&mut self, until: Instant) -> anyhow::Result<()> {
+        let events = self
+            .events
+            .wait(std::slice::from_mut(&mut self.child), Some(until))
+            .with_context(|| format!("cannot watch the {} process", self.name))?;
+        for event in events {
+            match event {
+                Event::Line(_, ChildLine::Role(RoleLine::Ready(granted))) => self.granted = Some(*granted),
+                Event::Line(_, ChildLine::Role(RoleLine::Report(json))) => self.report = Some(json),
+                Event::Line(_, ChildLine::Role(RoleLine::Status(_))) => {}
+                Event::Line(_, ChildLine::Garbage(line)) => {
+                    if self.granted.is_none() && self.garbage_before_ready.is_none() {
+                        self.garbage_before_ready = Some(line);
+                    }
+                }
+                Event::Closed(_) => self.closed = true,
+                Event::Exited(..) => self.exited = true,
+                Event::Signal(_) | Event::Readable(_) => {}
             }
         }
-        let status = self.child.wait()?;
+        Ok(())
+    }
+
+    /// What it was granted and its typed report, once it exits successfully within `timeout`.
+    fn finish<R: DeserializeOwned>(mut self, timeout: Duration) -> anyhow::Result<(Granted, R)> {
+        let deadline = Instant::now() + timeout;
+        // Both: its last lines may come after its exit is seen, and its exit after its stdout
+        // closes.
+        while !(self.exited && self.closed) {
+            if Instant::now() >= deadline {
+                bail!("the {} process did not finish in time", self.name);
+            }
+            self.pump(deadline)?;
+        }
+        let status = self.child.exit().ok_or_else(|| anyhow!("the {} process ended unseen", self.name))?;
         if !status.success() {
             bail!("the {} process failed ({status})", self.name);
         }
-        let report = last.and_then(|l| serde_json::from_str::<Value>(&l).ok()).ok_or_else(|| anyhow!("the {} process printed no report", self.name))?;
-        Ok((std::mem::take(&mut self.granted), report))
+        let json = self.report.take().ok_or_else(|| anyhow!("the {} process printed no report", self.name))?;
+        let report = serde_json::from_str(&json).with_context(|| format!("the {} process's report {json:?} cannot be read", self.name))?;
+        let granted = self.granted.take().expect("a started process has confirmed it is ready");
+        Ok((granted, report))
     }
 }
 
-impl Drop for RoleProcess {
-    fn drop(&mut self) {
-        // Reap: a zombie still holds its iceoryx2 port slots (IceoryxNotes).
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-        }
-        let _ = self.child.wait();
-    }
-}
+// A `RoleProcess` that is dropped early kills and reaps its child (`ChildProcess`'s own drop):
+// a zombie still holds its iceoryx2 port slots (IceoryxNotes).
 
-/// Every histogram of an HdrHistogram interval log, by tag.
-pub fn read_log(path: &Path) -> anyhow::Result<Vec<(String, Histogram<u64>)>> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut deserializer = Deserializer::new();
-    let mut out = Vec::new();
-    for entry in IntervalLogIterator::new(&bytes) {
-        if let LogEntry::Interval(interval) = entry.map_err(|e| anyhow!("{}: {e:?}", path.display()))? {
-            let tag = interval.tag().map(|t| t.as_str().to_string()).unwrap_or_default();
-            let encoded = base64::engine::general_purpose::STANDARD
-                .decode(interval.encoded_histogram())
-                .with_context(|| format!("{}: histogram {tag} is not base64", path.display()))?;
-            let histogram: Histogram<u64> = deserializer
-                .deserialize(&mut std::io::Cursor::new(encoded))
-                .map_err(|e| anyhow!("{}: histogram {tag}: {e:?}", path.display()))?;
-            out.push((tag, histogram));
-        }
-    }
-    Ok(out)
-}
-
+/// The histogram tagged `tag` of a log read from `path`, taken out of it.
 fn take(histograms: &mut Vec<(String, Histogram<u64>)>, tag: &str, path: &Path) -> anyhow::Result<Histogram<u64>> {
     let i = histograms.iter().position(|(t, _)| t == tag).ok_or_else(|| anyhow!("{} holds no histogram {tag}", path.display()))?;
     Ok(histograms.remove(i).1)
@@ -287,9 +337,8 @@ fn take(histograms: &mut Vec<(String, Histogram<u64>)>, tag: &str, path: &Path) 
 // The three measurements
 // ---------------------------------------------------------------------------------------------
 
-fn role_args(kind: &str, placement: &RolePlacement, plan: &Plan, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
+fn role_args(placement: &RolePlacement, plan: &Plan, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
     vec![
-        kind.to_string(),
         "--placement".into(),
         placement.to_arg(),
         "--rate".into(),
@@ -312,13 +361,14 @@ fn patience(plan: &Plan) -> Duration {
 
 struct TimerFloor {
     lateness: Histogram<u64>,
-    granted: Value,
+    granted: Granted,
 }
 
 fn timer_floor(plan: &Plan, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TimerFloor> {
     let path = dir.join("timer-floor.hlog");
-    let process = RoleProcess::start("timer floor", &role_args("timer", graph.get(Role::Plant), plan, WaitStrategy::Event, "", &path))?;
-    let (granted, _) = process.finish(patience(plan))?;
+    let args = role_args(graph.get(Role::Plant), plan, WaitStrategy::Event, "", &path);
+    let process = RoleProcess::start("timer floor", FloorProcess::Timer, &args)?;
+    let (granted, _): (Granted, TimerReport) = process.finish(patience(plan))?;
     let mut logs = read_log(&path)?;
     Ok(TimerFloor { lateness: take(&mut logs, "timer_floor", &path)?, granted })
 }
@@ -329,7 +379,7 @@ struct TransportFloor {
     wake: Histogram<u64>,
     misses: u64,
     stale_replies: u64,
-    granted: Value,
+    granted: TransportGranted,
     leftovers: Vec<String>,
 }
 
@@ -342,17 +392,22 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
         let paths = ["transport-observer.hlog", "transport-controller.hlog", "transport-plant.hlog"].map(|f| dir.join(f));
         let observer = RoleProcess::start(
             "transport observer",
-            &role_args("transport-observer", graph.get(Role::Observer), plan, wait, &run_id, &paths[0]),
+            FloorProcess::TransportObserver,
+            &role_args(graph.get(Role::Observer), plan, wait, &run_id, &paths[0]),
         )?;
         let controller = RoleProcess::start(
             "transport controller",
-            &role_args("transport-controller", graph.get(Role::Controller), plan, wait, &run_id, &paths[1]),
+            FloorProcess::TransportController,
+            &role_args(graph.get(Role::Controller), plan, wait, &run_id, &paths[1]),
         )?;
-        let plant =
-            RoleProcess::start("transport plant", &role_args("transport-plant", graph.get(Role::Plant), plan, wait, &run_id, &paths[2]))?;
-        let (plant_granted, plant_report) = plant.finish(patience(plan))?;
-        let (observer_granted, _) = observer.finish(Duration::from_secs(20))?;
-        let (controller_granted, _) = controller.finish(Duration::from_secs(20))?;
+        let plant = RoleProcess::start(
+            "transport plant",
+            FloorProcess::TransportPlant,
+            &role_args(graph.get(Role::Plant), plan, wait, &run_id, &paths[2]),
+        )?;
+        let (plant_granted, plant_report): (Granted, TransportPlantReport) = plant.finish(patience(plan))?;
+        let (observer_granted, _): (Granted, HopReport) = observer.finish(Duration::from_secs(20))?;
+        let (controller_granted, _): (Granted, HopReport) = controller.finish(Duration::from_secs(20))?;
         let mut observer_log = read_log(&paths[0])?;
         let mut controller_log = read_log(&paths[1])?;
         let mut plant_log = read_log(&paths[2])?;
@@ -364,9 +419,9 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
                 take(&mut plant_log, "transport_hop_controller_to_plant", &paths[2])?,
             ],
             wake: take(&mut plant_log, "transport_plant_wake_lateness", &paths[2])?,
-            misses: plant_report["misses"].as_u64().unwrap_or(0),
-            stale_replies: plant_report["stale_replies"].as_u64().unwrap_or(0),
-            granted: json!({"plant": plant_granted, "observer": observer_granted, "controller": controller_granted}),
+            misses: plant_report.misses,
+            stale_replies: plant_report.stale_replies,
+            granted: TransportGranted { plant: plant_granted, observer: observer_granted, controller: controller_granted },
             leftovers: Vec::new(),
         })
     })();
@@ -382,91 +437,77 @@ const GRAPH_FAILOVER_MISSES: u64 = 1000;
 
 /// Misses grouped into bursts: ticks at most `GAP` apart belong to one burst. A burst longer
 /// than one tick is a stall of milliseconds, the host's signature (ARCHITECTURE 4).
-fn miss_bursts(miss_ticks: &[u64]) -> Vec<Value> {
+fn miss_bursts(miss_ticks: &[u64]) -> Vec<MissBurst> {
     const GAP: u64 = 20;
-    let mut bursts: Vec<(u64, u64, u64)> = Vec::new();
+    let mut bursts: Vec<MissBurst> = Vec::new();
     for &tick in miss_ticks {
         match bursts.last_mut() {
-            Some((_, last, count)) if tick <= *last + GAP => {
-                *last = tick;
-                *count += 1;
+            Some(burst) if tick <= burst.last_tick + GAP => {
+                burst.last_tick = tick;
+                burst.misses += 1;
             }
-            _ => bursts.push((tick, tick, 1)),
+            _ => bursts.push(MissBurst { first_tick: tick, last_tick: tick, misses: 1 }),
         }
     }
-    bursts.into_iter().map(|(first, last, misses)| json!({"first_tick": first, "last_tick": last, "misses": misses})).collect()
+    bursts
 }
 
+/// The graph flight of one strategy: its report, the plant's and the monitor's parts of it, and
+/// the ledger's histograms.
 struct GraphRun {
-    report: Value,
+    report: FlightReport,
+    plant: PlantReport,
+    monitor: MonitorReport,
     ledger: Vec<(String, Histogram<u64>)>,
     run_directory: PathBuf,
 }
 
-fn graph_flight(plan: &Plan, kind: StrategyKind, placement: &Option<String>, priority: &Option<String>, dir: &Path) -> anyhow::Result<GraphRun> {
-    let mut config = Config::default();
-    config.runtime.wait = kind.wait();
-    config.plant.dt = 1.0 / f64::from(plan.rate);
+fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<GraphRun> {
+    let mut base = Config::default();
+    base.runtime.wait = strategy.kind.wait();
+    base.plant.dt = 1.0 / f64::from(plan.rate);
     // The bench measures the loop, not the failover: the plant holds the last command through a
     // burst of misses instead of switching to the safe command after M = 3. (The safe command
     // carries zero references, which the plant's divergence check reads as a position error of
     // the whole distance flown, and the flight ends early.) Misses are counted the same way.
-    config.failover.misses = GRAPH_FAILOVER_MISSES;
-    config.validate()?;
-    let config_path = dir.join("graph-config.toml");
-    std::fs::write(&config_path, config.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
+    base.failover.misses = GRAPH_FAILOVER_MISSES;
+    let config = crate::sim::scenario_config(&base, ScenarioId::S1, None, Some(plan.duration), base.seed)?;
     let runs = dir.join("graph");
     std::fs::create_dir_all(&runs).with_context(|| format!("cannot create {}", runs.display()))?;
-    let log_path = dir.join("fly.log");
-    let log = std::fs::File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
-    let exe = std::env::current_exe().context("cannot find the kestrel executable")?;
-    let mut command = Command::new(exe);
-    command
-        .args(["fly", "--mode", "realtime", "--scenario", "s1", "--duration", &plan.duration.to_string()])
-        .arg("--config")
-        .arg(&config_path)
-        .arg("--run-dir")
-        .arg(&runs);
-    if let Some(spec) = placement {
-        command.args(["--placement", spec]);
+    let law = LawKind::Dsmndobc;
+    let flight = Flight::prepare(FlightPlan {
+        config,
+        mode: Mode::Realtime,
+        law,
+        controller: Program::Law(law),
+        swaps: Vec::new(),
+        standby: None,
+        restart: false,
+        placement: strategy.placement.clone(),
+        run_root: runs,
+        executable: std::env::current_exe().context("cannot find the kestrel executable")?,
+        live: false,
+        handle_signals: false,
+    })?;
+    let run_directory = flight.run_dir().to_path_buf();
+    // On a thread of its own: the supervisor applies its placement (a core, a policy) to the
+    // thread that flies, and the bench's own thread stays unpinned, so that the floors' processes
+    // it starts next do not inherit the supervisor's core.
+    let report = std::thread::Builder::new()
+        .name("flight supervisor".into())
+        .spawn(move || flight.fly())
+        .context("cannot start the flight's supervisor thread")?
+        .join()
+        .map_err(|_| anyhow!("the flight's supervisor panicked: see {}", run_directory.display()))??;
+    let text = run_directory.join("report.txt");
+    if report.unhandled_deaths > 0 {
+        let deaths: Vec<String> = report.deaths.iter().filter(|d| !d.handled).map(|d| format!("{} ({})", d.role, d.status)).collect();
+        bail!("the flight lost a process: {}; see {}", deaths.join(", "), text.display());
     }
-    if let Some(spec) = priority {
-        command.args(["--priority", spec]);
-    }
-    let mut child = command
-        .stdin(Stdio::null())
-        .stdout(log.try_clone()?)
-        .stderr(log)
-        .spawn()
-        .context("cannot start kestrel fly")?;
-    let deadline = Instant::now() + patience(plan);
-    let status = loop {
-        if let Some(status) = child.try_wait()? {
-            break status;
-        }
-        if Instant::now() >= deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            bail!("kestrel fly did not finish in time: see {}", log_path.display());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    if !status.success() {
-        let mut text = String::new();
-        let _ = std::fs::File::open(&log_path).and_then(|mut f| f.read_to_string(&mut text));
-        let tail: Vec<&str> = text.lines().rev().take(5).collect();
-        bail!("kestrel fly failed ({status}): {}", tail.into_iter().rev().collect::<Vec<_>>().join(" / "));
-    }
-    let run_directory = std::fs::read_dir(&runs)?
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("report.json").is_file())
-        .ok_or_else(|| anyhow!("kestrel fly left no report.json under {}", runs.display()))?;
-    let report_path = run_directory.join("report.json");
-    let report: Value = serde_json::from_str(&std::fs::read_to_string(&report_path)?)
-        .with_context(|| format!("{} is not JSON", report_path.display()))?;
+    let plant = report.plant.clone().ok_or_else(|| anyhow!("the flight's plant gave no report: see {}", text.display()))?;
+    let monitor = report.monitor.clone().ok_or_else(|| anyhow!("the flight's monitor gave no report: see {}", text.display()))?;
     let ledger = read_log(&run_directory.join("histograms.hlog"))?;
-    Ok(GraphRun { report, ledger, run_directory })
+    Ok(GraphRun { report, plant, monitor, ledger, run_directory })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -478,26 +519,29 @@ fn graph_flight(plan: &Plan, kind: StrategyKind, placement: &Option<String>, pri
 /// 6 µs). `granted` says what was read back, or why it was refused.
 struct DmaLatencyHold {
     _file: Option<std::fs::File>,
-    granted: Value,
+    granted: DmaLatencyGrant,
 }
 
 impl DmaLatencyHold {
     fn hold() -> DmaLatencyHold {
-        use std::io::{Seek, Write};
+        use std::io::{Read, Seek, Write};
         let path = "/dev/cpu_dma_latency";
-        let opened = std::fs::OpenOptions::new().read(true).write(true).open(path);
-        let mut file = match opened {
+        let refused = |reason: String| DmaLatencyHold {
+            _file: None,
+            granted: DmaLatencyGrant { requested_us: 0, read_back_us: None, read_back: None, refused: Some(reason) },
+        };
+        let mut file = match std::fs::OpenOptions::new().read(true).write(true).open(path) {
             Ok(file) => file,
-            Err(e) => return DmaLatencyHold { _file: None, granted: json!({"requested_us": 0, "refused": format!("open {path}: {e}")}) },
+            Err(e) => return refused(format!("open {path}: {e}")),
         };
         if let Err(e) = file.write_all(&0i32.to_ne_bytes()) {
-            return DmaLatencyHold { _file: None, granted: json!({"requested_us": 0, "refused": format!("write 0 to {path}: {e}")}) };
+            return refused(format!("write 0 to {path}: {e}"));
         }
         let mut value = [0u8; 4];
         let read_back = file.rewind().and_then(|_| file.read_exact(&mut value)).map(|_| i32::from_ne_bytes(value));
         let granted = match read_back {
-            Ok(us) => json!({"requested_us": 0, "read_back_us": us}),
-            Err(e) => json!({"requested_us": 0, "read_back": format!("unreadable: {e}")}),
+            Ok(us) => DmaLatencyGrant { requested_us: 0, read_back_us: Some(us), read_back: None, refused: None },
+            Err(e) => DmaLatencyGrant { requested_us: 0, read_back_us: None, read_back: Some(format!("unreadable: {e}")), refused: None },
         };
         DmaLatencyHold { _file: Some(file), granted }
     }
@@ -542,35 +586,332 @@ impl Drop for CpuLoad {
 }
 
 // ---------------------------------------------------------------------------------------------
+// bench.json
+// ---------------------------------------------------------------------------------------------
+
+/// `bench.json`: everything one `kestrel bench` measured, written and read back with this type.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BenchReport {
+    /// The command line that reproduces the run.
+    pub command: String,
+    /// When it started, s since the epoch.
+    pub started_unix_s: u64,
+    /// Seconds of each measurement.
+    pub duration_s: f64,
+    /// Ticks per second.
+    pub rate_hz: u32,
+    /// Ticks of each floor.
+    pub ticks_per_measurement: u64,
+    /// The command budget B = 0.8 P, µs.
+    pub budget_us: f64,
+    /// What ran beside the measurements.
+    pub load: LoadReport,
+    /// The platform measured on.
+    pub environment: Environment,
+    /// Every strategy measured, in the order asked.
+    pub strategies: Vec<StrategyReport>,
+    /// The strategy these measurements support as the default (None: no strategy measured).
+    pub recommended_default: Option<Recommendation>,
+}
+
+/// `load`: `{"kind": "none"}`, or the bounded CPU load and where it ran.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum LoadReport {
+    /// No load.
+    None,
+    /// A thread spinning `duty` of every `period_ms` on `core`.
+    Cpu {
+        /// The core it was pinned to.
+        core: Option<usize>,
+        /// The fraction of each period it spun.
+        duty: f64,
+        /// Its period, ms.
+        period_ms: u64,
+    },
+}
+
+impl LoadReport {
+    /// "none" or "cpu".
+    pub fn kind(&self) -> &'static str {
+        match self {
+            LoadReport::None => LoadKind::None.name(),
+            LoadReport::Cpu { .. } => LoadKind::Cpu.name(),
+        }
+    }
+}
+
+/// count, p50, p99, p99.9, p99.99 and max of a distribution, in µs (ARCHITECTURE 4), rounded
+/// to 10 ns.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PercentilesUs {
+    /// How many values were recorded.
+    pub count: u64,
+    /// Median, µs.
+    pub p50: f64,
+    /// 99th percentile, µs.
+    pub p99: f64,
+    /// 99.9th percentile, µs.
+    pub p99_9: f64,
+    /// 99.99th percentile, µs.
+    pub p99_99: f64,
+    /// The largest value, µs.
+    pub max: f64,
+}
+
+impl PercentilesUs {
+    /// The summary of a distribution summarised in ns.
+    pub fn of(p: &Percentiles) -> Self {
+        Self { count: p.count, p50: us(p.p50), p99: us(p.p99), p99_9: us(p.p999), p99_99: us(p.p9999), max: us(p.max) }
+    }
+
+    /// The summary of a ns histogram.
+    pub fn of_histogram(h: &Histogram<u64>) -> Self {
+        Self::of(&Percentiles::of(h))
+    }
+}
+
+/// graph / floor for each percentile and the maximum, to 3 decimals (None: the floor's is 0).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Ratios {
+    /// Of the medians.
+    pub p50: Option<f64>,
+    /// Of the 99th percentiles.
+    pub p99: Option<f64>,
+    /// Of the 99.9th percentiles.
+    pub p99_9: Option<f64>,
+    /// Of the 99.99th percentiles.
+    pub p99_99: Option<f64>,
+    /// Of the maxima.
+    pub max: Option<f64>,
+}
+
+impl Ratios {
+    /// `graph` over `floor`, both in ns.
+    pub fn of(graph: &Percentiles, floor: &Percentiles) -> Self {
+        let ratio = |a: u64, b: u64| (b != 0).then(|| ((a as f64 / b as f64) * 1000.0).round() / 1000.0);
+        Self {
+            p50: ratio(graph.p50, floor.p50),
+            p99: ratio(graph.p99, floor.p99),
+            p99_9: ratio(graph.p999, floor.p999),
+            p99_99: ratio(graph.p9999, floor.p9999),
+            max: ratio(graph.max, floor.max),
+        }
+    }
+}
+
+/// Everything measured for one strategy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StrategyReport {
+    /// The strategy.
+    pub name: StrategyKind,
+    /// What it is, in words.
+    pub description: String,
+    /// How its roles waited for their input.
+    pub wait: WaitStrategy,
+    /// Its `--placement` spec (None: the graph's default).
+    pub fly_placement: Option<String>,
+    /// Its `--priority` spec (None: the graph's default).
+    pub fly_priority: Option<String>,
+    /// `/dev/cpu_dma_latency` as held for it (None: not held).
+    pub cpu_dma_latency: Option<DmaLatencyGrant>,
+    /// The bare timer's wake-ups.
+    pub timer_floor: TimerFloorReport,
+    /// The bare three-hop ping-pong.
+    pub transport_floor: TransportFloorReport,
+    /// The realtime flight.
+    pub graph: GraphReport,
+    /// Graph over floor.
+    pub ratios: StrategyRatios,
+    /// ARCHITECTURE 4's targets, evaluated, never enforced.
+    pub targets: Targets,
+    /// Its HdrHistogram interval log (floors and graph, ns), in the bench directory.
+    pub histogram_log: String,
+    /// Its percentile plot, in the bench directory.
+    pub plot: String,
+}
+
+/// What `/dev/cpu_dma_latency` said when the bench held it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DmaLatencyGrant {
+    /// What was written, µs.
+    pub requested_us: i32,
+    /// What was read back, µs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub read_back_us: Option<i32>,
+    /// Why the value could not be read back.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub read_back: Option<String>,
+    /// Why the file could not be held.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refused: Option<String>,
+}
+
+/// The timer floor of one strategy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimerFloorReport {
+    /// Wake-up lateness.
+    pub wake_lateness: PercentilesUs,
+    /// Wake-ups later than the budget.
+    pub beyond_budget: u64,
+    /// The same, per million wake-ups.
+    pub beyond_budget_per_million: f64,
+    /// What its process was granted.
+    pub granted: Granted,
+}
+
+/// The transport floor of one strategy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransportFloorReport {
+    /// Publish of the plant-like end's message to its receive of the reply.
+    pub end_to_end: PercentilesUs,
+    /// The first hop.
+    pub hop_plant_to_observer: PercentilesUs,
+    /// The second hop.
+    pub hop_observer_to_controller: PercentilesUs,
+    /// The third hop.
+    pub hop_controller_to_plant: PercentilesUs,
+    /// The plant-like end's wake-up lateness.
+    pub plant_wake_lateness: PercentilesUs,
+    /// Ticks whose reply did not come by the budget.
+    pub misses: u64,
+    /// The same, per million ticks.
+    pub misses_per_million: f64,
+    /// Replies of another tick, skipped.
+    pub stale_replies: u64,
+    /// What its three processes were granted.
+    pub granted: TransportGranted,
+    /// What its namespace left in `/dev/shm` (empty after a clean end).
+    pub namespace_leftovers: Vec<String>,
+}
+
+/// What each process of the transport floor was granted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransportGranted {
+    /// The plant-like end.
+    pub plant: Granted,
+    /// The first middle hop.
+    pub observer: Granted,
+    /// The second middle hop.
+    pub controller: Granted,
+}
+
+/// The graph flight of one strategy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraphReport {
+    /// The flight's run directory.
+    pub run_directory: PathBuf,
+    /// Ticks the plant applied.
+    pub ticks: u64,
+    /// The deadline ledger, by distribution.
+    pub ledger: BTreeMap<Stage, PercentilesUs>,
+    /// The plant's misses.
+    pub misses: Misses,
+    /// Plant wake-ups later than the budget.
+    pub wake_beyond_budget: u64,
+    /// The misses grouped into bursts.
+    pub miss_bursts: Vec<MissBurst>,
+    /// Bursts per million ticks.
+    pub miss_bursts_per_million: f64,
+    /// Why and when the flight stopped early, if it diverged.
+    pub divergence: Option<Divergence>,
+    /// `[failover] misses` of the flight.
+    pub failover_misses: u64,
+    /// The plant's truth digest.
+    pub truth_digest: String,
+    /// What each role was granted, by role name.
+    pub granted: BTreeMap<String, Granted>,
+    /// What the flight left in `/dev/shm` (empty after a clean end).
+    pub namespace_leftovers: Vec<String>,
+    /// Processes that ended without their report, or with a failure.
+    pub deaths: Vec<Death>,
+}
+
+impl GraphReport {
+    /// The ledger's summary of `stage` (empty if the flight had none).
+    pub fn ledger(&self, stage: Stage) -> PercentilesUs {
+        self.ledger.get(&stage).copied().unwrap_or_default()
+    }
+}
+
+/// A flight's misses, counted and per million ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Misses {
+    /// Every miss.
+    pub total: u64,
+    /// Misses whose plant wake-up was already past the budget.
+    pub platform: u64,
+    /// Every other miss.
+    pub runtime: u64,
+    /// `total` per million ticks.
+    pub total_per_million: f64,
+    /// `platform` per million ticks.
+    pub platform_per_million: f64,
+    /// `runtime` per million ticks.
+    pub runtime_per_million: f64,
+}
+
+/// Misses at most 20 ticks apart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MissBurst {
+    /// Its first miss's tick.
+    pub first_tick: u64,
+    /// Its last miss's tick.
+    pub last_tick: u64,
+    /// Its misses.
+    pub misses: u64,
+}
+
+/// Graph over floor, per percentile.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StrategyRatios {
+    /// The graph's end to end over the transport floor's.
+    pub end_to_end_graph_over_transport_floor: Ratios,
+    /// The graph's plant wake-up lateness over the timer floor's.
+    pub plant_wake_lateness_graph_over_timer_floor: Ratios,
+}
+
+/// ARCHITECTURE 4's targets, evaluated (None: the ratio is undefined).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Targets {
+    /// The graph's end-to-end median within 1.3 x the transport floor's.
+    pub end_to_end_p50_within_1_3x_of_transport_floor: Option<bool>,
+    /// The graph's end-to-end p99 within 1.5 x the transport floor's.
+    pub end_to_end_p99_within_1_5x_of_transport_floor: Option<bool>,
+    /// The plant's wake-up p99 within 1.2 x the timer floor's.
+    pub plant_wake_p99_within_1_2x_of_timer_floor: Option<bool>,
+    /// No miss the platform does not explain.
+    pub zero_runtime_misses: bool,
+    /// A platform miss is one whose plant wake-up was already past the budget; it is matched
+    /// when the bare timer showed wake-ups that late too in the same run.
+    pub platform_misses_matched_by_timer_floor_delays: bool,
+}
+
+/// The strategy these measurements support as the default, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Recommendation {
+    /// The strategy.
+    pub strategy: StrategyKind,
+    /// The rule that chose it.
+    pub rule: String,
+    /// The strategies tied on miss bursts.
+    pub tied: Vec<StrategyKind>,
+    /// Its graph's miss bursts.
+    pub miss_bursts: u64,
+    /// Its graph's misses per million ticks.
+    pub misses_per_million: f64,
+    /// Its graph's runtime misses per million ticks.
+    pub runtime_misses_per_million: f64,
+    /// Its graph's end-to-end p99, µs.
+    pub end_to_end_p99_us: f64,
+}
+
+// ---------------------------------------------------------------------------------------------
 // Figures
 // ---------------------------------------------------------------------------------------------
 
 fn us(ns: u64) -> f64 {
     (ns as f64 / 10.0).round() / 100.0
-}
-
-const PERCENTILES: [(&str, f64); 4] = [("p50", 0.5), ("p99", 0.99), ("p99_9", 0.999), ("p99_99", 0.9999)];
-
-/// count, p50, p99, p99.9, p99.99 and max of a ns histogram, in µs (ARCHITECTURE 4).
-fn summary(h: &Histogram<u64>) -> Value {
-    let mut out = serde_json::Map::new();
-    out.insert("count".into(), json!(h.len()));
-    for (name, q) in PERCENTILES {
-        out.insert(name.into(), json!(us(h.value_at_quantile(q))));
-    }
-    out.insert("max".into(), json!(us(h.max())));
-    Value::Object(out)
-}
-
-/// graph / floor for each percentile and the maximum.
-fn ratios(graph: &Histogram<u64>, floor: &Histogram<u64>) -> Value {
-    let ratio = |a: u64, b: u64| if b == 0 { Value::Null } else { json!(((a as f64 / b as f64) * 1000.0).round() / 1000.0) };
-    let mut out = serde_json::Map::new();
-    for (name, q) in PERCENTILES {
-        out.insert(name.into(), ratio(graph.value_at_quantile(q), floor.value_at_quantile(q)));
-    }
-    out.insert("max".into(), ratio(graph.max(), floor.max()));
-    Value::Object(out)
 }
 
 fn per_million(count: u64, ticks: u64) -> f64 {
@@ -581,42 +922,43 @@ fn per_million(count: u64, ticks: u64) -> f64 {
     }
 }
 
-/// Values of `h` above `limit_ns`.
+/// How many values of `h` exceed `limit_ns`.
 fn count_above(h: &Histogram<u64>, limit_ns: u64) -> u64 {
     h.iter_recorded().filter(|v| v.value_iterated_to() > limit_ns).map(|v| v.count_at_value()).sum()
 }
 
-/// Everything measured for one strategy, as bench.json holds it, and its plots and log.
-#[allow(clippy::too_many_arguments)]
-fn strategy_json(
+/// Everything measured for one strategy, as bench.json holds it; writes its plot and log.
+fn strategy_report(
     plan: &Plan,
-    kind: StrategyKind,
-    placement: &Option<String>,
-    priority: &Option<String>,
-    timer: &TimerFloor,
-    transport: &TransportFloor,
-    graph: &GraphRun,
-    dma: Option<&Value>,
-) -> anyhow::Result<Value> {
-    let ledger = |name: &str| graph.ledger.iter().find(|(t, _)| t == name).map(|(_, h)| h);
-    let end_to_end = ledger("end_to_end").ok_or_else(|| anyhow!("the flight's histograms.hlog has no end_to_end"))?;
-    let wake = ledger("plant_wake_lateness").ok_or_else(|| anyhow!("the flight's histograms.hlog has no plant_wake_lateness"))?;
+    strategy: &StrategyPlan,
+    timer: TimerFloor,
+    transport: TransportFloor,
+    graph: GraphRun,
+    dma: Option<DmaLatencyGrant>,
+) -> anyhow::Result<StrategyReport> {
+    let kind = strategy.kind;
+    let hlog = graph.run_directory.join("histograms.hlog");
+    let histogram = |stage: Stage| {
+        graph
+            .ledger
+            .iter()
+            .find(|(t, _)| t == stage.name())
+            .map(|(_, h)| h)
+            .ok_or_else(|| anyhow!("{} has no {}", hlog.display(), stage.name()))
+    };
+    let end_to_end = histogram(Stage::EndToEnd)?;
+    let wake = histogram(Stage::PlantWakeLateness)?;
     let period_ns = (1e9 / f64::from(plan.rate)).round() as u64;
-    let budget_ns = runtime::clock::budget_ns(period_ns);
-    let plant = &graph.report["plant"];
-    let ticks = plant["ticks"].as_u64().unwrap_or(0);
-    let misses = plant["misses"].as_u64().unwrap_or(0);
-    let platform = plant["platform_misses"].as_u64().unwrap_or(0);
-    let runtime_misses = plant["runtime_misses"].as_u64().unwrap_or(0);
-    let e2e_ratio = ratios(end_to_end, &transport.end_to_end);
-    let wake_ratio = ratios(wake, &timer.lateness);
-    let within = |ratio: &Value, key: &str, limit: f64| ratio[key].as_f64().map(|r| r <= limit);
+    let budget_ns = budget_ns(period_ns);
+    let plant = &graph.plant;
+    let ticks = plant.ticks;
+    let ledger = &graph.monitor.ledger;
+    let e2e_ratio = Ratios::of(ledger.get(Stage::EndToEnd), &Percentiles::of(&transport.end_to_end));
+    let wake_ratio = Ratios::of(ledger.get(Stage::PlantWakeLateness), &Percentiles::of(&timer.lateness));
+    let within = |ratio: Option<f64>, limit: f64| ratio.map(|r| r <= limit);
     let timer_beyond = count_above(&timer.lateness, budget_ns);
     let graph_beyond = count_above(wake, budget_ns);
-    let miss_ticks: Vec<u64> =
-        graph.report["monitor"]["miss_ticks"].as_array().map(|t| t.iter().filter_map(Value::as_u64).collect()).unwrap_or_default();
-    let bursts = miss_bursts(&miss_ticks);
-    let ledger_json: serde_json::Map<String, Value> = graph.ledger.iter().map(|(t, h)| (t.clone(), summary(h))).collect();
+    let bursts = miss_bursts(&graph.monitor.miss_ticks);
 
     // The per-strategy histogram log (floors and graph, ns) and plot.
     let log_name = format!("{}.hlog", kind.name());
@@ -630,13 +972,14 @@ fn strategy_json(
     ];
     tagged.extend(graph.ledger.iter().map(|(t, h)| (format!("graph_{t}"), h)));
     let refs: Vec<(&str, &Histogram<u64>)> = tagged.iter().map(|(t, h)| (t.as_str(), *h)).collect();
-    let seconds = Duration::from_secs_f64(plan.duration);
-    crate::bench_role::write_log(
-        &plan.out.join(&log_name),
+    let log_path = plan.out.join(&log_name);
+    write_log(
+        &log_path,
         &format!("Kestrel bench, strategy {}: floors and graph, ns", kind.name()),
         &refs,
-        seconds,
-    )?;
+        Duration::from_secs_f64(plan.duration),
+    )
+    .with_context(|| format!("cannot write {}", log_path.display()))?;
     let plot_name = format!("{}.png", kind.name());
     percentile_plot(
         &plan.out.join(&plot_name),
@@ -648,67 +991,64 @@ fn strategy_json(
             PercentileSeries { label: "graph: end to end".into(), points: percentile_points(end_to_end) },
         ],
     )?;
-    Ok(json!({
-        "name": kind.name(),
-        "description": kind.description(),
-        "wait": kind.wait().name(),
-        "fly_placement": placement,
-        "fly_priority": priority,
-        "cpu_dma_latency": dma,
-        "timer_floor": {
-            "wake_lateness": summary(&timer.lateness),
-            "beyond_budget": timer_beyond,
-            "beyond_budget_per_million": per_million(timer_beyond, timer.lateness.len()),
-            "granted": timer.granted,
+    Ok(StrategyReport {
+        name: kind,
+        description: kind.description().to_string(),
+        wait: kind.wait(),
+        fly_placement: strategy.fly_placement.clone(),
+        fly_priority: strategy.fly_priority.clone(),
+        cpu_dma_latency: dma,
+        timer_floor: TimerFloorReport {
+            wake_lateness: PercentilesUs::of_histogram(&timer.lateness),
+            beyond_budget: timer_beyond,
+            beyond_budget_per_million: per_million(timer_beyond, timer.lateness.len()),
+            granted: timer.granted,
         },
-        "transport_floor": {
-            "end_to_end": summary(&transport.end_to_end),
-            "hop_plant_to_observer": summary(&transport.hops[0]),
-            "hop_observer_to_controller": summary(&transport.hops[1]),
-            "hop_controller_to_plant": summary(&transport.hops[2]),
-            "plant_wake_lateness": summary(&transport.wake),
-            "misses": transport.misses,
-            "misses_per_million": per_million(transport.misses, plan.ticks),
-            "stale_replies": transport.stale_replies,
-            "granted": transport.granted,
-            "namespace_leftovers": transport.leftovers,
+        transport_floor: TransportFloorReport {
+            end_to_end: PercentilesUs::of_histogram(&transport.end_to_end),
+            hop_plant_to_observer: PercentilesUs::of_histogram(&transport.hops[0]),
+            hop_observer_to_controller: PercentilesUs::of_histogram(&transport.hops[1]),
+            hop_controller_to_plant: PercentilesUs::of_histogram(&transport.hops[2]),
+            plant_wake_lateness: PercentilesUs::of_histogram(&transport.wake),
+            misses: transport.misses,
+            misses_per_million: per_million(transport.misses, plan.ticks),
+            stale_replies: transport.stale_replies,
+            granted: transport.granted,
+            namespace_leftovers: transport.leftovers,
         },
-        "graph": {
-            "run_directory": graph.run_directory.display().to_string(),
-            "ticks": ticks,
-            "ledger": ledger_json,
-            "misses": {
-                "total": misses, "platform": platform, "runtime": runtime_misses,
-                "total_per_million": per_million(misses, ticks),
-                "platform_per_million": per_million(platform, ticks),
-                "runtime_per_million": per_million(runtime_misses, ticks),
+        graph: GraphReport {
+            run_directory: graph.run_directory.clone(),
+            ticks,
+            ledger: Stage::ALL.into_iter().map(|stage| (stage, PercentilesUs::of(ledger.get(stage)))).collect(),
+            misses: Misses {
+                total: plant.misses,
+                platform: plant.platform_misses,
+                runtime: plant.runtime_misses,
+                total_per_million: per_million(plant.misses, ticks),
+                platform_per_million: per_million(plant.platform_misses, ticks),
+                runtime_per_million: per_million(plant.runtime_misses, ticks),
             },
-            "wake_beyond_budget": graph_beyond,
-            "miss_bursts": bursts,
-            "miss_bursts_per_million": per_million(bursts.len() as u64, ticks),
-            "divergence": plant["divergence"],
-            "failover_misses": GRAPH_FAILOVER_MISSES,
-            "truth_digest": plant["truth_digest"],
-            "granted": graph.report["placement"],
-            "namespace_leftovers": graph.report["namespace_leftovers"],
-            "deaths": graph.report["deaths"],
+            wake_beyond_budget: graph_beyond,
+            miss_bursts_per_million: per_million(bursts.len() as u64, ticks),
+            miss_bursts: bursts,
+            divergence: plant.divergence.clone(),
+            failover_misses: GRAPH_FAILOVER_MISSES,
+            truth_digest: plant.truth_digest.clone(),
+            granted: graph.report.placement.clone(),
+            namespace_leftovers: graph.report.namespace_leftovers.clone(),
+            deaths: graph.report.deaths.clone(),
         },
-        "ratios": {
-            "end_to_end_graph_over_transport_floor": e2e_ratio,
-            "plant_wake_lateness_graph_over_timer_floor": wake_ratio,
+        ratios: StrategyRatios { end_to_end_graph_over_transport_floor: e2e_ratio, plant_wake_lateness_graph_over_timer_floor: wake_ratio },
+        targets: Targets {
+            end_to_end_p50_within_1_3x_of_transport_floor: within(e2e_ratio.p50, 1.3),
+            end_to_end_p99_within_1_5x_of_transport_floor: within(e2e_ratio.p99, 1.5),
+            plant_wake_p99_within_1_2x_of_timer_floor: within(wake_ratio.p99, 1.2),
+            zero_runtime_misses: plant.runtime_misses == 0,
+            platform_misses_matched_by_timer_floor_delays: plant.platform_misses == 0 || timer_beyond > 0,
         },
-        "targets": {
-            "end_to_end_p50_within_1_3x_of_transport_floor": within(&e2e_ratio, "p50", 1.3),
-            "end_to_end_p99_within_1_5x_of_transport_floor": within(&e2e_ratio, "p99", 1.5),
-            "plant_wake_p99_within_1_2x_of_timer_floor": within(&wake_ratio, "p99", 1.2),
-            "zero_runtime_misses": runtime_misses == 0,
-            // A platform miss is one whose plant wake-up was already past the budget; it is
-            // matched when the bare timer showed wake-ups that late too in the same run.
-            "platform_misses_matched_by_timer_floor_delays": platform == 0 || timer_beyond > 0,
-        },
-        "histogram_log": log_name,
-        "plot": plot_name,
-    }))
+        histogram_log: log_name,
+        plot: plot_name,
+    })
 }
 
 /// The strategy these measurements support as the default (ARCHITECTURE 4: the default is to
@@ -721,172 +1061,169 @@ fn strategy_json(
 /// fewest by no more than two standard deviations (2 √(a + b)) is tied with it. Among the tied,
 /// the current default stays unless it is not among them (a change of default needs evidence);
 /// otherwise the lowest graph end-to-end p99 wins.
-fn recommend(strategies: &[Value]) -> Value {
-    let ticks = |s: &Value| s["graph"]["ticks"].as_u64().unwrap_or(0).max(1) as f64;
-    let bursts = |s: &Value| s["graph"]["miss_bursts"].as_array().map_or(f64::INFINITY, |b| b.len() as f64);
-    let p99 = |s: &Value| s["graph"]["ledger"]["end_to_end"]["p99"].as_f64().unwrap_or(f64::INFINITY);
-    let Some(reference_ticks) = strategies.iter().map(ticks).reduce(f64::max) else { return Value::Null };
+fn recommend(strategies: &[StrategyReport]) -> Option<Recommendation> {
+    let ticks = |s: &StrategyReport| s.graph.ticks.max(1) as f64;
+    let bursts = |s: &StrategyReport| s.graph.miss_bursts.len() as f64;
+    let p99 = |s: &StrategyReport| s.graph.ledger(Stage::EndToEnd).p99;
+    let reference_ticks = strategies.iter().map(ticks).reduce(f64::max)?;
     // Bursts scaled to the longest flight, so that a shorter one is not favoured.
-    let scaled = |s: &Value| bursts(s) * reference_ticks / ticks(s);
+    let scaled = |s: &StrategyReport| bursts(s) * reference_ticks / ticks(s);
     let fewest = strategies.iter().map(scaled).fold(f64::INFINITY, f64::min);
-    let tied: Vec<&Value> = strategies.iter().filter(|s| scaled(s) - fewest <= 2.0 * (scaled(s) + fewest).sqrt()).collect();
-    let default = tied.iter().find(|s| s["name"] == StrategyKind::Default.name());
-    let best = default.copied().or_else(|| tied.iter().copied().min_by(|a, b| p99(a).total_cmp(&p99(b))));
-    match best {
-        Some(best) => json!({
-            "strategy": best["name"],
-            "rule": "fewest miss bursts (misses at most 20 ticks apart); strategies within two Poisson standard deviations of the fewest are tied; among the tied the default stays, else the lowest graph end-to-end p99",
-            "tied": tied.iter().map(|s| s["name"].clone()).collect::<Vec<_>>(),
-            "miss_bursts": best["graph"]["miss_bursts"].as_array().map_or(0, |b| b.len()),
-            "misses_per_million": best["graph"]["misses"]["total_per_million"],
-            "runtime_misses_per_million": best["graph"]["misses"]["runtime_per_million"],
-            "end_to_end_p99_us": best["graph"]["ledger"]["end_to_end"]["p99"],
-        }),
-        None => Value::Null,
-    }
+    let tied: Vec<&StrategyReport> = strategies.iter().filter(|s| scaled(s) - fewest <= 2.0 * (scaled(s) + fewest).sqrt()).collect();
+    let default = tied.iter().find(|s| s.name == StrategyKind::Default);
+    let best = default.copied().or_else(|| tied.iter().copied().min_by(|a, b| p99(a).total_cmp(&p99(b))))?;
+    Some(Recommendation {
+        strategy: best.name,
+        rule: "fewest miss bursts (misses at most 20 ticks apart); strategies within two Poisson standard deviations of the fewest are tied; among the tied the default stays, else the lowest graph end-to-end p99".into(),
+        tied: tied.iter().map(|s| s.name).collect(),
+        miss_bursts: best.graph.miss_bursts.len() as u64,
+        misses_per_million: best.graph.misses.total_per_million,
+        runtime_misses_per_million: best.graph.misses.runtime_per_million,
+        end_to_end_p99_us: p99(best),
+    })
 }
 
-fn row(name: &str, s: &Value) -> String {
-    let f = |k: &str| s[k].as_f64().map_or("-".to_string(), |v| format!("{v:.1}"));
-    format!(
-        "  {name:<46}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
-        s["count"].as_u64().unwrap_or(0),
-        f("p50"),
-        f("p99"),
-        f("p99_9"),
-        f("p99_99"),
-        f("max")
-    )
+// ---------------------------------------------------------------------------------------------
+// bench.txt, and the completeness check
+// ---------------------------------------------------------------------------------------------
+
+fn row(name: &str, s: &PercentilesUs) -> String {
+    format!("  {name:<46}{:>9}{:>10.1}{:>10.1}{:>10.1}{:>10.1}{:>10.1}\n", s.count, s.p50, s.p99, s.p99_9, s.p99_99, s.max)
 }
 
-/// The same figures as bench.json, as a table per strategy.
-fn render(bench: &Value) -> String {
+/// A compact JSON object of a part of bench.json (the targets, a grant), as bench.txt shows it.
+fn compact<T: Serialize>(value: &T) -> String {
+    serde_json::to_string(value).expect("bench.json's parts serialise")
+}
+
+/// The same figures as bench.json, as a table per strategy. Rates and per-million figures are
+/// shown as bench.json writes them (`{:?}` keeps the decimal point of whole numbers: 0.0, 50.0).
+fn render(bench: &BenchReport) -> String {
     let mut out = String::new();
-    let env = &bench["environment"];
+    let env = &bench.environment;
     out += &format!(
-        "kestrel bench: {} s per measurement at {} Hz, load {}\nmachine: {} ({} cores), kernel {}, preemption {}, HZ {}, governor {}, idle driver {}, isolated cores {}, default timer slack {} ns, sched_rt_runtime_us {}\n",
-        bench["duration_s"], bench["rate_hz"], bench["load"]["kind"].as_str().unwrap_or("none"),
-        env["cpu_model"].as_str().unwrap_or("?"), env["cores"], env["kernel"].as_str().unwrap_or("?"),
-        env["preemption"].as_str().unwrap_or("?"), env["hz"].as_str().unwrap_or("?"), env["governor"].as_str().unwrap_or("?"),
-        env["cpuidle_driver"].as_str().unwrap_or("?"), env["isolated_cores"].as_str().unwrap_or("?"),
-        env["timer_slack_ns"].as_str().unwrap_or("?"), env["sched_rt_runtime_us"].as_str().unwrap_or("?"),
+        "kestrel bench: {:?} s per measurement at {} Hz, load {}\nmachine: {} ({} cores), kernel {}, preemption {}, HZ {}, governor {}, idle driver {}, isolated cores {}, default timer slack {} ns, sched_rt_runtime_us {}\n",
+        bench.duration_s, bench.rate_hz, bench.load.kind(),
+        env.cpu_model, env.cores, env.kernel, env.preemption, env.hz, env.governor,
+        env.cpuidle_driver, env.isolated_cores, env.timer_slack_ns, env.sched_rt_runtime_us,
     );
-    for s in bench["strategies"].as_array().into_iter().flatten() {
-        out += &format!("\n== {} ({}), wait = {}\n", s["name"].as_str().unwrap_or("?"), s["description"].as_str().unwrap_or(""), s["wait"].as_str().unwrap_or("?"));
-        if !s["cpu_dma_latency"].is_null() {
-            out += &format!("  /dev/cpu_dma_latency: {}\n", s["cpu_dma_latency"]);
+    for s in &bench.strategies {
+        out += &format!("\n== {} ({}), wait = {}\n", s.name.name(), s.description, s.wait.name());
+        if let Some(dma) = &s.cpu_dma_latency {
+            out += &format!("  /dev/cpu_dma_latency: {}\n", compact(dma));
         }
-        let granted = |g: &Value| {
-            format!(
-                "{} {} cores {} memory {}",
-                g["policy"].as_str().unwrap_or("?"),
-                g["priority"],
-                g["cores"],
-                if g["memory_locked"].as_bool().unwrap_or(false) { "locked" } else { "not locked" }
-            )
+        let granted = |g: Option<&Granted>| match g {
+            Some(g) => format!(
+                "{} {} cores [{}] memory {}",
+                g.policy,
+                g.priority,
+                g.cores.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(","),
+                if g.memory_locked { "locked" } else { "not locked" }
+            ),
+            None => "?".to_string(),
         };
-        out += &format!("  granted: timer floor {}; graph plant {}\n", granted(&s["timer_floor"]["granted"]), granted(&s["graph"]["granted"]["plant"]));
-        out += &format!("  {:<46}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n", "distribution (µs)", "count", "p50", "p99", "p99.9", "p99.99", "max");
-        out += &row("timer floor: wake-up lateness", &s["timer_floor"]["wake_lateness"]);
-        out += &row("graph: plant wake-up lateness", &s["graph"]["ledger"]["plant_wake_lateness"]);
-        out += &row("transport floor: end to end", &s["transport_floor"]["end_to_end"]);
-        out += &row("graph: end to end", &s["graph"]["ledger"]["end_to_end"]);
-        for (floor, graph) in [
-            ("hop_plant_to_observer", "hop_plant_to_observer"),
-            ("hop_observer_to_controller", "hop_observer_to_controller"),
-            ("hop_controller_to_plant", "hop_controller_to_plant"),
+        out += &format!(
+            "  granted: timer floor {}; graph plant {}\n",
+            granted(Some(&s.timer_floor.granted)),
+            granted(s.graph.granted.get(Role::Plant.name()))
+        );
+        out +=
+            &format!("  {:<46}{:>9}{:>10}{:>10}{:>10}{:>10}{:>10}\n", "distribution (µs)", "count", "p50", "p99", "p99.9", "p99.99", "max");
+        let (floor, graph) = (&s.transport_floor, &s.graph);
+        out += &row("timer floor: wake-up lateness", &s.timer_floor.wake_lateness);
+        out += &row("graph: plant wake-up lateness", &graph.ledger(Stage::PlantWakeLateness));
+        out += &row("transport floor: end to end", &floor.end_to_end);
+        out += &row("graph: end to end", &graph.ledger(Stage::EndToEnd));
+        for (floor_hop, stage) in [
+            (&floor.hop_plant_to_observer, Stage::HopPlantToObserver),
+            (&floor.hop_observer_to_controller, Stage::HopObserverToController),
+            (&floor.hop_controller_to_plant, Stage::HopControllerToPlant),
         ] {
-            out += &row(&format!("transport floor: {floor}"), &s["transport_floor"][floor]);
-            out += &row(&format!("graph: {graph}"), &s["graph"]["ledger"][graph]);
+            out += &row(&format!("transport floor: {}", stage.name()), floor_hop);
+            out += &row(&format!("graph: {}", stage.name()), &graph.ledger(stage));
         }
-        for name in ["stage_plant", "stage_observer", "stage_controller", "data_age", "monitor_lag"] {
-            out += &row(&format!("graph: {name}"), &s["graph"]["ledger"][name]);
+        for stage in [Stage::StagePlant, Stage::StageObserver, Stage::StageController, Stage::DataAge, Stage::MonitorLag] {
+            out += &row(&format!("graph: {}", stage.name()), &graph.ledger(stage));
         }
-        let r = &s["ratios"];
-        let fmt = |v: &Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3}"));
+        let fmt = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3}"));
+        let (e2e, wake) = (&s.ratios.end_to_end_graph_over_transport_floor, &s.ratios.plant_wake_lateness_graph_over_timer_floor);
         out += &format!(
             "  ratios graph/floor: end to end p50 {} p99 {} p99.9 {} max {}; plant wake-up p50 {} p99 {} p99.9 {} max {}\n",
-            fmt(&r["end_to_end_graph_over_transport_floor"]["p50"]),
-            fmt(&r["end_to_end_graph_over_transport_floor"]["p99"]),
-            fmt(&r["end_to_end_graph_over_transport_floor"]["p99_9"]),
-            fmt(&r["end_to_end_graph_over_transport_floor"]["max"]),
-            fmt(&r["plant_wake_lateness_graph_over_timer_floor"]["p50"]),
-            fmt(&r["plant_wake_lateness_graph_over_timer_floor"]["p99"]),
-            fmt(&r["plant_wake_lateness_graph_over_timer_floor"]["p99_9"]),
-            fmt(&r["plant_wake_lateness_graph_over_timer_floor"]["max"]),
+            fmt(e2e.p50),
+            fmt(e2e.p99),
+            fmt(e2e.p99_9),
+            fmt(e2e.max),
+            fmt(wake.p50),
+            fmt(wake.p99),
+            fmt(wake.p99_9),
+            fmt(wake.max),
         );
-        let m = &s["graph"]["misses"];
+        let m = &graph.misses;
         out += &format!(
-            "  misses per million: graph {} (platform {}, runtime {}; {} of {} ticks); transport floor {}; timer floor wake-ups beyond the budget {}\n",
-            m["total_per_million"], m["platform_per_million"], m["runtime_per_million"], m["total"], s["graph"]["ticks"],
-            s["transport_floor"]["misses_per_million"], s["timer_floor"]["beyond_budget_per_million"],
+            "  misses per million: graph {:?} (platform {:?}, runtime {:?}; {} of {} ticks); transport floor {:?}; timer floor wake-ups beyond the budget {:?}\n",
+            m.total_per_million, m.platform_per_million, m.runtime_per_million, m.total, graph.ticks,
+            floor.misses_per_million, s.timer_floor.beyond_budget_per_million,
         );
-        let bursts: Vec<String> = s["graph"]["miss_bursts"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .map(|b| format!("{}@{}", b["misses"], b["first_tick"]))
-            .collect();
+        let bursts: Vec<String> = graph.miss_bursts.iter().map(|b| format!("{}@{}", b.misses, b.first_tick)).collect();
         out += &format!(
-            "  graph miss bursts: {} ({} per million ticks; misses@first tick: {})\n",
+            "  graph miss bursts: {} ({:?} per million ticks; misses@first tick: {})\n",
             bursts.len(),
-            s["graph"]["miss_bursts_per_million"],
+            graph.miss_bursts_per_million,
             if bursts.is_empty() { "none".into() } else { bursts.join(" ") }
         );
-        if !s["graph"]["divergence"].is_null() {
-            out += &format!("  the flight diverged: {}\n", s["graph"]["divergence"]);
+        if let Some(d) = &graph.divergence {
+            out += &format!("  the flight diverged at tick {} (t = {} s): {}\n", d.tick, d.time, d.cause);
         }
-        out += &format!("  targets: {}\n", s["targets"]);
+        out += &format!("  targets: {}\n", compact(&s.targets));
     }
-    out += &format!("\nthe default these measurements support: {}\n", bench["recommended_default"]);
+    out += &format!("\nthe default these measurements support: {}\n", compact(&bench.recommended_default));
     out
 }
 
 /// What the smoke run asserts (never a timing): every distribution has samples, every file
-/// exists, no shared memory is left.
-fn validate(bench: &Value, out: &Path) -> anyhow::Result<()> {
-    let strategies = bench["strategies"].as_array().filter(|s| !s.is_empty()).ok_or_else(|| anyhow!("bench.json has no strategy"))?;
-    for s in strategies {
-        let name = s["name"].as_str().unwrap_or("?");
+/// exists, no shared memory is left. That every figure is there is the type's to say: bench.json
+/// has been read back as a [`BenchReport`].
+fn validate(bench: &BenchReport, out: &Path) -> anyhow::Result<()> {
+    if bench.strategies.is_empty() {
+        bail!("bench.json has no strategy");
+    }
+    for s in &bench.strategies {
+        let name = s.name.name();
         let counts = [
-            ("timer_floor.wake_lateness", &s["timer_floor"]["wake_lateness"]),
-            ("transport_floor.end_to_end", &s["transport_floor"]["end_to_end"]),
-            ("graph.ledger.end_to_end", &s["graph"]["ledger"]["end_to_end"]),
-            ("graph.ledger.plant_wake_lateness", &s["graph"]["ledger"]["plant_wake_lateness"]),
+            ("timer_floor.wake_lateness", s.timer_floor.wake_lateness),
+            ("transport_floor.end_to_end", s.transport_floor.end_to_end),
+            ("graph.ledger.end_to_end", s.graph.ledger(Stage::EndToEnd)),
+            ("graph.ledger.plant_wake_lateness", s.graph.ledger(Stage::PlantWakeLateness)),
         ];
         for (key, summary) in counts {
-            if summary["count"].as_u64().unwrap_or(0) == 0 {
+            if summary.count == 0 {
                 bail!("strategy {name}: {key} has no samples");
             }
-            for p in ["p50", "p99", "p99_9", "p99_99", "max"] {
-                if !summary[p].is_number() {
-                    bail!("strategy {name}: {key}.{p} is missing");
-                }
-            }
         }
-        for file in [&s["histogram_log"], &s["plot"]] {
-            let path = out.join(file.as_str().unwrap_or(""));
+        for file in [&s.histogram_log, &s.plot] {
+            let path = out.join(file);
             if !path.is_file() || std::fs::metadata(&path)?.len() == 0 {
                 bail!("strategy {name}: {} was not written", path.display());
             }
         }
-        for leftovers in [&s["transport_floor"]["namespace_leftovers"], &s["graph"]["namespace_leftovers"]] {
-            if leftovers.as_array().is_some_and(|l| !l.is_empty()) {
-                bail!("strategy {name}: shared memory left in /dev/shm: {leftovers}");
+        for (what, leftovers) in [("transport floor", &s.transport_floor.namespace_leftovers), ("graph", &s.graph.namespace_leftovers)] {
+            if !leftovers.is_empty() {
+                bail!("strategy {name}: the {what} left shared memory in /dev/shm: {}", leftovers.join(", "));
             }
         }
     }
     Ok(())
 }
 
+/// Run `kestrel bench`.
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let plan = plan(&args)?;
     std::fs::create_dir_all(&plan.out).with_context(|| format!("cannot create --out directory {}", plan.out.display()))?;
     let environment = Environment::capture();
     let other_core = plan.cores.get(1).copied();
-    // The bench itself is not pinned: a child inherits its parent's affinity, and `kestrel fly`
-    // derives the graph's default placement from the cores it may use. It sleeps while each
-    // measurement runs.
+    // The bench's own thread is not pinned: a child inherits its parent's affinity, and the
+    // graph's default placement was derived from the cores this process may use. It sleeps
+    // while each measurement runs.
     let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     println!(
         "kestrel bench: {} strategies x 3 measurements of {} s at {} Hz, into {}",
@@ -896,62 +1233,122 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         plan.out.display()
     );
     let mut strategies = Vec::new();
-    for (kind, graph, placement, priority) in &plan.strategies {
+    for strategy in &plan.strategies {
+        let kind = strategy.kind;
         let dir = plan.out.join(kind.name());
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let _load = plan.load.then(|| other_core.map(CpuLoad::start)).flatten();
-        let dma = (*kind == StrategyKind::DmaLatency).then(DmaLatencyHold::hold);
+        let _load = (plan.load == LoadKind::Cpu).then(|| other_core.map(CpuLoad::start)).flatten();
+        let dma = (kind == StrategyKind::DmaLatency).then(DmaLatencyHold::hold);
         println!("{}: timer floor", kind.name());
-        let timer = timer_floor(&plan, graph, &dir)?;
+        let timer = timer_floor(&plan, &strategy.placement, &dir)?;
         println!("{}: transport floor", kind.name());
-        let transport = transport_floor(&plan, *kind, graph, &dir)?;
-        println!("{}: graph (kestrel fly, realtime s1)", kind.name());
-        let flight = graph_flight(&plan, *kind, placement, priority, &dir)?;
-        let strategy =
-            strategy_json(&plan, *kind, placement, priority, &timer, &transport, &flight, dma.as_ref().map(|d| &d.granted))?;
+        let transport = transport_floor(&plan, kind, &strategy.placement, &dir)?;
+        println!("{}: graph (flight library, realtime s1)", kind.name());
+        let flight = graph_flight(&plan, strategy, &dir)?;
+        let report = strategy_report(&plan, strategy, timer, transport, flight, dma.as_ref().map(|d| d.granted.clone()))?;
         drop(dma);
-        strategies.push(strategy);
+        strategies.push(report);
     }
-    let recommended = recommend(&strategies);
-    let bench = json!({
-        "command": format!("kestrel bench --duration {} --rate {} --strategies {} --load {} --out {}", args.duration, args.rate, args.strategies, args.load, args.out.display()),
-        "started_unix_s": started,
-        "duration_s": plan.duration,
-        "rate_hz": plan.rate,
-        "ticks_per_measurement": plan.ticks,
-        "budget_us": us(runtime::clock::budget_ns((1e9 / f64::from(plan.rate)).round() as u64)),
-        "load": if plan.load {
-            json!({"kind": "cpu", "core": other_core, "duty": LOAD_ON.as_secs_f64() / (LOAD_ON + LOAD_OFF).as_secs_f64(), "period_ms": (LOAD_ON + LOAD_OFF).as_millis() as u64})
-        } else {
-            json!({"kind": "none"})
+    let bench = BenchReport {
+        command: format!(
+            "kestrel bench --duration {} --rate {} --strategies {} --load {} --out {}",
+            args.duration,
+            args.rate,
+            args.strategies.iter().map(|k| k.name()).collect::<Vec<_>>().join(","),
+            args.load.name(),
+            args.out.display()
+        ),
+        started_unix_s: started,
+        duration_s: plan.duration,
+        rate_hz: plan.rate,
+        ticks_per_measurement: plan.ticks,
+        budget_us: us(budget_ns((1e9 / f64::from(plan.rate)).round() as u64)),
+        load: match plan.load {
+            LoadKind::Cpu => LoadReport::Cpu {
+                core: other_core,
+                duty: LOAD_ON.as_secs_f64() / (LOAD_ON + LOAD_OFF).as_secs_f64(),
+                period_ms: (LOAD_ON + LOAD_OFF).as_millis() as u64,
+            },
+            LoadKind::None => LoadReport::None,
         },
-        "environment": environment,
-        "strategies": strategies,
-        "recommended_default": recommended,
-    });
+        environment,
+        recommended_default: recommend(&strategies),
+        strategies,
+    };
     let json_path = plan.out.join("bench.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&bench)? + "\n").with_context(|| format!("cannot write {}", json_path.display()))?;
-    let text = render(&bench);
+    std::fs::write(&json_path, serde_json::to_string_pretty(&bench)? + "\n")
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
+    // Everything after this reads bench.json back, with the type that wrote it: what the text,
+    // the plots and the check show is what the file holds.
+    let text = std::fs::read_to_string(&json_path).with_context(|| format!("cannot read {}", json_path.display()))?;
+    let bench_read: BenchReport =
+        serde_json::from_str(&text).with_context(|| format!("{} does not read back as a bench report", json_path.display()))?;
+    if bench_read != bench {
+        bail!("{} does not read back as it was written", json_path.display());
+    }
+    let text = render(&bench_read);
     std::fs::write(plan.out.join("bench.txt"), &text)?;
-    // Graph end to end of every strategy against the default's floors, in one figure.
+    // Graph end to end of every strategy against the first strategy's floors, in one figure.
     let mut series = Vec::new();
-    for s in bench["strategies"].as_array().into_iter().flatten() {
-        let name = s["name"].as_str().unwrap_or("?");
-        let mut logs = read_log(&plan.out.join(s["histogram_log"].as_str().unwrap_or("")))?;
+    for s in &bench_read.strategies {
+        let name = s.name.name();
+        let path = plan.out.join(&s.histogram_log);
+        let mut logs = read_log(&path)?;
         if series.is_empty() {
-            let path = plan.out.join(s["histogram_log"].as_str().unwrap_or(""));
-            series.push(PercentileSeries { label: format!("transport floor ({name})"), points: percentile_points(&take(&mut logs, "transport_end_to_end", &path)?) });
-            series.push(PercentileSeries { label: format!("timer floor ({name})"), points: percentile_points(&take(&mut logs, "timer_floor", &path)?) });
+            series.push(PercentileSeries {
+                label: format!("transport floor ({name})"),
+                points: percentile_points(&take(&mut logs, "transport_end_to_end", &path)?),
+            });
+            series.push(PercentileSeries {
+                label: format!("timer floor ({name})"),
+                points: percentile_points(&take(&mut logs, "timer_floor", &path)?),
+            });
         }
-        let path = plan.out.join(s["histogram_log"].as_str().unwrap_or(""));
-        series.push(PercentileSeries { label: format!("graph end to end: {name}"), points: percentile_points(&take(&mut logs, "graph_end_to_end", &path)?) });
+        series.push(PercentileSeries {
+            label: format!("graph end to end: {name}"),
+            points: percentile_points(&take(&mut logs, "graph_end_to_end", &path)?),
+        });
     }
     percentile_plot(&plan.out.join("percentiles.png"), "kestrel bench: graph end to end by strategy, and the floors", &series)?;
     print!("{text}");
-    validate(&bench, &plan.out)?;
+    validate(&bench_read, &plan.out)?;
     if !plan.out.join("percentiles.png").is_file() {
         bail!("percentiles.png was not written");
     }
     println!("bench directory: {}", plan.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One name per strategy wherever it appears: on the command line (clap), in bench.json
+    /// (serde) and in file names (`name`).
+    #[test]
+    fn a_strategy_has_one_name() {
+        for kind in StrategyKind::ALL {
+            assert_eq!(kind.to_possible_value().expect("not skipped").get_name(), kind.name());
+            assert_eq!(serde_json::to_string(&kind).expect("serialises"), format!("\"{}\"", kind.name()));
+        }
+        for load in [LoadKind::None, LoadKind::Cpu] {
+            assert_eq!(load.to_possible_value().expect("not skipped").get_name(), load.name());
+        }
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: BenchArgs,
+    }
+
+    #[test]
+    fn strategies_are_a_comma_separated_list_every_one_by_default() {
+        use clap::Parser;
+        let parse =
+            |args: &[&str]| Cli::try_parse_from(std::iter::once("bench").chain(args.iter().copied())).map(|cli| cli.args.strategies);
+        assert_eq!(parse(&[]).expect("no flag"), StrategyKind::ALL);
+        assert_eq!(parse(&["--strategies", "busy,cross-core"]).expect("two"), [StrategyKind::Busy, StrategyKind::CrossCore]);
+        assert!(parse(&["--strategies", "default,spin"]).is_err());
+    }
 }

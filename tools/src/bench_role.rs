@@ -2,45 +2,50 @@
 //! started by the bench with the placement and waiting strategy of the graph they are compared
 //! with.
 //!
-//! - `timer`: a bare periodic `clock_nanosleep` loop (TIMER_ABSTIME, timer slack 1 ns), recording
-//!   each wake-up's lateness: what cyclictest measures, and the plant's clock with nothing else.
+//! - `timer`: a bare periodic `clock_nanosleep` loop (TIMER_ABSTIME, timer slack 1 ns;
+//!   `runtime::clock`), recording each wake-up's lateness: what cyclictest measures, and the
+//!   plant's clock with nothing else.
 //! - `transport-plant`, `transport-observer`, `transport-controller`: a bare three-hop ping-pong
-//!   over iceoryx2 with the graph's messages (`sensors` → `estimate` → `command`, the same
-//!   payload types and sizes), the same channels (`runtime::ipc`, KestrelService, each
-//!   publish-subscribe service paired with an event service) and the same waiting helper
-//!   (`Receiver::wait_for_input`), in a namespace of its own. The plant-like end wakes at the
-//!   rate, publishes, and waits for the reply until the budget (0.8 P), like the plant; the
-//!   middle two forward at once. Nothing is computed.
+//!   over iceoryx2 with the graph's messages and channels (`graph::channels::{SENSORS,
+//!   ESTIMATE, COMMAND}`: the same names, payload types, sizes and port counts, each a
+//!   publish-subscribe service paired with an event service, `runtime::channel`) and the same
+//!   waiting helper (`Receiver::wait_for_input`), in a namespace of its own. The plant-like end
+//!   wakes at the rate, publishes, and waits for the reply until the budget (0.8 P), like the
+//!   plant; the middle two forward at once. Nothing is computed.
 //!
-//! Each process prints `ready <granted JSON>` once its ports exist and its placement is applied
-//! (read back, `runtime::placement::apply`), then writes its histograms to `--out` (HdrHistogram
-//! interval log, ns, one tagged interval per distribution) and prints one JSON line with its
-//! counts. Recording never allocates: the histograms are sized before the loop.
+//! Each process prints `ready <granted JSON>` (`runtime::role::say_ready`) once its ports exist
+//! and its placement is applied (read back, `runtime::placement::apply`), then writes its
+//! histograms to `--out` (HdrHistogram interval log, ns, one tagged interval per distribution,
+//! `runtime::ledger::write_log`) and prints `report <JSON>` (`runtime::role::say_report`) with
+//! its counts: a [`TimerReport`], a [`TransportPlantReport`] or a [`HopReport`]. Recording
+//! never allocates: the histograms are sized before the loop.
 
-use std::fmt::Debug;
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use clap::Args;
-use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
-use hdrhistogram::serialization::V2DeflateSerializer;
+use clap::{Args, ValueEnum};
+use controller::wire::{CommandMessage, Estimate, Sensors};
+use graph::channels::{COMMAND, ESTIMATE, SENSORS};
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::ZeroCopySend;
+use runtime::channel::{Delivery, IpcError, Namespace, WaitLimit, WaitStrategy};
 use runtime::clock::{monotonic_ns, sleep_until_ns};
-use runtime::ipc::{Namespace, Receiver, Sender, WaitLimit, WaitStrategy};
-use runtime::messages::{CommandMessage, Estimate, Header, Sensors};
+use runtime::ledger::{histogram, HISTOGRAM_MAX_NS};
+use runtime::pipeline::{budget_ns, WARMUP_ROUNDS, WATCHDOG};
 use runtime::placement::{self, RolePlacement};
-use serde_json::json;
+use runtime::role::{prepare_role_process, say_ready, say_report};
+use runtime::wire::{Flag, Header};
+use serde::{Deserialize, Serialize};
 
+/// `kestrel bench-role KIND --placement ... --rate ... --ticks ... --out ...`.
 #[derive(Args, Debug, Clone)]
 pub struct BenchRoleArgs {
-    /// timer, transport-plant, transport-observer or transport-controller.
-    pub kind: String,
+    /// Which bare process to run.
+    #[arg(value_enum)]
+    pub kind: FloorProcess,
     /// This process's placement, as `RolePlacement::to_arg` writes it.
-    #[arg(long)]
-    pub placement: String,
+    #[arg(long, value_parser = RolePlacement::from_arg)]
+    pub placement: RolePlacement,
     /// Ticks per second of the periodic ends.
     #[arg(long)]
     pub rate: u32,
@@ -50,126 +55,151 @@ pub struct BenchRoleArgs {
     /// The transport floor's namespace (its run id).
     #[arg(long, default_value = "")]
     pub run_id: String,
-    /// event or busy.
-    #[arg(long, default_value = "event")]
-    pub wait: String,
+    /// How the transport floor's ends wait for their input.
+    #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
+    pub wait: WaitStrategy,
     /// Where the histograms go (HdrHistogram interval log).
     #[arg(long)]
     pub out: PathBuf,
 }
 
-/// A lateness or latency histogram: 1 ns .. 100 s at 3 significant digits, as the monitor's
-/// (ARCHITECTURE 4), allocated once.
-pub fn histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds")
+/// A bare process of the floors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FloorProcess {
+    /// The timer floor: a bare periodic `clock_nanosleep` loop.
+    Timer,
+    /// The transport floor's plant-like end: wakes at the rate, publishes `sensors`, waits for
+    /// `command` until the budget.
+    TransportPlant,
+    /// The transport floor's first middle hop: `sensors` in, `estimate` out at once.
+    TransportObserver,
+    /// The transport floor's second middle hop: `estimate` in, `command` out at once.
+    TransportController,
+}
+
+impl FloorProcess {
+    /// The name on the command line (`timer`, `transport-plant`, ...), as clap spells it.
+    pub fn name(self) -> String {
+        self.to_possible_value().expect("no floor process is skipped").get_name().to_string()
+    }
+}
+
+/// The timer floor's `report` line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TimerReport {
+    /// Ticks slept.
+    pub ticks: u64,
+    /// Wake-ups recorded.
+    pub recorded: u64,
+}
+
+/// The `report` line of the transport floor's plant-like end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TransportPlantReport {
+    /// Ticks published.
+    pub ticks: u64,
+    /// Round trips recorded (replies on time).
+    pub recorded: u64,
+    /// Ticks whose reply did not come by the budget.
+    pub misses: u64,
+    /// Replies of another tick (a late one of an earlier tick), skipped.
+    pub stale_replies: u64,
+}
+
+/// The `report` line of a middle hop of the transport floor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HopReport {
+    /// Inbound hops recorded.
+    pub recorded: u64,
 }
 
 /// Record `later - earlier`, clamped into the histogram's bounds rather than lost.
 fn record(histogram: &mut Histogram<u64>, later_ns: u64, earlier_ns: u64) {
-    histogram.saturating_record(later_ns.saturating_sub(earlier_ns).clamp(1, 100_000_000_000));
+    histogram.saturating_record(later_ns.saturating_sub(earlier_ns).clamp(1, HISTOGRAM_MAX_NS));
 }
 
-/// Write `histograms` as one HdrHistogram interval log (one interval of `length` per
-/// distribution, tagged with its name, values in ns), readable by HdrHistogram's own tools.
-pub fn write_log(path: &Path, comment: &str, histograms: &[(&str, &Histogram<u64>)], length: Duration) -> anyhow::Result<()> {
-    let mut file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?);
-    let mut serializer = V2DeflateSerializer::new();
-    {
-        let mut writer = IntervalLogWriterBuilder::new()
-            .add_comment(comment)
-            .with_max_value_divisor(1.0)
-            .begin_log_with(&mut file, &mut serializer)
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", path.display()))?;
-        for (name, histogram) in histograms {
-            let tag = Tag::new(name).ok_or_else(|| anyhow::anyhow!("{name:?} is not a histogram log tag"))?;
-            writer
-                .write_histogram(*histogram, Duration::ZERO, length, Some(tag))
-                .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", path.display()))?;
-        }
-    }
-    file.flush().with_context(|| format!("cannot write {}", path.display()))
+/// Write the process's histograms to `path` (an HdrHistogram interval log, ns).
+fn write_log(path: &Path, comment: &str, histograms: &[(&str, &Histogram<u64>)], length: Duration) -> anyhow::Result<()> {
+    runtime::ledger::write_log(path, comment, histograms, length).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// Apply the placement on the loop's thread and confirm readiness with what was granted.
-fn ready(placement: &RolePlacement) -> placement::Granted {
-    let granted = placement::apply(placement);
-    println!("ready {}", serde_json::to_string(&granted).expect("granted serialises"));
-    let _ = std::io::stdout().flush();
-    granted
+/// Apply the placement on the loop's thread and confirm readiness with what was granted. Called
+/// once the ports exist, so that locking the memory also locks and faults in the shared memory.
+fn ready(placement: &RolePlacement) {
+    say_ready(&placement::apply(placement));
 }
 
 fn period_ns(rate: u32) -> u64 {
     (1e9 / f64::from(rate)).round() as u64
 }
 
-/// Rounds of the transport floor's warm-up, as the plant's (every port connected, every path
-/// touched once before the clock starts).
-const WARMUP_ROUNDS: u64 = 10;
-/// A peer silent this long is an error, as the plant's lockstep watchdog.
-const WATCHDOG: Duration = Duration::from_secs(5);
-
+/// Run one bare process and print its report.
 pub fn run(args: BenchRoleArgs) -> anyhow::Result<()> {
-    runtime::roles::prepare_role_process();
-    let placement = RolePlacement::from_arg(&args.placement)?;
-    let wait = WaitStrategy::parse(&args.wait)
-        .ok_or_else(|| anyhow::anyhow!("--wait {:?} is not allowed: expected {}", args.wait, WaitStrategy::ALLOWED))?;
+    prepare_role_process();
     if args.rate == 0 {
         bail!("--rate 0 is not allowed: expected ticks per second > 0");
     }
-    let result = match args.kind.as_str() {
-        "timer" => timer(&placement, args.rate, args.ticks, &args.out)?,
-        "transport-plant" => transport_plant(&placement, wait, args.rate, args.ticks, &args.run_id, &args.out)?,
-        "transport-observer" => {
-            forward::<Sensors, Estimate>(&placement, wait, &args.run_id, ("sensors", "estimate"), "hop_plant_to_observer", &args.out)?
+    match args.kind {
+        FloorProcess::Timer => say_report(&timer(&args)?),
+        FloorProcess::TransportPlant => say_report(&transport_plant(&args)?),
+        FloorProcess::TransportObserver => {
+            let node = Namespace::new(&args.run_id)?.node("transport-estimate")?;
+            let input = node.receiver(&SENSORS)?;
+            let output = node.sender(&ESTIMATE, Delivery::Lossy)?;
+            let ends = HopEnds {
+                receive: || Ok(input.try_receive()?.map(|(header, _)| header)),
+                wait: || input.wait_for_input(args.wait, WaitLimit::Forever),
+                send: |header| output.send(header, Estimate::default()),
+            };
+            say_report(&forward(&args, "hop_plant_to_observer", ends)?)
         }
-        "transport-controller" => forward::<Estimate, CommandMessage>(
-            &placement,
-            wait,
-            &args.run_id,
-            ("estimate", "command"),
-            "hop_observer_to_controller",
-            &args.out,
-        )?,
-        other => bail!("bench-role {other:?}: expected timer, transport-plant, transport-observer or transport-controller"),
-    };
-    println!("{result}");
-    std::io::stdout().flush()?;
+        FloorProcess::TransportController => {
+            let node = Namespace::new(&args.run_id)?.node("transport-command")?;
+            let input = node.receiver(&ESTIMATE)?;
+            let output = node.sender(&COMMAND, Delivery::Lossy)?;
+            let ends = HopEnds {
+                receive: || Ok(input.try_receive()?.map(|(header, _)| header)),
+                wait: || input.wait_for_input(args.wait, WaitLimit::Forever),
+                send: |header| output.send(header, CommandMessage::default()),
+            };
+            say_report(&forward(&args, "hop_observer_to_controller", ends)?)
+        }
+    }
     Ok(())
 }
 
 /// The timer floor: wake at start + k P for `ticks` ticks, record each lateness.
-fn timer(placement: &RolePlacement, rate: u32, ticks: u64, out: &Path) -> anyhow::Result<serde_json::Value> {
+fn timer(args: &BenchRoleArgs) -> anyhow::Result<TimerReport> {
     let mut lateness = histogram();
-    let granted = ready(placement);
-    let period = period_ns(rate);
-    let started = std::time::Instant::now();
+    ready(&args.placement);
+    let period = period_ns(args.rate);
+    let started = Instant::now();
     let start_ns = monotonic_ns() + 2 * period;
-    for k in 0..ticks {
+    for k in 0..args.ticks {
         let scheduled_ns = start_ns + k * period;
         sleep_until_ns(scheduled_ns);
         record(&mut lateness, monotonic_ns(), scheduled_ns);
     }
-    write_log(out, "Kestrel timer floor: bare clock_nanosleep wake-up lateness, ns", &[("timer_floor", &lateness)], started.elapsed())?;
-    Ok(json!({"granted": granted, "ticks": ticks, "recorded": lateness.len()}))
+    write_log(
+        &args.out,
+        "Kestrel timer floor: bare clock_nanosleep wake-up lateness, ns",
+        &[("timer_floor", &lateness)],
+        started.elapsed(),
+    )?;
+    Ok(TimerReport { ticks: args.ticks, recorded: lateness.len() })
 }
 
 /// The plant-like end of the transport floor.
-fn transport_plant(
-    placement: &RolePlacement,
-    wait: WaitStrategy,
-    rate: u32,
-    ticks: u64,
-    run_id: &str,
-    out: &Path,
-) -> anyhow::Result<serde_json::Value> {
-    let namespace = Namespace::new(run_id)?;
-    let node = namespace.node("transport-plant")?;
-    let sensors = Sender::<Sensors>::new(&node, run_id, "sensors", false)?;
-    let commands = Receiver::<CommandMessage>::new(&node, run_id, "command")?;
+fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport> {
+    let node = Namespace::new(&args.run_id)?.node("transport-plant")?;
+    let sensors = node.sender(&SENSORS, Delivery::Lossy)?;
+    let commands = node.receiver(&COMMAND)?;
     let (mut end_to_end, mut hop_in, mut wake) = (histogram(), histogram(), histogram());
-    let granted = ready(placement);
+    ready(&args.placement);
+    // Warm-up rounds as the plant's: every port connected, every path touched once before the
+    // clock starts.
     for round in 0..WARMUP_ROUNDS {
-        sensors.send(Header { tick: round, flags: Header::WARMUP, ..Header::default() }, Sensors::default())?;
+        sensors.send(Header::warmup(round), Sensors::default())?;
         let started = monotonic_ns();
         'reply: loop {
             while let Some((header, _)) = commands.try_receive()? {
@@ -180,16 +210,16 @@ fn transport_plant(
             if monotonic_ns() - started >= WATCHDOG.as_nanos() as u64 {
                 bail!("transport floor warm-up: no reply to round {round} within {} s", WATCHDOG.as_secs());
             }
-            commands.wait_for_input(wait, WaitLimit::For(WATCHDOG))?;
+            commands.wait_for_input(args.wait, WaitLimit::For(WATCHDOG))?;
         }
     }
-    let period = period_ns(rate);
-    let budget = runtime::clock::budget_ns(period);
-    let started = std::time::Instant::now();
+    let period = period_ns(args.rate);
+    let budget = budget_ns(period);
+    let started = Instant::now();
     let start_ns = monotonic_ns() + 2 * period;
     let mut misses = 0u64;
     let mut stale = 0u64;
-    for k in 0..ticks {
+    for k in 0..args.ticks {
         let scheduled_ns = start_ns + k * period;
         sleep_until_ns(scheduled_ns);
         let wake_ns = monotonic_ns();
@@ -207,7 +237,7 @@ fn transport_plant(
             if monotonic_ns() >= deadline_ns {
                 break None;
             }
-            commands.wait_for_input(wait, WaitLimit::UntilNs(deadline_ns))?;
+            commands.wait_for_input(args.wait, WaitLimit::UntilNs(deadline_ns))?;
         };
         match reply {
             Some(reply) => {
@@ -218,53 +248,55 @@ fn transport_plant(
             None => misses += 1,
         }
     }
-    sensors.send(Header { tick: ticks, flags: Header::STOP, ..Header::default() }, Sensors::default())?;
+    sensors.send(Header { tick: args.ticks, ..Header::default() }.with(Flag::Stop), Sensors::default())?;
     write_log(
-        out,
+        &args.out,
         "Kestrel transport floor (plant end): ns",
         &[("transport_end_to_end", &end_to_end), ("transport_hop_controller_to_plant", &hop_in), ("transport_plant_wake_lateness", &wake)],
         started.elapsed(),
     )?;
-    Ok(json!({"granted": granted, "ticks": ticks, "recorded": end_to_end.len(), "misses": misses, "stale_replies": stale}))
+    Ok(TransportPlantReport { ticks: args.ticks, recorded: end_to_end.len(), misses, stale_replies: stale })
 }
 
-/// A middle hop of the transport floor: receive `channels.0`, publish `channels.1` at once with
-/// the same tick, record the inbound hop; forward warm-ups and the STOP.
-fn forward<I, O>(
-    placement: &RolePlacement,
-    wait: WaitStrategy,
-    run_id: &str,
-    channels: (&str, &str),
-    hop: &str,
-    out: &Path,
-) -> anyhow::Result<serde_json::Value>
+/// A middle hop's two ends, as closures over its receiver and sender: the hops carry different
+/// payloads, and a function generic over them would need bytemuck's `Pod` bound, which this
+/// crate does not depend on.
+struct HopEnds<R, W, S> {
+    /// The next inbound header, if one is there.
+    receive: R,
+    /// Wait for input by the process's strategy.
+    wait: W,
+    /// Publish the outbound message with this header.
+    send: S,
+}
+
+/// A middle hop of the transport floor: receive, publish at once with the same tick, record the
+/// inbound hop as `transport_{hop}`; forward warm-ups and the STOP.
+fn forward<R, W, S>(args: &BenchRoleArgs, hop: &str, ends: HopEnds<R, W, S>) -> anyhow::Result<HopReport>
 where
-    I: Debug + ZeroCopySend + Copy + 'static,
-    O: Debug + ZeroCopySend + Copy + Default + 'static,
+    R: Fn() -> Result<Option<Header>, IpcError>,
+    W: Fn() -> Result<(), IpcError>,
+    S: Fn(Header) -> Result<(), IpcError>,
 {
-    let namespace = Namespace::new(run_id)?;
-    let node = namespace.node(&format!("transport-{}", channels.1))?;
-    let input = Receiver::<I>::new(&node, run_id, channels.0)?;
-    let output = Sender::<O>::new(&node, run_id, channels.1, false)?;
     let mut hop_in = histogram();
-    let granted = ready(placement);
-    let started = std::time::Instant::now();
+    ready(&args.placement);
+    let started = Instant::now();
     loop {
-        while let Some((header, _)) = input.try_receive()? {
+        while let Some(header) = (ends.receive)()? {
             if header.is_stop() {
-                output.send(header, O::default())?;
+                (ends.send)(header)?;
                 let tag = format!("transport_{hop}");
-                write_log(out, "Kestrel transport floor (middle hop): ns", &[(&tag, &hop_in)], started.elapsed())?;
-                return Ok(json!({"granted": granted, "recorded": hop_in.len()}));
+                write_log(&args.out, "Kestrel transport floor (middle hop): ns", &[(&tag, &hop_in)], started.elapsed())?;
+                return Ok(HopReport { recorded: hop_in.len() });
             }
             if header.is_warmup() {
-                output.send(header, O::default())?;
+                (ends.send)(header)?;
                 continue;
             }
             let receive_ns = monotonic_ns();
             record(&mut hop_in, receive_ns, header.publish_ns);
-            output.send(Header { receive_ns, ..header }, O::default())?;
+            (ends.send)(Header { receive_ns, ..header })?;
         }
-        input.wait_for_input(wait, WaitLimit::Forever)?;
+        (ends.wait)()?;
     }
 }

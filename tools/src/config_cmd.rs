@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::bail;
 use clap::Args;
-use runtime::Config;
+use graph::Config;
 
 #[derive(Args, Debug, Clone)]
 pub struct ConfigArgs {

@@ -75,17 +75,11 @@ fn parse_thrusts(text: &str, path: &Path) -> Result<Vec<Row>> {
         let number = index + 2;
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != HEADER.len() {
-            bail!(
-                "{name}: line {number}: expected {} columns ({}), found {}",
-                HEADER.len(),
-                HEADER.join(","),
-                fields.len()
-            );
+            bail!("{name}: line {number}: expected {} columns ({}), found {}", HEADER.len(), HEADER.join(","), fields.len());
         }
         let mut values = [0.0; 5];
         for ((value, field), column) in values.iter_mut().zip(&fields).zip(HEADER) {
-            let parsed: f64 =
-                field.parse().map_err(|_| anyhow::anyhow!("{name}: line {number}: {column} = {field:?} is not a number"))?;
+            let parsed: f64 = field.parse().map_err(|_| anyhow::anyhow!("{name}: line {number}: {column} = {field:?} is not a number"))?;
             if !parsed.is_finite() {
                 bail!("{name}: line {number}: {column} = {field} is not finite");
             }
@@ -133,8 +127,7 @@ fn simulate(rows: &[Row], dt: f64, args: &OpenLoopArgs, file: File) -> Result<us
     let vehicle = VehicleParams::default();
     let config = PlantConfig { dt, substeps: 1, ground_effect: args.ground_effect };
     let wind = WindParams { w20: 0.0, ..WindParams::default() };
-    let mut plant =
-        Plant::new(vehicle, config, &wind, &SensorNoiseParams::default(), at_rest(args.z0), [0.0; 4], 1)?;
+    let mut plant = Plant::new(vehicle, config, &wind, &SensorNoiseParams::default(), at_rest(args.z0), [0.0; 4], 1)?;
     let mut writer = BufWriter::with_capacity(1 << 20, file);
     writeln!(writer, "t,{}", State::COLUMNS.join(","))?;
     let mut clamped = 0;
@@ -158,8 +151,7 @@ pub fn run(args: OpenLoopArgs) -> Result<()> {
     if !(args.z0.is_finite() && args.z0 >= 0.0 && args.z0 < MAXIMUM_ALTITUDE) {
         bail!("invalid --z0 {}: the start altitude must be a finite height in [0, {MAXIMUM_ALTITUDE}) m", args.z0);
     }
-    let text = std::fs::read_to_string(&args.thrusts)
-        .with_context(|| format!("cannot read --thrusts {}", args.thrusts.display()))?;
+    let text = std::fs::read_to_string(&args.thrusts).with_context(|| format!("cannot read --thrusts {}", args.thrusts.display()))?;
     let rows = parse_thrusts(&text, &args.thrusts)?;
     let dt = infer_step(&rows, &args.thrusts)?;
     let file = File::create(&args.out).with_context(|| format!("cannot write --out {}", args.out.display()))?;

@@ -38,11 +38,8 @@ pub fn panels(path: &Path, title: &str, labels: [&str; 4], lines: &[Line]) -> an
     let time = range(lines.iter().flat_map(|l| l.points.iter().map(|p| p.t)));
     for (i, area) in root.split_evenly((4, 1)).iter().enumerate() {
         let y = range(lines.iter().flat_map(|l| l.points.iter().map(|p| (l.value)(p, i))));
-        let mut chart = ChartBuilder::on(area)
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(80)
-            .build_cartesian_2d(time.clone(), y)?;
+        let mut chart =
+            ChartBuilder::on(area).margin(10).x_label_area_size(35).y_label_area_size(80).build_cartesian_2d(time.clone(), y)?;
         chart.configure_mesh().x_desc("t (s)").y_desc(labels[i]).draw()?;
         for line in lines {
             let color = line.color;
@@ -71,7 +68,12 @@ pub fn tracking(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Resul
 }
 
 /// Two runs' tracking overlaid: the first run's reference and both runs' actual values.
-pub fn tracking_compare(path: &Path, title: &str, (name_a, a): (&str, &[PlotPoint]), (name_b, b): (&str, &[PlotPoint])) -> anyhow::Result<()> {
+pub fn tracking_compare(
+    path: &Path,
+    title: &str,
+    (name_a, a): (&str, &[PlotPoint]),
+    (name_b, b): (&str, &[PlotPoint]),
+) -> anyhow::Result<()> {
     panels(
         path,
         &format!("{title}: reference and both runs"),
@@ -101,10 +103,11 @@ fn path_3d(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Result<()>
     let root = BitMapBackend::new(path, (1000, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let all = |axis: usize| series.iter().flat_map(move |p| [p.position[axis], p.position_reference[axis]]);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(20)
-        .build_cartesian_3d(range(all(0)), range(all(2)), range(all(1)))?;
+    let mut chart = ChartBuilder::on(&root).caption(title, ("sans-serif", 24)).margin(20).build_cartesian_3d(
+        range(all(0)),
+        range(all(2)),
+        range(all(1)),
+    )?;
     chart.with_projection(|mut p| {
         p.pitch = 0.5;
         p.yaw = 0.6;
@@ -153,7 +156,7 @@ pub fn percentile_points(histogram: &hdrhistogram::Histogram<u64>) -> Vec<(f64, 
         .filter(|(q, _)| *q < 1.0)
         .collect();
     // The maximum, at the last percentile the count can resolve (1 - 1/count).
-    if histogram.len() > 0 {
+    if !histogram.is_empty() {
         let last = 1.0 - 1.0 / histogram.len() as f64;
         points.push((last.max(points.last().map_or(0.0, |p| p.0)), histogram.max() as f64 / 1000.0));
     }
@@ -167,11 +170,7 @@ pub fn percentile_points(histogram: &hdrhistogram::Histogram<u64>) -> Vec<(f64, 
 pub fn percentile_plot(path: &Path, title: &str, series: &[PercentileSeries]) -> anyhow::Result<()> {
     let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
     root.fill(&WHITE)?;
-    let x_max = series
-        .iter()
-        .flat_map(|s| s.points.iter().map(|(q, _)| 1.0 / (1.0 - q)))
-        .fold(10.0f64, f64::max)
-        .max(10.0);
+    let x_max = series.iter().flat_map(|s| s.points.iter().map(|(q, _)| 1.0 / (1.0 - q))).fold(10.0f64, f64::max).max(10.0);
     let values = || series.iter().flat_map(|s| s.points.iter().map(|p| p.1));
     let y_max = values().fold(1.0f64, f64::max) * 1.2;
     let y_min = values().filter(|v| *v > 0.0).fold(f64::INFINITY, f64::min).min(y_max / 10.0) * 0.8;
@@ -203,12 +202,7 @@ pub fn percentile_plot(path: &Path, title: &str, series: &[PercentileSeries]) ->
             .label(s.label.as_str())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    chart.configure_series_labels().position(SeriesLabelPosition::UpperLeft).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
     root.present().with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
@@ -249,7 +243,13 @@ pub type GenerationCommands = (u64, Vec<(f64, [f64; 4])>);
 
 /// The window around a swap or failover at `event_time`: each generation's commanded thrusts
 /// (one panel per generation) and the tracking error before and after.
-pub fn event_window(path: &Path, title: &str, event_time: f64, commands: &[GenerationCommands], series: &[PlotPoint]) -> anyhow::Result<()> {
+pub fn event_window(
+    path: &Path,
+    title: &str,
+    event_time: f64,
+    commands: &[GenerationCommands],
+    series: &[PlotPoint],
+) -> anyhow::Result<()> {
     let root = BitMapBackend::new(path, (1200, 400 * (commands.len() + 1) as u32)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 24))?;
@@ -258,7 +258,8 @@ pub fn event_window(path: &Path, title: &str, event_time: f64, commands: &[Gener
     let marker = |y: &std::ops::Range<f64>| PathElement::new([(event_time, y.start), (event_time, y.end)], BLACK.stroke_width(1));
     for ((generation, points), area) in commands.iter().zip(&areas) {
         let y = range(points.iter().flat_map(|(_, t)| t.iter().copied()));
-        let mut chart = ChartBuilder::on(area).margin(10).x_label_area_size(35).y_label_area_size(80).build_cartesian_2d(time.clone(), y.clone())?;
+        let mut chart =
+            ChartBuilder::on(area).margin(10).x_label_area_size(35).y_label_area_size(80).build_cartesian_2d(time.clone(), y.clone())?;
         chart.configure_mesh().x_desc("t (s)").y_desc(format!("generation {generation} thrust (N)")).draw()?;
         for rotor in 0..4 {
             let color = Palette99::pick(rotor).to_rgba();

@@ -7,9 +7,11 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::Context;
-use runtime::flight_log::{FlightLog, Source};
-use runtime::messages::{CommandMessage, Estimate, Header, Sensors, Truth};
-use runtime::{trajectory, Config, TickRecord};
+use controller::wire::{CommandMessage, Estimate, Sensors};
+use graph::channels::Truth;
+use graph::flight_log::{FlightLog, Source};
+use graph::{trajectory, Config, TickRecord};
+use runtime::wire::Header;
 
 /// Most points a plotted series keeps (longer runs are decimated).
 pub const PLOT_POINTS: usize = 20_000;
@@ -56,7 +58,7 @@ impl Recorder {
             }
             None => None,
         };
-        let ticks = runtime::Scenario::resolve(config).ticks(config.plant.dt);
+        let ticks = config.scenario().ticks(config.plant.dt);
         Ok(Self {
             csv,
             flight_log: flight_log.map(|path| FlightLog::create(path, Source::InProcess)).transpose()?,
@@ -76,7 +78,7 @@ impl Recorder {
         if let Some(log) = &mut self.flight_log {
             self.applied_filter_state = log_tick(log, tick, self.applied_filter_state);
         }
-        if self.plot && tick.sample.tick % self.decimation == 0 {
+        if self.plot && tick.sample.tick.is_multiple_of(self.decimation) {
             let s = tick.sample;
             let c = tick.command;
             let d = &s.disturbance;
@@ -111,21 +113,12 @@ fn log_tick(log: &mut FlightLog, tick: &TickRecord, applied_filter_state: [f64; 
     let header = Header {
         tick: s.tick,
         sim_time: s.time,
-        generation: runtime::roles::FIRST_GENERATION,
+        generation: runtime::pipeline::FIRST_GENERATION,
         publish_ns: runtime::clock::monotonic_ns(),
         ..Header::default()
     };
-    let d = &s.disturbance;
     log.sensors(&header, &Sensors { measured: s.measured.to_array(), applied_thrusts: s.applied_thrusts, applied_filter_state });
-    log.truth(
-        &header,
-        &Truth {
-            state: s.truth.to_array(),
-            disturbance: [d.translational.x, d.translational.y, d.translational.z, d.angular.x, d.angular.y, d.angular.z],
-            ground_effect: s.ground_effect,
-            on_ground: u64::from(s.on_ground),
-        },
-    );
+    log.truth(&header, &Truth::of(s));
     log.estimate(&header, &Estimate { disturbance: *tick.estimate });
     let command = CommandMessage::from_command(tick.command, tick.shared);
     log.command(&header, &command);
@@ -137,8 +130,7 @@ fn log_tick(log: &mut FlightLog, tick: &TickRecord, applied_filter_state: [f64; 
 fn write_row(out: &mut impl Write, tick: &TickRecord, thrust_max: f64) -> std::io::Result<()> {
     let s = tick.sample;
     let (applied, _) = plant::clamp_thrusts(&tick.command.thrusts, thrust_max);
-    let d = &s.disturbance;
-    let disturbance = [d.translational.x, d.translational.y, d.translational.z, d.angular.x, d.angular.y, d.angular.z];
+    let disturbance = s.disturbance.to_array();
     trajectory::write_row(
         out,
         &trajectory::Row {

@@ -2,7 +2,7 @@
 //! The figures — tracking (SPEC 8), the deadline ledger and the misses (ARCHITECTURE 4), the
 //! truth digest (ARCHITECTURE 5) — are recomputed from the flight log (`flight.mcap`) and set
 //! against the run's own `report.json`; the text report is rendered from them by
-//! [`crate::fly_report::render`]; the plots and a self-contained `report.html` are written
+//! [`crate::flight::text::render`]; the plots and a self-contained `report.html` are written
 //! beside. `--compare` sets two runs side by side: their tables, overlaid plots, and whether
 //! their truth streams are equal or from which tick they differ.
 
@@ -12,14 +12,15 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use base64::Engine;
 use clap::Args;
+use graph::flight_log::{self, CommandJson, FlightRecord, TruthJson};
+use graph::metrics::{TrackedErrors, TrackingMetrics, TRACKED};
 use hdrhistogram::Histogram;
-use plant::{Digest, State};
-use runtime::flight_log::{self, CommandJson, FlightRecord, TruthJson};
-use runtime::messages::Control;
-use runtime::metrics::{TrackingMetrics, TRACKED};
-use runtime::monitor::{histogram, Percentiles, LEDGER};
-use serde_json::{json, Value};
+use plant::{Digest, State, TruthRecord};
+use runtime::ledger::{histogram, LedgerSummary, Percentiles, Stage};
+use runtime::protocol::AckKind;
+use serde::{Deserialize, Serialize};
 
+use crate::flight::FlightReport;
 use crate::plots::{percentile_points, PercentileSeries};
 use crate::record::{PlotPoint, PLOT_POINTS};
 use crate::table::{escape, Table};
@@ -54,10 +55,26 @@ pub struct Rebuilt {
     pub dt: f64,
 }
 
+/// The figures of a run as rebuilt from its flight log, under the names and in the layout of
+/// the monitor's report (`report.json`'s `monitor`), so that the two compare field by field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RebuiltFigures {
+    pub ticks: u64,
+    pub tracking_rms: TrackedErrors,
+    pub tracking_max: TrackedErrors,
+    pub saturation: f64,
+    pub ledger: LedgerSummary,
+    pub misses: u64,
+    pub platform_misses: u64,
+    pub runtime_misses: u64,
+    pub miss_ticks: Vec<u64>,
+    pub truth_digest: String,
+}
+
 /// One run directory, read back.
 pub struct Run {
     pub name: String,
-    pub report: Value,
+    pub report: FlightReport,
     pub config: String,
     pub flight: FlightRecord,
     pub rebuilt: Rebuilt,
@@ -66,60 +83,81 @@ pub struct Run {
 impl Run {
     pub fn load(dir: &Path) -> anyhow::Result<Self> {
         let report_path = dir.join("report.json");
-        let text = std::fs::read_to_string(&report_path)
-            .with_context(|| format!("cannot read {}: is {} a run directory of `kestrel fly`?", report_path.display(), dir.display()))?;
-        let report: Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", report_path.display()))?;
+        if !report_path.is_file() {
+            bail!("cannot read {}: is {} a run directory of `kestrel fly`?", report_path.display(), dir.display());
+        }
+        let report = FlightReport::read(&report_path)?;
         let config_path = dir.join("config.toml");
         let config = std::fs::read_to_string(&config_path).with_context(|| format!("cannot read {}", config_path.display()))?;
         let flight = flight_log::read(&dir.join("flight.mcap"))?;
         let rebuilt = rebuild(&flight);
-        let name = report["run_id"].as_str().map(String::from).unwrap_or_else(|| dir.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned()));
+        let name = report.run_id.clone();
         Ok(Self { name, report, config, flight, rebuilt })
     }
 
-    /// The run's figures as rebuilt, in `report.json`'s `monitor` layout.
-    pub fn figures(&self) -> Value {
+    /// The run's figures as rebuilt, in the monitor report's layout.
+    pub fn figures(&self) -> RebuiltFigures {
         let r = &self.rebuilt;
         let platform = r.platform_miss_ticks.len() as u64;
-        json!({
-            "ticks": r.ticks,
-            "tracking_rms": TRACKED.iter().zip(r.tracking.rms()).map(|(n, v)| json!([n, v])).collect::<Vec<_>>(),
-            "tracking_max": TRACKED.iter().zip(r.tracking.max()).map(|(n, v)| json!([n, v])).collect::<Vec<_>>(),
-            "saturation": r.tracking.saturation(),
-            "ledger": LEDGER.iter().zip(&r.histograms).map(|(n, h)| json!([n, Percentiles::of(h)])).collect::<Vec<_>>(),
-            "misses": r.miss_ticks.len(),
-            "platform_misses": platform,
-            "runtime_misses": r.miss_ticks.len() as u64 - platform,
-            "miss_ticks": r.miss_ticks,
-            "truth_digest": r.truth_digest,
-        })
+        let mut ledger = LedgerSummary::default();
+        for (stage, h) in Stage::ALL.iter().zip(&r.histograms) {
+            *ledger.get_mut(*stage) = Percentiles::of(h);
+        }
+        RebuiltFigures {
+            ticks: r.ticks,
+            tracking_rms: TrackedErrors::from_array(r.tracking.rms()),
+            tracking_max: TrackedErrors::from_array(r.tracking.max()),
+            saturation: r.tracking.saturation(),
+            ledger,
+            misses: r.miss_ticks.len() as u64,
+            platform_misses: platform,
+            runtime_misses: r.miss_ticks.len() as u64 - platform,
+            miss_ticks: r.miss_ticks.clone(),
+            truth_digest: r.truth_digest.clone(),
+        }
     }
 
     /// The figures that differ from the run's own `report.json` (none: the records reproduce it).
     pub fn disagreements(&self) -> Vec<String> {
-        let figures = self.figures();
-        let monitor = &self.report["monitor"];
-        figures.as_object().expect("an object").iter().filter(|(key, value)| &monitor[key.as_str()] != *value).map(|(key, _)| key.clone()).collect()
+        let f = self.figures();
+        let Some(m) = &self.report.monitor else { return vec!["monitor (report.json has no monitor report)".into()] };
+        let checks = [
+            ("ticks", f.ticks == m.ticks),
+            ("tracking_rms", f.tracking_rms == m.tracking_rms),
+            ("tracking_max", f.tracking_max == m.tracking_max),
+            ("saturation", f.saturation == m.saturation),
+            ("ledger", f.ledger == m.ledger),
+            ("misses", f.misses == m.misses),
+            ("platform_misses", f.platform_misses == m.platform_misses),
+            ("runtime_misses", f.runtime_misses == m.runtime_misses),
+            ("miss_ticks", f.miss_ticks == m.miss_ticks),
+            ("truth_digest", f.truth_digest == m.truth_digest),
+        ];
+        checks.iter().filter(|(_, equal)| !equal).map(|(key, _)| key.to_string()).collect()
     }
 
     /// `report.json` with its monitor figures replaced by the rebuilt ones.
-    fn rebuilt_report(&self) -> Value {
+    fn rebuilt_report(&self) -> FlightReport {
         let mut report = self.report.clone();
-        for (key, value) in self.figures().as_object().expect("an object") {
-            report["monitor"][key] = value.clone();
+        let f = self.figures();
+        if let Some(m) = &mut report.monitor {
+            m.ticks = f.ticks;
+            m.tracking_rms = f.tracking_rms;
+            m.tracking_max = f.tracking_max;
+            m.saturation = f.saturation;
+            m.ledger = f.ledger;
+            m.misses = f.misses;
+            m.platform_misses = f.platform_misses;
+            m.runtime_misses = f.runtime_misses;
+            m.miss_ticks = f.miss_ticks;
+            m.truth_digest = f.truth_digest;
         }
         report
     }
 
     fn title(&self) -> String {
         let r = &self.report;
-        format!(
-            "{} {} seed {} ({})",
-            r["scenario"].as_str().unwrap_or("?"),
-            r["controller"].as_str().unwrap_or("?"),
-            r["seed"],
-            r["mode"].as_str().unwrap_or("?")
-        )
+        format!("{} {} seed {} ({})", r.scenario, r.controller, r.seed, r.mode.name())
     }
 }
 
@@ -131,7 +169,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
     let estimate: HashMap<u64, [f64; 4]> = flight.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
     let commands: HashMap<(u64, u64), &CommandJson> = flight.command.iter().map(|c| ((c.header.tick, c.header.generation), c)).collect();
     let mut tracking = TrackingMetrics::default();
-    let mut histograms: Vec<Histogram<u64>> = LEDGER.iter().map(|_| histogram()).collect();
+    let mut histograms: Vec<Histogram<u64>> = Stage::ALL.iter().map(|_| histogram()).collect();
     let mut miss_ticks = Vec::new();
     let mut platform_miss_ticks = Vec::new();
     let mut series = Vec::with_capacity(flight.ledger.len());
@@ -176,18 +214,29 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
             estimate: estimate.get(&k).copied().unwrap_or([f64::NAN; 4]),
         });
     }
-    // The same bytes in the same order as the plant's digest (ARCHITECTURE 5).
+    // The plant's own digest, over the same records.
     let mut digest = Digest::new();
     for t in &flight.truth {
-        digest.u64(t.header.tick);
-        digest.f64(t.header.sim_time.0);
-        digest.f64s(&t.state.to_array());
-        digest.f64s(&t.disturbance_array());
-        digest.f64(t.ground_effect.0);
-        digest.u64(u64::from(t.on_ground));
+        digest.record_truth(&TruthRecord {
+            tick: t.header.tick,
+            time: t.header.sim_time.0,
+            state: t.state.to_array(),
+            disturbance: t.disturbance_array(),
+            ground_effect: t.ground_effect.0,
+            on_ground: t.on_ground,
+        });
     }
     let dt = flight.truth.iter().find(|t| t.header.tick > 0).map_or(0.001, |t| t.header.sim_time.0 / t.header.tick as f64);
-    Rebuilt { ticks: flight.ledger.len() as u64, tracking, histograms, miss_ticks, platform_miss_ticks, truth_digest: digest.hex(), series, dt }
+    Rebuilt {
+        ticks: flight.ledger.len() as u64,
+        tracking,
+        histograms,
+        miss_ticks,
+        platform_miss_ticks,
+        truth_digest: digest.hex(),
+        series,
+        dt,
+    }
 }
 
 /// At most [`PLOT_POINTS`] evenly spaced points of a series, for whole-run plots.
@@ -199,11 +248,11 @@ fn decimated(series: &[PlotPoint]) -> Vec<PlotPoint> {
 /// The distributions the latency plot draws: the loop's own that have samples (the monitor's
 /// lag is not the loop's; lockstep has no wake-up lateness).
 fn loop_distributions(run: &Run, prefix: &str) -> Vec<PercentileSeries> {
-    LEDGER
+    Stage::ALL
         .iter()
         .zip(&run.rebuilt.histograms)
-        .filter(|(n, h)| **n != "monitor_lag" && !h.is_empty())
-        .map(|(n, h)| PercentileSeries { label: format!("{prefix}{n}"), points: percentile_points(h) })
+        .filter(|(stage, h)| **stage != Stage::MonitorLag && !h.is_empty())
+        .map(|(stage, h)| PercentileSeries { label: format!("{prefix}{}", stage.name()), points: percentile_points(h) })
         .collect()
 }
 
@@ -219,19 +268,33 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
         .zip(["tracking of z, phi, theta and psi against the reference", "the 3-D path", "the disturbance d and the observer's d_hat"])
         .map(|(f, c)| (f, c.to_string()))
         .collect();
-    crate::plots::percentile_plot(&dir.join("latency.png"), &format!("{title}: latency percentile distribution"), &loop_distributions(run, ""))?;
+    crate::plots::percentile_plot(
+        &dir.join("latency.png"),
+        &format!("{title}: latency percentile distribution"),
+        &loop_distributions(run, ""),
+    )?;
     files.push(("latency.png".into(), "latency percentile distribution of the deadline ledger".into()));
     let dt = run.rebuilt.dt;
-    let runtime: Vec<f64> = run.rebuilt.miss_ticks.iter().filter(|k| !run.rebuilt.platform_miss_ticks.contains(k)).map(|k| *k as f64 * dt).collect();
+    let runtime: Vec<f64> =
+        run.rebuilt.miss_ticks.iter().filter(|k| !run.rebuilt.platform_miss_ticks.contains(k)).map(|k| *k as f64 * dt).collect();
     let platform: Vec<f64> = run.rebuilt.platform_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
     crate::plots::misses(&dir.join("misses.png"), &title, run.rebuilt.ticks as f64 * dt, &platform, &runtime)?;
     files.push(("misses.png".into(), "misses over the flight".into()));
     // A window for each event that changes what flies (ARCHITECTURE 6): a swap, a rollback,
     // a failover, the safe command; a scheduling or a refusal changes nothing.
-    let changes_what_flies = |kind: u64| matches!(kind, Control::SWAPPED..=Control::ROLLED_BACK_NON_FINITE | Control::FAILED_OVER | Control::SAFE_COMMAND);
+    let changes_what_flies = |kind: u64| {
+        AckKind::try_from(kind)
+            .is_ok_and(|k| k == AckKind::Swapped || k.is_rollback() || k == AckKind::FailedOver || k == AckKind::SafeCommand)
+    };
     for event in run.flight.events.iter().filter(|e| changes_what_flies(e.kind)) {
         let (from, to) = (event.tick.saturating_sub(EVENT_WINDOW), event.tick + EVENT_WINDOW);
-        let window: Vec<PlotPoint> = run.rebuilt.series.iter().filter(|p| ((p.t / dt).round() as u64) >= from && ((p.t / dt).round() as u64) <= to).copied().collect();
+        let window: Vec<PlotPoint> = run
+            .rebuilt
+            .series
+            .iter()
+            .filter(|p| ((p.t / dt).round() as u64) >= from && ((p.t / dt).round() as u64) <= to)
+            .copied()
+            .collect();
         let mut generations: Vec<crate::plots::GenerationCommands> = Vec::new();
         for c in run.flight.command.iter().filter(|c| c.header.tick >= from && c.header.tick <= to) {
             let point = (c.header.sim_time.0, c.thrusts.to_array());
@@ -242,7 +305,10 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
         }
         generations.sort_by_key(|(g, _)| *g);
         let file = format!("event-{}-{}.png", event.tick, event.kind);
-        let caption = format!("tick {} ({:.3} s): {} (generation {}), ±{EVENT_WINDOW} ticks", event.tick, event.sim_time.0, event.name, event.generation);
+        let caption = format!(
+            "tick {} ({:.3} s): {} (generation {}), ±{EVENT_WINDOW} ticks",
+            event.tick, event.sim_time.0, event.name, event.generation
+        );
         crate::plots::event_window(&dir.join(&file), &format!("{title}: {caption}"), event.sim_time.0, &generations, &window)?;
         files.push((file, caption));
     }
@@ -253,7 +319,9 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
 fn flight_log_table(run: &Run) -> Table {
     let f = &run.flight;
     let mut table = Table::new("flight log (flight.mcap)", &["messages"]);
-    for (topic, count) in flight_log::TOPICS.iter().zip([f.sensors.len(), f.truth.len(), f.estimate.len(), f.command.len(), f.ledger.len(), f.events.len()]) {
+    for (topic, count) in
+        flight_log::TOPICS.iter().zip([f.sensors.len(), f.truth.len(), f.estimate.len(), f.command.len(), f.ledger.len(), f.events.len()])
+    {
         if f.topics.iter().any(|t| t == topic) {
             table.row(vec![topic.to_string(), count.to_string()]);
         }
@@ -352,8 +420,8 @@ fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     let out = out.unwrap_or(dir);
     let plots_dir = out.join("plots");
     let rebuilt = run.rebuilt_report();
-    let text = crate::fly_report::render(&rebuilt);
-    let mut tables = crate::fly_report::tables(&rebuilt);
+    let text = crate::flight::text::render(&rebuilt);
+    let mut tables = crate::flight::text::tables(&rebuilt);
     tables.push(flight_log_table(&run));
     tables.push(events_table(&run));
     let verdict = agreement(&run);
@@ -410,7 +478,13 @@ pub fn first_difference(a: &[TruthJson], b: &[TruthJson]) -> Option<(u64, String
         if let Some(i) = va.iter().zip(&vb).position(|(x, y)| x != y) {
             return Some((
                 ta.header.tick,
-                format!("{} is {:?} in A and {:?} in B (t = {} s)", names[i], f64::from_bits(va[i]), f64::from_bits(vb[i]), ta.header.sim_time.0),
+                format!(
+                    "{} is {:?} in A and {:?} in B (t = {} s)",
+                    names[i],
+                    f64::from_bits(va[i]),
+                    f64::from_bits(vb[i]),
+                    ta.header.sim_time.0
+                ),
             ));
         }
     }
@@ -427,29 +501,59 @@ pub fn first_difference(a: &[TruthJson], b: &[TruthJson]) -> Option<(u64, String
 fn compare_tables(a: &Run, b: &Run) -> Vec<Table> {
     let (fa, fb) = (a.figures(), b.figures());
     let columns = ["A E_RMS", "B E_RMS", "A E_MAX", "B E_MAX"];
-    let mut tracking = Table::new("tracking (SPEC 8), A against B", &columns);
+    let mut tracking = Table::new("tracking, A against B", &columns);
     for (i, name) in TRACKED.iter().enumerate() {
-        let cell = |f: &Value, key: &str| format!("{:.6}", f[key][i][1].as_f64().unwrap_or(f64::NAN));
+        let cell = |f: &TrackedErrors| format!("{:.6}", f.to_array()[i]);
         tracking.row(vec![
             format!("{name} ({})", crate::summary::UNITS[i]),
-            cell(&fa, "tracking_rms"),
-            cell(&fb, "tracking_rms"),
-            cell(&fa, "tracking_max"),
-            cell(&fb, "tracking_max"),
+            cell(&fa.tracking_rms),
+            cell(&fb.tracking_rms),
+            cell(&fa.tracking_max),
+            cell(&fb.tracking_max),
         ]);
     }
-    tracking.note = Some(format!("rotor saturation A {:.2}%, B {:.2}%", 100.0 * a.rebuilt.tracking.saturation(), 100.0 * b.rebuilt.tracking.saturation()));
-    let mut ledger = Table::new("deadline ledger (µs), A against B", &["A p50", "B p50", "A p99", "B p99", "A p99.99", "B p99.99", "A max", "B max"]);
-    for (i, name) in LEDGER.iter().enumerate() {
+    tracking.note = Some(format!(
+        "rotor saturation A {:.2}%, B {:.2}%",
+        100.0 * a.rebuilt.tracking.saturation(),
+        100.0 * b.rebuilt.tracking.saturation()
+    ));
+    let mut ledger =
+        Table::new("deadline ledger (µs), A against B", &["A p50", "B p50", "A p99", "B p99", "A p99.99", "B p99.99", "A max", "B max"]);
+    for (i, stage) in Stage::ALL.iter().enumerate() {
+        let name = stage.name();
         let (ha, hb) = (&a.rebuilt.histograms[i], &b.rebuilt.histograms[i]);
-        let us = |h: &Histogram<u64>, q: f64| if h.is_empty() { "—".to_string() } else { format!("{:.1}", h.value_at_quantile(q) as f64 / 1000.0) };
+        let us = |h: &Histogram<u64>, q: f64| {
+            if h.is_empty() {
+                "—".to_string()
+            } else {
+                format!("{:.1}", h.value_at_quantile(q) as f64 / 1000.0)
+            }
+        };
         let max = |h: &Histogram<u64>| if h.is_empty() { "—".to_string() } else { format!("{:.1}", h.max() as f64 / 1000.0) };
-        ledger.row(vec![name.to_string(), us(ha, 0.5), us(hb, 0.5), us(ha, 0.99), us(hb, 0.99), us(ha, 0.9999), us(hb, 0.9999), max(ha), max(hb)]);
+        ledger.row(vec![
+            name.to_string(),
+            us(ha, 0.5),
+            us(hb, 0.5),
+            us(ha, 0.99),
+            us(hb, 0.99),
+            us(ha, 0.9999),
+            us(hb, 0.9999),
+            max(ha),
+            max(hb),
+        ]);
     }
     let mut runs = Table::new("runs", &["A", "B"]);
-    for (label, key) in [("run", "run_id"), ("scenario", "scenario"), ("controller", "controller"), ("seed", "seed"), ("wind (m/s)", "wind"), ("mode", "mode")] {
-        let cell = |r: &Run| r.report[key].as_str().map_or_else(|| r.report[key].to_string(), String::from);
-        runs.row(vec![label.into(), cell(a), cell(b)]);
+    type Cell = fn(&FlightReport) -> String;
+    let cells: [(&str, Cell); 6] = [
+        ("run", |r| r.run_id.clone()),
+        ("scenario", |r| r.scenario.clone()),
+        ("controller", |r| r.controller.clone()),
+        ("seed", |r| r.seed.to_string()),
+        ("wind (m/s)", |r| r.wind.to_string()),
+        ("mode", |r| r.mode.name().to_string()),
+    ];
+    for (label, cell) in cells {
+        runs.row(vec![label.into(), cell(&a.report), cell(&b.report)]);
     }
     runs.row(vec!["ticks".into(), a.rebuilt.ticks.to_string(), b.rebuilt.ticks.to_string()]);
     let misses = |r: &Run| format!("{} ({} platform)", r.rebuilt.miss_ticks.len(), r.rebuilt.platform_miss_ticks.len());
@@ -470,9 +574,17 @@ fn compare(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()>
         text += &table.to_text();
     }
     let digests = match first_difference(&a.flight.truth, &b.flight.truth) {
-        None if a.rebuilt.truth_digest == b.rebuilt.truth_digest => format!("truth digests equal ({}): the runs are bit-identical", a.rebuilt.truth_digest),
-        None => format!("truth digests DIFFER ({} against {}) though every truth sample is equal", a.rebuilt.truth_digest, b.rebuilt.truth_digest),
-        Some((tick, how)) => format!("truth digests DIFFER ({} against {}): first differing tick {tick}: {how}", a.rebuilt.truth_digest, b.rebuilt.truth_digest),
+        None if a.rebuilt.truth_digest == b.rebuilt.truth_digest => {
+            format!("truth digests equal ({}): the runs are bit-identical", a.rebuilt.truth_digest)
+        }
+        None => format!(
+            "truth digests DIFFER ({} against {}) though every truth sample is equal",
+            a.rebuilt.truth_digest, b.rebuilt.truth_digest
+        ),
+        Some((tick, how)) => format!(
+            "truth digests DIFFER ({} against {}): first differing tick {tick}: {how}",
+            a.rebuilt.truth_digest, b.rebuilt.truth_digest
+        ),
     };
     text += &format!("\n{digests}\nA: {}\nB: {}\n", agreement(&a), agreement(&b));
     print!("{text}");
@@ -480,7 +592,8 @@ fn compare(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()>
     let title = format!("A {} / B {}", a.title(), b.title());
     crate::plots::tracking_compare(&out.join("tracking-compare.png"), &title, ("A", &sa), ("B", &sb))?;
     let end_to_end = |s: &PercentileSeries| s.label.ends_with("end_to_end") || s.label.ends_with("data_age");
-    let curves: Vec<PercentileSeries> = loop_distributions(&a, "A ").into_iter().chain(loop_distributions(&b, "B ")).filter(end_to_end).collect();
+    let curves: Vec<PercentileSeries> =
+        loop_distributions(&a, "A ").into_iter().chain(loop_distributions(&b, "B ")).filter(end_to_end).collect();
     crate::plots::percentile_plot(&out.join("latency-compare.png"), &format!("{title}: latency"), &curves)?;
     let images = vec![
         (out.join("tracking-compare.png"), "tracking of both runs overlaid on A's reference".to_string()),

@@ -1,7 +1,7 @@
 //! The machine-readable figures of `kestrel sim` and `kestrel sweep`.
 
-use runtime::metrics::TRACKED;
-use runtime::{Scenario, ScenarioId};
+use graph::metrics::TRACKED;
+use graph::{Scenario, ScenarioId};
 use serde_json::{json, Value};
 
 use crate::summary::LawRuns;

@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::Args;
 use controller::LawKind;
-use runtime::metrics::TRACKED;
-use runtime::{Config, Job, RunOutcome, ScenarioId};
+use graph::metrics::TRACKED;
+use graph::{Config, Job, RunOutcome, ScenarioId};
 
 use crate::record::Recorder;
 use crate::summary::{mean_sd, paper_rms, tracking_table, LawRuns};
@@ -123,7 +123,12 @@ pub fn scenario_config(base: &Config, scenario: ScenarioId, wind: Option<f64>, d
         config.scenario.duration = duration;
     }
     config.seed = seed;
-    config.validate().map_err(|e| anyhow::anyhow!(e.to_string().replace("configuration key `scenario.wind`", "--wind").replace("configuration key `scenario.duration`", "--duration")))?;
+    config.validate().map_err(|e| {
+        anyhow::anyhow!(e
+            .to_string()
+            .replace("configuration key `scenario.wind`", "--wind")
+            .replace("configuration key `scenario.duration`", "--duration"))
+    })?;
     Ok(config)
 }
 
@@ -149,7 +154,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         let of_scenario: Vec<(&Job, &RunOutcome)> =
             jobs.iter().zip(&outcomes).filter(|(job, _)| job.config.scenario.name == scenario.name()).collect();
         let config = &of_scenario[0].0.config;
-        let resolved = runtime::Scenario::resolve(config);
+        let resolved = config.scenario();
         println!(
             "\nScenario {} — W20 = {} m/s, {} s, dt = {} s, seeds {:?}",
             scenario.name(),
@@ -174,7 +179,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     if args.trajectory.is_some() || args.plot.is_some() || args.flight_log.is_some() {
         let job = &jobs[0];
         let mut recorder = Recorder::new(args.trajectory.as_deref(), args.flight_log.as_deref(), args.plot.is_some(), &job.config)?;
-        let outcome = runtime::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
+        let outcome = graph::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
         recorder.finish()?;
         if let Some(path) = &args.trajectory {
             println!("trajectory of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
@@ -183,7 +188,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             println!("flight log of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
         }
         if let Some(dir) = &args.plot {
-            let files = crate::plots::write_run_plots(dir, &recorder.series, &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed))?;
+            let files = crate::plots::write_run_plots(
+                dir,
+                &recorder.series,
+                &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed),
+            )?;
             println!("plots of {} seed {} written to {}: {}", job.law.name(), job.config.seed, dir.display(), files.join(", "));
         }
     }
@@ -227,14 +236,16 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> Str
         for law in laws {
             for run in &law.runs {
                 match &run.touchdown {
-                    Some(t) => out += &format!(
-                        "  {:<12} seed {:<4} {:>8.3} {:>10.4} {:>10.4}\n",
-                        law.law.label(),
-                        run.seed,
-                        t.time,
-                        (t.position.x.powi(2) + t.position.y.powi(2)).sqrt(),
-                        t.vertical_speed
-                    ),
+                    Some(t) => {
+                        out += &format!(
+                            "  {:<12} seed {:<4} {:>8.3} {:>10.4} {:>10.4}\n",
+                            law.law.label(),
+                            run.seed,
+                            t.time,
+                            (t.position.x.powi(2) + t.position.y.powi(2)).sqrt(),
+                            t.vertical_speed
+                        )
+                    }
                     None => out += &format!("  {:<12} seed {:<4} did not touch down\n", law.law.label(), run.seed),
                 }
             }
@@ -243,7 +254,8 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> Str
     for law in laws {
         for run in &law.runs {
             if let Some(d) = &run.divergence {
-                out += &format!("  DIVERGED: {} seed {} at tick {} (t = {:.3} s): {}\n", law.law.label(), run.seed, d.tick, d.time, d.cause);
+                out +=
+                    &format!("  DIVERGED: {} seed {} at tick {} (t = {:.3} s): {}\n", law.law.label(), run.seed, d.tick, d.time, d.cause);
             }
         }
     }

@@ -1,8 +1,8 @@
 //! Aggregation of in-process runs over seeds, and the paper-layout tables (SPEC 8).
 
 use controller::LawKind;
-use runtime::metrics::TRACKED;
-use runtime::{RunOutcome, ScenarioId};
+use graph::metrics::TRACKED;
+use graph::{RunOutcome, ScenarioId};
 
 /// Mean and sample standard deviation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,11 +18,7 @@ pub fn mean_sd(values: impl IntoIterator<Item = f64>) -> MeanSd {
         return MeanSd { mean: f64::NAN, sd: f64::NAN };
     }
     let mean = values.iter().sum::<f64>() / n;
-    let sd = if values.len() > 1 {
-        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
-    } else {
-        0.0
-    };
+    let sd = if values.len() > 1 { (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
     MeanSd { mean, sd }
 }
 
@@ -33,12 +29,16 @@ pub const UNITS: [&str; 7] = ["m", "rad", "rad", "rad", "m", "m", "m"];
 /// paper has a matching experiment.
 pub fn paper_rms(scenario: ScenarioId, wind: f64) -> Option<[[f64; 3]; 4]> {
     let table = match (scenario, wind) {
-        (ScenarioId::S1, w) if w == 10.0 => [[0.0009, 0.0345, 0.0574], [0.0093, 0.0397, 0.0087], [0.0150, 0.0708, 0.0159], [0.0007, 0.0149, 0.0021]],
-        (ScenarioId::S1, w) if w == 20.0 => [[0.0011, 0.0499, 0.0932], [0.0163, 0.0488, 0.0171], [0.0228, 0.0752, 0.0234], [0.0014, 0.0201, 0.0033]],
-        (ScenarioId::S2, w) if w == 10.0 => [[0.0006, 0.0374, 0.0606], [0.0215, 0.0313, 0.0490], [0.0146, 0.0408, 0.0278], [0.0007, 0.0186, 0.0209]],
-        (ScenarioId::S2, w) if w == 20.0 => [[0.0009, 0.0541, 0.0936], [0.0235, 0.0364, 0.0609], [0.0223, 0.0465, 0.0364], [0.0013, 0.0241, 0.0265]],
-        (ScenarioId::S3Plus, w) if w == 20.0 => [[0.0011, 0.0504, 0.0905], [0.0154, 0.0530, 0.0163], [0.0141, 0.0810, 0.0157], [0.0014, 0.0240, 0.0033]],
-        (ScenarioId::S3Minus, w) if w == 20.0 => [[0.0011, 0.0510, 0.0905], [0.0152, 0.0444, 0.0162], [0.0141, 0.0681, 0.0158], [0.0014, 0.0162, 0.0033]],
+        (ScenarioId::S1, 10.0) => [[0.0009, 0.0345, 0.0574], [0.0093, 0.0397, 0.0087], [0.0150, 0.0708, 0.0159], [0.0007, 0.0149, 0.0021]],
+        (ScenarioId::S1, 20.0) => [[0.0011, 0.0499, 0.0932], [0.0163, 0.0488, 0.0171], [0.0228, 0.0752, 0.0234], [0.0014, 0.0201, 0.0033]],
+        (ScenarioId::S2, 10.0) => [[0.0006, 0.0374, 0.0606], [0.0215, 0.0313, 0.0490], [0.0146, 0.0408, 0.0278], [0.0007, 0.0186, 0.0209]],
+        (ScenarioId::S2, 20.0) => [[0.0009, 0.0541, 0.0936], [0.0235, 0.0364, 0.0609], [0.0223, 0.0465, 0.0364], [0.0013, 0.0241, 0.0265]],
+        (ScenarioId::S3Plus, 20.0) => {
+            [[0.0011, 0.0504, 0.0905], [0.0154, 0.0530, 0.0163], [0.0141, 0.0810, 0.0157], [0.0014, 0.0240, 0.0033]]
+        }
+        (ScenarioId::S3Minus, 20.0) => {
+            [[0.0011, 0.0510, 0.0905], [0.0152, 0.0444, 0.0162], [0.0141, 0.0681, 0.0158], [0.0014, 0.0162, 0.0033]]
+        }
         _ => return None,
     };
     Some(table)
@@ -87,12 +87,7 @@ fn cell(value: MeanSd) -> String {
 
 /// One table in the layout of the paper's Tables 1-6: channels as rows, controllers side by
 /// side, and the paper's published figures to the right, labelled as the paper's.
-pub fn tracking_table(
-    title: &str,
-    laws: &[LawRuns],
-    figure: impl Fn(&LawRuns, usize) -> MeanSd,
-    paper: Option<[[f64; 3]; 4]>,
-) -> String {
+pub fn tracking_table(title: &str, laws: &[LawRuns], figure: impl Fn(&LawRuns, usize) -> MeanSd, paper: Option<[[f64; 3]; 4]>) -> String {
     let mut out = String::new();
     out += &format!("{title:<16}");
     for law in laws {

@@ -4,16 +4,18 @@
 //! goes to the flight's supervisor on the `swap_request` channel, and the answers come back on
 //! `swap_reply`: scheduled at tick K, then swapped or rolled back, and why.
 
-use std::os::unix::fs::PermissionsExt;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
 use clap::Args;
 use controller::LawKind;
-use runtime::ipc::{Namespace, Receiver, Sender};
-use runtime::messages::{Control, Header, SwapReply, SwapRequest};
-use runtime::Config;
+use graph::Config;
+use runtime::channel::{Delivery, Namespace};
+use runtime::protocol::{ReplyKind, SwapRequest, SWAP_REPLY, SWAP_REQUEST};
+use runtime::wire::Header;
+
+use crate::fly::resolve_executable;
 
 #[derive(Args, Debug, Clone)]
 pub struct SwapArgs {
@@ -21,8 +23,8 @@ pub struct SwapArgs {
     #[arg(long = "run")]
     pub run_id: String,
     /// The new controller's law: dsmndobc, pd or smc.
-    #[arg(long = "to", conflicts_with = "exec")]
-    pub law: Option<String>,
+    #[arg(long = "to", value_enum, conflicts_with = "exec")]
+    pub law: Option<LawKind>,
     /// A configuration file whose `[controller]` table the new controller uses (the flight's
     /// own configuration for everything else).
     #[arg(long)]
@@ -36,37 +38,15 @@ pub struct SwapArgs {
     pub exec: Vec<String>,
 }
 
-/// An executable named by a path, or found on PATH: made absolute, since the supervisor runs
-/// it from its own directory.
-fn resolve_executable(name: &str) -> anyhow::Result<PathBuf> {
-    let executable = |path: &Path| path.metadata().is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0);
-    if name.contains('/') {
-        let path = Path::new(name);
-        if !executable(path) {
-            bail!("--exec {name:?}: no such executable (not a file with execute permission)");
-        }
-        return std::fs::canonicalize(path).with_context(|| format!("--exec {name:?}"));
-    }
-    std::env::var_os("PATH")
-        .into_iter()
-        .flat_map(|paths| std::env::split_paths(&paths).collect::<Vec<_>>())
-        .map(|dir| dir.join(name))
-        .find(|path| executable(path))
-        .ok_or_else(|| anyhow!("--exec {name:?}: no such executable on PATH"))
-}
-
 pub fn run(args: SwapArgs) -> anyhow::Result<()> {
     let started = Instant::now();
-    let law = match &args.law {
-        Some(text) => Some(LawKind::parse(text).ok_or_else(|| anyhow!("--to {text:?} is not a controller: expected {}", LawKind::ALLOWED))?),
-        None => None,
-    };
+    let law = args.law;
     if law.is_none() && args.exec.is_empty() {
         bail!("kestrel swap: give the new controller, --to LAW ({}) or --exec PATH [ARGS...]", LawKind::ALLOWED);
     }
     let mut exec = args.exec.clone();
     if let Some(program) = exec.first_mut() {
-        *program = resolve_executable(program)?.display().to_string();
+        *program = resolve_executable("--exec", program)?.display().to_string();
     }
     let config = match &args.config {
         Some(path) => {
@@ -79,7 +59,7 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
         bail!("--timeout {}: expected a positive number of seconds", args.timeout);
     }
     let namespace = Namespace::new(&args.run_id)?;
-    if !Namespace::root(&args.run_id).is_dir() || !namespace.has_channel("swap_request")? {
+    if !Namespace::root(&args.run_id).is_dir() || !namespace.has_channel(&SWAP_REQUEST)? {
         bail!(
             "--run {:?}: no flight with this run id is running (a flight prints its run id on its first line, `run <id>: ...`)",
             args.run_id
@@ -87,11 +67,10 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
     }
     let node = namespace.node(&format!("swap-{}", std::process::id()))?;
     // The reply subscriber exists before the request leaves: no answer can be missed.
-    let replies = Receiver::<SwapReply>::polling(&node, &args.run_id, "swap_reply")?;
-    let requests = Sender::<SwapRequest>::new(&node, &args.run_id, "swap_request", false)?;
+    let replies = node.polling_receiver(&SWAP_REPLY)?;
+    let requests = node.sender(&SWAP_REQUEST, Delivery::Lossy)?;
     let request_id = u64::from(std::process::id()) << 32 | u64::from(started.elapsed().subsec_nanos());
-    let request = SwapRequest::new(request_id, law, &config, &exec)
-        .ok_or_else(|| anyhow!("kestrel swap: the configuration path or the argument list is too long ({} bytes at most)", runtime::messages::SWAP_TEXT - 1))?;
+    let request = SwapRequest::new(request_id, law.map_or("", LawKind::name), &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
     requests.send(Header::default(), request)?;
     let what = law.map_or_else(|| format!("exec {}", exec.join(" ")), |l| l.name().to_string());
     let deadline = started + Duration::from_secs_f64(args.timeout);
@@ -107,11 +86,11 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
             continue;
         }
         let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
-        match reply.kind {
-            Control::SCHEDULED => {
+        match reply.kind() {
+            Ok(ReplyKind::Scheduled) => {
                 println!("{what}: generation {} shadows the active controller; the switch is due at tick {}", reply.generation, reply.tick);
             }
-            Control::SWAPPED => {
+            Ok(ReplyKind::Swapped) => {
                 println!(
                     "swapped: generation {} is active from tick {} ({elapsed_ms:.1} ms after the request); largest command difference over the shadow window {:.4} N",
                     reply.generation, reply.tick, reply.value

@@ -1,9 +1,8 @@
 //! `kestrel sweep`: wind speed against divergence, error and rotor saturation (SPEC 7 `sweep`).
 
-
 use anyhow::{bail, Context};
 use clap::Args;
-use runtime::{Job, ScenarioId};
+use graph::{Job, ScenarioId};
 use serde_json::json;
 
 use crate::sim::{scenario_config, BatchArgs};
@@ -126,7 +125,8 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             "rows": rows,
             "bounded_up_to": laws.iter().zip(&bounded_up_to).map(|(l, b)| json!({"controller": l.name(), "wind": b})).collect::<Vec<_>>(),
         });
-        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n").with_context(|| format!("cannot write --json {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("cannot write --json {}", path.display()))?;
     }
     Ok(())
 }

@@ -113,7 +113,8 @@ mod tests {
         table.row(vec!["end_to_end".into(), "3000".into(), "25.1".into()]);
         table.row(vec!["a longer name here".into(), "1".into(), "—".into()]);
         let text = table.to_text();
-        let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.trim().split("  ").map(str::trim).filter(|c| !c.is_empty()).collect()).collect();
+        let rows: Vec<Vec<&str>> =
+            text.lines().skip(1).map(|l| l.trim().split("  ").map(str::trim).filter(|c| !c.is_empty()).collect()).collect();
         assert_eq!(rows[0], ["end_to_end", "3000", "25.1"]);
         assert_eq!(rows[1], ["a longer name here", "1", "—"]);
         assert!(table.to_html().contains("<td>25.1</td>"));

@@ -73,18 +73,10 @@ fn validate(args: &WindArgs) -> Result<u64> {
     // Rows at t = i dt for t < duration; the 1e-9 keeps 600 / 0.001 at 600 000, not 600 001.
     let rows = (args.duration / args.dt - 1e-9).ceil();
     if rows < 2.0 {
-        bail!(
-            "invalid --duration {}: with --dt {} that is {rows} row(s); at least 2 steps are needed",
-            args.duration,
-            args.dt
-        );
+        bail!("invalid --duration {}: with --dt {} that is {rows} row(s); at least 2 steps are needed", args.duration, args.dt);
     }
     if rows > MAXIMUM_ROWS {
-        bail!(
-            "invalid --duration {}: with --dt {} that is {rows:e} rows; at most {MAXIMUM_ROWS:e} are allowed",
-            args.duration,
-            args.dt
-        );
+        bail!("invalid --duration {}: with --dt {} that is {rows:e} rows; at most {MAXIMUM_ROWS:e} are allowed", args.duration, args.dt);
     }
     Ok(rows as u64)
 }
@@ -120,8 +112,7 @@ fn rate_gain_squared(channel: char, scales: &TurbulenceScales, span: f64, omega:
     match channel {
         'p' => {
             let a = 4.0 * span / (PI * v) * omega;
-            scales.sigma_w.powi(2) * (0.8 / v) * (PI / (4.0 * span)).powf(1.0 / 3.0)
-                / (scales.length_w.powf(2.0 / 3.0) * (1.0 + a * a))
+            scales.sigma_w.powi(2) * (0.8 / v) * (PI / (4.0 * span)).powf(1.0 / 3.0) / (scales.length_w.powf(2.0 / 3.0) * (1.0 + a * a))
         }
         'q' => {
             let a = 4.0 * span / (PI * v) * omega;
@@ -145,7 +136,13 @@ fn rate_std(channel: char, scales: &TurbulenceScales, span: f64) -> f64 {
     let sum: f64 = (0..=n)
         .map(|i| {
             let omega = (lo + i as f64 * h).exp();
-            let weight = if i == 0 || i == n { 1.0 } else if i % 2 == 1 { 4.0 } else { 2.0 };
+            let weight = if i == 0 || i == n {
+                1.0
+            } else if i % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
             weight * rate_gain_squared(channel, scales, span, omega) * omega
         })
         .sum();

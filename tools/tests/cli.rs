@@ -45,10 +45,8 @@ fn stderr(output: &Output) -> String {
 
 /// The printed (sample std, model std) of `channel` from `kestrel wind`'s table.
 fn printed_stds(text: &str, channel: &str) -> (f64, f64) {
-    let line = text
-        .lines()
-        .find(|l| l.split_whitespace().next() == Some(channel))
-        .unwrap_or_else(|| panic!("no row for {channel} in:\n{text}"));
+    let line =
+        text.lines().find(|l| l.split_whitespace().next() == Some(channel)).unwrap_or_else(|| panic!("no row for {channel} in:\n{text}"));
     let numbers: Vec<f64> = line.split_whitespace().skip(1).take(2).map(|x| x.parse().expect("a number")).collect();
     (numbers[0], numbers[1])
 }
@@ -56,17 +54,17 @@ fn printed_stds(text: &str, channel: &str) -> (f64, f64) {
 /// `kestrel wind` writes the header `t,u,v,w,p,q,r` and one row per step (t = i dt, seven
 /// finite numbers), and prints per channel the sample std of what it wrote next to the model's.
 /// The printed sample stds (6 decimals) are recomputed from the file; the model std of w is
-/// 0.1 W20 (SPEC 4.1).
+/// 0.1 W20 (docs/model.md, section 6).
 #[test]
 fn wind_writes_the_series_and_prints_the_statistics() {
     let out = TempPath::new("wind.csv");
-    let output = kestrel(&["wind", "--w20", "20", "--altitude", "5", "--duration", "30", "--dt", "0.002", "--seed", "3", "--out", out.arg()]);
+    let output =
+        kestrel(&["wind", "--w20", "20", "--altitude", "5", "--duration", "30", "--dt", "0.002", "--seed", "3", "--out", out.arg()]);
     assert!(output.status.success(), "stderr: {}", stderr(&output));
     let text = std::fs::read_to_string(&out.0).expect("wind.csv written");
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some("t,u,v,w,p,q,r"));
-    let rows: Vec<Vec<f64>> =
-        lines.map(|l| l.split(',').map(|x| x.parse::<f64>().expect("a number")).collect()).collect();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().expect("a number")).collect()).collect();
     assert_eq!(rows.len(), 15_000, "30 s at 2 ms");
     for (i, row) in rows.iter().enumerate() {
         assert_eq!(row.len(), 7);
@@ -129,7 +127,7 @@ fn thrust_file(rows: usize, thrust: f64) -> TempPath {
 }
 
 /// `kestrel open-loop` round trip: hover thrust M g / 4 with ground effect off keeps z at 2 m
-/// (SPEC 2); the output has the 13 state columns, one row per input row, t = row's t + dt.
+/// (docs/model.md, section 4); the output has the 13 state columns, one row per input row, t = row's t + dt.
 #[test]
 fn open_loop_hover_stays_at_two_metres() {
     let hover = 2.7 * 9.81 / 4.0;
@@ -140,8 +138,7 @@ fn open_loop_hover_stays_at_two_metres() {
     let text = std::fs::read_to_string(&out.0).expect("states written");
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some("t,x,y,z,vx,vy,vz,phi,theta,psi,phidot,thetadot,psidot"));
-    let rows: Vec<Vec<f64>> =
-        lines.map(|l| l.split(',').map(|x| x.parse::<f64>().expect("a number")).collect()).collect();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().expect("a number")).collect()).collect();
     assert_eq!(rows.len(), 1000);
     for (i, row) in rows.iter().enumerate() {
         assert_eq!(row.len(), 13);
@@ -152,7 +149,7 @@ fn open_loop_hover_stays_at_two_metres() {
 }
 
 /// With the default ground effect (sanchez-cuevas) the same hover thrust at z0 = 0.3 m lifts the
-/// vehicle (delta > 1, SPEC 3), and `--z0` sets the start.
+/// vehicle (delta > 1, docs/model.md, section 5), and `--z0` sets the start.
 #[test]
 fn open_loop_default_ground_effect_lifts_near_the_ground() {
     let thrusts = thrust_file(500, 2.7 * 9.81 / 4.0);

@@ -1,5 +1,5 @@
 //! A bad configuration key or value is refused at the binary edge with one message naming the
-//! key, the value and what is allowed, a non-zero exit, and nothing run (ARCHITECTURE 7).
+//! key, the value and what is allowed, a non-zero exit, and nothing run.
 
 use std::process::Command;
 
@@ -38,8 +38,8 @@ fn defaults_printed_by_the_cli_parse_back_to_the_defaults() {
     let output = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(["config", "--print-defaults"]).output().expect("runs");
     assert!(output.status.success());
     let text = String::from_utf8(output.stdout).expect("utf-8");
-    let parsed = runtime::Config::from_toml(&text, "printed defaults").expect("printed defaults parse");
-    assert_eq!(parsed, runtime::Config::default());
+    let parsed = graph::Config::from_toml(&text, "printed defaults").expect("printed defaults parse");
+    assert_eq!(parsed, graph::Config::default());
 }
 
 #[test]
@@ -56,7 +56,7 @@ fn unknown_wait_strategy_is_refused_with_key_value_and_the_strategies() {
 
 #[test]
 fn busy_wait_strategy_parses_and_prints_back() {
-    let config = runtime::Config::from_toml("[runtime]\nwait = \"busy\"\n", "test").expect("busy is allowed");
-    assert_eq!(config.runtime.wait, runtime::ipc::WaitStrategy::Busy);
+    let config = graph::Config::from_toml("[runtime]\nwait = \"busy\"\n", "test").expect("busy is allowed");
+    assert_eq!(config.runtime.wait, runtime::channel::WaitStrategy::Busy);
     assert!(config.to_toml().contains("wait = \"busy\""), "{}", config.to_toml());
 }

@@ -1,4 +1,4 @@
-//! Failover (ARCHITECTURE 6), in realtime, in its own test binary so that no other flight
+//! Failover, in realtime, in its own test binary so that no other flight
 //! shares the real-time core: SIGKILL of the active controller with a standby running puts the
 //! plant on the standby within M ticks, nothing non-finite reaches the plant and the flight
 //! ends within normal tracking bounds; without a standby the plant holds the last command for
@@ -8,8 +8,8 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use runtime::flight_log::FlightRecord;
-use serde_json::Value;
+use graph::flight_log::FlightRecord;
+use kestrel::flight::{EventKind, FlightReport};
 
 mod common;
 
@@ -27,12 +27,12 @@ const ATTEMPTS: usize = 3;
 /// that a slow start on a loaded machine moves them with the flight.
 ///
 /// Each generation to be killed must still be the one running when its time comes. On this
-/// host a stall can rightly fail a controller over before the test kills it (ARCHITECTURE 6:
+/// host a stall can rightly fail a controller over before the test kills it (docs/architecture.md:
 /// M misses the standby did not share), and the retired controller exits: that flight cannot
 /// show the death the case is about. It is checked to be exactly that (a failover away from the
 /// generation, no death of it), reported, and flown again, at most [`ATTEMPTS`] flights in
 /// all. Nothing the cases assert is relaxed.
-fn fly_and_kill_at(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> (Value, FlightRecord) {
+fn fly_and_kill_at(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> (FlightReport, FlightRecord) {
     for attempt in 1..=ATTEMPTS {
         match fly_once(extra, duration, kills, name) {
             Ok(flown) => return flown,
@@ -44,7 +44,7 @@ fn fly_and_kill_at(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &s
 
 /// One flight of [`fly_and_kill_at`]: the report and the flight log, or why the flight could
 /// not show the kills.
-fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> Result<(Value, FlightRecord), String> {
+fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> Result<(FlightReport, FlightRecord), String> {
     let dir = std::env::temp_dir().join(format!("kestrel-failover-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("run directory");
@@ -62,7 +62,13 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
     // Every generation to be killed runs before the plant starts (active or standby).
     let targets: Vec<(f64, u64, u32)> = kills
         .iter()
-        .map(|&(at, generation)| (at, generation, common::wait_for_role(&mut child, &run_id, "controller", Some(generation), ROLE_START_TIMEOUT, Some(&stderr_log))))
+        .map(|&(at, generation)| {
+            (
+                at,
+                generation,
+                common::wait_for_role(&mut child, &run_id, "controller", Some(generation), ROLE_START_TIMEOUT, Some(&stderr_log)),
+            )
+        })
         .collect();
     let mut retired_early = None;
     for &(at, generation, pid) in &targets {
@@ -75,34 +81,28 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
     }
     let status = child.wait().expect("ends");
     let report_path = dir.join(&run_id).join("report.json");
-    let report: Value = match std::fs::read_to_string(&report_path) {
-        Ok(text) => serde_json::from_str(&text).expect("json"),
-        Err(e) => panic!("no {} ({e}); the supervisor ({status}) said:\n{}", report_path.display(), std::fs::read_to_string(&stderr_log).unwrap_or_default()),
-    };
-    assert!(runtime::ipc::Namespace::leftovers(&run_id).is_empty(), "nothing left in /dev/shm");
-    assert!(status.success(), "a handled death is not a failed flight: {report}");
-    let log = runtime::flight_log::read(&dir.join(&run_id).join("flight.mcap")).expect("the flight log reads back");
+    let report = FlightReport::read(&report_path)
+        .unwrap_or_else(|e| panic!("{e:#}; the supervisor ({status}) said:\n{}", std::fs::read_to_string(&stderr_log).unwrap_or_default()));
+    common::assert_nothing_left(&run_id);
+    assert!(status.success(), "a handled death is not a failed flight: {report:?}");
+    let log = graph::flight_log::read(&dir.join(&run_id).join("flight.mcap")).expect("the flight log reads back");
     let _ = std::fs::remove_dir_all(&dir);
     let Some(generation) = retired_early else { return Ok((report, log)) };
     // The only way a controller leaves before its kill: failed over and retired, not dead.
-    let failover = report["events"]
-        .as_array()
-        .unwrap()
+    let failover = report
+        .events
         .iter()
-        .find(|e| e["kind"] == "failover" && e["previous_generation"] == generation)
-        .unwrap_or_else(|| panic!("controller {generation} ended before its kill without a failover: {report}"));
-    assert!(
-        report["deaths"].as_array().unwrap().iter().all(|d| d["generation"] != generation),
-        "controller {generation} died before its kill: {report}"
-    );
+        .find(|e| e.kind == EventKind::Failover && e.previous_generation == Some(generation))
+        .unwrap_or_else(|| panic!("controller {generation} ended before its kill without a failover: {report:?}"));
+    assert!(report.deaths.iter().all(|d| d.generation != Some(generation)), "controller {generation} died before its kill: {report:?}");
     Err(format!(
-        "controller {generation} was failed over at tick {} before its kill (misses around it: {}), so it was not running to be killed",
-        failover["tick"], failover["misses_within_100_ticks"]
+        "controller {generation} was failed over at tick {} before its kill (misses around it: {:?}), so it was not running to be killed",
+        failover.tick, failover.misses_within_100_ticks
     ))
 }
 
 /// Fly 6 s realtime, SIGKILL the active DSMNDOBC controller after 2 s, return the report.
-fn fly_and_kill(standby: Option<&str>, name: &str) -> (Value, FlightRecord) {
+fn fly_and_kill(standby: Option<&str>, name: &str) -> (FlightReport, FlightRecord) {
     let extra: Vec<&str> = standby.map(|s| vec!["--standby", s]).unwrap_or_default();
     fly_and_kill_at(&extra, 6.0, &[(2.0, 1)], name)
 }
@@ -119,32 +119,22 @@ fn with_restart_a_replacement_becomes_the_standby_and_takes_over_at_the_next_dea
     // Generation 1 (dsmndobc) dies at 2 s: standby 2 (pd) takes over and dsmndobc comes back as
     // standby 3; generation 2 dies at 4 s: 3 takes over, and pd comes back as standby 4.
     let (report, log) = fly_and_kill_at(&["--standby", "pd", "--restart"], 6.0, &[(2.0, 1), (4.0, 2)], "restart");
-    let plant = &report["plant"];
-    let events: Vec<(String, u64)> = report["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| (e["kind"].as_str().unwrap().to_string(), e["generation"].as_u64().unwrap()))
-        .collect();
-    let expected = [("failover", 2), ("standby", 3), ("failover", 3), ("standby", 4)].map(|(k, g)| (k.to_string(), g));
-    assert_eq!(events, expected, "{report}");
-    assert_eq!(report["active_generation"], 3);
-    let deaths: Vec<u64> = report["deaths"].as_array().unwrap().iter().map(|d| d["generation"].as_u64().unwrap()).collect();
-    assert_eq!(deaths, [1, 2], "the two killed, and no other");
-    let programs: Vec<&str> = report["controllers"].as_array().unwrap().iter().map(|c| c["program"].as_str().unwrap()).collect();
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let events: Vec<(EventKind, u64)> = report.events.iter().map(|e| (e.kind, e.generation)).collect();
+    let expected = [(EventKind::Failover, 2), (EventKind::Standby, 3), (EventKind::Failover, 3), (EventKind::Standby, 4)];
+    assert_eq!(events, expected, "{report:?}");
+    assert_eq!(report.active_generation, 3);
+    let deaths: Vec<Option<u64>> = report.deaths.iter().map(|d| d.generation).collect();
+    assert_eq!(deaths, [Some(1), Some(2)], "the two killed, and no other");
+    let programs: Vec<&str> = report.controllers.iter().map(|c| c.program.as_str()).collect();
     assert_eq!(programs, ["dsmndobc", "pd", "dsmndobc", "pd"], "each replacement runs the program that died");
-    assert_eq!(plant["refused"]["non_finite"], 0);
-    assert!(plant["divergence"].is_null(), "{report}");
-    assert_eq!(plant["ticks"], 6000, "the flight flew to its end");
+    assert_eq!(plant.refused.non_finite, 0);
+    assert!(plant.divergence.is_none(), "{report:?}");
+    assert_eq!(plant.ticks, 6000, "the flight flew to its end");
     // Each failover followed its death promptly.
-    let death_ticks: Vec<u64> = report["deaths"].as_array().unwrap().iter().map(|d| d["tick"].as_u64().unwrap()).collect();
-    let failovers: Vec<(u64, u64)> = report["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|e| e["kind"] == "failover")
-        .map(|e| (e["tick"].as_u64().unwrap(), e["generation"].as_u64().unwrap()))
-        .collect();
+    let death_ticks: Vec<u64> = report.deaths.iter().map(|d| d.tick).collect();
+    let failovers: Vec<(u64, u64)> =
+        report.events.iter().filter(|e| e.kind == EventKind::Failover).map(|e| (e.tick, e.generation)).collect();
     for (&death, &(failover, standby)) in death_ticks.iter().zip(&failovers) {
         failover_was_prompt(&log, death, failover, standby);
     }
@@ -152,37 +142,37 @@ fn with_restart_a_replacement_becomes_the_standby_and_takes_over_at_the_next_dea
 
 fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
     let (report, log) = fly_and_kill(Some("pd"), "standby");
-    let plant = &report["plant"];
-    let death = report["deaths"][0]["tick"].as_u64().expect("the death is reported");
-    let failover = plant["failover"]["tick"].as_u64().expect("a failover happened");
-    assert_eq!(plant["failover"]["generation"], 2);
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let death = report.deaths.first().expect("the death is reported").tick;
+    let failover = plant.failover.expect("a failover happened");
+    assert_eq!(failover.generation, 2);
+    let failover = failover.tick;
     failover_was_prompt(&log, death, failover, 2);
-    assert_eq!(plant["refused"]["non_finite"], 0, "nothing non-finite offered");
-    assert!(plant["divergence"].is_null(), "{report}");
-    assert_eq!(plant["ticks"], 6000, "the flight flew to its end");
+    assert_eq!(plant.refused.non_finite, 0, "nothing non-finite offered");
+    assert!(plant.divergence.is_none(), "{report:?}");
+    assert_eq!(plant.ticks, 6000, "the flight flew to its end");
     // Until the failover the standby stood by, so the plant held rather than go safe; after it
     // there is no standby left, and a long host stall could rightly end in the safe command.
-    assert!(plant["safe_command_from"].as_u64().is_none_or(|t| t > failover), "no safe command while a standby stood by: {plant}");
-    let position_max = report["monitor"]["tracking_max"].as_array().unwrap().iter().find(|e| e[0] == "position").unwrap()[1]
-        .as_f64()
-        .unwrap();
+    assert!(plant.safe_command_from.is_none_or(|t| t > failover), "no safe command while a standby stood by: {plant:?}");
+    let monitor = report.monitor.as_ref().expect("the monitor reported");
+    let position_max = monitor.tracking_max.position;
     assert!(position_max < 0.1, "within normal tracking bounds: max position error {position_max} m");
-    assert_eq!(report["monitor"]["truth_digest"], plant["truth_digest"], "the monitor followed the failover");
+    assert_eq!(monitor.truth_digest, plant.truth_digest, "the monitor followed the failover");
 }
 
 fn without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command() {
     let (report, _) = fly_and_kill(None, "safe");
-    let plant = &report["plant"];
-    let safe_from = plant["safe_command_from"].as_u64().expect("the safe command was applied");
-    let misses: Vec<u64> = report["monitor"]["miss_ticks"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let safe_from = plant.safe_command_from.expect("the safe command was applied");
+    let misses = &report.monitor.as_ref().expect("the monitor reported").miss_ticks;
     // The M ticks before the safe command were consecutive misses with the last command held.
     for tick in safe_from - MISSES..safe_from {
         assert!(misses.contains(&tick), "tick {tick} before the safe command was a held miss");
     }
-    assert!(plant["held_ticks"].as_u64().unwrap() >= MISSES);
-    let events = report["events"].as_array().expect("events");
-    assert!(events.iter().any(|e| e["tick"] == safe_from && e["event"].as_str().unwrap().contains("safe command")), "{events:?}");
-    assert!(plant["failover"].is_null());
+    assert!(plant.held_ticks >= MISSES);
+    let events = &report.events;
+    assert!(events.iter().any(|e| e.tick == safe_from && e.event.contains("safe command")), "{events:?}");
+    assert!(plant.failover.is_none());
 }
 
 /// The failover followed the death (the tick the supervisor saw it at; the plant may have
@@ -198,5 +188,8 @@ fn failover_was_prompt(log: &FlightRecord, death: u64, failover: u64, standby: u
         .filter(|&tick| log.command.iter().any(|c| c.header.tick == tick && c.header.generation == standby && common::on_time(&c.header)))
         .count() as u64;
     println!("death at tick {death}, failover to {standby} at {failover}: the standby was on time at {standby_on_time} ticks between");
-    assert!(standby_on_time <= MISSES, "death at {death}, failover at {failover}: {standby_on_time} ticks with the standby on time before it");
+    assert!(
+        standby_on_time <= MISSES,
+        "death at {death}, failover at {failover}: {standby_on_time} ticks with the standby on time before it"
+    );
 }

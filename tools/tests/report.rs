@@ -1,4 +1,4 @@
-//! Run records (ARCHITECTURE 8, issue 7): the MCAP flight log read back with the `mcap` crate's
+//! Run records: the MCAP flight log read back with the `mcap` crate's
 //! own reader (every channel, a message per tick, truth bit-equal to the CSV), `kestrel report`
 //! reproducing the run's `report.json` from its records, `--compare` naming equal digests or the
 //! first differing tick, the HTML page (one file, every table, nothing fetched), and a damaged
@@ -11,7 +11,7 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
 
-use runtime::ipc::Namespace;
+use runtime::channel::Namespace;
 use serde_json::Value;
 
 const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -35,8 +35,21 @@ fn kestrel(args: &[&str]) -> Output {
 fn fly(dir: &Path, mode: &str, controller: &str, seed: u64) -> PathBuf {
     let _one = FLYING.lock().unwrap_or_else(|e| e.into_inner());
     let output = kestrel(&[
-        "fly", "--scenario", "s1", "--wind", "20", "--controller", controller, "--seed", &seed.to_string(),
-        "--mode", mode, "--duration", DURATION, "--run-dir", dir.to_str().expect("utf-8 path"),
+        "fly",
+        "--scenario",
+        "s1",
+        "--wind",
+        "20",
+        "--controller",
+        controller,
+        "--seed",
+        &seed.to_string(),
+        "--mode",
+        mode,
+        "--duration",
+        DURATION,
+        "--run-dir",
+        dir.to_str().expect("utf-8 path"),
     ]);
     assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -158,13 +171,29 @@ fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_t
     assert_truth_equals_csv(&messages["/truth"], &run.join("trajectory.csv"));
     let ledger = &messages["/deadline_ledger"];
     assert!(ledger.iter().all(|(_, _, row)| row["missed"] == false && row["applied_generation"] == 1), "lockstep: no miss, generation 1");
-    assert!(ledger.iter().all(|(_, _, row)| row["latency_ns"]["end_to_end"].as_u64().is_some_and(|v| v > 0)), "end to end measured every tick");
+    assert!(
+        ledger.iter().all(|(_, _, row)| row["latency_ns"]["end_to_end"].as_u64().is_some_and(|v| v > 0)),
+        "end to end measured every tick"
+    );
 
     // `kestrel sim --flight-log`: the same four channels from the in-process loop.
     let (mcap_path, csv_path) = (dir.join("sim.mcap"), dir.join("sim.csv"));
     let output = kestrel(&[
-        "sim", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--duration", "1", "--threads", "1",
-        "--trajectory", csv_path.to_str().unwrap(), "--flight-log", mcap_path.to_str().unwrap(),
+        "sim",
+        "--scenario",
+        "s1",
+        "--wind",
+        "20",
+        "--controller",
+        "dsmndobc",
+        "--duration",
+        "1",
+        "--threads",
+        "1",
+        "--trajectory",
+        csv_path.to_str().unwrap(),
+        "--flight-log",
+        mcap_path.to_str().unwrap(),
     ]);
     assert!(output.status.success(), "sim failed: {}", String::from_utf8_lossy(&output.stderr));
     let (channels, messages) = read_with_mcap(&mcap_path);
@@ -185,11 +214,23 @@ fn report_rebuilds_the_runs_own_report_json_figures_exactly() {
     let report = json(&run.join("report.json"));
     let rebuilt = json(&out.join("rebuilt.json"));
     let monitor = &report["monitor"];
-    for key in ["ticks", "tracking_rms", "tracking_max", "saturation", "ledger", "misses", "platform_misses", "runtime_misses", "miss_ticks", "truth_digest"] {
+    for key in [
+        "ticks",
+        "tracking_rms",
+        "tracking_max",
+        "saturation",
+        "ledger",
+        "misses",
+        "platform_misses",
+        "runtime_misses",
+        "miss_ticks",
+        "truth_digest",
+    ] {
         assert!(!rebuilt[key].is_null(), "rebuilt.json has {key}");
         assert_eq!(rebuilt[key], monitor[key], "{key}: rebuilt from flight.mcap = report.json");
     }
-    if report["monitor"]["dropped"] == serde_json::json!([0, 0, 0, 0]) {
+    let dropped = &report["monitor"]["dropped"];
+    if ["sensors", "truth", "estimate", "command"].iter().all(|channel| dropped[*channel] == 0) {
         assert_eq!(rebuilt["truth_digest"], report["plant"]["truth_digest"], "nothing dropped: the plant's own digest");
     }
     // The text report rebuilt from the records is the flight's own, line for line.
@@ -226,17 +267,22 @@ fn html_page_is_one_file_with_every_table_of_the_text_report_and_nothing_to_fetc
     }
     // Every table of the text report, row by row, cell by cell.
     let text = String::from_utf8_lossy(&output.stdout);
-    let titles = ["placement and priority as granted (read back)", "environment", "deadline ledger (µs)", "tracking (SPEC 8)", "flight log (flight.mcap)", "swap and failover events"];
+    let titles = [
+        "placement and priority as granted (read back)",
+        "environment",
+        "deadline ledger (µs)",
+        "tracking",
+        "flight log (flight.mcap)",
+        "swap and failover events",
+    ];
     let lines: Vec<&str> = text.lines().collect();
     for title in titles {
         assert!(html.contains(&format!("<caption>{}</caption>", escape(title))), "the page has the table {title:?}");
         let start = lines.iter().position(|l| l.starts_with(title)).unwrap_or_else(|| panic!("the text report has {title:?}"));
         // Rows are indented by exactly two spaces; the column names under a title that stands
         // on its own line by more, and a note is in parentheses.
-        let rows = lines[start + 1..]
-            .iter()
-            .take_while(|l| l.starts_with("  "))
-            .filter(|l| !l[2..].starts_with(' ') && !l[2..].starts_with('('));
+        let rows =
+            lines[start + 1..].iter().take_while(|l| l.starts_with("  ")).filter(|l| !l[2..].starts_with(' ') && !l[2..].starts_with('('));
         let mut count = 0;
         for row in rows {
             let cells: Vec<&str> = row.trim().split("  ").map(str::trim).filter(|c| !c.is_empty()).collect();
@@ -258,10 +304,31 @@ fn html_page_is_one_file_with_every_table_of_the_text_report_and_nothing_to_fetc
 fn first_differing_truth_row(a: &Path, b: &Path) -> Option<u64> {
     let (columns, rows_a) = csv(&a.join("trajectory.csv"));
     let (_, rows_b) = csv(&b.join("trajectory.csv"));
-    let truth: Vec<usize> = ["t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot", "d_x", "d_y", "d_z", "d_phi", "d_theta", "d_psi", "ground_effect"]
-        .iter()
-        .map(|c| columns[*c])
-        .collect();
+    let truth: Vec<usize> = [
+        "t",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "phi",
+        "theta",
+        "psi",
+        "phidot",
+        "thetadot",
+        "psidot",
+        "d_x",
+        "d_y",
+        "d_z",
+        "d_phi",
+        "d_theta",
+        "d_psi",
+        "ground_effect",
+    ]
+    .iter()
+    .map(|c| columns[*c])
+    .collect();
     rows_a.iter().zip(&rows_b).position(|(ra, rb)| truth.iter().any(|&i| ra[i] != rb[i])).map(|k| k as u64)
 }
 
@@ -289,7 +356,7 @@ fn compare_reports_equal_digests_or_names_the_first_differing_tick() {
         let expected = first_differing_truth_row(&first, other).expect("the runs differ");
         assert!(text.contains("truth digests DIFFER"), "{what}: {text}");
         assert!(text.contains(&format!("first differing tick {expected}:")), "{what}: names tick {expected}\n{text}");
-        assert!(text.contains("tracking (SPEC 8), A against B"), "{what}: the tables side by side");
+        assert!(text.contains("tracking, A against B"), "{what}: the tables side by side");
         if what == "another controller" {
             assert!(expected > 0, "the same seed starts from the same truth");
         }

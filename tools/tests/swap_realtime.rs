@@ -1,4 +1,4 @@
-//! A scheduled swap in `realtime` (ARCHITECTURE 6): the shadow takes over at the named tick and
+//! A scheduled swap in `realtime`: the shadow takes over at the named tick and
 //! the swap itself causes no runtime miss. Its own test binary, so that no other flight shares
 //! the real-time core while it runs (cargo runs test binaries one after another).
 //!
@@ -7,10 +7,10 @@
 //! old generation was late on the same tick too (a stall they shared, which no swap causes).
 
 use std::path::Path;
-use std::process::Command;
 
-use runtime::flight_log::FlightRecord;
-use serde_json::Value;
+use graph::flight_log::FlightRecord;
+use kestrel::flight::FlightReport;
+use runtime::protocol::AckKind;
 
 mod common;
 
@@ -21,44 +21,38 @@ const SWITCH_TICK: u64 = 1500;
 const ATTEMPTS: usize = 3;
 
 /// Fly 3 s with a swap to SMC at 1.5 s; the report and the flight log.
-fn fly(dir: &Path) -> (Value, FlightRecord) {
-    let _ = std::fs::remove_dir_all(dir);
-    let output = Command::new(env!("CARGO_BIN_EXE_kestrel"))
-        .args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime"])
-        .args(["--duration", "3", "--swap-at", "1.5s:smc", "--run-dir"])
-        .arg(dir)
-        .output()
-        .expect("kestrel runs");
-    assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    let run_id = stdout.lines().next().and_then(|l| l.strip_prefix("run ")).and_then(|l| l.split(':').next()).expect("run id");
-    let run = dir.join(run_id);
-    let report: Value = serde_json::from_str(&std::fs::read_to_string(run.join("report.json")).expect("report")).expect("json");
-    let log = runtime::flight_log::read(&run.join("flight.mcap")).expect("the flight log reads back");
+fn fly(dir: &Path) -> (FlightReport, FlightRecord) {
+    let report = common::fly(
+        &["--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime", "--duration", "3", "--swap-at", "1.5s:smc"],
+        dir,
+    );
+    let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("the flight log reads back");
     (report, log)
 }
 
 #[test]
 fn a_realtime_swap_records_no_runtime_miss_at_the_swap() {
-    let dir = std::env::temp_dir().join(format!("kestrel-swap-rt-test-{}", std::process::id()));
+    let dir = common::temp_dir("swap-rt");
     let mut flown = None;
     for attempt in 1..=ATTEMPTS {
         let (report, log) = fly(&dir);
-        let swap = report["plant"]["swaps"][0].clone();
-        if swap["outcome"] == "swapped" {
+        let swap = report.plant.as_ref().expect("the plant reported").swaps[0];
+        if swap.outcome == AckKind::Swapped {
             flown = Some((report, log));
             break;
         }
-        assert!(swap["outcome"].as_str().unwrap_or("").contains("not ready"), "only lateness may stop this swap: {report}");
+        assert_eq!(swap.outcome, AckKind::RolledBackNotReady, "only lateness may stop this swap: {report:?}");
         println!(
-            "flight {attempt} of at most {ATTEMPTS}: rolled back as not ready ({} consecutive on-time shadow commands; misses {})",
-            swap["consecutive_shadow_commands"], report["monitor"]["miss_ticks"]
+            "flight {attempt} of at most {ATTEMPTS}: rolled back as not ready ({} consecutive on-time shadow commands; misses {:?})",
+            swap.consecutive,
+            report.monitor.as_ref().map(|m| &m.miss_ticks)
         );
     }
     let (report, log) = flown.unwrap_or_else(|| panic!("in {ATTEMPTS} flights the shadow was never ready"));
-    let swap = &report["plant"]["swaps"][0];
-    assert_eq!(swap["tick"].as_u64(), Some(SWITCH_TICK), "the switch at the named tick: {swap}");
-    assert_eq!((swap["previous_generation"].as_u64(), swap["generation"].as_u64()), (Some(1), Some(2)));
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let swap = &plant.swaps[0];
+    assert_eq!(swap.tick, SWITCH_TICK, "the switch at the named tick: {swap:?}");
+    assert_eq!((swap.previous, swap.generation), (1, 2));
 
     // The generation applied, tick by tick: the old one up to the switch, the new one from it.
     let applied = |tick: u64| log.ledger.iter().find(|e| e.tick == tick).unwrap_or_else(|| panic!("tick {tick} in the ledger"));
@@ -82,6 +76,6 @@ fn a_realtime_swap_records_no_runtime_miss_at_the_swap() {
         }
     }
     let misses: Vec<u64> = log.ledger.iter().filter(|e| e.missed).map(|e| e.tick).collect();
-    println!("misses {misses:?}, runtime {}, max command difference {}", report["plant"]["runtime_misses"], swap["max_command_difference"]);
+    println!("misses {misses:?}, runtime {}, max command difference {}", plant.runtime_misses, swap.max_difference);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,11 +1,163 @@
-//! What the tests that signal a flight's role processes share: finding a run's processes by
-//! their command lines, waiting for one to start, and saying what a run's processes were doing
-//! when a wait failed, so that a failure on a CI machine can be read from its log alone.
+//! What the process-graph tests share: flying through the library (`kestrel::flight`, with the
+//! command line's own parser) or as a `kestrel fly` process in the background, finding a run's
+//! processes by their command lines, signalling them, waiting for one to start, and checking
+//! that a run leaves nothing behind; and saying what a run's processes were doing when a wait
+//! failed, so that a failure on a CI machine can be read from its log alone.
 
 #![allow(dead_code)] // each test binary uses its own part
 
-use std::process::Child;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
+
+use clap::Parser;
+use graph::Config;
+use kestrel::flight::{Flight as LibraryFlight, FlightReport};
+use runtime::channel::Namespace;
+
+/// The `kestrel` program of this build.
+pub const KESTREL: &str = env!("CARGO_BIN_EXE_kestrel");
+
+/// Another program of the workspace, built into the same directory as `kestrel` by the same
+/// `cargo test` (`external_pd`, the tests' `faulty_controller`).
+pub fn sibling(name: &str) -> PathBuf {
+    let path = Path::new(KESTREL).with_file_name(name);
+    assert!(path.is_file(), "{} is not built: `cargo build --release --workspace` builds it", path.display());
+    path
+}
+
+/// A fresh directory for a test's runs.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("kestrel-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// `kestrel fly`'s flags, parsed by its own parser.
+#[derive(Parser)]
+struct FlyCommand {
+    #[command(flatten)]
+    args: kestrel::fly::FlyArgs,
+}
+
+/// Fly `kestrel fly ARGS` through the library, its run directory under `dir`; the report, or
+/// why the flight could not be flown. Nothing of the run may be left behind either way.
+pub fn try_fly(args: &[&str], dir: &Path) -> anyhow::Result<FlightReport> {
+    let parsed = FlyCommand::try_parse_from(["fly"].iter().chain(args).copied().chain(["--run-dir", dir.to_str().expect("utf-8")]))?;
+    let mut plan = kestrel::fly::plan(&parsed.args)?;
+    plan.executable = KESTREL.into();
+    plan.live = false;
+    plan.handle_signals = false;
+    let flight = LibraryFlight::prepare(plan)?;
+    let run_id = flight.run_id().to_string();
+    let report = flight.fly();
+    assert_nothing_left(&run_id);
+    report
+}
+
+/// [`try_fly`], which must succeed.
+pub fn fly(args: &[&str], dir: &Path) -> FlightReport {
+    try_fly(args, dir).unwrap_or_else(|e| panic!("kestrel fly {}: {e:#}", args.join(" ")))
+}
+
+/// The in-process configuration of an s1 flight with `wind`, `duration` and `seed`.
+pub fn s1_config(wind: f64, duration: f64, seed: u64) -> Config {
+    let mut config = Config::default();
+    config.scenario.name = "s1".into();
+    config.scenario.wind = Some(wind);
+    config.scenario.duration = Some(duration);
+    config.seed = seed;
+    config
+}
+
+/// A `kestrel fly` process in the background, with its run id read from its first line.
+pub struct FlyProcess {
+    pub child: Child,
+    pub run_id: String,
+    pub dir: PathBuf,
+}
+
+/// Start `kestrel fly ARGS --run-dir DIR` in the background (its stderr to `stderr`).
+pub fn start(args: &[&str], dir: &Path, stderr: Stdio) -> FlyProcess {
+    let mut child = Command::new(KESTREL)
+        .arg("fly")
+        .args(args)
+        .arg("--run-dir")
+        .arg(dir)
+        .stdout(Stdio::piped())
+        .stderr(stderr)
+        .spawn()
+        .expect("kestrel starts");
+    let mut first = String::new();
+    BufReader::new(child.stdout.as_mut().expect("piped")).read_line(&mut first).expect("first line");
+    let run_id =
+        first.strip_prefix("run ").and_then(|l| l.split(':').next()).unwrap_or_else(|| panic!("no run id line: {first:?}")).to_string();
+    FlyProcess { child, run_id, dir: dir.to_path_buf() }
+}
+
+impl FlyProcess {
+    /// Wait for the plant, the last role started: a start can take seconds.
+    pub fn wait_for_plant(&mut self) {
+        wait_for_role(&mut self.child, &self.run_id, "plant", None, Duration::from_secs(30), None);
+    }
+
+    /// `after` the plant's start, SIGKILL the run's `role`: timed from the plant's start, so that
+    /// a slow start moves the kill along.
+    pub fn kill_after_start(&mut self, role: &str, after: Duration) {
+        self.wait_for_plant();
+        std::thread::sleep(after);
+        let pid = role_pid(&self.run_id, role, None).unwrap_or_else(|| panic!("the {role} process is running"));
+        sigkill(pid);
+    }
+
+    /// Wait until the supervisor's swap channel exists (it does once its namespace does).
+    pub fn wait_for_swap_channel(&self) {
+        let namespace = Namespace::new(&self.run_id).expect("namespace");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !namespace.has_channel(&runtime::protocol::SWAP_REQUEST).unwrap_or(false) {
+            assert!(Instant::now() < deadline, "the flight never opened its swap_request channel");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// `kestrel swap --run ID ARGS`.
+    pub fn swap(&self, args: &[&str]) -> Output {
+        Command::new(KESTREL).args(["swap", "--run", &self.run_id]).args(args).output().expect("kestrel swap runs")
+    }
+
+    /// Send `signal` to the supervisor.
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill with a valid pid and signal.
+        unsafe { libc::kill(self.child.id() as i32, signal) };
+    }
+
+    /// Wait for the supervisor; its exit status and the run's report. Nothing of the run may be
+    /// left behind.
+    pub fn finish(mut self) -> (ExitStatus, FlightReport) {
+        let output = std::mem::replace(&mut self.child, Command::new("true").spawn().expect("true runs"))
+            .wait_with_output()
+            .expect("supervisor ends");
+        let path = self.dir.join(&self.run_id).join("report.json");
+        let report =
+            FlightReport::read(&path).unwrap_or_else(|e| panic!("{e:#}; the supervisor said: {}", String::from_utf8_lossy(&output.stderr)));
+        assert_nothing_left(&self.run_id);
+        (output.status, report)
+    }
+}
+
+/// Nothing of the run in `/dev/shm`, its iceoryx2 root, or the process table.
+pub fn assert_nothing_left(run_id: &str) {
+    assert!(Namespace::leftovers(run_id).is_empty(), "run {run_id} left in /dev/shm: {:?}", Namespace::leftovers(run_id));
+    assert!(!Namespace::root(run_id).exists(), "run {run_id} left its iceoryx2 root {}", Namespace::root(run_id).display());
+    // Reaped children vanish from /proc at once; allow the kernel a moment.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while !processes_of(run_id).is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(processes_of(run_id).is_empty(), "run {run_id} left processes:\n{}", describe_processes(run_id));
+}
 
 /// One process of a run: its pid and its command line.
 pub struct RoleProcess {
@@ -45,11 +197,10 @@ pub fn sigkill(pid: u32) {
 }
 
 /// Whether a logged command reached its deadline: published by the plant's budget after its
-/// tick's scheduled wake (ARCHITECTURE 3), the plant's own test, for a flight with the default
-/// config's rate.
-pub fn on_time(header: &runtime::flight_log::HeaderJson) -> bool {
-    let period_ns = (runtime::Config::default().plant.dt * 1e9).round() as u64;
-    header.publish_ns <= header.scheduled_ns + runtime::clock::budget_ns(period_ns)
+/// tick's scheduled wake, for a flight with the default config's rate.
+pub fn on_time(header: &graph::flight_log::HeaderJson) -> bool {
+    let period_ns = (Config::default().plant.dt * 1e9).round() as u64;
+    header.publish_ns <= header.scheduled_ns + runtime::pipeline::budget_ns(period_ns)
 }
 
 /// The pid of the run's `role` process (of `generation`, if given), if it is running.
@@ -78,15 +229,16 @@ pub fn describe_processes(run_id: &str) -> String {
 
 /// Wait up to `timeout` for the run's `role` process (of `generation`) and return its pid.
 /// If the supervisor `child` ends first, or the wait times out, panic with what the supervisor
-/// wrote to `stderr_log` (if its stderr goes to a file) and what the run's processes were doing; a supervisor still running is
-/// killed first, so that a failed test leaves no flight behind.
+/// wrote to `stderr_log` (if its stderr goes to a file) and what the run's processes were
+/// doing; a supervisor still running is killed first, so that a failed test leaves no flight
+/// behind.
 pub fn wait_for_role(
     child: &mut Child,
     run_id: &str,
     role: &str,
     generation: Option<u64>,
     timeout: Duration,
-    stderr_log: Option<&std::path::Path>,
+    stderr_log: Option<&Path>,
 ) -> u32 {
     let started = Instant::now();
     loop {
@@ -101,13 +253,13 @@ pub fn wait_for_role(
                 None => {
                     let _ = child.kill();
                     let _ = child.wait();
-                    // The roles die with their supervisor (PR_SET_PDEATHSIG); their shared
-                    // memory stays, so it is removed here once they are gone.
+                    // The roles die with their supervisor (their parent-death signal); their
+                    // shared memory stays, so it is removed here once they are gone.
                     let deadline = Instant::now() + Duration::from_secs(2);
                     while !processes_of(run_id).is_empty() && Instant::now() < deadline {
                         std::thread::sleep(Duration::from_millis(20));
                     }
-                    runtime::ipc::Namespace::cleanup(run_id);
+                    Namespace::cleanup(run_id);
                     format!("the supervisor was still running after {:.1} s; killed", timeout.as_secs_f64())
                 }
             };

@@ -1,11 +1,8 @@
-//! The scenarios of SPEC 7, made definite: reference, wind, sensors, model uncertainty,
-//! duration and end condition.
+//! The scenarios of docs/model.md, section 14, made definite: reference, wind, sensors, model
+//! uncertainty, duration and end condition.
 
-use controller::Trajectory;
-use nalgebra::Vector3;
+use controller::{Reference, Trajectory};
 use plant::SensorNoiseParams;
-
-use crate::config::Config;
 
 /// A scenario of SPEC 7. `s3` comes in both uncertainty signs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -65,20 +62,26 @@ impl ScenarioId {
         }
     }
 
-    /// The analytic reference.
-    pub fn trajectory(self) -> Trajectory {
+    /// The analytic reference, as its definition.
+    pub fn reference(self) -> Reference {
         match self {
             Self::S1 | Self::S3Plus | Self::S3Minus | Self::Sweep => {
-                Trajectory::line(Vector3::new(0.0, 0.0, 2.0), Vector3::new(10.0, 10.0, 2.0), 80.0, 0.0)
+                Reference::Line { from: [0.0, 0.0, 2.0], to: [10.0, 10.0, 2.0], duration: 80.0, yaw: 0.0 }
             }
-            Self::S2 => Trajectory::Circle {
-                radius: 20.0,
-                angular_rate: 2.0 * std::f64::consts::PI / 2100.0,
-                altitude: 1.9,
+            Self::S2 => Reference::Circle { radius: 20.0, angular_rate: 2.0 * std::f64::consts::PI / 2100.0, altitude: 1.9, yaw: 0.0 },
+            Self::Land => Reference::Land {
+                position: [0.0, 0.0, 2.0],
+                hold: LAND_HOLD,
+                descent: LAND_DESCENT,
+                descent_rate: LAND_DESCENT_RATE,
                 yaw: 0.0,
             },
-            Self::Land => Trajectory::land(Vector3::new(0.0, 0.0, 2.0), LAND_HOLD, LAND_DESCENT, LAND_DESCENT_RATE, 0.0),
         }
+    }
+
+    /// The analytic reference.
+    pub fn trajectory(self) -> Trajectory {
+        self.reference().trajectory()
     }
 }
 
@@ -95,6 +98,8 @@ pub const LAND_AFTER_TOUCHDOWN: f64 = 2.0;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
     pub id: ScenarioId,
+    /// The reference's definition (what a controller process is handed).
+    pub reference: Reference,
     pub trajectory: Trajectory,
     pub wind_speed: f64,
     pub duration: f64,
@@ -106,19 +111,21 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// Resolve `config` (already validated) into its scenario.
-    pub fn resolve(config: &Config) -> Self {
-        let id = ScenarioId::parse(&config.scenario.name).expect("validated configuration names a known scenario");
-        let mut noise = config.noise;
+    /// Resolve scenario `id` with the configuration's wind, duration (None: the scenario's
+    /// own) and sensor noise.
+    pub fn resolve(id: ScenarioId, wind: Option<f64>, duration: Option<f64>, noise: SensorNoiseParams) -> Self {
+        let mut noise = noise;
         if matches!(id, ScenarioId::S3Plus | ScenarioId::S3Minus) {
-            // SPEC 5: scenario 3 uses the GPS-like sensors; only tau stays configurable.
+            // docs/model.md, section 7: scenario 3 uses the GPS-like sensors; only tau stays
+            // configurable.
             noise = SensorNoiseParams { correlation_time: noise.correlation_time, ..SensorNoiseParams::scenario3() };
         }
         Self {
             id,
+            reference: id.reference(),
             trajectory: id.trajectory(),
-            wind_speed: config.scenario.wind.unwrap_or(id.default_wind()),
-            duration: config.scenario.duration.unwrap_or(id.default_duration()),
+            wind_speed: wind.unwrap_or(id.default_wind()),
+            duration: duration.unwrap_or(id.default_duration()),
             uncertainty: id.uncertainty(),
             noise,
             landing: id == ScenarioId::Land,

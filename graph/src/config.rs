@@ -1,14 +1,15 @@
-//! The one configuration file of a run (ARCHITECTURE 7): every field has a default, every value
-//! is validated before anything starts, and a bad key or value gets one message naming the key,
-//! the value and what is allowed.
+//! The one configuration file of a run (docs/architecture.md, "Configuration"): every field
+//! has a default, every value is validated before anything starts, and a bad key or value gets
+//! one message naming the key, the value and what is allowed.
 
-use controller::ControllerConfig;
+use controller::{ControllerConfig, ControllerSetup, LawKind};
 use observer::ObserverConfig;
 use plant::{InvalidParameter, PlantConfig, SensorNoiseParams, VehicleParams, WindParams};
+use runtime::channel::WaitStrategy;
 use serde::{Deserialize, Serialize};
+use vehicle::NominalModel;
 
-use crate::ipc::WaitStrategy;
-use crate::scenario::ScenarioId;
+use crate::scenario::{Scenario, ScenarioId};
 
 /// A configuration that cannot be used, with what to do about it.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -71,47 +72,24 @@ pub struct Config {
     pub runtime: RuntimeConfig,
 }
 
-/// `[runtime]`: how the role processes run (ARCHITECTURE 4). It travels to every role in the
-/// run's `config.toml`, so a strategy needs no supervisor flag.
+/// `[runtime]`: how the role processes run. It travels to every role with the run, so a
+/// strategy needs no supervisor flag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// How plant, observer and controller wait for their input: "event" (the default) or
     /// "busy" (poll and yield, for the normal scheduler; `kestrel bench` measures both).
+    #[serde(deserialize_with = "wait_strategy")]
     pub wait: WaitStrategy,
 }
 
-/// The key [`WaitStrategy`]'s parse errors name.
-const WAIT_KEY: &str = "runtime.wait";
-
-impl TryFrom<String> for WaitStrategy {
-    type Error = String;
-
-    /// The message names the key, the value and what is allowed (ARCHITECTURE 7); the parse
-    /// error around it adds the file and the line.
-    fn try_from(text: String) -> Result<Self, String> {
-        WaitStrategy::parse(&text)
-            .ok_or_else(|| format!("key `{WAIT_KEY}` = {text:?} is not allowed: expected {}", WaitStrategy::ALLOWED))
-    }
-}
-
-impl From<WaitStrategy> for String {
-    fn from(strategy: WaitStrategy) -> String {
-        strategy.name().to_string()
-    }
-}
-
-impl Serialize for WaitStrategy {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        serializer.serialize_str(self.name())
-    }
-}
-
-impl<'de> Deserialize<'de> for WaitStrategy {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let text = String::deserialize(deserializer)?;
-        WaitStrategy::try_from(text).map_err(serde::de::Error::custom)
-    }
+/// `runtime.wait`, with a message that names the key, the value and what is allowed; the parse
+/// error around it adds the file and the line.
+fn wait_strategy<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<WaitStrategy, D::Error> {
+    let text = String::deserialize(deserializer)?;
+    WaitStrategy::parse(&text).ok_or_else(|| {
+        serde::de::Error::custom(format!("key `runtime.wait` = {text:?} is not allowed: expected {}", WaitStrategy::ALLOWED))
+    })
 }
 
 /// `[failover]`: what the plant does when the active controller misses (ARCHITECTURE 6).
@@ -168,24 +146,45 @@ impl Default for Config {
 impl Config {
     /// Parse and validate TOML text; `origin` names it in messages (a path, or "defaults").
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: origin.to_string(),
-            message: e.message().to_string() + &location(text, e.span()),
-        })?;
+        let config: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { origin: origin.to_string(), message: e.message().to_string() + &location(text, e.span()) })?;
         config.validate()?;
         Ok(config)
     }
 
     /// Read, parse and validate a configuration file.
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::Read { path: path.display().to_string(), reason: e.to_string() })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| ConfigError::Read { path: path.display().to_string(), reason: e.to_string() })?;
         Self::from_toml(&text, &path.display().to_string())
     }
 
     /// The configuration as TOML, every field written out (what a run directory keeps).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a configuration always serialises")
+    }
+
+    /// The scenario this configuration flies, resolved (docs/model.md, section 14).
+    pub fn scenario(&self) -> Scenario {
+        let id = ScenarioId::parse(&self.scenario.name).expect("a validated configuration names a known scenario");
+        Scenario::resolve(id, self.scenario.wind, self.scenario.duration, self.noise)
+    }
+
+    /// The model the observer and the controllers assume: the nominal vehicle, the plant's
+    /// ground-effect mode.
+    pub fn nominal_model(&self) -> NominalModel {
+        NominalModel { params: self.vehicle, ground_effect: self.plant.ground_effect }
+    }
+
+    /// What a controller process carrying `law` is told to build (its `--config` file).
+    pub fn controller_setup(&self, law: LawKind) -> ControllerSetup {
+        ControllerSetup {
+            law,
+            dt: self.plant.dt,
+            reference: self.scenario().reference,
+            nominal: self.nominal_model(),
+            gains: self.controller,
+        }
     }
 
     /// Check every value; the first bad one is reported with its full key.

@@ -19,7 +19,7 @@ impl InvalidParameter {
 }
 
 /// Check that `value` is finite and strictly positive.
-pub(crate) fn require_positive(key: &str, value: f64) -> Result<(), InvalidParameter> {
+pub fn require_positive(key: &str, value: f64) -> Result<(), InvalidParameter> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
@@ -28,7 +28,7 @@ pub(crate) fn require_positive(key: &str, value: f64) -> Result<(), InvalidParam
 }
 
 /// Check that `value` is finite and not negative.
-pub(crate) fn require_non_negative(key: &str, value: f64) -> Result<(), InvalidParameter> {
+pub fn require_non_negative(key: &str, value: f64) -> Result<(), InvalidParameter> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {

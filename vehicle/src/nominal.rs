@@ -1,6 +1,8 @@
 //! The channel model that the observer and the controllers assume (SPEC 6):
 //! vdot_a = f_a(x) + b_a(x) u_a + d_a for a in {z, phi, theta, psi}, with nominal parameters.
 
+use serde::{Deserialize, Serialize};
+
 use crate::ground_effect::{ground_effect_factor, GroundEffectMode};
 use crate::params::VehicleParams;
 use crate::rotors::Wrench;
@@ -9,10 +11,13 @@ use crate::state::State;
 /// The four controlled channels, in the order z, phi, theta, psi.
 pub const CHANNELS: [&str; 4] = ["z", "phi", "theta", "psi"];
 
-/// The nominal model of SPEC 6's table.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The nominal model of docs/model.md, section 8.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NominalModel {
+    /// The vehicle the observer and the controllers assume.
     pub params: VehicleParams,
+    /// The ground-effect model they assume (the plant's own mode).
     pub ground_effect: GroundEffectMode,
 }
 
@@ -37,12 +42,7 @@ impl NominalModel {
         let p = &self.params;
         let (ix, iy, iz) = (p.inertia_x, p.inertia_y, p.inertia_z);
         let rate = &state.attitude_rate;
-        [
-            -p.gravity,
-            (iy - iz) / ix * rate.y * rate.z,
-            (iz - ix) / iy * rate.x * rate.z,
-            (ix - iy) / iz * rate.x * rate.y,
-        ]
+        [-p.gravity, (iy - iz) / ix * rate.y * rate.z, (iz - ix) / iy * rate.x * rate.z, (ix - iy) / iz * rate.x * rate.y]
     }
 
     /// b_a for each channel.

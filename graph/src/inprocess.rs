@@ -1,13 +1,16 @@
-//! The `inprocess` execution mode (ARCHITECTURE 3): no processes and no shared memory; the
-//! step functions of the plant, the observer and the controller called in tick order in one
-//! thread. It computes the same truth digest as the multi-process modes.
+//! The `inprocess` execution mode (docs/architecture.md, "The tick"): no processes and no
+//! shared memory; the step functions of the plant, the observer and the controller called in
+//! tick order in one thread. It computes the same truth digest as the multi-process modes,
+//! which build their parts with the same functions ([`build_plant`], [`build_observer`],
+//! `Config::controller_setup`).
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use controller::{Command, Controller, LawKind};
 use observer::DisturbanceObserver;
-use plant::nominal::NominalModel;
 use plant::{ground_effect_factor, Digest, Plant, State, StepSample, Touchdown, TurbulenceError};
+use serde::{Deserialize, Serialize};
+use vehicle::NominalModel;
 
 use crate::config::Config;
 use crate::metrics::{tracking_errors, EstimateStats, TrackingMetrics};
@@ -19,8 +22,8 @@ pub enum RunError {
     Turbulence(#[from] TurbulenceError),
 }
 
-/// Why and when a run stopped early (SPEC 7).
-#[derive(Debug, Clone, PartialEq)]
+/// Why and when a run stopped early (docs/model.md, section 15).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Divergence {
     pub tick: u64,
     pub time: f64,
@@ -87,8 +90,7 @@ impl RunRules {
     /// Before sampling tick `tick`: a non-finite state ends the run (the wind model refuses a
     /// non-finite altitude, so this is checked before the sample is drawn).
     pub fn check_state(&self, plant: &Plant) -> Option<Divergence> {
-        (!plant.state().is_finite())
-            .then(|| Divergence { tick: plant.tick(), time: plant.time(), cause: "non-finite state".into() })
+        (!plant.state().is_finite()).then(|| Divergence { tick: plant.tick(), time: plant.time(), cause: "non-finite state".into() })
     }
 
     /// The SPEC 7 divergence rule for the truth at one tick and the command built for it.
@@ -123,10 +125,29 @@ impl RunRules {
     }
 }
 
-/// The model the observer and controllers assume: the nominal vehicle, the plant's
-/// ground-effect mode (SPEC 6).
-pub fn nominal_model(config: &Config) -> NominalModel {
-    NominalModel { params: config.vehicle, ground_effect: config.plant.ground_effect }
+/// The plant of a run, at rest in hover at the reference's start: the true vehicle (the
+/// scenario's model uncertainty applied), the scenario's wind and sensors, the run's seed.
+pub fn build_plant(config: &Config, scenario: &Scenario) -> Result<Plant, RunError> {
+    let (mass_error, inertia_error) = scenario.uncertainty;
+    let true_vehicle = config.vehicle.with_uncertainty(mass_error, inertia_error);
+    let (start, yaw) = scenario.trajectory.start();
+    let delta = ground_effect_factor(config.plant.ground_effect, start.z, true_vehicle.rotor_radius, true_vehicle.rotor_spacing);
+    let wind = plant::WindParams { w20: scenario.wind_speed, ..config.wind };
+    let plant = Plant::new(
+        true_vehicle,
+        config.plant,
+        &wind,
+        &scenario.noise,
+        State::at_rest(start, yaw),
+        [true_vehicle.hover_thrust(delta); 4],
+        config.seed,
+    )?;
+    Ok(plant.latch_on_touchdown(scenario.landing))
+}
+
+/// The observer of a run.
+pub fn build_observer(config: &Config) -> DisturbanceObserver {
+    DisturbanceObserver::new(&config.observer, config.nominal_model(), config.plant.dt)
 }
 
 /// The plant, observer and controller of a run, built from a validated configuration.
@@ -140,30 +161,13 @@ pub struct Loop {
 
 impl Loop {
     pub fn new(config: &Config, law: LawKind) -> Result<Self, RunError> {
-        let scenario = Scenario::resolve(config);
-        let (mass_error, inertia_error) = scenario.uncertainty;
-        let true_vehicle = config.vehicle.with_uncertainty(mass_error, inertia_error);
-        let (start, yaw) = scenario.trajectory.start();
-        let delta = ground_effect_factor(config.plant.ground_effect, start.z, true_vehicle.rotor_radius, true_vehicle.rotor_spacing);
-        let wind = plant::WindParams { w20: scenario.wind_speed, ..config.wind };
-        let plant = Plant::new(
-            true_vehicle,
-            config.plant,
-            &wind,
-            &scenario.noise,
-            State::at_rest(start, yaw),
-            [true_vehicle.hover_thrust(delta); 4],
-            config.seed,
-        )?
-        .latch_on_touchdown(scenario.landing);
-        let model = nominal_model(config);
-        let dt = config.plant.dt;
+        let scenario = config.scenario();
         Ok(Self {
-            observer: DisturbanceObserver::new(&config.observer, model, dt),
-            controller: Controller::new(config.controller.law(law), &config.controller, scenario.trajectory, model, dt),
+            plant: build_plant(config, &scenario)?,
+            observer: build_observer(config),
+            controller: config.controller_setup(law).controller(),
             scenario,
-            plant,
-            model,
+            model: config.nominal_model(),
         })
     }
 }
@@ -278,8 +282,7 @@ pub fn run_batch(jobs: &[Job], threads: usize, progress: &(dyn Fn(u64) + Sync)) 
     const REPORT_EVERY: u64 = 10_000;
     let next = AtomicUsize::new(0);
     let mut results: Vec<Option<Result<RunOutcome, RunError>>> = vec![None; jobs.len()];
-    let slots: Vec<std::sync::Mutex<&mut Option<Result<RunOutcome, RunError>>>> =
-        results.iter_mut().map(std::sync::Mutex::new).collect();
+    let slots: Vec<std::sync::Mutex<&mut Option<Result<RunOutcome, RunError>>>> = results.iter_mut().map(std::sync::Mutex::new).collect();
     std::thread::scope(|scope| {
         for _ in 0..threads.max(1).min(jobs.len().max(1)) {
             scope.spawn(|| loop {

@@ -52,6 +52,5 @@ impl State {
     }
 
     /// The CSV column names of [`State::to_array`].
-    pub const COLUMNS: [&'static str; 12] =
-        ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot"];
+    pub const COLUMNS: [&'static str; 12] = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot"];
 }

@@ -1,4 +1,4 @@
-//! Closed-loop properties of Kestrel: plant, observer and controller run together (SPEC 6-8).
+//! Closed-loop properties of Kestrel: plant, observer and controller run together.
 //!
 //! - each law's error decays at the rate its nominal poles predict (SPEC 6.4, 6.5), and the
 //!   printed sliding surface is unstable (SPEC 9.5);
@@ -14,11 +14,11 @@
 use std::sync::OnceLock;
 
 use controller::{Controller, LawKind, SurfaceSign, Trajectory};
+use graph::config::ScenarioConfig;
+use graph::inprocess::Loop;
+use graph::{run_batch, run_inprocess, Config, ConfigError, Job, RunOutcome};
 use nalgebra::Vector3;
 use plant::{GroundEffectMode, Plant, State, WindParams};
-use runtime::config::ScenarioConfig;
-use runtime::inprocess::Loop;
-use runtime::{run_batch, run_inprocess, Config, ConfigError, Job, RunOutcome, Scenario};
 
 // ---------------------------------------------------------------------------------------------
 // Error decay rates
@@ -81,14 +81,7 @@ fn still_config() -> Config {
 /// the hover point: `Trajectory::Hold`), for `seconds`; returns (t, e) of the channel's
 /// tracking error e = reference - truth at every tick. With `hold_attitude` the outer loop is
 /// replaced by a fixed level attitude reference.
-fn offset_response(
-    config: &Config,
-    law: LawKind,
-    channel: Channel,
-    offset: f64,
-    hold_attitude: bool,
-    seconds: f64,
-) -> Vec<(f64, f64)> {
+fn offset_response(config: &Config, law: LawKind, channel: Channel, offset: f64, hold_attitude: bool, seconds: f64) -> Vec<(f64, f64)> {
     let hover = Vector3::new(0.0, 0.0, 2.0);
     let mut parts = Loop::new(config, law).expect("wind off");
     let mut initial = State::at_rest(hover, 0.0);
@@ -100,24 +93,11 @@ fn offset_response(
     }
     let vehicle = *parts.plant.vehicle();
     let wind = WindParams { w20: 0.0, ..config.wind };
-    parts.plant = Plant::new(
-        vehicle,
-        config.plant,
-        &wind,
-        &parts.scenario.noise,
-        initial,
-        [vehicle.hover_thrust(1.0); 4],
-        config.seed,
-    )
-    .expect("wind off");
+    parts.plant = Plant::new(vehicle, config.plant, &wind, &parts.scenario.noise, initial, [vehicle.hover_thrust(1.0); 4], config.seed)
+        .expect("wind off");
     let dt = config.plant.dt;
-    let mut controller = Controller::new(
-        config.controller.law(law),
-        &config.controller,
-        Trajectory::Hold { position: hover, yaw: 0.0 },
-        parts.model,
-        dt,
-    );
+    let mut controller =
+        Controller::new(config.controller.law(law), &config.controller, Trajectory::Hold { position: hover, yaw: 0.0 }, parts.model, dt);
     if hold_attitude {
         controller.hold_attitude_reference(0.0, 0.0);
     }
@@ -194,9 +174,7 @@ fn error_decays_at_the_nominal_slow_pole() {
     let (dsm_phi, _) = nominal_poles(&still_config(), LawKind::Dsmndobc, 1);
     assert!((dsm_z + 1.80).abs() < 0.01 && (dsm_phi + 2.19).abs() < 0.01, "{dsm_z} {dsm_phi}");
     for law in LawKind::ALL {
-        for (channel, hold) in
-            [(Channel::Z, false), (Channel::Psi, false), (Channel::Phi, true), (Channel::Theta, true)]
-        {
+        for (channel, hold) in [(Channel::Z, false), (Channel::Psi, false), (Channel::Phi, true), (Channel::Theta, true)] {
             let (fitted, predicted) = decay_case(law, channel, hold);
             assert!(
                 (fitted - predicted).abs() < 0.15 * predicted,
@@ -220,7 +198,11 @@ fn printed_surface_is_detected_as_unstable() {
     let response = offset_response(&config, LawKind::Dsmndobc, Channel::Z, offset, true, 5.0);
     let last = response.last().unwrap();
     let (rate, points) = log_slope(&response, 5.0 / fast.abs(), 0.1 * offset, 100.0 * offset);
-    println!("printed surface, z: fitted rate {rate:.4} 1/s over {points} ticks (root +{unstable:.4}); |e| = {:.3} m at {:.2} s", last.1.abs(), last.0);
+    println!(
+        "printed surface, z: fitted rate {rate:.4} 1/s over {points} ticks (root +{unstable:.4}); |e| = {:.3} m at {:.2} s",
+        last.1.abs(),
+        last.0
+    );
     assert!(last.1.abs() > 10.0 * offset, "the error did not grow: {last:?}");
     assert!(rate > 0.0 && (rate - unstable).abs() < 0.15 * unstable, "fitted rate {rate}, unstable root {unstable}");
 }
@@ -269,21 +251,13 @@ fn scenario_config(name: &str, duration: Option<f64>) -> Config {
 /// on two threads.
 #[test]
 fn every_scenario_runs_to_its_end_for_every_law() {
-    let scenarios = [
-        ("s1", None, 0.01),
-        ("s2", Some(100.0), 0.01),
-        ("s3+", None, 0.10),
-        ("s3-", None, 0.10),
-        ("sweep", None, 0.01),
-    ];
-    let cases: Vec<(&str, Option<f64>, f64, LawKind)> = scenarios
-        .iter()
-        .flat_map(|&(name, duration, bound)| LawKind::ALL.map(|law| (name, duration, bound, law)))
-        .collect();
+    let scenarios = [("s1", None, 0.01), ("s2", Some(100.0), 0.01), ("s3+", None, 0.10), ("s3-", None, 0.10), ("sweep", None, 0.01)];
+    let cases: Vec<(&str, Option<f64>, f64, LawKind)> =
+        scenarios.iter().flat_map(|&(name, duration, bound)| LawKind::ALL.map(|law| (name, duration, bound, law))).collect();
     let results = parallel(&cases, |&(name, duration, _, law)| run_scenario(&scenario_config(name, duration), law));
     for (&(name, duration, bound, law), finished) in cases.iter().zip(&results) {
         let config = scenario_config(name, duration);
-        let scenario = Scenario::resolve(&config);
+        let scenario = config.scenario();
         let outcome = &finished.outcome;
         assert!(outcome.divergence.is_none(), "{name} {law:?} diverged: {:?}", outcome.divergence);
         assert_eq!(outcome.ticks, scenario.ticks(config.plant.dt), "{name} {law:?} stopped early");
@@ -347,11 +321,7 @@ fn land_touches_down_on_the_pad() {
             touchdown.vertical_speed
         );
         assert!(distance < 0.05, "{law:?} touched down {distance} m from the pad");
-        assert!(
-            (touchdown.vertical_speed + 0.1).abs() < 0.03,
-            "{law:?} vertical speed {} m/s",
-            touchdown.vertical_speed
-        );
+        assert!((touchdown.vertical_speed + 0.1).abs() < 0.03, "{law:?} vertical speed {} m/s", touchdown.vertical_speed);
         assert_eq!(outcome.ticks, touchdown.tick + 2000, "{law:?} should run touchdown + 2 s");
         let after: Vec<_> = finished.grounded.iter().filter(|(tick, _)| *tick >= touchdown.tick).collect();
         assert_eq!(after.len(), 2000, "{law:?}");
@@ -393,30 +363,20 @@ fn s1_batch() -> &'static [(f64, u64, LawKind, RunOutcome)] {
         for wind in WINDS {
             for seed in SEEDS {
                 for law in LawKind::ALL {
-                    let config = Config {
-                        seed,
-                        scenario: ScenarioConfig { wind: Some(wind), ..ScenarioConfig::default() },
-                        ..Config::default()
-                    };
+                    let config =
+                        Config { seed, scenario: ScenarioConfig { wind: Some(wind), ..ScenarioConfig::default() }, ..Config::default() };
                     keys.push((wind, seed, law));
                     jobs.push(Job { config, law });
                 }
             }
         }
         let results = run_batch(&jobs, 2, &|_| {});
-        keys.into_iter()
-            .zip(results)
-            .map(|((wind, seed, law), result)| (wind, seed, law, result.expect("the wind model runs")))
-            .collect()
+        keys.into_iter().zip(results).map(|((wind, seed, law), result)| (wind, seed, law, result.expect("the wind model runs"))).collect()
     })
 }
 
 fn s1_outcome(wind: f64, seed: u64, law: LawKind) -> &'static RunOutcome {
-    s1_batch()
-        .iter()
-        .find(|(w, s, l, _)| *w == wind && *s == seed && *l == law)
-        .map(|(_, _, _, o)| o)
-        .expect("in the batch")
+    s1_batch().iter().find(|(w, s, l, _)| *w == wind && *s == seed && *l == law).map(|(_, _, _, o)| o).expect("in the batch")
 }
 
 /// SPEC 8, the method's claim: in `s1` at W20 = 10 and 20 m/s, with the same seed for every law
@@ -428,21 +388,11 @@ fn dsmndobc_altitude_error_is_below_both_baselines_in_s1() {
         for seed in SEEDS {
             let rms = LawKind::ALL.map(|law| {
                 let outcome = s1_outcome(wind, seed, law);
-                assert!(
-                    outcome.divergence.is_none(),
-                    "W20 {wind}, seed {seed}, {law:?} diverged: {:?}",
-                    outcome.divergence
-                );
+                assert!(outcome.divergence.is_none(), "W20 {wind}, seed {seed}, {law:?} diverged: {:?}", outcome.divergence);
                 outcome.tracking.rms()[0]
             });
-            println!(
-                "s1 W20 = {wind}, seed {seed}: altitude E_RMS DSMNDOBC {:.6} m, PD {:.6} m, SMC {:.6} m",
-                rms[0], rms[1], rms[2]
-            );
-            assert!(
-                rms[0] < rms[1] && rms[0] < rms[2],
-                "W20 {wind}, seed {seed}: E_RMS z (DSMNDOBC, PD, SMC) = {rms:?}"
-            );
+            println!("s1 W20 = {wind}, seed {seed}: altitude E_RMS DSMNDOBC {:.6} m, PD {:.6} m, SMC {:.6} m", rms[0], rms[1], rms[2]);
+            assert!(rms[0] < rms[1] && rms[0] < rms[2], "W20 {wind}, seed {seed}: E_RMS z (DSMNDOBC, PD, SMC) = {rms:?}");
         }
     }
 }
@@ -477,11 +427,7 @@ fn observer_tracks_the_injected_disturbance_in_s1() {
 // ---------------------------------------------------------------------------------------------
 
 fn short_windy(seed: u64) -> Config {
-    Config {
-        seed,
-        scenario: ScenarioConfig { wind: Some(20.0), duration: Some(5.0), ..ScenarioConfig::default() },
-        ..Config::default()
-    }
+    Config { seed, scenario: ScenarioConfig { wind: Some(20.0), duration: Some(5.0), ..ScenarioConfig::default() }, ..Config::default() }
 }
 
 /// SPEC 4.2: all randomness derives from the seed through portable streams, so the same
@@ -497,8 +443,7 @@ fn runs_are_deterministic_and_seeded() {
     assert_eq!(first.command_digest, again.command_digest);
     assert_eq!(first, again);
 
-    let jobs: Vec<Job> =
-        [11, 12].into_iter().flat_map(|seed| LawKind::ALL.map(|law| Job { config: short_windy(seed), law })).collect();
+    let jobs: Vec<Job> = [11, 12].into_iter().flat_map(|seed| LawKind::ALL.map(|law| Job { config: short_windy(seed), law })).collect();
     let one: Vec<RunOutcome> = run_batch(&jobs, 1, &|_| {}).into_iter().map(Result::unwrap).collect();
     let two: Vec<RunOutcome> = run_batch(&jobs, 2, &|_| {}).into_iter().map(Result::unwrap).collect();
     assert_eq!(one, two, "a batch must not depend on its number of threads");

@@ -22,8 +22,12 @@ use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use crate::messages::{CommandMessage, Control, Estimate, Header, Sensors, Truth};
-use crate::monitor::LEDGER;
+use controller::wire::{CommandMessage, Estimate, Sensors};
+use runtime::ledger::Stage;
+use runtime::protocol::{AckKind, ControlAck};
+use runtime::wire::Header;
+
+use crate::channels::Truth;
 
 /// The topics, in channel order.
 pub const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -268,15 +272,16 @@ impl CommandJson {
     }
 }
 
-/// One value per [`LEDGER`] distribution, in ns; 0 where the tick had none (serialised as null).
+/// One value per ledger distribution ([`Stage::ALL`] order), in ns; 0 where the tick had none
+/// (serialised as null).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Latencies(pub [u64; LEDGER.len()]);
+pub struct Latencies(pub [u64; Stage::COUNT]);
 
 impl Serialize for Latencies {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let mut map = s.serialize_map(Some(LEDGER.len()))?;
-        for (name, value) in LEDGER.iter().zip(self.0) {
-            map.serialize_entry(name, &(value != 0).then_some(value))?;
+        let mut map = s.serialize_map(Some(Stage::COUNT))?;
+        for (stage, value) in Stage::ALL.iter().zip(self.0) {
+            map.serialize_entry(stage.name(), &(value != 0).then_some(value))?;
         }
         map.end()
     }
@@ -285,7 +290,7 @@ impl Serialize for Latencies {
 impl<'de> Deserialize<'de> for Latencies {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let map = BTreeMap::<String, Option<u64>>::deserialize(d)?;
-        Ok(Latencies(LEDGER.map(|name| map.get(name).copied().flatten().unwrap_or(0))))
+        Ok(Latencies(Stage::ALL.map(|stage| map.get(stage.name()).copied().flatten().unwrap_or(0))))
     }
 }
 
@@ -313,7 +318,7 @@ pub struct EventJson {
     /// The tick the event is about (the switch tick, the failover tick).
     pub tick: u64,
     pub sim_time: Num,
-    /// The `Control` kind number; `name` names the known ones.
+    /// The acknowledgement kind's code; `name` names the known ones.
     pub kind: u64,
     pub name: String,
     pub generation: u64,
@@ -323,20 +328,20 @@ pub struct EventJson {
     pub sent_at_tick: u64,
 }
 
-/// The name of an acknowledgement kind (`Control`'s ack kinds); kinds added later read as
+/// The name of an acknowledgement kind as the log writes it; a code of no kind reads as
 /// `kind N`.
 pub fn event_name(kind: u64) -> String {
-    match kind {
-        Control::SCHEDULED => "swap scheduled".into(),
-        Control::SWAPPED => "swapped".into(),
-        Control::ROLLED_BACK_NOT_READY => "rolled back: shadow not ready".into(),
-        Control::ROLLED_BACK_DISAGREED => "rolled back: shadow disagreed".into(),
-        Control::ROLLED_BACK_NON_FINITE => "rolled back: shadow non-finite".into(),
-        Control::FAILED_OVER => "failed over to the standby".into(),
-        Control::SAFE_COMMAND => "safe command".into(),
-        Control::STANDBY_SET => "standby set".into(),
-        Control::REFUSED => "request refused".into(),
-        other => format!("kind {other}"),
+    match AckKind::try_from(kind) {
+        Ok(AckKind::Scheduled) => "swap scheduled".into(),
+        Ok(AckKind::Swapped) => "swapped".into(),
+        Ok(AckKind::RolledBackNotReady) => "rolled back: shadow not ready".into(),
+        Ok(AckKind::RolledBackDisagreed) => "rolled back: shadow disagreed".into(),
+        Ok(AckKind::RolledBackNonFinite) => "rolled back: shadow non-finite".into(),
+        Ok(AckKind::FailedOver) => "failed over to the standby".into(),
+        Ok(AckKind::SafeCommand) => "safe command".into(),
+        Ok(AckKind::StandbySet) => "standby set".into(),
+        Ok(AckKind::Refused) => "request refused".into(),
+        Err(unknown) => format!("kind {}", unknown.code),
     }
 }
 
@@ -375,7 +380,7 @@ pub fn schemas() -> [(&'static str, Value); 6] {
     let thrusts = || numbers("rotor thrusts, N", &["T1", "T2", "T3", "T4"]);
     let boolean = || json!({"type": "boolean"});
     let filters = || numbers("command filters (the controller's shared state)", &["roll", "roll_rate", "pitch", "pitch_rate"]);
-    let latencies: Vec<(&str, Value)> = LEDGER.iter().map(|n| (*n, json!({"type": ["integer", "null"], "minimum": 0}))).collect();
+    let latencies: Vec<(&str, Value)> = Stage::ALL.iter().map(|s| (s.name(), json!({"type": ["integer", "null"], "minimum": 0}))).collect();
     let mut latency_ns = object("latency_ns", latencies);
     latency_ns.as_object_mut().expect("object").remove("$schema");
     [
@@ -383,7 +388,12 @@ pub fn schemas() -> [(&'static str, Value); 6] {
             "kestrel.Sensors",
             object(
                 "kestrel.Sensors",
-                vec![("header", header_schema()), ("measured", state()), ("applied_thrusts", thrusts()), ("applied_filter_state", filters())],
+                vec![
+                    ("header", header_schema()),
+                    ("measured", state()),
+                    ("applied_thrusts", thrusts()),
+                    ("applied_filter_state", filters()),
+                ],
             ),
         ),
         (
@@ -401,7 +411,10 @@ pub fn schemas() -> [(&'static str, Value); 6] {
         ),
         (
             "kestrel.Estimate",
-            object("kestrel.Estimate", vec![("header", header_schema()), ("d_hat", numbers("observer's disturbance estimate", &["z", "phi", "theta", "psi"]))]),
+            object(
+                "kestrel.Estimate",
+                vec![("header", header_schema()), ("d_hat", numbers("observer's disturbance estimate", &["z", "phi", "theta", "psi"]))],
+            ),
         ),
         (
             "kestrel.Command",
@@ -464,7 +477,7 @@ pub struct FinishedTick<'a> {
     pub applied_generation: Option<u64>,
     pub tracked: bool,
     pub saturated: bool,
-    pub latency_ns: &'a [u64; LEDGER.len()],
+    pub latency_ns: &'a [u64; Stage::COUNT],
 }
 
 fn nanoseconds(seconds: f64) -> u64 {
@@ -483,7 +496,7 @@ pub struct FlightLog {
     sequences: [u32; 6],
     /// One message's JSON, reused for every message.
     buffer: Vec<u8>,
-    pending: [Option<(Header, Control)>; PENDING_EVENTS],
+    pending: [Option<(Header, ControlAck)>; PENDING_EVENTS],
     /// Simulated seconds per tick, learnt from the first message past tick 0 (to time an event
     /// whose tick has no message).
     seconds_per_tick: f64,
@@ -592,7 +605,10 @@ impl FlightLog {
             saturated: command.saturated != 0,
             position_reference: PositionJson { x, y, z },
             yaw_reference: Num(command.yaw_reference),
-            attitude_reference: AttitudeReferenceJson { phi: Num(command.attitude_reference[0]), theta: Num(command.attitude_reference[1]) },
+            attitude_reference: AttitudeReferenceJson {
+                phi: Num(command.attitude_reference[0]),
+                theta: Num(command.attitude_reference[1]),
+            },
             filter_state: FilterStateJson { roll, roll_rate, pitch, pitch_rate },
         };
         self.write(COMMAND, header.sim_time, header.publish_ns, &message);
@@ -600,7 +616,7 @@ impl FlightLog {
 
     /// An acknowledgement from `control_ack`; written with its tick's ledger row, when that
     /// tick's simulated time is known.
-    pub fn event(&mut self, header: &Header, control: &Control) {
+    pub fn event(&mut self, header: &Header, control: &ControlAck) {
         match self.pending.iter_mut().find(|p| p.is_none()) {
             Some(slot) => *slot = Some((*header, *control)),
             // More waiting than a flight ever has: write it now, timed from the tick length.
@@ -608,7 +624,7 @@ impl FlightLog {
         }
     }
 
-    fn write_event(&mut self, header: &Header, control: &Control, sim_time: f64) {
+    fn write_event(&mut self, header: &Header, control: &ControlAck, sim_time: f64) {
         let message = EventJson {
             tick: control.tick,
             sim_time: Num(sim_time),
@@ -637,7 +653,7 @@ impl FlightLog {
             saturated: tick.saturated,
             latency_ns: Latencies(*tick.latency_ns),
         };
-        self.write(LEDGER_TOPIC, sim_time, crate::clock::monotonic_ns(), &row);
+        self.write(LEDGER_TOPIC, sim_time, runtime::clock::monotonic_ns(), &row);
         for i in 0..PENDING_EVENTS {
             if let Some((header, control)) = self.pending[i] {
                 if control.tick <= tick.tick {
@@ -724,11 +740,16 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<FlightRecord, FlightLogError> 
     let mut offset = MAGIC.len();
     loop {
         if offset == bytes.len() {
-            return Err(damaged(offset as u64, "it ends in the data section, before the data end record: truncated (the writer did not finish)".into()));
+            return Err(damaged(
+                offset as u64,
+                "it ends in the data section, before the data end record: truncated (the writer did not finish)".into(),
+            ));
         }
         let (opcode, body) = record_at(bytes, offset).map_err(|problem| damaged(offset as u64, problem))?;
         match opcode {
-            op::SCHEMA | op::CHANNEL | op::MESSAGE => take(opcode, body, &mut into, &mut topic_of).map_err(|problem| damaged(offset as u64, problem))?,
+            op::SCHEMA | op::CHANNEL | op::MESSAGE => {
+                take(opcode, body, &mut into, &mut topic_of).map_err(|problem| damaged(offset as u64, problem))?
+            }
             op::CHUNK => {
                 let records = inflate_chunk(body).map_err(|problem| damaged(offset as u64, format!("chunk: {problem}")))?;
                 let mut at = 0;
@@ -772,7 +793,9 @@ fn record_at(bytes: &[u8], offset: usize) -> Result<(u8, &[u8]), String> {
     let length = u64::from_le_bytes(bytes[offset + 1..offset + 9].try_into().expect("8 bytes"));
     let available = (left - 9) as u64;
     if length > available {
-        return Err(format!("a record (kind {opcode:#04x}) says it is {length} bytes long but only {available} follow: truncated or damaged"));
+        return Err(format!(
+            "a record (kind {opcode:#04x}) says it is {length} bytes long but only {available} follow: truncated or damaged"
+        ));
     }
     Ok((opcode, &bytes[offset + 9..offset + 9 + length as usize]))
 }
@@ -795,7 +818,9 @@ fn inflate_chunk(body: &[u8]) -> Result<Vec<u8>, String> {
     }
     let records = match name {
         b"" => data.to_vec(),
-        b"zstd" => zstd::bulk::decompress(data, uncompressed_size as usize).map_err(|e| format!("its zstd data cannot be inflated: {e}"))?,
+        b"zstd" => {
+            zstd::bulk::decompress(data, uncompressed_size as usize).map_err(|e| format!("its zstd data cannot be inflated: {e}"))?
+        }
         other => return Err(format!("it is compressed with {:?}, which a Kestrel flight log never is", String::from_utf8_lossy(other))),
     };
     if records.len() as u64 != uncompressed_size {
@@ -873,7 +898,7 @@ mod tests {
                 applied_generation: Some(1),
                 tracked: true,
                 saturated: false,
-                latency_ns: &[tick + 1; LEDGER.len()],
+                latency_ns: &[tick + 1; Stage::COUNT],
             });
         }
         log.finish().expect("finished");
@@ -916,10 +941,13 @@ mod tests {
         let mut log = FlightLog::create(&path, Source::Monitor).expect("created");
         let header = Header { tick: 1, sim_time: 0.001, generation: 1, publish_ns: 42, ..Header::default() };
         log.sensors(&header, &Sensors { measured: [0.5; 12], applied_thrusts: [4.0; 4], applied_filter_state: [0.5; 4] });
-        log.truth(&header, &Truth { state: [0.25; 12], disturbance: [f64::NAN, 1.0, 2.0, 3.0, 4.0, 5.0], ground_effect: 1.0, on_ground: 0 });
+        log.truth(
+            &header,
+            &Truth { state: [0.25; 12], disturbance: [f64::NAN, 1.0, 2.0, 3.0, 4.0, 5.0], ground_effect: 1.0, on_ground: 0 },
+        );
         log.estimate(&header, &Estimate { disturbance: [0.1; 4] });
         log.command(&header, &CommandMessage::default());
-        log.event(&header, &Control { kind: 99, tick: 1, ..Control::default() });
+        log.event(&header, &ControlAck { kind: 99, tick: 1, ..ControlAck::default() });
         log.finished_tick(&FinishedTick {
             tick: 1,
             sim_time: Some(header.sim_time),
@@ -928,7 +956,7 @@ mod tests {
             applied_generation: Some(1),
             tracked: true,
             saturated: false,
-            latency_ns: &[7; LEDGER.len()],
+            latency_ns: &[7; Stage::COUNT],
         });
         log.finish().expect("finished");
         let record = read(&path).expect("reads back");
@@ -937,7 +965,7 @@ mod tests {
         assert!(record.truth[0].disturbance.x.0.is_nan(), "NaN travels as null and reads back as NaN");
         assert_eq!(record.truth[0].state.to_array(), [0.25; 12]);
         assert_eq!(record.events[0].name, "kind 99", "an unknown kind is named by its number");
-        assert_eq!(record.ledger[0].latency_ns.0, [7; LEDGER.len()]);
+        assert_eq!(record.ledger[0].latency_ns.0, [7; Stage::COUNT]);
         let schemas = schemas();
         let messages = [
             serde_json::to_value(record.sensors[0]).unwrap(),

@@ -131,3 +131,35 @@ impl EstimateStats {
         }
     }
 }
+
+/// One figure per tracked channel ([`TRACKED`]), by name.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrackedErrors {
+    /// Altitude, m.
+    pub z: f64,
+    /// Roll, rad.
+    pub phi: f64,
+    /// Pitch, rad.
+    pub theta: f64,
+    /// Yaw, rad.
+    pub psi: f64,
+    /// x, m.
+    pub x: f64,
+    /// y, m.
+    pub y: f64,
+    /// 3-D position, m.
+    pub position: f64,
+}
+
+impl TrackedErrors {
+    /// The figures in [`TRACKED`] order.
+    pub fn from_array(v: [f64; 7]) -> Self {
+        let [z, phi, theta, psi, x, y, position] = v;
+        Self { z, phi, theta, psi, x, y, position }
+    }
+
+    /// The figures in [`TRACKED`] order.
+    pub fn to_array(&self) -> [f64; 7] {
+        [self.z, self.phi, self.theta, self.psi, self.x, self.y, self.position]
+    }
+}

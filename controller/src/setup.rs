@@ -1,0 +1,71 @@
+//! What the supervisor tells a controller process to build: the law, the gains, the reference,
+//! the nominal vehicle and the control period, in one small TOML file that the process is
+//! handed with `--config` (docs/architecture.md, "Bring your own controller"). Every controller
+//! of a flight — built in, or an executable of one's own — builds itself from such a file, so
+//! that none needs the flight's whole configuration or the scenarios behind it.
+
+use serde::{Deserialize, Serialize};
+use vehicle::NominalModel;
+
+use crate::{Controller, ControllerConfig, LawKind, Reference};
+
+/// A controller setup file that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetupError {
+    /// The file could not be read.
+    #[error("cannot read the controller setup {path}: {reason}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The operating system's reason.
+        reason: String,
+    },
+    /// The file is not a controller setup.
+    #[error("the controller setup {path} is not valid: {reason}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What is wrong, with the line.
+        reason: String,
+    },
+}
+
+/// Everything a controller process needs, and nothing of the plant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSetup {
+    /// The law the supervisor asked for (an external controller may carry its own).
+    pub law: LawKind,
+    /// Control period, s.
+    pub dt: f64,
+    /// The reference to track.
+    pub reference: Reference,
+    /// The vehicle the controller assumes (nominal parameters, ground-effect mode).
+    pub nominal: NominalModel,
+    /// The `[controller]` section of the flight's configuration: gains of every law.
+    pub gains: ControllerConfig,
+}
+
+impl ControllerSetup {
+    /// Read a setup file.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, SetupError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|e| SetupError::Read { path: path.display().to_string(), reason: e.to_string() })?;
+        toml::from_str(&text).map_err(|e| SetupError::Parse { path: path.display().to_string(), reason: e.to_string() })
+    }
+
+    /// The setup as the file holds it.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a controller setup always serialises")
+    }
+
+    /// The controller of this setup, carrying `law`, at hover.
+    pub fn controller_with(&self, law: LawKind) -> Controller {
+        Controller::new(self.gains.law(law), &self.gains, self.reference.trajectory(), self.nominal, self.dt)
+    }
+
+    /// The controller of this setup with its own law.
+    pub fn controller(&self) -> Controller {
+        self.controller_with(self.law)
+    }
+}

@@ -1,0 +1,15 @@
+//! `external_pd` refuses to run outside a flight with one line naming what is missing, and
+//! builds a PD controller from a setup file. (Its flights are tested in `tools/tests/external.rs`,
+//! where the `kestrel` supervisor is built too; this test also makes cargo build the binary
+//! those tests start.)
+
+use std::process::Command;
+
+#[test]
+fn without_the_protocol_flags_it_says_what_is_missing() {
+    let output = Command::new(env!("CARGO_BIN_EXE_external_pd")).output().expect("external_pd runs");
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(stderr.trim().lines().count(), 1, "one line: {stderr}");
+    assert!(stderr.contains("--run-id") && stderr.contains("kestrel fly"), "{stderr}");
+}

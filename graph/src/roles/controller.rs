@@ -1,0 +1,31 @@
+//! The built-in controller process: the law its setup names, stepped on `sensors[k]` and
+//! `estimate[k]`, its command published with its generation. A shadow or a standby adopts the
+//! applied state before each step, so that whenever it takes over it starts exactly where the
+//! controller it replaces stands. (An external controller does the same in
+//! `examples/external_pd`.)
+
+use controller::wire::{CommandMessage, Estimate, Sensors};
+use controller::ControllerSetup;
+use runtime::pipeline::{ControllerEndpoint, ControllerReport};
+use runtime::placement::Granted;
+use runtime::role::RoleArgs;
+
+use super::RoleProcessError;
+
+/// The controller role, until the plant's STOP or the supervisor retires it; `announce` is told
+/// what the process was granted once its ports exist.
+pub fn run_controller(args: &RoleArgs, announce: impl FnOnce(&Granted)) -> Result<ControllerReport, RoleProcessError> {
+    let setup = ControllerSetup::from_file(&args.config)?;
+    let mut controller = setup.controller();
+    let mut endpoint = ControllerEndpoint::<Sensors, Estimate, CommandMessage>::open(args)?;
+    announce(&endpoint.apply_placement());
+    while let Some(input) = endpoint.next_tick()? {
+        // sensors[0] follows no applied command: every controller starts at rest.
+        if input.following && input.header.tick > 0 {
+            controller.set_shared_state(&input.sensors.applied_shared_state());
+        }
+        let command = controller.step(input.header.sim_time, &input.sensors.state(), &input.estimate.disturbance);
+        endpoint.publish(&input, CommandMessage::from_command(&command, &controller.shared_state()))?;
+    }
+    Ok(endpoint.finish())
+}

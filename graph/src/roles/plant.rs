@@ -1,0 +1,358 @@
+//! The plant process: it owns time and the physical truth. Each tick, in phases: take the
+//! supervisor's requests, wake on the clock, sample and publish `truth[k]` and `sensors[k]`,
+//! collect the commands until the deadline (or, in lockstep, until the active one is there),
+//! decide a due switch, resolve what to apply (the active command, a held one, the standby's
+//! after a failover, or the safe command), apply it over the step, and connect newcomers in the
+//! slack. The digests of everything it publishes and applies are its own, so that no slow
+//! reader can change them.
+
+use controller::wire::{CommandMessage, Sensors};
+use plant::{Plant, StepSample};
+use runtime::channel::{Delivery, Sender};
+use runtime::clock::monotonic_ns;
+use runtime::inbox::{Inbox, Refusals, Resolution, SwapDecision};
+use runtime::pipeline::{PlantEndpoint, Wake, FIRST_GENERATION};
+use runtime::placement::Granted;
+use runtime::protocol::{AckKind, ControlAck, ControlRequest};
+use runtime::role::{RoleArgs, RoleError};
+use runtime::wire::{Flag, Header, SequenceCounts};
+use serde::{Deserialize, Serialize};
+
+use super::RoleProcessError;
+use crate::channels::{Truth, TRUTH};
+use crate::config::Config;
+use crate::inprocess::{build_plant, Divergence, RunRules};
+
+/// A switch the plant knows before it starts the clock (`kestrel fly --swap-at`): exact in
+/// every mode, since no message has to race the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ScheduledSwitch {
+    /// The shadow's generation.
+    pub generation: u64,
+    /// Its switch tick.
+    pub tick: u64,
+}
+
+/// The plant's own flags: its scheduled switches and its standby.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PlantArgs {
+    /// `--switch GENERATION:TICK`, repeatable.
+    pub switches: Vec<ScheduledSwitch>,
+    /// `--standby-generation N`.
+    pub standby: Option<u64>,
+}
+
+impl PlantArgs {
+    /// The flags as the supervisor passes them.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut args = Vec::new();
+        for switch in &self.switches {
+            args.extend(["--switch".to_string(), format!("{}:{}", switch.generation, switch.tick)]);
+        }
+        if let Some(standby) = self.standby {
+            args.extend(["--standby-generation".to_string(), standby.to_string()]);
+        }
+        args
+    }
+
+    /// Read what [`PlantArgs::to_args`] wrote.
+    pub fn parse(args: &[String]) -> Result<Self, String> {
+        let mut plant = PlantArgs::default();
+        let mut args = args.iter();
+        while let Some(flag) = args.next() {
+            let value = args.next().ok_or_else(|| format!("the plant's {flag} needs a value"))?;
+            match flag.as_str() {
+                "--switch" => {
+                    let parsed = value.split_once(':').and_then(|(g, t)| Some((g.parse().ok()?, t.parse().ok()?)));
+                    let (generation, tick) = parsed.ok_or_else(|| format!("--switch {value:?}: expected GENERATION:TICK"))?;
+                    plant.switches.push(ScheduledSwitch { generation, tick });
+                }
+                "--standby-generation" => {
+                    plant.standby = Some(value.parse().map_err(|_| format!("--standby-generation {value:?}: expected a generation"))?)
+                }
+                other => return Err(format!("unexpected argument {other:?} for the plant")),
+            }
+        }
+        Ok(plant)
+    }
+}
+
+/// The first failover of a flight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Failover {
+    /// The tick from which the standby was active.
+    pub tick: u64,
+    /// The standby's generation.
+    pub generation: u64,
+}
+
+/// What the plant process reports at the end of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantReport {
+    /// Ticks applied.
+    pub ticks: u64,
+    /// The digest of every truth sample published.
+    pub truth_digest: String,
+    /// The digest of every command applied.
+    pub command_digest: String,
+    /// Why and when the run stopped early, if it diverged.
+    pub divergence: Option<Divergence>,
+    /// Realtime: ticks whose command was not there by the budget (the last one was held).
+    pub misses: u64,
+    /// Misses whose plant wake-up was already later than the budget.
+    pub platform_misses: u64,
+    /// Every other miss.
+    pub runtime_misses: u64,
+    /// Commands refused at the plant, never applied.
+    pub refused: Refusals,
+    /// The active generation's commands that were not of the current tick.
+    #[serde(flatten)]
+    pub sequence: SequenceCounts,
+    /// The supervisor asked the plant to stop the clock early (Ctrl-C, SIGTERM, a dead peer).
+    pub stopped_early: bool,
+    /// Every switch decision, in order.
+    pub swaps: Vec<SwapDecision>,
+    /// The first failover to a standby, if one happened (every one is acknowledged).
+    pub failover: Option<Failover>,
+    /// Ticks on which the last command was held after a miss.
+    pub held_ticks: u64,
+    /// Ticks on which the safe command was applied.
+    pub safe_command_ticks: u64,
+    /// The first of them.
+    pub safe_command_from: Option<u64>,
+    /// Its process id.
+    pub pid: u32,
+}
+
+/// Swap decisions a plant report keeps (allocated before the clock starts).
+const MAX_SWAPS: usize = 64;
+
+/// The plant role: its endpoint, the simulator, the rules of the run and the command inbox.
+pub struct PlantRole {
+    endpoint: PlantEndpoint<Sensors, CommandMessage>,
+    truth: Sender<Truth>,
+    plant: Plant,
+    rules: RunRules,
+    inbox: Inbox<CommandMessage>,
+    allowed_misses: u64,
+    /// The safe command's thrusts.
+    safe_thrusts: [f64; 4],
+    on_safe_command: bool,
+    last_command: Option<CommandMessage>,
+    last_applied: [f64; 4],
+    applied_filter_state: [f64; 4],
+    previous_receive_ns: u64,
+    previous_flags: u64,
+    report: PlantReport,
+}
+
+impl PlantRole {
+    /// Build the plant of the run `args` names and join it; nothing runs yet.
+    pub fn new(args: &RoleArgs, plant_args: &PlantArgs) -> Result<Self, RoleProcessError> {
+        let config = Config::from_file(&args.config)?;
+        let scenario = config.scenario();
+        let period_ns = (config.plant.dt * 1e9).round() as u64;
+        let endpoint = PlantEndpoint::open(args, period_ns)?;
+        let truth = endpoint.node().sender(&TRUTH, Delivery::of(args.mode)).map_err(RoleError::from)?;
+        let mut inbox =
+            Inbox::new(FIRST_GENERATION, config.swap.shadow_commands, config.swap.tolerance, CommandMessage::actuators as fn(&_) -> &_);
+        inbox.standby = plant_args.standby;
+        for switch in &plant_args.switches {
+            let request = ControlRequest::swap_at(switch.generation, switch.tick, 0);
+            if inbox.schedule(&request, 0).is_err() {
+                return Err(RoleError::Schedule { generation: switch.generation, tick: switch.tick }.into());
+            }
+        }
+        let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
+        Ok(Self {
+            endpoint,
+            truth,
+            plant: build_plant(&config, &scenario)?,
+            rules: RunRules::new(&config, &scenario),
+            inbox,
+            allowed_misses: config.failover.misses,
+            safe_thrusts: [safe_thrust; 4],
+            on_safe_command: false,
+            last_command: None,
+            last_applied: [0.0; 4],
+            applied_filter_state: [0.0; 4],
+            previous_receive_ns: 0,
+            previous_flags: 0,
+            report: PlantReport {
+                ticks: 0,
+                truth_digest: String::new(),
+                command_digest: String::new(),
+                divergence: None,
+                misses: 0,
+                platform_misses: 0,
+                runtime_misses: 0,
+                refused: Refusals::default(),
+                sequence: SequenceCounts::default(),
+                stopped_early: false,
+                swaps: Vec::with_capacity(MAX_SWAPS),
+                failover: None,
+                held_ticks: 0,
+                safe_command_ticks: 0,
+                safe_command_from: None,
+                pid: std::process::id(),
+            },
+        })
+    }
+
+    /// Announce what the process was granted, warm the chain up, fly until the end tick, a
+    /// stop, or a divergence.
+    pub fn run(mut self, announce: impl FnOnce(&Granted)) -> Result<PlantReport, RoleProcessError> {
+        announce(&self.endpoint.apply_placement());
+        self.endpoint.warm_up()?;
+        let mut tick = 0;
+        while tick < self.rules.end_tick() {
+            let stop = self.endpoint.take_requests(&mut self.inbox, tick)?.stop;
+            self.inbox.begin(tick);
+            if stop {
+                self.report.stopped_early = true;
+                break;
+            }
+            let wake = self.endpoint.wake(tick);
+            let Some(sample) = self.sample(&wake)? else { break };
+            self.endpoint.collect(&mut self.inbox, &wake)?;
+            if let Some(decision) = self.endpoint.decide(&mut self.inbox, tick)? {
+                self.record_switch(decision);
+            }
+            let receive_ns = monotonic_ns();
+            let command = self.resolve(&wake, &sample)?;
+            if !self.apply(&sample, &command) {
+                break;
+            }
+            // What only the plant knows of command[k] travels in its next message.
+            self.previous_receive_ns = receive_ns;
+            self.endpoint.end_tick()?;
+            tick += 1;
+        }
+        self.finish(tick)
+    }
+
+    /// Check the state, draw the tick's sample, publish `truth[k]` then `sensors[k]`. None: the
+    /// state diverged before the tick.
+    fn sample(&mut self, wake: &Wake) -> Result<Option<StepSample>, RoleProcessError> {
+        if let Some(diverged) = self.rules.check_state(&self.plant) {
+            self.report.divergence = Some(diverged);
+            return Ok(None);
+        }
+        let sample = self.plant.sample().map_err(crate::inprocess::RunError::from)?;
+        let header = Header {
+            tick: wake.tick,
+            sim_time: sample.time,
+            flags: self.previous_flags,
+            scheduled_ns: wake.scheduled_ns,
+            wake_ns: wake.wake_ns,
+            previous_receive_ns: self.previous_receive_ns,
+            ..Header::default()
+        };
+        self.truth.send(header, Truth::of(&sample)).map_err(RoleError::from)?;
+        let sensors = Sensors {
+            measured: sample.measured.to_array(),
+            applied_thrusts: sample.applied_thrusts,
+            applied_filter_state: self.applied_filter_state,
+        };
+        self.endpoint.publish(header, sensors)?;
+        Ok(Some(sample))
+    }
+
+    fn record_switch(&mut self, decision: SwapDecision) {
+        if self.report.swaps.len() < MAX_SWAPS {
+            self.report.swaps.push(decision);
+        }
+    }
+
+    /// What to apply over the step: the active command; the standby's after a failover; on a
+    /// miss the held command, or after M misses without a standby the safe command.
+    fn resolve(&mut self, wake: &Wake, sample: &StepSample) -> Result<CommandMessage, RoleProcessError> {
+        let tick = wake.tick;
+        let mut flags = 0;
+        // After a switch decision the inbox's current command is the chosen one. A plant that
+        // woke after the budget gave no controller its chance: that miss is the platform's.
+        let command = match self.inbox.resolve(self.allowed_misses, wake.late()) {
+            Resolution::Served(command) => {
+                self.on_safe_command = false;
+                self.last_command = Some(command);
+                command
+            }
+            Resolution::FailedOver { command, generation, misses } => {
+                // On the M-th consecutive miss, or once the active is reported dead, the standby
+                // takes over at once.
+                let ack = ControlAck { count: misses, ..ControlAck::new(AckKind::FailedOver, generation, tick) };
+                self.endpoint.ack(tick, ack)?;
+                self.report.failover.get_or_insert(Failover { tick, generation });
+                self.on_safe_command = false;
+                self.last_command = Some(command);
+                command
+            }
+            resolution @ (Resolution::Hold | Resolution::Safe) => {
+                self.report.misses += 1;
+                flags |= Flag::MissedPrevious as u64;
+                if wake.late() {
+                    self.report.platform_misses += 1;
+                    flags |= Flag::PlatformMissPrevious as u64;
+                }
+                if resolution == Resolution::Safe {
+                    self.safe_command(tick)?
+                } else {
+                    self.report.held_ticks += 1;
+                    // Hold command[k-1]; before any command, hover as started.
+                    self.last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() })
+                }
+            }
+        };
+        self.previous_flags = flags;
+        Ok(command)
+    }
+
+    /// The safe command, acknowledged when it begins: the safe thrusts with the last command's
+    /// references and filter state — the references are still what the flight tracks (and what
+    /// the divergence rule and the monitor measure against), not the origin.
+    fn safe_command(&mut self, tick: u64) -> Result<CommandMessage, RoleProcessError> {
+        if !self.on_safe_command {
+            let ack = ControlAck { count: self.allowed_misses, ..ControlAck::new(AckKind::SafeCommand, 0, tick) };
+            self.endpoint.ack(tick, ack)?;
+            self.report.safe_command_from.get_or_insert(tick);
+        }
+        self.on_safe_command = true;
+        self.report.safe_command_ticks += 1;
+        let safe = CommandMessage { thrusts: self.safe_thrusts, ..CommandMessage::default() };
+        Ok(CommandMessage { thrusts: self.safe_thrusts, saturated: 0, ..self.last_command.unwrap_or(safe) })
+    }
+
+    /// Check the divergence rule against the command, then integrate the step with it. False:
+    /// the run ends here.
+    fn apply(&mut self, sample: &StepSample, command: &CommandMessage) -> bool {
+        if let Some(diverged) = self.rules.check(sample, &command.to_command()) {
+            self.report.divergence = Some(diverged);
+            return false;
+        }
+        self.last_applied = self.plant.apply(&command.thrusts);
+        self.applied_filter_state = command.filter_state;
+        self.rules.after_apply(&self.plant);
+        true
+    }
+
+    /// Send the STOP down the chain and on `truth`, and report.
+    fn finish(mut self, tick: u64) -> Result<PlantReport, RoleProcessError> {
+        let stop = Header {
+            tick,
+            sim_time: self.plant.time(),
+            flags: self.previous_flags,
+            previous_receive_ns: self.previous_receive_ns,
+            ..Header::default()
+        };
+        self.endpoint.stop(stop, Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })?;
+        self.truth.send(stop.with(Flag::Stop), Truth::default()).map_err(RoleError::from)?;
+        let report = &mut self.report;
+        report.refused = self.inbox.refused;
+        report.sequence = self.inbox.sequence;
+        report.ticks = tick;
+        report.runtime_misses = report.misses - report.platform_misses;
+        report.truth_digest = self.plant.truth_digest().hex();
+        report.command_digest = self.plant.command_digest().hex();
+        Ok(self.report)
+    }
+}

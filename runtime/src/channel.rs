@@ -1,0 +1,507 @@
+//! Typed channels over iceoryx2 (docs/architecture.md, "Channels"). A [`Channel`] declares a
+//! channel once — its name, its payload type and how many writers and readers it admits — and
+//! every process opens it from that declaration. Each channel is a publish-subscribe service
+//! paired with an event service for wake-ups, all under one [`Namespace`] per run (an iceoryx2
+//! prefix and root path), which is removed when the run ends.
+//!
+//! Payloads are plain old data ([`bytemuck::Pod`]): fixed size, no pointers, every bit pattern
+//! valid, so that a process can map another's memory and read it safely. The header
+//! ([`Header`]) travels as iceoryx2's user header.
+
+use std::fmt::Debug;
+use std::marker::PhantomData;
+use std::os::fd::RawFd;
+use std::time::Duration;
+
+use bytemuck::Pod;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2_cal::event::ListenerWaitError;
+use serde::{Deserialize, Serialize};
+
+use crate::service::KestrelService;
+use crate::wire::Header;
+
+/// Any iceoryx2 failure, with what Kestrel was doing.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {context}: {detail}")]
+pub struct IpcError {
+    /// What was being done.
+    pub context: String,
+    /// iceoryx2's own error.
+    pub detail: String,
+}
+
+fn ipc_error(context: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IpcError {
+    let context = context.into();
+    move |detail| IpcError { context, detail: format!("{detail:?}") }
+}
+
+macro_rules! ipc {
+    ($expr:expr, $($context:tt)*) => {
+        $expr.map_err(|e| ipc_error(format!($($context)*))(&e))
+    };
+}
+
+/// Subscriber buffer: deep enough that a monitor in lockstep never drops (back-pressure
+/// applies there), and that a realtime consumer one tick behind still finds its sample.
+pub const BUFFER: usize = 1024;
+
+/// Writers or readers a busy channel admits at most. The command channel has the active
+/// controller, the shadows of pending swaps, a standby and a replacement, and a dead
+/// controller holds its slot until iceoryx2 cleans dead nodes.
+pub const MAX_PORTS: usize = 8;
+
+/// A channel: its name, its payload type and its port counts, declared once.
+pub struct Channel<T> {
+    name: &'static str,
+    writers: usize,
+    readers: usize,
+    payload: PhantomData<fn() -> T>,
+}
+
+impl<T> Clone for Channel<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for Channel<T> {}
+
+impl<T> Debug for Channel<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "channel {} ({} writers, {} readers)", self.name, self.writers, self.readers)
+    }
+}
+
+impl<T> Channel<T> {
+    /// A channel named `name` with at most `writers` publishers and `readers` subscribers. A
+    /// publisher's data segment holds readers x [`BUFFER`] samples, and every reader maps it:
+    /// give a channel the readers it has, and a spare.
+    pub const fn new(name: &'static str, writers: usize, readers: usize) -> Self {
+        Self { name, writers, readers, payload: PhantomData }
+    }
+
+    /// The channel's name.
+    pub fn name(&self) -> &'static str {
+        self.name
+    }
+}
+
+/// A payload as iceoryx2 carries it: any plain-old-data type, under the type name of this
+/// wrapper and the payload's own (unique per payload type, and the same in every process built
+/// from the same definitions).
+#[derive(Debug, Clone, Copy)]
+#[repr(transparent)]
+pub struct Wire<T>(pub T);
+
+// SAFETY: `T: Pod` has no pointers, no padding and accepts every bit pattern; `Wire` is
+// `repr(transparent)` over it, so its bytes mean the same in every process. Its type name (what
+// iceoryx2 compares when a process opens a channel) is `Wire<payload type>`.
+unsafe impl<T: Pod> ZeroCopySend for Wire<T> {}
+
+/// What a writer does when a reader's buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Wait until the reader takes a sample (lockstep: back-pressure keeps records complete).
+    Blocking,
+    /// Drop the sample for that reader, who counts the gap (realtime: nobody slows the loop).
+    Lossy,
+}
+
+impl Delivery {
+    /// How the pipeline's writers deliver in `mode`: in lockstep nothing may be lost
+    /// (back-pressure), in realtime nobody may slow the loop.
+    pub fn of(mode: crate::clock::Mode) -> Self {
+        match mode {
+            crate::clock::Mode::Realtime => Delivery::Lossy,
+            crate::clock::Mode::Lockstep => Delivery::Blocking,
+        }
+    }
+}
+
+/// How a role waits for its input (`[runtime] wait` of a flight's configuration). Measured
+/// against each other by `kestrel bench`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitStrategy {
+    /// Sleep on the channel's event service until the writer notifies (the default).
+    #[default]
+    Event,
+    /// Poll the subscriber, yielding the CPU between polls; for the normal scheduler only.
+    Busy,
+}
+
+impl WaitStrategy {
+    /// Every strategy.
+    pub const ALL: [WaitStrategy; 2] = [WaitStrategy::Event, WaitStrategy::Busy];
+
+    /// What a configuration or a flag may say.
+    pub const ALLOWED: &'static str =
+        "\"event\" (sleep until the writer notifies) or \"busy\" (poll and yield; under the normal scheduler only)";
+
+    /// "event" or "busy".
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitStrategy::Event => "event",
+            WaitStrategy::Busy => "busy",
+        }
+    }
+
+    /// The strategy named `text`, if any.
+    pub fn parse(text: &str) -> Option<WaitStrategy> {
+        Self::ALL.into_iter().find(|s| s.name() == text)
+    }
+}
+
+/// How long [`Receiver::wait_for_input`] may wait.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitLimit {
+    /// Until input comes.
+    Forever,
+    /// At most this long (watchdogs; whole milliseconds at best with events).
+    For(Duration),
+    /// Until CLOCK_MONOTONIC reaches this, ns (a command deadline).
+    UntilNs(u64),
+}
+
+/// The shared-memory namespace of one run.
+#[derive(Debug, Clone)]
+pub struct Namespace {
+    run_id: String,
+    config: iceoryx2::config::Config,
+}
+
+impl Namespace {
+    /// The iceoryx2 prefix of a run: `kestrel_<run-id>_`.
+    pub fn prefix(run_id: &str) -> String {
+        format!("kestrel_{run_id}_")
+    }
+
+    /// The iceoryx2 root path of a run.
+    pub fn root(run_id: &str) -> std::path::PathBuf {
+        std::env::temp_dir().join("kestrel-iceoryx2").join(run_id)
+    }
+
+    /// The namespace of `run_id`.
+    pub fn new(run_id: &str) -> Result<Self, IpcError> {
+        // Kestrel configures iceoryx2 in code; its notice about a missing config file is noise.
+        set_log_level(LogLevel::Error);
+        let mut config = iceoryx2::config::Config::default();
+        config.global.prefix = ipc!(FileName::new(Self::prefix(run_id).as_bytes()), "prefix for run {run_id}")?;
+        let root = Self::root(run_id);
+        let root_text = format!("{}/", root.display());
+        config.global.set_root_path(&ipc!(Path::new(root_text.as_bytes()), "root path {root_text}")?);
+        Ok(Self { run_id: run_id.to_string(), config })
+    }
+
+    /// The run's id.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// A node of this namespace that leaves signals to Kestrel.
+    pub fn node(&self, name: &str) -> Result<Node, IpcError> {
+        let node_name = ipc!(NodeName::new(name), "node name {name}")?;
+        let inner = ipc!(
+            NodeBuilder::new()
+                .name(&node_name)
+                .config(&self.config)
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<KestrelService>(),
+            "create node {name} in run {}",
+            self.run_id
+        )?;
+        Ok(Node { inner, run_id: self.run_id.clone() })
+    }
+
+    /// Remove everything the run left in `/dev/shm` and its root path. Call it when no process
+    /// of the run is alive.
+    pub fn cleanup(run_id: &str) {
+        let prefix = Self::prefix(run_id);
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for entry in entries.flatten() {
+                if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(entry.path());
+                }
+            }
+        }
+        let root = Self::root(run_id);
+        let _ = std::fs::remove_dir_all(&root);
+        // The parent holds every run's root; it goes with the last one.
+        if let Some(parent) = root.parent() {
+            let _ = std::fs::remove_dir(parent);
+        }
+    }
+
+    /// Whether the run's `channel` exists, without creating it: how a requester tells a
+    /// running flight from an unknown run id.
+    pub fn has_channel<T>(&self, channel: &Channel<T>) -> Result<bool, IpcError> {
+        let name = service_name(&self.run_id, channel.name)?;
+        ipc!(
+            <KestrelService as iceoryx2::service::Service>::does_exist(
+                &name,
+                &self.config,
+                iceoryx2::service::messaging_pattern::MessagingPattern::PublishSubscribe
+            ),
+            "look up channel {} of run {}",
+            channel.name,
+            self.run_id
+        )
+    }
+
+    /// What the run still holds in `/dev/shm` (empty after a clean exit).
+    pub fn leftovers(run_id: &str) -> Vec<String> {
+        let prefix = Self::prefix(run_id);
+        std::fs::read_dir("/dev/shm")
+            .map(|entries| {
+                entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(&prefix)).collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
+fn service_name(run_id: &str, channel: &str) -> Result<ServiceName, IpcError> {
+    let name = format!("kestrel/{run_id}/{channel}");
+    ipc!(ServiceName::new(&name), "service name {name}")
+}
+
+/// A process's membership of a run: it opens the run's channels.
+pub struct Node {
+    inner: iceoryx2::node::Node<KestrelService>,
+    run_id: String,
+}
+
+type DataFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<KestrelService, Wire<T>, Header>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<KestrelService>;
+
+impl Node {
+    /// The run this node belongs to.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The iceoryx2 node, for what the typed API does not cover.
+    pub fn iceoryx2(&self) -> &iceoryx2::node::Node<KestrelService> {
+        &self.inner
+    }
+
+    /// Remove the ports of dead processes from every channel of the run, so that no writer
+    /// waits on a dead reader's full buffer and no slot stays taken. It takes milliseconds:
+    /// call it from a supervisor when a process has died, never on the real-time path. Returns
+    /// how many dead nodes were cleaned.
+    pub fn clean_dead_nodes(&self) -> u64 {
+        self.inner.try_cleanup_dead_nodes().cleanups
+    }
+
+    fn services<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<(DataFactory<T>, EventFactory), IpcError> {
+        let name = channel.name;
+        let data = ipc!(
+            self.inner
+                .service_builder(&service_name(&self.run_id, name)?)
+                .publish_subscribe::<Wire<T>>()
+                .user_header::<Header>()
+                .max_publishers(channel.writers)
+                .max_subscribers(channel.readers)
+                .subscriber_max_buffer_size(BUFFER)
+                .history_size(0)
+                .enable_safe_overflow(false)
+                .open_or_create(),
+            "channel {name}"
+        )?;
+        let event = ipc!(
+            self.inner
+                .service_builder(&service_name(&self.run_id, &format!("{name}.event"))?)
+                .event()
+                .max_notifiers(channel.writers)
+                .max_listeners(channel.readers)
+                .disable_notifier_created_event()
+                .disable_notifier_dropped_event()
+                .open_or_create(),
+            "event of channel {name}"
+        )?;
+        Ok((data, event))
+    }
+
+    /// The writing end of `channel`.
+    pub fn sender<T: Pod + Debug>(&self, channel: &Channel<T>, delivery: Delivery) -> Result<Sender<T>, IpcError> {
+        let (data, event) = self.services(channel)?;
+        let strategy = match delivery {
+            Delivery::Blocking => BackpressureStrategy::RetryUntilDelivered,
+            Delivery::Lossy => BackpressureStrategy::DiscardData,
+        };
+        let name = channel.name;
+        let publisher = ipc!(data.publisher_builder().backpressure_strategy(strategy).create(), "publisher of {name}")?;
+        let notifier = ipc!(event.notifier_builder().create(), "notifier of {name}")?;
+        Ok(Sender { publisher, notifier })
+    }
+
+    /// A reading end of `channel` that waits for the writers' wake-ups.
+    pub fn receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
+        let (data, event) = self.services(channel)?;
+        let name = channel.name;
+        let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {name}")?;
+        let listener = ipc!(event.listener_builder().create(), "listener of {name}")?;
+        Ok(Receiver { subscriber, listener: Some(listener) })
+    }
+
+    /// A reading end of `channel` that only polls: it never waits, and no writer wakes it (the
+    /// monitor, a second input read after the first).
+    pub fn polling_receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
+        let (data, _) = self.services(channel)?;
+        let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {}", channel.name)?;
+        Ok(Receiver { subscriber, listener: None })
+    }
+}
+
+/// The writing end of a channel.
+pub struct Sender<T: Pod + Debug> {
+    publisher: Publisher<KestrelService, Wire<T>, Header>,
+    notifier: Notifier<KestrelService>,
+}
+
+/// The reading end of a channel. A waiting receiver has a listener on the channel's event
+/// service; a polling one has none, so that the writer's notify wakes only those who wait.
+pub struct Receiver<T: Pod + Debug> {
+    subscriber: Subscriber<KestrelService, Wire<T>, Header>,
+    listener: Option<Listener<KestrelService>>,
+}
+
+impl<T: Pod + Debug> Sender<T> {
+    /// Connect to readers that came or went since the last call. `send` does it too, but a
+    /// role calls this in its slack after the tick's work, so that mapping a newcomer's memory
+    /// (a controller joining mid-flight) never delays a deadline.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        ipc!(self.publisher.update_connections(), "update connections")?;
+        ipc!(self.notifier.update_connections(), "update connections")?;
+        Ok(())
+    }
+
+    /// Publish `payload` with `header` (its `publish_ns` stamped now) and wake the readers.
+    pub fn send(&self, header: Header, payload: T) -> Result<(), IpcError> {
+        self.send_stamped(header, payload).map(|_| ())
+    }
+
+    /// [`Sender::send`], returning the `publish_ns` it stamped: for a writer that measures its
+    /// own round trip.
+    pub fn send_stamped(&self, mut header: Header, payload: T) -> Result<u64, IpcError> {
+        let mut sample = ipc!(self.publisher.loan_uninit(), "loan")?;
+        header.publish_ns = crate::clock::monotonic_ns();
+        *sample.user_header_mut() = header;
+        let sample = sample.write_payload(Wire(payload));
+        ipc!(sample.send(), "send")?;
+        ipc!(self.notifier.notify(), "notify")?;
+        Ok(header.publish_ns)
+    }
+}
+
+impl<T: Pod + Debug> Receiver<T> {
+    fn listener(&self) -> &Listener<KestrelService> {
+        self.listener.as_ref().expect("only a waiting receiver (Node::receiver) waits")
+    }
+
+    /// Connect to writers that came or went since the last call (see
+    /// [`Sender::update_connections`]).
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        ipc!(self.subscriber.update_connections(), "update connections")?;
+        Ok(())
+    }
+
+    /// The next sample, if one is there.
+    pub fn try_receive(&self) -> Result<Option<(Header, T)>, IpcError> {
+        let sample = ipc!(self.subscriber.receive(), "receive")?;
+        Ok(sample.map(|s| (*s.user_header(), s.payload().0)))
+    }
+
+    /// The file descriptor that becomes readable when a writer notifies: for an event loop
+    /// that waits on many things at once (the supervisor). Call [`Receiver::drain_wakeups`]
+    /// when it fires.
+    pub fn wakeup_fd(&self) -> RawFd {
+        // SAFETY: the descriptor stays owned by the listener, which outlives every use here.
+        unsafe { self.listener().file_descriptor().native_handle() }
+    }
+
+    /// Consume the pending wake-ups, so that the next wait waits again.
+    pub fn drain_wakeups(&self) -> Result<(), IpcError> {
+        woken(self.listener().try_wait(|_| {}))
+    }
+
+    /// Wait for a wake-up until CLOCK_MONOTONIC reaches `deadline_ns`, with `ppoll` on the
+    /// listener's file descriptor: iceoryx2's own timed waits cannot wait less than a few
+    /// milliseconds.
+    pub fn wait_until_ns(&self, deadline_ns: u64) -> Result<(), IpcError> {
+        let now = crate::clock::monotonic_ns();
+        let remaining = deadline_ns.saturating_sub(now);
+        let timeout =
+            libc::timespec { tv_sec: (remaining / 1_000_000_000) as libc::time_t, tv_nsec: (remaining % 1_000_000_000) as libc::c_long };
+        let mut poll = libc::pollfd { fd: self.wakeup_fd(), events: libc::POLLIN, revents: 0 };
+        // SAFETY: one valid pollfd and a valid timeout; no signal mask change.
+        let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) };
+        if ready > 0 {
+            // Consume the notifications so the next poll waits again.
+            woken(self.listener().try_wait(|_| {}))?;
+        }
+        Ok(())
+    }
+
+    /// Wait for input by `strategy`, at most until `limit`: the one waiting helper of the role
+    /// loops. Returns on a wake-up, on a sample, or at the limit; spurious returns are fine,
+    /// since every caller receives by tick and checks its own deadline or watchdog.
+    ///
+    /// - [`WaitStrategy::Event`]: sleep on the listener ([`Receiver::wait_until_ns`] for a
+    ///   deadline, [`Receiver::wait`] otherwise).
+    /// - [`WaitStrategy::Busy`]: poll the subscriber and yield the CPU between polls. The yield
+    ///   is what lets a peer on the same core run: a pure spin starves it, a `yield_now` loop
+    ///   hands over in about 2 µs. Only under the normal scheduler: a SCHED_FIFO spinner yields
+    ///   only to its own priority, and the kernel throttles it. The writer still notifies; the
+    ///   notifications are drained when a sample is found, so that the socket never fills.
+    pub fn wait_for_input(&self, strategy: WaitStrategy, limit: WaitLimit) -> Result<(), IpcError> {
+        match (strategy, limit) {
+            (WaitStrategy::Event, WaitLimit::Forever) => self.wait(None),
+            (WaitStrategy::Event, WaitLimit::For(timeout)) => self.wait(Some(timeout)),
+            (WaitStrategy::Event, WaitLimit::UntilNs(deadline_ns)) => self.wait_until_ns(deadline_ns),
+            (WaitStrategy::Busy, limit) => {
+                let end_ns = match limit {
+                    WaitLimit::Forever => u64::MAX,
+                    WaitLimit::For(timeout) => crate::clock::monotonic_ns().saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64),
+                    WaitLimit::UntilNs(deadline_ns) => deadline_ns,
+                };
+                loop {
+                    if ipc!(self.subscriber.has_samples(), "poll")? {
+                        if let Some(listener) = &self.listener {
+                            woken(listener.try_wait(|_| {}))?;
+                        }
+                        return Ok(());
+                    }
+                    if crate::clock::monotonic_ns() >= end_ns {
+                        return Ok(());
+                    }
+                    std::thread::yield_now();
+                }
+            }
+        }
+    }
+
+    /// Wait for a wake-up, at most `timeout` (None: forever). Spurious wake-ups are fine: the
+    /// caller receives by tick.
+    pub fn wait(&self, timeout: Option<Duration>) -> Result<(), IpcError> {
+        match timeout {
+            Some(timeout) => woken(self.listener().timed_wait(|_| {}, timeout)),
+            None => woken(self.listener().blocking_wait(|_| {})),
+        }
+    }
+}
+
+/// A wait's outcome: a signal that interrupts it (SIGSTOP and SIGCONT, a debugger attaching, a
+/// timer) is a spurious wake-up, never an error — the caller receives by tick and checks its
+/// own deadline, and a role must survive being stopped and continued.
+fn woken(result: Result<u64, ListenerWaitError>) -> Result<(), IpcError> {
+    match result {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(ipc_error("wait")(&e)),
+    }
+}

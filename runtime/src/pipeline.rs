@@ -1,0 +1,723 @@
+//! The pipeline every Kestrel flight runs (docs/architecture.md, "The tick"): a plant that owns
+//! time publishes `sensors[k]`; an observer answers with `estimate[k]`; the active controller
+//! answers with `command[k]`, which the plant applies if it arrived by the deadline. This module
+//! holds the pipeline's channels, generic over the application's payload types, and one
+//! endpoint per role, which speaks the protocol — warm-up rounds, the stop, generations,
+//! reading by tick, the deadline — so that a role's own loop only steps and moves data.
+//!
+//! A controller of one's own is a [`ControllerEndpoint`] and a step function:
+//!
+//! ```no_run
+//! # use runtime::pipeline::ControllerEndpoint;
+//! # use runtime::role::RoleArgs;
+//! # #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)] #[repr(C)] struct S([f64; 2]);
+//! # #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)] #[repr(C)] struct E([f64; 1]);
+//! # #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)] #[repr(C)] struct C([f64; 1]);
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let (args, _own_arguments) = RoleArgs::from_env()?;
+//! let mut endpoint = ControllerEndpoint::<S, E, C>::open(&args)?;
+//! endpoint.ready();
+//! while let Some(input) = endpoint.next_tick()? {
+//!     let command = C([-input.sensors.0[0]]);
+//!     endpoint.publish(&input, command)?;
+//! }
+//! endpoint.finish();
+//! # Ok(()) }
+//! ```
+
+use std::fmt::Debug;
+use std::time::Duration;
+
+use bytemuck::Pod;
+use iceoryx2::port::reader::Reader;
+use iceoryx2::port::writer::Writer;
+use serde::{Deserialize, Serialize};
+
+use crate::channel::{Channel, Delivery, IpcError, Node, Receiver, Sender, WaitLimit, MAX_PORTS};
+pub use crate::clock::Mode;
+use crate::clock::{monotonic_ns, sleep_until_ns};
+use crate::inbox::{Inbox, SwapDecision};
+use crate::placement::{self, Granted};
+use crate::protocol::{AckKind, ControlAck, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
+use crate::role::{say_ready, say_report, HotPath, RoleArgs, RoleError};
+use crate::service::KestrelService;
+use crate::wire::{Flag, Header, SequenceCounts};
+
+/// `sensors`: plant to observer, controllers, monitor and supervisor.
+pub const fn sensors<S>() -> Channel<S> {
+    Channel::new("sensors", 2, 2 * MAX_PORTS)
+}
+
+/// `estimate`: observer to controllers and monitor.
+pub const fn estimate<E>() -> Channel<E> {
+    Channel::new("estimate", 2, 2 * MAX_PORTS)
+}
+
+/// `command`: every controller generation to the plant and the monitor. It admits the active
+/// controller, the shadows of pending swaps, a standby and a replacement; its readers are only
+/// the plant, the monitor and a spare, since the plant maps each new controller's segment when
+/// it connects mid-flight.
+pub const fn command<C>() -> Channel<C> {
+    Channel::new("command", MAX_PORTS, 4)
+}
+
+/// The generation of the first controller.
+pub const FIRST_GENERATION: u64 = 1;
+
+/// Lockstep: a peer silent this long is an error, not a wait.
+pub const WATCHDOG: Duration = Duration::from_secs(5);
+
+/// Lockstep: how long the plant waits for the active controller when the standby has answered
+/// before it counts a miss. Lockstep promises the in-process digest, so a slow machine must
+/// never pass for a dead controller.
+pub const FAILOVER_WAIT: Duration = Duration::from_secs(1);
+
+/// Lockstep: how long the plant waits for a shadow's command at its switch tick.
+pub const CANDIDATE_WAIT: Duration = Duration::from_secs(1);
+
+/// Lockstep: the slice a wait lasts while a shadow's or the active controller's command is
+/// still due and another has arrived.
+const POLL_SLICE: Duration = Duration::from_millis(20);
+
+/// Rounds of the warm-up before the clock starts.
+pub const WARMUP_ROUNDS: u64 = 10;
+
+/// How long the plant waits for a warm-up round's answer before it sends the round again.
+const WARMUP_RESEND: Duration = Duration::from_millis(50);
+
+/// The budget B of a tick of `period_ns`: command[k] counts only if it reaches the plant by
+/// t0 + k P + B, B = 0.8 P, leaving the rest for the plant's step before the next wake.
+pub fn budget_ns(period_ns: u64) -> u64 {
+    period_ns * 8 / 10
+}
+
+// ---------------------------------------------------------------------------------------------
+// The plant's tick, readable at any moment
+// ---------------------------------------------------------------------------------------------
+
+const TICK_BOARD: &str = "tick";
+const TICK_KEY: u64 = 0;
+
+fn board_name(run_id: &str) -> Result<iceoryx2::prelude::ServiceName, IpcError> {
+    let name = format!("kestrel/{run_id}/{TICK_BOARD}");
+    iceoryx2::prelude::ServiceName::new(&name).map_err(|e| IpcError { context: format!("service name {name}"), detail: format!("{e:?}") })
+}
+
+fn board_error(context: &str) -> impl FnOnce(&dyn Debug) -> IpcError + '_ {
+    move |detail| IpcError { context: context.to_string(), detail: format!("{detail:?}") }
+}
+
+/// The plant's current tick as the supervisor reads it: a blackboard entry the plant updates
+/// at every wake (a plain memory store, no syscall), so that the supervisor can stamp a death
+/// with the tick it happened at without reading the plant's stream.
+pub struct TickReader {
+    entry: iceoryx2::port::reader::EntryHandle<KestrelService, u64, u64>,
+    _reader: Reader<KestrelService, u64>,
+}
+
+impl TickReader {
+    /// Create the run's tick board (the supervisor does, before the plant starts).
+    pub fn create(node: &Node) -> Result<Self, IpcError> {
+        let factory = node
+            .iceoryx2()
+            .service_builder(&board_name(node.run_id())?)
+            .blackboard_creator::<u64>()
+            .add::<u64>(TICK_KEY, 0)
+            .create()
+            .map_err(|e| board_error("create the tick board")(&e))?;
+        let reader = factory.reader_builder().create().map_err(|e| board_error("reader of the tick board")(&e))?;
+        let entry = reader.entry::<u64>(&TICK_KEY).map_err(|e| board_error("entry of the tick board")(&e))?;
+        Ok(Self { entry, _reader: reader })
+    }
+
+    /// The plant's tick now (0 before the clock starts).
+    pub fn tick(&self) -> u64 {
+        *self.entry.get()
+    }
+}
+
+/// The plant's end of the tick board.
+pub struct TickWriter {
+    entry: iceoryx2::port::writer::EntryHandleMut<KestrelService, u64, u64>,
+    _writer: Writer<KestrelService, u64>,
+}
+
+impl TickWriter {
+    /// Open the run's tick board, which the supervisor created.
+    pub fn open(node: &Node) -> Result<Self, IpcError> {
+        let factory = node
+            .iceoryx2()
+            .service_builder(&board_name(node.run_id())?)
+            .blackboard_opener::<u64>()
+            .open()
+            .map_err(|e| board_error("open the tick board")(&e))?;
+        let writer = factory.writer_builder().create().map_err(|e| board_error("writer of the tick board")(&e))?;
+        let entry = writer.entry::<u64>(&TICK_KEY).map_err(|e| board_error("entry of the tick board")(&e))?;
+        Ok(Self { entry, _writer: writer })
+    }
+
+    /// The plant is at `tick`.
+    pub fn set(&self, tick: u64) {
+        self.entry.update_with_copy(tick);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The controller's endpoint
+// ---------------------------------------------------------------------------------------------
+
+/// What a controller steps on at tick k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerInput<S, E> {
+    /// The header of `sensors[k]`: the tick and its simulated time.
+    pub header: Header,
+    /// When the controller received its inputs, CLOCK_MONOTONIC ns.
+    pub receive_ns: u64,
+    /// `sensors[k]`.
+    pub sensors: S,
+    /// `estimate[k]`.
+    pub estimate: E,
+    /// Whether this controller follows another (a shadow or a standby) at this tick: it should
+    /// adopt the applied state from the sensors before it steps.
+    pub following: bool,
+}
+
+/// A controller process's side of the protocol: it waits for `estimate[k]` (which follows
+/// `sensors[k]`), finds `sensors[k]`, answers warm-up rounds, stops on the plant's STOP or on
+/// the supervisor's request, knows whether it follows or leads, and publishes its command with
+/// its generation.
+pub struct ControllerEndpoint<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> {
+    args: RoleArgs,
+    following: bool,
+    sensors: Receiver<S>,
+    estimates: Receiver<E>,
+    commands: Sender<C>,
+    control: Receiver<ControlRequest>,
+    acks: Receiver<ControlAck>,
+    latest_sensors: Option<(Header, S)>,
+    counts: SequenceCounts,
+    hot: Option<HotPath>,
+    _node: Node,
+}
+
+impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C> {
+    /// Join the run `args` names, as generation `args.generation`, and connect every port: a
+    /// controller joining a running flight maps its writers' segments here, on the core it
+    /// started on, before [`ControllerEndpoint::ready`] moves it to the real-time core.
+    pub fn open(args: &RoleArgs) -> Result<Self, RoleError> {
+        let namespace = crate::channel::Namespace::new(&args.run_id)?;
+        let node = namespace.node(&format!("controller-{}", args.generation))?;
+        let endpoint = Self {
+            args: args.clone(),
+            following: args.following,
+            // Woken by estimate[k], which follows sensors[k]: sensors is only polled.
+            sensors: node.polling_receiver(&sensors::<S>())?,
+            estimates: node.receiver(&estimate::<E>())?,
+            commands: node.sender(&command::<C>(), Delivery::of(args.mode))?,
+            control: node.polling_receiver(&CONTROL)?,
+            acks: node.polling_receiver(&CONTROL_ACK)?,
+            latest_sensors: None,
+            counts: SequenceCounts::default(),
+            hot: None,
+            _node: node,
+        };
+        endpoint.connect()?;
+        Ok(endpoint)
+    }
+
+    /// This controller's generation.
+    pub fn generation(&self) -> u64 {
+        self.args.generation
+    }
+
+    fn connect(&self) -> Result<(), IpcError> {
+        self.commands.update_connections()?;
+        self.estimates.update_connections()?;
+        self.sensors.update_connections()?;
+        self.control.update_connections()?;
+        self.acks.update_connections()
+    }
+
+    /// Apply the placement on this thread, once the ports exist (so that their memory is
+    /// locked too), and tell the supervisor it is ready (the `ready` line). Returns what was
+    /// granted.
+    pub fn ready(&mut self) -> Granted {
+        let granted = self.apply_placement();
+        say_ready(&granted);
+        granted
+    }
+
+    /// [`ControllerEndpoint::ready`] without the `ready` line, for a caller that announces
+    /// itself another way (a test running roles as threads).
+    pub fn apply_placement(&mut self) -> Granted {
+        placement::apply(&self.args.placement)
+    }
+
+    /// Whether the supervisor asked this generation to stop.
+    fn stop_requested(&self) -> Result<bool, IpcError> {
+        while let Some((_, request)) = self.control.try_receive()? {
+            if request.kind() == Ok(RequestKind::StopController) && request.generation == self.args.generation {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// Wait for the next tick's inputs. `None`: the run is over for this controller (the
+    /// plant's STOP, or the supervisor retired it — then it has already left the real-time
+    /// core, so that its teardown does not delay the pipeline).
+    pub fn next_tick(&mut self) -> Result<Option<ControllerInput<S, E>>, RoleError> {
+        loop {
+            if self.stop_requested()? {
+                // Leave the real-time core and its priority before tearing down: unmapping and
+                // freeing locked memory is kernel work that the pipeline on that core would
+                // otherwise wait for.
+                placement::leave_current_cores();
+                return Ok(None);
+            }
+            while let Some((header, estimate)) = self.estimates.try_receive()? {
+                if header.is_stop() {
+                    return Ok(None);
+                }
+                if header.is_warmup() {
+                    self.commands.send(Header { generation: self.args.generation, ..header }, C::zeroed())?;
+                    // The polled ports too, whose first receive would otherwise map the plant's
+                    // segments inside tick 0's deadline.
+                    self.connect()?;
+                    continue;
+                }
+                // The plant acknowledged a switch at tick k before it published sensors[k+1]:
+                // the ack is in its buffer before estimate[k+1] is in ours.
+                while let Some((_, ack)) = self.acks.try_receive()? {
+                    if ack.kind().is_ok_and(AckKind::activates) && ack.generation == self.args.generation {
+                        self.following = false;
+                    }
+                }
+                // sensors[k] was published before estimate[k]: it is already in the buffer.
+                while self.latest_sensors.is_none_or(|(h, _)| h.tick < header.tick) {
+                    match self.sensors.try_receive()? {
+                        Some((h, _)) if h.is_warmup() => {}
+                        Some(received) => self.latest_sensors = Some(received),
+                        None => break,
+                    }
+                }
+                let Some((sensor_header, sensors)) = self.latest_sensors.filter(|(h, _)| h.tick == header.tick) else {
+                    self.counts.gaps += 1;
+                    continue;
+                };
+                return Ok(Some(ControllerInput {
+                    header: sensor_header,
+                    receive_ns: monotonic_ns(),
+                    sensors,
+                    estimate,
+                    following: self.following,
+                }));
+            }
+            self.estimates.wait_for_input(self.args.wait, WaitLimit::Forever)?;
+        }
+    }
+
+    /// Publish the command for `input`'s tick, with this generation, then connect newcomers in
+    /// the slack.
+    pub fn publish(&mut self, input: &ControllerInput<S, E>, command: C) -> Result<(), RoleError> {
+        let header = Header { receive_ns: input.receive_ns, generation: self.args.generation, ..input.header };
+        self.commands.send(header, command)?;
+        self.commands.update_connections()?;
+        self.estimates.update_connections()?;
+        self.hot.get_or_insert_with(HotPath::enter);
+        Ok(())
+    }
+
+    /// The inputs that were not of the expected tick.
+    pub fn counts(&self) -> SequenceCounts {
+        self.counts
+    }
+
+    /// End: leave the per-tick path and print the final report (the sequence counts with the
+    /// generation), which it returns.
+    pub fn finish(mut self) -> ControllerReport {
+        self.hot = None;
+        let report = ControllerReport { generation: self.args.generation, counts: self.counts, pid: std::process::id() };
+        say_report(&report);
+        report
+    }
+}
+
+/// What a controller process reports at its end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ControllerReport {
+    /// Its generation.
+    pub generation: u64,
+    /// Inputs not of the expected tick.
+    #[serde(flatten)]
+    pub counts: SequenceCounts,
+    /// Its process id.
+    pub pid: u32,
+}
+
+// ---------------------------------------------------------------------------------------------
+// The observer's endpoint
+// ---------------------------------------------------------------------------------------------
+
+/// What an observer steps on at tick k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverInput<S> {
+    /// The header of `sensors[k]`.
+    pub header: Header,
+    /// When the observer received it, CLOCK_MONOTONIC ns.
+    pub receive_ns: u64,
+    /// `sensors[k]`.
+    pub sensors: S,
+}
+
+/// An observer process's side of the protocol: `sensors[k]` in, `estimate[k]` out, warm-up
+/// rounds and the STOP passed on down the chain.
+pub struct ObserverEndpoint<S: Pod + Debug, E: Pod + Debug> {
+    args: RoleArgs,
+    sensors: Receiver<S>,
+    estimates: Sender<E>,
+    expected: u64,
+    counts: SequenceCounts,
+    hot: Option<HotPath>,
+    _node: Node,
+}
+
+impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
+    /// Join the run `args` names.
+    pub fn open(args: &RoleArgs) -> Result<Self, RoleError> {
+        let node = crate::channel::Namespace::new(&args.run_id)?.node("observer")?;
+        Ok(Self {
+            args: args.clone(),
+            sensors: node.receiver(&sensors::<S>())?,
+            estimates: node.sender(&estimate::<E>(), Delivery::of(args.mode))?,
+            expected: 0,
+            counts: SequenceCounts::default(),
+            hot: None,
+            _node: node,
+        })
+    }
+
+    /// Apply the placement on this thread, once the ports exist, and tell the supervisor it is
+    /// ready (the `ready` line). Returns what was granted.
+    pub fn ready(&mut self) -> Granted {
+        let granted = self.apply_placement();
+        say_ready(&granted);
+        granted
+    }
+
+    /// `ready` without the `ready` line, for a caller that announces itself another way.
+    pub fn apply_placement(&mut self) -> Granted {
+        placement::apply(&self.args.placement)
+    }
+
+    fn connect(&self) -> Result<(), IpcError> {
+        self.estimates.update_connections()?;
+        self.sensors.update_connections()
+    }
+
+    /// Wait for the next tick's sensors; `None` once the plant's STOP has passed through.
+    pub fn next_tick(&mut self) -> Result<Option<ObserverInput<S>>, RoleError> {
+        loop {
+            while let Some((header, sensors)) = self.sensors.try_receive()? {
+                if header.is_stop() || header.is_warmup() {
+                    // Passed on down the chain: the controllers answer the warm-up and end on
+                    // the STOP.
+                    self.estimates.send(header, E::zeroed())?;
+                    if header.is_stop() {
+                        return Ok(None);
+                    }
+                    self.connect()?;
+                    continue;
+                }
+                let receive_ns = monotonic_ns();
+                self.counts.account(header.tick, self.expected);
+                self.expected = header.tick + 1;
+                return Ok(Some(ObserverInput { header, receive_ns, sensors }));
+            }
+            self.sensors.wait_for_input(self.args.wait, WaitLimit::Forever)?;
+        }
+    }
+
+    /// Publish the estimate for `input`'s tick, then connect newcomers in the slack.
+    pub fn publish(&mut self, input: &ObserverInput<S>, estimate: E) -> Result<(), RoleError> {
+        self.estimates.send(Header { receive_ns: input.receive_ns, ..input.header }, estimate)?;
+        self.connect()?;
+        self.hot.get_or_insert_with(HotPath::enter);
+        Ok(())
+    }
+
+    /// End, with the sequence counts.
+    pub fn finish(mut self) -> SequenceCounts {
+        self.hot = None;
+        self.counts
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The plant's endpoint
+// ---------------------------------------------------------------------------------------------
+
+/// When the plant woke for a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Wake {
+    /// The tick.
+    pub tick: u64,
+    /// When it should have woken (0 in lockstep).
+    pub scheduled_ns: u64,
+    /// When it woke.
+    pub wake_ns: u64,
+    /// The command deadline of the tick (0 in lockstep).
+    pub deadline_ns: u64,
+}
+
+impl Wake {
+    /// The plant itself woke after the budget: no controller had its chance (a platform miss).
+    pub fn late(&self) -> bool {
+        self.deadline_ns != 0 && self.wake_ns > self.deadline_ns
+    }
+}
+
+/// What the supervisor asked of the plant before a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Requests {
+    /// Stop the clock.
+    pub stop: bool,
+}
+
+/// The plant process's side of the protocol: the clock, the control requests, the command
+/// inbox fed by tick and deadline, the acknowledgements, the warm-up and the STOP. Generic over
+/// the sensors `S` it publishes and the commands `C` it applies.
+pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
+    args: RoleArgs,
+    period_ns: u64,
+    start_ns: u64,
+    sensors: Sender<S>,
+    commands: Receiver<C>,
+    control: Receiver<ControlRequest>,
+    acks: Sender<ControlAck>,
+    tick: TickWriter,
+    hot: Option<HotPath>,
+    node: Node,
+}
+
+impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
+    /// Join the run `args` names; a tick lasts `period_ns`.
+    pub fn open(args: &RoleArgs, period_ns: u64) -> Result<Self, RoleError> {
+        let node = crate::channel::Namespace::new(&args.run_id)?.node("plant")?;
+        crate::clock::set_minimal_timer_slack();
+        Ok(Self {
+            args: args.clone(),
+            period_ns,
+            start_ns: 0,
+            sensors: node.sender(&sensors::<S>(), Delivery::of(args.mode))?,
+            commands: node.receiver(&command::<C>())?,
+            control: node.polling_receiver(&CONTROL)?,
+            acks: node.sender(&CONTROL_ACK, Delivery::Lossy)?,
+            tick: TickWriter::open(&node)?,
+            hot: None,
+            node,
+        })
+    }
+
+    /// The run's node, for the application's own channels (the monitor's `truth`).
+    pub fn node(&self) -> &Node {
+        &self.node
+    }
+
+    /// Whether the plant waits for every command.
+    pub fn lockstep(&self) -> bool {
+        self.args.mode == Mode::Lockstep
+    }
+
+    /// Apply the placement on this thread, once the ports exist, and tell the supervisor it is
+    /// ready (the `ready` line). Returns what was granted.
+    pub fn ready(&mut self) -> Granted {
+        let granted = self.apply_placement();
+        say_ready(&granted);
+        granted
+    }
+
+    /// `ready` without the `ready` line, for a caller that announces itself another way.
+    pub fn apply_placement(&mut self) -> Granted {
+        placement::apply(&self.args.placement)
+    }
+
+    /// Connect every port to processes that came or went: before the clock starts, so that
+    /// tick 0 maps no one's memory, and in each tick's slack before the next wake (a controller
+    /// joining or leaving mid-flight), so that no deadline pays for it.
+    pub fn connect(&self) -> Result<(), IpcError> {
+        self.sensors.update_connections()?;
+        self.acks.update_connections()?;
+        self.commands.update_connections()?;
+        self.control.update_connections()
+    }
+
+    /// Send warm-up sensors through the chain and wait for each warm-up command: the whole
+    /// graph is connected before the clock starts. Each role updates all its ports' connections
+    /// while it answers, so that tick 0 maps nothing.
+    pub fn warm_up(&mut self) -> Result<(), RoleError> {
+        for round in 0..WARMUP_ROUNDS {
+            let started = monotonic_ns();
+            let mut sent_ns = 0;
+            'wait: loop {
+                // A peer that connected after the last send never saw it: send the round again
+                // until it is answered (a late answer to an earlier send is ignored below).
+                if monotonic_ns() - sent_ns >= WARMUP_RESEND.as_nanos() as u64 {
+                    self.sensors.update_connections()?;
+                    self.sensors.send(Header::warmup(round), S::zeroed())?;
+                    sent_ns = monotonic_ns();
+                }
+                while let Some((header, _)) = self.commands.try_receive()? {
+                    if header.is_warmup() && header.tick == round {
+                        break 'wait;
+                    }
+                }
+                self.commands.wait_for_input(self.args.wait, WaitLimit::For(WARMUP_RESEND))?;
+                if monotonic_ns() - started >= WATCHDOG.as_nanos() as u64 {
+                    return Err(RoleError::Watchdog { what: "warm-up command", tick: round, seconds: WATCHDOG.as_secs() });
+                }
+            }
+        }
+        self.connect()?;
+        // The clock starts two periods from now: time for every role to be back asleep.
+        self.start_ns = monotonic_ns() + 2 * self.period_ns;
+        Ok(())
+    }
+
+    /// Acknowledge `ack` to the supervisor, the controllers and the monitor.
+    pub fn ack(&self, tick: u64, ack: ControlAck) -> Result<(), RoleError> {
+        self.acks.send(Header { tick, ..Header::default() }, ack)?;
+        Ok(())
+    }
+
+    /// Take the supervisor's requests before `tick` (a shared-memory read, no syscall) into the
+    /// inbox, acknowledging each.
+    pub fn take_requests(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
+        let mut requests = Requests::default();
+        while let Some((_, request)) = self.control.try_receive()? {
+            let answer = match request.kind() {
+                Ok(RequestKind::Stop) => {
+                    requests.stop = true;
+                    None
+                }
+                Ok(RequestKind::SwapAt) => match inbox.schedule(&request, tick) {
+                    Ok(Some(switch_tick)) => Some(ControlAck::new(AckKind::Scheduled, request.generation, switch_tick)),
+                    // Acknowledged once the shadow is ready and its tick is named.
+                    Ok(None) => None,
+                    Err(_) => Some(ControlAck::new(AckKind::Refused, request.generation, tick)),
+                },
+                Ok(RequestKind::ControllerDied) => {
+                    inbox.controller_died(request.generation);
+                    None
+                }
+                Ok(RequestKind::SetStandby) => Some(match inbox.set_standby(request.generation) {
+                    Ok(()) => ControlAck::new(AckKind::StandbySet, request.generation, tick),
+                    Err(_) => ControlAck::new(AckKind::Refused, request.generation, tick),
+                }),
+                // Another generation's stop, or a code of no kind: not the plant's.
+                Ok(RequestKind::StopController) | Err(_) => None,
+            };
+            if let Some(answer) = answer {
+                self.ack(tick, answer)?;
+            }
+        }
+        Ok(requests)
+    }
+
+    /// Wait for `tick`: in realtime sleep to its absolute deadline; in lockstep go on at once.
+    /// The tick board says the plant is there.
+    pub fn wake(&mut self, tick: u64) -> Wake {
+        if self.lockstep() {
+            self.tick.set(tick);
+            return Wake { tick, scheduled_ns: 0, wake_ns: monotonic_ns(), deadline_ns: 0 };
+        }
+        let scheduled_ns = self.start_ns + tick * self.period_ns;
+        sleep_until_ns(scheduled_ns);
+        let wake_ns = monotonic_ns();
+        self.tick.set(tick);
+        Wake { tick, scheduled_ns, wake_ns, deadline_ns: scheduled_ns + budget_ns(self.period_ns) }
+    }
+
+    /// Publish `sensors[k]` with `header`.
+    pub fn publish(&self, header: Header, sensors: S) -> Result<(), RoleError> {
+        self.sensors.send(header, sensors)?;
+        Ok(())
+    }
+
+    /// Receive until the inbox has command[k] (and, at a switch tick, the shadow's): lockstep
+    /// waits for it (with the watchdog; a missing shadow candidate only waits
+    /// [`CANDIDATE_WAIT`] and then rolls the swap back); realtime waits until the deadline with
+    /// `ppoll` on the listener and leaves the miss to the caller.
+    pub fn collect(&mut self, inbox: &mut Inbox<C>, wake: &Wake) -> Result<(), RoleError> {
+        let lockstep = self.lockstep();
+        let (start_ns, period_ns) = (self.start_ns, self.period_ns);
+        let deadline_of = |k: u64| start_ns + k * period_ns + budget_ns(period_ns);
+        let started = monotonic_ns();
+        loop {
+            while let Some((header, command)) = self.commands.try_receive()? {
+                let on_time = lockstep || header.publish_ns <= deadline_of(header.tick);
+                inbox.receive(&header, &command, on_time);
+            }
+            if inbox.complete() {
+                return Ok(());
+            }
+            if !lockstep {
+                if monotonic_ns() >= wake.deadline_ns {
+                    return Ok(());
+                }
+                self.commands.wait_for_input(self.args.wait, WaitLimit::UntilNs(wake.deadline_ns))?;
+                continue;
+            }
+            let waited = monotonic_ns() - started;
+            if inbox.current().is_some() && waited >= CANDIDATE_WAIT.as_nanos() as u64 {
+                return Ok(());
+            }
+            // A standby answered and the active did not: count a miss (M of them fail over).
+            if inbox.current().is_none() && inbox.standby_ready() && waited >= FAILOVER_WAIT.as_nanos() as u64 {
+                return Ok(());
+            }
+            if waited >= WATCHDOG.as_nanos() as u64 {
+                return Err(RoleError::Watchdog { what: "command", tick: wake.tick, seconds: WATCHDOG.as_secs() });
+            }
+            let slice = if inbox.current().is_some() || inbox.standby_ready() { POLL_SLICE } else { WATCHDOG };
+            self.commands.wait_for_input(self.args.wait, WaitLimit::For(slice))?;
+        }
+    }
+
+    /// After [`PlantEndpoint::collect`]: acknowledge a shadow that just became ready, and
+    /// decide a switch due at this tick, acknowledging it. Returns the decision.
+    pub fn decide(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Option<SwapDecision>, RoleError> {
+        if let Some((generation, switch_tick)) = inbox.take_newly_scheduled() {
+            self.ack(tick, ControlAck::new(AckKind::Scheduled, generation, switch_tick))?;
+        }
+        if !inbox.switching() {
+            return Ok(None);
+        }
+        let Some((_, decision)) = inbox.decide() else { return Ok(None) };
+        let ack = ControlAck {
+            kind: decision.outcome.code(),
+            generation: decision.generation,
+            tick: decision.tick,
+            value: decision.max_difference,
+            count: decision.consecutive,
+        };
+        self.ack(tick, ack)?;
+        Ok(Some(decision))
+    }
+
+    /// The tick's work is done: connect newcomers in the slack, and from the first tick on,
+    /// mark the per-tick path.
+    pub fn end_tick(&mut self) -> Result<(), RoleError> {
+        self.connect()?;
+        self.hot.get_or_insert_with(HotPath::enter);
+        Ok(())
+    }
+
+    /// The run is over after `ticks` ticks: leave the per-tick path and send the STOP down the
+    /// chain with the last `sensors` (the inputs applied over the last step).
+    pub fn stop(&mut self, header: Header, last: S) -> Result<(), RoleError> {
+        self.hot = None;
+        self.sensors.send(header.with(Flag::Stop), last)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,351 @@
+//! The protocol between the supervisor, the plant and the controllers (docs/architecture.md,
+//! "Swap and failover", "Lifecycle"): the requests on `control`, the plant's acknowledgements on
+//! `control_ack`, and the `swap_request` / `swap_reply` pair through which another program asks
+//! a running flight for a new controller. Kinds are enums with names; on the wire they travel
+//! as their `u64` codes, and a code that names no kind is an error the reader sees, never a
+//! value it guesses.
+
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+use crate::channel::{Channel, MAX_PORTS};
+use crate::wire::{read_text, write_text};
+
+/// An enum whose values travel as `u64` codes: the kinds of the protocol.
+macro_rules! wire_kinds {
+    ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal => $text:literal,)* }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+        #[serde(rename_all = "snake_case")]
+        #[repr(u64)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $value,)*
+        }
+
+        impl $name {
+            /// Every kind, in code order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),*];
+
+            /// What the kind means, in words, for reports.
+            pub fn description(self) -> &'static str {
+                match self {
+                    $($name::$variant => $text,)*
+                }
+            }
+
+            /// The code that travels on the wire.
+            pub fn code(self) -> u64 {
+                self as u64
+            }
+        }
+
+        impl TryFrom<u64> for $name {
+            type Error = UnknownKind;
+
+            fn try_from(code: u64) -> Result<Self, UnknownKind> {
+                match code {
+                    $($value => Ok($name::$variant),)*
+                    other => Err(UnknownKind { kind: stringify!($name), code: other }),
+                }
+            }
+        }
+    };
+}
+
+/// A code on the wire that names no kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("{code} is not a {kind} code")]
+pub struct UnknownKind {
+    /// Which enumeration was read.
+    pub kind: &'static str,
+    /// The code found.
+    pub code: u64,
+}
+
+wire_kinds! {
+    /// What the supervisor asks on `control`.
+    pub enum RequestKind {
+        /// Stop the clock: the plant ends the run after the current tick and tells every role.
+        Stop = 1 => "stop the clock",
+        /// Switch to `generation` at `tick` if its shadow is ready then ([`AS_SOON_AS_READY`]:
+        /// as soon as it is).
+        SwapAt = 2 => "swap",
+        /// The controller of `generation` stops cleanly.
+        StopController = 3 => "stop a controller",
+        /// `generation` is the standby from now on (0: there is none).
+        SetStandby = 4 => "set the standby",
+        /// The supervisor saw the controller of `generation` exit: if it is the active one, the
+        /// plant fails over to the standby at the first tick the standby's command is on time.
+        ControllerDied = 5 => "a controller died",
+    }
+}
+
+wire_kinds! {
+    /// What the plant acknowledges on `control_ack`.
+    pub enum AckKind {
+        /// The swap to `generation` is scheduled at `tick`.
+        Scheduled = 9 => "swap scheduled",
+        /// `generation` is active from `tick`.
+        Swapped = 10 => "swapped",
+        /// At `tick` the shadow `generation` had too few consecutive on-time commands.
+        RolledBackNotReady = 11 => "rolled back: the shadow was not ready (too few consecutive on-time commands)",
+        /// At `tick` the shadow `generation` disagreed beyond the tolerance.
+        RolledBackDisagreed = 12 => "rolled back: the shadow disagreed beyond the tolerance",
+        /// At `tick` the shadow `generation` sent a non-finite command.
+        RolledBackNonFinite = 13 => "rolled back: the shadow sent a non-finite command",
+        /// The active controller missed `count` consecutive deadlines (fewer once reported
+        /// dead); the standby `generation` is active from `tick`.
+        FailedOver = 20 => "failed over to the standby",
+        /// No controller answered and there is no standby: the safe command from `tick`.
+        SafeCommand = 21 => "no controller answered: the safe command is applied",
+        /// `generation` is the standby from `tick`.
+        StandbySet = 22 => "standby set",
+        /// The request for `generation` was refused (its tick is taken or passed, or too many
+        /// swaps are pending); nothing changed.
+        Refused = 23 => "request refused by the plant (its tick is taken or passed, or too many swaps are pending)",
+    }
+}
+
+impl AckKind {
+    /// A switch decision that did not switch.
+    pub fn is_rollback(self) -> bool {
+        matches!(self, AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite)
+    }
+
+    /// A change of the active generation.
+    pub fn activates(self) -> bool {
+        matches!(self, AckKind::Swapped | AckKind::FailedOver)
+    }
+}
+
+wire_kinds! {
+    /// What became of a swap request, on `swap_reply`: `Scheduled`, then the outcome.
+    pub enum ReplyKind {
+        /// The shadow is ready; the switch is due at `tick`.
+        Scheduled = 9 => "swap scheduled",
+        /// The new controller is active from `tick`.
+        Swapped = 10 => "swapped",
+        /// Rolled back: the shadow was not ready in time.
+        RolledBackNotReady = 11 => "rolled back: the shadow was not ready (too few consecutive on-time commands)",
+        /// Rolled back: the shadow disagreed with the active controller.
+        RolledBackDisagreed = 12 => "rolled back: the shadow disagreed beyond the tolerance",
+        /// Rolled back: the shadow sent a non-finite command.
+        RolledBackNonFinite = 13 => "rolled back: the shadow sent a non-finite command",
+        /// The plant refused the switch; nothing changed.
+        Refused = 23 => "request refused by the plant (its tick is taken or passed, or too many swaps are pending)",
+        /// The new controller did not start (it exited, or did not confirm it was ready).
+        FailedToStart = 30 => "the new controller did not start: nothing changed",
+    }
+}
+
+impl ReplyKind {
+    /// The reply for an acknowledgement about a requested shadow, if the requester is told.
+    pub fn of_ack(ack: AckKind) -> Option<Self> {
+        Some(match ack {
+            AckKind::Scheduled => ReplyKind::Scheduled,
+            AckKind::Swapped => ReplyKind::Swapped,
+            AckKind::RolledBackNotReady => ReplyKind::RolledBackNotReady,
+            AckKind::RolledBackDisagreed => ReplyKind::RolledBackDisagreed,
+            AckKind::RolledBackNonFinite => ReplyKind::RolledBackNonFinite,
+            AckKind::Refused => ReplyKind::Refused,
+            AckKind::FailedOver | AckKind::SafeCommand | AckKind::StandbySet => return None,
+        })
+    }
+}
+
+/// `SwapAt` with this tick: switch as soon as the shadow is ready. Once it has sent N
+/// consecutive on-time commands the plant names a switch tick [`SWAP_LEAD`] ticks ahead; a
+/// shadow not ready within `count` ticks (0: [`READY_WITHIN`]) is rolled back. A request sent
+/// at any moment, lockstep included, so never names a tick already gone.
+pub const AS_SOON_AS_READY: u64 = 0;
+/// Ticks between the shadow becoming ready and the switch ("a few ticks ahead").
+pub const SWAP_LEAD: u64 = 5;
+/// Ticks an as-soon-as-ready shadow gets to become ready by default.
+pub const READY_WITHIN: u64 = 5000;
+
+/// A request on `control`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct ControlRequest {
+    /// A [`RequestKind`] code.
+    pub kind: u64,
+    /// The controller generation it is about (0 for none).
+    pub generation: u64,
+    /// `SwapAt`: the switch tick, or [`AS_SOON_AS_READY`].
+    pub tick: u64,
+    /// `SwapAt` as soon as ready: ticks the shadow has to become ready (0: the default).
+    pub count: u64,
+}
+
+impl ControlRequest {
+    /// A request of `kind` about `generation`.
+    pub fn new(kind: RequestKind, generation: u64) -> Self {
+        Self { kind: kind.code(), generation, ..Self::default() }
+    }
+
+    /// A request to switch to `generation` at `tick` ([`AS_SOON_AS_READY`] for as soon as it
+    /// is ready, within `within` ticks, 0 for the default).
+    pub fn swap_at(generation: u64, tick: u64, within: u64) -> Self {
+        Self { kind: RequestKind::SwapAt.code(), generation, tick, count: within }
+    }
+
+    /// The request's kind.
+    pub fn kind(&self) -> Result<RequestKind, UnknownKind> {
+        RequestKind::try_from(self.kind)
+    }
+}
+
+/// An acknowledgement on `control_ack`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct ControlAck {
+    /// An [`AckKind`] code.
+    pub kind: u64,
+    /// The generation it is about.
+    pub generation: u64,
+    /// The tick it is about (the switch tick, the failover tick).
+    pub tick: u64,
+    /// Swapped / rolled back: the largest actuator difference between the generations over the
+    /// shadow window.
+    pub value: f64,
+    /// Rolled back: consecutive on-time shadow commands; failed over / safe command: misses.
+    pub count: u64,
+}
+
+impl ControlAck {
+    /// An acknowledgement of `kind` about `generation` at `tick`.
+    pub fn new(kind: AckKind, generation: u64, tick: u64) -> Self {
+        Self { kind: kind.code(), generation, tick, ..Self::default() }
+    }
+
+    /// The acknowledgement's kind.
+    pub fn kind(&self) -> Result<AckKind, UnknownKind> {
+        AckKind::try_from(self.kind)
+    }
+}
+
+/// Bytes of a path or an argument list in a swap request.
+pub const SWAP_TEXT: usize = 4096;
+/// Bytes of a law name in a swap request.
+pub const LAW_TEXT: usize = 64;
+/// Bytes of a reply's message.
+pub const REPLY_TEXT: usize = 512;
+
+/// Arguments of an executable are separated by U+001F (the ASCII unit separator), which no
+/// argument may contain.
+const ARGUMENT_SEPARATOR: &str = "\u{1f}";
+
+/// `swap_request`: which controller to bring in — a law the supervisor knows by name, or an
+/// executable with its arguments. Text travels NUL-terminated in fixed arrays, as every message
+/// is fixed-size.
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+#[repr(C)]
+pub struct SwapRequest {
+    /// Chosen by the requester; every reply carries it.
+    pub request_id: u64,
+    /// A law's name ("" for an executable).
+    pub law: [u8; LAW_TEXT],
+    /// A configuration file whose controller gains the new controller uses ("" for the
+    /// flight's own).
+    pub config: [u8; SWAP_TEXT],
+    /// An executable and its arguments, separated by U+001F.
+    pub exec: [u8; SWAP_TEXT],
+}
+
+/// A swap request whose texts do not fit.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("a swap request's {field} is too long or holds a NUL or U+001F ({limit} bytes at most)")]
+pub struct RequestTooLong {
+    /// Which text.
+    pub field: &'static str,
+    /// Its limit, bytes.
+    pub limit: usize,
+}
+
+impl SwapRequest {
+    /// A request for `law` (by name) or `exec`, with gains from `config` ("" for none).
+    pub fn new(request_id: u64, law: &str, config: &str, exec: &[String]) -> Result<Self, RequestTooLong> {
+        let joined = exec.join(ARGUMENT_SEPARATOR);
+        let bad = |a: &String| a.contains('\0') || a.contains(ARGUMENT_SEPARATOR);
+        if law.len() >= LAW_TEXT || law.contains('\0') {
+            return Err(RequestTooLong { field: "law", limit: LAW_TEXT - 1 });
+        }
+        if config.len() >= SWAP_TEXT || config.contains('\0') {
+            return Err(RequestTooLong { field: "configuration path", limit: SWAP_TEXT - 1 });
+        }
+        if joined.len() >= SWAP_TEXT || exec.iter().any(bad) {
+            return Err(RequestTooLong { field: "argument list", limit: SWAP_TEXT - 1 });
+        }
+        let mut request = Self { request_id, law: [0; LAW_TEXT], config: [0; SWAP_TEXT], exec: [0; SWAP_TEXT] };
+        write_text(&mut request.law, law.as_bytes());
+        write_text(&mut request.config, config.as_bytes());
+        write_text(&mut request.exec, joined.as_bytes());
+        Ok(request)
+    }
+
+    /// The law's name ("" for an executable).
+    pub fn law(&self) -> String {
+        read_text(&self.law)
+    }
+
+    /// The configuration path ("" for the flight's own).
+    pub fn config(&self) -> String {
+        read_text(&self.config)
+    }
+
+    /// The executable and its arguments (empty for a law).
+    pub fn exec(&self) -> Vec<String> {
+        let text = read_text(&self.exec);
+        if text.is_empty() {
+            Vec::new()
+        } else {
+            text.split(ARGUMENT_SEPARATOR).map(String::from).collect()
+        }
+    }
+}
+
+/// `swap_reply`: what became of a request, in order: `Scheduled`, then the outcome.
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+#[repr(C)]
+pub struct SwapReply {
+    /// The request's id.
+    pub request_id: u64,
+    /// A [`ReplyKind`] code.
+    pub kind: u64,
+    /// The new controller's generation.
+    pub generation: u64,
+    /// The switch tick, or the tick of the outcome.
+    pub tick: u64,
+    /// The largest actuator difference over the shadow window.
+    pub value: f64,
+    /// Why, in words, for a failure.
+    pub message: [u8; REPLY_TEXT],
+}
+
+impl SwapReply {
+    /// A reply of `kind`.
+    pub fn new(request_id: u64, kind: ReplyKind, generation: u64, tick: u64, value: f64, message: &str) -> Self {
+        let mut reply = Self { request_id, kind: kind.code(), generation, tick, value, message: [0; REPLY_TEXT] };
+        write_text(&mut reply.message, message.as_bytes());
+        reply
+    }
+
+    /// The reply's kind.
+    pub fn kind(&self) -> Result<ReplyKind, UnknownKind> {
+        ReplyKind::try_from(self.kind)
+    }
+
+    /// The reply's message.
+    pub fn message(&self) -> String {
+        read_text(&self.message)
+    }
+}
+
+/// `control`: supervisor to plant and controllers.
+pub const CONTROL: Channel<ControlRequest> = Channel::new("control", 2, 2 * MAX_PORTS);
+/// `control_ack`: plant to supervisor, controllers and monitor.
+pub const CONTROL_ACK: Channel<ControlAck> = Channel::new("control_ack", 2, 2 * MAX_PORTS);
+/// `swap_request`: any number of requesters to the supervisor.
+pub const SWAP_REQUEST: Channel<SwapRequest> = Channel::new("swap_request", MAX_PORTS, 2);
+/// `swap_reply`: the supervisor to every requester.
+pub const SWAP_REPLY: Channel<SwapReply> = Channel::new("swap_reply", 2, 2 * MAX_PORTS);

@@ -1,0 +1,119 @@
+//! The `kestrel` command line: one subcommand per job, each a thin layer over this crate's
+//! library and the graph's; every bad flag gets one line naming it, its value and what is
+//! allowed, and nothing starts.
+
+use clap::error::{ContextKind, ContextValue, ErrorKind};
+use clap::{Parser, Subcommand};
+
+use crate::{bench, bench_role, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
+
+#[derive(Parser)]
+#[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a Dryden turbulence series to CSV and compare its statistics with the model.
+    Wind(wind::WindArgs),
+    /// Drive the plant open loop from a CSV of rotor thrusts and write the true state.
+    OpenLoop(open_loop::OpenLoopArgs),
+    /// Run scenarios in process, controllers side by side, in the layout of the paper's tables.
+    Sim(sim::SimArgs),
+    /// Sweep the wind speed: divergence, error and rotor saturation per controller.
+    Sweep(sweep::SweepArgs),
+    /// Print the default configuration, or check a configuration file.
+    Config(config_cmd::ConfigArgs),
+    /// Fly the process graph: plant, observer and controller as processes over iceoryx2.
+    Fly(fly::FlyArgs),
+    /// Rebuild a run directory's report, tables, plots and HTML page without re-running it;
+    /// `--compare RUN_A RUN_B` sets two runs side by side.
+    Report(report::ReportArgs),
+    /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
+    Swap(swap_cmd::SwapArgs),
+    /// Latency and deadline compliance of the graph against the machine's own timer and
+    /// transport floors, per waiting strategy and placement.
+    Bench(bench::BenchArgs),
+    /// One bare process of `kestrel bench`'s floors (started by `kestrel bench`).
+    #[command(hide = true)]
+    BenchRole(bench_role::BenchRoleArgs),
+    /// One role process of a flight (started by `kestrel fly`).
+    #[command(hide = true)]
+    Role(RoleArgs),
+}
+
+/// `kestrel role NAME <protocol flags>`.
+#[derive(clap::Args, Debug)]
+pub struct RoleArgs {
+    /// plant, observer, controller or monitor.
+    role: String,
+    /// The runtime's protocol flags, and the role's own.
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    args: Vec<String>,
+}
+
+/// Run `kestrel` with this process's arguments; the exit code.
+pub fn main() -> std::process::ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(error) if matches!(error.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) => error.exit(),
+        Err(error) => {
+            eprintln!("error: {}", one_line(&error));
+            return std::process::ExitCode::from(2);
+        }
+    };
+    match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            // One message a person can act on: the error and its causes, no backtrace.
+            eprintln!("error: {error:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+/// A command-line error as one line: the flag, the value and what is allowed.
+fn one_line(error: &clap::Error) -> String {
+    let text = |kind| match error.get(kind) {
+        Some(ContextValue::String(s)) => Some(s.clone()),
+        _ => None,
+    };
+    let flag = text(ContextKind::InvalidArg).map(|arg| arg.split(' ').next().unwrap_or_default().to_string());
+    match (error.kind(), flag, text(ContextKind::InvalidValue), error.get(ContextKind::ValidValue)) {
+        (ErrorKind::InvalidValue, Some(flag), Some(value), Some(ContextValue::Strings(valid))) => {
+            let allowed = match valid.split_last() {
+                Some((last, [])) => last.clone(),
+                Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+                None => String::new(),
+            };
+            format!("{flag} {value:?} is not allowed: expected {allowed}")
+        }
+        _ => {
+            let rendered = error.render().to_string();
+            let first = rendered.lines().find(|l| !l.trim().is_empty()).unwrap_or_default();
+            first.trim_start_matches("error: ").to_string()
+        }
+    }
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Wind(args) => wind::run(args),
+        Command::OpenLoop(args) => open_loop::run(args),
+        Command::Sim(args) => sim::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Config(args) => config_cmd::run(args),
+        Command::Fly(args) => fly::run(args),
+        Command::Report(args) => report::run(args),
+        Command::Swap(args) => swap_cmd::run(args),
+        Command::Role(args) => {
+            let role = graph::roles::RoleKind::parse(&args.role)
+                .ok_or_else(|| anyhow::anyhow!("role {:?}: expected plant, observer, controller or monitor", args.role))?;
+            Ok(graph::roles::run_role_process(role, args.args)?)
+        }
+        Command::Bench(args) => bench::run(args),
+        Command::BenchRole(args) => bench_role::run(args),
+    }
+}

@@ -1,0 +1,148 @@
+//! A flight of the quadrotor process graph, as a library: [`Flight::prepare`] makes the run
+//! directory for a [`FlightPlan`], [`Flight::fly`] supervises the processes from one event loop
+//! (monitor, observer, controllers, then the plant, each confirming it is ready), cleans the
+//! run's shared memory and writes `report.json` and `report.txt`. `kestrel fly` is a thin
+//! command line around it; `kestrel bench` and the tests call it directly and read the typed
+//! [`FlightReport`].
+
+mod report;
+mod supervisor;
+pub mod text;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use controller::LawKind;
+use graph::Config;
+use runtime::channel::Namespace;
+use runtime::pipeline::Mode;
+use runtime::placement::{self, Environment, GraphPlacement, Role};
+
+pub use report::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightReport};
+
+/// What a controller process runs: a law of `kestrel role controller`, or an executable of
+/// one's own that speaks the runtime's protocol (`examples/external_pd`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Program {
+    /// A built-in law.
+    Law(LawKind),
+    /// An executable and its arguments; the supervisor appends the protocol's flags.
+    Exec(Vec<String>),
+}
+
+impl Program {
+    /// The program in words: a law's name, or `exec PATH ARGS`.
+    pub fn describe(&self) -> String {
+        match self {
+            Program::Law(law) => law.name().to_string(),
+            Program::Exec(argv) => format!("exec {}", argv.join(" ")),
+        }
+    }
+}
+
+/// A swap known before the flight: from `tick` on, a new generation carrying `law`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScheduledSwap {
+    /// The switch tick.
+    pub tick: u64,
+    /// The new controller's law.
+    pub law: LawKind,
+}
+
+/// Everything a flight needs, checked before anything starts.
+#[derive(Debug, Clone)]
+pub struct FlightPlan {
+    /// The resolved configuration (scenario, wind, duration and seed included).
+    pub config: Config,
+    /// How the plant keeps time.
+    pub mode: Mode,
+    /// The law the flight is named by: the first controller's, and the one a built-in
+    /// controller's setup carries.
+    pub law: LawKind,
+    /// The first controller (generation 1).
+    pub controller: Program,
+    /// Swaps at fixed ticks, in tick order.
+    pub swaps: Vec<ScheduledSwap>,
+    /// A standby controller.
+    pub standby: Option<LawKind>,
+    /// Bring a replacement up as the new standby whenever the standby is used up or lost.
+    pub restart: bool,
+    /// Where each role runs and at what priority.
+    pub placement: GraphPlacement,
+    /// The directory the run directory goes into.
+    pub run_root: PathBuf,
+    /// The `kestrel` executable that runs the built-in roles.
+    pub executable: PathBuf,
+    /// Show the live line on stderr and tell of events there.
+    pub live: bool,
+    /// Handle SIGINT and SIGTERM (stop the clock, end cleanly) while flying.
+    pub handle_signals: bool,
+}
+
+/// A prepared flight: its run id and directory exist, its configuration is written.
+#[derive(Debug)]
+pub struct Flight {
+    plan: FlightPlan,
+    run_id: String,
+    run_dir: PathBuf,
+}
+
+/// A fresh run id: seconds since the epoch, the supervisor's pid, and a count, so that flights
+/// of one process never share one.
+fn new_run_id() -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNT: AtomicU64 = AtomicU64::new(0);
+    let seconds = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    match COUNT.fetch_add(1, Ordering::Relaxed) {
+        0 => format!("{seconds}-{}", std::process::id()),
+        n => format!("{seconds}-{}-{n}", std::process::id()),
+    }
+}
+
+impl Flight {
+    /// Make the run directory and write the resolved configuration into it.
+    pub fn prepare(plan: FlightPlan) -> anyhow::Result<Self> {
+        let run_id = new_run_id();
+        let run_dir = plan.run_root.join(&run_id);
+        std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
+        let config_path = run_dir.join("config.toml");
+        std::fs::write(&config_path, plan.config.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
+        Ok(Self { plan, run_id, run_dir })
+    }
+
+    /// The run's id.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The run directory.
+    pub fn run_dir(&self) -> &Path {
+        &self.run_dir
+    }
+
+    /// The plan.
+    pub fn plan(&self) -> &FlightPlan {
+        &self.plan
+    }
+
+    /// Fly: supervise the graph to its end, clean the run's shared memory, and write
+    /// `report.json` and `report.txt` into the run directory.
+    pub fn fly(self) -> anyhow::Result<FlightReport> {
+        Namespace::cleanup(&self.run_id);
+        let supervisor_placement = placement::apply(self.plan.placement.get(Role::Supervisor));
+        let outcome = supervisor::supervise(&self.plan, &self.run_id, &self.run_dir);
+        // Every child is reaped and the supervisor's own ports are gone: nothing of the run is
+        // alive, so its namespace can go.
+        Namespace::cleanup(&self.run_id);
+        let mut report = outcome?;
+        report.namespace_leftovers = Namespace::leftovers(&self.run_id);
+        report.placement.insert(Role::Supervisor.name().to_string(), supervisor_placement);
+        report.environment = Environment::capture();
+        text::add_event_windows(&mut report, &self.run_dir.join("trajectory.csv"), self.plan.config.plant.dt);
+        let text = text::render(&report);
+        let json = serde_json::to_string_pretty(&report)? + "\n";
+        std::fs::write(self.run_dir.join("report.json"), json).context("cannot write report.json")?;
+        std::fs::write(self.run_dir.join("report.txt"), text).context("cannot write report.txt")?;
+        Ok(report)
+    }
+}

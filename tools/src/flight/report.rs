@@ -1,0 +1,205 @@
+//! `report.json`: what a flight's supervisor knows at its end, as one typed structure that
+//! `kestrel fly` writes and `kestrel report`, `kestrel bench` and the tests read back with the
+//! same type.
+
+use std::collections::BTreeMap;
+
+use graph::monitor::MonitorReport;
+use graph::roles::{ObserverReport, PlantReport};
+use runtime::pipeline::{ControllerReport, Mode};
+use runtime::placement::{Environment, Granted};
+use serde::{Deserialize, Serialize};
+
+/// A flight's report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlightReport {
+    /// The run's id (seconds since the epoch and the supervisor's pid).
+    pub run_id: String,
+    /// The scenario flown.
+    pub scenario: String,
+    /// The first controller: a law's name, or `exec PATH ARGS`.
+    pub controller: String,
+    /// W20, m/s.
+    pub wind: f64,
+    /// The run's seed.
+    pub seed: u64,
+    /// The flight's planned length, s.
+    pub duration: f64,
+    /// How the plant kept time.
+    pub mode: Mode,
+    /// The supervisor's process id.
+    pub supervisor_pid: u32,
+    /// A signal (Ctrl-C, SIGTERM) stopped the flight.
+    pub interrupted: bool,
+    /// Processes that ended without their report, or with a failure.
+    pub deaths: Vec<Death>,
+    /// Of them, those the plant could not carry on without.
+    pub unhandled_deaths: u64,
+    /// The plant's report, if it gave one.
+    pub plant: Option<PlantReport>,
+    /// The observer's report, if it gave one.
+    pub observer: Option<ObserverReport>,
+    /// The first controller's report, if it gave one.
+    pub controller_process: Option<ControllerReport>,
+    /// Every controller process of the flight, in generation order.
+    pub controllers: Vec<ControllerRecord>,
+    /// The generation the plant applied at the end.
+    pub active_generation: u64,
+    /// Swaps, rollbacks, failovers, the safe command, standbys, refusals, in order.
+    pub events: Vec<FlightEvent>,
+    /// The monitor's report, if it gave one.
+    pub monitor: Option<MonitorReport>,
+    /// What each role was granted, as it read it back: plant, observer, the first controller,
+    /// monitor, supervisor.
+    pub placement: BTreeMap<String, Granted>,
+    /// What the run left in `/dev/shm` (empty after a clean end).
+    pub namespace_leftovers: Vec<String>,
+    /// The platform the flight ran on.
+    pub environment: Environment,
+}
+
+/// A process that ended without its report, or with a failure.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Death {
+    /// Its role.
+    pub role: String,
+    /// A controller's generation.
+    pub generation: Option<u64>,
+    /// The plant's tick when the supervisor saw it end.
+    pub tick: u64,
+    /// Its exit status, as the operating system gives it.
+    pub status: String,
+    /// The plant carries on without it (a controller: failover, or hold and the safe command).
+    pub handled: bool,
+}
+
+/// What a controller process was started as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Duty {
+    /// The first controller, applied from tick 0.
+    Active,
+    /// A new controller, shadowing until its switch.
+    Shadow,
+    /// A permanent shadow that takes over when the active one fails.
+    Standby,
+}
+
+impl Duty {
+    /// "active", "shadow" or "standby".
+    pub fn name(self) -> &'static str {
+        match self {
+            Duty::Active => "active",
+            Duty::Shadow => "shadow",
+            Duty::Standby => "standby",
+        }
+    }
+}
+
+/// One controller process of the flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerRecord {
+    /// Its generation.
+    pub generation: u64,
+    /// What it was started as.
+    pub started_as: Duty,
+    /// A law's name, or `exec PATH ARGS`.
+    pub program: String,
+    /// Its process id.
+    pub pid: u32,
+    /// Its exit status.
+    pub exit: Option<String>,
+    /// The supervisor killed it after the plant ended, because nothing could tell it to stop.
+    pub killed_after_the_plant_ended: bool,
+    /// Lines it printed that were not of the role protocol.
+    pub garbage_lines: u64,
+    /// Its report, if it gave one.
+    pub report: Option<ControllerReport>,
+}
+
+/// What an event was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// A switch changed the active generation.
+    Swap,
+    /// A switch was decided against.
+    Rollback,
+    /// The standby took over.
+    Failover,
+    /// No controller answered: the safe command.
+    SafeCommand,
+    /// A standby was set.
+    Standby,
+    /// The plant refused a request.
+    Refused,
+    /// A replacement standby did not start.
+    RestartFailed,
+}
+
+impl EventKind {
+    /// Whether the event changes what flies (its report shows the second before and after).
+    pub fn changes_what_flies(self) -> bool {
+        matches!(self, EventKind::Swap | EventKind::Rollback | EventKind::Failover | EventKind::SafeCommand)
+    }
+}
+
+/// A swap, rollback, failover, safe command, standby or refusal, as the plant acknowledged it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlightEvent {
+    /// The tick it is about.
+    pub tick: u64,
+    /// What it was.
+    pub kind: EventKind,
+    /// It, in words.
+    pub event: String,
+    /// The generation it is about.
+    pub generation: u64,
+    /// The generation active before it (a switch or a failover).
+    pub previous_generation: Option<u64>,
+    /// A switch decision: the largest thrust difference over the shadow window, N.
+    pub max_command_difference: Option<f64>,
+    /// A switch decision: consecutive on-time shadow commands before the switch tick.
+    pub consecutive_shadow_commands: Option<u64>,
+    /// A failover or the safe command: the misses that led to it.
+    pub consecutive_misses: Option<u64>,
+    /// Position error RMS over the second before the event, m.
+    pub position_error_rms_before: Option<f64>,
+    /// Position error RMS over the second from the event, m.
+    pub position_error_rms_after: Option<f64>,
+    /// The misses within 100 ticks of it.
+    pub misses_within_100_ticks: Option<Vec<u64>>,
+}
+
+impl FlightEvent {
+    /// An event with nothing but its tick, kind, words and generation.
+    pub fn new(tick: u64, kind: EventKind, event: impl Into<String>, generation: u64) -> Self {
+        Self {
+            tick,
+            kind,
+            event: event.into(),
+            generation,
+            previous_generation: None,
+            max_command_difference: None,
+            consecutive_shadow_commands: None,
+            consecutive_misses: None,
+            position_error_rms_before: None,
+            position_error_rms_after: None,
+            misses_within_100_ticks: None,
+        }
+    }
+}
+
+impl FlightReport {
+    /// Read a run directory's `report.json`.
+    pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{} is not a Kestrel flight report", path.display()))
+    }
+
+    /// The flight's ticks (the plant's count; 0 if the plant gave no report).
+    pub fn ticks(&self) -> u64 {
+        self.plant.as_ref().map_or(0, |p| p.ticks)
+    }
+}

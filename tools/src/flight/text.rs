@@ -1,0 +1,241 @@
+//! The text report of a flight, rendered from its [`FlightReport`] (so that `report.txt` and
+//! `kestrel report` never disagree), and its tables, which `report.html` shows too.
+
+use controller::LawKind;
+use graph::metrics::TRACKED;
+use graph::ScenarioId;
+use runtime::ledger::{Percentiles, Stage};
+
+use super::report::FlightReport;
+use crate::summary::{paper_column, paper_rms, UNITS};
+use crate::table::Table;
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1000.0)
+}
+
+/// The whole text report.
+pub fn render(report: &FlightReport) -> String {
+    let mut out = String::new();
+    out += &format!(
+        "\nFlight {}: {} with {}, W20 = {} m/s, seed {}, {} mode\n",
+        report.run_id,
+        report.scenario,
+        report.controller,
+        report.wind,
+        report.seed,
+        report.mode.name()
+    );
+    let plant = report.plant.as_ref();
+    out += &format!("ticks flown: {}", plant.map_or_else(|| "—".to_string(), |p| p.ticks.to_string()));
+    if plant.is_some_and(|p| p.stopped_early) {
+        out += "  (the clock was stopped early)";
+    }
+    if report.interrupted {
+        out += "  (interrupted by a signal)";
+    }
+    out += "\n";
+    for table in tables(report).iter().filter(|t| t.title.starts_with("placement") || t.title == "environment") {
+        out += &table.to_text();
+    }
+    if let Some(d) = plant.and_then(|p| p.divergence.as_ref()) {
+        out += &format!("DIVERGED at tick {} (t = {} s): {}\n", d.tick, d.time, d.cause);
+    }
+    for death in &report.deaths {
+        let generation = death.generation.map_or(String::new(), |g| format!(" (generation {g})"));
+        let handled = if death.handled { "; the plant carried on without it" } else { "" };
+        out += &format!("PROCESS LOST: {}{generation} at tick {} ({}){handled}\n", death.role, death.tick, death.status);
+    }
+    for event in &report.events {
+        out += &format!("tick {}: {}", event.tick, event.event);
+        match event.previous_generation {
+            Some(previous) => out += &format!(" (generation {previous} -> {})", event.generation),
+            None if event.generation > 0 => out += &format!(" (generation {})", event.generation),
+            None => {}
+        }
+        if let (Some(difference), Some(consecutive)) = (event.max_command_difference, event.consecutive_shadow_commands) {
+            out += &format!(
+                "; {consecutive} consecutive on-time shadow commands, largest command difference over the shadow window {difference:.4} N"
+            );
+        }
+        out += "\n";
+        if let (Some(before), Some(after)) = (event.position_error_rms_before, event.position_error_rms_after) {
+            out += &format!("  position error RMS in the second before {before:.6} m, in the second after {after:.6} m\n");
+        }
+        if let Some(near) = &event.misses_within_100_ticks {
+            out += &format!("  misses within 100 ticks of it: {near:?}\n");
+        }
+    }
+    let monitor = report.monitor.as_ref();
+    let digest = |d: Option<&String>| d.map_or("—".to_string(), Clone::clone);
+    let same = |a: Option<&String>, b: Option<&String>| if a.is_some() && a == b { "equal" } else { "DIFFERENT" };
+    let (plant_truth, monitor_truth) = (plant.map(|p| &p.truth_digest), monitor.map(|m| &m.truth_digest));
+    let (plant_command, monitor_command) = (plant.map(|p| &p.command_digest), monitor.map(|m| &m.command_digest));
+    out += &format!(
+        "truth digest:   plant {}  monitor {}  ({})\ncommand digest: plant {}  monitor {}  ({})\n",
+        digest(plant_truth),
+        digest(monitor_truth),
+        same(plant_truth, monitor_truth),
+        digest(plant_command),
+        digest(monitor_command),
+        same(plant_command, monitor_command),
+    );
+    if let Some(p) = plant {
+        out += &format!(
+            "misses: {} (platform {}, runtime {}); refused commands {} (non-finite {}, inactive generation {}, wrong tick {})\n",
+            p.misses,
+            p.platform_misses,
+            p.runtime_misses,
+            p.refused.total(),
+            p.refused.non_finite,
+            p.refused.inactive_generation,
+            p.refused.wrong_tick
+        );
+    }
+    out += "processes:";
+    if let Some(p) = plant {
+        out += &format!("  plant pid {}", p.pid);
+    }
+    if let Some(o) = &report.observer {
+        out += &format!("  observer pid {}", o.pid);
+    }
+    if let Some(m) = monitor {
+        out += &format!("  monitor pid {}", m.pid);
+    }
+    for controller in &report.controllers {
+        out += &format!(
+            "  controller {} ({}, started as {}) pid {}",
+            controller.generation,
+            controller.program,
+            controller.started_as.name(),
+            controller.pid
+        );
+    }
+    out += &format!("  supervisor pid {}\n", report.supervisor_pid);
+    out += "inputs not of the expected tick (gaps / duplicates / stale):";
+    let counts = [
+        ("plant", plant.map(|p| p.sequence)),
+        ("observer", report.observer.map(|o| o.counts)),
+        ("controller", report.controller_process.map(|c| c.counts)),
+    ];
+    for (name, counts) in counts {
+        match counts {
+            Some(c) => out += &format!("  {name} {}/{}/{}", c.gaps, c.duplicates, c.stale),
+            None => out += &format!("  {name} —"),
+        }
+    }
+    out += "\n";
+    if let Some(d) = monitor.map(|m| m.dropped) {
+        out +=
+            &format!("monitor samples dropped: sensors {}, truth {}, estimate {}, command {}\n", d.sensors, d.truth, d.estimate, d.command);
+    }
+    for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
+        out += "\n";
+        out += &table.to_text();
+    }
+    out
+}
+
+/// The tables of a flight's report, in report order: placement and priority as granted, the
+/// environment, the deadline ledger, and tracking in the layout of the paper's tables with the
+/// paper's published E_RMS beside ours where the paper has the experiment.
+pub fn tables(report: &FlightReport) -> Vec<Table> {
+    let mut tables = Vec::new();
+    let mut placement = Table::new(
+        "placement and priority as granted (read back)",
+        &["cores", "policy", "priority", "memory locked", "timer slack (ns)", "refused"],
+    );
+    for (role, granted) in &report.placement {
+        let cores = granted.cores.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(",");
+        placement.row(vec![
+            role.clone(),
+            cores,
+            granted.policy.clone(),
+            granted.priority.to_string(),
+            granted.memory_locked.to_string(),
+            granted.timer_slack_ns.to_string(),
+            if granted.refused.is_empty() { "—".into() } else { granted.refused.join("; ") },
+        ]);
+    }
+    tables.push(placement);
+    let mut environment = Table::new("environment", &["value"]);
+    if let Ok(serde_json::Value::Object(fields)) = serde_json::to_value(&report.environment) {
+        for (key, value) in fields {
+            environment.row(vec![key, value.as_str().map_or_else(|| value.to_string(), str::to_string)]);
+        }
+    }
+    tables.push(environment);
+    let Some(monitor) = &report.monitor else { return tables };
+    let mut ledger = Table::new("deadline ledger (µs)", &["count", "p50", "p99", "p99.9", "p99.99", "max"]);
+    for stage in Stage::ALL {
+        let p: &Percentiles = monitor.ledger.get(stage);
+        ledger.row(vec![stage.name().to_string(), p.count.to_string(), us(p.p50), us(p.p99), us(p.p999), us(p.p9999), us(p.max)]);
+    }
+    if report.mode == runtime::pipeline::Mode::Lockstep {
+        ledger.note = Some("lockstep has no clock: wake-up lateness is not recorded there".into());
+    }
+    tables.push(ledger);
+    let law = LawKind::parse(&report.controller);
+    let scenario = ScenarioId::parse(&report.scenario);
+    let paper = scenario.and_then(|s| paper_rms(s, report.wind)).zip(law);
+    let mut columns = vec!["E_RMS", "E_MAX"];
+    let paper_title = law.map(|l| format!("paper's published E_RMS ({})", l.name().to_uppercase()));
+    if let (Some(_), Some(title)) = (&paper, &paper_title) {
+        columns.push(title);
+    }
+    let mut tracking = Table::new("tracking", &columns);
+    let (rms, max) = (monitor.tracking_rms.to_array(), monitor.tracking_max.to_array());
+    for (i, name) in TRACKED.iter().enumerate() {
+        let mut row = vec![format!("{name} ({})", UNITS[i]), format!("{:.6}", rms[i]), format!("{:.6}", max[i])];
+        if let Some((figures, law)) = &paper {
+            row.push(figures.get(i).map_or("—".into(), |f| format!("{:.4}", f[paper_column(*law)])));
+        }
+        tracking.row(row);
+    }
+    let mut note = format!("rotor saturation {:.2}%", 100.0 * monitor.saturation);
+    if paper.is_some() {
+        note += "; the paper's figures come from its own gains and random streams: context, never a target";
+    }
+    tracking.note = Some(note);
+    tables.push(tracking);
+    tables
+}
+
+/// Ticks either side of an event whose misses the report lists.
+const MISS_WINDOW: u64 = 100;
+
+/// Add to every event that changes what flies (swap, rollback, failover, safe command) the
+/// position error RMS over the second before it and the second from it (from the run's
+/// `trajectory.csv`, one row per tick) and the misses within [`MISS_WINDOW`] ticks of it.
+pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path, dt: f64) {
+    let errors = position_errors(trajectory).unwrap_or_default();
+    let second = (1.0 / dt).round() as usize;
+    let misses: Vec<u64> = report.monitor.as_ref().map(|m| m.miss_ticks.clone()).unwrap_or_default();
+    let rms = |range: std::ops::Range<usize>| {
+        let window = errors.get(range)?;
+        (!window.is_empty()).then(|| (window.iter().map(|e| e * e).sum::<f64>() / window.len() as f64).sqrt())
+    };
+    for event in report.events.iter_mut().filter(|e| e.kind.changes_what_flies()) {
+        let k = event.tick as usize;
+        event.position_error_rms_before = rms(k.saturating_sub(second)..k);
+        event.position_error_rms_after = rms(k..(k + second).min(errors.len()));
+        event.misses_within_100_ticks = Some(misses.iter().copied().filter(|t| t.abs_diff(event.tick) <= MISS_WINDOW).collect());
+    }
+}
+
+/// |p_ref - p| per tick from a trajectory CSV (`trajectory::HEADER` columns).
+fn position_errors(path: &std::path::Path) -> Option<Vec<f64>> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut lines = text.lines();
+    let columns: Vec<&str> = lines.next()?.split(',').collect();
+    let index = |name: &str| columns.iter().position(|c| *c == name);
+    let pairs: Vec<(usize, usize)> =
+        [("x_d", "x"), ("y_d", "y"), ("z_d", "z")].iter().map(|(r, v)| Some((index(r)?, index(v)?))).collect::<Option<_>>()?;
+    lines
+        .map(|line| {
+            let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+            let squared: f64 = pairs.iter().map(|(r, v)| Some((values.get(*r)? - values.get(*v)?).powi(2))).sum::<Option<f64>>()?;
+            Some(squared.sqrt())
+        })
+        .collect()
+}

@@ -1,0 +1,23 @@
+//! Kestrel's commands as a library: the flight supervisor (`flight`), which `kestrel fly`,
+//! `kestrel bench` and the tests call; and one module per command of the `kestrel` program
+//! (`cli`), each a thin layer over the graph (`kestrel-graph`) and the runtime
+//! (`kestrel-runtime`).
+
+pub mod bench;
+pub mod bench_role;
+pub mod cli;
+pub mod config_cmd;
+pub mod flight;
+pub mod fly;
+pub mod open_loop;
+pub mod plots;
+pub mod progress;
+pub mod record;
+pub mod report;
+pub mod report_json;
+pub mod sim;
+pub mod summary;
+pub mod swap_cmd;
+pub mod sweep;
+pub mod table;
+pub mod wind;

@@ -1,0 +1,107 @@
+//! The supervisor's one event loop never blocks: a SIGTERM is served within a second while a
+//! child floods its output with garbage or never becomes ready; a child that exits at once is
+//! reported at once; and a death is stamped with the plant's tick as it happens (in lockstep,
+//! where the plant waits for the dead controller, exactly the tick it waits at). Each case
+//! leaves nothing behind.
+
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use common::{start, temp_dir};
+use kestrel::flight::EventKind;
+
+mod common;
+
+/// Start a flight whose controller is `script` run by `/bin/sh`, wait until that controller
+/// runs, SIGTERM the supervisor, and return how long it took to end, with its exit status and
+/// what it said.
+fn sigterm_while_the_controller_runs(script: &str, name: &str) -> (Duration, std::process::ExitStatus, String) {
+    let dir = temp_dir(name);
+    let args =
+        ["--mode", "realtime", "--duration", "30", "--controller-exec", "/bin/sh", "--controller-arg", "-c", "--controller-arg", script];
+    let mut flight = start(&args, &dir, Stdio::piped());
+    // The controller's command line names the run (the protocol flags follow the script).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let is_controller = |p: &common::RoleProcess| p.args.windows(2).any(|w| w[0] == "--generation" && w[1] == "1");
+    while !common::processes_of(&flight.run_id).iter().any(is_controller) {
+        assert!(Instant::now() < deadline, "the controller never started:\n{}", common::describe_processes(&flight.run_id));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Let it misbehave for a while.
+    std::thread::sleep(Duration::from_millis(500));
+    let sent = Instant::now();
+    flight.signal(libc::SIGTERM);
+    let deadline = sent + Duration::from_secs(10);
+    let status = loop {
+        if let Some(status) = flight.child.try_wait().expect("waitable") {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "the supervisor did not end within 10 s of SIGTERM");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let took = sent.elapsed();
+    let mut stderr = String::new();
+    use std::io::Read;
+    flight.child.stderr.take().expect("piped").read_to_string(&mut stderr).expect("stderr");
+    common::assert_nothing_left(&flight.run_id);
+    let _ = std::fs::remove_dir_all(&dir);
+    (took, status, stderr)
+}
+
+#[test]
+fn sigterm_is_served_within_a_second_while_a_child_prints_garbage() {
+    let (took, status, stderr) = sigterm_while_the_controller_runs("cat /dev/urandom", "garbage");
+    println!("SIGTERM served in {:.1} ms while the controller printed random bytes", took.as_secs_f64() * 1e3);
+    assert!(took < Duration::from_secs(1), "served in {took:?}\n{stderr}");
+    assert!(!status.success(), "a flight that never started did not complete: {stderr}");
+    assert!(stderr.contains("not Kestrel's role protocol"), "the garbage is told, once: {stderr}");
+}
+
+#[test]
+fn sigterm_is_served_within_a_second_while_a_child_never_becomes_ready() {
+    let (took, status, stderr) = sigterm_while_the_controller_runs("sleep 60", "never-ready");
+    println!("SIGTERM served in {:.1} ms while the controller never became ready", took.as_secs_f64() * 1e3);
+    assert!(took < Duration::from_secs(1), "served in {took:?}\n{stderr}");
+    assert!(!status.success(), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+}
+
+#[test]
+fn a_controller_that_exits_at_once_is_reported_at_once() {
+    let dir = temp_dir("exits-at-once");
+    let started = Instant::now();
+    let error = common::try_fly(&["--mode", "lockstep", "--duration", "5", "--controller-exec", "/bin/false"], &dir)
+        .expect_err("a controller that never starts fails the flight");
+    let message = format!("{error:#}");
+    assert!(message.contains("ended before it was ready"), "{message}");
+    // Reported when it exits, not at the 10 s readiness deadline (reported, not asserted).
+    println!("reported after {:.0} ms: {message}", started.elapsed().as_secs_f64() * 1e3);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// In lockstep the plant waits for the active controller's command: when the controller is
+/// killed, the plant stands at the tick after its last command, and that is the tick the death
+/// is stamped with (or the one before, if the exit is seen before the plant got there). The
+/// standby then takes over.
+#[test]
+fn a_death_is_stamped_with_the_plant_tick_it_happened_at() {
+    let dir = temp_dir("death-tick");
+    let args = ["--mode", "lockstep", "--duration", "600", "--standby", "pd", "--seed", "2"];
+    let mut flight = start(&args, &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(300));
+    let pid = common::role_pid(&flight.run_id, "controller", Some(1)).expect("generation 1 runs");
+    common::sigkill(pid);
+    // The rest of the flight is not the point: stop it once the standby has taken over.
+    std::thread::sleep(Duration::from_millis(3000));
+    flight.signal(libc::SIGINT);
+    let run_dir = dir.join(&flight.run_id);
+    let (_, report) = flight.finish();
+    let death = report.deaths.iter().find(|d| d.generation == Some(1)).expect("the death is reported");
+    let log = graph::flight_log::read(&run_dir.join("flight.mcap")).expect("the flight log reads back");
+    let last = log.command.iter().filter(|c| c.header.generation == 1).map(|c| c.header.tick).max().expect("generation 1 commanded");
+    println!("generation 1's last command at tick {last}, its death stamped at tick {}", death.tick);
+    assert!(death.tick >= last && death.tick <= last + 2, "stamped at {} for a last command at {last}", death.tick);
+    assert!(report.events.iter().any(|e| e.kind == EventKind::Failover && e.generation == 2), "{:?}", report.events);
+    let _ = std::fs::remove_dir_all(&dir);
+}
