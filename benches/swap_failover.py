@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Swap and failover timing (issue 5's benchmark; ARCHITECTURE 6), on the real process graph.
+"""Swap and failover timing (issue 5's benchmark; docs/architecture.md §7), on the real process graph.
 
   python3 benches/swap_failover.py [--trials 20] [--kestrel target/release/kestrel]
 

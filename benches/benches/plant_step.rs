@@ -1,6 +1,6 @@
 //! Cost of one plant tick at the 1 kHz settings: `Plant::sample()` (Dryden turbulence and its
-//! coupling, SPEC 4; sensor noise, SPEC 5) followed by `Plant::apply()` (clamp, RK4 over the step
-//! with ground effect, ground contact, SPEC 2-3), with W20 = 20 m/s and scenario 3's sensor noise.
+//! coupling, docs/model.md §6; sensor noise, docs/model.md §7) followed by `Plant::apply()` (clamp, RK4 over the step
+//! with ground effect, ground contact, docs/model.md §4-5), with W20 = 20 m/s and scenario 3's sensor noise.
 
 use std::hint::black_box;
 

@@ -1,4 +1,4 @@
-//! The second-order attitude command filter of SPEC 6.2.
+//! The second-order attitude command filter of docs/model.md §10.
 
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use serde::{Deserialize, Serialize};

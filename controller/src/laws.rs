@@ -1,5 +1,5 @@
-//! The altitude/attitude control laws: DSMNDOBC (SPEC 6.4) and our PD and SMC baselines
-//! (SPEC 6.5), behind one trait.
+//! The altitude/attitude control laws: DSMNDOBC (docs/model.md §12) and our PD and SMC baselines
+//! (docs/model.md §13), behind one trait.
 
 use serde::{Deserialize, Serialize};
 use vehicle::NominalModel;
@@ -27,7 +27,7 @@ pub struct LawInput<'a> {
 
 /// A control law: the outer loop asks it for its vertical feedback, then it computes the wrench.
 pub trait ControlLaw {
-    /// U_zc of SPEC 6.3: the z law's feedback acceleration without d_hat_z and without g.
+    /// U_zc of docs/model.md §11: the z law's feedback acceleration without d_hat_z and without g.
     fn vertical_feedback(&self, z: &ChannelError) -> f64;
     /// U1..U4.
     fn wrench(&self, input: &LawInput) -> Wrench;
@@ -62,7 +62,7 @@ fn inputs_for(accelerations: [f64; 4], input: &LawInput) -> Wrench {
     Wrench { thrust: u(0), roll_torque: u(1), pitch_torque: u(2), yaw_torque: u(3) }
 }
 
-/// DSMNDOBC gains (SPEC 6.4), per channel z, phi, theta, psi.
+/// DSMNDOBC gains (docs/model.md §12), per channel z, phi, theta, psi.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Dsmndobc {
@@ -112,7 +112,7 @@ impl ControlLaw for Dsmndobc {
         z.reference_acceleration + self.feedback(0, z)
     }
 
-    /// U_a = (r_dd - f_a - d_hat_a + k1 edot + k2 s + sigma edot) / b_a (SPEC 6.4).
+    /// U_a = (r_dd - f_a - d_hat_a + k1 edot + k2 s + sigma edot) / b_a (docs/model.md §12).
     fn wrench(&self, input: &LawInput) -> Wrench {
         let acceleration = |i: usize| {
             let e = &input.errors[i];
@@ -122,7 +122,7 @@ impl ControlLaw for Dsmndobc {
     }
 }
 
-/// PD baseline (ours, SPEC 6.5): DSMNDOBC's nominal poles, no feed-forward, no ground effect,
+/// PD baseline (ours, docs/model.md §13): DSMNDOBC's nominal poles, no feed-forward, no ground effect,
 /// no observer.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -170,7 +170,7 @@ impl ControlLaw for Pd {
     }
 }
 
-/// SMC baseline (ours, SPEC 6.5): DSMNDOBC without d_hat and without sigma edot, plus a
+/// SMC baseline (ours, docs/model.md §13): DSMNDOBC without d_hat and without sigma edot, plus a
 /// boundary-layer switching term K sat(s / Phi).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -241,7 +241,7 @@ impl LawKind {
         }
     }
 
-    /// The name in reports: the baselines are ours, not the paper's (SPEC 6.5).
+    /// The name in reports: the baselines are ours, not the paper's (docs/model.md §13).
     pub fn label(self) -> &'static str {
         match self {
             Self::Dsmndobc => "DSMNDOBC",

@@ -65,11 +65,11 @@ impl ControllerConfig {
 }
 
 /// What a controller sends at tick k: the thrusts, and the references they track (so that the
-/// monitor scores what was really tracked, ARCHITECTURE 2).
+/// monitor scores what was really tracked, docs/architecture.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Command {
     pub thrusts: Thrusts,
-    /// Whether the mixer asked for a thrust outside [0, T_max] (SPEC 8, rotor saturation).
+    /// Whether the mixer asked for a thrust outside [0, T_max] (docs/model.md §16, rotor saturation).
     pub saturated: bool,
     /// x_d, y_d, z_d.
     pub position_reference: [f64; 3],
@@ -134,7 +134,7 @@ impl Controller {
     }
 
     /// Carry another law from now on, keeping the shared state (filters, reference): the
-    /// in-process equivalent of a hot swap at this tick (ARCHITECTURE 6). The laws themselves
+    /// in-process equivalent of a hot swap at this tick (docs/architecture.md §7). The laws themselves
     /// are stateless, so this is exactly where a new controller handed the snapshot stands.
     pub fn set_law(&mut self, law: Law) {
         self.law = law;

@@ -1,4 +1,4 @@
-//! The x/y outer loop (SPEC 6.3): position PD, then the exact inversion of the translational
+//! The x/y outer loop (docs/model.md §11): position PD, then the exact inversion of the translational
 //! equations into roll and pitch references.
 
 use serde::{Deserialize, Serialize};
@@ -11,7 +11,7 @@ use vehicle::InvalidParameter;
 pub struct OuterLoopConfig {
     /// kp for x and y.
     pub kp: [f64; 2],
-    /// kd for x and y (on the velocity error, SPEC 9.8).
+    /// kd for x and y (on the velocity error, docs/model.md §18.8).
     pub kd: [f64; 2],
     /// Clamp of phi_d and theta_d, rad (30 degrees).
     pub max_tilt: f64,
@@ -50,9 +50,9 @@ impl OuterLoopConfig {
     }
 }
 
-/// Roll and pitch that point the thrust along (U_x, U_y, a_z) at yaw `psi` (SPEC 6.3),
+/// Roll and pitch that point the thrust along (U_x, U_y, a_z) at yaw `psi` (docs/model.md §11),
 /// unclamped: phi = asin((U_x sin psi - U_y cos psi)/a), theta = atan2(U_x cos psi + U_y sin
-/// psi, a_z), the exact inverse of the translational rows of SPEC 2.
+/// psi, a_z), the exact inverse of the translational rows of docs/model.md §4.
 pub fn attitude_for_acceleration(horizontal: [f64; 2], vertical: f64, psi: f64) -> (f64, f64) {
     let [ux, uy] = horizontal;
     let magnitude = (ux * ux + uy * uy + vertical * vertical).sqrt();

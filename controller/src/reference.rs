@@ -69,7 +69,7 @@ impl Quintic {
     }
 }
 
-/// The scenario references of SPEC 7.
+/// The scenario references of docs/model.md §14.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Trajectory {
     /// Hold a point at a heading.
@@ -90,7 +90,7 @@ impl Trajectory {
         Self::Line { axes: [axis(0), axis(1), axis(2)], yaw }
     }
 
-    /// SPEC 7 `land`: from hover at `position`, hold `hold` s, descend to z = 0 over `descent`
+    /// docs/model.md §14 `land`: from hover at `position`, hold `hold` s, descend to z = 0 over `descent`
     /// s arriving at `-descent_rate` with zero acceleration, then continue at that rate.
     pub fn land(position: Vector3<f64>, hold: f64, descent: f64, descent_rate: f64, yaw: f64) -> Self {
         let profile =

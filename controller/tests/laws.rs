@@ -1,4 +1,4 @@
-//! Pure properties of the controller's building blocks (SPEC 6.2, 6.3, 7): the outer loop's
+//! Pure properties of the controller's building blocks (docs/model.md §10, 6.3, 7): the outer loop's
 //! exact inversion checked against the plant's own equations of motion, the attitude command
 //! filter against an independent integration of its ODE, and the analytic references against
 //! their stated end conditions and their own finite differences. The closed-loop properties
@@ -10,9 +10,9 @@ use nalgebra::Vector3;
 use plant::dynamics::state_derivative;
 use plant::{Disturbance, GroundEffectMode, State, VehicleParams, Wrench};
 
-/// SPEC 6.3: phi_d = asin((U_x sin psi - U_y cos psi)/a), theta_d = atan2(U_x cos psi + U_y
-/// sin psi, a_z) is the exact inverse of SPEC 2's translational rows (the printed P-42/P-43 are
-/// not, SPEC 9.6). For requested accelerations (U_x, U_y, a_z) — small, large, of both signs —
+/// docs/model.md §11: phi_d = asin((U_x sin psi - U_y cos psi)/a), theta_d = atan2(U_x cos psi + U_y
+/// sin psi, a_z) is the exact inverse of docs/model.md §4's translational rows (the printed P-42/P-43 are
+/// not, docs/model.md §18.6). For requested accelerations (U_x, U_y, a_z) — small, large, of both signs —
 /// at psi = 0 and psi = 1 rad, a vehicle at that attitude with total thrust M a
 /// (a = |(U_x, U_y, a_z)|) has, by `plant::dynamics::state_derivative` (ground effect off, no
 /// disturbance), xdd = U_x, ydd = U_y and zdd = a_z - g to 1e-12.
@@ -62,7 +62,7 @@ fn rk4(config: &CommandFilterConfig, mut x: [f64; 2], u: f64, span: f64, steps: 
     x
 }
 
-/// SPEC 6.2: the filter's step response (wn = 20 rad/s, zeta = 0.9, from rest at 0 to a
+/// docs/model.md §10: the filter's step response (wn = 20 rad/s, zeta = 0.9, from rest at 0 to a
 /// 0.3 rad command) converges to the command: after 1.5 s (27 time constants 1/(zeta wn)) its
 /// value is within 1e-9 of it, its rate and acceleration within 1e-8 of zero. Its overshoot is
 /// that of a zeta = 0.9 second-order system, exp(-pi zeta / sqrt(1 - zeta^2)) = 0.15%, within
@@ -88,7 +88,7 @@ fn command_filter_step_response_converges_to_the_command() {
     assert!((overshoot - expected).abs() < 0.2 * expected, "overshoot {overshoot}, expected {expected}");
 }
 
-/// SPEC 6.2: the filter is discretised exactly with the command held over each step, so its
+/// docs/model.md §10: the filter is discretised exactly with the command held over each step, so its
 /// state follows an independent fine integration (RK4, 200 substeps per tick, command held per
 /// tick) of the continuous ODE to 1e-11 over 2000 ticks of a varying command (steps, a ramp and
 /// a sine, both signs). Its outputs at tick k are consistent with that solution: value = x_k,
@@ -172,7 +172,7 @@ fn assert_derivatives_match(name: &str, sample: impl Fn(f64) -> Setpoint, times:
     }
 }
 
-/// SPEC 7: a quintic meets its end conditions — value, rate and acceleration at t = 0 and at
+/// docs/model.md §14: a quintic meets its end conditions — value, rate and acceleration at t = 0 and at
 /// t = duration — to 1e-12 (relative to the values involved), for rest-to-rest (`s1`'s line,
 /// 0 to 10 m over 80 s) and for general ends; its reported derivatives match finite
 /// differences of its value (to 1e-6 of the scale); past the end it goes on at the end rate
@@ -207,7 +207,7 @@ fn quintic_meets_its_end_conditions() {
     assert_eq!(line.start(), (Vector3::new(0.0, 0.0, 2.0), 0.0));
 }
 
-/// SPEC 7 `land`: `Trajectory::land` holds (0, 0, 2) still for the hold time, then descends by
+/// docs/model.md §14 `land`: `Trajectory::land` holds (0, 0, 2) still for the hold time, then descends by
 /// a quintic that arrives at z = 0 at t = hold + descent with rate -0.1 m/s and zero
 /// acceleration, and goes on straight down at -0.1 m/s (below the pad). x_d = y_d = 0 and psi_d
 /// = yaw throughout; the reported z derivatives match finite differences of z (including

@@ -33,17 +33,17 @@ impl ConfigError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScenarioConfig {
-    /// s1, s2, s3+, s3-, land or sweep (SPEC 7).
+    /// s1, s2, s3+, s3-, land or sweep (docs/model.md §14).
     pub name: String,
-    /// W20, m/s; when absent, the scenario's own (SPEC 7).
+    /// W20, m/s; when absent, the scenario's own (docs/model.md §14).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wind: Option<f64>,
     /// Run length, s; when absent, the scenario's own.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub duration: Option<f64>,
-    /// Divergence: largest |phi| or |theta|, rad (SPEC 7).
+    /// Divergence: largest |phi| or |theta|, rad (docs/model.md §14).
     pub max_tilt: f64,
-    /// Divergence: largest 3-D position error, m (SPEC 7).
+    /// Divergence: largest 3-D position error, m (docs/model.md §14).
     pub max_position_error: f64,
 }
 
@@ -57,11 +57,11 @@ impl Default for ScenarioConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
-    /// The one seed every random stream derives from (SPEC 4.2).
+    /// The one seed every random stream derives from (docs/model.md §6).
     pub seed: u64,
     pub scenario: ScenarioConfig,
     pub plant: PlantConfig,
-    /// The *nominal* vehicle; scenario uncertainty makes the true one differ (SPEC 1, 7).
+    /// The *nominal* vehicle; scenario uncertainty makes the true one differ (docs/model.md §2, 7).
     pub vehicle: VehicleParams,
     pub wind: WindParams,
     pub noise: SensorNoiseParams,
@@ -92,7 +92,7 @@ fn wait_strategy<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Wa
     })
 }
 
-/// `[failover]`: what the plant does when the active controller misses (ARCHITECTURE 6).
+/// `[failover]`: what the plant does when the active controller misses (docs/architecture.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FailoverConfig {
@@ -109,7 +109,7 @@ impl Default for FailoverConfig {
     }
 }
 
-/// `[swap]`: hot swaps (ARCHITECTURE 6).
+/// `[swap]`: hot swaps (docs/architecture.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SwapConfig {

@@ -1,6 +1,6 @@
-//! The flight log of ARCHITECTURE 8: every tick's `sensors`, `truth`, `estimate` and `command`
-//! (ARCHITECTURE 2), the monitor's deadline ledger per tick (ARCHITECTURE 4) and the
-//! swap/failover acknowledgements (ARCHITECTURE 6), as one MCAP file that Foxglove and
+//! The flight log of docs/architecture.md §11: every tick's `sensors`, `truth`, `estimate` and `command`
+//! (docs/architecture.md §3), the monitor's deadline ledger per tick (docs/architecture.md §5) and the
+//! swap/failover acknowledgements (docs/architecture.md §7), as one MCAP file that Foxglove and
 //! PlotJuggler open without plugins: zstd chunks, one channel per topic, each with a JSON Schema
 //! (`jsonschema`) and JSON messages (`json`). Log time is the simulated time, publish time the
 //! writer's CLOCK_MONOTONIC stamp, both in nanoseconds.
@@ -87,7 +87,7 @@ fn nums<const N: usize>(values: &[f64; N]) -> [Num; N] {
     values.map(Num)
 }
 
-/// The message header of ARCHITECTURE 2 as logged.
+/// The message header of docs/architecture.md §3 as logged.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HeaderJson {
     pub tick: u64,
@@ -176,7 +176,7 @@ pub struct SensorsJson {
     pub applied_filter_state: FilterStateJson,
 }
 
-/// The disturbance accelerations held over the step that starts at the tick (SPEC 4.3).
+/// The disturbance accelerations held over the step that starts at the tick (docs/model.md §6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DisturbanceJson {
     pub x: Num,
@@ -203,7 +203,7 @@ impl TruthJson {
     }
 }
 
-/// d_hat of the four observed channels (SPEC 6.1).
+/// d_hat of the four observed channels (docs/model.md §9).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ChannelsJson {
     pub z: Num,
@@ -294,7 +294,7 @@ impl<'de> Deserialize<'de> for Latencies {
     }
 }
 
-/// The monitor's record of one finished tick (ARCHITECTURE 4).
+/// The monitor's record of one finished tick (docs/architecture.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LedgerJson {
     pub tick: u64,
@@ -305,14 +305,14 @@ pub struct LedgerJson {
     pub platform_miss: bool,
     /// The generation of command[k] as applied; null on a miss (the held command was applied).
     pub applied_generation: Option<u64>,
-    /// The tick counts in the SPEC 8 tracking figures (a command was applied, not on the ground).
+    /// The tick counts in the docs/model.md §16 tracking figures (a command was applied, not on the ground).
     pub tracked: bool,
     /// The applied command's mixer saturated.
     pub saturated: bool,
     pub latency_ns: Latencies,
 }
 
-/// A swap or failover acknowledgement of the plant (ARCHITECTURE 6).
+/// A swap or failover acknowledgement of the plant (docs/architecture.md §7).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EventJson {
     /// The tick the event is about (the switch tick, the failover tick).

@@ -40,7 +40,7 @@ pub struct TickRecord<'a> {
     pub shared: &'a controller::SharedState,
 }
 
-/// The figures of one run (SPEC 8).
+/// The figures of one run (docs/model.md §16).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunOutcome {
     pub law: LawKind,
@@ -58,7 +58,7 @@ pub struct RunOutcome {
     pub command_digest: Digest,
 }
 
-/// When a run ends and when it diverges (SPEC 7), the same in every execution mode.
+/// When a run ends and when it diverges (docs/model.md §14), the same in every execution mode.
 #[derive(Debug, Clone)]
 pub struct RunRules {
     max_tilt: f64,
@@ -93,7 +93,7 @@ impl RunRules {
         (!plant.state().is_finite()).then(|| Divergence { tick: plant.tick(), time: plant.time(), cause: "non-finite state".into() })
     }
 
-    /// The SPEC 7 divergence rule for the truth at one tick and the command built for it.
+    /// The docs/model.md §14 divergence rule for the truth at one tick and the command built for it.
     pub fn check(&self, sample: &StepSample, command: &Command) -> Option<Divergence> {
         let truth = &sample.truth;
         let diverged = |cause: String| Some(Divergence { tick: sample.tick, time: sample.time, cause });
@@ -177,7 +177,7 @@ pub fn run_inprocess(config: &Config, law: LawKind, record: impl FnMut(&TickReco
     run_inprocess_with_swaps(config, law, &[], record)
 }
 
-/// A law change at a tick: from `tick` on, the controller carries `law` (ARCHITECTURE 6).
+/// A law change at a tick: from `tick` on, the controller carries `law` (docs/architecture.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LawChange {
     pub tick: u64,

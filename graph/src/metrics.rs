@@ -1,4 +1,4 @@
-//! Tracking and observer figures (SPEC 8), accumulated tick by tick without allocation.
+//! Tracking and observer figures (docs/model.md §16), accumulated tick by tick without allocation.
 
 use controller::Command;
 use plant::State;

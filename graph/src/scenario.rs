@@ -4,7 +4,7 @@
 use controller::{Reference, Trajectory};
 use plant::SensorNoiseParams;
 
-/// A scenario of SPEC 7. `s3` comes in both uncertainty signs.
+/// A scenario of docs/model.md §14. `s3` comes in both uncertainty signs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ScenarioId {
     S1,
@@ -36,7 +36,7 @@ impl ScenarioId {
         Self::ALL.into_iter().find(|s| s.name() == text)
     }
 
-    /// The scenario's own W20, m/s (SPEC 7).
+    /// The scenario's own W20, m/s (docs/model.md §14).
     pub fn default_wind(self) -> f64 {
         match self {
             Self::S1 | Self::S2 | Self::Land => 10.0,

@@ -1,15 +1,15 @@
 //! Closed-loop properties of Kestrel: plant, observer and controller run together.
 //!
-//! - each law's error decays at the rate its nominal poles predict (SPEC 6.4, 6.5), and the
-//!   printed sliding surface is unstable (SPEC 9.5);
-//! - every scenario runs to its end with every law and ends on its reference (SPEC 7);
-//! - `land` touches down on the pad at the descent rate and stays down (SPEC 7);
+//! - each law's error decays at the rate its nominal poles predict (docs/model.md §12, 6.5), and the
+//!   printed sliding surface is unstable (docs/model.md §18.5);
+//! - every scenario runs to its end with every law and ends on its reference (docs/model.md §14);
+//! - `land` touches down on the pad at the descent rate and stays down (docs/model.md §14);
 //! - the method's claim: DSMNDOBC's altitude error is below both baselines' in `s1`, and its
-//!   observer tracks the injected disturbance (SPEC 8);
-//! - runs are deterministic, whatever the number of threads (SPEC 4.2);
-//! - a bad configuration is refused with a message naming the key (ARCHITECTURE 7).
+//!   observer tracks the injected disturbance (docs/model.md §16);
+//! - runs are deterministic, whatever the number of threads (docs/model.md §6);
+//! - a bad configuration is refused with a message naming the key (docs/architecture.md §9).
 //!
-//! Nothing here asserts the paper's numbers (SPEC 8): every bound is a property of the model.
+//! Nothing here asserts the paper's numbers (docs/model.md §16): every bound is a property of the model.
 
 use std::sync::OnceLock;
 
@@ -46,10 +46,10 @@ fn roots(a1: f64, a0: f64) -> (f64, f64) {
 }
 
 /// The nominal error poles (slow, fast) of `law` on `channel` from the configuration's gains
-/// (SPEC 6.4: e'' + (k1 + k2 + sigma) e' + k1 k2 e = 0; SPEC 6.5: PD with kd, kp; SMC inside
+/// (docs/model.md §12: e'' + (k1 + k2 + sigma) e' + k1 k2 e = 0; docs/model.md §13: PD with kd, kp; SMC inside
 /// its boundary layer e'' + (k1 + k2 + K/Phi) e' + k1 (k2 + K/Phi) e = 0, poles -k1 and
 /// -(k2 + K/Phi)). With the printed surface s = edot - k1 e, DSMNDOBC's is
-/// e'' + (k1 + k2 + sigma) e' - k1 k2 e = 0 (SPEC 9.5).
+/// e'' + (k1 + k2 + sigma) e' - k1 k2 e = 0 (docs/model.md §18.5).
 fn nominal_poles(config: &Config, law: LawKind, channel: usize) -> (f64, f64) {
     let c = &config.controller;
     match law {
@@ -159,7 +159,7 @@ fn decay_case(law: LawKind, channel: Channel, hold_attitude: bool) -> (f64, f64)
     (-rate, -slow)
 }
 
-/// SPEC 6.4, 6.5: with the wind off and the model exact, each law's tracking error after an
+/// docs/model.md §12, 6.5: with the wind off and the model exact, each law's tracking error after an
 /// offset from hover (5 mm on z, 5 mrad on an angle; small enough for SMC to stay inside its
 /// boundary layer) decays as its nominal error poles predict: the least-squares slope of
 /// log|e| after the fast mode has died is within 15% of the slow pole — DSMNDOBC and PD
@@ -184,7 +184,7 @@ fn error_decays_at_the_nominal_slow_pole() {
     }
 }
 
-/// SPEC 9.5 (negative test): the printed surface s = edot - k1 e turns DSMNDOBC's z error
+/// docs/model.md §18.5 (negative test): the printed surface s = edot - k1 e turns DSMNDOBC's z error
 /// dynamics into e'' + 85 e' - 150 e = 0, with a root at +1.73. The same fit as above, on the
 /// same 5 mm offset with the attitude held level, finds the error growing at a positive rate
 /// within 15% of that root, up to 100 times the offset (or the run leaves the 1 m band).
@@ -241,13 +241,13 @@ fn scenario_config(name: &str, duration: Option<f64>) -> Config {
     Config { scenario, ..Config::default() }
 }
 
-/// SPEC 7: every scenario — `s1`, `s2` (shortened to its first 100 s: the full 2100 s is
+/// docs/model.md §14: every scenario — `s1`, `s2` (shortened to its first 100 s: the full 2100 s is
 /// 2.1 M ticks per law), `s3+`, `s3-`, `land` and `sweep` — runs to its end with the wind off
-/// for every law without diverging (SPEC 7's rule: tilt, 5 m position error, ground, non-finite
+/// for every law without diverging (docs/model.md §14's rule: tilt, 5 m position error, ground, non-finite
 /// state), for exactly the scenario's number of ticks (`land`: until touchdown + 2 s), and ends
 /// on its final reference: the 3-D position error at the last tick is below 1 cm without
 /// sensor noise (s1, s2 at 100 s, sweep) and below 10 cm in s3, where the GPS-like position
-/// noise (sigma 2.5 cm, SPEC 5) and the 50% mass error are on. The scenarios run as one batch
+/// noise (sigma 2.5 cm, docs/model.md §7) and the 50% mass error are on. The scenarios run as one batch
 /// on two threads.
 #[test]
 fn every_scenario_runs_to_its_end_for_every_law() {
@@ -276,7 +276,7 @@ fn every_scenario_runs_to_its_end_for_every_law() {
     // `land` runs to touchdown + 2 s: checked in detail by `land_touches_down_on_the_pad`.
 }
 
-/// SPEC 7 `s2` at full length (2100 s, one whole circle of radius 20 m, 2.1 M ticks per law),
+/// docs/model.md §14 `s2` at full length (2100 s, one whole circle of radius 20 m, 2.1 M ticks per law),
 /// wind off: every law goes all the way round without diverging and ends on the reference,
 /// back at (0, 20, 1.9), within 1 cm.
 #[test]
@@ -301,7 +301,7 @@ fn full_circle_of_s2_for_every_law() {
     }
 }
 
-/// SPEC 7 `land`, wind off: every controller touches down (the reference goes on below the pad,
+/// docs/model.md §14 `land`, wind off: every controller touches down (the reference goes on below the pad,
 /// so even PD without ground-effect compensation reaches it) within 5 cm of the pad
 /// horizontally, with a vertical speed within 0.03 m/s of the reference's -0.1 m/s, does not
 /// diverge, runs until touchdown + 2 s (within the 40 s limit), and stays down: the truth is on
@@ -347,7 +347,7 @@ fn parallel<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R>
 }
 
 // ---------------------------------------------------------------------------------------------
-// The method's claim (SPEC 8)
+// The method's claim (docs/model.md §16)
 // ---------------------------------------------------------------------------------------------
 
 const SEEDS: [u64; 3] = [1, 2, 3];
@@ -379,7 +379,7 @@ fn s1_outcome(wind: f64, seed: u64, law: LawKind) -> &'static RunOutcome {
     s1_batch().iter().find(|(w, s, l, _)| *w == wind && *s == seed && *l == law).map(|(_, _, _, o)| o).expect("in the batch")
 }
 
-/// SPEC 8, the method's claim: in `s1` at W20 = 10 and 20 m/s, with the same seed for every law
+/// docs/model.md §16, the method's claim: in `s1` at W20 = 10 and 20 m/s, with the same seed for every law
 /// (seeds 1, 2, 3), no run diverges and DSMNDOBC's altitude E_RMS is below both PD's and
 /// SMC's, seed by seed.
 #[test]
@@ -397,7 +397,7 @@ fn dsmndobc_altitude_error_is_below_both_baselines_in_s1() {
     }
 }
 
-/// SPEC 8 (observer figures) and SPEC 6.1: in `s1` under DSMNDOBC the observer tracks the
+/// docs/model.md §16 (observer figures) and docs/model.md §9: in `s1` under DSMNDOBC the observer tracks the
 /// injected altitude disturbance d_z = -K_t w_g: the correlation of d_hat_z with d_z over the
 /// run is at least 0.9 at W20 = 10 m/s and at least 0.85 at W20 = 20 m/s, on seeds 1 and 2
 /// (and 3, which the batch has anyway). (Kept here rather than in `observer/tests`, which cannot
@@ -423,14 +423,14 @@ fn observer_tracks_the_injected_disturbance_in_s1() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Determinism (SPEC 4.2)
+// Determinism (docs/model.md §6)
 // ---------------------------------------------------------------------------------------------
 
 fn short_windy(seed: u64) -> Config {
     Config { seed, scenario: ScenarioConfig { wind: Some(20.0), duration: Some(5.0), ..ScenarioConfig::default() }, ..Config::default() }
 }
 
-/// SPEC 4.2: all randomness derives from the seed through portable streams, so the same
+/// docs/model.md §6: all randomness derives from the seed through portable streams, so the same
 /// configuration and seed give the same truth and command digests on repeated runs; a batch
 /// gives exactly the same outcomes (digests and every figure) on one thread as on two, and as
 /// the runs made one by one; and different seeds give different truth digests (W20 = 20 m/s,
@@ -459,13 +459,13 @@ fn runs_are_deterministic_and_seeded() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Configuration (ARCHITECTURE 7)
+// Configuration (docs/architecture.md §9)
 // ---------------------------------------------------------------------------------------------
 
-/// ARCHITECTURE 7: a mistyped key is refused at parse time with a message that names it
+/// docs/architecture.md §9: a mistyped key is refused at parse time with a message that names it
 /// (`[vehicle] mas = 2.7` names `mas`), and a bad value is refused by validation with a
 /// message naming the full key, the value and what is allowed: `vehicle.mass = -1`,
-/// `observer.w0 = 0` (SPEC 6.1: w0 must be > 0), `scenario.name = "s9"`. The defaults are
+/// `observer.w0 = 0` (docs/model.md §9: w0 must be > 0), `scenario.name = "s9"`. The defaults are
 /// accepted.
 #[test]
 fn bad_configuration_is_refused_with_the_key_named() {

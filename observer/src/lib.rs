@@ -1,16 +1,16 @@
-//! The nonlinear disturbance observer (NDOB) of SPEC 6.1: from the measured state and the
+//! The nonlinear disturbance observer (NDOB) of docs/model.md §9: from the measured state and the
 //! thrusts applied over the previous step, estimate the disturbance acceleration on each of the
 //! four controlled channels (z, phi, theta, psi).
 //!
 //! Pure and allocation-free: [`DisturbanceObserver::update`] is the whole per-tick work of the
-//! `observer` role (ARCHITECTURE 1).
+//! `observer` role (docs/architecture.md §2).
 
 use nalgebra::{Matrix2, Matrix4, Vector2};
 use serde::{Deserialize, Serialize};
 use vehicle::NominalModel;
 use vehicle::{InvalidParameter, State, Thrusts, Wrench};
 
-/// The disturbance model the observer assumes (SPEC 6.1).
+/// The disturbance model the observer assumes (docs/model.md §9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum ObserverMode {
@@ -45,7 +45,7 @@ impl ObserverConfig {
                 return Err(InvalidParameter::new(&format!("eta[{i}]"), eta, "a finite gain > 0 rad/s"));
             }
         }
-        // SPEC 6.1: l2 = eta^2/w0 - w0 grows without bound as w0 -> 0.
+        // docs/model.md §9: l2 = eta^2/w0 - w0 grows without bound as w0 -> 0.
         if !(self.w0.is_finite() && self.w0 > 0.0) {
             return Err(InvalidParameter::new("w0", self.w0, "a finite frequency > 0 rad/s"));
         }
@@ -53,7 +53,7 @@ impl ObserverConfig {
     }
 
     /// Observer gains L = (l1, l2) for one channel. Harmonic: the double pole at -eta of
-    /// s^2 + l1 s + w0 (w0 + l2), i.e. l1 = 2 eta, l2 = eta^2/w0 - w0 (SPEC 9.4). First order:
+    /// s^2 + l1 s + w0 (w0 + l2), i.e. l1 = 2 eta, l2 = eta^2/w0 - w0 (docs/model.md §18.4). First order:
     /// L = (eta, 0).
     pub fn gains(&self, eta: f64) -> Vector2<f64> {
         match self.mode {
@@ -71,7 +71,7 @@ impl ObserverConfig {
     }
 }
 
-/// One channel's observer with its exact discretisation (SPEC 6.1).
+/// One channel's observer with its exact discretisation (docs/model.md §9).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct ChannelObserver {
     model: Matrix2<f64>,
@@ -151,7 +151,7 @@ impl DisturbanceObserver {
                 }
             }
             Some(previous) => {
-                // f and b at the previous state, with the input held over the step (SPEC 6.1).
+                // f and b at the previous state, with the input held over the step (docs/model.md §9).
                 let previous_velocities = NominalModel::channel_velocities(&previous);
                 let drift = self.model.drift(&previous);
                 let input_gain = self.model.input_gain(&previous);

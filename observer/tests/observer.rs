@@ -1,10 +1,10 @@
-//! Properties of the nonlinear disturbance observer of SPEC 6.1, measured on the running
+//! Properties of the nonlinear disturbance observer of docs/model.md §9, measured on the running
 //! plant: a known disturbance is injected with `Plant::sample_with_disturbance` (wind off,
 //! ground effect off, sensors perfect, 100 m up so that the ground is never reached) and the
 //! observer's estimate is compared with it tick by tick.
 //!
 //! The disturbance the observer can have seen at tick k is the one the plant held over
-//! [t_{k-1}, t_k] (zero-order hold, SPEC 2): d(t_{k-1}). That staircase is the smooth d(t)
+//! [t_{k-1}, t_k] (zero-order hold, docs/model.md §4): d(t_{k-1}). That staircase is the smooth d(t)
 //! delayed by dt/2 plus a zero-mean sawtooth of amplitude |d'| dt/2 at the tick rate, far above
 //! the observer's bandwidth; the observer follows the smooth part, so d_hat_k is compared with
 //! d(t_k - dt/2). (Against d(t_{k-1}) a harmonic leaves a floor of |d'| dt/2, 1e-3 m/s^2 here,
@@ -152,7 +152,7 @@ fn fitted_double_pole_rate(trace: &Trace, tail: f64, lo: f64, hi: f64) -> (f64, 
     (lambda, floor, last + 1)
 }
 
-/// SPEC 6.1: with the disturbance inside the observer's model (a harmonic at w0, here
+/// docs/model.md §9: with the disturbance inside the observer's model (a harmonic at w0, here
 /// d = 2 cos(w0 t) m/s^2 on the z channel, open loop at hover thrust), the estimation error
 /// obeys e' = (A - L C) e, whose characteristic polynomial s^2 + l1 s + w0 (w0 + l2) has the
 /// double root -eta with the default gains. The error's envelope, fitted as
@@ -167,7 +167,7 @@ fn harmonic_error_decays_at_eta_on_z() {
     assert!((lambda - 30.0).abs() < 3.0, "fitted decay rate {lambda} rad/s, expected eta = 30 within 10%");
 }
 
-/// SPEC 6.1: the same on an angular channel (d_phi = 3 cos(w0 t) rad/s^2, open loop: no
+/// docs/model.md §9: the same on an angular channel (d_phi = 3 cos(w0 t) rad/s^2, open loop: no
 /// torque), and the rate follows the configured eta: with eta = 15 the fitted rate is within
 /// 10% of 15, with the default 30 within 10% of 30.
 #[test]
@@ -195,7 +195,7 @@ fn steady_ratio(trace: &Trace, value: f64) -> f64 {
     tail.iter().sum::<f64>() / tail.len() as f64 / value
 }
 
-/// SPEC 6.1: a constant disturbance is outside the harmonic model, and the observer's DC gain
+/// docs/model.md §9: a constant disturbance is outside the harmonic model, and the observer's DC gain
 /// d_hat/d = -C F^{-1} L = l2 / (w0 + l2) = 899/900 with the default eta = 30, w0 = 1 — not 1.
 /// Measured in steady state (the rotors damp the velocities so that the loop settles): the
 /// ratio matches 899/900 to 2e-5, which tells it from 1 (1.1e-3 away) by a factor of 50, on the
@@ -217,7 +217,7 @@ fn dc_gain_is_l2_over_w0_plus_l2_and_one_in_first_order_mode() {
     }
 }
 
-/// SPEC 6.1: the observer starts from z_o[0] = -L v_0, so its first estimate is exactly zero
+/// docs/model.md §9: the observer starts from z_o[0] = -L v_0, so its first estimate is exactly zero
 /// on every channel, here with a vehicle already moving (vz = 0.7 m/s, phidot = 0.3 rad/s) and
 /// a disturbance acting.
 #[test]
@@ -238,7 +238,7 @@ fn first_estimate_is_zero() {
     assert_eq!(trace.first_estimate, [0.0; 4]);
 }
 
-/// SPEC 6.1: the exact discretisation with the step-mean velocity vbar leaks only a
+/// docs/model.md §9: the exact discretisation with the step-mean velocity vbar leaks only a
 /// second-order fraction of the channel acceleration into d_hat (holding v_k instead would leak
 /// about l1 dt / 2 = 3%). Open loop at hover thrust under a constant d_z, the channel
 /// acceleration is d itself and grows the velocity without bound; the steady ratio d_hat/d still

@@ -1,9 +1,9 @@
-//! Dryden turbulence, MIL-F-8785C low altitude, six channels (SPEC 4.1-4.2).
+//! Dryden turbulence, MIL-F-8785C low altitude, six channels (docs/model.md §6).
 //!
 //! Each shaping filter is discretised exactly (zero-order hold of its state-space form driven by
 //! noise held for Ts), so that the sampled output spectrum is that of the continuous filter.
 //! The coefficients follow the altitude; they are recomputed only when the altitude has moved
-//! by more than [`ALTITUDE_RECOMPUTE`] since the last computation (SPEC 4.1 allows 1 cm): the
+//! by more than [`ALTITUDE_RECOMPUTE`] since the last computation (docs/model.md §6 allows 1 cm): the
 //! scales change by far less than a percent over 1 cm, and recomputing costs a 4x4 matrix
 //! exponential per filter.
 
@@ -14,7 +14,7 @@ use nalgebra::{Matrix3, Matrix4, Vector3};
 use crate::rng::Stream;
 
 const FEET: f64 = 0.3048;
-/// Lowest altitude of the filters, m: h_w = max(z, 0.5 m) (SPEC 4.1).
+/// Lowest altitude of the filters, m: h_w = max(z, 0.5 m) (docs/model.md §6).
 pub const MINIMUM_ALTITUDE: f64 = 0.5;
 /// The low-altitude model holds below 1000 ft.
 pub const MAXIMUM_ALTITUDE: f64 = 1000.0 * FEET;
@@ -49,7 +49,7 @@ pub enum TurbulenceError {
     AltitudeAboveModel(f64),
 }
 
-/// The MIL-F-8785C low-altitude scales at one altitude (SPEC 4.1).
+/// The MIL-F-8785C low-altitude scales at one altitude (docs/model.md §6).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TurbulenceScales {
     /// h_w = max(z, 0.5 m), m.
@@ -159,7 +159,7 @@ impl GustWithRate {
     }
 }
 
-/// Six-channel Dryden turbulence driven by four seeded noise streams (SPEC 4.1-4.2).
+/// Six-channel Dryden turbulence driven by four seeded noise streams (docs/model.md §6).
 #[derive(Debug, Clone)]
 pub struct DrydenTurbulence {
     w20: f64,
@@ -179,7 +179,7 @@ pub struct DrydenTurbulence {
 }
 
 impl DrydenTurbulence {
-    /// Names of the four noise streams (SPEC 4.2), in the order u, v, w, p.
+    /// Names of the four noise streams (docs/model.md §6), in the order u, v, w, p.
     pub const STREAMS: [&'static str; 4] = ["wind.u", "wind.v", "wind.w", "wind.p"];
 
     /// Turbulence for wind speed `w20` (m/s at 6 m), wing span `span` (m), filter step `dt` (s),
@@ -194,7 +194,7 @@ impl DrydenTurbulence {
             noise_hold,
             step_in_hold: 0,
             noise: [0.0; 4],
-            // White noise of power pi held for Ts: samples N(0, pi / Ts) (SPEC 4.2).
+            // White noise of power pi held for Ts: samples N(0, pi / Ts) (docs/model.md §6).
             noise_scale: (PI / (dt * f64::from(noise_hold))).sqrt(),
             streams: Self::STREAMS.map(|name| Stream::new(seed, name)),
             scales,

@@ -1,4 +1,4 @@
-//! Equations of motion (SPEC 2, corrected P-5..P-14) and their RK4 integration.
+//! Equations of motion (docs/model.md §4, corrected P-5..P-14) and their RK4 integration.
 
 use nalgebra::Vector3;
 
@@ -7,7 +7,7 @@ use vehicle::params::VehicleParams;
 use vehicle::rotors::Wrench;
 use vehicle::state::State;
 
-/// Disturbance accelerations added to the equations of motion (SPEC 4.3): translational
+/// Disturbance accelerations added to the equations of motion (docs/model.md §6): translational
 /// (d_x, d_y, d_z) in m/s^2 and angular (d_phi, d_theta, d_psi) in rad/s^2.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Disturbance {
@@ -23,7 +23,7 @@ impl Disturbance {
     }
 }
 
-/// The state derivative of SPEC 2 for a held wrench and disturbance. `ground_effect` is
+/// The state derivative of docs/model.md §4 for a held wrench and disturbance. `ground_effect` is
 /// evaluated from this state's altitude, so each RK4 stage sees its own delta(z).
 pub fn state_derivative(
     params: &VehicleParams,
@@ -40,7 +40,7 @@ pub fn state_derivative(
     let delta = ground_effect_factor(ground_effect, state.position.z, params.rotor_radius, params.rotor_spacing);
     let specific_thrust = delta * wrench.thrust / params.mass;
     let (ix, iy, iz) = (params.inertia_x, params.inertia_y, params.inertia_z);
-    // SPEC 9.1-9.2: torques enter as U/I, and the x/y rows are the rotation matrix's own rows.
+    // docs/model.md §18: torques enter as U/I, and the x/y rows are the rotation matrix's own rows.
     let acceleration = Vector3::new(
         specific_thrust * (cos_phi * sin_theta * cos_psi + sin_phi * sin_psi),
         specific_thrust * (cos_phi * sin_theta * sin_psi - sin_phi * cos_psi),
@@ -55,7 +55,7 @@ pub fn state_derivative(
 }
 
 /// Classical RK4 over one plant step with the wrench and disturbance held (zero-order hold),
-/// split into `substeps` equal RK4 steps (SPEC 2).
+/// split into `substeps` equal RK4 steps (docs/model.md §4).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Integrator {
     pub step: f64,

@@ -1,5 +1,5 @@
 //! The plant as one object: state, rotors, ground, wind and sensors, advanced one tick at a
-//! time in the order of ARCHITECTURE 3 (sample, then apply the command over the step).
+//! time in the order of docs/architecture.md §4 (sample, then apply the command over the step).
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -44,7 +44,7 @@ impl PlantConfig {
     }
 }
 
-/// The first contact with the ground (SPEC 2).
+/// The first contact with the ground (docs/model.md §4).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Touchdown {
     pub tick: u64,
@@ -55,7 +55,7 @@ pub struct Touchdown {
     pub vertical_speed: f64,
 }
 
-/// What the plant publishes at tick k (the `sensors` and `truth` messages of ARCHITECTURE 2).
+/// What the plant publishes at tick k (the `sensors` and `truth` messages of docs/architecture.md §3).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepSample {
     pub tick: u64,
@@ -85,7 +85,7 @@ pub struct Plant {
     applied_thrusts: Thrusts,
     disturbance: Disturbance,
     on_ground: bool,
-    /// After touchdown, hold the vehicle on the ground with the motors cut (SPEC 7, `land`).
+    /// After touchdown, hold the vehicle on the ground with the motors cut (docs/model.md §14, `land`).
     latch_on_touchdown: bool,
     latched: bool,
     touchdown: Option<Touchdown>,
@@ -124,7 +124,7 @@ impl Plant {
         })
     }
 
-    /// Latch the vehicle on the ground with the motors cut at touchdown (SPEC 7, `land`).
+    /// Latch the vehicle on the ground with the motors cut at touchdown (docs/model.md §14, `land`).
     pub fn latch_on_touchdown(mut self, latch: bool) -> Self {
         self.latch_on_touchdown = latch;
         self
@@ -154,12 +154,12 @@ impl Plant {
         self.touchdown.as_ref()
     }
 
-    /// Digest of every truth sample so far (ARCHITECTURE 5).
+    /// Digest of every truth sample so far (docs/architecture.md §6).
     pub fn truth_digest(&self) -> Digest {
         self.truth_digest
     }
 
-    /// Digest of every command applied so far (ARCHITECTURE 5).
+    /// Digest of every command applied so far (docs/architecture.md §6).
     pub fn command_digest(&self) -> Digest {
         self.command_digest
     }
@@ -227,7 +227,7 @@ impl Plant {
         thrusts
     }
 
-    /// SPEC 2: a step that ends below the ground plane ends on it, at rest, attitude held.
+    /// docs/model.md §4: a step that ends below the ground plane ends on it, at rest, attitude held.
     fn land_on_ground(&mut self, next: State) {
         if self.touchdown.is_none() {
             self.touchdown = Some(Touchdown {

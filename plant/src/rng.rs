@@ -1,4 +1,4 @@
-//! Named, independent random streams derived from one `u64` seed (SPEC 4.2).
+//! Named, independent random streams derived from one `u64` seed (docs/model.md §6).
 //!
 //! Every stream is a ChaCha8 generator keyed by the run's seed, on its own ChaCha stream number
 //! derived from the stream's name. ChaCha8 is portable: the same seed and name give the same

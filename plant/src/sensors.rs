@@ -1,4 +1,4 @@
-//! Sensor noise (SPEC 5): Gauss-Markov position and velocity errors, white attitude and rate
+//! Sensor noise (docs/model.md §7): Gauss-Markov position and velocity errors, white attitude and rate
 //! errors, each channel on its own named stream.
 
 use nalgebra::Vector3;
@@ -31,7 +31,7 @@ impl Default for SensorNoiseParams {
 }
 
 impl SensorNoiseParams {
-    /// Scenario 3's sensors (SPEC 5): GPS-like 2.5 cm position accuracy.
+    /// Scenario 3's sensors (docs/model.md §7): GPS-like 2.5 cm position accuracy.
     pub fn scenario3() -> Self {
         Self { position: 0.025, velocity: 0.05, attitude: 0.005, rate: 0.01, ..Self::default() }
     }
@@ -77,7 +77,7 @@ impl ChannelGroup {
     }
 }
 
-/// The sensor model: measured = true + noise (SPEC 5).
+/// The sensor model: measured = true + noise (docs/model.md §7).
 #[derive(Debug, Clone)]
 pub struct SensorNoise {
     position: ChannelGroup,

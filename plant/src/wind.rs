@@ -1,4 +1,4 @@
-//! From gusts to disturbance accelerations (SPEC 4.3).
+//! From gusts to disturbance accelerations (docs/model.md §6).
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -8,7 +8,7 @@ use crate::dynamics::Disturbance;
 use vehicle::params::{require_non_negative, require_positive, InvalidParameter, VehicleParams};
 use vehicle::state::State;
 
-/// How the Dryden outputs become disturbance accelerations (SPEC 4.3).
+/// How the Dryden outputs become disturbance accelerations (docs/model.md §6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum CouplingMode {

@@ -1,4 +1,4 @@
-//! Reproducibility (SPEC 4.2): all randomness derives from one `u64` seed through named,
+//! Reproducibility (docs/model.md §6): all randomness derives from one `u64` seed through named,
 //! independent streams, so the same seed gives the same bits and one stream's use does not
 //! move another's.
 
@@ -75,7 +75,7 @@ fn different_seeds_differ() {
     assert_ne!(truth_bits(last.0), truth_bits(last.1));
 }
 
-/// SPEC 4.2 "named, independent streams": changing the sensor-noise level (off, scenario 3,
+/// docs/model.md §6 "named, independent streams": changing the sensor-noise level (off, scenario 3,
 /// doubled) changes the measurements but not a single bit of the gusts, the disturbances or the
 /// true trajectory (the run is open loop), and the truth digest stays the same.
 #[test]

@@ -1,7 +1,7 @@
-//! Dryden turbulence (SPEC 4.1-4.2): the simulated gusts have the variances and the spectra of
+//! Dryden turbulence (docs/model.md §6): the simulated gusts have the variances and the spectra of
 //! the continuous MIL-F-8785C filters, and the scales follow W20 and the altitude.
 //!
-//! Everything the tests compare against is recomputed here from the formulas of SPEC 4.1
+//! Everything the tests compare against is recomputed here from the formulas of docs/model.md §6
 //! (scales and transfer functions), independently of `plant::dryden`.
 
 use std::f64::consts::PI;
@@ -11,11 +11,11 @@ use rustfft::num_complex::Complex;
 use rustfft::FftPlanner;
 
 const FEET: f64 = 0.3048;
-/// b = 2 l, the default span (SPEC 1).
+/// b = 2 l, the default span (docs/model.md §2).
 const SPAN: f64 = 0.45;
 const CHANNELS: [&str; 6] = ["u", "v", "w", "p", "q", "r"];
 
-/// The SPEC 4.1 scales and the continuous shaping filters, recomputed from the formulas.
+/// The docs/model.md §6 scales and the continuous shaping filters, recomputed from the formulas.
 #[derive(Debug, Clone, Copy)]
 struct Model {
     sigma_u: f64,
@@ -54,7 +54,7 @@ impl Model {
         sigma * sigma * length / (PI * self.airspeed) * (1.0 + 3.0 * a * a) / (1.0 + a * a).powi(2)
     }
 
-    /// |H_c(j omega)|^2 of SPEC 4.1 for channel `c` (0..6 = u, v, w, p, q, r).
+    /// |H_c(j omega)|^2 of docs/model.md §6 for channel `c` (0..6 = u, v, w, p, q, r).
     fn gain_squared(&self, channel: usize, omega: f64) -> f64 {
         let v = self.airspeed;
         let b = self.span;
@@ -81,7 +81,7 @@ impl Model {
         }
     }
 
-    /// Two-sided spectrum in the SPEC 4.2 convention: white noise of power pi through H,
+    /// Two-sided spectrum in the docs/model.md §6 convention: white noise of power pi through H,
     /// S(omega) = pi |H(j omega)|^2, variance = (1/2pi) * integral over all omega of S.
     fn spectrum(&self, channel: usize, omega: f64) -> f64 {
         PI * self.gain_squared(channel, omega)
@@ -140,8 +140,8 @@ fn gust_array(turbulence: &mut DrydenTurbulence, z: f64) -> [f64; 6] {
 }
 
 /// The reference the statistical tests below rely on (not the plant): the quadrature of
-/// pi |H|^2 recovers sigma_u^2, sigma_v^2 and sigma_w^2, the closed forms of SPEC 4.1 ("this
-/// scaling makes the output variance equal sigma^2", SPEC 4.2). q and r have no closed form.
+/// pi |H|^2 recovers sigma_u^2, sigma_v^2 and sigma_w^2, the closed forms of docs/model.md §6 ("this
+/// scaling makes the output variance equal sigma^2", docs/model.md §6). q and r have no closed form.
 #[test]
 fn reference_quadrature_recovers_the_closed_form_variances() {
     for &(w20, z) in &[(10.0, 2.0), (20.0, 0.3), (5.0, 40.0)] {
@@ -153,7 +153,7 @@ fn reference_quadrature_recovers_the_closed_form_variances() {
     }
 }
 
-/// SPEC 4.1-4.2: over long seeded runs the sample standard deviation s of every channel is
+/// docs/model.md §6: over long seeded runs the sample standard deviation s of every channel is
 /// sigma, the model's (from the quadrature of pi |H|^2), within 4 standard deviations of the
 /// estimator itself. For a Gaussian process observed for T seconds the variance of s^2 (about the
 /// known zero mean) is (2/T)(1/2pi) * integral of S(omega)^2, so std(s) = sqrt(Var(s^2)) / (2 sigma).
@@ -261,7 +261,7 @@ impl Welch {
     }
 }
 
-/// SPEC 4.1 "discretise exactly ... so that the output spectrum matches the continuous one": the
+/// docs/model.md §6 "discretise exactly ... so that the output spectrum matches the continuous one": the
 /// Welch PSD of each of the six channels, averaged in octave bands from 0.1 Hz to 51.2 Hz, is the
 /// continuous one-sided G(f) = 2 pi |H(j 2 pi f)|^2 (averaged over the same bins) within 1 dB.
 ///
@@ -307,7 +307,7 @@ fn welch_spectra_match_the_continuous_filters() {
     }
 }
 
-/// SPEC 4.1 scales, recomputed independently over a grid of W20 and altitudes: sigmas are linear
+/// docs/model.md §6 scales, recomputed independently over a grid of W20 and altitudes: sigmas are linear
 /// in W20 (sigma_w = 0.1 W20, sigma_u = sigma_v = sigma_w / k^0.4), the lengths follow the
 /// altitude (L_w = h_w, L_u = L_v = h_ft / k^1.2 ft), h_w = max(z, 0.5 m), V = max(W20, 1 m/s),
 /// and altitudes at or above 1000 ft are refused.
@@ -337,7 +337,7 @@ fn scales_follow_w20_and_altitude() {
     assert!(TurbulenceScales::new(10.0, MAXIMUM_ALTITUDE - 0.01).is_ok());
 }
 
-/// SPEC 4.1 "the filters' coefficients follow the current altitude" (recomputed when it has moved
+/// docs/model.md §6 "the filters' coefficients follow the current altitude" (recomputed when it has moved
 /// by more than 1 cm): the running turbulence adopts the scales of the altitude it is stepped at.
 #[test]
 fn running_turbulence_follows_the_altitude() {
@@ -355,7 +355,7 @@ fn running_turbulence_follows_the_altitude() {
     assert!(turbulence.step(MAXIMUM_ALTITUDE + 1.0).is_err(), "above 1000 ft the low-altitude model refuses");
 }
 
-/// SPEC 4.1: with V fixed (V = max(W20, 1 m/s) is pinned at 1 m/s for W20 <= 1 m/s) every filter
+/// docs/model.md §6: with V fixed (V = max(W20, 1 m/s) is pinned at 1 m/s for W20 <= 1 m/s) every filter
 /// is linear in its gain, which is proportional to W20; so with the same seed, doubling W20
 /// doubles every output sample of all six channels (to rounding).
 #[test]
@@ -379,7 +379,7 @@ fn same_seed_doubled_w20_doubles_every_output() {
     }
 }
 
-/// SPEC 4.1 with V = W20 (the usual case): doubling W20 from 10 to 20 m/s doubles the standard
+/// docs/model.md §6 with V = W20 (the usual case): doubling W20 from 10 to 20 m/s doubles the standard
 /// deviations of u, v, w and p, whose variances do not depend on V (sigma^2 is set by sigma_u,
 /// sigma_v, sigma_w and, for p, V cancels), measured on the simulation with the same seed.
 /// Tolerance: 4 estimator standard deviations of each run, as in the test above, combined.

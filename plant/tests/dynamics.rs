@@ -1,9 +1,9 @@
-//! Equations of motion and their RK4 integration (SPEC 2), run through `plant::Plant`.
+//! Equations of motion and their RK4 integration (docs/model.md §4), run through `plant::Plant`.
 
 use nalgebra::Vector3;
 use plant::{mix, GroundEffectMode, Plant, PlantConfig, SensorNoiseParams, State, Thrusts, VehicleParams, WindParams, Wrench};
 
-/// Wind off: W20 = 0 gives zero gust scales, so the disturbance is exactly zero (SPEC 4.1).
+/// Wind off: W20 = 0 gives zero gust scales, so the disturbance is exactly zero (docs/model.md §6).
 fn still_air() -> WindParams {
     WindParams { w20: 0.0, ..WindParams::default() }
 }
@@ -21,7 +21,7 @@ fn tick(plant: &mut Plant, thrusts: &Thrusts) {
     plant.apply(thrusts);
 }
 
-/// SPEC 2: with delta = 1 (ground effect off), no wind and T_i = M g / 4 on every rotor, zdd = 0
+/// docs/model.md §4: with delta = 1 (ground effect off), no wind and T_i = M g / 4 on every rotor, zdd = 0
 /// and no torque acts, so a vehicle at rest at z = 2 m stays there: checked at every one of the
 /// 10 000 ticks of 10 s at dt = 1 ms, to 1e-9 m, with the attitude exactly level.
 #[test]
@@ -40,7 +40,7 @@ fn exact_hover_thrust_holds_position() {
     assert!((plant.time() - 10.0).abs() < 1e-9);
 }
 
-/// SPEC 2: with zero thrust the only force is gravity, so z(t) = z0 - g t^2 / 2 and
+/// docs/model.md §4: with zero thrust the only force is gravity, so z(t) = z0 - g t^2 / 2 and
 /// vz(t) = -g t. RK4 is exact on this quadratic, so the plant follows it to 1e-9 m at every
 /// tick of 4 s from 100 m (ground effect off, wind off).
 #[test]
@@ -75,7 +75,7 @@ fn max_difference(a: &[f64; 12], b: &[f64; 12]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
-/// SPEC 2 "classical RK4": the global error is O(dt^4), so halving dt divides it by about 16.
+/// docs/model.md §4 "classical RK4": the global error is O(dt^4), so halving dt divides it by about 16.
 /// Manoeuvre: constant, asymmetric thrusts (collective 34 N and roll, pitch and yaw torques),
 /// from rest at z = 0.25 m with ground effect on, for 1.2 s: the vehicle climbs through the
 /// region where delta(z) changes fastest while it rolls, pitches and yaws, so every term of the
@@ -99,7 +99,7 @@ fn rk4_error_shrinks_sixteenfold_when_dt_halves() {
     assert!((12.0..=20.0).contains(&ratio), "error ratio {ratio} (10 ms: {coarse:e}, 5 ms: {fine:e})");
 }
 
-/// SPEC 2, optional integer substeps: n substeps of dt/n are the same arithmetic as n plant steps
+/// docs/model.md §4, optional integer substeps: n substeps of dt/n are the same arithmetic as n plant steps
 /// of dt/n, bit for bit, when no wind acts.
 #[test]
 fn substeps_equal_finer_plant_steps() {

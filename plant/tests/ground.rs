@@ -1,4 +1,4 @@
-//! Ground effect (SPEC 3) and ground contact (SPEC 2, "Ground"; SPEC 7 `land`'s latch).
+//! Ground effect (docs/model.md §5) and ground contact (docs/model.md §4, "Ground"; docs/model.md §14 `land`'s latch).
 
 use nalgebra::Vector3;
 use plant::{ground_effect_factor, GroundEffectMode, Plant, PlantConfig, SensorNoiseParams, State, Thrusts, VehicleParams, WindParams};
@@ -24,17 +24,17 @@ fn delta(mode: GroundEffectMode, z: f64) -> f64 {
     ground_effect_factor(mode, z, v.rotor_radius, v.rotor_spacing)
 }
 
-/// SPEC 3's reference values of the Sanchez-Cuevas model with the default vehicle:
+/// docs/model.md §5's reference values of the Sanchez-Cuevas model with the default vehicle:
 /// delta(0.2) = 1.060, delta(1) = 1.004, delta(10) = 1.000.
 #[test]
 fn sanchez_cuevas_reference_values() {
     for (z, expected) in [(0.2, 1.060), (1.0, 1.004), (10.0, 1.000)] {
         let value = delta(GroundEffectMode::SanchezCuevas, z);
-        assert!((value - expected).abs() < 1e-3, "delta({z}) = {value}, SPEC 3 says {expected}");
+        assert!((value - expected).abs() < 1e-3, "delta({z}) = {value}, docs/model.md §5 says {expected}");
     }
 }
 
-/// SPEC 3 "use h = max(z, 0.5 r) ... which caps delta at about 1.39": on a dense grid of z >= 0
+/// docs/model.md §5 "use h = max(z, 0.5 r) ... which caps delta at about 1.39": on a dense grid of z >= 0
 /// (0 included, 0.1 mm spacing up to 2 m, then coarser to 100 m) delta is finite, at least 1, at
 /// most its value at h = r/2, falls monotonically with height, and equals the cap on the ground.
 /// Below the ground (z < 0) it stays at the cap too.
@@ -55,7 +55,7 @@ fn sanchez_cuevas_is_finite_and_capped_everywhere() {
     }
 }
 
-/// SPEC 3 mode `paper` (P-15 as printed, d_v = 0.65 m inside the square roots) "grows with
+/// docs/model.md §5 mode `paper` (P-15 as printed, d_v = 0.65 m inside the square roots) "grows with
 /// altitude" away from the ground, unlike the source model; mode `off` is delta = 1 everywhere.
 #[test]
 fn paper_mode_grows_and_off_is_one() {
@@ -72,7 +72,7 @@ fn paper_mode_grows_and_off_is_one() {
     }
 }
 
-/// SPEC 2 with SPEC 3: the plant multiplies the thrust by delta(z), so at z = 0.3 m in ground
+/// docs/model.md §4 with docs/model.md §5: the plant multiplies the thrust by delta(z), so at z = 0.3 m in ground
 /// effect the hover thrust is M g / (4 delta(0.3)): it holds the vehicle to 1e-9 m for 5 s, while
 /// the out-of-ground-effect hover thrust M g / 4 makes it climb.
 #[test]
@@ -90,7 +90,7 @@ fn plant_applies_ground_effect_to_the_thrust() {
     assert!(lifted.state().position.z > z0 + 0.05, "z = {}", lifted.state().position.z);
 }
 
-/// SPEC 2 "Ground": dropped with zero thrust from 1 m, the vehicle ends on the plane z = 0 with
+/// docs/model.md §4 "Ground": dropped with zero thrust from 1 m, the vehicle ends on the plane z = 0 with
 /// every velocity zero and its attitude held; the touchdown is the first tick whose step ends
 /// below the ground, at t in [sqrt(2h/g), sqrt(2h/g) + dt], with the vertical speed just before
 /// contact -sqrt(2 g h) to within one step of gravity.
@@ -122,7 +122,7 @@ fn dropped_vehicle_lands_and_touchdown_is_recorded() {
     );
 }
 
-/// SPEC 7 `land`: with `latch_on_touchdown(true)` the vehicle stays on the ground with the motors
+/// docs/model.md §14 `land`: with `latch_on_touchdown(true)` the vehicle stays on the ground with the motors
 /// cut even under full thrust (and reports the cut: the applied thrusts are zero), while an
 /// unlatched plant lifts off again under the same command.
 #[test]

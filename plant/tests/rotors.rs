@@ -1,5 +1,5 @@
 //! The rotor wrench (P-1..P-4), the mixer that inverts it, and the plant's thrust clamp
-//! (SPEC 1-2).
+//! (docs/model.md §2-4).
 
 use plant::rng::Stream;
 use plant::{clamp_thrusts, mix, VehicleParams, Wrench};
@@ -8,7 +8,7 @@ fn close(a: f64, b: f64, scale: f64) -> bool {
     (a - b).abs() <= 1e-12 * scale
 }
 
-/// SPEC 2: the mixer is the exact inverse of P-1..P-4. For random wrenches (seeded), mixing and
+/// docs/model.md §4: the mixer is the exact inverse of P-1..P-4. For random wrenches (seeded), mixing and
 /// then forming the wrench of the mixed thrusts gives the wrench back, and for random thrusts the
 /// other way round, on the default vehicle and on one with other arm length and C_fm.
 #[test]
@@ -54,7 +54,7 @@ fn wrench_signs_of_each_rotor() {
     }
 }
 
-/// SPEC 2 "each clamped to [0, T_max] by the plant" and SPEC 8's saturation: thrusts inside the
+/// docs/model.md §4 "each clamped to [0, T_max] by the plant" and docs/model.md §16's saturation: thrusts inside the
 /// range pass unchanged and report no saturation; values below 0 or above T_max are clamped to the
 /// bound and reported; the bounds themselves are not saturation; a NaN becomes 0 and is reported.
 #[test]
@@ -68,7 +68,7 @@ fn clamp_thrusts_at_both_limits() {
     assert_eq!(clamp_thrusts(&[f64::INFINITY, 1.0, 1.0, 1.0], t_max), ([t_max, 1.0, 1.0, 1.0], true));
 }
 
-/// SPEC 1 "`0` disables the limit": with thrust_max = 0 large thrusts pass unchanged and are not
+/// docs/model.md §2 "`0` disables the limit": with thrust_max = 0 large thrusts pass unchanged and are not
 /// saturation, while negative thrusts are still clamped to 0.
 #[test]
 fn zero_thrust_max_disables_the_upper_limit() {

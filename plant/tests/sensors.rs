@@ -1,4 +1,4 @@
-//! Sensor noise (SPEC 5): Gauss-Markov position and velocity errors, white attitude and rate
+//! Sensor noise (docs/model.md §7): Gauss-Markov position and velocity errors, white attitude and rate
 //! errors. Tolerances are 4 standard deviations of each estimator for the sample size used.
 
 use nalgebra::Vector3;
@@ -19,7 +19,7 @@ fn statistics(series: &[[f64; 12]], c: usize) -> (f64, f64) {
     (power / series.len() as f64, lagged / power)
 }
 
-/// SPEC 5 "n_{k+1} = a n_k + sigma sqrt(1 - a^2) w_k, a = exp(-dt / tau)": each position and
+/// docs/model.md §7 "n_{k+1} = a n_k + sigma sqrt(1 - a^2) w_k, a = exp(-dt / tau)": each position and
 /// velocity channel has standard deviation sigma and lag-1 correlation a. For an AR(1) series of
 /// N samples, Var(s^2) = (2 sigma^4 / N)(1 + a^2)/(1 - a^2) and Var(r_1) = (1 - a^2)/N.
 /// Numbers: dt = 10 ms, tau = 0.5 s (a = 0.980), N = 10^6: s within 2 % of sigma, r_1 within
@@ -43,7 +43,7 @@ fn gauss_markov_errors_have_the_configured_std_and_correlation() {
     }
 }
 
-/// SPEC 5 "n_0 drawn from N(0, sigma^2)": the Gauss-Markov process starts stationary, so across
+/// docs/model.md §7 "n_0 drawn from N(0, sigma^2)": the Gauss-Markov process starts stationary, so across
 /// 4000 seeds the first error of each position channel has standard deviation sigma (4 estimator
 /// standard deviations, sqrt(1 / (2 N)) = 1.1 % relative, allowed). Starting at n_0 = 0 instead
 /// would give 0, and starting from the innovation alone sigma sqrt(1 - a^2).
@@ -64,7 +64,7 @@ fn gauss_markov_errors_start_stationary() {
     }
 }
 
-/// SPEC 5 "Attitude and rate errors are white": each of the six channels has the configured
+/// docs/model.md §7 "Attitude and rate errors are white": each of the six channels has the configured
 /// standard deviation (N = 10^6: relative std of s is sqrt(1 / (2N)) = 0.07 %) and no lag-1
 /// correlation (std 1/sqrt(N) = 0.001).
 #[test]
@@ -82,7 +82,7 @@ fn attitude_and_rate_errors_are_white_with_the_configured_std() {
     }
 }
 
-/// SPEC 5 through the plant at its 1 kHz step: the measured state is the true state plus the
+/// docs/model.md §7 through the plant at its 1 kHz step: the measured state is the true state plus the
 /// noise, with the position errors' lag-1 correlation exp(-1 ms / 0.5 s) and std sigma_pos, and
 /// the default sensors are perfect (measured == truth).
 #[test]

@@ -54,7 +54,7 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
-/// Set this thread's timer slack to 1 ns so that wake-ups are not batched (ARCHITECTURE 3).
+/// Set this thread's timer slack to 1 ns so that wake-ups are not batched (docs/architecture.md §4).
 /// Returns whether the kernel accepted it.
 pub fn set_minimal_timer_slack() -> bool {
     // SAFETY: PR_SET_TIMERSLACK takes one integer argument.

@@ -130,7 +130,7 @@ pub struct Inbox<C> {
     pub refused: Refusals,
     /// The active generation's commands that were not of the current tick.
     pub sequence: SequenceCounts,
-    /// A permanent shadow that takes over by itself (ARCHITECTURE 6, failover).
+    /// A permanent shadow that takes over by itself (docs/architecture.md §7, failover).
     pub standby: Option<u64>,
     /// The standby's on-time command of the current tick, once it arrived.
     standby_current: Option<C>,
@@ -335,7 +335,7 @@ impl<C: Copy + Default> Inbox<C> {
 
     /// The supervisor saw the controller of `generation` exit (`ControllerDied`). If
     /// it is the active one, the standby takes over at the first tick its command is on time,
-    /// without waiting for M misses (ARCHITECTURE 6: "or its process dies").
+    /// without waiting for M misses (docs/architecture.md §7: "or its process dies").
     pub fn controller_died(&mut self, generation: u64) {
         self.dead = Some(generation);
     }
@@ -352,7 +352,7 @@ impl<C: Copy + Default> Inbox<C> {
     /// reported the active dead; without a standby the plant holds for `allowed` misses and
     /// then applies its safe command.
     ///
-    /// What is not counted against the active controller (ARCHITECTURE 6 says "misses M
+    /// What is not counted against the active controller (docs/architecture.md §7 says "misses M
     /// consecutive deadlines"; these are deadlines no controller could meet, so failing over
     /// for them would swap a healthy controller for one just as late):
     /// - a `platform` miss: the plant itself woke after the budget, and no controller had its

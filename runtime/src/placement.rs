@@ -1,5 +1,5 @@
 //! Placement and priority of the role processes, reported as granted, not as asked
-//! (ARCHITECTURE 4).
+//! (docs/architecture.md §5).
 //!
 //! The default puts plant, observer and controller on one core under SCHED_FIFO in pipeline order
 //! (80, 79, 78) with memory locked, and the monitor and supervisor on the other core under the
@@ -23,7 +23,7 @@ use thread_priority::{ThreadPriority, ThreadPriorityValue};
 // Roles and requests
 // ---------------------------------------------------------------------------------------------
 
-/// A process of the graph (ARCHITECTURE 1), as far as placement is concerned.
+/// A process of the graph (docs/architecture.md §2), as far as placement is concerned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
@@ -43,7 +43,7 @@ impl Role {
     /// Every role, pipeline first.
     pub const ALL: [Role; 5] = [Role::Plant, Role::Observer, Role::Controller, Role::Monitor, Role::Supervisor];
 
-    /// The real-time pipeline (ARCHITECTURE 3): the roles whose memory `lock=on|off` controls.
+    /// The real-time pipeline (docs/architecture.md §4): the roles whose memory `lock=on|off` controls.
     pub const PIPELINE: [Role; 3] = [Role::Plant, Role::Observer, Role::Controller];
 
     /// The name used on the command line and in reports: "plant", "observer", ...
@@ -89,7 +89,7 @@ impl fmt::Display for Priority {
     }
 }
 
-/// What one role asks of the kernel at start-up (ARCHITECTURE 4).
+/// What one role asks of the kernel at start-up (docs/architecture.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RolePlacement {
     /// The one core to pin to; `None` lets the process run on every core the kernel allows.
@@ -164,7 +164,7 @@ impl fmt::Display for RolePlacement {
 // The graph's placement and its two overrides
 // ---------------------------------------------------------------------------------------------
 
-/// One [`RolePlacement`] per role. `Default` is ARCHITECTURE 4's, for the cores this process
+/// One [`RolePlacement`] per role. `Default` is docs/architecture.md §5's, for the cores this process
 /// may use ([`available_cores`]).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GraphPlacement {
@@ -197,7 +197,7 @@ const PRIORITY_ALLOWED: &str =
      or the single word none (everyone under the normal scheduler, no memory locking)";
 
 impl GraphPlacement {
-    /// ARCHITECTURE 4's default on a machine whose usable cores are `cores`: plant, observer
+    /// docs/architecture.md §5's default on a machine whose usable cores are `cores`: plant, observer
     /// and controller on the first (core 0 on the development machines) under SCHED_FIFO 80,
     /// 79, 78 with memory locked; monitor and supervisor on the second (the first if there is
     /// only one) under the normal scheduler, memory not locked. No core at all: nobody pinned.
@@ -428,7 +428,7 @@ pub fn available_cores() -> Vec<usize> {
 // Applying a placement and reading back what was granted
 // ---------------------------------------------------------------------------------------------
 
-/// What the kernel reports after [`apply`], read back rather than assumed (ARCHITECTURE 4).
+/// What the kernel reports after [`apply`], read back rather than assumed (docs/architecture.md §5).
 /// Affinity, policy and timer slack are the calling thread's; memory locking is the process's.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Granted {
@@ -481,7 +481,7 @@ impl fmt::Display for Granted {
 }
 
 /// Pin the calling thread, set its scheduling policy and priority and a 1 ns timer slack, lock
-/// the process's memory if asked, and read back what was granted (ARCHITECTURE 3, 4).
+/// the process's memory if asked, and read back what was granted (docs/architecture.md §4, 4).
 ///
 /// Never fails: a refused request (no privilege, a core this process may not use) is listed in
 /// [`Granted::refused`] and the process runs on with what it has. `core: None` widens the
@@ -711,7 +711,7 @@ pub fn vmlck_kb(status: &str) -> Option<u64> {
 // The platform a report was measured on
 // ---------------------------------------------------------------------------------------------
 
-/// The platform facts a latency report depends on (ARCHITECTURE 4, 8). A value that cannot be
+/// The platform facts a latency report depends on (docs/architecture.md §5, 8). A value that cannot be
 /// read is "unknown", never an error.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Environment {
@@ -734,7 +734,7 @@ pub struct Environment {
     pub cores: usize,
     /// The kernel's tick rate, `CONFIG_HZ` of `/boot/config-<release>` or `/proc/config.gz`
     /// (250 on the development machines: a jiffy is 4 ms, which is what iceoryx2's timed waits
-    /// round to, IceoryxNotes).
+    /// round to).
     #[serde(default = "unknown")]
     pub hz: String,
     /// The timer slack of the capturing thread, ns (`PR_GET_TIMERSLACK`): what a process under

@@ -1,4 +1,4 @@
-//! Placement and priority (ARCHITECTURE 4): the default graph, the `--placement` and
+//! Placement and priority (docs/architecture.md §5): the default graph, the `--placement` and
 //! `--priority` overrides and their errors, the argument a child receives, and `apply`, whose
 //! read-back is checked against the request: each request is either read back as asked or
 //! listed as refused, never both and never neither. These pass with and without privilege.

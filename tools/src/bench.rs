@@ -1,5 +1,5 @@
-//! `kestrel bench`: Kestrel's loop against the machine's own floor, in one run (ARCHITECTURE 4;
-//! IceoryxNotes "Latency by waiting strategy", "The clock").
+//! `kestrel bench`: Kestrel's loop against the machine's own floor, in one run (docs/architecture.md §5;
+//! measured on the development machines).
 //!
 //! For each waiting strategy and placement asked for, three measurements of `--duration`
 //! seconds each, one after the other, with the same placement and priority:
@@ -64,7 +64,7 @@ pub struct BenchArgs {
     pub out: PathBuf,
 }
 
-/// A waiting strategy and placement to measure (ARCHITECTURE 4: "other placements and waiting
+/// A waiting strategy and placement to measure (docs/architecture.md §5: "other placements and waiting
 /// strategies ... are options, measured by `kestrel bench`").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -325,7 +325,7 @@ impl RoleProcess {
 }
 
 // A `RoleProcess` that is dropped early kills and reaps its child (`ChildProcess`'s own drop):
-// a zombie still holds its iceoryx2 port slots (IceoryxNotes).
+// a zombie still holds its iceoryx2 port slots.
 
 /// The histogram tagged `tag` of a log read from `path`, taken out of it.
 fn take(histograms: &mut Vec<(String, Histogram<u64>)>, tag: &str, path: &Path) -> anyhow::Result<Histogram<u64>> {
@@ -436,7 +436,7 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
 const GRAPH_FAILOVER_MISSES: u64 = 1000;
 
 /// Misses grouped into bursts: ticks at most `GAP` apart belong to one burst. A burst longer
-/// than one tick is a stall of milliseconds, the host's signature (ARCHITECTURE 4).
+/// than one tick is a stall of milliseconds, the host's signature (docs/architecture.md §5).
 fn miss_bursts(miss_ticks: &[u64]) -> Vec<MissBurst> {
     const GAP: u64 = 20;
     let mut bursts: Vec<MissBurst> = Vec::new();
@@ -515,7 +515,7 @@ fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Res
 // ---------------------------------------------------------------------------------------------
 
 /// `/dev/cpu_dma_latency` held at 0 µs for as long as this lives: the kernel keeps every idle
-/// CPU out of deep states while the file is open (IceoryxNotes: a cross-core hop falls to about
+/// CPU out of deep states while the file is open (measured here: a cross-core hop falls to about
 /// 6 µs). `granted` says what was read back, or why it was refused.
 struct DmaLatencyHold {
     _file: Option<std::fs::File>,
@@ -548,7 +548,7 @@ impl DmaLatencyHold {
 }
 
 /// A bounded CPU load on one core: a thread pinned there under the normal scheduler, spinning
-/// 2 ms out of every 4 (50 % duty: IceoryxNotes warns that both cores spinning makes the host
+/// 2 ms out of every 4 (50 % duty: both cores spinning, as measured on the development machines, makes the host
 /// take the CPU away for 9-15 ms).
 struct CpuLoad {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
@@ -641,7 +641,7 @@ impl LoadReport {
     }
 }
 
-/// count, p50, p99, p99.9, p99.99 and max of a distribution, in µs (ARCHITECTURE 4), rounded
+/// count, p50, p99, p99.9, p99.99 and max of a distribution, in µs (docs/architecture.md §5), rounded
 /// to 10 ns.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct PercentilesUs {
@@ -723,7 +723,7 @@ pub struct StrategyReport {
     pub graph: GraphReport,
     /// Graph over floor.
     pub ratios: StrategyRatios,
-    /// ARCHITECTURE 4's targets, evaluated, never enforced.
+    /// docs/architecture.md §5's targets, evaluated, never enforced.
     pub targets: Targets,
     /// Its HdrHistogram interval log (floors and graph, ns), in the bench directory.
     pub histogram_log: String,
@@ -871,7 +871,7 @@ pub struct StrategyRatios {
     pub plant_wake_lateness_graph_over_timer_floor: Ratios,
 }
 
-/// ARCHITECTURE 4's targets, evaluated (None: the ratio is undefined).
+/// docs/architecture.md §5's targets, evaluated (None: the ratio is undefined).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Targets {
     /// The graph's end-to-end median within 1.3 x the transport floor's.
@@ -1051,7 +1051,7 @@ fn strategy_report(
     })
 }
 
-/// The strategy these measurements support as the default (ARCHITECTURE 4: the default is to
+/// The strategy these measurements support as the default (docs/architecture.md §5: the default is to
 /// be chosen by measurement).
 ///
 /// Miss bursts first: the misses of one burst are not independent. One host preemption of

@@ -1,4 +1,4 @@
-//! `kestrel bench-role`: the bare processes of `kestrel bench`'s two floors (ARCHITECTURE 4),
+//! `kestrel bench-role`: the bare processes of `kestrel bench`'s two floors (docs/architecture.md §5),
 //! started by the bench with the placement and waiting strategy of the graph they are compared
 //! with.
 //!

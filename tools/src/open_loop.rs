@@ -1,4 +1,4 @@
-//! `kestrel open-loop`: drive the plant (SPEC 2-3) from a CSV of rotor thrusts and write the true
+//! `kestrel open-loop`: drive the plant (docs/model.md §4-5) from a CSV of rotor thrusts and write the true
 //! state after every step.
 //!
 //! Input: header `t,T1,T2,T3,T4`, one row per step, at a constant step dt inferred from the first
@@ -29,7 +29,7 @@ pub struct OpenLoopArgs {
     /// CSV of the true state to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// Ground-effect model of the plant: off, sanchez-cuevas or paper (SPEC 3).
+    /// Ground-effect model of the plant: off, sanchez-cuevas or paper (docs/model.md §5).
     #[arg(long, default_value = "sanchez-cuevas", value_parser = parse_ground_effect)]
     pub ground_effect: GroundEffectMode,
     /// Initial altitude, m (the vehicle starts at rest at (0, 0, z0)).

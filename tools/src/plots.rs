@@ -1,7 +1,7 @@
-//! PNG figures of a run (plotters, ARCHITECTURE 8): tracking as the paper's Figures 5-6 and
+//! PNG figures of a run (plotters, docs/architecture.md §11): tracking as the paper's Figures 5-6 and
 //! 8-9, the 3-D path (Figures 7, 10), the disturbance with its estimate (Figure 4), the latency
-//! percentile distribution and the misses over a flight (ARCHITECTURE 4), the window around
-//! each swap or failover (ARCHITECTURE 6), and two runs overlaid.
+//! percentile distribution and the misses over a flight (docs/architecture.md §5), the window around
+//! each swap or failover (docs/architecture.md §7), and two runs overlaid.
 
 use std::path::Path;
 
@@ -163,7 +163,7 @@ pub fn percentile_points(histogram: &hdrhistogram::Histogram<u64>) -> Vec<(f64, 
     points
 }
 
-/// A percentile plot as HdrHistogram's plotter draws it (ARCHITECTURE 4): latency against
+/// A percentile plot as HdrHistogram's plotter draws it (docs/architecture.md §5): latency against
 /// 1/(1 - percentile) on a logarithmic x axis labelled in percentiles. The latency axis is
 /// logarithmic too (HdrHistogram's is linear), so that a median of tens of µs stays readable
 /// beside a host preemption of milliseconds; nothing is trimmed.

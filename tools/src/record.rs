@@ -1,5 +1,5 @@
 //! Per-tick records of one in-process run: the trajectory CSV of `kestrel sim --trajectory`,
-//! the flight log of `kestrel sim --flight-log` (ARCHITECTURE 8) and the decimated series its
+//! the flight log of `kestrel sim --flight-log` (docs/architecture.md §11) and the decimated series its
 //! plots draw.
 
 use std::fs::File;

@@ -1,6 +1,6 @@
-//! `kestrel report`: what a run directory holds (ARCHITECTURE 8), rebuilt without re-running.
-//! The figures — tracking (SPEC 8), the deadline ledger and the misses (ARCHITECTURE 4), the
-//! truth digest (ARCHITECTURE 5) — are recomputed from the flight log (`flight.mcap`) and set
+//! `kestrel report`: what a run directory holds (docs/architecture.md §11), rebuilt without re-running.
+//! The figures — tracking (docs/model.md §16), the deadline ledger and the misses (docs/architecture.md §5), the
+//! truth digest (docs/architecture.md §6) — are recomputed from the flight log (`flight.mcap`) and set
 //! against the run's own `report.json`; the text report is rendered from them by
 //! [`crate::flight::text::render`]; the plots and a self-contained `report.html` are written
 //! beside. `--compare` sets two runs side by side: their tables, overlaid plots, and whether
@@ -280,7 +280,7 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
     let platform: Vec<f64> = run.rebuilt.platform_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
     crate::plots::misses(&dir.join("misses.png"), &title, run.rebuilt.ticks as f64 * dt, &platform, &runtime)?;
     files.push(("misses.png".into(), "misses over the flight".into()));
-    // A window for each event that changes what flies (ARCHITECTURE 6): a swap, a rollback,
+    // A window for each event that changes what flies (docs/architecture.md §7): a swap, a rollback,
     // a failover, the safe command; a scheduling or a refusal changes nothing.
     let changes_what_flies = |kind: u64| {
         AckKind::try_from(kind)

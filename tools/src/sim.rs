@@ -1,4 +1,4 @@
-//! `kestrel sim`: the paper's scenarios in process, controllers side by side (SPEC 7-8).
+//! `kestrel sim`: the paper's scenarios in process, controllers side by side (docs/model.md §14-16).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -215,7 +215,7 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> Str
     if paper.is_none() {
         out += "  (the paper published no figures for this scenario and wind)\n";
     } else {
-        out += "  PD and SMC are our baselines (SPEC 6.5); the paper's columns come from its own gains and random streams.\n";
+        out += "  PD and SMC are our baselines (docs/model.md §13); the paper's columns come from its own gains and random streams.\n";
     }
     out += "Observer (d_hat against the injected disturbance): RMS of d_hat - d / correlation\n";
     for law in laws.iter().filter(|l| l.law.uses_observer()) {

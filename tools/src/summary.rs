@@ -1,4 +1,4 @@
-//! Aggregation of in-process runs over seeds, and the paper-layout tables (SPEC 8).
+//! Aggregation of in-process runs over seeds, and the paper-layout tables (docs/model.md §16).
 
 use controller::LawKind;
 use graph::metrics::TRACKED;
@@ -25,7 +25,7 @@ pub fn mean_sd(values: impl IntoIterator<Item = f64>) -> MeanSd {
 /// Units of the tracked channels, in [`TRACKED`] order.
 pub const UNITS: [&str; 7] = ["m", "rad", "rad", "rad", "m", "m", "m"];
 
-/// The paper's published E_RMS (DSMNDOBC, PD, SMC) for z, phi, theta, psi (SPEC 8), where the
+/// The paper's published E_RMS (DSMNDOBC, PD, SMC) for z, phi, theta, psi (docs/model.md §16), where the
 /// paper has a matching experiment.
 pub fn paper_rms(scenario: ScenarioId, wind: f64) -> Option<[[f64; 3]; 4]> {
     let table = match (scenario, wind) {

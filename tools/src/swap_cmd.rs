@@ -1,5 +1,5 @@
 //! `kestrel swap`: replace the controller of a running flight from another terminal
-//! (ARCHITECTURE 6). The request is checked here first — the law, the executable, the
+//! (docs/architecture.md §7). The request is checked here first — the law, the executable, the
 //! configuration, the run — so that a bad one gets one message and changes nothing; then it
 //! goes to the flight's supervisor on the `swap_request` channel, and the answers come back on
 //! `swap_reply`: scheduled at tick K, then swapped or rolled back, and why.

@@ -1,4 +1,4 @@
-//! `kestrel sweep`: wind speed against divergence, error and rotor saturation (SPEC 7 `sweep`).
+//! `kestrel sweep`: wind speed against divergence, error and rotor saturation (docs/model.md §14 `sweep`).
 
 use anyhow::{bail, Context};
 use clap::Args;
@@ -118,7 +118,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             None => println!("  {:<12} none: diverged at the lowest speed", law.label()),
         }
     }
-    println!("  (SPEC 7: under this model the disturbances grow linearly with W20 and no such boundary is expected.)");
+    println!("  (docs/model.md §14: under this model the disturbances grow linearly with W20 and no such boundary is expected.)");
     if let Some(path) = &args.batch.json {
         let report = json!({
             "speeds": speeds, "seeds": args.seeds, "first_seed": first_seed, "paper_bound": PAPER_BOUND,

@@ -1,4 +1,4 @@
-//! A table of the reports (ARCHITECTURE 8), rendered as aligned text for the terminal and
+//! A table of the reports (docs/architecture.md §11), rendered as aligned text for the terminal and
 //! `report.txt`, and as HTML for `report.html`, from the same cells so that the two never
 //! disagree.
 

@@ -1,11 +1,11 @@
-//! `kestrel wind`: write a Dryden turbulence series (SPEC 4.1-4.2) to CSV and set its sample
+//! `kestrel wind`: write a Dryden turbulence series (docs/model.md §6) to CSV and set its sample
 //! statistics beside the model's.
 //!
 //! The series is what `plant::dryden::DrydenTurbulence` produces at a fixed altitude: columns
 //! `t,u,v,w,p,q,r` in s, m/s and rad/s, u downwind, v to its left, w positive *down* (as the
 //! spec's block outputs them). The model's standard deviations are sigma_u, sigma_v, sigma_w of
-//! SPEC 4.1 and, for the angular rates, the square root of (1/2pi) * integral of pi |H(j omega)|^2
-//! over all omega (SPEC 4.2's noise of power pi), by quadrature.
+//! docs/model.md §6 and, for the angular rates, the square root of (1/2pi) * integral of pi |H(j omega)|^2
+//! over all omega (docs/model.md §6's noise of power pi), by quadrature.
 //!
 //! Numbers are written with Rust's shortest round-trip representation (`{:?}`: plain decimals,
 //! exponent notation only for very small or large magnitudes), so a reader gets the bits back.
@@ -102,7 +102,7 @@ impl Moments {
     }
 }
 
-/// |H_c(j omega)|^2 of SPEC 4.1 for the angular-rate channels c = p, q, r.
+/// |H_c(j omega)|^2 of docs/model.md §6 for the angular-rate channels c = p, q, r.
 fn rate_gain_squared(channel: char, scales: &TurbulenceScales, span: f64, omega: f64) -> f64 {
     let v = scales.airspeed;
     let second_order = |sigma: f64, length: f64| {

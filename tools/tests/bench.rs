@@ -4,7 +4,6 @@
 //! enforced.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use controller::LawKind;
 use graph::{Config, ScenarioId};
@@ -15,14 +14,14 @@ use runtime::ledger::Stage;
 use runtime::pipeline::Mode;
 use runtime::placement::{GraphPlacement, Role};
 
+mod common;
+
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("kestrel-bench-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    common::unused_dir(&format!("bench-{name}"))
 }
 
 fn kestrel(args: &[&str]) -> (bool, String, String) {
-    let output = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("kestrel runs");
+    let output = common::kestrel(args);
     (output.status.success(), String::from_utf8_lossy(&output.stdout).into_owned(), String::from_utf8_lossy(&output.stderr).into_owned())
 }
 
@@ -193,7 +192,7 @@ fn lockstep_digest(dir: &Path, wait: WaitStrategy) -> String {
         restart: false,
         placement,
         run_root: dir.to_path_buf(),
-        executable: PathBuf::from(env!("CARGO_BIN_EXE_kestrel")),
+        executable: PathBuf::from(common::KESTREL),
         live: false,
         handle_signals: false,
     };

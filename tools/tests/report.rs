@@ -7,11 +7,9 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
 
-use runtime::channel::Namespace;
 use serde_json::Value;
 
 const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -20,42 +18,17 @@ const DURATION: &str = "2";
 /// One flight at a time: the loop's timing is not shared with another flight's.
 static FLYING: Mutex<()> = Mutex::new(());
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("kestrel-report-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
+mod common;
 
-fn kestrel(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("kestrel runs")
-}
+use common::{kestrel, temp_dir};
 
 /// Fly and return the run directory; asserts the flight succeeded and left nothing behind.
 fn fly(dir: &Path, mode: &str, controller: &str, seed: u64) -> PathBuf {
     let _one = FLYING.lock().unwrap_or_else(|e| e.into_inner());
-    let output = kestrel(&[
-        "fly",
-        "--scenario",
-        "s1",
-        "--wind",
-        "20",
-        "--controller",
-        controller,
-        "--seed",
-        &seed.to_string(),
-        "--mode",
-        mode,
-        "--duration",
-        DURATION,
-        "--run-dir",
-        dir.to_str().expect("utf-8 path"),
-    ]);
-    assert!(output.status.success(), "fly failed: {}", String::from_utf8_lossy(&output.stderr));
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    let run_id = stdout.lines().next().and_then(|l| l.strip_prefix("run ")).and_then(|l| l.split(':').next()).expect("run id line");
-    assert!(Namespace::leftovers(run_id).is_empty(), "run {run_id} left in /dev/shm: {:?}", Namespace::leftovers(run_id));
-    dir.join(run_id)
+    let seed = seed.to_string();
+    let args = ["--scenario", "s1", "--wind", "20", "--controller", controller, "--seed", &seed, "--mode", mode, "--duration", DURATION];
+    let report = common::fly(&args, dir);
+    dir.join(report.run_id)
 }
 
 fn json(path: &Path) -> Value {

@@ -1,8 +1,8 @@
-//! Ground effect: the thrust gain delta(h) near the ground (SPEC 3).
+//! Ground effect: the thrust gain delta(h) near the ground (docs/model.md §5).
 
 use serde::{Deserialize, Serialize};
 
-/// Which ground-effect model the plant (and the controller's own estimate) uses (SPEC 3).
+/// Which ground-effect model the plant (and the controller's own estimate) uses (docs/model.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum GroundEffectMode {
@@ -12,7 +12,7 @@ pub enum GroundEffectMode {
     #[default]
     SanchezCuevas,
     /// P-15 as printed, with d_v = 0.65 m in place of the height inside the square roots
-    /// (SPEC 9.3: it grows with altitude; kept only to compare).
+    /// (docs/model.md §18.3: it grows with altitude; kept only to compare).
     Paper,
 }
 
@@ -32,7 +32,7 @@ impl GroundEffectMode {
 /// The printed paper's constant vertical distance d_v in P-15, m.
 const PAPER_VERTICAL_DISTANCE: f64 = 0.65;
 
-/// delta(z) of SPEC 3 for rotor radius `rotor_radius` and adjacent-rotor distance
+/// delta(z) of docs/model.md §5 for rotor radius `rotor_radius` and adjacent-rotor distance
 /// `rotor_spacing`. The height is clamped to h = max(z, r/2): the formula is singular near
 /// h = r/4 and only valid for h/r >= 0.5, which caps delta at about 1.39 and keeps it finite
 /// for every z (including z < 0 and NaN-free inputs below the ground).
@@ -43,7 +43,7 @@ pub fn ground_effect_factor(mode: GroundEffectMode, z: f64, rotor_radius: f64, r
     let square_root_height = match mode {
         GroundEffectMode::Off => return 1.0,
         GroundEffectMode::SanchezCuevas => h,
-        // SPEC 9.3: the printed P-15 holds d_v constant where its source has the height.
+        // docs/model.md §18.3: the printed P-15 holds d_v constant where its source has the height.
         GroundEffectMode::Paper => PAPER_VERTICAL_DISTANCE,
     };
     let four_s2 = 4.0 * square_root_height * square_root_height;

@@ -1,4 +1,4 @@
-//! The channel model that the observer and the controllers assume (SPEC 6):
+//! The channel model that the observer and the controllers assume (docs/model.md §8):
 //! vdot_a = f_a(x) + b_a(x) u_a + d_a for a in {z, phi, theta, psi}, with nominal parameters.
 
 use serde::{Deserialize, Serialize};
@@ -32,7 +32,7 @@ impl NominalModel {
         [state.position.z, state.attitude.x, state.attitude.y, state.attitude.z]
     }
 
-    /// The controller's delta, from the measured altitude (SPEC 3, last paragraph).
+    /// The controller's delta, from the measured altitude (docs/model.md §5, last paragraph).
     pub fn ground_effect_factor(&self, state: &State) -> f64 {
         ground_effect_factor(self.ground_effect, state.position.z, self.params.rotor_radius, self.params.rotor_spacing)
     }

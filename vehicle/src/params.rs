@@ -1,4 +1,4 @@
-//! Vehicle parameters (SPEC 1), with the true and nominal split that model uncertainty uses.
+//! Vehicle parameters (docs/model.md §2), with the true and nominal split that model uncertainty uses.
 
 use serde::{Deserialize, Serialize};
 
@@ -36,9 +36,9 @@ pub fn require_non_negative(key: &str, value: f64) -> Result<(), InvalidParamete
     }
 }
 
-/// Physical parameters of the quadrotor (SPEC 1). The plant integrates with the *true* set; the
+/// Physical parameters of the quadrotor (docs/model.md §2). The plant integrates with the *true* set; the
 /// observer and controllers use a *nominal* set, which differ when a scenario applies model
-/// uncertainty (SPEC 7, `s3`).
+/// uncertainty (docs/model.md §14, `s3`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct VehicleParams {
@@ -58,9 +58,9 @@ pub struct VehicleParams {
     pub rotor_radius: f64,
     /// d_h, distance between adjacent rotor axes, m (sqrt(2) l on an X frame).
     pub rotor_spacing: f64,
-    /// C_fm, rotor drag torque over thrust, m. Not given by the paper (SPEC 1).
+    /// C_fm, rotor drag torque over thrust, m. Not given by the paper (docs/model.md §2).
     pub drag_torque_ratio: f64,
-    /// T_max per rotor, N; `0` disables the limit. Not given by the paper (SPEC 1).
+    /// T_max per rotor, N; `0` disables the limit. Not given by the paper (docs/model.md §2).
     pub thrust_max: f64,
     /// b, the span of the Dryden angular-rate filters, m.
     pub span: f64,
@@ -86,7 +86,7 @@ impl Default for VehicleParams {
 
 impl VehicleParams {
     /// The vehicle as it really is when the nominal model is off by the given relative factors:
-    /// true M = M_nom (1 + mass_error), true I = I_nom (1 + inertia_error) (SPEC 7, `s3`).
+    /// true M = M_nom (1 + mass_error), true I = I_nom (1 + inertia_error) (docs/model.md §14, `s3`).
     pub fn with_uncertainty(&self, mass_error: f64, inertia_error: f64) -> Self {
         Self {
             mass: self.mass * (1.0 + mass_error),

@@ -1,4 +1,4 @@
-//! Rotor thrusts, the wrench they produce and the mixer that inverts it (SPEC 2, P-1..P-4).
+//! Rotor thrusts, the wrench they produce and the mixer that inverts it (docs/model.md §4, P-1..P-4).
 
 use crate::params::VehicleParams;
 
@@ -27,7 +27,7 @@ impl Wrench {
     }
 }
 
-/// The mixer: rotor thrusts that produce `wrench` exactly (SPEC 2, inverse of P-1..P-4).
+/// The mixer: rotor thrusts that produce `wrench` exactly (docs/model.md §4, inverse of P-1..P-4).
 pub fn mix(wrench: &Wrench, params: &VehicleParams) -> Thrusts {
     let collective = wrench.thrust / 4.0;
     let roll = wrench.roll_torque / (2.0 * params.arm_length);
@@ -37,7 +37,7 @@ pub fn mix(wrench: &Wrench, params: &VehicleParams) -> Thrusts {
 }
 
 /// Clamp each thrust to [0, thrust_max] (`thrust_max == 0` means no upper limit). Returns the
-/// clamped thrusts and whether any thrust had to be clamped (rotor saturation, SPEC 8).
+/// clamped thrusts and whether any thrust had to be clamped (rotor saturation, docs/model.md §16).
 /// A non-finite thrust is treated as saturated and replaced by 0.
 pub fn clamp_thrusts(thrusts: &Thrusts, thrust_max: f64) -> (Thrusts, bool) {
     let upper = if thrust_max > 0.0 { thrust_max } else { f64::INFINITY };

@@ -1,9 +1,9 @@
-//! The 12-element vehicle state of SPEC 2.
+//! The 12-element vehicle state of docs/model.md §4.
 
 use nalgebra::Vector3;
 
 /// Position, velocity, Z-Y-X Euler attitude (phi, theta, psi) and the Euler-angle rates, in
-/// the z-up inertial frame (SPEC 2). The rates are Euler-angle rates, as in the paper.
+/// the z-up inertial frame (docs/model.md §4). The rates are Euler-angle rates, as in the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct State {
     pub position: Vector3<f64>,

@@ -27,12 +27,23 @@ pub fn sibling(name: &str) -> PathBuf {
     path
 }
 
-/// A fresh directory for a test's runs.
-pub fn temp_dir(name: &str) -> PathBuf {
+/// A path for a test's files that does not exist yet (a command is to make it, or must not).
+pub fn unused_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("kestrel-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A fresh, empty directory for a test's runs.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = unused_dir(name);
     std::fs::create_dir_all(&dir).expect("temp dir");
     dir
+}
+
+/// Run `kestrel ARGS` to its end.
+pub fn kestrel(args: &[&str]) -> Output {
+    Command::new(KESTREL).args(args).output().expect("kestrel runs")
 }
 
 /// `kestrel fly`'s flags, parsed by its own parser.
