@@ -346,7 +346,7 @@ impl Node {
         let name = channel.name;
         let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {name}")?;
         let listener = ipc!(event.listener_builder().create(), "listener of {name}")?;
-        Ok(Receiver { subscriber, listener: Some(listener) })
+        Ok(Receiver { subscriber, listener: Some(listener), data })
     }
 
     /// A reading end of `channel` that only polls: it never waits, and no writer wakes it (the
@@ -354,7 +354,7 @@ impl Node {
     pub fn polling_receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
         let (data, _) = self.services(channel)?;
         let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {}", channel.name)?;
-        Ok(Receiver { subscriber, listener: None })
+        Ok(Receiver { subscriber, listener: None, data })
     }
 }
 
@@ -369,6 +369,7 @@ pub struct Sender<T: Pod + Debug> {
 pub struct Receiver<T: Pod + Debug> {
     subscriber: Subscriber<KestrelService, Wire<T>, Header>,
     listener: Option<Listener<KestrelService>>,
+    data: DataFactory<T>,
 }
 
 impl<T: Pod + Debug> Sender<T> {
@@ -409,6 +410,13 @@ impl<T: Pod + Debug> Receiver<T> {
     pub fn update_connections(&self) -> Result<(), IpcError> {
         ipc!(self.subscriber.update_connections(), "update connections")?;
         Ok(())
+    }
+
+    /// How many writers the channel has now (a writer of a dead process counts until the dead
+    /// are cleaned).
+    pub fn writers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory;
+        self.data.dynamic_config().number_of_publishers()
     }
 
     /// The next sample, if one is there.

@@ -82,8 +82,11 @@ const POLL_SLICE: Duration = Duration::from_millis(20);
 /// Rounds of the warm-up before the clock starts.
 pub const WARMUP_ROUNDS: u64 = 10;
 
+/// How long the plant keeps its ports after the STOP, at most, for the controllers to end.
+pub const END_LINGER: Duration = Duration::from_secs(1);
+
 /// How long the plant waits for a warm-up round's answer before it sends the round again.
-const WARMUP_RESEND: Duration = Duration::from_millis(50);
+const WARMUP_RESEND: Duration = Duration::from_millis(200);
 
 /// The budget B of a tick of `period_ns`: command[k] counts only if it reaches the plant by
 /// t0 + k P + B, B = 0.8 P, leaving the rest for the plant's step before the next wake.
@@ -195,6 +198,8 @@ pub struct ControllerEndpoint<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> {
     control: Receiver<ControlRequest>,
     acks: Receiver<ControlAck>,
     latest_sensors: Option<(Header, S)>,
+    /// The last warm-up round answered.
+    warmups_answered: Option<u64>,
     counts: SequenceCounts,
     hot: Option<HotPath>,
     _node: Node,
@@ -217,6 +222,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
             control: node.polling_receiver(&CONTROL)?,
             acks: node.polling_receiver(&CONTROL_ACK)?,
             latest_sensors: None,
+            warmups_answered: None,
             counts: SequenceCounts::default(),
             hot: None,
             _node: node,
@@ -280,10 +286,15 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
                     return Ok(None);
                 }
                 if header.is_warmup() {
-                    self.commands.send(Header { generation: self.args.generation, ..header }, C::zeroed())?;
-                    // The polled ports too, whose first receive would otherwise map the plant's
-                    // segments inside tick 0's deadline.
-                    self.connect()?;
+                    // Each round once: the plant sends a round again when its answer is slow,
+                    // and a copy may come after the clock has started.
+                    if self.warmups_answered.is_none_or(|last| header.tick > last) {
+                        self.warmups_answered = Some(header.tick);
+                        self.commands.send(Header { generation: self.args.generation, ..header }, C::zeroed())?;
+                        // The polled ports too, whose first receive would otherwise map the
+                        // plant's segments inside tick 0's deadline.
+                        self.connect()?;
+                    }
                     continue;
                 }
                 // The plant acknowledged a switch at tick k before it published sensors[k+1]:
@@ -377,6 +388,8 @@ pub struct ObserverEndpoint<S: Pod + Debug, E: Pod + Debug> {
     sensors: Receiver<S>,
     estimates: Sender<E>,
     expected: u64,
+    /// The last warm-up round passed on.
+    warmups_passed: Option<u64>,
     counts: SequenceCounts,
     hot: Option<HotPath>,
     _node: Node,
@@ -391,6 +404,7 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
             sensors: node.receiver(&sensors::<S>())?,
             estimates: node.sender(&estimate::<E>(), Delivery::of(args.mode))?,
             expected: 0,
+            warmups_passed: None,
             counts: SequenceCounts::default(),
             hot: None,
             _node: node,
@@ -419,14 +433,19 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
     pub fn next_tick(&mut self) -> Result<Option<ObserverInput<S>>, RoleError> {
         loop {
             while let Some((header, sensors)) = self.sensors.try_receive()? {
-                if header.is_stop() || header.is_warmup() {
-                    // Passed on down the chain: the controllers answer the warm-up and end on
-                    // the STOP.
+                if header.is_stop() {
+                    // Passed on down the chain: the controllers end on it.
                     self.estimates.send(header, E::zeroed())?;
-                    if header.is_stop() {
-                        return Ok(None);
+                    return Ok(None);
+                }
+                if header.is_warmup() {
+                    // Passed on for the controllers to answer, each round once (the plant sends
+                    // a round again when its answer is slow).
+                    if self.warmups_passed.is_none_or(|last| header.tick > last) {
+                        self.warmups_passed = Some(header.tick);
+                        self.estimates.send(header, E::zeroed())?;
+                        self.connect()?;
                     }
-                    self.connect()?;
                     continue;
                 }
                 let receive_ns = monotonic_ns();
@@ -714,10 +733,18 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     }
 
     /// The run is over after `ticks` ticks: leave the per-tick path and send the STOP down the
-    /// chain with the last `sensors` (the inputs applied over the last step).
+    /// chain with the last `sensors` (the inputs applied over the last step). Then keep the
+    /// ports until every controller has closed its end of `command` (or [`END_LINGER`] has
+    /// passed): a controller still working through its last ticks must not see the plant's ports
+    /// vanish, which would make it rebuild its connections inside its per-tick path.
     pub fn stop(&mut self, header: Header, last: S) -> Result<(), RoleError> {
         self.hot = None;
         self.sensors.send(header.with(Flag::Stop), last)?;
+        let until = monotonic_ns() + END_LINGER.as_nanos() as u64;
+        while self.commands.writers() > 0 && monotonic_ns() < until {
+            while self.commands.try_receive()?.is_some() {}
+            std::thread::sleep(Duration::from_millis(1));
+        }
         Ok(())
     }
 }

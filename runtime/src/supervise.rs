@@ -74,7 +74,7 @@ impl ChildProcess {
     pub fn spawn(command: &mut Command) -> io::Result<Self> {
         use std::os::unix::process::CommandExt;
         command.process_group(0);
-        // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid.
+        // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid, close_range.
         unsafe {
             command.pre_exec(|| {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0) != 0 {
@@ -84,6 +84,9 @@ impl ChildProcess {
                 if libc::getppid() == 1 {
                     return Err(io::Error::other("the supervisor ended while starting this process"));
                 }
+                // No descriptor of the supervisor's reaches the program (its iceoryx2 files, its
+                // sockets, its node's lock): each closes at exec. The standard streams stay.
+                libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, libc::CLOSE_RANGE_CLOEXEC);
                 Ok(())
             });
         }
