@@ -337,6 +337,7 @@ pub fn event_name(kind: u64) -> String {
         Ok(AckKind::RolledBackNotReady) => "rolled back: shadow not ready".into(),
         Ok(AckKind::RolledBackDisagreed) => "rolled back: shadow disagreed".into(),
         Ok(AckKind::RolledBackNonFinite) => "rolled back: shadow non-finite".into(),
+        Ok(AckKind::RolledBackLost) => "rolled back: shadow lost".into(),
         Ok(AckKind::FailedOver) => "failed over to the standby".into(),
         Ok(AckKind::SafeCommand) => "safe command".into(),
         Ok(AckKind::StandbySet) => "standby set".into(),

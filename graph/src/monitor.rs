@@ -17,7 +17,8 @@ use plant::{Digest, State};
 use runtime::channel::{IpcError, Namespace, Node, Receiver};
 use runtime::ledger::{Ledger, LedgerSummary, Stage};
 use runtime::pipeline::FIRST_GENERATION;
-use runtime::protocol::{AckKind, ControlAck, CONTROL_ACK};
+use runtime::fault::FaultSchedule;
+use runtime::protocol::{AckKind, ControlAck, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
 use runtime::role::{say_ready, say_status, RoleArgs};
 use runtime::wire::{Flag, Header};
 use serde::{Deserialize, Serialize};
@@ -81,6 +82,17 @@ pub struct MonitorReport {
     pub truth_digest: String,
     /// The digest of every applied command as the monitor reconstructs it.
     pub command_digest: String,
+    /// Its segment of the flight's records (1 for the first; a restarted monitor writes the
+    /// next).
+    pub segment: u32,
+    /// The first tick it finished (0 for the first segment).
+    pub first_tick: u64,
+    /// It saw the plant's STOP (otherwise it ended on the supervisor's notice, and the last
+    /// tick's applied thrusts are unknown).
+    pub stop_seen: bool,
+    /// The first error writing its records (a full disk): the records end there, the flight
+    /// went on.
+    pub record_error: Option<String>,
     /// Its process id.
     pub pid: u32,
 }
@@ -140,6 +152,8 @@ struct Monitor {
     dropped: Dropped,
     position_error: f64,
     trajectory: Option<BufWriter<File>>,
+    trajectory_path: std::path::PathBuf,
+    histogram_path: std::path::PathBuf,
     flight_log: Option<FlightLog>,
     /// (tick, generation) of the latest switches the plant acknowledged, in order.
     activations: [(u64, u64); 8],
@@ -150,6 +164,16 @@ struct Monitor {
     last_applied_command: Option<CommandMessage>,
     /// The plant's STOP (its tick is the number of ticks applied) with the last applied thrusts.
     stop: Option<(Header, [f64; 4])>,
+    /// The STOP came through the channels (not from the supervisor's notice).
+    stop_seen: bool,
+    /// A restarted monitor begins at the first tick it sees.
+    waiting_for_first_tick: bool,
+    first_tick: u64,
+    segment: u32,
+    /// The first error writing a record; nothing more is written after it.
+    record_error: Option<String>,
+    /// The faults planned for the monitor itself, done as it finishes their ticks.
+    faults: FaultSchedule,
 }
 
 impl Monitor {
@@ -162,17 +186,25 @@ impl Monitor {
     }
 
     /// Finish every tick whose successor's sensors (or the STOP) has arrived.
-    fn finish_ready(&mut self) -> std::io::Result<()> {
+    fn finish_ready(&mut self) {
         loop {
             let k = self.next_to_finish;
+            if self.waiting_for_first_tick || self.stop.is_some_and(|(stop, _)| k >= stop.tick) {
+                return;
+            }
             let next = self.ring[((k + 1) % RING as u64) as usize];
             let after = if next.tick == k + 1 { next.sensors } else { None };
+            // sensors[k+1] was dropped (realtime, a monitor that fell behind): once later ticks
+            // are in, or the flight has ended, tick k is finished without what only it carried
+            // (the miss flags, the thrusts applied over k) instead of never.
+            let given_up = self.stop.is_some() || self.latest_sensors_tick > k + 1 + GRACE;
             let applied_over_k = match (after, self.stop) {
                 (Some((header, sensors)), _) => Some((header, sensors.applied_thrusts)),
                 (None, Some((stop, thrusts))) if stop.tick == k + 1 => Some((stop, thrusts)),
+                (None, _) if given_up => Some((Header { tick: k + 1, ..Header::default() }, [f64::NAN; 4])),
                 _ => None,
             };
-            let Some((next_header, applied)) = applied_over_k else { return Ok(()) };
+            let Some((next_header, applied)) = applied_over_k else { return };
             let mut slot = self.ring[(k % RING as u64) as usize];
             slot.command = slot.command_of(self.active_generation_at(k));
             // A late estimate or command of a missed tick still arrives after sensors[k+1]:
@@ -183,14 +215,21 @@ impl Monitor {
                 && slot.estimate.is_some()
                 && (slot.command.is_some() || !next_header.has(Flag::MissedPrevious));
             if !complete && self.stop.is_none() && self.latest_sensors_tick < k + GRACE {
-                return Ok(());
+                return;
             }
-            self.finish(k, if slot.tick == k { slot } else { Slot { tick: k, ..Slot::default() } }, &next_header, &applied)?;
+            self.finish(k, if slot.tick == k { slot } else { Slot { tick: k, ..Slot::default() } }, &next_header, &applied);
             self.next_to_finish += 1;
         }
     }
 
-    fn finish(&mut self, k: u64, slot: Slot, next: &Header, applied: &[f64; 4]) -> std::io::Result<()> {
+    /// Note the first error writing a record; that record is closed (nothing more is written
+    /// to it), and the monitor goes on with the others and its report.
+    fn record_failed(&mut self, what: &str, error: impl std::fmt::Display) {
+        self.record_error.get_or_insert_with(|| format!("{what}: {error}"));
+    }
+
+    fn finish(&mut self, k: u64, slot: Slot, next: &Header, applied: &[f64; 4]) {
+        self.faults.at_tick(k, false);
         let missed = next.has(Flag::MissedPrevious);
         self.ledger.begin_tick();
         let mut tracked = false;
@@ -256,7 +295,7 @@ impl Monitor {
             // An estimate that never came is written as NaN, so that every flown tick has its row.
             let estimate = slot.estimate.map_or([f64::NAN; 4], |(_, e)| e.disturbance);
             if let (Some(out), Some((_, sensors))) = (&mut self.trajectory, &slot.sensors) {
-                trajectory::write_row(
+                let written = trajectory::write_row(
                     out,
                     &trajectory::Row {
                         time: truth_header.sim_time,
@@ -268,7 +307,11 @@ impl Monitor {
                         applied,
                         ground_effect: truth.ground_effect,
                     },
-                )?;
+                );
+                if let Err(error) = written {
+                    self.trajectory = None;
+                    self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
+                }
             }
         }
         if let Some(log) = &mut self.flight_log {
@@ -283,7 +326,6 @@ impl Monitor {
                 latency_ns: self.ledger.this_tick(),
             });
         }
-        Ok(())
     }
 
     fn truth_arrived(&mut self, header: &Header, truth: &Truth) {
@@ -334,6 +376,8 @@ struct Ports {
     estimates: Receiver<Estimate>,
     commands: Receiver<CommandMessage>,
     acks: Receiver<ControlAck>,
+    /// The supervisor's notice that the plant has ended.
+    control: Receiver<ControlRequest>,
     _node: Node,
 }
 
@@ -346,39 +390,81 @@ impl Ports {
             estimates: node.polling_receiver(&ESTIMATE)?,
             commands: node.polling_receiver(&COMMAND)?,
             acks: node.polling_receiver(&CONTROL_ACK)?,
+            control: node.polling_receiver(&CONTROL)?,
             _node: node,
         })
     }
 }
 
-/// The monitor role of the run `args` names, until the plant's STOP: the trajectory CSV, the
-/// flight log (`flight.mcap`) and the histogram log go into the run directory; a status line is
-/// printed about every quarter second.
-pub fn run_monitor(args: &RoleArgs) -> Result<MonitorReport, MonitorError> {
+/// The monitor's own flags: `--segment N` (1 for the first monitor of a flight; a restarted
+/// one writes segment N's files) and `--active-generation G` (the controller generation the
+/// plant applies as it starts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MonitorArgs {
+    /// Its segment.
+    pub segment: u32,
+    /// The generation active when it starts.
+    pub active_generation: u64,
+}
+
+impl MonitorArgs {
+    /// Read the monitor's own flags.
+    pub fn parse(args: &[String]) -> Result<Self, String> {
+        let mut parsed = MonitorArgs { segment: 1, active_generation: FIRST_GENERATION };
+        let mut args = args.iter();
+        while let Some(flag) = args.next() {
+            let value = args.next().ok_or_else(|| format!("the monitor's {flag} needs a value"))?;
+            let number = || value.parse::<u64>().ok().filter(|n| *n >= 1).ok_or_else(|| format!("the monitor's {flag} {value:?}: expected a number from 1"));
+            match flag.as_str() {
+                "--segment" => parsed.segment = u32::try_from(number()?).map_err(|_| format!("the monitor's --segment {value:?} is too large"))?,
+                "--active-generation" => parsed.active_generation = number()?,
+                other => return Err(format!("unexpected argument {other:?} for the monitor")),
+            }
+        }
+        Ok(parsed)
+    }
+}
+
+/// The names of segment `segment`'s files: the trajectory, the flight log and the histogram
+/// log (`trajectory.csv`, `flight.mcap`, `histograms.hlog` for the first; `-N` before the
+/// extension for the others).
+pub fn segment_files(segment: u32) -> [String; 3] {
+    let suffix = if segment <= 1 { String::new() } else { format!("-{segment}") };
+    [format!("trajectory{suffix}.csv"), format!("flight{suffix}.mcap"), format!("histograms{suffix}.hlog")]
+}
+
+/// The monitor role of the run `args` names, until the plant's STOP (or the supervisor's notice
+/// that the plant has ended): the trajectory CSV, the flight log and the histogram log of its
+/// segment go into the run directory; a status line is printed about every quarter second. A
+/// record that cannot be written (a full disk) is closed and the monitor goes on: the flight
+/// never depends on it.
+pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, MonitorError> {
     let ports = Ports::open(args)?;
-    let mut monitor = Monitor::create(&args.run_dir)?;
+    let mut monitor = Monitor::create(&args.run_dir, own)?;
+    monitor.faults = FaultSchedule::new(&args.faults);
     let start = std::time::Instant::now();
     let mut last_status = start;
     say_ready(&runtime::placement::apply(&args.placement));
     loop {
         monitor.drain(&ports)?;
-        monitor.finish_ready().map_err(|e| MonitorError::io(&args.run_dir.join("trajectory.csv"), e))?;
+        monitor.finish_ready();
         if last_status.elapsed() >= STATUS_EVERY {
             say_status(&monitor.status());
             last_status = std::time::Instant::now();
         }
-        if monitor.stop.is_some_and(|(stop, _)| monitor.next_to_finish >= stop.tick) {
+        if monitor.stop.is_some_and(|(stop, _)| monitor.next_to_finish >= stop.tick || monitor.waiting_for_first_tick) {
             break;
         }
         std::thread::sleep(POLL);
     }
-    monitor.close(&args.run_dir, start.elapsed())
+    monitor.close(start.elapsed())
 }
 
 impl Monitor {
-    /// A monitor writing its records into `run_dir`.
-    fn create(run_dir: &Path) -> Result<Self, MonitorError> {
-        let csv_path = run_dir.join("trajectory.csv");
+    /// A monitor writing segment `own.segment`'s records into `run_dir`.
+    fn create(run_dir: &Path, own: &MonitorArgs) -> Result<Self, MonitorError> {
+        let [csv_name, log_name, hlog_name] = segment_files(own.segment);
+        let csv_path = run_dir.join(csv_name);
         let mut csv = BufWriter::new(File::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e))?);
         writeln!(csv, "{}", trajectory::HEADER).map_err(|e| MonitorError::io(&csv_path, e))?;
         Ok(Monitor {
@@ -394,13 +480,29 @@ impl Monitor {
             dropped: Dropped::default(),
             position_error: 0.0,
             trajectory: Some(csv),
-            flight_log: Some(FlightLog::create(&run_dir.join("flight.mcap"), Source::Monitor)?),
+            trajectory_path: csv_path,
+            histogram_path: run_dir.join(hlog_name),
+            flight_log: Some(FlightLog::create(&run_dir.join(log_name), Source::Monitor)?),
             last_applied_command: None,
-            activations: [(0, FIRST_GENERATION); 8],
+            activations: [(0, own.active_generation); 8],
             activation_count: 1,
             latest_sensors_tick: 0,
             stop: None,
+            stop_seen: false,
+            waiting_for_first_tick: own.segment > 1,
+            first_tick: 0,
+            segment: own.segment,
+            record_error: None,
+            faults: FaultSchedule::default(),
         })
+    }
+
+    /// The supervisor's notice that the plant has ended after `ticks` ticks: the STOP, if the
+    /// channels never brought it (dropped, or sent before this monitor started).
+    fn flight_ended(&mut self, ticks: u64) {
+        if self.stop.is_none() {
+            self.stop = Some((Header { tick: ticks, ..Header::default() }, [f64::NAN; 4]));
+        }
     }
 
     /// Take everything the channels hold, logging each message as it comes.
@@ -413,7 +515,13 @@ impl Monitor {
             }
             if header.is_stop() {
                 self.stop = Some((header, message.applied_thrusts));
+                self.stop_seen = true;
             } else {
+                if self.waiting_for_first_tick {
+                    // A restarted monitor: its records begin here.
+                    self.waiting_for_first_tick = false;
+                    (self.next_to_finish, self.first_tick) = (header.tick, header.tick);
+                }
                 self.latest_sensors_tick = self.latest_sensors_tick.max(header.tick);
                 if let Some(log) = &mut self.flight_log {
                     log.sensors(&header, &message)
@@ -450,19 +558,29 @@ impl Monitor {
                 self.slot(header.tick).store_command(header, message);
             }
         }
+        while let Some((_, request)) = ports.control.try_receive()? {
+            if request.kind() == Ok(RequestKind::FlightEnded) {
+                self.flight_ended(request.tick);
+            }
+        }
         Ok(())
     }
 
-    /// Close the records and give the report.
-    fn close(mut self, run_dir: &Path, length: Duration) -> Result<MonitorReport, MonitorError> {
+    /// Close the records and give the report (with the first error writing them, if any).
+    fn close(mut self, length: Duration) -> Result<MonitorReport, MonitorError> {
         if let Some(mut csv) = self.trajectory.take() {
-            csv.flush().map_err(|e| MonitorError::io(&run_dir.join("trajectory.csv"), e))?;
+            if let Err(error) = csv.flush() {
+                self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
+            }
         }
         if let Some(log) = self.flight_log.take() {
-            log.finish()?;
+            if let Err(error) = log.finish() {
+                self.record_failed("the flight log", error);
+            }
         }
-        let hlog = run_dir.join("histograms.hlog");
-        self.ledger.write_log(&hlog, length).map_err(|e| MonitorError::io(&hlog, e))?;
+        if let Err(error) = self.ledger.write_log(&self.histogram_path, length) {
+            self.record_failed(&format!("cannot write {}", self.histogram_path.display()), error);
+        }
         Ok(MonitorReport {
             ticks: self.next_to_finish,
             ledger: self.ledger.summary(),
@@ -476,6 +594,10 @@ impl Monitor {
             saturation: self.tracking.saturation(),
             truth_digest: self.truth_digest.hex(),
             command_digest: self.command_digest.hex(),
+            segment: self.segment,
+            first_tick: self.first_tick,
+            stop_seen: self.stop_seen,
+            record_error: self.record_error,
             pid: std::process::id(),
         })
     }

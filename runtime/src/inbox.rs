@@ -12,7 +12,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::protocol::{AckKind, ControlRequest, AS_SOON_AS_READY, READY_WITHIN, SWAP_LEAD};
+use crate::protocol::{AckKind, ControlRequest, Loss, AS_SOON_AS_READY, READY_WITHIN, SWAP_LEAD};
 use crate::wire::{Header, SequenceCounts};
 
 /// Ticks of active commands kept to compare a shadow's commands with.
@@ -47,8 +47,13 @@ pub type Actuators<C> = fn(&C) -> &[f64];
 pub struct Shadow<C> {
     /// The shadow's generation.
     pub generation: u64,
-    /// The tick of the decision.
+    /// The next tick at which it may switch. A shadow not ready then is given the next tick,
+    /// up to its `deadline`.
     pub switch_tick: u64,
+    /// The last tick it may switch at; a shadow not ready by then is rolled back.
+    pub deadline: u64,
+    /// The supervisor reported it lost (died or stopped): rolled back at its next decision.
+    pub lost: bool,
     /// Consecutive on-time, finite shadow commands ending at `next_tick - 1`.
     pub consecutive: u64,
     /// The tick after the shadow's last command.
@@ -56,11 +61,12 @@ pub struct Shadow<C> {
     /// Largest actuator difference from the active generation over the shadow window (set at
     /// the decision).
     pub max_difference: f64,
-    /// The shadow's command for the switch tick, once it arrived.
-    pub candidate: Option<C>,
+    /// The shadow's command for the switch tick, once it arrived, and whether it was on time.
+    pub candidate: Option<(C, bool)>,
     /// It sent a non-finite command.
     pub non_finite: bool,
-    /// Switch as soon as ready: `switch_tick` is the deadline until N commands are in.
+    /// Switch as soon as ready: no switch tick is named yet (`switch_tick` is the deadline
+    /// until N commands are in, and the tick the plant names then is acknowledged).
     pub when_ready: bool,
 }
 
@@ -76,7 +82,7 @@ pub enum Resolution<C> {
         /// The standby's generation, active from now on.
         generation: u64,
         /// The active's misses that counted against it (fewer than allowed if the supervisor
-        /// reported it dead).
+        /// reported it lost).
         misses: u64,
     },
     /// Missed: hold the last command.
@@ -134,12 +140,19 @@ pub struct Inbox<C> {
     pub standby: Option<u64>,
     /// The standby's on-time command of the current tick, once it arrived.
     standby_current: Option<C>,
+    /// The standby answered the current tick (with a command it may have refused).
+    standby_answered: bool,
     /// The active generation's misses in a row that count against it (see [`Inbox::resolve`]).
     pub active_misses: u64,
-    /// The last generation the supervisor reported dead (`ControllerDied`).
-    dead: Option<u64>,
+    /// Ticks in a row at which no controller answered (neither the active one nor the standby).
+    pub unanswered: u64,
+    /// The supervisor reported the active controller lost, and how.
+    active_lost: Option<Loss>,
     /// The active command of the current tick, once it arrived.
     current: Option<C>,
+    /// The active generation answered the current tick with a command it refused (non-finite):
+    /// answered, but missed.
+    refused_current: bool,
     current_tick: u64,
     /// (generation, switch tick) of an as-soon-as-ready shadow that just became ready.
     newly_scheduled: Option<(u64, u64)>,
@@ -173,9 +186,12 @@ impl<C: Copy + Default> Inbox<C> {
             sequence: SequenceCounts::default(),
             standby: None,
             standby_current: None,
+            standby_answered: false,
             active_misses: 0,
-            dead: None,
+            unanswered: 0,
+            active_lost: None,
             current: None,
+            refused_current: false,
             current_tick: 0,
             newly_scheduled: None,
             actuators,
@@ -194,6 +210,8 @@ impl<C: Copy + Default> Inbox<C> {
     pub fn begin(&mut self, tick: u64) {
         self.current_tick = tick;
         self.current = None;
+        self.refused_current = false;
+        self.standby_answered = false;
         self.standby_current = None;
         for shadow in self.shadows.iter_mut().flatten().filter(|s| s.switch_tick == tick) {
             shadow.candidate = None;
@@ -205,15 +223,18 @@ impl<C: Copy + Default> Inbox<C> {
     }
 
     /// A `SwapAt` request from the supervisor, received before tick `next_tick` begins:
-    /// returns the switch tick, or None for [`AS_SOON_AS_READY`] (the tick is named once the
-    /// shadow is ready: [`Inbox::take_newly_scheduled`]).
+    /// returns the first switch tick, or None for [`AS_SOON_AS_READY`] (the tick is named once
+    /// the shadow is ready: [`Inbox::take_newly_scheduled`]). A swap at a tick switches at the
+    /// first tick from there on at which the shadow is ready, and gives up (rolls back)
+    /// `request.count` ticks later ([`READY_WITHIN`] for 0).
     pub fn schedule(&mut self, request: &ControlRequest, next_tick: u64) -> Result<Option<u64>, Refusal> {
         let when_ready = request.tick == AS_SOON_AS_READY;
-        let switch_tick = if when_ready {
-            let within = if request.count == 0 { READY_WITHIN } else { request.count };
-            next_tick + within.max(self.required + SWAP_LEAD)
+        let within = if request.count == 0 { READY_WITHIN } else { request.count };
+        let (switch_tick, deadline) = if when_ready {
+            let deadline = next_tick + within.max(self.required + SWAP_LEAD);
+            (deadline, deadline)
         } else {
-            request.tick
+            (request.tick, request.tick.saturating_add(within))
         };
         if switch_tick < next_tick {
             return Err(Refusal::TickPassed);
@@ -228,6 +249,8 @@ impl<C: Copy + Default> Inbox<C> {
         self.shadows[slot] = Some(Shadow {
             generation: request.generation,
             switch_tick,
+            deadline,
+            lost: false,
             consecutive: 0,
             next_tick: 0,
             max_difference: 0.0,
@@ -253,8 +276,8 @@ impl<C: Copy + Default> Inbox<C> {
         self.newly_scheduled.take()
     }
 
-    /// A `SET_STANDBY` request: `generation` takes over by itself from now on; generation 0:
-    /// there is no standby any more (it died), so a miss ends in the safe command again.
+    /// A `SetStandby` request: `generation` takes over by itself from now on; generation 0:
+    /// there is no standby any more (it was lost), so a miss ends in the safe command again.
     pub fn set_standby(&mut self, generation: u64) -> Result<(), Refusal> {
         if generation == 0 {
             self.standby = None;
@@ -280,43 +303,27 @@ impl<C: Copy + Default> Inbox<C> {
             let finite = self.finite(command);
             let shadow = self.shadows[index].as_mut().expect("found above");
             shadow.non_finite |= !finite;
-            if !finite && shadow.when_ready {
-                // It can never be ready: decided (rolled back) at the next free tick.
+            if !finite {
+                // It can never switch: decided (rolled back) at the next free tick.
                 shadow.when_ready = false;
-                let tick = self.free_tick_from(self.current_tick + 1);
+                let switch_tick = shadow.switch_tick;
+                let tick = self.free_tick_from(self.current_tick + 1).min(switch_tick);
                 self.shadows[index].as_mut().expect("found above").switch_tick = tick;
                 return;
             }
-            let shadow = self.shadows[index].as_mut().expect("found above");
             if header.tick == shadow.switch_tick {
-                shadow.candidate = Some(*command);
+                shadow.candidate = Some((*command, on_time));
             } else if header.tick < shadow.switch_tick {
-                let good = on_time && finite;
-                shadow.consecutive = match (good, header.tick == shadow.next_tick) {
-                    (true, true) => shadow.consecutive + 1,
-                    (true, false) => 1,
-                    (false, _) => 0,
-                };
-                shadow.next_tick = header.tick + 1;
-                self.shadow_history[index][slot] = *command;
-                self.shadow_ticks[index][slot] = header.tick;
-                if shadow.when_ready && shadow.consecutive >= self.required {
-                    // Ready: the switch a few ticks ahead, on a tick no other swap holds, and
-                    // never later than the deadline it had.
-                    let tick = self.free_tick_from(header.tick.max(self.current_tick) + SWAP_LEAD);
-                    let shadow = self.shadows[index].as_mut().expect("found above");
-                    if tick < shadow.switch_tick {
-                        shadow.switch_tick = tick;
-                        shadow.when_ready = false;
-                        self.newly_scheduled = Some((shadow.generation, tick));
-                    }
-                }
+                self.account_shadow(index, header.tick, command, on_time);
             }
             return;
         }
         if Some(header.generation) == self.standby {
-            if header.tick == self.current_tick && on_time && self.finite(command) {
-                self.standby_current = Some(*command);
+            if header.tick == self.current_tick {
+                self.standby_answered = true;
+                if on_time && self.finite(command) {
+                    self.standby_current = Some(*command);
+                }
             }
             return;
         }
@@ -326,6 +333,7 @@ impl<C: Copy + Default> Inbox<C> {
             self.refused.wrong_tick += 1;
         } else if !self.finite(command) {
             self.refused.non_finite += 1;
+            self.refused_current = true;
         } else {
             self.current = Some(*command);
             self.active_history[slot] = *command;
@@ -333,11 +341,72 @@ impl<C: Copy + Default> Inbox<C> {
         }
     }
 
-    /// The supervisor saw the controller of `generation` exit (`ControllerDied`). If
-    /// it is the active one, the standby takes over at the first tick its command is on time,
-    /// without waiting for M misses (docs/architecture.md §7: "or its process dies").
-    pub fn controller_died(&mut self, generation: u64) {
-        self.dead = Some(generation);
+    /// One command of shadow `index` for a tick before its switch tick: its run of consecutive
+    /// on-time commands, its history, and — for an as-soon-as-ready shadow that has just become
+    /// ready — the switch tick it is given.
+    fn account_shadow(&mut self, index: usize, tick: u64, command: &C, on_time: bool) {
+        let slot = (tick % HISTORY as u64) as usize;
+        let required = self.required;
+        let shadow = self.shadows[index].as_mut().expect("a shadow");
+        shadow.consecutive = match (on_time, tick == shadow.next_tick) {
+            (true, true) => shadow.consecutive + 1,
+            (true, false) => 1,
+            (false, _) => 0,
+        };
+        shadow.next_tick = tick + 1;
+        self.shadow_history[index][slot] = *command;
+        self.shadow_ticks[index][slot] = tick;
+        if shadow.when_ready && shadow.consecutive >= required {
+            // Ready: the switch a few ticks ahead, on a tick no other swap holds, and never later
+            // than the deadline it had.
+            let named = self.free_tick_from(tick.max(self.current_tick) + SWAP_LEAD);
+            let shadow = self.shadows[index].as_mut().expect("a shadow");
+            if named < shadow.switch_tick {
+                shadow.switch_tick = named;
+                shadow.when_ready = false;
+                self.newly_scheduled = Some((shadow.generation, named));
+            }
+        }
+    }
+
+    /// The supervisor reports that the controller of `generation` will not answer
+    /// (`ControllerLost`): it died, hung, or is stopped. The active one is failed over at the
+    /// first tick the standby's command is there, without waiting for M misses; a lost standby
+    /// is no standby; a lost shadow is rolled back at once (at the next tick).
+    pub fn controller_lost(&mut self, generation: u64, loss: Loss) {
+        if generation == self.active {
+            self.active_lost = Some(loss);
+        }
+        if self.standby == Some(generation) {
+            self.standby = None;
+            self.standby_current = None;
+        }
+        let next = self.free_tick_from(self.current_tick + 1);
+        for shadow in self.shadows.iter_mut().flatten().filter(|s| s.generation == generation) {
+            shadow.lost = true;
+            shadow.when_ready = false;
+            shadow.switch_tick = shadow.switch_tick.min(next);
+        }
+    }
+
+    /// The stopped controller of `generation` goes on again (`ControllerBack`): if it is still
+    /// the active one, it is waited for again.
+    pub fn controller_back(&mut self, generation: u64) {
+        if generation == self.active && self.active_lost == Some(Loss::Stopped) {
+            self.active_lost = None;
+        }
+    }
+
+    /// How the supervisor reported the active controller lost, if it did.
+    pub fn active_lost(&self) -> Option<Loss> {
+        self.active_lost
+    }
+
+    /// The active controller died and a replacement is starting, which is not yet the standby:
+    /// a lockstep plant waits for it before the next tick (so that the replacement sees that
+    /// tick's inputs and the failover tick is fixed by the rules, not by how fast it starts).
+    pub fn awaiting_replacement(&self) -> bool {
+        self.active_lost == Some(Loss::Replaced) && self.standby.is_none()
     }
 
     /// Whether the standby's command for this tick is there (a failover could use it).
@@ -349,8 +418,10 @@ impl<C: Copy + Default> Inbox<C> {
     /// missed. With a standby, the active's miss counts toward failover only when the standby's
     /// command for the same tick arrived on time, and on the `allowed`-th such miss in a row the
     /// standby takes over at once (`FailedOver`), or on the first one once the supervisor has
-    /// reported the active dead; without a standby the plant holds for `allowed` misses and
-    /// then applies its safe command.
+    /// reported the active lost; without a standby the plant holds for `allowed` misses and
+    /// then applies its safe command. Ticks at which neither the active controller nor the
+    /// standby answered (a frozen observer, a stall of the core) are held, and after `allowed`
+    /// of them in a row the safe command is applied until a controller answers again.
     ///
     /// What is not counted against the active controller (docs/architecture.md §7 says "misses M
     /// consecutive deadlines"; these are deadlines no controller could meet, so failing over
@@ -363,6 +434,7 @@ impl<C: Copy + Default> Inbox<C> {
     pub fn resolve(&mut self, allowed: u64, platform: bool) -> Resolution<C> {
         if let Some(command) = self.current {
             self.active_misses = 0;
+            self.unanswered = 0;
             return Resolution::Served(command);
         }
         if platform {
@@ -370,25 +442,33 @@ impl<C: Copy + Default> Inbox<C> {
         }
         match (self.standby, self.standby_current) {
             (Some(standby), Some(command)) => {
+                self.unanswered = 0;
                 self.active_misses += 1;
-                if self.active_misses < allowed && self.dead != Some(self.active) {
+                if self.active_misses < allowed && self.active_lost.is_none() {
                     return Resolution::Hold;
                 }
                 let misses = self.active_misses;
-                self.active = standby;
+                self.activate(standby);
                 self.standby = None;
-                self.active_misses = 0;
                 self.current = Some(command);
                 let slot = (self.current_tick % HISTORY as u64) as usize;
                 self.active_history[slot] = command;
                 self.active_ticks[slot] = self.current_tick;
                 Resolution::FailedOver { command, generation: standby, misses }
             }
-            // With a standby the plant holds until the standby answers: the safe command is for
-            // a flight with no controller left to take over.
-            (Some(_), None) => Resolution::Hold,
+            // Neither answered: a cause they share (the observer, the core). Held, and after M
+            // such ticks the safe command, until a controller answers again.
+            (Some(_), None) => {
+                self.unanswered += 1;
+                if self.unanswered > allowed {
+                    Resolution::Safe
+                } else {
+                    Resolution::Hold
+                }
+            }
             (None, _) => {
                 self.active_misses += 1;
+                self.unanswered += 1;
                 if self.active_misses > allowed {
                     Resolution::Safe
                 } else {
@@ -396,6 +476,14 @@ impl<C: Copy + Default> Inbox<C> {
                 }
             }
         }
+    }
+
+    /// `generation` is the active one from now on.
+    fn activate(&mut self, generation: u64) {
+        self.active = generation;
+        self.active_lost = None;
+        self.active_misses = 0;
+        self.unanswered = 0;
     }
 
     /// The active command of the current tick, if it has arrived.
@@ -412,46 +500,86 @@ impl<C: Copy + Default> Inbox<C> {
         self.switching_index().is_some()
     }
 
-    /// Whether the current tick has all it waits for: the active command, and at a switch tick
-    /// also the shadow's candidate.
+    /// Whether the current tick has all it waits for; lockstep waits for exactly this. The
+    /// active command; or, the active controller lost or its command refused (non-finite): with
+    /// a standby, the standby's command;
+    /// without one, nothing if it died (the plant holds, then applies the safe command), or its
+    /// return if it is only stopped (a lockstep flight pauses). At a switch tick also the
+    /// shadow's candidate, unless the shadow is lost.
     pub fn complete(&self) -> bool {
-        self.current.is_some() && self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.candidate.is_some()))
+        let active_done = self.current.is_some()
+            || match self.active_lost {
+                // Answered with a refused command: a miss, decided once the standby (if any)
+                // has answered too, as for a lost controller.
+                None if self.refused_current => self.standby.is_none() || self.standby_answered,
+                None => false,
+                Some(_) if self.standby.is_some() => self.standby_answered,
+                Some(Loss::Died | Loss::Replaced) => true,
+                Some(Loss::Stopped) => false,
+            };
+        let switch_done = self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.lost || s.candidate.is_some()));
+        active_done && switch_done
     }
 
-    /// At the switch tick: decide, and return the command to apply now with the decision.
-    /// Without a candidate or with too few on-time shadow commands the swap is rolled back.
+    /// At a switch tick: decide, and return the command to apply now with the decision. A shadow
+    /// that is not ready (too few consecutive on-time commands, or no on-time command for this
+    /// tick) is given the next tick, up to its deadline, and then rolled back; one that sent a
+    /// non-finite command, disagreed beyond the tolerance, or was lost is rolled back at once.
+    /// None: no decision at this tick.
     pub fn decide(&mut self) -> Option<(Option<C>, SwapDecision)> {
         let index = self.switching_index()?;
-        let mut shadow = self.shadows[index].take()?;
+        let mut shadow = self.shadows[index]?;
+        let tick = self.current_tick;
+        let ready = shadow.consecutive >= self.required && shadow.next_tick == tick && matches!(shadow.candidate, Some((_, true)));
+        if !ready && !shadow.lost && !shadow.non_finite && tick < shadow.deadline {
+            // Not ready yet: this tick's command counts like any other, and the next tick is
+            // the next chance.
+            match shadow.candidate {
+                Some((command, on_time)) => self.account_shadow(index, tick, &command, on_time),
+                None => {
+                    let s = self.shadows[index].as_mut().expect("switching");
+                    s.consecutive = 0;
+                    s.next_tick = tick + 1;
+                }
+            }
+            let next = self.free_tick_from(tick + 1);
+            let s = self.shadows[index].as_mut().expect("switching");
+            if !s.when_ready || next < s.switch_tick {
+                s.switch_tick = next;
+            }
+            s.candidate = None;
+            return None;
+        }
+        self.shadows[index] = None;
         // The disagreement over the shadow window: the N ticks before the switch.
-        let window = shadow.switch_tick.saturating_sub(self.required)..shadow.switch_tick;
+        let window = tick.saturating_sub(self.required)..tick;
         shadow.max_difference = window
-            .filter_map(|tick| {
-                let slot = (tick % HISTORY as u64) as usize;
-                (self.active_ticks[slot] == tick && self.shadow_ticks[index][slot] == tick).then(|| {
+            .filter_map(|t| {
+                let slot = (t % HISTORY as u64) as usize;
+                (self.active_ticks[slot] == t && self.shadow_ticks[index][slot] == t).then(|| {
                     max_difference((self.actuators)(&self.active_history[slot]), (self.actuators)(&self.shadow_history[index][slot]))
                 })
             })
             .fold(0.0, f64::max);
-        let ready = shadow.consecutive >= self.required && shadow.next_tick == shadow.switch_tick;
         let outcome = match shadow.candidate {
             _ if shadow.non_finite => AckKind::RolledBackNonFinite,
-            Some(_) if !ready => AckKind::RolledBackNotReady,
-            None => AckKind::RolledBackNotReady,
+            _ if shadow.lost => AckKind::RolledBackLost,
+            _ if !ready => AckKind::RolledBackNotReady,
             Some(_) if shadow.max_difference > self.tolerance => AckKind::RolledBackDisagreed,
             Some(_) => AckKind::Swapped,
+            None => AckKind::RolledBackNotReady,
         };
         let decision = SwapDecision {
             outcome,
             generation: shadow.generation,
             previous: self.active,
-            tick: self.current_tick,
+            tick,
             max_difference: shadow.max_difference,
             consecutive: shadow.consecutive,
         };
         if outcome == AckKind::Swapped {
-            self.active = shadow.generation;
-            self.current = shadow.candidate;
+            self.activate(shadow.generation);
+            self.current = shadow.candidate.map(|(command, _)| command);
         }
         Some((self.current, decision))
     }

@@ -14,7 +14,7 @@
 //! - [`clock`], [`placement`]: absolute-deadline sleeps, cores, priorities, locked memory, and
 //!   what the kernel granted; [`ledger`]: the deadline ledger's histograms.
 //! - [`role`]: a role process's side of its lifecycle; [`supervise`]: child processes and the
-//!   supervisor's one event loop.
+//!   supervisor's one event loop; [`fault`]: faults a role injects into itself at a tick.
 //! - [`service`]: the iceoryx2 service type every process of a run uses.
 //!
 //! docs/architecture.md describes the contract these implement.
@@ -23,6 +23,7 @@
 
 pub mod channel;
 pub mod clock;
+pub mod fault;
 pub mod inbox;
 pub mod ledger;
 pub mod pipeline;

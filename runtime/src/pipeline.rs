@@ -38,7 +38,8 @@ pub use crate::clock::Mode;
 use crate::clock::{monotonic_ns, sleep_until_ns};
 use crate::inbox::{Inbox, SwapDecision};
 use crate::placement::{self, Granted};
-use crate::protocol::{AckKind, ControlAck, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
+use crate::fault::FaultSchedule;
+use crate::protocol::{AckKind, ControlAck, ControlRequest, Loss, RequestKind, CONTROL, CONTROL_ACK};
 use crate::role::{say_ready, say_report, HotPath, RoleArgs, RoleError};
 use crate::service::KestrelService;
 use crate::wire::{Flag, Header, SequenceCounts};
@@ -64,19 +65,14 @@ pub const fn command<C>() -> Channel<C> {
 /// The generation of the first controller.
 pub const FIRST_GENERATION: u64 = 1;
 
-/// Lockstep: a peer silent this long is an error, not a wait.
-pub const WATCHDOG: Duration = Duration::from_secs(5);
+/// How long the plant waits for the warm-up's answers before it gives up: the warm-up runs
+/// before the clock starts, when every role has just confirmed it is ready.
+pub const WARMUP_WATCHDOG: Duration = Duration::from_secs(30);
 
-/// Lockstep: how long the plant waits for the active controller when the standby has answered
-/// before it counts a miss. Lockstep promises the in-process digest, so a slow machine must
-/// never pass for a dead controller.
-pub const FAILOVER_WAIT: Duration = Duration::from_secs(1);
-
-/// Lockstep: how long the plant waits for a shadow's command at its switch tick.
-pub const CANDIDATE_WAIT: Duration = Duration::from_secs(1);
-
-/// Lockstep: the slice a wait lasts while a shadow's or the active controller's command is
-/// still due and another has arrived.
+/// Lockstep: the slice a wait lasts before the plant looks at the supervisor's requests again
+/// (a stop, a controller lost or back, a new standby). Lockstep has no other timeout: a slow
+/// process is waited for, and only the supervisor, which sees a process stop, die or hang,
+/// tells the plant to stop waiting.
 const POLL_SLICE: Duration = Duration::from_millis(20);
 
 /// Rounds of the warm-up before the clock starts.
@@ -201,6 +197,7 @@ pub struct ControllerEndpoint<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> {
     /// The last warm-up round answered.
     warmups_answered: Option<u64>,
     counts: SequenceCounts,
+    faults: FaultSchedule,
     hot: Option<HotPath>,
     _node: Node,
 }
@@ -224,6 +221,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
             latest_sensors: None,
             warmups_answered: None,
             counts: SequenceCounts::default(),
+            faults: FaultSchedule::new(&args.faults),
             hot: None,
             _node: node,
         };
@@ -316,6 +314,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
                     self.counts.gaps += 1;
                     continue;
                 };
+                self.faults.at_tick(header.tick, !self.following);
                 return Ok(Some(ControllerInput {
                     header: sensor_header,
                     receive_ns: monotonic_ns(),
@@ -330,8 +329,12 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
 
     /// Publish the command for `input`'s tick, with this generation, then connect newcomers in
     /// the slack.
-    pub fn publish(&mut self, input: &ControllerInput<S, E>, command: C) -> Result<(), RoleError> {
+    pub fn publish(&mut self, input: &ControllerInput<S, E>, mut command: C) -> Result<(), RoleError> {
         let header = Header { receive_ns: input.receive_ns, generation: self.args.generation, ..input.header };
+        if self.faults.non_finite_at(header.tick) {
+            // Every f64 of the command a NaN: a controller gone wrong, as the plant must refuse.
+            bytemuck::bytes_of_mut(&mut command).fill(0xFF);
+        }
         self.commands.send(header, command)?;
         self.commands.update_connections()?;
         self.estimates.update_connections()?;
@@ -391,6 +394,7 @@ pub struct ObserverEndpoint<S: Pod + Debug, E: Pod + Debug> {
     /// The last warm-up round passed on.
     warmups_passed: Option<u64>,
     counts: SequenceCounts,
+    faults: FaultSchedule,
     hot: Option<HotPath>,
     _node: Node,
 }
@@ -406,6 +410,7 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
             expected: 0,
             warmups_passed: None,
             counts: SequenceCounts::default(),
+            faults: FaultSchedule::new(&args.faults),
             hot: None,
             _node: node,
         })
@@ -451,6 +456,7 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
                 let receive_ns = monotonic_ns();
                 self.counts.account(header.tick, self.expected);
                 self.expected = header.tick + 1;
+                self.faults.at_tick(header.tick, false);
                 return Ok(Some(ObserverInput { header, receive_ns, sensors }));
             }
             self.sensors.wait_for_input(self.args.wait, WaitLimit::Forever)?;
@@ -459,6 +465,11 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
 
     /// Publish the estimate for `input`'s tick, then connect newcomers in the slack.
     pub fn publish(&mut self, input: &ObserverInput<S>, estimate: E) -> Result<(), RoleError> {
+        if self.args.mode == Mode::Lockstep {
+            // A controller that joined since the last estimate (a replacement the plant waits
+            // for) must have this one: lockstep has no later tick to catch up with.
+            self.estimates.update_connections()?;
+        }
         self.estimates.send(Header { receive_ns: input.receive_ns, ..input.header }, estimate)?;
         self.connect()?;
         self.hot.get_or_insert_with(HotPath::enter);
@@ -515,6 +526,11 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     control: Receiver<ControlRequest>,
     acks: Sender<ControlAck>,
     tick: TickWriter,
+    /// The supervisor asked for the stop.
+    stop: bool,
+    /// Lockstep: the supervisor holds the clock while a controller joins.
+    held: bool,
+    faults: FaultSchedule,
     hot: Option<HotPath>,
     node: Node,
 }
@@ -533,6 +549,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             control: node.polling_receiver(&CONTROL)?,
             acks: node.sender(&CONTROL_ACK, Delivery::Lossy)?,
             tick: TickWriter::open(&node)?,
+            stop: false,
+            held: false,
+            faults: FaultSchedule::new(&args.faults),
             hot: None,
             node,
         })
@@ -573,10 +592,11 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
 
     /// Send warm-up sensors through the chain and wait for each warm-up command: the whole
     /// graph is connected before the clock starts. Each role updates all its ports' connections
-    /// while it answers, so that tick 0 maps nothing.
-    pub fn warm_up(&mut self) -> Result<(), RoleError> {
+    /// while it answers, so that tick 0 maps nothing. False: the supervisor asked for the stop
+    /// meanwhile (the flight ends before its first tick).
+    pub fn warm_up(&mut self) -> Result<bool, RoleError> {
+        let started = monotonic_ns();
         for round in 0..WARMUP_ROUNDS {
-            let started = monotonic_ns();
             let mut sent_ns = 0;
             'wait: loop {
                 // A peer that connected after the last send never saw it: send the round again
@@ -591,16 +611,28 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
                         break 'wait;
                     }
                 }
+                if self.stop_requested()? {
+                    return Ok(false);
+                }
                 self.commands.wait_for_input(self.args.wait, WaitLimit::For(WARMUP_RESEND))?;
-                if monotonic_ns() - started >= WATCHDOG.as_nanos() as u64 {
-                    return Err(RoleError::Watchdog { what: "warm-up command", tick: round, seconds: WATCHDOG.as_secs() });
+                if monotonic_ns() - started >= WARMUP_WATCHDOG.as_nanos() as u64 {
+                    return Err(RoleError::Watchdog { what: "warm-up command", tick: round, seconds: WARMUP_WATCHDOG.as_secs() });
                 }
             }
         }
         self.connect()?;
         // The clock starts two periods from now: time for every role to be back asleep.
         self.start_ns = monotonic_ns() + 2 * self.period_ns;
-        Ok(())
+        Ok(true)
+    }
+
+    /// Whether a STOP is among the requests waiting (before the clock starts, nothing else is
+    /// the plant's to take).
+    fn stop_requested(&mut self) -> Result<bool, IpcError> {
+        while let Some((_, request)) = self.control.try_receive()? {
+            self.stop |= request.kind() == Ok(RequestKind::Stop);
+        }
+        Ok(self.stop)
     }
 
     /// Acknowledge `ack` to the supervisor, the controllers and the monitor.
@@ -609,14 +641,14 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         Ok(())
     }
 
-    /// Take the supervisor's requests before `tick` (a shared-memory read, no syscall) into the
-    /// inbox, acknowledging each.
+    /// Take the supervisor's requests (a shared-memory read, no syscall) into the inbox before
+    /// `tick` begins, acknowledging each. Returns whether the flight is to stop (now or at an
+    /// earlier call).
     pub fn take_requests(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
-        let mut requests = Requests::default();
         while let Some((_, request)) = self.control.try_receive()? {
             let answer = match request.kind() {
                 Ok(RequestKind::Stop) => {
-                    requests.stop = true;
+                    self.stop = true;
                     None
                 }
                 Ok(RequestKind::SwapAt) => match inbox.schedule(&request, tick) {
@@ -625,35 +657,71 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
                     Ok(None) => None,
                     Err(_) => Some(ControlAck::new(AckKind::Refused, request.generation, tick)),
                 },
-                Ok(RequestKind::ControllerDied) => {
-                    inbox.controller_died(request.generation);
+                Ok(RequestKind::ControllerLost) => {
+                    // An unknown way of being lost is the final one: nothing is waited for.
+                    inbox.controller_lost(request.generation, Loss::try_from(request.count).unwrap_or(Loss::Died));
+                    None
+                }
+                Ok(RequestKind::ControllerBack) => {
+                    inbox.controller_back(request.generation);
+                    None
+                }
+                Ok(RequestKind::HoldClock) => {
+                    self.held = true;
+                    None
+                }
+                Ok(RequestKind::ReleaseClock) => {
+                    self.held = false;
                     None
                 }
                 Ok(RequestKind::SetStandby) => Some(match inbox.set_standby(request.generation) {
                     Ok(()) => ControlAck::new(AckKind::StandbySet, request.generation, tick),
                     Err(_) => ControlAck::new(AckKind::Refused, request.generation, tick),
                 }),
-                // Another generation's stop, or a code of no kind: not the plant's.
-                Ok(RequestKind::StopController) | Err(_) => None,
+                // Another generation's stop, the plant's own notice, or a code of no kind: not
+                // the plant's.
+                Ok(RequestKind::StopController | RequestKind::FlightEnded) | Err(_) => None,
             };
             if let Some(answer) = answer {
                 self.ack(tick, answer)?;
             }
         }
-        Ok(requests)
+        Ok(Requests { stop: self.stop })
+    }
+
+    /// Lockstep, before `tick`: wait while the supervisor holds the clock (a controller is
+    /// joining: it must connect while nothing is in flight, since a backlog of ticks in its
+    /// buffers would turn back-pressure into a cycle of full buffers) or the active
+    /// controller's replacement is starting (so that it sees this tick's inputs, and the
+    /// failover tick is fixed by the rules). Then connect to whoever joined. Realtime never
+    /// waits: its clock goes on, and its writers drop rather than wait.
+    pub fn hold(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
+        let waiting = |plant: &Self, inbox: &Inbox<C>| plant.lockstep() && !plant.stop && (plant.held || inbox.awaiting_replacement());
+        if !waiting(self, inbox) {
+            return Ok(Requests { stop: self.stop });
+        }
+        while waiting(self, inbox) {
+            std::thread::sleep(POLL_SLICE);
+            self.take_requests(inbox, tick)?;
+        }
+        self.connect()?;
+        Ok(Requests { stop: self.stop })
     }
 
     /// Wait for `tick`: in realtime sleep to its absolute deadline; in lockstep go on at once.
-    /// The tick board says the plant is there.
+    /// The tick board says the plant is there; a fault of the plant's due at the tick happens
+    /// then.
     pub fn wake(&mut self, tick: u64) -> Wake {
         if self.lockstep() {
             self.tick.set(tick);
+            self.faults.at_tick(tick, false);
             return Wake { tick, scheduled_ns: 0, wake_ns: monotonic_ns(), deadline_ns: 0 };
         }
         let scheduled_ns = self.start_ns + tick * self.period_ns;
         sleep_until_ns(scheduled_ns);
-        let wake_ns = monotonic_ns();
         self.tick.set(tick);
+        self.faults.at_tick(tick, false);
+        let wake_ns = monotonic_ns();
         Wake { tick, scheduled_ns, wake_ns, deadline_ns: scheduled_ns + budget_ns(self.period_ns) }
     }
 
@@ -663,43 +731,35 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         Ok(())
     }
 
-    /// Receive until the inbox has command[k] (and, at a switch tick, the shadow's): lockstep
-    /// waits for it (with the watchdog; a missing shadow candidate only waits
-    /// [`CANDIDATE_WAIT`] and then rolls the swap back); realtime waits until the deadline with
-    /// `ppoll` on the listener and leaves the miss to the caller.
-    pub fn collect(&mut self, inbox: &mut Inbox<C>, wake: &Wake) -> Result<(), RoleError> {
+    /// Receive until the inbox has what the tick waits for ([`Inbox::complete`]). Realtime
+    /// waits until the deadline with `ppoll` on the listener and leaves a miss to the caller.
+    /// Lockstep waits as long as it takes, looking at the supervisor's requests every
+    /// [`POLL_SLICE`]: a slow process is waited for, and the tick ends early only on what the
+    /// supervisor reports (a controller lost, a stop). Returns whether the flight is to stop.
+    pub fn collect(&mut self, inbox: &mut Inbox<C>, wake: &Wake) -> Result<Requests, RoleError> {
         let lockstep = self.lockstep();
         let (start_ns, period_ns) = (self.start_ns, self.period_ns);
         let deadline_of = |k: u64| start_ns + k * period_ns + budget_ns(period_ns);
-        let started = monotonic_ns();
         loop {
             while let Some((header, command)) = self.commands.try_receive()? {
                 let on_time = lockstep || header.publish_ns <= deadline_of(header.tick);
                 inbox.receive(&header, &command, on_time);
             }
             if inbox.complete() {
-                return Ok(());
+                return Ok(Requests { stop: self.stop });
             }
             if !lockstep {
                 if monotonic_ns() >= wake.deadline_ns {
-                    return Ok(());
+                    return Ok(Requests { stop: self.stop });
                 }
                 self.commands.wait_for_input(self.args.wait, WaitLimit::UntilNs(wake.deadline_ns))?;
                 continue;
             }
-            let waited = monotonic_ns() - started;
-            if inbox.current().is_some() && waited >= CANDIDATE_WAIT.as_nanos() as u64 {
-                return Ok(());
+            // Requests taken now are about the ticks after this one.
+            if self.take_requests(inbox, wake.tick + 1)?.stop {
+                return Ok(Requests { stop: true });
             }
-            // A standby answered and the active did not: count a miss (M of them fail over).
-            if inbox.current().is_none() && inbox.standby_ready() && waited >= FAILOVER_WAIT.as_nanos() as u64 {
-                return Ok(());
-            }
-            if waited >= WATCHDOG.as_nanos() as u64 {
-                return Err(RoleError::Watchdog { what: "command", tick: wake.tick, seconds: WATCHDOG.as_secs() });
-            }
-            let slice = if inbox.current().is_some() || inbox.standby_ready() { POLL_SLICE } else { WATCHDOG };
-            self.commands.wait_for_input(self.args.wait, WaitLimit::For(slice))?;
+            self.commands.wait_for_input(self.args.wait, WaitLimit::For(POLL_SLICE))?;
         }
     }
 

@@ -74,9 +74,33 @@ wire_kinds! {
         StopController = 3 => "stop a controller",
         /// `generation` is the standby from now on (0: there is none).
         SetStandby = 4 => "set the standby",
-        /// The supervisor saw the controller of `generation` exit: if it is the active one, the
-        /// plant fails over to the standby at the first tick the standby's command is on time.
-        ControllerDied = 5 => "a controller died",
+        /// The controller of `generation` will not answer: it died, or it is stopped. If it is
+        /// the active one, the plant fails over to the standby at the first tick the standby's
+        /// command is there; if it is the standby, there is none; a shadow is rolled back.
+        ControllerLost = 5 => "a controller was lost",
+        /// The stopped controller of `generation` goes on again.
+        ControllerBack = 6 => "a controller is back",
+        /// The plant has ended after `tick` ticks: the monitor finishes what it has, even if it
+        /// never saw the plant's STOP.
+        FlightEnded = 7 => "the flight ended",
+        /// Lockstep: hold the clock before the next tick until `ReleaseClock` (a controller is
+        /// joining the running flight). Realtime ignores it.
+        HoldClock = 8 => "hold the clock",
+        /// Lockstep: the clock goes on.
+        ReleaseClock = 9 => "release the clock",
+    }
+}
+
+wire_kinds! {
+    /// How a controller was lost (`ControllerLost`'s `count`).
+    pub enum Loss {
+        /// It is stopped (SIGSTOP, a debugger) and may go on again (`ControllerBack`).
+        Stopped = 0 => "stopped",
+        /// It died, or hung and was killed; nothing replaces it.
+        Died = 1 => "died",
+        /// It died, or hung and was killed, and the supervisor is starting a replacement,
+        /// which it will set as the standby.
+        Replaced = 2 => "died; a replacement is starting",
     }
 }
 
@@ -93,8 +117,11 @@ wire_kinds! {
         RolledBackDisagreed = 12 => "rolled back: the shadow disagreed beyond the tolerance",
         /// At `tick` the shadow `generation` sent a non-finite command.
         RolledBackNonFinite = 13 => "rolled back: the shadow sent a non-finite command",
+        /// At `tick` the shadow `generation` was rolled back because its controller was lost
+        /// (it died or was stopped).
+        RolledBackLost = 14 => "rolled back: the shadow's controller was lost (it died or was stopped)",
         /// The active controller missed `count` consecutive deadlines (fewer once reported
-        /// dead); the standby `generation` is active from `tick`.
+        /// lost); the standby `generation` is active from `tick`.
         FailedOver = 20 => "failed over to the standby",
         /// No controller answered and there is no standby: the safe command from `tick`.
         SafeCommand = 21 => "no controller answered: the safe command is applied",
@@ -109,7 +136,10 @@ wire_kinds! {
 impl AckKind {
     /// A switch decision that did not switch.
     pub fn is_rollback(self) -> bool {
-        matches!(self, AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite)
+        matches!(
+            self,
+            AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost
+        )
     }
 
     /// A change of the active generation.
@@ -131,6 +161,8 @@ wire_kinds! {
         RolledBackDisagreed = 12 => "rolled back: the shadow disagreed beyond the tolerance",
         /// Rolled back: the shadow sent a non-finite command.
         RolledBackNonFinite = 13 => "rolled back: the shadow sent a non-finite command",
+        /// Rolled back: the new controller died or was stopped before the switch.
+        RolledBackLost = 14 => "rolled back: the shadow's controller was lost (it died or was stopped)",
         /// The plant refused the switch; nothing changed.
         Refused = 23 => "request refused by the plant (its tick is taken or passed, or too many swaps are pending)",
         /// The new controller did not start (it exited, or did not confirm it was ready).
@@ -147,6 +179,7 @@ impl ReplyKind {
             AckKind::RolledBackNotReady => ReplyKind::RolledBackNotReady,
             AckKind::RolledBackDisagreed => ReplyKind::RolledBackDisagreed,
             AckKind::RolledBackNonFinite => ReplyKind::RolledBackNonFinite,
+            AckKind::RolledBackLost => ReplyKind::RolledBackLost,
             AckKind::Refused => ReplyKind::Refused,
             AckKind::FailedOver | AckKind::SafeCommand | AckKind::StandbySet => return None,
         })
@@ -181,6 +214,11 @@ impl ControlRequest {
     /// A request of `kind` about `generation`.
     pub fn new(kind: RequestKind, generation: u64) -> Self {
         Self { kind: kind.code(), generation, ..Self::default() }
+    }
+
+    /// The controller of `generation` was lost, as `loss` says.
+    pub fn lost(generation: u64, loss: Loss) -> Self {
+        Self { kind: RequestKind::ControllerLost.code(), generation, count: loss.code(), ..Self::default() }
     }
 
     /// A request to switch to `generation` at `tick` ([`AS_SOON_AS_READY`] for as soon as it

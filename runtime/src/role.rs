@@ -10,6 +10,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use crate::channel::{IpcError, WaitStrategy};
+use crate::fault::{BadFault, Fault};
 use crate::clock::Mode;
 use crate::placement::{Granted, PlacementError, RolePlacement};
 
@@ -60,6 +61,8 @@ pub struct RoleArgs {
     /// A controller that is not yet the one the plant applies (a shadow or a standby): it
     /// adopts the applied state before each step until the plant acknowledges it as active.
     pub following: bool,
+    /// Faults to inject into itself, at their ticks (`--fault`, repeatable).
+    pub faults: Vec<Fault>,
 }
 
 /// Protocol flags that cannot be read.
@@ -90,6 +93,9 @@ pub enum RoleArgsError {
     /// A placement that cannot be read.
     #[error(transparent)]
     Placement(#[from] PlacementError),
+    /// A fault that cannot be read.
+    #[error(transparent)]
+    Fault(#[from] BadFault),
 }
 
 impl RoleArgs {
@@ -115,6 +121,9 @@ impl RoleArgs {
         if self.following {
             args.push("--following".into());
         }
+        for fault in &self.faults {
+            args.extend(["--fault".into(), fault.to_string()]);
+        }
         args
     }
 
@@ -124,7 +133,7 @@ impl RoleArgs {
     pub fn parse(args: impl IntoIterator<Item = String>) -> Result<(RoleArgs, Vec<String>), RoleArgsError> {
         let mut rest = Vec::new();
         let (mut run_id, mut mode, mut wait, mut config, mut run_dir, mut placement) = (None, None, None, None, None, None);
-        let (mut generation, mut following) = (0, false);
+        let (mut generation, mut following, mut faults) = (0, false, Vec::new());
         let mut args = args.into_iter();
         while let Some(arg) = args.next() {
             let mut value = |flag: &'static str| args.next().ok_or(RoleArgsError::MissingValue { flag });
@@ -158,6 +167,7 @@ impl RoleArgs {
                     })?
                 }
                 "--following" => following = true,
+                "--fault" => faults.push(Fault::parse(&value("--fault")?)?),
                 _ => rest.push(arg),
             }
         }
@@ -170,6 +180,7 @@ impl RoleArgs {
             placement: placement.ok_or(RoleArgsError::Missing { flag: "--placement" })?,
             generation,
             following,
+            faults,
         };
         Ok((args, rest))
     }

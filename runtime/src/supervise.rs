@@ -3,7 +3,8 @@
 //! non-blocking pipe, its exit seen through a pidfd, its lines read as [`RoleLine`]s and
 //! anything else counted as garbage, reaped when it ends) and [`EventLoop`], which waits on
 //! every child's output and exit, the signals it handles, any other file descriptor (an
-//! iceoryx2 listener's) and a timeout, all at once, in one `poll`.
+//! iceoryx2 listener's) and a timeout, all at once, in one `poll`; a child's stop and continue
+//! (SIGCHLD, then `waitid`) are events too.
 //!
 //! Nothing here waits on one source: a child that prints garbage without end, never becomes
 //! ready, or exits at once costs the loop a bounded read and an event, and its caller deals
@@ -44,6 +45,8 @@ pub struct ChildProcess {
     discarding: bool,
     garbage: u64,
     exit: Option<ExitStatus>,
+    /// Stopped by a signal (SIGSTOP, a debugger) and not continued since.
+    stopped: bool,
 }
 
 fn set_nonblocking(fd: RawFd) -> io::Result<()> {
@@ -94,7 +97,7 @@ impl ChildProcess {
         let stdout = child.stdout.take().expect("stdout is piped");
         set_nonblocking(stdout.as_raw_fd())?;
         let pidfd = pidfd_open(child.id());
-        Ok(Self { child, pidfd, stdout: Some(stdout), buffer: Vec::new(), discarding: false, garbage: 0, exit: None })
+        Ok(Self { child, pidfd, stdout: Some(stdout), buffer: Vec::new(), discarding: false, garbage: 0, exit: None, stopped: false })
     }
 
     /// Its process id.
@@ -110,6 +113,59 @@ impl ChildProcess {
     /// Whether its stdout is closed (every line it printed has been read).
     pub fn closed(&self) -> bool {
         self.stdout.is_none()
+    }
+
+    /// Whether it is stopped (by SIGSTOP or a debugger) and not continued since.
+    pub fn stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// The CPU time it has used so far (user and system), from `/proc`; None once it is gone.
+    pub fn cpu_time(&self) -> Option<std::time::Duration> {
+        if self.exit.is_some() {
+            return None;
+        }
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).ok()?;
+        // The fields after the command name, which is in parentheses and may hold anything.
+        let fields: Vec<&str> = stat.get(stat.rfind(')')? + 2..)?.split(' ').collect();
+        // utime and stime are fields 14 and 15 of the whole line: 12 and 13 after the name.
+        let ticks: u64 = fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+        // SAFETY: sysconf has no preconditions.
+        let per_second = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
+        Some(std::time::Duration::from_nanos(ticks * 1_000_000_000 / per_second))
+    }
+
+    /// Whether it stopped or continued since the last call: `Some(true)` stopped, `Some(false)`
+    /// continued (`waitid` with `WSTOPPED | WCONTINUED`, which leaves its exit to be reaped).
+    fn stop_change(&mut self) -> io::Result<Option<bool>> {
+        if self.exit.is_some() {
+            return Ok(None);
+        }
+        // SAFETY: an all-zero siginfo_t is a valid value for waitid to fill.
+        let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
+        let flags = libc::WSTOPPED | libc::WCONTINUED | libc::WNOHANG;
+        // SAFETY: waitid on this child's pid, writing into `info`.
+        if unsafe { libc::waitid(libc::P_PID, self.child.id(), &mut info, flags) } != 0 {
+            let error = io::Error::last_os_error();
+            // Already reaped elsewhere, or interrupted: nothing to report now.
+            return match error.raw_os_error() {
+                Some(libc::ECHILD) | Some(libc::EINTR) => Ok(None),
+                _ => Err(error),
+            };
+        }
+        // SAFETY: waitid filled `info` for a child (si_pid 0: nothing changed).
+        if unsafe { info.si_pid() } == 0 {
+            return Ok(None);
+        }
+        let change = match info.si_code {
+            libc::CLD_STOPPED | libc::CLD_TRAPPED => Some(true),
+            libc::CLD_CONTINUED => Some(false),
+            _ => None,
+        };
+        if let Some(stopped) = change {
+            self.stopped = stopped;
+        }
+        Ok(change)
     }
 
     /// Lines it printed that were not of the role protocol.
@@ -250,6 +306,10 @@ pub enum Event {
     Closed(usize),
     /// A child ended and was reaped.
     Exited(usize, ExitStatus),
+    /// A child was stopped (SIGSTOP, SIGTSTP, a debugger).
+    Stopped(usize),
+    /// A stopped child was continued.
+    Continued(usize),
     /// A handled signal arrived.
     Signal(i32),
     /// A watched descriptor is readable (its token from [`EventLoop::watch`]).
@@ -259,6 +319,9 @@ pub enum Event {
 /// One loop that waits on children, signals and descriptors at once.
 pub struct EventLoop {
     signals: Vec<(i32, UnixStream, signal_hook::SigId)>,
+    /// SIGCHLD, which the kernel sends when a child stops or continues: the loop looks at the
+    /// children then (a pidfd tells only of their exit).
+    child_signal: (UnixStream, signal_hook::SigId),
     watched: Vec<RawFd>,
 }
 
@@ -274,7 +337,11 @@ impl EventLoop {
             let id = signal_hook::low_level::pipe::register(signal, writer)?;
             handled.push((signal, reader, id));
         }
-        Ok(Self { signals: handled, watched: Vec::new() })
+        let (reader, writer) = UnixStream::pair()?;
+        reader.set_nonblocking(true)?;
+        writer.set_nonblocking(true)?;
+        let id = signal_hook::low_level::pipe::register(libc::SIGCHLD, writer)?;
+        Ok(Self { signals: handled, child_signal: (reader, id), watched: Vec::new() })
     }
 
     /// Watch `fd` for readability; its events carry the returned token.
@@ -289,6 +356,7 @@ impl EventLoop {
         // What each pollfd stands for: (signal index | watched token | child stdout | child exit).
         enum Source {
             Signal(usize),
+            ChildSignal,
             Watched(usize),
             Stdout(usize),
             Exit,
@@ -302,6 +370,7 @@ impl EventLoop {
         for (i, (_, reader, _)) in self.signals.iter().enumerate() {
             push(reader.as_raw_fd(), Source::Signal(i));
         }
+        push(self.child_signal.0.as_raw_fd(), Source::ChildSignal);
         for (i, fd) in self.watched.iter().enumerate() {
             push(*fd, Source::Watched(i));
         }
@@ -343,6 +412,17 @@ impl EventLoop {
                     while matches!(reader.read(&mut bytes), Ok(n) if n > 0) {}
                     events.push(Event::Signal(*signal));
                 }
+                Source::ChildSignal => {
+                    let mut bytes = [0u8; 64];
+                    while matches!(self.child_signal.0.read(&mut bytes), Ok(n) if n > 0) {}
+                    for (i, child) in children.iter_mut().enumerate() {
+                        match child.stop_change()? {
+                            Some(true) => events.push(Event::Stopped(i)),
+                            Some(false) => events.push(Event::Continued(i)),
+                            None => {}
+                        }
+                    }
+                }
                 Source::Watched(token) => events.push(Event::Readable(token)),
                 Source::Stdout(i) => {
                     let mut lines = Vec::new();
@@ -372,5 +452,6 @@ impl Drop for EventLoop {
         for (_, _, id) in self.signals.drain(..) {
             signal_hook::low_level::unregister(id);
         }
+        signal_hook::low_level::unregister(self.child_signal.1);
     }
 }

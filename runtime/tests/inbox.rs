@@ -5,7 +5,7 @@
 //! generation active. The inbox is generic: these tests give it a command of their own.
 
 use runtime::inbox::{Inbox, Refusal};
-use runtime::protocol::{AckKind, ControlRequest, AS_SOON_AS_READY, SWAP_LEAD};
+use runtime::protocol::{AckKind, ControlRequest, Loss, AS_SOON_AS_READY, SWAP_LEAD};
 use runtime::wire::Header;
 
 /// A command of four actuators and a word the inbox never reads.
@@ -34,71 +34,100 @@ fn header(tick: u64, generation: u64) -> Header {
     Header { tick, generation, ..Header::default() }
 }
 
-/// Run ticks 0..=switch with the active generation 1 sending `active(k)` and the shadow
-/// generation 2 sending `shadow(k)` (None: nothing) and `on_time(k)`; returns the inbox and the
-/// outcome at the switch tick.
+/// Run ticks from 0 with the active generation 1 sending `active(k)` and the shadow generation 2
+/// sending `shadow(k)` (None: nothing) and `on_time(k)`, a swap requested at `switch` (given
+/// `within` ticks to become ready, 0 for the default), until the plant decides; returns the
+/// inbox, the decision's tick and outcome, and the command applied then.
 fn fly(
     switch: u64,
+    within: u64,
     required: u64,
     shadow: impl Fn(u64) -> Option<CommandMessage>,
     on_time: impl Fn(u64) -> bool,
-) -> (Inbox<CommandMessage>, AckKind, Option<CommandMessage>) {
+) -> (Inbox<CommandMessage>, u64, AckKind, Option<CommandMessage>) {
     let mut inbox = new_inbox(1, required, 1.0);
-    let scheduled = inbox.schedule(&ControlRequest::swap_at(2, switch, 0), 0);
+    let scheduled = inbox.schedule(&ControlRequest::swap_at(2, switch, within), 0);
     assert_eq!(scheduled, Ok(Some(switch)));
-    for k in 0..=switch {
+    for k in 0..100_000 {
         inbox.begin(k);
         inbox.receive(&header(k, 1), &command(6.0), true);
         if let Some(c) = shadow(k) {
             inbox.receive(&header(k, 2), &c, on_time(k));
         }
-        if k < switch {
-            assert!(!inbox.switching());
-            assert_eq!(inbox.current(), Some(command(6.0)), "tick {k}: the active command");
+        if inbox.switching() {
+            if let Some((applied, decision)) = inbox.decide() {
+                assert_eq!(decision.tick, k);
+                return (inbox, k, decision.outcome, applied);
+            }
         }
+        assert_eq!(inbox.current(), Some(command(6.0)), "tick {k}: the active command until the switch");
     }
-    assert!(inbox.switching());
-    let (applied, decision) = inbox.decide().expect("a decision at the switch tick");
-    (inbox, decision.outcome, applied)
+    panic!("no decision in 100000 ticks");
 }
 
 #[test]
 fn a_ready_agreeing_shadow_takes_over_exactly_at_the_switch_tick() {
-    let (inbox, outcome, applied) = fly(300, 200, |_| Some(command(6.5)), |_| true);
-    assert_eq!(outcome, AckKind::Swapped);
+    let (inbox, tick, outcome, applied) = fly(300, 0, 200, |_| Some(command(6.5)), |_| true);
+    assert_eq!((tick, outcome), (300, AckKind::Swapped));
     assert_eq!(applied, Some(command(6.5)), "the shadow's command for the switch tick is applied");
     assert_eq!(inbox.active, 2);
     assert_eq!(inbox.refused.total(), 0, "shadow commands are not refusals");
 }
 
 #[test]
-fn too_few_consecutive_on_time_commands_roll_back() {
-    // Late at tick 250: only 49 consecutive on-time commands before the switch at 300.
-    let (inbox, outcome, applied) = fly(300, 200, |_| Some(command(6.5)), |k| k != 250);
-    assert_eq!(outcome, AckKind::RolledBackNotReady);
+fn a_shadow_not_ready_at_its_tick_switches_at_the_first_tick_it_is_ready() {
+    // Late at tick 250: only 49 consecutive on-time commands before the switch at 300; the 200
+    // on-time commands of 251..=450 make it ready at 451, and it switches there.
+    let (inbox, tick, outcome, applied) = fly(300, 0, 200, |_| Some(command(6.5)), |k| k != 250);
+    assert_eq!((tick, outcome), (451, AckKind::Swapped));
+    assert_eq!((applied, inbox.active), (Some(command(6.5)), 2));
+    // Late again at 400, with 120 ticks to become ready: given up at 420.
+    let (inbox, tick, outcome, applied) = fly(300, 120, 200, |_| Some(command(6.5)), |k| k != 250 && k != 400);
+    assert_eq!((tick, outcome), (420, AckKind::RolledBackNotReady));
     assert_eq!(applied, Some(command(6.0)), "the old controller's command is applied");
     assert_eq!(inbox.active, 1, "the old generation stays active");
 }
 
 #[test]
-fn a_shadow_that_never_starts_rolls_back() {
-    let (inbox, outcome, applied) = fly(300, 200, |_| None, |_| true);
-    assert_eq!(outcome, AckKind::RolledBackNotReady);
+fn a_shadow_that_never_starts_rolls_back_at_its_give_up_tick() {
+    let (inbox, tick, outcome, applied) = fly(300, 100, 200, |_| None, |_| true);
+    assert_eq!((tick, outcome), (400, AckKind::RolledBackNotReady));
     assert_eq!((applied, inbox.active), (Some(command(6.0)), 1));
+    let (_, tick, outcome, _) = fly(300, 0, 200, |_| None, |_| true);
+    assert_eq!((tick, outcome), (300 + runtime::protocol::READY_WITHIN, AckKind::RolledBackNotReady), "the default give-up time");
 }
 
 #[test]
 fn a_non_finite_shadow_command_rolls_back() {
     let shadow = |k: u64| Some(if k == 150 { command(f64::NAN) } else { command(6.5) });
-    let (inbox, outcome, applied) = fly(400, 200, shadow, |_| true);
-    assert_eq!(outcome, AckKind::RolledBackNonFinite);
+    let (inbox, tick, outcome, applied) = fly(400, 0, 200, shadow, |_| true);
+    assert_eq!((tick, outcome), (151, AckKind::RolledBackNonFinite), "decided at the next tick, not at 400");
     assert_eq!((applied, inbox.active), (Some(command(6.0)), 1));
 }
 
 #[test]
 fn a_disagreeing_shadow_rolls_back() {
-    let (inbox, outcome, _) = fly(300, 200, |_| Some(command(8.0)), |_| true);
-    assert_eq!(outcome, AckKind::RolledBackDisagreed, "2 N apart with a 1 N tolerance");
+    let (inbox, tick, outcome, _) = fly(300, 0, 200, |_| Some(command(8.0)), |_| true);
+    assert_eq!((tick, outcome), (300, AckKind::RolledBackDisagreed), "2 N apart with a 1 N tolerance");
+    assert_eq!(inbox.active, 1);
+}
+
+#[test]
+fn a_lost_shadow_rolls_back_at_the_next_tick() {
+    let mut inbox = new_inbox(1, 200, 1.0);
+    assert_eq!(inbox.schedule(&ControlRequest::swap_at(2, 300, 0), 0), Ok(Some(300)));
+    for k in 0..=100 {
+        inbox.begin(k);
+        inbox.receive(&header(k, 1), &command(6.0), true);
+        inbox.receive(&header(k, 2), &command(6.0), true);
+        assert!(!inbox.switching());
+    }
+    inbox.controller_lost(2, Loss::Died);
+    inbox.begin(101);
+    inbox.receive(&header(101, 1), &command(6.0), true);
+    assert!(inbox.switching() && inbox.complete(), "decided at once: nothing to wait for");
+    let (applied, decision) = inbox.decide().expect("a decision");
+    assert_eq!((decision.tick, decision.outcome, applied), (101, AckKind::RolledBackLost, Some(command(6.0))));
     assert_eq!(inbox.active, 1);
 }
 
@@ -298,19 +327,19 @@ fn a_miss_the_standby_shared_is_held_and_not_counted_against_the_active_controll
 }
 
 #[test]
-fn a_death_reported_by_the_supervisor_fails_over_at_the_first_on_time_standby_command() {
+fn a_loss_reported_by_the_supervisor_fails_over_at_the_first_on_time_standby_command() {
     use runtime::inbox::Resolution;
     let mut inbox = new_inbox(1, 200, 1.0);
     inbox.set_standby(2).expect("accepted");
     // The death of a generation that is not active changes nothing.
-    inbox.controller_died(7);
+    inbox.controller_lost(7, Loss::Died);
     inbox.begin(0);
     inbox.receive(&header(0, 2), &command(6.2), true);
     assert_eq!(inbox.resolve(3, false), Resolution::Hold, "one miss of three");
     // The active is reported dead; tick 1's standby command is late (the dying process's
     // teardown on the same core), tick 2's is on time: the standby takes over at tick 2, on the
     // second miss that counted, not the third.
-    inbox.controller_died(1);
+    inbox.controller_lost(1, Loss::Died);
     for (k, on_time) in [(1, false), (2, true)] {
         inbox.begin(k);
         inbox.receive(&header(k, 2), &command(6.2), on_time);
@@ -318,4 +347,72 @@ fn a_death_reported_by_the_supervisor_fails_over_at_the_first_on_time_standby_co
         assert_eq!(inbox.resolve(3, false), expected, "tick {k}");
     }
     assert_eq!((inbox.active, inbox.standby), (2, None));
+}
+
+#[test]
+fn a_stopped_active_controller_without_a_standby_is_waited_for_and_a_dead_one_is_not() {
+    use runtime::inbox::Resolution;
+    // Stopped: nothing completes the tick (a lockstep flight pauses) until it is back and answers.
+    let mut inbox = new_inbox(1, 200, 1.0);
+    inbox.begin(0);
+    inbox.controller_lost(1, Loss::Stopped);
+    assert!(!inbox.complete(), "a stopped controller may come back: lockstep waits");
+    inbox.controller_back(1);
+    inbox.receive(&header(0, 1), &command(6.0), true);
+    assert!(inbox.complete());
+    assert_eq!(inbox.resolve(3, false), Resolution::Served(command(6.0)));
+    // Died: the tick is complete at once; held M times, then the safe command.
+    inbox.controller_lost(1, Loss::Died);
+    let resolutions: Vec<_> = (1..6)
+        .map(|k| {
+            inbox.begin(k);
+            assert!(inbox.complete(), "tick {k}: nothing to wait for");
+            inbox.resolve(3, false)
+        })
+        .collect();
+    use Resolution::{Hold, Safe};
+    assert_eq!(resolutions, [Hold, Hold, Hold, Safe, Safe]);
+}
+
+#[test]
+fn a_replaced_active_controller_is_held_once_then_the_replacement_takes_over_at_the_next_tick() {
+    use runtime::inbox::Resolution;
+    let mut inbox = new_inbox(1, 200, 1.0);
+    inbox.begin(0);
+    inbox.receive(&header(0, 1), &command(6.0), true);
+    assert_eq!(inbox.resolve(3, false), Resolution::Served(command(6.0)));
+    // Dies at tick 1, before its command; a replacement is starting.
+    inbox.begin(1);
+    inbox.controller_lost(1, Loss::Replaced);
+    assert!(inbox.complete(), "the dead one's tick is held");
+    assert_eq!(inbox.resolve(3, false), Resolution::Hold);
+    assert!(inbox.awaiting_replacement(), "lockstep waits before tick 2 until the replacement is the standby");
+    inbox.set_standby(2).expect("accepted");
+    assert!(!inbox.awaiting_replacement());
+    inbox.begin(2);
+    assert!(!inbox.complete(), "waits for the replacement's command of tick 2");
+    inbox.receive(&header(2, 2), &command(6.1), true);
+    assert!(inbox.complete());
+    assert_eq!(inbox.resolve(3, false), Resolution::FailedOver { command: command(6.1), generation: 2, misses: 2 });
+    assert_eq!((inbox.active, inbox.standby, inbox.active_lost()), (2, None, None));
+}
+
+#[test]
+fn a_stopped_active_controller_with_a_standby_fails_over_at_the_tick_it_stopped_at() {
+    use runtime::inbox::Resolution;
+    let mut inbox = new_inbox(1, 200, 1.0);
+    inbox.set_standby(2).expect("accepted");
+    inbox.begin(40);
+    inbox.receive(&header(40, 2), &command(6.2), true);
+    assert!(!inbox.complete(), "the active's command is awaited while it runs");
+    inbox.controller_lost(1, Loss::Stopped);
+    assert!(inbox.complete());
+    assert_eq!(inbox.resolve(3, false), Resolution::FailedOver { command: command(6.2), generation: 2, misses: 1 });
+    // Back after the failover: nothing changes, its commands are refused as inactive.
+    inbox.controller_back(1);
+    inbox.begin(41);
+    inbox.receive(&header(41, 1), &command(6.0), true);
+    inbox.receive(&header(41, 2), &command(6.2), true);
+    assert_eq!(inbox.resolve(3, false), Resolution::Served(command(6.2)));
+    assert_eq!((inbox.active, inbox.refused.inactive_generation), (2, 1));
 }

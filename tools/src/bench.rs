@@ -296,7 +296,7 @@ impl RoleProcess {
                 }
                 Event::Closed(_) => self.closed = true,
                 Event::Exited(..) => self.exited = true,
-                Event::Signal(_) | Event::Readable(_) => {}
+                Event::Signal(_) | Event::Readable(_) | Event::Stopped(_) | Event::Continued(_) => {}
             }
         }
         Ok(())
@@ -488,6 +488,7 @@ fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Res
         executable: std::env::current_exe().context("cannot find the kestrel executable")?,
         live: false,
         handle_signals: false,
+        faults: Vec::new(),
     })?;
     let run_directory = flight.run_dir().to_path_buf();
     // On a thread of its own: the supervisor applies its placement (a core, a policy) to the

@@ -31,7 +31,7 @@ use hdrhistogram::Histogram;
 use runtime::channel::{Delivery, IpcError, Namespace, WaitLimit, WaitStrategy};
 use runtime::clock::{monotonic_ns, sleep_until_ns};
 use runtime::ledger::{histogram, HISTOGRAM_MAX_NS};
-use runtime::pipeline::{budget_ns, WARMUP_ROUNDS, WATCHDOG};
+use runtime::pipeline::{budget_ns, WARMUP_ROUNDS, WARMUP_WATCHDOG};
 use runtime::placement::{self, RolePlacement};
 use runtime::role::{prepare_role_process, say_ready, say_report};
 use runtime::wire::{Flag, Header};
@@ -207,10 +207,10 @@ fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport>
                     break 'reply;
                 }
             }
-            if monotonic_ns() - started >= WATCHDOG.as_nanos() as u64 {
-                bail!("transport floor warm-up: no reply to round {round} within {} s", WATCHDOG.as_secs());
+            if monotonic_ns() - started >= WARMUP_WATCHDOG.as_nanos() as u64 {
+                bail!("transport floor warm-up: no reply to round {round} within {} s", WARMUP_WATCHDOG.as_secs());
             }
-            commands.wait_for_input(args.wait, WaitLimit::For(WATCHDOG))?;
+            commands.wait_for_input(args.wait, WaitLimit::For(WARMUP_WATCHDOG))?;
         }
     }
     let period = period_ns(args.rate);

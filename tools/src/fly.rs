@@ -12,7 +12,7 @@ use graph::ScenarioId;
 use runtime::pipeline::Mode;
 use runtime::placement::GraphPlacement;
 
-use crate::flight::{Flight, FlightPlan, Program, ScheduledSwap};
+use crate::flight::{FaultRole, Flight, FlightPlan, PlannedFault, Program, ScheduledSwap};
 use crate::sim::{load_config, scenario_config};
 
 #[derive(Args, Debug, Clone)]
@@ -71,6 +71,68 @@ pub struct FlyArgs {
     /// dies with no standby (the plant takes it over once it answers).
     #[arg(long)]
     pub restart: bool,
+    /// Inject a fault: `TIME:ACTION:ROLE[:DURATION]`, TIME as for --swap-at (`3s` or a tick);
+    /// ACTION kill, stop (SIGSTOP, then SIGCONT after DURATION), stall (busy for DURATION inside
+    /// one tick) or nan (non-finite commands, to the end or for DURATION); ROLE plant, observer,
+    /// controller (the active one), standby, monitor or supervisor (kill only). DURATION as
+    /// `50ms`, `2s`, `300us`. Repeatable.
+    #[arg(long, value_name = "TIME:ACTION:ROLE[:DURATION]")]
+    pub fault: Vec<String>,
+}
+
+/// A flight time, `20s` / `1.5s` in seconds or `20000` in ticks of `dt`: its tick.
+fn parse_time(time: &str, dt: f64) -> Option<u64> {
+    match time.strip_suffix('s') {
+        Some(seconds) => seconds.parse::<f64>().ok().filter(|s| s.is_finite() && *s >= 0.0 && *s < 1e9).map(|s| (s / dt).round() as u64),
+        None => time.parse::<u64>().ok(),
+    }
+}
+
+/// A duration, `50ms`, `2s`, `300us`, from 1 µs to an hour: nanoseconds.
+fn parse_duration(text: &str) -> Option<u64> {
+    let (number, scale) = [("us", 1e3), ("ms", 1e6), ("s", 1e9)].into_iter().find_map(|(unit, scale)| Some((text.strip_suffix(unit)?, scale)))?;
+    let ns = number.parse::<f64>().ok().filter(|n| n.is_finite())? * scale;
+    (1e3..=3.6e12).contains(&ns).then_some(ns.round() as u64)
+}
+
+/// `TIME:ACTION:ROLE[:DURATION]` (see `--fault`): the fault, checked against the flight (its
+/// ticks of `dt`, whether it has a standby).
+fn parse_fault(text: &str, dt: f64, ticks: u64, standby: bool) -> anyhow::Result<PlannedFault> {
+    use runtime::fault::{Fault, FaultAction};
+    let allowed = format!(
+        "TIME:ACTION:ROLE[:DURATION] with TIME in seconds (3s) or ticks (3000) inside the flight, ACTION kill, stop, stall or nan, ROLE one of {}, DURATION as 50ms, 2s or 300us (stop and stall need one)",
+        FaultRole::ALLOWED
+    );
+    let parts: Vec<&str> = text.split(':').collect();
+    let bad = |why: &str| anyhow!("--fault {text:?}: {why}; expected {allowed}");
+    let (time, action, role, duration) = match parts[..] {
+        [time, action, role] => (time, action, role, None),
+        [time, action, role, duration] => (time, action, role, Some(duration)),
+        _ => return Err(bad("not four fields or three")),
+    };
+    let tick = parse_time(time, dt).filter(|t| *t < ticks).ok_or_else(|| bad(&format!("{time:?} is not a time inside the flight")))?;
+    let role = FaultRole::parse(role).ok_or_else(|| bad(&format!("{role:?} is not a role")))?;
+    let ns = duration.map(|d| parse_duration(d).ok_or_else(|| bad(&format!("{d:?} is not a duration from 1us to 3600s")))).transpose()?;
+    let action = match (action, ns) {
+        ("kill", None) => FaultAction::Kill,
+        ("kill", Some(_)) => return Err(bad("kill takes no duration")),
+        ("stop", Some(ns)) => FaultAction::Stop { ns },
+        ("stall", Some(ns)) => FaultAction::Stall { ns },
+        ("stop" | "stall", None) => return Err(bad(&format!("{action} needs a duration"))),
+        ("nan", ns) => FaultAction::NonFinite { ticks: ns.map(|ns| ((ns as f64 * 1e-9 / dt).round() as u64).max(1)) },
+        _ => return Err(bad(&format!("{action:?} is not an action"))),
+    };
+    match (role, action) {
+        (FaultRole::Supervisor, FaultAction::Kill) => {}
+        (FaultRole::Supervisor, _) => return Err(bad("the supervisor can only be killed")),
+        (FaultRole::Controller | FaultRole::Standby, _) => {}
+        (_, FaultAction::NonFinite { .. }) => return Err(bad("only a controller (controller, standby) sends non-finite commands")),
+        _ => {}
+    }
+    if role == FaultRole::Standby && !standby {
+        return Err(bad("the flight has no standby (give --standby LAW)"));
+    }
+    Ok(PlannedFault { role, fault: Fault { tick, action, if_active: false } })
 }
 
 /// `TIME:LAW` with TIME in seconds (`20s`, `1.5s`) or ticks (`20000`), late enough for the
@@ -78,10 +140,7 @@ pub struct FlyArgs {
 fn parse_swap(text: &str, dt: f64, ticks: u64, required: u64) -> anyhow::Result<ScheduledSwap> {
     let allowed = "TIME:LAW, TIME in seconds (20s) or ticks (20000) inside the flight, LAW one of dsmndobc, pd, smc";
     let (time, law) = text.split_once(':').ok_or_else(|| anyhow!("--swap-at {text:?}: expected {allowed}"))?;
-    let tick = match time.strip_suffix('s') {
-        Some(seconds) => seconds.parse::<f64>().ok().filter(|s| s.is_finite() && *s > 0.0).map(|s| (s / dt).round() as u64),
-        None => time.parse::<u64>().ok(),
-    };
+    let tick = parse_time(time, dt);
     let law = LawKind::parse(law);
     match (tick, law) {
         (Some(tick), Some(_)) if tick > 0 && tick < required => bail!(
@@ -139,6 +198,12 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     if swaps.len() > runtime::inbox::MAX_SHADOWS {
         bail!("--swap-at given {} times: at most {} swaps can be pending in one flight", swaps.len(), runtime::inbox::MAX_SHADOWS);
     }
+    let mut faults = args
+        .fault
+        .iter()
+        .map(|text| parse_fault(text, config.plant.dt, ticks, args.standby.is_some()))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    faults.sort_by_key(|f| f.fault.tick);
     let controller = match &args.controller_exec {
         Some(path) => {
             let mut argv = vec![resolve_executable("--controller-exec", &path.display().to_string())?.display().to_string()];
@@ -160,6 +225,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         executable: std::env::current_exe().context("cannot find the kestrel executable")?,
         live: std::io::stderr().is_terminal(),
         handle_signals: true,
+        faults,
     })
 }
 

@@ -87,8 +87,8 @@ pub fn run_role_process(role: RoleKind, args: Vec<String>) -> Result<(), RolePro
             run_controller(&args, runtime::role::say_ready)?;
         }
         RoleKind::Monitor => {
-            unexpected(&rest)?;
-            let report = crate::monitor::run_monitor(&args)?;
+            let own = crate::monitor::MonitorArgs::parse(&rest).map_err(RoleProcessError::Flag)?;
+            let report = crate::monitor::run_monitor(&args, &own)?;
             runtime::role::say_report(&report);
         }
     }

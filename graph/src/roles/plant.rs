@@ -120,6 +120,8 @@ pub struct PlantReport {
     pub safe_command_ticks: u64,
     /// The first of them.
     pub safe_command_from: Option<u64>,
+    /// The last tick applied the safe command: no controller was answering at the end.
+    pub ended_on_safe_command: bool,
     /// Its process id.
     pub pid: u32,
 }
@@ -194,6 +196,7 @@ impl PlantRole {
                 held_ticks: 0,
                 safe_command_ticks: 0,
                 safe_command_from: None,
+                ended_on_safe_command: false,
                 pid: std::process::id(),
             },
         })
@@ -203,10 +206,15 @@ impl PlantRole {
     /// stop, or a divergence.
     pub fn run(mut self, announce: impl FnOnce(&Granted)) -> Result<PlantReport, RoleProcessError> {
         announce(&self.endpoint.apply_placement());
-        self.endpoint.warm_up()?;
+        if !self.endpoint.warm_up()? {
+            self.report.stopped_early = true;
+            return self.finish(0);
+        }
         let mut tick = 0;
         while tick < self.rules.end_tick() {
-            let stop = self.endpoint.take_requests(&mut self.inbox, tick)?.stop;
+            // A stop asked for while the last tick waited (lockstep) is among these.
+            let mut stop = self.endpoint.take_requests(&mut self.inbox, tick)?.stop;
+            stop |= self.endpoint.hold(&mut self.inbox, tick)?.stop;
             self.inbox.begin(tick);
             if stop {
                 self.report.stopped_early = true;
@@ -351,6 +359,7 @@ impl PlantRole {
         report.sequence = self.inbox.sequence;
         report.ticks = tick;
         report.runtime_misses = report.misses - report.platform_misses;
+        report.ended_on_safe_command = self.on_safe_command;
         report.truth_digest = self.plant.truth_digest().hex();
         report.command_digest = self.plant.command_digest().hex();
         Ok(self.report)

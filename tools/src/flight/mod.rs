@@ -16,9 +16,11 @@ use controller::LawKind;
 use graph::Config;
 use runtime::channel::Namespace;
 use runtime::pipeline::Mode;
+use runtime::fault::Fault;
 use runtime::placement::{self, Environment, GraphPlacement, Role};
+use serde::{Deserialize, Serialize};
 
-pub use report::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightReport};
+pub use report::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightReport, MonitorSegment, Outcome};
 
 /// What a controller process runs: a law of `kestrel role controller`, or an executable of
 /// one's own that speaks the runtime's protocol (`examples/external_pd`).
@@ -49,6 +51,58 @@ pub struct ScheduledSwap {
     pub law: LawKind,
 }
 
+/// Whom a fault of `kestrel fly --fault` is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultRole {
+    /// The plant process.
+    Plant,
+    /// The observer process.
+    Observer,
+    /// Whichever controller is active at the fault's tick.
+    Controller,
+    /// The standby controller started with `--standby`.
+    Standby,
+    /// The monitor process.
+    Monitor,
+    /// The supervisor itself (kill only).
+    Supervisor,
+}
+
+impl FaultRole {
+    /// Every role, in the order of the fault matrix.
+    pub const ALL: [FaultRole; 6] =
+        [FaultRole::Plant, FaultRole::Observer, FaultRole::Controller, FaultRole::Standby, FaultRole::Monitor, FaultRole::Supervisor];
+    /// The roles in words, for messages.
+    pub const ALLOWED: &'static str = "plant, observer, controller (the active one), standby, monitor, supervisor";
+
+    /// The role's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultRole::Plant => "plant",
+            FaultRole::Observer => "observer",
+            FaultRole::Controller => "controller",
+            FaultRole::Standby => "standby",
+            FaultRole::Monitor => "monitor",
+            FaultRole::Supervisor => "supervisor",
+        }
+    }
+
+    /// The role named `text`.
+    pub fn parse(text: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.name() == text)
+    }
+}
+
+/// A fault planned for a flight (`kestrel fly --fault`): what happens to whom, at which tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlannedFault {
+    /// Whom it is for.
+    pub role: FaultRole,
+    /// What happens, at which tick.
+    pub fault: Fault,
+}
+
 /// Everything a flight needs, checked before anything starts.
 #[derive(Debug, Clone)]
 pub struct FlightPlan {
@@ -77,6 +131,8 @@ pub struct FlightPlan {
     pub live: bool,
     /// Handle SIGINT and SIGTERM (stop the clock, end cleanly) while flying.
     pub handle_signals: bool,
+    /// Faults to inject (`--fault`), in tick order.
+    pub faults: Vec<PlannedFault>,
 }
 
 /// A prepared flight: its run id and directory exist, its configuration is written.

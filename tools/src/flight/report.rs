@@ -10,6 +10,8 @@ use runtime::pipeline::{ControllerReport, Mode};
 use runtime::placement::{Environment, Granted};
 use serde::{Deserialize, Serialize};
 
+use super::PlannedFault;
+
 /// A flight's report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FlightReport {
@@ -56,6 +58,57 @@ pub struct FlightReport {
     pub namespace_leftovers: Vec<String>,
     /// The platform the flight ran on.
     pub environment: Environment,
+    /// The faults planned with `--fault` (what became of each is in `deaths` and `events`).
+    pub faults: Vec<PlannedFault>,
+    /// The monitor's log segments: one, unless the monitor was lost and restarted.
+    pub monitor_segments: Vec<MonitorSegment>,
+    /// How the flight ended, which its exit status says.
+    pub outcome: Outcome,
+}
+
+/// How a flight ended (docs/architecture.md, "Exit status").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// Flown to its end, every record whole.
+    Completed,
+    /// The state left its bounds: the flight stopped at the divergence.
+    Diverged,
+    /// A process the flight could not do without was lost (the plant, the observer), or no
+    /// controller was left and the vehicle ended on the safe command.
+    LostProcess,
+    /// Flown to its end, but a record is incomplete or could not be written (the monitor was
+    /// lost, or its disk was full).
+    RecordsIncomplete,
+    /// A signal (Ctrl-C, SIGTERM) stopped it.
+    Interrupted,
+}
+
+impl Outcome {
+    /// The outcome in words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Outcome::Completed => "completed",
+            Outcome::Diverged => "diverged",
+            Outcome::LostProcess => "lost a process it could not do without",
+            Outcome::RecordsIncomplete => "completed, but a record is incomplete",
+            Outcome::Interrupted => "interrupted",
+        }
+    }
+}
+
+/// One segment of the monitor's records: the first covers the flight from tick 0; a restarted
+/// monitor writes the next, from the first tick it sees.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MonitorSegment {
+    /// Its flight log, relative to the run directory.
+    pub flight_log: String,
+    /// The plant's tick when it started (0 for the first).
+    pub started_at_tick: u64,
+    /// How it ended: its report, or how it was lost.
+    pub ended: String,
+    /// Its report, if it gave one.
+    pub report: Option<MonitorReport>,
 }
 
 /// A process that ended without its report, or with a failure.
@@ -135,6 +188,16 @@ pub enum EventKind {
     Refused,
     /// A replacement standby did not start.
     RestartFailed,
+    /// A process was stopped (SIGSTOP, a debugger).
+    Stopped,
+    /// A stopped process was continued.
+    Continued,
+    /// A process was judged hung and killed.
+    Hung,
+    /// A retired controller did not end in time and was killed.
+    RetiredKilled,
+    /// The monitor was lost and a new one started, writing a new log segment.
+    MonitorRestarted,
 }
 
 impl EventKind {

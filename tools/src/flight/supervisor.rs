@@ -21,17 +21,21 @@ use graph::monitor::{MonitorReport, Status};
 use graph::roles::{ObserverReport, PlantArgs, PlantReport, ScheduledSwitch};
 use graph::Config;
 use runtime::channel::{Delivery, Namespace, Node, Receiver, Sender};
+use runtime::clock::Mode;
+use runtime::fault::{Fault, FaultAction};
 use runtime::pipeline::{ControllerReport, TickReader, FIRST_GENERATION};
 use runtime::placement::{Environment, Granted, Role};
 use runtime::protocol::{
-    AckKind, ControlAck, ControlRequest, ReplyKind, RequestKind, SwapReply, SwapRequest, AS_SOON_AS_READY, CONTROL, CONTROL_ACK,
-    SWAP_REPLY, SWAP_REQUEST,
+    AckKind, ControlAck, ControlRequest, Loss, ReplyKind, RequestKind, SwapReply, SwapRequest, AS_SOON_AS_READY, CONTROL,
+    CONTROL_ACK, SWAP_REPLY, SWAP_REQUEST,
 };
 use runtime::role::{RoleArgs, RoleLine};
 use runtime::supervise::{ChildLine, ChildProcess, Event, EventLoop};
 use runtime::wire::Header;
 
-use super::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightPlan, FlightReport, Program};
+use super::{
+    ControllerRecord, Death, Duty, EventKind, FaultRole, FlightEvent, FlightPlan, FlightReport, MonitorSegment, Outcome, Program,
+};
 
 /// How long a started process has to confirm it is ready.
 const READY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -47,6 +51,26 @@ const LIVE_EVERY: Duration = Duration::from_millis(250);
 /// pipe) before the supervisor stops reading it.
 const OUTPUT_AFTER_EXIT: Duration = Duration::from_secs(2);
 
+/// How long a retired controller (asked to stop after a swap, a rollback or a failover) has to
+/// end while it runs; then it is killed (a hung one never reads the request). A stopped one is
+/// given this from when it continues.
+const RETIRE_GRACE: Duration = Duration::from_secs(5);
+
+/// Lockstep: CPU time a process may use while the plant's tick stands still before it is judged
+/// hung (and killed, which a standby then takes over from). CPU time, not wall time: a slow
+/// process on a loaded machine makes the tick advance long before it has used this much, and a
+/// stopped or sleeping one uses none.
+const HANG_CPU: Duration = Duration::from_secs(5);
+
+/// Lockstep: how often the supervisor looks for a hung process while the tick stands still.
+const HANG_CHECK: Duration = Duration::from_secs(1);
+
+/// Monitors started in one flight, at most: the first and its replacements.
+const MAX_MONITORS: u32 = 4;
+
+/// How often the supervisor reads the tick while a fault of its own is due.
+const OWN_FAULT_POLL: Duration = Duration::from_millis(1);
+
 /// What to do once a started process confirms it is ready.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum OnReady {
@@ -54,8 +78,11 @@ enum OnReady {
     StartNext,
     /// A requested swap's shadow: ask the plant to switch as soon as it is ready.
     RequestSwap { request_id: u64 },
-    /// A replacement standby: tell the plant.
-    SetStandby,
+    /// A replacement standby (of the active generation `replacing`, if it died without a
+    /// standby): tell the plant.
+    SetStandby { replacing: Option<u64> },
+    /// A replacement monitor: nothing to do but note it.
+    Nothing,
 }
 
 /// A process to start.
@@ -84,6 +111,24 @@ struct Member {
     judged: bool,
     killed_after_the_plant: bool,
     garbage_told: bool,
+    /// The stop faults planned for it, (tick, how long in ns), in tick order: when it stops,
+    /// the first is the one it carried out, and it is continued after its duration.
+    planned_stops: VecDeque<(u64, u64)>,
+    /// When to continue it (a planned stop).
+    resume_at: Option<Instant>,
+    /// A retired controller: until when it may take to end.
+    retire_by: Option<Instant>,
+    /// Killed by the supervisor: why (hung, or retired and not ending).
+    killed_because: Option<String>,
+    /// Its CPU time when the plant's tick last advanced (lockstep's hang check).
+    cpu_at_progress: Option<Duration>,
+    /// A monitor's segment number (1 for the first).
+    segment: u32,
+    /// Lockstep: a controller joining the running flight, for which the clock is held until it
+    /// is ready (or has failed to be).
+    holds_clock: bool,
+    /// The plant's tick when it was started.
+    started_at_tick: u64,
 }
 
 impl Member {
@@ -126,6 +171,14 @@ struct Supervisor<'a> {
     plant_ended: Option<Instant>,
     status: Option<Status>,
     last_live: Instant,
+    /// The plant's tick at the last hang check, and when it last changed.
+    progress: (u64, Instant),
+    next_hang_check: Instant,
+    /// The supervisor's own kill, if one is planned: its tick.
+    own_fault: Option<u64>,
+    /// The monitors told that the plant has ended.
+    end_told: bool,
+    monitors_started: u32,
 }
 
 /// Supervise the flight of `plan` as run `run_id` in `run_dir` (its `config.toml` written), to
@@ -165,6 +218,11 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         plant_ended: None,
         status: None,
         last_live: Instant::now(),
+        progress: (0, Instant::now()),
+        next_hang_check: Instant::now(),
+        own_fault: plan.faults.iter().find(|f| f.role == FaultRole::Supervisor).map(|f| f.fault.tick),
+        end_told: false,
+        monitors_started: 0,
     };
     supervisor.plan_start_up();
     supervisor.launch_next();
@@ -175,6 +233,8 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
                 Event::Line(i, line) => supervisor.line(i, line),
                 Event::Closed(i) => supervisor.closed(i),
                 Event::Exited(i, _) => supervisor.exited(i),
+                Event::Stopped(i) => supervisor.stopped(i),
+                Event::Continued(i) => supervisor.continued(i),
                 Event::Signal(_) => supervisor.interrupted = true,
                 Event::Readable(token) if token == acks_token => supervisor.acknowledgements()?,
                 Event::Readable(token) if token == requests_token => supervisor.swap_requests()?,
@@ -198,7 +258,8 @@ impl Supervisor<'_> {
     /// which starts the clock.
     fn plan_start_up(&mut self) {
         let plan = self.plan;
-        self.launches.push_back(Launch::Role(Role::Monitor, Vec::new()));
+        let monitor = self.monitor_args();
+        self.launches.push_back(Launch::Role(Role::Monitor, monitor));
         self.launches.push_back(Launch::Role(Role::Observer, Vec::new()));
         self.launches.push_back(Launch::Controller { generation: FIRST_GENERATION, program: plan.controller.clone(), duty: Duty::Active });
         let mut plant = PlantArgs::default();
@@ -241,8 +302,8 @@ impl Supervisor<'_> {
         }
     }
 
-    /// The role arguments of a process of this run.
-    fn role_args(&self, role: Role, config: &Path, generation: u64, following: bool) -> RoleArgs {
+    /// The role arguments of a process of this run, with the faults planned for it.
+    fn role_args(&self, role: Role, config: &Path, generation: u64, following: bool, faults: Vec<Fault>) -> RoleArgs {
         RoleArgs {
             run_id: self.run_id.to_string(),
             mode: self.plan.mode,
@@ -252,14 +313,48 @@ impl Supervisor<'_> {
             placement: *self.plan.placement.get(role),
             generation,
             following,
+            faults,
         }
     }
 
+    /// The faults planned for `role` (the first monitor's only: a replacement is not killed
+    /// again).
+    fn faults_of(&self, role: FaultRole) -> Vec<Fault> {
+        self.plan.faults.iter().filter(|f| f.role == role).map(|f| f.fault).collect()
+    }
+
+    /// The faults a controller of `generation` started as `duty` carries: every controller
+    /// carries those of "the active controller", and does them if it is active at the tick; the
+    /// first standby those of the standby.
+    fn controller_faults(&self, generation: u64, duty: Duty) -> Vec<Fault> {
+        let mut faults: Vec<Fault> = self.faults_of(FaultRole::Controller).into_iter().map(|f| Fault { if_active: true, ..f }).collect();
+        if duty == Duty::Standby && self.plan.standby.is_some() && generation == FIRST_GENERATION + 1 {
+            faults.extend(self.faults_of(FaultRole::Standby));
+        }
+        faults.sort_by_key(|f| f.tick);
+        faults
+    }
+
+    /// The next monitor's own arguments: its segment and the generation active now.
+    fn monitor_args(&mut self) -> Vec<String> {
+        self.monitors_started += 1;
+        vec!["--segment".into(), self.monitors_started.to_string(), "--active-generation".into(), self.active.to_string()]
+    }
+
     fn start_role(&mut self, role: Role, extra: &[String]) -> anyhow::Result<()> {
-        let args = self.role_args(role, &self.run_dir.join("config.toml"), 0, false);
+        let faults = match role {
+            Role::Plant => self.faults_of(FaultRole::Plant),
+            Role::Observer => self.faults_of(FaultRole::Observer),
+            Role::Monitor if self.monitors_started == 1 => self.faults_of(FaultRole::Monitor),
+            _ => Vec::new(),
+        };
+        let args = self.role_args(role, &self.run_dir.join("config.toml"), 0, false, faults);
         let mut command = Command::new(&self.plan.executable);
         command.args(["role", role.name()]).args(args.to_args()).args(extra);
-        self.spawn(command, Member::new(role, None, None, None, OnReady::StartNext))
+        let on_ready = if role == Role::Monitor && self.monitors_started > 1 { OnReady::Nothing } else { OnReady::StartNext };
+        let mut member = Member::new(role, None, None, None, on_ready, &args.faults);
+        member.segment = if role == Role::Monitor { self.monitors_started } else { 0 };
+        self.spawn(command, member)
     }
 
     /// Write the setup of controller `generation` running `program` from `config`: what it
@@ -275,7 +370,7 @@ impl Supervisor<'_> {
     }
 
     fn start_controller(&mut self, generation: u64, program: &Program, duty: Duty, setup: &Path, on_ready: OnReady) -> anyhow::Result<()> {
-        let args = self.role_args(Role::Controller, setup, generation, duty != Duty::Active);
+        let args = self.role_args(Role::Controller, setup, generation, duty != Duty::Active, self.controller_faults(generation, duty));
         let mut command = match program {
             Program::Law(_) => {
                 let mut command = Command::new(&self.plan.executable);
@@ -289,10 +384,23 @@ impl Supervisor<'_> {
             }
         };
         command.args(args.to_args());
-        self.spawn(command, Member::new(Role::Controller, Some(generation), Some(duty), Some(program.clone()), on_ready))
+        let mut member = Member::new(Role::Controller, Some(generation), Some(duty), Some(program.clone()), on_ready, &args.faults);
+        // Lockstep: a controller joining a running flight connects while the clock is held, so
+        // that no backlog of ticks waits in its buffers (back-pressure would make a cycle of it).
+        member.holds_clock = self.flying() && self.plan.mode == Mode::Lockstep;
+        if member.holds_clock {
+            self.send(ControlRequest::new(RequestKind::HoldClock, generation));
+        }
+        let holds_clock = member.holds_clock;
+        let spawned = self.spawn(command, member);
+        if spawned.is_err() && holds_clock && !self.members.iter().any(|m| m.holds_clock) {
+            self.send(ControlRequest::new(RequestKind::ReleaseClock, generation));
+        }
+        spawned
     }
 
-    fn spawn(&mut self, mut command: Command, member: Member) -> anyhow::Result<()> {
+    fn spawn(&mut self, mut command: Command, mut member: Member) -> anyhow::Result<()> {
+        member.started_at_tick = self.ports.ticks.tick();
         let label = member.label();
         let child = ChildProcess::spawn(&mut command).with_context(|| format!("cannot start the {label} process"))?;
         self.members.push(member);
@@ -300,9 +408,17 @@ impl Supervisor<'_> {
         Ok(())
     }
 
+    /// The clock goes on once no joining controller holds it.
+    fn release_clock(&mut self, i: usize) {
+        if std::mem::take(&mut self.members[i].holds_clock) && !self.members.iter().any(|m| m.holds_clock) {
+            self.send(ControlRequest::new(RequestKind::ReleaseClock, self.members[i].generation.unwrap_or(0)));
+        }
+    }
+
     /// A started process did not become ready: it is killed; what follows depends on why it was
     /// started.
     fn start_failed(&mut self, i: usize, why: String) {
+        self.release_clock(i);
         let member = &mut self.members[i];
         member.ready_by = None;
         member.judged = true;
@@ -320,15 +436,26 @@ impl Supervisor<'_> {
                 let reply = SwapReply::new(request_id, ReplyKind::FailedToStart, generation, self.ports.ticks.tick(), 0.0, &message);
                 let _ = self.ports.replies.send(Header::default(), reply);
             }
-            OnReady::SetStandby => {
+            OnReady::SetStandby { replacing } => {
                 let tick = self.ports.ticks.tick();
                 self.note(&format!("tick {tick}: the replacement standby did not start: {message}"));
                 self.events.push(FlightEvent::new(tick, EventKind::RestartFailed, message, generation));
+                if let Some(replacing) = replacing {
+                    // Nothing will take over: the plant stops waiting for a replacement.
+                    self.send(ControlRequest::lost(replacing, Loss::Died));
+                }
+            }
+            OnReady::Nothing => {
+                let tick = self.ports.ticks.tick();
+                self.note(&format!("tick {tick}: the replacement monitor did not start: {message}"));
+                self.events.push(FlightEvent::new(tick, EventKind::RestartFailed, message, 0));
             }
         }
     }
 
     fn became_ready(&mut self, i: usize, granted: Granted) {
+        // After what follows (a new standby is set before the clock goes on).
+        let release = self.members[i].holds_clock;
         let member = &mut self.members[i];
         member.ready_by = None;
         member.granted = Some(granted);
@@ -345,25 +472,68 @@ impl Supervisor<'_> {
                 self.send(ControlRequest::swap_at(generation, AS_SOON_AS_READY, 0));
                 self.pending.insert(generation, request_id);
             }
-            OnReady::SetStandby => {
+            OnReady::Nothing => {}
+            OnReady::SetStandby { .. } => {
                 let program = member.program.as_ref().map_or_else(String::new, Program::describe);
                 self.send(ControlRequest::new(RequestKind::SetStandby, generation));
                 self.note(&format!("tick {}: restarting {program} as the standby, generation {generation}", self.ports.ticks.tick()));
             }
         }
+        if release {
+            self.release_clock(i);
+        }
     }
 
-    /// Bring a controller running `program` up as the new standby; the plant is told once it is
-    /// ready.
-    fn bring_up_standby(&mut self, program: Program) {
+    /// Bring a controller running `program` up as the new standby (replacing the active
+    /// generation `replacing`, which died without a standby); the plant is told once it is
+    /// ready. Whether it started.
+    fn bring_up_standby(&mut self, program: Program, replacing: Option<u64>) -> bool {
         let generation = self.take_generation();
         let started = self
             .write_setup(generation, &program, &self.plan.config)
-            .and_then(|setup| self.start_controller(generation, &program, Duty::Standby, &setup, OnReady::SetStandby));
-        if let Err(error) = started {
+            .and_then(|setup| self.start_controller(generation, &program, Duty::Standby, &setup, OnReady::SetStandby { replacing }));
+        if let Err(error) = &started {
             let tick = self.ports.ticks.tick();
             self.note(&format!("tick {tick}: the replacement standby did not start: {error:#}"));
             self.events.push(FlightEvent::new(tick, EventKind::RestartFailed, format!("{error:#}"), generation));
+        }
+        started.is_ok()
+    }
+
+    /// Start a new monitor after the last one was lost: it writes the next log segment.
+    fn restart_monitor(&mut self, why: &str) {
+        let tick = self.ports.ticks.tick();
+        if self.monitors_started >= MAX_MONITORS {
+            self.note(&format!("tick {tick}: the monitor was lost ({why}); {MAX_MONITORS} monitors were started already: the flight goes on without records"));
+            return;
+        }
+        let extra = self.monitor_args();
+        let segment = self.monitors_started;
+        let log = graph::monitor::segment_files(segment)[1].clone();
+        let message = format!("the monitor was lost ({why}); a new monitor writes {log} from the first tick it sees");
+        self.note(&format!("tick {tick}: {message}"));
+        self.events.push(FlightEvent::new(tick, EventKind::MonitorRestarted, message, 0));
+        if let Err(error) = self.start_role(Role::Monitor, &extra) {
+            self.note(&format!("tick {tick}: the replacement monitor did not start: {error:#}"));
+            self.events.push(FlightEvent::new(tick, EventKind::RestartFailed, format!("{error:#}"), 0));
+        }
+    }
+
+    /// Ask controller `generation` to stop; if it runs on for [`RETIRE_GRACE`], it is killed.
+    fn retire(&mut self, generation: u64) {
+        self.send(ControlRequest::new(RequestKind::StopController, generation));
+        let now = Instant::now();
+        let lockstep = self.plan.mode == Mode::Lockstep;
+        for (member, child) in self.members.iter_mut().zip(&mut self.children) {
+            if member.generation == Some(generation) && child.exit().is_none() && member.retire_by.is_none() {
+                member.retire_by = Some(now + RETIRE_GRACE);
+                if lockstep && child.stopped() {
+                    // A stopped reader's full buffers would hold the lockstep clock once it is
+                    // a second behind: a stopped controller that is no longer needed goes now.
+                    member.killed_because = Some("retired while stopped".to_string());
+                    child.kill();
+                }
+            }
         }
     }
 
@@ -404,6 +574,7 @@ impl Supervisor<'_> {
 
     fn exited(&mut self, i: usize) {
         self.members[i].exited_at = Some(Instant::now());
+        self.release_clock(i);
         // A process it left behind in its group goes with it.
         self.children[i].kill_group();
         let status = self.children[i].exit().expect("an exited child has a status");
@@ -420,8 +591,48 @@ impl Supervisor<'_> {
         }
     }
 
+    /// A process was stopped. The active controller is reported lost (with a standby, the plant
+    /// fails over at once; without one, realtime holds and then applies the safe command, and
+    /// lockstep waits for it). A planned stop is continued after its duration.
+    fn stopped(&mut self, i: usize) {
+        let tick = self.ports.ticks.tick();
+        let member = &mut self.members[i];
+        let label = member.label();
+        // The planned stop it carried out: the first one due by now.
+        let planned = member.planned_stops.front().copied().filter(|(at, _)| *at <= tick + 1);
+        if let Some((_, ns)) = planned {
+            member.planned_stops.pop_front();
+            member.resume_at = Some(Instant::now() + Duration::from_nanos(ns));
+        }
+        let (generation, role) = (member.generation, member.role);
+        let how = if planned.is_some() { "a planned fault" } else { "a signal from outside" };
+        self.note(&format!("tick {tick}: the {label} process was stopped ({how})"));
+        self.events.push(FlightEvent::new(tick, EventKind::Stopped, format!("the {role} process was stopped ({how})"), generation.unwrap_or(0)));
+        if let Some(generation) = generation.filter(|g| *g == self.active) {
+            self.send(ControlRequest::lost(generation, Loss::Stopped));
+        }
+    }
+
+    /// A stopped process was continued: the active controller is waited for again; a retired
+    /// one has its grace from now.
+    fn continued(&mut self, i: usize) {
+        let tick = self.ports.ticks.tick();
+        let member = &mut self.members[i];
+        member.resume_at = None;
+        if member.retire_by.is_some() {
+            member.retire_by = Some(Instant::now() + RETIRE_GRACE);
+        }
+        let (label, generation, role) = (member.label(), member.generation, member.role);
+        self.note(&format!("tick {tick}: the {label} process was continued"));
+        self.events.push(FlightEvent::new(tick, EventKind::Continued, format!("the {role} process was continued"), generation.unwrap_or(0)));
+        if let Some(generation) = generation {
+            self.send(ControlRequest::new(RequestKind::ControllerBack, generation));
+        }
+    }
+
     /// A process has ended: without its report, or with a failure, it is a death.
     fn judge(&mut self, i: usize) {
+        let monitor_replaceable = self.flying() && !self.stop_sent && self.plant_ended.is_none();
         let member = &mut self.members[i];
         if member.judged {
             return;
@@ -431,45 +642,64 @@ impl Supervisor<'_> {
         if status.success() && member.report.is_some() {
             return;
         }
-        // The plant handles a controller's death: failover to the standby, or hold and then the
-        // safe command.
+        // Its ports go from every channel: a writer that delivers to every reader (lockstep)
+        // must not wait on the dead one's full buffer (iceoryx2's dead-node cleanup also ends a
+        // send that is already waiting on it).
+        self.ports.node.clean_dead_nodes();
+        let member = &mut self.members[i];
+        // A retired controller killed for not ending is not a loss: it had been replaced.
+        if member.retire_by.is_some() && member.killed_because.is_some() {
+            return;
+        }
+        // The plant handles a controller's death (failover to the standby, or hold and then the
+        // safe command); the supervisor a monitor's (a new one, with a new log segment).
         let generation = member.generation;
+        let role = member.role;
+        let monitor_replaced = role == Role::Monitor && monitor_replaceable;
+        let status = match &member.killed_because {
+            Some(why) => format!("{status}: {why}"),
+            None => status.to_string(),
+        };
+        let segment = member.segment;
         let death = Death {
-            role: member.role.to_string(),
+            role: role.to_string(),
             generation,
             tick: self.ports.ticks.tick(),
-            status: status.to_string(),
-            handled: generation.is_some(),
+            status: status.clone(),
+            handled: generation.is_some() || monitor_replaced,
         };
         self.deaths.push(death);
-        // Its ports go from every channel: a writer that delivers to every reader (lockstep)
-        // must not wait on the dead one's full buffer.
-        self.ports.node.clean_dead_nodes();
         if let Some(generation) = generation {
             self.controller_lost(generation);
         }
+        if monitor_replaced {
+            self.restart_monitor(&format!("segment {segment}: {status}"));
+        }
     }
 
-    /// A controller process ended without its report.
+    /// A controller process ended without its report (or hung and was killed). The plant is
+    /// told (docs/architecture.md, "Faults"): the active one fails over to the standby at
+    /// once; a lost standby is none; a lost shadow is rolled back.
     fn controller_lost(&mut self, generation: u64) {
-        // The plant fails over at once on a death it is told of; it ignores the notice for a
-        // generation that is not active.
-        self.send(ControlRequest::new(RequestKind::ControllerDied, generation));
         let program = self.program_of(generation);
         let restart = self.plan.restart && !self.stop_sent;
         if self.standby == Some(generation) {
             // A dead standby cannot take over: the plant must not wait for it.
+            self.send(ControlRequest::lost(generation, Loss::Died));
             self.standby = None;
             self.send(ControlRequest::new(RequestKind::SetStandby, 0));
             if let (true, Some(program)) = (restart, program) {
-                self.bring_up_standby(program);
+                self.bring_up_standby(program, None);
             }
-        } else if generation == self.active && self.standby.is_none() && restart {
-            // No standby: the replacement becomes the standby, and the plant, on the safe
-            // command by then, fails over to it as soon as it answers.
-            if let Some(program) = program {
-                self.bring_up_standby(program);
+        } else if generation == self.active && self.standby.is_none() && restart && program.is_some() {
+            // No standby: the replacement becomes the standby, and the plant fails over to it
+            // as soon as it answers (lockstep waits for it, at the tick after the death).
+            self.send(ControlRequest::lost(generation, Loss::Replaced));
+            if !self.bring_up_standby(program.expect("checked"), Some(generation)) {
+                self.send(ControlRequest::lost(generation, Loss::Died));
             }
+        } else {
+            self.send(ControlRequest::lost(generation, Loss::Died));
         }
     }
 
@@ -495,7 +725,7 @@ impl Supervisor<'_> {
         let event_kind = match kind {
             AckKind::Scheduled => None,
             AckKind::Swapped => Some(EventKind::Swap),
-            AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite => Some(EventKind::Rollback),
+            AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost => Some(EventKind::Rollback),
             AckKind::FailedOver => Some(EventKind::Failover),
             AckKind::SafeCommand => Some(EventKind::SafeCommand),
             AckKind::StandbySet => Some(EventKind::Standby),
@@ -503,7 +733,7 @@ impl Supervisor<'_> {
         };
         let mut event = event_kind.map(|k| FlightEvent::new(ack.tick, k, name, generation));
         match kind {
-            AckKind::Swapped | AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite => {
+            AckKind::Swapped | AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost => {
                 if let Some(event) = &mut event {
                     event.previous_generation = Some(previous);
                     event.max_command_difference = Some(ack.value);
@@ -514,7 +744,7 @@ impl Supervisor<'_> {
                 if kind == AckKind::Swapped {
                     self.active = generation;
                 }
-                self.send(ControlRequest::new(RequestKind::StopController, retired));
+                self.retire(retired);
             }
             AckKind::FailedOver => {
                 if let Some(event) = &mut event {
@@ -523,8 +753,9 @@ impl Supervisor<'_> {
                 }
                 self.active = generation;
                 self.standby = None;
-                // The old active controller, if it still runs, is retired.
-                self.send(ControlRequest::new(RequestKind::StopController, previous));
+                // The old active controller, if it still runs (or runs again, once continued),
+                // is retired.
+                self.retire(previous);
             }
             AckKind::SafeCommand => {
                 if let Some(event) = &mut event {
@@ -532,7 +763,7 @@ impl Supervisor<'_> {
                 }
             }
             AckKind::StandbySet => self.standby = (generation != 0).then_some(generation),
-            AckKind::Refused => self.send(ControlRequest::new(RequestKind::StopController, generation)),
+            AckKind::Refused => self.retire(generation),
             AckKind::Scheduled => {}
         }
         if kind != AckKind::Scheduled {
@@ -551,7 +782,7 @@ impl Supervisor<'_> {
         if kind == AckKind::FailedOver && self.plan.restart {
             // The dead one's program comes back as the new standby.
             if let Some(program) = self.program_of(previous) {
-                self.bring_up_standby(program);
+                self.bring_up_standby(program, None);
             }
         }
         self.events.extend(event);
@@ -642,9 +873,30 @@ impl Supervisor<'_> {
     /// live line.
     fn housekeeping(&mut self) -> anyhow::Result<()> {
         let now = Instant::now();
+        if self.own_fault.is_some_and(|tick| self.flying() && self.ports.ticks.tick() >= tick) {
+            // The planned fault of the supervisor itself: every child dies with it (its
+            // parent-death signal), and the next flight cleans what the run left.
+            // SAFETY: raising SIGKILL on this process, which is the point.
+            unsafe { libc::raise(libc::SIGKILL) };
+        }
         for i in 0..self.members.len() {
             if self.members[i].ready_by.is_some_and(|by| now >= by) {
                 self.start_failed(i, format!("did not confirm it was ready within {} s", READY_TIMEOUT.as_secs()));
+            }
+            if self.members[i].resume_at.is_some_and(|at| now >= at) {
+                self.members[i].resume_at = None;
+                self.children[i].signal(libc::SIGCONT);
+            }
+            let retire_overdue = self.members[i].retire_by.is_some_and(|by| now >= by);
+            if retire_overdue && self.alive(i) && !self.children[i].stopped() && self.members[i].killed_because.is_none() {
+                let member = &mut self.members[i];
+                let why = format!("retired, and still running {} s later", RETIRE_GRACE.as_secs());
+                let (label, generation) = (member.label(), member.generation.unwrap_or(0));
+                member.killed_because = Some(why.clone());
+                self.children[i].kill();
+                let tick = self.ports.ticks.tick();
+                self.note(&format!("tick {tick}: the {label} process was {why}: killed"));
+                self.events.push(FlightEvent::new(tick, EventKind::RetiredKilled, format!("the {label} process was {why}: killed"), generation));
             }
             // A process it left behind holds the pipe: its last lines have had their time.
             if self.members[i].exited_at.is_some_and(|at| now.duration_since(at) >= OUTPUT_AFTER_EXIT) && !self.children[i].closed() {
@@ -669,8 +921,20 @@ impl Supervisor<'_> {
                 }
             }
         }
+        if self.plan.mode == Mode::Lockstep && plant_flying && now >= self.next_hang_check {
+            self.next_hang_check = now + HANG_CHECK;
+            self.look_for_a_hung_process(now);
+        }
         if let Some(p) = plant.filter(|p| !self.alive(*p)) {
             self.after_the_plant(p, now);
+            if !self.end_told {
+                // A monitor that missed the plant's STOP (dropped, or started after it) ends on
+                // this, at the plant's last tick.
+                self.end_told = true;
+                let ticks = self.members[p].report.as_deref().and_then(|r| serde_json::from_str::<PlantReport>(r).ok()).map(|r| r.ticks);
+                let tick = ticks.unwrap_or_else(|| self.ports.ticks.tick());
+                self.send(ControlRequest { tick, ..ControlRequest::new(RequestKind::FlightEnded, 0) });
+            }
         }
         if self.plan.live && now.duration_since(self.last_live) >= LIVE_EVERY {
             self.show_status();
@@ -712,9 +976,58 @@ impl Supervisor<'_> {
         }
     }
 
+    /// Lockstep: the plant's tick has not moved since the last check. A process that has used
+    /// [`HANG_CPU`] of CPU time since it last moved is hung: it is killed, and its death is
+    /// handled as any other (a standby takes over from a controller at the tick it hung at).
+    /// Stopped processes are left alone (they are stopped, not hung), and so is a flight that
+    /// waits by polling (`wait = busy`), where every waiting process uses CPU.
+    fn look_for_a_hung_process(&mut self, now: Instant) {
+        let tick = self.ports.ticks.tick();
+        if tick != self.progress.0 {
+            self.progress = (tick, now);
+            for (member, child) in self.members.iter_mut().zip(&self.children) {
+                member.cpu_at_progress = child.cpu_time();
+            }
+            return;
+        }
+        if self.plan.config.runtime.wait == runtime::channel::WaitStrategy::Busy {
+            return;
+        }
+        for i in 0..self.members.len() {
+            let child = &self.children[i];
+            // The monitor polls its channels (it is never waited for by the clock, and uses CPU
+            // while it waits).
+            if self.members[i].role == Role::Monitor || child.exit().is_some() || child.stopped() || self.members[i].killed_because.is_some() {
+                continue;
+            }
+            let (Some(now_cpu), Some(before)) = (child.cpu_time(), self.members[i].cpu_at_progress) else {
+                self.members[i].cpu_at_progress = child.cpu_time();
+                continue;
+            };
+            let used = now_cpu.saturating_sub(before);
+            if used >= HANG_CPU {
+                let member = &mut self.members[i];
+                let why = format!(
+                    "hung: it used {:.1} s of CPU time while the plant waited at tick {tick} for {:.1} s",
+                    used.as_secs_f64(),
+                    now.duration_since(self.progress.1).as_secs_f64()
+                );
+                let (label, generation) = (member.label(), member.generation.unwrap_or(0));
+                member.killed_because = Some(why.clone());
+                self.children[i].kill();
+                self.note(&format!("tick {tick}: the {label} process {why}: killed"));
+                self.events.push(FlightEvent::new(tick, EventKind::Hung, format!("the {label} process {why}: killed"), generation));
+            }
+        }
+    }
+
     /// The earliest moment something must happen without an event.
     fn next_deadline(&self) -> Option<Instant> {
         let ready = self.members.iter().filter_map(|m| m.ready_by);
+        let resume = self.members.iter().filter_map(|m| m.resume_at);
+        let retire = self.members.iter().zip(&self.children).filter(|(_, c)| c.exit().is_none()).filter_map(|(m, _)| m.retire_by);
+        let hang = (self.plan.mode == Mode::Lockstep && self.flying()).then_some(self.next_hang_check);
+        let own = self.own_fault.is_some().then(|| Instant::now() + OWN_FAULT_POLL);
         let grace = self.plant_ended.map(|at| at + END_GRACE);
         let output = self
             .members
@@ -723,7 +1036,7 @@ impl Supervisor<'_> {
             .filter(|(_, child)| !child.closed())
             .filter_map(|(m, _)| m.exited_at.map(|at| at + OUTPUT_AFTER_EXIT));
         let live = self.plan.live.then(|| self.last_live + LIVE_EVERY);
-        ready.chain(grace).chain(output).chain(live).min()
+        ready.chain(grace).chain(output).chain(live).chain(resume).chain(retire).chain(hang).chain(own).min()
     }
 
     /// Every process has ended and every line it printed has been read.
@@ -804,6 +1117,37 @@ impl Supervisor<'_> {
         fn parse<T: serde::de::DeserializeOwned>(text: Option<String>) -> Option<T> {
             text.and_then(|text| serde_json::from_str(&text).ok())
         }
+        let monitor_segments: Vec<MonitorSegment> = self
+            .members
+            .iter()
+            .zip(&self.children)
+            .filter(|(m, _)| m.role == Role::Monitor)
+            .map(|(m, child)| MonitorSegment {
+                flight_log: graph::monitor::segment_files(m.segment)[1].clone(),
+                started_at_tick: m.started_at_tick,
+                ended: match (&m.report, child.exit()) {
+                    (Some(_), _) => "with its report".to_string(),
+                    (None, Some(status)) => match &m.killed_because {
+                        Some(why) => format!("lost ({status}: {why})"),
+                        None => format!("lost ({status})"),
+                    },
+                    (None, None) => "still running".to_string(),
+                },
+                report: parse::<MonitorReport>(m.report.clone()),
+            })
+            .collect();
+        let plant = parse::<PlantReport>(report_of(Role::Plant));
+        let unhandled_deaths = self.deaths.iter().filter(|d| !d.handled).count() as u64;
+        let records_whole = monitor_segments.len() == 1 && monitor_segments[0].report.as_ref().is_some_and(|r| r.record_error.is_none());
+        let outcome = match &plant {
+            _ if self.interrupted => Outcome::Interrupted,
+            None => Outcome::LostProcess,
+            Some(_) if unhandled_deaths > 0 => Outcome::LostProcess,
+            Some(p) if p.divergence.is_some() => Outcome::Diverged,
+            Some(p) if p.ended_on_safe_command => Outcome::LostProcess,
+            Some(_) if !records_whole => Outcome::RecordsIncomplete,
+            Some(_) => Outcome::Completed,
+        };
         let scenario = self.plan.config.scenario();
         Ok(FlightReport {
             run_id: self.run_id.to_string(),
@@ -815,9 +1159,9 @@ impl Supervisor<'_> {
             mode: self.plan.mode,
             supervisor_pid: std::process::id(),
             interrupted: self.interrupted,
-            unhandled_deaths: self.deaths.iter().filter(|d| !d.handled).count() as u64,
+            unhandled_deaths,
             deaths: self.deaths,
-            plant: parse::<PlantReport>(report_of(Role::Plant)),
+            plant,
             observer: parse::<ObserverReport>(report_of(Role::Observer)),
             controller_process: parse::<ControllerReport>(report_of(Role::Controller)),
             controllers,
@@ -827,12 +1171,22 @@ impl Supervisor<'_> {
             placement,
             namespace_leftovers: Vec::new(),
             environment: Environment::capture(),
+            faults: self.plan.faults.clone(),
+            monitor_segments,
+            outcome,
         })
     }
 }
 
 impl Member {
-    fn new(role: Role, generation: Option<u64>, duty: Option<Duty>, program: Option<Program>, on_ready: OnReady) -> Self {
+    fn new(role: Role, generation: Option<u64>, duty: Option<Duty>, program: Option<Program>, on_ready: OnReady, faults: &[Fault]) -> Self {
+        let planned_stops = faults
+            .iter()
+            .filter_map(|f| match f.action {
+                FaultAction::Stop { ns } => Some((f.tick, ns)),
+                _ => None,
+            })
+            .collect();
         Self {
             role,
             generation,
@@ -846,6 +1200,14 @@ impl Member {
             judged: false,
             killed_after_the_plant: false,
             garbage_told: false,
+            planned_stops,
+            resume_at: None,
+            retire_by: None,
+            killed_because: None,
+            cpu_at_progress: None,
+            segment: 0,
+            holds_clock: false,
+            started_at_tick: 0,
         }
     }
 }
