@@ -3,6 +3,8 @@
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
 
+use vehicle::{InvalidParameter, Range};
+
 use crate::reference::Setpoint;
 
 /// The `[controller.command_filter]` section.
@@ -18,6 +20,18 @@ pub struct CommandFilterConfig {
 impl Default for CommandFilterConfig {
     fn default() -> Self {
         Self { natural_frequency: 20.0, damping: 0.9 }
+    }
+}
+
+impl CommandFilterConfig {
+    /// wn: the filter is discretised exactly (docs/model.md §10), at any rate.
+    pub const NATURAL_FREQUENCY: Range = Range::new(0.1, 1000.0, "rad/s");
+    /// zeta.
+    pub const DAMPING: Range = Range::new(0.05, 10.0, "");
+
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        Self::NATURAL_FREQUENCY.check("natural_frequency", self.natural_frequency)?;
+        Self::DAMPING.check("damping", self.damping)
     }
 }
 

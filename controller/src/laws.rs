@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 use vehicle::NominalModel;
-use vehicle::{InvalidParameter, State, Wrench};
+use vehicle::{InvalidParameter, Range, State, Wrench};
 
 /// One channel's tracking error: e = r - y, edot = rdot - ydot, and the reference's second
 /// derivative (the feed-forward).
@@ -45,14 +45,16 @@ pub enum SurfaceSign {
     Printed,
 }
 
-fn check_gains(key: &str, gains: &[f64; 4]) -> Result<(), InvalidParameter> {
-    for (i, &g) in gains.iter().enumerate() {
-        if !(g.is_finite() && g >= 0.0) {
-            return Err(InvalidParameter::new(&format!("{key}[{i}]"), g, "a finite gain >= 0"));
-        }
-    }
-    Ok(())
-}
+/// k1, k2 and sigma of DSMNDOBC and SMC, 1/s: each multiplies a rate error into an acceleration.
+pub const SURFACE_GAIN: Range = Range::new(0.0, 1000.0, "1/s");
+/// PD's kp, 1/s^2: up to the largest k1 k2 that [`SURFACE_GAIN`] allows, roughly.
+pub const PD_KP: Range = Range::new(0.0, 1e5, "1/s^2");
+/// PD's kd, 1/s: up to the largest k1 + k2 + sigma, roughly.
+pub const PD_KD: Range = Range::new(0.0, 3000.0, "1/s");
+/// SMC's K, in the channel's acceleration (m/s^2 for z, rad/s^2 for the angles).
+pub const SWITCHING_GAIN: Range = Range::new(0.0, 1000.0, "m/s^2 or rad/s^2");
+/// SMC's Phi, in the surface's unit (m/s for z, rad/s for the angles).
+pub const BOUNDARY_LAYER: Range = Range::new(1e-4, 10.0, "m/s or rad/s");
 
 /// Express a desired channel acceleration as the channel's input: u = (a - f) / b.
 fn inputs_for(accelerations: [f64; 4], input: &LawInput) -> Wrench {
@@ -66,8 +68,11 @@ fn inputs_for(accelerations: [f64; 4], input: &LawInput) -> Wrench {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Dsmndobc {
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub k1: [f64; 4],
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub k2: [f64; 4],
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub sigma: [f64; 4],
     /// The printed surface sign, for the test that shows it unstable (`test-hooks` only).
     #[cfg(feature = "test-hooks")]
@@ -88,9 +93,9 @@ impl Default for Dsmndobc {
 
 impl Dsmndobc {
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        check_gains("k1", &self.k1)?;
-        check_gains("k2", &self.k2)?;
-        check_gains("sigma", &self.sigma)
+        SURFACE_GAIN.check_each("k1", &self.k1)?;
+        SURFACE_GAIN.check_each("k2", &self.k2)?;
+        SURFACE_GAIN.check_each("sigma", &self.sigma)
     }
 
     /// k1 edot + k2 s + sigma edot with s = edot +- k1 e.
@@ -127,7 +132,9 @@ impl ControlLaw for Dsmndobc {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Pd {
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub kp: [f64; 4],
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub kd: [f64; 4],
 }
 
@@ -141,8 +148,8 @@ impl Default for Pd {
 
 impl Pd {
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        check_gains("kp", &self.kp)?;
-        check_gains("kd", &self.kd)
+        PD_KP.check_each("kp", &self.kp)?;
+        PD_KD.check_each("kd", &self.kd)
     }
 
     fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {
@@ -175,9 +182,12 @@ impl ControlLaw for Pd {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Smc {
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub k1: [f64; 4],
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub k2: [f64; 4],
     /// K per channel.
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub switching_gain: [f64; 4],
     /// Phi, the boundary-layer width (a pure sign function chatters at 1 kHz).
     pub boundary_layer: f64,
@@ -192,13 +202,10 @@ impl Default for Smc {
 
 impl Smc {
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        check_gains("k1", &self.k1)?;
-        check_gains("k2", &self.k2)?;
-        check_gains("switching_gain", &self.switching_gain)?;
-        if !(self.boundary_layer.is_finite() && self.boundary_layer > 0.0) {
-            return Err(InvalidParameter::new("boundary_layer", self.boundary_layer, "a finite width > 0"));
-        }
-        Ok(())
+        SURFACE_GAIN.check_each("k1", &self.k1)?;
+        SURFACE_GAIN.check_each("k2", &self.k2)?;
+        SWITCHING_GAIN.check_each("switching_gain", &self.switching_gain)?;
+        BOUNDARY_LAYER.check("boundary_layer", self.boundary_layer)
     }
 
     fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {

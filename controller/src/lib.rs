@@ -42,13 +42,7 @@ impl ControllerConfig {
     pub fn validate(&self) -> Result<(), InvalidParameter> {
         let prefix = |section: &str, e: InvalidParameter| InvalidParameter { key: format!("{section}.{}", e.key), ..e };
         self.outer_loop.validate().map_err(|e| prefix("outer_loop", e))?;
-        let f = &self.command_filter;
-        if !(f.natural_frequency.is_finite() && f.natural_frequency > 0.0) {
-            return Err(InvalidParameter::new("command_filter.natural_frequency", f.natural_frequency, "a finite frequency > 0 rad/s"));
-        }
-        if !(f.damping.is_finite() && f.damping > 0.0) {
-            return Err(InvalidParameter::new("command_filter.damping", f.damping, "a finite damping ratio > 0"));
-        }
+        self.command_filter.validate().map_err(|e| prefix("command_filter", e))?;
         self.dsmndobc.validate().map_err(|e| prefix("dsmndobc", e))?;
         self.pd.validate().map_err(|e| prefix("pd", e))?;
         self.smc.validate().map_err(|e| prefix("smc", e))

@@ -3,15 +3,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use vehicle::InvalidParameter;
+use vehicle::{InvalidParameter, Range};
 
 /// The `[controller.outer_loop]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OuterLoopConfig {
     /// kp for x and y.
+    #[serde(deserialize_with = "vehicle::bounds::horizontal")]
     pub kp: [f64; 2],
     /// kd for x and y (on the velocity error, docs/model.md §18.8).
+    #[serde(deserialize_with = "vehicle::bounds::horizontal")]
     pub kd: [f64; 2],
     /// Clamp of phi_d and theta_d, rad (30 degrees).
     pub max_tilt: f64,
@@ -27,21 +29,20 @@ impl Default for OuterLoopConfig {
 }
 
 impl OuterLoopConfig {
+    /// kp, 1/s^2.
+    pub const KP: Range = Range::new(0.0, 100.0, "1/s^2");
+    /// kd, 1/s.
+    pub const KD: Range = Range::new(0.0, 100.0, "1/s");
+    /// The tilt clamp: short of the 90 degrees at which the thrust has no vertical part.
+    pub const MAX_TILT: Range = Range::new(0.01, 1.5, "rad");
+    /// The floor of a_z, in g: above 1 g it would lift the vehicle whatever the reference.
+    pub const MIN_VERTICAL_ACCELERATION: Range = Range::new(0.01, 1.0, "g");
+
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        for (name, gains) in [("kp", &self.kp), ("kd", &self.kd)] {
-            for (i, &g) in gains.iter().enumerate() {
-                if !(g.is_finite() && g >= 0.0) {
-                    return Err(InvalidParameter::new(&format!("{name}[{i}]"), g, "a finite gain >= 0"));
-                }
-            }
-        }
-        if !(self.max_tilt > 0.0 && self.max_tilt < std::f64::consts::FRAC_PI_2) {
-            return Err(InvalidParameter::new("max_tilt", self.max_tilt, "an angle in (0, pi/2) rad"));
-        }
-        if !(self.min_vertical_acceleration > 0.0 && self.min_vertical_acceleration.is_finite()) {
-            return Err(InvalidParameter::new("min_vertical_acceleration", self.min_vertical_acceleration, "a finite fraction of g > 0"));
-        }
-        Ok(())
+        Self::KP.check_each("kp", &self.kp)?;
+        Self::KD.check_each("kd", &self.kd)?;
+        Self::MAX_TILT.check("max_tilt", self.max_tilt)?;
+        Self::MIN_VERTICAL_ACCELERATION.check("min_vertical_acceleration", self.min_vertical_acceleration)
     }
 
     /// U_x, U_y: the requested horizontal accelerations.

@@ -141,14 +141,32 @@ impl Trajectory {
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Reference {
     /// Hold `position` (m) at heading `yaw` (rad).
-    Hold { position: [f64; 3], yaw: f64 },
+    Hold {
+        #[serde(deserialize_with = "vehicle::bounds::position")]
+        position: [f64; 3],
+        yaw: f64,
+    },
     /// A rest-to-rest line from `from` to `to` (m) over `duration` s at heading `yaw`.
-    Line { from: [f64; 3], to: [f64; 3], duration: f64, yaw: f64 },
+    Line {
+        #[serde(deserialize_with = "vehicle::bounds::position")]
+        from: [f64; 3],
+        #[serde(deserialize_with = "vehicle::bounds::position")]
+        to: [f64; 3],
+        duration: f64,
+        yaw: f64,
+    },
     /// x = R sin(w t), y = R cos(w t), z = `altitude`.
     Circle { radius: f64, angular_rate: f64, altitude: f64, yaw: f64 },
     /// Hover at `position`, hold `hold` s, descend over `descent` s to the pad arriving at
     /// `descent_rate` m/s, then straight on down.
-    Land { position: [f64; 3], hold: f64, descent: f64, descent_rate: f64, yaw: f64 },
+    Land {
+        #[serde(deserialize_with = "vehicle::bounds::position")]
+        position: [f64; 3],
+        hold: f64,
+        descent: f64,
+        descent_rate: f64,
+        yaw: f64,
+    },
 }
 
 impl Reference {

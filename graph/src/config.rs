@@ -7,6 +7,8 @@ use observer::ObserverConfig;
 use plant::{InvalidParameter, PlantConfig, SensorNoiseParams, VehicleParams, WindParams};
 use runtime::channel::WaitStrategy;
 use serde::{Deserialize, Serialize};
+use vehicle::bounds::{not_allowed, split_not_allowed};
+pub use vehicle::bounds::{number, Range};
 use vehicle::NominalModel;
 
 use crate::scenario::{Scenario, ScenarioId};
@@ -53,6 +55,21 @@ impl Default for ScenarioConfig {
     }
 }
 
+impl ScenarioConfig {
+    /// A run's length, s: at most a day. The longest scenario (s2) lasts 2100 s; a day is room
+    /// for a soak flight, and bounds every tick count (8.64e8 at 10 kHz) and every record a run
+    /// writes. It must also hold at least one step `plant.dt`.
+    pub const DURATION: Range = Range::new(PlantConfig::DT.min, MAXIMUM_DURATION, "s");
+    /// The divergence limit on |phi| and |theta|.
+    pub const MAX_TILT: Range = Range::new(0.01, std::f64::consts::PI, "rad");
+    /// The divergence limit on the 3-D position error.
+    pub const MAX_POSITION_ERROR: Range = Range::new(0.01, 1000.0, "m");
+}
+
+/// The longest run, s (a day): [`ScenarioConfig::DURATION`], and `--duration`'s bound in every
+/// command that takes it.
+pub const MAXIMUM_DURATION: f64 = 86_400.0;
+
 /// The whole configuration of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -83,13 +100,11 @@ pub struct RuntimeConfig {
     pub wait: WaitStrategy,
 }
 
-/// `runtime.wait`, with a message that names the key, the value and what is allowed; the parse
-/// error around it adds the file and the line.
+/// `runtime.wait`, with a message that says the value and what is allowed; [`Config::from_toml`]
+/// names the key.
 fn wait_strategy<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<WaitStrategy, D::Error> {
     let text = String::deserialize(deserializer)?;
-    WaitStrategy::parse(&text).ok_or_else(|| {
-        serde::de::Error::custom(format!("key `runtime.wait` = {text:?} is not allowed: expected {}", WaitStrategy::ALLOWED))
-    })
+    WaitStrategy::parse(&text).ok_or_else(|| serde::de::Error::custom(not_allowed(&format!("{text:?}"), WaitStrategy::ALLOWED)))
 }
 
 /// `[failover]`: what the plant does when the active controller misses (docs/architecture.md §7).
@@ -109,6 +124,11 @@ impl Default for FailoverConfig {
     }
 }
 
+impl FailoverConfig {
+    /// The safe command's thrust per rotor: as [`VehicleParams::THRUST_MAX`].
+    pub const SAFE_THRUST: Range = VehicleParams::THRUST_MAX;
+}
+
 /// `[swap]`: hot swaps (docs/architecture.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -123,6 +143,11 @@ impl Default for SwapConfig {
     fn default() -> Self {
         Self { shadow_commands: 200, tolerance: 5.0 }
     }
+}
+
+impl SwapConfig {
+    /// The largest thrust difference: up to the largest thrust.
+    pub const TOLERANCE: Range = Range::new(0.0, 1e6, "N");
 }
 
 impl Default for Config {
@@ -146,8 +171,7 @@ impl Default for Config {
 impl Config {
     /// Parse and validate TOML text; `origin` names it in messages (a path, or "defaults").
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let config: Config = toml::from_str(text)
-            .map_err(|e| ConfigError::Parse { origin: origin.to_string(), message: e.message().to_string() + &location(text, e.span()) })?;
+        let config: Config = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
         config.validate()?;
         Ok(config)
     }
@@ -189,70 +213,86 @@ impl Config {
 
     /// Check every value; the first bad one is reported with its full key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if ScenarioId::parse(&self.scenario.name).is_none() {
-            return Err(ConfigError::Invalid {
-                key: "scenario.name".into(),
-                value: format!("{:?}", self.scenario.name),
-                allowed: ScenarioId::ALLOWED.into(),
-            });
-        }
-        let positive = |key: &str, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(())
-            } else {
-                Err(ConfigError::Invalid { key: key.into(), value: value.to_string(), allowed: "a finite number > 0".into() })
-            }
+        let invalid = |key: &str, value: String, allowed: String| ConfigError::Invalid { key: key.into(), value, allowed };
+        let check = |key: &str, range: Range, value: f64| -> Result<(), ConfigError> {
+            range.check(key, value).map_err(|e| ConfigError::invalid("", e))
         };
+        if ScenarioId::parse(&self.scenario.name).is_none() {
+            return Err(invalid("scenario.name", format!("{:?}", self.scenario.name), ScenarioId::ALLOWED.into()));
+        }
         if let Some(wind) = self.scenario.wind {
-            if !(wind.is_finite() && wind >= 0.0) {
-                return Err(ConfigError::Invalid {
-                    key: "scenario.wind".into(),
-                    value: wind.to_string(),
-                    allowed: "a wind speed W20 >= 0 m/s".into(),
-                });
+            if !WindParams::W20.contains(wind) {
+                return Err(invalid("scenario.wind", number(wind), format!("a wind speed W20 in {}", interval(WindParams::W20))));
             }
         }
-        if let Some(duration) = self.scenario.duration {
-            positive("scenario.duration", duration)?;
-        }
-        positive("scenario.max_tilt", self.scenario.max_tilt)?;
-        positive("scenario.max_position_error", self.scenario.max_position_error)?;
         self.plant.validate().map_err(|e| ConfigError::invalid("plant", e))?;
+        if let Some(duration) = self.scenario.duration {
+            if !(ScenarioConfig::DURATION.contains(duration) && duration >= self.plant.dt) {
+                return Err(invalid(
+                    "scenario.duration",
+                    number(duration),
+                    format!(
+                        "a run length in {} of at least one step (plant.dt = {} s)",
+                        interval(ScenarioConfig::DURATION),
+                        number(self.plant.dt)
+                    ),
+                ));
+            }
+        }
+        check("scenario.max_tilt", ScenarioConfig::MAX_TILT, self.scenario.max_tilt)?;
+        check("scenario.max_position_error", ScenarioConfig::MAX_POSITION_ERROR, self.scenario.max_position_error)?;
         self.vehicle.validate().map_err(|e| ConfigError::invalid("vehicle", e))?;
         self.wind.validate().map_err(|e| ConfigError::invalid("wind", e))?;
         self.noise.validate().map_err(|e| ConfigError::invalid("noise", e))?;
         self.observer.validate().map_err(|e| ConfigError::invalid("observer", e))?;
         self.controller.validate().map_err(|e| ConfigError::invalid("controller", e))?;
         if self.swap.shadow_commands == 0 || self.swap.shadow_commands > 1000 {
-            return Err(ConfigError::Invalid {
-                key: "swap.shadow_commands".into(),
-                value: self.swap.shadow_commands.to_string(),
-                allowed: "an integer from 1 to 1000 (the plant keeps 1024 ticks of history)".into(),
-            });
+            return Err(invalid(
+                "swap.shadow_commands",
+                self.swap.shadow_commands.to_string(),
+                "an integer from 1 to 1000 (the plant keeps 1024 ticks of history)".into(),
+            ));
         }
+        check("swap.tolerance", SwapConfig::TOLERANCE, self.swap.tolerance)?;
         if self.failover.misses == 0 || self.failover.misses > 1000 {
-            return Err(ConfigError::Invalid {
-                key: "failover.misses".into(),
-                value: self.failover.misses.to_string(),
-                allowed: "an integer from 1 to 1000".into(),
-            });
+            return Err(invalid("failover.misses", self.failover.misses.to_string(), "an integer from 1 to 1000".into()));
         }
-        if !(self.failover.safe_thrust.is_finite() && self.failover.safe_thrust >= 0.0) {
-            return Err(ConfigError::Invalid {
-                key: "failover.safe_thrust".into(),
-                value: self.failover.safe_thrust.to_string(),
-                allowed: "a thrust per rotor >= 0 N (0: the nominal hover thrust)".into(),
-            });
-        }
-        if !(self.swap.tolerance.is_finite() && self.swap.tolerance >= 0.0) {
-            return Err(ConfigError::Invalid {
-                key: "swap.tolerance".into(),
-                value: self.swap.tolerance.to_string(),
-                allowed: "a finite thrust difference >= 0 N".into(),
-            });
+        if !FailoverConfig::SAFE_THRUST.contains(self.failover.safe_thrust) {
+            return Err(invalid(
+                "failover.safe_thrust",
+                number(self.failover.safe_thrust),
+                format!("a thrust per rotor in {} (0: the nominal hover thrust)", interval(FailoverConfig::SAFE_THRUST)),
+            ));
         }
         Ok(())
     }
+}
+
+/// `[0, 100] m/s`.
+fn interval(range: Range) -> String {
+    range.allowed().trim_start_matches("a number in ").to_string()
+}
+
+/// A TOML error as one message. The reader knows the dotted key of the value it failed on: a
+/// value refused by its own deserializer (`VALUE is not allowed: expected ALLOWED`, e.g. an
+/// array of the wrong length) becomes [`ConfigError::Invalid`] with that key, like a value that
+/// fails [`Config::validate`]; any other error names the key and the line.
+fn parse_error(text: &str, origin: &str, error: &toml::de::Error) -> ConfigError {
+    let key = error_key(error);
+    if let (Some(key), Some((value, allowed))) = (&key, split_not_allowed(error.message())) {
+        return ConfigError::Invalid { key: key.clone(), value: value.to_string(), allowed: allowed.to_string() };
+    }
+    let within = key.map_or_else(String::new, |key| format!("in `{key}`: "));
+    ConfigError::Parse { origin: origin.to_string(), message: within + error.message() + &location(text, error.span()) }
+}
+
+/// The dotted key a TOML error is about. The `toml` crate keeps it private and shows it only in
+/// an error rendered without its source text (a last line "in `a.b`"), so render it so.
+fn error_key(error: &toml::de::Error) -> Option<String> {
+    let mut bare = error.clone();
+    bare.set_input(None);
+    let rendered = bare.to_string();
+    rendered.lines().rev().find_map(|line| Some(line.strip_prefix("in `")?.strip_suffix('`')?.to_string())).filter(|key| !key.is_empty())
 }
 
 /// " at line L: `the line`" for a byte span of `text`, so that the message shows the key and
@@ -263,4 +303,95 @@ fn location(text: &str, span: Option<std::ops::Range<usize>>) -> String {
     let line_number = text[..start].matches('\n').count() + 1;
     let line = text.lines().nth(line_number - 1).unwrap_or("").trim();
     format!(" at line {line_number}: `{line}`")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Why every fixed-length array key has its own deserializer: serde reads `[f64; 4]` by
+    /// taking the first four values, and the TOML reader does not check for more, so a fifth
+    /// value is dropped without a word. (A fewer-values array is an error already.)
+    #[test]
+    fn serde_and_toml_truncate_a_plain_fixed_array() {
+        #[derive(Deserialize)]
+        struct Plain {
+            gains: [f64; 4],
+        }
+        let plain: Plain = toml::from_str("gains = [1, 2, 3, 4, 5]").expect("a fifth value is silently accepted");
+        assert_eq!(plain.gains, [1.0, 2.0, 3.0, 4.0]);
+        assert!(toml::from_str::<Plain>("gains = [1, 2, 3]").is_err());
+    }
+
+    fn refusal(text: &str) -> (String, String, String) {
+        match Config::from_toml(text, "test") {
+            Err(ConfigError::Invalid { key, value, allowed }) => (key, value, allowed),
+            other => panic!("{text:?}: expected a refused value, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn an_array_of_the_wrong_length_is_refused_with_its_full_key() {
+        let (key, value, allowed) = refusal("[controller.dsmndobc]\nsigma = [1,2,3,4,5]\n");
+        assert_eq!(
+            (key.as_str(), value.as_str(), allowed.as_str()),
+            ("controller.dsmndobc.sigma", "[1, 2, 3, 4, 5]", "4 values (z, phi, theta, psi)")
+        );
+        let message = Config::from_toml("[controller.dsmndobc]\nsigma = [1,2,3,4,5]\n", "test").unwrap_err().to_string();
+        assert_eq!(
+            message,
+            "configuration key `controller.dsmndobc.sigma` = [1, 2, 3, 4, 5] is not allowed: expected 4 values (z, phi, theta, psi)"
+        );
+        for (text, key, expected) in [
+            ("[controller.pd]\nkp = [1, 2, 3]\n", "controller.pd.kp", "4 values (z, phi, theta, psi)"),
+            ("[observer]\neta = []\n", "observer.eta", "4 values (z, phi, theta, psi)"),
+            ("[controller.outer_loop]\nkd = [1, 2, 3]\n", "controller.outer_loop.kd", "2 values (x, y)"),
+            ("[controller.smc]\nswitching_gain = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]\n", "controller.smc.switching_gain", "4 values"),
+            ("controller.smc.k2 = [1]\n", "controller.smc.k2", "4 values"),
+            ("controller = { pd = { kd = [1, 2, 3, 4, 5] } }\n", "controller.pd.kd", "4 values"),
+        ] {
+            let (got, _, allowed) = refusal(text);
+            assert_eq!(got, key, "{text:?}");
+            assert!(allowed.starts_with(expected), "{text:?}: {allowed}");
+        }
+        let (_, value, _) = refusal("[controller.smc]\nswitching_gain = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]\n");
+        assert_eq!(value, "[1, 2, 3, 4, 5, 6, 7, 8, ... (10 values)]");
+    }
+
+    #[test]
+    fn a_value_of_the_wrong_type_names_its_key_and_line() {
+        for (text, key) in [
+            ("[vehicle]\nmass = \"heavy\"\n", "vehicle.mass"),
+            ("[controller.dsmndobc]\nsigma = [1, \"a\", 3, 4]\n", "controller.dsmndobc.sigma"),
+            ("[plant]\nsubsteps = 1.5\n", "plant.substeps"),
+            ("seed = -1\n", "seed"),
+        ] {
+            let message = Config::from_toml(text, "test").unwrap_err().to_string();
+            assert!(message.contains(&format!("`{key}`")), "{text:?}: {message}");
+            assert!(message.contains("at line"), "{text:?}: {message}");
+            assert_eq!(message.lines().count(), 1, "{message}");
+        }
+    }
+
+    #[test]
+    fn a_bad_waiting_strategy_names_its_key() {
+        let (key, value, allowed) = refusal("[runtime]\nwait = \"spin\"\n");
+        assert_eq!((key.as_str(), value.as_str()), ("runtime.wait", "\"spin\""));
+        assert_eq!(allowed, WaitStrategy::ALLOWED);
+    }
+
+    #[test]
+    fn huge_and_tiny_values_are_refused() {
+        for (text, key) in [
+            ("[vehicle]\nmass = 1e-300\n", "vehicle.mass"),
+            ("[controller.dsmndobc]\nk2 = [1e308, 10, 10, 10]\n", "controller.dsmndobc.k2[0]"),
+            ("[scenario]\nduration = 1e9\n", "scenario.duration"),
+            ("[scenario]\nwind = 1000\n", "scenario.wind"),
+            ("[noise]\nposition = inf\n", "noise.position"),
+            ("[observer]\nw0 = nan\n", "observer.w0"),
+        ] {
+            assert_eq!(refusal(text).0, key, "{text:?}");
+        }
+        assert_eq!(refusal("[vehicle]\nmass = 1e-300\n").1, "1e-300");
+    }
 }

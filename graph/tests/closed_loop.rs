@@ -465,7 +465,7 @@ fn runs_are_deterministic_and_seeded() {
 /// docs/architecture.md §9: a mistyped key is refused at parse time with a message that names it
 /// (`[vehicle] mas = 2.7` names `mas`), and a bad value is refused by validation with a
 /// message naming the full key, the value and what is allowed: `vehicle.mass = -1`,
-/// `observer.w0 = 0` (docs/model.md §9: w0 must be > 0), `scenario.name = "s9"`. The defaults are
+/// `observer.w0 = 0` (docs/model.md §9: w0 must be > 0; §2 gives every range), `scenario.name = "s9"`. The defaults are
 /// accepted.
 #[test]
 fn bad_configuration_is_refused_with_the_key_named() {
@@ -478,8 +478,8 @@ fn bad_configuration_is_refused_with_the_key_named() {
     assert!(message.contains("mas") && message.contains("test.toml"), "{message}");
 
     let cases = [
-        ("[vehicle]\nmass = -1\n", "vehicle.mass", "-1", "> 0"),
-        ("[observer]\nw0 = 0\n", "observer.w0", "0", "> 0"),
+        ("[vehicle]\nmass = -1\n", "vehicle.mass", "-1", "[0.01, 100] kg"),
+        ("[observer]\nw0 = 0\n", "observer.w0", "0", "[0.01, 100] rad/s"),
         ("[scenario]\nname = \"s9\"\n", "scenario.name", "s9", "s1"),
     ];
     for (text, key, value, allowed) in cases {

@@ -8,7 +8,7 @@
 use nalgebra::{Matrix2, Matrix4, Vector2};
 use serde::{Deserialize, Serialize};
 use vehicle::NominalModel;
-use vehicle::{InvalidParameter, State, Thrusts, Wrench};
+use vehicle::{InvalidParameter, Range, State, Thrusts, Wrench};
 
 /// The disturbance model the observer assumes (docs/model.md §9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -27,6 +27,7 @@ pub enum ObserverMode {
 pub struct ObserverConfig {
     pub mode: ObserverMode,
     /// eta per channel (z, phi, theta, psi), rad/s: the double pole of the error dynamics.
+    #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub eta: [f64; 4],
     /// w0 of the harmonic model, rad/s. Not given by the paper.
     pub w0: f64,
@@ -39,17 +40,14 @@ impl Default for ObserverConfig {
 }
 
 impl ObserverConfig {
+    /// eta: the poles are placed exactly (docs/model.md §9), at any rate.
+    pub const ETA: Range = Range::new(0.1, 1000.0, "rad/s");
+    /// w0: l2 = eta^2/w0 - w0 grows without bound as w0 -> 0 (docs/model.md §9).
+    pub const W0: Range = Range::new(0.01, 100.0, "rad/s");
+
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        for (i, &eta) in self.eta.iter().enumerate() {
-            if !(eta.is_finite() && eta > 0.0) {
-                return Err(InvalidParameter::new(&format!("eta[{i}]"), eta, "a finite gain > 0 rad/s"));
-            }
-        }
-        // docs/model.md §9: l2 = eta^2/w0 - w0 grows without bound as w0 -> 0.
-        if !(self.w0.is_finite() && self.w0 > 0.0) {
-            return Err(InvalidParameter::new("w0", self.w0, "a finite frequency > 0 rad/s"));
-        }
-        Ok(())
+        Self::ETA.check_each("eta", &self.eta)?;
+        Self::W0.check("w0", self.w0)
     }
 
     /// Observer gains L = (l1, l2) for one channel. Harmonic: the double pole at -eta of

@@ -9,8 +9,9 @@ use crate::dryden::{Gust, TurbulenceError};
 use crate::dynamics::{Disturbance, Integrator};
 use crate::sensors::{SensorNoise, SensorNoiseParams};
 use crate::wind::{Wind, WindParams};
+use vehicle::bounds::Range;
 use vehicle::ground_effect::{ground_effect_factor, GroundEffectMode};
-use vehicle::params::{require_positive, InvalidParameter, VehicleParams};
+use vehicle::params::{InvalidParameter, VehicleParams};
 use vehicle::rotors::{clamp_thrusts, Thrusts, Wrench};
 use vehicle::state::State;
 
@@ -32,12 +33,14 @@ impl Default for PlantConfig {
 }
 
 impl PlantConfig {
+    /// dt: from 10 kHz to 100 Hz.
+    pub const DT: Range = Range::new(1e-4, 0.02, "s");
+    /// RK4 substeps per plant step.
+    pub const SUBSTEPS: std::ops::RangeInclusive<u32> = 1..=1000;
+
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        require_positive("dt", self.dt)?;
-        if self.dt > 0.1 {
-            return Err(InvalidParameter::new("dt", self.dt, "a step in (0, 0.1] s"));
-        }
-        if self.substeps == 0 || self.substeps > 1000 {
+        Self::DT.check("dt", self.dt)?;
+        if !Self::SUBSTEPS.contains(&self.substeps) {
             return Err(InvalidParameter::new("substeps", self.substeps, "an integer from 1 to 1000"));
         }
         Ok(())

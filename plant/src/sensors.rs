@@ -5,7 +5,8 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::rng::Stream;
-use vehicle::params::{require_non_negative, require_positive, InvalidParameter};
+use vehicle::bounds::Range;
+use vehicle::params::InvalidParameter;
 use vehicle::state::State;
 
 /// The `[noise]` section: standard deviations per channel group (0 = perfect sensor).
@@ -36,12 +37,23 @@ impl SensorNoiseParams {
         Self { position: 0.025, velocity: 0.05, attitude: 0.005, rate: 0.01, ..Self::default() }
     }
 
+    /// sigma_pos: GPS-grade to a poor fix.
+    pub const POSITION: Range = Range::new(0.0, 1.0, "m");
+    /// sigma_vel.
+    pub const VELOCITY: Range = Range::new(0.0, 1.0, "m/s");
+    /// sigma_att: up to about 6 degrees.
+    pub const ATTITUDE: Range = Range::new(0.0, 0.1, "rad");
+    /// sigma_rate.
+    pub const RATE: Range = Range::new(0.0, 1.0, "rad/s");
+    /// tau: from a millisecond to an hour.
+    pub const CORRELATION_TIME: Range = Range::new(1e-3, 3600.0, "s");
+
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        require_non_negative("position", self.position)?;
-        require_non_negative("velocity", self.velocity)?;
-        require_non_negative("attitude", self.attitude)?;
-        require_non_negative("rate", self.rate)?;
-        require_positive("correlation_time", self.correlation_time)
+        Self::POSITION.check("position", self.position)?;
+        Self::VELOCITY.check("velocity", self.velocity)?;
+        Self::ATTITUDE.check("attitude", self.attitude)?;
+        Self::RATE.check("rate", self.rate)?;
+        Self::CORRELATION_TIME.check("correlation_time", self.correlation_time)
     }
 }
 

@@ -5,7 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::dryden::{DrydenTurbulence, Gust, TurbulenceError};
 use crate::dynamics::Disturbance;
-use vehicle::params::{require_non_negative, require_positive, InvalidParameter, VehicleParams};
+use vehicle::bounds::Range;
+use vehicle::params::{InvalidParameter, VehicleParams};
 use vehicle::state::State;
 
 /// How the Dryden outputs become disturbance accelerations (docs/model.md §6).
@@ -70,18 +71,36 @@ impl Default for WindParams {
 const REFERENCE_HEIGHT: f64 = 6.096;
 
 impl WindParams {
+    /// W20: still air to a hurricane's wind at 6 m (the sweep's default ends at 80 m/s).
+    pub const W20: Range = Range::new(0.0, 100.0, "m/s");
+    /// chi: one turn either way.
+    pub const DIRECTION: Range = Range::new(-2.0 * std::f64::consts::PI, 2.0 * std::f64::consts::PI, "rad");
+    /// K_t.
+    pub const TRANSLATIONAL_GAIN: Range = Range::new(0.0, 10.0, "1/s");
+    /// K_r.
+    pub const ROTATIONAL_GAIN: Range = Range::new(0.0, 10.0, "1/s");
+    /// k_d.
+    pub const DRAG_COEFFICIENT: Range = Range::new(0.0, 10.0, "N s/m");
+    /// k_tau.
+    pub const ROTATIONAL_DRAG_COEFFICIENT: Range = Range::new(0.0, 0.1, "N m s");
+    /// T_ramp: 0 (at once) to an hour.
+    pub const RAMP_TIME: Range = Range::new(0.0, 3600.0, "s");
+    /// z0: open sea (2e-4 m) to a forest; at most the 0.5 m floor of the profile's height, so
+    /// that the log profile never turns negative.
+    pub const ROUGHNESS_LENGTH: Range = Range::new(1e-5, crate::dryden::MINIMUM_ALTITUDE, "m");
+    /// Ts: 0 (one plant step) to a second.
+    pub const NOISE_SAMPLE_TIME: Range = Range::new(0.0, 1.0, "s");
+
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        require_non_negative("w20", self.w20)?;
-        if !self.direction.is_finite() {
-            return Err(InvalidParameter::new("direction", self.direction, "a finite angle in rad"));
-        }
-        require_non_negative("translational_gain", self.translational_gain)?;
-        require_non_negative("rotational_gain", self.rotational_gain)?;
-        require_non_negative("drag_coefficient", self.drag_coefficient)?;
-        require_non_negative("rotational_drag_coefficient", self.rotational_drag_coefficient)?;
-        require_non_negative("ramp_time", self.ramp_time)?;
-        require_positive("roughness_length", self.roughness_length)?;
-        require_non_negative("noise_sample_time", self.noise_sample_time)?;
+        Self::W20.check("w20", self.w20)?;
+        Self::DIRECTION.check("direction", self.direction)?;
+        Self::TRANSLATIONAL_GAIN.check("translational_gain", self.translational_gain)?;
+        Self::ROTATIONAL_GAIN.check("rotational_gain", self.rotational_gain)?;
+        Self::DRAG_COEFFICIENT.check("drag_coefficient", self.drag_coefficient)?;
+        Self::ROTATIONAL_DRAG_COEFFICIENT.check("rotational_drag_coefficient", self.rotational_drag_coefficient)?;
+        Self::RAMP_TIME.check("ramp_time", self.ramp_time)?;
+        Self::ROUGHNESS_LENGTH.check("roughness_length", self.roughness_length)?;
+        Self::NOISE_SAMPLE_TIME.check("noise_sample_time", self.noise_sample_time)?;
         Ok(())
     }
 

@@ -5,14 +5,16 @@
 //! The simulator (`plant`) and the control math (`observer`, `controller`) share this crate and
 //! nothing else: a controller links no random generator and no turbulence model.
 
+pub mod bounds;
 pub mod ground_effect;
 pub mod nominal;
 pub mod params;
 pub mod rotors;
 pub mod state;
 
+pub use bounds::Range;
 pub use ground_effect::{ground_effect_factor, GroundEffectMode};
 pub use nominal::NominalModel;
-pub use params::{require_non_negative, require_positive, InvalidParameter, VehicleParams};
+pub use params::{InvalidParameter, VehicleParams};
 pub use rotors::{clamp_thrusts, mix, Thrusts, Wrench};
 pub use state::State;

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::bounds::{number, Range};
+
 /// A configuration value outside what the model allows. `key` is relative to the section that
 /// holds it; the configuration layer prefixes the section name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -15,24 +17,6 @@ pub struct InvalidParameter {
 impl InvalidParameter {
     pub fn new(key: &str, value: impl ToString, allowed: &str) -> Self {
         Self { key: key.to_string(), value: value.to_string(), allowed: allowed.to_string() }
-    }
-}
-
-/// Check that `value` is finite and strictly positive.
-pub fn require_positive(key: &str, value: f64) -> Result<(), InvalidParameter> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(InvalidParameter::new(key, value, "a finite number > 0"))
-    }
-}
-
-/// Check that `value` is finite and not negative.
-pub fn require_non_negative(key: &str, value: f64) -> Result<(), InvalidParameter> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(InvalidParameter::new(key, value, "a finite number >= 0"))
     }
 }
 
@@ -102,24 +86,55 @@ impl VehicleParams {
         self.mass * self.gravity / (4.0 * ground_effect)
     }
 
-    /// Reject values that make the model meaningless.
+    /// M: from a 10 g micro quadrotor to a 1 t one.
+    pub const MASS: Range = Range::new(0.01, 100.0, "kg");
+    /// g: from a small moon's to 10 g.
+    pub const GRAVITY: Range = Range::new(0.1, 100.0, "m/s^2");
+    /// Ix, Iy, Iz: a micro quadrotor's 1e-5 kg m^2 with margin, to a heavy lifter's.
+    pub const INERTIA: Range = Range::new(1e-6, 10.0, "kg m^2");
+    /// l.
+    pub const ARM_LENGTH: Range = Range::new(0.01, 10.0, "m");
+    /// r; also at most half of `rotor_spacing` (see [`VehicleParams::validate`]).
+    pub const ROTOR_RADIUS: Range = Range::new(0.005, 5.0, "m");
+    /// d_h.
+    pub const ROTOR_SPACING: Range = Range::new(0.01, 20.0, "m");
+    /// C_fm: typical rotors have 0.01 to 0.05 m.
+    pub const DRAG_TORQUE_RATIO: Range = Range::new(1e-4, 1.0, "m");
+    /// T_max per rotor, when not 0 (no limit); it must also exceed M g / 4.
+    pub const THRUST_MAX: Range = Range::new(0.0, 1e6, "N");
+    /// b.
+    pub const SPAN: Range = Range::new(0.01, 20.0, "m");
+
+    /// Reject values that make the model meaningless: each in its range (docs/model.md §2.1).
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        require_positive("mass", self.mass)?;
-        require_positive("gravity", self.gravity)?;
-        require_positive("inertia_x", self.inertia_x)?;
-        require_positive("inertia_y", self.inertia_y)?;
-        require_positive("inertia_z", self.inertia_z)?;
-        require_positive("arm_length", self.arm_length)?;
-        require_positive("rotor_radius", self.rotor_radius)?;
-        require_positive("rotor_spacing", self.rotor_spacing)?;
-        require_positive("drag_torque_ratio", self.drag_torque_ratio)?;
-        require_non_negative("thrust_max", self.thrust_max)?;
-        require_positive("span", self.span)?;
+        Self::MASS.check("mass", self.mass)?;
+        Self::GRAVITY.check("gravity", self.gravity)?;
+        Self::INERTIA.check("inertia_x", self.inertia_x)?;
+        Self::INERTIA.check("inertia_y", self.inertia_y)?;
+        Self::INERTIA.check("inertia_z", self.inertia_z)?;
+        Self::ARM_LENGTH.check("arm_length", self.arm_length)?;
+        Self::ROTOR_RADIUS.check("rotor_radius", self.rotor_radius)?;
+        Self::ROTOR_SPACING.check("rotor_spacing", self.rotor_spacing)?;
+        Self::DRAG_TORQUE_RATIO.check("drag_torque_ratio", self.drag_torque_ratio)?;
+        Self::THRUST_MAX.check("thrust_max", self.thrust_max)?;
+        Self::SPAN.check("span", self.span)?;
+        // docs/model.md §5: adjacent rotor discs that overlap make the ground-effect factor
+        // singular at the ground (and are no vehicle).
+        if self.rotor_spacing < 2.0 * self.rotor_radius {
+            return Err(InvalidParameter::new(
+                "rotor_spacing",
+                number(self.rotor_spacing),
+                &format!("at least 2 rotor_radius = {} m (adjacent rotor discs must not overlap)", number(2.0 * self.rotor_radius)),
+            ));
+        }
         if self.thrust_max > 0.0 && 4.0 * self.thrust_max <= self.mass * self.gravity {
             return Err(InvalidParameter::new(
                 "thrust_max",
-                self.thrust_max,
-                "0 (no limit) or more than M g / 4 (the vehicle must be able to hover)",
+                number(self.thrust_max),
+                &format!(
+                    "0 (no limit) or more than M g / 4 = {} N (the vehicle must be able to hover)",
+                    number(self.mass * self.gravity / 4.0)
+                ),
             ));
         }
         Ok(())
