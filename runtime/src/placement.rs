@@ -188,8 +188,8 @@ impl Default for GraphPlacement {
 
 const PLACEMENT_FLAG: &str = "--placement";
 const PLACEMENT_ALLOWED: &str =
-    "comma-separated role=core or role=any items, role one of plant, observer, controller, monitor, supervisor or all \
-     (e.g. plant=0,observer=1 or all=0)";
+    "comma-separated role=core or role=any items, role one of plant, observer, controller, monitor, supervisor or all, \
+     each role once and all first (e.g. plant=0,observer=1 or all=0,monitor=1)";
 const PRIORITY_FLAG: &str = "--priority";
 const PRIORITY_ALLOWED: &str =
     "comma-separated role=N (SCHED_FIFO priority N in 1..=99) or role=normal items, role one of plant, observer, \
@@ -239,13 +239,29 @@ impl GraphPlacement {
     }
 
     /// [`GraphPlacement::with_placement`] against an explicit list of usable cores. Items apply
-    /// in order (`all=0,monitor=1`); on an error nothing is changed.
+    /// in order: `all` first, then the roles that differ (`all=0,monitor=1`). Each role is named
+    /// once, and `all` once and before any role: a later item that would silently override an
+    /// earlier one (`plant=0,plant=1`, `plant=0,all=1`) is refused. On an error nothing is
+    /// changed.
     pub fn with_placement_among(&mut self, spec: &str, cores: &[usize]) -> Result<(), PlacementError> {
         let mut next = self.clone();
+        // The item that named each role, and the `all` item, so far.
+        let mut named: Vec<(Role, &str)> = Vec::new();
+        let mut all: Option<&str> = None;
         for item in spec_items(PLACEMENT_FLAG, spec, PLACEMENT_ALLOWED)? {
             let invalid = |problem: String| PlacementError::invalid(PLACEMENT_FLAG, item, problem, PLACEMENT_ALLOWED);
             let (key, value) = split_item(item).ok_or_else(|| invalid("not a role=core pair".into()))?;
             let roles = target_roles(key).ok_or_else(|| invalid(format!("unknown role `{key}`")))?;
+            if key.eq_ignore_ascii_case("all") {
+                if let Some(earlier) = all.or(named.first().map(|&(_, item)| item)) {
+                    return Err(invalid(format!("it would override `{}`: give `all` once, before any role", earlier.trim())));
+                }
+                all = Some(item);
+            } else if let Some(&(role, earlier)) = named.iter().find(|(role, _)| roles.contains(role)) {
+                return Err(invalid(format!("role `{role}` is already placed by `{}`: give each role once", earlier.trim())));
+            } else {
+                named.extend(roles.iter().map(|&role| (role, item)));
+            }
             let core = parse_core(value).ok_or_else(|| invalid(format!("`{value}` is neither a core number nor `any`")))?;
             if let Some(core) = core {
                 if !cores.contains(&core) {

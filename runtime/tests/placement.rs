@@ -173,6 +173,30 @@ fn malformed_placement_specs_name_the_item() {
     assert!(text.contains(&format!("cores available: {listed}")), "{text:?}");
 }
 
+/// A role given twice, or `all` after a role (or twice), would silently override an earlier
+/// item: refused, naming the item. `all` first and then the roles that differ is the way.
+#[test]
+fn placement_specs_name_each_role_once() {
+    let defaults = GraphPlacement::defaults_for(&TWO_CORES);
+    let cases = [
+        ("plant=0,plant=1", "plant=1", "role `plant` is already placed by `plant=0`"),
+        ("plant=0,observer=1,PLANT=any", "PLANT=any", "role `plant` is already placed by `plant=0`"),
+        ("monitor=1,all=0", "all=0", "it would override `monitor=1`"),
+        ("all=0,all=1", "all=1", "it would override `all=0`"),
+        ("all=0,monitor=1,monitor=0", "monitor=0", "role `monitor` is already placed by `monitor=1`"),
+    ];
+    for (spec, item, problem) in cases {
+        let mut graph = defaults.clone();
+        let text = message(graph.with_placement_among(spec, &TWO_CORES).unwrap_err(), "--placement", item);
+        assert!(text.contains(problem), "{spec:?}: {text:?} does not say {problem:?}");
+        assert!(text.contains("each role once and all first"), "{spec:?}: {text:?} does not say what is allowed");
+        assert_eq!(graph, defaults, "{spec:?}: a refused spec changes nothing");
+    }
+    let mut graph = defaults.clone();
+    graph.with_placement_among("all=0,monitor=1,supervisor=any", &TWO_CORES).expect("all first, then overrides");
+    assert_eq!((graph.plant.core, graph.monitor.core, graph.supervisor.core), (Some(0), Some(1), None));
+}
+
 #[test]
 fn malformed_priority_specs_name_the_item() {
     let defaults = GraphPlacement::defaults_for(&TWO_CORES);
