@@ -45,6 +45,7 @@ use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
 
 /// `kestrel bench`'s flags.
 #[derive(Args, Debug, Clone)]
+#[command(allow_negative_numbers = true)]
 pub struct BenchArgs {
     /// Seconds of each measurement (timer floor, transport floor, graph) per strategy; 2 is
     /// the smoke mode CI runs.
@@ -182,8 +183,9 @@ fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
     if !(args.duration.is_finite() && args.duration >= 1.0 && args.duration <= 3600.0) {
         bail!("--duration {} is not allowed: expected seconds from 1 to 3600 (2 is the smoke mode)", args.duration);
     }
-    if !(10..=10_000).contains(&args.rate) {
-        bail!("--rate {} is not allowed: expected ticks per second from 10 to 10000", args.rate);
+    // The rate is the flight's 1 / plant.dt: within [plant] dt's range, 0.0001 to 0.02 s.
+    if !(50..=10_000).contains(&args.rate) {
+        bail!("--rate {} is not allowed: expected ticks per second from 50 to 10000 (plant.dt from 0.0001 to 0.02 s)", args.rate);
     }
     // clap has refused any value that is not a strategy; what is left to refuse is a list that
     // names one twice, or none.

@@ -1,10 +1,12 @@
 //! The `kestrel` command line: one subcommand per job, each a thin layer over this crate's
 //! library and the graph's; every bad flag gets one line naming it, its value and what is
-//! allowed, and nothing starts.
+//! allowed, and nothing starts. The exit status says what happened (`exit.rs`, README "Exit
+//! status"); errors become codes here, at the edge of the program.
 
 use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{Parser, Subcommand};
 
+use crate::exit::{exit_code_of, with_exit, Exit};
 use crate::{bench, bench_role, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
@@ -54,23 +56,25 @@ pub struct RoleArgs {
     args: Vec<String>,
 }
 
-/// Run `kestrel` with this process's arguments; the exit code.
+/// Run `kestrel` with this process's arguments; the exit code (`exit::Exit`).
 pub fn main() -> std::process::ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(error) if matches!(error.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) => error.exit(),
         Err(error) => {
             eprintln!("error: {}", one_line(&error));
-            return std::process::ExitCode::from(2);
+            return Exit::BadInput.into();
         }
     };
-    match run(cli.command) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(error) => {
+    // A panic is a bug: its message is printed by the panic hook, and it ends as a failure.
+    match std::panic::catch_unwind(move || run(cli.command)) {
+        Ok(Ok(())) => Exit::Completed.into(),
+        Ok(Err(error)) => {
             // One message a person can act on: the error and its causes, no backtrace.
             eprintln!("error: {error:#}");
-            std::process::ExitCode::from(2)
+            exit_code_of(&error).into()
         }
+        Err(_) => Exit::Failed.into(),
     }
 }
 
@@ -82,6 +86,13 @@ fn one_line(error: &clap::Error) -> String {
     };
     let flag = text(ContextKind::InvalidArg).map(|arg| arg.split(' ').next().unwrap_or_default().to_string());
     match (error.kind(), flag, text(ContextKind::InvalidValue), error.get(ContextKind::ValidValue)) {
+        // A value parser of ours (`checks::whole`) says what it expected.
+        (ErrorKind::ValueValidation, Some(flag), Some(value), _)
+            if std::error::Error::source(error).is_some_and(|e| e.to_string().starts_with("expected ")) =>
+        {
+            let expected = std::error::Error::source(error).map(|e| e.to_string()).unwrap_or_default();
+            format!("{flag} {value:?} is not allowed: {expected}")
+        }
         (ErrorKind::InvalidValue, Some(flag), Some(value), Some(ContextValue::Strings(valid))) => {
             let allowed = match valid.split_last() {
                 Some((last, [])) => last.clone(),
@@ -99,21 +110,25 @@ fn one_line(error: &clap::Error) -> String {
 }
 
 fn run(command: Command) -> anyhow::Result<()> {
+    // The commands whose failures do not carry their own exit status yet end with 2, bad input,
+    // as every failure did before the codes were told apart; `sim`, `sweep`, `wind`,
+    // `open-loop` and `config` tell theirs.
+    let untyped_is_bad_input = |result: anyhow::Result<()>| result.map_err(|e| with_exit(e, Exit::BadInput));
     match command {
         Command::Wind(args) => wind::run(args),
         Command::OpenLoop(args) => open_loop::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Config(args) => config_cmd::run(args),
-        Command::Fly(args) => fly::run(args),
-        Command::Report(args) => report::run(args),
-        Command::Swap(args) => swap_cmd::run(args),
+        Command::Fly(args) => untyped_is_bad_input(fly::run(args)),
+        Command::Report(args) => untyped_is_bad_input(report::run(args)),
+        Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),
         Command::Role(args) => {
             let role = graph::roles::RoleKind::parse(&args.role)
                 .ok_or_else(|| anyhow::anyhow!("role {:?}: expected plant, observer, controller or monitor", args.role))?;
             Ok(graph::roles::run_role_process(role, args.args)?)
         }
-        Command::Bench(args) => bench::run(args),
+        Command::Bench(args) => untyped_is_bad_input(bench::run(args)),
         Command::BenchRole(args) => bench_role::run(args),
     }
 }

@@ -2,16 +2,19 @@
 
 use std::path::PathBuf;
 
-use anyhow::bail;
 use clap::Args;
 use graph::Config;
+
+use crate::exit::bad_input;
 
 #[derive(Args, Debug, Clone)]
 pub struct ConfigArgs {
     /// Print every configuration field with its default, as TOML.
     #[arg(long)]
     pub print_defaults: bool,
-    /// Check a configuration file and print it resolved.
+    /// Check a configuration file: print it resolved, then a last line `# ok: FILE ...` (a TOML
+    /// comment, so that the output is still a configuration file). A bad file gets one line
+    /// on stderr naming the key, the value and what is allowed, and exit status 2.
     #[arg(long)]
     pub check: Option<PathBuf>,
 }
@@ -23,10 +26,11 @@ pub fn run(args: ConfigArgs) -> anyhow::Result<()> {
             Ok(())
         }
         (false, Some(path)) => {
-            let config = Config::from_file(path)?;
+            let config = Config::from_file(path).map_err(bad_input)?;
             print!("{}", config.to_toml());
+            println!("# ok: {} is a valid configuration ({} with seed {})", path.display(), config.scenario.name, config.seed);
             Ok(())
         }
-        _ => bail!("kestrel config: give exactly one of --print-defaults or --check FILE"),
+        _ => Err(bad_input(anyhow::anyhow!("kestrel config: give exactly one of --print-defaults or --check FILE"))),
     }
 }

@@ -16,10 +16,11 @@ use crate::flight::{Flight, FlightPlan, Program, ScheduledSwap};
 use crate::sim::{load_config, scenario_config};
 
 #[derive(Args, Debug, Clone)]
+#[command(allow_negative_numbers = true)]
 pub struct FlyArgs {
     #[arg(long, default_value = "s1")]
     pub scenario: String,
-    /// W20, m/s (default: the scenario's own).
+    /// W20, m/s, 0 to 100 (default: the scenario's own).
     #[arg(long)]
     pub wind: Option<f64>,
     /// The controller's law (generation 1): dsmndobc, pd or smc.
@@ -33,13 +34,13 @@ pub struct FlyArgs {
     /// An argument for --controller-exec (repeatable, in order).
     #[arg(long, value_name = "ARG", allow_hyphen_values = true, requires = "controller_exec")]
     pub controller_arg: Vec<String>,
-    #[arg(long)]
+    #[arg(long, value_parser = crate::checks::whole(0, u64::MAX))]
     pub seed: Option<u64>,
     /// realtime (on the wall clock, with a command deadline) or lockstep (as fast as the loop
     /// allows, bit-exact with `kestrel sim`).
     #[arg(long, value_enum, default_value_t = Mode::Realtime)]
     pub mode: Mode,
-    /// Flight length, s.
+    /// Flight length, s, at most 86400 (a day).
     #[arg(long, default_value_t = 30.0)]
     pub duration: f64,
     #[arg(long)]
@@ -60,7 +61,7 @@ pub struct FlyArgs {
     /// (`20000`); repeatable. Each new controller shadows from the start and takes over at its
     /// tick after `[swap] shadow_commands` consecutive on-time commands, or the swap is rolled
     /// back.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub swap_at: Vec<String>,
     /// A standby controller (dsmndobc, pd or smc): a permanent shadow that takes over by itself
     /// when the active controller misses `[failover] misses` consecutive deadlines or dies.

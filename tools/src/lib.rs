@@ -5,8 +5,10 @@
 
 pub mod bench;
 pub mod bench_role;
+pub mod checks;
 pub mod cli;
 pub mod config_cmd;
+pub mod exit;
 pub mod flight;
 pub mod fly;
 pub mod open_loop;

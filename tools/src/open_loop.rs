@@ -16,6 +16,9 @@ use clap::Args;
 use plant::dryden::MAXIMUM_ALTITUDE;
 use plant::{GroundEffectMode, Plant, PlantConfig, SensorNoiseParams, State, Thrusts, VehicleParams, WindParams};
 
+use crate::checks::refuse_same_file;
+use crate::exit::{bad_input, records_not_written};
+
 const HEADER: [&str; 5] = ["t", "T1", "T2", "T3", "T4"];
 /// Relative tolerance of each row's time against t0 + i dt.
 const GRID_TOLERANCE: f64 = 1e-9;
@@ -147,20 +150,28 @@ fn simulate(rows: &[Row], dt: f64, args: &OpenLoopArgs, file: File) -> Result<us
     Ok(clamped)
 }
 
-pub fn run(args: OpenLoopArgs) -> Result<()> {
+/// Everything `open-loop` checks before it writes: the rows and their step.
+fn plan(args: &OpenLoopArgs) -> Result<(Vec<Row>, f64)> {
     if !(args.z0.is_finite() && args.z0 >= 0.0 && args.z0 < MAXIMUM_ALTITUDE) {
-        bail!("invalid --z0 {}: the start altitude must be a finite height in [0, {MAXIMUM_ALTITUDE}) m", args.z0);
+        bail!("--z0 {} is not allowed: expected a start altitude in [0, {MAXIMUM_ALTITUDE}) m", graph::config::number(args.z0));
     }
+    refuse_same_file(&[("--thrusts", &args.thrusts)], &[("--out", &args.out)])?;
     let text = std::fs::read_to_string(&args.thrusts).with_context(|| format!("cannot read --thrusts {}", args.thrusts.display()))?;
     let rows = parse_thrusts(&text, &args.thrusts)?;
     let dt = infer_step(&rows, &args.thrusts)?;
-    let file = File::create(&args.out).with_context(|| format!("cannot write --out {}", args.out.display()))?;
+    Ok((rows, dt))
+}
+
+pub fn run(args: OpenLoopArgs) -> Result<()> {
+    let (rows, dt) = plan(&args).map_err(bad_input)?;
+    let file = File::create(&args.out).with_context(|| format!("cannot write --out {}", args.out.display())).map_err(bad_input)?;
     let clamped = match simulate(&rows, dt, &args, file) {
         Ok(clamped) => clamped,
         Err(error) => {
             // Leave no partial output behind.
-            let _ = std::fs::remove_file(&args.out);
-            return Err(error);
+            crate::checks::remove_partial(&args.out);
+            let written = error.chain().any(|cause| cause.is::<std::io::Error>());
+            return Err(if written { records_not_written(error) } else { error });
         }
     };
     println!(

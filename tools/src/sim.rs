@@ -7,21 +7,24 @@ use anyhow::{bail, Context};
 use clap::Args;
 use controller::LawKind;
 use graph::metrics::TRACKED;
-use graph::{Config, Job, RunOutcome, ScenarioId};
+use graph::{Config, ConfigError, Job, RunOutcome, ScenarioId};
 
+use crate::checks::{refuse_same_file, whole, Files, MAXIMUM_SEEDS, MAXIMUM_THREADS};
+use crate::exit::{bad_input, failure, records_not_written, Exit};
 use crate::record::Recorder;
 use crate::summary::{mean_sd, paper_rms, tracking_table, LawRuns};
 
 #[derive(Args, Debug, Clone)]
+#[command(allow_negative_numbers = true)]
 pub struct SimArgs {
     /// Scenario: s1, s2, s3 (both uncertainty signs), s3+, s3-, land or sweep.
     #[arg(long, default_value = "s1")]
     pub scenario: String,
-    /// W20 wind speed at 6 m, m/s (default: the scenario's own).
+    /// W20 wind speed at 6 m, m/s, 0 to 100 (default: the scenario's own).
     #[arg(long)]
     pub wind: Option<f64>,
-    /// Number of seeds, run as seed, seed + 1, ...
-    #[arg(long, default_value_t = 1)]
+    /// Number of seeds, run as seed, seed + 1, ... (1 to 10000).
+    #[arg(long, default_value_t = 1, value_parser = whole(1, MAXIMUM_SEEDS))]
     pub seeds: u64,
     #[command(flatten)]
     pub batch: BatchArgs,
@@ -44,16 +47,16 @@ pub struct BatchArgs {
     #[arg(long, default_value = "all")]
     pub controller: String,
     /// First seed (default: the configuration's `seed`, 1).
-    #[arg(long)]
+    #[arg(long, value_parser = whole(0, u64::MAX))]
     pub seed: Option<u64>,
-    /// Run length, s (default: the scenario's own).
+    /// Run length, s, at most 86400 (a day) (default: the scenario's own).
     #[arg(long)]
     pub duration: Option<f64>,
     /// Configuration file (TOML); flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Worker threads (default: one per core).
-    #[arg(long)]
+    /// Worker threads, 1 to 1024 (default: one per core).
+    #[arg(long, value_parser = whole(1, MAXIMUM_THREADS))]
     pub threads: Option<usize>,
     /// Write the figures as JSON.
     #[arg(long)]
@@ -65,11 +68,16 @@ impl BatchArgs {
     pub fn resolve(&self, count: u64) -> anyhow::Result<(Config, Vec<LawKind>, Vec<u64>)> {
         let base = load_config(self.config.as_ref())?;
         let laws = parse_laws(&self.controller)?;
-        if count == 0 {
-            bail!("--seeds 0: expected at least one seed");
+        if !(1..=MAXIMUM_SEEDS).contains(&count) {
+            bail!("--seeds {count} is not allowed: expected a whole number from 1 to {MAXIMUM_SEEDS}");
         }
         let first = self.seed.unwrap_or(base.seed);
         Ok((base, laws, (0..count).map(|i| first.wrapping_add(i)).collect()))
+    }
+
+    /// The configuration file as an input and `--json` as an output, for [`refuse_same_file`].
+    pub fn files(&self) -> (Files<'_>, Files<'_>) {
+        (self.config.iter().map(|p| ("--config", p.as_path())).collect(), self.json.iter().map(|p| ("--json", p.as_path())).collect())
     }
 
     pub fn threads(&self) -> usize {
@@ -112,7 +120,8 @@ pub fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
     }
 }
 
-/// The configuration of one scenario with the command-line overrides, validated.
+/// The configuration of one scenario with the command-line overrides, validated: a flag's
+/// value goes through its key's own check, and a refusal names the flag (bad input).
 pub fn scenario_config(base: &Config, scenario: ScenarioId, wind: Option<f64>, duration: Option<f64>, seed: u64) -> anyhow::Result<Config> {
     let mut config = base.clone();
     config.scenario.name = scenario.name().to_string();
@@ -123,16 +132,33 @@ pub fn scenario_config(base: &Config, scenario: ScenarioId, wind: Option<f64>, d
         config.scenario.duration = duration;
     }
     config.seed = seed;
-    config.validate().map_err(|e| {
-        anyhow::anyhow!(e
-            .to_string()
-            .replace("configuration key `scenario.wind`", "--wind")
-            .replace("configuration key `scenario.duration`", "--duration"))
+    config.validate().map_err(|error| {
+        let flag = match &error {
+            ConfigError::Invalid { key, .. } if key == "scenario.wind" && wind.is_some() => Some("--wind"),
+            ConfigError::Invalid { key, .. } if key == "scenario.duration" && duration.is_some() => Some("--duration"),
+            _ => None,
+        };
+        match (flag, error) {
+            (Some(flag), ConfigError::Invalid { value, allowed, .. }) => {
+                bad_input(anyhow::anyhow!("{flag} {value} is not allowed: expected {allowed}"))
+            }
+            (_, error) => bad_input(error),
+        }
     })?;
     Ok(config)
 }
 
-pub fn run(args: SimArgs) -> anyhow::Result<()> {
+/// What `sim` runs, checked.
+struct Plan {
+    scenarios: Vec<ScenarioId>,
+    laws: Vec<LawKind>,
+    seeds: Vec<u64>,
+    /// In scenario, controller, seed order.
+    jobs: Vec<Job>,
+}
+
+/// Everything `sim` checks before it runs.
+fn plan(args: &SimArgs) -> anyhow::Result<Plan> {
     let (base, laws, seeds) = args.batch.resolve(args.seeds)?;
     let scenarios = parse_scenarios(&args.scenario)?;
     let mut jobs = Vec::new();
@@ -143,9 +169,28 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             }
         }
     }
-    for path in args.trajectory.iter().chain(&args.flight_log) {
+    let (inputs, mut outputs) = args.batch.files();
+    outputs.extend(args.trajectory.iter().map(|p| ("--trajectory", p.as_path())));
+    outputs.extend(args.flight_log.iter().map(|p| ("--flight-log", p.as_path())));
+    refuse_same_file(&inputs, &outputs)?;
+    for (_, path) in &outputs {
         Recorder::check_writable(path)?;
     }
+    Ok(Plan { scenarios, laws, seeds, jobs })
+}
+
+/// The runs that diverged, as the error that ends `sim` and `sweep` with [`Exit::Diverged`]
+/// once the tables are printed.
+pub fn divergences(outcomes: &[RunOutcome]) -> anyhow::Result<()> {
+    let diverged = outcomes.iter().filter(|o| o.divergence.is_some()).count();
+    if diverged > 0 {
+        return Err(failure(Exit::Diverged, format!("{diverged} of {} runs diverged (DIVERGED above)", outcomes.len())));
+    }
+    Ok(())
+}
+
+pub fn run(args: SimArgs) -> anyhow::Result<()> {
+    let Plan { scenarios, laws, seeds, jobs } = plan(&args).map_err(bad_input)?;
     let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
 
     let mut report = serde_json::Map::new();
@@ -173,30 +218,40 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     report.insert("scenarios".into(), serde_json::Value::Array(json_scenarios));
     if let Some(path) = &args.batch.json {
         let text = serde_json::to_string_pretty(&serde_json::Value::Object(report))?;
-        std::fs::write(path, text + "\n").with_context(|| format!("cannot write --json {}", path.display()))?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write --json {}", path.display()))
+            .map_err(records_not_written)?;
         println!("\nfigures written to {}", path.display());
     }
     if args.trajectory.is_some() || args.plot.is_some() || args.flight_log.is_some() {
-        let job = &jobs[0];
-        let mut recorder = Recorder::new(args.trajectory.as_deref(), args.flight_log.as_deref(), args.plot.is_some(), &job.config)?;
-        let outcome = graph::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
-        recorder.finish()?;
-        if let Some(path) = &args.trajectory {
-            println!("trajectory of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
-        }
-        if let Some(path) = &args.flight_log {
-            println!("flight log of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
-        }
-        if let Some(dir) = &args.plot {
-            let files = crate::plots::write_run_plots(
-                dir,
-                &recorder.series,
-                &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed),
-            )?;
-            println!("plots of {} seed {} written to {}: {}", job.law.name(), job.config.seed, dir.display(), files.join(", "));
-        }
+        record_first_run(&args, &jobs[0])?;
     }
     std::io::stdout().flush()?;
+    divergences(&outcomes)
+}
+
+/// `--trajectory`, `--flight-log` and `--plot`: the first job again, recorded. A record that
+/// cannot be written ends `sim` with [`Exit::RecordsNotWritten`].
+fn record_first_run(args: &SimArgs, job: &Job) -> anyhow::Result<()> {
+    let mut recorder = Recorder::new(args.trajectory.as_deref(), args.flight_log.as_deref(), args.plot.is_some(), &job.config)
+        .map_err(records_not_written)?;
+    let outcome = graph::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
+    recorder.finish().map_err(records_not_written)?;
+    if let Some(path) = &args.trajectory {
+        println!("trajectory of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
+    }
+    if let Some(path) = &args.flight_log {
+        println!("flight log of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
+    }
+    if let Some(dir) = &args.plot {
+        let files = crate::plots::write_run_plots(
+            dir,
+            &recorder.series,
+            &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed),
+        )
+        .map_err(records_not_written)?;
+        println!("plots of {} seed {} written to {}: {}", job.law.name(), job.config.seed, dir.display(), files.join(", "));
+    }
     Ok(())
 }
 

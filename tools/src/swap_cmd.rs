@@ -18,6 +18,7 @@ use runtime::wire::Header;
 use crate::fly::resolve_executable;
 
 #[derive(Args, Debug, Clone)]
+#[command(allow_negative_numbers = true)]
 pub struct SwapArgs {
     /// The run id of the flight, as `kestrel fly` printed it on its first line.
     #[arg(long = "run")]
@@ -29,7 +30,7 @@ pub struct SwapArgs {
     /// own configuration for everything else).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// How long to wait for the outcome, s.
+    /// How long to wait for the outcome, s (at most 86400, a day).
     #[arg(long, default_value_t = 30.0)]
     pub timeout: f64,
     /// An external controller executable and its arguments (everything after `--exec`); the
@@ -55,8 +56,8 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
         }
         None => String::new(),
     };
-    if !(args.timeout.is_finite() && args.timeout > 0.0) {
-        bail!("--timeout {}: expected a positive number of seconds", args.timeout);
+    if !(args.timeout > 0.0 && args.timeout <= graph::config::MAXIMUM_DURATION) {
+        bail!("--timeout {} is not allowed: expected a number of seconds in (0, 86400]", args.timeout);
     }
     let namespace = Namespace::new(&args.run_id)?;
     if !Namespace::root(&args.run_id).is_dir() || !namespace.has_channel(&SWAP_REQUEST)? {

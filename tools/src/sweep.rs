@@ -5,47 +5,65 @@ use clap::Args;
 use graph::{Job, ScenarioId};
 use serde_json::json;
 
-use crate::sim::{scenario_config, BatchArgs};
+use crate::checks::{refuse_same_file, whole, MAXIMUM_SEEDS};
+use crate::exit::{bad_input, records_not_written};
+use crate::record::Recorder;
+use crate::sim::{divergences, scenario_config, BatchArgs};
 use crate::summary::{mean_sd, LawRuns};
 
 /// The wind speed beyond which the paper's vehicle diverged, m/s.
 const PAPER_BOUND: f64 = 26.0;
 
 #[derive(Args, Debug, Clone)]
+#[command(allow_negative_numbers = true)]
 pub struct SweepArgs {
-    /// Wind speeds W20 as FROM:TO:STEP in m/s (inclusive).
-    #[arg(long, default_value = "20:80:5")]
+    /// Wind speeds W20 as FROM:TO:STEP in m/s (inclusive), each from 0 to 100, or one speed.
+    #[arg(long, default_value = "20:80:5", allow_hyphen_values = true)]
     pub wind: String,
-    /// Seeds per speed and controller.
-    #[arg(long, default_value_t = 10)]
+    /// Seeds per speed and controller, 1 to 10000.
+    #[arg(long, default_value_t = 10, value_parser = whole(1, MAXIMUM_SEEDS))]
     pub seeds: u64,
     #[command(flatten)]
     pub batch: BatchArgs,
 }
 
-/// Parse FROM:TO:STEP into the speeds it names.
+/// Parse FROM:TO:STEP into the speeds it names, each a W20 that `[scenario] wind` allows.
 pub fn parse_speeds(text: &str) -> anyhow::Result<Vec<f64>> {
     let parts: Vec<&str> = text.split(':').collect();
     let numbers: Option<Vec<f64>> = parts.iter().map(|p| p.trim().parse::<f64>().ok()).collect();
-    let allowed = "FROM:TO:STEP in m/s with 0 <= FROM <= TO and STEP > 0 (e.g. 20:80:5), or one speed";
+    let range = plant::WindParams::W20;
+    let allowed = format!(
+        "FROM:TO:STEP in m/s with {} <= FROM <= TO <= {} and STEP > 0 (e.g. 20:80:5), or one speed",
+        graph::config::number(range.min),
+        graph::config::number(range.max)
+    );
     let speeds = match numbers.as_deref() {
-        Some([single]) if single.is_finite() && *single >= 0.0 => vec![*single],
-        Some([from, to, step]) if from.is_finite() && to.is_finite() && *from >= 0.0 && to >= from && *step > 0.0 => {
-            let count = ((to - from) / step + 1e-9).floor() as usize + 1;
-            (0..count).map(|i| from + i as f64 * step).collect()
+        Some([single]) if range.contains(*single) => vec![*single],
+        Some([from, to, step]) if range.contains(*from) && range.contains(*to) && to >= from && step.is_finite() && *step > 0.0 => {
+            let count = ((to - from) / step + 1e-9).floor() + 1.0;
+            if count > 1000.0 {
+                bail!("--wind {text:?} names {count} speeds: at most 1000");
+            }
+            (0..count as usize).map(|i| from + i as f64 * step).collect()
         }
-        _ => bail!("--wind {text:?}: expected {allowed}"),
+        _ => bail!("--wind {text:?} is not allowed: expected {allowed}"),
     };
-    if speeds.len() > 1000 {
-        bail!("--wind {text:?} names {} speeds: at most 1000", speeds.len());
-    }
     Ok(speeds)
 }
 
-pub fn run(args: SweepArgs) -> anyhow::Result<()> {
+/// What `sweep` runs, checked.
+struct Plan {
+    speeds: Vec<f64>,
+    laws: Vec<controller::LawKind>,
+    seeds: Vec<u64>,
+    /// In speed, controller, seed order.
+    jobs: Vec<Job>,
+}
+
+/// Everything `sweep` checks before it runs.
+fn plan(args: &SweepArgs) -> anyhow::Result<Plan> {
     let (base, laws, seeds) = args.batch.resolve(args.seeds)?;
     let speeds = parse_speeds(&args.wind)?;
-    let first_seed = seeds[0];
     let mut jobs = Vec::new();
     for &speed in &speeds {
         for &law in &laws {
@@ -55,6 +73,17 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             }
         }
     }
+    let (inputs, outputs) = args.batch.files();
+    refuse_same_file(&inputs, &outputs)?;
+    for (_, path) in &outputs {
+        Recorder::check_writable(path)?;
+    }
+    Ok(Plan { speeds, laws, seeds, jobs })
+}
+
+pub fn run(args: SweepArgs) -> anyhow::Result<()> {
+    let Plan { speeds, laws, seeds, jobs } = plan(&args).map_err(bad_input)?;
+    let first_seed = seeds[0];
     let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
 
     println!("Sweep (s1 geometry, 80 s), {} seeds from {first_seed} per speed and controller", args.seeds);
@@ -126,7 +155,8 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             "bounded_up_to": laws.iter().zip(&bounded_up_to).map(|(l, b)| json!({"controller": l.name(), "wind": b})).collect::<Vec<_>>(),
         });
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
-            .with_context(|| format!("cannot write --json {}", path.display()))?;
+            .with_context(|| format!("cannot write --json {}", path.display()))
+            .map_err(records_not_written)?;
     }
-    Ok(())
+    divergences(&outcomes)
 }

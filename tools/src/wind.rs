@@ -17,29 +17,37 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use graph::config::{number, Range, MAXIMUM_DURATION};
 use plant::dryden::{DrydenTurbulence, TurbulenceScales, MAXIMUM_ALTITUDE};
-use plant::{Gust, VehicleParams};
+use plant::{Gust, VehicleParams, WindParams};
+
+use crate::checks::whole;
+use crate::exit::{bad_input, records_not_written};
 
 /// Most rows one run writes (at about 130 bytes a row, 130 GB).
 const MAXIMUM_ROWS: f64 = 1e9;
+/// `--dt`: the filters are discretised exactly, so any step from 10 kHz to 1 Hz.
+const DT: Range = Range::new(1e-4, 1.0, "s");
+/// `--duration`: as every command's, at most a day.
+const DURATION: Range = Range::new(1e-4, MAXIMUM_DURATION, "s");
 
 #[derive(Debug, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct WindArgs {
-    /// W20, the wind speed at 6 m (20 ft), m/s; also the airspeed V = max(W20, 1 m/s).
+    /// W20, the wind speed at 6 m (20 ft), m/s, 0 to 100; also the airspeed V = max(W20, 1 m/s).
     #[arg(long, default_value_t = 10.0)]
     pub w20: f64,
     /// Altitude of the vehicle, m (h_w = max(altitude, 0.5 m); below 1000 ft = 304.8 m).
     #[arg(long, default_value_t = 2.0)]
     pub altitude: f64,
-    /// Length of the series, s: rows at t = 0, dt, 2 dt, ... before this time.
+    /// Length of the series, s, at most 86400 (a day): rows at t = 0, dt, 2 dt, ... before this time.
     #[arg(long, default_value_t = 600.0)]
     pub duration: f64,
-    /// Filter step and noise sample time, s.
+    /// Filter step and noise sample time, s, 0.0001 to 1.
     #[arg(long, default_value_t = 0.001)]
     pub dt: f64,
     /// Seed of the four turbulence noise streams.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = whole(0, u64::MAX))]
     pub seed: u64,
     /// CSV file to write.
     #[arg(long, default_value = "wind.csv")]
@@ -51,32 +59,35 @@ pub struct WindArgs {
 
 /// Check every argument before anything is written; returns the number of rows.
 fn validate(args: &WindArgs) -> Result<u64> {
-    if !(args.w20.is_finite() && args.w20 >= 0.0) {
-        bail!("invalid --w20 {}: the wind speed at 6 m must be a finite number >= 0 m/s", args.w20);
-    }
+    let check = |flag: &str, range: Range, value: f64| {
+        if range.contains(value) {
+            Ok(())
+        } else {
+            Err(anyhow::anyhow!("{flag} {} is not allowed: expected {}", number(value), range.allowed()))
+        }
+    };
+    check("--w20", WindParams::W20, args.w20)?;
     if !(args.altitude.is_finite() && args.altitude >= 0.0 && args.altitude < MAXIMUM_ALTITUDE) {
         bail!(
-            "invalid --altitude {}: the low-altitude Dryden model needs a height in [0, {MAXIMUM_ALTITUDE}) m \
-             (below 1000 ft)",
-            args.altitude
+            "--altitude {} is not allowed: expected a height in [0, {MAXIMUM_ALTITUDE}) m (the low-altitude Dryden model holds \
+             below 1000 ft)",
+            number(args.altitude)
         );
     }
-    if !(args.dt.is_finite() && args.dt > 0.0) {
-        bail!("invalid --dt {}: the step must be a finite number of seconds > 0", args.dt);
-    }
-    if !(args.duration.is_finite() && args.duration > 0.0) {
-        bail!("invalid --duration {}: the length must be a finite number of seconds > 0", args.duration);
-    }
-    if !(args.span.is_finite() && args.span > 0.0) {
-        bail!("invalid --span {}: the span must be a finite number of metres > 0", args.span);
-    }
+    check("--dt", DT, args.dt)?;
+    check("--duration", DURATION, args.duration)?;
+    check("--span", VehicleParams::SPAN, args.span)?;
     // Rows at t = i dt for t < duration; the 1e-9 keeps 600 / 0.001 at 600 000, not 600 001.
     let rows = (args.duration / args.dt - 1e-9).ceil();
     if rows < 2.0 {
-        bail!("invalid --duration {}: with --dt {} that is {rows} row(s); at least 2 steps are needed", args.duration, args.dt);
+        bail!("--duration {} is not allowed: with --dt {} that is {rows} row(s); at least 2 steps are needed", args.duration, args.dt);
     }
     if rows > MAXIMUM_ROWS {
-        bail!("invalid --duration {}: with --dt {} that is {rows:e} rows; at most {MAXIMUM_ROWS:e} are allowed", args.duration, args.dt);
+        bail!(
+            "--duration {} is not allowed: with --dt {} that is {rows:e} rows; at most {MAXIMUM_ROWS:e} are allowed",
+            args.duration,
+            args.dt
+        );
     }
     Ok(rows as u64)
 }
@@ -168,16 +179,16 @@ fn write_series(file: File, turbulence: &mut DrydenTurbulence, args: &WindArgs, 
 }
 
 pub fn run(args: WindArgs) -> Result<()> {
-    let rows = validate(&args)?;
-    let scales = TurbulenceScales::new(args.w20, args.altitude)?;
-    let mut turbulence = DrydenTurbulence::new(args.w20, args.span, args.dt, 1, args.altitude, args.seed)?;
-    let file = File::create(&args.out).with_context(|| format!("cannot write --out {}", args.out.display()))?;
+    let rows = validate(&args).map_err(bad_input)?;
+    let scales = TurbulenceScales::new(args.w20, args.altitude).map_err(bad_input)?;
+    let mut turbulence = DrydenTurbulence::new(args.w20, args.span, args.dt, 1, args.altitude, args.seed).map_err(bad_input)?;
+    let file = File::create(&args.out).with_context(|| format!("cannot write --out {}", args.out.display())).map_err(bad_input)?;
     let moments = match write_series(file, &mut turbulence, &args, rows) {
         Ok(moments) => moments,
         Err(error) => {
             // Leave no partial file behind.
-            let _ = std::fs::remove_file(&args.out);
-            return Err(error.context(format!("writing {} failed", args.out.display())));
+            crate::checks::remove_partial(&args.out);
+            return Err(records_not_written(error.context(format!("writing {} failed", args.out.display()))));
         }
     };
     println!(

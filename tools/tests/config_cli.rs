@@ -28,9 +28,36 @@ fn unknown_key_is_refused_with_its_name_and_the_allowed_keys() {
 fn out_of_range_value_is_refused_with_key_value_and_allowed_range() {
     let (ok, stdout, stderr) = sim_with_config("value", "[observer]\nw0 = 0.0\n");
     assert!(!ok, "a bad value must fail");
-    assert!(stderr.contains("observer.w0") && stderr.contains("= 0") && stderr.contains("> 0"), "message: {stderr}");
+    assert!(stderr.contains("observer.w0") && stderr.contains("= 0") && stderr.contains("[0.01, 100] rad/s"), "message: {stderr}");
     assert_eq!(stderr.lines().count(), 1, "one message: {stderr}");
     assert!(!stdout.contains("E_RMS"), "nothing ran: {stdout}");
+}
+
+/// A fixed-length array with a value too many (or too few) is refused, never truncated.
+#[test]
+fn an_array_of_the_wrong_length_is_refused_with_key_value_and_length() {
+    let (ok, stdout, stderr) = sim_with_config("length", "[controller.dsmndobc]\nsigma = [1,2,3,4,5]\n");
+    assert!(!ok, "a fifth value must fail");
+    assert_eq!(
+        stderr.trim_end(),
+        "error: configuration key `controller.dsmndobc.sigma` = [1, 2, 3, 4, 5] is not allowed: expected 4 values (z, phi, theta, psi)"
+    );
+    assert!(!stdout.contains("E_RMS"), "nothing ran: {stdout}");
+}
+
+/// `config --check` on a good file prints it resolved, then one `ok` line that keeps the
+/// output a configuration (a TOML comment); exit status 0.
+#[test]
+fn check_of_a_good_file_prints_it_resolved_and_an_ok_verdict() {
+    let path = std::env::temp_dir().join(format!("kestrel-config-cli-ok-{}.toml", std::process::id()));
+    std::fs::write(&path, "seed = 7\n[vehicle]\nmass = 3.0\n").expect("temp file");
+    let output = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(["config", "--check"]).arg(&path).output().expect("runs");
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(output.status.code(), Some(0), "{}", String::from_utf8_lossy(&output.stderr));
+    let text = String::from_utf8(output.stdout).expect("utf-8");
+    assert_eq!(text.lines().last(), Some(format!("# ok: {} is a valid configuration (s1 with seed 7)", path.display()).as_str()));
+    let resolved = graph::Config::from_toml(&text, "printed").expect("the output is a configuration");
+    assert_eq!((resolved.seed, resolved.vehicle.mass), (7, 3.0));
 }
 
 #[test]
