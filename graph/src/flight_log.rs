@@ -1,22 +1,24 @@
 //! The flight log of docs/architecture.md §11: every tick's `sensors`, `truth`, `estimate` and `command`
 //! (docs/architecture.md §3), the monitor's deadline ledger per tick (docs/architecture.md §5) and the
 //! swap/failover acknowledgements (docs/architecture.md §7), as one MCAP file that Foxglove and
-//! PlotJuggler open without plugins: zstd chunks, one channel per topic, each with a JSON Schema
-//! (`jsonschema`) and JSON messages (`json`). Log time is the simulated time, publish time the
-//! writer's CLOCK_MONOTONIC stamp, both in nanoseconds.
+//! PlotJuggler open without plugins: zstd chunks of one simulated second each, one channel per
+//! topic, each with a JSON Schema (`jsonschema`) and JSON messages (`json`). Log time is the
+//! simulated time, publish time the writer's CLOCK_MONOTONIC stamp, both in nanoseconds.
 //!
 //! This module writes the log (the monitor of `kestrel fly`, and `kestrel sim --flight-log` from
 //! the in-process loop) and reads it back for `kestrel report`, naming the file and the byte
 //! offset of whatever it cannot read. Writing reuses one buffer and never blocks on the loop:
 //! the monitor logs each message as it drains it and each ledger row as it finishes a tick,
-//! off the real-time core.
+//! off the real-time core. Each chunk is closed, pushed to the file and synced to the disk when
+//! its last tick is logged, so a log whose writer died reads up to its last complete chunk
+//! ([`Partial`]).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use mcap::records::{MessageHeader, Record};
+use mcap::records::{op, MessageHeader, Record};
 use serde::de::Deserializer;
 use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
@@ -50,6 +52,8 @@ pub enum FlightLogError {
     Write { path: String, message: String },
     #[error("cannot read the flight log {path}: {source}")]
     Open { path: String, source: std::io::Error },
+    #[error("cannot read the flight log {path}: {problem}")]
+    Refused { path: String, problem: String },
     #[error("the flight log {path} is damaged at byte offset {offset}: {problem}")]
     Damaged { path: String, offset: u64, problem: String },
 }
@@ -488,10 +492,60 @@ fn nanoseconds(seconds: f64) -> u64 {
     }
 }
 
+/// Simulated seconds a chunk of the log spans at most. Each chunk is closed and pushed to the
+/// file when its last tick is logged, so a log whose writer dies (a SIGKILL, a full disk, a
+/// power cut) reads up to its last closed chunk: at most this much of the flight is lost.
+pub const CHUNK_SECONDS: f64 = 1.0;
+
+/// Pushes what the writer has written from the page cache to the disk (`fdatasync`) on a
+/// thread of its own, so that the writer never waits for the disk (a sync takes milliseconds,
+/// tens on a busy disk); a request made while another waits is the same request.
+struct Syncer {
+    request: Option<std::sync::mpsc::SyncSender<()>>,
+    thread: Option<std::thread::JoinHandle<Option<String>>>,
+}
+
+impl Syncer {
+    fn start(file: File) -> std::io::Result<Self> {
+        let (request, requests) = std::sync::mpsc::sync_channel::<()>(1);
+        let thread = std::thread::Builder::new().name("flight-log-sync".into()).spawn(move || {
+            let mut error = None;
+            for () in requests {
+                if let Err(e) = file.sync_data() {
+                    error.get_or_insert_with(|| format!("cannot push it to the disk: {e}"));
+                }
+            }
+            error
+        })?;
+        Ok(Self { request: Some(request), thread: Some(thread) })
+    }
+
+    fn sync(&self) {
+        if let Some(request) = &self.request {
+            // Full: a sync is already waiting to start, and it covers what was written since.
+            let _ = request.try_send(());
+        }
+    }
+
+    /// Wait for the syncs asked for; the first error.
+    fn stop(&mut self) -> Option<String> {
+        self.request = None;
+        let thread = self.thread.take()?;
+        thread.join().unwrap_or_else(|_| Some("its sync thread panicked".into()))
+    }
+}
+
 /// An MCAP flight log being written.
 pub struct FlightLog {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<File>>>,
+    source: Source,
+    /// The longest a chunk spans, simulated seconds.
+    chunk_seconds: f64,
+    /// Ticks per chunk, from `chunk_seconds` and the tick length once it is known (0 before).
+    ticks_per_chunk: u64,
+    /// Each closed chunk goes to the disk, so that a power cut loses at most the open one.
+    syncer: Syncer,
     channels: [u16; 6],
     sequences: [u32; 6],
     /// One message's JSON, reused for every message.
@@ -505,10 +559,17 @@ pub struct FlightLog {
 }
 
 impl FlightLog {
-    /// Create the log at `path` with the channels of `source`.
+    /// Create the log at `path` with the channels of `source`; a chunk spans [`CHUNK_SECONDS`].
     pub fn create(path: &Path, source: Source) -> Result<Self, FlightLogError> {
+        Self::with_chunk_seconds(path, source, CHUNK_SECONDS)
+    }
+
+    /// [`FlightLog::create`] with chunks of at most `chunk_seconds` of simulated time (at least
+    /// one tick each).
+    pub fn with_chunk_seconds(path: &Path, source: Source, chunk_seconds: f64) -> Result<Self, FlightLogError> {
         let fail = |message: String| FlightLogError::Write { path: path.display().to_string(), message };
         let file = File::create(path).map_err(|e| fail(e.to_string()))?;
+        let syncer = Syncer::start(file.try_clone().map_err(|e| fail(e.to_string()))?).map_err(|e| fail(e.to_string()))?;
         let options = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("kestrel ", env!("CARGO_PKG_VERSION")))
@@ -517,7 +578,9 @@ impl FlightLog {
             // zstd level 1: measured on a 30 s lockstep flight, both faster and smaller than the
             // default level 3 (15.8 MB against 18.1 MB; the full-precision digits barely compress).
             .compression(Some(mcap::Compression::Zstd))
-            .compression_level(1);
+            .compression_level(1)
+            // Chunks end by simulated time (`chunk_seconds`), not by size.
+            .chunk_size(None);
         let mut writer = options.create(BufWriter::new(file)).map_err(|e| fail(e.to_string()))?;
         let count = match source {
             Source::Monitor => TOPICS.len(),
@@ -532,6 +595,10 @@ impl FlightLog {
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
+            source,
+            chunk_seconds,
+            ticks_per_chunk: 0,
+            syncer,
             channels,
             sequences: [0; 6],
             buffer: Vec::with_capacity(4096),
@@ -561,8 +628,24 @@ impl FlightLog {
     }
 
     fn learn_tick_length(&mut self, header: &Header) {
-        if self.seconds_per_tick.is_nan() && header.tick > 0 && header.sim_time.is_finite() {
+        if self.seconds_per_tick.is_nan() && header.tick > 0 && header.sim_time.is_finite() && header.sim_time > 0.0 {
             self.seconds_per_tick = header.sim_time / header.tick as f64;
+            self.ticks_per_chunk = ((self.chunk_seconds / self.seconds_per_tick + 1e-9).floor() as u64).max(1);
+        }
+    }
+
+    /// Everything of `tick` is logged: close the chunk when the tick is its last, push it to
+    /// the file (the `mcap` writer's flush ends the chunk, writes its message indexes and
+    /// flushes the `BufWriter`) and have it synced to the disk.
+    fn tick_logged(&mut self, tick: u64) {
+        if self.ticks_per_chunk == 0 || !(tick + 1).is_multiple_of(self.ticks_per_chunk) || self.error.is_some() {
+            return;
+        }
+        if let Some(writer) = &mut self.writer {
+            match writer.flush() {
+                Ok(()) => self.syncer.sync(),
+                Err(e) => self.error = Some(e.to_string()),
+            }
         }
     }
 
@@ -612,6 +695,10 @@ impl FlightLog {
             filter_state: FilterStateJson { roll, roll_rate, pitch, pitch_rate },
         };
         self.write(COMMAND, header.sim_time, header.publish_ns, &message);
+        // In process, the command is a tick's last message; the monitor's last is the ledger row.
+        if self.source == Source::InProcess {
+            self.tick_logged(header.tick);
+        }
     }
 
     /// An acknowledgement from `control_ack`; written with its tick's ledger row, when that
@@ -663,10 +750,11 @@ impl FlightLog {
                 }
             }
         }
+        self.tick_logged(tick.tick);
     }
 
-    /// Write the rest (acknowledgements of ticks never finished, the summary) and close the
-    /// file; the first write error, if there was one.
+    /// Write the rest (acknowledgements of ticks never finished, the summary), close the file
+    /// and sync it to the disk; the first write error, if there was one.
     pub fn finish(mut self) -> Result<(), FlightLogError> {
         for i in 0..PENDING_EVENTS {
             if let Some((header, control)) = self.pending[i].take() {
@@ -675,12 +763,14 @@ impl FlightLog {
             }
         }
         let fail = |message: String| FlightLogError::Write { path: self.path.display().to_string(), message };
-        if let Some(message) = self.error.take() {
+        if let Some(message) = self.error.take().or_else(|| self.syncer.stop()) {
             return Err(fail(message));
         }
         if let Some(mut writer) = self.writer.take() {
             writer.finish().map_err(|e| fail(e.to_string()))?;
-            writer.into_inner().flush().map_err(|e| fail(e.to_string()))?;
+            let mut file = writer.into_inner();
+            file.flush().map_err(|e| fail(e.to_string()))?;
+            file.get_ref().sync_data().map_err(|e| fail(format!("cannot push it to the disk: {e}")))?;
         }
         Ok(())
     }
@@ -697,157 +787,729 @@ pub struct FlightRecord {
     pub events: Vec<EventJson>,
     /// The topics the file declared.
     pub topics: Vec<String>,
+    /// Set when the log is not whole (its writer never finished it: a crash, a full disk, a
+    /// power cut): what it holds is every tick up to its last complete chunk, and nothing after.
+    pub partial: Option<Partial>,
 }
 
-/// The record kinds of MCAP (its specification's opcodes) that a reader meets.
-mod op {
-    pub const HEADER: u8 = 0x01;
-    pub const FOOTER: u8 = 0x02;
-    pub const SCHEMA: u8 = 0x03;
-    pub const CHANNEL: u8 = 0x04;
-    pub const MESSAGE: u8 = 0x05;
-    pub const CHUNK: u8 = 0x06;
-    pub const DATA_END: u8 = 0x0F;
-    /// Opcodes from here on are private records, which a reader skips.
-    pub const PRIVATE: u8 = 0x80;
+/// Where a log that is not whole ends, and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Partial {
+    /// The last tick the log holds (its ledger row, or in a log without a ledger, its every
+    /// message); None when it holds no whole tick. Messages of later ticks are left out.
+    pub last_tick: Option<u64>,
+    /// The byte offset at which the readable part ends: the first record not read whole.
+    pub offset: u64,
+    /// Why it ends there: "the writer did not finish (the log ends inside the data section)",
+    /// "cut inside a chunk", ...
+    pub why: String,
 }
 
-/// The largest chunk this reader inflates: Kestrel writes 1 MiB chunks; a damaged size field
-/// must not become an allocation of exabytes.
+/// The largest flight log read: a second of a monitor's log takes about 0.75 MB, so the longest
+/// scenario (s2, 2100 s, about 1.6 GB) stays below.
+pub const MAX_LOG_BYTES: u64 = 4 << 30;
+
+/// The largest chunk (compressed or inflated) or record a reader accepts: Kestrel's chunks hold
+/// one simulated second (a few megabytes); a damaged size field must not become an allocation
+/// of exabytes.
 const MAX_CHUNK: u64 = 256 << 20;
 
-/// A footer record: opcode, length, and its 20-byte body.
-const FOOTER_RECORD: usize = 1 + 8 + 20;
+/// A record's opcode and length.
+const RECORD_HEADER: usize = 1 + 8;
 
-/// Read a flight log whole, in file order, checking every record. Whatever cannot be read is
-/// named with the file and the byte offset of the record (for a record inside a compressed
-/// chunk, the chunk's offset and the record's place in the chunk's data). A chunk is inflated
-/// and its CRC checked before any of its records is parsed, so that damaged bytes are refused
-/// rather than decoded.
+/// What a file that is not a regular file is.
+fn file_kind(file_type: std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if file_type.is_fifo() {
+        "a FIFO (named pipe)"
+    } else if file_type.is_char_device() {
+        "a character device"
+    } else if file_type.is_block_device() {
+        "a block device"
+    } else if file_type.is_socket() {
+        "a socket"
+    } else if file_type.is_dir() {
+        "a directory"
+    } else {
+        "not a regular file"
+    }
+}
+
+/// Read a flight log whole, checking every record and every index against what it indexes.
+/// Only a regular file of at most [`MAX_LOG_BYTES`] is read: a FIFO, a device or a directory is
+/// refused before it is opened (and the file opened is checked again), so that nothing blocks
+/// on a pipe or reads a device without end. See [`parse`] for what is checked.
 pub fn read(path: &Path) -> Result<FlightRecord, FlightLogError> {
-    let bytes = std::fs::read(path).map_err(|source| FlightLogError::Open { path: path.display().to_string(), source })?;
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let open = |source: std::io::Error| FlightLogError::Open { path: path.display().to_string(), source };
+    let refuse = |problem: String| FlightLogError::Refused { path: path.display().to_string(), problem };
+    let check = |meta: &std::fs::Metadata| {
+        if !meta.is_file() {
+            return Err(refuse(format!(
+                "it is {}, not a regular file: a flight log is a file its writer wrote",
+                file_kind(meta.file_type())
+            )));
+        }
+        if meta.len() > MAX_LOG_BYTES {
+            return Err(refuse(format!(
+                "it is {} bytes long, more than any flight log Kestrel writes ({MAX_LOG_BYTES} bytes)",
+                meta.len()
+            )));
+        }
+        Ok(())
+    };
+    check(&std::fs::metadata(path).map_err(open)?)?;
+    // Non-blocking and no controlling terminal, in case the path was replaced since.
+    let file = std::fs::OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY).open(path).map_err(open)?;
+    let meta = file.metadata().map_err(open)?;
+    check(&meta)?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(MAX_LOG_BYTES + 1).read_to_end(&mut bytes).map_err(open)?;
+    if bytes.len() as u64 > MAX_LOG_BYTES {
+        return Err(refuse(format!("it grew past {MAX_LOG_BYTES} bytes while being read")));
+    }
     parse(path, &bytes)
 }
 
 /// [`read`] of a log already in memory; `path` names it in errors.
+///
+/// The file's structure is walked with the `mcap` crate's reader (`mcap::sans_io::LinearReader`),
+/// which checks the data section's CRC (in the data end record), the summary's CRC (in the
+/// footer), the closing magic bytes and that nothing follows them; each chunk is inflated and
+/// its CRC checked by the same reader before any of its records is parsed. On top of that,
+/// every message index must list exactly the messages of the chunk before it, every chunk index
+/// must describe its chunk (offset, length, times, sizes, compression, where its message
+/// indexes are), the summary's schemas, channels, statistics and group offsets must equal what
+/// the data section holds, and the footer must point at the summary. Every CRC must be present.
+///
+/// Whatever cannot be read is named with the file and the byte offset of the record (for a
+/// record inside a compressed chunk, the chunk's offset and the record's place in the chunk's
+/// data). A log that simply stops — its writer never finished, so it does not end with the
+/// closing magic bytes — reads as [`Partial`] up to its last complete chunk; a finished log
+/// (one that ends with the closing magic) with anything missing or different is damaged.
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<FlightRecord, FlightLogError> {
-    let damaged = |offset: u64, problem: String| FlightLogError::Damaged { path: path.display().to_string(), offset, problem };
+    let reading = Reading::new(path, bytes);
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(damaged(0, "it does not start with the MCAP magic bytes: not an MCAP file (or empty)".into()));
+        return Err(reading.damaged(0, "it does not start with the MCAP magic bytes: not an MCAP file (or empty)".into()));
     }
-    let mut into = FlightRecord::default();
-    let mut topic_of: BTreeMap<u16, usize> = BTreeMap::new();
-    let mut offset = MAGIC.len();
-    loop {
-        if offset == bytes.len() {
-            return Err(damaged(
-                offset as u64,
-                "it ends in the data section, before the data end record: truncated (the writer did not finish)".into(),
+    reading.walk()
+}
+
+/// The facts of a schema as the data section declared it: name, encoding, data.
+type SchemaFacts = (String, String, Vec<u8>);
+
+/// Where the file-level walk is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Section {
+    /// Before the header record.
+    Start,
+    /// The data section, after the header.
+    Data,
+    /// After the data end record.
+    Summary,
+}
+
+/// The order of the summary's groups as Kestrel's writer writes them.
+fn summary_rank(opcode: u8) -> Option<u8> {
+    match opcode {
+        op::SCHEMA => Some(0),
+        op::CHANNEL => Some(1),
+        op::STATISTICS => Some(2),
+        op::CHUNK_INDEX => Some(3),
+        op::SUMMARY_OFFSET => Some(4),
+        _ => None,
+    }
+}
+
+/// The message indexes a chunk just read still owes: per channel, the log time and offset of
+/// each of its messages, as the chunk holds them.
+struct Owed {
+    chunk: usize,
+    expected: BTreeMap<u16, Vec<mcap::records::MessageIndexEntry>>,
+    last_channel: Option<u16>,
+}
+
+/// The state of one walk over a log.
+struct Reading<'a> {
+    path: &'a Path,
+    bytes: &'a [u8],
+    /// The file ends with MCAP's closing magic bytes: its writer finished it, so a record that
+    /// runs past the end is damage, not a cut.
+    finished: bool,
+    reader: mcap::sans_io::LinearReader,
+    /// Bytes handed to the reader.
+    fed: usize,
+    section: Section,
+    into: FlightRecord,
+    topic_of: BTreeMap<u16, usize>,
+    schemas: BTreeMap<u16, SchemaFacts>,
+    channels: BTreeMap<u16, mcap::records::Channel>,
+    /// What each chunk read is, as its chunk index must say.
+    chunks: Vec<mcap::records::ChunkIndex>,
+    owed: Option<Owed>,
+    message_counts: BTreeMap<u16, u64>,
+    message_bounds: Option<(u64, u64)>,
+    /// Where the data section ends (and the summary starts).
+    data_end: usize,
+    /// The summary's groups read so far, as (opcode, start, length): what its summary offsets
+    /// must say.
+    groups: Vec<(u8, u64, u64)>,
+    summary_schemas: BTreeSet<u16>,
+    summary_channels: BTreeSet<u16>,
+    statistics: bool,
+    chunk_indexes: usize,
+    summary_offsets: usize,
+    summary_offset_start: Option<usize>,
+}
+
+impl<'a> Reading<'a> {
+    fn new(path: &'a Path, bytes: &'a [u8]) -> Self {
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_emit_chunks(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_check_finishes_after_end_magic(true)
+            .with_record_length_limit(bytes.len());
+        Self {
+            path,
+            bytes,
+            finished: bytes.len() > MAGIC.len() && bytes.ends_with(MAGIC),
+            reader: mcap::sans_io::LinearReader::new_with_options(options),
+            fed: 0,
+            section: Section::Start,
+            into: FlightRecord::default(),
+            topic_of: BTreeMap::new(),
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            chunks: Vec::new(),
+            owed: None,
+            message_counts: BTreeMap::new(),
+            message_bounds: None,
+            data_end: 0,
+            groups: Vec::new(),
+            summary_schemas: BTreeSet::new(),
+            summary_channels: BTreeSet::new(),
+            statistics: false,
+            chunk_indexes: 0,
+            summary_offsets: 0,
+            summary_offset_start: None,
+        }
+    }
+
+    fn damaged(&self, offset: usize, problem: String) -> FlightLogError {
+        FlightLogError::Damaged { path: self.path.display().to_string(), offset: offset as u64, problem }
+    }
+
+    /// The reader's next record (opcode and length), feeding it the file as it asks.
+    fn next_record(&mut self) -> Option<Result<(u8, usize), mcap::McapError>> {
+        loop {
+            match self.reader.next_event()? {
+                Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                    let n = need.min(self.bytes.len() - self.fed);
+                    self.reader.insert(n).copy_from_slice(&self.bytes[self.fed..self.fed + n]);
+                    self.reader.notify_read(n);
+                    self.fed += n;
+                }
+                Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => return Some(Ok((opcode, data.len()))),
+                Err(e) => return Some(Err(e)),
+            }
+        }
+    }
+
+    /// The file ends at `at`, before a whole file's end (`what` says how): a partial log when
+    /// the writer did not finish it (`why` says where it stopped), damage when it did.
+    fn ran_out(mut self, at: usize, why: String, what: String) -> Result<FlightRecord, FlightLogError> {
+        if self.finished {
+            return Err(self.damaged(
+                at,
+                format!("{what}; the file ends with the closing magic bytes, as only a finished log does: damaged, not cut short"),
             ));
         }
-        let (opcode, body) = record_at(bytes, offset).map_err(|problem| damaged(offset as u64, problem))?;
-        match opcode {
-            op::SCHEMA | op::CHANNEL | op::MESSAGE => {
-                take(opcode, body, &mut into, &mut topic_of).map_err(|problem| damaged(offset as u64, problem))?
+        // A cut may leave the chunk before it owing some of its message indexes: what it holds
+        // is whole (its CRC was checked), so it counts.
+        self.owed = None;
+        let into = &mut self.into;
+        let last_tick = if into.topics.iter().any(|t| t == TOPICS[LEDGER_TOPIC]) {
+            into.ledger.iter().map(|r| r.tick).max()
+        } else {
+            // Without a ledger, the last tick of which every declared topic has its message.
+            [
+                into.sensors.iter().map(|m| m.header.tick).max(),
+                into.truth.iter().map(|m| m.header.tick).max(),
+                into.estimate.iter().map(|m| m.header.tick).max(),
+                into.command.iter().map(|m| m.header.tick).max(),
+            ]
+            .into_iter()
+            .zip(TOPICS)
+            .filter(|(_, topic)| into.topics.iter().any(|t| t == topic))
+            .map(|(tick, _)| tick)
+            .min()
+            .flatten()
+        };
+        let held = |tick: u64| last_tick.is_some_and(|last| tick <= last);
+        into.sensors.retain(|m| held(m.header.tick));
+        into.truth.retain(|m| held(m.header.tick));
+        into.estimate.retain(|m| held(m.header.tick));
+        into.command.retain(|m| held(m.header.tick));
+        into.ledger.retain(|m| held(m.tick));
+        into.events.retain(|m| held(m.tick));
+        into.partial = Some(Partial { last_tick, offset: at as u64, why });
+        Ok(self.into)
+    }
+
+    /// Why a file ends inside the record at `at` (of kind `opcode`, `length` bytes long).
+    fn cut_inside(&self, opcode: u8, length: u64) -> String {
+        match (self.section, opcode) {
+            (Section::Start, _) => "cut inside the header record: the log holds nothing".into(),
+            (Section::Data, op::CHUNK) if length == u64::MAX => {
+                "the writer did not finish (the log ends inside a chunk it never closed)".into()
             }
-            op::CHUNK => {
-                let records = inflate_chunk(body).map_err(|problem| damaged(offset as u64, format!("chunk: {problem}")))?;
-                let mut at = 0;
-                while at < records.len() {
-                    let inside = |problem: String| damaged(offset as u64, format!("inside the chunk, at byte {at} of its data: {problem}"));
-                    let (opcode, body) = record_at(&records, at).map_err(inside)?;
-                    match opcode {
-                        op::SCHEMA | op::CHANNEL | op::MESSAGE => take(opcode, body, &mut into, &mut topic_of).map_err(inside)?,
-                        other => return Err(inside(format!("a record of kind {other:#04x}, which a chunk does not hold"))),
+            (Section::Data, op::CHUNK) => "cut inside a chunk".into(),
+            (Section::Data, op::MESSAGE_INDEX) => "cut inside the message indexes after a chunk".into(),
+            (Section::Data, op::DATA_END) => "cut inside the data end record (the data section is whole, but its CRC is lost)".into(),
+            (Section::Data, _) => "cut inside a record of the data section".into(),
+            (Section::Summary, op::FOOTER) => "cut inside the footer (the data section is whole, its CRC checked)".into(),
+            (Section::Summary, _) => "cut inside the summary (the data section is whole, its CRC checked)".into(),
+        }
+    }
+
+    fn walk(mut self) -> Result<FlightRecord, FlightLogError> {
+        let mut offset = MAGIC.len();
+        loop {
+            let left = self.bytes.len() - offset;
+            // A file system's unwritten blocks after a power cut read as zeros; MCAP has no
+            // record of kind 0.
+            if left > 0 && self.bytes[offset] == 0 && self.bytes[offset..].iter().all(|b| *b == 0) {
+                let why = format!("the writer did not finish (the log ends in {left} zero bytes, blocks never written)");
+                return self.ran_out(offset, why, format!("{left} zero bytes where a record starts"));
+            }
+            if left == 0 {
+                let why = match self.section {
+                    Section::Start => "the writer did not finish (the log holds only the magic bytes)".to_string(),
+                    Section::Data => "the writer did not finish (the log ends inside the data section)".to_string(),
+                    Section::Summary => "cut inside the summary (the data section is whole, its CRC checked)".to_string(),
+                };
+                return self.ran_out(offset, why, "the file ends before its footer".into());
+            }
+            if left < RECORD_HEADER {
+                let why = format!("cut inside a record's header: {left} of its 9 bytes are in the file");
+                return self.ran_out(offset, why, format!("only {left} bytes left where a record header takes 9"));
+            }
+            let opcode = self.bytes[offset];
+            let length = u64::from_le_bytes(self.bytes[offset + 1..offset + RECORD_HEADER].try_into().expect("8 bytes"));
+            let available = (left - RECORD_HEADER) as u64;
+            if length > available {
+                let mut why = self.cut_inside(opcode, length);
+                if length != u64::MAX {
+                    why += &format!(": {available} of its {length} bytes are in the file");
+                }
+                let what = format!("a record of kind {opcode:#04x} says it is {length} bytes long but only {available} follow");
+                return self.ran_out(offset, why, what);
+            }
+            let length = length as usize;
+            // The records whose kind no Kestrel log has are refused before the reader sees them.
+            self.expect_kind(offset, opcode)?;
+            match self.next_record() {
+                Some(Ok((o, l))) if o == opcode && l == length => {}
+                Some(Ok((o, l))) => {
+                    return Err(self.damaged(offset, format!("the reader found a record of kind {o:#04x}, {l} bytes long, where one of kind {opcode:#04x}, {length} bytes long, starts")))
+                }
+                Some(Err(e)) => return Err(self.damaged(offset, explain(opcode, offset, e))),
+                None => return Err(self.damaged(offset, "the reader found no record where one starts".into())),
+            }
+            let body = &self.bytes[offset + RECORD_HEADER..offset + RECORD_HEADER + length];
+            let end = offset + RECORD_HEADER + length;
+            self.take_record(offset, opcode, body)?;
+            offset = end;
+            if opcode == op::FOOTER {
+                break;
+            }
+        }
+        // The closing magic bytes, and nothing after them.
+        let left = self.bytes.len() - offset;
+        if left < MAGIC.len() && MAGIC.starts_with(&self.bytes[offset..]) {
+            let why = format!(
+                "cut inside the closing magic bytes, {left} of 8 in the file (the data section and the summary are whole, their CRCs checked)"
+            );
+            return self.ran_out(offset, why, format!("only {left} of the 8 closing magic bytes"));
+        }
+        match self.next_record() {
+            None => Ok(self.into),
+            Some(Ok((opcode, _))) => {
+                Err(self.damaged(offset + MAGIC.len(), format!("a record of kind {opcode:#04x} after the closing magic bytes")))
+            }
+            Some(Err(mcap::McapError::BytesAfterEndMagic)) => Err(self.damaged(
+                offset + MAGIC.len(),
+                format!(
+                    "{} bytes follow the closing magic bytes (a log written twice, or appended to)",
+                    self.bytes.len() - offset - MAGIC.len()
+                ),
+            )),
+            Some(Err(e)) => Err(self.damaged(offset, format!("where the closing magic bytes belong: {e}"))),
+        }
+    }
+
+    /// Refuse a record of a kind a Kestrel log never holds where it stands.
+    fn expect_kind(&self, offset: usize, opcode: u8) -> Result<(), FlightLogError> {
+        let allowed = match self.section {
+            Section::Start => opcode == op::HEADER,
+            Section::Data => matches!(opcode, op::CHUNK | op::MESSAGE_INDEX | op::DATA_END),
+            Section::Summary => summary_rank(opcode).is_some() || opcode == op::FOOTER,
+        };
+        if allowed {
+            return Ok(());
+        }
+        let where_ = match self.section {
+            Section::Start => "where the header record belongs",
+            Section::Data => "in the data section",
+            Section::Summary => "in the summary",
+        };
+        Err(self.damaged(offset, format!("a record of kind {opcode:#04x} {where_}, which a Kestrel flight log never has there")))
+    }
+
+    /// Check one record of the file and take what it holds.
+    fn take_record(&mut self, offset: usize, opcode: u8, body: &[u8]) -> Result<(), FlightLogError> {
+        let parsed = mcap::parse_record(opcode, body)
+            .map_err(|e| self.damaged(offset, format!("a record of kind {opcode:#04x} cannot be parsed: {e}")))?;
+        if opcode != op::MESSAGE_INDEX {
+            self.settle_owed(offset)?;
+        }
+        let fail = |this: &Self, problem: String| Err(this.damaged(offset, problem));
+        match parsed {
+            Record::Header(_) => self.section = Section::Data,
+            Record::Chunk { header, data } => {
+                let records = self.chunk(offset, &header, data.len(), body.len())?;
+                self.chunks.push(records);
+            }
+            Record::MessageIndex(index) => {
+                let Some(owed) = &mut self.owed else {
+                    return fail(self, format!("a message index (channel {}) that follows no chunk", index.channel_id));
+                };
+                if owed.last_channel.is_some_and(|c| c >= index.channel_id) {
+                    return fail(self, format!("a message index of channel {} out of order", index.channel_id));
+                }
+                owed.last_channel = Some(index.channel_id);
+                let chunk = owed.chunk;
+                match owed.expected.remove(&index.channel_id) {
+                    Some(expected) if expected == index.records => {}
+                    Some(expected) => {
+                        return fail(
+                            self,
+                            format!(
+                                "the message index of channel {} does not list the messages of the chunk at byte offset {} ({} entries against {} messages, or other times or offsets)",
+                                index.channel_id,
+                                self.chunks[chunk].chunk_start_offset,
+                                index.records.len(),
+                                expected.len()
+                            ),
+                        )
                     }
-                    at += 9 + body.len();
+                    None => {
+                        return fail(
+                            self,
+                            format!(
+                                "a message index of channel {}, which has no message in the chunk at byte offset {}",
+                                index.channel_id, self.chunks[chunk].chunk_start_offset
+                            ),
+                        )
+                    }
+                }
+                let facts = &mut self.chunks[chunk];
+                facts.message_index_offsets.insert(index.channel_id, offset as u64);
+                facts.message_index_length += (RECORD_HEADER + body.len()) as u64;
+            }
+            Record::DataEnd(end) => {
+                if body.len() != 4 {
+                    return fail(self, format!("the data end record is {} bytes long where it takes 4", body.len()));
+                }
+                if end.data_section_crc == 0 {
+                    return fail(self, "the data end record has no CRC (a Kestrel flight log always has one)".into());
+                }
+                self.section = Section::Summary;
+                self.data_end = offset + RECORD_HEADER + body.len();
+            }
+            Record::Schema { header, data } => {
+                let known = self.schemas.get(&header.id);
+                if known != Some(&(header.name.clone(), header.encoding.clone(), data.to_vec())) {
+                    return fail(self, format!("the summary's schema {} ({:?}) is not the data section's", header.id, header.name));
+                }
+                if !self.summary_schemas.insert(header.id) {
+                    return fail(self, format!("the summary repeats schema {} twice", header.id));
+                }
+                self.group(offset, opcode, body.len())?;
+            }
+            Record::Channel(channel) => {
+                if self.channels.get(&channel.id) != Some(&channel) {
+                    return fail(self, format!("the summary's channel {} ({:?}) is not the data section's", channel.id, channel.topic));
+                }
+                if !self.summary_channels.insert(channel.id) {
+                    return fail(self, format!("the summary repeats channel {} twice", channel.id));
+                }
+                self.group(offset, opcode, body.len())?;
+            }
+            Record::Statistics(statistics) => {
+                let (start, end) = self.message_bounds.unwrap_or((0, 0));
+                let expected = mcap::records::Statistics {
+                    message_count: self.message_counts.values().sum(),
+                    schema_count: self.schemas.len() as u16,
+                    channel_count: self.channels.len() as u32,
+                    attachment_count: 0,
+                    metadata_count: 0,
+                    chunk_count: self.chunks.len() as u32,
+                    message_start_time: start,
+                    message_end_time: end,
+                    channel_message_counts: self.message_counts.clone(),
+                };
+                if self.statistics {
+                    return fail(self, "a second statistics record".into());
+                }
+                if statistics != expected {
+                    return fail(
+                        self,
+                        format!("the statistics do not count what the data section holds ({statistics:?} against {expected:?})"),
+                    );
+                }
+                self.statistics = true;
+                self.group(offset, opcode, body.len())?;
+            }
+            Record::ChunkIndex(index) => {
+                let Some(chunk) = self.chunks.get(self.chunk_indexes) else {
+                    return fail(self, format!("chunk index {} of only {} chunks", self.chunk_indexes + 1, self.chunks.len()));
+                };
+                if index != *chunk {
+                    return fail(
+                        self,
+                        format!(
+                            "chunk index {} does not describe the chunk at byte offset {}: {index:?} against {chunk:?}",
+                            self.chunk_indexes + 1,
+                            chunk.chunk_start_offset
+                        ),
+                    );
+                }
+                self.chunk_indexes += 1;
+                self.group(offset, opcode, body.len())?;
+            }
+            Record::SummaryOffset(summary_offset) => {
+                self.summary_offset_start.get_or_insert(offset);
+                let Some(&(group_opcode, group_start, group_length)) = self.groups.get(self.summary_offsets) else {
+                    return fail(self, format!("summary offset {} of only {} groups", self.summary_offsets + 1, self.groups.len()));
+                };
+                let expected = mcap::records::SummaryOffset { group_opcode, group_start, group_length };
+                if summary_offset != expected {
+                    return fail(self, format!("a summary offset does not point at its group: {summary_offset:?} against {expected:?}"));
+                }
+                self.summary_offsets += 1;
+            }
+            Record::Footer(footer) => {
+                if body.len() != 20 {
+                    return fail(self, format!("the footer is {} bytes long where it takes 20", body.len()));
+                }
+                let missing = [
+                    (self.summary_schemas.len() != self.schemas.len(), "a schema"),
+                    (self.summary_channels.len() != self.channels.len(), "a channel"),
+                    (!self.statistics, "the statistics"),
+                    (self.chunk_indexes != self.chunks.len(), "a chunk index"),
+                    (self.summary_offsets != self.groups.len(), "a summary offset"),
+                ];
+                if let Some((_, what)) = missing.iter().find(|(missing, _)| *missing) {
+                    return fail(self, format!("the summary lacks {what}"));
+                }
+                let expected = mcap::records::Footer {
+                    summary_start: self.data_end as u64,
+                    summary_offset_start: self.summary_offset_start.unwrap_or(0) as u64,
+                    summary_crc: footer.summary_crc,
+                };
+                if footer.summary_crc == 0 {
+                    return fail(self, "the footer has no summary CRC (a Kestrel flight log always has one)".into());
+                }
+                if footer != expected {
+                    return fail(self, format!("the footer does not point at the summary: {footer:?} against {expected:?}"));
                 }
             }
-            op::DATA_END => {
-                // The summary (indexes, statistics) is not needed to read in order: check that
-                // it ends with a footer and the closing magic bytes, as a finished file does.
-                let end = offset + 9 + body.len();
-                let finished = bytes.len() >= end + FOOTER_RECORD + MAGIC.len()
-                    && &bytes[bytes.len() - MAGIC.len()..] == MAGIC
-                    && bytes[bytes.len() - MAGIC.len() - FOOTER_RECORD] == op::FOOTER;
-                if !finished {
-                    return Err(damaged(bytes.len() as u64, "it ends without the footer and the closing magic bytes: truncated".into()));
-                }
-                return Ok(into);
+            _ => return fail(self, format!("a record of kind {opcode:#04x}, which a Kestrel flight log never has")),
+        }
+        Ok(())
+    }
+
+    /// A summary record of `opcode` at `offset`: its group must come in the writer's order, and
+    /// its extent is added to the group's.
+    fn group(&mut self, offset: usize, opcode: u8, length: usize) -> Result<(), FlightLogError> {
+        let rank = summary_rank(opcode).expect("a summary group");
+        let extent = (RECORD_HEADER + length) as u64;
+        match self.groups.last_mut() {
+            Some((last, start, group_length)) if *last == opcode && *start + *group_length == offset as u64 => *group_length += extent,
+            Some((last, ..)) if summary_rank(*last).is_some_and(|r| r >= rank) => {
+                return Err(self.damaged(offset, format!("a record of kind {opcode:#04x} out of the summary's order")))
             }
-            op::HEADER | 0x07..=0x0E => {}
-            o if o >= op::PRIVATE => {}
-            other => return Err(damaged(offset as u64, format!("{other:#04x} is not an MCAP record kind"))),
+            _ => self.groups.push((opcode, offset as u64, extent)),
         }
-        offset += 9 + body.len();
+        Ok(())
     }
-}
 
-/// The record at `offset` of `bytes`: its opcode and body, bounds checked.
-fn record_at(bytes: &[u8], offset: usize) -> Result<(u8, &[u8]), String> {
-    let left = bytes.len() - offset;
-    if left < 9 {
-        return Err(format!("only {left} bytes left where a record header takes 9: truncated"));
-    }
-    let opcode = bytes[offset];
-    let length = u64::from_le_bytes(bytes[offset + 1..offset + 9].try_into().expect("8 bytes"));
-    let available = (left - 9) as u64;
-    if length > available {
-        return Err(format!(
-            "a record (kind {opcode:#04x}) says it is {length} bytes long but only {available} follow: truncated or damaged"
-        ));
-    }
-    Ok((opcode, &bytes[offset + 9..offset + 9 + length as usize]))
-}
-
-/// A chunk's records, inflated and checked against the chunk's CRC.
-fn inflate_chunk(body: &[u8]) -> Result<Vec<u8>, String> {
-    let short = || "its header is cut short".to_string();
-    let u64_at = |at: usize| body.get(at..at + 8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))).ok_or_else(short);
-    let uncompressed_size = u64_at(16)?;
-    let crc = body.get(24..28).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).ok_or_else(short)?;
-    let name_length = body.get(28..32).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).ok_or_else(short)? as usize;
-    let name = body.get(32..32usize.saturating_add(name_length)).ok_or_else(short)?;
-    let compressed_size = u64_at(32 + name_length)?;
-    let data = &body[40 + name_length..];
-    if compressed_size != data.len() as u64 {
-        return Err(format!("its data is {} bytes where its header says {compressed_size}", data.len()));
-    }
-    if uncompressed_size > MAX_CHUNK {
-        return Err(format!("it says it inflates to {uncompressed_size} bytes, more than any chunk a flight log has ({MAX_CHUNK})"));
-    }
-    let records = match name {
-        b"" => data.to_vec(),
-        b"zstd" => {
-            zstd::bulk::decompress(data, uncompressed_size as usize).map_err(|e| format!("its zstd data cannot be inflated: {e}"))?
+    /// The chunk before `offset`'s record has had all its message indexes.
+    fn settle_owed(&mut self, offset: usize) -> Result<(), FlightLogError> {
+        if let Some(owed) = self.owed.take() {
+            if let Some(channel) = owed.expected.keys().next() {
+                let chunk = self.chunks[owed.chunk].chunk_start_offset;
+                return Err(self.damaged(offset, format!("the chunk at byte offset {chunk} has no message index for channel {channel}")));
+            }
         }
-        other => return Err(format!("it is compressed with {:?}, which a Kestrel flight log never is", String::from_utf8_lossy(other))),
-    };
-    if records.len() as u64 != uncompressed_size {
-        return Err(format!("it inflates to {} bytes where its header says {uncompressed_size}", records.len()));
+        Ok(())
     }
-    let calculated = crc32fast::hash(&records);
-    if crc != 0 && crc != calculated {
-        return Err(format!("its CRC does not match (stored {crc:08x}, computed {calculated:08x})"));
+
+    /// Inflate the chunk at `offset` (its CRC checked before any record is parsed) and take its
+    /// records; what its chunk index must say about it.
+    fn chunk(
+        &mut self,
+        offset: usize,
+        header: &mcap::records::ChunkHeader,
+        data_length: usize,
+        body_length: usize,
+    ) -> Result<mcap::records::ChunkIndex, FlightLogError> {
+        let fail = |this: &Self, problem: String| Err(this.damaged(offset, format!("chunk: {problem}")));
+        if header.uncompressed_crc == 0 {
+            return fail(self, "it has no CRC (a Kestrel flight log always has one)".into());
+        }
+        if header.compression != "zstd" && !header.compression.is_empty() {
+            return fail(self, format!("it is compressed with {:?}, which a Kestrel flight log never is", header.compression));
+        }
+        if body_length != 40 + header.compression.len() + data_length {
+            return fail(
+                self,
+                format!(
+                    "its record is {body_length} bytes long where its header and its {data_length} bytes of data take {}",
+                    40 + header.compression.len() + data_length
+                ),
+            );
+        }
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(MAX_CHUNK as usize);
+        let mut inner = mcap::sans_io::LinearReader::new_with_options(options);
+        let mut source = &self.bytes[offset..offset + RECORD_HEADER + body_length];
+        let mut at = 0u64;
+        let mut expected: BTreeMap<u16, Vec<mcap::records::MessageIndexEntry>> = BTreeMap::new();
+        let mut bounds: Option<(u64, u64)> = None;
+        let path = self.path;
+        while let Some(event) = inner.next_event() {
+            let inside = |problem: String| FlightLogError::Damaged {
+                path: path.display().to_string(),
+                offset: offset as u64,
+                problem: format!("inside the chunk, at byte {at} of its data: {problem}"),
+            };
+            match event {
+                Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                    let n = need.min(source.len());
+                    inner.insert(n).copy_from_slice(&source[..n]);
+                    inner.notify_read(n);
+                    source = &source[n..];
+                }
+                Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {
+                    if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                        return Err(inside(format!("a record of kind {opcode:#04x}, which a chunk of a Kestrel flight log never holds")));
+                    }
+                    let record = mcap::parse_record(opcode, data)
+                        .map_err(|e| inside(format!("a record of kind {opcode:#04x} cannot be parsed: {e}")))?;
+                    if let Record::Message { header, .. } = &record {
+                        expected
+                            .entry(header.channel_id)
+                            .or_default()
+                            .push(mcap::records::MessageIndexEntry { log_time: header.log_time, offset: at });
+                        let t = header.log_time;
+                        bounds = Some(bounds.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+                    }
+                    take(record, &mut self.into, &mut self.topic_of, &mut self.schemas, &mut self.channels, &mut self.message_counts)
+                        .map_err(inside)?;
+                    at += (RECORD_HEADER + data.len()) as u64;
+                }
+                Err(e) => return fail(self, e.to_string()),
+            }
+        }
+        let (start, end) = bounds.unwrap_or((0, 0));
+        if (header.message_start_time, header.message_end_time) != (start, end) {
+            return fail(
+                self,
+                format!(
+                    "its header says its messages span log times {}..{} where they span {start}..{end}",
+                    header.message_start_time, header.message_end_time
+                ),
+            );
+        }
+        if let Some((a, b)) = bounds {
+            self.message_bounds = Some(self.message_bounds.map_or((a, b), |(x, y)| (x.min(a), y.max(b))));
+        }
+        self.owed = Some(Owed { chunk: self.chunks.len(), expected, last_channel: None });
+        Ok(mcap::records::ChunkIndex {
+            message_start_time: start,
+            message_end_time: end,
+            chunk_start_offset: offset as u64,
+            chunk_length: (RECORD_HEADER + body_length) as u64,
+            message_index_offsets: BTreeMap::new(),
+            message_index_length: 0,
+            compression: header.compression.clone(),
+            compressed_size: header.compressed_size,
+            uncompressed_size: header.uncompressed_size,
+        })
     }
-    Ok(records)
 }
 
-/// A schema, channel or message record, decoded into the record of the flight.
-fn take(opcode: u8, body: &[u8], into: &mut FlightRecord, topic_of: &mut BTreeMap<u16, usize>) -> Result<(), String> {
-    let record = mcap::read::parse_record(opcode, body).map_err(|e| format!("a record of kind {opcode:#04x} cannot be parsed: {e}"))?;
+/// What the `mcap` reader's error at the record of kind `opcode` at `offset` means.
+fn explain(opcode: u8, offset: usize, e: mcap::McapError) -> String {
+    match e {
+        mcap::McapError::BadDataCrc { saved, calculated } => format!(
+            "the data section's CRC does not match (stored {saved:08x}, computed {calculated:08x}): damaged somewhere before this data end record"
+        ),
+        mcap::McapError::BadSummaryCrc { saved, calculated } => format!(
+            "the summary's CRC does not match (stored {saved:08x}, computed {calculated:08x}): damaged between the data end record and byte {}",
+            offset + RECORD_HEADER + 16
+        ),
+        other => format!("a record of kind {opcode:#04x} cannot be read: {other}"),
+    }
+}
+
+/// A schema, channel or message record of a chunk, decoded into the record of the flight.
+fn take(
+    record: Record<'_>,
+    into: &mut FlightRecord,
+    topic_of: &mut BTreeMap<u16, usize>,
+    schemas: &mut BTreeMap<u16, SchemaFacts>,
+    channels: &mut BTreeMap<u16, mcap::records::Channel>,
+    message_counts: &mut BTreeMap<u16, u64>,
+) -> Result<(), String> {
     match record {
+        Record::Schema { header, data } => {
+            let facts = (header.name.clone(), header.encoding.clone(), data.to_vec());
+            if header.id == 0 || schemas.get(&header.id).is_some_and(|known| *known != facts) {
+                return Err(format!("schema {} ({:?}) declared twice, or with id 0", header.id, header.name));
+            }
+            schemas.insert(header.id, facts);
+        }
         Record::Channel(channel) => {
+            if !schemas.contains_key(&channel.schema_id) {
+                return Err(format!(
+                    "channel {} ({:?}) of schema {}, which was never declared",
+                    channel.id, channel.topic, channel.schema_id
+                ));
+            }
+            if channels.get(&channel.id).is_some_and(|known| *known != channel) {
+                return Err(format!("channel {} declared twice, differently", channel.id));
+            }
             if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic) {
                 if topic_of.insert(channel.id, index).is_none() {
                     into.topics.push(channel.topic.clone());
                 }
             }
+            channels.insert(channel.id, channel);
         }
         Record::Message { header, data } => {
-            let Some(&topic) = topic_of.get(&header.channel_id) else {
+            if !channels.contains_key(&header.channel_id) {
                 return Err(format!("a message of channel {}, which was never declared", header.channel_id));
-            };
+            }
+            *message_counts.entry(header.channel_id).or_insert(0) += 1;
+            let Some(&topic) = topic_of.get(&header.channel_id) else { return Ok(()) };
             fn decode<T: for<'de> Deserialize<'de>>(data: &[u8], target: &mut Vec<T>) -> Result<(), serde_json::Error> {
                 target.push(serde_json::from_slice(data)?);
                 Ok(())
@@ -884,16 +1546,29 @@ mod tests {
         }
     }
 
-    fn small_log(path: &Path) -> Vec<u8> {
-        let mut log = FlightLog::create(path, Source::Monitor).expect("created");
-        for tick in 0..40u64 {
+    /// Ticks of the small log, and ticks per chunk (a chunk of 0.01 s at dt = 0.001 s).
+    const SMALL_TICKS: u64 = 40;
+    const SMALL_CHUNK_TICKS: u64 = 10;
+
+    fn temp(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("kestrel-flight-log-{name}-{}.mcap", std::process::id()))
+    }
+
+    /// Log `ticks` ticks of every channel (an event at tick 3) into `log`.
+    fn log_ticks(log: &mut FlightLog, ticks: std::ops::Range<u64>) {
+        for tick in ticks {
             let header = Header { tick, sim_time: tick as f64 * 0.001, generation: 1, publish_ns: 1000 + tick, ..Header::default() };
             log.sensors(&header, &Sensors { measured: [tick as f64 * 0.1; 12], applied_thrusts: [4.0; 4], applied_filter_state: [0.5; 4] });
             log.truth(&header, &Truth { state: [tick as f64 / 3.0; 12], ..Truth::default() });
+            log.estimate(&header, &Estimate { disturbance: [tick as f64 * 0.01; 4] });
+            log.command(&header, &CommandMessage { thrusts: [tick as f64; 4], ..CommandMessage::default() });
+            if tick == 3 {
+                log.event(&header, &ControlAck { kind: AckKind::Swapped as u64, tick, generation: 2, ..ControlAck::default() });
+            }
             log.finished_tick(&FinishedTick {
                 tick,
                 sim_time: Some(header.sim_time),
-                missed: false,
+                missed: tick == 5,
                 platform_miss: false,
                 applied_generation: Some(1),
                 tracked: true,
@@ -901,38 +1576,209 @@ mod tests {
                 latency_ns: &[tick + 1; Stage::COUNT],
             });
         }
-        log.finish().expect("finished");
-        std::fs::read(path).expect("written")
     }
 
-    /// Damage anywhere — a flipped byte at every position, a cut at every length — is an error
-    /// naming the file and an offset inside it, never a panic or an abort.
-    #[test]
-    fn damage_anywhere_is_an_error_with_file_and_offset() {
-        let path = std::env::temp_dir().join(format!("kestrel-flight-log-damage-{}.mcap", std::process::id()));
-        let good = small_log(&path);
-        assert_eq!(read(&path).expect("the intact log reads").truth.len(), 40);
-        let named = Path::new("damaged.mcap");
-        let check = |bytes: &[u8], what: &str| match parse(named, bytes) {
-            Err(FlightLogError::Damaged { path, offset, problem }) => {
-                assert_eq!(path, "damaged.mcap", "{what}");
-                assert!(offset <= bytes.len() as u64, "{what}: offset {offset} inside the file: {problem}");
+    /// A finished monitor log of [`SMALL_TICKS`] ticks in chunks of [`SMALL_CHUNK_TICKS`].
+    fn small_log(path: &Path) -> Vec<u8> {
+        let mut log = FlightLog::with_chunk_seconds(path, Source::Monitor, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
+        log_ticks(&mut log, 0..SMALL_TICKS);
+        log.finish().expect("finished");
+        let bytes = std::fs::read(path).expect("written");
+        let _ = std::fs::remove_file(path);
+        bytes
+    }
+
+    /// The record of the file, whichever kind, that holds byte `at`.
+    fn record_holding(bytes: &[u8], at: usize) -> String {
+        let mut offset = MAGIC.len();
+        while offset + RECORD_HEADER <= bytes.len() {
+            let length = u64::from_le_bytes(bytes[offset + 1..offset + 9].try_into().unwrap()) as usize;
+            if at < offset + RECORD_HEADER + length {
+                return format!("record of kind {:#04x} at {offset}", bytes[offset]);
             }
-            Err(other) => panic!("{what}: {other}"),
-            // A flipped bit in a part nobody reads (an index, the statistics) may go unseen.
-            Ok(_) => {}
-        };
-        // Every byte of the header, the schemas and the first records; then every seventh.
-        let positions = || (0..good.len()).filter(|at| *at < 2048 || at % 7 == 0);
-        for cut in positions() {
-            assert!(matches!(parse(named, &good[..cut]), Err(FlightLogError::Damaged { .. })), "cut at {cut} is refused");
+            offset += RECORD_HEADER + length;
         }
-        for at in positions() {
-            let mut bytes = good.clone();
-            bytes[at] ^= 0xa5;
-            check(&bytes, &format!("byte {at} flipped"));
+        "the magic bytes".into()
+    }
+
+    /// A flipped byte at every position of a small log — every record of the data section, every
+    /// chunk, message index, chunk index, schema, channel, statistics and summary offset, the
+    /// footer and both magics — is refused with the file and an offset inside it. No flip is
+    /// accepted: every byte of a finished log is covered by a CRC (a chunk's, the data
+    /// section's or the summary's) or is itself compared (a CRC, the magic bytes).
+    #[test]
+    fn every_flipped_byte_anywhere_is_refused_with_file_and_offset() {
+        let good = small_log(&temp("flips"));
+        let named = Path::new("damaged.mcap");
+        let record = parse(named, &good).expect("the intact log reads");
+        assert!(record.partial.is_none(), "the intact log is whole");
+        assert_eq!(record.ledger.len() as u64, SMALL_TICKS);
+        let summary = mcap::Summary::read(&good).expect("the summary reads").expect("there is one");
+        assert_eq!(summary.chunk_indexes.len() as u64, SMALL_TICKS / SMALL_CHUNK_TICKS, "a chunk per {SMALL_CHUNK_TICKS} ticks");
+        let mut accepted = Vec::new();
+        for pattern in [0xa5u8, 0x01, 0x80] {
+            for at in 0..good.len() {
+                let mut bytes = good.clone();
+                bytes[at] ^= pattern;
+                match parse(named, &bytes) {
+                    Err(FlightLogError::Damaged { path, offset, problem }) => {
+                        assert_eq!(path, "damaged.mcap");
+                        assert!(offset <= bytes.len() as u64, "byte {at} ^ {pattern:#04x}: offset {offset} inside the file: {problem}");
+                    }
+                    Err(other) => panic!("byte {at} ^ {pattern:#04x}: {other}"),
+                    Ok(_) => accepted.push(format!("byte {at} ^ {pattern:#04x} ({})", record_holding(&good, at))),
+                }
+            }
         }
+        assert!(accepted.is_empty(), "{} flips accepted: {}", accepted.len(), accepted.join(", "));
+    }
+
+    /// A log cut at every length is either refused (shorter than the magic bytes) or a partial
+    /// record of every tick of its complete chunks, and of nothing after; never a panic.
+    #[test]
+    fn a_cut_at_any_length_is_an_error_or_a_partial_record_up_to_the_last_complete_chunk() {
+        let good = small_log(&temp("cuts"));
+        let named = Path::new("cut.mcap");
+        let summary = mcap::Summary::read(&good).expect("the summary reads").expect("there is one");
+        let chunk_ends: Vec<usize> = summary.chunk_indexes.iter().map(|c| (c.chunk_start_offset + c.chunk_length) as usize).collect();
+        // The data section ends with the data end record, 13 bytes before the summary.
+        let data_end = mcap::read::footer(&good).expect("footer").summary_start as usize - 13;
+        let full = parse(named, &good).expect("whole");
+        for cut in 0..good.len() {
+            let bytes = &good[..cut];
+            match parse(named, bytes) {
+                Err(FlightLogError::Damaged { offset, .. }) => {
+                    assert!(cut < MAGIC.len(), "a cut at {cut}, past the magic bytes, is partial, not refused");
+                    assert_eq!(offset, 0);
+                }
+                Err(other) => panic!("cut at {cut}: {other}"),
+                Ok(record) => {
+                    let partial = record.partial.clone().unwrap_or_else(|| panic!("cut at {cut}: read as whole"));
+                    let chunks = chunk_ends.iter().filter(|end| **end <= cut).count() as u64;
+                    let expected =
+                        if cut >= data_end { Some(SMALL_TICKS - 1) } else { (chunks > 0).then(|| chunks * SMALL_CHUNK_TICKS - 1) };
+                    assert_eq!(partial.last_tick, expected, "cut at {cut}: {}", partial.why);
+                    assert!(partial.offset <= cut as u64, "cut at {cut}: read up to {}", partial.offset);
+                    let held = expected.map_or(0, |t| t as usize + 1);
+                    assert_eq!(record.ledger, full.ledger[..held], "cut at {cut}: the ledger rows of the ticks held");
+                    assert_eq!(record.truth, full.truth[..held], "cut at {cut}: the truth of the ticks held");
+                    assert_eq!(record.sensors, full.sensors[..held], "cut at {cut}: the sensors of the ticks held");
+                    assert_eq!(record.command, full.command[..held], "cut at {cut}");
+                    assert_eq!(record.estimate, full.estimate[..held], "cut at {cut}");
+                    assert_eq!(record.events.len(), usize::from(held > 3), "cut at {cut}: the event of tick 3 with its tick");
+                    if cut > MAGIC.len() && cut < data_end {
+                        assert!(
+                            partial.why.contains("the writer did not finish") || partial.why.contains("cut inside"),
+                            "cut at {cut}: {}",
+                            partial.why
+                        );
+                    }
+                }
+            }
+        }
+        let at_a_chunk_end = parse(named, &good[..chunk_ends[1] + 100]).expect("partial");
+        let partial = at_a_chunk_end.partial.expect("partial");
+        assert!(partial.why.starts_with("cut inside"), "{}", partial.why);
+        // Right after a chunk and its message indexes: the writer stopped between chunks.
+        let between = summary.chunk_indexes[1].chunk_start_offset as usize;
+        let partial = parse(named, &good[..between]).expect("partial").partial.expect("partial");
+        assert_eq!(partial.why, "the writer did not finish (the log ends inside the data section)");
+        assert_eq!(partial.last_tick, Some(SMALL_CHUNK_TICKS - 1));
+    }
+
+    /// The log of a writer that died (a SIGKILL: nothing flushed after its last closed chunk; a
+    /// power cut: the blocks after it read as zeros) reads up to its last closed chunk.
+    #[test]
+    fn a_log_whose_writer_died_reads_up_to_its_last_closed_chunk() {
+        let path = temp("died");
+        let mut log = FlightLog::with_chunk_seconds(&path, Source::Monitor, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
+        log_ticks(&mut log, 0..25);
+        // Killed: no destructor runs, so the writer neither flushes nor finishes.
+        std::mem::forget(log);
+        let bytes = std::fs::read(&path).expect("the log");
+        let record = read(&path).expect("a partial log reads");
+        let partial = record.partial.clone().expect("partial");
+        assert_eq!(partial.last_tick, Some(19), "the ticks of the two closed chunks: {}", partial.why);
+        assert_eq!(record.ledger.len(), 20);
+        assert_eq!(record.truth.len(), 20);
+        assert!(partial.why.starts_with("the writer did not finish"), "{}", partial.why);
+        let mut zeros = bytes.clone();
+        zeros.extend_from_slice(&[0; 4096]);
+        let power_cut = parse(&path, &zeros).expect("a partial log reads");
+        assert_eq!(power_cut.partial.as_ref().and_then(|p| p.last_tick), Some(19));
+        let mut zeros = bytes[..partial.offset as usize].to_vec();
+        zeros.extend_from_slice(&[0; 5000]);
+        let power_cut = parse(&path, &zeros).expect("a partial log reads").partial.expect("partial");
+        assert!(power_cut.why.contains("zero bytes"), "{}", power_cut.why);
+        assert_eq!(power_cut.last_tick, Some(19));
+        // In process (`kestrel sim --flight-log`) a tick ends with its command.
+        let mut log = FlightLog::with_chunk_seconds(&path, Source::InProcess, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
+        for tick in 0..25u64 {
+            let header = Header { tick, sim_time: tick as f64 * 0.001, generation: 1, ..Header::default() };
+            log.sensors(&header, &Sensors::default());
+            log.truth(&header, &Truth::default());
+            log.estimate(&header, &Estimate::default());
+            log.command(&header, &CommandMessage::default());
+        }
+        std::mem::forget(log);
+        let record = read(&path).expect("a partial log reads");
+        assert_eq!(record.partial.and_then(|p| p.last_tick), Some(19));
+        assert_eq!((record.sensors.len(), record.truth.len(), record.estimate.len(), record.command.len()), (20, 20, 20, 20));
         let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_doubled_log_is_refused_at_the_end_of_its_first_copy() {
+        let good = small_log(&temp("doubled"));
+        let doubled = [good.clone(), good.clone()].concat();
+        match parse(Path::new("doubled.mcap"), &doubled) {
+            Err(FlightLogError::Damaged { offset, problem, .. }) => {
+                assert_eq!(offset, good.len() as u64, "{problem}");
+                assert!(problem.contains("follow the closing magic"), "{problem}");
+            }
+            other => panic!("a doubled log: {other:?}"),
+        }
+        let appended = [good.as_slice(), b"x"].concat();
+        assert!(parse(Path::new("appended.mcap"), &appended).is_err(), "one byte after the closing magic is refused");
+    }
+
+    /// A FIFO is refused without blocking (nobody writes into it), a device without being read,
+    /// each named by its path.
+    #[test]
+    fn a_fifo_or_a_device_is_refused_at_once() {
+        let dir = std::env::temp_dir().join(format!("kestrel-flight-log-fifo-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let fifo = dir.join("flight.mcap");
+        let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo with a NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0, "mkfifo");
+        let link = dir.join("zero.mcap");
+        std::os::unix::fs::symlink("/dev/zero", &link).expect("symlink");
+        for (path, kind) in [
+            (fifo.as_path(), "a FIFO"),
+            (Path::new("/dev/zero"), "a character device"),
+            (link.as_path(), "a character device"),
+            (dir.as_path(), "a directory"),
+        ] {
+            let started = std::time::Instant::now();
+            match read(path) {
+                Err(e @ FlightLogError::Refused { .. }) => {
+                    let message = e.to_string();
+                    assert!(message.contains(&path.display().to_string()) && message.contains(kind), "{message}");
+                }
+                other => panic!("{}: {other:?}", path.display()),
+            }
+            assert!(started.elapsed() < std::time::Duration::from_secs(1), "{} refused at once", path.display());
+        }
+        // A (sparse) file larger than any flight log is refused before it is read.
+        let large = dir.join("large.mcap");
+        File::create(&large).and_then(|f| f.set_len(MAX_LOG_BYTES + 1)).expect("a sparse file");
+        match read(&large) {
+            Err(e @ FlightLogError::Refused { .. }) => assert!(e.to_string().contains("more than any flight log"), "{e}"),
+            other => panic!("a file too large: {other:?}"),
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

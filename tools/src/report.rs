@@ -5,6 +5,10 @@
 //! [`crate::flight::text::render`]; the plots and a self-contained `report.html` are written
 //! beside. `--compare` sets two runs side by side: their tables, overlaid plots, and whether
 //! their truth streams are equal or from which tick they differ.
+//!
+//! A flight log whose writer never finished it (the monitor killed, a full disk, a power cut)
+//! is read up to its last complete chunk: the report says `partial: ends at tick N (why)`,
+//! rebuilds and plots the ticks the log holds, and sets only those against `report.json`.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -12,7 +16,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use base64::Engine;
 use clap::Args;
-use graph::flight_log::{self, CommandJson, FlightRecord, TruthJson};
+use graph::flight_log::{self, CommandJson, FlightRecord, Partial, TruthJson};
 use graph::metrics::{TrackedErrors, TrackingMetrics, TRACKED};
 use hdrhistogram::Histogram;
 use plant::{Digest, State, TruthRecord};
@@ -69,6 +73,19 @@ pub struct RebuiltFigures {
     pub runtime_misses: u64,
     pub miss_ticks: Vec<u64>,
     pub truth_digest: String,
+    /// Set when the flight log is partial: the figures are of the ticks it holds only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partial: Option<PartialFigures>,
+}
+
+/// Where a partial flight log ends, in `rebuilt.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartialFigures {
+    /// The last tick the log holds.
+    pub last_tick: Option<u64>,
+    /// The byte offset at which its readable part ends.
+    pub offset: u64,
+    pub why: String,
 }
 
 /// One run directory, read back.
@@ -78,6 +95,18 @@ pub struct Run {
     pub config: String,
     pub flight: FlightRecord,
     pub rebuilt: Rebuilt,
+    /// The flight log's path.
+    pub log: PathBuf,
+}
+
+/// Read a small text file of a run directory, refusing anything but a regular file (a FIFO
+/// would block the reader, a device would be read without end).
+fn read_text(path: &Path) -> anyhow::Result<String> {
+    let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if !meta.is_file() {
+        bail!("cannot read {}: it is not a regular file", path.display());
+    }
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
 impl Run {
@@ -87,12 +116,22 @@ impl Run {
             bail!("cannot read {}: is {} a run directory of `kestrel fly`?", report_path.display(), dir.display());
         }
         let report = FlightReport::read(&report_path)?;
-        let config_path = dir.join("config.toml");
-        let config = std::fs::read_to_string(&config_path).with_context(|| format!("cannot read {}", config_path.display()))?;
-        let flight = flight_log::read(&dir.join("flight.mcap"))?;
+        let config = read_text(&dir.join("config.toml"))?;
+        let log = dir.join("flight.mcap");
+        let flight = flight_log::read(&log)?;
+        if let Some(Partial { last_tick: None, offset, why }) = &flight.partial {
+            bail!("the flight log {} holds no complete tick, nothing to rebuild ({why}; read up to byte offset {offset})", log.display());
+        }
         let rebuilt = rebuild(&flight);
         let name = report.run_id.clone();
-        Ok(Self { name, report, config, flight, rebuilt })
+        Ok(Self { name, report, config, flight, rebuilt, log })
+    }
+
+    /// `partial: ends at tick N (why ...)` for a partial flight log.
+    pub fn partial_line(&self) -> Option<String> {
+        let p = self.flight.partial.as_ref()?;
+        let tick = p.last_tick.map_or("no tick".to_string(), |t| format!("tick {t}"));
+        Some(format!("partial: ends at {tick} ({}; {} is read up to byte offset {})", p.why, self.log.display(), p.offset))
     }
 
     /// The run's figures as rebuilt, in the monitor report's layout.
@@ -114,6 +153,7 @@ impl Run {
             runtime_misses: r.miss_ticks.len() as u64 - platform,
             miss_ticks: r.miss_ticks.clone(),
             truth_digest: r.truth_digest.clone(),
+            partial: self.flight.partial.as_ref().map(|p| PartialFigures { last_tick: p.last_tick, offset: p.offset, why: p.why.clone() }),
         }
     }
 
@@ -134,6 +174,28 @@ impl Run {
             ("truth_digest", f.truth_digest == m.truth_digest),
         ];
         checks.iter().filter(|(_, equal)| !equal).map(|(key, _)| key.to_string()).collect()
+    }
+
+    /// The monitor's report as its flight log rebuilds it, for a flight whose monitor died
+    /// before it reported (what the log cannot say — samples dropped, the command digest, the
+    /// pid — is left empty).
+    fn log_monitor(&self) -> graph::monitor::MonitorReport {
+        let f = self.figures();
+        graph::monitor::MonitorReport {
+            ticks: f.ticks,
+            ledger: f.ledger,
+            misses: f.misses,
+            platform_misses: f.platform_misses,
+            runtime_misses: f.runtime_misses,
+            miss_ticks: f.miss_ticks,
+            dropped: Default::default(),
+            tracking_rms: f.tracking_rms,
+            tracking_max: f.tracking_max,
+            saturation: f.saturation,
+            truth_digest: f.truth_digest,
+            command_digest: String::new(),
+            pid: 0,
+        }
     }
 
     /// `report.json` with its monitor figures replaced by the rebuilt ones.
@@ -349,12 +411,45 @@ fn events_table(run: &Run) -> Table {
 }
 
 fn agreement(run: &Run) -> String {
+    if let Some(partial) = &run.flight.partial {
+        return partial_agreement(run, partial);
+    }
     let differ = run.disagreements();
     if differ.is_empty() {
         "figures rebuilt from flight.mcap (ticks, tracking, saturation, deadline ledger, misses, truth digest): equal to report.json".into()
     } else {
         format!("figures rebuilt from flight.mcap DIFFER from report.json in: {}", differ.join(", "))
     }
+}
+
+/// What a partial log's figures can be set against in `report.json`: the ticks it holds and
+/// the misses among them; never the figures of the whole flight.
+fn partial_agreement(run: &Run, partial: &Partial) -> String {
+    let held = run.rebuilt.ticks;
+    let last = partial.last_tick.unwrap_or(0);
+    let prefix = format!(
+        "figures rebuilt from the {held} ticks the partial flight.mcap holds (0 to {last}): a partial log cannot reproduce report.json, \
+         so its tracking, saturation, deadline ledger and truth digest are of those ticks only and are not compared"
+    );
+    let Some(m) = &run.report.monitor else {
+        return format!("{prefix}; report.json has no monitor report to set the rest against");
+    };
+    let flown = if held <= m.ticks {
+        format!("report.json counts {} ticks", m.ticks)
+    } else {
+        format!("report.json counts only {} ticks, FEWER than the log holds", m.ticks)
+    };
+    let expected: Vec<u64> = m.miss_ticks.iter().copied().filter(|k| *k <= last).collect();
+    let misses = if expected == run.rebuilt.miss_ticks {
+        format!("the misses up to tick {last} agree with report.json ({})", expected.len())
+    } else {
+        format!(
+            "the misses up to tick {last} DIFFER from report.json's ({} in the log, {} in report.json)",
+            run.rebuilt.miss_ticks.len(),
+            expected.len()
+        )
+    };
+    format!("{prefix}; {flown}; {misses}")
 }
 
 /// One HTML page, every image embedded as a data URI: no request leaves the file.
@@ -422,10 +517,28 @@ fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     let rebuilt = run.rebuilt_report();
     let text = crate::flight::text::render(&rebuilt);
     let mut tables = crate::flight::text::tables(&rebuilt);
+    // A monitor that died wrote no report: its log's deadline ledger and tracking stand in.
+    let mut from_log = String::new();
+    if run.report.monitor.is_none() {
+        let mut filled = run.report.clone();
+        filled.monitor = Some(run.log_monitor());
+        for mut table in
+            crate::flight::text::tables(&filled).into_iter().filter(|t| t.title.starts_with("deadline") || t.title == "tracking")
+        {
+            table.title = format!("{}, rebuilt from flight.mcap (report.json has no monitor report)", table.title);
+            from_log += "\n";
+            from_log += &table.to_text();
+            tables.push(table);
+        }
+    }
     tables.push(flight_log_table(&run));
     tables.push(events_table(&run));
     let verdict = agreement(&run);
-    print!("{text}");
+    let partial = run.partial_line();
+    if let Some(line) = &partial {
+        println!("{line}");
+    }
+    print!("{text}{from_log}");
     for table in &tables[tables.len() - 2..] {
         println!();
         print!("{}", table.to_text());
@@ -438,7 +551,10 @@ fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     let page = html_page(
         &format!("Kestrel run {}: {}", run.name, run.title()),
         &[
-            ("Rebuilt from the records".into(), format!("<p>{}</p>\n", escape(&verdict))),
+            (
+                "Rebuilt from the records".into(),
+                partial.iter().chain([&verdict]).map(|line| format!("<p>{}</p>\n", escape(line))).collect(),
+            ),
             ("Tables".into(), tables_html(&tables)),
             ("Configuration (config.toml)".into(), pre(&run.config)),
             ("Text report".into(), pre(&text)),
@@ -586,6 +702,11 @@ fn compare(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()>
             a.rebuilt.truth_digest, b.rebuilt.truth_digest
         ),
     };
+    for (label, run) in [("A", &a), ("B", &b)] {
+        if let Some(line) = run.partial_line() {
+            text += &format!("\n{label} {line}");
+        }
+    }
     text += &format!("\n{digests}\nA: {}\nB: {}\n", agreement(&a), agreement(&b));
     print!("{text}");
     let (sa, sb) = (decimated(&a.rebuilt.series), decimated(&b.rebuilt.series));

@@ -1,14 +1,18 @@
 //! Run records: the MCAP flight log read back with the `mcap` crate's
 //! own reader (every channel, a message per tick, truth bit-equal to the CSV), `kestrel report`
 //! reproducing the run's `report.json` from its records, `--compare` naming equal digests or the
-//! first differing tick, the HTML page (one file, every table, nothing fetched), and a damaged
-//! flight log refused with its file and offset. Each flight has its own run directory and
-//! leaves nothing in /dev/shm; flights run one at a time.
+//! first differing tick, the HTML page (one file, every table, nothing fetched), a damaged
+//! flight log refused with its file and offset, a cut one (a SIGKILLed monitor's among them)
+//! reported as partial up to its last complete chunk, and a FIFO or a device refused at once.
+//! Each flight has its own run directory and leaves nothing in /dev/shm; flights run one at a
+//! time.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
@@ -20,7 +24,7 @@ static FLYING: Mutex<()> = Mutex::new(());
 
 mod common;
 
-use common::{kestrel, temp_dir};
+use common::{kestrel, temp_dir, KESTREL};
 
 /// Fly and return the run directory; asserts the flight succeeded and left nothing behind.
 fn fly(dir: &Path, mode: &str, controller: &str, seed: u64) -> PathBuf {
@@ -36,7 +40,7 @@ fn json(path: &Path) -> Value {
 }
 
 /// The tests that read the shared realtime flight: the last of them to finish removes it.
-const SHARED_RUN_READERS: usize = 3;
+const SHARED_RUN_READERS: usize = 4;
 static SHARED_RUN_READERS_LEFT: AtomicUsize = AtomicUsize::new(SHARED_RUN_READERS);
 
 /// A realtime flight shared by the tests that only read it, flown by the first of them. Each
@@ -337,44 +341,182 @@ fn compare_reports_equal_digests_or_names_the_first_differing_tick() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The byte offset `text` names ("byte offset N").
+fn offset_named(text: &str) -> Option<u64> {
+    text.split("byte offset ").nth(1).and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next()).and_then(|n| n.parse().ok())
+}
+
+/// A run directory `dir/case` with the shared run's report.json and config.toml and `content`
+/// as its flight log; the log's path.
+fn run_with_log(source: &Path, dir: &Path, case: &str, content: &[u8]) -> (PathBuf, PathBuf) {
+    let run = dir.join(case.replace(' ', "-"));
+    std::fs::create_dir_all(&run).expect("run dir");
+    for file in ["report.json", "config.toml"] {
+        std::fs::copy(source.join(file), run.join(file)).expect("copy");
+    }
+    let log = run.join("flight.mcap");
+    std::fs::write(&log, content).expect("damaged copy");
+    (run, log)
+}
+
 #[test]
 fn a_damaged_flight_log_gets_an_error_naming_the_file_and_the_offset() {
     let source = realtime_run();
     let bytes = std::fs::read(source.join("flight.mcap")).expect("flight log");
+    let summary = mcap::Summary::read(&bytes).expect("the summary reads").expect("there is one");
+    let footer = mcap::read::footer(&bytes).expect("a footer");
     let dir = temp_dir("damaged");
+    let flipped = |at: usize| {
+        let mut copy = bytes.clone();
+        copy[at] ^= 0x5a;
+        copy
+    };
     let mut mid_chunk = bytes.clone();
     // Past the header and the schemas, well inside the first compressed chunk.
     for byte in &mut mid_chunk[4000..4100] {
         *byte ^= 0x5a;
     }
-    let cases: [(&str, Vec<u8>); 5] = [
-        ("truncated in the data", bytes[..bytes.len() / 2].to_vec()),
-        ("truncated in the summary", bytes[..bytes.len() - 20].to_vec()),
+    // The first entry of the first chunk's first message index: a log time.
+    let message_index = *summary.chunk_indexes[0].message_index_offsets.values().next().expect("a message index") as usize + 9 + 2 + 4 + 3;
+    let cases: [(&str, Vec<u8>); 8] = [
         ("corrupt inside a chunk", mid_chunk),
         ("not an MCAP file", b"t,x,y,z\n0,0,0,2\n".to_vec()),
         ("empty", Vec::new()),
+        ("flipped in a message index", flipped(message_index)),
+        ("flipped in the summary", flipped(footer.summary_start as usize + 40)),
+        ("flipped in a chunk index", flipped(footer.summary_offset_start as usize - 30)),
+        ("flipped in the footer", flipped(bytes.len() - 8 - 12)),
+        ("doubled", [bytes.clone(), bytes.clone()].concat()),
     ];
     for (case, content) in cases {
-        let run = dir.join(case.replace(' ', "-"));
-        std::fs::create_dir_all(&run).expect("run dir");
-        for file in ["report.json", "config.toml"] {
-            std::fs::copy(source.join(file), run.join(file)).expect("copy");
-        }
-        let log = run.join("flight.mcap");
-        std::fs::write(&log, &content).expect("damaged copy");
+        let (run, log) = run_with_log(&source, &dir, case, &content);
         let output = kestrel(&["report", run.to_str().unwrap()]);
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert_eq!(output.status.code(), Some(2), "{case}: a clear failure\n{stderr}");
         assert!(!stderr.contains("panicked"), "{case}: no panic\n{stderr}");
         assert!(stderr.contains(&log.display().to_string()), "{case}: names the file\n{stderr}");
-        let offset: u64 = stderr
-            .split("byte offset ")
-            .nth(1)
-            .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
-            .and_then(|n| n.parse().ok())
-            .unwrap_or_else(|| panic!("{case}: names the offset\n{stderr}"));
+        let offset = offset_named(&stderr).unwrap_or_else(|| panic!("{case}: names the offset\n{stderr}"));
         assert!(offset <= content.len() as u64, "{case}: offset {offset} inside the {} bytes", content.len());
         assert!(!run.join("report.html").exists(), "{case}: nothing written from a damaged log");
     }
+    // A log cut short (its writer never finished it) is no damage: what its complete chunks
+    // hold is rebuilt, and the report says where it ends, naming the file and the offset.
+    let ticks = json(&source.join("report.json"))["monitor"]["ticks"].as_u64().expect("ticks");
+    let last_chunk = summary.chunk_indexes.last().expect("a chunk");
+    let inside_the_last_chunk = (last_chunk.chunk_start_offset + last_chunk.chunk_length / 2) as usize;
+    let cuts: [(&str, Vec<u8>, bool); 2] = [
+        ("truncated in the data", bytes[..inside_the_last_chunk].to_vec(), false),
+        ("truncated in the summary", bytes[..bytes.len() - 20].to_vec(), true),
+    ];
+    for (case, content, every_tick) in cuts {
+        let (run, log) = run_with_log(&source, &dir, case, &content);
+        let output = kestrel(&["report", run.to_str().unwrap()]);
+        let (stdout, stderr) = (String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
+        assert!(output.status.success(), "{case}: the ticks it holds are reported\n{stderr}");
+        assert!(!stderr.contains("panicked"), "{case}: no panic\n{stderr}");
+        let line =
+            stdout.lines().find(|l| l.starts_with("partial: ends at tick ")).unwrap_or_else(|| panic!("{case}: says partial\n{stdout}"));
+        assert!(line.contains(&log.display().to_string()), "{case}: names the file\n{line}");
+        let offset = offset_named(line).unwrap_or_else(|| panic!("{case}: names the offset\n{line}"));
+        assert!(offset <= content.len() as u64, "{case}: offset {offset} inside the {} bytes", content.len());
+        let last: u64 = line["partial: ends at tick ".len()..].split(' ').next().and_then(|n| n.parse().ok()).expect("a tick");
+        assert_eq!((last + 1) % 1000, 0, "{case}: ends with a chunk, a second of flight each\n{line}");
+        if every_tick {
+            assert_eq!(last + 1, ticks, "{case}: the data section is whole\n{line}");
+        } else {
+            assert!(last + 1 < ticks, "{case}: the ticks after the cut are not claimed\n{line}");
+        }
+        assert!(stdout.contains("a partial log cannot reproduce report.json"), "{case}: no claim of equality\n{stdout}");
+        assert!(!stdout.contains("equal to report.json"), "{case}: no claim of equality\n{stdout}");
+        assert!(stdout.contains(&format!("the misses up to tick {last} agree with report.json")), "{case}: the misses it holds\n{stdout}");
+        let rebuilt = json(&run.join("rebuilt.json"));
+        assert_eq!(rebuilt["ticks"], last + 1, "{case}: rebuilt from the ticks it holds");
+        assert_eq!(rebuilt["partial"]["last_tick"], last, "{case}");
+        for plot in ["tracking", "path3d", "disturbance", "latency", "misses"] {
+            assert!(run.join("plots").join(format!("{plot}.png")).exists(), "{case}: {plot}.png written");
+        }
+        let html = std::fs::read_to_string(run.join("report.html")).expect("report.html");
+        assert!(html.contains("partial: ends at tick"), "{case}: the page says partial");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `kestrel report` on a run whose flight.mcap is a FIFO, a device or a directory: refused at
+/// once (nothing blocks on the FIFO, nothing reads /dev/zero), naming the path.
+#[test]
+fn a_flight_log_that_is_a_fifo_or_a_device_is_refused_at_once_naming_the_path() {
+    let source = realtime_run();
+    let dir = temp_dir("not-a-file");
+    for case in ["fifo", "dev-zero", "directory"] {
+        let (run, log) = run_with_log(&source, &dir, case, b"");
+        std::fs::remove_file(&log).expect("rm");
+        match case {
+            "fifo" => {
+                let name = std::ffi::CString::new(log.to_str().unwrap()).unwrap();
+                // SAFETY: mkfifo with a NUL-terminated path.
+                assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0, "mkfifo");
+            }
+            "dev-zero" => std::os::unix::fs::symlink("/dev/zero", &log).expect("symlink"),
+            _ => std::fs::create_dir(&log).expect("dir"),
+        }
+        let started = Instant::now();
+        let mut child = Command::new(KESTREL)
+            .args(["report", run.to_str().unwrap()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("kestrel report starts");
+        while child.try_wait().expect("wait").is_none() {
+            if started.elapsed() > Duration::from_secs(30) {
+                let _ = child.kill();
+                panic!("{case}: kestrel report still reading after 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let output = child.wait_with_output().expect("output");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{case}: refused\n{stderr}");
+        assert!(
+            stderr.contains(&log.display().to_string()) && stderr.contains("not a regular file"),
+            "{case}: names the path and why\n{stderr}"
+        );
+        assert!(started.elapsed() < Duration::from_secs(10), "{case}: refused at once, not after {:?}", started.elapsed());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A realtime flight whose monitor is SIGKILLed midway: its flight log reads as partial up to
+/// its last complete chunk (a chunk per second of flight, pushed to the file as it closes), and
+/// `kestrel report` rebuilds and plots what it holds, saying where it ends.
+#[test]
+fn a_sigkilled_monitors_log_reads_as_partial_up_to_its_last_complete_chunk() {
+    let _one = FLYING.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = temp_dir("monitor-killed");
+    let args = ["--scenario", "s1", "--wind", "20", "--mode", "realtime", "--duration", "6"];
+    let mut flight = common::start(&args, &dir, Stdio::null());
+    let run = dir.join(&flight.run_id);
+    flight.kill_after_start("monitor", Duration::from_millis(3500));
+    let (_, report) = flight.finish();
+    let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log of a killed monitor reads");
+    let partial = log.partial.clone().expect("the log is partial");
+    let last = partial.last_tick.expect("it holds ticks");
+    assert_eq!((last + 1) % 1000, 0, "it ends with a chunk, a second of flight each: {partial:?}");
+    assert!((999..6000).contains(&last), "{partial:?}");
+    assert!(partial.why.starts_with("the writer did not finish"), "{partial:?}");
+    assert!(log.ledger.iter().enumerate().all(|(k, row)| row.tick == k as u64), "every tick's ledger row up to the end, in order");
+    assert_eq!(log.ledger.len() as u64, last + 1);
+    assert!(log.truth.iter().all(|t| t.header.tick <= last), "nothing of a later tick");
+    let out = run.join("rebuilt");
+    let output = kestrel(&["report", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
+    assert!(output.status.success(), "report failed: {stderr}");
+    assert!(stdout.contains(&format!("partial: ends at tick {last} (the writer did not finish")), "{stdout}");
+    if report.monitor.is_none() {
+        assert!(stdout.contains("tracking, rebuilt from flight.mcap (report.json has no monitor report)"), "{stdout}");
+    }
+    for plot in ["tracking", "path3d", "disturbance", "latency", "misses"] {
+        assert!(out.join("plots").join(format!("{plot}.png")).exists(), "{plot}.png written");
+    }
+    assert!(out.join("report.html").exists(), "report.html written");
     let _ = std::fs::remove_dir_all(&dir);
 }
