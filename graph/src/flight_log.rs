@@ -332,9 +332,17 @@ pub struct EventJson {
     pub sent_at_tick: u64,
 }
 
+/// The kind of a fault planned with `kestrel fly --fault` in `/events` (no acknowledgement has
+/// this code): its name says what and whom, its value the duration in seconds (0 for none),
+/// its count the ticks of non-finite commands (0 for to the end).
+pub const FAULT_EVENT: u64 = 100;
+
 /// The name of an acknowledgement kind as the log writes it; a code of no kind reads as
 /// `kind N`.
 pub fn event_name(kind: u64) -> String {
+    if kind == FAULT_EVENT {
+        return "fault".into();
+    }
     match AckKind::try_from(kind) {
         Ok(AckKind::Scheduled) => "swap scheduled".into(),
         Ok(AckKind::Swapped) => "swapped".into(),
@@ -724,6 +732,23 @@ impl FlightLog {
             sent_at_tick: header.tick,
         };
         self.write(EVENTS, sim_time, header.publish_ns, &message);
+    }
+
+    /// A planned fault, at its tick: `what` says what and whom (`fault: kill the controller`),
+    /// `seconds` its duration (0 for none), `ticks` those of non-finite commands (0: to the end).
+    pub fn fault(&mut self, tick: u64, what: String, seconds: f64, ticks: u64) {
+        let sim_time = self.seconds_per_tick * tick as f64;
+        let message = EventJson {
+            tick,
+            sim_time: Num(sim_time),
+            kind: FAULT_EVENT,
+            name: what,
+            generation: 0,
+            value: Num(seconds),
+            count: ticks,
+            sent_at_tick: tick,
+        };
+        self.write(EVENTS, sim_time, runtime::clock::monotonic_ns(), &message);
     }
 
     /// The ledger row of a tick the monitor has finished, and the acknowledgements about it or

@@ -15,9 +15,9 @@ use controller::wire::{CommandMessage, Estimate, Sensors};
 use controller::Command;
 use plant::{Digest, State};
 use runtime::channel::{IpcError, Namespace, Node, Receiver};
+use runtime::fault::{Fault, FaultAction, FaultSchedule};
 use runtime::ledger::{Ledger, LedgerSummary, Stage};
 use runtime::pipeline::FIRST_GENERATION;
-use runtime::fault::FaultSchedule;
 use runtime::protocol::{AckKind, ControlAck, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
 use runtime::role::{say_ready, say_status, RoleArgs};
 use runtime::wire::{Flag, Header};
@@ -174,6 +174,9 @@ struct Monitor {
     record_error: Option<String>,
     /// The faults planned for the monitor itself, done as it finishes their ticks.
     faults: FaultSchedule,
+    /// Every planned fault of the flight, by tick, to log at its tick; the next one to log.
+    planned_faults: Vec<(String, Fault)>,
+    next_planned: usize,
 }
 
 impl Monitor {
@@ -222,6 +225,25 @@ impl Monitor {
         }
     }
 
+    /// Log the planned faults due by tick `k` (a restarted monitor skips those before its
+    /// first tick: the report has them).
+    fn log_planned_faults(&mut self, k: u64) {
+        while let Some((role, fault)) = self.planned_faults.get(self.next_planned).cloned().filter(|(_, f)| f.tick <= k) {
+            self.next_planned += 1;
+            if fault.tick < self.first_tick {
+                continue;
+            }
+            let (seconds, ticks) = match fault.action {
+                FaultAction::Kill => (0.0, 0),
+                FaultAction::Stop { ns } | FaultAction::Stall { ns } => (ns as f64 * 1e-9, 0),
+                FaultAction::NonFinite { ticks } => (0.0, ticks.unwrap_or(0)),
+            };
+            if let Some(log) = &mut self.flight_log {
+                log.fault(fault.tick, format!("fault: {} the {role}", fault.action.name()), seconds, ticks);
+            }
+        }
+    }
+
     /// Note the first error writing a record; that record is closed (nothing more is written
     /// to it), and the monitor goes on with the others and its report.
     fn record_failed(&mut self, what: &str, error: impl std::fmt::Display) {
@@ -229,6 +251,7 @@ impl Monitor {
     }
 
     fn finish(&mut self, k: u64, slot: Slot, next: &Header, applied: &[f64; 4]) {
+        self.log_planned_faults(k);
         self.faults.at_tick(k, false);
         let missed = next.has(Flag::MissedPrevious);
         self.ledger.begin_tick();
@@ -399,25 +422,41 @@ impl Ports {
 /// The monitor's own flags: `--segment N` (1 for the first monitor of a flight; a restarted
 /// one writes segment N's files) and `--active-generation G` (the controller generation the
 /// plant applies as it starts).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MonitorArgs {
     /// Its segment.
     pub segment: u32,
     /// The generation active when it starts.
     pub active_generation: u64,
+    /// The flight's planned faults (`--planned-fault ROLE=FAULT`), which it logs at their ticks.
+    pub planned_faults: Vec<(String, Fault)>,
 }
 
 impl MonitorArgs {
     /// Read the monitor's own flags.
     pub fn parse(args: &[String]) -> Result<Self, String> {
-        let mut parsed = MonitorArgs { segment: 1, active_generation: FIRST_GENERATION };
+        let mut parsed = MonitorArgs { segment: 1, active_generation: FIRST_GENERATION, planned_faults: Vec::new() };
         let mut args = args.iter();
         while let Some(flag) = args.next() {
             let value = args.next().ok_or_else(|| format!("the monitor's {flag} needs a value"))?;
-            let number = || value.parse::<u64>().ok().filter(|n| *n >= 1).ok_or_else(|| format!("the monitor's {flag} {value:?}: expected a number from 1"));
+            let number = || {
+                value
+                    .parse::<u64>()
+                    .ok()
+                    .filter(|n| *n >= 1)
+                    .ok_or_else(|| format!("the monitor's {flag} {value:?}: expected a number from 1"))
+            };
             match flag.as_str() {
-                "--segment" => parsed.segment = u32::try_from(number()?).map_err(|_| format!("the monitor's --segment {value:?} is too large"))?,
+                "--segment" => {
+                    parsed.segment = u32::try_from(number()?).map_err(|_| format!("the monitor's --segment {value:?} is too large"))?
+                }
                 "--active-generation" => parsed.active_generation = number()?,
+                "--planned-fault" => {
+                    let planned = value.split_once('=').and_then(|(role, fault)| Some((role.to_string(), Fault::parse(fault).ok()?)));
+                    parsed
+                        .planned_faults
+                        .push(planned.ok_or_else(|| format!("the monitor's --planned-fault {value:?}: expected ROLE=FAULT"))?);
+                }
                 other => return Err(format!("unexpected argument {other:?} for the monitor")),
             }
         }
@@ -494,6 +533,12 @@ impl Monitor {
             segment: own.segment,
             record_error: None,
             faults: FaultSchedule::default(),
+            planned_faults: {
+                let mut planned = own.planned_faults.clone();
+                planned.sort_by_key(|(_, f)| f.tick);
+                planned
+            },
+            next_planned: 0,
         })
     }
 
@@ -507,6 +552,25 @@ impl Monitor {
 
     /// Take everything the channels hold, logging each message as it comes.
     fn drain(&mut self, ports: &Ports) -> Result<(), IpcError> {
+        self.drain_data(ports)?;
+        let mut ended = None;
+        while let Some((_, request)) = ports.control.try_receive()? {
+            if request.kind() == Ok(RequestKind::FlightEnded) {
+                ended = Some(request.tick);
+            }
+        }
+        if let Some(ticks) = ended {
+            // The supervisor sends FlightEnded after the plant has exited, so whatever the
+            // plant published (its last sensors, its STOP) is in the buffers by now, possibly
+            // after the drain above: take it before ending without it.
+            self.drain_data(ports)?;
+            self.flight_ended(ticks);
+        }
+        Ok(())
+    }
+
+    /// Take everything the data channels hold.
+    fn drain_data(&mut self, ports: &Ports) -> Result<(), IpcError> {
         // Sensors first: everything of tick k was published before sensors[k+1], so once
         // sensors[k+1] is seen here, the drains below find the rest of tick k.
         while let Some((header, message)) = ports.sensors.try_receive()? {
@@ -556,11 +620,6 @@ impl Monitor {
                     log.command(&header, &message)
                 }
                 self.slot(header.tick).store_command(header, message);
-            }
-        }
-        while let Some((_, request)) = ports.control.try_receive()? {
-            if request.kind() == Ok(RequestKind::FlightEnded) {
-                self.flight_ended(request.tick);
             }
         }
         Ok(())

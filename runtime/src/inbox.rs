@@ -517,7 +517,10 @@ impl<C: Copy + Default> Inbox<C> {
                 Some(Loss::Died | Loss::Replaced) => true,
                 Some(Loss::Stopped) => false,
             };
-        let switch_done = self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.lost || s.candidate.is_some()));
+        // A shadow that sent a non-finite command is decided (rolled back) without waiting for
+        // another command from it: it may never send one.
+        let switch_done =
+            self.switching_index().is_none_or(|i| self.shadows[i].is_some_and(|s| s.lost || s.non_finite || s.candidate.is_some()));
         active_done && switch_done
     }
 

@@ -136,10 +136,7 @@ wire_kinds! {
 impl AckKind {
     /// A switch decision that did not switch.
     pub fn is_rollback(self) -> bool {
-        matches!(
-            self,
-            AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost
-        )
+        matches!(self, AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost)
     }
 
     /// A change of the active generation.

@@ -10,8 +10,8 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use crate::channel::{IpcError, WaitStrategy};
-use crate::fault::{BadFault, Fault};
 use crate::clock::Mode;
+use crate::fault::{BadFault, Fault};
 use crate::placement::{Granted, PlacementError, RolePlacement};
 
 /// A role could not continue.

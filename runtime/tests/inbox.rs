@@ -273,6 +273,25 @@ fn an_as_soon_as_ready_shadow_sending_a_non_finite_command_is_rolled_back_at_the
     assert_eq!(inbox.active, 1);
 }
 
+/// Lockstep waits until `complete()`: a shadow whose every command is non-finite must not be
+/// waited for at the tick of its rollback (it would be forever: the faulty controller sends
+/// its next command only after the next tick's inputs).
+#[test]
+fn a_tick_whose_shadow_only_ever_sent_non_finite_commands_is_complete_with_the_active_command() {
+    let mut inbox = new_inbox(1, 200, 1.0);
+    assert_eq!(inbox.schedule(&swap_at(2, AS_SOON_AS_READY), 0), Ok(None));
+    inbox.begin(0);
+    inbox.receive(&header(0, 1), &command(6.0), true);
+    inbox.receive(&header(0, 2), &command(f64::NAN), true);
+    assert!(inbox.complete());
+    inbox.begin(1);
+    assert!(!inbox.complete(), "the active command of tick 1 is still to come");
+    inbox.receive(&header(1, 1), &command(6.0), true);
+    assert!(inbox.switching());
+    assert!(inbox.complete(), "the rollback tick does not wait for the shadow");
+    assert_eq!(inbox.decide().map(|(_, d)| d.outcome), Some(AckKind::RolledBackNonFinite));
+}
+
 #[test]
 fn a_platform_miss_is_held_but_not_counted_against_the_active_controller() {
     let mut inbox = new_inbox(1, 200, 1.0);

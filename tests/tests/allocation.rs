@@ -4,7 +4,8 @@
 //! coefficients as the altitude changes.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use controller::LawKind;
 use graph::inprocess::Loop;
@@ -12,12 +13,25 @@ use graph::Config;
 
 struct CountingAllocator;
 
-static COUNTING: AtomicBool = AtomicBool::new(false);
+// Only the thread under test counts: the test harness's own threads allocate now and then
+// (timers, output capture), and a global flag once charged those to the flight (CI, s3+).
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+fn counting() -> bool {
+    // `try_with`: during thread teardown the slot may be gone; nothing to count then.
+    COUNTING.try_with(Cell::get).unwrap_or(false)
+}
+
+fn set_counting(on: bool) {
+    COUNTING.with(|c| c.set(on));
+}
 
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counting() {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.alloc(layout) }
@@ -28,7 +42,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counting() {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -46,14 +60,14 @@ fn allocations_per_run(scenario: &str, law: LawKind, ticks: u64) -> u64 {
     config.scenario.wind = Some(20.0);
     let Loop { mut plant, mut observer, mut controller, .. } = Loop::new(&config, law).expect("scenario builds");
     ALLOCATIONS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
+    set_counting(true);
     for _ in 0..ticks {
         let sample = plant.sample().expect("wind model");
         let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
         let command = controller.step(sample.time, &sample.measured, &estimate);
         plant.apply(&command.thrusts);
     }
-    COUNTING.store(false, Ordering::SeqCst);
+    set_counting(false);
     ALLOCATIONS.load(Ordering::SeqCst)
 }
 
@@ -67,9 +81,9 @@ fn per_tick_code_of_every_role_allocates_nothing() {
         assert_eq!(allocations_per_run("land", law, 25_000), 0, "land with {}", law.name());
     }
     // The counter itself works: a Vec allocates.
-    COUNTING.store(true, Ordering::SeqCst);
+    set_counting(true);
     let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
-    COUNTING.store(false, Ordering::SeqCst);
+    set_counting(false);
     drop(v);
     assert!(ALLOCATIONS.load(Ordering::SeqCst) > 0, "the counting allocator must see an allocation");
 }

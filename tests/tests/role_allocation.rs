@@ -19,6 +19,7 @@ use graph::channels::SENSORS;
 use graph::roles::{run_controller, run_observer, PlantArgs, PlantRole};
 use graph::Config;
 use runtime::channel::{Delivery, Namespace, WaitStrategy};
+use runtime::fault::{Fault, FaultAction};
 use runtime::pipeline::{Mode, TickReader};
 use runtime::placement::{Priority, RolePlacement};
 use runtime::role::{in_hot_path, RoleArgs};
@@ -122,6 +123,8 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         placement: RolePlacement { core: None, priority: Priority::Normal, lock_memory: false },
         generation,
         following,
+        // A fault on the per-tick path: carrying out a stall allocates nothing either.
+        faults: vec![Fault { tick: 100, action: FaultAction::Stall { ns: 1_000 }, if_active: false }],
     };
     // The supervisor's part: the tick board the plant writes.
     let node = Namespace::new(&run_id).expect("namespace").node("test-supervisor").expect("node");

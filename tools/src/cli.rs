@@ -112,7 +112,7 @@ fn one_line(error: &clap::Error) -> String {
 fn run(command: Command) -> anyhow::Result<()> {
     // The commands whose failures do not carry their own exit status yet end with 2, bad input,
     // as every failure did before the codes were told apart; `sim`, `sweep`, `wind`,
-    // `open-loop` and `config` tell theirs.
+    // `open-loop`, `config` and `fly` tell theirs.
     let untyped_is_bad_input = |result: anyhow::Result<()>| result.map_err(|e| with_exit(e, Exit::BadInput));
     match command {
         Command::Wind(args) => wind::run(args),
@@ -120,7 +120,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Sim(args) => sim::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Config(args) => config_cmd::run(args),
-        Command::Fly(args) => untyped_is_bad_input(fly::run(args)),
+        Command::Fly(args) => fly::run(args),
         Command::Report(args) => untyped_is_bad_input(report::run(args)),
         Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),
         Command::Role(args) => {

@@ -22,7 +22,8 @@ pub enum Exit {
     Diverged = 3,
     /// 4: a flight lost a process it could not carry on without.
     LostProcess = 4,
-    /// 5: the run completed, but its records could not be written.
+    /// 5: the run completed, but its records could not be written whole (a full disk; a flight's
+    /// monitor lost, so that its log has a gap).
     RecordsNotWritten = 5,
     /// 130: interrupted by a signal (Ctrl-C, SIGTERM), 128 + SIGINT as a shell reports it.
     Interrupted = 130,
@@ -46,8 +47,22 @@ impl Exit {
             Exit::BadInput => "bad input, nothing started",
             Exit::Diverged => "diverged",
             Exit::LostProcess => "lost a process",
-            Exit::RecordsNotWritten => "records not written",
+            Exit::RecordsNotWritten => "records not written whole",
             Exit::Interrupted => "interrupted by a signal",
+        }
+    }
+}
+
+impl Exit {
+    /// The status of a flight that ended as `outcome`.
+    pub fn of(outcome: crate::flight::Outcome) -> Exit {
+        use crate::flight::Outcome;
+        match outcome {
+            Outcome::Completed => Exit::Completed,
+            Outcome::Diverged => Exit::Diverged,
+            Outcome::LostProcess => Exit::LostProcess,
+            Outcome::RecordsIncomplete => Exit::RecordsNotWritten,
+            Outcome::Interrupted => Exit::Interrupted,
         }
     }
 }

@@ -12,6 +12,7 @@ use graph::ScenarioId;
 use runtime::pipeline::Mode;
 use runtime::placement::GraphPlacement;
 
+use crate::exit::{failure, Exit};
 use crate::flight::{FaultRole, Flight, FlightPlan, PlannedFault, Program, ScheduledSwap};
 use crate::sim::{load_config, scenario_config};
 
@@ -54,7 +55,8 @@ pub struct FlyArgs {
     #[arg(long)]
     pub placement: Option<String>,
     /// Scheduling overrides: `role=N` (SCHED_FIFO 1-99), `role=normal`, `lock=on|off`, or
-    /// `none`. Default: SCHED_FIFO 80, 79, 78 for plant, observer, controller, memory locked.
+    /// `none`. Default in realtime: SCHED_FIFO 80, 79, 78 for plant, observer, controller,
+    /// memory locked; in lockstep: the normal scheduler, memory not locked.
     #[arg(long)]
     pub priority: Option<String>,
     /// Hot-swap the controller mid-flight: `TIME:LAW`, TIME in seconds (`20s`) or ticks
@@ -91,7 +93,8 @@ fn parse_time(time: &str, dt: f64) -> Option<u64> {
 
 /// A duration, `50ms`, `2s`, `300us`, from 1 µs to an hour: nanoseconds.
 fn parse_duration(text: &str) -> Option<u64> {
-    let (number, scale) = [("us", 1e3), ("ms", 1e6), ("s", 1e9)].into_iter().find_map(|(unit, scale)| Some((text.strip_suffix(unit)?, scale)))?;
+    let (number, scale) =
+        [("us", 1e3), ("ms", 1e6), ("s", 1e9)].into_iter().find_map(|(unit, scale)| Some((text.strip_suffix(unit)?, scale)))?;
     let ns = number.parse::<f64>().ok().filter(|n| n.is_finite())? * scale;
     (1e3..=3.6e12).contains(&ns).then_some(ns.round() as u64)
 }
@@ -183,6 +186,11 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     if let Some(spec) = &args.placement {
         placement.with_placement(spec)?;
     }
+    if args.mode == Mode::Lockstep {
+        // Lockstep has no clock to meet: under the normal scheduler by default, it never
+        // starves a realtime flight beside it. `--priority` still applies on top.
+        placement.with_priority("none")?;
+    }
     if let Some(spec) = &args.priority {
         placement.with_priority(spec)?;
     }
@@ -231,7 +239,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
 }
 
 pub fn run(args: FlyArgs) -> anyhow::Result<()> {
-    let plan = plan(&args)?;
+    let plan = plan(&args).map_err(crate::exit::bad_input)?;
     let flight = Flight::prepare(plan)?;
     let plan = flight.plan();
     let scenario = plan.config.scenario();
@@ -253,8 +261,8 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     let report = flight.fly()?;
     print!("{}", crate::flight::text::render(&report));
     println!("run directory: {}", run_dir.display());
-    if report.unhandled_deaths > 0 {
-        bail!("the flight lost a process: see {}", run_dir.join("report.txt").display());
+    match Exit::of(report.outcome) {
+        Exit::Completed => Ok(()),
+        exit => Err(failure(exit, format!("the flight {}: see {}", report.outcome.describe(), run_dir.join("report.txt").display()))),
     }
-    Ok(())
 }

@@ -194,6 +194,10 @@ impl Run {
             saturation: f.saturation,
             truth_digest: f.truth_digest,
             command_digest: String::new(),
+            segment: 1,
+            first_tick: 0,
+            stop_seen: false,
+            record_error: None,
             pid: 0,
         }
     }

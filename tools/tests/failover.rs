@@ -84,7 +84,9 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
     let report = FlightReport::read(&report_path)
         .unwrap_or_else(|e| panic!("{e:#}; the supervisor ({status}) said:\n{}", std::fs::read_to_string(&stderr_log).unwrap_or_default()));
     common::assert_nothing_left(&run_id);
-    assert!(status.success(), "a handled death is not a failed flight: {report:?}");
+    // A death the standby took over completes the flight (0); one without a standby ends it on
+    // the safe command, a lost process (4). The exit status says which, as documented.
+    assert_eq!(status.code(), Some(kestrel::exit::Exit::of(report.outcome).code().into()), "{report:?}");
     let log = graph::flight_log::read(&dir.join(&run_id).join("flight.mcap")).expect("the flight log reads back");
     let _ = std::fs::remove_dir_all(&dir);
     let Some(generation) = retired_early else { return Ok((report, log)) };
@@ -135,8 +137,8 @@ fn with_restart_a_replacement_becomes_the_standby_and_takes_over_at_the_next_dea
     let death_ticks: Vec<u64> = report.deaths.iter().map(|d| d.tick).collect();
     let failovers: Vec<(u64, u64)> =
         report.events.iter().filter(|e| e.kind == EventKind::Failover).map(|e| (e.tick, e.generation)).collect();
-    for (&death, &(failover, standby)) in death_ticks.iter().zip(&failovers) {
-        failover_was_prompt(&log, death, failover, standby);
+    for ((&death, &(failover, standby)), dead) in death_ticks.iter().zip(&failovers).zip([1, 2]) {
+        failover_was_prompt(&log, death, failover, standby, dead);
     }
 }
 
@@ -147,7 +149,7 @@ fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
     let failover = plant.failover.expect("a failover happened");
     assert_eq!(failover.generation, 2);
     let failover = failover.tick;
-    failover_was_prompt(&log, death, failover, 2);
+    failover_was_prompt(&log, death, failover, 2, 1);
     assert_eq!(plant.refused.non_finite, 0, "nothing non-finite offered");
     assert!(plant.divergence.is_none(), "{report:?}");
     assert_eq!(plant.ticks, 6000, "the flight flew to its end");
@@ -175,21 +177,24 @@ fn without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command() {
     assert!(plant.failover.is_none());
 }
 
-/// The failover followed the death (the tick the supervisor saw it at; the plant may have
-/// missed the dead controller's command one tick before) at the first tick the standby could
-/// take: before it, the standby's command was on time at no more than M ticks after the death
-/// (the reported death fails over at the first one; M missed ones fail over by themselves). A
-/// tick where the standby too was late (the dying process's teardown, or the host, stalling the
-/// core they share) is one nobody could have served, and is not counted: it is timing, read
-/// from the flight log and printed, never asserted.
-fn failover_was_prompt(log: &FlightRecord, death: u64, failover: u64, standby: u64) {
-    assert!(failover + 1 >= death, "the failover at {failover} came before the death at {death}");
-    let standby_on_time = (death..failover)
+/// The failover followed the death at the first tick the standby could take, by the rules:
+/// after the dead controller's last command (read from the flight log, not from when the
+/// supervisor saw the death, which the host can delay), and with the standby's command on time
+/// at no more than M ticks between them (the reported death fails over at the first one; M
+/// missed ones fail over by themselves). A tick where the standby too was late (the dying
+/// process's teardown, or the host, stalling the core they share) is one nobody could have
+/// served, and is not counted; the supervisor's death tick is printed, never asserted.
+fn failover_was_prompt(log: &FlightRecord, death: u64, failover: u64, standby: u64, dead: u64) {
+    let last = log.command.iter().filter(|c| c.header.generation == dead).map(|c| c.header.tick).max().expect("the dead one commanded");
+    assert!(failover > last, "the failover at {failover} came before the dead controller's last command at {last}");
+    let standby_on_time = (last + 1..failover)
         .filter(|&tick| log.command.iter().any(|c| c.header.tick == tick && c.header.generation == standby && common::on_time(&c.header)))
         .count() as u64;
-    println!("death at tick {death}, failover to {standby} at {failover}: the standby was on time at {standby_on_time} ticks between");
+    println!(
+        "last command of {dead} at tick {last}, death seen at {death}, failover to {standby} at {failover}: the standby was on time at {standby_on_time} ticks between"
+    );
     assert!(
         standby_on_time <= MISSES,
-        "death at {death}, failover at {failover}: {standby_on_time} ticks with the standby on time before it"
+        "last command at {last}, failover at {failover}: {standby_on_time} ticks with the standby on time before it"
     );
 }

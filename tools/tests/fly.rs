@@ -156,7 +156,7 @@ fn ctrl_c_stops_the_clock_and_still_writes_the_report() {
     std::thread::sleep(Duration::from_millis(1500));
     flight.signal(libc::SIGINT);
     let (status, report) = flight.finish();
-    assert!(status.success(), "an interrupted flight is a clean stop: {report:?}");
+    assert_eq!(status.code(), Some(130), "an interrupted flight exits 130, its report written: {report:?}");
     assert!(report.interrupted);
     let plant = report.plant.as_ref().expect("the plant reported");
     assert!(plant.stopped_early);

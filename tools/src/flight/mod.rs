@@ -15,8 +15,8 @@ use anyhow::Context;
 use controller::LawKind;
 use graph::Config;
 use runtime::channel::Namespace;
-use runtime::pipeline::Mode;
 use runtime::fault::Fault;
+use runtime::pipeline::Mode;
 use runtime::placement::{self, Environment, GraphPlacement, Role};
 use serde::{Deserialize, Serialize};
 

@@ -26,16 +26,14 @@ use runtime::fault::{Fault, FaultAction};
 use runtime::pipeline::{ControllerReport, TickReader, FIRST_GENERATION};
 use runtime::placement::{Environment, Granted, Role};
 use runtime::protocol::{
-    AckKind, ControlAck, ControlRequest, Loss, ReplyKind, RequestKind, SwapReply, SwapRequest, AS_SOON_AS_READY, CONTROL,
-    CONTROL_ACK, SWAP_REPLY, SWAP_REQUEST,
+    AckKind, ControlAck, ControlRequest, Loss, ReplyKind, RequestKind, SwapReply, SwapRequest, AS_SOON_AS_READY, CONTROL, CONTROL_ACK,
+    SWAP_REPLY, SWAP_REQUEST,
 };
 use runtime::role::{RoleArgs, RoleLine};
 use runtime::supervise::{ChildLine, ChildProcess, Event, EventLoop};
 use runtime::wire::Header;
 
-use super::{
-    ControllerRecord, Death, Duty, EventKind, FaultRole, FlightEvent, FlightPlan, FlightReport, MonitorSegment, Outcome, Program,
-};
+use super::{ControllerRecord, Death, Duty, EventKind, FaultRole, FlightEvent, FlightPlan, FlightReport, MonitorSegment, Outcome, Program};
 
 /// How long a started process has to confirm it is ready.
 const READY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -338,7 +336,11 @@ impl Supervisor<'_> {
     /// The next monitor's own arguments: its segment and the generation active now.
     fn monitor_args(&mut self) -> Vec<String> {
         self.monitors_started += 1;
-        vec!["--segment".into(), self.monitors_started.to_string(), "--active-generation".into(), self.active.to_string()]
+        let mut args = vec!["--segment".into(), self.monitors_started.to_string(), "--active-generation".into(), self.active.to_string()];
+        for planned in &self.plan.faults {
+            args.extend(["--planned-fault".to_string(), format!("{}={}", planned.role.name(), planned.fault)]);
+        }
+        args
     }
 
     fn start_role(&mut self, role: Role, extra: &[String]) -> anyhow::Result<()> {
@@ -568,11 +570,20 @@ impl Supervisor<'_> {
 
     fn closed(&mut self, i: usize) {
         if self.children[i].exit().is_some() {
-            self.judge(i);
+            if self.members[i].exited_at.is_none() {
+                // Its output closed before its exit was taken: the exit is handled first (a
+                // process that ended before it was ready failed to start; it did not die).
+                self.exited(i);
+            } else {
+                self.judge(i);
+            }
         }
     }
 
     fn exited(&mut self, i: usize) {
+        if self.members[i].exited_at.is_some() {
+            return;
+        }
         self.members[i].exited_at = Some(Instant::now());
         self.release_clock(i);
         // A process it left behind in its group goes with it.
@@ -607,7 +618,12 @@ impl Supervisor<'_> {
         let (generation, role) = (member.generation, member.role);
         let how = if planned.is_some() { "a planned fault" } else { "a signal from outside" };
         self.note(&format!("tick {tick}: the {label} process was stopped ({how})"));
-        self.events.push(FlightEvent::new(tick, EventKind::Stopped, format!("the {role} process was stopped ({how})"), generation.unwrap_or(0)));
+        self.events.push(FlightEvent::new(
+            tick,
+            EventKind::Stopped,
+            format!("the {role} process was stopped ({how})"),
+            generation.unwrap_or(0),
+        ));
         if let Some(generation) = generation.filter(|g| *g == self.active) {
             self.send(ControlRequest::lost(generation, Loss::Stopped));
         }
@@ -624,7 +640,12 @@ impl Supervisor<'_> {
         }
         let (label, generation, role) = (member.label(), member.generation, member.role);
         self.note(&format!("tick {tick}: the {label} process was continued"));
-        self.events.push(FlightEvent::new(tick, EventKind::Continued, format!("the {role} process was continued"), generation.unwrap_or(0)));
+        self.events.push(FlightEvent::new(
+            tick,
+            EventKind::Continued,
+            format!("the {role} process was continued"),
+            generation.unwrap_or(0),
+        ));
         if let Some(generation) = generation {
             self.send(ControlRequest::new(RequestKind::ControllerBack, generation));
         }
@@ -633,6 +654,8 @@ impl Supervisor<'_> {
     /// A process has ended: without its report, or with a failure, it is a death.
     fn judge(&mut self, i: usize) {
         let monitor_replaceable = self.flying() && !self.stop_sent && self.plant_ended.is_none();
+        // A joining controller that held the clock holds it no longer.
+        self.release_clock(i);
         let member = &mut self.members[i];
         if member.judged {
             return;
@@ -642,15 +665,11 @@ impl Supervisor<'_> {
         if status.success() && member.report.is_some() {
             return;
         }
-        // Its ports go from every channel: a writer that delivers to every reader (lockstep)
-        // must not wait on the dead one's full buffer (iceoryx2's dead-node cleanup also ends a
-        // send that is already waiting on it).
-        self.ports.node.clean_dead_nodes();
-        let member = &mut self.members[i];
+        // The tick first, then the plant told, then the cleaning: iceoryx2's dead-node cleanup
+        // takes milliseconds, which the failover must not wait for.
+        let tick = self.ports.ticks.tick();
         // A retired controller killed for not ending is not a loss: it had been replaced.
-        if member.retire_by.is_some() && member.killed_because.is_some() {
-            return;
-        }
+        let replaced = member.retire_by.is_some() && member.killed_because.is_some();
         // The plant handles a controller's death (failover to the standby, or hold and then the
         // safe command); the supervisor a monitor's (a new one, with a new log segment).
         let generation = member.generation;
@@ -661,18 +680,18 @@ impl Supervisor<'_> {
             None => status.to_string(),
         };
         let segment = member.segment;
-        let death = Death {
-            role: role.to_string(),
-            generation,
-            tick: self.ports.ticks.tick(),
-            status: status.clone(),
-            handled: generation.is_some() || monitor_replaced,
-        };
-        self.deaths.push(death);
-        if let Some(generation) = generation {
-            self.controller_lost(generation);
+        if !replaced {
+            let handled = generation.is_some() || monitor_replaced;
+            self.deaths.push(Death { role: role.to_string(), generation, tick, status: status.clone(), handled });
+            if let Some(generation) = generation {
+                self.controller_lost(generation);
+            }
         }
-        if monitor_replaced {
+        // Its ports go from every channel: a writer that delivers to every reader (lockstep)
+        // must not wait on the dead one's full buffer (the cleanup also ends a send that is
+        // already waiting on it).
+        self.ports.node.clean_dead_nodes();
+        if monitor_replaced && !replaced {
             self.restart_monitor(&format!("segment {segment}: {status}"));
         }
     }
@@ -725,7 +744,9 @@ impl Supervisor<'_> {
         let event_kind = match kind {
             AckKind::Scheduled => None,
             AckKind::Swapped => Some(EventKind::Swap),
-            AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost => Some(EventKind::Rollback),
+            AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost => {
+                Some(EventKind::Rollback)
+            }
             AckKind::FailedOver => Some(EventKind::Failover),
             AckKind::SafeCommand => Some(EventKind::SafeCommand),
             AckKind::StandbySet => Some(EventKind::Standby),
@@ -733,7 +754,11 @@ impl Supervisor<'_> {
         };
         let mut event = event_kind.map(|k| FlightEvent::new(ack.tick, k, name, generation));
         match kind {
-            AckKind::Swapped | AckKind::RolledBackNotReady | AckKind::RolledBackDisagreed | AckKind::RolledBackNonFinite | AckKind::RolledBackLost => {
+            AckKind::Swapped
+            | AckKind::RolledBackNotReady
+            | AckKind::RolledBackDisagreed
+            | AckKind::RolledBackNonFinite
+            | AckKind::RolledBackLost => {
                 if let Some(event) = &mut event {
                     event.previous_generation = Some(previous);
                     event.max_command_difference = Some(ack.value);
@@ -896,7 +921,12 @@ impl Supervisor<'_> {
                 self.children[i].kill();
                 let tick = self.ports.ticks.tick();
                 self.note(&format!("tick {tick}: the {label} process was {why}: killed"));
-                self.events.push(FlightEvent::new(tick, EventKind::RetiredKilled, format!("the {label} process was {why}: killed"), generation));
+                self.events.push(FlightEvent::new(
+                    tick,
+                    EventKind::RetiredKilled,
+                    format!("the {label} process was {why}: killed"),
+                    generation,
+                ));
             }
             // A process it left behind holds the pipe: its last lines have had their time.
             if self.members[i].exited_at.is_some_and(|at| now.duration_since(at) >= OUTPUT_AFTER_EXIT) && !self.children[i].closed() {
@@ -997,7 +1027,11 @@ impl Supervisor<'_> {
             let child = &self.children[i];
             // The monitor polls its channels (it is never waited for by the clock, and uses CPU
             // while it waits).
-            if self.members[i].role == Role::Monitor || child.exit().is_some() || child.stopped() || self.members[i].killed_because.is_some() {
+            if self.members[i].role == Role::Monitor
+                || child.exit().is_some()
+                || child.stopped()
+                || self.members[i].killed_because.is_some()
+            {
                 continue;
             }
             let (Some(now_cpu), Some(before)) = (child.cpu_time(), self.members[i].cpu_at_progress) else {

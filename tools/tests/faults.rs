@@ -1,0 +1,284 @@
+//! Faults (docs/architecture.md, "Faults"): injected with `kestrel fly --fault`, or sent from
+//! outside. In lockstep every outcome is exact — the tick of a failover, the digest of the
+//! flight — and a process that is only slow or stopped changes nothing; in realtime the tests
+//! assert what is deterministic there (what happened, that nothing was lost or left behind),
+//! never a timing.
+
+mod common;
+
+use std::process::Stdio;
+use std::time::Duration;
+
+use kestrel::flight::{EventKind, FlightReport, Outcome};
+
+/// The plant's digests of a flight: what it published and what it applied.
+fn digests(report: &FlightReport) -> (String, String) {
+    let plant = report.plant.as_ref().unwrap_or_else(|| panic!("the plant reported: {report:?}"));
+    (plant.truth_digest.clone(), plant.command_digest.clone())
+}
+
+fn lockstep(extra: &[&str], dir: &std::path::Path) -> FlightReport {
+    let mut args = vec!["--mode", "lockstep", "--duration", "3", "--seed", "7"];
+    args.extend_from_slice(extra);
+    common::fly(&args, dir)
+}
+
+fn failover_tick(report: &FlightReport) -> Option<u64> {
+    report.plant.as_ref().and_then(|p| p.failover).map(|f| f.tick)
+}
+
+#[test]
+fn lockstep_failover_happens_at_the_tick_the_rules_fix_and_repeats_bit_for_bit() {
+    let dir = common::temp_dir("faults-lockstep-failover");
+    // Killed at tick 1500 before its command: the standby's command of 1500 is applied.
+    let killed = lockstep(&["--standby", "pd", "--fault", "1500:kill:controller"], &dir);
+    assert_eq!(failover_tick(&killed), Some(1500), "{killed:?}");
+    assert_eq!(killed.outcome, Outcome::Completed, "a failover completes the flight");
+    assert_eq!(killed.deaths.len(), 1);
+    assert_eq!((killed.deaths[0].generation, killed.deaths[0].handled), (Some(1), true));
+    let again = lockstep(&["--standby", "pd", "--fault", "1500:kill:controller"], &dir);
+    assert_eq!(digests(&again), digests(&killed), "the same fault at the same tick, the same flight");
+    // Stopped at the same tick: lost the same way, the same flight; it is retired, not a death.
+    let stopped = lockstep(&["--standby", "pd", "--fault", "1.5s:stop:controller:300ms"], &dir);
+    assert_eq!(failover_tick(&stopped), Some(1500));
+    assert_eq!(digests(&stopped), digests(&killed), "a stop fails over exactly as a death");
+    let kinds: Vec<EventKind> = stopped.events.iter().map(|e| e.kind).collect();
+    assert!(kinds.contains(&EventKind::Stopped) && kinds.contains(&EventKind::Failover), "{kinds:?}");
+    // Hung (busy inside its tick for far longer than any step takes): judged by the CPU time it
+    // burns, killed, and failed over at the same tick again.
+    let hung = lockstep(&["--standby", "pd", "--fault", "1500:stall:controller:60s"], &dir);
+    assert_eq!(failover_tick(&hung), Some(1500), "{hung:?}");
+    assert_eq!(digests(&hung), digests(&killed), "a hang fails over exactly as a death");
+    assert!(hung.events.iter().any(|e| e.kind == EventKind::Hung), "{:?}", hung.events);
+    // Non-finite commands from tick 1500: refused, M misses held, the standby takes over.
+    let nan = lockstep(&["--standby", "pd", "--fault", "1500:nan:controller"], &dir);
+    let plant = nan.plant.as_ref().expect("plant");
+    let misses = graph::Config::default().failover.misses;
+    assert_eq!(failover_tick(&nan), Some(1500 + misses - 1), "failed over on the M-th refused command");
+    assert_eq!(plant.refused.non_finite, misses);
+    assert_eq!(digests(&lockstep(&["--standby", "pd", "--fault", "1500:nan:controller"], &dir)), digests(&nan));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lockstep_a_slow_or_stopped_process_changes_nothing() {
+    let dir = common::temp_dir("faults-lockstep-pause");
+    let solo = digests(&lockstep(&[], &dir));
+    for fault in
+        ["1s:stop:controller:300ms", "1s:stop:observer:300ms", "1s:stop:plant:200ms", "1s:stall:observer:50ms", "1s:stall:plant:50ms"]
+    {
+        let report = lockstep(&["--fault", fault], &dir);
+        assert_eq!(report.outcome, Outcome::Completed, "{fault}: {report:?}");
+        assert!(report.deaths.is_empty(), "{fault}: {:?}", report.deaths);
+        assert_eq!(digests(&report), solo, "{fault}: lockstep waits, and flies the same flight");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lockstep_without_a_standby_a_dead_controller_is_held_then_replaced_at_the_next_tick() {
+    let dir = common::temp_dir("faults-lockstep-restart");
+    let report = lockstep(&["--restart", "--fault", "1200:kill:controller"], &dir);
+    let plant = report.plant.as_ref().expect("plant");
+    // Its tick is held; the replacement, which the clock waits for, takes over at the next one.
+    assert_eq!(failover_tick(&report), Some(1201), "{report:?}");
+    assert_eq!((plant.held_ticks, plant.safe_command_ticks), (1, 0));
+    assert_eq!(report.outcome, Outcome::Completed);
+    assert_eq!(digests(&lockstep(&["--restart", "--fault", "1200:kill:controller"], &dir)), digests(&report));
+    // Without --restart nothing replaces it: M held ticks, then the safe command to the end,
+    // and the flight says it lost its controller.
+    let lost = lockstep(&["--fault", "1200:kill:controller"], &dir);
+    let plant = lost.plant.as_ref().expect("plant");
+    let misses = graph::Config::default().failover.misses;
+    if plant.divergence.is_none() {
+        assert_eq!(plant.safe_command_from, Some(1200 + misses));
+        assert!(plant.ended_on_safe_command);
+        assert_eq!(lost.outcome, Outcome::LostProcess);
+    } else {
+        assert_eq!(lost.outcome, Outcome::Diverged, "the vehicle fell on the safe command");
+    }
+    // Non-finite commands for 50 ticks, no standby: refused, held M ticks, then safe, then
+    // the controller's own commands again.
+    let nan = lockstep(&["--fault", "1000:nan:controller:50ms"], &dir);
+    let plant = nan.plant.as_ref().expect("plant");
+    assert_eq!((plant.refused.non_finite, plant.safe_command_from), (50, Some(1000 + misses)));
+    assert!(!plant.ended_on_safe_command);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Busy-loop processes on every core while the test holds them.
+struct CpuHogs(Vec<std::process::Child>);
+
+impl CpuHogs {
+    fn start() -> Self {
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let hogs = (0..cores)
+            .map(|_| std::process::Command::new("sh").args(["-c", "while :; do :; done"]).stdout(Stdio::null()).spawn().expect("sh runs"))
+            .collect();
+        CpuHogs(hogs)
+    }
+}
+
+impl Drop for CpuHogs {
+    fn drop(&mut self) {
+        for hog in &mut self.0 {
+            let _ = hog.kill();
+            let _ = hog.wait();
+        }
+    }
+}
+
+#[test]
+fn lockstep_beside_cpu_hogs_flies_the_solo_flight() {
+    let dir = common::temp_dir("faults-lockstep-hogs");
+    let solo = lockstep(&["--standby", "pd", "--fault", "1500:kill:controller"], &dir);
+    let hogs = CpuHogs::start();
+    let loaded = lockstep(&["--standby", "pd", "--fault", "1500:kill:controller"], &dir);
+    drop(hogs);
+    assert_eq!(loaded.outcome, Outcome::Completed, "a busy machine is slow, not failing: {loaded:?}");
+    assert!(!loaded.events.iter().any(|e| e.kind == EventKind::Hung), "nobody is hung: {:?}", loaded.events);
+    assert_eq!(digests(&loaded), digests(&solo));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lockstep_runs_under_the_normal_scheduler_by_default() {
+    let dir = common::temp_dir("faults-lockstep-normal");
+    let report = common::fly(&["--mode", "lockstep", "--duration", "0.2"], &dir);
+    for (role, granted) in &report.placement {
+        assert_eq!(granted.policy, "SCHED_OTHER", "{role} in lockstep: {granted:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn realtime(extra: &[&str], dir: &std::path::Path) -> FlightReport {
+    let mut args = vec!["--duration", "3", "--priority", "none"];
+    args.extend_from_slice(extra);
+    common::fly(&args, dir)
+}
+
+#[test]
+fn realtime_a_stopped_observer_or_controller_is_waited_out_and_nobody_dies() {
+    let dir = common::temp_dir("faults-realtime-stop");
+    for fault in ["1s:stop:observer:50ms", "1s:stop:controller:100ms"] {
+        let report = realtime(&["--fault", fault], &dir);
+        assert!(report.deaths.is_empty(), "{fault}: a stop kills nobody: {:?}", report.deaths);
+        let kinds: Vec<EventKind> = report.events.iter().map(|e| e.kind).collect();
+        assert!(kinds.contains(&EventKind::Stopped) && kinds.contains(&EventKind::Continued), "{fault}: {kinds:?}");
+        let plant = report.plant.as_ref().expect("plant");
+        assert!(plant.misses > 0, "{fault}: the stop cost deadlines");
+        assert!(!plant.ended_on_safe_command, "{fault}: the flight carried on once it was continued");
+    }
+    // With a standby, the stopped active controller is failed over from and, continued,
+    // retired: it ends cleanly and the standby stays active.
+    let report = realtime(&["--standby", "pd", "--fault", "1s:stop:controller:500ms"], &dir);
+    assert_eq!(report.active_generation, 2, "{report:?}");
+    assert!(report.deaths.is_empty(), "{:?}", report.deaths);
+    let first = report.controllers.iter().find(|c| c.generation == 1).expect("generation 1");
+    assert!(first.report.is_some(), "the retired controller ended with its report: {first:?}");
+    assert_eq!(report.outcome, Outcome::Completed);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn realtime_signals_from_outside_never_kill_a_role() {
+    let dir = common::temp_dir("faults-outside-signals");
+    let mut flight = common::start(&["--duration", "4", "--priority", "none"], &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(500));
+    for (role, stopped) in [("observer", 50), ("controller", 200), ("monitor", 300), ("plant", 30)] {
+        let pid = common::role_pid(&flight.run_id, role, None).unwrap_or_else(|| panic!("{role} runs"));
+        // SAFETY: signals to a child of the flight.
+        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(stopped));
+        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+        // An interrupted wait (EINTR) must resume too.
+        unsafe { libc::kill(pid as i32, libc::SIGWINCH) };
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (status, report) = flight.finish();
+    assert!(report.deaths.is_empty(), "{:?}", report.deaths);
+    assert_eq!(report.ticks(), 4000, "flown to its end");
+    let stops = report.events.iter().filter(|e| e.kind == EventKind::Stopped && e.event.contains("from outside")).count();
+    assert_eq!(stops, 4, "{:?}", report.events);
+    assert!(matches!(report.outcome, Outcome::Completed | Outcome::Diverged), "{report:?}");
+    assert_eq!(status.code(), Some(kestrel::exit::Exit::of(report.outcome).code().into()));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn realtime_the_monitor_lost_or_stalled_never_stops_the_flight() {
+    let dir = common::temp_dir("faults-monitor");
+    let killed = realtime(&["--fault", "1.5s:kill:monitor"], &dir);
+    assert_eq!(killed.ticks(), 3000, "the flight flew on");
+    assert_eq!(killed.outcome, Outcome::RecordsIncomplete, "{killed:?}");
+    let segments: Vec<&str> = killed.monitor_segments.iter().map(|s| s.flight_log.as_str()).collect();
+    assert_eq!(segments, ["flight.mcap", "flight-2.mcap"]);
+    assert!(killed.monitor_segments[1].report.is_some(), "the new monitor reported: {:?}", killed.monitor_segments);
+    assert!(killed.monitor_segments[1].started_at_tick >= 1500);
+    assert!(killed.events.iter().any(|e| e.kind == EventKind::MonitorRestarted));
+    let run = dir.join(&killed.run_id);
+    // Both segments read: the first up to its last complete chunk, the second whole.
+    let first = graph::flight_log::read(&run.join("flight.mcap")).expect("the first segment reads");
+    assert!(first.partial.is_some(), "the killed monitor's log is partial");
+    let second = graph::flight_log::read(&run.join("flight-2.mcap")).expect("the second segment reads");
+    assert!(second.partial.is_none());
+    assert!(second.events.iter().all(|e| e.tick >= killed.monitor_segments[1].report.as_ref().unwrap().first_tick));
+    // Stalled 1.3 s: it falls behind, drops what it cannot take, and finishes.
+    let stalled = realtime(&["--fault", "1s:stall:monitor:1300ms"], &dir);
+    assert_eq!(stalled.ticks(), 3000);
+    let monitor = stalled.monitor.as_ref().expect("the monitor reported");
+    assert_eq!(monitor.ticks, 3000, "it finished every tick, those it missed as dropped");
+    assert!(stalled.deaths.is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn realtime_losing_the_plant_or_the_observer_ends_the_flight_as_lost_and_keeps_the_record() {
+    let dir = common::temp_dir("faults-lost");
+    for role in ["plant", "observer"] {
+        let report = realtime(&["--fault", &format!("1500:kill:{role}")], &dir);
+        assert_eq!(report.outcome, Outcome::LostProcess, "{role}: {report:?}");
+        assert!(report.deaths.iter().any(|d| d.role == role && !d.handled), "{role}: {:?}", report.deaths);
+        let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("the record reads");
+        assert!(!log.ledger.is_empty(), "{role}: the record holds the flight up to the loss");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn each_injection_is_in_the_report_and_the_flight_log_with_its_tick() {
+    let dir = common::temp_dir("faults-logged");
+    let report = lockstep(&["--standby", "pd", "--fault", "1s:stall:observer:1ms", "--fault", "2000:kill:controller"], &dir);
+    let planned: Vec<(u64, &str)> = report.faults.iter().map(|f| (f.fault.tick, f.fault.action.name())).collect();
+    assert_eq!(planned, [(1000, "stall"), (2000, "kill")]);
+    let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("log");
+    let logged: Vec<(u64, &str)> =
+        log.events.iter().filter(|e| e.kind == graph::flight_log::FAULT_EVENT).map(|e| (e.tick, e.name.as_str())).collect();
+    assert_eq!(logged, [(1000, "fault: stall the observer"), (2000, "fault: kill the controller")]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_fault_that_cannot_be_read_names_the_flag_and_starts_nothing() {
+    let dir = common::unused_dir("faults-bad");
+    for (fault, says) in [
+        ("3s:kill", "not four fields or three"),
+        ("3s:jump:controller", "\"jump\" is not an action"),
+        ("3s:kill:pilot", "\"pilot\" is not a role"),
+        ("40s:kill:plant", "not a time inside the flight"),
+        ("3s:stop:observer", "stop needs a duration"),
+        ("3s:kill:plant:5ms", "kill takes no duration"),
+        ("3s:nan:observer", "only a controller"),
+        ("3s:stop:supervisor:1s", "the supervisor can only be killed"),
+        ("3s:kill:standby", "the flight has no standby"),
+        ("3s:stall:plant:10parsecs", "not a duration"),
+    ] {
+        let output = common::kestrel(&["fly", "--duration", "5", "--fault", fault, "--run-dir", dir.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{fault}: {stderr}");
+        assert!(stderr.contains("--fault") && stderr.contains(says), "{fault}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "one line: {stderr}");
+    }
+    assert!(!dir.exists(), "nothing started");
+}
