@@ -7,7 +7,9 @@
 //!
 //! - [`channel`]: typed channels, declared once (name, payload, port counts), in a namespace per
 //!   run; [`wire`]: the header every message carries; [`protocol`]: the requests and
-//!   acknowledgements between supervisor, plant and controllers, as enums.
+//!   acknowledgements between supervisor, plant and controllers, as enums; [`runs`]: where a
+//!   user's runs keep their shared memory, unguessable run ids, and the lock that says a run's
+//!   supervisor is alive.
 //! - [`pipeline`]: the pipeline's channels and one endpoint per role, which speaks the protocol
 //!   (warm-up, the clock and its deadline, generations, the stop), so that a role's loop only
 //!   steps; [`inbox`]: which command the plant applies at a tick, swaps and failover.
@@ -29,6 +31,7 @@ pub mod pipeline;
 pub mod placement;
 pub mod protocol;
 pub mod role;
+pub mod runs;
 pub mod service;
 pub mod supervise;
 pub mod wire;

@@ -345,7 +345,14 @@ impl SwapReply {
 pub const CONTROL: Channel<ControlRequest> = Channel::new("control", 2, 2 * MAX_PORTS);
 /// `control_ack`: plant to supervisor, controllers and monitor.
 pub const CONTROL_ACK: Channel<ControlAck> = Channel::new("control_ack", 2, 2 * MAX_PORTS);
-/// `swap_request`: any number of requesters to the supervisor.
-pub const SWAP_REQUEST: Channel<SwapRequest> = Channel::new("swap_request", MAX_PORTS, 2);
+/// `kestrel swap` requesters a flight admits at once; one more waits for a slot (until its
+/// `--timeout`). Cheap: a requester's segment holds [`SWAP_BUFFER`] requests per reader.
+pub const MAX_REQUESTERS: usize = 32;
+/// Requests or replies each reader of `swap_request` and `swap_reply` buffers: a requester
+/// sends one request and reads a few replies, so a deep buffer would only cost memory (with
+/// the tick's [`crate::channel::BUFFER`], each requester mapped 17 MB).
+pub const SWAP_BUFFER: usize = 16;
+/// `swap_request`: up to [`MAX_REQUESTERS`] requesters to the supervisor.
+pub const SWAP_REQUEST: Channel<SwapRequest> = Channel::new("swap_request", MAX_REQUESTERS, 2).buffer(SWAP_BUFFER);
 /// `swap_reply`: the supervisor to every requester.
-pub const SWAP_REPLY: Channel<SwapReply> = Channel::new("swap_reply", 2, 2 * MAX_PORTS);
+pub const SWAP_REPLY: Channel<SwapReply> = Channel::new("swap_reply", 2, MAX_REQUESTERS + 2).buffer(SWAP_BUFFER);

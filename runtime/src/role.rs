@@ -242,8 +242,9 @@ pub fn say_report<T: Serialize>(report: &T) {
 /// Process hygiene for a role started by a supervisor: signals belong to the supervisor, which
 /// stops the clock through the `control` channel, so a terminal's Ctrl-C reaching the whole
 /// process group does not tear a role down mid-tick; and a role dies with its supervisor
-/// rather than outliving it.
+/// rather than outliving it. Every file it creates is its owner's alone (umask 0077).
 pub fn prepare_role_process() {
+    crate::runs::owner_only_files();
     // SAFETY: ignoring two signals and setting the parent-death signal have no memory effects.
     unsafe {
         libc::signal(libc::SIGINT, libc::SIG_IGN);

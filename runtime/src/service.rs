@@ -1,6 +1,6 @@
-//! Kestrel's iceoryx2 service type: `ipc::Service` in every respect but one — the reference
+//! Kestrel's iceoryx2 service type: `ipc::Service` in every respect but two — the reference
 //! counting of each loaned sample's shared state comes from a recycling pool instead of a fresh
-//! `Rc` per loan.
+//! `Rc` per loan, and its dynamic storages are owner-only ([`OwnerOnly`]).
 //!
 //! iceoryx2 0.10's `Publisher::loan_uninit` wraps every chunk's shared state in the service's
 //! `ArcThreadSafetyPolicy`; for `ipc::Service` that is an `Rc`, one heap allocation per
@@ -9,17 +9,36 @@
 //! reused by the next loan: after the first few ticks the real-time path allocates nothing
 //! (tests/tests/role_allocation.rs). Every process of a run uses this one type, so they agree on
 //! everything the service type decides.
+//!
+//! iceoryx2 creates every shared-memory file 0600 but one: the per-prefix management segment
+//! (`..._node.0_10_0.global_mgmt`, the node counter), which it makes 0666 so that any user may
+//! share a prefix. Its name is predictable from the run id, and 16 bytes written into it stop
+//! every later node of the run. [`OwnerOnly`] wraps iceoryx2's POSIX shared-memory storage:
+//! global access is never granted, and a storage is opened only if its file is the caller's
+//! own and private, so that a file another user made in `/dev/shm` under a run's name is
+//! refused rather than trusted.
 
 use core::fmt::Debug;
 use core::marker::PhantomData;
+use core::mem::MaybeUninit;
 use core::ops::Deref;
 use core::ptr::NonNull;
+use core::time::Duration;
 use std::alloc::Layout;
 use std::cell::Cell;
 
 use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use iceoryx2_bb_memory::bump_allocator::BumpAllocator as InitAllocator;
+use iceoryx2_bb_posix::file::AccessMode;
 use iceoryx2_cal::arc_sync_policy::{ArcSyncPolicy, ArcSyncPolicyCreationError, LockGuard};
+use iceoryx2_cal::dynamic_storage::{
+    DynamicStorage, DynamicStorageBuilder, DynamicStorageCreateError, DynamicStorageOpenError, DynamicStorageOpenOrCreateError,
+};
+use iceoryx2_cal::named_concept::{
+    FileName, NamedConcept, NamedConceptBuilder, NamedConceptConfiguration, NamedConceptDoesExistError, NamedConceptListError,
+    NamedConceptMgmt, NamedConceptPathHintRemoveError, NamedConceptRemoveError, Path,
+};
 use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
 use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
 use iceoryx2_cal::*;
@@ -31,9 +50,9 @@ pub struct KestrelService {}
 impl iceoryx2::service::Service for KestrelService {
     type StaticStorage = static_storage::recommended::Ipc;
     type ConfigSerializer = serialize::recommended::Recommended;
-    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::recommended::PersistentIpc<T>;
+    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = OwnerOnly<T>;
     type Bag = bag::recommended::Recommended;
-    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::recommended::Ipc<T>;
+    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = OwnerOnly<T>;
     type ServiceNameHasher = hash::recommended::Recommended;
     type SharedMemory = shared_memory::recommended::Ipc<PoolAllocator>;
     type ResizableSharedMemory = resizable_shared_memory::recommended::Ipc<PoolAllocator>;
@@ -48,6 +67,189 @@ impl iceoryx2::service::Service for KestrelService {
 }
 
 impl iceoryx2::service::internal::ServiceInternal<KestrelService> for KestrelService {}
+
+// -------------------------------------------------------------------------------------------
+// Owner-only dynamic storage
+// -------------------------------------------------------------------------------------------
+
+type PosixStorage<T> = dynamic_storage::posix_shared_memory::Storage<T>;
+type PosixBuilder<'builder, T> = dynamic_storage::posix_shared_memory::Builder<'builder, T>;
+type PosixConfiguration<T> = dynamic_storage::posix_shared_memory::Configuration<T>;
+
+/// iceoryx2's POSIX shared-memory dynamic storage, owner-only: created 0600 (never with the
+/// global access iceoryx2 asks for its management segment), and opened only if the file in
+/// `/dev/shm` belongs to this process's effective user and no one else may read or write it.
+#[derive(Debug)]
+pub struct OwnerOnly<T: Debug + Send + Sync + ZeroCopySend>(PosixStorage<T>);
+
+/// The builder of [`OwnerOnly`].
+#[derive(Debug)]
+pub struct OwnerOnlyBuilder<'builder, T: Debug + Send + Sync + ZeroCopySend> {
+    inner: PosixBuilder<'builder, T>,
+    name: FileName,
+    config: PosixConfiguration<T>,
+}
+
+/// Why a shared-memory file may not be trusted; None if it is a regular file of this
+/// process's effective user that no one else may read or write.
+pub fn untrusted_shm_file(path: &std::path::Path) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let metadata = match std::fs::symlink_metadata(path) {
+        Ok(metadata) => metadata,
+        Err(error) => return Some(format!("{}: {error}", path.display())),
+    };
+    // SAFETY: geteuid has no preconditions.
+    let euid = unsafe { libc::geteuid() };
+    if !metadata.file_type().is_file() {
+        Some(format!("{} is not a regular file", path.display()))
+    } else if metadata.uid() != euid {
+        Some(format!("{} belongs to uid {}, not to uid {euid}", path.display(), metadata.uid()))
+    } else if metadata.mode() & 0o077 != 0 {
+        Some(format!("{} has mode {:04o}: others may read or write it", path.display(), metadata.mode() & 0o7777))
+    } else {
+        None
+    }
+}
+
+/// `storage`, opened under `name` with `config`, if its file is trusted ([`untrusted_shm_file`]).
+fn trusted<T: Debug + Send + Sync + ZeroCopySend>(
+    storage: PosixStorage<T>,
+    name: &FileName,
+    config: &PosixConfiguration<T>,
+) -> Result<OwnerOnly<T>, DynamicStorageOpenError> {
+    let file = config.path_for(name).file_name();
+    let path = std::path::Path::new("/dev/shm").join(file.to_string());
+    match untrusted_shm_file(&path) {
+        None => Ok(OwnerOnly(storage)),
+        Some(why) => {
+            // iceoryx2 passes on only an error kind: the reason goes to stderr.
+            eprintln!("kestrel: refusing shared memory that is not private: {why}");
+            Err(DynamicStorageOpenError::InternalError)
+        }
+    }
+}
+
+impl<T: Debug + Send + Sync + ZeroCopySend> NamedConceptBuilder<OwnerOnly<T>> for OwnerOnlyBuilder<'_, T> {
+    fn new(name: &FileName) -> Self {
+        Self { inner: PosixBuilder::new(name), name: *name, config: PosixConfiguration::default() }
+    }
+
+    fn config(self, config: &PosixConfiguration<T>) -> Self {
+        Self { inner: self.inner.config(config), name: self.name, config: config.clone() }
+    }
+}
+
+impl<'builder, T: Debug + Send + Sync + ZeroCopySend> DynamicStorageBuilder<'builder, T, OwnerOnly<T>> for OwnerOnlyBuilder<'builder, T> {
+    fn has_ownership(self, value: bool) -> Self {
+        Self { inner: self.inner.has_ownership(value), ..self }
+    }
+
+    fn enable_global_access(self, _value: bool) -> Self {
+        // Never: a run's files are its owner's alone.
+        Self { inner: self.inner.enable_global_access(false), ..self }
+    }
+
+    fn supplementary_size(self, value: usize) -> Self {
+        Self { inner: self.inner.supplementary_size(value), ..self }
+    }
+
+    fn timeout(self, value: Duration) -> Self {
+        Self { inner: self.inner.timeout(value), ..self }
+    }
+
+    fn initializer<F: FnMut(&mut MaybeUninit<T>, &mut InitAllocator) -> bool + 'builder>(self, value: F) -> Self {
+        Self { inner: self.inner.initializer(value), ..self }
+    }
+
+    fn create(self) -> Result<OwnerOnly<T>, DynamicStorageCreateError> {
+        self.inner.create().map(OwnerOnly)
+    }
+
+    fn open(self, access_mode: AccessMode) -> Result<OwnerOnly<T>, DynamicStorageOpenError> {
+        let storage = self.inner.open(access_mode)?;
+        trusted(storage, &self.name, &self.config)
+    }
+
+    fn open_or_create(self) -> Result<OwnerOnly<T>, DynamicStorageOpenOrCreateError> {
+        let storage = self.inner.open_or_create()?;
+        Ok(trusted(storage, &self.name, &self.config)?)
+    }
+}
+
+impl<T: Debug + Send + Sync + ZeroCopySend> NamedConcept for OwnerOnly<T> {
+    fn name(&self) -> &FileName {
+        self.0.name()
+    }
+}
+
+impl<T: Debug + Send + Sync + ZeroCopySend> NamedConceptMgmt for OwnerOnly<T> {
+    type Configuration = PosixConfiguration<T>;
+
+    unsafe fn remove_cfg(name: &FileName, cfg: &Self::Configuration) -> Result<bool, NamedConceptRemoveError> {
+        // SAFETY: the caller's contract is the wrapped storage's.
+        unsafe { PosixStorage::<T>::remove_cfg(name, cfg) }
+    }
+
+    fn does_exist_cfg(name: &FileName, cfg: &Self::Configuration) -> Result<bool, NamedConceptDoesExistError> {
+        PosixStorage::<T>::does_exist_cfg(name, cfg)
+    }
+
+    fn list_cfg(cfg: &Self::Configuration) -> Result<Vec<FileName>, NamedConceptListError> {
+        PosixStorage::<T>::list_cfg(cfg)
+    }
+
+    fn default_prefix() -> FileName {
+        PosixStorage::<T>::default_prefix()
+    }
+
+    fn default_path_hint() -> Path {
+        PosixStorage::<T>::default_path_hint()
+    }
+
+    fn remove_path_hint(value: &Path) -> Result<(), NamedConceptPathHintRemoveError> {
+        PosixStorage::<T>::remove_path_hint(value)
+    }
+}
+
+impl<T: Debug + Send + Sync + ZeroCopySend> Abandonable for OwnerOnly<T> {
+    unsafe fn abandon_in_place(mut this: NonNull<Self>) {
+        // SAFETY: `this` points to a valid OwnerOnly, whose only field is the wrapped storage.
+        unsafe { PosixStorage::<T>::abandon_in_place(NonNull::from(&mut this.as_mut().0)) };
+    }
+}
+
+impl<T: Debug + Send + Sync + ZeroCopySend> DynamicStorage<T> for OwnerOnly<T> {
+    type Builder<'builder> = OwnerOnlyBuilder<'builder, T>;
+
+    fn does_support_persistency() -> bool {
+        PosixStorage::<T>::does_support_persistency()
+    }
+
+    fn has_ownership(&self) -> bool {
+        self.0.has_ownership()
+    }
+
+    fn release_ownership(&self) {
+        self.0.release_ownership()
+    }
+
+    fn acquire_ownership(&self) {
+        self.0.acquire_ownership()
+    }
+
+    fn get(&self) -> &T {
+        self.0.get()
+    }
+
+    fn default_suffix() -> FileName {
+        PosixStorage::<T>::default_suffix()
+    }
+
+    unsafe fn __internal_set_type_name_in_config(config: &mut Self::Configuration, type_name: &str) {
+        // SAFETY: the caller's contract is the wrapped storage's.
+        unsafe { PosixStorage::<T>::__internal_set_type_name_in_config(config, type_name) }
+    }
+}
 
 /// Size classes of the pool: 16-byte steps up to 1 KiB. Larger blocks bypass the pool.
 const CLASS: usize = 16;

@@ -384,8 +384,11 @@ struct TransportFloor {
 }
 
 fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TransportFloor> {
-    // Short: the run id appears twice in the listener's socket path, which must fit in 108 bytes.
-    let run_id = format!("b{}-{}", std::process::id(), kind.short_name());
+    // Short: the run id is part of every socket path of the run, which must fit in 108 bytes;
+    // unguessable, so that nobody makes its files first; locked, so that `kestrel clean`
+    // reclaims it if the bench is killed.
+    let run_id = format!("b{}-{}", runtime::runs::random_hex(4), kind.short_name());
+    let lock = runtime::runs::RunLock::acquire(&run_id).with_context(|| format!("cannot take run id {run_id}"))?;
     Namespace::cleanup(&run_id);
     let result = (|| {
         let wait = kind.wait();
@@ -427,6 +430,7 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
     })();
     Namespace::cleanup(&run_id);
     let leftovers = Namespace::leftovers(&run_id);
+    drop(lock);
     let mut floor = result?;
     floor.leftovers = leftovers;
     Ok(floor)

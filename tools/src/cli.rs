@@ -5,7 +5,7 @@
 use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{Parser, Subcommand};
 
-use crate::{bench, bench_role, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
+use crate::{bench, bench_role, clean, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -33,6 +33,8 @@ enum Command {
     Report(report::ReportArgs),
     /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
     Swap(swap_cmd::SwapArgs),
+    /// Remove what flights whose supervisor died left in shared memory (`--dry-run`: list it).
+    Clean(clean::CleanArgs),
     /// Latency and deadline compliance of the graph against the machine's own timer and
     /// transport floors, per waiting strategy and placement.
     Bench(bench::BenchArgs),
@@ -56,6 +58,9 @@ pub struct RoleArgs {
 
 /// Run `kestrel` with this process's arguments; the exit code.
 pub fn main() -> std::process::ExitCode {
+    // Whatever this process creates — shared memory, run directories, records — is its
+    // owner's alone (docs/architecture.md §9).
+    runtime::runs::owner_only_files();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(error) if matches!(error.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) => error.exit(),
@@ -108,6 +113,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Fly(args) => fly::run(args),
         Command::Report(args) => report::run(args),
         Command::Swap(args) => swap_cmd::run(args),
+        Command::Clean(args) => clean::run(args),
         Command::Role(args) => {
             let role = graph::roles::RoleKind::parse(&args.role)
                 .ok_or_else(|| anyhow::anyhow!("role {:?}: expected plant, observer, controller or monitor", args.role))?;

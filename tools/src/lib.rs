@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod bench_role;
+pub mod clean;
 pub mod cli;
 pub mod config_cmd;
 pub mod flight;

@@ -3,6 +3,11 @@
 //! configuration, the run — so that a bad one gets one message and changes nothing; then it
 //! goes to the flight's supervisor on the `swap_request` channel, and the answers come back on
 //! `swap_reply`: scheduled at tick K, then swapped or rolled back, and why.
+//!
+//! A flight admits [`MAX_REQUESTERS`] requesters at once; one more waits for a slot until its
+//! `--timeout`. A requester notices when its flight ends (the run's lock is no longer held) and
+//! stops waiting; if the flight is over when it has closed its ports, it removes what is left
+//! of the run's namespace, so that a requester that outlives its flight leaves nothing.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -11,8 +16,9 @@ use anyhow::{anyhow, bail, Context};
 use clap::Args;
 use controller::LawKind;
 use graph::Config;
-use runtime::channel::{Delivery, Namespace};
-use runtime::protocol::{ReplyKind, SwapRequest, SWAP_REPLY, SWAP_REQUEST};
+use runtime::channel::{Delivery, IpcError, Namespace};
+use runtime::protocol::{ReplyKind, SwapRequest, MAX_REQUESTERS, SWAP_REPLY, SWAP_REQUEST};
+use runtime::runs::is_running;
 use runtime::wire::Header;
 
 use crate::fly::resolve_executable;
@@ -59,30 +65,80 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
         bail!("--timeout {}: expected a positive number of seconds", args.timeout);
     }
     let namespace = Namespace::new(&args.run_id)?;
-    if !Namespace::root(&args.run_id).is_dir() || !namespace.has_channel(&SWAP_REQUEST)? {
+    if !is_running(&args.run_id) || !namespace.has_channel(&SWAP_REQUEST)? {
         bail!(
             "--run {:?}: no flight with this run id is running (a flight prints its run id on its first line, `run <id>: ...`)",
             args.run_id
         );
     }
+    let request =
+        SwapRequest::new(request_id(started), law.map_or("", LawKind::name), &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
+    let what = law.map_or_else(|| format!("exec {}", exec.join(" ")), |l| l.name().to_string());
+    let outcome = ask(&args, &namespace, &request, &what, started + Duration::from_secs_f64(args.timeout), started);
+    // This requester's ports and node are closed: if the flight has ended meanwhile, what is
+    // left of its namespace goes now (unless another requester still waits in it).
+    Namespace::reclaim_ended(&args.run_id);
+    outcome
+}
+
+fn request_id(started: Instant) -> u64 {
+    u64::from(std::process::id()) << 32 | u64::from(started.elapsed().subsec_nanos())
+}
+
+/// Make a port of a channel that may be full: retry until `deadline` while it is, or until the
+/// flight ends.
+fn port<P>(run_id: &str, deadline: Instant, timeout: f64, mut make: impl FnMut() -> Result<P, IpcError>) -> anyhow::Result<P> {
+    loop {
+        match make() {
+            Ok(port) => return Ok(port),
+            Err(error) if error.is_full() => {
+                if !is_running(run_id) {
+                    bail!("the flight {run_id} ended before the request could be sent");
+                }
+                if Instant::now() >= deadline {
+                    bail!(
+                        "the flight {run_id} has {MAX_REQUESTERS} swap requests waiting and none ended within {timeout} s: try again later"
+                    );
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(error) => return Err(error.into()),
+        }
+    }
+}
+
+/// Send `request` and wait for its outcome until `deadline`.
+fn ask(
+    args: &SwapArgs,
+    namespace: &Namespace,
+    request: &SwapRequest,
+    what: &str,
+    deadline: Instant,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let run_id = args.run_id.as_str();
     let node = namespace.node(&format!("swap-{}", std::process::id()))?;
     // The reply subscriber exists before the request leaves: no answer can be missed.
-    let replies = node.polling_receiver(&SWAP_REPLY)?;
-    let requests = node.sender(&SWAP_REQUEST, Delivery::Lossy)?;
-    let request_id = u64::from(std::process::id()) << 32 | u64::from(started.elapsed().subsec_nanos());
-    let request = SwapRequest::new(request_id, law.map_or("", LawKind::name), &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
-    requests.send(Header::default(), request)?;
-    let what = law.map_or_else(|| format!("exec {}", exec.join(" ")), |l| l.name().to_string());
-    let deadline = started + Duration::from_secs_f64(args.timeout);
+    let replies = port(run_id, deadline, args.timeout, || node.polling_receiver(&SWAP_REPLY))?;
+    let requests = port(run_id, deadline, args.timeout, || node.sender(&SWAP_REQUEST, Delivery::Lossy))?;
+    requests.send(Header::default(), *request)?;
+    let mut checked = Instant::now();
     loop {
-        if Instant::now() >= deadline {
-            bail!("the flight {} did not answer within {} s: the swap's outcome is in its report", args.run_id, args.timeout);
+        let now = Instant::now();
+        if now >= deadline {
+            bail!("the flight {run_id} did not answer within {} s: the swap's outcome is in its report", args.timeout);
         }
         let Some((_, reply)) = replies.try_receive()? else {
+            if now.duration_since(checked) >= Duration::from_millis(100) {
+                checked = now;
+                if !is_running(run_id) {
+                    bail!("the flight {run_id} ended before it answered: the swap's outcome, if any, is in its report");
+                }
+            }
             std::thread::sleep(Duration::from_micros(500));
             continue;
         };
-        if reply.request_id != request_id {
+        if reply.request_id != request.request_id {
             continue;
         }
         let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;

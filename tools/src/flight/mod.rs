@@ -1,7 +1,7 @@
 //! A flight of the quadrotor process graph, as a library: [`Flight::prepare`] makes the run
 //! directory for a [`FlightPlan`], [`Flight::fly`] supervises the processes from one event loop
 //! (monitor, observer, controllers, then the plant, each confirming it is ready), cleans the
-//! run's shared memory and writes `report.json` and `report.txt`. `kestrel fly` is a thin
+//! run's shared memory and writes `report.json` and `report.txt`, each atomically. `kestrel fly` is a thin
 //! command line around it; `kestrel bench` and the tests call it directly and read the typed
 //! [`FlightReport`].
 
@@ -14,9 +14,10 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use controller::LawKind;
 use graph::Config;
-use runtime::channel::Namespace;
+use runtime::channel::{Namespace, RunFate};
 use runtime::pipeline::Mode;
 use runtime::placement::{self, Environment, GraphPlacement, Role};
+use runtime::runs::RunLock;
 
 pub use report::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightReport};
 
@@ -79,35 +80,83 @@ pub struct FlightPlan {
     pub handle_signals: bool,
 }
 
-/// A prepared flight: its run id and directory exist, its configuration is written.
+/// A prepared flight: its run id is taken (its lock held), its run directory exists and its
+/// configuration is written.
 #[derive(Debug)]
 pub struct Flight {
     plan: FlightPlan,
     run_id: String,
     run_dir: PathBuf,
+    lock: RunLock,
 }
 
-/// A fresh run id: seconds since the epoch, the supervisor's pid, and a count, so that flights
-/// of one process never share one.
-fn new_run_id() -> String {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static COUNT: AtomicU64 = AtomicU64::new(0);
-    let seconds = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    match COUNT.fetch_add(1, Ordering::Relaxed) {
-        0 => format!("{seconds}-{}", std::process::id()),
-        n => format!("{seconds}-{}-{n}", std::process::id()),
+/// Take a fresh run id ([`runtime::runs::new_run_id`]: nobody can guess it) and its lock: the
+/// supervisor holds it for its life, and a run whose lock is free is a dead one's.
+fn take_run_id() -> anyhow::Result<RunLock> {
+    loop {
+        match RunLock::acquire(&runtime::runs::new_run_id()) {
+            Ok(lock) => return Ok(lock),
+            // Drawn twice (one chance in 2^32 within a second): draw again.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(anyhow::Error::new(e).context("cannot take a run id")),
+        }
+    }
+}
+
+/// Write `bytes` to `path` atomically: into a temporary file in the same directory, flushed,
+/// then renamed over `path`, so that a reader sees the old file or the new, never a part.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let temporary = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    let written = (|| {
+        let mut file = std::fs::File::create(&temporary)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&temporary, path)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&temporary);
+    }
+    written.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Remove what runs whose supervisor died left in shared memory, and tell of it on stderr. A
+/// live run is never touched.
+pub fn reclaim_dead_runs() {
+    for report in Namespace::reclaim_dead_runs(false) {
+        if let RunFate::Reclaimed(left) = &report.fate {
+            eprintln!(
+                "removed what run {} left when its supervisor died: {} files ({:.1} MB) in /dev/shm, {} under {}",
+                report.run_id,
+                left.shm_files,
+                left.shm_bytes as f64 / 1e6,
+                left.root_files,
+                left.root.display()
+            );
+        }
     }
 }
 
 impl Flight {
-    /// Make the run directory and write the resolved configuration into it.
+    /// Take a run id, make the run directory (mode 0750) and write the resolved configuration
+    /// into it.
     pub fn prepare(plan: FlightPlan) -> anyhow::Result<Self> {
-        let run_id = new_run_id();
+        use std::os::unix::fs::PermissionsExt;
+        let lock = take_run_id()?;
+        let run_id = lock.run_id().to_string();
+        // The one file of the run whose name follows from its id, iceoryx2's management
+        // segment in /dev/shm, is made now, before the id is shown anywhere: nobody can make it
+        // first. (Every other name holds a process id and a time in nanoseconds.)
+        Namespace::new(&run_id)?.node("kestrel")?;
         let run_dir = plan.run_root.join(&run_id);
         std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
+        // The group may look, nobody else; what is inside is its owner's (umask 0077).
+        std::fs::set_permissions(&run_dir, std::fs::Permissions::from_mode(0o750))
+            .with_context(|| format!("cannot set the mode of run directory {}", run_dir.display()))?;
         let config_path = run_dir.join("config.toml");
         std::fs::write(&config_path, plan.config.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
-        Ok(Self { plan, run_id, run_dir })
+        Ok(Self { plan, run_id, run_dir, lock })
     }
 
     /// The run's id.
@@ -125,10 +174,12 @@ impl Flight {
         &self.plan
     }
 
-    /// Fly: supervise the graph to its end, clean the run's shared memory, and write
-    /// `report.json` and `report.txt` into the run directory.
+    /// Fly: remove what dead runs left, supervise the graph to its end, clean the run's shared
+    /// memory, and write `report.json` and `report.txt` into the run directory (each into a
+    /// temporary file, then renamed). The run's lock is released last.
     pub fn fly(self) -> anyhow::Result<FlightReport> {
-        Namespace::cleanup(&self.run_id);
+        // The run id is fresh and locked: nothing of it can be stale. Dead runs' leftovers go.
+        reclaim_dead_runs();
         let supervisor_placement = placement::apply(self.plan.placement.get(Role::Supervisor));
         let outcome = supervisor::supervise(&self.plan, &self.run_id, &self.run_dir);
         // Every child is reaped and the supervisor's own ports are gone: nothing of the run is
@@ -141,8 +192,9 @@ impl Flight {
         text::add_event_windows(&mut report, &self.run_dir.join("trajectory.csv"), self.plan.config.plant.dt);
         let text = text::render(&report);
         let json = serde_json::to_string_pretty(&report)? + "\n";
-        std::fs::write(self.run_dir.join("report.json"), json).context("cannot write report.json")?;
-        std::fs::write(self.run_dir.join("report.txt"), text).context("cannot write report.txt")?;
+        write_atomically(&self.run_dir.join("report.json"), json.as_bytes())?;
+        write_atomically(&self.run_dir.join("report.txt"), text.as_bytes())?;
+        drop(self.lock);
         Ok(report)
     }
 }

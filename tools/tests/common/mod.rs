@@ -92,15 +92,14 @@ pub struct FlyProcess {
 
 /// Start `kestrel fly ARGS --run-dir DIR` in the background (its stderr to `stderr`).
 pub fn start(args: &[&str], dir: &Path, stderr: Stdio) -> FlyProcess {
-    let mut child = Command::new(KESTREL)
-        .arg("fly")
-        .args(args)
-        .arg("--run-dir")
-        .arg(dir)
-        .stdout(Stdio::piped())
-        .stderr(stderr)
-        .spawn()
-        .expect("kestrel starts");
+    start_command(Command::new(KESTREL), args, dir, stderr)
+}
+
+/// [`start`] with `command` as the program (another user's, another environment): `kestrel`
+/// or a wrapper that runs it.
+pub fn start_command(mut command: Command, args: &[&str], dir: &Path, stderr: Stdio) -> FlyProcess {
+    let mut child =
+        command.arg("fly").args(args).arg("--run-dir").arg(dir).stdout(Stdio::piped()).stderr(stderr).spawn().expect("kestrel starts");
     let mut first = String::new();
     BufReader::new(child.stdout.as_mut().expect("piped")).read_line(&mut first).expect("first line");
     let run_id =
@@ -158,10 +157,12 @@ impl FlyProcess {
     }
 }
 
-/// Nothing of the run in `/dev/shm`, its iceoryx2 root, or the process table.
+/// Nothing of the run in `/dev/shm`, its iceoryx2 root, its lock, or the process table.
 pub fn assert_nothing_left(run_id: &str) {
     assert!(Namespace::leftovers(run_id).is_empty(), "run {run_id} left in /dev/shm: {:?}", Namespace::leftovers(run_id));
     assert!(!Namespace::root(run_id).exists(), "run {run_id} left its iceoryx2 root {}", Namespace::root(run_id).display());
+    let lock = runtime::runs::lock_path(run_id);
+    assert!(!lock.exists(), "run {run_id} left its lock {}", lock.display());
     // Reaped children vanish from /proc at once; allow the kernel a moment.
     let deadline = Instant::now() + Duration::from_secs(2);
     while !processes_of(run_id).is_empty() && Instant::now() < deadline {
@@ -270,7 +271,7 @@ pub fn wait_for_role(
                     while !processes_of(run_id).is_empty() && Instant::now() < deadline {
                         std::thread::sleep(Duration::from_millis(20));
                     }
-                    Namespace::cleanup(run_id);
+                    Namespace::reclaim_ended(run_id);
                     format!("the supervisor was still running after {:.1} s; killed", timeout.as_secs_f64())
                 }
             };
