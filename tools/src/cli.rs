@@ -7,7 +7,7 @@ use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{Parser, Subcommand};
 
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{bench, bench_role, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
+use crate::{bench, bench_role, clean, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -35,6 +35,8 @@ enum Command {
     Report(report::ReportArgs),
     /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
     Swap(swap_cmd::SwapArgs),
+    /// Remove what flights whose supervisor died left in shared memory (`--dry-run`: list it).
+    Clean(clean::CleanArgs),
     /// Latency and deadline compliance of the graph against the machine's own timer and
     /// transport floors, per waiting strategy and placement.
     Bench(bench::BenchArgs),
@@ -58,6 +60,9 @@ pub struct RoleArgs {
 
 /// Run `kestrel` with this process's arguments; the exit code (`exit::Exit`).
 pub fn main() -> std::process::ExitCode {
+    // Whatever this process creates — shared memory, run directories, records — is its
+    // owner's alone (docs/architecture.md §9).
+    runtime::runs::owner_only_files();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(error) if matches!(error.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) => error.exit(),
@@ -123,6 +128,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Fly(args) => fly::run(args),
         Command::Report(args) => untyped_is_bad_input(report::run(args)),
         Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),
+        Command::Clean(args) => clean::run(args),
         Command::Role(args) => {
             let role = graph::roles::RoleKind::parse(&args.role)
                 .ok_or_else(|| anyhow::anyhow!("role {:?}: expected plant, observer, controller or monitor", args.role))?;

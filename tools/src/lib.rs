@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod bench_role;
 pub mod checks;
+pub mod clean;
 pub mod cli;
 pub mod config_cmd;
 pub mod exit;

@@ -66,6 +66,10 @@ const HANG_CHECK: Duration = Duration::from_secs(1);
 /// Monitors started in one flight, at most: the first and its replacements.
 const MAX_MONITORS: u32 = 4;
 
+/// Swap requests that may wait their turn behind the one being carried out; one more is
+/// answered at once (the requester can ask again).
+const MAX_QUEUED_SWAPS: usize = 16;
+
 /// How often the supervisor reads the tick while a fault of its own is due.
 const OWN_FAULT_POLL: Duration = Duration::from_millis(1);
 
@@ -162,6 +166,9 @@ struct Supervisor<'a> {
     next_generation: u64,
     /// The `kestrel swap` requests being carried out: generation -> request id.
     pending: BTreeMap<u64, u64>,
+    /// Requests waiting for the one being carried out to be decided, oldest first (one shadow
+    /// at a time: each is compared with the active controller it would replace).
+    queued_swaps: VecDeque<SwapRequest>,
     deaths: Vec<Death>,
     events: Vec<FlightEvent>,
     stop_sent: bool,
@@ -209,6 +216,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         standby: None,
         next_generation: FIRST_GENERATION + 1,
         pending: BTreeMap::new(),
+        queued_swaps: VecDeque::new(),
         deaths: Vec::new(),
         events: Vec::new(),
         stop_sent: false,
@@ -437,6 +445,9 @@ impl Supervisor<'_> {
                 self.note(&format!("swap to generation {generation} abandoned: {message}"));
                 let reply = SwapReply::new(request_id, ReplyKind::FailedToStart, generation, self.ports.ticks.tick(), 0.0, &message);
                 let _ = self.ports.replies.send(Header::default(), reply);
+                if let Err(error) = self.start_queued_swap() {
+                    self.note(&format!("the next swap request could not be started: {error:#}"));
+                }
             }
             OnReady::SetStandby { replacing } => {
                 let tick = self.ports.ticks.tick();
@@ -801,6 +812,9 @@ impl Supervisor<'_> {
                     self.ports.replies.send(Header::default(), SwapReply::new(request_id, reply, generation, ack.tick, ack.value, name));
                 if kind != AckKind::Scheduled {
                     self.pending.remove(&generation);
+                    if let Err(error) = self.start_queued_swap() {
+                        self.note(&format!("the next swap request could not be started: {error:#}"));
+                    }
                 }
             }
         }
@@ -830,8 +844,29 @@ impl Supervisor<'_> {
                 let reply =
                     SwapReply::new(request.request_id, ReplyKind::FailedToStart, 0, self.ports.ticks.tick(), 0.0, "the flight is ending");
                 self.ports.replies.send(Header::default(), reply)?;
-                continue;
+            } else if self.queued_swaps.len() >= MAX_QUEUED_SWAPS {
+                let message = format!("{MAX_QUEUED_SWAPS} swap requests are already waiting; ask again once one is answered");
+                let reply = SwapReply::new(request.request_id, ReplyKind::FailedToStart, 0, self.ports.ticks.tick(), 0.0, &message);
+                self.ports.replies.send(Header::default(), reply)?;
+            } else {
+                self.queued_swaps.push_back(request);
             }
+        }
+        self.start_queued_swap()
+    }
+
+    /// Whether a requested swap is under way: its shadow starting, or started and not yet
+    /// decided by the plant.
+    fn requested_swap_under_way(&self) -> bool {
+        !self.pending.is_empty()
+            || self.members.iter().any(|m| matches!(m.on_ready, OnReady::RequestSwap { .. }) && m.ready_by.is_some() && !m.judged)
+    }
+
+    /// Start the oldest queued request once no other is under way (a request that cannot
+    /// start is answered at once, and the next one is taken).
+    fn start_queued_swap(&mut self) -> anyhow::Result<()> {
+        while !self.stop_sent && !self.requested_swap_under_way() {
+            let Some(request) = self.queued_swaps.pop_front() else { break };
             self.start_requested_swap(&request)?;
         }
         Ok(())
@@ -841,6 +876,8 @@ impl Supervisor<'_> {
     /// ready the plant is asked to switch as soon as the shadow can be. What cannot start is
     /// answered at once and changes nothing.
     fn start_requested_swap(&mut self, request: &SwapRequest) -> anyhow::Result<()> {
+        // The ports of controllers already gone must not count against the channels' limits.
+        self.ports.node.clean_dead_nodes();
         let generation = self.take_generation();
         let fail = |message: &str| SwapReply::new(request.request_id, ReplyKind::FailedToStart, generation, 0, 0.0, message);
         let (law, exec) = (request.law(), request.exec());
@@ -1111,6 +1148,10 @@ impl Supervisor<'_> {
         for (generation, &request_id) in &self.pending {
             let reply =
                 SwapReply::new(request_id, ReplyKind::RolledBackNotReady, *generation, tick, 0.0, "the flight ended before the switch");
+            self.ports.replies.send(Header::default(), reply)?;
+        }
+        for request in &self.queued_swaps {
+            let reply = SwapReply::new(request.request_id, ReplyKind::FailedToStart, 0, tick, 0.0, "the flight ended before its turn");
             self.ports.replies.send(Header::default(), reply)?;
         }
         if let Some(failure) = &self.start_failure {
