@@ -13,7 +13,7 @@ use controller::wire::CommandMessage;
 use controller::LawKind;
 use graph::channels::{COMMAND, SENSORS};
 use graph::run_inprocess;
-use kestrel::flight::FlightReport;
+use kestrel::flight::{EventKind, FlightReport};
 use runtime::channel::{Delivery, Namespace};
 use runtime::ledger::Stage;
 use runtime::wire::Header;
@@ -201,14 +201,19 @@ fn sigkill_of_the_controller_is_noticed_and_cleaned_up() {
     assert_eq!(death.role, "controller");
     assert!(death.status.contains("SIGKILL"), "exit status reported: {death:?}");
     assert!(death.tick > 0, "noticed mid-flight: {}", death.tick);
-    // Entering the safe command is acknowledged each time (a host stall before the kill may
-    // have caused an earlier one): one of them follows the death.
+    // When the supervisor saw the death depends on the host; the flight log says when the
+    // controller stopped commanding. Entering the safe command is acknowledged each time (a
+    // host stall before the kill may have caused an earlier one): one of them follows its last
+    // command, and the flight ends on it.
+    let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("the flight log reads back");
+    let last = log.command.iter().filter(|c| c.header.generation == 1).map(|c| c.header.tick).max().expect("it commanded");
     assert!(
-        report.events.iter().any(|e| e.event.contains("safe command") && e.tick + 1 >= death.tick),
-        "the safe command after the death at {}: {:?}",
-        death.tick,
+        report.events.iter().any(|e| e.kind == EventKind::SafeCommand && e.tick > last),
+        "the safe command after the last command at {last}: {:?}",
         report.events
     );
+    assert!(report.plant.as_ref().expect("the plant reported").ended_on_safe_command);
+    assert_eq!(report.outcome, kestrel::flight::Outcome::LostProcess, "a vehicle left on the safe command is a lost flight");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
