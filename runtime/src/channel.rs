@@ -390,8 +390,9 @@ impl Namespace {
         (alive, dead)
     }
 
-    /// What the run left: files, sizes, the root.
-    fn measure(run_id: &str) -> Leftovers {
+    /// What run `run_id` holds now in `/dev/shm` and under its iceoryx2 root: after its flight
+    /// has ended, what it left behind (nothing, after a clean end).
+    pub fn left_behind(run_id: &str) -> Leftovers {
         fn count(dir: &std::path::Path) -> usize {
             std::fs::read_dir(dir).map_or(0, |entries| {
                 entries.flatten().map(|e| if e.file_type().is_ok_and(|t| t.is_dir()) { count(&e.path()) } else { 1 }).sum()
@@ -411,7 +412,7 @@ impl Namespace {
         if !alive.is_empty() {
             return RunFate::InUse(alive);
         }
-        let mut leftovers = Self::measure(run_id);
+        let mut leftovers = Self::left_behind(run_id);
         leftovers.dead_nodes = dead.len();
         if !dry_run {
             for node in dead {

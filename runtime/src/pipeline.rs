@@ -75,6 +75,10 @@ pub const WARMUP_WATCHDOG: Duration = Duration::from_secs(30);
 /// tells the plant to stop waiting.
 const POLL_SLICE: Duration = Duration::from_millis(20);
 
+/// How long a realtime controller waits for `sensors[k]` once `estimate[k]` is in (the plant
+/// is writing it: microseconds, unless the host steals the core).
+const SENSORS_PATIENCE: Duration = Duration::from_millis(1);
+
 /// Rounds of the warm-up before the clock starts.
 pub const WARMUP_ROUNDS: u64 = 10;
 
@@ -302,15 +306,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
                         self.following = false;
                     }
                 }
-                // sensors[k] was published before estimate[k]: it is already in the buffer.
-                while self.latest_sensors.is_none_or(|(h, _)| h.tick < header.tick) {
-                    match self.sensors.try_receive()? {
-                        Some((h, _)) if h.is_warmup() => {}
-                        Some(received) => self.latest_sensors = Some(received),
-                        None => break,
-                    }
-                }
-                let Some((sensor_header, sensors)) = self.latest_sensors.filter(|(h, _)| h.tick == header.tick) else {
+                let Some((sensor_header, sensors)) = self.sensors_of(header.tick)? else {
                     self.counts.gaps += 1;
                     continue;
                 };
@@ -324,6 +320,32 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
                 }));
             }
             self.estimates.wait_for_input(self.args.wait, WaitLimit::Forever)?;
+        }
+    }
+
+    /// `sensors[k]`, which the plant published before the observer could publish
+    /// `estimate[k]`. Not always in this buffer yet: the plant writes a sample into its readers'
+    /// buffers one after another, and under the normal scheduler (lockstep) it can be preempted
+    /// between the observer's and this one, while the observer already answers. So it is
+    /// waited for, yielding: in lockstep until it comes (lockstep delivers every sample), in
+    /// realtime at most [`SENSORS_PATIENCE`] (a sample dropped is a gap). `None`: a gap. (A
+    /// plant that dies mid-write ends the flight: the supervisor then ends this process.)
+    fn sensors_of(&mut self, tick: u64) -> Result<Option<(Header, S)>, IpcError> {
+        let patience_end = monotonic_ns() + SENSORS_PATIENCE.as_nanos() as u64;
+        loop {
+            while self.latest_sensors.is_none_or(|(h, _)| h.tick < tick) {
+                match self.sensors.try_receive()? {
+                    Some((h, _)) if h.is_warmup() => {}
+                    Some(received) => self.latest_sensors = Some(received),
+                    None => break,
+                }
+            }
+            match self.latest_sensors {
+                Some((h, sensors)) if h.tick == tick => return Ok(Some((h, sensors))),
+                Some((h, _)) if h.tick > tick => return Ok(None),
+                _ if self.args.mode != Mode::Lockstep && monotonic_ns() >= patience_end => return Ok(None),
+                _ => std::thread::yield_now(),
+            }
         }
     }
 

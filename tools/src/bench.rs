@@ -60,9 +60,21 @@ pub struct BenchArgs {
     /// A load beside the measurements.
     #[arg(long, value_enum, default_value_t = LoadKind::None)]
     pub load: LoadKind,
-    /// The directory bench.json, the histogram logs, the plots and the flights go to.
+    /// The directory bench.json, the histogram logs, the plots and the flights go to
+    /// (faults.json and the fault flights with --faults).
     #[arg(long, default_value = "bench")]
     pub out: PathBuf,
+    /// Run the fault matrix instead (README, "Faults"): every role x action in short realtime
+    /// flights, each checked against its documented outcome; writes faults.json.
+    #[arg(long)]
+    pub faults: bool,
+    /// Trials of each fault with --faults.
+    #[arg(long, default_value_t = 3, requires = "faults")]
+    pub trials: u32,
+    /// With --faults: the flights' `--priority`, as `kestrel fly` takes it (default: the
+    /// realtime placement's).
+    #[arg(long, requires = "faults")]
+    pub priority: Option<String>,
 }
 
 /// A waiting strategy and placement to measure (docs/architecture.md §5: "other placements and waiting
@@ -1224,6 +1236,9 @@ fn validate(bench: &BenchReport, out: &Path) -> anyhow::Result<()> {
 
 /// Run `kestrel bench`.
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    if args.faults {
+        return crate::fault_bench::run(args.trials, args.priority.as_deref(), &args.out);
+    }
     let plan = plan(&args)?;
     std::fs::create_dir_all(&plan.out).with_context(|| format!("cannot create --out directory {}", plan.out.display()))?;
     let environment = Environment::capture();

@@ -10,6 +10,7 @@ pub mod clean;
 pub mod cli;
 pub mod config_cmd;
 pub mod exit;
+pub mod fault_bench;
 pub mod flight;
 pub mod fly;
 pub mod open_loop;

@@ -1218,8 +1218,10 @@ impl Supervisor<'_> {
             _ if self.interrupted => Outcome::Interrupted,
             None => Outcome::LostProcess,
             Some(_) if unhandled_deaths > 0 => Outcome::LostProcess,
-            Some(p) if p.divergence.is_some() => Outcome::Diverged,
+            // Left on the safe command, the vehicle comes down and may leave its bounds: the
+            // cause is the controller lost, not the control law.
             Some(p) if p.ended_on_safe_command => Outcome::LostProcess,
+            Some(p) if p.divergence.is_some() => Outcome::Diverged,
             Some(_) if !records_whole => Outcome::RecordsIncomplete,
             Some(_) => Outcome::Completed,
         };
