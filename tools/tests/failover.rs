@@ -122,7 +122,10 @@ fn with_restart_a_replacement_becomes_the_standby_and_takes_over_at_the_next_dea
     // standby 3; generation 2 dies at 4 s: 3 takes over, and pd comes back as standby 4.
     let (report, log) = fly_and_kill_at(&["--standby", "pd", "--restart"], 6.0, &[(2.0, 1), (4.0, 2)], "restart");
     let plant = report.plant.as_ref().expect("the plant reported");
-    let events: Vec<(EventKind, u64)> = report.events.iter().map(|e| (e.kind, e.generation)).collect();
+    // A host stall of every controller at once is the safe command's, whatever the deaths did.
+    safe_commands_were_due(&report, &log);
+    let events: Vec<(EventKind, u64)> =
+        report.events.iter().filter(|e| e.kind != EventKind::SafeCommand).map(|e| (e.kind, e.generation)).collect();
     let expected = [(EventKind::Failover, 2), (EventKind::Standby, 3), (EventKind::Failover, 3), (EventKind::Standby, 4)];
     assert_eq!(events, expected, "{report:?}");
     assert_eq!(report.active_generation, 3);
@@ -155,7 +158,11 @@ fn the_standby_takes_over_within_m_ticks_of_the_active_controllers_death() {
     assert_eq!(plant.ticks, 6000, "the flight flew to its end");
     // Until the failover the standby stood by, so the plant held rather than go safe; after it
     // there is no standby left, and a long host stall could rightly end in the safe command.
-    assert!(plant.safe_command_from.is_none_or(|t| t > failover), "no safe command while a standby stood by: {plant:?}");
+    // Unless the host stalled the standby too: M ticks that nobody answered on time are the
+    // safe command's, standby or not (the flight log says whether it answered).
+    if plant.safe_command_from.is_some_and(|t| t <= failover) {
+        safe_commands_were_due(&report, &log);
+    }
     let monitor = report.monitor.as_ref().expect("the monitor reported");
     let position_max = monitor.tracking_max.position;
     assert!(position_max < 0.1, "within normal tracking bounds: max position error {position_max} m");
@@ -184,6 +191,21 @@ fn without_a_standby_the_plant_holds_m_ticks_then_applies_the_safe_command() {
 /// missed ones fail over by themselves). A tick where the standby too was late (the dying
 /// process's teardown, or the host, stalling the core they share) is one nobody could have
 /// served, and is not counted; the supervisor's death tick is printed, never asserted.
+/// Every safe command of the flight followed M ticks at which no controller's command was on
+/// time (the flight log's): none came while one stood by and answered.
+fn safe_commands_were_due(report: &FlightReport, log: &FlightRecord) {
+    let misses = graph::Config::default().failover.misses;
+    let on_time = |tick: u64| log.command.iter().any(|c| c.header.tick == tick && common::on_time(&c.header));
+    for event in report.events.iter().filter(|e| e.kind == EventKind::SafeCommand) {
+        let safe = event.tick;
+        assert!(
+            ((safe + 1).saturating_sub(misses)..=safe).all(|tick| !on_time(tick)),
+            "the safe command at {safe} came while a controller was on time: {:?}",
+            report.events
+        );
+    }
+}
+
 fn failover_was_prompt(log: &FlightRecord, death: u64, failover: u64, standby: u64, dead: u64) {
     let last = log.command.iter().filter(|c| c.header.generation == dead).map(|c| c.header.tick).max().expect("the dead one commanded");
     assert!(failover > last, "the failover at {failover} came before the dead controller's last command at {last}");

@@ -90,13 +90,10 @@ fn lockstep_without_a_standby_a_dead_controller_is_held_then_replaced_at_the_nex
     let lost = lockstep(&["--fault", "1200:kill:controller"], &dir);
     let plant = lost.plant.as_ref().expect("plant");
     let misses = graph::Config::default().failover.misses;
-    if plant.divergence.is_none() {
-        assert_eq!(plant.safe_command_from, Some(1200 + misses));
-        assert!(plant.ended_on_safe_command);
-        assert_eq!(lost.outcome, Outcome::LostProcess);
-    } else {
-        assert_eq!(lost.outcome, Outcome::Diverged, "the vehicle fell on the safe command");
-    }
+    assert_eq!(plant.safe_command_from, Some(1200 + misses));
+    assert!(plant.ended_on_safe_command, "{plant:?}");
+    // Diverged or not as it comes down, the flight lost its controller.
+    assert_eq!(lost.outcome, Outcome::LostProcess);
     // Non-finite commands for 50 ticks, no standby: refused, held M ticks, then safe, then
     // the controller's own commands again.
     let nan = lockstep(&["--fault", "1000:nan:controller:50ms"], &dir);

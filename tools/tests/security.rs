@@ -383,7 +383,13 @@ fn a_user_without_root_flies() {
         assert_eq!(report.monitor.as_ref().unwrap().truth_digest, plant.truth_digest, "{mode}");
         let granted = &report.placement["plant"];
         assert_eq!(granted.policy, "SCHED_OTHER", "{mode}: {granted:?}");
-        assert!(granted.refused.iter().any(|r| r.contains("SCHED_FIFO")), "{mode}: real-time priority reported as refused: {granted:?}");
+        // Lockstep asks for no real-time priority (it has no clock to meet): nothing refused.
+        let asked_for_fifo = mode == "realtime";
+        assert_eq!(
+            granted.refused.iter().any(|r| r.contains("SCHED_FIFO")),
+            asked_for_fifo,
+            "{mode}: real-time priority refused: {granted:?}"
+        );
         println!("{mode}: refused {:?}", granted.refused);
     }
     // The probe's base is its own and private, and holds nothing once its flights are over.
