@@ -201,6 +201,18 @@ pub struct TruthJson {
 }
 
 impl TruthJson {
+    /// The logged form of `truth[k]` with its header.
+    pub fn of(header: &Header, truth: &Truth) -> Self {
+        let d = nums(&truth.disturbance);
+        TruthJson {
+            header: header.into(),
+            state: StateJson::from_array(&truth.state),
+            disturbance: DisturbanceJson { x: d[0], y: d[1], z: d[2], phi: d[3], theta: d[4], psi: d[5] },
+            ground_effect: Num(truth.ground_effect),
+            on_ground: truth.on_ground != 0,
+        }
+    }
+
     pub fn disturbance_array(&self) -> [f64; 6] {
         let d = &self.disturbance;
         [d.x, d.y, d.z, d.phi, d.theta, d.psi].map(|n| n.0)
@@ -671,14 +683,7 @@ impl FlightLog {
     }
 
     pub fn truth(&mut self, header: &Header, truth: &Truth) {
-        let d = nums(&truth.disturbance);
-        let message = TruthJson {
-            header: header.into(),
-            state: StateJson::from_array(&truth.state),
-            disturbance: DisturbanceJson { x: d[0], y: d[1], z: d[2], phi: d[3], theta: d[4], psi: d[5] },
-            ground_effect: Num(truth.ground_effect),
-            on_ground: truth.on_ground != 0,
-        };
+        let message = TruthJson::of(header, truth);
         self.write(TRUTH, header.sim_time, header.publish_ns, &message);
     }
 

@@ -336,6 +336,12 @@ impl Namespace {
             .collect()
     }
 
+    /// Take run id `run_id` for a new run: its lock ([`crate::runs::RunLock`]), whose release
+    /// removes what is left of the run's namespace ([`Namespace::cleanup`]).
+    pub fn take_run(run_id: &str) -> std::io::Result<crate::runs::RunLock> {
+        crate::runs::RunLock::acquire(run_id, Self::cleanup)
+    }
+
     /// Remove everything the run left in `/dev/shm` and its root path. Call it when no process
     /// of the run is alive. The base the roots are in stays: it is this user's, and empty.
     pub fn cleanup(run_id: &str) {

@@ -11,8 +11,8 @@
 //! - [`new_run_id`]: `<seconds>-<8 random hex digits>`, so that nobody can create a run's files
 //!   in `/dev/shm` before it does.
 //! - [`RunLock`]: `<base>/<run-id>.lock`, held (`flock`) by the run's supervisor for its life.
-//!   A run whose lock can be taken has no supervisor: what it left may be removed
-//!   ([`crate::channel::Namespace::reclaim`]).
+//!   A run whose lock can be taken has no supervisor: what it left may be removed (the
+//!   namespace's reclaim, which builds on this module).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Write};
@@ -214,20 +214,22 @@ fn try_flock(file: &File) -> io::Result<bool> {
 
 /// A run's lock, held by its supervisor for its life (an exclusive `flock` on
 /// `<base>/<run-id>.lock`, close-on-exec, so that no child holds it). The kernel releases it
-/// whatever ends the process. Dropping it ends the run: what is left of the run's namespace
-/// goes ([`crate::channel::Namespace::cleanup`]), then the lock file.
+/// whatever ends the process. Dropping it ends the run: `release` (given by its taker: the
+/// namespace's cleanup, so that this module needs none of the transport) removes what is left
+/// of the run, then the lock file goes.
 #[derive(Debug)]
 pub struct RunLock {
     _file: File,
     path: PathBuf,
     run_id: String,
+    release: fn(&str),
 }
 
 impl RunLock {
     /// Take the lock of a new run `run_id`. The file appears locked: it is made and locked
     /// under a temporary name and then linked into place, so that no one ever sees it
     /// unlocked while its run lives. Fails with `AlreadyExists` if the run id is taken.
-    pub fn acquire(run_id: &str) -> io::Result<Self> {
+    pub fn acquire(run_id: &str, release: fn(&str)) -> io::Result<Self> {
         if !valid_run_id(run_id) {
             return Err(io::Error::new(io::ErrorKind::InvalidInput, format!("run id {run_id:?}: expected letters, digits, - and _")));
         }
@@ -245,7 +247,7 @@ impl RunLock {
         })();
         let _ = fs::remove_file(&temporary);
         placed?;
-        Ok(Self { _file: file, path, run_id: run_id.to_string() })
+        Ok(Self { _file: file, path, run_id: run_id.to_string(), release })
     }
 
     /// The run's id.
@@ -257,7 +259,7 @@ impl RunLock {
 impl Drop for RunLock {
     fn drop(&mut self) {
         // Still locked while the files go: no one can take it for a dead run's.
-        crate::channel::Namespace::cleanup(&self.run_id);
+        (self.release)(&self.run_id);
         let _ = fs::remove_file(&self.path);
     }
 }

@@ -402,7 +402,7 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
     // unguessable, so that nobody makes its files first; locked, so that `kestrel clean`
     // reclaims it if the bench is killed.
     let run_id = format!("b{}-{}", runtime::runs::random_hex(4), kind.short_name());
-    let lock = runtime::runs::RunLock::acquire(&run_id).with_context(|| format!("cannot take run id {run_id}"))?;
+    let lock = runtime::channel::Namespace::take_run(&run_id).with_context(|| format!("cannot take run id {run_id}"))?;
     Namespace::cleanup(&run_id);
     let result = (|| {
         let wait = kind.wait();

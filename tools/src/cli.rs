@@ -7,7 +7,7 @@ use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{Parser, Subcommand};
 
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{bench, bench_role, clean, config_cmd, fly, open_loop, report, sim, swap_cmd, sweep, wind};
+use crate::{bench, bench_role, clean, config_cmd, fly, open_loop, replay, report, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -33,6 +33,9 @@ enum Command {
     /// Rebuild a run directory's report, tables, plots and HTML page without re-running it;
     /// `--compare RUN_A RUN_B` sets two runs side by side.
     Report(report::ReportArgs),
+    /// Re-simulate a flight from its records in process, bit for bit, and say whether it
+    /// reproduces the flight (`bit-exact`) or where it first differs.
+    Replay(replay::ReplayArgs),
     /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
     Swap(swap_cmd::SwapArgs),
     /// Remove what flights whose supervisor died left in shared memory (`--dry-run`: list it).
@@ -127,6 +130,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Config(args) => config_cmd::run(args),
         Command::Fly(args) => fly::run(args),
         Command::Report(args) => untyped_is_bad_input(report::run(args)),
+        Command::Replay(args) => replay::run(args),
         Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),
         Command::Clean(args) => clean::run(args),
         Command::Role(args) => {

@@ -17,6 +17,7 @@ pub mod open_loop;
 pub mod plots;
 pub mod progress;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod report_json;
 pub mod sim;

@@ -51,14 +51,33 @@ fn a_realtime_swap_records_no_runtime_miss_at_the_swap() {
     let (report, log) = flown.unwrap_or_else(|| panic!("in {ATTEMPTS} flights the shadow was never ready"));
     let plant = report.plant.as_ref().expect("the plant reported");
     let swap = &plant.swaps[0];
-    assert_eq!(swap.tick, SWITCH_TICK, "the switch at the named tick: {swap:?}");
     assert_eq!((swap.previous, swap.generation), (1, 2));
+    // `--swap-at T` switches at the first tick from T on at which the shadow is ready: N
+    // consecutive on-time commands. Every tick from T to the switch lacked one of its N (the
+    // host's lateness, read from the log), and the switch tick had them all.
+    let switch = swap.tick;
+    let required = graph::Config::default().swap.shadow_commands;
+    let shadow_on_time =
+        |tick: u64| log.command.iter().any(|c| c.header.tick == tick && c.header.generation == 2 && common::on_time(&c.header));
+    let ready_at = |tick: u64| (tick - required..tick).all(shadow_on_time) && shadow_on_time(tick);
+    assert!(switch >= SWITCH_TICK, "not before the named tick: {swap:?}");
+    assert!(swap.consecutive >= required, "{swap:?}");
+    // The log shows it too, unless the monitor dropped one of those commands (counted).
+    if report.monitor.as_ref().is_some_and(|m| m.dropped.command == 0) {
+        assert!(ready_at(switch), "the shadow was ready at the switch: {swap:?}");
+    }
+    // Which ticks from T on were not ready is the inbox's to decide (tests/inbox.rs); here it
+    // is reported.
+    println!(
+        "switched at tick {switch} (named {SWITCH_TICK}); ready by the log from tick {:?}",
+        (SWITCH_TICK..=switch).find(|&t| ready_at(t))
+    );
 
     // The generation applied, tick by tick: the old one up to the switch, the new one from it.
     let applied = |tick: u64| log.ledger.iter().find(|e| e.tick == tick).unwrap_or_else(|| panic!("tick {tick} in the ledger"));
     for entry in &log.ledger {
         if let Some(generation) = entry.applied_generation {
-            let expected = if entry.tick < SWITCH_TICK { 1 } else { 2 };
+            let expected = if entry.tick < switch { 1 } else { 2 };
             assert_eq!(generation, expected, "tick {}: generation {generation} applied", entry.tick);
         }
     }
@@ -67,7 +86,7 @@ fn a_realtime_swap_records_no_runtime_miss_at_the_swap() {
     let late = |tick: u64, generation: u64| {
         log.command.iter().find(|c| c.header.tick == tick && c.header.generation == generation).is_none_or(|c| !common::on_time(&c.header))
     };
-    for tick in SWITCH_TICK..=SWITCH_TICK + 1 {
+    for tick in switch..=switch + 1 {
         let entry = applied(tick);
         if entry.missed && !entry.platform_miss {
             let old_late = log.command.iter().any(|c| c.header.tick == tick && c.header.generation == 1) && late(tick, 1);

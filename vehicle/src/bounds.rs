@@ -8,7 +8,21 @@
 
 use serde::{Deserialize, Deserializer};
 
-use crate::params::InvalidParameter;
+/// A configuration value outside what the model allows. `key` is relative to the section that
+/// holds it; the configuration layer prefixes the section name.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} = {value}: {allowed}")]
+pub struct InvalidParameter {
+    pub key: String,
+    pub value: String,
+    pub allowed: String,
+}
+
+impl InvalidParameter {
+    pub fn new(key: &str, value: impl ToString, allowed: &str) -> Self {
+        Self { key: key.to_string(), value: value.to_string(), allowed: allowed.to_string() }
+    }
+}
 
 /// The phrase between a rejected value and what is allowed, in every message about a value:
 /// `VALUE is not allowed: expected ALLOWED`. The configuration layer recognises it in a parse

@@ -2,23 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::bounds::InvalidParameter;
 use crate::bounds::{number, Range};
-
-/// A configuration value outside what the model allows. `key` is relative to the section that
-/// holds it; the configuration layer prefixes the section name.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{key} = {value}: {allowed}")]
-pub struct InvalidParameter {
-    pub key: String,
-    pub value: String,
-    pub allowed: String,
-}
-
-impl InvalidParameter {
-    pub fn new(key: &str, value: impl ToString, allowed: &str) -> Self {
-        Self { key: key.to_string(), value: value.to_string(), allowed: allowed.to_string() }
-    }
-}
 
 /// Physical parameters of the quadrotor (docs/model.md §2). The plant integrates with the *true* set; the
 /// observer and controllers use a *nominal* set, which differ when a scenario applies model

@@ -150,7 +150,7 @@ pub struct Flight {
 /// supervisor holds it for its life, and a run whose lock is free is a dead one's.
 fn take_run_id() -> anyhow::Result<RunLock> {
     loop {
-        match RunLock::acquire(&runtime::runs::new_run_id()) {
+        match Namespace::take_run(&runtime::runs::new_run_id()) {
             Ok(lock) => return Ok(lock),
             // Drawn twice (one chance in 2^32 within a second): draw again.
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
