@@ -279,3 +279,32 @@ fn a_fault_that_cannot_be_read_names_the_flag_and_starts_nothing() {
     }
     assert!(!dir.exists(), "nothing started");
 }
+
+/// The row "a full disk (a 2 MB tmpfs run directory)": the flight flies to its end, the
+/// flight log reads back up to where the disk filled, and the report that cannot be written is
+/// printed instead, with the file named and the exit status of records not written (5). Needs
+/// root to mount the tmpfs (the suite runs as root in CI); elsewhere it says it was skipped.
+#[test]
+fn a_full_disk_loses_no_report_and_names_the_file() {
+    let dir = common::temp_dir("faults-full-disk");
+    let mounted = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", "size=2m,mode=0700", "tmpfs"]).arg(&dir).status();
+    if !mounted.is_ok_and(|s| s.success()) {
+        println!("skipped: cannot mount a tmpfs here (not root)");
+        return;
+    }
+    let output = std::process::Command::new(common::KESTREL)
+        .args(["fly", "--mode", "lockstep", "--duration", "10", "--run-dir"])
+        .arg(&dir)
+        .output()
+        .expect("kestrel fly runs");
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    let run = std::fs::read_dir(&dir).expect("the run directory").flatten().next().expect("a run").path();
+    let log = graph::flight_log::read(&run.join("flight.mcap"));
+    let _ = std::process::Command::new("umount").arg(&dir).status();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(output.status.code(), Some(5), "{stderr}");
+    assert!(stderr.contains("report.json") && stderr.contains("No space left on device"), "{stderr}");
+    assert!(stderr.contains("ticks flown: 10000"), "the report, printed instead: {stderr}");
+    let log = log.expect("the flight log reads back");
+    assert!(log.partial.is_some() && !log.truth.is_empty(), "partial, up to where the disk filled");
+}

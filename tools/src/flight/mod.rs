@@ -248,8 +248,13 @@ impl Flight {
         text::add_event_windows(&mut report, &self.run_dir.join("trajectory.csv"), self.plan.config.plant.dt);
         let text = text::render(&report);
         let json = serde_json::to_string_pretty(&report)? + "\n";
-        write_atomically(&self.run_dir.join("report.json"), json.as_bytes())?;
-        write_atomically(&self.run_dir.join("report.txt"), text.as_bytes())?;
+        let written = write_atomically(&self.run_dir.join("report.json"), json.as_bytes())
+            .and_then(|()| write_atomically(&self.run_dir.join("report.txt"), text.as_bytes()));
+        if let Err(error) = written {
+            // A full disk: the report is not lost, it goes where the user sees it.
+            eprint!("{text}");
+            return Err(crate::exit::records_not_written(error.context("the flight's report is printed above instead")));
+        }
         drop(self.lock);
         Ok(report)
     }
