@@ -305,6 +305,9 @@ fn a_full_disk_loses_no_report_and_names_the_file() {
     assert_eq!(output.status.code(), Some(5), "{stderr}");
     assert!(stderr.contains("report.json") && stderr.contains("No space left on device"), "{stderr}");
     assert!(stderr.contains("ticks flown: 10000"), "the report, printed instead: {stderr}");
+    // Readable, and partial: how many whole chunks fit before the disk filled depends on how
+    // the records' writers interleaved (the trajectory may take the space first).
     let log = log.expect("the flight log reads back");
-    assert!(log.partial.is_some() && !log.truth.is_empty(), "partial, up to where the disk filled");
+    assert!(log.partial.is_some(), "partial, up to where the disk filled");
+    println!("the log holds {} ticks: {:?}", log.truth.len(), log.partial);
 }
