@@ -331,7 +331,8 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
     /// realtime at most [`SENSORS_PATIENCE`] (a sample dropped is a gap). `None`: a gap. (A
     /// plant that dies mid-write ends the flight: the supervisor then ends this process.)
     fn sensors_of(&mut self, tick: u64) -> Result<Option<(Header, S)>, IpcError> {
-        let patience_end = monotonic_ns() + SENSORS_PATIENCE.as_nanos() as u64;
+        // Read the clock only once the sample is found missing: the usual tick finds it at once.
+        let mut patience_end = None;
         loop {
             while self.latest_sensors.is_none_or(|(h, _)| h.tick < tick) {
                 match self.sensors.try_receive()? {
@@ -343,7 +344,11 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
             match self.latest_sensors {
                 Some((h, sensors)) if h.tick == tick => return Ok(Some((h, sensors))),
                 Some((h, _)) if h.tick > tick => return Ok(None),
-                _ if self.args.mode != Mode::Lockstep && monotonic_ns() >= patience_end => return Ok(None),
+                _ if self.args.mode != Mode::Lockstep
+                    && monotonic_ns() >= *patience_end.get_or_insert_with(|| monotonic_ns() + SENSORS_PATIENCE.as_nanos() as u64) =>
+                {
+                    return Ok(None)
+                }
                 _ => std::thread::yield_now(),
             }
         }

@@ -268,7 +268,8 @@ fn run_trial(executable: &Path, cell: &Cell, seed: u64, priority: Option<&str>, 
     } else {
         0
     };
-    let record_readable = flight_logs(&run_dir).iter().all(|log| graph::flight_log::read(log).is_ok()) && !flight_logs(&run_dir).is_empty();
+    let logs = flight_logs(&run_dir);
+    let record_readable = !logs.is_empty() && logs.iter().all(|log| graph::flight_log::read(log).is_ok());
     let fault_tick = report.as_ref().and_then(|r| r.faults.first()).map(|f| f.fault.tick);
     let failover = report.as_ref().and_then(|r| r.events.iter().find(|e| e.kind == EventKind::Failover)).map(|e| e.tick);
     let ticks_to_failover = failover.zip(fault_tick).map(|(f, t)| f.saturating_sub(t));

@@ -42,14 +42,6 @@ pub struct Replay {
     pub short: Option<String>,
 }
 
-impl Replay {
-    /// Every replayed truth sample equals the logged one, and over a whole flight the digest
-    /// equals the flight's.
-    pub fn bit_exact(&self) -> bool {
-        self.first_difference.is_none() && (self.short.is_some() || self.flight_digest.as_deref() == Some(self.truth_digest.as_str()))
-    }
-}
-
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let replay = replay(&args.run)?;
     if let Some(short) = &replay.short {
