@@ -262,12 +262,19 @@ fn run_trial(executable: &Path, cell: &Cell, seed: u64, priority: Option<&str>, 
     }
     let orphans = processes_of(&run_id);
     let left_at_exit = files(&run_id);
-    let left_after_clean = if left_at_exit > 0 {
+    // `kestrel clean` keeps a run whose nodes still look alive (roles dying with their
+    // supervisor, not yet reaped); it is cleaned once they are gone, so clean as a user would,
+    // again, for as long as the roles were given to follow their supervisor.
+    let deadline = Instant::now() + ORPHAN_PATIENCE;
+    let mut left_after_clean = left_at_exit;
+    while left_after_clean > 0 {
         Namespace::reclaim_dead_runs(false);
-        files(&run_id)
-    } else {
-        0
-    };
+        left_after_clean = files(&run_id);
+        if left_after_clean == 0 || Instant::now() >= deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let logs = flight_logs(&run_dir);
     let record_readable = !logs.is_empty() && logs.iter().all(|log| graph::flight_log::read(log).is_ok());
     let fault_tick = report.as_ref().and_then(|r| r.faults.first()).map(|f| f.fault.tick);
