@@ -349,6 +349,119 @@ pub struct EventJson {
 /// its count the ticks of non-finite commands (0 for to the end).
 pub const FAULT_EVENT: u64 = 100;
 
+/// The name of the metadata record that makes a log enough to reproduce its flight
+/// ([`FlightInfo`]).
+pub const FLIGHT_METADATA: &str = "kestrel.flight";
+
+/// The name of the metadata record of controller generation `generation` ([`ControllerInfo`]).
+pub fn controller_metadata(generation: u64) -> String {
+    format!("kestrel.controller.{generation}")
+}
+
+/// What reproduces a flight (docs/architecture.md §11), in its log's [`FLIGHT_METADATA`]
+/// record, written before the first message.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlightInfo {
+    /// The writer's crate version ([`crate::version::VERSION`]).
+    pub version: String,
+    /// The git commit it was built from ([`crate::version::COMMIT`]); empty outside a checkout.
+    pub commit: String,
+    pub run_id: String,
+    /// lockstep, realtime or inprocess.
+    pub mode: String,
+    /// The one seed of every random stream (also in `config`).
+    pub seed: u64,
+    /// The resolved configuration, as the run's `config.toml` holds it.
+    pub config: String,
+}
+
+impl FlightInfo {
+    /// This program's record of a flight.
+    pub fn new(run_id: &str, mode: &str, seed: u64, config: String) -> Self {
+        FlightInfo {
+            version: crate::version::VERSION.into(),
+            commit: crate::version::COMMIT.into(),
+            run_id: run_id.into(),
+            mode: mode.into(),
+            seed,
+            config,
+        }
+    }
+
+    pub fn to_entries(&self) -> BTreeMap<String, String> {
+        [
+            ("version", self.version.clone()),
+            ("commit", self.commit.clone()),
+            ("run_id", self.run_id.clone()),
+            ("mode", self.mode.clone()),
+            ("seed", self.seed.to_string()),
+            ("config", self.config.clone()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
+    /// The record of `log`: None when it has none (a log of a Kestrel before 0.1.0's replay),
+    /// an error naming the entry that is missing or not what it should be.
+    pub fn of(log: &FlightRecord) -> Result<Option<Self>, String> {
+        let Some(entries) = log.metadata.get(FLIGHT_METADATA) else { return Ok(None) };
+        let entry =
+            |key: &str| entries.get(key).cloned().ok_or_else(|| format!("the metadata record {FLIGHT_METADATA:?} has no {key:?} entry"));
+        let seed = entry("seed")?;
+        Ok(Some(FlightInfo {
+            version: entry("version")?,
+            commit: entry("commit")?,
+            run_id: entry("run_id")?,
+            mode: entry("mode")?,
+            seed: seed.parse().map_err(|_| format!("the metadata record {FLIGHT_METADATA:?} has seed {seed:?}, not a whole number"))?,
+            config: entry("config")?,
+        }))
+    }
+
+    /// `0.1.0 (commit 0123…)`: the program that wrote the log, as [`crate::version::program`] names this one.
+    pub fn program(&self) -> String {
+        if self.commit.is_empty() {
+            self.version.clone()
+        } else {
+            format!("{} (commit {})", self.version, self.commit)
+        }
+    }
+}
+
+/// What controller generation `generation` ran, in its log's [`controller_metadata`] record,
+/// written when its first command is logged.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControllerInfo {
+    pub generation: u64,
+    /// A built-in law's name (`dsmndobc`), or `exec PATH ARGS` for a program of one's own.
+    pub program: String,
+    /// Its setup (`controller-N.toml`): law, reference, nominal model and gains.
+    pub setup: String,
+}
+
+impl ControllerInfo {
+    pub fn to_entries(&self) -> BTreeMap<String, String> {
+        [("generation", self.generation.to_string()), ("program", self.program.clone()), ("setup", self.setup.clone())]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect()
+    }
+
+    /// Every generation's record in `log`, in generation order.
+    pub fn all(log: &FlightRecord) -> Result<Vec<Self>, String> {
+        let mut all = Vec::new();
+        for (name, entries) in &log.metadata {
+            let Some(generation) = name.strip_prefix("kestrel.controller.") else { continue };
+            let generation: u64 = generation.parse().map_err(|_| format!("a metadata record named {name:?}: not a generation"))?;
+            let entry = |key: &str| entries.get(key).cloned().ok_or_else(|| format!("the metadata record {name:?} has no {key:?} entry"));
+            all.push(ControllerInfo { generation, program: entry("program")?, setup: entry("setup")? });
+        }
+        all.sort_by_key(|c| c.generation);
+        Ok(all)
+    }
+}
+
 /// The name of an acknowledgement kind as the log writes it; a code of no kind reads as
 /// `kind N`.
 pub fn event_name(kind: u64) -> String {
@@ -756,6 +869,24 @@ impl FlightLog {
         self.write(EVENTS, sim_time, runtime::clock::monotonic_ns(), &message);
     }
 
+    /// An event as another log holds it (a replay's counterfactual keeps the flight's swaps,
+    /// failovers and faults at their ticks).
+    pub fn logged_event(&mut self, event: &EventJson) {
+        self.write(EVENTS, event.sim_time.0, 0, event);
+    }
+
+    /// An MCAP metadata record named `name` (written between chunks: the open chunk is closed
+    /// first). Write errors are kept for `finish`, as a message's are.
+    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) {
+        if self.error.is_some() {
+            return;
+        }
+        let Some(writer) = &mut self.writer else { return };
+        if let Err(e) = writer.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: entries }) {
+            self.error = Some(e.to_string());
+        }
+    }
+
     /// The ledger row of a tick the monitor has finished, and the acknowledgements about it or
     /// earlier ticks. (The channel messages are logged as they arrive, every generation's
     /// command included, whether or not it came before its tick was finished.)
@@ -818,6 +949,9 @@ pub struct FlightRecord {
     pub events: Vec<EventJson>,
     /// The topics the file declared.
     pub topics: Vec<String>,
+    /// The MCAP metadata records, by name: [`FLIGHT_METADATA`] (what reproduces the flight) and
+    /// one [`controller_metadata`] record per controller generation.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// Set when the log is not whole (its writer never finished it: a crash, a full disk, a
     /// power cut): what it holds is every tick up to its last complete chunk, and nothing after.
     pub partial: Option<Partial>,
@@ -948,7 +1082,8 @@ fn summary_rank(opcode: u8) -> Option<u8> {
         op::CHANNEL => Some(1),
         op::STATISTICS => Some(2),
         op::CHUNK_INDEX => Some(3),
-        op::SUMMARY_OFFSET => Some(4),
+        op::METADATA_INDEX => Some(4),
+        op::SUMMARY_OFFSET => Some(5),
         _ => None,
     }
 }
@@ -992,6 +1127,10 @@ struct Reading<'a> {
     chunk_indexes: usize,
     summary_offsets: usize,
     summary_offset_start: Option<usize>,
+    /// The metadata records of the data section, as the summary's metadata indexes must list them.
+    metadata_indexes: Vec<mcap::records::MetadataIndex>,
+    /// The summary's metadata indexes read so far.
+    summary_metadata_indexes: usize,
 }
 
 impl<'a> Reading<'a> {
@@ -1025,6 +1164,8 @@ impl<'a> Reading<'a> {
             chunk_indexes: 0,
             summary_offsets: 0,
             summary_offset_start: None,
+            metadata_indexes: Vec::new(),
+            summary_metadata_indexes: 0,
         }
     }
 
@@ -1185,7 +1326,7 @@ impl<'a> Reading<'a> {
     fn expect_kind(&self, offset: usize, opcode: u8) -> Result<(), FlightLogError> {
         let allowed = match self.section {
             Section::Start => opcode == op::HEADER,
-            Section::Data => matches!(opcode, op::CHUNK | op::MESSAGE_INDEX | op::DATA_END),
+            Section::Data => matches!(opcode, op::CHUNK | op::MESSAGE_INDEX | op::METADATA | op::DATA_END),
             Section::Summary => summary_rank(opcode).is_some() || opcode == op::FOOTER,
         };
         if allowed {
@@ -1250,6 +1391,34 @@ impl<'a> Reading<'a> {
                 facts.message_index_offsets.insert(index.channel_id, offset as u64);
                 facts.message_index_length += (RECORD_HEADER + body.len()) as u64;
             }
+            Record::Metadata(metadata) => {
+                if self.into.metadata.contains_key(&metadata.name) {
+                    return fail(self, format!("a second metadata record named {:?}", metadata.name));
+                }
+                self.metadata_indexes.push(mcap::records::MetadataIndex {
+                    offset: offset as u64,
+                    length: (RECORD_HEADER + body.len()) as u64,
+                    name: metadata.name.clone(),
+                });
+                self.into.metadata.insert(metadata.name, metadata.metadata);
+            }
+            Record::MetadataIndex(index) => {
+                let Some(expected) = self.metadata_indexes.get(self.summary_metadata_indexes) else {
+                    return fail(
+                        self,
+                        format!(
+                            "metadata index {} of only {} metadata records",
+                            self.summary_metadata_indexes + 1,
+                            self.metadata_indexes.len()
+                        ),
+                    );
+                };
+                if index != *expected {
+                    return fail(self, format!("a metadata index does not point at its record: {index:?} against {expected:?}"));
+                }
+                self.summary_metadata_indexes += 1;
+                self.group(offset, opcode, body.len())?;
+            }
             Record::DataEnd(end) => {
                 if body.len() != 4 {
                     return fail(self, format!("the data end record is {} bytes long where it takes 4", body.len()));
@@ -1286,7 +1455,7 @@ impl<'a> Reading<'a> {
                     schema_count: self.schemas.len() as u16,
                     channel_count: self.channels.len() as u32,
                     attachment_count: 0,
-                    metadata_count: 0,
+                    metadata_count: self.metadata_indexes.len() as u32,
                     chunk_count: self.chunks.len() as u32,
                     message_start_time: start,
                     message_end_time: end,
@@ -1341,6 +1510,7 @@ impl<'a> Reading<'a> {
                     (self.summary_channels.len() != self.channels.len(), "a channel"),
                     (!self.statistics, "the statistics"),
                     (self.chunk_indexes != self.chunks.len(), "a chunk index"),
+                    (self.summary_metadata_indexes != self.metadata_indexes.len(), "a metadata index"),
                     (self.summary_offsets != self.groups.len(), "a summary offset"),
                 ];
                 if let Some((_, what)) = missing.iter().find(|(missing, _)| *missing) {
@@ -1609,9 +1779,25 @@ mod tests {
         }
     }
 
+    fn flight_info() -> FlightInfo {
+        FlightInfo::new("1-abc", "realtime", 7, "seed = 7\n".into())
+    }
+
+    fn controller_info() -> ControllerInfo {
+        ControllerInfo { generation: 1, program: "dsmndobc".into(), setup: "law = \"dsmndobc\"\n".into() }
+    }
+
+    /// A monitor log with its metadata records, as the monitor begins one.
+    fn monitor_log(path: &Path) -> FlightLog {
+        let mut log = FlightLog::with_chunk_seconds(path, Source::Monitor, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
+        log.metadata(FLIGHT_METADATA, flight_info().to_entries());
+        log.metadata(&controller_metadata(1), controller_info().to_entries());
+        log
+    }
+
     /// A finished monitor log of [`SMALL_TICKS`] ticks in chunks of [`SMALL_CHUNK_TICKS`].
     fn small_log(path: &Path) -> Vec<u8> {
-        let mut log = FlightLog::with_chunk_seconds(path, Source::Monitor, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
+        let mut log = monitor_log(path);
         log_ticks(&mut log, 0..SMALL_TICKS);
         log.finish().expect("finished");
         let bytes = std::fs::read(path).expect("written");
@@ -1645,7 +1831,10 @@ mod tests {
         assert!(record.partial.is_none(), "the intact log is whole");
         assert_eq!(record.ledger.len() as u64, SMALL_TICKS);
         let summary = mcap::Summary::read(&good).expect("the summary reads").expect("there is one");
-        assert_eq!(summary.chunk_indexes.len() as u64, SMALL_TICKS / SMALL_CHUNK_TICKS, "a chunk per {SMALL_CHUNK_TICKS} ticks");
+        // The metadata records close the chunk of the schemas and channels: it holds no message.
+        let message_chunks = summary.chunk_indexes.iter().filter(|c| !c.message_index_offsets.is_empty()).count();
+        assert_eq!(summary.chunk_indexes.len(), message_chunks + 1, "the first chunk holds the declarations alone");
+        assert_eq!(message_chunks as u64, SMALL_TICKS / SMALL_CHUNK_TICKS, "a chunk per {SMALL_CHUNK_TICKS} ticks");
         let mut accepted = Vec::new();
         for pattern in [0xa5u8, 0x01, 0x80] {
             for at in 0..good.len() {
@@ -1671,7 +1860,9 @@ mod tests {
         let good = small_log(&temp("cuts"));
         let named = Path::new("cut.mcap");
         let summary = mcap::Summary::read(&good).expect("the summary reads").expect("there is one");
-        let chunk_ends: Vec<usize> = summary.chunk_indexes.iter().map(|c| (c.chunk_start_offset + c.chunk_length) as usize).collect();
+        // The chunks of messages (the first holds only the declarations: the metadata closed it).
+        let message_chunks: Vec<_> = summary.chunk_indexes.iter().filter(|c| !c.message_index_offsets.is_empty()).collect();
+        let chunk_ends: Vec<usize> = message_chunks.iter().map(|c| (c.chunk_start_offset + c.chunk_length) as usize).collect();
         // The data section ends with the data end record, 13 bytes before the summary.
         let data_end = mcap::read::footer(&good).expect("footer").summary_start as usize - 13;
         let full = parse(named, &good).expect("whole");
@@ -1711,7 +1902,7 @@ mod tests {
         let partial = at_a_chunk_end.partial.expect("partial");
         assert!(partial.why.starts_with("cut inside"), "{}", partial.why);
         // Right after a chunk and its message indexes: the writer stopped between chunks.
-        let between = summary.chunk_indexes[1].chunk_start_offset as usize;
+        let between = message_chunks[1].chunk_start_offset as usize;
         let partial = parse(named, &good[..between]).expect("partial").partial.expect("partial");
         assert_eq!(partial.why, "the writer did not finish (the log ends inside the data section)");
         assert_eq!(partial.last_tick, Some(SMALL_CHUNK_TICKS - 1));
@@ -1722,7 +1913,7 @@ mod tests {
     #[test]
     fn a_log_whose_writer_died_reads_up_to_its_last_closed_chunk() {
         let path = temp("died");
-        let mut log = FlightLog::with_chunk_seconds(&path, Source::Monitor, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
+        let mut log = monitor_log(&path);
         log_ticks(&mut log, 0..25);
         // Killed: no destructor runs, so the writer neither flushes nor finishes.
         std::mem::forget(log);
@@ -1733,6 +1924,9 @@ mod tests {
         assert_eq!(record.ledger.len(), 20);
         assert_eq!(record.truth.len(), 20);
         assert!(partial.why.starts_with("the writer did not finish"), "{}", partial.why);
+        // What reproduces the flight is written before its first message, and stays.
+        assert_eq!(FlightInfo::of(&record), Ok(Some(flight_info())));
+        assert_eq!(ControllerInfo::all(&record), Ok(vec![controller_info()]));
         let mut zeros = bytes.clone();
         zeros.extend_from_slice(&[0; 4096]);
         let power_cut = parse(&path, &zeros).expect("a partial log reads");

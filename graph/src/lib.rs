@@ -6,7 +6,9 @@
 //!   and the rules that end a run; [`metrics`]: tracking and observer figures.
 //! - [`channels`]: the graph's channels; [`roles`]: the plant, observer and controller
 //!   processes, each a loop over its runtime endpoint; [`monitor`]: the monitor process.
-//! - [`flight_log`]: the MCAP flight log; [`trajectory`]: the per-tick CSV.
+//! - [`replay`]: a flight re-run in process from its log.
+//! - [`flight_log`]: the MCAP flight log; [`trajectory`]: the per-tick CSV; [`version`]: the
+//!   program that writes them.
 
 pub mod channels;
 pub mod config;
@@ -14,9 +16,11 @@ pub mod flight_log;
 pub mod inprocess;
 pub mod metrics;
 pub mod monitor;
+pub mod replay;
 pub mod roles;
 pub mod scenario;
 pub mod trajectory;
+pub mod version;
 
 pub use config::{Config, ConfigError};
 pub use inprocess::{run_batch, run_inprocess, run_inprocess_with_swaps, Divergence, Job, LawChange, RunError, RunOutcome, TickRecord};

@@ -24,7 +24,9 @@ use runtime::wire::{Flag, Header};
 use serde::{Deserialize, Serialize};
 
 use crate::channels::{Truth, COMMAND, ESTIMATE, SENSORS, TRUTH};
-use crate::flight_log::{FinishedTick, FlightLog, FlightLogError, Source};
+use crate::flight_log::{
+    controller_metadata, ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightLogError, Source, FLIGHT_METADATA,
+};
 use crate::metrics::{tracking_errors, TrackedErrors, TrackingMetrics};
 use crate::trajectory;
 
@@ -177,6 +179,27 @@ struct Monitor {
     /// Every planned fault of the flight, by tick, to log at its tick; the next one to log.
     planned_faults: Vec<(String, Fault)>,
     next_planned: usize,
+    /// Where the supervisor writes each controller's setup and program.
+    run_dir: std::path::PathBuf,
+    /// The generations whose record ([`ControllerInfo`]) the log has.
+    described: Vec<u64>,
+}
+
+/// The file beside `controller-N.toml` naming what ran with it: a law, or `exec PATH ARGS`.
+pub fn program_file(run_dir: &Path, generation: u64) -> std::path::PathBuf {
+    run_dir.join(format!("controller-{generation}.program"))
+}
+
+/// The record of controller `generation` from the files the supervisor wrote before it started.
+fn controller_info(run_dir: &Path, generation: u64) -> ControllerInfo {
+    let read = |path: std::path::PathBuf| {
+        std::fs::read_to_string(&path).unwrap_or_else(|e| format!("unknown (cannot read {}: {e})", path.display()))
+    };
+    ControllerInfo {
+        generation,
+        program: read(program_file(run_dir, generation)),
+        setup: read(run_dir.join(format!("controller-{generation}.toml"))),
+    }
 }
 
 impl Monitor {
@@ -480,6 +503,12 @@ pub fn segment_files(segment: u32) -> [String; 3] {
 pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, MonitorError> {
     let ports = Ports::open(args)?;
     let mut monitor = Monitor::create(&args.run_dir, own)?;
+    if let Some(log) = &mut monitor.flight_log {
+        // What reproduces the flight, before its first message (`kestrel replay`).
+        let seed = crate::Config::from_file(&args.config)?.seed;
+        let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
+        log.metadata(FLIGHT_METADATA, FlightInfo::new(&args.run_id, args.mode.name(), seed, config).to_entries());
+    }
     monitor.faults = FaultSchedule::new(&args.faults);
     let start = std::time::Instant::now();
     let mut last_status = start;
@@ -539,6 +568,8 @@ impl Monitor {
                 planned
             },
             next_planned: 0,
+            run_dir: run_dir.to_path_buf(),
+            described: Vec::with_capacity(16),
         })
     }
 
@@ -617,6 +648,13 @@ impl Monitor {
         while let Some((header, message)) = ports.commands.try_receive()? {
             if !header.is_warmup() {
                 if let Some(log) = &mut self.flight_log {
+                    if !self.described.contains(&header.generation) {
+                        self.described.push(header.generation);
+                        log.metadata(
+                            &controller_metadata(header.generation),
+                            controller_info(&self.run_dir, header.generation).to_entries(),
+                        );
+                    }
                     log.command(&header, &message)
                 }
                 self.slot(header.tick).store_command(header, message);
@@ -670,6 +708,8 @@ pub enum MonitorError {
     FlightLog(#[from] FlightLogError),
     #[error("cannot write {path}: {source}")]
     Io { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Config(#[from] crate::ConfigError),
 }
 
 impl MonitorError {

@@ -9,7 +9,7 @@ use std::path::Path;
 use anyhow::Context;
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use graph::channels::Truth;
-use graph::flight_log::{FlightLog, Source};
+use graph::flight_log::{FlightInfo, FlightLog, Source, FLIGHT_METADATA};
 use graph::{trajectory, Config, TickRecord};
 use runtime::wire::Header;
 
@@ -59,9 +59,18 @@ impl Recorder {
             None => None,
         };
         let ticks = config.scenario().ticks(config.plant.dt);
+        let flight_log = match flight_log {
+            Some(path) => {
+                let mut log = FlightLog::create(path, Source::InProcess)?;
+                let info = FlightInfo::new("sim", "inprocess", config.seed, config.to_toml());
+                log.metadata(FLIGHT_METADATA, info.to_entries());
+                Some(log)
+            }
+            None => None,
+        };
         Ok(Self {
             csv,
-            flight_log: flight_log.map(|path| FlightLog::create(path, Source::InProcess)).transpose()?,
+            flight_log,
             applied_filter_state: [0.0; 4],
             plot,
             decimation: (ticks / PLOT_POINTS as u64).max(1),

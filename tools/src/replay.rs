@@ -1,148 +1,315 @@
-//! `kestrel replay RUN`: a flight re-simulated in this process from its records, bit for bit.
+//! `kestrel replay RUN`: a flight re-run in this process from its log (`graph::replay`).
 //!
-//! The plant is deterministic given its seed and the thrusts it applied (docs/model.md §4, §13:
-//! the wind and the sensor noise are drawn from seeded streams that no command touches), and
-//! the flight log holds, in every `sensors[k+1]`, the thrusts the plant applied over step k —
-//! the active controller's, a held one, the safe command, whatever the flight's timing made of
-//! it. So the replay builds the plant from the run's resolved `config.toml`, applies the logged
-//! thrusts tick by tick, and sets every truth sample it produces against the logged one and its
-//! digest against the flight's. A realtime flight with misses, swaps, failovers and faults
-//! replays exactly; a log that is partial (its monitor died, a crash) replays as far as it goes.
+//! - `kestrel replay RUN`: the plant, the observer and every controller generation re-run
+//!   with the flight's timing; prints `bit-exact: truth digest D equals the flight's` or the
+//!   first tick and value that differ (exit 1). A log written by another program version is
+//!   replayed with a warning naming both; a partial log replays as far as it goes.
+//! - `kestrel replay RUN --controller LAW [--config F]`: the same wind, noise and timing (the
+//!   ticks missed or held stay so) with another law or other gains; writes a run directory
+//!   with the usual report and a comparison with the flight.
+//! - `kestrel replay RUN --open-loop --controller LAW [--config F]`: the law alone on the logged
+//!   sensors and estimates, its commands set against the ones the plant applied (exit 1 when
+//!   any tick differs): what a user runs before merging a controller change.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context};
 use clap::Args;
-use graph::flight_log::{FlightRecord, TruthJson};
-use graph::inprocess::build_plant;
+use controller::wire::Estimate;
+use controller::LawKind;
+use graph::flight_log::{ControllerInfo, EventJson, FinishedTick, FlightInfo, FlightLog, FlightRecord, Source, FLIGHT_METADATA};
+use graph::replay::{Applied, Pattern, ReplayOutcome, Substitute};
 use graph::Config;
-use runtime::wire::Header;
+use runtime::ledger::Stage;
 
 use crate::exit::{bad_input, failure, Exit};
-use crate::flight::FlightReport;
+use crate::flight::{FlightReport, Outcome};
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
     /// The run directory `kestrel fly` wrote (`runs/<run-id>`).
     pub run: PathBuf,
+    /// Replay with this law in every controller's place (dsmndobc, pd or smc): a
+    /// counterfactual, or with --open-loop a regression check.
+    #[arg(long, value_parser = parse_law)]
+    pub controller: Option<LawKind>,
+    /// Take the controller gains from this configuration file's `[controller]` section (the
+    /// plant, wind and seed stay the flight's); with --controller, or alone for the flight's laws.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// No plant: the logged sensors and estimates go to the controller alone, and its commands
+    /// are set against the applied ones. Needs --controller.
+    #[arg(long)]
+    pub open_loop: bool,
+    /// Where a counterfactual's run directory goes (default `RUN/replay-<law>`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
-/// What a replay found.
+fn parse_law(text: &str) -> Result<LawKind, String> {
+    LawKind::parse(text).ok_or_else(|| "expected dsmndobc, pd or smc".to_string())
+}
+
+/// A run directory's flight, read back for replay.
+pub struct Flight {
+    pub dir: PathBuf,
+    pub log: FlightRecord,
+    pub info: FlightInfo,
+    pub config: Config,
+    /// `report.json`, if the supervisor wrote it.
+    pub report: Option<FlightReport>,
+}
+
+impl Flight {
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        let log_path = dir.join("flight.mcap");
+        if !log_path.exists() {
+            anyhow::bail!("{} has no flight.mcap: is it a run directory of `kestrel fly`?", dir.display());
+        }
+        let log = graph::flight_log::read(&log_path).with_context(|| format!("cannot replay {}", log_path.display()))?;
+        let info = FlightInfo::of(&log).map_err(|e| anyhow!("{}: {e}", log_path.display()))?.ok_or_else(|| {
+            anyhow!(
+                "{} has no {FLIGHT_METADATA:?} metadata record (written before Kestrel's logs carried their configuration): it cannot be replayed",
+                log_path.display()
+            )
+        })?;
+        let config = Config::from_toml(&info.config, &format!("the configuration in {}", log_path.display()))?;
+        let report_path = dir.join("report.json");
+        let report = report_path.exists().then(|| FlightReport::read(&report_path)).transpose()?;
+        Ok(Flight { dir: dir.to_path_buf(), log, info, config, report })
+    }
+
+    /// The timing of the flight, as far as the log holds it.
+    pub fn pattern(&self) -> anyhow::Result<Pattern> {
+        Ok(Pattern::of(&self.log, self.report.as_ref().and_then(|r| r.plant.as_ref()).map(|p| p.ticks))?)
+    }
+}
+
+/// A warning when this program is not the one that wrote the log `info` describes.
+pub fn version_warning(info: &FlightInfo) -> Option<String> {
+    let this = graph::version::program();
+    (info.version != graph::version::VERSION || info.commit != graph::version::COMMIT).then(|| {
+        format!(
+            "warning: the flight was logged by kestrel {} and is replayed by kestrel {this}: a replay is bit-exact only with the program that flew",
+            info.program()
+        )
+    })
+}
+
+pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
+    if args.open_loop && args.controller.is_none() {
+        return Err(failure(Exit::BadInput, "--open-loop needs --controller LAW: the law whose commands are set against the flight's"));
+    }
+    let flight = Flight::load(&args.run).map_err(bad_input)?;
+    if let Some(warning) = version_warning(&flight.info) {
+        eprintln!("{warning}");
+    }
+    let pattern = flight.pattern().map_err(bad_input)?;
+    if let Some(short) = &pattern.short {
+        println!("partial: {short}");
+    }
+    let gains = match &args.config {
+        Some(path) => Config::from_file(path).map_err(|e| bad_input(anyhow::Error::from(e)))?.controller,
+        None => flight.config.controller,
+    };
+    match (args.controller, args.open_loop) {
+        (Some(law), true) => open_loop(&flight, &pattern, &Substitute { law, gains }),
+        (Some(law), false) => counterfactual(&flight, &pattern, &Substitute { law, gains }, args.out.as_deref()),
+        (None, _) if args.config.is_some() => {
+            Err(failure(Exit::BadInput, "--config takes the gains of a counterfactual: name its law with --controller LAW"))
+        }
+        (None, _) => faithful(&flight),
+    }
+}
+
+/// What a faithful replay found.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Replay {
+pub struct Verdict {
     /// Ticks replayed.
     pub ticks: u64,
     /// The truth digest of the replayed ticks.
     pub truth_digest: String,
     /// The flight's (its plant's report), if it has one.
     pub flight_digest: Option<String>,
-    /// The first tick whose truth differs from the logged one, and how.
+    /// The first tick at which the replay differs from the log (truth, estimate or command), and how.
     pub first_difference: Option<(u64, String)>,
     /// Why the replay stops before the flight's end, if it does.
     pub short: Option<String>,
 }
 
-pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
-    let replay = replay(&args.run)?;
-    if let Some(short) = &replay.short {
-        println!("partial: {short}");
-    }
-    match (&replay.first_difference, &replay.flight_digest) {
-        (Some((tick, how)), _) => {
-            return Err(failure(Exit::Failed, format!("DIFFERS from the flight at tick {tick}: {how}")));
-        }
-        (None, _) if replay.short.is_some() => println!(
-            "bit-exact: the {} ticks the log holds replay to the logged truth (truth digest {} over them)",
-            replay.ticks, replay.truth_digest
-        ),
-        (None, Some(flight)) if *flight == replay.truth_digest => {
-            println!("bit-exact: truth digest {} equals the flight's ({} ticks)", replay.truth_digest, replay.ticks)
-        }
-        (None, flight) => {
-            return Err(failure(
-                Exit::Failed,
-                format!(
-                    "every logged truth sample replays, but the truth digest {} differs from the flight's {}",
-                    replay.truth_digest,
-                    flight.as_deref().unwrap_or("(none: the plant gave no report)")
-                ),
-            ));
-        }
-    }
-    Ok(())
-}
-
-/// Replay the flight of run directory `run`.
-pub fn replay(run: &Path) -> anyhow::Result<Replay> {
-    let report_path = run.join("report.json");
-    let report = FlightReport::read(&report_path).map_err(bad_input)?;
-    let config = Config::from_file(&run.join("config.toml"))
-        .with_context(|| format!("the run's configuration, in {}", run.display()))
-        .map_err(bad_input)?;
-    let log_path = run.join("flight.mcap");
-    let log = graph::flight_log::read(&log_path).with_context(|| format!("cannot replay {}", log_path.display())).map_err(bad_input)?;
-    let scenario = config.scenario();
-    let mut plant = build_plant(&config, &scenario).map_err(|e| anyhow!("the run's plant: {e}"))?;
-    let flight_ticks = report.plant.as_ref().map(|p| p.ticks);
-    let (ticks, short) = replayable_ticks(&log, flight_ticks);
-    let applied = applied_thrusts(&log, ticks);
-    let mut replayed = Vec::with_capacity(ticks as usize);
-    for k in 0..ticks {
-        let sample = plant.sample().map_err(|e| anyhow!("tick {k}: {e}"))?;
-        let header = Header { tick: sample.tick, sim_time: sample.time, ..Header::default() };
-        replayed.push(TruthJson::of(&header, &graph::channels::Truth::of(&sample)));
-        // The thrusts of the last tick are in the STOP, which the log does not keep: they
-        // change no truth sample of the flight.
-        plant.apply(&applied.get(k as usize).copied().unwrap_or([0.0; 4]));
-    }
-    let logged: Vec<TruthJson> = log.truth.iter().filter(|t| t.header.tick < ticks).copied().collect();
-    let first_difference = crate::report::first_difference(&logged, &replayed).or_else(|| {
-        (logged.len() < replayed.len()).then(|| {
-            let tick = logged.len() as u64;
-            (tick, format!("the log has no truth of tick {tick} (dropped by the monitor)"))
-        })
-    });
-    Ok(Replay {
-        ticks,
-        truth_digest: plant.truth_digest().hex(),
-        flight_digest: report.plant.as_ref().map(|p| p.truth_digest.clone()),
-        first_difference,
-        short,
+/// Replay `flight` with its own configuration and laws and set everything against its log.
+pub fn verdict(flight: &Flight) -> anyhow::Result<Verdict> {
+    let pattern = flight.pattern()?;
+    let replay = graph::replay::replay(&flight.config, &flight.log, &pattern, None, |_| {})?;
+    let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.ticks).copied().collect();
+    let truth_difference = crate::report::first_difference(&logged, &replay.truth);
+    Ok(Verdict {
+        ticks: replay.ticks,
+        truth_digest: replay.truth_digest.hex(),
+        flight_digest: flight.report.as_ref().and_then(|r| r.plant.as_ref()).map(|p| p.truth_digest.clone()),
+        first_difference: [truth_difference, replay.first_difference].into_iter().flatten().min_by_key(|(tick, _)| *tick),
+        short: pattern.short,
     })
 }
 
-/// How many ticks the log lets us replay: the flight's, unless the log ends earlier (partial)
-/// or lacks the thrusts of a tick (a `sensors` sample the monitor dropped).
-fn replayable_ticks(log: &FlightRecord, flight_ticks: Option<u64>) -> (u64, Option<String>) {
-    let logged_ticks = log.truth.iter().map(|t| t.header.tick + 1).max().unwrap_or(0);
-    let mut ticks = flight_ticks.unwrap_or(logged_ticks).min(logged_ticks);
-    let mut short = match (&log.partial, flight_ticks) {
-        (Some(partial), _) => Some(format!("the log ends at tick {} ({})", ticks.saturating_sub(1), partial.why)),
-        (None, None) => Some(format!("the plant gave no report; the log holds {logged_ticks} ticks")),
-        (None, Some(flown)) if logged_ticks < flown => Some(format!("the log holds {logged_ticks} of the {flown} ticks flown")),
-        _ => None,
-    };
-    // sensors[k+1] carries the thrusts over step k: each tick but the last needs its successor's.
-    let mut present = vec![false; ticks as usize + 1];
-    for s in &log.sensors {
-        if let Some(slot) = present.get_mut(s.header.tick as usize) {
-            *slot = true;
+/// `kestrel replay RUN`.
+fn faithful(flight: &Flight) -> anyhow::Result<()> {
+    let v = verdict(flight)?;
+    let digest = &v.truth_digest;
+    match (&v.first_difference, &v.flight_digest) {
+        (Some((tick, how)), _) => Err(failure(Exit::Failed, format!("DIFFERS from the flight at tick {tick}: {how}"))),
+        (None, _) if v.short.is_some() => {
+            println!("bit-exact: the {} ticks the log holds replay to the logged truth (truth digest {digest} over them)", v.ticks);
+            Ok(())
         }
+        (None, Some(flown)) if flown == digest => {
+            println!("bit-exact: truth digest {digest} equals the flight's ({} ticks)", v.ticks);
+            Ok(())
+        }
+        (None, flown) => Err(failure(
+            Exit::Failed,
+            format!(
+                "every logged sample replays, but the truth digest {digest} differs from the flight's {}",
+                flown.as_deref().unwrap_or("(none: the plant gave no report)")
+            ),
+        )),
     }
-    if let Some(k) = (1..ticks).find(|&k| !present[k as usize]) {
-        short = Some(format!("the log lacks sensors[{k}] (the monitor dropped it), which holds the thrusts over tick {}", k - 1));
-        ticks = k;
-    }
-    (ticks, short)
 }
 
-/// The thrusts applied over each tick k < `ticks` - 1, from `sensors[k+1]`.
-fn applied_thrusts(log: &FlightRecord, ticks: u64) -> Vec<[f64; 4]> {
-    let mut applied = vec![[0.0; 4]; ticks as usize];
-    for s in &log.sensors {
-        if let Some(k) = s.header.tick.checked_sub(1).filter(|k| *k < ticks) {
-            applied[k as usize] = s.applied_thrusts.to_array();
+/// `kestrel replay RUN --open-loop --controller LAW`.
+fn open_loop(flight: &Flight, pattern: &Pattern, substitute: &Substitute) -> anyhow::Result<()> {
+    let result = graph::replay::open_loop(&flight.log, pattern, substitute)?;
+    println!(
+        "open loop: {} on the logged sensors and estimates of {} ticks; {} ticks compared (the plant applied a command on time), {} differing",
+        substitute.law.name(),
+        pattern.ticks,
+        result.compared,
+        result.differing
+    );
+    match &result.first {
+        None => {
+            println!("0 differing ticks: {} gives the commands the flight applied, bit for bit", substitute.law.name());
+            Ok(())
         }
+        Some((tick, how)) => Err(failure(
+            Exit::Failed,
+            format!(
+                "{} differing ticks; largest thrust difference {:.6} N; first differing tick {tick}: {how}",
+                result.differing, result.largest_difference
+            ),
+        )),
     }
-    applied
+}
+
+/// `kestrel replay RUN --controller LAW`: the counterfactual's run directory, its report and
+/// the comparison.
+fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, out: Option<&Path>) -> anyhow::Result<()> {
+    let original = flight.report.clone().ok_or_else(|| {
+        bad_input(anyhow!("{} has no report.json: a counterfactual's report is the flight's with its own figures", flight.dir.display()))
+    })?;
+    let law = substitute.law;
+    let dir = out.map(Path::to_path_buf).unwrap_or_else(|| flight.dir.join(format!("replay-{}", law.name())));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let config = Config { controller: substitute.gains, ..flight.config.clone() };
+    let config_text = config.to_toml();
+    std::fs::write(dir.join("config.toml"), &config_text).with_context(|| format!("cannot write {}", dir.join("config.toml").display()))?;
+    let run_id = format!("{}-replay-{}", flight.info.run_id, law.name());
+    let log_path = dir.join("flight.mcap");
+    let mut log = FlightLog::create(&log_path, Source::Monitor)?;
+    log.metadata(
+        FLIGHT_METADATA,
+        FlightInfo::new(&run_id, &format!("replay of {}", flight.info.mode), config.seed, config_text).to_entries(),
+    );
+    for g in &pattern.generations {
+        let setup = controller::ControllerSetup { law, gains: substitute.gains, ..g.setup };
+        let info = ControllerInfo { generation: g.generation, program: law.name().into(), setup: setup.to_toml() };
+        log.metadata(&graph::flight_log::controller_metadata(g.generation), info.to_entries());
+    }
+    let rows: std::collections::HashMap<u64, bool> = flight.log.ledger.iter().map(|r| (r.tick, r.platform_miss)).collect();
+    let mut events: Vec<&EventJson> = flight.log.events.iter().collect();
+    events.sort_by_key(|e| e.tick);
+    let mut next_event = 0;
+    let mut any_applied = false;
+    let no_latency = [0u64; Stage::COUNT];
+    let replay: ReplayOutcome = graph::replay::replay(&flight.config, &flight.log, pattern, Some(substitute), |t| {
+        log.sensors(&t.header, t.sensors);
+        log.truth(&t.header, &graph::channels::Truth::of(t.sample));
+        if let Some(disturbance) = t.estimate {
+            log.estimate(&t.header, &Estimate { disturbance });
+        }
+        for (generation, command) in t.commands {
+            log.command(&runtime::wire::Header { generation: *generation, ..t.header }, command);
+        }
+        any_applied |= matches!(t.how, Applied::Served(_));
+        while let Some(event) = events.get(next_event).filter(|e| e.tick <= t.header.tick) {
+            log.logged_event(event);
+            next_event += 1;
+        }
+        log.finished_tick(&FinishedTick {
+            tick: t.header.tick,
+            sim_time: Some(t.header.sim_time),
+            missed: !matches!(t.how, Applied::Served(_)),
+            platform_miss: rows.get(&t.header.tick).copied().unwrap_or(false),
+            applied_generation: match t.how {
+                Applied::Served(g) => Some(g),
+                _ => None,
+            },
+            tracked: any_applied && (!t.sample.on_ground || t.header.tick == 0),
+            saturated: t.applied.saturated != 0,
+            latency_ns: &no_latency,
+        });
+    })?;
+    log.finish()?;
+    let mut plant = original.plant.clone();
+    if let Some(p) = &mut plant {
+        p.ticks = replay.ticks;
+        p.truth_digest = replay.truth_digest.hex();
+        p.command_digest = replay.command_digest.hex();
+        p.divergence = replay.divergence.clone();
+        p.pid = std::process::id();
+    }
+    let report = FlightReport {
+        run_id: run_id.clone(),
+        controller: law.name().into(),
+        supervisor_pid: std::process::id(),
+        deaths: Vec::new(),
+        unhandled_deaths: 0,
+        plant,
+        observer: None,
+        controller_process: None,
+        controllers: Vec::new(),
+        monitor: None,
+        placement: Default::default(),
+        namespace_leftovers: Vec::new(),
+        monitor_segments: Vec::new(),
+        outcome: if replay.divergence.is_some() { Outcome::Diverged } else { Outcome::Completed },
+        ..original
+    };
+    crate::report::write_replayed_report(&dir, report)?;
+    println!(
+        "counterfactual: {} in every controller's place, on the flight's wind, noise and timing: {} ticks{}",
+        law.name(),
+        replay.ticks,
+        replay.divergence.as_ref().map_or(String::new(), |d| format!(", diverged at tick {} ({})", d.tick, d.cause))
+    );
+    println!("run directory: {}", dir.display());
+    crate::report::compare_runs(&flight.dir, &dir, Some(&dir.join("compare")))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_log_of_another_version_or_commit_is_named_with_this_one() {
+        let this = FlightInfo::new("r", "lockstep", 1, String::new());
+        assert_eq!(version_warning(&this), None);
+        let older = FlightInfo { version: "0.0.9".into(), commit: "0123456789abcdef".into(), ..this.clone() };
+        let warning = version_warning(&older).expect("a warning");
+        assert!(warning.contains("kestrel 0.0.9 (commit 0123456789abcdef)"), "{warning}");
+        assert!(warning.contains(&graph::version::program()), "{warning}");
+        let other_commit = FlightInfo { commit: "fedcba".into(), ..this };
+        assert!(version_warning(&other_commit).is_some());
+    }
 }

@@ -508,10 +508,23 @@ fn write(path: &Path, text: &str) -> anyhow::Result<()> {
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     match (args.compare, args.runs.as_slice()) {
         (false, [dir]) => report(dir, args.out.as_deref()),
-        (true, [a, b]) => compare(a, b, args.out.as_deref()),
+        (true, [a, b]) => compare_runs(a, b, args.out.as_deref()),
         (false, _) => bail!("kestrel report takes one run directory; to set two side by side: kestrel report --compare RUN_A RUN_B"),
         (true, _) => bail!("--compare takes two run directories: kestrel report --compare RUN_A RUN_B"),
     }
+}
+
+/// Write `report.json` and `report.txt` of a run made in process (a `kestrel replay`
+/// counterfactual) whose flight log is written: the monitor's figures are the log's, as
+/// `kestrel report` rebuilds them; then its plots and page, as `kestrel report` makes them.
+pub fn write_replayed_report(dir: &Path, mut report: FlightReport) -> anyhow::Result<()> {
+    let path = dir.join("report.json");
+    write(&path, &(serde_json::to_string_pretty(&report)? + "\n"))?;
+    let run = Run::load(dir)?;
+    report.monitor = Some(run.log_monitor());
+    write(&path, &(serde_json::to_string_pretty(&report)? + "\n"))?;
+    write(&dir.join("report.txt"), &crate::flight::text::render(&report))?;
+    self::report(dir, None)
 }
 
 fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
@@ -682,7 +695,8 @@ fn compare_tables(a: &Run, b: &Run) -> Vec<Table> {
     vec![runs, tracking, ledger]
 }
 
-fn compare(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+/// `kestrel report --compare RUN_A RUN_B` (`out`: where the plots and pages go).
+pub fn compare_runs(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     let a = Run::load(dir_a)?;
     let b = Run::load(dir_b)?;
     let out = out.map(Path::to_path_buf).unwrap_or_else(|| dir_a.join(format!("compare-{}", b.name)));

@@ -1,22 +1,31 @@
-//! `kestrel replay`: a flight re-simulated from its records reproduces its truth bit for bit —
-//! a realtime flight with misses forced by a stall, a swap and a standby; a lockstep flight
-//! with a controller killed and a failover; a log cut short by its monitor's death — and a
-//! replay under another configuration names the first tick that differs.
+//! `kestrel replay`: a flight re-run from its log reproduces it bit for bit — a realtime flight
+//! with misses forced by a stall, a swap and a standby; a lockstep flight with a controller
+//! killed and a failover; a log cut short by its monitor's death — a replay under another seed
+//! names the first tick that differs; the recorded law on the logged streams gives the applied
+//! commands and another law names where it departs; a counterfactual keeps the flight's timing.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 
 use kestrel::flight::{EventKind, FlightReport};
+use kestrel::replay::{verdict, Flight};
 
 fn run_dir(report: &FlightReport, dir: &Path) -> PathBuf {
     dir.join(&report.run_id)
 }
 
-/// `kestrel replay RUN`: its exit code and what it printed.
-fn replay(run: &Path) -> (Option<i32>, String) {
-    let output = common::kestrel(&["replay", run.to_str().expect("utf-8")]);
+/// `kestrel replay RUN ARGS`: its exit code and what it printed.
+fn replay(run: &Path, args: &[&str]) -> (Option<i32>, String) {
+    let mut all = vec!["replay", run.to_str().expect("utf-8")];
+    all.extend_from_slice(args);
+    let output = common::kestrel(&all);
     (output.status.code(), format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr)))
+}
+
+/// The ticks a flight log's ledger says were missed.
+fn missed_ticks(log: &Path) -> Vec<u64> {
+    graph::flight_log::read(log).expect("the log reads").ledger.iter().filter(|r| r.missed).map(|r| r.tick).collect()
 }
 
 #[test]
@@ -32,40 +41,63 @@ fn a_realtime_flight_with_misses_a_swap_and_a_standby_replays_bit_for_bit() {
     assert!(plant.misses > 0, "{plant:?}");
     assert!(report.events.iter().any(|e| e.kind == EventKind::Swap || e.kind == EventKind::Rollback), "{:?}", report.events);
     let run = run_dir(&report, &dir);
-    let replayed = kestrel::replay::replay(&run).expect("replays");
+    let flight = Flight::load(&run).expect("loads");
+    // The log carries what reproduces the flight: its configuration, seed and program.
+    assert_eq!(flight.info.seed, report.seed);
+    assert_eq!(flight.info.version, graph::version::VERSION);
+    assert_eq!(flight.info.config, std::fs::read_to_string(run.join("config.toml")).expect("config.toml"));
+    let replayed = verdict(&flight).expect("replays");
     assert_eq!(replayed.first_difference, None);
     assert_eq!((replayed.ticks, replayed.short.as_deref()), (4000, None));
     assert_eq!(replayed.truth_digest, plant.truth_digest);
-    let (code, said) = replay(&run);
+    let (code, said) = replay(&run, &[]);
     assert_eq!(code, Some(0), "{said}");
     assert!(said.contains(&format!("bit-exact: truth digest {} equals the flight's", plant.truth_digest)), "{said}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
-fn a_lockstep_failover_replays_and_another_configuration_names_the_first_difference() {
+fn the_recorded_law_gives_the_applied_commands_and_another_law_a_counterfactual() {
+    let dir = common::temp_dir("replay-open-loop");
+    let report = common::fly(&["--duration", "3", "--priority", "none", "--fault", "1.5s:stall:controller:3ms"], &dir);
+    let run = run_dir(&report, &dir);
+    let (code, said) = replay(&run, &["--open-loop", "--controller", "dsmndobc"]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("0 differing ticks"), "{said}");
+    let (code, said) = replay(&run, &["--open-loop", "--controller", "pd"]);
+    assert_eq!(code, Some(1), "{said}");
+    assert!(said.contains("first differing tick"), "{said}");
+    // The counterfactual: smc on the same wind, noise and timing.
+    let (code, said) = replay(&run, &["--controller", "smc"]);
+    assert_eq!(code, Some(0), "{said}");
+    let counterfactual = run.join("replay-smc");
+    let compare = std::fs::read_to_string(counterfactual.join("compare").join("compare.txt")).expect("the comparison is written");
+    assert!(compare.contains("truth digests DIFFER"), "{compare}");
+    let replayed = FlightReport::read(&counterfactual.join("report.json")).expect("the counterfactual's report");
+    assert_eq!((replayed.controller.as_str(), replayed.ticks()), ("smc", 3000));
+    // The ticks the flight missed are missed in the counterfactual too.
+    assert_eq!(missed_ticks(&counterfactual.join("flight.mcap")), missed_ticks(&run.join("flight.mcap")));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_lockstep_failover_replays_and_another_seed_names_the_first_difference() {
     let dir = common::temp_dir("replay-lockstep");
     let report = common::fly(&["--mode", "lockstep", "--duration", "3", "--standby", "pd", "--fault", "1500:kill:controller"], &dir);
-    assert!(report.plant.as_ref().and_then(|p| p.failover).is_some(), "{report:?}");
+    let failover = report.plant.as_ref().and_then(|p| p.failover).expect("a failover");
     let run = run_dir(&report, &dir);
-    let (code, said) = replay(&run);
+    let (code, said) = replay(&run, &[]);
     assert_eq!(code, Some(0), "{said}");
     assert!(said.contains("bit-exact"), "{said}");
-    // The same records under another seed: the wind differs from the first tick on.
-    let config = std::fs::read_to_string(run.join("config.toml")).expect("config.toml");
-    let reseeded: String = config
-        .lines()
-        .map(|line| if line.starts_with("seed =") { "seed = 99".to_string() } else { line.to_string() })
-        .collect::<Vec<_>>()
-        .join("\n");
-    assert_ne!(reseeded, config, "the run's configuration names its seed");
-    std::fs::write(run.join("config.toml"), reseeded).expect("write");
-    let replayed = kestrel::replay::replay(&run).expect("replays");
-    let (tick, how) = replayed.first_difference.clone().expect("a difference");
-    assert!(tick < 10, "the wind differs at once: tick {tick}: {how}");
-    let (code, said) = replay(&run);
+    // dsmndobc in every generation's place gives the commands applied until the pd standby took over.
+    let (code, said) = replay(&run, &["--open-loop", "--controller", "dsmndobc"]);
     assert_eq!(code, Some(1), "{said}");
-    assert!(said.contains(&format!("DIFFERS from the flight at tick {tick}")), "{said}");
+    assert!(said.contains(&format!("first differing tick {}:", failover.tick)), "failover at {}: {said}", failover.tick);
+    // The same log under another seed: the wind differs from the first ticks on.
+    let mut flight = Flight::load(&run).expect("loads");
+    flight.config.seed = 99;
+    let (tick, how) = verdict(&flight).expect("replays").first_difference.expect("a difference");
+    assert!(tick < 10, "the wind differs at once: tick {tick}: {how}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -75,20 +107,26 @@ fn a_log_cut_short_replays_as_far_as_it_goes() {
     let report = common::fly(&["--mode", "lockstep", "--duration", "3", "--fault", "1s:kill:monitor"], &dir);
     assert!(report.monitor_segments.len() >= 2, "{:?}", report.monitor_segments);
     let run = run_dir(&report, &dir);
-    let replayed = kestrel::replay::replay(&run).expect("replays");
+    let replayed = verdict(&Flight::load(&run).expect("loads")).expect("replays");
     assert_eq!(replayed.first_difference, None);
     assert!(replayed.short.is_some() && replayed.ticks > 0 && replayed.ticks < 3000, "{replayed:?}");
-    let (code, said) = replay(&run);
+    let (code, said) = replay(&run, &[]);
     assert_eq!(code, Some(0), "{said}");
     assert!(said.contains("partial:") && said.contains("bit-exact"), "{said}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
-fn a_directory_that_is_not_a_run_gets_one_message() {
+fn bad_input_gets_one_message() {
     let dir = common::temp_dir("replay-nothing");
-    let (code, said) = replay(&dir);
+    let (code, said) = replay(&dir, &[]);
     assert_eq!(code, Some(2), "{said}");
-    assert!(said.contains("report.json"), "{said}");
+    assert!(said.contains("flight.mcap"), "{said}");
+    let (code, said) = replay(&dir, &["--open-loop"]);
+    assert_eq!(code, Some(2), "{said}");
+    assert!(said.contains("--open-loop needs --controller"), "{said}");
+    let (code, said) = replay(&dir, &["--controller", "lqr"]);
+    assert_eq!(code, Some(2), "{said}");
+    assert!(said.contains("--controller \"lqr\"") && said.contains("dsmndobc, pd or smc"), "{said}");
     let _ = std::fs::remove_dir_all(&dir);
 }

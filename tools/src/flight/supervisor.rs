@@ -368,7 +368,8 @@ impl Supervisor<'_> {
     }
 
     /// Write the setup of controller `generation` running `program` from `config`: what it
-    /// builds itself from (an executable of one's own is told the flight's law).
+    /// builds itself from (an executable of one's own is told the flight's law), and beside it
+    /// what the program is.
     fn write_setup(&self, generation: u64, program: &Program, config: &Config) -> anyhow::Result<PathBuf> {
         let path = self.run_dir.join(format!("controller-{generation}.toml"));
         let law = match program {
@@ -376,6 +377,10 @@ impl Supervisor<'_> {
             Program::Exec(_) => self.plan.law,
         };
         std::fs::write(&path, config.controller_setup(law).to_toml()).with_context(|| format!("cannot write {}", path.display()))?;
+        // What ran with the setup, for the flight log's record of the generation (an executable
+        // of one's own is not its setup's law; `kestrel replay` takes its commands as logged).
+        let program_path = graph::monitor::program_file(&self.run_dir, generation);
+        std::fs::write(&program_path, program.describe()).with_context(|| format!("cannot write {}", program_path.display()))?;
         Ok(path)
     }
 

@@ -1,0 +1,432 @@
+//! A flight re-run in this process from its log (docs/architecture.md §11, "Replay"): the plant
+//! built from the log's configuration and seed, the observer and every controller generation
+//! stepped on the ticks the processes stepped them, and at every tick the command the flight's
+//! plant applied — a generation's on time, the held one after a miss, the safe command — chosen
+//! by the log's deadline ledger and acknowledgements. The processes' timing is thus taken from
+//! the log and everything else is recomputed, so a realtime flight, misses, swaps, failovers and
+//! faults included, replays bit for bit; and the same pattern can carry another law
+//! ([`Substitute`]) for a counterfactual, or drive the controllers alone on the logged sensors
+//! and estimates ([`open_loop`]).
+//!
+//! Why each generation's ticks come from the log: a controller process steps on every estimate
+//! that reaches it, in order, and keeps its own state; a shadow or a standby adopts the applied
+//! shared state before each step until the plant's acknowledgement makes it the active one
+//! (`roles::controller`). A held command leaves the active controller's state where its late
+//! step put it, which is why the replay steps it there too.
+
+use std::collections::{BTreeMap, HashMap};
+
+use controller::wire::{CommandMessage, Sensors};
+use controller::{Controller, ControllerConfig, ControllerSetup, LawKind};
+use plant::{Digest, Plant, StepSample};
+use runtime::pipeline::FIRST_GENERATION;
+use runtime::protocol::AckKind;
+use runtime::wire::Header;
+
+use crate::channels::Truth;
+use crate::config::Config;
+use crate::flight_log::{CommandJson, ControllerInfo, FlightRecord, LedgerJson, TruthJson};
+use crate::inprocess::{build_observer, build_plant, Divergence, RunRules};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("the log cannot be replayed: {0}")]
+    Unreplayable(String),
+    #[error("the log's configuration: {0}")]
+    Config(#[from] crate::ConfigError),
+    #[error("the setup of controller generation {generation}: {reason}")]
+    Setup { generation: u64, reason: String },
+    #[error(transparent)]
+    Run(#[from] crate::RunError),
+}
+
+/// What the plant applied over a tick, as the ledger says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Applied {
+    /// The command of this generation, on time.
+    Served(u64),
+    /// No command on time: the previous one held.
+    Held,
+    /// No command on time after the allowed misses, no standby: the safe command.
+    Safe,
+}
+
+/// One controller generation as the flight ran it.
+#[derive(Debug, Clone)]
+pub struct Generation {
+    pub generation: u64,
+    /// A law's name, or `exec PATH ARGS`.
+    pub program: String,
+    /// The law and gains it was set up with.
+    pub setup: ControllerSetup,
+    /// The law it ran, when it is a built-in one (an executable's commands are taken as logged).
+    pub law: Option<LawKind>,
+    /// The plant's acknowledgement that made it the active one (swap or failover), at this tick.
+    pub activated_at: Option<u64>,
+}
+
+impl Generation {
+    /// It follows the applied state (a shadow or standby) when it steps tick `tick`: the first
+    /// generation is active from the start; any other until the tick after its activation (the
+    /// acknowledgement reaches it before the next estimate).
+    fn follows_at(&self, tick: u64) -> bool {
+        self.generation != FIRST_GENERATION && self.activated_at.is_none_or(|at| tick <= at)
+    }
+}
+
+/// The flight's timing as its log holds it: what the plant applied at each tick, and which
+/// ticks each process stepped.
+#[derive(Debug, Clone)]
+pub struct Pattern {
+    /// Ticks the log lets replay.
+    pub ticks: u64,
+    pub applied: Vec<Applied>,
+    /// The observer published `estimate[k]`.
+    pub observer_steps: Vec<bool>,
+    pub generations: Vec<Generation>,
+    /// The logged commands, by (tick, generation).
+    pub commands: HashMap<(u64, u64), CommandJson>,
+    /// Why the log does not let the whole flight replay, if it does not.
+    pub short: Option<String>,
+}
+
+impl Pattern {
+    /// The pattern of `log`, whose flight ran `flight_ticks` ticks (the plant's report; None
+    /// when there is none), with each generation's record.
+    pub fn of(log: &FlightRecord, flight_ticks: Option<u64>) -> Result<Self, ReplayError> {
+        let infos = ControllerInfo::all(log).map_err(ReplayError::Unreplayable)?;
+        let mut ledger: BTreeMap<u64, &LedgerJson> = BTreeMap::new();
+        for row in &log.ledger {
+            ledger.insert(row.tick, row);
+        }
+        let logged_ticks = log.truth.iter().map(|t| t.header.tick + 1).max().unwrap_or(0);
+        let mut ticks = flight_ticks.unwrap_or(logged_ticks).min(logged_ticks);
+        let mut short = match (&log.partial, flight_ticks) {
+            (Some(partial), _) => Some(format!("the log ends at tick {} ({})", ticks.saturating_sub(1), partial.why)),
+            (None, None) => Some(format!("the plant gave no report; the log holds {logged_ticks} ticks")),
+            (None, Some(flown)) if logged_ticks < flown => Some(format!("the log holds {logged_ticks} of the {flown} ticks flown")),
+            _ => None,
+        };
+        if let Some(k) = (0..ticks).find(|k| !ledger.contains_key(k)) {
+            short = Some(format!("the log has no ledger row of tick {k} (the monitor did not finish it)"));
+            ticks = k;
+        }
+        let safe_starts: Vec<u64> =
+            log.events.iter().filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::SafeCommand)).map(|e| e.tick).collect();
+        let mut applied = Vec::with_capacity(ticks as usize);
+        let mut on_safe = false;
+        for k in 0..ticks {
+            let row = ledger[&k];
+            applied.push(match row.applied_generation {
+                Some(generation) if !row.missed => {
+                    on_safe = false;
+                    Applied::Served(generation)
+                }
+                _ => {
+                    on_safe |= safe_starts.contains(&k);
+                    if on_safe {
+                        Applied::Safe
+                    } else {
+                        Applied::Held
+                    }
+                }
+            });
+        }
+        let mut observer_steps = vec![false; ticks as usize];
+        for e in &log.estimate {
+            if let Some(step) = observer_steps.get_mut(e.header.tick as usize) {
+                *step = true;
+            }
+        }
+        let commands: HashMap<(u64, u64), CommandJson> =
+            log.command.iter().filter(|c| c.header.tick < ticks).map(|c| ((c.header.tick, c.header.generation), *c)).collect();
+        let mut generations = Vec::with_capacity(infos.len());
+        for info in infos {
+            let setup: ControllerSetup = toml::from_str(&info.setup)
+                .map_err(|e| ReplayError::Setup { generation: info.generation, reason: format!("not a controller setup: {e}") })?;
+            let law = LawKind::parse(info.program.trim());
+            let activated_at = log
+                .events
+                .iter()
+                .filter(|e| e.generation == info.generation && AckKind::try_from(e.kind).is_ok_and(AckKind::activates))
+                .map(|e| e.tick)
+                .min();
+            generations.push(Generation {
+                generation: info.generation,
+                program: info.program.trim().to_string(),
+                setup,
+                law,
+                activated_at,
+            });
+        }
+        for (k, a) in applied.iter().enumerate() {
+            if let Applied::Served(g) = a {
+                if !generations.iter().any(|x| x.generation == *g) {
+                    return Err(ReplayError::Unreplayable(format!(
+                        "the plant applied generation {g}'s command at tick {k}, and the log has no record of generation {g}"
+                    )));
+                }
+            }
+        }
+        Ok(Pattern { ticks, applied, observer_steps, generations, commands, short })
+    }
+}
+
+/// Another law, or other gains, in every generation's place: a counterfactual of the flight.
+#[derive(Debug, Clone, Copy)]
+pub struct Substitute {
+    pub law: LawKind,
+    pub gains: ControllerConfig,
+}
+
+/// One replayed tick, for a recorder.
+pub struct ReplayTick<'a> {
+    pub header: Header,
+    pub sample: &'a StepSample,
+    pub sensors: &'a Sensors,
+    /// The observer's estimate, if it stepped at this tick.
+    pub estimate: Option<[f64; 4]>,
+    /// Every generation's command of this tick, in generation order.
+    pub commands: &'a [(u64, CommandMessage)],
+    /// What the plant applied over the step, and why.
+    pub applied: &'a CommandMessage,
+    pub how: Applied,
+}
+
+/// What a replay found.
+#[derive(Debug, Clone)]
+pub struct ReplayOutcome {
+    /// Ticks replayed.
+    pub ticks: u64,
+    /// Every replayed truth sample, as the log writes it.
+    pub truth: Vec<TruthJson>,
+    pub truth_digest: Digest,
+    pub command_digest: Digest,
+    /// A counterfactual diverged (docs/model.md §14) before the pattern ended.
+    pub divergence: Option<Divergence>,
+    /// The first tick at which a replayed estimate or command differs from the logged one, and
+    /// how (a faithful replay only).
+    pub first_difference: Option<(u64, String)>,
+}
+
+/// The value that differs first between two lists of floats, bit for bit.
+fn differing(names: &[&str], logged: &[f64], replayed: &[f64]) -> Option<String> {
+    let i = logged.iter().zip(replayed).position(|(a, b)| a.to_bits() != b.to_bits())?;
+    Some(format!("{} is {:?} in the flight and {:?} in the replay", names[i], logged[i], replayed[i]))
+}
+
+const THRUSTS: [&str; 8] = ["T1", "T2", "T3", "T4", "filter roll", "filter roll rate", "filter pitch", "filter pitch rate"];
+
+/// A command's thrusts and shared state, the values that decide what the plant does.
+fn command_values(thrusts: &[f64; 4], filter_state: &[f64; 4]) -> [f64; 8] {
+    let mut v = [0.0; 8];
+    v[..4].copy_from_slice(thrusts);
+    v[4..].copy_from_slice(filter_state);
+    v
+}
+
+/// The logged command of `json` as the wire carries it.
+pub fn command_message(json: &CommandJson) -> CommandMessage {
+    let f = &json.filter_state;
+    CommandMessage::from_command(
+        &json.to_command(),
+        &controller::SharedState::from_array(&[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]),
+    )
+}
+
+/// The controller of each generation: its law (or the substitute), or None for one whose
+/// commands are taken as logged.
+fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option<Controller>> {
+    pattern
+        .generations
+        .iter()
+        .map(|g| match substitute {
+            Some(s) => Some(ControllerSetup { gains: s.gains, ..g.setup }.controller_with(s.law)),
+            None => g.law.map(|law| g.setup.controller_with(law)),
+        })
+        .collect()
+}
+
+/// Re-run the flight of `log` (`config` its configuration) with the timing of `pattern`,
+/// calling `record` at every tick. Without a substitute, every recomputed estimate and command
+/// is set against the logged one; with one, the run ends early where it diverges.
+pub fn replay(
+    config: &Config,
+    log: &FlightRecord,
+    pattern: &Pattern,
+    substitute: Option<&Substitute>,
+    mut record: impl FnMut(&ReplayTick),
+) -> Result<ReplayOutcome, ReplayError> {
+    let scenario = config.scenario();
+    let mut plant: Plant = build_plant(config, &scenario)?;
+    let mut observer = build_observer(config);
+    let mut controllers = controllers(pattern, substitute);
+    let mut rules = RunRules::new(config, &scenario);
+    let estimates: HashMap<u64, [f64; 4]> = log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
+    let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
+    let mut last_command: Option<CommandMessage> = None;
+    let mut applied_filter_state = [0.0; 4];
+    let mut estimate = [0.0; 4];
+    let mut truth = Vec::with_capacity(pattern.ticks as usize);
+    let mut first_difference: Option<(u64, String)> = None;
+    let mut divergence = None;
+    let mut commands: Vec<(u64, CommandMessage)> = Vec::with_capacity(pattern.generations.len());
+    let mut differs = |tick: u64, how: String| {
+        if first_difference.is_none() {
+            first_difference = Some((tick, how));
+        }
+    };
+    let mut tick = 0;
+    while tick < pattern.ticks {
+        if substitute.is_some() {
+            if let Some(diverged) = rules.check_state(&plant) {
+                divergence = Some(diverged);
+                break;
+            }
+        }
+        let sample = plant.sample().map_err(crate::RunError::from)?;
+        let header = Header { tick, sim_time: sample.time, ..Header::default() };
+        truth.push(TruthJson::of(&header, &Truth::of(&sample)));
+        let sensors = Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts, applied_filter_state };
+        let stepped = pattern.observer_steps[tick as usize];
+        if stepped {
+            estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+            if substitute.is_none() {
+                if let Some(logged) = estimates.get(&tick) {
+                    if let Some(how) = differing(&["d_hat z", "d_hat phi", "d_hat theta", "d_hat psi"], logged, &estimate) {
+                        differs(tick, format!("the observer's estimate: {how}"));
+                    }
+                }
+            }
+        }
+        commands.clear();
+        for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
+            let Some(logged) = pattern.commands.get(&(tick, g.generation)) else { continue };
+            let command = match controller {
+                Some(controller) => {
+                    if g.follows_at(tick) && tick > 0 {
+                        controller.set_shared_state(&sensors.applied_shared_state());
+                    }
+                    let command = controller.step(sample.time, &sample.measured, &estimate);
+                    let message = CommandMessage::from_command(&command, &controller.shared_state());
+                    // A command a `nan` fault poisoned is logged non-finite: it was refused,
+                    // which the ledger says; there is nothing to set it against.
+                    let poisoned = !logged.thrusts.to_array().iter().all(|t| t.is_finite());
+                    if substitute.is_none() && !poisoned {
+                        let f = &logged.filter_state;
+                        let logged_values =
+                            command_values(&logged.thrusts.to_array(), &[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]);
+                        if let Some(how) = differing(&THRUSTS, &logged_values, &command_values(&message.thrusts, &message.filter_state)) {
+                            differs(tick, format!("the command of generation {} ({}): {how}", g.generation, g.program));
+                        }
+                    }
+                    message
+                }
+                None => command_message(logged),
+            };
+            commands.push((g.generation, command));
+        }
+        let how = pattern.applied[tick as usize];
+        let applied = match how {
+            Applied::Served(generation) => {
+                let Some((_, command)) = commands.iter().find(|(g, _)| *g == generation) else {
+                    return Err(ReplayError::Unreplayable(format!(
+                        "the plant applied generation {generation}'s command at tick {tick}, which the log does not hold"
+                    )));
+                };
+                last_command = Some(*command);
+                *command
+            }
+            // Before any command, the plant holds the hover thrusts it started with.
+            Applied::Held => last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() }),
+            Applied::Safe => {
+                let base = last_command.unwrap_or_default();
+                CommandMessage { thrusts: [safe_thrust; 4], saturated: 0, ..base }
+            }
+        };
+        record(&ReplayTick {
+            header,
+            sample: &sample,
+            sensors: &sensors,
+            estimate: stepped.then_some(estimate),
+            commands: &commands,
+            applied: &applied,
+            how,
+        });
+        if substitute.is_some() {
+            if let Some(diverged) = rules.check(&sample, &applied.to_command()) {
+                divergence = Some(diverged);
+                break;
+            }
+        }
+        plant.apply(&applied.thrusts);
+        applied_filter_state = applied.filter_state;
+        rules.after_apply(&plant);
+        tick += 1;
+    }
+    Ok(ReplayOutcome {
+        ticks: tick,
+        truth,
+        truth_digest: plant.truth_digest(),
+        command_digest: plant.command_digest(),
+        divergence,
+        first_difference,
+    })
+}
+
+/// What a controller did on the logged streams alone, against what the flight applied.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpenLoop {
+    /// Ticks at which the plant applied a generation's command on time: the ones compared.
+    pub compared: u64,
+    /// Of them, those where the law's command differs from the applied one.
+    pub differing: u64,
+    /// The largest thrust difference, N.
+    pub largest_difference: f64,
+    /// The first differing tick, and how.
+    pub first: Option<(u64, String)>,
+}
+
+/// Drive `substitute`'s law, in every generation's place and on the ticks it stepped, with the
+/// logged sensors and estimates (no plant), and set its commands against the commands the
+/// plant applied on time.
+pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute) -> Result<OpenLoop, ReplayError> {
+    let sensors: HashMap<u64, &crate::flight_log::SensorsJson> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
+    let estimates: HashMap<u64, [f64; 4]> = log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
+    let mut controllers = controllers(pattern, Some(substitute));
+    let mut result = OpenLoop { compared: 0, differing: 0, largest_difference: 0.0, first: None };
+    for tick in 0..pattern.ticks {
+        let Some(s) = sensors.get(&tick) else {
+            return Err(ReplayError::Unreplayable(format!("the log lacks sensors[{tick}]")));
+        };
+        let measured = plant::State::from_array(&s.measured.to_array());
+        let f = &s.applied_filter_state;
+        let applied_state = controller::SharedState::from_array(&[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]);
+        for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
+            let Some(logged) = pattern.commands.get(&(tick, g.generation)) else { continue };
+            let Some(controller) = controller else { continue };
+            let Some(estimate) = estimates.get(&tick) else {
+                return Err(ReplayError::Unreplayable(format!(
+                    "the log lacks estimate[{tick}], which generation {} stepped on",
+                    g.generation
+                )));
+            };
+            if g.follows_at(tick) && tick > 0 {
+                controller.set_shared_state(&applied_state);
+            }
+            let command = controller.step(s.header.sim_time.0, &measured, estimate);
+            if pattern.applied[tick as usize] != Applied::Served(g.generation) {
+                continue;
+            }
+            result.compared += 1;
+            let logged_thrusts = logged.thrusts.to_array();
+            if let Some(how) = differing(&THRUSTS[..4], &logged_thrusts, &command.thrusts) {
+                result.differing += 1;
+                let largest = logged_thrusts.iter().zip(&command.thrusts).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                result.largest_difference = result.largest_difference.max(largest);
+                result.first.get_or_insert((tick, how));
+            }
+        }
+    }
+    Ok(result)
+}
