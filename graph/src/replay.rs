@@ -387,6 +387,30 @@ pub struct OpenLoop {
     pub first: Option<(u64, String)>,
 }
 
+/// Set each tick's command of `commands` (None: the controller gave none) against the command
+/// the plant applied on time at that tick, if it applied one.
+pub fn against_applied(pattern: &Pattern, mut commands: impl FnMut(u64, u64) -> Option<[f64; 4]>) -> OpenLoop {
+    let mut result = OpenLoop { compared: 0, differing: 0, largest_difference: 0.0, first: None };
+    for (tick, how) in (0..pattern.ticks).zip(&pattern.applied) {
+        let Applied::Served(generation) = *how else { continue };
+        let Some(logged) = pattern.commands.get(&(tick, generation)) else { continue };
+        let logged_thrusts = logged.thrusts.to_array();
+        result.compared += 1;
+        let Some(thrusts) = commands(tick, generation) else {
+            result.differing += 1;
+            result.first.get_or_insert((tick, "no command".into()));
+            continue;
+        };
+        if let Some(how) = differing(&THRUSTS[..4], &logged_thrusts, &thrusts) {
+            result.differing += 1;
+            let largest = logged_thrusts.iter().zip(&thrusts).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            result.largest_difference = result.largest_difference.max(largest);
+            result.first.get_or_insert((tick, how));
+        }
+    }
+    result
+}
+
 /// Drive `substitute`'s law, in every generation's place and on the ticks it stepped, with the
 /// logged sensors and estimates (no plant), and set its commands against the commands the
 /// plant applied on time.
@@ -394,7 +418,7 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
     let sensors: HashMap<u64, &crate::flight_log::SensorsJson> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
     let estimates: HashMap<u64, [f64; 4]> = log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
     let mut controllers = controllers(pattern, Some(substitute));
-    let mut result = OpenLoop { compared: 0, differing: 0, largest_difference: 0.0, first: None };
+    let mut computed: HashMap<(u64, u64), [f64; 4]> = HashMap::with_capacity(pattern.ticks as usize);
     for tick in 0..pattern.ticks {
         let Some(s) = sensors.get(&tick) else {
             return Err(ReplayError::Unreplayable(format!("the log lacks sensors[{tick}]")));
@@ -403,7 +427,9 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
         let f = &s.applied_filter_state;
         let applied_state = controller::SharedState::from_array(&[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]);
         for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
-            let Some(logged) = pattern.commands.get(&(tick, g.generation)) else { continue };
+            if !pattern.commands.contains_key(&(tick, g.generation)) {
+                continue;
+            }
             let Some(controller) = controller else { continue };
             let Some(estimate) = estimates.get(&tick) else {
                 return Err(ReplayError::Unreplayable(format!(
@@ -414,19 +440,8 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
             if g.follows_at(tick) && tick > 0 {
                 controller.set_shared_state(&applied_state);
             }
-            let command = controller.step(s.header.sim_time.0, &measured, estimate);
-            if pattern.applied[tick as usize] != Applied::Served(g.generation) {
-                continue;
-            }
-            result.compared += 1;
-            let logged_thrusts = logged.thrusts.to_array();
-            if let Some(how) = differing(&THRUSTS[..4], &logged_thrusts, &command.thrusts) {
-                result.differing += 1;
-                let largest = logged_thrusts.iter().zip(&command.thrusts).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-                result.largest_difference = result.largest_difference.max(largest);
-                result.first.get_or_insert((tick, how));
-            }
+            computed.insert((tick, g.generation), controller.step(s.header.sim_time.0, &measured, estimate).thrusts);
         }
     }
-    Ok(result)
+    Ok(against_applied(pattern, |tick, generation| computed.get(&(tick, generation)).copied()))
 }

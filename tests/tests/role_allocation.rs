@@ -133,7 +133,7 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let ticks = std::thread::scope(|scope| {
         let (observer_args, ready) = (args(&config_path, 0, false), ready_tx.clone());
-        let observer = scope.spawn(move || run_observer(&observer_args, |_| ready.send(()).unwrap()).expect("observer runs"));
+        let observer = scope.spawn(move || run_observer(&observer_args, None, |_| ready.send(()).unwrap()).expect("observer runs"));
         let (controller_args, ready) = (args(&active_setup, 1, false), ready_tx.clone());
         let controller = scope.spawn(move || run_controller(&controller_args, |_| ready.send(()).unwrap()).expect("controller runs"));
         // A standby following the applied state: the shadow's per-tick path too.
@@ -143,7 +143,7 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         for _ in 0..3 {
             ready_rx.recv().unwrap();
         }
-        let plant_args = PlantArgs { switches: Vec::new(), standby: Some(2) };
+        let plant_args = PlantArgs { standby: Some(2), ..PlantArgs::default() };
         let plant = PlantRole::new(&args(&config_path, 0, false), &plant_args).expect("plant builds").run(|_| {}).expect("plant runs");
         observer.join().unwrap();
         controller.join().unwrap();

@@ -507,6 +507,7 @@ fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Res
         live: false,
         handle_signals: false,
         faults: Vec::new(),
+        play: None,
     })?;
     let run_directory = flight.run_dir().to_path_buf();
     // On a thread of its own: the supervisor applies its placement (a core, a policy) to the

@@ -235,6 +235,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         live: std::io::stderr().is_terminal(),
         handle_signals: true,
         faults,
+        play: None,
     })
 }
 

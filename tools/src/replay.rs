@@ -41,7 +41,15 @@ pub struct ReplayArgs {
     /// are set against the applied ones. Needs --controller.
     #[arg(long)]
     pub open_loop: bool,
-    /// Where a counterfactual's run directory goes (default `RUN/replay-<law>`).
+    /// With --open-loop: a controller program of one's own in the law's place, run as the
+    /// one controller of a lockstep flight that plays the recorded sensors and estimates.
+    #[arg(long, value_name = "PATH", conflicts_with = "controller")]
+    pub exec: Option<PathBuf>,
+    /// An argument for the --exec program (repeatable).
+    #[arg(long = "exec-arg", value_name = "ARG", allow_hyphen_values = true, requires = "exec")]
+    pub exec_args: Vec<String>,
+    /// Where a counterfactual's run directory goes (default `RUN/replay-<law>`), or with
+    /// --exec the played flight's (default `RUN/open-loop`).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -97,10 +105,27 @@ pub fn version_warning(info: &FlightInfo) -> Option<String> {
 }
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
-    if args.open_loop && args.controller.is_none() {
-        return Err(failure(Exit::BadInput, "--open-loop needs --controller LAW: the law whose commands are set against the flight's"));
+    if args.open_loop && args.controller.is_none() && args.exec.is_none() {
+        return Err(failure(
+            Exit::BadInput,
+            "--open-loop needs --controller LAW or --exec PATH: the controller whose commands are set against the flight's",
+        ));
     }
+    if args.exec.is_some() && !args.open_loop {
+        return Err(failure(Exit::BadInput, "--exec PATH is for --open-loop: kestrel replay RUN --open-loop --exec PATH"));
+    }
+    let exec = match &args.exec {
+        Some(path) => {
+            let mut argv =
+                vec![crate::fly::resolve_executable("--exec", &path.display().to_string()).map_err(bad_input)?.display().to_string()];
+            argv.extend(args.exec_args.iter().cloned());
+            Some(argv)
+        }
+        None => None,
+    };
+    let reading = std::time::Instant::now();
     let flight = Flight::load(&args.run).map_err(bad_input)?;
+    let read_seconds = reading.elapsed().as_secs_f64();
     if let Some(warning) = version_warning(&flight.info) {
         eprintln!("{warning}");
     }
@@ -112,13 +137,16 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         Some(path) => Config::from_file(path).map_err(|e| bad_input(anyhow::Error::from(e)))?.controller,
         None => flight.config.controller,
     };
+    if let Some(argv) = exec {
+        return open_loop_exec(&flight, &pattern, argv, args.out.as_deref());
+    }
     match (args.controller, args.open_loop) {
         (Some(law), true) => open_loop(&flight, &pattern, &Substitute { law, gains }),
         (Some(law), false) => counterfactual(&flight, &pattern, &Substitute { law, gains }, args.out.as_deref()),
         (None, _) if args.config.is_some() => {
             Err(failure(Exit::BadInput, "--config takes the gains of a counterfactual: name its law with --controller LAW"))
         }
-        (None, _) => faithful(&flight),
+        (None, _) => faithful(&flight, read_seconds),
     }
 }
 
@@ -135,12 +163,16 @@ pub struct Verdict {
     pub first_difference: Option<(u64, String)>,
     /// Why the replay stops before the flight's end, if it does.
     pub short: Option<String>,
+    /// How long the replay itself took (the log already read), s.
+    pub seconds: f64,
 }
 
 /// Replay `flight` with its own configuration and laws and set everything against its log.
 pub fn verdict(flight: &Flight) -> anyhow::Result<Verdict> {
+    let started = std::time::Instant::now();
     let pattern = flight.pattern()?;
     let replay = graph::replay::replay(&flight.config, &flight.log, &pattern, None, |_| {})?;
+    let seconds = started.elapsed().as_secs_f64();
     let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.ticks).copied().collect();
     let truth_difference = crate::report::first_difference(&logged, &replay.truth);
     Ok(Verdict {
@@ -149,12 +181,21 @@ pub fn verdict(flight: &Flight) -> anyhow::Result<Verdict> {
         flight_digest: flight.report.as_ref().and_then(|r| r.plant.as_ref()).map(|p| p.truth_digest.clone()),
         first_difference: [truth_difference, replay.first_difference].into_iter().flatten().min_by_key(|(tick, _)| *tick),
         short: pattern.short,
+        seconds,
     })
 }
 
 /// `kestrel replay RUN`.
-fn faithful(flight: &Flight) -> anyhow::Result<()> {
+fn faithful(flight: &Flight, read_seconds: f64) -> anyhow::Result<()> {
     let v = verdict(flight)?;
+    // Wall time, measured around the replay, never inside a step.
+    println!(
+        "replayed {} ticks in {:.1} ms ({:.0} ticks/s), after {:.1} ms reading and checking the log",
+        v.ticks,
+        v.seconds * 1e3,
+        v.ticks as f64 / v.seconds.max(1e-9),
+        read_seconds * 1e3
+    );
     let digest = &v.truth_digest;
     match (&v.first_difference, &v.flight_digest) {
         (Some((tick, how)), _) => Err(failure(Exit::Failed, format!("DIFFERS from the flight at tick {tick}: {how}"))),
@@ -179,16 +220,18 @@ fn faithful(flight: &Flight) -> anyhow::Result<()> {
 /// `kestrel replay RUN --open-loop --controller LAW`.
 fn open_loop(flight: &Flight, pattern: &Pattern, substitute: &Substitute) -> anyhow::Result<()> {
     let result = graph::replay::open_loop(&flight.log, pattern, substitute)?;
+    open_loop_verdict(substitute.law.name(), pattern.ticks, &result)
+}
+
+/// Print what an open-loop comparison found; an error (exit 1) when any tick differs.
+fn open_loop_verdict(name: &str, ticks: u64, result: &graph::replay::OpenLoop) -> anyhow::Result<()> {
     println!(
-        "open loop: {} on the logged sensors and estimates of {} ticks; {} ticks compared (the plant applied a command on time), {} differing",
-        substitute.law.name(),
-        pattern.ticks,
-        result.compared,
-        result.differing
+        "open loop: {name} on the logged sensors and estimates of {ticks} ticks; {} ticks compared (the plant applied a command on time), {} differing",
+        result.compared, result.differing
     );
     match &result.first {
         None => {
-            println!("0 differing ticks: {} gives the commands the flight applied, bit for bit", substitute.law.name());
+            println!("0 differing ticks: {name} gives the commands the flight applied, bit for bit");
             Ok(())
         }
         Some((tick, how)) => Err(failure(
@@ -199,6 +242,53 @@ fn open_loop(flight: &Flight, pattern: &Pattern, substitute: &Substitute) -> any
             ),
         )),
     }
+}
+
+/// `kestrel replay RUN --open-loop --exec PATH`: the program as the one controller of a lockstep
+/// flight whose plant and observer play the recording; its commands against the applied ones.
+fn open_loop_exec(flight: &Flight, pattern: &Pattern, argv: Vec<String>, out: Option<&Path>) -> anyhow::Result<()> {
+    let holes = (0..pattern.ticks).find(|k| !pattern.observer_steps[*k as usize]);
+    if let Some(k) = holes {
+        return Err(bad_input(anyhow!(
+            "the log has no estimate[{k}]: a program cannot be driven through a tick the recorded observer never answered"
+        )));
+    }
+    let root = out.map(Path::to_path_buf).unwrap_or_else(|| flight.dir.join("open-loop"));
+    std::fs::create_dir_all(&root).with_context(|| format!("cannot create {}", root.display()))?;
+    let law = pattern.generations.first().map_or(LawKind::Dsmndobc, |g| g.setup.law);
+    let mut placement = runtime::placement::GraphPlacement::default();
+    // Lockstep has no clock to meet: the normal scheduler.
+    placement.with_priority("none")?;
+    let name = argv.join(" ");
+    let plan = crate::flight::FlightPlan {
+        config: flight.config.clone(),
+        mode: runtime::pipeline::Mode::Lockstep,
+        law,
+        controller: crate::flight::Program::Exec(argv),
+        swaps: Vec::new(),
+        standby: None,
+        restart: false,
+        placement,
+        run_root: root,
+        executable: std::env::current_exe().context("cannot find the kestrel executable")?,
+        live: false,
+        handle_signals: true,
+        faults: Vec::new(),
+        play: Some(graph::roles::Play { log: flight.dir.join("flight.mcap"), ticks: pattern.ticks }),
+    };
+    let played = crate::flight::Flight::prepare(plan)?;
+    let dir = played.run_dir().to_path_buf();
+    let report = played.fly()?;
+    println!("played flight: {} ({:?})", dir.display(), report.outcome);
+    let log = graph::flight_log::read(&dir.join("flight.mcap"))?;
+    let commands: std::collections::HashMap<u64, [f64; 4]> = log
+        .command
+        .iter()
+        .filter(|c| c.header.generation == runtime::pipeline::FIRST_GENERATION)
+        .map(|c| (c.header.tick, c.thrusts.to_array()))
+        .collect();
+    let result = graph::replay::against_applied(pattern, |tick, _| commands.get(&tick).copied());
+    open_loop_verdict(&name, pattern.ticks, &result)
 }
 
 /// `kestrel replay RUN --controller LAW`: the counterfactual's run directory, its report and

@@ -196,6 +196,7 @@ fn lockstep_digest(dir: &Path, wait: WaitStrategy) -> String {
         live: false,
         handle_signals: false,
         faults: Vec::new(),
+        play: None,
     };
     let report = Flight::prepare(plan).expect("prepare").fly().expect("fly");
     assert_eq!(report.unhandled_deaths, 0, "the flight lost a process: {:?}", report.deaths);

@@ -130,3 +130,22 @@ fn bad_input_gets_one_message() {
     assert!(said.contains("--controller \"lqr\"") && said.contains("dsmndobc, pd or smc"), "{said}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_program_of_ones_own_is_driven_from_the_recording_and_gives_the_applied_commands() {
+    let dir = common::temp_dir("replay-exec");
+    let report = common::fly(&["--duration", "2", "--priority", "none", "--controller", "pd", "--fault", "1s:stall:controller:3ms"], &dir);
+    let run = run_dir(&report, &dir);
+    let external = common::sibling("external_pd");
+    let external = external.to_str().expect("utf-8");
+    // examples/external_pd computes the built-in PD law: the commands the flight applied.
+    let (code, said) = replay(&run, &["--open-loop", "--exec", external]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("0 differing ticks"), "{said}");
+    // Against a DSMNDOBC flight it departs, and says where.
+    let dsmndobc = common::fly(&["--mode", "lockstep", "--duration", "1"], &dir);
+    let (code, said) = replay(&run_dir(&dsmndobc, &dir), &["--open-loop", "--exec", external]);
+    assert_eq!(code, Some(1), "{said}");
+    assert!(said.contains("first differing tick 0:"), "{said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

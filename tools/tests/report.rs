@@ -371,13 +371,17 @@ fn a_damaged_flight_log_gets_an_error_naming_the_file_and_the_offset() {
         copy[at] ^= 0x5a;
         copy
     };
+    // The first chunk of messages (the first chunk holds the declarations alone: the metadata
+    // records closed it).
+    let first_with_messages = summary.chunk_indexes.iter().find(|c| !c.message_index_offsets.is_empty()).expect("a chunk of messages");
     let mut mid_chunk = bytes.clone();
-    // Past the header and the schemas, well inside the first compressed chunk.
-    for byte in &mut mid_chunk[4000..4100] {
+    // Well inside it, in its compressed data.
+    let middle = (first_with_messages.chunk_start_offset + first_with_messages.chunk_length / 2) as usize;
+    for byte in &mut mid_chunk[middle..middle + 100] {
         *byte ^= 0x5a;
     }
-    // The first entry of the first chunk's first message index: a log time.
-    let message_index = *summary.chunk_indexes[0].message_index_offsets.values().next().expect("a message index") as usize + 9 + 2 + 4 + 3;
+    // The first entry of its first message index: a log time.
+    let message_index = *first_with_messages.message_index_offsets.values().next().expect("a message index") as usize + 9 + 2 + 4 + 3;
     let cases: [(&str, Vec<u8>); 8] = [
         ("corrupt inside a chunk", mid_chunk),
         ("not an MCAP file", b"t,x,y,z\n0,0,0,2\n".to_vec()),

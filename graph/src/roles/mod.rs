@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 pub use self::controller::run_controller;
 pub use self::observer::{run_observer, ObserverReport};
-pub use self::plant::{PlantArgs, PlantReport, PlantRole, ScheduledSwitch};
+pub use self::plant::{PlantArgs, PlantReport, PlantRole, Play, ScheduledSwitch};
 
 /// A role process that cannot go on.
 #[derive(Debug, thiserror::Error)]
@@ -78,8 +78,12 @@ pub fn run_role_process(role: RoleKind, args: Vec<String>) -> Result<(), RolePro
             runtime::role::say_report(&report);
         }
         RoleKind::Observer => {
-            unexpected(&rest)?;
-            runtime::role::say_report(&run_observer(&args, runtime::role::say_ready)?);
+            let play = match rest.as_slice() {
+                [] => None,
+                [flag, log] if flag == "--play" => Some(std::path::PathBuf::from(log)),
+                _ => return unexpected(&rest),
+            };
+            runtime::role::say_report(&run_observer(&args, play.as_deref(), runtime::role::say_ready)?);
         }
         RoleKind::Controller => {
             unexpected(&rest)?;

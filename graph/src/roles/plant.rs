@@ -33,13 +33,91 @@ pub struct ScheduledSwitch {
     pub tick: u64,
 }
 
-/// The plant's own flags: its scheduled switches and its standby.
+/// The plant's own flags: its scheduled switches and its standby, or the recording it plays.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct PlantArgs {
     /// `--switch GENERATION:TICK`, repeatable.
     pub switches: Vec<ScheduledSwitch>,
     /// `--standby-generation N`.
     pub standby: Option<u64>,
+    /// `--play LOG --play-ticks N`: publish the first N ticks of truth and sensors of a flight
+    /// log instead of simulating (`kestrel replay --open-loop --exec`).
+    pub play: Option<Play>,
+}
+
+/// A recording a plant or an observer plays instead of computing: what a controller of one's
+/// own is driven with in `kestrel replay --open-loop --exec`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Play {
+    /// The flight log.
+    pub log: std::path::PathBuf,
+    /// Its first ticks that are played.
+    pub ticks: u64,
+}
+
+/// The truth and sensors of every tick played, and the digests of what is published and applied.
+struct Played {
+    ticks: Vec<(Truth, Sensors, f64)>,
+    truth_digest: plant::Digest,
+    command_digest: plant::Digest,
+}
+
+impl Played {
+    fn read(play: &Play) -> Result<Self, RoleProcessError> {
+        let log = crate::flight_log::read(&play.log).map_err(|e| RoleProcessError::Flag(format!("--play: {e}")))?;
+        let mut ticks = Vec::with_capacity(play.ticks as usize);
+        let truth: std::collections::HashMap<u64, &crate::flight_log::TruthJson> = log.truth.iter().map(|t| (t.header.tick, t)).collect();
+        let sensors: std::collections::HashMap<u64, &crate::flight_log::SensorsJson> =
+            log.sensors.iter().map(|s| (s.header.tick, s)).collect();
+        for k in 0..play.ticks {
+            let (Some(t), Some(s)) = (truth.get(&k), sensors.get(&k)) else {
+                return Err(RoleProcessError::Flag(format!("--play: {} lacks the truth or the sensors of tick {k}", play.log.display())));
+            };
+            let f = &s.applied_filter_state;
+            let logged_truth = Truth {
+                state: t.state.to_array(),
+                disturbance: t.disturbance_array(),
+                ground_effect: t.ground_effect.0,
+                on_ground: u64::from(t.on_ground),
+            };
+            let logged_sensors = Sensors {
+                measured: s.measured.to_array(),
+                applied_thrusts: s.applied_thrusts.to_array(),
+                applied_filter_state: [f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0],
+            };
+            ticks.push((logged_truth, logged_sensors, t.header.sim_time.0));
+        }
+        Ok(Played { ticks, truth_digest: plant::Digest::new(), command_digest: plant::Digest::new() })
+    }
+
+    /// Tick `tick`'s sample as the plant would have drawn it.
+    fn sample(&mut self, tick: u64) -> Option<(StepSample, Truth, Sensors)> {
+        let &(truth, sensors, time) = self.ticks.get(tick as usize)?;
+        let d = truth.disturbance;
+        self.truth_digest.record_truth(&plant::TruthRecord {
+            tick,
+            time,
+            state: truth.state,
+            disturbance: d,
+            ground_effect: truth.ground_effect,
+            on_ground: truth.on_ground != 0,
+        });
+        let sample = StepSample {
+            tick,
+            time,
+            truth: plant::State::from_array(&truth.state),
+            measured: plant::State::from_array(&sensors.measured),
+            applied_thrusts: sensors.applied_thrusts,
+            disturbance: plant::Disturbance {
+                translational: nalgebra::Vector3::new(d[0], d[1], d[2]),
+                angular: nalgebra::Vector3::new(d[3], d[4], d[5]),
+            },
+            gust: plant::Gust::default(),
+            ground_effect: truth.ground_effect,
+            on_ground: truth.on_ground != 0,
+        };
+        Some((sample, truth, sensors))
+    }
 }
 
 impl PlantArgs {
@@ -51,6 +129,9 @@ impl PlantArgs {
         }
         if let Some(standby) = self.standby {
             args.extend(["--standby-generation".to_string(), standby.to_string()]);
+        }
+        if let Some(play) = &self.play {
+            args.extend(["--play".to_string(), play.log.display().to_string(), "--play-ticks".to_string(), play.ticks.to_string()]);
         }
         args
     }
@@ -69,6 +150,12 @@ impl PlantArgs {
                 }
                 "--standby-generation" => {
                     plant.standby = Some(value.parse().map_err(|_| format!("--standby-generation {value:?}: expected a generation"))?)
+                }
+                "--play" => plant.play = Some(Play { log: value.into(), ticks: plant.play.map_or(0, |p| p.ticks) }),
+                "--play-ticks" => {
+                    let ticks = value.parse().map_err(|_| format!("--play-ticks {value:?}: expected a number of ticks"))?;
+                    let log = plant.play.take().map(|p| p.log).ok_or("--play-ticks follows --play LOG")?;
+                    plant.play = Some(Play { log, ticks });
                 }
                 other => return Err(format!("unexpected argument {other:?} for the plant")),
             }
@@ -146,6 +233,8 @@ pub struct PlantRole {
     previous_receive_ns: u64,
     previous_flags: u64,
     report: PlantReport,
+    /// The recording played instead of the simulation, if any.
+    played: Option<Played>,
 }
 
 impl PlantRole {
@@ -165,6 +254,7 @@ impl PlantRole {
                 return Err(RoleError::Schedule { generation: switch.generation, tick: switch.tick }.into());
             }
         }
+        let played = plant_args.play.as_ref().map(Played::read).transpose()?;
         let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
         Ok(Self {
             endpoint,
@@ -199,7 +289,14 @@ impl PlantRole {
                 ended_on_safe_command: false,
                 pid: std::process::id(),
             },
+            played,
         })
+    }
+
+    /// The tick the flight ends at: the scenario's (earlier after a touchdown), or the
+    /// recording's end.
+    fn end_tick(&self) -> u64 {
+        self.played.as_ref().map_or(self.rules.end_tick(), |p| p.ticks.len() as u64)
     }
 
     /// Announce what the process was granted, warm the chain up, fly until the end tick, a
@@ -211,7 +308,7 @@ impl PlantRole {
             return self.finish(0);
         }
         let mut tick = 0;
-        while tick < self.rules.end_tick() {
+        while tick < self.end_tick() {
             // A stop asked for while the last tick waited (lockstep) is among these.
             let mut stop = self.endpoint.take_requests(&mut self.inbox, tick)?.stop;
             stop |= self.endpoint.hold(&mut self.inbox, tick)?.stop;
@@ -242,11 +339,26 @@ impl PlantRole {
     /// Check the state, draw the tick's sample, publish `truth[k]` then `sensors[k]`. None: the
     /// state diverged before the tick.
     fn sample(&mut self, wake: &Wake) -> Result<Option<StepSample>, RoleProcessError> {
-        if let Some(diverged) = self.rules.check_state(&self.plant) {
-            self.report.divergence = Some(diverged);
-            return Ok(None);
-        }
-        let sample = self.plant.sample().map_err(crate::inprocess::RunError::from)?;
+        let (sample, truth, sensors) = match &mut self.played {
+            Some(played) => {
+                let Some(played) = played.sample(wake.tick) else { return Ok(None) };
+                played
+            }
+            None => {
+                if let Some(diverged) = self.rules.check_state(&self.plant) {
+                    self.report.divergence = Some(diverged);
+                    return Ok(None);
+                }
+                let sample = self.plant.sample().map_err(crate::inprocess::RunError::from)?;
+                let sensors = Sensors {
+                    measured: sample.measured.to_array(),
+                    applied_thrusts: sample.applied_thrusts,
+                    applied_filter_state: self.applied_filter_state,
+                };
+                let truth = Truth::of(&sample);
+                (sample, truth, sensors)
+            }
+        };
         let header = Header {
             tick: wake.tick,
             sim_time: sample.time,
@@ -256,12 +368,7 @@ impl PlantRole {
             previous_receive_ns: self.previous_receive_ns,
             ..Header::default()
         };
-        self.truth.send(header, Truth::of(&sample)).map_err(RoleError::from)?;
-        let sensors = Sensors {
-            measured: sample.measured.to_array(),
-            applied_thrusts: sample.applied_thrusts,
-            applied_filter_state: self.applied_filter_state,
-        };
+        self.truth.send(header, truth).map_err(RoleError::from)?;
         self.endpoint.publish(header, sensors)?;
         Ok(Some(sample))
     }
@@ -333,6 +440,12 @@ impl PlantRole {
     /// Check the divergence rule against the command, then integrate the step with it. False:
     /// the run ends here.
     fn apply(&mut self, sample: &StepSample, command: &CommandMessage) -> bool {
+        if let Some(played) = &mut self.played {
+            // Played: the command goes nowhere; the next tick is the recording's.
+            played.command_digest.record_command(sample.tick, &command.thrusts);
+            self.last_applied = command.thrusts;
+            return true;
+        }
         if let Some(diverged) = self.rules.check(sample, &command.to_command()) {
             self.report.divergence = Some(diverged);
             return false;
@@ -360,8 +473,10 @@ impl PlantRole {
         report.ticks = tick;
         report.runtime_misses = report.misses - report.platform_misses;
         report.ended_on_safe_command = self.on_safe_command;
-        report.truth_digest = self.plant.truth_digest().hex();
-        report.command_digest = self.plant.command_digest().hex();
+        (report.truth_digest, report.command_digest) = match &self.played {
+            Some(played) => (played.truth_digest.hex(), played.command_digest.hex()),
+            None => (self.plant.truth_digest().hex(), self.plant.command_digest().hex()),
+        };
         Ok(self.report)
     }
 }

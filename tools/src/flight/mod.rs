@@ -134,6 +134,9 @@ pub struct FlightPlan {
     pub handle_signals: bool,
     /// Faults to inject (`--fault`), in tick order.
     pub faults: Vec<PlannedFault>,
+    /// Play a recording instead of simulating: the plant publishes its truth and sensors, the
+    /// observer its estimates (`kestrel replay --open-loop --exec`).
+    pub play: Option<graph::roles::Play>,
 }
 
 /// A prepared flight: its run id is taken (its lock held), its run directory exists and its

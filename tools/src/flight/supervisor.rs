@@ -266,9 +266,13 @@ impl Supervisor<'_> {
         let plan = self.plan;
         let monitor = self.monitor_args();
         self.launches.push_back(Launch::Role(Role::Monitor, monitor));
-        self.launches.push_back(Launch::Role(Role::Observer, Vec::new()));
+        let observer = match &plan.play {
+            Some(play) => vec!["--play".to_string(), play.log.display().to_string()],
+            None => Vec::new(),
+        };
+        self.launches.push_back(Launch::Role(Role::Observer, observer));
         self.launches.push_back(Launch::Controller { generation: FIRST_GENERATION, program: plan.controller.clone(), duty: Duty::Active });
-        let mut plant = PlantArgs::default();
+        let mut plant = PlantArgs { play: plan.play.clone(), ..PlantArgs::default() };
         if let Some(standby) = plan.standby {
             let generation = self.take_generation();
             self.launches.push_back(Launch::Controller { generation, program: Program::Law(standby), duty: Duty::Standby });
@@ -379,7 +383,7 @@ impl Supervisor<'_> {
         std::fs::write(&path, config.controller_setup(law).to_toml()).with_context(|| format!("cannot write {}", path.display()))?;
         // What ran with the setup, for the flight log's record of the generation (an executable
         // of one's own is not its setup's law; `kestrel replay` takes its commands as logged).
-        let program_path = graph::monitor::program_file(&self.run_dir, generation);
+        let program_path = graph::monitor::program_file(self.run_dir, generation);
         std::fs::write(&program_path, program.describe()).with_context(|| format!("cannot write {}", program_path.display()))?;
         Ok(path)
     }
