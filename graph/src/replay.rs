@@ -14,7 +14,7 @@
 //! (`roles::controller`). A held command leaves the active controller's state where its late
 //! step put it, which is why the replay steps it there too.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 
 use controller::wire::{CommandMessage, Sensors};
 use controller::{Controller, ControllerConfig, ControllerSetup, LawKind};
@@ -84,8 +84,8 @@ pub struct Pattern {
     /// The observer published `estimate[k]`.
     pub observer_steps: Vec<bool>,
     pub generations: Vec<Generation>,
-    /// The logged commands, by (tick, generation).
-    pub commands: HashMap<(u64, u64), CommandJson>,
+    /// The logged commands, per generation (in `generations` order) and tick.
+    commands: Vec<Vec<Option<CommandJson>>>,
     /// Why the log does not let the whole flight replay, if it does not.
     pub short: Option<String>,
 }
@@ -95,11 +95,13 @@ impl Pattern {
     /// when there is none), with each generation's record.
     pub fn of(log: &FlightRecord, flight_ticks: Option<u64>) -> Result<Self, ReplayError> {
         let infos = ControllerInfo::all(log).map_err(ReplayError::Unreplayable)?;
-        let mut ledger: BTreeMap<u64, &LedgerJson> = BTreeMap::new();
-        for row in &log.ledger {
-            ledger.insert(row.tick, row);
-        }
         let logged_ticks = log.truth.iter().map(|t| t.header.tick + 1).max().unwrap_or(0);
+        let mut ledger: Vec<Option<&LedgerJson>> = vec![None; logged_ticks as usize];
+        for row in &log.ledger {
+            if let Some(slot) = ledger.get_mut(row.tick as usize) {
+                *slot = Some(row);
+            }
+        }
         let mut ticks = flight_ticks.unwrap_or(logged_ticks).min(logged_ticks);
         let mut short = match (&log.partial, flight_ticks) {
             (Some(partial), _) => Some(format!("the log ends at tick {} ({})", ticks.saturating_sub(1), partial.why)),
@@ -107,7 +109,7 @@ impl Pattern {
             (None, Some(flown)) if logged_ticks < flown => Some(format!("the log holds {logged_ticks} of the {flown} ticks flown")),
             _ => None,
         };
-        if let Some(k) = (0..ticks).find(|k| !ledger.contains_key(k)) {
+        if let Some(k) = (0..ticks).find(|k| ledger[*k as usize].is_none()) {
             short = Some(format!("the log has no ledger row of tick {k} (the monitor did not finish it)"));
             ticks = k;
         }
@@ -116,7 +118,7 @@ impl Pattern {
         let mut applied = Vec::with_capacity(ticks as usize);
         let mut on_safe = false;
         for k in 0..ticks {
-            let row = ledger[&k];
+            let row = ledger[k as usize].expect("every tick up to `ticks` has its row");
             applied.push(match row.applied_generation {
                 Some(generation) if !row.missed => {
                     on_safe = false;
@@ -138,8 +140,6 @@ impl Pattern {
                 *step = true;
             }
         }
-        let commands: HashMap<(u64, u64), CommandJson> =
-            log.command.iter().filter(|c| c.header.tick < ticks).map(|c| ((c.header.tick, c.header.generation), *c)).collect();
         let mut generations = Vec::with_capacity(infos.len());
         for info in infos {
             let setup: ControllerSetup = toml::from_str(&info.setup)
@@ -168,7 +168,20 @@ impl Pattern {
                 }
             }
         }
+        // Indexed by tick: the replay looks each up once per tick and generation.
+        let mut commands = vec![vec![None; ticks as usize]; generations.len()];
+        for c in log.command.iter().filter(|c| c.header.tick < ticks) {
+            if let Some(g) = generations.iter().position(|g| g.generation == c.header.generation) {
+                commands[g][c.header.tick as usize] = Some(*c);
+            }
+        }
         Ok(Pattern { ticks, applied, observer_steps, generations, commands, short })
+    }
+
+    /// The logged command of `generation` at `tick`.
+    pub fn command(&self, tick: u64, generation: u64) -> Option<&CommandJson> {
+        let g = self.generations.iter().position(|g| g.generation == generation)?;
+        self.commands[g].get(tick as usize)?.as_ref()
     }
 }
 
@@ -262,7 +275,10 @@ pub fn replay(
     let mut observer = build_observer(config);
     let mut controllers = controllers(pattern, substitute);
     let mut rules = RunRules::new(config, &scenario);
-    let estimates: HashMap<u64, [f64; 4]> = log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
+    let mut estimates: Vec<Option<[f64; 4]>> = vec![None; pattern.ticks as usize];
+    for e in log.estimate.iter().filter(|e| e.header.tick < pattern.ticks) {
+        estimates[e.header.tick as usize] = Some(e.to_array());
+    }
     let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
     let mut last_command: Option<CommandMessage> = None;
     let mut applied_filter_state = [0.0; 4];
@@ -292,7 +308,7 @@ pub fn replay(
         if stepped {
             estimate = observer.update(&sample.measured, &sample.applied_thrusts);
             if substitute.is_none() {
-                if let Some(logged) = estimates.get(&tick) {
+                if let Some(logged) = &estimates[tick as usize] {
                     if let Some(how) = differing(&["d_hat z", "d_hat phi", "d_hat theta", "d_hat psi"], logged, &estimate) {
                         differs(tick, format!("the observer's estimate: {how}"));
                     }
@@ -300,8 +316,8 @@ pub fn replay(
             }
         }
         commands.clear();
-        for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
-            let Some(logged) = pattern.commands.get(&(tick, g.generation)) else { continue };
+        for ((g, controller), logged) in pattern.generations.iter().zip(controllers.iter_mut()).zip(&pattern.commands) {
+            let Some(logged) = &logged[tick as usize] else { continue };
             let command = match controller {
                 Some(controller) => {
                     if g.follows_at(tick) && tick > 0 {
@@ -393,7 +409,7 @@ pub fn against_applied(pattern: &Pattern, mut commands: impl FnMut(u64, u64) -> 
     let mut result = OpenLoop { compared: 0, differing: 0, largest_difference: 0.0, first: None };
     for (tick, how) in (0..pattern.ticks).zip(&pattern.applied) {
         let Applied::Served(generation) = *how else { continue };
-        let Some(logged) = pattern.commands.get(&(tick, generation)) else { continue };
+        let Some(logged) = pattern.command(tick, generation) else { continue };
         let logged_thrusts = logged.thrusts.to_array();
         result.compared += 1;
         let Some(thrusts) = commands(tick, generation) else {
@@ -427,7 +443,7 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
         let f = &s.applied_filter_state;
         let applied_state = controller::SharedState::from_array(&[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]);
         for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
-            if !pattern.commands.contains_key(&(tick, g.generation)) {
+            if pattern.command(tick, g.generation).is_none() {
                 continue;
             }
             let Some(controller) = controller else { continue };
