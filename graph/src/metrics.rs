@@ -2,12 +2,14 @@
 
 use controller::Command;
 use plant::State;
+use serde::{Deserialize, Serialize};
 
 /// The tracked quantities, in report order.
 pub const TRACKED: [&str; 7] = ["z", "phi", "theta", "psi", "x", "y", "position"];
 
-/// E_RMS and E_MAX of one error signal.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// E_RMS and E_MAX of one error signal (serialised whole, so that a run's figures travel
+/// between machines exactly: `kestrel sweep --shard`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ErrorStats {
     sum_of_squares: f64,
     max_abs: f64,
@@ -36,7 +38,7 @@ impl ErrorStats {
 
 /// Tracking errors e = reference - truth (never the measured state) of every tracked channel,
 /// and rotor saturation.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TrackingMetrics {
     pub channels: [ErrorStats; 7],
     pub saturated_ticks: u64,

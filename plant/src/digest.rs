@@ -62,6 +62,11 @@ impl Digest {
     pub fn hex(&self) -> String {
         format!("{:016x}", self.0)
     }
+
+    /// The digest [`Digest::hex`] printed; None for anything else.
+    pub fn from_hex(text: &str) -> Option<Self> {
+        (text.len() == 16 && text.bytes().all(|b| b.is_ascii_hexdigit())).then(|| u64::from_str_radix(text, 16).ok().map(Self)).flatten()
+    }
 }
 
 /// One tick of the truth stream, as the truth digest covers it.

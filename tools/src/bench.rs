@@ -75,6 +75,14 @@ pub struct BenchArgs {
     /// realtime placement's).
     #[arg(long, requires = "faults")]
     pub priority: Option<String>,
+    /// Measure instead `kestrel sim`'s loop against the bare tick, in process, over --duration
+    /// seconds of s1 (pairs in turn); writes inprocess.json.
+    #[arg(long, conflicts_with_all = ["faults", "lockstep"])]
+    pub inprocess: bool,
+    /// Measure instead lockstep flights across processes, ticks per second of wall time over
+    /// --duration seconds of s1; writes lockstep.json.
+    #[arg(long, conflicts_with_all = ["faults", "inprocess"])]
+    pub lockstep: bool,
 }
 
 /// A waiting strategy and placement to measure (docs/architecture.md §5: "other placements and waiting
@@ -1239,6 +1247,16 @@ fn validate(bench: &BenchReport, out: &Path) -> anyhow::Result<()> {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     if args.faults {
         return crate::fault_bench::run(args.trials, args.priority.as_deref(), &args.out);
+    }
+    if args.inprocess || args.lockstep {
+        if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
+            anyhow::bail!("--duration {} is not allowed: expected seconds, more than 0 and at most 3600", args.duration);
+        }
+        return if args.inprocess {
+            crate::loop_bench::inprocess(args.duration, &args.out)
+        } else {
+            crate::loop_bench::lockstep(args.duration, &args.out)
+        };
     }
     let plan = plan(&args)?;
     std::fs::create_dir_all(&plan.out).with_context(|| format!("cannot create --out directory {}", plan.out.display()))?;

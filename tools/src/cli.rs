@@ -110,9 +110,16 @@ fn one_line(error: &clap::Error) -> String {
             format!("{flag} {value:?} is not allowed: expected {allowed}")
         }
         _ => {
+            // clap's message up to its usage, as one line (a missing argument is named on the
+            // line after "were not provided:").
             let rendered = error.render().to_string();
-            let first = rendered.lines().find(|l| !l.trim().is_empty()).unwrap_or_default();
-            first.trim_start_matches("error: ").to_string()
+            let message: Vec<&str> = rendered
+                .lines()
+                .map(str::trim)
+                .skip_while(|l| l.is_empty())
+                .take_while(|l| !l.is_empty() && !l.starts_with("Usage:"))
+                .collect();
+            message.join(" ").trim_start_matches("error: ").to_string()
         }
     }
 }

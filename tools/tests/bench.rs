@@ -217,3 +217,28 @@ fn busy_waiting_reproduces_the_event_driven_lockstep_digest() {
         let _ = std::fs::remove_dir_all(path);
     }
 }
+
+/// `kestrel bench --inprocess` and `--lockstep` measure what they say, and count it: the ticks
+/// of the flight, the pairs taken in turn, the flights flown (their timings are reported, never
+/// asserted).
+#[test]
+fn the_inprocess_and_lockstep_benches_write_their_figures() {
+    let dir = common::temp_dir("bench-loops");
+    let out = dir.to_str().expect("utf-8");
+    let output = common::kestrel(&["bench", "--inprocess", "--duration", "0.5", "--out", out]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let figures: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("inprocess.json")).expect("inprocess.json")).expect("JSON");
+    assert_eq!(figures["ticks"], 500);
+    assert_eq!(figures["ratios"].as_array().map(Vec::len), Some(9));
+    assert!(figures["ratio_to_bare_tick"].as_f64().is_some_and(|r| r > 0.0), "{figures}");
+    let output = common::kestrel(&["bench", "--lockstep", "--duration", "0.3", "--out", out]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let figures: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("lockstep.json")).expect("lockstep.json")).expect("JSON");
+    assert_eq!((figures["ticks"].as_u64(), figures["flights"].as_u64()), (Some(300), Some(3)), "{figures}");
+    let output = common::kestrel(&["bench", "--inprocess", "--duration", "-1", "--out", out]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--duration -1"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
