@@ -40,6 +40,26 @@ const COMMAND: usize = 3;
 const LEDGER_TOPIC: usize = 4;
 const EVENTS: usize = 5;
 
+/// The vehicle's pose as Foxglove's 3D panel reads it: a `foxglove.FrameTransform` from
+/// `world` to `body` per truth sample.
+pub const POSE_TOPIC: &str = "/vehicle/pose";
+/// The channel slot of [`POSE_TOPIC`], after the six of [`TOPICS`].
+const POSE: usize = 6;
+/// Slots of the channels every log has room for (a later generation's commands get one more
+/// each, [`generation_command_topic`]).
+const FIXED_CHANNELS: usize = 7;
+
+/// The topic of generation `generation`'s commands: `/command` for the first, `/command/N` for
+/// each later one, so that no topic's log time ever goes backwards (generations answer the
+/// same ticks at different moments).
+pub fn generation_command_topic(generation: u64) -> String {
+    if generation <= runtime::pipeline::FIRST_GENERATION {
+        TOPICS[COMMAND].to_string()
+    } else {
+        format!("{}/{generation}", TOPICS[COMMAND])
+    }
+}
+
 /// How many acknowledgements may wait for their tick's ledger row (a flight has a handful).
 const PENDING_EVENTS: usize = 16;
 
@@ -512,6 +532,74 @@ fn header_schema() -> Value {
     schema
 }
 
+/// Foxglove's `foxglove.FrameTransform`, as its JSON Schema has it: a transform from
+/// `parent_frame_id` to `child_frame_id` at `timestamp`.
+fn frame_transform_schema() -> Value {
+    let vector = |names: &[&str]| {
+        let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), json!({"type": "number"}))).collect();
+        json!({"type": "object", "properties": properties})
+    };
+    json!({
+        "title": "foxglove.FrameTransform",
+        "description": "A transform between two reference frames in 3D space",
+        "type": "object",
+        "properties": {
+            "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": vector(&["x", "y", "z"]),
+            "rotation": vector(&["x", "y", "z", "w"]),
+        }
+    })
+}
+
+/// A `foxglove.FrameTransform` message.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameTransformJson {
+    pub timestamp: TimeJson,
+    pub parent_frame_id: &'static str,
+    pub child_frame_id: &'static str,
+    pub translation: PositionJson,
+    pub rotation: QuaternionJson,
+}
+
+/// Foxglove's time: seconds and nanoseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TimeJson {
+    pub sec: u64,
+    pub nsec: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct QuaternionJson {
+    pub x: Num,
+    pub y: Num,
+    pub z: Num,
+    pub w: Num,
+}
+
+impl FrameTransformJson {
+    /// `world` to `body` at simulated time `t` for a state in `State::to_array` order: the
+    /// position, and the Z-Y-X Euler angles (psi, theta, phi: docs/model.md §3) as a quaternion.
+    pub fn of_body(t: f64, state: &[f64; 12]) -> Self {
+        let (phi, theta, psi) = (state[6] / 2.0, state[7] / 2.0, state[8] / 2.0);
+        let (sr, cr, sp, cp, sy, cy) = (phi.sin(), phi.cos(), theta.sin(), theta.cos(), psi.sin(), psi.cos());
+        let ns = nanoseconds(t);
+        FrameTransformJson {
+            timestamp: TimeJson { sec: ns / 1_000_000_000, nsec: (ns % 1_000_000_000) as u32 },
+            parent_frame_id: "world",
+            child_frame_id: "body",
+            translation: PositionJson { x: Num(state[0]), y: Num(state[1]), z: Num(state[2]) },
+            rotation: QuaternionJson {
+                x: Num(sr * cp * cy - cr * sp * sy),
+                y: Num(cr * sp * cy + sr * cp * sy),
+                z: Num(cr * cp * sy - sr * sp * cy),
+                w: Num(cr * cp * cy + sr * sp * sy),
+            },
+        }
+    }
+}
+
 /// The JSON Schema of each topic, in [`TOPICS`] order: (schema name, schema).
 pub fn schemas() -> [(&'static str, Value); 6] {
     let state = || numbers("state, SI units, angles in rad", &plant::State::COLUMNS);
@@ -680,8 +768,13 @@ pub struct FlightLog {
     ticks_per_chunk: u64,
     /// Each closed chunk goes to the disk, so that a power cut loses at most the open one.
     syncer: Syncer,
-    channels: [u16; 6],
-    sequences: [u32; 6],
+    /// Per channel slot ([`TOPICS`] order, then [`POSE`], then later generations' commands):
+    /// its id and its next sequence number; None for a topic this source has no channel of.
+    channels: Vec<Option<(u16, u32)>>,
+    /// The schema of commands, for a later generation's channel.
+    command_schema: u16,
+    /// (generation, slot) of every generation after the first whose commands have a channel.
+    generation_slots: Vec<(u64, usize)>,
     /// One message's JSON, reused for every message.
     buffer: Vec<u8>,
     pending: [Option<(Header, ControlAck)>; PENDING_EVENTS],
@@ -720,12 +813,19 @@ impl FlightLog {
             Source::Monitor => TOPICS.len(),
             Source::InProcess => 4,
         };
-        let mut channels = [0; 6];
+        let mut channels = vec![None; FIXED_CHANNELS];
+        let mut command_schema = 0;
         for (i, (name, schema)) in schemas().iter().enumerate().take(count) {
             let data = serde_json::to_vec(schema).expect("a schema serialises");
             let schema_id = writer.add_schema(name, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
-            channels[i] = writer.add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?;
+            channels[i] = Some((writer.add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
+            if i == COMMAND {
+                command_schema = schema_id;
+            }
         }
+        let data = serde_json::to_vec(&frame_transform_schema()).expect("a schema serialises");
+        let schema_id = writer.add_schema("foxglove.FrameTransform", "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
+        channels[POSE] = Some((writer.add_channel(schema_id, POSE_TOPIC, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
@@ -734,7 +834,8 @@ impl FlightLog {
             ticks_per_chunk: 0,
             syncer,
             channels,
-            sequences: [0; 6],
+            command_schema,
+            generation_slots: Vec::with_capacity(16),
             buffer: Vec::with_capacity(4096),
             pending: [None; PENDING_EVENTS],
             seconds_per_tick: f64::NAN,
@@ -747,15 +848,12 @@ impl FlightLog {
             return;
         }
         let Some(writer) = &mut self.writer else { return };
+        let Some(Some((channel_id, sequence))) = self.channels.get_mut(channel) else { return };
         self.buffer.clear();
         serde_json::to_writer(&mut self.buffer, message).expect("a message serialises to JSON");
-        let header = MessageHeader {
-            channel_id: self.channels[channel],
-            sequence: self.sequences[channel],
-            log_time: nanoseconds(sim_time),
-            publish_time: publish_ns,
-        };
-        self.sequences[channel] = self.sequences[channel].wrapping_add(1);
+        let header =
+            MessageHeader { channel_id: *channel_id, sequence: *sequence, log_time: nanoseconds(sim_time), publish_time: publish_ns };
+        *sequence = sequence.wrapping_add(1);
         if let Err(e) = writer.write_to_known_channel(&header, &self.buffer) {
             self.error = Some(e.to_string());
         }
@@ -798,6 +896,34 @@ impl FlightLog {
     pub fn truth(&mut self, header: &Header, truth: &Truth) {
         let message = TruthJson::of(header, truth);
         self.write(TRUTH, header.sim_time, header.publish_ns, &message);
+        let pose = FrameTransformJson::of_body(header.sim_time, &truth.state);
+        self.write(POSE, header.sim_time, header.publish_ns, &pose);
+    }
+
+    /// The channel slot of `generation`'s commands, made when its first command comes.
+    fn command_slot(&mut self, generation: u64) -> usize {
+        if generation <= runtime::pipeline::FIRST_GENERATION {
+            return COMMAND;
+        }
+        if let Some(&(_, slot)) = self.generation_slots.iter().find(|(g, _)| *g == generation) {
+            return slot;
+        }
+        let slot = self.channels.len();
+        let added = match &mut self.writer {
+            Some(writer) if self.error.is_none() => {
+                writer.add_channel(self.command_schema, &generation_command_topic(generation), "json", &BTreeMap::new())
+            }
+            _ => return COMMAND,
+        };
+        match added {
+            Ok(id) => self.channels.push(Some((id, 0))),
+            Err(e) => {
+                self.error = Some(e.to_string());
+                self.channels.push(None);
+            }
+        }
+        self.generation_slots.push((generation, slot));
+        slot
     }
 
     pub fn estimate(&mut self, header: &Header, estimate: &Estimate) {
@@ -821,7 +947,8 @@ impl FlightLog {
             },
             filter_state: FilterStateJson { roll, roll_rate, pitch, pitch_rate },
         };
-        self.write(COMMAND, header.sim_time, header.publish_ns, &message);
+        let slot = self.command_slot(header.generation);
+        self.write(slot, header.sim_time, header.publish_ns, &message);
         // In process, the command is a tick's last message; the monitor's last is the ledger row.
         if self.source == Source::InProcess {
             self.tick_logged(header.tick);
@@ -1698,8 +1825,9 @@ fn take(
             if channels.get(&channel.id).is_some_and(|known| *known != channel) {
                 return Err(format!("channel {} declared twice, differently", channel.id));
             }
-            if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic) {
-                if topic_of.insert(channel.id, index).is_none() {
+            let later_generation = channel.topic.strip_prefix("/command/").is_some_and(|g| g.parse::<u64>().is_ok());
+            if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic).or(later_generation.then_some(COMMAND)) {
+                if topic_of.insert(channel.id, index).is_none() && !later_generation {
                     into.topics.push(channel.topic.clone());
                 }
             }

@@ -1,0 +1,54 @@
+//! The flight log as Foxglove and the Python `mcap` package read it (not Kestrel's own reader):
+//! the vehicle's pose as a `foxglove.FrameTransform` per tick, the configuration in a metadata
+//! record, and in every topic a log time that never goes backwards — in a flight with a swap,
+//! whose two generations answer the same ticks, too.
+
+mod common;
+
+use std::process::Command;
+
+/// Reads a log with the `mcap` package: per topic its schema, count, whether its log time ever
+/// went backwards in file order; the metadata records' names; whether the configuration names
+/// the seed.
+const READER: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f)
+    summary = reader.get_summary()
+    schema_of = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    last, counts, backwards = {}, {}, []
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        topic = channel.topic
+        if topic in last and message.log_time < last[topic] and topic not in backwards:
+            backwards.append(topic)
+        last[topic] = message.log_time
+        counts[topic] = counts.get(topic, 0) + 1
+    metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+print(json.dumps({
+    "schemas": schema_of, "counts": counts, "backwards": backwards, "metadata": sorted(metadata),
+    "config_names_the_seed": "seed = " in metadata.get("kestrel.flight", {}).get("config", ""),
+}))
+"#;
+
+#[test]
+fn foxglove_reads_a_pose_per_tick_the_configuration_and_time_that_never_goes_back() {
+    let dir = common::temp_dir("foxglove-log");
+    let report = common::fly(&["--mode", "lockstep", "--duration", "3", "--swap-at", "1500:smc"], &dir);
+    let log = dir.join(&report.run_id).join("flight.mcap");
+    let output = Command::new("python3").args(["-c", READER, log.to_str().expect("utf-8")]).output().expect("python3 runs");
+    assert!(
+        output.status.success(),
+        "the Python mcap package reads the log (`pip install mcap`; .ci/run installs it): {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let read: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON");
+    assert_eq!(read["schemas"]["/vehicle/pose"], "foxglove.FrameTransform", "{read}");
+    assert_eq!(read["counts"]["/vehicle/pose"], 3000, "one pose per tick: {read}");
+    assert_eq!(read["counts"]["/command/2"].as_u64().map(|n| n > 0), Some(true), "the shadow's commands on their own topic: {read}");
+    assert_eq!(read["backwards"], serde_json::json!([]), "no topic's log time goes backwards: {read}");
+    let metadata = read["metadata"].as_array().expect("metadata").iter().filter_map(|m| m.as_str()).collect::<Vec<_>>();
+    assert!(metadata.contains(&"kestrel.flight") && metadata.contains(&"kestrel.controller.2"), "{read}");
+    assert_eq!(read["config_names_the_seed"], true, "{read}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
