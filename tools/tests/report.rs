@@ -135,8 +135,10 @@ fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_t
     assert_eq!(ticks, 2000);
     let (channels, messages) = read_with_mcap(&run.join("flight.mcap"));
     let mut expected: Vec<String> = TOPICS.map(String::from).to_vec();
+    expected.push(graph::flight_log::POSE_TOPIC.to_string());
     expected.sort();
     assert_eq!(channels, expected, "every channel present");
+    assert_eq!(messages[graph::flight_log::POSE_TOPIC].len() as u64, ticks, "a pose per tick");
     for topic in &TOPICS[..5] {
         let of = &messages[*topic];
         assert_eq!(of.len() as u64, ticks, "{topic}: a message per tick");
@@ -174,7 +176,7 @@ fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_t
     ]);
     assert!(output.status.success(), "sim failed: {}", String::from_utf8_lossy(&output.stderr));
     let (channels, messages) = read_with_mcap(&mcap_path);
-    assert_eq!(channels, ["/command", "/estimate", "/sensors", "/truth"]);
+    assert_eq!(channels, ["/command", "/estimate", "/sensors", "/truth", "/vehicle/pose"]);
     for topic in &channels {
         assert_eq!(messages[topic].len(), 1000, "{topic}: a message per tick");
     }
