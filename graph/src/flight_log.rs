@@ -1002,6 +1002,24 @@ impl FlightLog {
         self.write(EVENTS, event.sim_time.0, 0, event);
     }
 
+    /// An MCAP attachment: a file, as Foxglove lists it beside the log (`config.toml`).
+    pub fn attachment(&mut self, name: &str, media_type: &str, data: &[u8]) {
+        if self.error.is_some() {
+            return;
+        }
+        let Some(writer) = &mut self.writer else { return };
+        let attachment = mcap::Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: name.to_string(),
+            media_type: media_type.to_string(),
+            data: std::borrow::Cow::Borrowed(data),
+        };
+        if let Err(e) = writer.attach(&attachment) {
+            self.error = Some(e.to_string());
+        }
+    }
+
     /// An MCAP metadata record named `name` (written between chunks: the open chunk is closed
     /// first). Write errors are kept for `finish`, as a message's are.
     pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) {
@@ -1079,6 +1097,8 @@ pub struct FlightRecord {
     /// The MCAP metadata records, by name: [`FLIGHT_METADATA`] (what reproduces the flight) and
     /// one [`controller_metadata`] record per controller generation.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// The attachments, by name: their media type and bytes (`config.toml`).
+    pub attachments: BTreeMap<String, (String, Vec<u8>)>,
     /// Set when the log is not whole (its writer never finished it: a crash, a full disk, a
     /// power cut): what it holds is every tick up to its last complete chunk, and nothing after.
     pub partial: Option<Partial>,
@@ -1209,8 +1229,9 @@ fn summary_rank(opcode: u8) -> Option<u8> {
         op::CHANNEL => Some(1),
         op::STATISTICS => Some(2),
         op::CHUNK_INDEX => Some(3),
-        op::METADATA_INDEX => Some(4),
-        op::SUMMARY_OFFSET => Some(5),
+        op::ATTACHMENT_INDEX => Some(4),
+        op::METADATA_INDEX => Some(5),
+        op::SUMMARY_OFFSET => Some(6),
         _ => None,
     }
 }
@@ -1258,6 +1279,9 @@ struct Reading<'a> {
     metadata_indexes: Vec<mcap::records::MetadataIndex>,
     /// The summary's metadata indexes read so far.
     summary_metadata_indexes: usize,
+    /// The attachments of the data section, as the summary's attachment indexes must list them.
+    attachment_indexes: Vec<mcap::records::AttachmentIndex>,
+    summary_attachment_indexes: usize,
 }
 
 impl<'a> Reading<'a> {
@@ -1293,6 +1317,8 @@ impl<'a> Reading<'a> {
             summary_offset_start: None,
             metadata_indexes: Vec::new(),
             summary_metadata_indexes: 0,
+            attachment_indexes: Vec::new(),
+            summary_attachment_indexes: 0,
         }
     }
 
@@ -1453,7 +1479,7 @@ impl<'a> Reading<'a> {
     fn expect_kind(&self, offset: usize, opcode: u8) -> Result<(), FlightLogError> {
         let allowed = match self.section {
             Section::Start => opcode == op::HEADER,
-            Section::Data => matches!(opcode, op::CHUNK | op::MESSAGE_INDEX | op::METADATA | op::DATA_END),
+            Section::Data => matches!(opcode, op::CHUNK | op::MESSAGE_INDEX | op::METADATA | op::ATTACHMENT | op::DATA_END),
             Section::Summary => summary_rank(opcode).is_some() || opcode == op::FOOTER,
         };
         if allowed {
@@ -1529,6 +1555,44 @@ impl<'a> Reading<'a> {
                 });
                 self.into.metadata.insert(metadata.name, metadata.metadata);
             }
+            Record::Attachment { header, data, crc } => {
+                if crc == 0 {
+                    return fail(self, format!("the attachment {:?} has no CRC (a Kestrel flight log always has one)", header.name));
+                }
+                if crc32fast::hash(&body[..body.len() - 4]) != crc {
+                    return fail(self, format!("the attachment {:?} does not match its CRC", header.name));
+                }
+                if self.into.attachments.contains_key(&header.name) {
+                    return fail(self, format!("a second attachment named {:?}", header.name));
+                }
+                self.attachment_indexes.push(mcap::records::AttachmentIndex {
+                    offset: offset as u64,
+                    length: (RECORD_HEADER + body.len()) as u64,
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    data_size: data.len() as u64,
+                    name: header.name.clone(),
+                    media_type: header.media_type.clone(),
+                });
+                self.into.attachments.insert(header.name, (header.media_type, data.into_owned()));
+            }
+            Record::AttachmentIndex(index) => {
+                let Some(expected) = self.attachment_indexes.get(self.summary_attachment_indexes) else {
+                    return fail(
+                        self,
+                        format!(
+                            "attachment index {} of only {} attachments",
+                            self.summary_attachment_indexes + 1,
+                            self.attachment_indexes.len()
+                        ),
+                    );
+                };
+                if index != *expected {
+                    return fail(self, format!("an attachment index does not point at its attachment: {index:?} against {expected:?}"));
+                }
+                self.summary_attachment_indexes += 1;
+                self.group(offset, opcode, body.len())?;
+            }
             Record::MetadataIndex(index) => {
                 let Some(expected) = self.metadata_indexes.get(self.summary_metadata_indexes) else {
                     return fail(
@@ -1581,7 +1645,7 @@ impl<'a> Reading<'a> {
                     message_count: self.message_counts.values().sum(),
                     schema_count: self.schemas.len() as u16,
                     channel_count: self.channels.len() as u32,
-                    attachment_count: 0,
+                    attachment_count: self.attachment_indexes.len() as u32,
                     metadata_count: self.metadata_indexes.len() as u32,
                     chunk_count: self.chunks.len() as u32,
                     message_start_time: start,
@@ -1638,6 +1702,7 @@ impl<'a> Reading<'a> {
                     (!self.statistics, "the statistics"),
                     (self.chunk_indexes != self.chunks.len(), "a chunk index"),
                     (self.summary_metadata_indexes != self.metadata_indexes.len(), "a metadata index"),
+                    (self.summary_attachment_indexes != self.attachment_indexes.len(), "an attachment index"),
                     (self.summary_offsets != self.groups.len(), "a summary offset"),
                 ];
                 if let Some((_, what)) = missing.iter().find(|(missing, _)| *missing) {
@@ -1920,6 +1985,7 @@ mod tests {
         let mut log = FlightLog::with_chunk_seconds(path, Source::Monitor, SMALL_CHUNK_TICKS as f64 * 0.001).expect("created");
         log.metadata(FLIGHT_METADATA, flight_info().to_entries());
         log.metadata(&controller_metadata(1), controller_info().to_entries());
+        log.attachment("config.toml", "application/toml", b"seed = 7\n");
         log
     }
 
@@ -2055,6 +2121,7 @@ mod tests {
         // What reproduces the flight is written before its first message, and stays.
         assert_eq!(FlightInfo::of(&record), Ok(Some(flight_info())));
         assert_eq!(ControllerInfo::all(&record), Ok(vec![controller_info()]));
+        assert_eq!(record.attachments.get("config.toml"), Some(&("application/toml".to_string(), b"seed = 7\n".to_vec())));
         let mut zeros = bytes.clone();
         zeros.extend_from_slice(&[0; 4096]);
         let power_cut = parse(&path, &zeros).expect("a partial log reads");

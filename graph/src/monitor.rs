@@ -507,6 +507,7 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
         // What reproduces the flight, before its first message (`kestrel replay`).
         let seed = crate::Config::from_file(&args.config)?.seed;
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
+        log.attachment("config.toml", "application/toml", config.as_bytes());
         log.metadata(FLIGHT_METADATA, FlightInfo::new(&args.run_id, args.mode.name(), seed, config).to_entries());
     }
     monitor.faults = FaultSchedule::new(&args.faults);

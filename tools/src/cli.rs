@@ -74,6 +74,14 @@ pub fn main() -> std::process::ExitCode {
             return Exit::BadInput.into();
         }
     };
+    // A command that only prints ends quietly when its reader goes (`kestrel sim | head`), as
+    // other Unix tools do, instead of panicking on the broken pipe. The supervisors (`fly`,
+    // `swap`, `bench`) and the roles keep ignoring SIGPIPE: a dead reader must not kill a
+    // flight without its clean-up.
+    if !matches!(cli.command, Command::Fly(_) | Command::Swap(_) | Command::Bench(_) | Command::BenchRole(_) | Command::Role(_)) {
+        // SAFETY: setting a signal's disposition to its default, before any other thread runs.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
     // A panic is a bug: its message is printed by the panic hook, and it ends as a failure.
     match std::panic::catch_unwind(move || run(cli.command)) {
         Ok(Ok(())) => Exit::Completed.into(),

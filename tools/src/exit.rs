@@ -53,20 +53,6 @@ impl Exit {
     }
 }
 
-impl Exit {
-    /// The status of a flight that ended as `outcome`.
-    pub fn of(outcome: crate::flight::Outcome) -> Exit {
-        use crate::flight::Outcome;
-        match outcome {
-            Outcome::Completed => Exit::Completed,
-            Outcome::Diverged => Exit::Diverged,
-            Outcome::LostProcess => Exit::LostProcess,
-            Outcome::RecordsIncomplete => Exit::RecordsNotWritten,
-            Outcome::Interrupted => Exit::Interrupted,
-        }
-    }
-}
-
 impl From<Exit> for std::process::ExitCode {
     fn from(exit: Exit) -> Self {
         std::process::ExitCode::from(exit.code())

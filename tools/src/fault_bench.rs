@@ -320,7 +320,7 @@ fn judge(expected: Expected, status: ExitStatus, report: Option<&FlightReport>, 
         if report.outcome != outcome {
             why_not.push(format!("outcome {:?}, documented {outcome:?}", report.outcome));
         }
-        let code = i32::from(Exit::of(outcome).code());
+        let code = i32::from(outcome.exit_status().code());
         if status.code() != Some(code) {
             why_not.push(format!("exit {}, documented {code}", describe_exit(status)));
         }

@@ -262,7 +262,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     let report = flight.fly()?;
     print!("{}", crate::flight::text::render(&report));
     println!("run directory: {}", run_dir.display());
-    match Exit::of(report.outcome) {
+    match report.outcome.exit_status() {
         Exit::Completed => Ok(()),
         exit => Err(failure(exit, format!("the flight {}: see {}", report.outcome.describe(), run_dir.join("report.txt").display()))),
     }

@@ -185,3 +185,28 @@ fn open_loop_reports_the_line_of_a_malformed_row() {
         assert!(!out.0.exists(), "{content:?} left an output file");
     }
 }
+
+/// A command whose reader has gone (`kestrel config --print-defaults | true`) ends as Unix tools
+/// do, by SIGPIPE, with no panic on stderr.
+#[test]
+fn a_closed_pipe_ends_a_printing_command_quietly() {
+    use std::os::fd::{FromRawFd, OwnedFd};
+    use std::os::unix::process::ExitStatusExt;
+    // A pipe whose reader is closed before the command starts: its first write finds it gone.
+    let mut fds = [0; 2];
+    // SAFETY: pipe(2) fills the two descriptors; the read end is closed at once, the write end
+    // owned by the child's stdout.
+    let stdout = unsafe {
+        assert_eq!(libc::pipe(fds.as_mut_ptr()), 0, "a pipe");
+        libc::close(fds[0]);
+        OwnedFd::from_raw_fd(fds[1])
+    };
+    let output = Command::new(env!("CARGO_BIN_EXE_kestrel"))
+        .args(["config", "--print-defaults"])
+        .stdout(std::process::Stdio::from(stdout))
+        .output()
+        .expect("kestrel runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(output.status.signal(), Some(libc::SIGPIPE), "{:?}: {stderr}", output.status);
+}

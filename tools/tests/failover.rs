@@ -86,7 +86,7 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
     common::assert_nothing_left(&run_id);
     // A death the standby took over completes the flight (0); one without a standby ends it on
     // the safe command, a lost process (4). The exit status says which, as documented.
-    assert_eq!(status.code(), Some(kestrel::exit::Exit::of(report.outcome).code().into()), "{report:?}");
+    assert_eq!(status.code(), Some(report.outcome.exit_status().code().into()), "{report:?}");
     let log = graph::flight_log::read(&dir.join(&run_id).join("flight.mcap")).expect("the flight log reads back");
     let _ = std::fs::remove_dir_all(&dir);
     let Some(generation) = retired_early else { return Ok((report, log)) };

@@ -199,7 +199,7 @@ fn realtime_signals_from_outside_never_kill_a_role() {
     let stops = report.events.iter().filter(|e| e.kind == EventKind::Stopped && e.event.contains("from outside")).count();
     assert_eq!(stops, 4, "{:?}", report.events);
     assert!(matches!(report.outcome, Outcome::Completed | Outcome::Diverged), "{report:?}");
-    assert_eq!(status.code(), Some(kestrel::exit::Exit::of(report.outcome).code().into()));
+    assert_eq!(status.code(), Some(report.outcome.exit_status().code().into()));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,6 +1,6 @@
 //! The flight log as Foxglove and the Python `mcap` package read it (not Kestrel's own reader):
 //! the vehicle's pose as a `foxglove.FrameTransform` per tick, the configuration in a metadata
-//! record, and in every topic a log time that never goes backwards — in a flight with a swap,
+//! record and as the attachment `config.toml`, and in every topic a log time that never goes backwards — in a flight with a swap,
 //! whose two generations answer the same ticks, too.
 
 mod common;
@@ -25,8 +25,10 @@ with open(sys.argv[1], "rb") as f:
         last[topic] = message.log_time
         counts[topic] = counts.get(topic, 0) + 1
     metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    attachments = {a.name: a.data.decode() for a in reader.iter_attachments()}
 print(json.dumps({
     "schemas": schema_of, "counts": counts, "backwards": backwards, "metadata": sorted(metadata),
+    "attachment": attachments.get("config.toml"),
     "config_names_the_seed": "seed = " in metadata.get("kestrel.flight", {}).get("config", ""),
 }))
 "#;
@@ -50,5 +52,7 @@ fn foxglove_reads_a_pose_per_tick_the_configuration_and_time_that_never_goes_bac
     let metadata = read["metadata"].as_array().expect("metadata").iter().filter_map(|m| m.as_str()).collect::<Vec<_>>();
     assert!(metadata.contains(&"kestrel.flight") && metadata.contains(&"kestrel.controller.2"), "{read}");
     assert_eq!(read["config_names_the_seed"], true, "{read}");
+    let config = std::fs::read_to_string(dir.join(&report.run_id).join("config.toml")).expect("config.toml");
+    assert_eq!(read["attachment"], config.as_str(), "config.toml attached as it is");
     let _ = std::fs::remove_dir_all(&dir);
 }

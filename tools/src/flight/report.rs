@@ -85,6 +85,20 @@ pub enum Outcome {
 }
 
 impl Outcome {
+    /// The exit status of a flight that ended so (README, "Exit status").
+    pub fn exit_status(self) -> crate::exit::Exit {
+        use crate::exit::Exit;
+        match self {
+            Outcome::Completed => Exit::Completed,
+            Outcome::Diverged => Exit::Diverged,
+            Outcome::LostProcess => Exit::LostProcess,
+            Outcome::RecordsIncomplete => Exit::RecordsNotWritten,
+            Outcome::Interrupted => Exit::Interrupted,
+        }
+    }
+}
+
+impl Outcome {
     /// The outcome in words.
     pub fn describe(self) -> &'static str {
         match self {
