@@ -19,6 +19,8 @@ use crate::sim::{load_config, scenario_config};
 #[derive(Args, Debug, Clone)]
 #[command(allow_negative_numbers = true)]
 pub struct FlyArgs {
+    /// Scenario: s1 (a straight line), s2 (a 20 m circle), s3+ or s3- (s1 with sensor noise and
+    /// +-50 % mass), land (hold, descend, touch down) or sweep (the sweep's geometry).
     #[arg(long, default_value = "s1")]
     pub scenario: String,
     /// W20, m/s, 0 to 100 (default: the scenario's own).
@@ -35,6 +37,7 @@ pub struct FlyArgs {
     /// An argument for --controller-exec (repeatable, in order).
     #[arg(long, value_name = "ARG", allow_hyphen_values = true, requires = "controller_exec")]
     pub controller_arg: Vec<String>,
+    /// The one seed every random stream derives from (default: the configuration's `seed`, 1).
     #[arg(long, value_parser = crate::checks::whole(0, u64::MAX))]
     pub seed: Option<u64>,
     /// realtime (on the wall clock, with a command deadline) or lockstep (as fast as the loop
@@ -44,6 +47,8 @@ pub struct FlyArgs {
     /// Flight length, s, at most 86400 (a day).
     #[arg(long, default_value_t = 30.0)]
     pub duration: f64,
+    /// Configuration file (TOML, `kestrel config --print-defaults` for every key); the flags
+    /// override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Where run directories go.

@@ -336,7 +336,9 @@ fn merge(args: &SweepArgs) -> anyhow::Result<()> {
 fn render(plan: &Plan, outcomes: &[RunOutcome], json: Option<&Path>) -> anyhow::Result<()> {
     let Plan { recipe, speeds, laws, jobs } = plan;
     let first_seed = recipe.first_seed;
-    println!("Sweep (s1 geometry, 80 s), {} seeds from {first_seed} per speed and controller", recipe.seeds);
+    // The runs' own length (80 s unless --duration said otherwise).
+    let seconds = jobs.first().map_or(0.0, |j| j.config.scenario().ticks(j.config.plant.dt) as f64 * j.config.plant.dt);
+    println!("Sweep (s1 geometry, {seconds} s), {} seeds from {first_seed} per speed and controller", recipe.seeds);
     print!("{:>8}", "W20");
     for law in laws {
         print!("  {:>42}", format!("{}: diverged, E_RMS z (m), saturation", law.label()));

@@ -210,3 +210,16 @@ fn a_closed_pipe_ends_a_printing_command_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(output.status.signal(), Some(libc::SIGPIPE), "{:?}: {stderr}", output.status);
 }
+
+/// Off a terminal (a pipe, a job array's log), a batch tells its progress on stderr at every
+/// tenth of its ticks, never on stdout.
+#[test]
+fn progress_off_a_terminal_is_told_in_lines_on_stderr() {
+    let output = kestrel(&["sim", "--seeds", "20", "--duration", "5"]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("progress: ")).collect();
+    // 20 seeds x 3 controllers x 5000 ticks, each run told of at its end: every tenth is crossed.
+    assert!(lines.len() >= 5 && lines.iter().all(|l| l.contains("% of 300000 ticks")), "{stderr}");
+    assert!(!String::from_utf8_lossy(&output.stdout).contains("progress: "));
+}
