@@ -441,11 +441,7 @@ impl FlightInfo {
 
     /// `0.1.0 (commit 0123…)`: the program that wrote the log, as [`crate::version::program`] names this one.
     pub fn program(&self) -> String {
-        if self.commit.is_empty() {
-            self.version.clone()
-        } else {
-            format!("{} (commit {})", self.version, self.commit)
-        }
+        crate::version::describe(&self.version, &self.commit)
     }
 }
 
@@ -1577,37 +1573,17 @@ impl<'a> Reading<'a> {
                 self.into.attachments.insert(header.name, (header.media_type, data.into_owned()));
             }
             Record::AttachmentIndex(index) => {
-                let Some(expected) = self.attachment_indexes.get(self.summary_attachment_indexes) else {
-                    return fail(
-                        self,
-                        format!(
-                            "attachment index {} of only {} attachments",
-                            self.summary_attachment_indexes + 1,
-                            self.attachment_indexes.len()
-                        ),
-                    );
-                };
-                if index != *expected {
-                    return fail(self, format!("an attachment index does not point at its attachment: {index:?} against {expected:?}"));
+                let (records, read) = (&self.attachment_indexes, &mut self.summary_attachment_indexes);
+                if let Err(problem) = next_summary_index(records, read, index, ("attachment index", "attachments", "its attachment")) {
+                    return fail(self, problem);
                 }
-                self.summary_attachment_indexes += 1;
                 self.group(offset, opcode, body.len())?;
             }
             Record::MetadataIndex(index) => {
-                let Some(expected) = self.metadata_indexes.get(self.summary_metadata_indexes) else {
-                    return fail(
-                        self,
-                        format!(
-                            "metadata index {} of only {} metadata records",
-                            self.summary_metadata_indexes + 1,
-                            self.metadata_indexes.len()
-                        ),
-                    );
-                };
-                if index != *expected {
-                    return fail(self, format!("a metadata index does not point at its record: {index:?} against {expected:?}"));
+                let (records, read) = (&self.metadata_indexes, &mut self.summary_metadata_indexes);
+                if let Err(problem) = next_summary_index(records, read, index, ("metadata index", "metadata records", "its record")) {
+                    return fail(self, problem);
                 }
-                self.summary_metadata_indexes += 1;
                 self.group(offset, opcode, body.len())?;
             }
             Record::DataEnd(end) => {
@@ -1861,6 +1837,24 @@ fn explain(opcode: u8, offset: usize, e: mcap::McapError) -> String {
         ),
         other => format!("a record of kind {opcode:#04x} cannot be read: {other}"),
     }
+}
+
+/// The summary's next index of a kind (`read` of them so far) must describe the data section's
+/// record of the same place: `what` names (the index, the records, what it points at).
+fn next_summary_index<T: PartialEq + std::fmt::Debug>(
+    records: &[T],
+    read: &mut usize,
+    index: T,
+    (index_name, records_name, pointee): (&str, &str, &str),
+) -> Result<(), String> {
+    let Some(expected) = records.get(*read) else {
+        return Err(format!("{index_name} {} of only {} {records_name}", *read + 1, records.len()));
+    };
+    if index != *expected {
+        return Err(format!("{index_name} {} does not point at {pointee}: {index:?} against {expected:?}", *read + 1));
+    }
+    *read += 1;
+    Ok(())
 }
 
 /// A schema, channel or message record of a chunk, decoded into the record of the flight.

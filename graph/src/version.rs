@@ -9,9 +9,14 @@ pub const COMMIT: &str = env!("KESTREL_COMMIT");
 
 /// `0.1.0 (commit 0123abcd…)`, or `0.1.0` outside a checkout: what a log's writer was.
 pub fn program() -> String {
-    if COMMIT.is_empty() {
-        VERSION.to_string()
+    describe(VERSION, COMMIT)
+}
+
+/// A program of `version` built from `commit` (empty: not from a checkout), as logs name it.
+pub fn describe(version: &str, commit: &str) -> String {
+    if commit.is_empty() {
+        version.to_string()
     } else {
-        format!("{VERSION} (commit {COMMIT})")
+        format!("{version} (commit {commit})")
     }
 }

@@ -501,22 +501,7 @@ fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Res
     let runs = dir.join("graph");
     std::fs::create_dir_all(&runs).with_context(|| format!("cannot create {}", runs.display()))?;
     let law = LawKind::Dsmndobc;
-    let flight = Flight::prepare(FlightPlan {
-        config,
-        mode: Mode::Realtime,
-        law,
-        controller: Program::Law(law),
-        swaps: Vec::new(),
-        standby: None,
-        restart: false,
-        placement: strategy.placement.clone(),
-        run_root: runs,
-        executable: std::env::current_exe().context("cannot find the kestrel executable")?,
-        live: false,
-        handle_signals: false,
-        faults: Vec::new(),
-        play: None,
-    })?;
+    let flight = Flight::prepare(FlightPlan::plain(config, Mode::Realtime, law, Program::Law(law), strategy.placement.clone(), runs)?)?;
     let run_directory = flight.run_dir().to_path_buf();
     // On a thread of its own: the supervisor applies its placement (a core, a policy) to the
     // thread that flies, and the bench's own thread stays unpinned, so that the floors' processes

@@ -126,22 +126,14 @@ pub fn lockstep(seconds: f64, out: &Path) -> anyhow::Result<()> {
     let mut each = Vec::new();
     let mut ticks = 0;
     for _ in 0..LOCKSTEP_FLIGHTS {
-        let flight = Flight::prepare(FlightPlan {
-            config: config.clone(),
-            mode: Mode::Lockstep,
-            law: LawKind::Dsmndobc,
-            controller: Program::Law(LawKind::Dsmndobc),
-            swaps: Vec::new(),
-            standby: None,
-            restart: false,
-            placement: placement.clone(),
-            run_root: runs.clone(),
-            executable: std::env::current_exe().context("cannot find the kestrel executable")?,
-            live: false,
-            handle_signals: false,
-            faults: Vec::new(),
-            play: None,
-        })?;
+        let flight = Flight::prepare(FlightPlan::plain(
+            config.clone(),
+            Mode::Lockstep,
+            LawKind::Dsmndobc,
+            Program::Law(LawKind::Dsmndobc),
+            placement.clone(),
+            runs.clone(),
+        )?)?;
         let dir = flight.run_dir().to_path_buf();
         let started = Instant::now();
         let report = flight.fly()?;

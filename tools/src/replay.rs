@@ -146,7 +146,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         (None, _) if args.config.is_some() => {
             Err(failure(Exit::BadInput, "--config takes the gains of a counterfactual: name its law with --controller LAW"))
         }
-        (None, _) => faithful(&flight, read_seconds),
+        (None, _) => faithful(&flight, &pattern, read_seconds),
     }
 }
 
@@ -167,11 +167,11 @@ pub struct Verdict {
     pub seconds: f64,
 }
 
-/// Replay `flight` with its own configuration and laws and set everything against its log.
-pub fn verdict(flight: &Flight) -> anyhow::Result<Verdict> {
+/// Replay `flight` with its own configuration and laws and the timing `pattern` (its
+/// [`Flight::pattern`]), and set everything against its log.
+pub fn verdict(flight: &Flight, pattern: &Pattern) -> anyhow::Result<Verdict> {
     let started = std::time::Instant::now();
-    let pattern = flight.pattern()?;
-    let replay = graph::replay::replay(&flight.config, &flight.log, &pattern, None, |_| {})?;
+    let replay = graph::replay::replay(&flight.config, &flight.log, pattern, None, |_| {})?;
     let seconds = started.elapsed().as_secs_f64();
     let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.ticks).copied().collect();
     let truth_difference = crate::report::first_difference(&logged, &replay.truth);
@@ -180,14 +180,14 @@ pub fn verdict(flight: &Flight) -> anyhow::Result<Verdict> {
         truth_digest: replay.truth_digest.hex(),
         flight_digest: flight.report.as_ref().and_then(|r| r.plant.as_ref()).map(|p| p.truth_digest.clone()),
         first_difference: [truth_difference, replay.first_difference].into_iter().flatten().min_by_key(|(tick, _)| *tick),
-        short: pattern.short,
+        short: pattern.short.clone(),
         seconds,
     })
 }
 
 /// `kestrel replay RUN`.
-fn faithful(flight: &Flight, read_seconds: f64) -> anyhow::Result<()> {
-    let v = verdict(flight)?;
+fn faithful(flight: &Flight, pattern: &Pattern, read_seconds: f64) -> anyhow::Result<()> {
+    let v = verdict(flight, pattern)?;
     // Wall time, measured around the replay, never inside a step.
     println!(
         "replayed {} ticks in {:.1} ms ({:.0} ticks/s), after {:.1} ms reading and checking the log",
@@ -261,20 +261,16 @@ fn open_loop_exec(flight: &Flight, pattern: &Pattern, argv: Vec<String>, out: Op
     placement.with_priority("none")?;
     let name = argv.join(" ");
     let plan = crate::flight::FlightPlan {
-        config: flight.config.clone(),
-        mode: runtime::pipeline::Mode::Lockstep,
-        law,
-        controller: crate::flight::Program::Exec(argv),
-        swaps: Vec::new(),
-        standby: None,
-        restart: false,
-        placement,
-        run_root: root,
-        executable: std::env::current_exe().context("cannot find the kestrel executable")?,
-        live: false,
         handle_signals: true,
-        faults: Vec::new(),
         play: Some(graph::roles::Play { log: flight.dir.join("flight.mcap"), ticks: pattern.ticks }),
+        ..crate::flight::FlightPlan::plain(
+            flight.config.clone(),
+            runtime::pipeline::Mode::Lockstep,
+            law,
+            crate::flight::Program::Exec(argv),
+            placement,
+            root,
+        )?
     };
     let played = crate::flight::Flight::prepare(plan)?;
     let dir = played.run_dir().to_path_buf();

@@ -182,22 +182,9 @@ fn lockstep_digest(dir: &Path, wait: WaitStrategy) -> String {
     let config = kestrel::sim::scenario_config(&base, ScenarioId::S1, Some(20.0), Some(2.0), base.seed).expect("config");
     let mut placement = GraphPlacement::default();
     placement.with_priority("none").expect("--priority none");
-    let plan = FlightPlan {
-        config,
-        mode: Mode::Lockstep,
-        law: LawKind::Dsmndobc,
-        controller: Program::Law(LawKind::Dsmndobc),
-        swaps: Vec::new(),
-        standby: None,
-        restart: false,
-        placement,
-        run_root: dir.to_path_buf(),
-        executable: PathBuf::from(common::KESTREL),
-        live: false,
-        handle_signals: false,
-        faults: Vec::new(),
-        play: None,
-    };
+    let plain = FlightPlan::plain(config, Mode::Lockstep, LawKind::Dsmndobc, Program::Law(LawKind::Dsmndobc), placement, dir.to_path_buf());
+    // The roles are run by `kestrel`, not by this test's own executable.
+    let plan = FlightPlan { executable: PathBuf::from(common::KESTREL), ..plain.expect("a plan") };
     let report = Flight::prepare(plan).expect("prepare").fly().expect("fly");
     assert_eq!(report.unhandled_deaths, 0, "the flight lost a process: {:?}", report.deaths);
     let plant = report.plant.expect("the plant's report");

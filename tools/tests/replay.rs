@@ -46,7 +46,7 @@ fn a_realtime_flight_with_misses_a_swap_and_a_standby_replays_bit_for_bit() {
     assert_eq!(flight.info.seed, report.seed);
     assert_eq!(flight.info.version, graph::version::VERSION);
     assert_eq!(flight.info.config, std::fs::read_to_string(run.join("config.toml")).expect("config.toml"));
-    let replayed = verdict(&flight).expect("replays");
+    let replayed = verdict(&flight, &flight.pattern().expect("a pattern")).expect("replays");
     assert_eq!(replayed.first_difference, None);
     assert_eq!((replayed.ticks, replayed.short.as_deref()), (4000, None));
     assert_eq!(replayed.truth_digest, plant.truth_digest);
@@ -96,7 +96,7 @@ fn a_lockstep_failover_replays_and_another_seed_names_the_first_difference() {
     // The same log under another seed: the wind differs from the first ticks on.
     let mut flight = Flight::load(&run).expect("loads");
     flight.config.seed = 99;
-    let (tick, how) = verdict(&flight).expect("replays").first_difference.expect("a difference");
+    let (tick, how) = verdict(&flight, &flight.pattern().expect("a pattern")).expect("replays").first_difference.expect("a difference");
     assert!(tick < 10, "the wind differs at once: tick {tick}: {how}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -107,7 +107,8 @@ fn a_log_cut_short_replays_as_far_as_it_goes() {
     let report = common::fly(&["--mode", "lockstep", "--duration", "3", "--fault", "1s:kill:monitor"], &dir);
     assert!(report.monitor_segments.len() >= 2, "{:?}", report.monitor_segments);
     let run = run_dir(&report, &dir);
-    let replayed = verdict(&Flight::load(&run).expect("loads")).expect("replays");
+    let flight = Flight::load(&run).expect("loads");
+    let replayed = verdict(&flight, &flight.pattern().expect("a pattern")).expect("replays");
     assert_eq!(replayed.first_difference, None);
     assert!(replayed.short.is_some() && replayed.ticks > 0 && replayed.ticks < 3000, "{replayed:?}");
     let (code, said) = replay(&run, &[]);

@@ -139,6 +139,37 @@ pub struct FlightPlan {
     pub play: Option<graph::roles::Play>,
 }
 
+impl FlightPlan {
+    /// A plain flight of `controller` (carrying `law`'s setup): no swaps, standby, restarts,
+    /// faults or playback, no live line, no signal handling, the built-in roles run by this
+    /// executable. The benches and `kestrel replay --exec` start from it.
+    pub fn plain(
+        config: Config,
+        mode: Mode,
+        law: LawKind,
+        controller: Program,
+        placement: GraphPlacement,
+        run_root: PathBuf,
+    ) -> anyhow::Result<Self> {
+        Ok(FlightPlan {
+            config,
+            mode,
+            law,
+            controller,
+            swaps: Vec::new(),
+            standby: None,
+            restart: false,
+            placement,
+            run_root,
+            executable: std::env::current_exe().context("cannot find the kestrel executable")?,
+            live: false,
+            handle_signals: false,
+            faults: Vec::new(),
+            play: None,
+        })
+    }
+}
+
 /// A prepared flight: its run id is taken (its lock held), its run directory exists and its
 /// configuration is written.
 #[derive(Debug)]
