@@ -15,6 +15,7 @@ pub mod flight;
 pub mod fly;
 pub mod loop_bench;
 pub mod open_loop;
+pub mod page;
 pub mod plots;
 pub mod progress;
 pub mod record;

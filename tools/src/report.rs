@@ -14,7 +14,6 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use base64::Engine;
 use clap::Args;
 use graph::flight_log::{self, CommandJson, FlightRecord, Partial, TruthJson};
 use graph::metrics::{TrackedErrors, TrackingMetrics, TRACKED};
@@ -24,10 +23,12 @@ use runtime::ledger::{histogram, LedgerSummary, Percentiles, Stage};
 use runtime::protocol::AckKind;
 use serde::{Deserialize, Serialize};
 
-use crate::flight::FlightReport;
+use crate::flight::{FlightReport, Outcome};
+use crate::page::{self, Figure, Folded, Page};
 use crate::plots::{percentile_points, PercentileSeries};
 use crate::record::{PlotPoint, PLOT_POINTS};
-use crate::table::{escape, Table};
+use crate::table::Table;
+use maud::{html, Markup};
 
 #[derive(Args, Debug, Clone)]
 pub struct ReportArgs {
@@ -456,49 +457,68 @@ fn partial_agreement(run: &Run, partial: &Partial) -> String {
     format!("{prefix}; {flown}; {misses}")
 }
 
-/// One HTML page, every image embedded as a data URI: no request leaves the file.
-fn html_page(title: &str, sections: &[(String, String)], images: &[(PathBuf, String)]) -> anyhow::Result<String> {
-    let mut page = format!(
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{}</title>\n<style>\n\
-         body {{ font-family: sans-serif; margin: 2em; max-width: 1300px; }}\n\
-         table {{ border-collapse: collapse; margin: 1em 0; }}\n\
-         caption {{ font-weight: bold; text-align: left; padding: 0.3em 0; }}\n\
-         th, td {{ border: 1px solid #bbb; padding: 0.2em 0.6em; }}\n\
-         td {{ text-align: right; font-family: monospace; }}\n\
-         thead th {{ background: #eee; }}\n\
-         tbody th {{ text-align: left; font-weight: normal; font-family: monospace; }}\n\
-         .note {{ color: #555; font-size: 0.9em; }}\n\
-         img {{ max-width: 100%; border: 1px solid #ddd; }}\n\
-         pre {{ background: #f6f6f6; padding: 1em; overflow-x: auto; }}\n\
-         </style>\n</head>\n<body>\n<h1>{}</h1>\n",
-        escape(title),
-        escape(title)
-    );
-    for (heading, body) in sections {
-        page += &format!("<h2>{}</h2>\n{body}", escape(heading));
-    }
-    if !images.is_empty() {
-        page += "<h2>Plots</h2>\n";
-    }
-    for (path, caption) in images {
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read the plot {}", path.display()))?;
-        page += &format!(
-            "<figure>\n<img alt=\"{}\" src=\"data:image/png;base64,{}\">\n<figcaption>{}</figcaption>\n</figure>\n",
-            escape(caption),
-            base64::engine::general_purpose::STANDARD.encode(bytes),
-            escape(caption)
-        );
-    }
-    page += "</body>\n</html>\n";
-    Ok(page)
+/// The plots of a page, each with its caption.
+fn page_figures(dir: &Path, plots: &[(String, String)]) -> Vec<Figure> {
+    plots.iter().map(|(file, caption)| Figure { path: dir.join(file), caption: caption.clone() }).collect()
 }
 
-fn tables_html(tables: &[Table]) -> String {
-    tables.iter().map(Table::to_html).collect()
-}
-
-fn pre(text: &str) -> String {
-    format!("<pre>{}</pre>\n", escape(text))
+/// The head of a run's page: how the flight ended, its misses by kind, its digests, and
+/// whether the flight log reproduces `report.json`.
+fn outcome_markup(run: &Run, verdict: &str, partial: Option<&str>) -> Markup {
+    let report = &run.report;
+    let plant = report.plant.as_ref();
+    let ticks = plant.map_or(run.rebuilt.ticks, |p| p.ticks);
+    let planned = (report.duration / run.rebuilt.dt).round() as u64;
+    let class = if report.outcome == Outcome::Completed { "outcome good" } else { "outcome bad" };
+    let divergence = plant.and_then(|p| p.divergence.as_ref());
+    let mut misses = Table::new("misses by kind", &["ticks", "per million ticks"]);
+    let per_million = |count: u64| if ticks == 0 { "—".to_string() } else { format!("{:.0}", 1e6 * count as f64 / ticks as f64) };
+    let figures = run.figures();
+    for (kind, count) in [
+        ("platform: the plant woke late (the machine's timer floor)", figures.platform_misses),
+        ("runtime: late within the graph's chain", figures.runtime_misses),
+        ("all", figures.misses),
+    ] {
+        misses.row(vec![kind.into(), count.to_string(), per_million(count)]);
+    }
+    if report.mode == runtime::pipeline::Mode::Lockstep {
+        misses.note = Some("a lockstep flight waits for every command: it has no deadline to miss".into());
+    }
+    let mut digests = Table::new("digests", &["plant", "monitor", "rebuilt from flight.mcap"]);
+    let or_dash = |d: Option<&String>| d.filter(|d| !d.is_empty()).map_or("—".to_string(), Clone::clone);
+    let monitor = report.monitor.as_ref();
+    digests.row(vec![
+        "truth".into(),
+        or_dash(plant.map(|p| &p.truth_digest)),
+        or_dash(monitor.map(|m| &m.truth_digest)),
+        run.rebuilt.truth_digest.clone(),
+    ]);
+    digests.row(vec!["command".into(), or_dash(plant.map(|p| &p.command_digest)), or_dash(monitor.map(|m| &m.command_digest)), "—".into()]);
+    let equal = plant.zip(monitor).is_some_and(|(p, m)| p.truth_digest == m.truth_digest && p.command_digest == m.command_digest);
+    digests.note = Some(if equal {
+        "the plant's and the monitor's digests are equal: the monitor saw every tick the plant flew".into()
+    } else {
+        "the plant's and the monitor's digests DIFFER or one is missing".into()
+    });
+    html! {
+        p class=(class) {
+            "Outcome: " strong { (report.outcome.describe()) }
+            " — " (ticks) " of " (planned) " ticks flown, " (report.mode.name()) " mode"
+        }
+        @if let Some(d) = divergence { p.bad { "Diverged at tick " (d.tick) " (t = " (d.time) " s): " (d.cause) } }
+        @for death in &report.deaths {
+            p.bad {
+                "Process lost: " (death.role)
+                @if let Some(g) = death.generation { " (generation " (g) ")" }
+                " at tick " (death.tick) " (" (death.status) ")"
+                @if death.handled { "; the plant carried on without it" }
+            }
+        }
+        @if report.interrupted { p.bad { "Interrupted by a signal." } }
+        @if let Some(line) = partial { p.bad { (line) } }
+        div.facts { (misses.to_html()) (digests.to_html()) }
+        p.note { (verdict) }
+    }
 }
 
 fn write(path: &Path, text: &str) -> anyhow::Result<()> {
@@ -564,20 +584,23 @@ fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     write(&out.join("rebuilt.json"), &(serde_json::to_string_pretty(&run.figures())? + "\n"))?;
     let plots = run_plots(&run, &plots_dir)?;
-    let images: Vec<(PathBuf, String)> = plots.iter().map(|(f, c)| (plots_dir.join(f), c.clone())).collect();
-    let page = html_page(
-        &format!("Kestrel run {}: {}", run.name, run.title()),
-        &[
-            (
-                "Rebuilt from the records".into(),
-                partial.iter().chain([&verdict]).map(|line| format!("<p>{}</p>\n", escape(line))).collect(),
-            ),
-            ("Tables".into(), tables_html(&tables)),
-            ("Configuration (config.toml)".into(), pre(&run.config)),
-            ("Text report".into(), pre(&text)),
+    let figures = page_figures(&plots_dir, &plots);
+    // What the outcome shows first is not repeated below it; where the roles ran is folded.
+    let (placed, tables): (Vec<Table>, Vec<Table>) =
+        tables.into_iter().partition(|t| t.title.starts_with("placement") || t.title == "environment");
+    let page = page::render(&Page {
+        title: format!("Kestrel run {}: {}", run.name, run.title()),
+        outcome: outcome_markup(&run, &verdict, partial.as_deref()),
+        figures: &figures,
+        tables: &tables,
+        folded: vec![
+            Folded {
+                summary: "Where the roles ran: placement, priority and the platform".into(),
+                body: html! { @for table in &placed { (table.to_html()) } },
+            },
+            Folded { summary: "Configuration (config.toml)".into(), body: page::preformatted(&run.config) },
         ],
-        &images,
-    )?;
+    })?;
     let html = out.join("report.html");
     write(&html, &page)?;
     println!("plots in {}: {}", plots_dir.display(), plots.iter().map(|(f, _)| f.as_str()).collect::<Vec<_>>().join(", "));
@@ -734,15 +757,18 @@ pub fn compare_runs(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::R
     let curves: Vec<PercentileSeries> =
         loop_distributions(&a, "A ").into_iter().chain(loop_distributions(&b, "B ")).filter(end_to_end).collect();
     crate::plots::percentile_plot(&out.join("latency-compare.png"), &format!("{title}: latency"), &curves)?;
-    let images = vec![
-        (out.join("tracking-compare.png"), "tracking of both runs overlaid on A's reference".to_string()),
-        (out.join("latency-compare.png"), "end to end and data age of both runs".to_string()),
+    let plots = [
+        ("tracking-compare.png".to_string(), "tracking of both runs overlaid on A's reference".to_string()),
+        ("latency-compare.png".to_string(), "end to end and data age of both runs".to_string()),
     ];
-    let page = html_page(
-        &format!("Kestrel runs {} and {}", a.name, b.name),
-        &[("Digests".into(), format!("<p>{}</p>\n", escape(&digests))), ("Tables".into(), tables_html(&tables))],
-        &images,
-    )?;
+    let figures = page_figures(&out, &plots);
+    let page = page::render(&Page {
+        title: format!("Kestrel runs {} and {}", a.name, b.name),
+        outcome: html! { p.outcome { (digests) } },
+        figures: &figures,
+        tables: &tables,
+        folded: Vec::new(),
+    })?;
     write(&out.join("compare.html"), &page)?;
     write(&out.join("compare.txt"), &text)?;
     println!("plots and compare.html in {}", out.display());

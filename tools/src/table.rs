@@ -73,34 +73,28 @@ impl Table {
         out
     }
 
-    pub fn to_html(&self) -> String {
-        let mut out = format!("<table>\n<caption>{}</caption>\n<thead><tr><th>{}</th>", escape(&self.title), escape(&self.title));
-        for c in &self.columns {
-            out += &format!("<th>{}</th>", escape(c));
-        }
-        out += "</tr></thead>\n<tbody>\n";
-        for row in &self.rows {
-            out += "<tr>";
-            for (i, cell) in row.iter().enumerate() {
-                if i == 0 {
-                    out += &format!("<th>{}</th>", escape(cell));
-                } else {
-                    out += &format!("<td>{}</td>", escape(cell));
+    /// The table as HTML: the title as its caption only (the first column's head stays empty,
+    /// so that the title is not read twice), every cell escaped.
+    pub fn to_html(&self) -> maud::Markup {
+        maud::html! {
+            div.table {
+                table {
+                    caption { (self.title) }
+                    thead { tr { th {} @for c in &self.columns { th { (c) } } } }
+                    tbody {
+                        @for row in &self.rows {
+                            tr {
+                                @for (i, cell) in row.iter().enumerate() {
+                                    @if i == 0 { th { (cell) } } @else { td { (cell) } }
+                                }
+                            }
+                        }
+                    }
                 }
+                @if let Some(note) = &self.note { p.note { (note) } }
             }
-            out += "</tr>\n";
         }
-        out += "</tbody>\n</table>\n";
-        if let Some(note) = &self.note {
-            out += &format!("<p class=\"note\">{}</p>\n", escape(note));
-        }
-        out
     }
-}
-
-/// Text made safe inside HTML.
-pub fn escape(text: &str) -> String {
-    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 #[cfg(test)]
@@ -117,6 +111,6 @@ mod tests {
             text.lines().skip(1).map(|l| l.trim().split("  ").map(str::trim).filter(|c| !c.is_empty()).collect()).collect();
         assert_eq!(rows[0], ["end_to_end", "3000", "25.1"]);
         assert_eq!(rows[1], ["a longer name here", "1", "—"]);
-        assert!(table.to_html().contains("<td>25.1</td>"));
+        assert!(table.to_html().into_string().contains("<td>25.1</td>"));
     }
 }

@@ -1,7 +1,8 @@
 //! Run records: the MCAP flight log read back with the `mcap` crate's
 //! own reader (every channel, a message per tick, truth bit-equal to the CSV), `kestrel report`
 //! reproducing the run's `report.json` from its records, `--compare` naming equal digests or the
-//! first differing tick, the HTML page (one file, every table, nothing fetched), a damaged
+//! first differing tick, the HTML page (one file, every table, nothing fetched, read top-down:
+//! headless Chromium finds the first plot within 1200 px), a damaged
 //! flight log refused with its file and offset, a cut one (a SIGKILLed monitor's among them)
 //! reported as partial up to its last complete chunk, and a FIFO or a device refused at once.
 //! Each flight has its own run directory and leaves nothing in /dev/shm; flights run one at a
@@ -229,7 +230,7 @@ fn escape(text: &str) -> String {
 }
 
 #[test]
-fn html_page_is_one_file_with_every_table_of_the_text_report_and_nothing_to_fetch() {
+fn html_page_is_one_file_read_top_down_in_chromium_with_every_table_and_nothing_to_fetch() {
     let run = realtime_run();
     let out = temp_dir("html");
     let output = kestrel(&["report", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
@@ -275,7 +276,54 @@ fn html_page_is_one_file_with_every_table_of_the_text_report_and_nothing_to_fetc
         }
         assert!(count > 0 || title == "swap and failover events", "table {title:?} has rows in the text");
     }
+    // Read top-down: the outcome, then the plots, then the tables; the configuration and the
+    // placement folded; no title twice, no text report repeated.
+    let at = |needle: &str| html.find(needle).unwrap_or_else(|| panic!("the page has {needle:?}"));
+    assert!(at("Outcome: ") < at("<h2>Plots</h2>") && at("<h2>Plots</h2>") < at("<h2>Tables</h2>"), "outcome, plots, tables");
+    assert!(at("<caption>deadline ledger (µs)</caption>") > at("<h2>Tables</h2>"));
+    assert!(at("<details><summary>Configuration (config.toml)</summary><pre>") > at("<h2>Tables</h2>"), "the configuration folded");
+    assert!(at("<caption>environment</caption>") > at("<details>"), "the environment folded");
+    assert_eq!(html.matches("<pre>").count(), 1, "one preformatted block, the configuration: no text report repeated");
+    let captions: Vec<&str> = html.split("<caption>").skip(1).map(|c| &c[..c.find("</caption>").expect("closed")]).collect();
+    for caption in &captions {
+        assert_eq!(captions.iter().filter(|c| *c == caption).count(), 1, "the title {caption:?} once");
+        assert!(!html.contains(&format!("<th>{caption}</th>")), "the title {caption:?} is not also a column head");
+    }
+    let top = first_plot_top_in_chromium(&out.join("report.html"));
+    assert!(top <= 1200, "the first plot starts {top} px down the page, not within the first 1200 px");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Where the page's first plot starts, in CSS pixels from the top, as headless Chromium (Debian's
+/// `chromium`, which `.ci/run` installs) lays the page out in a 1280 px wide window. A copy of
+/// the page gets a script that writes the measure into its title once every image is loaded
+/// (and fails when the plot did not decode); Chromium prints the DOM.
+fn first_plot_top_in_chromium(page: &Path) -> u64 {
+    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    assert!(Path::new(&chromium).exists(), "{chromium} is missing: install Debian's chromium package (.ci/run does), or set CHROMIUM");
+    let dir = temp_dir("chromium");
+    let measured = dir.join("measured.html");
+    let probe = "<script>window.addEventListener('load', () => { const img = document.querySelector('figure img'); \
+                 document.title = img && img.naturalWidth > 0 ? 'top ' + Math.round(img.getBoundingClientRect().top + window.scrollY) \
+                 : 'no plot'; });</script></body>";
+    let html = std::fs::read_to_string(page).expect("report.html");
+    std::fs::write(&measured, html.replace("</body>", probe)).expect("write the measured copy");
+    let output = Command::new(&chromium)
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking"])
+        .args(["--disable-component-update", "--disable-sync", "--window-size=1280,1024", "--virtual-time-budget=10000"])
+        .arg(format!("--user-data-dir={}", dir.join("profile").display()))
+        .arg("--dump-dom")
+        .arg(format!("file://{}", measured.display()))
+        .stdin(Stdio::null())
+        .output()
+        .expect("chromium runs");
+    let dom = String::from_utf8_lossy(&output.stdout);
+    let title = dom.split("<title>").nth(1).and_then(|t| t.split("</title>").next()).unwrap_or("");
+    let _ = std::fs::remove_dir_all(&dir);
+    let top = title
+        .strip_prefix("top ")
+        .unwrap_or_else(|| panic!("Chromium measured no plot (title {title:?}); stderr: {}", String::from_utf8_lossy(&output.stderr)));
+    top.parse().expect("a whole number of pixels")
 }
 
 /// The first tick at which two trajectory CSVs differ in their truth columns, found apart from
