@@ -330,11 +330,7 @@ const EVENT_WINDOW: u64 = 300;
 fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
     let title = run.title();
     let series = decimated(&run.rebuilt.series);
-    let mut files: Vec<(String, String)> = crate::plots::write_run_plots(dir, &series, &title)?
-        .into_iter()
-        .zip(["tracking of z, phi, theta and psi against the reference", "the 3-D path", "the disturbance d and the observer's d_hat"])
-        .map(|(f, c)| (f, c.to_string()))
-        .collect();
+    let mut files = crate::plots::write_run_plots(dir, &series, &title)?;
     crate::plots::percentile_plot(
         &dir.join("latency.png"),
         &format!("{title}: latency percentile distribution"),

@@ -31,7 +31,8 @@ pub struct SimArgs {
     /// Write every tick of one run (the first controller, the first seed) as CSV.
     #[arg(long)]
     pub trajectory: Option<PathBuf>,
-    /// Write PNG figures of one run (the first controller, the first seed) into this folder.
+    /// Write the paper's figures of the first seed into this folder, every controller asked for
+    /// overlaid (tracking, its error, disturbance and estimates, the observer's error, 3-D path).
     #[arg(long)]
     pub plot: Option<PathBuf>,
     /// Write the flight log of one run (the first controller, the first seed) as MCAP, to open
@@ -223,18 +224,50 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             .map_err(records_not_written)?;
         println!("\nfigures written to {}", path.display());
     }
-    if args.trajectory.is_some() || args.plot.is_some() || args.flight_log.is_some() {
+    if args.trajectory.is_some() || args.flight_log.is_some() {
         record_first_run(&args, &jobs[0])?;
+    }
+    if let Some(dir) = &args.plot {
+        plot_first_seed(dir, &jobs)?;
     }
     std::io::stdout().flush()?;
     divergences(&outcomes)
 }
 
-/// `--trajectory`, `--flight-log` and `--plot`: the first job again, recorded. A record that
-/// cannot be written ends `sim` with [`Exit::RecordsNotWritten`].
+/// `--plot`: the first scenario's first seed again for every controller asked for, recorded
+/// in process, and the paper's figure set with the controllers overlaid (one controller: its
+/// figures alone). A figure that cannot be written ends `sim` with [`Exit::RecordsNotWritten`].
+fn plot_first_seed(dir: &std::path::Path, jobs: &[Job]) -> anyhow::Result<()> {
+    let first = &jobs[0].config;
+    let mut runs: Vec<(String, Vec<crate::record::PlotPoint>)> = Vec::new();
+    let same_run = |job: &&Job| job.config.scenario.name == first.scenario.name && job.config.seed == first.seed;
+    for job in jobs.iter().filter(same_run) {
+        if runs.iter().any(|(label, _)| *label == job.law.label()) {
+            continue;
+        }
+        let mut recorder = Recorder::new(None, None, true, &job.config).map_err(records_not_written)?;
+        graph::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
+        recorder.finish().map_err(records_not_written)?;
+        runs.push((job.law.label().to_string(), recorder.series));
+    }
+    let title = format!("{} seed {}", first.scenario.name, first.seed);
+    let files: Vec<String> = if let [(label, series)] = runs.as_slice() {
+        crate::plots::write_run_plots(dir, series, &format!("{title} {label}")).map(|f| f.into_iter().map(|(file, _)| file).collect())
+    } else {
+        let overlaid: Vec<(String, &[crate::record::PlotPoint])> = runs.iter().map(|(l, s)| (l.clone(), s.as_slice())).collect();
+        crate::plots::write_overlay_plots(dir, &title, &overlaid)
+    }
+    .map_err(records_not_written)?;
+    let names: Vec<&str> = runs.iter().map(|(l, _)| l.as_str()).collect();
+    println!("plots of {title} ({}) written to {}: {}", names.join(", "), dir.display(), files.join(", "));
+    Ok(())
+}
+
+/// `--trajectory` and `--flight-log`: the first job again, recorded. A record that cannot be
+/// written ends `sim` with [`Exit::RecordsNotWritten`].
 fn record_first_run(args: &SimArgs, job: &Job) -> anyhow::Result<()> {
-    let mut recorder = Recorder::new(args.trajectory.as_deref(), args.flight_log.as_deref(), args.plot.is_some(), &job.config)
-        .map_err(records_not_written)?;
+    let mut recorder =
+        Recorder::new(args.trajectory.as_deref(), args.flight_log.as_deref(), false, &job.config).map_err(records_not_written)?;
     let outcome = graph::run_inprocess(&job.config, job.law, |tick| recorder.record(tick))?;
     recorder.finish().map_err(records_not_written)?;
     if let Some(path) = &args.trajectory {
@@ -242,15 +275,6 @@ fn record_first_run(args: &SimArgs, job: &Job) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.flight_log {
         println!("flight log of {} seed {} ({} ticks) written to {}", job.law.name(), job.config.seed, outcome.ticks, path.display());
-    }
-    if let Some(dir) = &args.plot {
-        let files = crate::plots::write_run_plots(
-            dir,
-            &recorder.series,
-            &format!("{} {} seed {}", job.config.scenario.name, job.law.label(), job.config.seed),
-        )
-        .map_err(records_not_written)?;
-        println!("plots of {} seed {} written to {}: {}", job.law.name(), job.config.seed, dir.display(), files.join(", "));
     }
     Ok(())
 }
