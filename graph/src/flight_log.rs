@@ -30,6 +30,7 @@ use runtime::protocol::{AckKind, ControlAck};
 use runtime::wire::Header;
 
 use crate::channels::Truth;
+use crate::live::{Live, LiveError};
 
 /// The topics, in channel order.
 pub const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -43,6 +44,8 @@ const EVENTS: usize = 5;
 /// The vehicle's pose as Foxglove's 3D panel reads it: a `foxglove.FrameTransform` from
 /// `world` to `body` per truth sample.
 pub const POSE_TOPIC: &str = "/vehicle/pose";
+/// The schema name Foxglove's 3D panel knows a transform by.
+const FRAME_TRANSFORM: &str = "foxglove.FrameTransform";
 /// The channel slot of [`POSE_TOPIC`], after the six of [`TOPICS`].
 const POSE: usize = 6;
 /// Slots of the channels every log has room for (a later generation's commands get one more
@@ -779,6 +782,18 @@ pub struct FlightLog {
     seconds_per_tick: f64,
     /// The first write error; later writes are skipped and `finish` reports it.
     error: Option<String>,
+    /// What each channel slot carries (topic, schema name, JSON Schema), for the live view.
+    descriptors: Vec<Option<ChannelDescriptor>>,
+    /// The live view, when the flight serves one: every message goes to it too (throttled).
+    live: Option<Live>,
+}
+
+/// A channel of the log, as the live view advertises it.
+#[derive(Debug, Clone)]
+struct ChannelDescriptor {
+    topic: String,
+    schema_name: &'static str,
+    schema: std::sync::Arc<Vec<u8>>,
 }
 
 impl FlightLog {
@@ -810,18 +825,21 @@ impl FlightLog {
             Source::InProcess => 4,
         };
         let mut channels = vec![None; FIXED_CHANNELS];
+        let mut descriptors = vec![None; FIXED_CHANNELS];
         let mut command_schema = 0;
         for (i, (name, schema)) in schemas().iter().enumerate().take(count) {
             let data = serde_json::to_vec(schema).expect("a schema serialises");
             let schema_id = writer.add_schema(name, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
             channels[i] = Some((writer.add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
+            descriptors[i] = Some(ChannelDescriptor { topic: TOPICS[i].to_string(), schema_name: name, schema: data.into() });
             if i == COMMAND {
                 command_schema = schema_id;
             }
         }
         let data = serde_json::to_vec(&frame_transform_schema()).expect("a schema serialises");
-        let schema_id = writer.add_schema("foxglove.FrameTransform", "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
+        let schema_id = writer.add_schema(FRAME_TRANSFORM, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
         channels[POSE] = Some((writer.add_channel(schema_id, POSE_TOPIC, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
+        descriptors[POSE] = Some(ChannelDescriptor { topic: POSE_TOPIC.to_string(), schema_name: FRAME_TRANSFORM, schema: data.into() });
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
@@ -836,19 +854,42 @@ impl FlightLog {
             pending: [None; PENDING_EVENTS],
             seconds_per_tick: f64::NAN,
             error: None,
+            descriptors,
+            live: None,
         })
     }
 
+    /// Serve the log's messages live as well (throttled, [`Live::log`]): every channel it has
+    /// now and every one it makes later is advertised.
+    pub fn attach_live(&mut self, mut live: Live) -> Result<(), LiveError> {
+        for (slot, descriptor) in self.descriptors.iter().enumerate() {
+            if let Some(d) = descriptor {
+                live.add_channel(slot, &d.topic, d.schema_name, &d.schema, slot != EVENTS)?;
+            }
+        }
+        self.live = Some(live);
+        Ok(())
+    }
+
+    /// The live view's port, when it serves one.
+    pub fn live_port(&self) -> Option<u16> {
+        self.live.as_ref().map(Live::port)
+    }
+
     fn write<T: Serialize>(&mut self, channel: usize, sim_time: f64, publish_ns: u64, message: &T) {
-        if self.error.is_some() {
+        // A log that can no longer be written still feeds the live view.
+        if self.error.is_some() && self.live.is_none() {
             return;
         }
-        let Some(writer) = &mut self.writer else { return };
         let Some(Some((channel_id, sequence))) = self.channels.get_mut(channel) else { return };
         self.buffer.clear();
         serde_json::to_writer(&mut self.buffer, message).expect("a message serialises to JSON");
-        let header =
-            MessageHeader { channel_id: *channel_id, sequence: *sequence, log_time: nanoseconds(sim_time), publish_time: publish_ns };
+        let log_time = nanoseconds(sim_time);
+        if let Some(live) = &mut self.live {
+            live.log(channel, log_time, &self.buffer);
+        }
+        let Some(writer) = self.writer.as_mut().filter(|_| self.error.is_none()) else { return };
+        let header = MessageHeader { channel_id: *channel_id, sequence: *sequence, log_time, publish_time: publish_ns };
         *sequence = sequence.wrapping_add(1);
         if let Err(e) = writer.write_to_known_channel(&header, &self.buffer) {
             self.error = Some(e.to_string());
@@ -918,6 +959,12 @@ impl FlightLog {
                 self.channels.push(None);
             }
         }
+        let descriptor = self.descriptors[COMMAND].clone().map(|d| ChannelDescriptor { topic: generation_command_topic(generation), ..d });
+        if let (Some(live), Some(d)) = (&mut self.live, &descriptor) {
+            // A channel the live view cannot make is only missing there; the log has it.
+            let _ = live.add_channel(slot, &d.topic, d.schema_name, &d.schema, true);
+        }
+        self.descriptors.push(descriptor);
         self.generation_slots.push((generation, slot));
         slot
     }

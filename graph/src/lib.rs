@@ -14,6 +14,7 @@ pub mod channels;
 pub mod config;
 pub mod flight_log;
 pub mod inprocess;
+pub mod live;
 pub mod metrics;
 pub mod monitor;
 pub mod replay;

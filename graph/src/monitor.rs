@@ -27,6 +27,7 @@ use crate::channels::{Truth, COMMAND, ESTIMATE, SENSORS, TRUTH};
 use crate::flight_log::{
     controller_metadata, ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightLogError, Source, FLIGHT_METADATA,
 };
+use crate::live::Live;
 use crate::metrics::{tracking_errors, TrackedErrors, TrackingMetrics};
 use crate::trajectory;
 
@@ -453,12 +454,14 @@ pub struct MonitorArgs {
     pub active_generation: u64,
     /// The flight's planned faults (`--planned-fault ROLE=FAULT`), which it logs at their ticks.
     pub planned_faults: Vec<(String, Fault)>,
+    /// Serve the live view there (`--live ADDR`, [`crate::live`]).
+    pub live: Option<std::net::SocketAddr>,
 }
 
 impl MonitorArgs {
     /// Read the monitor's own flags.
     pub fn parse(args: &[String]) -> Result<Self, String> {
-        let mut parsed = MonitorArgs { segment: 1, active_generation: FIRST_GENERATION, planned_faults: Vec::new() };
+        let mut parsed = MonitorArgs { segment: 1, active_generation: FIRST_GENERATION, planned_faults: Vec::new(), live: None };
         let mut args = args.iter();
         while let Some(flag) = args.next() {
             let value = args.next().ok_or_else(|| format!("the monitor's {flag} needs a value"))?;
@@ -479,6 +482,11 @@ impl MonitorArgs {
                     parsed
                         .planned_faults
                         .push(planned.ok_or_else(|| format!("the monitor's --planned-fault {value:?}: expected ROLE=FAULT"))?);
+                }
+                "--live" => {
+                    parsed.live = Some(
+                        value.parse().map_err(|_| format!("the monitor's --live {value:?}: expected an address such as 127.0.0.1:8765"))?,
+                    )
                 }
                 other => return Err(format!("unexpected argument {other:?} for the monitor")),
             }
@@ -514,6 +522,13 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     let start = std::time::Instant::now();
     let mut last_status = start;
     say_ready(&runtime::placement::apply(&args.placement));
+    // After the placement: the live view's threads inherit the monitor's core, never the loop's.
+    if let (Some(address), Some(log)) = (own.live, &mut monitor.flight_log) {
+        // The flight never depends on its live view: one that cannot start is told of, not fatal.
+        if let Err(error) = Live::start(address, &format!("kestrel {}", args.run_id)).and_then(|live| log.attach_live(live)) {
+            eprintln!("kestrel monitor: {error}; the flight goes on without it");
+        }
+    }
     loop {
         monitor.drain(&ports)?;
         monitor.finish_ready();

@@ -54,6 +54,10 @@ pub struct FlyArgs {
     /// Where run directories go.
     #[arg(long, default_value = "runs")]
     pub run_dir: PathBuf,
+    /// Serve a live view of the flight to Foxglove (its WebSocket protocol, the flight log's
+    /// topics at 50 Hz) from the monitor, at ADDR (default 127.0.0.1:8765; port 0: any free one).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = graph::live::DEFAULT_LIVE_ADDRESS)]
+    pub live: Option<String>,
     /// Core placement overrides, `role=core` items (plant, observer, controller, monitor,
     /// supervisor or all; a core number or `any`). Default: plant, observer and controller on
     /// the first core, monitor and supervisor on the second.
@@ -180,6 +184,16 @@ pub fn resolve_executable(flag: &str, name: &str) -> anyhow::Result<PathBuf> {
         .ok_or_else(|| anyhow!("{flag} {name:?}: no such executable on PATH"))
 }
 
+/// `--live ADDR`, checked by listening there once (port 0 becomes the free port found), so
+/// that an address taken or not of this host is refused before anything starts.
+fn live_address(text: &str) -> anyhow::Result<std::net::SocketAddr> {
+    let address: std::net::SocketAddr = text
+        .parse()
+        .map_err(|_| anyhow!("--live {text:?} is not an address: expected IP:PORT, such as {}", graph::live::DEFAULT_LIVE_ADDRESS))?;
+    let listener = std::net::TcpListener::bind(address).map_err(|e| anyhow!("--live {text}: cannot listen there: {e}"))?;
+    Ok(listener.local_addr()?)
+}
+
 /// Every flag and the configuration, checked: the plan of the flight.
 pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     let scenario = ScenarioId::parse(&args.scenario)
@@ -238,6 +252,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         run_root: args.run_dir.clone(),
         executable: std::env::current_exe().context("cannot find the kestrel executable")?,
         live: std::io::stderr().is_terminal(),
+        live_view: args.live.as_deref().map(live_address).transpose()?,
         handle_signals: true,
         faults,
         play: None,
@@ -262,6 +277,9 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         args.duration,
         plan.mode.name()
     );
+    if let Some(address) = plan.live_view {
+        println!("live view: ws://{address} (in Foxglove: Open connection, Foxglove WebSocket, ws://{address})");
+    }
     let _ = std::io::stdout().flush();
     let run_dir = flight.run_dir().to_path_buf();
     let report = flight.fly()?;

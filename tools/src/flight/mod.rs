@@ -130,6 +130,8 @@ pub struct FlightPlan {
     pub executable: PathBuf,
     /// Show the live line on stderr and tell of events there.
     pub live: bool,
+    /// Serve the live view (the Foxglove WebSocket protocol) from the monitor at this address.
+    pub live_view: Option<std::net::SocketAddr>,
     /// Handle SIGINT and SIGTERM (stop the clock, end cleanly) while flying.
     pub handle_signals: bool,
     /// Faults to inject (`--fault`), in tick order.
@@ -163,6 +165,7 @@ impl FlightPlan {
             run_root,
             executable: std::env::current_exe().context("cannot find the kestrel executable")?,
             live: false,
+            live_view: None,
             handle_signals: false,
             faults: Vec::new(),
             play: None,

@@ -352,6 +352,9 @@ impl Supervisor<'_> {
         for planned in &self.plan.faults {
             args.extend(["--planned-fault".to_string(), format!("{}={}", planned.role.name(), planned.fault)]);
         }
+        if let Some(address) = self.plan.live_view {
+            args.extend(["--live".to_string(), address.to_string()]);
+        }
         args
     }
 

@@ -1,0 +1,106 @@
+//! The live view (`kestrel fly --live`, docs/architecture.md §11): the monitor serves the
+//! Foxglove WebSocket protocol with the flight log's topics, schemas and messages, so that
+//! Foxglove shows the flight while it flies.
+//!
+//! It lives in the monitor, which the loop never waits for, and its server's threads start after
+//! the monitor's placement, so they share the monitor's core and never the real-time one. Each
+//! topic is throttled to one message per [`LIVE_PERIOD_NS`] of simulated time (a browser keeps up
+//! with 50 Hz of a dozen topics, not with 1 kHz); the events topic is never throttled. The SDK
+//! queues messages per client and drops the oldest when a client is slow: a stalled browser
+//! costs the monitor nothing.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
+
+/// Simulated time between two messages of a topic, ns: 50 Hz.
+pub const LIVE_PERIOD_NS: u64 = 20_000_000;
+
+/// The default address of `--live`: Foxglove's own default connection.
+pub const DEFAULT_LIVE_ADDRESS: &str = "127.0.0.1:8765";
+
+/// Messages each client may have queued before the oldest are dropped: a second of every topic.
+const BACKLOG: usize = 1024;
+
+/// Why the live view could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error("the live view cannot listen on {address}: {message}")]
+    Listen { address: SocketAddr, message: String },
+    #[error("the live view cannot make its channel {topic}: {message}")]
+    Channel { topic: String, message: String },
+}
+
+/// One topic of the live view.
+struct LiveChannel {
+    channel: Arc<RawChannel>,
+    /// Every message is sent (the events), or one per [`LIVE_PERIOD_NS`].
+    throttled: bool,
+    /// The log time of the last message sent, ns.
+    last_sent: Option<u64>,
+}
+
+/// The live view's server and its channels, one per flight-log channel slot.
+pub struct Live {
+    context: Arc<Context>,
+    server: Option<WebSocketServerHandle>,
+    channels: Vec<Option<LiveChannel>>,
+}
+
+impl Live {
+    /// Serve the Foxglove WebSocket protocol on `address` (port 0: any free port).
+    pub fn start(address: SocketAddr, name: &str) -> Result<Self, LiveError> {
+        let context = Context::new();
+        let server = WebSocketServer::new()
+            .name(name)
+            .bind(address.ip().to_string(), address.port())
+            .message_backlog_size(BACKLOG)
+            .context(&context)
+            .start_blocking()
+            .map_err(|e| LiveError::Listen { address, message: e.to_string() })?;
+        Ok(Self { context, server: Some(server), channels: Vec::new() })
+    }
+
+    /// The port it listens on.
+    pub fn port(&self) -> u16 {
+        self.server.as_ref().map_or(0, WebSocketServerHandle::port)
+    }
+
+    /// Advertise the topic of flight-log channel `slot`, JSON messages of the JSON Schema `schema`.
+    pub fn add_channel(&mut self, slot: usize, topic: &str, schema_name: &str, schema: &[u8], throttled: bool) -> Result<(), LiveError> {
+        let channel = ChannelBuilder::new(topic)
+            .message_encoding("json")
+            .schema(Schema::new(schema_name, "jsonschema", schema.to_vec()))
+            .context(&self.context)
+            .build_raw()
+            .map_err(|e| LiveError::Channel { topic: topic.to_string(), message: e.to_string() })?;
+        if self.channels.len() <= slot {
+            self.channels.resize_with(slot + 1, || None);
+        }
+        self.channels[slot] = Some(LiveChannel { channel, throttled, last_sent: None });
+        Ok(())
+    }
+
+    /// Send a message of channel `slot` logged at `log_time` (ns of simulated time), unless its
+    /// topic sent one less than [`LIVE_PERIOD_NS`] ago or no client listens.
+    pub fn log(&mut self, slot: usize, log_time: u64, message: &[u8]) {
+        let Some(Some(live)) = self.channels.get_mut(slot) else { return };
+        if live.throttled && live.last_sent.is_some_and(|last| log_time < last.saturating_add(LIVE_PERIOD_NS)) {
+            return;
+        }
+        live.last_sent = Some(log_time);
+        if live.channel.has_sinks() {
+            live.channel.log_with_meta(message, PartialMetadata { log_time: Some(log_time) });
+        }
+    }
+}
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        if let Some(server) = self.server.take() {
+            // Close every client's connection and the listening socket before the process ends.
+            server.stop().wait_blocking();
+        }
+    }
+}

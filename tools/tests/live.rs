@@ -1,0 +1,135 @@
+//! `kestrel fly --live`: during a realtime flight, a WebSocket client of the Foxglove protocol
+//! (`foxglove.sdk.v1`) gets the server's info and the flight log's channels, subscribes, and
+//! decodes the pose and truth messages as they come, throttled to 50 Hz of simulated time; the
+//! flight completes as it would without it. A taken or malformed address is refused before
+//! anything starts.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+use tungstenite::client::IntoClientRequest;
+use tungstenite::Message;
+
+mod common;
+
+use common::{kestrel, temp_dir, KESTREL};
+
+/// Simulated time between two live messages of a topic, ns (the live view's throttle).
+const LIVE_PERIOD_NS: u64 = 20_000_000;
+
+#[test]
+fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
+    let dir = temp_dir("live");
+    let mut flight = Command::new(KESTREL)
+        .args(["fly", "--mode", "realtime", "--duration", "6", "--live", "127.0.0.1:0", "--run-dir", dir.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("kestrel fly starts");
+    let mut stdout = BufReader::new(flight.stdout.take().expect("stdout"));
+    let mut address = None;
+    let mut line = String::new();
+    while address.is_none() && stdout.read_line(&mut line).expect("a line") > 0 {
+        address = line.strip_prefix("live view: ws://").and_then(|rest| rest.split_whitespace().next()).map(str::to_string);
+        line.clear();
+    }
+    let address = address.expect("kestrel fly names the live view's address");
+    // The monitor starts the server once it is placed: try for a few seconds.
+    let started = Instant::now();
+    let mut socket = loop {
+        let mut request = format!("ws://{address}").into_client_request().expect("a request");
+        request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().expect("a header"));
+        match tungstenite::connect(request) {
+            Ok((socket, response)) => {
+                assert_eq!(response.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
+                break socket;
+            }
+            Err(e) if started.elapsed() < Duration::from_secs(5) => {
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => panic!("cannot connect to ws://{address}: {e}"),
+        }
+    };
+    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_ref() {
+        tcp.set_read_timeout(Some(Duration::from_secs(10))).expect("a read timeout");
+    }
+    let mut server_info = None;
+    let mut channels: Vec<Value> = Vec::new();
+    let wanted = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events", "/vehicle/pose"];
+    while server_info.is_none() || !wanted.iter().all(|t| channels.iter().any(|c| c["topic"] == *t)) {
+        match socket.read().expect("a message from the server") {
+            Message::Text(text) => {
+                let message: Value = serde_json::from_str(&text).expect("JSON");
+                match message["op"].as_str() {
+                    Some("serverInfo") => server_info = Some(message),
+                    Some("advertise") => channels.extend(message["channels"].as_array().expect("channels").iter().cloned()),
+                    _ => {}
+                }
+            }
+            Message::Ping(_) | Message::Pong(_) => {}
+            other => panic!("before subscribing, a {other:?}"),
+        }
+    }
+    let info = server_info.expect("serverInfo");
+    assert!(info["name"].as_str().is_some_and(|n| n.starts_with("kestrel ")), "{info}");
+    let channel = |topic: &str| channels.iter().find(|c| c["topic"] == topic).expect("advertised").clone();
+    let (pose, truth) = (channel("/vehicle/pose"), channel("/truth"));
+    assert_eq!(pose["schemaName"], "foxglove.FrameTransform");
+    assert_eq!(pose["encoding"], "json");
+    assert_eq!(pose["schemaEncoding"], "jsonschema");
+    assert_eq!(truth["schemaName"], "kestrel.Truth");
+    let subscribe = json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": pose["id"]}, {"id": 2, "channelId": truth["id"]}]});
+    socket.send(Message::text(subscribe.to_string())).expect("subscribe");
+    let mut times: [Vec<u64>; 2] = [Vec::new(), Vec::new()];
+    while times.iter().any(|t| t.len() < 25) {
+        let Message::Binary(data) = socket.read().expect("a message from the server") else { continue };
+        // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), the payload.
+        assert_eq!(data[0], 1, "a message data frame");
+        let subscription = u32::from_le_bytes(data[1..5].try_into().unwrap());
+        let log_time = u64::from_le_bytes(data[5..13].try_into().unwrap());
+        let payload: Value = serde_json::from_slice(&data[13..]).expect("a JSON payload");
+        match subscription {
+            1 => {
+                assert_eq!(payload["parent_frame_id"], "world");
+                assert_eq!(payload["child_frame_id"], "body");
+                assert!(payload["translation"]["z"].as_f64().is_some_and(|z| z > 1.0), "{payload}");
+            }
+            2 => assert!(payload["header"]["tick"].as_u64().is_some(), "{payload}"),
+            other => panic!("a message of subscription {other}"),
+        }
+        times[subscription as usize - 1].push(log_time);
+    }
+    for series in &times {
+        for pair in series.windows(2) {
+            assert!(pair[1] >= pair[0] + LIVE_PERIOD_NS, "throttled to 50 Hz of simulated time: {pair:?}");
+        }
+    }
+    let _ = socket.close(None);
+    drop(socket);
+    let status = flight.wait().expect("the flight ends");
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut flight.stderr.take().expect("stderr"), &mut stderr).expect("stderr");
+    assert!(status.success(), "the flight completes with a live view: {status}\n{stderr}");
+    assert!(!stderr.contains("without it"), "the live view started: {stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_taken_or_malformed_live_address_is_refused_before_anything_starts() {
+    let taken = TcpListener::bind("127.0.0.1:0").expect("a port");
+    let address = taken.local_addr().expect("its address").to_string();
+    let dir = temp_dir("live-refused");
+    for (value, expected) in [(address.as_str(), "cannot listen there"), ("localhost", "is not an address: expected IP:PORT")] {
+        let output = kestrel(&["fly", "--mode", "lockstep", "--duration", "1", "--live", value, "--run-dir", dir.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "bad input: {stderr}");
+        assert!(stderr.contains(&format!("--live {}", if value == "localhost" { "\"localhost\"" } else { value })), "{stderr}");
+        assert!(stderr.contains(expected), "{stderr}");
+        assert_eq!(std::fs::read_dir(&dir).expect("dir").count(), 0, "nothing started: no run directory");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
