@@ -44,13 +44,23 @@ const EVENTS: usize = 5;
 /// The vehicle's pose as Foxglove's 3D panel reads it: a `foxglove.FrameTransform` from
 /// `world` to `body` per truth sample.
 pub const POSE_TOPIC: &str = "/vehicle/pose";
+/// The reference the applied command tracks, as Foxglove's 3D panel reads it: a
+/// `foxglove.FrameTransform` from `world` to `reference` (position and yaw references) per tick.
+pub const REFERENCE_TOPIC: &str = "/reference/pose";
+/// The scene of Foxglove's 3D panel: a `foxglove.SceneUpdate` with the vehicle (arms and rotors,
+/// locked to `body`) and the landing pad (in `world`, under the start), at tick 0 and again at
+/// the start of every chunk, so that a client joining late or seeking has it.
+pub const SCENE_TOPIC: &str = "/scene";
 /// The schema name Foxglove's 3D panel knows a transform by.
 const FRAME_TRANSFORM: &str = "foxglove.FrameTransform";
+const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
 /// The channel slot of [`POSE_TOPIC`], after the six of [`TOPICS`].
 const POSE: usize = 6;
+const REFERENCE: usize = 7;
+const SCENE: usize = 8;
 /// Slots of the channels every log has room for (a later generation's commands get one more
 /// each, [`generation_command_topic`]).
-const FIXED_CHANNELS: usize = 7;
+const FIXED_CHANNELS: usize = 9;
 
 /// The topic of generation `generation`'s commands: `/command` for the first, `/command/N` for
 /// each later one, so that no topic's log time ever goes backwards (generations answer the
@@ -581,14 +591,18 @@ impl FrameTransformJson {
     /// `world` to `body` at simulated time `t` for a state in `State::to_array` order: the
     /// position, and the Z-Y-X Euler angles (psi, theta, phi: docs/model.md §3) as a quaternion.
     pub fn of_body(t: f64, state: &[f64; 12]) -> Self {
-        let (phi, theta, psi) = (state[6] / 2.0, state[7] / 2.0, state[8] / 2.0);
+        Self::of_pose(t, "body", &[state[0], state[1], state[2], state[6], state[7], state[8]])
+    }
+
+    /// `world` to `child` at simulated time `t` for a pose x, y, z, phi, theta, psi.
+    pub fn of_pose(t: f64, child: &'static str, pose: &[f64; 6]) -> Self {
+        let (phi, theta, psi) = (pose[3] / 2.0, pose[4] / 2.0, pose[5] / 2.0);
         let (sr, cr, sp, cp, sy, cy) = (phi.sin(), phi.cos(), theta.sin(), theta.cos(), psi.sin(), psi.cos());
-        let ns = nanoseconds(t);
         FrameTransformJson {
-            timestamp: TimeJson { sec: ns / 1_000_000_000, nsec: (ns % 1_000_000_000) as u32 },
+            timestamp: TimeJson::of(t),
             parent_frame_id: "world",
-            child_frame_id: "body",
-            translation: PositionJson { x: Num(state[0]), y: Num(state[1]), z: Num(state[2]) },
+            child_frame_id: child,
+            translation: PositionJson { x: Num(pose[0]), y: Num(pose[1]), z: Num(pose[2]) },
             rotation: QuaternionJson {
                 x: Num(sr * cp * cy - cr * sp * sy),
                 y: Num(cr * sp * cy + sr * cp * sy),
@@ -597,6 +611,90 @@ impl FrameTransformJson {
             },
         }
     }
+}
+
+impl TimeJson {
+    /// Simulated time `t`, s, as Foxglove's time.
+    pub fn of(t: f64) -> Self {
+        let ns = nanoseconds(t);
+        TimeJson { sec: ns / 1_000_000_000, nsec: (ns % 1_000_000_000) as u32 }
+    }
+}
+
+/// Foxglove's `foxglove.SceneUpdate`, as much of its JSON Schema as the scene uses: entities
+/// of cubes and cylinders, each with a pose, a size and a colour, in a frame.
+fn scene_update_schema() -> Value {
+    let vector = |names: &[&str]| {
+        let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), json!({"type": "number"}))).collect();
+        json!({"type": "object", "properties": properties})
+    };
+    let time = json!({"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}});
+    let primitive = json!({
+        "type": "object",
+        "properties": {
+            "pose": {"type": "object", "properties": {"position": vector(&["x", "y", "z"]), "orientation": vector(&["x", "y", "z", "w"])}},
+            "size": vector(&["x", "y", "z"]),
+            "color": vector(&["r", "g", "b", "a"]),
+        }
+    });
+    json!({
+        "title": "foxglove.SceneUpdate",
+        "description": "An update to the entities of a 3D scene",
+        "type": "object",
+        "properties": {
+            "deletions": {"type": "array", "items": {"type": "object"}},
+            "entities": {"type": "array", "items": {
+                "type": "object",
+                "properties": {
+                    "timestamp": time,
+                    "frame_id": {"type": "string"},
+                    "id": {"type": "string"},
+                    "lifetime": time,
+                    "frame_locked": {"type": "boolean"},
+                    "cubes": {"type": "array", "items": primitive},
+                    "cylinders": {"type": "array", "items": primitive},
+                }
+            }},
+        }
+    })
+}
+
+/// The scene at simulated time `t`: the vehicle, locked to `body` (two crossed arms of
+/// 2 `arm_length` and a rotor disc at each end), and the landing pad on the ground in `world`
+/// at `pad`. A lifetime of zero keeps each until the next update replaces it.
+fn scene_update(t: f64, arm_length: f64, pad: [f64; 2]) -> Value {
+    let primitive = |position: [f64; 3], size: [f64; 3], color: [f64; 4]| {
+        json!({
+            "pose": {"position": {"x": position[0], "y": position[1], "z": position[2]}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+            "size": {"x": size[0], "y": size[1], "z": size[2]},
+            "color": {"r": color[0], "g": color[1], "b": color[2], "a": color[3]},
+        })
+    };
+    let (arm, rotor) = ([0.2, 0.2, 0.25, 1.0], [0.1, 0.45, 0.9, 0.7]);
+    let span = 2.0 * arm_length;
+    let rotors: Vec<Value> = [[arm_length, 0.0], [0.0, arm_length], [-arm_length, 0.0], [0.0, -arm_length]]
+        .iter()
+        .map(|[x, y]| primitive([*x, *y, 0.02], [0.8 * arm_length, 0.8 * arm_length, 0.01], rotor))
+        .collect();
+    let entity = |frame: &str, id: &str, cubes: Vec<Value>, cylinders: Vec<Value>| {
+        json!({
+            "timestamp": TimeJson::of(t), "frame_id": frame, "id": id, "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": true, "metadata": [], "arrows": [], "cubes": cubes, "spheres": [], "cylinders": cylinders,
+            "lines": [], "triangles": [], "texts": [], "models": [],
+        })
+    };
+    json!({
+        "deletions": [],
+        "entities": [
+            entity(
+                "body",
+                "vehicle",
+                vec![primitive([0.0; 3], [span, 0.03, 0.02], arm), primitive([0.0; 3], [0.03, span, 0.02], arm)],
+                rotors,
+            ),
+            entity("world", "landing pad", vec![], vec![primitive([pad[0], pad[1], 0.0], [1.0, 1.0, 0.01], [0.95, 0.6, 0.1, 0.8])]),
+        ],
+    })
 }
 
 /// The JSON Schema of each topic, in [`TOPICS`] order: (schema name, schema).
@@ -786,6 +884,11 @@ pub struct FlightLog {
     descriptors: Vec<Option<ChannelDescriptor>>,
     /// The live view, when the flight serves one: every message goes to it too (throttled).
     live: Option<Live>,
+    /// The vehicle's arm length, m, for the scene's model ([`FlightLog::set_vehicle`]); no
+    /// scene is written without it.
+    arm_length: Option<f64>,
+    /// The landing pad's x and y: under the first position logged.
+    pad: Option<[f64; 2]>,
 }
 
 /// A channel of the log, as the live view advertises it.
@@ -838,8 +941,15 @@ impl FlightLog {
         }
         let data = serde_json::to_vec(&frame_transform_schema()).expect("a schema serialises");
         let schema_id = writer.add_schema(FRAME_TRANSFORM, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
-        channels[POSE] = Some((writer.add_channel(schema_id, POSE_TOPIC, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
-        descriptors[POSE] = Some(ChannelDescriptor { topic: POSE_TOPIC.to_string(), schema_name: FRAME_TRANSFORM, schema: data.into() });
+        let data = std::sync::Arc::new(data);
+        for (slot, topic) in [(POSE, POSE_TOPIC), (REFERENCE, REFERENCE_TOPIC)] {
+            channels[slot] = Some((writer.add_channel(schema_id, topic, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
+            descriptors[slot] = Some(ChannelDescriptor { topic: topic.to_string(), schema_name: FRAME_TRANSFORM, schema: data.clone() });
+        }
+        let data = serde_json::to_vec(&scene_update_schema()).expect("a schema serialises");
+        let schema_id = writer.add_schema(SCENE_UPDATE, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
+        channels[SCENE] = Some((writer.add_channel(schema_id, SCENE_TOPIC, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
+        descriptors[SCENE] = Some(ChannelDescriptor { topic: SCENE_TOPIC.to_string(), schema_name: SCENE_UPDATE, schema: data.into() });
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
@@ -856,7 +966,22 @@ impl FlightLog {
             error: None,
             descriptors,
             live: None,
+            arm_length: None,
+            pad: None,
         })
+    }
+
+    /// The vehicle the scene draws: arms of `arm_length` m from the centre to each rotor.
+    pub fn set_vehicle(&mut self, arm_length: f64) {
+        self.arm_length = Some(arm_length);
+    }
+
+    /// The reference the applied command tracks at simulated time `sim_time` (its position and
+    /// yaw references), as a transform from `world` to `reference`.
+    pub fn reference(&mut self, sim_time: f64, publish_ns: u64, position_reference: &[f64; 3], yaw_reference: f64) {
+        let [x, y, z] = *position_reference;
+        let pose = FrameTransformJson::of_pose(sim_time, "reference", &[x, y, z, 0.0, 0.0, yaw_reference]);
+        self.write(REFERENCE, sim_time, publish_ns, &pose);
     }
 
     /// Serve the log's messages live as well (throttled, [`Live::log`]): every channel it has
@@ -935,6 +1060,11 @@ impl FlightLog {
         self.write(TRUTH, header.sim_time, header.publish_ns, &message);
         let pose = FrameTransformJson::of_body(header.sim_time, &truth.state);
         self.write(POSE, header.sim_time, header.publish_ns, &pose);
+        let pad = *self.pad.get_or_insert([truth.state[0], truth.state[1]]);
+        let chunk_starts = header.tick == 0 || (self.ticks_per_chunk > 0 && header.tick.is_multiple_of(self.ticks_per_chunk));
+        if let (Some(arm_length), true) = (self.arm_length, chunk_starts) {
+            self.write(SCENE, header.sim_time, header.publish_ns, &scene_update(header.sim_time, arm_length, pad));
+        }
     }
 
     /// The channel slot of `generation`'s commands, made when its first command comes.

@@ -338,6 +338,9 @@ impl Monitor {
                     tracked = true;
                 }
                 self.position_error = tracking_errors(&state, &command)[6];
+                if let Some(log) = &mut self.flight_log {
+                    log.reference(truth_header.sim_time, truth_header.publish_ns, &command.position_reference, command.yaw_reference);
+                }
             }
             // An estimate that never came is written as NaN, so that every flown tick has its row.
             let estimate = slot.estimate.map_or([f64::NAN; 4], |(_, e)| e.disturbance);
@@ -513,7 +516,9 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     let mut monitor = Monitor::create(&args.run_dir, own)?;
     if let Some(log) = &mut monitor.flight_log {
         // What reproduces the flight, before its first message (`kestrel replay`).
-        let seed = crate::Config::from_file(&args.config)?.seed;
+        let flown = crate::Config::from_file(&args.config)?;
+        let seed = flown.seed;
+        log.set_vehicle(flown.vehicle.arm_length);
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
         log.attachment("config.toml", "application/toml", config.as_bytes());
         log.metadata(FLIGHT_METADATA, FlightInfo::new(&args.run_id, args.mode.name(), seed, config).to_entries());

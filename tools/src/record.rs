@@ -62,6 +62,7 @@ impl Recorder {
         let flight_log = match flight_log {
             Some(path) => {
                 let mut log = FlightLog::create(path, Source::InProcess)?;
+                log.set_vehicle(config.vehicle.arm_length);
                 let info = FlightInfo::new("sim", "inprocess", config.seed, config.to_toml());
                 log.metadata(FLIGHT_METADATA, info.to_entries());
                 Some(log)
@@ -130,6 +131,8 @@ fn log_tick(log: &mut FlightLog, tick: &TickRecord, applied_filter_state: [f64; 
     log.truth(&header, &Truth::of(s));
     log.estimate(&header, &Estimate { disturbance: *tick.estimate });
     let command = CommandMessage::from_command(tick.command, tick.shared);
+    // Before the command: in process the command is the tick's last message and ends a chunk.
+    log.reference(s.time, header.publish_ns, &command.position_reference, command.yaw_reference);
     log.command(&header, &command);
     command.filter_state
 }

@@ -1,5 +1,6 @@
 //! The flight log as Foxglove and the Python `mcap` package read it (not Kestrel's own reader):
-//! the vehicle's pose as a `foxglove.FrameTransform` per tick, the configuration in a metadata
+//! the vehicle's pose and its reference as `foxglove.FrameTransform`s per tick, a
+//! `foxglove.SceneUpdate` with the vehicle and the landing pad, the configuration in a metadata
 //! record and as the attachment `config.toml`, and in every topic a log time that never goes backwards — in a flight with a swap,
 //! whose two generations answer the same ticks, too.
 
@@ -24,11 +25,13 @@ with open(sys.argv[1], "rb") as f:
             backwards.append(topic)
         last[topic] = message.log_time
         counts[topic] = counts.get(topic, 0) + 1
+        if topic == "/scene" and "scene_entities" not in locals():
+            scene_entities = [e["id"] for e in json.loads(message.data)["entities"]]
     metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     attachments = {a.name: a.data.decode() for a in reader.iter_attachments()}
 print(json.dumps({
     "schemas": schema_of, "counts": counts, "backwards": backwards, "metadata": sorted(metadata),
-    "attachment": attachments.get("config.toml"),
+    "attachment": attachments.get("config.toml"), "scene_entities": scene_entities,
     "config_names_the_seed": "seed = " in metadata.get("kestrel.flight", {}).get("config", ""),
 }))
 "#;
@@ -47,6 +50,11 @@ fn foxglove_reads_a_pose_per_tick_the_configuration_and_time_that_never_goes_bac
     let read: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON");
     assert_eq!(read["schemas"]["/vehicle/pose"], "foxglove.FrameTransform", "{read}");
     assert_eq!(read["counts"]["/vehicle/pose"], 3000, "one pose per tick: {read}");
+    assert_eq!(read["schemas"]["/reference/pose"], "foxglove.FrameTransform", "{read}");
+    assert_eq!(read["counts"]["/reference/pose"], 3000, "the applied reference per tick: {read}");
+    assert_eq!(read["schemas"]["/scene"], "foxglove.SceneUpdate", "{read}");
+    assert_eq!(read["counts"]["/scene"], 3, "the scene at each chunk's start: {read}");
+    assert_eq!(read["scene_entities"], serde_json::json!(["vehicle", "landing pad"]), "{read}");
     assert_eq!(read["counts"]["/command/2"].as_u64().map(|n| n > 0), Some(true), "the shadow's commands on their own topic: {read}");
     assert_eq!(read["backwards"], serde_json::json!([]), "no topic's log time goes backwards: {read}");
     let metadata = read["metadata"].as_array().expect("metadata").iter().filter_map(|m| m.as_str()).collect::<Vec<_>>();

@@ -136,10 +136,12 @@ fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_t
     assert_eq!(ticks, 2000);
     let (channels, messages) = read_with_mcap(&run.join("flight.mcap"));
     let mut expected: Vec<String> = TOPICS.map(String::from).to_vec();
-    expected.push(graph::flight_log::POSE_TOPIC.to_string());
+    expected.extend([graph::flight_log::POSE_TOPIC, graph::flight_log::REFERENCE_TOPIC, graph::flight_log::SCENE_TOPIC].map(String::from));
     expected.sort();
     assert_eq!(channels, expected, "every channel present");
     assert_eq!(messages[graph::flight_log::POSE_TOPIC].len() as u64, ticks, "a pose per tick");
+    assert_eq!(messages[graph::flight_log::REFERENCE_TOPIC].len() as u64, ticks, "a reference pose per tick");
+    assert_eq!(messages[graph::flight_log::SCENE_TOPIC].len() as u64, ticks.div_ceil(1000), "a scene at every chunk's start");
     for topic in &TOPICS[..5] {
         let of = &messages[*topic];
         assert_eq!(of.len() as u64, ticks, "{topic}: a message per tick");
@@ -177,10 +179,11 @@ fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_t
     ]);
     assert!(output.status.success(), "sim failed: {}", String::from_utf8_lossy(&output.stderr));
     let (channels, messages) = read_with_mcap(&mcap_path);
-    assert_eq!(channels, ["/command", "/estimate", "/sensors", "/truth", "/vehicle/pose"]);
-    for topic in &channels {
+    assert_eq!(channels, ["/command", "/estimate", "/reference/pose", "/scene", "/sensors", "/truth", "/vehicle/pose"]);
+    for topic in channels.iter().filter(|t| *t != "/scene") {
         assert_eq!(messages[topic].len(), 1000, "{topic}: a message per tick");
     }
+    assert_eq!(messages["/scene"].len(), 1, "one chunk, one scene");
     assert_truth_equals_csv(&messages["/truth"], &csv_path);
     let _ = std::fs::remove_dir_all(&dir);
 }
