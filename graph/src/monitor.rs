@@ -133,11 +133,13 @@ impl Slot {
         self.commands.iter().flatten().find(|(h, _)| h.generation == generation).copied()
     }
 
-    fn store_command(&mut self, header: Header, command: CommandMessage) {
+    /// Keep the command; false when the slot already holds as many generations as it can.
+    fn store_command(&mut self, header: Header, command: CommandMessage) -> bool {
         let free = self.commands.iter().position(|c| c.is_none_or(|(h, _)| h.generation == header.generation));
         if let Some(i) = free {
             self.commands[i] = Some((header, command));
         }
+        free.is_some()
     }
 }
 
@@ -205,11 +207,59 @@ fn controller_info(run_dir: &Path, generation: u64) -> ControllerInfo {
 
 impl Monitor {
     fn slot(&mut self, tick: u64) -> &mut Slot {
-        let slot = &mut self.ring[(tick % RING as u64) as usize];
-        if slot.tick != tick {
-            *slot = Slot { tick, ..Slot::default() };
+        let index = (tick % RING as u64) as usize;
+        let held = self.ring[index];
+        if held.tick != tick {
+            // A tick RING ahead of one never finished (a monitor far behind): the old tick's
+            // messages go to the log now rather than never.
+            if held.tick != u64::MAX && held.tick >= self.next_to_finish {
+                self.log_messages(&held);
+            }
+            self.ring[index] = Slot { tick, ..Slot::default() };
         }
-        slot
+        &mut self.ring[index]
+    }
+
+    /// Whether a message of `tick` goes to the log as it comes: its tick is finished already
+    /// (it came later than the grace the monitor gives), or a restarted monitor has not begun.
+    fn logs_on_arrival(&self, tick: u64) -> bool {
+        tick < self.next_to_finish || self.waiting_for_first_tick
+    }
+
+    /// A tick's messages into the flight log, in one order — sensors, truth, estimate, each
+    /// generation's command — so that the log's chunks, which end at a tick's end, hold whole
+    /// ticks and never overlap in time (docs/architecture.md §11). A generation's record goes
+    /// first with its first command.
+    fn log_messages(&mut self, slot: &Slot) {
+        let Some(log) = &mut self.flight_log else { return };
+        if let Some((header, sensors)) = &slot.sensors {
+            log.sensors(header, sensors);
+        }
+        if let Some((header, truth)) = &slot.truth {
+            log.truth(header, truth);
+        }
+        if let Some((header, estimate)) = &slot.estimate {
+            log.estimate(header, estimate);
+        }
+        let mut commands: [Option<(Header, CommandMessage)>; COMMAND_GENERATIONS] = slot.commands;
+        commands.sort_by_key(|c| c.map_or(u64::MAX, |(h, _)| h.generation));
+        for (header, command) in commands.iter().flatten() {
+            if !self.described.contains(&header.generation) {
+                self.described.push(header.generation);
+                log.metadata(&controller_metadata(header.generation), controller_info(&self.run_dir, header.generation).to_entries());
+            }
+            log.command(header, command);
+        }
+    }
+
+    /// Every tick the monitor holds but never finished (at the flight's end: a shadow's command
+    /// for the STOP's tick, say), in tick order: nothing that came is left out of the log.
+    fn log_unfinished(&mut self) {
+        let mut held: Vec<Slot> = self.ring.iter().filter(|s| s.tick != u64::MAX && s.tick >= self.next_to_finish).copied().collect();
+        held.sort_by_key(|s| s.tick);
+        for slot in &held {
+            self.log_messages(slot);
+        }
     }
 
     /// Finish every tick whose successor's sensors (or the STOP) has arrived.
@@ -275,6 +325,7 @@ impl Monitor {
     }
 
     fn finish(&mut self, k: u64, slot: Slot, next: &Header, applied: &[f64; 4]) {
+        self.log_messages(&slot);
         self.log_planned_faults(k);
         self.faults.at_tick(k, false);
         let missed = next.has(Flag::MissedPrevious);
@@ -639,10 +690,11 @@ impl Monitor {
                     (self.next_to_finish, self.first_tick) = (header.tick, header.tick);
                 }
                 self.latest_sensors_tick = self.latest_sensors_tick.max(header.tick);
-                if let Some(log) = &mut self.flight_log {
-                    log.sensors(&header, &message)
+                if self.logs_on_arrival(header.tick) {
+                    self.log_messages(&Slot { sensors: Some((header, message)), ..Slot::default() });
+                } else {
+                    self.slot(header.tick).sensors = Some((header, message));
                 }
-                self.slot(header.tick).sensors = Some((header, message));
             }
         }
         // Acknowledged switches: the plant sends each before sensors[K+1], so after the sensors.
@@ -652,33 +704,30 @@ impl Monitor {
         while let Some((header, message)) = ports.truth.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
                 self.truth_arrived(&header, &message);
-                if let Some(log) = &mut self.flight_log {
-                    log.truth(&header, &message)
+                if self.logs_on_arrival(header.tick) {
+                    self.log_messages(&Slot { truth: Some((header, message)), ..Slot::default() });
+                } else {
+                    self.slot(header.tick).truth = Some((header, message));
                 }
-                self.slot(header.tick).truth = Some((header, message));
             }
         }
         while let Some((header, message)) = ports.estimates.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
-                if let Some(log) = &mut self.flight_log {
-                    log.estimate(&header, &message)
+                if self.logs_on_arrival(header.tick) {
+                    self.log_messages(&Slot { estimate: Some((header, message)), ..Slot::default() });
+                } else {
+                    self.slot(header.tick).estimate = Some((header, message));
                 }
-                self.slot(header.tick).estimate = Some((header, message));
             }
         }
         while let Some((header, message)) = ports.commands.try_receive()? {
             if !header.is_warmup() {
-                if let Some(log) = &mut self.flight_log {
-                    if !self.described.contains(&header.generation) {
-                        self.described.push(header.generation);
-                        log.metadata(
-                            &controller_metadata(header.generation),
-                            controller_info(&self.run_dir, header.generation).to_entries(),
-                        );
-                    }
-                    log.command(&header, &message)
+                // A command the tick has no room for is logged at once: out of order, not lost.
+                if self.logs_on_arrival(header.tick) || !self.slot(header.tick).store_command(header, message) {
+                    let mut single = Slot::default();
+                    single.store_command(header, message);
+                    self.log_messages(&single);
                 }
-                self.slot(header.tick).store_command(header, message);
             }
         }
         Ok(())
@@ -686,6 +735,7 @@ impl Monitor {
 
     /// Close the records and give the report (with the first error writing them, if any).
     fn close(mut self, length: Duration) -> Result<MonitorReport, MonitorError> {
+        self.log_unfinished();
         if let Some(mut csv) = self.trajectory.take() {
             if let Err(error) = csv.flush() {
                 self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);

@@ -1,8 +1,9 @@
 //! The flight log as Foxglove and the Python `mcap` package read it (not Kestrel's own reader):
 //! the vehicle's pose and its reference as `foxglove.FrameTransform`s per tick, a
 //! `foxglove.SceneUpdate` with the vehicle and the landing pad, the configuration in a metadata
-//! record and as the attachment `config.toml`, and in every topic a log time that never goes backwards — in a flight with a swap,
-//! whose two generations answer the same ticks, too.
+//! record and as the attachment `config.toml`, in every topic a log time that never goes backwards
+//! and chunks that never overlap in time — in a flight with a swap, whose two generations answer
+//! the same ticks, too.
 
 mod common;
 
@@ -18,6 +19,8 @@ with open(sys.argv[1], "rb") as f:
     reader = make_reader(f)
     summary = reader.get_summary()
     schema_of = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    chunks = [(c.message_start_time, c.message_end_time) for c in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)]
+    overlapping = [[a, b] for a, b in zip(chunks, chunks[1:]) if b[0] < a[1]]
     last, counts, backwards = {}, {}, []
     for schema, channel, message in reader.iter_messages(log_time_order=False):
         topic = channel.topic
@@ -32,6 +35,7 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps({
     "schemas": schema_of, "counts": counts, "backwards": backwards, "metadata": sorted(metadata),
     "attachment": attachments.get("config.toml"), "scene_entities": scene_entities,
+    "chunks": len(chunks), "overlapping_chunks": overlapping,
     "config_names_the_seed": "seed = " in metadata.get("kestrel.flight", {}).get("config", ""),
 }))
 "#;
@@ -57,6 +61,8 @@ fn foxglove_reads_a_pose_per_tick_the_configuration_and_time_that_never_goes_bac
     assert_eq!(read["scene_entities"], serde_json::json!(["vehicle", "landing pad"]), "{read}");
     assert_eq!(read["counts"]["/command/2"].as_u64().map(|n| n > 0), Some(true), "the shadow's commands on their own topic: {read}");
     assert_eq!(read["backwards"], serde_json::json!([]), "no topic's log time goes backwards: {read}");
+    assert!(read["chunks"].as_u64().is_some_and(|n| n >= 3), "a chunk per simulated second at least: {read}");
+    assert_eq!(read["overlapping_chunks"], serde_json::json!([]), "no chunk begins before the one before it ends: {read}");
     let metadata = read["metadata"].as_array().expect("metadata").iter().filter_map(|m| m.as_str()).collect::<Vec<_>>();
     assert!(metadata.contains(&"kestrel.flight") && metadata.contains(&"kestrel.controller.2"), "{read}");
     assert_eq!(read["config_names_the_seed"], true, "{read}");
