@@ -48,8 +48,14 @@ pub struct RunOutcome {
     /// Ticks run (ticks scored: `tracking.ticks`).
     pub ticks: u64,
     pub tracking: TrackingMetrics,
-    /// d_hat against the injected disturbance, per channel z, phi, theta, psi.
+    /// d_hat_k against the injected disturbance held over the step that led to tick k,
+    /// d_{k-1}, per channel z, phi, theta, psi: corr(d̂_k, d_{k-1}), the pairing the
+    /// observer can be asked for (see [`score_observer`]).
     pub observer_injected: [EstimateStats; 4],
+    /// d_hat_k against the injected disturbance drawn at the same tick, d_k (held over the
+    /// step after tick k, which the observer has not seen yet): corr(d̂_k, d_k), shown beside
+    /// the causal pairing because it is how a same-index comparison reads a log.
+    pub observer_same_tick: [EstimateStats; 4],
     /// d_hat against the lumped disturbance (true channel acceleration minus the nominal model).
     pub observer_lumped: [EstimateStats; 4],
     pub divergence: Option<Divergence>,
@@ -199,6 +205,7 @@ pub fn run_inprocess_with_swaps(
     let mut tracking = TrackingMetrics::default();
     let mut observer_injected = [EstimateStats::default(); 4];
     let mut observer_lumped = [EstimateStats::default(); 4];
+    let mut observer_same_tick = [EstimateStats::default(); 4];
     let mut previous: Option<StepSample> = None;
     let mut divergence = None;
     let mut tick = 0;
@@ -217,7 +224,8 @@ pub fn run_inprocess_with_swaps(
         if plant.touchdown().is_none() {
             tracking.record(&sample.truth, &command);
             if let Some(previous) = &previous {
-                score_observer(&model, previous, &sample, &estimate, dt, &mut observer_injected, &mut observer_lumped);
+                let scores = ObserverScores { injected: &mut observer_injected, same_tick: &mut observer_same_tick, lumped: &mut observer_lumped };
+                score_observer(&model, previous, &sample, &estimate, dt, scores);
             }
         }
         if let Some(diverged) = rules.check(&sample, &command) {
@@ -235,6 +243,7 @@ pub fn run_inprocess_with_swaps(
         ticks: tick,
         tracking,
         observer_injected,
+        observer_same_tick,
         observer_lumped,
         divergence,
         touchdown: plant.touchdown().copied(),
@@ -243,28 +252,41 @@ pub fn run_inprocess_with_swaps(
     })
 }
 
-/// d_hat_k against the disturbance held over [t_{k-1}, t_k] (the one the observer could have
-/// seen at tick k), and against the lumped disturbance over that step.
-fn score_observer(
-    model: &NominalModel,
-    previous: &StepSample,
-    sample: &StepSample,
-    estimate: &[f64; 4],
-    dt: f64,
-    injected: &mut [EstimateStats; 4],
-    lumped: &mut [EstimateStats; 4],
-) {
-    let d = &previous.disturbance;
-    let held = [d.translational.z, d.angular.x, d.angular.y, d.angular.z];
+/// Where [`score_observer`] accumulates one tick's scores.
+struct ObserverScores<'a> {
+    injected: &'a mut [EstimateStats; 4],
+    same_tick: &'a mut [EstimateStats; 4],
+    lumped: &'a mut [EstimateStats; 4],
+}
+
+/// Score d_hat_k two ways against the injected disturbance, and once against the lumped one.
+///
+/// Both pairings are kept, each labelled wherever it is printed, because each answers a
+/// different question and neither alone tells the whole truth:
+/// - corr(d̂_k, d_{k-1}): against the disturbance held over [t_{k-1}, t_k]. The estimate at
+///   tick k is built from the measurements of tick k, which the disturbance of that step moved;
+///   this is the disturbance the observer could have seen, so it is the score of the
+///   observer's quality (docs/model.md §16).
+/// - corr(d̂_k, d_k): against the disturbance drawn at tick k, held over [t_k, t_{k+1}], which
+///   no causal observer has seen. It is what a same-index comparison of a log gives; a slowly
+///   varying disturbance scores about the same, a fast one lower.
+///
+/// The lumped disturbance (true channel acceleration minus the nominal model) is taken over
+/// [t_{k-1}, t_k], the same step as d_{k-1}.
+fn score_observer(model: &NominalModel, previous: &StepSample, sample: &StepSample, estimate: &[f64; 4], dt: f64, scores: ObserverScores) {
+    let channels = |d: &plant::Disturbance| [d.translational.z, d.angular.x, d.angular.y, d.angular.z];
+    let held = channels(&previous.disturbance);
+    let drawn = channels(&sample.disturbance);
     let before = NominalModel::channel_velocities(&previous.truth);
     let after = NominalModel::channel_velocities(&sample.truth);
     let drift = model.drift(&previous.truth);
     let gain = model.input_gain(&previous.truth);
     let inputs = NominalModel::channel_inputs(&plant::Wrench::from_thrusts(&sample.applied_thrusts, &model.params));
     for i in 0..4 {
-        injected[i].record(estimate[i], held[i]);
+        scores.injected[i].record(estimate[i], held[i]);
+        scores.same_tick[i].record(estimate[i], drawn[i]);
         let acceleration = (after[i] - before[i]) / dt;
-        lumped[i].record(estimate[i], acceleration - drift[i] - gain[i] * inputs[i]);
+        scores.lumped[i].record(estimate[i], acceleration - drift[i] - gain[i] * inputs[i]);
     }
 }
 

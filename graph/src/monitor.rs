@@ -352,6 +352,7 @@ impl Monitor {
                         estimate: &estimate,
                         applied,
                         ground_effect: truth.ground_effect,
+                        touched_down: truth.on_ground != 0,
                     },
                 );
                 if let Err(error) = written {

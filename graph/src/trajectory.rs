@@ -9,11 +9,13 @@ use plant::{State, Thrusts};
 
 /// The CSV header.
 pub const HEADER: &str = "t,x_d,y_d,z_d,phi_d,theta_d,psi_d,x,y,z,vx,vy,vz,phi,theta,psi,phidot,thetadot,psidot,\
-x_m,y_m,z_m,phi_m,theta_m,psi_m,d_x,d_y,d_z,d_phi,d_theta,d_psi,dhat_z,dhat_phi,dhat_theta,dhat_psi,T1,T2,T3,T4,ground_effect";
+x_m,y_m,z_m,phi_m,theta_m,psi_m,d_x,d_y,d_z,d_phi,d_theta,d_psi,dhat_z,dhat_phi,dhat_theta,dhat_psi,T1,T2,T3,T4,ground_effect,touched_down";
 
 /// Every value at time t: references of the command, true and measured state, the disturbance
 /// held over the step that starts at t (d_x, d_y, d_z, d_phi, d_theta, d_psi), d_hat, and the
-/// thrusts applied over that step.
+/// thrusts applied over that step, and `touched_down`: 1 from the tick a step ended on the
+/// ground on (in `land`, the touchdown tick and the two seconds the run goes on after it, which
+/// no figure scores), else 0.
 #[derive(Debug, Clone, Copy)]
 pub struct Row<'a> {
     pub time: f64,
@@ -24,6 +26,8 @@ pub struct Row<'a> {
     pub estimate: &'a [f64; 4],
     pub applied: &'a Thrusts,
     pub ground_effect: f64,
+    /// The plant's `on_ground` flag at this tick (latched from touchdown on in `land`).
+    pub touched_down: bool,
 }
 
 /// Write one row, full precision (shortest round-trip form), without allocating.
@@ -50,5 +54,5 @@ pub fn write_row(out: &mut impl Write, row: &Row) -> std::io::Result<()> {
         first = false;
         write!(out, "{value:?}")?;
     }
-    out.write_all(b"\n")
+    out.write_all(if row.touched_down { b",1\n" } else { b",0\n" })
 }

@@ -151,6 +151,7 @@ fn write_row(out: &mut impl Write, tick: &TickRecord, thrust_max: f64) -> std::i
             estimate: tick.estimate,
             applied: &applied,
             ground_effect: s.ground_effect,
+            touched_down: s.on_ground,
         },
     )
 }

@@ -11,9 +11,10 @@ fn number(x: f64) -> Value {
     serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
 }
 
-/// One scenario: per controller and channel `rms` and `max` (mean, sd and per seed), the seeds,
-/// divergence and digests.
-pub fn scenario_json(id: ScenarioId, scenario: &Scenario, laws: &[LawRuns]) -> Value {
+/// One scenario: per controller and channel `rms` and `max` (mean, sd (null for one seed) and
+/// per seed), the seeds, divergence, the observer's scores (d̂_k against d_{k-1}, against d_k,
+/// and against the lumped disturbance), the length flown and digests.
+pub fn scenario_json(id: ScenarioId, scenario: &Scenario, dt: f64, laws: &[LawRuns]) -> Value {
     let controllers: Vec<Value> = laws
         .iter()
         .map(|law| {
@@ -38,6 +39,7 @@ pub fn scenario_json(id: ScenarioId, scenario: &Scenario, laws: &[LawRuns]) -> V
                     json!({
                         "seed": r.seed,
                         "ticks": r.ticks,
+                        "duration_flown": r.ticks as f64 * dt,
                         "saturation": number(r.tracking.saturation()),
                         "divergence": r.divergence.as_ref().map(|d| json!({"tick": d.tick, "time": d.time, "cause": d.cause})),
                         "touchdown": r.touchdown.map(|t| json!({
@@ -45,8 +47,12 @@ pub fn scenario_json(id: ScenarioId, scenario: &Scenario, laws: &[LawRuns]) -> V
                             "vertical_speed": t.vertical_speed })),
                         "observer": TRACKED[..4].iter().enumerate().map(|(i, ch)| json!({
                             "channel": ch,
-                            "rms_error": number(r.observer_injected[i].rms_error()),
-                            "correlation": number(r.observer_injected[i].correlation()),
+                            // Both pairings, named by what d̂_k is scored against
+                            // (graph::inprocess::score_observer says why).
+                            "rms_error_against_previous_tick": number(r.observer_injected[i].rms_error()),
+                            "correlation_with_previous_tick": number(r.observer_injected[i].correlation()),
+                            "rms_error_against_same_tick": number(r.observer_same_tick[i].rms_error()),
+                            "correlation_with_same_tick": number(r.observer_same_tick[i].correlation()),
                             "lumped_rms_error": number(r.observer_lumped[i].rms_error()),
                             "lumped_correlation": number(r.observer_lumped[i].correlation()),
                         })).collect::<Vec<_>>(),

@@ -6,13 +6,15 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::Args;
 use controller::LawKind;
-use graph::metrics::TRACKED;
+use graph::metrics::{EstimateStats, TRACKED};
+use graph::scenario::LAND_AFTER_TOUCHDOWN;
 use graph::{Config, ConfigError, Job, RunOutcome, ScenarioId};
 
 use crate::checks::{refuse_same_file, whole, Files, MAXIMUM_SEEDS, MAXIMUM_THREADS};
 use crate::exit::{bad_input, failure, records_not_written, Exit};
 use crate::record::Recorder;
 use crate::summary::{mean_sd, paper_rms, tracking_table, LawRuns};
+use crate::table::Table;
 
 #[derive(Args, Debug, Clone)]
 #[command(allow_negative_numbers = true)]
@@ -200,11 +202,17 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             jobs.iter().zip(&outcomes).filter(|(job, _)| job.config.scenario.name == scenario.name()).collect();
         let config = &of_scenario[0].0.config;
         let resolved = config.scenario();
+        // A landing stops at touchdown + LAND_AFTER_TOUCHDOWN: its duration is only a limit, and
+        // the length each run flew is in the touchdown table.
+        let length = if resolved.landing {
+            format!("at most {} s (each run stops {LAND_AFTER_TOUCHDOWN} s after its touchdown)", resolved.duration)
+        } else {
+            format!("{} s", resolved.duration)
+        };
         println!(
-            "\nScenario {} — W20 = {} m/s, {} s, dt = {} s, seeds {:?}",
+            "\nScenario {} — W20 = {} m/s, {length}, dt = {} s, seeds {:?}",
             scenario.name(),
             resolved.wind_speed,
-            resolved.duration,
             config.plant.dt,
             seeds
         );
@@ -212,8 +220,8 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             .iter()
             .map(|&law| LawRuns { law, runs: of_scenario.iter().filter(|(j, _)| j.law == law).map(|(_, o)| *o).collect() })
             .collect();
-        print!("{}", render_scenario(scenario, resolved.wind_speed, &by_law));
-        json_scenarios.push(crate::report_json::scenario_json(scenario, &resolved, &by_law));
+        print!("{}", render_scenario(scenario, resolved.wind_speed, config.plant.dt, &by_law));
+        json_scenarios.push(crate::report_json::scenario_json(scenario, &resolved, config.plant.dt, &by_law));
     }
     report.insert("scenarios".into(), serde_json::Value::Array(json_scenarios));
     if let Some(path) = &args.batch.json {
@@ -255,16 +263,16 @@ fn record_first_run(args: &SimArgs, job: &Job) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The text tables of one scenario.
-pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> String {
+/// The text tables of one scenario. `dt`: the plant's step, to tell the length each run flew.
+pub fn render_scenario(scenario: ScenarioId, wind: f64, dt: f64, laws: &[LawRuns]) -> String {
     let mut out = String::new();
     let paper = paper_rms(scenario, wind);
     out += &tracking_table("E_RMS", laws, |l, c| l.rms(c), paper);
     out += &tracking_table("E_MAX", laws, |l, c| l.max(c), None);
     out += &format!("{:<16}", "saturation");
+    let percent = |x: f64| format!("{:.2}%", 100.0 * x);
     for law in laws {
-        let s = law.saturation();
-        out += &format!("{:>24}", format!("{:.2}% ± {:.2}%", 100.0 * s.mean, 100.0 * s.sd));
+        out += &format!("{:>24}", law.saturation().text(percent, percent));
     }
     out += "\n";
     if paper.is_none() {
@@ -272,36 +280,28 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> Str
     } else {
         out += "  PD and SMC are our baselines (docs/model.md §13); the paper's columns come from its own gains and random streams.\n";
     }
-    out += "Observer (d_hat against the injected disturbance): RMS of d_hat - d / correlation\n";
-    for law in laws.iter().filter(|l| l.law.uses_observer()) {
-        for (i, channel) in TRACKED[..4].iter().enumerate() {
-            let rms = mean_sd(law.runs.iter().map(|r| r.observer_injected[i].rms_error()));
-            let corr = mean_sd(law.runs.iter().map(|r| r.observer_injected[i].correlation()));
-            out += &format!("  {:<8} {:>12.5} / {:.4}", channel, rms.mean, corr.mean);
-            if matches!(scenario, ScenarioId::S3Plus | ScenarioId::S3Minus) {
-                let rms = mean_sd(law.runs.iter().map(|r| r.observer_lumped[i].rms_error()));
-                let corr = mean_sd(law.runs.iter().map(|r| r.observer_lumped[i].correlation()));
-                out += &format!("   lumped: {:>10.5} / {:.4}", rms.mean, corr.mean);
-            }
-            out += "\n";
-        }
+    for law in laws {
+        out += &observer_table(scenario, law).to_text();
     }
     if scenario == ScenarioId::Land {
-        out += "Touchdown: time (s), distance from the pad (m), vertical speed (m/s)\n";
+        out += "Touchdown: time (s), distance from the pad (m), vertical speed (m/s), length flown (s)\n";
         for law in laws {
             for run in &law.runs {
+                // The run stops LAND_AFTER_TOUCHDOWN after touchdown, or at the scenario's limit.
+                let flown = run.ticks as f64 * dt;
                 match &run.touchdown {
                     Some(t) => {
                         out += &format!(
-                            "  {:<12} seed {:<4} {:>8.3} {:>10.4} {:>10.4}\n",
+                            "  {:<12} seed {:<4} {:>8.3} {:>10.4} {:>10.4} {:>8.3}\n",
                             law.law.label(),
                             run.seed,
                             t.time,
                             (t.position.x.powi(2) + t.position.y.powi(2)).sqrt(),
-                            t.vertical_speed
+                            t.vertical_speed,
+                            flown
                         )
                     }
-                    None => out += &format!("  {:<12} seed {:<4} did not touch down\n", law.law.label(), run.seed),
+                    None => out += &format!("  {:<12} seed {:<4} did not touch down; flew {flown:.3} s\n", law.law.label(), run.seed),
                 }
             }
         }
@@ -322,4 +322,41 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, laws: &[LawRuns]) -> Str
     }
     out += "\n";
     out
+}
+
+/// The observer's figures of one controller's runs: d_hat_k against d_{k-1} (the disturbance
+/// the observer could have seen, its quality score) and against d_k (the same tick, as a log
+/// read index by index pairs them), and in `s3` against the lumped disturbance. Every
+/// controller's runs have their own: the observer runs beside every law, and its estimate
+/// follows the trajectory that law flew.
+fn observer_table(scenario: ScenarioId, law: &LawRuns) -> Table {
+    let lumped = matches!(scenario, ScenarioId::S3Plus | ScenarioId::S3Minus);
+    let mut columns = vec!["RMS(d_hat_k - d_{k-1})", "corr(d_hat_k, d_{k-1})", "RMS(d_hat_k - d_k)", "corr(d_hat_k, d_k)"];
+    if lumped {
+        columns.extend(["RMS(d_hat_k - lumped)", "corr(d_hat_k, lumped)"]);
+    }
+    let mut table = Table::new(format!("observer, {} runs", law.law.label()), &columns);
+    let rms = |x: f64| format!("{x:.5}");
+    let corr = |x: f64| format!("{x:.4}");
+    for (i, channel) in TRACKED[..4].iter().enumerate() {
+        let mut row = vec![channel.to_string()];
+        let mut pairings: Vec<fn(&RunOutcome) -> &[EstimateStats; 4]> = vec![|r| &r.observer_injected, |r| &r.observer_same_tick];
+        if lumped {
+            pairings.push(|r| &r.observer_lumped);
+        }
+        for stats in pairings {
+            row.push(mean_sd(law.runs.iter().map(|r| stats(r)[i].rms_error())).text(rms, rms));
+            row.push(mean_sd(law.runs.iter().map(|r| stats(r)[i].correlation())).text(corr, corr));
+        }
+        table.row(row);
+    }
+    let mut note = "d_hat against the injected disturbance d: d_{k-1} is held over the step before tick k (what the observer could have seen), d_k over the step after it".to_string();
+    if lumped {
+        note += "; lumped: true channel acceleration minus the nominal model over the step before tick k";
+    }
+    if !law.law.uses_observer() {
+        note += &format!("; {} does not use d_hat (the observer runs beside it)", law.law.label());
+    }
+    table.note = Some(note);
+    table
 }

@@ -4,22 +4,36 @@ use controller::LawKind;
 use graph::metrics::TRACKED;
 use graph::{RunOutcome, ScenarioId};
 
-/// Mean and sample standard deviation.
+/// Mean and sample standard deviation, and how many values they summarise.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MeanSd {
     pub mean: f64,
+    /// NaN for fewer than two values: one seed has no spread (JSON shows it as null).
     pub sd: f64,
+    pub count: usize,
+}
+
+impl MeanSd {
+    /// "mean ± sd" over several values; the value alone for one (a single seed has no spread,
+    /// and "± 0" would claim one was measured).
+    pub fn text(&self, mean: impl Fn(f64) -> String, sd: impl Fn(f64) -> String) -> String {
+        if self.count > 1 {
+            format!("{} ± {}", mean(self.mean), sd(self.sd))
+        } else {
+            mean(self.mean)
+        }
+    }
 }
 
 pub fn mean_sd(values: impl IntoIterator<Item = f64>) -> MeanSd {
     let values: Vec<f64> = values.into_iter().collect();
     let n = values.len() as f64;
     if values.is_empty() {
-        return MeanSd { mean: f64::NAN, sd: f64::NAN };
+        return MeanSd { mean: f64::NAN, sd: f64::NAN, count: 0 };
     }
     let mean = values.iter().sum::<f64>() / n;
-    let sd = if values.len() > 1 { (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
-    MeanSd { mean, sd }
+    let sd = if values.len() > 1 { (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { f64::NAN };
+    MeanSd { mean, sd, count: values.len() }
 }
 
 /// Units of the tracked channels, in [`TRACKED`] order.
@@ -78,11 +92,7 @@ impl LawRuns<'_> {
 }
 
 fn cell(value: MeanSd) -> String {
-    if value.sd == 0.0 {
-        format!("{:.5}", value.mean)
-    } else {
-        format!("{:.5} ± {:.1e}", value.mean, value.sd)
-    }
+    value.text(|mean| format!("{mean:.5}"), |sd| format!("{sd:.1e}"))
 }
 
 /// One table in the layout of the paper's Tables 1-6: channels as rows, controllers side by
@@ -117,4 +127,22 @@ pub fn tracking_table(title: &str, laws: &[LawRuns], figure: impl Fn(&LawRuns, u
         out += "\n";
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_seed_shows_its_value_alone_and_several_their_spread() {
+        let percent = |x: f64| format!("{:.2}%", 100.0 * x);
+        let one = mean_sd([0.25]);
+        assert_eq!(one.count, 1);
+        assert!(one.sd.is_nan(), "one value has no sample standard deviation");
+        assert_eq!(one.text(percent, percent), "25.00%");
+        assert_eq!(cell(one), "0.25000");
+        let two = mean_sd([0.25, 0.25]);
+        assert_eq!(two.text(percent, percent), "25.00% ± 0.00%");
+        assert_eq!(cell(mean_sd([1.0, 3.0])), "2.00000 ± 1.4e0");
+    }
 }

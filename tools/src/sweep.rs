@@ -200,6 +200,7 @@ impl SweepRun {
             ticks: self.ticks,
             tracking: self.tracking,
             observer_injected: Default::default(),
+            observer_same_tick: Default::default(),
             observer_lumped: Default::default(),
             divergence: self.divergence.clone(),
             touchdown: None,
