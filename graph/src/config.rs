@@ -87,6 +87,39 @@ pub struct Config {
     pub swap: SwapConfig,
     pub failover: FailoverConfig,
     pub runtime: RuntimeConfig,
+    /// `[resolved]`: what the scenario made of the keys above, as the roles flew it. A run
+    /// directory's `config.toml` carries it so that it tells the truth about the flight (in
+    /// `s3+` and `s3-` the scenario's sensor noise and the true vehicle differ from `[noise]`
+    /// and the nominal `[vehicle]`). It is derived, never an input: reading checks it against
+    /// what the keys above resolve to and refuses a mismatch, so that the scenario is never
+    /// applied twice and an edited value is never silently ignored.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resolved: Option<ResolvedConfig>,
+}
+
+/// The `[resolved]` section: the scenario's effects on a configuration, written out
+/// ([`Config::resolved_config`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedConfig {
+    /// W20 flown, m/s: `scenario.wind`, or the scenario's own.
+    pub wind: f64,
+    /// Run length, s: `scenario.duration`, or the scenario's own (`land`: the limit; the run
+    /// stops two seconds after touchdown).
+    pub duration: f64,
+    /// Relative error of the true mass against the nominal `vehicle.mass`.
+    pub mass_error: f64,
+    /// Relative error of each true moment of inertia against the nominal one.
+    pub inertia_error: f64,
+    /// The true vehicle the plant flies, kg.
+    pub true_mass: f64,
+    /// The true moments of inertia, kg m^2.
+    pub true_inertia_x: f64,
+    pub true_inertia_y: f64,
+    pub true_inertia_z: f64,
+    /// The sensor noise the plant applies (`s3+`, `s3-`: the scenario's, with
+    /// `noise.correlation_time`).
+    pub noise: SensorNoiseParams,
 }
 
 /// `[runtime]`: how the role processes run. It travels to every role with the run, so a
@@ -164,6 +197,7 @@ impl Default for Config {
             swap: SwapConfig::default(),
             failover: FailoverConfig::default(),
             runtime: RuntimeConfig::default(),
+            resolved: None,
         }
     }
 }
@@ -185,7 +219,38 @@ impl Config {
 
     /// The configuration as TOML, every field written out (what a run directory keeps).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a configuration always serialises")
+        let text = toml::to_string(self).expect("a configuration always serialises");
+        // A reader of a run's config.toml must not take [resolved] for keys to edit.
+        text.replacen(
+            "\n[resolved]\n",
+            "\n# [resolved]: what the scenario made of the keys above, as the roles flew it (the true vehicle, the sensor\n# noise applied). Derived: checked against the keys above on reading, never applied again.\n[resolved]\n",
+            1,
+        )
+    }
+
+    /// What the scenario makes of this configuration: the `[resolved]` section.
+    pub fn resolved_config(&self) -> ResolvedConfig {
+        let scenario = self.scenario();
+        let (mass_error, inertia_error) = scenario.uncertainty;
+        let true_vehicle = self.vehicle.with_uncertainty(mass_error, inertia_error);
+        ResolvedConfig {
+            wind: scenario.wind_speed,
+            duration: scenario.duration,
+            mass_error,
+            inertia_error,
+            true_mass: true_vehicle.mass,
+            true_inertia_x: true_vehicle.inertia_x,
+            true_inertia_y: true_vehicle.inertia_y,
+            true_inertia_z: true_vehicle.inertia_z,
+            noise: scenario.noise,
+        }
+    }
+
+    /// This configuration with its `[resolved]` section written out: what a run directory
+    /// keeps, and what its roles and `kestrel replay` read back (the section changes nothing
+    /// they fly).
+    pub fn with_resolved(&self) -> Self {
+        Self { resolved: Some(self.resolved_config()), ..self.clone() }
     }
 
     /// The scenario this configuration flies, resolved (docs/model.md, section 14).
@@ -264,7 +329,36 @@ impl Config {
                 format!("a thrust per rotor in {} (0: the nominal hover thrust)", interval(FailoverConfig::SAFE_THRUST)),
             ));
         }
+        if let Some(written) = &self.resolved {
+            check_resolved(written, &self.resolved_config())?;
+        }
         Ok(())
+    }
+}
+
+/// A `[resolved]` section must be what the rest of the configuration resolves to: it records
+/// the flight, it cannot change it. The first key that differs is named.
+fn check_resolved(written: &ResolvedConfig, expected: &ResolvedConfig) -> Result<(), ConfigError> {
+    let table = |r: &ResolvedConfig| toml::Table::try_from(r).expect("a resolved section serialises");
+    let (written, expected) = (table(written), table(expected));
+    let mut differing = expected.iter().flat_map(|(key, value)| match (value, written.get(key)) {
+        (toml::Value::Table(inner), Some(toml::Value::Table(got))) => inner
+            .iter()
+            .filter(|(k, v)| got.get(*k) != Some(v))
+            .map(|(k, v)| (format!("{key}.{k}"), got.get(k).cloned(), v.clone()))
+            .collect::<Vec<_>>(),
+        (value, got) if got != Some(value) => vec![(key.clone(), got.cloned(), value.clone())],
+        _ => Vec::new(),
+    });
+    match differing.next() {
+        None => Ok(()),
+        Some((key, got, value)) => Err(ConfigError::Invalid {
+            key: format!("resolved.{key}"),
+            value: got.map_or_else(|| "absent".to_string(), |v| v.to_string()),
+            allowed: format!(
+                "{value}, what the rest of the configuration resolves to ([resolved] records a flight and is never applied: remove the section to fly other values)"
+            ),
+        }),
     }
 }
 
@@ -371,6 +465,36 @@ mod tests {
             assert!(message.contains("at line"), "{text:?}: {message}");
             assert_eq!(message.lines().count(), 1, "{message}");
         }
+    }
+
+    /// `s3+`: the run directory's configuration says what was flown — the scenario's noise and
+    /// the true vehicle — reads back to the same configuration, and flies the same (the section
+    /// is never applied); an edited `[resolved]` value is refused by name, never ignored.
+    #[test]
+    fn a_resolved_section_records_the_scenario_and_refuses_edits() {
+        let config = Config { scenario: ScenarioConfig { name: "s3+".into(), ..ScenarioConfig::default() }, ..Config::default() };
+        let written = config.with_resolved();
+        let resolved = written.resolved.clone().expect("written out");
+        assert_eq!(resolved.true_mass, config.vehicle.mass * 1.5);
+        assert_eq!(resolved.true_inertia_z, config.vehicle.inertia_z * 1.2);
+        assert_eq!(resolved.noise, SensorNoiseParams { correlation_time: config.noise.correlation_time, ..SensorNoiseParams::scenario3() });
+        assert_ne!(resolved.noise, config.noise, "s3 replaces [noise]");
+        let text = written.to_toml();
+        assert!(text.contains("# [resolved]: what the scenario made of the keys above"), "{text}");
+        let read = Config::from_toml(&text, "run").expect("a resolved configuration reads back");
+        assert_eq!(read, written);
+        assert_eq!(read.scenario(), config.scenario(), "the section changes nothing flown");
+        assert_eq!(read.nominal_model(), config.nominal_model(), "the nominal vehicle stays nominal");
+        let edited: String = text
+            .lines()
+            .map(|line| if line.starts_with("true_mass = ") { "true_mass = 5.0\n".to_string() } else { format!("{line}\n") })
+            .collect();
+        assert_ne!(edited, text);
+        let (key, value, allowed) = refusal(&edited);
+        assert_eq!((key.as_str(), value.as_str()), ("resolved.true_mass", "5.0"));
+        assert!(allowed.contains("remove the section"), "{allowed}");
+        let (key, _, _) = refusal(&text.replace("position = 0.025", "position = 0.5"));
+        assert_eq!(key, "resolved.noise.position");
     }
 
     #[test]

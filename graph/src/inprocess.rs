@@ -224,7 +224,8 @@ pub fn run_inprocess_with_swaps(
         if plant.touchdown().is_none() {
             tracking.record(&sample.truth, &command);
             if let Some(previous) = &previous {
-                let scores = ObserverScores { injected: &mut observer_injected, same_tick: &mut observer_same_tick, lumped: &mut observer_lumped };
+                let scores =
+                    ObserverScores { injected: &mut observer_injected, same_tick: &mut observer_same_tick, lumped: &mut observer_lumped };
                 score_observer(&model, previous, &sample, &estimate, dt, scores);
             }
         }

@@ -249,8 +249,11 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     let flight = Flight::prepare(plan)?;
     let plan = flight.plan();
     let scenario = plan.config.scenario();
+    // A landing stops two seconds after its touchdown: --duration is only its limit (the
+    // report says how long it flew).
+    let length = if scenario.landing { format!("at most {} s", args.duration) } else { format!("{} s", args.duration) };
     println!(
-        "run {}: {} with {}, W20 = {} m/s, seed {}, {} s, {} mode",
+        "run {}: {} with {}, W20 = {} m/s, seed {}, {length}, {} mode",
         flight.run_id(),
         scenario.id.name(),
         match &plan.controller {
@@ -259,7 +262,6 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         },
         scenario.wind_speed,
         plan.config.seed,
-        args.duration,
         plan.mode.name()
     );
     let _ = std::io::stdout().flush();

@@ -126,6 +126,10 @@ pub fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
 /// value goes through its key's own check, and a refusal names the flag (bad input).
 pub fn scenario_config(base: &Config, scenario: ScenarioId, wind: Option<f64>, duration: Option<f64>, seed: u64) -> anyhow::Result<Config> {
     let mut config = base.clone();
+    // A run directory's `config.toml` may be the base: its `[resolved]` section recorded that
+    // run, and the flags may change what this one flies. The section is written anew with each
+    // run directory (`Config::with_resolved`).
+    config.resolved = None;
     config.scenario.name = scenario.name().to_string();
     if wind.is_some() {
         config.scenario.wind = wind;

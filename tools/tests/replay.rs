@@ -101,6 +101,35 @@ fn a_lockstep_failover_replays_and_another_seed_names_the_first_difference() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `s3+`: the run directory's config.toml writes out what the roles flew (the scenario's sensor
+/// noise, the true vehicle with +50 % mass) in its `[resolved]` section, which the flight log
+/// carries too; the flight still replays bit for bit, and the file flies again as a base
+/// configuration.
+#[test]
+fn an_s3_flight_records_its_resolved_configuration_and_replays_bit_for_bit() {
+    let dir = common::temp_dir("replay-s3");
+    let report = common::fly(&["--mode", "lockstep", "--scenario", "s3+", "--duration", "1"], &dir);
+    let run = run_dir(&report, &dir);
+    let text = std::fs::read_to_string(run.join("config.toml")).expect("config.toml");
+    let config = graph::Config::from_toml(&text, "config.toml").expect("reads back");
+    let resolved = config.resolved.clone().expect("a [resolved] section");
+    assert_eq!(resolved.true_mass, config.vehicle.mass * 1.5, "{text}");
+    assert_eq!(resolved.mass_error, 0.5);
+    assert_eq!(resolved.noise, config.scenario().noise);
+    assert!(resolved.noise.position > 0.0 && config.noise.position == 0.0, "the scenario's noise, written out: {text}");
+    let flight = Flight::load(&run).expect("loads");
+    assert_eq!(flight.info.config, text, "the log carries the run directory's configuration");
+    let (code, said) = replay(&run, &[]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.contains("bit-exact"), "{said}");
+    let again = common::fly(
+        &["--mode", "lockstep", "--scenario", "s3+", "--duration", "1", "--config", run.join("config.toml").to_str().expect("utf-8")],
+        &dir,
+    );
+    assert_eq!(again.plant.expect("the plant reported").truth_digest, report.plant.expect("the plant reported").truth_digest);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_log_cut_short_replays_as_far_as_it_goes() {
     let dir = common::temp_dir("replay-partial");

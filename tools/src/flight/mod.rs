@@ -245,7 +245,10 @@ impl Flight {
         std::fs::set_permissions(&run_dir, std::fs::Permissions::from_mode(0o750))
             .with_context(|| format!("cannot set the mode of run directory {}", run_dir.display()))?;
         let config_path = run_dir.join("config.toml");
-        std::fs::write(&config_path, plan.config.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
+        // Resolved: the file tells what the roles fly (the scenario's noise and true vehicle),
+        // and they read it back unchanged ([resolved] is checked, never applied).
+        std::fs::write(&config_path, plan.config.with_resolved().to_toml())
+            .with_context(|| format!("cannot write {}", config_path.display()))?;
         Ok(Self { plan, run_id, run_dir, lock })
     }
 

@@ -25,8 +25,13 @@ pub struct FlightReport {
     pub wind: f64,
     /// The run's seed.
     pub seed: u64,
-    /// The flight's planned length, s.
+    /// The flight's planned length, s (for `land`, its limit: it stops two seconds after
+    /// touchdown).
     pub duration: f64,
+    /// The plant's step, s, to tell the length flown from the ticks (absent from reports
+    /// written before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dt: Option<f64>,
     /// How the plant kept time.
     pub mode: Mode,
     /// The supervisor's process id.

@@ -1242,6 +1242,7 @@ impl Supervisor<'_> {
             wind: scenario.wind_speed,
             seed: self.plan.config.seed,
             duration: scenario.duration,
+            dt: Some(self.plan.config.plant.dt),
             mode: self.plan.mode,
             supervisor_pid: std::process::id(),
             interrupted: self.interrupted,

@@ -27,7 +27,17 @@ pub fn render(report: &FlightReport) -> String {
         report.mode.name()
     );
     let plant = report.plant.as_ref();
-    out += &format!("ticks flown: {}", plant.map_or_else(|| "—".to_string(), |p| p.ticks.to_string()));
+    // The length flown, not the planned one: a landing stops two seconds after touchdown.
+    out += &format!(
+        "ticks flown: {}",
+        plant.map_or_else(
+            || "—".to_string(),
+            |p| match report.dt {
+                Some(dt) => format!("{} ({:.3} s of at most {} s)", p.ticks, p.ticks as f64 * dt, report.duration),
+                None => p.ticks.to_string(),
+            }
+        )
+    );
     if plant.is_some_and(|p| p.stopped_early) {
         out += "  (the clock was stopped early)";
     }
