@@ -336,6 +336,107 @@ impl Config {
     }
 }
 
+/// One line of description and the unit of every key `kestrel config --print-defaults` writes,
+/// by dotted key (docs/model.md §2 has the ranges and the reasons). A key without a line here
+/// makes [`Config::to_commented_toml`] panic in the tests, so a new key cannot go undescribed.
+pub const KEY_DOCS: &[(&str, &str)] = &[
+    ("seed", "the one seed every random stream derives from (unitless, 0 to 2^64 - 1)"),
+    ("scenario.name", "scenario: s1, s2, s3+, s3-, land or sweep (docs/model.md §14)"),
+    ("scenario.max_tilt", "divergence limit on |phi| and |theta|, rad"),
+    ("scenario.max_position_error", "divergence limit on the 3-D position error, m"),
+    ("plant.dt", "plant step, equal to the control period, s"),
+    ("plant.substeps", "RK4 substeps per plant step (count)"),
+    ("plant.ground_effect", "ground-effect model of the plant and the nominal model: off, sanchez-cuevas or paper"),
+    ("vehicle.mass", "nominal mass M, kg (s3+/s3- fly it x 1.5 / x 0.5)"),
+    ("vehicle.gravity", "gravity g, m/s^2"),
+    ("vehicle.inertia_x", "nominal moment of inertia Ix, kg m^2"),
+    ("vehicle.inertia_y", "nominal moment of inertia Iy, kg m^2"),
+    ("vehicle.inertia_z", "nominal moment of inertia Iz, kg m^2"),
+    ("vehicle.arm_length", "centre to rotor axis l, m"),
+    ("vehicle.rotor_radius", "rotor radius r, m"),
+    ("vehicle.rotor_spacing", "distance between adjacent rotor axes d_h, m (at least 2 rotor_radius)"),
+    ("vehicle.drag_torque_ratio", "rotor drag torque per unit thrust C_fm, m"),
+    ("vehicle.thrust_max", "thrust limit per rotor T_max, N (0: no limit)"),
+    ("vehicle.span", "span b of the Dryden angular-rate filters, m"),
+    ("wind.direction", "mean-wind direction chi, from +x towards +y, rad"),
+    ("wind.coupling", "how gusts act on the vehicle: paper or drag (docs/model.md §6.3)"),
+    ("wind.horizontal_gusts", "paper coupling: gusts also push sideways (true or false)"),
+    ("wind.translational_gain", "paper coupling: gust velocity to acceleration K_t, 1/s"),
+    ("wind.rotational_gain", "paper coupling: gust rate to angular acceleration K_r, 1/s"),
+    ("wind.drag_coefficient", "drag coupling: linear drag k_d, N s/m"),
+    ("wind.rotational_drag_coefficient", "drag coupling: rotational drag k_tau, N m s"),
+    ("wind.ramp_time", "drag coupling: time for the mean wind to ramp in T_ramp, s (0: at once)"),
+    ("wind.roughness_length", "drag coupling: log-profile roughness z0, m"),
+    ("wind.noise_sample_time", "hold time of each turbulence noise sample Ts, s (0: one plant step)"),
+    ("noise.position", "position error standard deviation, m (s3+/s3- use their own)"),
+    ("noise.velocity", "velocity error standard deviation, m/s (s3+/s3- use their own)"),
+    ("noise.attitude", "attitude error standard deviation, rad (s3+/s3- use their own)"),
+    ("noise.rate", "Euler-rate error standard deviation, rad/s (s3+/s3- use their own)"),
+    ("noise.correlation_time", "correlation time tau of position and velocity errors, s"),
+    ("observer.mode", "disturbance model: harmonic or first-order"),
+    ("observer.eta", "double pole of each channel's estimation error (z, phi, theta, psi), rad/s"),
+    ("observer.w0", "frequency of the harmonic disturbance model, rad/s"),
+    ("controller.outer_loop.kp", "x, y position gains, 1/s^2"),
+    ("controller.outer_loop.kd", "x, y velocity gains, 1/s"),
+    ("controller.outer_loop.max_tilt", "clamp of phi_d and theta_d, rad"),
+    ("controller.outer_loop.min_vertical_acceleration", "floor of the vertical acceleration command, in g"),
+    ("controller.command_filter.natural_frequency", "attitude command filter natural frequency wn, rad/s"),
+    ("controller.command_filter.damping", "attitude command filter damping zeta (unitless)"),
+    ("controller.dsmndobc.k1", "DSMNDOBC k1 (z, phi, theta, psi), 1/s"),
+    ("controller.dsmndobc.k2", "DSMNDOBC k2 (z, phi, theta, psi), 1/s"),
+    ("controller.dsmndobc.sigma", "DSMNDOBC varsigma (z, phi, theta, psi), 1/s"),
+    ("controller.pd.kp", "PD proportional gains (z, phi, theta, psi), 1/s^2"),
+    ("controller.pd.kd", "PD derivative gains (z, phi, theta, psi), 1/s"),
+    ("controller.smc.k1", "SMC k1 (z, phi, theta, psi), 1/s"),
+    ("controller.smc.k2", "SMC k2 (z, phi, theta, psi), 1/s"),
+    ("controller.smc.switching_gain", "SMC switching gain K (z, phi, theta, psi), m/s^2 or rad/s^2"),
+    ("controller.smc.boundary_layer", "SMC boundary layer Phi, m/s or rad/s"),
+    ("swap.shadow_commands", "consecutive on-time shadow commands before a switch (count)"),
+    ("swap.tolerance", "largest thrust difference between old and new controller over the shadow window, N"),
+    ("failover.misses", "consecutive misses before the standby or the safe command takes over (count)"),
+    ("failover.safe_thrust", "the safe command's thrust per rotor, N (0: the nominal hover thrust M g / 4)"),
+    ("runtime.wait", "how plant, observer and controller wait for their input: event or busy"),
+];
+
+/// The optional keys, absent from the defaults, shown as comments where they belong.
+const OPTIONAL_KEY_DOCS: &[(&str, &str)] = &[
+    ("scenario", "wind = W20, the wind speed at 6 m, m/s (absent: the scenario's own)"),
+    ("scenario", "duration = run length, s (absent: the scenario's own; land: the limit)"),
+];
+
+impl Config {
+    /// [`Config::to_toml`] with a comment line above every key: its description and unit
+    /// ([`KEY_DOCS`]), and the optional keys as comments. Still a configuration file: comments
+    /// are all it adds.
+    pub fn to_commented_toml(&self) -> String {
+        let mut out = String::new();
+        let mut section = String::new();
+        for line in self.to_toml().lines() {
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                section = name.to_string();
+                out += line;
+                out += "\n";
+                for (_, doc) in OPTIONAL_KEY_DOCS.iter().filter(|(s, _)| *s == section) {
+                    out += &format!("# optional: {doc}\n");
+                }
+                continue;
+            }
+            if let Some((key, _)) = line.split_once(" = ").filter(|_| !line.starts_with('#')) {
+                let dotted = if section.is_empty() { key.to_string() } else { format!("{section}.{key}") };
+                let doc = KEY_DOCS
+                    .iter()
+                    .find(|(k, _)| *k == dotted)
+                    .map(|(_, doc)| doc)
+                    .unwrap_or_else(|| panic!("configuration key `{dotted}` has no line in KEY_DOCS"));
+                out += &format!("# {doc}\n");
+            }
+            out += line;
+            out += "\n";
+        }
+        out
+    }
+}
+
 /// A `[resolved]` section must be what the rest of the configuration resolves to: it records
 /// the flight, it cannot change it. The first key that differs is named.
 fn check_resolved(written: &ResolvedConfig, expected: &ResolvedConfig) -> Result<(), ConfigError> {

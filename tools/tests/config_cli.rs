@@ -55,7 +55,7 @@ fn check_of_a_good_file_prints_it_resolved_and_an_ok_verdict() {
     let _ = std::fs::remove_file(&path);
     assert_eq!(output.status.code(), Some(0), "{}", String::from_utf8_lossy(&output.stderr));
     let text = String::from_utf8(output.stdout).expect("utf-8");
-    assert_eq!(text.lines().last(), Some(format!("# ok: {} is a valid configuration (s1 with seed 7)", path.display()).as_str()));
+    assert_eq!(text.lines().last(), Some(format!("# {}: ok, a valid configuration (s1 with seed 7)", path.display()).as_str()));
     let resolved = graph::Config::from_toml(&text, "printed").expect("the output is a configuration");
     assert_eq!((resolved.seed, resolved.vehicle.mass), (7, 3.0));
 }
@@ -67,6 +67,33 @@ fn defaults_printed_by_the_cli_parse_back_to_the_defaults() {
     let text = String::from_utf8(output.stdout).expect("utf-8");
     let parsed = graph::Config::from_toml(&text, "printed defaults").expect("printed defaults parse");
     assert_eq!(parsed, graph::Config::default());
+}
+
+/// `--print-defaults` puts a comment line (description and unit) above every key, and the
+/// output is still a configuration that `config --check` accepts.
+#[test]
+fn printed_defaults_describe_every_key_and_check_ok() {
+    let output = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(["config", "--print-defaults"]).output().expect("runs");
+    assert!(output.status.success());
+    let text = String::from_utf8(output.stdout).expect("utf-8");
+    let lines: Vec<&str> = text.lines().collect();
+    let mut keys = 0;
+    for (i, line) in lines.iter().enumerate() {
+        if line.contains(" = ") && !line.starts_with('#') {
+            keys += 1;
+            let comment = i.checked_sub(1).map(|j| lines[j]).unwrap_or_default();
+            assert!(comment.starts_with("# ") && comment.len() > 10, "`{line}` has no description above it:\n{text}");
+        }
+    }
+    assert!(keys >= 50, "every key is printed: {keys}");
+    assert_eq!(graph::Config::from_toml(&text, "printed defaults").expect("parses"), graph::Config::default());
+    let path = std::env::temp_dir().join(format!("kestrel-config-cli-commented-{}.toml", std::process::id()));
+    std::fs::write(&path, &text).expect("temp file");
+    let check = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(["config", "--check"]).arg(&path).output().expect("runs");
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(check.status.code(), Some(0), "{}", String::from_utf8_lossy(&check.stderr));
+    let verdict = String::from_utf8(check.stdout).expect("utf-8");
+    assert!(verdict.trim_end().ends_with("ok, a valid configuration (s1 with seed 1)"), "{verdict}");
 }
 
 #[test]
