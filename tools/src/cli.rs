@@ -4,7 +4,7 @@
 //! status"); errors become codes here, at the edge of the program.
 
 use clap::error::{ContextKind, ContextValue, ErrorKind};
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 
 use crate::exit::{exit_code_of, with_exit, Exit};
 use crate::{bench, bench_role, clean, config_cmd, fly, open_loop, replay, report, sim, swap_cmd, sweep, wind};
@@ -59,6 +59,12 @@ pub struct RoleArgs {
     /// The runtime's protocol flags, and the role's own.
     #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
     args: Vec<String>,
+}
+
+/// The `kestrel` command line as clap describes it: every subcommand and argument, with its
+/// help text (what `--help` prints, and what the tests walk).
+pub fn command() -> clap::Command {
+    Cli::command()
 }
 
 /// Run `kestrel` with this process's arguments; the exit code (`exit::Exit`).
