@@ -42,6 +42,7 @@ use serde::{Deserialize, Serialize};
 use crate::bench_role::{FloorProcess, HopReport, TimerReport, TransportPlantReport};
 use crate::flight::{Death, Flight, FlightPlan, FlightReport, Program};
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
+use crate::table::Table;
 
 /// `kestrel bench`'s flags.
 #[derive(Args, Debug, Clone)]
@@ -1104,9 +1105,55 @@ fn row(name: &str, s: &PercentilesUs) -> String {
     format!("  {name:<46}{:>9}{:>10.1}{:>10.1}{:>10.1}{:>10.1}{:>10.1}\n", s.count, s.p50, s.p99, s.p99_9, s.p99_99, s.max)
 }
 
-/// A compact JSON object of a part of bench.json (the targets, a grant), as bench.txt shows it.
-fn compact<T: Serialize>(value: &T) -> String {
-    serde_json::to_string(value).expect("bench.json's parts serialise")
+/// What `/dev/cpu_dma_latency` granted, as a line of bench.txt.
+fn dma_text(dma: &DmaLatencyGrant) -> String {
+    let mut text = format!("requested {} µs", dma.requested_us);
+    match (dma.read_back_us, &dma.read_back) {
+        (Some(us), _) => text += &format!(", read back {us} µs"),
+        (None, Some(why)) => text += &format!(", not read back: {why}"),
+        (None, None) => {}
+    }
+    if let Some(why) = &dma.refused {
+        text += &format!("; refused: {why}");
+    }
+    text
+}
+
+/// docs/architecture.md §5's targets of one strategy as a table: each target, met or not
+/// (or undefined, where a floor had no samples to divide by).
+fn targets_table(targets: &Targets) -> Table {
+    let verdict = |met: Option<bool>| match met {
+        Some(true) => "met".to_string(),
+        Some(false) => "NOT met".to_string(),
+        None => "undefined (a floor without samples)".to_string(),
+    };
+    let mut table = Table::new("  targets (docs/architecture.md §5)", &["verdict"]);
+    for (target, met) in [
+        ("graph end to end p50 within 1.3 x the transport floor's", targets.end_to_end_p50_within_1_3x_of_transport_floor),
+        ("graph end to end p99 within 1.5 x the transport floor's", targets.end_to_end_p99_within_1_5x_of_transport_floor),
+        ("plant wake-up p99 within 1.2 x the timer floor's", targets.plant_wake_p99_within_1_2x_of_timer_floor),
+        ("no runtime miss (every miss explained by the platform)", Some(targets.zero_runtime_misses)),
+        ("platform misses matched by timer-floor delays", Some(targets.platform_misses_matched_by_timer_floor_delays)),
+    ] {
+        table.row(vec![target.to_string(), verdict(met)]);
+    }
+    table
+}
+
+/// The recommended default and its figures, as lines of bench.txt.
+fn recommendation_text(recommendation: Option<&Recommendation>) -> String {
+    let Some(r) = recommendation else { return "the default these measurements support: none (no strategy was measured)\n".into() };
+    let tied: Vec<&str> = r.tied.iter().map(|k| k.name()).collect();
+    format!(
+        "the default these measurements support: {}\n  tied on miss bursts: {}\n  its graph: {} miss bursts, {:?} misses per million ticks ({:?} runtime), end to end p99 {} µs\n  rule: {}\n",
+        r.strategy.name(),
+        tied.join(", "),
+        r.miss_bursts,
+        r.misses_per_million,
+        r.runtime_misses_per_million,
+        r.end_to_end_p99_us,
+        r.rule
+    )
 }
 
 /// The same figures as bench.json, as a table per strategy. Rates and per-million figures are
@@ -1123,7 +1170,7 @@ fn render(bench: &BenchReport) -> String {
     for s in &bench.strategies {
         out += &format!("\n== {} ({}), wait = {}\n", s.name.name(), s.description, s.wait.name());
         if let Some(dma) = &s.cpu_dma_latency {
-            out += &format!("  /dev/cpu_dma_latency: {}\n", compact(dma));
+            out += &format!("  /dev/cpu_dma_latency: {}\n", dma_text(dma));
         }
         let granted = |g: Option<&Granted>| match g {
             Some(g) => format!(
@@ -1187,9 +1234,10 @@ fn render(bench: &BenchReport) -> String {
         if let Some(d) = &graph.divergence {
             out += &format!("  the flight diverged at tick {} (t = {} s): {}\n", d.tick, d.time, d.cause);
         }
-        out += &format!("  targets: {}\n", compact(&s.targets));
+        out += &targets_table(&s.targets).to_text();
     }
-    out += &format!("\nthe default these measurements support: {}\n", compact(&bench.recommended_default));
+    out += "\n";
+    out += &recommendation_text(bench.recommended_default.as_ref());
     out
 }
 
@@ -1360,6 +1408,29 @@ mod tests {
         for load in [LoadKind::None, LoadKind::Cpu] {
             assert_eq!(load.to_possible_value().expect("not skipped").get_name(), load.name());
         }
+    }
+
+    /// bench.txt holds no JSON: the published bench.json files, rendered, show their targets,
+    /// grants and recommendation as lines and tables.
+    #[test]
+    fn bench_text_renders_the_published_reports_without_json() {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/benchmarks");
+        let mut rendered = 0;
+        for entry in std::fs::read_dir(&docs).expect("docs/benchmarks").flatten() {
+            let path = entry.path().join("bench.json");
+            let Ok(json) = std::fs::read_to_string(&path) else { continue };
+            let bench: BenchReport = serde_json::from_str(&json).expect("a bench report");
+            let text = render(&bench);
+            for blob in ["{", "}", "\":"] {
+                assert!(!text.contains(blob), "{}: {blob:?} in bench.txt:\n{text}", path.display());
+            }
+            assert_eq!(text.matches("targets (docs/architecture.md §5)").count(), bench.strategies.len(), "{text}");
+            assert!(text.contains("graph end to end p99 within 1.5 x the transport floor's"), "{text}");
+            let recommended = bench.recommended_default.as_ref().expect("a recommendation");
+            assert!(text.contains(&format!("the default these measurements support: {}\n", recommended.strategy.name())), "{text}");
+            rendered += 1;
+        }
+        assert!(rendered > 0, "no bench.json under {}", docs.display());
     }
 
     #[derive(clap::Parser)]
