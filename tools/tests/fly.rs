@@ -113,6 +113,14 @@ fn realtime_truth_equals_lockstep_up_to_the_first_miss() {
         assert_eq!(plant.truth_digest, lockstep.plant.as_ref().unwrap().truth_digest, "a run with no miss is bit-identical");
     }
     println!("realtime run: {} misses, first at {:?}", misses.len(), misses.first());
+    // Each report speaks of its own mode: lockstep's remarks (no clock, no wake-up lateness)
+    // appear in the lockstep report only.
+    let text = |report: &FlightReport| std::fs::read_to_string(dir.join(&report.run_id).join("report.txt")).expect("report.txt");
+    let (realtime_text, lockstep_text) = (text(&realtime), text(&lockstep));
+    assert!(!realtime_text.to_lowercase().contains("lockstep"), "a realtime report names no lockstep:\n{realtime_text}");
+    assert!(lockstep_text.contains("lockstep has no clock"), "{lockstep_text}");
+    // A flight reports the length it flew.
+    assert!(realtime_text.contains(&format!("ticks flown: {ticks} ({:.3} s of at most {DURATION} s)", ticks as f64 * 0.001)), "{realtime_text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
