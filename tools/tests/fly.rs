@@ -120,7 +120,10 @@ fn realtime_truth_equals_lockstep_up_to_the_first_miss() {
     assert!(!realtime_text.to_lowercase().contains("lockstep"), "a realtime report names no lockstep:\n{realtime_text}");
     assert!(lockstep_text.contains("lockstep has no clock"), "{lockstep_text}");
     // A flight reports the length it flew.
-    assert!(realtime_text.contains(&format!("ticks flown: {ticks} ({:.3} s of at most {DURATION} s)", ticks as f64 * 0.001)), "{realtime_text}");
+    assert!(
+        realtime_text.contains(&format!("ticks flown: {ticks} ({:.3} s of at most {DURATION} s)", ticks as f64 * 0.001)),
+        "{realtime_text}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
