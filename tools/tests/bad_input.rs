@@ -249,7 +249,7 @@ fn config_check_ends_every_fuzzed_file_as_documented() {
         if case.good {
             good += 1;
             let verdict = stdout.lines().last().unwrap_or_default();
-            if code != Some(0) || !verdict.starts_with("# ok: ") || !stderr.is_empty() {
+            if code != Some(0) || !(verdict.starts_with("# ") && verdict.contains(": ok, a valid configuration")) || !stderr.is_empty() {
                 failures.push(format!("{}: a good file: exit {code:?}, last line {verdict:?}, stderr {stderr}", case.what));
                 continue;
             }
@@ -318,7 +318,7 @@ fn config_check_refuses_broken_files_with_one_line() {
     assert_eq!(output.status.code(), Some(0));
     let stdout = text(&output.stdout);
     assert_eq!(graph::Config::from_toml(&stdout, "printed").expect("reads back"), graph::Config::default());
-    assert!(stdout.lines().last().unwrap().starts_with("# ok: "), "{stdout}");
+    assert_eq!(stdout.lines().last(), Some(format!("# {}: ok, a valid configuration (s1 with seed 1)", path.display()).as_str()), "{stdout}");
 
     let missing = dir.0.join("no-such-file.toml");
     let output = kestrel(&["config", "--check", missing.to_str().expect("UTF-8")]);
