@@ -318,7 +318,11 @@ fn config_check_refuses_broken_files_with_one_line() {
     assert_eq!(output.status.code(), Some(0));
     let stdout = text(&output.stdout);
     assert_eq!(graph::Config::from_toml(&stdout, "printed").expect("reads back"), graph::Config::default());
-    assert_eq!(stdout.lines().last(), Some(format!("# {}: ok, a valid configuration (s1 with seed 1)", path.display()).as_str()), "{stdout}");
+    assert_eq!(
+        stdout.lines().last(),
+        Some(format!("# {}: ok, a valid configuration (s1 with seed 1)", path.display()).as_str()),
+        "{stdout}"
+    );
 
     let missing = dir.0.join("no-such-file.toml");
     let output = kestrel(&["config", "--check", missing.to_str().expect("UTF-8")]);
