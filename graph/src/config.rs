@@ -87,6 +87,39 @@ pub struct Config {
     pub swap: SwapConfig,
     pub failover: FailoverConfig,
     pub runtime: RuntimeConfig,
+    /// `[resolved]`: what the scenario made of the keys above, as the roles flew it. A run
+    /// directory's `config.toml` carries it so that it tells the truth about the flight (in
+    /// `s3+` and `s3-` the scenario's sensor noise and the true vehicle differ from `[noise]`
+    /// and the nominal `[vehicle]`). It is derived, never an input: reading checks it against
+    /// what the keys above resolve to and refuses a mismatch, so that the scenario is never
+    /// applied twice and an edited value is never silently ignored.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resolved: Option<ResolvedConfig>,
+}
+
+/// The `[resolved]` section: the scenario's effects on a configuration, written out
+/// ([`Config::resolved_config`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedConfig {
+    /// W20 flown, m/s: `scenario.wind`, or the scenario's own.
+    pub wind: f64,
+    /// Run length, s: `scenario.duration`, or the scenario's own (`land`: the limit; the run
+    /// stops two seconds after touchdown).
+    pub duration: f64,
+    /// Relative error of the true mass against the nominal `vehicle.mass`.
+    pub mass_error: f64,
+    /// Relative error of each true moment of inertia against the nominal one.
+    pub inertia_error: f64,
+    /// The true vehicle the plant flies, kg.
+    pub true_mass: f64,
+    /// The true moments of inertia, kg m^2.
+    pub true_inertia_x: f64,
+    pub true_inertia_y: f64,
+    pub true_inertia_z: f64,
+    /// The sensor noise the plant applies (`s3+`, `s3-`: the scenario's, with
+    /// `noise.correlation_time`).
+    pub noise: SensorNoiseParams,
 }
 
 /// `[runtime]`: how the role processes run. It travels to every role with the run, so a
@@ -164,6 +197,7 @@ impl Default for Config {
             swap: SwapConfig::default(),
             failover: FailoverConfig::default(),
             runtime: RuntimeConfig::default(),
+            resolved: None,
         }
     }
 }
@@ -185,7 +219,38 @@ impl Config {
 
     /// The configuration as TOML, every field written out (what a run directory keeps).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a configuration always serialises")
+        let text = toml::to_string(self).expect("a configuration always serialises");
+        // A reader of a run's config.toml must not take [resolved] for keys to edit.
+        text.replacen(
+            "\n[resolved]\n",
+            "\n# [resolved]: what the scenario made of the keys above, as the roles flew it (the true vehicle, the sensor\n# noise applied). Derived: checked against the keys above on reading, never applied again.\n[resolved]\n",
+            1,
+        )
+    }
+
+    /// What the scenario makes of this configuration: the `[resolved]` section.
+    pub fn resolved_config(&self) -> ResolvedConfig {
+        let scenario = self.scenario();
+        let (mass_error, inertia_error) = scenario.uncertainty;
+        let true_vehicle = self.vehicle.with_uncertainty(mass_error, inertia_error);
+        ResolvedConfig {
+            wind: scenario.wind_speed,
+            duration: scenario.duration,
+            mass_error,
+            inertia_error,
+            true_mass: true_vehicle.mass,
+            true_inertia_x: true_vehicle.inertia_x,
+            true_inertia_y: true_vehicle.inertia_y,
+            true_inertia_z: true_vehicle.inertia_z,
+            noise: scenario.noise,
+        }
+    }
+
+    /// This configuration with its `[resolved]` section written out: what a run directory
+    /// keeps, and what its roles and `kestrel replay` read back (the section changes nothing
+    /// they fly).
+    pub fn with_resolved(&self) -> Self {
+        Self { resolved: Some(self.resolved_config()), ..self.clone() }
     }
 
     /// The scenario this configuration flies, resolved (docs/model.md, section 14).
@@ -264,7 +329,137 @@ impl Config {
                 format!("a thrust per rotor in {} (0: the nominal hover thrust)", interval(FailoverConfig::SAFE_THRUST)),
             ));
         }
+        if let Some(written) = &self.resolved {
+            check_resolved(written, &self.resolved_config())?;
+        }
         Ok(())
+    }
+}
+
+/// One line of description and the unit of every key `kestrel config --print-defaults` writes,
+/// by dotted key (docs/model.md §2 has the ranges and the reasons). A key without a line here
+/// makes [`Config::to_commented_toml`] panic in the tests, so a new key cannot go undescribed.
+pub const KEY_DOCS: &[(&str, &str)] = &[
+    ("seed", "the one seed every random stream derives from (unitless, 0 to 2^64 - 1)"),
+    ("scenario.name", "scenario: s1, s2, s3+, s3-, land or sweep (docs/model.md §14)"),
+    ("scenario.max_tilt", "divergence limit on |phi| and |theta|, rad"),
+    ("scenario.max_position_error", "divergence limit on the 3-D position error, m"),
+    ("plant.dt", "plant step, equal to the control period, s"),
+    ("plant.substeps", "RK4 substeps per plant step (count)"),
+    ("plant.ground_effect", "ground-effect model of the plant and the nominal model: off, sanchez-cuevas or paper"),
+    ("vehicle.mass", "nominal mass M, kg (s3+/s3- fly it x 1.5 / x 0.5)"),
+    ("vehicle.gravity", "gravity g, m/s^2"),
+    ("vehicle.inertia_x", "nominal moment of inertia Ix, kg m^2"),
+    ("vehicle.inertia_y", "nominal moment of inertia Iy, kg m^2"),
+    ("vehicle.inertia_z", "nominal moment of inertia Iz, kg m^2"),
+    ("vehicle.arm_length", "centre to rotor axis l, m"),
+    ("vehicle.rotor_radius", "rotor radius r, m"),
+    ("vehicle.rotor_spacing", "distance between adjacent rotor axes d_h, m (at least 2 rotor_radius)"),
+    ("vehicle.drag_torque_ratio", "rotor drag torque per unit thrust C_fm, m"),
+    ("vehicle.thrust_max", "thrust limit per rotor T_max, N (0: no limit)"),
+    ("vehicle.span", "span b of the Dryden angular-rate filters, m"),
+    ("wind.direction", "mean-wind direction chi, from +x towards +y, rad"),
+    ("wind.coupling", "how gusts act on the vehicle: paper or drag (docs/model.md §6.3)"),
+    ("wind.horizontal_gusts", "paper coupling: gusts also push sideways (true or false)"),
+    ("wind.translational_gain", "paper coupling: gust velocity to acceleration K_t, 1/s"),
+    ("wind.rotational_gain", "paper coupling: gust rate to angular acceleration K_r, 1/s"),
+    ("wind.drag_coefficient", "drag coupling: linear drag k_d, N s/m"),
+    ("wind.rotational_drag_coefficient", "drag coupling: rotational drag k_tau, N m s"),
+    ("wind.ramp_time", "drag coupling: time for the mean wind to ramp in T_ramp, s (0: at once)"),
+    ("wind.roughness_length", "drag coupling: log-profile roughness z0, m"),
+    ("wind.noise_sample_time", "hold time of each turbulence noise sample Ts, s (0: one plant step)"),
+    ("noise.position", "position error standard deviation, m (s3+/s3- use their own)"),
+    ("noise.velocity", "velocity error standard deviation, m/s (s3+/s3- use their own)"),
+    ("noise.attitude", "attitude error standard deviation, rad (s3+/s3- use their own)"),
+    ("noise.rate", "Euler-rate error standard deviation, rad/s (s3+/s3- use their own)"),
+    ("noise.correlation_time", "correlation time tau of position and velocity errors, s"),
+    ("observer.mode", "disturbance model: harmonic or first-order"),
+    ("observer.eta", "double pole of each channel's estimation error (z, phi, theta, psi), rad/s"),
+    ("observer.w0", "frequency of the harmonic disturbance model, rad/s"),
+    ("controller.outer_loop.kp", "x, y position gains, 1/s^2"),
+    ("controller.outer_loop.kd", "x, y velocity gains, 1/s"),
+    ("controller.outer_loop.max_tilt", "clamp of phi_d and theta_d, rad"),
+    ("controller.outer_loop.min_vertical_acceleration", "floor of the vertical acceleration command, in g"),
+    ("controller.command_filter.natural_frequency", "attitude command filter natural frequency wn, rad/s"),
+    ("controller.command_filter.damping", "attitude command filter damping zeta (unitless)"),
+    ("controller.dsmndobc.k1", "DSMNDOBC k1 (z, phi, theta, psi), 1/s"),
+    ("controller.dsmndobc.k2", "DSMNDOBC k2 (z, phi, theta, psi), 1/s"),
+    ("controller.dsmndobc.sigma", "DSMNDOBC varsigma (z, phi, theta, psi), 1/s"),
+    ("controller.pd.kp", "PD proportional gains (z, phi, theta, psi), 1/s^2"),
+    ("controller.pd.kd", "PD derivative gains (z, phi, theta, psi), 1/s"),
+    ("controller.smc.k1", "SMC k1 (z, phi, theta, psi), 1/s"),
+    ("controller.smc.k2", "SMC k2 (z, phi, theta, psi), 1/s"),
+    ("controller.smc.switching_gain", "SMC switching gain K (z, phi, theta, psi), m/s^2 or rad/s^2"),
+    ("controller.smc.boundary_layer", "SMC boundary layer Phi, m/s or rad/s"),
+    ("swap.shadow_commands", "consecutive on-time shadow commands before a switch (count)"),
+    ("swap.tolerance", "largest thrust difference between old and new controller over the shadow window, N"),
+    ("failover.misses", "consecutive misses before the standby or the safe command takes over (count)"),
+    ("failover.safe_thrust", "the safe command's thrust per rotor, N (0: the nominal hover thrust M g / 4)"),
+    ("runtime.wait", "how plant, observer and controller wait for their input: event or busy"),
+];
+
+/// The optional keys, absent from the defaults, shown as comments where they belong.
+const OPTIONAL_KEY_DOCS: &[(&str, &str)] = &[
+    ("scenario", "wind = W20, the wind speed at 6 m, m/s (absent: the scenario's own)"),
+    ("scenario", "duration = run length, s (absent: the scenario's own; land: the limit)"),
+];
+
+impl Config {
+    /// [`Config::to_toml`] with a comment line above every key: its description and unit
+    /// ([`KEY_DOCS`]), and the optional keys as comments. Still a configuration file: comments
+    /// are all it adds.
+    pub fn to_commented_toml(&self) -> String {
+        let mut out = String::new();
+        let mut section = String::new();
+        for line in self.to_toml().lines() {
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                section = name.to_string();
+                out += line;
+                out += "\n";
+                for (_, doc) in OPTIONAL_KEY_DOCS.iter().filter(|(s, _)| *s == section) {
+                    out += &format!("# optional: {doc}\n");
+                }
+                continue;
+            }
+            if let Some((key, _)) = line.split_once(" = ").filter(|_| !line.starts_with('#')) {
+                let dotted = if section.is_empty() { key.to_string() } else { format!("{section}.{key}") };
+                let doc = KEY_DOCS
+                    .iter()
+                    .find(|(k, _)| *k == dotted)
+                    .map(|(_, doc)| doc)
+                    .unwrap_or_else(|| panic!("configuration key `{dotted}` has no line in KEY_DOCS"));
+                out += &format!("# {doc}\n");
+            }
+            out += line;
+            out += "\n";
+        }
+        out
+    }
+}
+
+/// A `[resolved]` section must be what the rest of the configuration resolves to: it records
+/// the flight, it cannot change it. The first key that differs is named.
+fn check_resolved(written: &ResolvedConfig, expected: &ResolvedConfig) -> Result<(), ConfigError> {
+    let table = |r: &ResolvedConfig| toml::Table::try_from(r).expect("a resolved section serialises");
+    let (written, expected) = (table(written), table(expected));
+    let mut differing = expected.iter().flat_map(|(key, value)| match (value, written.get(key)) {
+        (toml::Value::Table(inner), Some(toml::Value::Table(got))) => inner
+            .iter()
+            .filter(|(k, v)| got.get(*k) != Some(v))
+            .map(|(k, v)| (format!("{key}.{k}"), got.get(k).cloned(), v.clone()))
+            .collect::<Vec<_>>(),
+        (value, got) if got != Some(value) => vec![(key.clone(), got.cloned(), value.clone())],
+        _ => Vec::new(),
+    });
+    match differing.next() {
+        None => Ok(()),
+        Some((key, got, value)) => Err(ConfigError::Invalid {
+            key: format!("resolved.{key}"),
+            value: got.map_or_else(|| "absent".to_string(), |v| v.to_string()),
+            allowed: format!(
+                "{value}, what the rest of the configuration resolves to ([resolved] records a flight and is never applied: remove the section to fly other values)"
+            ),
+        }),
     }
 }
 
@@ -371,6 +566,36 @@ mod tests {
             assert!(message.contains("at line"), "{text:?}: {message}");
             assert_eq!(message.lines().count(), 1, "{message}");
         }
+    }
+
+    /// `s3+`: the run directory's configuration says what was flown — the scenario's noise and
+    /// the true vehicle — reads back to the same configuration, and flies the same (the section
+    /// is never applied); an edited `[resolved]` value is refused by name, never ignored.
+    #[test]
+    fn a_resolved_section_records_the_scenario_and_refuses_edits() {
+        let config = Config { scenario: ScenarioConfig { name: "s3+".into(), ..ScenarioConfig::default() }, ..Config::default() };
+        let written = config.with_resolved();
+        let resolved = written.resolved.clone().expect("written out");
+        assert_eq!(resolved.true_mass, config.vehicle.mass * 1.5);
+        assert_eq!(resolved.true_inertia_z, config.vehicle.inertia_z * 1.2);
+        assert_eq!(resolved.noise, SensorNoiseParams { correlation_time: config.noise.correlation_time, ..SensorNoiseParams::scenario3() });
+        assert_ne!(resolved.noise, config.noise, "s3 replaces [noise]");
+        let text = written.to_toml();
+        assert!(text.contains("# [resolved]: what the scenario made of the keys above"), "{text}");
+        let read = Config::from_toml(&text, "run").expect("a resolved configuration reads back");
+        assert_eq!(read, written);
+        assert_eq!(read.scenario(), config.scenario(), "the section changes nothing flown");
+        assert_eq!(read.nominal_model(), config.nominal_model(), "the nominal vehicle stays nominal");
+        let edited: String = text
+            .lines()
+            .map(|line| if line.starts_with("true_mass = ") { "true_mass = 5.0\n".to_string() } else { format!("{line}\n") })
+            .collect();
+        assert_ne!(edited, text);
+        let (key, value, allowed) = refusal(&edited);
+        assert_eq!((key.as_str(), value.as_str()), ("resolved.true_mass", "5.0"));
+        assert!(allowed.contains("remove the section"), "{allowed}");
+        let (key, _, _) = refusal(&text.replace("position = 0.025", "position = 0.5"));
+        assert_eq!(key, "resolved.noise.position");
     }
 
     #[test]
