@@ -156,7 +156,7 @@ struct Monitor {
     miss_ticks: Vec<u64>,
     dropped: Dropped,
     position_error: f64,
-    trajectory: Option<BufWriter<File>>,
+    trajectory: Option<csv::Writer<File>>,
     trajectory_path: std::path::PathBuf,
     histogram_path: std::path::PathBuf,
     flight_log: Option<FlightLog>,
@@ -606,8 +606,7 @@ impl Monitor {
     fn create(run_dir: &Path, own: &MonitorArgs) -> Result<Self, MonitorError> {
         let [csv_name, log_name, hlog_name] = segment_files(own.segment);
         let csv_path = run_dir.join(csv_name);
-        let mut csv = BufWriter::new(File::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e))?);
-        writeln!(csv, "{}", trajectory::HEADER).map_err(|e| MonitorError::io(&csv_path, e))?;
+        let csv = trajectory::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e.into()))?;
         Ok(Monitor {
             ring: vec![Slot { tick: u64::MAX, ..Slot::default() }; RING],
             next_to_finish: 0,

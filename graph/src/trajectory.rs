@@ -2,7 +2,9 @@
 //! --trajectory` writes it from the in-process loop, the monitor of `kestrel fly` from the
 //! channel messages.
 
+use std::fs::File;
 use std::io::Write;
+use std::path::Path;
 
 use controller::Command;
 use plant::{State, Thrusts};
@@ -30,8 +32,16 @@ pub struct Row<'a> {
     pub touched_down: bool,
 }
 
-/// Write one row, full precision (shortest round-trip form), without allocating.
-pub fn write_row(out: &mut impl Write, row: &Row) -> std::io::Result<()> {
+/// A trajectory CSV at `path` (the `csv` crate's writer, 64 KiB buffered), its header written.
+pub fn create(path: &Path) -> csv::Result<csv::Writer<File>> {
+    let mut out = csv::WriterBuilder::new().buffer_capacity(1 << 16).from_path(path)?;
+    out.write_record(HEADER.split(','))?;
+    Ok(out)
+}
+
+/// Write one row, full precision (shortest round-trip form), without allocating: each value is
+/// formatted into a buffer on the stack and handed to the writer as a field.
+pub fn write_row<W: Write>(out: &mut csv::Writer<W>, row: &Row) -> csv::Result<()> {
     let c = row.command;
     let groups: [&[f64]; 11] = [
         &[row.time],
@@ -46,13 +56,19 @@ pub fn write_row(out: &mut impl Write, row: &Row) -> std::io::Result<()> {
         row.applied,
         &[row.ground_effect],
     ];
-    let mut first = true;
     for value in groups.iter().flat_map(|g| g.iter()) {
-        if !first {
-            out.write_all(b",")?;
-        }
-        first = false;
-        write!(out, "{value:?}")?;
+        write_number(out, *value)?;
     }
-    out.write_all(if row.touched_down { b",1\n" } else { b",0\n" })
+    out.write_field(if row.touched_down { "1" } else { "0" })?;
+    out.write_record(None::<&[u8]>)
+}
+
+/// One f64 field in its shortest round-trip form (`{:?}`: NaN reads back as NaN).
+pub fn write_number<W: Write>(out: &mut csv::Writer<W>, value: f64) -> csv::Result<()> {
+    // The longest form, "-1.7976931348623157e308", has 23 bytes.
+    let mut buffer = [0u8; 32];
+    let mut cursor = std::io::Cursor::new(&mut buffer[..]);
+    write!(cursor, "{value:?}")?;
+    let length = cursor.position() as usize;
+    out.write_field(&buffer[..length])
 }

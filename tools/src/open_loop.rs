@@ -59,32 +59,35 @@ struct Row {
     thrusts: Thrusts,
 }
 
-/// Parse the thrust CSV, reporting the first malformed line by its number.
+/// Parse the thrust CSV (the `csv` crate reads it), reporting the first malformed value by its
+/// line and column: a field that is not a number, or not finite, is an error, never a NaN.
 fn parse_thrusts(text: &str, path: &Path) -> Result<Vec<Row>> {
     let name = path.display();
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let lines: Vec<&str> = text.lines().collect();
-    // Blank lines at the end (a trailing newline or two) are not rows; blank lines inside are.
-    let used = lines.iter().rposition(|l| !l.trim().is_empty()).map_or(0, |last| last + 1);
-    let Some(header) = lines.first().filter(|_| used > 0) else {
-        bail!("{name}: missing header: expected the first line to be {}", HEADER.join(","));
+    // A row of the wrong length is named by the check below, with its line, not by the reader.
+    let mut reader = csv::ReaderBuilder::new().has_headers(false).flexible(true).trim(csv::Trim::All).from_reader(text.as_bytes());
+    let mut records = reader.records();
+    let header = match records.next() {
+        Some(record) => record.with_context(|| format!("{name}: line 1: not CSV"))?,
+        None => bail!("{name}: missing header: expected the first line to be {}", HEADER.join(",")),
     };
-    let columns: Vec<&str> = header.split(',').map(str::trim).collect();
-    if columns != HEADER {
-        bail!("{name}: line 1: expected the header {}, found {:?}", HEADER.join(","), header.trim());
+    if header.iter().collect::<Vec<_>>() != HEADER {
+        bail!("{name}: line 1: expected the header {}, found {:?}", HEADER.join(","), header.iter().collect::<Vec<_>>().join(","));
     }
-    let mut rows = Vec::with_capacity(used.saturating_sub(1));
-    for (index, line) in lines[1..used].iter().enumerate() {
-        let number = index + 2;
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != HEADER.len() {
-            bail!("{name}: line {number}: expected {} columns ({}), found {}", HEADER.len(), HEADER.join(","), fields.len());
+    let mut rows = Vec::new();
+    for record in records {
+        let record = record.with_context(|| format!("{name}: not CSV"))?;
+        let number = record.position().map_or(0, |p| p.line() as usize);
+        // Blank lines are not rows (the reader skips them).
+        if record.len() != HEADER.len() {
+            bail!("{name}: line {number}: expected {} columns ({}), found {}", HEADER.len(), HEADER.join(","), record.len());
         }
         let mut values = [0.0; 5];
-        for ((value, field), column) in values.iter_mut().zip(&fields).zip(HEADER) {
-            let parsed: f64 = field.parse().map_err(|_| anyhow::anyhow!("{name}: line {number}: {column} = {field:?} is not a number"))?;
+        for (column, ((value, field), heading)) in values.iter_mut().zip(record.iter()).zip(HEADER).enumerate() {
+            let at = format!("{name}: line {number}, column {} ({heading})", column + 1);
+            let parsed: f64 = field.parse().map_err(|_| anyhow::anyhow!("{at}: {field:?} is not a number"))?;
             if !parsed.is_finite() {
-                bail!("{name}: line {number}: {column} = {field} is not finite");
+                bail!("{at}: {field} is not finite");
             }
             *value = parsed;
         }

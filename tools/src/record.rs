@@ -31,7 +31,7 @@ pub struct PlotPoint {
 }
 
 pub struct Recorder {
-    csv: Option<BufWriter<File>>,
+    csv: Option<csv::Writer<File>>,
     flight_log: Option<FlightLog>,
     /// The shared state of the command applied over the previous step, as the plant carries it
     /// in `sensors` (zero before the first command, as the plant's).
@@ -52,9 +52,7 @@ impl Recorder {
     pub fn new(csv: Option<&Path>, flight_log: Option<&Path>, plot: bool, config: &Config) -> anyhow::Result<Self> {
         let csv = match csv {
             Some(path) => {
-                let mut file = BufWriter::new(File::create(path).with_context(|| format!("cannot write {}", path.display()))?);
-                writeln!(file, "{}", trajectory::HEADER)?;
-                Some(file)
+                Some(trajectory::create(path).with_context(|| format!("cannot write {}", path.display()))?)
             }
             None => None,
         };
@@ -139,7 +137,7 @@ fn log_tick(log: &mut FlightLog, tick: &TickRecord, applied_filter_state: [f64; 
 
 /// One row of the trajectory CSV for an in-process tick: the plant applies the command's
 /// thrusts after its own clamp.
-fn write_row(out: &mut impl Write, tick: &TickRecord, thrust_max: f64) -> std::io::Result<()> {
+fn write_row(out: &mut csv::Writer<File>, tick: &TickRecord, thrust_max: f64) -> csv::Result<()> {
     let s = tick.sample;
     let (applied, _) = plant::clamp_thrusts(&tick.command.thrusts, thrust_max);
     let disturbance = s.disturbance.to_array();

@@ -161,18 +161,19 @@ fn rate_std(channel: char, scales: &TurbulenceScales, span: f64) -> f64 {
 }
 
 fn write_series(file: File, turbulence: &mut DrydenTurbulence, args: &WindArgs, rows: u64) -> Result<[Moments; 6]> {
-    let mut writer = BufWriter::with_capacity(1 << 20, file);
+    let mut writer = csv::WriterBuilder::new().buffer_capacity(1 << 20).from_writer(file);
     let mut moments = [Moments::default(); 6];
-    writeln!(writer, "t,{}", Gust::COLUMNS.join(","))?;
+    writer.write_record(std::iter::once("t").chain(Gust::COLUMNS.iter().copied()))?;
     for i in 0..rows {
         let gust = turbulence.step(args.altitude)?;
         let values = gust.to_array();
         for (m, &x) in moments.iter_mut().zip(&values) {
             m.push(x);
         }
-        let t = i as f64 * args.dt;
-        let [u, v, w, p, q, r] = values;
-        writeln!(writer, "{t:?},{u:?},{v:?},{w:?},{p:?},{q:?},{r:?}")?;
+        for value in std::iter::once(i as f64 * args.dt).chain(values) {
+            graph::trajectory::write_number(&mut writer, value)?;
+        }
+        writer.write_record(None::<&[u8]>)?;
     }
     writer.flush()?;
     Ok(moments)

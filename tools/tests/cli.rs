@@ -161,14 +161,15 @@ fn open_loop_default_ground_effect_lifts_near_the_ground() {
     assert!(last[3] > 0.3 + 1e-3, "z = {}", last[3]);
 }
 
-/// Malformed input names its line number (header is line 1), exits non-zero and writes nothing.
+/// Malformed input names its line number (header is line 1) and, for a bad value, its column;
+/// it exits non-zero and writes nothing.
 #[test]
 fn open_loop_reports_the_line_of_a_malformed_row() {
     let cases = [
-        ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,1,1,1\n0.002,1,1,abc,1\n", "line 4"),
+        ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,1,1,1\n0.002,1,1,abc,1\n", "line 4, column 4 (T3): \"abc\" is not a number"),
         ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,1,1\n", "line 3"),
         ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,1,1,1\n0.002,1,1,1,1\n0.0031,1,1,1,1\n", "line 5"),
-        ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,inf,1,1\n", "line 3"),
+        ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,inf,1,1\n", "line 3, column 3 (T2): inf is not finite"),
         ("t,T1,T2,T3,T4\n0,1,1,1,1\n0.001,1,1,1,1,2\n", "line 3"),
         ("0,1,1,1,1\n0.001,1,1,1,1\n", "line 1"),
         ("t,T1,T2,T3,T4\n0,1,1,1,1\n", "at least 2"),

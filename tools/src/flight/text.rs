@@ -218,7 +218,15 @@ const MISS_WINDOW: u64 = 100;
 /// position error RMS over the second before it and the second from it (from the run's
 /// `trajectory.csv`, one row per tick) and the misses within [`MISS_WINDOW`] ticks of it.
 pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path, dt: f64) {
-    let errors = position_errors(trajectory).unwrap_or_default();
+    let errors = match position_errors(trajectory) {
+        Ok(errors) => errors,
+        Err(error) => {
+            // The windows are an addition to the report: without a readable trajectory they
+            // are left out, and the reason told, never made up from NaN.
+            eprintln!("kestrel: the position error around each event is left out of the report: {error}");
+            Vec::new()
+        }
+    };
     let second = (1.0 / dt).round() as usize;
     let misses: Vec<u64> = report.monitor.as_ref().map(|m| m.miss_ticks.clone()).unwrap_or_default();
     let rms = |range: std::ops::Range<usize>| {
@@ -233,19 +241,32 @@ pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path
     }
 }
 
-/// |p_ref - p| per tick from a trajectory CSV (`trajectory::HEADER` columns).
-fn position_errors(path: &std::path::Path) -> Option<Vec<f64>> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let mut lines = text.lines();
-    let columns: Vec<&str> = lines.next()?.split(',').collect();
-    let index = |name: &str| columns.iter().position(|c| *c == name);
-    let pairs: Vec<(usize, usize)> =
-        [("x_d", "x"), ("y_d", "y"), ("z_d", "z")].iter().map(|(r, v)| Some((index(r)?, index(v)?))).collect::<Option<_>>()?;
-    lines
-        .map(|line| {
-            let values: Vec<f64> = line.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect();
-            let squared: f64 = pairs.iter().map(|(r, v)| Some((values.get(*r)? - values.get(*v)?).powi(2))).sum::<Option<f64>>()?;
-            Some(squared.sqrt())
-        })
-        .collect()
+/// |p_ref - p| per tick from a trajectory CSV (`trajectory::HEADER` columns), read with the
+/// `csv` crate; a value that is not a number is an error naming its line and column ("NaN", which
+/// the trajectory writes for a reference not yet known, is a number).
+fn position_errors(path: &std::path::Path) -> Result<Vec<f64>, String> {
+    let mut reader = csv::Reader::from_path(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let columns = reader.headers().map_err(|e| format!("{}: {e}", path.display()))?.clone();
+    let index = |name: &str| columns.iter().position(|c| c == name).ok_or_else(|| format!("{}: no column {name}", path.display()));
+    let pairs = [("x_d", "x"), ("y_d", "y"), ("z_d", "z")]
+        .iter()
+        .map(|(r, v)| Ok((index(r)?, index(v)?)))
+        .collect::<Result<Vec<(usize, usize)>, String>>()?;
+    let mut errors = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| format!("{}: {e}", path.display()))?;
+        let line = record.position().map_or(0, |p| p.line());
+        let value = |column: usize| -> Result<f64, String> {
+            let field = record.get(column).unwrap_or("");
+            field
+                .parse()
+                .map_err(|_| format!("{}: line {line}, column {} ({}): {field:?} is not a number", path.display(), column + 1, &columns[column]))
+        };
+        let mut squared = 0.0;
+        for (r, v) in &pairs {
+            squared += (value(*r)? - value(*v)?).powi(2);
+        }
+        errors.push(f64::sqrt(squared));
+    }
+    Ok(errors)
 }
