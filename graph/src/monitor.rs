@@ -7,7 +7,6 @@
 //! it cannot take and it counts the gaps; in `lockstep` back-pressure keeps its record complete.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::time::Duration;
 

@@ -3,7 +3,6 @@
 //! plots draw.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::Context;
@@ -51,9 +50,7 @@ impl Recorder {
 
     pub fn new(csv: Option<&Path>, flight_log: Option<&Path>, plot: bool, config: &Config) -> anyhow::Result<Self> {
         let csv = match csv {
-            Some(path) => {
-                Some(trajectory::create(path).with_context(|| format!("cannot write {}", path.display()))?)
-            }
+            Some(path) => Some(trajectory::create(path).with_context(|| format!("cannot write {}", path.display()))?),
             None => None,
         };
         let ticks = config.scenario().ticks(config.plant.dt);

@@ -12,7 +12,6 @@
 
 use std::f64::consts::PI;
 use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};

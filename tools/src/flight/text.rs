@@ -258,9 +258,9 @@ fn position_errors(path: &std::path::Path) -> Result<Vec<f64>, String> {
         let line = record.position().map_or(0, |p| p.line());
         let value = |column: usize| -> Result<f64, String> {
             let field = record.get(column).unwrap_or("");
-            field
-                .parse()
-                .map_err(|_| format!("{}: line {line}, column {} ({}): {field:?} is not a number", path.display(), column + 1, &columns[column]))
+            field.parse().map_err(|_| {
+                format!("{}: line {line}, column {} ({}): {field:?} is not a number", path.display(), column + 1, &columns[column])
+            })
         };
         let mut squared = 0.0;
         for (r, v) in &pairs {
@@ -269,4 +269,27 @@ fn position_errors(path: &std::path::Path) -> Result<Vec<f64>, String> {
         errors.push(f64::sqrt(squared));
     }
     Ok(errors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A trajectory's position error per tick; a value that is not a number names its line and
+    /// column instead of turning into NaN (a "NaN" the trajectory writes is a number).
+    #[test]
+    fn position_errors_read_numbers_and_name_a_bad_field() {
+        // A directory of its own, made here (create_dir refuses one that exists, a link too).
+        let dir = std::env::temp_dir().join(format!("kestrel-position-errors-{}", std::process::id()));
+        std::fs::create_dir(&dir).expect("a directory of the test's own");
+        let path = dir.join("trajectory.csv");
+        std::fs::write(&path, "t,x_d,y_d,z_d,x,y,z\n0,0,0,2,0,0,2\n0.001,3,0,2,0,4,2\n0.002,NaN,0,2,0,0,2\n").expect("write");
+        let errors = position_errors(&path).expect("numbers");
+        assert_eq!(errors[..2], [0.0, 5.0]);
+        assert!(errors[2].is_nan());
+        std::fs::write(&path, "t,x_d,y_d,z_d,x,y,z\n0,0,0,2,0,0,2\n0.001,0,0,2,abc,0,2\n").expect("write");
+        let error = position_errors(&path).expect_err("a bad field");
+        assert!(error.ends_with("line 3, column 5 (x): \"abc\" is not a number"), "{error}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
