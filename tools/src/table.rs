@@ -22,48 +22,32 @@ impl Table {
     }
 
     /// Title and column names on the first line, rows indented by two spaces, columns at least
-    /// two spaces apart (so that a row splits back into its cells at runs of two spaces).
+    /// two spaces apart (so that a row splits back into its cells at runs of two spaces), the
+    /// first column to the left and the others to the right; laid out by comfy-table without
+    /// borders.
     pub fn to_text(&self) -> String {
-        let count = self.columns.len() + 1;
-        let mut widths = vec![0usize; count];
+        use comfy_table::{CellAlignment, ColumnConstraint, Width};
         let width = |s: &str| s.chars().count();
         let first = self.rows.iter().filter_map(|r| r.first()).map(|c| width(c) + 2).max().unwrap_or(0).max(2);
         // A title much wider than the row names goes on a line of its own.
         let title_apart = width(&self.title) > first + 8;
-        widths[0] = if title_apart { first } else { width(&self.title) };
-        for (i, c) in self.columns.iter().enumerate() {
-            widths[i + 1] = width(c);
-        }
+        let mut table = comfy_table::Table::new();
+        table.load_style(comfy_table::presets::NOTHING);
+        let head = if title_apart { String::new() } else { self.title.clone() };
+        table.set_header(std::iter::once(head).chain(self.columns.iter().cloned()));
         for row in &self.rows {
-            for (i, cell) in row.iter().enumerate().take(count) {
-                let w = width(cell) + if i == 0 { 2 } else { 0 };
-                widths[i] = widths[i].max(w);
+            table.add_row(row.iter().enumerate().map(|(i, cell)| if i == 0 { format!("  {cell}") } else { cell.clone() }));
+        }
+        let last = self.columns.len();
+        for (i, column) in table.column_iter_mut().enumerate() {
+            column.set_padding((0, if i == last { 0 } else { 2 }));
+            column.set_cell_alignment(if i == 0 { CellAlignment::Left } else { CellAlignment::Right });
+            if i == 0 && title_apart {
+                column.set_constraint(ColumnConstraint::LowerBoundary(Width::Fixed(first as u16 + 2)));
             }
         }
-        let pad = |s: &str, w: usize, left: bool| {
-            let fill = " ".repeat(w.saturating_sub(width(s)));
-            if left {
-                format!("{s}{fill}")
-            } else {
-                format!("{fill}{s}")
-            }
-        };
-        let mut out = if title_apart { format!("{}\n{}", self.title, " ".repeat(widths[0])) } else { pad(&self.title, widths[0], true) };
-        for (i, c) in self.columns.iter().enumerate() {
-            out += "  ";
-            out += &pad(c, widths[i + 1], false);
-        }
-        out = out.trim_end().to_string() + "\n";
-        for row in &self.rows {
-            let mut line = String::from("  ");
-            for (i, cell) in row.iter().enumerate().take(count) {
-                if i == 0 {
-                    line += &pad(cell, widths[0] - 2, true);
-                } else {
-                    line += "  ";
-                    line += &pad(cell, widths[i], false);
-                }
-            }
+        let mut out = if title_apart { format!("{}\n", self.title) } else { String::new() };
+        for line in table.lines() {
             out += line.trim_end();
             out += "\n";
         }
