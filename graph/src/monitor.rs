@@ -220,9 +220,9 @@ impl Monitor {
     }
 
     /// Whether a message of `tick` goes to the log as it comes: its tick is finished already
-    /// (it came later than the grace the monitor gives), or a restarted monitor has not begun.
+    /// (it came later than the grace the monitor gives).
     fn logs_on_arrival(&self, tick: u64) -> bool {
-        tick < self.next_to_finish || self.waiting_for_first_tick
+        tick < self.next_to_finish
     }
 
     /// A tick's messages into the flight log, in one order — sensors, truth, estimate, each
@@ -251,10 +251,12 @@ impl Monitor {
         }
     }
 
-    /// Every tick the monitor holds but never finished (at the flight's end: a shadow's command
-    /// for the STOP's tick, say), in tick order: nothing that came is left out of the log.
-    fn log_unfinished(&mut self) {
-        let mut held: Vec<Slot> = self.ring.iter().filter(|s| s.tick != u64::MAX && s.tick >= self.next_to_finish).copied().collect();
+    /// Every tick of `ticks` the monitor holds and will never finish, in tick order: nothing
+    /// that came is left out of the log. At the flight's end, those from the next to finish on
+    /// (a shadow's command for the STOP's tick, say); for a restarted monitor, those before the
+    /// first tick it finishes.
+    fn log_held(&mut self, ticks: std::ops::Range<u64>) {
+        let mut held: Vec<Slot> = self.ring.iter().filter(|s| s.tick != u64::MAX && ticks.contains(&s.tick)).copied().collect();
         held.sort_by_key(|s| s.tick);
         for slot in &held {
             self.log_messages(slot);
@@ -687,6 +689,7 @@ impl Monitor {
                     // A restarted monitor: its records begin here.
                     self.waiting_for_first_tick = false;
                     (self.next_to_finish, self.first_tick) = (header.tick, header.tick);
+                    self.log_held(0..header.tick);
                 }
                 self.latest_sensors_tick = self.latest_sensors_tick.max(header.tick);
                 if self.logs_on_arrival(header.tick) {
@@ -734,7 +737,7 @@ impl Monitor {
 
     /// Close the records and give the report (with the first error writing them, if any).
     fn close(mut self, length: Duration) -> Result<MonitorReport, MonitorError> {
-        self.log_unfinished();
+        self.log_held(self.next_to_finish..u64::MAX);
         if let Some(mut csv) = self.trajectory.take() {
             if let Err(error) = csv.flush() {
                 self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
