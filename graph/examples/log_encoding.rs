@@ -206,37 +206,41 @@ fn main() {
     let messages: usize = ticks.iter().map(|t| t.json.len()).sum();
     let json_encoded: Vec<(usize, Vec<u8>)> = ticks.iter().flat_map(|t| t.json.iter().map(|(topic, _, m)| (*topic, m.to_json()))).collect();
     let protobuf_encoded: Vec<Vec<u8>> = ticks.iter().flat_map(|t| t.protobuf.iter().map(|(_, _, m)| m.encode_to_vec())).collect();
+    // This thread's CPU time of `work`, per tick, and what it gave.
+    let per_tick = |work: &mut dyn FnMut() -> usize| {
+        let start = thread_cpu_ns();
+        let given = work();
+        ((thread_cpu_ns() - start) as f64 / n as f64, given)
+    };
     for _ in 0..rounds {
         // Writing: the JSON side encodes the typed message (serde_json, as the monitor does).
-        let start = thread_cpu_ns();
-        let file = write_log(&ticks, ticks_per_chunk, &mut |tick, out| {
-            for (topic, time, message) in &tick.json {
-                out.push((*topic, *time, message.to_json()));
-            }
+        let (cpu, bytes) = per_tick(&mut || {
+            write_log(&ticks, ticks_per_chunk, &mut |tick, out| {
+                out.extend(tick.json.iter().map(|(topic, time, m)| (*topic, *time, m.to_json())))
+            })
+            .len()
         });
-        json_write.push((thread_cpu_ns() - start) as f64 / n as f64);
-        json_bytes = file.len();
-        let start = thread_cpu_ns();
-        let file = write_log(&ticks, ticks_per_chunk, &mut |tick, out| {
-            for (topic, time, message) in &tick.protobuf {
-                out.push((*topic, *time, message.encode_to_vec()));
-            }
+        json_write.push(cpu);
+        json_bytes = bytes;
+        let (cpu, bytes) = per_tick(&mut || {
+            write_log(&ticks, ticks_per_chunk, &mut |tick, out| {
+                out.extend(tick.protobuf.iter().map(|(topic, time, m)| (*topic, *time, m.encode_to_vec())))
+            })
+            .len()
         });
-        protobuf_write.push((thread_cpu_ns() - start) as f64 / n as f64);
-        protobuf_bytes = file.len();
+        protobuf_write.push(cpu);
+        protobuf_bytes = bytes;
         // Reading: every message decoded into its type.
-        let start = thread_cpu_ns();
-        let mut count = 0;
-        for (topic, bytes) in &json_encoded {
-            count += decode_json(*topic, bytes);
-        }
-        json_read.push((thread_cpu_ns() - start) as f64 / n as f64);
-        let start = thread_cpu_ns();
-        for bytes in &protobuf_encoded {
-            count += SamplePb::decode(bytes.as_slice()).map_or(0, |m| usize::from(m.header.is_some() || !m.integers.is_empty()));
-        }
-        protobuf_read.push((thread_cpu_ns() - start) as f64 / n as f64);
-        assert_eq!(count, 2 * messages, "every message decoded");
+        let (cpu, json_count) = per_tick(&mut || json_encoded.iter().map(|(topic, bytes)| decode_json(*topic, bytes)).sum());
+        json_read.push(cpu);
+        let (cpu, protobuf_count) = per_tick(&mut || {
+            protobuf_encoded
+                .iter()
+                .map(|bytes| SamplePb::decode(bytes.as_slice()).map_or(0, |m| usize::from(m.header.is_some() || !m.integers.is_empty())))
+                .sum()
+        });
+        protobuf_read.push(cpu);
+        assert_eq!(json_count + protobuf_count, 2 * messages, "every message decoded");
     }
     let (jw, pw, jr, pr) = (median(json_write), median(protobuf_write), median(json_read), median(protobuf_read));
     println!("log: {path}: {n} ticks, {messages} messages (sensors, truth, estimate, command, ledger), {rounds} rounds, medians");

@@ -525,6 +525,12 @@ fn numbers(description: &str, names: &[&str]) -> Value {
     json!({"type": "object", "description": description, "properties": properties, "required": names})
 }
 
+/// An object of plain number fields, as Foxglove's schemas give a vector or a quaternion.
+fn number_fields(names: &[&str]) -> Value {
+    let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), json!({"type": "number"}))).collect();
+    json!({"type": "object", "properties": properties})
+}
+
 fn object(title: &str, fields: Vec<(&str, Value)>) -> Value {
     let names: Vec<&str> = fields.iter().map(|(n, _)| *n).collect();
     let properties: serde_json::Map<String, Value> = fields.into_iter().map(|(n, v)| (n.to_string(), v)).collect();
@@ -544,10 +550,6 @@ fn header_schema() -> Value {
 /// Foxglove's `foxglove.FrameTransform`, as its JSON Schema has it: a transform from
 /// `parent_frame_id` to `child_frame_id` at `timestamp`.
 fn frame_transform_schema() -> Value {
-    let vector = |names: &[&str]| {
-        let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), json!({"type": "number"}))).collect();
-        json!({"type": "object", "properties": properties})
-    };
     json!({
         "title": "foxglove.FrameTransform",
         "description": "A transform between two reference frames in 3D space",
@@ -556,8 +558,8 @@ fn frame_transform_schema() -> Value {
             "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
             "parent_frame_id": {"type": "string"},
             "child_frame_id": {"type": "string"},
-            "translation": vector(&["x", "y", "z"]),
-            "rotation": vector(&["x", "y", "z", "w"]),
+            "translation": number_fields(&["x", "y", "z"]),
+            "rotation": number_fields(&["x", "y", "z", "w"]),
         }
     })
 }
@@ -624,17 +626,13 @@ impl TimeJson {
 /// Foxglove's `foxglove.SceneUpdate`, as much of its JSON Schema as the scene uses: entities
 /// of cubes and cylinders, each with a pose, a size and a colour, in a frame.
 fn scene_update_schema() -> Value {
-    let vector = |names: &[&str]| {
-        let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), json!({"type": "number"}))).collect();
-        json!({"type": "object", "properties": properties})
-    };
     let time = json!({"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}});
     let primitive = json!({
         "type": "object",
         "properties": {
-            "pose": {"type": "object", "properties": {"position": vector(&["x", "y", "z"]), "orientation": vector(&["x", "y", "z", "w"])}},
-            "size": vector(&["x", "y", "z"]),
-            "color": vector(&["r", "g", "b", "a"]),
+            "pose": {"type": "object", "properties": {"position": number_fields(&["x", "y", "z"]), "orientation": number_fields(&["x", "y", "z", "w"])}},
+            "size": number_fields(&["x", "y", "z"]),
+            "color": number_fields(&["r", "g", "b", "a"]),
         }
     });
     json!({
@@ -994,11 +992,6 @@ impl FlightLog {
         }
         self.live = Some(live);
         Ok(())
-    }
-
-    /// The live view's port, when it serves one.
-    pub fn live_port(&self) -> Option<u16> {
-        self.live.as_ref().map(Live::port)
     }
 
     fn write<T: Serialize>(&mut self, channel: usize, sim_time: f64, publish_ns: u64, message: &T) {

@@ -62,11 +62,6 @@ impl Live {
         Ok(Self { context, server: Some(server), channels: Vec::new() })
     }
 
-    /// The port it listens on.
-    pub fn port(&self) -> u16 {
-        self.server.as_ref().map_or(0, WebSocketServerHandle::port)
-    }
-
     /// Advertise the topic of flight-log channel `slot`, JSON messages of the JSON Schema `schema`.
     pub fn add_channel(&mut self, slot: usize, topic: &str, schema_name: &str, schema: &[u8], throttled: bool) -> Result<(), LiveError> {
         let channel = ChannelBuilder::new(topic)
