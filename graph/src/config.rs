@@ -127,8 +127,9 @@ pub struct ResolvedConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
-    /// How plant, observer and controller wait for their input: "event" (the default) or
-    /// "busy" (poll and yield, for the normal scheduler; `kestrel bench` measures both).
+    /// How plant, observer and controller wait for their input: "event" (the default), "busy"
+    /// (poll and yield) or "hybrid" (poll and yield up to 200 µs, then sleep on the event); the
+    /// polling two for the normal scheduler. `kestrel bench` measures them against each other.
     #[serde(deserialize_with = "wait_strategy")]
     pub wait: WaitStrategy,
 }
@@ -397,7 +398,7 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ("swap.tolerance", "largest thrust difference between old and new controller over the shadow window, N"),
     ("failover.misses", "consecutive misses before the standby or the safe command takes over (count)"),
     ("failover.safe_thrust", "the safe command's thrust per rotor, N (0: the nominal hover thrust M g / 4)"),
-    ("runtime.wait", "how plant, observer and controller wait for their input: event or busy"),
+    ("runtime.wait", "how plant, observer and controller wait for their input: event, busy or hybrid"),
 ];
 
 /// The optional keys, absent from the defaults, shown as comments where they belong.

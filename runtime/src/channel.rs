@@ -166,7 +166,7 @@ impl Delivery {
 }
 
 /// How a role waits for its input (`[runtime] wait` of a flight's configuration). Measured
-/// against each other by `kestrel bench`.
+/// against each other by `kestrel bench`, which recommends the default (docs/architecture.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum WaitStrategy {
@@ -175,27 +175,48 @@ pub enum WaitStrategy {
     Event,
     /// Poll the subscriber, yielding the CPU between polls; for the normal scheduler only.
     Busy,
+    /// Poll and yield for up to [`HYBRID_SPIN`], then sleep on the event service: a hand-off
+    /// that comes soon is caught without a wake-up, a long wait costs no CPU. For the normal
+    /// scheduler only, as `busy`.
+    Hybrid,
 }
+
+/// How long a `hybrid` wait polls before it sleeps on the event: about the graph's end-to-end
+/// tail on the development machines (p99 150-200 µs), so that the plant's wait for its command
+/// and the controller's for its estimate are caught polling, while the observer's wait of most
+/// of a period for the next `sensors` sleeps after it.
+pub const HYBRID_SPIN: Duration = Duration::from_micros(200);
+
+/// How long a `busy` wait without a limit (the observer's and the controllers' for `sensors`)
+/// polls before it sleeps on the event: longer than any period (20 ms at 50 Hz), so a flying
+/// graph always polls, while one whose plant pauses or stops (the bench's slices, a stopped
+/// process) gives the core back instead of spinning through it.
+pub const BUSY_PATIENCE: Duration = Duration::from_millis(100);
 
 impl WaitStrategy {
     /// Every strategy.
-    pub const ALL: [WaitStrategy; 2] = [WaitStrategy::Event, WaitStrategy::Busy];
+    pub const ALL: [WaitStrategy; 3] = [WaitStrategy::Event, WaitStrategy::Busy, WaitStrategy::Hybrid];
 
     /// What a configuration or a flag may say.
-    pub const ALLOWED: &'static str =
-        "\"event\" (sleep until the writer notifies) or \"busy\" (poll and yield; under the normal scheduler only)";
+    pub const ALLOWED: &'static str = "\"event\" (sleep until the writer notifies), \"busy\" (poll and yield; under the normal scheduler only) or \"hybrid\" (poll and yield up to 200 µs, then sleep until the writer notifies; under the normal scheduler only)";
 
-    /// "event" or "busy".
+    /// "event", "busy" or "hybrid".
     pub fn name(self) -> &'static str {
         match self {
             WaitStrategy::Event => "event",
             WaitStrategy::Busy => "busy",
+            WaitStrategy::Hybrid => "hybrid",
         }
     }
 
     /// The strategy named `text`, if any.
     pub fn parse(text: &str) -> Option<WaitStrategy> {
         Self::ALL.into_iter().find(|s| s.name() == text)
+    }
+
+    /// Whether it polls (and so belongs under the normal scheduler).
+    pub fn polls(self) -> bool {
+        self != WaitStrategy::Event
     }
 }
 
@@ -685,18 +706,30 @@ impl<T: Pod + Debug> Receiver<T> {
     ///   is what lets a peer on the same core run: a pure spin starves it, a `yield_now` loop
     ///   hands over in about 2 µs. Only under the normal scheduler: a SCHED_FIFO spinner yields
     ///   only to its own priority, and the kernel throttles it. The writer still notifies; the
-    ///   notifications are drained when a sample is found, so that the socket never fills.
+    ///   notifications are drained when a sample is found, so that the socket never fills. A
+    ///   wait without a limit polls for [`BUSY_PATIENCE`], then sleeps on the listener.
+    /// - [`WaitStrategy::Hybrid`]: as `Busy` for up to [`HYBRID_SPIN`], then as `Event` until
+    ///   the limit.
     pub fn wait_for_input(&self, strategy: WaitStrategy, limit: WaitLimit) -> Result<(), IpcError> {
         match (strategy, limit) {
             (WaitStrategy::Event, WaitLimit::Forever) => self.wait(None),
             (WaitStrategy::Event, WaitLimit::For(timeout)) => self.wait(Some(timeout)),
             (WaitStrategy::Event, WaitLimit::UntilNs(deadline_ns)) => self.wait_until_ns(deadline_ns),
-            (WaitStrategy::Busy, limit) => {
+            (strategy, limit) => {
+                let now = crate::clock::monotonic_ns();
                 let end_ns = match limit {
                     WaitLimit::Forever => u64::MAX,
-                    WaitLimit::For(timeout) => crate::clock::monotonic_ns().saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64),
+                    WaitLimit::For(timeout) => now.saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64),
                     WaitLimit::UntilNs(deadline_ns) => deadline_ns,
                 };
+                let spin = match (strategy, limit) {
+                    // A receiver without a listener has nothing to sleep on: it polls to the end.
+                    _ if self.listener.is_none() => u64::MAX,
+                    (WaitStrategy::Hybrid, _) => HYBRID_SPIN.as_nanos() as u64,
+                    (_, WaitLimit::Forever) => BUSY_PATIENCE.as_nanos() as u64,
+                    _ => u64::MAX,
+                };
+                let spin_end_ns = now.saturating_add(spin).min(end_ns);
                 loop {
                     if ipc!(self.subscriber.has_samples(), "poll")? {
                         if let Some(listener) = &self.listener {
@@ -704,10 +737,20 @@ impl<T: Pod + Debug> Receiver<T> {
                         }
                         return Ok(());
                     }
-                    if crate::clock::monotonic_ns() >= end_ns {
+                    let now = crate::clock::monotonic_ns();
+                    if now >= end_ns {
                         return Ok(());
                     }
+                    if now >= spin_end_ns {
+                        break;
+                    }
                     std::thread::yield_now();
+                }
+                // Polled long enough: sleep on the writer's notification for the rest. A sample
+                // that came between the last poll and now has notified, so the sleep ends at once.
+                match limit {
+                    WaitLimit::Forever => self.wait(None),
+                    _ => self.wait_until_ns(end_ns),
                 }
             }
         }
