@@ -508,6 +508,8 @@ pub fn event_name(kind: u64) -> String {
         Ok(AckKind::SafeCommand) => "safe command".into(),
         Ok(AckKind::StandbySet) => "standby set".into(),
         Ok(AckKind::Refused) => "request refused".into(),
+        Ok(AckKind::Paused) => "paused".into(),
+        Ok(AckKind::Resumed) => "resumed".into(),
         Err(unknown) => format!("kind {}", unknown.code),
     }
 }

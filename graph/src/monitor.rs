@@ -95,8 +95,79 @@ pub struct MonitorReport {
     /// The first error writing its records (a full disk): the records end there, the flight
     /// went on.
     pub record_error: Option<String>,
+    /// The deadline ledger of each slice between the plant's pauses (`--pause-every`: the
+    /// bench's interleaved slices, docs/architecture.md §5), in tick order; empty when the
+    /// plant never paused.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub slices: Vec<SliceLedger>,
     /// Its process id.
     pub pid: u32,
+}
+
+/// The deadline ledger of one slice of a flight: the ticks from one pause of the plant to the
+/// next (or to the end).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct SliceLedger {
+    /// Its first tick (the tick the plant paused before).
+    pub first_tick: u64,
+    /// Ticks finished in it.
+    pub ticks: u64,
+    /// Its misses.
+    pub misses: u64,
+    /// Of them, those whose plant woke after the budget.
+    pub platform_misses: u64,
+    /// Its distributions.
+    pub ledger: LedgerSummary,
+}
+
+/// The slice being recorded, and the pauses the plant has announced.
+struct Slices {
+    /// The ticks the plant paused before, in order (from its `Paused` acknowledgements, which
+    /// it sends before the tick's sensors: known here before the tick is finished).
+    starts: Vec<u64>,
+    ledger: Ledger,
+    current: Option<SliceLedger>,
+    done: Vec<SliceLedger>,
+}
+
+impl Slices {
+    fn new() -> Self {
+        Self { starts: Vec::with_capacity(1024), ledger: Ledger::new(), current: None, done: Vec::with_capacity(1024) }
+    }
+
+    /// A pause before `tick`.
+    fn paused(&mut self, tick: u64) {
+        if !self.starts.contains(&tick) {
+            self.starts.push(tick);
+            self.starts.sort_unstable();
+        }
+    }
+
+    /// Tick `k` is finished with the ledger's `values` and its miss flags.
+    fn finished(&mut self, k: u64, values: &[u64; Stage::COUNT], missed: bool, platform: bool) {
+        // The latest pause at or before k begins k's slice.
+        let Some(&start) = self.starts.iter().rev().find(|&&s| s <= k) else { return };
+        if self.current.is_none_or(|c| c.first_tick != start) {
+            self.close();
+            self.current =
+                Some(SliceLedger { first_tick: start, ticks: 0, misses: 0, platform_misses: 0, ledger: LedgerSummary::default() });
+        }
+        if let Some(current) = &mut self.current {
+            current.ticks += 1;
+            current.misses += u64::from(missed);
+            current.platform_misses += u64::from(missed && platform);
+        }
+        self.ledger.record_tick(values);
+    }
+
+    /// The slice being recorded is over.
+    fn close(&mut self) {
+        if let Some(mut slice) = self.current.take() {
+            slice.ledger = self.ledger.summary();
+            self.done.push(slice);
+        }
+        self.ledger.reset();
+    }
 }
 
 /// The live view's figures.
@@ -185,6 +256,8 @@ struct Monitor {
     run_dir: std::path::PathBuf,
     /// The generations whose record ([`ControllerInfo`]) the log has.
     described: Vec<u64>,
+    /// The ledger by slice between the plant's pauses.
+    slices: Slices,
 }
 
 /// The file beside `controller-N.toml` naming what ran with it: a law, or `exec PATH ARGS`.
@@ -367,7 +440,11 @@ impl Monitor {
                 ledger.record(Stage::HopControllerToPlant, next.previous_receive_ns, command.publish_ns);
             }
         }
-        ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
+        // The tick before a pause is finished only once sensors[k+1] comes after it: its lag
+        // would be the pause's length, not the monitor's.
+        if !self.slices.starts.contains(&(k + 1)) {
+            ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
+        }
         // On a miss the plant held command[k-1]: its references are what was tracked.
         let applied_command = if missed { self.last_applied_command } else { slot.command.map(|(_, c)| c) };
         self.last_applied_command = applied_command.or(self.last_applied_command);
@@ -417,6 +494,7 @@ impl Monitor {
                 }
             }
         }
+        self.slices.finished(k, self.ledger.this_tick(), missed, next.has(Flag::PlatformMissPrevious));
         if let Some(log) = &mut self.flight_log {
             log.finished_tick(&FinishedTick {
                 tick: k,
@@ -442,7 +520,13 @@ impl Monitor {
     }
 
     fn ack_arrived(&mut self, header: &Header, ack: &ControlAck) {
-        if let Some(log) = &mut self.flight_log {
+        let kind = ack.kind();
+        if kind == Ok(AckKind::Paused) {
+            self.slices.paused(ack.tick);
+        }
+        // A pause changes no tick's outcome: the flight log's events are those that do.
+        let timing_only = matches!(kind, Ok(AckKind::Paused | AckKind::Resumed));
+        if let Some(log) = self.flight_log.as_mut().filter(|_| !timing_only) {
             log.event(header, ack);
         }
         if ack.kind().is_ok_and(AckKind::activates) {
@@ -643,6 +727,7 @@ impl Monitor {
             next_planned: 0,
             run_dir: run_dir.to_path_buf(),
             described: Vec::with_capacity(16),
+            slices: Slices::new(),
         })
     }
 
@@ -738,6 +823,7 @@ impl Monitor {
     /// Close the records and give the report (with the first error writing them, if any).
     fn close(mut self, length: Duration) -> Result<MonitorReport, MonitorError> {
         self.log_held(self.next_to_finish..u64::MAX);
+        self.slices.close();
         if let Some(mut csv) = self.trajectory.take() {
             if let Err(error) = csv.flush() {
                 self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
@@ -768,6 +854,7 @@ impl Monitor {
             first_tick: self.first_tick,
             stop_seen: self.stop_seen,
             record_error: self.record_error,
+            slices: self.slices.done,
             pid: std::process::id(),
         })
     }

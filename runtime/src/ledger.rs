@@ -221,6 +221,24 @@ impl Ledger {
         }
     }
 
+    /// Record a tick's values as another ledger took them ([`Ledger::this_tick`]; 0: none), so
+    /// that a second ledger (one slice of a flight, docs/architecture.md §5) sees the same ticks.
+    pub fn record_tick(&mut self, values: &[u64; Stage::COUNT]) {
+        for (histogram, &value) in self.histograms.iter_mut().zip(values) {
+            if value != 0 {
+                histogram.saturating_record(value);
+            }
+        }
+    }
+
+    /// Forget everything recorded, keeping the histograms' memory.
+    pub fn reset(&mut self) {
+        for histogram in &mut self.histograms {
+            histogram.reset();
+        }
+        self.this_tick = [0; Stage::COUNT];
+    }
+
     /// The values recorded for the tick being finished, by [`Stage::index`] (0: none).
     pub fn this_tick(&self) -> &[u64; Stage::COUNT] {
         &self.this_tick

@@ -75,6 +75,12 @@ pub const WARMUP_WATCHDOG: Duration = Duration::from_secs(30);
 /// tells the plant to stop waiting.
 const POLL_SLICE: Duration = Duration::from_millis(20);
 
+/// A paused plant sleeps on `control`'s wake-ups (the supervisor notifies with every request),
+/// looking at its requests at least this often in case a wake-up was lost. Long, and so rare:
+/// the bench runs its floors on the plant's core meanwhile, and a periodic poll would land in
+/// the same phase of their ticks every time.
+const PAUSE_WAIT: Duration = Duration::from_secs(1);
+
 /// How long a realtime controller waits for `sensors[k]` once `estimate[k]` is in (the plant
 /// is writing it: microseconds, unless the host steals the core).
 const SENSORS_PATIENCE: Duration = Duration::from_millis(1);
@@ -557,6 +563,13 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     stop: bool,
     /// Lockstep: the supervisor holds the clock while a controller joins.
     held: bool,
+    /// Pause before every tick that is a multiple of this (0: never), until `Resume`.
+    pause_every: u64,
+    /// A `Resume` has come since the last pause began.
+    resume: bool,
+    /// Pauses so far, and how long they held, ns.
+    pauses: u64,
+    paused_ns: u64,
     faults: FaultSchedule,
     hot: Option<HotPath>,
     node: Node,
@@ -573,15 +586,33 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             start_ns: 0,
             sensors: node.sender(&sensors::<S>(), Delivery::of(args.mode))?,
             commands: node.receiver(&command::<C>())?,
-            control: node.polling_receiver(&CONTROL)?,
+            // Waiting: a paused plant sleeps on it; otherwise it is only polled, once a tick.
+            control: node.receiver(&CONTROL)?,
             acks: node.sender(&CONTROL_ACK, Delivery::Lossy)?,
             tick: TickWriter::open(&node)?,
             stop: false,
             held: false,
+            pause_every: 0,
+            resume: false,
+            pauses: 0,
+            paused_ns: 0,
             faults: FaultSchedule::new(&args.faults),
             hot: None,
             node,
         })
+    }
+
+    /// Pause before tick 0 and every `ticks` ticks after it (0: never), each time until the
+    /// supervisor's `Resume` (docs/architecture.md §5: the bench's interleaved slices). Set
+    /// before the clock starts, like a scheduled switch, so that no message races the loop and
+    /// the slices are exact in every mode.
+    pub fn pause_every(&mut self, ticks: u64) {
+        self.pause_every = ticks;
+    }
+
+    /// The pauses held so far, and how long they held in all, ns.
+    pub fn pauses(&self) -> (u64, u64) {
+        (self.pauses, self.paused_ns)
     }
 
     /// The run's node, for the application's own channels (the monitor's `truth`).
@@ -701,6 +732,10 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
                     self.held = false;
                     None
                 }
+                Ok(RequestKind::Resume) => {
+                    self.resume = true;
+                    None
+                }
                 Ok(RequestKind::SetStandby) => Some(match inbox.set_standby(request.generation) {
                     Ok(()) => ControlAck::new(AckKind::StandbySet, request.generation, tick),
                     Err(_) => ControlAck::new(AckKind::Refused, request.generation, tick),
@@ -722,7 +757,12 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// controller's replacement is starting (so that it sees this tick's inputs, and the
     /// failover tick is fixed by the rules). Then connect to whoever joined. Realtime never
     /// waits: its clock goes on, and its writers drop rather than wait.
+    ///
+    /// Before that, in every mode: a pause due at `tick` ([`PlantEndpoint::pause_every`]).
     pub fn hold(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
+        if self.pause_every > 0 && tick % self.pause_every == 0 && !self.stop {
+            self.pause(inbox, tick)?;
+        }
         let waiting = |plant: &Self, inbox: &Inbox<C>| plant.lockstep() && !plant.stop && (plant.held || inbox.awaiting_replacement());
         if !waiting(self, inbox) {
             return Ok(Requests { stop: self.stop });
@@ -733,6 +773,41 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         }
         self.connect()?;
         Ok(Requests { stop: self.stop })
+    }
+
+    /// A cooperative pause at a tick boundary: tick `tick - 1` is done, `tick` not begun. The
+    /// plant acknowledges `Paused`, then sleeps on `control`'s wake-ups (at most [`PAUSE_WAIT`]
+    /// at a time), taking the supervisor's requests, until its `Resume` (or a stop). Nothing else notices: no tick
+    /// passes, so no deadline is missed, no controller misses a command, no failover counts;
+    /// the other roles wait for `sensors` as between any two ticks. In realtime the clock is
+    /// then re-anchored, `tick` due two periods after the resume as tick 0 is after the
+    /// warm-up, so that the pause is no lateness of the next wake-up. Allocation-free: the
+    /// acknowledgements are fixed-size sends, the requests shared-memory reads.
+    fn pause(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<(), RoleError> {
+        let began_ns = monotonic_ns();
+        self.pauses += 1;
+        self.resume = false;
+        self.ack(tick, ControlAck { count: self.pauses, ..ControlAck::new(AckKind::Paused, 0, tick) })?;
+        // The requests before the pause have notified too: their wake-ups go now, so that the
+        // wait below sleeps until the next request.
+        self.control.drain_wakeups()?;
+        self.take_requests(inbox, tick)?;
+        while !self.resume && !self.stop {
+            self.control.wait(Some(PAUSE_WAIT))?;
+            self.take_requests(inbox, tick)?;
+        }
+        self.resume = false;
+        // Whoever came or went meanwhile is connected now, not in the next tick's deadline.
+        self.connect()?;
+        let resumed_ns = monotonic_ns();
+        self.paused_ns += resumed_ns - began_ns;
+        if !self.lockstep() {
+            // start + tick P = now + 2 P; now exceeds tick P, which the flight has lived through.
+            self.start_ns = resumed_ns + 2 * self.period_ns - tick * self.period_ns;
+        }
+        let held_us = (resumed_ns - began_ns) / 1000;
+        self.ack(tick, ControlAck { count: held_us, ..ControlAck::new(AckKind::Resumed, 0, tick) })?;
+        Ok(())
     }
 
     /// Wait for `tick`: in realtime sleep to its absolute deadline; in lockstep go on at once.

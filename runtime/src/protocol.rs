@@ -88,6 +88,9 @@ wire_kinds! {
         HoldClock = 8 => "hold the clock",
         /// Lockstep: the clock goes on.
         ReleaseClock = 9 => "release the clock",
+        /// The plant, paused at a tick boundary (`--pause-every`, docs/architecture.md §5's
+        /// interleaved bench), goes on: its clock re-anchored, the next tick two periods ahead.
+        Resume = 10 => "resume after a pause",
     }
 }
 
@@ -130,6 +133,11 @@ wire_kinds! {
         /// The request for `generation` was refused (its tick is taken or passed, or too many
         /// swaps are pending); nothing changed.
         Refused = 23 => "request refused by the plant (its tick is taken or passed, or too many swaps are pending)",
+        /// The plant holds before `tick` (a pause it was started with, `--pause-every`) until
+        /// `Resume`; `count` is the pauses so far, this one included.
+        Paused = 24 => "paused at a tick boundary",
+        /// The plant goes on at `tick` after a pause; `count` is how long it held, µs.
+        Resumed = 25 => "resumed after a pause",
     }
 }
 
@@ -178,7 +186,7 @@ impl ReplyKind {
             AckKind::RolledBackNonFinite => ReplyKind::RolledBackNonFinite,
             AckKind::RolledBackLost => ReplyKind::RolledBackLost,
             AckKind::Refused => ReplyKind::Refused,
-            AckKind::FailedOver | AckKind::SafeCommand | AckKind::StandbySet => return None,
+            AckKind::FailedOver | AckKind::SafeCommand | AckKind::StandbySet | AckKind::Paused | AckKind::Resumed => return None,
         })
     }
 }

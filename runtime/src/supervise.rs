@@ -350,6 +350,15 @@ impl EventLoop {
         self.watched.len() - 1
     }
 
+    /// Stop watching the descriptor of `token` (one that has closed, and would stay readable);
+    /// the other tokens keep their meaning.
+    pub fn unwatch(&mut self, token: usize) {
+        if let Some(fd) = self.watched.get_mut(token) {
+            // poll ignores a negative descriptor.
+            *fd = -1;
+        }
+    }
+
     /// Wait until anything happens or `until` passes (None: no timeout), and return what did.
     /// Children that ended are reaped here.
     pub fn wait(&mut self, children: &mut [ChildProcess], until: Option<Instant>) -> io::Result<Vec<Event>> {

@@ -3,7 +3,8 @@
 //! (`runtime::role::in_hot_path`, entered after each role's first tick). The plant, observer,
 //! controller and standby-controller loops of `graph::roles` run here as four threads over a
 //! real iceoryx2 namespace, in lockstep — iceoryx2's loan, send, notify, receive, wait and
-//! per-tick connection check included, and the standby's adoption of the applied state.
+//! per-tick connection check included, the standby's adoption of the applied state, and the
+//! plant's cooperative pauses (`--pause-every`, resumed as the bench's supervisor resumes them).
 //!
 //! iceoryx2 0.10's `ipc::Service` allocates an `Rc` per loaned sample; Kestrel's own service
 //! type (`runtime::service::KestrelService`) recycles those blocks; the bare-send check below
@@ -22,6 +23,7 @@ use runtime::channel::{Delivery, Namespace, WaitStrategy};
 use runtime::fault::{Fault, FaultAction};
 use runtime::pipeline::{Mode, TickReader};
 use runtime::placement::{Priority, RolePlacement};
+use runtime::protocol::{AckKind, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
 use runtime::role::{in_hot_path, RoleArgs};
 use runtime::wire::Header;
 
@@ -131,7 +133,27 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
     let board = TickReader::create(&node).expect("tick board");
     let before = snapshot();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
-    let ticks = std::thread::scope(|scope| {
+    let plant_done = std::sync::atomic::AtomicBool::new(false);
+    let (ticks, pauses, resumed) = std::thread::scope(|scope| {
+        // The supervisor's part of a pause: resume each one the plant announces.
+        let (resumer_run, ready, done) = (run_id.clone(), ready_tx.clone(), &plant_done);
+        let resumer = scope.spawn(move || {
+            let node = Namespace::new(&resumer_run).expect("namespace").node("test-resumer").expect("node");
+            let control = node.sender(&CONTROL, Delivery::Lossy).expect("control");
+            let acks = node.receiver(&CONTROL_ACK).expect("acks");
+            ready.send(()).unwrap();
+            let mut resumed = 0u64;
+            while !done.load(Ordering::SeqCst) {
+                while let Some((_, ack)) = acks.try_receive().expect("acks") {
+                    if ack.kind() == Ok(AckKind::Paused) {
+                        control.send(Header::default(), ControlRequest::new(RequestKind::Resume, 0)).expect("resume");
+                        resumed += 1;
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            resumed
+        });
         let (observer_args, ready) = (args(&config_path, 0, false), ready_tx.clone());
         let observer = scope.spawn(move || run_observer(&observer_args, None, |_| ready.send(()).unwrap()).expect("observer runs"));
         let (controller_args, ready) = (args(&active_setup, 1, false), ready_tx.clone());
@@ -140,16 +162,18 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         let (standby_args, ready) = (args(&standby_setup, 2, true), ready_tx.clone());
         let standby = scope.spawn(move || run_controller(&standby_args, |_| ready.send(()).unwrap()).expect("standby runs"));
         // As the supervisor does: the plant starts once every other role's ports exist.
-        for _ in 0..3 {
+        for _ in 0..4 {
             ready_rx.recv().unwrap();
         }
-        let plant_args = PlantArgs { standby: Some(2), ..PlantArgs::default() };
+        let plant_args = PlantArgs { standby: Some(2), pause_every: Some(400), ..PlantArgs::default() };
         let plant = PlantRole::new(&args(&config_path, 0, false), &plant_args).expect("plant builds").run(|_| {}).expect("plant runs");
+        plant_done.store(true, Ordering::SeqCst);
         observer.join().unwrap();
         controller.join().unwrap();
         standby.join().unwrap();
-        plant.ticks
+        (plant.ticks, plant.pauses, resumer.join().unwrap())
     });
+    assert_eq!((pauses, resumed), (ticks.div_ceil(400), ticks.div_ceil(400)), "a pause before tick 0 and every 400 ticks, each resumed");
     assert_eq!(board.tick() + 1, ticks, "the tick board followed the plant");
     drop((board, node));
     Namespace::cleanup(&run_id);

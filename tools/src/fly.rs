@@ -256,6 +256,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         handle_signals: true,
         faults,
         play: None,
+        pauses: None,
     })
 }
 

@@ -199,6 +199,7 @@ impl Run {
             first_tick: 0,
             stop_seen: false,
             record_error: None,
+            slices: Vec::new(),
             pid: 0,
         }
     }

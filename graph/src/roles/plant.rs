@@ -43,6 +43,9 @@ pub struct PlantArgs {
     /// `--play LOG --play-ticks N`: publish the first N ticks of truth and sensors of a flight
     /// log instead of simulating (`kestrel replay --open-loop --exec`).
     pub play: Option<Play>,
+    /// `--pause-every N`: pause before tick 0 and every N ticks, each time until the
+    /// supervisor's `Resume` (`kestrel bench`'s interleaved slices, docs/architecture.md §5).
+    pub pause_every: Option<u64>,
 }
 
 /// A recording a plant or an observer plays instead of computing: what a controller of one's
@@ -133,6 +136,9 @@ impl PlantArgs {
         if let Some(play) = &self.play {
             args.extend(["--play".to_string(), play.log.display().to_string(), "--play-ticks".to_string(), play.ticks.to_string()]);
         }
+        if let Some(every) = self.pause_every {
+            args.extend(["--pause-every".to_string(), every.to_string()]);
+        }
         args
     }
 
@@ -156,6 +162,10 @@ impl PlantArgs {
                     let ticks = value.parse().map_err(|_| format!("--play-ticks {value:?}: expected a number of ticks"))?;
                     let log = plant.play.take().map(|p| p.log).ok_or("--play-ticks follows --play LOG")?;
                     plant.play = Some(Play { log, ticks });
+                }
+                "--pause-every" => {
+                    let every = value.parse().ok().filter(|&n: &u64| n > 0);
+                    plant.pause_every = Some(every.ok_or_else(|| format!("--pause-every {value:?}: expected a number of ticks > 0"))?);
                 }
                 other => return Err(format!("unexpected argument {other:?} for the plant")),
             }
@@ -209,6 +219,12 @@ pub struct PlantReport {
     pub safe_command_from: Option<u64>,
     /// The last tick applied the safe command: no controller was answering at the end.
     pub ended_on_safe_command: bool,
+    /// Pauses held at tick boundaries (`--pause-every`); no tick passes during one.
+    #[serde(default)]
+    pub pauses: u64,
+    /// How long they held in all, s.
+    #[serde(default)]
+    pub paused_s: f64,
     /// Its process id.
     pub pid: u32,
 }
@@ -243,7 +259,8 @@ impl PlantRole {
         let config = Config::from_file(&args.config)?;
         let scenario = config.scenario();
         let period_ns = (config.plant.dt * 1e9).round() as u64;
-        let endpoint = PlantEndpoint::open(args, period_ns)?;
+        let mut endpoint = PlantEndpoint::open(args, period_ns)?;
+        endpoint.pause_every(plant_args.pause_every.unwrap_or(0));
         let truth = endpoint.node().sender(&TRUTH, Delivery::of(args.mode)).map_err(RoleError::from)?;
         let mut inbox =
             Inbox::new(FIRST_GENERATION, config.swap.shadow_commands, config.swap.tolerance, CommandMessage::actuators as fn(&_) -> &_);
@@ -287,6 +304,8 @@ impl PlantRole {
                 safe_command_ticks: 0,
                 safe_command_from: None,
                 ended_on_safe_command: false,
+                pauses: 0,
+                paused_s: 0.0,
                 pid: std::process::id(),
             },
             played,
@@ -473,6 +492,8 @@ impl PlantRole {
         report.ticks = tick;
         report.runtime_misses = report.misses - report.platform_misses;
         report.ended_on_safe_command = self.on_safe_command;
+        let (pauses, paused_ns) = self.endpoint.pauses();
+        (report.pauses, report.paused_s) = (pauses, paused_ns as f64 * 1e-9);
         (report.truth_digest, report.command_digest) = match &self.played {
             Some(played) => (played.truth_digest.hex(), played.command_digest.hex()),
             None => (self.plant.truth_digest().hex(), self.plant.command_digest().hex()),

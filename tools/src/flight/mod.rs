@@ -139,6 +139,73 @@ pub struct FlightPlan {
     /// Play a recording instead of simulating: the plant publishes its truth and sensors, the
     /// observer its estimates (`kestrel replay --open-loop --exec`).
     pub play: Option<graph::roles::Play>,
+    /// Cooperative pauses at tick boundaries, each held until its [`PauseHandle`] resumes it
+    /// (`kestrel bench`'s interleaved slices).
+    pub pauses: Option<Pauses>,
+}
+
+/// The supervisor's end of cooperative pauses (docs/architecture.md §5, "the interleaved
+/// bench"): the plant, started with `--pause-every`, pauses before tick 0 and every `every`
+/// ticks after it and acknowledges each pause; the supervisor tells the [`PauseHandle`] the
+/// tick, and on its word sends the plant `Resume`. A pause happens between two ticks, so no
+/// tick is missed or late for it, and nothing else in the flight waits on it.
+#[derive(Debug, Clone)]
+pub struct Pauses {
+    /// Ticks between pauses.
+    pub every: u64,
+    /// One end of a socket pair: the pause ticks go out on it, the resumes come in.
+    link: std::sync::Arc<std::os::unix::net::UnixStream>,
+}
+
+/// Whoever holds this decides when a paused flight goes on: [`PauseHandle::paused`] waits for
+/// the next pause, [`PauseHandle::resume`] ends it. Dropping it resumes any pause and lets the
+/// flight run to its end without pausing for long.
+#[derive(Debug)]
+pub struct PauseHandle {
+    stream: std::os::unix::net::UnixStream,
+}
+
+impl Pauses {
+    /// Pauses every `every` ticks (> 0), and the handle that resumes them.
+    pub fn new(every: u64) -> std::io::Result<(Pauses, PauseHandle)> {
+        let (supervisor, handle) = std::os::unix::net::UnixStream::pair()?;
+        // The supervisor's loop never blocks on it.
+        supervisor.set_nonblocking(true)?;
+        Ok((Pauses { every, link: std::sync::Arc::new(supervisor) }, PauseHandle { stream: handle }))
+    }
+
+    /// The supervisor's end.
+    pub(crate) fn link(&self) -> &std::os::unix::net::UnixStream {
+        &self.link
+    }
+}
+
+impl PauseHandle {
+    /// Wait at most `timeout` for the plant's next pause: Some(the tick it paused before), or
+    /// None once the flight has ended (the supervisor's end is closed).
+    pub fn paused(&mut self, timeout: std::time::Duration) -> anyhow::Result<Option<u64>> {
+        use std::io::Read;
+        self.stream.set_read_timeout(Some(timeout))?;
+        let mut tick = [0u8; 8];
+        match self.stream.read_exact(&mut tick) {
+            Ok(()) => Ok(Some(u64::from_le_bytes(tick))),
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => Ok(None),
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                anyhow::bail!("the flight did not pause within {:.0} s", timeout.as_secs_f64())
+            }
+            Err(e) => Err(anyhow::Error::new(e).context("cannot read the flight's pauses")),
+        }
+    }
+
+    /// The paused flight goes on.
+    pub fn resume(&mut self) -> anyhow::Result<()> {
+        use std::io::Write;
+        // The flight may have ended meanwhile (a stop): nothing to resume then.
+        match self.stream.write_all(&[1]) {
+            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(anyhow::Error::new(e).context("cannot resume the flight")),
+            _ => Ok(()),
+        }
+    }
 }
 
 impl FlightPlan {
@@ -169,6 +236,7 @@ impl FlightPlan {
             handle_signals: false,
             faults: Vec::new(),
             play: None,
+            pauses: None,
         })
     }
 }

@@ -184,6 +184,8 @@ struct Supervisor<'a> {
     /// The monitors told that the plant has ended.
     end_told: bool,
     monitors_started: u32,
+    /// The pause link's token in the event loop, while it is open.
+    pause_token: Option<usize>,
 }
 
 /// Supervise the flight of `plan` as run `run_id` in `run_dir` (its `config.toml` written), to
@@ -203,6 +205,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
     let mut events = EventLoop::new(&signals).context("cannot set up the supervisor's event loop")?;
     let acks_token = events.watch(ports.acks.wakeup_fd());
     let requests_token = events.watch(ports.requests.wakeup_fd());
+    let pause_token = plan.pauses.as_ref().map(|p| events.watch(std::os::fd::AsRawFd::as_raw_fd(p.link())));
     let mut supervisor = Supervisor {
         plan,
         run_id,
@@ -229,6 +232,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         own_fault: plan.faults.iter().find(|f| f.role == FaultRole::Supervisor).map(|f| f.fault.tick),
         end_told: false,
         monitors_started: 0,
+        pause_token,
     };
     supervisor.plan_start_up();
     supervisor.launch_next();
@@ -244,6 +248,12 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
                 Event::Signal(_) => supervisor.interrupted = true,
                 Event::Readable(token) if token == acks_token => supervisor.acknowledgements()?,
                 Event::Readable(token) if token == requests_token => supervisor.swap_requests()?,
+                Event::Readable(token) if Some(token) == supervisor.pause_token => {
+                    if !supervisor.resumes() {
+                        supervisor.pause_token = None;
+                        events.unwatch(token);
+                    }
+                }
                 Event::Readable(_) => {}
             }
         }
@@ -272,7 +282,7 @@ impl Supervisor<'_> {
         };
         self.launches.push_back(Launch::Role(Role::Observer, observer));
         self.launches.push_back(Launch::Controller { generation: FIRST_GENERATION, program: plan.controller.clone(), duty: Duty::Active });
-        let mut plant = PlantArgs { play: plan.play.clone(), ..PlantArgs::default() };
+        let mut plant = PlantArgs { play: plan.play.clone(), pause_every: plan.pauses.as_ref().map(|p| p.every), ..PlantArgs::default() };
         if let Some(standby) = plan.standby {
             let generation = self.take_generation();
             self.launches.push_back(Launch::Controller { generation, program: Program::Law(standby), duty: Duty::Standby });
@@ -749,6 +759,42 @@ impl Supervisor<'_> {
         self.members.iter().find(|m| m.generation == Some(generation)).and_then(|m| m.program.clone())
     }
 
+    /// The pause link's holder said to resume (a byte per resume): the plant goes on. False
+    /// once the holder has gone; then every pause from now on is resumed at once, so that no
+    /// flight waits for a holder that is no more.
+    fn resumes(&mut self) -> bool {
+        use std::io::Read;
+        let plan = self.plan;
+        let Some(pauses) = &plan.pauses else { return false };
+        let mut bytes = [0u8; 64];
+        loop {
+            match (&*pauses.link()).read(&mut bytes) {
+                Ok(0) => {
+                    self.send(ControlRequest::new(RequestKind::Resume, 0));
+                    return false;
+                }
+                Ok(_) => self.send(ControlRequest::new(RequestKind::Resume, 0)),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return true,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(_) => {
+                    self.send(ControlRequest::new(RequestKind::Resume, 0));
+                    return false;
+                }
+            }
+        }
+    }
+
+    /// The plant paused before `tick`: tell the pause link's holder, or, if it has gone, resume.
+    fn paused(&mut self, tick: u64) {
+        use std::io::Write;
+        let plan = self.plan;
+        let Some(pauses) = &plan.pauses else { return };
+        let told = self.pause_token.is_some() && (&*pauses.link()).write_all(&tick.to_le_bytes()).is_ok();
+        if !told {
+            self.send(ControlRequest::new(RequestKind::Resume, 0));
+        }
+    }
+
     fn acknowledgements(&mut self) -> anyhow::Result<()> {
         self.ports.acks.drain_wakeups()?;
         while let Some((_, ack)) = self.ports.acks.try_receive()? {
@@ -774,6 +820,8 @@ impl Supervisor<'_> {
             AckKind::SafeCommand => Some(EventKind::SafeCommand),
             AckKind::StandbySet => Some(EventKind::Standby),
             AckKind::Refused => Some(EventKind::Refused),
+            // A pause changes nothing that flies: the plant's report counts them.
+            AckKind::Paused | AckKind::Resumed => None,
         };
         let mut event = event_kind.map(|k| FlightEvent::new(ack.tick, k, name, generation));
         match kind {
@@ -812,9 +860,10 @@ impl Supervisor<'_> {
             }
             AckKind::StandbySet => self.standby = (generation != 0).then_some(generation),
             AckKind::Refused => self.retire(generation),
-            AckKind::Scheduled => {}
+            AckKind::Paused => self.paused(ack.tick),
+            AckKind::Scheduled | AckKind::Resumed => {}
         }
-        if kind != AckKind::Scheduled {
+        if !matches!(kind, AckKind::Scheduled | AckKind::Paused | AckKind::Resumed) {
             let of = if generation > 0 { format!(" (generation {generation})") } else { String::new() };
             self.note(&format!("tick {}: {name}{of}", ack.tick));
         }
@@ -1069,7 +1118,7 @@ impl Supervisor<'_> {
             }
             return;
         }
-        if self.plan.config.runtime.wait == runtime::channel::WaitStrategy::Busy {
+        if self.plan.config.runtime.wait.polls() {
             return;
         }
         for i in 0..self.members.len() {
