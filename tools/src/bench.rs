@@ -2,7 +2,10 @@
 //! measured on the development machines).
 //!
 //! For each waiting strategy and placement asked for, three measurements of `--duration`
-//! seconds each, one after the other, with the same placement and priority:
+//! seconds each, interleaved in slices of `--slice` seconds (docs/architecture.md §5, "the
+//! interleaved bench"): timer floor, transport floor, graph, timer floor, transport floor,
+//! graph, ..., with the same placement and priority, so that a burst of host noise lands beside
+//! both sides of a ratio rather than in one measurement's window:
 //!
 //! 1. the **timer floor**: a bare periodic `clock_nanosleep` loop on the plant's core and
 //!    priority (`kestrel bench-role timer`), its wake-up lateness;
@@ -11,7 +14,16 @@
 //!    (`kestrel bench-role transport-*`, a namespace of its own, removed afterwards);
 //! 3. the **graph**: a realtime `s1` flight flown by the flight library (`kestrel::flight`) in
 //!    a run directory of its own, whose typed [`FlightReport`] and `histograms.hlog` give every
-//!    figure of the deadline ledger.
+//!    figure of the deadline ledger. One flight for all its slices: its processes live on while
+//!    the floors run, the plant paused at a tick boundary (`--pause-every`, resumed through a
+//!    [`crate::flight::PauseHandle`]) and its clock re-anchored when it goes on, so that no
+//!    tick is missed or late for the pause; the monitor keeps a ledger per slice.
+//!
+//! Each ratio (graph wake-up lateness over the timer floor's, graph end to end over the
+//! transport floor's) is taken per slice pair; `ratios` holds their medians over the pairs,
+//! `slicing` every pair, the spread, and how many pairs a host burst spoiled (steal time on the
+//! plant's core, or a floor that woke later than the budget), with the medians over the clean
+//! pairs beside those over all.
 //!
 //! It writes `bench.json` (a [`BenchReport`], read back with the same type), `bench.txt`, one
 //! HdrHistogram interval log per strategy (floors and graph, ns) and PNG percentile plots, then
@@ -40,7 +52,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::bench_role::{FloorProcess, HopReport, TimerReport, TransportPlantReport};
-use crate::flight::{Death, Flight, FlightPlan, FlightReport, Program};
+use crate::flight::{Death, Flight, FlightPlan, FlightReport, PauseHandle, Pauses, Program};
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
 use crate::table::Table;
 
@@ -48,15 +60,20 @@ use crate::table::Table;
 #[derive(Args, Debug, Clone)]
 #[command(allow_negative_numbers = true)]
 pub struct BenchArgs {
-    /// Seconds of each measurement (timer floor, transport floor, graph) per strategy; 2 is
-    /// the smoke mode CI runs.
+    /// Seconds of each measurement (timer floor, transport floor, graph) per strategy, in all
+    /// its slices; 2 is the smoke mode CI runs.
     #[arg(long, default_value_t = 60.0)]
     pub duration: f64,
+    /// Seconds of each slice: the measurements are interleaved (timer floor, transport floor,
+    /// graph, again, ...) in slices this long, the last one taking what is left of --duration;
+    /// one slice when it is --duration or more.
+    #[arg(long, default_value_t = DEFAULT_SLICE_S)]
+    pub slice: f64,
     /// Ticks per second of the plant, the timer floor and the transport floor.
     #[arg(long, default_value_t = 1000)]
     pub rate: u32,
     /// Comma-separated strategies, each once.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "default,busy,cross-core,dma-latency")]
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "default,busy,hybrid,cross-core,dma-latency")]
     pub strategies: Vec<StrategyKind>,
     /// A load beside the measurements.
     #[arg(long, value_enum, default_value_t = LoadKind::None)]
@@ -96,6 +113,9 @@ pub enum StrategyKind {
     Default,
     /// Busy polling (poll and yield) on the same core, under the normal scheduler, memory locked.
     Busy,
+    /// Poll and yield up to 200 µs, then sleep on the event (`[runtime] wait = "hybrid"`), on
+    /// the same core, under the normal scheduler, memory locked.
+    Hybrid,
     /// Event-driven, the plant on the first core, observer and controller on the second.
     CrossCore,
     /// The default, with `/dev/cpu_dma_latency` held at 0 by the bench for all three measurements.
@@ -104,14 +124,16 @@ pub enum StrategyKind {
 
 impl StrategyKind {
     /// Every strategy, in the order the bench measures them by default.
-    pub const ALL: [StrategyKind; 4] = [StrategyKind::Default, StrategyKind::Busy, StrategyKind::CrossCore, StrategyKind::DmaLatency];
-    const ALLOWED: &'static str = "comma-separated strategies, each once, from default, busy, cross-core, dma-latency";
+    pub const ALL: [StrategyKind; 5] =
+        [StrategyKind::Default, StrategyKind::Busy, StrategyKind::Hybrid, StrategyKind::CrossCore, StrategyKind::DmaLatency];
+    const ALLOWED: &'static str = "comma-separated strategies, each once, from default, busy, hybrid, cross-core, dma-latency";
 
     /// Its name on the command line, in bench.json and in file names (`cross-core.hlog`).
     pub fn name(self) -> &'static str {
         match self {
             StrategyKind::Default => "default",
             StrategyKind::Busy => "busy",
+            StrategyKind::Hybrid => "hybrid",
             StrategyKind::CrossCore => "cross-core",
             StrategyKind::DmaLatency => "dma-latency",
         }
@@ -122,6 +144,7 @@ impl StrategyKind {
         match self {
             StrategyKind::Default => 'd',
             StrategyKind::Busy => 'b',
+            StrategyKind::Hybrid => 'h',
             StrategyKind::CrossCore => 'x',
             StrategyKind::DmaLatency => 'l',
         }
@@ -132,6 +155,7 @@ impl StrategyKind {
         match self {
             StrategyKind::Default => "event-driven, plant/observer/controller on one core, SCHED_FIFO 80/79/78, memory locked",
             StrategyKind::Busy => "busy polling (poll and yield), same core, normal scheduler, memory locked",
+            StrategyKind::Hybrid => "poll and yield up to 200 µs, then sleep on the event; same core, normal scheduler, memory locked",
             StrategyKind::CrossCore => "event-driven, plant on one core, observer and controller on the other, SCHED_FIFO",
             StrategyKind::DmaLatency => "the default, with /dev/cpu_dma_latency held at 0 µs",
         }
@@ -141,6 +165,7 @@ impl StrategyKind {
     pub fn wait(self) -> WaitStrategy {
         match self {
             StrategyKind::Busy => WaitStrategy::Busy,
+            StrategyKind::Hybrid => WaitStrategy::Hybrid,
             _ => WaitStrategy::Event,
         }
     }
@@ -152,7 +177,7 @@ impl StrategyKind {
             StrategyKind::Default | StrategyKind::DmaLatency => (None, None),
             // Everyone under the normal scheduler (a SCHED_FIFO spinner yields only to its own
             // priority, and the kernel throttles it), the pipeline's memory still locked.
-            StrategyKind::Busy => (None, Some("none,lock=on".into())),
+            StrategyKind::Busy | StrategyKind::Hybrid => (None, Some("none,lock=on".into())),
             StrategyKind::CrossCore => {
                 let (first, second) = (cores[0], cores[1]);
                 (Some(format!("plant={first},observer={second},controller={second}")), None)
@@ -194,6 +219,9 @@ struct Plan {
     duration: f64,
     rate: u32,
     ticks: u64,
+    /// Seconds of a slice as asked, and ticks of every slice but the last.
+    slice: f64,
+    slice_ticks: u64,
     strategies: Vec<StrategyPlan>,
     load: LoadKind,
     cores: Vec<usize>,
@@ -242,7 +270,41 @@ fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
         strategies.push(StrategyPlan { kind, placement, fly_placement, fly_priority });
     }
     let ticks = (args.duration * f64::from(args.rate)).round() as u64;
-    Ok(Plan { duration: args.duration, rate: args.rate, ticks, strategies, load: args.load, cores, out: args.out.clone() })
+    // At least a second: a slice's p99 is then its tenth-largest value or later.
+    if !(args.slice.is_finite() && (1.0..=3600.0).contains(&args.slice)) {
+        bail!("--slice {} is not allowed: expected seconds from 1 to 3600 (at --duration or more: one slice)", args.slice);
+    }
+    let slice_ticks = ((args.slice * f64::from(args.rate)).round() as u64).min(ticks);
+    Ok(Plan {
+        duration: args.duration,
+        rate: args.rate,
+        ticks,
+        slice: args.slice,
+        slice_ticks,
+        strategies,
+        load: args.load,
+        cores,
+        out: args.out.clone(),
+    })
+}
+
+/// `--slice`'s default: a few seconds, so that a 60 s run has 12 pairs to take medians over,
+/// each slice long enough (5,000 ticks at 1 kHz) for its p99 to be the 50th-largest value.
+pub const DEFAULT_SLICE_S: f64 = 5.0;
+
+impl Plan {
+    /// The slices' lengths in ticks, in order: all `slice_ticks` but the last, which takes the
+    /// rest.
+    fn slices(&self) -> Vec<u64> {
+        let mut slices = Vec::new();
+        let mut left = self.ticks;
+        while left > 0 {
+            let ticks = self.slice_ticks.min(left);
+            slices.push(ticks);
+            left -= ticks;
+        }
+        slices
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -360,14 +422,14 @@ fn take(histograms: &mut Vec<(String, Histogram<u64>)>, tag: &str, path: &Path) 
 // The three measurements
 // ---------------------------------------------------------------------------------------------
 
-fn role_args(placement: &RolePlacement, plan: &Plan, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
+fn role_args(placement: &RolePlacement, plan: &Plan, ticks: u64, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
     vec![
         "--placement".into(),
         placement.to_arg(),
         "--rate".into(),
         plan.rate.to_string(),
         "--ticks".into(),
-        plan.ticks.to_string(),
+        ticks.to_string(),
         "--run-id".into(),
         run_id.to_string(),
         "--wait".into(),
@@ -377,9 +439,9 @@ fn role_args(placement: &RolePlacement, plan: &Plan, wait: WaitStrategy, run_id:
     ]
 }
 
-/// How long a measurement of `plan.duration` may take before the bench gives up on it.
-fn patience(plan: &Plan) -> Duration {
-    Duration::from_secs_f64(plan.duration * 1.5 + 60.0)
+/// How long a measurement of `ticks` may take before the bench gives up on it.
+fn patience(plan: &Plan, ticks: u64) -> Duration {
+    Duration::from_secs_f64(ticks as f64 / f64::from(plan.rate) * 1.5 + 60.0)
 }
 
 struct TimerFloor {
@@ -387,11 +449,18 @@ struct TimerFloor {
     granted: Granted,
 }
 
-fn timer_floor(plan: &Plan, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TimerFloor> {
+impl TimerFloor {
+    /// The next slice's wake-ups too.
+    fn add(&mut self, slice: &TimerFloor) -> anyhow::Result<()> {
+        self.lateness.add(&slice.lateness).map_err(|e| anyhow!("cannot merge the timer floor's slices: {e:?}"))
+    }
+}
+
+fn timer_floor(plan: &Plan, ticks: u64, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TimerFloor> {
     let path = dir.join("timer-floor.hlog");
-    let args = role_args(graph.get(Role::Plant), plan, WaitStrategy::Event, "", &path);
+    let args = role_args(graph.get(Role::Plant), plan, ticks, WaitStrategy::Event, "", &path);
     let process = RoleProcess::start("timer floor", FloorProcess::Timer, &args)?;
-    let (granted, _): (Granted, TimerReport) = process.finish(patience(plan))?;
+    let (granted, _): (Granted, TimerReport) = process.finish(patience(plan, ticks))?;
     let mut logs = read_log(&path)?;
     Ok(TimerFloor { lateness: take(&mut logs, "timer_floor", &path)?, granted })
 }
@@ -400,13 +469,33 @@ struct TransportFloor {
     end_to_end: Histogram<u64>,
     hops: [Histogram<u64>; 3],
     wake: Histogram<u64>,
+    ticks: u64,
     misses: u64,
     stale_replies: u64,
     granted: TransportGranted,
     leftovers: Vec<String>,
 }
 
-fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TransportFloor> {
+impl TransportFloor {
+    /// The next slice's figures too.
+    fn add(&mut self, slice: &TransportFloor) -> anyhow::Result<()> {
+        let merge = |into: &mut Histogram<u64>, from: &Histogram<u64>| {
+            into.add(from).map_err(|e| anyhow!("cannot merge the transport floor's slices: {e:?}"))
+        };
+        merge(&mut self.end_to_end, &slice.end_to_end)?;
+        for (into, from) in self.hops.iter_mut().zip(&slice.hops) {
+            merge(into, from)?;
+        }
+        merge(&mut self.wake, &slice.wake)?;
+        self.ticks += slice.ticks;
+        self.misses += slice.misses;
+        self.stale_replies += slice.stale_replies;
+        self.leftovers.extend(slice.leftovers.iter().cloned());
+        Ok(())
+    }
+}
+
+fn transport_floor(plan: &Plan, ticks: u64, kind: StrategyKind, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TransportFloor> {
     // Short: the run id is part of every socket path of the run, which must fit in 108 bytes;
     // unguessable, so that nobody makes its files first; locked, so that `kestrel clean`
     // reclaims it if the bench is killed.
@@ -419,19 +508,19 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
         let observer = RoleProcess::start(
             "transport observer",
             FloorProcess::TransportObserver,
-            &role_args(graph.get(Role::Observer), plan, wait, &run_id, &paths[0]),
+            &role_args(graph.get(Role::Observer), plan, ticks, wait, &run_id, &paths[0]),
         )?;
         let controller = RoleProcess::start(
             "transport controller",
             FloorProcess::TransportController,
-            &role_args(graph.get(Role::Controller), plan, wait, &run_id, &paths[1]),
+            &role_args(graph.get(Role::Controller), plan, ticks, wait, &run_id, &paths[1]),
         )?;
         let plant = RoleProcess::start(
             "transport plant",
             FloorProcess::TransportPlant,
-            &role_args(graph.get(Role::Plant), plan, wait, &run_id, &paths[2]),
+            &role_args(graph.get(Role::Plant), plan, ticks, wait, &run_id, &paths[2]),
         )?;
-        let (plant_granted, plant_report): (Granted, TransportPlantReport) = plant.finish(patience(plan))?;
+        let (plant_granted, plant_report): (Granted, TransportPlantReport) = plant.finish(patience(plan, ticks))?;
         let (observer_granted, _): (Granted, HopReport) = observer.finish(Duration::from_secs(20))?;
         let (controller_granted, _): (Granted, HopReport) = controller.finish(Duration::from_secs(20))?;
         let mut observer_log = read_log(&paths[0])?;
@@ -445,6 +534,7 @@ fn transport_floor(plan: &Plan, kind: StrategyKind, graph: &GraphPlacement, dir:
                 take(&mut plant_log, "transport_hop_controller_to_plant", &paths[2])?,
             ],
             wake: take(&mut plant_log, "transport_plant_wake_lateness", &paths[2])?,
+            ticks: plant_report.ticks,
             misses: plant_report.misses,
             stale_replies: plant_report.stale_replies,
             granted: TransportGranted { plant: plant_granted, observer: observer_granted, controller: controller_granted },
@@ -489,7 +579,15 @@ struct GraphRun {
     run_directory: PathBuf,
 }
 
-fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<GraphRun> {
+/// The graph flight of one strategy, started: it pauses before each slice until its handle
+/// resumes it.
+struct GraphFlight {
+    flying: std::thread::JoinHandle<anyhow::Result<FlightReport>>,
+    pauses: PauseHandle,
+    run_directory: PathBuf,
+}
+
+fn start_graph(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<GraphFlight> {
     let mut base = Config::default();
     base.runtime.wait = strategy.kind.wait();
     base.plant.dt = 1.0 / f64::from(plan.rate);
@@ -502,26 +600,153 @@ fn graph_flight(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Res
     let runs = dir.join("graph");
     std::fs::create_dir_all(&runs).with_context(|| format!("cannot create {}", runs.display()))?;
     let law = LawKind::Dsmndobc;
-    let flight = Flight::prepare(FlightPlan::plain(config, Mode::Realtime, law, Program::Law(law), strategy.placement.clone(), runs)?)?;
+    let (pause_plan, pauses) = Pauses::new(plan.slice_ticks).context("cannot set up the graph's pauses")?;
+    let flight_plan = FlightPlan {
+        pauses: Some(pause_plan),
+        ..FlightPlan::plain(config, Mode::Realtime, law, Program::Law(law), strategy.placement.clone(), runs)?
+    };
+    let flight = Flight::prepare(flight_plan)?;
     let run_directory = flight.run_dir().to_path_buf();
     // On a thread of its own: the supervisor applies its placement (a core, a policy) to the
     // thread that flies, and the bench's own thread stays unpinned, so that the floors' processes
-    // it starts next do not inherit the supervisor's core.
-    let report = std::thread::Builder::new()
+    // it starts between the graph's slices do not inherit the supervisor's core.
+    let flying = std::thread::Builder::new()
         .name("flight supervisor".into())
         .spawn(move || flight.fly())
-        .context("cannot start the flight's supervisor thread")?
-        .join()
-        .map_err(|_| anyhow!("the flight's supervisor panicked: see {}", run_directory.display()))??;
-    let text = run_directory.join("report.txt");
-    if report.unhandled_deaths > 0 {
-        let deaths: Vec<String> = report.deaths.iter().filter(|d| !d.handled).map(|d| format!("{} ({})", d.role, d.status)).collect();
-        bail!("the flight lost a process: {}; see {}", deaths.join(", "), text.display());
+        .context("cannot start the flight's supervisor thread")?;
+    Ok(GraphFlight { flying, pauses, run_directory })
+}
+
+impl GraphFlight {
+    /// Wait for the flight's end and read what it measured.
+    fn finish(self) -> anyhow::Result<GraphRun> {
+        let GraphFlight { flying, pauses, run_directory } = self;
+        // Any pause still to come is resumed at once.
+        drop(pauses);
+        let report = flying.join().map_err(|_| anyhow!("the flight's supervisor panicked: see {}", run_directory.display()))??;
+        let text = run_directory.join("report.txt");
+        if report.unhandled_deaths > 0 {
+            let deaths: Vec<String> = report.deaths.iter().filter(|d| !d.handled).map(|d| format!("{} ({})", d.role, d.status)).collect();
+            bail!("the flight lost a process: {}; see {}", deaths.join(", "), text.display());
+        }
+        let plant = report.plant.clone().ok_or_else(|| anyhow!("the flight's plant gave no report: see {}", text.display()))?;
+        let monitor = report.monitor.clone().ok_or_else(|| anyhow!("the flight's monitor gave no report: see {}", text.display()))?;
+        let ledger = read_log(&run_directory.join("histograms.hlog"))?;
+        Ok(GraphRun { report, plant, monitor, ledger, run_directory })
     }
-    let plant = report.plant.clone().ok_or_else(|| anyhow!("the flight's plant gave no report: see {}", text.display()))?;
-    let monitor = report.monitor.clone().ok_or_else(|| anyhow!("the flight's monitor gave no report: see {}", text.display()))?;
-    let ledger = read_log(&run_directory.join("histograms.hlog"))?;
-    Ok(GraphRun { report, plant, monitor, ledger, run_directory })
+}
+
+/// Steal time per CPU from `/proc/stat` (USER_HZ ticks, 10 ms on Linux): the time the
+/// hypervisor ran something else while this guest's CPU wanted to run. Index: the CPU; None
+/// where the kernel does not say (an older format, no /proc).
+fn steal_ticks() -> Option<Vec<u64>> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let mut steal = Vec::new();
+    for line in stat.lines() {
+        let Some(rest) = line.strip_prefix("cpu") else { continue };
+        let Some((cpu, fields)) = rest.split_once(' ') else { continue };
+        let Ok(cpu) = cpu.parse::<usize>() else { continue };
+        // user nice system idle iowait irq softirq steal ...
+        let value = fields.split_whitespace().nth(7)?.parse().ok()?;
+        if steal.len() <= cpu {
+            steal.resize(cpu + 1, 0);
+        }
+        steal[cpu] = value;
+    }
+    Some(steal)
+}
+
+/// Milliseconds of steal on `core` (every CPU's summed when unpinned) between two readings.
+fn steal_ms(before: &Option<Vec<u64>>, after: &Option<Vec<u64>>, core: Option<usize>) -> Option<f64> {
+    let (before, after) = (before.as_ref()?, after.as_ref()?);
+    let ticks: u64 = match core {
+        Some(core) => after.get(core)?.saturating_sub(*before.get(core)?),
+        None => after.iter().zip(before).map(|(a, b)| a.saturating_sub(*b)).sum(),
+    };
+    // USER_HZ is 100 on every Linux ABI.
+    Some(ticks as f64 * 10.0)
+}
+
+/// One slice pair as measured: the floors' slices, and the steal around each of the three.
+struct PairMeasure {
+    first_tick: u64,
+    ticks: u64,
+    timer: TimerFloor,
+    transport: TransportFloor,
+    steal_ms: SliceSteal,
+}
+
+/// Everything measured for one strategy: the floors (merged over the slices), the graph and
+/// each slice pair.
+struct StrategyMeasure {
+    timer: TimerFloor,
+    transport: TransportFloor,
+    graph: GraphRun,
+    pairs: Vec<PairMeasure>,
+}
+
+/// The interleaved measurements of one strategy: for each slice, while the graph's plant is
+/// paused before it, the timer floor's slice, then the transport floor's; then the graph flies
+/// the slice. The graph's processes live through the whole.
+fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<StrategyMeasure> {
+    let kind = strategy.kind;
+    let core = strategy.placement.get(Role::Plant).core;
+    let mut graph = start_graph(plan, strategy, dir)?;
+    let mut pairs: Vec<PairMeasure> = Vec::new();
+    let mut graph_began: Option<Option<Vec<u64>>> = None;
+    let slices = plan.slices();
+    let mut first_tick = 0;
+    for (i, &ticks) in slices.iter().enumerate() {
+        // The flight's start-up (its processes, the warm-up) comes before the first pause.
+        let paused = graph.pauses.paused(if i == 0 { READY_TIMEOUT * 8 } else { patience(plan, plan.slice_ticks) })?;
+        let ended_steal = steal_ticks();
+        if let (Some(began), Some(last)) = (graph_began.take(), pairs.last_mut()) {
+            last.steal_ms.graph = steal_ms(&began, &ended_steal, core);
+        }
+        match paused {
+            Some(tick) if tick == first_tick => {}
+            Some(tick) => bail!("{}: the graph paused before tick {tick}, not before the slice's first tick {first_tick}", kind.name()),
+            // It ended early (diverged, stopped): what it flew is measured, the slices it did not are not.
+            None => break,
+        }
+        println!("{}: slice {} of {}: timer floor, transport floor, graph ({} ticks each)", kind.name(), i + 1, slices.len(), ticks);
+        let timer_began = steal_ticks();
+        let timer = timer_floor(plan, ticks, &strategy.placement, dir)?;
+        let transport_began = steal_ticks();
+        let transport = transport_floor(plan, ticks, kind, &strategy.placement, dir)?;
+        let began = steal_ticks();
+        let steal = SliceSteal {
+            timer_floor: steal_ms(&timer_began, &transport_began, core),
+            transport_floor: steal_ms(&transport_began, &began, core),
+            graph: None,
+        };
+        pairs.push(PairMeasure { first_tick, ticks, timer, transport, steal_ms: steal });
+        graph_began = Some(began);
+        graph.pauses.resume()?;
+        first_tick += ticks;
+    }
+    let run = graph.finish()?;
+    if let (Some(began), Some(last)) = (graph_began, pairs.last_mut()) {
+        last.steal_ms.graph = steal_ms(&began, &steal_ticks(), core);
+    }
+    let mut slices = pairs.iter();
+    let first = slices.next().ok_or_else(|| anyhow!("{}: the graph ended before its first slice", kind.name()))?;
+    let mut timer = TimerFloor { lateness: first.timer.lateness.clone(), granted: first.timer.granted.clone() };
+    let mut transport = TransportFloor {
+        end_to_end: first.transport.end_to_end.clone(),
+        hops: first.transport.hops.clone(),
+        wake: first.transport.wake.clone(),
+        ticks: first.transport.ticks,
+        misses: first.transport.misses,
+        stale_replies: first.transport.stale_replies,
+        granted: first.transport.granted.clone(),
+        leftovers: first.transport.leftovers.clone(),
+    };
+    for pair in slices {
+        timer.add(&pair.timer)?;
+        transport.add(&pair.transport)?;
+    }
+    Ok(StrategyMeasure { timer, transport, graph: run, pairs })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -735,9 +960,14 @@ pub struct StrategyReport {
     pub transport_floor: TransportFloorReport,
     /// The realtime flight.
     pub graph: GraphReport,
-    /// Graph over floor.
+    /// Graph over floor: the medians over the slice pairs (a bench.json written before the
+    /// slices: of the whole measurements).
     pub ratios: StrategyRatios,
-    /// docs/architecture.md §5's targets, evaluated, never enforced.
+    /// The slice pairs, their spread and the spoiled ones (None: a bench.json written before
+    /// the slices).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slicing: Option<SlicingReport>,
+    /// docs/architecture.md §5's targets, evaluated on `ratios`, never enforced.
     pub targets: Targets,
     /// Its HdrHistogram interval log (floors and graph, ns), in the bench directory.
     pub histogram_log: String,
@@ -839,6 +1069,9 @@ pub struct GraphReport {
     pub namespace_leftovers: Vec<String>,
     /// Processes that ended without their report, or with a failure.
     pub deaths: Vec<Death>,
+    /// Samples the monitor never received: a strategy that starves the monitor shows here.
+    #[serde(default)]
+    pub monitor_dropped: u64,
 }
 
 impl GraphReport {
@@ -885,6 +1118,165 @@ pub struct StrategyRatios {
     pub plant_wake_lateness_graph_over_timer_floor: Ratios,
 }
 
+/// Steal time on the plant's core during each slice of a pair, ms (None: /proc/stat says none).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SliceSteal {
+    /// During the timer floor's slice.
+    pub timer_floor: Option<f64>,
+    /// During the transport floor's slice.
+    pub transport_floor: Option<f64>,
+    /// During the graph's slice.
+    pub graph: Option<f64>,
+}
+
+/// One slice pair: the floors' slices and the graph's slice that followed them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SlicePair {
+    /// The graph slice's first tick.
+    pub first_tick: u64,
+    /// Ticks of each of its three measurements.
+    pub ticks: u64,
+    /// Graph ticks the monitor finished in the slice.
+    pub graph_ticks: u64,
+    /// The timer floor's wake-up lateness.
+    pub timer_floor_wake_lateness: PercentilesUs,
+    /// The transport floor's end to end.
+    pub transport_floor_end_to_end: PercentilesUs,
+    /// The transport floor's plant-like end's wake-up lateness.
+    pub transport_floor_wake_lateness: PercentilesUs,
+    /// The graph's plant wake-up lateness.
+    pub graph_plant_wake_lateness: PercentilesUs,
+    /// The graph's end to end.
+    pub graph_end_to_end: PercentilesUs,
+    /// The graph's misses in the slice.
+    pub graph_misses: u64,
+    /// Of them, the platform's.
+    pub graph_platform_misses: u64,
+    /// Graph over floor in this pair.
+    pub ratios: StrategyRatios,
+    /// Steal time on the plant's core.
+    pub steal_ms: SliceSteal,
+    /// Why a host burst spoiled the pair ([`SPOILED_RULE`]); empty: clean.
+    pub spoiled_by: Vec<String>,
+}
+
+/// min, quartiles and max of one ratio over the slice pairs (None: no pair had it).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Spread {
+    /// Pairs with a value.
+    pub pairs: u64,
+    /// The smallest.
+    pub min: Option<f64>,
+    /// The first quartile.
+    pub q1: Option<f64>,
+    /// The median.
+    pub median: Option<f64>,
+    /// The third quartile.
+    pub q3: Option<f64>,
+    /// The largest.
+    pub max: Option<f64>,
+}
+
+impl Spread {
+    fn of(values: impl IntoIterator<Item = Option<f64>>) -> Self {
+        let mut v: Vec<f64> = values.into_iter().flatten().collect();
+        v.sort_by(f64::total_cmp);
+        Spread {
+            pairs: v.len() as u64,
+            min: v.first().copied(),
+            q1: quantile(&v, 0.25),
+            median: quantile(&v, 0.5),
+            q3: quantile(&v, 0.75),
+            max: v.last().copied(),
+        }
+    }
+}
+
+/// The `q` quantile of sorted `v`, linearly interpolated, to 3 decimals (None: empty).
+fn quantile(v: &[f64], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let at = q * (v.len() - 1) as f64;
+    let (low, high) = (at.floor() as usize, at.ceil() as usize);
+    let value = v[low] + (v[high] - v[low]) * (at - low as f64);
+    Some((value * 1000.0).round() / 1000.0)
+}
+
+/// The spread over pairs of the three ratios the targets name.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RatioSpreads {
+    /// Graph plant wake-up p99 / timer floor p99.
+    pub plant_wake_p99: Spread,
+    /// Graph end to end p50 / transport floor p50.
+    pub end_to_end_p50: Spread,
+    /// Graph end to end p99 / transport floor p99.
+    pub end_to_end_p99: Spread,
+}
+
+impl RatioSpreads {
+    fn of<'a>(pairs: impl Iterator<Item = &'a SlicePair> + Clone) -> Self {
+        Self {
+            plant_wake_p99: Spread::of(pairs.clone().map(|p| p.ratios.plant_wake_lateness_graph_over_timer_floor.p99)),
+            end_to_end_p50: Spread::of(pairs.clone().map(|p| p.ratios.end_to_end_graph_over_transport_floor.p50)),
+            end_to_end_p99: Spread::of(pairs.map(|p| p.ratios.end_to_end_graph_over_transport_floor.p99)),
+        }
+    }
+}
+
+/// Every ratio's median over `pairs` (None where no pair has it).
+fn median_ratios<'a>(pairs: impl Iterator<Item = &'a SlicePair> + Clone) -> StrategyRatios {
+    let median = |f: &dyn Fn(&SlicePair) -> Option<f64>| quantile(&sorted(pairs.clone().filter_map(f)), 0.5);
+    let of = |pick: fn(&StrategyRatios) -> &Ratios| Ratios {
+        p50: median(&|p| pick(&p.ratios).p50),
+        p99: median(&|p| pick(&p.ratios).p99),
+        p99_9: median(&|p| pick(&p.ratios).p99_9),
+        p99_99: median(&|p| pick(&p.ratios).p99_99),
+        max: median(&|p| pick(&p.ratios).max),
+    };
+    StrategyRatios {
+        end_to_end_graph_over_transport_floor: of(|r| &r.end_to_end_graph_over_transport_floor),
+        plant_wake_lateness_graph_over_timer_floor: of(|r| &r.plant_wake_lateness_graph_over_timer_floor),
+    }
+}
+
+fn sorted(values: impl Iterator<Item = f64>) -> Vec<f64> {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+/// What makes a slice pair spoiled by a host burst, in words (bench.json says it).
+pub const SPOILED_RULE: &str = "steal time on the plant's core during any of the pair's three slices (/proc/stat, 10 ms resolution), or a floor (the bare timer, the transport floor's plant end) that woke later than the budget: those do nothing but wait, so such a stall is the host's. A late wake-up of the graph alone does not spoil its pair: it may be the graph's own doing, which the ratio is to show";
+
+/// The interleaved measurements of one strategy (docs/architecture.md §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SlicingReport {
+    /// Seconds of a slice, as asked.
+    pub slice_s: f64,
+    /// Slice pairs measured.
+    pub pairs: u64,
+    /// Of them, those a host burst spoiled ([`SlicingReport::spoiled_rule`]).
+    pub spoiled_pairs: u64,
+    /// What spoils a pair.
+    pub spoiled_rule: String,
+    /// Pauses the graph's plant held (one before each slice); no tick passed during one.
+    pub graph_pauses: u64,
+    /// Seconds the graph was paused in all.
+    pub graph_paused_s: f64,
+    /// The ratios of the merged histograms (every slice of each side pooled), beside the
+    /// per-pair medians that `ratios` holds.
+    pub pooled_ratios: StrategyRatios,
+    /// The per-pair medians over the clean pairs only (None: every pair was spoiled).
+    pub clean_ratios: Option<StrategyRatios>,
+    /// The spread over all pairs.
+    pub spread: RatioSpreads,
+    /// The spread over the clean pairs.
+    pub clean_spread: RatioSpreads,
+    /// Every pair, in order.
+    pub slices: Vec<SlicePair>,
+}
+
 /// docs/architecture.md §5's targets, evaluated (None: the ratio is undefined).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Targets {
@@ -916,8 +1308,14 @@ pub struct Recommendation {
     pub misses_per_million: f64,
     /// Its graph's runtime misses per million ticks.
     pub runtime_misses_per_million: f64,
-    /// Its graph's end-to-end p99, µs.
+    /// Its graph's end-to-end p99, µs (the median over the slice pairs).
     pub end_to_end_p99_us: f64,
+    /// Its graph's plant wake-up p99, µs (the median over the slice pairs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant_wake_p99_us: Option<f64>,
+    /// Why this one, with the figures compared.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub why: Option<String>,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -945,11 +1343,10 @@ fn count_above(h: &Histogram<u64>, limit_ns: u64) -> u64 {
 fn strategy_report(
     plan: &Plan,
     strategy: &StrategyPlan,
-    timer: TimerFloor,
-    transport: TransportFloor,
-    graph: GraphRun,
+    measured: StrategyMeasure,
     dma: Option<DmaLatencyGrant>,
 ) -> anyhow::Result<StrategyReport> {
+    let StrategyMeasure { timer, transport, graph, pairs } = measured;
     let kind = strategy.kind;
     let hlog = graph.run_directory.join("histograms.hlog");
     let histogram = |stage: Stage| {
@@ -967,8 +1364,13 @@ fn strategy_report(
     let plant = &graph.plant;
     let ticks = plant.ticks;
     let ledger = &graph.monitor.ledger;
-    let e2e_ratio = Ratios::of(ledger.get(Stage::EndToEnd), &Percentiles::of(&transport.end_to_end));
-    let wake_ratio = Ratios::of(ledger.get(Stage::PlantWakeLateness), &Percentiles::of(&timer.lateness));
+    let pooled = StrategyRatios {
+        end_to_end_graph_over_transport_floor: Ratios::of(ledger.get(Stage::EndToEnd), &Percentiles::of(&transport.end_to_end)),
+        plant_wake_lateness_graph_over_timer_floor: Ratios::of(ledger.get(Stage::PlantWakeLateness), &Percentiles::of(&timer.lateness)),
+    };
+    let slicing = slicing_report(plan, &graph, &pairs, pooled, budget_ns)?;
+    let ratios = median_ratios(slicing.slices.iter());
+    let (e2e_ratio, wake_ratio) = (ratios.end_to_end_graph_over_transport_floor, ratios.plant_wake_lateness_graph_over_timer_floor);
     let within = |ratio: Option<f64>, limit: f64| ratio.map(|r| r <= limit);
     let timer_beyond = count_above(&timer.lateness, budget_ns);
     let graph_beyond = count_above(wake, budget_ns);
@@ -1025,7 +1427,7 @@ fn strategy_report(
             hop_controller_to_plant: PercentilesUs::of_histogram(&transport.hops[2]),
             plant_wake_lateness: PercentilesUs::of_histogram(&transport.wake),
             misses: transport.misses,
-            misses_per_million: per_million(transport.misses, plan.ticks),
+            misses_per_million: per_million(transport.misses, transport.ticks),
             stale_replies: transport.stale_replies,
             granted: transport.granted,
             namespace_leftovers: transport.leftovers,
@@ -1051,8 +1453,10 @@ fn strategy_report(
             granted: graph.report.placement.clone(),
             namespace_leftovers: graph.report.namespace_leftovers.clone(),
             deaths: graph.report.deaths.clone(),
+            monitor_dropped: graph.monitor.dropped.total(),
         },
-        ratios: StrategyRatios { end_to_end_graph_over_transport_floor: e2e_ratio, plant_wake_lateness_graph_over_timer_floor: wake_ratio },
+        ratios,
+        slicing: Some(slicing),
         targets: Targets {
             end_to_end_p50_within_1_3x_of_transport_floor: within(e2e_ratio.p50, 1.3),
             end_to_end_p99_within_1_5x_of_transport_floor: within(e2e_ratio.p99, 1.5),
@@ -1065,35 +1469,148 @@ fn strategy_report(
     })
 }
 
+/// The slice pairs of one strategy: each pair's figures and ratios, whether a host burst
+/// spoiled it, and the medians and spreads over all pairs and over the clean ones.
+fn slicing_report(
+    plan: &Plan,
+    graph: &GraphRun,
+    pairs: &[PairMeasure],
+    pooled: StrategyRatios,
+    budget_ns: u64,
+) -> anyhow::Result<SlicingReport> {
+    let mut slices = Vec::new();
+    for pair in pairs {
+        let Some(slice) = graph.monitor.slices.iter().find(|s| s.first_tick == pair.first_tick) else {
+            bail!(
+                "the graph's monitor has no slice from tick {} (its slices: {:?})",
+                pair.first_tick,
+                graph.monitor.slices.iter().map(|s| s.first_tick).collect::<Vec<_>>()
+            );
+        };
+        let (timer, e2e, wake) =
+            (Percentiles::of(&pair.timer.lateness), Percentiles::of(&pair.transport.end_to_end), Percentiles::of(&pair.transport.wake));
+        let ratios = StrategyRatios {
+            end_to_end_graph_over_transport_floor: Ratios::of(slice.ledger.get(Stage::EndToEnd), &e2e),
+            plant_wake_lateness_graph_over_timer_floor: Ratios::of(slice.ledger.get(Stage::PlantWakeLateness), &timer),
+        };
+        let mut spoiled_by = Vec::new();
+        let steal = pair.steal_ms;
+        for (what, ms) in [("timer floor", steal.timer_floor), ("transport floor", steal.transport_floor), ("graph", steal.graph)] {
+            if let Some(ms) = ms.filter(|&ms| ms > 0.0) {
+                spoiled_by.push(format!("steal of {ms} ms on the plant's core during the {what}'s slice"));
+            }
+        }
+        for (what, max) in [("timer floor", timer.max), ("transport floor's plant end", wake.max)] {
+            if max > budget_ns {
+                spoiled_by.push(format!("the {what} woke {} µs late (the budget is {} µs)", us(max), us(budget_ns)));
+            }
+        }
+        slices.push(SlicePair {
+            first_tick: pair.first_tick,
+            ticks: pair.ticks,
+            graph_ticks: slice.ticks,
+            timer_floor_wake_lateness: PercentilesUs::of(&timer),
+            transport_floor_end_to_end: PercentilesUs::of(&e2e),
+            transport_floor_wake_lateness: PercentilesUs::of(&wake),
+            graph_plant_wake_lateness: PercentilesUs::of(slice.ledger.get(Stage::PlantWakeLateness)),
+            graph_end_to_end: PercentilesUs::of(slice.ledger.get(Stage::EndToEnd)),
+            graph_misses: slice.misses,
+            graph_platform_misses: slice.platform_misses,
+            ratios,
+            steal_ms: steal,
+            spoiled_by,
+        });
+    }
+    let clean = || slices.iter().filter(|p| p.spoiled_by.is_empty());
+    let clean_count = clean().count();
+    Ok(SlicingReport {
+        slice_s: plan.slice,
+        pairs: slices.len() as u64,
+        spoiled_pairs: (slices.len() - clean_count) as u64,
+        spoiled_rule: SPOILED_RULE.to_string(),
+        graph_pauses: graph.plant.pauses,
+        graph_paused_s: (graph.plant.paused_s * 1000.0).round() / 1000.0,
+        pooled_ratios: pooled,
+        clean_ratios: (clean_count > 0).then(|| median_ratios(clean())),
+        spread: RatioSpreads::of(slices.iter()),
+        clean_spread: RatioSpreads::of(clean()),
+        slices,
+    })
+}
+
+/// The graph's tails as the slice pairs saw them: the medians over the pairs of its plant
+/// wake-up p99 and its end-to-end p99, µs (a report without slices: the whole flight's).
+fn graph_tails(s: &StrategyReport) -> (f64, f64) {
+    match s.slicing.as_ref().filter(|slicing| !slicing.slices.is_empty()) {
+        Some(slicing) => {
+            let median = |f: fn(&SlicePair) -> f64| quantile(&sorted(slicing.slices.iter().map(f)), 0.5).unwrap_or(f64::NAN);
+            (median(|p| p.graph_plant_wake_lateness.p99), median(|p| p.graph_end_to_end.p99))
+        }
+        None => (s.graph.ledger(Stage::PlantWakeLateness).p99, s.graph.ledger(Stage::EndToEnd).p99),
+    }
+}
+
+/// The rule [`recommend`] applies, in words (bench.json and bench.txt say it).
+pub const RECOMMENDATION_RULE: &str = "a strategy whose graph starved someone (the monitor dropped samples, a process was lost) is out; then the fewest miss bursts (misses at most 20 ticks apart), strategies within two Poisson standard deviations of the fewest tied; among the tied the default stays unless another beats it on both tails, the medians over the slice pairs of the graph's plant wake-up p99 and end-to-end p99, the best of those by end-to-end p99 then; if the default is not among the tied, the tied one with the lowest end-to-end p99";
+
 /// The strategy these measurements support as the default (docs/architecture.md §5: the default is to
 /// be chosen by measurement).
 ///
-/// Miss bursts first: the misses of one burst are not independent. One host preemption of
-/// 10 ms makes about ten misses whatever the strategy, so in a 60 s run the miss count is
-/// decided by which strategy's minute the host's longest stall fell into; how often the loop is
-/// hit is what a strategy changes. Burst counts are Poisson: a strategy whose bursts exceed the
-/// fewest by no more than two standard deviations (2 √(a + b)) is tied with it. Among the tied,
-/// the current default stays unless it is not among them (a change of default needs evidence);
-/// otherwise the lowest graph end-to-end p99 wins.
+/// Starvation first: a polling strategy that takes the core from a process it shares it with
+/// shows as samples the monitor never received. Then miss bursts: the misses of one burst are
+/// not independent. One host preemption of 10 ms makes about ten misses whatever the strategy,
+/// so in a 60 s run the miss count is decided by which strategy's minute the host's longest
+/// stall fell into; how often the loop is hit is what a strategy changes. Burst counts are
+/// Poisson: a strategy whose bursts exceed the fewest by no more than two standard deviations
+/// (2 √(a + b)) is tied with it. Among the tied the current default stays unless another beats
+/// it on both tails, as medians over the slice pairs, which a burst in one slice does not move
+/// (a change of default needs evidence).
 fn recommend(strategies: &[StrategyReport]) -> Option<Recommendation> {
     let ticks = |s: &StrategyReport| s.graph.ticks.max(1) as f64;
     let bursts = |s: &StrategyReport| s.graph.miss_bursts.len() as f64;
-    let p99 = |s: &StrategyReport| s.graph.ledger(Stage::EndToEnd).p99;
-    let reference_ticks = strategies.iter().map(ticks).reduce(f64::max)?;
+    let starved = |s: &StrategyReport| s.graph.monitor_dropped > 0 || !s.graph.deaths.is_empty();
+    let fit: Vec<&StrategyReport> = strategies.iter().filter(|s| !starved(s)).collect();
+    // When every strategy starved someone, none is better for it: all are judged.
+    let judged: Vec<&StrategyReport> = if fit.is_empty() { strategies.iter().collect() } else { fit };
+    let reference_ticks = judged.iter().map(|s| ticks(s)).reduce(f64::max)?;
     // Bursts scaled to the longest flight, so that a shorter one is not favoured.
     let scaled = |s: &StrategyReport| bursts(s) * reference_ticks / ticks(s);
-    let fewest = strategies.iter().map(scaled).fold(f64::INFINITY, f64::min);
-    let tied: Vec<&StrategyReport> = strategies.iter().filter(|s| scaled(s) - fewest <= 2.0 * (scaled(s) + fewest).sqrt()).collect();
-    let default = tied.iter().find(|s| s.name == StrategyKind::Default);
-    let best = default.copied().or_else(|| tied.iter().copied().min_by(|a, b| p99(a).total_cmp(&p99(b))))?;
+    let fewest = judged.iter().map(|s| scaled(s)).fold(f64::INFINITY, f64::min);
+    let tied: Vec<&StrategyReport> = judged.iter().copied().filter(|s| scaled(s) - fewest <= 2.0 * (scaled(s) + fewest).sqrt()).collect();
+    fn lowest_e2e<'a>(among: &[&'a StrategyReport]) -> Option<&'a StrategyReport> {
+        among.iter().copied().min_by(|a, b| graph_tails(a).1.total_cmp(&graph_tails(b).1))
+    }
+    let default = tied.iter().copied().find(|s| s.name == StrategyKind::Default);
+    let (best, why) = match default {
+        Some(default) => {
+            let (wake, end) = graph_tails(default);
+            let better: Vec<&StrategyReport> = tied.iter().copied().filter(|s| graph_tails(s).0 < wake && graph_tails(s).1 < end).collect();
+            match lowest_e2e(&better) {
+                Some(best) => {
+                    let (w, e) = graph_tails(best);
+                    (best, format!("{} is tied with the default on miss bursts and beats it on both tails: wake-up p99 {w} µs against {wake} µs, end to end p99 {e} µs against {end} µs (medians over the slice pairs)", best.name.name()))
+                }
+                None => (default, format!("no strategy tied with the default on miss bursts beats its tails (wake-up p99 {wake} µs, end to end p99 {end} µs, medians over the slice pairs) on both: the default stays")),
+            }
+        }
+        None => {
+            let best = lowest_e2e(&tied)?;
+            (best, format!("the default has more miss bursts than {} beyond two Poisson standard deviations; of the tied, {} has the lowest end to end p99", tied.iter().map(|s| s.name.name()).collect::<Vec<_>>().join(", "), best.name.name()))
+        }
+    };
+    let starved_names: Vec<&str> = strategies.iter().filter(|s| starved(s)).map(|s| s.name.name()).collect();
+    let why = if starved_names.is_empty() { why } else { format!("{why}; out for starving someone: {}", starved_names.join(", ")) };
+    let (wake_p99, end_p99) = graph_tails(best);
     Some(Recommendation {
         strategy: best.name,
-        rule: "fewest miss bursts (misses at most 20 ticks apart); strategies within two Poisson standard deviations of the fewest are tied; among the tied the default stays, else the lowest graph end-to-end p99".into(),
+        rule: RECOMMENDATION_RULE.into(),
         tied: tied.iter().map(|s| s.name).collect(),
         miss_bursts: best.graph.miss_bursts.len() as u64,
         misses_per_million: best.graph.misses.total_per_million,
         runtime_misses_per_million: best.graph.misses.runtime_per_million,
-        end_to_end_p99_us: p99(best),
+        end_to_end_p99_us: end_p99,
+        plant_wake_p99_us: Some(wake_p99),
+        why: Some(why),
     })
 }
 
@@ -1144,16 +1661,79 @@ fn targets_table(targets: &Targets) -> Table {
 fn recommendation_text(recommendation: Option<&Recommendation>) -> String {
     let Some(r) = recommendation else { return "the default these measurements support: none (no strategy was measured)\n".into() };
     let tied: Vec<&str> = r.tied.iter().map(|k| k.name()).collect();
-    format!(
-        "the default these measurements support: {}\n  tied on miss bursts: {}\n  its graph: {} miss bursts, {:?} misses per million ticks ({:?} runtime), end to end p99 {} µs\n  rule: {}\n",
+    let mut text = format!(
+        "the default these measurements support: {}\n  tied on miss bursts: {}\n  its graph: {} miss bursts, {:?} misses per million ticks ({:?} runtime), end to end p99 {} µs\n",
         r.strategy.name(),
         tied.join(", "),
         r.miss_bursts,
         r.misses_per_million,
         r.runtime_misses_per_million,
         r.end_to_end_p99_us,
-        r.rule
-    )
+    );
+    if let Some(why) = &r.why {
+        text += &format!("  why: {why}\n");
+    }
+    text + &format!("  rule: {}\n", r.rule)
+}
+
+/// A strategy's slice pairs as lines of bench.txt: how many, how many spoiled and why, the
+/// spread of each ratio over all pairs and over the clean ones, then a row per pair.
+fn slicing_text(slicing: &SlicingReport) -> String {
+    let spread = |s: &Spread| match (s.median, s.q1, s.q3, s.min, s.max) {
+        (Some(median), Some(q1), Some(q3), Some(min), Some(max)) => {
+            format!("{median:.3} (quartiles {q1:.3}-{q3:.3}, range {min:.3}-{max:.3}, {} pairs)", s.pairs)
+        }
+        _ => "- (no pair)".into(),
+    };
+    let mut out = format!(
+        "  slices: {} pairs of {} s, {} spoiled by a host burst; the graph paused {} times, {:.1} s in all (no tick counted for it)\n",
+        slicing.pairs, slicing.slice_s, slicing.spoiled_pairs, slicing.graph_pauses, slicing.graph_paused_s
+    );
+    for (name, all, clean) in [
+        ("plant wake-up p99 / timer floor", &slicing.spread.plant_wake_p99, &slicing.clean_spread.plant_wake_p99),
+        ("end to end p50 / transport floor", &slicing.spread.end_to_end_p50, &slicing.clean_spread.end_to_end_p50),
+        ("end to end p99 / transport floor", &slicing.spread.end_to_end_p99, &slicing.clean_spread.end_to_end_p99),
+    ] {
+        out += &format!("    {name}: all pairs {}; clean pairs {}\n", spread(all), spread(clean));
+    }
+    out += &format!(
+        "    {:<6}{:>8}{:>10}{:>10}{:>8}{:>10}{:>10}{:>10}{:>10}{:>8}{:>8}{:>7}  {}\n",
+        "pair",
+        "ticks",
+        "timer p99",
+        "wake p99",
+        "ratio",
+        "floor p50",
+        "e2e p50",
+        "floor p99",
+        "e2e p99",
+        "ratio",
+        "ratio",
+        "misses",
+        "spoiled by"
+    );
+    let fmt = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.2}"));
+    for (i, p) in slicing.slices.iter().enumerate() {
+        let (wake, e2e) = (&p.ratios.plant_wake_lateness_graph_over_timer_floor, &p.ratios.end_to_end_graph_over_transport_floor);
+        out += &format!(
+            "    {:<6}{:>8}{:>10.1}{:>10.1}{:>8}{:>10.1}{:>10.1}{:>10.1}{:>10.1}{:>8}{:>8}{:>7}  {}\n",
+            i + 1,
+            p.ticks,
+            p.timer_floor_wake_lateness.p99,
+            p.graph_plant_wake_lateness.p99,
+            fmt(wake.p99),
+            p.transport_floor_end_to_end.p50,
+            p.graph_end_to_end.p50,
+            p.transport_floor_end_to_end.p99,
+            p.graph_end_to_end.p99,
+            fmt(e2e.p50),
+            fmt(e2e.p99),
+            p.graph_misses,
+            if p.spoiled_by.is_empty() { "-".to_string() } else { p.spoiled_by.join("; ") }
+        );
+    }
+    out += &format!("    spoiled: {}\n", slicing.spoiled_rule);
+    out
 }
 
 /// The same figures as bench.json, as a table per strategy. Rates and per-million figures are
@@ -1208,7 +1788,7 @@ fn render(bench: &BenchReport) -> String {
         let fmt = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3}"));
         let (e2e, wake) = (&s.ratios.end_to_end_graph_over_transport_floor, &s.ratios.plant_wake_lateness_graph_over_timer_floor);
         out += &format!(
-            "  ratios graph/floor: end to end p50 {} p99 {} p99.9 {} max {}; plant wake-up p50 {} p99 {} p99.9 {} max {}\n",
+            "  ratios graph/floor (medians over the slice pairs): end to end p50 {} p99 {} p99.9 {} max {}; plant wake-up p50 {} p99 {} p99.9 {} max {}\n",
             fmt(e2e.p50),
             fmt(e2e.p99),
             fmt(e2e.p99_9),
@@ -1218,6 +1798,9 @@ fn render(bench: &BenchReport) -> String {
             fmt(wake.p99_9),
             fmt(wake.max),
         );
+        if let Some(slicing) = &s.slicing {
+            out += &slicing_text(slicing);
+        }
         let m = &graph.misses;
         out += &format!(
             "  misses per million: graph {:?} (platform {:?}, runtime {:?}; {} of {} ticks); transport floor {:?}; timer floor wake-ups beyond the budget {:?}\n",
@@ -1267,6 +1850,20 @@ fn validate(bench: &BenchReport, out: &Path) -> anyhow::Result<()> {
                 bail!("strategy {name}: {} was not written", path.display());
             }
         }
+        // The slices: one pair per slice planned (unless the flight ended early), one pause of
+        // the graph before each, and every graph tick in exactly one slice.
+        let slicing = s.slicing.as_ref().ok_or_else(|| anyhow!("strategy {name}: no slices"))?;
+        let planned = (bench.ticks_per_measurement as f64 / (slicing.slice_s * f64::from(bench.rate_hz)).round()).ceil() as u64;
+        if s.graph.divergence.is_none() && slicing.pairs != planned {
+            bail!("strategy {name}: {} slice pairs, {planned} planned", slicing.pairs);
+        }
+        if slicing.graph_pauses != slicing.pairs {
+            bail!("strategy {name}: the graph paused {} times for {} slice pairs", slicing.graph_pauses, slicing.pairs);
+        }
+        let sliced: u64 = slicing.slices.iter().map(|p| p.graph_ticks).sum();
+        if sliced != s.graph.ticks {
+            bail!("strategy {name}: the slices hold {sliced} graph ticks, the graph flew {}", s.graph.ticks);
+        }
         for (what, leftovers) in [("transport floor", &s.transport_floor.namespace_leftovers), ("graph", &s.graph.namespace_leftovers)] {
             if !leftovers.is_empty() {
                 bail!("strategy {name}: the {what} left shared memory in /dev/shm: {}", leftovers.join(", "));
@@ -1300,10 +1897,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     // while each measurement runs.
     let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     println!(
-        "kestrel bench: {} strategies x 3 measurements of {} s at {} Hz, into {}",
+        "kestrel bench: {} strategies x 3 measurements of {} s at {} Hz in slices of {} s, into {}",
         plan.strategies.len(),
         plan.duration,
         plan.rate,
+        plan.slice_ticks as f64 / f64::from(plan.rate),
         plan.out.display()
     );
     let mut strategies = Vec::new();
@@ -1313,20 +1911,17 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let _load = (plan.load == LoadKind::Cpu).then(|| other_core.map(CpuLoad::start)).flatten();
         let dma = (kind == StrategyKind::DmaLatency).then(DmaLatencyHold::hold);
-        println!("{}: timer floor", kind.name());
-        let timer = timer_floor(&plan, &strategy.placement, &dir)?;
-        println!("{}: transport floor", kind.name());
-        let transport = transport_floor(&plan, kind, &strategy.placement, &dir)?;
-        println!("{}: graph (flight library, realtime s1)", kind.name());
-        let flight = graph_flight(&plan, strategy, &dir)?;
-        let report = strategy_report(&plan, strategy, timer, transport, flight, dma.as_ref().map(|d| d.granted.clone()))?;
+        println!("{}: graph (flight library, realtime s1) interleaved with the floors, {} slices", kind.name(), plan.slices().len());
+        let measured = measure(&plan, strategy, &dir)?;
+        let report = strategy_report(&plan, strategy, measured, dma.as_ref().map(|d| d.granted.clone()))?;
         drop(dma);
         strategies.push(report);
     }
     let bench = BenchReport {
         command: format!(
-            "kestrel bench --duration {} --rate {} --strategies {} --load {} --out {}",
+            "kestrel bench --duration {} --slice {} --rate {} --strategies {} --load {} --out {}",
             args.duration,
+            args.slice,
             args.rate,
             args.strategies.iter().map(|k| k.name()).collect::<Vec<_>>().join(","),
             args.load.name(),

@@ -37,7 +37,7 @@ fn summary_is_complete(summary: &PercentilesUs, what: &str) {
 
 /// The keys of bench.json that others read by name (`.ci/run`, the README, the published
 /// benchmarks in docs/): the typed read below cannot see a field renamed on both sides.
-const LAYOUT: [&str; 16] = [
+const LAYOUT: [&str; 22] = [
     "/environment/kernel",
     "/duration_s",
     "/rate_hz",
@@ -53,6 +53,12 @@ const LAYOUT: [&str; 16] = [
     "/strategies/0/graph/granted/plant/policy",
     "/strategies/0/ratios/end_to_end_graph_over_transport_floor/p50",
     "/strategies/0/histogram_log",
+    "/strategies/0/slicing/pairs",
+    "/strategies/0/slicing/spoiled_pairs",
+    "/strategies/0/slicing/spoiled_rule",
+    "/strategies/0/slicing/clean_ratios",
+    "/strategies/0/slicing/spread/plant_wake_p99/median",
+    "/strategies/0/slicing/slices/0/ratios/plant_wake_lateness_graph_over_timer_floor/p99",
     "/recommended_default/strategy",
 ];
 
@@ -66,7 +72,8 @@ fn smoke_run_writes_bench_json_logs_and_plots() {
     let _alone = ONE_FLIGHT_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = temp_dir("smoke");
     let out_text = out.display().to_string();
-    let (ok, stdout, stderr) = kestrel(&["bench", "--duration", "2", "--strategies", "default,busy", "--out", &out_text]);
+    // Two slices of 1 s: floor, graph, floor, graph, the graph paused between them.
+    let (ok, stdout, stderr) = kestrel(&["bench", "--duration", "2", "--slice", "1", "--strategies", "default,busy", "--out", &out_text]);
     assert!(ok, "kestrel bench failed:\n{stdout}\n{stderr}");
     let text = std::fs::read_to_string(out.join("bench.json")).expect("bench.json");
     let raw: serde_json::Value = serde_json::from_str(&text).expect("JSON");
@@ -105,6 +112,31 @@ fn smoke_run_writes_bench_json_logs_and_plots() {
         {
             assert!(per_million.is_finite(), "{name}: misses.{kind}_per_million");
         }
+        // The slices (counts only, never a timing): two pairs of 1000 ticks each, one pause of
+        // the graph's plant before each, every graph tick in one slice and none for the pauses.
+        let slicing = s.slicing.as_ref().unwrap_or_else(|| panic!("{name}: no slicing"));
+        assert_eq!((slicing.slice_s, slicing.pairs, slicing.slices.len()), (1.0, 2, 2), "{name}: slices");
+        assert_eq!(slicing.graph_pauses, 2, "{name}: one pause before each graph slice");
+        assert_eq!(s.graph.ticks, 2000, "{name}: the pauses added no tick");
+        assert_eq!(s.graph.ledger(Stage::PlantWakeLateness).count, 2000, "{name}: no wake-up recorded for a pause");
+        assert_eq!(s.timer_floor.wake_lateness.count, 2000, "{name}: the timer floor's slices merged");
+        assert!(slicing.spoiled_pairs <= slicing.pairs, "{name}: spoiled pairs");
+        assert_eq!(slicing.spoiled_pairs, slicing.slices.iter().filter(|p| !p.spoiled_by.is_empty()).count() as u64, "{name}");
+        assert_eq!(slicing.clean_ratios.is_some(), slicing.spoiled_pairs < slicing.pairs, "{name}: clean medians when a pair is clean");
+        assert_eq!(slicing.spread.plant_wake_p99.pairs, 2, "{name}: a ratio per pair");
+        for (i, pair) in slicing.slices.iter().enumerate() {
+            assert_eq!((pair.first_tick, pair.ticks, pair.graph_ticks), (i as u64 * 1000, 1000, 1000), "{name}: pair {i}");
+            assert_eq!(pair.timer_floor_wake_lateness.count, 1000, "{name}: pair {i}'s timer floor");
+            assert_eq!(pair.graph_plant_wake_lateness.count, 1000, "{name}: pair {i}'s graph wake-ups");
+            assert!(pair.transport_floor_end_to_end.count > 0, "{name}: pair {i}'s transport floor");
+            assert!(pair.ratios.plant_wake_lateness_graph_over_timer_floor.p99.is_some(), "{name}: pair {i}'s ratio");
+        }
+        // `ratios` are the medians over the pairs: of two, the mean of both.
+        let median = |a: Option<f64>, b: Option<f64>| ((a.unwrap() + b.unwrap()) / 2.0 * 1000.0).round() / 1000.0;
+        let pair = |i: usize| slicing.slices[i].ratios.plant_wake_lateness_graph_over_timer_floor.p99;
+        let expected = median(pair(0), pair(1));
+        let got = s.ratios.plant_wake_lateness_graph_over_timer_floor.p99.expect("a median");
+        assert!((got - expected).abs() < 1e-9, "{name}: ratios hold the per-pair median: {got} against {expected}");
         assert!(s.ratios.end_to_end_graph_over_transport_floor.p50.is_some(), "{name}: ratios");
         assert!(s.ratios.plant_wake_lateness_graph_over_timer_floor.p99.is_some(), "{name}: ratios");
         assert!(!s.timer_floor.granted.policy.is_empty(), "{name}: granted policy of the timer floor");
@@ -121,6 +153,10 @@ fn smoke_run_writes_bench_json_logs_and_plots() {
     assert_eq!(strategies[1].wait, WaitStrategy::Busy);
     let recommended = bench.recommended_default.as_ref().expect("a recommended default");
     assert!(names.contains(&recommended.strategy), "the recommendation is one of the strategies measured: {recommended:?}");
+    assert!(recommended.why.as_ref().is_some_and(|why| !why.is_empty()), "the recommendation says why: {recommended:?}");
+    let text = std::fs::read_to_string(out.join("bench.txt")).expect("bench.txt");
+    assert_eq!(text.matches("  slices: 2 pairs of 1 s").count(), 2, "bench.txt shows each strategy's slices:\n{text}");
+    assert!(text.contains("  why: "), "bench.txt says why the default:\n{text}");
     for file in ["bench.txt", "percentiles.png"] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
@@ -160,6 +196,8 @@ fn bad_flags_are_refused_with_flag_value_and_allowed_before_anything_starts() {
         (vec!["--load", "gpu"], "--load", "gpu"),
         (vec!["--duration", "0"], "--duration", "0"),
         (vec!["--rate", "5"], "--rate", "5"),
+        (vec!["--slice", "0.5"], "--slice", "0.5"),
+        (vec!["--strategies", "hybrid,spin"], "--strategies", "spin"),
     ] {
         let out = temp_dir("bad-flags");
         let out_text = out.display().to_string();
@@ -192,6 +230,50 @@ fn lockstep_digest(dir: &Path, wait: WaitStrategy) -> String {
     plant.truth_digest
 }
 
+/// A lockstep flight paused every 500 ticks, each pause resumed by the test as the bench
+/// resumes its slices: the plant's truth digest, the pause ticks it announced and its count.
+fn paused_lockstep_digest(dir: &Path) -> (String, Vec<u64>, u64) {
+    let mut base = Config::default();
+    base.runtime.wait = WaitStrategy::Event;
+    let config = kestrel::sim::scenario_config(&base, ScenarioId::S1, Some(20.0), Some(2.0), base.seed).expect("config");
+    let mut placement = GraphPlacement::default();
+    placement.with_priority("none").expect("--priority none");
+    let (pauses, mut handle) = kestrel::flight::Pauses::new(500).expect("pauses");
+    let plain = FlightPlan::plain(config, Mode::Lockstep, LawKind::Dsmndobc, Program::Law(LawKind::Dsmndobc), placement, dir.to_path_buf());
+    let plan = FlightPlan { executable: PathBuf::from(common::KESTREL), pauses: Some(pauses), ..plain.expect("a plan") };
+    let flight = std::thread::spawn(move || Flight::prepare(plan).expect("prepare").fly().expect("fly"));
+    let mut paused = Vec::new();
+    while let Some(tick) = handle.paused(std::time::Duration::from_secs(60)).expect("the flight pauses or ends") {
+        paused.push(tick);
+        // Held a while, as the floors' slices hold it: nothing in the flight may mind.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        handle.resume().expect("resume");
+    }
+    let report = flight.join().expect("the flight's thread");
+    assert_eq!(report.unhandled_deaths, 0, "the flight lost a process: {:?}", report.deaths);
+    assert!(report.events.is_empty(), "a pause is no event of the flight: {:?}", report.events);
+    let plant = report.plant.expect("the plant's report");
+    assert_eq!((plant.ticks, plant.misses), (2000, 0));
+    let monitor = report.monitor.expect("the monitor's report");
+    let slices: Vec<(u64, u64)> = monitor.slices.iter().map(|s| (s.first_tick, s.ticks)).collect();
+    assert_eq!(slices, [(0, 500), (500, 500), (1000, 500), (1500, 500)], "the monitor's ledger by slice");
+    (plant.truth_digest, paused, plant.pauses)
+}
+
+#[test]
+fn a_paused_lockstep_flight_flies_as_one_never_paused() {
+    let _alone = ONE_FLIGHT_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (plain_dir, paused_dir) = (temp_dir("unpaused"), temp_dir("paused"));
+    let plain = lockstep_digest(&plain_dir, WaitStrategy::Event);
+    let (paused, ticks, pauses) = paused_lockstep_digest(&paused_dir);
+    assert_eq!(ticks, [0, 500, 1000, 1500], "a pause before tick 0 and every 500 ticks");
+    assert_eq!(pauses, 4);
+    assert_eq!(paused, plain, "pauses must not change the flight");
+    for path in [&plain_dir, &paused_dir] {
+        let _ = std::fs::remove_dir_all(path);
+    }
+}
+
 #[test]
 fn busy_waiting_reproduces_the_event_driven_lockstep_digest() {
     // Under the normal scheduler: a SCHED_FIFO spinner would starve its lower-priority peers.
@@ -200,7 +282,10 @@ fn busy_waiting_reproduces_the_event_driven_lockstep_digest() {
     let event = lockstep_digest(&event_dir, WaitStrategy::Event);
     let busy = lockstep_digest(&busy_dir, WaitStrategy::Busy);
     assert_eq!(event, busy, "the waiting strategy must not change the flight");
-    for path in [&event_dir, &busy_dir] {
+    let hybrid_dir = temp_dir("hybrid");
+    let hybrid = lockstep_digest(&hybrid_dir, WaitStrategy::Hybrid);
+    assert_eq!(event, hybrid, "the hybrid waiting strategy must not change the flight");
+    for path in [&event_dir, &busy_dir, &hybrid_dir] {
         let _ = std::fs::remove_dir_all(path);
     }
 }
