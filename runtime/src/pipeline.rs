@@ -760,7 +760,7 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     ///
     /// Before that, in every mode: a pause due at `tick` ([`PlantEndpoint::pause_every`]).
     pub fn hold(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
-        if self.pause_every > 0 && tick % self.pause_every == 0 && !self.stop {
+        if self.pause_every > 0 && tick.is_multiple_of(self.pause_every) && !self.stop {
             self.pause(inbox, tick)?;
         }
         let waiting = |plant: &Self, inbox: &Inbox<C>| plant.lockstep() && !plant.stop && (plant.held || inbox.awaiting_replacement());
@@ -777,9 +777,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
 
     /// A cooperative pause at a tick boundary: tick `tick - 1` is done, `tick` not begun. The
     /// plant acknowledges `Paused`, then sleeps on `control`'s wake-ups (at most [`PAUSE_WAIT`]
-    /// at a time), taking the supervisor's requests, until its `Resume` (or a stop). Nothing else notices: no tick
-    /// passes, so no deadline is missed, no controller misses a command, no failover counts;
-    /// the other roles wait for `sensors` as between any two ticks. In realtime the clock is
+    /// at a time), taking the supervisor's requests, until its `Resume` (or a stop). Nothing
+    /// else notices: no tick passes, so no deadline is missed, no controller misses a command,
+    /// no failover counts; the other roles wait for `sensors` as between any two ticks. In realtime the clock is
     /// then re-anchored, `tick` due two periods after the resume as tick 0 is after the
     /// warm-up, so that the pause is no lateness of the next wake-up. Allocation-free: the
     /// acknowledgements are fixed-size sends, the requests shared-memory reads.

@@ -1179,8 +1179,7 @@ pub struct Spread {
 
 impl Spread {
     fn of(values: impl IntoIterator<Item = Option<f64>>) -> Self {
-        let mut v: Vec<f64> = values.into_iter().flatten().collect();
-        v.sort_by(f64::total_cmp);
+        let v = sorted(values.into_iter().flatten());
         Spread {
             pairs: v.len() as u64,
             min: v.first().copied(),

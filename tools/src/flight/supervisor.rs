@@ -768,7 +768,7 @@ impl Supervisor<'_> {
         let Some(pauses) = &plan.pauses else { return false };
         let mut bytes = [0u8; 64];
         loop {
-            match (&*pauses.link()).read(&mut bytes) {
+            match pauses.link().read(&mut bytes) {
                 Ok(0) => {
                     self.send(ControlRequest::new(RequestKind::Resume, 0));
                     return false;
@@ -789,7 +789,7 @@ impl Supervisor<'_> {
         use std::io::Write;
         let plan = self.plan;
         let Some(pauses) = &plan.pauses else { return };
-        let told = self.pause_token.is_some() && (&*pauses.link()).write_all(&tick.to_le_bytes()).is_ok();
+        let told = self.pause_token.is_some() && pauses.link().write_all(&tick.to_le_bytes()).is_ok();
         if !told {
             self.send(ControlRequest::new(RequestKind::Resume, 0));
         }
