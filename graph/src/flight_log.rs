@@ -2,8 +2,11 @@
 //! (docs/architecture.md §3), the monitor's deadline ledger per tick (docs/architecture.md §5) and the
 //! swap/failover acknowledgements (docs/architecture.md §7), as one MCAP file that Foxglove and
 //! PlotJuggler open without plugins: zstd chunks of one simulated second each, one channel per
-//! topic, each with a JSON Schema (`jsonschema`) and JSON messages (`json`). Log time is the
-//! simulated time, publish time the writer's CLOCK_MONOTONIC stamp, both in nanoseconds.
+//! topic, protobuf messages (message encoding `protobuf`) each with its schema as a
+//! FileDescriptorSet (schema encoding `protobuf`): Kestrel's own of `graph/proto/kestrel.proto`
+//! ([`crate::messages`]) and the Foxglove SDK's well-known `foxglove.FrameTransform` and
+//! `foxglove.SceneUpdate`. Log time is the simulated time, publish time the writer's
+//! CLOCK_MONOTONIC stamp, both in nanoseconds.
 //!
 //! This module writes the log (the monitor of `kestrel fly`, and `kestrel sim --flight-log` from
 //! the in-process loop) and reads it back for `kestrel report`, naming the file and the byte
@@ -18,11 +21,12 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use foxglove::messages::{
+    Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, Pose, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3,
+};
+use foxglove::{Encode, Schema};
 use mcap::records::{op, MessageHeader, Record};
-use serde::de::Deserializer;
-use serde::ser::{SerializeMap, Serializer};
-use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
+use prost::Message;
 
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use runtime::ledger::Stage;
@@ -31,6 +35,7 @@ use runtime::wire::Header;
 
 use crate::channels::Truth;
 use crate::live::{Live, LiveError};
+use crate::messages as pb;
 
 /// The topics, in channel order.
 pub const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -52,8 +57,6 @@ pub const REFERENCE_TOPIC: &str = "/reference/pose";
 /// the start of every chunk, so that a client joining late or seeking has it.
 pub const SCENE_TOPIC: &str = "/scene";
 /// The schema name Foxglove's 3D panel knows a transform by.
-const FRAME_TRANSFORM: &str = "foxglove.FrameTransform";
-const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
 /// The channel slot of [`POSE_TOPIC`], after the six of [`TOPICS`].
 const POSE: usize = 6;
 const REFERENCE: usize = 7;
@@ -97,284 +100,6 @@ pub enum FlightLogError {
 pub enum Source {
     Monitor,
     InProcess,
-}
-
-/// An f64 as JSON carries it: a number, or null where it is not finite (JSON has no NaN);
-/// null reads back as NaN.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Num(pub f64);
-
-impl Serialize for Num {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        if self.0.is_finite() {
-            s.serialize_f64(self.0)
-        } else {
-            s.serialize_none()
-        }
-    }
-}
-
-impl<'de> Deserialize<'de> for Num {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        Ok(Num(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN)))
-    }
-}
-
-fn nums<const N: usize>(values: &[f64; N]) -> [Num; N] {
-    values.map(Num)
-}
-
-/// The message header of docs/architecture.md §3 as logged.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct HeaderJson {
-    pub tick: u64,
-    pub sim_time: Num,
-    pub generation: u64,
-    pub flags: u64,
-    pub scheduled_ns: u64,
-    pub wake_ns: u64,
-    pub receive_ns: u64,
-    pub publish_ns: u64,
-    pub previous_receive_ns: u64,
-}
-
-impl From<&Header> for HeaderJson {
-    fn from(h: &Header) -> Self {
-        Self {
-            tick: h.tick,
-            sim_time: Num(h.sim_time),
-            generation: h.generation,
-            flags: h.flags,
-            scheduled_ns: h.scheduled_ns,
-            wake_ns: h.wake_ns,
-            receive_ns: h.receive_ns,
-            publish_ns: h.publish_ns,
-            previous_receive_ns: h.previous_receive_ns,
-        }
-    }
-}
-
-/// A rigid-body state, the names of `plant::State::COLUMNS`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct StateJson {
-    pub x: Num,
-    pub y: Num,
-    pub z: Num,
-    pub vx: Num,
-    pub vy: Num,
-    pub vz: Num,
-    pub phi: Num,
-    pub theta: Num,
-    pub psi: Num,
-    pub phidot: Num,
-    pub thetadot: Num,
-    pub psidot: Num,
-}
-
-impl StateJson {
-    pub fn from_array(v: &[f64; 12]) -> Self {
-        let [x, y, z, vx, vy, vz, phi, theta, psi, phidot, thetadot, psidot] = nums(v);
-        Self { x, y, z, vx, vy, vz, phi, theta, psi, phidot, thetadot, psidot }
-    }
-
-    pub fn to_array(&self) -> [f64; 12] {
-        [self.x, self.y, self.z, self.vx, self.vy, self.vz, self.phi, self.theta, self.psi, self.phidot, self.thetadot, self.psidot]
-            .map(|n| n.0)
-    }
-}
-
-/// Rotor thrusts T1..T4, N.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[allow(non_snake_case)]
-pub struct ThrustsJson {
-    pub T1: Num,
-    pub T2: Num,
-    pub T3: Num,
-    pub T4: Num,
-}
-
-impl ThrustsJson {
-    pub fn from_array(v: &[f64; 4]) -> Self {
-        let [a, b, c, d] = nums(v);
-        Self { T1: a, T2: b, T3: c, T4: d }
-    }
-
-    pub fn to_array(&self) -> [f64; 4] {
-        [self.T1.0, self.T2.0, self.T3.0, self.T4.0]
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct SensorsJson {
-    pub header: HeaderJson,
-    pub measured: StateJson,
-    pub applied_thrusts: ThrustsJson,
-    /// The shared state of the command applied over the previous step.
-    pub applied_filter_state: FilterStateJson,
-}
-
-/// The disturbance accelerations held over the step that starts at the tick (docs/model.md §6).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DisturbanceJson {
-    pub x: Num,
-    pub y: Num,
-    pub z: Num,
-    pub phi: Num,
-    pub theta: Num,
-    pub psi: Num,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TruthJson {
-    pub header: HeaderJson,
-    pub state: StateJson,
-    pub disturbance: DisturbanceJson,
-    pub ground_effect: Num,
-    pub on_ground: bool,
-}
-
-impl TruthJson {
-    /// The logged form of `truth[k]` with its header.
-    pub fn of(header: &Header, truth: &Truth) -> Self {
-        let d = nums(&truth.disturbance);
-        TruthJson {
-            header: header.into(),
-            state: StateJson::from_array(&truth.state),
-            disturbance: DisturbanceJson { x: d[0], y: d[1], z: d[2], phi: d[3], theta: d[4], psi: d[5] },
-            ground_effect: Num(truth.ground_effect),
-            on_ground: truth.on_ground != 0,
-        }
-    }
-
-    pub fn disturbance_array(&self) -> [f64; 6] {
-        let d = &self.disturbance;
-        [d.x, d.y, d.z, d.phi, d.theta, d.psi].map(|n| n.0)
-    }
-}
-
-/// d_hat of the four observed channels (docs/model.md §9).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ChannelsJson {
-    pub z: Num,
-    pub phi: Num,
-    pub theta: Num,
-    pub psi: Num,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct EstimateJson {
-    pub header: HeaderJson,
-    pub d_hat: ChannelsJson,
-}
-
-impl EstimateJson {
-    pub fn to_array(&self) -> [f64; 4] {
-        let d = &self.d_hat;
-        [d.z.0, d.phi.0, d.theta.0, d.psi.0]
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PositionJson {
-    pub x: Num,
-    pub y: Num,
-    pub z: Num,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct AttitudeReferenceJson {
-    pub phi: Num,
-    pub theta: Num,
-}
-
-/// The controller's shared state (the roll and pitch command filters).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct FilterStateJson {
-    pub roll: Num,
-    pub roll_rate: Num,
-    pub pitch: Num,
-    pub pitch_rate: Num,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct CommandJson {
-    pub header: HeaderJson,
-    pub thrusts: ThrustsJson,
-    pub saturated: bool,
-    pub position_reference: PositionJson,
-    pub yaw_reference: Num,
-    pub attitude_reference: AttitudeReferenceJson,
-    pub filter_state: FilterStateJson,
-}
-
-impl CommandJson {
-    /// The command as the controller library knows it (for scoring against the truth).
-    pub fn to_command(&self) -> controller::Command {
-        let p = &self.position_reference;
-        controller::Command {
-            thrusts: self.thrusts.to_array(),
-            saturated: self.saturated,
-            position_reference: [p.x.0, p.y.0, p.z.0],
-            yaw_reference: self.yaw_reference.0,
-            attitude_reference: [self.attitude_reference.phi.0, self.attitude_reference.theta.0],
-        }
-    }
-}
-
-/// One value per ledger distribution ([`Stage::ALL`] order), in ns; 0 where the tick had none
-/// (serialised as null).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Latencies(pub [u64; Stage::COUNT]);
-
-impl Serialize for Latencies {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let mut map = s.serialize_map(Some(Stage::COUNT))?;
-        for (stage, value) in Stage::ALL.iter().zip(self.0) {
-            map.serialize_entry(stage.name(), &(value != 0).then_some(value))?;
-        }
-        map.end()
-    }
-}
-
-impl<'de> Deserialize<'de> for Latencies {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let map = BTreeMap::<String, Option<u64>>::deserialize(d)?;
-        Ok(Latencies(Stage::ALL.map(|stage| map.get(stage.name()).copied().flatten().unwrap_or(0))))
-    }
-}
-
-/// The monitor's record of one finished tick (docs/architecture.md §5).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LedgerJson {
-    pub tick: u64,
-    pub sim_time: Num,
-    /// command[k] missed its deadline; the plant held the previous command.
-    pub missed: bool,
-    /// That miss was a platform miss (the plant woke after the budget).
-    pub platform_miss: bool,
-    /// The generation of command[k] as applied; null on a miss (the held command was applied).
-    pub applied_generation: Option<u64>,
-    /// The tick counts in the docs/model.md §16 tracking figures (a command was applied, not on the ground).
-    pub tracked: bool,
-    /// The applied command's mixer saturated.
-    pub saturated: bool,
-    pub latency_ns: Latencies,
-}
-
-/// A swap or failover acknowledgement of the plant (docs/architecture.md §7).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EventJson {
-    /// The tick the event is about (the switch tick, the failover tick).
-    pub tick: u64,
-    pub sim_time: Num,
-    /// The acknowledgement kind's code; `name` names the known ones.
-    pub kind: u64,
-    pub name: String,
-    pub generation: u64,
-    pub value: Num,
-    pub count: u64,
-    /// The plant's tick when it sent the acknowledgement.
-    pub sent_at_tick: u64,
 }
 
 /// The kind of a fault planned with `kestrel fly --fault` in `/events` (no acknowledgement has
@@ -512,279 +237,88 @@ pub fn event_name(kind: u64) -> String {
     }
 }
 
-fn number() -> Value {
-    json!({"type": ["number", "null"]})
+/// The schema of each topic, in [`TOPICS`] order: its message of `graph/proto/kestrel.proto`,
+/// with the compiled file as its data.
+pub fn schemas() -> [Schema; 6] {
+    ["kestrel.Sensors", "kestrel.Truth", "kestrel.Estimate", "kestrel.Command", "kestrel.DeadlineLedger", "kestrel.Event"]
+        .map(|name| Schema::new(name, pb::ENCODING, pb::DESCRIPTOR_SET))
 }
 
-fn integer() -> Value {
-    json!({"type": "integer", "minimum": 0})
+/// A well-known Foxglove message's schema (the SDK's own FileDescriptorSet).
+fn foxglove_schema<T: Encode>() -> Schema {
+    T::get_schema().expect("the SDK's well-known messages have a schema")
 }
 
-fn numbers(description: &str, names: &[&str]) -> Value {
-    let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), number())).collect();
-    json!({"type": "object", "description": description, "properties": properties, "required": names})
+/// `world` to `body` at simulated time `t` for a state in `State::to_array` order: the
+/// position, and the Z-Y-X Euler angles (psi, theta, phi: docs/model.md §3) as a quaternion.
+fn body_transform(t: f64, state: &[f64; 12]) -> FrameTransform {
+    pose_transform(t, "body", &[state[0], state[1], state[2], state[6], state[7], state[8]])
 }
 
-/// An object of plain number fields, as Foxglove's schemas give a vector or a quaternion.
-fn number_fields(names: &[&str]) -> Value {
-    let properties: serde_json::Map<String, Value> = names.iter().map(|n| ((*n).to_string(), json!({"type": "number"}))).collect();
-    json!({"type": "object", "properties": properties})
-}
-
-fn object(title: &str, fields: Vec<(&str, Value)>) -> Value {
-    let names: Vec<&str> = fields.iter().map(|(n, _)| *n).collect();
-    let properties: serde_json::Map<String, Value> = fields.into_iter().map(|(n, v)| (n.to_string(), v)).collect();
-    json!({"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "type": "object", "properties": properties, "required": names})
-}
-
-fn header_schema() -> Value {
-    let mut fields = vec![("tick", integer()), ("sim_time", number())];
-    for name in ["generation", "flags", "scheduled_ns", "wake_ns", "receive_ns", "publish_ns", "previous_receive_ns"] {
-        fields.push((name, integer()));
-    }
-    let mut schema = object("kestrel.Header", fields);
-    schema.as_object_mut().expect("object").remove("$schema");
-    schema
-}
-
-/// Foxglove's `foxglove.FrameTransform`, as its JSON Schema has it: a transform from
-/// `parent_frame_id` to `child_frame_id` at `timestamp`.
-fn frame_transform_schema() -> Value {
-    json!({
-        "title": "foxglove.FrameTransform",
-        "description": "A transform between two reference frames in 3D space",
-        "type": "object",
-        "properties": {
-            "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
-            "parent_frame_id": {"type": "string"},
-            "child_frame_id": {"type": "string"},
-            "translation": number_fields(&["x", "y", "z"]),
-            "rotation": number_fields(&["x", "y", "z", "w"]),
-        }
-    })
-}
-
-/// A `foxglove.FrameTransform` message.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct FrameTransformJson {
-    pub timestamp: TimeJson,
-    pub parent_frame_id: &'static str,
-    pub child_frame_id: &'static str,
-    pub translation: PositionJson,
-    pub rotation: QuaternionJson,
-}
-
-/// Foxglove's time: seconds and nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TimeJson {
-    pub sec: u64,
-    pub nsec: u32,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct QuaternionJson {
-    pub x: Num,
-    pub y: Num,
-    pub z: Num,
-    pub w: Num,
-}
-
-impl FrameTransformJson {
-    /// `world` to `body` at simulated time `t` for a state in `State::to_array` order: the
-    /// position, and the Z-Y-X Euler angles (psi, theta, phi: docs/model.md §3) as a quaternion.
-    pub fn of_body(t: f64, state: &[f64; 12]) -> Self {
-        Self::of_pose(t, "body", &[state[0], state[1], state[2], state[6], state[7], state[8]])
-    }
-
-    /// `world` to `child` at simulated time `t` for a pose x, y, z, phi, theta, psi.
-    pub fn of_pose(t: f64, child: &'static str, pose: &[f64; 6]) -> Self {
-        let (phi, theta, psi) = (pose[3] / 2.0, pose[4] / 2.0, pose[5] / 2.0);
-        let (sr, cr, sp, cp, sy, cy) = (phi.sin(), phi.cos(), theta.sin(), theta.cos(), psi.sin(), psi.cos());
-        FrameTransformJson {
-            timestamp: TimeJson::of(t),
-            parent_frame_id: "world",
-            child_frame_id: child,
-            translation: PositionJson { x: Num(pose[0]), y: Num(pose[1]), z: Num(pose[2]) },
-            rotation: QuaternionJson {
-                x: Num(sr * cp * cy - cr * sp * sy),
-                y: Num(cr * sp * cy + sr * cp * sy),
-                z: Num(cr * cp * sy - sr * sp * cy),
-                w: Num(cr * cp * cy + sr * sp * sy),
-            },
-        }
+/// `world` to `child` at simulated time `t` for a pose x, y, z, phi, theta, psi.
+fn pose_transform(t: f64, child: &str, pose: &[f64; 6]) -> FrameTransform {
+    let (phi, theta, psi) = (pose[3] / 2.0, pose[4] / 2.0, pose[5] / 2.0);
+    let (sr, cr, sp, cp, sy, cy) = (phi.sin(), phi.cos(), theta.sin(), theta.cos(), psi.sin(), psi.cos());
+    FrameTransform {
+        timestamp: Some(timestamp(t)),
+        parent_frame_id: "world".into(),
+        child_frame_id: child.into(),
+        translation: Some(Vector3 { x: pose[0], y: pose[1], z: pose[2] }),
+        rotation: Some(Quaternion {
+            x: sr * cp * cy - cr * sp * sy,
+            y: cr * sp * cy + sr * cp * sy,
+            z: cr * cp * sy - sr * sp * cy,
+            w: cr * cp * cy + sr * sp * sy,
+        }),
     }
 }
 
-impl TimeJson {
-    /// Simulated time `t`, s, as Foxglove's time.
-    pub fn of(t: f64) -> Self {
-        let ns = nanoseconds(t);
-        TimeJson { sec: ns / 1_000_000_000, nsec: (ns % 1_000_000_000) as u32 }
-    }
-}
-
-/// Foxglove's `foxglove.SceneUpdate`, as much of its JSON Schema as the scene uses: entities
-/// of cubes and cylinders, each with a pose, a size and a colour, in a frame.
-fn scene_update_schema() -> Value {
-    let time = json!({"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}});
-    let primitive = json!({
-        "type": "object",
-        "properties": {
-            "pose": {"type": "object", "properties": {"position": number_fields(&["x", "y", "z"]), "orientation": number_fields(&["x", "y", "z", "w"])}},
-            "size": number_fields(&["x", "y", "z"]),
-            "color": number_fields(&["r", "g", "b", "a"]),
-        }
-    });
-    json!({
-        "title": "foxglove.SceneUpdate",
-        "description": "An update to the entities of a 3D scene",
-        "type": "object",
-        "properties": {
-            "deletions": {"type": "array", "items": {"type": "object"}},
-            "entities": {"type": "array", "items": {
-                "type": "object",
-                "properties": {
-                    "timestamp": time,
-                    "frame_id": {"type": "string"},
-                    "id": {"type": "string"},
-                    "lifetime": time,
-                    "frame_locked": {"type": "boolean"},
-                    "cubes": {"type": "array", "items": primitive},
-                    "cylinders": {"type": "array", "items": primitive},
-                }
-            }},
-        }
-    })
+/// Simulated time `t`, s, as Foxglove's time (whole seconds saturate at `u32::MAX`).
+fn timestamp(t: f64) -> Timestamp {
+    let ns = nanoseconds(t);
+    Timestamp::new(u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX), (ns % 1_000_000_000) as u32)
 }
 
 /// The scene at simulated time `t`: the vehicle, locked to `body` (two crossed arms of
 /// 2 `arm_length` and a rotor disc at each end), and the landing pad on the ground in `world`
 /// at `pad`. A lifetime of zero keeps each until the next update replaces it.
-fn scene_update(t: f64, arm_length: f64, pad: [f64; 2]) -> Value {
-    let primitive = |position: [f64; 3], size: [f64; 3], color: [f64; 4]| {
-        json!({
-            "pose": {"position": {"x": position[0], "y": position[1], "z": position[2]}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-            "size": {"x": size[0], "y": size[1], "z": size[2]},
-            "color": {"r": color[0], "g": color[1], "b": color[2], "a": color[3]},
-        })
+fn scene_update(t: f64, arm_length: f64, pad: [f64; 2]) -> SceneUpdate {
+    let pose = |[x, y, z]: [f64; 3]| {
+        Some(Pose { position: Some(Vector3 { x, y, z }), orientation: Some(Quaternion { w: 1.0, ..Quaternion::default() }) })
+    };
+    let size = |[x, y, z]: [f64; 3]| Some(Vector3 { x, y, z });
+    let color = |[r, g, b, a]: [f64; 4]| Some(Color { r, g, b, a });
+    let cube = |position, extent, rgba| CubePrimitive { pose: pose(position), size: size(extent), color: color(rgba) };
+    let cylinder = |position, extent, rgba| CylinderPrimitive {
+        pose: pose(position),
+        size: size(extent),
+        bottom_scale: 1.0,
+        top_scale: 1.0,
+        color: color(rgba),
     };
     let (arm, rotor) = ([0.2, 0.2, 0.25, 1.0], [0.1, 0.45, 0.9, 0.7]);
     let span = 2.0 * arm_length;
-    let rotors: Vec<Value> = [[arm_length, 0.0], [0.0, arm_length], [-arm_length, 0.0], [0.0, -arm_length]]
+    let rotors = [[arm_length, 0.0], [0.0, arm_length], [-arm_length, 0.0], [0.0, -arm_length]]
         .iter()
-        .map(|[x, y]| primitive([*x, *y, 0.02], [0.8 * arm_length, 0.8 * arm_length, 0.01], rotor))
+        .map(|[x, y]| cylinder([*x, *y, 0.02], [0.8 * arm_length, 0.8 * arm_length, 0.01], rotor))
         .collect();
-    let entity = |frame: &str, id: &str, cubes: Vec<Value>, cylinders: Vec<Value>| {
-        json!({
-            "timestamp": TimeJson::of(t), "frame_id": frame, "id": id, "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": true, "metadata": [], "arrows": [], "cubes": cubes, "spheres": [], "cylinders": cylinders,
-            "lines": [], "triangles": [], "texts": [], "models": [],
-        })
+    let entity = |frame: &str, id: &str, cubes, cylinders| SceneEntity {
+        timestamp: Some(timestamp(t)),
+        frame_id: frame.into(),
+        id: id.into(),
+        lifetime: Some(Duration::default()),
+        frame_locked: true,
+        cubes,
+        cylinders,
+        ..SceneEntity::default()
     };
-    json!({
-        "deletions": [],
-        "entities": [
-            entity(
-                "body",
-                "vehicle",
-                vec![primitive([0.0; 3], [span, 0.03, 0.02], arm), primitive([0.0; 3], [0.03, span, 0.02], arm)],
-                rotors,
-            ),
-            entity("world", "landing pad", vec![], vec![primitive([pad[0], pad[1], 0.0], [1.0, 1.0, 0.01], [0.95, 0.6, 0.1, 0.8])]),
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![
+            entity("body", "vehicle", vec![cube([0.0; 3], [span, 0.03, 0.02], arm), cube([0.0; 3], [0.03, span, 0.02], arm)], rotors),
+            entity("world", "landing pad", Vec::new(), vec![cylinder([pad[0], pad[1], 0.0], [1.0, 1.0, 0.01], [0.95, 0.6, 0.1, 0.8])]),
         ],
-    })
-}
-
-/// The JSON Schema of each topic, in [`TOPICS`] order: (schema name, schema).
-pub fn schemas() -> [(&'static str, Value); 6] {
-    let state = || numbers("state, SI units, angles in rad", &plant::State::COLUMNS);
-    let thrusts = || numbers("rotor thrusts, N", &["T1", "T2", "T3", "T4"]);
-    let boolean = || json!({"type": "boolean"});
-    let filters = || numbers("command filters (the controller's shared state)", &["roll", "roll_rate", "pitch", "pitch_rate"]);
-    let latencies: Vec<(&str, Value)> = Stage::ALL.iter().map(|s| (s.name(), json!({"type": ["integer", "null"], "minimum": 0}))).collect();
-    let mut latency_ns = object("latency_ns", latencies);
-    latency_ns.as_object_mut().expect("object").remove("$schema");
-    [
-        (
-            "kestrel.Sensors",
-            object(
-                "kestrel.Sensors",
-                vec![
-                    ("header", header_schema()),
-                    ("measured", state()),
-                    ("applied_thrusts", thrusts()),
-                    ("applied_filter_state", filters()),
-                ],
-            ),
-        ),
-        (
-            "kestrel.Truth",
-            object(
-                "kestrel.Truth",
-                vec![
-                    ("header", header_schema()),
-                    ("state", state()),
-                    ("disturbance", numbers("disturbance accelerations, m/s^2 and rad/s^2", &["x", "y", "z", "phi", "theta", "psi"])),
-                    ("ground_effect", number()),
-                    ("on_ground", boolean()),
-                ],
-            ),
-        ),
-        (
-            "kestrel.Estimate",
-            object(
-                "kestrel.Estimate",
-                vec![("header", header_schema()), ("d_hat", numbers("observer's disturbance estimate", &["z", "phi", "theta", "psi"]))],
-            ),
-        ),
-        (
-            "kestrel.Command",
-            object(
-                "kestrel.Command",
-                vec![
-                    ("header", header_schema()),
-                    ("thrusts", thrusts()),
-                    ("saturated", boolean()),
-                    ("position_reference", numbers("m", &["x", "y", "z"])),
-                    ("yaw_reference", number()),
-                    ("attitude_reference", numbers("rad", &["phi", "theta"])),
-                    ("filter_state", filters()),
-                ],
-            ),
-        ),
-        (
-            "kestrel.DeadlineLedger",
-            object(
-                "kestrel.DeadlineLedger",
-                vec![
-                    ("tick", integer()),
-                    ("sim_time", number()),
-                    ("missed", boolean()),
-                    ("platform_miss", boolean()),
-                    ("applied_generation", json!({"type": ["integer", "null"], "minimum": 0})),
-                    ("tracked", boolean()),
-                    ("saturated", boolean()),
-                    ("latency_ns", latency_ns),
-                ],
-            ),
-        ),
-        (
-            "kestrel.Event",
-            object(
-                "kestrel.Event",
-                vec![
-                    ("tick", integer()),
-                    ("sim_time", number()),
-                    ("kind", integer()),
-                    ("name", json!({"type": "string"})),
-                    ("generation", integer()),
-                    ("value", number()),
-                    ("count", integer()),
-                    ("sent_at_tick", integer()),
-                ],
-            ),
-        ),
-    ]
+    }
 }
 
 /// The monitor's ledger of one finished tick.
@@ -870,7 +404,7 @@ pub struct FlightLog {
     command_schema: u16,
     /// (generation, slot) of every generation after the first whose commands have a channel.
     generation_slots: Vec<(u64, usize)>,
-    /// One message's JSON, reused for every message.
+    /// One message's encoding, reused for every message.
     buffer: Vec<u8>,
     pending: [Option<(Header, ControlAck)>; PENDING_EVENTS],
     /// Simulated seconds per tick, learnt from the first message past tick 0 (to time an event
@@ -878,7 +412,7 @@ pub struct FlightLog {
     seconds_per_tick: f64,
     /// The first write error; later writes are skipped and `finish` reports it.
     error: Option<String>,
-    /// What each channel slot carries (topic, schema name, JSON Schema), for the live view.
+    /// What each channel slot carries (topic, schema), for the live view.
     descriptors: Vec<Option<ChannelDescriptor>>,
     /// The live view, when the flight serves one: every message goes to it too (throttled).
     live: Option<Live>,
@@ -893,8 +427,7 @@ pub struct FlightLog {
 #[derive(Debug, Clone)]
 struct ChannelDescriptor {
     topic: String,
-    schema_name: &'static str,
-    schema: std::sync::Arc<Vec<u8>>,
+    schema: Schema,
 }
 
 impl FlightLog {
@@ -928,26 +461,29 @@ impl FlightLog {
         let mut channels = vec![None; FIXED_CHANNELS];
         let mut descriptors = vec![None; FIXED_CHANNELS];
         let mut command_schema = 0;
-        for (i, (name, schema)) in schemas().iter().enumerate().take(count) {
-            let data = serde_json::to_vec(schema).expect("a schema serialises");
-            let schema_id = writer.add_schema(name, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
-            channels[i] = Some((writer.add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
-            descriptors[i] = Some(ChannelDescriptor { topic: TOPICS[i].to_string(), schema_name: name, schema: data.into() });
-            if i == COMMAND {
+        let fixed = schemas().into_iter().take(count).enumerate().map(|(i, schema)| (i, TOPICS[i], schema));
+        let foxglove = [
+            (POSE, POSE_TOPIC, foxglove_schema::<FrameTransform>()),
+            (REFERENCE, REFERENCE_TOPIC, foxglove_schema::<FrameTransform>()),
+            (SCENE, SCENE_TOPIC, foxglove_schema::<SceneUpdate>()),
+        ];
+        // One schema record per schema name: the pose and the reference share theirs.
+        let mut schema_ids: BTreeMap<String, u16> = BTreeMap::new();
+        for (slot, topic, schema) in fixed.chain(foxglove) {
+            let schema_id = match schema_ids.get(&schema.name) {
+                Some(&id) => id,
+                None => {
+                    let id = writer.add_schema(&schema.name, &schema.encoding, &schema.data).map_err(|e| fail(e.to_string()))?;
+                    *schema_ids.entry(schema.name.clone()).or_insert(id)
+                }
+            };
+            let channel = writer.add_channel(schema_id, topic, pb::ENCODING, &BTreeMap::new()).map_err(|e| fail(e.to_string()))?;
+            channels[slot] = Some((channel, 0));
+            descriptors[slot] = Some(ChannelDescriptor { topic: topic.to_string(), schema });
+            if slot == COMMAND {
                 command_schema = schema_id;
             }
         }
-        let data = serde_json::to_vec(&frame_transform_schema()).expect("a schema serialises");
-        let schema_id = writer.add_schema(FRAME_TRANSFORM, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
-        let data = std::sync::Arc::new(data);
-        for (slot, topic) in [(POSE, POSE_TOPIC), (REFERENCE, REFERENCE_TOPIC)] {
-            channels[slot] = Some((writer.add_channel(schema_id, topic, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
-            descriptors[slot] = Some(ChannelDescriptor { topic: topic.to_string(), schema_name: FRAME_TRANSFORM, schema: data.clone() });
-        }
-        let data = serde_json::to_vec(&scene_update_schema()).expect("a schema serialises");
-        let schema_id = writer.add_schema(SCENE_UPDATE, "jsonschema", &data).map_err(|e| fail(e.to_string()))?;
-        channels[SCENE] = Some((writer.add_channel(schema_id, SCENE_TOPIC, "json", &BTreeMap::new()).map_err(|e| fail(e.to_string()))?, 0));
-        descriptors[SCENE] = Some(ChannelDescriptor { topic: SCENE_TOPIC.to_string(), schema_name: SCENE_UPDATE, schema: data.into() });
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
@@ -978,7 +514,7 @@ impl FlightLog {
     /// yaw references), as a transform from `world` to `reference`.
     pub fn reference(&mut self, sim_time: f64, publish_ns: u64, position_reference: &[f64; 3], yaw_reference: f64) {
         let [x, y, z] = *position_reference;
-        let pose = FrameTransformJson::of_pose(sim_time, "reference", &[x, y, z, 0.0, 0.0, yaw_reference]);
+        let pose = pose_transform(sim_time, "reference", &[x, y, z, 0.0, 0.0, yaw_reference]);
         self.write(REFERENCE, sim_time, publish_ns, &pose);
     }
 
@@ -987,21 +523,21 @@ impl FlightLog {
     pub fn attach_live(&mut self, mut live: Live) -> Result<(), LiveError> {
         for (slot, descriptor) in self.descriptors.iter().enumerate() {
             if let Some(d) = descriptor {
-                live.add_channel(slot, &d.topic, d.schema_name, &d.schema, slot != EVENTS)?;
+                live.add_channel(slot, &d.topic, &d.schema, slot != EVENTS)?;
             }
         }
         self.live = Some(live);
         Ok(())
     }
 
-    fn write<T: Serialize>(&mut self, channel: usize, sim_time: f64, publish_ns: u64, message: &T) {
+    fn write<M: Message>(&mut self, channel: usize, sim_time: f64, publish_ns: u64, message: &M) {
         // A log that can no longer be written still feeds the live view.
         if self.error.is_some() && self.live.is_none() {
             return;
         }
         let Some(Some((channel_id, sequence))) = self.channels.get_mut(channel) else { return };
         self.buffer.clear();
-        serde_json::to_writer(&mut self.buffer, message).expect("a message serialises to JSON");
+        message.encode(&mut self.buffer).expect("a Vec grows to hold any message");
         let log_time = nanoseconds(sim_time);
         if let Some(live) = &mut self.live {
             live.log(channel, log_time, &self.buffer);
@@ -1038,20 +574,19 @@ impl FlightLog {
 
     pub fn sensors(&mut self, header: &Header, sensors: &Sensors) {
         self.learn_tick_length(header);
-        let [roll, roll_rate, pitch, pitch_rate] = nums(&sensors.applied_filter_state);
-        let message = SensorsJson {
+        let message = pb::Sensors {
             header: header.into(),
-            measured: StateJson::from_array(&sensors.measured),
-            applied_thrusts: ThrustsJson::from_array(&sensors.applied_thrusts),
-            applied_filter_state: FilterStateJson { roll, roll_rate, pitch, pitch_rate },
+            measured: pb::State::from_array(&sensors.measured),
+            applied_thrusts: pb::Thrusts::from_array(&sensors.applied_thrusts),
+            applied_filter_state: pb::FilterState::from_array(&sensors.applied_filter_state),
         };
         self.write(SENSORS, header.sim_time, header.publish_ns, &message);
     }
 
     pub fn truth(&mut self, header: &Header, truth: &Truth) {
-        let message = TruthJson::of(header, truth);
+        let message = pb::Truth::of(header, truth);
         self.write(TRUTH, header.sim_time, header.publish_ns, &message);
-        let pose = FrameTransformJson::of_body(header.sim_time, &truth.state);
+        let pose = body_transform(header.sim_time, &truth.state);
         self.write(POSE, header.sim_time, header.publish_ns, &pose);
         let pad = *self.pad.get_or_insert([truth.state[0], truth.state[1]]);
         let chunk_starts = header.tick == 0 || (self.ticks_per_chunk > 0 && header.tick.is_multiple_of(self.ticks_per_chunk));
@@ -1071,7 +606,7 @@ impl FlightLog {
         let slot = self.channels.len();
         let added = match &mut self.writer {
             Some(writer) if self.error.is_none() => {
-                writer.add_channel(self.command_schema, &generation_command_topic(generation), "json", &BTreeMap::new())
+                writer.add_channel(self.command_schema, &generation_command_topic(generation), pb::ENCODING, &BTreeMap::new())
             }
             _ => return COMMAND,
         };
@@ -1085,7 +620,7 @@ impl FlightLog {
         let descriptor = self.descriptors[COMMAND].clone().map(|d| ChannelDescriptor { topic: generation_command_topic(generation), ..d });
         if let (Some(live), Some(d)) = (&mut self.live, &descriptor) {
             // A channel the live view cannot make is only missing there; the log has it.
-            let _ = live.add_channel(slot, &d.topic, d.schema_name, &d.schema, true);
+            let _ = live.add_channel(slot, &d.topic, &d.schema, true);
         }
         self.descriptors.push(descriptor);
         self.generation_slots.push((generation, slot));
@@ -1093,25 +628,22 @@ impl FlightLog {
     }
 
     pub fn estimate(&mut self, header: &Header, estimate: &Estimate) {
-        let [z, phi, theta, psi] = nums(&estimate.disturbance);
-        let message = EstimateJson { header: header.into(), d_hat: ChannelsJson { z, phi, theta, psi } };
+        let [z, phi, theta, psi] = estimate.disturbance;
+        let message = pb::Estimate { header: header.into(), d_hat: pb::Channels { z, phi, theta, psi } };
         self.write(ESTIMATE, header.sim_time, header.publish_ns, &message);
     }
 
     pub fn command(&mut self, header: &Header, command: &CommandMessage) {
-        let [x, y, z] = nums(&command.position_reference);
-        let [roll, roll_rate, pitch, pitch_rate] = nums(&command.filter_state);
-        let message = CommandJson {
+        let [x, y, z] = command.position_reference;
+        let [phi, theta] = command.attitude_reference;
+        let message = pb::Command {
             header: header.into(),
-            thrusts: ThrustsJson::from_array(&command.thrusts),
+            thrusts: pb::Thrusts::from_array(&command.thrusts),
             saturated: command.saturated != 0,
-            position_reference: PositionJson { x, y, z },
-            yaw_reference: Num(command.yaw_reference),
-            attitude_reference: AttitudeReferenceJson {
-                phi: Num(command.attitude_reference[0]),
-                theta: Num(command.attitude_reference[1]),
-            },
-            filter_state: FilterStateJson { roll, roll_rate, pitch, pitch_rate },
+            position_reference: pb::Position { x, y, z },
+            yaw_reference: command.yaw_reference,
+            attitude_reference: pb::AttitudeReference { phi, theta },
+            filter_state: pb::FilterState::from_array(&command.filter_state),
         };
         let slot = self.command_slot(header.generation);
         self.write(slot, header.sim_time, header.publish_ns, &message);
@@ -1132,13 +664,13 @@ impl FlightLog {
     }
 
     fn write_event(&mut self, header: &Header, control: &ControlAck, sim_time: f64) {
-        let message = EventJson {
+        let message = pb::Event {
             tick: control.tick,
-            sim_time: Num(sim_time),
+            sim_time,
             kind: control.kind,
             name: event_name(control.kind),
             generation: control.generation,
-            value: Num(control.value),
+            value: control.value,
             count: control.count,
             sent_at_tick: header.tick,
         };
@@ -1149,23 +681,15 @@ impl FlightLog {
     /// `seconds` its duration (0 for none), `ticks` those of non-finite commands (0: to the end).
     pub fn fault(&mut self, tick: u64, what: String, seconds: f64, ticks: u64) {
         let sim_time = self.seconds_per_tick * tick as f64;
-        let message = EventJson {
-            tick,
-            sim_time: Num(sim_time),
-            kind: FAULT_EVENT,
-            name: what,
-            generation: 0,
-            value: Num(seconds),
-            count: ticks,
-            sent_at_tick: tick,
-        };
+        let message =
+            pb::Event { tick, sim_time, kind: FAULT_EVENT, name: what, generation: 0, value: seconds, count: ticks, sent_at_tick: tick };
         self.write(EVENTS, sim_time, runtime::clock::monotonic_ns(), &message);
     }
 
     /// An event as another log holds it (a replay's counterfactual keeps the flight's swaps,
     /// failovers and faults at their ticks).
-    pub fn logged_event(&mut self, event: &EventJson) {
-        self.write(EVENTS, event.sim_time.0, 0, event);
+    pub fn logged_event(&mut self, event: &pb::Event) {
+        self.write(EVENTS, event.sim_time, 0, event);
     }
 
     /// An MCAP attachment: a file, as Foxglove lists it beside the log (`config.toml`).
@@ -1203,15 +727,15 @@ impl FlightLog {
     /// command included, whether or not it came before its tick was finished.)
     pub fn finished_tick(&mut self, tick: &FinishedTick) {
         let sim_time = tick.sim_time.unwrap_or(self.seconds_per_tick * tick.tick as f64);
-        let row = LedgerJson {
+        let row = pb::DeadlineLedger {
             tick: tick.tick,
-            sim_time: Num(sim_time),
+            sim_time,
             missed: tick.missed,
             platform_miss: tick.platform_miss,
             applied_generation: tick.applied_generation,
             tracked: tick.tracked,
             saturated: tick.saturated,
-            latency_ns: Latencies(*tick.latency_ns),
+            latency_ns: pb::Latencies::from_array(tick.latency_ns),
         };
         self.write(LEDGER_TOPIC, sim_time, runtime::clock::monotonic_ns(), &row);
         for i in 0..PENDING_EVENTS {
@@ -1252,12 +776,12 @@ impl FlightLog {
 /// A flight log's messages as read back, per topic in file order.
 #[derive(Debug, Clone, Default)]
 pub struct FlightRecord {
-    pub sensors: Vec<SensorsJson>,
-    pub truth: Vec<TruthJson>,
-    pub estimate: Vec<EstimateJson>,
-    pub command: Vec<CommandJson>,
-    pub ledger: Vec<LedgerJson>,
-    pub events: Vec<EventJson>,
+    pub sensors: Vec<pb::Sensors>,
+    pub truth: Vec<pb::Truth>,
+    pub estimate: Vec<pb::Estimate>,
+    pub command: Vec<pb::Command>,
+    pub ledger: Vec<pb::DeadlineLedger>,
+    pub events: Vec<pb::Event>,
     /// The topics the file declared.
     pub topics: Vec<String>,
     /// The MCAP metadata records, by name: [`FLIGHT_METADATA`] (what reproduces the flight) and
@@ -2056,6 +1580,12 @@ fn take(
             }
             let later_generation = channel.topic.strip_prefix("/command/").is_some_and(|g| g.parse::<u64>().is_ok());
             if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic).or(later_generation.then_some(COMMAND)) {
+                if channel.message_encoding != pb::ENCODING {
+                    return Err(format!(
+                        "channel {} ({:?}) has message encoding {:?}, where Kestrel's log is {:?} (a log of an earlier Kestrel, in JSON, is not read)",
+                        channel.id, channel.topic, channel.message_encoding, pb::ENCODING
+                    ));
+                }
                 if topic_of.insert(channel.id, index).is_none() && !later_generation {
                     into.topics.push(channel.topic.clone());
                 }
@@ -2068,8 +1598,8 @@ fn take(
             }
             *message_counts.entry(header.channel_id).or_insert(0) += 1;
             let Some(&topic) = topic_of.get(&header.channel_id) else { return Ok(()) };
-            fn decode<T: for<'de> Deserialize<'de>>(data: &[u8], target: &mut Vec<T>) -> Result<(), serde_json::Error> {
-                target.push(serde_json::from_slice(data)?);
+            fn decode<T: Message + Default>(data: &[u8], target: &mut Vec<T>) -> Result<(), prost::DecodeError> {
+                target.push(T::decode(data)?);
                 Ok(())
             }
             match topic {
@@ -2090,19 +1620,6 @@ fn take(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Every key of `value` is a property of `schema`, recursively, and every required one is there.
-    fn conforms(value: &Value, schema: &Value, at: &str) {
-        let Some(properties) = schema.get("properties").and_then(Value::as_object) else { return };
-        let object = value.as_object().unwrap_or_else(|| panic!("{at} is not an object"));
-        for key in object.keys() {
-            let property = properties.get(key).unwrap_or_else(|| panic!("{at}.{key} is not in the schema"));
-            conforms(&object[key], property, &format!("{at}.{key}"));
-        }
-        for key in properties.keys() {
-            assert!(object.contains_key(key), "{at}.{key} is in the schema but not in the message");
-        }
-    }
 
     /// Ticks of the small log, and ticks per chunk (a chunk of 0.01 s at dt = 0.001 s).
     const SMALL_TICKS: u64 = 40;
@@ -2365,8 +1882,11 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// Every channel's schema is a FileDescriptorSet that holds the message it names, and the
+    /// channel's messages decode as that message (the Foxglove ones as the SDK's types); a NaN
+    /// reads back as the NaN written.
     #[test]
-    fn every_message_conforms_to_its_schema_and_reads_back() {
+    fn every_message_reads_back_bit_for_bit_and_its_schema_names_a_message_of_its_descriptor_set() {
         let path = std::env::temp_dir().join(format!("kestrel-flight-log-unit-{}.mcap", std::process::id()));
         let mut log = FlightLog::create(&path, Source::Monitor).expect("created");
         let header = Header { tick: 1, sim_time: 0.001, generation: 1, publish_ns: 42, ..Header::default() };
@@ -2390,23 +1910,49 @@ mod tests {
         });
         log.finish().expect("finished");
         let record = read(&path).expect("reads back");
+        let bytes = std::fs::read(&path).expect("written");
         let _ = std::fs::remove_file(&path);
         assert_eq!(record.topics, TOPICS.map(String::from).to_vec());
-        assert!(record.truth[0].disturbance.x.0.is_nan(), "NaN travels as null and reads back as NaN");
+        assert!(record.truth[0].disturbance.x.is_nan(), "a NaN reads back as NaN");
+        assert_eq!(record.truth[0].disturbance_array()[1..], [1.0, 2.0, 3.0, 4.0, 5.0]);
         assert_eq!(record.truth[0].state.to_array(), [0.25; 12]);
+        assert_eq!(record.sensors[0].measured.to_array(), [0.5; 12]);
         assert_eq!(record.events[0].name, "kind 99", "an unknown kind is named by its number");
-        assert_eq!(record.ledger[0].latency_ns.0, [7; Stage::COUNT]);
-        let schemas = schemas();
-        let messages = [
-            serde_json::to_value(record.sensors[0]).unwrap(),
-            serde_json::to_value(record.truth[0]).unwrap(),
-            serde_json::to_value(record.estimate[0]).unwrap(),
-            serde_json::to_value(record.command[0]).unwrap(),
-            serde_json::to_value(record.ledger[0]).unwrap(),
-            serde_json::to_value(&record.events[0]).unwrap(),
-        ];
-        for ((name, schema), message) in schemas.iter().zip(&messages) {
-            conforms(message, schema, name);
+        assert_eq!(record.ledger[0].latency_ns.to_array(), [7; Stage::COUNT]);
+        assert_eq!(record.ledger[0].applied_generation, Some(1));
+        let summary = mcap::Summary::read(&bytes).expect("a summary").expect("one");
+        let mut topics_seen = BTreeSet::new();
+        for channel in summary.channels.values() {
+            let schema = channel.schema.as_ref().expect("a schema");
+            assert_eq!((schema.encoding.as_str(), channel.message_encoding.as_str()), ("protobuf", "protobuf"), "{}", channel.topic);
+            let set = prost_types::FileDescriptorSet::decode(&schema.data[..]).expect("a FileDescriptorSet");
+            let (package, message) = schema.name.rsplit_once('.').expect("a full name");
+            assert!(
+                set.file.iter().any(|f| f.package() == package && f.message_type.iter().any(|m| m.name() == message)),
+                "{}: the descriptor set holds {}",
+                channel.topic,
+                schema.name
+            );
+            topics_seen.insert(channel.topic.clone());
+        }
+        assert_eq!(topics_seen.len(), FIXED_CHANNELS, "every channel has its schema");
+        for message in mcap::MessageStream::new(&bytes).expect("a stream") {
+            let message = message.expect("a message");
+            let topic = message.channel.topic.as_str();
+            let data = &message.data[..];
+            match message.channel.schema.as_ref().expect("a schema").name.as_str() {
+                "foxglove.FrameTransform" => {
+                    let pose = FrameTransform::decode(data).expect("a FrameTransform");
+                    assert_eq!(pose.parent_frame_id, "world", "{topic}");
+                    if topic == POSE_TOPIC {
+                        assert_eq!(pose.translation.map(|t| t.z), Some(0.25));
+                    }
+                }
+                "foxglove.SceneUpdate" => panic!("no scene without a vehicle (set_vehicle)"),
+                // Bit for bit, the NaN too (a NaN is not equal to itself: compare the encodings).
+                "kestrel.Truth" => assert_eq!(pb::Truth::decode(data).expect("a Truth").encode_to_vec(), data),
+                _ => {}
+            }
         }
     }
 }

@@ -7,7 +7,7 @@
 //! - [`channels`]: the graph's channels; [`roles`]: the plant, observer and controller
 //!   processes, each a loop over its runtime endpoint; [`monitor`]: the monitor process.
 //! - [`replay`]: a flight re-run in process from its log.
-//! - [`flight_log`]: the MCAP flight log; [`trajectory`]: the per-tick CSV; [`version`]: the
+//! - [`flight_log`]: the MCAP flight log, of the protobuf [`messages`]; [`trajectory`]: the per-tick CSV; [`version`]: the
 //!   program that writes them.
 
 pub mod channels;
@@ -15,6 +15,7 @@ pub mod config;
 pub mod flight_log;
 pub mod inprocess;
 pub mod live;
+pub mod messages;
 pub mod metrics;
 pub mod monitor;
 pub mod replay;

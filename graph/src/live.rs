@@ -62,11 +62,12 @@ impl Live {
         Ok(Self { context, server: Some(server), channels: Vec::new() })
     }
 
-    /// Advertise the topic of flight-log channel `slot`, JSON messages of the JSON Schema `schema`.
-    pub fn add_channel(&mut self, slot: usize, topic: &str, schema_name: &str, schema: &[u8], throttled: bool) -> Result<(), LiveError> {
+    /// Advertise the topic of flight-log channel `slot`: protobuf messages of `schema` (the
+    /// log's own schema of the channel, a FileDescriptorSet), the bytes the log gets.
+    pub fn add_channel(&mut self, slot: usize, topic: &str, schema: &Schema, throttled: bool) -> Result<(), LiveError> {
         let channel = ChannelBuilder::new(topic)
-            .message_encoding("json")
-            .schema(Schema::new(schema_name, "jsonschema", schema.to_vec()))
+            .message_encoding(crate::messages::ENCODING)
+            .schema(schema.clone())
             .context(&self.context)
             .build_raw()
             .map_err(|e| LiveError::Channel { topic: topic.to_string(), message: e.to_string() })?;

@@ -25,8 +25,9 @@ use runtime::wire::Header;
 
 use crate::channels::Truth;
 use crate::config::Config;
-use crate::flight_log::{CommandJson, ControllerInfo, FlightRecord, LedgerJson, TruthJson};
+use crate::flight_log::{ControllerInfo, FlightRecord};
 use crate::inprocess::{build_observer, build_plant, Divergence, RunRules};
+use crate::messages as pb;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -85,7 +86,7 @@ pub struct Pattern {
     pub observer_steps: Vec<bool>,
     pub generations: Vec<Generation>,
     /// The logged commands, per generation (in `generations` order) and tick.
-    commands: Vec<Vec<Option<CommandJson>>>,
+    commands: Vec<Vec<Option<pb::Command>>>,
     /// Why the log does not let the whole flight replay, if it does not.
     pub short: Option<String>,
 }
@@ -96,7 +97,7 @@ impl Pattern {
     pub fn of(log: &FlightRecord, flight_ticks: Option<u64>) -> Result<Self, ReplayError> {
         let infos = ControllerInfo::all(log).map_err(ReplayError::Unreplayable)?;
         let logged_ticks = log.truth.iter().map(|t| t.header.tick + 1).max().unwrap_or(0);
-        let mut ledger: Vec<Option<&LedgerJson>> = vec![None; logged_ticks as usize];
+        let mut ledger: Vec<Option<&pb::DeadlineLedger>> = vec![None; logged_ticks as usize];
         for row in &log.ledger {
             if let Some(slot) = ledger.get_mut(row.tick as usize) {
                 *slot = Some(row);
@@ -179,7 +180,7 @@ impl Pattern {
     }
 
     /// The logged command of `generation` at `tick`.
-    pub fn command(&self, tick: u64, generation: u64) -> Option<&CommandJson> {
+    pub fn command(&self, tick: u64, generation: u64) -> Option<&pb::Command> {
         let g = self.generations.iter().position(|g| g.generation == generation)?;
         self.commands[g].get(tick as usize)?.as_ref()
     }
@@ -212,7 +213,7 @@ pub struct ReplayOutcome {
     /// Ticks replayed.
     pub ticks: u64,
     /// Every replayed truth sample, as the log writes it.
-    pub truth: Vec<TruthJson>,
+    pub truth: Vec<pb::Truth>,
     pub truth_digest: Digest,
     pub command_digest: Digest,
     /// A counterfactual diverged (docs/model.md §14) before the pattern ended.
@@ -238,13 +239,10 @@ fn command_values(thrusts: &[f64; 4], filter_state: &[f64; 4]) -> [f64; 8] {
     v
 }
 
-/// The logged command of `json` as the wire carries it.
-pub fn command_message(json: &CommandJson) -> CommandMessage {
-    let f = &json.filter_state;
-    CommandMessage::from_command(
-        &json.to_command(),
-        &controller::SharedState::from_array(&[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]),
-    )
+/// The logged command as the wire carries it.
+pub fn command_message(logged: &pb::Command) -> CommandMessage {
+    let f = &logged.filter_state;
+    CommandMessage::from_command(&logged.to_command(), &controller::SharedState::from_array(&f.to_array()))
 }
 
 /// The controller of each generation: its law (or the substitute), or None for one whose
@@ -302,7 +300,7 @@ pub fn replay(
         }
         let sample = plant.sample().map_err(crate::RunError::from)?;
         let header = Header { tick, sim_time: sample.time, ..Header::default() };
-        truth.push(TruthJson::of(&header, &Truth::of(&sample)));
+        truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
         let sensors = Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts, applied_filter_state };
         let stepped = pattern.observer_steps[tick as usize];
         if stepped {
@@ -330,8 +328,7 @@ pub fn replay(
                     let poisoned = !logged.thrusts.to_array().iter().all(|t| t.is_finite());
                     if substitute.is_none() && !poisoned {
                         let f = &logged.filter_state;
-                        let logged_values =
-                            command_values(&logged.thrusts.to_array(), &[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]);
+                        let logged_values = command_values(&logged.thrusts.to_array(), &f.to_array());
                         if let Some(how) = differing(&THRUSTS, &logged_values, &command_values(&message.thrusts, &message.filter_state)) {
                             differs(tick, format!("the command of generation {} ({}): {how}", g.generation, g.program));
                         }
@@ -431,7 +428,7 @@ pub fn against_applied(pattern: &Pattern, mut commands: impl FnMut(u64, u64) -> 
 /// logged sensors and estimates (no plant), and set its commands against the commands the
 /// plant applied on time.
 pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute) -> Result<OpenLoop, ReplayError> {
-    let sensors: HashMap<u64, &crate::flight_log::SensorsJson> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
+    let sensors: HashMap<u64, &pb::Sensors> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
     let estimates: HashMap<u64, [f64; 4]> = log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
     let mut controllers = controllers(pattern, Some(substitute));
     let mut computed: HashMap<(u64, u64), [f64; 4]> = HashMap::with_capacity(pattern.ticks as usize);
@@ -441,7 +438,7 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
         };
         let measured = plant::State::from_array(&s.measured.to_array());
         let f = &s.applied_filter_state;
-        let applied_state = controller::SharedState::from_array(&[f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0]);
+        let applied_state = controller::SharedState::from_array(&f.to_array());
         for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
             if pattern.command(tick, g.generation).is_none() {
                 continue;
@@ -456,7 +453,7 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
             if g.follows_at(tick) && tick > 0 {
                 controller.set_shared_state(&applied_state);
             }
-            computed.insert((tick, g.generation), controller.step(s.header.sim_time.0, &measured, estimate).thrusts);
+            computed.insert((tick, g.generation), controller.step(s.header.sim_time, &measured, estimate).thrusts);
         }
     }
     Ok(against_applied(pattern, |tick, generation| computed.get(&(tick, generation)).copied()))

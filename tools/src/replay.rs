@@ -17,7 +17,7 @@ use anyhow::{anyhow, Context};
 use clap::Args;
 use controller::wire::Estimate;
 use controller::LawKind;
-use graph::flight_log::{ControllerInfo, EventJson, FinishedTick, FlightInfo, FlightLog, FlightRecord, Source, FLIGHT_METADATA};
+use graph::flight_log::{ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightRecord, Source, FLIGHT_METADATA};
 use graph::replay::{Applied, Pattern, ReplayOutcome, Substitute};
 use graph::Config;
 use runtime::ledger::Stage;
@@ -312,7 +312,7 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
         log.metadata(&graph::flight_log::controller_metadata(g.generation), info.to_entries());
     }
     let rows: std::collections::HashMap<u64, bool> = flight.log.ledger.iter().map(|r| (r.tick, r.platform_miss)).collect();
-    let mut events: Vec<&EventJson> = flight.log.events.iter().collect();
+    let mut events: Vec<&graph::messages::Event> = flight.log.events.iter().collect();
     events.sort_by_key(|e| e.tick);
     let mut next_event = 0;
     let mut any_applied = false;

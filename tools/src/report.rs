@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::Args;
-use graph::flight_log::{self, CommandJson, FlightRecord, Partial, TruthJson};
+use graph::flight_log::{self, FlightRecord, Partial};
+use graph::messages as pb;
 use graph::metrics::{TrackedErrors, TrackingMetrics, TRACKED};
 use hdrhistogram::Histogram;
 use plant::{Digest, State, TruthRecord};
@@ -232,9 +233,9 @@ impl Run {
 /// command scored at tick k is the applied generation's command[k], or on a miss the command
 /// applied before (the plant held it).
 pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
-    let truth: HashMap<u64, &TruthJson> = flight.truth.iter().map(|t| (t.header.tick, t)).collect();
+    let truth: HashMap<u64, &pb::Truth> = flight.truth.iter().map(|t| (t.header.tick, t)).collect();
     let estimate: HashMap<u64, [f64; 4]> = flight.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
-    let commands: HashMap<(u64, u64), &CommandJson> = flight.command.iter().map(|c| ((c.header.tick, c.header.generation), c)).collect();
+    let commands: HashMap<(u64, u64), &pb::Command> = flight.command.iter().map(|c| ((c.header.tick, c.header.generation), c)).collect();
     let mut tracking = TrackingMetrics::default();
     let mut histograms: Vec<Histogram<u64>> = Stage::ALL.iter().map(|_| histogram()).collect();
     let mut miss_ticks = Vec::new();
@@ -243,7 +244,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
     let mut applied: Option<controller::Command> = None;
     for row in &flight.ledger {
         let k = row.tick;
-        for (h, value) in histograms.iter_mut().zip(row.latency_ns.0) {
+        for (h, value) in histograms.iter_mut().zip(row.latency_ns.to_array()) {
             if value != 0 {
                 h.saturating_record(value);
             }
@@ -272,7 +273,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
         });
         let d = truth.disturbance_array();
         series.push(PlotPoint {
-            t: truth.header.sim_time.0,
+            t: truth.header.sim_time,
             reference: [command.position_reference[2], command.attitude_reference[0], command.attitude_reference[1], command.yaw_reference],
             actual: [state.position.z, state.attitude.x, state.attitude.y, state.attitude.z],
             position: [state.position.x, state.position.y, state.position.z],
@@ -286,14 +287,14 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
     for t in &flight.truth {
         digest.record_truth(&TruthRecord {
             tick: t.header.tick,
-            time: t.header.sim_time.0,
+            time: t.header.sim_time,
             state: t.state.to_array(),
             disturbance: t.disturbance_array(),
-            ground_effect: t.ground_effect.0,
+            ground_effect: t.ground_effect,
             on_ground: t.on_ground,
         });
     }
-    let dt = flight.truth.iter().find(|t| t.header.tick > 0).map_or(0.001, |t| t.header.sim_time.0 / t.header.tick as f64);
+    let dt = flight.truth.iter().find(|t| t.header.tick > 0).map_or(0.001, |t| t.header.sim_time / t.header.tick as f64);
     Rebuilt {
         ticks: flight.ledger.len() as u64,
         tracking,
@@ -360,7 +361,7 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
             .collect();
         let mut generations: Vec<crate::plots::GenerationCommands> = Vec::new();
         for c in run.flight.command.iter().filter(|c| c.header.tick >= from && c.header.tick <= to) {
-            let point = (c.header.sim_time.0, c.thrusts.to_array());
+            let point = (c.header.sim_time, c.thrusts.to_array());
             match generations.iter_mut().find(|(g, _)| *g == c.header.generation) {
                 Some((_, points)) => points.push(point),
                 None => generations.push((c.header.generation, vec![point])),
@@ -370,9 +371,9 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
         let file = format!("event-{}-{}.png", event.tick, event.kind);
         let caption = format!(
             "tick {} ({:.3} s): {} (generation {}), ±{EVENT_WINDOW} ticks",
-            event.tick, event.sim_time.0, event.name, event.generation
+            event.tick, event.sim_time, event.name, event.generation
         );
-        crate::plots::event_window(&dir.join(&file), &format!("{title}: {caption}"), event.sim_time.0, &generations, &window)?;
+        crate::plots::event_window(&dir.join(&file), &format!("{title}: {caption}"), event.sim_time, &generations, &window)?;
         files.push((file, caption));
     }
     Ok(files)
@@ -397,11 +398,11 @@ fn events_table(run: &Run) -> Table {
     for e in &run.flight.events {
         table.row(vec![
             format!("tick {}", e.tick),
-            format!("{:.3}", e.sim_time.0),
+            format!("{:.3}", e.sim_time),
             e.kind.to_string(),
             e.name.clone(),
             e.generation.to_string(),
-            format!("{:.4}", e.value.0),
+            format!("{:.4}", e.value),
             e.count.to_string(),
         ]);
     }
@@ -605,12 +606,12 @@ fn report(dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
 }
 
 /// The first tick at which two truth streams differ, and how; None when they are equal.
-pub fn first_difference(a: &[TruthJson], b: &[TruthJson]) -> Option<(u64, String)> {
-    let bits = |t: &TruthJson| {
-        let mut v = vec![t.header.sim_time.0.to_bits()];
+pub fn first_difference(a: &[pb::Truth], b: &[pb::Truth]) -> Option<(u64, String)> {
+    let bits = |t: &pb::Truth| {
+        let mut v = vec![t.header.sim_time.to_bits()];
         v.extend(t.state.to_array().map(f64::to_bits));
         v.extend(t.disturbance_array().map(f64::to_bits));
-        v.push(t.ground_effect.0.to_bits());
+        v.push(t.ground_effect.to_bits());
         v.push(u64::from(t.on_ground));
         v
     };
@@ -635,7 +636,7 @@ pub fn first_difference(a: &[TruthJson], b: &[TruthJson]) -> Option<(u64, String
                     names[i],
                     f64::from_bits(va[i]),
                     f64::from_bits(vb[i]),
-                    ta.header.sim_time.0
+                    ta.header.sim_time
                 ),
             ));
         }

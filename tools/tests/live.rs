@@ -1,6 +1,7 @@
 //! `kestrel fly --live`: during a realtime flight, a WebSocket client of the Foxglove protocol
 //! (`foxglove.sdk.v1`) gets the server's info and the flight log's channels, subscribes, and
-//! decodes the pose and truth messages as they come, throttled to 50 Hz of simulated time; the
+//! decodes the pose and truth messages (protobuf, the SDK's `foxglove.FrameTransform` and
+//! Kestrel's `kestrel.Truth`) as they come, throttled to 50 Hz of simulated time; the
 //! flight completes as it would without it. A taken or malformed address is refused before
 //! anything starts.
 
@@ -9,6 +10,9 @@ use std::net::TcpListener;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use foxglove::messages::FrameTransform;
+use graph::messages::Truth;
+use prost::Message as _;
 use serde_json::{json, Value};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::Message;
@@ -80,8 +84,10 @@ fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
     let channel = |topic: &str| channels.iter().find(|c| c["topic"] == topic).expect("advertised").clone();
     let (pose, truth) = (channel("/vehicle/pose"), channel("/truth"));
     assert_eq!(pose["schemaName"], "foxglove.FrameTransform");
-    assert_eq!(pose["encoding"], "json");
-    assert_eq!(pose["schemaEncoding"], "jsonschema");
+    for channel in [&pose, &truth] {
+        assert_eq!(channel["encoding"], "protobuf", "{channel}");
+        assert_eq!(channel["schemaEncoding"], "protobuf", "{channel}");
+    }
     assert_eq!(truth["schemaName"], "kestrel.Truth");
     let subscribe = json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": pose["id"]}, {"id": 2, "channelId": truth["id"]}]});
     socket.send(Message::text(subscribe.to_string())).expect("subscribe");
@@ -92,14 +98,18 @@ fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
         assert_eq!(data[0], 1, "a message data frame");
         let subscription = u32::from_le_bytes(data[1..5].try_into().unwrap());
         let log_time = u64::from_le_bytes(data[5..13].try_into().unwrap());
-        let payload: Value = serde_json::from_slice(&data[13..]).expect("a JSON payload");
+        let payload = &data[13..];
         match subscription {
             1 => {
-                assert_eq!(payload["parent_frame_id"], "world");
-                assert_eq!(payload["child_frame_id"], "body");
-                assert!(payload["translation"]["z"].as_f64().is_some_and(|z| z > 1.0), "{payload}");
+                let pose = FrameTransform::decode(payload).expect("a foxglove.FrameTransform");
+                assert_eq!(pose.parent_frame_id, "world");
+                assert_eq!(pose.child_frame_id, "body");
+                assert!(pose.translation.is_some_and(|t| t.z > 1.0), "{pose:?}");
             }
-            2 => assert!(payload["header"]["tick"].as_u64().is_some(), "{payload}"),
+            2 => {
+                let truth = Truth::decode(payload).expect("a kestrel.Truth");
+                assert_eq!(truth.header.sim_time, truth.header.tick as f64 * 0.001, "{truth:?}");
+            }
             other => panic!("a message of subscription {other}"),
         }
         times[subscription as usize - 1].push(log_time);

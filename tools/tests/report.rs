@@ -15,6 +15,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
+use graph::messages as pb;
+use prost::Message as _;
 use serde_json::Value;
 
 const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -79,8 +81,8 @@ fn csv(path: &Path) -> (BTreeMap<String, usize>, Vec<Vec<String>>) {
     (header, lines.map(|l| l.split(',').map(String::from).collect()).collect())
 }
 
-/// Per topic, its messages as (log time, publish time, decoded JSON).
-type Messages = BTreeMap<String, Vec<(u64, u64, Value)>>;
+/// Per topic, its messages as (log time, publish time, protobuf bytes).
+type Messages = BTreeMap<String, Vec<(u64, u64, Vec<u8>)>>;
 
 /// The channels and the messages of each topic, as the `mcap` crate's reader yields them.
 fn read_with_mcap(path: &Path) -> (Vec<String>, Messages) {
@@ -90,40 +92,40 @@ fn read_with_mcap(path: &Path) -> (Vec<String>, Messages) {
     channels.sort();
     for channel in summary.channels.values() {
         let schema = channel.schema.as_ref().expect("every channel has a schema");
-        assert_eq!(schema.encoding, "jsonschema", "{}: a schema generic tools decode", channel.topic);
-        assert_eq!(channel.message_encoding, "json", "{}", channel.topic);
-        let parsed: Value = serde_json::from_slice(&schema.data).expect("the schema is JSON");
-        assert_eq!(parsed["type"], "object");
+        assert_eq!(schema.encoding, "protobuf", "{}: a schema generic tools decode", channel.topic);
+        assert_eq!(channel.message_encoding, "protobuf", "{}", channel.topic);
+        let set = prost_types::FileDescriptorSet::decode(&schema.data[..]).expect("the schema is a FileDescriptorSet");
+        assert!(set.file.iter().any(|f| schema.name.starts_with(&format!("{}.", f.package()))), "{}: {}", channel.topic, schema.name);
     }
     let mut messages = Messages::new();
     for message in mcap::MessageStream::new(&bytes).expect("a stream") {
         let message = message.expect("every message reads");
-        let value: Value = serde_json::from_slice(&message.data).expect("a JSON message");
-        messages.entry(message.channel.topic.clone()).or_default().push((message.log_time, message.publish_time, value));
+        messages.entry(message.channel.topic.clone()).or_default().push((message.log_time, message.publish_time, message.data.to_vec()));
     }
     (channels, messages)
 }
 
 /// The truth columns of the CSV against the truth messages, bit for bit.
-fn assert_truth_equals_csv(messages: &[(u64, u64, Value)], csv_path: &Path) {
+fn assert_truth_equals_csv(messages: &[(u64, u64, Vec<u8>)], csv_path: &Path) {
     let (columns, rows) = csv(csv_path);
     assert_eq!(messages.len(), rows.len(), "a truth message per CSV row");
     let state = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot"];
     let disturbance = [("d_x", "x"), ("d_y", "y"), ("d_z", "z"), ("d_phi", "phi"), ("d_theta", "theta"), ("d_psi", "psi")];
-    for ((log_time, publish_time, truth), row) in messages.iter().zip(&rows) {
+    for ((log_time, publish_time, data), row) in messages.iter().zip(&rows) {
+        let truth = pb::Truth::decode(&data[..]).expect("a kestrel.Truth");
         let cell = |name: &str| row[columns[name]].parse::<f64>().expect("a number").to_bits();
-        let bits = |v: &Value| v.as_f64().expect("a number").to_bits();
-        let time = truth["header"]["sim_time"].as_f64().expect("sim_time");
-        assert_eq!(time.to_bits(), cell("t"), "tick {}", truth["header"]["tick"]);
+        let tick = truth.header.tick;
+        let time = truth.header.sim_time;
+        assert_eq!(time.to_bits(), cell("t"), "tick {tick}");
         assert_eq!(*log_time, (time * 1e9).round() as u64, "log time is the simulated time");
-        assert_eq!(Some(*publish_time), truth["header"]["publish_ns"].as_u64(), "publish time is the monotonic stamp");
-        for name in state {
-            assert_eq!(bits(&truth["state"][name]), cell(name), "tick {} state {name}", truth["header"]["tick"]);
+        assert_eq!(*publish_time, truth.header.publish_ns, "publish time is the monotonic stamp");
+        for (name, value) in state.iter().zip(truth.state.to_array()) {
+            assert_eq!(value.to_bits(), cell(name), "tick {tick} state {name}");
         }
-        for (column, name) in disturbance {
-            assert_eq!(bits(&truth["disturbance"][name]), cell(column), "tick {} disturbance {name}", truth["header"]["tick"]);
+        for ((column, name), value) in disturbance.iter().zip(truth.disturbance_array()) {
+            assert_eq!(value.to_bits(), cell(column), "tick {tick} disturbance {name}");
         }
-        assert_eq!(bits(&truth["ground_effect"]), cell("ground_effect"));
+        assert_eq!(truth.ground_effect.to_bits(), cell("ground_effect"));
     }
 }
 
@@ -145,18 +147,26 @@ fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_t
     for topic in &TOPICS[..5] {
         let of = &messages[*topic];
         assert_eq!(of.len() as u64, ticks, "{topic}: a message per tick");
-        let field = if *topic == "/deadline_ledger" { "tick" } else { "header" };
-        let tick_of = |v: &Value| if field == "tick" { v["tick"].as_u64() } else { v["header"]["tick"].as_u64() };
-        assert!(of.iter().enumerate().all(|(k, (_, _, v))| tick_of(v) == Some(k as u64)), "{topic}: in tick order, none missing");
+        let tick_of = |data: &[u8]| match *topic {
+            "/sensors" => pb::Sensors::decode(data).map(|m| m.header.tick),
+            "/truth" => pb::Truth::decode(data).map(|m| m.header.tick),
+            "/estimate" => pb::Estimate::decode(data).map(|m| m.header.tick),
+            "/command" => pb::Command::decode(data).map(|m| m.header.tick),
+            _ => pb::DeadlineLedger::decode(data).map(|m| m.tick),
+        };
+        assert!(
+            of.iter().enumerate().all(|(k, (_, _, data))| tick_of(data).ok() == Some(k as u64)),
+            "{topic}: in tick order, none missing"
+        );
     }
     assert!(!messages.contains_key("/events"), "no swap, no event");
     assert_truth_equals_csv(&messages["/truth"], &run.join("trajectory.csv"));
-    let ledger = &messages["/deadline_ledger"];
-    assert!(ledger.iter().all(|(_, _, row)| row["missed"] == false && row["applied_generation"] == 1), "lockstep: no miss, generation 1");
-    assert!(
-        ledger.iter().all(|(_, _, row)| row["latency_ns"]["end_to_end"].as_u64().is_some_and(|v| v > 0)),
-        "end to end measured every tick"
-    );
+    let ledger: Vec<pb::DeadlineLedger> = messages["/deadline_ledger"]
+        .iter()
+        .map(|(_, _, data)| pb::DeadlineLedger::decode(&data[..]).expect("a kestrel.DeadlineLedger"))
+        .collect();
+    assert!(ledger.iter().all(|row| !row.missed && row.applied_generation == Some(1)), "lockstep: no miss, generation 1");
+    assert!(ledger.iter().all(|row| row.latency_ns.end_to_end.is_some_and(|v| v > 0)), "end to end measured every tick");
 
     // `kestrel sim --flight-log`: the same four channels from the in-process loop.
     let (mcap_path, csv_path) = (dir.join("sim.mcap"), dir.join("sim.csv"));

@@ -66,9 +66,8 @@ impl Played {
     fn read(play: &Play) -> Result<Self, RoleProcessError> {
         let log = crate::flight_log::read(&play.log).map_err(|e| RoleProcessError::Flag(format!("--play: {e}")))?;
         let mut ticks = Vec::with_capacity(play.ticks as usize);
-        let truth: std::collections::HashMap<u64, &crate::flight_log::TruthJson> = log.truth.iter().map(|t| (t.header.tick, t)).collect();
-        let sensors: std::collections::HashMap<u64, &crate::flight_log::SensorsJson> =
-            log.sensors.iter().map(|s| (s.header.tick, s)).collect();
+        let truth: std::collections::HashMap<u64, &crate::messages::Truth> = log.truth.iter().map(|t| (t.header.tick, t)).collect();
+        let sensors: std::collections::HashMap<u64, &crate::messages::Sensors> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
         for k in 0..play.ticks {
             let (Some(t), Some(s)) = (truth.get(&k), sensors.get(&k)) else {
                 return Err(RoleProcessError::Flag(format!("--play: {} lacks the truth or the sensors of tick {k}", play.log.display())));
@@ -77,15 +76,15 @@ impl Played {
             let logged_truth = Truth {
                 state: t.state.to_array(),
                 disturbance: t.disturbance_array(),
-                ground_effect: t.ground_effect.0,
+                ground_effect: t.ground_effect,
                 on_ground: u64::from(t.on_ground),
             };
             let logged_sensors = Sensors {
                 measured: s.measured.to_array(),
                 applied_thrusts: s.applied_thrusts.to_array(),
-                applied_filter_state: [f.roll.0, f.roll_rate.0, f.pitch.0, f.pitch_rate.0],
+                applied_filter_state: f.to_array(),
             };
-            ticks.push((logged_truth, logged_sensors, t.header.sim_time.0));
+            ticks.push((logged_truth, logged_sensors, t.header.sim_time));
         }
         Ok(Played { ticks, truth_digest: plant::Digest::new(), command_digest: plant::Digest::new() })
     }

@@ -210,7 +210,7 @@ pub fn sigkill(pid: u32) {
 
 /// Whether a logged command reached its deadline: published by the plant's budget after its
 /// tick's scheduled wake, for a flight with the default config's rate.
-pub fn on_time(header: &graph::flight_log::HeaderJson) -> bool {
+pub fn on_time(header: &graph::messages::Header) -> bool {
     let period_ns = (Config::default().plant.dt * 1e9).round() as u64;
     header.publish_ns <= header.scheduled_ns + runtime::pipeline::budget_ns(period_ns)
 }
