@@ -104,19 +104,19 @@ fn main() {
         }
     };
     for s in &log.sensors {
-        put(s.header.tick, 0, s.header.sim_time, Typed::Sensors(s.clone()));
+        put(s.header.tick, 0, s.header.sim_time, Typed::Sensors(*s));
     }
     for t in &log.truth {
-        put(t.header.tick, 1, t.header.sim_time, Typed::Truth(t.clone()));
+        put(t.header.tick, 1, t.header.sim_time, Typed::Truth(*t));
     }
     for e in &log.estimate {
-        put(e.header.tick, 2, e.header.sim_time, Typed::Estimate(e.clone()));
+        put(e.header.tick, 2, e.header.sim_time, Typed::Estimate(*e));
     }
     for c in &log.command {
-        put(c.header.tick, 3, c.header.sim_time, Typed::Command(c.clone()));
+        put(c.header.tick, 3, c.header.sim_time, Typed::Command(*c));
     }
     for l in &log.ledger {
-        put(l.tick, 4, l.sim_time, Typed::Ledger(l.clone()));
+        put(l.tick, 4, l.sim_time, Typed::Ledger(*l));
     }
     let ticks_per_chunk = 1000;
     let (mut write, mut read) = (vec![], vec![]);
