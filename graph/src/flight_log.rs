@@ -1843,6 +1843,30 @@ mod tests {
         assert!(parse(Path::new("appended.mcap"), &appended).is_err(), "one byte after the closing magic is refused");
     }
 
+    /// A log of an earlier Kestrel (JSON messages of JSON Schemas) is refused, naming the
+    /// channel's encoding, not read as damaged protobuf.
+    #[test]
+    fn a_json_log_of_an_earlier_kestrel_is_refused_naming_its_encoding() {
+        let mut writer = mcap::WriteOptions::new()
+            .profile("")
+            .compression(Some(mcap::Compression::Zstd))
+            .create(std::io::Cursor::new(Vec::new()))
+            .expect("a writer");
+        let schema = writer.add_schema("kestrel.Truth", "jsonschema", b"{}").expect("a schema");
+        let channel = writer.add_channel(schema, "/truth", "json", &BTreeMap::new()).expect("a channel");
+        let header = MessageHeader { channel_id: channel, sequence: 0, log_time: 0, publish_time: 0 };
+        writer.write_to_known_channel(&header, br#"{"header": {"tick": 0}}"#).expect("a message");
+        writer.finish().expect("finished");
+        let bytes = writer.into_inner().into_inner();
+        match parse(Path::new("old.mcap"), &bytes) {
+            Err(FlightLogError::Damaged { path, problem, .. }) => {
+                assert_eq!(path, "old.mcap");
+                assert!(problem.contains("message encoding \"json\"") && problem.contains("earlier Kestrel"), "{problem}");
+            }
+            other => panic!("a JSON log: {other:?}"),
+        }
+    }
+
     /// A FIFO is refused without blocking (nobody writes into it), a device without being read,
     /// each named by its path.
     #[test]
