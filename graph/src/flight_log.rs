@@ -352,6 +352,10 @@ pub struct LedgerJson {
     pub missed: bool,
     /// That miss was a platform miss (the plant woke after the budget).
     pub platform_miss: bool,
+    /// That miss was the host's: the chain less the host noise met the budget (logs written
+    /// before host noise was measured have none).
+    #[serde(default)]
+    pub host_miss: bool,
     /// The generation of command[k] as applied; null on a miss (the held command was applied).
     pub applied_generation: Option<u64>,
     /// The tick counts in the docs/model.md §16 tracking figures (a command was applied, not on the ground).
@@ -761,6 +765,7 @@ pub fn schemas() -> [(&'static str, Value); 6] {
                     ("sim_time", number()),
                     ("missed", boolean()),
                     ("platform_miss", boolean()),
+                    ("host_miss", boolean()),
                     ("applied_generation", json!({"type": ["integer", "null"], "minimum": 0})),
                     ("tracked", boolean()),
                     ("saturated", boolean()),
@@ -795,6 +800,7 @@ pub struct FinishedTick<'a> {
     pub sim_time: Option<f64>,
     pub missed: bool,
     pub platform_miss: bool,
+    pub host_miss: bool,
     pub applied_generation: Option<u64>,
     pub tracked: bool,
     pub saturated: bool,
@@ -1208,6 +1214,7 @@ impl FlightLog {
             sim_time: Num(sim_time),
             missed: tick.missed,
             platform_miss: tick.platform_miss,
+            host_miss: tick.host_miss,
             applied_generation: tick.applied_generation,
             tracked: tick.tracked,
             saturated: tick.saturated,
@@ -2128,6 +2135,8 @@ mod tests {
                 sim_time: Some(header.sim_time),
                 missed: tick == 5,
                 platform_miss: false,
+            host_miss: false,
+                host_miss: false,
                 applied_generation: Some(1),
                 tracked: true,
                 saturated: false,
@@ -2383,6 +2392,7 @@ mod tests {
             sim_time: Some(header.sim_time),
             missed: false,
             platform_miss: false,
+            host_miss: false,
             applied_generation: Some(1),
             tracked: true,
             saturated: false,

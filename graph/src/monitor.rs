@@ -15,9 +15,12 @@ use controller::Command;
 use plant::{Digest, State};
 use runtime::channel::{IpcError, Namespace, Node, Receiver};
 use runtime::fault::{Fault, FaultAction, FaultSchedule};
+use runtime::host_noise::{host_time, Gap, HostTime, NoiseProbe};
 use runtime::ledger::{Ledger, LedgerSummary, Stage};
-use runtime::pipeline::FIRST_GENERATION;
+use runtime::pipeline::{budget_ns, FIRST_GENERATION};
+use runtime::placement::RolePlacement;
 use runtime::protocol::{AckKind, ControlAck, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
+use runtime::clock::Mode;
 use runtime::role::{say_ready, say_status, RoleArgs};
 use runtime::wire::{Flag, Header};
 use serde::{Deserialize, Serialize};
@@ -36,6 +39,11 @@ const RING: usize = 4096;
 const GRACE: u64 = 50;
 /// How often the monitor drains the channels.
 const POLL: Duration = Duration::from_millis(1);
+/// How long a finished tick waits for the host-noise probe to wake after it (a probe starved
+/// that long by the pipeline is itself the news: the tick is finished with what it saw).
+const PROBE_PATIENCE_NS: u64 = 20_000_000;
+/// Unexplained runtime misses the report lists one by one (the count has them all).
+const UNEXPLAINED_LISTED: usize = 1000;
 
 /// Samples the monitor never received, per channel.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -66,10 +74,20 @@ pub struct MonitorReport {
     pub ledger: LedgerSummary,
     /// Ticks whose command missed its deadline.
     pub misses: u64,
-    /// Of them, those whose plant woke after the budget.
+    /// Of them, those whose plant woke after the budget (docs/architecture.md §5).
     pub platform_misses: u64,
-    /// The others.
+    /// Those the host explains: the chain, less the time the host held the plant's core,
+    /// would have met the deadline ([`runtime::host_noise`]).
+    #[serde(default)]
+    pub host_misses: u64,
+    /// The others: the graph's own (unexplained).
     pub runtime_misses: u64,
+    /// The first unexplained runtime misses, with the tick's per-hop breakdown.
+    #[serde(default)]
+    pub unexplained: Vec<UnexplainedMiss>,
+    /// Whether host noise was measured, and how.
+    #[serde(default)]
+    pub host_noise: HostNoiseFacts,
     /// Ticks of every miss, in order.
     pub miss_ticks: Vec<u64>,
     /// Samples never received.
@@ -99,12 +117,47 @@ pub struct MonitorReport {
     pub pid: u32,
 }
 
+/// A runtime miss that neither a late plant nor the host explains: the tick and what each hop
+/// and stage of its chain took, ns (0: not stamped — the message never came).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct UnexplainedMiss {
+    pub tick: u64,
+    /// The plant's wake-up lateness.
+    pub plant_wake_lateness_ns: u64,
+    pub stage_plant_ns: u64,
+    pub hop_plant_to_observer_ns: u64,
+    pub stage_observer_ns: u64,
+    pub hop_observer_to_controller_ns: u64,
+    pub stage_controller_ns: u64,
+    /// The scheduled wake-up to the active command's publish (0: never published).
+    pub command_published_after_ns: u64,
+    /// The host noise within the chain.
+    pub host_noise_ns: u64,
+}
+
+/// Whether the monitor measured host noise on the plant's core ([`runtime::host_noise`]).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct HostNoiseFacts {
+    /// The probe ran for the whole flight.
+    pub measured: bool,
+    /// Why not, when it did not.
+    pub why_not: Option<String>,
+    /// Its core and priority, as `--placement`/`--priority` name them.
+    pub placement: Option<String>,
+    /// Its period, ns.
+    pub period_ns: u64,
+    /// Gaps it lost to a full queue (the measure is short of them).
+    pub lost_gaps: u64,
+}
+
 /// The live view's figures.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Status {
     pub tick: u64,
     pub misses: u64,
     pub platform_misses: u64,
+    #[serde(default)]
+    pub host_misses: u64,
     pub runtime_misses: u64,
     pub end_to_end_p99_ns: u64,
     pub position_error: f64,
@@ -152,7 +205,18 @@ struct Monitor {
     command_digest: Digest,
     misses: u64,
     platform_misses: u64,
+    host_misses: u64,
+    unexplained: Vec<UnexplainedMiss>,
     miss_ticks: Vec<u64>,
+    /// The host-noise probe on the plant's core, where it runs, and the gaps it handed over
+    /// that later ticks may still need.
+    probe: Option<NoiseProbe>,
+    gaps: Vec<Gap>,
+    host_noise: HostNoiseFacts,
+    /// The budget B of a tick (docs/architecture.md §5).
+    budget_ns: u64,
+    /// The window of the last finished tick's chain ([`Monitor::chain_window`]).
+    previous_chain: (u64, u64),
     dropped: Dropped,
     position_error: f64,
     trajectory: Option<csv::Writer<File>>,
@@ -295,6 +359,9 @@ impl Monitor {
             if !complete && self.stop.is_none() && self.latest_sensors_tick < k + GRACE {
                 return;
             }
+            if slot.tick == k && self.stop.is_none() && self.waits_for_probe(&slot) {
+                return;
+            }
             self.finish(k, if slot.tick == k { slot } else { Slot { tick: k, ..Slot::default() } }, &next_header, &applied);
             self.next_to_finish += 1;
         }
@@ -340,9 +407,6 @@ impl Monitor {
         if missed {
             self.misses += 1;
             self.miss_ticks.push(k);
-            if next.has(Flag::PlatformMissPrevious) {
-                self.platform_misses += 1;
-            }
         }
         self.command_digest.record_command(k, applied);
         let ledger = &mut self.ledger;
@@ -368,6 +432,17 @@ impl Monitor {
             }
         }
         ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
+        let window = self.chain_window(&slot);
+        let host_noise = window.and_then(|w| self.host_noise_in(w));
+        if let Some(time) = host_noise {
+            self.ledger.record_duration(Stage::HostNoise, time.seen_ns);
+        }
+        let host_miss = missed
+            && !next.has(Flag::PlatformMissPrevious)
+            && window.zip(host_noise).is_some_and(|(w, noise)| self.explained_by_host(&slot, w, noise));
+        if missed {
+            self.classify_miss(k, &slot, next.has(Flag::PlatformMissPrevious), host_miss, host_noise);
+        }
         // On a miss the plant held command[k-1]: its references are what was tracked.
         let applied_command = if missed { self.last_applied_command } else { slot.command.map(|(_, c)| c) };
         self.last_applied_command = applied_command.or(self.last_applied_command);
@@ -423,6 +498,7 @@ impl Monitor {
                 sim_time: slot.truth.map(|(h, _)| h.sim_time).or(slot.sensors.map(|(h, _)| h.sim_time)),
                 missed,
                 platform_miss: next.has(Flag::PlatformMissPrevious),
+                host_miss,
                 applied_generation: if missed { None } else { slot.command.map(|(h, _)| h.generation) },
                 tracked,
                 saturated: applied_command.is_some_and(|c| c.saturated != 0),
@@ -457,12 +533,114 @@ impl Monitor {
         }
     }
 
+    /// The end of tick `slot`'s chain: the active command's publish, or the deadline when it
+    /// never came.
+    fn chain_end(&self, slot: &Slot) -> Option<(u64, u64)> {
+        let (sensors, _) = slot.sensors?;
+        let deadline = sensors.scheduled_ns + self.budget_ns;
+        Some((sensors.scheduled_ns, slot.command.map_or(deadline, |(h, _)| h.publish_ns.max(sensors.scheduled_ns))))
+    }
+
+    /// Whether tick `slot` must wait for the probe: the probe has not yet woken after the
+    /// tick's chain, and it is not long overdue.
+    fn waits_for_probe(&self, slot: &Slot) -> bool {
+        let (Some(probe), Some((_, end))) = (&self.probe, self.chain_end(slot)) else { return false };
+        probe.seen_until() < end && runtime::clock::monotonic_ns() < end + PROBE_PATIENCE_NS
+    }
+
+    /// Tick `slot`'s chain as the host noise is measured over (docs/architecture.md §5): from
+    /// its scheduled wake-up — or, when the previous tick's chain was still running then, from
+    /// where that one's began (the roles take ticks in order, so a tick queued behind a late
+    /// one is late for the same cause) — to the active command's publish, or its deadline.
+    fn chain_window(&mut self, slot: &Slot) -> Option<(u64, u64)> {
+        let (scheduled, end) = self.chain_end(slot)?;
+        let (previous_start, previous_end) = self.previous_chain;
+        let start = if previous_end > scheduled { previous_start } else { scheduled };
+        self.previous_chain = (start, end);
+        Some((start, end))
+    }
+
+    /// The host noise within `window`: the probe's gaps there. None where no probe runs.
+    fn host_noise_in(&mut self, window: (u64, u64)) -> Option<HostTime> {
+        let probe = self.probe.as_ref()?;
+        probe.take(&mut self.gaps);
+        let time = host_time(&self.gaps, window);
+        // Ticks finish in order and their windows start no earlier: gaps ended before this one
+        // are done with.
+        let done = self.gaps.partition_point(|g| g.to_ns <= window.0);
+        self.gaps.drain(..done);
+        Some(time)
+    }
+
+    /// A miss is the host's when the chain, less the time the host held the core, would have
+    /// met the deadline: the active command was published, and the chain's own time — its
+    /// window less the most the host can have held the core in it — fits between the window's
+    /// start and the deadline. What is left unexplained is then the graph's own beyond doubt.
+    fn explained_by_host(&self, slot: &Slot, window: (u64, u64), noise: HostTime) -> bool {
+        let (Some((sensors, _)), Some(_)) = (slot.sensors, slot.command) else { return false };
+        let deadline = sensors.scheduled_ns + self.budget_ns;
+        let at_most = noise.at_most_ns(self.host_noise.period_ns);
+        (window.1 - window.0).saturating_sub(at_most) <= deadline.saturating_sub(window.0)
+    }
+
+    /// Count a miss by kind; an unexplained one is listed with its chain.
+    fn classify_miss(&mut self, k: u64, slot: &Slot, platform: bool, host: bool, host_noise: Option<HostTime>) {
+        if platform {
+            self.platform_misses += 1;
+        } else if host {
+            self.host_misses += 1;
+        } else if self.unexplained.len() < UNEXPLAINED_LISTED {
+            let at = |stage: Stage| self.ledger.this_tick()[stage.index()];
+            let published = match (slot.sensors, slot.command) {
+                (Some((s, _)), Some((c, _))) => c.publish_ns.saturating_sub(s.scheduled_ns),
+                _ => 0,
+            };
+            self.unexplained.push(UnexplainedMiss {
+                tick: k,
+                plant_wake_lateness_ns: at(Stage::PlantWakeLateness),
+                stage_plant_ns: at(Stage::StagePlant),
+                hop_plant_to_observer_ns: at(Stage::HopPlantToObserver),
+                stage_observer_ns: at(Stage::StageObserver),
+                hop_observer_to_controller_ns: at(Stage::HopObserverToController),
+                stage_controller_ns: at(Stage::StageController),
+                command_published_after_ns: published,
+                host_noise_ns: host_noise.map_or(0, |t| t.seen_ns),
+            });
+        }
+    }
+
+    /// Start the host-noise probe where it can measure (docs/architecture.md §5): a realtime
+    /// flight whose pipeline runs under SCHED_FIFO (`probe`: the core and priority the
+    /// supervisor chose for it). Otherwise say why not.
+    fn start_probe(&mut self, args: &RoleArgs, probe: Option<&RolePlacement>, period_ns: u64) {
+        let why_not = match (args.mode, probe) {
+            (Mode::Lockstep, _) => Some("a lockstep flight keeps no wall-clock deadline".to_string()),
+            (_, None) => Some("the plant is not pinned under SCHED_FIFO below priority 99".to_string()),
+            (_, Some(placement)) => match placement.core {
+                None => Some("the plant is not pinned to a core".to_string()),
+                Some(core) => match NoiseProbe::start(core, placement.priority, runtime::host_noise::DEFAULT_PERIOD_NS) {
+                    Ok(started) => {
+                        self.probe = Some(started);
+                        self.host_noise.placement = Some(format!("core {core}, {}", placement.priority));
+                        self.host_noise.period_ns = runtime::host_noise::DEFAULT_PERIOD_NS;
+                        None
+                    }
+                    Err(error) => Some(error.to_string()),
+                },
+            },
+        };
+        self.budget_ns = budget_ns(period_ns);
+        self.host_noise.measured = why_not.is_none();
+        self.host_noise.why_not = why_not;
+    }
+
     fn status(&self) -> Status {
         Status {
             tick: self.next_to_finish,
             misses: self.misses,
             platform_misses: self.platform_misses,
-            runtime_misses: self.misses - self.platform_misses,
+            host_misses: self.host_misses,
+            runtime_misses: self.misses - self.platform_misses - self.host_misses,
             end_to_end_p99_ns: self.ledger.histogram(Stage::EndToEnd).value_at_quantile(0.99),
             position_error: self.position_error,
         }
@@ -512,12 +690,16 @@ pub struct MonitorArgs {
     pub planned_faults: Vec<(String, Fault)>,
     /// Serve the live view there (`--live ADDR`, [`crate::live`]).
     pub live: Option<std::net::SocketAddr>,
+    /// Where the host-noise probe runs (`--noise-probe core=N,priority=fifo:M,lock=off`): the
+    /// plant's core, above the pipeline's priority ([`runtime::host_noise`]).
+    pub noise_probe: Option<RolePlacement>,
 }
 
 impl MonitorArgs {
     /// Read the monitor's own flags.
     pub fn parse(args: &[String]) -> Result<Self, String> {
-        let mut parsed = MonitorArgs { segment: 1, active_generation: FIRST_GENERATION, planned_faults: Vec::new(), live: None };
+        let mut parsed =
+            MonitorArgs { segment: 1, active_generation: FIRST_GENERATION, planned_faults: Vec::new(), live: None, noise_probe: None };
         let mut args = args.iter();
         while let Some(flag) = args.next() {
             let value = args.next().ok_or_else(|| format!("the monitor's {flag} needs a value"))?;
@@ -544,6 +726,10 @@ impl MonitorArgs {
                         value.parse().map_err(|_| format!("the monitor's --live {value:?}: expected an address such as 127.0.0.1:8765"))?,
                     )
                 }
+                "--noise-probe" => {
+                    parsed.noise_probe =
+                        Some(RolePlacement::from_arg(value).map_err(|e| format!("the monitor's --noise-probe {value:?}: {e}"))?)
+                }
                 other => return Err(format!("unexpected argument {other:?} for the monitor")),
             }
         }
@@ -567,9 +753,10 @@ pub fn segment_files(segment: u32) -> [String; 3] {
 pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, MonitorError> {
     let ports = Ports::open(args)?;
     let mut monitor = Monitor::create(&args.run_dir, own)?;
+    let flown = crate::Config::from_file(&args.config)?;
+    let period_ns = (flown.plant.dt * 1e9).round() as u64;
     if let Some(log) = &mut monitor.flight_log {
         // What reproduces the flight, before its first message (`kestrel replay`).
-        let flown = crate::Config::from_file(&args.config)?;
         let seed = flown.seed;
         log.set_vehicle(flown.vehicle.arm_length);
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
@@ -580,6 +767,8 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     let start = std::time::Instant::now();
     let mut last_status = start;
     say_ready(&runtime::placement::apply(&args.placement));
+    // After the placement, which the probe thread does not inherit: it takes its own.
+    monitor.start_probe(args, own.noise_probe.as_ref(), period_ns);
     // After the placement: the live view's threads inherit the monitor's core, never the loop's.
     if let (Some(address), Some(log)) = (own.live, &mut monitor.flight_log) {
         // The flight never depends on its live view: one that cannot start is told of, not fatal.
@@ -617,7 +806,14 @@ impl Monitor {
             command_digest: Digest::new(),
             misses: 0,
             platform_misses: 0,
+            host_misses: 0,
+            unexplained: Vec::new(),
             miss_ticks: Vec::with_capacity(1024),
+            probe: None,
+            gaps: Vec::with_capacity(4096),
+            host_noise: HostNoiseFacts::default(),
+            budget_ns: 0,
+            previous_chain: (0, 0),
             dropped: Dropped::default(),
             position_error: 0.0,
             trajectory: Some(csv),
@@ -756,7 +952,10 @@ impl Monitor {
             ledger: self.ledger.summary(),
             misses: self.misses,
             platform_misses: self.platform_misses,
-            runtime_misses: self.misses - self.platform_misses,
+            host_misses: self.host_misses,
+            runtime_misses: self.misses - self.platform_misses - self.host_misses,
+            unexplained: self.unexplained,
+            host_noise: HostNoiseFacts { lost_gaps: self.probe.as_ref().map_or(0, NoiseProbe::lost), ..self.host_noise },
             miss_ticks: self.miss_ticks,
             dropped: self.dropped,
             tracking_rms: TrackedErrors::from_array(self.tracking.rms()),

@@ -40,11 +40,16 @@ pub enum Stage {
     DataAge,
     /// sensors[k] published to the monitor's finishing of tick k.
     MonitorLag,
+    /// The time within the tick's chain — its scheduled wake-up to the active command's
+    /// publish — that the host held the plant's core: the host-noise probe's gaps less the
+    /// pipeline's own running ([`crate::host_noise`]). Recorded where the probe runs, for the
+    /// ticks in which the host took the core: its count is the number of such ticks.
+    HostNoise,
 }
 
 impl Stage {
     /// Every distribution, in report order.
-    pub const ALL: [Stage; 10] = [
+    pub const ALL: [Stage; 11] = [
         Stage::PlantWakeLateness,
         Stage::HopPlantToObserver,
         Stage::HopObserverToController,
@@ -55,6 +60,7 @@ impl Stage {
         Stage::EndToEnd,
         Stage::DataAge,
         Stage::MonitorLag,
+        Stage::HostNoise,
     ];
 
     /// How many distributions there are.
@@ -73,6 +79,7 @@ impl Stage {
             Stage::EndToEnd => "end_to_end",
             Stage::DataAge => "data_age",
             Stage::MonitorLag => "monitor_lag",
+            Stage::HostNoise => "host_noise",
         }
     }
 
@@ -150,6 +157,9 @@ pub struct LedgerSummary {
     pub data_age: Percentiles,
     /// [`Stage::MonitorLag`].
     pub monitor_lag: Percentiles,
+    /// [`Stage::HostNoise`] (absent from reports written before it was measured).
+    #[serde(default)]
+    pub host_noise: Percentiles,
 }
 
 impl LedgerSummary {
@@ -166,6 +176,7 @@ impl LedgerSummary {
             Stage::EndToEnd => &self.end_to_end,
             Stage::DataAge => &self.data_age,
             Stage::MonitorLag => &self.monitor_lag,
+            Stage::HostNoise => &self.host_noise,
         }
     }
 
@@ -182,6 +193,7 @@ impl LedgerSummary {
             Stage::EndToEnd => &mut self.end_to_end,
             Stage::DataAge => &mut self.data_age,
             Stage::MonitorLag => &mut self.monitor_lag,
+            Stage::HostNoise => &mut self.host_noise,
         }
     }
 }
@@ -216,6 +228,16 @@ impl Ledger {
     pub fn record(&mut self, stage: Stage, later_ns: u64, earlier_ns: u64) {
         if later_ns != 0 && earlier_ns != 0 {
             let value = later_ns.saturating_sub(earlier_ns).clamp(1, HISTOGRAM_MAX_NS);
+            self.histograms[stage.index()].saturating_record(value);
+            self.this_tick[stage.index()] = value;
+        }
+    }
+
+    /// Record a measured duration `ns` for `stage`; 0 is not recorded (a flight log writes 0
+    /// as none, and its reader rebuilds the same histogram).
+    pub fn record_duration(&mut self, stage: Stage, ns: u64) {
+        if ns != 0 {
+            let value = ns.min(HISTOGRAM_MAX_NS);
             self.histograms[stage.index()].saturating_record(value);
             self.this_tick[stage.index()] = value;
         }

@@ -14,7 +14,8 @@
 //!   (warm-up, the clock and its deadline, generations, the stop), so that a role's loop only
 //!   steps; [`inbox`]: which command the plant applies at a tick, swaps and failover.
 //! - [`clock`], [`placement`]: absolute-deadline sleeps, cores, priorities, locked memory, and
-//!   what the kernel granted; [`ledger`]: the deadline ledger's histograms.
+//!   what the kernel granted; [`ledger`]: the deadline ledger's histograms; [`host_noise`]: a
+//!   probe of the time the host takes the real-time core, which tells the host's misses apart.
 //! - [`role`]: a role process's side of its lifecycle; [`supervise`]: child processes and the
 //!   supervisor's one event loop; [`fault`]: faults a role injects into itself at a tick.
 //! - [`service`]: the iceoryx2 service type every process of a run uses.
@@ -26,6 +27,7 @@
 pub mod channel;
 pub mod clock;
 pub mod fault;
+pub mod host_noise;
 pub mod inbox;
 pub mod ledger;
 pub mod pipeline;

@@ -347,10 +347,10 @@ pub fn percentile_plot(path: &Path, title: &str, series: &[PercentileSeries]) ->
 
 /// Misses over the flight: cumulative platform and runtime misses against simulated time; a
 /// flight without a miss says so instead of drawing an empty axis.
-pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], runtime: &[f64]) -> anyhow::Result<()> {
+pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], host: &[f64], runtime: &[f64]) -> anyhow::Result<()> {
     let root = canvas(path, (1200, 600))?;
-    let title = format!("{title}: misses ({} platform, {} runtime)", platform.len(), runtime.len());
-    if platform.is_empty() && runtime.is_empty() {
+    let title = format!("{title}: misses ({} platform, {} host, {} runtime)", platform.len(), host.len(), runtime.len());
+    if platform.is_empty() && host.is_empty() && runtime.is_empty() {
         let area = root.titled(&title, ("sans-serif", 24))?;
         let (w, h) = area.dim_in_pixel();
         let style = ("sans-serif", 30).into_font().color(&BLACK).pos(plotters::style::text_anchor::Pos::new(
@@ -360,16 +360,16 @@ pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], runtime
         area.draw(&Text::new(format!("no misses in {duration:.1} s"), ((w / 2) as i32, (h / 2) as i32), style))?;
         return finish(root, path);
     }
-    let legend = [("platform misses".to_string(), BLUE), ("runtime misses".to_string(), RED)];
+    let legend = [("platform misses".to_string(), BLUE), ("host misses".to_string(), MAGENTA), ("runtime misses".to_string(), RED)];
     let area = titled_with_legend(&root, &title, &legend)?;
-    let top = (platform.len().max(runtime.len()) as f64 * 1.1).ceil().max(2.0);
+    let top = (platform.len().max(host.len()).max(runtime.len()) as f64 * 1.1).ceil().max(2.0);
     let mut chart = ChartBuilder::on(&area)
         .margin(20)
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..duration.max(1e-3), 0.0..top)?;
     chart.configure_mesh().x_desc("t (s)").y_desc("misses so far").y_label_formatter(&whole).draw()?;
-    for (times, (_, color)) in [platform, runtime].into_iter().zip(legend) {
+    for (times, (_, color)) in [platform, host, runtime].into_iter().zip(legend) {
         // A step up at every miss.
         let mut points = vec![(0.0, 0.0)];
         for (n, t) in times.iter().enumerate() {

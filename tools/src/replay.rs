@@ -311,7 +311,8 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
         let info = ControllerInfo { generation: g.generation, program: law.name().into(), setup: setup.to_toml() };
         log.metadata(&graph::flight_log::controller_metadata(g.generation), info.to_entries());
     }
-    let rows: std::collections::HashMap<u64, bool> = flight.log.ledger.iter().map(|r| (r.tick, r.platform_miss)).collect();
+    let rows: std::collections::HashMap<u64, (bool, bool)> =
+        flight.log.ledger.iter().map(|r| (r.tick, (r.platform_miss, r.host_miss))).collect();
     let mut events: Vec<&EventJson> = flight.log.events.iter().collect();
     events.sort_by_key(|e| e.tick);
     let mut next_event = 0;
@@ -335,7 +336,8 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
             tick: t.header.tick,
             sim_time: Some(t.header.sim_time),
             missed: !matches!(t.how, Applied::Served(_)),
-            platform_miss: rows.get(&t.header.tick).copied().unwrap_or(false),
+            platform_miss: rows.get(&t.header.tick).is_some_and(|r| r.0),
+            host_miss: rows.get(&t.header.tick).is_some_and(|r| r.1),
             applied_generation: match t.how {
                 Applied::Served(g) => Some(g),
                 _ => None,

@@ -53,6 +53,8 @@ pub struct Rebuilt {
     pub histograms: Vec<Histogram<u64>>,
     pub miss_ticks: Vec<u64>,
     pub platform_miss_ticks: Vec<u64>,
+    /// Misses the host explains (docs/architecture.md §5).
+    pub host_miss_ticks: Vec<u64>,
     pub truth_digest: String,
     /// Every tick with its truth: references of the applied command, truth, d and d_hat.
     pub series: Vec<PlotPoint>,
@@ -71,6 +73,8 @@ pub struct RebuiltFigures {
     pub ledger: LedgerSummary,
     pub misses: u64,
     pub platform_misses: u64,
+    #[serde(default)]
+    pub host_misses: u64,
     pub runtime_misses: u64,
     pub miss_ticks: Vec<u64>,
     pub truth_digest: String,
@@ -139,6 +143,7 @@ impl Run {
     pub fn figures(&self) -> RebuiltFigures {
         let r = &self.rebuilt;
         let platform = r.platform_miss_ticks.len() as u64;
+        let host = r.host_miss_ticks.len() as u64;
         let mut ledger = LedgerSummary::default();
         for (stage, h) in Stage::ALL.iter().zip(&r.histograms) {
             *ledger.get_mut(*stage) = Percentiles::of(h);
@@ -151,7 +156,8 @@ impl Run {
             ledger,
             misses: r.miss_ticks.len() as u64,
             platform_misses: platform,
-            runtime_misses: r.miss_ticks.len() as u64 - platform,
+            host_misses: host,
+            runtime_misses: r.miss_ticks.len() as u64 - platform - host,
             miss_ticks: r.miss_ticks.clone(),
             truth_digest: r.truth_digest.clone(),
             partial: self.flight.partial.as_ref().map(|p| PartialFigures { last_tick: p.last_tick, offset: p.offset, why: p.why.clone() }),
@@ -170,6 +176,7 @@ impl Run {
             ("ledger", f.ledger == m.ledger),
             ("misses", f.misses == m.misses),
             ("platform_misses", f.platform_misses == m.platform_misses),
+            ("host_misses", f.host_misses == m.host_misses),
             ("runtime_misses", f.runtime_misses == m.runtime_misses),
             ("miss_ticks", f.miss_ticks == m.miss_ticks),
             ("truth_digest", f.truth_digest == m.truth_digest),
@@ -187,7 +194,10 @@ impl Run {
             ledger: f.ledger,
             misses: f.misses,
             platform_misses: f.platform_misses,
+            host_misses: f.host_misses,
             runtime_misses: f.runtime_misses,
+            unexplained: Vec::new(),
+            host_noise: Default::default(),
             miss_ticks: f.miss_ticks,
             dropped: Default::default(),
             tracking_rms: f.tracking_rms,
@@ -215,6 +225,7 @@ impl Run {
             m.ledger = f.ledger;
             m.misses = f.misses;
             m.platform_misses = f.platform_misses;
+            m.host_misses = f.host_misses;
             m.runtime_misses = f.runtime_misses;
             m.miss_ticks = f.miss_ticks;
             m.truth_digest = f.truth_digest;
@@ -239,6 +250,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
     let mut histograms: Vec<Histogram<u64>> = Stage::ALL.iter().map(|_| histogram()).collect();
     let mut miss_ticks = Vec::new();
     let mut platform_miss_ticks = Vec::new();
+    let mut host_miss_ticks = Vec::new();
     let mut series = Vec::with_capacity(flight.ledger.len());
     let mut applied: Option<controller::Command> = None;
     for row in &flight.ledger {
@@ -252,6 +264,8 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
             miss_ticks.push(k);
             if row.platform_miss {
                 platform_miss_ticks.push(k);
+            } else if row.host_miss {
+                host_miss_ticks.push(k);
             }
         } else {
             let this = row.applied_generation.and_then(|g| commands.get(&(k, g))).map(|c| c.to_command());
@@ -300,6 +314,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
         histograms,
         miss_ticks,
         platform_miss_ticks,
+        host_miss_ticks,
         truth_digest: digest.hex(),
         series,
         dt,
@@ -338,10 +353,12 @@ fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
     )?;
     files.push(("latency.png".into(), "latency percentile distribution of the deadline ledger".into()));
     let dt = run.rebuilt.dt;
-    let runtime: Vec<f64> =
-        run.rebuilt.miss_ticks.iter().filter(|k| !run.rebuilt.platform_miss_ticks.contains(k)).map(|k| *k as f64 * dt).collect();
-    let platform: Vec<f64> = run.rebuilt.platform_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
-    crate::plots::misses(&dir.join("misses.png"), &title, run.rebuilt.ticks as f64 * dt, &platform, &runtime)?;
+    let r = &run.rebuilt;
+    let explained = |k: &&u64| r.platform_miss_ticks.binary_search(k).is_ok() || r.host_miss_ticks.binary_search(k).is_ok();
+    let runtime: Vec<f64> = r.miss_ticks.iter().filter(|k| !explained(k)).map(|k| *k as f64 * dt).collect();
+    let platform: Vec<f64> = r.platform_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
+    let host: Vec<f64> = r.host_miss_ticks.iter().map(|k| *k as f64 * dt).collect();
+    crate::plots::misses(&dir.join("misses.png"), &title, r.ticks as f64 * dt, &platform, &host, &runtime)?;
     files.push(("misses.png".into(), "misses over the flight".into()));
     // A window for each event that changes what flies (docs/architecture.md §7): a swap, a rollback,
     // a failover, the safe command; a scheduling or a refusal changes nothing.
@@ -472,13 +489,24 @@ fn outcome_markup(run: &Run, verdict: &str, partial: Option<&str>) -> Markup {
     let figures = run.figures();
     for (kind, count) in [
         ("platform: the plant woke late (the machine's timer floor)", figures.platform_misses),
-        ("runtime: late within the graph's chain", figures.runtime_misses),
+        ("host: the host held the plant's core during the chain", figures.host_misses),
+        ("runtime: late within the graph's own chain (unexplained)", figures.runtime_misses),
         ("all", figures.misses),
     ] {
         misses.row(vec![kind.into(), count.to_string(), per_million(count)]);
     }
     if report.mode == runtime::pipeline::Mode::Lockstep {
         misses.note = Some("a lockstep flight waits for every command: it has no deadline to miss".into());
+    } else if let Some(noise) = report.monitor.as_ref().map(|m| &m.host_noise) {
+        misses.note = Some(match (&noise.why_not, &noise.placement) {
+            (Some(why), _) => format!("host noise not measured ({why}): no miss is the host's"),
+            (None, placement) => format!(
+                "host noise measured by a timer probe on {} every {} µs{}",
+                placement.as_deref().unwrap_or("the plant's core"),
+                noise.period_ns / 1000,
+                if noise.lost_gaps > 0 { format!("; {} gaps lost to a full queue", noise.lost_gaps) } else { String::new() }
+            ),
+        });
     }
     let mut digests = Table::new("digests", &["plant", "monitor", "rebuilt from flight.mcap"]);
     let or_dash = |d: Option<&String>| d.filter(|d| !d.is_empty()).map_or("—".to_string(), Clone::clone);
@@ -708,7 +736,9 @@ fn compare_tables(a: &Run, b: &Run) -> Vec<Table> {
         runs.row(vec![label.into(), cell(&a.report), cell(&b.report)]);
     }
     runs.row(vec!["ticks".into(), a.rebuilt.ticks.to_string(), b.rebuilt.ticks.to_string()]);
-    let misses = |r: &Run| format!("{} ({} platform)", r.rebuilt.miss_ticks.len(), r.rebuilt.platform_miss_ticks.len());
+    let misses = |r: &Run| {
+        format!("{} ({} platform, {} host)", r.rebuilt.miss_ticks.len(), r.rebuilt.platform_miss_ticks.len(), r.rebuilt.host_miss_ticks.len())
+    };
     runs.row(vec!["misses".into(), misses(a), misses(b)]);
     runs.row(vec!["truth digest".into(), a.rebuilt.truth_digest.clone(), b.rebuilt.truth_digest.clone()]);
     vec![runs, tracking, ledger]

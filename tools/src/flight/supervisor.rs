@@ -355,7 +355,35 @@ impl Supervisor<'_> {
         if let Some(address) = self.plan.live_view {
             args.extend(["--live".to_string(), address.to_string()]);
         }
+        if let Some(probe) = self.noise_probe_placement() {
+            args.extend(["--noise-probe".to_string(), probe.to_arg()]);
+        }
         args
+    }
+
+    /// Where the monitor's host-noise probe runs (docs/architecture.md §5): the plant's core,
+    /// one priority above the highest SCHED_FIFO priority of the pipeline's roles there, so
+    /// that nothing of the pipeline delays it; None when the plant is not pinned under
+    /// SCHED_FIFO.
+    fn noise_probe_placement(&self) -> Option<runtime::placement::RolePlacement> {
+        use runtime::placement::Priority;
+        let placement = &self.plan.placement;
+        let plant = placement.get(Role::Plant);
+        let core = plant.core?;
+        if plant.priority == Priority::Normal {
+            return None;
+        }
+        let highest = [Role::Plant, Role::Observer, Role::Controller]
+            .iter()
+            .map(|&role| placement.get(role))
+            .filter(|p| p.core == Some(core))
+            .map(|p| p.priority)
+            .max_by_key(|p| match p {
+                Priority::Fifo(n) => *n,
+                Priority::Normal => 0,
+            })?;
+        let priority = runtime::host_noise::NoiseProbe::priority_above(highest)?;
+        Some(runtime::placement::RolePlacement { core: Some(core), priority, lock_memory: false })
     }
 
     fn start_role(&mut self, role: Role, extra: &[String]) -> anyhow::Result<()> {
@@ -1143,10 +1171,11 @@ impl Supervisor<'_> {
     fn show_status(&self) {
         if let Some(s) = &self.status {
             eprint!(
-                "\rtick {:>7}  misses {} (platform {}, runtime {})  end-to-end p99 {:>7.1} µs  position error {:.4} m   ",
+                "\rtick {:>7}  misses {} (platform {}, host {}, runtime {})  end-to-end p99 {:>7.1} µs  position error {:.4} m   ",
                 s.tick,
                 s.misses,
                 s.platform_misses,
+                s.host_misses,
                 s.runtime_misses,
                 s.end_to_end_p99_ns as f64 / 1000.0,
                 s.position_error

@@ -102,6 +102,24 @@ pub fn render(report: &FlightReport) -> String {
             p.refused.wrong_tick
         );
     }
+    if let (Some(m), runtime::pipeline::Mode::Realtime) = (monitor, report.mode) {
+        out += &format!(
+            "misses by kind (monitor): platform {}, host {}, runtime {} (unexplained); host noise {}\n",
+            m.platform_misses,
+            m.host_misses,
+            m.runtime_misses,
+            match &m.host_noise.why_not {
+                Some(why) => format!("not measured: {why}"),
+                None => format!("measured on {}", m.host_noise.placement.as_deref().unwrap_or("the plant's core")),
+            }
+        );
+        for u in m.unexplained.iter().take(UNEXPLAINED_PRINTED) {
+            out += &format!("  {}\n", unexplained_line(u));
+        }
+        if m.unexplained.len() > UNEXPLAINED_PRINTED {
+            out += &format!("  ... {} more in report.json\n", m.unexplained.len() - UNEXPLAINED_PRINTED);
+        }
+    }
     out += "processes:";
     if let Some(p) = plant {
         out += &format!("  plant pid {}", p.pid);
@@ -292,4 +310,24 @@ mod tests {
         assert!(error.ends_with("line 3, column 5 (x): \"abc\" is not a number"), "{error}");
         let _ = std::fs::remove_dir_all(&dir);
     }
+}
+
+/// Unexplained runtime misses a flight's text lists (report.json has them all).
+const UNEXPLAINED_PRINTED: usize = 10;
+
+/// One unexplained runtime miss and its chain, µs: `tick 1234: wake +12.0, plant 3.1, ...`.
+pub fn unexplained_line(u: &graph::monitor::UnexplainedMiss) -> String {
+    let us = |ns: u64| if ns == 0 { "—".to_string() } else { format!("{:.1}", ns as f64 / 1000.0) };
+    format!(
+        "tick {}: wake late {} µs, plant {}, hop to observer {}, observer {}, hop to controller {}, controller {}; command published {} µs after the scheduled wake-up; host noise {} µs",
+        u.tick,
+        us(u.plant_wake_lateness_ns),
+        us(u.stage_plant_ns),
+        us(u.hop_plant_to_observer_ns),
+        us(u.stage_observer_ns),
+        us(u.hop_observer_to_controller_ns),
+        us(u.stage_controller_ns),
+        us(u.command_published_after_ns),
+        us(u.host_noise_ns)
+    )
 }

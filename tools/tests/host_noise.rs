@@ -1,0 +1,80 @@
+//! Which misses are whose (docs/architecture.md §5): a realtime flight under SCHED_FIFO, whose
+//! plant's core a thread the graph does not own (SCHED_FIFO 99, as an interrupt storm or the
+//! hypervisor would) takes for 3 ms at a time. The monitor's host-noise probe sees each stall,
+//! and no miss the stalls cause is blamed on the graph: each is the platform's (the plant woke
+//! late) or the host's (the chain, less the stall, met its deadline). Real-time priority is
+//! what this test is about, so it flies under SCHED_FIFO (the default placement).
+
+mod common;
+
+use std::time::Duration;
+
+use runtime::clock::monotonic_ns;
+use runtime::ledger::Stage;
+use runtime::placement::{apply, available_cores, Priority, RolePlacement};
+
+/// Stalls of the plant's core, and how long each holds it.
+const STALLS: usize = 5;
+const STALL: Duration = Duration::from_millis(3);
+
+/// Hold `core` at SCHED_FIFO 99 for [`STALL`], [`STALLS`] times, 600 ms apart, starting after
+/// `delay`; the CLOCK_MONOTONIC spans held.
+fn stall_core(core: usize, delay: Duration) -> Vec<(u64, u64)> {
+    let granted = apply(&RolePlacement { core: Some(core), priority: Priority::Fifo(99), lock_memory: false });
+    assert!(granted.is_complete(), "the stalling thread needs SCHED_FIFO 99 on core {core}: {:?}", granted.refused);
+    std::thread::sleep(delay);
+    let mut spans = Vec::new();
+    for _ in 0..STALLS {
+        let from = monotonic_ns();
+        while monotonic_ns() < from + STALL.as_nanos() as u64 {
+            std::hint::spin_loop();
+        }
+        spans.push((from, monotonic_ns()));
+        std::thread::sleep(Duration::from_millis(600));
+    }
+    spans
+}
+
+#[test]
+fn stalls_of_the_core_are_the_hosts_never_the_graphs() {
+    let dir = common::temp_dir("host-noise");
+    let core = available_cores()[0];
+    let stalls = std::thread::spawn(move || stall_core(core, Duration::from_millis(1500)));
+    let report = common::fly(&["--duration", "6"], &dir);
+    let spans = stalls.join().expect("the stalling thread");
+
+    let monitor = report.monitor.as_ref().expect("a monitor report");
+    let noise = &monitor.host_noise;
+    assert!(noise.measured, "the probe did not run: {:?}", noise.why_not);
+    assert_eq!(noise.placement.as_deref(), Some(format!("core {core}, fifo:81").as_str()), "above the pipeline's SCHED_FIFO 80");
+    let seen = monitor.ledger.get(Stage::HostNoise);
+    assert!(seen.max >= 2_000_000, "the probe saw no stall of the core: {seen:?}");
+
+    // Every miss within a millisecond of a stall is the platform's or the host's.
+    let run_dir = std::fs::read_dir(&dir).expect("runs").flatten().next().expect("a run directory").path();
+    let record = graph::flight_log::read(&run_dir.join("flight.mcap")).expect("the flight log");
+    let scheduled: std::collections::HashMap<u64, u64> = record.sensors.iter().map(|s| (s.header.tick, s.header.scheduled_ns)).collect();
+    let near_a_stall = |t: u64| spans.iter().any(|&(from, to)| t + 1_000_000 >= from && t <= to + 1_000_000);
+    let mut caused = 0;
+    for row in record.ledger.iter().filter(|r| r.missed) {
+        let Some(&t) = scheduled.get(&row.tick) else { continue };
+        if near_a_stall(t) {
+            caused += 1;
+            assert!(row.platform_miss || row.host_miss, "tick {} missed during a stall of the core and was blamed on the graph", row.tick);
+        }
+    }
+    assert!(caused >= STALLS, "{STALLS} stalls of 3 ms caused only {caused} misses");
+    assert_eq!(monitor.platform_misses + monitor.host_misses + monitor.runtime_misses, monitor.misses);
+    assert!(monitor.unexplained.len() as u64 <= monitor.runtime_misses);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_lockstep_flight_says_why_it_measures_no_host_noise() {
+    let dir = common::temp_dir("host-noise-lockstep");
+    let report = common::fly(&["--mode", "lockstep", "--duration", "1"], &dir);
+    let noise = &report.monitor.as_ref().expect("a monitor report").host_noise;
+    assert!(!noise.measured);
+    assert!(noise.why_not.as_deref().is_some_and(|w| w.contains("lockstep")), "{noise:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
