@@ -512,6 +512,8 @@ pub fn event_name(kind: u64) -> String {
         Ok(AckKind::SafeCommand) => "safe command".into(),
         Ok(AckKind::StandbySet) => "standby set".into(),
         Ok(AckKind::Refused) => "request refused".into(),
+        Ok(AckKind::Paused) => "paused".into(),
+        Ok(AckKind::Resumed) => "resumed".into(),
         Err(unknown) => format!("kind {}", unknown.code),
     }
 }
@@ -2135,7 +2137,6 @@ mod tests {
                 sim_time: Some(header.sim_time),
                 missed: tick == 5,
                 platform_miss: false,
-            host_miss: false,
                 host_miss: false,
                 applied_generation: Some(1),
                 tracked: true,

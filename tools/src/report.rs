@@ -209,6 +209,7 @@ impl Run {
             first_tick: 0,
             stop_seen: false,
             record_error: None,
+            slices: Vec::new(),
             pid: 0,
         }
     }
@@ -737,7 +738,12 @@ fn compare_tables(a: &Run, b: &Run) -> Vec<Table> {
     }
     runs.row(vec!["ticks".into(), a.rebuilt.ticks.to_string(), b.rebuilt.ticks.to_string()]);
     let misses = |r: &Run| {
-        format!("{} ({} platform, {} host)", r.rebuilt.miss_ticks.len(), r.rebuilt.platform_miss_ticks.len(), r.rebuilt.host_miss_ticks.len())
+        format!(
+            "{} ({} platform, {} host)",
+            r.rebuilt.miss_ticks.len(),
+            r.rebuilt.platform_miss_ticks.len(),
+            r.rebuilt.host_miss_ticks.len()
+        )
     };
     runs.row(vec!["misses".into(), misses(a), misses(b)]);
     runs.row(vec!["truth digest".into(), a.rebuilt.truth_digest.clone(), b.rebuilt.truth_digest.clone()]);

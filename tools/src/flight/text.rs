@@ -289,6 +289,26 @@ fn position_errors(path: &std::path::Path) -> Result<Vec<f64>, String> {
     Ok(errors)
 }
 
+/// Unexplained runtime misses a flight's text lists (report.json has them all).
+const UNEXPLAINED_PRINTED: usize = 10;
+
+/// One unexplained runtime miss and its chain, µs: `tick 1234: wake +12.0, plant 3.1, ...`.
+pub fn unexplained_line(u: &graph::monitor::UnexplainedMiss) -> String {
+    let us = |ns: u64| if ns == 0 { "—".to_string() } else { format!("{:.1}", ns as f64 / 1000.0) };
+    format!(
+        "tick {}: wake late {} µs, plant {}, hop to observer {}, observer {}, hop to controller {}, controller {}; command published {} µs after the scheduled wake-up; host noise {} µs",
+        u.tick,
+        us(u.plant_wake_lateness_ns),
+        us(u.stage_plant_ns),
+        us(u.hop_plant_to_observer_ns),
+        us(u.stage_observer_ns),
+        us(u.hop_observer_to_controller_ns),
+        us(u.stage_controller_ns),
+        us(u.command_published_after_ns),
+        us(u.host_noise_ns)
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -310,24 +330,4 @@ mod tests {
         assert!(error.ends_with("line 3, column 5 (x): \"abc\" is not a number"), "{error}");
         let _ = std::fs::remove_dir_all(&dir);
     }
-}
-
-/// Unexplained runtime misses a flight's text lists (report.json has them all).
-const UNEXPLAINED_PRINTED: usize = 10;
-
-/// One unexplained runtime miss and its chain, µs: `tick 1234: wake +12.0, plant 3.1, ...`.
-pub fn unexplained_line(u: &graph::monitor::UnexplainedMiss) -> String {
-    let us = |ns: u64| if ns == 0 { "—".to_string() } else { format!("{:.1}", ns as f64 / 1000.0) };
-    format!(
-        "tick {}: wake late {} µs, plant {}, hop to observer {}, observer {}, hop to controller {}, controller {}; command published {} µs after the scheduled wake-up; host noise {} µs",
-        u.tick,
-        us(u.plant_wake_lateness_ns),
-        us(u.stage_plant_ns),
-        us(u.hop_plant_to_observer_ns),
-        us(u.stage_observer_ns),
-        us(u.hop_observer_to_controller_ns),
-        us(u.stage_controller_ns),
-        us(u.command_published_after_ns),
-        us(u.host_noise_ns)
-    )
 }
