@@ -331,6 +331,7 @@ pub struct FinishedTick<'a> {
     pub sim_time: Option<f64>,
     pub missed: bool,
     pub platform_miss: bool,
+    pub host_miss: bool,
     pub applied_generation: Option<u64>,
     pub tracked: bool,
     pub saturated: bool,
@@ -738,6 +739,7 @@ impl FlightLog {
             tracked: tick.tracked,
             saturated: tick.saturated,
             latency_ns: pb::Latencies::from_array(tick.latency_ns),
+            host_miss: tick.host_miss,
         };
         self.write(LEDGER_TOPIC, sim_time, runtime::clock::monotonic_ns(), &row);
         for i in 0..PENDING_EVENTS {
@@ -1647,6 +1649,8 @@ mod tests {
                 sim_time: Some(header.sim_time),
                 missed: tick == 5,
                 platform_miss: false,
+            host_miss: false,
+                host_miss: false,
                 applied_generation: Some(1),
                 tracked: true,
                 saturated: false,
@@ -1929,6 +1933,7 @@ mod tests {
             sim_time: Some(header.sim_time),
             missed: false,
             platform_miss: false,
+            host_miss: false,
             applied_generation: Some(1),
             tracked: true,
             saturated: false,

@@ -111,7 +111,7 @@ impl Latencies {
     /// One value per distribution in [`Stage::ALL`] order, ns; 0 where the tick had none (left
     /// out of the message).
     pub fn from_array(v: &[u64; Stage::COUNT]) -> Self {
-        let [plant_wake_lateness, hop_plant_to_observer, hop_observer_to_controller, hop_controller_to_plant, stage_plant, stage_observer, stage_controller, end_to_end, data_age, monitor_lag] =
+        let [plant_wake_lateness, hop_plant_to_observer, hop_observer_to_controller, hop_controller_to_plant, stage_plant, stage_observer, stage_controller, end_to_end, data_age, monitor_lag, host_noise] =
             v.map(|ns| (ns != 0).then_some(ns));
         Latencies {
             plant_wake_lateness,
@@ -124,6 +124,7 @@ impl Latencies {
             end_to_end,
             data_age,
             monitor_lag,
+            host_noise,
         }
     }
 
@@ -140,6 +141,7 @@ impl Latencies {
             self.end_to_end,
             self.data_age,
             self.monitor_lag,
+            self.host_noise,
         ]
         .map(|ns| ns.unwrap_or(0))
     }

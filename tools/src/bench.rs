@@ -1072,6 +1072,15 @@ pub struct GraphReport {
     /// Samples the monitor never received: a strategy that starves the monitor shows here.
     #[serde(default)]
     pub monitor_dropped: u64,
+    /// Runtime misses neither the platform nor the host explains (= `misses.runtime`).
+    #[serde(default)]
+    pub unexplained_runtime_misses: u64,
+    /// The first of them, each with its chain's per-hop breakdown.
+    #[serde(default)]
+    pub unexplained: Vec<graph::monitor::UnexplainedMiss>,
+    /// Whether the host noise was measured, and how.
+    #[serde(default)]
+    pub host_noise: graph::monitor::HostNoiseFacts,
 }
 
 impl GraphReport {
@@ -1088,12 +1097,18 @@ pub struct Misses {
     pub total: u64,
     /// Misses whose plant wake-up was already past the budget.
     pub platform: u64,
-    /// Every other miss.
+    /// Misses the host explains (the monitor's host-noise probe, docs/architecture.md §5).
+    #[serde(default)]
+    pub host: u64,
+    /// Every other miss: the graph's own, unexplained.
     pub runtime: u64,
     /// `total` per million ticks.
     pub total_per_million: f64,
     /// `platform` per million ticks.
     pub platform_per_million: f64,
+    /// `host` per million ticks.
+    #[serde(default)]
+    pub host_per_million: f64,
     /// `runtime` per million ticks.
     pub runtime_per_million: f64,
 }
@@ -1374,6 +1389,8 @@ fn strategy_report(
     let timer_beyond = count_above(&timer.lateness, budget_ns);
     let graph_beyond = count_above(wake, budget_ns);
     let bursts = miss_bursts(&graph.monitor.miss_ticks);
+    // The misses neither a late plant nor the host explains (the monitor classes them, docs/architecture.md §5).
+    let unexplained = plant.misses.saturating_sub(plant.platform_misses).saturating_sub(graph.monitor.host_misses);
 
     // The per-strategy histogram log (floors and graph, ns) and plot.
     let log_name = format!("{}.hlog", kind.name());
@@ -1438,10 +1455,12 @@ fn strategy_report(
             misses: Misses {
                 total: plant.misses,
                 platform: plant.platform_misses,
-                runtime: plant.runtime_misses,
+                host: graph.monitor.host_misses,
+                runtime: unexplained,
                 total_per_million: per_million(plant.misses, ticks),
                 platform_per_million: per_million(plant.platform_misses, ticks),
-                runtime_per_million: per_million(plant.runtime_misses, ticks),
+                host_per_million: per_million(graph.monitor.host_misses, ticks),
+                runtime_per_million: per_million(unexplained, ticks),
             },
             wake_beyond_budget: graph_beyond,
             miss_bursts_per_million: per_million(bursts.len() as u64, ticks),
@@ -1453,6 +1472,9 @@ fn strategy_report(
             namespace_leftovers: graph.report.namespace_leftovers.clone(),
             deaths: graph.report.deaths.clone(),
             monitor_dropped: graph.monitor.dropped.total(),
+            unexplained_runtime_misses: unexplained,
+            unexplained: graph.monitor.unexplained.clone(),
+            host_noise: graph.monitor.host_noise.clone(),
         },
         ratios,
         slicing: Some(slicing),
@@ -1460,7 +1482,7 @@ fn strategy_report(
             end_to_end_p50_within_1_3x_of_transport_floor: within(e2e_ratio.p50, 1.3),
             end_to_end_p99_within_1_5x_of_transport_floor: within(e2e_ratio.p99, 1.5),
             plant_wake_p99_within_1_2x_of_timer_floor: within(wake_ratio.p99, 1.2),
-            zero_runtime_misses: plant.runtime_misses == 0,
+            zero_runtime_misses: unexplained == 0,
             platform_misses_matched_by_timer_floor_delays: plant.platform_misses == 0 || timer_beyond > 0,
         },
         histogram_log: log_name,
@@ -1648,7 +1670,7 @@ fn targets_table(targets: &Targets) -> Table {
         ("graph end to end p50 within 1.3 x the transport floor's", targets.end_to_end_p50_within_1_3x_of_transport_floor),
         ("graph end to end p99 within 1.5 x the transport floor's", targets.end_to_end_p99_within_1_5x_of_transport_floor),
         ("plant wake-up p99 within 1.2 x the timer floor's", targets.plant_wake_p99_within_1_2x_of_timer_floor),
-        ("no runtime miss (every miss explained by the platform)", Some(targets.zero_runtime_misses)),
+        ("no unexplained runtime miss (each explained by the platform or the host)", Some(targets.zero_runtime_misses)),
         ("platform misses matched by timer-floor delays", Some(targets.platform_misses_matched_by_timer_floor_delays)),
     ] {
         table.row(vec![target.to_string(), verdict(met)]);
@@ -1802,10 +1824,21 @@ fn render(bench: &BenchReport) -> String {
         }
         let m = &graph.misses;
         out += &format!(
-            "  misses per million: graph {:?} (platform {:?}, runtime {:?}; {} of {} ticks); transport floor {:?}; timer floor wake-ups beyond the budget {:?}\n",
-            m.total_per_million, m.platform_per_million, m.runtime_per_million, m.total, graph.ticks,
+            "  misses per million: graph {:?} (platform {:?}, host {:?}, runtime {:?}; {} of {} ticks); transport floor {:?}; timer floor wake-ups beyond the budget {:?}\n",
+            m.total_per_million, m.platform_per_million, m.host_per_million, m.runtime_per_million, m.total, graph.ticks,
             floor.misses_per_million, s.timer_floor.beyond_budget_per_million,
         );
+        out += &match &graph.host_noise.why_not {
+            Some(why) => format!("  host noise not measured ({why}): every miss but the platform's counts as runtime\n"),
+            None => format!(
+                "  host noise measured on {}; unexplained runtime misses: {}\n",
+                graph.host_noise.placement.as_deref().unwrap_or("the plant's core"),
+                graph.unexplained_runtime_misses
+            ),
+        };
+        for u in &graph.unexplained {
+            out += &format!("    {}\n", crate::flight::text::unexplained_line(u));
+        }
         let bursts: Vec<String> = graph.miss_bursts.iter().map(|b| format!("{}@{}", b.misses, b.first_tick)).collect();
         out += &format!(
             "  graph miss bursts: {} ({:?} per million ticks; misses@first tick: {})\n",
