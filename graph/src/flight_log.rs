@@ -1649,7 +1649,6 @@ mod tests {
                 sim_time: Some(header.sim_time),
                 missed: tick == 5,
                 platform_miss: false,
-            host_miss: false,
                 host_miss: false,
                 applied_generation: Some(1),
                 tracked: true,
