@@ -276,6 +276,61 @@ impl Slot {
     }
 }
 
+/// Where a tick's chain ends ([`Monitor::chain_end`]).
+#[derive(Debug, Clone, Copy)]
+struct ChainEnd {
+    scheduled_ns: u64,
+    end_ns: u64,
+    /// False when no command told where it ended (the deadline stands in).
+    measured: bool,
+}
+
+/// The window a tick's host noise is measured over ([`Monitor::chain_window`]).
+#[derive(Debug, Clone, Copy)]
+struct ChainWindow {
+    start_ns: u64,
+    end_ns: u64,
+    measured: bool,
+}
+
+impl ChainWindow {
+    /// The window of a tick whose chain is `chain`, after the previous tick's window
+    /// `previous` (start, end): from the tick's scheduled wake-up, or from where the previous
+    /// one began when that one was still running then (the roles take ticks in order).
+    fn after(previous: (u64, u64), chain: ChainEnd) -> ChainWindow {
+        let start_ns = if previous.1 > chain.scheduled_ns { previous.0 } else { chain.scheduled_ns };
+        ChainWindow { start_ns, end_ns: chain.end_ns, measured: chain.measured }
+    }
+
+    /// Whether a miss with this window is the host's: its end was measured, and the chain's own
+    /// time — the window less `host_at_most_ns`, the most the host can have held the core in
+    /// it — fits between the window's start and `deadline_ns`.
+    fn explained_by_host(&self, deadline_ns: u64, host_at_most_ns: u64) -> bool {
+        self.measured && (self.end_ns - self.start_ns).saturating_sub(host_at_most_ns) <= deadline_ns.saturating_sub(self.start_ns)
+    }
+}
+
+/// The end of tick `slot`'s chain (docs/architecture.md §5): the active command's publish;
+/// when it never came, the publish of the next command of `generation` (the one active at the
+/// tick) that `ring` holds up to `latest_tick` — the controller takes ticks in order, so it was
+/// done with this one by then: a later bound than the true end, which only adds to the chain's
+/// own time — or, when none came either, the deadline, not measured.
+fn chain_end(ring: &[Slot], slot: &Slot, generation: u64, latest_tick: u64, budget_ns: u64) -> Option<ChainEnd> {
+    let (sensors, _) = slot.sensors?;
+    let next_command = || {
+        let k = slot.tick;
+        (k + 1..=latest_tick.min(k + ring.len() as u64 - 1))
+            .map(|tick| (tick, &ring[(tick % ring.len() as u64) as usize]))
+            .filter(|(tick, held)| held.tick == *tick)
+            .find_map(|(_, held)| held.command_of(generation))
+    };
+    let (end_ns, measured) = match slot.command.or_else(next_command) {
+        Some((command, _)) => (command.publish_ns.max(sensors.scheduled_ns), true),
+        None => (sensors.scheduled_ns + budget_ns, false),
+    };
+    Some(ChainEnd { scheduled_ns: sensors.scheduled_ns, end_ns, measured })
+}
+
 /// The monitor's state between polls.
 struct Monitor {
     ring: Vec<Slot>,
@@ -520,13 +575,13 @@ impl Monitor {
             ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
         }
         let window = self.chain_window(&slot);
-        let host_noise = window.and_then(|w| self.host_noise_in(w));
+        let host_noise = window.as_ref().and_then(|w| self.host_noise_in(w));
         if let Some(time) = host_noise {
             self.ledger.record_duration(Stage::HostNoise, time.seen_ns);
         }
         let host_miss = missed
             && !next.has(Flag::PlatformMissPrevious)
-            && window.zip(host_noise).is_some_and(|(w, noise)| self.explained_by_host(&slot, w, noise));
+            && window.as_ref().zip(host_noise).is_some_and(|(w, noise)| self.explained_by_host(&slot, w, noise));
         if missed {
             self.classify_miss(k, &slot, next.has(Flag::PlatformMissPrevious), host_miss, host_noise);
         }
@@ -627,54 +682,48 @@ impl Monitor {
         }
     }
 
-    /// The end of tick `slot`'s chain: the active command's publish, or the deadline when it
-    /// never came.
-    fn chain_end(&self, slot: &Slot) -> Option<(u64, u64)> {
-        let (sensors, _) = slot.sensors?;
-        let deadline = sensors.scheduled_ns + self.budget_ns;
-        Some((sensors.scheduled_ns, slot.command.map_or(deadline, |(h, _)| h.publish_ns.max(sensors.scheduled_ns))))
+    /// The end of tick `slot`'s chain: [`chain_end`] in this monitor's ring.
+    fn chain_end(&self, slot: &Slot) -> Option<ChainEnd> {
+        chain_end(&self.ring, slot, self.active_generation_at(slot.tick), self.latest_sensors_tick, self.budget_ns)
     }
 
     /// Whether tick `slot` must wait for the probe: the probe has not yet woken after the
     /// tick's chain, and it is not long overdue.
     fn waits_for_probe(&self, slot: &Slot) -> bool {
-        let (Some(probe), Some((_, end))) = (&self.probe, self.chain_end(slot)) else { return false };
-        probe.seen_until() < end && runtime::clock::monotonic_ns() < end + PROBE_PATIENCE_NS
+        let (Some(probe), Some(chain)) = (&self.probe, self.chain_end(slot)) else { return false };
+        probe.seen_until() < chain.end_ns && runtime::clock::monotonic_ns() < chain.end_ns + PROBE_PATIENCE_NS
     }
 
     /// Tick `slot`'s chain as the host noise is measured over (docs/architecture.md §5): from
     /// its scheduled wake-up — or, when the previous tick's chain was still running then, from
     /// where that one's began (the roles take ticks in order, so a tick queued behind a late
-    /// one is late for the same cause) — to the active command's publish, or its deadline.
-    fn chain_window(&mut self, slot: &Slot) -> Option<(u64, u64)> {
-        let (scheduled, end) = self.chain_end(slot)?;
-        let (previous_start, previous_end) = self.previous_chain;
-        let start = if previous_end > scheduled { previous_start } else { scheduled };
-        self.previous_chain = (start, end);
-        Some((start, end))
+    /// one is late for the same cause) — to its [`Monitor::chain_end`].
+    fn chain_window(&mut self, slot: &Slot) -> Option<ChainWindow> {
+        let window = ChainWindow::after(self.previous_chain, self.chain_end(slot)?);
+        self.previous_chain = (window.start_ns, window.end_ns);
+        Some(window)
     }
 
     /// The host noise within `window`: the probe's gaps there. None where no probe runs.
-    fn host_noise_in(&mut self, window: (u64, u64)) -> Option<HostTime> {
+    fn host_noise_in(&mut self, window: &ChainWindow) -> Option<HostTime> {
         let probe = self.probe.as_ref()?;
         probe.take(&mut self.gaps);
-        let time = host_time(&self.gaps, window);
+        let time = host_time(&self.gaps, (window.start_ns, window.end_ns));
         // Ticks finish in order and their windows start no earlier: gaps ended before this one
         // are done with.
-        let done = self.gaps.partition_point(|g| g.to_ns <= window.0);
+        let done = self.gaps.partition_point(|g| g.to_ns <= window.start_ns);
         self.gaps.drain(..done);
         Some(time)
     }
 
     /// A miss is the host's when the chain, less the time the host held the core, would have
-    /// met the deadline: the active command was published, and the chain's own time — its
-    /// window less the most the host can have held the core in it — fits between the window's
-    /// start and the deadline. What is left unexplained is then the graph's own beyond doubt.
-    fn explained_by_host(&self, slot: &Slot, window: (u64, u64), noise: HostTime) -> bool {
-        let (Some((sensors, _)), Some(_)) = (slot.sensors, slot.command) else { return false };
-        let deadline = sensors.scheduled_ns + self.budget_ns;
-        let at_most = noise.at_most_ns(self.host_noise.period_ns);
-        (window.1 - window.0).saturating_sub(at_most) <= deadline.saturating_sub(window.0)
+    /// met the deadline: the chain's end was measured (a command of the active generation came,
+    /// for this tick or a later one), and the chain's own time — its window less the most the
+    /// host can have held the core in it — fits between the window's start and the deadline.
+    /// What is left unexplained is then the graph's own beyond doubt.
+    fn explained_by_host(&self, slot: &Slot, window: &ChainWindow, noise: HostTime) -> bool {
+        let Some((sensors, _)) = slot.sensors else { return false };
+        window.explained_by_host(sensors.scheduled_ns + self.budget_ns, noise.at_most_ns(self.host_noise.period_ns))
     }
 
     /// Count a miss by kind; an unexplained one is listed with its chain.
@@ -1084,5 +1133,89 @@ pub enum MonitorError {
 impl MonitorError {
     fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io { path: path.display().to_string(), source }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use runtime::host_noise::{host_time, Gap};
+
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+    const BUDGET: u64 = 800_000;
+    /// The probe's period.
+    const PROBE: u64 = 100_000;
+
+    /// A ring holding ticks 10 to 15 of generation 1: sensors on time at k ms, a command for
+    /// each of `commands` (tick, publish time).
+    fn ring_with(commands: &[(u64, u64)]) -> Vec<Slot> {
+        let mut ring = vec![Slot { tick: u64::MAX, ..Slot::default() }; 64];
+        for k in 10..=15 {
+            let sensors = Header { tick: k, scheduled_ns: k * MS, publish_ns: k * MS + 10_000, ..Header::default() };
+            let mut slot = Slot { tick: k, sensors: Some((sensors, Sensors::default())), ..Slot::default() };
+            if let Some(&(_, publish_ns)) = commands.iter().find(|(tick, _)| *tick == k) {
+                let header = Header { tick: k, generation: FIRST_GENERATION, publish_ns, ..Header::default() };
+                slot.store_command(header, CommandMessage::default());
+                slot.command = slot.command_of(FIRST_GENERATION);
+            }
+            ring[(k % 64) as usize] = slot;
+        }
+        ring
+    }
+
+    /// Judge ticks 10 to 14 in order as the monitor does, with the host holding the core over
+    /// `gaps`: which of them the host explains.
+    fn judged(ring: &[Slot], gaps: &[Gap]) -> Vec<(u64, bool)> {
+        let mut previous = (0, 0);
+        (10..=14)
+            .map(|k| {
+                let slot = &ring[(k % 64) as usize];
+                let chain = chain_end(ring, slot, FIRST_GENERATION, 15, BUDGET).expect("sensors came");
+                let window = ChainWindow::after(previous, chain);
+                previous = (window.start_ns, window.end_ns);
+                let noise = host_time(gaps, (window.start_ns, window.end_ns));
+                (k, window.explained_by_host(k * MS + BUDGET, noise.at_most_ns(PROBE)))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn ticks_skipped_behind_a_host_stall_are_the_hosts() {
+        // The host takes the core from 10.2 ms to 14.0 ms, in tick 10's chain: its command comes
+        // at 14.05 ms, the controller skips 11 to 13 (their sensors overwritten behind it) and
+        // publishes 14's at 14.3 ms.
+        let ring = ring_with(&[(10, 14 * MS + 50_000), (14, 14 * MS + 300_000)]);
+        let stall = [Gap { from_ns: 10 * MS + 200_000, to_ns: 14 * MS }];
+        assert_eq!(judged(&ring, &stall), vec![(10, true), (11, true), (12, true), (13, true), (14, true)]);
+    }
+
+    #[test]
+    fn a_backlog_of_the_graphs_own_is_never_the_hosts() {
+        // The same commands with no host noise: the graph itself took 4 ms.
+        let ring = ring_with(&[(10, 14 * MS + 50_000), (14, 14 * MS + 300_000)]);
+        assert_eq!(judged(&ring, &[]), vec![(10, false), (11, false), (12, false), (13, false), (14, true)]);
+        // A stall of 1 ms of the 4 excuses only the ticks whose deadline the chain, less that
+        // stall (at most 1.1 ms), would have met: 13 (due at 13.8 ms, done by 13.2 ms), not 10
+        // to 12.
+        let short = [Gap { from_ns: 10 * MS + 200_000, to_ns: 11 * MS + 200_000 }];
+        assert_eq!(judged(&ring, &short), vec![(10, false), (11, false), (12, false), (13, true), (14, true)]);
+    }
+
+    #[test]
+    fn a_skipped_tick_with_no_later_command_stays_unexplained() {
+        // The controller published tick 10's command and nothing after (it died): the end of
+        // 11's chain is unknown, whatever the host did.
+        let ring = ring_with(&[(10, 10 * MS + 100_000)]);
+        let stall = [Gap { from_ns: 10 * MS + 200_000, to_ns: 15 * MS }];
+        let chain = chain_end(&ring, &ring[11], FIRST_GENERATION, 15, BUDGET).expect("sensors came");
+        assert!(!chain.measured);
+        assert_eq!(chain.end_ns, 11 * MS + BUDGET, "the deadline stands in");
+        assert_eq!(judged(&ring, &stall)[1..], [(11, false), (12, false), (13, false), (14, false)]);
+        // Another generation's command is not this one's end.
+        let mut ring = ring;
+        let other = Header { tick: 13, generation: FIRST_GENERATION + 1, publish_ns: 13 * MS, ..Header::default() };
+        ring[13].store_command(other, CommandMessage::default());
+        assert!(!chain_end(&ring, &ring[11], FIRST_GENERATION, 15, BUDGET).expect("sensors").measured);
     }
 }
