@@ -627,6 +627,17 @@ impl<T: Pod + Debug> Sender<T> {
         self.send_stamped(header, payload).map(|_| ())
     }
 
+    /// Publish `payload` with `header` as it is and wake the readers: for a bridge that carries
+    /// another host's message (docs/architecture.md §13), whose stamps are its writer's.
+    pub fn forward(&self, header: Header, payload: T) -> Result<(), IpcError> {
+        let mut sample = ipc!(self.publisher.loan_uninit(), "loan")?;
+        *sample.user_header_mut() = header;
+        let sample = sample.write_payload(Wire(payload));
+        ipc!(sample.send(), "send")?;
+        ipc!(self.notifier.notify(), "notify")?;
+        Ok(())
+    }
+
     /// [`Sender::send`], returning the `publish_ns` it stamped: for a writer that measures its
     /// own round trip.
     pub fn send_stamped(&self, mut header: Header, payload: T) -> Result<u64, IpcError> {

@@ -467,6 +467,10 @@ pub struct Granted {
     pub requested: RolePlacement,
     /// One line per request that was not granted, with the OS error or what was read back.
     pub refused: Vec<String>,
+    /// The host the process runs on (its host name): a flight's roles may span hosts
+    /// (docs/architecture.md §13). Empty in a report written before hosts were named.
+    #[serde(default)]
+    pub host: String,
 }
 
 impl Granted {
@@ -613,6 +617,20 @@ pub fn apply(requested: &RolePlacement) -> Granted {
         mlockall_result,
         requested: *requested,
         refused,
+        host: host_name(),
+    }
+}
+
+/// This host's name (`gethostname`), or `unknown`.
+pub fn host_name() -> String {
+    let mut buffer = [0u8; 256];
+    // SAFETY: a valid buffer and its length; gethostname writes at most that many bytes.
+    let ok = unsafe { libc::gethostname(buffer.as_mut_ptr().cast(), buffer.len()) } == 0;
+    let end = buffer.iter().position(|&b| b == 0).unwrap_or(buffer.len());
+    if ok && end > 0 {
+        String::from_utf8_lossy(&buffer[..end]).into_owned()
+    } else {
+        "unknown".into()
     }
 }
 

@@ -7,7 +7,7 @@ use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{CommandFactory, Parser, Subcommand};
 
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{bench, bench_role, clean, config_cmd, fly, open_loop, replay, report, sim, swap_cmd, sweep, wind};
+use crate::{bench, bench_role, clean, config_cmd, fly, join, open_loop, replay, report, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -30,6 +30,10 @@ enum Command {
     Config(config_cmd::ConfigArgs),
     /// Fly the process graph: plant, observer and controller as processes over iceoryx2.
     Fly(fly::FlyArgs),
+    /// Run a role of a flight whose plant is on another host (`kestrel fly --listen ADDR
+    /// --remote ROLE` there): this host runs it against its own shared memory, and the link
+    /// carries its channels.
+    Join(join::JoinArgs),
     /// Rebuild a run directory's report, tables, plots and HTML page without re-running it;
     /// `--compare RUN_A RUN_B` sets two runs side by side.
     Report(report::ReportArgs),
@@ -46,6 +50,9 @@ enum Command {
     /// One bare process of `kestrel bench`'s floors (started by `kestrel bench`).
     #[command(hide = true)]
     BenchRole(bench_role::BenchRoleArgs),
+    /// The stand-in of a role on another host (started by `kestrel fly --remote`).
+    #[command(hide = true)]
+    Link(join::LinkArgs),
     /// One role process of a flight (started by `kestrel fly`).
     #[command(hide = true)]
     Role(RoleArgs),
@@ -84,7 +91,16 @@ pub fn main() -> std::process::ExitCode {
     // other Unix tools do, instead of panicking on the broken pipe. The supervisors (`fly`,
     // `swap`, `bench`) and the roles keep ignoring SIGPIPE: a dead reader must not kill a
     // flight without its clean-up.
-    if !matches!(cli.command, Command::Fly(_) | Command::Swap(_) | Command::Bench(_) | Command::BenchRole(_) | Command::Role(_)) {
+    if !matches!(
+        cli.command,
+        Command::Fly(_)
+            | Command::Join(_)
+            | Command::Link(_)
+            | Command::Swap(_)
+            | Command::Bench(_)
+            | Command::BenchRole(_)
+            | Command::Role(_)
+    ) {
         // SAFETY: setting a signal's disposition to its default, before any other thread runs.
         unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     }
@@ -150,6 +166,8 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Sweep(args) => sweep::run(args),
         Command::Config(args) => config_cmd::run(args),
         Command::Fly(args) => fly::run(args),
+        Command::Join(args) => join::run_join(args),
+        Command::Link(args) => join::run_link(args),
         Command::Report(args) => untyped_is_bad_input(report::run(args)),
         Command::Replay(args) => replay::run(args),
         Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),

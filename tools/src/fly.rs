@@ -13,7 +13,7 @@ use runtime::pipeline::Mode;
 use runtime::placement::GraphPlacement;
 
 use crate::exit::{failure, Exit};
-use crate::flight::{FaultRole, Flight, FlightPlan, PlannedFault, Program, ScheduledSwap};
+use crate::flight::{FaultRole, Flight, FlightPlan, PlannedFault, Program, RemoteRole, ScheduledSwap};
 use crate::sim::{load_config, scenario_config};
 
 #[derive(Args, Debug, Clone)]
@@ -90,6 +90,17 @@ pub struct FlyArgs {
     /// `50ms`, `2s`, `300us`. Repeatable.
     #[arg(long, value_name = "TIME:ACTION:ROLE[:DURATION]")]
     pub fault: Vec<String>,
+    /// Listen for the other host of a flight across hosts, at tcp/ADDRESS:PORT (an address of
+    /// this host; docs/architecture.md §13). Needs --remote.
+    #[arg(long, value_name = "tcp/ADDR:PORT", requires = "remote")]
+    pub listen: Option<String>,
+    /// The role that runs on the other host (`kestrel join --connect ADDR --role ROLE` there):
+    /// controller. Needs --listen.
+    #[arg(long, value_name = "ROLE", requires = "listen")]
+    pub remote: Option<String>,
+    /// How long the flight waits for the other host to join, whole seconds (1-3600).
+    #[arg(long, default_value_t = 30, requires = "remote")]
+    pub join_timeout: u64,
 }
 
 /// A flight time, `20s` / `1.5s` in seconds or `20000` in ticks of `dt`: its tick.
@@ -232,7 +243,36 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         .map(|text| parse_fault(text, config.plant.dt, ticks, args.standby.is_some()))
         .collect::<anyhow::Result<Vec<_>>>()?;
     faults.sort_by_key(|f| f.fault.tick);
+    let remote = match (&args.listen, &args.remote) {
+        (Some(listen), Some(role)) => {
+            let role = crate::join::remote_role("--remote", role)?;
+            let endpoint = link::Endpoint::parse("--listen", listen)?;
+            if args.controller_exec.is_some() {
+                bail!("--controller-exec with --remote controller: the controller runs on the other host; give its program there (`kestrel join --exec PATH`)");
+            }
+            // Listened on once, so that an address taken or not of this host is refused before
+            // anything starts.
+            std::net::TcpListener::bind(endpoint.0).map_err(|e| anyhow!("--listen {listen}: cannot listen there: {e}"))?;
+            Some(RemoteRole { role, endpoint, join_timeout: crate::join::join_timeout(args.join_timeout)? })
+        }
+        _ => None,
+    };
+    let executable = std::env::current_exe().context("cannot find the kestrel executable")?;
     let controller = match &args.controller_exec {
+        _ if remote.is_some() => {
+            let remote = remote.as_ref().expect("a remote role");
+            Program::Exec(vec![
+                executable.display().to_string(),
+                "link".into(),
+                "serve".into(),
+                "--listen".into(),
+                remote.endpoint.to_string(),
+                "--role".into(),
+                remote.role.into(),
+                "--join-timeout".into(),
+                remote.join_timeout.as_secs().to_string(),
+            ])
+        }
         Some(path) => {
             let mut argv = vec![resolve_executable("--controller-exec", &path.display().to_string())?.display().to_string()];
             argv.extend(args.controller_arg.iter().cloned());
@@ -250,13 +290,14 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         restart: args.restart,
         placement,
         run_root: args.run_dir.clone(),
-        executable: std::env::current_exe().context("cannot find the kestrel executable")?,
+        executable,
         live: std::io::stderr().is_terminal(),
         live_view: args.live.as_deref().map(live_address).transpose()?,
         handle_signals: true,
         faults,
         play: None,
         pauses: None,
+        remote,
     })
 }
 

@@ -13,6 +13,7 @@ pub mod exit;
 pub mod fault_bench;
 pub mod flight;
 pub mod fly;
+pub mod join;
 pub mod loop_bench;
 pub mod open_loop;
 pub mod page;

@@ -142,6 +142,21 @@ pub struct FlightPlan {
     /// Cooperative pauses at tick boundaries, each held until its [`PauseHandle`] resumes it
     /// (`kestrel bench`'s interleaved slices).
     pub pauses: Option<Pauses>,
+    /// The role that runs on another host, if any (docs/architecture.md §13).
+    pub remote: Option<RemoteRole>,
+}
+
+/// A role of the flight on another host (docs/architecture.md §13): the supervisor starts its
+/// stand-in (`kestrel link serve`, the first controller's program) in its place, which waits for
+/// `kestrel join` on the other host at most `join_timeout` before it is ready.
+#[derive(Debug, Clone)]
+pub struct RemoteRole {
+    /// The role (`controller`).
+    pub role: &'static str,
+    /// Where this host listens for the other.
+    pub endpoint: link::Endpoint,
+    /// How long the other host may take to join.
+    pub join_timeout: std::time::Duration,
 }
 
 /// The supervisor's end of cooperative pauses (docs/architecture.md §5, "the interleaved
@@ -237,6 +252,7 @@ impl FlightPlan {
             faults: Vec::new(),
             play: None,
             pauses: None,
+            remote: None,
         })
     }
 }

@@ -445,6 +445,10 @@ impl Supervisor<'_> {
         };
         command.args(args.to_args());
         let mut member = Member::new(Role::Controller, Some(generation), Some(duty), Some(program.clone()), on_ready, &args.faults);
+        if let Some(remote) = self.plan.remote.as_ref().filter(|_| generation == FIRST_GENERATION) {
+            // Its stand-in is ready once the other host has joined and its role is ready there.
+            member.ready_by = Some(Instant::now() + READY_TIMEOUT + remote.join_timeout);
+        }
         // Lockstep: a controller joining a running flight connects while the clock is held, so
         // that no backlog of ticks waits in its buffers (back-pressure would make a cycle of it).
         member.holds_clock = self.flying() && self.plan.mode == Mode::Lockstep;
@@ -1110,7 +1114,8 @@ impl Supervisor<'_> {
         let observer_failed =
             self.members.iter().zip(&self.children).any(|(m, c)| m.role == Role::Observer && c.exit().is_some_and(|s| !s.success()));
         for i in 0..self.members.len() {
-            if !self.alive(i) {
+            // Killed already and not yet reaped: said once.
+            if !self.alive(i) || self.members[i].killed_after_the_plant {
                 continue;
             }
             let member = &self.members[i];

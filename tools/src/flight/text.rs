@@ -171,7 +171,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
     let mut tables = Vec::new();
     let mut placement = Table::new(
         "placement and priority as granted (read back)",
-        &["cores", "policy", "priority", "memory locked", "timer slack (ns)", "refused"],
+        &["cores", "policy", "priority", "memory locked", "timer slack (ns)", "refused", "host"],
     );
     for (role, granted) in &report.placement {
         let cores = granted.cores.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(",");
@@ -183,6 +183,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
             granted.memory_locked.to_string(),
             granted.timer_slack_ns.to_string(),
             if granted.refused.is_empty() { "—".into() } else { granted.refused.join("; ") },
+            if granted.host.is_empty() { "—".into() } else { granted.host.clone() },
         ]);
     }
     tables.push(placement);

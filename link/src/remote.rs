@@ -1,0 +1,371 @@
+//! A role on another host (docs/architecture.md §13). On the plant's host the supervisor starts
+//! a stand-in for the role as it starts any role process — [`serve`] is that process: it offers
+//! the role on its link, waits for the other host to take it, carries the role's channels and
+//! prints the remote role's lines (`ready`, `status`, `report`) as its own, and ends as the
+//! remote role ends. So the supervisor needs nothing new: the remote role is ready when it is,
+//! reports what it reports, and dies — killed, or out of reach — as a process of the supervisor
+//! dies. On the other host [`join`] takes the offer, opens the run's namespace there (a host of
+//! its own has a shared memory of its own), runs the role program against it, and relays.
+//!
+//! Keys (all under the run's id, but for the offer, which the joining side cannot know yet):
+//! `kestrel/offer/<role>` (a queryable: the [`Offer`]), `kestrel/<run>/serving/<role>/<gen>` and
+//! `kestrel/<run>/joined/<role>/<gen>` (liveliness tokens: each side sees the other go, by its
+//! death or the link's lease), `kestrel/<run>/role/<gen>/line|exit` (the role's lines, then how it
+//! ended), and the channels' keys ([`crate::channel_key`]).
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use runtime::channel::{Delivery, Namespace};
+use runtime::clock::Mode;
+use runtime::role::{RoleArgs, RoleLine};
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+
+use crate::bridge::{Bridge, BridgeCounts, Routes};
+use crate::{zenoh_error, Endpoint, Link, LinkError};
+
+/// How long either side waits for the other by default (`--join-timeout`).
+pub const JOIN_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// What the plant's host offers the joining host: everything the role's protocol flags say,
+/// and the setup the role builds itself from, as text (the paths are the plant host's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Offer {
+    /// The run.
+    pub run_id: String,
+    /// The role offered (`controller`).
+    pub role: String,
+    /// The role process's protocol flags, as the supervisor gave them to the stand-in.
+    pub args: Vec<String>,
+    /// The text of the setup file (`--config`).
+    pub setup: String,
+    /// The plant's host name.
+    pub host: String,
+    /// The Kestrel version that offers it: both hosts must run the same build.
+    pub version: String,
+}
+
+/// How a remote role ended.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Ending {
+    /// It exited with this status.
+    Exited(i32),
+    /// A signal ended it.
+    Signalled(i32),
+    /// The other side went away (its process died, or the link's lease ran out).
+    Lost(String),
+}
+
+const UNKNOWN: u8 = 0;
+const PRESENT: u8 = 1;
+const GONE: u8 = 2;
+
+fn offer_key(role: &str) -> String {
+    format!("kestrel/offer/{role}")
+}
+
+fn token_key(run_id: &str, side: &str, role: &str, generation: u64) -> String {
+    format!("kestrel/{run_id}/{side}/{role}/{generation}")
+}
+
+fn role_key(run_id: &str, generation: u64, what: &str) -> String {
+    format!("kestrel/{run_id}/role/{generation}/{what}")
+}
+
+/// Watch a liveliness token of the other side: the state goes to PRESENT when it appears and
+/// GONE when it goes.
+fn watch(link: &Link, key: &str) -> Result<(Arc<AtomicU8>, zenoh::pubsub::Subscriber<()>), LinkError> {
+    let state = Arc::new(AtomicU8::new(UNKNOWN));
+    let seen = state.clone();
+    let subscriber = link
+        .session()
+        .liveliness()
+        .declare_subscriber(key.to_string())
+        .history(true)
+        .callback(move |sample| {
+            let next = match sample.kind() {
+                zenoh::sample::SampleKind::Put => PRESENT,
+                zenoh::sample::SampleKind::Delete => GONE,
+            };
+            seen.store(next, Ordering::SeqCst);
+        })
+        .wait()
+        .map_err(zenoh_error(format!("watch {key}")))?;
+    Ok((state, subscriber))
+}
+
+/// What the plant's host runs in a remote role's place.
+#[derive(Debug, Clone)]
+pub struct ServePlan {
+    /// Where to listen.
+    pub endpoint: Endpoint,
+    /// The role (`controller`).
+    pub role: &'static str,
+    /// How long to wait for `kestrel join`.
+    pub join_timeout: Duration,
+    /// The protocol flags the supervisor gave this process.
+    pub args: RoleArgs,
+}
+
+/// The plant's host's side of a remote role: listen, offer the role, wait for the joining host
+/// (at most `join_timeout`), then carry `routes` and print the remote role's lines on stdout
+/// until it ends. Returns how it ended and what the bridge carried.
+pub fn serve(plan: &ServePlan, routes: Routes) -> Result<(Ending, BridgeCounts), LinkError> {
+    let args = &plan.args;
+    let setup = std::fs::read_to_string(&args.config)
+        .map_err(|source| LinkError::Io { context: format!("read the role's setup {}", args.config.display()), source })?;
+    let offer = Offer {
+        run_id: args.run_id.clone(),
+        role: plan.role.to_string(),
+        args: args.to_args(),
+        setup,
+        host: runtime::placement::host_name(),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+    };
+    let offer_text = serde_json::to_string(&offer).expect("an offer serialises");
+    let namespace = Namespace::new(&args.run_id)?;
+    let link = Link::listen(plan.endpoint)?;
+    let session = link.session();
+    let generation = args.generation;
+    let _serving = session
+        .liveliness()
+        .declare_token(token_key(&args.run_id, "serving", plan.role, generation))
+        .wait()
+        .map_err(zenoh_error("declare the serving token"))?;
+    let (joined, _watch) = watch(&link, &token_key(&args.run_id, "joined", plan.role, generation))?;
+    let lines = session
+        .declare_subscriber(role_key(&args.run_id, generation, "*"))
+        .with(zenoh::handlers::FifoChannel::new(256))
+        .wait()
+        .map_err(zenoh_error("subscribe to the remote role's lines"))?;
+    let key = offer_key(plan.role);
+    let queryable = session
+        .declare_queryable(key.clone())
+        .callback(move |query| {
+            let _ = query.reply(query.key_expr().clone(), offer_text.as_str()).wait();
+        })
+        .wait()
+        .map_err(zenoh_error(format!("offer {key}")))?;
+
+    let deadline = Instant::now() + plan.join_timeout;
+    while joined.load(Ordering::SeqCst) != PRESENT {
+        if Instant::now() >= deadline {
+            return Err(LinkError::Peer(format!(
+                "no `kestrel join --role {role}` reached --listen {endpoint} within --join-timeout {seconds} s (allowed: a host that runs `kestrel join --connect {endpoint} --role {role}` within that time; a longer --join-timeout)",
+                role = plan.role,
+                endpoint = plan.endpoint,
+                seconds = plan.join_timeout.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // One joiner per offer.
+    drop(queryable);
+    let bridge = Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role))?;
+
+    let ending = loop {
+        match lines.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(sample)) => {
+                let what = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                let text = sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default();
+                if what == "exit" {
+                    break serde_json::from_str(&text).unwrap_or_else(|_| Ending::Lost(format!("an unreadable ending: {text}")));
+                }
+                // The remote role's protocol line, as if this process had printed it.
+                use std::io::Write;
+                let mut out = std::io::stdout().lock();
+                let _ = writeln!(out, "{text}");
+                let _ = out.flush();
+            }
+            Ok(None) => {
+                if joined.load(Ordering::SeqCst) == GONE {
+                    break Ending::Lost(format!(
+                        "the remote {} (generation {generation}) went away: its host's `kestrel join` ended or the link to it ({}) is cut",
+                        plan.role, plan.endpoint
+                    ));
+                }
+            }
+            Err(_) => break Ending::Lost("the link's session closed".into()),
+        }
+    };
+    let counts = bridge.stop()?;
+    link.close();
+    Ok((ending, counts))
+}
+
+/// What the joining host runs.
+#[derive(Debug, Clone)]
+pub struct JoinPlan {
+    /// Where the plant's host listens.
+    pub endpoint: Endpoint,
+    /// The role to take (`controller`).
+    pub role: &'static str,
+    /// The program that runs it, before its protocol flags (`kestrel role controller`, or a
+    /// program of one's own).
+    pub program: Vec<String>,
+    /// This host's placement for the role (`--placement` of `kestrel join`).
+    pub placement: runtime::placement::RolePlacement,
+    /// How long to wait for the offer.
+    pub join_timeout: Duration,
+}
+
+/// The other host's side: take the offer of `plan.role` (waiting at most `join_timeout`), let
+/// `check` refuse it (a law that is not the flight's), open the run's namespace here, carry
+/// `routes` and run the role program against it, relaying its lines; return how it ended.
+///
+/// `interrupted` (set by the caller's SIGINT and SIGTERM handlers) ends the wait, or kills the
+/// role: the flight's host then sees it go as a death.
+pub fn join(
+    plan: &JoinPlan,
+    routes: Routes,
+    check: impl Fn(&Offer) -> Result<(), LinkError>,
+    on_offer: impl Fn(&Offer),
+    interrupted: &AtomicBool,
+) -> Result<(Ending, BridgeCounts), LinkError> {
+    let link = Link::connect(plan.endpoint)?;
+    let session = link.session();
+    let key = offer_key(plan.role);
+    let deadline = Instant::now() + plan.join_timeout;
+    let offer = loop {
+        let replies = session.get(key.clone()).timeout(Duration::from_millis(500)).wait().map_err(zenoh_error(format!("ask for {key}")))?;
+        let mut found = None;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let text = sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default();
+                found = serde_json::from_str::<Offer>(&text).ok();
+                if found.is_some() {
+                    break;
+                }
+            }
+        }
+        if let Some(offer) = found {
+            break offer;
+        }
+        if interrupted.load(Ordering::SeqCst) {
+            return Err(LinkError::Peer("interrupted (SIGINT or SIGTERM) while waiting for the flight's offer".into()));
+        }
+        if Instant::now() >= deadline {
+            return Err(LinkError::Peer(format!(
+                "no flight offered the {role} at --connect {endpoint} within --join-timeout {seconds} s (allowed: an address where `kestrel fly --listen {endpoint} --remote {role}` is waiting, reachable from here; a longer --join-timeout)",
+                role = plan.role,
+                endpoint = plan.endpoint,
+                seconds = plan.join_timeout.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    if offer.version != env!("CARGO_PKG_VERSION") {
+        return Err(LinkError::Peer(format!(
+            "the flight's host runs Kestrel {} and this one {}: both hosts must run the same build",
+            offer.version,
+            env!("CARGO_PKG_VERSION")
+        )));
+    }
+    check(&offer)?;
+    let (mut args, _) =
+        RoleArgs::parse(offer.args.clone()).map_err(|e| LinkError::Peer(format!("the flight's offer of the {}: {e}", plan.role)))?;
+    on_offer(&offer);
+
+    // The run's namespace on this host, under its own lock, so that `kestrel clean` here leaves
+    // it alone while it lives and removes it if this process dies.
+    let lock = Namespace::take_run(&args.run_id)
+        .map_err(|source| LinkError::Io { context: format!("take the run {} on this host", args.run_id), source })?;
+    let namespace = Namespace::new(&args.run_id)?;
+    let workdir: PathBuf = runtime::runs::base().join(format!("join-{}-{}", args.run_id, args.generation));
+    std::fs::create_dir_all(&workdir).map_err(|source| LinkError::Io { context: format!("make {}", workdir.display()), source })?;
+    let setup = workdir.join(format!("{}-{}.toml", plan.role, args.generation));
+    std::fs::write(&setup, &offer.setup).map_err(|source| LinkError::Io { context: format!("write {}", setup.display()), source })?;
+    args.config = setup;
+    args.run_dir = workdir.clone();
+    args.placement = plan.placement;
+
+    let generation = args.generation;
+    let _joined = session
+        .liveliness()
+        .declare_token(token_key(&args.run_id, "joined", plan.role, generation))
+        .wait()
+        .map_err(zenoh_error("declare the joined token"))?;
+    let (serving, _watch) = watch(&link, &token_key(&args.run_id, "serving", plan.role, generation))?;
+    let publisher = |what: &str| {
+        let key = role_key(&args.run_id, generation, what);
+        session
+            .declare_publisher(key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .priority(zenoh::qos::Priority::RealTime)
+            .express(true)
+            .wait()
+            .map_err(zenoh_error(format!("declare a publisher on {key}")))
+    };
+    let (line_out, exit_out) = (publisher("line")?, publisher("exit")?);
+    let bridge = Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role))?;
+
+    let mut command = std::process::Command::new(&plan.program[0]);
+    command.args(&plan.program[1..]).args(args.to_args());
+    let mut child = runtime::supervise::ChildProcess::spawn(&mut command)
+        .map_err(|source| LinkError::Io { context: format!("start {}", plan.program.join(" ")), source })?;
+    let relay = |lines: &mut Vec<runtime::supervise::ChildLine>| {
+        for line in lines.drain(..) {
+            let text = match line {
+                runtime::supervise::ChildLine::Role(RoleLine::Ready(granted)) => {
+                    format!("ready {}", serde_json::to_string(&granted).expect("a grant serialises"))
+                }
+                runtime::supervise::ChildLine::Role(RoleLine::Status(s)) => format!("status {s}"),
+                runtime::supervise::ChildLine::Role(RoleLine::Report(s)) => format!("report {s}"),
+                runtime::supervise::ChildLine::Garbage(s) => s,
+            };
+            let _ = line_out.put(text).wait();
+        }
+    };
+    let mut lines = Vec::new();
+    let ending = loop {
+        // Its lines as they come (whether its stdout has closed is told by its reaping).
+        let _ = child.read_lines(&mut lines);
+        relay(&mut lines);
+        if let Ok(Some(status)) = child.try_reap() {
+            // What it printed before it ended, up to the end of its stdout (a descendant that
+            // keeps it open gets a second at most).
+            for _ in 0..1000 {
+                let closed = child.read_lines(&mut lines).unwrap_or(true);
+                relay(&mut lines);
+                if closed {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            use std::os::unix::process::ExitStatusExt;
+            break match (status.code(), status.signal()) {
+                (Some(code), _) => Ending::Exited(code),
+                (None, Some(signal)) => Ending::Signalled(signal),
+                _ => Ending::Exited(1),
+            };
+        }
+        if interrupted.load(Ordering::SeqCst) {
+            child.kill_and_reap();
+            break Ending::Lost(format!("interrupted on this host (SIGINT or SIGTERM): the {} was killed", plan.role));
+        }
+        if serving.load(Ordering::SeqCst) == GONE {
+            child.kill_and_reap();
+            break Ending::Lost(format!(
+                "the flight's host ({}) went away: its supervisor ended or the link ({}) is cut",
+                offer.host, plan.endpoint
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    // The role's last commands go out before its ending.
+    let counts = bridge.stop()?;
+    let _ = exit_out.put(serde_json::to_string(&ending).expect("an ending serialises")).wait();
+    drop((line_out, exit_out));
+    link.close();
+    drop(lock);
+    let _ = std::fs::remove_dir_all(&workdir);
+    Ok((ending, counts))
+}
+
+/// Whether `mode` delivers with back-pressure across the link too.
+pub fn blocking(mode: Mode) -> bool {
+    Delivery::of(mode) == Delivery::Blocking
+}

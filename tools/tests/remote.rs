@@ -1,0 +1,157 @@
+//! Flights across hosts (docs/architecture.md §13, issue 16 point 5), between two network
+//! namespaces that each test makes and removes ([`hosts::Hosts`]): the plant, observer,
+//! monitor and supervisor on one "host", the controller on the other (`kestrel join`), which has
+//! a shared memory of its own. What is asserted is deterministic — digests, outcomes, who ran
+//! where, what was left behind — never a timing. These tests need root (CI runs as root); without
+//! it they fail, never pass.
+
+use std::io::Read;
+use std::path::Path;
+use std::process::{Child, Stdio};
+
+use common::{start_command, temp_dir, KESTREL};
+use controller::LawKind;
+use graph::run_inprocess;
+use hosts::Hosts;
+use kestrel::flight::{FlightReport, Outcome};
+
+mod common;
+#[path = "common/hosts.rs"]
+mod hosts;
+
+const PORT: u16 = 7447;
+
+fn flags(mode: &str, seed: u64, duration: f64) -> Vec<String> {
+    [
+        "--scenario",
+        "s1",
+        "--wind",
+        "20",
+        "--controller",
+        "dsmndobc",
+        "--mode",
+        mode,
+        "--seed",
+        &seed.to_string(),
+        "--duration",
+        &duration.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// `kestrel join --connect A --role controller ARGS` on the other host.
+fn join(hosts: &Hosts, args: &[&str]) -> Child {
+    let endpoint = Hosts::a_endpoint(PORT);
+    let mut command = hosts.on_b(KESTREL);
+    command.args(["join", "--connect", &endpoint, "--role", "controller"]).args(args);
+    hosts.spawn(&mut command, Stdio::piped(), Stdio::piped())
+}
+
+/// Wait for `join` to end: its status, stdout and stderr.
+fn finish_join(mut join: Child) -> (std::process::ExitStatus, String, String) {
+    let (mut out, mut err) = (String::new(), String::new());
+    join.stdout.take().expect("piped").read_to_string(&mut out).expect("join's stdout");
+    join.stderr.take().expect("piped").read_to_string(&mut err).expect("join's stderr");
+    (join.wait().expect("join ends"), out, err)
+}
+
+/// [`fly_remote`] against `joined`: the flight's status and report, then `kestrel join`'s status,
+/// stdout and stderr. When the flight fails, the panic says what `kestrel join` said.
+fn fly_against(
+    hosts: &Hosts,
+    joined: Child,
+    flags: &[String],
+    extra: &[&str],
+    dir: &Path,
+) -> (std::process::ExitStatus, FlightReport, std::process::ExitStatus, String, String) {
+    let flown = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| fly_remote(hosts, flags, extra, dir)));
+    if flown.is_err() {
+        // SAFETY: kill with a process group id and a valid signal.
+        unsafe { libc::kill(-(joined.id() as i32), libc::SIGKILL) };
+    }
+    let (join_status, join_out, join_err) = finish_join(joined);
+    match flown {
+        Ok((status, report)) => (status, report, join_status, join_out, join_err),
+        Err(panic) => {
+            let why =
+                panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+            panic!("{why}\nkestrel join ({join_status}) said: {join_out}\n{join_err}")
+        }
+    }
+}
+
+/// Fly `flags` on the plant's host with the controller remote; the supervisor's status and the
+/// report (nothing of the run left on the plant's host).
+fn fly_remote(hosts: &Hosts, flags: &[String], extra: &[&str], dir: &Path) -> (std::process::ExitStatus, FlightReport) {
+    let endpoint = Hosts::a_endpoint(PORT);
+    let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
+    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
+    args.extend(extra);
+    let fly = start_command(hosts.on_a(KESTREL), &args, dir, Stdio::inherit());
+    hosts.track(fly.child.id());
+    fly.finish()
+}
+
+fn assert_hosts_named(report: &FlightReport) {
+    let host_of = |role: &str| {
+        report
+            .placement
+            .get(role)
+            .map(|g| g.host.clone())
+            .unwrap_or_else(|| panic!("no placement of the {role}: {:?}", report.placement.keys()))
+    };
+    assert_eq!(host_of("plant"), hosts::A_NAME, "the report names the plant's host");
+    assert_eq!(host_of("observer"), hosts::A_NAME);
+    assert_eq!(host_of("controller"), hosts::B_NAME, "and the controller's, the other host");
+}
+
+#[test]
+fn lockstep_across_hosts_is_bit_exact_with_kestrel_sim() {
+    let hosts = Hosts::new();
+    let dir = temp_dir("remote-lockstep");
+    let (seed, duration) = (3, 2.0);
+    let joined = join(&hosts, &[]);
+    let (status, report, join_status, join_out, join_err) = fly_against(&hosts, joined, &flags("lockstep", seed, duration), &[], &dir);
+    assert!(status.success(), "the flight across hosts completed: {:?}; join said {join_out} {join_err}", report.outcome);
+    assert!(join_status.success(), "kestrel join ended cleanly: {join_out} {join_err}");
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let expected = run_inprocess(&common::s1_config(20.0, duration, seed), LawKind::Dsmndobc, |_| {}).expect("runs").truth_digest.hex();
+    assert_eq!(plant.ticks, (duration * 1000.0) as u64, "every tick flown");
+    assert_eq!(plant.truth_digest, expected, "lockstep across hosts = kestrel sim, bit for bit");
+    let monitor = report.monitor.as_ref().expect("the monitor reported");
+    assert_eq!(monitor.command_digest, plant.command_digest, "the monitor saw every applied command");
+    assert_eq!(plant.misses, 0, "lockstep never misses");
+    let controller = report.controller_process.as_ref().expect("the remote controller's report came over the link");
+    assert_eq!(controller.counts.gaps, 0, "the remote controller saw every tick: {:?}", controller.counts);
+    assert_hosts_named(&report);
+    assert!(join_out.contains(&format!("joined run {}", report.run_id)), "join names the run: {join_out}");
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+}
+
+#[test]
+fn a_remote_controller_killed_fails_over_as_on_one_host() {
+    let hosts = Hosts::new();
+    let dir = temp_dir("remote-killed");
+    // The active controller kills itself (SIGKILL) at tick 1500 on its own host, as a crash
+    // would; the standby (pd) runs on the plant's host.
+    let flags = flags("lockstep", 1, 2.0);
+    let fault = ["--standby", "pd", "--fault", "1500:kill:controller"];
+    let joined = join(&hosts, &[]);
+    let (status, remote, _, join_out, join_err) = fly_against(&hosts, joined, &flags, &fault, &dir);
+    assert!(status.success(), "a failover completes the flight: {:?}; join said {join_out} {join_err}", remote.outcome);
+    assert_eq!(remote.outcome, Outcome::Completed);
+    assert_eq!(remote.deaths.len(), 1, "the remote controller's death was noticed: {:?}", remote.deaths);
+    assert_eq!((remote.deaths[0].role.as_str(), remote.deaths[0].generation, remote.deaths[0].handled), ("controller", Some(1), true));
+    assert!(remote.deaths[0].status.contains('9'), "killed by SIGKILL, as its host saw it: {:?}", remote.deaths[0]);
+    let failover = remote.events.iter().find(|e| e.kind == kestrel::flight::EventKind::Failover).map(|e| e.tick);
+    assert_eq!(failover, Some(1500), "failed over at the tick the remote controller died: {:?}", remote.events);
+    // The same fault on one host: the same flight, bit for bit.
+    let mut local_flags: Vec<&str> = flags.iter().map(String::as_str).collect();
+    local_flags.extend(fault);
+    let local = common::fly(&local_flags, &dir);
+    let digests = |r: &FlightReport| r.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()));
+    assert_eq!(digests(&remote), digests(&local), "a remote death fails over exactly as a local one");
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+}
