@@ -155,3 +155,38 @@ fn a_remote_controller_killed_fails_over_as_on_one_host() {
     assert_eq!(digests(&remote), digests(&local), "a remote death fails over exactly as a local one");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
 }
+
+#[test]
+fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
+    let hosts = Hosts::new();
+    let dir = temp_dir("remote-partition");
+    // Realtime under the normal scheduler, a standby on the plant's host; the link is cut
+    // 1.5 s after the plant starts.
+    let mut flags = flags("realtime", 2, 4.0);
+    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
+    let joined = join(&hosts, &[]);
+    let endpoint = Hosts::a_endpoint(PORT);
+    let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
+    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
+    let mut fly = start_command(hosts.on_a(KESTREL), &args, &dir, Stdio::inherit());
+    hosts.track(fly.child.id());
+    fly.wait_for_plant();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    hosts.partition();
+    let (status, report) = fly.finish();
+    let (join_status, join_out, join_err) = finish_join(joined);
+
+    assert!(status.success(), "the flight completes on the standby: {:?}", report.outcome);
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let failover = plant.failover.as_ref().unwrap_or_else(|| panic!("no failover: {:?}", report.events));
+    assert_eq!(failover.generation, 2, "to the standby");
+    assert_eq!(plant.safe_command_ticks, 0, "the standby took over before any safe command");
+    assert_eq!(plant.ticks, 4000, "every tick flown");
+    // The stand-in notices the link gone within its lease, as a death of the controller.
+    let death = report.deaths.iter().find(|d| d.role == "controller" && d.generation == Some(1));
+    assert!(death.is_some_and(|d| d.handled), "the lost remote controller is a death: {:?}", report.deaths);
+    // And the other host ends its role and says why.
+    assert_eq!(join_status.code(), Some(4), "kestrel join exits as lost: {join_out} {join_err}");
+    assert!(join_err.contains("went away"), "{join_err}");
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+}

@@ -7,7 +7,7 @@
 //! when the test fails — and every pair has names of its own, so tests may run in parallel.
 
 use std::os::unix::process::CommandExt;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Mutex;
@@ -134,23 +134,9 @@ impl Hosts {
         std::fs::read_to_string(self.b_dir.join("shm-left")).unwrap_or_else(|e| format!("(not listed: {e})"))
     }
 
-    /// `tc qdisc` on the plant's host's end of the link: `args` after `dev IF` (`root netem
-    /// delay 0.2ms`), replacing what was there.
-    pub fn netem(&self, args: &[&str]) {
-        let mut all = vec!["-n", self.a.as_str(), "qdisc", "replace", "dev", self.veth_a.as_str()];
-        all.extend_from_slice(args);
-        let output = Command::new("tc").args(&all).output().expect("tc runs");
-        assert!(output.status.success(), "tc {}: {}", all.join(" "), String::from_utf8_lossy(&output.stderr));
-    }
-
     /// Cut the link (both directions): the veth goes down on the plant's side.
     pub fn partition(&self) {
         ip(&["-n", &self.a, "link", "set", &self.veth_a, "down"]);
-    }
-
-    /// The other host's directory.
-    pub fn b_dir(&self) -> &Path {
-        &self.b_dir
     }
 }
 
