@@ -28,6 +28,7 @@ use std::time::Duration;
 
 use bytemuck::Pod;
 use runtime::channel::{Channel, Delivery, Namespace, Node, Receiver, Sender};
+use runtime::clock::ClockOffset;
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
@@ -42,7 +43,7 @@ const IN_QUEUE: usize = 4096;
 
 trait Outbound {
     fn wakeup_fd(&self) -> RawFd;
-    fn pump(&mut self) -> Result<u64, LinkError>;
+    fn pump(&mut self, clock: Option<&ClockOffset>) -> Result<u64, LinkError>;
 }
 
 trait Inbound {
@@ -63,11 +64,17 @@ impl<T: Pod + Debug> Outbound for Out<T> {
         self.receiver.wakeup_fd()
     }
 
-    fn pump(&mut self) -> Result<u64, LinkError> {
+    fn pump(&mut self, clock: Option<&ClockOffset>) -> Result<u64, LinkError> {
         // Wake-ups first: one that comes after this drain wakes the next poll.
         self.receiver.drain_wakeups()?;
         let mut sent = 0;
-        while let Some((header, payload)) = self.receiver.try_receive()? {
+        while let Some((mut header, payload)) = self.receiver.try_receive()? {
+            if let Some(clock) = clock {
+                // What a role on this host stamped: its receive of its input and its publish.
+                // The rest of the header is the input's, stamped on the other host already.
+                header.receive_ns = clock.to_reference(header.receive_ns);
+                header.publish_ns = clock.to_reference(header.publish_ns);
+            }
             frame::encode(&header, &payload, &mut self.buffer);
             self.publisher.put(&self.buffer[..]).wait().map_err(zenoh_error(format!("put on {}", self.publisher.key_expr())))?;
             sent += 1;
@@ -163,7 +170,17 @@ pub struct Bridge {
 impl Bridge {
     /// Open every route (each thread its own node of `namespace`, named `<label>-out` and
     /// `<label>-in`) and start carrying. Returns once every port exists, or the first error.
-    pub fn start(link: &Link, namespace: &Namespace, routes: Routes, delivery: Delivery, label: &str) -> Result<Bridge, LinkError> {
+    ///
+    /// `clock`: this host's clock against the other's, on the side whose roles' stamps must go
+    /// out on the other's clock (the joining host's); None on the flight's host.
+    pub fn start(
+        link: &Link,
+        namespace: &Namespace,
+        routes: Routes,
+        delivery: Delivery,
+        label: &str,
+        clock: Option<ClockOffset>,
+    ) -> Result<Bridge, LinkError> {
         let stop = Arc::new(AtomicBool::new(false));
         let run_id = namespace.run_id().to_string();
         let (opened_tx, opened) = std::sync::mpsc::sync_channel::<Result<(), LinkError>>(2);
@@ -194,7 +211,7 @@ impl Bridge {
                             return Ok(Vec::new());
                         }
                     };
-                    carry_out(&stop, &mut ports)
+                    carry_out(&stop, &mut ports, clock.as_ref())
                 })
                 .map_err(|source| LinkError::Io { context: "start the bridge's out thread".into(), source })?
         };
@@ -281,7 +298,11 @@ impl Drop for Bridge {
     }
 }
 
-fn carry_out(stop: &AtomicBool, ports: &mut [(&'static str, Box<dyn Outbound>)]) -> Result<Vec<(String, u64)>, LinkError> {
+fn carry_out(
+    stop: &AtomicBool,
+    ports: &mut [(&'static str, Box<dyn Outbound>)],
+    clock: Option<&ClockOffset>,
+) -> Result<Vec<(String, u64)>, LinkError> {
     let mut counts = vec![0u64; ports.len()];
     let mut fds: Vec<libc::pollfd> =
         ports.iter().map(|(_, p)| libc::pollfd { fd: p.wakeup_fd(), events: libc::POLLIN, revents: 0 }).collect();
@@ -292,7 +313,7 @@ fn carry_out(stop: &AtomicBool, ports: &mut [(&'static str, Box<dyn Outbound>)])
         loop {
             let mut any = 0;
             for (i, (_, port)) in ports.iter_mut().enumerate() {
-                let sent = port.pump()?;
+                let sent = port.pump(clock)?;
                 counts[i] += sent;
                 any += sent;
             }

@@ -19,7 +19,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use runtime::channel::{Delivery, Namespace};
-use runtime::clock::Mode;
+use runtime::clock::{monotonic_ns, ClockOffset, Mode};
 use runtime::role::{RoleArgs, RoleLine};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
@@ -69,6 +69,35 @@ fn offer_key(role: &str) -> String {
 
 fn token_key(run_id: &str, side: &str, role: &str, generation: u64) -> String {
     format!("kestrel/{run_id}/{side}/{role}/{generation}")
+}
+
+fn clock_key(run_id: &str) -> String {
+    format!("kestrel/{run_id}/clock")
+}
+
+/// Exchanges the joining side makes to estimate its clock's offset; the one with the shortest
+/// round trip gives the estimate.
+pub const CLOCK_EXCHANGES: u32 = 64;
+
+/// This host's clock against the other's, which answers on `key` with its CLOCK_MONOTONIC
+/// (8 bytes, little-endian): [`CLOCK_EXCHANGES`] NTP-like exchanges, the tightest kept.
+fn measure_clock(session: &zenoh::Session, key: &str) -> Result<ClockOffset, LinkError> {
+    let mut best: Option<ClockOffset> = None;
+    for _ in 0..CLOCK_EXCHANGES {
+        let sent = monotonic_ns();
+        let replies = session.get(key).timeout(Duration::from_millis(500)).wait().map_err(zenoh_error(format!("ask {key}")))?;
+        let answer = replies.recv().ok().and_then(|reply| reply.result().ok().map(|sample| sample.payload().to_bytes().into_owned()));
+        let received = monotonic_ns();
+        let Some(Ok(bytes)) = answer.map(<[u8; 8]>::try_from) else { continue };
+        let exchange = ClockOffset::from_exchange(sent, u64::from_le_bytes(bytes), received);
+        if best.is_none_or(|b| exchange.bound_ns < b.bound_ns) {
+            best = Some(exchange);
+        }
+    }
+    let mut best =
+        best.ok_or_else(|| LinkError::Peer(format!("the flight's host answered none of {CLOCK_EXCHANGES} clock exchanges on {key}")))?;
+    best.exchanges = CLOCK_EXCHANGES;
+    Ok(best)
 }
 
 fn role_key(run_id: &str, generation: u64, what: &str) -> String {
@@ -126,6 +155,12 @@ pub fn serve(plan: &ServePlan, routes: Routes) -> Result<(Ending, BridgeCounts),
         version: env!("CARGO_PKG_VERSION").to_string(),
     };
     let offer_text = serde_json::to_string(&offer).expect("an offer serialises");
+    // The role's placement on this host, before any thread starts, so that the bridge's and
+    // Zenoh's threads inherit it: in a realtime flight they carry the pipeline's messages.
+    let granted = runtime::placement::apply(&args.placement);
+    if !granted.is_complete() {
+        eprintln!("kestrel link: the stand-in's placement was not all granted: {}", granted.refused.join("; "));
+    }
     let namespace = Namespace::new(&args.run_id)?;
     let link = Link::listen(plan.endpoint)?;
     let session = link.session();
@@ -141,6 +176,16 @@ pub fn serve(plan: &ServePlan, routes: Routes) -> Result<(Ending, BridgeCounts),
         .with(zenoh::handlers::FifoChannel::new(256))
         .wait()
         .map_err(zenoh_error("subscribe to the remote role's lines"))?;
+    // This host's clock, for the joining side's offset estimate: read as late as possible,
+    // in the reply's callback.
+    let key = clock_key(&args.run_id);
+    let _clock = session
+        .declare_queryable(key.clone())
+        .callback(|query| {
+            let _ = query.reply(query.key_expr().clone(), monotonic_ns().to_le_bytes().to_vec()).wait();
+        })
+        .wait()
+        .map_err(zenoh_error(format!("answer {key}")))?;
     let key = offer_key(plan.role);
     let queryable = session
         .declare_queryable(key.clone())
@@ -164,7 +209,7 @@ pub fn serve(plan: &ServePlan, routes: Routes) -> Result<(Ending, BridgeCounts),
     }
     // One joiner per offer.
     drop(queryable);
-    let bridge = Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role))?;
+    let bridge = Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role), None)?;
 
     let ending = loop {
         match lines.recv_timeout(Duration::from_millis(50)) {
@@ -300,7 +345,12 @@ pub fn join(
             .map_err(zenoh_error(format!("declare a publisher on {key}")))
     };
     let (line_out, exit_out) = (publisher("line")?, publisher("exit")?);
-    let bridge = Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role))?;
+    // The stamps the role writes go out on the flight's host's clock, so that the deadline
+    // ledger's hops into and out of it are the link's; its ready line says by how much, give or
+    // take what.
+    let clock = measure_clock(session, &clock_key(&args.run_id))?;
+    let bridge =
+        Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role), Some(clock))?;
 
     let mut command = std::process::Command::new(&plan.program[0]);
     command.args(&plan.program[1..]).args(args.to_args());
@@ -309,7 +359,8 @@ pub fn join(
     let relay = |lines: &mut Vec<runtime::supervise::ChildLine>| {
         for line in lines.drain(..) {
             let text = match line {
-                runtime::supervise::ChildLine::Role(RoleLine::Ready(granted)) => {
+                runtime::supervise::ChildLine::Role(RoleLine::Ready(mut granted)) => {
+                    granted.clock = Some(clock);
                     format!("ready {}", serde_json::to_string(&granted).expect("a grant serialises"))
                 }
                 runtime::supervise::ChildLine::Role(RoleLine::Status(s)) => format!("status {s}"),

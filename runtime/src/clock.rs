@@ -32,6 +32,41 @@ impl Mode {
     }
 }
 
+/// This host's CLOCK_MONOTONIC against a reference host's (the supervisor's), from exchanges
+/// over a link (docs/architecture.md §13): a time `t` read here is `t + offset_ns` there, give
+/// or take `bound_ns`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ClockOffset {
+    /// Add to this host's time to get the reference host's.
+    pub offset_ns: i64,
+    /// The true offset is within this of `offset_ns`: half the round trip of the exchange it
+    /// came from.
+    pub bound_ns: u64,
+    /// Exchanges made; the one with the shortest round trip gave the estimate.
+    pub exchanges: u32,
+}
+
+impl ClockOffset {
+    /// From one exchange: asked at `sent_ns` and answered at `received_ns` on this host's clock,
+    /// the answer read `reference_ns` on the reference host's. That clock was read between the
+    /// two, so the true offset lies within half the round trip of the midpoint's, whatever each
+    /// direction took (the bound assumes no symmetry; only the estimate does).
+    pub fn from_exchange(sent_ns: u64, reference_ns: u64, received_ns: u64) -> ClockOffset {
+        let round_trip = received_ns.saturating_sub(sent_ns);
+        let midpoint = sent_ns as i128 + round_trip as i128 / 2;
+        ClockOffset { offset_ns: (reference_ns as i128 - midpoint) as i64, bound_ns: round_trip.div_ceil(2), exchanges: 1 }
+    }
+
+    /// A time read on this host, on the reference host's clock (a stamp of 0, never taken,
+    /// stays 0).
+    pub fn to_reference(&self, here_ns: u64) -> u64 {
+        if here_ns == 0 {
+            return 0;
+        }
+        (here_ns as i128 + self.offset_ns as i128).max(0) as u64
+    }
+}
+
 /// CLOCK_MONOTONIC now, ns.
 pub fn monotonic_ns() -> u64 {
     let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
@@ -59,4 +94,23 @@ pub fn sleep_until_ns(deadline_ns: u64) {
 pub fn set_minimal_timer_slack() -> bool {
     // SAFETY: PR_SET_TIMERSLACK takes one integer argument.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
+#[cfg(test)]
+mod offset_tests {
+    use super::ClockOffset;
+
+    #[test]
+    fn an_exchange_bounds_the_offset_by_half_its_round_trip() {
+        // The reference runs 1 s ahead; the question takes 30 µs there, the answer 10 µs back.
+        let (sent, reference_at) = (5_000_000_000u64, 5_000_030_000u64 + 1_000_000_000);
+        let received = 5_000_040_000u64;
+        let offset = ClockOffset::from_exchange(sent, reference_at, received);
+        assert_eq!(offset.bound_ns, 20_000);
+        let truth: i64 = 1_000_000_000;
+        assert!((offset.offset_ns - truth).unsigned_abs() <= offset.bound_ns, "{offset:?}");
+        assert_eq!(offset.offset_ns, truth + 10_000, "asymmetry moves the estimate, within the bound");
+        assert_eq!(offset.to_reference(sent), sent + (truth + 10_000) as u64);
+        assert_eq!(offset.to_reference(0), 0);
+    }
 }

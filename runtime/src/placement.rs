@@ -471,6 +471,11 @@ pub struct Granted {
     /// (docs/architecture.md §13). Empty in a report written before hosts were named.
     #[serde(default)]
     pub host: String,
+    /// For a process on another host than the supervisor's: its host's CLOCK_MONOTONIC against
+    /// the supervisor's host's, as measured over the link (docs/architecture.md §13). None on
+    /// the supervisor's host.
+    #[serde(default)]
+    pub clock: Option<crate::clock::ClockOffset>,
 }
 
 impl Granted {
@@ -618,6 +623,7 @@ pub fn apply(requested: &RolePlacement) -> Granted {
         requested: *requested,
         refused,
         host: host_name(),
+        clock: None,
     }
 }
 

@@ -313,9 +313,15 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         "run {}: {} with {}, W20 = {} m/s, seed {}, {length}, {} mode",
         flight.run_id(),
         scenario.id.name(),
-        match &plan.controller {
-            Program::Law(law) => law.label().to_string(),
-            other => other.describe(),
+        match (&plan.remote, &plan.controller) {
+            (Some(remote), _) => format!(
+                "the {role} of another host (`kestrel join --connect {endpoint} --role {role}` there; the setup offered: {law})",
+                role = remote.role,
+                endpoint = remote.endpoint,
+                law = plan.law.label()
+            ),
+            (None, Program::Law(law)) => law.label().to_string(),
+            (None, other) => other.describe(),
         },
         scenario.wind_speed,
         plan.config.seed,

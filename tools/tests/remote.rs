@@ -43,9 +43,13 @@ fn flags(mode: &str, seed: u64, duration: f64) -> Vec<String> {
 
 /// `kestrel join --connect A --role controller ARGS` on the other host.
 fn join(hosts: &Hosts, args: &[&str]) -> Child {
-    let endpoint = Hosts::a_endpoint(PORT);
+    join_at(hosts, &Hosts::a_endpoint(PORT), args)
+}
+
+/// `kestrel join --connect ENDPOINT --role controller ARGS` on the other host.
+fn join_at(hosts: &Hosts, endpoint: &str, args: &[&str]) -> Child {
     let mut command = hosts.on_b(KESTREL);
-    command.args(["join", "--connect", &endpoint, "--role", "controller"]).args(args);
+    command.args(["join", "--connect", endpoint, "--role", "controller"]).args(args);
     hosts.spawn(&mut command, Stdio::piped(), Stdio::piped())
 }
 
@@ -105,6 +109,11 @@ fn assert_hosts_named(report: &FlightReport) {
     assert_eq!(host_of("plant"), hosts::A_NAME, "the report names the plant's host");
     assert_eq!(host_of("observer"), hosts::A_NAME);
     assert_eq!(host_of("controller"), hosts::B_NAME, "and the controller's, the other host");
+    // The two "hosts" share one CLOCK_MONOTONIC: the true offset is 0, and the estimate's bound
+    // must hold it.
+    let clock = report.placement["controller"].clock.unwrap_or_else(|| panic!("the remote controller's clock offset was not measured"));
+    assert!(clock.offset_ns.unsigned_abs() <= clock.bound_ns, "the true offset 0 is outside the bound: {clock:?}");
+    assert!(report.placement["plant"].clock.is_none(), "the plant is on the supervisor's host");
 }
 
 #[test]
@@ -160,10 +169,13 @@ fn a_remote_controller_killed_fails_over_as_on_one_host() {
 fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
     let hosts = Hosts::new();
     let dir = temp_dir("remote-partition");
-    // Realtime under the normal scheduler, a standby on the plant's host; the link is cut
-    // 1.5 s after the plant starts.
-    let mut flags = flags("realtime", 2, 4.0);
-    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
+    // Lockstep, so that the remote controller is the active one until the link goes (a realtime
+    // flight under the normal scheduler may fail over to the standby on misses of its own
+    // first); a standby on the plant's host; the link cut 1.5 s after the plant starts, while
+    // the flight's 20 s of ticks are still flying. The plant waits for the tick's command until
+    // the link's lease runs out and the stand-in ends as lost: a death of the controller.
+    let mut flags = flags("lockstep", 2, 20.0);
+    flags.extend(["--standby", "pd"].map(String::from));
     let joined = join(&hosts, &[]);
     let endpoint = Hosts::a_endpoint(PORT);
     let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
@@ -180,13 +192,57 @@ fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
     let plant = report.plant.as_ref().expect("the plant reported");
     let failover = plant.failover.as_ref().unwrap_or_else(|| panic!("no failover: {:?}", report.events));
     assert_eq!(failover.generation, 2, "to the standby");
-    assert_eq!(plant.safe_command_ticks, 0, "the standby took over before any safe command");
-    assert_eq!(plant.ticks, 4000, "every tick flown");
-    // The stand-in notices the link gone within its lease, as a death of the controller.
+    assert!(failover.tick > 0 && failover.tick < 20_000, "mid-flight: {failover:?}");
+    assert_eq!(plant.safe_command_ticks, 0, "the standby took over with no safe-command tick");
+    assert_eq!(plant.ticks, 20_000, "every tick flown");
+    let monitor = report.monitor.as_ref().expect("the monitor reported");
+    assert_eq!(monitor.command_digest, plant.command_digest, "the monitor saw every applied command");
     let death = report.deaths.iter().find(|d| d.role == "controller" && d.generation == Some(1));
     assert!(death.is_some_and(|d| d.handled), "the lost remote controller is a death: {:?}", report.deaths);
-    // And the other host ends its role and says why.
+    // The other host ends its role and says why.
     assert_eq!(join_status.code(), Some(4), "kestrel join exits as lost: {join_out} {join_err}");
     assert!(join_err.contains("went away"), "{join_err}");
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+}
+
+#[test]
+fn a_realtime_flight_over_a_link_with_added_delay() {
+    let hosts = Hosts::new();
+    let dir = temp_dir("remote-delay");
+    // The other host reaches the plant's through a relay that holds every byte at least 0.2 ms
+    // in each direction.
+    let delay = std::time::Duration::from_micros(200);
+    let relay_port = PORT + 1;
+    hosts.delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay);
+    let mut flags = flags("realtime", 4, 3.0);
+    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
+    let joined = join_at(&hosts, &format!("tcp/127.0.0.1:{relay_port}"), &[]);
+    let (status, report, join_status, join_out, join_err) = fly_against(&hosts, joined, &flags, &[], &dir);
+    assert!(status.success(), "the flight completed: {:?}; join said {join_out} {join_err}", report.outcome);
+    assert!(join_status.success() || report.plant.as_ref().is_some_and(|p| p.failover.is_some()), "{join_out} {join_err}");
+    let plant = report.plant.as_ref().expect("the plant reported");
+    assert_eq!(plant.ticks, 3000, "every tick flown");
+    let monitor = report.monitor.as_ref().expect("the monitor reported");
+    assert_eq!(monitor.command_digest, plant.command_digest, "the monitor saw every applied command");
+    assert_hosts_named(&report);
+    // The clock exchanges crossed the relay too: their round trip, twice the bound, holds the
+    // delay both ways.
+    let clock = report.placement["controller"].clock.expect("measured");
+    assert!(2 * clock.bound_ns >= 2 * delay.as_nanos() as u64, "an exchange faster than the link's delay: {clock:?}");
+    let hop = monitor.ledger.hop_observer_to_controller;
+    // What it did is reported, never asserted: under the normal scheduler on a loaded machine
+    // the remote controller may miss and fail over to the standby at any tick.
+    eprintln!(
+        "0.2 ms each way: misses {} of {} (platform {}, host {}, runtime {}), failover {:?}, hop to the active controller p50 {} µs, clock offset {:+} ± {} ns",
+        plant.misses,
+        plant.ticks,
+        monitor.platform_misses,
+        monitor.host_misses,
+        monitor.runtime_misses,
+        plant.failover,
+        hop.p50 / 1000,
+        clock.offset_ns,
+        clock.bound_ns
+    );
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
 }

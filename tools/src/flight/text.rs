@@ -171,7 +171,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
     let mut tables = Vec::new();
     let mut placement = Table::new(
         "placement and priority as granted (read back)",
-        &["cores", "policy", "priority", "memory locked", "timer slack (ns)", "refused", "host"],
+        &["cores", "policy", "priority", "memory locked", "timer slack (ns)", "refused", "host", "clock vs supervisor's (µs)"],
     );
     for (role, granted) in &report.placement {
         let cores = granted.cores.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(",");
@@ -184,6 +184,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
             granted.timer_slack_ns.to_string(),
             if granted.refused.is_empty() { "—".into() } else { granted.refused.join("; ") },
             if granted.host.is_empty() { "—".into() } else { granted.host.clone() },
+            granted.clock.map_or("—".into(), |c| format!("{:+.1} ± {:.1}", c.offset_ns as f64 / 1e3, c.bound_ns as f64 / 1e3)),
         ]);
     }
     tables.push(placement);

@@ -134,6 +134,31 @@ impl Hosts {
         std::fs::read_to_string(self.b_dir.join("shm-left")).unwrap_or_else(|e| format!("(not listed: {e})"))
     }
 
+    /// A TCP relay on the other host, listening on its loopback at `port`, that carries each
+    /// connection to `to` (over the link) and back, every byte at least `delay` late in each direction:
+    /// the link's added delay, made in user space because the kernels this runs on have no
+    /// `sch_netem` (docs/architecture.md §13). Its threads live in the other host's network
+    /// namespace (`setns`, which a thread's children inherit) and end with their connections.
+    pub fn delayed_relay(&self, port: u16, to: std::net::SocketAddr, delay: std::time::Duration) {
+        let netns = std::fs::File::open(format!("/run/netns/{}", self.b)).expect("the other host's network namespace");
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            use std::os::fd::AsRawFd;
+            // SAFETY: setns with a namespace descriptor; it moves this thread only.
+            assert_eq!(unsafe { libc::setns(netns.as_raw_fd(), libc::CLONE_NEWNET) }, 0, "setns: {}", std::io::Error::last_os_error());
+            let listener = std::net::TcpListener::bind(("127.0.0.1", port)).expect("the relay listens");
+            ready_tx.send(()).expect("the test waits");
+            for inbound in listener.incoming().flatten() {
+                let Ok(outbound) = std::net::TcpStream::connect(to) else { continue };
+                for (from, into) in [(&inbound, &outbound), (&outbound, &inbound)] {
+                    let (from, into) = (from.try_clone().expect("a socket"), into.try_clone().expect("a socket"));
+                    delayed_copy(from, into, delay);
+                }
+            }
+        });
+        ready.recv().expect("the relay started");
+    }
+
     /// Cut the link (both directions): the veth goes down on the plant's side.
     pub fn partition(&self) {
         ip(&["-n", &self.a, "link", "set", &self.veth_a, "down"]);
@@ -154,4 +179,35 @@ impl Drop for Hosts {
         }
         let _ = std::fs::remove_dir_all(&self.b_dir);
     }
+}
+
+/// Copy `from` to `into`, each chunk written at least `delay` after it was read (two threads: one reads
+/// and stamps, one waits and writes, so that a slow write never delays a read's stamp).
+fn delayed_copy(mut from: std::net::TcpStream, mut into: std::net::TcpStream, delay: std::time::Duration) {
+    use std::io::{Read, Write};
+    let _ = from.set_nodelay(true);
+    let _ = into.set_nodelay(true);
+    let (chunks, arriving) = std::sync::mpsc::channel::<(std::time::Instant, Vec<u8>)>();
+    std::thread::spawn(move || {
+        let mut buffer = vec![0u8; 65536];
+        while let Ok(n) = from.read(&mut buffer) {
+            if n == 0 || chunks.send((std::time::Instant::now() + delay, buffer[..n].to_vec())).is_err() {
+                break;
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        // SAFETY: prctl on this thread with an integer argument. A timer slack of 1 ns: the
+        // normal scheduler's 50 µs would add a quarter to each 0.2 ms sleep.
+        unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+        for (due, chunk) in arriving {
+            // At least `delay`: a sleep wakes late, never early (spinning instead would take a
+            // core of the two from the flight).
+            std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
+            if into.write_all(&chunk).is_err() {
+                break;
+            }
+        }
+        let _ = into.shutdown(std::net::Shutdown::Write);
+    });
 }
