@@ -148,6 +148,9 @@ impl Routes {
     }
 }
 
+/// Messages per channel, in route order.
+type PerChannel = Vec<(String, u64)>;
+
 /// What a bridge carried, per channel.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BridgeCounts {
@@ -163,8 +166,8 @@ pub struct BridgeCounts {
 /// [`Bridge::stop`] also says what they carried.
 pub struct Bridge {
     stop: Arc<AtomicBool>,
-    out: Option<JoinHandle<Result<Vec<(String, u64)>, LinkError>>>,
-    into: Option<JoinHandle<Result<(Vec<(String, u64)>, u64), LinkError>>>,
+    out: Option<JoinHandle<Result<PerChannel, LinkError>>>,
+    into: Option<JoinHandle<Result<(PerChannel, u64), LinkError>>>,
 }
 
 impl Bridge {
@@ -302,7 +305,7 @@ fn carry_out(
     stop: &AtomicBool,
     ports: &mut [(&'static str, Box<dyn Outbound>)],
     clock: Option<&ClockOffset>,
-) -> Result<Vec<(String, u64)>, LinkError> {
+) -> Result<PerChannel, LinkError> {
     let mut counts = vec![0u64; ports.len()];
     let mut fds: Vec<libc::pollfd> =
         ports.iter().map(|(_, p)| libc::pollfd { fd: p.wakeup_fd(), events: libc::POLLIN, revents: 0 }).collect();
@@ -337,7 +340,7 @@ fn carry_in(
     stop: &AtomicBool,
     subscriber: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     ports: &mut [(&'static str, Box<dyn Inbound>)],
-) -> Result<(Vec<(String, u64)>, u64), LinkError> {
+) -> Result<(PerChannel, u64), LinkError> {
     let mut counts = vec![0u64; ports.len()];
     let mut refused = 0;
     loop {
