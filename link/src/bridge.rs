@@ -189,40 +189,20 @@ impl Bridge {
         let (opened_tx, opened) = std::sync::mpsc::sync_channel::<Result<(), LinkError>>(2);
 
         let out = {
-            let (stop, session, namespace, run_id, opened) =
-                (stop.clone(), link.session().clone(), namespace.clone(), run_id.clone(), opened_tx.clone());
-            let name = format!("{label}-out");
+            let (stop, session, run_id) = (stop.clone(), link.session().clone(), run_id.clone());
             let openers = routes.outbound;
-            std::thread::Builder::new()
-                .name(name.clone())
-                .spawn(move || {
-                    let open = || -> Result<_, LinkError> {
-                        let node = namespace.node(&name)?;
-                        let mut ports = Vec::new();
-                        for (channel, opener) in openers {
-                            ports.push((channel, opener(&node, &session, &run_id, delivery)?));
-                        }
-                        Ok((node, ports))
-                    };
-                    let (_node, mut ports) = match open() {
-                        Ok(opened_ports) => {
-                            let _ = opened.send(Ok(()));
-                            opened_ports
-                        }
-                        Err(e) => {
-                            let _ = opened.send(Err(e));
-                            return Ok(Vec::new());
-                        }
-                    };
-                    carry_out(&stop, &mut ports, clock.as_ref())
-                })
-                .map_err(|source| LinkError::Io { context: "start the bridge's out thread".into(), source })?
+            spawn_carrier(
+                format!("{label}-out"),
+                namespace.clone(),
+                opened_tx.clone(),
+                move |node| {
+                    openers.into_iter().map(|(channel, opener)| Ok((channel, opener(node, &session, &run_id, delivery)?))).collect()
+                },
+                move |ports| carry_out(&stop, ports, clock.as_ref()),
+            )?
         };
 
         let into = {
-            let (stop, namespace, opened) = (stop.clone(), namespace.clone(), opened_tx);
-            let name = format!("{label}-in");
-            let openers = routes.inbound;
             let key = channel_key(&run_id, "*");
             let subscriber = link
                 .session()
@@ -231,30 +211,14 @@ impl Bridge {
                 .allowed_origin(zenoh::sample::Locality::Remote)
                 .wait()
                 .map_err(zenoh_error(format!("declare a subscriber on {key}")))?;
-            std::thread::Builder::new()
-                .name(name.clone())
-                .spawn(move || {
-                    let open = || -> Result<_, LinkError> {
-                        let node = namespace.node(&name)?;
-                        let mut ports = Vec::new();
-                        for (channel, opener) in openers {
-                            ports.push((channel, opener(&node, delivery)?));
-                        }
-                        Ok((node, ports))
-                    };
-                    let (_node, mut ports) = match open() {
-                        Ok(opened_ports) => {
-                            let _ = opened.send(Ok(()));
-                            opened_ports
-                        }
-                        Err(e) => {
-                            let _ = opened.send(Err(e));
-                            return Ok((Vec::new(), 0));
-                        }
-                    };
-                    carry_in(&stop, &subscriber, &mut ports)
-                })
-                .map_err(|source| LinkError::Io { context: "start the bridge's in thread".into(), source })?
+            let (stop, openers) = (stop.clone(), routes.inbound);
+            spawn_carrier(
+                format!("{label}-in"),
+                namespace.clone(),
+                opened_tx,
+                move |node| openers.into_iter().map(|(channel, opener)| Ok((channel, opener(node, delivery)?))).collect(),
+                move |ports| carry_in(&stop, &subscriber, ports),
+            )?
         };
 
         let mut bridge = Bridge { stop, out: Some(out), into: Some(into) };
@@ -299,6 +263,35 @@ impl Drop for Bridge {
     fn drop(&mut self) {
         self.halt();
     }
+}
+
+/// A bridge thread named `name`: its own node of `namespace`, the ports `open` makes on it
+/// (whether they opened goes to `opened`), then `carry` over them until the bridge stops. A
+/// thread whose ports did not open carries nothing.
+fn spawn_carrier<P: 'static, R: Default + Send + 'static>(
+    name: String,
+    namespace: Namespace,
+    opened: std::sync::mpsc::SyncSender<Result<(), LinkError>>,
+    open: impl FnOnce(&Node) -> Result<Vec<(&'static str, P)>, LinkError> + Send + 'static,
+    carry: impl FnOnce(&mut [(&'static str, P)]) -> Result<R, LinkError> + Send + 'static,
+) -> Result<JoinHandle<Result<R, LinkError>>, LinkError> {
+    let node_name = name.clone();
+    std::thread::Builder::new()
+        .name(name.clone())
+        .spawn(move || {
+            let ports = namespace.node(&node_name).map_err(LinkError::from).and_then(|node| open(&node).map(|ports| (node, ports)));
+            match ports {
+                Ok((_node, mut ports)) => {
+                    let _ = opened.send(Ok(()));
+                    carry(&mut ports)
+                }
+                Err(e) => {
+                    let _ = opened.send(Err(e));
+                    Ok(R::default())
+                }
+            }
+        })
+        .map_err(|source| LinkError::Io { context: format!("start the bridge's thread {name}"), source })
 }
 
 fn carry_out(

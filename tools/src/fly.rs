@@ -4,6 +4,7 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
+use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context};
 use clap::Args;
@@ -245,7 +246,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     faults.sort_by_key(|f| f.fault.tick);
     let remote = match (&args.listen, &args.remote) {
         (Some(listen), Some(role)) => {
-            let role = crate::join::remote_role("--remote", role)?;
+            let role = remote_role("--remote", role)?;
             let endpoint = link::Endpoint::parse("--listen", listen)?;
             if args.controller_exec.is_some() {
                 bail!("--controller-exec with --remote controller: the controller runs on the other host; give its program there (`kestrel join --exec PATH`)");
@@ -253,7 +254,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
             // Listened on once, so that an address taken or not of this host is refused before
             // anything starts.
             std::net::TcpListener::bind(endpoint.0).map_err(|e| anyhow!("--listen {listen}: cannot listen there: {e}"))?;
-            Some(RemoteRole { role, endpoint, join_timeout: crate::join::join_timeout(args.join_timeout)? })
+            Some(RemoteRole { role, endpoint, join_timeout: join_timeout(args.join_timeout)? })
         }
         _ => None,
     };
@@ -339,4 +340,26 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         Exit::Completed => Ok(()),
         exit => Err(failure(exit, format!("the flight {}: see {}", report.outcome.describe(), run_dir.join("report.txt").display()))),
     }
+}
+
+/// The roles that can run on another host, in words.
+pub const REMOTE_ROLES: &str = "controller";
+
+/// The role `text` names, if it can run on another host.
+pub fn remote_role(flag: &str, text: &str) -> anyhow::Result<&'static str> {
+    match text {
+        "controller" => Ok("controller"),
+        "observer" | "standby" => {
+            bail!("{flag} {text:?} is not allowed yet: expected {REMOTE_ROLES} (a remote observer or standby is not built: issue 16)")
+        }
+        _ => bail!("{flag} {text:?} is not allowed: expected {REMOTE_ROLES}"),
+    }
+}
+
+/// `--join-timeout`: whole seconds, 1 to 3600.
+pub fn join_timeout(seconds: u64) -> anyhow::Result<Duration> {
+    if !(1..=3600).contains(&seconds) {
+        bail!("--join-timeout {seconds} is not allowed: expected whole seconds from 1 to 3600");
+    }
+    Ok(Duration::from_secs(seconds))
 }

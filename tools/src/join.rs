@@ -19,28 +19,7 @@ use runtime::placement::{Priority, RolePlacement};
 use runtime::protocol::{CONTROL, CONTROL_ACK};
 
 use crate::exit::{failure, Exit};
-
-/// The roles that can run on another host, in words.
-pub const REMOTE_ROLES: &str = "controller";
-
-/// The role `text` names, if it can run on another host.
-pub fn remote_role(flag: &str, text: &str) -> anyhow::Result<&'static str> {
-    match text {
-        "controller" => Ok("controller"),
-        "observer" | "standby" => {
-            bail!("{flag} {text:?} is not allowed yet: expected {REMOTE_ROLES} (a remote observer or standby is not built: issue 16)")
-        }
-        _ => bail!("{flag} {text:?} is not allowed: expected {REMOTE_ROLES}"),
-    }
-}
-
-/// `--join-timeout`: whole seconds, 1 to 3600.
-pub fn join_timeout(seconds: u64) -> anyhow::Result<Duration> {
-    if !(1..=3600).contains(&seconds) {
-        bail!("--join-timeout {seconds} is not allowed: expected whole seconds from 1 to 3600");
-    }
-    Ok(Duration::from_secs(seconds))
-}
+use crate::fly::{join_timeout, remote_role, resolve_executable};
 
 /// The controller's channels as the plant's host carries them: what the controller reads goes
 /// out (`sensors` before `estimate`, as they are published, and the supervisor's requests and the
@@ -164,7 +143,7 @@ pub fn plan(args: &JoinArgs) -> anyhow::Result<(JoinPlan, Option<LawKind>)> {
     let role = remote_role("--role", &args.role)?;
     let program = match &args.exec {
         Some(path) => {
-            let mut argv = vec![crate::fly::resolve_executable("--exec", &path.display().to_string())?.display().to_string()];
+            let mut argv = vec![resolve_executable("--exec", &path.display().to_string())?.display().to_string()];
             argv.extend(args.exec_arg.iter().cloned());
             argv
         }

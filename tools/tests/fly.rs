@@ -22,34 +22,14 @@ mod common;
 
 const DURATION: f64 = 3.0;
 
-fn flags(law: LawKind, seed: u64, mode: &str, duration: f64) -> Vec<String> {
-    [
-        "--scenario",
-        "s1",
-        "--wind",
-        "20",
-        "--controller",
-        law.name(),
-        "--mode",
-        mode,
-        "--seed",
-        &seed.to_string(),
-        "--duration",
-        &duration.to_string(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
-}
-
 fn start_flight(law: LawKind, seed: u64, mode: &str, duration: f64, dir: &Path) -> FlyProcess {
-    let flags = flags(law, seed, mode, duration);
+    let flags = common::s1_flags(law, seed, mode, duration);
     let flags: Vec<&str> = flags.iter().map(String::as_str).collect();
     start(&flags, dir, Stdio::piped())
 }
 
 fn fly(law: LawKind, seed: u64, mode: &str, dir: &Path) -> FlightReport {
-    let flags = flags(law, seed, mode, DURATION);
+    let flags = common::s1_flags(law, seed, mode, DURATION);
     fly_with(&flags.iter().map(String::as_str).collect::<Vec<_>>(), dir)
 }
 

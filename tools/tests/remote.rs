@@ -22,23 +22,7 @@ mod hosts;
 const PORT: u16 = 7447;
 
 fn flags(mode: &str, seed: u64, duration: f64) -> Vec<String> {
-    [
-        "--scenario",
-        "s1",
-        "--wind",
-        "20",
-        "--controller",
-        "dsmndobc",
-        "--mode",
-        mode,
-        "--seed",
-        &seed.to_string(),
-        "--duration",
-        &duration.to_string(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
+    common::s1_flags(LawKind::Dsmndobc, seed, mode, duration)
 }
 
 /// `kestrel join --connect A --role controller ARGS` on the other host.

@@ -12,6 +12,7 @@ use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use controller::LawKind;
 use graph::Config;
 use kestrel::flight::{Flight as LibraryFlight, FlightReport};
 use runtime::channel::Namespace;
@@ -71,6 +72,27 @@ pub fn try_fly(args: &[&str], dir: &Path) -> anyhow::Result<FlightReport> {
 /// [`try_fly`], which must succeed.
 pub fn fly(args: &[&str], dir: &Path) -> FlightReport {
     try_fly(args, dir).unwrap_or_else(|e| panic!("kestrel fly {}: {e:#}", args.join(" ")))
+}
+
+/// The flags of an s1 flight with W20 = 20 m/s and `law`, `seed`, `mode`, `duration`.
+pub fn s1_flags(law: LawKind, seed: u64, mode: &str, duration: f64) -> Vec<String> {
+    [
+        "--scenario",
+        "s1",
+        "--wind",
+        "20",
+        "--controller",
+        law.name(),
+        "--mode",
+        mode,
+        "--seed",
+        &seed.to_string(),
+        "--duration",
+        &duration.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
 }
 
 /// The in-process configuration of an s1 flight with `wind`, `duration` and `seed`.
