@@ -121,6 +121,32 @@ fn lockstep_across_hosts_is_bit_exact_with_kestrel_sim() {
     assert_hosts_named(&report);
     assert!(join_out.contains(&format!("joined run {}", report.run_id)), "join names the run: {join_out}");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    // The records are a flight's like any other: its log replays bit for bit.
+    let replay = common::kestrel(&["replay", &dir.join(&report.run_id).display().to_string()]);
+    let said = String::from_utf8_lossy(&replay.stdout);
+    assert!(
+        replay.status.success() && said.contains("bit-exact"),
+        "the remote flight's log replays: {said} {}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+}
+
+#[test]
+fn a_scheduled_swap_away_from_the_remote_controller_is_the_same_as_on_one_host() {
+    let hosts = Hosts::new();
+    let dir = temp_dir("remote-swap");
+    let mut flags = flags("lockstep", 5, 2.0);
+    flags.extend(["--swap-at", "1s:pd"].map(String::from));
+    let joined = join(&hosts, &[]);
+    let (status, remote, join_status, join_out, join_err) = fly_against(&hosts, joined, &flags, &[], &dir);
+    assert!(status.success(), "{:?}; join said {join_out} {join_err}", remote.outcome);
+    assert!(join_status.success(), "the retired remote controller ended cleanly: {join_out} {join_err}");
+    let swap = remote.plant.as_ref().and_then(|p| p.swaps.first().cloned());
+    assert!(swap.as_ref().is_some_and(|s| s.tick == 1000), "swapped at 1 s: {swap:?}");
+    let local = common::fly(&flags.iter().map(String::as_str).collect::<Vec<_>>(), &dir);
+    let digests = |r: &FlightReport| r.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()));
+    assert_eq!(digests(&remote), digests(&local), "the swap across hosts flies as on one host, bit for bit");
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
 }
 
 #[test]
