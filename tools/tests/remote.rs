@@ -129,6 +129,7 @@ fn lockstep_across_hosts_is_bit_exact_with_kestrel_sim() {
         "the remote flight's log replays: {said} {}",
         String::from_utf8_lossy(&replay.stderr)
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -147,6 +148,7 @@ fn a_scheduled_swap_away_from_the_remote_controller_is_the_same_as_on_one_host()
     let digests = |r: &FlightReport| r.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()));
     assert_eq!(digests(&remote), digests(&local), "the swap across hosts flies as on one host, bit for bit");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -173,6 +175,7 @@ fn a_remote_controller_killed_fails_over_as_on_one_host() {
     let digests = |r: &FlightReport| r.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()));
     assert_eq!(digests(&remote), digests(&local), "a remote death fails over exactly as a local one");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -213,6 +216,7 @@ fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
     assert_eq!(join_status.code(), Some(4), "kestrel join exits as lost: {join_out} {join_err}");
     assert!(join_err.contains("went away"), "{join_err}");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -255,4 +259,5 @@ fn a_realtime_flight_over_a_link_with_added_delay() {
         clock.bound_ns
     );
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
 }
