@@ -70,16 +70,26 @@ fn fly_against(
     }
 }
 
-/// Fly `flags` on the plant's host with the controller remote; the supervisor's status and the
-/// report (nothing of the run left on the plant's host).
-fn fly_remote(hosts: &Hosts, flags: &[String], extra: &[&str], dir: &Path) -> (std::process::ExitStatus, FlightReport) {
+/// Start `kestrel fly FLAGS EXTRA` on the plant's host with the controller remote.
+fn start_remote(hosts: &Hosts, flags: &[String], extra: &[&str], dir: &Path) -> common::FlyProcess {
     let endpoint = Hosts::a_endpoint(PORT);
     let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
     args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
     args.extend(extra);
     let fly = start_command(hosts.on_a(KESTREL), &args, dir, Stdio::inherit());
     hosts.track(fly.child.id());
-    fly.finish()
+    fly
+}
+
+/// Fly `flags` on the plant's host with the controller remote; the supervisor's status and the
+/// report (nothing of the run left on the plant's host).
+fn fly_remote(hosts: &Hosts, flags: &[String], extra: &[&str], dir: &Path) -> (std::process::ExitStatus, FlightReport) {
+    start_remote(hosts, flags, extra, dir).finish()
+}
+
+/// A flight's truth and command digests, as its plant reported them.
+fn digests(report: &FlightReport) -> Option<(String, String)> {
+    report.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()))
 }
 
 fn assert_hosts_named(report: &FlightReport) {
@@ -145,7 +155,6 @@ fn a_scheduled_swap_away_from_the_remote_controller_is_the_same_as_on_one_host()
     let swap = remote.plant.as_ref().and_then(|p| p.swaps.first().cloned());
     assert!(swap.as_ref().is_some_and(|s| s.tick == 1000), "swapped at 1 s: {swap:?}");
     let local = common::fly(&flags.iter().map(String::as_str).collect::<Vec<_>>(), &dir);
-    let digests = |r: &FlightReport| r.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()));
     assert_eq!(digests(&remote), digests(&local), "the swap across hosts flies as on one host, bit for bit");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
     let _ = std::fs::remove_dir_all(&dir);
@@ -172,7 +181,6 @@ fn a_remote_controller_killed_fails_over_as_on_one_host() {
     let mut local_flags: Vec<&str> = flags.iter().map(String::as_str).collect();
     local_flags.extend(fault);
     let local = common::fly(&local_flags, &dir);
-    let digests = |r: &FlightReport| r.plant.as_ref().map(|p| (p.truth_digest.clone(), p.command_digest.clone()));
     assert_eq!(digests(&remote), digests(&local), "a remote death fails over exactly as a local one");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
     let _ = std::fs::remove_dir_all(&dir);
@@ -190,11 +198,7 @@ fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
     let mut flags = flags("lockstep", 2, 20.0);
     flags.extend(["--standby", "pd"].map(String::from));
     let joined = join(&hosts, &[]);
-    let endpoint = Hosts::a_endpoint(PORT);
-    let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
-    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
-    let mut fly = start_command(hosts.on_a(KESTREL), &args, &dir, Stdio::inherit());
-    hosts.track(fly.child.id());
+    let mut fly = start_remote(&hosts, &flags, &[], &dir);
     fly.wait_for_plant();
     std::thread::sleep(std::time::Duration::from_millis(1500));
     hosts.partition();
