@@ -9,6 +9,7 @@
 //!   the address it is given).
 //! - [`Routes`] and [`Bridge`]: which channels go out to the other host and which come in from
 //!   it; two threads carry them, each with its own iceoryx2 node.
+//! - [`floor`]: the network floor, a bare ping-pong over a link (`kestrel bench --remote`).
 //! - [`remote`]: a role on another host as the supervisor sees it — the plant's host side
 //!   ([`remote::serve`], a stand-in process that speaks the role protocol) and the other
 //!   host's ([`remote::join`], which runs the role against its own namespace).
@@ -16,6 +17,7 @@
 //! The crate knows no quadrotor: the channels and their payload types are its caller's.
 
 pub mod bridge;
+pub mod floor;
 pub mod frame;
 pub mod remote;
 

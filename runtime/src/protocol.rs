@@ -286,7 +286,7 @@ const ARGUMENT_SEPARATOR: &str = "\u{1f}";
 pub struct SwapRequest {
     /// Chosen by the requester; every reply carries it.
     pub request_id: u64,
-    /// A law's name ("" for an executable).
+    /// A law's name ("" for an executable; [`SWAP_TO_REMOTE`] for the flight's remote role).
     pub law: [u8; LAW_TEXT],
     /// A configuration file whose controller gains the new controller uses ("" for the
     /// flight's own).
@@ -294,6 +294,10 @@ pub struct SwapRequest {
     /// An executable and its arguments, separated by U+001F.
     pub exec: [u8; SWAP_TEXT],
 }
+
+/// The law of a swap request back to the flight's remote controller (`kestrel swap --remote`):
+/// a new stand-in waits for `kestrel join` on the other host (docs/architecture.md §13).
+pub const SWAP_TO_REMOTE: &str = "remote";
 
 /// A swap request whose texts do not fit.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -89,18 +89,23 @@ pub struct BenchArgs {
     /// Trials of each fault with --faults.
     #[arg(long, default_value_t = 3, requires = "faults")]
     pub trials: u32,
-    /// With --faults: the flights' `--priority`, as `kestrel fly` takes it (default: the
-    /// realtime placement's).
-    #[arg(long, requires = "faults")]
+    /// With --faults or --remote: the flights' `--priority`, as `kestrel fly` takes it
+    /// (default: the realtime placement's).
+    #[arg(long)]
     pub priority: Option<String>,
     /// Measure instead `kestrel sim`'s loop against the bare tick, in process, over --duration
     /// seconds of s1 (pairs in turn); writes inprocess.json.
-    #[arg(long, conflicts_with_all = ["faults", "lockstep"])]
+    #[arg(long, conflicts_with_all = ["faults", "lockstep", "remote"])]
     pub inprocess: bool,
     /// Measure instead lockstep flights across processes, ticks per second of wall time over
     /// --duration seconds of s1; writes lockstep.json.
-    #[arg(long, conflicts_with_all = ["faults", "inprocess"])]
+    #[arg(long, conflicts_with_all = ["faults", "inprocess", "remote"])]
     pub lockstep: bool,
+    /// Measure instead the graph with its controller on another host against the network floor
+    /// (a ping-pong over the same link), at 0, 0.2 and 1 ms added each way: two network
+    /// namespaces of this machine stand for the hosts (root); writes remote.json.
+    #[arg(long, conflicts_with_all = ["faults"])]
+    pub remote: bool,
 }
 
 /// A waiting strategy and placement to measure (docs/architecture.md §5: "other placements and waiting
@@ -1907,6 +1912,19 @@ fn validate(bench: &BenchReport, out: &Path) -> anyhow::Result<()> {
 
 /// Run `kestrel bench`.
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    if args.priority.is_some() && !(args.faults || args.remote) {
+        bail!("--priority is for --faults and --remote; the bench's strategies set their own placement");
+    }
+    if args.remote {
+        let command = format!(
+            "kestrel bench --remote --duration {} --rate {}{} --out {}",
+            args.duration,
+            args.rate,
+            args.priority.as_ref().map_or_else(String::new, |p| format!(" --priority {p}")),
+            args.out.display()
+        );
+        return crate::remote_bench::run(args.duration, args.rate, args.priority.as_deref(), &args.out, command);
+    }
     if args.faults {
         return crate::fault_bench::run(args.trials, args.priority.as_deref(), &args.out);
     }

@@ -260,20 +260,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     };
     let executable = std::env::current_exe().context("cannot find the kestrel executable")?;
     let controller = match &args.controller_exec {
-        _ if remote.is_some() => {
-            let remote = remote.as_ref().expect("a remote role");
-            Program::Exec(vec![
-                executable.display().to_string(),
-                "link".into(),
-                "serve".into(),
-                "--listen".into(),
-                remote.endpoint.to_string(),
-                "--role".into(),
-                remote.role.into(),
-                "--join-timeout".into(),
-                remote.join_timeout.as_secs().to_string(),
-            ])
-        }
+        _ if remote.is_some() => remote.as_ref().expect("a remote role").stand_in(&executable),
         Some(path) => {
             let mut argv = vec![resolve_executable("--controller-exec", &path.display().to_string())?.display().to_string()];
             argv.extend(args.controller_arg.iter().cloned());

@@ -12,7 +12,7 @@ use clap::Args;
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use controller::LawKind;
 use link::remote::{Ending, JoinPlan, Offer, ServePlan};
-use link::{Endpoint, LinkError, Routes};
+use link::{Endpoint, Link, LinkError, Routes};
 use runtime::pipeline::{command, estimate, sensors};
 use runtime::placement::{Priority, RolePlacement};
 use runtime::protocol::{CONTROL, CONTROL_ACK};
@@ -42,12 +42,16 @@ pub fn remote_side_routes() -> Routes {
         .outbound(command::<CommandMessage>())
 }
 
-/// `kestrel link serve --listen tcp/ADDR:PORT --role ROLE --join-timeout S <protocol flags>`.
+/// `kestrel link serve --listen tcp/ADDR:PORT --role ROLE --join-timeout S <protocol flags>`,
+/// `kestrel link ping --listen tcp/ADDR:PORT --rate HZ --count N --placement P --out FILE`,
+/// `kestrel link pong --connect tcp/ADDR:PORT --placement P`.
 #[derive(Args, Debug)]
 pub struct LinkArgs {
-    /// `serve`: the stand-in of a remote role on the plant's host.
+    /// `serve`: the stand-in of a remote role on the plant's host; `ping` and `pong`: the two
+    /// ends of the network floor (`kestrel bench --remote`).
     action: String,
-    /// The runtime's protocol flags, and the stand-in's own (--listen, --role, --join-timeout).
+    /// The runtime's protocol flags and the stand-in's own (--listen, --role, --join-timeout), or
+    /// the floor's.
     #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
     args: Vec<String>,
 }
@@ -73,10 +77,81 @@ fn end_as(ending: &Ending) -> ! {
     }
 }
 
-/// `kestrel link serve`: started by the supervisor as the remote role's process.
+/// Bytes of a floor ping: what the controller's host takes each tick, an estimate.
+pub const FLOOR_PING_BYTES: usize = link::frame::frame_len::<Estimate>();
+/// Bytes of a floor pong: what it sends back, a command.
+pub const FLOOR_PONG_BYTES: usize = link::frame::frame_len::<CommandMessage>();
+
+/// What `kestrel link ping` prints on stdout, one JSON line (its round trips go to `--out`, an
+/// interval log with the tag `network_round_trip`).
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct PingSummary {
+    /// Pings answered.
+    pub answered: u64,
+    /// Pings whose pong did not come within a second.
+    pub lost: u64,
+    /// What the pinger was granted.
+    pub granted: runtime::placement::Granted,
+}
+
+/// The histogram tag of the floor's round trips.
+pub const FLOOR_TAG: &str = "network_round_trip";
+
+/// `kestrel link ping` and `kestrel link pong`: the network floor's two ends.
+fn run_floor(action: &str, args: Vec<String>) -> anyhow::Result<()> {
+    let (mut endpoint, mut rate, mut count, mut placement, mut out) = (None, None, None, None, None);
+    let mut flags = args.into_iter();
+    while let Some(flag) = flags.next() {
+        let value = flags.next().ok_or_else(|| anyhow!("kestrel link {action}: {flag} needs a value"))?;
+        match (action, flag.as_str()) {
+            ("ping", "--listen") | ("pong", "--connect") => endpoint = Some(Endpoint::parse("--listen/--connect", &value)?),
+            ("ping", "--rate") => rate = Some(value.parse::<f64>().map_err(|_| anyhow!("--rate {value:?}: expected pings per second"))?),
+            ("ping", "--count") => count = Some(value.parse::<u64>().map_err(|_| anyhow!("--count {value:?}: expected a whole number"))?),
+            ("ping", "--out") => out = Some(PathBuf::from(value)),
+            (_, "--placement") => placement = Some(RolePlacement::from_arg(&value)?),
+            _ => bail!("kestrel link {action}: unknown flag {flag}"),
+        }
+    }
+    let endpoint = endpoint.ok_or_else(|| anyhow!("kestrel link {action} needs its endpoint"))?;
+    let granted = runtime::placement::apply(&placement.ok_or_else(|| anyhow!("kestrel link {action} needs --placement"))?);
+    runtime::clock::set_minimal_timer_slack();
+    if action == "pong" {
+        let link = Link::connect(endpoint)?;
+        let answered = link::floor::pong(&link, FLOOR_PONG_BYTES, link::floor::ANSWER_TIMEOUT);
+        link.close();
+        answered?;
+        return Ok(());
+    }
+    let plan = link::floor::PingPlan {
+        rate_hz: rate.ok_or_else(|| anyhow!("kestrel link ping needs --rate"))?,
+        count: count.ok_or_else(|| anyhow!("kestrel link ping needs --count"))?,
+        ping_bytes: FLOOR_PING_BYTES,
+        pong_bytes: FLOOR_PONG_BYTES,
+    };
+    let out = out.ok_or_else(|| anyhow!("kestrel link ping needs --out"))?;
+    let link = Link::listen(endpoint)?;
+    let started = std::time::Instant::now();
+    let result = link::floor::ping(&link, &plan);
+    link.close();
+    let result = result?;
+    let mut histogram = runtime::ledger::histogram();
+    for round_trip in &result.round_trips_ns {
+        histogram.saturating_record(*round_trip);
+    }
+    runtime::ledger::write_log(&out, "Kestrel network floor, round trips in ns", &[(FLOOR_TAG, &histogram)], started.elapsed())
+        .map_err(|e| anyhow!("cannot write {}: {e}", out.display()))?;
+    let summary = PingSummary { answered: result.round_trips_ns.len() as u64, lost: result.lost, granted };
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+/// `kestrel link serve`: started by the supervisor as the remote role's process; `kestrel link
+/// ping|pong`: the network floor.
 pub fn run_link(args: LinkArgs) -> anyhow::Result<()> {
-    if args.action != "serve" {
-        bail!("kestrel link {:?}: expected serve", args.action);
+    match args.action.as_str() {
+        "serve" => {}
+        "ping" | "pong" => return run_floor(&args.action, args.args),
+        other => bail!("kestrel link {other:?}: expected serve, ping or pong"),
     }
     runtime::role::prepare_role_process();
     let (role_args, own) = runtime::role::RoleArgs::parse(args.args)?;

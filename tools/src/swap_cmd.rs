@@ -43,13 +43,18 @@ pub struct SwapArgs {
     /// supervisor appends the protocol's flags (README, "External controllers").
     #[arg(long, num_args = 1.., allow_hyphen_values = true, value_name = "PATH [ARGS...]")]
     pub exec: Vec<String>,
+    /// Back to the flight's remote controller (a flight of `kestrel fly --listen ... --remote
+    /// controller` whose remote one is gone, e.g. after a partition): the flight listens again
+    /// for `kestrel join` on the other host, which must come within the flight's --join-timeout.
+    #[arg(long, conflicts_with_all = ["law", "exec"])]
+    pub remote: bool,
 }
 
 pub fn run(args: SwapArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     let law = args.law;
-    if law.is_none() && args.exec.is_empty() {
-        bail!("kestrel swap: give the new controller, --to LAW ({}) or --exec PATH [ARGS...]", LawKind::ALLOWED);
+    if law.is_none() && args.exec.is_empty() && !args.remote {
+        bail!("kestrel swap: give the new controller, --to LAW ({}), --exec PATH [ARGS...] or --remote", LawKind::ALLOWED);
     }
     let mut exec = args.exec.clone();
     if let Some(program) = exec.first_mut() {
@@ -72,9 +77,13 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
             args.run_id
         );
     }
-    let request =
-        SwapRequest::new(request_id(started), law.map_or("", LawKind::name), &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
-    let what = law.map_or_else(|| format!("exec {}", exec.join(" ")), |l| l.name().to_string());
+    let law_text = if args.remote { runtime::protocol::SWAP_TO_REMOTE } else { law.map_or("", LawKind::name) };
+    let request = SwapRequest::new(request_id(started), law_text, &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
+    let what = match law {
+        _ if args.remote => "the remote controller (run `kestrel join` on its host now)".to_string(),
+        Some(law) => law.name().to_string(),
+        None => format!("exec {}", exec.join(" ")),
+    };
     let outcome = ask(&args, &namespace, &request, &what, started + Duration::from_secs_f64(args.timeout), started);
     // This requester's ports and node are closed: if the flight has ended meanwhile, what is
     // left of its namespace goes now (unless another requester still waits in it).

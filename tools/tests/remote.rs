@@ -12,12 +12,10 @@ use std::process::{Child, Stdio};
 use common::{start_command, temp_dir, KESTREL};
 use controller::LawKind;
 use graph::run_inprocess;
-use hosts::Hosts;
 use kestrel::flight::{FlightReport, Outcome};
+use kestrel::hosts::{self, Hosts};
 
 mod common;
-#[path = "common/hosts.rs"]
-mod hosts;
 
 const PORT: u16 = 7447;
 
@@ -34,7 +32,7 @@ fn join(hosts: &Hosts, args: &[&str]) -> Child {
 fn join_at(hosts: &Hosts, endpoint: &str, args: &[&str]) -> Child {
     let mut command = hosts.on_b(KESTREL);
     command.args(["join", "--connect", endpoint, "--role", "controller"]).args(args);
-    hosts.spawn(&mut command, Stdio::piped(), Stdio::piped())
+    hosts.spawn(&mut command, Stdio::piped(), Stdio::piped()).expect("kestrel join starts")
 }
 
 /// Wait for `join` to end: its status, stdout and stderr.
@@ -112,7 +110,7 @@ fn assert_hosts_named(report: &FlightReport) {
 
 #[test]
 fn lockstep_across_hosts_is_bit_exact_with_kestrel_sim() {
-    let hosts = Hosts::new();
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-lockstep");
     let (seed, duration) = (3, 2.0);
     let joined = join(&hosts, &[]);
@@ -144,7 +142,7 @@ fn lockstep_across_hosts_is_bit_exact_with_kestrel_sim() {
 
 #[test]
 fn a_scheduled_swap_away_from_the_remote_controller_is_the_same_as_on_one_host() {
-    let hosts = Hosts::new();
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-swap");
     let mut flags = flags("lockstep", 5, 2.0);
     flags.extend(["--swap-at", "1s:pd"].map(String::from));
@@ -162,7 +160,7 @@ fn a_scheduled_swap_away_from_the_remote_controller_is_the_same_as_on_one_host()
 
 #[test]
 fn a_remote_controller_killed_fails_over_as_on_one_host() {
-    let hosts = Hosts::new();
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-killed");
     // The active controller kills itself (SIGKILL) at tick 1500 on its own host, as a crash
     // would; the standby (pd) runs on the plant's host.
@@ -188,7 +186,7 @@ fn a_remote_controller_killed_fails_over_as_on_one_host() {
 
 #[test]
 fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
-    let hosts = Hosts::new();
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-partition");
     // Lockstep, so that the remote controller is the active one until the link goes (a realtime
     // flight under the normal scheduler may fail over to the standby on misses of its own
@@ -201,7 +199,7 @@ fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
     let mut fly = start_remote(&hosts, &flags, &[], &dir);
     fly.wait_for_plant();
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    hosts.partition();
+    hosts.partition().expect("the link is cut");
     let (status, report) = fly.finish();
     let (join_status, join_out, join_err) = finish_join(joined);
 
@@ -225,13 +223,15 @@ fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
 
 #[test]
 fn a_realtime_flight_over_a_link_with_added_delay() {
-    let hosts = Hosts::new();
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-delay");
     // The other host reaches the plant's through a relay that holds every byte at least 0.2 ms
     // in each direction.
     let delay = std::time::Duration::from_micros(200);
     let relay_port = PORT + 1;
-    hosts.delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay);
+    let _relay = hosts
+        .delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay)
+        .expect("the relay starts");
     let mut flags = flags("realtime", 4, 3.0);
     flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
     let joined = join_at(&hosts, &format!("tcp/127.0.0.1:{relay_port}"), &[]);
@@ -262,6 +262,165 @@ fn a_realtime_flight_over_a_link_with_added_delay() {
         clock.offset_ns,
         clock.bound_ns
     );
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lockstep_across_a_lossy_link_loses_nothing() {
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-loss");
+    // 2 % of the packets the plant's host sends over the link are dropped (nftables): TCP
+    // sends them again, so a lockstep flight is slower but the same, bit for bit.
+    hosts.lose(2).expect("the link loses packets (nftables)");
+    let (seed, duration) = (6, 1.0);
+    let joined = join(&hosts, &[]);
+    let (status, report, join_status, join_out, join_err) = fly_against(&hosts, joined, &flags("lockstep", seed, duration), &[], &dir);
+    assert!(status.success(), "the flight across a lossy link completed: {:?}; join said {join_out} {join_err}", report.outcome);
+    assert!(join_status.success(), "kestrel join ended cleanly: {join_out} {join_err}");
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let expected = run_inprocess(&common::s1_config(20.0, duration, seed), LawKind::Dsmndobc, |_| {}).expect("runs").truth_digest.hex();
+    assert_eq!(plant.ticks, (duration * 1000.0) as u64, "every tick flown");
+    assert_eq!(plant.truth_digest, expected, "lockstep across a lossy link = kestrel sim, bit for bit");
+    assert_eq!(
+        report.monitor.as_ref().map(|m| m.command_digest.clone()),
+        Some(plant.command_digest.clone()),
+        "the monitor saw every command"
+    );
+    let lost = hosts.lost_packets().expect("the loss rule's counter");
+    assert!(lost > 0, "the link lost no packet: the flight did not cross a lossy link");
+    eprintln!("lockstep over a link losing 2 %: {lost} packets dropped, digest {}", plant.truth_digest);
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn kestrel_bench_remote_writes_its_ratios() {
+    use kestrel::remote_bench::{RemoteBenchReport, ADDED_DELAYS_MS};
+    let dir = temp_dir("remote-bench");
+    // Under the normal scheduler, as a test flies; the figures are the bench's to report, not
+    // this test's to judge: it checks that each delay was measured, whole, and written.
+    let out = dir.join("bench");
+    let bench = common::kestrel(&["bench", "--remote", "--duration", "1", "--priority", "none", "--out", &out.display().to_string()]);
+    let said = format!("{}{}", String::from_utf8_lossy(&bench.stdout), String::from_utf8_lossy(&bench.stderr));
+    assert!(bench.status.success(), "kestrel bench --remote: {said}");
+    let report: RemoteBenchReport =
+        serde_json::from_str(&std::fs::read_to_string(out.join("remote.json")).expect("remote.json")).expect("a remote bench report");
+    assert_eq!(report.delays.iter().map(|d| d.added_delay_ms).collect::<Vec<_>>(), ADDED_DELAYS_MS, "{said}");
+    for d in &report.delays {
+        let half = (0.5 * f64::from(d.rate_hz)).round() as u64;
+        assert_eq!(d.floor_round_trip.count + d.floor_lost, 2 * half, "every ping of the floor timed or counted lost: {d:?}");
+        assert_eq!(d.graph.ticks, u64::from(d.rate_hz), "the graph flew its second: {d:?}");
+        assert_eq!(d.graph.controller_host, hosts::B_NAME, "the controller ran on the other host: {d:?}");
+        assert!(d.ratios.p50.is_some() && d.ratios.p99.is_some(), "both ratios: {d:?}");
+        // The relay holds each byte at least the delay each way: a floor faster than that did
+        // not cross it.
+        assert!(d.floor_round_trip.p50 >= 2.0 * d.added_delay_ms * 1000.0, "{d:?}");
+    }
+    assert!(std::fs::read_to_string(out.join("remote.txt")).expect("remote.txt").contains("p99 ratio"));
+    let left: Vec<String> = std::fs::read_dir("/run/netns")
+        .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+        .unwrap_or_default();
+    // This test's own pairs (running beside it) carry its process id; any other is the bench's.
+    let own = format!("k16-{}", std::process::id() % 100_000);
+    assert!(left.iter().all(|n| !n.starts_with("k16-") || n.starts_with(&own)), "the bench left namespaces: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_link_slower_than_the_budget_fails_over_within_m_ticks() {
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-slow-link");
+    // 1 ms added each way: every remote command comes at least 2 ms after its sensors, past the
+    // 0.8 ms budget of a 1 kHz tick, whatever the scheduler does. The plant must give the
+    // standby the vehicle after M = 3 misses in a row ([failover] misses), with no tick of
+    // the safe command.
+    let delay = std::time::Duration::from_millis(1);
+    let relay_port = PORT + 1;
+    let _relay = hosts
+        .delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay)
+        .expect("the relay starts");
+    let mut flags = flags("realtime", 7, 2.0);
+    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
+    let joined = join_at(&hosts, &format!("tcp/127.0.0.1:{relay_port}"), &[]);
+    let (status, report, _, join_out, join_err) = fly_against(&hosts, joined, &flags, &[], &dir);
+    assert!(status.success(), "the flight completes on the standby: {:?}; join said {join_out} {join_err}", report.outcome);
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let failover = plant.failover.as_ref().unwrap_or_else(|| panic!("no failover over a link slower than the budget: {:?}", report.events));
+    assert_eq!(failover.generation, 2, "to the standby");
+    let m = graph::Config::default().failover.misses;
+    assert!(failover.tick < m, "failed over within M = {m} ticks: {failover:?}");
+    assert_eq!(plant.safe_command_ticks, 0, "the standby took over with no safe-command tick");
+    assert_eq!(plant.ticks, 2000, "every tick flown");
+    assert_hosts_named(&report);
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn after_a_partition_heals_kestrel_swap_brings_the_remote_controller_back() {
+    use kestrel::flight::EventKind;
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-swap-back");
+    // As in the partition test: lockstep, a local standby, the link cut. Then the link is
+    // mended, the flight asked to swap back (`kestrel swap --remote`) and the other host joins
+    // again; its controller shadows the standby and takes over.
+    let mut flags = flags("lockstep", 8, 40.0);
+    flags.extend(["--standby", "pd"].map(String::from));
+    let first = join(&hosts, &[]);
+    let endpoint = Hosts::a_endpoint(PORT);
+    let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
+    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
+    let mut fly = start_command(hosts.on_a(KESTREL), &args, &dir, Stdio::piped());
+    hosts.track(fly.child.id());
+    // The flight's notes, passed on; the failover's is told to the test.
+    let (failed_over, failover_seen) = std::sync::mpsc::channel();
+    let notes = std::io::BufReader::new(fly.child.stderr.take().expect("piped"));
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in notes.lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if line.contains("failed over to the standby") {
+                let _ = failed_over.send(());
+            }
+        }
+    });
+    fly.wait_for_plant();
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    hosts.partition().expect("the link is cut");
+    failover_seen.recv_timeout(std::time::Duration::from_secs(20)).expect("the partition fails over to the standby");
+    hosts.heal().expect("the link is mended");
+    let second = join(&hosts, &[]);
+    // Until the flight's supervisor has seen the first stand-in end, the request is refused,
+    // and asked again.
+    let asked = std::time::Instant::now();
+    let swapped = loop {
+        let swap = common::kestrel(&["swap", "--run", &fly.run_id, "--remote", "--timeout", "60"]);
+        let said = format!("{}{}", String::from_utf8_lossy(&swap.stdout), String::from_utf8_lossy(&swap.stderr));
+        if swap.status.success() || !said.contains("still runs") || asked.elapsed().as_secs() > 20 {
+            break (swap.status, said);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let (first_status, _, first_err) = finish_join(first);
+    assert_eq!(first_status.code(), Some(4), "the first kestrel join ends as lost: {first_err}");
+    let (status, report) = fly.finish();
+    let (second_status, second_out, second_err) = finish_join(second);
+    assert!(swapped.0.success(), "kestrel swap --remote: {}; the second join said {second_out} {second_err}", swapped.1);
+    assert!(swapped.1.contains("swapped: generation 3"), "{}", swapped.1);
+    assert!(status.success(), "the flight completed on the remote controller: {:?}", report.outcome);
+    assert!(second_status.success(), "the second kestrel join ended cleanly: {second_out} {second_err}");
+    assert!(second_out.contains(&format!("joined run {}", report.run_id)), "{second_out}");
+    let kinds: Vec<(EventKind, u64)> =
+        report.events.iter().filter(|e| matches!(e.kind, EventKind::Failover | EventKind::Swap)).map(|e| (e.kind, e.generation)).collect();
+    assert_eq!(kinds, [(EventKind::Failover, 2), (EventKind::Swap, 3)], "{:?}", report.events);
+    assert_eq!(report.active_generation, 3, "the remote controller flew the end");
+    let third = report.controllers.iter().find(|c| c.generation == 3).expect("generation 3's record");
+    assert!(third.program.contains("link serve"), "generation 3 ran on the other host: {third:?}");
+    let plant = report.plant.as_ref().expect("the plant reported");
+    assert_eq!(plant.ticks, 40_000, "every tick flown");
+    assert_eq!(plant.safe_command_ticks, 0, "no tick of the safe command");
+    assert_eq!(report.monitor.as_ref().map(|m| m.command_digest.clone()), Some(plant.command_digest.clone()));
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
     let _ = std::fs::remove_dir_all(&dir);
 }

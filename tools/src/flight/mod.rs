@@ -159,6 +159,24 @@ pub struct RemoteRole {
     pub join_timeout: std::time::Duration,
 }
 
+impl RemoteRole {
+    /// The stand-in's program: `executable link serve --listen ENDPOINT --role ROLE
+    /// --join-timeout S` (the supervisor appends the protocol's flags).
+    pub fn stand_in(&self, executable: &std::path::Path) -> Program {
+        Program::Exec(vec![
+            executable.display().to_string(),
+            "link".into(),
+            "serve".into(),
+            "--listen".into(),
+            self.endpoint.to_string(),
+            "--role".into(),
+            self.role.into(),
+            "--join-timeout".into(),
+            self.join_timeout.as_secs().to_string(),
+        ])
+    }
+}
+
 /// The supervisor's end of cooperative pauses (docs/architecture.md §5, "the interleaved
 /// bench"): the plant, started with `--pause-every`, pauses before tick 0 and every `every`
 /// ticks after it and acknowledges each pause; the supervisor tells the [`PauseHandle`] the

@@ -445,7 +445,7 @@ impl Supervisor<'_> {
         };
         command.args(args.to_args());
         let mut member = Member::new(Role::Controller, Some(generation), Some(duty), Some(program.clone()), on_ready, &args.faults);
-        if let Some(remote) = self.plan.remote.as_ref().filter(|_| generation == FIRST_GENERATION) {
+        if let Some(remote) = self.plan.remote.as_ref().filter(|r| *program == r.stand_in(&self.plan.executable)) {
             // Its stand-in is ready once the other host has joined and its role is ready there.
             member.ready_by = Some(Instant::now() + READY_TIMEOUT + remote.join_timeout);
         }
@@ -974,7 +974,26 @@ impl Supervisor<'_> {
         let generation = self.take_generation();
         let fail = |message: &str| SwapReply::new(request.request_id, ReplyKind::FailedToStart, generation, 0, 0.0, message);
         let (law, exec) = (request.law(), request.exec());
+        if law == runtime::protocol::SWAP_TO_REMOTE && exec.is_empty() {
+            // Back to the other host: a new stand-in on the flight's endpoint, once the one
+            // before it is gone (it holds the endpoint while it lives).
+            let message = match &self.plan.remote {
+                None => Some("this flight has no remote controller (kestrel fly --listen ... --remote controller)".to_string()),
+                Some(remote) => {
+                    let stand_in = remote.stand_in(&self.plan.executable);
+                    let live = (0..self.members.len()).find(|&i| self.members[i].program.as_ref() == Some(&stand_in) && self.alive(i));
+                    live.map(|i| format!("the remote controller (generation {}) still runs", self.members[i].generation.unwrap_or(0)))
+                }
+            };
+            if let Some(message) = message {
+                self.ports.replies.send(Header::default(), fail(&message))?;
+                return Ok(());
+            }
+        }
         let program = match (LawKind::parse(&law), exec.is_empty()) {
+            (None, true) if law == runtime::protocol::SWAP_TO_REMOTE => {
+                self.plan.remote.as_ref().expect("checked above").stand_in(&self.plan.executable)
+            }
             (Some(law), true) => Program::Law(law),
             (None, false) if law.is_empty() => Program::Exec(exec),
             (None, true) if !law.is_empty() => {
