@@ -96,7 +96,7 @@ pub struct FlyArgs {
     #[arg(long, value_name = "tcp/ADDR:PORT", requires = "remote")]
     pub listen: Option<String>,
     /// The role that runs on the other host (`kestrel join --connect ADDR --role ROLE` there):
-    /// controller. Needs --listen.
+    /// controller (the active one), or standby (the `--standby LAW` controller). Needs --listen.
     #[arg(long, value_name = "ROLE", requires = "listen")]
     pub remote: Option<String>,
     /// How long the flight waits for the other host to join, whole seconds (1-3600).
@@ -248,8 +248,11 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         (Some(listen), Some(role)) => {
             let role = remote_role("--remote", role)?;
             let endpoint = link::Endpoint::parse("--listen", listen)?;
-            if args.controller_exec.is_some() {
+            if role == "controller" && args.controller_exec.is_some() {
                 bail!("--controller-exec with --remote controller: the controller runs on the other host; give its program there (`kestrel join --exec PATH`)");
+            }
+            if role == "standby" && args.standby.is_none() {
+                bail!("--remote standby needs --standby LAW: the standby's law, which the other host runs ({})", LawKind::ALLOWED);
             }
             // Listened on once, so that an address taken or not of this host is refused before
             // anything starts.
@@ -260,7 +263,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     };
     let executable = std::env::current_exe().context("cannot find the kestrel executable")?;
     let controller = match &args.controller_exec {
-        _ if remote.is_some() => remote.as_ref().expect("a remote role").stand_in(&executable),
+        _ if remote.as_ref().is_some_and(|r| r.role == "controller") => remote.as_ref().expect("a remote role").stand_in(&executable),
         Some(path) => {
             let mut argv = vec![resolve_executable("--controller-exec", &path.display().to_string())?.display().to_string()];
             argv.extend(args.controller_arg.iter().cloned());
@@ -302,14 +305,14 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         flight.run_id(),
         scenario.id.name(),
         match (&plan.remote, &plan.controller) {
-            (Some(remote), _) => format!(
+            (Some(remote), _) if remote.role == "controller" => format!(
                 "the {role} of another host (`kestrel join --connect {endpoint} --role {role}` there; the setup offered: {law})",
                 role = remote.role,
                 endpoint = remote.endpoint,
                 law = plan.law.label()
             ),
-            (None, Program::Law(law)) => law.label().to_string(),
-            (None, other) => other.describe(),
+            (_, Program::Law(law)) => law.label().to_string(),
+            (_, other) => other.describe(),
         },
         scenario.wind_speed,
         plan.config.seed,
@@ -330,14 +333,15 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
 }
 
 /// The roles that can run on another host, in words.
-pub const REMOTE_ROLES: &str = "controller";
+pub const REMOTE_ROLES: &str = "controller or standby";
 
 /// The role `text` names, if it can run on another host.
 pub fn remote_role(flag: &str, text: &str) -> anyhow::Result<&'static str> {
     match text {
         "controller" => Ok("controller"),
-        "observer" | "standby" => {
-            bail!("{flag} {text:?} is not allowed yet: expected {REMOTE_ROLES} (a remote observer or standby is not built: issue 16)")
+        "standby" => Ok("standby"),
+        "observer" => {
+            bail!("{flag} {text:?} is not allowed yet: expected {REMOTE_ROLES} (the observer runs on the plant's host)")
         }
         _ => bail!("{flag} {text:?} is not allowed: expected {REMOTE_ROLES}"),
     }

@@ -189,7 +189,8 @@ pub struct JoinArgs {
     /// Where the flight's host listens (`kestrel fly --listen`): tcp/ADDRESS:PORT.
     #[arg(long, value_name = "tcp/ADDR:PORT")]
     pub connect: String,
-    /// The role to run here: controller.
+    /// The role to run here: controller (the flight's `--remote controller`) or standby
+    /// (`--remote standby`).
     #[arg(long)]
     pub role: String,
     /// The controller's law; it must be the flight's (`kestrel fly --controller`), whose records

@@ -30,8 +30,13 @@ fn join(hosts: &Hosts, args: &[&str]) -> Child {
 
 /// `kestrel join --connect ENDPOINT --role controller ARGS` on the other host.
 fn join_at(hosts: &Hosts, endpoint: &str, args: &[&str]) -> Child {
+    join_as(hosts, endpoint, "controller", args)
+}
+
+/// `kestrel join --connect ENDPOINT --role ROLE ARGS` on the other host.
+fn join_as(hosts: &Hosts, endpoint: &str, role: &str, args: &[&str]) -> Child {
     let mut command = hosts.on_b(KESTREL);
-    command.args(["join", "--connect", endpoint, "--role", "controller"]).args(args);
+    command.args(["join", "--connect", endpoint, "--role", role]).args(args);
     hosts.spawn(&mut command, Stdio::piped(), Stdio::piped()).expect("kestrel join starts")
 }
 
@@ -70,11 +75,16 @@ fn fly_against(
 
 /// Start `kestrel fly FLAGS EXTRA` on the plant's host with the controller remote.
 fn start_remote(hosts: &Hosts, flags: &[String], extra: &[&str], dir: &Path) -> common::FlyProcess {
+    start_remote_as(hosts, "controller", flags, extra, dir, Stdio::inherit())
+}
+
+/// Start `kestrel fly FLAGS EXTRA` on the plant's host with `role` remote, its stderr to `stderr`.
+fn start_remote_as(hosts: &Hosts, role: &str, flags: &[String], extra: &[&str], dir: &Path, stderr: Stdio) -> common::FlyProcess {
     let endpoint = Hosts::a_endpoint(PORT);
     let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
-    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
+    args.extend(["--listen", &endpoint, "--remote", role, "--join-timeout", "60"]);
     args.extend(extra);
-    let fly = start_command(hosts.on_a(KESTREL), &args, dir, Stdio::inherit());
+    let fly = start_command(hosts.on_a(KESTREL), &args, dir, stderr);
     hosts.track(fly.child.id());
     fly
 }
@@ -368,11 +378,7 @@ fn after_a_partition_heals_kestrel_swap_brings_the_remote_controller_back() {
     let mut flags = flags("lockstep", 8, 40.0);
     flags.extend(["--standby", "pd"].map(String::from));
     let first = join(&hosts, &[]);
-    let endpoint = Hosts::a_endpoint(PORT);
-    let mut args: Vec<&str> = flags.iter().map(String::as_str).collect();
-    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"]);
-    let mut fly = start_command(hosts.on_a(KESTREL), &args, &dir, Stdio::piped());
-    hosts.track(fly.child.id());
+    let mut fly = start_remote_as(&hosts, "controller", &flags, &[], &dir, Stdio::piped());
     // The flight's notes, passed on; the failover's is told to the test.
     let (failed_over, failover_seen) = std::sync::mpsc::channel();
     let notes = std::io::BufReader::new(fly.child.stderr.take().expect("piped"));
@@ -416,11 +422,41 @@ fn after_a_partition_heals_kestrel_swap_brings_the_remote_controller_back() {
     assert_eq!(kinds, [(EventKind::Failover, 2), (EventKind::Swap, 3)], "{:?}", report.events);
     assert_eq!(report.active_generation, 3, "the remote controller flew the end");
     let third = report.controllers.iter().find(|c| c.generation == 3).expect("generation 3's record");
-    assert!(third.program.contains("link serve"), "generation 3 ran on the other host: {third:?}");
+    assert_eq!(third.remote_host.as_deref(), Some(hosts::B_NAME), "generation 3 ran on the other host: {third:?}");
     let plant = report.plant.as_ref().expect("the plant reported");
     assert_eq!(plant.ticks, 40_000, "every tick flown");
     assert_eq!(plant.safe_command_ticks, 0, "no tick of the safe command");
     assert_eq!(report.monitor.as_ref().map(|m| m.command_digest.clone()), Some(plant.command_digest.clone()));
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_remote_standby_takes_over_as_a_local_one() {
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-standby");
+    // The active controller on the plant's host, its standby (pd) on the other; the active one
+    // killed at tick 1500. The flight must be the same, bit for bit, as with both on one host.
+    let flags = flags("lockstep", 9, 2.0);
+    let extra = ["--standby", "pd", "--fault", "1500:kill:controller"];
+    let joined = join_as(&hosts, &Hosts::a_endpoint(PORT), "standby", &[]);
+    let flown = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        start_remote_as(&hosts, "standby", &flags, &extra, &dir, Stdio::inherit()).finish()
+    }));
+    let (join_status, join_out, join_err) = finish_join(joined);
+    let (status, remote) = flown.unwrap_or_else(|_| panic!("the flight failed; kestrel join said {join_out} {join_err}"));
+    assert!(status.success(), "{:?}; join said {join_out} {join_err}", remote.outcome);
+    assert!(join_status.success(), "the remote standby ended cleanly: {join_out} {join_err}");
+    assert!(join_out.contains(&format!("joined run {} as its standby", remote.run_id)), "{join_out}");
+    let failover = remote.events.iter().find(|e| e.kind == kestrel::flight::EventKind::Failover).map(|e| (e.tick, e.generation));
+    assert_eq!(failover, Some((1500, 2)), "the remote standby took over at the tick the active one died: {:?}", remote.events);
+    let standby = remote.controllers.iter().find(|c| c.generation == 2).expect("the standby's record");
+    assert!(standby.program.contains("link serve"), "the standby's stand-in ran here: {standby:?}");
+    assert_eq!(standby.remote_host.as_deref(), Some(hosts::B_NAME), "the report names the standby's host: {standby:?}");
+    let mut local_flags: Vec<&str> = flags.iter().map(String::as_str).collect();
+    local_flags.extend(extra);
+    let local = common::fly(&local_flags, &dir);
+    assert_eq!(digests(&remote), digests(&local), "a remote standby flies as a local one");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
     let _ = std::fs::remove_dir_all(&dir);
 }

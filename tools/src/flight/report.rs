@@ -177,6 +177,10 @@ pub struct ControllerRecord {
     pub started_as: Duty,
     /// A law's name, or `exec PATH ARGS`.
     pub program: String,
+    /// The host it ran on when that was another host's, over the link (its program here is the
+    /// stand-in, `kestrel link serve`, and its pid the stand-in's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remote_host: Option<String>,
     /// Its process id.
     pub pid: u32,
     /// Its exit status.

@@ -285,7 +285,11 @@ impl Supervisor<'_> {
         let mut plant = PlantArgs { play: plan.play.clone(), pause_every: plan.pauses.as_ref().map(|p| p.every), ..PlantArgs::default() };
         if let Some(standby) = plan.standby {
             let generation = self.take_generation();
-            self.launches.push_back(Launch::Controller { generation, program: Program::Law(standby), duty: Duty::Standby });
+            let program = match &plan.remote {
+                Some(remote) if remote.role == "standby" => remote.stand_in(&plan.executable),
+                _ => Program::Law(standby),
+            };
+            self.launches.push_back(Launch::Controller { generation, program, duty: Duty::Standby });
             self.standby = Some(generation);
             plant.standby = Some(generation);
         }
@@ -417,9 +421,13 @@ impl Supervisor<'_> {
     /// what the program is.
     fn write_setup(&self, generation: u64, program: &Program, config: &Config) -> anyhow::Result<PathBuf> {
         let path = self.run_dir.join(format!("controller-{generation}.toml"));
-        let law = match program {
-            Program::Law(law) => *law,
-            Program::Exec(_) => self.plan.law,
+        let law = match (program, &self.plan.remote) {
+            (Program::Law(law), _) => *law,
+            // The remote standby's stand-in offers the standby's law to the other host.
+            (_, Some(remote)) if remote.role == "standby" && *program == remote.stand_in(&self.plan.executable) => {
+                self.plan.standby.unwrap_or(self.plan.law)
+            }
+            (Program::Exec(_), _) => self.plan.law,
         };
         std::fs::write(&path, config.controller_setup(law).to_toml()).with_context(|| format!("cannot write {}", path.display()))?;
         // What ran with the setup, for the flight log's record of the generation (an executable
@@ -979,6 +987,10 @@ impl Supervisor<'_> {
             // before it is gone (it holds the endpoint while it lives).
             let message = match &self.plan.remote {
                 None => Some("this flight has no remote controller (kestrel fly --listen ... --remote controller)".to_string()),
+                Some(remote) if remote.role != "controller" => Some(format!(
+                    "this flight's remote role is its {}: a swap brings back a remote controller (--remote controller)",
+                    remote.role
+                )),
                 Some(remote) => {
                     let stand_in = remote.stand_in(&self.plan.executable);
                     let live = (0..self.members.len()).find(|&i| self.members[i].program.as_ref() == Some(&stand_in) && self.alive(i));
@@ -1289,6 +1301,12 @@ impl Supervisor<'_> {
                     generation: m.generation?,
                     started_as: m.duty?,
                     program: m.program.as_ref().map_or_else(String::new, Program::describe),
+                    remote_host: self
+                        .plan
+                        .remote
+                        .as_ref()
+                        .filter(|r| m.program.as_ref() == Some(&r.stand_in(&self.plan.executable)))
+                        .map(|_| m.granted.as_ref().map_or_else(|| "another host (it never joined)".to_string(), |g| g.host.clone())),
                     pid: child.pid(),
                     exit: child.exit().map(|s| s.to_string()),
                     killed_after_the_plant_ended: m.killed_after_the_plant,

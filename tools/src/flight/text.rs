@@ -131,13 +131,25 @@ pub fn render(report: &FlightReport) -> String {
         out += &format!("  monitor pid {}", m.pid);
     }
     for controller in &report.controllers {
-        out += &format!(
-            "  controller {} ({}, started as {}) pid {}",
-            controller.generation,
-            controller.program,
-            controller.started_as.name(),
-            controller.pid
-        );
+        match &controller.remote_host {
+            Some(host) => {
+                out += &format!(
+                    "  controller {} (on {host}, over the link; started as {}) stand-in pid {}",
+                    controller.generation,
+                    controller.started_as.name(),
+                    controller.pid
+                )
+            }
+            None => {
+                out += &format!(
+                    "  controller {} ({}, started as {}) pid {}",
+                    controller.generation,
+                    controller.program,
+                    controller.started_as.name(),
+                    controller.pid
+                )
+            }
+        }
     }
     out += &format!("  supervisor pid {}\n", report.supervisor_pid);
     out += "inputs not of the expected tick (gaps / duplicates / stale):";
