@@ -316,8 +316,36 @@ pub fn join(
 
     // The run's namespace on this host, under its own lock, so that `kestrel clean` here leaves
     // it alone while it lives and removes it if this process dies.
-    let lock = Namespace::take_run(&args.run_id)
-        .map_err(|source| LinkError::Io { context: format!("take the run {} on this host", args.run_id), source })?;
+    // A `kestrel join` of the same run that is still ending here (the one before a partition,
+    // still waiting out the lease) holds the run: wait for it, within the join timeout.
+    // A lock nobody holds, seen twice 50 ms apart (not a join that just ended), is a dead one's.
+    let mut unheld = 0;
+    let lock = loop {
+        match Namespace::take_run(&args.run_id) {
+            Ok(lock) => break lock,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&args.run_id) && unheld < 2 => {
+                unheld += 1;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&args.run_id) => {
+                return Err(LinkError::Peer(format!(
+                    "run {} left its lock on this host when a process of it died: `kestrel clean` removes what it left",
+                    args.run_id
+                )))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && Instant::now() < deadline && !interrupted.load(Ordering::SeqCst) => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(source) if source.kind() == std::io::ErrorKind::AlreadyExists => {
+                return Err(LinkError::Peer(format!(
+                    "another process of run {} still runs on this host (an earlier `kestrel join` of it?) and did not end within --join-timeout {} s",
+                    args.run_id,
+                    plan.join_timeout.as_secs()
+                )))
+            }
+            Err(source) => return Err(LinkError::Io { context: format!("take the run {} on this host", args.run_id), source }),
+        }
+    };
     let namespace = Namespace::new(&args.run_id)?;
     let workdir: PathBuf = runtime::runs::base().join(format!("join-{}-{}", args.run_id, args.generation));
     std::fs::create_dir_all(&workdir).map_err(|source| LinkError::Io { context: format!("make {}", workdir.display()), source })?;

@@ -629,6 +629,7 @@ impl<T: Pod + Debug> Sender<T> {
 
     /// Publish `payload` with `header` as it is and wake the readers: for a bridge that carries
     /// another host's message (docs/architecture.md §13), whose stamps are its writer's.
+    #[inline]
     pub fn forward(&self, header: Header, payload: T) -> Result<(), IpcError> {
         let mut sample = ipc!(self.publisher.loan_uninit(), "loan")?;
         *sample.user_header_mut() = header;
@@ -641,12 +642,9 @@ impl<T: Pod + Debug> Sender<T> {
     /// [`Sender::send`], returning the `publish_ns` it stamped: for a writer that measures its
     /// own round trip.
     pub fn send_stamped(&self, mut header: Header, payload: T) -> Result<u64, IpcError> {
-        let mut sample = ipc!(self.publisher.loan_uninit(), "loan")?;
+        // Stamped just before the loan: the loan (a few ns from the pool) counts to the hop.
         header.publish_ns = crate::clock::monotonic_ns();
-        *sample.user_header_mut() = header;
-        let sample = sample.write_payload(Wire(payload));
-        ipc!(sample.send(), "send")?;
-        ipc!(self.notifier.notify(), "notify")?;
+        self.forward(header, payload)?;
         Ok(header.publish_ns)
     }
 }

@@ -233,14 +233,23 @@ struct Plan {
     out: PathBuf,
 }
 
-fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
-    if !(args.duration.is_finite() && args.duration >= 1.0 && args.duration <= 3600.0) {
-        bail!("--duration {} is not allowed: expected seconds from 1 to 3600 (2 is the smoke mode)", args.duration);
+/// The slowest rate a flight can fly, Hz: `plant.dt` is at most 0.02 s.
+pub const SLOWEST_RATE_HZ: u32 = 50;
+
+/// `--duration` and `--rate` of a bench that flies, checked.
+pub fn check_duration_and_rate(duration: f64, rate: u32) -> anyhow::Result<()> {
+    if !(duration.is_finite() && (1.0..=3600.0).contains(&duration)) {
+        bail!("--duration {duration} is not allowed: expected seconds from 1 to 3600 (2 is the smoke mode)");
     }
     // The rate is the flight's 1 / plant.dt: within [plant] dt's range, 0.0001 to 0.02 s.
-    if !(50..=10_000).contains(&args.rate) {
-        bail!("--rate {} is not allowed: expected ticks per second from 50 to 10000 (plant.dt from 0.0001 to 0.02 s)", args.rate);
+    if !(SLOWEST_RATE_HZ..=10_000).contains(&rate) {
+        bail!("--rate {rate} is not allowed: expected ticks per second from 50 to 10000 (plant.dt from 0.0001 to 0.02 s)");
     }
+    Ok(())
+}
+
+fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
+    check_duration_and_rate(args.duration, args.rate)?;
     // clap has refused any value that is not a strategy; what is left to refuse is a list that
     // names one twice, or none.
     let given = args.strategies.iter().map(|k| k.name()).collect::<Vec<_>>().join(",");

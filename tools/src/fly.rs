@@ -96,7 +96,8 @@ pub struct FlyArgs {
     #[arg(long, value_name = "tcp/ADDR:PORT", requires = "remote")]
     pub listen: Option<String>,
     /// The role that runs on the other host (`kestrel join --connect ADDR --role ROLE` there):
-    /// controller (the active one), or standby (the `--standby LAW` controller). Needs --listen.
+    /// controller (the active one), standby (the `--standby LAW` controller) or observer. Needs
+    /// --listen.
     #[arg(long, value_name = "ROLE", requires = "listen")]
     pub remote: Option<String>,
     /// How long the flight waits for the other host to join, whole seconds (1-3600).
@@ -333,16 +334,14 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
 }
 
 /// The roles that can run on another host, in words.
-pub const REMOTE_ROLES: &str = "controller or standby";
+pub const REMOTE_ROLES: &str = "controller, standby or observer";
 
 /// The role `text` names, if it can run on another host.
 pub fn remote_role(flag: &str, text: &str) -> anyhow::Result<&'static str> {
     match text {
         "controller" => Ok("controller"),
         "standby" => Ok("standby"),
-        "observer" => {
-            bail!("{flag} {text:?} is not allowed yet: expected {REMOTE_ROLES} (the observer runs on the plant's host)")
-        }
+        "observer" => Ok("observer"),
         _ => bail!("{flag} {text:?} is not allowed: expected {REMOTE_ROLES}"),
     }
 }

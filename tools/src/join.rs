@@ -20,26 +20,33 @@ use runtime::protocol::{CONTROL, CONTROL_ACK};
 use crate::exit::{failure, Exit};
 use crate::fly::{join_timeout, remote_role, resolve_executable};
 
-/// The controller's channels as the plant's host carries them: what the controller reads goes
-/// out (`sensors` before `estimate`, as they are published, and the supervisor's requests and the
-/// plant's acknowledgements), its commands come in.
-pub fn plant_side_routes() -> Routes {
-    Routes::new()
-        .outbound(CONTROL_ACK)
-        .outbound(CONTROL)
-        .outbound(sensors::<Sensors>())
-        .outbound(estimate::<Estimate>())
-        .inbound(command::<CommandMessage>())
+/// A remote role's channels as the plant's host carries them. A controller (active or standby):
+/// what it reads goes out (`sensors` before `estimate`, as they are published, and the
+/// supervisor's requests and the plant's acknowledgements), its commands come in. The observer:
+/// `sensors` out, its estimates in.
+pub fn plant_side_routes(role: &str) -> Routes {
+    match role {
+        "observer" => Routes::new().outbound(sensors::<Sensors>()).inbound(estimate::<Estimate>()),
+        _ => Routes::new()
+            .outbound(CONTROL_ACK)
+            .outbound(CONTROL)
+            .outbound(sensors::<Sensors>())
+            .outbound(estimate::<Estimate>())
+            .inbound(command::<CommandMessage>()),
+    }
 }
 
-/// The mirror image, on the controller's host.
-pub fn remote_side_routes() -> Routes {
-    Routes::new()
-        .inbound(CONTROL_ACK)
-        .inbound(CONTROL)
-        .inbound(sensors::<Sensors>())
-        .inbound(estimate::<Estimate>())
-        .outbound(command::<CommandMessage>())
+/// The mirror image, on the remote role's host.
+pub fn remote_side_routes(role: &str) -> Routes {
+    match role {
+        "observer" => Routes::new().inbound(sensors::<Sensors>()).outbound(estimate::<Estimate>()),
+        _ => Routes::new()
+            .inbound(CONTROL_ACK)
+            .inbound(CONTROL)
+            .inbound(sensors::<Sensors>())
+            .inbound(estimate::<Estimate>())
+            .outbound(command::<CommandMessage>()),
+    }
 }
 
 /// `kestrel link serve --listen tcp/ADDR:PORT --role ROLE --join-timeout S <protocol flags>`,
@@ -174,7 +181,7 @@ pub fn run_link(args: LinkArgs) -> anyhow::Result<()> {
         join_timeout: timeout,
         args: role_args,
     };
-    match link::remote::serve(&plan, plant_side_routes()) {
+    match link::remote::serve(&plan, plant_side_routes(plan.role)) {
         Ok((ending, _)) => end_as(&ending),
         Err(e) => {
             eprintln!("kestrel link: {e}");
@@ -189,8 +196,8 @@ pub struct JoinArgs {
     /// Where the flight's host listens (`kestrel fly --listen`): tcp/ADDRESS:PORT.
     #[arg(long, value_name = "tcp/ADDR:PORT")]
     pub connect: String,
-    /// The role to run here: controller (the flight's `--remote controller`) or standby
-    /// (`--remote standby`).
+    /// The role to run here: controller (the flight's `--remote controller`), standby
+    /// (`--remote standby`) or observer (`--remote observer`).
     #[arg(long)]
     pub role: String,
     /// The controller's law; it must be the flight's (`kestrel fly --controller`), whose records
@@ -216,6 +223,9 @@ pub struct JoinArgs {
 pub fn plan(args: &JoinArgs) -> anyhow::Result<(JoinPlan, Option<LawKind>)> {
     let endpoint = Endpoint::parse("--connect", &args.connect)?;
     let role = remote_role("--role", &args.role)?;
+    if role == "observer" && (args.exec.is_some() || args.law.is_some()) {
+        bail!("--role observer runs Kestrel's observer: --law and --exec are for a controller");
+    }
     let program = match &args.exec {
         Some(path) => {
             let mut argv = vec![resolve_executable("--exec", &path.display().to_string())?.display().to_string()];
@@ -225,7 +235,7 @@ pub fn plan(args: &JoinArgs) -> anyhow::Result<(JoinPlan, Option<LawKind>)> {
         None => vec![
             std::env::current_exe().map_err(|e| anyhow!("cannot find the kestrel executable: {e}"))?.display().to_string(),
             "role".into(),
-            "controller".into(),
+            if role == "observer" { "observer" } else { "controller" }.into(),
         ],
     };
     let placement = match &args.placement {
@@ -271,7 +281,7 @@ pub fn run_join(args: JoinArgs) -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, interrupted.clone()).map_err(|e| anyhow!("cannot handle signal {signal}: {e}"))?;
     }
-    match link::remote::join(&plan, remote_side_routes(), check, on_offer, &interrupted) {
+    match link::remote::join(&plan, remote_side_routes(plan.role), check, on_offer, &interrupted) {
         Ok((ending, counts)) => {
             let sent: u64 = counts.sent.iter().map(|(_, n)| n).sum();
             let received: u64 = counts.received.iter().map(|(_, n)| n).sum();

@@ -134,13 +134,14 @@ fn us(ns: u64) -> f64 {
     (ns as f64 / 10.0).round() / 100.0
 }
 
-/// The highest of the rates `--rate` allows whose budget holds `round_trip_p99_ns` with a
-/// quarter to spare, or None if even the slowest does not.
+/// The highest of the rates `--rate` allows (whole divisors, none below what a flight can fly)
+/// whose budget holds `round_trip_p99_ns` with a quarter to spare, or None if none does.
 fn rate_for(rate: u32, round_trip_p99_ns: u64) -> Option<u32> {
     RATE_DIVISORS
         .iter()
         .filter(|d| rate.is_multiple_of(**d))
         .map(|d| rate / d)
+        .filter(|r| *r >= crate::bench::SLOWEST_RATE_HZ)
         .find(|r| budget_ns(1_000_000_000 / u64::from(*r)) * 3 >= round_trip_p99_ns * 4)
 }
 
@@ -395,12 +396,7 @@ pub fn render(bench: &RemoteBenchReport) -> String {
 
 /// Run `kestrel bench --remote`.
 pub fn run(duration: f64, rate: u32, priority: Option<&str>, out: &Path, command: String) -> anyhow::Result<()> {
-    if !(1.0..=3600.0).contains(&duration) {
-        bail!("--duration {duration} is not allowed with --remote: expected seconds, at least 1 and at most 3600");
-    }
-    if !(10..=10_000).contains(&rate) {
-        bail!("--rate {rate} is not allowed: expected ticks per second, 10 to 10000");
-    }
+    crate::bench::check_duration_and_rate(duration, rate)?;
     let mut placement = GraphPlacement::default();
     if let Some(priority) = priority {
         placement.with_priority(priority)?;
@@ -420,7 +416,11 @@ pub fn run(duration: f64, rate: u32, priority: Option<&str>, out: &Path, command
     );
     let mut delays = Vec::new();
     for (index, delay_ms) in ADDED_DELAYS_MS.into_iter().enumerate() {
-        delays.push(measure_delay(&plan, &hosts, index as u16, delay_ms).with_context(|| format!("at {delay_ms} ms added each way"))?);
+        // A measurement that fails is a failure of the bench (exit 1), not bad input.
+        let measured = measure_delay(&plan, &hosts, index as u16, delay_ms)
+            .with_context(|| format!("at {delay_ms} ms added each way"))
+            .map_err(|e| crate::exit::with_exit(e, crate::exit::Exit::Failed))?;
+        delays.push(measured);
     }
     drop(hosts);
     let bench =
@@ -456,5 +456,8 @@ mod tests {
         assert_eq!(rate_for(1000, 6_000_001), None);
         // Only whole divisors of the rate: 999 Hz has none of 2, 4, 5 or 10.
         assert_eq!(rate_for(999, 700_000), None);
+        // None slower than a flight can fly (50 Hz): from 100 Hz, 50 but not 25, 20 or 10.
+        assert_eq!(rate_for(100, 11_000_000), Some(50));
+        assert_eq!(rate_for(100, 13_000_000), None);
     }
 }

@@ -365,6 +365,8 @@ fn numeric_flags_name_the_flag_the_value_and_the_range() {
         (vec!["bench", "--duration", "-5"], "--duration", "-5", "from 1 to 3600"),
         (vec!["bench", "--duration", "1e9"], "--duration", "1000000000", "from 1 to 3600"),
         (vec!["bench", "--rate", "10"], "--rate", "10", "from 50 to 10000"),
+        (vec!["bench", "--remote", "--duration", "0.5"], "--duration", "0.5", "from 1 to 3600"),
+        (vec!["bench", "--remote", "--rate", "20"], "--rate", "20", "from 50 to 10000"),
         (vec!["wind", "--out", out, "--w20", "-5"], "--w20", "-5", "[0, 100] m/s"),
         (vec!["wind", "--out", out, "--duration", "-5"], "--duration", "-5", "86400"),
         (vec!["wind", "--out", out, "--duration", "1e9"], "--duration", "1000000000", "86400"),

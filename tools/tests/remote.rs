@@ -460,3 +460,29 @@ fn a_remote_standby_takes_over_as_a_local_one() {
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_remote_observer_flies_lockstep_bit_exact_with_kestrel_sim() {
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-observer");
+    // The observer on the other host: sensors cross the link to it, its estimates come back to
+    // the controller on the plant's host.
+    let (seed, duration) = (10, 1.0);
+    let joined = join_as(&hosts, &Hosts::a_endpoint(PORT), "observer", &[]);
+    let flown = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        start_remote_as(&hosts, "observer", &flags("lockstep", seed, duration), &[], &dir, Stdio::inherit()).finish()
+    }));
+    let (join_status, join_out, join_err) = finish_join(joined);
+    let (status, report) = flown.unwrap_or_else(|_| panic!("the flight failed; kestrel join said {join_out} {join_err}"));
+    assert!(status.success(), "{:?}; join said {join_out} {join_err}", report.outcome);
+    assert!(join_status.success(), "the remote observer ended cleanly: {join_out} {join_err}");
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let expected = run_inprocess(&common::s1_config(20.0, duration, seed), LawKind::Dsmndobc, |_| {}).expect("runs").truth_digest.hex();
+    assert_eq!(plant.truth_digest, expected, "a remote observer = kestrel sim, bit for bit");
+    assert_eq!(report.placement.get("observer").map(|g| g.host.as_str()), Some(hosts::B_NAME), "the report names the observer's host");
+    assert_eq!(report.placement.get("controller").map(|g| g.host.as_str()), Some(hosts::A_NAME));
+    let observer = report.observer.as_ref().expect("the remote observer's report came over the link");
+    assert_eq!(observer.counts.gaps, 0, "it saw every tick: {:?}", observer.counts);
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -151,7 +151,7 @@ pub struct FlightPlan {
 /// `kestrel join` on the other host at most `join_timeout` before it is ready.
 #[derive(Debug, Clone)]
 pub struct RemoteRole {
-    /// The role (`controller`).
+    /// The role (`controller`, `standby` or `observer`).
     pub role: &'static str,
     /// Where this host listens for the other.
     pub endpoint: link::Endpoint,

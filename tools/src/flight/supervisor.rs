@@ -408,10 +408,27 @@ impl Supervisor<'_> {
             _ => Vec::new(),
         };
         let args = self.role_args(role, &self.run_dir.join("config.toml"), 0, false, faults);
-        let mut command = Command::new(&self.plan.executable);
-        command.args(["role", role.name()]).args(args.to_args()).args(extra);
+        let remote = self.plan.remote.as_ref().filter(|r| r.role == role.name());
+        let mut command = match remote.map(|r| r.stand_in(&self.plan.executable)) {
+            // A role on another host: its stand-in here, with the role's own flags.
+            Some(Program::Exec(argv)) => {
+                let mut command = Command::new(&argv[0]);
+                command.args(&argv[1..]);
+                command
+            }
+            _ => {
+                let mut command = Command::new(&self.plan.executable);
+                command.args(["role", role.name()]);
+                command
+            }
+        };
+        command.args(args.to_args()).args(extra);
         let on_ready = if role == Role::Monitor && self.monitors_started > 1 { OnReady::Nothing } else { OnReady::StartNext };
         let mut member = Member::new(role, None, None, None, on_ready, &args.faults);
+        if let Some(remote) = remote {
+            // Ready once the other host has joined and the role is ready there.
+            member.ready_by = Some(Instant::now() + READY_TIMEOUT + remote.join_timeout);
+        }
         member.segment = if role == Role::Monitor { self.monitors_started } else { 0 };
         self.spawn(command, member)
     }
