@@ -444,6 +444,25 @@ pub fn run(duration: f64, rate: u32, priority: Option<&str>, out: &Path, command
 mod tests {
     use super::*;
 
+    /// The published remote.json files read back with the type that wrote them, and render as
+    /// tables, not JSON.
+    #[test]
+    fn the_published_remote_reports_read_back_and_render() {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/benchmarks/2026-12-22-remote");
+        let mut rendered = 0;
+        for run in ["run-1", "run-2"] {
+            let path = docs.join(run).join("remote.json");
+            let report: RemoteBenchReport =
+                serde_json::from_str(&std::fs::read_to_string(&path).expect("published")).expect("a remote bench report");
+            assert_eq!(report.delays.len(), ADDED_DELAYS_MS.len(), "{}", path.display());
+            let text = render(&report);
+            assert!(!text.contains('{') && !text.contains("\":"), "{text}");
+            assert!(text.contains("p99 ratio") && text.contains("1 ms"), "{text}");
+            rendered += 1;
+        }
+        assert_eq!(rendered, 2);
+    }
+
     #[test]
     fn the_rate_is_the_fastest_whose_budget_holds_the_round_trip_with_a_quarter_to_spare() {
         // 1 kHz: budget 800 µs, which holds up to 600 µs.
