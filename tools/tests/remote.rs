@@ -231,6 +231,26 @@ fn a_partition_fails_the_remote_controller_over_to_the_local_standby() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A realtime flight (under the normal scheduler, with a local standby pd) whose other host
+/// reaches the plant's through a relay that holds every byte at least `delay` in each
+/// direction: the flight's status and report, then `kestrel join`'s status, stdout and stderr.
+fn fly_realtime_over_a_relay(
+    hosts: &Hosts,
+    delay: std::time::Duration,
+    seed: u64,
+    duration: f64,
+    dir: &Path,
+) -> (std::process::ExitStatus, FlightReport, std::process::ExitStatus, String, String) {
+    let relay_port = PORT + 1;
+    let _relay = hosts
+        .delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay)
+        .expect("the relay starts");
+    let mut flags = flags("realtime", seed, duration);
+    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
+    let joined = join_at(hosts, &format!("tcp/127.0.0.1:{relay_port}"), &[]);
+    fly_against(hosts, joined, &flags, &[], dir)
+}
+
 #[test]
 fn a_realtime_flight_over_a_link_with_added_delay() {
     let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
@@ -238,14 +258,7 @@ fn a_realtime_flight_over_a_link_with_added_delay() {
     // The other host reaches the plant's through a relay that holds every byte at least 0.2 ms
     // in each direction.
     let delay = std::time::Duration::from_micros(200);
-    let relay_port = PORT + 1;
-    let _relay = hosts
-        .delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay)
-        .expect("the relay starts");
-    let mut flags = flags("realtime", 4, 3.0);
-    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
-    let joined = join_at(&hosts, &format!("tcp/127.0.0.1:{relay_port}"), &[]);
-    let (status, report, join_status, join_out, join_err) = fly_against(&hosts, joined, &flags, &[], &dir);
+    let (status, report, join_status, join_out, join_err) = fly_realtime_over_a_relay(&hosts, delay, 4, 3.0, &dir);
     assert!(status.success(), "the flight completed: {:?}; join said {join_out} {join_err}", report.outcome);
     assert!(join_status.success() || report.plant.as_ref().is_some_and(|p| p.failover.is_some()), "{join_out} {join_err}");
     let plant = report.plant.as_ref().expect("the plant reported");
@@ -346,14 +359,7 @@ fn a_link_slower_than_the_budget_fails_over_within_m_ticks() {
     // standby the vehicle after M = 3 misses in a row ([failover] misses), with no tick of
     // the safe command.
     let delay = std::time::Duration::from_millis(1);
-    let relay_port = PORT + 1;
-    let _relay = hosts
-        .delayed_relay(relay_port, format!("{}:{PORT}", hosts::A_ADDRESS).parse().expect("an address"), delay)
-        .expect("the relay starts");
-    let mut flags = flags("realtime", 7, 2.0);
-    flags.extend(["--priority", "none", "--standby", "pd"].map(String::from));
-    let joined = join_at(&hosts, &format!("tcp/127.0.0.1:{relay_port}"), &[]);
-    let (status, report, _, join_out, join_err) = fly_against(&hosts, joined, &flags, &[], &dir);
+    let (status, report, _, join_out, join_err) = fly_realtime_over_a_relay(&hosts, delay, 7, 2.0, &dir);
     assert!(status.success(), "the flight completes on the standby: {:?}; join said {join_out} {join_err}", report.outcome);
     let plant = report.plant.as_ref().expect("the plant reported");
     let failover = plant.failover.as_ref().unwrap_or_else(|| panic!("no failover over a link slower than the budget: {:?}", report.events));
