@@ -1924,16 +1924,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     if args.priority.is_some() && !(args.faults || args.remote) {
         bail!("--priority is for --faults and --remote; the bench's strategies set their own placement");
     }
-    if args.remote {
-        let command = format!(
-            "kestrel bench --remote --duration {} --rate {}{} --out {}",
-            args.duration,
-            args.rate,
-            args.priority.as_ref().map_or_else(String::new, |p| format!(" --priority {p}")),
-            args.out.display()
-        );
-        return crate::remote_bench::run(args.duration, args.rate, args.priority.as_deref(), &args.out, command);
-    }
     if args.faults {
         return crate::fault_bench::run(args.trials, args.priority.as_deref(), &args.out);
     }

@@ -394,8 +394,14 @@ pub fn render(bench: &RemoteBenchReport) -> String {
     )
 }
 
-/// Run `kestrel bench --remote`.
-pub fn run(duration: f64, rate: u32, priority: Option<&str>, out: &Path, command: String) -> anyhow::Result<()> {
+/// Run `kestrel bench --remote` (the CLI sends `kestrel bench` here when `--remote` is given).
+pub fn run(args: &crate::bench::BenchArgs) -> anyhow::Result<()> {
+    let (duration, rate, priority, out) = (args.duration, args.rate, args.priority.as_deref(), args.out.as_path());
+    let command = format!(
+        "kestrel bench --remote --duration {duration} --rate {rate}{} --out {}",
+        priority.map_or_else(String::new, |p| format!(" --priority {p}")),
+        out.display()
+    );
     crate::bench::check_duration_and_rate(duration, rate)?;
     let mut placement = GraphPlacement::default();
     if let Some(priority) = priority {
