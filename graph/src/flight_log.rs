@@ -410,6 +410,10 @@ pub struct FlightLog {
     /// One message's encoding, reused for every message.
     buffer: Vec<u8>,
     pending: [Option<(Header, ControlAck)>; PENDING_EVENTS],
+    /// A message went into the open chunk since it began.
+    chunk_has_messages: bool,
+    /// Metadata records waiting for the open chunk to close ([`FlightLog::metadata`]).
+    pending_metadata: Vec<mcap::records::Metadata>,
     /// Simulated seconds per tick, learnt from the first message past tick 0 (to time an event
     /// whose tick has no message).
     seconds_per_tick: f64,
@@ -499,6 +503,8 @@ impl FlightLog {
             generation_slots: Vec::with_capacity(16),
             buffer: Vec::with_capacity(4096),
             pending: [None; PENDING_EVENTS],
+            chunk_has_messages: false,
+            pending_metadata: Vec::new(),
             seconds_per_tick: f64::NAN,
             error: None,
             descriptors,
@@ -551,6 +557,7 @@ impl FlightLog {
         if let Err(e) = writer.write_to_known_channel(&header, &self.buffer) {
             self.error = Some(e.to_string());
         }
+        self.chunk_has_messages = true;
     }
 
     fn learn_tick_length(&mut self, header: &Header) {
@@ -569,8 +576,31 @@ impl FlightLog {
         }
         if let Some(writer) = &mut self.writer {
             match writer.flush() {
-                Ok(()) => self.syncer.sync(),
+                Ok(()) => {
+                    self.chunk_has_messages = false;
+                    // Metadata that came while the chunk was open goes between it and the
+                    // next, pushed to the file with it.
+                    if !self.pending_metadata.is_empty() {
+                        self.write_pending_metadata();
+                        if let Some(Err(e)) = self.writer.as_mut().map(|w| w.flush()) {
+                            self.error.get_or_insert(e.to_string());
+                        }
+                    }
+                    self.syncer.sync()
+                }
                 Err(e) => self.error = Some(e.to_string()),
+            }
+        }
+    }
+
+    fn write_pending_metadata(&mut self) {
+        let Some(writer) = &mut self.writer else { return };
+        for metadata in self.pending_metadata.drain(..) {
+            if self.error.is_some() {
+                break;
+            }
+            if let Err(e) = writer.write_metadata(&metadata) {
+                self.error = Some(e.to_string());
             }
         }
     }
@@ -713,15 +743,18 @@ impl FlightLog {
         }
     }
 
-    /// An MCAP metadata record named `name` (written between chunks: the open chunk is closed
-    /// first). Write errors are kept for `finish`, as a message's are.
+    /// An MCAP metadata record named `name`, written between chunks: at once when the open
+    /// chunk holds no message yet (the `mcap` writer closes it first), else after the chunk
+    /// closes at its last tick — closing it early would start the next chunk while messages of
+    /// its ticks still come (a shadow's command, logged as it arrives), and the two chunks'
+    /// time ranges would overlap. Write errors are kept for `finish`, as a message's are.
     pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) {
-        if self.error.is_some() {
+        if self.error.is_some() || self.writer.is_none() {
             return;
         }
-        let Some(writer) = &mut self.writer else { return };
-        if let Err(e) = writer.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: entries }) {
-            self.error = Some(e.to_string());
+        self.pending_metadata.push(mcap::records::Metadata { name: name.to_string(), metadata: entries });
+        if !self.chunk_has_messages {
+            self.write_pending_metadata();
         }
     }
 
@@ -763,6 +796,7 @@ impl FlightLog {
                 self.write_event(&header, &control, at);
             }
         }
+        self.write_pending_metadata();
         let fail = |message: String| FlightLogError::Write { path: self.path.display().to_string(), message };
         if let Some(message) = self.error.take().or_else(|| self.syncer.stop()) {
             return Err(fail(message));
@@ -1696,6 +1730,30 @@ mod tests {
             offset += RECORD_HEADER + length;
         }
         "the magic bytes".into()
+    }
+
+    /// A generation that appears mid-chunk (its first command) has its metadata written when
+    /// that chunk closes, not at once: the chunks still end at their last ticks and their time
+    /// ranges do not overlap, and the metadata is in the log.
+    #[test]
+    fn metadata_that_comes_mid_chunk_waits_for_the_chunk_to_close() {
+        let path = temp("metadata-mid-chunk");
+        let mut log = monitor_log(&path);
+        log_ticks(&mut log, 0..3);
+        log.metadata(&controller_metadata(2), ControllerInfo { generation: 2, ..controller_info() }.to_entries());
+        log_ticks(&mut log, 3..SMALL_TICKS);
+        log.finish().expect("finished");
+        let bytes = std::fs::read(&path).expect("written");
+        let _ = std::fs::remove_file(&path);
+        let summary = mcap::Summary::read(&bytes).expect("the summary reads").expect("there is one");
+        let chunks: Vec<_> = summary.chunk_indexes.iter().filter(|c| !c.message_index_offsets.is_empty()).collect();
+        assert_eq!(chunks.len() as u64, SMALL_TICKS / SMALL_CHUNK_TICKS, "a chunk per {SMALL_CHUNK_TICKS} ticks, none split");
+        for pair in chunks.windows(2) {
+            assert!(pair[1].message_start_time > pair[0].message_end_time, "overlapping chunks: {pair:?}");
+        }
+        let record = parse(Path::new("mid.mcap"), &bytes).expect("reads");
+        assert!(record.metadata.contains_key(&controller_metadata(2)), "{:?}", record.metadata.keys());
+        assert_eq!(record.ledger.len() as u64, SMALL_TICKS);
     }
 
     /// A flipped byte at every position of a small log — every record of the data section, every
