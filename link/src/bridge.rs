@@ -337,12 +337,23 @@ fn carry_in(
     let mut counts = vec![0u64; ports.len()];
     let mut refused = 0;
     loop {
-        let sample = match subscriber.recv_timeout(STOP_POLL) {
-            Ok(Some(sample)) => sample,
-            Ok(None) if stop.load(Ordering::Relaxed) => break,
-            Ok(None) => continue,
-            // The session is closed.
-            Err(_) => break,
+        // The stop is looked at before every sample, not only when the link is quiet: a realtime
+        // flight sends every millisecond, and a bridge that waited for a quiet moment would
+        // outlive its role until the flight ended (a retired remote controller whose
+        // `kestrel join` hung on in its bridge until the supervisor killed the stand-in).
+        let sample = if stop.load(Ordering::Relaxed) {
+            // What is queued is carried, without waiting for more.
+            match subscriber.try_recv() {
+                Ok(Some(sample)) => sample,
+                _ => break,
+            }
+        } else {
+            match subscriber.recv_timeout(STOP_POLL) {
+                Ok(Some(sample)) => sample,
+                Ok(None) => continue,
+                // The session is closed.
+                Err(_) => break,
+            }
         };
         let key = sample.key_expr().as_str();
         let channel = key.rsplit('/').next().unwrap_or("");

@@ -169,6 +169,28 @@ fn a_scheduled_swap_away_from_the_remote_controller_is_the_same_as_on_one_host()
 }
 
 #[test]
+fn a_retired_remote_controller_leaves_at_once_in_a_realtime_flight() {
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-retire");
+    // Realtime (under the normal scheduler): the plant's side sends every millisecond until the
+    // flight ends. The remote controller is retired by 1 s (the swap to pd, or a failover to
+    // the standby before it), and the flight flies 7 s more, past the supervisor's 5 s grace
+    // for a retired controller: one that is still there then is killed, and the event says so.
+    let mut flags = flags("realtime", 3, 8.0);
+    flags.extend(["--priority", "none", "--standby", "pd", "--swap-at", "1s:pd"].map(String::from));
+    let joined = join(&hosts, &[]);
+    let (status, remote, join_status, join_out, join_err) = fly_against(&hosts, joined, &flags, &[], &dir);
+    assert!(status.success(), "{:?}; join said {join_out} {join_err}", remote.outcome);
+    let killed: Vec<_> = remote.events.iter().filter(|e| e.kind == kestrel::flight::EventKind::RetiredKilled).collect();
+    assert!(killed.is_empty(), "the retired remote controller left within the grace: {killed:?}; join said {join_out} {join_err}");
+    let first = remote.controllers.iter().find(|c| c.generation == 1).expect("generation 1 is recorded");
+    assert_eq!(first.exit.as_deref(), Some("exit status: 0"), "its stand-in ended as the remote controller did: {first:?}");
+    assert!(join_status.success() && join_out.contains("Exited(0)"), "and so did kestrel join: {join_out} {join_err}");
+    assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_remote_controller_killed_fails_over_as_on_one_host() {
     let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-killed");
