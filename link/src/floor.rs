@@ -10,7 +10,7 @@
 
 use std::time::Duration;
 
-use runtime::clock::{monotonic_ns, sleep_until_ns};
+use runtime::clock::{monotonic_ns, periodic_start_ns, sleep_until_ns};
 use zenoh::Wait;
 
 use crate::{zenoh_error, Link, LinkError};
@@ -120,7 +120,7 @@ pub fn ping(link: &Link, plan: &PingPlan) -> Result<PingResult, LinkError> {
     }
     let period_ns = (1e9 / plan.rate_hz).round() as u64;
     let mut result = PingResult { round_trips_ns: Vec::with_capacity(plan.count as usize), lost: 0 };
-    let mut due = monotonic_ns() + period_ns;
+    let mut due = periodic_start_ns(monotonic_ns() + period_ns, period_ns);
     for sequence in 0..plan.count {
         sleep_until_ns(due);
         let sent = monotonic_ns();

@@ -67,6 +67,27 @@ impl ClockOffset {
     }
 }
 
+/// The start of a periodic clock of `period_ns` that starts at `earliest_ns` or within a period
+/// after: the first instant there half a period past a whole multiple of the period. Every
+/// periodic clock of a flight and of its floors starts so (the plant's ticks, the bench's timer
+/// and transport floors, the network floor), so that they share one phase and a floor meets
+/// what the machine does on a fixed phase as the graph does, where before each clock drew a
+/// phase of its own at every start (docs/benchmarks/2026-12-22-probe-phase.md). Half a period
+/// rather than a whole multiple: the kernel aligns its own periodic tick to whole multiples of
+/// its period (HZ 250: every 4 ms, on both CPUs at once, as /proc/timer_list shows here), and a
+/// whole millisecond would meet it every fourth tick.
+pub fn periodic_start_ns(earliest_ns: u64, period_ns: u64) -> u64 {
+    if period_ns == 0 {
+        return earliest_ns;
+    }
+    let start = earliest_ns - earliest_ns % period_ns + period_ns / 2;
+    if start >= earliest_ns {
+        start
+    } else {
+        start + period_ns
+    }
+}
+
 /// CLOCK_MONOTONIC now, ns.
 pub fn monotonic_ns() -> u64 {
     let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
@@ -112,5 +133,27 @@ mod offset_tests {
         assert_eq!(offset.offset_ns, truth + 10_000, "asymmetry moves the estimate, within the bound");
         assert_eq!(offset.to_reference(sent), sent + (truth + 10_000) as u64);
         assert_eq!(offset.to_reference(0), 0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_periodic_clock_starts_half_a_period_past_a_whole_multiple() {
+        const MS: u64 = 1_000_000;
+        assert_eq!(periodic_start_ns(7 * MS, MS), 7 * MS + MS / 2);
+        assert_eq!(periodic_start_ns(7 * MS + 1, MS), 7 * MS + MS / 2);
+        assert_eq!(periodic_start_ns(7 * MS + MS / 2, MS), 7 * MS + MS / 2);
+        assert_eq!(periodic_start_ns(7 * MS + MS / 2 + 1, MS), 8 * MS + MS / 2);
+        assert_eq!(periodic_start_ns(3, 0), 3);
+        for earliest in (0..20 * MS).step_by(77_777) {
+            for period in [MS, 2 * MS, 3_333_333, 4 * MS] {
+                let start = periodic_start_ns(earliest, period);
+                assert!(start >= earliest && start - earliest < period, "{earliest} {period} -> {start}");
+                assert_eq!(start % period, period / 2, "{earliest} {period} -> {start}");
+            }
+        }
     }
 }

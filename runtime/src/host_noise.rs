@@ -5,6 +5,13 @@
 //! The probe is a thread on the plant's core at a SCHED_FIFO priority just above the pipeline's.
 //! It sleeps to an absolute deadline every `period` and notes each wake-up later than
 //! [`GAP_MIN_NS`] as a gap: from the deadline to the wake-up, the core did not run the probe.
+//! Its period is a prime number of microseconds, so that its phase against the tick walks
+//! evenly through every value: it lands on the plant's wake-up, on the chain, and on a floor of
+//! `kestrel bench` alike in every stretch of a hundred ticks. A probe of a period that divides
+//! the tick (100 µs at 1 kHz) kept one phase against the ticks until a stall moved it, so in
+//! one 5 s slice of the bench it met the plant's wake-up every tick and in the next never, and a
+//! slice pair's wake-up ratio swung from 0.3 to 3.6 with that phase alone
+//! (docs/benchmarks/2026-12-22-probe-phase.md).
 //! The pipeline cannot delay it (it runs first, for about a microsecond per period, which is
 //! what measuring costs the pipeline); what can is what the graph does not own: the guest
 //! kernel (interrupts, softirqs, its own real-time threads) and the hypervisor (a vCPU
@@ -34,9 +41,12 @@ use crate::placement::{apply, Granted, Priority, RolePlacement};
 /// median: with 20 µs, 80 % of ticks read as noisy).
 pub const GAP_MIN_NS: u64 = 50_000;
 
-/// The probe's period when nothing else is asked: 100 µs resolves a stall well inside a 1 ms
-/// tick and costs the core about 1 % (one wake-up of a few microseconds per period).
-pub const DEFAULT_PERIOD_NS: u64 = 100_000;
+/// The probe's period when nothing else is asked: about 100 µs resolves a stall well inside a
+/// 1 ms tick and costs the core about 1 % (one wake-up of a few microseconds per period). 97 µs
+/// is prime: against any tick of a whole number of microseconds that is not a multiple of
+/// 97 µs, the probe's phase steps through all 97 whole microseconds of its period, one tick
+/// after another (at 1 kHz, 30 µs a tick, every phase in 97 ticks).
+pub const DEFAULT_PERIOD_NS: u64 = 97_000;
 
 /// Gaps the probe can hold before the monitor takes them: far more than one poll's worth.
 const QUEUE: usize = 8192;
@@ -212,6 +222,20 @@ mod tests {
         let time = host_time(&[gap(100, 200), gap(300, 350), gap(2000, 2100)], (0, 1000));
         assert_eq!(time, HostTime { seen_ns: 150, gaps: 2 });
         assert_eq!(time.at_most_ns(100), 350);
+    }
+
+    #[test]
+    fn the_probe_meets_every_phase_of_the_tick() {
+        // The phase of the probe's wake-ups against the ticks, in whole microseconds, over the
+        // first period's worth of ticks, at the rates people fly.
+        let period_us = DEFAULT_PERIOD_NS / 1000;
+        for rate_hz in [1000u64, 500, 400, 250, 200, 100] {
+            let tick_us = 1_000_000 / rate_hz;
+            let mut phases: Vec<u64> = (0..period_us).map(|k| (k * tick_us) % period_us).collect();
+            phases.sort_unstable();
+            phases.dedup();
+            assert_eq!(phases.len() as u64, period_us, "{rate_hz} Hz");
+        }
     }
 
     #[test]

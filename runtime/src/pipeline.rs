@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::channel::{Channel, Delivery, IpcError, Node, Receiver, Sender, WaitLimit, MAX_PORTS};
 pub use crate::clock::Mode;
-use crate::clock::{monotonic_ns, sleep_until_ns};
+use crate::clock::{monotonic_ns, periodic_start_ns, sleep_until_ns};
 use crate::fault::FaultSchedule;
 use crate::inbox::{Inbox, SwapDecision};
 use crate::placement::{self, Granted};
@@ -679,8 +679,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             }
         }
         self.connect()?;
-        // The clock starts two periods from now: time for every role to be back asleep.
-        self.start_ns = monotonic_ns() + 2 * self.period_ns;
+        // The clock starts two periods from now (time for every role to be back asleep), at the
+        // phase every periodic clock of a flight shares.
+        self.start_ns = periodic_start_ns(monotonic_ns() + 2 * self.period_ns, self.period_ns);
         Ok(true)
     }
 
@@ -802,8 +803,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         let resumed_ns = monotonic_ns();
         self.paused_ns += resumed_ns - began_ns;
         if !self.lockstep() {
-            // start + tick P = now + 2 P; now exceeds tick P, which the flight has lived through.
-            self.start_ns = resumed_ns + 2 * self.period_ns - tick * self.period_ns;
+            // start + tick P = now + 2 P (at the shared phase); now exceeds tick P, which the
+            // flight has lived through.
+            self.start_ns = periodic_start_ns(resumed_ns + 2 * self.period_ns, self.period_ns) - tick * self.period_ns;
         }
         let held_us = (resumed_ns - began_ns) / 1000;
         self.ack(tick, ControlAck { count: held_us, ..ControlAck::new(AckKind::Resumed, 0, tick) })?;

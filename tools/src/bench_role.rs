@@ -29,7 +29,7 @@ use controller::wire::{CommandMessage, Estimate, Sensors};
 use graph::channels::{COMMAND, ESTIMATE, SENSORS};
 use hdrhistogram::Histogram;
 use runtime::channel::{Delivery, IpcError, Namespace, WaitLimit, WaitStrategy};
-use runtime::clock::{monotonic_ns, sleep_until_ns};
+use runtime::clock::{monotonic_ns, periodic_start_ns, sleep_until_ns};
 use runtime::ledger::{histogram, HISTOGRAM_MAX_NS};
 use runtime::pipeline::{budget_ns, WARMUP_ROUNDS, WARMUP_WATCHDOG};
 use runtime::placement::{self, RolePlacement};
@@ -174,7 +174,7 @@ fn timer(args: &BenchRoleArgs) -> anyhow::Result<TimerReport> {
     ready(&args.placement);
     let period = period_ns(args.rate);
     let started = Instant::now();
-    let start_ns = monotonic_ns() + 2 * period;
+    let start_ns = periodic_start_ns(monotonic_ns() + 2 * period, period);
     for k in 0..args.ticks {
         let scheduled_ns = start_ns + k * period;
         sleep_until_ns(scheduled_ns);
@@ -216,7 +216,7 @@ fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport>
     let period = period_ns(args.rate);
     let budget = budget_ns(period);
     let started = Instant::now();
-    let start_ns = monotonic_ns() + 2 * period;
+    let start_ns = periodic_start_ns(monotonic_ns() + 2 * period, period);
     let mut misses = 0u64;
     let mut stale = 0u64;
     for k in 0..args.ticks {
