@@ -127,18 +127,37 @@ pub struct ResolvedConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
-    /// How plant, observer and controller wait for their input: "event" (the default), "busy"
-    /// (poll and yield) or "hybrid" (poll and yield up to 200 µs, then sleep on the event); the
-    /// polling two for the normal scheduler. `kestrel bench` measures them against each other.
-    #[serde(deserialize_with = "wait_strategy")]
-    pub wait: WaitStrategy,
+    /// How plant, observer and controller wait for their input: "event", "busy" (poll and
+    /// yield) or "hybrid" (poll and yield up to 200 µs, then sleep on the event); the polling
+    /// two for the normal scheduler. Unset: each mode's measured default ([`RuntimeConfig::wait_in`]).
+    #[serde(deserialize_with = "wait_strategy", skip_serializing_if = "Option::is_none")]
+    pub wait: Option<WaitStrategy>,
+}
+
+impl RuntimeConfig {
+    /// The waiting strategy of a realtime flight when `wait` is unset: `kestrel bench` measures
+    /// the strategies against each other and recommends event-driven waiting under SCHED_FIFO
+    /// (docs/architecture.md §5).
+    pub const REALTIME_WAIT: WaitStrategy = WaitStrategy::Event;
+    /// The waiting strategy of a lockstep flight when `wait` is unset: `kestrel bench --lockstep`
+    /// measures the three under the normal scheduler, and `hybrid` ticks fastest (a hand-off
+    /// that comes within microseconds is caught without a wake-up; docs/architecture.md §5).
+    pub const LOCKSTEP_WAIT: WaitStrategy = WaitStrategy::Hybrid;
+
+    /// How the roles of a flight in `mode` wait: `wait` if given, else the mode's default.
+    pub fn wait_in(&self, mode: runtime::clock::Mode) -> WaitStrategy {
+        self.wait.unwrap_or(match mode {
+            runtime::clock::Mode::Realtime => Self::REALTIME_WAIT,
+            runtime::clock::Mode::Lockstep => Self::LOCKSTEP_WAIT,
+        })
+    }
 }
 
 /// `runtime.wait`, with a message that says the value and what is allowed; [`Config::from_toml`]
 /// names the key.
-fn wait_strategy<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<WaitStrategy, D::Error> {
+fn wait_strategy<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Option<WaitStrategy>, D::Error> {
     let text = String::deserialize(deserializer)?;
-    WaitStrategy::parse(&text).ok_or_else(|| serde::de::Error::custom(not_allowed(&format!("{text:?}"), WaitStrategy::ALLOWED)))
+    WaitStrategy::parse(&text).map(Some).ok_or_else(|| serde::de::Error::custom(not_allowed(&format!("{text:?}"), WaitStrategy::ALLOWED)))
 }
 
 /// `[failover]`: what the plant does when the active controller misses (docs/architecture.md §7).
@@ -405,6 +424,10 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
 const OPTIONAL_KEY_DOCS: &[(&str, &str)] = &[
     ("scenario", "wind = W20, the wind speed at 6 m, m/s (absent: the scenario's own)"),
     ("scenario", "duration = run length, s (absent: the scenario's own; land: the limit)"),
+    (
+        "runtime",
+        "wait = how plant, observer and controller wait for their input: \"event\", \"busy\" or \"hybrid\" (absent: event in realtime, hybrid in lockstep)",
+    ),
 ];
 
 impl Config {
@@ -606,6 +629,24 @@ mod tests {
         let (key, value, allowed) = refusal("[runtime]\nwait = \"spin\"\n");
         assert_eq!((key.as_str(), value.as_str()), ("runtime.wait", "\"spin\""));
         assert_eq!(allowed, WaitStrategy::ALLOWED);
+    }
+
+    #[test]
+    fn an_unset_waiting_strategy_is_each_modes_own_and_a_set_one_applies_to_both() {
+        use runtime::clock::Mode;
+        let unset = Config::default();
+        assert_eq!(unset.runtime.wait, None);
+        assert_eq!(
+            (unset.runtime.wait_in(Mode::Realtime), unset.runtime.wait_in(Mode::Lockstep)),
+            (WaitStrategy::Event, WaitStrategy::Hybrid)
+        );
+        assert!(!unset.to_toml().contains("wait ="), "an unset strategy is not written: {}", unset.to_toml());
+        assert_eq!(Config::from_toml(&unset.to_toml(), "test").expect("the defaults parse back").runtime.wait, None);
+        for strategy in [WaitStrategy::Event, WaitStrategy::Busy, WaitStrategy::Hybrid] {
+            let set = Config::from_toml(&format!("[runtime]\nwait = \"{}\"\n", strategy.name()), "test").expect("a strategy parses");
+            assert_eq!((set.runtime.wait_in(Mode::Realtime), set.runtime.wait_in(Mode::Lockstep)), (strategy, strategy));
+            assert!(set.to_commented_toml().contains(&format!("wait = \"{}\"", strategy.name())));
+        }
     }
 
     #[test]

@@ -436,12 +436,12 @@ fn take(histograms: &mut Vec<(String, Histogram<u64>)>, tag: &str, path: &Path) 
 // The three measurements
 // ---------------------------------------------------------------------------------------------
 
-fn role_args(placement: &RolePlacement, plan: &Plan, ticks: u64, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
+fn role_args(placement: &RolePlacement, rate: u32, ticks: u64, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
     vec![
         "--placement".into(),
         placement.to_arg(),
         "--rate".into(),
-        plan.rate.to_string(),
+        rate.to_string(),
         "--ticks".into(),
         ticks.to_string(),
         "--run-id".into(),
@@ -454,8 +454,8 @@ fn role_args(placement: &RolePlacement, plan: &Plan, ticks: u64, wait: WaitStrat
 }
 
 /// How long a measurement of `ticks` may take before the bench gives up on it.
-fn patience(plan: &Plan, ticks: u64) -> Duration {
-    Duration::from_secs_f64(ticks as f64 / f64::from(plan.rate) * 1.5 + 60.0)
+fn patience(rate: u32, ticks: u64) -> Duration {
+    Duration::from_secs_f64(ticks as f64 / f64::from(rate) * 1.5 + 60.0)
 }
 
 struct TimerFloor {
@@ -472,22 +472,37 @@ impl TimerFloor {
 
 fn timer_floor(plan: &Plan, ticks: u64, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TimerFloor> {
     let path = dir.join("timer-floor.hlog");
-    let args = role_args(graph.get(Role::Plant), plan, ticks, WaitStrategy::Event, "", &path);
+    let args = role_args(graph.get(Role::Plant), plan.rate, ticks, WaitStrategy::Event, "", &path);
     let process = RoleProcess::start("timer floor", FloorProcess::Timer, &args)?;
-    let (granted, _): (Granted, TimerReport) = process.finish(patience(plan, ticks))?;
+    let (granted, _): (Granted, TimerReport) = process.finish(patience(plan.rate, ticks))?;
     let mut logs = read_log(&path)?;
     Ok(TimerFloor { lateness: take(&mut logs, "timer_floor", &path)?, granted })
 }
 
-struct TransportFloor {
-    end_to_end: Histogram<u64>,
-    hops: [Histogram<u64>; 3],
+/// One run of the transport floor: the bare three-hop ping-pong of `kestrel bench-role`.
+pub(crate) struct FloorSpec {
+    /// Ticks per second of its plant-like end (ignored in lockstep but for the bench's patience).
+    pub rate: u32,
+    pub ticks: u64,
+    pub wait: WaitStrategy,
+    /// No clock: each tick as soon as the last reply came.
+    pub lockstep: bool,
+    /// One letter of its run id, for the strategy measured.
+    pub tag: char,
+}
+
+pub(crate) struct TransportFloor {
+    pub end_to_end: Histogram<u64>,
+    /// Plant to observer, observer to controller, controller to plant.
+    pub hops: [Histogram<u64>; 3],
     wake: Histogram<u64>,
     ticks: u64,
     misses: u64,
     stale_replies: u64,
+    /// From the first tick's publish to the last reply, s.
+    pub flown_s: f64,
     granted: TransportGranted,
-    leftovers: Vec<String>,
+    pub leftovers: Vec<String>,
 }
 
 impl TransportFloor {
@@ -504,37 +519,33 @@ impl TransportFloor {
         self.ticks += slice.ticks;
         self.misses += slice.misses;
         self.stale_replies += slice.stale_replies;
+        self.flown_s += slice.flown_s;
         self.leftovers.extend(slice.leftovers.iter().cloned());
         Ok(())
     }
 }
 
-fn transport_floor(plan: &Plan, ticks: u64, kind: StrategyKind, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TransportFloor> {
+pub(crate) fn transport_floor(spec: &FloorSpec, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<TransportFloor> {
     // Short: the run id is part of every socket path of the run, which must fit in 108 bytes;
     // unguessable, so that nobody makes its files first; locked, so that `kestrel clean`
     // reclaims it if the bench is killed.
-    let run_id = format!("b{}-{}", runtime::runs::random_hex(4), kind.short_name());
+    let run_id = format!("b{}-{}", runtime::runs::random_hex(4), spec.tag);
     let lock = runtime::channel::Namespace::take_run(&run_id).with_context(|| format!("cannot take run id {run_id}"))?;
     Namespace::cleanup(&run_id);
     let result = (|| {
-        let wait = kind.wait();
+        let (wait, ticks) = (spec.wait, spec.ticks);
+        let args = |role: Role, path: &Path| {
+            let mut args = role_args(graph.get(role), spec.rate, ticks, wait, &run_id, path);
+            if spec.lockstep && role == Role::Plant {
+                args.push("--lockstep".into());
+            }
+            args
+        };
         let paths = ["transport-observer.hlog", "transport-controller.hlog", "transport-plant.hlog"].map(|f| dir.join(f));
-        let observer = RoleProcess::start(
-            "transport observer",
-            FloorProcess::TransportObserver,
-            &role_args(graph.get(Role::Observer), plan, ticks, wait, &run_id, &paths[0]),
-        )?;
-        let controller = RoleProcess::start(
-            "transport controller",
-            FloorProcess::TransportController,
-            &role_args(graph.get(Role::Controller), plan, ticks, wait, &run_id, &paths[1]),
-        )?;
-        let plant = RoleProcess::start(
-            "transport plant",
-            FloorProcess::TransportPlant,
-            &role_args(graph.get(Role::Plant), plan, ticks, wait, &run_id, &paths[2]),
-        )?;
-        let (plant_granted, plant_report): (Granted, TransportPlantReport) = plant.finish(patience(plan, ticks))?;
+        let observer = RoleProcess::start("transport observer", FloorProcess::TransportObserver, &args(Role::Observer, &paths[0]))?;
+        let controller = RoleProcess::start("transport controller", FloorProcess::TransportController, &args(Role::Controller, &paths[1]))?;
+        let plant = RoleProcess::start("transport plant", FloorProcess::TransportPlant, &args(Role::Plant, &paths[2]))?;
+        let (plant_granted, plant_report): (Granted, TransportPlantReport) = plant.finish(patience(spec.rate, ticks))?;
         let (observer_granted, _): (Granted, HopReport) = observer.finish(Duration::from_secs(20))?;
         let (controller_granted, _): (Granted, HopReport) = controller.finish(Duration::from_secs(20))?;
         let mut observer_log = read_log(&paths[0])?;
@@ -551,6 +562,7 @@ fn transport_floor(plan: &Plan, ticks: u64, kind: StrategyKind, graph: &GraphPla
             ticks: plant_report.ticks,
             misses: plant_report.misses,
             stale_replies: plant_report.stale_replies,
+            flown_s: plant_report.flown_s,
             granted: TransportGranted { plant: plant_granted, observer: observer_granted, controller: controller_granted },
             leftovers: Vec::new(),
         })
@@ -603,7 +615,7 @@ struct GraphFlight {
 
 fn start_graph(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<GraphFlight> {
     let mut base = Config::default();
-    base.runtime.wait = strategy.kind.wait();
+    base.runtime.wait = Some(strategy.kind.wait());
     base.plant.dt = 1.0 / f64::from(plan.rate);
     // The bench measures the loop, not the failover: the plant holds the last command through a
     // burst of misses instead of switching to the safe command after M = 3. (The safe command
@@ -712,7 +724,7 @@ fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<S
     let mut first_tick = 0;
     for (i, &ticks) in slices.iter().enumerate() {
         // The flight's start-up (its processes, the warm-up) comes before the first pause.
-        let paused = graph.pauses.paused(if i == 0 { READY_TIMEOUT * 8 } else { patience(plan, plan.slice_ticks) })?;
+        let paused = graph.pauses.paused(if i == 0 { READY_TIMEOUT * 8 } else { patience(plan.rate, plan.slice_ticks) })?;
         let ended_steal = steal_ticks();
         if let (Some(began), Some(last)) = (graph_began.take(), pairs.last_mut()) {
             last.steal_ms.graph = steal_ms(&began, &ended_steal, core);
@@ -727,7 +739,8 @@ fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<S
         let timer_began = steal_ticks();
         let timer = timer_floor(plan, ticks, &strategy.placement, dir)?;
         let transport_began = steal_ticks();
-        let transport = transport_floor(plan, ticks, kind, &strategy.placement, dir)?;
+        let spec = FloorSpec { rate: plan.rate, ticks, wait: kind.wait(), lockstep: false, tag: kind.short_name() };
+        let transport = transport_floor(&spec, &strategy.placement, dir)?;
         let began = steal_ticks();
         let steal = SliceSteal {
             timer_floor: steal_ms(&timer_began, &transport_began, core),
@@ -753,6 +766,7 @@ fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<S
         ticks: first.transport.ticks,
         misses: first.transport.misses,
         stale_replies: first.transport.stale_replies,
+        flown_s: first.transport.flown_s,
         granted: first.transport.granted.clone(),
         leftovers: first.transport.leftovers.clone(),
     };

@@ -11,7 +11,9 @@
 //!   publish-subscribe service paired with an event service, `runtime::channel`) and the same
 //!   waiting helper (`Receiver::wait_for_input`), in a namespace of its own. The plant-like end
 //!   wakes at the rate, publishes, and waits for the reply until the budget (0.8 P), like the
-//!   plant; the middle two forward at once. Nothing is computed.
+//!   plant; the middle two forward at once. Nothing is computed. With `--lockstep` the
+//!   plant-like end has no clock: it publishes each tick as soon as the last reply came, the
+//!   floor of `kestrel bench --lockstep`.
 //!
 //! Each process prints `ready <granted JSON>` (`runtime::role::say_ready`) once its ports exist
 //! and its placement is applied (read back, `runtime::placement::apply`), then writes its
@@ -58,6 +60,10 @@ pub struct BenchRoleArgs {
     /// How the transport floor's ends wait for their input.
     #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
     pub wait: WaitStrategy,
+    /// The transport floor's plant-like end in lockstep: each tick published as soon as the
+    /// last reply came, no clock and no budget (`kestrel bench --lockstep`'s floor).
+    #[arg(long)]
+    pub lockstep: bool,
     /// Where the histograms go (HdrHistogram interval log).
     #[arg(long)]
     pub out: PathBuf,
@@ -94,7 +100,7 @@ pub struct TimerReport {
 }
 
 /// The `report` line of the transport floor's plant-like end.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TransportPlantReport {
     /// Ticks published.
     pub ticks: u64,
@@ -104,6 +110,9 @@ pub struct TransportPlantReport {
     pub misses: u64,
     /// Replies of another tick (a late one of an earlier tick), skipped.
     pub stale_replies: u64,
+    /// Wall time from the first tick's publish to the last reply, s.
+    #[serde(default)]
+    pub flown_s: f64,
 }
 
 /// The `report` line of a middle hop of the transport floor.
@@ -219,14 +228,27 @@ fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport>
     let start_ns = periodic_start_ns(monotonic_ns() + 2 * period, period);
     let mut misses = 0u64;
     let mut stale = 0u64;
+    let mut flying_from_ns = 0;
     for k in 0..args.ticks {
-        let scheduled_ns = start_ns + k * period;
-        sleep_until_ns(scheduled_ns);
+        // Lockstep: no clock; the tick starts now, and a reply is waited for as the lockstep
+        // plant waits for its command, as long as it takes (a silent peer ends the floor).
+        let (scheduled_ns, deadline_ns) = if args.lockstep {
+            let now = monotonic_ns();
+            (now, now + WARMUP_WATCHDOG.as_nanos() as u64)
+        } else {
+            let scheduled_ns = start_ns + k * period;
+            sleep_until_ns(scheduled_ns);
+            (scheduled_ns, scheduled_ns + budget)
+        };
         let wake_ns = monotonic_ns();
-        record(&mut wake, wake_ns, scheduled_ns);
+        if k == 0 {
+            flying_from_ns = wake_ns;
+        }
+        if !args.lockstep {
+            record(&mut wake, wake_ns, scheduled_ns);
+        }
         let header = Header { tick: k, scheduled_ns, wake_ns, ..Header::default() };
         let publish_ns = sensors.send_stamped(header, Sensors::default())?;
-        let deadline_ns = scheduled_ns + budget;
         let reply = 'reply: loop {
             while let Some((header, _)) = commands.try_receive()? {
                 if header.tick == k && !header.is_warmup() {
@@ -235,6 +257,9 @@ fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport>
                 stale += 1;
             }
             if monotonic_ns() >= deadline_ns {
+                if args.lockstep {
+                    bail!("transport floor in lockstep: no reply to tick {k} within {} s", WARMUP_WATCHDOG.as_secs());
+                }
                 break None;
             }
             commands.wait_for_input(args.wait, WaitLimit::UntilNs(deadline_ns))?;
@@ -248,6 +273,7 @@ fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport>
             None => misses += 1,
         }
     }
+    let flown_s = (monotonic_ns() - flying_from_ns) as f64 * 1e-9;
     sensors.send(Header { tick: args.ticks, ..Header::default() }.with(Flag::Stop), Sensors::default())?;
     write_log(
         &args.out,
@@ -255,7 +281,7 @@ fn transport_plant(args: &BenchRoleArgs) -> anyhow::Result<TransportPlantReport>
         &[("transport_end_to_end", &end_to_end), ("transport_hop_controller_to_plant", &hop_in), ("transport_plant_wake_lateness", &wake)],
         started.elapsed(),
     )?;
-    Ok(TransportPlantReport { ticks: args.ticks, recorded: end_to_end.len(), misses, stale_replies: stale })
+    Ok(TransportPlantReport { ticks: args.ticks, recorded: end_to_end.len(), misses, stale_replies: stale, flown_s })
 }
 
 /// A middle hop's two ends, as closures over its receiver and sender: the hops carry different

@@ -216,7 +216,7 @@ fn bad_flags_are_refused_with_flag_value_and_allowed_before_anything_starts() {
 /// the plant's truth digest.
 fn lockstep_digest(dir: &Path, wait: WaitStrategy) -> String {
     let mut base = Config::default();
-    base.runtime.wait = wait;
+    base.runtime.wait = Some(wait);
     let config = kestrel::sim::scenario_config(&base, ScenarioId::S1, Some(20.0), Some(2.0), base.seed).expect("config");
     let mut placement = GraphPlacement::default();
     placement.with_priority("none").expect("--priority none");
@@ -234,7 +234,7 @@ fn lockstep_digest(dir: &Path, wait: WaitStrategy) -> String {
 /// resumes its slices: the plant's truth digest, the pause ticks it announced and its count.
 fn paused_lockstep_digest(dir: &Path) -> (String, Vec<u64>, u64) {
     let mut base = Config::default();
-    base.runtime.wait = WaitStrategy::Event;
+    base.runtime.wait = Some(WaitStrategy::Event);
     let config = kestrel::sim::scenario_config(&base, ScenarioId::S1, Some(20.0), Some(2.0), base.seed).expect("config");
     let mut placement = GraphPlacement::default();
     placement.with_priority("none").expect("--priority none");
@@ -308,7 +308,22 @@ fn the_inprocess_and_lockstep_benches_write_their_figures() {
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     let figures: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("lockstep.json")).expect("lockstep.json")).expect("JSON");
-    assert_eq!((figures["ticks"].as_u64(), figures["flights"].as_u64()), (Some(300), Some(3)), "{figures}");
+    assert_eq!((figures["ticks"].as_u64(), figures["flights"].as_u64()), (Some(300), Some(5)), "{figures}");
+    // Each waiting strategy, each flight beside its lockstep floor; the default is the one the
+    // configuration resolves to when `[runtime] wait` is unset.
+    let strategies = figures["strategies"].as_array().expect("strategies");
+    let waits: Vec<&str> = strategies.iter().filter_map(|s| s["wait"].as_str()).collect();
+    assert_eq!(waits, ["event", "busy", "hybrid"], "{figures}");
+    assert_eq!(figures["default_wait"], Config::default().runtime.wait_in(Mode::Lockstep).name(), "{figures}");
+    for strategy in strategies {
+        let pairs = strategy["pairs"].as_array().expect("pairs");
+        assert_eq!(pairs.len(), 5, "{strategy}");
+        for pair in pairs {
+            for key in ["ticks_per_s", "ticks_per_s_flying", "floor_ticks_per_s", "ratio_to_floor"] {
+                assert!(pair[key].as_f64().is_some_and(|v| v > 0.0), "{key}: {pair}");
+            }
+        }
+    }
     let output = common::kestrel(&["bench", "--inprocess", "--duration", "-1", "--out", out]);
     assert_eq!(output.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&output.stderr).contains("--duration -1"));

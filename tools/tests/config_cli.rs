@@ -111,6 +111,6 @@ fn unknown_wait_strategy_is_refused_with_key_value_and_the_strategies() {
 #[test]
 fn busy_wait_strategy_parses_and_prints_back() {
     let config = graph::Config::from_toml("[runtime]\nwait = \"busy\"\n", "test").expect("busy is allowed");
-    assert_eq!(config.runtime.wait, runtime::channel::WaitStrategy::Busy);
+    assert_eq!(config.runtime.wait, Some(runtime::channel::WaitStrategy::Busy));
     assert!(config.to_toml().contains("wait = \"busy\""), "{}", config.to_toml());
 }

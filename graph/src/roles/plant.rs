@@ -224,6 +224,10 @@ pub struct PlantReport {
     /// How long they held in all, s.
     #[serde(default)]
     pub paused_s: f64,
+    /// Wall time from the first tick's start to the last tick's end, s, pauses included:
+    /// lockstep's rate is `ticks / flown_s` (the process start and the warm-up not counted).
+    #[serde(default)]
+    pub flown_s: f64,
     /// Its process id.
     pub pid: u32,
 }
@@ -305,6 +309,7 @@ impl PlantRole {
                 ended_on_safe_command: false,
                 pauses: 0,
                 paused_s: 0.0,
+                flown_s: 0.0,
                 pid: std::process::id(),
             },
             played,
@@ -325,6 +330,7 @@ impl PlantRole {
             self.report.stopped_early = true;
             return self.finish(0);
         }
+        let flying_from_ns = monotonic_ns();
         let mut tick = 0;
         while tick < self.end_tick() {
             // A stop asked for while the last tick waited (lockstep) is among these.
@@ -351,6 +357,7 @@ impl PlantRole {
             self.endpoint.end_tick()?;
             tick += 1;
         }
+        self.report.flown_s = (monotonic_ns() - flying_from_ns) as f64 * 1e-9;
         self.finish(tick)
     }
 

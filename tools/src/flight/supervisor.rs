@@ -331,7 +331,7 @@ impl Supervisor<'_> {
         RoleArgs {
             run_id: self.run_id.to_string(),
             mode: self.plan.mode,
-            wait: self.plan.config.runtime.wait,
+            wait: self.plan.config.runtime.wait_in(self.plan.mode),
             config: config.to_path_buf(),
             run_dir: self.run_dir.to_path_buf(),
             placement: *self.plan.placement.get(role),
@@ -1189,7 +1189,9 @@ impl Supervisor<'_> {
     /// [`HANG_CPU`] of CPU time since it last moved is hung: it is killed, and its death is
     /// handled as any other (a standby takes over from a controller at the tick it hung at).
     /// Stopped processes are left alone (they are stopped, not hung), and so is a flight that
-    /// waits by polling (`wait = busy`), where every waiting process uses CPU.
+    /// waits by polling (`wait = busy`), where every waiting process uses CPU. A `hybrid` wait
+    /// polls for at most `runtime::channel::HYBRID_SPIN` before it sleeps (the plant again
+    /// after each 20 ms slice: about 1 % of a core), so a hung process still stands out.
     fn look_for_a_hung_process(&mut self, now: Instant) {
         let tick = self.ports.ticks.tick();
         if tick != self.progress.0 {
@@ -1199,7 +1201,7 @@ impl Supervisor<'_> {
             }
             return;
         }
-        if self.plan.config.runtime.wait.polls() {
+        if self.plan.config.runtime.wait_in(self.plan.mode) == runtime::channel::WaitStrategy::Busy {
             return;
         }
         for i in 0..self.members.len() {
