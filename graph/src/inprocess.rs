@@ -101,6 +101,12 @@ impl RunRules {
 
     /// The docs/model.md §14 divergence rule for the truth at one tick and the command built for it.
     pub fn check(&self, sample: &StepSample, command: &Command) -> Option<Divergence> {
+        self.check_with_errors(sample, &tracking_errors(&sample.truth, command))
+    }
+
+    /// [`RunRules::check`] with the tick's [`tracking_errors`] already computed (the in-process
+    /// loop scores them too).
+    pub fn check_with_errors(&self, sample: &StepSample, errors: &[f64; 7]) -> Option<Divergence> {
         let truth = &sample.truth;
         let diverged = |cause: String| Some(Divergence { tick: sample.tick, time: sample.time, cause });
         if !truth.is_finite() {
@@ -110,7 +116,7 @@ impl RunRules {
         if truth.attitude.x.abs() > limit || truth.attitude.y.abs() > limit {
             return diverged(format!("tilt above {limit} rad (phi {:.3}, theta {:.3})", truth.attitude.x, truth.attitude.y));
         }
-        let position_error = tracking_errors(truth, command)[6];
+        let position_error = errors[6];
         if position_error > self.max_position_error {
             return diverged(format!("position error {position_error:.2} m above {} m", self.max_position_error));
         }
@@ -206,7 +212,8 @@ pub fn run_inprocess_with_swaps(
     let mut observer_injected = [EstimateStats::default(); 4];
     let mut observer_lumped = [EstimateStats::default(); 4];
     let mut observer_same_tick = [EstimateStats::default(); 4];
-    let mut previous: Option<StepSample> = None;
+    let mut previous: Option<Scored> = None;
+    let delta_is_the_plants = nominal_delta_is_the_plants(&model, &plant);
     let mut divergence = None;
     let mut tick = 0;
     while tick < rules.end_tick() {
@@ -221,21 +228,23 @@ pub fn run_inprocess_with_swaps(
         }
         let command = controller.step(sample.time, &sample.measured, &estimate);
         record(&TickRecord { sample: &sample, estimate: &estimate, command: &command, shared: &controller.shared_state() });
+        let errors = tracking_errors(&sample.truth, &command);
+        let scored = Scored::of(&sample, delta_is_the_plants.then_some(sample.ground_effect));
         if plant.touchdown().is_none() {
-            tracking.record(&sample.truth, &command);
+            tracking.record_errors(&errors, command.saturated);
             if let Some(previous) = &previous {
                 let scores =
                     ObserverScores { injected: &mut observer_injected, same_tick: &mut observer_same_tick, lumped: &mut observer_lumped };
-                score_observer(&model, previous, &sample, &estimate, dt, scores);
+                score_observer(&model, previous, &scored, &sample.applied_thrusts, &estimate, dt, scores);
             }
         }
-        if let Some(diverged) = rules.check(&sample, &command) {
+        if let Some(diverged) = rules.check_with_errors(&sample, &errors) {
             divergence = Some(diverged);
             break;
         }
         plant.apply(&command.thrusts);
         rules.after_apply(&plant);
-        previous = Some(sample);
+        previous = Some(scored);
         tick += 1;
     }
     Ok(RunOutcome {
@@ -251,6 +260,32 @@ pub fn run_inprocess_with_swaps(
         truth_digest: plant.truth_digest(),
         command_digest: plant.command_digest(),
     })
+}
+
+/// What [`score_observer`] needs of a tick: its truth, the disturbance drawn at it (z, phi, theta,
+/// psi), and the nominal model's ground-effect factor at its truth if the plant's is it.
+struct Scored {
+    truth: plant::State,
+    disturbance: [f64; 4],
+    delta: Option<f64>,
+}
+
+impl Scored {
+    fn of(sample: &StepSample, delta: Option<f64>) -> Self {
+        let d = &sample.disturbance;
+        Self { truth: sample.truth, disturbance: [d.translational.z, d.angular.x, d.angular.y, d.angular.z], delta }
+    }
+}
+
+/// The nominal model's ground-effect factor is the plant's (`StepSample::ground_effect`) at every
+/// state: the same law and the same rotor geometry (model uncertainty changes mass and inertia
+/// only). Then the lumped score takes the plant's, computed once per tick already, bit for bit
+/// the value the model would compute.
+fn nominal_delta_is_the_plants(model: &NominalModel, plant: &Plant) -> bool {
+    let true_vehicle = plant.vehicle();
+    model.ground_effect == plant.config().ground_effect
+        && model.params.rotor_radius.to_bits() == true_vehicle.rotor_radius.to_bits()
+        && model.params.rotor_spacing.to_bits() == true_vehicle.rotor_spacing.to_bits()
 }
 
 /// Where [`score_observer`] accumulates one tick's scores.
@@ -274,15 +309,26 @@ struct ObserverScores<'a> {
 ///
 /// The lumped disturbance (true channel acceleration minus the nominal model) is taken over
 /// [t_{k-1}, t_k], the same step as d_{k-1}.
-fn score_observer(model: &NominalModel, previous: &StepSample, sample: &StepSample, estimate: &[f64; 4], dt: f64, scores: ObserverScores) {
-    let channels = |d: &plant::Disturbance| [d.translational.z, d.angular.x, d.angular.y, d.angular.z];
-    let held = channels(&previous.disturbance);
-    let drawn = channels(&sample.disturbance);
+///
+/// `applied_thrusts`: the thrusts applied over [t_{k-1}, t_k], as tick k's sample carries them.
+fn score_observer(
+    model: &NominalModel,
+    previous: &Scored,
+    sample: &Scored,
+    applied_thrusts: &plant::Thrusts,
+    estimate: &[f64; 4],
+    dt: f64,
+    scores: ObserverScores,
+) {
+    let (held, drawn) = (previous.disturbance, sample.disturbance);
     let before = NominalModel::channel_velocities(&previous.truth);
     let after = NominalModel::channel_velocities(&sample.truth);
     let drift = model.drift(&previous.truth);
-    let gain = model.input_gain(&previous.truth);
-    let inputs = NominalModel::channel_inputs(&plant::Wrench::from_thrusts(&sample.applied_thrusts, &model.params));
+    let gain = match previous.delta {
+        Some(delta) => model.input_gain_with(&previous.truth, delta),
+        None => model.input_gain(&previous.truth),
+    };
+    let inputs = NominalModel::channel_inputs(&plant::Wrench::from_thrusts(applied_thrusts, &model.params));
     for i in 0..4 {
         scores.injected[i].record(estimate[i], held[i]);
         scores.same_tick[i].record(estimate[i], drawn[i]);

@@ -64,10 +64,15 @@ pub fn tracking_errors(truth: &State, command: &Command) -> [f64; 7] {
 
 impl TrackingMetrics {
     pub fn record(&mut self, truth: &State, command: &Command) {
-        for (stats, error) in self.channels.iter_mut().zip(tracking_errors(truth, command)) {
-            stats.record(error);
+        self.record_errors(&tracking_errors(truth, command), command.saturated);
+    }
+
+    /// [`TrackingMetrics::record`] with the tick's [`tracking_errors`] already computed.
+    pub fn record_errors(&mut self, errors: &[f64; 7], saturated: bool) {
+        for (stats, error) in self.channels.iter_mut().zip(errors) {
+            stats.record(*error);
         }
-        self.saturated_ticks += u64::from(command.saturated);
+        self.saturated_ticks += u64::from(saturated);
         self.ticks += 1;
     }
 

@@ -47,9 +47,16 @@ impl NominalModel {
 
     /// b_a for each channel.
     pub fn input_gain(&self, state: &State) -> [f64; 4] {
+        self.input_gain_with(state, self.ground_effect_factor(state))
+    }
+
+    /// b_a for each channel with the ground-effect factor `delta` already known: the same value
+    /// as [`NominalModel::input_gain`] when `delta` is [`NominalModel::ground_effect_factor`] of
+    /// `state` (a scorer that holds the plant's own factor of the same state and geometry).
+    pub fn input_gain_with(&self, state: &State, delta: f64) -> [f64; 4] {
         let p = &self.params;
         let tilt = state.attitude.x.cos() * state.attitude.y.cos();
-        [self.ground_effect_factor(state) * tilt / p.mass, 1.0 / p.inertia_x, 1.0 / p.inertia_y, 1.0 / p.inertia_z]
+        [delta * tilt / p.mass, 1.0 / p.inertia_x, 1.0 / p.inertia_y, 1.0 / p.inertia_z]
     }
 
     /// u_a for each channel: (U1, U2, U3, U4).
