@@ -189,6 +189,16 @@ pub fn run_inprocess(config: &Config, law: LawKind, record: impl FnMut(&TickReco
     run_inprocess_with_swaps(config, law, &[], record)
 }
 
+/// What an in-process run scores beside its truth: the observer's scores only for whoever shows
+/// them (docs/model.md §16), so that a sweep does not pay for figures it never prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scoring {
+    /// The tracking figures and the observer's three scores (`kestrel sim`).
+    All,
+    /// The tracking figures only; the observer's scores are left empty (`kestrel sweep`).
+    Tracking,
+}
+
 /// A law change at a tick: from `tick` on, the controller carries `law` (docs/architecture.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LawChange {
@@ -202,8 +212,20 @@ pub fn run_inprocess_with_swaps(
     config: &Config,
     law: LawKind,
     changes: &[LawChange],
+    record: impl FnMut(&TickRecord),
+) -> Result<RunOutcome, RunError> {
+    run_scored(config, law, changes, Scoring::All, record)
+}
+
+/// The in-process loop, scoring as asked.
+fn run_scored(
+    config: &Config,
+    law: LawKind,
+    changes: &[LawChange],
+    scoring: Scoring,
     mut record: impl FnMut(&TickRecord),
 ) -> Result<RunOutcome, RunError> {
+    let score_observer_too = scoring == Scoring::All;
     let mut changes = changes.iter().peekable();
     let Loop { scenario, mut plant, mut observer, mut controller, model } = Loop::new(config, law)?;
     let dt = config.plant.dt;
@@ -232,7 +254,7 @@ pub fn run_inprocess_with_swaps(
         let scored = Scored::of(&sample, delta_is_the_plants.then_some(sample.ground_effect));
         if plant.touchdown().is_none() {
             tracking.record_errors(&errors, command.saturated);
-            if let Some(previous) = &previous {
+            if let Some(previous) = previous.as_ref().filter(|_| score_observer_too) {
                 let scores =
                     ObserverScores { injected: &mut observer_injected, same_tick: &mut observer_same_tick, lumped: &mut observer_lumped };
                 score_observer(&model, previous, &scored, &sample.applied_thrusts, &estimate, dt, scores);
@@ -344,10 +366,10 @@ pub struct Job {
     pub law: LawKind,
 }
 
-/// Run `jobs` on `threads` worker threads (one run per thread at a time), in any order; the
-/// results come back in job order and do not depend on the number of threads. `progress` is
-/// told of every 10,000 ticks done.
-pub fn run_batch(jobs: &[Job], threads: usize, progress: &(dyn Fn(u64) + Sync)) -> Vec<Result<RunOutcome, RunError>> {
+/// Run `jobs` on `threads` worker threads (one run per thread at a time), in any order, each
+/// scored as `scoring` says; the results come back in job order and do not depend on the number
+/// of threads. `progress` is told of every 10,000 ticks done.
+pub fn run_batch(jobs: &[Job], threads: usize, scoring: Scoring, progress: &(dyn Fn(u64) + Sync)) -> Vec<Result<RunOutcome, RunError>> {
     const REPORT_EVERY: u64 = 10_000;
     let next = AtomicUsize::new(0);
     let mut results: Vec<Option<Result<RunOutcome, RunError>>> = vec![None; jobs.len()];
@@ -358,7 +380,7 @@ pub fn run_batch(jobs: &[Job], threads: usize, progress: &(dyn Fn(u64) + Sync)) 
                 let index = next.fetch_add(1, Ordering::Relaxed);
                 let Some(job) = jobs.get(index) else { break };
                 let mut counted = 0u64;
-                let outcome = run_inprocess(&job.config, job.law, |tick| {
+                let outcome = run_scored(&job.config, job.law, &[], scoring, |tick| {
                     if tick.sample.tick % REPORT_EVERY == REPORT_EVERY - 1 {
                         progress(REPORT_EVERY);
                         counted += REPORT_EVERY;

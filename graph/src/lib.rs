@@ -25,5 +25,7 @@ pub mod trajectory;
 pub mod version;
 
 pub use config::{Config, ConfigError, ResolvedConfig};
-pub use inprocess::{run_batch, run_inprocess, run_inprocess_with_swaps, Divergence, Job, LawChange, RunError, RunOutcome, TickRecord};
+pub use inprocess::{
+    run_batch, run_inprocess, run_inprocess_with_swaps, Divergence, Job, LawChange, RunError, RunOutcome, Scoring, TickRecord,
+};
 pub use scenario::{Scenario, ScenarioId};

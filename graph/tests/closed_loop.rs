@@ -16,7 +16,7 @@ use std::sync::OnceLock;
 use controller::{Controller, LawKind, SurfaceSign, Trajectory};
 use graph::config::ScenarioConfig;
 use graph::inprocess::Loop;
-use graph::{run_batch, run_inprocess, Config, ConfigError, Job, RunOutcome};
+use graph::{run_batch, run_inprocess, Config, ConfigError, Job, RunOutcome, Scoring};
 use nalgebra::Vector3;
 use plant::{GroundEffectMode, Plant, State, WindParams};
 
@@ -370,7 +370,7 @@ fn s1_batch() -> &'static [(f64, u64, LawKind, RunOutcome)] {
                 }
             }
         }
-        let results = run_batch(&jobs, 2, &|_| {});
+        let results = run_batch(&jobs, 2, Scoring::All, &|_| {});
         keys.into_iter().zip(results).map(|((wind, seed, law), result)| (wind, seed, law, result.expect("the wind model runs"))).collect()
     })
 }
@@ -444,8 +444,8 @@ fn runs_are_deterministic_and_seeded() {
     assert_eq!(first, again);
 
     let jobs: Vec<Job> = [11, 12].into_iter().flat_map(|seed| LawKind::ALL.map(|law| Job { config: short_windy(seed), law })).collect();
-    let one: Vec<RunOutcome> = run_batch(&jobs, 1, &|_| {}).into_iter().map(Result::unwrap).collect();
-    let two: Vec<RunOutcome> = run_batch(&jobs, 2, &|_| {}).into_iter().map(Result::unwrap).collect();
+    let one: Vec<RunOutcome> = run_batch(&jobs, 1, Scoring::All, &|_| {}).into_iter().map(Result::unwrap).collect();
+    let two: Vec<RunOutcome> = run_batch(&jobs, 2, Scoring::All, &|_| {}).into_iter().map(Result::unwrap).collect();
     assert_eq!(one, two, "a batch must not depend on its number of threads");
     assert_eq!(one[0], first, "a batch run must equal the same run made alone");
     for (job, outcome) in jobs.iter().zip(&one) {
@@ -454,6 +454,19 @@ fn runs_are_deterministic_and_seeded() {
     // Seeds 11 and 12, same law: different turbulence, different truth.
     for i in 0..3 {
         assert_ne!(one[i].truth_digest, one[i + 3].truth_digest, "{:?}", one[i].law);
+    }
+    // Scoring the tracking only (a sweep) changes nothing that flies or is tracked, and leaves
+    // the observer's scores empty.
+    let tracked: Vec<RunOutcome> = run_batch(&jobs, 2, Scoring::Tracking, &|_| {}).into_iter().map(Result::unwrap).collect();
+    for (all, tracked) in one.iter().zip(&tracked) {
+        let empty = RunOutcome {
+            observer_injected: Default::default(),
+            observer_same_tick: Default::default(),
+            observer_lumped: Default::default(),
+            ..all.clone()
+        };
+        assert_eq!(*tracked, empty, "{:?} seed {}", all.law, all.seed);
+        assert_ne!(all.observer_injected, empty.observer_injected, "the full run scored its observer");
     }
     println!("truth digests: seed 11 {}, seed 12 {}", one[0].truth_digest.hex(), one[3].truth_digest.hex());
 }

@@ -4,11 +4,12 @@
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use graph::{run_batch, Job, RunOutcome};
+use graph::{run_batch, Job, RunOutcome, Scoring};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-/// Run `jobs` on `threads` workers with progress in ticks; fail on the first run error.
-pub fn run_with_progress(jobs: &[Job], threads: usize) -> anyhow::Result<Vec<RunOutcome>> {
+/// Run `jobs` on `threads` workers, scored as `scoring` says, with progress in ticks; fail on
+/// the first run error.
+pub fn run_with_progress(jobs: &[Job], threads: usize, scoring: Scoring) -> anyhow::Result<Vec<RunOutcome>> {
     let total: u64 = jobs.iter().map(|j| j.config.scenario().ticks(j.config.plant.dt)).sum();
     let on_terminal = std::io::stderr().is_terminal();
     let bar =
@@ -31,7 +32,7 @@ pub fn run_with_progress(jobs: &[Job], threads: usize) -> anyhow::Result<Vec<Run
             eprintln!("progress: {}% of {} ticks after {:.0} s", tenth * 10, total, bar.elapsed().as_secs_f64());
         }
     };
-    let results = run_batch(jobs, threads, &progress);
+    let results = run_batch(jobs, threads, scoring, &progress);
     bar.finish_and_clear();
     results.into_iter().map(|r| r.map_err(anyhow::Error::from)).collect()
 }

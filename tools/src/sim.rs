@@ -198,7 +198,7 @@ pub fn divergences(outcomes: &[RunOutcome]) -> anyhow::Result<()> {
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let Plan { scenarios, laws, seeds, jobs } = plan(&args).map_err(bad_input)?;
-    let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
+    let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads(), graph::Scoring::All)?;
 
     let mut report = serde_json::Map::new();
     let mut json_scenarios = Vec::new();

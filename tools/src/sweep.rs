@@ -226,18 +226,22 @@ struct PartOf {
     recipe: Recipe,
 }
 
+/// A sweep shows divergence, tracking and saturation, never the observer's figures: its runs
+/// skip the observer's scores (whole or sharded alike, so a merge is the whole).
+const SWEEP_SCORING: graph::Scoring = graph::Scoring::Tracking;
+
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     if !args.merge.is_empty() {
         return merge(&args);
     }
     let plan = plan(&args).map_err(bad_input)?;
     let Some(shard) = args.shard else {
-        let outcomes = crate::progress::run_with_progress(&plan.jobs, args.batch.threads())?;
+        let outcomes = crate::progress::run_with_progress(&plan.jobs, args.batch.threads(), SWEEP_SCORING)?;
         return render(&plan, &outcomes, args.batch.json.as_deref());
     };
     let (indices, jobs): (Vec<usize>, Vec<Job>) =
         plan.jobs.iter().enumerate().filter(|(i, _)| shard.has(*i)).map(|(i, j)| (i, j.clone())).unzip();
-    let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads())?;
+    let outcomes = crate::progress::run_with_progress(&jobs, args.batch.threads(), SWEEP_SCORING)?;
     let part = Part {
         kestrel_sweep_part: PartOf { shard: shard.index, shards: shard.count, jobs: plan.jobs.len(), recipe: plan.recipe.clone() },
         runs: indices.iter().zip(jobs.iter().zip(&outcomes)).map(|(&i, (job, outcome))| SweepRun::of(i, job, outcome)).collect(),
