@@ -1941,16 +1941,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     if args.faults {
         return crate::fault_bench::run(args.trials, args.priority.as_deref(), &args.out);
     }
-    if args.inprocess || args.lockstep {
-        if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
-            anyhow::bail!("--duration {} is not allowed: expected seconds, more than 0 and at most 3600", args.duration);
-        }
-        return if args.inprocess {
-            crate::loop_bench::inprocess(args.duration, &args.out)
-        } else {
-            crate::loop_bench::lockstep(args.duration, &args.out)
-        };
-    }
     let plan = plan(&args)?;
     std::fs::create_dir_all(&plan.out).with_context(|| format!("cannot create --out directory {}", plan.out.display()))?;
     let environment = Environment::capture();

@@ -7,7 +7,9 @@ use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{CommandFactory, Parser, Subcommand};
 
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{bench, bench_role, clean, config_cmd, fly, join, open_loop, remote_bench, replay, report, sim, swap_cmd, sweep, wind};
+use crate::{
+    bench, bench_role, clean, config_cmd, fly, join, loop_bench, open_loop, remote_bench, replay, report, sim, swap_cmd, sweep, wind,
+};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -178,6 +180,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             Ok(graph::roles::run_role_process(role, args.args)?)
         }
         Command::Bench(args) if args.remote => untyped_is_bad_input(remote_bench::run(&args)),
+        Command::Bench(args) if args.inprocess || args.lockstep => untyped_is_bad_input(loop_bench::run(&args)),
         Command::Bench(args) => untyped_is_bad_input(bench::run(args)),
         Command::BenchRole(args) => bench_role::run(args),
     }

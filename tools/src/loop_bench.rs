@@ -29,9 +29,25 @@ use runtime::pipeline::Mode;
 use runtime::placement::GraphPlacement;
 use serde::Serialize;
 
-use crate::bench::{transport_floor, FloorSpec};
+use crate::bench::{transport_floor, BenchArgs, FloorSpec};
 use crate::flight::{Flight, FlightPlan, Program};
 use crate::table::Table;
+
+/// `kestrel bench --inprocess` or `--lockstep`, its flags checked (the CLI dispatches here, so
+/// that `bench` and this module do not import each other).
+pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+    if args.priority.is_some() {
+        bail!("--priority is for --faults and --remote; the bench's strategies set their own placement");
+    }
+    if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
+        bail!("--duration {} is not allowed: expected seconds, more than 0 and at most 3600", args.duration);
+    }
+    if args.inprocess {
+        inprocess(args.duration, &args.out)
+    } else {
+        lockstep(args.duration, &args.out)
+    }
+}
 
 /// Pairs of measurements taken in turn.
 const PAIRS: usize = 9;
@@ -80,7 +96,7 @@ struct InProcess {
 }
 
 /// `kestrel bench --inprocess`.
-pub fn inprocess(seconds: f64, out: &Path) -> anyhow::Result<()> {
+fn inprocess(seconds: f64, out: &Path) -> anyhow::Result<()> {
     let config = s1(seconds)?;
     // One of each first, not counted: the caches and the page tables warm.
     let (_, ticks) = sim_tick(&config)?;
@@ -222,7 +238,7 @@ fn lockstep_flight(
 /// `kestrel bench --lockstep`: for each waiting strategy in turn, the bare ping-pong in lockstep
 /// (the floor), then a lockstep flight of the four processes, both under the normal scheduler
 /// with the graph's lockstep placement; `LOCKSTEP_FLIGHTS` rounds.
-pub fn lockstep(seconds: f64, out: &Path) -> anyhow::Result<()> {
+fn lockstep(seconds: f64, out: &Path) -> anyhow::Result<()> {
     let config = s1(seconds)?;
     let runs = out.join("lockstep");
     std::fs::create_dir_all(&runs).with_context(|| format!("cannot create {}", runs.display()))?;
