@@ -714,8 +714,9 @@ impl<T: Pod + Debug> Receiver<T> {
     /// - [`WaitStrategy::Busy`]: poll the subscriber and yield the CPU between polls. The yield
     ///   is what lets a peer on the same core run: a pure spin starves it, a `yield_now` loop
     ///   hands over in about 2 µs. Only under the normal scheduler: a SCHED_FIFO spinner yields
-    ///   only to its own priority, and the kernel throttles it. The writer still notifies; the
-    ///   notifications are drained when a sample is found, so that the socket never fills. A
+    ///   only to its own priority, and the kernel throttles it. The writer still notifies, but a
+    ///   notification is drained only before a sleep: while one is pending, iceoryx2 signals the
+    ///   listener no more, so a hand-off caught by polling costs no syscall on either side. A
     ///   wait without a limit polls for [`BUSY_PATIENCE`], then sleeps on the listener.
     /// - [`WaitStrategy::Hybrid`]: as `Busy` for up to [`HYBRID_SPIN`], then as `Event` until
     ///   the limit.
@@ -740,10 +741,12 @@ impl<T: Pod + Debug> Receiver<T> {
                 };
                 let spin_end_ns = now.saturating_add(spin).min(end_ns);
                 loop {
+                    // A sample found by polling leaves its notification pending, undrained: while
+                    // one is pending, iceoryx2's notifier does not signal the listener again (its
+                    // `notify` only sets the event's counter), so neither side makes a syscall
+                    // per hand-off. Draining here cost a receive on this side and a send on the
+                    // writer's, about half of a polled hop (docs/architecture.md §5).
                     if ipc!(self.subscriber.has_samples(), "poll")? {
-                        if let Some(listener) = &self.listener {
-                            woken(listener.try_wait(|_| {}))?;
-                        }
                         return Ok(());
                     }
                     let now = crate::clock::monotonic_ns();
@@ -755,8 +758,17 @@ impl<T: Pod + Debug> Receiver<T> {
                     }
                     std::thread::yield_now();
                 }
-                // Polled long enough: sleep on the writer's notification for the rest. A sample
-                // that came between the last poll and now has notified, so the sleep ends at once.
+                // Polled long enough: sleep on the writer's notification for the rest. First the
+                // notification left pending is taken, so that the sleep is a real one, and the
+                // subscriber looked at once more: a sample published while that notification was
+                // pending signalled nothing of its own. After the drain every publish signals,
+                // so a sample that comes now ends the sleep at once.
+                if let Some(listener) = &self.listener {
+                    woken(listener.try_wait(|_| {}))?;
+                }
+                if ipc!(self.subscriber.has_samples(), "poll")? {
+                    return Ok(());
+                }
                 match limit {
                     WaitLimit::Forever => self.wait(None),
                     _ => self.wait_until_ns(end_ns),

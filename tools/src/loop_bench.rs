@@ -189,8 +189,9 @@ struct Lockstep {
 }
 
 /// Pairs (floor, flight) per strategy of `kestrel bench --lockstep`: five, because a polling
-/// strategy's rate is bimodal flight to flight on one core (here 25-30k or 36-39k ticks/s), and a
-/// median of three is too often one mode's luck.
+/// strategy's rate can be bimodal flight to flight on one core (its hops one of two lengths, the
+/// scheduler's order among three yielding processes), and a median of three is too often one
+/// mode's luck.
 const LOCKSTEP_FLIGHTS: usize = 5;
 
 /// The three waiting strategies, measured in this order in each round.
