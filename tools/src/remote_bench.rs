@@ -86,6 +86,10 @@ pub struct DelayReport {
     /// The rate the floor and the graph ran at, Hz, and its budget, µs.
     pub rate_hz: u32,
     pub budget_us: f64,
+    /// The budget holds the probe's p99 with a quarter to spare; false: no rate's did, and the
+    /// slowest allowed was flown.
+    #[serde(default = "holds")]
+    pub budget_holds_probe: bool,
     /// The network floor's round trip, both halves.
     pub floor_round_trip: PercentilesUs,
     /// Pings whose pong never came (within a second).
@@ -132,6 +136,21 @@ struct Plan {
 
 fn us(ns: u64) -> f64 {
     (ns as f64 / 10.0).round() / 100.0
+}
+
+fn holds() -> bool {
+    true
+}
+
+/// The slowest of the rates `--rate` allows: its tenth at most, never below what a flight can fly.
+fn slowest_rate(rate: u32) -> u32 {
+    RATE_DIVISORS
+        .iter()
+        .filter(|d| rate.is_multiple_of(**d))
+        .map(|d| rate / d)
+        .filter(|r| *r >= crate::bench::SLOWEST_RATE_HZ)
+        .min()
+        .unwrap_or(rate)
 }
 
 /// The highest of the rates `--rate` allows (whole divisors, none below what a flight can fly)
@@ -301,18 +320,23 @@ fn measure_delay(plan: &Plan, hosts: &Hosts, index: u16, delay_ms: f64) -> anyho
     let probe_log = dir.join("probe.hlog");
     floor(plan, hosts, &probe_route, PROBE_RATE_HZ, PROBE_COUNT, &probe_log)?;
     let probe_p99 = Percentiles::of(&floor_histogram(&probe_log)?).p99;
-    let rate = rate_for(plan.rate, probe_p99).ok_or_else(|| {
-        anyhow!(
-            "at {delay_ms} ms added, the link's p99 round trip is {} µs: no rate down to a tenth of --rate {} has the budget for it",
+    // A probe slower than every budget (a host burst in its 200 pings, or a link too slow) does
+    // not end the bench and lose the delays measured before it: this delay flies at the slowest
+    // rate allowed, said so here and in `budget_holds_probe`, and its misses count.
+    let (rate, budget_holds_probe) = match rate_for(plan.rate, probe_p99) {
+        Some(rate) => (rate, true),
+        None => (slowest_rate(plan.rate), false),
+    };
+    let budget = us(budget_ns(1_000_000_000 / u64::from(rate)));
+    if budget_holds_probe {
+        println!("  {delay_ms} ms added each way: probe p99 round trip {} µs, so {rate} Hz (budget {budget} µs)", us(probe_p99));
+    } else {
+        println!(
+            "  {delay_ms} ms added each way: probe p99 round trip {} µs, more than any budget down to a tenth of --rate {} holds with a quarter to spare: {rate} Hz anyway (budget {budget} µs), expect misses",
             us(probe_p99),
             plan.rate
-        )
-    })?;
-    println!(
-        "  {delay_ms} ms added each way: probe p99 round trip {} µs, so {rate} Hz (budget {} µs)",
-        us(probe_p99),
-        us(budget_ns(1_000_000_000 / u64::from(rate)))
-    );
+        );
+    }
     let half = ((plan.duration / 2.0) * f64::from(rate)).round().max(1.0) as u64;
     let (before, after) = (dir.join("floor-before.hlog"), dir.join("floor-after.hlog"));
     let first = floor(plan, hosts, &route(hosts, index * 4 + 1, delay)?, f64::from(rate), half, &before)?;
@@ -326,7 +350,8 @@ fn measure_delay(plan: &Plan, hosts: &Hosts, index: u16, delay_ms: f64) -> anyho
         added_delay_ms: delay_ms,
         probe_round_trip_p99_us: us(probe_p99),
         rate_hz: rate,
-        budget_us: us(budget_ns(1_000_000_000 / u64::from(rate))),
+        budget_us: budget,
+        budget_holds_probe,
         floor_round_trip: PercentilesUs::of(&floor_percentiles),
         floor_lost: first.lost + second.lost,
         graph,
@@ -484,5 +509,13 @@ mod tests {
         // None slower than a flight can fly (50 Hz): from 100 Hz, 50 but not 25, 20 or 10.
         assert_eq!(rate_for(100, 11_000_000), Some(50));
         assert_eq!(rate_for(100, 13_000_000), None);
+    }
+
+    #[test]
+    fn where_no_budget_holds_the_slowest_allowed_rate_is_flown() {
+        assert_eq!(slowest_rate(1000), 100);
+        assert_eq!(slowest_rate(100), 50);
+        // 999 Hz has no divisor but itself.
+        assert_eq!(slowest_rate(999), 999);
     }
 }
