@@ -248,9 +248,9 @@ fn lockstep(seconds: f64, out: &Path) -> anyhow::Result<()> {
     let default_wait = config.runtime.wait_in(Mode::Lockstep);
     let mut pairs: Vec<Vec<LockstepPair>> = LOCKSTEP_WAITS.iter().map(|_| Vec::new()).collect();
     let mut ticks = 0;
+    let floor_ticks = config.scenario().ticks(config.plant.dt);
     for _ in 0..LOCKSTEP_FLIGHTS {
         for (i, &wait) in LOCKSTEP_WAITS.iter().enumerate() {
-            let floor_ticks = config.scenario().ticks(config.plant.dt);
             let spec = FloorSpec { rate: 1000, ticks: floor_ticks, wait, lockstep: true, tag: wait.name().chars().next().unwrap_or('l') };
             let floor = transport_floor(&spec, &placement, &runs)?;
             if !floor.leftovers.is_empty() {
