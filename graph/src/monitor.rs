@@ -916,7 +916,9 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     if let (Some(address), Some(log)) = (own.live, &mut monitor.flight_log) {
         // The flight never depends on its live view: one that cannot start is told of, not fatal.
         if let Err(error) = Live::start(address, &format!("kestrel {}", args.run_id)).and_then(|live| log.attach_live(live)) {
-            eprintln!("kestrel monitor: {error}; the flight goes on without it");
+            // Nor on its stderr: a reader that has gone loses the line (no panic).
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stderr(), "kestrel monitor: {error}; the flight goes on without it");
         }
     }
     loop {

@@ -159,7 +159,9 @@ pub fn serve(plan: &ServePlan, routes: Routes) -> Result<(Ending, BridgeCounts),
     // Zenoh's threads inherit it: in a realtime flight they carry the pipeline's messages.
     let granted = runtime::placement::apply(&args.placement);
     if !granted.is_complete() {
-        eprintln!("kestrel link: the stand-in's placement was not all granted: {}", granted.refused.join("; "));
+        // A stderr whose reader has gone loses the line, not the link.
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), "kestrel link: the stand-in's placement was not all granted: {}", granted.refused.join("; "));
     }
     let namespace = Namespace::new(&args.run_id)?;
     let link = Link::listen(plan.endpoint)?;

@@ -123,7 +123,9 @@ fn trusted<T: Debug + Send + Sync + ZeroCopySend>(
         None => Ok(OwnerOnly(storage)),
         Some(why) => {
             // iceoryx2 passes on only an error kind: the reason goes to stderr.
-            eprintln!("kestrel: refusing shared memory that is not private: {why}");
+            // A stderr whose reader has gone loses the line, not the refusal.
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stderr(), "kestrel: refusing shared memory that is not private: {why}");
             Err(DynamicStorageOpenError::InternalError)
         }
     }

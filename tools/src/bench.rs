@@ -735,7 +735,7 @@ fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<S
             // It ended early (diverged, stopped): what it flew is measured, the slices it did not are not.
             None => break,
         }
-        println!("{}: slice {} of {}: timer floor, transport floor, graph ({} ticks each)", kind.name(), i + 1, slices.len(), ticks);
+        say!("{}: slice {} of {}: timer floor, transport floor, graph ({} ticks each)", kind.name(), i + 1, slices.len(), ticks);
         let timer_began = steal_ticks();
         let timer = timer_floor(plan, ticks, &strategy.placement, dir)?;
         let transport_began = steal_ticks();
@@ -1949,7 +1949,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     // graph's default placement was derived from the cores this process may use. It sleeps
     // while each measurement runs.
     let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    println!(
+    say!(
         "kestrel bench: {} strategies x 3 measurements of {} s at {} Hz in slices of {} s, into {}",
         plan.strategies.len(),
         plan.duration,
@@ -1964,7 +1964,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let _load = (plan.load == LoadKind::Cpu).then(|| other_core.map(CpuLoad::start)).flatten();
         let dma = (kind == StrategyKind::DmaLatency).then(DmaLatencyHold::hold);
-        println!("{}: graph (flight library, realtime s1) interleaved with the floors, {} slices", kind.name(), plan.slices().len());
+        say!("{}: graph (flight library, realtime s1) interleaved with the floors, {} slices", kind.name(), plan.slices().len());
         let measured = measure(&plan, strategy, &dir)?;
         let report = strategy_report(&plan, strategy, measured, dma.as_ref().map(|d| d.granted.clone()))?;
         drop(dma);
@@ -2032,12 +2032,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         });
     }
     percentile_plot(&plan.out.join("percentiles.png"), "kestrel bench: graph end to end by strategy, and the floors", &series)?;
-    print!("{text}");
+    say_text!("{text}");
     validate(&bench_read, &plan.out)?;
     if !plan.out.join("percentiles.png").is_file() {
         bail!("percentiles.png was not written");
     }
-    println!("bench directory: {}", plan.out.display());
+    say!("bench directory: {}", plan.out.display());
     Ok(())
 }
 

@@ -183,7 +183,7 @@ pub fn run(trials: u32, priority: Option<&str>, out: &Path) -> anyhow::Result<()
     let flights = out.join("fault-flights");
     std::fs::create_dir_all(&flights).with_context(|| format!("cannot create {}", flights.display()))?;
     let started_unix_s = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    println!(
+    say!(
         "kestrel bench --faults: {} faults x {trials} trials, {FLIGHT_SECONDS} s realtime flights with --standby pd, the fault at {FAULT_AT}, into {}",
         MATRIX.len(),
         out.display()
@@ -203,7 +203,7 @@ pub fn run(trials: u32, priority: Option<&str>, out: &Path) -> anyhow::Result<()
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
             let result = run_trial(&executable, &cell, seed, priority, &dir)?;
-            println!(
+            say!(
                 "  {:<24} trial {seed}: {} ({}){}",
                 report.fault,
                 if result.met { "as documented" } else { "NOT as documented" },
@@ -225,10 +225,10 @@ pub fn run(trials: u32, priority: Option<&str>, out: &Path) -> anyhow::Result<()
         all_met,
     };
     let table = render(&matrix);
-    println!("{table}");
+    say!("{table}");
     let path = out.join("faults.json");
     crate::flight::write_atomically(&path, serde_json::to_string_pretty(&matrix)?.as_bytes())?;
-    println!("wrote {}", path.display());
+    say!("wrote {}", path.display());
     if !all_met {
         return Err(crate::exit::failure(
             Exit::Failed,

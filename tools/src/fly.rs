@@ -301,7 +301,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     // A landing stops two seconds after its touchdown: --duration is only its limit (the
     // report says how long it flew).
     let length = if scenario.landing { format!("at most {} s", args.duration) } else { format!("{} s", args.duration) };
-    println!(
+    say!(
         "run {}: {} with {}, W20 = {} m/s, seed {}, {length}, {} mode",
         flight.run_id(),
         scenario.id.name(),
@@ -320,13 +320,13 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         plan.mode.name()
     );
     if let Some(address) = plan.live_view {
-        println!("live view: ws://{address} (in Foxglove: Open connection, Foxglove WebSocket, ws://{address})");
+        say!("live view: ws://{address} (in Foxglove: Open connection, Foxglove WebSocket, ws://{address})");
     }
     let _ = std::io::stdout().flush();
     let run_dir = flight.run_dir().to_path_buf();
     let report = flight.fly()?;
-    print!("{}", crate::flight::text::render(&report));
-    println!("run directory: {}", run_dir.display());
+    say_text!("{}", crate::flight::text::render(&report));
+    say!("run directory: {}", run_dir.display());
     match report.outcome.exit_status() {
         Exit::Completed => Ok(()),
         exit => Err(failure(exit, format!("the flight {}: see {}", report.outcome.describe(), run_dir.join("report.txt").display()))),

@@ -78,7 +78,7 @@ fn end_as(ending: &Ending) -> ! {
             std::process::exit(128 + signal)
         }
         Ending::Lost(why) => {
-            eprintln!("kestrel link: {why}");
+            note!("kestrel link: {why}");
             std::process::exit(Exit::LostProcess.code() as i32)
         }
     }
@@ -148,7 +148,7 @@ fn run_floor(action: &str, args: Vec<String>) -> anyhow::Result<()> {
     runtime::ledger::write_log(&out, "Kestrel network floor, round trips in ns", &[(FLOOR_TAG, &histogram)], started.elapsed())
         .map_err(|e| anyhow!("cannot write {}: {e}", out.display()))?;
     let summary = PingSummary { answered: result.round_trips_ns.len() as u64, lost: result.lost, granted };
-    println!("{}", serde_json::to_string(&summary)?);
+    say!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }
 
@@ -184,7 +184,7 @@ pub fn run_link(args: LinkArgs) -> anyhow::Result<()> {
     match link::remote::serve(&plan, plant_side_routes(plan.role)) {
         Ok((ending, _)) => end_as(&ending),
         Err(e) => {
-            eprintln!("kestrel link: {e}");
+            note!("kestrel link: {e}");
             std::process::exit(Exit::Failed.code() as i32)
         }
     }
@@ -266,7 +266,7 @@ pub fn run_join(args: JoinArgs) -> anyhow::Result<()> {
         }
     };
     let on_offer = |offer: &Offer| {
-        println!(
+        say!(
             "joined run {} as its {} (the flight's host: {}), on {}",
             offer.run_id,
             offer.role,
@@ -285,7 +285,7 @@ pub fn run_join(args: JoinArgs) -> anyhow::Result<()> {
         Ok((ending, counts)) => {
             let sent: u64 = counts.sent.iter().map(|(_, n)| n).sum();
             let received: u64 = counts.received.iter().map(|(_, n)| n).sum();
-            println!("the {} ended: {ending:?}; the link carried {received} messages in and {sent} out", plan.role);
+            say!("the {} ended: {ending:?}; the link carried {received} messages in and {sent} out", plan.role);
             match ending {
                 Ending::Exited(0) => Ok(()),
                 Ending::Exited(code) => Err(failure(Exit::Failed, format!("the {} exited with status {code}", plan.role))),

@@ -3,6 +3,42 @@
 //! (`cli`), each a thin layer over the graph (`kestrel-graph`) and the runtime
 //! (`kestrel-runtime`).
 
+/// A line to stdout for a command that supervises processes (`fly`, `swap`, `bench`, `join`):
+/// such a command ignores SIGPIPE (`cli.rs`), so a reader that went away (`kestrel fly | head
+/// -1`) loses the text, never the flight or its clean-up; the records hold what it said.
+/// `println!` would panic there instead.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// [`say!`] without the line's end.
+macro_rules! say_text {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// [`say!`] for stderr: a flight's notes (a failover, a lost process) to a reader that may be
+/// gone (`kestrel fly 2>&1 | head`).
+macro_rules! note {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
+/// [`note!`] without the line's end.
+macro_rules! note_text {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 pub mod bench;
 pub mod bench_role;
 pub mod checks;

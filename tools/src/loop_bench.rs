@@ -117,7 +117,7 @@ fn inprocess(seconds: f64, out: &Path) -> anyhow::Result<()> {
         ratios: ratios.clone(),
         ratio_to_bare_tick: median(&mut ratios.clone()),
     };
-    println!(
+    say!(
         "in process, s1 with DSMNDOBC, {ticks} ticks, {PAIRS} pairs in turn: bare tick {:.0} ns, kestrel sim's loop {:.0} ns per tick (medians); sim / bare {:.3} (median of the pairs; {:.3} to {:.3})",
         median(&mut bare),
         median(&mut sim),
@@ -341,7 +341,7 @@ fn lockstep(seconds: f64, out: &Path) -> anyhow::Result<()> {
         "ticks/s: from the supervisor's start to its report; flying: while the plant ticked; floor: the bare three-hop ping-pong in lockstep with the same strategy and placement. Fastest while flying (median): {}{verdict}",
         fastest.wait.name(),
     ));
-    print!("{}", table.to_text());
+    say_text!("{}", table.to_text());
     let figures = Lockstep {
         ticks,
         flights: LOCKSTEP_FLIGHTS,
@@ -359,6 +359,6 @@ fn write_json(out: &Path, name: &str, figures: &impl Serialize) -> anyhow::Resul
     std::fs::create_dir_all(out).with_context(|| format!("cannot create --out directory {}", out.display()))?;
     let path = out.join(name);
     std::fs::write(&path, serde_json::to_string_pretty(figures)? + "\n").with_context(|| format!("cannot write {}", path.display()))?;
-    println!("figures in {}", path.display());
+    say!("figures in {}", path.display());
     Ok(())
 }

@@ -142,26 +142,21 @@ fn holds() -> bool {
     true
 }
 
-/// The slowest of the rates `--rate` allows: its tenth at most, never below what a flight can fly.
-fn slowest_rate(rate: u32) -> u32 {
-    RATE_DIVISORS
-        .iter()
-        .filter(|d| rate.is_multiple_of(**d))
-        .map(|d| rate / d)
-        .filter(|r| *r >= crate::bench::SLOWEST_RATE_HZ)
-        .min()
-        .unwrap_or(rate)
+/// The rates `--rate` allows, fastest first: its whole divisors, none below what a flight can
+/// fly.
+fn allowed_rates(rate: u32) -> impl Iterator<Item = u32> {
+    RATE_DIVISORS.iter().filter(move |d| rate.is_multiple_of(**d)).map(move |d| rate / d).filter(|r| *r >= crate::bench::SLOWEST_RATE_HZ)
 }
 
-/// The highest of the rates `--rate` allows (whole divisors, none below what a flight can fly)
-/// whose budget holds `round_trip_p99_ns` with a quarter to spare, or None if none does.
+/// The slowest of the rates `--rate` allows: its tenth at most, never below what a flight can fly.
+fn slowest_rate(rate: u32) -> u32 {
+    allowed_rates(rate).min().unwrap_or(rate)
+}
+
+/// The highest of the rates `--rate` allows whose budget holds `round_trip_p99_ns` with a
+/// quarter to spare, or None if none does.
 fn rate_for(rate: u32, round_trip_p99_ns: u64) -> Option<u32> {
-    RATE_DIVISORS
-        .iter()
-        .filter(|d| rate.is_multiple_of(**d))
-        .map(|d| rate / d)
-        .filter(|r| *r >= crate::bench::SLOWEST_RATE_HZ)
-        .find(|r| budget_ns(1_000_000_000 / u64::from(*r)) * 3 >= round_trip_p99_ns * 4)
+    allowed_rates(rate).find(|r| budget_ns(1_000_000_000 / u64::from(*r)) * 3 >= round_trip_p99_ns * 4)
 }
 
 /// Wait for `child` at most `limit`; killed (its group) past it.
@@ -274,7 +269,7 @@ fn graph(plan: &Plan, hosts: &Hosts, route: &Route, rate: u32, dir: &Path) -> an
     let report = FlightReport::read(&run_directory.join("report.json"))
         .with_context(|| format!("the flight ({status}) wrote no report: {}; kestrel join said: {joined}", complained.trim()))?;
     if !join_status?.success() {
-        eprintln!("kestrel bench: kestrel join ended with a failure at run {run_id}: {joined}");
+        note!("kestrel bench: kestrel join ended with a failure at run {run_id}: {joined}");
     }
     Ok((report, run_directory))
 }
@@ -329,9 +324,9 @@ fn measure_delay(plan: &Plan, hosts: &Hosts, index: u16, delay_ms: f64) -> anyho
     };
     let budget = us(budget_ns(1_000_000_000 / u64::from(rate)));
     if budget_holds_probe {
-        println!("  {delay_ms} ms added each way: probe p99 round trip {} µs, so {rate} Hz (budget {budget} µs)", us(probe_p99));
+        say!("  {delay_ms} ms added each way: probe p99 round trip {} µs, so {rate} Hz (budget {budget} µs)", us(probe_p99));
     } else {
-        println!(
+        say!(
             "  {delay_ms} ms added each way: probe p99 round trip {} µs, more than any budget down to a tenth of --rate {} holds with a quarter to spare: {rate} Hz anyway (budget {budget} µs), expect misses",
             us(probe_p99),
             plan.rate
@@ -438,7 +433,7 @@ pub fn run(args: &crate::bench::BenchArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create --out directory {}", out.display()))?;
     let environment = Environment::capture();
     let started_unix_s = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    println!(
+    say!(
         "kestrel bench --remote: two hosts ({} and {}), at {} ms added each way, {duration} s of graph and floor each, into {}",
         crate::hosts::A_NAME,
         crate::hosts::B_NAME,
@@ -467,7 +462,7 @@ pub fn run(args: &crate::bench::BenchArgs) -> anyhow::Result<()> {
     }
     let text = render(&read);
     std::fs::write(out.join("remote.txt"), &text).with_context(|| format!("cannot write {}", out.join("remote.txt").display()))?;
-    print!("{text}");
+    say_text!("{text}");
     Ok(())
 }
 

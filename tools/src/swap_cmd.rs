@@ -154,10 +154,10 @@ fn ask(
         let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
         match reply.kind() {
             Ok(ReplyKind::Scheduled) => {
-                println!("{what}: generation {} shadows the active controller; the switch is due at tick {}", reply.generation, reply.tick);
+                say!("{what}: generation {} shadows the active controller; the switch is due at tick {}", reply.generation, reply.tick);
             }
             Ok(ReplyKind::Swapped) => {
-                println!(
+                say!(
                     "swapped: generation {} is active from tick {} ({elapsed_ms:.1} ms after the request); largest command difference over the shadow window {:.4} N",
                     reply.generation, reply.tick, reply.value
                 );

@@ -259,3 +259,39 @@ fn malformed_commands_are_refused_and_counted() {
     assert!(plant.divergence.is_none(), "nothing non-finite reached the plant");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A flight whose reader has gone (`kestrel fly 2>&1 | head -1`) is not ended by it: the
+/// supervisor ignores SIGPIPE, loses what it would have printed, flies to the end, writes its
+/// records and leaves nothing behind; its exit status is the flight's.
+#[test]
+fn a_flight_whose_reader_has_gone_flies_to_its_end() {
+    use std::os::fd::{FromRawFd, OwnedFd};
+    let dir = temp_dir("closed-pipe");
+    // A pipe whose reader is closed before the flight starts: its first write finds it gone.
+    let mut fds = [0; 2];
+    // SAFETY: pipe(2) fills the two descriptors; the read end is closed at once, the write end
+    // owned by the child's stdout (and, duplicated, its stderr).
+    let stdout = unsafe {
+        assert_eq!(libc::pipe(fds.as_mut_ptr()), 0, "a pipe");
+        libc::close(fds[0]);
+        OwnedFd::from_raw_fd(fds[1])
+    };
+    let stderr = stdout.try_clone().expect("a second write end");
+    let flags = common::s1_flags(LawKind::Dsmndobc, 2, "lockstep", 1.0);
+    let status = std::process::Command::new(common::KESTREL)
+        .arg("fly")
+        .args(&flags)
+        .arg("--run-dir")
+        .arg(&dir)
+        .stdout(Stdio::from(stdout))
+        .stderr(Stdio::from(stderr))
+        .status()
+        .expect("kestrel runs");
+    assert_eq!(status.code(), Some(0), "the flight completed: {status:?}");
+    let runs: Vec<_> = std::fs::read_dir(&dir).expect("the run directory").flatten().map(|e| e.path()).collect();
+    assert_eq!(runs.len(), 1, "one run: {runs:?}");
+    let report = FlightReport::read(&runs[0].join("report.json")).expect("its report, written");
+    assert_eq!(report.plant.as_ref().expect("the plant reported").ticks, 1000, "every tick flown");
+    common::assert_nothing_left(&report.run_id);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -373,13 +373,13 @@ fn kestrel_bench_remote_writes_its_ratios() {
 }
 
 #[test]
-fn a_link_slower_than_the_budget_fails_over_within_m_ticks() {
+fn a_link_slower_than_the_budget_fails_over_on_the_m_th_counted_miss() {
     let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
     let dir = temp_dir("remote-slow-link");
     // 1 ms added each way: every remote command comes at least 2 ms after its sensors, past the
     // 0.8 ms budget of a 1 kHz tick, whatever the scheduler does. The plant must give the
-    // standby the vehicle after M = 3 misses in a row ([failover] misses), with no tick of
-    // the safe command.
+    // standby the vehicle on the M-th miss counted against the remote controller ([failover]
+    // misses, M = 3), with no tick of the safe command.
     let delay = std::time::Duration::from_millis(1);
     let (status, report, _, join_out, join_err) = fly_realtime_over_a_relay(&hosts, delay, 7, 2.0, &dir);
     assert!(status.success(), "the flight completes on the standby: {:?}; join said {join_out} {join_err}", report.outcome);
@@ -387,7 +387,16 @@ fn a_link_slower_than_the_budget_fails_over_within_m_ticks() {
     let failover = plant.failover.as_ref().unwrap_or_else(|| panic!("no failover over a link slower than the budget: {:?}", report.events));
     assert_eq!(failover.generation, 2, "to the standby");
     let m = graph::Config::default().failover.misses;
-    assert!(failover.tick < m, "failed over within M = {m} ticks: {failover:?}");
+    let event = report.events.iter().find(|e| e.kind == kestrel::flight::EventKind::Failover).expect("the failover's event");
+    assert_eq!(event.consecutive_misses, Some(m), "the standby took over on the M-th counted miss: {event:?}");
+    // Every tick before it missed: the remote controller was never on time. A miss is not
+    // counted when the plant itself woke late or the standby was late too (docs/architecture.md
+    // §7): under the normal scheduler beside other tests that is the machine's doing, so the
+    // failover tick is M - 1 plus those ticks, reported here rather than asserted.
+    let monitor = report.monitor.as_ref().expect("the monitor reported");
+    let missed_before: Vec<u64> = monitor.miss_ticks.iter().copied().take_while(|&t| t < failover.tick).collect();
+    assert_eq!(missed_before, (0..failover.tick).collect::<Vec<_>>(), "every tick before the failover missed: {failover:?}");
+    eprintln!("failed over at tick {} on the {m}-th counted miss ({} not counted)", failover.tick, failover.tick + 1 - m);
     assert_eq!(plant.safe_command_ticks, 0, "the standby took over with no safe-command tick");
     assert_eq!(plant.ticks, 2000, "every tick flown");
     assert_hosts_named(&report);

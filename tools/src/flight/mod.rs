@@ -321,7 +321,7 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 pub fn reclaim_dead_runs() {
     for report in Namespace::reclaim_dead_runs(false) {
         if let RunFate::Reclaimed(left) = &report.fate {
-            eprintln!(
+            note!(
                 "removed what run {} left when its supervisor died: {} files ({:.1} MB) in /dev/shm, {} under {}",
                 report.run_id,
                 left.shm_files,
@@ -394,7 +394,7 @@ impl Flight {
             .and_then(|()| write_atomically(&self.run_dir.join("report.txt"), text.as_bytes()));
         if let Err(error) = written {
             // A full disk: the report is not lost, it goes where the user sees it.
-            eprint!("{text}");
+            note_text!("{text}");
             return Err(crate::exit::records_not_written(error.context("the flight's report is printed above instead")));
         }
         drop(self.lock);

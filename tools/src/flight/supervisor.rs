@@ -260,7 +260,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         supervisor.housekeeping()?;
     }
     if plan.live {
-        eprintln!();
+        note!();
     }
     supervisor.finish()
 }
@@ -1171,7 +1171,7 @@ impl Supervisor<'_> {
                 || (observer_failed && member.generation.is_some())
                 || (self.members[plant].judged && !plant_reported);
             if unreachable {
-                eprintln!(
+                note!(
                     "the {} process (pid {}) was still running {:.1} s after the plant ended, and nothing can tell it to stop: killed",
                     member.label(),
                     self.children[i].pid(),
@@ -1267,14 +1267,14 @@ impl Supervisor<'_> {
 
     fn note(&self, text: &str) {
         if self.plan.live {
-            eprintln!();
+            note!();
         }
-        eprintln!("{text}");
+        note!("{text}");
     }
 
     fn show_status(&self) {
         if let Some(s) = &self.status {
-            eprint!(
+            note_text!(
                 "\rtick {:>7}  misses {} (platform {}, host {}, runtime {})  end-to-end p99 {:>7.1} µs  position error {:.4} m   ",
                 s.tick,
                 s.misses,

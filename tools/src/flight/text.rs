@@ -255,7 +255,7 @@ pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path
         Err(error) => {
             // The windows are an addition to the report: without a readable trajectory they
             // are left out, and the reason told, never made up from NaN.
-            eprintln!("kestrel: the position error around each event is left out of the report: {error}");
+            note!("kestrel: the position error around each event is left out of the report: {error}");
             Vec::new()
         }
     };
