@@ -63,12 +63,59 @@ pub fn write_row<W: Write>(out: &mut csv::Writer<W>, row: &Row) -> csv::Result<(
     out.write_record(None::<&[u8]>)
 }
 
-/// One f64 field in its shortest round-trip form (`{:?}`: NaN reads back as NaN).
+/// One f64 field in its shortest round-trip form, as `{:?}` writes it (NaN reads back as NaN).
+///
+/// `ryu` writes the same digits about three times faster (49 against 140 ns a value here), which
+/// is a third of the monitor's work per tick: in lockstep the monitor is what the plant waits
+/// for once its buffer is full. The two differ in form in one range only: `{:?}` writes
+/// 1e-5 <= |v| < 1e-4 with an exponent ("2.5e-5"), `ryu` without ("0.000025"); there `{:?}` is
+/// kept, so the text is the same. (Where a 17-digit form ends on an exact tie, as only values of
+/// 1e10 and more can, the last digit may differ; both read back to the same bits.)
 pub fn write_number<W: Write>(out: &mut csv::Writer<W>, value: f64) -> csv::Result<()> {
-    // The longest form, "-1.7976931348623157e308", has 23 bytes.
-    let mut buffer = [0u8; 32];
-    let mut cursor = std::io::Cursor::new(&mut buffer[..]);
-    write!(cursor, "{value:?}")?;
-    let length = cursor.position() as usize;
-    out.write_field(&buffer[..length])
+    if (1e-5..1e-4).contains(&value.abs()) {
+        // The longest form, "-1.7976931348623157e308", has 23 bytes.
+        let mut buffer = [0u8; 32];
+        let mut cursor = std::io::Cursor::new(&mut buffer[..]);
+        write!(cursor, "{value:?}")?;
+        let length = cursor.position() as usize;
+        return out.write_field(&buffer[..length]);
+    }
+    out.write_field(ryu::Buffer::new().format(value))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn written(value: f64) -> String {
+        let mut out = csv::WriterBuilder::new().from_writer(Vec::new());
+        write_number(&mut out, value).expect("a field");
+        out.write_record(None::<&[u8]>).expect("a row");
+        String::from_utf8(out.into_inner().expect("flushed")).expect("UTF-8").trim_end().to_string()
+    }
+
+    /// The same text as `{:?}`, at the edges of both forms and across the magnitudes a flight
+    /// logs (a fixed xorshift stream of mantissas, exponents 1e-12 to 1e6).
+    #[test]
+    fn numbers_are_written_as_debug_writes_them() {
+        let edges =
+            [0.0, -0.0, 1.0, -1.0, 0.1, 1e-4, 9.999_999_999_999_999e-5, 1e-5, 9.9e-6, 2.5e-5, 1e15, 1e16, 9.9e15, 1e-7, 5e-324, f64::MAX];
+        let special = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY];
+        let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let stream: Vec<f64> = (0..200_000)
+            .map(|_| {
+                let mantissa = (next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                mantissa * 10f64.powi((next() % 19) as i32 - 12)
+            })
+            .collect();
+        for value in edges.iter().chain(&special).chain(&stream) {
+            assert_eq!(written(*value), format!("{value:?}"), "{value:e}");
+        }
+    }
 }
