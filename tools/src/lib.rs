@@ -3,40 +3,37 @@
 //! (`cli`), each a thin layer over the graph (`kestrel-graph`) and the runtime
 //! (`kestrel-runtime`).
 
+/// Write with `$how` (`writeln` or `write`) to `$stream` and ignore the error: the one body of
+/// [`say!`], [`say_text!`], [`note!`] and [`note_text!`].
+macro_rules! write_or_lose {
+    ($stream:expr, $how:ident, $($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = $how!($stream, $($arg)*);
+    }};
+}
+
 /// A line to stdout for a command that supervises processes (`fly`, `swap`, `bench`, `join`):
 /// such a command ignores SIGPIPE (`cli.rs`), so a reader that went away (`kestrel fly | head
 /// -1`) loses the text, never the flight or its clean-up; the records hold what it said.
 /// `println!` would panic there instead.
 macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stdout(), $($arg)*);
-    }};
+    ($($arg:tt)*) => { write_or_lose!(std::io::stdout(), writeln, $($arg)*) };
 }
 
 /// [`say!`] without the line's end.
 macro_rules! say_text {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = write!(std::io::stdout(), $($arg)*);
-    }};
+    ($($arg:tt)*) => { write_or_lose!(std::io::stdout(), write, $($arg)*) };
 }
 
 /// [`say!`] for stderr: a flight's notes (a failover, a lost process) to a reader that may be
 /// gone (`kestrel fly 2>&1 | head`).
 macro_rules! note {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stderr(), $($arg)*);
-    }};
+    ($($arg:tt)*) => { write_or_lose!(std::io::stderr(), writeln, $($arg)*) };
 }
 
 /// [`note!`] without the line's end.
 macro_rules! note_text {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = write!(std::io::stderr(), $($arg)*);
-    }};
+    ($($arg:tt)*) => { write_or_lose!(std::io::stderr(), write, $($arg)*) };
 }
 
 pub mod bench;
