@@ -250,8 +250,8 @@ const MISS_WINDOW: u64 = 100;
 /// position error RMS over the second before it and the second from it (from the run's
 /// `trajectory.csv`, one row per tick) and the misses within [`MISS_WINDOW`] ticks of it.
 pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path, dt: f64) {
-    // Most flights have no such event: their trajectory (a row per tick, 60,000 in a minute)
-    // is not read and parsed for nothing, a tenth of a second of a lockstep minute here.
+    // Most flights have no such event: their trajectory (a row per tick, 44 MB for a minute)
+    // is then not read and parsed for nothing.
     if !report.events.iter().any(|e| e.kind.changes_what_flies()) {
         return;
     }
