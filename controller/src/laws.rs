@@ -33,18 +33,6 @@ pub trait ControlLaw {
     fn wrench(&self, input: &LawInput) -> Wrench;
 }
 
-/// The sliding-surface sign (docs/model.md, departure 5). `Printed` (s = edot - k1 e, as the
-/// paper prints it) is unstable and exists only so that a test can show it: a test hook, only
-/// with the `test-hooks` feature.
-#[cfg(feature = "test-hooks")]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum SurfaceSign {
-    #[default]
-    Corrected,
-    Printed,
-}
-
 /// k1, k2 and sigma of DSMNDOBC and SMC, 1/s: each multiplies a rate error into an acceleration.
 pub const SURFACE_GAIN: Range = Range::new(0.0, 1000.0, "1/s");
 /// PD's kp, 1/s^2: up to the largest k1 k2 that [`SURFACE_GAIN`] allows, roughly.
@@ -74,20 +62,11 @@ pub struct Dsmndobc {
     pub k2: [f64; 4],
     #[serde(deserialize_with = "vehicle::bounds::channels")]
     pub sigma: [f64; 4],
-    /// The printed surface sign, for the test that shows it unstable (`test-hooks` only).
-    #[cfg(feature = "test-hooks")]
-    pub surface: SurfaceSign,
 }
 
 impl Default for Dsmndobc {
     fn default() -> Self {
-        Self {
-            k1: [5.0; 4],
-            k2: [30.0, 10.0, 10.0, 10.0],
-            sigma: [50.0, 10.0, 10.0, 10.0],
-            #[cfg(feature = "test-hooks")]
-            surface: SurfaceSign::Corrected,
-        }
+        Self { k1: [5.0; 4], k2: [30.0, 10.0, 10.0, 10.0], sigma: [50.0, 10.0, 10.0, 10.0] }
     }
 }
 
@@ -98,16 +77,10 @@ impl Dsmndobc {
         SURFACE_GAIN.check_each("sigma", &self.sigma)
     }
 
-    /// k1 edot + k2 s + sigma edot with s = edot +- k1 e.
+    /// k1 edot + k2 s + sigma edot with s = edot + k1 e (docs/model.md, departure 5: the
+    /// paper prints s = edot - k1 e, which is unstable; a test flies that one as a law of its own).
     fn feedback(&self, channel: usize, e: &ChannelError) -> f64 {
-        #[cfg(feature = "test-hooks")]
-        let sign = match self.surface {
-            SurfaceSign::Corrected => 1.0,
-            SurfaceSign::Printed => -1.0,
-        };
-        #[cfg(not(feature = "test-hooks"))]
-        let sign = 1.0;
-        let surface = e.error_rate + sign * self.k1[channel] * e.error;
+        let surface = e.error_rate + self.k1[channel] * e.error;
         self.k1[channel] * e.error_rate + self.k2[channel] * surface + self.sigma[channel] * e.error_rate
     }
 }

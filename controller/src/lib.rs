@@ -20,8 +20,6 @@ use vehicle::NominalModel;
 use vehicle::{clamp_thrusts, mix, InvalidParameter, State, Thrusts};
 
 pub use command_filter::{CommandFilter, CommandFilterConfig};
-#[cfg(feature = "test-hooks")]
-pub use laws::SurfaceSign;
 pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, Smc};
 pub use outer_loop::{attitude_for_acceleration, OuterLoopConfig};
 pub use reference::{Quintic, Reference, ReferenceSample, Setpoint, Trajectory};
@@ -94,23 +92,21 @@ impl SharedState {
     }
 }
 
-/// A controller: reference, outer loop, command filters, one law, mixer and clamp.
+/// A controller: reference, outer loop, command filters, one law, mixer and clamp. The law is
+/// any [`ControlLaw`]; Kestrel's own three by value ([`Law`]) unless said otherwise.
 #[derive(Debug, Clone)]
-pub struct Controller {
-    law: Law,
+pub struct Controller<L: ControlLaw = Law> {
+    law: L,
     trajectory: Trajectory,
     model: NominalModel,
     outer_loop: OuterLoopConfig,
     roll_filter: CommandFilter,
     pitch_filter: CommandFilter,
-    /// Replace the outer loop's attitude references by fixed ones (tests of the inner loop).
-    #[cfg(feature = "test-hooks")]
-    held_attitude: Option<(f64, f64)>,
 }
 
-impl Controller {
+impl<L: ControlLaw> Controller<L> {
     /// A controller at hover: the command filters at rest at level attitude.
-    pub fn new(law: Law, config: &ControllerConfig, trajectory: Trajectory, model: NominalModel, dt: f64) -> Self {
+    pub fn new(law: L, config: &ControllerConfig, trajectory: Trajectory, model: NominalModel, dt: f64) -> Self {
         Self {
             law,
             trajectory,
@@ -118,27 +114,18 @@ impl Controller {
             outer_loop: config.outer_loop,
             roll_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
             pitch_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
-            #[cfg(feature = "test-hooks")]
-            held_attitude: None,
         }
     }
 
-    pub fn law(&self) -> &Law {
+    pub fn law(&self) -> &L {
         &self.law
     }
 
     /// Carry another law from now on, keeping the shared state (filters, reference): the
     /// in-process equivalent of a hot swap at this tick (docs/architecture.md §7). The laws themselves
     /// are stateless, so this is exactly where a new controller handed the snapshot stands.
-    pub fn set_law(&mut self, law: Law) {
+    pub fn set_law(&mut self, law: L) {
         self.law = law;
-    }
-
-    /// Hold the raw attitude references at (phi, theta) instead of the outer loop's: a test
-    /// hook for the inner loop's decay, only with the `test-hooks` feature.
-    #[cfg(feature = "test-hooks")]
-    pub fn hold_attitude_reference(&mut self, phi: f64, theta: f64) {
-        self.held_attitude = Some((phi, theta));
     }
 
     pub fn shared_state(&self) -> SharedState {
@@ -153,29 +140,40 @@ impl Controller {
     /// Tick k at simulated time `time`: the measured state and the observer's d_hat_k.
     pub fn step(&mut self, time: f64, measured: &State, disturbance_estimate: &[f64; 4]) -> Command {
         let reference = self.trajectory.sample(time);
-        let [x_ref, y_ref, z_ref] = reference.position;
-        let z = ChannelError {
-            error: z_ref.value - measured.position.z,
-            error_rate: z_ref.rate - measured.velocity.z,
-            reference_acceleration: z_ref.acceleration,
-        };
+        let z = vertical_error(&reference, measured);
+        let [x_ref, y_ref, _] = reference.position;
+        let horizontal = self.outer_loop.horizontal_acceleration(
+            [x_ref.value - measured.position.x, y_ref.value - measured.position.y],
+            [x_ref.rate - measured.velocity.x, y_ref.rate - measured.velocity.y],
+            [x_ref.acceleration, y_ref.acceleration],
+        );
+        // docs/model.md, section 11: U_zc without d_hat_z, floored at 0.3 g.
         let g = self.model.params.gravity;
-        let outer_loop = || {
-            let horizontal = self.outer_loop.horizontal_acceleration(
-                [x_ref.value - measured.position.x, y_ref.value - measured.position.y],
-                [x_ref.rate - measured.velocity.x, y_ref.rate - measured.velocity.y],
-                [x_ref.acceleration, y_ref.acceleration],
-            );
-            // docs/model.md, section 11: U_zc without d_hat_z, floored at 0.3 g.
-            let vertical = (self.law.vertical_feedback(&z) + g).max(self.outer_loop.min_vertical_acceleration * g);
-            let (phi, theta) = attitude_for_acceleration(horizontal, vertical, measured.attitude.z);
-            let limit = self.outer_loop.max_tilt;
-            (phi.clamp(-limit, limit), theta.clamp(-limit, limit))
-        };
-        #[cfg(feature = "test-hooks")]
-        let (phi_raw, theta_raw) = self.held_attitude.unwrap_or_else(outer_loop);
-        #[cfg(not(feature = "test-hooks"))]
-        let (phi_raw, theta_raw) = outer_loop();
+        let vertical = (self.law.vertical_feedback(&z) + g).max(self.outer_loop.min_vertical_acceleration * g);
+        let (phi, theta) = attitude_for_acceleration(horizontal, vertical, measured.attitude.z);
+        let limit = self.outer_loop.max_tilt;
+        self.inner_loop(&reference, z, [phi.clamp(-limit, limit), theta.clamp(-limit, limit)], measured, disturbance_estimate)
+    }
+
+    /// Tick k in attitude mode: the caller gives the raw roll and pitch references (phi_d,
+    /// theta_d, rad) in place of the outer loop's; the command filters, the law, the mixer and
+    /// the clamp run as in [`Controller::step`] (the inner loop of docs/model.md §11-12 alone).
+    pub fn step_attitude(&mut self, time: f64, measured: &State, disturbance_estimate: &[f64; 4], attitude_reference: [f64; 2]) -> Command {
+        let reference = self.trajectory.sample(time);
+        let z = vertical_error(&reference, measured);
+        self.inner_loop(&reference, z, attitude_reference, measured, disturbance_estimate)
+    }
+
+    /// The command filters on the raw attitude references, then the law, the mixer and the clamp.
+    fn inner_loop(
+        &mut self,
+        reference: &ReferenceSample,
+        z: ChannelError,
+        [phi_raw, theta_raw]: [f64; 2],
+        measured: &State,
+        disturbance_estimate: &[f64; 4],
+    ) -> Command {
+        let [x_ref, y_ref, z_ref] = reference.position;
         let roll = self.roll_filter.step(phi_raw);
         let pitch = self.pitch_filter.step(theta_raw);
         let channel = |r: Setpoint, y: f64, ydot: f64| ChannelError {
@@ -198,5 +196,15 @@ impl Controller {
             yaw_reference: reference.yaw.value,
             attitude_reference: [roll.value, pitch.value],
         }
+    }
+}
+
+/// The z channel's tracking error at `reference`: what the outer loop and the law both use.
+fn vertical_error(reference: &ReferenceSample, measured: &State) -> ChannelError {
+    let z_ref = reference.position[2];
+    ChannelError {
+        error: z_ref.value - measured.position.z,
+        error_rate: z_ref.rate - measured.velocity.z,
+        reference_acceleration: z_ref.acceleration,
     }
 }

@@ -405,8 +405,6 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ("controller.dsmndobc.k1", "DSMNDOBC k1 (z, phi, theta, psi), 1/s"),
     ("controller.dsmndobc.k2", "DSMNDOBC k2 (z, phi, theta, psi), 1/s"),
     ("controller.dsmndobc.sigma", "DSMNDOBC varsigma (z, phi, theta, psi), 1/s"),
-    // Only in a build with the controller's `test-hooks` feature (the workspace's test build).
-    ("controller.dsmndobc.surface", "test hook: the sliding-surface sign, corrected or printed (the paper's, unstable)"),
     ("controller.pd.kp", "PD proportional gains (z, phi, theta, psi), 1/s^2"),
     ("controller.pd.kd", "PD derivative gains (z, phi, theta, psi), 1/s"),
     ("controller.smc.k1", "SMC k1 (z, phi, theta, psi), 1/s"),

@@ -13,12 +13,12 @@
 
 use std::sync::OnceLock;
 
-use controller::{Controller, LawKind, SurfaceSign, Trajectory};
+use controller::{ChannelError, ControlLaw, Controller, Dsmndobc, LawInput, LawKind, Trajectory};
 use graph::config::ScenarioConfig;
 use graph::inprocess::Loop;
 use graph::{run_batch, run_inprocess, Config, ConfigError, Job, RunOutcome, Scoring};
 use nalgebra::Vector3;
-use plant::{GroundEffectMode, Plant, State, WindParams};
+use plant::{GroundEffectMode, Plant, State, WindParams, Wrench};
 
 // ---------------------------------------------------------------------------------------------
 // Error decay rates
@@ -48,15 +48,13 @@ fn roots(a1: f64, a0: f64) -> (f64, f64) {
 /// The nominal error poles (slow, fast) of `law` on `channel` from the configuration's gains
 /// (docs/model.md §12: e'' + (k1 + k2 + sigma) e' + k1 k2 e = 0; docs/model.md §13: PD with kd, kp; SMC inside
 /// its boundary layer e'' + (k1 + k2 + K/Phi) e' + k1 (k2 + K/Phi) e = 0, poles -k1 and
-/// -(k2 + K/Phi)). With the printed surface s = edot - k1 e, DSMNDOBC's is
-/// e'' + (k1 + k2 + sigma) e' - k1 k2 e = 0 (docs/model.md §18.5).
+/// -(k2 + K/Phi)).
 fn nominal_poles(config: &Config, law: LawKind, channel: usize) -> (f64, f64) {
     let c = &config.controller;
     match law {
         LawKind::Dsmndobc => {
             let d = &c.dsmndobc;
-            let sign = if d.surface == SurfaceSign::Printed { -1.0 } else { 1.0 };
-            roots(d.k1[channel] + d.k2[channel] + d.sigma[channel], sign * d.k1[channel] * d.k2[channel])
+            roots(d.k1[channel] + d.k2[channel] + d.sigma[channel], d.k1[channel] * d.k2[channel])
         }
         LawKind::Pd => roots(c.pd.kd[channel], c.pd.kp[channel]),
         LawKind::Smc => {
@@ -64,6 +62,27 @@ fn nominal_poles(config: &Config, law: LawKind, channel: usize) -> (f64, f64) {
             let stiff = s.k2[channel] + s.switching_gain[channel] / s.boundary_layer;
             roots(s.k1[channel] + stiff, s.k1[channel] * stiff)
         }
+    }
+}
+
+/// DSMNDOBC with the sliding surface as the paper prints it, s = edot - k1 e (docs/model.md
+/// §18.5): a law of this test's own, flown by Kestrel's controller like any other. Kestrel's
+/// feedback k1 edot + k2 (edot + k1 e) + sigma edot given -e for e is, bit for bit,
+/// k1 edot + k2 (edot - k1 e) + sigma edot; nothing else in the law reads e.
+struct PrintedSurface(Dsmndobc);
+
+/// The channel error with e negated (the rate and the feed-forward as they are).
+fn negated(e: &ChannelError) -> ChannelError {
+    ChannelError { error: -e.error, ..*e }
+}
+
+impl ControlLaw for PrintedSurface {
+    fn vertical_feedback(&self, z: &ChannelError) -> f64 {
+        self.0.vertical_feedback(&negated(z))
+    }
+
+    fn wrench(&self, input: &LawInput) -> Wrench {
+        self.0.wrench(&LawInput { errors: input.errors.map(|e| negated(&e)), ..*input })
     }
 }
 
@@ -80,10 +99,23 @@ fn still_config() -> Config {
 /// Run `law` from hover at (0, 0, 2) with `offset` added to `channel` (the reference stays at
 /// the hover point: `Trajectory::Hold`), for `seconds`; returns (t, e) of the channel's
 /// tracking error e = reference - truth at every tick. With `hold_attitude` the outer loop is
-/// replaced by a fixed level attitude reference.
+/// replaced by a fixed level attitude reference (the controller in attitude mode).
 fn offset_response(config: &Config, law: LawKind, channel: Channel, offset: f64, hold_attitude: bool, seconds: f64) -> Vec<(f64, f64)> {
+    offset_response_of(config, law, config.controller.law(law), channel, offset, hold_attitude, seconds)
+}
+
+/// [`offset_response`] with any control law in the controller, on the parts built for `kind`.
+fn offset_response_of<L: ControlLaw>(
+    config: &Config,
+    kind: LawKind,
+    law: L,
+    channel: Channel,
+    offset: f64,
+    hold_attitude: bool,
+    seconds: f64,
+) -> Vec<(f64, f64)> {
     let hover = Vector3::new(0.0, 0.0, 2.0);
-    let mut parts = Loop::new(config, law).expect("wind off");
+    let mut parts = Loop::new(config, kind).expect("wind off");
     let mut initial = State::at_rest(hover, 0.0);
     match channel {
         Channel::Z => initial.position.z += offset,
@@ -96,17 +128,17 @@ fn offset_response(config: &Config, law: LawKind, channel: Channel, offset: f64,
     parts.plant = Plant::new(vehicle, config.plant, &wind, &parts.scenario.noise, initial, [vehicle.hover_thrust(1.0); 4], config.seed)
         .expect("wind off");
     let dt = config.plant.dt;
-    let mut controller =
-        Controller::new(config.controller.law(law), &config.controller, Trajectory::Hold { position: hover, yaw: 0.0 }, parts.model, dt);
-    if hold_attitude {
-        controller.hold_attitude_reference(0.0, 0.0);
-    }
+    let mut controller = Controller::new(law, &config.controller, Trajectory::Hold { position: hover, yaw: 0.0 }, parts.model, dt);
     let ticks = (seconds / dt).round() as usize;
     let mut out = Vec::with_capacity(ticks);
     for _ in 0..ticks {
         let sample = parts.plant.sample().expect("wind off");
         let estimate = parts.observer.update(&sample.measured, &sample.applied_thrusts);
-        let command = controller.step(sample.time, &sample.measured, &estimate);
+        let command = if hold_attitude {
+            controller.step_attitude(sample.time, &sample.measured, &estimate, [0.0, 0.0])
+        } else {
+            controller.step(sample.time, &sample.measured, &estimate)
+        };
         let truth = &sample.truth;
         let error = match channel {
             Channel::Z => command.position_reference[2] - truth.position.z,
@@ -166,7 +198,7 @@ fn decay_case(law: LawKind, channel: Channel, hold_attitude: bool) -> (f64, f64)
 /// (same nominal poles) 1.80 1/s on z (s^2 + 85 s + 150) and 2.19 1/s on the angles
 /// (s^2 + 25 s + 50), SMC k1 = 5 1/s on every channel. z and psi are run with the whole loop
 /// closed (outer loop included); phi and theta with the outer loop replaced by a fixed level
-/// attitude reference (`Controller::hold_attitude_reference`), since the outer loop would
+/// attitude reference (`Controller::step_attitude`), since the outer loop would
 /// otherwise move their reference.
 #[test]
 fn error_decays_at_the_nominal_slow_pole() {
@@ -190,12 +222,13 @@ fn error_decays_at_the_nominal_slow_pole() {
 /// within 15% of that root, up to 100 times the offset (or the run leaves the 1 m band).
 #[test]
 fn printed_surface_is_detected_as_unstable() {
-    let mut config = still_config();
-    config.controller.dsmndobc.surface = SurfaceSign::Printed;
-    let (unstable, fast) = nominal_poles(&config, LawKind::Dsmndobc, 0);
+    let config = still_config();
+    let d = config.controller.dsmndobc;
+    // e'' + (k1 + k2 + sigma) e' - k1 k2 e = 0.
+    let (unstable, fast) = roots(d.k1[0] + d.k2[0] + d.sigma[0], -d.k1[0] * d.k2[0]);
     assert!((unstable - 1.73).abs() < 0.01, "{unstable}");
     let offset = 0.005;
-    let response = offset_response(&config, LawKind::Dsmndobc, Channel::Z, offset, true, 5.0);
+    let response = offset_response_of(&config, LawKind::Dsmndobc, PrintedSurface(d), Channel::Z, offset, true, 5.0);
     let last = response.last().unwrap();
     let (rate, points) = log_slope(&response, 5.0 / fast.abs(), 0.1 * offset, 100.0 * offset);
     println!(

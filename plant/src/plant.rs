@@ -175,10 +175,10 @@ impl Plant {
         Ok(self.publish(gust))
     }
 
-    /// Step 1 of the tick with a disturbance chosen by the caller instead of the wind (tests
-    /// that inject a known disturbance). The wind still advances, so that the streams stay
-    /// aligned with an ordinary run. A test hook: only with the `test-hooks` feature.
-    #[cfg(feature = "test-hooks")]
+    /// Step 1 of the tick with a disturbance chosen by the caller instead of the wind: a known
+    /// input, for identifying an observer or a law against it (the observer's tests do). The
+    /// wind still advances, so that the streams stay aligned with an ordinary run. No flight
+    /// calls it.
     pub fn sample_with_disturbance(&mut self, disturbance: Disturbance) -> Result<StepSample, TurbulenceError> {
         let time = self.time();
         let (gust, _) = self.wind.step(time, &self.state)?;

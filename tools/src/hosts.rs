@@ -217,7 +217,7 @@ impl Hosts {
         };
         let _ = nft(&["delete", "table", "inet", "kestrel_loss"]);
         if percent > 0 {
-            nft(&["add", "table", "inet", "kestrel_loss"]).context("is nftables installed?")?;
+            nft(&["add", "table", "inet", "kestrel_loss"]).context("nft failed: a lossy link needs nft, from Debian's nftables package")?;
             nft(&["add", "chain", "inet", "kestrel_loss", "out", "{ type filter hook output priority 0 ; }"])?;
             let rule = format!("oifname \"{}\" numgen random mod 100 < {percent} counter drop", self.veth_a);
             nft(&["add", "rule", "inet", "kestrel_loss", "out", &rule])?;

@@ -50,3 +50,36 @@ fn an_external_controller_is_swapped_into_a_realtime_flight() {
     assert_eq!(report.plant.as_ref().expect("plant").ticks, 5000, "the flight flew to its end");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The binary people run is the one the suite leaves in target/release: `cargo test --workspace`
+/// unifies the features of the whole build, so a feature that a dev-dependency turns on in a
+/// workspace crate would be in the `kestrel` the suite leaves behind (it once wrote a test-only
+/// field into every controller setup file, which an outside controller built apart refused).
+/// No workspace crate may be asked for a feature by a dev-dependency.
+#[test]
+fn no_dev_dependency_turns_on_a_feature_of_a_workspace_crate() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("the workspace root").to_path_buf();
+    let read = |path: &std::path::Path| -> toml::Table { std::fs::read_to_string(path).expect("Cargo.toml").parse().expect("TOML") };
+    let workspace = read(&root.join("Cargo.toml"));
+    let members: Vec<String> =
+        workspace["workspace"]["members"].as_array().expect("members").iter().map(|m| m.as_str().unwrap().to_string()).collect();
+    let own: Vec<String> = workspace["workspace"]["dependencies"]
+        .as_table()
+        .expect("workspace dependencies")
+        .iter()
+        .filter(|(_, spec)| spec.get("path").is_some())
+        .map(|(name, _)| name.clone())
+        .collect();
+    assert!(own.len() >= 8, "the workspace's own crates: {own:?}");
+    let mut asked = Vec::new();
+    for member in &members {
+        let manifest = read(&root.join(member).join("Cargo.toml"));
+        let Some(dev) = manifest.get("dev-dependencies").and_then(|d| d.as_table()) else { continue };
+        for (name, spec) in dev {
+            if own.contains(name) && spec.get("features").is_some() {
+                asked.push(format!("{member}: {name} {spec}"));
+            }
+        }
+    }
+    assert!(asked.is_empty(), "dev-dependencies that would change the shipped binary after a test run: {asked:?}");
+}

@@ -283,15 +283,16 @@ fn a_fault_that_cannot_be_read_names_the_flag_and_starts_nothing() {
 /// The row "a full disk (a 2 MB tmpfs run directory)": the flight flies to its end, the
 /// flight log reads back up to where the disk filled, and the report that cannot be written is
 /// printed instead, with the file named and the exit status of records not written (5). Needs
-/// root to mount the tmpfs (the suite runs as root in CI); elsewhere it says it was skipped.
+/// root to mount the tmpfs (the suite runs as root in CI); elsewhere it fails, saying so.
 #[test]
 fn a_full_disk_loses_no_report_and_names_the_file() {
     let dir = common::temp_dir("faults-full-disk");
     let mounted = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", "size=2m,mode=0700", "tmpfs"]).arg(&dir).status();
-    if !mounted.is_ok_and(|s| s.success()) {
-        println!("skipped: cannot mount a tmpfs here (not root)");
-        return;
-    }
+    assert!(
+        mounted.as_ref().is_ok_and(|s| s.success()),
+        "this test needs root to mount a 2 MB tmpfs at {} ({mounted:?}): run the suite as root",
+        dir.display()
+    );
     let output = std::process::Command::new(common::KESTREL)
         .args(["fly", "--mode", "lockstep", "--duration", "10", "--run-dir"])
         .arg(&dir)

@@ -57,7 +57,7 @@ fn foxglove_reads_a_pose_per_tick_the_configuration_and_time_that_never_goes_bac
     let output = Command::new("python3").args(["-c", READER, log.to_str().expect("utf-8")]).output().expect("python3 runs");
     assert!(
         output.status.success(),
-        "the Python mcap package reads the log (`pip install mcap mcap-protobuf-support protobuf`; .ci/run installs them): {}",
+        "the Python mcap package reads the log (./test.sh installs them into a venv under target/: `pip install mcap mcap-protobuf-support protobuf`): {}",
         String::from_utf8_lossy(&output.stderr)
     );
     let read: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON");

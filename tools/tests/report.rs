@@ -313,7 +313,7 @@ fn html_page_is_one_file_read_top_down_in_chromium_with_every_table_and_nothing_
 /// (and fails when the plot did not decode); Chromium prints the DOM.
 fn first_plot_top_in_chromium(page: &Path) -> u64 {
     let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
-    assert!(Path::new(&chromium).exists(), "{chromium} is missing: install Debian's chromium package (.ci/run does), or set CHROMIUM");
+    assert!(Path::new(&chromium).exists(), "{chromium} is missing: install Debian's chromium package (./test.sh does), or set CHROMIUM");
     let dir = temp_dir("chromium");
     let measured = dir.join("measured.html");
     let probe = "<script>window.addEventListener('load', () => { const img = document.querySelector('figure img'); \

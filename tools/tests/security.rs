@@ -89,12 +89,13 @@ struct Probe {
 }
 
 impl Probe {
-    /// The probe user, or None (told) when this cannot be root or make users.
-    fn new() -> Option<Self> {
-        if euid() != 0 {
-            println!("skipped: making a second user needs root");
-            return None;
-        }
+    /// The probe user. A test that needs one cannot make its check without root and `useradd`:
+    /// it fails, naming what it needs (the suite runs as root in CI, where it really runs).
+    fn new() -> Self {
+        assert!(
+            euid() == 0,
+            "this test needs root: it makes a second user ({PROBE}) with useradd to try the run from outside; run the suite as root"
+        );
         let uid = || {
             let output = Command::new("id").args(["-u", PROBE]).output().ok()?;
             String::from_utf8_lossy(&output.stdout).trim().parse::<u32>().ok()
@@ -102,13 +103,13 @@ impl Probe {
         let mut created = false;
         if uid().is_none() {
             let made = Command::new("useradd").args(["-M", "-s", "/usr/sbin/nologin", PROBE]).status();
-            if !made.is_ok_and(|s| s.success()) {
-                println!("skipped: useradd {PROBE} failed");
-                return None;
-            }
+            assert!(
+                made.as_ref().is_ok_and(|s| s.success()),
+                "this test needs a second user: `useradd -M -s /usr/sbin/nologin {PROBE}` failed ({made:?}); install Debian's passwd package"
+            );
             created = true;
         }
-        Some(Self { uid: uid().expect("the probe user exists"), created })
+        Self { uid: uid().expect("the probe user exists"), created }
     }
 
     /// A command run as the probe user, in a clean environment (no home: `useradd -M`).
@@ -317,7 +318,7 @@ fn a_shared_memory_file_another_user_made_is_refused() {
 #[test]
 fn another_user_can_neither_touch_a_run_nor_stop_one_from_starting() {
     let _serial = serial();
-    let Some(probe) = Probe::new() else { return };
+    let probe = Probe::new();
     // The old fixed root and the root's temporary fallback, squatted by the probe: in a
     // temporary directory of the flight's own, so that no other flight on the machine meets them.
     let tmp = shared_tmp();
@@ -374,7 +375,7 @@ fn probe_flies(probe: &Probe, dir: &Path, args: &[&str]) -> FlightReport {
 #[test]
 fn a_user_without_root_flies() {
     let _serial = serial();
-    let Some(probe) = Probe::new() else { return };
+    let probe = Probe::new();
     let dir = probe.dir("security-nonroot");
     for mode in ["realtime", "lockstep"] {
         let report = probe_flies(&probe, &dir, &["--mode", mode, "--duration", "2"]);
