@@ -52,6 +52,22 @@ pub enum Applied {
     Safe,
 }
 
+/// The words after the program in a remote role's stand-in (`exec KESTREL link serve ...`,
+/// docs/architecture.md §13): the role on the other host runs its setup's law.
+pub const STAND_IN: [&str; 2] = ["link", "serve"];
+
+/// The law a generation ran, from its recorded program: a built-in law's name, or a remote
+/// role's stand-in, whose role runs its setup's law on the other host. None for a program of
+/// one's own, whose commands a replay takes as logged.
+fn law_of(program: &str, setup: &ControllerSetup) -> Option<LawKind> {
+    let program = program.trim();
+    if let Some(law) = LawKind::parse(program) {
+        return Some(law);
+    }
+    let stand_in = format!(" {} {} ", STAND_IN[0], STAND_IN[1]);
+    program.strip_prefix("exec ").is_some_and(|argv| argv.contains(&stand_in)).then_some(setup.law)
+}
+
 /// One controller generation as the flight ran it.
 #[derive(Debug, Clone)]
 pub struct Generation {
@@ -145,7 +161,7 @@ impl Pattern {
         for info in infos {
             let setup: ControllerSetup = toml::from_str(&info.setup)
                 .map_err(|e| ReplayError::Setup { generation: info.generation, reason: format!("not a controller setup: {e}") })?;
-            let law = LawKind::parse(info.program.trim());
+            let law = law_of(&info.program, &setup);
             let activated_at = log
                 .events
                 .iter()
@@ -260,7 +276,8 @@ fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option
 
 /// Re-run the flight of `log` (`config` its configuration) with the timing of `pattern`,
 /// calling `record` at every tick. Without a substitute, every recomputed estimate and command
-/// is set against the logged one; with one, the run ends early where it diverges.
+/// is set against the logged one; with one, it is a counterfactual. Either ends where the
+/// plant's divergence rule ends the run.
 pub fn replay(
     config: &Config,
     log: &FlightRecord,
@@ -291,12 +308,12 @@ pub fn replay(
         }
     };
     let mut tick = 0;
+    // The divergence rule as the plant applies it (docs/model.md §14): a flight that ended
+    // diverged replays to the same end, and a counterfactual ends where it diverges.
     while tick < pattern.ticks {
-        if substitute.is_some() {
-            if let Some(diverged) = rules.check_state(&plant) {
-                divergence = Some(diverged);
-                break;
-            }
+        if let Some(diverged) = rules.check_state(&plant) {
+            divergence = Some(diverged);
+            break;
         }
         let sample = plant.sample().map_err(crate::RunError::from)?;
         let header = Header { tick, sim_time: sample.time, ..Header::default() };
@@ -366,16 +383,27 @@ pub fn replay(
             applied: &applied,
             how,
         });
-        if substitute.is_some() {
-            if let Some(diverged) = rules.check(&sample, &applied.to_command()) {
-                divergence = Some(diverged);
-                break;
-            }
+        if let Some(diverged) = rules.check(&sample, &applied.to_command()) {
+            divergence = Some(diverged);
+            break;
         }
         plant.apply(&applied.thrusts);
         applied_filter_state = applied.filter_state;
         rules.after_apply(&plant);
         tick += 1;
+    }
+    // A flight the divergence rule ended at tick N: its plant drew tick N's sample (logged, and
+    // in the truth digest), found the run diverged and applied nothing, so N ticks were flown.
+    let ended_diverged = divergence.is_none() && pattern.short.is_none() && log.truth.iter().any(|t| t.header.tick == pattern.ticks);
+    if ended_diverged {
+        divergence = rules.check_state(&plant);
+        if divergence.is_none() {
+            let sample = plant.sample().map_err(crate::RunError::from)?;
+            let header = Header { tick, sim_time: sample.time, ..Header::default() };
+            truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
+            let held = last_command.map_or(sample.applied_thrusts, |c| c.thrusts);
+            divergence = rules.check(&sample, &CommandMessage { thrusts: held, ..last_command.unwrap_or_default() }.to_command());
+        }
     }
     Ok(ReplayOutcome {
         ticks: tick,

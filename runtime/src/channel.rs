@@ -145,10 +145,46 @@ pub struct Wire<T>(pub T);
 // iceoryx2 compares when a process opens a channel) is `Wire<payload type>`.
 unsafe impl<T: Pod> ZeroCopySend for Wire<T> {}
 
+/// How long a blocking writer waits for one reader whose buffer stays full before it gives up
+/// on that reader: the sample is dropped for it (it counts the gap), and so is every later one
+/// that finds its buffer full, without waiting again. A reader in lockstep takes its samples
+/// within milliseconds, even on a loaded machine; one that takes none for this long is stopped,
+/// frozen or hung, and must not hold the flight (a retired controller that was frozen, a
+/// stopped monitor). The supervisor's stall bound is longer (docs/architecture.md §7).
+pub const READER_PATIENCE: Duration = Duration::from_secs(5);
+
+/// Readers a blocking writer remembers having given up on.
+const GIVEN_UP_READERS: usize = 2 * MAX_PORTS;
+
+/// The back-pressure rule of a blocking writer: wait for a full reader up to
+/// [`READER_PATIENCE`], then drop for it, now and whenever it is full again. Called by iceoryx2
+/// only while a reader's buffer is full, so never on a tick that flows.
+fn patient_backpressure() -> impl Fn(&iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction + Send + 'static {
+    use iceoryx2::port::BackpressureAction;
+    // The readers given up on, by port id (0: a free slot), and the next slot to fill. `Cell`:
+    // the handler is called by this writer's thread only.
+    let given_up = std::cell::Cell::new([0u128; GIVEN_UP_READERS]);
+    let next = std::cell::Cell::new(0usize);
+    move |info| {
+        let mut readers = given_up.get();
+        if readers.contains(&info.receiver_port_id) {
+            return BackpressureAction::DiscardData;
+        }
+        if info.elapsed_time < READER_PATIENCE {
+            return BackpressureAction::Retry;
+        }
+        readers[next.get()] = info.receiver_port_id;
+        given_up.set(readers);
+        next.set((next.get() + 1) % GIVEN_UP_READERS);
+        BackpressureAction::DiscardData
+    }
+}
+
 /// What a writer does when a reader's buffer is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Delivery {
-    /// Wait until the reader takes a sample (lockstep: back-pressure keeps records complete).
+    /// Wait until the reader takes a sample (lockstep: back-pressure keeps records complete),
+    /// for [`READER_PATIENCE`] at most.
     Blocking,
     /// Drop the sample for that reader, who counts the gap (realtime: nobody slows the loop).
     Lossy,
@@ -570,12 +606,16 @@ impl Node {
     /// The writing end of `channel`.
     pub fn sender<T: Pod + Debug>(&self, channel: &Channel<T>, delivery: Delivery) -> Result<Sender<T>, IpcError> {
         let (data, event) = self.services(channel)?;
-        let strategy = match delivery {
-            Delivery::Blocking => BackpressureStrategy::RetryUntilDelivered,
-            Delivery::Lossy => BackpressureStrategy::DiscardData,
-        };
         let name = channel.name;
-        let publisher = ipc!(data.publisher_builder().backpressure_strategy(strategy).create(), "publisher of {name}")?;
+        let publisher = match delivery {
+            Delivery::Blocking => data
+                .publisher_builder()
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(patient_backpressure())
+                .create(),
+            Delivery::Lossy => data.publisher_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create(),
+        };
+        let publisher = ipc!(publisher, "publisher of {name}")?;
         let notifier = ipc!(event.notifier_builder().create(), "notifier of {name}")?;
         Ok(Sender { publisher, notifier })
     }

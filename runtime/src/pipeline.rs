@@ -101,14 +101,20 @@ pub fn budget_ns(period_ns: u64) -> u64 {
 }
 
 // ---------------------------------------------------------------------------------------------
-// The plant's tick, readable at any moment
+// Progress boards: how far each role has come, readable at any moment
 // ---------------------------------------------------------------------------------------------
 
-const TICK_BOARD: &str = "tick";
+/// The plant's board: the tick it is at (set at every wake).
 const TICK_KEY: u64 = 0;
+/// The plant's board: the ticks whose sensors it has published (k + 1 once `sensors[k]` is out).
+const PUBLISHED_KEY: u64 = 1;
+/// A role's board: the ticks it has answered (k + 1 once its output of tick k is out).
+const ANSWERED_KEY: u64 = 0;
 
-fn board_name(run_id: &str) -> Result<iceoryx2::prelude::ServiceName, IpcError> {
-    let name = format!("kestrel/{run_id}/{TICK_BOARD}");
+/// The board `board` of the run: `tick` (the plant's), `progress/observer`,
+/// `progress/controller-N`.
+fn board_name(run_id: &str, board: &str) -> Result<iceoryx2::prelude::ServiceName, IpcError> {
+    let name = format!("kestrel/{run_id}/{board}");
     iceoryx2::prelude::ServiceName::new(&name).map_err(|e| IpcError { context: format!("service name {name}"), detail: format!("{e:?}") })
 }
 
@@ -116,58 +122,164 @@ fn board_error(context: &str) -> impl FnOnce(&dyn Debug) -> IpcError + '_ {
     move |detail| IpcError { context: context.to_string(), detail: format!("{detail:?}") }
 }
 
-/// The plant's current tick as the supervisor reads it: a blackboard entry the plant updates
-/// at every wake (a plain memory store, no syscall), so that the supervisor can stamp a death
-/// with the tick it happened at without reading the plant's stream.
-pub struct TickReader {
-    entry: iceoryx2::port::reader::EntryHandle<KestrelService, u64, u64>,
+/// The board of a role's progress: the observer's, or controller generation `generation`'s.
+pub fn progress_board(role: ProgressOf) -> String {
+    match role {
+        ProgressOf::Observer => "progress/observer".to_string(),
+        ProgressOf::Controller(generation) => format!("progress/controller-{generation}"),
+    }
+}
+
+/// Whose progress a board holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProgressOf {
+    /// The observer: the estimates it has published.
+    Observer,
+    /// Controller generation N: the commands it has published.
+    Controller(u64),
+}
+
+/// A blackboard of `u64` entries that the supervisor creates and reads, and one role writes (a
+/// plain memory store, no syscall: the supervisor sees where every role is without reading a
+/// stream). The supervisor reads them to stamp a death with the plant's tick, and in lockstep
+/// to name the role a stalled flight waits for (docs/architecture.md §7).
+pub struct BoardReader {
+    entries: Vec<iceoryx2::port::reader::EntryHandle<KestrelService, u64, u64>>,
     _reader: Reader<KestrelService, u64>,
+    factory: iceoryx2::service::port_factory::blackboard::PortFactory<KestrelService, u64>,
+}
+
+impl Debug for BoardReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BoardReader").field("answered", &self.answered()).field("written", &self.written()).finish()
+    }
+}
+
+impl BoardReader {
+    fn create(node: &Node, board: &str, keys: &[u64]) -> Result<Self, IpcError> {
+        let mut creator = node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_creator::<u64>();
+        for &key in keys {
+            creator = creator.add::<u64>(key, 0);
+        }
+        let factory = creator.create().map_err(|e| board_error("create a progress board")(&e))?;
+        let reader = factory.reader_builder().create().map_err(|e| board_error("reader of a progress board")(&e))?;
+        let entries = keys
+            .iter()
+            .map(|key| reader.entry::<u64>(key).map_err(|e| board_error("entry of a progress board")(&e)))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { entries, _reader: reader, factory })
+    }
+
+    /// A role's progress board (the supervisor makes it before it starts the role).
+    pub fn create_progress(node: &Node, of: ProgressOf) -> Result<Self, IpcError> {
+        Self::create(node, &progress_board(of), &[ANSWERED_KEY])
+    }
+
+    /// The ticks the role has answered (0 before the first).
+    pub fn answered(&self) -> u64 {
+        *self.entries[0].get()
+    }
+
+    /// Whether a role holds the board's writing end: a role on another host holds none here.
+    pub fn written(&self) -> bool {
+        use iceoryx2::service::port_factory::PortFactory;
+        self.factory.dynamic_config().number_of_writers() > 0
+    }
+}
+
+/// The plant's current tick as the supervisor reads it, and the ticks whose sensors it has
+/// published: a blackboard the plant updates at every wake and publish, so that the supervisor
+/// can stamp a death with the tick it happened at without reading the plant's stream.
+pub struct TickReader {
+    board: BoardReader,
 }
 
 impl TickReader {
     /// Create the run's tick board (the supervisor does, before the plant starts).
     pub fn create(node: &Node) -> Result<Self, IpcError> {
-        let factory = node
-            .iceoryx2()
-            .service_builder(&board_name(node.run_id())?)
-            .blackboard_creator::<u64>()
-            .add::<u64>(TICK_KEY, 0)
-            .create()
-            .map_err(|e| board_error("create the tick board")(&e))?;
-        let reader = factory.reader_builder().create().map_err(|e| board_error("reader of the tick board")(&e))?;
-        let entry = reader.entry::<u64>(&TICK_KEY).map_err(|e| board_error("entry of the tick board")(&e))?;
-        Ok(Self { entry, _reader: reader })
+        Ok(Self { board: BoardReader::create(node, "tick", &[TICK_KEY, PUBLISHED_KEY])? })
     }
 
     /// The plant's tick now (0 before the clock starts).
     pub fn tick(&self) -> u64 {
-        *self.entry.get()
+        *self.board.entries[0].get()
+    }
+
+    /// The ticks whose sensors the plant has published.
+    pub fn published(&self) -> u64 {
+        *self.board.entries[1].get()
+    }
+}
+
+/// A role's end of a board.
+struct BoardWriter {
+    entries: Vec<iceoryx2::port::writer::EntryHandleMut<KestrelService, u64, u64>>,
+    _writer: Writer<KestrelService, u64>,
+}
+
+impl BoardWriter {
+    /// Open `board`, which the supervisor created; `None` where there is none (a role on
+    /// another host, whose supervisor is not here).
+    fn open(node: &Node, board: &str, keys: &[u64]) -> Result<Option<Self>, IpcError> {
+        let opened = node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_opener::<u64>().open();
+        let factory = match opened {
+            Ok(factory) => factory,
+            Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(board_error("open a progress board")(&e)),
+        };
+        let writer = factory.writer_builder().create().map_err(|e| board_error("writer of a progress board")(&e))?;
+        let entries = keys
+            .iter()
+            .map(|key| writer.entry::<u64>(key).map_err(|e| board_error("entry of a progress board")(&e)))
+            .collect::<Result<_, _>>()?;
+        Ok(Some(Self { entries, _writer: writer }))
+    }
+
+    fn set(&self, index: usize, value: u64) {
+        self.entries[index].update_with_copy(value);
     }
 }
 
 /// The plant's end of the tick board.
 pub struct TickWriter {
-    entry: iceoryx2::port::writer::EntryHandleMut<KestrelService, u64, u64>,
-    _writer: Writer<KestrelService, u64>,
+    board: BoardWriter,
 }
 
 impl TickWriter {
     /// Open the run's tick board, which the supervisor created.
     pub fn open(node: &Node) -> Result<Self, IpcError> {
-        let factory = node
-            .iceoryx2()
-            .service_builder(&board_name(node.run_id())?)
-            .blackboard_opener::<u64>()
-            .open()
-            .map_err(|e| board_error("open the tick board")(&e))?;
-        let writer = factory.writer_builder().create().map_err(|e| board_error("writer of the tick board")(&e))?;
-        let entry = writer.entry::<u64>(&TICK_KEY).map_err(|e| board_error("entry of the tick board")(&e))?;
-        Ok(Self { entry, _writer: writer })
+        let board = BoardWriter::open(node, "tick", &[TICK_KEY, PUBLISHED_KEY])?
+            .ok_or_else(|| IpcError { context: "open the tick board".into(), detail: "the supervisor has not made it".into() })?;
+        Ok(Self { board })
     }
 
     /// The plant is at `tick`.
     pub fn set(&self, tick: u64) {
-        self.entry.update_with_copy(tick);
+        self.board.set(0, tick);
+    }
+
+    /// `sensors[tick]` is out.
+    pub fn published(&self, tick: u64) {
+        self.board.set(1, tick + 1);
+    }
+}
+
+/// A role's end of its progress board: where the supervisor sees it answer.
+pub struct ProgressWriter {
+    board: Option<BoardWriter>,
+}
+
+impl ProgressWriter {
+    /// Open the board of `of`, if the supervisor made one on this host.
+    pub fn open(node: &Node, of: ProgressOf) -> Result<Self, IpcError> {
+        Ok(Self { board: BoardWriter::open(node, &progress_board(of), &[ANSWERED_KEY])? })
+    }
+
+    /// The role's output of `tick` is out.
+    pub fn answered(&self, tick: u64) {
+        if let Some(board) = &self.board {
+            board.set(0, tick + 1);
+        }
     }
 }
 
@@ -209,6 +321,8 @@ pub struct ControllerEndpoint<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> {
     counts: SequenceCounts,
     faults: FaultSchedule,
     hot: Option<HotPath>,
+    /// Where the supervisor sees which ticks it has answered.
+    progress: ProgressWriter,
     _node: Node,
 }
 
@@ -233,6 +347,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
             counts: SequenceCounts::default(),
             faults: FaultSchedule::new(&args.faults),
             hot: None,
+            progress: ProgressWriter::open(&node, ProgressOf::Controller(args.generation))?,
             _node: node,
         };
         endpoint.connect()?;
@@ -369,6 +484,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
             bytemuck::bytes_of_mut(&mut command).fill(0xFF);
         }
         self.commands.send(header, command)?;
+        self.progress.answered(header.tick);
         self.commands.update_connections()?;
         self.estimates.update_connections()?;
         self.hot.get_or_insert_with(HotPath::enter);
@@ -429,6 +545,8 @@ pub struct ObserverEndpoint<S: Pod + Debug, E: Pod + Debug> {
     counts: SequenceCounts,
     faults: FaultSchedule,
     hot: Option<HotPath>,
+    /// Where the supervisor sees which ticks it has answered.
+    progress: ProgressWriter,
     _node: Node,
 }
 
@@ -445,6 +563,7 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
             counts: SequenceCounts::default(),
             faults: FaultSchedule::new(&args.faults),
             hot: None,
+            progress: ProgressWriter::open(&node, ProgressOf::Observer)?,
             _node: node,
         })
     }
@@ -504,6 +623,7 @@ impl<S: Pod + Debug, E: Pod + Debug> ObserverEndpoint<S, E> {
             self.estimates.update_connections()?;
         }
         self.estimates.send(Header { receive_ns: input.receive_ns, ..input.header }, estimate)?;
+        self.progress.answered(input.header.tick);
         self.connect()?;
         self.hot.get_or_insert_with(HotPath::enter);
         Ok(())
@@ -832,6 +952,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// Publish `sensors[k]` with `header`.
     pub fn publish(&self, header: Header, sensors: S) -> Result<(), RoleError> {
         self.sensors.send(header, sensors)?;
+        if !header.is_warmup() {
+            self.tick.published(header.tick);
+        }
         Ok(())
     }
 

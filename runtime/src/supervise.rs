@@ -47,7 +47,16 @@ pub struct ChildProcess {
     exit: Option<ExitStatus>,
     /// Stopped by a signal (SIGSTOP, a debugger) and not continued since.
     stopped: bool,
+    /// When it was first sent SIGKILL.
+    killed_at: Option<Instant>,
+    /// Given up on: killed, and not ended within [`KILLED_EXIT_WAIT`] (frozen).
+    abandoned: bool,
 }
+
+/// How long a process sent SIGKILL has to end before nobody waits for it any more. A process
+/// frozen by the cgroup freezer takes a SIGKILL only when it is thawed: its supervisor must not
+/// wait that long (it is reaped by init then, and its shared memory cleaned by the next flight).
+pub const KILLED_EXIT_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 fn set_nonblocking(fd: RawFd) -> io::Result<()> {
     // SAFETY: fcntl on a descriptor this process owns, with integer arguments only.
@@ -97,7 +106,18 @@ impl ChildProcess {
         let stdout = child.stdout.take().expect("stdout is piped");
         set_nonblocking(stdout.as_raw_fd())?;
         let pidfd = pidfd_open(child.id());
-        Ok(Self { child, pidfd, stdout: Some(stdout), buffer: Vec::new(), discarding: false, garbage: 0, exit: None, stopped: false })
+        Ok(Self {
+            child,
+            pidfd,
+            stdout: Some(stdout),
+            buffer: Vec::new(),
+            discarding: false,
+            garbage: 0,
+            exit: None,
+            stopped: false,
+            killed_at: None,
+            abandoned: false,
+        })
     }
 
     /// Its process id.
@@ -118,21 +138,6 @@ impl ChildProcess {
     /// Whether it is stopped (by SIGSTOP or a debugger) and not continued since.
     pub fn stopped(&self) -> bool {
         self.stopped
-    }
-
-    /// The CPU time it has used so far (user and system), from `/proc`; None once it is gone.
-    pub fn cpu_time(&self) -> Option<std::time::Duration> {
-        if self.exit.is_some() {
-            return None;
-        }
-        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).ok()?;
-        // The fields after the command name, which is in parentheses and may hold anything.
-        let fields: Vec<&str> = stat.get(stat.rfind(')')? + 2..)?.split(' ').collect();
-        // utime and stime are fields 14 and 15 of the whole line: 12 and 13 after the name.
-        let ticks: u64 = fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
-        // SAFETY: sysconf has no preconditions.
-        let per_second = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
-        Some(std::time::Duration::from_nanos(ticks * 1_000_000_000 / per_second))
     }
 
     /// Whether it stopped or continued since the last call: `Some(true)` stopped, `Some(false)`
@@ -179,7 +184,31 @@ impl ChildProcess {
             // The process itself too, in case it left its group.
             let _ = self.child.kill();
             self.kill_group();
+            self.killed_at.get_or_insert_with(Instant::now);
         }
+    }
+
+    /// When it must have ended, having been sent SIGKILL: past this it is frozen, and
+    /// [`ChildProcess::abandon`] stops waiting for it.
+    pub fn kill_overdue_at(&self) -> Option<Instant> {
+        self.killed_at.filter(|_| self.exit.is_none()).map(|at| at + KILLED_EXIT_WAIT)
+    }
+
+    /// Stop waiting for a process that did not end on SIGKILL (frozen): it counts as killed
+    /// (its status SIGKILL, its output closed) and is left to end when it is thawed.
+    pub fn abandon(&mut self) {
+        use std::os::unix::process::ExitStatusExt;
+        if self.exit.is_none() {
+            self.exit = Some(ExitStatus::from_raw(libc::SIGKILL));
+            self.abandoned = true;
+            self.stdout = None;
+            self.pidfd = None;
+        }
+    }
+
+    /// Whether it was given up on ([`ChildProcess::abandon`]).
+    pub fn abandoned(&self) -> bool {
+        self.abandoned
     }
 
     /// SIGKILL whatever is left of its process group: after it ended, what it started and left
@@ -213,10 +242,21 @@ impl ChildProcess {
 
     /// Kill it if it still runs and wait for it: the end of every child, so that no zombie
     /// holds its resources.
+    /// A process that does not end within [`KILLED_EXIT_WAIT`] (frozen) is left to init.
     pub fn kill_and_reap(&mut self) {
         if self.exit.is_none() {
             self.kill();
-            self.exit = self.child.wait().ok();
+            let until = Instant::now() + KILLED_EXIT_WAIT;
+            while self.exit.is_none() && Instant::now() < until {
+                match self.child.try_wait() {
+                    Ok(Some(status)) => self.exit = Some(status),
+                    Ok(None) => std::thread::sleep(std::time::Duration::from_millis(5)),
+                    Err(_) => break,
+                }
+            }
+            if self.exit.is_none() {
+                self.abandon();
+            }
         }
     }
 

@@ -25,14 +25,25 @@ pub enum Exit {
     /// 5: the run completed, but its records could not be written whole (a full disk; a flight's
     /// monitor lost, so that its log has a gap).
     RecordsNotWritten = 5,
+    /// 6: `kestrel replay`: everything it re-ran is bit-exact, but a controller generation is a
+    /// program of one's own whose commands it took from the log instead of re-running them.
+    NotRerun = 6,
     /// 130: interrupted by a signal (Ctrl-C, SIGTERM), 128 + SIGINT as a shell reports it.
     Interrupted = 130,
 }
 
 impl Exit {
     /// Every status, in the order of the README's table.
-    pub const ALL: [Exit; 7] =
-        [Exit::Completed, Exit::Failed, Exit::BadInput, Exit::Diverged, Exit::LostProcess, Exit::RecordsNotWritten, Exit::Interrupted];
+    pub const ALL: [Exit; 8] = [
+        Exit::Completed,
+        Exit::Failed,
+        Exit::BadInput,
+        Exit::Diverged,
+        Exit::LostProcess,
+        Exit::RecordsNotWritten,
+        Exit::NotRerun,
+        Exit::Interrupted,
+    ];
 
     /// The process exit code.
     pub fn code(self) -> u8 {
@@ -48,6 +59,7 @@ impl Exit {
             Exit::Diverged => "diverged",
             Exit::LostProcess => "lost a process",
             Exit::RecordsNotWritten => "records not written whole",
+            Exit::NotRerun => "replayed, an outside controller's commands taken from the log",
             Exit::Interrupted => "interrupted by a signal",
         }
     }
@@ -150,7 +162,7 @@ mod tests {
     #[test]
     fn codes_are_the_documented_ones() {
         let codes: Vec<u8> = Exit::ALL.iter().map(|e| e.code()).collect();
-        assert_eq!(codes, [0, 1, 2, 3, 4, 5, 130]);
+        assert_eq!(codes, [0, 1, 2, 3, 4, 5, 6, 130]);
     }
 
     #[test]

@@ -89,7 +89,7 @@ pub struct FlyArgs {
     /// one tick) or nan (non-finite commands, to the end or for DURATION); ROLE plant, observer,
     /// controller (the active one), standby, monitor or supervisor (kill only). DURATION as
     /// `50ms`, `2s`, `300us`. Repeatable.
-    #[arg(long, value_name = "TIME:ACTION:ROLE[:DURATION]")]
+    #[arg(long, value_name = "TIME:ACTION:ROLE[:DURATION]", allow_hyphen_values = true)]
     pub fault: Vec<String>,
     /// Listen for the other host of a flight across hosts, at tcp/ADDRESS:PORT (an address of
     /// this host; docs/architecture.md §13). Needs --remote.

@@ -173,7 +173,7 @@ pub fn verdict(flight: &Flight, pattern: &Pattern) -> anyhow::Result<Verdict> {
     let started = std::time::Instant::now();
     let replay = graph::replay::replay(&flight.config, &flight.log, pattern, None, |_| {})?;
     let seconds = started.elapsed().as_secs_f64();
-    let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.ticks).copied().collect();
+    let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.truth.len() as u64).copied().collect();
     let truth_difference = crate::report::first_difference(&logged, &replay.truth);
     Ok(Verdict {
         ticks: replay.ticks,
@@ -197,15 +197,34 @@ fn faithful(flight: &Flight, pattern: &Pattern, read_seconds: f64) -> anyhow::Re
         read_seconds * 1e3
     );
     let digest = &v.truth_digest;
+    // Generations that are programs of one's own: their commands are the log's, not re-run.
+    let taken: Vec<String> =
+        pattern.generations.iter().filter(|g| g.law.is_none()).map(|g| format!("generation {} ({})", g.generation, g.program)).collect();
+    let qualified = |verdict: String| -> anyhow::Result<()> {
+        if taken.is_empty() {
+            println!("{verdict}");
+            return Ok(());
+        }
+        println!("{verdict}, with the commands of {} taken from the log", taken.join(", "));
+        Err(failure(
+            Exit::NotRerun,
+            format!(
+                "not re-run: {} ran a program of one's own; the replay re-ran the plant, the observer and every built-in law, and took that program's commands as logged (kestrel replay RUN --open-loop --exec PATH sets a program against them)",
+                taken.join(", ")
+            ),
+        ))
+    };
+    if v.ticks == 0 {
+        return Err(failure(Exit::Failed, "the log holds no tick: there is nothing to replay"));
+    }
     match (&v.first_difference, &v.flight_digest) {
         (Some((tick, how)), _) => Err(failure(Exit::Failed, format!("DIFFERS from the flight at tick {tick}: {how}"))),
-        (None, _) if v.short.is_some() => {
-            println!("bit-exact: the {} ticks the log holds replay to the logged truth (truth digest {digest} over them)", v.ticks);
-            Ok(())
-        }
+        (None, _) if v.short.is_some() => qualified(format!(
+            "bit-exact: the {} ticks the log holds replay to the logged truth (truth digest {digest} over them)",
+            v.ticks
+        )),
         (None, Some(flown)) if flown == digest => {
-            println!("bit-exact: truth digest {digest} equals the flight's ({} ticks)", v.ticks);
-            Ok(())
+            qualified(format!("bit-exact: truth digest {digest} equals the flight's ({} ticks)", v.ticks))
         }
         (None, flown) => Err(failure(
             Exit::Failed,

@@ -44,8 +44,9 @@ fn lockstep_failover_happens_at_the_tick_the_rules_fix_and_repeats_bit_for_bit()
     assert_eq!(digests(&stopped), digests(&killed), "a stop fails over exactly as a death");
     let kinds: Vec<EventKind> = stopped.events.iter().map(|e| e.kind).collect();
     assert!(kinds.contains(&EventKind::Stopped) && kinds.contains(&EventKind::Failover), "{kinds:?}");
-    // Hung (busy inside its tick for far longer than any step takes): judged by the CPU time it
-    // burns, killed, and failed over at the same tick again.
+    // Hung (busy inside its tick for far longer than any step takes): the tick stands still past
+    // the stall bound, the process is named from its progress board, killed, and failed over at
+    // the same tick again.
     let hung = lockstep(&["--standby", "pd", "--fault", "1500:stall:controller:60s"], &dir);
     assert_eq!(failover_tick(&hung), Some(1500), "{hung:?}");
     assert_eq!(digests(&hung), digests(&killed), "a hang fails over exactly as a death");
@@ -264,6 +265,7 @@ fn a_fault_that_cannot_be_read_names_the_flag_and_starts_nothing() {
         ("3s:jump:controller", "\"jump\" is not an action"),
         ("3s:kill:pilot", "\"pilot\" is not a role"),
         ("40s:kill:plant", "not a time inside the flight"),
+        ("-1s:kill:plant", "not a time inside the flight"),
         ("3s:stop:observer", "stop needs a duration"),
         ("3s:kill:plant:5ms", "kill takes no duration"),
         ("3s:nan:observer", "only a controller"),

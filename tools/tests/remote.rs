@@ -293,8 +293,15 @@ fn a_realtime_flight_over_a_link_with_added_delay() {
     let clock = report.placement["controller"].clock.expect("measured");
     assert!(2 * clock.bound_ns >= 2 * delay.as_nanos() as u64, "an exchange faster than the link's delay: {clock:?}");
     let hop = monitor.ledger.hop_observer_to_controller;
-    // What it did is reported, never asserted: under the normal scheduler on a loaded machine
-    // the remote controller may miss and fail over to the standby at any tick.
+    // Under the normal scheduler on a loaded machine the remote controller may miss and fail
+    // over to the standby at any tick; when it does, it does so by the documented rule: on the
+    // M-th counted miss, to the standby, and the vehicle never flies the safe command.
+    if let Some(failover) = &plant.failover {
+        assert_eq!(failover.generation, 2, "to the standby: {failover:?}");
+        let event = report.events.iter().find(|e| e.kind == kestrel::flight::EventKind::Failover).expect("the failover's event");
+        assert_eq!(event.consecutive_misses, Some(graph::Config::default().failover.misses), "on the M-th counted miss: {event:?}");
+    }
+    assert_eq!(plant.safe_command_ticks, 0, "a standby stood by: never the safe command");
     eprintln!(
         "0.2 ms each way: misses {} of {} (platform {}, host {}, runtime {}), failover {:?}, hop to the active controller p50 {} µs, clock offset {:+} ± {} ns",
         plant.misses,

@@ -39,9 +39,15 @@ fn a_realtime_flight_with_misses_a_swap_and_a_standby_replays_bit_for_bit() {
     // A 3 ms stall inside a 1 ms tick is missed, however quiet the host: the replay covers held
     // commands (and whatever else the host's timing made of the flight).
     assert!(plant.misses > 0, "{plant:?}");
-    // Something changed what flew: the swap (which on a loaded host may stay pending, its
-    // shadow never on time enough ticks in a row), its rollback, or the stall's failover.
-    assert!(report.events.iter().any(|e| e.kind.changes_what_flies()), "{:?}", report.events);
+    // The swap asked for happened (its shadow on time for the swap's window within the 1.5 s
+    // before the stall), and the stall's misses changed what flew again: the replay covers a
+    // switch of law and held commands.
+    let swap = report
+        .events
+        .iter()
+        .find(|e| e.kind == kestrel::flight::EventKind::Swap)
+        .unwrap_or_else(|| panic!("the swap: {:?}", report.events));
+    assert!((1000..2500).contains(&swap.tick), "{swap:?}");
     let run = run_dir(&report, &dir);
     let flight = Flight::load(&run).expect("loads");
     // The log carries what reproduces the flight: its configuration, seed and program.
@@ -179,5 +185,41 @@ fn a_program_of_ones_own_is_driven_from_the_recording_and_gives_the_applied_comm
     let (code, said) = replay(&run_dir(&dsmndobc, &dir), &["--open-loop", "--exec", external]);
     assert_eq!(code, Some(1), "{said}");
     assert!(said.contains("first differing tick 0:"), "{said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_replay_says_when_it_took_a_program_of_ones_own_from_the_log() {
+    let dir = common::temp_dir("replay-exec-taken");
+    let external = common::sibling("external_pd");
+    let report = common::fly(&["--mode", "lockstep", "--duration", "1", "--controller-exec", external.to_str().expect("utf-8")], &dir);
+    let (code, said) = replay(&run_dir(&report, &dir), &[]);
+    // Everything else re-ran bit for bit, but the program was not re-run: exit 6, said so.
+    assert_eq!(code, Some(6), "{said}");
+    assert!(said.contains("bit-exact") && said.contains("taken from the log") && said.contains("generation 1 (exec "), "{said}");
+    assert!(said.contains("not re-run"), "{said}");
+    // A built-in law's flight is re-run whole: exit 0, nothing taken.
+    let builtin = common::fly(&["--mode", "lockstep", "--duration", "1", "--controller", "pd"], &dir);
+    let (code, said) = replay(&run_dir(&builtin, &dir), &[]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(!said.contains("taken from the log"), "{said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_flight_that_ended_diverged_replays_to_the_same_end() {
+    let dir = common::temp_dir("replay-diverged");
+    // No standby: the safe command after the death brings the vehicle down, and the divergence
+    // rule ends the flight at the tick it hits the ground.
+    let report = common::fly(&["--mode", "lockstep", "--duration", "6", "--fault", "1s:kill:controller"], &dir);
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let divergence = plant.divergence.as_ref().expect("the flight diverged");
+    assert_eq!(plant.ticks, divergence.tick, "{plant:?}");
+    let (code, said) = replay(&run_dir(&report, &dir), &[]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(
+        said.contains(&format!("bit-exact: truth digest {} equals the flight's ({} ticks)", plant.truth_digest, plant.ticks)),
+        "{said}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,18 +1,46 @@
-//! A controller process that sends only non-finite commands, built like any controller of
-//! one's own on the runtime's protocol: the test fixture for what the plant refuses (a shadow
-//! that sends NaN is rolled back at once; an active one's commands are refused and counted).
+//! A controller process that goes wrong, built like any controller of one's own on the
+//! runtime's protocol: the test fixture for what the runtime must survive.
+//!
+//! - no arguments of its own: it sends only non-finite commands (what the plant must refuse: a
+//!   shadow that sends NaN is rolled back at once; an active one's commands are refused and
+//!   counted);
+//! - `--block-at TICK`: it flies Kestrel's PD law, and at tick TICK blocks in a system call for
+//!   good (a futex wait nothing wakes, as a deadlock leaves a process), answering nothing: not
+//!   stopped, using no CPU, what a lockstep flight must not wait for forever.
 
 use controller::wire::{CommandMessage, Estimate, Sensors};
+use controller::{ControllerSetup, LawKind};
 use runtime::pipeline::ControllerEndpoint;
 use runtime::role::RoleArgs;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     runtime::role::prepare_role_process();
-    let (args, _) = RoleArgs::from_env()?;
+    let (args, own) = RoleArgs::from_env()?;
+    let block_at = match own.as_slice() {
+        [] => None,
+        [flag, tick] if flag == "--block-at" => Some(tick.parse::<u64>().map_err(|e| format!("--block-at {tick:?}: {e}"))?),
+        other => return Err(format!("faulty_controller takes nothing or --block-at TICK, not {other:?}").into()),
+    };
+    let mut controller =
+        block_at.map(|_| ControllerSetup::from_file(&args.config).map(|setup| setup.controller_with(LawKind::Pd))).transpose()?;
     let mut endpoint = ControllerEndpoint::<Sensors, Estimate, CommandMessage>::open(&args)?;
     endpoint.ready();
     while let Some(input) = endpoint.next_tick()? {
-        endpoint.publish(&input, CommandMessage { thrusts: [f64::NAN; 4], ..CommandMessage::default() })?;
+        let command = match (&mut controller, block_at) {
+            (Some(_), Some(tick)) if input.header.tick >= tick => loop {
+                // Parked for good: nothing unparks this thread.
+                std::thread::park();
+            },
+            (Some(controller), _) => {
+                if input.following && input.header.tick > 0 {
+                    controller.set_shared_state(&input.sensors.applied_shared_state());
+                }
+                let command = controller.step(input.header.sim_time, &input.sensors.state(), &input.estimate.disturbance);
+                CommandMessage::from_command(&command, &controller.shared_state())
+            }
+            (None, _) => CommandMessage { thrusts: [f64::NAN; 4], ..CommandMessage::default() },
+        };
+        endpoint.publish(&input, command)?;
     }
     endpoint.finish();
     Ok(())

@@ -163,10 +163,11 @@ impl RemoteRole {
     /// The stand-in's program: `executable link serve --listen ENDPOINT --role ROLE
     /// --join-timeout S` (the supervisor appends the protocol's flags).
     pub fn stand_in(&self, executable: &std::path::Path) -> Program {
+        let [link, serve] = graph::replay::STAND_IN;
         Program::Exec(vec![
             executable.display().to_string(),
-            "link".into(),
-            "serve".into(),
+            link.into(),
+            serve.into(),
             "--listen".into(),
             self.endpoint.to_string(),
             "--role".into(),

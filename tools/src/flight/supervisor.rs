@@ -23,7 +23,7 @@ use graph::Config;
 use runtime::channel::{Delivery, Namespace, Node, Receiver, Sender};
 use runtime::clock::Mode;
 use runtime::fault::{Fault, FaultAction};
-use runtime::pipeline::{ControllerReport, TickReader, FIRST_GENERATION};
+use runtime::pipeline::{BoardReader, ControllerReport, ProgressOf, TickReader, FIRST_GENERATION};
 use runtime::placement::{Environment, Granted, Role};
 use runtime::protocol::{
     AckKind, ControlAck, ControlRequest, Loss, ReplyKind, RequestKind, SwapReply, SwapRequest, AS_SOON_AS_READY, CONTROL, CONTROL_ACK,
@@ -54,13 +54,18 @@ const OUTPUT_AFTER_EXIT: Duration = Duration::from_secs(2);
 /// given this from when it continues.
 const RETIRE_GRACE: Duration = Duration::from_secs(5);
 
-/// Lockstep: CPU time a process may use while the plant's tick stands still before it is judged
-/// hung (and killed, which a standby then takes over from). CPU time, not wall time: a slow
-/// process on a loaded machine makes the tick advance long before it has used this much, and a
-/// stopped or sleeping one uses none.
-const HANG_CPU: Duration = Duration::from_secs(5);
+/// Lockstep: how long the plant's tick may stand still, wall clock, before the process the
+/// flight waits for is judged hung and killed (its death then handled as any other: a standby
+/// takes over at the tick it did not answer, or the safe command follows). A tick takes
+/// microseconds, and milliseconds on a loaded machine; a process that answers nothing for this
+/// long is stopped, frozen, blocked or deadlocked, with or without CPU, under every wait
+/// strategy. Longer than a blocking writer's patience with a full reader
+/// (`runtime::channel::READER_PATIENCE`), so that a writer held by a stuck reader has moved on
+/// before anyone is blamed. Pauses and a held clock do not count; a planned stop longer than
+/// this is a hang like any other.
+pub const LOCKSTEP_STALL: Duration = Duration::from_secs(10);
 
-/// Lockstep: how often the supervisor looks for a hung process while the tick stands still.
+/// Lockstep: how often the supervisor looks at the tick for a stall.
 const HANG_CHECK: Duration = Duration::from_secs(1);
 
 /// Monitors started in one flight, at most: the first and its replacements.
@@ -122,8 +127,8 @@ struct Member {
     retire_by: Option<Instant>,
     /// Killed by the supervisor: why (hung, or retired and not ending).
     killed_because: Option<String>,
-    /// Its CPU time when the plant's tick last advanced (lockstep's hang check).
-    cpu_at_progress: Option<Duration>,
+    /// The observer's or a controller's progress board: the ticks it has answered.
+    board: Option<BoardReader>,
     /// A monitor's segment number (1 for the first).
     segment: u32,
     /// Lockstep: a controller joining the running flight, for which the clock is held until it
@@ -176,8 +181,11 @@ struct Supervisor<'a> {
     plant_ended: Option<Instant>,
     status: Option<Status>,
     last_live: Instant,
-    /// The plant's tick at the last hang check, and when it last changed.
+    /// The plant's tick at the last hang check, and when it last changed (or a wait by design
+    /// last went on).
     progress: (u64, Instant),
+    /// The plant is paused (the bench's slices), between its Paused and Resumed.
+    plant_paused: bool,
     next_hang_check: Instant,
     /// The supervisor's own kill, if one is planned: its tick.
     own_fault: Option<u64>,
@@ -228,6 +236,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         status: None,
         last_live: Instant::now(),
         progress: (0, Instant::now()),
+        plant_paused: false,
         next_hang_check: Instant::now(),
         own_fault: plan.faults.iter().find(|f| f.role == FaultRole::Supervisor).map(|f| f.fault.tick),
         end_told: false,
@@ -430,6 +439,9 @@ impl Supervisor<'_> {
             member.ready_by = Some(Instant::now() + READY_TIMEOUT + remote.join_timeout);
         }
         member.segment = if role == Role::Monitor { self.monitors_started } else { 0 };
+        if role == Role::Observer {
+            member.board = Some(BoardReader::create_progress(&self.ports.node, ProgressOf::Observer)?);
+        }
         self.spawn(command, member)
     }
 
@@ -470,6 +482,7 @@ impl Supervisor<'_> {
         };
         command.args(args.to_args());
         let mut member = Member::new(Role::Controller, Some(generation), Some(duty), Some(program.clone()), on_ready, &args.faults);
+        member.board = Some(BoardReader::create_progress(&self.ports.node, ProgressOf::Controller(generation))?);
         if let Some(remote) = self.plan.remote.as_ref().filter(|r| *program == r.stand_in(&self.plan.executable)) {
             // Its stand-in is ready once the other host has joined and its role is ready there.
             member.ready_by = Some(Instant::now() + READY_TIMEOUT + remote.join_timeout);
@@ -917,8 +930,12 @@ impl Supervisor<'_> {
             }
             AckKind::StandbySet => self.standby = (generation != 0).then_some(generation),
             AckKind::Refused => self.retire(generation),
-            AckKind::Paused => self.paused(ack.tick),
-            AckKind::Scheduled | AckKind::Resumed => {}
+            AckKind::Paused => {
+                self.plant_paused = true;
+                self.paused(ack.tick);
+            }
+            AckKind::Resumed => self.plant_paused = false,
+            AckKind::Scheduled => {}
         }
         if !matches!(kind, AckKind::Scheduled | AckKind::Paused | AckKind::Resumed) {
             let of = if generation > 0 { format!(" (generation {generation})") } else { String::new() };
@@ -1106,6 +1123,18 @@ impl Supervisor<'_> {
                     generation,
                 ));
             }
+            if self.children[i].kill_overdue_at().is_some_and(|at| now >= at) {
+                // Frozen (the cgroup freezer): it takes the SIGKILL only once thawed. Nobody
+                // waits for it, nor for its report; its death is handled now.
+                let pid = self.children[i].pid();
+                self.children[i].abandon();
+                let label = self.members[i].label();
+                self.note(&format!(
+                    "the {label} process (pid {pid}) did not end within {} s of SIGKILL (frozen?): no longer waited for; it ends when it is thawed",
+                    runtime::supervise::KILLED_EXIT_WAIT.as_secs()
+                ));
+                self.exited(i);
+            }
             // A process it left behind holds the pipe: its last lines have had their time.
             if self.members[i].exited_at.is_some_and(|at| now.duration_since(at) >= OUTPUT_AFTER_EXIT) && !self.children[i].closed() {
                 self.children[i].close_output();
@@ -1131,7 +1160,7 @@ impl Supervisor<'_> {
         }
         if self.plan.mode == Mode::Lockstep && plant_flying && now >= self.next_hang_check {
             self.next_hang_check = now + HANG_CHECK;
-            self.look_for_a_hung_process(now);
+            self.look_for_a_stall(now);
         }
         if let Some(p) = plant.filter(|p| !self.alive(*p)) {
             self.after_the_plant(p, now);
@@ -1185,55 +1214,61 @@ impl Supervisor<'_> {
         }
     }
 
-    /// Lockstep: the plant's tick has not moved since the last check. A process that has used
-    /// [`HANG_CPU`] of CPU time since it last moved is hung: it is killed, and its death is
-    /// handled as any other (a standby takes over from a controller at the tick it hung at).
-    /// Stopped processes are left alone (they are stopped, not hung), and so is a flight that
-    /// waits by polling (`wait = busy`), where every waiting process uses CPU. A `hybrid` wait
-    /// polls for at most `runtime::channel::HYBRID_SPIN` before it sleeps (the plant again
-    /// after each 20 ms slice: about 1 % of a core), so a hung process still stands out.
-    fn look_for_a_hung_process(&mut self, now: Instant) {
+    /// Lockstep: the plant's tick has stood still for [`LOCKSTEP_STALL`] of wall clock, with no
+    /// wait by design (a pause, a held clock): the process the flight waits for
+    /// is hung. It is killed, and its death is handled as any other (a standby takes over from a
+    /// controller at the tick it hung at). Whether it burns CPU, sleeps in a system call, is
+    /// stopped or frozen makes no difference, nor does the wait strategy.
+    fn look_for_a_stall(&mut self, now: Instant) {
         let tick = self.ports.ticks.tick();
-        if tick != self.progress.0 {
+        let by_design = self.plant_paused || self.members.iter().any(|m| m.holds_clock);
+        if tick != self.progress.0 || by_design {
             self.progress = (tick, now);
-            for (member, child) in self.members.iter_mut().zip(&self.children) {
-                member.cpu_at_progress = child.cpu_time();
-            }
             return;
         }
-        if self.plan.config.runtime.wait_in(self.plan.mode) == runtime::channel::WaitStrategy::Busy {
+        let stood = now.duration_since(self.progress.1);
+        if stood < LOCKSTEP_STALL {
             return;
         }
-        for i in 0..self.members.len() {
-            let child = &self.children[i];
-            // The monitor polls its channels (it is never waited for by the clock, and uses CPU
-            // while it waits).
-            if self.members[i].role == Role::Monitor
-                || child.exit().is_some()
-                || child.stopped()
-                || self.members[i].killed_because.is_some()
-            {
-                continue;
-            }
-            let (Some(now_cpu), Some(before)) = (child.cpu_time(), self.members[i].cpu_at_progress) else {
-                self.members[i].cpu_at_progress = child.cpu_time();
-                continue;
-            };
-            let used = now_cpu.saturating_sub(before);
-            if used >= HANG_CPU {
-                let member = &mut self.members[i];
-                let why = format!(
-                    "hung: it used {:.1} s of CPU time while the plant waited at tick {tick} for {:.1} s",
-                    used.as_secs_f64(),
-                    now.duration_since(self.progress.1).as_secs_f64()
-                );
-                let (label, generation) = (member.label(), member.generation.unwrap_or(0));
-                member.killed_because = Some(why.clone());
-                self.children[i].kill();
-                self.note(&format!("tick {tick}: the {label} process {why}: killed"));
-                self.events.push(FlightEvent::new(tick, EventKind::Hung, format!("the {label} process {why}: killed"), generation));
-            }
+        // The next one, if any, only after another whole bound.
+        self.progress = (tick, now);
+        let Some(i) = self.waited_for(tick) else { return };
+        let why = format!("hung: the flight stood at tick {tick} for {:.1} s waiting for it", stood.as_secs_f64());
+        let member = &mut self.members[i];
+        let (label, generation) = (member.label(), member.generation.unwrap_or(0));
+        member.killed_because = Some(why.clone());
+        self.children[i].kill();
+        self.note(&format!("tick {tick}: the {label} process {why}: killed"));
+        self.events.push(FlightEvent::new(tick, EventKind::Hung, format!("the {label} process {why}: killed"), generation));
+    }
+
+    /// The process a lockstep flight standing at `tick` waits for: the first along the chain
+    /// that has not answered the tick, by the progress boards — the plant (its sensors not
+    /// out), the observer, the active controller, then every other controller the plant waits
+    /// for. A role on another host keeps no board here: it is the one waited for only if every
+    /// role that keeps one has answered. The plant itself if nobody is behind.
+    fn waited_for(&self, tick: u64) -> Option<usize> {
+        let answered = tick + 1;
+        let plant = self.plant_index()?;
+        if self.ports.ticks.published() < answered {
+            return Some(plant);
         }
+        let waiting = |i: &usize| {
+            let m = &self.members[*i];
+            self.alive(*i) && !m.judged && m.killed_because.is_none() && m.retire_by.is_none() && m.board.is_some()
+        };
+        let mut chain: Vec<usize> = (0..self.members.len()).filter(|i| self.members[*i].role == Role::Observer).filter(waiting).collect();
+        let mut controllers: Vec<usize> =
+            (0..self.members.len()).filter(|i| self.members[*i].role == Role::Controller).filter(waiting).collect();
+        controllers.sort_by_key(|i| (self.members[*i].generation != Some(self.active), self.members[*i].generation));
+        chain.extend(controllers);
+        let board = |i: &usize| self.members[*i].board.as_ref().expect("filtered");
+        chain
+            .iter()
+            .find(|i| board(i).written() && board(i).answered() < answered)
+            .or_else(|| chain.iter().find(|i| !board(i).written()))
+            .copied()
+            .or(Some(plant))
     }
 
     /// The earliest moment something must happen without an event.
@@ -1243,6 +1278,7 @@ impl Supervisor<'_> {
         let retire = self.members.iter().zip(&self.children).filter(|(_, c)| c.exit().is_none()).filter_map(|(m, _)| m.retire_by);
         let hang = (self.plan.mode == Mode::Lockstep && self.flying()).then_some(self.next_hang_check);
         let own = self.own_fault.is_some().then(|| Instant::now() + OWN_FAULT_POLL);
+        let killed = self.children.iter().filter_map(ChildProcess::kill_overdue_at);
         let grace = self.plant_ended.map(|at| at + END_GRACE);
         let output = self
             .members
@@ -1251,7 +1287,7 @@ impl Supervisor<'_> {
             .filter(|(_, child)| !child.closed())
             .filter_map(|(m, _)| m.exited_at.map(|at| at + OUTPUT_AFTER_EXIT));
         let live = self.plan.live.then(|| self.last_live + LIVE_EVERY);
-        ready.chain(grace).chain(output).chain(live).chain(resume).chain(retire).chain(hang).chain(own).min()
+        ready.chain(grace).chain(output).chain(live).chain(resume).chain(retire).chain(hang).chain(own).chain(killed).min()
     }
 
     /// Every process has ended and every line it printed has been read.
@@ -1433,7 +1469,7 @@ impl Member {
             resume_at: None,
             retire_by: None,
             killed_because: None,
-            cpu_at_progress: None,
+            board: None,
             segment: 0,
             holds_clock: false,
             started_at_tick: 0,
