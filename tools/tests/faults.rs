@@ -240,6 +240,12 @@ fn realtime_losing_the_plant_or_the_observer_ends_the_flight_as_lost_and_keeps_t
         assert!(report.deaths.iter().any(|d| d.role == role && !d.handled), "{role}: {:?}", report.deaths);
         let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("the record reads");
         assert!(!log.ledger.is_empty(), "{role}: the record holds the flight up to the loss");
+        if role == "plant" {
+            // The monitor is told the flight ended and closes its log with every tick it got:
+            // up to the one before the plant died at its wake of tick 1500.
+            assert!(log.partial.is_none(), "the monitor finished its log: {:?}", log.partial);
+            assert_eq!(log.ledger.iter().map(|r| r.tick).max(), Some(1499), "every tick up to the loss");
+        }
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1148,9 +1148,13 @@ impl Supervisor<'_> {
         if must_stop && !self.stop_sent {
             self.stop_sent = true;
             self.launches.clear();
+            let plant_flew = plant.is_some_and(|p| !self.alive(p) && self.members[p].ready_by.is_none());
             if plant_flying {
                 // Stop the clock first; the plant's STOP then ends every other role.
                 self.send(ControlRequest::new(RequestKind::Stop, 0));
+            } else if plant_flew {
+                // The plant flew and is gone: what follows it is `after_the_plant`'s (the
+                // monitor told the flight ended, so that its log keeps every tick).
             } else {
                 // Nothing is flying yet: nothing could tell the others to end.
                 for child in &mut self.children {
@@ -1196,9 +1200,12 @@ impl Supervisor<'_> {
                 continue;
             }
             let member = &self.members[i];
+            // A plant that died without its report sent no STOP: nobody tells the observer or a
+            // controller to end. The monitor is told by the supervisor (FlightEnded) and keeps
+            // its grace, so that its log keeps every tick it has.
             let unreachable = now.duration_since(ended) >= END_GRACE
                 || (observer_failed && member.generation.is_some())
-                || (self.members[plant].judged && !plant_reported);
+                || (self.members[plant].judged && !plant_reported && member.role != Role::Monitor);
             if unreachable {
                 note!(
                     "the {} process (pid {}) was still running {:.1} s after the plant ended, and nothing can tell it to stop: killed",

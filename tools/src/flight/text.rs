@@ -78,7 +78,12 @@ pub fn render(report: &FlightReport) -> String {
     }
     let monitor = report.monitor.as_ref();
     let digest = |d: Option<&String>| d.map_or("—".to_string(), Clone::clone);
-    let same = |a: Option<&String>, b: Option<&String>| if a.is_some() && a == b { "equal" } else { "DIFFERENT" };
+    let same = |a: Option<&String>, b: Option<&String>| match (a, b) {
+        (Some(a), Some(b)) if a == b => "equal",
+        (Some(_), Some(_)) => "DIFFERENT",
+        (None, _) => "nothing to compare: the plant gave no report",
+        (_, None) => "nothing to compare: the monitor gave no report",
+    };
     let (plant_truth, monitor_truth) = (plant.map(|p| &p.truth_digest), monitor.map(|m| &m.truth_digest));
     let (plant_command, monitor_command) = (plant.map(|p| &p.command_digest), monitor.map(|m| &m.command_digest));
     out += &format!(
