@@ -130,6 +130,18 @@ impl Pattern {
             short = Some(format!("the log has no ledger row of tick {k} (the monitor did not finish it)"));
             ticks = k;
         }
+        // The plant publishes its truth every tick: one the log lacks is a hole the monitor left
+        // (it fell more than its buffers behind), and the replay ends there as at a log's end.
+        let mut has_truth = vec![false; ticks as usize];
+        for t in &log.truth {
+            if let Some(slot) = has_truth.get_mut(t.header.tick as usize) {
+                *slot = true;
+            }
+        }
+        if let Some(k) = has_truth.iter().position(|held| !held) {
+            short = Some(format!("the log has no truth of tick {k} (the monitor lost it: a hole in the record)"));
+            ticks = k as u64;
+        }
         let safe_starts: Vec<u64> =
             log.events.iter().filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::SafeCommand)).map(|e| e.tick).collect();
         let mut applied = Vec::with_capacity(ticks as usize);

@@ -38,6 +38,9 @@ pub enum Expected {
     /// The flight completes, the monitor restarted with a new record segment: records
     /// incomplete (exit 5).
     MonitorRestarted,
+    /// The flight completes, but the monitor fell more than its buffers behind and lost samples
+    /// the plant published, which its report counts: records incomplete (exit 5).
+    MonitorLostSamples,
     /// The flight is lost (exit 4), its records readable up to the loss.
     Lost,
     /// No report (the supervisor is gone); its roles follow it at once; what it leaves in
@@ -53,6 +56,7 @@ impl Expected {
             Expected::FailsOver => "fails over to the standby, completes (0)",
             Expected::CompletesMaybeFailingOver => "completes (0); fails over if it misses M ticks in a row",
             Expected::MonitorRestarted => "monitor restarted, new record segment; exit 5 (records incomplete)",
+            Expected::MonitorLostSamples => "completes; the monitor's lost samples counted; exit 5 (records incomplete)",
             Expected::Lost => "flight lost (4), record readable to the loss",
             Expected::SupervisorGone => "roles end with it; `kestrel clean` removes what it left",
         }
@@ -92,7 +96,8 @@ pub const MATRIX: [Cell; 18] = {
         cell(Standby, "stall", Some("3ms"), Completes),
         cell(Standby, "nan", None, Completes),
         cell(Monitor, "kill", None, MonitorRestarted),
-        cell(Monitor, "stop", Some("1.3s"), Completes),
+        // 1.3 s at 1 kHz is more than the monitor's 1,024-sample buffers hold.
+        cell(Monitor, "stop", Some("1.3s"), MonitorLostSamples),
         cell(Monitor, "stall", Some("3ms"), Completes),
         cell(Supervisor, "kill", None, SupervisorGone),
     ]
@@ -343,6 +348,13 @@ fn judge(expected: Expected, status: ExitStatus, report: Option<&FlightReport>, 
             want(Outcome::RecordsIncomplete, why_not);
             if report.is_some_and(|r| r.monitor_segments.len() < 2) {
                 why_not.push("the monitor was not restarted".into());
+            }
+        }
+        Expected::MonitorLostSamples => {
+            want(Outcome::RecordsIncomplete, why_not);
+            let lost = report.and_then(|r| r.monitor.as_ref()).map(|m| m.dropped.sensors + m.dropped.truth);
+            if lost.is_none_or(|n| n == 0) {
+                why_not.push(format!("the monitor's report counts no lost sample of the plant's ({lost:?})"));
             }
         }
         Expected::Lost => want(Outcome::LostProcess, why_not),

@@ -228,6 +228,14 @@ fn realtime_the_monitor_lost_or_stalled_never_stops_the_flight() {
     let monitor = stalled.monitor.as_ref().expect("the monitor reported");
     assert_eq!(monitor.ticks, 3000, "it finished every tick, those it missed as dropped");
     assert!(stalled.deaths.is_empty());
+    // 1.3 s is more than its buffers hold: it says what it lost, the records are incomplete
+    // (exit 5), and the replay ends at the hole as at a log's end.
+    assert!(monitor.dropped.truth > 0 && monitor.dropped.sensors > 0, "{:?}", monitor.dropped);
+    assert_eq!(stalled.outcome, Outcome::RecordsIncomplete, "{:?}", stalled.outcome);
+    let replay = common::kestrel(&["replay", dir.join(&stalled.run_id).to_str().expect("utf-8")]);
+    let said = String::from_utf8_lossy(&replay.stdout);
+    assert_eq!(replay.status.code(), Some(0), "{said} {}", String::from_utf8_lossy(&replay.stderr));
+    assert!(said.contains("bit-exact: the") && said.contains("ticks the log holds"), "{said}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1407,7 +1407,14 @@ impl Supervisor<'_> {
             .collect();
         let plant = parse::<PlantReport>(report_of(Role::Plant));
         let unhandled_deaths = self.deaths.iter().filter(|d| !d.handled).count() as u64;
-        let records_whole = monitor_segments.len() == 1 && monitor_segments[0].report.as_ref().is_some_and(|r| r.record_error.is_none());
+        // Whole: one segment, written without error, holding every sample of the plant's own
+        // topics (the plant publishes `sensors` and `truth` every tick; a monitor that fell more
+        // than its buffers behind lost some, which its report counts).
+        let records_whole = monitor_segments.len() == 1
+            && monitor_segments[0]
+                .report
+                .as_ref()
+                .is_some_and(|r| r.record_error.is_none() && r.dropped.sensors == 0 && r.dropped.truth == 0);
         let outcome = match &plant {
             _ if self.interrupted => Outcome::Interrupted,
             None => Outcome::LostProcess,

@@ -173,6 +173,10 @@ pub fn render(report: &FlightReport) -> String {
     if let Some(d) = monitor.map(|m| m.dropped) {
         out +=
             &format!("monitor samples dropped: sensors {}, truth {}, estimate {}, command {}\n", d.sensors, d.truth, d.estimate, d.command);
+        if d.sensors > 0 || d.truth > 0 {
+            out +=
+                "  the monitor fell more than its buffers behind and lost samples the plant published: the records have holes (exit 5)\n";
+        }
     }
     for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
         out += "\n";
