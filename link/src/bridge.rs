@@ -175,17 +175,19 @@ impl Bridge {
     /// `<label>-in`) and start carrying. Returns once every port exists, or the first error.
     ///
     /// `clock`: this host's clock against the other's, on the side whose roles' stamps must go
-    /// out on the other's clock (the joining host's); None on the flight's host.
+    /// out on the other's clock (the joining host's); None on the flight's host. `flight` is the
+    /// flight's run id, which names the link's keys (the joining host's namespace is its own).
     pub fn start(
         link: &Link,
         namespace: &Namespace,
+        flight: &str,
         routes: Routes,
         delivery: Delivery,
         label: &str,
         clock: Option<ClockOffset>,
     ) -> Result<Bridge, LinkError> {
         let stop = Arc::new(AtomicBool::new(false));
-        let run_id = namespace.run_id().to_string();
+        let run_id = flight.to_string();
         let (opened_tx, opened) = std::sync::mpsc::sync_channel::<Result<(), LinkError>>(2);
 
         let out = {

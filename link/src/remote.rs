@@ -4,8 +4,10 @@
 //! prints the remote role's lines (`ready`, `status`, `report`) as its own, and ends as the
 //! remote role ends. So the supervisor needs nothing new: the remote role is ready when it is,
 //! reports what it reports, and dies — killed, or out of reach — as a process of the supervisor
-//! dies. On the other host [`join`] takes the offer, opens the run's namespace there (a host of
-//! its own has a shared memory of its own), runs the role program against it, and relays.
+//! dies. On the other host [`join`] takes the offer, opens a namespace of its own there
+//! ([`join_run_id`]: `<run>-j<generation>`, so that two hosts that share a file system, as two
+//! network namespaces of one machine do, never share one), runs the role program against it,
+//! and relays.
 //!
 //! Keys (all under the run's id, but for the offer, which the joining side cannot know yet):
 //! `kestrel/offer/<role>` (a queryable: the [`Offer`]), `kestrel/<run>/serving/<role>/<gen>` and
@@ -211,7 +213,8 @@ pub fn serve(plan: &ServePlan, routes: Routes) -> Result<(Ending, BridgeCounts),
     }
     // One joiner per offer.
     drop(queryable);
-    let bridge = Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role), None)?;
+    let bridge =
+        Bridge::start(&link, &namespace, &args.run_id, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role), None)?;
 
     let ending = loop {
         match lines.recv_timeout(Duration::from_millis(50)) {
@@ -316,23 +319,28 @@ pub fn join(
         RoleArgs::parse(offer.args.clone()).map_err(|e| LinkError::Peer(format!("the flight's offer of the {}: {e}", plan.role)))?;
     on_offer(&offer);
 
-    // The run's namespace on this host, under its own lock, so that `kestrel clean` here leaves
-    // it alone while it lives and removes it if this process dies.
+    // The role's namespace on this host is the join's own (`<run>-j<generation>`), not the
+    // flight's: two hosts that share a file system (two network namespaces of one machine, as
+    // in the README's example) would otherwise share the flight's base directory, lock and
+    // iceoryx2 root, and the flight break. The link's keys keep the flight's run id.
+    let flight = args.run_id.clone();
+    let local = join_run_id(&flight, args.generation);
+    // The namespace under its own lock, so that `kestrel clean` here leaves it alone while it
+    // lives and removes it if this process dies.
     // A `kestrel join` of the same run that is still ending here (the one before a partition,
     // still waiting out the lease) holds the run: wait for it, within the join timeout.
     // A lock nobody holds, seen twice 50 ms apart (not a join that just ended), is a dead one's.
     let mut unheld = 0;
     let lock = loop {
-        match Namespace::take_run(&args.run_id) {
+        match Namespace::take_run(&local) {
             Ok(lock) => break lock,
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&args.run_id) && unheld < 2 => {
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&local) && unheld < 2 => {
                 unheld += 1;
                 std::thread::sleep(Duration::from_millis(50));
             }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&args.run_id) => {
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&local) => {
                 return Err(LinkError::Peer(format!(
-                    "run {} left its lock on this host when a process of it died: `kestrel clean` removes what it left",
-                    args.run_id
+                    "run {local} (this host's part of run {flight}) left its lock here when a process of it died: `kestrel clean` removes what it left"
                 )))
             }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && Instant::now() < deadline && !interrupted.load(Ordering::SeqCst) => {
@@ -340,16 +348,17 @@ pub fn join(
             }
             Err(source) if source.kind() == std::io::ErrorKind::AlreadyExists => {
                 return Err(LinkError::Peer(format!(
-                    "another process of run {} still runs on this host (an earlier `kestrel join` of it?) and did not end within --join-timeout {} s",
-                    args.run_id,
+                    "another process of run {local} (this host's part of run {flight}) still runs here (an earlier `kestrel join` of it?) and did not end within --join-timeout {} s",
                     plan.join_timeout.as_secs()
                 )))
             }
-            Err(source) => return Err(LinkError::Io { context: format!("take the run {} on this host", args.run_id), source }),
+            Err(source) => return Err(LinkError::Io { context: format!("take the run {local} on this host"), source }),
         }
     };
-    let namespace = Namespace::new(&args.run_id)?;
-    let workdir: PathBuf = runtime::runs::base().join(format!("join-{}-{}", args.run_id, args.generation));
+    let namespace = Namespace::new(&local)?;
+    // Inside the namespace's root, so that `kestrel clean` removes it with the rest of a join
+    // that died.
+    let workdir: PathBuf = Namespace::root(&local).join("join");
     std::fs::create_dir_all(&workdir).map_err(|source| LinkError::Io { context: format!("make {}", workdir.display()), source })?;
     let setup = workdir.join(format!("{}-{}.toml", plan.role, args.generation));
     std::fs::write(&setup, &offer.setup).map_err(|source| LinkError::Io { context: format!("write {}", setup.display()), source })?;
@@ -360,12 +369,12 @@ pub fn join(
     let generation = args.generation;
     let _joined = session
         .liveliness()
-        .declare_token(token_key(&args.run_id, "joined", plan.role, generation))
+        .declare_token(token_key(&flight, "joined", plan.role, generation))
         .wait()
         .map_err(zenoh_error("declare the joined token"))?;
-    let (serving, _watch) = watch(&link, &token_key(&args.run_id, "serving", plan.role, generation))?;
+    let (serving, _watch) = watch(&link, &token_key(&flight, "serving", plan.role, generation))?;
     let publisher = |what: &str| {
-        let key = role_key(&args.run_id, generation, what);
+        let key = role_key(&flight, generation, what);
         session
             .declare_publisher(key.clone())
             .congestion_control(zenoh::qos::CongestionControl::Block)
@@ -378,9 +387,17 @@ pub fn join(
     // The stamps the role writes go out on the flight's host's clock, so that the deadline
     // ledger's hops into and out of it are the link's; its ready line says by how much, give or
     // take what.
-    let clock = measure_clock(session, &clock_key(&args.run_id))?;
-    let bridge =
-        Bridge::start(&link, &namespace, routes, Delivery::of(args.mode), &format!("link-{}-{generation}", plan.role), Some(clock))?;
+    let clock = measure_clock(session, &clock_key(&flight))?;
+    let bridge = Bridge::start(
+        &link,
+        &namespace,
+        &flight,
+        routes,
+        Delivery::of(args.mode),
+        &format!("link-{}-{generation}", plan.role),
+        Some(clock),
+    )?;
+    args.run_id = local;
 
     let mut command = std::process::Command::new(&plan.program[0]);
     command.args(&plan.program[1..]).args(args.to_args());
@@ -444,6 +461,12 @@ pub fn join(
     drop(lock);
     let _ = std::fs::remove_dir_all(&workdir);
     Ok((ending, counts))
+}
+
+/// The run id of a joining host's part of run `flight`, generation `generation`: a namespace of
+/// its own there (`runtime::runs` leaves room for it in every socket path).
+pub fn join_run_id(flight: &str, generation: u64) -> String {
+    format!("{flight}-j{generation}")
 }
 
 /// Whether `mode` delivers with back-pressure across the link too.

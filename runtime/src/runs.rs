@@ -30,8 +30,9 @@ fn socket_path_len(root: &Path, run_id: &str) -> usize {
     root.as_os_str().len() + 1 + "kestrel_".len() + run_id.len() + 1 + 33 + ".event".len()
 }
 
-/// The run id a base must leave room for: `kestrel fly`'s are 19 bytes.
-const RUN_ID_ROOM: &str = "1797439632-0123456789";
+/// The run id a base must leave room for: `kestrel fly`'s are 19 bytes, a joining host's part
+/// of a run (`<run>-j<generation>`) a few more.
+const RUN_ID_ROOM: &str = "1797439632-0123456789-j99";
 
 /// The effective user id: whose files a process creates.
 pub fn euid() -> u32 {

@@ -39,6 +39,20 @@ pub fn run(args: CleanArgs) -> anyhow::Result<()> {
             RunFate::Alive => println!("kept run {}: it is flying", report.run_id),
         }
     }
+    // What a `kestrel join` of an earlier version left when it failed: `join-<run>-<generation>`
+    // beside the roots (a join's files now live in its namespace's root, reclaimed above).
+    for entry in std::fs::read_dir(&base).into_iter().flatten().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(run) = name.strip_prefix("join-").and_then(|rest| rest.rsplit_once('-')).map(|(run, _)| run.to_string()) else { continue };
+        if !entry.file_type().is_ok_and(|t| t.is_dir()) || runtime::runs::is_running(&run) {
+            continue;
+        }
+        if !args.dry_run {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+        reclaimed += 1;
+        println!("{verb} {} (left by a `kestrel join` of run {run} that ended)", entry.path().display());
+    }
     if reclaimed == 0 {
         println!("nothing to remove: no dead run in {}", base.display());
     }

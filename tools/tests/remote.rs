@@ -530,3 +530,51 @@ fn a_remote_observer_flies_lockstep_bit_exact_with_kestrel_sim() {
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A private directory of this test's with a path of more than 100 bytes.
+fn long_private_dir(name: &str) -> std::path::PathBuf {
+    let dir = temp_dir(&format!("{name}-{}", "x".repeat(100)));
+    std::fs::create_dir_all(&dir).expect("a long directory");
+    std::fs::set_permissions(&dir, std::os::unix::fs::PermissionsExt::from_mode(0o700)).expect("chmod 700");
+    assert!(dir.as_os_str().len() > 100, "{}", dir.display());
+    dir
+}
+
+/// The README's two-host example as a user tries it on one machine: two network namespaces
+/// that share one file system, `HOME` and `/dev/shm` included, and `TMPDIR` and
+/// `XDG_RUNTIME_DIR` of more than 100 bytes on both hosts. Such paths are too long for
+/// iceoryx2's socket paths, so both hosts use the same base directory under `HOME`: the joining
+/// host's part of the run is a namespace of its own there (`<run>-j<generation>`), not the
+/// flight's, and the flight flies bit-exact with `kestrel sim`.
+#[test]
+fn two_hosts_sharing_a_file_system_with_long_paths_fly_as_two() {
+    let hosts = Hosts::new("this test").expect("two hosts (CI runs the tests as root)");
+    let dir = temp_dir("remote-long-paths");
+    let (a_dir, b_dir) = (long_private_dir("remote-long-a"), long_private_dir("remote-long-b"));
+    let home = std::env::var_os("HOME").expect("HOME");
+    let mut join = std::process::Command::new("ip");
+    join.args(["netns", "exec", &hosts.b, KESTREL, "join", "--connect", &Hosts::a_endpoint(PORT), "--role", "controller"])
+        .env("HOME", &home)
+        .env("TMPDIR", &b_dir)
+        .env("XDG_RUNTIME_DIR", &b_dir);
+    std::os::unix::process::CommandExt::process_group(&mut join, 0);
+    let joined = hosts.spawn(&mut join, Stdio::piped(), Stdio::piped()).expect("kestrel join starts");
+    let (seed, duration) = (5, 2.0);
+    let mut fly = hosts.on_a(KESTREL);
+    fly.env("HOME", &home).env("TMPDIR", &a_dir).env("XDG_RUNTIME_DIR", &a_dir);
+    let endpoint = Hosts::a_endpoint(PORT);
+    let mut args: Vec<String> = flags("lockstep", seed, duration);
+    args.extend(["--listen", &endpoint, "--remote", "controller", "--join-timeout", "60"].map(String::from));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let flight = start_command(fly, &args, &dir, Stdio::inherit());
+    hosts.track(flight.child.id());
+    let (status, report) = flight.finish();
+    let (join_status, join_out, join_err) = finish_join(joined);
+    assert!(status.success() && join_status.success(), "{:?}; join said {join_out} {join_err}", report.outcome);
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let expected = run_inprocess(&common::s1_config(20.0, duration, seed), LawKind::Dsmndobc, |_| {}).expect("runs").truth_digest.hex();
+    assert_eq!(plant.truth_digest, expected, "lockstep across hosts = kestrel sim, bit for bit");
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&a_dir);
+    let _ = std::fs::remove_dir_all(&b_dir);
+}
