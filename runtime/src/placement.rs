@@ -791,6 +791,23 @@ fn unknown() -> String {
 const UNKNOWN: &str = "unknown";
 
 impl Environment {
+    /// Every value "unknown": a platform nobody recorded (a run rebuilt from its flight log).
+    pub fn unknown() -> Environment {
+        let unknown = || "unknown".to_string();
+        Environment {
+            kernel: unknown(),
+            preemption: unknown(),
+            cpu_model: unknown(),
+            governor: unknown(),
+            cpuidle_driver: unknown(),
+            isolated_cores: unknown(),
+            sched_rt_runtime_us: unknown(),
+            cores: 0,
+            hz: unknown(),
+            timer_slack_ns: unknown(),
+        }
+    }
+
     /// Read every value now.
     pub fn capture() -> Environment {
         let (release, version) = uname();

@@ -103,6 +103,9 @@ pub struct Run {
     pub rebuilt: Rebuilt,
     /// The flight log's path.
     pub log: PathBuf,
+    /// The run has no `report.json` (its supervisor was killed, or the disk filled before it
+    /// wrote it): `report` is what the flight log alone says, and nothing is compared.
+    pub from_log_alone: bool,
 }
 
 /// Read a small text file of a run directory, refusing anything but a regular file (a FIFO
@@ -118,19 +121,28 @@ fn read_text(path: &Path) -> anyhow::Result<String> {
 impl Run {
     pub fn load(dir: &Path) -> anyhow::Result<Self> {
         let report_path = dir.join("report.json");
-        if !report_path.is_file() {
-            bail!("cannot read {}: is {} a run directory of `kestrel fly`?", report_path.display(), dir.display());
-        }
-        let report = FlightReport::read(&report_path)?;
-        let config = read_text(&dir.join("config.toml"))?;
         let log = dir.join("flight.mcap");
+        if !report_path.is_file() && !log.is_file() {
+            bail!("cannot read {} nor {}: is {} a run directory of `kestrel fly`?", report_path.display(), log.display(), dir.display());
+        }
         let flight = flight_log::read(&log)?;
+        let from_log_alone = !report_path.is_file();
+        let (report, config) = if from_log_alone {
+            // The log carries what reproduces the flight: its run id, mode, seed, configuration
+            // and every controller generation's program.
+            let info = flight_log::FlightInfo::of(&flight).map_err(|e| anyhow::anyhow!("{}: {e}", log.display()))?.ok_or_else(|| {
+                anyhow::anyhow!("{} has no report.json, and {} no flight record to rebuild one from", dir.display(), log.display())
+            })?;
+            (FlightReport::of_log(&info, &flight)?, info.config)
+        } else {
+            (FlightReport::read(&report_path)?, read_text(&dir.join("config.toml"))?)
+        };
         if let Some(Partial { last_tick: None, offset, why }) = &flight.partial {
             bail!("the flight log {} holds no complete tick, nothing to rebuild ({why}; read up to byte offset {offset})", log.display());
         }
         let rebuilt = rebuild(&flight);
         let name = report.run_id.clone();
-        Ok(Self { name, report, config, flight, rebuilt, log })
+        Ok(Self { name, report, config, flight, rebuilt, log, from_log_alone })
     }
 
     /// `partial: ends at tick N (why ...)` for a partial flight log.
@@ -431,6 +443,15 @@ fn events_table(run: &Run) -> Table {
 }
 
 fn agreement(run: &Run) -> String {
+    if run.from_log_alone {
+        let held = match &run.flight.partial {
+            Some(p) => format!("the {} ticks the partial flight.mcap holds ({})", run.rebuilt.ticks, p.why),
+            None => format!("the {} ticks of flight.mcap", run.rebuilt.ticks),
+        };
+        return format!(
+            "no report.json (its supervisor did not write it: killed, or the disk was full): every figure is rebuilt from {held} alone; nothing is compared"
+        );
+    }
     if let Some(partial) = &run.flight.partial {
         return partial_agreement(run, partial);
     }

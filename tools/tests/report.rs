@@ -587,3 +587,35 @@ fn a_sigkilled_monitors_log_reads_as_partial_up_to_its_last_complete_chunk() {
     assert!(out.join("report.html").exists(), "report.html written");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A run without `report.json` — its supervisor killed mid-flight — is rebuilt from its flight
+/// log alone: its configuration, seed and ticks are in the log, so `kestrel report` writes the
+/// figures and the page, says that nothing was compared, and exits 0.
+#[test]
+fn a_run_without_report_json_is_rebuilt_from_its_flight_log_alone() {
+    let dir = common::temp_dir("report-log-alone");
+    let output = common::kestrel(&[
+        "fly",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "30",
+        "--fault",
+        "2s:kill:supervisor",
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(!output.status.success(), "the supervisor was killed");
+    let run = std::fs::read_dir(&dir).expect("the run directory").flatten().find(|e| e.path().is_dir()).expect("a run").path();
+    assert!(!run.join("report.json").exists() && run.join("flight.mcap").exists(), "{}", run.display());
+    // What the killed run left in shared memory goes with `kestrel clean`.
+    let _ = common::kestrel(&["clean"]);
+    let output = common::kestrel(&["report", run.to_str().unwrap()]);
+    let said = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{said}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(said.contains("no report.json") && said.contains("rebuilt from") && said.contains("nothing is compared"), "{said}");
+    assert!(run.join("report.html").is_file() && run.join("rebuilt.json").is_file(), "the page and the figures are written");
+    let rebuilt: Value = serde_json::from_str(&std::fs::read_to_string(run.join("rebuilt.json")).unwrap()).unwrap();
+    assert!(rebuilt["ticks"].as_u64().is_some_and(|t| t > 0), "{rebuilt}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -277,6 +277,61 @@ impl FlightEvent {
 }
 
 impl FlightReport {
+    /// What a run's flight log alone says of its flight, for a run without `report.json`: its
+    /// run id, mode, scenario, seed, length and controllers, and nothing the supervisor and the
+    /// roles would have reported (no role report, no deaths known, the platform unknown). Its
+    /// outcome is "records incomplete": the report is missing.
+    pub fn of_log(info: &graph::flight_log::FlightInfo, log: &graph::flight_log::FlightRecord) -> anyhow::Result<Self> {
+        let config = graph::Config::from_toml(&info.config, "the configuration in the flight log")?;
+        let scenario = config.scenario();
+        let mode = match info.mode.as_str() {
+            "lockstep" => Mode::Lockstep,
+            _ => Mode::Realtime,
+        };
+        let controllers: Vec<ControllerRecord> = graph::flight_log::ControllerInfo::all(log)
+            .map_err(|e| anyhow::anyhow!(e))?
+            .into_iter()
+            .map(|c| ControllerRecord {
+                generation: c.generation,
+                started_as: if c.generation == runtime::pipeline::FIRST_GENERATION { Duty::Active } else { Duty::Shadow },
+                program: c.program,
+                remote_host: None,
+                pid: 0,
+                exit: None,
+                killed_after_the_plant_ended: false,
+                garbage_lines: 0,
+                report: None,
+            })
+            .collect();
+        Ok(FlightReport {
+            run_id: info.run_id.clone(),
+            scenario: config.scenario.name.clone(),
+            controller: controllers.first().map_or_else(|| "unknown".to_string(), |c| c.program.clone()),
+            wind: scenario.wind_speed,
+            seed: info.seed,
+            duration: scenario.duration,
+            dt: Some(config.plant.dt),
+            mode,
+            supervisor_pid: 0,
+            interrupted: false,
+            deaths: Vec::new(),
+            unhandled_deaths: 0,
+            plant: None,
+            observer: None,
+            controller_process: None,
+            controllers,
+            active_generation: runtime::pipeline::FIRST_GENERATION,
+            events: Vec::new(),
+            monitor: None,
+            placement: BTreeMap::new(),
+            namespace_leftovers: Vec::new(),
+            environment: Environment::unknown(),
+            faults: Vec::new(),
+            monitor_segments: Vec::new(),
+            outcome: Outcome::RecordsIncomplete,
+        })
+    }
+
     /// Read a run directory's `report.json`.
     pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
         use anyhow::Context;
