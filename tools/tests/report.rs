@@ -588,9 +588,10 @@ fn a_sigkilled_monitors_log_reads_as_partial_up_to_its_last_complete_chunk() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A run without `report.json` — its supervisor killed mid-flight — is rebuilt from its flight
-/// log alone: its configuration, seed and ticks are in the log, so `kestrel report` writes the
-/// figures and the page, says that nothing was compared, and exits 0.
+/// A run without `report.json` — its supervisor killed mid-flight, at tick 10,000 (the monitor,
+/// at most its buffers behind, has closed several one-second chunks by then) — is rebuilt from
+/// its flight log alone: its configuration, seed and ticks are in the log, so `kestrel report`
+/// writes the figures and the page, says that nothing was compared, and exits 0.
 #[test]
 fn a_run_without_report_json_is_rebuilt_from_its_flight_log_alone() {
     let dir = common::temp_dir("report-log-alone");
@@ -599,9 +600,9 @@ fn a_run_without_report_json_is_rebuilt_from_its_flight_log_alone() {
         "--mode",
         "lockstep",
         "--duration",
-        "30",
+        "60",
         "--fault",
-        "2s:kill:supervisor",
+        "10s:kill:supervisor",
         "--run-dir",
         dir.to_str().unwrap(),
     ]);
