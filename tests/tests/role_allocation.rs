@@ -21,7 +21,7 @@ use graph::roles::{run_controller, run_observer, PlantArgs, PlantRole};
 use graph::Config;
 use runtime::channel::{Delivery, Namespace, WaitStrategy};
 use runtime::fault::{Fault, FaultAction};
-use runtime::pipeline::{Mode, TickReader};
+use runtime::pipeline::{BoardReader, Mode, ProgressOf, TickReader};
 use runtime::placement::{Priority, RolePlacement};
 use runtime::protocol::{AckKind, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
 use runtime::role::{in_hot_path, RoleArgs};
@@ -131,6 +131,11 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
     // The supervisor's part: the tick board the plant writes.
     let node = Namespace::new(&run_id).expect("namespace").node("test-supervisor").expect("node");
     let board = TickReader::create(&node).expect("tick board");
+    // And the progress boards the observer and the controllers write after every publish.
+    let progress: Vec<BoardReader> = [ProgressOf::Observer, ProgressOf::Controller(1), ProgressOf::Controller(2)]
+        .into_iter()
+        .map(|of| BoardReader::create_progress(&node, of).expect("progress board"))
+        .collect();
     let before = snapshot();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let plant_done = std::sync::atomic::AtomicBool::new(false);
@@ -175,7 +180,12 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
     });
     assert_eq!((pauses, resumed), (ticks.div_ceil(400), ticks.div_ceil(400)), "a pause before tick 0 and every 400 ticks, each resumed");
     assert_eq!(board.tick() + 1, ticks, "the tick board followed the plant");
-    drop((board, node));
+    assert_eq!(board.published(), ticks, "and its sensors");
+    for reader in &progress {
+        assert!(reader.written() || reader.answered() > 0, "{reader:?}");
+        assert!(reader.answered() >= ticks - 1, "every role's progress followed the plant: {reader:?}");
+    }
+    drop((board, progress, node));
     Namespace::cleanup(&run_id);
     let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(ticks, (seconds * 1000.0) as u64, "the whole flight ran");
