@@ -49,8 +49,6 @@ pub struct ChildProcess {
     stopped: bool,
     /// When it was first sent SIGKILL.
     killed_at: Option<Instant>,
-    /// Given up on: killed, and not ended within [`KILLED_EXIT_WAIT`] (frozen).
-    abandoned: bool,
 }
 
 /// How long a process sent SIGKILL has to end before nobody waits for it any more. A process
@@ -116,7 +114,6 @@ impl ChildProcess {
             exit: None,
             stopped: false,
             killed_at: None,
-            abandoned: false,
         })
     }
 
@@ -200,15 +197,9 @@ impl ChildProcess {
         use std::os::unix::process::ExitStatusExt;
         if self.exit.is_none() {
             self.exit = Some(ExitStatus::from_raw(libc::SIGKILL));
-            self.abandoned = true;
             self.stdout = None;
             self.pidfd = None;
         }
-    }
-
-    /// Whether it was given up on ([`ChildProcess::abandon`]).
-    pub fn abandoned(&self) -> bool {
-        self.abandoned
     }
 
     /// SIGKILL whatever is left of its process group: after it ended, what it started and left
