@@ -8,23 +8,140 @@
 //! Every figure's legend is a strip above its panels, never over the data, and the text is drawn
 //! with the font bundled in `tools/fonts` (the system font's rasteriser dropped glyphs that reach
 //! left of their origin, such as "j").
+//!
+//! Overlaid runs are drawn nested, each wider than the one drawn after it, and the reference dashed
+//! over them (`run_strokes`, `REFERENCE`): runs that coincide to the pixel still show every one.
+//! The colours and the axis titles are public ([`run_colour`], [`REFERENCE_COLOUR`],
+//! [`Figure::axis_titles`]) for the test that reads the figures back.
 
 use std::path::Path;
 use std::sync::Once;
 
 use anyhow::Context;
 use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::record::PlotPoint;
 
+/// The type of the figures' colours, for reading them ([`run_colour`], [`REFERENCE_COLOUR`]).
+pub use plotters::style::RGBColor;
+
+/// The time axis's title, under every panel.
+const TIME_AXIS: &str = "t (s)";
 const CHANNELS: [&str; 4] = ["z (m)", "phi (rad)", "theta (rad)", "psi (rad)"];
 const ERRORS: [&str; 4] = ["e_z (m)", "e_phi (rad)", "e_theta (rad)", "e_psi (rad)"];
 const DISTURBANCES: [&str; 4] = ["d_z (m/s^2)", "d_phi (rad/s^2)", "d_theta (rad/s^2)", "d_psi (rad/s^2)"];
-const ESTIMATE_ERRORS: [&str; 4] = ["d_hat_z - d_z (m/s^2)", "d_hat_phi - d_phi", "d_hat_theta - d_theta", "d_hat_psi - d_psi"];
-/// The colours of overlaid runs, in order (black is the reference's).
+const ESTIMATE_ERRORS: [&str; 4] =
+    ["d_hat_z - d_z (m/s^2)", "d_hat_phi - d_phi (rad/s^2)", "d_hat_theta - d_theta (rad/s^2)", "d_hat_psi - d_psi (rad/s^2)"];
+/// The 3-D path's axis titles, drawn at the ends of its x, y and z axes.
+const PATH_AXES: [&str; 3] = ["x (m)", "y (m)", "z, up (m)"];
+
+/// The colours of overlaid runs, in order ([`run_colour`]).
 const RUN_COLOURS: [RGBColor; 6] =
     [RGBColor(214, 39, 40), RGBColor(31, 119, 180), RGBColor(44, 160, 44), RGBColor(255, 127, 14), RGBColor(148, 103, 189), CYAN];
+
+/// The colour of what a figure's runs are drawn against: the reference they track, the injected
+/// disturbance their estimates follow. A near-black slate rather than the black of the axes and
+/// the text, so that the reference's pixels can be told from the lettering's (the figure test
+/// counts them).
+pub const REFERENCE_COLOUR: RGBColor = RGBColor(40, 40, 56);
+
+/// How a line is drawn: its colour, its width in pixels, solid or dashed.
+#[derive(Clone, Copy, Debug)]
+pub struct Stroke {
+    pub colour: RGBColor,
+    pub width: u32,
+    pub dashed: bool,
+}
+
+impl Stroke {
+    /// A solid line of `colour`, `width` pixels wide.
+    pub const fn solid(colour: RGBColor, width: u32) -> Self {
+        Self { colour, width, dashed: false }
+    }
+
+    fn style(self) -> ShapeStyle {
+        self.colour.stroke_width(self.width)
+    }
+}
+
+/// A dashed line's pattern: the pixels of each dash, then the pixels of the gap after it (a
+/// legend's swatch of 28 pixels: three dashes).
+const DASH: (i32, i32) = (6, 5);
+
+/// The reference's stroke: dashed and drawn over the runs, so that it never hides under a trace
+/// and a run that follows it closely still shows between its dashes.
+const REFERENCE: Stroke = Stroke { colour: REFERENCE_COLOUR, width: 2, dashed: true };
+
+/// The injected disturbance's stroke: the reference's colour, solid and one pixel wide, drawn
+/// over the estimates: dashes would break its noise into specks, and one pixel crossing the
+/// estimates' lines hides none of them.
+const INJECTED: Stroke = Stroke::solid(REFERENCE_COLOUR, 1);
+
+/// The width of the last run's line, and how much wider each run's line is than the next one's
+/// ([`run_strokes`]).
+const RUN_WIDTH: u32 = 2;
+const RUN_WIDTH_STEP: u32 = 3;
+
+/// The colour of a figure's `index`-th run (from 0; the colours repeat after six runs).
+pub fn run_colour(index: usize) -> RGBColor {
+    RUN_COLOURS[index % RUN_COLOURS.len()]
+}
+
+/// The strokes of a figure's `count` runs, in the order they are drawn. Runs can coincide to the
+/// pixel (the controllers' d_hat of one wind, and their observer errors, differ by less than a
+/// pixel), and a line drawn over another as wide hides it: the last controller drawn was all a
+/// reader saw. So each run is drawn [`RUN_WIDTH_STEP`] pixels wider than the run drawn after it:
+/// where runs coincide each still shows as an edge either side of the later, narrower ones, and
+/// where they part each is a line of its own. The legend's swatches have the same widths.
+fn run_strokes(count: usize) -> Vec<Stroke> {
+    (0..count).map(|i| Stroke::solid(run_colour(i), RUN_WIDTH + RUN_WIDTH_STEP * (count - 1 - i) as u32)).collect()
+}
+
+/// A figure of the set `kestrel sim --plot` writes (one run alone: all but the observer error).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Figure {
+    /// z, phi, theta and psi against the reference.
+    Tracking,
+    /// The tracking error actual - reference.
+    TrackingError,
+    /// The disturbance and the estimates d_hat.
+    Disturbance,
+    /// The observer's error d_hat - d.
+    EstimateError,
+    /// The 3-D path and its reference.
+    Path3d,
+}
+
+impl Figure {
+    /// Every figure of the set.
+    pub const ALL: [Figure; 5] = [Figure::Tracking, Figure::TrackingError, Figure::Disturbance, Figure::EstimateError, Figure::Path3d];
+
+    /// The figure's file name.
+    pub fn file(self) -> &'static str {
+        match self {
+            Figure::Tracking => "tracking.png",
+            Figure::TrackingError => "tracking-error.png",
+            Figure::Disturbance => "disturbance.png",
+            Figure::EstimateError => "estimate-error.png",
+            Figure::Path3d => "path3d.png",
+        }
+    }
+
+    /// The titles of the figure's axes as it draws them, each with its unit: the time axis and
+    /// then the value axis of each panel (z, phi, theta, psi), or the 3-D path's x, y and z.
+    pub fn axis_titles(self) -> Vec<&'static str> {
+        let panels = |labels: [&'static str; 4]| std::iter::once(TIME_AXIS).chain(labels).collect();
+        match self {
+            Figure::Tracking => panels(CHANNELS),
+            Figure::TrackingError => panels(ERRORS),
+            Figure::Disturbance => panels(DISTURBANCES),
+            Figure::EstimateError => panels(ESTIMATE_ERRORS),
+            Figure::Path3d => PATH_AXES.to_vec(),
+        }
+    }
+}
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
@@ -63,9 +180,47 @@ fn whole(v: &f64) -> String {
     format!("{v:.0}")
 }
 
+/// A line through `points` on `chart` (2-D or 3-D), drawn with `stroke`. A line wider than two
+/// pixels is drawn segment by segment with round joins: plotters joins the segments of a wide
+/// path with mitres, which at each reversal of a noisy signal (an observer's error, a wind's
+/// gusts) shoot a spike across the panel.
+fn draw_line<'a, Coordinates>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, Coordinates>,
+    points: impl Iterator<Item = Coordinates::From>,
+    stroke: Stroke,
+) -> anyhow::Result<()>
+where
+    Coordinates: CoordTranslate,
+    Coordinates::From: Clone + 'static,
+{
+    // One point per pixel the line passes: a panel's thousands of points per column would only
+    // draw the same pixels again (the backend draws at whole pixels).
+    let mut kept: Vec<Coordinates::From> = Vec::new();
+    let mut last_pixel = None;
+    for point in points {
+        let pixel = chart.plotting_area().map_coordinate(&point);
+        if last_pixel != Some(pixel) {
+            kept.push(point);
+            last_pixel = Some(pixel);
+        }
+    }
+    if stroke.dashed {
+        chart.draw_series(DashedLineSeries::new(kept, DASH.0, DASH.1, stroke.style()))?;
+    } else if stroke.width == 1 {
+        chart.draw_series(LineSeries::new(kept, stroke.style()))?;
+    } else {
+        chart.draw_series(kept.windows(2).map(|segment| PathElement::new(segment.to_vec(), stroke.style())))?;
+        if stroke.width > 2 {
+            chart.draw_series(kept.iter().map(|joint| Circle::new(joint.clone(), stroke.width / 2, stroke.colour.filled())))?;
+        }
+    }
+    Ok(())
+}
+
 /// The figure's title and a legend strip above its panels (wrapped into rows as the names
-/// need); returns the area left for the panels.
-fn titled_with_legend<'a>(root: &Area<'a>, title: &str, entries: &[(String, RGBColor)]) -> anyhow::Result<Area<'a>> {
+/// need), each swatch drawn with its line's stroke (at least 3 pixels wide, to be seen); returns
+/// the area left for the panels.
+fn titled_with_legend<'a>(root: &Area<'a>, title: &str, entries: &[(String, Stroke)]) -> anyhow::Result<Area<'a>> {
     let root = root.titled(title, ("sans-serif", 24))?;
     if entries.is_empty() {
         return Ok(root);
@@ -75,27 +230,32 @@ fn titled_with_legend<'a>(root: &Area<'a>, title: &str, entries: &[(String, RGBC
     let (swatch, gap, row_height) = (28, 26, 24);
     let mut placed = Vec::new();
     let (mut x, mut row) = (20, 0);
-    for (name, colour) in entries {
+    for (name, stroke) in entries {
         let text = root.estimate_text_size(name, &font)?.0 as i32;
         if x + swatch + 6 + text > width - 20 && x > 20 {
             (x, row) = (20, row + 1);
         }
-        placed.push((x, row, name, *colour));
+        placed.push((x, row, name, *stroke));
         x += swatch + 6 + text + gap;
     }
     let (strip, rest) = root.split_vertically(((row + 1) * row_height + 8) as u32);
-    for (x, row, name, colour) in placed {
+    for (x, row, name, stroke) in placed {
         let y = row * row_height + row_height / 2;
-        strip.draw(&PathElement::new([(x, y), (x + swatch, y)], colour.stroke_width(3)))?;
+        let style = stroke.colour.stroke_width(stroke.width.max(3));
+        if stroke.dashed {
+            strip.draw(&DashedPathElement::new([(x, y), (x + swatch, y)], DASH.0, DASH.1, style))?;
+        } else {
+            strip.draw(&PathElement::new([(x, y), (x + swatch, y)], style))?;
+        }
         strip.draw(&Text::new(name.clone(), (x + swatch + 6, y - 9), font.clone()))?;
     }
     Ok(rest)
 }
 
-/// One line of a panel plot: its name, colour, points and the value it draws of panel `i`.
+/// One line of a panel plot: its name, stroke, points and the value it draws of panel `i`.
 pub struct Line<'a> {
     pub name: String,
-    pub color: RGBColor,
+    pub stroke: Stroke,
     pub points: &'a [PlotPoint],
     pub value: &'a dyn Fn(&PlotPoint, usize) -> f64,
 }
@@ -104,20 +264,34 @@ pub struct Line<'a> {
 /// in order, so the last one lies on top.
 pub fn panels(path: &Path, title: &str, labels: [&str; 4], lines: &[Line]) -> anyhow::Result<()> {
     let root = canvas(path, (1200, 1400))?;
-    let legend: Vec<(String, RGBColor)> = lines.iter().map(|l| (l.name.clone(), l.color)).collect();
+    let legend: Vec<(String, Stroke)> = lines.iter().map(|l| (l.name.clone(), l.stroke)).collect();
     let area = titled_with_legend(&root, title, &legend)?;
     let time = range(lines.iter().flat_map(|l| l.points.iter().map(|p| p.t)));
     for (i, panel) in area.split_evenly((4, 1)).iter().enumerate() {
         let y = range(lines.iter().flat_map(|l| l.points.iter().map(|p| (l.value)(p, i))));
         let mut chart =
             ChartBuilder::on(panel).margin(10).x_label_area_size(35).y_label_area_size(90).build_cartesian_2d(time.clone(), y)?;
-        chart.configure_mesh().x_desc("t (s)").y_desc(labels[i]).draw()?;
+        chart.configure_mesh().x_desc(TIME_AXIS).y_desc(labels[i]).draw()?;
         for line in lines {
             let points = line.points.iter().map(|p| (p.t, (line.value)(p, i))).filter(|(_, v)| v.is_finite());
-            chart.draw_series(LineSeries::new(points, line.color))?;
+            draw_line(&mut chart, points, line.stroke)?;
         }
     }
     finish(root, path)
+}
+
+/// The lines of `runs`, nested ([`run_strokes`]), each drawing `value`.
+fn run_lines<'a>(runs: &'a [(String, &'a [PlotPoint])], value: &'a dyn Fn(&PlotPoint, usize) -> f64) -> Vec<Line<'a>> {
+    runs.iter().zip(run_strokes(runs.len())).map(|((name, points), stroke)| Line { name: name.clone(), stroke, points, value }).collect()
+}
+
+/// The reference's legend entry: whose reference it is when several runs are drawn.
+fn reference_name(runs: &[(String, &[PlotPoint])]) -> String {
+    if runs.len() > 1 {
+        format!("reference ({})", runs[0].0)
+    } else {
+        "reference".into()
+    }
 }
 
 /// The tracking panels (z, phi, theta, psi) of one run: the actual values, and the reference
@@ -129,24 +303,14 @@ pub fn tracking(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Resul
 /// The tracking error actual - reference of z, phi, theta and psi, where a hover's millimetres
 /// are visible (on the tracking plot they sit under ticks of 2.0002).
 pub fn tracking_error(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
-    let lines: Vec<Line> = runs
-        .iter()
-        .zip(RUN_COLOURS.iter().cycle())
-        .map(|((name, points), colour)| Line { name: name.clone(), color: *colour, points, value: &|p, i| p.actual[i] - p.reference[i] })
-        .collect();
-    panels(path, title, ERRORS, &lines)
+    panels(path, title, ERRORS, &run_lines(runs, &|p, i| p.actual[i] - p.reference[i]))
 }
 
 /// Runs' tracking overlaid: each run's actual values, then the first run's reference on top.
 pub fn tracking_overlay(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
     let Some((_, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", path.display()) };
-    let mut lines: Vec<Line> = runs
-        .iter()
-        .zip(RUN_COLOURS.iter().cycle())
-        .map(|((name, points), colour)| Line { name: name.clone(), color: *colour, points, value: &|p, i| p.actual[i] })
-        .collect();
-    let reference = if runs.len() > 1 { format!("reference ({})", runs[0].0) } else { "reference".into() };
-    lines.push(Line { name: reference, color: BLACK, points: first, value: &|p, i| p.reference[i] });
+    let mut lines = run_lines(runs, &|p, i| p.actual[i]);
+    lines.push(Line { name: reference_name(runs), stroke: REFERENCE, points: first, value: &|p, i| p.reference[i] });
     panels(path, title, CHANNELS, &lines)
 }
 
@@ -160,42 +324,46 @@ pub fn tracking_compare(
     tracking_overlay(path, &format!("{title}: reference and both runs"), &[(name_a.to_string(), a), (name_b.to_string(), b)])
 }
 
-/// The disturbance and its estimate (Figure 4).
+/// The disturbance and its estimate (Figure 4): the estimate, and the injected disturbance over
+/// it ([`INJECTED`]).
 pub fn disturbance(path: &Path, title: &str, series: &[PlotPoint]) -> anyhow::Result<()> {
     panels(
         path,
         &format!("{title}: disturbance and its estimate"),
         DISTURBANCES,
         &[
-            Line { name: "d (injected)".into(), color: BLACK, points: series, value: &|p, i| p.disturbance[i] },
-            Line { name: "d_hat (observer)".into(), color: RUN_COLOURS[0], points: series, value: &|p, i| p.estimate[i] },
+            Line { name: "d_hat (observer)".into(), stroke: run_strokes(1)[0], points: series, value: &|p, i| p.estimate[i] },
+            Line { name: "d (injected)".into(), stroke: INJECTED, points: series, value: &|p, i| p.disturbance[i] },
         ],
     )
 }
 
+/// Several runs' estimates d_hat, nested, and over them the disturbance the first run's flight
+/// met ([`INJECTED`]; Figure 4 with the runs overlaid).
+pub fn disturbance_overlay(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
+    let Some((first_name, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", path.display()) };
+    let names: Vec<(String, &[PlotPoint])> = runs.iter().map(|(name, points)| (format!("d_hat ({name})"), *points)).collect();
+    let mut lines = run_lines(&names, &|p, i| p.estimate[i]);
+    lines.push(Line { name: format!("d ({first_name}'s flight)"), stroke: INJECTED, points: first, value: &|p, i| p.disturbance[i] });
+    panels(path, title, DISTURBANCES, &lines)
+}
+
 /// Several runs' observer error d_hat - d (each against the disturbance its own flight met).
 pub fn estimate_error(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
-    let lines: Vec<Line> = runs
-        .iter()
-        .zip(RUN_COLOURS.iter().cycle())
-        .map(|((name, points), colour)| Line {
-            name: name.clone(),
-            color: *colour,
-            points,
-            value: &|p, i| p.estimate[i] - p.disturbance[i],
-        })
-        .collect();
-    panels(path, title, ESTIMATE_ERRORS, &lines)
+    panels(path, title, ESTIMATE_ERRORS, &run_lines(runs, &|p, i| p.estimate[i] - p.disturbance[i]))
 }
 
 /// The 3-D path of each run and the first run's reference, in a cube: every axis spans the
 /// same length, so a hover's millimetre of z is drawn as the millimetre it is and not stretched
-/// into a wall beside centimetres of x and y. Axis titles at the axes' ends.
+/// into a wall beside centimetres of x and y. Axis titles at the axes' ends. The reference is
+/// circled at its start and its end: a hover's reference is a single point, which a dashed line
+/// alone does not draw.
 pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
     let Some((_, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", path.display()) };
     let root = canvas(path, (1000, 950))?;
-    let mut legend: Vec<(String, RGBColor)> = runs.iter().zip(RUN_COLOURS.iter().cycle()).map(|((n, _), c)| (n.clone(), *c)).collect();
-    legend.push((if runs.len() > 1 { format!("reference ({})", runs[0].0) } else { "reference".into() }, BLACK));
+    let strokes = run_strokes(runs.len());
+    let mut legend: Vec<(String, Stroke)> = runs.iter().zip(&strokes).map(|((name, _), stroke)| (name.clone(), *stroke)).collect();
+    legend.push((format!("{}, circled at its start and end", reference_name(runs)), REFERENCE));
     let area = titled_with_legend(&root, title, &legend)?;
     let points = || runs.iter().flat_map(|(_, s)| s.iter()).flat_map(|p| [p.position, p.position_reference]);
     let ranges: Vec<std::ops::Range<f64>> = (0..3).map(|axis| range(points().map(|p| p[axis]))).collect();
@@ -206,6 +374,7 @@ pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> any
     };
     let (x, y, z) = (cube(&ranges[0]), cube(&ranges[1]), cube(&ranges[2]));
     // plotters' 3-D y axis points up: it carries z.
+    let up = |p: [f64; 3]| (p[0], p[2], p[1]);
     let mut chart = ChartBuilder::on(&area).margin(30).build_cartesian_3d(x.clone(), z.clone(), y.clone())?;
     chart.with_projection(|mut p| {
         p.pitch = 0.5;
@@ -215,20 +384,16 @@ pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> any
     });
     chart.configure_axes().draw()?;
     let label = ("sans-serif", 18).into_font();
-    for (text, at) in [("x (m)", (x.end, z.start, y.start)), ("y (m)", (x.start, z.start, y.end)), ("z (m), up", (x.start, z.end, y.start))]
-    {
+    let [x_title, y_title, z_title] = PATH_AXES;
+    for (text, at) in [(x_title, (x.end, z.start, y.start)), (y_title, (x.start, z.start, y.end)), (z_title, (x.start, z.end, y.start))] {
         chart.draw_series(std::iter::once(Text::new(text, at, label.clone())))?;
     }
-    for ((_, series), colour) in runs.iter().zip(RUN_COLOURS.iter().cycle()) {
-        chart.draw_series(LineSeries::new(series.iter().map(|p| (p.position[0], p.position[2], p.position[1])), colour))?;
+    for ((_, series), stroke) in runs.iter().zip(strokes) {
+        draw_line(&mut chart, series.iter().map(|p| up(p.position)), stroke)?;
     }
-    // Dashed, so that a run that follows it closely still shows beneath it.
-    chart.draw_series(DashedLineSeries::new(
-        first.iter().map(|p| (p.position_reference[0], p.position_reference[2], p.position_reference[1])),
-        6,
-        4,
-        BLACK.stroke_width(1),
-    ))?;
+    draw_line(&mut chart, first.iter().map(|p| up(p.position_reference)), REFERENCE)?;
+    let ends = [first.first(), first.last()].into_iter().flatten().map(|p| up(p.position_reference));
+    chart.draw_series(ends.map(|at| Circle::new(at, 12, REFERENCE_COLOUR.stroke_width(REFERENCE.width))))?;
     finish(root, path)
 }
 
@@ -237,17 +402,17 @@ pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> any
 pub fn write_run_plots(dir: &Path, series: &[PlotPoint], title: &str) -> anyhow::Result<Vec<(String, String)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the plot folder {}", dir.display()))?;
     let run = [("actual".to_string(), series)];
-    tracking(&dir.join("tracking.png"), title, series)?;
-    tracking_error(&dir.join("tracking-error.png"), &format!("{title}: tracking error (actual - reference)"), &run)?;
-    path_3d(&dir.join("path3d.png"), &format!("{title}: 3-D path"), &run)?;
-    disturbance(&dir.join("disturbance.png"), title, series)?;
+    tracking(&dir.join(Figure::Tracking.file()), title, series)?;
+    tracking_error(&dir.join(Figure::TrackingError.file()), &format!("{title}: tracking error (actual - reference)"), &run)?;
+    path_3d(&dir.join(Figure::Path3d.file()), &format!("{title}: 3-D path"), &run)?;
+    disturbance(&dir.join(Figure::Disturbance.file()), title, series)?;
     Ok([
-        ("tracking.png", "tracking of z, phi, theta and psi against the reference"),
-        ("tracking-error.png", "the tracking error of z, phi, theta and psi (actual - reference)"),
-        ("path3d.png", "the 3-D path, every axis to the same scale"),
-        ("disturbance.png", "the disturbance d and the observer's d_hat"),
+        (Figure::Tracking, "tracking of z, phi, theta and psi against the reference"),
+        (Figure::TrackingError, "the tracking error of z, phi, theta and psi (actual - reference)"),
+        (Figure::Path3d, "the 3-D path, every axis to the same scale"),
+        (Figure::Disturbance, "the disturbance d and the observer's d_hat"),
     ]
-    .map(|(f, c)| (f.to_string(), c.to_string()))
+    .map(|(figure, caption)| (figure.file().to_string(), caption.to_string()))
     .to_vec())
 }
 
@@ -256,19 +421,16 @@ pub fn write_run_plots(dir: &Path, series: &[PlotPoint], title: &str) -> anyhow:
 /// each run's estimate (Figure 4) and the observer's error, the 3-D path (Figures 7, 10); file
 /// names of each.
 pub fn write_overlay_plots(dir: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<Vec<String>> {
-    let Some((first_name, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", dir.display()) };
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the plot folder {}", dir.display()))?;
-    tracking_overlay(&dir.join("tracking.png"), &format!("{title}: reference and actual"), runs)?;
-    tracking_error(&dir.join("tracking-error.png"), &format!("{title}: tracking error (actual - reference)"), runs)?;
-    let mut lines =
-        vec![Line { name: format!("d ({first_name}'s flight)"), color: BLACK, points: first, value: &|p: &PlotPoint, i| p.disturbance[i] }];
-    for ((name, points), colour) in runs.iter().zip(RUN_COLOURS.iter().cycle()) {
-        lines.push(Line { name: format!("d_hat ({name})"), color: *colour, points, value: &|p, i| p.estimate[i] });
+    if runs.is_empty() {
+        anyhow::bail!("no run to plot in {}", dir.display());
     }
-    panels(&dir.join("disturbance.png"), &format!("{title}: disturbance and the estimates"), DISTURBANCES, &lines)?;
-    estimate_error(&dir.join("estimate-error.png"), &format!("{title}: observer error d_hat - d, each in its own flight"), runs)?;
-    path_3d(&dir.join("path3d.png"), &format!("{title}: 3-D path"), runs)?;
-    Ok(["tracking.png", "tracking-error.png", "disturbance.png", "estimate-error.png", "path3d.png"].map(String::from).to_vec())
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the plot folder {}", dir.display()))?;
+    tracking_overlay(&dir.join(Figure::Tracking.file()), &format!("{title}: reference and actual"), runs)?;
+    tracking_error(&dir.join(Figure::TrackingError.file()), &format!("{title}: tracking error (actual - reference)"), runs)?;
+    disturbance_overlay(&dir.join(Figure::Disturbance.file()), &format!("{title}: disturbance and the estimates"), runs)?;
+    estimate_error(&dir.join(Figure::EstimateError.file()), &format!("{title}: observer error d_hat - d, each in its own flight"), runs)?;
+    path_3d(&dir.join(Figure::Path3d.file()), &format!("{title}: 3-D path"), runs)?;
+    Ok(Figure::ALL.map(|figure| figure.file().to_string()).to_vec())
 }
 
 /// One distribution of a percentile plot: its label and its (percentile, µs) points.
@@ -313,7 +475,8 @@ pub fn percentile_plot(path: &Path, title: &str, series: &[PercentileSeries]) ->
         RGBColor(127, 127, 127),
         RGBColor(188, 189, 34),
     ];
-    let legend: Vec<(String, RGBColor)> = series.iter().zip(colours.iter().cycle()).map(|(s, c)| (s.label.clone(), *c)).collect();
+    let legend: Vec<(String, Stroke)> =
+        series.iter().zip(colours.iter().cycle()).map(|(s, c)| (s.label.clone(), Stroke::solid(*c, 2))).collect();
     let area = titled_with_legend(&root, title, &legend)?;
     let x_max = series.iter().flat_map(|s| s.points.iter().map(|(q, _)| 1.0 / (1.0 - q))).fold(10.0f64, f64::max).max(10.0);
     let values = || series.iter().flat_map(|s| s.points.iter().map(|p| p.1));
@@ -339,8 +502,8 @@ pub fn percentile_plot(path: &Path, title: &str, series: &[PercentileSeries]) ->
             }
         })
         .draw()?;
-    for (s, (_, colour)) in series.iter().zip(&legend) {
-        chart.draw_series(LineSeries::new(s.points.iter().map(|(q, v)| (1.0 / (1.0 - q), *v)), colour.stroke_width(2)))?;
+    for (s, (_, stroke)) in series.iter().zip(&legend) {
+        chart.draw_series(LineSeries::new(s.points.iter().map(|(q, v)| (1.0 / (1.0 - q), *v)), stroke.style()))?;
     }
     finish(root, path)
 }
@@ -360,7 +523,8 @@ pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], host: &
         area.draw(&Text::new(format!("no misses in {duration:.1} s"), ((w / 2) as i32, (h / 2) as i32), style))?;
         return finish(root, path);
     }
-    let legend = [("platform misses".to_string(), BLUE), ("host misses".to_string(), MAGENTA), ("runtime misses".to_string(), RED)];
+    let legend = [("platform misses", BLUE), ("host misses", MAGENTA), ("runtime misses", RED)]
+        .map(|(name, colour)| (name.to_string(), Stroke::solid(colour, 2)));
     let area = titled_with_legend(&root, &title, &legend)?;
     let top = (platform.len().max(host.len()).max(runtime.len()) as f64 * 1.1).ceil().max(2.0);
     let mut chart = ChartBuilder::on(&area)
@@ -369,7 +533,7 @@ pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], host: &
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..duration.max(1e-3), 0.0..top)?;
     chart.configure_mesh().x_desc("t (s)").y_desc("misses so far").y_label_formatter(&whole).draw()?;
-    for (times, (_, color)) in [platform, host, runtime].into_iter().zip(legend) {
+    for (times, (_, stroke)) in [platform, host, runtime].into_iter().zip(legend) {
         // A step up at every miss.
         let mut points = vec![(0.0, 0.0)];
         for (n, t) in times.iter().enumerate() {
@@ -377,8 +541,8 @@ pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], host: &
             points.push((*t, n as f64 + 1.0));
         }
         points.push((duration, times.len() as f64));
-        chart.draw_series(LineSeries::new(points, color.stroke_width(2)))?;
-        chart.draw_series(times.iter().enumerate().map(|(n, t)| Circle::new((*t, n as f64 + 1.0), 3, color.filled())))?;
+        chart.draw_series(LineSeries::new(points, stroke.style()))?;
+        chart.draw_series(times.iter().enumerate().map(|(n, t)| Circle::new((*t, n as f64 + 1.0), 3, stroke.colour.filled())))?;
     }
     finish(root, path)
 }
@@ -397,8 +561,8 @@ pub fn event_window(
 ) -> anyhow::Result<()> {
     let root = canvas(path, (1200, 400 * (commands.len() + 1) as u32))?;
     let rotors: Vec<RGBColor> = (0..4).map(|r| RUN_COLOURS[r]).collect();
-    let mut legend: Vec<(String, RGBColor)> = rotors.iter().enumerate().map(|(r, c)| (format!("T{}", r + 1), *c)).collect();
-    legend.extend([("e_z".to_string(), RUN_COLOURS[4]), ("3-D position error".to_string(), BLACK)]);
+    let mut legend: Vec<(String, Stroke)> = rotors.iter().enumerate().map(|(r, c)| (format!("T{}", r + 1), Stroke::solid(*c, 1))).collect();
+    legend.extend([("e_z".to_string(), Stroke::solid(RUN_COLOURS[4], 1)), ("3-D position error".to_string(), Stroke::solid(BLACK, 1))]);
     let area = titled_with_legend(&root, title, &legend)?;
     let time = range(series.iter().map(|p| p.t).chain(commands.iter().flat_map(|(_, c)| c.iter().map(|(t, _)| *t))));
     let areas = area.split_evenly((commands.len() + 1, 1));
