@@ -1,6 +1,7 @@
 //! `kestrel bench --faults`: every cell of the fault matrix ends as the README documents, and
-//! the table and faults.json say so (issue "Faults", point 12). One trial a cell, under the
-//! normal scheduler (the suite's other flights share the machine).
+//! the table and faults.json say so (issue "Faults", point 12), each cell judged by its record
+//! too: the digests, the lost samples, `kestrel replay`. One trial a cell, under the normal
+//! scheduler (the suite's other flights share the machine).
 
 use std::process::Command;
 
@@ -28,6 +29,18 @@ fn every_fault_of_the_matrix_ends_as_documented() {
             assert_eq!(trial["met"], true, "{}: {}", cell["fault"], trial["why_not"]);
             assert_eq!(trial["left_after_clean"], 0, "{}", cell["fault"]);
             assert_eq!(trial["record_readable"], true, "{}", cell["fault"]);
+            // Judged by the record, not only a readable log: every run replays bit-exact as far
+            // as its log goes, whole where the records are whole, to the hole where they are not.
+            assert_eq!(trial["replay"]["exit"], "exit 0", "{}: {}", cell["fault"], trial["replay"]);
+            let whole = ["completes", "fails_over", "completes_maybe_failing_over"].contains(&cell["expected"].as_str().unwrap_or(""));
+            if whole {
+                assert_eq!(trial["digests_equal"], true, "{}: the monitor's digests are the plant's", cell["fault"]);
+                assert!(trial["replay"]["partial"].is_null(), "{}: {}", cell["fault"], trial["replay"]);
+            }
+            if cell["expected"] == "monitor_lost_samples" {
+                assert!(trial["monitor_lost"].as_u64().is_some_and(|n| n > 0), "{}: {}", cell["fault"], trial["monitor_lost"]);
+                assert!(trial["replay"]["partial"].is_string(), "{}: {}", cell["fault"], trial["replay"]);
+            }
         }
     }
     assert_eq!(matrix["all_met"], true);
