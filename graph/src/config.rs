@@ -87,6 +87,7 @@ pub struct Config {
     pub swap: SwapConfig,
     pub failover: FailoverConfig,
     pub runtime: RuntimeConfig,
+    pub record: RecordConfig,
     /// `[resolved]`: what the scenario made of the keys above, as the roles flew it. A run
     /// directory's `config.toml` carries it so that it tells the truth about the flight (in
     /// `s3+` and `s3-` the scenario's sensor noise and the true vehicle differ from `[noise]`
@@ -160,6 +161,33 @@ fn wait_strategy<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Op
     WaitStrategy::parse(&text).map(Some).ok_or_else(|| serde::de::Error::custom(not_allowed(&format!("{text:?}"), WaitStrategy::ALLOWED)))
 }
 
+/// `[record]`: what a flight writes to its run directory (docs/architecture.md §11).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordConfig {
+    /// The flight log holds every this many ticks whole: sensors, truth, estimate, a built-in
+    /// law's commands and the poses. At the ticks between, the ledger row carries digests of
+    /// them, which a replay recomputes and checks; an outside program's commands, a refused
+    /// command and a message that came late are logged at every tick. 1: every tick whole.
+    pub sample_every: u64,
+    /// Write `trajectory.csv` as the flight goes (`kestrel report --csv RUN` derives it from
+    /// the flight log afterwards, the same rows).
+    pub trajectory: bool,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        // Ten: 100 samples a second, twice the live view's rate, and a run directory of about
+        // 7 MB a minute in realtime (docs/benchmarks/2026-12-24-storage.md).
+        Self { sample_every: 10, trajectory: false }
+    }
+}
+
+impl RecordConfig {
+    /// The most ticks between whole ones: a second at the default step.
+    pub const MAX_SAMPLE_EVERY: u64 = 1000;
+}
+
 /// `[failover]`: what the plant does when the active controller misses (docs/architecture.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -217,6 +245,7 @@ impl Default for Config {
             swap: SwapConfig::default(),
             failover: FailoverConfig::default(),
             runtime: RuntimeConfig::default(),
+            record: RecordConfig::default(),
             resolved: None,
         }
     }
@@ -349,6 +378,13 @@ impl Config {
                 format!("a thrust per rotor in {} (0: the nominal hover thrust)", interval(FailoverConfig::SAFE_THRUST)),
             ));
         }
+        if self.record.sample_every == 0 || self.record.sample_every > RecordConfig::MAX_SAMPLE_EVERY {
+            return Err(invalid(
+                "record.sample_every",
+                self.record.sample_every.to_string(),
+                format!("an integer from 1 to {} (ticks between whole ticks in the flight log)", RecordConfig::MAX_SAMPLE_EVERY),
+            ));
+        }
         if let Some(written) = &self.resolved {
             check_resolved(written, &self.resolved_config())?;
         }
@@ -416,6 +452,8 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ("failover.misses", "consecutive misses before the standby or the safe command takes over (count)"),
     ("failover.safe_thrust", "the safe command's thrust per rotor, N (0: the nominal hover thrust M g / 4)"),
     ("runtime.wait", "how plant, observer and controller wait for their input: event, busy or hybrid"),
+    ("record.sample_every", "the flight log holds every this many ticks whole, digests stand for the rest (1 to 1000; 1: every tick)"),
+    ("record.trajectory", "write trajectory.csv during the flight (true or false; kestrel report --csv RUN derives it later)"),
 ];
 
 /// The optional keys, absent from the defaults, shown as comments where they belong.

@@ -323,6 +323,83 @@ fn scene_update(t: f64, arm_length: f64, pad: [f64; 2]) -> SceneUpdate {
     }
 }
 
+/// What stands in a ledger row for the samples of its tick the log does not hold
+/// (`[record] sample_every`, docs/architecture.md §11): a replay recomputes them and checks each
+/// against these. All absent for a tick the log holds whole.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TickDigests {
+    /// [`truth_digest_of`] the tick's truth.
+    pub truth: Option<u64>,
+    /// [`SignalDigest`] of the tick's estimate and commands.
+    pub signals: Option<u64>,
+    /// The estimate is in `signals`.
+    pub estimated: bool,
+    /// Bit g-1: generation g's command is in `signals`.
+    pub answered: u64,
+}
+
+impl TickDigests {
+    /// The digests a ledger row carries.
+    pub fn of(row: &pb::DeadlineLedger) -> Self {
+        Self { truth: row.truth_digest, signals: row.signal_digest, estimated: row.estimated(), answered: row.answered() }
+    }
+
+    /// Generation `generation`'s command of the tick is in the signal digest.
+    pub fn answered_by(&self, generation: u64) -> bool {
+        (1..=SignalDigest::GENERATIONS).contains(&generation) && self.answered & (1 << (generation - 1)) != 0
+    }
+}
+
+/// The digest of one tick's truth that a ledger row carries in its place: the truth digest's
+/// own feed ([`plant::digest::Digest::record_truth`]) of that tick alone.
+pub fn truth_digest_of(record: &plant::TruthRecord) -> u64 {
+    let mut digest = plant::digest::Digest::new();
+    digest.record_truth(record);
+    digest.value()
+}
+
+/// The digest of a tick's estimate and commands that a ledger row carries in their place
+/// (`signal_digest`): the one definition the monitor that writes it and the replay that checks
+/// it share. Fed the tick, then the estimate, then the commands in generation order: the values
+/// a replay sets against logged ones (the four thrusts and the four filter states).
+#[derive(Debug, Clone, Copy)]
+pub struct SignalDigest {
+    digest: plant::digest::Digest,
+    estimated: bool,
+    answered: u64,
+}
+
+impl SignalDigest {
+    /// Generations 1 to this fit the row's `answered` bits; a later one's commands are logged.
+    pub const GENERATIONS: u64 = 64;
+
+    pub fn new(tick: u64) -> Self {
+        let mut digest = plant::digest::Digest::new();
+        digest.u64(tick);
+        Self { digest, estimated: false, answered: 0 }
+    }
+
+    pub fn estimate(&mut self, disturbance: &[f64; 4]) {
+        self.digest.f64s(disturbance);
+        self.estimated = true;
+    }
+
+    /// Feed generation `generation`'s command (generations in ascending order).
+    pub fn command(&mut self, generation: u64, thrusts: &[f64; 4], filter_state: &[f64; 4]) {
+        debug_assert!((1..=Self::GENERATIONS).contains(&generation), "a generation the row's bits hold");
+        self.digest.u64(generation);
+        self.digest.f64s(thrusts);
+        self.digest.f64s(filter_state);
+        self.answered |= 1 << (generation - 1);
+    }
+
+    /// The row's fields, with `truth` its truth digest; no signal digest when it was fed nothing.
+    pub fn finish(self, truth: Option<u64>) -> TickDigests {
+        let fed = self.estimated || self.answered != 0;
+        TickDigests { truth, signals: fed.then_some(self.digest.value()), estimated: self.estimated, answered: self.answered }
+    }
+}
+
 /// The monitor's ledger of one finished tick.
 #[derive(Debug, Clone, Copy)]
 pub struct FinishedTick<'a> {
@@ -336,6 +413,8 @@ pub struct FinishedTick<'a> {
     pub tracked: bool,
     pub saturated: bool,
     pub latency_ns: &'a [u64; Stage::COUNT],
+    /// What stands for the samples of the tick the log does not hold.
+    pub digests: TickDigests,
 }
 
 fn nanoseconds(seconds: f64) -> u64 {
@@ -428,6 +507,8 @@ pub struct FlightLog {
     arm_length: Option<f64>,
     /// The landing pad's x and y: under the first position logged.
     pad: Option<[f64; 2]>,
+    /// Every this many ticks the log holds a tick whole ([`FlightLog::set_sample_every`]).
+    sample_every: u64,
 }
 
 /// A channel of the log, as the live view advertises it.
@@ -511,7 +592,20 @@ impl FlightLog {
             live: None,
             arm_length: None,
             pad: None,
+            sample_every: 1,
         })
+    }
+
+    /// Hold whole only every `ticks`-th tick (`[record] sample_every`): the samples a replay
+    /// recomputes go to the log at those ticks alone, and digests in the ledger stand for them
+    /// at the others (the writer's caller decides which it logs, [`FlightLog::holds_whole`]).
+    pub fn set_sample_every(&mut self, ticks: u64) {
+        self.sample_every = ticks.max(1);
+    }
+
+    /// Whether the log holds tick `tick` whole.
+    pub fn holds_whole(&self, tick: u64) -> bool {
+        tick.is_multiple_of(self.sample_every)
     }
 
     /// The vehicle the scene draws: arms of `arm_length` m from the centre to each rotor.
@@ -607,12 +701,7 @@ impl FlightLog {
 
     pub fn sensors(&mut self, header: &Header, sensors: &Sensors) {
         self.learn_tick_length(header);
-        let message = pb::Sensors {
-            header: header.into(),
-            measured: pb::State::from_array(&sensors.measured),
-            applied_thrusts: pb::Thrusts::from_array(&sensors.applied_thrusts),
-            applied_filter_state: pb::FilterState::from_array(&sensors.applied_filter_state),
-        };
+        let message = pb::Sensors::of(header, sensors);
         self.write(SENSORS, header.sim_time, header.publish_ns, &message);
     }
 
@@ -661,23 +750,12 @@ impl FlightLog {
     }
 
     pub fn estimate(&mut self, header: &Header, estimate: &Estimate) {
-        let [z, phi, theta, psi] = estimate.disturbance;
-        let message = pb::Estimate { header: header.into(), d_hat: pb::Channels { z, phi, theta, psi } };
+        let message = pb::Estimate::of(header, estimate);
         self.write(ESTIMATE, header.sim_time, header.publish_ns, &message);
     }
 
     pub fn command(&mut self, header: &Header, command: &CommandMessage) {
-        let [x, y, z] = command.position_reference;
-        let [phi, theta] = command.attitude_reference;
-        let message = pb::Command {
-            header: header.into(),
-            thrusts: pb::Thrusts::from_array(&command.thrusts),
-            saturated: command.saturated != 0,
-            position_reference: pb::Position { x, y, z },
-            yaw_reference: command.yaw_reference,
-            attitude_reference: pb::AttitudeReference { phi, theta },
-            filter_state: pb::FilterState::from_array(&command.filter_state),
-        };
+        let message = pb::Command::of(header, command);
         let slot = self.command_slot(header.generation);
         self.write(slot, header.sim_time, header.publish_ns, &message);
         // In process, the command is a tick's last message; the monitor's last is the ledger row.
@@ -773,6 +851,10 @@ impl FlightLog {
             saturated: tick.saturated,
             latency_ns: pb::Latencies::from_array(tick.latency_ns),
             host_miss: tick.host_miss,
+            truth_digest: tick.digests.truth,
+            signal_digest: tick.digests.signals,
+            estimated: tick.digests.signals.is_some().then_some(tick.digests.estimated),
+            answered: (tick.digests.answered != 0).then_some(tick.digests.answered),
         };
         self.write(LEDGER_TOPIC, sim_time, runtime::clock::monotonic_ns(), &row);
         for i in 0..PENDING_EVENTS {
@@ -830,6 +912,14 @@ pub struct FlightRecord {
     /// Set when the log is not whole (its writer never finished it: a crash, a full disk, a
     /// power cut): what it holds is every tick up to its last complete chunk, and nothing after.
     pub partial: Option<Partial>,
+}
+
+impl FlightRecord {
+    /// Some ledger row stands for samples the log does not hold ([`TickDigests`]): the record
+    /// is whole only once [`crate::replay::restore`]d.
+    pub fn holds_digests(&self) -> bool {
+        self.ledger.iter().any(|row| row.truth_digest.is_some() || row.signal_digest.is_some())
+    }
 }
 
 /// Where a log that is not whole ends, and why.
@@ -1688,6 +1778,7 @@ mod tests {
                 tracked: true,
                 saturated: false,
                 latency_ns: &[tick + 1; Stage::COUNT],
+                digests: TickDigests::default(),
             });
         }
     }
@@ -1995,6 +2086,7 @@ mod tests {
             tracked: true,
             saturated: false,
             latency_ns: &[7; Stage::COUNT],
+            digests: TickDigests::default(),
         });
         log.finish().expect("finished");
         let record = read(&path).expect("reads back");

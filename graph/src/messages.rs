@@ -86,7 +86,25 @@ impl Truth {
     }
 }
 
+impl Sensors {
+    /// The logged form of `sensors[k]` with its header.
+    pub fn of(header: &runtime::wire::Header, sensors: &controller::wire::Sensors) -> Self {
+        Sensors {
+            header: header.into(),
+            measured: State::from_array(&sensors.measured),
+            applied_thrusts: Thrusts::from_array(&sensors.applied_thrusts),
+            applied_filter_state: FilterState::from_array(&sensors.applied_filter_state),
+        }
+    }
+}
+
 impl Estimate {
+    /// The logged form of `estimate[k]` with its header.
+    pub fn of(header: &runtime::wire::Header, estimate: &controller::wire::Estimate) -> Self {
+        let [z, phi, theta, psi] = estimate.disturbance;
+        Estimate { header: header.into(), d_hat: Channels { z, phi, theta, psi } }
+    }
+
     pub fn to_array(&self) -> [f64; 4] {
         let d = &self.d_hat;
         [d.z, d.phi, d.theta, d.psi]
@@ -94,6 +112,21 @@ impl Estimate {
 }
 
 impl Command {
+    /// The logged form of a generation's `command[k]` with its header.
+    pub fn of(header: &runtime::wire::Header, command: &controller::wire::CommandMessage) -> Self {
+        let [x, y, z] = command.position_reference;
+        let [phi, theta] = command.attitude_reference;
+        Command {
+            header: header.into(),
+            thrusts: Thrusts::from_array(&command.thrusts),
+            saturated: command.saturated != 0,
+            position_reference: Position { x, y, z },
+            yaw_reference: command.yaw_reference,
+            attitude_reference: AttitudeReference { phi, theta },
+            filter_state: FilterState::from_array(&command.filter_state),
+        }
+    }
+
     /// The command as the controller library knows it (for scoring against the truth).
     pub fn to_command(&self) -> controller::Command {
         let p = &self.position_reference;

@@ -26,8 +26,10 @@ use runtime::wire::{Flag, Header};
 use serde::{Deserialize, Serialize};
 
 use crate::channels::{Truth, COMMAND, ESTIMATE, SENSORS, TRUTH};
+use crate::config::RecordConfig;
 use crate::flight_log::{
-    controller_metadata, ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightLogError, Source, FLIGHT_METADATA,
+    controller_metadata, truth_digest_of, ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightLogError, SignalDigest, Source,
+    TickDigests, FLIGHT_METADATA,
 };
 use crate::live::Live;
 use crate::metrics::{tracking_errors, TrackedErrors, TrackingMetrics};
@@ -383,8 +385,9 @@ struct Monitor {
     next_planned: usize,
     /// Where the supervisor writes each controller's setup and program.
     run_dir: std::path::PathBuf,
-    /// The generations whose record ([`ControllerInfo`]) the log has.
-    described: Vec<u64>,
+    /// The generations whose record ([`ControllerInfo`]) the log has, each with whether a
+    /// replay recomputes its commands (a built-in law, or a remote role's stand-in).
+    described: Vec<(u64, bool)>,
     /// The ledger by slice between the plant's pauses.
     slices: Slices,
 }
@@ -414,7 +417,7 @@ impl Monitor {
             // A tick RING ahead of one never finished (a monitor far behind): the old tick's
             // messages go to the log now rather than never.
             if held.tick != u64::MAX && held.tick >= self.next_to_finish {
-                self.log_messages(&held);
+                self.log_messages(&held, true);
             }
             self.ring[index] = Slot { tick, ..Slot::default() };
         }
@@ -431,26 +434,51 @@ impl Monitor {
     /// generation's command — so that the log's chunks, which end at a tick's end, hold whole
     /// ticks and never overlap in time (docs/architecture.md §11). A generation's record goes
     /// first with its first command.
-    fn log_messages(&mut self, slot: &Slot) {
-        let Some(log) = &mut self.flight_log else { return };
-        if let Some((header, sensors)) = &slot.sensors {
-            log.sensors(header, sensors);
-        }
-        if let Some((header, truth)) = &slot.truth {
-            log.truth(header, truth);
-        }
-        if let Some((header, estimate)) = &slot.estimate {
-            log.estimate(header, estimate);
+    ///
+    /// Not `whole` (a finished tick between the log's samples, `[record] sample_every`): what a
+    /// replay recomputes goes in as digests for the tick's ledger row instead — the truth, the
+    /// estimate, and each command of a built-in law's generation. What it cannot recompute is
+    /// logged all the same: an outside program's commands, a non-finite (refused) command, a
+    /// generation past the row's bits.
+    fn log_messages(&mut self, slot: &Slot, whole: bool) -> TickDigests {
+        let Some(log) = &mut self.flight_log else { return TickDigests::default() };
+        let mut signals = SignalDigest::new(slot.tick);
+        let mut truth_digest = None;
+        if whole {
+            if let Some((header, sensors)) = &slot.sensors {
+                log.sensors(header, sensors);
+            }
+            if let Some((header, truth)) = &slot.truth {
+                log.truth(header, truth);
+            }
+            if let Some((header, estimate)) = &slot.estimate {
+                log.estimate(header, estimate);
+            }
+        } else {
+            truth_digest = slot.truth.map(|(header, truth)| truth_digest_of(&truth.record(header.tick, header.sim_time)));
+            if let Some((_, estimate)) = &slot.estimate {
+                signals.estimate(&estimate.disturbance);
+            }
         }
         let mut commands: [Option<(Header, CommandMessage)>; COMMAND_GENERATIONS] = slot.commands;
         commands.sort_by_key(|c| c.map_or(u64::MAX, |(h, _)| h.generation));
         for (header, command) in commands.iter().flatten() {
-            if !self.described.contains(&header.generation) {
-                self.described.push(header.generation);
-                log.metadata(&controller_metadata(header.generation), controller_info(&self.run_dir, header.generation).to_entries());
+            let generation = header.generation;
+            if !self.described.iter().any(|(g, _)| *g == generation) {
+                let info = controller_info(&self.run_dir, generation);
+                let recomputed = toml::from_str(&info.setup).ok().and_then(|setup| crate::replay::law_of(&info.program, &setup)).is_some();
+                self.described.push((generation, recomputed));
+                log.metadata(&controller_metadata(generation), info.to_entries());
             }
-            log.command(header, command);
+            let recomputed = self.described.iter().any(|&(g, recomputed)| g == generation && recomputed);
+            let finite = command.thrusts.iter().chain(&command.filter_state).all(|v| v.is_finite());
+            if !whole && recomputed && finite && generation <= SignalDigest::GENERATIONS {
+                signals.command(generation, &command.thrusts, &command.filter_state);
+            } else {
+                log.command(header, command);
+            }
         }
+        signals.finish(truth_digest)
     }
 
     /// Every tick of `ticks` the monitor holds and will never finish, in tick order: nothing
@@ -461,7 +489,7 @@ impl Monitor {
         let mut held: Vec<Slot> = self.ring.iter().filter(|s| s.tick != u64::MAX && ticks.contains(&s.tick)).copied().collect();
         held.sort_by_key(|s| s.tick);
         for slot in &held {
-            self.log_messages(slot);
+            self.log_messages(slot, true);
         }
     }
 
@@ -531,7 +559,8 @@ impl Monitor {
     }
 
     fn finish(&mut self, k: u64, slot: Slot, next: &Header, applied: &[f64; 4]) {
-        self.log_messages(&slot);
+        let whole = self.flight_log.as_ref().is_none_or(|log| log.holds_whole(k));
+        let digests = self.log_messages(&slot, whole);
         self.log_planned_faults(k);
         self.faults.at_tick(k, false);
         let missed = next.has(Flag::MissedPrevious);
@@ -607,7 +636,7 @@ impl Monitor {
                     tracked = true;
                 }
                 self.position_error = tracking_errors(&state, &command)[6];
-                if let Some(log) = &mut self.flight_log {
+                if let Some(log) = self.flight_log.as_mut().filter(|_| whole) {
                     log.reference(truth_header.sim_time, truth_header.publish_ns, &command.position_reference, command.yaw_reference);
                 }
             }
@@ -646,6 +675,7 @@ impl Monitor {
                 tracked,
                 saturated: applied_command.is_some_and(|c| c.saturated != 0),
                 latency_ns: self.ledger.this_tick(),
+                digests,
             });
         }
     }
@@ -895,8 +925,8 @@ pub fn segment_files(segment: u32) -> [String; 3] {
 /// never depends on it.
 pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, MonitorError> {
     let ports = Ports::open(args)?;
-    let mut monitor = Monitor::create(&args.run_dir, own)?;
     let flown = crate::Config::from_file(&args.config)?;
+    let mut monitor = Monitor::create(&args.run_dir, own, &flown.record)?;
     let period_ns = (flown.plant.dt * 1e9).round() as u64;
     if let Some(log) = &mut monitor.flight_log {
         // What reproduces the flight, before its first message (`kestrel replay`).
@@ -938,10 +968,15 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
 
 impl Monitor {
     /// A monitor writing segment `own.segment`'s records into `run_dir`.
-    fn create(run_dir: &Path, own: &MonitorArgs) -> Result<Self, MonitorError> {
+    fn create(run_dir: &Path, own: &MonitorArgs, record: &RecordConfig) -> Result<Self, MonitorError> {
         let [csv_name, log_name, hlog_name] = segment_files(own.segment);
         let csv_path = run_dir.join(csv_name);
-        let csv = trajectory::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e.into()))?;
+        let csv = match record.trajectory {
+            true => Some(trajectory::create(&csv_path).map_err(|e| MonitorError::io(&csv_path, e.into()))?),
+            false => None,
+        };
+        let mut flight_log = FlightLog::create(&run_dir.join(log_name), Source::Monitor)?;
+        flight_log.set_sample_every(record.sample_every);
         Ok(Monitor {
             ring: vec![Slot { tick: u64::MAX, ..Slot::default() }; RING],
             next_to_finish: 0,
@@ -961,10 +996,10 @@ impl Monitor {
             previous_chain: (0, 0),
             dropped: Dropped::default(),
             position_error: 0.0,
-            trajectory: Some(csv),
+            trajectory: csv,
             trajectory_path: csv_path,
             histogram_path: run_dir.join(hlog_name),
-            flight_log: Some(FlightLog::create(&run_dir.join(log_name), Source::Monitor)?),
+            flight_log: Some(flight_log),
             last_applied_command: None,
             activations: [(0, own.active_generation); 8],
             activation_count: 1,
@@ -1035,7 +1070,7 @@ impl Monitor {
                 }
                 self.latest_sensors_tick = self.latest_sensors_tick.max(header.tick);
                 if self.logs_on_arrival(header.tick) {
-                    self.log_messages(&Slot { sensors: Some((header, message)), ..Slot::default() });
+                    self.log_messages(&Slot { sensors: Some((header, message)), ..Slot::default() }, true);
                 } else {
                     self.slot(header.tick).sensors = Some((header, message));
                 }
@@ -1049,7 +1084,7 @@ impl Monitor {
             if !header.is_stop() && !header.is_warmup() {
                 self.truth_arrived(&header, &message);
                 if self.logs_on_arrival(header.tick) {
-                    self.log_messages(&Slot { truth: Some((header, message)), ..Slot::default() });
+                    self.log_messages(&Slot { truth: Some((header, message)), ..Slot::default() }, true);
                 } else {
                     self.slot(header.tick).truth = Some((header, message));
                 }
@@ -1058,7 +1093,7 @@ impl Monitor {
         while let Some((header, message)) = ports.estimates.try_receive()? {
             if !header.is_stop() && !header.is_warmup() {
                 if self.logs_on_arrival(header.tick) {
-                    self.log_messages(&Slot { estimate: Some((header, message)), ..Slot::default() });
+                    self.log_messages(&Slot { estimate: Some((header, message)), ..Slot::default() }, true);
                 } else {
                     self.slot(header.tick).estimate = Some((header, message));
                 }
@@ -1070,7 +1105,7 @@ impl Monitor {
                 if self.logs_on_arrival(header.tick) || !self.slot(header.tick).store_command(header, message) {
                     let mut single = Slot::default();
                     single.store_command(header, message);
-                    self.log_messages(&single);
+                    self.log_messages(&single, true);
                 }
             }
         }

@@ -25,7 +25,7 @@ use runtime::wire::Header;
 
 use crate::channels::Truth;
 use crate::config::Config;
-use crate::flight_log::{ControllerInfo, FlightRecord};
+use crate::flight_log::{truth_digest_of, ControllerInfo, FlightRecord, SignalDigest, TickDigests};
 use crate::inprocess::{build_observer, build_plant, Divergence, RunRules};
 use crate::messages as pb;
 
@@ -59,7 +59,7 @@ pub const STAND_IN: [&str; 2] = ["link", "serve"];
 /// The law a generation ran, from its recorded program: a built-in law's name, or a remote
 /// role's stand-in, whose role runs its setup's law on the other host. None for a program of
 /// one's own, whose commands a replay takes as logged.
-fn law_of(program: &str, setup: &ControllerSetup) -> Option<LawKind> {
+pub(crate) fn law_of(program: &str, setup: &ControllerSetup) -> Option<LawKind> {
     let program = program.trim();
     if let Some(law) = LawKind::parse(program) {
         return Some(law);
@@ -103,6 +103,8 @@ pub struct Pattern {
     pub generations: Vec<Generation>,
     /// The logged commands, per generation (in `generations` order) and tick.
     commands: Vec<Vec<Option<pb::Command>>>,
+    /// Per tick, what the ledger row carries for the samples the log does not hold.
+    pub digests: Vec<TickDigests>,
     /// Why the log does not let the whole flight replay, if it does not.
     pub short: Option<String>,
 }
@@ -112,7 +114,9 @@ impl Pattern {
     /// when there is none), with each generation's record.
     pub fn of(log: &FlightRecord, flight_ticks: Option<u64>) -> Result<Self, ReplayError> {
         let infos = ControllerInfo::all(log).map_err(ReplayError::Unreplayable)?;
-        let logged_ticks = log.truth.iter().map(|t| t.header.tick + 1).max().unwrap_or(0);
+        // A tick's truth is in the log as a message, or as its digest in the ledger row.
+        let digested_truth = log.ledger.iter().filter(|row| row.truth_digest.is_some()).map(|row| row.tick);
+        let logged_ticks = log.truth.iter().map(|t| t.header.tick).chain(digested_truth).map(|k| k + 1).max().unwrap_or(0);
         let mut ledger: Vec<Option<&pb::DeadlineLedger>> = vec![None; logged_ticks as usize];
         for row in &log.ledger {
             if let Some(slot) = ledger.get_mut(row.tick as usize) {
@@ -133,8 +137,9 @@ impl Pattern {
         // The plant publishes its truth every tick: one the log lacks is a hole the monitor left
         // (it fell more than its buffers behind), and the replay ends there as at a log's end.
         let mut has_truth = vec![false; ticks as usize];
-        for t in &log.truth {
-            if let Some(slot) = has_truth.get_mut(t.header.tick as usize) {
+        let digests: Vec<TickDigests> = (0..ticks).map(|k| ledger[k as usize].map(TickDigests::of).unwrap_or_default()).collect();
+        for t in log.truth.iter().map(|t| t.header.tick).chain((0..ticks).filter(|k| digests[*k as usize].truth.is_some())) {
+            if let Some(slot) = has_truth.get_mut(t as usize) {
                 *slot = true;
             }
         }
@@ -163,7 +168,7 @@ impl Pattern {
                 }
             });
         }
-        let mut observer_steps = vec![false; ticks as usize];
+        let mut observer_steps: Vec<bool> = digests.iter().take(ticks as usize).map(|d| d.estimated).collect();
         for e in &log.estimate {
             if let Some(step) = observer_steps.get_mut(e.header.tick as usize) {
                 *step = true;
@@ -204,7 +209,9 @@ impl Pattern {
                 commands[g][c.header.tick as usize] = Some(*c);
             }
         }
-        Ok(Pattern { ticks, applied, observer_steps, generations, commands, short })
+        let mut digests = digests;
+        digests.truncate(ticks as usize);
+        Ok(Pattern { ticks, applied, observer_steps, generations, commands, digests, short })
     }
 
     /// The logged command of `generation` at `tick`.
@@ -232,6 +239,9 @@ pub struct ReplayTick<'a> {
     pub commands: &'a [(u64, CommandMessage)],
     /// What the plant applied over the step, and why.
     pub applied: &'a CommandMessage,
+    /// The thrusts the plant applied over the step, after its clamp (the command's own at a
+    /// tick where the divergence rule ends the run: nothing was applied).
+    pub applied_thrusts: [f64; 4],
     pub how: Applied,
 }
 
@@ -329,44 +339,75 @@ pub fn replay(
         }
         let sample = plant.sample().map_err(crate::RunError::from)?;
         let header = Header { tick, sim_time: sample.time, ..Header::default() };
-        truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
+        let truth_sample = Truth::of(&sample);
+        let digests = pattern.digests[tick as usize];
+        // Where the log holds the tick's samples as digests, each recomputed one is checked
+        // against its digest; a logged sample, against itself.
+        if let Some(logged) = digests.truth.filter(|_| substitute.is_none()) {
+            if truth_digest_of(&truth_sample.record(tick, sample.time)) != logged {
+                differs(tick, "the truth differs from the digest the log holds of it".into());
+            }
+        }
+        let mut signals = SignalDigest::new(tick);
+        truth.push(pb::Truth::of(&header, &truth_sample));
         let sensors = Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts, applied_filter_state };
         let stepped = pattern.observer_steps[tick as usize];
         if stepped {
             estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-            if substitute.is_none() {
-                if let Some(logged) = &estimates[tick as usize] {
+            match &estimates[tick as usize] {
+                Some(logged) if substitute.is_none() => {
                     if let Some(how) = differing(&["d_hat z", "d_hat phi", "d_hat theta", "d_hat psi"], logged, &estimate) {
                         differs(tick, format!("the observer's estimate: {how}"));
                     }
                 }
+                Some(_) => {}
+                None => signals.estimate(&estimate),
             }
         }
         commands.clear();
         for ((g, controller), logged) in pattern.generations.iter().zip(controllers.iter_mut()).zip(&pattern.commands) {
-            let Some(logged) = &logged[tick as usize] else { continue };
-            let command = match controller {
-                Some(controller) => {
+            let logged = logged[tick as usize].as_ref();
+            if logged.is_none() && !digests.answered_by(g.generation) {
+                continue;
+            }
+            let command = match (controller, logged) {
+                (Some(controller), _) => {
                     if g.follows_at(tick) && tick > 0 {
                         controller.set_shared_state(&sensors.applied_shared_state());
                     }
                     let command = controller.step(sample.time, &sample.measured, &estimate);
                     let message = CommandMessage::from_command(&command, &controller.shared_state());
-                    // A command a `nan` fault poisoned is logged non-finite: it was refused,
-                    // which the ledger says; there is nothing to set it against.
-                    let poisoned = !logged.thrusts.to_array().iter().all(|t| t.is_finite());
-                    if substitute.is_none() && !poisoned {
-                        let f = &logged.filter_state;
-                        let logged_values = command_values(&logged.thrusts.to_array(), &f.to_array());
-                        if let Some(how) = differing(&THRUSTS, &logged_values, &command_values(&message.thrusts, &message.filter_state)) {
-                            differs(tick, format!("the command of generation {} ({}): {how}", g.generation, g.program));
+                    match logged {
+                        // A command a `nan` fault poisoned is logged non-finite: it was
+                        // refused, which the ledger says; there is nothing to set it against.
+                        Some(logged) if substitute.is_none() && logged.thrusts.to_array().iter().all(|t| t.is_finite()) => {
+                            let f = &logged.filter_state;
+                            let logged_values = command_values(&logged.thrusts.to_array(), &f.to_array());
+                            if let Some(how) = differing(&THRUSTS, &logged_values, &command_values(&message.thrusts, &message.filter_state))
+                            {
+                                differs(tick, format!("the command of generation {} ({}): {how}", g.generation, g.program));
+                            }
                         }
+                        Some(_) => {}
+                        None => signals.command(g.generation, &message.thrusts, &message.filter_state),
                     }
                     message
                 }
-                None => command_message(logged),
+                (None, Some(logged)) => command_message(logged),
+                (None, None) => {
+                    return Err(ReplayError::Unreplayable(format!(
+                        "the log holds only a digest of generation {}'s command at tick {tick}, and its program ({}) is not one a replay re-runs",
+                        g.generation, g.program
+                    )))
+                }
             };
             commands.push((g.generation, command));
+        }
+        if let Some(logged) = digests.signals.filter(|_| substitute.is_none()) {
+            let recomputed = signals.finish(None);
+            if recomputed.signals != Some(logged) || recomputed.answered != digests.answered || recomputed.estimated != digests.estimated {
+                differs(tick, "the estimate or a command differs from the digest the log holds of them".into());
+            }
         }
         let how = pattern.applied[tick as usize];
         let applied = match how {
@@ -386,6 +427,11 @@ pub fn replay(
                 CommandMessage { thrusts: [safe_thrust; 4], saturated: 0, ..base }
             }
         };
+        let diverged = rules.check(&sample, &applied.to_command());
+        let applied_thrusts = match diverged {
+            Some(_) => applied.thrusts,
+            None => plant.apply(&applied.thrusts),
+        };
         record(&ReplayTick {
             header,
             sample: &sample,
@@ -393,13 +439,13 @@ pub fn replay(
             estimate: stepped.then_some(estimate),
             commands: &commands,
             applied: &applied,
+            applied_thrusts,
             how,
         });
-        if let Some(diverged) = rules.check(&sample, &applied.to_command()) {
+        if let Some(diverged) = diverged {
             divergence = Some(diverged);
             break;
         }
-        plant.apply(&applied.thrusts);
         applied_filter_state = applied.filter_state;
         rules.after_apply(&plant);
         tick += 1;
@@ -425,6 +471,89 @@ pub fn replay(
         divergence,
         first_difference,
     })
+}
+
+/// The samples `log` holds only as digests (`[record] sample_every`), restored: the flight is
+/// re-run with its own configuration (`config`), laws and timing, every recomputed sample is
+/// checked against the logged one or its digest, and each the log lacks is put in, so that the
+/// record holds sensors, truth, estimates and commands at every tick it covers, as if the log
+/// had held them all. `each` sees every re-run tick. A log whose re-run differs from it anywhere
+/// is refused, naming the tick: its digests do not stand for anything this program computes.
+/// Restored messages carry no wall-clock stamps (their headers' times are 0).
+pub fn restore(config: &Config, log: &mut FlightRecord, mut each: impl FnMut(&ReplayTick)) -> Result<(), ReplayError> {
+    let pattern = Pattern::of(log, None)?;
+    let ticks_of = |ticks: &mut dyn Iterator<Item = u64>| -> Vec<bool> {
+        let mut held = vec![false; pattern.ticks as usize];
+        for k in ticks.filter(|k| *k < pattern.ticks) {
+            held[k as usize] = true;
+        }
+        held
+    };
+    let held_sensors = ticks_of(&mut log.sensors.iter().map(|m| m.header.tick));
+    let held_truth = ticks_of(&mut log.truth.iter().map(|m| m.header.tick));
+    let held_estimate = ticks_of(&mut log.estimate.iter().map(|m| m.header.tick));
+    let (mut sensors, mut truth, mut estimates, mut commands) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let outcome = replay(config, log, &pattern, None, |t| {
+        each(t);
+        let k = t.header.tick as usize;
+        if !held_sensors[k] {
+            sensors.push(pb::Sensors::of(&t.header, t.sensors));
+        }
+        if !held_truth[k] {
+            truth.push(pb::Truth::of(&t.header, &Truth::of(t.sample)));
+        }
+        if let (Some(disturbance), false) = (t.estimate, held_estimate[k]) {
+            estimates.push(pb::Estimate::of(&t.header, &controller::wire::Estimate { disturbance }));
+        }
+        for (generation, command) in t.commands {
+            if pattern.command(t.header.tick, *generation).is_none() {
+                commands.push(pb::Command::of(&Header { generation: *generation, ..t.header }, command));
+            }
+        }
+    })?;
+    if let Some((tick, how)) = outcome.first_difference {
+        return Err(ReplayError::Unreplayable(format!(
+            "its re-run differs from it at tick {tick} ({how}), so the samples it holds as digests cannot be restored"
+        )));
+    }
+    fn merge<M>(logged: &mut Vec<M>, restored: Vec<M>, key: impl Fn(&M) -> (u64, u64)) {
+        logged.extend(restored);
+        logged.sort_by_key(key);
+    }
+    merge(&mut log.sensors, sensors, |m| (m.header.tick, 0));
+    merge(&mut log.truth, truth, |m| (m.header.tick, 0));
+    merge(&mut log.estimate, estimates, |m| (m.header.tick, 0));
+    merge(&mut log.command, commands, |m| (m.header.tick, m.header.generation));
+    Ok(())
+}
+
+/// The flight log at `path` with every tick's samples: read, and where it holds some as digests
+/// (`[record] sample_every`), [`restore`]d with the configuration it carries. What every
+/// reader that needs each tick's samples reads (`kestrel report`, `--play`).
+pub fn read_each_tick(path: &std::path::Path) -> Result<FlightRecord, ReplayError> {
+    read_whole(path, false, |_| {})
+}
+
+/// The flight log at `path` read, and re-run (always, or only where it holds digests unless
+/// `rerun`) to [`restore`] its samples; `each` sees every re-run tick.
+pub fn read_whole(path: &std::path::Path, rerun: bool, each: impl FnMut(&ReplayTick)) -> Result<FlightRecord, ReplayError> {
+    let mut log = crate::flight_log::read(path).map_err(|e| ReplayError::Unreplayable(e.to_string()))?;
+    if rerun || log.holds_digests() {
+        restore_by_its_config(&mut log, each)
+            .map_err(|e| ReplayError::Unreplayable(format!("{}: cannot restore its samples: {e}", path.display())))?;
+    }
+    Ok(log)
+}
+
+/// [`restore`] `log` with the configuration it carries, which it returns: what `kestrel
+/// report`, `--play` and an open-loop replay read, each tick's samples.
+pub fn restore_by_its_config(log: &mut FlightRecord, each: impl FnMut(&ReplayTick)) -> Result<Config, ReplayError> {
+    let info = crate::flight_log::FlightInfo::of(log)
+        .map_err(ReplayError::Unreplayable)?
+        .ok_or_else(|| ReplayError::Unreplayable("the log carries no configuration to re-run it with".into()))?;
+    let config = Config::from_toml(&info.config, "the configuration in the flight log")?;
+    restore(&config, log, each)?;
+    Ok(config)
 }
 
 /// What a controller did on the logged streams alone, against what the flight applied.

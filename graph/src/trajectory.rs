@@ -1,6 +1,7 @@
 //! The per-tick trajectory CSV, the same columns for every execution mode: `kestrel sim
 //! --trajectory` writes it from the in-process loop, the monitor of `kestrel fly` from the
-//! channel messages.
+//! channel messages (`[record] trajectory = true`), `kestrel report --csv` from a re-run of the
+//! flight log ([`write_replayed_row`]).
 
 use std::fs::File;
 use std::io::Write;
@@ -81,6 +82,30 @@ pub fn write_number<W: Write>(out: &mut csv::Writer<W>, value: f64) -> csv::Resu
         return out.write_field(&buffer[..length]);
     }
     out.write_field(ryu::Buffer::new().format(value))
+}
+
+/// Write the row of one tick of a re-run flight (`kestrel report --csv`, [`crate::replay::restore`]):
+/// the monitor's row of that tick. `served_yet`: a command has been applied on time at this
+/// tick or before; until then the references are NaN, as the monitor writes them.
+pub fn write_replayed_row<W: Write>(out: &mut csv::Writer<W>, tick: &crate::replay::ReplayTick, served_yet: bool) -> csv::Result<()> {
+    let unknown =
+        Command { position_reference: [f64::NAN; 3], yaw_reference: f64::NAN, attitude_reference: [f64::NAN; 2], ..Command::default() };
+    let command = if served_yet { tick.applied.to_command() } else { unknown };
+    let truth = crate::channels::Truth::of(tick.sample);
+    write_row(
+        out,
+        &Row {
+            time: tick.sample.time,
+            command: &command,
+            truth: &tick.sample.truth,
+            measured: &tick.sample.measured,
+            disturbance: &truth.disturbance,
+            estimate: &tick.estimate.unwrap_or([f64::NAN; 4]),
+            applied: &tick.applied_thrusts,
+            ground_effect: truth.ground_effect,
+            touched_down: tick.sample.on_ground,
+        },
+    )
 }
 
 #[cfg(test)]

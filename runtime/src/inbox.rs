@@ -427,7 +427,8 @@ impl<C: Copy + Default> Inbox<C> {
     /// consecutive deadlines"; these are deadlines no controller could meet, so failing over
     /// for them would swap a healthy controller for one just as late):
     /// - a `platform` miss: the plant itself woke after the budget, and no controller had its
-    ///   chance;
+    ///   chance (held, and counted as unanswered: after `allowed` of them in a row, the safe
+    ///   command);
     /// - a miss the standby shared: both late on the same tick means a cause they share (the
     ///   core, the host's stall, the observer), not a failing active controller. Such a tick
     ///   is held and leaves the count as it was; only a command from the active resets it.
@@ -438,7 +439,17 @@ impl<C: Copy + Default> Inbox<C> {
             return Resolution::Served(command);
         }
         if platform {
-            return Resolution::Hold;
+            // Not the active controller's miss, so it counts toward no failover. But when no
+            // controller answered either (a plant that resumes after a stall and flies the ticks
+            // it missed back to back, before anyone could answer them), the vehicle flies on the
+            // held command all the same: after `allowed` such ticks in a row, the safe command,
+            // as for any run of unanswered ticks. A standby that answered is a controller that
+            // did: held, never the safe command while a standby stands by.
+            match self.standby_current {
+                Some(_) => self.unanswered = 0,
+                None => self.unanswered += 1,
+            }
+            return if self.unanswered > allowed { Resolution::Safe } else { Resolution::Hold };
         }
         match (self.standby, self.standby_current) {
             (Some(standby), Some(command)) => {
@@ -469,7 +480,9 @@ impl<C: Copy + Default> Inbox<C> {
             (None, _) => {
                 self.active_misses += 1;
                 self.unanswered += 1;
-                if self.active_misses > allowed {
+                // Counted from the last command, whoever missed the ticks since (a platform miss
+                // holds too).
+                if self.unanswered > allowed {
                     Resolution::Safe
                 } else {
                     Resolution::Hold

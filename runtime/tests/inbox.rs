@@ -311,6 +311,27 @@ fn a_platform_miss_is_held_but_not_counted_against_the_active_controller() {
 }
 
 #[test]
+fn a_run_of_platform_misses_gets_the_safe_command_after_m_and_the_next_command_ends_it() {
+    use runtime::inbox::Resolution;
+    // A plant that resumes after a stall flies the ticks it missed back to back, each woken
+    // after the budget: held for M = 3 of them, then the safe command, not held for ever.
+    let mut inbox = new_inbox(1, 200, 1.0);
+    inbox.begin(0);
+    inbox.receive(&header(0, 1), &command(6.0), true);
+    assert_eq!(inbox.resolve(3, false), Resolution::Served(command(6.0)));
+    for k in 1..=6 {
+        inbox.begin(k);
+        let expected = if k <= 3 { Resolution::Hold } else { Resolution::Safe };
+        assert_eq!(inbox.resolve(3, true), expected, "tick {k}");
+        assert_eq!(inbox.active_misses, 0, "a platform miss is not the controller's (tick {k})");
+    }
+    inbox.begin(7);
+    inbox.receive(&header(7, 1), &command(6.1), true);
+    assert_eq!(inbox.resolve(3, true), Resolution::Served(command(6.1)));
+    assert_eq!(inbox.unanswered, 0);
+}
+
+#[test]
 fn a_miss_the_standby_shared_is_held_and_not_counted_against_the_active_controller() {
     use runtime::inbox::Resolution;
     let mut inbox = new_inbox(1, 200, 1.0);

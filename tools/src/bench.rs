@@ -89,7 +89,7 @@ pub struct BenchArgs {
     /// Trials of each fault with --faults.
     #[arg(long, default_value_t = 3, requires = "faults")]
     pub trials: u32,
-    /// With --faults or --remote: the flights' `--priority`, as `kestrel fly` takes it
+    /// With --faults, --remote or --soak: the flights' `--priority`, as `kestrel fly` takes it
     /// (default: the realtime placement's).
     #[arg(long)]
     pub priority: Option<String>,
@@ -106,6 +106,11 @@ pub struct BenchArgs {
     /// namespaces of this machine stand for the hosts (root); writes remote.json.
     #[arg(long, conflicts_with_all = ["faults"])]
     pub remote: bool,
+    /// Fly instead one realtime s1 flight of --duration seconds (20 to 3600: `--soak --duration
+    /// 3600` is the hour's soak) and judge whether every process held its memory and
+    /// descriptors flat; prints them with the misses by kind, writes soak.json and soak.txt.
+    #[arg(long, conflicts_with_all = ["faults", "inprocess", "lockstep", "remote", "strategies", "load", "slice"])]
+    pub soak: bool,
 }
 
 /// A waiting strategy and placement to measure (docs/architecture.md §5: "other placements and waiting
@@ -576,7 +581,7 @@ pub(crate) fn transport_floor(spec: &FloorSpec, graph: &GraphPlacement, dir: &Pa
 }
 
 /// `[failover] misses` of the bench's flights: the largest allowed.
-const GRAPH_FAILOVER_MISSES: u64 = 1000;
+pub(crate) const GRAPH_FAILOVER_MISSES: u64 = 1000;
 
 /// Misses grouped into bursts: ticks at most `GAP` apart belong to one burst. A burst longer
 /// than one tick is a stall of milliseconds, the host's signature (docs/architecture.md §5).

@@ -8,7 +8,7 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 use crate::exit::{exit_code_of, with_exit, Exit};
 use crate::{
-    bench, bench_role, clean, config_cmd, fly, join, loop_bench, open_loop, remote_bench, replay, report, sim, swap_cmd, sweep, wind,
+    bench, bench_role, clean, config_cmd, fly, join, loop_bench, open_loop, remote_bench, replay, report, sim, soak, swap_cmd, sweep, wind,
 };
 
 #[derive(Parser)]
@@ -179,6 +179,7 @@ fn run(command: Command) -> anyhow::Result<()> {
                 .ok_or_else(|| anyhow::anyhow!("role {:?}: expected plant, observer, controller or monitor", args.role))?;
             Ok(graph::roles::run_role_process(role, args.args)?)
         }
+        Command::Bench(args) if args.soak => soak::run(&args),
         Command::Bench(args) if args.remote => untyped_is_bad_input(remote_bench::run(&args)),
         Command::Bench(args) if args.inprocess || args.lockstep => untyped_is_bad_input(loop_bench::run(&args)),
         Command::Bench(args) => untyped_is_bad_input(bench::run(args)),

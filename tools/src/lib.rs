@@ -59,6 +59,7 @@ pub mod replay;
 pub mod report;
 pub mod report_json;
 pub mod sim;
+pub mod soak;
 pub mod summary;
 pub mod swap_cmd;
 pub mod sweep;

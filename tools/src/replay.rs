@@ -124,7 +124,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let reading = std::time::Instant::now();
-    let flight = Flight::load(&args.run).map_err(bad_input)?;
+    let mut flight = Flight::load(&args.run).map_err(bad_input)?;
+    if args.open_loop && flight.log.holds_digests() {
+        // The controllers alone, on the logged sensors and estimates of every tick.
+        graph::replay::restore(&flight.config, &mut flight.log, |_| {}).map_err(bad_input)?;
+    }
     let read_seconds = reading.elapsed().as_secs_f64();
     if let Some(warning) = version_warning(&flight.info) {
         eprintln!("{warning}");
@@ -173,8 +177,11 @@ pub fn verdict(flight: &Flight, pattern: &Pattern) -> anyhow::Result<Verdict> {
     let started = std::time::Instant::now();
     let replay = graph::replay::replay(&flight.config, &flight.log, pattern, None, |_| {})?;
     let seconds = started.elapsed().as_secs_f64();
+    // The truth the log holds as messages, against the replay's of the same ticks (the
+    // ledger's digests of the others the replay has checked itself).
     let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.truth.len() as u64).copied().collect();
-    let truth_difference = crate::report::first_difference(&logged, &replay.truth);
+    let replayed: Vec<_> = logged.iter().filter_map(|t| replay.truth.get(t.header.tick as usize)).copied().collect();
+    let truth_difference = crate::report::first_difference(&logged, &replayed);
     Ok(Verdict {
         ticks: replay.ticks,
         truth_digest: replay.truth_digest.hex(),
@@ -364,6 +371,7 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
             tracked: any_applied && (!t.sample.on_ground || t.header.tick == 0),
             saturated: t.applied.saturated != 0,
             latency_ns: &no_latency,
+            digests: graph::flight_log::TickDigests::default(),
         });
     })?;
     log.finish()?;

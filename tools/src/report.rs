@@ -43,6 +43,11 @@ pub struct ReportArgs {
     /// --compare, `RUN_A/compare-<name of RUN_B>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write the run's `trajectory.csv` (a row per tick, the columns `kestrel sim
+    /// --trajectory` writes) into the output directory, derived from a re-run of the flight log
+    /// that is checked against it.
+    #[arg(long, conflicts_with = "compare")]
+    pub csv: bool,
 }
 
 /// The figures of a run as recomputed from its flight log, under the names `report.json` gives
@@ -125,7 +130,7 @@ impl Run {
         if !report_path.is_file() && !log.is_file() {
             bail!("cannot read {} nor {}: is {} a run directory of `kestrel fly`?", report_path.display(), log.display(), dir.display());
         }
-        let flight = flight_log::read(&log)?;
+        let flight = graph::replay::read_each_tick(&log)?;
         let from_log_alone = !report_path.is_file();
         let (report, config) = if from_log_alone {
             // The log carries what reproduces the flight: its run id, mode, seed, configuration
@@ -574,11 +579,41 @@ fn write(path: &Path, text: &str) -> anyhow::Result<()> {
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     match (args.compare, args.runs.as_slice()) {
-        (false, [dir]) => report(dir, args.out.as_deref()),
+        (false, [dir]) => {
+            report(dir, args.out.as_deref())?;
+            if args.csv {
+                write_trajectory(dir, args.out.as_deref().unwrap_or(dir))?;
+            }
+            Ok(())
+        }
         (true, [a, b]) => compare_runs(a, b, args.out.as_deref()),
         (false, _) => bail!("kestrel report takes one run directory; to set two side by side: kestrel report --compare RUN_A RUN_B"),
         (true, _) => bail!("--compare takes two run directories: kestrel report --compare RUN_A RUN_B"),
     }
+}
+
+/// `kestrel report --csv`: the trajectory of the run in `dir` as `out/trajectory.csv`, every
+/// tick the flight log covers, from a re-run of the log that is checked against it at every tick.
+fn write_trajectory(dir: &Path, out: &Path) -> anyhow::Result<()> {
+    let path = out.join("trajectory.csv");
+    let mut csv = graph::trajectory::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
+    let (mut served_yet, mut rows, mut failed) = (false, 0u64, None);
+    graph::replay::read_whole(&dir.join("flight.mcap"), true, |tick| {
+        served_yet |= matches!(tick.how, graph::replay::Applied::Served(_));
+        if failed.is_none() {
+            match graph::trajectory::write_replayed_row(&mut csv, tick, served_yet) {
+                Ok(()) => rows += 1,
+                Err(e) => failed = Some(e),
+            }
+        }
+    })
+    .with_context(|| format!("cannot derive {} from {}", path.display(), dir.join("flight.mcap").display()))?;
+    if let Some(error) = failed {
+        return Err(anyhow::Error::new(error).context(format!("cannot write {}", path.display())));
+    }
+    csv.flush().with_context(|| format!("cannot write {}", path.display()))?;
+    println!("trajectory: {} ({rows} ticks, derived from the flight log)", path.display());
+    Ok(())
 }
 
 /// Write `report.json` and `report.txt` of a run made in process (a `kestrel replay`

@@ -52,6 +52,9 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
     let mut command = Command::new(env!("CARGO_BIN_EXE_kestrel"));
     command.args(["fly", "--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime"]);
     command.args(["--duration", &duration.to_string()]).args(extra);
+    // The rules are checked against each tick's commands and their wall-clock stamps: every
+    // tick whole in the flight log.
+    command.arg("--config").arg(common::every_tick_config(&dir));
     let stderr = std::fs::File::create(&stderr_log).expect("stderr log");
     let mut child = command.arg("--run-dir").arg(&dir).stdout(Stdio::piped()).stderr(stderr).spawn().expect("starts");
     let mut first = String::new();

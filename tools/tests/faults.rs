@@ -155,6 +155,39 @@ fn realtime(extra: &[&str], dir: &std::path::Path) -> FlightReport {
     common::fly(&args, dir)
 }
 
+/// A plant stopped for half a second flies the ticks it missed back to back when it resumes,
+/// each woken after its budget, so no controller can answer them: it holds M of them, then flies
+/// the safe command until a command comes again, never the held one for the rest
+/// (docs/architecture.md §7). The record replays bit for bit all the same.
+#[test]
+fn a_plant_that_resumes_after_a_stop_holds_m_missed_ticks_then_flies_the_safe_command() {
+    let dir = common::temp_dir("faults-plant-resumes");
+    let report = realtime(&["--fault", "1s:stop:plant:500ms"], &dir);
+    let plant = report.plant.as_ref().expect("the plant reported");
+    let m = graph::Config::default().failover.misses;
+    assert!(plant.safe_command_ticks > 0, "the catch-up flew on the safe command: {plant:?}");
+    let run = dir.join(&report.run_id);
+    let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the record reads");
+    let pattern = graph::replay::Pattern::of(&log, Some(plant.ticks)).expect("its timing");
+    let mut held_in_a_row = 0;
+    for (tick, applied) in pattern.applied.iter().enumerate() {
+        held_in_a_row = if *applied == graph::replay::Applied::Held { held_in_a_row + 1 } else { 0 };
+        assert!(held_in_a_row <= m, "tick {tick}: {held_in_a_row} ticks in a row on a held command");
+    }
+    println!(
+        "outcome {:?}: {} missed, {} held, {} on the safe command",
+        report.outcome, plant.misses, plant.held_ticks, plant.safe_command_ticks
+    );
+    let replay = common::kestrel(&["replay", run.to_str().expect("utf-8")]);
+    assert!(
+        replay.status.success(),
+        "the record replays: {}{}",
+        String::from_utf8_lossy(&replay.stdout),
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn realtime_a_stopped_observer_or_controller_is_waited_out_and_nobody_dies() {
     let dir = common::temp_dir("faults-realtime-stop");
@@ -310,7 +343,8 @@ fn a_full_disk_loses_no_report_and_names_the_file() {
         dir.display()
     );
     let output = std::process::Command::new(common::KESTREL)
-        .args(["fly", "--mode", "lockstep", "--duration", "10", "--run-dir"])
+        // 30 s: a log of about 4 MB, twice what the disk holds.
+        .args(["fly", "--mode", "lockstep", "--duration", "30", "--run-dir"])
         .arg(&dir)
         .output()
         .expect("kestrel fly runs");
@@ -321,7 +355,7 @@ fn a_full_disk_loses_no_report_and_names_the_file() {
     let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(output.status.code(), Some(5), "{stderr}");
     assert!(stderr.contains("report.json") && stderr.contains("No space left on device"), "{stderr}");
-    assert!(stderr.contains("ticks flown: 10000"), "the report, printed instead: {stderr}");
+    assert!(stderr.contains("ticks flown: 30000"), "the report, printed instead: {stderr}");
     // Readable, and partial: how many whole chunks fit before the disk filled depends on how
     // the records' writers interleaved (the trajectory may take the space first).
     let log = log.expect("the flight log reads back");

@@ -38,8 +38,7 @@ fn inprocess_digest(law: LawKind, seed: u64) -> String {
 }
 
 fn csv_rows(report: &FlightReport, dir: &Path) -> Vec<String> {
-    let path = dir.join(&report.run_id).join("trajectory.csv");
-    std::fs::read_to_string(path).expect("trajectory.csv").lines().skip(1).map(String::from).collect()
+    common::trajectory_rows(&dir.join(&report.run_id))
 }
 
 #[test]
@@ -196,7 +195,7 @@ fn sigkill_of_the_controller_is_noticed_and_cleaned_up() {
     // controller stopped commanding. Entering the safe command is acknowledged each time (a
     // host stall before the kill may have caused an earlier one): one of them follows its last
     // command, and the flight ends on it.
-    let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("the flight log reads back");
+    let log = graph::replay::read_each_tick(&dir.join(&report.run_id).join("flight.mcap")).expect("the flight log reads back and re-runs");
     let last = log.command.iter().filter(|c| c.header.generation == 1).map(|c| c.header.tick).max().expect("it commanded");
     assert!(
         report.events.iter().any(|e| e.kind == EventKind::SafeCommand && e.tick > last),

@@ -1,6 +1,6 @@
 //! The flight log as Foxglove and the Python `mcap` package read it (not Kestrel's own reader),
 //! its protobuf messages decoded from the log's own schemas (`mcap-protobuf-support`):
-//! the vehicle's pose and its reference as `foxglove.FrameTransform`s per tick, a
+//! the vehicle's pose and its reference as `foxglove.FrameTransform`s per sample, a
 //! `foxglove.SceneUpdate` with the vehicle and the landing pad, the configuration in a metadata
 //! record and as the attachment `config.toml`, in every topic a log time that never goes backwards
 //! and chunks that never overlap in time — in a flight with a swap, whose two generations answer
@@ -67,9 +67,11 @@ fn foxglove_reads_a_pose_per_tick_the_configuration_and_time_that_never_goes_bac
     assert!(altitude > 1.0, "s1 hovers above 1 m: {read}");
     assert_eq!(read["pose_z"].as_f64(), Some(altitude), "the pose of the first truth is where it is: {read}");
     assert_eq!(read["schemas"]["/vehicle/pose"], "foxglove.FrameTransform", "{read}");
-    assert_eq!(read["counts"]["/vehicle/pose"], 3000, "one pose per tick: {read}");
+    // A pose and a reference at every tick the log holds whole: every `[record] sample_every`.
+    let samples = 3000 / graph::config::RecordConfig::default().sample_every;
+    assert_eq!(read["counts"]["/vehicle/pose"], samples, "one pose per sample: {read}");
     assert_eq!(read["schemas"]["/reference/pose"], "foxglove.FrameTransform", "{read}");
-    assert_eq!(read["counts"]["/reference/pose"], 3000, "the applied reference per tick: {read}");
+    assert_eq!(read["counts"]["/reference/pose"], samples, "the applied reference per sample: {read}");
     assert_eq!(read["schemas"]["/scene"], "foxglove.SceneUpdate", "{read}");
     assert_eq!(read["counts"]["/scene"], 3, "the scene at each chunk's start: {read}");
     assert_eq!(read["scene_entities"], serde_json::json!(["vehicle", "landing pad"]), "{read}");

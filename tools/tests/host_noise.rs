@@ -55,7 +55,9 @@ fn stalls_of_the_core_are_the_hosts_never_the_graphs() {
     let dir = common::temp_dir("host-noise");
     let core = available_cores()[0];
     let stalls = std::thread::spawn(move || stall_core(core, Duration::from_millis(1500)));
-    let report = common::fly(&["--duration", "11"], &dir);
+    // Each tick's scheduled wake-up is read from its sensors' header: every tick whole.
+    let config = common::every_tick_config(&dir);
+    let report = common::fly(&["--duration", "11", "--config", config.to_str().expect("utf-8")], &dir);
     let spans = stalls.join().expect("the stalling thread");
 
     let monitor = report.monitor.as_ref().expect("a monitor report");
@@ -67,7 +69,7 @@ fn stalls_of_the_core_are_the_hosts_never_the_graphs() {
 
     // Every miss from a millisecond before a stall to its aftermath is the platform's or the
     // host's.
-    let run_dir = std::fs::read_dir(&dir).expect("runs").flatten().next().expect("a run directory").path();
+    let run_dir = dir.join(&report.run_id);
     let record = graph::flight_log::read(&run_dir.join("flight.mcap")).expect("the flight log");
     let scheduled: std::collections::HashMap<u64, u64> = record.sensors.iter().map(|s| (s.header.tick, s.header.scheduled_ns)).collect();
     let near_a_stall = |t: u64| spans.iter().any(|&(from, to)| t + 1_000_000 >= from && t <= to + AFTERMATH_NS);

@@ -301,7 +301,9 @@ fn a_realtime_flight_over_a_link_with_added_delay() {
         let event = report.events.iter().find(|e| e.kind == kestrel::flight::EventKind::Failover).expect("the failover's event");
         assert_eq!(event.consecutive_misses, Some(graph::Config::default().failover.misses), "on the M-th counted miss: {event:?}");
     }
-    assert_eq!(plant.safe_command_ticks, 0, "a standby stood by: never the safe command");
+    // A standby stood by: the safe command only where neither it nor the active one could
+    // answer for more than M ticks (a plant that woke late and caught up).
+    common::assert_safe_commands_follow_unanswered_runs(&dir.join(&report.run_id), graph::Config::default().failover.misses);
     eprintln!(
         "0.2 ms each way: misses {} of {} (platform {}, host {}, runtime {}), failover {:?}, hop to the active controller p50 {} µs, clock offset {:+} ± {} ns",
         plant.misses,
@@ -404,7 +406,7 @@ fn a_link_slower_than_the_budget_fails_over_on_the_m_th_counted_miss() {
     let missed_before: Vec<u64> = monitor.miss_ticks.iter().copied().take_while(|&t| t < failover.tick).collect();
     assert_eq!(missed_before, (0..failover.tick).collect::<Vec<_>>(), "every tick before the failover missed: {failover:?}");
     eprintln!("failed over at tick {} on the {m}-th counted miss ({} not counted)", failover.tick, failover.tick + 1 - m);
-    assert_eq!(plant.safe_command_ticks, 0, "the standby took over with no safe-command tick");
+    common::assert_safe_commands_follow_unanswered_runs(&dir.join(&report.run_id), m);
     assert_eq!(plant.ticks, 2000, "every tick flown");
     assert_hosts_named(&report);
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");

@@ -1,5 +1,6 @@
 //! Run records: the MCAP flight log read back with the `mcap` crate's
-//! own reader (every channel, a message per tick, truth bit-equal to the CSV), `kestrel report`
+//! own reader (every channel, a whole tick per sample and digests between, truth bit-equal to the
+//! CSV `kestrel report --csv` derives), `kestrel report`
 //! reproducing the run's `report.json` from its records, `--compare` naming equal digests or the
 //! first differing tick, the HTML page (one file, every table, nothing fetched, read top-down:
 //! headless Chromium finds the first plot within 1200 px), a damaged
@@ -31,9 +32,16 @@ use common::{kestrel, temp_dir, KESTREL};
 
 /// Fly and return the run directory; asserts the flight succeeded and left nothing behind.
 fn fly(dir: &Path, mode: &str, controller: &str, seed: u64) -> PathBuf {
+    fly_with(dir, mode, controller, seed, &[])
+}
+
+/// [`fly`] with more flags.
+fn fly_with(dir: &Path, mode: &str, controller: &str, seed: u64, more: &[&str]) -> PathBuf {
     let _one = FLYING.lock().unwrap_or_else(|e| e.into_inner());
     let seed = seed.to_string();
-    let args = ["--scenario", "s1", "--wind", "20", "--controller", controller, "--seed", &seed, "--mode", mode, "--duration", DURATION];
+    let mut args =
+        vec!["--scenario", "s1", "--wind", "20", "--controller", controller, "--seed", &seed, "--mode", mode, "--duration", DURATION];
+    args.extend(more);
     let report = common::fly(&args, dir);
     dir.join(report.run_id)
 }
@@ -108,11 +116,13 @@ fn read_with_mcap(path: &Path) -> (Vec<String>, Messages) {
 /// The truth columns of the CSV against the truth messages, bit for bit.
 fn assert_truth_equals_csv(messages: &[(u64, u64, Vec<u8>)], csv_path: &Path) {
     let (columns, rows) = csv(csv_path);
-    assert_eq!(messages.len(), rows.len(), "a truth message per CSV row");
+    assert!(!messages.is_empty() && messages.len() <= rows.len(), "truth messages of the CSV's rows");
     let state = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phidot", "thetadot", "psidot"];
     let disturbance = [("d_x", "x"), ("d_y", "y"), ("d_z", "z"), ("d_phi", "phi"), ("d_theta", "theta"), ("d_psi", "psi")];
-    for ((log_time, publish_time, data), row) in messages.iter().zip(&rows) {
+    for (log_time, publish_time, data) in messages {
         let truth = pb::Truth::decode(&data[..]).expect("a kestrel.Truth");
+        // The CSV has a row per tick, from tick 0.
+        let row = &rows[truth.header.tick as usize];
         let cell = |name: &str| row[columns[name]].parse::<f64>().expect("a number").to_bits();
         let tick = truth.header.tick;
         let time = truth.header.sim_time;
@@ -129,44 +139,90 @@ fn assert_truth_equals_csv(messages: &[(u64, u64, Vec<u8>)], csv_path: &Path) {
     }
 }
 
+/// The record is sized for long flights: a default run directory stays under 15 MB a minute
+/// (the flight log holds a whole tick per sample and digests between; no CSV unless asked).
 #[test]
-fn flight_log_reads_back_with_the_mcap_reader_every_channel_a_message_per_tick_truth_equal_to_the_csv() {
+fn a_default_run_directory_stays_under_15_mb_a_minute() {
+    let dir = temp_dir("size");
+    let report = {
+        let _one = FLYING.lock().unwrap_or_else(|e| e.into_inner());
+        common::fly(&["--mode", "lockstep", "--duration", "20"], &dir)
+    };
+    let run = dir.join(&report.run_id);
+    let bytes: u64 =
+        std::fs::read_dir(&run).expect("the run directory").map(|e| e.expect("an entry").metadata().expect("metadata").len()).sum();
+    let per_minute = bytes as f64 * 3.0;
+    println!("run directory of a 20 s flight: {bytes} bytes, {:.1} MB a minute", per_minute / 1e6);
+    assert!(!run.join("trajectory.csv").exists(), "no trajectory.csv unless [record] trajectory = true");
+    assert!(per_minute < 15e6, "{:.1} MB a minute", per_minute / 1e6);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn flight_log_reads_back_with_the_mcap_reader_a_whole_tick_per_sample_digests_between_truth_equal_to_the_csv() {
     let dir = temp_dir("lockstep");
     let run = fly(&dir, "lockstep", "dsmndobc", 1);
     let report = json(&run.join("report.json"));
     let ticks = report["plant"]["ticks"].as_u64().expect("ticks");
     assert_eq!(ticks, 2000);
+    let every = graph::config::RecordConfig::default().sample_every;
+    assert!(every > 1, "the default record holds digests between its samples");
     let (channels, messages) = read_with_mcap(&run.join("flight.mcap"));
     let mut expected: Vec<String> = TOPICS.map(String::from).to_vec();
     expected.extend([graph::flight_log::POSE_TOPIC, graph::flight_log::REFERENCE_TOPIC, graph::flight_log::SCENE_TOPIC].map(String::from));
     expected.sort();
     assert_eq!(channels, expected, "every channel present");
-    assert_eq!(messages[graph::flight_log::POSE_TOPIC].len() as u64, ticks, "a pose per tick");
-    assert_eq!(messages[graph::flight_log::REFERENCE_TOPIC].len() as u64, ticks, "a reference pose per tick");
+    let samples: Vec<u64> = (0..ticks).step_by(every as usize).collect();
+    assert_eq!(messages[graph::flight_log::POSE_TOPIC].len(), samples.len(), "a pose per sample");
+    assert_eq!(messages[graph::flight_log::REFERENCE_TOPIC].len(), samples.len(), "a reference pose per sample");
     assert_eq!(messages[graph::flight_log::SCENE_TOPIC].len() as u64, ticks.div_ceil(1000), "a scene at every chunk's start");
-    for topic in &TOPICS[..5] {
-        let of = &messages[*topic];
-        assert_eq!(of.len() as u64, ticks, "{topic}: a message per tick");
-        let tick_of = |data: &[u8]| match *topic {
-            "/sensors" => pb::Sensors::decode(data).map(|m| m.header.tick),
-            "/truth" => pb::Truth::decode(data).map(|m| m.header.tick),
-            "/estimate" => pb::Estimate::decode(data).map(|m| m.header.tick),
-            "/command" => pb::Command::decode(data).map(|m| m.header.tick),
-            _ => pb::DeadlineLedger::decode(data).map(|m| m.tick),
-        };
-        assert!(
-            of.iter().enumerate().all(|(k, (_, _, data))| tick_of(data).ok() == Some(k as u64)),
-            "{topic}: in tick order, none missing"
-        );
+    let ticks_of = |topic: &str| -> Vec<u64> {
+        messages[topic]
+            .iter()
+            .map(|(_, _, data)| match topic {
+                "/sensors" => pb::Sensors::decode(&data[..]).map(|m| m.header.tick),
+                "/truth" => pb::Truth::decode(&data[..]).map(|m| m.header.tick),
+                "/estimate" => pb::Estimate::decode(&data[..]).map(|m| m.header.tick),
+                "/command" => pb::Command::decode(&data[..]).map(|m| m.header.tick),
+                _ => pb::DeadlineLedger::decode(&data[..]).map(|m| m.tick),
+            })
+            .map(|tick| tick.expect("a kestrel message"))
+            .collect()
+    };
+    for topic in &TOPICS[..4] {
+        assert_eq!(ticks_of(topic), samples, "{topic}: a message at every sample, in tick order");
     }
+    assert_eq!(ticks_of("/deadline_ledger"), (0..ticks).collect::<Vec<_>>(), "a ledger row per tick, in order");
     assert!(!messages.contains_key("/events"), "no swap, no event");
-    assert_truth_equals_csv(&messages["/truth"], &run.join("trajectory.csv"));
     let ledger: Vec<pb::DeadlineLedger> = messages["/deadline_ledger"]
         .iter()
         .map(|(_, _, data)| pb::DeadlineLedger::decode(&data[..]).expect("a kestrel.DeadlineLedger"))
         .collect();
     assert!(ledger.iter().all(|row| !row.missed && row.applied_generation == Some(1)), "lockstep: no miss, generation 1");
     assert!(ledger.iter().all(|row| row.latency_ns.end_to_end.is_some_and(|v| v > 0)), "end to end measured every tick");
+    for row in &ledger {
+        let digested = !row.tick.is_multiple_of(every);
+        assert_eq!(row.truth_digest.is_some(), digested, "tick {}: the truth's digest where the log lacks it", row.tick);
+        assert_eq!(row.signal_digest.is_some(), digested, "tick {}", row.tick);
+        assert_eq!((row.estimated(), row.answered()), if digested { (true, 1) } else { (false, 0) }, "tick {}", row.tick);
+    }
+    // `kestrel report --csv`: every tick's row, from the re-run log checked against its digests.
+    let rows = common::trajectory_rows(&run);
+    assert_eq!(rows.len() as u64, ticks, "a row per tick");
+    assert_truth_equals_csv(&messages["/truth"], &run.join("derived").join("trajectory.csv"));
+
+    // `[record] sample_every = 1`: every channel a message per tick; with `trajectory = true` the
+    // monitor writes the CSV as it goes, the very rows `kestrel report --csv` derives.
+    let config = dir.join("every-tick.toml");
+    std::fs::write(&config, "[record]\nsample_every = 1\ntrajectory = true\n").expect("write the configuration");
+    let whole = fly_with(&dir, "lockstep", "dsmndobc", 1, &["--config", config.to_str().unwrap()]);
+    let (_, messages) = read_with_mcap(&whole.join("flight.mcap"));
+    for topic in TOPICS[..5].iter().chain(&[graph::flight_log::POSE_TOPIC, graph::flight_log::REFERENCE_TOPIC]) {
+        assert_eq!(messages[*topic].len() as u64, ticks, "{topic}: a message per tick");
+    }
+    let live = std::fs::read_to_string(whole.join("trajectory.csv")).expect("the monitor's trajectory.csv");
+    assert_eq!(live.lines().skip(1).collect::<Vec<_>>(), rows.iter().map(String::as_str).collect::<Vec<_>>(), "the same rows");
+    assert_truth_equals_csv(&messages["/truth"], &whole.join("trajectory.csv"));
 
     // `kestrel sim --flight-log`: the same four channels from the in-process loop.
     let (mcap_path, csv_path) = (dir.join("sim.mcap"), dir.join("sim.csv"));
@@ -342,8 +398,10 @@ fn first_plot_top_in_chromium(page: &Path) -> u64 {
 /// The first tick at which two trajectory CSVs differ in their truth columns, found apart from
 /// `kestrel report`: the CSV writes the shortest round-trip form, so equal text is equal bits.
 fn first_differing_truth_row(a: &Path, b: &Path) -> Option<u64> {
-    let (columns, rows_a) = csv(&a.join("trajectory.csv"));
-    let (_, rows_b) = csv(&b.join("trajectory.csv"));
+    // Each run's CSV as `kestrel report --csv` derives it into `RUN/derived`.
+    let (_, _) = (common::trajectory_rows(a), common::trajectory_rows(b));
+    let (columns, rows_a) = csv(&a.join("derived").join("trajectory.csv"));
+    let (_, rows_b) = csv(&b.join("derived").join("trajectory.csv"));
     let truth: Vec<usize> = [
         "t",
         "x",

@@ -98,7 +98,8 @@ fn a_death_is_stamped_with_the_plant_tick_it_happened_at() {
     let run_dir = dir.join(&flight.run_id);
     let (_, report) = flight.finish();
     let death = report.deaths.iter().find(|d| d.generation == Some(1)).expect("the death is reported");
-    let log = graph::flight_log::read(&run_dir.join("flight.mcap")).expect("the flight log reads back");
+    // Every tick's commands: the log's samples, and those its digests stand for restored.
+    let log = graph::replay::read_each_tick(&run_dir.join("flight.mcap")).expect("the flight log reads back and re-runs");
     let last = log.command.iter().filter(|c| c.header.generation == 1).map(|c| c.header.tick).max().expect("generation 1 commanded");
     println!("generation 1's last command at tick {last}, its death stamped at tick {}", death.tick);
     assert!(death.tick >= last && death.tick <= last + 2, "stamped at {} for a last command at {last}", death.tick);

@@ -20,10 +20,28 @@ const SWITCH_TICK: u64 = 1500;
 /// swap back as not ready, and that flight cannot show a switch.
 const ATTEMPTS: usize = 3;
 
-/// Fly 3 s with a swap to SMC at 1.5 s; the report and the flight log.
+/// Fly 3 s with a swap to SMC at 1.5 s; the report and the flight log, every tick whole (the
+/// case reads each tick's commands and their wall-clock stamps).
 fn fly(dir: &Path) -> (FlightReport, FlightRecord) {
+    let config = common::every_tick_config(dir);
+    let config = config.to_str().expect("utf-8");
     let report = common::fly(
-        &["--scenario", "s1", "--wind", "20", "--controller", "dsmndobc", "--mode", "realtime", "--duration", "3", "--swap-at", "1.5s:smc"],
+        &[
+            "--scenario",
+            "s1",
+            "--wind",
+            "20",
+            "--controller",
+            "dsmndobc",
+            "--mode",
+            "realtime",
+            "--duration",
+            "3",
+            "--swap-at",
+            "1.5s:smc",
+            "--config",
+            config,
+        ],
         dir,
     );
     let log = graph::flight_log::read(&dir.join(&report.run_id).join("flight.mcap")).expect("the flight log reads back");

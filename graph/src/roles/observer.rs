@@ -32,7 +32,7 @@ pub fn run_observer(args: &RoleArgs, play: Option<&Path>, announce: impl FnOnce(
     let mut observer = build_observer(&config);
     let played: Option<HashMap<u64, [f64; 4]>> = match play {
         Some(log) => {
-            let log = crate::flight_log::read(log).map_err(|e| RoleProcessError::Flag(format!("--play: {e}")))?;
+            let log = crate::replay::read_each_tick(log).map_err(|e| RoleProcessError::Flag(format!("--play: {e}")))?;
             Some(log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect())
         }
         None => None,

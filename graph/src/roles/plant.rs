@@ -67,7 +67,7 @@ struct Played {
 
 impl Played {
     fn read(play: &Play) -> Result<Self, RoleProcessError> {
-        let log = crate::flight_log::read(&play.log).map_err(|e| RoleProcessError::Flag(format!("--play: {e}")))?;
+        let log = crate::replay::read_each_tick(&play.log).map_err(|e| RoleProcessError::Flag(format!("--play: {e}")))?;
         let mut ticks = Vec::with_capacity(play.ticks as usize);
         let truth: std::collections::HashMap<u64, &crate::messages::Truth> = log.truth.iter().map(|t| (t.header.tick, t)).collect();
         let sensors: std::collections::HashMap<u64, &crate::messages::Sensors> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
@@ -434,7 +434,11 @@ impl PlantRole {
                     self.report.platform_misses += 1;
                     flags |= Flag::PlatformMissPrevious as u64;
                 }
-                if resolution == Resolution::Safe {
+                // Once on the safe command, it stays until a command is applied again (served or
+                // failed over to): a held tick after it (a standby that answered while the active
+                // one still misses) does not bring back the command it replaced. The replay reads
+                // the same rule from the ledger (`graph::replay::Pattern`).
+                if resolution == Resolution::Safe || self.on_safe_command {
                     self.safe_command(tick)?
                 } else {
                     self.report.held_ticks += 1;

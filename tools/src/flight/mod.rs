@@ -6,6 +6,7 @@
 //! [`FlightReport`].
 
 mod report;
+pub mod resources;
 mod supervisor;
 pub mod text;
 
@@ -388,7 +389,7 @@ impl Flight {
         report.namespace_leftovers = Namespace::leftovers(&self.run_id);
         report.placement.insert(Role::Supervisor.name().to_string(), supervisor_placement);
         report.environment = Environment::capture();
-        text::add_event_windows(&mut report, &self.run_dir.join("trajectory.csv"), self.plan.config.plant.dt);
+        text::add_event_windows(&mut report, &self.run_dir.join("flight.mcap"), self.plan.config.plant.dt);
         let text = text::render(&report);
         let json = serde_json::to_string_pretty(&report)? + "\n";
         let written = write_atomically(&self.run_dir.join("report.json"), json.as_bytes())

@@ -10,6 +10,7 @@ use runtime::pipeline::{ControllerReport, Mode};
 use runtime::placement::{Environment, Granted};
 use serde::{Deserialize, Serialize};
 
+use super::resources::ProcessResources;
 use super::PlannedFault;
 
 /// A flight's report.
@@ -67,6 +68,11 @@ pub struct FlightReport {
     pub faults: Vec<PlannedFault>,
     /// The monitor's log segments: one, unless the monitor was lost and restarted.
     pub monitor_segments: Vec<MonitorSegment>,
+    /// Every process's resident memory and open descriptors over the flight, as the supervisor
+    /// read them (`flight::resources`): plant, observer, the controllers, the monitors and
+    /// the supervisor itself (empty in reports written before they were read).
+    #[serde(default)]
+    pub resources: Vec<ProcessResources>,
     /// How the flight ended, which its exit status says.
     pub outcome: Outcome,
 }
@@ -328,6 +334,7 @@ impl FlightReport {
             environment: Environment::unknown(),
             faults: Vec::new(),
             monitor_segments: Vec::new(),
+            resources: Vec::new(),
             outcome: Outcome::RecordsIncomplete,
         })
     }

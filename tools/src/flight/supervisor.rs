@@ -33,6 +33,7 @@ use runtime::role::{RoleArgs, RoleLine};
 use runtime::supervise::{ChildLine, ChildProcess, Event, EventLoop};
 use runtime::wire::Header;
 
+use super::resources::{ResourceLog, Subject, END_SAMPLE_BEFORE};
 use super::{ControllerRecord, Death, Duty, EventKind, FaultRole, FlightEvent, FlightPlan, FlightReport, MonitorSegment, Outcome, Program};
 
 /// How long a started process has to confirm it is ready.
@@ -77,6 +78,10 @@ const MAX_QUEUED_SWAPS: usize = 16;
 
 /// How often the supervisor reads the tick while a fault of its own is due.
 const OWN_FAULT_POLL: Duration = Duration::from_millis(1);
+
+/// Realtime: the soonest the supervisor wakes for the end reading of memory and descriptors,
+/// however close the tick it waits for (no busy wait in the last ticks, nor during a pause).
+const END_READING_POLL: Duration = Duration::from_millis(5);
 
 /// What to do once a started process confirms it is ready.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -194,6 +199,12 @@ struct Supervisor<'a> {
     monitors_started: u32,
     /// The pause link's token in the event loop, while it is open.
     pause_token: Option<usize>,
+    /// Every process's memory and descriptors, read at the start, every
+    /// [`super::resources::SAMPLE_EVERY`] and at the end.
+    resources: ResourceLog,
+    /// The plant's tick at which the end reading is taken: [`END_SAMPLE_BEFORE`] before the
+    /// planned end.
+    end_reading_tick: u64,
 }
 
 /// Supervise the flight of `plan` as run `run_id` in `run_dir` (its `config.toml` written), to
@@ -242,6 +253,8 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         end_told: false,
         monitors_started: 0,
         pause_token,
+        resources: ResourceLog::default(),
+        end_reading_tick: end_reading_tick(plan),
     };
     supervisor.plan_start_up();
     supervisor.launch_next();
@@ -272,6 +285,14 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         note!();
     }
     supervisor.finish()
+}
+
+/// The plant's tick of the end reading: [`END_SAMPLE_BEFORE`] before the planned end, or, in a
+/// flight shorter than four of those, three quarters of the way.
+fn end_reading_tick(plan: &FlightPlan) -> u64 {
+    let dt = plan.config.plant.dt;
+    let planned = plan.config.scenario().ticks(dt);
+    planned - ((END_SAMPLE_BEFORE.as_secs_f64() / dt).round() as u64).min(planned / 4)
 }
 
 impl Supervisor<'_> {
@@ -571,6 +592,7 @@ impl Supervisor<'_> {
                 if let Err(error) = self.swap_requests() {
                     self.note(&format!("the swap requests could not be read: {error:#}"));
                 }
+                self.read_resources(Instant::now(), false);
             }
             OnReady::StartNext => self.launch_next(),
             OnReady::RequestSwap { request_id } => {
@@ -1146,6 +1168,10 @@ impl Supervisor<'_> {
         let unhandled = self.deaths.iter().any(|d| !d.handled);
         let must_stop = self.interrupted || unhandled || self.start_failure.is_some();
         if must_stop && !self.stop_sent {
+            if plant_flying {
+                // The last reading, while every role still flies.
+                self.read_resources(now, true);
+            }
             self.stop_sent = true;
             self.launches.clear();
             let plant_flew = plant.is_some_and(|p| !self.alive(p) && self.members[p].ready_by.is_none());
@@ -1160,6 +1186,14 @@ impl Supervisor<'_> {
                 for child in &mut self.children {
                     child.kill();
                 }
+            }
+        }
+        if self.reading_resources() {
+            // Lockstep flies its last second in milliseconds: by the time the supervisor sees
+            // the tick there, the roles are ending. Its last periodic reading is its last.
+            let end = self.plan.mode == Mode::Realtime && self.ports.ticks.tick() >= self.end_reading_tick;
+            if end || self.resources.next_at().is_some_and(|at| now >= at) {
+                self.read_resources(now, end);
             }
         }
         if self.plan.mode == Mode::Lockstep && plant_flying && now >= self.next_hang_check {
@@ -1294,7 +1328,53 @@ impl Supervisor<'_> {
             .filter(|(_, child)| !child.closed())
             .filter_map(|(m, _)| m.exited_at.map(|at| at + OUTPUT_AFTER_EXIT));
         let live = self.plan.live.then(|| self.last_live + LIVE_EVERY);
-        ready.chain(grace).chain(output).chain(live).chain(resume).chain(retire).chain(hang).chain(own).chain(killed).min()
+        let resources = self.resource_deadline();
+        ready.chain(grace).chain(output).chain(live).chain(resume).chain(retire).chain(hang).chain(own).chain(killed).chain(resources).min()
+    }
+
+    /// Whether memory and descriptors are still read: the plant flies, nothing has stopped it,
+    /// and the end reading is not taken.
+    fn reading_resources(&self) -> bool {
+        !self.stop_sent && !self.resources.ended() && self.plant_index().is_some_and(|p| self.alive(p) && self.members[p].granted.is_some())
+    }
+
+    /// When the next reading of memory and descriptors is due: the periodic one, or, in
+    /// realtime, the end reading when the plant's tick gets there (re-estimated at every wake:
+    /// a pause moves it on).
+    fn resource_deadline(&self) -> Option<Instant> {
+        if !self.reading_resources() {
+            return None;
+        }
+        let end = (self.plan.mode == Mode::Realtime).then(|| {
+            let left = self.end_reading_tick.saturating_sub(self.ports.ticks.tick());
+            Instant::now() + Duration::from_secs_f64(left as f64 * self.plan.config.plant.dt).max(END_READING_POLL)
+        });
+        self.resources.next_at().into_iter().chain(end).min()
+    }
+
+    /// Read the memory and descriptors of every process alive and of the supervisor itself;
+    /// `end`: the last reading.
+    fn read_resources(&mut self, now: Instant, end: bool) {
+        let mut subjects: Vec<Subject> = self
+            .members
+            .iter()
+            .zip(&self.children)
+            .filter(|(_, child)| child.exit().is_none())
+            .map(|(m, child)| Subject {
+                process: match (m.role, m.generation, m.duty) {
+                    (Role::Controller, Some(generation), Some(duty)) => format!("controller {generation} ({})", duty.name()),
+                    (Role::Monitor, _, _) if m.segment > 1 => format!("monitor {}", m.segment),
+                    (role, _, _) => role.name().to_string(),
+                },
+                role: m.role.name(),
+                generation: m.generation,
+                pid: child.pid(),
+            })
+            .collect();
+        subjects.push(Subject { process: "supervisor".into(), role: "supervisor", generation: None, pid: std::process::id() });
+        if let Some(error) = self.resources.take(now, self.ports.ticks.tick(), &subjects, end, self.run_dir) {
+            self.note(&format!("the readings of memory and descriptors go into the report only: {error}"));
+        }
     }
 
     /// Every process has ended and every line it printed has been read.
@@ -1452,6 +1532,7 @@ impl Supervisor<'_> {
             environment: Environment::capture(),
             faults: self.plan.faults.clone(),
             monitor_segments,
+            resources: self.resources.into_processes(),
             outcome,
         })
     }

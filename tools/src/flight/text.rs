@@ -7,6 +7,7 @@ use graph::ScenarioId;
 use runtime::ledger::{Percentiles, Stage};
 
 use super::report::FlightReport;
+use super::resources::{signed, ProcessResources, END_SAMPLE_BEFORE, SAMPLE_EVERY, WARM_UP};
 use crate::summary::{paper_column, paper_rms, UNITS};
 use crate::table::Table;
 
@@ -178,6 +179,9 @@ pub fn render(report: &FlightReport) -> String {
                 "  the monitor fell more than its buffers behind and lost samples the plant published: the records have holes (exit 5)\n";
         }
     }
+    for table in tables(report).iter().filter(|t| t.title == RESOURCES_TITLE) {
+        out += &table.to_text();
+    }
     for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
         out += "\n";
         out += &table.to_text();
@@ -216,6 +220,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
         }
     }
     tables.push(environment);
+    tables.extend(resources_table(&report.resources));
     let Some(monitor) = &report.monitor else { return tables };
     let mut ledger = Table::new("deadline ledger (µs)", &["count", "p50", "p99", "p99.9", "p99.99", "max"]);
     for stage in Stage::ALL {
@@ -252,23 +257,68 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
     tables
 }
 
+/// The title of [`resources_table`].
+pub const RESOURCES_TITLE: &str = "memory and descriptors per process";
+
+/// Every process's resident memory (MiB; growth in KiB) and open descriptors: first, last and
+/// most of its readings, and the growth from its settled reading (10 s or more after its first)
+/// to its last; None for a report without readings.
+pub fn resources_table(processes: &[ProcessResources]) -> Option<Table> {
+    if processes.is_empty() {
+        return None;
+    }
+    let mut table = Table::new(
+        RESOURCES_TITLE,
+        &["pid", "readings", "RSS first (MiB)", "RSS last", "RSS max", "RSS growth (KiB)", "fds first", "fds last", "fds max", "fd growth"],
+    );
+    let mib = |kib: u64| format!("{:.1}", kib as f64 / 1024.0);
+    let or_dash = |value: Option<String>| value.unwrap_or_else(|| "—".to_string());
+    for p in processes {
+        let (first, last) = (p.first.as_ref(), p.last.as_ref());
+        table.row(vec![
+            p.process.clone(),
+            p.pid.to_string(),
+            p.samples.to_string(),
+            or_dash(first.map(|s| mib(s.rss_kib))),
+            or_dash(last.map(|s| mib(s.rss_kib))),
+            or_dash(first.map(|_| mib(p.max_rss_kib))),
+            or_dash(p.rss_growth_kib.map(signed)),
+            or_dash(first.map(|s| s.fds.to_string())),
+            or_dash(last.map(|s| s.fds.to_string())),
+            or_dash(first.map(|_| p.max_fds.to_string())),
+            or_dash(p.fd_growth.map(signed)),
+        ]);
+    }
+    let mut note = format!(
+        "VmRSS and /proc/PID/fd, read when the clock started, every {} s and {} s before the end; growth from the first reading {} s or more after a process's first, to its last",
+        SAMPLE_EVERY.as_secs(),
+        END_SAMPLE_BEFORE.as_secs(),
+        WARM_UP.as_secs()
+    );
+    for p in processes.iter().filter(|p| p.unreadable.is_some()) {
+        note += &format!("; {}: {}", p.process, p.unreadable.as_deref().unwrap_or_default());
+    }
+    table.note = Some(note);
+    Some(table)
+}
+
 /// Ticks either side of an event whose misses the report lists.
 const MISS_WINDOW: u64 = 100;
 
 /// Add to every event that changes what flies (swap, rollback, failover, safe command) the
-/// position error RMS over the second before it and the second from it (from the run's
-/// `trajectory.csv`, one row per tick) and the misses within [`MISS_WINDOW`] ticks of it.
-pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path, dt: f64) {
-    // Most flights have no such event: their trajectory (a row per tick, 44 MB for a minute)
-    // is then not read and parsed for nothing.
+/// position error RMS over the second before it and the second from it (every tick's, from a
+/// re-run of the run's flight log checked against it) and the misses within [`MISS_WINDOW`]
+/// ticks of it.
+pub fn add_event_windows(report: &mut FlightReport, flight_log: &std::path::Path, dt: f64) {
+    // Most flights have no such event: their log is then not re-run for nothing.
     if !report.events.iter().any(|e| e.kind.changes_what_flies()) {
         return;
     }
-    let errors = match position_errors(trajectory) {
+    let errors = match position_errors(flight_log) {
         Ok(errors) => errors,
         Err(error) => {
-            // The windows are an addition to the report: without a readable trajectory they
-            // are left out, and the reason told, never made up from NaN.
+            // The windows are an addition to the report: without a log that re-runs they are
+            // left out, and the reason told, never made up from NaN.
             note!("kestrel: the position error around each event is left out of the report: {error}");
             Vec::new()
         }
@@ -287,33 +337,20 @@ pub fn add_event_windows(report: &mut FlightReport, trajectory: &std::path::Path
     }
 }
 
-/// |p_ref - p| per tick from a trajectory CSV (`trajectory::HEADER` columns), read with the
-/// `csv` crate; a value that is not a number is an error naming its line and column ("NaN", which
-/// the trajectory writes for a reference not yet known, is a number).
+/// |p_ref - p| per tick, from tick 0, of the flight the log at `path` records: its re-run
+/// ([`graph::replay::read_whole`]), the references of the command applied at each tick against
+/// the truth (NaN before the first command applied on time, as the trajectory writes it).
 fn position_errors(path: &std::path::Path) -> Result<Vec<f64>, String> {
-    let mut reader = csv::Reader::from_path(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let columns = reader.headers().map_err(|e| format!("{}: {e}", path.display()))?.clone();
-    let index = |name: &str| columns.iter().position(|c| c == name).ok_or_else(|| format!("{}: no column {name}", path.display()));
-    let pairs = [("x_d", "x"), ("y_d", "y"), ("z_d", "z")]
-        .iter()
-        .map(|(r, v)| Ok((index(r)?, index(v)?)))
-        .collect::<Result<Vec<(usize, usize)>, String>>()?;
-    let mut errors = Vec::new();
-    for record in reader.records() {
-        let record = record.map_err(|e| format!("{}: {e}", path.display()))?;
-        let line = record.position().map_or(0, |p| p.line());
-        let value = |column: usize| -> Result<f64, String> {
-            let field = record.get(column).unwrap_or("");
-            field.parse().map_err(|_| {
-                format!("{}: line {line}, column {} ({}): {field:?} is not a number", path.display(), column + 1, &columns[column])
-            })
+    let (mut errors, mut served_yet) = (Vec::new(), false);
+    graph::replay::read_whole(path, true, |tick| {
+        served_yet |= matches!(tick.how, graph::replay::Applied::Served(_));
+        let error = match served_yet {
+            true => graph::metrics::tracking_errors(&tick.sample.truth, &tick.applied.to_command())[6],
+            false => f64::NAN,
         };
-        let mut squared = 0.0;
-        for (r, v) in &pairs {
-            squared += (value(*r)? - value(*v)?).powi(2);
-        }
-        errors.push(f64::sqrt(squared));
-    }
+        errors.push(error);
+    })
+    .map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(errors)
 }
 
@@ -335,27 +372,4 @@ pub fn unexplained_line(u: &graph::monitor::UnexplainedMiss) -> String {
         us(u.command_published_after_ns),
         us(u.host_noise_ns)
     )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A trajectory's position error per tick; a value that is not a number names its line and
-    /// column instead of turning into NaN (a "NaN" the trajectory writes is a number).
-    #[test]
-    fn position_errors_read_numbers_and_name_a_bad_field() {
-        // A directory of its own, made here (create_dir refuses one that exists, a link too).
-        let dir = std::env::temp_dir().join(format!("kestrel-position-errors-{}", std::process::id()));
-        std::fs::create_dir(&dir).expect("a directory of the test's own");
-        let path = dir.join("trajectory.csv");
-        std::fs::write(&path, "t,x_d,y_d,z_d,x,y,z\n0,0,0,2,0,0,2\n0.001,3,0,2,0,4,2\n0.002,NaN,0,2,0,0,2\n").expect("write");
-        let errors = position_errors(&path).expect("numbers");
-        assert_eq!(errors[..2], [0.0, 5.0]);
-        assert!(errors[2].is_nan());
-        std::fs::write(&path, "t,x_d,y_d,z_d,x,y,z\n0,0,0,2,0,0,2\n0.001,0,0,2,abc,0,2\n").expect("write");
-        let error = position_errors(&path).expect_err("a bad field");
-        assert!(error.ends_with("line 3, column 5 (x): \"abc\" is not a number"), "{error}");
-        let _ = std::fs::remove_dir_all(&dir);
-    }
 }

@@ -47,6 +47,39 @@ pub fn kestrel(args: &[&str]) -> Output {
     Command::new(KESTREL).args(args).output().expect("kestrel runs")
 }
 
+/// A configuration file in `dir` whose flight log holds every tick whole (`[record]
+/// sample_every = 1`), for a test that reads each tick's wall-clock stamps from the messages'
+/// headers (a restored sample has none): its path, for `--config`.
+pub fn every_tick_config(dir: &Path) -> std::path::PathBuf {
+    let path = dir.join("every-tick.toml");
+    std::fs::write(&path, "[record]\nsample_every = 1\n").expect("write the configuration");
+    path
+}
+
+/// Every safe command of the run in `run` follows the documented rule (docs/architecture.md §7):
+/// it begins only after more than `m` ticks in a row on which the plant had no command, whoever
+/// missed them (a plant that woke late and caught up, a controller and standby late together).
+/// Under the normal scheduler on a loaded machine that can happen to any flight; a safe command
+/// that begins any other way is a bug.
+pub fn assert_safe_commands_follow_unanswered_runs(run: &Path, m: u64) {
+    let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the flight log reads");
+    let missed: std::collections::HashMap<u64, bool> = log.ledger.iter().map(|r| (r.tick, r.missed)).collect();
+    let safe = runtime::protocol::AckKind::SafeCommand as u64;
+    for event in log.events.iter().filter(|e| e.kind == safe) {
+        let run_of_misses = (event.tick.saturating_sub(m)..=event.tick).all(|k| missed.get(&k) == Some(&true));
+        assert!(event.tick >= m && run_of_misses, "a safe command at tick {} without {m} missed ticks before it", event.tick);
+    }
+}
+
+/// The rows of the run's `trajectory.csv` (the header left out), as `kestrel report RUN --csv`
+/// derives it from the flight log: a run directory holds no CSV unless `[record] trajectory`.
+pub fn trajectory_rows(run: &Path) -> Vec<String> {
+    let out = run.join("derived");
+    let output = kestrel(&["report", run.to_str().expect("utf-8"), "--csv", "--out", out.to_str().expect("utf-8")]);
+    assert!(output.status.success(), "kestrel report --csv: {}", String::from_utf8_lossy(&output.stderr));
+    std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory.csv").lines().skip(1).map(String::from).collect()
+}
+
 /// `kestrel fly`'s flags, parsed by its own parser.
 #[derive(Parser)]
 struct FlyCommand {
