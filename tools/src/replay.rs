@@ -397,6 +397,8 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
         placement: Default::default(),
         namespace_leftovers: Vec::new(),
         monitor_segments: Vec::new(),
+        // Nothing ran as a process: no memory or descriptors were read.
+        resources: Vec::new(),
         outcome: if replay.divergence.is_some() { Outcome::Diverged } else { Outcome::Completed },
         ..original
     };
