@@ -18,14 +18,13 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use foxglove::messages::{
     Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, Pose, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3,
 };
 use foxglove::{Encode, Schema};
-use mcap::records::{op, MessageHeader, Record};
+use mcap::records::{op, Record};
 use prost::Message;
 
 use controller::wire::{CommandMessage, Estimate, Sensors};
@@ -36,6 +35,9 @@ use runtime::wire::Header;
 use crate::channels::Truth;
 use crate::live::{Live, LiveError};
 use crate::messages as pb;
+use mcap_writer::{McapWriter, MAGIC};
+
+mod mcap_writer;
 
 /// The topics, in channel order.
 pub const TOPICS: [&str; 6] = ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events"];
@@ -78,9 +80,6 @@ pub fn generation_command_topic(generation: u64) -> String {
 
 /// How many acknowledgements may wait for their tick's ledger row (a flight has a handful).
 const PENDING_EVENTS: usize = 16;
-
-/// MCAP's magic bytes, at both ends of a file.
-const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
 #[derive(Debug, thiserror::Error)]
 pub enum FlightLogError {
@@ -471,7 +470,7 @@ impl Syncer {
 /// An MCAP flight log being written.
 pub struct FlightLog {
     path: PathBuf,
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+    writer: Option<McapWriter>,
     source: Source,
     /// The longest a chunk spans, simulated seconds.
     chunk_seconds: f64,
@@ -530,18 +529,12 @@ impl FlightLog {
         let fail = |message: String| FlightLogError::Write { path: path.display().to_string(), message };
         let file = File::create(path).map_err(|e| fail(e.to_string()))?;
         let syncer = Syncer::start(file.try_clone().map_err(|e| fail(e.to_string()))?).map_err(|e| fail(e.to_string()))?;
-        let options = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("kestrel ", env!("CARGO_PKG_VERSION")))
-            // Compress on the monitor's own thread: no helper threads beside the real-time core.
-            .compression_threads(0)
-            // zstd level 1: measured on a 30 s lockstep flight, both faster and smaller than the
-            // default level 3 (15.8 MB against 18.1 MB; the full-precision digits barely compress).
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(1)
-            // Chunks end by simulated time (`chunk_seconds`), not by size.
-            .chunk_size(None);
-        let mut writer = options.create(BufWriter::new(file)).map_err(|e| fail(e.to_string()))?;
+        let spill_dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        // zstd level 1, compressed on the monitor's own thread (no helper threads beside the
+        // real-time core): measured on a 30 s lockstep flight, both faster and smaller than
+        // level 3 (15.8 MB against 18.1 MB; the full-precision digits barely compress).
+        let mut writer = McapWriter::create(file, spill_dir, "", concat!("kestrel ", env!("CARGO_PKG_VERSION")), 1)
+            .map_err(|e| fail(format!("cannot start it: {e}")))?;
         let count = match source {
             Source::Monitor => TOPICS.len(),
             Source::InProcess => 4,
@@ -646,9 +639,9 @@ impl FlightLog {
             live.log(channel, log_time, &self.buffer);
         }
         let Some(writer) = self.writer.as_mut().filter(|_| self.error.is_none()) else { return };
-        let header = MessageHeader { channel_id: *channel_id, sequence: *sequence, log_time, publish_time: publish_ns };
+        let written = writer.write_message(*channel_id, *sequence, log_time, publish_ns, &self.buffer);
         *sequence = sequence.wrapping_add(1);
-        if let Err(e) = writer.write_to_known_channel(&header, &self.buffer) {
+        if let Err(e) = written {
             self.error = Some(e.to_string());
         }
         self.chunk_has_messages = true;
@@ -662,21 +655,21 @@ impl FlightLog {
     }
 
     /// Everything of `tick` is logged: close the chunk when the tick is its last, push it to
-    /// the file (the `mcap` writer's flush ends the chunk, writes its message indexes and
-    /// flushes the `BufWriter`) and have it synced to the disk.
+    /// the file (the writer writes the chunk and its message indexes and flushes its buffer)
+    /// and have it synced to the disk.
     fn tick_logged(&mut self, tick: u64) {
         if self.ticks_per_chunk == 0 || !(tick + 1).is_multiple_of(self.ticks_per_chunk) || self.error.is_some() {
             return;
         }
         if let Some(writer) = &mut self.writer {
-            match writer.flush() {
+            match writer.close_chunk() {
                 Ok(()) => {
                     self.chunk_has_messages = false;
                     // Metadata that came while the chunk was open goes between it and the
                     // next, pushed to the file with it.
                     if !self.pending_metadata.is_empty() {
                         self.write_pending_metadata();
-                        if let Some(Err(e)) = self.writer.as_mut().map(|w| w.flush()) {
+                        if let Some(Err(e)) = self.writer.as_mut().map(|w| w.close_chunk()) {
                             self.error.get_or_insert(e.to_string());
                         }
                     }
@@ -693,7 +686,7 @@ impl FlightLog {
             if self.error.is_some() {
                 break;
             }
-            if let Err(e) = writer.write_metadata(&metadata) {
+            if let Err(e) = writer.write_metadata(&metadata.name, &metadata.metadata) {
                 self.error = Some(e.to_string());
             }
         }
@@ -809,20 +802,13 @@ impl FlightLog {
             return;
         }
         let Some(writer) = &mut self.writer else { return };
-        let attachment = mcap::Attachment {
-            log_time: 0,
-            create_time: 0,
-            name: name.to_string(),
-            media_type: media_type.to_string(),
-            data: std::borrow::Cow::Borrowed(data),
-        };
-        if let Err(e) = writer.attach(&attachment) {
+        if let Err(e) = writer.attach(0, 0, name, media_type, data) {
             self.error = Some(e.to_string());
         }
     }
 
     /// An MCAP metadata record named `name`, written between chunks: at once when the open
-    /// chunk holds no message yet (the `mcap` writer closes it first), else after the chunk
+    /// chunk holds no message yet (the writer closes it first), else after the chunk
     /// closes at its last tick — closing it early would start the next chunk while messages of
     /// its ticks still come (a shadow's command, logged as it arrives), and the two chunks'
     /// time ranges would overlap. Write errors are kept for `finish`, as a message's are.
@@ -883,11 +869,9 @@ impl FlightLog {
         if let Some(message) = self.error.take().or_else(|| self.syncer.stop()) {
             return Err(fail(message));
         }
-        if let Some(mut writer) = self.writer.take() {
-            writer.finish().map_err(|e| fail(e.to_string()))?;
-            let mut file = writer.into_inner();
-            file.flush().map_err(|e| fail(e.to_string()))?;
-            file.get_ref().sync_data().map_err(|e| fail(format!("cannot push it to the disk: {e}")))?;
+        if let Some(writer) = self.writer.take() {
+            let file = writer.finish().map_err(|e| fail(e.to_string()))?;
+            file.sync_data().map_err(|e| fail(format!("cannot push it to the disk: {e}")))?;
         }
         Ok(())
     }
@@ -2008,7 +1992,7 @@ mod tests {
             .expect("a writer");
         let schema = writer.add_schema("kestrel.Truth", "jsonschema", b"{}").expect("a schema");
         let channel = writer.add_channel(schema, "/truth", "json", &BTreeMap::new()).expect("a channel");
-        let header = MessageHeader { channel_id: channel, sequence: 0, log_time: 0, publish_time: 0 };
+        let header = mcap::records::MessageHeader { channel_id: channel, sequence: 0, log_time: 0, publish_time: 0 };
         writer.write_to_known_channel(&header, br#"{"header": {"tick": 0}}"#).expect("a message");
         writer.finish().expect("finished");
         let bytes = writer.into_inner().into_inner();
