@@ -15,16 +15,20 @@ fn s1_config() -> Config {
 
 fn bench_tick(c: &mut Criterion) {
     let config = s1_config();
-    let Loop { mut plant, mut observer, mut controller, .. } = Loop::new(&config, LawKind::Dsmndobc).expect("s1 builds");
+    let mut flight = Loop::new(&config, LawKind::Dsmndobc).expect("s1 builds");
     // Warm the loop up so that every state is a flight state, not the initial hover.
     for _ in 0..1000 {
-        let sample = plant.sample().expect("wind");
-        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-        let command = controller.step(sample.time, &sample.measured, &estimate);
-        plant.apply(&command.thrusts);
+        flight.step(|_| true).expect("wind");
     }
-    let sample = plant.sample().expect("wind");
-    let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
+    let mut sample = None;
+    flight
+        .step(|t| {
+            sample = Some((*t.sample, *t.estimate));
+            true
+        })
+        .expect("wind");
+    let (sample, estimate) = sample.expect("a tick");
+    let observer = flight.observer.clone();
 
     c.bench_function("observer step (4 channels)", |b| {
         let mut observer = observer.clone();
@@ -39,10 +43,12 @@ fn bench_tick(c: &mut Criterion) {
     }
     c.bench_function("whole in-process tick (plant + observer + dsmndobc)", |b| {
         b.iter(|| {
-            let sample = plant.sample().expect("wind");
-            let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-            let command = controller.step(sample.time, &sample.measured, &estimate);
-            plant.apply(std::hint::black_box(&command.thrusts))
+            flight
+                .step(|t| {
+                    std::hint::black_box(t);
+                    true
+                })
+                .expect("wind")
         })
     });
 }

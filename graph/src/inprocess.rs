@@ -182,6 +182,23 @@ impl Loop {
             model: config.nominal_model(),
         })
     }
+
+    /// One tick as the three roles run it (docs/architecture.md §4): the plant draws its sample,
+    /// the observer updates on it, the controller steps, and — unless `before_apply`, shown the
+    /// tick, says no (the run ends there) — the plant applies the command over the step. Whether
+    /// it applied. `kestrel sim` and `kestrel sweep` (through [`run_inprocess`]), the loop bench,
+    /// benches/tick.rs and the allocation test all fly this one tick; none keeps a copy of it.
+    pub fn step(&mut self, before_apply: impl FnOnce(&TickRecord) -> bool) -> Result<bool, RunError> {
+        let sample = self.plant.sample()?;
+        let estimate = self.observer.update(&sample.measured, &sample.applied_thrusts);
+        let command = self.controller.step(sample.time, &sample.measured, &estimate);
+        let shared = self.controller.shared_state();
+        if !before_apply(&TickRecord { sample: &sample, estimate: &estimate, command: &command, shared: &shared }) {
+            return Ok(false);
+        }
+        self.plant.apply(&command.thrusts);
+        Ok(true)
+    }
 }
 
 /// Run one configuration with one law to its end, calling `record` at every tick.
@@ -227,48 +244,55 @@ fn run_scored(
 ) -> Result<RunOutcome, RunError> {
     let score_observer_too = scoring == Scoring::All;
     let mut changes = changes.iter().peekable();
-    let Loop { scenario, mut plant, mut observer, mut controller, model } = Loop::new(config, law)?;
+    let mut flight = Loop::new(config, law)?;
     let dt = config.plant.dt;
-    let mut rules = RunRules::new(config, &scenario);
+    let mut rules = RunRules::new(config, &flight.scenario);
     let mut tracking = TrackingMetrics::default();
     let mut observer_injected = [EstimateStats::default(); 4];
     let mut observer_lumped = [EstimateStats::default(); 4];
     let mut observer_same_tick = [EstimateStats::default(); 4];
     let mut previous: Option<Scored> = None;
-    let delta_is_the_plants = nominal_delta_is_the_plants(&model, &plant);
+    let delta_is_the_plants = nominal_delta_is_the_plants(&flight.model, &flight.plant);
+    let model = config.nominal_model();
     let mut divergence = None;
     let mut tick = 0;
     while tick < rules.end_tick() {
-        if let Some(diverged) = rules.check_state(&plant) {
+        if let Some(diverged) = rules.check_state(&flight.plant) {
             divergence = Some(diverged);
             break;
         }
-        let sample = plant.sample()?;
-        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-        while let Some(change) = changes.next_if(|c| c.tick <= sample.tick) {
-            controller.set_law(config.controller.law(change.law));
+        // The plant's next sample is of tick `tick`: a change at it applies to its step.
+        while let Some(change) = changes.next_if(|c| c.tick <= tick) {
+            flight.controller.set_law(config.controller.law(change.law));
         }
-        let command = controller.step(sample.time, &sample.measured, &estimate);
-        record(&TickRecord { sample: &sample, estimate: &estimate, command: &command, shared: &controller.shared_state() });
-        let errors = tracking_errors(&sample.truth, &command);
-        let scored = Scored::of(&sample, delta_is_the_plants.then_some(sample.ground_effect));
-        if plant.touchdown().is_none() {
-            tracking.record_errors(&errors, command.saturated);
-            if let Some(previous) = previous.as_ref().filter(|_| score_observer_too) {
-                let scores =
-                    ObserverScores { injected: &mut observer_injected, same_tick: &mut observer_same_tick, lumped: &mut observer_lumped };
-                score_observer(&model, previous, &scored, &sample.applied_thrusts, &estimate, dt, scores);
+        // Touchdown is latched by an apply: as it stands now, it is the tick's.
+        let landed = flight.plant.touchdown().is_some();
+        let applied = flight.step(|t| {
+            record(t);
+            let errors = tracking_errors(&t.sample.truth, t.command);
+            let scored = Scored::of(t.sample, delta_is_the_plants.then_some(t.sample.ground_effect));
+            if !landed {
+                tracking.record_errors(&errors, t.command.saturated);
+                if let Some(previous) = previous.as_ref().filter(|_| score_observer_too) {
+                    let scores = ObserverScores {
+                        injected: &mut observer_injected,
+                        same_tick: &mut observer_same_tick,
+                        lumped: &mut observer_lumped,
+                    };
+                    score_observer(&model, previous, &scored, &t.sample.applied_thrusts, t.estimate, dt, scores);
+                }
             }
-        }
-        if let Some(diverged) = rules.check_with_errors(&sample, &errors) {
-            divergence = Some(diverged);
+            divergence = rules.check_with_errors(t.sample, &errors);
+            previous = Some(scored);
+            divergence.is_none()
+        })?;
+        if !applied {
             break;
         }
-        plant.apply(&command.thrusts);
-        rules.after_apply(&plant);
-        previous = Some(scored);
+        rules.after_apply(&flight.plant);
         tick += 1;
     }
+    let plant = &flight.plant;
     Ok(RunOutcome {
         law,
         seed: config.seed,

@@ -13,6 +13,7 @@
 pub mod channels;
 pub mod config;
 pub mod flight_log;
+pub mod held_command;
 pub mod inprocess;
 pub mod live;
 pub mod messages;

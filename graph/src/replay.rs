@@ -26,6 +26,7 @@ use runtime::wire::Header;
 use crate::channels::Truth;
 use crate::config::Config;
 use crate::flight_log::{truth_digest_of, ControllerInfo, FlightRecord, SignalDigest, TickDigests};
+use crate::held_command::HeldCommand;
 use crate::inprocess::{build_observer, build_plant, Divergence, RunRules};
 use crate::messages as pb;
 
@@ -41,15 +42,16 @@ pub enum ReplayError {
     Run(#[from] crate::RunError),
 }
 
-/// What the plant applied over a tick, as the ledger says.
+pub use crate::held_command::Applied;
+
+/// What the ledger and the events say of a tick's applied command; what flies then is
+/// [`HeldCommand`]'s to decide, as in the plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Applied {
-    /// The command of this generation, on time.
+pub enum Ledgered {
+    /// The command of this generation was applied (on time, or failed over to).
     Served(u64),
-    /// No command on time: the previous one held.
-    Held,
-    /// No command on time after the allowed misses, no standby: the safe command.
-    Safe,
+    /// None was: held, or the safe command (`safe_begins`: the plant said it began here).
+    Missed { safe_begins: bool },
 }
 
 /// The words after the program in a remote role's stand-in (`exec KESTREL link serve ...`,
@@ -97,7 +99,7 @@ impl Generation {
 pub struct Pattern {
     /// Ticks the log lets replay.
     pub ticks: u64,
-    pub applied: Vec<Applied>,
+    pub applied: Vec<Ledgered>,
     /// The observer published `estimate[k]`.
     pub observer_steps: Vec<bool>,
     pub generations: Vec<Generation>,
@@ -150,22 +152,11 @@ impl Pattern {
         let safe_starts: Vec<u64> =
             log.events.iter().filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::SafeCommand)).map(|e| e.tick).collect();
         let mut applied = Vec::with_capacity(ticks as usize);
-        let mut on_safe = false;
         for k in 0..ticks {
             let row = ledger[k as usize].expect("every tick up to `ticks` has its row");
             applied.push(match row.applied_generation {
-                Some(generation) if !row.missed => {
-                    on_safe = false;
-                    Applied::Served(generation)
-                }
-                _ => {
-                    on_safe |= safe_starts.contains(&k);
-                    if on_safe {
-                        Applied::Safe
-                    } else {
-                        Applied::Held
-                    }
-                }
+                Some(generation) if !row.missed => Ledgered::Served(generation),
+                _ => Ledgered::Missed { safe_begins: safe_starts.contains(&k) },
             });
         }
         let mut observer_steps: Vec<bool> = digests.iter().take(ticks as usize).map(|d| d.estimated).collect();
@@ -194,7 +185,7 @@ impl Pattern {
             });
         }
         for (k, a) in applied.iter().enumerate() {
-            if let Applied::Served(g) = a {
+            if let Ledgered::Served(g) = a {
                 if !generations.iter().any(|x| x.generation == *g) {
                     return Err(ReplayError::Unreplayable(format!(
                         "the plant applied generation {g}'s command at tick {k}, and the log has no record of generation {g}"
@@ -316,8 +307,7 @@ pub fn replay(
     for e in log.estimate.iter().filter(|e| e.header.tick < pattern.ticks) {
         estimates[e.header.tick as usize] = Some(e.to_array());
     }
-    let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
-    let mut last_command: Option<CommandMessage> = None;
+    let mut held = HeldCommand::new(config);
     let mut applied_filter_state = [0.0; 4];
     let mut estimate = [0.0; 4];
     let mut truth = Vec::with_capacity(pattern.ticks as usize);
@@ -409,22 +399,18 @@ pub fn replay(
                 differs(tick, "the estimate or a command differs from the digest the log holds of them".into());
             }
         }
-        let how = pattern.applied[tick as usize];
-        let applied = match how {
-            Applied::Served(generation) => {
+        let (applied, how) = match pattern.applied[tick as usize] {
+            Ledgered::Served(generation) => {
                 let Some((_, command)) = commands.iter().find(|(g, _)| *g == generation) else {
                     return Err(ReplayError::Unreplayable(format!(
                         "the plant applied generation {generation}'s command at tick {tick}, which the log does not hold"
                     )));
                 };
-                last_command = Some(*command);
-                *command
+                (held.served(*command), Applied::Served(generation))
             }
-            // Before any command, the plant holds the hover thrusts it started with.
-            Applied::Held => last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() }),
-            Applied::Safe => {
-                let base = last_command.unwrap_or_default();
-                CommandMessage { thrusts: [safe_thrust; 4], saturated: 0, ..base }
+            Ledgered::Missed { safe_begins } => {
+                let missed = held.missed(safe_begins, sample.applied_thrusts);
+                (missed.command, missed.how)
             }
         };
         let diverged = rules.check(&sample, &applied.to_command());
@@ -459,8 +445,9 @@ pub fn replay(
             let sample = plant.sample().map_err(crate::RunError::from)?;
             let header = Header { tick, sim_time: sample.time, ..Header::default() };
             truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
-            let held = last_command.map_or(sample.applied_thrusts, |c| c.thrusts);
-            divergence = rules.check(&sample, &CommandMessage { thrusts: held, ..last_command.unwrap_or_default() }.to_command());
+            let last = held.last().copied();
+            let thrusts = last.map_or(sample.applied_thrusts, |c| c.thrusts);
+            divergence = rules.check(&sample, &CommandMessage { thrusts, ..last.unwrap_or_default() }.to_command());
         }
     }
     Ok(ReplayOutcome {
@@ -574,7 +561,7 @@ pub struct OpenLoop {
 pub fn against_applied(pattern: &Pattern, mut commands: impl FnMut(u64, u64) -> Option<[f64; 4]>) -> OpenLoop {
     let mut result = OpenLoop { compared: 0, differing: 0, largest_difference: 0.0, first: None };
     for (tick, how) in (0..pattern.ticks).zip(&pattern.applied) {
-        let Applied::Served(generation) = *how else { continue };
+        let Ledgered::Served(generation) = *how else { continue };
         let Some(logged) = pattern.command(tick, generation) else { continue };
         let logged_thrusts = logged.thrusts.to_array();
         result.compared += 1;

@@ -52,20 +52,18 @@ unsafe impl GlobalAlloc for CountingAllocator {
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
 
-/// Count allocations over `ticks` ticks of plant sample, observer update, controller step and
-/// plant apply — exactly the per-tick work of the three roles.
+/// Count allocations over `ticks` ticks of `Loop::step` (plant sample, observer update,
+/// controller step, plant apply): the per-tick work of the three roles, the code `kestrel sim`
+/// flies.
 fn allocations_per_run(scenario: &str, law: LawKind, ticks: u64) -> u64 {
     let mut config = Config::default();
     config.scenario.name = scenario.into();
     config.scenario.wind = Some(20.0);
-    let Loop { mut plant, mut observer, mut controller, .. } = Loop::new(&config, law).expect("scenario builds");
+    let mut flight = Loop::new(&config, law).expect("scenario builds");
     ALLOCATIONS.store(0, Ordering::SeqCst);
     set_counting(true);
     for _ in 0..ticks {
-        let sample = plant.sample().expect("wind model");
-        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-        let command = controller.step(sample.time, &sample.measured, &estimate);
-        plant.apply(&command.thrusts);
+        flight.step(|_| true).expect("wind model");
     }
     set_counting(false);
     ALLOCATIONS.load(Ordering::SeqCst)

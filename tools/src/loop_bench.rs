@@ -60,13 +60,13 @@ fn s1(seconds: f64) -> anyhow::Result<Config> {
 
 /// The bare tick over `ticks` ticks from the start of the flight, in nanoseconds per tick.
 fn bare_tick(config: &Config, ticks: u64) -> anyhow::Result<f64> {
-    let Loop { mut plant, mut observer, mut controller, .. } = Loop::new(config, LawKind::Dsmndobc)?;
+    let mut flight = Loop::new(config, LawKind::Dsmndobc)?;
     let started = Instant::now();
     for _ in 0..ticks {
-        let sample = plant.sample().map_err(graph::RunError::from)?;
-        let estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-        let command = controller.step(sample.time, &sample.measured, &estimate);
-        plant.apply(std::hint::black_box(&command.thrusts));
+        flight.step(|tick| {
+            std::hint::black_box(tick);
+            true
+        })?;
     }
     Ok(started.elapsed().as_nanos() as f64 / ticks as f64)
 }

@@ -169,9 +169,18 @@ fn a_plant_that_resumes_after_a_stop_holds_m_missed_ticks_then_flies_the_safe_co
     let run = dir.join(&report.run_id);
     let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the record reads");
     let pattern = graph::replay::Pattern::of(&log, Some(plant.ticks)).expect("its timing");
+    // What flew at each tick, decided from the ledger by the rule the plant flies.
+    let mut held = graph::held_command::HeldCommand::new(&graph::Config::default());
     let mut held_in_a_row = 0;
-    for (tick, applied) in pattern.applied.iter().enumerate() {
-        held_in_a_row = if *applied == graph::replay::Applied::Held { held_in_a_row + 1 } else { 0 };
+    for (tick, ledgered) in pattern.applied.iter().enumerate() {
+        let how = match *ledgered {
+            graph::replay::Ledgered::Served(generation) => {
+                held.served(Default::default());
+                graph::replay::Applied::Served(generation)
+            }
+            graph::replay::Ledgered::Missed { safe_begins } => held.missed(safe_begins, [0.0; 4]).how,
+        };
+        held_in_a_row = if how == graph::replay::Applied::Held { held_in_a_row + 1 } else { 0 };
         assert!(held_in_a_row <= m, "tick {tick}: {held_in_a_row} ticks in a row on a held command");
     }
     println!(

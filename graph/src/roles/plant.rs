@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::RoleProcessError;
 use crate::channels::{Truth, TRUTH};
 use crate::config::Config;
+use crate::held_command::{Applied, HeldCommand};
 use crate::inprocess::{build_plant, Divergence, RunRules};
 
 /// A switch the plant knows before it starts the clock (`kestrel fly --swap-at`): exact in
@@ -244,9 +245,7 @@ pub struct PlantRole {
     inbox: Inbox<CommandMessage>,
     allowed_misses: u64,
     /// The safe command's thrusts.
-    safe_thrusts: [f64; 4],
-    on_safe_command: bool,
-    last_command: Option<CommandMessage>,
+    held: HeldCommand,
     last_applied: [f64; 4],
     applied_filter_state: [f64; 4],
     previous_receive_ns: u64,
@@ -275,7 +274,6 @@ impl PlantRole {
             }
         }
         let played = plant_args.play.as_ref().map(Played::read).transpose()?;
-        let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
         Ok(Self {
             endpoint,
             truth,
@@ -283,9 +281,7 @@ impl PlantRole {
             rules: RunRules::new(&config, &scenario),
             inbox,
             allowed_misses: config.failover.misses,
-            safe_thrusts: [safe_thrust; 4],
-            on_safe_command: false,
-            last_command: None,
+            held: HeldCommand::new(&config),
             last_applied: [0.0; 4],
             applied_filter_state: [0.0; 4],
             previous_receive_ns: 0,
@@ -412,20 +408,14 @@ impl PlantRole {
         // After a switch decision the inbox's current command is the chosen one. A plant that
         // woke after the budget gave no controller its chance: that miss is the platform's.
         let command = match self.inbox.resolve(self.allowed_misses, wake.late()) {
-            Resolution::Served(command) => {
-                self.on_safe_command = false;
-                self.last_command = Some(command);
-                command
-            }
+            Resolution::Served(command) => self.held.served(command),
             Resolution::FailedOver { command, generation, misses } => {
                 // On the M-th consecutive miss, or once the active is reported dead, the standby
                 // takes over at once.
                 let ack = ControlAck { count: misses, ..ControlAck::new(AckKind::FailedOver, generation, tick) };
                 self.endpoint.ack(tick, ack)?;
                 self.report.failover.get_or_insert(Failover { tick, generation });
-                self.on_safe_command = false;
-                self.last_command = Some(command);
-                command
+                self.held.served(command)
             }
             resolution @ (Resolution::Hold | Resolution::Safe) => {
                 self.report.misses += 1;
@@ -434,36 +424,23 @@ impl PlantRole {
                     self.report.platform_misses += 1;
                     flags |= Flag::PlatformMissPrevious as u64;
                 }
-                // Once on the safe command, it stays until a command is applied again (served or
-                // failed over to): a held tick after it (a standby that answered while the active
-                // one still misses) does not bring back the command it replaced. The replay reads
-                // the same rule from the ledger (`graph::replay::Pattern`).
-                if resolution == Resolution::Safe || self.on_safe_command {
-                    self.safe_command(tick)?
-                } else {
-                    self.report.held_ticks += 1;
-                    // Hold command[k-1]; before any command, hover as started.
-                    self.last_command.unwrap_or(CommandMessage { thrusts: sample.applied_thrusts, ..CommandMessage::default() })
+                // Hold command[k-1] (before any command, hover as started), or the safe command
+                // (`graph::held_command`, which the replay calls too).
+                let missed = self.held.missed(resolution == Resolution::Safe, sample.applied_thrusts);
+                if missed.safe_begins {
+                    let ack = ControlAck { count: self.allowed_misses, ..ControlAck::new(AckKind::SafeCommand, 0, tick) };
+                    self.endpoint.ack(tick, ack)?;
+                    self.report.safe_command_from.get_or_insert(tick);
                 }
+                match missed.how {
+                    Applied::Safe => self.report.safe_command_ticks += 1,
+                    _ => self.report.held_ticks += 1,
+                }
+                missed.command
             }
         };
         self.previous_flags = flags;
         Ok(command)
-    }
-
-    /// The safe command, acknowledged when it begins: the safe thrusts with the last command's
-    /// references and filter state — the references are still what the flight tracks (and what
-    /// the divergence rule and the monitor measure against), not the origin.
-    fn safe_command(&mut self, tick: u64) -> Result<CommandMessage, RoleProcessError> {
-        if !self.on_safe_command {
-            let ack = ControlAck { count: self.allowed_misses, ..ControlAck::new(AckKind::SafeCommand, 0, tick) };
-            self.endpoint.ack(tick, ack)?;
-            self.report.safe_command_from.get_or_insert(tick);
-        }
-        self.on_safe_command = true;
-        self.report.safe_command_ticks += 1;
-        let safe = CommandMessage { thrusts: self.safe_thrusts, ..CommandMessage::default() };
-        Ok(CommandMessage { thrusts: self.safe_thrusts, saturated: 0, ..self.last_command.unwrap_or(safe) })
     }
 
     /// Check the divergence rule against the command, then integrate the step with it. False:
@@ -501,7 +478,7 @@ impl PlantRole {
         report.sequence = self.inbox.sequence;
         report.ticks = tick;
         report.runtime_misses = report.misses - report.platform_misses;
-        report.ended_on_safe_command = self.on_safe_command;
+        report.ended_on_safe_command = self.held.on_safe_command();
         let (pauses, paused_ns) = self.endpoint.pauses();
         (report.pauses, report.paused_s) = (pauses, paused_ns as f64 * 1e-9);
         (report.truth_digest, report.command_digest) = match &self.played {
