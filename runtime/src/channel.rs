@@ -15,12 +15,14 @@ use std::os::fd::RawFd;
 use std::time::Duration;
 
 use bytemuck::Pod;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::listener::{Listener, ListenerCreateError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
 use iceoryx2_cal::event::ListenerWaitError;
 use serde::{Deserialize, Serialize};
 
@@ -37,6 +39,8 @@ pub struct IpcError {
     pub context: String,
     /// iceoryx2's own error.
     pub detail: String,
+    /// iceoryx2 said the channel has as many ports (or nodes) as it admits ([`Capacity`]).
+    full: bool,
 }
 
 fn render(context: &str, detail: &str) -> String {
@@ -48,26 +52,84 @@ fn render(context: &str, detail: &str) -> String {
 }
 
 impl IpcError {
+    /// A failure in doing `context`, iceoryx2's `detail` (not one of a full channel).
+    pub fn new(context: impl Into<String>, detail: impl Into<String>) -> Self {
+        Self { context: context.into(), detail: detail.into(), full: false }
+    }
+
     /// A failure of Kestrel's own, `message` the whole of it.
     pub fn kestrel(message: impl Into<String>) -> Self {
-        Self { context: String::new(), detail: message.into() }
+        Self { context: String::new(), detail: message.into(), full: false }
     }
 
     /// Whether a port could not be made because the channel has as many as it admits: a
     /// requester may wait for one to go and try again.
     pub fn is_full(&self) -> bool {
-        self.detail.contains("ExceedsMaxSupported") || self.detail.contains("ExceedsMaxNumberOfNodes")
+        self.full
+    }
+}
+
+/// iceoryx2's errors of opening a service or making a port, and which of their variants say
+/// the service has as many ports or nodes as it admits (read from the enums, not their text).
+trait Capacity: Debug {
+    fn exceeded(&self) -> bool;
+}
+
+impl Capacity for PublishSubscribeOpenOrCreateError {
+    fn exceeded(&self) -> bool {
+        matches!(self, Self::PublishSubscribeOpenError(PublishSubscribeOpenError::ExceedsMaxNumberOfNodes))
+    }
+}
+
+impl Capacity for EventOpenOrCreateError {
+    fn exceeded(&self) -> bool {
+        matches!(self, Self::EventOpenError(EventOpenError::ExceedsMaxNumberOfNodes))
+    }
+}
+
+impl Capacity for PublisherCreateError {
+    fn exceeded(&self) -> bool {
+        matches!(self, Self::ExceedsMaxSupportedPublishers)
+    }
+}
+
+impl Capacity for SubscriberCreateError {
+    fn exceeded(&self) -> bool {
+        matches!(self, Self::ExceedsMaxSupportedSubscribers)
+    }
+}
+
+impl Capacity for NotifierCreateError {
+    fn exceeded(&self) -> bool {
+        matches!(self, Self::ExceedsMaxSupportedNotifiers)
+    }
+}
+
+impl Capacity for ListenerCreateError {
+    fn exceeded(&self) -> bool {
+        matches!(self, Self::ExceedsMaxSupportedListeners)
     }
 }
 
 fn ipc_error(context: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IpcError {
     let context = context.into();
-    move |detail| IpcError { context, detail: format!("{detail:?}") }
+    move |detail| IpcError { context, detail: format!("{detail:?}"), full: false }
+}
+
+fn port_error<E: Capacity>(context: String) -> impl FnOnce(E) -> IpcError {
+    move |error| IpcError { context, detail: format!("{error:?}"), full: error.exceeded() }
 }
 
 macro_rules! ipc {
     ($expr:expr, $($context:tt)*) => {
         $expr.map_err(|e| ipc_error(format!($($context)*))(&e))
+    };
+}
+
+/// [`ipc!`] for opening a service or making a port: the error says whether the service was full.
+macro_rules! port {
+    ($expr:expr, $($context:tt)*) => {
+        $expr.map_err(port_error(format!($($context)*)))
     };
 }
 
@@ -576,7 +638,7 @@ impl Node {
 
     fn services<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<(DataFactory<T>, EventFactory), IpcError> {
         let name = channel.name;
-        let data = ipc!(
+        let data = port!(
             self.inner
                 .service_builder(&service_name(&self.run_id, name)?)
                 .publish_subscribe::<Wire<T>>()
@@ -589,7 +651,7 @@ impl Node {
                 .open_or_create(),
             "channel {name}"
         )?;
-        let event = ipc!(
+        let event = port!(
             self.inner
                 .service_builder(&service_name(&self.run_id, &format!("{name}.event"))?)
                 .event()
@@ -615,8 +677,8 @@ impl Node {
                 .create(),
             Delivery::Lossy => data.publisher_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create(),
         };
-        let publisher = ipc!(publisher, "publisher of {name}")?;
-        let notifier = ipc!(event.notifier_builder().create(), "notifier of {name}")?;
+        let publisher = port!(publisher, "publisher of {name}")?;
+        let notifier = port!(event.notifier_builder().create(), "notifier of {name}")?;
         Ok(Sender { publisher, notifier })
     }
 
@@ -624,8 +686,8 @@ impl Node {
     pub fn receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
         let (data, event) = self.services(channel)?;
         let name = channel.name;
-        let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {name}")?;
-        let listener = ipc!(event.listener_builder().create(), "listener of {name}")?;
+        let subscriber = port!(data.subscriber_builder().create(), "subscriber of {name}")?;
+        let listener = port!(event.listener_builder().create(), "listener of {name}")?;
         Ok(Receiver { subscriber, listener: Some(listener), data })
     }
 
@@ -633,7 +695,7 @@ impl Node {
     /// monitor, a second input read after the first).
     pub fn polling_receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
         let (data, _) = self.services(channel)?;
-        let subscriber = ipc!(data.subscriber_builder().create(), "subscriber of {}", channel.name)?;
+        let subscriber = port!(data.subscriber_builder().create(), "subscriber of {}", channel.name)?;
         Ok(Receiver { subscriber, listener: None, data })
     }
 }

@@ -115,11 +115,11 @@ const ANSWERED_KEY: u64 = 0;
 /// `progress/controller-N`.
 fn board_name(run_id: &str, board: &str) -> Result<iceoryx2::prelude::ServiceName, IpcError> {
     let name = format!("kestrel/{run_id}/{board}");
-    iceoryx2::prelude::ServiceName::new(&name).map_err(|e| IpcError { context: format!("service name {name}"), detail: format!("{e:?}") })
+    iceoryx2::prelude::ServiceName::new(&name).map_err(|e| IpcError::new(format!("service name {name}"), format!("{e:?}")))
 }
 
 fn board_error(context: &str) -> impl FnOnce(&dyn Debug) -> IpcError + '_ {
-    move |detail| IpcError { context: context.to_string(), detail: format!("{detail:?}") }
+    move |detail| IpcError::new(context, format!("{detail:?}"))
 }
 
 /// The board of a role's progress: the observer's, or controller generation `generation`'s.
@@ -249,7 +249,7 @@ impl TickWriter {
     /// Open the run's tick board, which the supervisor created.
     pub fn open(node: &Node) -> Result<Self, IpcError> {
         let board = BoardWriter::open(node, "tick", &[TICK_KEY, PUBLISHED_KEY])?
-            .ok_or_else(|| IpcError { context: "open the tick board".into(), detail: "the supervisor has not made it".into() })?;
+            .ok_or_else(|| IpcError::new("open the tick board", "the supervisor has not made it"))?;
         Ok(Self { board })
     }
 

@@ -106,3 +106,27 @@ fn a_death_is_stamped_with_the_plant_tick_it_happened_at() {
     assert!(report.events.iter().any(|e| e.kind == EventKind::Failover && e.generation == 2), "{:?}", report.events);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A report line that does not parse as its role's report is refused as it arrives: the role
+/// counts as lost, and its death says why, naming the role and showing the text.
+#[test]
+fn a_report_that_does_not_parse_is_a_loss_that_names_the_role_and_shows_the_text() {
+    let dir = temp_dir("supervisor-bad-report");
+    let program = common::sibling("faulty_controller");
+    let program = program.to_str().expect("utf-8");
+    let report = common::fly(
+        &["--mode", "lockstep", "--duration", "1", "--controller-exec", program, "--controller-arg=--bad-report", "--priority", "none"],
+        &dir,
+    );
+    let death = report
+        .deaths
+        .iter()
+        .find(|d| d.generation == Some(1))
+        .unwrap_or_else(|| panic!("generation 1 counted as lost: {:?}", report.deaths));
+    assert!(
+        death.status.contains("its report does not parse as a controller report") && death.status.contains("\\\"first\\\""),
+        "the death names the role and shows the text: {death:?}"
+    );
+    assert!(report.controllers.iter().all(|c| c.report.is_none()), "no report is made up: {:?}", report.controllers);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -6,7 +6,9 @@
 //!   counted);
 //! - `--block-at TICK`: it flies Kestrel's PD law, and at tick TICK blocks in a system call for
 //!   good (a futex wait nothing wakes, as a deadlock leaves a process), answering nothing: not
-//!   stopped, using no CPU, what a lockstep flight must not wait for forever.
+//!   stopped, using no CPU, what a lockstep flight must not wait for forever;
+//! - `--bad-report`: it flies Kestrel's PD law, and ends with a report line that is not a
+//!   controller's report (what the supervisor must refuse, naming the role and showing the text).
 
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use controller::{ControllerSetup, LawKind};
@@ -16,10 +18,11 @@ use runtime::role::RoleArgs;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     runtime::role::prepare_role_process();
     let (args, own) = RoleArgs::from_env()?;
-    let block_at = match own.as_slice() {
-        [] => None,
-        [flag, tick] if flag == "--block-at" => Some(tick.parse::<u64>().map_err(|e| format!("--block-at {tick:?}: {e}"))?),
-        other => return Err(format!("faulty_controller takes nothing or --block-at TICK, not {other:?}").into()),
+    let (block_at, bad_report) = match own.as_slice() {
+        [] => (None, false),
+        [flag, tick] if flag == "--block-at" => (Some(tick.parse::<u64>().map_err(|e| format!("--block-at {tick:?}: {e}"))?), false),
+        [flag] if flag == "--bad-report" => (Some(u64::MAX), true),
+        other => return Err(format!("faulty_controller takes nothing, --block-at TICK or --bad-report, not {other:?}").into()),
     };
     let mut controller =
         block_at.map(|_| ControllerSetup::from_file(&args.config).map(|setup| setup.controller_with(LawKind::Pd))).transpose()?;
@@ -42,6 +45,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         endpoint.publish(&input, command)?;
     }
-    endpoint.finish();
+    if bad_report {
+        // The protocol's word, then what no controller report is.
+        println!("report {{\"generation\": \"first\"}}");
+    } else {
+        endpoint.finish();
+    }
     Ok(())
 }

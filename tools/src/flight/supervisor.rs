@@ -106,6 +106,60 @@ enum Launch {
     Controller { generation: u64, program: Program, duty: Duty },
 }
 
+/// A role's final report (`report {json}`, docs/architecture.md §2), parsed once, as its line
+/// arrives, into its role's type.
+#[derive(Debug, Clone)]
+enum RoleReport {
+    Plant(Box<PlantReport>),
+    Observer(Box<ObserverReport>),
+    Controller(Box<ControllerReport>),
+    Monitor(Box<MonitorReport>),
+}
+
+impl RoleReport {
+    fn parse(role: Role, text: &str) -> Result<Self, serde_json::Error> {
+        Ok(match role {
+            Role::Plant => Self::Plant(serde_json::from_str(text)?),
+            Role::Observer => Self::Observer(serde_json::from_str(text)?),
+            Role::Controller => Self::Controller(serde_json::from_str(text)?),
+            Role::Monitor => Self::Monitor(serde_json::from_str(text)?),
+            Role::Supervisor => return Err(serde::de::Error::custom("the supervisor's own role gives no report")),
+        })
+    }
+
+    fn plant(&self) -> Option<&PlantReport> {
+        match self {
+            Self::Plant(report) => Some(report),
+            _ => None,
+        }
+    }
+
+    fn into_plant(self) -> Option<PlantReport> {
+        self.plant().cloned()
+    }
+
+    fn into_observer(self) -> Option<ObserverReport> {
+        match self {
+            Self::Observer(report) => Some(*report),
+            _ => None,
+        }
+    }
+
+    fn into_controller(self) -> Option<ControllerReport> {
+        match self {
+            Self::Controller(report) => Some(*report),
+            _ => None,
+        }
+    }
+
+    fn into_monitor(self) -> Option<MonitorReport> {
+        match self {
+            Self::Monitor(report) => Some(*report),
+            _ => None,
+        }
+    }
+}
+
 /// A process of the flight, as the supervisor sees it (its [`ChildProcess`] is at the same
 /// index of `children`).
 #[derive(Debug)]
@@ -118,7 +172,9 @@ struct Member {
     ready_by: Option<Instant>,
     on_ready: OnReady,
     granted: Option<Granted>,
-    report: Option<String>,
+    report: Option<RoleReport>,
+    /// Why the report line it printed was refused (it did not parse as its role's report).
+    report_refused: Option<String>,
     exited_at: Option<Instant>,
     judged: bool,
     killed_after_the_plant: bool,
@@ -680,7 +736,19 @@ impl Supervisor<'_> {
                 self.start_failed(i, format!("printed {what} before it was ready"));
             }
             ChildLine::Role(RoleLine::Status(text)) => self.status = serde_json::from_str(&text).ok(),
-            ChildLine::Role(RoleLine::Report(text)) => self.members[i].report = Some(text),
+            ChildLine::Role(RoleLine::Report(text)) => {
+                let member = &mut self.members[i];
+                match RoleReport::parse(member.role, &text) {
+                    Ok(report) => member.report = Some(report),
+                    Err(e) => {
+                        let shown: String = text.chars().take(200).collect();
+                        let why = format!("its report does not parse as a {} report ({e}): {shown:?}", member.role);
+                        let label = member.label();
+                        member.report_refused = Some(why.clone());
+                        self.note(&format!("the {label} process: {why}"));
+                    }
+                }
+            }
             ChildLine::Role(RoleLine::Ready(_)) => {}
             ChildLine::Garbage(text) => {
                 let member = &mut self.members[i];
@@ -800,7 +868,7 @@ impl Supervisor<'_> {
         let generation = member.generation;
         let role = member.role;
         let monitor_replaced = role == Role::Monitor && monitor_replaceable;
-        let status = match &member.killed_because {
+        let status = match member.killed_because.as_ref().or(member.report_refused.as_ref()) {
             Some(why) => format!("{status}: {why}"),
             None => status.to_string(),
         };
@@ -1206,7 +1274,7 @@ impl Supervisor<'_> {
                 // A monitor that missed the plant's STOP (dropped, or started after it) ends on
                 // this, at the plant's last tick.
                 self.end_told = true;
-                let ticks = self.members[p].report.as_deref().and_then(|r| serde_json::from_str::<PlantReport>(r).ok()).map(|r| r.ticks);
+                let ticks = self.members[p].report.as_ref().and_then(RoleReport::plant).map(|r| r.ticks);
                 let tick = ticks.unwrap_or_else(|| self.ports.ticks.tick());
                 self.send(ControlRequest { tick, ..ControlRequest::new(RequestKind::FlightEnded, 0) });
             }
@@ -1453,7 +1521,7 @@ impl Supervisor<'_> {
                     exit: child.exit().map(|s| s.to_string()),
                     killed_after_the_plant_ended: m.killed_after_the_plant,
                     garbage_lines: child.garbage(),
-                    report: m.report.as_deref().and_then(|r| serde_json::from_str(r).ok()),
+                    report: m.report.clone().and_then(RoleReport::into_controller),
                 })
             })
             .collect();
@@ -1463,9 +1531,6 @@ impl Supervisor<'_> {
             .filter(|m| m.generation.is_none_or(|g| g == FIRST_GENERATION))
             .filter_map(|m| Some((m.role.to_string(), m.granted.clone()?)))
             .collect();
-        fn parse<T: serde::de::DeserializeOwned>(text: Option<String>) -> Option<T> {
-            text.and_then(|text| serde_json::from_str(&text).ok())
-        }
         let monitor_segments: Vec<MonitorSegment> = self
             .members
             .iter()
@@ -1482,10 +1547,10 @@ impl Supervisor<'_> {
                     },
                     (None, None) => "still running".to_string(),
                 },
-                report: parse::<MonitorReport>(m.report.clone()),
+                report: m.report.clone().and_then(RoleReport::into_monitor),
             })
             .collect();
-        let plant = parse::<PlantReport>(report_of(Role::Plant));
+        let plant = report_of(Role::Plant).and_then(RoleReport::into_plant);
         let unhandled_deaths = self.deaths.iter().filter(|d| !d.handled).count() as u64;
         // Whole: one segment, written without error, holding every sample of the plant's own
         // topics (the plant publishes `sensors` and `truth` every tick; a monitor that fell more
@@ -1521,12 +1586,12 @@ impl Supervisor<'_> {
             unhandled_deaths,
             deaths: self.deaths,
             plant,
-            observer: parse::<ObserverReport>(report_of(Role::Observer)),
-            controller_process: parse::<ControllerReport>(report_of(Role::Controller)),
+            observer: report_of(Role::Observer).and_then(RoleReport::into_observer),
+            controller_process: report_of(Role::Controller).and_then(RoleReport::into_controller),
             controllers,
             active_generation: self.active,
             events: self.events,
-            monitor: parse::<MonitorReport>(report_of(Role::Monitor)),
+            monitor: report_of(Role::Monitor).and_then(RoleReport::into_monitor),
             placement,
             namespace_leftovers: Vec::new(),
             environment: Environment::capture(),
@@ -1556,6 +1621,7 @@ impl Member {
             on_ready,
             granted: None,
             report: None,
+            report_refused: None,
             exited_at: None,
             judged: false,
             killed_after_the_plant: false,
