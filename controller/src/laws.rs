@@ -26,11 +26,29 @@ pub struct LawInput<'a> {
 }
 
 /// A control law: the outer loop asks it for its vertical feedback, then it computes the wrench.
+/// Kestrel's controller ([`crate::Controller`]) runs the rest around it: the reference, the outer
+/// loop, the command filters, the mixer and the clamp, and the hand-over.
+///
+/// The hand-over contract (docs/architecture.md §7): a law that keeps state between ticks (an
+/// integrator, a filter) must be able to stand where the law it replaces stood. While its
+/// controller follows — a shadow before its switch, a standby before a failover — it computes a
+/// command every tick as if it were flying, but the plant applies another's; [`ControlLaw::follow`]
+/// is then told, before each tick, the wrench the plant applied over the last step, and rebuilds
+/// its state from it, so that whenever it takes over it continues that command instead of its
+/// own. A law that ignores it keeps state the flight never had, and bumps at takeover (an
+/// integrator wound up against commands it never flew); its flights then differ from run to run
+/// with the tick the handover falls on. Kestrel's three laws keep no state: for them it is
+/// nothing.
 pub trait ControlLaw {
     /// U_zc of docs/model.md §11: the z law's feedback acceleration without d_hat_z and without g.
     fn vertical_feedback(&self, z: &ChannelError) -> f64;
-    /// U1..U4.
-    fn wrench(&self, input: &LawInput) -> Wrench;
+    /// U1..U4 at this tick (the law's state, if it keeps any, steps here).
+    fn wrench(&mut self, input: &LawInput) -> Wrench;
+    /// While following: `applied` is the wrench of the command the plant applied over the last
+    /// step (from its thrusts), in place of the one this law computed for it.
+    fn follow(&mut self, applied: &Wrench) {
+        let _ = applied;
+    }
 }
 
 /// k1, k2 and sigma of DSMNDOBC and SMC, 1/s: each multiplies a rate error into an acceleration.
@@ -44,12 +62,19 @@ pub const SWITCHING_GAIN: Range = Range::new(0.0, 1000.0, "m/s^2 or rad/s^2");
 /// SMC's Phi, in the surface's unit (m/s for z, rad/s for the angles).
 pub const BOUNDARY_LAYER: Range = Range::new(1e-4, 10.0, "m/s or rad/s");
 
-/// Express a desired channel acceleration as the channel's input: u = (a - f) / b.
+impl LawInput<'_> {
+    /// The wrench that gives each channel (z, phi, theta, psi) its desired acceleration on the
+    /// nominal model: u = (a - f) / b (docs/model.md §12), what every law of Kestrel's ends with.
+    pub fn wrench_for(&self, accelerations: [f64; 4]) -> Wrench {
+        let drift = self.model.drift(self.measured);
+        let gain = self.model.input_gain(self.measured);
+        let u = |i: usize| (accelerations[i] - drift[i]) / gain[i];
+        Wrench { thrust: u(0), roll_torque: u(1), pitch_torque: u(2), yaw_torque: u(3) }
+    }
+}
+
 fn inputs_for(accelerations: [f64; 4], input: &LawInput) -> Wrench {
-    let drift = input.model.drift(input.measured);
-    let gain = input.model.input_gain(input.measured);
-    let u = |i: usize| (accelerations[i] - drift[i]) / gain[i];
-    Wrench { thrust: u(0), roll_torque: u(1), pitch_torque: u(2), yaw_torque: u(3) }
+    input.wrench_for(accelerations)
 }
 
 /// DSMNDOBC gains (docs/model.md §12), per channel z, phi, theta, psi.
@@ -91,7 +116,7 @@ impl ControlLaw for Dsmndobc {
     }
 
     /// U_a = (r_dd - f_a - d_hat_a + k1 edot + k2 s + sigma edot) / b_a (docs/model.md §12).
-    fn wrench(&self, input: &LawInput) -> Wrench {
+    fn wrench(&mut self, input: &LawInput) -> Wrench {
         let acceleration = |i: usize| {
             let e = &input.errors[i];
             e.reference_acceleration - input.disturbance_estimate[i] + self.feedback(i, e)
@@ -136,7 +161,7 @@ impl ControlLaw for Pd {
     }
 
     /// U1 = M/(cos phi cos theta) (g + kp e + kd edot), U2..U4 = I (kp e + kd edot).
-    fn wrench(&self, input: &LawInput) -> Wrench {
+    fn wrench(&mut self, input: &LawInput) -> Wrench {
         let p = &input.model.params;
         let attitude = &input.measured.attitude;
         let tilt = attitude.x.cos() * attitude.y.cos();
@@ -193,7 +218,7 @@ impl ControlLaw for Smc {
         z.reference_acceleration + self.feedback(0, z)
     }
 
-    fn wrench(&self, input: &LawInput) -> Wrench {
+    fn wrench(&mut self, input: &LawInput) -> Wrench {
         let acceleration = |i: usize| input.errors[i].reference_acceleration + self.feedback(i, &input.errors[i]);
         inputs_for([0, 1, 2, 3].map(acceleration), input)
     }
@@ -267,7 +292,7 @@ impl ControlLaw for Law {
         }
     }
 
-    fn wrench(&self, input: &LawInput) -> Wrench {
+    fn wrench(&mut self, input: &LawInput) -> Wrench {
         match self {
             Self::Dsmndobc(l) => l.wrench(input),
             Self::Pd(l) => l.wrench(input),

@@ -17,7 +17,7 @@ pub mod wire;
 
 use serde::{Deserialize, Serialize};
 use vehicle::NominalModel;
-use vehicle::{clamp_thrusts, mix, InvalidParameter, State, Thrusts};
+use vehicle::{clamp_thrusts, mix, InvalidParameter, State, Thrusts, Wrench};
 
 pub use command_filter::{CommandFilter, CommandFilterConfig};
 pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, Smc};
@@ -135,6 +135,14 @@ impl<L: ControlLaw> Controller<L> {
     pub fn set_shared_state(&mut self, state: &SharedState) {
         self.roll_filter.set_state(state.roll_filter);
         self.pitch_filter.set_state(state.pitch_filter);
+    }
+
+    /// While following (docs/architecture.md §7): stand where the command the plant applied
+    /// over the last step left the flight — its command filters' state (`applied`), and the
+    /// law's own, rebuilt from the wrench of the applied thrusts ([`ControlLaw::follow`]).
+    pub fn follow(&mut self, applied_thrusts: &Thrusts, applied: &SharedState) {
+        self.set_shared_state(applied);
+        self.law.follow(&Wrench::from_thrusts(applied_thrusts, &self.model.params));
     }
 
     /// Tick k at simulated time `time`: the measured state and the observer's d_hat_k.

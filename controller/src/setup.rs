@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 use vehicle::NominalModel;
 
-use crate::{Controller, ControllerConfig, LawKind, Reference};
+use crate::{ControlLaw, Controller, ControllerConfig, LawKind, Reference};
 
 /// A controller setup file that cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -67,5 +67,11 @@ impl ControllerSetup {
     /// The controller of this setup with its own law.
     pub fn controller(&self) -> Controller {
         self.controller_with(self.law)
+    }
+
+    /// The controller of this setup carrying a law of one's own: Kestrel's reference, outer
+    /// loop, command filters, mixer and clamp around `law`.
+    pub fn controller_of<L: ControlLaw>(&self, law: L) -> Controller<L> {
+        Controller::new(law, &self.gains, self.reference.trajectory(), self.nominal, self.dt)
     }
 }

@@ -100,3 +100,28 @@ impl CommandMessage {
         &self.thrusts
     }
 }
+
+impl<L: crate::ControlLaw> crate::Controller<L> {
+    /// The command answering tick `tick`'s inputs, as a controller process publishes it
+    /// (docs/architecture.md §7, §10): when `following` — a shadow before its switch, a standby
+    /// before a failover — it first stands where the command the plant applied over the last
+    /// step left the flight ([`crate::Controller::follow`], from what `sensors` carries; tick 0
+    /// follows nothing: every controller starts at rest), then steps on the measured state and
+    /// the disturbance estimate, and carries the state a successor adopts. Every controller of
+    /// Kestrel's answers this way: the built-in role, `kestrel replay`, and a controller of
+    /// one's own that reuses Kestrel's pipeline.
+    pub fn answer(
+        &mut self,
+        tick: u64,
+        following: bool,
+        sim_time: f64,
+        sensors: &Sensors,
+        disturbance_estimate: &[f64; 4],
+    ) -> CommandMessage {
+        if following && tick > 0 {
+            self.follow(&sensors.applied_thrusts, &sensors.applied_shared_state());
+        }
+        let command = self.step(sim_time, &sensors.state(), disturbance_estimate);
+        CommandMessage::from_command(&command, &self.shared_state())
+    }
+}

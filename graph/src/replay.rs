@@ -362,11 +362,7 @@ pub fn replay(
             }
             let command = match (controller, logged) {
                 (Some(controller), _) => {
-                    if g.follows_at(tick) && tick > 0 {
-                        controller.set_shared_state(&sensors.applied_shared_state());
-                    }
-                    let command = controller.step(sample.time, &sample.measured, &estimate);
-                    let message = CommandMessage::from_command(&command, &controller.shared_state());
+                    let message = controller.answer(tick, g.follows_at(tick), sample.time, &sensors, &estimate);
                     match logged {
                         // A command a `nan` fault poisoned is logged non-finite: it was
                         // refused, which the ledger says; there is nothing to set it against.
@@ -592,9 +588,9 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
         let Some(s) = sensors.get(&tick) else {
             return Err(ReplayError::Unreplayable(format!("the log lacks sensors[{tick}]")));
         };
-        let measured = plant::State::from_array(&s.measured.to_array());
         let f = &s.applied_filter_state;
-        let applied_state = controller::SharedState::from_array(&f.to_array());
+        let wire =
+            Sensors { measured: s.measured.to_array(), applied_thrusts: s.applied_thrusts.to_array(), applied_filter_state: f.to_array() };
         for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
             if pattern.command(tick, g.generation).is_none() {
                 continue;
@@ -606,10 +602,8 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
                     g.generation
                 )));
             };
-            if g.follows_at(tick) && tick > 0 {
-                controller.set_shared_state(&applied_state);
-            }
-            computed.insert((tick, g.generation), controller.step(s.header.sim_time, &measured, estimate).thrusts);
+            let command = controller.answer(tick, g.follows_at(tick), s.header.sim_time, &wire, estimate);
+            computed.insert((tick, g.generation), command.thrusts);
         }
     }
     Ok(against_applied(pattern, |tick, generation| computed.get(&(tick, generation)).copied()))

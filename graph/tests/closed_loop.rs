@@ -81,7 +81,7 @@ impl ControlLaw for PrintedSurface {
         self.0.vertical_feedback(&negated(z))
     }
 
-    fn wrench(&self, input: &LawInput) -> Wrench {
+    fn wrench(&mut self, input: &LawInput) -> Wrench {
         self.0.wrench(&LawInput { errors: input.errors.map(|e| negated(&e)), ..*input })
     }
 }

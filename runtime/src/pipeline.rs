@@ -506,6 +506,48 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
     }
 }
 
+/// Run this process as one controller generation of a flight around `step` (docs/architecture.md
+/// §10): the whole protocol of a controller of one's own but its law. It prepares the process
+/// (signals are the supervisor's; it dies with its supervisor), reads the protocol's flags, calls
+/// `build` with them and the program's own arguments before it joins (nothing slow may happen
+/// once the flight counts on it), joins the flight's shared memory as its generation, takes the
+/// placement it was given and says `ready`, answers every tick with `step`'s command, and gives
+/// its final report when the plant's STOP or the supervisor's retirement ends it. The exit code:
+/// success at the flight's end; 2, with one line on stderr naming `program`, if it could not
+/// start or lost its ports.
+pub fn run_controller_process<S, E, C, T>(
+    program: &str,
+    build: impl FnOnce(&RoleArgs, &[String]) -> Result<T, Box<dyn std::error::Error>>,
+    mut step: impl FnMut(&mut T, &ControllerInput<S, E>) -> C,
+) -> std::process::ExitCode
+where
+    S: Pod + Debug,
+    E: Pod + Debug,
+    C: Pod + Debug,
+{
+    let run = || -> Result<(), Box<dyn std::error::Error>> {
+        crate::role::prepare_role_process();
+        let (args, own) = RoleArgs::from_env()?;
+        let mut state = build(&args, &own)?;
+        let mut endpoint = ControllerEndpoint::<S, E, C>::open(&args)?;
+        endpoint.ready();
+        while let Some(input) = endpoint.next_tick()? {
+            let command = step(&mut state, &input);
+            endpoint.publish(&input, command)?;
+        }
+        endpoint.finish();
+        Ok(())
+    };
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            // The supervisor shows a role's stderr: one line says what went wrong.
+            eprintln!("{program}: {error}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
 /// What a controller process reports at its end.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ControllerReport {

@@ -77,8 +77,15 @@ pub struct FlyArgs {
     pub swap_at: Vec<String>,
     /// A standby controller (dsmndobc, pd or smc): a permanent shadow that takes over by itself
     /// when the active controller misses `[failover] misses` consecutive deadlines or dies.
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, conflicts_with = "standby_exec")]
     pub standby: Option<LawKind>,
+    /// Run an executable of one's own as the standby instead of a built-in law (as
+    /// --controller-exec runs one as the controller).
+    #[arg(long, value_name = "PATH")]
+    pub standby_exec: Option<PathBuf>,
+    /// An argument for --standby-exec (repeatable, in order).
+    #[arg(long, value_name = "ARG", allow_hyphen_values = true, requires = "standby_exec")]
+    pub standby_arg: Vec<String>,
     /// Bring a replacement up as the new standby whenever the standby is used up or lost: after
     /// a failover (the failed controller's program, restarted), or when the active controller
     /// dies with no standby (the plant takes it over once it answers).
@@ -242,7 +249,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
     let mut faults = args
         .fault
         .iter()
-        .map(|text| parse_fault(text, config.plant.dt, ticks, args.standby.is_some()))
+        .map(|text| parse_fault(text, config.plant.dt, ticks, args.standby.is_some() || args.standby_exec.is_some()))
         .collect::<anyhow::Result<Vec<_>>>()?;
     faults.sort_by_key(|f| f.fault.tick);
     let remote = match (&args.listen, &args.remote) {
@@ -251,6 +258,9 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
             let endpoint = link::Endpoint::parse("--listen", listen)?;
             if role == "controller" && args.controller_exec.is_some() {
                 bail!("--controller-exec with --remote controller: the controller runs on the other host; give its program there (`kestrel join --exec PATH`)");
+            }
+            if role == "standby" && args.standby_exec.is_some() {
+                bail!("--standby-exec with --remote standby: the standby runs on the other host, which runs a built-in law; give --standby LAW ({})", LawKind::ALLOWED);
             }
             if role == "standby" && args.standby.is_none() {
                 bail!("--remote standby needs --standby LAW: the standby's law, which the other host runs ({})", LawKind::ALLOWED);
@@ -272,13 +282,21 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         }
         None => Program::Law(args.controller),
     };
+    let standby = match (&args.standby_exec, args.standby) {
+        (Some(path), _) => {
+            let mut argv = vec![resolve_executable("--standby-exec", &path.display().to_string())?.display().to_string()];
+            argv.extend(args.standby_arg.iter().cloned());
+            Some(Program::Exec(argv))
+        }
+        (None, law) => law.map(Program::Law),
+    };
     Ok(FlightPlan {
         config,
         mode: args.mode,
         law: args.controller,
         controller,
         swaps,
-        standby: args.standby,
+        standby,
         restart: args.restart,
         placement,
         run_root: args.run_dir.clone(),

@@ -1,7 +1,9 @@
 //! A controller of one's own (`examples/external_pd`, which links only `kestrel-runtime` and
 //! `kestrel-controller`): flown as the active controller in lockstep it gives the truth digest
 //! of the built-in PD law, bit for bit; and `kestrel swap --exec` swaps it into a realtime
-//! flight, where it takes over and the flight goes on.
+//! flight, where it takes over and the flight goes on. A law of one's own
+//! (`examples/lqr_hover`, LQR with an integrator, Kestrel's pipeline around it) flies, repeats
+//! its digest, stands by and takes over, and swaps into a flight and back out.
 
 use std::process::Stdio;
 use std::time::Duration;
@@ -48,6 +50,66 @@ fn an_external_controller_is_swapped_into_a_realtime_flight() {
     assert!(external_record.program.ends_with("external_pd"), "{external_record:?}");
     assert!(report.deaths.is_empty(), "both controllers ended cleanly: {:?}", report.deaths);
     assert_eq!(report.plant.as_ref().expect("plant").ticks, 5000, "the flight flew to its end");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_law_of_ones_own_flies_repeats_its_digest_and_takes_over_as_the_standby() {
+    let dir = temp_dir("external-lqr");
+    let lqr = sibling("lqr_hover");
+    let lqr = lqr.to_str().expect("utf-8");
+    let flags = ["--mode", "lockstep", "--seed", "1", "--duration", "10"];
+    let digests = |report: &kestrel::flight::FlightReport| {
+        let plant = report.plant.as_ref().expect("the plant reported");
+        (plant.ticks, plant.truth_digest.clone(), plant.command_digest.clone())
+    };
+    let first = common::fly(&[&flags[..], &["--controller-exec", lqr]].concat(), &dir);
+    let again = common::fly(&[&flags[..], &["--controller-exec", lqr]].concat(), &dir);
+    let pd = common::fly(&[&flags[..], &["--controller", "pd"]].concat(), &dir);
+    assert_eq!(digests(&first).0, 10_000, "flown to its end");
+    assert_eq!(digests(&first), digests(&again), "the same flight, bit for bit");
+    assert_ne!(digests(&first).1, digests(&pd).1, "another law than PD flew");
+    assert!(first.deaths.is_empty(), "{:?}", first.deaths);
+    // As the standby: the active DSMNDOBC killed at 2 s, the law takes over at that tick, the
+    // same way on every run (its integrator rebuilt from the applied thrusts while it stood by).
+    let standby = || {
+        let report = common::fly(&[&flags[..], &["--standby-exec", lqr, "--fault", "2s:kill:controller"]].concat(), &dir);
+        let failover = report.events.iter().find(|e| e.kind == EventKind::Failover).expect("a failover").clone();
+        assert_eq!((failover.tick, failover.generation), (2000, 2), "{failover:?}");
+        assert_eq!(report.active_generation, 2);
+        digests(&report)
+    };
+    let (one, two) = (standby(), standby());
+    assert_eq!(one.0, 10_000, "flown to its end on the standby");
+    assert_eq!(one, two, "the failover to a law of one's own is the same on every run");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_law_of_ones_own_is_swapped_into_a_realtime_flight_and_back_out() {
+    let dir = temp_dir("external-lqr-swap");
+    let mut flight = common::start(&["--mode", "realtime", "--duration", "6", "--priority", "none"], &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(500));
+    let lqr = sibling("lqr_hover");
+    let into = flight.swap(&["--exec", lqr.to_str().unwrap()]);
+    let back = flight.swap(&["--to", "dsmndobc"]);
+    let (status, report) = flight.finish();
+    for (what, output) in [("into", &into), ("back", &back)] {
+        assert!(
+            output.status.success(),
+            "swapped {what}: {} {}",
+            String::from_utf8_lossy(&output.stdout),
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    assert!(status.success(), "{report:?}");
+    let swaps: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::Swap).map(|e| (e.previous_generation, e.generation)).collect();
+    assert_eq!(swaps, [(Some(1), 2), (Some(2), 3)], "into the law of one's own, then back to DSMNDOBC");
+    assert_eq!(report.active_generation, 3);
+    let lqr_record = report.controllers.iter().find(|c| c.generation == 2).expect("generation 2");
+    assert!(lqr_record.program.ends_with("lqr_hover"), "{lqr_record:?}");
+    assert!(report.deaths.is_empty(), "every controller ended cleanly: {:?}", report.deaths);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

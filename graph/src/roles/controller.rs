@@ -1,8 +1,8 @@
 //! The built-in controller process: the law its setup names, stepped on `sensors[k]` and
 //! `estimate[k]`, its command published with its generation. A shadow or a standby adopts the
 //! applied state before each step, so that whenever it takes over it starts exactly where the
-//! controller it replaces stands. (An external controller does the same in
-//! `examples/external_pd`.)
+//! controller it replaces stands ([`controller::Controller::answer`], which a controller of
+//! one's own calls too: `examples/external_pd`, `examples/lqr_hover`).
 
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use controller::ControllerSetup;
@@ -20,12 +20,9 @@ pub fn run_controller(args: &RoleArgs, announce: impl FnOnce(&Granted)) -> Resul
     let mut endpoint = ControllerEndpoint::<Sensors, Estimate, CommandMessage>::open(args)?;
     announce(&endpoint.apply_placement());
     while let Some(input) = endpoint.next_tick()? {
-        // sensors[0] follows no applied command: every controller starts at rest.
-        if input.following && input.header.tick > 0 {
-            controller.set_shared_state(&input.sensors.applied_shared_state());
-        }
-        let command = controller.step(input.header.sim_time, &input.sensors.state(), &input.estimate.disturbance);
-        endpoint.publish(&input, CommandMessage::from_command(&command, &controller.shared_state()))?;
+        let command =
+            controller.answer(input.header.tick, input.following, input.header.sim_time, &input.sensors, &input.estimate.disturbance);
+        endpoint.publish(&input, command)?;
     }
     Ok(endpoint.finish())
 }

@@ -119,8 +119,8 @@ pub struct FlightPlan {
     pub controller: Program,
     /// Swaps at fixed ticks, in tick order.
     pub swaps: Vec<ScheduledSwap>,
-    /// A standby controller.
-    pub standby: Option<LawKind>,
+    /// A standby controller: a built-in law or an executable of one's own.
+    pub standby: Option<Program>,
     /// Bring a replacement up as the new standby whenever the standby is used up or lost.
     pub restart: bool,
     /// Where each role runs and at what priority.

@@ -369,11 +369,11 @@ impl Supervisor<'_> {
         self.launches.push_back(Launch::Role(Role::Observer, observer));
         self.launches.push_back(Launch::Controller { generation: FIRST_GENERATION, program: plan.controller.clone(), duty: Duty::Active });
         let mut plant = PlantArgs { play: plan.play.clone(), pause_every: plan.pauses.as_ref().map(|p| p.every), ..PlantArgs::default() };
-        if let Some(standby) = plan.standby {
+        if let Some(standby) = &plan.standby {
             let generation = self.take_generation();
             let program = match &plan.remote {
                 Some(remote) if remote.role == "standby" => remote.stand_in(&plan.executable),
-                _ => Program::Law(standby),
+                _ => standby.clone(),
             };
             self.launches.push_back(Launch::Controller { generation, program, duty: Duty::Standby });
             self.standby = Some(generation);
@@ -531,7 +531,10 @@ impl Supervisor<'_> {
             (Program::Law(law), _) => *law,
             // The remote standby's stand-in offers the standby's law to the other host.
             (_, Some(remote)) if remote.role == "standby" && *program == remote.stand_in(&self.plan.executable) => {
-                self.plan.standby.unwrap_or(self.plan.law)
+                match &self.plan.standby {
+                    Some(Program::Law(law)) => *law,
+                    _ => self.plan.law,
+                }
             }
             (Program::Exec(_), _) => self.plan.law,
         };
