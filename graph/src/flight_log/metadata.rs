@@ -1,0 +1,114 @@
+//! The metadata records that make a flight log enough to reproduce its flight: the flight's
+//! ([`FlightInfo`]: configuration, seed, run, mode, program) and each controller generation's
+//! ([`ControllerInfo`]: its program and setup).
+
+use super::*;
+
+/// The name of the metadata record that makes a log enough to reproduce its flight
+/// ([`FlightInfo`]).
+pub const FLIGHT_METADATA: &str = "kestrel.flight";
+
+/// The name of the metadata record of controller generation `generation` ([`ControllerInfo`]).
+pub fn controller_metadata(generation: u64) -> String {
+    format!("kestrel.controller.{generation}")
+}
+
+/// What reproduces a flight (docs/architecture.md §11), in its log's [`FLIGHT_METADATA`]
+/// record, written before the first message.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlightInfo {
+    /// The writer's crate version ([`crate::version::VERSION`]).
+    pub version: String,
+    /// The git commit it was built from ([`crate::version::COMMIT`]); empty outside a checkout.
+    pub commit: String,
+    pub run_id: String,
+    /// lockstep, realtime or inprocess.
+    pub mode: String,
+    /// The one seed of every random stream (also in `config`).
+    pub seed: u64,
+    /// The resolved configuration, as the run's `config.toml` holds it.
+    pub config: String,
+}
+
+impl FlightInfo {
+    /// This program's record of a flight.
+    pub fn new(run_id: &str, mode: &str, seed: u64, config: String) -> Self {
+        FlightInfo {
+            version: crate::version::VERSION.into(),
+            commit: crate::version::COMMIT.into(),
+            run_id: run_id.into(),
+            mode: mode.into(),
+            seed,
+            config,
+        }
+    }
+
+    pub fn to_entries(&self) -> BTreeMap<String, String> {
+        [
+            ("version", self.version.clone()),
+            ("commit", self.commit.clone()),
+            ("run_id", self.run_id.clone()),
+            ("mode", self.mode.clone()),
+            ("seed", self.seed.to_string()),
+            ("config", self.config.clone()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
+    /// The record of `log`: None when it has none (a log of a Kestrel before 0.1.0's replay),
+    /// an error naming the entry that is missing or not what it should be.
+    pub fn of(log: &FlightRecord) -> Result<Option<Self>, String> {
+        let Some(entries) = log.metadata.get(FLIGHT_METADATA) else { return Ok(None) };
+        let entry =
+            |key: &str| entries.get(key).cloned().ok_or_else(|| format!("the metadata record {FLIGHT_METADATA:?} has no {key:?} entry"));
+        let seed = entry("seed")?;
+        Ok(Some(FlightInfo {
+            version: entry("version")?,
+            commit: entry("commit")?,
+            run_id: entry("run_id")?,
+            mode: entry("mode")?,
+            seed: seed.parse().map_err(|_| format!("the metadata record {FLIGHT_METADATA:?} has seed {seed:?}, not a whole number"))?,
+            config: entry("config")?,
+        }))
+    }
+
+    /// `0.1.0 (commit 0123…)`: the program that wrote the log, as [`crate::version::program`] names this one.
+    pub fn program(&self) -> String {
+        crate::version::describe(&self.version, &self.commit)
+    }
+}
+
+/// What controller generation `generation` ran, in its log's [`controller_metadata`] record,
+/// written when its first command is logged.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControllerInfo {
+    pub generation: u64,
+    /// A built-in law's name (`dsmndobc`), or `exec PATH ARGS` for a program of one's own.
+    pub program: String,
+    /// Its setup (`controller-N.toml`): law, reference, nominal model and gains.
+    pub setup: String,
+}
+
+impl ControllerInfo {
+    pub fn to_entries(&self) -> BTreeMap<String, String> {
+        [("generation", self.generation.to_string()), ("program", self.program.clone()), ("setup", self.setup.clone())]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect()
+    }
+
+    /// Every generation's record in `log`, in generation order.
+    pub fn all(log: &FlightRecord) -> Result<Vec<Self>, String> {
+        let mut all = Vec::new();
+        for (name, entries) in &log.metadata {
+            let Some(generation) = name.strip_prefix("kestrel.controller.") else { continue };
+            let generation: u64 = generation.parse().map_err(|_| format!("a metadata record named {name:?}: not a generation"))?;
+            let entry = |key: &str| entries.get(key).cloned().ok_or_else(|| format!("the metadata record {name:?} has no {key:?} entry"));
+            all.push(ControllerInfo { generation, program: entry("program")?, setup: entry("setup")? });
+        }
+        all.sort_by_key(|c| c.generation);
+        Ok(all)
+    }
+}
