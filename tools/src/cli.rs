@@ -6,10 +6,9 @@
 use clap::error::{ContextKind, ContextValue, ErrorKind};
 use clap::{CommandFactory, Parser, Subcommand};
 
+use crate::bench::{self, loops, remote, role, soak};
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{
-    bench, bench_role, clean, config_cmd, fly, join, loop_bench, open_loop, remote_bench, replay, report, sim, soak, swap_cmd, sweep, wind,
-};
+use crate::{clean, config_cmd, fly, join, open_loop, replay, report, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -51,7 +50,7 @@ enum Command {
     Bench(bench::BenchArgs),
     /// One bare process of `kestrel bench`'s floors (started by `kestrel bench`).
     #[command(hide = true)]
-    BenchRole(bench_role::BenchRoleArgs),
+    BenchRole(role::BenchRoleArgs),
     /// The stand-in of a role on another host (started by `kestrel fly --remote`).
     #[command(hide = true)]
     Link(join::LinkArgs),
@@ -180,9 +179,9 @@ fn run(command: Command) -> anyhow::Result<()> {
             Ok(graph::roles::run_role_process(role, args.args)?)
         }
         Command::Bench(args) if args.soak => soak::run(&args),
-        Command::Bench(args) if args.remote => untyped_is_bad_input(remote_bench::run(&args)),
-        Command::Bench(args) if args.inprocess || args.lockstep => untyped_is_bad_input(loop_bench::run(&args)),
+        Command::Bench(args) if args.remote => untyped_is_bad_input(remote::run(&args)),
+        Command::Bench(args) if args.inprocess || args.lockstep => untyped_is_bad_input(loops::run(&args)),
         Command::Bench(args) => untyped_is_bad_input(bench::run(args)),
-        Command::BenchRole(args) => bench_role::run(args),
+        Command::BenchRole(args) => role::run(args),
     }
 }

@@ -37,29 +37,24 @@ macro_rules! note_text {
 }
 
 pub mod bench;
-pub mod bench_role;
 pub mod checks;
 pub mod clean;
 pub mod cli;
 pub mod config_cmd;
 pub mod exit;
-pub mod fault_bench;
 pub mod flight;
 pub mod fly;
 pub mod hosts;
 pub mod join;
-pub mod loop_bench;
 pub mod open_loop;
 pub mod page;
 pub mod plots;
 pub mod progress;
 pub mod record;
-pub mod remote_bench;
 pub mod replay;
 pub mod report;
 pub mod report_json;
 pub mod sim;
-pub mod soak;
 pub mod summary;
 pub mod swap_cmd;
 pub mod sweep;

@@ -21,7 +21,7 @@ fn every_fault_of_the_matrix_ends_as_documented() {
     let matrix: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("faults.json")).expect("faults.json written")).expect("faults.json is JSON");
     let cells = matrix["cells"].as_array().expect("cells");
-    assert_eq!(cells.len(), kestrel::fault_bench::MATRIX.len(), "every cell reported");
+    assert_eq!(cells.len(), kestrel::bench::faults::MATRIX.len(), "every cell reported");
     for cell in cells {
         let trials = cell["trials"].as_array().expect("trials");
         assert_eq!(trials.len(), 1);
@@ -46,7 +46,7 @@ fn every_fault_of_the_matrix_ends_as_documented() {
     assert_eq!(matrix["all_met"], true);
     assert_eq!(output.status.code(), Some(0), "{}", String::from_utf8_lossy(&output.stderr));
     // The table names every fault.
-    for cell in kestrel::fault_bench::MATRIX {
+    for cell in kestrel::bench::faults::MATRIX {
         assert!(stdout.contains(&cell.name()), "{} in the table", cell.name());
     }
     let _ = std::fs::remove_dir_all(&out);

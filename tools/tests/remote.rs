@@ -350,7 +350,7 @@ fn lockstep_across_a_lossy_link_loses_nothing() {
 
 #[test]
 fn kestrel_bench_remote_writes_its_ratios() {
-    use kestrel::remote_bench::{RemoteBenchReport, ADDED_DELAYS_MS};
+    use kestrel::bench::remote::{RemoteBenchReport, ADDED_DELAYS_MS};
     let dir = temp_dir("remote-bench");
     // Under the normal scheduler, as a test flies; the figures are the bench's to report, not
     // this test's to judge: it checks that each delay was measured, whole, and written.

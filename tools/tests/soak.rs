@@ -98,7 +98,7 @@ fn the_judge_measures_from_the_settled_reading_and_flags_growth_past_the_bound()
     assert_eq!(never.flatness, Flatness::NotJudged);
     assert!(never.why.contains("permission denied"), "{}", never.why);
     // A soak that read no monitor at all says so.
-    let missing = kestrel::soak::unread_roles(&[ProcessResources::new("plant", "plant", None, 1)]);
+    let missing = kestrel::bench::soak::unread_roles(&[ProcessResources::new("plant", "plant", None, 1)]);
     let roles: Vec<&str> = missing.iter().map(|j| j.process.as_str()).collect();
     assert_eq!(roles, ["observer", "controller", "monitor", "supervisor"]);
     assert!(missing.iter().all(|j| j.flatness == Flatness::NotJudged));
