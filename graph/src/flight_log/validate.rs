@@ -303,43 +303,7 @@ impl<'a> Reading<'a> {
                 let records = self.chunk(offset, &header, data.len(), body.len())?;
                 self.chunks.push(records);
             }
-            Record::MessageIndex(index) => {
-                let Some(owed) = &mut self.owed else {
-                    return fail(self, format!("a message index (channel {}) that follows no chunk", index.channel_id));
-                };
-                if owed.last_channel.is_some_and(|c| c >= index.channel_id) {
-                    return fail(self, format!("a message index of channel {} out of order", index.channel_id));
-                }
-                owed.last_channel = Some(index.channel_id);
-                let chunk = owed.chunk;
-                match owed.expected.remove(&index.channel_id) {
-                    Some(expected) if expected == index.records => {}
-                    Some(expected) => {
-                        return fail(
-                            self,
-                            format!(
-                                "the message index of channel {} does not list the messages of the chunk at byte offset {} ({} entries against {} messages, or other times or offsets)",
-                                index.channel_id,
-                                self.chunks[chunk].chunk_start_offset,
-                                index.records.len(),
-                                expected.len()
-                            ),
-                        )
-                    }
-                    None => {
-                        return fail(
-                            self,
-                            format!(
-                                "a message index of channel {}, which has no message in the chunk at byte offset {}",
-                                index.channel_id, self.chunks[chunk].chunk_start_offset
-                            ),
-                        )
-                    }
-                }
-                let facts = &mut self.chunks[chunk];
-                facts.message_index_offsets.insert(index.channel_id, offset as u64);
-                facts.message_index_length += (RECORD_HEADER + body.len()) as u64;
-            }
+            Record::MessageIndex(index) => self.message_index(offset, body.len(), index)?,
             Record::Metadata(metadata) => {
                 if self.into.metadata.contains_key(&metadata.name) {
                     return fail(self, format!("a second metadata record named {:?}", metadata.name));
@@ -351,27 +315,7 @@ impl<'a> Reading<'a> {
                 });
                 self.into.metadata.insert(metadata.name, metadata.metadata);
             }
-            Record::Attachment { header, data, crc } => {
-                if crc == 0 {
-                    return fail(self, format!("the attachment {:?} has no CRC (a Kestrel flight log always has one)", header.name));
-                }
-                if crc32fast::hash(&body[..body.len() - 4]) != crc {
-                    return fail(self, format!("the attachment {:?} does not match its CRC", header.name));
-                }
-                if self.into.attachments.contains_key(&header.name) {
-                    return fail(self, format!("a second attachment named {:?}", header.name));
-                }
-                self.attachment_indexes.push(mcap::records::AttachmentIndex {
-                    offset: offset as u64,
-                    length: (RECORD_HEADER + body.len()) as u64,
-                    log_time: header.log_time,
-                    create_time: header.create_time,
-                    data_size: data.len() as u64,
-                    name: header.name.clone(),
-                    media_type: header.media_type.clone(),
-                });
-                self.into.attachments.insert(header.name, (header.media_type, data.into_owned()));
-            }
+            Record::Attachment { header, data, crc } => self.attachment(offset, body, header, data, crc)?,
             Record::AttachmentIndex(index) => {
                 let (records, read) = (&self.attachment_indexes, &mut self.summary_attachment_indexes);
                 if let Err(problem) = next_summary_index(records, read, index, ("attachment index", "attachments", "its attachment")) {
@@ -415,31 +359,7 @@ impl<'a> Reading<'a> {
                 }
                 self.group(offset, opcode, body.len())?;
             }
-            Record::Statistics(statistics) => {
-                let (start, end) = self.message_bounds.unwrap_or((0, 0));
-                let expected = mcap::records::Statistics {
-                    message_count: self.message_counts.values().sum(),
-                    schema_count: self.schemas.len() as u16,
-                    channel_count: self.channels.len() as u32,
-                    attachment_count: self.attachment_indexes.len() as u32,
-                    metadata_count: self.metadata_indexes.len() as u32,
-                    chunk_count: self.chunks.len() as u32,
-                    message_start_time: start,
-                    message_end_time: end,
-                    channel_message_counts: self.message_counts.clone(),
-                };
-                if self.statistics {
-                    return fail(self, "a second statistics record".into());
-                }
-                if statistics != expected {
-                    return fail(
-                        self,
-                        format!("the statistics do not count what the data section holds ({statistics:?} against {expected:?})"),
-                    );
-                }
-                self.statistics = true;
-                self.group(offset, opcode, body.len())?;
-            }
+            Record::Statistics(statistics) => self.statistics(offset, opcode, body.len(), statistics)?,
             Record::ChunkIndex(index) => {
                 let Some(chunk) = self.chunks.get(self.chunk_indexes) else {
                     return fail(self, format!("chunk index {} of only {} chunks", self.chunk_indexes + 1, self.chunks.len()));
@@ -468,35 +388,145 @@ impl<'a> Reading<'a> {
                 }
                 self.summary_offsets += 1;
             }
-            Record::Footer(footer) => {
-                if body.len() != 20 {
-                    return fail(self, format!("the footer is {} bytes long where it takes 20", body.len()));
-                }
-                let missing = [
-                    (self.summary_schemas.len() != self.schemas.len(), "a schema"),
-                    (self.summary_channels.len() != self.channels.len(), "a channel"),
-                    (!self.statistics, "the statistics"),
-                    (self.chunk_indexes != self.chunks.len(), "a chunk index"),
-                    (self.summary_metadata_indexes != self.metadata_indexes.len(), "a metadata index"),
-                    (self.summary_attachment_indexes != self.attachment_indexes.len(), "an attachment index"),
-                    (self.summary_offsets != self.groups.len(), "a summary offset"),
-                ];
-                if let Some((_, what)) = missing.iter().find(|(missing, _)| *missing) {
-                    return fail(self, format!("the summary lacks {what}"));
-                }
-                let expected = mcap::records::Footer {
-                    summary_start: self.data_end as u64,
-                    summary_offset_start: self.summary_offset_start.unwrap_or(0) as u64,
-                    summary_crc: footer.summary_crc,
-                };
-                if footer.summary_crc == 0 {
-                    return fail(self, "the footer has no summary CRC (a Kestrel flight log always has one)".into());
-                }
-                if footer != expected {
-                    return fail(self, format!("the footer does not point at the summary: {footer:?} against {expected:?}"));
-                }
-            }
+            Record::Footer(footer) => self.footer(offset, body.len(), footer)?,
             _ => return fail(self, format!("a record of kind {opcode:#04x}, which a Kestrel flight log never has")),
+        }
+        Ok(())
+    }
+
+    /// A message index: it must follow a chunk, in channel order, and list exactly that chunk's messages of its channel.
+    fn message_index(&mut self, offset: usize, body_len: usize, index: mcap::records::MessageIndex) -> Result<(), FlightLogError> {
+        let fail = |this: &Self, problem: String| Err(this.damaged(offset, problem));
+        let Some(owed) = &mut self.owed else {
+            return fail(self, format!("a message index (channel {}) that follows no chunk", index.channel_id));
+        };
+        if owed.last_channel.is_some_and(|c| c >= index.channel_id) {
+            return fail(self, format!("a message index of channel {} out of order", index.channel_id));
+        }
+        owed.last_channel = Some(index.channel_id);
+        let chunk = owed.chunk;
+        match owed.expected.remove(&index.channel_id) {
+            Some(expected) if expected == index.records => {}
+            Some(expected) => {
+                return fail(
+                    self,
+                    format!(
+                        "the message index of channel {} does not list the messages of the chunk at byte offset {} ({} entries against {} messages, or other times or offsets)",
+                        index.channel_id,
+                        self.chunks[chunk].chunk_start_offset,
+                        index.records.len(),
+                        expected.len()
+                    ),
+                )
+            }
+            None => {
+                return fail(
+                    self,
+                    format!(
+                        "a message index of channel {}, which has no message in the chunk at byte offset {}",
+                        index.channel_id, self.chunks[chunk].chunk_start_offset
+                    ),
+                )
+            }
+        }
+        let facts = &mut self.chunks[chunk];
+        facts.message_index_offsets.insert(index.channel_id, offset as u64);
+        facts.message_index_length += (RECORD_HEADER + body_len) as u64;
+        Ok(())
+    }
+
+    /// An attachment: its CRC present and right, its name not seen before.
+    fn attachment(
+        &mut self,
+        offset: usize,
+        body: &[u8],
+        header: mcap::records::AttachmentHeader,
+        data: std::borrow::Cow<'_, [u8]>,
+        crc: u32,
+    ) -> Result<(), FlightLogError> {
+        let fail = |this: &Self, problem: String| Err(this.damaged(offset, problem));
+        if crc == 0 {
+            return fail(self, format!("the attachment {:?} has no CRC (a Kestrel flight log always has one)", header.name));
+        }
+        if crc32fast::hash(&body[..body.len() - 4]) != crc {
+            return fail(self, format!("the attachment {:?} does not match its CRC", header.name));
+        }
+        if self.into.attachments.contains_key(&header.name) {
+            return fail(self, format!("a second attachment named {:?}", header.name));
+        }
+        self.attachment_indexes.push(mcap::records::AttachmentIndex {
+            offset: offset as u64,
+            length: (RECORD_HEADER + body.len()) as u64,
+            log_time: header.log_time,
+            create_time: header.create_time,
+            data_size: data.len() as u64,
+            name: header.name.clone(),
+            media_type: header.media_type.clone(),
+        });
+        self.into.attachments.insert(header.name, (header.media_type, data.into_owned()));
+        Ok(())
+    }
+
+    /// The statistics: once, counting exactly what the data section holds.
+    fn statistics(
+        &mut self,
+        offset: usize,
+        opcode: u8,
+        body_len: usize,
+        statistics: mcap::records::Statistics,
+    ) -> Result<(), FlightLogError> {
+        let fail = |this: &Self, problem: String| Err(this.damaged(offset, problem));
+        let (start, end) = self.message_bounds.unwrap_or((0, 0));
+        let expected = mcap::records::Statistics {
+            message_count: self.message_counts.values().sum(),
+            schema_count: self.schemas.len() as u16,
+            channel_count: self.channels.len() as u32,
+            attachment_count: self.attachment_indexes.len() as u32,
+            metadata_count: self.metadata_indexes.len() as u32,
+            chunk_count: self.chunks.len() as u32,
+            message_start_time: start,
+            message_end_time: end,
+            channel_message_counts: self.message_counts.clone(),
+        };
+        if self.statistics {
+            return fail(self, "a second statistics record".into());
+        }
+        if statistics != expected {
+            return fail(self, format!("the statistics do not count what the data section holds ({statistics:?} against {expected:?})"));
+        }
+        self.statistics = true;
+        self.group(offset, opcode, body_len)?;
+        Ok(())
+    }
+
+    /// The footer: after a whole summary, pointing at it, with its CRC.
+    fn footer(&mut self, offset: usize, body_len: usize, footer: mcap::records::Footer) -> Result<(), FlightLogError> {
+        let fail = |this: &Self, problem: String| Err(this.damaged(offset, problem));
+        if body_len != 20 {
+            return fail(self, format!("the footer is {} bytes long where it takes 20", body_len));
+        }
+        let missing = [
+            (self.summary_schemas.len() != self.schemas.len(), "a schema"),
+            (self.summary_channels.len() != self.channels.len(), "a channel"),
+            (!self.statistics, "the statistics"),
+            (self.chunk_indexes != self.chunks.len(), "a chunk index"),
+            (self.summary_metadata_indexes != self.metadata_indexes.len(), "a metadata index"),
+            (self.summary_attachment_indexes != self.attachment_indexes.len(), "an attachment index"),
+            (self.summary_offsets != self.groups.len(), "a summary offset"),
+        ];
+        if let Some((_, what)) = missing.iter().find(|(missing, _)| *missing) {
+            return fail(self, format!("the summary lacks {what}"));
+        }
+        let expected = mcap::records::Footer {
+            summary_start: self.data_end as u64,
+            summary_offset_start: self.summary_offset_start.unwrap_or(0) as u64,
+            summary_crc: footer.summary_crc,
+        };
+        if footer.summary_crc == 0 {
+            return fail(self, "the footer has no summary CRC (a Kestrel flight log always has one)".into());
+        }
+        if footer != expected {
+            return fail(self, format!("the footer does not point at the summary: {footer:?} against {expected:?}"));
         }
         Ok(())
     }
