@@ -354,41 +354,8 @@ pub fn replay(
                 None => signals.estimate(&estimate),
             }
         }
-        commands.clear();
-        for ((g, controller), logged) in pattern.generations.iter().zip(controllers.iter_mut()).zip(&pattern.commands) {
-            let logged = logged[tick as usize].as_ref();
-            if logged.is_none() && !digests.answered_by(g.generation) {
-                continue;
-            }
-            let command = match (controller, logged) {
-                (Some(controller), _) => {
-                    let message = controller.answer(tick, g.follows_at(tick), sample.time, &sensors, &estimate);
-                    match logged {
-                        // A command a `nan` fault poisoned is logged non-finite: it was
-                        // refused, which the ledger says; there is nothing to set it against.
-                        Some(logged) if substitute.is_none() && logged.thrusts.to_array().iter().all(|t| t.is_finite()) => {
-                            let f = &logged.filter_state;
-                            let logged_values = command_values(&logged.thrusts.to_array(), &f.to_array());
-                            if let Some(how) = differing(&THRUSTS, &logged_values, &command_values(&message.thrusts, &message.filter_state))
-                            {
-                                differs(tick, format!("the command of generation {} ({}): {how}", g.generation, g.program));
-                            }
-                        }
-                        Some(_) => {}
-                        None => signals.command(g.generation, &message.thrusts, &message.filter_state),
-                    }
-                    message
-                }
-                (None, Some(logged)) => command_message(logged),
-                (None, None) => {
-                    return Err(ReplayError::Unreplayable(format!(
-                        "the log holds only a digest of generation {}'s command at tick {tick}, and its program ({}) is not one a replay re-runs",
-                        g.generation, g.program
-                    )))
-                }
-            };
-            commands.push((g.generation, command));
-        }
+        let at = TickInputs { tick, sim_time: sample.time, sensors: &sensors, estimate: &estimate, digests: &digests };
+        generation_commands(pattern, &mut controllers, substitute.is_some(), &at, &mut signals, &mut differs, &mut commands)?;
         if let Some(logged) = digests.signals.filter(|_| substitute.is_none()) {
             let recomputed = signals.finish(None);
             if recomputed.signals != Some(logged) || recomputed.answered != digests.answered || recomputed.estimated != digests.estimated {
@@ -454,6 +421,64 @@ pub fn replay(
         divergence,
         first_difference,
     })
+}
+
+/// What a replayed tick's commands are computed from.
+struct TickInputs<'a> {
+    tick: u64,
+    sim_time: f64,
+    sensors: &'a Sensors,
+    estimate: &'a [f64; 4],
+    digests: &'a TickDigests,
+}
+
+/// Every generation's command at a tick, into `commands`: re-run where its law is known (set
+/// against the logged command, or fed to `signals` where the log holds only its digest; in a
+/// counterfactual, neither), else taken as logged.
+fn generation_commands(
+    pattern: &Pattern,
+    controllers: &mut [Option<Controller>],
+    counterfactual: bool,
+    at: &TickInputs,
+    signals: &mut SignalDigest,
+    differs: &mut impl FnMut(u64, String),
+    commands: &mut Vec<(u64, CommandMessage)>,
+) -> Result<(), ReplayError> {
+    commands.clear();
+    for ((g, controller), logged) in pattern.generations.iter().zip(controllers.iter_mut()).zip(&pattern.commands) {
+        let logged = logged[at.tick as usize].as_ref();
+        if logged.is_none() && !at.digests.answered_by(g.generation) {
+            continue;
+        }
+        let command = match (controller, logged) {
+            (Some(controller), _) => {
+                let message = controller.answer(at.tick, g.follows_at(at.tick), at.sim_time, at.sensors, at.estimate);
+                match logged {
+                    // A command a `nan` fault poisoned is logged non-finite: it was
+                    // refused, which the ledger says; there is nothing to set it against.
+                    Some(logged) if !counterfactual && logged.thrusts.to_array().iter().all(|t| t.is_finite()) => {
+                        let f = &logged.filter_state;
+                        let logged_values = command_values(&logged.thrusts.to_array(), &f.to_array());
+                        if let Some(how) = differing(&THRUSTS, &logged_values, &command_values(&message.thrusts, &message.filter_state)) {
+                            differs(at.tick, format!("the command of generation {} ({}): {how}", g.generation, g.program));
+                        }
+                    }
+                    Some(_) => {}
+                    None => signals.command(g.generation, &message.thrusts, &message.filter_state),
+                }
+                message
+            }
+            (None, Some(logged)) => command_message(logged),
+            (None, None) => {
+                return Err(ReplayError::Unreplayable(format!(
+                    "the log holds only a digest of generation {}'s command at tick {}, and its program ({}) is not one a replay re-runs",
+                    g.generation, at.tick, g.program
+                )))
+            }
+        };
+        commands.push((g.generation, command));
+    }
+    Ok(())
 }
 
 /// The samples `log` holds only as digests (`[record] sample_every`), restored: the flight is
