@@ -235,7 +235,6 @@ impl Monitor {
         self.faults.at_tick(k, false);
         let missed = next.has(Flag::MissedPrevious);
         self.ledger.begin_tick();
-        let mut tracked = false;
         self.dropped.sensors += u64::from(slot.sensors.is_none());
         self.dropped.truth += u64::from(slot.truth.is_none());
         self.dropped.estimate += u64::from(slot.estimate.is_none());
@@ -246,33 +245,8 @@ impl Monitor {
             self.miss_ticks.push(k);
         }
         self.command_digest.record_command(k, applied);
-        let ledger = &mut self.ledger;
-        if let Some((sensors, _)) = &slot.sensors {
-            ledger.record(Stage::PlantWakeLateness, sensors.wake_ns, sensors.scheduled_ns);
-            ledger.record(Stage::StagePlant, sensors.publish_ns, sensors.wake_ns);
-            if !missed {
-                ledger.record(Stage::EndToEnd, next.previous_receive_ns, sensors.publish_ns);
-                ledger.record(Stage::DataAge, next.previous_receive_ns, sensors.wake_ns);
-            }
-            if let Some((estimate, _)) = &slot.estimate {
-                ledger.record(Stage::HopPlantToObserver, estimate.receive_ns, sensors.publish_ns);
-                ledger.record(Stage::StageObserver, estimate.publish_ns, estimate.receive_ns);
-                if let Some((command, _)) = &slot.command {
-                    ledger.record(Stage::HopObserverToController, command.receive_ns, estimate.publish_ns);
-                }
-            }
-        }
-        if let Some((command, _)) = &slot.command {
-            ledger.record(Stage::StageController, command.publish_ns, command.receive_ns);
-            if !missed {
-                ledger.record(Stage::HopControllerToPlant, next.previous_receive_ns, command.publish_ns);
-            }
-        }
-        // The tick before a pause is finished only once sensors[k+1] comes after it: its lag
-        // would be the pause's length, not the monitor's.
-        if !self.slices.starts.contains(&(k + 1)) {
-            ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
-        }
+        let before_pause = self.slices.starts.contains(&(k + 1));
+        record_stages(&mut self.ledger, &slot, next, missed, before_pause);
         let window = self.chain_window(&slot);
         let host_noise = window.as_ref().and_then(|w| self.host_noise_in(w));
         if let Some(time) = host_noise {
@@ -287,52 +261,7 @@ impl Monitor {
         // On a miss the plant held command[k-1]: its references are what was tracked.
         let applied_command = if missed { self.last_applied_command } else { slot.command.map(|(_, c)| c) };
         self.last_applied_command = applied_command.or(self.last_applied_command);
-        if let Some((truth_header, truth)) = &slot.truth {
-            let state = State::from_array(&truth.state);
-            // Before any command was applied (misses from tick 0) there is no reference to
-            // score against: the row says so with NaN references.
-            let command = applied_command.map_or(
-                Command {
-                    position_reference: [f64::NAN; 3],
-                    yaw_reference: f64::NAN,
-                    attitude_reference: [f64::NAN; 2],
-                    ..Command::default()
-                },
-                |c| c.to_command(),
-            );
-            if applied_command.is_some() {
-                if truth.on_ground == 0 || k == 0 {
-                    self.tracking.record(&state, &command);
-                    tracked = true;
-                }
-                self.position_error = tracking_errors(&state, &command)[6];
-                if let Some(log) = self.flight_log.as_mut().filter(|_| whole) {
-                    log.reference(truth_header.sim_time, truth_header.publish_ns, &command.position_reference, command.yaw_reference);
-                }
-            }
-            // An estimate that never came is written as NaN, so that every flown tick has its row.
-            let estimate = slot.estimate.map_or([f64::NAN; 4], |(_, e)| e.disturbance);
-            if let (Some(out), Some((_, sensors))) = (&mut self.trajectory, &slot.sensors) {
-                let written = trajectory::write_row(
-                    out,
-                    &trajectory::Row {
-                        time: truth_header.sim_time,
-                        command: &command,
-                        truth: &state,
-                        measured: &State::from_array(&sensors.measured),
-                        disturbance: &truth.disturbance,
-                        estimate: &estimate,
-                        applied,
-                        ground_effect: truth.ground_effect,
-                        touched_down: truth.on_ground != 0,
-                    },
-                );
-                if let Err(error) = written {
-                    self.trajectory = None;
-                    self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
-                }
-            }
-        }
+        let tracked = self.track(k, &slot, applied_command, applied, whole);
         self.slices.finished(k, self.ledger.this_tick(), missed, next.has(Flag::PlatformMissPrevious), host_miss);
         if let Some(log) = &mut self.flight_log {
             log.finished_tick(&FinishedTick {
@@ -348,6 +277,54 @@ impl Monitor {
                 digests,
             });
         }
+    }
+
+    /// Score tick `k` against the command that was applied (on a miss the held one, whose
+    /// references were still what was tracked), log its reference, and write its trajectory row.
+    /// Whether it was tracked (flown, and off the ground).
+    pub(super) fn track(&mut self, k: u64, slot: &Slot, applied_command: Option<CommandMessage>, applied: &[f64; 4], whole: bool) -> bool {
+        let Some((truth_header, truth)) = &slot.truth else { return false };
+        let mut tracked = false;
+        let state = State::from_array(&truth.state);
+        // Before any command was applied (misses from tick 0) there is no reference to
+        // score against: the row says so with NaN references.
+        let command = applied_command.map_or(
+            Command { position_reference: [f64::NAN; 3], yaw_reference: f64::NAN, attitude_reference: [f64::NAN; 2], ..Command::default() },
+            |c| c.to_command(),
+        );
+        if applied_command.is_some() {
+            if truth.on_ground == 0 || k == 0 {
+                self.tracking.record(&state, &command);
+                tracked = true;
+            }
+            self.position_error = tracking_errors(&state, &command)[6];
+            if let Some(log) = self.flight_log.as_mut().filter(|_| whole) {
+                log.reference(truth_header.sim_time, truth_header.publish_ns, &command.position_reference, command.yaw_reference);
+            }
+        }
+        // An estimate that never came is written as NaN, so that every flown tick has its row.
+        let estimate = slot.estimate.map_or([f64::NAN; 4], |(_, e)| e.disturbance);
+        if let (Some(out), Some((_, sensors))) = (&mut self.trajectory, &slot.sensors) {
+            let written = trajectory::write_row(
+                out,
+                &trajectory::Row {
+                    time: truth_header.sim_time,
+                    command: &command,
+                    truth: &state,
+                    measured: &State::from_array(&sensors.measured),
+                    disturbance: &truth.disturbance,
+                    estimate: &estimate,
+                    applied,
+                    ground_effect: truth.ground_effect,
+                    touched_down: truth.on_ground != 0,
+                },
+            );
+            if let Err(error) = written {
+                self.trajectory = None;
+                self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
+            }
+        }
+        tracked
     }
 
     pub(super) fn truth_arrived(&mut self, header: &Header, truth: &Truth) {
@@ -487,5 +464,39 @@ impl Monitor {
             end_to_end_p99_ns: self.ledger.histogram(Stage::EndToEnd).value_at_quantile(0.99),
             position_error: self.position_error,
         }
+    }
+}
+
+/// The deadline ledger's stages of a finished tick from its messages' headers
+/// (docs/architecture.md §5): the plant's wake-up lateness and stage, each hop and stage down
+/// the chain, and — when the command was applied — end to end and data age from the plant's
+/// receive stamp in `next` (the header of `sensors[k+1]`); the monitor's lag unless a pause
+/// follows the tick (its lag would be the pause's length).
+pub(super) fn record_stages(ledger: &mut Ledger, slot: &Slot, next: &Header, missed: bool, before_pause: bool) {
+    if let Some((sensors, _)) = &slot.sensors {
+        ledger.record(Stage::PlantWakeLateness, sensors.wake_ns, sensors.scheduled_ns);
+        ledger.record(Stage::StagePlant, sensors.publish_ns, sensors.wake_ns);
+        if !missed {
+            ledger.record(Stage::EndToEnd, next.previous_receive_ns, sensors.publish_ns);
+            ledger.record(Stage::DataAge, next.previous_receive_ns, sensors.wake_ns);
+        }
+        if let Some((estimate, _)) = &slot.estimate {
+            ledger.record(Stage::HopPlantToObserver, estimate.receive_ns, sensors.publish_ns);
+            ledger.record(Stage::StageObserver, estimate.publish_ns, estimate.receive_ns);
+            if let Some((command, _)) = &slot.command {
+                ledger.record(Stage::HopObserverToController, command.receive_ns, estimate.publish_ns);
+            }
+        }
+    }
+    if let Some((command, _)) = &slot.command {
+        ledger.record(Stage::StageController, command.publish_ns, command.receive_ns);
+        if !missed {
+            ledger.record(Stage::HopControllerToPlant, next.previous_receive_ns, command.publish_ns);
+        }
+    }
+    // The tick before a pause is finished only once sensors[k+1] comes after it: its lag
+    // would be the pause's length, not the monitor's.
+    if !before_pause {
+        ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
     }
 }
