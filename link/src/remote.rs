@@ -279,41 +279,7 @@ pub fn join(
     let session = link.session();
     let key = offer_key(plan.role);
     let deadline = Instant::now() + plan.join_timeout;
-    let offer = loop {
-        let replies = session.get(key.clone()).timeout(Duration::from_millis(500)).wait().map_err(zenoh_error(format!("ask for {key}")))?;
-        let mut found = None;
-        while let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result() {
-                let text = sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default();
-                found = serde_json::from_str::<Offer>(&text).ok();
-                if found.is_some() {
-                    break;
-                }
-            }
-        }
-        if let Some(offer) = found {
-            break offer;
-        }
-        if interrupted.load(Ordering::SeqCst) {
-            return Err(LinkError::Peer("interrupted (SIGINT or SIGTERM) while waiting for the flight's offer".into()));
-        }
-        if Instant::now() >= deadline {
-            return Err(LinkError::Peer(format!(
-                "no flight offered the {role} at --connect {endpoint} within --join-timeout {seconds} s (allowed: an address where `kestrel fly --listen {endpoint} --remote {role}` is waiting, reachable from here; a longer --join-timeout)",
-                role = plan.role,
-                endpoint = plan.endpoint,
-                seconds = plan.join_timeout.as_secs()
-            )));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    };
-    if offer.version != env!("CARGO_PKG_VERSION") {
-        return Err(LinkError::Peer(format!(
-            "the flight's host runs Kestrel {} and this one {}: both hosts must run the same build",
-            offer.version,
-            env!("CARGO_PKG_VERSION")
-        )));
-    }
+    let offer = wait_for_offer(session, &key, plan, deadline, interrupted)?;
     check(&offer)?;
     let (mut args, _) =
         RoleArgs::parse(offer.args.clone()).map_err(|e| LinkError::Peer(format!("the flight's offer of the {}: {e}", plan.role)))?;
@@ -325,36 +291,7 @@ pub fn join(
     // iceoryx2 root, and the flight break. The link's keys keep the flight's run id.
     let flight = args.run_id.clone();
     let local = join_run_id(&flight, args.generation);
-    // The namespace under its own lock, so that `kestrel clean` here leaves it alone while it
-    // lives and removes it if this process dies.
-    // A `kestrel join` of the same run that is still ending here (the one before a partition,
-    // still waiting out the lease) holds the run: wait for it, within the join timeout.
-    // A lock nobody holds, seen twice 50 ms apart (not a join that just ended), is a dead one's.
-    let mut unheld = 0;
-    let lock = loop {
-        match Namespace::take_run(&local) {
-            Ok(lock) => break lock,
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&local) && unheld < 2 => {
-                unheld += 1;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(&local) => {
-                return Err(LinkError::Peer(format!(
-                    "run {local} (this host's part of run {flight}) left its lock here when a process of it died: `kestrel clean` removes what it left"
-                )))
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && Instant::now() < deadline && !interrupted.load(Ordering::SeqCst) => {
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(source) if source.kind() == std::io::ErrorKind::AlreadyExists => {
-                return Err(LinkError::Peer(format!(
-                    "another process of run {local} (this host's part of run {flight}) still runs here (an earlier `kestrel join` of it?) and did not end within --join-timeout {} s",
-                    plan.join_timeout.as_secs()
-                )))
-            }
-            Err(source) => return Err(LinkError::Io { context: format!("take the run {local} on this host"), source }),
-        }
-    };
+    let lock = take_join_run(&local, &flight, plan, deadline, interrupted)?;
     let namespace = Namespace::new(&local)?;
     // Inside the namespace's root, so that `kestrel clean` removes it with the rest of a join
     // that died.
@@ -461,6 +398,92 @@ pub fn join(
     drop(lock);
     let _ = std::fs::remove_dir_all(&workdir);
     Ok((ending, counts))
+}
+
+/// Ask the flight for its offer of `plan.role` under `key` until one comes (and is of this
+/// build), `deadline` passes or the caller is interrupted.
+fn wait_for_offer(
+    session: &zenoh::Session,
+    key: &str,
+    plan: &JoinPlan,
+    deadline: Instant,
+    interrupted: &AtomicBool,
+) -> Result<Offer, LinkError> {
+    let offer = loop {
+        let replies = session.get(key).timeout(Duration::from_millis(500)).wait().map_err(zenoh_error(format!("ask for {key}")))?;
+        let mut found = None;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let text = sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default();
+                found = serde_json::from_str::<Offer>(&text).ok();
+                if found.is_some() {
+                    break;
+                }
+            }
+        }
+        if let Some(offer) = found {
+            break offer;
+        }
+        if interrupted.load(Ordering::SeqCst) {
+            return Err(LinkError::Peer("interrupted (SIGINT or SIGTERM) while waiting for the flight's offer".into()));
+        }
+        if Instant::now() >= deadline {
+            return Err(LinkError::Peer(format!(
+                "no flight offered the {role} at --connect {endpoint} within --join-timeout {seconds} s (allowed: an address where `kestrel fly --listen {endpoint} --remote {role}` is waiting, reachable from here; a longer --join-timeout)",
+                role = plan.role,
+                endpoint = plan.endpoint,
+                seconds = plan.join_timeout.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    if offer.version != env!("CARGO_PKG_VERSION") {
+        return Err(LinkError::Peer(format!(
+            "the flight's host runs Kestrel {} and this one {}: both hosts must run the same build",
+            offer.version,
+            env!("CARGO_PKG_VERSION")
+        )));
+    }
+    Ok(offer)
+}
+
+/// Take this host's part of the run (`local`, of run `flight`) under its own lock, so that
+/// `kestrel clean` here leaves it alone while it lives and removes it if this process dies. A
+/// `kestrel join` of the same run that is still ending here (the one before a partition, still
+/// waiting out the lease) holds it: wait for that one, within `deadline`. A lock nobody holds,
+/// seen twice 50 ms apart (not a join that just ended), is a dead one's.
+fn take_join_run(
+    local: &str,
+    flight: &str,
+    plan: &JoinPlan,
+    deadline: Instant,
+    interrupted: &AtomicBool,
+) -> Result<runtime::runs::RunLock, LinkError> {
+    let mut unheld = 0;
+    loop {
+        match Namespace::take_run(local) {
+            Ok(lock) => return Ok(lock),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(local) && unheld < 2 => {
+                unheld += 1;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && !runtime::runs::is_running(local) => {
+                return Err(LinkError::Peer(format!(
+                    "run {local} (this host's part of run {flight}) left its lock here when a process of it died: `kestrel clean` removes what it left"
+                )))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && Instant::now() < deadline && !interrupted.load(Ordering::SeqCst) => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(source) if source.kind() == std::io::ErrorKind::AlreadyExists => {
+                return Err(LinkError::Peer(format!(
+                    "another process of run {local} (this host's part of run {flight}) still runs here (an earlier `kestrel join` of it?) and did not end within --join-timeout {} s",
+                    plan.join_timeout.as_secs()
+                )))
+            }
+            Err(source) => return Err(LinkError::Io { context: format!("take the run {local} on this host"), source }),
+        }
+    }
 }
 
 /// The run id of a joining host's part of run `flight`, generation `generation`: a namespace of
