@@ -12,11 +12,12 @@ use runtime::pipeline::budget_ns;
 use super::floors::{TimerFloor, TransportFloor};
 use super::measure::{GraphRun, PairMeasure, StrategyMeasure, GRAPH_FAILOVER_MISSES};
 use super::plan::{Plan, StrategyKind, StrategyPlan};
+use super::report::{median_ratios, miss_bursts};
 use super::report::{
     DmaLatencyGrant, GraphReport, Misses, PercentilesUs, RatioSpreads, Ratios, SlicePair, SlicingReport, StrategyRatios, StrategyReport,
     Targets, TimerFloorReport, TransportFloorReport, SPOILED_RULE,
 };
-use super::stats::{count_above, median_ratios, miss_bursts, per_million, us};
+use super::stats::{count_above, per_million, us};
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
 
 /// Everything measured for one strategy, as bench.json holds it; writes its plot and log.

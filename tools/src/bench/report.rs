@@ -486,3 +486,36 @@ pub struct Recommendation {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub why: Option<String>,
 }
+
+/// Every ratio's median over `pairs` (None where no pair has it).
+pub(super) fn median_ratios<'a>(pairs: impl Iterator<Item = &'a SlicePair> + Clone) -> StrategyRatios {
+    let median = |f: &dyn Fn(&SlicePair) -> Option<f64>| quantile(&sorted(pairs.clone().filter_map(f)), 0.5);
+    let of = |pick: fn(&StrategyRatios) -> &Ratios| Ratios {
+        p50: median(&|p| pick(&p.ratios).p50),
+        p99: median(&|p| pick(&p.ratios).p99),
+        p99_9: median(&|p| pick(&p.ratios).p99_9),
+        p99_99: median(&|p| pick(&p.ratios).p99_99),
+        max: median(&|p| pick(&p.ratios).max),
+    };
+    StrategyRatios {
+        end_to_end_graph_over_transport_floor: of(|r| &r.end_to_end_graph_over_transport_floor),
+        plant_wake_lateness_graph_over_timer_floor: of(|r| &r.plant_wake_lateness_graph_over_timer_floor),
+    }
+}
+
+/// Misses grouped into bursts: ticks at most `GAP` apart belong to one burst. A burst longer
+/// than one tick is a stall of milliseconds, the host's signature (docs/architecture.md §5).
+pub(super) fn miss_bursts(miss_ticks: &[u64]) -> Vec<MissBurst> {
+    const GAP: u64 = 20;
+    let mut bursts: Vec<MissBurst> = Vec::new();
+    for &tick in miss_ticks {
+        match bursts.last_mut() {
+            Some(burst) if tick <= burst.last_tick + GAP => {
+                burst.last_tick = tick;
+                burst.misses += 1;
+            }
+            _ => bursts.push(MissBurst { first_tick: tick, last_tick: tick, misses: 1 }),
+        }
+    }
+    bursts
+}

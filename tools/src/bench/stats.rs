@@ -1,9 +1,7 @@
-//! The bench's arithmetic: ns to µs, counts per million ticks, values above a limit, quantiles
-//! and the per-pair medians of the ratios, and misses grouped into bursts.
+//! The bench's arithmetic: ns to µs, counts per million ticks, values above a limit, sorting and
+//! quantiles.
 
 use hdrhistogram::Histogram;
-
-use super::report::{MissBurst, Ratios, SlicePair, StrategyRatios};
 
 pub(super) fn us(ns: u64) -> f64 {
     (ns as f64 / 10.0).round() / 100.0
@@ -33,41 +31,8 @@ pub(super) fn quantile(v: &[f64], q: f64) -> Option<f64> {
     Some((value * 1000.0).round() / 1000.0)
 }
 
-/// Every ratio's median over `pairs` (None where no pair has it).
-pub(super) fn median_ratios<'a>(pairs: impl Iterator<Item = &'a SlicePair> + Clone) -> StrategyRatios {
-    let median = |f: &dyn Fn(&SlicePair) -> Option<f64>| quantile(&sorted(pairs.clone().filter_map(f)), 0.5);
-    let of = |pick: fn(&StrategyRatios) -> &Ratios| Ratios {
-        p50: median(&|p| pick(&p.ratios).p50),
-        p99: median(&|p| pick(&p.ratios).p99),
-        p99_9: median(&|p| pick(&p.ratios).p99_9),
-        p99_99: median(&|p| pick(&p.ratios).p99_99),
-        max: median(&|p| pick(&p.ratios).max),
-    };
-    StrategyRatios {
-        end_to_end_graph_over_transport_floor: of(|r| &r.end_to_end_graph_over_transport_floor),
-        plant_wake_lateness_graph_over_timer_floor: of(|r| &r.plant_wake_lateness_graph_over_timer_floor),
-    }
-}
-
 pub(super) fn sorted(values: impl Iterator<Item = f64>) -> Vec<f64> {
     let mut v: Vec<f64> = values.collect();
     v.sort_by(f64::total_cmp);
     v
-}
-
-/// Misses grouped into bursts: ticks at most `GAP` apart belong to one burst. A burst longer
-/// than one tick is a stall of milliseconds, the host's signature (docs/architecture.md §5).
-pub(super) fn miss_bursts(miss_ticks: &[u64]) -> Vec<MissBurst> {
-    const GAP: u64 = 20;
-    let mut bursts: Vec<MissBurst> = Vec::new();
-    for &tick in miss_ticks {
-        match bursts.last_mut() {
-            Some(burst) if tick <= burst.last_tick + GAP => {
-                burst.last_tick = tick;
-                burst.misses += 1;
-            }
-            _ => bursts.push(MissBurst { first_tick: tick, last_tick: tick, misses: 1 }),
-        }
-    }
-    bursts
 }
