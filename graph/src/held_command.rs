@@ -1,86 +1,70 @@
-//! What the plant applies over a step (docs/architecture.md §7, the hold and safe-command rule):
-//! the command that came on time; else the last one applied, held; else, once the safe-command
-//! rule has fired, the safe command, until a command is applied again. One definition for the
-//! plant role, which decides it as it flies, and `kestrel replay`, which decides it again from
-//! the ledger; their commands are equal bit for bit because they are made here.
+//! What Kestrel's quadrotor plant applies when no command came on time (docs/architecture.md
+//! §7): the runtime's rule ([`runtime::plant_loop::HeldCommand`]: the last command held, or the
+//! safe command once the rule has fired, until a command is applied again) with the quadrotor's
+//! start (the hover thrusts it started with) and its safe command ([`safe_command`]). The plant
+//! role flies it through the runtime's plant loop; `kestrel replay` decides it again here from
+//! the ledger. Their commands are equal bit for bit because both are made by these functions.
 
 use controller::wire::CommandMessage;
 
+pub use runtime::plant_loop::Applied;
+
 use crate::Config;
 
-/// How a tick's applied command came to be.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Applied {
-    /// The command of this generation, on time (or failed over to).
-    Served(u64),
-    /// No command on time: the previous one held.
-    Held,
-    /// No command on time after the allowed misses, no standby: the safe command.
-    Safe,
+/// What flies over a tick that had no command on time.
+pub type Missed = runtime::plant_loop::Missed<CommandMessage>;
+
+/// The safe thrust of a flight: `[failover] safe_thrust`, or the hover thrust when that is 0.
+pub fn safe_thrusts(config: &Config) -> [f64; 4] {
+    let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
+    [safe_thrust; 4]
+}
+
+/// The safe command: the safe thrusts with the last command's references and filter state —
+/// the references are still what the flight tracks (and what the divergence rule and the
+/// monitor measure against), not the origin.
+pub fn safe_command(last: Option<&CommandMessage>, thrusts: [f64; 4]) -> CommandMessage {
+    CommandMessage { thrusts, saturated: 0, ..last.copied().unwrap_or_default() }
+}
+
+/// The command held before any came: the thrusts the plant started with.
+pub fn start_command(hover: [f64; 4]) -> CommandMessage {
+    CommandMessage { thrusts: hover, ..CommandMessage::default() }
 }
 
 /// The plant's memory of what it applied, and the command it applies when none came.
 #[derive(Debug, Clone)]
 pub struct HeldCommand {
-    last: Option<CommandMessage>,
-    on_safe_command: bool,
+    rule: runtime::plant_loop::HeldCommand<CommandMessage>,
     safe_thrusts: [f64; 4],
 }
 
-/// What flies over a tick that had no command on time.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Missed {
-    pub command: CommandMessage,
-    /// [`Applied::Held`] or [`Applied::Safe`].
-    pub how: Applied,
-    /// The safe command begins at this tick (the plant acknowledges it).
-    pub safe_begins: bool,
-}
-
 impl HeldCommand {
-    /// Nothing applied yet; the safe thrust `[failover] safe_thrust`, or the hover thrust when
-    /// that is 0.
+    /// Nothing applied yet, in a flight of `config`.
     pub fn new(config: &Config) -> Self {
-        let safe_thrust = if config.failover.safe_thrust > 0.0 { config.failover.safe_thrust } else { config.vehicle.hover_thrust(1.0) };
-        Self { last: None, on_safe_command: false, safe_thrusts: [safe_thrust; 4] }
+        Self { rule: Default::default(), safe_thrusts: safe_thrusts(config) }
     }
 
-    /// A command applied on time or failed over to: it is what flies, it is held from now on,
-    /// and it ends the safe command.
+    /// A command applied on time or failed over to.
     pub fn served(&mut self, command: CommandMessage) -> CommandMessage {
-        self.on_safe_command = false;
-        self.last = Some(command);
-        command
+        self.rule.served(command)
     }
 
-    /// A tick with no command on time. `safe_due`: the safe-command rule fired at it (more than
-    /// M misses in a row and no standby, [`runtime::inbox::Inbox::resolve`]); `hover`: the
-    /// thrusts the plant started with, held before any command. Once on the safe command, it
-    /// stays until a command is applied again: a held tick after it (a standby that answered
-    /// while the active one still misses) does not bring back the command it replaced. The safe
-    /// command keeps the last command's references and filter state — the references are still
-    /// what the flight tracks (and what the divergence rule and the monitor measure against),
-    /// not the origin.
+    /// A tick with no command on time; `safe_due`: the safe-command rule fired at it; `hover`:
+    /// the thrusts the plant started with.
     pub fn missed(&mut self, safe_due: bool, hover: [f64; 4]) -> Missed {
-        if safe_due || self.on_safe_command {
-            let safe_begins = !self.on_safe_command;
-            self.on_safe_command = true;
-            let base = self.last.unwrap_or_default();
-            let command = CommandMessage { thrusts: self.safe_thrusts, saturated: 0, ..base };
-            return Missed { command, how: Applied::Safe, safe_begins };
-        }
-        let command = self.last.unwrap_or(CommandMessage { thrusts: hover, ..CommandMessage::default() });
-        Missed { command, how: Applied::Held, safe_begins: false }
+        let thrusts = self.safe_thrusts;
+        self.rule.missed(safe_due, || start_command(hover), |last| safe_command(last, thrusts))
     }
 
     /// The last command applied, if any was.
     pub fn last(&self) -> Option<&CommandMessage> {
-        self.last.as_ref()
+        self.rule.last()
     }
 
     /// Whether the safe command is flying.
     pub fn on_safe_command(&self) -> bool {
-        self.on_safe_command
+        self.rule.on_safe_command()
     }
 }
 

@@ -32,6 +32,7 @@ pub mod inbox;
 pub mod ledger;
 pub mod pipeline;
 pub mod placement;
+pub mod plant_loop;
 pub mod protocol;
 pub mod role;
 pub mod runs;

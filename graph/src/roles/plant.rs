@@ -1,19 +1,20 @@
-//! The plant process: it owns time and the physical truth. Each tick, in phases: take the
-//! supervisor's requests, wake on the clock, sample and publish `truth[k]` and `sensors[k]`,
-//! collect the commands until the deadline (or, in lockstep, until the active one is there),
-//! decide a due switch, resolve what to apply (the active command, a held one, the standby's
-//! after a failover, or the safe command), apply it over the step, and connect newcomers in the
-//! slack. The digests of everything it publishes and applies are its own, so that no slow
-//! reader can change them.
+//! The plant process: it owns time and the physical truth. The runtime's plant loop
+//! ([`runtime::plant_loop`]) runs each tick — the supervisor's requests, the clock, collecting
+//! the commands until the deadline (or, in lockstep, until the active one is there), a due
+//! switch, what to apply (the active command, a held one, the standby's after a failover, or
+//! the safe command), the acknowledgements and counters — around Kestrel's quadrotor, which
+//! samples and publishes `truth[k]` with `sensors[k]` and applies the command over the step.
+//! The digests of everything it publishes and applies are its own, so that no slow reader can
+//! change them.
 
 use controller::wire::{CommandMessage, Sensors};
 use plant::{Plant, StepSample};
 use runtime::channel::{Delivery, Sender};
-use runtime::clock::monotonic_ns;
-use runtime::inbox::{Inbox, Refusals, Resolution, SwapDecision};
-use runtime::pipeline::{PlantEndpoint, Wake, FIRST_GENERATION};
+use runtime::inbox::{Inbox, Refusals, SwapDecision};
+use runtime::pipeline::{PlantEndpoint, FIRST_GENERATION};
 use runtime::placement::Granted;
-use runtime::protocol::{AckKind, ControlAck, ControlRequest};
+use runtime::plant_loop::{PlantLoop, PlantModel, SampleOf, Sampled};
+use runtime::protocol::ControlRequest;
 use runtime::role::{RoleArgs, RoleError};
 use runtime::wire::{Flag, Header, SequenceCounts};
 use serde::{Deserialize, Serialize};
@@ -21,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use super::RoleProcessError;
 use crate::channels::{Truth, TRUTH};
 use crate::config::Config;
-use crate::held_command::{Applied, HeldCommand};
+use crate::held_command;
 use crate::inprocess::{build_plant, Divergence, RunRules};
 
 /// A switch the plant knows before it starts the clock (`kestrel fly --swap-at`): exact in
@@ -174,14 +175,7 @@ impl PlantArgs {
     }
 }
 
-/// The first failover of a flight.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Failover {
-    /// The tick from which the standby was active.
-    pub tick: u64,
-    /// The standby's generation.
-    pub generation: u64,
-}
+pub use runtime::plant_loop::Failover;
 
 /// What the plant process reports at the end of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -233,26 +227,102 @@ pub struct PlantReport {
     pub pid: u32,
 }
 
-/// Swap decisions a plant report keeps (allocated before the clock starts).
-const MAX_SWAPS: usize = 64;
-
-/// The plant role: its endpoint, the simulator, the rules of the run and the command inbox.
-pub struct PlantRole {
-    endpoint: PlantEndpoint<Sensors, CommandMessage>,
+/// Kestrel's quadrotor as the runtime's plant loop drives it ([`PlantModel`]): the simulator
+/// (or a recording played back), the divergence rule, and the `truth` channel it publishes
+/// beside `sensors`.
+struct Quadrotor {
     truth: Sender<Truth>,
     plant: Plant,
     rules: RunRules,
-    inbox: Inbox<CommandMessage>,
-    allowed_misses: u64,
-    /// The safe command's thrusts.
-    held: HeldCommand,
+    safe_thrusts: [f64; 4],
     last_applied: [f64; 4],
     applied_filter_state: [f64; 4],
-    previous_receive_ns: u64,
-    previous_flags: u64,
-    report: PlantReport,
+    divergence: Option<Divergence>,
     /// The recording played instead of the simulation, if any.
     played: Option<Played>,
+}
+
+impl PlantModel for Quadrotor {
+    type Sensors = Sensors;
+    type Command = CommandMessage;
+    type Sample = StepSample;
+    type Error = RoleProcessError;
+
+    /// Check the state, draw the tick's sample. None: the state diverged before the tick.
+    fn sample(&mut self, tick: u64) -> Result<Option<SampleOf<Self>>, RoleProcessError> {
+        let (sample, sensors) = match &mut self.played {
+            Some(played) => {
+                let Some((sample, _, sensors)) = played.sample(tick) else { return Ok(None) };
+                (sample, sensors)
+            }
+            None => {
+                if let Some(diverged) = self.rules.check_state(&self.plant) {
+                    self.divergence = Some(diverged);
+                    return Ok(None);
+                }
+                let sample = self.plant.sample().map_err(crate::inprocess::RunError::from)?;
+                let sensors = Sensors {
+                    measured: sample.measured.to_array(),
+                    applied_thrusts: sample.applied_thrusts,
+                    applied_filter_state: self.applied_filter_state,
+                };
+                (sample, sensors)
+            }
+        };
+        Ok(Some(Sampled { sim_time: sample.time, sample, sensors }))
+    }
+
+    /// `truth[k]`, before `sensors[k]`.
+    fn publish(&mut self, header: &Header, sample: &StepSample) -> Result<(), RoleProcessError> {
+        self.truth.send(*header, Truth::of(sample)).map_err(RoleError::from)?;
+        Ok(())
+    }
+
+    /// Check the divergence rule against the command, then integrate the step with it.
+    fn apply(&mut self, sample: &StepSample, command: &CommandMessage) -> bool {
+        if let Some(played) = &mut self.played {
+            // Played: the command goes nowhere; the next tick is the recording's.
+            played.command_digest.record_command(sample.tick, &command.thrusts);
+            self.last_applied = command.thrusts;
+            return true;
+        }
+        if let Some(diverged) = self.rules.check(sample, &command.to_command()) {
+            self.divergence = Some(diverged);
+            return false;
+        }
+        self.last_applied = self.plant.apply(&command.thrusts);
+        self.applied_filter_state = command.filter_state;
+        self.rules.after_apply(&self.plant);
+        true
+    }
+
+    fn start_command(&self, sample: &StepSample) -> CommandMessage {
+        held_command::start_command(sample.applied_thrusts)
+    }
+
+    fn safe_command(&self, last: Option<&CommandMessage>) -> CommandMessage {
+        held_command::safe_command(last, self.safe_thrusts)
+    }
+
+    /// The scenario's end (earlier after a touchdown), or the recording's.
+    fn end_tick(&self) -> u64 {
+        self.played.as_ref().map_or(self.rules.end_tick(), |p| p.ticks.len() as u64)
+    }
+
+    fn stop_sensors(&self) -> (f64, Sensors) {
+        (self.plant.time(), Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })
+    }
+
+    fn stop(&mut self, header: &Header) -> Result<(), RoleProcessError> {
+        self.truth.send(header.with(Flag::Stop), Truth::default()).map_err(RoleError::from)?;
+        Ok(())
+    }
+}
+
+/// The plant role: the runtime's plant loop around Kestrel's quadrotor.
+pub struct PlantRole {
+    flight: PlantLoop<Sensors, CommandMessage>,
+    quadrotor: Quadrotor,
 }
 
 impl PlantRole {
@@ -274,217 +344,49 @@ impl PlantRole {
             }
         }
         let played = plant_args.play.as_ref().map(Played::read).transpose()?;
-        Ok(Self {
-            endpoint,
+        let quadrotor = Quadrotor {
             truth,
             plant: build_plant(&config, &scenario)?,
             rules: RunRules::new(&config, &scenario),
-            inbox,
-            allowed_misses: config.failover.misses,
-            held: HeldCommand::new(&config),
+            safe_thrusts: held_command::safe_thrusts(&config),
             last_applied: [0.0; 4],
             applied_filter_state: [0.0; 4],
-            previous_receive_ns: 0,
-            previous_flags: 0,
-            report: PlantReport {
-                ticks: 0,
-                truth_digest: String::new(),
-                command_digest: String::new(),
-                divergence: None,
-                misses: 0,
-                platform_misses: 0,
-                runtime_misses: 0,
-                refused: Refusals::default(),
-                sequence: SequenceCounts::default(),
-                stopped_early: false,
-                swaps: Vec::with_capacity(MAX_SWAPS),
-                failover: None,
-                held_ticks: 0,
-                safe_command_ticks: 0,
-                safe_command_from: None,
-                ended_on_safe_command: false,
-                pauses: 0,
-                paused_s: 0.0,
-                flown_s: 0.0,
-                pid: std::process::id(),
-            },
+            divergence: None,
             played,
-        })
-    }
-
-    /// The tick the flight ends at: the scenario's (earlier after a touchdown), or the
-    /// recording's end.
-    fn end_tick(&self) -> u64 {
-        self.played.as_ref().map_or(self.rules.end_tick(), |p| p.ticks.len() as u64)
+        };
+        Ok(Self { flight: PlantLoop::new(endpoint, inbox, config.failover.misses), quadrotor })
     }
 
     /// Announce what the process was granted, warm the chain up, fly until the end tick, a
-    /// stop, or a divergence.
-    pub fn run(mut self, announce: impl FnOnce(&Granted)) -> Result<PlantReport, RoleProcessError> {
-        announce(&self.endpoint.apply_placement());
-        if !self.endpoint.warm_up()? {
-            self.report.stopped_early = true;
-            return self.finish(0);
-        }
-        let flying_from_ns = monotonic_ns();
-        let mut tick = 0;
-        while tick < self.end_tick() {
-            // A stop asked for while the last tick waited (lockstep) is among these.
-            let mut stop = self.endpoint.take_requests(&mut self.inbox, tick)?.stop;
-            stop |= self.endpoint.hold(&mut self.inbox, tick)?.stop;
-            self.inbox.begin(tick);
-            if stop {
-                self.report.stopped_early = true;
-                break;
-            }
-            let wake = self.endpoint.wake(tick);
-            let Some(sample) = self.sample(&wake)? else { break };
-            self.endpoint.collect(&mut self.inbox, &wake)?;
-            if let Some(decision) = self.endpoint.decide(&mut self.inbox, tick)? {
-                self.record_switch(decision);
-            }
-            let receive_ns = monotonic_ns();
-            let command = self.resolve(&wake, &sample)?;
-            if !self.apply(&sample, &command) {
-                break;
-            }
-            // What only the plant knows of command[k] travels in its next message.
-            self.previous_receive_ns = receive_ns;
-            self.endpoint.end_tick()?;
-            tick += 1;
-        }
-        self.report.flown_s = (monotonic_ns() - flying_from_ns) as f64 * 1e-9;
-        self.finish(tick)
-    }
-
-    /// Check the state, draw the tick's sample, publish `truth[k]` then `sensors[k]`. None: the
-    /// state diverged before the tick.
-    fn sample(&mut self, wake: &Wake) -> Result<Option<StepSample>, RoleProcessError> {
-        let (sample, truth, sensors) = match &mut self.played {
-            Some(played) => {
-                let Some(played) = played.sample(wake.tick) else { return Ok(None) };
-                played
-            }
-            None => {
-                if let Some(diverged) = self.rules.check_state(&self.plant) {
-                    self.report.divergence = Some(diverged);
-                    return Ok(None);
-                }
-                let sample = self.plant.sample().map_err(crate::inprocess::RunError::from)?;
-                let sensors = Sensors {
-                    measured: sample.measured.to_array(),
-                    applied_thrusts: sample.applied_thrusts,
-                    applied_filter_state: self.applied_filter_state,
-                };
-                let truth = Truth::of(&sample);
-                (sample, truth, sensors)
-            }
-        };
-        let header = Header {
-            tick: wake.tick,
-            sim_time: sample.time,
-            flags: self.previous_flags,
-            scheduled_ns: wake.scheduled_ns,
-            wake_ns: wake.wake_ns,
-            previous_receive_ns: self.previous_receive_ns,
-            ..Header::default()
-        };
-        self.truth.send(header, truth).map_err(RoleError::from)?;
-        self.endpoint.publish(header, sensors)?;
-        Ok(Some(sample))
-    }
-
-    fn record_switch(&mut self, decision: SwapDecision) {
-        if self.report.swaps.len() < MAX_SWAPS {
-            self.report.swaps.push(decision);
-        }
-    }
-
-    /// What to apply over the step: the active command; the standby's after a failover; on a
-    /// miss the held command, or after M misses without a standby the safe command.
-    fn resolve(&mut self, wake: &Wake, sample: &StepSample) -> Result<CommandMessage, RoleProcessError> {
-        let tick = wake.tick;
-        let mut flags = 0;
-        // After a switch decision the inbox's current command is the chosen one. A plant that
-        // woke after the budget gave no controller its chance: that miss is the platform's.
-        let command = match self.inbox.resolve(self.allowed_misses, wake.late()) {
-            Resolution::Served(command) => self.held.served(command),
-            Resolution::FailedOver { command, generation, misses } => {
-                // On the M-th consecutive miss, or once the active is reported dead, the standby
-                // takes over at once.
-                let ack = ControlAck { count: misses, ..ControlAck::new(AckKind::FailedOver, generation, tick) };
-                self.endpoint.ack(tick, ack)?;
-                self.report.failover.get_or_insert(Failover { tick, generation });
-                self.held.served(command)
-            }
-            resolution @ (Resolution::Hold | Resolution::Safe) => {
-                self.report.misses += 1;
-                flags |= Flag::MissedPrevious as u64;
-                if wake.late() {
-                    self.report.platform_misses += 1;
-                    flags |= Flag::PlatformMissPrevious as u64;
-                }
-                // Hold command[k-1] (before any command, hover as started), or the safe command
-                // (`graph::held_command`, which the replay calls too).
-                let missed = self.held.missed(resolution == Resolution::Safe, sample.applied_thrusts);
-                if missed.safe_begins {
-                    let ack = ControlAck { count: self.allowed_misses, ..ControlAck::new(AckKind::SafeCommand, 0, tick) };
-                    self.endpoint.ack(tick, ack)?;
-                    self.report.safe_command_from.get_or_insert(tick);
-                }
-                match missed.how {
-                    Applied::Safe => self.report.safe_command_ticks += 1,
-                    _ => self.report.held_ticks += 1,
-                }
-                missed.command
-            }
-        };
-        self.previous_flags = flags;
-        Ok(command)
-    }
-
-    /// Check the divergence rule against the command, then integrate the step with it. False:
-    /// the run ends here.
-    fn apply(&mut self, sample: &StepSample, command: &CommandMessage) -> bool {
-        if let Some(played) = &mut self.played {
-            // Played: the command goes nowhere; the next tick is the recording's.
-            played.command_digest.record_command(sample.tick, &command.thrusts);
-            self.last_applied = command.thrusts;
-            return true;
-        }
-        if let Some(diverged) = self.rules.check(sample, &command.to_command()) {
-            self.report.divergence = Some(diverged);
-            return false;
-        }
-        self.last_applied = self.plant.apply(&command.thrusts);
-        self.applied_filter_state = command.filter_state;
-        self.rules.after_apply(&self.plant);
-        true
-    }
-
-    /// Send the STOP down the chain and on `truth`, and report.
-    fn finish(mut self, tick: u64) -> Result<PlantReport, RoleProcessError> {
-        let stop = Header {
-            tick,
-            sim_time: self.plant.time(),
-            flags: self.previous_flags,
-            previous_receive_ns: self.previous_receive_ns,
-            ..Header::default()
-        };
-        self.endpoint.stop(stop, Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })?;
-        self.truth.send(stop.with(Flag::Stop), Truth::default()).map_err(RoleError::from)?;
-        let report = &mut self.report;
-        report.refused = self.inbox.refused;
-        report.sequence = self.inbox.sequence;
-        report.ticks = tick;
-        report.runtime_misses = report.misses - report.platform_misses;
-        report.ended_on_safe_command = self.held.on_safe_command();
-        let (pauses, paused_ns) = self.endpoint.pauses();
-        (report.pauses, report.paused_s) = (pauses, paused_ns as f64 * 1e-9);
-        (report.truth_digest, report.command_digest) = match &self.played {
+    /// stop, or a divergence; the report.
+    pub fn run(self, announce: impl FnOnce(&Granted)) -> Result<PlantReport, RoleProcessError> {
+        let Self { flight, mut quadrotor } = self;
+        let counts = flight.run(&mut quadrotor, announce)?;
+        let (truth_digest, command_digest) = match &quadrotor.played {
             Some(played) => (played.truth_digest.hex(), played.command_digest.hex()),
-            None => (self.plant.truth_digest().hex(), self.plant.command_digest().hex()),
+            None => (quadrotor.plant.truth_digest().hex(), quadrotor.plant.command_digest().hex()),
         };
-        Ok(self.report)
+        Ok(PlantReport {
+            ticks: counts.ticks,
+            truth_digest,
+            command_digest,
+            divergence: quadrotor.divergence,
+            misses: counts.misses,
+            platform_misses: counts.platform_misses,
+            runtime_misses: counts.misses - counts.platform_misses,
+            refused: counts.refused,
+            sequence: counts.sequence,
+            stopped_early: counts.stopped_early,
+            swaps: counts.swaps,
+            failover: counts.failover,
+            held_ticks: counts.held_ticks,
+            safe_command_ticks: counts.safe_command_ticks,
+            safe_command_from: counts.safe_command_from,
+            ended_on_safe_command: counts.ended_on_safe_command,
+            pauses: counts.pauses,
+            paused_s: counts.paused_s,
+            flown_s: counts.flown_s,
+            pid: std::process::id(),
+        })
     }
 }
