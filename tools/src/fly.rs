@@ -38,6 +38,14 @@ pub struct FlyArgs {
     /// An argument for --controller-exec (repeatable, in order).
     #[arg(long, value_name = "ARG", allow_hyphen_values = true, requires = "controller_exec")]
     pub controller_arg: Vec<String>,
+    /// Run an executable of one's own as the plant instead of Kestrel's (see
+    /// examples/external_plant): it is given the runtime's protocol flags and the plant's own
+    /// after its own arguments.
+    #[arg(long, value_name = "PATH")]
+    pub plant_exec: Option<PathBuf>,
+    /// An argument for --plant-exec (repeatable, in order).
+    #[arg(long, value_name = "ARG", allow_hyphen_values = true, requires = "plant_exec")]
+    pub plant_arg: Vec<String>,
     /// The one seed every random stream derives from (default: the configuration's `seed`, 1).
     #[arg(long, value_parser = crate::checks::whole(0, u64::MAX))]
     pub seed: Option<u64>,
@@ -282,6 +290,14 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         }
         None => Program::Law(args.controller),
     };
+    let plant = match &args.plant_exec {
+        Some(path) => {
+            let mut argv = vec![resolve_executable("--plant-exec", &path.display().to_string())?.display().to_string()];
+            argv.extend(args.plant_arg.iter().cloned());
+            Some(Program::Exec(argv))
+        }
+        None => None,
+    };
     let standby = match (&args.standby_exec, args.standby) {
         (Some(path), _) => {
             let mut argv = vec![resolve_executable("--standby-exec", &path.display().to_string())?.display().to_string()];
@@ -297,6 +313,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         controller,
         swaps,
         standby,
+        plant,
         restart: args.restart,
         placement,
         run_root: args.run_dir.clone(),

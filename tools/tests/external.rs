@@ -113,6 +113,28 @@ fn a_law_of_ones_own_is_swapped_into_a_realtime_flight_and_back_out() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A plant of one's own (`examples/external_plant`: Kestrel's simulator behind the runtime's
+/// plant trait, run as its own program) flies the built-in plant's flight bit for bit, and the
+/// record replays bit-exact.
+#[test]
+fn a_plant_of_ones_own_flies_the_builtin_digest_and_replays_bit_exact() {
+    let dir = temp_dir("external-plant");
+    let external = sibling("external_plant");
+    let flags = ["--mode", "lockstep", "--seed", "1", "--duration", "10"];
+    let own = common::fly(&[&flags[..], &["--plant-exec", external.to_str().unwrap()]].concat(), &dir);
+    let builtin = common::fly(&flags, &dir);
+    let (own_plant, builtin_plant) = (own.plant.as_ref().expect("the plant reported"), builtin.plant.as_ref().expect("plant"));
+    assert_eq!(own_plant.ticks, 10_000);
+    assert_eq!(own_plant.truth_digest, builtin_plant.truth_digest, "external_plant = Kestrel's plant, bit for bit");
+    assert_eq!(own_plant.command_digest, builtin_plant.command_digest);
+    assert!(own.deaths.is_empty(), "{:?}", own.deaths);
+    let run = dir.join(&own.run_id);
+    let replay = common::kestrel(&["replay", run.to_str().expect("utf-8")]);
+    let said = String::from_utf8_lossy(&replay.stdout);
+    assert!(replay.status.success() && said.contains("bit-exact"), "{said}{}", String::from_utf8_lossy(&replay.stderr));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The binary people run is the one the suite leaves in target/release: `cargo test --workspace`
 /// unifies the features of the whole build, so a feature that a dev-dependency turns on in a
 /// workspace crate would be in the `kestrel` the suite leaves behind (it once wrote a test-only

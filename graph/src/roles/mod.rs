@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 pub use self::controller::run_controller;
 pub use self::observer::{run_observer, ObserverReport};
-pub use self::plant::{PlantArgs, PlantReport, PlantRole, Play, ScheduledSwitch};
+pub use self::plant::{join_plant_loop, PlantArgs, PlantReport, PlantRole, Play, ScheduledSwitch};
 
 /// A role process that cannot go on.
 #[derive(Debug, thiserror::Error)]

@@ -13,7 +13,7 @@ use runtime::channel::{Delivery, Sender};
 use runtime::inbox::{Inbox, Refusals, SwapDecision};
 use runtime::pipeline::{PlantEndpoint, FIRST_GENERATION};
 use runtime::placement::Granted;
-use runtime::plant_loop::{PlantLoop, PlantModel, SampleOf, Sampled};
+use runtime::plant_loop::{LoopCounts, PlantLoop, PlantModel, SampleOf, Sampled};
 use runtime::protocol::ControlRequest;
 use runtime::role::{RoleArgs, RoleError};
 use runtime::wire::{Flag, Header, SequenceCounts};
@@ -330,19 +330,7 @@ impl PlantRole {
     pub fn new(args: &RoleArgs, plant_args: &PlantArgs) -> Result<Self, RoleProcessError> {
         let config = Config::from_file(&args.config)?;
         let scenario = config.scenario();
-        let period_ns = (config.plant.dt * 1e9).round() as u64;
-        let mut endpoint = PlantEndpoint::open(args, period_ns)?;
-        endpoint.pause_every(plant_args.pause_every.unwrap_or(0));
-        let truth = endpoint.node().sender(&TRUTH, Delivery::of(args.mode)).map_err(RoleError::from)?;
-        let mut inbox =
-            Inbox::new(FIRST_GENERATION, config.swap.shadow_commands, config.swap.tolerance, CommandMessage::actuators as fn(&_) -> &_);
-        inbox.standby = plant_args.standby;
-        for switch in &plant_args.switches {
-            let request = ControlRequest::swap_at(switch.generation, switch.tick, 0);
-            if inbox.schedule(&request, 0).is_err() {
-                return Err(RoleError::Schedule { generation: switch.generation, tick: switch.tick }.into());
-            }
-        }
+        let (flight, truth) = join_plant_loop(args, plant_args, &config)?;
         let played = plant_args.play.as_ref().map(Played::read).transpose()?;
         let quadrotor = Quadrotor {
             truth,
@@ -354,7 +342,7 @@ impl PlantRole {
             divergence: None,
             played,
         };
-        Ok(Self { flight: PlantLoop::new(endpoint, inbox, config.failover.misses), quadrotor })
+        Ok(Self { flight, quadrotor })
     }
 
     /// Announce what the process was granted, warm the chain up, fly until the end tick, a
@@ -366,11 +354,45 @@ impl PlantRole {
             Some(played) => (played.truth_digest.hex(), played.command_digest.hex()),
             None => (quadrotor.plant.truth_digest().hex(), quadrotor.plant.command_digest().hex()),
         };
-        Ok(PlantReport {
+        Ok(PlantReport::of(counts, truth_digest, command_digest, quadrotor.divergence))
+    }
+}
+
+/// The runtime's plant loop for a plant of Kestrel's flight graph, joined to the run `args`
+/// names (its placement taken when it runs): the commands' inbox with the flight's swap and
+/// failover rules, `plant_args`' standby and scheduled switches, `--pause-every`; and the writer
+/// of `truth`, which the monitor reads beside `sensors`. The built-in plant and a plant program
+/// of one's own (`examples/external_plant`) both start here.
+pub fn join_plant_loop(
+    args: &RoleArgs,
+    plant_args: &PlantArgs,
+    config: &Config,
+) -> Result<(PlantLoop<Sensors, CommandMessage>, Sender<Truth>), RoleProcessError> {
+    let period_ns = (config.plant.dt * 1e9).round() as u64;
+    let mut endpoint = PlantEndpoint::open(args, period_ns)?;
+    endpoint.pause_every(plant_args.pause_every.unwrap_or(0));
+    let truth = endpoint.node().sender(&TRUTH, Delivery::of(args.mode)).map_err(RoleError::from)?;
+    let mut inbox =
+        Inbox::new(FIRST_GENERATION, config.swap.shadow_commands, config.swap.tolerance, CommandMessage::actuators as fn(&_) -> &_);
+    inbox.standby = plant_args.standby;
+    for switch in &plant_args.switches {
+        let request = ControlRequest::swap_at(switch.generation, switch.tick, 0);
+        if inbox.schedule(&request, 0).is_err() {
+            return Err(RoleError::Schedule { generation: switch.generation, tick: switch.tick }.into());
+        }
+    }
+    Ok((PlantLoop::new(endpoint, inbox, config.failover.misses), truth))
+}
+
+impl PlantReport {
+    /// The report of a run the plant loop counted, with the plant's own digests (of every truth
+    /// sample published, of every command applied) and its divergence.
+    pub fn of(counts: LoopCounts, truth_digest: String, command_digest: String, divergence: Option<Divergence>) -> Self {
+        Self {
             ticks: counts.ticks,
             truth_digest,
             command_digest,
-            divergence: quadrotor.divergence,
+            divergence,
             misses: counts.misses,
             platform_misses: counts.platform_misses,
             runtime_misses: counts.misses - counts.platform_misses,
@@ -387,6 +409,6 @@ impl PlantRole {
             paused_s: counts.paused_s,
             flown_s: counts.flown_s,
             pid: std::process::id(),
-        })
+        }
     }
 }

@@ -121,6 +121,8 @@ pub struct FlightPlan {
     pub swaps: Vec<ScheduledSwap>,
     /// A standby controller: a built-in law or an executable of one's own.
     pub standby: Option<Program>,
+    /// A plant program of one's own (`--plant-exec`) in place of Kestrel's.
+    pub plant: Option<Program>,
     /// Bring a replacement up as the new standby whenever the standby is used up or lost.
     pub restart: bool,
     /// Where each role runs and at what priority.
@@ -262,6 +264,7 @@ impl FlightPlan {
             controller,
             swaps: Vec::new(),
             standby: None,
+            plant: None,
             restart: false,
             placement,
             run_root,

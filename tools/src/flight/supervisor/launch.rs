@@ -122,8 +122,10 @@ impl Supervisor<'_> {
         };
         let args = self.role_args(role, &self.run_dir.join("config.toml"), 0, false, faults);
         let remote = self.plan.remote.as_ref().filter(|r| r.role == role.name());
-        let mut command = match remote.map(|r| r.stand_in(&self.plan.executable)) {
-            // A role on another host: its stand-in here, with the role's own flags.
+        let own_plant = self.plan.plant.clone().filter(|_| role == Role::Plant);
+        let mut command = match remote.map(|r| r.stand_in(&self.plan.executable)).or(own_plant) {
+            // A role on another host: its stand-in here, with the role's own flags; or a plant
+            // program of one's own.
             Some(Program::Exec(argv)) => {
                 let mut command = Command::new(&argv[0]);
                 command.args(&argv[1..]);
