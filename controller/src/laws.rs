@@ -73,10 +73,6 @@ impl LawInput<'_> {
     }
 }
 
-fn inputs_for(accelerations: [f64; 4], input: &LawInput) -> Wrench {
-    input.wrench_for(accelerations)
-}
-
 /// DSMNDOBC gains (docs/model.md §12), per channel z, phi, theta, psi.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -121,7 +117,7 @@ impl ControlLaw for Dsmndobc {
             let e = &input.errors[i];
             e.reference_acceleration - input.disturbance_estimate[i] + self.feedback(i, e)
         };
-        inputs_for([0, 1, 2, 3].map(acceleration), input)
+        input.wrench_for([0, 1, 2, 3].map(acceleration))
     }
 }
 
@@ -220,7 +216,7 @@ impl ControlLaw for Smc {
 
     fn wrench(&mut self, input: &LawInput) -> Wrench {
         let acceleration = |i: usize| input.errors[i].reference_acceleration + self.feedback(i, &input.errors[i]);
-        inputs_for([0, 1, 2, 3].map(acceleration), input)
+        input.wrench_for([0, 1, 2, 3].map(acceleration))
     }
 }
 

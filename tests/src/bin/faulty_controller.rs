@@ -18,14 +18,15 @@ use runtime::role::RoleArgs;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     runtime::role::prepare_role_process();
     let (args, own) = RoleArgs::from_env()?;
-    let (block_at, bad_report) = match own.as_slice() {
-        [] => (None, false),
-        [flag, tick] if flag == "--block-at" => (Some(tick.parse::<u64>().map_err(|e| format!("--block-at {tick:?}: {e}"))?), false),
-        [flag] if flag == "--bad-report" => (Some(u64::MAX), true),
+    // PD flies in every mode but the first, which sends only non-finite commands.
+    let (flies_pd, block_at, bad_report) = match own.as_slice() {
+        [] => (false, None, false),
+        [flag, tick] if flag == "--block-at" => (true, Some(tick.parse::<u64>().map_err(|e| format!("--block-at {tick:?}: {e}"))?), false),
+        [flag] if flag == "--bad-report" => (true, None, true),
         other => return Err(format!("faulty_controller takes nothing, --block-at TICK or --bad-report, not {other:?}").into()),
     };
     let mut controller =
-        block_at.map(|_| ControllerSetup::from_file(&args.config).map(|setup| setup.controller_with(LawKind::Pd))).transpose()?;
+        flies_pd.then(|| ControllerSetup::from_file(&args.config).map(|setup| setup.controller_with(LawKind::Pd))).transpose()?;
     let mut endpoint = ControllerEndpoint::<Sensors, Estimate, CommandMessage>::open(&args)?;
     endpoint.ready();
     while let Some(input) = endpoint.next_tick()? {
@@ -35,11 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 std::thread::park();
             },
             (Some(controller), _) => {
-                if input.following && input.header.tick > 0 {
-                    controller.set_shared_state(&input.sensors.applied_shared_state());
-                }
-                let command = controller.step(input.header.sim_time, &input.sensors.state(), &input.estimate.disturbance);
-                CommandMessage::from_command(&command, &controller.shared_state())
+                controller.answer(input.header.tick, input.following, input.header.sim_time, &input.sensors, &input.estimate.disturbance)
             }
             (None, _) => CommandMessage { thrusts: [f64::NAN; 4], ..CommandMessage::default() },
         };
