@@ -303,10 +303,7 @@ pub fn replay(
     let mut observer = build_observer(config);
     let mut controllers = controllers(pattern, substitute);
     let mut rules = RunRules::new(config, &scenario);
-    let mut estimates: Vec<Option<[f64; 4]>> = vec![None; pattern.ticks as usize];
-    for e in log.estimate.iter().filter(|e| e.header.tick < pattern.ticks) {
-        estimates[e.header.tick as usize] = Some(e.to_array());
-    }
+    let estimates = logged_estimates(log, pattern.ticks);
     let mut held = HeldCommand::new(config);
     let mut applied_filter_state = [0.0; 4];
     let mut estimate = [0.0; 4];
@@ -344,23 +341,12 @@ pub fn replay(
         let stepped = pattern.observer_steps[tick as usize];
         if stepped {
             estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-            match &estimates[tick as usize] {
-                Some(logged) if substitute.is_none() => {
-                    if let Some(how) = differing(&["d_hat z", "d_hat phi", "d_hat theta", "d_hat psi"], logged, &estimate) {
-                        differs(tick, format!("the observer's estimate: {how}"));
-                    }
-                }
-                Some(_) => {}
-                None => signals.estimate(&estimate),
-            }
+            check_estimate(tick, estimates[tick as usize].as_ref(), &estimate, substitute.is_some(), &mut signals, &mut differs);
         }
         let at = TickInputs { tick, sim_time: sample.time, sensors: &sensors, estimate: &estimate, digests: &digests };
         generation_commands(pattern, &mut controllers, substitute.is_some(), &at, &mut signals, &mut differs, &mut commands)?;
-        if let Some(logged) = digests.signals.filter(|_| substitute.is_none()) {
-            let recomputed = signals.finish(None);
-            if recomputed.signals != Some(logged) || recomputed.answered != digests.answered || recomputed.estimated != digests.estimated {
-                differs(tick, "the estimate or a command differs from the digest the log holds of them".into());
-            }
+        if substitute.is_none() {
+            check_signals(tick, &digests, signals, &mut differs);
         }
         let (applied, how) = match pattern.applied[tick as usize] {
             Ledgered::Served(generation) => {
@@ -432,9 +418,50 @@ struct TickInputs<'a> {
     digests: &'a TickDigests,
 }
 
+/// The logged estimate of every tick up to `ticks`.
+fn logged_estimates(log: &FlightRecord, ticks: u64) -> Vec<Option<[f64; 4]>> {
+    let mut estimates = vec![None; ticks as usize];
+    for e in log.estimate.iter().filter(|e| e.header.tick < ticks) {
+        estimates[e.header.tick as usize] = Some(e.to_array());
+    }
+    estimates
+}
+
+/// The observer's recomputed estimate of `tick` set against the logged one, or fed to
+/// `signals` where the log holds only its digest (in a counterfactual, neither).
+fn check_estimate(
+    tick: u64,
+    logged: Option<&[f64; 4]>,
+    estimate: &[f64; 4],
+    counterfactual: bool,
+    signals: &mut SignalDigest,
+    differs: &mut impl FnMut(u64, String),
+) {
+    match logged {
+        Some(logged) if !counterfactual => {
+            if let Some(how) = differing(&["d_hat z", "d_hat phi", "d_hat theta", "d_hat psi"], logged, estimate) {
+                differs(tick, format!("the observer's estimate: {how}"));
+            }
+        }
+        Some(_) => {}
+        None => signals.estimate(estimate),
+    }
+}
+
+/// The digest of `tick`'s recomputed estimate and commands (`signals`) against the one the
+/// ledger row holds of those the log does not, if it holds one.
+fn check_signals(tick: u64, digests: &TickDigests, signals: SignalDigest, differs: &mut impl FnMut(u64, String)) {
+    if let Some(logged) = digests.signals {
+        let recomputed = signals.finish(None);
+        if recomputed.signals != Some(logged) || recomputed.answered != digests.answered || recomputed.estimated != digests.estimated {
+            differs(tick, "the estimate or a command differs from the digest the log holds of them".into());
+        }
+    }
+}
+
 /// Every generation's command at a tick, into `commands`: re-run where its law is known (set
 /// against the logged command, or fed to `signals` where the log holds only its digest; in a
-/// counterfactual, neither), else taken as logged.
+/// counterfactual, neither), else taken as logged. Returns how many were re-run.
 fn generation_commands(
     pattern: &Pattern,
     controllers: &mut [Option<Controller>],
@@ -443,8 +470,9 @@ fn generation_commands(
     signals: &mut SignalDigest,
     differs: &mut impl FnMut(u64, String),
     commands: &mut Vec<(u64, CommandMessage)>,
-) -> Result<(), ReplayError> {
+) -> Result<usize, ReplayError> {
     commands.clear();
+    let mut rerun = 0;
     for ((g, controller), logged) in pattern.generations.iter().zip(controllers.iter_mut()).zip(&pattern.commands) {
         let logged = logged[at.tick as usize].as_ref();
         if logged.is_none() && !at.digests.answered_by(g.generation) {
@@ -466,6 +494,7 @@ fn generation_commands(
                     Some(_) => {}
                     None => signals.command(g.generation, &message.thrusts, &message.filter_state),
                 }
+                rerun += 1;
                 message
             }
             (None, Some(logged)) => command_message(logged),
@@ -478,7 +507,68 @@ fn generation_commands(
         };
         commands.push((g.generation, command));
     }
-    Ok(())
+    Ok(rerun)
+}
+
+/// What a replay on the controller side checked ([`controller_side`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerSide {
+    /// Ticks replayed.
+    pub ticks: u64,
+    /// Estimates the observer recomputed, each set against the logged one.
+    pub estimates: u64,
+    /// Commands the controller generations recomputed, each set against the logged one.
+    pub commands: u64,
+    /// The first tick at which a recomputed estimate or command differs from the logged one,
+    /// and how.
+    pub first_difference: Option<(u64, String)>,
+}
+
+/// Replay the flight of `log` (`config` its configuration) on its controller side, for a plant
+/// no replay can re-run (a program of one's own, `kestrel fly --plant-exec`): the logged
+/// sensors go to the observer and to every controller generation, on the ticks the pattern
+/// says each stepped, and every recomputed estimate and command is set against the logged one,
+/// bit for bit. What the plant did — its truth, what it applied — is the log's and is not
+/// checked; a generation that is a program of one's own is taken as logged, as in [`replay`].
+pub fn controller_side(config: &Config, log: &FlightRecord, pattern: &Pattern) -> Result<ControllerSide, ReplayError> {
+    let mut sensors: Vec<Option<&pb::Sensors>> = vec![None; pattern.ticks as usize];
+    for s in log.sensors.iter().filter(|s| s.header.tick < pattern.ticks) {
+        sensors[s.header.tick as usize] = Some(s);
+    }
+    let estimates = logged_estimates(log, pattern.ticks);
+    let mut observer = build_observer(config);
+    let mut controllers = controllers(pattern, None);
+    let mut side = ControllerSide { ticks: pattern.ticks, estimates: 0, commands: 0, first_difference: None };
+    let mut first_difference = None;
+    let mut differs = |tick: u64, how: String| {
+        first_difference.get_or_insert((tick, how));
+    };
+    let mut estimate = [0.0; 4];
+    let mut commands = Vec::with_capacity(pattern.generations.len());
+    for tick in 0..pattern.ticks {
+        let Some(logged) = sensors[tick as usize] else {
+            return Err(ReplayError::Unreplayable(format!(
+                "the log has no sensors of tick {tick}: a flight whose plant cannot be re-run replays from its logged sensors, and the monitor lost these"
+            )));
+        };
+        let wire = Sensors {
+            measured: logged.measured.to_array(),
+            applied_thrusts: logged.applied_thrusts.to_array(),
+            applied_filter_state: logged.applied_filter_state.to_array(),
+        };
+        let digests = pattern.digests[tick as usize];
+        let mut signals = SignalDigest::new(tick);
+        if pattern.observer_steps[tick as usize] {
+            estimate = observer.update(&wire.state(), &wire.applied_thrusts);
+            check_estimate(tick, estimates[tick as usize].as_ref(), &estimate, false, &mut signals, &mut differs);
+            side.estimates += 1;
+        }
+        let at = TickInputs { tick, sim_time: logged.header.sim_time, sensors: &wire, estimate: &estimate, digests: &digests };
+        side.commands += generation_commands(pattern, &mut controllers, false, &at, &mut signals, &mut differs, &mut commands)? as u64;
+        check_signals(tick, &digests, signals, &mut differs);
+    }
+    side.first_difference = first_difference;
+    Ok(side)
 }
 
 /// The samples `log` holds only as digests (`[record] sample_every`), restored: the flight is

@@ -4,6 +4,9 @@
 //!   with the flight's timing; prints `bit-exact: truth digest D equals the flight's` or the
 //!   first tick and value that differ (exit 1). A log written by another program version is
 //!   replayed with a warning naming both; a partial log replays as far as it goes.
+//! - A flight whose plant was a program of one's own (`--plant-exec`) replays on its controller
+//!   side: the observer and the controllers on the logged sensors, every estimate and command
+//!   checked bit for bit (`--simulate` re-runs Kestrel's simulator in the plant's place).
 //! - `kestrel replay RUN --controller LAW [--config F]`: the same wind, noise and timing (the
 //!   ticks missed or held stay so) with another law or other gains; writes a run directory
 //!   with the usual report and a comparison with the flight.
@@ -48,6 +51,11 @@ pub struct ReplayArgs {
     /// An argument for the --exec program (repeatable).
     #[arg(long = "exec-arg", value_name = "ARG", allow_hyphen_values = true, requires = "exec")]
     pub exec_args: Vec<String>,
+    /// A flight whose plant was a program of one's own (`kestrel fly --plant-exec`) replays on
+    /// its controller side; with this, Kestrel's simulator is re-run in the plant's place all
+    /// the same (for a plant that wraps it, as examples/external_plant does).
+    #[arg(long)]
+    pub simulate: bool,
     /// Where a counterfactual's run directory goes (default `RUN/replay-<law>`), or with
     /// --exec the played flight's (default `RUN/open-loop`).
     #[arg(long)]
@@ -144,13 +152,24 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     if let Some(argv) = exec {
         return open_loop_exec(&flight, &pattern, argv, args.out.as_deref());
     }
+    let own_plant = flight.info.plant.clone().filter(|_| !args.simulate);
     match (args.controller, args.open_loop) {
         (Some(law), true) => open_loop(&flight, &pattern, &Substitute { law, gains }),
+        (Some(_), false) if own_plant.is_some() => Err(failure(
+            Exit::BadInput,
+            format!(
+                "a counterfactual re-runs the plant, and this flight's plant was a program of one's own ({}): --open-loop sets a law against its logged sensors, or --simulate puts Kestrel's simulator in its place",
+                own_plant.unwrap_or_default()
+            ),
+        )),
         (Some(law), false) => counterfactual(&flight, &pattern, &Substitute { law, gains }, args.out.as_deref()),
         (None, _) if args.config.is_some() => {
             Err(failure(Exit::BadInput, "--config takes the gains of a counterfactual: name its law with --controller LAW"))
         }
-        (None, _) => faithful(&flight, &pattern, read_seconds),
+        (None, _) => match own_plant {
+            Some(plant) => on_controller_side(&flight, &pattern, &plant, read_seconds),
+            None => faithful(&flight, &pattern, read_seconds),
+        },
     }
 }
 
@@ -204,23 +223,7 @@ fn faithful(flight: &Flight, pattern: &Pattern, read_seconds: f64) -> anyhow::Re
         read_seconds * 1e3
     );
     let digest = &v.truth_digest;
-    // Generations that are programs of one's own: their commands are the log's, not re-run.
-    let taken: Vec<String> =
-        pattern.generations.iter().filter(|g| g.law.is_none()).map(|g| format!("generation {} ({})", g.generation, g.program)).collect();
-    let qualified = |verdict: String| -> anyhow::Result<()> {
-        if taken.is_empty() {
-            println!("{verdict}");
-            return Ok(());
-        }
-        println!("{verdict}, with the commands of {} taken from the log", taken.join(", "));
-        Err(failure(
-            Exit::NotRerun,
-            format!(
-                "not re-run: {} ran a program of one's own; the replay re-ran the plant, the observer and every built-in law, and took that program's commands as logged (kestrel replay RUN --open-loop --exec PATH sets a program against them)",
-                taken.join(", ")
-            ),
-        ))
-    };
+    let qualified = |verdict: String| qualified(pattern, "the plant, the observer and every built-in law", verdict);
     if v.ticks == 0 {
         return Err(failure(Exit::Failed, "the log holds no tick: there is nothing to replay"));
     }
@@ -241,6 +244,63 @@ fn faithful(flight: &Flight, pattern: &Pattern, read_seconds: f64) -> anyhow::Re
             ),
         )),
     }
+}
+
+/// Print `verdict`, and when a generation ran a program of one's own (whose commands a replay
+/// takes as logged, not re-run) say so and exit [`Exit::NotRerun`]; `rerun` is what was re-run.
+fn qualified(pattern: &Pattern, rerun: &str, verdict: String) -> anyhow::Result<()> {
+    let taken: Vec<String> =
+        pattern.generations.iter().filter(|g| g.law.is_none()).map(|g| format!("generation {} ({})", g.generation, g.program)).collect();
+    if taken.is_empty() {
+        println!("{verdict}");
+        return Ok(());
+    }
+    println!("{verdict}, with the commands of {} taken from the log", taken.join(", "));
+    Err(failure(
+        Exit::NotRerun,
+        format!(
+            "not re-run: {} ran a program of one's own; the replay re-ran {rerun}, and took that program's commands as logged (kestrel replay RUN --open-loop --exec PATH sets a program against them)",
+            taken.join(", ")
+        ),
+    ))
+}
+
+/// `kestrel replay RUN` of a flight whose plant was a program of one's own (`plant`), which no
+/// replay can re-run: the observer and the controllers on the logged sensors
+/// ([`graph::replay::controller_side`]), every estimate and command set against the log's.
+fn on_controller_side(flight: &Flight, pattern: &Pattern, plant: &str, read_seconds: f64) -> anyhow::Result<()> {
+    println!(
+        "controller side: the plant was a program of one's own ({plant}), which a replay cannot re-run; the observer and the controllers re-run on its logged sensors (--simulate re-runs Kestrel's simulator in its place)"
+    );
+    let started = std::time::Instant::now();
+    let side = graph::replay::controller_side(&flight.config, &flight.log, pattern)?;
+    let seconds = started.elapsed().as_secs_f64();
+    // Wall time, measured around the replay, never inside a step.
+    println!(
+        "replayed {} ticks in {:.1} ms ({:.0} ticks/s), after {:.1} ms reading and checking the log",
+        side.ticks,
+        seconds * 1e3,
+        side.ticks as f64 / seconds.max(1e-9),
+        read_seconds * 1e3
+    );
+    if side.ticks == 0 {
+        return Err(failure(Exit::Failed, "the log holds no tick: there is nothing to replay"));
+    }
+    if let Some((tick, how)) = side.first_difference {
+        return Err(failure(Exit::Failed, format!("DIFFERS from the flight at tick {tick}: {how}")));
+    }
+    let over = match &pattern.short {
+        Some(_) => format!("the {} ticks the log holds", side.ticks),
+        None => format!("all {} ticks", side.ticks),
+    };
+    qualified(
+        pattern,
+        "the observer and every built-in law",
+        format!(
+            "bit-exact on the controller side: {} estimates and {} commands recomputed from the logged sensors of {over} equal the flight's (the plant's truth is the log's, not re-run)",
+            side.estimates, side.commands
+        ),
+    )
 }
 
 /// `kestrel replay RUN --open-loop --controller LAW`.

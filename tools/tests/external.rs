@@ -114,8 +114,11 @@ fn a_law_of_ones_own_is_swapped_into_a_realtime_flight_and_back_out() {
 }
 
 /// A plant of one's own (`examples/external_plant`: Kestrel's simulator behind the runtime's
-/// plant trait, run as its own program) flies the built-in plant's flight bit for bit, and the
-/// record replays bit-exact.
+/// plant trait, run as its own program) flies the built-in plant's flight bit for bit. Its
+/// record names the plant and holds every tick whole; `kestrel replay` replays it on the
+/// controller side (the observer and the law on the logged sensors, bit-exact, and a sensor
+/// changed in the record is found at its tick), and `--simulate` re-runs Kestrel's simulator in
+/// its place to the same truth digest.
 #[test]
 fn a_plant_of_ones_own_flies_the_builtin_digest_and_replays_bit_exact() {
     let dir = temp_dir("external-plant");
@@ -129,9 +132,26 @@ fn a_plant_of_ones_own_flies_the_builtin_digest_and_replays_bit_exact() {
     assert_eq!(own_plant.command_digest, builtin_plant.command_digest);
     assert!(own.deaths.is_empty(), "{:?}", own.deaths);
     let run = dir.join(&own.run_id);
-    let replay = common::kestrel(&["replay", run.to_str().expect("utf-8")]);
-    let said = String::from_utf8_lossy(&replay.stdout);
-    assert!(replay.status.success() && said.contains("bit-exact"), "{said}{}", String::from_utf8_lossy(&replay.stderr));
+    let replay = |extra: &[&str]| {
+        let output = common::kestrel(&[&["replay", run.to_str().expect("utf-8")][..], extra].concat());
+        let said = format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
+        assert!(output.status.success(), "kestrel replay {extra:?}: {said}");
+        said
+    };
+    let said = replay(&[]);
+    assert!(said.contains("bit-exact on the controller side: 10000 estimates and 10000 commands"), "{said}");
+    let said = replay(&["--simulate"]);
+    assert!(said.contains(&format!("bit-exact: truth digest {}", own_plant.truth_digest)), "{said}");
+    // The check can fail: one logged sensor value one bit off, and the replay names its tick.
+    let mut flight = kestrel::replay::Flight::load(&run).expect("the run loads");
+    assert_eq!(flight.info.plant.as_deref(), Some(format!("exec {}", external.display()).as_str()), "the log names the plant");
+    assert!(!flight.log.holds_digests(), "a plant that cannot be re-run: every tick whole");
+    let pattern = flight.pattern().expect("a pattern");
+    let sensors = flight.log.sensors.iter_mut().find(|s| s.header.tick == 5000).expect("sensors[5000]");
+    sensors.measured.z = f64::from_bits(sensors.measured.z.to_bits() ^ 1);
+    let side = graph::replay::controller_side(&flight.config, &flight.log, &pattern).expect("replays");
+    let (tick, how) = side.first_difference.expect("a difference");
+    assert_eq!(tick, 5000, "{how}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

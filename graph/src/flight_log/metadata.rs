@@ -28,6 +28,10 @@ pub struct FlightInfo {
     pub seed: u64,
     /// The resolved configuration, as the run's `config.toml` holds it.
     pub config: String,
+    /// The plant program of one's own that flew (`exec PATH ARGS`, `kestrel fly --plant-exec`);
+    /// None for Kestrel's simulator. A replay cannot re-run such a plant: it replays the flight
+    /// on its controller side ([`crate::replay::controller_side`]).
+    pub plant: Option<String>,
 }
 
 impl FlightInfo {
@@ -40,7 +44,13 @@ impl FlightInfo {
             mode: mode.into(),
             seed,
             config,
+            plant: None,
         }
+    }
+
+    /// The record of a flight whose plant was the program `plant` (`exec PATH ARGS`).
+    pub fn with_plant(self, plant: Option<String>) -> Self {
+        FlightInfo { plant, ..self }
     }
 
     pub fn to_entries(&self) -> BTreeMap<String, String> {
@@ -53,6 +63,7 @@ impl FlightInfo {
             ("config", self.config.clone()),
         ]
         .into_iter()
+        .chain(self.plant.clone().map(|plant| ("plant", plant)))
         .map(|(k, v)| (k.to_string(), v))
         .collect()
     }
@@ -71,6 +82,8 @@ impl FlightInfo {
             mode: entry("mode")?,
             seed: seed.parse().map_err(|_| format!("the metadata record {FLIGHT_METADATA:?} has seed {seed:?}, not a whole number"))?,
             config: entry("config")?,
+            // A log of a Kestrel before plants of one's own, or of Kestrel's simulator: no entry.
+            plant: entries.get("plant").cloned(),
         }))
     }
 

@@ -49,13 +49,24 @@ pub struct MonitorArgs {
     /// Where the host-noise probe runs (`--noise-probe core=N,priority=fifo:M,lock=off`): the
     /// plant's core, above the pipeline's priority ([`runtime::host_noise`]).
     pub noise_probe: Option<RolePlacement>,
+    /// The plant is this program of one's own (`--plant-program 'exec PATH ARGS'`), which no
+    /// replay can re-run: the log says so, and holds every tick whole (digests would stand for
+    /// samples nothing could recompute).
+    pub plant_program: Option<String>,
 }
 
 impl MonitorArgs {
     /// Read the monitor's own flags.
     pub fn parse(args: &[String]) -> Result<Self, String> {
         let mut parsed =
-            MonitorArgs { segment: 1, active_generation: FIRST_GENERATION, planned_faults: Vec::new(), live: None, noise_probe: None };
+            MonitorArgs {
+            segment: 1,
+            active_generation: FIRST_GENERATION,
+            planned_faults: Vec::new(),
+            live: None,
+            noise_probe: None,
+            plant_program: None,
+        };
         let mut args = args.iter();
         while let Some(flag) = args.next() {
             let value = args.next().ok_or_else(|| format!("the monitor's {flag} needs a value"))?;
@@ -86,6 +97,7 @@ impl MonitorArgs {
                     parsed.noise_probe =
                         Some(RolePlacement::from_arg(value).map_err(|e| format!("the monitor's --noise-probe {value:?}: {e}"))?)
                 }
+                "--plant-program" => parsed.plant_program = Some(value.clone()),
                 other => return Err(format!("unexpected argument {other:?} for the monitor")),
             }
         }
@@ -117,7 +129,8 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
         log.set_vehicle(flown.vehicle.arm_length);
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
         log.attachment("config.toml", "application/toml", config.as_bytes());
-        log.metadata(FLIGHT_METADATA, FlightInfo::new(&args.run_id, args.mode.name(), seed, config).to_entries());
+        let info = FlightInfo::new(&args.run_id, args.mode.name(), seed, config).with_plant(own.plant_program.clone());
+        log.metadata(FLIGHT_METADATA, info.to_entries());
     }
     monitor.faults = FaultSchedule::new(&args.faults);
     let start = std::time::Instant::now();
@@ -159,7 +172,8 @@ impl Monitor {
             false => None,
         };
         let mut flight_log = FlightLog::create(&run_dir.join(log_name), Source::Monitor)?;
-        flight_log.set_sample_every(record.sample_every);
+        // A plant of one's own cannot be re-simulated to restore what digests stand for.
+        flight_log.set_sample_every(if own.plant_program.is_some() { 1 } else { record.sample_every });
         Ok(Monitor {
             ring: vec![Slot { tick: u64::MAX, ..Slot::default() }; RING],
             next_to_finish: 0,

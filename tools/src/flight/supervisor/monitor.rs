@@ -23,6 +23,9 @@ impl Supervisor<'_> {
         if let Some(probe) = self.noise_probe_placement() {
             args.extend(["--noise-probe".to_string(), probe.to_arg()]);
         }
+        if let Some(plant) = &self.plan.plant {
+            args.extend(["--plant-program".to_string(), plant.describe()]);
+        }
         args
     }
 
