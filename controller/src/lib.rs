@@ -23,10 +23,10 @@ pub use command_filter::{CommandFilter, CommandFilterConfig};
 pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, Smc};
 pub use outer_loop::{attitude_for_acceleration, OuterLoopConfig};
 pub use reference::{Quintic, Reference, ReferenceSample, Setpoint, Trajectory};
-pub use setup::{ControllerSetup, SetupError};
+pub use setup::{ControllerSetup, LawGains, SetupError};
 
 /// The `[controller]` section: everything but the choice of law.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
     pub outer_loop: OuterLoopConfig,
@@ -34,6 +34,11 @@ pub struct ControllerConfig {
     pub dsmndobc: Dsmndobc,
     pub pd: Pd,
     pub smc: Smc,
+    /// `[controller.laws.NAME]`: the gains of a law of one's own, a table its program reads
+    /// with its own type and ranges ([`ControllerSetup::law_table`]). Kestrel carries each to
+    /// the controllers' setup files as it is, unread.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub laws: std::collections::BTreeMap<String, toml::Table>,
 }
 
 impl ControllerConfig {
@@ -44,6 +49,19 @@ impl ControllerConfig {
         self.dsmndobc.validate().map_err(|e| prefix("dsmndobc", e))?;
         self.pd.validate().map_err(|e| prefix("pd", e))?;
         self.smc.validate().map_err(|e| prefix("smc", e))
+    }
+
+    /// The gains of a law of one's own from its `[controller.laws.TABLE]` table (the defaults
+    /// when the flight has none): read as `G` and validated; a bad key or value is refused
+    /// naming the key, its value and what is allowed.
+    pub fn law_gains<G: LawGains>(&self) -> Result<G, SetupError> {
+        let refused = |reason: String| SetupError::LawGains { table: G::TABLE.to_string(), reason };
+        let gains: G = match self.laws.get(G::TABLE) {
+            Some(table) => toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| refused(e.message().to_string()))?,
+            None => G::default(),
+        };
+        gains.validate().map_err(|e| refused(e.to_string()))?;
+        Ok(gains)
     }
 
     /// The law of `kind` with this configuration's gains.

@@ -4,8 +4,9 @@
 //! of a flight — built in, or an executable of one's own — builds itself from such a file, so
 //! that none needs the flight's whole configuration or the scenarios behind it.
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-use vehicle::NominalModel;
+use vehicle::{InvalidParameter, NominalModel};
 
 use crate::{ControlLaw, Controller, ControllerConfig, LawKind, Reference};
 
@@ -28,10 +29,30 @@ pub enum SetupError {
         /// What is wrong, with the line.
         reason: String,
     },
+    /// A law of one's own refused its table of gains.
+    #[error("[controller.laws.{table}]: {reason}")]
+    LawGains {
+        /// The table's name.
+        table: String,
+        /// The key, its value and what is allowed.
+        reason: String,
+    },
+}
+
+/// The gains of a law of one's own: its table `[controller.laws.TABLE]` of the flight's
+/// configuration, which Kestrel carries unread to every controller's setup file. The type is
+/// the law's (with `#[serde(default, deny_unknown_fields)]`, so that a misspelt key is refused
+/// naming the keys allowed), and so are the ranges, checked by `validate` as the built-in laws
+/// check theirs.
+pub trait LawGains: DeserializeOwned + Default {
+    /// The table's name: `[controller.laws.TABLE]`.
+    const TABLE: &'static str;
+    /// Every value within its range, or the first that is not (its key within the table).
+    fn validate(&self) -> Result<(), InvalidParameter>;
 }
 
 /// Everything a controller process needs, and nothing of the plant.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSetup {
     /// The law the supervisor asked for (an external controller may carry its own).

@@ -321,7 +321,7 @@ impl Config {
             dt: self.plant.dt,
             reference: self.scenario().reference,
             nominal: self.nominal_model(),
-            gains: self.controller,
+            gains: self.controller.clone(),
         }
     }
 

@@ -213,7 +213,7 @@ impl Pattern {
 }
 
 /// Another law, or other gains, in every generation's place: a counterfactual of the flight.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Substitute {
     pub law: LawKind,
     pub gains: ControllerConfig,
@@ -281,7 +281,7 @@ fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option
         .generations
         .iter()
         .map(|g| match substitute {
-            Some(s) => Some(ControllerSetup { gains: s.gains, ..g.setup }.controller_with(s.law)),
+            Some(s) => Some(ControllerSetup { gains: s.gains.clone(), ..g.setup }.controller_with(s.law)),
             None => g.law.map(|law| g.setup.controller_with(law)),
         })
         .collect()

@@ -31,6 +31,10 @@ pub fn run(args: ConfigArgs) -> anyhow::Result<()> {
             print!("{}", config.to_toml());
             // The verdict last, as a TOML comment: the output stays a configuration file.
             println!("# {}: ok, a valid configuration ({} with seed {})", path.display(), config.scenario.name, config.seed);
+            for table in config.controller.laws.keys() {
+                // Kestrel cannot know a law of one's own: its program checks its own table.
+                println!("# [controller.laws.{table}]: carried unread to the controllers, whose program checks it as it starts");
+            }
             Ok(())
         }
         _ => Err(bad_input(anyhow::anyhow!("kestrel config: give exactly one of --print-defaults or --check FILE"))),

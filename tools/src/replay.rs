@@ -147,7 +147,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     }
     let gains = match &args.config {
         Some(path) => Config::from_file(path).map_err(|e| bad_input(anyhow::Error::from(e)))?.controller,
-        None => flight.config.controller,
+        None => flight.config.controller.clone(),
     };
     if let Some(argv) = exec {
         return open_loop_exec(&flight, &pattern, argv, args.out.as_deref());
@@ -382,7 +382,7 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
     let law = substitute.law;
     let dir = out.map(Path::to_path_buf).unwrap_or_else(|| flight.dir.join(format!("replay-{}", law.name())));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let config = Config { controller: substitute.gains, ..flight.config.clone() };
+    let config = Config { controller: substitute.gains.clone(), ..flight.config.clone() };
     let config_text = config.to_toml();
     std::fs::write(dir.join("config.toml"), &config_text).with_context(|| format!("cannot write {}", dir.join("config.toml").display()))?;
     let run_id = format!("{}-replay-{}", flight.info.run_id, law.name());
@@ -393,7 +393,7 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
         FlightInfo::new(&run_id, &format!("replay of {}", flight.info.mode), config.seed, config_text).to_entries(),
     );
     for g in &pattern.generations {
-        let setup = controller::ControllerSetup { law, gains: substitute.gains, ..g.setup };
+        let setup = controller::ControllerSetup { law, gains: substitute.gains.clone(), ..g.setup };
         let info = ControllerInfo { generation: g.generation, program: law.name().into(), setup: setup.to_toml() };
         log.metadata(&graph::flight_log::controller_metadata(g.generation), info.to_entries());
     }

@@ -85,6 +85,36 @@ fn a_law_of_ones_own_flies_repeats_its_digest_and_takes_over_as_the_standby() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A law's own gains are its table of the flight's configuration, `[controller.laws.NAME]`:
+/// another weight flies another flight; a bad value or a misspelt key is refused by the law's
+/// program as it starts, naming it, and nothing flies.
+#[test]
+fn a_law_of_ones_own_takes_its_gains_from_its_table_and_refuses_a_bad_one() {
+    let dir = temp_dir("external-lqr-gains");
+    let lqr = sibling("lqr_hover");
+    let fly_with = |table: &str| {
+        let config = dir.join(format!("config-{}.toml", table.len()));
+        std::fs::write(&config, format!("[controller.laws.lqr_hover]\n{table}\n")).expect("written");
+        let args = ["fly", "--mode", "lockstep", "--seed", "1", "--duration", "2", "--controller-exec"];
+        let output = common::kestrel(
+            &[&args[..], &[lqr.to_str().unwrap(), "--config", config.to_str().unwrap(), "--run-dir", dir.to_str().unwrap()]].concat(),
+        );
+        (output.status.code(), format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr)))
+    };
+    let digest = |said: &str| said.lines().find(|l| l.starts_with("truth digest:")).map(str::to_string);
+    let (code, default) = fly_with("");
+    assert_eq!(code, Some(0), "{default}");
+    let (code, tighter) = fly_with("z_error = 0.05");
+    assert_eq!(code, Some(0), "{tighter}");
+    assert!(digest(&default).is_some() && digest(&default) != digest(&tighter), "another weight, another flight: {default}{tighter}");
+    for (table, says) in [("z_error = -1.0", "[controller.laws.lqr_hover]: z_error = -1"), ("z_eror = 0.1", "unknown field `z_eror`")] {
+        let (code, said) = fly_with(table);
+        assert_eq!(code, Some(1), "{said}");
+        assert!(said.contains(says) && said.contains("before it was ready") && digest(&said).is_none(), "{said}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_law_of_ones_own_is_swapped_into_a_realtime_flight_and_back_out() {
     let dir = temp_dir("external-lqr-swap");

@@ -19,13 +19,14 @@
 //! every tick, so that when it takes over it continues the applied command instead of jumping to
 //! its own.
 
-use controller::{ChannelError, ControlLaw, LawInput};
+use controller::{ChannelError, ControlLaw, LawGains, LawInput};
 use nalgebra::{DMatrix, DVector};
 use serde::Deserialize;
-use vehicle::{Range, VehicleParams, Wrench};
+use vehicle::{InvalidParameter, Range, VehicleParams, Wrench};
 
 /// What one accepts of each channel (Bryson's rule: each state's weight is 1 / its largest
-/// acceptable value squared), read from the file given with `--weights`.
+/// acceptable value squared): the law's own table of the flight's configuration,
+/// `[controller.laws.lqr_hover]`, which Kestrel hands to the controller's setup file unread.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Weights {
@@ -65,24 +66,25 @@ impl Default for Weights {
 /// Every weight's range.
 const ERROR: Range = Range::new(1e-4, 100.0, "m, rad, m/s, rad/s or m s");
 
-impl Weights {
-    /// Read the weights file (a TOML table of [`Weights`]' keys); a bad key or value is refused
-    /// naming it, its value and what is allowed.
-    pub fn from_toml(text: &str) -> Result<Self, String> {
-        let weights: Self = toml::from_str(text).map_err(|e| format!("not a weights table: {e}"))?;
+/// The table `[controller.laws.lqr_hover]`; `ControllerConfig::law_gains` reads it (a misspelt
+/// key is refused by serde naming the keys allowed) and calls `validate`.
+impl LawGains for Weights {
+    const TABLE: &'static str = "lqr_hover";
+
+    fn validate(&self) -> Result<(), InvalidParameter> {
         for (key, value) in [
-            ("z_error", weights.z_error),
-            ("z_rate", weights.z_rate),
-            ("z_integral", weights.z_integral),
-            ("tilt_error", weights.tilt_error),
-            ("tilt_rate", weights.tilt_rate),
-            ("yaw_error", weights.yaw_error),
-            ("yaw_rate", weights.yaw_rate),
-            ("integral_limit", weights.integral_limit),
+            ("z_error", self.z_error),
+            ("z_rate", self.z_rate),
+            ("z_integral", self.z_integral),
+            ("tilt_error", self.tilt_error),
+            ("tilt_rate", self.tilt_rate),
+            ("yaw_error", self.yaw_error),
+            ("yaw_rate", self.yaw_rate),
+            ("integral_limit", self.integral_limit),
         ] {
-            ERROR.check(key, value).map_err(|e| e.to_string())?;
+            ERROR.check(key, value)?;
         }
-        Ok(weights)
+        Ok(())
     }
 }
 
@@ -293,9 +295,18 @@ mod tests {
 
     #[test]
     fn a_bad_weight_is_refused_naming_it_its_value_and_the_range() {
-        let error = Weights::from_toml("z_error = -1.0").expect_err("refused");
-        assert!(error.contains("z_error") && error.contains("-1") && error.contains("100"), "{error}");
-        let error = Weights::from_toml("z_eror = 0.1").expect_err("refused");
-        assert!(error.contains("z_eror"), "{error}");
+        let setup_with = |table: &str| {
+            let mut gains = controller::ControllerConfig::default();
+            gains.laws.insert(Weights::TABLE.into(), toml::from_str(table).expect("a table"));
+            gains
+        };
+        let weights: Weights = setup_with("z_error = 0.2").law_gains().expect("accepted");
+        assert_eq!(weights, Weights { z_error: 0.2, ..Weights::default() });
+        let error = setup_with("z_error = -1.0").law_gains::<Weights>().expect_err("refused").to_string();
+        assert!(error.contains("[controller.laws.lqr_hover]: z_error = -1") && error.contains("100"), "{error}");
+        let error = setup_with("z_eror = 0.1").law_gains::<Weights>().expect_err("refused").to_string();
+        assert!(error.contains("z_eror") && error.contains("z_error"), "{error}");
+        let none: Weights = setup_with("").law_gains().expect("the defaults");
+        assert_eq!(none, Weights::default());
     }
 }

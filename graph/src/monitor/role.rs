@@ -58,8 +58,7 @@ pub struct MonitorArgs {
 impl MonitorArgs {
     /// Read the monitor's own flags.
     pub fn parse(args: &[String]) -> Result<Self, String> {
-        let mut parsed =
-            MonitorArgs {
+        let mut parsed = MonitorArgs {
             segment: 1,
             active_generation: FIRST_GENERATION,
             planned_faults: Vec::new(),
