@@ -1,0 +1,24 @@
+//! Typed channels over iceoryx2 (docs/architecture.md, "Channels"). A [`Channel`] declares a
+//! channel once — its name, its payload type and how many writers and readers it admits — and
+//! every process opens it from that declaration. Each channel is a publish-subscribe service
+//! paired with an event service for wake-ups, all under one [`Namespace`] per run (an iceoryx2
+//! prefix and root path), which is removed when the run ends, and by
+//! [`Namespace::reclaim_dead_runs`] when its supervisor died without removing it.
+//!
+//! Payloads are plain old data ([`bytemuck::Pod`]): fixed size, no pointers, every bit pattern
+//! valid, so that a process can map another's memory and read it safely. The header
+//! ([`Header`](crate::wire::Header)) travels as iceoryx2's user header.
+
+mod declare;
+mod error;
+mod namespace;
+mod node;
+mod policy;
+mod ports;
+
+pub use declare::{Channel, Wire, BUFFER, MAX_NODES, MAX_PORTS};
+pub use error::IpcError;
+pub use namespace::{Leftovers, Namespace, RunFate, RunReport};
+pub use node::Node;
+pub use policy::{Delivery, WaitLimit, WaitStrategy, BUSY_PATIENCE, HYBRID_SPIN, READER_PATIENCE};
+pub use ports::{Receiver, Sender};

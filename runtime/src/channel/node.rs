@@ -1,0 +1,107 @@
+//! A process's [`Node`] of a run, which opens the run's channels and makes their ports: the
+//! writing end ([`Sender`]) and the reading ends ([`Receiver`]).
+
+use std::fmt::Debug;
+
+use bytemuck::Pod;
+use iceoryx2::prelude::*;
+
+use super::declare::{Channel, Wire};
+use super::error::{port, port_error, IpcError};
+use super::namespace::service_name;
+use super::policy::{patient_backpressure, Delivery};
+use super::ports::{Receiver, Sender};
+use crate::service::KestrelService;
+use crate::wire::Header;
+
+/// A process's membership of a run: it opens the run's channels.
+pub struct Node {
+    pub(super) inner: iceoryx2::node::Node<KestrelService>,
+    pub(super) run_id: String,
+}
+
+pub(super) type DataFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<KestrelService, Wire<T>, Header>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<KestrelService>;
+
+impl Node {
+    /// The run this node belongs to.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The iceoryx2 node, for what the typed API does not cover.
+    pub fn iceoryx2(&self) -> &iceoryx2::node::Node<KestrelService> {
+        &self.inner
+    }
+
+    /// Remove the ports of dead processes from every channel of the run, so that no writer
+    /// waits on a dead reader's full buffer and no slot stays taken. It takes milliseconds:
+    /// call it from a supervisor when a process has died, never on the real-time path. Returns
+    /// how many dead nodes were cleaned.
+    pub fn clean_dead_nodes(&self) -> u64 {
+        self.inner.try_cleanup_dead_nodes().cleanups
+    }
+
+    fn services<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<(DataFactory<T>, EventFactory), IpcError> {
+        let name = channel.name;
+        let data = port!(
+            self.inner
+                .service_builder(&service_name(&self.run_id, name)?)
+                .publish_subscribe::<Wire<T>>()
+                .user_header::<Header>()
+                .max_publishers(channel.writers)
+                .max_subscribers(channel.readers)
+                .subscriber_max_buffer_size(channel.buffer)
+                .history_size(0)
+                .enable_safe_overflow(false)
+                .open_or_create(),
+            "channel {name}"
+        )?;
+        let event = port!(
+            self.inner
+                .service_builder(&service_name(&self.run_id, &format!("{name}.event"))?)
+                .event()
+                .max_notifiers(channel.writers)
+                .max_listeners(channel.readers)
+                .disable_notifier_created_event()
+                .disable_notifier_dropped_event()
+                .open_or_create(),
+            "event of channel {name}"
+        )?;
+        Ok((data, event))
+    }
+
+    /// The writing end of `channel`.
+    pub fn sender<T: Pod + Debug>(&self, channel: &Channel<T>, delivery: Delivery) -> Result<Sender<T>, IpcError> {
+        let (data, event) = self.services(channel)?;
+        let name = channel.name;
+        let publisher = match delivery {
+            Delivery::Blocking => data
+                .publisher_builder()
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(patient_backpressure())
+                .create(),
+            Delivery::Lossy => data.publisher_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create(),
+        };
+        let publisher = port!(publisher, "publisher of {name}")?;
+        let notifier = port!(event.notifier_builder().create(), "notifier of {name}")?;
+        Ok(Sender { publisher, notifier })
+    }
+
+    /// A reading end of `channel` that waits for the writers' wake-ups.
+    pub fn receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
+        let (data, event) = self.services(channel)?;
+        let name = channel.name;
+        let subscriber = port!(data.subscriber_builder().create(), "subscriber of {name}")?;
+        let listener = port!(event.listener_builder().create(), "listener of {name}")?;
+        Ok(Receiver { subscriber, listener: Some(listener), data })
+    }
+
+    /// A reading end of `channel` that only polls: it never waits, and no writer wakes it (the
+    /// monitor, a second input read after the first).
+    pub fn polling_receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
+        let (data, _) = self.services(channel)?;
+        let subscriber = port!(data.subscriber_builder().create(), "subscriber of {}", channel.name)?;
+        Ok(Receiver { subscriber, listener: None, data })
+    }
+}
