@@ -18,6 +18,23 @@ fn us(ns: u64) -> String {
 /// The whole text report.
 pub fn render(report: &FlightReport) -> String {
     let mut out = String::new();
+    out += &heading(report);
+    out += &incidents(report);
+    out += &digests_and_misses(report);
+    out += &processes(report);
+    for table in tables(report).iter().filter(|t| t.title == RESOURCES_TITLE) {
+        out += &table.to_text();
+    }
+    for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
+        out += "\n";
+        out += &table.to_text();
+    }
+    out
+}
+
+/// The report's head: the flight, the ticks flown, and where the roles ran.
+fn heading(report: &FlightReport) -> String {
+    let mut out = String::new();
     out += &format!(
         "\nFlight {}: {} with {}, W20 = {} m/s, seed {}, {} mode\n",
         report.run_id,
@@ -49,6 +66,13 @@ pub fn render(report: &FlightReport) -> String {
     for table in tables(report).iter().filter(|t| t.title.starts_with("placement") || t.title == "environment") {
         out += &table.to_text();
     }
+    out
+}
+
+/// The divergence, the processes lost, and the events of the flight.
+fn incidents(report: &FlightReport) -> String {
+    let mut out = String::new();
+    let plant = report.plant.as_ref();
     if let Some(d) = plant.and_then(|p| p.divergence.as_ref()) {
         out += &format!("DIVERGED at tick {} (t = {} s): {}\n", d.tick, d.time, d.cause);
     }
@@ -77,6 +101,13 @@ pub fn render(report: &FlightReport) -> String {
             out += &format!("  misses within 100 ticks of it: {near:?}\n");
         }
     }
+    out
+}
+
+/// The digests of the plant and the monitor, and the misses.
+fn digests_and_misses(report: &FlightReport) -> String {
+    let mut out = String::new();
+    let plant = report.plant.as_ref();
     let monitor = report.monitor.as_ref();
     let digest = |d: Option<&String>| d.map_or("—".to_string(), Clone::clone);
     let same = |a: Option<&String>, b: Option<&String>| match (a, b) {
@@ -126,6 +157,14 @@ pub fn render(report: &FlightReport) -> String {
             out += &format!("  ... {} more in report.json\n", m.unexplained.len() - UNEXPLAINED_PRINTED);
         }
     }
+    out
+}
+
+/// The processes, their inputs not of the expected tick, and the monitor's drops.
+fn processes(report: &FlightReport) -> String {
+    let mut out = String::new();
+    let plant = report.plant.as_ref();
+    let monitor = report.monitor.as_ref();
     out += "processes:";
     if let Some(p) = plant {
         out += &format!("  plant pid {}", p.pid);
@@ -178,13 +217,6 @@ pub fn render(report: &FlightReport) -> String {
             out +=
                 "  the monitor fell more than its buffers behind and lost samples the plant published: the records have holes (exit 5)\n";
         }
-    }
-    for table in tables(report).iter().filter(|t| t.title == RESOURCES_TITLE) {
-        out += &table.to_text();
-    }
-    for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
-        out += "\n";
-        out += &table.to_text();
     }
     out
 }
