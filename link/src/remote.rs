@@ -354,8 +354,29 @@ pub fn join(
             let _ = line_out.put(text).wait();
         }
     };
+    let ending = relay_until_ended(&mut child, relay, plan, &offer, &serving, interrupted);
+    // The role's last commands go out before its ending.
+    let counts = bridge.stop()?;
+    let _ = exit_out.put(serde_json::to_string(&ending).expect("an ending serialises")).wait();
+    drop((line_out, exit_out));
+    link.close();
+    drop(lock);
+    let _ = std::fs::remove_dir_all(&workdir);
+    Ok((ending, counts))
+}
+
+/// Relay the role's lines until it ends, this host is interrupted or the flight's host goes away
+/// (the role is killed in the last two cases); how it ended.
+fn relay_until_ended(
+    child: &mut runtime::supervise::ChildProcess,
+    relay: impl Fn(&mut Vec<runtime::supervise::ChildLine>),
+    plan: &JoinPlan,
+    offer: &Offer,
+    serving: &AtomicU8,
+    interrupted: &AtomicBool,
+) -> Ending {
     let mut lines = Vec::new();
-    let ending = loop {
+    loop {
         // Its lines as they come (whether its stdout has closed is told by its reaping).
         let _ = child.read_lines(&mut lines);
         relay(&mut lines);
@@ -389,15 +410,7 @@ pub fn join(
             ));
         }
         std::thread::sleep(Duration::from_millis(5));
-    };
-    // The role's last commands go out before its ending.
-    let counts = bridge.stop()?;
-    let _ = exit_out.put(serde_json::to_string(&ending).expect("an ending serialises")).wait();
-    drop((line_out, exit_out));
-    link.close();
-    drop(lock);
-    let _ = std::fs::remove_dir_all(&workdir);
-    Ok((ending, counts))
+    }
 }
 
 /// Ask the flight for its offer of `plan.role` under `key` until one comes (and is of this
