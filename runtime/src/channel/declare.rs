@@ -1,11 +1,10 @@
-//! Declaring a channel once: [`Channel`] (its name, payload type and port counts), its limits,
-//! and [`Wire`], the form a payload travels in.
+//! Declaring a channel once: [`Channel`] (its name, payload type and port counts) and its
+//! limits.
 
 use std::fmt::Debug;
 use std::marker::PhantomData;
 
 use bytemuck::Pod;
-use iceoryx2::prelude::ZeroCopySend;
 
 /// Subscriber buffer of a channel of the tick: deep enough that a monitor in lockstep never
 /// drops (back-pressure applies there), and that a realtime consumer one tick behind still
@@ -69,14 +68,12 @@ impl<T> Channel<T> {
     }
 }
 
-/// A payload as iceoryx2 carries it: any plain-old-data type, under the type name of this
-/// wrapper and the payload's own (unique per payload type, and the same in every process built
-/// from the same definitions).
-#[derive(Debug, Clone, Copy)]
-#[repr(transparent)]
-pub struct Wire<T>(pub T);
-
-// SAFETY: `T: Pod` has no pointers, no padding and accepts every bit pattern; `Wire` is
-// `repr(transparent)` over it, so its bytes mean the same in every process. Its type name (what
-// iceoryx2 compares when a process opens a channel) is `Wire<payload type>`.
-unsafe impl<T: Pod> ZeroCopySend for Wire<T> {}
+impl<T: Pod> Channel<T> {
+    /// The payload's type name as iceoryx2 compares it when a process opens the channel
+    /// (`runtime::channel::Wire<PAYLOAD>`, each crate under its library name): a program of one's own, in any language,
+    /// must give the same.
+    pub fn type_name(&self) -> &'static str {
+        // SAFETY: only reads the name `ZeroCopySend` gives the wrapper.
+        unsafe { <super::Wire<T> as iceoryx2::prelude::ZeroCopySend>::type_name() }
+    }
+}

@@ -16,9 +16,26 @@ mod node;
 mod policy;
 mod ports;
 
-pub use declare::{Channel, Wire, BUFFER, MAX_NODES, MAX_PORTS};
+pub use declare::{Channel, BUFFER, MAX_NODES, MAX_PORTS};
 pub use error::IpcError;
 pub use namespace::{Leftovers, Namespace, RunFate, RunReport};
 pub use node::Node;
 pub use policy::{Delivery, WaitLimit, WaitStrategy, BUSY_PATIENCE, HYBRID_SPIN, READER_PATIENCE};
 pub use ports::{Receiver, Sender};
+
+use bytemuck::Pod;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// A payload as iceoryx2 carries it: any plain-old-data type, under the type name of this
+/// wrapper and the payload's own (unique per payload type, and the same in every process built
+/// from the same definitions).
+#[derive(Debug, Clone, Copy)]
+#[repr(transparent)]
+pub struct Wire<T>(pub T);
+
+// SAFETY: `T: Pod` has no pointers, no padding and accepts every bit pattern; `Wire` is
+// `repr(transparent)` over it, so its bytes mean the same in every process. Its type name (what
+// iceoryx2 compares when a process opens a channel) is `runtime::channel::Wire<payload
+// type>`: it is part of the protocol, so `Wire` stays here, in this module, for a program built
+// before a move to keep opening the channels (graph/tests/wire_names.rs pins it).
+unsafe impl<T: Pod> ZeroCopySend for Wire<T> {}

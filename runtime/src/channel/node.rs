@@ -6,11 +6,12 @@ use std::fmt::Debug;
 use bytemuck::Pod;
 use iceoryx2::prelude::*;
 
-use super::declare::{Channel, Wire};
+use super::declare::Channel;
 use super::error::{port, port_error, IpcError};
 use super::namespace::service_name;
 use super::policy::{patient_backpressure, Delivery};
 use super::ports::{Receiver, Sender};
+use super::Wire;
 use crate::service::KestrelService;
 use crate::wire::Header;
 

@@ -14,10 +14,10 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2_cal::event::ListenerWaitError;
 
-use super::declare::Wire;
 use super::error::{ipc, ipc_error, IpcError};
 use super::node::DataFactory;
 use super::policy::{WaitLimit, WaitStrategy, BUSY_PATIENCE, HYBRID_SPIN};
+use super::Wire;
 use crate::service::KestrelService;
 use crate::wire::Header;
 
