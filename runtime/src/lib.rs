@@ -15,7 +15,9 @@
 //!   steps; [`inbox`]: which command the plant applies at a tick, swaps and failover.
 //! - [`clock`], [`placement`]: absolute-deadline sleeps, cores, priorities, locked memory, and
 //!   what the kernel granted; [`ledger`]: the deadline ledger's histograms; [`host_noise`]: a
-//!   probe of the time the host takes the real-time core, which tells the host's misses apart.
+//!   probe of the time the host takes the real-time core, which tells the host's misses apart;
+//!   [`tick_timing`]: a finished tick's ledger stages from its headers, its miss's class and
+//!   the ledger per slice between pauses, as a monitor keeps them.
 //! - [`role`]: a role process's side of its lifecycle; [`supervise`]: child processes and the
 //!   supervisor's one event loop; [`fault`]: faults a role injects into itself at a tick.
 //! - [`service`]: the iceoryx2 service type every process of a run uses.
@@ -38,4 +40,5 @@ pub mod role;
 pub mod runs;
 pub mod service;
 pub mod supervise;
+pub mod tick_timing;
 pub mod wire;

@@ -1,8 +1,9 @@
 //! The monitor role (docs/architecture.md, "Timing and the deadline ledger", "What a run leaves
-//! behind"): subscribes to every channel, joins the messages by tick, and keeps the deadline
-//! ledger — plant wake-up lateness, each hop, each stage, end to end and data age — with misses
-//! split into platform and runtime misses, the tracking error of docs/model.md, section 16,
-//! from `truth`, and digests of the truth and applied-command streams. It polls the channels
+//! behind"): subscribes to every channel, joins the messages by tick, and hands each finished
+//! tick's headers to the runtime's [`TickTiming`] — the deadline ledger (plant wake-up lateness,
+//! each hop, each stage, end to end and data age) with misses split into platform, host and
+//! runtime misses — while it keeps the tracking error of docs/model.md, section 16, from
+//! `truth`, digests of the truth and applied-command streams, and the records. It polls the channels
 //! off the real-time core and never waits on the loop: in `realtime` the publishers drop what
 //! it cannot take and it counts the gaps; in `lockstep` back-pressure keeps its record complete.
 
@@ -14,14 +15,13 @@ use controller::wire::{CommandMessage, Estimate, Sensors};
 use controller::Command;
 use plant::{Digest, State};
 use runtime::channel::{IpcError, Namespace, Node, Receiver};
-use runtime::clock::Mode;
 use runtime::fault::{Fault, FaultAction, FaultSchedule};
-use runtime::host_noise::{host_time, Gap, HostTime, NoiseProbe};
-use runtime::ledger::{Ledger, LedgerSummary, Stage};
-use runtime::pipeline::{budget_ns, FIRST_GENERATION};
+use runtime::ledger::{LedgerSummary, Stage};
+use runtime::pipeline::FIRST_GENERATION;
 use runtime::placement::RolePlacement;
 use runtime::protocol::{AckKind, ControlAck, ControlRequest, RequestKind, CONTROL, CONTROL_ACK};
 use runtime::role::{say_ready, say_status, RoleArgs};
+use runtime::tick_timing::{ChainEnd, TickHeaders, TickTiming};
 use runtime::wire::{Flag, Header};
 use serde::{Deserialize, Serialize};
 
@@ -41,16 +41,10 @@ const RING: usize = 4096;
 const GRACE: u64 = 50;
 /// How often the monitor drains the channels.
 const POLL: Duration = Duration::from_millis(1);
-/// How long a finished tick waits for the host-noise probe to wake after it (a probe starved
-/// that long by the pipeline is itself the news: the tick is finished with what it saw).
-const PROBE_PATIENCE_NS: u64 = 20_000_000;
-/// Unexplained runtime misses the report lists one by one (the count has them all).
-const UNEXPLAINED_LISTED: usize = 1000;
 
 mod report;
 mod ring;
 mod role;
-mod slices;
 #[cfg(test)]
 mod tests;
 mod ticks;
@@ -58,7 +52,6 @@ mod ticks;
 pub use report::*;
 use ring::*;
 pub use role::*;
-use slices::*;
 pub use ticks::*;
 
 #[derive(Debug, thiserror::Error)]

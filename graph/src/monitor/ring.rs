@@ -33,47 +33,22 @@ impl Slot {
         }
         free.is_some()
     }
-}
 
-/// Where a tick's chain ends ([`Monitor::chain_end`]).
-#[derive(Debug, Clone, Copy)]
-pub(super) struct ChainEnd {
-    pub(super) scheduled_ns: u64,
-    pub(super) end_ns: u64,
-    /// False when no command told where it ended (the deadline stands in).
-    pub(super) measured: bool,
-}
-
-/// The window a tick's host noise is measured over ([`Monitor::chain_window`]).
-#[derive(Debug, Clone, Copy)]
-pub(super) struct ChainWindow {
-    pub(super) start_ns: u64,
-    pub(super) end_ns: u64,
-    pub(super) measured: bool,
-}
-
-impl ChainWindow {
-    /// The window of a tick whose chain is `chain`, after the previous tick's window
-    /// `previous` (start, end): from the tick's scheduled wake-up, or from where the previous
-    /// one began when that one was still running then (the roles take ticks in order).
-    pub(super) fn after(previous: (u64, u64), chain: ChainEnd) -> ChainWindow {
-        let start_ns = if previous.1 > chain.scheduled_ns { previous.0 } else { chain.scheduled_ns };
-        ChainWindow { start_ns, end_ns: chain.end_ns, measured: chain.measured }
-    }
-
-    /// Whether a miss with this window is the host's: its end was measured, and the chain's own
-    /// time — the window less `host_at_most_ns`, the most the host can have held the core in
-    /// it — fits between the window's start and `deadline_ns`.
-    pub(super) fn explained_by_host(&self, deadline_ns: u64, host_at_most_ns: u64) -> bool {
-        self.measured && (self.end_ns - self.start_ns).saturating_sub(host_at_most_ns) <= deadline_ns.saturating_sub(self.start_ns)
+    /// The headers of the tick's chain (the active generation's command: [`Slot::command`]).
+    pub(super) fn headers(&self) -> TickHeaders {
+        TickHeaders {
+            tick: self.tick,
+            sensors: self.sensors.map(|(h, _)| h),
+            estimate: self.estimate.map(|(h, _)| h),
+            command: self.command.map(|(h, _)| h),
+        }
     }
 }
 
-/// The end of tick `slot`'s chain (docs/architecture.md §5): the active command's publish;
-/// when it never came, the publish of the next command of `generation` (the one active at the
-/// tick) that `ring` holds up to `latest_tick` — the controller takes ticks in order, so it was
-/// done with this one by then: a later bound than the true end, which only adds to the chain's
-/// own time — or, when none came either, the deadline, not measured.
+/// The end of tick `slot`'s chain (docs/architecture.md §5, [`ChainEnd::of`]): the active
+/// command's publish; when it never came, the publish of the next command of `generation` (the
+/// one active at the tick) that `ring` holds up to `latest_tick`; when none came either, the
+/// deadline, not measured.
 pub(super) fn chain_end(ring: &[Slot], slot: &Slot, generation: u64, latest_tick: u64, budget_ns: u64) -> Option<ChainEnd> {
     let (sensors, _) = slot.sensors?;
     let next_command = || {
@@ -83,9 +58,5 @@ pub(super) fn chain_end(ring: &[Slot], slot: &Slot, generation: u64, latest_tick
             .filter(|(tick, held)| held.tick == *tick)
             .find_map(|(_, held)| held.command_of(generation))
     };
-    let (end_ns, measured) = match slot.command.or_else(next_command) {
-        Some((command, _)) => (command.publish_ns.max(sensors.scheduled_ns), true),
-        None => (sensors.scheduled_ns + budget_ns, false),
-    };
-    Some(ChainEnd { scheduled_ns: sensors.scheduled_ns, end_ns, measured })
+    Some(ChainEnd::of(&sensors, slot.command.or_else(next_command).map(|(h, _)| h).as_ref(), budget_ns))
 }

@@ -136,7 +136,7 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     let mut last_status = start;
     say_ready(&runtime::placement::apply(&args.placement));
     // After the placement, which the probe thread does not inherit: it takes its own.
-    monitor.start_probe(args, own.noise_probe.as_ref(), period_ns);
+    monitor.timing.start_probe(args.mode, own.noise_probe.as_ref(), period_ns);
     // After the placement: the live view's threads inherit the monitor's core, never the loop's.
     if let (Some(address), Some(log)) = (own.live, &mut monitor.flight_log) {
         // The flight never depends on its live view: one that cannot start is told of, not fatal.
@@ -176,20 +176,10 @@ impl Monitor {
         Ok(Monitor {
             ring: vec![Slot { tick: u64::MAX, ..Slot::default() }; RING],
             next_to_finish: 0,
-            ledger: Ledger::new(),
+            timing: TickTiming::new(),
             tracking: TrackingMetrics::default(),
             truth_digest: Digest::new(),
             command_digest: Digest::new(),
-            misses: 0,
-            platform_misses: 0,
-            host_misses: 0,
-            unexplained: Vec::new(),
-            miss_ticks: Vec::with_capacity(1024),
-            probe: None,
-            gaps: Vec::with_capacity(4096),
-            host_noise: HostNoiseFacts::default(),
-            budget_ns: 0,
-            previous_chain: (0, 0),
             dropped: Dropped::default(),
             position_error: 0.0,
             trajectory: csv,
@@ -215,7 +205,6 @@ impl Monitor {
             next_planned: 0,
             run_dir: run_dir.to_path_buf(),
             described: Vec::with_capacity(16),
-            slices: Slices::new(),
         })
     }
 
@@ -311,7 +300,6 @@ impl Monitor {
     /// Close the records and give the report (with the first error writing them, if any).
     pub(super) fn close(mut self, length: Duration) -> Result<MonitorReport, MonitorError> {
         self.log_held(self.next_to_finish..u64::MAX);
-        self.slices.close();
         if let Some(mut csv) = self.trajectory.take() {
             if let Err(error) = csv.flush() {
                 self.record_failed(&format!("cannot write {}", self.trajectory_path.display()), error);
@@ -322,19 +310,20 @@ impl Monitor {
                 self.record_failed("the flight log", error);
             }
         }
-        if let Err(error) = self.ledger.write_log(&self.histogram_path, length) {
+        if let Err(error) = self.timing.ledger().write_log(&self.histogram_path, length) {
             self.record_failed(&format!("cannot write {}", self.histogram_path.display()), error);
         }
+        let timing = self.timing.end();
         Ok(MonitorReport {
             ticks: self.next_to_finish,
-            ledger: self.ledger.summary(),
-            misses: self.misses,
-            platform_misses: self.platform_misses,
-            host_misses: self.host_misses,
-            runtime_misses: self.misses - self.platform_misses - self.host_misses,
-            unexplained: self.unexplained,
-            host_noise: HostNoiseFacts { lost_gaps: self.probe.as_ref().map_or(0, NoiseProbe::lost), ..self.host_noise },
-            miss_ticks: self.miss_ticks,
+            ledger: timing.ledger.summary(),
+            misses: timing.misses,
+            platform_misses: timing.platform_misses,
+            host_misses: timing.host_misses,
+            runtime_misses: timing.runtime_misses,
+            unexplained: timing.unexplained,
+            host_noise: timing.host_noise,
+            miss_ticks: timing.miss_ticks,
             dropped: self.dropped,
             tracking_rms: TrackedErrors::from_array(self.tracking.rms()),
             tracking_max: TrackedErrors::from_array(self.tracking.max()),
@@ -345,7 +334,7 @@ impl Monitor {
             first_tick: self.first_tick,
             stop_seen: self.stop_seen,
             record_error: self.record_error,
-            slices: self.slices.done,
+            slices: timing.slices,
             pid: std::process::id(),
         })
     }

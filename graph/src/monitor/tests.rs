@@ -1,6 +1,7 @@
 //! The monitor's join, ledger and miss classes on hand-made ticks.
 
 use runtime::host_noise::{host_time, Gap};
+use runtime::tick_timing::ChainWindow;
 
 use super::*;
 

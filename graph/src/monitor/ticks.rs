@@ -1,5 +1,5 @@
-//! The monitor's work per finished tick: the deadline ledger's stages from the headers, the
-//! miss classes (platform, host, runtime), the tracking error, the digests and the record.
+//! The monitor's work per finished tick: its timing from the headers ([`TickTiming`]: the
+//! deadline ledger's stages, the miss classes), the tracking error, the digests and the record.
 
 use super::*;
 
@@ -7,24 +7,11 @@ use super::*;
 pub(super) struct Monitor {
     pub(super) ring: Vec<Slot>,
     pub(super) next_to_finish: u64,
-    pub(super) ledger: Ledger,
+    /// The ledger, the misses by class, the host-noise probe and the slices between pauses.
+    pub(super) timing: TickTiming,
     pub(super) tracking: TrackingMetrics,
     pub(super) truth_digest: Digest,
     pub(super) command_digest: Digest,
-    pub(super) misses: u64,
-    pub(super) platform_misses: u64,
-    pub(super) host_misses: u64,
-    pub(super) unexplained: Vec<UnexplainedMiss>,
-    pub(super) miss_ticks: Vec<u64>,
-    /// The host-noise probe on the plant's core, where it runs, and the gaps it handed over
-    /// that later ticks may still need.
-    pub(super) probe: Option<NoiseProbe>,
-    pub(super) gaps: Vec<Gap>,
-    pub(super) host_noise: HostNoiseFacts,
-    /// The budget B of a tick (docs/architecture.md §5).
-    pub(super) budget_ns: u64,
-    /// The window of the last finished tick's chain ([`Monitor::chain_window`]).
-    pub(super) previous_chain: (u64, u64),
     pub(super) dropped: Dropped,
     pub(super) position_error: f64,
     pub(super) trajectory: Option<csv::Writer<File>>,
@@ -58,8 +45,6 @@ pub(super) struct Monitor {
     /// The generations whose record ([`ControllerInfo`]) the log has, each with whether a
     /// replay recomputes its commands (a built-in law, or a remote role's stand-in).
     pub(super) described: Vec<(u64, bool)>,
-    /// The ledger by slice between the plant's pauses.
-    pub(super) slices: Slices,
 }
 
 /// The file beside `controller-N.toml` naming what ran with it: a law, or `exec PATH ARGS`.
@@ -195,7 +180,7 @@ impl Monitor {
             if !complete && self.stop.is_none() && self.latest_sensors_tick < k + GRACE {
                 return;
             }
-            if slot.tick == k && self.stop.is_none() && self.waits_for_probe(&slot) {
+            if slot.tick == k && self.stop.is_none() && self.timing.waits_for_probe(|| self.chain_end(&slot)) {
                 return;
             }
             self.finish(k, if slot.tick == k { slot } else { Slot { tick: k, ..Slot::default() } }, &next_header, &applied);
@@ -233,47 +218,29 @@ impl Monitor {
         let digests = self.log_messages(&slot, whole);
         self.log_planned_faults(k);
         self.faults.at_tick(k, false);
-        let missed = next.has(Flag::MissedPrevious);
-        self.ledger.begin_tick();
+        let outcome = self.timing.finish_tick(&slot.headers(), next, self.chain_end(&slot));
+        let missed = outcome.missed;
         self.dropped.sensors += u64::from(slot.sensors.is_none());
         self.dropped.truth += u64::from(slot.truth.is_none());
         self.dropped.estimate += u64::from(slot.estimate.is_none());
         // A missed command may simply never have been sent; that is a miss, not a drop.
         self.dropped.command += u64::from(slot.command.is_none() && !missed);
-        if missed {
-            self.misses += 1;
-            self.miss_ticks.push(k);
-        }
         self.command_digest.record_command(k, applied);
-        let before_pause = self.slices.starts.contains(&(k + 1));
-        record_stages(&mut self.ledger, &slot, next, missed, before_pause);
-        let window = self.chain_window(&slot);
-        let host_noise = window.as_ref().and_then(|w| self.host_noise_in(w));
-        if let Some(time) = host_noise {
-            self.ledger.record_duration(Stage::HostNoise, time.seen_ns);
-        }
-        let host_miss = missed
-            && !next.has(Flag::PlatformMissPrevious)
-            && window.as_ref().zip(host_noise).is_some_and(|(w, noise)| self.explained_by_host(&slot, w, noise));
-        if missed {
-            self.classify_miss(k, &slot, next.has(Flag::PlatformMissPrevious), host_miss, host_noise);
-        }
         // On a miss the plant held command[k-1]: its references are what was tracked.
         let applied_command = if missed { self.last_applied_command } else { slot.command.map(|(_, c)| c) };
         self.last_applied_command = applied_command.or(self.last_applied_command);
         let tracked = self.track(k, &slot, applied_command, applied, whole);
-        self.slices.finished(k, self.ledger.this_tick(), missed, next.has(Flag::PlatformMissPrevious), host_miss);
         if let Some(log) = &mut self.flight_log {
             log.finished_tick(&FinishedTick {
                 tick: k,
                 sim_time: slot.truth.map(|(h, _)| h.sim_time).or(slot.sensors.map(|(h, _)| h.sim_time)),
                 missed,
-                platform_miss: next.has(Flag::PlatformMissPrevious),
-                host_miss,
+                platform_miss: outcome.platform_miss,
+                host_miss: outcome.host_miss,
                 applied_generation: if missed { None } else { slot.command.map(|(h, _)| h.generation) },
                 tracked,
                 saturated: applied_command.is_some_and(|c| c.saturated != 0),
-                latency_ns: self.ledger.this_tick(),
+                latency_ns: self.timing.ledger().this_tick(),
                 digests,
             });
         }
@@ -340,7 +307,7 @@ impl Monitor {
     pub(super) fn ack_arrived(&mut self, header: &Header, ack: &ControlAck) {
         let kind = ack.kind();
         if kind == Ok(AckKind::Paused) {
-            self.slices.paused(ack.tick);
+            self.timing.paused(ack.tick);
         }
         // A pause changes no tick's outcome: the flight log's events are those that do.
         let timing_only = matches!(kind, Ok(AckKind::Paused | AckKind::Resumed));
@@ -361,142 +328,18 @@ impl Monitor {
 
     /// The end of tick `slot`'s chain: [`chain_end`] in this monitor's ring.
     pub(super) fn chain_end(&self, slot: &Slot) -> Option<ChainEnd> {
-        chain_end(&self.ring, slot, self.active_generation_at(slot.tick), self.latest_sensors_tick, self.budget_ns)
-    }
-
-    /// Whether tick `slot` must wait for the probe: the probe has not yet woken after the
-    /// tick's chain, and it is not long overdue.
-    pub(super) fn waits_for_probe(&self, slot: &Slot) -> bool {
-        let (Some(probe), Some(chain)) = (&self.probe, self.chain_end(slot)) else { return false };
-        probe.seen_until() < chain.end_ns && runtime::clock::monotonic_ns() < chain.end_ns + PROBE_PATIENCE_NS
-    }
-
-    /// Tick `slot`'s chain as the host noise is measured over (docs/architecture.md §5): from
-    /// its scheduled wake-up — or, when the previous tick's chain was still running then, from
-    /// where that one's began (the roles take ticks in order, so a tick queued behind a late
-    /// one is late for the same cause) — to its [`Monitor::chain_end`].
-    pub(super) fn chain_window(&mut self, slot: &Slot) -> Option<ChainWindow> {
-        let window = ChainWindow::after(self.previous_chain, self.chain_end(slot)?);
-        self.previous_chain = (window.start_ns, window.end_ns);
-        Some(window)
-    }
-
-    /// The host noise within `window`: the probe's gaps there. None where no probe runs.
-    pub(super) fn host_noise_in(&mut self, window: &ChainWindow) -> Option<HostTime> {
-        let probe = self.probe.as_ref()?;
-        probe.take(&mut self.gaps);
-        let time = host_time(&self.gaps, (window.start_ns, window.end_ns));
-        // Ticks finish in order and their windows start no earlier: gaps ended before this one
-        // are done with.
-        let done = self.gaps.partition_point(|g| g.to_ns <= window.start_ns);
-        self.gaps.drain(..done);
-        Some(time)
-    }
-
-    /// A miss is the host's when the chain, less the time the host held the core, would have
-    /// met the deadline: the chain's end was measured (a command of the active generation came,
-    /// for this tick or a later one), and the chain's own time — its window less the most the
-    /// host can have held the core in it — fits between the window's start and the deadline.
-    /// What is left unexplained is then the graph's own beyond doubt.
-    pub(super) fn explained_by_host(&self, slot: &Slot, window: &ChainWindow, noise: HostTime) -> bool {
-        let Some((sensors, _)) = slot.sensors else { return false };
-        window.explained_by_host(sensors.scheduled_ns + self.budget_ns, noise.at_most_ns(self.host_noise.period_ns))
-    }
-
-    /// Count a miss by kind; an unexplained one is listed with its chain.
-    pub(super) fn classify_miss(&mut self, k: u64, slot: &Slot, platform: bool, host: bool, host_noise: Option<HostTime>) {
-        if platform {
-            self.platform_misses += 1;
-        } else if host {
-            self.host_misses += 1;
-        } else if self.unexplained.len() < UNEXPLAINED_LISTED {
-            let at = |stage: Stage| self.ledger.this_tick()[stage.index()];
-            let published = match (slot.sensors, slot.command) {
-                (Some((s, _)), Some((c, _))) => c.publish_ns.saturating_sub(s.scheduled_ns),
-                _ => 0,
-            };
-            self.unexplained.push(UnexplainedMiss {
-                tick: k,
-                plant_wake_lateness_ns: at(Stage::PlantWakeLateness),
-                stage_plant_ns: at(Stage::StagePlant),
-                hop_plant_to_observer_ns: at(Stage::HopPlantToObserver),
-                stage_observer_ns: at(Stage::StageObserver),
-                hop_observer_to_controller_ns: at(Stage::HopObserverToController),
-                stage_controller_ns: at(Stage::StageController),
-                command_published_after_ns: published,
-                host_noise_ns: host_noise.map_or(0, |t| t.seen_ns),
-            });
-        }
-    }
-
-    /// Start the host-noise probe where it can measure (docs/architecture.md §5): a realtime
-    /// flight whose pipeline runs under SCHED_FIFO (`probe`: the core and priority the
-    /// supervisor chose for it). Otherwise say why not.
-    pub(super) fn start_probe(&mut self, args: &RoleArgs, probe: Option<&RolePlacement>, period_ns: u64) {
-        let why_not = match (args.mode, probe) {
-            (Mode::Lockstep, _) => Some("a lockstep flight keeps no wall-clock deadline".to_string()),
-            (_, None) => Some("the plant is not pinned under SCHED_FIFO below priority 99".to_string()),
-            (_, Some(placement)) => match placement.core {
-                None => Some("the plant is not pinned to a core".to_string()),
-                Some(core) => match NoiseProbe::start(core, placement.priority, runtime::host_noise::DEFAULT_PERIOD_NS) {
-                    Ok(started) => {
-                        self.probe = Some(started);
-                        self.host_noise.placement = Some(format!("core {core}, {}", placement.priority));
-                        self.host_noise.period_ns = runtime::host_noise::DEFAULT_PERIOD_NS;
-                        None
-                    }
-                    Err(error) => Some(error.to_string()),
-                },
-            },
-        };
-        self.budget_ns = budget_ns(period_ns);
-        self.host_noise.measured = why_not.is_none();
-        self.host_noise.why_not = why_not;
+        chain_end(&self.ring, slot, self.active_generation_at(slot.tick), self.latest_sensors_tick, self.timing.budget_ns())
     }
 
     pub(super) fn status(&self) -> Status {
         Status {
             tick: self.next_to_finish,
-            misses: self.misses,
-            platform_misses: self.platform_misses,
-            host_misses: self.host_misses,
-            runtime_misses: self.misses - self.platform_misses - self.host_misses,
-            end_to_end_p99_ns: self.ledger.histogram(Stage::EndToEnd).value_at_quantile(0.99),
+            misses: self.timing.misses(),
+            platform_misses: self.timing.platform_misses(),
+            host_misses: self.timing.host_misses(),
+            runtime_misses: self.timing.runtime_misses(),
+            end_to_end_p99_ns: self.timing.ledger().histogram(Stage::EndToEnd).value_at_quantile(0.99),
             position_error: self.position_error,
         }
-    }
-}
-
-/// The deadline ledger's stages of a finished tick from its messages' headers
-/// (docs/architecture.md §5): the plant's wake-up lateness and stage, each hop and stage down
-/// the chain, and — when the command was applied — end to end and data age from the plant's
-/// receive stamp in `next` (the header of `sensors[k+1]`); the monitor's lag unless a pause
-/// follows the tick (its lag would be the pause's length).
-pub(super) fn record_stages(ledger: &mut Ledger, slot: &Slot, next: &Header, missed: bool, before_pause: bool) {
-    if let Some((sensors, _)) = &slot.sensors {
-        ledger.record(Stage::PlantWakeLateness, sensors.wake_ns, sensors.scheduled_ns);
-        ledger.record(Stage::StagePlant, sensors.publish_ns, sensors.wake_ns);
-        if !missed {
-            ledger.record(Stage::EndToEnd, next.previous_receive_ns, sensors.publish_ns);
-            ledger.record(Stage::DataAge, next.previous_receive_ns, sensors.wake_ns);
-        }
-        if let Some((estimate, _)) = &slot.estimate {
-            ledger.record(Stage::HopPlantToObserver, estimate.receive_ns, sensors.publish_ns);
-            ledger.record(Stage::StageObserver, estimate.publish_ns, estimate.receive_ns);
-            if let Some((command, _)) = &slot.command {
-                ledger.record(Stage::HopObserverToController, command.receive_ns, estimate.publish_ns);
-            }
-        }
-    }
-    if let Some((command, _)) = &slot.command {
-        ledger.record(Stage::StageController, command.publish_ns, command.receive_ns);
-        if !missed {
-            ledger.record(Stage::HopControllerToPlant, next.previous_receive_ns, command.publish_ns);
-        }
-    }
-    // The tick before a pause is finished only once sensors[k+1] comes after it: its lag
-    // would be the pause's length, not the monitor's.
-    if !before_pause {
-        ledger.record(Stage::MonitorLag, runtime::clock::monotonic_ns(), slot.sensors.map_or(0, |(h, _)| h.publish_ns));
     }
 }

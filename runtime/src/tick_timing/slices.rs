@@ -1,7 +1,8 @@
 //! The ledger of each slice of a flight between the plant's pauses, so that a paused flight's
-//! figures are those of the time it flew.
+//! figures are those of the time it flew (docs/architecture.md §5).
 
-use super::*;
+use super::SliceLedger;
+use crate::ledger::{Ledger, LedgerSummary, Stage};
 
 /// The slice being recorded, and the pauses the plant has announced.
 pub(super) struct Slices {
