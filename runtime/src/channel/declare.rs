@@ -5,6 +5,9 @@ use std::fmt::Debug;
 use std::marker::PhantomData;
 
 use bytemuck::Pod;
+use iceoryx2::prelude::ServiceName;
+
+use super::error::{ipc, ipc_error, IpcError};
 
 /// Subscriber buffer of a channel of the tick: deep enough that a monitor in lockstep never
 /// drops (back-pressure applies there), and that a realtime consumer one tick behind still
@@ -76,4 +79,10 @@ impl<T: Pod> Channel<T> {
         // SAFETY: only reads the name `ZeroCopySend` gives the wrapper.
         unsafe { <super::Wire<T> as iceoryx2::prelude::ZeroCopySend>::type_name() }
     }
+}
+
+/// The iceoryx2 service of channel `channel` of run `run_id`.
+pub(super) fn service_name(run_id: &str, channel: &str) -> Result<ServiceName, IpcError> {
+    let name = format!("kestrel/{run_id}/{channel}");
+    ipc!(ServiceName::new(&name), "service name {name}")
 }

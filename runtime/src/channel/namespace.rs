@@ -3,7 +3,7 @@
 
 use iceoryx2::prelude::*;
 
-use super::declare::{Channel, MAX_NODES};
+use super::declare::{service_name, Channel, MAX_NODES};
 use super::error::{ipc, ipc_error, IpcError};
 use super::node::Node;
 use crate::service::KestrelService;
@@ -280,9 +280,4 @@ impl Namespace {
             }
         }
     }
-}
-
-pub(super) fn service_name(run_id: &str, channel: &str) -> Result<ServiceName, IpcError> {
-    let name = format!("kestrel/{run_id}/{channel}");
-    ipc!(ServiceName::new(&name), "service name {name}")
 }

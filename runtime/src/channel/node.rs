@@ -6,11 +6,10 @@ use std::fmt::Debug;
 use bytemuck::Pod;
 use iceoryx2::prelude::*;
 
-use super::declare::Channel;
+use super::declare::{service_name, Channel};
 use super::error::{port, port_error, IpcError};
-use super::namespace::service_name;
 use super::policy::{patient_backpressure, Delivery};
-use super::ports::{Receiver, Sender};
+use super::ports::{DataFactory, Receiver, Sender};
 use super::Wire;
 use crate::service::KestrelService;
 use crate::wire::Header;
@@ -21,7 +20,6 @@ pub struct Node {
     pub(super) run_id: String,
 }
 
-pub(super) type DataFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<KestrelService, Wire<T>, Header>;
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<KestrelService>;
 
 impl Node {

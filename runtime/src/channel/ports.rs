@@ -15,11 +15,12 @@ use iceoryx2::prelude::*;
 use iceoryx2_cal::event::ListenerWaitError;
 
 use super::error::{ipc, ipc_error, IpcError};
-use super::node::DataFactory;
 use super::policy::{WaitLimit, WaitStrategy, BUSY_PATIENCE, HYBRID_SPIN};
 use super::Wire;
 use crate::service::KestrelService;
 use crate::wire::Header;
+
+pub(super) type DataFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<KestrelService, Wire<T>, Header>;
 
 /// The writing end of a channel.
 pub struct Sender<T: Pod + Debug> {

@@ -4,7 +4,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::apply::available_cores;
-use super::parse::{parse_core, parse_fifo, parse_on_off, spec_items, split_item, target_roles, PlacementError};
+use super::parse::{parse_core, parse_fifo, parse_on_off, spec_items, split_item, PlacementError};
+use super::role::target_roles;
 use super::role::{Priority, Role, RolePlacement};
 
 /// One [`RolePlacement`] per role. `Default` is docs/architecture.md §5's, for the cores this process

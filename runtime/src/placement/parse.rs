@@ -1,8 +1,6 @@
 //! Reading the placement specs: [`PlacementError`] and the item parsers that `--placement`,
 //! `--priority` and the role argument share.
 
-use super::role::Role;
-
 /// A `--placement`, `--priority` or role-argument item that cannot be used, naming the flag, the
 /// item and what is allowed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -65,14 +63,6 @@ pub(super) fn split_item(item: &str) -> Option<(&str, &str)> {
     let (key, value) = item.split_once('=')?;
     let (key, value) = (key.trim(), value.trim());
     (!key.is_empty() && !value.is_empty()).then_some((key, value))
-}
-
-pub(super) fn target_roles(key: &str) -> Option<Vec<Role>> {
-    if key.eq_ignore_ascii_case("all") {
-        Some(Role::ALL.to_vec())
-    } else {
-        Role::parse(key).map(|role| vec![role])
-    }
 }
 
 /// `Some(None)` for `any`, `Some(Some(n))` for a core number, `None` otherwise.

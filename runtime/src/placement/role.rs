@@ -143,3 +143,12 @@ impl fmt::Display for RolePlacement {
         f.write_str(&self.to_arg())
     }
 }
+
+/// The roles a placement key names: `all`, or one role.
+pub(super) fn target_roles(key: &str) -> Option<Vec<Role>> {
+    if key.eq_ignore_ascii_case("all") {
+        Some(Role::ALL.to_vec())
+    } else {
+        Role::parse(key).map(|role| vec![role])
+    }
+}
