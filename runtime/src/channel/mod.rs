@@ -37,5 +37,5 @@ pub struct Wire<T>(pub T);
 // `repr(transparent)` over it, so its bytes mean the same in every process. Its type name (what
 // iceoryx2 compares when a process opens a channel) is `runtime::channel::Wire<payload
 // type>`: it is part of the protocol, so `Wire` stays here, in this module, for a program built
-// before a move to keep opening the channels (graph/tests/wire_names.rs pins it).
+// before a move to keep opening the channels (docs/protocol.md lists them, graph/tests/protocol_layout.rs pins them).
 unsafe impl<T: Pod> ZeroCopySend for Wire<T> {}
