@@ -38,6 +38,9 @@ pub struct TickRecord<'a> {
     pub command: &'a Command,
     /// The controller's shared state after this step (what `command` messages carry).
     pub shared: &'a controller::SharedState,
+    /// [`tracking_errors`] of the tick's truth against `command`: what the divergence rule
+    /// checks, and what the in-process loop scores.
+    pub errors: &'a [f64; 7],
 }
 
 /// The figures of one run (docs/model.md §16).
@@ -162,10 +165,52 @@ pub fn build_observer(config: &Config) -> DisturbanceObserver {
     DisturbanceObserver::new(&config.observer, config.nominal_model(), config.plant.dt)
 }
 
+/// Kestrel's simulated quadrotor under the run's rules (docs/model.md §14): the plant's half of
+/// a tick, as the plant role, the in-process loop and the replay all take it. Before the sample,
+/// the state is checked; before the step, the divergence rule is checked against the command
+/// built for the tick; after it, the end moves on a touchdown. A divergence ends the run and is
+/// kept in `divergence`.
+pub struct SimulatedPlant {
+    pub plant: Plant,
+    pub rules: RunRules,
+    /// Why and when the run ended early, once it has.
+    pub divergence: Option<Divergence>,
+}
+
+impl SimulatedPlant {
+    /// The plant of a run ([`build_plant`]) and its rules.
+    pub fn new(config: &Config, scenario: &Scenario) -> Result<Self, RunError> {
+        Ok(Self { plant: build_plant(config, scenario)?, rules: RunRules::new(config, scenario), divergence: None })
+    }
+
+    /// The next tick's sample; None when the state diverged before it (a non-finite state,
+    /// which the wind model would refuse).
+    pub fn sample(&mut self) -> Result<Option<StepSample>, RunError> {
+        if let Some(diverged) = self.rules.check_state(&self.plant) {
+            self.divergence = Some(diverged);
+            return Ok(None);
+        }
+        Ok(Some(self.plant.sample()?))
+    }
+
+    /// Integrate the step after `sample` with `thrusts`, unless the divergence rule ends the
+    /// run at it (`errors`: [`tracking_errors`] of the tick's truth against the command built
+    /// for it). The thrusts applied, after the clamp; None when the run ended, nothing applied.
+    pub fn apply(&mut self, sample: &StepSample, errors: &[f64; 7], thrusts: &[f64; 4]) -> Option<[f64; 4]> {
+        if let Some(diverged) = self.rules.check_with_errors(sample, errors) {
+            self.divergence = Some(diverged);
+            return None;
+        }
+        let applied = self.plant.apply(thrusts);
+        self.rules.after_apply(&self.plant);
+        Some(applied)
+    }
+}
+
 /// The plant, observer and controller of a run, built from a validated configuration.
 pub struct Loop {
     pub scenario: Scenario,
-    pub plant: Plant,
+    pub sim: SimulatedPlant,
     pub observer: DisturbanceObserver,
     pub controller: Controller,
     pub model: NominalModel,
@@ -175,7 +220,7 @@ impl Loop {
     pub fn new(config: &Config, law: LawKind) -> Result<Self, RunError> {
         let scenario = config.scenario();
         Ok(Self {
-            plant: build_plant(config, &scenario)?,
+            sim: SimulatedPlant::new(config, &scenario)?,
             observer: build_observer(config),
             controller: config.controller_setup(law).controller(),
             scenario,
@@ -185,19 +230,21 @@ impl Loop {
 
     /// One tick as the three roles run it (docs/architecture.md §4): the plant draws its sample,
     /// the observer updates on it, the controller steps, and — unless `before_apply`, shown the
-    /// tick, says no (the run ends there) — the plant applies the command over the step. Whether
-    /// it applied. `kestrel sim` and `kestrel sweep` (through [`run_inprocess`]), the loop bench,
-    /// benches/tick.rs and the allocation test all fly this one tick; none keeps a copy of it.
+    /// tick, says no, or the divergence rule ends the run ([`SimulatedPlant::apply`]) — the
+    /// plant applies the command over the step. Whether it applied (false also when the state
+    /// diverged before the sample). `kestrel sim` and `kestrel sweep` (through
+    /// [`run_inprocess`]), the loop bench, benches/tick.rs and the allocation test all fly this
+    /// one tick; the plant role and the replay take its plant's half, [`SimulatedPlant`].
     pub fn step(&mut self, before_apply: impl FnOnce(&TickRecord) -> bool) -> Result<bool, RunError> {
-        let sample = self.plant.sample()?;
+        let Some(sample) = self.sim.sample()? else { return Ok(false) };
         let estimate = self.observer.update(&sample.measured, &sample.applied_thrusts);
         let command = self.controller.step(sample.time, &sample.measured, &estimate);
         let shared = self.controller.shared_state();
-        if !before_apply(&TickRecord { sample: &sample, estimate: &estimate, command: &command, shared: &shared }) {
+        let errors = tracking_errors(&sample.truth, &command);
+        if !before_apply(&TickRecord { sample: &sample, estimate: &estimate, command: &command, shared: &shared, errors: &errors }) {
             return Ok(false);
         }
-        self.plant.apply(&command.thrusts);
-        Ok(true)
+        Ok(self.sim.apply(&sample, &errors, &command.thrusts).is_some())
     }
 }
 
@@ -246,33 +293,27 @@ fn run_scored(
     let mut changes = changes.iter().peekable();
     let mut flight = Loop::new(config, law)?;
     let dt = config.plant.dt;
-    let mut rules = RunRules::new(config, &flight.scenario);
     let mut tracking = TrackingMetrics::default();
     let mut observer_injected = [EstimateStats::default(); 4];
     let mut observer_lumped = [EstimateStats::default(); 4];
     let mut observer_same_tick = [EstimateStats::default(); 4];
     let mut previous: Option<Scored> = None;
-    let delta_is_the_plants = nominal_delta_is_the_plants(&flight.model, &flight.plant);
+    let delta_is_the_plants = nominal_delta_is_the_plants(&flight.model, &flight.sim.plant);
     let model = config.nominal_model();
-    let mut divergence = None;
     let mut tick = 0;
-    while tick < rules.end_tick() {
-        if let Some(diverged) = rules.check_state(&flight.plant) {
-            divergence = Some(diverged);
-            break;
-        }
+    while tick < flight.sim.rules.end_tick() {
         // The plant's next sample is of tick `tick`: a change at it applies to its step.
         while let Some(change) = changes.next_if(|c| c.tick <= tick) {
             flight.controller.set_law(config.controller.law(change.law));
         }
         // Touchdown is latched by an apply: as it stands now, it is the tick's.
-        let landed = flight.plant.touchdown().is_some();
+        let landed = flight.sim.plant.touchdown().is_some();
         let applied = flight.step(|t| {
             record(t);
-            let errors = tracking_errors(&t.sample.truth, t.command);
+            let errors = t.errors;
             let scored = Scored::of(t.sample, delta_is_the_plants.then_some(t.sample.ground_effect));
             if !landed {
-                tracking.record_errors(&errors, t.command.saturated);
+                tracking.record_errors(errors, t.command.saturated);
                 if let Some(previous) = previous.as_ref().filter(|_| score_observer_too) {
                     let scores = ObserverScores {
                         injected: &mut observer_injected,
@@ -282,17 +323,16 @@ fn run_scored(
                     score_observer(&model, previous, &scored, &t.sample.applied_thrusts, t.estimate, dt, scores);
                 }
             }
-            divergence = rules.check_with_errors(t.sample, &errors);
             previous = Some(scored);
-            divergence.is_none()
+            true
         })?;
         if !applied {
             break;
         }
-        rules.after_apply(&flight.plant);
         tick += 1;
     }
-    let plant = &flight.plant;
+    let plant = &flight.sim.plant;
+    let divergence = flight.sim.divergence.clone();
     Ok(RunOutcome {
         law,
         seed: config.seed,

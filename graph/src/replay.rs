@@ -18,7 +18,7 @@ use std::collections::HashMap;
 
 use controller::wire::{CommandMessage, Sensors};
 use controller::{Controller, ControllerConfig, ControllerSetup, LawKind};
-use plant::{Digest, Plant, StepSample};
+use plant::{Digest, StepSample};
 use runtime::pipeline::FIRST_GENERATION;
 use runtime::protocol::AckKind;
 use runtime::wire::Header;
@@ -27,8 +27,9 @@ use crate::channels::Truth;
 use crate::config::Config;
 use crate::flight_log::{truth_digest_of, ControllerInfo, FlightRecord, SignalDigest, TickDigests};
 use crate::held_command::HeldCommand;
-use crate::inprocess::{build_observer, build_plant, Divergence, RunRules};
+use crate::inprocess::{build_observer, Divergence, SimulatedPlant};
 use crate::messages as pb;
+use crate::metrics::tracking_errors;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -298,18 +299,15 @@ pub fn replay(
     substitute: Option<&Substitute>,
     mut record: impl FnMut(&ReplayTick),
 ) -> Result<ReplayOutcome, ReplayError> {
-    let scenario = config.scenario();
-    let mut plant: Plant = build_plant(config, &scenario)?;
+    let mut sim = SimulatedPlant::new(config, &config.scenario())?;
     let mut observer = build_observer(config);
     let mut controllers = controllers(pattern, substitute);
-    let mut rules = RunRules::new(config, &scenario);
     let estimates = logged_estimates(log, pattern.ticks);
     let mut held = HeldCommand::new(config);
     let mut applied_filter_state = [0.0; 4];
     let mut estimate = [0.0; 4];
     let mut truth = Vec::with_capacity(pattern.ticks as usize);
     let mut first_difference: Option<(u64, String)> = None;
-    let mut divergence = None;
     let mut commands: Vec<(u64, CommandMessage)> = Vec::with_capacity(pattern.generations.len());
     let mut differs = |tick: u64, how: String| {
         if first_difference.is_none() {
@@ -320,11 +318,7 @@ pub fn replay(
     // The divergence rule as the plant applies it (docs/model.md §14): a flight that ended
     // diverged replays to the same end, and a counterfactual ends where it diverges.
     while tick < pattern.ticks {
-        if let Some(diverged) = rules.check_state(&plant) {
-            divergence = Some(diverged);
-            break;
-        }
-        let sample = plant.sample().map_err(crate::RunError::from)?;
+        let Some(sample) = sim.sample()? else { break };
         let header = Header { tick, sim_time: sample.time, ..Header::default() };
         let truth_sample = Truth::of(&sample);
         let digests = pattern.digests[tick as usize];
@@ -362,11 +356,7 @@ pub fn replay(
                 (missed.command, missed.how)
             }
         };
-        let diverged = rules.check(&sample, &applied.to_command());
-        let applied_thrusts = match diverged {
-            Some(_) => applied.thrusts,
-            None => plant.apply(&applied.thrusts),
-        };
+        let flown = sim.apply(&sample, &tracking_errors(&sample.truth, &applied.to_command()), &applied.thrusts);
         record(&ReplayTick {
             header,
             sample: &sample,
@@ -374,36 +364,36 @@ pub fn replay(
             estimate: stepped.then_some(estimate),
             commands: &commands,
             applied: &applied,
-            applied_thrusts,
+            applied_thrusts: flown.unwrap_or(applied.thrusts),
             how,
         });
-        if let Some(diverged) = diverged {
-            divergence = Some(diverged);
+        if flown.is_none() {
             break;
         }
         applied_filter_state = applied.filter_state;
-        rules.after_apply(&plant);
         tick += 1;
     }
+    let mut divergence = sim.divergence.take();
     // A flight the divergence rule ended at tick N: its plant drew tick N's sample (logged, and
     // in the truth digest), found the run diverged and applied nothing, so N ticks were flown.
     let ended_diverged = divergence.is_none() && pattern.short.is_none() && log.truth.iter().any(|t| t.header.tick == pattern.ticks);
     if ended_diverged {
-        divergence = rules.check_state(&plant);
-        if divergence.is_none() {
-            let sample = plant.sample().map_err(crate::RunError::from)?;
-            let header = Header { tick, sim_time: sample.time, ..Header::default() };
-            truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
-            let last = held.last().copied();
-            let thrusts = last.map_or(sample.applied_thrusts, |c| c.thrusts);
-            divergence = rules.check(&sample, &CommandMessage { thrusts, ..last.unwrap_or_default() }.to_command());
+        match sim.sample()? {
+            None => divergence = sim.divergence.take(),
+            Some(sample) => {
+                let header = Header { tick, sim_time: sample.time, ..Header::default() };
+                truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
+                let last = held.last().copied();
+                let thrusts = last.map_or(sample.applied_thrusts, |c| c.thrusts);
+                divergence = sim.rules.check(&sample, &CommandMessage { thrusts, ..last.unwrap_or_default() }.to_command());
+            }
         }
     }
     Ok(ReplayOutcome {
         ticks: tick,
         truth,
-        truth_digest: plant.truth_digest(),
-        command_digest: plant.command_digest(),
+        truth_digest: sim.plant.truth_digest(),
+        command_digest: sim.plant.command_digest(),
         divergence,
         first_difference,
     })

@@ -123,16 +123,16 @@ fn offset_response_of<L: ControlLaw>(
         Channel::Theta => initial.attitude.y += offset,
         Channel::Psi => initial.attitude.z += offset,
     }
-    let vehicle = *parts.plant.vehicle();
+    let vehicle = *parts.sim.plant.vehicle();
     let wind = WindParams { w20: 0.0, ..config.wind };
-    parts.plant = Plant::new(vehicle, config.plant, &wind, &parts.scenario.noise, initial, [vehicle.hover_thrust(1.0); 4], config.seed)
+    parts.sim.plant = Plant::new(vehicle, config.plant, &wind, &parts.scenario.noise, initial, [vehicle.hover_thrust(1.0); 4], config.seed)
         .expect("wind off");
     let dt = config.plant.dt;
     let mut controller = Controller::new(law, &config.controller, Trajectory::Hold { position: hover, yaw: 0.0 }, parts.model, dt);
     let ticks = (seconds / dt).round() as usize;
     let mut out = Vec::with_capacity(ticks);
     for _ in 0..ticks {
-        let sample = parts.plant.sample().expect("wind off");
+        let sample = parts.sim.plant.sample().expect("wind off");
         let estimate = parts.observer.update(&sample.measured, &sample.applied_thrusts);
         let command = if hold_attitude {
             controller.step_attitude(sample.time, &sample.measured, &estimate, [0.0, 0.0])
@@ -150,7 +150,7 @@ fn offset_response_of<L: ControlLaw>(
         if !error.is_finite() || error.abs() > 1.0 {
             break;
         }
-        parts.plant.apply(&command.thrusts);
+        parts.sim.plant.apply(&command.thrusts);
     }
     out
 }

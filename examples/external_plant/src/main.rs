@@ -26,24 +26,24 @@
 
 use controller::wire::{CommandMessage, Sensors};
 use graph::channels::Truth;
-use graph::inprocess::{build_plant, Divergence, RunRules};
+use graph::inprocess::SimulatedPlant;
+use graph::metrics::tracking_errors;
 use graph::roles::{join_plant_loop, PlantArgs, PlantReport};
 use graph::{held_command, Config};
-use plant::{Plant, StepSample};
+use plant::StepSample;
 use runtime::channel::Sender;
 use runtime::plant_loop::{PlantModel, SampleOf, Sampled};
 use runtime::role::RoleArgs;
 use runtime::wire::{Flag, Header};
 
-/// The plant: Kestrel's simulator, the flight's divergence rule, and what it remembers.
+/// The plant: Kestrel's simulator under the flight's divergence rule (`SimulatedPlant`), and
+/// what it remembers.
 struct Simulated {
     truth: Sender<Truth>,
-    plant: Plant,
-    rules: RunRules,
+    sim: SimulatedPlant,
     safe_thrusts: [f64; 4],
     last_applied: [f64; 4],
     applied_filter_state: [f64; 4],
-    divergence: Option<Divergence>,
 }
 
 impl PlantModel for Simulated {
@@ -53,11 +53,7 @@ impl PlantModel for Simulated {
     type Error = Box<dyn std::error::Error>;
 
     fn sample(&mut self, _tick: u64) -> Result<Option<SampleOf<Self>>, Self::Error> {
-        if let Some(diverged) = self.rules.check_state(&self.plant) {
-            self.divergence = Some(diverged);
-            return Ok(None);
-        }
-        let sample = self.plant.sample()?;
+        let Some(sample) = self.sim.sample()? else { return Ok(None) };
         let sensors = Sensors {
             measured: sample.measured.to_array(),
             applied_thrusts: sample.applied_thrusts,
@@ -72,13 +68,10 @@ impl PlantModel for Simulated {
     }
 
     fn apply(&mut self, sample: &StepSample, command: &CommandMessage) -> bool {
-        if let Some(diverged) = self.rules.check(sample, &command.to_command()) {
-            self.divergence = Some(diverged);
-            return false;
-        }
-        self.last_applied = self.plant.apply(&command.thrusts);
+        let errors = tracking_errors(&sample.truth, &command.to_command());
+        let Some(applied) = self.sim.apply(sample, &errors, &command.thrusts) else { return false };
+        self.last_applied = applied;
         self.applied_filter_state = command.filter_state;
-        self.rules.after_apply(&self.plant);
         true
     }
 
@@ -91,11 +84,11 @@ impl PlantModel for Simulated {
     }
 
     fn end_tick(&self) -> u64 {
-        self.rules.end_tick()
+        self.sim.rules.end_tick()
     }
 
     fn stop_sensors(&self) -> (f64, Sensors) {
-        (self.plant.time(), Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })
+        (self.sim.plant.time(), Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })
     }
 
     fn stop(&mut self, header: &Header) -> Result<(), Self::Error> {
@@ -113,20 +106,18 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         return Err("external_plant simulates; it plays no recording (--play)".into());
     }
     let config = Config::from_file(&args.config)?;
-    let scenario = config.scenario();
     let (flight, truth) = join_plant_loop(&args, &plant_args, &config)?;
     let mut simulated = Simulated {
         truth,
-        plant: build_plant(&config, &scenario)?,
-        rules: RunRules::new(&config, &scenario),
+        sim: SimulatedPlant::new(&config, &config.scenario())?,
         safe_thrusts: held_command::safe_thrusts(&config),
         last_applied: [0.0; 4],
         applied_filter_state: [0.0; 4],
-        divergence: None,
     };
     let counts = flight.run(&mut simulated, runtime::role::say_ready)?;
-    let (truth_digest, command_digest) = (simulated.plant.truth_digest().hex(), simulated.plant.command_digest().hex());
-    runtime::role::say_report(&PlantReport::of(counts, truth_digest, command_digest, simulated.divergence));
+    let plant = &simulated.sim.plant;
+    let (truth_digest, command_digest) = (plant.truth_digest().hex(), plant.command_digest().hex());
+    runtime::role::say_report(&PlantReport::of(counts, truth_digest, command_digest, simulated.sim.divergence));
     Ok(())
 }
 

@@ -2,8 +2,8 @@
 //! paces it.
 //!
 //! - `--inprocess`: the in-process loop `kestrel sim` runs (`graph::run_inprocess`: the tick,
-//!   the divergence rules, tracking and observer scoring) against the bare tick — the plant's
-//!   sample, the observer, the controller and the plant's step, nothing else, as the criterion
+//!   tracking and observer scoring) against the bare tick — the plant's sample, the observer,
+//!   the controller, the divergence rule and the plant's step (`Loop::step`), nothing else, as the criterion
 //!   bench `whole in-process tick` times it — over the same ticks of the same s1 flight, in
 //!   pairs taken in turn so that a burst of host noise lands on both; the ratio per pair and its
 //!   median.

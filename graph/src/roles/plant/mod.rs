@@ -8,7 +8,7 @@
 //! change them.
 
 use controller::wire::{CommandMessage, Sensors};
-use plant::{Plant, StepSample};
+use plant::StepSample;
 use runtime::channel::{Delivery, Sender};
 use runtime::inbox::{Inbox, Refusals, SwapDecision};
 use runtime::pipeline::{PlantEndpoint, FIRST_GENERATION};
@@ -23,7 +23,8 @@ use super::RoleProcessError;
 use crate::channels::{Truth, TRUTH};
 use crate::config::Config;
 use crate::held_command;
-use crate::inprocess::{build_plant, Divergence, RunRules};
+use crate::inprocess::{Divergence, SimulatedPlant};
+use crate::metrics::tracking_errors;
 
 mod args;
 mod played;
@@ -88,12 +89,10 @@ pub struct PlantReport {
 /// beside `sensors`.
 struct Quadrotor {
     truth: Sender<Truth>,
-    plant: Plant,
-    rules: RunRules,
+    sim: SimulatedPlant,
     safe_thrusts: [f64; 4],
     last_applied: [f64; 4],
     applied_filter_state: [f64; 4],
-    divergence: Option<Divergence>,
     /// The recording played instead of the simulation, if any.
     played: Option<Played>,
 }
@@ -112,11 +111,7 @@ impl PlantModel for Quadrotor {
                 (sample, sensors)
             }
             None => {
-                if let Some(diverged) = self.rules.check_state(&self.plant) {
-                    self.divergence = Some(diverged);
-                    return Ok(None);
-                }
-                let sample = self.plant.sample().map_err(crate::inprocess::RunError::from)?;
+                let Some(sample) = self.sim.sample()? else { return Ok(None) };
                 let sensors = Sensors {
                     measured: sample.measured.to_array(),
                     applied_thrusts: sample.applied_thrusts,
@@ -142,13 +137,10 @@ impl PlantModel for Quadrotor {
             self.last_applied = command.thrusts;
             return true;
         }
-        if let Some(diverged) = self.rules.check(sample, &command.to_command()) {
-            self.divergence = Some(diverged);
-            return false;
-        }
-        self.last_applied = self.plant.apply(&command.thrusts);
+        let errors = tracking_errors(&sample.truth, &command.to_command());
+        let Some(applied) = self.sim.apply(sample, &errors, &command.thrusts) else { return false };
+        self.last_applied = applied;
         self.applied_filter_state = command.filter_state;
-        self.rules.after_apply(&self.plant);
         true
     }
 
@@ -162,11 +154,11 @@ impl PlantModel for Quadrotor {
 
     /// The scenario's end (earlier after a touchdown), or the recording's.
     fn end_tick(&self) -> u64 {
-        self.played.as_ref().map_or(self.rules.end_tick(), |p| p.ticks.len() as u64)
+        self.played.as_ref().map_or(self.sim.rules.end_tick(), |p| p.ticks.len() as u64)
     }
 
     fn stop_sensors(&self) -> (f64, Sensors) {
-        (self.plant.time(), Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })
+        (self.sim.plant.time(), Sensors { applied_thrusts: self.last_applied, ..Sensors::default() })
     }
 
     fn stop(&mut self, header: &Header) -> Result<(), RoleProcessError> {
@@ -185,17 +177,14 @@ impl PlantRole {
     /// Build the plant of the run `args` names and join it; nothing runs yet.
     pub fn new(args: &RoleArgs, plant_args: &PlantArgs) -> Result<Self, RoleProcessError> {
         let config = Config::from_file(&args.config)?;
-        let scenario = config.scenario();
         let (flight, truth) = join_plant_loop(args, plant_args, &config)?;
         let played = plant_args.play.as_ref().map(Played::read).transpose()?;
         let quadrotor = Quadrotor {
             truth,
-            plant: build_plant(&config, &scenario)?,
-            rules: RunRules::new(&config, &scenario),
+            sim: SimulatedPlant::new(&config, &config.scenario())?,
             safe_thrusts: held_command::safe_thrusts(&config),
             last_applied: [0.0; 4],
             applied_filter_state: [0.0; 4],
-            divergence: None,
             played,
         };
         Ok(Self { flight, quadrotor })
@@ -208,9 +197,9 @@ impl PlantRole {
         let counts = flight.run(&mut quadrotor, announce)?;
         let (truth_digest, command_digest) = match &quadrotor.played {
             Some(played) => (played.truth_digest.hex(), played.command_digest.hex()),
-            None => (quadrotor.plant.truth_digest().hex(), quadrotor.plant.command_digest().hex()),
+            None => (quadrotor.sim.plant.truth_digest().hex(), quadrotor.sim.plant.command_digest().hex()),
         };
-        Ok(PlantReport::of(counts, truth_digest, command_digest, quadrotor.divergence))
+        Ok(PlantReport::of(counts, truth_digest, command_digest, quadrotor.sim.divergence))
     }
 }
 
