@@ -6,7 +6,9 @@
 # - Debian's chromium (the browser test of report.html), nftables and iproute2 (the tests of
 #   flights across hosts make network namespaces and a lossy link), with apt-get;
 # - the Python packages of a flight-log reader that is not Kestrel's (mcap, its protobuf
-#   decoder), into a virtual environment under target/, which comes first on the tests' PATH.
+#   decoder), into a virtual environment under target/, which comes first on the tests' PATH;
+# - Kestrel's own Python package (./python, which pip builds with maturin from PyPI), into the
+#   same environment, every time.
 #
 # Several tests need root (a second user, a tmpfs, network namespaces): run it as root, or with
 # sudo at hand. Plain `cargo test` works too where all this is present; a test whose prerequisite
@@ -51,6 +53,11 @@ if ! "$venv/bin/python" -c "import mcap, mcap_protobuf, google.protobuf" 2>/dev/
     fi
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check "${python_packages[@]}"
 fi
+# Kestrel's own Python package (python/: the controller endpoint for a law in Python, built by
+# maturin), installed anew every time so that its tests fly this tree's code; cargo rebuilds only
+# what changed.
+echo "== Kestrel's Python package: pip install ./python into $venv"
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./python
 export PATH="$PWD/$venv/bin:$PATH"
 
 echo "== tests: cargo test --workspace --release $*"

@@ -345,10 +345,9 @@ pub fn join(
             let text = match line {
                 runtime::supervise::ChildLine::Role(RoleLine::Ready(mut granted)) => {
                     granted.clock = Some(clock);
-                    format!("ready {}", serde_json::to_string(&granted).expect("a grant serialises"))
+                    RoleLine::Ready(granted).to_string()
                 }
-                runtime::supervise::ChildLine::Role(RoleLine::Status(s)) => format!("status {s}"),
-                runtime::supervise::ChildLine::Role(RoleLine::Report(s)) => format!("report {s}"),
+                runtime::supervise::ChildLine::Role(other) => other.to_string(),
                 runtime::supervise::ChildLine::Garbage(s) => s,
             };
             let _ = line_out.put(text).wait();

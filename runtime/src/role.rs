@@ -7,7 +7,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::channel::{IpcError, WaitStrategy};
 use crate::clock::Mode;
@@ -201,6 +201,10 @@ pub enum RoleLine {
     Status(String),
     /// `report {json}`: its final figures, once, as it ends.
     Report(String),
+    /// `failed {"error": TEXT}`: why it is ending before its flight does (its own last words,
+    /// e.g. the last lines of a Python traceback), printed once, just before it exits with a
+    /// failure. The supervisor puts it in the report beside the process's exit status.
+    Failed(String),
 }
 
 /// A line that is none of [`RoleLine`]'s.
@@ -223,7 +227,22 @@ impl RoleLine {
             "ready" => serde_json::from_str(rest).map(|g| RoleLine::Ready(Box::new(g))).map_err(|_| cut(line)),
             "status" => Ok(RoleLine::Status(rest.to_string())),
             "report" => Ok(RoleLine::Report(rest.to_string())),
+            "failed" => serde_json::from_str::<Failure>(rest).map(|f| RoleLine::Failed(f.error)).map_err(|_| cut(line)),
             _ => Err(cut(line)),
+        }
+    }
+}
+
+impl std::fmt::Display for RoleLine {
+    /// The line as a role prints it (without its newline): what [`RoleLine::parse`] reads.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RoleLine::Ready(granted) => write!(f, "ready {}", serde_json::to_string(granted).expect("a grant serialises")),
+            RoleLine::Status(json) => write!(f, "status {json}"),
+            RoleLine::Report(json) => write!(f, "report {json}"),
+            RoleLine::Failed(error) => {
+                write!(f, "failed {}", serde_json::to_string(&Failure { error: error.clone() }).expect("a string serialises"))
+            }
         }
     }
 }
@@ -248,6 +267,19 @@ pub fn say_status<T: Serialize>(status: &T) {
 /// Print the final `report` line.
 pub fn say_report<T: Serialize>(report: &T) {
     say("report", &serde_json::to_string(report).expect("a report serialises"));
+}
+
+/// The `failed` line's payload.
+#[derive(Serialize, Deserialize)]
+struct Failure {
+    error: String,
+}
+
+/// Print the `failed` line: why this process ends before its flight does.
+pub fn say_failed(error: &str) {
+    let line = RoleLine::Failed(error.to_string()).to_string();
+    let (word, json) = line.split_once(' ').expect("a role line has its word");
+    say(word, json);
 }
 
 /// Process hygiene for a role started by a supervisor: signals belong to the supervisor, which

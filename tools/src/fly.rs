@@ -202,7 +202,10 @@ pub fn resolve_executable(flag: &str, name: &str) -> anyhow::Result<PathBuf> {
         if !executable(path) {
             bail!("{flag} {name:?}: no such executable (not a file with execute permission)");
         }
-        return std::fs::canonicalize(path).with_context(|| format!("{flag} {name:?}"));
+        // Absolute, but with its symbolic links kept: a virtual environment's `bin/python` is a
+        // link to the interpreter, which finds the environment only through the path it was
+        // started by.
+        return std::path::absolute(path).with_context(|| format!("{flag} {name:?}"));
     }
     std::env::var_os("PATH")
         .into_iter()

@@ -242,28 +242,72 @@ where
     E: Pod + Debug,
     C: Pod + Debug,
 {
-    let run = || -> Result<(), Box<dyn std::error::Error>> {
+    std::process::ExitCode::from(run_fallible_controller_process(program, std::env::args().skip(1), build, |state, input| {
+        Ok(step(state, input))
+    }))
+}
+
+/// [`run_controller_process`] for a step that can fail (a law in another language that raises),
+/// with the protocol's flags and the program's own arguments in `arguments` (a Python program's
+/// `sys.argv[1:]`). A step's failure ends the process before its flight does: a `failed` line
+/// with the error's text goes to the supervisor, which puts it in the report as the process's
+/// own last words and handles the death (failover to a standby, or hold and the safe command),
+/// and the exit code is [`STEP_FAILED`]. Returns the process's exit code (0, 2 or
+/// [`STEP_FAILED`]), for a caller that ends the process its own way (an interpreter).
+pub fn run_fallible_controller_process<S, E, C, T>(
+    program: &str,
+    arguments: impl IntoIterator<Item = String>,
+    build: impl FnOnce(&RoleArgs, &[String]) -> Result<T, Box<dyn std::error::Error>>,
+    mut step: impl FnMut(&mut T, &ControllerInput<S, E>) -> Result<C, StepFailed>,
+) -> u8
+where
+    S: Pod + Debug,
+    E: Pod + Debug,
+    C: Pod + Debug,
+{
+    let run = || -> Result<Result<(), StepFailed>, Box<dyn std::error::Error>> {
         crate::role::prepare_role_process();
-        let (args, own) = RoleArgs::from_env()?;
+        let (args, own) = RoleArgs::parse(arguments)?;
         let mut state = build(&args, &own)?;
         let mut endpoint = ControllerEndpoint::<S, E, C>::open(&args)?;
         endpoint.ready();
         while let Some(input) = endpoint.next_tick()? {
-            let command = step(&mut state, &input);
+            let command = match step(&mut state, &input) {
+                Ok(command) => command,
+                // Off the real-time core before the text is written and the process ends.
+                Err(failed) => {
+                    placement::leave_current_cores();
+                    return Ok(Err(failed));
+                }
+            };
             endpoint.publish(&input, command)?;
         }
         endpoint.finish();
-        Ok(())
+        Ok(Ok(()))
     };
     match run() {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(Ok(())) => 0,
+        Ok(Err(StepFailed(text))) => {
+            crate::role::say_failed(&text);
+            eprintln!("{program}: its step failed: {text}");
+            STEP_FAILED
+        }
         Err(error) => {
             // The supervisor shows a role's stderr: one line says what went wrong.
+            crate::role::say_failed(&error.to_string());
             eprintln!("{program}: {error}");
-            std::process::ExitCode::from(2)
+            2
         }
     }
 }
+
+/// A controller's step that failed, with what to tell of it (a traceback's last lines).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StepFailed(pub String);
+
+/// The exit code of a controller process whose step failed mid-flight
+/// ([`run_fallible_controller_process`]); 2 is one that could not start or lost its ports.
+pub const STEP_FAILED: u8 = 3;
 
 /// What a controller process reports at its end.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

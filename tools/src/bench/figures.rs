@@ -14,8 +14,8 @@ use super::measure::{GraphRun, PairMeasure, StrategyMeasure, GRAPH_FAILOVER_MISS
 use super::plan::{Plan, StrategyKind, StrategyPlan};
 use super::report::{median_ratios, miss_bursts};
 use super::report::{
-    DmaLatencyGrant, GraphReport, Misses, PercentilesUs, RatioSpreads, Ratios, SlicePair, SlicingReport, StrategyRatios, StrategyReport,
-    Targets, TimerFloorReport, TransportFloorReport, SPOILED_RULE,
+    ContenderReport, ContenderTargets, DmaLatencyGrant, GraphReport, Misses, PercentilesUs, RatioSpreads, Ratios, SlicePair, SlicingReport,
+    StrategyRatios, StrategyReport, Targets, TimerFloorReport, TransportFloorReport, SPOILED_RULE,
 };
 use super::stats::{count_above, per_million, us};
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
@@ -27,7 +27,7 @@ pub(super) fn strategy_report(
     measured: StrategyMeasure,
     dma: Option<DmaLatencyGrant>,
 ) -> anyhow::Result<StrategyReport> {
-    let StrategyMeasure { timer, transport, graph, pairs } = measured;
+    let StrategyMeasure { timer, transport, graph, pairs, contender } = measured;
     let kind = strategy.kind;
     let hlog = graph.run_directory.join("histograms.hlog");
     let histogram = |stage: Stage| {
@@ -56,8 +56,11 @@ pub(super) fn strategy_report(
     let timer_beyond = count_above(&timer.lateness, budget_ns);
     let graph_beyond = count_above(wake, budget_ns);
     let bursts = miss_bursts(&graph.monitor.miss_ticks);
-    // The misses neither a late plant nor the host explains (the monitor classes them, docs/architecture.md §5).
-    let unexplained = plant.misses.saturating_sub(plant.platform_misses).saturating_sub(graph.monitor.host_misses);
+    let (misses, unexplained) = misses_of(&graph);
+    let contender = match (contender, &plan.contender) {
+        (Some(run), Some(argv)) => Some(contender_report(&graph, run, argv)?),
+        _ => None,
+    };
 
     // The per-strategy histogram log (floors and graph, ns) and plot.
     let (log_name, plot_name) = write_log_and_plot(plan, kind, &timer, &transport, &graph, wake, end_to_end)?;
@@ -90,16 +93,7 @@ pub(super) fn strategy_report(
             run_directory: graph.run_directory.clone(),
             ticks,
             ledger: Stage::ALL.into_iter().map(|stage| (stage, PercentilesUs::of(ledger.get(stage)))).collect(),
-            misses: Misses {
-                total: plant.misses,
-                platform: plant.platform_misses,
-                host: graph.monitor.host_misses,
-                runtime: unexplained,
-                total_per_million: per_million(plant.misses, ticks),
-                platform_per_million: per_million(plant.platform_misses, ticks),
-                host_per_million: per_million(graph.monitor.host_misses, ticks),
-                runtime_per_million: per_million(unexplained, ticks),
-            },
+            misses,
             wake_beyond_budget: graph_beyond,
             miss_bursts_per_million: per_million(bursts.len() as u64, ticks),
             miss_bursts: bursts,
@@ -123,8 +117,58 @@ pub(super) fn strategy_report(
             zero_runtime_misses: unexplained == 0,
             platform_misses_matched_by_timer_floor_delays: plant.platform_misses == 0 || timer_beyond > 0,
         },
+        contender,
         histogram_log: log_name,
         plot: plot_name,
+    })
+}
+
+/// A flight's misses by class, and how many neither a late plant nor the host explains (the
+/// monitor classes them, docs/architecture.md §5).
+fn misses_of(graph: &GraphRun) -> (Misses, u64) {
+    let (plant, ticks) = (&graph.plant, graph.plant.ticks);
+    let unexplained = plant.misses.saturating_sub(plant.platform_misses).saturating_sub(graph.monitor.host_misses);
+    let misses = Misses {
+        total: plant.misses,
+        platform: plant.platform_misses,
+        host: graph.monitor.host_misses,
+        runtime: unexplained,
+        total_per_million: per_million(plant.misses, ticks),
+        platform_per_million: per_million(plant.platform_misses, ticks),
+        host_per_million: per_million(graph.monitor.host_misses, ticks),
+        runtime_per_million: per_million(unexplained, ticks),
+    };
+    (misses, unexplained)
+}
+
+/// `--controller-exec`'s flight against the graph's built-in controller.
+fn contender_report(graph: &GraphRun, run: GraphRun, argv: &[String]) -> anyhow::Result<ContenderReport> {
+    let stage = |g: &GraphRun, stage: Stage| PercentilesUs::of(g.monitor.ledger.get(stage));
+    let (builtin_stage, contender_stage) = (stage(graph, Stage::StageController), stage(&run, Stage::StageController));
+    let (builtin_end_to_end, contender_end_to_end) = (stage(graph, Stage::EndToEnd), stage(&run, Stage::EndToEnd));
+    if contender_stage.count == 0 {
+        bail!("the flight of {} recorded no controller stage: see {}", argv.join(" "), run.run_directory.join("report.txt").display());
+    }
+    let (misses, unexplained) = misses_of(&run);
+    let difference = contender_end_to_end.p50 - builtin_end_to_end.p50;
+    Ok(ContenderReport {
+        program: argv.join(" "),
+        run_directory: run.run_directory.clone(),
+        ticks: run.plant.ticks,
+        builtin_stage,
+        contender_stage,
+        builtin_end_to_end,
+        contender_end_to_end,
+        end_to_end_p50_difference_us: difference,
+        misses,
+        unexplained: run.monitor.unexplained.clone(),
+        deaths: run.report.deaths.clone(),
+        truth_digest: run.plant.truth_digest.clone(),
+        targets: ContenderTargets {
+            stage_p99_under_200_us: contender_stage.p99 < 200.0,
+            end_to_end_p50_within_20_us_of_the_builtin: difference <= 20.0,
+            zero_unexplained_misses: unexplained == 0,
+        },
     })
 }
 

@@ -82,7 +82,7 @@ impl RoleProcess {
             match event {
                 Event::Line(_, ChildLine::Role(RoleLine::Ready(granted))) => self.granted = Some(*granted),
                 Event::Line(_, ChildLine::Role(RoleLine::Report(json))) => self.report = Some(json),
-                Event::Line(_, ChildLine::Role(RoleLine::Status(_))) => {}
+                Event::Line(_, ChildLine::Role(RoleLine::Status(_) | RoleLine::Failed(_))) => {}
                 Event::Line(_, ChildLine::Garbage(line)) => {
                     if self.granted.is_none() && self.garbage_before_ready.is_none() {
                         self.garbage_before_ready = Some(line);

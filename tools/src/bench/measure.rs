@@ -40,7 +40,9 @@ struct GraphFlight {
     run_directory: PathBuf,
 }
 
-fn start_graph(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<GraphFlight> {
+/// The graph flight of one strategy with the built-in controller (`program` None) or a program of
+/// one's own as its controller, in `dir/graph` or `dir/contender`.
+fn start_graph(plan: &Plan, strategy: &StrategyPlan, dir: &Path, program: Option<&[String]>) -> anyhow::Result<GraphFlight> {
     let mut base = Config::default();
     base.runtime.wait = Some(strategy.kind.wait());
     base.plant.dt = 1.0 / f64::from(plan.rate);
@@ -50,13 +52,20 @@ fn start_graph(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Resu
     // the whole distance flown, and the flight ends early.) Misses are counted the same way.
     base.failover.misses = GRAPH_FAILOVER_MISSES;
     let config = crate::sim::scenario_config(&base, ScenarioId::S1, None, Some(plan.duration), base.seed)?;
-    let runs = dir.join("graph");
+    let runs = dir.join(if program.is_some() { "contender" } else { "graph" });
     std::fs::create_dir_all(&runs).with_context(|| format!("cannot create {}", runs.display()))?;
     let law = LawKind::Dsmndobc;
     let (pause_plan, pauses) = Pauses::new(plan.slice_ticks).context("cannot set up the graph's pauses")?;
     let flight_plan = FlightPlan {
         pauses: Some(pause_plan),
-        ..FlightPlan::plain(config, Mode::Realtime, law, Program::Law(law), strategy.placement.clone(), runs)?
+        ..FlightPlan::plain(
+            config,
+            Mode::Realtime,
+            law,
+            program.map_or(Program::Law(law), |argv| Program::Exec(argv.to_vec())),
+            strategy.placement.clone(),
+            runs,
+        )?
     };
     let flight = Flight::prepare(flight_plan)?;
     let run_directory = flight.run_dir().to_path_buf();
@@ -136,22 +145,52 @@ pub(super) struct StrategyMeasure {
     pub(super) transport: TransportFloor,
     pub(super) graph: GraphRun,
     pub(super) pairs: Vec<PairMeasure>,
+    /// The flight of `--controller-exec`'s program, slice by slice after the graph's.
+    pub(super) contender: Option<GraphRun>,
+}
+
+/// The graph's flight while it flies.
+fn flying(graph: &mut Option<GraphFlight>) -> anyhow::Result<&mut GraphFlight> {
+    graph.as_mut().ok_or_else(|| anyhow!("the graph's flight has already ended"))
 }
 
 /// The interleaved measurements of one strategy: for each slice, while the graph's plant is
 /// paused before it, the timer floor's slice, then the transport floor's; then the graph flies
-/// the slice. The graph's processes live through the whole.
+/// the slice (and then, with `--controller-exec`, the contender's flight flies its slice while
+/// the graph is paused again). The flights' processes live through the whole.
 pub(super) fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyhow::Result<StrategyMeasure> {
     let kind = strategy.kind;
     let core = strategy.placement.get(Role::Plant).core;
-    let mut graph = start_graph(plan, strategy, dir)?;
+    // None once it has ended (before the contender's last slice).
+    let mut graph = Some(start_graph(plan, strategy, dir, None)?);
+    let mut contender = None;
+    // The graph's pause before the next slice, already taken (the contender flies after it).
+    let mut graph_paused: Option<Option<u64>> = None;
+    let mut graph_run = None;
     let mut pairs: Vec<PairMeasure> = Vec::new();
     let mut graph_began: Option<Option<Vec<u64>>> = None;
     let slices = plan.slices();
     let mut first_tick = 0;
     for (i, &ticks) in slices.iter().enumerate() {
+        let wait = if i == 0 { READY_TIMEOUT * 8 } else { patience(plan.rate, plan.slice_ticks) };
         // The flight's start-up (its processes, the warm-up) comes before the first pause.
-        let paused = graph.pauses.paused(if i == 0 { READY_TIMEOUT * 8 } else { patience(plan.rate, plan.slice_ticks) })?;
+        let paused = match graph_paused.take() {
+            Some(paused) => paused,
+            None => flying(&mut graph)?.pauses.paused(wait)?,
+        };
+        if let Some(argv) = plan.contender.as_deref() {
+            // Started once the graph waits before its first slice: the two start-ups apart.
+            let flight: &mut GraphFlight = match &mut contender {
+                Some(flight) => flight,
+                None => contender.insert(start_graph(plan, strategy, dir, Some(argv))?),
+            };
+            match flight.pauses.paused(wait)? {
+                Some(tick) if tick == first_tick => {}
+                other => {
+                    bail!("{}: the contender's flight paused before {other:?}, not before the slice's first tick {first_tick}", kind.name())
+                }
+            }
+        }
         let ended_steal = steal_ticks();
         if let (Some(began), Some(last)) = (graph_began.take(), pairs.last_mut()) {
             last.steal_ms.graph = steal_ms(&began, &ended_steal, core);
@@ -176,10 +215,28 @@ pub(super) fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyho
         };
         pairs.push(PairMeasure { first_tick, ticks, timer, transport, steal_ms: steal });
         graph_began = Some(began);
-        graph.pauses.resume()?;
+        flying(&mut graph)?.pauses.resume()?;
+        if let Some(flight) = &mut contender {
+            // The graph flies its slice alone, then the contender its own.
+            if i + 1 < slices.len() {
+                graph_paused = Some(flying(&mut graph)?.pauses.paused(patience(plan.rate, plan.slice_ticks))?);
+                // The graph's steal is over its own slice, not the contender's.
+                if let (Some(began), Some(last)) = (graph_began.take(), pairs.last_mut()) {
+                    last.steal_ms.graph = steal_ms(&began, &steal_ticks(), core);
+                }
+            } else if let Some(ended) = graph.take() {
+                graph_run = Some(ended.finish()?);
+            }
+            flight.pauses.resume()?;
+        }
         first_tick += ticks;
     }
-    let run = graph.finish()?;
+    let run = match (graph_run, graph) {
+        (Some(run), _) => run,
+        (None, Some(flight)) => flight.finish()?,
+        (None, None) => bail!("{}: the graph's flight was not measured", kind.name()),
+    };
+    let contender = contender.map(GraphFlight::finish).transpose()?;
     if let (Some(began), Some(last)) = (graph_began, pairs.last_mut()) {
         last.steal_ms.graph = steal_ms(&began, &steal_ticks(), core);
     }
@@ -201,5 +258,5 @@ pub(super) fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyho
         timer.add(&pair.timer)?;
         transport.add(&pair.transport)?;
     }
-    Ok(StrategyMeasure { timer, transport, graph: run, pairs })
+    Ok(StrategyMeasure { timer, transport, graph: run, pairs, contender })
 }

@@ -63,13 +63,23 @@ use self::recommend::recommend;
 pub use self::recommend::RECOMMENDATION_RULE;
 use self::render::render;
 pub use self::report::{
-    BenchReport, DmaLatencyGrant, GraphReport, LoadReport, MissBurst, Misses, PercentilesUs, RatioSpreads, Ratios, Recommendation,
-    SlicePair, SliceSteal, SlicingReport, Spread, StrategyRatios, StrategyReport, Targets, TimerFloorReport, TransportFloorReport,
-    TransportGranted, SPOILED_RULE,
+    BenchReport, ContenderReport, ContenderTargets, DmaLatencyGrant, GraphReport, LoadReport, MissBurst, Misses, PercentilesUs,
+    RatioSpreads, Ratios, Recommendation, SlicePair, SliceSteal, SlicingReport, Spread, StrategyRatios, StrategyReport, Targets,
+    TimerFloorReport, TransportFloorReport, TransportGranted, SPOILED_RULE,
 };
 use self::stats::us;
 use self::validate::validate;
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
+
+/// The command line's `--controller-exec` and `--controller-arg`s, as given.
+fn contender_flags(args: &BenchArgs) -> String {
+    let Some(path) = &args.controller_exec else { return String::new() };
+    let mut flags = format!(" --controller-exec {}", path.display());
+    for arg in &args.controller_arg {
+        flags += &format!(" --controller-arg {arg}");
+    }
+    flags
+}
 
 /// Run `kestrel bench`.
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -117,7 +127,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             args.strategies.iter().map(|k| k.name()).collect::<Vec<_>>().join(","),
             args.load.name(),
             args.out.display()
-        ),
+        ) + &contender_flags(&args),
         started_unix_s: started,
         duration_s: plan.duration,
         rate_hz: plan.rate,

@@ -65,6 +65,15 @@ pub struct BenchArgs {
     /// descriptors flat; prints them with the misses by kind, writes soak.json and soak.txt.
     #[arg(long, conflicts_with_all = ["faults", "inprocess", "lockstep", "remote", "strategies", "load", "slice"])]
     pub soak: bool,
+    /// A controller program of one's own (a Python law: `--controller-exec v/bin/python
+    /// --controller-arg examples/python/pd.py`) flown beside the built-in controller's graph in
+    /// the same interleaved slices, as a second realtime flight with the same placement: the two
+    /// controllers' stage times, end to end and unexplained misses side by side.
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["faults", "inprocess", "lockstep", "remote", "soak"])]
+    pub controller_exec: Option<PathBuf>,
+    /// An argument for --controller-exec (repeatable, in order).
+    #[arg(long, value_name = "ARG", allow_hyphen_values = true, requires = "controller_exec")]
+    pub controller_arg: Vec<String>,
 }
 
 /// A waiting strategy and placement to measure (docs/architecture.md §5: "other placements and waiting
@@ -190,6 +199,8 @@ pub(super) struct Plan {
     pub(super) load: LoadKind,
     pub(super) cores: Vec<usize>,
     pub(super) out: PathBuf,
+    /// `--controller-exec` and its arguments: the program flown beside the built-in controller.
+    pub(super) contender: Option<Vec<String>>,
 }
 
 /// The slowest rate a flight can fly, Hz: `plant.dt` is at most 0.02 s.
@@ -248,6 +259,14 @@ pub(super) fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
         bail!("--slice {} is not allowed: expected seconds from 1 to 3600 (at --duration or more: one slice)", args.slice);
     }
     let slice_ticks = ((args.slice * f64::from(args.rate)).round() as u64).min(ticks);
+    let contender = match &args.controller_exec {
+        Some(path) => {
+            let mut argv = vec![crate::fly::resolve_executable("--controller-exec", &path.display().to_string())?.display().to_string()];
+            argv.extend(args.controller_arg.iter().cloned());
+            Some(argv)
+        }
+        None => None,
+    };
     Ok(Plan {
         duration: args.duration,
         rate: args.rate,
@@ -258,6 +277,7 @@ pub(super) fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
         load: args.load,
         cores,
         out: args.out.clone(),
+        contender,
     })
 }
 

@@ -5,7 +5,7 @@
 use runtime::ledger::Stage;
 use runtime::placement::{Granted, Role};
 
-use super::report::{BenchReport, DmaLatencyGrant, PercentilesUs, Recommendation, SlicingReport, Spread, Targets};
+use super::report::{BenchReport, ContenderReport, DmaLatencyGrant, PercentilesUs, Recommendation, SlicingReport, Spread, Targets};
 use crate::table::Table;
 
 fn row(name: &str, s: &PercentilesUs) -> String {
@@ -126,6 +126,35 @@ fn slicing_text(slicing: &SlicingReport) -> String {
     out
 }
 
+/// `--controller-exec`'s program beside the built-in controller.
+fn contender_text(c: &ContenderReport) -> String {
+    let mut out = format!("  beside the built-in controller, slice for slice: {}\n", c.program);
+    out += &row("built-in controller: stage_controller", &c.builtin_stage);
+    out += &row("program: stage_controller", &c.contender_stage);
+    out += &row("built-in controller: end to end", &c.builtin_end_to_end);
+    out += &row("program: end to end", &c.contender_end_to_end);
+    let m = &c.misses;
+    out += &format!(
+        "  program's flight: {} ticks, misses {} (platform {}, host {}, unexplained {}); end to end p50 {:+.1} µs against the built-in\n",
+        c.ticks, m.total, m.platform, m.host, m.runtime, c.end_to_end_p50_difference_us
+    );
+    for u in &c.unexplained {
+        out += &format!("    {}\n", crate::flight::text::unexplained_line(u));
+    }
+    for d in &c.deaths {
+        out += &format!("  program's flight lost {} at tick {} ({})\n", d.role, d.tick, d.status);
+    }
+    let t = &c.targets;
+    let mark = |ok: bool| if ok { "met" } else { "NOT met" };
+    out += &format!(
+        "  program targets: stage p99 under 200 µs {}; end to end p50 within 20 µs of the built-in's {}; 0 unexplained misses {}\n",
+        mark(t.stage_p99_under_200_us),
+        mark(t.end_to_end_p50_within_20_us_of_the_builtin),
+        mark(t.zero_unexplained_misses)
+    );
+    out
+}
+
 /// The same figures as bench.json, as a table per strategy. Rates and per-million figures are
 /// shown as bench.json writes them (`{:?}` keeps the decimal point of whole numbers: 0.0, 50.0).
 pub(super) fn render(bench: &BenchReport) -> String {
@@ -219,6 +248,9 @@ pub(super) fn render(bench: &BenchReport) -> String {
             out += &format!("  the flight diverged at tick {} (t = {} s): {}\n", d.tick, d.time, d.cause);
         }
         out += &targets_table(&s.targets).to_text();
+        if let Some(c) = &s.contender {
+            out += &contender_text(c);
+        }
     }
     out += "\n";
     out += &recommendation_text(bench.recommended_default.as_ref());

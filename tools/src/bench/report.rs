@@ -157,10 +157,56 @@ pub struct StrategyReport {
     pub slicing: Option<SlicingReport>,
     /// docs/architecture.md §5's targets, evaluated on `ratios`, never enforced.
     pub targets: Targets,
+    /// `--controller-exec`'s program beside the built-in controller (None: not asked for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contender: Option<ContenderReport>,
     /// Its HdrHistogram interval log (floors and graph, ns), in the bench directory.
     pub histogram_log: String,
     /// Its percentile plot, in the bench directory.
     pub plot: String,
+}
+
+/// A controller program of one's own (`--controller-exec`) flown as a second realtime flight
+/// beside the graph's built-in controller, slice for slice, with the same placement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContenderReport {
+    /// The program and its arguments.
+    pub program: String,
+    /// Its flight's run directory.
+    pub run_directory: PathBuf,
+    /// Ticks its plant applied.
+    pub ticks: u64,
+    /// The controller's stage (receive to publish): the built-in controller's in the graph, the
+    /// program's in its flight.
+    pub builtin_stage: PercentilesUs,
+    pub contender_stage: PercentilesUs,
+    /// End to end, the same two.
+    pub builtin_end_to_end: PercentilesUs,
+    pub contender_end_to_end: PercentilesUs,
+    /// The program's end to end p50 less the built-in's, µs.
+    pub end_to_end_p50_difference_us: f64,
+    /// Its flight's misses, by class.
+    pub misses: Misses,
+    /// The first of its unexplained misses, each with its chain's breakdown.
+    pub unexplained: Vec<graph::monitor::UnexplainedMiss>,
+    /// Processes of its flight that ended without their report, or with a failure.
+    pub deaths: Vec<Death>,
+    /// Its flight's truth digest.
+    pub truth_digest: String,
+    /// The targets of a controller in Python (README, "A controller in Python"), evaluated,
+    /// never enforced.
+    pub targets: ContenderTargets,
+}
+
+/// [`ContenderReport`]'s targets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ContenderTargets {
+    /// Its stage p99 under 200 µs.
+    pub stage_p99_under_200_us: bool,
+    /// Its end to end p50 within 20 µs of the built-in controller's.
+    pub end_to_end_p50_within_20_us_of_the_builtin: bool,
+    /// No miss that neither the platform nor the host explains.
+    pub zero_unexplained_misses: bool,
 }
 
 /// What `/dev/cpu_dma_latency` said when the bench held it.

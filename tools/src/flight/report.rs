@@ -149,6 +149,10 @@ pub struct Death {
     pub status: String,
     /// The plant carries on without it (a controller: failover, or hold and the safe command).
     pub handled: bool,
+    /// Its own last words: the `failed` line it printed before it ended (a step that raised:
+    /// the last lines of a Python traceback).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
 }
 
 /// What a controller process was started as.

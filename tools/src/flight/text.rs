@@ -80,6 +80,9 @@ fn incidents(report: &FlightReport) -> String {
         let generation = death.generation.map_or(String::new(), |g| format!(" (generation {g})"));
         let handled = if death.handled { "; the plant carried on without it" } else { "" };
         out += &format!("PROCESS LOST: {}{generation} at tick {} ({}){handled}\n", death.role, death.tick, death.status);
+        for line in death.failure.iter().flat_map(|text| text.lines()) {
+            out += &format!("  | {line}\n");
+        }
     }
     for event in &report.events {
         out += &format!("tick {}: {}", event.tick, event.event);

@@ -108,6 +108,7 @@ fn outcome_markup(run: &Run, verdict: &str, partial: Option<&str>) -> Markup {
                 @if let Some(g) = death.generation { " (generation " (g) ")" }
                 " at tick " (death.tick) " (" (death.status) ")"
                 @if death.handled { "; the plant carried on without it" }
+                @if let Some(failure) = &death.failure { pre { (failure) } }
             }
         }
         @if report.interrupted { p.bad { "Interrupted by a signal." } }

@@ -17,6 +17,7 @@ impl Supervisor<'_> {
     pub(super) fn line(&mut self, i: usize, line: ChildLine) {
         let awaiting_ready = self.members[i].ready_by.is_some();
         match line {
+            ChildLine::Role(RoleLine::Failed(text)) => self.failed(i, text),
             ChildLine::Role(RoleLine::Ready(granted)) if awaiting_ready => self.became_ready(i, *granted),
             ChildLine::Role(other) if awaiting_ready => {
                 let what = match other {
@@ -48,6 +49,19 @@ impl Supervisor<'_> {
                     self.note(&format!("the {label} process printed a line that is not Kestrel's role protocol (ignored): {text:?}"));
                 }
             }
+        }
+    }
+
+    /// Its `failed` line: kept as its last words, and put beside its death when it has already
+    /// been judged (a failure is judged at its exit, which may come before its last line is read).
+    fn failed(&mut self, i: usize, text: String) {
+        let label = self.members[i].label();
+        self.note(&format!("the {label} process failed: {text}"));
+        let member = &mut self.members[i];
+        let (role, generation) = (member.role.to_string(), member.generation);
+        member.failure = Some(text.clone());
+        if let Some(death) = self.deaths.iter_mut().rev().find(|d| d.role == role && d.generation == generation && d.failure.is_none()) {
+            death.failure = Some(text);
         }
     }
 
@@ -165,7 +179,8 @@ impl Supervisor<'_> {
         let segment = member.segment;
         if !replaced {
             let handled = generation.is_some() || monitor_replaced;
-            self.deaths.push(Death { role: role.to_string(), generation, tick, status: status.clone(), handled });
+            let failure = member.failure.clone();
+            self.deaths.push(Death { role: role.to_string(), generation, tick, status: status.clone(), handled, failure });
             if let Some(generation) = generation {
                 self.controller_lost(generation);
             }

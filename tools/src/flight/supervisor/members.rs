@@ -107,6 +107,8 @@ pub(super) struct Member {
     pub(super) report: Option<RoleReport>,
     /// Why the report line it printed was refused (it did not parse as its role's report).
     pub(super) report_refused: Option<String>,
+    /// What its `failed` line said (why it ended before its flight did).
+    pub(super) failure: Option<String>,
     pub(super) exited_at: Option<Instant>,
     pub(super) judged: bool,
     pub(super) killed_after_the_plant: bool,
@@ -157,6 +159,7 @@ impl Member {
             granted: None,
             report: None,
             report_refused: None,
+            failure: None,
             exited_at: None,
             judged: false,
             killed_after_the_plant: false,
