@@ -35,7 +35,7 @@ pub struct ControllerConfig {
     pub pd: Pd,
     pub smc: Smc,
     /// `[controller.laws.NAME]`: the gains of a law of one's own, a table its program reads
-    /// with its own type and ranges ([`ControllerSetup::law_table`]). Kestrel carries each to
+    /// with its own type and ranges ([`ControllerConfig::law_gains`]). Kestrel carries each to
     /// the controllers' setup files as it is, unread.
     #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub laws: std::collections::BTreeMap<String, toml::Table>,

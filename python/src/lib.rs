@@ -32,6 +32,9 @@ use vehicle::{clamp_thrusts, mix, NominalModel, State, Wrench};
 /// How many of a traceback's last lines go to the report (all of it goes to stderr).
 const TRACEBACK_LINES_REPORTED: usize = 8;
 
+/// Ticks of the rehearsal before the process joins the flight ([`rehearsal_copy`]).
+const REHEARSAL_TICKS: u64 = 50;
+
 /// One channel's tracking error (`controller::ChannelError`): e = r - y, edot = rdot - ydot,
 /// and the reference's second derivative.
 #[pyclass(frozen, get_all, module = "kestrel", name = "ChannelError")]
@@ -176,6 +179,18 @@ impl ControlLaw for PythonLaw {
     }
 }
 
+/// A deep copy of the law or step object (`copy.deepcopy`) to rehearse on before the process
+/// joins the flight: a Python function's first calls are slow (its code specialised by the
+/// interpreter, attributes looked up, the module's classes made on first use; measured: the
+/// first tick of a Python PD took 670 µs, a miss, where the others take about 4), and the warm-up
+/// rounds do not step the law. The copy is stepped [`REHEARSAL_TICKS`] times and dropped, so
+/// that the law flown keeps its own state untouched; its code objects, which the copy shares,
+/// are warm. None when the object cannot be copied: it then flies cold.
+fn rehearsal_copy(py: Python<'_>, object: &Py<PyAny>) -> Option<Py<PyAny>> {
+    let copy = py.import("copy").ok()?;
+    copy.call_method1("deepcopy", (object,)).ok().map(Bound::unbind)
+}
+
 /// An exception as its traceback: all of it, and its last lines.
 fn traceback(py: Python<'_>, error: &PyErr) -> (String, String) {
     let formatted = (|| -> PyResult<String> {
@@ -222,7 +237,20 @@ fn fly_law(py: Python<'_>, program: String, arguments: Vec<String>, build: Py<Py
     let build_law = |args: &runtime::role::RoleArgs, own: &[String]| {
         let (setup, object) = build_with(py, &program, &build, args, own)?;
         let follows = object.bind(py).hasattr(intern!(py, "follow"))?;
-        Ok(setup.controller_of(PythonLaw { object, follows, model: setup.nominal, failure: RefCell::new(None) }))
+        let law = |object| PythonLaw { object, follows, model: setup.nominal, failure: RefCell::new(None) };
+        if let Some(copy) = rehearsal_copy(py, &object) {
+            // The whole pipeline on a vehicle at rest, leading and then following; a failure
+            // here is not the flight's (the flight will show it if it is real).
+            let mut rehearsal = setup.controller_of(law(copy));
+            for tick in 0..REHEARSAL_TICKS {
+                let following = tick >= REHEARSAL_TICKS / 2;
+                rehearsal.answer(tick, following, tick as f64 * setup.dt, &Sensors::default(), &[0.0; 4]);
+                if rehearsal.law().failure.take().is_some() {
+                    break;
+                }
+            }
+        }
+        Ok(setup.controller_of(law(object)))
     };
     let step = |controller: &mut Controller<PythonLaw>, input: &ControllerInput<Sensors, Estimate>| {
         let command =
@@ -333,7 +361,26 @@ fn fly_step(py: Python<'_>, program: String, arguments: Vec<String>, build: Py<P
         if !object.bind(py).hasattr(intern!(py, "step"))? {
             return Err("the controller has no step(tick) method".into());
         }
-        Ok(PythonStep { object, trajectory: setup.reference.trajectory(), model: setup.nominal })
+        let trajectory = setup.reference.trajectory();
+        if let Some(copy) = rehearsal_copy(py, &object) {
+            // As fly_law rehearses: the copy stepped on a vehicle at rest, then dropped.
+            for tick in 0..REHEARSAL_TICKS {
+                let time = tick as f64 * setup.dt;
+                let rehearsed = PyTick {
+                    tick,
+                    time,
+                    following: tick >= REHEARSAL_TICKS / 2,
+                    sensors: Sensors::default(),
+                    disturbance_estimate: [0.0; 4],
+                    reference: trajectory.sample(time),
+                    model: setup.nominal,
+                };
+                if copy.call_method1(py, intern!(py, "step"), (rehearsed,)).and_then(|t| t.extract::<[f64; 4]>(py)).is_err() {
+                    break;
+                }
+            }
+        }
+        Ok(PythonStep { object, trajectory, model: setup.nominal })
     };
     let step = |state: &mut PythonStep, input: &ControllerInput<Sensors, Estimate>| {
         let reference = state.trajectory.sample(input.header.sim_time);
