@@ -171,3 +171,30 @@ fn the_bench_flies_the_python_controller_beside_the_builtin_one() {
     assert!(bench.command.contains("--controller-exec"), "{}", bench.command);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A law's own gains in Python: its table of the configuration, read by `Setup.law_gains`; a bad
+/// key or value raises as the law is built, which is a start that fails (the flight does not
+/// start, exit 1), naming the key and what is allowed.
+#[test]
+fn a_python_law_refuses_a_bad_gain_before_the_flight_starts() {
+    let dir = temp_dir("python-gains");
+    let (python, step) = (python(), example("cascade_step.py"));
+    let fly_with = |table: &str| {
+        let config = dir.join(format!("config-{}.toml", table.len()));
+        std::fs::write(&config, format!("[controller.laws.cascade_step]\n{table}\n")).expect("written");
+        let args = ["fly", "--mode", "lockstep", "--seed", "1", "--duration", "1", "--controller-exec", &python, "--controller-arg", &step];
+        let output = common::kestrel(&[&args[..], &["--config", config.to_str().unwrap(), "--run-dir", dir.to_str().unwrap()]].concat());
+        (output.status.code(), format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr)))
+    };
+    let (code, said) = fly_with("z_kp = 80.0");
+    assert_eq!(code, Some(0), "{said}");
+    for (table, says) in [
+        ("z_kp = -1.0", "[controller.laws.cascade_step]: z_kp = -1.0: a number in [0, 1000]"),
+        ("z_pk = 1.0", "[controller.laws.cascade_step]: unknown key 'z_pk'; allowed: "),
+    ] {
+        let (code, said) = fly_with(table);
+        assert_eq!(code, Some(1), "{said}");
+        assert!(said.contains(says) && said.contains("before it was ready") && !said.contains("truth digest:"), "{said}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
