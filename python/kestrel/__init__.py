@@ -70,6 +70,14 @@ def _program(name):
     return name or os.path.basename(sys.argv[0]) or "python controller"
 
 
+def _keep_stdout_for_the_protocol():
+    # The process's stdout is the supervisor's protocol channel (the runtime writes its role
+    # lines there itself): what the law prints from now on goes to stderr, which the supervisor
+    # shows, and cannot be taken for a role line.
+    sys.stdout.flush()
+    sys.stdout = sys.stderr
+
+
 def _builder(factory):
     def build(text, arguments):
         built = factory(Setup(text, arguments))
@@ -88,10 +96,12 @@ def fly(factory, *, program=None, arguments=None):
     exit with the process's exit code (0 at the flight's end, 2 if it could not start, 3 if the
     law raised)."""
     name = _program(program)
+    _keep_stdout_for_the_protocol()
     sys.exit(_fly_law(name, list(sys.argv[1:] if arguments is None else arguments), _builder(factory)))
 
 
 def fly_step(factory, *, program=None, arguments=None):
     """Fly ``factory(setup).step(tick)``, the whole step in Python, as :func:`fly` flies a law."""
     name = _program(program)
+    _keep_stdout_for_the_protocol()
     sys.exit(_fly_step(name, list(sys.argv[1:] if arguments is None else arguments), _builder(factory)))

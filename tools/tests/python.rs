@@ -198,3 +198,33 @@ fn a_python_law_refuses_a_bad_gain_before_the_flight_starts() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A law's prints go to stderr, which the supervisor shows: stdout is the protocol's, and what
+/// the law prints there cannot be taken for a role line. A line written past the package
+/// straight to the descriptor, even one that looks like the monitor's `status`, is not believed
+/// from a controller: told once, and the flight flies on.
+#[test]
+fn a_python_laws_prints_never_reach_the_protocol() {
+    let dir = temp_dir("python-prints");
+    let python = python();
+    let law = dir.join("prints.py");
+    let pd_dir = PathBuf::from(example("pd.py")).parent().expect("examples/python").display().to_string();
+    std::fs::write(
+        &law,
+        format!(
+            "import os, sys\nsys.path.insert(0, {pd_dir:?})\nimport kestrel, pd\n\n\
+             class Prints(pd.PD):\n    def wrench(self, law):\n        if law.measured.position[2] > 0 and not getattr(self, 'said', False):\n            self.said = True\n            print('ready hello from the law')\n            os.write(1, b'status {{\"ticks\": 1}}\\n')\n        return super().wrench(law)\n\nkestrel.fly(Prints)\n"
+        ),
+    )
+    .expect("written");
+    let law = law.display().to_string();
+    let run_dir = dir.display().to_string();
+    let args = ["fly", "--mode", "lockstep", "--seed", "1", "--duration", "2", "--controller-exec", &python, "--controller-arg", &law];
+    let output = common::kestrel(&[&args[..], &["--run-dir", &run_dir]].concat());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(stderr.contains("ready hello from the law"), "the print reached stderr: {stderr}");
+    assert!(stderr.contains("not Kestrel's role protocol (ignored): \"status {\\\"ticks\\\": 1}\""), "{stderr}");
+    assert_eq!(stderr.matches("not Kestrel's role protocol").count(), 1, "told once: {stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

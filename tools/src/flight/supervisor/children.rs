@@ -26,7 +26,11 @@ impl Supervisor<'_> {
                 };
                 self.start_failed(i, format!("printed {what} before it was ready"));
             }
-            ChildLine::Role(RoleLine::Status(text)) => self.status = serde_json::from_str(&text).ok(),
+            // The live figures are the monitor's: another role's `status` line is not believed.
+            ChildLine::Role(RoleLine::Status(text)) if self.members[i].role == Role::Monitor => {
+                self.status = serde_json::from_str(&text).ok()
+            }
+            ChildLine::Role(RoleLine::Status(text)) => self.garbage(i, &format!("status {text}")),
             ChildLine::Role(RoleLine::Report(text)) => {
                 let member = &mut self.members[i];
                 match RoleReport::parse(member.role, &text) {
@@ -41,14 +45,18 @@ impl Supervisor<'_> {
                 }
             }
             ChildLine::Role(RoleLine::Ready(_)) => {}
-            ChildLine::Garbage(text) => {
-                let member = &mut self.members[i];
-                if !member.garbage_told {
-                    member.garbage_told = true;
-                    let label = member.label();
-                    self.note(&format!("the {label} process printed a line that is not Kestrel's role protocol (ignored): {text:?}"));
-                }
-            }
+            ChildLine::Garbage(text) => self.garbage(i, &text),
+        }
+    }
+
+    /// A line that is not the role protocol, or not this role's: told once, never believed.
+    fn garbage(&mut self, i: usize, text: &str) {
+        let member = &mut self.members[i];
+        if !member.garbage_told {
+            member.garbage_told = true;
+            let label = member.label();
+            let shown: String = text.chars().take(60).collect();
+            self.note(&format!("the {label} process printed a line that is not Kestrel's role protocol (ignored): {shown:?}"));
         }
     }
 
