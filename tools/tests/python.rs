@@ -4,7 +4,7 @@
 //! digests bit for bit; a realtime flight swaps to it and back and fails over to it; a Python
 //! exception is a controller death with its traceback in the report.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -35,6 +35,16 @@ fn python() -> String {
 fn example(name: &str) -> String {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/python").join(name);
     std::fs::canonicalize(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).display().to_string()
+}
+
+/// A law of a test's own, `dir/NAME.py`: `class_text` defines `class_name`, a subclass of
+/// examples/python/pd.py's `PD` (with `os`, `sys`, `kestrel` and `pd` imported), which it flies.
+fn pd_variant(dir: &Path, name: &str, class_name: &str, class_text: &str) -> String {
+    let pd_dir = PathBuf::from(example("pd.py")).parent().expect("examples/python").display().to_string();
+    let law = dir.join(format!("{name}.py"));
+    let text = format!("import os, sys\nsys.path.insert(0, {pd_dir:?})\nimport kestrel, pd\n\n{class_text}\nkestrel.fly({class_name})\n");
+    std::fs::write(&law, text).expect("the law written");
+    law.display().to_string()
 }
 
 fn digests(report: &FlightReport) -> (u64, String, String) {
@@ -117,17 +127,7 @@ fn a_realtime_flight_swaps_to_the_python_pd_and_back_and_fails_over_to_a_python_
 fn a_python_exception_is_a_controller_death_with_its_traceback_in_the_report() {
     let dir = temp_dir("python-raises");
     let python = python();
-    let law = dir.join("raises.py");
-    let pd_dir = PathBuf::from(example("pd.py")).parent().expect("examples/python").display().to_string();
-    std::fs::write(
-        &law,
-        format!(
-            "import sys\nsys.path.insert(0, {pd_dir:?})\nimport kestrel, pd\n\n\
-             class Raises(pd.PD):\n    def wrench(self, law):\n        if law.measured.position[2] > 0 and self.ticks_left() == 0:\n            raise RuntimeError('the law gave up')\n        return super().wrench(law)\n\n    def ticks_left(self):\n        self.left = getattr(self, 'left', 1500) - 1\n        return self.left\n\nkestrel.fly(Raises)\n"
-        ),
-    )
-    .expect("written");
-    let law = law.display().to_string();
+    let law = pd_variant(&dir, "raises", "Raises", "class Raises(pd.PD):\n    def wrench(self, law):\n        if law.measured.position[2] > 0 and self.ticks_left() == 0:\n            raise RuntimeError('the law gave up')\n        return super().wrench(law)\n\n    def ticks_left(self):\n        self.left = getattr(self, 'left', 1500) - 1\n        return self.left\n\n");
     let flags = ["--mode", "lockstep", "--seed", "1", "--duration", "3", "--standby", "pd"];
     let report = common::fly(&[&flags[..], &["--controller-exec", &python, "--controller-arg", &law]].concat(), &dir);
     let death = report.deaths.first().unwrap_or_else(|| panic!("a death: {report:?}"));
@@ -207,17 +207,7 @@ fn a_python_law_refuses_a_bad_gain_before_the_flight_starts() {
 fn a_python_laws_prints_never_reach_the_protocol() {
     let dir = temp_dir("python-prints");
     let python = python();
-    let law = dir.join("prints.py");
-    let pd_dir = PathBuf::from(example("pd.py")).parent().expect("examples/python").display().to_string();
-    std::fs::write(
-        &law,
-        format!(
-            "import os, sys\nsys.path.insert(0, {pd_dir:?})\nimport kestrel, pd\n\n\
-             class Prints(pd.PD):\n    def wrench(self, law):\n        if law.measured.position[2] > 0 and not getattr(self, 'said', False):\n            self.said = True\n            print('ready hello from the law')\n            os.write(1, b'status {{\"ticks\": 1}}\\n')\n        return super().wrench(law)\n\nkestrel.fly(Prints)\n"
-        ),
-    )
-    .expect("written");
-    let law = law.display().to_string();
+    let law = pd_variant(&dir, "prints", "Prints", "class Prints(pd.PD):\n    def wrench(self, law):\n        if law.measured.position[2] > 0 and not getattr(self, 'said', False):\n            self.said = True\n            print('ready hello from the law')\n            os.write(1, b'status {\"ticks\": 1}\\n')\n        return super().wrench(law)\n\n");
     let run_dir = dir.display().to_string();
     let args = ["fly", "--mode", "lockstep", "--seed", "1", "--duration", "2", "--controller-exec", &python, "--controller-arg", &law];
     let output = common::kestrel(&[&args[..], &["--run-dir", &run_dir]].concat());
