@@ -131,12 +131,13 @@ fn smoke_run_writes_bench_json_logs_and_plots() {
             assert!(pair.transport_floor_end_to_end.count > 0, "{name}: pair {i}'s transport floor");
             assert!(pair.ratios.plant_wake_lateness_graph_over_timer_floor.p99.is_some(), "{name}: pair {i}'s ratio");
         }
-        // `ratios` are the medians over the pairs: of two, the mean of both.
-        let median = |a: Option<f64>, b: Option<f64>| ((a.unwrap() + b.unwrap()) / 2.0 * 1000.0).round() / 1000.0;
-        let pair = |i: usize| slicing.slices[i].ratios.plant_wake_lateness_graph_over_timer_floor.p99;
-        let expected = median(pair(0), pair(1));
+        // `ratios` are the medians over the pairs: of two, the mean of both, rounded to three
+        // decimals, so within half a thousandth of the exact mean (a mean that ends in 5 may
+        // round either way in floating point).
+        let pair = |i: usize| slicing.slices[i].ratios.plant_wake_lateness_graph_over_timer_floor.p99.unwrap();
+        let mean = (pair(0) + pair(1)) / 2.0;
         let got = s.ratios.plant_wake_lateness_graph_over_timer_floor.p99.expect("a median");
-        assert!((got - expected).abs() < 1e-9, "{name}: ratios hold the per-pair median: {got} against {expected}");
+        assert!((got - mean).abs() <= 0.0005 + 1e-9, "{name}: ratios hold the per-pair median: {got} against {mean}");
         assert!(s.ratios.end_to_end_graph_over_transport_floor.p50.is_some(), "{name}: ratios");
         assert!(s.ratios.plant_wake_lateness_graph_over_timer_floor.p99.is_some(), "{name}: ratios");
         assert!(!s.timer_floor.granted.policy.is_empty(), "{name}: granted policy of the timer floor");
