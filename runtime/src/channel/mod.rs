@@ -19,7 +19,7 @@ mod ports;
 pub use declare::{Channel, BUFFER, MAX_NODES, MAX_PORTS};
 pub use error::IpcError;
 pub use namespace::{Leftovers, Namespace, RunFate, RunReport};
-pub use node::Node;
+pub use node::{HeldChannel, Node};
 pub use policy::{Delivery, WaitLimit, WaitStrategy, BUSY_PATIENCE, HYBRID_SPIN, READER_PATIENCE};
 pub use ports::{Receiver, Sender};
 

@@ -22,6 +22,13 @@ pub struct Node {
 
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<KestrelService>;
 
+/// A channel's two services (publish-subscribe and event) kept in existence without a port
+/// ([`Node::hold`]), for as long as this lives.
+pub struct HeldChannel {
+    _data: Box<dyn std::any::Any>,
+    _event: EventFactory,
+}
+
 impl Node {
     /// The run this node belongs to.
     pub fn run_id(&self) -> &str {
@@ -68,6 +75,15 @@ impl Node {
             "event of channel {name}"
         )?;
         Ok((data, event))
+    }
+
+    /// Create (or open) `channel`'s services and keep them while the result lives, without a
+    /// port: what a supervisor does for every channel before it starts the processes of a run,
+    /// which may then start together and simply open them, in whatever order they come
+    /// (docs/protocol.md: every service a controller opens exists already).
+    pub fn hold<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<HeldChannel, IpcError> {
+        let (data, event) = self.services(channel)?;
+        Ok(HeldChannel { _data: Box::new(data), _event: event })
     }
 
     /// The writing end of `channel`.

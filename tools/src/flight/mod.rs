@@ -22,7 +22,7 @@ use runtime::placement::{self, Environment, GraphPlacement, Role};
 use runtime::runs::RunLock;
 use serde::{Deserialize, Serialize};
 
-pub use report::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightReport, MonitorSegment, Outcome};
+pub use report::{ControllerRecord, Death, Duty, EventKind, FlightEvent, FlightReport, MonitorSegment, Outcome, StartUp, StartedProcess};
 
 /// What a controller process runs: a law of `kestrel role controller`, or an executable of
 /// one's own that speaks the runtime's protocol (`examples/external_pd`).

@@ -73,8 +73,34 @@ pub struct FlightReport {
     /// the supervisor itself (empty in reports written before they were read).
     #[serde(default)]
     pub resources: Vec<ProcessResources>,
+    /// How the flight started: when each process of the start-up was started and said it was
+    /// ready, and when the clock started (absent from reports written before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_up: Option<StartUp>,
     /// How the flight ended, which its exit status says.
     pub outcome: Outcome,
+}
+
+/// The start-up (docs/architecture.md §8): every process but the plant is started at once, and
+/// the plant, which starts the clock, once they are all ready. Times are wall-clock ms after
+/// the supervisor started the first process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StartUp {
+    /// The plant said it was ready (its warm-up done, its clock about to start), ms.
+    pub clock_started_ms: Option<f64>,
+    /// The processes of the start-up, in the order they were started.
+    pub processes: Vec<StartedProcess>,
+}
+
+/// One process of the start-up.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StartedProcess {
+    /// Its label: `monitor`, `controller (generation 1, active)`, ...
+    pub process: String,
+    /// When it was started (spawned), ms.
+    pub started_ms: f64,
+    /// When it said it was ready, ms; None if it never did.
+    pub ready_ms: Option<f64>,
 }
 
 /// How a flight ended (docs/architecture.md, "Exit status").
@@ -339,6 +365,7 @@ impl FlightReport {
             faults: Vec::new(),
             monitor_segments: Vec::new(),
             resources: Vec::new(),
+            start_up: None,
             outcome: Outcome::RecordsIncomplete,
         })
     }

@@ -256,6 +256,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
     }
     tables.push(environment);
     tables.extend(resources_table(&report.resources));
+    tables.extend(start_up_table(report.start_up.as_ref()));
     let Some(monitor) = &report.monitor else { return tables };
     let mut ledger = Table::new("deadline ledger (µs)", &["count", "p50", "p99", "p99.9", "p99.99", "max"]);
     for stage in Stage::ALL {
@@ -290,6 +291,19 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
     tracking.note = Some(note);
     tables.push(tracking);
     tables
+}
+
+/// When each process of the start-up was started and said it was ready, and when the clock
+/// started (ms after the first was started); None for a report without them.
+fn start_up_table(start_up: Option<&crate::flight::StartUp>) -> Option<Table> {
+    let start_up = start_up?;
+    let mut table = Table::new("start-up (ms after the first process was started)", &["started", "ready"]);
+    let ms = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.1}"));
+    for p in &start_up.processes {
+        table.row(vec![p.process.clone(), format!("{:.1}", p.started_ms), ms(p.ready_ms)]);
+    }
+    table.note = Some(format!("the clock started at {} ms", ms(start_up.clock_started_ms)));
+    Some(table)
 }
 
 /// The title of [`resources_table`].

@@ -39,6 +39,7 @@ impl Supervisor<'_> {
         let plant = report_of(Role::Plant).and_then(RoleReport::into_plant);
         let unhandled_deaths = self.deaths.iter().filter(|d| !d.handled).count() as u64;
         let outcome = self.outcome(plant.as_ref(), unhandled_deaths, &monitor_segments);
+        let start_up = self.start_up();
         let scenario = self.plan.config.scenario();
         Ok(FlightReport {
             run_id: self.run_id.to_string(),
@@ -66,6 +67,7 @@ impl Supervisor<'_> {
             faults: self.plan.faults.clone(),
             monitor_segments,
             resources: self.resources.into_processes(),
+            start_up,
             outcome,
         })
     }

@@ -24,8 +24,8 @@ use super::{Supervisor, READY_TIMEOUT};
 use crate::flight::{Duty, EventKind, FaultRole, FlightEvent, Program};
 
 impl Supervisor<'_> {
-    /// The start-up, in dependency order: monitor, observer, the controllers, then the plant,
-    /// which starts the clock.
+    /// The start-up: monitor, observer and the controllers, then the plant, which starts the
+    /// clock ([`Self::launch_next`] starts them).
     pub(super) fn plan_start_up(&mut self) {
         let plan = self.plan;
         let monitor = self.monitor_args();
@@ -61,23 +61,46 @@ impl Supervisor<'_> {
         generation
     }
 
-    /// Start the next process of the start-up, if any is left and nothing failed.
+    /// Start what the start-up can start now, if nothing failed: every process but the plant
+    /// at once, since none of them waits for another (each opens or creates the channels it
+    /// uses, and iceoryx2 settles a creation raced by another process's); the plant, which
+    /// starts the clock and whose warm-up needs them all, once every other has said it is
+    /// ready.
     pub(super) fn launch_next(&mut self) {
-        if self.start_failure.is_some() || self.interrupted {
-            self.launches.clear();
-            return;
-        }
-        let Some(launch) = self.launches.pop_front() else { return };
-        let started = match launch {
-            Launch::Role(role, extra) => self.start_role(role, &extra),
-            Launch::Controller { generation, program, duty } => {
-                let setup = self.write_setup(generation, &program, &self.plan.config);
-                setup.and_then(|setup| self.start_controller(generation, &program, duty, &setup, OnReady::StartNext))
+        while let Some(launch) = self.launches.front() {
+            if self.start_failure.is_some() || self.interrupted {
+                self.launches.clear();
+                return;
             }
-        };
-        if let Err(error) = started {
-            self.start_failure = Some(format!("{error:#}"));
+            let waiting = self.members.iter().any(|m| m.on_ready == OnReady::StartNext && m.ready_by.is_some());
+            if matches!(launch, Launch::Role(Role::Plant, _)) && waiting {
+                return;
+            }
+            let started = match self.launches.pop_front().expect("a launch is next") {
+                Launch::Role(role, extra) => self.start_role(role, &extra),
+                Launch::Controller { generation, program, duty } => {
+                    let setup = self.write_setup(generation, &program, &self.plan.config);
+                    setup.and_then(|setup| self.start_controller(generation, &program, duty, &setup, OnReady::StartNext))
+                }
+            };
+            if let Err(error) = started {
+                self.start_failure = Some(format!("{error:#}"));
+            }
         }
+    }
+
+    /// The start-up as it went: when each of its processes was started and said it was ready,
+    /// from the first one's start; None before anything was started.
+    pub(super) fn start_up(&self) -> Option<crate::flight::StartUp> {
+        let start_up: Vec<&super::members::Member> = self.members.iter().filter(|m| m.on_ready == OnReady::StartNext).collect();
+        let began = start_up.first()?.spawned_at;
+        let ms = |at: Instant| (at.duration_since(began).as_secs_f64() * 1e4).round() / 10.0;
+        let processes: Vec<crate::flight::StartedProcess> = start_up
+            .iter()
+            .map(|m| crate::flight::StartedProcess { process: m.label(), started_ms: ms(m.spawned_at), ready_ms: m.ready_at.map(ms) })
+            .collect();
+        let clock_started_ms = start_up.iter().find(|m| m.role == Role::Plant).and_then(|m| m.ready_at).map(ms);
+        Some(crate::flight::StartUp { clock_started_ms, processes })
     }
 
     /// The role arguments of a process of this run, with the faults planned for it.
@@ -219,6 +242,7 @@ impl Supervisor<'_> {
 
     fn spawn(&mut self, mut command: Command, mut member: Member) -> anyhow::Result<()> {
         member.started_at_tick = self.ports.ticks.tick();
+        member.spawned_at = Instant::now();
         let label = member.label();
         let child = ChildProcess::spawn(&mut command).with_context(|| format!("cannot start the {label} process"))?;
         self.members.push(member);
@@ -279,6 +303,7 @@ impl Supervisor<'_> {
         let release = self.members[i].holds_clock;
         let member = &mut self.members[i];
         member.ready_by = None;
+        member.ready_at = Some(Instant::now());
         member.granted = Some(granted);
         let generation = member.generation.unwrap_or(0);
         match member.on_ready {

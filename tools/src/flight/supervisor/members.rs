@@ -131,6 +131,9 @@ pub(super) struct Member {
     pub(super) holds_clock: bool,
     /// The plant's tick when it was started.
     pub(super) started_at_tick: u64,
+    /// When it was started, and when it said it was ready (the report's start-up).
+    pub(super) spawned_at: Instant,
+    pub(super) ready_at: Option<Instant>,
 }
 
 impl Member {
@@ -172,6 +175,8 @@ impl Member {
             segment: 0,
             holds_clock: false,
             started_at_tick: 0,
+            spawned_at: Instant::now(),
+            ready_at: None,
         }
     }
 

@@ -34,8 +34,9 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use graph::channels::{COMMAND, ESTIMATE, SENSORS, TRUTH};
 use graph::monitor::Status;
-use runtime::channel::{Delivery, Namespace, Node, Receiver, Sender};
+use runtime::channel::{Delivery, HeldChannel, Namespace, Node, Receiver, Sender};
 use runtime::pipeline::{TickReader, FIRST_GENERATION};
 use runtime::placement::Role;
 use runtime::protocol::{ControlAck, ControlRequest, SwapReply, SwapRequest, CONTROL, CONTROL_ACK, SWAP_REPLY, SWAP_REQUEST};
@@ -73,6 +74,9 @@ struct Ports {
     requests: Receiver<SwapRequest>,
     replies: Sender<SwapReply>,
     ticks: TickReader,
+    /// The flight's tick channels, created before any process starts, so that those started
+    /// together find them whatever their order (docs/protocol.md).
+    _channels: [HeldChannel; 4],
     node: Node,
 }
 
@@ -132,6 +136,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         requests: node.receiver(&SWAP_REQUEST)?,
         replies: node.sender(&SWAP_REPLY, Delivery::Lossy)?,
         ticks: TickReader::create(&node)?,
+        _channels: [node.hold(&SENSORS)?, node.hold(&TRUTH)?, node.hold(&ESTIMATE)?, node.hold(&COMMAND)?],
         node,
     };
     let signals = if plan.handle_signals { vec![libc::SIGINT, libc::SIGTERM] } else { Vec::new() };
