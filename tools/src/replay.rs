@@ -459,6 +459,7 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
         monitor_segments: Vec::new(),
         // Nothing ran as a process: no memory or descriptors were read.
         resources: Vec::new(),
+        start_up: None,
         outcome: if replay.divergence.is_some() { Outcome::Diverged } else { Outcome::Completed },
         ..original
     };
