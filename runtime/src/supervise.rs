@@ -82,11 +82,21 @@ impl ChildProcess {
     /// the supervisor, which stops the clock), and with SIGKILL as its parent-death signal (so
     /// that it dies with the supervisor, whatever program it is).
     pub fn spawn(command: &mut Command) -> io::Result<Self> {
+        Self::spawn_keeping(command, &[])
+    }
+
+    /// [`Self::spawn`], with the descriptors `keep` (the caller's, open) inherited by the
+    /// program at the same numbers: anonymous shared memory, eventfds and socket pairs that a
+    /// parent hands its children without naming anything in a file system (`kestrel bench`'s
+    /// machine floor).
+    pub fn spawn_keeping(command: &mut Command, keep: &[RawFd]) -> io::Result<Self> {
         use std::os::unix::process::CommandExt;
         command.process_group(0);
-        // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid, close_range.
+        let keep = keep.to_vec();
+        // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid,
+        // close_range, fcntl.
         unsafe {
-            command.pre_exec(|| {
+            command.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0) != 0 {
                     return Err(io::Error::last_os_error());
                 }
@@ -97,6 +107,11 @@ impl ChildProcess {
                 // No descriptor of the supervisor's reaches the program (its iceoryx2 files, its
                 // sockets, its node's lock): each closes at exec. The standard streams stay.
                 libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, libc::CLOSE_RANGE_CLOEXEC);
+                for &fd in &keep {
+                    if libc::fcntl(fd, libc::F_SETFD, 0) != 0 {
+                        return Err(io::Error::last_os_error());
+                    }
+                }
                 Ok(())
             });
         }

@@ -37,7 +37,7 @@ fn summary_is_complete(summary: &PercentilesUs, what: &str) {
 
 /// The keys of bench.json that others read by name (`.ci/run`, the README, the published
 /// benchmarks in docs/): the typed read below cannot see a field renamed on both sides.
-const LAYOUT: [&str; 22] = [
+const LAYOUT: [&str; 24] = [
     "/environment/kernel",
     "/duration_s",
     "/rate_hz",
@@ -48,6 +48,8 @@ const LAYOUT: [&str; 22] = [
     "/strategies/0/timer_floor/granted/policy",
     "/strategies/0/transport_floor/end_to_end/p99_9",
     "/strategies/0/transport_floor/namespace_leftovers",
+    "/strategies/0/machine_floor/mechanisms/0/end_to_end/p99",
+    "/strategies/0/ratios/end_to_end_graph_over_machine_floor/p50",
     "/strategies/0/graph/ledger/end_to_end/p99",
     "/strategies/0/graph/misses/runtime_per_million",
     "/strategies/0/graph/granted/plant/policy",
@@ -106,6 +108,23 @@ fn smoke_run_writes_bench_json_logs_and_plots() {
             summary_is_complete(summary, &format!("{name} graph {}", stage.name()));
         }
         assert!(s.graph.ticks > 0, "{name}: graph ticks");
+        // The machine floor: every tick is one mechanism's, in turn, and either answered on
+        // time (recorded end to end, and on each of its three hops) or missed.
+        let machine = s.machine_floor.as_ref().unwrap_or_else(|| panic!("{name}: no machine floor"));
+        assert_eq!(machine.ticks, 2000, "{name}: the machine floor's ticks");
+        let wakes: Vec<&str> = machine.mechanisms.iter().map(|m| m.wake.as_str()).collect();
+        assert_eq!(wakes, ["futex", "eventfd", "unix_dgram"], "{name}: the machine floor's mechanisms");
+        let per_mechanism: Vec<u64> = machine.mechanisms.iter().map(|m| m.end_to_end.count + m.misses).collect();
+        assert_eq!(per_mechanism.iter().sum::<u64>(), 2000, "{name}: every machine floor tick answered or missed: {per_mechanism:?}");
+        let (fewest, most) = (per_mechanism.iter().min().unwrap(), per_mechanism.iter().max().unwrap());
+        assert!(most - fewest <= 2, "{name}: each mechanism every third tick of each of the 2 slices: {per_mechanism:?}");
+        for m in &machine.mechanisms {
+            assert_eq!(m.hop_controller_to_plant.count, m.end_to_end.count, "{name}: {}'s last hop of every answered tick", m.wake);
+            for hop in [&m.hop_plant_to_observer, &m.hop_observer_to_controller] {
+                assert!(hop.count >= m.end_to_end.count, "{name}: {}'s middle hops saw every answered tick", m.wake);
+            }
+        }
+        assert!(s.ratios.end_to_end_graph_over_machine_floor.p50.is_some(), "{name}: the machine floor's ratio");
         let misses = &s.graph.misses;
         for (kind, per_million) in
             [("total", misses.total_per_million), ("platform", misses.platform_per_million), ("runtime", misses.runtime_per_million)]
@@ -163,7 +182,15 @@ fn smoke_run_writes_bench_json_logs_and_plots() {
     }
     // The log holds floors and graph, readable back as HdrHistogram interval logs.
     let log = std::fs::read_to_string(out.join("default.hlog")).expect("default.hlog");
-    for tag in ["Tag=timer_floor,", "Tag=transport_end_to_end,", "Tag=graph_end_to_end,", "Tag=graph_plant_wake_lateness,"] {
+    for tag in [
+        "Tag=timer_floor,",
+        "Tag=transport_end_to_end,",
+        "Tag=machine_futex_end_to_end,",
+        "Tag=machine_eventfd_hop_plant_to_observer,",
+        "Tag=machine_unix_dgram_hop_controller_to_plant,",
+        "Tag=graph_end_to_end,",
+        "Tag=graph_plant_wake_lateness,",
+    ] {
         assert!(log.contains(tag), "{tag} missing from default.hlog");
     }
     let tags: Vec<String> =

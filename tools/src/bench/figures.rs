@@ -10,14 +10,16 @@ use runtime::ledger::{write_log, Percentiles, Stage};
 use runtime::pipeline::budget_ns;
 
 use super::floors::{TimerFloor, TransportFloor};
+use super::machine::{MachineFloor, Wake};
 use super::measure::{GraphRun, PairMeasure, StrategyMeasure, GRAPH_FAILOVER_MISSES};
 use super::plan::{Plan, StrategyKind, StrategyPlan};
 use super::report::{median_ratios, miss_bursts};
 use super::report::{
-    ContenderReport, ContenderTargets, DmaLatencyGrant, GraphReport, Misses, PercentilesUs, RatioSpreads, Ratios, SlicePair, SlicingReport,
-    StrategyRatios, StrategyReport, Targets, TimerFloorReport, TransportFloorReport, SPOILED_RULE,
+    ContenderReport, ContenderTargets, DmaLatencyGrant, GraphReport, MachineFloorReport, MachineMechanism, Misses, PercentilesUs,
+    RatioSpreads, Ratios, SlicePair, SlicingReport, StrategyRatios, StrategyReport, Targets, TimerFloorReport, TransportFloorReport,
+    SPOILED_RULE,
 };
-use super::stats::{count_above, per_million, us};
+use super::stats::{count_above, per_million, quantile, sorted, us};
 use crate::plots::{percentile_plot, percentile_points, PercentileSeries};
 
 /// Everything measured for one strategy, as bench.json holds it; writes its plot and log.
@@ -27,7 +29,7 @@ pub(super) fn strategy_report(
     measured: StrategyMeasure,
     dma: Option<DmaLatencyGrant>,
 ) -> anyhow::Result<StrategyReport> {
-    let StrategyMeasure { timer, transport, graph, pairs, contender } = measured;
+    let StrategyMeasure { timer, transport, machine, graph, pairs, contender } = measured;
     let kind = strategy.kind;
     let hlog = graph.run_directory.join("histograms.hlog");
     let histogram = |stage: Stage| {
@@ -48,11 +50,17 @@ pub(super) fn strategy_report(
     let pooled = StrategyRatios {
         end_to_end_graph_over_transport_floor: Ratios::of(ledger.get(Stage::EndToEnd), &Percentiles::of(&transport.end_to_end)),
         plant_wake_lateness_graph_over_timer_floor: Ratios::of(ledger.get(Stage::PlantWakeLateness), &Percentiles::of(&timer.lateness)),
+        end_to_end_graph_over_machine_floor: Ratios::of(ledger.get(Stage::EndToEnd), &Percentiles::of(&machine.end_to_end[0])),
     };
     let slicing = slicing_report(plan, &graph, &pairs, pooled, budget_ns)?;
     let ratios = median_ratios(slicing.slices.iter());
     let (e2e_ratio, wake_ratio) = (ratios.end_to_end_graph_over_transport_floor, ratios.plant_wake_lateness_graph_over_timer_floor);
+    let machine_ratio = ratios.end_to_end_graph_over_machine_floor;
     let within = |ratio: Option<f64>, limit: f64| ratio.map(|r| r <= limit);
+    // The tick's work: the three stages' medians (the median over the slice pairs of each
+    // pair's end-to-end p50 is set against it).
+    let stages_p50_ns: u64 = [Stage::StagePlant, Stage::StageObserver, Stage::StageController].iter().map(|s| ledger.get(*s).p50).sum();
+    let end_to_end_p50_ns = quantile(&sorted(pairs_end_to_end_p50(&slicing)), 0.5).map(|us| us * 1000.0);
     let timer_beyond = count_above(&timer.lateness, budget_ns);
     let graph_beyond = count_above(wake, budget_ns);
     let bursts = miss_bursts(&graph.monitor.miss_ticks);
@@ -63,7 +71,7 @@ pub(super) fn strategy_report(
     };
 
     // The per-strategy histogram log (floors and graph, ns) and plot.
-    let (log_name, plot_name) = write_log_and_plot(plan, kind, &timer, &transport, &graph, wake, end_to_end)?;
+    let (log_name, plot_name) = write_log_and_plot(plan, kind, (&timer, &transport, &machine), &graph, (wake, end_to_end))?;
     Ok(StrategyReport {
         name: kind,
         description: kind.description().to_string(),
@@ -89,6 +97,7 @@ pub(super) fn strategy_report(
             granted: transport.granted,
             namespace_leftovers: transport.leftovers,
         },
+        machine_floor: Some(machine_floor_report(&machine)),
         graph: GraphReport {
             run_directory: graph.run_directory.clone(),
             ticks,
@@ -114,6 +123,11 @@ pub(super) fn strategy_report(
             end_to_end_p50_within_1_3x_of_transport_floor: within(e2e_ratio.p50, 1.3),
             end_to_end_p99_within_1_5x_of_transport_floor: within(e2e_ratio.p99, 1.5),
             plant_wake_p99_within_1_2x_of_timer_floor: within(wake_ratio.p99, 1.2),
+            end_to_end_p50_within_1_3x_of_machine_floor: within(machine_ratio.p50, 1.3),
+            end_to_end_p99_within_1_5x_of_machine_floor: within(machine_ratio.p99, 1.5),
+            end_to_end_p50_within_2x_of_the_stages: end_to_end_p50_ns
+                .filter(|_| stages_p50_ns > 0)
+                .map(|e2e| e2e <= 2.0 * stages_p50_ns as f64),
             zero_runtime_misses: unexplained == 0,
             platform_misses_matched_by_timer_floor_delays: plant.platform_misses == 0 || timer_beyond > 0,
         },
@@ -121,6 +135,28 @@ pub(super) fn strategy_report(
         histogram_log: log_name,
         plot: plot_name,
     })
+}
+
+/// Each slice pair's graph end-to-end p50, µs.
+fn pairs_end_to_end_p50(slicing: &SlicingReport) -> impl Iterator<Item = f64> + '_ {
+    slicing.slices.iter().map(|p| p.graph_end_to_end.p50)
+}
+
+/// The machine floor as bench.json holds it.
+fn machine_floor_report(machine: &MachineFloor) -> MachineFloorReport {
+    let mechanisms = Wake::ALL
+        .iter()
+        .enumerate()
+        .map(|(m, wake)| MachineMechanism {
+            wake: wake.name().to_string(),
+            end_to_end: PercentilesUs::of_histogram(&machine.end_to_end[m]),
+            hop_plant_to_observer: PercentilesUs::of_histogram(&machine.hops[0][m]),
+            hop_observer_to_controller: PercentilesUs::of_histogram(&machine.hops[1][m]),
+            hop_controller_to_plant: PercentilesUs::of_histogram(&machine.hops[2][m]),
+            misses: machine.misses[m],
+        })
+        .collect();
+    MachineFloorReport { ticks: machine.ticks, mechanisms, stale_replies: machine.stale_replies, granted: machine.granted.clone() }
 }
 
 /// A flight's misses by class, and how many neither a late plant nor the host explains (the
@@ -192,13 +228,20 @@ fn slicing_report(
         };
         let (timer, e2e, wake) =
             (Percentiles::of(&pair.timer.lateness), Percentiles::of(&pair.transport.end_to_end), Percentiles::of(&pair.transport.wake));
+        let machine = Percentiles::of(&pair.machine.end_to_end[0]);
         let ratios = StrategyRatios {
             end_to_end_graph_over_transport_floor: Ratios::of(slice.ledger.get(Stage::EndToEnd), &e2e),
             plant_wake_lateness_graph_over_timer_floor: Ratios::of(slice.ledger.get(Stage::PlantWakeLateness), &timer),
+            end_to_end_graph_over_machine_floor: Ratios::of(slice.ledger.get(Stage::EndToEnd), &machine),
         };
         let mut spoiled_by = Vec::new();
         let steal = pair.steal_ms;
-        for (what, ms) in [("timer floor", steal.timer_floor), ("transport floor", steal.transport_floor), ("graph", steal.graph)] {
+        for (what, ms) in [
+            ("timer floor", steal.timer_floor),
+            ("transport floor", steal.transport_floor),
+            ("machine floor", steal.machine_floor),
+            ("graph", steal.graph),
+        ] {
             if let Some(ms) = ms.filter(|&ms| ms > 0.0) {
                 spoiled_by.push(format!("steal of {ms} ms on the plant's core during the {what}'s slice"));
             }
@@ -215,6 +258,7 @@ fn slicing_report(
             timer_floor_wake_lateness: PercentilesUs::of(&timer),
             transport_floor_end_to_end: PercentilesUs::of(&e2e),
             transport_floor_wake_lateness: PercentilesUs::of(&wake),
+            machine_floor_end_to_end: PercentilesUs::of(&machine),
             graph_plant_wake_lateness: PercentilesUs::of(slice.ledger.get(Stage::PlantWakeLateness)),
             graph_end_to_end: PercentilesUs::of(slice.ledger.get(Stage::EndToEnd)),
             graph_misses: slice.misses,
@@ -246,11 +290,9 @@ fn slicing_report(
 fn write_log_and_plot(
     plan: &Plan,
     kind: StrategyKind,
-    timer: &TimerFloor,
-    transport: &TransportFloor,
+    (timer, transport, machine): (&TimerFloor, &TransportFloor, &MachineFloor),
     graph: &GraphRun,
-    wake: &Histogram<u64>,
-    end_to_end: &Histogram<u64>,
+    (wake, end_to_end): (&Histogram<u64>, &Histogram<u64>),
 ) -> anyhow::Result<(String, String)> {
     let log_name = format!("{}.hlog", kind.name());
     let mut tagged: Vec<(String, &Histogram<u64>)> = vec![
@@ -261,6 +303,13 @@ fn write_log_and_plot(
         ("transport_hop_controller_to_plant".into(), &transport.hops[2]),
         ("transport_plant_wake_lateness".into(), &transport.wake),
     ];
+    let hop_names = ["hop_plant_to_observer", "hop_observer_to_controller", "hop_controller_to_plant"];
+    for (m, wake) in Wake::ALL.iter().enumerate() {
+        tagged.push((format!("machine_{}_end_to_end", wake.name()), &machine.end_to_end[m]));
+        for (hop, name) in hop_names.iter().enumerate() {
+            tagged.push((format!("machine_{}_{name}", wake.name()), &machine.hops[hop][m]));
+        }
+    }
     tagged.extend(graph.ledger.iter().map(|(t, h)| (format!("graph_{t}"), h)));
     let refs: Vec<(&str, &Histogram<u64>)> = tagged.iter().map(|(t, h)| (t.as_str(), *h)).collect();
     let log_path = plan.out.join(&log_name);
@@ -279,6 +328,10 @@ fn write_log_and_plot(
             PercentileSeries { label: "timer floor: wake-up lateness".into(), points: percentile_points(&timer.lateness) },
             PercentileSeries { label: "graph: plant wake-up lateness".into(), points: percentile_points(wake) },
             PercentileSeries { label: "transport floor: end to end (3 hops)".into(), points: percentile_points(&transport.end_to_end) },
+            PercentileSeries {
+                label: "machine floor (futex): end to end (3 hops)".into(),
+                points: percentile_points(&machine.end_to_end[0]),
+            },
             PercentileSeries { label: "graph: end to end".into(), points: percentile_points(end_to_end) },
         ],
     )?;

@@ -26,7 +26,7 @@ pub(super) const READY_TIMEOUT: Duration = Duration::from_secs(20);
 /// A `kestrel bench-role` process, read through the runtime's non-blocking child handling, so
 /// that a silent child cannot hang the bench: it prints `ready {granted}`, then `report {json}`
 /// as it ends.
-struct RoleProcess {
+pub(super) struct RoleProcess {
     name: String,
     child: ChildProcess,
     events: EventLoop,
@@ -40,10 +40,20 @@ struct RoleProcess {
 
 impl RoleProcess {
     fn start(name: &str, kind: FloorProcess, args: &[String]) -> anyhow::Result<RoleProcess> {
+        Self::start_keeping(name, kind, args, &[])
+    }
+
+    /// [`Self::start`], the process inheriting the descriptors `keep`.
+    pub(super) fn start_keeping(
+        name: &str,
+        kind: FloorProcess,
+        args: &[String],
+        keep: &[std::os::fd::RawFd],
+    ) -> anyhow::Result<RoleProcess> {
         let exe = std::env::current_exe().context("cannot find the kestrel executable")?;
         let mut command = Command::new(exe);
         command.arg("bench-role").arg(kind.name()).args(args);
-        let child = ChildProcess::spawn(&mut command).with_context(|| format!("cannot start the {name} process"))?;
+        let child = ChildProcess::spawn_keeping(&mut command, keep).with_context(|| format!("cannot start the {name} process"))?;
         let events = EventLoop::new(&[]).with_context(|| format!("cannot watch the {name} process"))?;
         let mut process = RoleProcess {
             name: name.to_string(),
@@ -97,7 +107,7 @@ impl RoleProcess {
     }
 
     /// What it was granted and its typed report, once it exits successfully within `timeout`.
-    fn finish<R: DeserializeOwned>(mut self, timeout: Duration) -> anyhow::Result<(Granted, R)> {
+    pub(super) fn finish<R: DeserializeOwned>(mut self, timeout: Duration) -> anyhow::Result<(Granted, R)> {
         let deadline = Instant::now() + timeout;
         // Both: its last lines may come after its exit is seen, and its exit after its stdout
         // closes.
@@ -131,7 +141,7 @@ pub(super) fn take(histograms: &mut Vec<(String, Histogram<u64>)>, tag: &str, pa
 // The three measurements
 // ---------------------------------------------------------------------------------------------
 
-fn role_args(placement: &RolePlacement, rate: u32, ticks: u64, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
+pub(super) fn role_args(placement: &RolePlacement, rate: u32, ticks: u64, wait: WaitStrategy, run_id: &str, out: &Path) -> Vec<String> {
     vec![
         "--placement".into(),
         placement.to_arg(),

@@ -16,6 +16,7 @@ use runtime::pipeline::Mode;
 use runtime::placement::Role;
 
 use super::floors::{patience, timer_floor, transport_floor, FloorSpec, TimerFloor, TransportFloor, READY_TIMEOUT};
+use super::machine::{machine_floor, MachineFloor};
 use super::plan::{Plan, StrategyPlan};
 use super::report::SliceSteal;
 use crate::flight::{Flight, FlightPlan, FlightReport, PauseHandle, Pauses, Program};
@@ -135,6 +136,7 @@ pub(super) struct PairMeasure {
     pub(super) ticks: u64,
     pub(super) timer: TimerFloor,
     pub(super) transport: TransportFloor,
+    pub(super) machine: MachineFloor,
     pub(super) steal_ms: SliceSteal,
 }
 
@@ -143,6 +145,7 @@ pub(super) struct PairMeasure {
 pub(super) struct StrategyMeasure {
     pub(super) timer: TimerFloor,
     pub(super) transport: TransportFloor,
+    pub(super) machine: MachineFloor,
     pub(super) graph: GraphRun,
     pub(super) pairs: Vec<PairMeasure>,
     /// The flight of `--controller-exec`'s program, slice by slice after the graph's.
@@ -201,19 +204,28 @@ pub(super) fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyho
             // It ended early (diverged, stopped): what it flew is measured, the slices it did not are not.
             None => break,
         }
-        say!("{}: slice {} of {}: timer floor, transport floor, graph ({} ticks each)", kind.name(), i + 1, slices.len(), ticks);
+        say!(
+            "{}: slice {} of {}: timer floor, transport floor, machine floor, graph ({} ticks each)",
+            kind.name(),
+            i + 1,
+            slices.len(),
+            ticks
+        );
         let timer_began = steal_ticks();
         let timer = timer_floor(plan, ticks, &strategy.placement, dir)?;
         let transport_began = steal_ticks();
         let spec = FloorSpec { rate: plan.rate, ticks, wait: kind.wait(), lockstep: false, tag: kind.short_name() };
         let transport = transport_floor(&spec, &strategy.placement, dir)?;
+        let machine_began = steal_ticks();
+        let machine = machine_floor(plan.rate, ticks, &strategy.placement, dir)?;
         let began = steal_ticks();
         let steal = SliceSteal {
             timer_floor: steal_ms(&timer_began, &transport_began, core),
-            transport_floor: steal_ms(&transport_began, &began, core),
+            transport_floor: steal_ms(&transport_began, &machine_began, core),
+            machine_floor: steal_ms(&machine_began, &began, core),
             graph: None,
         };
-        pairs.push(PairMeasure { first_tick, ticks, timer, transport, steal_ms: steal });
+        pairs.push(PairMeasure { first_tick, ticks, timer, transport, machine, steal_ms: steal });
         graph_began = Some(began);
         flying(&mut graph)?.pauses.resume()?;
         if let Some(flight) = &mut contender {
@@ -254,9 +266,11 @@ pub(super) fn measure(plan: &Plan, strategy: &StrategyPlan, dir: &Path) -> anyho
         granted: first.transport.granted.clone(),
         leftovers: first.transport.leftovers.clone(),
     };
+    let mut machine = first.machine.duplicate();
     for pair in slices {
         timer.add(&pair.timer)?;
         transport.add(&pair.transport)?;
+        machine.add(&pair.machine)?;
     }
-    Ok(StrategyMeasure { timer, transport, graph: run, pairs, contender })
+    Ok(StrategyMeasure { timer, transport, machine, graph: run, pairs, contender })
 }

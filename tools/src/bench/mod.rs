@@ -1,10 +1,10 @@
 //! `kestrel bench`: Kestrel's loop against the machine's own floor, in one run (docs/architecture.md §5;
 //! measured on the development machines).
 //!
-//! For each waiting strategy and placement asked for, three measurements of `--duration`
+//! For each waiting strategy and placement asked for, four measurements of `--duration`
 //! seconds each, interleaved in slices of `--slice` seconds (docs/architecture.md §5, "the
-//! interleaved bench"): timer floor, transport floor, graph, timer floor, transport floor,
-//! graph, ..., with the same placement and priority, so that a burst of host noise lands beside
+//! interleaved bench"): timer floor, transport floor, machine floor, graph, timer floor, ...,
+//! with the same placement and priority, so that a burst of host noise lands beside
 //! both sides of a ratio rather than in one measurement's window:
 //!
 //! 1. the **timer floor**: a bare periodic `clock_nanosleep` loop on the plant's core and
@@ -12,7 +12,9 @@
 //! 2. the **transport floor**: a bare three-hop ping-pong over iceoryx2 between three processes
 //!    placed as plant, observer and controller, with the graph's messages and waiting strategy
 //!    (`kestrel bench-role transport-*`, a namespace of its own, removed afterwards);
-//! 3. the **graph**: a realtime `s1` flight flown by the flight library (`kestrel::flight`) in
+//! 3. the **machine floor** ([`machine`]): the same chain through anonymous shared memory,
+//!    woken by a futex, an eventfd or a unix datagram in turn, no iceoryx2 in it;
+//! 4. the **graph**: a realtime `s1` flight flown by the flight library (`kestrel::flight`) in
 //!    a run directory of its own, whose typed [`FlightReport`](crate::flight::FlightReport) and `histograms.hlog` give every
 //!    figure of the deadline ledger. One flight for all its slices: its processes live on while
 //!    the floors run, the plant paused at a tick boundary (`--pause-every`, resumed through a
@@ -35,6 +37,7 @@ mod figures;
 mod floors;
 mod load;
 pub mod loops;
+mod machine;
 mod measure;
 mod plan;
 mod recommend;

@@ -39,6 +39,9 @@ fn targets_table(targets: &Targets) -> Table {
         ("graph end to end p50 within 1.3 x the transport floor's", targets.end_to_end_p50_within_1_3x_of_transport_floor),
         ("graph end to end p99 within 1.5 x the transport floor's", targets.end_to_end_p99_within_1_5x_of_transport_floor),
         ("plant wake-up p99 within 1.2 x the timer floor's", targets.plant_wake_p99_within_1_2x_of_timer_floor),
+        ("graph end to end p50 within 1.3 x the machine floor's (futex)", targets.end_to_end_p50_within_1_3x_of_machine_floor),
+        ("graph end to end p99 within 1.5 x the machine floor's (futex)", targets.end_to_end_p99_within_1_5x_of_machine_floor),
+        ("graph end to end p50 within 2 x the sum of the stages' p50", targets.end_to_end_p50_within_2x_of_the_stages),
         ("no unexplained runtime miss (each explained by the platform or the host)", Some(targets.zero_runtime_misses)),
         ("platform misses matched by timer-floor delays", Some(targets.platform_misses_matched_by_timer_floor_delays)),
     ] {
@@ -83,6 +86,8 @@ fn slicing_text(slicing: &SlicingReport) -> String {
         ("plant wake-up p99 / timer floor", &slicing.spread.plant_wake_p99, &slicing.clean_spread.plant_wake_p99),
         ("end to end p50 / transport floor", &slicing.spread.end_to_end_p50, &slicing.clean_spread.end_to_end_p50),
         ("end to end p99 / transport floor", &slicing.spread.end_to_end_p99, &slicing.clean_spread.end_to_end_p99),
+        ("end to end p50 / machine floor", &slicing.spread.end_to_end_p50_machine, &slicing.clean_spread.end_to_end_p50_machine),
+        ("end to end p99 / machine floor", &slicing.spread.end_to_end_p99_machine, &slicing.clean_spread.end_to_end_p99_machine),
     ] {
         out += &format!("    {name}: all pairs {}; clean pairs {}\n", spread(all), spread(clean));
     }
@@ -204,8 +209,35 @@ pub(super) fn render(bench: &BenchReport) -> String {
         for stage in [Stage::StagePlant, Stage::StageObserver, Stage::StageController, Stage::DataAge, Stage::MonitorLag] {
             out += &row(&format!("graph: {}", stage.name()), &graph.ledger(stage));
         }
+        if let Some(machine) = &s.machine_floor {
+            for m in &machine.mechanisms {
+                out += &row(&format!("machine {}: end to end", m.wake), &m.end_to_end);
+                for (name, hop) in [
+                    ("hop_plant_to_observer", &m.hop_plant_to_observer),
+                    ("hop_observer_to_controller", &m.hop_observer_to_controller),
+                    ("hop_controller_to_plant", &m.hop_controller_to_plant),
+                ] {
+                    out += &row(&format!("machine {}: {name}", m.wake), hop);
+                }
+            }
+            let misses: Vec<String> = machine.mechanisms.iter().map(|m| format!("{} {}", m.wake, m.misses)).collect();
+            out += &format!(
+                "  machine floor: {} ticks, each mechanism every third; misses {}; stale replies {}\n",
+                machine.ticks,
+                misses.join(", "),
+                machine.stale_replies
+            );
+        }
         let fmt = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3}"));
         let (e2e, wake) = (&s.ratios.end_to_end_graph_over_transport_floor, &s.ratios.plant_wake_lateness_graph_over_timer_floor);
+        let machine = &s.ratios.end_to_end_graph_over_machine_floor;
+        out += &format!(
+            "  ratios graph/machine floor (futex; medians over the slice pairs): end to end p50 {} p99 {} p99.9 {} max {}\n",
+            fmt(machine.p50),
+            fmt(machine.p99),
+            fmt(machine.p99_9),
+            fmt(machine.max),
+        );
         out += &format!(
             "  ratios graph/floor (medians over the slice pairs): end to end p50 {} p99 {} p99.9 {} max {}; plant wake-up p50 {} p99 {} p99.9 {} max {}\n",
             fmt(e2e.p50),

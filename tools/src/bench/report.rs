@@ -146,6 +146,10 @@ pub struct StrategyReport {
     pub timer_floor: TimerFloorReport,
     /// The bare three-hop ping-pong.
     pub transport_floor: TransportFloorReport,
+    /// The same chain with nothing but the machine's wake-ups in it (None: a bench.json written
+    /// before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub machine_floor: Option<MachineFloorReport>,
     /// The realtime flight.
     pub graph: GraphReport,
     /// Graph over floor: the medians over the slice pairs (a bench.json written before the
@@ -263,6 +267,35 @@ pub struct TransportFloorReport {
     pub namespace_leftovers: Vec<String>,
 }
 
+/// The machine floor of one strategy (`bench::machine`): the graph's three-hop chain through
+/// anonymous shared memory, each tick woken by one of three mechanisms in turn.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MachineFloorReport {
+    /// Ticks of its plant-like end.
+    pub ticks: u64,
+    /// Each mechanism's figures: `futex` (the one the ratios use), `eventfd`, `unix_dgram`.
+    pub mechanisms: Vec<MachineMechanism>,
+    /// Replies of an earlier tick, skipped.
+    pub stale_replies: u64,
+    /// What its three processes were granted.
+    pub granted: TransportGranted,
+}
+
+/// One wake-up mechanism of the machine floor: every third tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MachineMechanism {
+    /// `futex`, `eventfd` or `unix_dgram`.
+    pub wake: String,
+    /// Publish of the plant-like end's message to its receive of the reply.
+    pub end_to_end: PercentilesUs,
+    /// The three hops.
+    pub hop_plant_to_observer: PercentilesUs,
+    pub hop_observer_to_controller: PercentilesUs,
+    pub hop_controller_to_plant: PercentilesUs,
+    /// Its ticks whose reply did not come by the budget.
+    pub misses: u64,
+}
+
 /// What each process of the transport floor was granted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TransportGranted {
@@ -365,6 +398,9 @@ pub struct StrategyRatios {
     pub end_to_end_graph_over_transport_floor: Ratios,
     /// The graph's plant wake-up lateness over the timer floor's.
     pub plant_wake_lateness_graph_over_timer_floor: Ratios,
+    /// The graph's end to end over the machine floor's (its futex chain).
+    #[serde(default)]
+    pub end_to_end_graph_over_machine_floor: Ratios,
 }
 
 /// Steal time on the plant's core during each slice of a pair, ms (None: /proc/stat says none).
@@ -374,6 +410,9 @@ pub struct SliceSteal {
     pub timer_floor: Option<f64>,
     /// During the transport floor's slice.
     pub transport_floor: Option<f64>,
+    /// During the machine floor's slice.
+    #[serde(default)]
+    pub machine_floor: Option<f64>,
     /// During the graph's slice.
     pub graph: Option<f64>,
 }
@@ -393,6 +432,9 @@ pub struct SlicePair {
     pub transport_floor_end_to_end: PercentilesUs,
     /// The transport floor's plant-like end's wake-up lateness.
     pub transport_floor_wake_lateness: PercentilesUs,
+    /// The machine floor's end to end (its futex chain).
+    #[serde(default)]
+    pub machine_floor_end_to_end: PercentilesUs,
     /// The graph's plant wake-up lateness.
     pub graph_plant_wake_lateness: PercentilesUs,
     /// The graph's end to end.
@@ -449,6 +491,12 @@ pub struct RatioSpreads {
     pub end_to_end_p50: Spread,
     /// Graph end to end p99 / transport floor p99.
     pub end_to_end_p99: Spread,
+    /// Graph end to end p50 / machine floor p50.
+    #[serde(default)]
+    pub end_to_end_p50_machine: Spread,
+    /// Graph end to end p99 / machine floor p99.
+    #[serde(default)]
+    pub end_to_end_p99_machine: Spread,
 }
 
 impl RatioSpreads {
@@ -456,13 +504,15 @@ impl RatioSpreads {
         Self {
             plant_wake_p99: Spread::of(pairs.clone().map(|p| p.ratios.plant_wake_lateness_graph_over_timer_floor.p99)),
             end_to_end_p50: Spread::of(pairs.clone().map(|p| p.ratios.end_to_end_graph_over_transport_floor.p50)),
-            end_to_end_p99: Spread::of(pairs.map(|p| p.ratios.end_to_end_graph_over_transport_floor.p99)),
+            end_to_end_p99: Spread::of(pairs.clone().map(|p| p.ratios.end_to_end_graph_over_transport_floor.p99)),
+            end_to_end_p50_machine: Spread::of(pairs.clone().map(|p| p.ratios.end_to_end_graph_over_machine_floor.p50)),
+            end_to_end_p99_machine: Spread::of(pairs.map(|p| p.ratios.end_to_end_graph_over_machine_floor.p99)),
         }
     }
 }
 
 /// What makes a slice pair spoiled by a host burst, in words (bench.json says it).
-pub const SPOILED_RULE: &str = "steal time on the plant's core during any of the pair's three slices (/proc/stat, 10 ms resolution), or a floor (the bare timer, the transport floor's plant end) that woke later than the budget: those do nothing but wait, so such a stall is the host's. A late wake-up of the graph alone does not spoil its pair: it may be the graph's own doing, which the ratio is to show";
+pub const SPOILED_RULE: &str = "steal time on the plant's core during any of the pair's slices (/proc/stat, 10 ms resolution), or a floor (the bare timer, the transport floor's plant end) that woke later than the budget: those do nothing but wait, so such a stall is the host's. A late wake-up of the graph alone does not spoil its pair: it may be the graph's own doing, which the ratio is to show";
 
 /// The interleaved measurements of one strategy (docs/architecture.md §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -501,6 +551,16 @@ pub struct Targets {
     pub end_to_end_p99_within_1_5x_of_transport_floor: Option<bool>,
     /// The plant's wake-up p99 within 1.2 x the timer floor's.
     pub plant_wake_p99_within_1_2x_of_timer_floor: Option<bool>,
+    /// The graph's end-to-end median within 1.3 x the machine floor's.
+    #[serde(default)]
+    pub end_to_end_p50_within_1_3x_of_machine_floor: Option<bool>,
+    /// The graph's end-to-end p99 within 1.5 x the machine floor's.
+    #[serde(default)]
+    pub end_to_end_p99_within_1_5x_of_machine_floor: Option<bool>,
+    /// The graph's end-to-end median within 2 x the sum of its three stages' medians (the
+    /// work of a tick): what is left is the wake-ups.
+    #[serde(default)]
+    pub end_to_end_p50_within_2x_of_the_stages: Option<bool>,
     /// No miss the platform does not explain.
     pub zero_runtime_misses: bool,
     /// A platform miss is one whose plant wake-up was already past the budget; it is matched
@@ -546,6 +606,7 @@ pub(super) fn median_ratios<'a>(pairs: impl Iterator<Item = &'a SlicePair> + Clo
     StrategyRatios {
         end_to_end_graph_over_transport_floor: of(|r| &r.end_to_end_graph_over_transport_floor),
         plant_wake_lateness_graph_over_timer_floor: of(|r| &r.plant_wake_lateness_graph_over_timer_floor),
+        end_to_end_graph_over_machine_floor: of(|r| &r.end_to_end_graph_over_machine_floor),
     }
 }
 

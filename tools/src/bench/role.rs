@@ -67,6 +67,10 @@ pub struct BenchRoleArgs {
     /// Where the histograms go (HdrHistogram interval log).
     #[arg(long)]
     pub out: PathBuf,
+    /// The machine floor's inherited descriptors (`bench::machine`): its page, three eventfds,
+    /// three writer and three reader sockets.
+    #[arg(long, value_delimiter = ',')]
+    pub fds: Vec<std::os::fd::RawFd>,
 }
 
 /// A bare process of the floors.
@@ -81,6 +85,12 @@ pub enum FloorProcess {
     TransportObserver,
     /// The transport floor's second middle hop: `estimate` in, `command` out at once.
     TransportController,
+    /// The machine floor's plant-like end (`bench::machine`).
+    MachinePlant,
+    /// The machine floor's first middle hop.
+    MachineObserver,
+    /// The machine floor's second middle hop.
+    MachineController,
 }
 
 impl FloorProcess {
@@ -123,22 +133,22 @@ pub struct HopReport {
 }
 
 /// Record `later - earlier`, clamped into the histogram's bounds rather than lost.
-fn record(histogram: &mut Histogram<u64>, later_ns: u64, earlier_ns: u64) {
+pub(super) fn record(histogram: &mut Histogram<u64>, later_ns: u64, earlier_ns: u64) {
     histogram.saturating_record(later_ns.saturating_sub(earlier_ns).clamp(1, HISTOGRAM_MAX_NS));
 }
 
 /// Write the process's histograms to `path` (an HdrHistogram interval log, ns).
-fn write_log(path: &Path, comment: &str, histograms: &[(&str, &Histogram<u64>)], length: Duration) -> anyhow::Result<()> {
+pub(super) fn write_log(path: &Path, comment: &str, histograms: &[(&str, &Histogram<u64>)], length: Duration) -> anyhow::Result<()> {
     runtime::ledger::write_log(path, comment, histograms, length).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Apply the placement on the loop's thread and confirm readiness with what was granted. Called
 /// once the ports exist, so that locking the memory also locks and faults in the shared memory.
-fn ready(placement: &RolePlacement) {
+pub(super) fn ready(placement: &RolePlacement) {
     say_ready(&placement::apply(placement));
 }
 
-fn period_ns(rate: u32) -> u64 {
+pub(super) fn period_ns(rate: u32) -> u64 {
     (1e9 / f64::from(rate)).round() as u64
 }
 
@@ -173,6 +183,9 @@ pub fn run(args: BenchRoleArgs) -> anyhow::Result<()> {
             };
             say_report(&forward(&args, "hop_observer_to_controller", ends)?)
         }
+        FloorProcess::MachinePlant => say_report(&super::machine::plant(&args)?),
+        FloorProcess::MachineObserver => say_report(&super::machine::forward(&args, 0)?),
+        FloorProcess::MachineController => say_report(&super::machine::forward(&args, 1)?),
     }
     Ok(())
 }

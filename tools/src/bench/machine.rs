@@ -1,0 +1,431 @@
+//! The machine floor (docs/architecture.md §5): the graph's three-hop chain with nothing but the
+//! machine's own wake-ups in it. Three `kestrel bench-role machine-*` processes, placed as plant,
+//! observer and controller, pass each tick's message through a page of anonymous shared memory
+//! (a `memfd`) and wake the next with one of three mechanisms, taken in turn tick by tick so
+//! that each meets the same host weather:
+//!
+//! - **futex**: the mailbox's sequence word itself, `FUTEX_WAIT` / `FUTEX_WAKE` (shared, not
+//!   private: the page is mapped by three processes);
+//! - **eventfd**: one eventfd per hop, written once per message;
+//! - **unix datagram**: one `socketpair(AF_UNIX, SOCK_DGRAM)` per hop, one 8-byte datagram per
+//!   message, the notification iceoryx2's `event::recommended::Ipc` sends on Linux.
+//!
+//! The plant-like end wakes at the rate (`clock_nanosleep`, as the plant), writes a message the
+//! size of `sensors` and waits for the reply until the budget (`futex` with an absolute
+//! deadline, `ppoll` for the descriptors); the middle two block in the mechanism's own wait and
+//! forward at once, writing a message the size of `estimate` and `command`. Nothing is computed,
+//! no iceoryx2 is involved: what is left is what the kernel and the scheduler cost. The
+//! descriptors are made by the bench and inherited (`ChildProcess::spawn_keeping`), so no file
+//! is named anywhere. Recording allocates nothing: the histograms are sized before the loop.
+
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::path::Path;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context};
+use controller::wire::{CommandMessage, Estimate, Sensors};
+use hdrhistogram::Histogram;
+use runtime::clock::{monotonic_ns, periodic_start_ns, sleep_until_ns};
+use runtime::ledger::{histogram, read_log};
+use runtime::pipeline::budget_ns;
+use runtime::placement::{Granted, GraphPlacement, Role};
+use serde::{Deserialize, Serialize};
+
+use super::floors::{patience, take, RoleProcess};
+use super::role::{period_ns, ready, record, write_log, BenchRoleArgs, FloorProcess};
+
+/// The three wake-up mechanisms, in the order ticks take them (tick k uses `ALL[k % 3]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    Futex,
+    Eventfd,
+    UnixDatagram,
+}
+
+impl Wake {
+    pub const ALL: [Wake; 3] = [Wake::Futex, Wake::Eventfd, Wake::UnixDatagram];
+
+    /// The mechanism of tick `tick`.
+    fn of(tick: u64) -> Wake {
+        Wake::ALL[(tick % 3) as usize]
+    }
+
+    /// Its name in logs and bench.json.
+    pub fn name(self) -> &'static str {
+        match self {
+            Wake::Futex => "futex",
+            Wake::Eventfd => "eventfd",
+            Wake::UnixDatagram => "unix_dgram",
+        }
+    }
+}
+
+/// Warm-up ticks before the clock starts, unrecorded: every path of every mechanism touched.
+const WARMUP_TICKS: u64 = 30;
+/// The STOP: the tick value that ends the middle hops.
+const STOP: u64 = u64::MAX;
+/// Room for a message: the largest of the graph's (`sensors`).
+const PAYLOAD: usize = 1024;
+/// The page: three mailboxes, one a hop.
+const PAGE: usize = 3 * std::mem::size_of::<Mailbox>();
+
+/// One hop's mailbox in the shared page. The writer writes the payload, the tick and its
+/// publish stamp, then bumps `sequence` (release); the reader sees a new sequence (acquire),
+/// then reads the rest. `sequence` is also the futex word.
+#[repr(C, align(64))]
+struct Mailbox {
+    sequence: AtomicU32,
+    tick: AtomicU64,
+    publish_ns: AtomicU64,
+    payload: std::cell::UnsafeCell<[u8; PAYLOAD]>,
+}
+
+const _: () = assert!(std::mem::size_of::<Sensors>() <= PAYLOAD && std::mem::size_of::<CommandMessage>() <= PAYLOAD);
+
+/// The descriptors of a machine floor, as each process holds them.
+struct Ends {
+    page: *mut Mailbox,
+    /// One eventfd a hop (both ends hold it).
+    eventfds: [RawFd; 3],
+    /// One socket pair a hop: the writer's end and the reader's.
+    sockets: [(RawFd, RawFd); 3],
+}
+
+/// Hop 0: plant → observer, 1: observer → controller, 2: controller → plant.
+const HOP_NAMES: [&str; 3] = ["hop_plant_to_observer", "hop_observer_to_controller", "hop_controller_to_plant"];
+
+impl Ends {
+    /// The ends from `--fds`: the page, three eventfds, three writer sockets, three reader
+    /// sockets.
+    fn from_fds(fds: &[RawFd]) -> anyhow::Result<Ends> {
+        let [page, e0, e1, e2, w0, w1, w2, r0, r1, r2] = fds else {
+            bail!("--fds: 10 descriptors (page, 3 eventfds, 3 writer and 3 reader sockets), not {}", fds.len());
+        };
+        // SAFETY: the bench made the descriptor a memfd of PAGE bytes; mapping it shared is
+        // what every process of the floor does, and the page outlives every use (the process).
+        let page = unsafe { libc::mmap(std::ptr::null_mut(), PAGE, libc::PROT_READ | libc::PROT_WRITE, libc::MAP_SHARED, *page, 0) };
+        if page == libc::MAP_FAILED {
+            bail!("cannot map the machine floor's page: {}", std::io::Error::last_os_error());
+        }
+        Ok(Ends { page: page.cast(), eventfds: [*e0, *e1, *e2], sockets: [(*w0, *r0), (*w1, *r1), (*w2, *r2)] })
+    }
+
+    fn mailbox(&self, hop: usize) -> &Mailbox {
+        // SAFETY: the page holds three mailboxes, zeroed by ftruncate (a valid bit pattern for
+        // atomics and bytes), shared by design: every access is atomic or to bytes nobody reads.
+        unsafe { &*self.page.add(hop) }
+    }
+
+    /// Write a message of `size` bytes for `tick` into `hop`'s mailbox and wake its reader.
+    fn publish(&self, hop: usize, tick: u64, size: usize, wake: Wake) -> anyhow::Result<u64> {
+        let mailbox = self.mailbox(hop);
+        // SAFETY: the payload is bytes in the shared page; nobody reads them (the message's
+        // writing is what is measured, as a publisher writes its loan).
+        unsafe { std::ptr::write_bytes(mailbox.payload.get().cast::<u8>(), (tick & 0xff) as u8, size) };
+        mailbox.tick.store(tick, Ordering::Relaxed);
+        let publish_ns = monotonic_ns();
+        mailbox.publish_ns.store(publish_ns, Ordering::Relaxed);
+        mailbox.sequence.fetch_add(1, Ordering::Release);
+        let done = match wake {
+            // SAFETY: a futex wake on the sequence word of the shared page.
+            Wake::Futex => unsafe { libc::syscall(libc::SYS_futex, &mailbox.sequence as *const AtomicU32, libc::FUTEX_WAKE, 1) >= 0 },
+            // SAFETY: an 8-byte write of a counter to an eventfd.
+            Wake::Eventfd => unsafe { libc::write(self.eventfds[hop], (&1u64 as *const u64).cast(), 8) == 8 },
+            // SAFETY: an 8-byte datagram from a local buffer.
+            Wake::UnixDatagram => unsafe { libc::send(self.sockets[hop].0, (&tick as *const u64).cast(), 8, 0) == 8 },
+        };
+        if !done {
+            bail!("machine floor: cannot wake hop {hop} by {}: {}", wake.name(), std::io::Error::last_os_error());
+        }
+        Ok(publish_ns)
+    }
+
+    /// Wait, by `wake`, until `hop`'s mailbox holds a message after `seen` (the last sequence
+    /// read), at most until `deadline_ns` (None: as long as it takes). The new sequence, or None
+    /// at the deadline.
+    fn wait(&self, hop: usize, seen: u32, wake: Wake, deadline_ns: Option<u64>) -> anyhow::Result<Option<u32>> {
+        let mailbox = self.mailbox(hop);
+        loop {
+            let sequence = mailbox.sequence.load(Ordering::Acquire);
+            if sequence != seen {
+                return Ok(Some(sequence));
+            }
+            if deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
+                return Ok(None);
+            }
+            let deadline =
+                deadline_ns.map(|ns| libc::timespec { tv_sec: (ns / 1_000_000_000) as i64, tv_nsec: (ns % 1_000_000_000) as i64 });
+            match wake {
+                Wake::Futex => {
+                    let timeout = deadline.as_ref().map_or(std::ptr::null(), |t| t as *const libc::timespec);
+                    // SAFETY: FUTEX_WAIT_BITSET on the shared sequence word with an absolute
+                    // CLOCK_MONOTONIC deadline (or none); it returns at once if the word moved.
+                    unsafe {
+                        libc::syscall(
+                            libc::SYS_futex,
+                            &mailbox.sequence as *const AtomicU32,
+                            libc::FUTEX_WAIT_BITSET,
+                            seen,
+                            timeout,
+                            std::ptr::null::<u32>(),
+                            libc::FUTEX_BITSET_MATCH_ANY,
+                        )
+                    };
+                }
+                Wake::Eventfd | Wake::UnixDatagram => {
+                    let fd = if wake == Wake::Eventfd { self.eventfds[hop] } else { self.sockets[hop].1 };
+                    if let Some(deadline_ns) = deadline_ns {
+                        let left = deadline_ns.saturating_sub(monotonic_ns());
+                        let timeout = libc::timespec { tv_sec: (left / 1_000_000_000) as i64, tv_nsec: (left % 1_000_000_000) as i64 };
+                        let mut poll = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+                        // SAFETY: one pollfd, a relative timeout, no signal mask.
+                        let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) };
+                        if ready <= 0 {
+                            continue;
+                        }
+                    }
+                    let mut buffer = 0u64;
+                    // SAFETY: an 8-byte read into a local; blocking when nothing is there (the
+                    // middle hops' wait), at once after ppoll said it is readable.
+                    let n = unsafe { libc::read(fd, (&mut buffer as *mut u64).cast(), 8) };
+                    if n < 0 && std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
+                        bail!("machine floor: cannot read hop {hop}'s {}: {}", wake.name(), std::io::Error::last_os_error());
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A histogram per mechanism.
+fn per_wake() -> [Histogram<u64>; 3] {
+    [histogram(), histogram(), histogram()]
+}
+
+fn tagged<'a>(what: &str, histograms: &'a [Histogram<u64>; 3]) -> Vec<(String, &'a Histogram<u64>)> {
+    Wake::ALL.iter().zip(histograms).map(|(wake, h)| (format!("machine_{}_{what}", wake.name()), h)).collect()
+}
+
+fn write_tagged(args: &BenchRoleArgs, comment: &str, sets: &[(&str, &[Histogram<u64>; 3])], started: Instant) -> anyhow::Result<()> {
+    let tagged: Vec<(String, &Histogram<u64>)> = sets.iter().flat_map(|(what, h)| tagged(what, h)).collect();
+    let refs: Vec<(&str, &Histogram<u64>)> = tagged.iter().map(|(t, h)| (t.as_str(), *h)).collect();
+    write_log(&args.out, comment, &refs, started.elapsed())
+}
+
+/// The `report` line of the machine floor's plant-like end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MachinePlantReport {
+    /// Ticks published (after the warm-up).
+    pub ticks: u64,
+    /// Ticks whose reply did not come by the budget, per mechanism.
+    pub misses: [u64; 3],
+    /// Replies of an earlier tick, skipped.
+    pub stale_replies: u64,
+}
+
+/// The plant-like end: `--ticks` at the rate after the warm-up, the STOP after them.
+pub(super) fn plant(args: &BenchRoleArgs) -> anyhow::Result<MachinePlantReport> {
+    let ends = Ends::from_fds(&args.fds)?;
+    let (mut end_to_end, mut hop_in) = (per_wake(), per_wake());
+    let sensors = std::mem::size_of::<Sensors>();
+    ready(&args.placement);
+    let mut seen = 0u32;
+    // The warm-up: as fast as the replies come, none recorded.
+    for tick in 0..WARMUP_TICKS {
+        ends.publish(0, tick, sensors, Wake::of(tick))?;
+        let deadline = monotonic_ns() + Duration::from_secs(10).as_nanos() as u64;
+        loop {
+            seen =
+                ends.wait(2, seen, Wake::of(tick), Some(deadline))?.ok_or_else(|| anyhow!("machine floor warm-up: no reply to {tick}"))?;
+            if ends.mailbox(2).tick.load(Ordering::Relaxed) == tick {
+                break;
+            }
+        }
+    }
+    let period = period_ns(args.rate);
+    let budget = budget_ns(period);
+    let started = Instant::now();
+    let start_ns = periodic_start_ns(monotonic_ns() + 2 * period, period);
+    let (mut misses, mut stale) = ([0u64; 3], 0u64);
+    for k in 0..args.ticks {
+        let tick = WARMUP_TICKS + k;
+        let wake = Wake::of(tick);
+        let m = (tick % 3) as usize;
+        let scheduled_ns = start_ns + k * period;
+        sleep_until_ns(scheduled_ns);
+        let publish_ns = ends.publish(0, tick, sensors, wake)?;
+        let deadline_ns = scheduled_ns + budget;
+        loop {
+            match ends.wait(2, seen, wake, Some(deadline_ns))? {
+                Some(sequence) => {
+                    let receive_ns = monotonic_ns();
+                    seen = sequence;
+                    let mailbox = ends.mailbox(2);
+                    if mailbox.tick.load(Ordering::Relaxed) != tick {
+                        stale += 1;
+                        continue;
+                    }
+                    record(&mut end_to_end[m], receive_ns, publish_ns);
+                    record(&mut hop_in[m], receive_ns, mailbox.publish_ns.load(Ordering::Relaxed));
+                }
+                None => misses[m] += 1,
+            }
+            break;
+        }
+    }
+    ends.publish(0, STOP, sensors, Wake::of(WARMUP_TICKS + args.ticks))?;
+    write_tagged(
+        args,
+        "Kestrel machine floor (plant end): ns",
+        &[("end_to_end", &end_to_end), ("hop_controller_to_plant", &hop_in)],
+        started,
+    )?;
+    Ok(MachinePlantReport { ticks: args.ticks, misses, stale_replies: stale })
+}
+
+/// A middle hop: `from` in, `from + 1` out at once with the same tick, as long as it takes;
+/// forwards the STOP and ends.
+pub(super) fn forward(args: &BenchRoleArgs, from: usize) -> anyhow::Result<super::role::HopReport> {
+    let ends = Ends::from_fds(&args.fds)?;
+    let size = if from == 0 { std::mem::size_of::<Estimate>() } else { std::mem::size_of::<CommandMessage>() };
+    let mut hop_in = per_wake();
+    ready(&args.placement);
+    let started = Instant::now();
+    let (mut seen, mut next) = (0u32, 0u64);
+    loop {
+        let wake = Wake::of(next);
+        let Some(sequence) = ends.wait(from, seen, wake, None)? else { continue };
+        let receive_ns = monotonic_ns();
+        seen = sequence;
+        let mailbox = ends.mailbox(from);
+        let tick = mailbox.tick.load(Ordering::Relaxed);
+        if tick == STOP {
+            ends.publish(from + 1, STOP, size, wake)?;
+            break;
+        }
+        if tick >= WARMUP_TICKS {
+            record(&mut hop_in[(tick % 3) as usize], receive_ns, mailbox.publish_ns.load(Ordering::Relaxed));
+        }
+        ends.publish(from + 1, tick, size, Wake::of(tick))?;
+        next = tick + 1;
+    }
+    write_tagged(args, "Kestrel machine floor (middle hop): ns", &[(HOP_NAMES[from], &hop_in)], started)?;
+    Ok(super::role::HopReport { recorded: hop_in.iter().map(Histogram::len).sum() })
+}
+
+/// One run of the machine floor, as the bench reads it back: per mechanism (in
+/// [`Wake::ALL`]'s order), end to end and each hop.
+pub(crate) struct MachineFloor {
+    pub end_to_end: [Histogram<u64>; 3],
+    /// `[hop][mechanism]`: plant to observer, observer to controller, controller to plant.
+    pub hops: [[Histogram<u64>; 3]; 3],
+    pub(super) ticks: u64,
+    pub(super) misses: [u64; 3],
+    pub(super) stale_replies: u64,
+    pub(super) granted: super::report::TransportGranted,
+}
+
+impl MachineFloor {
+    /// The next slice's figures too.
+    pub(super) fn add(&mut self, slice: &MachineFloor) -> anyhow::Result<()> {
+        let merge = |into: &mut Histogram<u64>, from: &Histogram<u64>| {
+            into.add(from).map_err(|e| anyhow!("cannot merge the machine floor's slices: {e:?}"))
+        };
+        for (into, from) in self.end_to_end.iter_mut().zip(&slice.end_to_end) {
+            merge(into, from)?;
+        }
+        for (into, from) in self.hops.iter_mut().flatten().zip(slice.hops.iter().flatten()) {
+            merge(into, from)?;
+        }
+        self.ticks += slice.ticks;
+        for (into, from) in self.misses.iter_mut().zip(slice.misses) {
+            *into += from;
+        }
+        self.stale_replies += slice.stale_replies;
+        Ok(())
+    }
+
+    /// A copy (histograms are not `Copy`; the bench merges slices into the first one's copy).
+    pub(super) fn duplicate(&self) -> MachineFloor {
+        MachineFloor {
+            end_to_end: self.end_to_end.clone(),
+            hops: self.hops.clone(),
+            ticks: self.ticks,
+            misses: self.misses,
+            stale_replies: self.stale_replies,
+            granted: self.granted.clone(),
+        }
+    }
+}
+
+/// A descriptor made here, owned until the floor's processes have inherited it.
+fn owned(fd: libc::c_int, what: &str) -> anyhow::Result<OwnedFd> {
+    if fd < 0 {
+        bail!("cannot make the machine floor's {what}: {}", std::io::Error::last_os_error());
+    }
+    // SAFETY: a fresh descriptor nobody else owns.
+    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
+}
+
+/// Run the machine floor for `ticks` ticks at `rate` with the graph's placement; its logs go
+/// in `dir`.
+pub(super) fn machine_floor(rate: u32, ticks: u64, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<MachineFloor> {
+    // SAFETY: memfd_create with a constant name; eventfd and socketpair into locals.
+    let page = owned(unsafe { libc::memfd_create(c"kestrel-machine-floor".as_ptr(), libc::MFD_CLOEXEC) }, "page")?;
+    // SAFETY: sizing the memfd just made.
+    if unsafe { libc::ftruncate(page.as_raw_fd(), PAGE as libc::off_t) } != 0 {
+        bail!("cannot size the machine floor's page: {}", std::io::Error::last_os_error());
+    }
+    let mut fds = vec![page];
+    for _ in 0..3 {
+        // SAFETY: a blocking eventfd, closed at exec unless kept.
+        fds.push(owned(unsafe { libc::eventfd(0, libc::EFD_CLOEXEC) }, "eventfd")?);
+    }
+    let (mut writers, mut readers) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        let mut pair = [-1; 2];
+        // SAFETY: socketpair writes two descriptors into the array, or none (then -1 stays).
+        unsafe { libc::socketpair(libc::AF_UNIX, libc::SOCK_DGRAM | libc::SOCK_CLOEXEC, 0, pair.as_mut_ptr()) };
+        writers.push(owned(pair[0], "socket pair")?);
+        readers.push(owned(pair[1], "socket")?);
+    }
+    fds.extend(writers);
+    fds.extend(readers);
+    let raw: Vec<RawFd> = fds.iter().map(AsRawFd::as_raw_fd).collect();
+    let list = raw.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
+    let paths = ["machine-observer.hlog", "machine-controller.hlog", "machine-plant.hlog"].map(|f| dir.join(f));
+    let args = |role: Role, path: &Path| {
+        let mut args = super::floors::role_args(graph.get(role), rate, ticks, runtime::channel::WaitStrategy::Event, "", path);
+        args.extend(["--fds".to_string(), list.clone()]);
+        args
+    };
+    let observer = RoleProcess::start_keeping("machine observer", FloorProcess::MachineObserver, &args(Role::Observer, &paths[0]), &raw)?;
+    let controller =
+        RoleProcess::start_keeping("machine controller", FloorProcess::MachineController, &args(Role::Controller, &paths[1]), &raw)?;
+    let plant = RoleProcess::start_keeping("machine plant", FloorProcess::MachinePlant, &args(Role::Plant, &paths[2]), &raw)?;
+    // Every process holds its own copies now.
+    drop(fds);
+    let (plant_granted, report): (Granted, MachinePlantReport) = plant.finish(patience(rate, ticks))?;
+    let (observer_granted, _): (Granted, super::role::HopReport) = observer.finish(Duration::from_secs(20))?;
+    let (controller_granted, _): (Granted, super::role::HopReport) = controller.finish(Duration::from_secs(20))?;
+    let mut logs = Vec::new();
+    for path in &paths {
+        logs.push(read_log(path).context("the machine floor's logs")?);
+    }
+    let mut take_all = |i: usize, what: &str| -> anyhow::Result<[Histogram<u64>; 3]> {
+        let (path, log) = (&paths[i], &mut logs[i]);
+        let [a, b, c] = Wake::ALL.map(|w| format!("machine_{}_{what}", w.name()));
+        Ok([take(log, &a, path)?, take(log, &b, path)?, take(log, &c, path)?])
+    };
+    let end_to_end = take_all(2, "end_to_end")?;
+    let hops = [take_all(0, HOP_NAMES[0])?, take_all(1, HOP_NAMES[1])?, take_all(2, HOP_NAMES[2])?];
+    Ok(MachineFloor {
+        end_to_end,
+        hops,
+        ticks: report.ticks,
+        misses: report.misses,
+        stale_replies: report.stale_replies,
+        granted: super::report::TransportGranted { plant: plant_granted, observer: observer_granted, controller: controller_granted },
+    })
+}
