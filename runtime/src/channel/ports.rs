@@ -111,19 +111,29 @@ impl<T: Pod + Debug> Receiver<T> {
         woken(self.listener().try_wait(|_| {}))
     }
 
-    /// Wait for a wake-up until CLOCK_MONOTONIC reaches `deadline_ns`, with `ppoll` on the
-    /// listener's file descriptor: iceoryx2's own timed waits cannot wait less than a few
-    /// milliseconds.
+    /// Wait for a wake-up until CLOCK_MONOTONIC reaches `deadline_ns`.
     pub fn wait_until_ns(&self, deadline_ns: u64) -> Result<(), IpcError> {
-        let now = crate::clock::monotonic_ns();
-        let remaining = deadline_ns.saturating_sub(now);
-        let timeout =
-            libc::timespec { tv_sec: (remaining / 1_000_000_000) as libc::time_t, tv_nsec: (remaining % 1_000_000_000) as libc::c_long };
+        let remaining = deadline_ns.saturating_sub(crate::clock::monotonic_ns());
+        self.poll_wakeup(Some(remaining))
+    }
+
+    /// Wait for a wake-up, at most `timeout_ns` (None: forever), with `ppoll` on the listener's
+    /// file descriptor, then take the notifications so that the next wait waits again. Every
+    /// wait of a receiver goes here, never through the listener's own waits: those cannot wait
+    /// less than a few milliseconds (a socket timeout counts jiffies), and each costs seven
+    /// syscalls where this costs three (iceoryx2 0.10 sets the socket blocking and its timeout
+    /// before the receive and non-blocking again to drain it: four `fcntl` and a `setsockopt`
+    /// a wait; left non-blocking, the drain needs none). docs/benchmarks/2026-12-24-hop.md.
+    fn poll_wakeup(&self, timeout_ns: Option<u64>) -> Result<(), IpcError> {
+        let timeout = timeout_ns
+            .map(|ns| libc::timespec { tv_sec: (ns / 1_000_000_000) as libc::time_t, tv_nsec: (ns % 1_000_000_000) as libc::c_long });
         let mut poll = libc::pollfd { fd: self.wakeup_fd(), events: libc::POLLIN, revents: 0 };
-        // SAFETY: one valid pollfd and a valid timeout; no signal mask change.
-        let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) };
+        let timeout = timeout.as_ref().map_or(std::ptr::null(), |t| t as *const libc::timespec);
+        // SAFETY: one valid pollfd and a valid timeout (or none: wait forever); no signal mask
+        // change. An interrupted wait (EINTR: SIGSTOP and SIGCONT, a debugger) is a spurious
+        // wake-up, which every caller allows.
+        let ready = unsafe { libc::ppoll(&mut poll, 1, timeout, std::ptr::null()) };
         if ready > 0 {
-            // Consume the notifications so the next poll waits again.
             woken(self.listener().try_wait(|_| {}))?;
         }
         Ok(())
@@ -204,10 +214,7 @@ impl<T: Pod + Debug> Receiver<T> {
     /// Wait for a wake-up, at most `timeout` (None: forever). Spurious wake-ups are fine: the
     /// caller receives by tick.
     pub fn wait(&self, timeout: Option<Duration>) -> Result<(), IpcError> {
-        match timeout {
-            Some(timeout) => woken(self.listener().timed_wait(|_| {}, timeout)),
-            None => woken(self.listener().blocking_wait(|_| {})),
-        }
+        self.poll_wakeup(timeout.map(|t| t.as_nanos().min(u128::from(u64::MAX)) as u64))
     }
 }
 
