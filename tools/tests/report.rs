@@ -678,3 +678,29 @@ fn a_run_without_report_json_is_rebuilt_from_its_flight_log_alone() {
     assert!(rebuilt["ticks"].as_u64().is_some_and(|t| t > 0), "{rebuilt}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The report's flight-log table lists every channel of the file, each generation's commands on
+/// their own topic, with the messages the file holds on it, as the `mcap` crate counts them.
+#[test]
+fn the_flight_log_table_counts_each_topic_as_the_file_holds_it() {
+    let dir = temp_dir("topic-table");
+    let run = fly_with(&dir, "lockstep", "dsmndobc", 1, &["--swap-at", "1000:pd"]);
+    let (channels, messages) = read_with_mcap(&run.join("flight.mcap"));
+    assert!(channels.iter().any(|t| t == "/command/2"), "the swap's generation has its topic: {channels:?}");
+    let output = kestrel(&["report", run.to_str().unwrap(), "--out", dir.join("report").to_str().unwrap()]);
+    assert!(output.status.success(), "report failed: {}", String::from_utf8_lossy(&output.stderr));
+    let text = String::from_utf8_lossy(&output.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    let start = lines.iter().position(|l| l.starts_with("flight log (flight.mcap)")).expect("the flight-log table");
+    let rows: BTreeMap<String, u64> = lines[start + 1..]
+        .iter()
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split_whitespace().collect();
+            Some((cells.first()?.to_string(), cells.get(1)?.parse().ok()?))
+        })
+        .collect();
+    let expected: BTreeMap<String, u64> = channels.iter().map(|t| (t.clone(), messages.get(t).map_or(0, |m| m.len() as u64))).collect();
+    assert_eq!(rows, expected, "every topic, counted as the file holds it:\n{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

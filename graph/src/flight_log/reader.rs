@@ -14,6 +14,10 @@ pub struct FlightRecord {
     pub events: Vec<pb::Event>,
     /// The topics the file declared.
     pub topics: Vec<String>,
+    /// Every channel the file declares, by topic (every generation's `/command/N`, the 3D
+    /// panel's, Foxglove's own), with the messages the file holds on it: what is in the file,
+    /// before any restoring of samples held as digests.
+    pub messages_per_topic: BTreeMap<String, u64>,
     /// The MCAP metadata records, by name: [`FLIGHT_METADATA`] (what reproduces the flight) and
     /// one [`controller_metadata`] record per controller generation.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,

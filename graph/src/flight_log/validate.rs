@@ -176,7 +176,16 @@ impl<'a> Reading<'a> {
         into.ledger.retain(|m| held(m.tick));
         into.events.retain(|m| held(m.tick));
         into.partial = Some(Partial { last_tick, offset: at as u64, why });
+        self.count_topics();
         Ok(self.into)
+    }
+
+    /// Every declared channel's topic with the messages the file holds on it (0 for a
+    /// channel without any), for a reader to tell what the file holds as it is, restored or not.
+    fn count_topics(&mut self) {
+        for (id, channel) in &self.channels {
+            *self.into.messages_per_topic.entry(channel.topic.clone()).or_insert(0) += self.message_counts.get(id).copied().unwrap_or(0);
+        }
     }
 
     /// Why a file ends inside the record at `at` (of kind `opcode`, `length` bytes long).
@@ -256,7 +265,10 @@ impl<'a> Reading<'a> {
             return self.ran_out(offset, why, format!("only {left} of the 8 closing magic bytes"));
         }
         match self.next_record() {
-            None => Ok(self.into),
+            None => {
+                self.count_topics();
+                Ok(self.into)
+            }
             Some(Ok((opcode, _))) => {
                 Err(self.damaged(offset + MAGIC.len(), format!("a record of kind {opcode:#04x} after the closing magic bytes")))
             }

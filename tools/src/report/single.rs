@@ -4,7 +4,6 @@
 use std::path::Path;
 
 use anyhow::Context;
-use graph::flight_log;
 use maud::{html, Markup};
 
 use super::plotting::{page_figures, run_plots};
@@ -14,16 +13,20 @@ use crate::flight::{FlightReport, Outcome};
 use crate::page::{self, Folded, Page};
 use crate::table::Table;
 
-/// The flight log's topics and message counts, and its events.
+/// Every topic of the flight log with the messages the file holds on it, as the file holds
+/// them: each controller generation's commands on its own topic, the samples held as digests
+/// not counted (a note says how many ticks were restored from them).
 fn flight_log_table(run: &Run) -> Table {
     let f = &run.flight;
     let mut table = Table::new("flight log (flight.mcap)", &["messages"]);
-    for (topic, count) in
-        flight_log::TOPICS.iter().zip([f.sensors.len(), f.truth.len(), f.estimate.len(), f.command.len(), f.ledger.len(), f.events.len()])
-    {
-        if f.topics.iter().any(|t| t == topic) {
-            table.row(vec![topic.to_string(), count.to_string()]);
-        }
+    for (topic, count) in &f.messages_per_topic {
+        table.row(vec![topic.clone(), count.to_string()]);
+    }
+    let held_as_digests = f.ledger.iter().filter(|row| row.truth_digest.is_some() || row.signal_digest.is_some()).count();
+    if held_as_digests > 0 {
+        table.note = Some(format!(
+            "{held_as_digests} ticks are held as digests ([record] sample_every) and were restored by re-running the flight; they are not counted here"
+        ));
     }
     table
 }
