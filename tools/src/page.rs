@@ -46,6 +46,7 @@ tbody th { text-align: left; font-weight: normal; font-family: monospace; }
 .outcome { font-size: 1.3em; margin: 0.4em 0; }
 .good { color: #11692b; }
 .bad { color: #b00020; }
+.warn { color: #8a5a00; }
 .facts { display: flex; flex-wrap: wrap; gap: 0 2em; align-items: flex-start; }
 figure { margin: 1em 0; }
 img { max-width: 100%; border: 1px solid #ddd; }

@@ -187,6 +187,24 @@ fn a_plant_that_resumes_after_a_stop_holds_m_missed_ticks_then_flies_the_safe_co
         "outcome {:?}: {} missed, {} held, {} on the safe command",
         report.outcome, plant.misses, plant.held_ticks, plant.safe_command_ticks
     );
+    // Its verdict names both at the top of report.txt and of report.html, never a plain
+    // "completed": a flight that leaned on the safe command does not read as clean.
+    let (verdict, clean) = report.verdict();
+    assert!(!clean, "{verdict}");
+    let safe_episodes = report.events.iter().filter(|e| e.kind == EventKind::SafeCommand).count();
+    assert!(safe_episodes > 0, "the safe command is an event: {:?}", report.events);
+    for part in
+        [format!("{safe_episodes} episode"), format!("({} tick", plant.safe_command_ticks), format!("{} held tick", plant.held_ticks)]
+    {
+        assert!(verdict.contains(&part), "{part:?} in the verdict {verdict:?}");
+    }
+    let text = std::fs::read_to_string(run.join("report.txt")).expect("report.txt");
+    assert!(text.contains(&format!("outcome: {verdict}\n")), "report.txt's head says it:\n{text}");
+    let page = dir.join("page");
+    let output = common::kestrel(&["report", run.to_str().expect("utf-8"), "--out", page.to_str().expect("utf-8")]);
+    assert!(output.status.success(), "kestrel report: {}", String::from_utf8_lossy(&output.stderr));
+    let html = std::fs::read_to_string(page.join("report.html")).expect("report.html");
+    assert!(html.contains("class=\"outcome warn\""), "report.html's outcome is not green");
     let replay = common::kestrel(&["replay", run.to_str().expect("utf-8")]);
     assert!(
         replay.status.success(),

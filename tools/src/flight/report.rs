@@ -370,6 +370,41 @@ impl FlightReport {
         })
     }
 
+    /// How the flight went, in words, for the top of every report: the outcome, and beside a
+    /// flight that completed, how often and how long the plant held a command (a miss) or flew
+    /// on the safe command, so that a flight that leaned on them never reads as clean. The
+    /// second is whether it is clean: completed, nothing held, no safe command.
+    pub fn verdict(&self) -> (String, bool) {
+        let mut verdict = self.outcome.describe().to_string();
+        let plant = self.plant.as_ref();
+        let held = plant.map_or(0, |p| p.held_ticks);
+        let safe = plant.map_or(0, |p| p.safe_command_ticks);
+        let safe_episodes = self.events.iter().filter(|e| e.kind == EventKind::SafeCommand).count();
+        // A miss episode: consecutive missed ticks (the monitor's miss ticks, in order).
+        let miss_episodes = self.monitor.as_ref().map(|m| {
+            let ticks = &m.miss_ticks;
+            ticks.iter().enumerate().filter(|(i, tick)| *i == 0 || **tick > ticks[i - 1] + 1).count()
+        });
+        let mut episodes = Vec::new();
+        if safe > 0 || safe_episodes > 0 {
+            episodes.push(format!(
+                "{safe_episodes} episode{} on the safe command ({safe} tick{})",
+                if safe_episodes == 1 { "" } else { "s" },
+                if safe == 1 { "" } else { "s" }
+            ));
+        }
+        if held > 0 {
+            let episodes_text =
+                miss_episodes.map_or(String::new(), |n| format!("; the misses in {n} episode{}", if n == 1 { "" } else { "s" }));
+            episodes
+                .push(format!("{held} held tick{} (the last command held after a miss{episodes_text})", if held == 1 { "" } else { "s" }));
+        }
+        if !episodes.is_empty() {
+            verdict += &format!(", with {}", episodes.join(" and "));
+        }
+        (verdict, self.outcome == Outcome::Completed && episodes.is_empty())
+    }
+
     /// Read a run directory's `report.json`.
     pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
         use anyhow::Context;

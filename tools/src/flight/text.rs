@@ -62,7 +62,7 @@ fn heading(report: &FlightReport) -> String {
     if report.interrupted {
         out += "  (interrupted by a signal)";
     }
-    out += "\n";
+    out += &format!("\noutcome: {}\n", report.verdict().0);
     for table in tables(report).iter().filter(|t| t.title.starts_with("placement") || t.title == "environment") {
         out += &table.to_text();
     }

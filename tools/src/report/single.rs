@@ -57,7 +57,12 @@ fn outcome_markup(run: &Run, verdict: &str, partial: Option<&str>) -> Markup {
     let plant = report.plant.as_ref();
     let ticks = plant.map_or(run.rebuilt.ticks, |p| p.ticks);
     let planned = (report.duration / run.rebuilt.dt).round() as u64;
-    let class = if report.outcome == Outcome::Completed { "outcome good" } else { "outcome bad" };
+    let (verdict_text, clean) = report.verdict();
+    let class = match (clean, report.outcome) {
+        (true, _) => "outcome good",
+        (false, Outcome::Completed) => "outcome warn",
+        _ => "outcome bad",
+    };
     let divergence = plant.and_then(|p| p.divergence.as_ref());
     let mut misses = Table::new("misses by kind", &["ticks", "per million ticks"]);
     let per_million = |count: u64| if ticks == 0 { "—".to_string() } else { format!("{:.0}", 1e6 * count as f64 / ticks as f64) };
@@ -101,7 +106,7 @@ fn outcome_markup(run: &Run, verdict: &str, partial: Option<&str>) -> Markup {
     });
     html! {
         p class=(class) {
-            "Outcome: " strong { (report.outcome.describe()) }
+            "Outcome: " strong { (verdict_text) }
             " — " (ticks) " of " (planned) " ticks flown, " (report.mode.name()) " mode"
         }
         @if let Some(d) = divergence { p.bad { "Diverged at tick " (d.tick) " (t = " (d.time) " s): " (d.cause) } }
