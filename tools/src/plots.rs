@@ -36,6 +36,8 @@ const ESTIMATE_ERRORS: [&str; 4] =
     ["d_hat_z - d_z (m/s^2)", "d_hat_phi - d_phi (rad/s^2)", "d_hat_theta - d_theta (rad/s^2)", "d_hat_psi - d_psi (rad/s^2)"];
 /// The 3-D path's axis titles, drawn at the ends of its x, y and z axes.
 const PATH_AXES: [&str; 3] = ["x (m)", "y (m)", "z, up (m)"];
+/// The path's two planes: x along both, y seen from above, z from the side.
+const PLANE_AXES: [&str; 3] = ["x (m)", "y, seen from above (m)", "z, seen from the side (m)"];
 
 /// The colours of overlaid runs, in order ([`run_colour`]).
 const RUN_COLOURS: [RGBColor; 6] =
@@ -112,11 +114,14 @@ pub enum Figure {
     EstimateError,
     /// The 3-D path and its reference.
     Path3d,
+    /// The path and its reference in two planes to scale: x-y from above, x-z from the side.
+    PathPlanes,
 }
 
 impl Figure {
     /// Every figure of the set.
-    pub const ALL: [Figure; 5] = [Figure::Tracking, Figure::TrackingError, Figure::Disturbance, Figure::EstimateError, Figure::Path3d];
+    pub const ALL: [Figure; 6] =
+        [Figure::Tracking, Figure::TrackingError, Figure::Disturbance, Figure::EstimateError, Figure::Path3d, Figure::PathPlanes];
 
     /// The figure's file name.
     pub fn file(self) -> &'static str {
@@ -126,6 +131,7 @@ impl Figure {
             Figure::Disturbance => "disturbance.png",
             Figure::EstimateError => "estimate-error.png",
             Figure::Path3d => "path3d.png",
+            Figure::PathPlanes => "path-planes.png",
         }
     }
 
@@ -139,6 +145,7 @@ impl Figure {
             Figure::Disturbance => panels(DISTURBANCES),
             Figure::EstimateError => panels(ESTIMATE_ERRORS),
             Figure::Path3d => PATH_AXES.to_vec(),
+            Figure::PathPlanes => PLANE_AXES.to_vec(),
         }
     }
 }
@@ -397,6 +404,45 @@ pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> any
     finish(root, path)
 }
 
+/// The path of each run and the first run's reference in two planes, x-y seen from above and x-z
+/// seen from the side, each to scale (a metre as long across as up), so that a level path reads
+/// level and a straight one straight, where the 3-D projection can make either look like a climb.
+/// The reference is circled at its start and end, as in [`path_3d`].
+pub fn path_planes(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
+    let Some((_, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", path.display()) };
+    let root = canvas(path, (1200, 1400))?;
+    let strokes = run_strokes(runs.len());
+    let mut legend: Vec<(String, Stroke)> = runs.iter().zip(&strokes).map(|((name, _), stroke)| (name.clone(), *stroke)).collect();
+    legend.push((format!("{}, circled at its start and end", reference_name(runs)), REFERENCE));
+    let area = titled_with_legend(&root, title, &legend)?;
+    let points = || runs.iter().flat_map(|(_, s)| s.iter()).flat_map(|p| [p.position, p.position_reference]);
+    let (margin, x_labels, y_labels) = (10, 35, 90);
+    for (panel, axis) in area.split_evenly((2, 1)).iter().zip([1, 2]) {
+        // To scale: both ranges widened about their centres to one length per pixel.
+        let (width, height) = panel.dim_in_pixel();
+        let pixels = ((width as i32 - 2 * margin - y_labels).max(1) as f64, (height as i32 - 2 * margin - x_labels).max(1) as f64);
+        let (across, up) = (range(points().map(|p| p[0])), range(points().map(|p| p[axis])));
+        let per_pixel = ((across.end - across.start) / pixels.0).max((up.end - up.start) / pixels.1);
+        let widened = |r: std::ops::Range<f64>, pixels: f64| {
+            let centre = 0.5 * (r.start + r.end);
+            (centre - 0.5 * per_pixel * pixels)..(centre + 0.5 * per_pixel * pixels)
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .margin(margin)
+            .x_label_area_size(x_labels)
+            .y_label_area_size(y_labels)
+            .build_cartesian_2d(widened(across, pixels.0), widened(up, pixels.1))?;
+        chart.configure_mesh().x_desc(PLANE_AXES[0]).y_desc(PLANE_AXES[axis]).draw()?;
+        for ((_, series), stroke) in runs.iter().zip(&strokes) {
+            draw_line(&mut chart, series.iter().map(|p| (p.position[0], p.position[axis])), *stroke)?;
+        }
+        draw_line(&mut chart, first.iter().map(|p| (p.position_reference[0], p.position_reference[axis])), REFERENCE)?;
+        let ends = [first.first(), first.last()].into_iter().flatten().map(|p| (p.position_reference[0], p.position_reference[axis]));
+        chart.draw_series(ends.map(|at| Circle::new(at, 12, REFERENCE_COLOUR.stroke_width(REFERENCE.width))))?;
+    }
+    finish(root, path)
+}
+
 /// The plots of one run in `dir`: tracking, its error, the 3-D path and the disturbance with its
 /// estimate; (file, caption) of each.
 pub fn write_run_plots(dir: &Path, series: &[PlotPoint], title: &str) -> anyhow::Result<Vec<(String, String)>> {
@@ -405,11 +451,13 @@ pub fn write_run_plots(dir: &Path, series: &[PlotPoint], title: &str) -> anyhow:
     tracking(&dir.join(Figure::Tracking.file()), title, series)?;
     tracking_error(&dir.join(Figure::TrackingError.file()), &format!("{title}: tracking error (actual - reference)"), &run)?;
     path_3d(&dir.join(Figure::Path3d.file()), &format!("{title}: 3-D path"), &run)?;
+    path_planes(&dir.join(Figure::PathPlanes.file()), &format!("{title}: path from above and from the side"), &run)?;
     disturbance(&dir.join(Figure::Disturbance.file()), title, series)?;
     Ok([
         (Figure::Tracking, "tracking of z, phi, theta and psi against the reference"),
         (Figure::TrackingError, "the tracking error of z, phi, theta and psi (actual - reference)"),
         (Figure::Path3d, "the 3-D path, every axis to the same scale"),
+        (Figure::PathPlanes, "the path from above (x-y) and from the side (x-z), each to scale"),
         (Figure::Disturbance, "the disturbance d and the observer's d_hat"),
     ]
     .map(|(figure, caption)| (figure.file().to_string(), caption.to_string()))
@@ -430,6 +478,7 @@ pub fn write_overlay_plots(dir: &Path, title: &str, runs: &[(String, &[PlotPoint
     disturbance_overlay(&dir.join(Figure::Disturbance.file()), &format!("{title}: disturbance and the estimates"), runs)?;
     estimate_error(&dir.join(Figure::EstimateError.file()), &format!("{title}: observer error d_hat - d, each in its own flight"), runs)?;
     path_3d(&dir.join(Figure::Path3d.file()), &format!("{title}: 3-D path"), runs)?;
+    path_planes(&dir.join(Figure::PathPlanes.file()), &format!("{title}: path from above and from the side"), runs)?;
     Ok(Figure::ALL.map(|figure| figure.file().to_string()).to_vec())
 }
 

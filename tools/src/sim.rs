@@ -262,7 +262,7 @@ fn plot_first_seed(dir: &std::path::Path, jobs: &[Job]) -> anyhow::Result<()> {
         recorder.finish().map_err(records_not_written)?;
         runs.push((job.law.label().to_string(), recorder.series));
     }
-    let title = format!("{} seed {}", first.scenario.name, first.seed);
+    let title = format!("{}, W20 = {} m/s, seed {}", first.scenario.name, first.scenario().wind_speed, first.seed);
     let files: Vec<String> = if let [(label, series)] = runs.as_slice() {
         crate::plots::write_run_plots(dir, series, &format!("{title} {label}")).map(|f| f.into_iter().map(|(file, _)| file).collect())
     } else {

@@ -99,10 +99,10 @@ fn rgb(colour: RGBColor) -> [u8; 3] {
 /// How many panels a figure is drawn in: four (z, phi, theta, psi over time), or the 3-D path's
 /// one.
 fn panel_count(figure: Figure) -> usize {
-    if figure == Figure::Path3d {
-        1
-    } else {
-        4
+    match figure {
+        Figure::Path3d => 1,
+        Figure::PathPlanes => 2,
+        _ => 4,
     }
 }
 
@@ -163,7 +163,7 @@ fn assert_every_line_seen(dir: &Path, figures: &[Figure], runs: &[&str]) {
 fn lines_of(figure: Figure, runs: &[&str]) -> Vec<(String, RGBColor)> {
     let mut lines: Vec<(String, RGBColor)> = runs.iter().enumerate().map(|(i, name)| (name.to_string(), run_colour(i))).collect();
     match figure {
-        Figure::Tracking | Figure::Path3d => lines.push(("the reference".into(), REFERENCE_COLOUR)),
+        Figure::Tracking | Figure::Path3d | Figure::PathPlanes => lines.push(("the reference".into(), REFERENCE_COLOUR)),
         Figure::Disturbance => lines.push(("the injected disturbance".into(), REFERENCE_COLOUR)),
         Figure::TrackingError | Figure::EstimateError => {}
     }
@@ -185,15 +185,22 @@ fn sim_plots_the_three_controllers_overlaid_or_one_alone() {
     let output = kestrel(&["sim", "--scenario", "s1", "--controller", "all", "--duration", "2", "--plot", all.to_str().unwrap()]);
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(stdout.contains(&format!("plots of s1 seed 1 ({})", CONTROLLERS.join(", "))), "{stdout}");
-    assert_eq!(files_in(&all), ["disturbance.png", "estimate-error.png", "path3d.png", "tracking-error.png", "tracking.png"]);
+    assert!(stdout.contains(&format!("plots of s1, W20 = 10 m/s, seed 1 ({})", CONTROLLERS.join(", "))), "{stdout}");
+    assert_eq!(
+        files_in(&all),
+        ["disturbance.png", "estimate-error.png", "path-planes.png", "path3d.png", "tracking-error.png", "tracking.png"]
+    );
     assert_every_line_seen(&all, &Figure::ALL, &CONTROLLERS);
 
     let one = dir.join("one");
     let output = kestrel(&["sim", "--scenario", "s1", "--controller", "pd", "--duration", "2", "--plot", one.to_str().unwrap()]);
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-    assert_eq!(files_in(&one), ["disturbance.png", "path3d.png", "tracking-error.png", "tracking.png"]);
-    assert_every_line_seen(&one, &[Figure::Tracking, Figure::TrackingError, Figure::Path3d, Figure::Disturbance], &["PD (ours)"]);
+    assert_eq!(files_in(&one), ["disturbance.png", "path-planes.png", "path3d.png", "tracking-error.png", "tracking.png"]);
+    assert_every_line_seen(
+        &one,
+        &[Figure::Tracking, Figure::TrackingError, Figure::Path3d, Figure::PathPlanes, Figure::Disturbance],
+        &["PD (ours)"],
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -166,7 +166,7 @@ impl Run {
 
     pub(super) fn title(&self) -> String {
         let r = &self.report;
-        format!("{} {} seed {} ({})", r.scenario, r.controller, r.seed, r.mode.name())
+        format!("{} {}, W20 = {} m/s, seed {} ({})", r.scenario, r.controller, r.wind, r.seed, r.mode.name())
     }
 }
 
