@@ -599,28 +599,32 @@ pub fn misses(path: &Path, title: &str, duration: f64, platform: &[f64], host: &
 /// The commands of one generation in an event window: (t, T1..T4).
 pub type GenerationCommands = (u64, Vec<(f64, [f64; 4])>);
 
-/// The window around a swap or failover at `event_time`: each generation's commanded thrusts
-/// (one panel per generation) and the tracking error before and after.
+/// The window around a swap or failover at `event_time`: the thrusts the plant applied (what
+/// flew: a held command, the safe command, the generation switched to), each generation's
+/// commanded thrusts (one panel per generation) and the tracking error before and after.
 pub fn event_window(
     path: &Path,
     title: &str,
     event_time: f64,
+    applied: &[(f64, [f64; 4])],
     commands: &[GenerationCommands],
     series: &[PlotPoint],
 ) -> anyhow::Result<()> {
-    let root = canvas(path, (1200, 400 * (commands.len() + 1) as u32))?;
+    let root = canvas(path, (1200, 400 * (commands.len() + 2) as u32))?;
     let rotors: Vec<RGBColor> = (0..4).map(|r| RUN_COLOURS[r]).collect();
     let mut legend: Vec<(String, Stroke)> = rotors.iter().enumerate().map(|(r, c)| (format!("T{}", r + 1), Stroke::solid(*c, 1))).collect();
     legend.extend([("e_z".to_string(), Stroke::solid(RUN_COLOURS[4], 1)), ("3-D position error".to_string(), Stroke::solid(BLACK, 1))]);
     let area = titled_with_legend(&root, title, &legend)?;
     let time = range(series.iter().map(|p| p.t).chain(commands.iter().flat_map(|(_, c)| c.iter().map(|(t, _)| *t))));
-    let areas = area.split_evenly((commands.len() + 1, 1));
+    let areas = area.split_evenly((commands.len() + 2, 1));
     let marker = |y: &std::ops::Range<f64>| PathElement::new([(event_time, y.start), (event_time, y.end)], BLACK.stroke_width(1));
-    for ((generation, points), area) in commands.iter().zip(&areas) {
+    let panels = std::iter::once(("applied thrust (N)".to_string(), applied))
+        .chain(commands.iter().map(|(generation, points)| (format!("generation {generation} thrust (N)"), points.as_slice())));
+    for ((label, points), area) in panels.zip(&areas) {
         let y = range(points.iter().flat_map(|(_, t)| t.iter().copied()));
         let mut chart =
             ChartBuilder::on(area).margin(10).x_label_area_size(35).y_label_area_size(80).build_cartesian_2d(time.clone(), y.clone())?;
-        chart.configure_mesh().x_desc("t (s)").y_desc(format!("generation {generation} thrust (N)")).draw()?;
+        chart.configure_mesh().x_desc("t (s)").y_desc(label).draw()?;
         for (rotor, colour) in rotors.iter().enumerate() {
             chart.draw_series(LineSeries::new(points.iter().map(|(t, th)| (*t, th[rotor])), colour))?;
         }

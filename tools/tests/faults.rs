@@ -205,6 +205,12 @@ fn a_plant_that_resumes_after_a_stop_holds_m_missed_ticks_then_flies_the_safe_co
     assert!(output.status.success(), "kestrel report: {}", String::from_utf8_lossy(&output.stderr));
     let html = std::fs::read_to_string(page.join("report.html")).expect("report.html");
     assert!(html.contains("class=\"outcome warn\""), "report.html's outcome is not green");
+    // A window for each safe-command episode, which shows what was applied then.
+    for event in report.events.iter().filter(|e| e.kind == EventKind::SafeCommand) {
+        let ack = runtime::protocol::AckKind::SafeCommand as u64;
+        let plot = page.join("plots").join(format!("event-{}-{ack}.png", event.tick));
+        assert!(plot.is_file(), "{} is drawn", plot.display());
+    }
     let replay = common::kestrel(&["replay", run.to_str().expect("utf-8")]);
     assert!(
         replay.status.success(),

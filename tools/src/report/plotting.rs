@@ -74,12 +74,20 @@ pub(super) fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, St
             }
         }
         generations.sort_by_key(|(g, _)| *g);
+        // What flew: `sensors[k]` carries the thrusts applied over the step before it.
+        let applied: Vec<(f64, [f64; 4])> = run
+            .flight
+            .sensors
+            .iter()
+            .filter(|s| s.header.tick > from && s.header.tick <= to + 1)
+            .map(|s| (s.header.sim_time - dt, s.applied_thrusts.to_array()))
+            .collect();
         let file = format!("event-{}-{}.png", event.tick, event.kind);
         let caption = format!(
             "tick {} ({:.3} s): {} (generation {}), ±{EVENT_WINDOW} ticks",
             event.tick, event.sim_time, event.name, event.generation
         );
-        crate::plots::event_window(&dir.join(&file), &format!("{title}: {caption}"), event.sim_time, &generations, &window)?;
+        crate::plots::event_window(&dir.join(&file), &format!("{title}: {caption}"), event.sim_time, &applied, &generations, &window)?;
         files.push((file, caption));
     }
     Ok(files)

@@ -76,6 +76,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
     let mut host_miss_ticks = Vec::new();
     let mut series = Vec::with_capacity(flight.ledger.len());
     let mut applied: Option<controller::Command> = None;
+    let mut applied_generation: Option<u64> = None;
     for row in &flight.ledger {
         let k = row.tick;
         for (h, value) in histograms.iter_mut().zip(row.latency_ns.to_array()) {
@@ -93,6 +94,7 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
         } else {
             let this = row.applied_generation.and_then(|g| commands.get(&(k, g))).map(|c| c.to_command());
             applied = this.or(applied);
+            applied_generation = row.applied_generation.or(applied_generation);
         }
         let Some(truth) = truth.get(&k) else { continue };
         let state = State::from_array(&truth.state.to_array());
@@ -101,12 +103,21 @@ pub fn rebuild(flight: &FlightRecord) -> Rebuilt {
                 tracking.record(&state, command);
             }
         }
-        let command = applied.unwrap_or(controller::Command {
+        let unknown = controller::Command {
             position_reference: [f64::NAN; 3],
             yaw_reference: f64::NAN,
             attitude_reference: [f64::NAN; 2],
             ..controller::Command::default()
-        });
+        };
+        // The plot's reference is the one being tracked at this tick: on a miss, the reference
+        // of the active generation's command of this tick if it came late (the plant held the
+        // previous command, whose reference stood still), or none, a gap in the plot, rather
+        // than the held command's frozen reference, which drew a tracking error that never was.
+        let command = if row.missed {
+            applied_generation.and_then(|g| commands.get(&(k, g))).map(|c| c.to_command()).unwrap_or(unknown)
+        } else {
+            applied.unwrap_or(unknown)
+        };
         let d = truth.disturbance_array();
         series.push(PlotPoint {
             t: truth.header.sim_time,
