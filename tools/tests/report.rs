@@ -449,6 +449,7 @@ fn compare_reports_equal_digests_or_names_the_first_differing_tick() {
     let same = compare(&first, &again);
     let digest = json(&first.join("report.json"))["plant"]["truth_digest"].as_str().expect("digest").to_string();
     assert!(same.contains(&format!("truth digests equal ({digest})")), "same seed: equal digests\n{same}");
+    assert!(same.contains("the two configurations are the same, key for key"), "{same}");
     for (other, what) in [(&other_seed, "another seed"), (&other_law, "another controller")] {
         let text = compare(&first, other);
         let expected = first_differing_truth_row(&first, other).expect("the runs differ");
@@ -458,6 +459,11 @@ fn compare_reports_equal_digests_or_names_the_first_differing_tick() {
         if what == "another controller" {
             assert!(expected > 0, "the same seed starts from the same truth");
         }
+        // The cause is named, and the configurations diffed: the seed or the controller.
+        let (key, a, b) = if what == "another seed" { ("flight.seed", "1", "2") } else { ("flight.controller", "dsmndobc", "pd") };
+        assert!(text.contains(&format!("cause: their configurations differ ({key}")), "{what}: the cause\n{text}");
+        let row = text.lines().find(|l| l.trim_start().starts_with(key)).unwrap_or_else(|| panic!("{what}: a row for {key}\n{text}"));
+        assert_eq!(row.split_whitespace().collect::<Vec<_>>(), [key, a, b], "{what}: {row}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

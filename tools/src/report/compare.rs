@@ -135,6 +135,82 @@ fn compare_tables(a: &Run, b: &Run) -> Vec<Table> {
     vec![runs, tracking, ledger]
 }
 
+/// Every key of a TOML document as a dotted path with its value, tables flattened.
+fn flattened(text: &str) -> std::collections::BTreeMap<String, String> {
+    fn walk(prefix: &str, value: &toml::Value, into: &mut std::collections::BTreeMap<String, String>) {
+        match value {
+            toml::Value::Table(table) => {
+                for (key, value) in table {
+                    let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+                    walk(&path, value, into);
+                }
+            }
+            other => {
+                into.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let mut into = std::collections::BTreeMap::new();
+    if let Ok(value) = text.parse::<toml::Value>() {
+        walk("", &value, &mut into);
+    }
+    into
+}
+
+/// The keys whose values differ between two runs' configurations: (key, A's value, B's value),
+/// "—" for a key one of them does not set.
+pub fn config_differences(a: &str, b: &str) -> Vec<(String, String, String)> {
+    let (a, b) = (flattened(a), flattened(b));
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let dash = || "—".to_string();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| (k.clone(), a.get(k).cloned().unwrap_or_else(dash), b.get(k).cloned().unwrap_or_else(dash)))
+        .collect()
+}
+
+/// What made two runs part by tick `tick`, their first differing one: a difference of
+/// configuration, of what each plant applied (a miss in one and not the other, another
+/// generation's command), of their events (a swap, a failover), or, with none of those, of the
+/// programs that flew (a law, a plant, a version).
+fn difference_cause(a: &Run, b: &Run, tick: u64, configs: &[(String, String, String)]) -> String {
+    let mut causes = Vec::new();
+    if !configs.is_empty() {
+        let keys: Vec<&str> = configs.iter().map(|(k, _, _)| k.as_str()).collect();
+        causes.push(format!("their configurations differ ({})", keys.join(", ")));
+    }
+    let applied = |row: &pb::DeadlineLedger| match (row.missed, row.applied_generation) {
+        (true, _) => "missed its command (the plant held one)".to_string(),
+        (false, Some(g)) => format!("applied generation {g}'s command on time"),
+        (false, None) => "applied no command".to_string(),
+    };
+    let mut rows = a.flight.ledger.iter().zip(&b.flight.ledger).take_while(|(ra, _)| ra.tick <= tick);
+    if let Some((ra, rb)) = rows.find(|(ra, rb)| ra.missed != rb.missed || ra.applied_generation != rb.applied_generation) {
+        causes.push(format!("at tick {} A {} and B {}", ra.tick, applied(ra), applied(rb)));
+    }
+    let events = |run: &Run| -> Vec<(u64, String)> {
+        run.flight.events.iter().filter(|e| e.tick <= tick).map(|e| (e.tick, e.name.clone())).collect()
+    };
+    let (ea, eb) = (events(a), events(b));
+    if let Some(i) = (0..ea.len().max(eb.len())).find(|&i| ea.get(i) != eb.get(i)) {
+        let say = |e: Option<&(u64, String)>| e.map_or("nothing".to_string(), |(t, name)| format!("{name} at tick {t}"));
+        causes.push(format!("their events part: A has {}, B {}", say(ea.get(i)), say(eb.get(i))));
+    }
+    if causes.is_empty() {
+        let program = |run: &Run| {
+            graph::flight_log::FlightInfo::of(&run.flight).ok().flatten().map_or_else(|| "unknown".to_string(), |i| i.program())
+        };
+        causes.push(format!(
+            "no configuration, miss or event precedes it: the programs differ (A: {} with {}, B: {} with {})",
+            program(a),
+            a.report.controller,
+            program(b),
+            b.report.controller
+        ));
+    }
+    causes.join("; ")
+}
+
 /// `kestrel report --compare RUN_A RUN_B` (`out`: where the plots and pages go).
 pub fn compare_runs(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     let a = Run::load(dir_a)?;
@@ -147,6 +223,33 @@ pub fn compare_runs(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::R
         text += "\n";
         text += &table.to_text();
     }
+    // The flight's own facts beside its configuration file: what the command line chose.
+    let facts = |r: &FlightReport| {
+        [
+            ("seed", r.seed.to_string()),
+            ("mode", r.mode.name().to_string()),
+            ("controller", r.controller.clone()),
+            ("scenario", r.scenario.clone()),
+            ("wind", r.wind.to_string()),
+            ("duration", r.duration.to_string()),
+        ]
+    };
+    let mut configs: Vec<(String, String, String)> = facts(&a.report)
+        .into_iter()
+        .zip(facts(&b.report))
+        .filter(|((_, va), (_, vb))| va != vb)
+        .map(|((key, va), (_, vb))| (format!("flight.{key}"), va, vb))
+        .collect();
+    configs.extend(config_differences(&a.config, &b.config));
+    let mut config_table = Table::new("configuration differences (the flight, config.toml)", &["A", "B"]);
+    for (key, va, vb) in &configs {
+        config_table.row(vec![key.clone(), va.clone(), vb.clone()]);
+    }
+    if configs.is_empty() {
+        config_table.note = Some("the two configurations are the same, key for key".into());
+    }
+    text += "\n";
+    text += &config_table.to_text();
     let digests = match first_difference(&a.flight.truth, &b.flight.truth) {
         None if a.rebuilt.truth_digest == b.rebuilt.truth_digest => {
             format!("truth digests equal ({}): the runs are bit-identical", a.rebuilt.truth_digest)
@@ -156,8 +259,10 @@ pub fn compare_runs(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::R
             a.rebuilt.truth_digest, b.rebuilt.truth_digest
         ),
         Some((tick, how)) => format!(
-            "truth digests DIFFER ({} against {}): first differing tick {tick}: {how}",
-            a.rebuilt.truth_digest, b.rebuilt.truth_digest
+            "truth digests DIFFER ({} against {}): first differing tick {tick}: {how}; cause: {}",
+            a.rebuilt.truth_digest,
+            b.rebuilt.truth_digest,
+            difference_cause(&a, &b, tick, &configs)
         ),
     };
     for (label, run) in [("A", &a), ("B", &b)] {
@@ -179,6 +284,7 @@ pub fn compare_runs(dir_a: &Path, dir_b: &Path, out: Option<&Path>) -> anyhow::R
         ("latency-compare.png".to_string(), "end to end and data age of both runs".to_string()),
     ];
     let figures = page_figures(&out, &plots);
+    let tables: Vec<Table> = tables.into_iter().chain(std::iter::once(config_table)).collect();
     let page = page::render(&Page {
         title: format!("Kestrel runs {} and {}", a.name, b.name),
         outcome: html! { p.outcome { (digests) } },
