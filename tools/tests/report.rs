@@ -708,5 +708,11 @@ fn the_flight_log_table_counts_each_topic_as_the_file_holds_it() {
         .collect();
     let expected: BTreeMap<String, u64> = channels.iter().map(|t| (t.clone(), messages.get(t).map_or(0, |m| m.len() as u64))).collect();
     assert_eq!(rows, expected, "every topic, counted as the file holds it:\n{text}");
+    // The wall-clock start is in the log's flight record: after the run id's seconds were taken.
+    let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log reads");
+    let info = graph::flight_log::FlightInfo::of(&log).expect("a flight record").expect("one");
+    let started_s = info.started_unix_ns.expect("the wall-clock start") / 1_000_000_000;
+    let named_s: u64 = info.run_id.split('-').next().and_then(|s| s.parse().ok()).expect("a run id of seconds");
+    assert!((named_s..named_s + 60).contains(&started_s), "started at {started_s} s, run {}", info.run_id);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -32,6 +32,10 @@ pub struct FlightInfo {
     /// None for Kestrel's simulator. A replay cannot re-run such a plant: it replays the flight
     /// on its controller side ([`crate::replay::controller_side`]).
     pub plant: Option<String>,
+    /// When the flight started, on the wall clock (ns since the Unix epoch, as the monitor read
+    /// it when it opened the log): a log's times are simulated time from 0, and this is where a
+    /// reader finds the day and hour they began. None in a log written before it was kept.
+    pub started_unix_ns: Option<u64>,
 }
 
 impl FlightInfo {
@@ -45,7 +49,13 @@ impl FlightInfo {
             seed,
             config,
             plant: None,
+            started_unix_ns: None,
         }
+    }
+
+    /// The record of a flight that started at `unix_ns` on the wall clock.
+    pub fn started_at(self, unix_ns: u64) -> Self {
+        FlightInfo { started_unix_ns: Some(unix_ns), ..self }
     }
 
     /// The record of a flight whose plant was the program `plant` (`exec PATH ARGS`).
@@ -64,6 +74,7 @@ impl FlightInfo {
         ]
         .into_iter()
         .chain(self.plant.clone().map(|plant| ("plant", plant)))
+        .chain(self.started_unix_ns.map(|ns| ("started_unix_ns", ns.to_string())))
         .map(|(k, v)| (k.to_string(), v))
         .collect()
     }
@@ -84,6 +95,13 @@ impl FlightInfo {
             config: entry("config")?,
             // A log of a Kestrel before plants of one's own, or of Kestrel's simulator: no entry.
             plant: entries.get("plant").cloned(),
+            started_unix_ns: match entries.get("started_unix_ns") {
+                None => None,
+                Some(ns) => Some(
+                    ns.parse()
+                        .map_err(|_| format!("the metadata record {FLIGHT_METADATA:?} has started_unix_ns {ns:?}, not a whole number"))?,
+                ),
+            },
         }))
     }
 

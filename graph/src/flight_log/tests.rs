@@ -38,7 +38,7 @@ fn log_ticks(log: &mut FlightLog, ticks: std::ops::Range<u64>) {
 }
 
 fn flight_info() -> FlightInfo {
-    FlightInfo::new("1-abc", "realtime", 7, "seed = 7\n".into())
+    FlightInfo::new("1-abc", "realtime", 7, "seed = 7\n".into()).started_at(1_798_000_000_123_456_789)
 }
 
 fn controller_info() -> ControllerInfo {

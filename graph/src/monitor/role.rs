@@ -128,7 +128,9 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
         log.set_vehicle(flown.vehicle.arm_length);
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
         log.attachment("config.toml", "application/toml", config.as_bytes());
-        let info = FlightInfo::new(&args.run_id, args.mode.name(), seed, config).with_plant(own.plant_program.clone());
+        // The wall clock only names when the flight began; nothing a tick computes reads it.
+        let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let info = FlightInfo::new(&args.run_id, args.mode.name(), seed, config).with_plant(own.plant_program.clone()).started_at(started);
         log.metadata(FLIGHT_METADATA, info.to_entries());
     }
     monitor.faults = FaultSchedule::new(&args.faults);
