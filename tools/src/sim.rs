@@ -13,7 +13,7 @@ use graph::{Config, ConfigError, Job, RunOutcome, ScenarioId};
 use crate::checks::{refuse_same_file, whole, Files, MAXIMUM_SEEDS, MAXIMUM_THREADS};
 use crate::exit::{bad_input, failure, records_not_written, Exit};
 use crate::record::Recorder;
-use crate::summary::{mean_sd, paper_rms, tracking_table, LawRuns};
+use crate::summary::{mean_sd, paper_rms, significant, tracking_table, LawRuns, MeanSd, DISTURBANCE_UNITS};
 use crate::table::Table;
 
 #[derive(Args, Debug, Clone)]
@@ -221,6 +221,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             config.plant.dt,
             seeds
         );
+        print!("{}", scenario_conditions(config));
         let by_law: Vec<LawRuns> = laws
             .iter()
             .map(|&law| LawRuns { law, runs: of_scenario.iter().filter(|(j, _)| j.law == law).map(|(_, o)| *o).collect() })
@@ -291,6 +292,34 @@ fn record_first_run(args: &SimArgs, job: &Job) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// What the scenario flies besides its reference and wind, under its header line: the true
+/// vehicle against the nominal one (`s3+`, `s3-`) and the sensor noise (`s3+`, `s3-`, or a
+/// `[noise]` section), each as the configuration resolved it; nothing where the vehicle is the
+/// nominal one and the sensors are exact.
+pub fn scenario_conditions(config: &Config) -> String {
+    let resolved = config.resolved_config();
+    let mut out = String::new();
+    if resolved.mass_error != 0.0 || resolved.inertia_error != 0.0 {
+        let percent = |error: f64| format!("{}{} %", if error > 0.0 { "+" } else { "" }, significant(100.0 * error));
+        out += &format!(
+            "  model uncertainty: true mass {} of nominal ({} M_nom = {} kg), true inertia {} of nominal ({} I_nom)\n",
+            percent(resolved.mass_error),
+            1.0 + resolved.mass_error,
+            significant(resolved.true_mass),
+            percent(resolved.inertia_error),
+            1.0 + resolved.inertia_error,
+        );
+    }
+    let noise = resolved.noise;
+    if [noise.position, noise.velocity, noise.attitude, noise.rate].iter().any(|&sigma| sigma != 0.0) {
+        out += &format!(
+            "  sensor noise (standard deviations): position {} m, velocity {} m/s, attitude {} rad, rate {} rad/s; position and velocity errors correlated over {} s\n",
+            noise.position, noise.velocity, noise.attitude, noise.rate, noise.correlation_time
+        );
+    }
+    out
+}
+
 /// The text tables of one scenario. `dt`: the plant's step, to tell the length each run flew.
 pub fn render_scenario(scenario: ScenarioId, wind: f64, dt: f64, laws: &[LawRuns]) -> String {
     let mut out = String::new();
@@ -298,7 +327,7 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, dt: f64, laws: &[LawRuns
     out += &tracking_table("E_RMS", laws, |l, c| l.rms(c), paper);
     out += &tracking_table("E_MAX", laws, |l, c| l.max(c), None);
     out += &format!("{:<16}", "saturation");
-    let percent = |x: f64| format!("{:.2}%", 100.0 * x);
+    let percent = |x: f64| format!("{}%", significant(100.0 * x));
     for law in laws {
         out += &format!("{:>24}", law.saturation().text(percent, percent));
     }
@@ -320,18 +349,21 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, dt: f64, laws: &[LawRuns
                 match &run.touchdown {
                     Some(t) => {
                         out += &format!(
-                            "  {:<12} seed {:<4} {:>8.3} {:>10.4} {:>10.4} {:>8.3}\n",
+                            "  {:<12} seed {:<4} {:>8.3} {:>10} {:>10} {:>8.3}\n",
                             law.law.label(),
                             run.seed,
                             t.time,
-                            (t.position.x.powi(2) + t.position.y.powi(2)).sqrt(),
-                            t.vertical_speed,
+                            significant(pad_distance(t)),
+                            significant(t.vertical_speed),
                             flown
                         )
                     }
                     None => out += &format!("  {:<12} seed {:<4} did not touch down; flew {flown:.3} s\n", law.law.label(), run.seed),
                 }
             }
+        }
+        for law in laws {
+            out += &touchdown_summary(law, dt);
         }
     }
     for law in laws {
@@ -352,6 +384,60 @@ pub fn render_scenario(scenario: ScenarioId, wind: f64, dt: f64, laws: &[LawRuns
     out
 }
 
+/// A controller's touchdowns over its seeds, mean ± sd (the value alone for one run): the mean
+/// time and length flown to the millisecond, as every time `sim` prints, their sd and the
+/// distance and vertical speed to [`crate::summary::SIGNIFICANT_DIGITS`]. Runs that did not
+/// touch down are counted apart.
+fn touchdown_summary(law: &LawRuns, dt: f64) -> String {
+    let touchdowns = Touchdowns::of(law, dt);
+    let label = law.law.label();
+    let missed = law.runs.len() - touchdowns.count();
+    let missed = if missed > 0 { format!(" ({missed} of {} runs did not touch down)", law.runs.len()) } else { String::new() };
+    if touchdowns.count() == 0 {
+        return format!("  {label}: no run touched down{missed}\n");
+    }
+    let over = if touchdowns.count() > 1 { format!("mean ± sd over {} runs", touchdowns.count()) } else { "1 run".to_string() };
+    let time = |x: f64| format!("{x:.3}");
+    format!(
+        "  {label}, {over}: touchdown at {} s, {} m from the pad, vertical speed {} m/s, flown {} s{missed}\n",
+        touchdowns.time.text(time, significant),
+        touchdowns.distance.significant(),
+        touchdowns.vertical_speed.significant(),
+        touchdowns.flown.text(time, significant),
+    )
+}
+
+/// A touchdown's horizontal distance from the pad, sqrt(x^2 + y^2), m (docs/model.md §16).
+pub fn pad_distance(touchdown: &plant::Touchdown) -> f64 {
+    (touchdown.position.x.powi(2) + touchdown.position.y.powi(2)).sqrt()
+}
+
+/// The touchdowns of a controller's runs that touched down, over its seeds (text and JSON).
+pub struct Touchdowns {
+    pub time: MeanSd,
+    pub distance: MeanSd,
+    pub vertical_speed: MeanSd,
+    /// The length those runs flew, s.
+    pub flown: MeanSd,
+}
+
+impl Touchdowns {
+    pub fn of(law: &LawRuns, dt: f64) -> Self {
+        let landed: Vec<(f64, plant::Touchdown)> = law.runs.iter().filter_map(|r| r.touchdown.map(|t| (r.ticks as f64 * dt, t))).collect();
+        Self {
+            time: mean_sd(landed.iter().map(|(_, t)| t.time)),
+            distance: mean_sd(landed.iter().map(|(_, t)| pad_distance(t))),
+            vertical_speed: mean_sd(landed.iter().map(|(_, t)| t.vertical_speed)),
+            flown: mean_sd(landed.iter().map(|(flown, _)| *flown)),
+        }
+    }
+
+    /// How many runs touched down.
+    pub fn count(&self) -> usize {
+        self.time.count
+    }
+}
+
 /// The observer's figures of one controller's runs: d_hat_k against d_{k-1} (the disturbance
 /// the observer could have seen, its quality score) and against d_k (the same tick, as a log
 /// read index by index pairs them), and in `s3` against the lumped disturbance. Every
@@ -364,21 +450,19 @@ fn observer_table(scenario: ScenarioId, law: &LawRuns) -> Table {
         columns.extend(["RMS(d_hat_k - lumped)", "corr(d_hat_k, lumped)"]);
     }
     let mut table = Table::new(format!("observer, {} runs", law.law.label()), &columns);
-    let rms = |x: f64| format!("{x:.5}");
-    let corr = |x: f64| format!("{x:.4}");
     for (i, channel) in TRACKED[..4].iter().enumerate() {
-        let mut row = vec![channel.to_string()];
+        let mut row = vec![format!("{channel} ({})", DISTURBANCE_UNITS[i])];
         let mut pairings: Vec<fn(&RunOutcome) -> &[EstimateStats; 4]> = vec![|r| &r.observer_injected, |r| &r.observer_same_tick];
         if lumped {
             pairings.push(|r| &r.observer_lumped);
         }
         for stats in pairings {
-            row.push(mean_sd(law.runs.iter().map(|r| stats(r)[i].rms_error())).text(rms, rms));
-            row.push(mean_sd(law.runs.iter().map(|r| stats(r)[i].correlation())).text(corr, corr));
+            row.push(mean_sd(law.runs.iter().map(|r| stats(r)[i].rms_error())).significant());
+            row.push(mean_sd(law.runs.iter().map(|r| stats(r)[i].correlation())).significant());
         }
         table.row(row);
     }
-    let mut note = "d_hat against the injected disturbance d: d_{k-1} is held over the step before tick k (what the observer could have seen), d_k over the step after it".to_string();
+    let mut note = "rows: each channel's disturbance acceleration d and its estimate d_hat, in m/s^2 for z and rad/s^2 for phi, theta and psi; RMS columns in the row's unit, corr (Pearson) without one; d_hat against the injected disturbance d: d_{k-1} is held over the step before tick k (what the observer could have seen), d_k over the step after it".to_string();
     if lumped {
         note += "; lumped: true channel acceleration minus the nominal model over the step before tick k";
     }

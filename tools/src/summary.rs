@@ -23,6 +23,40 @@ impl MeanSd {
             mean(self.mean)
         }
     }
+
+    /// [`MeanSd::text`] with mean and sd to [`SIGNIFICANT_DIGITS`] each: the cells of
+    /// `kestrel sim`'s tables.
+    pub fn significant(&self) -> String {
+        self.text(significant, significant)
+    }
+}
+
+/// How many significant digits `kestrel sim`'s figures show.
+pub const SIGNIFICANT_DIGITS: usize = 3;
+
+/// `x` to [`SIGNIFICANT_DIGITS`] significant digits: in plain decimals from 0.001 to 999
+/// (0.00261, 0.0132, 1.23, 123), in scientific notation outside (2.61e-4, 1.23e4), so that a
+/// cell stays narrow and never ends in zeros that are not digits. A fixed count of decimals
+/// showed a millimetre figure as one or two digits. 0 is "0"; NaN and infinities as Rust
+/// writes them.
+pub fn significant(x: f64) -> String {
+    if !x.is_finite() {
+        return format!("{x}");
+    }
+    if x == 0.0 {
+        return "0".into();
+    }
+    let digits = SIGNIFICANT_DIGITS as i32;
+    // The exponent after rounding to the digits (0.0009996 is 1.00e-3): the one rounding that
+    // decides the notation and the decimals.
+    let scientific = format!("{:.*e}", SIGNIFICANT_DIGITS - 1, x);
+    let (_, exponent) = scientific.split_once('e').expect("a number in scientific notation has an exponent");
+    let exponent: i32 = exponent.parse().expect("an exponent is an integer");
+    if (-3..digits).contains(&exponent) {
+        format!("{:.*}", (digits - 1 - exponent) as usize, x)
+    } else {
+        scientific
+    }
 }
 
 pub fn mean_sd(values: impl IntoIterator<Item = f64>) -> MeanSd {
@@ -38,6 +72,10 @@ pub fn mean_sd(values: impl IntoIterator<Item = f64>) -> MeanSd {
 
 /// Units of the tracked channels, in [`TRACKED`] order.
 pub const UNITS: [&str; 7] = ["m", "rad", "rad", "rad", "m", "m", "m"];
+
+/// Units of the observer's channels' disturbance accelerations d and their estimates d_hat, in
+/// [`TRACKED`] order (z, phi, theta, psi; docs/model.md §8-9).
+pub const DISTURBANCE_UNITS: [&str; 4] = ["m/s^2", "rad/s^2", "rad/s^2", "rad/s^2"];
 
 /// The paper's published E_RMS (DSMNDOBC, PD, SMC) for z, phi, theta, psi (docs/model.md §16), where the
 /// paper has a matching experiment.
@@ -91,10 +129,6 @@ impl LawRuns<'_> {
     }
 }
 
-fn cell(value: MeanSd) -> String {
-    value.text(|mean| format!("{mean:.5}"), |sd| format!("{sd:.1e}"))
-}
-
 /// One table in the layout of the paper's Tables 1-6: channels as rows, controllers side by
 /// side, and the paper's published figures to the right, labelled as the paper's.
 pub fn tracking_table(title: &str, laws: &[LawRuns], figure: impl Fn(&LawRuns, usize) -> MeanSd, paper: Option<[[f64; 3]; 4]>) -> String {
@@ -113,7 +147,7 @@ pub fn tracking_table(title: &str, laws: &[LawRuns], figure: impl Fn(&LawRuns, u
     for (channel, name) in TRACKED.iter().enumerate() {
         out += &format!("  {:<14}", format!("{name} ({})", UNITS[channel]));
         for law in laws {
-            out += &format!("{:>24}", cell(figure(law, channel)));
+            out += &format!("{:>24}", figure(law, channel).significant());
         }
         if let Some(paper) = paper {
             out += "  |                   ";
@@ -140,9 +174,34 @@ mod tests {
         assert_eq!(one.count, 1);
         assert!(one.sd.is_nan(), "one value has no sample standard deviation");
         assert_eq!(one.text(percent, percent), "25.00%");
-        assert_eq!(cell(one), "0.25000");
+        assert_eq!(one.significant(), "0.250");
         let two = mean_sd([0.25, 0.25]);
         assert_eq!(two.text(percent, percent), "25.00% ± 0.00%");
-        assert_eq!(cell(mean_sd([1.0, 3.0])), "2.00000 ± 1.4e0");
+        assert_eq!(mean_sd([1.0, 3.0]).significant(), "2.00 ± 1.41");
+    }
+
+    #[test]
+    fn figures_show_three_significant_digits_whatever_their_size() {
+        for (x, text) in [
+            (0.000261234, "2.61e-4"),
+            (0.00261234, "0.00261"),
+            (0.0132449, "0.0132"),
+            (-0.0132449, "-0.0132"),
+            (1.23456, "1.23"),
+            (0.99951, "1.00"),
+            (0.0009996, "0.00100"),
+            (0.00099949, "9.99e-4"),
+            (9.996, "10.0"),
+            (123.456, "123"),
+            (999.6, "1.00e3"),
+            (12345.6, "1.23e4"),
+            (0.5, "0.500"),
+            (0.0, "0"),
+            (-0.0, "0"),
+        ] {
+            assert_eq!(significant(x), text, "{x}");
+        }
+        assert_eq!(significant(f64::NAN), "NaN");
+        assert_eq!(significant(f64::INFINITY), "inf");
     }
 }
