@@ -360,6 +360,15 @@ pub fn estimate_error(path: &Path, title: &str, runs: &[(String, &[PlotPoint])])
     panels(path, title, ESTIMATE_ERRORS, &run_lines(runs, &|p, i| p.estimate[i] - p.disturbance[i]))
 }
 
+/// A path figure's title and legend: each run's stroke, nested ([`run_strokes`]), and the first
+/// run's reference, circled at its start and end; the area left and the runs' strokes.
+fn path_legend<'a>(root: &Area<'a>, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<(Area<'a>, Vec<Stroke>)> {
+    let strokes = run_strokes(runs.len());
+    let mut legend: Vec<(String, Stroke)> = runs.iter().zip(&strokes).map(|((name, _), stroke)| (name.clone(), *stroke)).collect();
+    legend.push((format!("{}, circled at its start and end", reference_name(runs)), REFERENCE));
+    Ok((titled_with_legend(root, title, &legend)?, strokes))
+}
+
 /// The 3-D path of each run and the first run's reference, in a cube: every axis spans the
 /// same length, so a hover's millimetre of z is drawn as the millimetre it is and not stretched
 /// into a wall beside centimetres of x and y. Axis titles at the axes' ends. The reference is
@@ -368,10 +377,7 @@ pub fn estimate_error(path: &Path, title: &str, runs: &[(String, &[PlotPoint])])
 pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
     let Some((_, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", path.display()) };
     let root = canvas(path, (1000, 950))?;
-    let strokes = run_strokes(runs.len());
-    let mut legend: Vec<(String, Stroke)> = runs.iter().zip(&strokes).map(|((name, _), stroke)| (name.clone(), *stroke)).collect();
-    legend.push((format!("{}, circled at its start and end", reference_name(runs)), REFERENCE));
-    let area = titled_with_legend(&root, title, &legend)?;
+    let (area, strokes) = path_legend(&root, title, runs)?;
     let points = || runs.iter().flat_map(|(_, s)| s.iter()).flat_map(|p| [p.position, p.position_reference]);
     let ranges: Vec<std::ops::Range<f64>> = (0..3).map(|axis| range(points().map(|p| p[axis]))).collect();
     let span = ranges.iter().map(|r| r.end - r.start).fold(0.0, f64::max);
@@ -411,10 +417,7 @@ pub fn path_3d(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> any
 pub fn path_planes(path: &Path, title: &str, runs: &[(String, &[PlotPoint])]) -> anyhow::Result<()> {
     let Some((_, first)) = runs.first() else { anyhow::bail!("no run to plot in {}", path.display()) };
     let root = canvas(path, (1200, 1400))?;
-    let strokes = run_strokes(runs.len());
-    let mut legend: Vec<(String, Stroke)> = runs.iter().zip(&strokes).map(|((name, _), stroke)| (name.clone(), *stroke)).collect();
-    legend.push((format!("{}, circled at its start and end", reference_name(runs)), REFERENCE));
-    let area = titled_with_legend(&root, title, &legend)?;
+    let (area, strokes) = path_legend(&root, title, runs)?;
     let points = || runs.iter().flat_map(|(_, s)| s.iter()).flat_map(|p| [p.position, p.position_reference]);
     let (margin, x_labels, y_labels) = (10, 35, 90);
     for (panel, axis) in area.split_evenly((2, 1)).iter().zip([1, 2]) {

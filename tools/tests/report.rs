@@ -377,15 +377,27 @@ fn first_plot_top_in_chromium(page: &Path) -> u64 {
                  : 'no plot'; });</script></body>";
     let html = std::fs::read_to_string(page).expect("report.html");
     std::fs::write(&measured, html.replace("</body>", probe)).expect("write the measured copy");
-    let output = Command::new(&chromium)
-        .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking"])
-        .args(["--disable-component-update", "--disable-sync", "--window-size=1280,1024", "--virtual-time-budget=10000"])
-        .arg(format!("--user-data-dir={}", dir.join("profile").display()))
-        .arg("--dump-dom")
-        .arg(format!("file://{}", measured.display()))
-        .stdin(Stdio::null())
-        .output()
-        .expect("chromium runs");
+    let run = |attempt: u32| {
+        Command::new(&chromium)
+            .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking"])
+            .args(["--disable-component-update", "--disable-sync", "--window-size=1280,1024", "--virtual-time-budget=10000"])
+            .arg(format!("--user-data-dir={}", dir.join(format!("profile-{attempt}")).display()))
+            .arg("--dump-dom")
+            .arg(format!("file://{}", measured.display()))
+            .stdin(Stdio::null())
+            .output()
+            .expect("chromium runs")
+    };
+    // A browser that prints no DOM at all crashed (under the suite's load its zygote was seen
+    // to lose its pipe): that says nothing of the page, so it is started again, three times at
+    // most. A DOM without the measure fails at once.
+    let mut output = run(1);
+    for attempt in 2..=3 {
+        if !output.stdout.is_empty() {
+            break;
+        }
+        output = run(attempt);
+    }
     let dom = String::from_utf8_lossy(&output.stdout);
     let title = dom.split("<title>").nth(1).and_then(|t| t.split("</title>").next()).unwrap_or("");
     let _ = std::fs::remove_dir_all(&dir);
