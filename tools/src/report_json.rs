@@ -4,8 +4,7 @@ use graph::metrics::TRACKED;
 use graph::{Scenario, ScenarioId};
 use serde_json::{json, Value};
 
-use crate::sim::{pad_distance, Touchdowns};
-use crate::summary::{mean_sd, LawRuns};
+use crate::summary::{mean_sd, pad_distance, LawRuns, Touchdowns};
 
 fn number(x: f64) -> Value {
     // JSON has no NaN: an undefined figure (a constant signal's correlation) is null.

@@ -13,7 +13,7 @@ use graph::{Config, ConfigError, Job, RunOutcome, ScenarioId};
 use crate::checks::{refuse_same_file, whole, Files, MAXIMUM_SEEDS, MAXIMUM_THREADS};
 use crate::exit::{bad_input, failure, records_not_written, Exit};
 use crate::record::Recorder;
-use crate::summary::{mean_sd, paper_rms, significant, tracking_table, LawRuns, MeanSd, DISTURBANCE_UNITS};
+use crate::summary::{mean_sd, pad_distance, paper_rms, significant, tracking_table, LawRuns, Touchdowns, DISTURBANCE_UNITS};
 use crate::table::Table;
 
 #[derive(Args, Debug, Clone)]
@@ -405,37 +405,6 @@ fn touchdown_summary(law: &LawRuns, dt: f64) -> String {
         touchdowns.vertical_speed.significant(),
         touchdowns.flown.text(time, significant),
     )
-}
-
-/// A touchdown's horizontal distance from the pad, sqrt(x^2 + y^2), m (docs/model.md §16).
-pub fn pad_distance(touchdown: &plant::Touchdown) -> f64 {
-    (touchdown.position.x.powi(2) + touchdown.position.y.powi(2)).sqrt()
-}
-
-/// The touchdowns of a controller's runs that touched down, over its seeds (text and JSON).
-pub struct Touchdowns {
-    pub time: MeanSd,
-    pub distance: MeanSd,
-    pub vertical_speed: MeanSd,
-    /// The length those runs flew, s.
-    pub flown: MeanSd,
-}
-
-impl Touchdowns {
-    pub fn of(law: &LawRuns, dt: f64) -> Self {
-        let landed: Vec<(f64, plant::Touchdown)> = law.runs.iter().filter_map(|r| r.touchdown.map(|t| (r.ticks as f64 * dt, t))).collect();
-        Self {
-            time: mean_sd(landed.iter().map(|(_, t)| t.time)),
-            distance: mean_sd(landed.iter().map(|(_, t)| pad_distance(t))),
-            vertical_speed: mean_sd(landed.iter().map(|(_, t)| t.vertical_speed)),
-            flown: mean_sd(landed.iter().map(|(flown, _)| *flown)),
-        }
-    }
-
-    /// How many runs touched down.
-    pub fn count(&self) -> usize {
-        self.time.count
-    }
 }
 
 /// The observer's figures of one controller's runs: d_hat_k against d_{k-1} (the disturbance

@@ -163,6 +163,37 @@ pub fn tracking_table(title: &str, laws: &[LawRuns], figure: impl Fn(&LawRuns, u
     out
 }
 
+/// A touchdown's horizontal distance from the pad, sqrt(x^2 + y^2), m (docs/model.md §16).
+pub fn pad_distance(touchdown: &plant::Touchdown) -> f64 {
+    (touchdown.position.x.powi(2) + touchdown.position.y.powi(2)).sqrt()
+}
+
+/// The touchdowns of a controller's runs that touched down, over its seeds (text and JSON).
+pub struct Touchdowns {
+    pub time: MeanSd,
+    pub distance: MeanSd,
+    pub vertical_speed: MeanSd,
+    /// The length those runs flew, s.
+    pub flown: MeanSd,
+}
+
+impl Touchdowns {
+    pub fn of(law: &LawRuns, dt: f64) -> Self {
+        let landed: Vec<(f64, plant::Touchdown)> = law.runs.iter().filter_map(|r| r.touchdown.map(|t| (r.ticks as f64 * dt, t))).collect();
+        Self {
+            time: mean_sd(landed.iter().map(|(_, t)| t.time)),
+            distance: mean_sd(landed.iter().map(|(_, t)| pad_distance(t))),
+            vertical_speed: mean_sd(landed.iter().map(|(_, t)| t.vertical_speed)),
+            flown: mean_sd(landed.iter().map(|(flown, _)| *flown)),
+        }
+    }
+
+    /// How many runs touched down.
+    pub fn count(&self) -> usize {
+        self.time.count
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

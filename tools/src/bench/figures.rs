@@ -9,8 +9,9 @@ use hdrhistogram::Histogram;
 use runtime::ledger::{write_log, Percentiles, Stage};
 use runtime::pipeline::budget_ns;
 
+use super::floors::MachineFloor;
 use super::floors::{TimerFloor, TransportFloor};
-use super::machine::{MachineFloor, Wake};
+use super::machine::Wake;
 use super::measure::{GraphRun, PairMeasure, StrategyMeasure, GRAPH_FAILOVER_MISSES};
 use super::plan::{Plan, StrategyKind, StrategyPlan};
 use super::report::{median_ratios, miss_bursts};

@@ -3,6 +3,7 @@
 //! bench-role timer`) and the transport floor (`kestrel bench-role transport-*`, a namespace of
 //! its own), each slice read back from its HdrHistogram log and merged with the others.
 
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -16,9 +17,11 @@ use runtime::role::RoleLine;
 use runtime::supervise::{ChildLine, ChildProcess, Event, EventLoop};
 use serde::de::DeserializeOwned;
 
+use super::machine::{MachinePlantReport, Wake, HOP_NAMES, PAGE};
 use super::plan::Plan;
+use super::process::HopReport;
 use super::report::TransportGranted;
-use super::role::{FloorProcess, HopReport, TimerReport, TransportPlantReport};
+use super::role::{FloorProcess, TimerReport, TransportPlantReport};
 
 /// How long a `kestrel bench-role` process has to confirm it is ready.
 pub(super) const READY_TIMEOUT: Duration = Duration::from_secs(20);
@@ -278,4 +281,124 @@ pub(crate) fn transport_floor(spec: &FloorSpec, graph: &GraphPlacement, dir: &Pa
     let mut floor = result?;
     floor.leftovers = leftovers;
     Ok(floor)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The machine floor (`bench::machine`): the bench's side
+// ---------------------------------------------------------------------------------------------
+
+/// One run of the machine floor, as the bench reads it back: per mechanism (in
+/// [`Wake::ALL`]'s order), end to end and each hop.
+pub(crate) struct MachineFloor {
+    pub end_to_end: [Histogram<u64>; 3],
+    /// `[hop][mechanism]`: plant to observer, observer to controller, controller to plant.
+    pub hops: [[Histogram<u64>; 3]; 3],
+    pub(super) ticks: u64,
+    pub(super) misses: [u64; 3],
+    pub(super) stale_replies: u64,
+    pub(super) granted: TransportGranted,
+}
+
+impl MachineFloor {
+    /// The next slice's figures too.
+    pub(super) fn add(&mut self, slice: &MachineFloor) -> anyhow::Result<()> {
+        let merge = |into: &mut Histogram<u64>, from: &Histogram<u64>| {
+            into.add(from).map_err(|e| anyhow!("cannot merge the machine floor's slices: {e:?}"))
+        };
+        for (into, from) in self.end_to_end.iter_mut().zip(&slice.end_to_end) {
+            merge(into, from)?;
+        }
+        for (into, from) in self.hops.iter_mut().flatten().zip(slice.hops.iter().flatten()) {
+            merge(into, from)?;
+        }
+        self.ticks += slice.ticks;
+        for (into, from) in self.misses.iter_mut().zip(slice.misses) {
+            *into += from;
+        }
+        self.stale_replies += slice.stale_replies;
+        Ok(())
+    }
+
+    /// A copy (histograms are not `Copy`; the bench merges slices into the first one's copy).
+    pub(super) fn duplicate(&self) -> MachineFloor {
+        MachineFloor {
+            end_to_end: self.end_to_end.clone(),
+            hops: self.hops.clone(),
+            ticks: self.ticks,
+            misses: self.misses,
+            stale_replies: self.stale_replies,
+            granted: self.granted.clone(),
+        }
+    }
+}
+
+/// A descriptor made here, owned until the floor's processes have inherited it.
+fn owned(fd: libc::c_int, what: &str) -> anyhow::Result<OwnedFd> {
+    if fd < 0 {
+        bail!("cannot make the machine floor's {what}: {}", std::io::Error::last_os_error());
+    }
+    // SAFETY: a fresh descriptor nobody else owns.
+    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
+}
+
+/// Run the machine floor for `ticks` ticks at `rate` with the graph's placement; its logs go
+/// in `dir`.
+pub(super) fn machine_floor(rate: u32, ticks: u64, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<MachineFloor> {
+    // SAFETY: memfd_create with a constant name; eventfd and socketpair into locals.
+    let page = owned(unsafe { libc::memfd_create(c"kestrel-machine-floor".as_ptr(), libc::MFD_CLOEXEC) }, "page")?;
+    // SAFETY: sizing the memfd just made.
+    if unsafe { libc::ftruncate(page.as_raw_fd(), PAGE as libc::off_t) } != 0 {
+        bail!("cannot size the machine floor's page: {}", std::io::Error::last_os_error());
+    }
+    let mut fds = vec![page];
+    for _ in 0..3 {
+        // SAFETY: a blocking eventfd, closed at exec unless kept.
+        fds.push(owned(unsafe { libc::eventfd(0, libc::EFD_CLOEXEC) }, "eventfd")?);
+    }
+    let (mut writers, mut readers) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        let mut pair = [-1; 2];
+        // SAFETY: socketpair writes two descriptors into the array, or none (then -1 stays).
+        unsafe { libc::socketpair(libc::AF_UNIX, libc::SOCK_DGRAM | libc::SOCK_CLOEXEC, 0, pair.as_mut_ptr()) };
+        writers.push(owned(pair[0], "socket pair")?);
+        readers.push(owned(pair[1], "socket")?);
+    }
+    fds.extend(writers);
+    fds.extend(readers);
+    let raw: Vec<RawFd> = fds.iter().map(AsRawFd::as_raw_fd).collect();
+    let list = raw.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
+    let paths = ["machine-observer.hlog", "machine-controller.hlog", "machine-plant.hlog"].map(|f| dir.join(f));
+    let args = |role: Role, path: &Path| {
+        let mut args = role_args(graph.get(role), rate, ticks, runtime::channel::WaitStrategy::Event, "", path);
+        args.extend(["--fds".to_string(), list.clone()]);
+        args
+    };
+    let observer = RoleProcess::start_keeping("machine observer", FloorProcess::MachineObserver, &args(Role::Observer, &paths[0]), &raw)?;
+    let controller =
+        RoleProcess::start_keeping("machine controller", FloorProcess::MachineController, &args(Role::Controller, &paths[1]), &raw)?;
+    let plant = RoleProcess::start_keeping("machine plant", FloorProcess::MachinePlant, &args(Role::Plant, &paths[2]), &raw)?;
+    // Every process holds its own copies now.
+    drop(fds);
+    let (plant_granted, report): (Granted, MachinePlantReport) = plant.finish(patience(rate, ticks))?;
+    let (observer_granted, _): (Granted, HopReport) = observer.finish(Duration::from_secs(20))?;
+    let (controller_granted, _): (Granted, HopReport) = controller.finish(Duration::from_secs(20))?;
+    let mut logs = Vec::new();
+    for path in &paths {
+        logs.push(read_log(path).context("the machine floor's logs")?);
+    }
+    let mut take_all = |i: usize, what: &str| -> anyhow::Result<[Histogram<u64>; 3]> {
+        let (path, log) = (&paths[i], &mut logs[i]);
+        let [a, b, c] = Wake::ALL.map(|w| format!("machine_{}_{what}", w.name()));
+        Ok([take(log, &a, path)?, take(log, &b, path)?, take(log, &c, path)?])
+    };
+    let end_to_end = take_all(2, "end_to_end")?;
+    let hops = [take_all(0, HOP_NAMES[0])?, take_all(1, HOP_NAMES[1])?, take_all(2, HOP_NAMES[2])?];
+    Ok(MachineFloor {
+        end_to_end,
+        hops,
+        ticks: report.ticks,
+        misses: report.misses,
+        stale_replies: report.stale_replies,
+        granted: TransportGranted { plant: plant_granted, observer: observer_granted, controller: controller_granted },
+    })
 }

@@ -17,23 +17,35 @@
 //! no iceoryx2 is involved: what is left is what the kernel and the scheduler cost. The
 //! descriptors are made by the bench and inherited (`ChildProcess::spawn_keeping`), so no file
 //! is named anywhere. Recording allocates nothing: the histograms are sized before the loop.
+//! This module is the processes' side; the bench's (making the descriptors, starting the three,
+//! reading their logs back) is `floors::machine_floor`.
 
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
-use std::path::Path;
+use std::os::fd::RawFd;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{anyhow, bail};
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use hdrhistogram::Histogram;
 use runtime::clock::{monotonic_ns, periodic_start_ns, sleep_until_ns};
-use runtime::ledger::{histogram, read_log};
+use runtime::ledger::histogram;
 use runtime::pipeline::budget_ns;
-use runtime::placement::{Granted, GraphPlacement, Role};
+use runtime::placement::RolePlacement;
 use serde::{Deserialize, Serialize};
 
-use super::floors::{patience, take, RoleProcess};
-use super::role::{period_ns, ready, record, write_log, BenchRoleArgs, FloorProcess};
+use super::process::{period_ns, ready, record, write_log, HopReport};
+
+/// A machine floor process's arguments (`kestrel bench-role machine-*`).
+pub(super) struct MachineArgs {
+    pub(super) placement: RolePlacement,
+    pub(super) rate: u32,
+    pub(super) ticks: u64,
+    pub(super) out: PathBuf,
+    /// The inherited descriptors: the page, three eventfds, three writer and three reader
+    /// sockets.
+    pub(super) fds: Vec<RawFd>,
+}
 
 /// The three wake-up mechanisms, in the order ticks take them (tick k uses `ALL[k % 3]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -68,7 +80,7 @@ const STOP: u64 = u64::MAX;
 /// Room for a message: the largest of the graph's (`sensors`).
 const PAYLOAD: usize = 1024;
 /// The page: three mailboxes, one a hop.
-const PAGE: usize = 3 * std::mem::size_of::<Mailbox>();
+pub(super) const PAGE: usize = 3 * std::mem::size_of::<Mailbox>();
 
 /// One hop's mailbox in the shared page. The writer writes the payload, the tick and its
 /// publish stamp, then bumps `sequence` (release); the reader sees a new sequence (acquire),
@@ -93,7 +105,7 @@ struct Ends {
 }
 
 /// Hop 0: plant → observer, 1: observer → controller, 2: controller → plant.
-const HOP_NAMES: [&str; 3] = ["hop_plant_to_observer", "hop_observer_to_controller", "hop_controller_to_plant"];
+pub(super) const HOP_NAMES: [&str; 3] = ["hop_plant_to_observer", "hop_observer_to_controller", "hop_controller_to_plant"];
 
 impl Ends {
     /// The ends from `--fds`: the page, three eventfds, three writer sockets, three reader
@@ -207,7 +219,7 @@ fn tagged<'a>(what: &str, histograms: &'a [Histogram<u64>; 3]) -> Vec<(String, &
     Wake::ALL.iter().zip(histograms).map(|(wake, h)| (format!("machine_{}_{what}", wake.name()), h)).collect()
 }
 
-fn write_tagged(args: &BenchRoleArgs, comment: &str, sets: &[(&str, &[Histogram<u64>; 3])], started: Instant) -> anyhow::Result<()> {
+fn write_tagged(args: &MachineArgs, comment: &str, sets: &[(&str, &[Histogram<u64>; 3])], started: Instant) -> anyhow::Result<()> {
     let tagged: Vec<(String, &Histogram<u64>)> = sets.iter().flat_map(|(what, h)| tagged(what, h)).collect();
     let refs: Vec<(&str, &Histogram<u64>)> = tagged.iter().map(|(t, h)| (t.as_str(), *h)).collect();
     write_log(&args.out, comment, &refs, started.elapsed())
@@ -225,7 +237,7 @@ pub struct MachinePlantReport {
 }
 
 /// The plant-like end: `--ticks` at the rate after the warm-up, the STOP after them.
-pub(super) fn plant(args: &BenchRoleArgs) -> anyhow::Result<MachinePlantReport> {
+pub(super) fn plant(args: &MachineArgs) -> anyhow::Result<MachinePlantReport> {
     let ends = Ends::from_fds(&args.fds)?;
     let (mut end_to_end, mut hop_in) = (per_wake(), per_wake());
     let sensors = std::mem::size_of::<Sensors>();
@@ -286,7 +298,7 @@ pub(super) fn plant(args: &BenchRoleArgs) -> anyhow::Result<MachinePlantReport> 
 
 /// A middle hop: `from` in, `from + 1` out at once with the same tick, as long as it takes;
 /// forwards the STOP and ends.
-pub(super) fn forward(args: &BenchRoleArgs, from: usize) -> anyhow::Result<super::role::HopReport> {
+pub(super) fn forward(args: &MachineArgs, from: usize) -> anyhow::Result<HopReport> {
     let ends = Ends::from_fds(&args.fds)?;
     let size = if from == 0 { std::mem::size_of::<Estimate>() } else { std::mem::size_of::<CommandMessage>() };
     let mut hop_in = per_wake();
@@ -311,121 +323,5 @@ pub(super) fn forward(args: &BenchRoleArgs, from: usize) -> anyhow::Result<super
         next = tick + 1;
     }
     write_tagged(args, "Kestrel machine floor (middle hop): ns", &[(HOP_NAMES[from], &hop_in)], started)?;
-    Ok(super::role::HopReport { recorded: hop_in.iter().map(Histogram::len).sum() })
-}
-
-/// One run of the machine floor, as the bench reads it back: per mechanism (in
-/// [`Wake::ALL`]'s order), end to end and each hop.
-pub(crate) struct MachineFloor {
-    pub end_to_end: [Histogram<u64>; 3],
-    /// `[hop][mechanism]`: plant to observer, observer to controller, controller to plant.
-    pub hops: [[Histogram<u64>; 3]; 3],
-    pub(super) ticks: u64,
-    pub(super) misses: [u64; 3],
-    pub(super) stale_replies: u64,
-    pub(super) granted: super::report::TransportGranted,
-}
-
-impl MachineFloor {
-    /// The next slice's figures too.
-    pub(super) fn add(&mut self, slice: &MachineFloor) -> anyhow::Result<()> {
-        let merge = |into: &mut Histogram<u64>, from: &Histogram<u64>| {
-            into.add(from).map_err(|e| anyhow!("cannot merge the machine floor's slices: {e:?}"))
-        };
-        for (into, from) in self.end_to_end.iter_mut().zip(&slice.end_to_end) {
-            merge(into, from)?;
-        }
-        for (into, from) in self.hops.iter_mut().flatten().zip(slice.hops.iter().flatten()) {
-            merge(into, from)?;
-        }
-        self.ticks += slice.ticks;
-        for (into, from) in self.misses.iter_mut().zip(slice.misses) {
-            *into += from;
-        }
-        self.stale_replies += slice.stale_replies;
-        Ok(())
-    }
-
-    /// A copy (histograms are not `Copy`; the bench merges slices into the first one's copy).
-    pub(super) fn duplicate(&self) -> MachineFloor {
-        MachineFloor {
-            end_to_end: self.end_to_end.clone(),
-            hops: self.hops.clone(),
-            ticks: self.ticks,
-            misses: self.misses,
-            stale_replies: self.stale_replies,
-            granted: self.granted.clone(),
-        }
-    }
-}
-
-/// A descriptor made here, owned until the floor's processes have inherited it.
-fn owned(fd: libc::c_int, what: &str) -> anyhow::Result<OwnedFd> {
-    if fd < 0 {
-        bail!("cannot make the machine floor's {what}: {}", std::io::Error::last_os_error());
-    }
-    // SAFETY: a fresh descriptor nobody else owns.
-    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
-}
-
-/// Run the machine floor for `ticks` ticks at `rate` with the graph's placement; its logs go
-/// in `dir`.
-pub(super) fn machine_floor(rate: u32, ticks: u64, graph: &GraphPlacement, dir: &Path) -> anyhow::Result<MachineFloor> {
-    // SAFETY: memfd_create with a constant name; eventfd and socketpair into locals.
-    let page = owned(unsafe { libc::memfd_create(c"kestrel-machine-floor".as_ptr(), libc::MFD_CLOEXEC) }, "page")?;
-    // SAFETY: sizing the memfd just made.
-    if unsafe { libc::ftruncate(page.as_raw_fd(), PAGE as libc::off_t) } != 0 {
-        bail!("cannot size the machine floor's page: {}", std::io::Error::last_os_error());
-    }
-    let mut fds = vec![page];
-    for _ in 0..3 {
-        // SAFETY: a blocking eventfd, closed at exec unless kept.
-        fds.push(owned(unsafe { libc::eventfd(0, libc::EFD_CLOEXEC) }, "eventfd")?);
-    }
-    let (mut writers, mut readers) = (Vec::new(), Vec::new());
-    for _ in 0..3 {
-        let mut pair = [-1; 2];
-        // SAFETY: socketpair writes two descriptors into the array, or none (then -1 stays).
-        unsafe { libc::socketpair(libc::AF_UNIX, libc::SOCK_DGRAM | libc::SOCK_CLOEXEC, 0, pair.as_mut_ptr()) };
-        writers.push(owned(pair[0], "socket pair")?);
-        readers.push(owned(pair[1], "socket")?);
-    }
-    fds.extend(writers);
-    fds.extend(readers);
-    let raw: Vec<RawFd> = fds.iter().map(AsRawFd::as_raw_fd).collect();
-    let list = raw.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
-    let paths = ["machine-observer.hlog", "machine-controller.hlog", "machine-plant.hlog"].map(|f| dir.join(f));
-    let args = |role: Role, path: &Path| {
-        let mut args = super::floors::role_args(graph.get(role), rate, ticks, runtime::channel::WaitStrategy::Event, "", path);
-        args.extend(["--fds".to_string(), list.clone()]);
-        args
-    };
-    let observer = RoleProcess::start_keeping("machine observer", FloorProcess::MachineObserver, &args(Role::Observer, &paths[0]), &raw)?;
-    let controller =
-        RoleProcess::start_keeping("machine controller", FloorProcess::MachineController, &args(Role::Controller, &paths[1]), &raw)?;
-    let plant = RoleProcess::start_keeping("machine plant", FloorProcess::MachinePlant, &args(Role::Plant, &paths[2]), &raw)?;
-    // Every process holds its own copies now.
-    drop(fds);
-    let (plant_granted, report): (Granted, MachinePlantReport) = plant.finish(patience(rate, ticks))?;
-    let (observer_granted, _): (Granted, super::role::HopReport) = observer.finish(Duration::from_secs(20))?;
-    let (controller_granted, _): (Granted, super::role::HopReport) = controller.finish(Duration::from_secs(20))?;
-    let mut logs = Vec::new();
-    for path in &paths {
-        logs.push(read_log(path).context("the machine floor's logs")?);
-    }
-    let mut take_all = |i: usize, what: &str| -> anyhow::Result<[Histogram<u64>; 3]> {
-        let (path, log) = (&paths[i], &mut logs[i]);
-        let [a, b, c] = Wake::ALL.map(|w| format!("machine_{}_{what}", w.name()));
-        Ok([take(log, &a, path)?, take(log, &b, path)?, take(log, &c, path)?])
-    };
-    let end_to_end = take_all(2, "end_to_end")?;
-    let hops = [take_all(0, HOP_NAMES[0])?, take_all(1, HOP_NAMES[1])?, take_all(2, HOP_NAMES[2])?];
-    Ok(MachineFloor {
-        end_to_end,
-        hops,
-        ticks: report.ticks,
-        misses: report.misses,
-        stale_replies: report.stale_replies,
-        granted: super::report::TransportGranted { plant: plant_granted, observer: observer_granted, controller: controller_granted },
-    })
+    Ok(HopReport { recorded: hop_in.iter().map(Histogram::len).sum() })
 }

@@ -15,8 +15,8 @@ use runtime::ledger::read_log;
 use runtime::pipeline::Mode;
 use runtime::placement::Role;
 
+use super::floors::{machine_floor, MachineFloor};
 use super::floors::{patience, timer_floor, transport_floor, FloorSpec, TimerFloor, TransportFloor, READY_TIMEOUT};
-use super::machine::{machine_floor, MachineFloor};
 use super::plan::{Plan, StrategyPlan};
 use super::report::SliceSteal;
 use crate::flight::{Flight, FlightPlan, FlightReport, PauseHandle, Pauses, Program};

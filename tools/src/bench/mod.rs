@@ -40,6 +40,7 @@ pub mod loops;
 mod machine;
 mod measure;
 mod plan;
+mod process;
 mod recommend;
 pub mod remote;
 mod render;

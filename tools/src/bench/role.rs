@@ -22,20 +22,22 @@
 //! its counts: a [`TimerReport`], a [`TransportPlantReport`] or a [`HopReport`]. Recording
 //! never allocates: the histograms are sized before the loop.
 
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::path::PathBuf;
+use std::time::Instant;
 
-use anyhow::{bail, Context};
+use anyhow::bail;
 use clap::{Args, ValueEnum};
 use controller::wire::{CommandMessage, Estimate, Sensors};
 use graph::channels::{COMMAND, ESTIMATE, SENSORS};
-use hdrhistogram::Histogram;
 use runtime::channel::{Delivery, IpcError, Namespace, WaitLimit, WaitStrategy};
 use runtime::clock::{monotonic_ns, periodic_start_ns, sleep_until_ns};
-use runtime::ledger::{histogram, HISTOGRAM_MAX_NS};
+use runtime::ledger::histogram;
 use runtime::pipeline::{budget_ns, WARMUP_ROUNDS, WARMUP_WATCHDOG};
-use runtime::placement::{self, RolePlacement};
-use runtime::role::{prepare_role_process, say_ready, say_report};
+use runtime::placement::RolePlacement;
+use runtime::role::{prepare_role_process, say_report};
+
+pub use super::process::HopReport;
+use super::process::{period_ns, ready, record, write_log};
 use runtime::wire::{Flag, Header};
 use serde::{Deserialize, Serialize};
 
@@ -125,31 +127,15 @@ pub struct TransportPlantReport {
     pub flown_s: f64,
 }
 
-/// The `report` line of a middle hop of the transport floor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct HopReport {
-    /// Inbound hops recorded.
-    pub recorded: u64,
-}
-
-/// Record `later - earlier`, clamped into the histogram's bounds rather than lost.
-pub(super) fn record(histogram: &mut Histogram<u64>, later_ns: u64, earlier_ns: u64) {
-    histogram.saturating_record(later_ns.saturating_sub(earlier_ns).clamp(1, HISTOGRAM_MAX_NS));
-}
-
-/// Write the process's histograms to `path` (an HdrHistogram interval log, ns).
-pub(super) fn write_log(path: &Path, comment: &str, histograms: &[(&str, &Histogram<u64>)], length: Duration) -> anyhow::Result<()> {
-    runtime::ledger::write_log(path, comment, histograms, length).with_context(|| format!("cannot write {}", path.display()))
-}
-
-/// Apply the placement on the loop's thread and confirm readiness with what was granted. Called
-/// once the ports exist, so that locking the memory also locks and faults in the shared memory.
-pub(super) fn ready(placement: &RolePlacement) {
-    say_ready(&placement::apply(placement));
-}
-
-pub(super) fn period_ns(rate: u32) -> u64 {
-    (1e9 / f64::from(rate)).round() as u64
+/// A machine floor process's own arguments, out of the bench-role's.
+fn machine_args(args: &BenchRoleArgs) -> super::machine::MachineArgs {
+    super::machine::MachineArgs {
+        placement: args.placement,
+        rate: args.rate,
+        ticks: args.ticks,
+        out: args.out.clone(),
+        fds: args.fds.clone(),
+    }
 }
 
 /// Run one bare process and print its report.
@@ -183,9 +169,9 @@ pub fn run(args: BenchRoleArgs) -> anyhow::Result<()> {
             };
             say_report(&forward(&args, "hop_observer_to_controller", ends)?)
         }
-        FloorProcess::MachinePlant => say_report(&super::machine::plant(&args)?),
-        FloorProcess::MachineObserver => say_report(&super::machine::forward(&args, 0)?),
-        FloorProcess::MachineController => say_report(&super::machine::forward(&args, 1)?),
+        FloorProcess::MachinePlant => say_report(&super::machine::plant(&machine_args(&args))?),
+        FloorProcess::MachineObserver => say_report(&super::machine::forward(&machine_args(&args), 0)?),
+        FloorProcess::MachineController => say_report(&super::machine::forward(&machine_args(&args), 1)?),
     }
     Ok(())
 }
