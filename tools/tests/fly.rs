@@ -88,6 +88,8 @@ fn start_up_is_parallel_then_the_plant(report: &FlightReport) {
     }
     assert!(plant.started_ms >= last_ready, "the plant started before the others were ready: {start_up:?}");
     assert_eq!(start_up.clock_started_ms, plant.ready_ms, "the clock starts at the plant's ready");
+    let text = kestrel::flight::text::render(report);
+    assert!(text.contains(kestrel::flight::text::START_UP_TITLE), "report.txt shows the start-up:\n{text}");
 }
 
 /// A realtime run equals lockstep up to its first miss, tick by tick.

@@ -22,7 +22,7 @@ pub fn render(report: &FlightReport) -> String {
     out += &incidents(report);
     out += &digests_and_misses(report);
     out += &processes(report);
-    for table in tables(report).iter().filter(|t| t.title == RESOURCES_TITLE) {
+    for table in tables(report).iter().filter(|t| t.title == RESOURCES_TITLE || t.title == START_UP_TITLE) {
         out += &table.to_text();
     }
     for table in tables(report).iter().filter(|t| t.title.starts_with("deadline") || t.title.starts_with("tracking")) {
@@ -297,7 +297,7 @@ pub fn tables(report: &FlightReport) -> Vec<Table> {
 /// started (ms after the first was started); None for a report without them.
 fn start_up_table(start_up: Option<&crate::flight::StartUp>) -> Option<Table> {
     let start_up = start_up?;
-    let mut table = Table::new("start-up (ms after the first process was started)", &["started", "ready"]);
+    let mut table = Table::new(START_UP_TITLE, &["started", "ready"]);
     let ms = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.1}"));
     for p in &start_up.processes {
         table.row(vec![p.process.clone(), format!("{:.1}", p.started_ms), ms(p.ready_ms)]);
@@ -305,6 +305,9 @@ fn start_up_table(start_up: Option<&crate::flight::StartUp>) -> Option<Table> {
     table.note = Some(format!("the clock started at {} ms", ms(start_up.clock_started_ms)));
     Some(table)
 }
+
+/// The title of [`start_up_table`].
+pub const START_UP_TITLE: &str = "start-up (ms after the first process was started)";
 
 /// The title of [`resources_table`].
 pub const RESOURCES_TITLE: &str = "memory and descriptors per process";
