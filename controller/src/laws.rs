@@ -49,6 +49,12 @@ pub trait ControlLaw {
     fn follow(&mut self, applied: &Wrench) {
         let _ = applied;
     }
+    /// The flight's gains changed (`kestrel set`): a law that takes its gains from the
+    /// `[controller]` section takes them again. Kestrel's three do; a law of one's own, whose
+    /// gains are its own table, need not.
+    fn retune(&mut self, gains: &crate::ControllerConfig) {
+        let _ = gains;
+    }
 }
 
 /// k1, k2 and sigma of DSMNDOBC and SMC, 1/s: each multiplies a rate error into an acceleration.
@@ -294,5 +300,9 @@ impl ControlLaw for Law {
             Self::Pd(l) => l.wrench(input),
             Self::Smc(l) => l.wrench(input),
         }
+    }
+
+    fn retune(&mut self, gains: &crate::ControllerConfig) {
+        *self = gains.law(self.kind());
     }
 }

@@ -13,6 +13,7 @@ pub mod laws;
 pub mod outer_loop;
 pub mod reference;
 pub mod setup;
+pub mod tuning;
 pub mod wire;
 
 use serde::{Deserialize, Serialize};
@@ -24,6 +25,7 @@ pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, S
 pub use outer_loop::{attitude_for_acceleration, OuterLoopConfig};
 pub use reference::{Quintic, Reference, ReferenceSample, Setpoint, Trajectory};
 pub use setup::{ControllerSetup, LawGains, SetupError};
+pub use tuning::{Change, ReferenceOffset, TuningError, MAX_TUNABLE, TUNABLE};
 
 /// The `[controller]` section: everything but the choice of law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -34,6 +36,10 @@ pub struct ControllerConfig {
     pub dsmndobc: Dsmndobc,
     pub pd: Pd,
     pub smc: Smc,
+    /// `[controller.reference_offset]`: the scenario's reference moved (a setpoint of one's
+    /// own, or one moved in flight with `kestrel set`).
+    #[serde(skip_serializing_if = "ReferenceOffset::is_zero")]
+    pub reference_offset: ReferenceOffset,
     /// `[controller.laws.NAME]`: the gains of a law of one's own, a table its program reads
     /// with its own type and ranges ([`ControllerConfig::law_gains`]). Kestrel carries each to
     /// the controllers' setup files as it is, unread.
@@ -48,7 +54,8 @@ impl ControllerConfig {
         self.command_filter.validate().map_err(|e| prefix("command_filter", e))?;
         self.dsmndobc.validate().map_err(|e| prefix("dsmndobc", e))?;
         self.pd.validate().map_err(|e| prefix("pd", e))?;
-        self.smc.validate().map_err(|e| prefix("smc", e))
+        self.smc.validate().map_err(|e| prefix("smc", e))?;
+        self.reference_offset.validate().map_err(|e| prefix("reference_offset", e))
     }
 
     /// The gains of a law of one's own from its `[controller.laws.TABLE]` table (the defaults
@@ -117,6 +124,9 @@ pub struct Controller<L: ControlLaw = Law> {
     law: L,
     trajectory: Trajectory,
     model: NominalModel,
+    /// The `[controller]` section it was built with, as changed in flight since
+    /// ([`Controller::retune`]).
+    gains: ControllerConfig,
     outer_loop: OuterLoopConfig,
     roll_filter: CommandFilter,
     pitch_filter: CommandFilter,
@@ -129,6 +139,7 @@ impl<L: ControlLaw> Controller<L> {
             law,
             trajectory,
             model,
+            gains: config.clone(),
             outer_loop: config.outer_loop,
             roll_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
             pitch_filter: CommandFilter::new(&config.command_filter, dt, 0.0),
@@ -144,6 +155,30 @@ impl<L: ControlLaw> Controller<L> {
     /// are stateless, so this is exactly where a new controller handed the snapshot stands.
     pub fn set_law(&mut self, law: L) {
         self.law = law;
+    }
+
+    /// The gains it flies with: those it was built with and every change since.
+    pub fn gains(&self) -> &ControllerConfig {
+        &self.gains
+    }
+
+    /// The changes of a tick (`kestrel set`, docs/architecture.md §7): the parameters of
+    /// [`TUNABLE`] whose bit is set in `changed` take their `values`, from this tick's step on.
+    /// The outer loop and the reference offset are Kestrel's, so they change whatever the law;
+    /// the law is told the gains ([`ControlLaw::retune`]). Allocation-free; nothing when
+    /// `changed` is 0.
+    pub fn retune(&mut self, changed: u64, values: &[f64; MAX_TUNABLE]) {
+        if changed == 0 {
+            return;
+        }
+        self.gains.retune(changed, values);
+        self.outer_loop = self.gains.outer_loop;
+        self.law.retune(&self.gains);
+    }
+
+    /// The reference at `time`: the scenario's, moved by the offset.
+    pub fn reference(&self, time: f64) -> ReferenceSample {
+        self.gains.reference_offset.applied_to(self.trajectory.sample(time))
     }
 
     pub fn shared_state(&self) -> SharedState {
@@ -165,7 +200,7 @@ impl<L: ControlLaw> Controller<L> {
 
     /// Tick k at simulated time `time`: the measured state and the observer's d_hat_k.
     pub fn step(&mut self, time: f64, measured: &State, disturbance_estimate: &[f64; 4]) -> Command {
-        let reference = self.trajectory.sample(time);
+        let reference = self.reference(time);
         let z = vertical_error(&reference, measured);
         let [x_ref, y_ref, _] = reference.position;
         let horizontal = self.outer_loop.horizontal_acceleration(
@@ -185,7 +220,7 @@ impl<L: ControlLaw> Controller<L> {
     /// theta_d, rad) in place of the outer loop's; the command filters, the law, the mixer and
     /// the clamp run as in [`Controller::step`] (the inner loop of docs/model.md §11-12 alone).
     pub fn step_attitude(&mut self, time: f64, measured: &State, disturbance_estimate: &[f64; 4], attitude_reference: [f64; 2]) -> Command {
-        let reference = self.trajectory.sample(time);
+        let reference = self.reference(time);
         let z = vertical_error(&reference, measured);
         self.inner_loop(&reference, z, attitude_reference, measured, disturbance_estimate)
     }

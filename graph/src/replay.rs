@@ -19,7 +19,7 @@ use std::collections::HashMap;
 use controller::wire::{CommandMessage, Sensors};
 use controller::{Controller, ControllerConfig, ControllerSetup, LawKind};
 use plant::{Digest, StepSample};
-use runtime::pipeline::FIRST_GENERATION;
+use runtime::pipeline::{Parameters, FIRST_GENERATION};
 use runtime::protocol::AckKind;
 use runtime::wire::Header;
 
@@ -110,6 +110,48 @@ pub struct Pattern {
     pub digests: Vec<TickDigests>,
     /// Why the log does not let the whole flight replay, if it does not.
     pub short: Option<String>,
+    /// The parameters changed in flight (`kestrel set`), in tick order: each generation takes
+    /// those due at a tick before it steps it, as its process did.
+    pub parameters: Vec<ParameterChange>,
+}
+
+/// A parameter changed in flight: from `tick`, parameter `index` of `controller::TUNABLE` is
+/// `value` (the plant's `ParameterSet` acknowledgement, as the log holds it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParameterChange {
+    pub tick: u64,
+    pub index: u64,
+    pub value: f64,
+}
+
+/// A generation's controller as replay re-runs it, with how many of the flight's parameter
+/// changes it has taken.
+struct ReplayedController {
+    controller: Controller,
+    changes_taken: usize,
+}
+
+impl ReplayedController {
+    /// Its command at `tick`: the changes due by then first (every one of a tick at once, the
+    /// later of one index winning, as `runtime::pipeline`'s controller endpoint hands them to
+    /// a step), then [`Controller::answer`].
+    fn answer(
+        &mut self,
+        changes: &[ParameterChange],
+        g: &Generation,
+        tick: u64,
+        sim_time: f64,
+        sensors: &Sensors,
+        estimate: &[f64; 4],
+    ) -> CommandMessage {
+        let mut due = Parameters::default();
+        while let Some(change) = changes.get(self.changes_taken).filter(|c| c.tick <= tick) {
+            due.set(change.index, change.value);
+            self.changes_taken += 1;
+        }
+        self.controller.retune(due.changed, &due.values);
+        self.controller.answer(tick, g.follows_at(tick), sim_time, sensors, estimate)
+    }
 }
 
 impl Pattern {
@@ -203,7 +245,15 @@ impl Pattern {
         }
         let mut digests = digests;
         digests.truncate(ticks as usize);
-        Ok(Pattern { ticks, applied, observer_steps, generations, commands, digests, short })
+        let mut parameters: Vec<ParameterChange> = log
+            .events
+            .iter()
+            .filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::ParameterSet))
+            .map(|e| ParameterChange { tick: e.tick, index: e.count, value: e.value })
+            .collect();
+        // A set's changes share their tick and never an index; sets never share a tick.
+        parameters.sort_by_key(|c| c.tick);
+        Ok(Pattern { ticks, applied, observer_steps, generations, commands, digests, short, parameters })
     }
 
     /// The logged command of `generation` at `tick`.
@@ -277,7 +327,7 @@ pub fn command_message(logged: &pb::Command) -> CommandMessage {
 
 /// The controller of each generation: its law (or the substitute), or None for one whose
 /// commands are taken as logged.
-fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option<Controller>> {
+fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option<ReplayedController>> {
     pattern
         .generations
         .iter()
@@ -285,6 +335,7 @@ fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option
             Some(s) => Some(ControllerSetup { gains: s.gains.clone(), ..g.setup }.controller_with(s.law)),
             None => g.law.map(|law| g.setup.controller_with(law)),
         })
+        .map(|controller| controller.map(|controller| ReplayedController { controller, changes_taken: 0 }))
         .collect()
 }
 
@@ -454,7 +505,7 @@ fn check_signals(tick: u64, digests: &TickDigests, signals: SignalDigest, differ
 /// counterfactual, neither), else taken as logged. Returns how many were re-run.
 fn generation_commands(
     pattern: &Pattern,
-    controllers: &mut [Option<Controller>],
+    controllers: &mut [Option<ReplayedController>],
     counterfactual: bool,
     at: &TickInputs,
     signals: &mut SignalDigest,
@@ -470,7 +521,7 @@ fn generation_commands(
         }
         let command = match (controller, logged) {
             (Some(controller), _) => {
-                let message = controller.answer(at.tick, g.follows_at(at.tick), at.sim_time, at.sensors, at.estimate);
+                let message = controller.answer(&pattern.parameters, g, at.tick, at.sim_time, at.sensors, at.estimate);
                 match logged {
                     // A command a `nan` fault poisoned is logged non-finite: it was
                     // refused, which the ledger says; there is nothing to set it against.
@@ -707,7 +758,7 @@ pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute)
                     g.generation
                 )));
             };
-            let command = controller.answer(tick, g.follows_at(tick), s.header.sim_time, &wire, estimate);
+            let command = controller.answer(&pattern.parameters, g, tick, s.header.sim_time, &wire, estimate);
             computed.insert((tick, g.generation), command.thrusts);
         }
     }

@@ -150,6 +150,18 @@ fn every_flag_and_kind_is_documented_with_its_code() {
 }
 
 #[test]
+fn every_parameter_index_is_the_documented_one() {
+    let documented: Vec<(usize, String, String)> = table_after("#### The parameters' indices")
+        .iter()
+        .map(|row| (row[0].parse().expect("an index"), row[1].trim_matches('`').to_string(), row[2].trim_matches('`').to_string()))
+        .collect();
+    let actual: Vec<(usize, String, String)> =
+        controller::TUNABLE.iter().enumerate().map(|(i, t)| (i, t.key.to_string(), t.config_key.to_string())).collect();
+    assert_eq!(documented, actual, "every parameter that can be set in flight, in index order");
+    assert!(controller::TUNABLE.len() <= runtime::pipeline::MAX_PARAMETERS);
+}
+
+#[test]
 fn every_channel_keeps_its_documented_payload_type_name() {
     let documented: Vec<(String, String)> = table_after("| channel | payload | type name's")
         .iter()

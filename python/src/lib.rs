@@ -253,6 +253,7 @@ fn fly_law(py: Python<'_>, program: String, arguments: Vec<String>, build: Py<Py
         Ok(setup.controller_of(law(object)))
     };
     let step = |controller: &mut Controller<PythonLaw>, input: &ControllerInput<Sensors, Estimate>| {
+        controller.retune(input.parameters.changed, &input.parameters.values);
         let command =
             controller.answer(input.header.tick, input.following, input.header.sim_time, &input.sensors, &input.estimate.disturbance);
         match controller.law().failure.take() {
@@ -346,6 +347,9 @@ impl PyTick {
 struct PythonStep {
     object: Py<PyAny>,
     trajectory: Trajectory,
+    /// The `[controller]` section as changed in flight: its reference offset moves the
+    /// reference handed to the step.
+    gains: controller::ControllerConfig,
     model: NominalModel,
 }
 
@@ -380,10 +384,11 @@ fn fly_step(py: Python<'_>, program: String, arguments: Vec<String>, build: Py<P
                 }
             }
         }
-        Ok(PythonStep { object, trajectory, model: setup.nominal })
+        Ok(PythonStep { object, trajectory, gains: setup.gains.clone(), model: setup.nominal })
     };
     let step = |state: &mut PythonStep, input: &ControllerInput<Sensors, Estimate>| {
-        let reference = state.trajectory.sample(input.header.sim_time);
+        state.gains.retune(input.parameters.changed, &input.parameters.values);
+        let reference = state.gains.reference_offset.applied_to(state.trajectory.sample(input.header.sim_time));
         let tick = PyTick {
             tick: input.header.tick,
             time: input.header.sim_time,

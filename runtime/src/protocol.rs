@@ -91,6 +91,13 @@ wire_kinds! {
         /// The plant, paused at a tick boundary (`--pause-every`, docs/architecture.md §5's
         /// interleaved bench), goes on: its clock re-anchored, the next tick two periods ahead.
         Resume = 10 => "resume after a pause",
+        /// One change of a set of parameter changes (`kestrel set`): `generation` is the set's
+        /// id, `tick` the parameter's index in the controllers' table, `count` the new value's
+        /// IEEE 754 bits. Nothing happens until the set's `ApplyParameters`.
+        SetParameter = 11 => "set a parameter",
+        /// The set `generation` is whole, `count` changes: the plant applies them all at the
+        /// next tick boundary, one `ParameterSet` each, or refuses the set.
+        ApplyParameters = 12 => "apply the parameters set",
     }
 }
 
@@ -138,6 +145,12 @@ wire_kinds! {
         Paused = 24 => "paused at a tick boundary",
         /// The plant goes on at `tick` after a pause; `count` is how long it held, µs.
         Resumed = 25 => "resumed after a pause",
+        /// From `tick` on, the parameter at index `count` of the controllers' table is `value`
+        /// (set `generation`); every controller applies it before it steps that tick.
+        ParameterSet = 26 => "parameter set",
+        /// The set `generation` was refused (its changes did not all come, or too many): nothing
+        /// changed.
+        ParametersRefused = 27 => "parameters refused by the plant (the set was not whole, or too large)",
     }
 }
 
@@ -172,6 +185,11 @@ wire_kinds! {
         Refused = 23 => "request refused by the plant (its tick is taken or passed, or too many swaps are pending)",
         /// The new controller did not start (it exited, or did not confirm it was ready).
         FailedToStart = 30 => "the new controller did not start: nothing changed",
+        /// A set request: every change applies from `tick`.
+        ParametersSet = 40 => "parameters set",
+        /// A set request refused (a key, a value, the flight's state): the message says why;
+        /// nothing changed.
+        ParametersRefused = 41 => "parameters refused: nothing changed",
     }
 }
 
@@ -186,7 +204,13 @@ impl ReplyKind {
             AckKind::RolledBackNonFinite => ReplyKind::RolledBackNonFinite,
             AckKind::RolledBackLost => ReplyKind::RolledBackLost,
             AckKind::Refused => ReplyKind::Refused,
-            AckKind::FailedOver | AckKind::SafeCommand | AckKind::StandbySet | AckKind::Paused | AckKind::Resumed => return None,
+            AckKind::FailedOver
+            | AckKind::SafeCommand
+            | AckKind::StandbySet
+            | AckKind::Paused
+            | AckKind::Resumed
+            | AckKind::ParameterSet
+            | AckKind::ParametersRefused => return None,
         })
     }
 }
@@ -230,6 +254,16 @@ impl ControlRequest {
     /// is ready, within `within` ticks, 0 for the default).
     pub fn swap_at(generation: u64, tick: u64, within: u64) -> Self {
         Self { kind: RequestKind::SwapAt.code(), generation, tick, count: within }
+    }
+
+    /// The change `index` = `value` of the parameter set `set`.
+    pub fn set_parameter(set: u64, index: u64, value: f64) -> Self {
+        Self { kind: RequestKind::SetParameter.code(), generation: set, tick: index, count: value.to_bits() }
+    }
+
+    /// The set `set` is whole: `changes` of them.
+    pub fn apply_parameters(set: u64, changes: u64) -> Self {
+        Self { kind: RequestKind::ApplyParameters.code(), generation: set, count: changes, ..Self::default() }
     }
 
     /// The request's kind.
@@ -388,6 +422,45 @@ impl SwapReply {
     }
 }
 
+/// Bytes of a set request's changes.
+pub const SET_TEXT: usize = 4096;
+/// The most changes one set request makes (and the plant takes in one set).
+pub const MAX_CHANGES: usize = 32;
+
+/// `set_request`: parameter changes for a running flight (`kestrel set`), `KEY=VALUE` texts
+/// separated by U+001F, NUL-terminated.
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+#[repr(C)]
+pub struct SetRequest {
+    /// Chosen by the requester; the reply carries it.
+    pub request_id: u64,
+    /// The changes.
+    pub changes: [u8; SET_TEXT],
+}
+
+impl SetRequest {
+    /// A request for `changes` (`KEY=VALUE` each).
+    pub fn new(request_id: u64, changes: &[String]) -> Result<Self, RequestTooLong> {
+        let joined = changes.join(ARGUMENT_SEPARATOR);
+        if joined.len() >= SET_TEXT || changes.iter().any(|c| c.contains('\0') || c.contains(ARGUMENT_SEPARATOR)) {
+            return Err(RequestTooLong { field: "list of changes", limit: SET_TEXT - 1 });
+        }
+        let mut request = Self { request_id, changes: [0; SET_TEXT] };
+        write_text(&mut request.changes, joined.as_bytes());
+        Ok(request)
+    }
+
+    /// The changes, `KEY=VALUE` each.
+    pub fn changes(&self) -> Vec<String> {
+        let text = read_text(&self.changes);
+        if text.is_empty() {
+            Vec::new()
+        } else {
+            text.split(ARGUMENT_SEPARATOR).map(String::from).collect()
+        }
+    }
+}
+
 /// `control`: supervisor to plant and controllers.
 pub const CONTROL: Channel<ControlRequest> = Channel::new("control", 2, 2 * MAX_PORTS);
 /// `control_ack`: plant to supervisor, controllers and monitor.
@@ -403,3 +476,8 @@ pub const SWAP_BUFFER: usize = 16;
 pub const SWAP_REQUEST: Channel<SwapRequest> = Channel::new("swap_request", MAX_REQUESTERS, 2).buffer(SWAP_BUFFER);
 /// `swap_reply`: the supervisor to every requester.
 pub const SWAP_REPLY: Channel<SwapReply> = Channel::new("swap_reply", 2, MAX_REQUESTERS + 2).buffer(SWAP_BUFFER);
+/// `set_request`: up to [`MAX_REQUESTERS`] `kestrel set` requesters to the supervisor.
+pub const SET_REQUEST: Channel<SetRequest> = Channel::new("set_request", MAX_REQUESTERS, 2).buffer(SWAP_BUFFER);
+/// `set_reply`: the supervisor to every `kestrel set` requester (a [`SwapReply`] of kind
+/// `ParametersSet` or `ParametersRefused`).
+pub const SET_REPLY: Channel<SwapReply> = Channel::new("set_reply", 2, MAX_REQUESTERS + 2).buffer(SWAP_BUFFER);

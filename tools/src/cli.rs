@@ -8,7 +8,7 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 use crate::bench::{self, loops, remote, role, soak};
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{clean, config_cmd, fly, join, open_loop, replay, report, sim, swap_cmd, sweep, wind};
+use crate::{clean, config_cmd, fly, join, open_loop, replay, report, set_cmd, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -43,6 +43,9 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// Replace the controller of a running flight: a law (`--to`) or an executable (`--exec`).
     Swap(swap_cmd::SwapArgs),
+    /// Change parameters of a running flight (a law's gains, the outer loop's, the reference's
+    /// offset), all at one tick, recorded so that `kestrel replay` reproduces the flight.
+    Set(set_cmd::SetArgs),
     /// Remove what flights whose supervisor died left in shared memory (`--dry-run`: list it).
     Clean(clean::CleanArgs),
     /// Latency and deadline compliance of the graph against the machine's own timer and
@@ -98,6 +101,7 @@ pub fn main() -> std::process::ExitCode {
             | Command::Join(_)
             | Command::Link(_)
             | Command::Swap(_)
+            | Command::Set(_)
             | Command::Bench(_)
             | Command::BenchRole(_)
             | Command::Role(_)
@@ -172,6 +176,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Report(args) => untyped_is_bad_input(report::run(args)),
         Command::Replay(args) => replay::run(args),
         Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),
+        Command::Set(args) => untyped_is_bad_input(set_cmd::run(args)),
         Command::Clean(args) => clean::run(args),
         Command::Role(args) => {
             let role = graph::roles::RoleKind::parse(&args.role)

@@ -54,6 +54,7 @@ pub mod record;
 pub mod replay;
 pub mod report;
 pub mod report_json;
+pub mod set_cmd;
 pub mod sim;
 pub mod summary;
 pub mod swap_cmd;

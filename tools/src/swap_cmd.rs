@@ -91,13 +91,13 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
     outcome
 }
 
-fn request_id(started: Instant) -> u64 {
+pub(crate) fn request_id(started: Instant) -> u64 {
     u64::from(std::process::id()) << 32 | u64::from(started.elapsed().subsec_nanos())
 }
 
 /// Make a port of a channel that may be full: retry until `deadline` while it is, or until the
 /// flight ends.
-fn port<P>(run_id: &str, deadline: Instant, timeout: f64, mut make: impl FnMut() -> Result<P, IpcError>) -> anyhow::Result<P> {
+pub(crate) fn port<P>(run_id: &str, deadline: Instant, timeout: f64, mut make: impl FnMut() -> Result<P, IpcError>) -> anyhow::Result<P> {
     loop {
         match make() {
             Ok(port) => return Ok(port),
@@ -106,9 +106,7 @@ fn port<P>(run_id: &str, deadline: Instant, timeout: f64, mut make: impl FnMut()
                     bail!("the flight {run_id} ended before the request could be sent");
                 }
                 if Instant::now() >= deadline {
-                    bail!(
-                        "the flight {run_id} has {MAX_REQUESTERS} swap requests waiting and none ended within {timeout} s: try again later"
-                    );
+                    bail!("the flight {run_id} has {MAX_REQUESTERS} requests waiting and none ended within {timeout} s: try again later");
                 }
                 std::thread::sleep(Duration::from_millis(20));
             }

@@ -33,6 +33,7 @@ fn build(args: &RoleArgs, own_arguments: &[String]) -> Result<Controller, Box<dy
 /// One tick: `sensors[k]` and `estimate[k]` in, the command out (following the applied command
 /// first when it is a shadow or a standby).
 fn step(controller: &mut Controller, input: &ControllerInput<Sensors, Estimate>) -> CommandMessage {
+    controller.retune(input.parameters.changed, &input.parameters.values);
     controller.answer(input.header.tick, input.following, input.header.sim_time, &input.sensors, &input.estimate.disturbance)
 }
 

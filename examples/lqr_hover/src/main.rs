@@ -29,6 +29,7 @@ fn build(args: &RoleArgs, own: &[String]) -> Result<Controller<LqrHover>, Box<dy
 }
 
 fn step(controller: &mut Controller<LqrHover>, input: &ControllerInput<Sensors, Estimate>) -> CommandMessage {
+    controller.retune(input.parameters.changed, &input.parameters.values);
     controller.answer(input.header.tick, input.following, input.header.sim_time, &input.sensors, &input.estimate.disturbance)
 }
 

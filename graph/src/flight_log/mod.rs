@@ -140,6 +140,8 @@ pub fn event_name(kind: u64) -> String {
         Ok(AckKind::Refused) => "request refused".into(),
         Ok(AckKind::Paused) => "paused".into(),
         Ok(AckKind::Resumed) => "resumed".into(),
+        Ok(AckKind::ParameterSet) => "parameter set".into(),
+        Ok(AckKind::ParametersRefused) => "parameters refused".into(),
         Err(unknown) => format!("kind {}", unknown.code),
     }
 }

@@ -377,7 +377,13 @@ impl FlightLog {
             tick: control.tick,
             sim_time,
             kind: control.kind,
-            name: event_name(control.kind),
+            name: match control.kind() {
+                // Which parameter, and its value: the event reads on its own.
+                Ok(AckKind::ParameterSet) => {
+                    format!("parameter set: {}", controller::Change { index: control.count as usize, value: control.value })
+                }
+                _ => event_name(control.kind),
+            },
             generation: control.generation,
             value: control.value,
             count: control.count,

@@ -20,6 +20,7 @@ pub fn run_controller(args: &RoleArgs, announce: impl FnOnce(&Granted)) -> Resul
     let mut endpoint = ControllerEndpoint::<Sensors, Estimate, CommandMessage>::open(args)?;
     announce(&endpoint.apply_placement());
     while let Some(input) = endpoint.next_tick()? {
+        controller.retune(input.parameters.changed, &input.parameters.values);
         let command =
             controller.answer(input.header.tick, input.following, input.header.sim_time, &input.sensors, &input.estimate.disturbance);
         endpoint.publish(&input, command)?;

@@ -18,6 +18,9 @@ pub struct ControllerInput<S, E> {
     /// Whether this controller follows another (a shadow or a standby) at this tick: it should
     /// adopt the applied state from the sensors before it steps.
     pub following: bool,
+    /// The parameters changed from this tick on (`kestrel set`), by index of the controller's
+    /// table; usually none.
+    pub parameters: Parameters,
 }
 
 /// A controller process's side of the protocol: it waits for `estimate[k]` (which follows
@@ -37,6 +40,8 @@ pub struct ControllerEndpoint<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> {
     pub(super) warmups_answered: Option<u64>,
     pub(super) counts: SequenceCounts,
     pub(super) faults: FaultSchedule,
+    /// Parameter changes told of, not yet due.
+    pub(super) parameters: PendingParameters,
     pub(super) hot: Option<HotPath>,
     /// Where the supervisor sees which ticks it has answered.
     pub(super) progress: ProgressWriter,
@@ -63,6 +68,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
             warmups_answered: None,
             counts: SequenceCounts::default(),
             faults: FaultSchedule::new(&args.faults),
+            parameters: PendingParameters::default(),
             hot: None,
             progress: ProgressWriter::open(&node, ProgressOf::Controller(args.generation))?,
             _node: node,
@@ -137,12 +143,14 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
                     }
                     continue;
                 }
-                // The plant acknowledged a switch at tick k before it published sensors[k+1]:
-                // the ack is in its buffer before estimate[k+1] is in ours.
+                // The plant acknowledged a switch at tick k before it published sensors[k+1],
+                // and a parameter set from tick k before sensors[k]: the ack is in its buffer
+                // before the estimate of that tick is in ours.
                 while let Some((_, ack)) = self.acks.try_receive()? {
                     if ack.kind().is_ok_and(AckKind::activates) && ack.generation == self.args.generation {
                         self.following = false;
                     }
+                    self.parameters.take(&ack);
                 }
                 let Some((sensor_header, sensors)) = self.sensors_of(header.tick)? else {
                     self.counts.gaps += 1;
@@ -155,6 +163,7 @@ impl<S: Pod + Debug, E: Pod + Debug, C: Pod + Debug> ControllerEndpoint<S, E, C>
                     sensors,
                     estimate,
                     following: self.following,
+                    parameters: self.parameters.due(header.tick),
                 }));
             }
             self.estimates.wait_for_input(self.args.wait, WaitLimit::Forever)?;

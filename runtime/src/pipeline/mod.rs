@@ -103,9 +103,12 @@ pub fn budget_ns(period_ns: u64) -> u64 {
 mod boards;
 mod controller;
 mod observer;
+mod parameters;
 mod plant;
 
 pub use boards::*;
 pub use controller::*;
 pub use observer::*;
+use parameters::{ParameterBatch, PendingParameters};
+pub use parameters::{Parameters, MAX_PARAMETERS};
 pub use plant::*;

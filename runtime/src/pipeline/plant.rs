@@ -54,6 +54,8 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     pub(super) pauses: u64,
     pub(super) paused_ns: u64,
     pub(super) faults: FaultSchedule,
+    /// The parameter set being gathered (`kestrel set`).
+    pub(super) parameters: ParameterBatch,
     pub(super) hot: Option<HotPath>,
     pub(super) node: Node,
 }
@@ -80,6 +82,7 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             pauses: 0,
             paused_ns: 0,
             faults: FaultSchedule::new(&args.faults),
+            parameters: ParameterBatch::default(),
             hot: None,
             node,
         })
@@ -218,6 +221,18 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
                 }
                 Ok(RequestKind::Resume) => {
                     self.resume = true;
+                    None
+                }
+                Ok(RequestKind::SetParameter) => {
+                    self.parameters.add(&request);
+                    None
+                }
+                // The whole set from this tick: each change acknowledged before sensors[tick]
+                // goes out, so every controller holds it before it steps the tick.
+                Ok(RequestKind::ApplyParameters) => {
+                    for ack in std::mem::take(&mut self.parameters).apply(&request, tick) {
+                        self.ack(tick, ack)?;
+                    }
                     None
                 }
                 Ok(RequestKind::SetStandby) => Some(match inbox.set_standby(request.generation) {

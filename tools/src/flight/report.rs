@@ -257,12 +257,14 @@ pub enum EventKind {
     RetiredKilled,
     /// The monitor was lost and a new one started, writing a new log segment.
     MonitorRestarted,
+    /// Parameters changed in flight (`kestrel set`), from this tick.
+    ParametersSet,
 }
 
 impl EventKind {
     /// Whether the event changes what flies (its report shows the second before and after).
     pub fn changes_what_flies(self) -> bool {
-        matches!(self, EventKind::Swap | EventKind::Rollback | EventKind::Failover | EventKind::SafeCommand)
+        matches!(self, EventKind::Swap | EventKind::Rollback | EventKind::Failover | EventKind::SafeCommand | EventKind::ParametersSet)
     }
 }
 

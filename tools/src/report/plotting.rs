@@ -51,12 +51,19 @@ pub(super) fn run_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<(String, St
     crate::plots::misses(&dir.join("misses.png"), &title, r.ticks as f64 * dt, &platform, &host, &runtime)?;
     files.push(("misses.png".into(), "misses over the flight".into()));
     // A window for each event that changes what flies (docs/architecture.md §7): a swap, a rollback,
-    // a failover, the safe command; a scheduling or a refusal changes nothing.
+    // a failover, the safe command, a parameter set (one window for its changes, which share their
+    // tick); a scheduling or a refusal changes nothing.
     let changes_what_flies = |kind: u64| {
-        AckKind::try_from(kind)
-            .is_ok_and(|k| k == AckKind::Swapped || k.is_rollback() || k == AckKind::FailedOver || k == AckKind::SafeCommand)
+        AckKind::try_from(kind).is_ok_and(|k| {
+            k == AckKind::Swapped || k.is_rollback() || k == AckKind::FailedOver || k == AckKind::SafeCommand || k == AckKind::ParameterSet
+        })
     };
+    let mut windowed: Vec<(u64, u64)> = Vec::new();
     for event in run.flight.events.iter().filter(|e| changes_what_flies(e.kind)) {
+        if windowed.contains(&(event.tick, event.kind)) {
+            continue;
+        }
+        windowed.push((event.tick, event.kind));
         let (from, to) = (event.tick.saturating_sub(EVENT_WINDOW), event.tick + EVENT_WINDOW);
         let window: Vec<PlotPoint> = run
             .rebuilt

@@ -39,8 +39,9 @@ impl Supervisor<'_> {
             AckKind::SafeCommand => Some(EventKind::SafeCommand),
             AckKind::StandbySet => Some(EventKind::Standby),
             AckKind::Refused => Some(EventKind::Refused),
-            // A pause changes nothing that flies: the plant's report counts them.
-            AckKind::Paused | AckKind::Resumed => None,
+            // A pause changes nothing that flies: the plant's report counts them. A set's
+            // changes are one event once all are acknowledged.
+            AckKind::Paused | AckKind::Resumed | AckKind::ParameterSet | AckKind::ParametersRefused => None,
         };
         let mut event = event_kind.map(|k| FlightEvent::new(ack.tick, k, name, generation));
         match kind {
@@ -84,13 +85,17 @@ impl Supervisor<'_> {
                 self.paused(ack.tick);
             }
             AckKind::Resumed => self.plant_paused = false,
+            AckKind::ParameterSet => self.parameter_set(generation, ack.tick),
+            AckKind::ParametersRefused => self.parameters_refused(generation, ack.tick),
             AckKind::Scheduled => {}
         }
-        if !matches!(kind, AckKind::Scheduled | AckKind::Paused | AckKind::Resumed) {
+        if !matches!(kind, AckKind::Scheduled | AckKind::Paused | AckKind::Resumed | AckKind::ParameterSet | AckKind::ParametersRefused) {
             let of = if generation > 0 { format!(" (generation {generation})") } else { String::new() };
             self.note(&format!("tick {}: {name}{of}", ack.tick));
         }
-        if let Some(&request_id) = self.pending.get(&generation) {
+        if let Some(&request_id) =
+            self.pending.get(&generation).filter(|_| !matches!(kind, AckKind::ParameterSet | AckKind::ParametersRefused))
+        {
             if let Some(reply) = ReplyKind::of_ack(kind) {
                 let _ =
                     self.ports.replies.send(Header::default(), SwapReply::new(request_id, reply, generation, ack.tick, ack.value, name));
@@ -158,7 +163,13 @@ impl Supervisor<'_> {
     /// Bring a controller running `program` up as the new standby (replacing the active
     /// generation `replacing`, which died without a standby); the plant is told once it is
     /// ready. Whether it started.
-    fn bring_up_standby(&mut self, program: Program, replacing: Option<u64>) -> bool {
+    pub(super) fn bring_up_standby(&mut self, program: Program, replacing: Option<u64>) -> bool {
+        if self.set_in_flight() {
+            // Its setup must hold the set or it must hear of it; the set is decided within
+            // a tick or two.
+            self.defer_standby(program, replacing);
+            return true;
+        }
         let generation = self.take_generation();
         let started = self
             .write_setup(generation, &program, &self.plan.config)

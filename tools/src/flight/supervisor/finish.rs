@@ -1,7 +1,7 @@
 //! The end of the flight: the swap requests still open answered, and the [`FlightReport`]
 //! assembled (the controllers' records, the monitor's log segments, the outcome).
 
-use anyhow::anyhow;
+use anyhow::{anyhow, Context};
 use graph::roles::PlantReport;
 use runtime::pipeline::FIRST_GENERATION;
 use runtime::placement::{Environment, Role};
@@ -16,6 +16,7 @@ impl Supervisor<'_> {
     /// The flight is over: answer the requests still open, and assemble the report.
     pub(super) fn finish(self) -> anyhow::Result<FlightReport> {
         self.answer_open_requests()?;
+        self.write_tuned_config()?;
         if let Some(failure) = &self.start_failure {
             return Err(anyhow!("{failure}"));
         }
@@ -85,6 +86,19 @@ impl Supervisor<'_> {
             let reply = SwapReply::new(request.request_id, ReplyKind::FailedToStart, 0, tick, 0.0, "the flight ended before its turn");
             self.ports.replies.send(Header::default(), reply)?;
         }
+        self.answer_open_sets()
+    }
+
+    /// A flight whose parameters were changed (`kestrel set`) leaves the configuration they
+    /// make, `tuned.toml`: `kestrel fly --config RUN/tuned.toml` starts where this one ended.
+    fn write_tuned_config(&self) -> anyhow::Result<()> {
+        if self.tuned.is_empty() {
+            return Ok(());
+        }
+        let mut config = self.plan.config.clone();
+        config.controller = self.tuned_gains(&config.controller)?;
+        let path = self.run_dir.join("tuned.toml");
+        std::fs::write(&path, config.to_toml()).with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
     }
 

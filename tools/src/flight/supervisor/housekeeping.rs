@@ -36,6 +36,8 @@ impl Supervisor<'_> {
     /// live line.
     pub(super) fn housekeeping(&mut self) -> anyhow::Result<()> {
         let now = Instant::now();
+        // A set that waited for a controller to finish starting goes now.
+        self.start_queued_set()?;
         if self.own_fault.is_some_and(|tick| self.flying() && self.ports.ticks.tick() >= tick) {
             // The planned fault of the supervisor itself: every child dies with it (its
             // parent-death signal), and the next flight cleans what the run left.

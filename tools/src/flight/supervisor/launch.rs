@@ -190,7 +190,10 @@ impl Supervisor<'_> {
             }
             (Program::Exec(_), _) => self.plan.law,
         };
-        std::fs::write(&path, config.controller_setup(law).to_toml()).with_context(|| format!("cannot write {}", path.display()))?;
+        // Every change made in flight so far, on top of its gains (`kestrel set`).
+        let mut setup = config.controller_setup(law);
+        setup.gains = self.tuned_gains(&setup.gains)?;
+        std::fs::write(&path, setup.to_toml()).with_context(|| format!("cannot write {}", path.display()))?;
         // What ran with the setup, for the flight log's record of the generation (an executable
         // of one's own is not its setup's law; `kestrel replay` takes its commands as logged).
         let program_path = graph::monitor::program_file(self.run_dir, generation);
@@ -311,6 +314,9 @@ impl Supervisor<'_> {
                 // The clock starts: requests that came during the start-up are taken now.
                 if let Err(error) = self.swap_requests() {
                     self.note(&format!("the swap requests could not be read: {error:#}"));
+                }
+                if let Err(error) = self.set_requests() {
+                    self.note(&format!("the set requests could not be read: {error:#}"));
                 }
                 self.read_resources(Instant::now(), false);
             }

@@ -24,6 +24,7 @@ mod housekeeping;
 mod launch;
 mod members;
 mod monitor;
+mod parameters;
 mod pauses;
 mod readings;
 mod stall;
@@ -39,7 +40,9 @@ use graph::monitor::Status;
 use runtime::channel::{Delivery, HeldChannel, Namespace, Node, Receiver, Sender};
 use runtime::pipeline::{TickReader, FIRST_GENERATION};
 use runtime::placement::Role;
-use runtime::protocol::{ControlAck, ControlRequest, SwapReply, SwapRequest, CONTROL, CONTROL_ACK, SWAP_REPLY, SWAP_REQUEST};
+use runtime::protocol::{
+    ControlAck, ControlRequest, SetRequest, SwapReply, SwapRequest, CONTROL, CONTROL_ACK, SET_REPLY, SET_REQUEST, SWAP_REPLY, SWAP_REQUEST,
+};
 use runtime::supervise::{ChildProcess, Event, EventLoop};
 use runtime::wire::Header;
 
@@ -73,6 +76,9 @@ struct Ports {
     acks: Receiver<ControlAck>,
     requests: Receiver<SwapRequest>,
     replies: Sender<SwapReply>,
+    /// `kestrel set` from another terminal, and the answers.
+    set_requests: Receiver<SetRequest>,
+    set_replies: Sender<SwapReply>,
     ticks: TickReader,
     /// The flight's tick channels, created before any process starts, so that those started
     /// together find them whatever their order (docs/protocol.md).
@@ -97,6 +103,15 @@ struct Supervisor<'a> {
     /// Requests waiting for the one being carried out to be decided, oldest first (one shadow
     /// at a time: each is compared with the active controller it would replace).
     queued_swaps: VecDeque<SwapRequest>,
+    /// The parameter set the plant is applying (`kestrel set`), and those waiting their turn.
+    set_in_flight: Option<parameters::SetInFlight>,
+    queued_sets: VecDeque<SetRequest>,
+    next_set: u64,
+    /// Every parameter change the plant acknowledged, in order: the setup of a controller
+    /// started later carries them.
+    tuned: Vec<controller::Change>,
+    /// Replacement standbys held back while a set was in flight (program, generation replaced).
+    deferred_standbys: Vec<(super::Program, Option<u64>)>,
     deaths: Vec<Death>,
     events: Vec<FlightEvent>,
     stop_sent: bool,
@@ -135,6 +150,8 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         // `kestrel swap` from another terminal: requests are buffered from now on.
         requests: node.receiver(&SWAP_REQUEST)?,
         replies: node.sender(&SWAP_REPLY, Delivery::Lossy)?,
+        set_requests: node.receiver(&SET_REQUEST)?,
+        set_replies: node.sender(&SET_REPLY, Delivery::Lossy)?,
         ticks: TickReader::create(&node)?,
         _channels: [node.hold(&SENSORS)?, node.hold(&TRUTH)?, node.hold(&ESTIMATE)?, node.hold(&COMMAND)?],
         node,
@@ -143,6 +160,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
     let mut events = EventLoop::new(&signals).context("cannot set up the supervisor's event loop")?;
     let acks_token = events.watch(ports.acks.wakeup_fd());
     let requests_token = events.watch(ports.requests.wakeup_fd());
+    let sets_token = events.watch(ports.set_requests.wakeup_fd());
     let pause_token = plan.pauses.as_ref().map(|p| events.watch(std::os::fd::AsRawFd::as_raw_fd(p.link())));
     let mut supervisor = Supervisor {
         plan,
@@ -158,6 +176,11 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         next_generation: FIRST_GENERATION + 1,
         pending: BTreeMap::new(),
         queued_swaps: VecDeque::new(),
+        set_in_flight: None,
+        queued_sets: VecDeque::new(),
+        next_set: 1,
+        tuned: Vec::new(),
+        deferred_standbys: Vec::new(),
         deaths: Vec::new(),
         events: Vec::new(),
         stop_sent: false,
@@ -189,6 +212,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
                 Event::Signal(_) => supervisor.interrupted = true,
                 Event::Readable(token) if token == acks_token => supervisor.acknowledgements()?,
                 Event::Readable(token) if token == requests_token => supervisor.swap_requests()?,
+                Event::Readable(token) if token == sets_token => supervisor.set_requests()?,
                 Event::Readable(token) if Some(token) == supervisor.pause_token => {
                     if !supervisor.resumes() {
                         supervisor.pause_token = None;

@@ -50,7 +50,8 @@ impl Supervisor<'_> {
     /// Start the oldest queued request once no other is under way (a request that cannot
     /// start is answered at once, and the next one is taken).
     pub(super) fn start_queued_swap(&mut self) -> anyhow::Result<()> {
-        while !self.stop_sent && !self.requested_swap_under_way() {
+        // Not while a parameter set is applied: the shadow's setup must hold it.
+        while !self.stop_sent && !self.requested_swap_under_way() && !self.set_in_flight() {
             let Some(request) = self.queued_swaps.pop_front() else { break };
             self.start_requested_swap(&request)?;
         }

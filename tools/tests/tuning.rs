@@ -1,0 +1,126 @@
+//! `kestrel set` on a running flight (docs/architecture.md §7, "Parameters in flight"): a bad key,
+//! an out-of-range value or a key given twice is refused with one message and changes nothing;
+//! a good set is acknowledged at a tick, every generation (the active one and the standby)
+//! applies it from that tick, the tracking follows the moved reference, the report and the log
+//! hold it, and `kestrel replay` reproduces the tuned flight bit for bit. In its own test binary,
+//! so that no other flight shares the run's core while it flies in realtime.
+
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use common::KESTREL;
+use kestrel::flight::EventKind;
+use runtime::protocol::AckKind;
+
+mod common;
+
+fn set(run_id: &str, changes: &[&str]) -> Output {
+    Command::new(KESTREL).args(["set", "--run", run_id]).args(changes).output().expect("kestrel set runs")
+}
+
+/// Refused: exit 2, one line on stderr naming each of `names`.
+fn assert_refused(output: &Output, names: &[&str]) {
+    let message = String::from_utf8_lossy(&output.stderr).trim().to_string();
+    assert_eq!(output.status.code(), Some(2), "refused as bad input: {output:?}");
+    assert_eq!(message.lines().count(), 1, "one message: {message}");
+    for name in names {
+        assert!(message.contains(name), "{message:?} names {name:?}");
+    }
+}
+
+#[test]
+fn a_set_in_flight_is_acknowledged_at_a_tick_applied_by_every_generation_and_replayed_bit_for_bit() {
+    let dir = common::temp_dir("tuning");
+    let config = common::every_tick_config(&dir);
+    let args = [
+        "--scenario",
+        "s1",
+        "--wind",
+        "20",
+        "--controller",
+        "dsmndobc",
+        "--standby",
+        "pd",
+        "--mode",
+        "realtime",
+        "--seed",
+        "5",
+        "--duration",
+        "4",
+        "--priority",
+        "none",
+        "--config",
+        config.to_str().unwrap(),
+    ];
+    let mut flight = common::start(&args, &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(800));
+    let run_id = flight.run_id.clone();
+    assert_refused(&set(&run_id, &["controller.pd.kq_z=1"]), &["controller.pd.kq_z", "controller.pd.kp_z", "kestrel set --list"]);
+    assert_refused(&set(&run_id, &["controller.pd.kp_z=-1"]), &["controller.pd.kp_z", "-1", "[0, 100000]"]);
+    assert_refused(&set(&run_id, &["controller.pd.kp_z=fast"]), &["controller.pd.kp_z", "fast"]);
+    // Each change is good alone: the supervisor refuses the pair.
+    assert_refused(&set(&run_id, &["controller.pd.kp_z=30", "controller.pd.kp_z=31"]), &["controller.pd.kp_z", "twice"]);
+    let good = set(&run_id, &["controller.reference_offset.z=0.5", "controller.pd.kp_z=30"]);
+    let said = String::from_utf8_lossy(&good.stdout).to_string();
+    assert!(good.status.success(), "set: {said} {}", String::from_utf8_lossy(&good.stderr));
+    let (status, report) = flight.finish();
+    assert!(status.success(), "the flight completed: {report:?}");
+    let run = dir.join(&report.run_id);
+
+    // One set, at the tick the requester was told.
+    let sets: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::ParametersSet).collect();
+    assert_eq!(sets.len(), 1, "only the good request changed anything: {:?}", report.events);
+    let tick = sets[0].tick;
+    assert!(said.contains(&format!("set from tick {tick} ")), "{said}");
+    assert!(
+        sets[0].event.contains("controller.reference_offset.z = 0.5") && sets[0].event.contains("controller.pd.kp_z = 30"),
+        "{:?}",
+        sets[0]
+    );
+    assert!(tick > 0 && tick < 4000);
+
+    // The log holds each change as the plant acknowledged it.
+    let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log reads");
+    let logged: Vec<_> = log.events.iter().filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::ParameterSet)).collect();
+    assert_eq!(logged.len(), 2, "{logged:?}");
+    assert!(logged.iter().all(|e| e.tick == tick));
+    assert!(logged.iter().any(|e| e.name == "parameter set: controller.reference_offset.z = 0.5"), "{logged:?}");
+
+    // Both generations track the moved reference from that tick on, and not before.
+    for generation in [1, 2] {
+        let z_reference = |k: u64| {
+            log.command
+                .iter()
+                .find(|c| c.header.generation == generation && c.header.tick == k)
+                .map(|c| c.position_reference.z)
+                .unwrap_or_else(|| panic!("generation {generation}'s command of tick {k} is in the log"))
+        };
+        let step_at = z_reference(tick) - z_reference(tick - 1);
+        let step_before = z_reference(tick - 1) - z_reference(tick - 2);
+        assert!((step_at - 0.5).abs() < 0.01, "generation {generation}: the reference moved by {step_at} at tick {tick}");
+        assert!(step_before.abs() < 0.01, "generation {generation}: it moved by {step_before} before");
+    }
+
+    // The configuration the changes make, for the next flight.
+    let tuned = graph::Config::from_file(&run.join("tuned.toml")).expect("tuned.toml is a configuration");
+    assert_eq!((tuned.controller.reference_offset.z, tuned.controller.pd.kp[0]), (0.5, 30.0));
+
+    // The tuned flight replays bit for bit: every generation's command is recomputed with the
+    // changes applied at their tick.
+    let replay = Command::new(KESTREL).arg("replay").arg(&run).output().expect("kestrel replay runs");
+    let replayed = String::from_utf8_lossy(&replay.stdout).to_string();
+    assert!(replay.status.success() && replayed.contains("bit-exact"), "{replayed} {}", String::from_utf8_lossy(&replay.stderr));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn set_refuses_a_run_that_is_not_flying_and_lists_what_it_can_set() {
+    let output = Command::new(KESTREL).args(["set", "--run", "no-such-run", "controller.pd.kp_z=30"]).output().expect("runs");
+    assert_refused(&output, &["no-such-run", "no flight"]);
+    let list = Command::new(KESTREL).args(["set", "--list"]).output().expect("runs");
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert!(list.status.success());
+    assert_eq!(text.lines().count(), controller::TUNABLE.len());
+    assert!(text.lines().any(|l| l.starts_with("controller.pd.kp_z ") && l.contains("controller.pd.kp[0]")), "{text}");
+}
