@@ -16,6 +16,7 @@ pub mod flight_log;
 pub mod held_command;
 pub mod inprocess;
 pub mod live;
+pub mod live_control;
 pub mod messages;
 pub mod metrics;
 pub mod monitor;

@@ -12,7 +12,10 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use foxglove::websocket::Capability;
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
+
+use crate::live_control::LiveControl;
 
 /// Simulated time between two messages of a topic, ns: 50 Hz.
 pub const LIVE_PERIOD_NS: u64 = 20_000_000;
@@ -46,20 +49,37 @@ pub struct Live {
     context: Arc<Context>,
     server: Option<WebSocketServerHandle>,
     channels: Vec<Option<LiveChannel>>,
+    /// The simulated time last broadcast (`Capability::Time`), ns.
+    time_sent: Option<u64>,
+    /// What clients may do to the flight (`--live-control`), closed after the server.
+    control: Option<LiveControl>,
 }
 
 impl Live {
-    /// Serve the Foxglove WebSocket protocol on `address` (port 0: any free port).
-    pub fn start(address: SocketAddr, name: &str) -> Result<Self, LiveError> {
+    /// Serve the Foxglove WebSocket protocol on `address` (port 0: any free port), with the
+    /// simulated clock as the server's time; with `control`, the parameters and the services
+    /// too ([`crate::live_control`]).
+    pub fn start(address: SocketAddr, name: &str, control: Option<LiveControl>) -> Result<Self, LiveError> {
         let context = Context::new();
-        let server = WebSocketServer::new()
+        let mut server = WebSocketServer::new()
             .name(name)
             .bind(address.ip().to_string(), address.port())
+            .capabilities([Capability::Time])
             .message_backlog_size(BACKLOG)
-            .context(&context)
-            .start_blocking()
-            .map_err(|e| LiveError::Listen { address, message: e.to_string() })?;
-        Ok(Self { context, server: Some(server), channels: Vec::new() })
+            .context(&context);
+        if let Some(control) = &control {
+            server = server.parameter_handler(control.parameters()).services(control.services());
+        }
+        let server = server.start_blocking().map_err(|e| LiveError::Listen { address, message: e.to_string() })?;
+        Ok(Self { context, server: Some(server), channels: Vec::new(), time_sent: None, control })
+    }
+
+    /// The plant acknowledged `change` (`kestrel set`, or a client's): clients that subscribed
+    /// to the parameter are told its value.
+    pub fn parameter_set(&mut self, change: &controller::Change) {
+        if let (Some(control), Some(server)) = (&self.control, &self.server) {
+            server.publish_parameter_values(vec![control.parameter_set(change)]);
+        }
     }
 
     /// Advertise the topic of flight-log channel `slot`: protobuf messages of `schema` (the
@@ -89,6 +109,13 @@ impl Live {
         if live.channel.has_sinks() {
             live.channel.log_with_meta(message, PartialMetadata { log_time: Some(log_time) });
         }
+        // The server's time is the messages' clock, the simulated one, at the topics' rate.
+        if self.time_sent.is_none_or(|last| log_time >= last.saturating_add(LIVE_PERIOD_NS)) {
+            self.time_sent = Some(log_time);
+            if let Some(server) = &self.server {
+                server.broadcast_time(log_time);
+            }
+        }
     }
 }
 
@@ -98,5 +125,7 @@ impl Drop for Live {
             // Close every client's connection and the listening socket before the process ends.
             server.stop().wait_blocking();
         }
+        // Then the requester, whose handlers are gone with the server.
+        self.control = None;
     }
 }

@@ -67,6 +67,11 @@ pub struct FlyArgs {
     /// topics at 50 Hz) from the monitor, at ADDR (default 127.0.0.1:8765; port 0: any free one).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = graph::live::DEFAULT_LIVE_ADDRESS)]
     pub live: Option<String>,
+    /// Let the live view's clients act on the flight: set its parameters (each a `kestrel set`)
+    /// and call the `swap` service (a `kestrel swap`). Anyone who can reach the live view's
+    /// address can then do so: on loopback, every user of this machine.
+    #[arg(long, requires = "live")]
+    pub live_control: bool,
     /// Core placement overrides, `role=core` items (plant, observer, controller, monitor,
     /// supervisor or all; a core number or `any`). Default: plant, observer and controller on
     /// the first core, monitor and supervisor on the second.
@@ -323,6 +328,7 @@ pub fn plan(args: &FlyArgs) -> anyhow::Result<FlightPlan> {
         executable,
         live: std::io::stderr().is_terminal(),
         live_view: args.live.as_deref().map(live_address).transpose()?,
+        live_control: args.live_control,
         handle_signals: true,
         faults,
         play: None,
@@ -359,6 +365,9 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     );
     if let Some(address) = plan.live_view {
         say!("live view: ws://{address} (in Foxglove: Open connection, Foxglove WebSocket, ws://{address})");
+        if plan.live_control {
+            say!("live control: on — whoever reaches ws://{address} can set this flight's parameters and swap its controller");
+        }
     }
     let _ = std::io::stdout().flush();
     let run_dir = flight.run_dir().to_path_buf();

@@ -5,16 +5,14 @@
 //! flight completes as it would without it. A taken or malformed address is refused before
 //! anything starts.
 
-use std::io::{BufRead, BufReader};
+use std::io::BufReader;
 use std::net::TcpListener;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 use foxglove::messages::FrameTransform;
 use graph::messages::Truth;
 use prost::Message as _;
 use serde_json::{json, Value};
-use tungstenite::client::IntoClientRequest;
 use tungstenite::Message;
 
 mod common;
@@ -34,33 +32,7 @@ fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
         .spawn()
         .expect("kestrel fly starts");
     let mut stdout = BufReader::new(flight.stdout.take().expect("stdout"));
-    let mut address = None;
-    let mut line = String::new();
-    while address.is_none() && stdout.read_line(&mut line).expect("a line") > 0 {
-        address = line.strip_prefix("live view: ws://").and_then(|rest| rest.split_whitespace().next()).map(str::to_string);
-        line.clear();
-    }
-    let address = address.expect("kestrel fly names the live view's address");
-    // The monitor starts the server once it is placed: try for a few seconds.
-    let started = Instant::now();
-    let mut socket = loop {
-        let mut request = format!("ws://{address}").into_client_request().expect("a request");
-        request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().expect("a header"));
-        match tungstenite::connect(request) {
-            Ok((socket, response)) => {
-                assert_eq!(response.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
-                break socket;
-            }
-            Err(e) if started.elapsed() < Duration::from_secs(5) => {
-                let _ = e;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => panic!("cannot connect to ws://{address}: {e}"),
-        }
-    };
-    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_ref() {
-        tcp.set_read_timeout(Some(Duration::from_secs(10))).expect("a read timeout");
-    }
+    let mut socket = common::connect_live(&mut stdout);
     let mut server_info = None;
     let mut channels: Vec<Value> = Vec::new();
     let wanted =
@@ -94,6 +66,10 @@ fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
     let mut times: [Vec<u64>; 2] = [Vec::new(), Vec::new()];
     while times.iter().any(|t| t.len() < 25) {
         let Message::Binary(data) = socket.read().expect("a message from the server") else { continue };
+        if data[0] == 2 {
+            // The server's time (the simulated clock): tools/tests/live_control.rs reads it.
+            continue;
+        }
         // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), the payload.
         assert_eq!(data[0], 1, "a message data frame");
         let subscription = u32::from_le_bytes(data[1..5].try_into().unwrap());

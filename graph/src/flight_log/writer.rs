@@ -373,6 +373,11 @@ impl FlightLog {
     }
 
     fn write_event(&mut self, header: &Header, control: &ControlAck, sim_time: f64) {
+        if control.kind() == Ok(AckKind::ParameterSet) {
+            if let Some(live) = &mut self.live {
+                live.parameter_set(&controller::Change { index: control.count as usize, value: control.value });
+            }
+        }
         let message = pb::Event {
             tick: control.tick,
             sim_time,

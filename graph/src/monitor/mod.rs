@@ -32,6 +32,7 @@ use crate::flight_log::{
     TickDigests, FLIGHT_METADATA,
 };
 use crate::live::Live;
+use crate::live_control::LiveControl;
 use crate::metrics::{tracking_errors, TrackedErrors, TrackingMetrics};
 use crate::trajectory;
 

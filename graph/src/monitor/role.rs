@@ -46,6 +46,8 @@ pub struct MonitorArgs {
     pub planned_faults: Vec<(String, Fault)>,
     /// Serve the live view there (`--live ADDR`, [`crate::live`]).
     pub live: Option<std::net::SocketAddr>,
+    /// Its clients may set parameters and swap (`--live-control on`, [`crate::live_control`]).
+    pub live_control: bool,
     /// Where the host-noise probe runs (`--noise-probe core=N,priority=fifo:M,lock=off`): the
     /// plant's core, above the pipeline's priority ([`runtime::host_noise`]).
     pub noise_probe: Option<RolePlacement>,
@@ -63,6 +65,7 @@ impl MonitorArgs {
             active_generation: FIRST_GENERATION,
             planned_faults: Vec::new(),
             live: None,
+            live_control: false,
             noise_probe: None,
             plant_program: None,
         };
@@ -91,6 +94,13 @@ impl MonitorArgs {
                     parsed.live = Some(
                         value.parse().map_err(|_| format!("the monitor's --live {value:?}: expected an address such as 127.0.0.1:8765"))?,
                     )
+                }
+                "--live-control" => {
+                    parsed.live_control = match value.as_str() {
+                        "on" => true,
+                        "off" => false,
+                        _ => return Err(format!("the monitor's --live-control {value:?}: expected on or off")),
+                    }
                 }
                 "--noise-probe" => {
                     parsed.noise_probe =
@@ -142,7 +152,8 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     // After the placement: the live view's threads inherit the monitor's core, never the loop's.
     if let (Some(address), Some(log)) = (own.live, &mut monitor.flight_log) {
         // The flight never depends on its live view: one that cannot start is told of, not fatal.
-        if let Err(error) = Live::start(address, &format!("kestrel {}", args.run_id)).and_then(|live| log.attach_live(live)) {
+        let control = own.live_control.then(|| LiveControl::new(&args.run_id, flown.controller.clone()));
+        if let Err(error) = Live::start(address, &format!("kestrel {}", args.run_id), control).and_then(|live| log.attach_live(live)) {
             // Nor on its stderr: a reader that has gone loses the line (no panic).
             use std::io::Write as _;
             let _ = writeln!(std::io::stderr(), "kestrel monitor: {error}; the flight goes on without it");

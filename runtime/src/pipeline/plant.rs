@@ -23,6 +23,10 @@ impl Wake {
     }
 }
 
+/// Requests the plant keeps from before its clock starts (the warm-up reads `control` for a
+/// stop): a parameter set's changes and a few more.
+pub const EARLY_REQUESTS: usize = 64;
+
 /// What the supervisor asked of the plant before a tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Requests {
@@ -56,6 +60,10 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     pub(super) faults: FaultSchedule,
     /// The parameter set being gathered (`kestrel set`).
     pub(super) parameters: ParameterBatch,
+    /// Requests that came before the clock started, for tick 0, and whether more came.
+    pub(super) early: [ControlRequest; EARLY_REQUESTS],
+    pub(super) early_len: usize,
+    pub(super) early_overflow: bool,
     pub(super) hot: Option<HotPath>,
     pub(super) node: Node,
 }
@@ -83,6 +91,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             paused_ns: 0,
             faults: FaultSchedule::new(&args.faults),
             parameters: ParameterBatch::default(),
+            early: [ControlRequest::default(); EARLY_REQUESTS],
+            early_len: 0,
+            early_overflow: false,
             hot: None,
             node,
         })
@@ -171,11 +182,20 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         Ok(true)
     }
 
-    /// Whether a STOP is among the requests waiting (before the clock starts, nothing else is
-    /// the plant's to take).
+    /// Whether a STOP is among the requests waiting. Before the clock starts every other
+    /// request is kept for tick 0's [`PlantEndpoint::take_requests`] (a parameter set the
+    /// supervisor sent as the plant said it was ready, say), up to [`EARLY_REQUESTS`]; one more
+    /// is refused then, as any request the plant cannot take.
     pub(super) fn stop_requested(&mut self) -> Result<bool, IpcError> {
         while let Some((_, request)) = self.control.try_receive()? {
-            self.stop |= request.kind() == Ok(RequestKind::Stop);
+            if request.kind() == Ok(RequestKind::Stop) {
+                self.stop = true;
+            } else if self.early_len < EARLY_REQUESTS {
+                self.early[self.early_len] = request;
+                self.early_len += 1;
+            } else {
+                self.early_overflow = true;
+            }
         }
         Ok(self.stop)
     }
@@ -190,64 +210,80 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// `tick` begins, acknowledging each. Returns whether the flight is to stop (now or at an
     /// earlier call).
     pub fn take_requests(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
-        while let Some((_, request)) = self.control.try_receive()? {
-            let answer = match request.kind() {
-                Ok(RequestKind::Stop) => {
-                    self.stop = true;
-                    None
-                }
-                Ok(RequestKind::SwapAt) => match inbox.schedule(&request, tick) {
-                    Ok(Some(switch_tick)) => Some(ControlAck::new(AckKind::Scheduled, request.generation, switch_tick)),
-                    // Acknowledged once the shadow is ready and its tick is named.
-                    Ok(None) => None,
-                    Err(_) => Some(ControlAck::new(AckKind::Refused, request.generation, tick)),
-                },
-                Ok(RequestKind::ControllerLost) => {
-                    // An unknown way of being lost is the final one: nothing is waited for.
-                    inbox.controller_lost(request.generation, Loss::try_from(request.count).unwrap_or(Loss::Died));
-                    None
-                }
-                Ok(RequestKind::ControllerBack) => {
-                    inbox.controller_back(request.generation);
-                    None
-                }
-                Ok(RequestKind::HoldClock) => {
-                    self.held = true;
-                    None
-                }
-                Ok(RequestKind::ReleaseClock) => {
-                    self.held = false;
-                    None
-                }
-                Ok(RequestKind::Resume) => {
-                    self.resume = true;
-                    None
-                }
-                Ok(RequestKind::SetParameter) => {
-                    self.parameters.add(&request);
-                    None
-                }
-                // The whole set from this tick: each change acknowledged before sensors[tick]
-                // goes out, so every controller holds it before it steps the tick.
-                Ok(RequestKind::ApplyParameters) => {
-                    for ack in std::mem::take(&mut self.parameters).apply(&request, tick) {
-                        self.ack(tick, ack)?;
-                    }
-                    None
-                }
-                Ok(RequestKind::SetStandby) => Some(match inbox.set_standby(request.generation) {
-                    Ok(()) => ControlAck::new(AckKind::StandbySet, request.generation, tick),
-                    Err(_) => ControlAck::new(AckKind::Refused, request.generation, tick),
-                }),
-                // Another generation's stop, the plant's own notice, or a code of no kind: not
-                // the plant's.
-                Ok(RequestKind::StopController | RequestKind::FlightEnded) | Err(_) => None,
-            };
-            if let Some(answer) = answer {
-                self.ack(tick, answer)?;
+        if self.early_len > 0 || self.early_overflow {
+            let early = std::mem::take(&mut self.early_len);
+            for i in 0..early {
+                let request = self.early[i];
+                self.take_request(inbox, tick, request)?;
+            }
+            if std::mem::take(&mut self.early_overflow) {
+                self.ack(tick, ControlAck::new(AckKind::Refused, 0, tick))?;
             }
         }
+        while let Some((_, request)) = self.control.try_receive()? {
+            self.take_request(inbox, tick, request)?;
+        }
         Ok(Requests { stop: self.stop })
+    }
+
+    /// One request of the supervisor's, before `tick` begins, acknowledged.
+    fn take_request(&mut self, inbox: &mut Inbox<C>, tick: u64, request: ControlRequest) -> Result<(), RoleError> {
+        let answer = match request.kind() {
+            Ok(RequestKind::Stop) => {
+                self.stop = true;
+                None
+            }
+            Ok(RequestKind::SwapAt) => match inbox.schedule(&request, tick) {
+                Ok(Some(switch_tick)) => Some(ControlAck::new(AckKind::Scheduled, request.generation, switch_tick)),
+                // Acknowledged once the shadow is ready and its tick is named.
+                Ok(None) => None,
+                Err(_) => Some(ControlAck::new(AckKind::Refused, request.generation, tick)),
+            },
+            Ok(RequestKind::ControllerLost) => {
+                // An unknown way of being lost is the final one: nothing is waited for.
+                inbox.controller_lost(request.generation, Loss::try_from(request.count).unwrap_or(Loss::Died));
+                None
+            }
+            Ok(RequestKind::ControllerBack) => {
+                inbox.controller_back(request.generation);
+                None
+            }
+            Ok(RequestKind::HoldClock) => {
+                self.held = true;
+                None
+            }
+            Ok(RequestKind::ReleaseClock) => {
+                self.held = false;
+                None
+            }
+            Ok(RequestKind::Resume) => {
+                self.resume = true;
+                None
+            }
+            Ok(RequestKind::SetParameter) => {
+                self.parameters.add(&request);
+                None
+            }
+            // The whole set from this tick: each change acknowledged before sensors[tick]
+            // goes out, so every controller holds it before it steps the tick.
+            Ok(RequestKind::ApplyParameters) => {
+                for ack in std::mem::take(&mut self.parameters).apply(&request, tick) {
+                    self.ack(tick, ack)?;
+                }
+                None
+            }
+            Ok(RequestKind::SetStandby) => Some(match inbox.set_standby(request.generation) {
+                Ok(()) => ControlAck::new(AckKind::StandbySet, request.generation, tick),
+                Err(_) => ControlAck::new(AckKind::Refused, request.generation, tick),
+            }),
+            // Another generation's stop, the plant's own notice, or a code of no kind: not
+            // the plant's.
+            Ok(RequestKind::StopController | RequestKind::FlightEnded) | Err(_) => None,
+        };
+        if let Some(answer) = answer {
+            self.ack(tick, answer)?;
+        }
+        Ok(())
     }
 
     /// Lockstep, before `tick`: wait while the supervisor holds the clock (a controller is

@@ -135,6 +135,8 @@ pub struct FlightPlan {
     pub live: bool,
     /// Serve the live view (the Foxglove WebSocket protocol) from the monitor at this address.
     pub live_view: Option<std::net::SocketAddr>,
+    /// The live view's clients may set parameters and swap (`--live-control`).
+    pub live_control: bool,
     /// Handle SIGINT and SIGTERM (stop the clock, end cleanly) while flying.
     pub handle_signals: bool,
     /// Faults to inject (`--fault`), in tick order.
@@ -271,6 +273,7 @@ impl FlightPlan {
             executable: std::env::current_exe().context("cannot find the kestrel executable")?,
             live: false,
             live_view: None,
+            live_control: false,
             handle_signals: false,
             faults: Vec::new(),
             play: None,

@@ -338,3 +338,34 @@ pub fn wait_for_role(
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// The live view of a `kestrel fly --live` whose stdout is `stdout`: the address it names, then
+/// a WebSocket connection with the Foxglove subprotocol (`foxglove.sdk.v1`), tried for a few
+/// seconds while the monitor starts the server, with a read timeout of 10 s.
+pub fn connect_live(stdout: &mut impl BufRead) -> tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>> {
+    use tungstenite::client::IntoClientRequest;
+    let mut address = None;
+    let mut line = String::new();
+    while address.is_none() && stdout.read_line(&mut line).expect("a line") > 0 {
+        address = line.strip_prefix("live view: ws://").and_then(|rest| rest.split_whitespace().next()).map(str::to_string);
+        line.clear();
+    }
+    let address = address.expect("kestrel fly names the live view's address");
+    let started = Instant::now();
+    let socket = loop {
+        let mut request = format!("ws://{address}").into_client_request().expect("a request");
+        request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().expect("a header"));
+        match tungstenite::connect(request) {
+            Ok((socket, response)) => {
+                assert_eq!(response.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
+                break socket;
+            }
+            Err(_) if started.elapsed() < Duration::from_secs(5) => std::thread::sleep(Duration::from_millis(50)),
+            Err(e) => panic!("cannot connect to ws://{address}: {e}"),
+        }
+    };
+    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_ref() {
+        tcp.set_read_timeout(Some(Duration::from_secs(10))).expect("a read timeout");
+    }
+    socket
+}

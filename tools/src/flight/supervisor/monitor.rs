@@ -19,6 +19,9 @@ impl Supervisor<'_> {
         }
         if let Some(address) = self.plan.live_view {
             args.extend(["--live".to_string(), address.to_string()]);
+            if self.plan.live_control {
+                args.extend(["--live-control".to_string(), "on".to_string()]);
+            }
         }
         if let Some(probe) = self.noise_probe_placement() {
             args.extend(["--noise-probe".to_string(), probe.to_arg()]);

@@ -1,0 +1,276 @@
+//! The live view that acts (`kestrel fly --live --live-control`, docs/architecture.md §11): a
+//! Foxglove client reads and sets the flight's parameters and calls the `swap` service. Setting
+//! a parameter is a `kestrel set` and calling `swap` a `kestrel swap`: the monitor sends the same
+//! request to the supervisor on `set_request` / `swap_request`, and answers the client with the
+//! reply it got (the parameters as applied, or as they stand when refused; the swap's outcome).
+//!
+//! The monitor is off the loop's path, and this is off the monitor's: the Foxglove SDK calls the
+//! handlers on its own threads, which hand each request to one requester thread of the monitor
+//! process; it owns the iceoryx2 ports, sends, and waits for the reply. The parameters' values
+//! the clients see are the flight's: the configuration's, then every `ParameterSet` the plant
+//! acknowledges, whoever asked ([`LiveControl::parameter_set`]).
+
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use controller::{Change, ControllerConfig, LawKind, TUNABLE};
+use foxglove::websocket::service::{Request, Responder, Service, ServiceSchema};
+use foxglove::websocket::{AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterValue, SetParametersResponder};
+use runtime::channel::{Delivery, Namespace};
+use runtime::protocol::{ReplyKind, SetRequest, SwapReply, SwapRequest, SET_REPLY, SET_REQUEST, SWAP_REPLY, SWAP_REQUEST};
+use runtime::wire::Header;
+
+/// How long a set waits for the plant's acknowledgement.
+const SET_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a swap waits for its outcome (the shadow's start and its 200 on-time commands).
+const SWAP_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// What to do with a request's final reply (or why there is none).
+type Done = Box<dyn FnOnce(Result<SwapReply, String>) + Send>;
+
+/// A request for the supervisor (boxed: they are kilobytes), and what to do with its answer.
+enum Job {
+    Set(Box<SetRequest>, Done),
+    Swap(Box<SwapRequest>, Done),
+}
+
+/// What the live view's clients may do to the flight, and the parameters as they stand.
+pub struct LiveControl {
+    values: Arc<Mutex<ControllerConfig>>,
+    jobs: Option<mpsc::Sender<Job>>,
+    requester: Option<JoinHandle<()>>,
+}
+
+impl LiveControl {
+    /// Control of the flight `run_id`, whose `[controller]` section starts as `gains`.
+    pub fn new(run_id: &str, gains: ControllerConfig) -> Self {
+        let (jobs, queue) = mpsc::channel::<Job>();
+        let run_id = run_id.to_string();
+        let requester =
+            std::thread::Builder::new().name("live-control".into()).spawn(move || requester(&run_id, &queue)).expect("a thread starts");
+        Self { values: Arc::new(Mutex::new(gains)), jobs: Some(jobs), requester: Some(requester) }
+    }
+
+    /// The parameter handler for the server (`Capability::Parameters`).
+    pub fn parameters(&self) -> Arc<dyn ParameterHandler> {
+        Arc::new(LiveParameters { values: Arc::clone(&self.values), jobs: Mutex::new(self.jobs.clone().expect("open")) })
+    }
+
+    /// The services for the server: `swap`.
+    pub fn services(&self) -> Vec<Service> {
+        let jobs = Mutex::new(self.jobs.clone().expect("open"));
+        let schema = ServiceSchema::new("kestrel.swap")
+            .with_request("json", foxglove::Schema::new("kestrel.SwapCall", "jsonschema", SWAP_CALL_SCHEMA.as_bytes()))
+            .with_response("json", foxglove::Schema::new("kestrel.SwapOutcome", "jsonschema", SWAP_OUTCOME_SCHEMA.as_bytes()));
+        vec![Service::builder("swap", schema).handler(SwapService { jobs })]
+    }
+
+    /// The plant acknowledged `change`: the clients' values follow it. Returns the parameter
+    /// as a client sees it, for publishing.
+    pub fn parameter_set(&self, change: &Change) -> Parameter {
+        let mut values = self.values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let mut single = [0.0; controller::MAX_TUNABLE];
+        single[change.index] = change.value;
+        values.retune(1 << change.index, &single);
+        Parameter::float64(change.key(), change.value)
+    }
+}
+
+impl Drop for LiveControl {
+    fn drop(&mut self) {
+        // The requester's ports close before the monitor ends, so that the run leaves nothing.
+        self.jobs = None;
+        if let Some(requester) = self.requester.take() {
+            let _ = requester.join();
+        }
+    }
+}
+
+/// The JSON schema of a `swap` call: a law by name, or an executable with its arguments.
+const SWAP_CALL_SCHEMA: &str = r#"{"type":"object","properties":{"to":{"type":"string","enum":["dsmndobc","pd","smc"]},"exec":{"type":"array","items":{"type":"string"}}},"additionalProperties":false}"#;
+/// The JSON schema of a `swap` call's answer.
+const SWAP_OUTCOME_SCHEMA: &str = r#"{"type":"object","properties":{"outcome":{"type":"string"},"generation":{"type":"integer"},"tick":{"type":"integer"},"message":{"type":"string"}}}"#;
+
+struct LiveParameters {
+    values: Arc<Mutex<ControllerConfig>>,
+    jobs: Mutex<mpsc::Sender<Job>>,
+}
+
+impl LiveParameters {
+    /// The values of `names` (every parameter when empty) as they stand.
+    fn current(&self, names: &[String]) -> Vec<Parameter> {
+        let values = self.values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        (0..TUNABLE.len())
+            .filter(|&i| names.is_empty() || names.iter().any(|n| n == TUNABLE[i].key))
+            .filter_map(|i| Some(Parameter::float64(TUNABLE[i].key, values.tunable(i)?)))
+            .collect()
+    }
+}
+
+impl ParameterHandler for LiveParameters {
+    fn get(&self, _client: AnyClient, names: Vec<String>, _request_id: Option<String>, responder: GetParametersResponder) {
+        responder.respond(self.current(&names));
+    }
+
+    fn set(&self, _client: AnyClient, parameters: Vec<Parameter>, _request_id: Option<String>, responder: SetParametersResponder) {
+        let names: Vec<String> = parameters.iter().map(|p| p.name.clone()).collect();
+        let changes: Vec<String> = parameters
+            .iter()
+            .map(|p| {
+                let value = match &p.value {
+                    Some(ParameterValue::Float64(v)) => vehicle::bounds::number(*v),
+                    Some(ParameterValue::Integer(v)) => v.to_string(),
+                    Some(other) => format!("{other:?}"),
+                    None => "(unset)".to_string(),
+                };
+                format!("{}={value}", p.name)
+            })
+            .collect();
+        let request = match SetRequest::new(request_id(), &changes) {
+            Ok(request) => request,
+            Err(error) => {
+                tell(&format!("a live set was refused: {error}"));
+                return responder.respond(self.current(&names));
+            }
+        };
+        let values = Arc::clone(&self.values);
+        let done = move |reply: Result<SwapReply, String>| {
+            match reply {
+                Ok(reply) if reply.kind() == Ok(ReplyKind::ParametersSet) => {
+                    // As applied: the plant's acknowledgements have updated the values by now
+                    // or are about to; the request's own are what it set.
+                    let applied = parameters;
+                    return responder.respond(applied);
+                }
+                Ok(reply) => tell(&format!("a live set was refused: {}", reply.message())),
+                Err(why) => tell(&format!("a live set got no answer: {why}")),
+            }
+            let values = values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            let unchanged = (0..TUNABLE.len())
+                .filter(|&i| names.iter().any(|n| n == TUNABLE[i].key))
+                .filter_map(|i| Some(Parameter::float64(TUNABLE[i].key, values.tunable(i)?)))
+                .collect();
+            responder.respond(unchanged);
+        };
+        let jobs = self.jobs.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Err(mpsc::SendError(Job::Set(_, done))) = jobs.send(Job::Set(Box::new(request), Box::new(done))) {
+            done(Err("the live view is closing".into()));
+        }
+    }
+}
+
+struct SwapService {
+    jobs: Mutex<mpsc::Sender<Job>>,
+}
+
+impl foxglove::websocket::service::Handler for SwapService {
+    fn call(&self, request: Request, responder: Responder) {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct SwapCall {
+            to: Option<String>,
+            #[serde(default)]
+            exec: Vec<String>,
+        }
+        let call: SwapCall = match serde_json::from_slice(request.payload()) {
+            Ok(call) => call,
+            Err(error) => {
+                return responder.respond_err(format!("a swap call is {{\"to\": LAW}} or {{\"exec\": [PATH, ARGS...]}}: {error}"))
+            }
+        };
+        let law = match (call.to.as_deref(), call.exec.is_empty()) {
+            (Some(law), true) if LawKind::parse(law).is_some() => law.to_string(),
+            (Some(law), true) => return responder.respond_err(format!("{law:?} is not a controller: expected {}", LawKind::ALLOWED)),
+            (None, false) => String::new(),
+            _ => return responder.respond_err("a swap call names a law (\"to\") or an executable (\"exec\"), one of them".into()),
+        };
+        let request = match SwapRequest::new(request_id(), &law, "", &call.exec) {
+            Ok(request) => request,
+            Err(error) => return responder.respond_err(error.to_string()),
+        };
+        let done = move |reply: Result<SwapReply, String>| match reply {
+            Ok(reply) => {
+                let outcome = reply.kind().map_or("unknown", |k| k.description());
+                let answer = serde_json::json!({
+                    "outcome": outcome,
+                    "generation": reply.generation,
+                    "tick": reply.tick,
+                    "message": reply.message(),
+                });
+                responder.respond_ok(answer.to_string());
+            }
+            Err(why) => responder.respond_err(why),
+        };
+        let jobs = self.jobs.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Err(mpsc::SendError(Job::Swap(_, done))) = jobs.send(Job::Swap(Box::new(request), Box::new(done))) {
+            done(Err("the live view is closing".into()));
+        }
+    }
+}
+
+/// An id no other requester of the flight has: this process's id and a counter.
+fn request_id() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    u64::from(std::process::id()) << 32 | NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
+/// One line on the monitor's stderr, which the supervisor shows.
+fn tell(text: &str) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr(), "kestrel monitor: {text}");
+}
+
+/// The requester thread: each job's request sent to the supervisor, its final reply awaited,
+/// until the live view closes.
+fn requester(run_id: &str, queue: &mpsc::Receiver<Job>) {
+    let node = match Namespace::new(run_id).and_then(|namespace| namespace.node("monitor-live-control")) {
+        Ok(node) => node,
+        Err(error) => {
+            for job in queue.iter() {
+                let (Job::Set(_, done) | Job::Swap(_, done)) = job;
+                done(Err(format!("the live view cannot reach the supervisor: {error}")));
+            }
+            return;
+        }
+    };
+    for job in queue.iter() {
+        match job {
+            Job::Set(request, done) => done(ask(&node, &SET_REQUEST, &SET_REPLY, *request, request.request_id, SET_TIMEOUT)),
+            Job::Swap(request, done) => done(ask(&node, &SWAP_REQUEST, &SWAP_REPLY, *request, request.request_id, SWAP_TIMEOUT)),
+        }
+    }
+}
+
+/// Send `request` on `channel` and wait `timeout` for its final reply on `replies` (a swap's
+/// `Scheduled` is not final). The ports live as long as the request: a requester between
+/// requests holds no place of the channels' limits.
+fn ask<R: bytemuck::Pod + std::fmt::Debug>(
+    node: &runtime::channel::Node,
+    channel: &runtime::channel::Channel<R>,
+    replies: &runtime::channel::Channel<SwapReply>,
+    request: R,
+    id: u64,
+    timeout: Duration,
+) -> Result<SwapReply, String> {
+    // The reply subscriber exists before the request leaves: no answer can be missed.
+    let replies = node.polling_receiver(replies).map_err(|e| e.to_string())?;
+    let requests = node.sender(channel, Delivery::Lossy).map_err(|e| e.to_string())?;
+    requests.send(Header::default(), request).map_err(|e| e.to_string())?;
+    await_reply(&replies, id, timeout)
+}
+
+/// The final reply to request `id` (a swap's `Scheduled` is not final), within `timeout`.
+fn await_reply(replies: &runtime::channel::Receiver<SwapReply>, id: u64, timeout: Duration) -> Result<SwapReply, String> {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        match replies.try_receive() {
+            Ok(Some((_, reply))) if reply.request_id == id && reply.kind() != Ok(ReplyKind::Scheduled) => return Ok(reply),
+            Ok(Some(_)) => {}
+            Ok(None) => std::thread::sleep(Duration::from_millis(1)),
+            Err(error) => return Err(error.to_string()),
+        }
+    }
+    Err(format!("no answer within {} s", timeout.as_secs()))
+}

@@ -1,0 +1,180 @@
+//! `kestrel fly --live --live-control`: a WebSocket client of the Foxglove protocol sees the
+//! `time`, `parameters` and `services` capabilities, gets the simulated clock, reads a gain,
+//! sets it and gets it acknowledged (a bad value is answered with the value unchanged), and calls
+//! the `swap` service and gets its outcome, which the report's events hold at the same tick.
+//! Without `--live-control` the server advertises neither parameters nor services. In its own
+//! test binary: one realtime flight at a time.
+
+use std::io::BufReader;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use kestrel::flight::{EventKind, FlightReport};
+use serde_json::{json, Value};
+use tungstenite::Message;
+
+mod common;
+
+use common::{temp_dir, KESTREL};
+
+type Socket = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>;
+
+fn start(dir: &std::path::Path, control: bool) -> (Child, Socket) {
+    let mut args = vec!["fly", "--mode", "realtime", "--duration", "6", "--priority", "none", "--live", "127.0.0.1:0"];
+    if control {
+        args.push("--live-control");
+    }
+    let mut flight = Command::new(KESTREL)
+        .args(&args)
+        .arg("--run-dir")
+        .arg(dir)
+        .stdout(Stdio::piped())
+        .stderr(if std::env::var_os("DEBUG_LIVE").is_some() { Stdio::inherit() } else { Stdio::piped() })
+        .spawn()
+        .expect("kestrel fly starts");
+    let mut stdout = BufReader::new(flight.stdout.take().expect("stdout"));
+    let socket = common::connect_live(&mut stdout);
+    // The rest of stdout is drained, so that the supervisor never blocks on a full pipe.
+    std::thread::spawn(move || std::io::copy(&mut stdout, &mut std::io::sink()));
+    (flight, socket)
+}
+
+/// The next JSON message of `op`, other messages (and binary frames, given to `binary`) passed.
+fn next_op(socket: &mut Socket, op: &str, mut binary: impl FnMut(&[u8])) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < deadline {
+        match socket.read().expect("a message from the server") {
+            Message::Text(text) => {
+                let message: Value = serde_json::from_str(&text).expect("JSON");
+                if message["op"] == op {
+                    return message;
+                }
+            }
+            Message::Binary(data) => binary(&data),
+            _ => {}
+        }
+    }
+    panic!("no {op} within 20 s");
+}
+
+fn finish(mut flight: Child, dir: &std::path::Path) -> FlightReport {
+    let status = flight.wait().expect("the flight ends");
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut flight.stderr.take().expect("stderr"), &mut stderr).expect("stderr");
+    assert!(status.success(), "the flight completes: {status}\n{stderr}");
+    let run = std::fs::read_dir(dir).expect("the run root").flatten().find(|e| e.path().is_dir()).expect("a run directory").path();
+    FlightReport::read(&run.join("report.json")).expect("the report reads")
+}
+
+fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
+    let dir = temp_dir("live-control");
+    let (flight, mut socket) = start(&dir, true);
+    let info = next_op(&mut socket, "serverInfo", |_| {});
+    let capabilities: Vec<&str> = info["capabilities"].as_array().expect("capabilities").iter().filter_map(Value::as_str).collect();
+    for wanted in ["time", "parameters", "parametersSubscribe", "services"] {
+        assert!(capabilities.contains(&wanted), "{wanted} in {capabilities:?}");
+    }
+    let services = next_op(&mut socket, "advertiseServices", |_| {});
+    let swap = services["services"].as_array().expect("services").iter().find(|s| s["name"] == "swap").expect("a swap service").clone();
+    let swap_id = swap["id"].as_u64().expect("an id") as u32;
+
+    // The simulated clock: time frames (opcode 2, u64 ns) that never go back.
+    let mut times: Vec<u64> = Vec::new();
+    let mut time_of = |data: &[u8]| {
+        if data[0] == 2 {
+            times.push(u64::from_le_bytes(data[1..9].try_into().unwrap()));
+        }
+    };
+    let get = json!({"op": "getParameters", "parameterNames": ["controller.pd.kp_z"], "id": "get"});
+    socket.send(Message::text(get.to_string())).expect("get");
+    let values = next_op(&mut socket, "parameterValues", &mut time_of);
+    assert_eq!(values["id"], "get");
+    assert_eq!(values["parameters"][0]["name"], "controller.pd.kp_z");
+    assert_eq!(values["parameters"][0]["value"].as_f64(), Some(150.0), "the configuration's kp_z (k1 k2 of DSMNDOBC's defaults)");
+
+    let set = json!({"op": "setParameters", "parameters": [{"name": "controller.pd.kp_z", "value": 30.5}], "id": "set"});
+    socket.send(Message::text(set.to_string())).expect("set");
+    let applied = loop {
+        let values = next_op(&mut socket, "parameterValues", &mut time_of);
+        if values["id"] == "set" {
+            break values;
+        }
+    };
+    assert_eq!(applied["parameters"][0]["value"].as_f64(), Some(30.5), "{applied}");
+    let refused = json!({"op": "setParameters", "parameters": [{"name": "controller.pd.kp_z", "value": -1.0}], "id": "bad"});
+    socket.send(Message::text(refused.to_string())).expect("set");
+    let unchanged = loop {
+        let values = next_op(&mut socket, "parameterValues", &mut time_of);
+        if values["id"] == "bad" {
+            break values;
+        }
+    };
+    assert_eq!(unchanged["parameters"][0]["value"].as_f64(), Some(30.5), "refused, the value stands: {unchanged}");
+
+    // The swap service (a call: opcode 2, service id, call id, the encoding, the payload).
+    let payload = br#"{"to":"dsmndobc"}"#;
+    let mut call = vec![2u8];
+    call.extend(swap_id.to_le_bytes());
+    call.extend(7u32.to_le_bytes());
+    call.extend(4u32.to_le_bytes());
+    call.extend(b"json");
+    call.extend(payload);
+    socket.send(Message::binary(call)).expect("call");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let outcome: Value = loop {
+        assert!(Instant::now() < deadline, "no answer to the swap call");
+        match socket.read().expect("a message") {
+            // The answer: opcode 3, service id, call id, the encoding, the payload.
+            Message::Binary(data) if data[0] == 3 => {
+                assert_eq!(u32::from_le_bytes(data[5..9].try_into().unwrap()), 7, "the call's id");
+                let encoding = u32::from_le_bytes(data[9..13].try_into().unwrap()) as usize;
+                break serde_json::from_slice(&data[13 + encoding..]).expect("a JSON answer");
+            }
+            Message::Binary(data) => time_of(&data),
+            Message::Text(text) => assert!(!text.contains("serviceCallFailure"), "{text}"),
+            _ => {}
+        }
+    };
+    // Swapped or rolled back: under the normal scheduler a loaded machine may keep the shadow
+    // from 200 consecutive on-time commands. Either way the answer is the plant's decision.
+    assert!(outcome["outcome"].as_str().is_some_and(|o| o == "swapped" || o.starts_with("rolled back")), "{outcome}");
+    let _ = socket.close(None);
+    drop(socket);
+    let report = finish(flight, &dir);
+
+    assert!(times.len() >= 10 && times.windows(2).all(|w| w[1] >= w[0]), "time frames: {times:?}");
+    assert!(times.last().is_some_and(|t| *t < 6_000_000_000), "simulated time, ns: {times:?}");
+    let sets: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::ParametersSet).collect();
+    assert_eq!(sets.len(), 1, "the good set and only it: {:?}", report.events);
+    assert!(sets[0].event.contains("controller.pd.kp_z = 30.5"), "{:?}", sets[0]);
+    let decided = report
+        .events
+        .iter()
+        .find(|e| matches!(e.kind, EventKind::Swap | EventKind::Rollback) && e.generation == 2)
+        .expect("the swap's decision is in the events");
+    assert_eq!(Some(decided.tick), outcome["tick"].as_u64(), "{outcome}");
+    assert_eq!(outcome["outcome"], decided.event, "the answer is the event");
+    assert_eq!(report.active_generation, if decided.kind == EventKind::Swap { 2 } else { 1 });
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One flight at a time: two realtime flights under the normal scheduler would make each
+/// other's misses.
+#[test]
+fn the_live_view_acts_only_when_asked_to() {
+    without_live_control_the_live_view_only_shows();
+    a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view();
+}
+
+fn without_live_control_the_live_view_only_shows() {
+    let dir = temp_dir("live-no-control");
+    let (flight, mut socket) = start(&dir, false);
+    let info = next_op(&mut socket, "serverInfo", |_| {});
+    let capabilities: Vec<&str> = info["capabilities"].as_array().expect("capabilities").iter().filter_map(Value::as_str).collect();
+    assert!(capabilities.contains(&"time"), "{capabilities:?}");
+    assert!(!capabilities.iter().any(|c| c.starts_with("parameters") || *c == "services"), "{capabilities:?}");
+    let _ = socket.close(None);
+    drop(socket);
+    finish(flight, &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+}
