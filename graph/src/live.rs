@@ -99,10 +99,11 @@ impl Live {
     }
 
     /// Send a message of channel `slot` logged at `log_time` (ns of simulated time), unless its
-    /// topic sent one less than [`LIVE_PERIOD_NS`] ago or no client listens.
-    pub fn log(&mut self, slot: usize, log_time: u64, message: &[u8]) {
+    /// topic sent one less than [`LIVE_PERIOD_NS`] ago (and it is not `always` sent: a missed
+    /// tick's ledger row) or no client listens.
+    pub fn log(&mut self, slot: usize, log_time: u64, message: &[u8], always: bool) {
         let Some(Some(live)) = self.channels.get_mut(slot) else { return };
-        if live.throttled && live.last_sent.is_some_and(|last| log_time < last.saturating_add(LIVE_PERIOD_NS)) {
+        if !always && live.throttled && live.last_sent.is_some_and(|last| log_time < last.saturating_add(LIVE_PERIOD_NS)) {
             return;
         }
         live.last_sent = Some(log_time);

@@ -1,7 +1,9 @@
 //! `kestrel fly --live --live-control`: a WebSocket client of the Foxglove protocol sees the
 //! `time`, `parameters` and `services` capabilities, gets the simulated clock, reads a gain,
 //! sets it and gets it acknowledged (a bad value is answered with the value unchanged), and calls
-//! the `swap` service and gets its outcome, which the report's events hold at the same tick.
+//! the `swap` service and gets its outcome, which the report's events hold at the same tick; it
+//! sees the ledger row of every missed tick of a flight with forced misses, each row with the
+//! misses so far, equal to the report's.
 //! Without `--live-control` the server advertises neither parameters nor services. In its own
 //! test binary: one realtime flight at a time.
 
@@ -9,7 +11,9 @@ use std::io::BufReader;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use graph::messages::DeadlineLedger;
 use kestrel::flight::{EventKind, FlightReport};
+use prost::Message as _;
 use serde_json::{json, Value};
 use tungstenite::Message;
 
@@ -22,7 +26,8 @@ type Socket = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::ne
 fn start(dir: &std::path::Path, control: bool) -> (Child, Socket) {
     let mut args = vec!["fly", "--mode", "realtime", "--duration", "6", "--priority", "none", "--live", "127.0.0.1:0"];
     if control {
-        args.push("--live-control");
+        // Misses forced at 3 s (the observer stopped for 30 ms), for the client to count.
+        args.extend(["--live-control", "--fault", "3s:stop:observer:30ms"]);
     }
     let mut flight = Command::new(KESTREL)
         .args(&args)
@@ -74,16 +79,34 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
     for wanted in ["time", "parameters", "parametersSubscribe", "services"] {
         assert!(capabilities.contains(&wanted), "{wanted} in {capabilities:?}");
     }
-    let services = next_op(&mut socket, "advertiseServices", |_| {});
-    let swap = services["services"].as_array().expect("services").iter().find(|s| s["name"] == "swap").expect("a swap service").clone();
-    let swap_id = swap["id"].as_u64().expect("an id") as u32;
-
-    // The simulated clock: time frames (opcode 2, u64 ns) that never go back.
-    let mut times: Vec<u64> = Vec::new();
-    let mut time_of = |data: &[u8]| {
-        if data[0] == 2 {
-            times.push(u64::from_le_bytes(data[1..9].try_into().unwrap()));
+    // The services and the channels, in whichever order they come.
+    let (mut swap_id, mut ledger) = (None, None);
+    while swap_id.is_none() || ledger.is_none() {
+        let Message::Text(text) = socket.read().expect("a message from the server") else { continue };
+        let message: Value = serde_json::from_str(&text).expect("JSON");
+        let listed = |key: &str, field: &str, wanted: &str| {
+            message[key].as_array().and_then(|items| items.iter().find(|i| i[field] == wanted)).map(|i| i["id"].clone())
+        };
+        match message["op"].as_str() {
+            Some("advertiseServices") => swap_id = listed("services", "name", "swap").and_then(|id| id.as_u64()).map(|id| id as u32),
+            Some("advertise") => ledger = ledger.or(listed("channels", "topic", "/deadline_ledger")),
+            _ => {}
         }
+    }
+    let (swap_id, ledger) = (swap_id.expect("a swap service"), ledger.expect("the ledger's channel"));
+    let subscribe = json!({"op": "subscribe", "subscriptions": [{"id": 9, "channelId": ledger}]});
+    socket.send(Message::text(subscribe.to_string())).expect("subscribe");
+
+    // The simulated clock: time frames (opcode 2, u64 ns) that never go back; and the ledger's
+    // rows (message data: opcode 1, subscription 9, log time, the row).
+    let mut times: Vec<u64> = Vec::new();
+    let mut rows: Vec<DeadlineLedger> = Vec::new();
+    let mut time_of = |data: &[u8]| match data[0] {
+        2 => times.push(u64::from_le_bytes(data[1..9].try_into().unwrap())),
+        1 if u32::from_le_bytes(data[1..5].try_into().unwrap()) == 9 => {
+            rows.push(DeadlineLedger::decode(&data[13..]).expect("a kestrel.DeadlineLedger"));
+        }
+        _ => {}
     };
     let get = json!({"op": "getParameters", "parameterNames": ["controller.pd.kp_z"], "id": "get"});
     socket.send(Message::text(get.to_string())).expect("get");
@@ -138,9 +161,29 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
     // Swapped or rolled back: under the normal scheduler a loaded machine may keep the shadow
     // from 200 consecutive on-time commands. Either way the answer is the plant's decision.
     assert!(outcome["outcome"].as_str().is_some_and(|o| o == "swapped" || o.starts_with("rolled back")), "{outcome}");
-    let _ = socket.close(None);
+    // To the end of the flight, which closes the connection.
+    while let Ok(message) = socket.read() {
+        if let Message::Binary(data) = message {
+            time_of(&data);
+        }
+    }
     drop(socket);
     let report = finish(flight, &dir);
+
+    // Every miss reached the client, and every row carries the counts so far.
+    let monitor = report.monitor.as_ref().expect("the monitor reported");
+    let last = rows.last().expect("ledger rows").tick;
+    let missed_seen: Vec<u64> = rows.iter().filter(|r| r.missed).map(|r| r.tick).collect();
+    let missed_by_then: Vec<u64> = monitor.miss_ticks.iter().copied().filter(|&t| t <= last).collect();
+    assert!(missed_by_then.len() >= 10, "the stopped observer made misses: {:?}", monitor.miss_ticks);
+    assert_eq!(missed_seen, missed_by_then, "every missed tick's row, none throttled away");
+    let counts = rows.last().unwrap().live_counts.expect("the live rows carry the counts");
+    assert_eq!(counts.misses, missed_by_then.len() as u64);
+    assert_eq!(counts.platform_misses + counts.host_misses + counts.runtime_misses, counts.misses);
+    for row in &rows {
+        let so_far = monitor.miss_ticks.iter().filter(|&&t| t <= row.tick).count() as u64;
+        assert_eq!(row.live_counts.map(|c| c.misses), Some(so_far), "the counts at tick {}", row.tick);
+    }
 
     assert!(times.len() >= 10 && times.windows(2).all(|w| w[1] >= w[0]), "time frames: {times:?}");
     assert!(times.last().is_some_and(|t| *t < 6_000_000_000), "simulated time, ns: {times:?}");

@@ -106,6 +106,8 @@ pub struct FlightLog {
     descriptors: Vec<Option<ChannelDescriptor>>,
     /// The live view, when the flight serves one: every message goes to it too (throttled).
     live: Option<Live>,
+    /// The flight's running counts for the live view's ledger rows.
+    live_counts: pb::LiveCounts,
     /// The vehicle's arm length, m, for the scene's model ([`FlightLog::set_vehicle`]); no
     /// scene is written without it.
     arm_length: Option<f64>,
@@ -188,6 +190,7 @@ impl FlightLog {
             error: None,
             descriptors,
             live: None,
+            live_counts: pb::LiveCounts::default(),
             arm_length: None,
             pad: None,
             sample_every: 1,
@@ -240,8 +243,8 @@ impl FlightLog {
         self.buffer.clear();
         message.encode(&mut self.buffer).expect("a Vec grows to hold any message");
         let log_time = nanoseconds(sim_time);
-        if let Some(live) = &mut self.live {
-            live.log(channel, log_time, &self.buffer);
+        if let Some(live) = self.live.as_mut().filter(|_| channel != LEDGER_TOPIC) {
+            live.log(channel, log_time, &self.buffer, false);
         }
         let Some(writer) = self.writer.as_mut().filter(|_| self.error.is_none()) else { return };
         let written = writer.write_message(*channel_id, *sequence, log_time, publish_ns, &self.buffer);
@@ -373,6 +376,7 @@ impl FlightLog {
     }
 
     fn write_event(&mut self, header: &Header, control: &ControlAck, sim_time: f64) {
+        self.live_counts.safe_command_episodes += u64::from(control.kind() == Ok(AckKind::SafeCommand));
         if control.kind() == Ok(AckKind::ParameterSet) {
             if let Some(live) = &mut self.live {
                 live.parameter_set(&controller::Change { index: control.count as usize, value: control.value });
@@ -457,7 +461,20 @@ impl FlightLog {
             signal_digest: tick.digests.signals,
             estimated: tick.digests.signals.is_some().then_some(tick.digests.estimated),
             answered: (tick.digests.answered != 0).then_some(tick.digests.answered),
+            live_counts: None,
         };
+        self.live_counts.misses += u64::from(tick.missed);
+        self.live_counts.platform_misses += u64::from(tick.missed && tick.platform_miss);
+        self.live_counts.host_misses += u64::from(tick.missed && tick.host_miss);
+        self.live_counts.runtime_misses += u64::from(tick.missed && !tick.platform_miss && !tick.host_miss);
+        if let Some(live) = &mut self.live {
+            // The live row carries the counts so far, and a missed tick's is never throttled
+            // away: a client counts every miss.
+            let live_row = pb::DeadlineLedger { live_counts: Some(self.live_counts), ..row };
+            self.buffer.clear();
+            live_row.encode(&mut self.buffer).expect("a Vec grows to hold any message");
+            live.log(LEDGER_TOPIC, nanoseconds(sim_time), &self.buffer, tick.missed);
+        }
         self.write(LEDGER_TOPIC, sim_time, runtime::clock::monotonic_ns(), &row);
         for i in 0..PENDING_EVENTS {
             if let Some((header, control)) = self.pending[i] {
