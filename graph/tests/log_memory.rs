@@ -1,6 +1,7 @@
 //! The flight log's writer holds the same memory however long the flight: a counting global
 //! allocator watches the heap the writer keeps (live bytes) over a thousand chunks of a monitor's
-//! log, every channel written. (The `mcap` crate's writer, which Kestrel used before, kept each
+//! log, every channel written, from the moment the 3D panel's trail and reference path are as
+//! long as they get (their messages grow until then, and never past it). (The `mcap` crate's writer, which Kestrel used before, kept each
 //! chunk's index until the end: ~0.6 KB a chunk, 2 MB an hour of flight.) The log it writes is
 //! read back both by Kestrel's reader and by the `mcap` crate's, summary included.
 
@@ -54,7 +55,16 @@ static GLOBAL: LiveBytes = LiveBytes;
 
 /// Ticks a chunk spans in this test (1 ms ticks, 10 ms chunks: a thousand chunks in 10,000 ticks).
 const CHUNK_TICKS: u64 = 10;
+/// Chunks measured.
 const CHUNKS: u64 = 1_000;
+
+/// Chunks before the measurement: the trail and the reference path hold their most points
+/// (`TRAIL_POSES`, `TRAIL_SPACING` apart: their largest message) when the trail first thins, and
+/// every buffer has its size a hundred chunks after.
+fn warm_up_chunks() -> u64 {
+    let full_ticks = (flight_log::TRAIL_POSES as f64 * flight_log::TRAIL_SPACING / 0.001).round() as u64;
+    full_ticks.div_ceil(CHUNK_TICKS) + 100
+}
 
 fn log_tick(log: &mut FlightLog, tick: u64) {
     let header = Header { tick, sim_time: tick as f64 * 0.001, generation: 1, publish_ns: 1_000 + tick, ..Header::default() };
@@ -63,6 +73,7 @@ fn log_tick(log: &mut FlightLog, tick: u64) {
         log.sensors(&header, &Sensors { measured: [tick as f64 * 0.1; 12], applied_thrusts: [4.0; 4], applied_filter_state: [0.5; 4] });
         log.truth(&header, &Truth { state: [tick as f64 / 3.0; 12], ..Truth::default() });
         log.estimate(&header, &Estimate { disturbance: [tick as f64 * 0.01; 4] });
+        log.reference(header.sim_time, header.publish_ns, &[tick as f64 / 5.0, 0.5, 2.0], 0.0);
         log.command(&header, &CommandMessage { thrusts: [tick as f64; 4], ..CommandMessage::default() });
         // A shadow's commands on a channel of their own.
         let shadow = Header { generation: 2, ..header };
@@ -83,7 +94,7 @@ fn log_tick(log: &mut FlightLog, tick: u64) {
 }
 
 #[test]
-fn the_log_writer_holds_the_same_memory_after_a_thousand_chunks_as_after_a_hundred() {
+fn the_log_writer_holds_the_same_memory_over_a_thousand_chunks_once_its_paths_are_full() {
     let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("log-memory-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("a directory for the log");
     let path = dir.join("flight.mcap");
@@ -92,37 +103,41 @@ fn the_log_writer_holds_the_same_memory_after_a_thousand_chunks_as_after_a_hundr
     log.set_vehicle(0.225);
     log.attachment("config.toml", "application/toml", b"seed = 7\n");
     // Made before counting starts: its own growth is not the writer's.
+    let warm_up = warm_up_chunks();
+    let chunks = warm_up + CHUNKS;
     let mut live_at = Vec::with_capacity(CHUNKS as usize);
     COUNTING.with(|c| c.set(true));
-    for tick in 0..CHUNKS * CHUNK_TICKS {
+    for tick in 0..chunks * CHUNK_TICKS {
         log_tick(&mut log, tick);
-        if (tick + 1) % (100 * CHUNK_TICKS) == 0 {
+        let chunk = (tick + 1) / CHUNK_TICKS;
+        if (tick + 1).is_multiple_of(CHUNK_TICKS) && chunk >= warm_up && (chunk - warm_up).is_multiple_of(100) {
             live_at.push(LIVE.load(Ordering::Relaxed));
         }
     }
     COUNTING.with(|c| c.set(false));
     log.finish().expect("the log finishes");
 
-    // Every buffer has reached its size by chunk 100; from there, not one byte more is held.
-    let after_100 = live_at[0];
-    let growth: Vec<i64> = live_at.iter().map(|live| live - after_100).collect();
+    // Every buffer has reached its size by the warm-up's end; from there, not one byte more is held.
+    let after_warm_up = live_at[0];
+    let growth: Vec<i64> = live_at.iter().map(|live| live - after_warm_up).collect();
+    assert_eq!(growth.len() as u64, CHUNKS / 100 + 1, "a reading every 100 chunks");
     assert!(
         growth.iter().all(|&g| g <= 0),
-        "the writer's heap grew with the chunks: bytes held beyond those at chunk 100, every 100 chunks: {growth:?}"
+        "the writer's heap grew with the chunks: bytes held beyond those at chunk {warm_up}, every 100 chunks: {growth:?}"
     );
 
     // Kestrel's reader: every tick, the summary checked against the data.
     let record = flight_log::read(&path).expect("Kestrel's reader reads the log");
-    assert_eq!(record.ledger.len() as u64, CHUNKS * CHUNK_TICKS);
-    assert_eq!(record.truth.len() as u64, CHUNKS * CHUNK_TICKS / 10);
+    assert_eq!(record.ledger.len() as u64, chunks * CHUNK_TICKS);
+    assert_eq!(record.truth.len() as u64, chunks * CHUNK_TICKS / 10);
     // The `mcap` crate's reader: the summary's chunk indexes and statistics, and every message.
     let bytes = std::fs::read(&path).expect("the log");
     let summary = mcap::Summary::read(&bytes).expect("a summary").expect("the log has one");
     let stats = summary.stats.clone().expect("statistics");
     // A chunk a 10 ms of flight (the first closes at tick 19: the tick length is learnt from
     // tick 10's sample), and before them the one of schemas and channels the attachment closed.
-    assert_eq!(summary.chunk_indexes.len() as u64, CHUNKS, "the chunk indexes");
-    assert_eq!(u64::from(stats.chunk_count), CHUNKS, "the statistics' chunks");
+    assert_eq!(summary.chunk_indexes.len() as u64, chunks, "the chunk indexes");
+    assert_eq!(u64::from(stats.chunk_count), chunks, "the statistics' chunks");
     let mut streamed = 0;
     for index in &summary.chunk_indexes {
         streamed += summary
@@ -139,6 +154,10 @@ fn the_log_writer_holds_the_same_memory_after_a_thousand_chunks_as_after_a_hundr
         "messages through the chunk indexes, counted, and in the file"
     );
     let ledger = summary.channels.values().find(|c| c.topic == "/deadline_ledger").expect("the ledger's channel");
-    assert_eq!(stats.channel_message_counts[&ledger.id], CHUNKS * CHUNK_TICKS);
+    assert_eq!(stats.channel_message_counts[&ledger.id], chunks * CHUNK_TICKS);
+    // The 3D panel's paths, every `TRAIL_PERIOD` of the flight.
+    let trail = summary.channels.values().find(|c| c.topic == flight_log::TRAIL_TOPIC).expect("the trail's channel");
+    let every = (flight_log::TRAIL_PERIOD / 0.001).round() as u64;
+    assert_eq!(stats.channel_message_counts[&trail.id], (chunks * CHUNK_TICKS).div_ceil(every));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -63,8 +63,19 @@ fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
     }
     let mut server_info = None;
     let mut channels: Vec<Value> = Vec::new();
-    let wanted =
-        ["/sensors", "/truth", "/estimate", "/command", "/deadline_ledger", "/events", "/vehicle/pose", "/reference/pose", "/scene"];
+    let wanted = [
+        "/sensors",
+        "/truth",
+        "/estimate",
+        "/command",
+        "/deadline_ledger",
+        "/events",
+        "/vehicle/pose",
+        "/reference/pose",
+        "/scene",
+        "/vehicle/trail",
+        "/reference/path",
+    ];
     while server_info.is_none() || !wanted.iter().all(|t| channels.iter().any(|c| c["topic"] == *t)) {
         match socket.read().expect("a message from the server") {
             Message::Text(text) => {

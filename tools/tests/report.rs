@@ -169,13 +169,25 @@ fn flight_log_reads_back_with_the_mcap_reader_a_whole_tick_per_sample_digests_be
     assert!(every > 1, "the default record holds digests between its samples");
     let (channels, messages) = read_with_mcap(&run.join("flight.mcap"));
     let mut expected: Vec<String> = TOPICS.map(String::from).to_vec();
-    expected.extend([graph::flight_log::POSE_TOPIC, graph::flight_log::REFERENCE_TOPIC, graph::flight_log::SCENE_TOPIC].map(String::from));
+    expected.extend(
+        [
+            graph::flight_log::POSE_TOPIC,
+            graph::flight_log::REFERENCE_TOPIC,
+            graph::flight_log::SCENE_TOPIC,
+            graph::flight_log::TRAIL_TOPIC,
+            graph::flight_log::REFERENCE_PATH_TOPIC,
+        ]
+        .map(String::from),
+    );
     expected.sort();
     assert_eq!(channels, expected, "every channel present");
     let samples: Vec<u64> = (0..ticks).step_by(every as usize).collect();
     assert_eq!(messages[graph::flight_log::POSE_TOPIC].len(), samples.len(), "a pose per sample");
     assert_eq!(messages[graph::flight_log::REFERENCE_TOPIC].len(), samples.len(), "a reference pose per sample");
     assert_eq!(messages[graph::flight_log::SCENE_TOPIC].len() as u64, ticks.div_ceil(1000), "a scene at every chunk's start");
+    let paths_sent = ticks.div_ceil((graph::flight_log::TRAIL_PERIOD * 1000.0).round() as u64) as usize;
+    assert_eq!(messages[graph::flight_log::TRAIL_TOPIC].len(), paths_sent, "the trail every TRAIL_PERIOD");
+    assert_eq!(messages[graph::flight_log::REFERENCE_PATH_TOPIC].len(), paths_sent, "the reference path every TRAIL_PERIOD");
     let ticks_of = |topic: &str| -> Vec<u64> {
         messages[topic]
             .iter()
@@ -245,11 +257,18 @@ fn flight_log_reads_back_with_the_mcap_reader_a_whole_tick_per_sample_digests_be
     ]);
     assert!(output.status.success(), "sim failed: {}", String::from_utf8_lossy(&output.stderr));
     let (channels, messages) = read_with_mcap(&mcap_path);
-    assert_eq!(channels, ["/command", "/estimate", "/reference/pose", "/scene", "/sensors", "/truth", "/vehicle/pose"]);
-    for topic in channels.iter().filter(|t| *t != "/scene") {
+    assert_eq!(
+        channels,
+        ["/command", "/estimate", "/reference/path", "/reference/pose", "/scene", "/sensors", "/truth", "/vehicle/pose", "/vehicle/trail"]
+    );
+    let drawn_paths = ["/reference/path", "/vehicle/trail"];
+    for topic in channels.iter().filter(|t| *t != "/scene" && !drawn_paths.contains(&t.as_str())) {
         assert_eq!(messages[topic].len(), 1000, "{topic}: a message per tick");
     }
     assert_eq!(messages["/scene"].len(), 1, "one chunk, one scene");
+    for topic in drawn_paths {
+        assert_eq!(messages[topic].len(), 2, "{topic}: at 0 and 0.5 s");
+    }
     assert_truth_equals_csv(&messages["/truth"], &csv_path);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -720,6 +739,9 @@ fn the_flight_log_table_counts_each_topic_as_the_file_holds_it() {
         .collect();
     let expected: BTreeMap<String, u64> = channels.iter().map(|t| (t.clone(), messages.get(t).map_or(0, |m| m.len() as u64))).collect();
     assert_eq!(rows, expected, "every topic, counted as the file holds it:\n{text}");
+    for topic in [graph::flight_log::TRAIL_TOPIC, graph::flight_log::REFERENCE_PATH_TOPIC] {
+        assert!(rows.get(topic).is_some_and(|&n| n > 0), "the 3D panel's {topic} counted:\n{text}");
+    }
     // The wall-clock start is in the log's flight record: after the run id's seconds were taken.
     let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log reads");
     let info = graph::flight_log::FlightInfo::of(&log).expect("a flight record").expect("one");

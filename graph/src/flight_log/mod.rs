@@ -4,8 +4,8 @@
 //! PlotJuggler open without plugins: zstd chunks of one simulated second each, one channel per
 //! topic, protobuf messages (message encoding `protobuf`) each with its schema as a
 //! FileDescriptorSet (schema encoding `protobuf`): Kestrel's own of `graph/proto/kestrel.proto`
-//! ([`crate::messages`]) and the Foxglove SDK's well-known `foxglove.FrameTransform` and
-//! `foxglove.SceneUpdate`. Log time is the simulated time, publish time the writer's
+//! ([`crate::messages`]) and the Foxglove SDK's well-known `foxglove.FrameTransform`,
+//! `foxglove.SceneUpdate` and `foxglove.PosesInFrame`. Log time is the simulated time, publish time the writer's
 //! CLOCK_MONOTONIC stamp, both in nanoseconds.
 //!
 //! This module writes the log (the monitor of `kestrel fly`, and `kestrel sim --flight-log` from
@@ -21,7 +21,8 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use foxglove::messages::{
-    Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, Pose, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3,
+    line_primitive, ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, LinePrimitive, Point3, Pose,
+    PosesInFrame, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3,
 };
 use foxglove::{Encode, Schema};
 use mcap::records::{op, Record};
@@ -70,17 +71,39 @@ pub const POSE_TOPIC: &str = "/vehicle/pose";
 /// `foxglove.FrameTransform` from `world` to `reference` (position and yaw references) per tick.
 pub const REFERENCE_TOPIC: &str = "/reference/pose";
 /// The scene of Foxglove's 3D panel: a `foxglove.SceneUpdate` with the vehicle (arms and rotors,
-/// locked to `body`) and the landing pad (in `world`, under the start), at tick 0 and again at
-/// the start of every chunk, so that a client joining late or seeking has it.
+/// locked to `body`, an arrow along body +x marking its front) and the landing pad (in `world`,
+/// under the start), at tick 0 and again at the start of every chunk, so that a client joining
+/// late or seeking has it.
 pub const SCENE_TOPIC: &str = "/scene";
-/// The schema name Foxglove's 3D panel knows a transform by.
-/// The channel slot of [`POSE_TOPIC`], after the six of [`TOPICS`].
+/// The vehicle's trail in Foxglove's 3D panel: a `foxglove.PosesInFrame` in `world` of the body
+/// poses flown so far ([`TRAIL_SPACING`] apart, at most [`TRAIL_POSES`], the latest last), every
+/// [`TRAIL_PERIOD`]. Each message holds the whole trail: the panel draws a topic's latest message
+/// only, and a reader seeking into the log has it from one message.
+pub const TRAIL_TOPIC: &str = "/vehicle/trail";
+/// The reference path in Foxglove's 3D panel: a `foxglove.SceneUpdate` with one line strip in
+/// `world` through the positions the applied commands tracked so far (every `kestrel set` offset
+/// included), kept and sent as the trail is.
+pub const REFERENCE_PATH_TOPIC: &str = "/reference/path";
+/// Simulated seconds between two poses the trail keeps (and two points of the reference path)
+/// before it is first thinned: at the default `[record] sample_every` of 10 ms, one sample in ten.
+pub const TRAIL_SPACING: f64 = 0.1;
+/// The most poses the trail (and points the reference path) keeps, besides the latest. When it is
+/// full, every other one is dropped and the spacing doubles, so that it always spans the whole
+/// flight in a message of bounded size: 300 poses are about 21 KB of protobuf, 30 s of flight at
+/// [`TRAIL_SPACING`] before the first thinning.
+pub const TRAIL_POSES: usize = 300;
+/// Simulated seconds between two messages of the trail and of the reference path (2 Hz): the path
+/// grows by a few centimetres in that time, and every message repeats the whole of it.
+pub const TRAIL_PERIOD: f64 = 0.5;
+/// The channel slot of [`POSE_TOPIC`], after the six of [`TOPICS`]; the 3D panel's others follow.
 const POSE: usize = 6;
 const REFERENCE: usize = 7;
 const SCENE: usize = 8;
+const TRAIL: usize = 9;
+const REFERENCE_PATH: usize = 10;
 /// Slots of the channels every log has room for (a later generation's commands get one more
 /// each, [`generation_command_topic`]).
-const FIXED_CHANNELS: usize = 9;
+const FIXED_CHANNELS: usize = 11;
 
 /// The topic of generation `generation`'s commands: `/command` for the first, `/command/N` for
 /// each later one, so that no topic's log time ever goes backwards (generations answer the

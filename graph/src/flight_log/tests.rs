@@ -324,6 +324,7 @@ fn every_message_reads_back_bit_for_bit_and_its_schema_names_a_message_of_its_de
     log.sensors(&header, &Sensors { measured: [0.5; 12], applied_thrusts: [4.0; 4], applied_filter_state: [0.5; 4] });
     log.truth(&header, &Truth { state: [0.25; 12], disturbance: [f64::NAN, 1.0, 2.0, 3.0, 4.0, 5.0], ground_effect: 1.0, on_ground: 0 });
     log.estimate(&header, &Estimate { disturbance: [0.1; 4] });
+    log.reference(header.sim_time, header.publish_ns, &[1.0, 2.0, 3.0], 0.5);
     log.command(&header, &CommandMessage::default());
     log.event(&header, &ControlAck { kind: 99, tick: 1, ..ControlAck::default() });
     log.finished_tick(&FinishedTick {
@@ -366,6 +367,7 @@ fn every_message_reads_back_bit_for_bit_and_its_schema_names_a_message_of_its_de
         topics_seen.insert(channel.topic.clone());
     }
     assert_eq!(topics_seen.len(), FIXED_CHANNELS, "every channel has its schema");
+    let mut drawn = BTreeSet::new();
     for message in mcap::MessageStream::new(&bytes).expect("a stream") {
         let message = message.expect("a message");
         let topic = message.channel.topic.as_str();
@@ -378,10 +380,58 @@ fn every_message_reads_back_bit_for_bit_and_its_schema_names_a_message_of_its_de
                     assert_eq!(pose.translation.map(|t| t.z), Some(0.25));
                 }
             }
-            "foxglove.SceneUpdate" => panic!("no scene without a vehicle (set_vehicle)"),
+            "foxglove.SceneUpdate" => {
+                assert_eq!(topic, REFERENCE_PATH_TOPIC, "no scene without a vehicle (set_vehicle)");
+                let path = SceneUpdate::decode(data).expect("a SceneUpdate");
+                let line = &path.entities[0].lines[0];
+                assert_eq!((path.entities[0].frame_id.as_str(), line.r#type), ("world", line_primitive::Type::LineStrip as i32));
+                assert_eq!(line.points, [Point3 { x: 1.0, y: 2.0, z: 3.0 }], "the first reference, the path's one point");
+                drawn.insert(topic.to_string());
+            }
+            "foxglove.PosesInFrame" => {
+                let trail = PosesInFrame::decode(data).expect("a PosesInFrame");
+                assert_eq!((topic, trail.frame_id.as_str(), trail.poses.len()), (TRAIL_TOPIC, "world", 1), "the first truth's pose");
+                assert_eq!(trail.poses[0].position.map(|p| p.z), Some(0.25));
+                drawn.insert(topic.to_string());
+            }
             // Bit for bit, the NaN too (a NaN is not equal to itself: compare the encodings).
             "kestrel.Truth" => assert_eq!(pb::Truth::decode(data).expect("a Truth").encode_to_vec(), data),
             _ => {}
         }
     }
+    assert_eq!(drawn, BTreeSet::from([TRAIL_TOPIC.to_string(), REFERENCE_PATH_TOPIC.to_string()]), "the first sample starts both paths");
+}
+
+/// The trail keeps a point every [`TRAIL_SPACING`] and the latest after them, sends every
+/// [`TRAIL_PERIOD`], and at [`TRAIL_POSES`] thins to every other point with the spacing doubled:
+/// over a flight ten times as long as the trail's first span it still starts at the first point,
+/// ends at the latest, holds at most `TRAIL_POSES + 1` points, evenly spaced.
+#[test]
+fn the_trail_spans_the_whole_flight_in_a_bounded_number_of_evenly_spaced_points() {
+    let mut trail = Trail::<u64>::new();
+    let step = nanoseconds(0.01);
+    let (spacing, period) = (nanoseconds(TRAIL_SPACING), nanoseconds(TRAIL_PERIOD));
+    let end = 10 * TRAIL_POSES as u64 * spacing;
+    let mut sent = Vec::new();
+    let mut longest = 0;
+    for t in (0..=end).step_by(step as usize) {
+        if trail.add(t, t) {
+            sent.push(t);
+        }
+        longest = longest.max(trail.points().len());
+        assert_eq!(trail.points().first(), Some(&0), "at {t} ns: the first point stays");
+        assert_eq!(trail.points().last(), Some(&t), "at {t} ns: the latest point ends the trail");
+    }
+    assert_eq!(longest, TRAIL_POSES + 1, "at most TRAIL_POSES kept and the latest");
+    assert_eq!(sent, (0..=end).step_by(period as usize).collect::<Vec<_>>(), "a message every TRAIL_PERIOD");
+    let kept = &trail.points()[..trail.points().len() - 1];
+    let gaps: BTreeSet<u64> = kept.windows(2).map(|pair| pair[1] - pair[0]).collect();
+    assert_eq!(gaps.len(), 1, "evenly spaced: {gaps:?}");
+    let gap = *gaps.first().expect("a gap");
+    assert!(gap > spacing && (gap / spacing).is_power_of_two(), "thinned by halves: {gap} ns");
+    assert!(end - kept[kept.len() - 1] < gap, "the last point kept is less than a gap before the latest");
+    // A sample written after its tick (older than the last point) changes nothing.
+    let before = trail.points().to_vec();
+    assert!(!trail.add(end - step, end - step));
+    assert_eq!(trail.points(), before);
 }

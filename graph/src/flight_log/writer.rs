@@ -83,7 +83,8 @@ pub struct FlightLog {
     ticks_per_chunk: u64,
     /// Each closed chunk goes to the disk, so that a power cut loses at most the open one.
     syncer: Syncer,
-    /// Per channel slot ([`TOPICS`] order, then [`POSE`], then later generations' commands):
+    /// Per channel slot ([`TOPICS`] order, then the 3D panel's from [`POSE`] on, then later
+    /// generations' commands):
     /// its id and its next sequence number; None for a topic this source has no channel of.
     channels: Vec<Option<(u16, u32)>>,
     /// The schema of commands, for a later generation's channel.
@@ -113,6 +114,10 @@ pub struct FlightLog {
     pad: Option<[f64; 2]>,
     /// Every this many ticks the log holds a tick whole ([`FlightLog::set_sample_every`]).
     sample_every: u64,
+    /// The vehicle's trail ([`TRAIL_TOPIC`]): body poses from the truth samples.
+    trail: Trail<Pose>,
+    /// The reference path ([`REFERENCE_PATH_TOPIC`]): the applied commands' positions.
+    reference_path: Trail<Point3>,
 }
 
 /// A channel of the log, as the live view advertises it.
@@ -152,8 +157,11 @@ impl FlightLog {
             (POSE, POSE_TOPIC, foxglove_schema::<FrameTransform>()),
             (REFERENCE, REFERENCE_TOPIC, foxglove_schema::<FrameTransform>()),
             (SCENE, SCENE_TOPIC, foxglove_schema::<SceneUpdate>()),
+            (TRAIL, TRAIL_TOPIC, foxglove_schema::<PosesInFrame>()),
+            (REFERENCE_PATH, REFERENCE_PATH_TOPIC, foxglove_schema::<SceneUpdate>()),
         ];
-        // One schema record per schema name: the pose and the reference share theirs.
+        // One schema record per schema name: the pose and the reference share theirs, the scene
+        // and the reference path theirs.
         let mut schema_ids: BTreeMap<String, u16> = BTreeMap::new();
         for (slot, topic, schema) in fixed.chain(foxglove) {
             let schema_id = match schema_ids.get(&schema.name) {
@@ -191,6 +199,8 @@ impl FlightLog {
             arm_length: None,
             pad: None,
             sample_every: 1,
+            trail: Trail::new(),
+            reference_path: Trail::new(),
         })
     }
 
@@ -212,11 +222,18 @@ impl FlightLog {
     }
 
     /// The reference the applied command tracks at simulated time `sim_time` (its position and
-    /// yaw references), as a transform from `world` to `reference`.
+    /// yaw references), as a transform from `world` to `reference`, and as the reference path's
+    /// next point.
     pub fn reference(&mut self, sim_time: f64, publish_ns: u64, position_reference: &[f64; 3], yaw_reference: f64) {
         let [x, y, z] = *position_reference;
         let pose = pose_transform(sim_time, "reference", &[x, y, z, 0.0, 0.0, yaw_reference]);
         self.write(REFERENCE, sim_time, publish_ns, &pose);
+        // A non-finite reference (an outside program's command may carry one: only its thrusts
+        // and filter states are checked) is no point of a line.
+        if position_reference.iter().all(|v| v.is_finite()) && self.reference_path.add(nanoseconds(sim_time), Point3 { x, y, z }) {
+            let path = reference_path_message(sim_time, self.reference_path.points());
+            self.write(REFERENCE_PATH, sim_time, publish_ns, &path);
+        }
     }
 
     /// Serve the log's messages live as well (throttled, [`Live::log`]): every channel it has
@@ -308,6 +325,10 @@ impl FlightLog {
         self.write(TRUTH, header.sim_time, header.publish_ns, &message);
         let pose = body_transform(header.sim_time, &truth.state);
         self.write(POSE, header.sim_time, header.publish_ns, &pose);
+        if self.trail.add(nanoseconds(header.sim_time), pose_of(&pose)) {
+            let trail = trail_message(header.sim_time, self.trail.points());
+            self.write(TRAIL, header.sim_time, header.publish_ns, &trail);
+        }
         let pad = *self.pad.get_or_insert([truth.state[0], truth.state[1]]);
         let chunk_starts = header.tick == 0 || (self.ticks_per_chunk > 0 && header.tick.is_multiple_of(self.ticks_per_chunk));
         if let (Some(arm_length), true) = (self.arm_length, chunk_starts) {
