@@ -57,12 +57,15 @@ pub struct Live {
 
 impl Live {
     /// Serve the Foxglove WebSocket protocol on `address` (port 0: any free port), with the
-    /// simulated clock as the server's time; with `control`, the parameters and the services
+    /// simulated clock as the server's time and the flight's wall-clock start in its metadata; with `control`, the parameters and the services
     /// too ([`crate::live_control`]).
-    pub fn start(address: SocketAddr, name: &str, control: Option<LiveControl>) -> Result<Self, LiveError> {
+    pub fn start(address: SocketAddr, name: &str, started_unix_ns: u64, control: Option<LiveControl>) -> Result<Self, LiveError> {
         let context = Context::new();
+        // When the flight began, by the wall clock (its messages' times are simulated, from 0).
+        let info = std::collections::HashMap::from([("started_unix_ns".to_string(), started_unix_ns.to_string())]);
         let mut server = WebSocketServer::new()
             .name(name)
+            .server_info(info)
             .bind(address.ip().to_string(), address.port())
             .capabilities([Capability::Time])
             .message_backlog_size(BACKLOG)

@@ -47,6 +47,7 @@ fn a_client_gets_the_channels_and_decodes_pose_and_truth_during_a_flight() {
         "/scene",
         "/vehicle/trail",
         "/reference/path",
+        "/log",
     ];
     while server_info.is_none() || !wanted.iter().all(|t| channels.iter().any(|c| c["topic"] == *t)) {
         match socket.read().expect("a message from the server") {

@@ -79,9 +79,13 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
     for wanted in ["time", "parameters", "parametersSubscribe", "services"] {
         assert!(capabilities.contains(&wanted), "{wanted} in {capabilities:?}");
     }
+    // The flight's wall-clock start, in the last minute.
+    let started: u64 = info["metadata"]["started_unix_ns"].as_str().and_then(|t| t.parse().ok()).expect("started_unix_ns");
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
+    assert!(started <= now && now - started < 60_000_000_000, "{info}");
     // The services and the channels, in whichever order they come.
-    let (mut swap_id, mut ledger) = (None, None);
-    while swap_id.is_none() || ledger.is_none() {
+    let (mut swap_id, mut ledger, mut log) = (None, None, None);
+    while swap_id.is_none() || ledger.is_none() || log.is_none() {
         let Message::Text(text) = socket.read().expect("a message from the server") else { continue };
         let message: Value = serde_json::from_str(&text).expect("JSON");
         let listed = |key: &str, field: &str, wanted: &str| {
@@ -89,23 +93,26 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
         };
         match message["op"].as_str() {
             Some("advertiseServices") => swap_id = listed("services", "name", "swap").and_then(|id| id.as_u64()).map(|id| id as u32),
-            Some("advertise") => ledger = ledger.or(listed("channels", "topic", "/deadline_ledger")),
+            Some("advertise") => {
+                ledger = ledger.or(listed("channels", "topic", "/deadline_ledger"));
+                log = log.or(listed("channels", "topic", "/log"));
+            }
             _ => {}
         }
     }
-    let (swap_id, ledger) = (swap_id.expect("a swap service"), ledger.expect("the ledger's channel"));
-    let subscribe = json!({"op": "subscribe", "subscriptions": [{"id": 9, "channelId": ledger}]});
+    let (swap_id, ledger, log) = (swap_id.expect("a swap service"), ledger.expect("the ledger's channel"), log.expect("/log"));
+    let subscribe = json!({"op": "subscribe", "subscriptions": [{"id": 9, "channelId": ledger}, {"id": 10, "channelId": log}]});
     socket.send(Message::text(subscribe.to_string())).expect("subscribe");
 
     // The simulated clock: time frames (opcode 2, u64 ns) that never go back; and the ledger's
     // rows (message data: opcode 1, subscription 9, log time, the row).
     let mut times: Vec<u64> = Vec::new();
     let mut rows: Vec<DeadlineLedger> = Vec::new();
-    let mut time_of = |data: &[u8]| match data[0] {
-        2 => times.push(u64::from_le_bytes(data[1..9].try_into().unwrap())),
-        1 if u32::from_le_bytes(data[1..5].try_into().unwrap()) == 9 => {
-            rows.push(DeadlineLedger::decode(&data[13..]).expect("a kestrel.DeadlineLedger"));
-        }
+    let mut lines: Vec<String> = Vec::new();
+    let mut time_of = |data: &[u8]| match (data[0], data.get(1..5).map(|b| u32::from_le_bytes(b.try_into().unwrap()))) {
+        (2, _) => times.push(u64::from_le_bytes(data[1..9].try_into().unwrap())),
+        (1, Some(9)) => rows.push(DeadlineLedger::decode(&data[13..]).expect("a kestrel.DeadlineLedger")),
+        (1, Some(10)) => lines.push(foxglove::messages::Log::decode(&data[13..]).expect("a foxglove.Log").message),
         _ => {}
     };
     let get = json!({"op": "getParameters", "parameterNames": ["controller.pd.kp_z"], "id": "get"});
@@ -198,6 +205,14 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
     assert_eq!(Some(decided.tick), outcome["tick"].as_u64(), "{outcome}");
     assert_eq!(outcome["outcome"], decided.event, "the answer is the event");
     assert_eq!(report.active_generation, if decided.kind == EventKind::Swap { 2 } else { 1 });
+    // The events as Log lines, each of them.
+    assert!(lines.iter().any(|l| l.ends_with("parameter set: controller.pd.kp_z = 30.5")), "{lines:?}");
+    let decision = if decided.kind == EventKind::Swap { "swapped" } else { "rolled back" };
+    assert!(
+        lines.iter().any(|l| l.starts_with(&format!("tick {}: {decision}", decided.tick)) && l.ends_with("(generation 2)")),
+        "{lines:?}"
+    );
+    assert!(lines.iter().any(|l| l.contains("fault: ")), "the planned stop: {lines:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

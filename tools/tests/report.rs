@@ -176,6 +176,7 @@ fn flight_log_reads_back_with_the_mcap_reader_a_whole_tick_per_sample_digests_be
             graph::flight_log::SCENE_TOPIC,
             graph::flight_log::TRAIL_TOPIC,
             graph::flight_log::REFERENCE_PATH_TOPIC,
+            graph::flight_log::LOG_TOPIC,
         ]
         .map(String::from),
     );

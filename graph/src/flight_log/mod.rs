@@ -21,8 +21,8 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use foxglove::messages::{
-    line_primitive, ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, LinePrimitive, Point3, Pose,
-    PosesInFrame, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3,
+    line_primitive, log, ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, LinePrimitive, Log, Point3,
+    Pose, PosesInFrame, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3,
 };
 use foxglove::{Encode, Schema};
 use mcap::records::{op, Record};
@@ -101,9 +101,16 @@ const REFERENCE: usize = 7;
 const SCENE: usize = 8;
 const TRAIL: usize = 9;
 const REFERENCE_PATH: usize = 10;
+/// The slot of [`LOG_TOPIC`] (a monitor's log only).
+const LOG: usize = 11;
 /// Slots of the channels every log has room for (a later generation's commands get one more
 /// each, [`generation_command_topic`]).
-const FIXED_CHANNELS: usize = 11;
+const FIXED_CHANNELS: usize = 12;
+
+/// Every event of `/events` again as a `foxglove.Log` (the name of the event, its tick and
+/// generation), for Foxglove's Log panel: a swap, a rollback, a failover, a refusal, a parameter
+/// set at info or warning level, the safe command as an error.
+pub const LOG_TOPIC: &str = "/log";
 
 /// The topic of generation `generation`'s commands: `/command` for the first, `/command/N` for
 /// each later one, so that no topic's log time ever goes backwards (generations answer the

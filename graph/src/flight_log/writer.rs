@@ -162,10 +162,12 @@ impl FlightLog {
             (TRAIL, TRAIL_TOPIC, foxglove_schema::<PosesInFrame>()),
             (REFERENCE_PATH, REFERENCE_PATH_TOPIC, foxglove_schema::<SceneUpdate>()),
         ];
+        // The events' Log messages only where there are events: a monitor's log.
+        let log = (count == TOPICS.len()).then(|| (LOG, LOG_TOPIC, foxglove_schema::<Log>()));
         // One schema record per schema name: the pose and the reference share theirs, the scene
         // and the reference path theirs.
         let mut schema_ids: BTreeMap<String, u16> = BTreeMap::new();
-        for (slot, topic, schema) in fixed.chain(foxglove) {
+        for (slot, topic, schema) in fixed.chain(foxglove).chain(log) {
             let schema_id = match schema_ids.get(&schema.name) {
                 Some(&id) => id,
                 None => {
@@ -244,7 +246,7 @@ impl FlightLog {
     pub fn attach_live(&mut self, mut live: Live) -> Result<(), LiveError> {
         for (slot, descriptor) in self.descriptors.iter().enumerate() {
             if let Some(d) = descriptor {
-                live.add_channel(slot, &d.topic, &d.schema, slot != EVENTS)?;
+                live.add_channel(slot, &d.topic, &d.schema, slot != EVENTS && slot != LOG)?;
             }
         }
         self.live = Some(live);
@@ -420,6 +422,32 @@ impl FlightLog {
             sent_at_tick: header.tick,
         };
         self.write(EVENTS, sim_time, header.publish_ns, &message);
+        let level = match control.kind() {
+            Ok(AckKind::SafeCommand) => log::Level::Error,
+            Ok(kind)
+                if kind.is_rollback() || kind == AckKind::Refused || kind == AckKind::ParametersRefused || kind == AckKind::FailedOver =>
+            {
+                log::Level::Warning
+            }
+            _ => log::Level::Info,
+        };
+        self.log_line(sim_time, header.publish_ns, level, &message);
+    }
+
+    /// `event` as a line of the Log panel's (`/log`): at tick K, what, of which generation.
+    fn log_line(&mut self, sim_time: f64, publish_ns: u64, level: log::Level, event: &pb::Event) {
+        // A parameter set's `generation` is the set's id, no controller's.
+        let parameters = matches!(AckKind::try_from(event.kind), Ok(AckKind::ParameterSet | AckKind::ParametersRefused));
+        let of = if event.generation > 0 && !parameters { format!(" (generation {})", event.generation) } else { String::new() };
+        let line = Log {
+            timestamp: Some(timestamp(sim_time)),
+            level: level as i32,
+            message: format!("tick {}: {}{of}", event.tick, event.name),
+            name: "kestrel".into(),
+            file: String::new(),
+            line: 0,
+        };
+        self.write(LOG, sim_time, publish_ns, &line);
     }
 
     /// A planned fault, at its tick: `what` says what and whom (`fault: kill the controller`),
@@ -428,7 +456,9 @@ impl FlightLog {
         let sim_time = self.seconds_per_tick * tick as f64;
         let message =
             pb::Event { tick, sim_time, kind: FAULT_EVENT, name: what, generation: 0, value: seconds, count: ticks, sent_at_tick: tick };
-        self.write(EVENTS, sim_time, runtime::clock::monotonic_ns(), &message);
+        let now = runtime::clock::monotonic_ns();
+        self.write(EVENTS, sim_time, now, &message);
+        self.log_line(sim_time, now, log::Level::Warning, &message);
     }
 
     /// An event as another log holds it (a replay's counterfactual keeps the flight's swaps,

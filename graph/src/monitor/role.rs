@@ -132,14 +132,14 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     let flown = crate::Config::from_file(&args.config)?;
     let mut monitor = Monitor::create(&args.run_dir, own, &flown.record)?;
     let period_ns = (flown.plant.dt * 1e9).round() as u64;
+    // The wall clock only names when the flight began; nothing a tick computes reads it.
+    let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     if let Some(log) = &mut monitor.flight_log {
         // What reproduces the flight, before its first message (`kestrel replay`).
         let seed = flown.seed;
         log.set_vehicle(flown.vehicle.arm_length);
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
         log.attachment("config.toml", "application/toml", config.as_bytes());
-        // The wall clock only names when the flight began; nothing a tick computes reads it.
-        let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let info = FlightInfo::new(&args.run_id, args.mode.name(), seed, config).with_plant(own.plant_program.clone()).started_at(started);
         log.metadata(FLIGHT_METADATA, info.to_entries());
     }
@@ -153,7 +153,9 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
     if let (Some(address), Some(log)) = (own.live, &mut monitor.flight_log) {
         // The flight never depends on its live view: one that cannot start is told of, not fatal.
         let control = own.live_control.then(|| LiveControl::new(&args.run_id, flown.controller.clone()));
-        if let Err(error) = Live::start(address, &format!("kestrel {}", args.run_id), control).and_then(|live| log.attach_live(live)) {
+        if let Err(error) =
+            Live::start(address, &format!("kestrel {}", args.run_id), started, control).and_then(|live| log.attach_live(live))
+        {
             // Nor on its stderr: a reader that has gone loses the line (no panic).
             use std::io::Write as _;
             let _ = writeln!(std::io::stderr(), "kestrel monitor: {error}; the flight goes on without it");
