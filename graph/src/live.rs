@@ -9,10 +9,11 @@
 //! queues messages per client and drops the oldest when a client is slow: a stalled browser
 //! costs the monitor nothing.
 
+use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
-use foxglove::websocket::Capability;
+use foxglove::websocket::{Capability, ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
 
 use crate::live_control::LiveControl;
@@ -42,6 +43,26 @@ struct LiveChannel {
     throttled: bool,
     /// The log time of the last message sent, ns.
     last_sent: Option<u64>,
+    /// How many of its last messages a client that subscribes later is sent at once.
+    latch: usize,
+}
+
+/// The last messages of the latched topics (the scene's, the events'), by channel, for a client
+/// that subscribes late: its log time and bytes, oldest first.
+type Latched = Arc<Mutex<HashMap<u64, (Arc<RawChannel>, VecDeque<(u64, Vec<u8>)>)>>>;
+
+/// Sends a client that subscribes to a latched topic its last messages, to that client alone.
+struct LateJoiners(Latched);
+
+impl ServerListener for LateJoiners {
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        let latched = self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Some((raw, messages)) = latched.get(&u64::from(channel.id())) {
+            for (log_time, message) in messages {
+                raw.log_with_meta_to_sink(message, PartialMetadata { log_time: Some(*log_time) }, client.sink_id());
+            }
+        }
+    }
 }
 
 /// The live view's server and its channels, one per flight-log channel slot.
@@ -53,6 +74,7 @@ pub struct Live {
     time_sent: Option<u64>,
     /// What clients may do to the flight (`--live-control`), closed after the server.
     control: Option<LiveControl>,
+    latched: Latched,
 }
 
 impl Live {
@@ -63,9 +85,11 @@ impl Live {
         let context = Context::new();
         // When the flight began, by the wall clock (its messages' times are simulated, from 0).
         let info = std::collections::HashMap::from([("started_unix_ns".to_string(), started_unix_ns.to_string())]);
+        let latched = Latched::default();
         let mut server = WebSocketServer::new()
             .name(name)
             .server_info(info)
+            .listener(Arc::new(LateJoiners(Arc::clone(&latched))))
             .bind(address.ip().to_string(), address.port())
             .capabilities([Capability::Time])
             .message_backlog_size(BACKLOG)
@@ -74,7 +98,7 @@ impl Live {
             server = server.parameter_handler(control.parameters()).services(control.services());
         }
         let server = server.start_blocking().map_err(|e| LiveError::Listen { address, message: e.to_string() })?;
-        Ok(Self { context, server: Some(server), channels: Vec::new(), time_sent: None, control })
+        Ok(Self { context, server: Some(server), channels: Vec::new(), time_sent: None, control, latched })
     }
 
     /// The plant acknowledged `change` (`kestrel set`, or a client's): clients that subscribed
@@ -86,8 +110,9 @@ impl Live {
     }
 
     /// Advertise the topic of flight-log channel `slot`: protobuf messages of `schema` (the
-    /// log's own schema of the channel, a FileDescriptorSet), the bytes the log gets.
-    pub fn add_channel(&mut self, slot: usize, topic: &str, schema: &Schema, throttled: bool) -> Result<(), LiveError> {
+    /// log's own schema of the channel, a FileDescriptorSet), the bytes the log gets; a client
+    /// that subscribes later is sent its last `latch` messages at once.
+    pub fn add_channel(&mut self, slot: usize, topic: &str, schema: &Schema, throttled: bool, latch: usize) -> Result<(), LiveError> {
         let channel = ChannelBuilder::new(topic)
             .message_encoding(crate::messages::ENCODING)
             .schema(schema.clone())
@@ -97,7 +122,11 @@ impl Live {
         if self.channels.len() <= slot {
             self.channels.resize_with(slot + 1, || None);
         }
-        self.channels[slot] = Some(LiveChannel { channel, throttled, last_sent: None });
+        if latch > 0 {
+            let mut latched = self.latched.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            latched.insert(u64::from(channel.id()), (Arc::clone(&channel), VecDeque::with_capacity(latch)));
+        }
+        self.channels[slot] = Some(LiveChannel { channel, throttled, last_sent: None, latch });
         Ok(())
     }
 
@@ -110,6 +139,15 @@ impl Live {
             return;
         }
         live.last_sent = Some(log_time);
+        if live.latch > 0 {
+            let mut latched = self.latched.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            if let Some((_, kept)) = latched.get_mut(&u64::from(live.channel.id())) {
+                if kept.len() == live.latch {
+                    kept.pop_front();
+                }
+                kept.push_back((log_time, message.to_vec()));
+            }
+        }
         if live.channel.has_sinks() {
             live.channel.log_with_meta(message, PartialMetadata { log_time: Some(log_time) });
         }

@@ -132,3 +132,27 @@ fn a_taken_or_malformed_live_address_is_refused_before_anything_starts() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_lockstep_flight_watched_live_goes_at_the_pace_of_its_clock_and_flies_the_same() {
+    let dir = temp_dir("live-lockstep");
+    let fly = |live: bool| {
+        let mut args = vec!["fly", "--mode", "lockstep", "--duration", "1.5", "--seed", "4", "--run-dir", dir.to_str().unwrap()];
+        if live {
+            args.extend(["--live", "127.0.0.1:0"]);
+        }
+        let started = std::time::Instant::now();
+        let output = kestrel(&args);
+        let text = String::from_utf8_lossy(&output.stdout).to_string();
+        assert!(output.status.success(), "{text}{}", String::from_utf8_lossy(&output.stderr));
+        let digest = text.lines().find(|l| l.starts_with("truth digest:")).expect("a truth digest line").to_string();
+        (started.elapsed(), digest)
+    };
+    let (watched, watched_digest) = fly(true);
+    let (alone, alone_digest) = fly(false);
+    // Paced: 1,500 ticks of 1 ms take at least 1.5 s of wall clock; unwatched, as fast as they go.
+    assert!(watched.as_secs_f64() >= 1.5, "the watched flight took {watched:?}");
+    println!("lockstep 1.5 s: watched live {watched:?}, alone {alone:?}");
+    assert_eq!(watched_digest, alone_digest, "pacing changes when a tick starts, never what it computes");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -44,6 +44,52 @@ fn start(dir: &std::path::Path, control: bool) -> (Child, Socket) {
     (flight, socket)
 }
 
+/// A second client, joining after the swap: at its subscription it is sent the scene and the
+/// events so far (latched), before any new one. Returns the events it got first.
+fn late_joiner_sees_the_scene_and_the_events(first: &Socket) -> Vec<graph::messages::Event> {
+    let tungstenite::stream::MaybeTlsStream::Plain(tcp) = first.get_ref() else { panic!("a plain connection") };
+    let mut socket = common::connect_live_at(&tcp.peer_addr().expect("the server's address").to_string());
+    let (mut scene, mut events) = (None, None);
+    while scene.is_none() || events.is_none() {
+        let Message::Text(text) = socket.read().expect("a message") else { continue };
+        let message: Value = serde_json::from_str(&text).expect("JSON");
+        if message["op"] == "advertise" {
+            for channel in message["channels"].as_array().expect("channels") {
+                match channel["topic"].as_str() {
+                    Some("/scene") => scene = Some(channel["id"].clone()),
+                    Some("/events") => events = Some(channel["id"].clone()),
+                    _ => {}
+                }
+            }
+        }
+    }
+    let subscribe = json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": scene}, {"id": 2, "channelId": events}]});
+    socket.send(Message::text(subscribe.to_string())).expect("subscribe");
+    let (mut scenes, mut got) = (0, Vec::new());
+    // The latched messages come first, at once: the scene, then the events so far in order.
+    while scenes == 0 || got.is_empty() {
+        let Message::Binary(data) = socket.read().expect("a message") else { continue };
+        match (data[0], u32::from_le_bytes(data[1..5].try_into().unwrap())) {
+            (1, 1) => scenes += 1,
+            (1, 2) => got.push(graph::messages::Event::decode(&data[13..]).expect("a kestrel.Event")),
+            _ => {}
+        }
+    }
+    // The rest of what was latched.
+    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_ref() {
+        tcp.set_read_timeout(Some(Duration::from_millis(300))).expect("a timeout");
+    }
+    while let Ok(message) = socket.read() {
+        if let Message::Binary(data) = message {
+            if data[0] == 1 && u32::from_le_bytes(data[1..5].try_into().unwrap()) == 2 {
+                got.push(graph::messages::Event::decode(&data[13..]).expect("a kestrel.Event"));
+            }
+        }
+    }
+    let _ = socket.close(None);
+    got
+}
+
 /// The next JSON message of `op`, other messages (and binary frames, given to `binary`) passed.
 fn next_op(socket: &mut Socket, op: &str, mut binary: impl FnMut(&[u8])) -> Value {
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -168,6 +214,7 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
     // Swapped or rolled back: under the normal scheduler a loaded machine may keep the shadow
     // from 200 consecutive on-time commands. Either way the answer is the plant's decision.
     assert!(outcome["outcome"].as_str().is_some_and(|o| o == "swapped" || o.starts_with("rolled back")), "{outcome}");
+    let late = late_joiner_sees_the_scene_and_the_events(&socket);
     // To the end of the flight, which closes the connection.
     while let Ok(message) = socket.read() {
         if let Message::Binary(data) = message {
@@ -205,6 +252,7 @@ fn a_client_sets_a_gain_and_swaps_the_controller_through_the_live_view() {
     assert_eq!(Some(decided.tick), outcome["tick"].as_u64(), "{outcome}");
     assert_eq!(outcome["outcome"], decided.event, "the answer is the event");
     assert_eq!(report.active_generation, if decided.kind == EventKind::Swap { 2 } else { 1 });
+    assert!(late.iter().any(|e| e.tick == decided.tick && e.generation == 2), "the late client got the decision: {late:?}");
     // The events as Log lines, each of them.
     assert!(lines.iter().any(|l| l.ends_with("parameter set: controller.pd.kp_z = 30.5")), "{lines:?}");
     let decision = if decided.kind == EventKind::Swap { "swapped" } else { "rolled back" };

@@ -107,6 +107,20 @@ const LOG: usize = 11;
 /// each, [`generation_command_topic`]).
 const FIXED_CHANNELS: usize = 12;
 
+/// Events (and their Log lines) a live client that subscribes late is sent at once.
+pub const LATCHED_EVENTS: usize = 64;
+
+/// How many of a channel's last messages a live client that subscribes late is sent: the
+/// scene's, the trail's and the reference path's last (each is whole), the last
+/// [`LATCHED_EVENTS`] events and Log lines; nothing of a per-tick topic.
+fn latched_messages(slot: usize) -> usize {
+    match slot {
+        SCENE | TRAIL | REFERENCE_PATH => 1,
+        EVENTS | LOG => LATCHED_EVENTS,
+        _ => 0,
+    }
+}
+
 /// Every event of `/events` again as a `foxglove.Log` (the name of the event, its tick and
 /// generation), for Foxglove's Log panel: a swap, a rollback, a failover, a refusal, a parameter
 /// set at info or warning level, the safe command as an error.

@@ -246,7 +246,7 @@ impl FlightLog {
     pub fn attach_live(&mut self, mut live: Live) -> Result<(), LiveError> {
         for (slot, descriptor) in self.descriptors.iter().enumerate() {
             if let Some(d) = descriptor {
-                live.add_channel(slot, &d.topic, &d.schema, slot != EVENTS && slot != LOG)?;
+                live.add_channel(slot, &d.topic, &d.schema, slot != EVENTS && slot != LOG, latched_messages(slot))?;
             }
         }
         self.live = Some(live);
@@ -366,7 +366,7 @@ impl FlightLog {
         let descriptor = self.descriptors[COMMAND].clone().map(|d| ChannelDescriptor { topic: generation_command_topic(generation), ..d });
         if let (Some(live), Some(d)) = (&mut self.live, &descriptor) {
             // A channel the live view cannot make is only missing there; the log has it.
-            let _ = live.add_channel(slot, &d.topic, &d.schema, true);
+            let _ = live.add_channel(slot, &d.topic, &d.schema, true, 0);
         }
         self.descriptors.push(descriptor);
         self.generation_slots.push((generation, slot));

@@ -54,6 +54,8 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     pub(super) pause_every: u64,
     /// A `Resume` has come since the last pause began.
     pub(super) resume: bool,
+    /// Lockstep no faster than real time ([`PlantEndpoint::paced`]).
+    pub(super) paced: bool,
     /// Pauses so far, and how long they held, ns.
     pub(super) pauses: u64,
     pub(super) paused_ns: u64,
@@ -87,6 +89,7 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             held: false,
             pause_every: 0,
             resume: false,
+            paced: false,
             pauses: 0,
             paused_ns: 0,
             faults: FaultSchedule::new(&args.faults),
@@ -105,6 +108,13 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// the slices are exact in every mode.
     pub fn pause_every(&mut self, ticks: u64) {
         self.pause_every = ticks;
+    }
+
+    /// Lockstep: wake for each tick no earlier than its time on the clock (t0 + k P), so that the
+    /// flight goes no faster than real time (a viewer follows it live); each tick still waits
+    /// for its command. Nothing a tick computes changes: only when it starts.
+    pub fn paced(&mut self, on: bool) {
+        self.paced = on;
     }
 
     /// The pauses held so far, and how long they held in all, ns.
@@ -351,6 +361,9 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// then.
     pub fn wake(&mut self, tick: u64) -> Wake {
         if self.lockstep() {
+            if self.paced {
+                sleep_until_ns(self.start_ns + tick * self.period_ns);
+            }
             self.tick.set(tick);
             self.faults.at_tick(tick, false);
             return Wake { tick, scheduled_ns: 0, wake_ns: monotonic_ns(), deadline_ns: 0 };

@@ -343,14 +343,18 @@ pub fn wait_for_role(
 /// a WebSocket connection with the Foxglove subprotocol (`foxglove.sdk.v1`), tried for a few
 /// seconds while the monitor starts the server, with a read timeout of 10 s.
 pub fn connect_live(stdout: &mut impl BufRead) -> tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>> {
-    use tungstenite::client::IntoClientRequest;
     let mut address = None;
     let mut line = String::new();
     while address.is_none() && stdout.read_line(&mut line).expect("a line") > 0 {
         address = line.strip_prefix("live view: ws://").and_then(|rest| rest.split_whitespace().next()).map(str::to_string);
         line.clear();
     }
-    let address = address.expect("kestrel fly names the live view's address");
+    connect_live_at(&address.expect("kestrel fly names the live view's address"))
+}
+
+/// [`connect_live`] to the live view at `address` (`IP:PORT`).
+pub fn connect_live_at(address: &str) -> tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>> {
+    use tungstenite::client::IntoClientRequest;
     let started = Instant::now();
     let socket = loop {
         let mut request = format!("ws://{address}").into_client_request().expect("a request");

@@ -26,6 +26,9 @@ pub struct PlantArgs {
     /// `--pause-every N`: pause before tick 0 and every N ticks, each time until the
     /// supervisor's `Resume` (`kestrel bench`'s interleaved slices, docs/architecture.md §5).
     pub pause_every: Option<u64>,
+    /// `--paced on`: a lockstep clock that goes no faster than real time (a flight watched
+    /// live, `kestrel fly --mode lockstep --live`); realtime is paced by definition.
+    pub paced: bool,
 }
 
 /// A recording a plant or an observer plays instead of computing: what a controller of one's
@@ -53,6 +56,9 @@ impl PlantArgs {
         }
         if let Some(every) = self.pause_every {
             args.extend(["--pause-every".to_string(), every.to_string()]);
+        }
+        if self.paced {
+            args.extend(["--paced".to_string(), "on".to_string()]);
         }
         args
     }
@@ -82,6 +88,7 @@ impl PlantArgs {
                     let every = value.parse().ok().filter(|&n: &u64| n > 0);
                     plant.pause_every = Some(every.ok_or_else(|| format!("--pause-every {value:?}: expected a number of ticks > 0"))?);
                 }
+                "--paced" if value == "on" => plant.paced = true,
                 other => return Err(format!("unexpected argument {other:?} for the plant")),
             }
         }

@@ -216,6 +216,7 @@ pub fn join_plant_loop(
     let period_ns = (config.plant.dt * 1e9).round() as u64;
     let mut endpoint = PlantEndpoint::open(args, period_ns)?;
     endpoint.pause_every(plant_args.pause_every.unwrap_or(0));
+    endpoint.paced(plant_args.paced);
     let truth = endpoint.node().sender(&TRUTH, Delivery::of(args.mode)).map_err(RoleError::from)?;
     let mut inbox =
         Inbox::new(FIRST_GENERATION, config.swap.shadow_commands, config.swap.tolerance, CommandMessage::actuators as fn(&_) -> &_);

@@ -36,7 +36,13 @@ impl Supervisor<'_> {
         };
         self.launches.push_back(Launch::Role(Role::Observer, observer));
         self.launches.push_back(Launch::Controller { generation: FIRST_GENERATION, program: plan.controller.clone(), duty: Duty::Active });
-        let mut plant = PlantArgs { play: plan.play.clone(), pause_every: plan.pauses.as_ref().map(|p| p.every), ..PlantArgs::default() };
+        let mut plant = PlantArgs {
+            play: plan.play.clone(),
+            pause_every: plan.pauses.as_ref().map(|p| p.every),
+            // A lockstep flight watched live goes at the pace of its clock, so a viewer can follow.
+            paced: plan.live_view.is_some() && plan.mode == runtime::clock::Mode::Lockstep,
+            ..PlantArgs::default()
+        };
         if let Some(standby) = &plan.standby {
             let generation = self.take_generation();
             let program = match &plan.remote {
