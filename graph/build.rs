@@ -39,14 +39,29 @@ fn main() {
     let commit = git(&["rev-parse", "HEAD"]).unwrap_or_default();
     println!("cargo:rustc-env=KESTREL_COMMIT={commit}");
     // Built again when HEAD moves (a commit, a checkout). Changes not yet committed are not
-    // seen: the stamp names the commit the sources started from.
+    // seen: the stamp names the commit the sources started from. Only paths that exist are
+    // watched: cargo takes a missing one as changed, and would build this crate and every crate
+    // on it again at every command (a fresh clone keeps its branch in `packed-refs`, with no
+    // loose ref file until the first commit). The directory of the branch's loose ref is
+    // watched instead, which sees that file appear.
     if let Some(git_dir) = git(&["rev-parse", "--absolute-git-dir"]) {
-        let git_dir = Path::new(&git_dir);
-        println!("cargo:rerun-if-changed={}", git_dir.join("HEAD").display());
-        if let Some(reference) = git(&["symbolic-ref", "-q", "HEAD"]) {
-            println!("cargo:rerun-if-changed={}", git_dir.join(reference).display());
+        let watch = |path: &Path| {
+            if path.exists() {
+                println!("cargo:rerun-if-changed={}", path.display());
+            }
+        };
+        watch(&Path::new(&git_dir).join("HEAD"));
+        let git_path = |path: &str| git(&["rev-parse", "--path-format=absolute", "--git-path", path]);
+        if let Some(loose) = git(&["symbolic-ref", "-q", "HEAD"]).and_then(|reference| git_path(&reference)) {
+            let loose = Path::new(&loose);
+            watch(loose);
+            if let Some(directory) = loose.parent() {
+                watch(directory);
+            }
         }
-        println!("cargo:rerun-if-changed={}", git_dir.join("packed-refs").display());
+        if let Some(packed) = git_path("packed-refs") {
+            watch(Path::new(&packed));
+        }
     }
     println!("cargo:rerun-if-changed=build.rs");
 }

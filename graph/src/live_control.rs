@@ -1,8 +1,10 @@
 //! The live view that acts (`kestrel fly --live --live-control`, docs/architecture.md §11): a
-//! Foxglove client reads and sets the flight's parameters and calls the `swap` service. Setting
-//! a parameter is a `kestrel set` and calling `swap` a `kestrel swap`: the monitor sends the same
-//! request to the supervisor on `set_request` / `swap_request`, and answers the client with the
-//! reply it got (the parameters as applied, or as they stand when refused; the swap's outcome).
+//! Foxglove client reads and sets the flight's parameters and calls the `swap`, `fault` and
+//! `stop` services. Setting a parameter is a `kestrel set`, and calling a service a
+//! `kestrel swap`, `kestrel fault` or `kestrel stop`: the monitor sends the same request to the
+//! supervisor on `set_request` / `swap_request` / `operate_request`, and answers the client with
+//! the reply it got (the parameters as applied, or as they stand when refused; the swap's
+//! outcome; what was done, at which tick, or why nothing was).
 //!
 //! The monitor is off the loop's path, and this is off the monitor's: the Foxglove SDK calls the
 //! handlers on its own threads, which hand each request to one requester thread of the monitor
@@ -18,14 +20,19 @@ use std::time::{Duration, Instant};
 use controller::{Change, ControllerConfig, LawKind, TUNABLE};
 use foxglove::websocket::service::{Request, Responder, Service, ServiceSchema};
 use foxglove::websocket::{AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterValue, SetParametersResponder};
-use runtime::channel::{Delivery, Namespace};
-use runtime::protocol::{ReplyKind, SetRequest, SwapReply, SwapRequest, SET_REPLY, SET_REQUEST, SWAP_REPLY, SWAP_REQUEST};
-use runtime::wire::Header;
+use runtime::channel::Namespace;
+use runtime::protocol::{
+    OperateRequest, Operation, ReplyKind, SetRequest, SwapReply, SwapRequest, OPERATE_REPLY, OPERATE_REQUEST, SET_REPLY, SET_REQUEST,
+    SWAP_REPLY, SWAP_REQUEST,
+};
+use runtime::request::{request_id, AskError};
 
 /// How long a set waits for the plant's acknowledgement.
 const SET_TIMEOUT: Duration = Duration::from_secs(10);
 /// How long a swap waits for its outcome (the shadow's start and its 200 on-time commands).
 const SWAP_TIMEOUT: Duration = Duration::from_secs(60);
+/// How long a stop or a fault waits for the supervisor's answer (it answers at once).
+const OPERATE_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// What to do with a request's final reply (or why there is none).
 type Done = Box<dyn FnOnce(Result<SwapReply, String>) + Send>;
@@ -34,6 +41,16 @@ type Done = Box<dyn FnOnce(Result<SwapReply, String>) + Send>;
 enum Job {
     Set(Box<SetRequest>, Done),
     Swap(Box<SwapRequest>, Done),
+    Operate(Box<OperateRequest>, Done),
+}
+
+impl Job {
+    /// What to do with the answer.
+    fn done(self) -> Done {
+        match self {
+            Job::Set(_, done) | Job::Swap(_, done) | Job::Operate(_, done) => done,
+        }
+    }
 }
 
 /// What the live view's clients may do to the flight, and the parameters as they stand.
@@ -58,13 +75,24 @@ impl LiveControl {
         Arc::new(LiveParameters { values: Arc::clone(&self.values), jobs: Mutex::new(self.jobs.clone().expect("open")) })
     }
 
-    /// The services for the server: `swap`.
+    /// The services for the server: `swap`, `fault`, `stop`.
     pub fn services(&self) -> Vec<Service> {
-        let jobs = Mutex::new(self.jobs.clone().expect("open"));
+        let jobs = || Mutex::new(self.jobs.clone().expect("open"));
         let schema = ServiceSchema::new("kestrel.swap")
             .with_request("json", foxglove::Schema::new("kestrel.SwapCall", "jsonschema", SWAP_CALL_SCHEMA.as_bytes()))
             .with_response("json", foxglove::Schema::new("kestrel.SwapOutcome", "jsonschema", SWAP_OUTCOME_SCHEMA.as_bytes()));
-        vec![Service::builder("swap", schema).handler(SwapService { jobs })]
+        let operation = |name: &str, call: &'static str| {
+            ServiceSchema::new(format!("kestrel.{name}"))
+                .with_request("json", foxglove::Schema::new(format!("kestrel.{}Call", capitalised(name)), "jsonschema", call.as_bytes()))
+                .with_response("json", foxglove::Schema::new("kestrel.Done", "jsonschema", DONE_SCHEMA.as_bytes()))
+        };
+        vec![
+            Service::builder("swap", schema).handler(SwapService { jobs: jobs() }),
+            Service::builder("fault", operation("fault", FAULT_CALL_SCHEMA))
+                .handler(OperateService { operation: Operation::Fault, jobs: jobs() }),
+            Service::builder("stop", operation("stop", STOP_CALL_SCHEMA))
+                .handler(OperateService { operation: Operation::Stop, jobs: jobs() }),
+        ]
     }
 
     /// The plant acknowledged `change`: the clients' values follow it. Returns the parameter
@@ -92,6 +120,19 @@ impl Drop for LiveControl {
 const SWAP_CALL_SCHEMA: &str = r#"{"type":"object","properties":{"to":{"type":"string","enum":["dsmndobc","pd","smc"]},"exec":{"type":"array","items":{"type":"string"}}},"additionalProperties":false}"#;
 /// The JSON schema of a `swap` call's answer.
 const SWAP_OUTCOME_SCHEMA: &str = r#"{"type":"object","properties":{"outcome":{"type":"string"},"generation":{"type":"integer"},"tick":{"type":"integer"},"message":{"type":"string"}}}"#;
+/// The JSON schema of a `fault` call: `ACTION:ROLE[:DURATION]`, as `kestrel fault` takes it.
+const FAULT_CALL_SCHEMA: &str =
+    r#"{"type":"object","properties":{"fault":{"type":"string"}},"required":["fault"],"additionalProperties":false}"#;
+/// The JSON schema of a `stop` call: nothing.
+const STOP_CALL_SCHEMA: &str = r#"{"type":"object","additionalProperties":false}"#;
+/// The JSON schema of a `fault` or `stop` call's answer: what was done, at the plant's tick.
+const DONE_SCHEMA: &str =
+    r#"{"type":"object","properties":{"outcome":{"type":"string"},"tick":{"type":"integer"},"message":{"type":"string"}}}"#;
+
+fn capitalised(name: &str) -> String {
+    let mut chars = name.chars();
+    chars.next().map_or(String::new(), |first| first.to_uppercase().chain(chars).collect())
+}
 
 struct LiveParameters {
     values: Arc<Mutex<ControllerConfig>>,
@@ -210,10 +251,48 @@ impl foxglove::websocket::service::Handler for SwapService {
     }
 }
 
-/// An id no other requester of the flight has: this process's id and a counter.
-fn request_id() -> u64 {
-    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
-    u64::from(std::process::id()) << 32 | NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+/// The `fault` and `stop` services: the call's text, sent as a `kestrel fault` / `kestrel stop`;
+/// answered with what the supervisor did, or its refusal as the call's error.
+struct OperateService {
+    operation: Operation,
+    jobs: Mutex<mpsc::Sender<Job>>,
+}
+
+impl foxglove::websocket::service::Handler for OperateService {
+    fn call(&self, request: Request, responder: Responder) {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Call {
+            fault: Option<String>,
+        }
+        // A stop takes nothing: an empty payload is `{}`.
+        let payload = if request.payload().is_empty() { b"{}".as_slice() } else { request.payload() };
+        let text = match (self.operation, serde_json::from_slice::<Call>(payload)) {
+            (Operation::Fault, Ok(Call { fault: Some(fault) })) => fault,
+            (Operation::Stop, Ok(Call { fault: None })) => String::new(),
+            (Operation::Fault, _) => {
+                return responder.respond_err("a fault call is {\"fault\": \"ACTION:ROLE[:DURATION]\"}, as `kestrel fault` takes it".into())
+            }
+            (Operation::Stop, _) => return responder.respond_err("a stop call is {}".into()),
+        };
+        let request = match OperateRequest::new(request_id(), self.operation, &text) {
+            Ok(request) => request,
+            Err(error) => return responder.respond_err(error.to_string()),
+        };
+        let done = move |reply: Result<SwapReply, String>| match reply {
+            Ok(reply) if matches!(reply.kind(), Ok(ReplyKind::Stopping | ReplyKind::FaultInjected)) => {
+                let outcome = reply.kind().map_or("unknown", |k| k.description());
+                let answer = serde_json::json!({"outcome": outcome, "tick": reply.tick, "message": reply.message()});
+                responder.respond_ok(answer.to_string());
+            }
+            Ok(reply) => responder.respond_err(format!("nothing was done: {}", reply.message())),
+            Err(why) => responder.respond_err(why),
+        };
+        let jobs = self.jobs.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Err(mpsc::SendError(job)) = jobs.send(Job::Operate(Box::new(request), Box::new(done))) {
+            (job.done())(Err("the live view is closing".into()));
+        }
+    }
 }
 
 /// One line on the monitor's stderr, which the supervisor shows.
@@ -229,48 +308,34 @@ fn requester(run_id: &str, queue: &mpsc::Receiver<Job>) {
         Ok(node) => node,
         Err(error) => {
             for job in queue.iter() {
-                let (Job::Set(_, done) | Job::Swap(_, done)) = job;
-                done(Err(format!("the live view cannot reach the supervisor: {error}")));
+                (job.done())(Err(format!("the live view cannot reach the supervisor: {error}")));
             }
             return;
         }
     };
     for job in queue.iter() {
         match job {
-            Job::Set(request, done) => done(ask(&node, &SET_REQUEST, &SET_REPLY, *request, request.request_id, SET_TIMEOUT)),
-            Job::Swap(request, done) => done(ask(&node, &SWAP_REQUEST, &SWAP_REPLY, *request, request.request_id, SWAP_TIMEOUT)),
+            Job::Set(request, done) => done(ask(&node, run_id, &SET_REQUEST, &SET_REPLY, *request, request.request_id, SET_TIMEOUT)),
+            Job::Swap(request, done) => done(ask(&node, run_id, &SWAP_REQUEST, &SWAP_REPLY, *request, request.request_id, SWAP_TIMEOUT)),
+            Job::Operate(request, done) => {
+                done(ask(&node, run_id, &OPERATE_REQUEST, &OPERATE_REPLY, *request, request.request_id, OPERATE_TIMEOUT))
+            }
         }
     }
 }
 
-/// Send `request` on `channel` and wait `timeout` for its final reply on `replies` (a swap's
-/// `Scheduled` is not final). The ports live as long as the request: a requester between
-/// requests holds no place of the channels' limits.
+/// Send `request` on `channel` and wait `timeout` for its final reply on `replies`.
 fn ask<R: bytemuck::Pod + std::fmt::Debug>(
     node: &runtime::channel::Node,
+    run_id: &str,
     channel: &runtime::channel::Channel<R>,
     replies: &runtime::channel::Channel<SwapReply>,
     request: R,
     id: u64,
     timeout: Duration,
 ) -> Result<SwapReply, String> {
-    // The reply subscriber exists before the request leaves: no answer can be missed.
-    let replies = node.polling_receiver(replies).map_err(|e| e.to_string())?;
-    let requests = node.sender(channel, Delivery::Lossy).map_err(|e| e.to_string())?;
-    requests.send(Header::default(), request).map_err(|e| e.to_string())?;
-    await_reply(&replies, id, timeout)
-}
-
-/// The final reply to request `id` (a swap's `Scheduled` is not final), within `timeout`.
-fn await_reply(replies: &runtime::channel::Receiver<SwapReply>, id: u64, timeout: Duration) -> Result<SwapReply, String> {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        match replies.try_receive() {
-            Ok(Some((_, reply))) if reply.request_id == id && reply.kind() != Ok(ReplyKind::Scheduled) => return Ok(reply),
-            Ok(Some(_)) => {}
-            Ok(None) => std::thread::sleep(Duration::from_millis(1)),
-            Err(error) => return Err(error.to_string()),
-        }
-    }
-    Err(format!("no answer within {} s", timeout.as_secs()))
+    runtime::request::ask(node, run_id, channel, replies, request, id, Instant::now() + timeout, |_| {}).map_err(|error| match error {
+        AskError::TimedOut => format!("no answer within {} s", timeout.as_secs()),
+        error => error.to_string(),
+    })
 }

@@ -83,6 +83,7 @@ fn log_tick(log: &mut FlightLog, tick: u64) {
         tick,
         sim_time: Some(header.sim_time),
         missed: false,
+        safe_command: false,
         platform_miss: false,
         host_miss: false,
         applied_generation: Some(1),

@@ -135,10 +135,11 @@ fn every_payload_layout_is_the_documented_one() {
 fn every_flag_and_kind_is_documented_with_its_code() {
     let flags: Vec<(String, u64)> =
         table_after("Flags, bits of").iter().map(|row| (row[0].clone(), row[1].parse().expect("a flag value"))).collect();
-    let actual: Vec<(String, u64)> = [Flag::Stop, Flag::MissedPrevious, Flag::PlatformMissPrevious, Flag::Warmup]
-        .iter()
-        .map(|f| (format!("{f:?}"), *f as u64))
-        .collect();
+    let actual: Vec<(String, u64)> =
+        [Flag::Stop, Flag::MissedPrevious, Flag::PlatformMissPrevious, Flag::Warmup, Flag::SafeCommandPrevious]
+            .iter()
+            .map(|f| (format!("{f:?}"), *f as u64))
+            .collect();
     assert_eq!(flags, actual, "the header's flags");
     let documented = |heading: &str| -> Vec<(u64, String)> {
         table_after(heading).iter().map(|row| (row[0].parse().expect("a code"), row[1].clone())).collect()

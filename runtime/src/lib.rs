@@ -36,6 +36,7 @@ pub mod pipeline;
 pub mod placement;
 pub mod plant_loop;
 pub mod protocol;
+pub mod request;
 pub mod role;
 pub mod runs;
 pub mod service;

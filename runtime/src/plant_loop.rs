@@ -297,7 +297,10 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantLoop<S, C> {
                     self.counts.safe_command_from.get_or_insert(tick);
                 }
                 match missed.how {
-                    Applied::Safe => self.counts.safe_command_ticks += 1,
+                    Applied::Safe => {
+                        self.counts.safe_command_ticks += 1;
+                        flags |= Flag::SafeCommandPrevious as u64;
+                    }
                     _ => self.counts.held_ticks += 1,
                 }
                 missed.command

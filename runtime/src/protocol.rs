@@ -190,6 +190,14 @@ wire_kinds! {
         /// A set request refused (a key, a value, the flight's state): the message says why;
         /// nothing changed.
         ParametersRefused = 41 => "parameters refused: nothing changed",
+        /// A stop request: the plant is told to stop the clock; `tick` is the plant's tick as the
+        /// supervisor read it, the last tick is at most a few later.
+        Stopping = 50 => "stopping",
+        /// A fault request carried out at `tick`: the message says what was done to whom.
+        FaultInjected = 51 => "fault injected",
+        /// A stop or fault request refused (the role, the action, the flight's state): the
+        /// message says why; nothing was done.
+        OperationRefused = 52 => "refused: nothing was done",
     }
 }
 
@@ -461,6 +469,56 @@ impl SetRequest {
     }
 }
 
+wire_kinds! {
+    /// What an `operate_request` asks of a running flight.
+    pub enum Operation {
+        /// Stop the flight (as Ctrl-C on its supervisor does): the plant stops the clock at the
+        /// next tick boundary and every role ends.
+        Stop = 1 => "stop the flight",
+        /// A fault now, `ACTION:ROLE[:DURATION]` in the request's text (`kestrel fault`).
+        Fault = 2 => "inject a fault",
+    }
+}
+
+/// The longest text of an operate request, bytes with its NUL.
+pub const OPERATE_TEXT: usize = 256;
+
+/// `operate_request`: stop a running flight, or inject a fault into it (`kestrel stop`,
+/// `kestrel fault`, the live view's services).
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+#[repr(C)]
+pub struct OperateRequest {
+    /// Chosen by the requester; the reply carries it.
+    pub request_id: u64,
+    /// An [`Operation`] code.
+    pub operation: u64,
+    /// The operation's argument (a fault's `ACTION:ROLE[:DURATION]`; "" for a stop),
+    /// NUL-terminated.
+    pub text: [u8; OPERATE_TEXT],
+}
+
+impl OperateRequest {
+    /// A request for `operation` with `text`.
+    pub fn new(request_id: u64, operation: Operation, text: &str) -> Result<Self, RequestTooLong> {
+        if text.len() >= OPERATE_TEXT || text.contains('\0') {
+            return Err(RequestTooLong { field: "operation's text", limit: OPERATE_TEXT - 1 });
+        }
+        let mut request = Self { request_id, operation: operation.code(), text: [0; OPERATE_TEXT] };
+        write_text(&mut request.text, text.as_bytes());
+        Ok(request)
+    }
+
+    /// The operation asked for.
+    pub fn operation(&self) -> Result<Operation, UnknownKind> {
+        Operation::try_from(self.operation)
+    }
+
+    /// The operation's argument.
+    pub fn text(&self) -> String {
+        read_text(&self.text)
+    }
+}
+
 /// `control`: supervisor to plant and controllers.
 pub const CONTROL: Channel<ControlRequest> = Channel::new("control", 2, 2 * MAX_PORTS);
 /// `control_ack`: plant to supervisor, controllers and monitor.
@@ -481,3 +539,8 @@ pub const SET_REQUEST: Channel<SetRequest> = Channel::new("set_request", MAX_REQ
 /// `set_reply`: the supervisor to every `kestrel set` requester (a [`SwapReply`] of kind
 /// `ParametersSet` or `ParametersRefused`).
 pub const SET_REPLY: Channel<SwapReply> = Channel::new("set_reply", 2, MAX_REQUESTERS + 2).buffer(SWAP_BUFFER);
+/// `operate_request`: up to [`MAX_REQUESTERS`] stop and fault requesters to the supervisor.
+pub const OPERATE_REQUEST: Channel<OperateRequest> = Channel::new("operate_request", MAX_REQUESTERS, 2).buffer(SWAP_BUFFER);
+/// `operate_reply`: the supervisor to every stop and fault requester (a [`SwapReply`] of kind
+/// `Stopping`, `FaultInjected` or `OperationRefused`).
+pub const OPERATE_REPLY: Channel<SwapReply> = Channel::new("operate_reply", 2, MAX_REQUESTERS + 2).buffer(SWAP_BUFFER);

@@ -23,6 +23,9 @@ pub enum Flag {
     /// A warm-up round before the clock starts: it connects every port and touches every code
     /// path once, so that tick 0 costs what any tick costs. Not part of the run's record.
     Warmup = 8,
+    /// On `sensors[k]`: over that miss the plant applied the safe command (no controller
+    /// answered and there is no standby), not the held one.
+    SafeCommandPrevious = 16,
 }
 
 /// The user header of every message.

@@ -8,7 +8,7 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 use crate::bench::{self, loops, remote, role, soak};
 use crate::exit::{exit_code_of, with_exit, Exit};
-use crate::{clean, config_cmd, fly, join, open_loop, replay, report, set_cmd, sim, swap_cmd, sweep, wind};
+use crate::{clean, config_cmd, fly, join, open_loop, operate_cmd, replay, report, set_cmd, sim, swap_cmd, sweep, wind};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Real-time shared-memory quadrotor control runtime (DSMNDOBC)")]
@@ -46,6 +46,10 @@ enum Command {
     /// Change parameters of a running flight (a law's gains, the outer loop's, the reference's
     /// offset), all at one tick, recorded so that `kestrel replay` reproduces the flight.
     Set(set_cmd::SetArgs),
+    /// Stop a running flight at the next tick boundary, as Ctrl-C on it would.
+    Stop(operate_cmd::StopArgs),
+    /// Do a fault to a process of a running flight, now: kill it, or stop it for a while.
+    Fault(operate_cmd::FaultArgs),
     /// Remove what flights whose supervisor died left in shared memory (`--dry-run`: list it).
     Clean(clean::CleanArgs),
     /// Latency and deadline compliance of the graph against the machine's own timer and
@@ -102,6 +106,8 @@ pub fn main() -> std::process::ExitCode {
             | Command::Link(_)
             | Command::Swap(_)
             | Command::Set(_)
+            | Command::Stop(_)
+            | Command::Fault(_)
             | Command::Bench(_)
             | Command::BenchRole(_)
             | Command::Role(_)
@@ -177,6 +183,8 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Replay(args) => replay::run(args),
         Command::Swap(args) => untyped_is_bad_input(swap_cmd::run(args)),
         Command::Set(args) => untyped_is_bad_input(set_cmd::run(args)),
+        Command::Stop(args) => untyped_is_bad_input(operate_cmd::run_stop(args)),
+        Command::Fault(args) => untyped_is_bad_input(operate_cmd::run_fault(args)),
         Command::Clean(args) => clean::run(args),
         Command::Role(args) => {
             let role = graph::roles::RoleKind::parse(&args.role)

@@ -28,7 +28,8 @@ pub enum Exit {
     /// 6: `kestrel replay`: everything it re-ran is bit-exact, but a controller generation is a
     /// program of one's own whose commands it took from the log instead of re-running them.
     NotRerun = 6,
-    /// 130: interrupted by a signal (Ctrl-C, SIGTERM), 128 + SIGINT as a shell reports it.
+    /// 130: interrupted by a signal (Ctrl-C, SIGTERM) or a stop request (`kestrel stop`), 128 +
+    /// SIGINT as a shell reports it.
     Interrupted = 130,
 }
 
@@ -60,7 +61,7 @@ impl Exit {
             Exit::LostProcess => "lost a process",
             Exit::RecordsNotWritten => "records not written whole",
             Exit::NotRerun => "replayed, an outside controller's commands taken from the log",
-            Exit::Interrupted => "interrupted by a signal",
+            Exit::Interrupted => "interrupted by a signal or a stop request",
         }
     }
 }

@@ -134,7 +134,7 @@ fn parse_time(time: &str, dt: f64) -> Option<u64> {
 }
 
 /// A duration, `50ms`, `2s`, `300us`, from 1 µs to an hour: nanoseconds.
-fn parse_duration(text: &str) -> Option<u64> {
+pub(crate) fn parse_duration(text: &str) -> Option<u64> {
     let (number, scale) =
         [("us", 1e3), ("ms", 1e6), ("s", 1e9)].into_iter().find_map(|(unit, scale)| Some((text.strip_suffix(unit)?, scale)))?;
     let ns = number.parse::<f64>().ok().filter(|n| n.is_finite())? * scale;

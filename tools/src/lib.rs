@@ -47,6 +47,7 @@ pub mod fly;
 pub mod hosts;
 pub mod join;
 pub mod open_loop;
+pub mod operate_cmd;
 pub mod page;
 pub mod plots;
 pub mod progress;

@@ -422,6 +422,7 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
             tick: t.header.tick,
             sim_time: Some(t.header.sim_time),
             missed: !matches!(t.how, Applied::Served(_)),
+            safe_command: matches!(t.how, Applied::Safe),
             platform_miss: rows.get(&t.header.tick).is_some_and(|r| r.0),
             host_miss: rows.get(&t.header.tick).is_some_and(|r| r.1),
             applied_generation: match t.how {

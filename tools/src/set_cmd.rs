@@ -10,12 +10,10 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail};
 use clap::Args;
 use controller::{Change, TUNABLE};
-use runtime::channel::{Delivery, Namespace};
+use runtime::channel::Namespace;
 use runtime::protocol::{ReplyKind, SetRequest, MAX_CHANGES, SET_REPLY, SET_REQUEST};
+use runtime::request::{self, AskError};
 use runtime::runs::is_running;
-use runtime::wire::Header;
-
-use crate::swap_cmd::{port, request_id};
 
 #[derive(Args, Debug, Clone)]
 #[command(allow_negative_numbers = true)]
@@ -57,7 +55,7 @@ pub fn run(args: SetArgs) -> anyhow::Result<()> {
     if !is_running(run_id) || !namespace.has_channel(&SET_REQUEST)? {
         bail!("--run {run_id:?}: no flight with this run id is running (a flight prints its run id on its first line, `run <id>: ...`)");
     }
-    let request = SetRequest::new(request_id(started), &args.changes).map_err(|e| anyhow!("kestrel set: {e}"))?;
+    let request = SetRequest::new(request::request_id(), &args.changes).map_err(|e| anyhow!("kestrel set: {e}"))?;
     let outcome = ask(run_id, args.timeout, &namespace, &request, started);
     // As `kestrel swap`: a requester that outlives its flight leaves nothing of it.
     Namespace::reclaim_ended(run_id);
@@ -68,36 +66,20 @@ pub fn run(args: SetArgs) -> anyhow::Result<()> {
 fn ask(run_id: &str, timeout: f64, namespace: &Namespace, request: &SetRequest, started: Instant) -> anyhow::Result<()> {
     let deadline = started + Duration::from_secs_f64(timeout);
     let node = namespace.node(&format!("set-{}", std::process::id()))?;
-    // The reply subscriber exists before the request leaves: no answer can be missed.
-    let replies = port(run_id, deadline, timeout, || node.polling_receiver(&SET_REPLY))?;
-    let requests = port(run_id, deadline, timeout, || node.sender(&SET_REQUEST, Delivery::Lossy))?;
-    requests.send(Header::default(), *request)?;
-    let mut checked = Instant::now();
-    loop {
-        let now = Instant::now();
-        if now >= deadline {
-            bail!("the flight {run_id} did not answer within {timeout} s: whether the set was applied is in its report");
+    let reply = match request::ask(&node, run_id, &SET_REQUEST, &SET_REPLY, *request, request.request_id, deadline, |_| {}) {
+        Ok(reply) => reply,
+        Err(AskError::TimedOut) => {
+            bail!("the flight {run_id} did not answer within {timeout} s: whether the set was applied is in its report")
         }
-        let Some((_, reply)) = replies.try_receive()? else {
-            if now.duration_since(checked) >= Duration::from_millis(100) {
-                checked = now;
-                if !is_running(run_id) {
-                    bail!("the flight {run_id} ended before it answered: whether the set was applied is in its report");
-                }
-            }
-            std::thread::sleep(Duration::from_micros(500));
-            continue;
-        };
-        if reply.request_id != request.request_id {
-            continue;
+        Err(AskError::FlightEnded) => bail!("the flight {run_id} ended before it answered: whether the set was applied is in its report"),
+        Err(error) => return Err(anyhow!("the flight {run_id}: {error}")),
+    };
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
+    match reply.kind() {
+        Ok(ReplyKind::ParametersSet) => {
+            say!("set from tick {} ({elapsed_ms:.1} ms after the request): {}", reply.tick, reply.message());
+            Ok(())
         }
-        let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
-        return match reply.kind() {
-            Ok(ReplyKind::ParametersSet) => {
-                say!("set from tick {} ({elapsed_ms:.1} ms after the request): {}", reply.tick, reply.message());
-                Ok(())
-            }
-            _ => bail!("nothing changed: {}", reply.message()),
-        };
+        _ => bail!("nothing changed: {}", reply.message()),
     }
 }

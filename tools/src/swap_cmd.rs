@@ -4,7 +4,7 @@
 //! goes to the flight's supervisor on the `swap_request` channel, and the answers come back on
 //! `swap_reply`: scheduled at tick K, then swapped or rolled back, and why.
 //!
-//! A flight admits [`MAX_REQUESTERS`] requesters at once; one more waits for a slot until its
+//! A flight admits [`MAX_REQUESTERS`](runtime::protocol::MAX_REQUESTERS) requesters at once; one more waits for a slot until its
 //! `--timeout`. A requester notices when its flight ends (the run's lock is no longer held) and
 //! stops waiting; if the flight is over when it has closed its ports, it removes what is left
 //! of the run's namespace, so that a requester that outlives its flight leaves nothing.
@@ -16,10 +16,10 @@ use anyhow::{anyhow, bail, Context};
 use clap::Args;
 use controller::LawKind;
 use graph::Config;
-use runtime::channel::{Delivery, IpcError, Namespace};
-use runtime::protocol::{ReplyKind, SwapRequest, MAX_REQUESTERS, SWAP_REPLY, SWAP_REQUEST};
+use runtime::channel::Namespace;
+use runtime::protocol::{ReplyKind, SwapReply, SwapRequest, SWAP_REPLY, SWAP_REQUEST};
+use runtime::request::{self, AskError};
 use runtime::runs::is_running;
-use runtime::wire::Header;
 
 use crate::fly::resolve_executable;
 
@@ -78,7 +78,7 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
         );
     }
     let law_text = if args.remote { runtime::protocol::SWAP_TO_REMOTE } else { law.map_or("", LawKind::name) };
-    let request = SwapRequest::new(request_id(started), law_text, &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
+    let request = SwapRequest::new(request::request_id(), law_text, &config, &exec).map_err(|e| anyhow!("kestrel swap: {e}"))?;
     let what = match law {
         _ if args.remote => "the remote controller (run `kestrel join` on its host now)".to_string(),
         Some(law) => law.name().to_string(),
@@ -89,30 +89,6 @@ pub fn run(args: SwapArgs) -> anyhow::Result<()> {
     // left of its namespace goes now (unless another requester still waits in it).
     Namespace::reclaim_ended(&args.run_id);
     outcome
-}
-
-pub(crate) fn request_id(started: Instant) -> u64 {
-    u64::from(std::process::id()) << 32 | u64::from(started.elapsed().subsec_nanos())
-}
-
-/// Make a port of a channel that may be full: retry until `deadline` while it is, or until the
-/// flight ends.
-pub(crate) fn port<P>(run_id: &str, deadline: Instant, timeout: f64, mut make: impl FnMut() -> Result<P, IpcError>) -> anyhow::Result<P> {
-    loop {
-        match make() {
-            Ok(port) => return Ok(port),
-            Err(error) if error.is_full() => {
-                if !is_running(run_id) {
-                    bail!("the flight {run_id} ended before the request could be sent");
-                }
-                if Instant::now() >= deadline {
-                    bail!("the flight {run_id} has {MAX_REQUESTERS} requests waiting and none ended within {timeout} s: try again later");
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            Err(error) => return Err(error.into()),
-        }
-    }
 }
 
 /// Send `request` and wait for its outcome until `deadline`.
@@ -126,42 +102,26 @@ fn ask(
 ) -> anyhow::Result<()> {
     let run_id = args.run_id.as_str();
     let node = namespace.node(&format!("swap-{}", std::process::id()))?;
-    // The reply subscriber exists before the request leaves: no answer can be missed.
-    let replies = port(run_id, deadline, args.timeout, || node.polling_receiver(&SWAP_REPLY))?;
-    let requests = port(run_id, deadline, args.timeout, || node.sender(&SWAP_REQUEST, Delivery::Lossy))?;
-    requests.send(Header::default(), *request)?;
-    let mut checked = Instant::now();
-    loop {
-        let now = Instant::now();
-        if now >= deadline {
-            bail!("the flight {run_id} did not answer within {} s: the swap's outcome is in its report", args.timeout);
+    let scheduled = |reply: &SwapReply| {
+        say!("{what}: generation {} shadows the active controller; the switch is due at tick {}", reply.generation, reply.tick);
+    };
+    let reply = match request::ask(&node, run_id, &SWAP_REQUEST, &SWAP_REPLY, *request, request.request_id, deadline, scheduled) {
+        Ok(reply) => reply,
+        Err(AskError::TimedOut) => {
+            bail!("the flight {run_id} did not answer within {} s: the swap's outcome is in its report", args.timeout)
         }
-        let Some((_, reply)) = replies.try_receive()? else {
-            if now.duration_since(checked) >= Duration::from_millis(100) {
-                checked = now;
-                if !is_running(run_id) {
-                    bail!("the flight {run_id} ended before it answered: the swap's outcome, if any, is in its report");
-                }
-            }
-            std::thread::sleep(Duration::from_micros(500));
-            continue;
-        };
-        if reply.request_id != request.request_id {
-            continue;
+        Err(AskError::FlightEnded) => bail!("the flight {run_id} ended before it answered: the swap's outcome, if any, is in its report"),
+        Err(error) => return Err(anyhow!("the flight {run_id}: {error}")),
+    };
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
+    match reply.kind() {
+        Ok(ReplyKind::Swapped) => {
+            say!(
+                "swapped: generation {} is active from tick {} ({elapsed_ms:.1} ms after the request); largest command difference over the shadow window {:.4} N",
+                reply.generation, reply.tick, reply.value
+            );
+            Ok(())
         }
-        let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
-        match reply.kind() {
-            Ok(ReplyKind::Scheduled) => {
-                say!("{what}: generation {} shadows the active controller; the switch is due at tick {}", reply.generation, reply.tick);
-            }
-            Ok(ReplyKind::Swapped) => {
-                say!(
-                    "swapped: generation {} is active from tick {} ({elapsed_ms:.1} ms after the request); largest command difference over the shadow window {:.4} N",
-                    reply.generation, reply.tick, reply.value
-                );
-                return Ok(());
-            }
-            _ => bail!("swap to {what} not done, the active controller stays: {}", reply.message()),
-        }
+        _ => bail!("swap to {what} not done, the active controller stays: {}", reply.message()),
     }
 }

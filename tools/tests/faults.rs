@@ -276,6 +276,52 @@ fn realtime_signals_from_outside_never_kill_a_role() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `kestrel fault` / `kestrel stop` on `run_id`.
+fn operate(verb: &str, run_id: &str, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(common::KESTREL).args([verb, "--run", run_id]).args(args).output().expect("kestrel runs")
+}
+
+#[test]
+fn a_fault_and_a_stop_asked_of_a_running_flight_are_done_at_once_and_reported() {
+    let dir = common::temp_dir("faults-requested");
+    let mut flight = common::start(&["--duration", "20", "--standby", "pd", "--priority", "none"], &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(500));
+    let run_id = flight.run_id.clone();
+    // Refused before anything is sent: one line naming what is wrong and what is allowed.
+    for (bad, named) in [("stall:observer:5ms", "stall"), ("kill:supervisor", "supervisor"), ("stop:observer", "needs a duration")] {
+        let output = operate("fault", &run_id, &[bad]);
+        let message = String::from_utf8_lossy(&output.stderr).trim().to_string();
+        assert_eq!(output.status.code(), Some(2), "{bad}: {output:?}");
+        assert!(message.lines().count() == 1 && message.contains(named) && message.contains("kill or stop"), "{bad}: {message}");
+    }
+    let killed = operate("fault", &run_id, &["kill:controller"]);
+    let said = String::from_utf8_lossy(&killed.stdout).to_string();
+    assert!(killed.status.success(), "{said} {}", String::from_utf8_lossy(&killed.stderr));
+    let fault_tick: u64 = said.split("at tick ").nth(1).and_then(|t| t.split(' ').next()?.parse().ok()).expect("the tick in the answer");
+    // The standby took over; the stop ends the flight there, long before its 20 s.
+    std::thread::sleep(Duration::from_millis(300));
+    let stopped = operate("stop", &run_id, &[]);
+    let said = String::from_utf8_lossy(&stopped.stdout).to_string();
+    assert!(stopped.status.success() && said.starts_with("stopping: "), "{said} {}", String::from_utf8_lossy(&stopped.stderr));
+    let (status, report) = flight.finish();
+    assert_eq!(report.outcome, Outcome::Interrupted, "{report:?}");
+    assert_eq!(status.code(), Some(130));
+    assert!(report.ticks() < 15_000, "stopped early: {}", report.ticks());
+    let requested = report.events.iter().find(|e| e.kind == EventKind::FaultRequested).expect("the fault is an event");
+    assert_eq!((requested.tick, requested.generation), (fault_tick, 1), "{requested:?}");
+    assert!(report.events.iter().any(|e| e.kind == EventKind::Failover && e.tick >= fault_tick), "{:?}", report.events);
+    assert!(report.events.iter().any(|e| e.kind == EventKind::StopRequested), "{:?}", report.events);
+    let death = report.deaths.iter().find(|d| d.generation == Some(1)).expect("the killed controller's death");
+    assert!(death.handled && death.status.contains("killed on request"), "{death:?}");
+    assert!(kestrel::flight::text::render(&report).contains("(a stop was requested)"));
+    // A flight that is over is not asked.
+    let gone = operate("stop", &run_id, &[]);
+    assert_eq!(gone.status.code(), Some(2), "{gone:?}");
+    assert!(String::from_utf8_lossy(&gone.stderr).contains("no flight with this run id is running"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn realtime_the_monitor_lost_or_stalled_never_stops_the_flight() {
     let dir = common::temp_dir("faults-monitor");

@@ -11,6 +11,8 @@ pub struct FinishedTick<'a> {
     /// The tick's simulated time, from any of its messages that arrived.
     pub sim_time: Option<f64>,
     pub missed: bool,
+    /// Over that miss the plant applied the safe command, not the held one.
+    pub safe_command: bool,
     pub platform_miss: bool,
     pub host_miss: bool,
     pub applied_generation: Option<u64>,
@@ -518,6 +520,8 @@ impl FlightLog {
         self.live_counts.platform_misses += u64::from(tick.missed && tick.platform_miss);
         self.live_counts.host_misses += u64::from(tick.missed && tick.host_miss);
         self.live_counts.runtime_misses += u64::from(tick.missed && !tick.platform_miss && !tick.host_miss);
+        self.live_counts.held_ticks += u64::from(tick.missed && !tick.safe_command);
+        self.live_counts.safe_command_ticks += u64::from(tick.missed && tick.safe_command);
         if let Some(live) = &mut self.live {
             // The live row carries the counts so far, and a missed tick's is never throttled
             // away: a client counts every miss.

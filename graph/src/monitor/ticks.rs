@@ -235,6 +235,7 @@ impl Monitor {
                 tick: k,
                 sim_time: slot.truth.map(|(h, _)| h.sim_time).or(slot.sensors.map(|(h, _)| h.sim_time)),
                 missed,
+                safe_command: missed && next.has(Flag::SafeCommandPrevious),
                 platform_miss: outcome.platform_miss,
                 host_miss: outcome.host_miss,
                 applied_generation: if missed { None } else { slot.command.map(|(h, _)| h.generation) },

@@ -85,6 +85,10 @@ impl PendingParameters {
 
     /// The changes due at `tick` (in the order they came), out of the queue.
     pub(super) fn due(&mut self, tick: u64) -> Parameters {
+        if self.len == 0 && self.early.changed == 0 {
+            // Nearly every tick: nothing to take out or put back.
+            return Parameters::default();
+        }
         let mut due = std::mem::take(&mut self.early);
         if self.len == 0 {
             return due;

@@ -105,6 +105,57 @@ pub struct PlannedFault {
     pub fault: Fault,
 }
 
+/// A fault asked of a running flight (`kestrel fault`, the live view's `fault` service): what
+/// the supervisor does to whom, at once. Only what it can do from outside the process: SIGKILL,
+/// or SIGSTOP continued after a duration. A stall inside a tick and non-finite commands are the
+/// role's own doing at a tick it is told beforehand: those are planned (`kestrel fly --fault`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RequestedFault {
+    /// Whom: any role but the supervisor.
+    pub role: FaultRole,
+    /// `Kill` or `Stop`.
+    pub action: runtime::fault::FaultAction,
+}
+
+impl RequestedFault {
+    /// What a requested fault may be, for messages.
+    pub const ALLOWED: &'static str = "ACTION:ROLE[:DURATION] with ACTION kill or stop, ROLE one of plant, observer, controller (the active one), standby, monitor, and DURATION (stop only) as 50ms, 2s or 300us; stall and nan are planned with `kestrel fly --fault`";
+
+    /// Read `ACTION:ROLE[:DURATION]`; what is wrong, naming the field, its value and what is
+    /// allowed.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        use runtime::fault::FaultAction;
+        let bad = |why: String| format!("fault {text:?}: {why}; expected {}", Self::ALLOWED);
+        let parts: Vec<&str> = text.split(':').collect();
+        let (action, role, duration) = match parts[..] {
+            [action, role] => (action, role, None),
+            [action, role, duration] => (action, role, Some(duration)),
+            _ => return Err(bad("not two fields or three".into())),
+        };
+        let role = FaultRole::parse(role).filter(|r| *r != FaultRole::Supervisor).ok_or_else(|| bad(format!("{role:?} is not a role")))?;
+        let ns = duration
+            .map(|d| crate::fly::parse_duration(d).ok_or_else(|| bad(format!("{d:?} is not a duration from 1us to 3600s"))))
+            .transpose()?;
+        let action = match (action, ns) {
+            ("kill", None) => FaultAction::Kill,
+            ("kill", Some(_)) => return Err(bad("kill takes no duration".into())),
+            ("stop", Some(ns)) => FaultAction::Stop { ns },
+            ("stop", None) => return Err(bad("stop needs a duration".into())),
+            ("stall" | "nan", _) => return Err(bad(format!("{action} is the role's own doing at a planned tick"))),
+            _ => return Err(bad(format!("{action:?} is not an action"))),
+        };
+        Ok(Self { role, action })
+    }
+
+    /// The fault in words: "kill the controller", "stop the observer for 30 ms".
+    pub fn describe(&self) -> String {
+        match self.action {
+            runtime::fault::FaultAction::Stop { ns } => format!("stop the {} for {} ms", self.role.name(), ns as f64 * 1e-6),
+            action => format!("{} the {}", action.name(), self.role.name()),
+        }
+    }
+}
+
 /// Everything a flight needs, checked before anything starts.
 #[derive(Debug, Clone)]
 pub struct FlightPlan {

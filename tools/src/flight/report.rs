@@ -117,7 +117,7 @@ pub enum Outcome {
     /// Flown to its end, but a record is incomplete or could not be written (the monitor was
     /// lost, or its disk was full).
     RecordsIncomplete,
-    /// A signal (Ctrl-C, SIGTERM) stopped it.
+    /// A signal (Ctrl-C, SIGTERM) or a stop request (`kestrel stop`) stopped it before its end.
     Interrupted,
 }
 
@@ -259,6 +259,11 @@ pub enum EventKind {
     MonitorRestarted,
     /// Parameters changed in flight (`kestrel set`), from this tick.
     ParametersSet,
+    /// A stop was requested (`kestrel stop`, the live view's `stop`): the clock stopped.
+    StopRequested,
+    /// A fault was requested of the running flight (`kestrel fault`, the live view's `fault`)
+    /// and the supervisor carried it out.
+    FaultRequested,
 }
 
 impl EventKind {

@@ -60,7 +60,8 @@ fn heading(report: &FlightReport) -> String {
         out += "  (the clock was stopped early)";
     }
     if report.interrupted {
-        out += "  (interrupted by a signal)";
+        let requested = report.events.iter().any(|e| e.kind == crate::flight::EventKind::StopRequested);
+        out += if requested { "  (a stop was requested)" } else { "  (interrupted by a signal)" };
     }
     out += &format!("\noutcome: {}\n", report.verdict().0);
     for table in tables(report).iter().filter(|t| t.title.starts_with("placement") || t.title == "environment") {

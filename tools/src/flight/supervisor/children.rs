@@ -114,14 +114,22 @@ impl Supervisor<'_> {
         let tick = self.ports.ticks.tick();
         let member = &mut self.members[i];
         let label = member.label();
-        // The planned stop it carried out: the first one due by now.
-        let planned = member.planned_stops.front().copied().filter(|(at, _)| *at <= tick + 1);
-        if let Some((_, ns)) = planned {
+        // The requested stop the supervisor sent, or the planned stop it carried out (the first
+        // one due by now).
+        let requested = member.requested_stop.take();
+        let planned = requested.is_none().then(|| member.planned_stops.front().copied().filter(|(at, _)| *at <= tick + 1)).flatten();
+        if planned.is_some() {
             member.planned_stops.pop_front();
+        }
+        if let Some(ns) = requested.or(planned.map(|(_, ns)| ns)) {
             member.resume_at = Some(Instant::now() + Duration::from_nanos(ns));
         }
         let (generation, role) = (member.generation, member.role);
-        let how = if planned.is_some() { "a planned fault" } else { "a signal from outside" };
+        let how = match (requested, planned) {
+            (Some(_), _) => "a requested fault",
+            (None, Some(_)) => "a planned fault",
+            (None, None) => "a signal from outside",
+        };
         self.note(&format!("tick {tick}: the {label} process was stopped ({how})"));
         self.events.push(FlightEvent::new(
             tick,

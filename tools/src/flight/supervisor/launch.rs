@@ -324,6 +324,9 @@ impl Supervisor<'_> {
                 if let Err(error) = self.set_requests() {
                     self.note(&format!("the set requests could not be read: {error:#}"));
                 }
+                if let Err(error) = self.operate_requests() {
+                    self.note(&format!("the stop and fault requests could not be read: {error:#}"));
+                }
                 self.read_resources(Instant::now(), false);
             }
             OnReady::StartNext => self.launch_next(),

@@ -116,6 +116,9 @@ pub(super) struct Member {
     /// The stop faults planned for it, (tick, how long in ns), in tick order: when it stops,
     /// the first is the one it carried out, and it is continued after its duration.
     pub(super) planned_stops: VecDeque<(u64, u64)>,
+    /// A stop asked of the flight (`kestrel fault stop:...`), sent and not yet seen: for how
+    /// long, ns.
+    pub(super) requested_stop: Option<u64>,
     /// When to continue it (a planned stop).
     pub(super) resume_at: Option<Instant>,
     /// A retired controller: until when it may take to end.
@@ -168,6 +171,7 @@ impl Member {
             killed_after_the_plant: false,
             garbage_told: false,
             planned_stops,
+            requested_stop: None,
             resume_at: None,
             retire_by: None,
             killed_because: None,

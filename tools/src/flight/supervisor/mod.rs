@@ -14,7 +14,7 @@
 //! its own: [`members`] (the processes as the supervisor sees them), [`launch`] (starting
 //! them), [`children`] (their lines, exits, stops, and deaths), [`stall`] (lockstep hangs),
 //! [`failover`] (the plant's acknowledgements, retirements and standbys), [`swaps`] (requested
-//! swaps), [`monitor`] (its arguments and restarts), [`pauses`], [`readings`] (memory and
+//! swaps), [`parameters`] (requested sets), [`operations`] (requested stops and faults), [`monitor`] (its arguments and restarts), [`pauses`], [`readings`] (memory and
 //! descriptors), [`housekeeping`] (the deadlines) and [`finish`] (the report).
 
 mod children;
@@ -24,6 +24,7 @@ mod housekeeping;
 mod launch;
 mod members;
 mod monitor;
+mod operations;
 mod parameters;
 mod pauses;
 mod readings;
@@ -41,7 +42,8 @@ use runtime::channel::{Delivery, HeldChannel, Namespace, Node, Receiver, Sender}
 use runtime::pipeline::{TickReader, FIRST_GENERATION};
 use runtime::placement::Role;
 use runtime::protocol::{
-    ControlAck, ControlRequest, SetRequest, SwapReply, SwapRequest, CONTROL, CONTROL_ACK, SET_REPLY, SET_REQUEST, SWAP_REPLY, SWAP_REQUEST,
+    ControlAck, ControlRequest, OperateRequest, SetRequest, SwapReply, SwapRequest, CONTROL, CONTROL_ACK, OPERATE_REPLY, OPERATE_REQUEST,
+    SET_REPLY, SET_REQUEST, SWAP_REPLY, SWAP_REQUEST,
 };
 use runtime::supervise::{ChildProcess, Event, EventLoop};
 use runtime::wire::Header;
@@ -79,6 +81,9 @@ struct Ports {
     /// `kestrel set` from another terminal, and the answers.
     set_requests: Receiver<SetRequest>,
     set_replies: Sender<SwapReply>,
+    /// `kestrel stop` and `kestrel fault`, and the answers.
+    operate_requests: Receiver<OperateRequest>,
+    operate_replies: Sender<SwapReply>,
     ticks: TickReader,
     /// The flight's tick channels, created before any process starts, so that those started
     /// together find them whatever their order (docs/protocol.md).
@@ -152,6 +157,8 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         replies: node.sender(&SWAP_REPLY, Delivery::Lossy)?,
         set_requests: node.receiver(&SET_REQUEST)?,
         set_replies: node.sender(&SET_REPLY, Delivery::Lossy)?,
+        operate_requests: node.receiver(&OPERATE_REQUEST)?,
+        operate_replies: node.sender(&OPERATE_REPLY, Delivery::Lossy)?,
         ticks: TickReader::create(&node)?,
         _channels: [node.hold(&SENSORS)?, node.hold(&TRUTH)?, node.hold(&ESTIMATE)?, node.hold(&COMMAND)?],
         node,
@@ -161,6 +168,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
     let acks_token = events.watch(ports.acks.wakeup_fd());
     let requests_token = events.watch(ports.requests.wakeup_fd());
     let sets_token = events.watch(ports.set_requests.wakeup_fd());
+    let operate_token = events.watch(ports.operate_requests.wakeup_fd());
     let pause_token = plan.pauses.as_ref().map(|p| events.watch(std::os::fd::AsRawFd::as_raw_fd(p.link())));
     let mut supervisor = Supervisor {
         plan,
@@ -213,6 +221,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
                 Event::Readable(token) if token == acks_token => supervisor.acknowledgements()?,
                 Event::Readable(token) if token == requests_token => supervisor.swap_requests()?,
                 Event::Readable(token) if token == sets_token => supervisor.set_requests()?,
+                Event::Readable(token) if token == operate_token => supervisor.operate_requests()?,
                 Event::Readable(token) if Some(token) == supervisor.pause_token => {
                     if !supervisor.resumes() {
                         supervisor.pause_token = None;
