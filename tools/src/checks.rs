@@ -1,5 +1,5 @@
 //! Checks the commands share before they start anything: whole-number flags with their range,
-//! and output files that would overwrite an input.
+//! durations, and output files that would overwrite an input.
 
 use std::fmt::Display;
 use std::path::{Path, PathBuf};
@@ -80,6 +80,14 @@ pub fn refuse_same_file(inputs: &[(&str, &Path)], outputs: &[(&str, &Path)]) -> 
         }
     }
     Ok(())
+}
+
+/// A duration, `50ms`, `2s`, `300us`, from 1 µs to an hour: nanoseconds.
+pub fn parse_duration(text: &str) -> Option<u64> {
+    let (number, scale) =
+        [("us", 1e3), ("ms", 1e6), ("s", 1e9)].into_iter().find_map(|(unit, scale)| Some((text.strip_suffix(unit)?, scale)))?;
+    let ns = number.parse::<f64>().ok().filter(|n| n.is_finite())? * scale;
+    (1e3..=3.6e12).contains(&ns).then_some(ns.round() as u64)
 }
 
 #[cfg(test)]

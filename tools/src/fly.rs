@@ -133,14 +133,6 @@ fn parse_time(time: &str, dt: f64) -> Option<u64> {
     }
 }
 
-/// A duration, `50ms`, `2s`, `300us`, from 1 µs to an hour: nanoseconds.
-pub(crate) fn parse_duration(text: &str) -> Option<u64> {
-    let (number, scale) =
-        [("us", 1e3), ("ms", 1e6), ("s", 1e9)].into_iter().find_map(|(unit, scale)| Some((text.strip_suffix(unit)?, scale)))?;
-    let ns = number.parse::<f64>().ok().filter(|n| n.is_finite())? * scale;
-    (1e3..=3.6e12).contains(&ns).then_some(ns.round() as u64)
-}
-
 /// `TIME:ACTION:ROLE[:DURATION]` (see `--fault`): the fault, checked against the flight (its
 /// ticks of `dt`, whether it has a standby).
 fn parse_fault(text: &str, dt: f64, ticks: u64, standby: bool) -> anyhow::Result<PlannedFault> {
@@ -158,7 +150,9 @@ fn parse_fault(text: &str, dt: f64, ticks: u64, standby: bool) -> anyhow::Result
     };
     let tick = parse_time(time, dt).filter(|t| *t < ticks).ok_or_else(|| bad(&format!("{time:?} is not a time inside the flight")))?;
     let role = FaultRole::parse(role).ok_or_else(|| bad(&format!("{role:?} is not a role")))?;
-    let ns = duration.map(|d| parse_duration(d).ok_or_else(|| bad(&format!("{d:?} is not a duration from 1us to 3600s")))).transpose()?;
+    let ns = duration
+        .map(|d| crate::checks::parse_duration(d).ok_or_else(|| bad(&format!("{d:?} is not a duration from 1us to 3600s"))))
+        .transpose()?;
     let action = match (action, ns) {
         ("kill", None) => FaultAction::Kill,
         ("kill", Some(_)) => return Err(bad("kill takes no duration")),

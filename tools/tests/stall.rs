@@ -74,9 +74,20 @@ fn hung_death<'a>(report: &'a FlightReport, role: &str) -> &'a kestrel::flight::
     death
 }
 
+/// `run` for each of `cases` at once, each on a thread of its own (lockstep gives the same
+/// flight whatever else runs, and a hang's bound is wall clock spent waiting, not CPU): the
+/// results in the order of `cases`; a case's panic fails the test.
+fn at_once<C: Send + Copy, R: Send>(cases: &[C], run: impl Fn(C) -> R + Sync) -> Vec<R> {
+    std::thread::scope(|scope| {
+        let run = &run;
+        let handles: Vec<_> = cases.iter().map(|&case| scope.spawn(move || run(case))).collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic))).collect()
+    })
+}
+
 #[test]
 fn a_stopped_controller_without_a_standby_ends_the_wait_under_every_wait_strategy() {
-    for wait in ["event", "hybrid", "busy"] {
+    at_once(&["event", "hybrid", "busy"], |wait| {
         let dir = temp_dir(&format!("stall-stopped-{wait}"));
         // 900 s of flight take about 20 s in lockstep: the stop comes about a tenth in.
         let flight = start(&dir, wait, 900, &[]);
@@ -90,12 +101,12 @@ fn a_stopped_controller_without_a_standby_ends_the_wait_under_every_wait_strateg
         assert!(report.events.iter().any(|e| e.kind == EventKind::SafeCommand), "{wait}: the safe command followed: {:?}", report.events);
         assert_eq!(status.code(), Some(4), "{wait}: lost a process, the vehicle left on the safe command");
         let _ = std::fs::remove_dir_all(&dir);
-    }
+    });
 }
 
 #[test]
 fn a_stopped_controller_with_a_standby_fails_over_and_the_flight_flies_on() {
-    for wait in ["event", "busy"] {
+    at_once(&["event", "busy"], |wait| {
         let dir = temp_dir(&format!("stall-standby-{wait}"));
         // Stopped at tick 1,000 (it sends itself SIGSTOP; the supervisor would continue it only
         // after 10 minutes), as a stop from outside stops it.
@@ -108,7 +119,7 @@ fn a_stopped_controller_with_a_standby_fails_over_and_the_flight_flies_on() {
         assert_eq!(report.plant.as_ref().expect("the plant reported").ticks, 60_000, "{wait}: the flight flew to its end");
         assert!(!report.events.iter().any(|e| e.kind == EventKind::SafeCommand), "{wait}: never the safe command: {:?}", report.events);
         let _ = std::fs::remove_dir_all(&dir);
-    }
+    });
 }
 
 /// A controller of one's own that blocks in a system call at tick 2,000 (not stopped, no CPU).
@@ -119,8 +130,7 @@ fn blocking_controller(at: u64) -> Vec<String> {
 
 #[test]
 fn a_controller_blocked_in_a_system_call_ends_the_same_way_on_every_run() {
-    let mut outcomes = Vec::new();
-    for (run, standby) in [(1, false), (2, false), (3, true), (4, true)] {
+    let outcomes = at_once(&[(1, false), (2, false), (3, true), (4, true)], |(run, standby)| {
         let dir = temp_dir(&format!("stall-blocked-{run}"));
         let mut flags = blocking_controller(2000);
         if standby {
@@ -140,9 +150,9 @@ fn a_controller_blocked_in_a_system_call_ends_the_same_way_on_every_run() {
         } else {
             assert_eq!(status.code(), Some(4), "lost a process");
         }
-        outcomes.push((standby, status.code(), plant.ticks, plant.truth_digest.clone(), plant.command_digest.clone()));
         let _ = std::fs::remove_dir_all(&dir);
-    }
+        (standby, status.code(), plant.ticks, plant.truth_digest.clone(), plant.command_digest.clone())
+    });
     assert_eq!(outcomes[0], outcomes[1], "without a standby, the same outcome and digests every run");
     assert_eq!(outcomes[2], outcomes[3], "with a standby, the same outcome and digests every run");
 }

@@ -134,7 +134,7 @@ impl RequestedFault {
         };
         let role = FaultRole::parse(role).filter(|r| *r != FaultRole::Supervisor).ok_or_else(|| bad(format!("{role:?} is not a role")))?;
         let ns = duration
-            .map(|d| crate::fly::parse_duration(d).ok_or_else(|| bad(format!("{d:?} is not a duration from 1us to 3600s"))))
+            .map(|d| crate::checks::parse_duration(d).ok_or_else(|| bad(format!("{d:?} is not a duration from 1us to 3600s"))))
             .transpose()?;
         let action = match (action, ns) {
             ("kill", None) => FaultAction::Kill,
