@@ -49,9 +49,11 @@ pub trait ControlLaw {
     fn follow(&mut self, applied: &Wrench) {
         let _ = applied;
     }
-    /// The flight's gains changed (`kestrel set`): a law that takes its gains from the
-    /// `[controller]` section takes them again. Kestrel's three do; a law of one's own, whose
-    /// gains are its own table, need not.
+    /// The flight's gains changed (`kestrel set`), at the tick this law is about to step: a
+    /// law takes its gains from `gains` again. Kestrel's three read their sections; a law of
+    /// one's own reads its table, `gains.laws[NAME]` (with [`crate::ControllerConfig::law_gains`],
+    /// whose numbers the change has already replaced). It runs on the real-time path, at that
+    /// tick only: what it costs, the tick pays.
     fn retune(&mut self, gains: &crate::ControllerConfig) {
         let _ = gains;
     }

@@ -25,7 +25,7 @@ pub use laws::{ChannelError, ControlLaw, Dsmndobc, Law, LawInput, LawKind, Pd, S
 pub use outer_loop::{attitude_for_acceleration, OuterLoopConfig};
 pub use reference::{Quintic, Reference, ReferenceSample, Setpoint, Trajectory};
 pub use setup::{ControllerSetup, LawGains, SetupError};
-pub use tuning::{Change, ReferenceOffset, TuningError, MAX_TUNABLE, TUNABLE};
+pub use tuning::{Change, LawTunables, ReferenceOffset, Tunable, TuningError, MAX_TUNABLE, TUNABLE};
 
 /// The `[controller]` section: everything but the choice of law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -45,6 +45,10 @@ pub struct ControllerConfig {
     /// the controllers' setup files as it is, unread.
     #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub laws: std::collections::BTreeMap<String, toml::Table>,
+    /// `[controller.tunable.NAME]`: the keys of `[controller.laws.NAME]` that `kestrel set` may
+    /// change in flight, each with its range, `KEY = [MIN, MAX]` ([`tuning`]).
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub tunable: tuning::LawTunables,
 }
 
 impl ControllerConfig {
@@ -55,19 +59,43 @@ impl ControllerConfig {
         self.dsmndobc.validate().map_err(|e| prefix("dsmndobc", e))?;
         self.pd.validate().map_err(|e| prefix("pd", e))?;
         self.smc.validate().map_err(|e| prefix("smc", e))?;
-        self.reference_offset.validate().map_err(|e| prefix("reference_offset", e))
+        self.reference_offset.validate().map_err(|e| prefix("reference_offset", e))?;
+        self.validate_law_tunables()
     }
 
     /// The gains of a law of one's own from its `[controller.laws.TABLE]` table (the defaults
     /// when the flight has none): read as `G` and validated; a bad key or value is refused
-    /// naming the key, its value and what is allowed.
+    /// naming the key, its value and what is allowed. The ranges `[controller.tunable.TABLE]`
+    /// declares for `kestrel set` are checked too: the law must take each end of each (its
+    /// own `validate` is the judge), so that no change the flight accepts is one the law
+    /// refuses.
     pub fn law_gains<G: LawGains>(&self) -> Result<G, SetupError> {
         let refused = |reason: String| SetupError::LawGains { table: G::TABLE.to_string(), reason };
-        let gains: G = match self.laws.get(G::TABLE) {
-            Some(table) => toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| refused(e.message().to_string()))?,
-            None => G::default(),
+        let read = |table: &toml::Table| -> Result<G, String> {
+            let gains: G = toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| e.message().to_string())?;
+            gains.validate().map_err(|e| e.to_string())?;
+            Ok(gains)
         };
-        gains.validate().map_err(|e| refused(e.to_string()))?;
+        let Some(table) = self.laws.get(G::TABLE) else {
+            let gains = G::default();
+            gains.validate().map_err(|e| refused(e.to_string()))?;
+            return Ok(gains);
+        };
+        let gains = read(table).map_err(refused)?;
+        for (key, &[min, max]) in self.tunable.get(G::TABLE).into_iter().flatten() {
+            for end in [min, max] {
+                let mut at_end = table.clone();
+                at_end.insert(key.clone(), toml::Value::Float(end));
+                read(&at_end).map_err(|why| {
+                    let range = format!("[{}, {}]", vehicle::bounds::number(min), vehicle::bounds::number(max));
+                    refused(format!(
+                        "[controller.tunable.{}] lets kestrel set take {key} to {range}, but the law refuses {key} = {}: {why}",
+                        G::TABLE,
+                        vehicle::bounds::number(end)
+                    ))
+                })?;
+            }
+        }
         Ok(gains)
     }
 
@@ -165,8 +193,9 @@ impl<L: ControlLaw> Controller<L> {
     /// The changes of a tick (`kestrel set`, docs/architecture.md §7): the parameters of
     /// [`TUNABLE`] whose bit is set in `changed` take their `values`, from this tick's step on.
     /// The outer loop and the reference offset are Kestrel's, so they change whatever the law;
-    /// the law is told the gains ([`ControlLaw::retune`]). Allocation-free; nothing when
-    /// `changed` is 0.
+    /// the law is told the gains ([`ControlLaw::retune`]), its own table's numbers among them.
+    /// Kestrel's part is allocation-free (what a law of one's own does in its `retune` is its
+    /// own); nothing when `changed` is 0.
     pub fn retune(&mut self, changed: u64, values: &[f64; MAX_TUNABLE]) {
         if changed == 0 {
             return;

@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use controller::{Change, ControllerConfig, LawKind, TUNABLE};
+use controller::{Change, ControllerConfig, LawKind, Tunable};
 use foxglove::websocket::service::{Request, Responder, Service, ServiceSchema};
 use foxglove::websocket::{AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterValue, SetParametersResponder};
 use runtime::channel::Namespace;
@@ -56,6 +56,8 @@ impl Job {
 /// What the live view's clients may do to the flight, and the parameters as they stand.
 pub struct LiveControl {
     values: Arc<Mutex<ControllerConfig>>,
+    /// The flight's parameters, by index ([`ControllerConfig::tunables`]).
+    tunables: Arc<[Tunable]>,
     jobs: Option<mpsc::Sender<Job>>,
     requester: Option<JoinHandle<()>>,
 }
@@ -67,12 +69,17 @@ impl LiveControl {
         let run_id = run_id.to_string();
         let requester =
             std::thread::Builder::new().name("live-control".into()).spawn(move || requester(&run_id, &queue)).expect("a thread starts");
-        Self { values: Arc::new(Mutex::new(gains)), jobs: Some(jobs), requester: Some(requester) }
+        let tunables = gains.tunables().into();
+        Self { values: Arc::new(Mutex::new(gains)), tunables, jobs: Some(jobs), requester: Some(requester) }
     }
 
     /// The parameter handler for the server (`Capability::Parameters`).
     pub fn parameters(&self) -> Arc<dyn ParameterHandler> {
-        Arc::new(LiveParameters { values: Arc::clone(&self.values), jobs: Mutex::new(self.jobs.clone().expect("open")) })
+        Arc::new(LiveParameters {
+            values: Arc::clone(&self.values),
+            tunables: Arc::clone(&self.tunables),
+            jobs: Mutex::new(self.jobs.clone().expect("open")),
+        })
     }
 
     /// The services for the server: `swap`, `fault`, `stop`.
@@ -102,7 +109,8 @@ impl LiveControl {
         let mut single = [0.0; controller::MAX_TUNABLE];
         single[change.index] = change.value;
         values.retune(1 << change.index, &single);
-        Parameter::float64(change.key(), change.value)
+        let name = self.tunables.get(change.index).map_or_else(|| format!("parameter {}", change.index), |t| t.key.to_string());
+        Parameter::float64(name, change.value)
     }
 }
 
@@ -136,17 +144,14 @@ fn capitalised(name: &str) -> String {
 
 struct LiveParameters {
     values: Arc<Mutex<ControllerConfig>>,
+    tunables: Arc<[Tunable]>,
     jobs: Mutex<mpsc::Sender<Job>>,
 }
 
 impl LiveParameters {
     /// The values of `names` (every parameter when empty) as they stand.
     fn current(&self, names: &[String]) -> Vec<Parameter> {
-        let values = self.values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        (0..TUNABLE.len())
-            .filter(|&i| names.is_empty() || names.iter().any(|n| n == TUNABLE[i].key))
-            .filter_map(|i| Some(Parameter::float64(TUNABLE[i].key, values.tunable(i)?)))
-            .collect()
+        current(&self.values, &self.tunables, names)
     }
 }
 
@@ -176,7 +181,7 @@ impl ParameterHandler for LiveParameters {
                 return responder.respond(self.current(&names));
             }
         };
-        let values = Arc::clone(&self.values);
+        let (values, tunables) = (Arc::clone(&self.values), Arc::clone(&self.tunables));
         let done = move |reply: Result<SwapReply, String>| {
             match reply {
                 Ok(reply) if reply.kind() == Ok(ReplyKind::ParametersSet) => {
@@ -188,18 +193,23 @@ impl ParameterHandler for LiveParameters {
                 Ok(reply) => tell(&format!("a live set was refused: {}", reply.message())),
                 Err(why) => tell(&format!("a live set got no answer: {why}")),
             }
-            let values = values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            let unchanged = (0..TUNABLE.len())
-                .filter(|&i| names.iter().any(|n| n == TUNABLE[i].key))
-                .filter_map(|i| Some(Parameter::float64(TUNABLE[i].key, values.tunable(i)?)))
-                .collect();
-            responder.respond(unchanged);
+            responder.respond(current(&values, &tunables, &names));
         };
         let jobs = self.jobs.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         if let Err(mpsc::SendError(Job::Set(_, done))) = jobs.send(Job::Set(Box::new(request), Box::new(done))) {
             done(Err("the live view is closing".into()));
         }
     }
+}
+
+/// The values of `names` (every parameter when empty) as they stand in `values`.
+fn current(values: &Mutex<ControllerConfig>, tunables: &[Tunable], names: &[String]) -> Vec<Parameter> {
+    let values = values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let asked = |key: &str| names.is_empty() || names.iter().any(|n| n == key);
+    (0..tunables.len())
+        .filter(|&i| asked(&tunables[i].key))
+        .filter_map(|i| Some(Parameter::float64(tunables[i].key.to_string(), values.tunable(i)?)))
+        .collect()
 }
 
 struct SwapService {

@@ -115,8 +115,9 @@ pub struct Pattern {
     pub parameters: Vec<ParameterChange>,
 }
 
-/// A parameter changed in flight: from `tick`, parameter `index` of `controller::TUNABLE` is
-/// `value` (the plant's `ParameterSet` acknowledgement, as the log holds it).
+/// A parameter changed in flight: from `tick`, parameter `index` of the flight's tunables
+/// (`controller::ControllerConfig::tunables`) is `value` (the plant's `ParameterSet`
+/// acknowledgement, as the log holds it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ParameterChange {
     pub tick: u64,

@@ -35,6 +35,13 @@ pub fn run(args: ConfigArgs) -> anyhow::Result<()> {
                 // Kestrel cannot know a law of one's own: its program checks its own table.
                 println!("# [controller.laws.{table}]: carried unread to the controllers, whose program checks it as it starts");
             }
+            for (table, keys) in &config.controller.tunable {
+                let keys: Vec<&str> = keys.keys().map(String::as_str).collect();
+                println!(
+                    "# [controller.tunable.{table}]: kestrel set may change controller.laws.{table}.{{{}}} in flight",
+                    keys.join(", ")
+                );
+            }
             Ok(())
         }
         _ => Err(bad_input(anyhow::anyhow!("kestrel config: give exactly one of --print-defaults or --check FILE"))),

@@ -9,7 +9,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail};
 use clap::Args;
-use controller::{Change, TUNABLE};
+use controller::tuning::precheck;
+use controller::TUNABLE;
 use runtime::channel::Namespace;
 use runtime::protocol::{ReplyKind, SetRequest, MAX_CHANGES, SET_REPLY, SET_REQUEST};
 use runtime::request::{self, AskError};
@@ -39,13 +40,17 @@ pub fn run(args: SetArgs) -> anyhow::Result<()> {
         for tunable in TUNABLE {
             say!("{:48} {} (in the configuration: {})", tunable.key, tunable.range.allowed(), tunable.config_key);
         }
+        say!(
+            "{:48} a key of a law's own table, tunable once the flight declares its range in [controller.tunable.NAME]",
+            "controller.laws.NAME.KEY"
+        );
         return Ok(());
     }
     if args.changes.len() > MAX_CHANGES {
         bail!("{} changes at once: at most {MAX_CHANGES}", args.changes.len());
     }
     for text in &args.changes {
-        Change::parse(text)?;
+        precheck(text)?;
     }
     if !(args.timeout > 0.0 && args.timeout <= graph::config::MAXIMUM_DURATION) {
         bail!("--timeout {} is not allowed: expected a number of seconds in (0, 86400]", args.timeout);

@@ -2,7 +2,8 @@
 //! an out-of-range value or a key given twice is refused with one message and changes nothing;
 //! a good set is acknowledged at a tick, every generation (the active one and the standby)
 //! applies it from that tick, the tracking follows the moved reference, the report and the log
-//! hold it, and `kestrel replay` reproduces the tuned flight bit for bit. In its own test binary,
+//! hold it, and `kestrel replay` reproduces the tuned flight bit for bit; a law of one's own is
+//! tuned through the keys of its table that the flight declares. In its own test binary,
 //! so that no other flight shares the run's core while it flies in realtime.
 
 use std::process::{Command, Output, Stdio};
@@ -114,6 +115,84 @@ fn a_set_in_flight_is_acknowledged_at_a_tick_applied_by_every_generation_and_rep
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A law of one's own (`examples/lqr_hover`, an executable) is tuned through its own table: a key
+/// the flight declares in `[controller.tunable.lqr_hover]` is set within its range and recorded
+/// under its own name, tuned.toml holds the new value, and the flight replays bit for bit; an
+/// undeclared key or a value beyond the declared range is refused. A declared range the law
+/// itself would refuse stops the flight before it flies.
+#[test]
+fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
+    let dir = common::temp_dir("tuning-law");
+    let lqr = common::sibling("lqr_hover");
+    let config = dir.join("lqr.toml");
+    let table = "[controller.laws.lqr_hover]\nz_error = 0.15\ntilt_error = 0.5\n";
+    std::fs::write(&config, format!("[record]\nsample_every = 1\n{table}[controller.tunable.lqr_hover]\nz_error = [0.01, 1.0]\n"))
+        .expect("written");
+    let args = [
+        "--controller-exec",
+        lqr.to_str().unwrap(),
+        "--mode",
+        "realtime",
+        "--seed",
+        "3",
+        "--duration",
+        "3",
+        "--priority",
+        "none",
+        "--config",
+        config.to_str().unwrap(),
+    ];
+    let mut flight = common::start(&args, &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(500));
+    let run_id = flight.run_id.clone();
+    assert_refused(&set(&run_id, &["controller.laws.lqr_hover.z_error=2"]), &["controller.laws.lqr_hover.z_error", "2", "[0.01, 1]"]);
+    assert_refused(
+        &set(&run_id, &["controller.laws.lqr_hover.tilt_error=0.2"]),
+        &["controller.laws.lqr_hover.tilt_error", "[controller.tunable.lqr_hover] declares z_error"],
+    );
+    let good = set(&run_id, &["controller.laws.lqr_hover.z_error=0.05"]);
+    let said = String::from_utf8_lossy(&good.stdout).to_string();
+    assert!(good.status.success(), "set: {said} {}", String::from_utf8_lossy(&good.stderr));
+    let (status, report) = flight.finish();
+    assert!(status.success(), "the flight completed: {report:?}");
+    let run = dir.join(&report.run_id);
+    let sets: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::ParametersSet).collect();
+    assert_eq!(sets.len(), 1, "{:?}", report.events);
+    assert!(sets[0].event.contains("controller.laws.lqr_hover.z_error = 0.05"), "{:?}", sets[0]);
+    assert!(said.contains(&format!("set from tick {} ", sets[0].tick)), "{said}");
+    let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log reads");
+    assert!(
+        log.events.iter().any(|e| e.name == "parameter set: controller.laws.lqr_hover.z_error = 0.05" && e.tick == sets[0].tick),
+        "the log names the law's key: {:?}",
+        log.events
+    );
+    let tuned = graph::Config::from_file(&run.join("tuned.toml")).expect("tuned.toml is a configuration");
+    assert_eq!(tuned.controller.laws["lqr_hover"]["z_error"].as_float(), Some(0.05));
+    assert_eq!(tuned.controller.laws["lqr_hover"]["tilt_error"].as_float(), Some(0.5));
+    // The plant and observer replay bit for bit on the program's logged commands (exit 6: an
+    // outside controller's commands are the log's, docs/cli.md).
+    let replay = Command::new(KESTREL).arg("replay").arg(&run).output().expect("kestrel replay runs");
+    let replayed = String::from_utf8_lossy(&replay.stdout).to_string();
+    assert!(replay.status.code() == Some(6) && replayed.contains("bit-exact"), "{replayed} {}", String::from_utf8_lossy(&replay.stderr));
+    // Setting the program against the log would not apply the set: refused, naming it.
+    let open_loop =
+        Command::new(KESTREL).arg("replay").arg(&run).args(["--open-loop", "--exec", lqr.to_str().unwrap()]).output().expect("runs");
+    assert_refused(&open_loop, &["tuned in flight", &format!("tick {}", sets[0].tick)]);
+
+    // A range the law's own validation refuses at one end: the law says so as it starts.
+    std::fs::write(&config, format!("{table}[controller.tunable.lqr_hover]\nz_error = [0.0, 1.0]\n")).expect("written");
+    let refused = Command::new(KESTREL)
+        .args(["fly", "--mode", "lockstep", "--seed", "1", "--duration", "1", "--controller-exec", lqr.to_str().unwrap()])
+        .args(["--config", config.to_str().unwrap(), "--run-dir", dir.to_str().unwrap()])
+        .output()
+        .expect("kestrel fly runs");
+    let said = format!("{}{}", String::from_utf8_lossy(&refused.stdout), String::from_utf8_lossy(&refused.stderr));
+    assert_eq!(refused.status.code(), Some(1), "{said}");
+    assert!(said.contains("[controller.tunable.lqr_hover]") && said.contains("refuses z_error = 0"), "{said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn set_refuses_a_run_that_is_not_flying_and_lists_what_it_can_set() {
     let output = Command::new(KESTREL).args(["set", "--run", "no-such-run", "controller.pd.kp_z=30"]).output().expect("runs");
@@ -121,6 +200,6 @@ fn set_refuses_a_run_that_is_not_flying_and_lists_what_it_can_set() {
     let list = Command::new(KESTREL).args(["set", "--list"]).output().expect("runs");
     let text = String::from_utf8_lossy(&list.stdout);
     assert!(list.status.success());
-    assert_eq!(text.lines().count(), controller::TUNABLE.len());
+    assert_eq!(text.lines().count(), controller::TUNABLE.len() + 1, "each built-in key, then how a law's own are named");
     assert!(text.lines().any(|l| l.starts_with("controller.pd.kp_z ") && l.contains("controller.pd.kp[0]")), "{text}");
 }

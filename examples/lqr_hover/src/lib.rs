@@ -18,6 +18,20 @@
 //! by, the plant applies another controller's thrusts, and the integrator is rebuilt from them at
 //! every tick, so that when it takes over it continues the applied command instead of jumping to
 //! its own.
+//!
+//! Its weights can be tuned in flight: a flight that declares their ranges,
+//!
+//! ```toml
+//! [controller.laws.lqr_hover]
+//! z_error = 0.15
+//!
+//! [controller.tunable.lqr_hover]
+//! z_error = [0.01, 1.0]
+//! ```
+//!
+//! takes `kestrel set --run RUN controller.laws.lqr_hover.z_error=0.05`, and at the tick the
+//! plant names [`ControlLaw::retune`] solves the gains again from the new weights (a few tens of
+//! microseconds, allocating: nalgebra's dynamic matrices), keeping the integrator.
 
 use controller::{ChannelError, ControlLaw, LawGains, LawInput};
 use nalgebra::{DMatrix, DVector};
@@ -171,6 +185,9 @@ pub struct LqrHover {
     integral_limit: f64,
     dt: f64,
     last_z: Option<LastZ>,
+    /// What the gains were solved from, to solve them again when the weights change.
+    weights: Weights,
+    vehicle: VehicleParams,
 }
 
 impl LqrHover {
@@ -193,7 +210,7 @@ impl LqrHover {
             channel_gains(w.tilt_error, w.tilt_rate, None, pitch)?,
             channel_gains(w.yaw_error, w.yaw_rate, None, yaw)?,
         ];
-        Ok(Self { gains, integral: 0.0, integral_limit: w.integral_limit, dt, last_z: None })
+        Ok(Self { gains, integral: 0.0, integral_limit: w.integral_limit, dt, last_z: None, weights: *w, vehicle: *vehicle })
     }
 
     /// The integrator of the z error, m s.
@@ -241,6 +258,21 @@ impl ControlLaw for LqrHover {
         }
         let applied_acceleration = last.drift + last.gain * applied.thrust;
         self.take_in((applied_acceleration - last.without_integral) / ki, last.error);
+    }
+
+    /// The weights changed in flight: the gains solved again, the integrator kept (within the
+    /// new bound). The flight checked the change against the declared range, which
+    /// `law_gains` checked against [`Weights::validate`] when the process started; were the
+    /// weights refused all the same, the law keeps flying the gains it has.
+    fn retune(&mut self, gains: &controller::ControllerConfig) {
+        let Ok(weights) = gains.law_gains::<Weights>() else { return };
+        if weights == self.weights {
+            return;
+        }
+        if let Ok(retuned) = Self::new(&weights, &self.vehicle, self.dt) {
+            let integral = self.integral.clamp(-retuned.integral_limit, retuned.integral_limit);
+            *self = Self { integral, last_z: self.last_z, ..retuned };
+        }
     }
 }
 
@@ -308,5 +340,30 @@ mod tests {
         assert!(error.contains("z_eror") && error.contains("z_error"), "{error}");
         let none: Weights = setup_with("").law_gains().expect("the defaults");
         assert_eq!(none, Weights::default());
+    }
+
+    #[test]
+    fn a_weight_set_in_flight_solves_the_gains_again_and_keeps_the_integrator() {
+        let mut gains: controller::ControllerConfig =
+            toml::from_str("[laws.lqr_hover]\nz_error = 0.15\n[tunable.lqr_hover]\nz_error = [0.01, 1.0]\n").expect("a section");
+        gains.validate().expect("valid");
+        let vehicle = VehicleParams::default();
+        let mut law = LqrHover::new(&gains.law_gains().expect("accepted"), &vehicle, 0.001).expect("the law");
+        law.integral = 0.3;
+        let before = law.gains[0];
+        let change = gains.change("controller.laws.lqr_hover.z_error=0.05").expect("within the declared range");
+        let mut values = [0.0; controller::MAX_TUNABLE];
+        values[change.index] = change.value;
+        gains.retune(1 << change.index, &values);
+        law.retune(&gains);
+        // A third of the altitude error accepted: a stiffer z channel, the others as they were.
+        assert!(law.gains[0].kp > 2.0 * before.kp, "{before:?} -> {:?}", law.gains[0]);
+        assert_eq!(law.gains[1..], LqrHover::new(&Weights::default(), &vehicle, 0.001).unwrap().gains[1..]);
+        assert_eq!(law.integral(), 0.3);
+        // A declared range the law would not take is refused when the process reads its table.
+        let mut beyond = gains.clone();
+        beyond.tunable.get_mut("lqr_hover").unwrap().insert("z_error".into(), [0.0, 1.0]);
+        let refused = beyond.law_gains::<Weights>().expect_err("the law refuses z_error = 0").to_string();
+        assert!(refused.contains("refuses z_error = 0"), "{refused}");
     }
 }

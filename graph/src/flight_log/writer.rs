@@ -122,6 +122,9 @@ pub struct FlightLog {
     trail: Trail<Pose>,
     /// The reference path ([`REFERENCE_PATH_TOPIC`]): the applied commands' positions.
     reference_path: Trail<Point3>,
+    /// What each parameter index of a `ParameterSet` names: the flight's
+    /// ([`FlightLog::set_tunables`]), the built-in ones until it is told.
+    tunables: Vec<controller::Tunable>,
 }
 
 /// A channel of the log, as the live view advertises it.
@@ -208,6 +211,7 @@ impl FlightLog {
             sample_every: 1,
             trail: Trail::new(),
             reference_path: Trail::new(),
+            tunables: controller::TUNABLE.to_vec(),
         })
     }
 
@@ -400,6 +404,12 @@ impl FlightLog {
         }
     }
 
+    /// The flight's `[controller]` section: its parameters name the `ParameterSet` events
+    /// (a law table's keys are the flight's own, [`controller::ControllerConfig::tunables`]).
+    pub fn set_tunables(&mut self, gains: &controller::ControllerConfig) {
+        self.tunables = gains.tunables();
+    }
+
     fn write_event(&mut self, header: &Header, control: &ControlAck, sim_time: f64) {
         self.live_counts.safe_command_episodes += u64::from(control.kind() == Ok(AckKind::SafeCommand));
         if control.kind() == Ok(AckKind::ParameterSet) {
@@ -414,7 +424,8 @@ impl FlightLog {
             name: match control.kind() {
                 // Which parameter, and its value: the event reads on its own.
                 Ok(AckKind::ParameterSet) => {
-                    format!("parameter set: {}", controller::Change { index: control.count as usize, value: control.value })
+                    let change = controller::Change { index: control.count as usize, value: control.value };
+                    format!("parameter set: {}", controller::tuning::describe(&self.tunables, &change))
                 }
                 _ => event_name(control.kind),
             },

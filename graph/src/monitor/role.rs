@@ -138,6 +138,7 @@ pub fn run_monitor(args: &RoleArgs, own: &MonitorArgs) -> Result<MonitorReport, 
         // What reproduces the flight, before its first message (`kestrel replay`).
         let seed = flown.seed;
         log.set_vehicle(flown.vehicle.arm_length);
+        log.set_tunables(&flown.controller);
         let config = std::fs::read_to_string(&args.config).map_err(|e| MonitorError::io(&args.config, e))?;
         log.attachment("config.toml", "application/toml", config.as_bytes());
         let info = FlightInfo::new(&args.run_id, args.mode.name(), seed, config).with_plant(own.plant_program.clone()).started_at(started);

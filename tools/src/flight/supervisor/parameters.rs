@@ -9,6 +9,7 @@
 use runtime::protocol::{ControlRequest, Loss, ReplyKind, SwapReply, MAX_CHANGES};
 use runtime::wire::Header;
 
+use controller::tuning::describe;
 use controller::{Change, ControllerConfig};
 
 use super::Supervisor;
@@ -90,11 +91,12 @@ impl Supervisor<'_> {
             return Err(format!("{} changes in one request: at most {MAX_CHANGES}", texts.len()));
         }
         let mut gains = self.tuned_gains(&self.plan.config.controller).map_err(|e| e.to_string())?;
+        let tunables = gains.tunables();
         let mut changes: Vec<Change> = Vec::with_capacity(texts.len());
         for text in texts {
-            let change = Change::parse(text).map_err(|e| e.to_string())?;
+            let change = gains.change(text).map_err(|e| e.to_string())?;
             if changes.iter().any(|c| c.index == change.index) {
-                return Err(format!("{} is given twice: one value per key", change.key()));
+                return Err(format!("{} is given twice: one value per key", tunables[change.index].key));
             }
             gains.apply(&change).map_err(|e| e.to_string())?;
             changes.push(change);
@@ -126,7 +128,8 @@ impl Supervisor<'_> {
             return;
         }
         let in_flight = self.set_in_flight.take().expect("checked above");
-        let text = in_flight.changes.iter().map(Change::to_string).collect::<Vec<_>>().join(", ");
+        let tunables = self.plan.config.controller.tunables();
+        let text = in_flight.changes.iter().map(|c| describe(&tunables, c)).collect::<Vec<_>>().join(", ");
         self.note(&format!("tick {tick}: parameters set: {text}"));
         let reply = SwapReply::new(in_flight.request_id, ReplyKind::ParametersSet, 0, tick, 0.0, &text);
         let _ = self.ports.set_replies.send(Header::default(), reply);
