@@ -207,6 +207,12 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantLoop<S, C> {
         Self { endpoint, inbox, allowed_misses, held: HeldCommand::default(), previous_receive_ns: 0, previous_flags: 0, counts }
     }
 
+    /// [`PlantEndpoint::replay_parameters`]: a recording's parameter sets, acknowledged at
+    /// their ticks.
+    pub fn replay_parameters(&mut self, acks: Vec<crate::protocol::ControlAck>) {
+        self.endpoint.replay_parameters(acks);
+    }
+
     /// Announce what the process was granted, warm the chain up, fly `model` until its end
     /// tick, a stop, or the end it calls, send the STOP; what it counted.
     pub fn run<P>(mut self, model: &mut P, announce: impl FnOnce(&Granted)) -> Result<LoopCounts, P::Error>

@@ -333,15 +333,6 @@ fn open_loop_verdict(name: &str, ticks: u64, result: &graph::replay::OpenLoop) -
 /// `kestrel replay RUN --open-loop --exec PATH`: the program as the one controller of a lockstep
 /// flight whose plant and observer play the recording; its commands against the applied ones.
 fn open_loop_exec(flight: &Flight, pattern: &Pattern, argv: Vec<String>, out: Option<&Path>) -> anyhow::Result<()> {
-    if let Some(first) = pattern.parameters.first() {
-        // A played flight's plant does not (yet) apply the logged sets at their ticks: the
-        // program would fly untuned from there, and every later tick would read as its fault.
-        return Err(bad_input(anyhow!(
-            "the flight was tuned in flight ({} parameter changes, the first at tick {}): a program set against its log would not be told them, and its commands would differ from there",
-            pattern.parameters.len(),
-            first.tick
-        )));
-    }
     let holes = (0..pattern.ticks).find(|k| !pattern.observer_steps[*k as usize]);
     if let Some(k) = holes {
         return Err(bad_input(anyhow!(

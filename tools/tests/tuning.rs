@@ -117,9 +117,12 @@ fn a_set_in_flight_is_acknowledged_at_a_tick_applied_by_every_generation_and_rep
 
 /// A law of one's own (`examples/lqr_hover`, an executable) is tuned through its own table: a key
 /// the flight declares in `[controller.tunable.lqr_hover]` is set within its range and recorded
-/// under its own name, tuned.toml holds the new value, and the flight replays bit for bit; an
-/// undeclared key or a value beyond the declared range is refused. A declared range the law
-/// itself would refuse stops the flight before it flies.
+/// under its own name, tuned.toml holds the new value, and the flight replays bit for bit; the
+/// program set against the log, told the set at its tick, gives every command the flight
+/// applied (untuned from there, its commands would differ). An undeclared key or a value beyond
+/// the declared range is refused. A declared range the law itself would refuse stops the flight
+/// before it flies. Lockstep, paced to real time by its live view so that the set lands mid-flight,
+/// and deterministic but for the set's tick.
 #[test]
 fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
     let dir = common::temp_dir("tuning-law");
@@ -132,13 +135,13 @@ fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
         "--controller-exec",
         lqr.to_str().unwrap(),
         "--mode",
-        "realtime",
+        "lockstep",
+        "--live",
+        "127.0.0.1:0",
         "--seed",
         "3",
         "--duration",
         "3",
-        "--priority",
-        "none",
         "--config",
         config.to_str().unwrap(),
     ];
@@ -175,10 +178,18 @@ fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
     let replay = Command::new(KESTREL).arg("replay").arg(&run).output().expect("kestrel replay runs");
     let replayed = String::from_utf8_lossy(&replay.stdout).to_string();
     assert!(replay.status.code() == Some(6) && replayed.contains("bit-exact"), "{replayed} {}", String::from_utf8_lossy(&replay.stderr));
-    // Setting the program against the log would not apply the set: refused, naming it.
     let open_loop =
         Command::new(KESTREL).arg("replay").arg(&run).args(["--open-loop", "--exec", lqr.to_str().unwrap()]).output().expect("runs");
-    assert_refused(&open_loop, &["tuned in flight", &format!("tick {}", sets[0].tick)]);
+    let verdict = String::from_utf8_lossy(&open_loop.stdout).to_string();
+    assert!(open_loop.status.success(), "{verdict} {}", String::from_utf8_lossy(&open_loop.stderr));
+    assert!(verdict.contains("0 differing ticks"), "{verdict}");
+    let played_dir = verdict.lines().find_map(|l| l.strip_prefix("played flight: ")?.rsplit_once(" (")).expect("the played flight named").0;
+    let played = graph::flight_log::read(&std::path::Path::new(played_dir).join("flight.mcap")).expect("the played flight's log reads");
+    assert!(
+        played.events.iter().any(|e| e.name == "parameter set: controller.laws.lqr_hover.z_error = 0.05" && e.tick == sets[0].tick),
+        "the played flight acknowledged the set at its tick: {:?}",
+        played.events
+    );
 
     // A range the law's own validation refuses at one end: the law says so as it starts.
     std::fs::write(&config, format!("{table}[controller.tunable.lqr_hover]\nz_error = [0.0, 1.0]\n")).expect("written");

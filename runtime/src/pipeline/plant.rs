@@ -62,6 +62,10 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     pub(super) faults: FaultSchedule,
     /// The parameter set being gathered (`kestrel set`).
     pub(super) parameters: ParameterBatch,
+    /// A recording's `ParameterSet` acknowledgements, in tick order, and how many are sent
+    /// ([`PlantEndpoint::replay_parameters`]).
+    pub(super) replayed_parameters: Vec<ControlAck>,
+    pub(super) next_replayed: usize,
     /// Requests that came before the clock started, for tick 0, and whether more came.
     pub(super) early: [ControlRequest; EARLY_REQUESTS],
     pub(super) early_len: usize,
@@ -94,6 +98,8 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             paused_ns: 0,
             faults: FaultSchedule::new(&args.faults),
             parameters: ParameterBatch::default(),
+            replayed_parameters: Vec::new(),
+            next_replayed: 0,
             early: [ControlRequest::default(); EARLY_REQUESTS],
             early_len: 0,
             early_overflow: false,
@@ -115,6 +121,16 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// for its command. Nothing a tick computes changes: only when it starts.
     pub fn paced(&mut self, on: bool) {
         self.paced = on;
+    }
+
+    /// A recording played (`kestrel replay --open-loop --exec`): acknowledge each of `acks` (the
+    /// flight's `ParameterSet`s, as its log holds them) before its tick's sensors, as the
+    /// flight's plant did, so that the controllers apply the changes at the ticks they flew
+    /// them. Set before the clock starts; sorted here by tick, each tick's in the order given.
+    pub fn replay_parameters(&mut self, mut acks: Vec<ControlAck>) {
+        acks.sort_by_key(|a| a.tick);
+        self.replayed_parameters = acks;
+        self.next_replayed = 0;
     }
 
     /// The pauses held so far, and how long they held in all, ns.
@@ -220,6 +236,10 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     /// `tick` begins, acknowledging each. Returns whether the flight is to stop (now or at an
     /// earlier call).
     pub fn take_requests(&mut self, inbox: &mut Inbox<C>, tick: u64) -> Result<Requests, RoleError> {
+        while let Some(&ack) = self.replayed_parameters.get(self.next_replayed).filter(|a| a.tick <= tick) {
+            self.ack(tick, ack)?;
+            self.next_replayed += 1;
+        }
         if self.early_len > 0 || self.early_overflow {
             let early = std::mem::take(&mut self.early_len);
             for i in 0..early {

@@ -177,8 +177,11 @@ impl PlantRole {
     /// Build the plant of the run `args` names and join it; nothing runs yet.
     pub fn new(args: &RoleArgs, plant_args: &PlantArgs) -> Result<Self, RoleProcessError> {
         let config = Config::from_file(&args.config)?;
-        let (flight, truth) = join_plant_loop(args, plant_args, &config)?;
+        let (mut flight, truth) = join_plant_loop(args, plant_args, &config)?;
         let played = plant_args.play.as_ref().map(Played::read).transpose()?;
+        if let Some(played) = &played {
+            flight.replay_parameters(played.parameters.clone());
+        }
         let quadrotor = Quadrotor {
             truth,
             sim: SimulatedPlant::new(&config, &config.scenario())?,

@@ -1,9 +1,11 @@
 //! A recording played instead of a simulation (`--play LOG --play-ticks N`): the truth and
 //! sensors of a flight log's first ticks, drawn as the simulator would have drawn them, with the
-//! digests of what is published and applied.
+//! digests of what is published and applied; and the flight's parameter sets (`kestrel set`),
+//! acknowledged at their ticks as its plant did.
 
 use controller::wire::Sensors;
 use plant::StepSample;
+use runtime::protocol::{AckKind, ControlAck};
 
 use super::Play;
 use crate::channels::Truth;
@@ -12,6 +14,8 @@ use crate::roles::RoleProcessError;
 /// The truth and sensors of every tick played, and the digests of what is published and applied.
 pub(super) struct Played {
     pub(super) ticks: Vec<(Truth, Sensors, f64)>,
+    /// The log's `ParameterSet` acknowledgements of the ticks played.
+    pub(super) parameters: Vec<ControlAck>,
     pub(super) truth_digest: plant::Digest,
     pub(super) command_digest: plant::Digest,
 }
@@ -40,7 +44,13 @@ impl Played {
             };
             ticks.push((logged_truth, logged_sensors, t.header.sim_time));
         }
-        Ok(Played { ticks, truth_digest: plant::Digest::new(), command_digest: plant::Digest::new() })
+        let parameters = log
+            .events
+            .iter()
+            .filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::ParameterSet) && e.tick < play.ticks)
+            .map(|e| ControlAck { value: e.value, count: e.count, ..ControlAck::new(AckKind::ParameterSet, e.generation, e.tick) })
+            .collect();
+        Ok(Played { ticks, parameters, truth_digest: plant::Digest::new(), command_digest: plant::Digest::new() })
     }
 
     /// Tick `tick`'s sample as the plant would have drawn it.
