@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Kestrel's tests on a fresh machine: install what the suite needs that the machine lacks, then
-# run the whole suite (`cargo test --workspace --exclude kestrel-benches --release`, extra
-# arguments passed on).
+# run the whole suite (`cargo test --workspace --exclude kestrel-benches --exclude
+# kestrel-python --release`, extra arguments passed on).
 #
 # What it installs, only where missing:
 # - Debian's chromium (the browser test of report.html), nftables and iproute2 (the tests of
@@ -61,9 +61,12 @@ echo "== Kestrel's Python package: pip install ./python into $venv"
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./python
 export PATH="$PWD/$venv/bin:$PATH"
 
-# Every package but the criterion benches (`cargo bench -p kestrel-benches`), which hold no test:
-# criterion would turn on features of crates the runtime shares (rayon's, regex's), and the
-# suite would then rebuild the whole runtime instead of reusing what `cargo build --release`
-# (the README's first command) built.
-echo "== tests: cargo test --workspace --exclude kestrel-benches --release $*"
-exec cargo test --workspace --exclude kestrel-benches --release "$@"
+# Every package but two that hold no test:
+# - the criterion benches (`cargo bench -p kestrel-benches`): criterion would turn on features of
+#   crates the runtime shares (rayon's, regex's), and the suite would then rebuild the whole
+#   runtime instead of reusing what `cargo build --release` (the README's first command) built;
+# - the Python extension (python/, `test = false`), which pip has just built and installed: built
+#   here too, pyo3's build script would take the system interpreter instead of the environment's
+#   and pyo3 would be rebuilt on every run, here and again by the next pip install.
+echo "== tests: cargo test --workspace --exclude kestrel-benches --exclude kestrel-python --release $*"
+exec cargo test --workspace --exclude kestrel-benches --exclude kestrel-python --release "$@"

@@ -79,8 +79,8 @@ pub struct Live {
 
 impl Live {
     /// Serve the Foxglove WebSocket protocol on `address` (port 0: any free port), with the
-    /// simulated clock as the server's time and the flight's wall-clock start in its metadata; with `control`, the parameters and the services
-    /// too ([`crate::live_control`]).
+    /// simulated clock as the server's time and the flight's wall-clock start in its metadata;
+    /// with `control`, the parameters and the services too ([`crate::live_control`]).
     pub fn start(address: SocketAddr, name: &str, started_unix_ns: u64, control: Option<LiveControl>) -> Result<Self, LiveError> {
         let context = Context::new();
         // When the flight began, by the wall clock (its messages' times are simulated, from 0).
@@ -142,10 +142,11 @@ impl Live {
         if live.latch > 0 {
             let mut latched = self.latched.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
             if let Some((_, kept)) = latched.get_mut(&u64::from(live.channel.id())) {
-                if kept.len() == live.latch {
-                    kept.pop_front();
-                }
-                kept.push_back((log_time, message.to_vec()));
+                // The oldest's buffer is reused once the latch is full: no allocation a message.
+                let mut bytes = if kept.len() == live.latch { kept.pop_front().map(|(_, b)| b).unwrap_or_default() } else { Vec::new() };
+                bytes.clear();
+                bytes.extend_from_slice(message);
+                kept.push_back((log_time, bytes));
             }
         }
         if live.channel.has_sinks() {

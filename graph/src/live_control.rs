@@ -88,16 +88,16 @@ impl LiveControl {
         let schema = ServiceSchema::new("kestrel.swap")
             .with_request("json", foxglove::Schema::new("kestrel.SwapCall", "jsonschema", SWAP_CALL_SCHEMA.as_bytes()))
             .with_response("json", foxglove::Schema::new("kestrel.SwapOutcome", "jsonschema", SWAP_OUTCOME_SCHEMA.as_bytes()));
-        let operation = |name: &str, call: &'static str| {
+        let operation = |name: &str, call_name: &str, call: &'static str| {
             ServiceSchema::new(format!("kestrel.{name}"))
-                .with_request("json", foxglove::Schema::new(format!("kestrel.{}Call", capitalised(name)), "jsonschema", call.as_bytes()))
+                .with_request("json", foxglove::Schema::new(call_name, "jsonschema", call.as_bytes()))
                 .with_response("json", foxglove::Schema::new("kestrel.Done", "jsonschema", DONE_SCHEMA.as_bytes()))
         };
         vec![
             Service::builder("swap", schema).handler(SwapService { jobs: jobs() }),
-            Service::builder("fault", operation("fault", FAULT_CALL_SCHEMA))
+            Service::builder("fault", operation("fault", "kestrel.FaultCall", FAULT_CALL_SCHEMA))
                 .handler(OperateService { operation: Operation::Fault, jobs: jobs() }),
-            Service::builder("stop", operation("stop", STOP_CALL_SCHEMA))
+            Service::builder("stop", operation("stop", "kestrel.StopCall", STOP_CALL_SCHEMA))
                 .handler(OperateService { operation: Operation::Stop, jobs: jobs() }),
         ]
     }
@@ -136,11 +136,6 @@ const STOP_CALL_SCHEMA: &str = r#"{"type":"object","additionalProperties":false}
 /// The JSON schema of a `fault` or `stop` call's answer: what was done, at the plant's tick.
 const DONE_SCHEMA: &str =
     r#"{"type":"object","properties":{"outcome":{"type":"string"},"tick":{"type":"integer"},"message":{"type":"string"}}}"#;
-
-fn capitalised(name: &str) -> String {
-    let mut chars = name.chars();
-    chars.next().map_or(String::new(), |first| first.to_uppercase().chain(chars).collect())
-}
 
 struct LiveParameters {
     values: Arc<Mutex<ControllerConfig>>,

@@ -548,7 +548,14 @@ fn concurrent_swap_requests_queue_and_all_swap() {
             assert!(error.contains("rolled back"), "swapped, or rolled back on the host's timing: {said} {error}");
         }
     }
-    let report = finish(flight);
+    // Every request answered: the rest of the 30 s (an upper bound for a slow host) is not
+    // needed, and the flight is stopped as a user would (kestrel stop: interrupted, exit 130).
+    let stop = Command::new(KESTREL).args(["stop", "--run", &flight.run_id]).output().expect("kestrel stop runs");
+    assert!(stop.status.success(), "kestrel stop: {}", stderr(&stop));
+    let dir = flight.dir.clone();
+    let (status, report) = flight.finish();
+    assert_eq!((status.code(), report.outcome), (Some(130), kestrel::flight::Outcome::Interrupted), "{report:?}");
+    let _ = std::fs::remove_dir_all(dir);
     let swaps: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::Swap).collect();
     assert_eq!(swaps.len(), swapped, "{:?}", report.events);
     assert!(swapped > 0, "no request swapped: {:?}", report.events);
