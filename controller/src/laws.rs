@@ -51,8 +51,9 @@ pub trait ControlLaw {
     }
     /// The flight's gains changed (`kestrel set`), at the tick this law is about to step: a
     /// law takes its gains from `gains` again. Kestrel's three read their sections; a law of
-    /// one's own reads its table, `gains.laws[NAME]` (with [`crate::ControllerConfig::law_gains`],
-    /// whose numbers the change has already replaced). It runs on the real-time path, at that
+    /// one's own reads its table, `gains.laws[NAME]` (with
+    /// [`crate::ControllerConfig::law_gains_as_tuned`]; the change has already replaced its
+    /// numbers). It runs on the real-time path, at that
     /// tick only: what it costs, the tick pays.
     fn retune(&mut self, gains: &crate::ControllerConfig) {
         let _ = gains;

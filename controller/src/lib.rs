@@ -71,22 +71,13 @@ impl ControllerConfig {
     /// refuses.
     pub fn law_gains<G: LawGains>(&self) -> Result<G, SetupError> {
         let refused = |reason: String| SetupError::LawGains { table: G::TABLE.to_string(), reason };
-        let read = |table: &toml::Table| -> Result<G, String> {
-            let gains: G = toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| e.message().to_string())?;
-            gains.validate().map_err(|e| e.to_string())?;
-            Ok(gains)
-        };
-        let Some(table) = self.laws.get(G::TABLE) else {
-            let gains = G::default();
-            gains.validate().map_err(|e| refused(e.to_string()))?;
-            return Ok(gains);
-        };
-        let gains = read(table).map_err(refused)?;
+        let gains = self.law_gains_as_tuned::<G>()?;
+        let Some(table) = self.laws.get(G::TABLE) else { return Ok(gains) };
         for (key, &[min, max]) in self.tunable.get(G::TABLE).into_iter().flatten() {
             for end in [min, max] {
                 let mut at_end = table.clone();
                 at_end.insert(key.clone(), toml::Value::Float(end));
-                read(&at_end).map_err(|why| {
+                read_law_table::<G>(&at_end).map_err(|why| {
                     let range = format!("[{}, {}]", vehicle::bounds::number(min), vehicle::bounds::number(max));
                     refused(format!(
                         "[controller.tunable.{}] lets kestrel set take {key} to {range}, but the law refuses {key} = {}: {why}",
@@ -97,6 +88,21 @@ impl ControllerConfig {
             }
         }
         Ok(gains)
+    }
+
+    /// [`ControllerConfig::law_gains`] without the check of the declared ranges: for a law's
+    /// [`ControlLaw::retune`], on the tick of a change, where those ranges were checked when the
+    /// process started and the flight has checked the change against them.
+    pub fn law_gains_as_tuned<G: LawGains>(&self) -> Result<G, SetupError> {
+        let refused = |reason: String| SetupError::LawGains { table: G::TABLE.to_string(), reason };
+        match self.laws.get(G::TABLE) {
+            Some(table) => read_law_table(table).map_err(refused),
+            None => {
+                let gains = G::default();
+                gains.validate().map_err(|e| refused(e.to_string()))?;
+                Ok(gains)
+            }
+        }
     }
 
     /// The law of `kind` with this configuration's gains.
@@ -287,6 +293,13 @@ impl<L: ControlLaw> Controller<L> {
             attitude_reference: [roll.value, pitch.value],
         }
     }
+}
+
+/// A law's table read as `G` and validated: why not, as serde or `validate` says.
+fn read_law_table<G: LawGains>(table: &toml::Table) -> Result<G, String> {
+    let gains: G = toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| e.message().to_string())?;
+    gains.validate().map_err(|e| e.to_string())?;
+    Ok(gains)
 }
 
 /// The z channel's tracking error at `reference`: what the outer loop and the law both use.

@@ -23,6 +23,11 @@ class PD:
         self.mass, self.gravity = vehicle["mass"], vehicle["gravity"]
         self.inertia = (vehicle["inertia_x"], vehicle["inertia_y"], vehicle["inertia_z"])
 
+    def retune(self, gains):
+        """The flight's gains changed in flight (``kestrel set``): the PD's, as the Rust law takes them."""
+        self.kp = gains["pd"]["kp"]
+        self.kd = gains["pd"]["kd"]
+
     def feedback(self, channel, e):
         return self.kp[channel] * e.error + self.kd[channel] * e.error_rate
 

@@ -17,6 +17,11 @@ Two forms:
   ``step(tick) -> (T1, T2, T3, T4)``; ``tick`` carries the sensors, the estimate, Kestrel's
   reference and ``tick.thrusts_for(wrench)``, Kestrel's mixer and clamp.
 
+Either object may have ``retune(gains)``: when ``kestrel set`` changes the flight's gains, it is
+called before the step of the change's tick with the ``[controller]`` section as it now stands
+(a dict shaped as ``setup.gains``; a law's own table under ``gains["laws"]``). An object without
+it keeps the gains it was built with.
+
 A law that raises ends its process: the supervisor fails over to the standby if there is one,
 and the traceback's last lines are in the flight's report.
 """

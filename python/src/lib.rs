@@ -22,7 +22,7 @@
 use std::cell::RefCell;
 
 use controller::wire::{CommandMessage, Estimate, Sensors};
-use controller::{ChannelError, ControlLaw, Controller, ControllerSetup, LawInput, ReferenceSample, Trajectory};
+use controller::{ChannelError, ControlLaw, Controller, ControllerConfig, ControllerSetup, LawInput, ReferenceSample, Trajectory};
 use pyo3::prelude::*;
 use pyo3::types::{PyString, PyTuple};
 use pyo3::{intern, IntoPyObjectExt};
@@ -134,6 +134,8 @@ fn wrench_array(w: &Wrench) -> [f64; 4] {
 struct PythonLaw {
     object: Py<PyAny>,
     follows: bool,
+    /// The object has `retune(gains)`.
+    retunes: bool,
     model: NominalModel,
     failure: RefCell<Option<PyErr>>,
 }
@@ -177,6 +179,24 @@ impl ControlLaw for PythonLaw {
             self.failed(e);
         }
     }
+
+    fn retune(&mut self, gains: &ControllerConfig) {
+        if !self.retunes {
+            return;
+        }
+        if let Err(e) = Python::attach(|py| retune(py, &self.object, gains)) {
+            self.failed(e);
+        }
+    }
+}
+
+/// The flight's gains changed (`kestrel set`, before this tick's step): the law's or step's
+/// `retune(gains)` is called with the `[controller]` section as it now stands, a dict of the
+/// shape of `Setup.gains` (its law tables under `gains["laws"]`).
+fn retune(py: Python<'_>, object: &Py<PyAny>, gains: &ControllerConfig) -> PyResult<()> {
+    let text = serde_json::to_string(gains).map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
+    let gains = py.import(intern!(py, "json"))?.call_method1(intern!(py, "loads"), (text,))?;
+    object.call_method1(py, intern!(py, "retune"), (gains,)).map(drop)
 }
 
 /// A deep copy of the law or step object (`copy.deepcopy`) to rehearse on before the process
@@ -237,7 +257,8 @@ fn fly_law(py: Python<'_>, program: String, arguments: Vec<String>, build: Py<Py
     let build_law = |args: &runtime::role::RoleArgs, own: &[String]| {
         let (setup, object) = build_with(py, &program, &build, args, own)?;
         let follows = object.bind(py).hasattr(intern!(py, "follow"))?;
-        let law = |object| PythonLaw { object, follows, model: setup.nominal, failure: RefCell::new(None) };
+        let retunes = object.bind(py).hasattr(intern!(py, "retune"))?;
+        let law = |object| PythonLaw { object, follows, retunes, model: setup.nominal, failure: RefCell::new(None) };
         if let Some(copy) = rehearsal_copy(py, &object) {
             // The whole pipeline on a vehicle at rest, leading and then following; a failure
             // here is not the flight's (the flight will show it if it is real).
@@ -346,6 +367,8 @@ impl PyTick {
 /// A whole step in Python, and the reference its commands are scored against.
 struct PythonStep {
     object: Py<PyAny>,
+    /// The object has `retune(gains)`.
+    retunes: bool,
     trajectory: Trajectory,
     /// The `[controller]` section as changed in flight: its reference offset moves the
     /// reference handed to the step.
@@ -384,10 +407,14 @@ fn fly_step(py: Python<'_>, program: String, arguments: Vec<String>, build: Py<P
                 }
             }
         }
-        Ok(PythonStep { object, trajectory, gains: setup.gains.clone(), model: setup.nominal })
+        let retunes = object.bind(py).hasattr(intern!(py, "retune"))?;
+        Ok(PythonStep { object, retunes, trajectory, gains: setup.gains.clone(), model: setup.nominal })
     };
     let step = |state: &mut PythonStep, input: &ControllerInput<Sensors, Estimate>| {
         state.gains.retune(input.parameters.changed, &input.parameters.values);
+        if input.parameters.changed != 0 && state.retunes {
+            retune(py, &state.object, &state.gains).map_err(|error| StepFailed(ended_by(py, &program, &error)))?;
+        }
         let reference = state.gains.reference_offset.applied_to(state.trajectory.sample(input.header.sim_time));
         let tick = PyTick {
             tick: input.header.tick,

@@ -121,6 +121,32 @@ fn a_realtime_flight_swaps_to_the_python_pd_and_back_and_fails_over_to_a_python_
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `kestrel set` reaches a Python law through its `retune(gains)`: a paced lockstep flight of the
+/// Python PD, its kp_z changed mid-flight, gives at every tick the command the built-in PD gives
+/// with the same change at the same tick (`replay --open-loop --controller pd` applies the
+/// logged changes). Without `retune` the Python PD would keep its gains and differ from there.
+#[test]
+fn a_set_reaches_a_python_law_through_its_retune_at_the_changes_tick() {
+    let dir = temp_dir("python-retune");
+    let (python, pd) = (python(), example("pd.py"));
+    // Paced to real time by the live view, so that the set lands mid-flight.
+    let args = ["--mode", "lockstep", "--live", "127.0.0.1:0", "--seed", "2", "--duration", "3"];
+    let mut flight = common::start(&[&args[..], &["--controller-exec", &python, "--controller-arg", &pd]].concat(), &dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(800));
+    let set = common::kestrel(&["set", "--run", &flight.run_id, "controller.pd.kp_z=30", "controller.pd.kd_z=4"]);
+    assert!(set.status.success(), "{}", String::from_utf8_lossy(&set.stderr));
+    let (status, report) = flight.finish();
+    assert!(status.success(), "{report:?}");
+    let tick = report.events.iter().find(|e| e.kind == EventKind::ParametersSet).expect("the set is an event").tick;
+    assert!(tick > 0 && tick < 3000, "mid-flight: {tick}");
+    let run = dir.join(&report.run_id);
+    let output = common::kestrel(&["replay", run.to_str().expect("utf-8"), "--open-loop", "--controller", "pd"]);
+    let said = format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
+    assert!(output.status.success() && said.contains("0 differing ticks"), "the built-in PD, tuned at tick {tick}, agrees: {said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A law that raises is a controller death: the standby takes over at that tick, and the
 /// report carries the traceback's last lines (the exception and where it was raised).
 #[test]

@@ -30,8 +30,9 @@
 //! ```
 //!
 //! takes `kestrel set --run RUN controller.laws.lqr_hover.z_error=0.05`, and at the tick the
-//! plant names [`ControlLaw::retune`] solves the gains again from the new weights (a few tens of
-//! microseconds, allocating: nalgebra's dynamic matrices), keeping the integrator.
+//! plant names [`ControlLaw::retune`] solves the gains again from the new weights, keeping the
+//! integrator: about 0.11 ms on that one tick, allocating (nalgebra's dynamic matrices;
+//! docs/benchmarks/2026-12-25-law-retune.md).
 
 use controller::{ChannelError, ControlLaw, LawGains, LawInput};
 use nalgebra::{DMatrix, DVector};
@@ -265,7 +266,7 @@ impl ControlLaw for LqrHover {
     /// `law_gains` checked against [`Weights::validate`] when the process started; were the
     /// weights refused all the same, the law keeps flying the gains it has.
     fn retune(&mut self, gains: &controller::ControllerConfig) {
-        let Ok(weights) = gains.law_gains::<Weights>() else { return };
+        let Ok(weights) = gains.law_gains_as_tuned::<Weights>() else { return };
         if weights == self.weights {
             return;
         }
