@@ -10,13 +10,40 @@ use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 use common::KESTREL;
-use kestrel::flight::EventKind;
+use std::path::PathBuf;
+
+use kestrel::flight::{EventKind, FlightEvent};
 use runtime::protocol::AckKind;
 
 mod common;
 
 fn set(run_id: &str, changes: &[&str]) -> Output {
     Command::new(KESTREL).args(["set", "--run", run_id]).args(changes).output().expect("kestrel set runs")
+}
+
+/// `kestrel fly ARGS` in `dir`, `settle_ms` after its plant is up.
+fn flying(args: &[&str], dir: &std::path::Path, settle_ms: u64) -> common::FlyProcess {
+    let mut flight = common::start(args, dir, Stdio::null());
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(settle_ms));
+    flight
+}
+
+/// `kestrel set` of `changes` on `flight`, which must be acknowledged, then the flight to its end:
+/// its run directory and its one `ParametersSet` event, at the tick the requester
+/// was told (only a good request changes anything).
+fn set_and_finish(flight: common::FlyProcess, dir: &std::path::Path, changes: &[&str]) -> (PathBuf, FlightEvent) {
+    let good = set(&flight.run_id, changes);
+    let said = String::from_utf8_lossy(&good.stdout).to_string();
+    assert!(good.status.success(), "set: {said} {}", String::from_utf8_lossy(&good.stderr));
+    let (status, report) = flight.finish();
+    assert!(status.success(), "the flight completed: {report:?}");
+    let sets: Vec<&FlightEvent> = report.events.iter().filter(|e| e.kind == EventKind::ParametersSet).collect();
+    assert_eq!(sets.len(), 1, "only the good request changed anything: {:?}", report.events);
+    assert!(said.contains(&format!("set from tick {} ", sets[0].tick)), "{said}");
+    let event = sets[0].clone();
+    let run = dir.join(&report.run_id);
+    (run, event)
 }
 
 /// Refused: exit 2, one line on stderr naming each of `names`.
@@ -53,31 +80,20 @@ fn a_set_in_flight_is_acknowledged_at_a_tick_applied_by_every_generation_and_rep
         "--config",
         config.to_str().unwrap(),
     ];
-    let mut flight = common::start(&args, &dir, Stdio::null());
-    flight.wait_for_plant();
-    std::thread::sleep(Duration::from_millis(800));
+    let flight = flying(&args, &dir, 800);
     let run_id = flight.run_id.clone();
     assert_refused(&set(&run_id, &["controller.pd.kq_z=1"]), &["controller.pd.kq_z", "controller.pd.kp_z", "kestrel set --list"]);
     assert_refused(&set(&run_id, &["controller.pd.kp_z=-1"]), &["controller.pd.kp_z", "-1", "[0, 100000]"]);
     assert_refused(&set(&run_id, &["controller.pd.kp_z=fast"]), &["controller.pd.kp_z", "fast"]);
     // Each change is good alone: the supervisor refuses the pair.
     assert_refused(&set(&run_id, &["controller.pd.kp_z=30", "controller.pd.kp_z=31"]), &["controller.pd.kp_z", "twice"]);
-    let good = set(&run_id, &["controller.reference_offset.z=0.5", "controller.pd.kp_z=30"]);
-    let said = String::from_utf8_lossy(&good.stdout).to_string();
-    assert!(good.status.success(), "set: {said} {}", String::from_utf8_lossy(&good.stderr));
-    let (status, report) = flight.finish();
-    assert!(status.success(), "the flight completed: {report:?}");
-    let run = dir.join(&report.run_id);
-
     // One set, at the tick the requester was told.
-    let sets: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::ParametersSet).collect();
-    assert_eq!(sets.len(), 1, "only the good request changed anything: {:?}", report.events);
-    let tick = sets[0].tick;
-    assert!(said.contains(&format!("set from tick {tick} ")), "{said}");
+    let (run, set_event) = set_and_finish(flight, &dir, &["controller.reference_offset.z=0.5", "controller.pd.kp_z=30"]);
+    let tick = set_event.tick;
     assert!(
-        sets[0].event.contains("controller.reference_offset.z = 0.5") && sets[0].event.contains("controller.pd.kp_z = 30"),
+        set_event.event.contains("controller.reference_offset.z = 0.5") && set_event.event.contains("controller.pd.kp_z = 30"),
         "{:?}",
-        sets[0]
+        set_event
     );
     assert!(tick > 0 && tick < 4000);
 
@@ -131,42 +147,20 @@ fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
     let table = "[controller.laws.lqr_hover]\nz_error = 0.15\ntilt_error = 0.5\n";
     std::fs::write(&config, format!("[record]\nsample_every = 1\n{table}[controller.tunable.lqr_hover]\nz_error = [0.01, 1.0]\n"))
         .expect("written");
-    let args = [
-        "--controller-exec",
-        lqr.to_str().unwrap(),
-        "--mode",
-        "lockstep",
-        "--live",
-        "127.0.0.1:0",
-        "--seed",
-        "3",
-        "--duration",
-        "3",
-        "--config",
-        config.to_str().unwrap(),
-    ];
-    let mut flight = common::start(&args, &dir, Stdio::null());
-    flight.wait_for_plant();
-    std::thread::sleep(Duration::from_millis(500));
+    let (program, config_path) = (lqr.to_str().unwrap(), config.to_str().unwrap());
+    let paced = ["--mode", "lockstep", "--live", "127.0.0.1:0", "--seed", "3", "--duration", "3"];
+    let flight = flying(&[&paced[..], &["--controller-exec", program, "--config", config_path]].concat(), &dir, 500);
     let run_id = flight.run_id.clone();
     assert_refused(&set(&run_id, &["controller.laws.lqr_hover.z_error=2"]), &["controller.laws.lqr_hover.z_error", "2", "[0.01, 1]"]);
     assert_refused(
         &set(&run_id, &["controller.laws.lqr_hover.tilt_error=0.2"]),
         &["controller.laws.lqr_hover.tilt_error", "[controller.tunable.lqr_hover] declares z_error"],
     );
-    let good = set(&run_id, &["controller.laws.lqr_hover.z_error=0.05"]);
-    let said = String::from_utf8_lossy(&good.stdout).to_string();
-    assert!(good.status.success(), "set: {said} {}", String::from_utf8_lossy(&good.stderr));
-    let (status, report) = flight.finish();
-    assert!(status.success(), "the flight completed: {report:?}");
-    let run = dir.join(&report.run_id);
-    let sets: Vec<_> = report.events.iter().filter(|e| e.kind == EventKind::ParametersSet).collect();
-    assert_eq!(sets.len(), 1, "{:?}", report.events);
-    assert!(sets[0].event.contains("controller.laws.lqr_hover.z_error = 0.05"), "{:?}", sets[0]);
-    assert!(said.contains(&format!("set from tick {} ", sets[0].tick)), "{said}");
+    let (run, set_event) = set_and_finish(flight, &dir, &["controller.laws.lqr_hover.z_error=0.05"]);
+    assert!(set_event.event.contains("controller.laws.lqr_hover.z_error = 0.05"), "{set_event:?}");
     let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log reads");
     assert!(
-        log.events.iter().any(|e| e.name == "parameter set: controller.laws.lqr_hover.z_error = 0.05" && e.tick == sets[0].tick),
+        log.events.iter().any(|e| e.name == "parameter set: controller.laws.lqr_hover.z_error = 0.05" && e.tick == set_event.tick),
         "the log names the law's key: {:?}",
         log.events
     );
@@ -186,7 +180,7 @@ fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
     let played_dir = verdict.lines().find_map(|l| l.strip_prefix("played flight: ")?.rsplit_once(" (")).expect("the played flight named").0;
     let played = graph::flight_log::read(&std::path::Path::new(played_dir).join("flight.mcap")).expect("the played flight's log reads");
     assert!(
-        played.events.iter().any(|e| e.name == "parameter set: controller.laws.lqr_hover.z_error = 0.05" && e.tick == sets[0].tick),
+        played.events.iter().any(|e| e.name == "parameter set: controller.laws.lqr_hover.z_error = 0.05" && e.tick == set_event.tick),
         "the played flight acknowledged the set at its tick: {:?}",
         played.events
     );
