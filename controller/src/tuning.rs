@@ -198,7 +198,7 @@ pub struct Change {
 /// The key prefix of a law's own table: `controller.laws.NAME.KEY`.
 const LAW_PREFIX: &str = "controller.laws.";
 
-/// `KEY=VALUE` split and its value read as a finite number, the key not yet looked up.
+/// `KEY=VALUE` split in two, trimmed; neither looked at yet.
 fn split_change(text: &str) -> Result<(&str, &str), TuningError> {
     let Some((key, value)) = text.split_once('=') else { return Err(TuningError::NotAChange { text: text.to_string() }) };
     Ok((key.trim(), value.trim()))

@@ -135,8 +135,8 @@ fn a_set_in_flight_is_acknowledged_at_a_tick_applied_by_every_generation_and_rep
 /// the flight declares in `[controller.tunable.lqr_hover]` is set within its range and recorded
 /// under its own name, tuned.toml holds the new value, and the flight replays bit for bit; the
 /// program set against the log, told the set at its tick, gives every command the flight
-/// applied (untuned from there, its commands would differ). An undeclared key or a value beyond
-/// the declared range is refused. A declared range the law itself would refuse stops the flight
+/// applied (untuned from there, its commands would differ). An undeclared key, a value beyond
+/// the declared range, or a swap to a generation declaring other keys is refused. A declared range the law itself would refuse stops the flight
 /// before it flies. Lockstep, paced to real time by its live view so that the set lands mid-flight,
 /// and deterministic but for the set's tick.
 #[test]
@@ -156,6 +156,12 @@ fn a_law_of_ones_own_is_tuned_in_flight_through_the_keys_its_table_declares() {
         &set(&run_id, &["controller.laws.lqr_hover.tilt_error=0.2"]),
         &["controller.laws.lqr_hover.tilt_error", "[controller.tunable.lqr_hover] declares z_error"],
     );
+    // A generation may not come with other declarations: the indices are the flight's.
+    let undeclared = dir.join("undeclared.toml");
+    std::fs::write(&undeclared, table).expect("written");
+    let swap = flight.swap(&["--config", undeclared.to_str().unwrap(), "--exec", program]);
+    let refused = String::from_utf8_lossy(&swap.stderr).to_string();
+    assert!(!swap.status.success() && refused.contains("[controller.tunable] differs from the flight's"), "{swap:?}");
     let (run, set_event) = set_and_finish(flight, &dir, &["controller.laws.lqr_hover.z_error=0.05"]);
     assert!(set_event.event.contains("controller.laws.lqr_hover.z_error = 0.05"), "{set_event:?}");
     let log = graph::flight_log::read(&run.join("flight.mcap")).expect("the log reads");

@@ -108,6 +108,15 @@ impl Supervisor<'_> {
         let gains = request.config();
         if !gains.is_empty() {
             match Config::from_file(Path::new(&gains)) {
+                // The parameters' indices are the flight's from its start (docs/protocol.md): a
+                // generation that declared other keys of a law's table would read them as others.
+                Ok(file) if file.controller.tunable != config.controller.tunable => {
+                    let message = format!(
+                        "{gains}: its [controller.tunable] differs from the flight's; the keys kestrel set may change are fixed when the flight starts, so declare the same ones"
+                    );
+                    self.ports.replies.send(Header::default(), fail(&message))?;
+                    return Ok(());
+                }
                 Ok(file) => config.controller = file.controller,
                 Err(error) => {
                     self.ports.replies.send(Header::default(), fail(&error.to_string()))?;
