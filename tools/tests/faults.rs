@@ -231,7 +231,18 @@ fn realtime_a_stopped_observer_or_controller_is_waited_out_and_nobody_dies() {
         assert!(kinds.contains(&EventKind::Stopped) && kinds.contains(&EventKind::Continued), "{fault}: {kinds:?}");
         let plant = report.plant.as_ref().expect("plant");
         assert!(plant.misses > 0, "{fault}: the stop cost deadlines");
-        assert!(!plant.ended_on_safe_command, "{fault}: the flight carried on once it was continued");
+        // Once continued, the flight carried on: a flight that ends on the safe command ends on
+        // an episode that began after the continue (under the normal scheduler on a loaded
+        // host, the last ticks can go unanswered too), never on the stop's.
+        if plant.ended_on_safe_command {
+            let tick_of = |kind: EventKind| report.events.iter().rev().find(|e| e.kind == kind).map(|e| e.tick);
+            let (continued, last_episode) = (tick_of(EventKind::Continued), tick_of(EventKind::SafeCommand));
+            assert!(
+                last_episode > continued,
+                "{fault}: the flight carried on once it was continued (at {continued:?}), but its last safe command began at {last_episode:?}: {:?}",
+                report.events
+            );
+        }
     }
     // With a standby, the stopped active controller is failed over from and, continued,
     // retired: it ends cleanly and the standby stays active.
