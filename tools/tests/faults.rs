@@ -255,6 +255,19 @@ fn realtime_a_stopped_observer_or_controller_is_waited_out_and_nobody_dies() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A live controller that misses the last ticks (it stalls at the very end) leaves the plant on
+/// the safe command, but nothing was lost: the flight completes, its verdict naming the episode.
+/// Only a flight whose active controller died and was not replaced ends "lost a process".
+#[test]
+fn a_flight_that_ends_on_the_safe_command_with_its_controller_alive_completes() {
+    let dir = common::temp_dir("faults-safe-at-the-end");
+    let report = realtime(&["--fault", "2.99s:stall:controller:50ms"], &dir);
+    let plant = report.plant.as_ref().expect("plant");
+    assert!(plant.ended_on_safe_command && report.deaths.is_empty(), "{report:?}");
+    assert_eq!(report.outcome, Outcome::Completed, "{report:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn realtime_signals_from_outside_never_kill_a_role() {
     let dir = common::temp_dir("faults-outside-signals");
@@ -277,12 +290,9 @@ fn realtime_signals_from_outside_never_kill_a_role() {
     let stops = report.events.iter().filter(|e| e.kind == EventKind::Stopped && e.event.contains("from outside")).count();
     assert_eq!(stops, 4, "{:?}", report.events);
     // Under the normal scheduler beside the suite's other flights, a stall of the machine in the
-    // last ticks can leave the plant on the safe command at the end, which the outcome counts as
-    // no controller left (seen once in the suite: ten ticks missed at the end, no process lost).
-    // What this test is about holds either way: nobody died, every tick flew.
-    let plant = report.plant.as_ref().expect("the plant reported");
-    let on_the_safe_command_at_the_end = report.outcome == Outcome::LostProcess && plant.ended_on_safe_command;
-    assert!(matches!(report.outcome, Outcome::Completed | Outcome::Diverged) || on_the_safe_command_at_the_end, "{report:?}");
+    // last ticks can leave the plant on the safe command at the end; with its controller alive
+    // that loses nothing, and the flight completes.
+    assert!(matches!(report.outcome, Outcome::Completed | Outcome::Diverged), "{report:?}");
     assert_eq!(status.code(), Some(report.outcome.exit_status().code().into()));
     let _ = std::fs::remove_dir_all(&dir);
 }

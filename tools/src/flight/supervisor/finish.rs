@@ -150,6 +150,12 @@ impl Supervisor<'_> {
             .collect()
     }
 
+    /// Whether the controller active at the end is one that died (killed, crashed, or given up
+    /// as hung): no controller was left to answer.
+    fn active_controller_died(&self) -> bool {
+        self.deaths.iter().any(|d| d.role == "controller" && d.generation == Some(self.active))
+    }
+
     /// How the flight ended, from the plant's report, the deaths nobody handled and whether the
     /// records are whole.
     fn outcome(&self, plant: Option<&PlantReport>, unhandled_deaths: u64, monitor_segments: &[MonitorSegment]) -> Outcome {
@@ -165,9 +171,11 @@ impl Supervisor<'_> {
             _ if self.interrupted => Outcome::Interrupted,
             None => Outcome::LostProcess,
             Some(_) if unhandled_deaths > 0 => Outcome::LostProcess,
-            // Left on the safe command, the vehicle comes down and may leave its bounds: the
-            // cause is the controller lost, not the control law.
-            Some(p) if p.ended_on_safe_command => Outcome::LostProcess,
+            // Left on the safe command with no controller (the active one died and nothing took
+            // over), the vehicle comes down and may leave its bounds: the cause is the controller
+            // lost, not the control law. A live controller that missed the last ticks (a host
+            // stall at the end) lost nothing: the verdict names the safe-command episode.
+            Some(p) if p.ended_on_safe_command && self.active_controller_died() => Outcome::LostProcess,
             Some(p) if p.divergence.is_some() => Outcome::Diverged,
             Some(_) if !records_whole => Outcome::RecordsIncomplete,
             Some(_) => Outcome::Completed,
