@@ -129,7 +129,7 @@ pub struct ResolvedConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// How plant, observer and controller wait for their input: "event", "busy" (poll and
-    /// yield) or "hybrid" (poll and yield up to 200 µs, then sleep on the event); the polling
+    /// yield) or "hybrid" (poll and yield up to 200 µs, then sleep on the doorbell); the polling
     /// two for the normal scheduler. Unset: each mode's measured default ([`RuntimeConfig::wait_in`]).
     #[serde(deserialize_with = "wait_strategy", skip_serializing_if = "Option::is_none")]
     pub wait: Option<WaitStrategy>,

@@ -116,7 +116,7 @@ impl Routes {
     /// Carry `channel`'s messages written on this host to the other.
     pub fn outbound<T: Pod + Debug + 'static>(mut self, channel: Channel<T>) -> Self {
         let opener: OutOpener = Box::new(move |node: &Node, session: &zenoh::Session, run_id: &str, delivery: Delivery| {
-            let receiver = node.receiver(&channel)?;
+            let receiver = node.watched_receiver(&channel)?;
             let key = channel_key(run_id, channel.name());
             let congestion = match delivery {
                 Delivery::Blocking => zenoh::qos::CongestionControl::Block,

@@ -96,11 +96,15 @@ pub fn monotonic_ns() -> u64 {
     now.tv_sec as u64 * 1_000_000_000 + now.tv_nsec as u64
 }
 
+/// `ns` nanoseconds as the kernel's `timespec` (a time on a clock, or a span).
+pub fn timespec_of_ns(ns: u64) -> libc::timespec {
+    libc::timespec { tv_sec: (ns / 1_000_000_000) as libc::time_t, tv_nsec: (ns % 1_000_000_000) as libc::c_long }
+}
+
 /// Sleep until CLOCK_MONOTONIC reaches `deadline_ns` (TIMER_ABSTIME: no drift), retrying after
 /// a signal interrupts the sleep.
 pub fn sleep_until_ns(deadline_ns: u64) {
-    let deadline =
-        libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t, tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long };
+    let deadline = timespec_of_ns(deadline_ns);
     loop {
         // SAFETY: the deadline is a valid timespec; the remainder is unused with TIMER_ABSTIME.
         let result = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &deadline, std::ptr::null_mut()) };

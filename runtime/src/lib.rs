@@ -13,7 +13,7 @@
 //! - [`pipeline`]: the pipeline's channels and one endpoint per role, which speaks the protocol
 //!   (warm-up, the clock and its deadline, generations, the stop), so that a role's loop only
 //!   steps; [`inbox`]: which command the plant applies at a tick, swaps and failover.
-//! - [`clock`], [`placement`]: absolute-deadline sleeps, cores, priorities, locked memory, and
+//! - [`clock`], [`placement`], [`futex`]: absolute-deadline sleeps, the futex wake-up, cores, priorities, locked memory, and
 //!   what the kernel granted; [`ledger`]: the deadline ledger's histograms; [`host_noise`]: a
 //!   probe of the time the host takes the real-time core, which tells the host's misses apart;
 //!   [`tick_timing`]: a finished tick's ledger stages from its headers, its miss's class and
@@ -29,6 +29,7 @@
 pub mod channel;
 pub mod clock;
 pub mod fault;
+pub mod futex;
 pub mod host_noise;
 pub mod inbox;
 pub mod ledger;

@@ -93,11 +93,16 @@ pub struct OwnerOnlyBuilder<'builder, T: Debug + Send + Sync + ZeroCopySend> {
 /// Why a shared-memory file may not be trusted; None if it is a regular file of this
 /// process's effective user that no one else may read or write.
 pub fn untrusted_shm_file(path: &std::path::Path) -> Option<String> {
+    match std::fs::symlink_metadata(path) {
+        Ok(metadata) => untrusted_metadata(path, &metadata),
+        Err(error) => Some(format!("{}: {error}", path.display())),
+    }
+}
+
+/// [`untrusted_shm_file`] of a file whose metadata is at hand (of a descriptor already open,
+/// so that what is judged is what was opened).
+pub fn untrusted_metadata(path: &std::path::Path, metadata: &std::fs::Metadata) -> Option<String> {
     use std::os::unix::fs::MetadataExt;
-    let metadata = match std::fs::symlink_metadata(path) {
-        Ok(metadata) => metadata,
-        Err(error) => return Some(format!("{}: {error}", path.display())),
-    };
     // SAFETY: geteuid has no preconditions.
     let euid = unsafe { libc::geteuid() };
     if !metadata.file_type().is_file() {

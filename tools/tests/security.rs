@@ -294,6 +294,19 @@ fn management_segment_suffix() -> (String, Vec<u8>) {
     (name.strip_prefix(&Namespace::prefix(&run_id)).unwrap().to_string(), bytes)
 }
 
+/// Make `file` with `bytes` as another user would: open to all and, as root, that user's
+/// (uid 65534). Returns what the refusal must say of it.
+fn squat(file: &Path, bytes: &[u8]) -> &'static str {
+    std::fs::write(file, bytes).unwrap();
+    std::fs::set_permissions(file, std::fs::Permissions::from_mode(0o666)).unwrap();
+    if euid() == 0 {
+        std::os::unix::fs::chown(file, Some(65534), Some(65534)).unwrap();
+        "belongs to uid 65534"
+    } else {
+        "has mode 0666"
+    }
+}
+
 #[test]
 fn a_shared_memory_file_another_user_made_is_refused() {
     let _serial = serial();
@@ -301,18 +314,31 @@ fn a_shared_memory_file_another_user_made_is_refused() {
     let run_id = format!("squat-{}", runtime::runs::random_hex(4));
     let file = Path::new("/dev/shm").join(format!("{}{suffix}", Namespace::prefix(&run_id)));
     // A valid segment, as another user would copy one, open to all.
-    std::fs::write(&file, &bytes).unwrap();
-    std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o666)).unwrap();
-    let why = if euid() == 0 {
-        std::os::unix::fs::chown(&file, Some(65534), Some(65534)).unwrap();
-        "belongs to uid 65534"
-    } else {
-        "has mode 0666"
-    };
+    let why = squat(&file, &bytes);
     let refused = Namespace::new(&run_id).unwrap().node("supervisor").err().expect("refused").to_string();
     let _ = std::fs::remove_file(&file);
     Namespace::cleanup(&run_id);
     assert!(refused.contains(&file.display().to_string()) && refused.contains(why), "{refused}");
+}
+
+/// A channel's doorbell (docs/protocol.md) is a file of the run's in `/dev/shm` as iceoryx2's
+/// are: one another user made under the run's name is refused, not slept on.
+#[test]
+fn a_doorbell_another_user_made_is_refused() {
+    let _serial = serial();
+    const BELL: runtime::channel::Channel<u64> = runtime::channel::Channel::new("bell", 1, 1);
+    let run_id = format!("squat-{}", runtime::runs::random_hex(4));
+    let file = Path::new("/dev/shm").join(format!("{}doorbell.bell", Namespace::prefix(&run_id)));
+    let why = squat(&file, &[0u8; 4096]);
+    let node = Namespace::new(&run_id).unwrap().node("observer").unwrap();
+    let refused = [node.receiver(&BELL).err(), node.sender(&BELL, runtime::channel::Delivery::Lossy).err()];
+    drop(node);
+    let _ = std::fs::remove_file(&file);
+    Namespace::cleanup(&run_id);
+    for refused in refused {
+        let refused = refused.expect("a squatted doorbell is refused").to_string();
+        assert!(refused.contains(&file.display().to_string()) && refused.contains(why), "{refused}");
+    }
 }
 
 #[test]

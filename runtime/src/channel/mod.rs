@@ -1,8 +1,10 @@
 //! Typed channels over iceoryx2 (docs/architecture.md, "Channels"). A [`Channel`] declares a
 //! channel once — its name, its payload type and how many writers and readers it admits — and
 //! every process opens it from that declaration. Each channel is a publish-subscribe service
-//! paired with an event service for wake-ups, all under one [`Namespace`] per run (an iceoryx2
-//! prefix and root path), which is removed when the run ends, and by
+//! with two ways to wake its readers: a doorbell, a futex word in the run's shared memory that
+//! the roles sleep on, and an event service whose listeners an event loop waits on by file
+//! descriptor. All of it lives under one [`Namespace`] per run (an iceoryx2 prefix and root
+//! path), which is removed when the run ends, and by
 //! [`Namespace::reclaim_dead_runs`] when its supervisor died without removing it.
 //!
 //! Payloads are plain old data ([`bytemuck::Pod`]): fixed size, no pointers, every bit pattern
@@ -10,6 +12,7 @@
 //! ([`Header`](crate::wire::Header)) travels as iceoryx2's user header.
 
 mod declare;
+mod doorbell;
 mod error;
 mod namespace;
 mod node;

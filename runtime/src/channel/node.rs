@@ -1,12 +1,14 @@
 //! A process's [`Node`] of a run, which opens the run's channels and makes their ports: the
 //! writing end ([`Sender`]) and the reading ends ([`Receiver`]).
 
+use std::cell::Cell;
 use std::fmt::Debug;
 
 use bytemuck::Pod;
 use iceoryx2::prelude::*;
 
 use super::declare::{service_name, Channel};
+use super::doorbell::Doorbell;
 use super::error::{port, port_error, IpcError};
 use super::policy::{patient_backpressure, Delivery};
 use super::ports::{DataFactory, Receiver, Sender};
@@ -100,16 +102,32 @@ impl Node {
         };
         let publisher = port!(publisher, "publisher of {name}")?;
         let notifier = port!(event.notifier_builder().create(), "notifier of {name}")?;
-        Ok(Sender { publisher, notifier })
+        let doorbell = Doorbell::open(&self.run_id, name)?;
+        Ok(Sender { publisher, notifier, doorbell })
     }
 
-    /// A reading end of `channel` that waits for the writers' wake-ups.
+    /// A reading end of `channel` that sleeps on the channel's doorbell until a writer rings
+    /// it: the roles' way to wait for their input.
     pub fn receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
+        self.reader(channel, false)
+    }
+
+    /// A reading end of `channel` for an event loop that waits on many things at once (the
+    /// supervisor, a link's bridge): besides the doorbell, a listener on the channel's event
+    /// service, whose file descriptor ([`Receiver::wakeup_fd`]) becomes readable when a
+    /// writer publishes.
+    pub fn watched_receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
+        self.reader(channel, true)
+    }
+
+    fn reader<T: Pod + Debug>(&self, channel: &Channel<T>, watched: bool) -> Result<Receiver<T>, IpcError> {
         let (data, event) = self.services(channel)?;
         let name = channel.name;
         let subscriber = port!(data.subscriber_builder().create(), "subscriber of {name}")?;
-        let listener = port!(event.listener_builder().create(), "listener of {name}")?;
-        Ok(Receiver { subscriber, listener: Some(listener), data })
+        let listener = if watched { Some(port!(event.listener_builder().create(), "listener of {name}")?) } else { None };
+        let doorbell = Doorbell::open(&self.run_id, name)?;
+        let seen = Cell::new(doorbell.rings());
+        Ok(Receiver { subscriber, listener, doorbell: Some(doorbell), seen, data })
     }
 
     /// A reading end of `channel` that only polls: it never waits, and no writer wakes it (the
@@ -117,6 +135,6 @@ impl Node {
     pub fn polling_receiver<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<Receiver<T>, IpcError> {
         let (data, _) = self.services(channel)?;
         let subscriber = port!(data.subscriber_builder().create(), "subscriber of {}", channel.name)?;
-        Ok(Receiver { subscriber, listener: None, data })
+        Ok(Receiver { subscriber, listener: None, doorbell: None, seen: Cell::new(0), data })
     }
 }

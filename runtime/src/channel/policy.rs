@@ -69,25 +69,26 @@ impl Delivery {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum WaitStrategy {
-    /// Sleep on the channel's event service until the writer notifies (the default).
+    /// Sleep on the channel's doorbell until a writer rings it (the default). The name is the
+    /// one it had when the wake-up was iceoryx2's event service; the wait is a wake-up still.
     #[default]
     Event,
     /// Poll the subscriber, yielding the CPU between polls; for the normal scheduler only.
     Busy,
-    /// Poll and yield for up to [`HYBRID_SPIN`], then sleep on the event service: a hand-off
+    /// Poll and yield for up to [`HYBRID_SPIN`], then sleep on the doorbell: a hand-off
     /// that comes soon is caught without a wake-up, a long wait costs no CPU. For the normal
     /// scheduler only, as `busy`.
     Hybrid,
 }
 
-/// How long a `hybrid` wait polls before it sleeps on the event: about the graph's end-to-end
+/// How long a `hybrid` wait polls before it sleeps on the doorbell: about the graph's end-to-end
 /// tail on the development machines (p99 150-200 µs), so that the plant's wait for its command
 /// and the controller's for its estimate are caught polling, while the observer's wait of most
 /// of a period for the next `sensors` sleeps after it.
 pub const HYBRID_SPIN: Duration = Duration::from_micros(200);
 
 /// How long a `busy` wait without a limit (the observer's and the controllers' for `sensors`)
-/// polls before it sleeps on the event: longer than any period (20 ms at 50 Hz), so a flying
+/// polls before it sleeps on the doorbell: longer than any period (20 ms at 50 Hz), so a flying
 /// graph always polls, while one whose plant pauses or stops (the bench's slices, a stopped
 /// process) gives the core back instead of spinning through it.
 pub const BUSY_PATIENCE: Duration = Duration::from_millis(100);

@@ -1,6 +1,7 @@
 //! The ends of a channel: [`Sender`] publishes and wakes the readers, [`Receiver`] takes samples
 //! and waits for input by a [`WaitStrategy`].
 
+use std::cell::Cell;
 use std::fmt::Debug;
 use std::os::fd::RawFd;
 use std::time::Duration;
@@ -14,6 +15,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2_cal::event::ListenerWaitError;
 
+use super::doorbell::Doorbell;
 use super::error::{ipc, ipc_error, IpcError};
 use super::policy::{WaitLimit, WaitStrategy, BUSY_PATIENCE, HYBRID_SPIN};
 use super::Wire;
@@ -22,17 +24,24 @@ use crate::wire::Header;
 
 pub(super) type DataFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<KestrelService, Wire<T>, Header>;
 
-/// The writing end of a channel.
+/// The writing end of a channel: after each publish it rings the channel's doorbell and
+/// notifies its event service (which costs nothing while no event loop listens).
 pub struct Sender<T: Pod + Debug> {
     pub(super) publisher: Publisher<KestrelService, Wire<T>, Header>,
     pub(super) notifier: Notifier<KestrelService>,
+    pub(super) doorbell: Doorbell,
 }
 
-/// The reading end of a channel. A waiting receiver has a listener on the channel's event
-/// service; a polling one has none, so that the writer's notify wakes only those who wait.
+/// The reading end of a channel. A waiting receiver sleeps on the channel's doorbell, and a
+/// watched one also has a listener on its event service for an event loop's file descriptor;
+/// a polling one has neither and never sleeps.
 pub struct Receiver<T: Pod + Debug> {
     pub(super) subscriber: Subscriber<KestrelService, Wire<T>, Header>,
     pub(super) listener: Option<Listener<KestrelService>>,
+    pub(super) doorbell: Option<Doorbell>,
+    /// The doorbell's rings when this receiver last looked: a sleep ends at once if a ring came
+    /// since, so that no wake-up between a look for a sample and the sleep is lost.
+    pub(super) seen: Cell<u32>,
     pub(super) data: DataFactory<T>,
 }
 
@@ -59,6 +68,7 @@ impl<T: Pod + Debug> Sender<T> {
         *sample.user_header_mut() = header;
         let sample = sample.write_payload(Wire(payload));
         ipc!(sample.send(), "send")?;
+        self.doorbell.ring();
         ipc!(self.notifier.notify(), "notify")?;
         Ok(())
     }
@@ -75,7 +85,11 @@ impl<T: Pod + Debug> Sender<T> {
 
 impl<T: Pod + Debug> Receiver<T> {
     fn listener(&self) -> &Listener<KestrelService> {
-        self.listener.as_ref().expect("only a waiting receiver (Node::receiver) waits")
+        self.listener.as_ref().expect("only a watched receiver (Node::watched_receiver) has a file descriptor")
+    }
+
+    fn doorbell(&self) -> &Doorbell {
+        self.doorbell.as_ref().expect("only a waiting receiver (Node::receiver) waits")
     }
 
     /// Connect to writers that came or went since the last call (see
@@ -106,52 +120,51 @@ impl<T: Pod + Debug> Receiver<T> {
         unsafe { self.listener().file_descriptor().native_handle() }
     }
 
-    /// Consume the pending wake-ups, so that the next wait waits again.
+    /// Consume the pending wake-ups, so that the next wait waits again: the listener's
+    /// notifications (a watched receiver's event loop) and the doorbell's rings.
     pub fn drain_wakeups(&self) -> Result<(), IpcError> {
-        woken(self.listener().try_wait(|_| {}))
+        if let Some(doorbell) = &self.doorbell {
+            self.seen.set(doorbell.rings());
+        }
+        match &self.listener {
+            Some(listener) => woken(listener.try_wait(|_| {})),
+            None => Ok(()),
+        }
     }
 
     /// Wait for a wake-up until CLOCK_MONOTONIC reaches `deadline_ns`.
     pub fn wait_until_ns(&self, deadline_ns: u64) -> Result<(), IpcError> {
-        let remaining = deadline_ns.saturating_sub(crate::clock::monotonic_ns());
-        self.poll_wakeup(Some(remaining))
+        self.sleep(Some(deadline_ns));
+        Ok(())
     }
 
-    /// Wait for a wake-up, at most `timeout_ns` (None: forever), with `ppoll` on the listener's
-    /// file descriptor, then take the notifications so that the next wait waits again. Every
-    /// wait of a receiver goes here, never through the listener's own waits: those cannot wait
-    /// less than a few milliseconds (a socket timeout counts jiffies), and each costs seven
-    /// syscalls where this costs three (iceoryx2 0.10 sets the socket blocking and its timeout
-    /// before the receive and non-blocking again to drain it: four `fcntl` and a `setsockopt`
-    /// a wait; left non-blocking, the drain needs none). docs/benchmarks/2026-12-24-hop.md.
-    fn poll_wakeup(&self, timeout_ns: Option<u64>) -> Result<(), IpcError> {
-        let timeout = timeout_ns
-            .map(|ns| libc::timespec { tv_sec: (ns / 1_000_000_000) as libc::time_t, tv_nsec: (ns % 1_000_000_000) as libc::c_long });
-        let mut poll = libc::pollfd { fd: self.wakeup_fd(), events: libc::POLLIN, revents: 0 };
-        let timeout = timeout.as_ref().map_or(std::ptr::null(), |t| t as *const libc::timespec);
-        // SAFETY: one valid pollfd and a valid timeout (or none: wait forever); no signal mask
-        // change. An interrupted wait (EINTR: SIGSTOP and SIGCONT, a debugger) is a spurious
-        // wake-up, which every caller allows.
-        let ready = unsafe { libc::ppoll(&mut poll, 1, timeout, std::ptr::null()) };
-        if ready > 0 {
-            woken(self.listener().try_wait(|_| {}))?;
+    /// Sleep on the doorbell until a ring this receiver has not seen, at most until
+    /// CLOCK_MONOTONIC reaches `deadline_ns` (None: until rung). Every wait of a receiver goes
+    /// here: a futex wait, one syscall, and on the writer's side one wake, made only while a
+    /// reader sleeps (docs/benchmarks/, the hop before and after the doorbell). A ring that
+    /// came since the last look ends it at once; a spurious return (a signal, another writer's
+    /// ring) is fine, since every caller receives by tick.
+    fn sleep(&self, deadline_ns: Option<u64>) {
+        let doorbell = self.doorbell();
+        let seen = self.seen.get();
+        if doorbell.rings() == seen {
+            doorbell.sleep(seen, deadline_ns);
         }
-        Ok(())
+        self.seen.set(doorbell.rings());
     }
 
     /// Wait for input by `strategy`, at most until `limit`: the one waiting helper of the role
     /// loops. Returns on a wake-up, on a sample, or at the limit; spurious returns are fine,
     /// since every caller receives by tick and checks its own deadline or watchdog.
     ///
-    /// - [`WaitStrategy::Event`]: sleep on the listener ([`Receiver::wait_until_ns`] for a
+    /// - [`WaitStrategy::Event`]: sleep on the doorbell ([`Receiver::wait_until_ns`] for a
     ///   deadline, [`Receiver::wait`] otherwise).
     /// - [`WaitStrategy::Busy`]: poll the subscriber and yield the CPU between polls. The yield
     ///   is what lets a peer on the same core run: a pure spin starves it, a `yield_now` loop
     ///   hands over in about 2 µs. Only under the normal scheduler: a SCHED_FIFO spinner yields
-    ///   only to its own priority, and the kernel throttles it. The writer still notifies, but a
-    ///   notification is drained only before a sleep: while one is pending, iceoryx2 signals the
-    ///   listener no more, so a hand-off caught by polling costs no syscall on either side. A
-    ///   wait without a limit polls for [`BUSY_PATIENCE`], then sleeps on the listener.
+    ///   only to its own priority, and the kernel throttles it. The writer still rings, but no
+    ///   reader sleeps, so a hand-off caught by polling costs no syscall on either side. A wait
+    ///   without a limit polls for [`BUSY_PATIENCE`], then sleeps on the doorbell.
     /// - [`WaitStrategy::Hybrid`]: as `Busy` for up to [`HYBRID_SPIN`], then as `Event` until
     ///   the limit.
     pub fn wait_for_input(&self, strategy: WaitStrategy, limit: WaitLimit) -> Result<(), IpcError> {
@@ -167,19 +180,14 @@ impl<T: Pod + Debug> Receiver<T> {
                     WaitLimit::UntilNs(deadline_ns) => deadline_ns,
                 };
                 let spin = match (strategy, limit) {
-                    // A receiver without a listener has nothing to sleep on: it polls to the end.
-                    _ if self.listener.is_none() => u64::MAX,
+                    // A receiver without a doorbell has nothing to sleep on: it polls to the end.
+                    _ if self.doorbell.is_none() => u64::MAX,
                     (WaitStrategy::Hybrid, _) => HYBRID_SPIN.as_nanos() as u64,
                     (_, WaitLimit::Forever) => BUSY_PATIENCE.as_nanos() as u64,
                     _ => u64::MAX,
                 };
                 let spin_end_ns = now.saturating_add(spin).min(end_ns);
                 loop {
-                    // A sample found by polling leaves its notification pending, undrained: while
-                    // one is pending, iceoryx2's notifier does not signal the listener again (its
-                    // `notify` only sets the event's counter), so neither side makes a syscall
-                    // per hand-off. Draining here cost a receive on this side and a send on the
-                    // writer's, about half of a polled hop (docs/architecture.md §5).
                     if ipc!(self.subscriber.has_samples(), "poll")? {
                         return Ok(());
                     }
@@ -192,13 +200,13 @@ impl<T: Pod + Debug> Receiver<T> {
                     }
                     std::thread::yield_now();
                 }
-                // Polled long enough: sleep on the writer's notification for the rest. First the
-                // notification left pending is taken, so that the sleep is a real one, and the
-                // subscriber looked at once more: a sample published while that notification was
-                // pending signalled nothing of its own. After the drain every publish signals,
-                // so a sample that comes now ends the sleep at once.
-                if let Some(listener) = &self.listener {
-                    woken(listener.try_wait(|_| {}))?;
+                // Polled long enough: sleep on the doorbell for the rest. The rings the polling
+                // saw are taken as seen first, so that the sleep is a real one, and the
+                // subscriber is looked at once more: a sample published before that look rang
+                // before it, one published after it rings a count the sleep has not seen and
+                // ends it at once.
+                if let Some(doorbell) = &self.doorbell {
+                    self.seen.set(doorbell.rings());
                 }
                 if ipc!(self.subscriber.has_samples(), "poll")? {
                     return Ok(());
@@ -214,7 +222,9 @@ impl<T: Pod + Debug> Receiver<T> {
     /// Wait for a wake-up, at most `timeout` (None: forever). Spurious wake-ups are fine: the
     /// caller receives by tick.
     pub fn wait(&self, timeout: Option<Duration>) -> Result<(), IpcError> {
-        self.poll_wakeup(timeout.map(|t| t.as_nanos().min(u128::from(u64::MAX)) as u64))
+        let deadline_ns = timeout.map(|t| crate::clock::monotonic_ns().saturating_add(t.as_nanos().min(u128::from(u64::MAX)) as u64));
+        self.sleep(deadline_ns);
+        Ok(())
     }
 }
 

@@ -406,7 +406,7 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
     }
 
     /// Receive until the inbox has what the tick waits for ([`Inbox::complete`]). Realtime
-    /// waits until the deadline with `ppoll` on the listener and leaves a miss to the caller.
+    /// sleeps on the doorbell until the deadline and leaves a miss to the caller.
     /// Lockstep waits as long as it takes, looking at the supervisor's requests every
     /// [`POLL_SLICE`]: a slow process is waited for, and the tick ends early only on what the
     /// supervisor reports (a controller lost, a stop). Returns whether the flight is to stop.

@@ -140,8 +140,7 @@ impl Ends {
         mailbox.publish_ns.store(publish_ns, Ordering::Relaxed);
         mailbox.sequence.fetch_add(1, Ordering::Release);
         let done = match wake {
-            // SAFETY: a futex wake on the sequence word of the shared page.
-            Wake::Futex => unsafe { libc::syscall(libc::SYS_futex, &mailbox.sequence as *const AtomicU32, libc::FUTEX_WAKE, 1) >= 0 },
+            Wake::Futex => runtime::futex::wake_all(&mailbox.sequence),
             // SAFETY: an 8-byte write of a counter to an eventfd.
             Wake::Eventfd => unsafe { libc::write(self.eventfds[hop], (&1u64 as *const u64).cast(), 8) == 8 },
             // SAFETY: an 8-byte datagram from a local buffer.
@@ -166,30 +165,14 @@ impl Ends {
             if deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
                 return Ok(None);
             }
-            let deadline =
-                deadline_ns.map(|ns| libc::timespec { tv_sec: (ns / 1_000_000_000) as i64, tv_nsec: (ns % 1_000_000_000) as i64 });
             match wake {
-                Wake::Futex => {
-                    let timeout = deadline.as_ref().map_or(std::ptr::null(), |t| t as *const libc::timespec);
-                    // SAFETY: FUTEX_WAIT_BITSET on the shared sequence word with an absolute
-                    // CLOCK_MONOTONIC deadline (or none); it returns at once if the word moved.
-                    unsafe {
-                        libc::syscall(
-                            libc::SYS_futex,
-                            &mailbox.sequence as *const AtomicU32,
-                            libc::FUTEX_WAIT_BITSET,
-                            seen,
-                            timeout,
-                            std::ptr::null::<u32>(),
-                            libc::FUTEX_BITSET_MATCH_ANY,
-                        )
-                    };
-                }
+                // It returns at once if the word moved.
+                Wake::Futex => runtime::futex::wait(&mailbox.sequence, seen, deadline_ns),
                 Wake::Eventfd | Wake::UnixDatagram => {
                     let fd = if wake == Wake::Eventfd { self.eventfds[hop] } else { self.sockets[hop].1 };
                     if let Some(deadline_ns) = deadline_ns {
                         let left = deadline_ns.saturating_sub(monotonic_ns());
-                        let timeout = libc::timespec { tv_sec: (left / 1_000_000_000) as i64, tv_nsec: (left % 1_000_000_000) as i64 };
+                        let timeout = runtime::clock::timespec_of_ns(left);
                         let mut poll = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
                         // SAFETY: one pollfd, a relative timeout, no signal mask.
                         let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) };

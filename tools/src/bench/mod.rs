@@ -9,8 +9,9 @@
 //!
 //! 1. the **timer floor**: a bare periodic `clock_nanosleep` loop on the plant's core and
 //!    priority (`kestrel bench-role timer`), its wake-up lateness;
-//! 2. the **transport floor**: a bare three-hop ping-pong over iceoryx2 between three processes
-//!    placed as plant, observer and controller, with the graph's messages and waiting strategy
+//! 2. the **transport floor**: a bare three-hop ping-pong over Kestrel's channels (iceoryx2
+//!    payloads, doorbell wake-ups) between three processes placed as plant, observer and
+//!    controller, with the graph's messages and waiting strategy
 //!    (`kestrel bench-role transport-*`, a namespace of its own, removed afterwards);
 //! 3. the **machine floor** ([`machine`]): the same chain through anonymous shared memory,
 //!    woken by a futex, an eventfd or a unix datagram in turn, no iceoryx2 in it;

@@ -86,7 +86,7 @@ pub enum StrategyKind {
     Default,
     /// Busy polling (poll and yield) on the same core, under the normal scheduler, memory locked.
     Busy,
-    /// Poll and yield up to 200 µs, then sleep on the event (`[runtime] wait = "hybrid"`), on
+    /// Poll and yield up to 200 µs, then sleep on the doorbell (`[runtime] wait = "hybrid"`), on
     /// the same core, under the normal scheduler, memory locked.
     Hybrid,
     /// Event-driven, the plant on the first core, observer and controller on the second.
@@ -128,7 +128,7 @@ impl StrategyKind {
         match self {
             StrategyKind::Default => "event-driven, plant/observer/controller on one core, SCHED_FIFO 80/79/78, memory locked",
             StrategyKind::Busy => "busy polling (poll and yield), same core, normal scheduler, memory locked",
-            StrategyKind::Hybrid => "poll and yield up to 200 µs, then sleep on the event; same core, normal scheduler, memory locked",
+            StrategyKind::Hybrid => "poll and yield up to 200 µs, then sleep on the doorbell; same core, normal scheduler, memory locked",
             StrategyKind::CrossCore => "event-driven, plant on one core, observer and controller on the other, SCHED_FIFO",
             StrategyKind::DmaLatency => "the default, with /dev/cpu_dma_latency held at 0 µs",
         }

@@ -8,7 +8,7 @@
 //! - `transport-plant`, `transport-observer`, `transport-controller`: a bare three-hop ping-pong
 //!   over iceoryx2 with the graph's messages and channels (`graph::channels::{SENSORS,
 //!   ESTIMATE, COMMAND}`: the same names, payload types, sizes and port counts, each a
-//!   publish-subscribe service paired with an event service, `runtime::channel`) and the same
+//!   publish-subscribe service with its doorbell and event service, `runtime::channel`) and the same
 //!   waiting helper (`Receiver::wait_for_input`), in a namespace of its own. The plant-like end
 //!   wakes at the rate, publishes, and waits for the reply until the budget (0.8 P), like the
 //!   plant; the middle two forward at once. Nothing is computed. With `--lockstep` the

@@ -151,13 +151,13 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
     let node = Namespace::new(run_id)?.node("supervisor")?;
     let ports = Ports {
         control: node.sender(&CONTROL, Delivery::Lossy)?,
-        acks: node.receiver(&CONTROL_ACK)?,
+        acks: node.watched_receiver(&CONTROL_ACK)?,
         // `kestrel swap` from another terminal: requests are buffered from now on.
-        requests: node.receiver(&SWAP_REQUEST)?,
+        requests: node.watched_receiver(&SWAP_REQUEST)?,
         replies: node.sender(&SWAP_REPLY, Delivery::Lossy)?,
-        set_requests: node.receiver(&SET_REQUEST)?,
+        set_requests: node.watched_receiver(&SET_REQUEST)?,
         set_replies: node.sender(&SET_REPLY, Delivery::Lossy)?,
-        operate_requests: node.receiver(&OPERATE_REQUEST)?,
+        operate_requests: node.watched_receiver(&OPERATE_REQUEST)?,
         operate_replies: node.sender(&OPERATE_REPLY, Delivery::Lossy)?,
         ticks: TickReader::create(&node)?,
         _channels: [node.hold(&SENSORS)?, node.hold(&TRUTH)?, node.hold(&ESTIMATE)?, node.hold(&COMMAND)?],
