@@ -59,7 +59,9 @@ impl Base {
     }
 }
 
-fn fits(base: &Path) -> bool {
+/// Whether `base` is short enough for the socket paths iceoryx2 makes under a run's root in
+/// it; a candidate that is not is passed over.
+pub fn fits(base: &Path) -> bool {
     socket_path_len(&base.join("01234567"), RUN_ID_ROOM) <= MAX_SOCKET_PATH
 }
 

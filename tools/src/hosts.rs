@@ -34,7 +34,8 @@ pub struct Hosts {
     pub a: String,
     pub b: String,
     veth_a: String,
-    /// The other host's own directory: its TMPDIR and HOME, and its XDG_RUNTIME_DIR under it.
+    /// The other host's own directory: its TMPDIR, HOME and XDG_RUNTIME_DIR, so that its
+    /// iceoryx2 base is `<b_dir>/kestrel`.
     pub b_dir: PathBuf,
     /// Processes started in the namespaces, each the leader of a process group of its own:
     /// killed, group and all, when the pair is dropped.
@@ -67,9 +68,13 @@ impl Hosts {
         let (a, b) = (format!("k16-{tag}-a"), format!("k16-{tag}-b"));
         // Interface names: at most 15 bytes.
         let (veth_a, veth_b) = (format!("ka{tag}"), format!("kb{tag}"));
-        // Short: the iceoryx2 base under it must leave room for a socket path (108 bytes), or
-        // Kestrel falls back to $HOME's, which the hosts would share.
-        let b_dir = std::env::temp_dir().join(format!("k16-{tag}"));
+        // Short, and so in /tmp whatever TMPDIR says: the iceoryx2 base under it must leave room
+        // for a socket path (108 bytes), or Kestrel passes it over for `/tmp/kestrel-$UID`,
+        // which the hosts would share (and the other host's runs would leave behind).
+        let b_dir = std::path::Path::new("/tmp").join(format!("k16-{tag}"));
+        if !runtime::runs::fits(&b_dir.join("kestrel")) {
+            bail!("the other host's directory {} is too long for iceoryx2's socket paths", b_dir.display());
+        }
         let hosts = Hosts { a: a.clone(), b: b.clone(), veth_a: veth_a.clone(), b_dir: b_dir.clone(), groups: Mutex::new(Vec::new()) };
         // From here on, Drop removes whatever was made.
         ip(&["netns", "add", &a])?;
@@ -85,7 +90,6 @@ impl Hosts {
         let mut private = std::fs::DirBuilder::new();
         private.mode(0o700);
         private.create(&b_dir).with_context(|| format!("cannot create the other host's directory {}", b_dir.display()))?;
-        private.create(b_dir.join("xdg")).with_context(|| format!("cannot create {}/xdg", b_dir.display()))?;
         Ok(hosts)
     }
 
@@ -128,7 +132,7 @@ impl Hosts {
             .args(["netns", "exec", &self.b, "unshare", "--mount", "--propagation", "private", "--uts", "sh", "-c", &script, "sh", program])
             .env("TMPDIR", &self.b_dir)
             .env("HOME", &self.b_dir)
-            .env("XDG_RUNTIME_DIR", self.b_dir.join("xdg"));
+            .env("XDG_RUNTIME_DIR", &self.b_dir);
         command.process_group(0);
         command
     }

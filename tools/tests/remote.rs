@@ -139,6 +139,9 @@ fn lockstep_across_hosts_is_bit_exact_with_kestrel_sim() {
     assert_hosts_named(&report);
     assert!(join_out.contains(&format!("joined run {}", report.run_id)), "join names the run: {join_out}");
     assert_eq!(hosts.b_shm_left().trim(), "", "the other host's /dev/shm is empty after the flight");
+    // The other host kept its iceoryx2 base in its own directory, not in a fallback the two
+    // hosts (and every other run of this user's) would share.
+    assert!(hosts.b_dir.join("kestrel").is_dir(), "the other host's base {}/kestrel was not used", hosts.b_dir.display());
     // The records are a flight's like any other: its log replays bit for bit.
     let replay = common::kestrel(&["replay", &dir.join(&report.run_id).display().to_string()]);
     let said = String::from_utf8_lossy(&replay.stdout);
