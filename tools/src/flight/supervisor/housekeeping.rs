@@ -10,7 +10,7 @@ use runtime::protocol::{ControlRequest, RequestKind};
 use runtime::supervise::ChildProcess;
 
 use super::members::RoleReport;
-use super::{Supervisor, READY_TIMEOUT, RETIRE_GRACE};
+use super::{Supervisor, READY_TIMEOUT, RETIRE_GRACE, WATCHED_POLL};
 use crate::flight::{EventKind, FlightEvent};
 
 /// How long the other roles have to end after the plant has: the STOP passes down the chain in
@@ -195,7 +195,19 @@ impl Supervisor<'_> {
             .filter_map(|(m, _)| m.exited_at.map(|at| at + OUTPUT_AFTER_EXIT));
         let live = self.plan.live.then(|| self.last_live + LIVE_EVERY);
         let resources = self.resource_deadline();
-        ready.chain(grace).chain(output).chain(live).chain(resume).chain(retire).chain(hang).chain(own).chain(killed).chain(resources).min()
+        let channels = self.children.iter().any(|c| c.exit().is_none()).then(|| Instant::now() + WATCHED_POLL);
+        ready
+            .chain(channels)
+            .chain(grace)
+            .chain(output)
+            .chain(live)
+            .chain(resume)
+            .chain(retire)
+            .chain(hang)
+            .chain(own)
+            .chain(killed)
+            .chain(resources)
+            .min()
     }
 
     fn show_status(&self) {

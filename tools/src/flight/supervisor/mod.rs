@@ -1,8 +1,9 @@
 //! The supervisor's one event loop (docs/architecture.md, "The supervisor"). Everything that
 //! can happen to a flight is an event of [`runtime::supervise::EventLoop`]: a line from a child
 //! (ready, status, report, or garbage), a child's exit (through its pidfd), an acknowledgement
-//! from the plant or a swap request (through their channels' wake-up descriptors), a signal,
-//! or a deadline passing (a child's readiness, the end grace). The loop never waits on any one
+//! from the plant or a swap request (its channel's wake-up descriptor, and a read of every
+//! channel on each pass, at least every [`WATCHED_POLL`]), a signal, or a deadline passing (a
+//! child's readiness, the end grace). The loop never waits on any one
 //! of them: a child that prints garbage, never becomes ready, or exits at once is dealt with at
 //! its deadline, and a death is stamped with the plant's tick as soon as its exit is seen.
 //!
@@ -52,6 +53,10 @@ use self::members::{Launch, Member};
 use self::readings::end_reading_tick;
 use super::resources::ResourceLog;
 use super::{Death, FaultRole, FlightEvent, FlightPlan, FlightReport};
+
+/// The longest the loop waits without reading its channels ([`Supervisor::read_channels`]),
+/// whatever their descriptors say: what a lost wake-up can delay an acknowledgement or a request.
+const WATCHED_POLL: Duration = Duration::from_millis(50);
 
 /// How long a started process has to confirm it is ready.
 const READY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -165,10 +170,10 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
     };
     let signals = if plan.handle_signals { vec![libc::SIGINT, libc::SIGTERM] } else { Vec::new() };
     let mut events = EventLoop::new(&signals).context("cannot set up the supervisor's event loop")?;
-    let acks_token = events.watch(ports.acks.wakeup_fd());
-    let requests_token = events.watch(ports.requests.wakeup_fd());
-    let sets_token = events.watch(ports.set_requests.wakeup_fd());
-    let operate_token = events.watch(ports.operate_requests.wakeup_fd());
+    for receiver in [ports.acks.wakeup_fd(), ports.requests.wakeup_fd(), ports.set_requests.wakeup_fd(), ports.operate_requests.wakeup_fd()]
+    {
+        events.watch(receiver);
+    }
     let pause_token = plan.pauses.as_ref().map(|p| events.watch(std::os::fd::AsRawFd::as_raw_fd(p.link())));
     let mut supervisor = Supervisor {
         plan,
@@ -218,19 +223,17 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
                 Event::Stopped(i) => supervisor.stopped(i),
                 Event::Continued(i) => supervisor.continued(i),
                 Event::Signal(_) => supervisor.interrupted = true,
-                Event::Readable(token) if token == acks_token => supervisor.acknowledgements()?,
-                Event::Readable(token) if token == requests_token => supervisor.swap_requests()?,
-                Event::Readable(token) if token == sets_token => supervisor.set_requests()?,
-                Event::Readable(token) if token == operate_token => supervisor.operate_requests()?,
                 Event::Readable(token) if Some(token) == supervisor.pause_token => {
                     if !supervisor.resumes() {
                         supervisor.pause_token = None;
                         events.unwatch(token);
                     }
                 }
+                // The channels' wake-ups: read below, as on every pass.
                 Event::Readable(_) => {}
             }
         }
+        supervisor.read_channels()?;
         supervisor.housekeeping()?;
     }
     if plan.live {
@@ -240,6 +243,19 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
 }
 
 impl Supervisor<'_> {
+    /// Read every channel the supervisor watches: the plant's acknowledgements and the
+    /// requests of other programs. On every pass of the loop, not only when a channel's
+    /// descriptor woke it: under load an iceoryx2 notification was seen never to arrive (a
+    /// safe-command acknowledgement the monitor recorded and the supervisor never heard of),
+    /// and a sample that waits is lost to nobody once the loop passes again, at the latest
+    /// [`WATCHED_POLL`] later.
+    fn read_channels(&mut self) -> anyhow::Result<()> {
+        self.acknowledgements()?;
+        self.swap_requests()?;
+        self.set_requests()?;
+        self.operate_requests()
+    }
+
     /// Whether the plant has started the clock (it confirmed it is ready).
     fn flying(&self) -> bool {
         self.plant_index().is_some_and(|p| self.members[p].granted.is_some())
