@@ -2,12 +2,14 @@
 //! their iceoryx2 roots live in, run ids nobody can guess, and the lock by which a run's
 //! supervisor says it is alive.
 //!
-//! - [`base`]: where a user's runs keep their iceoryx2 roots: `$XDG_RUNTIME_DIR/kestrel`, else
+//! - [`base`]: where a user's runs keep their locks: `$XDG_RUNTIME_DIR/kestrel`, else
 //!   `$HOME/.cache/kestrel`, else `/tmp/kestrel-$UID` — the first that is the user's own and
 //!   short enough for iceoryx2's unix socket paths (108 bytes). [`ensure_base`] creates it 0700
 //!   and refuses it, with one message naming it, if it is not a directory of the user's own
 //!   that nobody else may enter (another user made it, it is a symbolic link, or its mode lets
 //!   others in).
+//! - [`root`]: a run's iceoryx2 root, `/dev/shm/kestrel-$UID-<hash of the run id>`, made 0700
+//!   and checked as the base is ([`ensure_root`]).
 //! - [`new_run_id`]: `<seconds>-<8 random hex digits>`, so that nobody can create a run's files
 //!   in `/dev/shm` before it does.
 //! - [`RunLock`]: `<base>/<run-id>.lock`, held (`flock`) by the run's supervisor for its life.
@@ -144,7 +146,35 @@ pub fn ensure_base() -> io::Result<PathBuf> {
     }
 }
 
-/// A run's iceoryx2 root directory in the base: 8 hex digits of the run id's hash, since its
+/// Where the runs' iceoryx2 roots are: memory, whatever the base is. iceoryx2 syncs every
+/// static file it writes there (about 150 `fsync`s to start a flight, 25-45 ms of a lockstep
+/// flight's start-up under `$HOME/.cache` on this machine's disk); on tmpfs a sync costs
+/// nothing.
+const ROOTS: &str = "/dev/shm";
+
+/// The iceoryx2 root directory of `run_id`: `/dev/shm/kestrel-<euid>-<dir_name>`. Its name
+/// follows from the run id, which nobody knows before the run starts, and [`ensure_root`]
+/// makes it 0700 and refuses one that is not this user's private directory.
+pub fn root(run_id: &str) -> PathBuf {
+    Path::new(ROOTS).join(format!("kestrel-{}-{}", euid(), dir_name(run_id)))
+}
+
+/// Make `run_id`'s root if it is missing (0700) and check it as [`ensure_base`] checks the
+/// base: its path, or one message naming it and what to do.
+pub fn ensure_root(run_id: &str) -> io::Result<PathBuf> {
+    let path = root(run_id);
+    make_private_dir(&path)?;
+    match not_private(&path) {
+        None => Ok(path),
+        Some(why) => Err(io::Error::other(format!(
+            "{} {why}: Kestrel keeps a run's iceoryx2 files only in a directory of yours that nobody else may enter, and another user may have made this one to watch or stop the run. Remove it (`rm -rf {}`, as its owner or root), or start a new run, whose root is another",
+            path.display(),
+            path.display()
+        ))),
+    }
+}
+
+/// A run's iceoryx2 root directory's hash part: 8 hex digits of the run id's hash, since its
 /// path is part of every socket path of the run.
 pub fn dir_name(run_id: &str) -> String {
     // FNV-1a, 64 bits, folded to 32.
@@ -368,6 +398,13 @@ mod tests {
         assert_eq!(dir_name("1797439632-0a1b2c3d"), dir_name("1797439632-0a1b2c3d"));
         assert_ne!(dir_name("1797439632-0a1b2c3d"), dir_name("1797439632-0a1b2c3e"));
         assert_eq!(dir_name("x").len(), 8);
+    }
+
+    #[test]
+    fn roots_are_in_memory_and_fit_the_socket_paths() {
+        let root = root(RUN_ID_ROOM);
+        assert!(root.starts_with(ROOTS) && root.to_string_lossy().contains(&format!("-{}-", euid())), "{}", root.display());
+        assert!(check_socket_paths(&root, RUN_ID_ROOM).is_ok(), "{}", root.display());
     }
 
     #[test]

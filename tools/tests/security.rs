@@ -321,6 +321,28 @@ fn a_shared_memory_file_another_user_made_is_refused() {
     assert!(refused.contains(&file.display().to_string()) && refused.contains(why), "{refused}");
 }
 
+/// A run's iceoryx2 root (`/dev/shm/kestrel-$UID-<hash>`) that another user made under the
+/// run's name is refused, named, before iceoryx2 writes a file in it.
+#[test]
+fn a_root_another_user_made_is_refused() {
+    let _serial = serial();
+    let run_id = format!("squat-{}", runtime::runs::random_hex(4));
+    let root = Namespace::root(&run_id);
+    std::fs::create_dir(&root).unwrap();
+    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let why = if euid() == 0 {
+        std::os::unix::fs::chown(&root, Some(65534), Some(65534)).unwrap();
+        "belongs to uid 65534"
+    } else {
+        "has mode 0777"
+    };
+    let refused = Namespace::new(&run_id).err().expect("a squatted root is refused").to_string();
+    let empty = walk(&root).is_empty();
+    let _ = std::fs::remove_dir_all(&root);
+    assert!(refused.contains(&root.display().to_string()) && refused.contains(why), "{refused}");
+    assert!(empty, "nothing was written into the squatted root");
+}
+
 /// A channel's doorbell (docs/protocol.md) is a file of the run's in `/dev/shm` as iceoryx2's
 /// are: one another user made under the run's name is refused, not slept on.
 #[test]

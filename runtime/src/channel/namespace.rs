@@ -57,15 +57,15 @@ impl Namespace {
         format!("kestrel_{run_id}_")
     }
 
-    /// The iceoryx2 root path of a run: a directory of its own in this user's private base
-    /// ([`crate::runs::base`]).
+    /// The iceoryx2 root path of a run: a private directory of its own in memory
+    /// ([`crate::runs::root`]).
     pub fn root(run_id: &str) -> std::path::PathBuf {
-        crate::runs::base().join(crate::runs::dir_name(run_id))
+        crate::runs::root(run_id)
     }
 
     /// The namespace of `run_id`. Every file the process creates from now on is its owner's
-    /// alone ([`crate::runs::owner_only_files`]); the base is made if missing and refused if it
-    /// is not a private directory of this user's.
+    /// alone ([`crate::runs::owner_only_files`]); the base and the run's root are made if
+    /// missing and refused if they are not private directories of this user's.
     pub fn new(run_id: &str) -> Result<Self, IpcError> {
         crate::runs::owner_only_files();
         // Kestrel configures iceoryx2 in code; its notice about a missing config file is noise.
@@ -73,8 +73,9 @@ impl Namespace {
         if !crate::runs::valid_run_id(run_id) {
             return Err(IpcError::kestrel(format!("run id {run_id:?}: expected up to 64 letters, digits, - and _")));
         }
-        let base = crate::runs::ensure_base().map_err(|e| IpcError::kestrel(e.to_string()))?;
-        let root = base.join(crate::runs::dir_name(run_id));
+        // The base holds the run's lock; the root, iceoryx2's files.
+        crate::runs::ensure_base().map_err(|e| IpcError::kestrel(e.to_string()))?;
+        let root = crate::runs::ensure_root(run_id).map_err(|e| IpcError::kestrel(e.to_string()))?;
         crate::runs::check_socket_paths(&root, run_id).map_err(IpcError::kestrel)?;
         let mut config = iceoryx2::config::Config::default();
         // Processes that may open one channel: every role, every controller generation, every
@@ -141,7 +142,7 @@ impl Namespace {
     }
 
     /// Remove everything the run left in `/dev/shm` and its root path. Call it when no process
-    /// of the run is alive. The base the roots are in stays: it is this user's, and empty.
+    /// of the run is alive. The base stays: it is this user's, and holds only locks.
     pub fn cleanup(run_id: &str) {
         use std::os::unix::fs::MetadataExt;
         let euid = crate::runs::euid();
