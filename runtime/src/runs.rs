@@ -1,10 +1,11 @@
-//! A user's runs on this machine (docs/architecture.md, "Lifecycle"): the private directory
-//! their iceoryx2 roots live in, run ids nobody can guess, and the lock by which a run's
-//! supervisor says it is alive.
+//! A user's runs on this machine (docs/architecture.md, "Lifecycle"): the private directories
+//! their locks and iceoryx2 roots live in, run ids nobody can guess, and the lock by which a
+//! run's supervisor says it is alive.
 //!
 //! - [`base`]: where a user's runs keep their locks: `$XDG_RUNTIME_DIR/kestrel`, else
 //!   `$HOME/.cache/kestrel`, else `/tmp/kestrel-$UID` — the first that is the user's own and
-//!   short enough for iceoryx2's unix socket paths (108 bytes). [`ensure_base`] creates it 0700
+//!   passes [`fits`], a length rule from when the roots lived in the base, kept so that every
+//!   process, old or new, looks for a run's lock in one place. [`ensure_base`] creates it 0700
 //!   and refuses it, with one message naming it, if it is not a directory of the user's own
 //!   that nobody else may enter (another user made it, it is a symbolic link, or its mode lets
 //!   others in).
@@ -61,8 +62,8 @@ impl Base {
     }
 }
 
-/// Whether `base` is short enough for the socket paths iceoryx2 makes under a run's root in
-/// it; a candidate that is not is passed over.
+/// Whether `base` would be short enough for the socket paths iceoryx2 makes under a run's root
+/// if the root were in it (as it was); a candidate that is not is passed over.
 pub fn fits(base: &Path) -> bool {
     socket_path_len(&base.join("01234567"), RUN_ID_ROOM) <= MAX_SOCKET_PATH
 }

@@ -336,7 +336,10 @@ fn a_root_another_user_made_is_refused() {
     } else {
         "has mode 0777"
     };
-    let refused = Namespace::new(&run_id).err().expect("a squatted root is refused").to_string();
+    let refused = match Namespace::new(&run_id) {
+        Ok(_) => String::from("(not refused)"),
+        Err(error) => error.to_string(),
+    };
     let empty = walk(&root).is_empty();
     let _ = std::fs::remove_dir_all(&root);
     assert!(refused.contains(&root.display().to_string()) && refused.contains(why), "{refused}");
