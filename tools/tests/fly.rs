@@ -198,6 +198,23 @@ fn sigkill_of_the_observer_fails_the_flight_and_leaves_nothing_behind() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// How many doorbell slots of run `run_id` process `pid` holds: each channel's doorbell page
+/// holds 64 slot owners, process ids as native-endian `u32`, from byte 16 (docs/protocol.md).
+/// None once the run's doorbells are gone (its flight has ended).
+fn doorbell_slots_of(run_id: &str, pid: u32) -> Option<usize> {
+    let prefix = format!("{}doorbell.", Namespace::prefix(run_id));
+    let entries = std::fs::read_dir("/dev/shm").expect("/dev/shm");
+    let pages: Vec<Vec<u8>> = entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .filter_map(|e| std::fs::read(e.path()).ok())
+        .filter(|page| page.len() >= 16 + 64 * 4)
+        .collect();
+    let holds =
+        |page: &Vec<u8>| page[16..16 + 64 * 4].chunks(4).filter(|owner| u32::from_ne_bytes((*owner).try_into().unwrap()) == pid).count();
+    (!pages.is_empty()).then(|| pages.iter().map(holds).sum())
+}
+
 /// Without a standby, the plant handles its controller's death: it holds the last command,
 /// then applies the safe command; the supervisor reports the death with its tick and exit
 /// status, and everything is cleaned up. (Failover: tests/failover.rs.)
@@ -205,7 +222,25 @@ fn sigkill_of_the_observer_fails_the_flight_and_leaves_nothing_behind() {
 fn sigkill_of_the_controller_is_noticed_and_cleaned_up() {
     let dir = temp_dir("sigkill");
     let mut flight = start_flight(LawKind::Dsmndobc, 1, "realtime", 6.0, &dir);
-    flight.kill_after_start("controller", Duration::from_millis(1500));
+    flight.wait_for_plant();
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = common::role_pid(&flight.run_id, "controller", None).expect("the controller runs");
+    assert!(doorbell_slots_of(&flight.run_id, pid).is_some_and(|n| n > 0), "the controller sleeps on the doorbells of its inputs");
+    common::sigkill(pid);
+    // Its slots are freed once the supervisor has seen the death (docs/protocol.md, the
+    // doorbell), while the flight goes on: killed in its sleep, it would otherwise have every
+    // writer of its inputs wake it on every tick.
+    let killed = Instant::now();
+    loop {
+        match doorbell_slots_of(&flight.run_id, pid) {
+            Some(0) => break,
+            Some(_) => {
+                assert!(killed.elapsed() < Duration::from_secs(3), "the dead controller still holds doorbell slots 3 s after its death")
+            }
+            None => panic!("the flight ended before the dead controller's doorbell slots were freed"),
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let (_, report) = flight.finish();
     assert_eq!(report.deaths.len(), 1, "{:?}", report.deaths);
     let death = &report.deaths[0];

@@ -50,6 +50,13 @@ impl Node {
         self.inner.try_cleanup_dead_nodes().cleanups
     }
 
+    /// Free the doorbell slots that process `pid`, which has ended, held in every channel of
+    /// the run, so that no writer wakes a reader killed in its sleep again (a syscall on every
+    /// publish otherwise): the supervisor's, beside [`Node::clean_dead_nodes`]. How many.
+    pub fn release_doorbell_slots(&self, pid: u32) -> usize {
+        super::doorbell::release_slots_of(&self.run_id, pid)
+    }
+
     fn services<T: Pod + Debug>(&self, channel: &Channel<T>) -> Result<(DataFactory<T>, EventFactory), IpcError> {
         let name = channel.name;
         let data = port!(
@@ -125,7 +132,7 @@ impl Node {
         let name = channel.name;
         let subscriber = port!(data.subscriber_builder().create(), "subscriber of {name}")?;
         let listener = if watched { Some(port!(event.listener_builder().create(), "listener of {name}")?) } else { None };
-        let doorbell = Doorbell::open(&self.run_id, name)?;
+        let doorbell = Doorbell::open_reader(&self.run_id, name)?;
         let seen = Cell::new(doorbell.rings());
         Ok(Receiver { subscriber, listener, doorbell: Some(doorbell), seen, data })
     }

@@ -205,6 +205,8 @@ impl Supervisor<'_> {
         // must not wait on the dead one's full buffer (the cleanup also ends a send that is
         // already waiting on it).
         self.ports.node.clean_dead_nodes();
+        // A reader killed in its sleep would have every writer of its channels wake it.
+        self.ports.node.release_doorbell_slots(self.children[i].pid());
         if monitor_replaced && !replaced {
             self.restart_monitor(&format!("segment {segment}: {status}"));
         }
