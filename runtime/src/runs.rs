@@ -163,8 +163,17 @@ pub fn root(run_id: &str) -> PathBuf {
 /// Make `run_id`'s root if it is missing (0700) and check it as [`ensure_base`] checks the
 /// base: its path, or one message naming it and what to do.
 pub fn ensure_root(run_id: &str) -> io::Result<PathBuf> {
+    make_private_dir(&root(run_id))?;
+    check_root(run_id)
+}
+
+/// Check `run_id`'s root as [`ensure_root`] does, without making it: one that does not exist
+/// passes (a process that only looks a run up makes nothing).
+pub fn check_root(run_id: &str) -> io::Result<PathBuf> {
     let path = root(run_id);
-    make_private_dir(&path)?;
+    if fs::symlink_metadata(&path).is_err_and(|e| e.kind() == io::ErrorKind::NotFound) {
+        return Ok(path);
+    }
     match not_private(&path) {
         None => Ok(path),
         Some(why) => Err(io::Error::other(format!(

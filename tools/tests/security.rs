@@ -401,6 +401,8 @@ fn another_user_can_neither_touch_a_run_nor_stop_one_from_starting() {
     // Its own `kestrel swap` looks in its own base: the root's flight is not there.
     let swap = probe.run(KESTREL, &["swap", "--run", &run_id, "--to", "smc", "--timeout", "2"]);
     assert!(!swap.status.success() && stderr(&swap).contains("no flight with this run id"), "{}", stderr(&swap));
+    let probes_root = Path::new("/dev/shm").join(format!("kestrel-{}-{}", probe.uid, runtime::runs::dir_name(&run_id)));
+    assert!(!probes_root.exists(), "the probe's look-up left {}", probes_root.display());
 
     let report = finish(flight);
     assert_eq!(report.active_generation, 1, "nobody swapped the controller");
@@ -449,6 +451,13 @@ fn a_user_without_root_flies() {
     let metadata = std::fs::symlink_metadata(&base).expect("the probe's base");
     assert_eq!((metadata.uid(), mode(&base)), (probe.uid, 0o700));
     assert_eq!(walk(&base), Vec::<PathBuf>::new(), "nothing left in {}", base.display());
+    let roots_left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with(&format!("kestrel-{}-", probe.uid)))
+        .collect();
+    assert!(roots_left.is_empty(), "the probe's flights left iceoryx2 roots in /dev/shm: {roots_left:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

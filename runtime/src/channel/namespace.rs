@@ -64,8 +64,9 @@ impl Namespace {
     }
 
     /// The namespace of `run_id`. Every file the process creates from now on is its owner's
-    /// alone ([`crate::runs::owner_only_files`]); the base and the run's root are made if
-    /// missing and refused if they are not private directories of this user's.
+    /// alone ([`crate::runs::owner_only_files`]); the base is made if missing, and the base and
+    /// the run's root (made by [`Namespace::node`]) are refused if they are not private
+    /// directories of this user's.
     pub fn new(run_id: &str) -> Result<Self, IpcError> {
         crate::runs::owner_only_files();
         // Kestrel configures iceoryx2 in code; its notice about a missing config file is noise.
@@ -75,7 +76,7 @@ impl Namespace {
         }
         // The base holds the run's lock; the root, iceoryx2's files.
         crate::runs::ensure_base().map_err(|e| IpcError::kestrel(e.to_string()))?;
-        let root = crate::runs::ensure_root(run_id).map_err(|e| IpcError::kestrel(e.to_string()))?;
+        let root = crate::runs::check_root(run_id).map_err(|e| IpcError::kestrel(e.to_string()))?;
         crate::runs::check_socket_paths(&root, run_id).map_err(IpcError::kestrel)?;
         let mut config = iceoryx2::config::Config::default();
         // Processes that may open one channel: every role, every controller generation, every
@@ -93,8 +94,10 @@ impl Namespace {
         &self.run_id
     }
 
-    /// A node of this namespace that leaves signals to Kestrel.
+    /// A node of this namespace that leaves signals to Kestrel. The run's root is made here
+    /// (0700) if it is missing, not before: a process that only looks a run up leaves nothing.
     pub fn node(&self, name: &str) -> Result<Node, IpcError> {
+        crate::runs::ensure_root(&self.run_id).map_err(|e| IpcError::kestrel(e.to_string()))?;
         let node_name = ipc!(NodeName::new(name), "node name {name}")?;
         let inner = NodeBuilder::new()
             .name(&node_name)
