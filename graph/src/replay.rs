@@ -94,25 +94,25 @@ impl Generation {
     }
 }
 
-/// The flight's timing as its log holds it: what the plant applied at each tick, and which
-/// ticks each process stepped.
+/// The flight's timing as its log holds it, what is flight-wide of it: how many ticks replay,
+/// the generations, the parameter changes and the ticks where the safe command began. What
+/// each tick holds (its ledger row, so what the plant applied; its logged samples) a replay
+/// reads tick by tick from a [`TickSource`].
 #[derive(Debug, Clone)]
 pub struct Pattern {
-    /// Ticks the log lets replay.
+    /// Ticks the log lets replay: each has its ledger row and its truth (or the truth's digest).
     pub ticks: u64,
-    pub applied: Vec<Ledgered>,
-    /// The observer published `estimate[k]`.
-    pub observer_steps: Vec<bool>,
     pub generations: Vec<Generation>,
-    /// The logged commands, per generation (in `generations` order) and tick.
-    commands: Vec<Vec<Option<pb::Command>>>,
-    /// Per tick, what the ledger row carries for the samples the log does not hold.
-    pub digests: Vec<TickDigests>,
     /// Why the log does not let the whole flight replay, if it does not.
     pub short: Option<String>,
     /// The parameters changed in flight (`kestrel set`), in tick order: each generation takes
     /// those due at a tick before it steps it, as its process did.
     pub parameters: Vec<ParameterChange>,
+    /// The ticks at which the plant said the safe command began.
+    safe_starts: Vec<u64>,
+    /// The log holds the truth message of tick `ticks`: the sample the plant drew and found
+    /// diverged (docs/model.md §14), if the flight ended so.
+    truth_at_end: bool,
 }
 
 /// A parameter changed in flight: from `tick`, parameter `index` of the flight's tunables
@@ -156,19 +156,14 @@ impl ReplayedController {
 }
 
 impl Pattern {
-    /// The pattern of `log`, whose flight ran `flight_ticks` ticks (the plant's report; None
-    /// when there is none), with each generation's record.
+    /// The pattern of `log` (a record read whole, or a [`crate::flight_log::LogIndex`]'s facts:
+    /// what it needs is the events, the metadata and the coverage), whose flight ran
+    /// `flight_ticks` ticks (the plant's report; None when there is none).
     pub fn of(log: &FlightRecord, flight_ticks: Option<u64>) -> Result<Self, ReplayError> {
         let infos = ControllerInfo::all(log).map_err(ReplayError::Unreplayable)?;
+        let coverage = &log.coverage;
         // A tick's truth is in the log as a message, or as its digest in the ledger row.
-        let digested_truth = log.ledger.iter().filter(|row| row.truth_digest.is_some()).map(|row| row.tick);
-        let logged_ticks = log.truth.iter().map(|t| t.header.tick).chain(digested_truth).map(|k| k + 1).max().unwrap_or(0);
-        let mut ledger: Vec<Option<&pb::DeadlineLedger>> = vec![None; logged_ticks as usize];
-        for row in &log.ledger {
-            if let Some(slot) = ledger.get_mut(row.tick as usize) {
-                *slot = Some(row);
-            }
-        }
+        let logged_ticks = coverage.last_truth().map_or(0, |k| k + 1);
         let mut ticks = flight_ticks.unwrap_or(logged_ticks).min(logged_ticks);
         let mut short = match (&log.partial, flight_ticks) {
             (Some(partial), _) => Some(format!("the log ends at tick {} ({})", ticks.saturating_sub(1), partial.why)),
@@ -176,39 +171,18 @@ impl Pattern {
             (None, Some(flown)) if logged_ticks < flown => Some(format!("the log holds {logged_ticks} of the {flown} ticks flown")),
             _ => None,
         };
-        if let Some(k) = (0..ticks).find(|k| ledger[*k as usize].is_none()) {
+        if let Some(k) = (0..ticks).find(|k| !coverage.ledger.contains(*k)) {
             short = Some(format!("the log has no ledger row of tick {k} (the monitor did not finish it)"));
             ticks = k;
         }
         // The plant publishes its truth every tick: one the log lacks is a hole the monitor left
         // (it fell more than its buffers behind), and the replay ends there as at a log's end.
-        let mut has_truth = vec![false; ticks as usize];
-        let digests: Vec<TickDigests> = (0..ticks).map(|k| ledger[k as usize].map(TickDigests::of).unwrap_or_default()).collect();
-        for t in log.truth.iter().map(|t| t.header.tick).chain((0..ticks).filter(|k| digests[*k as usize].truth.is_some())) {
-            if let Some(slot) = has_truth.get_mut(t as usize) {
-                *slot = true;
-            }
-        }
-        if let Some(k) = has_truth.iter().position(|held| !held) {
+        if let Some(k) = (0..ticks).find(|k| !coverage.holds_truth(*k)) {
             short = Some(format!("the log has no truth of tick {k} (the monitor lost it: a hole in the record)"));
-            ticks = k as u64;
+            ticks = k;
         }
         let safe_starts: Vec<u64> =
             log.events.iter().filter(|e| AckKind::try_from(e.kind) == Ok(AckKind::SafeCommand)).map(|e| e.tick).collect();
-        let mut applied = Vec::with_capacity(ticks as usize);
-        for k in 0..ticks {
-            let row = ledger[k as usize].expect("every tick up to `ticks` has its row");
-            applied.push(match row.applied_generation {
-                Some(generation) if !row.missed => Ledgered::Served(generation),
-                _ => Ledgered::Missed { safe_begins: safe_starts.contains(&k) },
-            });
-        }
-        let mut observer_steps: Vec<bool> = digests.iter().take(ticks as usize).map(|d| d.estimated).collect();
-        for e in &log.estimate {
-            if let Some(step) = observer_steps.get_mut(e.header.tick as usize) {
-                *step = true;
-            }
-        }
         let mut generations = Vec::with_capacity(infos.len());
         for info in infos {
             let setup: ControllerSetup = toml::from_str(&info.setup)
@@ -228,24 +202,6 @@ impl Pattern {
                 activated_at,
             });
         }
-        for (k, a) in applied.iter().enumerate() {
-            if let Ledgered::Served(g) = a {
-                if !generations.iter().any(|x| x.generation == *g) {
-                    return Err(ReplayError::Unreplayable(format!(
-                        "the plant applied generation {g}'s command at tick {k}, and the log has no record of generation {g}"
-                    )));
-                }
-            }
-        }
-        // Indexed by tick: the replay looks each up once per tick and generation.
-        let mut commands = vec![vec![None; ticks as usize]; generations.len()];
-        for c in log.command.iter().filter(|c| c.header.tick < ticks) {
-            if let Some(g) = generations.iter().position(|g| g.generation == c.header.generation) {
-                commands[g][c.header.tick as usize] = Some(*c);
-            }
-        }
-        let mut digests = digests;
-        digests.truncate(ticks as usize);
         let mut parameters: Vec<ParameterChange> = log
             .events
             .iter()
@@ -254,13 +210,281 @@ impl Pattern {
             .collect();
         // A set's changes share their tick and never an index; sets never share a tick.
         parameters.sort_by_key(|c| c.tick);
-        Ok(Pattern { ticks, applied, observer_steps, generations, commands, digests, short, parameters })
+        let truth_at_end = short.is_none() && coverage.truth.contains(ticks);
+        Ok(Pattern { ticks, generations, short, parameters, safe_starts, truth_at_end })
     }
 
-    /// The logged command of `generation` at `tick`.
-    pub fn command(&self, tick: u64, generation: u64) -> Option<&pb::Command> {
-        let g = self.generations.iter().position(|g| g.generation == generation)?;
-        self.commands[g].get(tick as usize)?.as_ref()
+    /// What the plant applied at a tick, by its ledger row and the events.
+    pub fn applied(&self, logged: &LoggedTick) -> Result<Ledgered, ReplayError> {
+        let Some(row) = &logged.row else {
+            return Err(ReplayError::Unreplayable(format!("the log has no ledger row of tick {}", logged.tick)));
+        };
+        match row.applied_generation {
+            Some(generation) if !row.missed => {
+                if !self.generations.iter().any(|g| g.generation == generation) {
+                    return Err(ReplayError::Unreplayable(format!(
+                        "the plant applied generation {generation}'s command at tick {}, and the log has no record of generation {generation}",
+                        logged.tick
+                    )));
+                }
+                Ok(Ledgered::Served(generation))
+            }
+            _ => Ok(Ledgered::Missed { safe_begins: self.safe_starts.contains(&logged.tick) }),
+        }
+    }
+}
+
+/// What the log holds of one tick, as a replay reads it.
+#[derive(Debug, Clone, Default)]
+pub struct LoggedTick {
+    pub tick: u64,
+    /// Its ledger row (every tick a [`Pattern`] lets replay has one).
+    pub row: Option<pb::DeadlineLedger>,
+    pub sensors: Option<pb::Sensors>,
+    pub truth: Option<pb::Truth>,
+    pub estimate: Option<pb::Estimate>,
+    /// Every command of the tick the log holds, in file order.
+    pub commands: Vec<pb::Command>,
+}
+
+impl LoggedTick {
+    /// What the ledger row carries for the samples the log does not hold.
+    pub fn digests(&self) -> TickDigests {
+        self.row.as_ref().map(TickDigests::of).unwrap_or_default()
+    }
+
+    /// The observer published the tick's estimate (the log holds it, or its digest).
+    pub fn observer_stepped(&self) -> bool {
+        self.estimate.is_some() || self.digests().estimated
+    }
+
+    /// The logged command of `generation` (the last, should the log hold two).
+    pub fn command(&self, generation: u64) -> Option<&pb::Command> {
+        self.commands.iter().rev().find(|c| c.header.generation == generation)
+    }
+}
+
+/// The ticks of a flight's log, one at a time, in increasing order: from a record read whole
+/// ([`RecordTicks`]) or streamed from the file in bounded memory ([`StreamedTicks`]).
+pub trait TickSource {
+    /// What the log holds of `tick`: ticks are asked in increasing order (the same one again
+    /// is allowed, an earlier one is not).
+    fn logged(&mut self, tick: u64) -> Result<&LoggedTick, ReplayError>;
+}
+
+/// The ticks of a record read whole.
+pub struct RecordTicks<'a> {
+    log: &'a FlightRecord,
+    /// Per tick, the index of its message in the record's list of each single-message topic
+    /// (ledger, sensors, truth, estimate; the last one when there are two), or `NONE`.
+    index: Vec<[u32; 4]>,
+    /// The record's commands, by tick (file order within a tick), and how far the ticks asked
+    /// so far have taken them.
+    commands: Vec<u32>,
+    next_command: usize,
+    current: LoggedTick,
+    asked: Option<u64>,
+}
+
+impl<'a> RecordTicks<'a> {
+    const NONE: u32 = u32::MAX;
+
+    pub fn new(log: &'a FlightRecord) -> Self {
+        let ticks = [
+            log.ledger.iter().map(|m| m.tick).max(),
+            log.sensors.iter().map(|m| m.header.tick).max(),
+            log.truth.iter().map(|m| m.header.tick).max(),
+            log.estimate.iter().map(|m| m.header.tick).max(),
+        ]
+        .into_iter()
+        .flatten()
+        .max()
+        .map_or(0, |k| k + 1);
+        let mut index = vec![[Self::NONE; 4]; ticks as usize];
+        let mut put = |slot: usize, each: &mut dyn Iterator<Item = u64>| {
+            for (i, tick) in each.enumerate() {
+                index[tick as usize][slot] = i as u32;
+            }
+        };
+        put(0, &mut log.ledger.iter().map(|m| m.tick));
+        put(1, &mut log.sensors.iter().map(|m| m.header.tick));
+        put(2, &mut log.truth.iter().map(|m| m.header.tick));
+        put(3, &mut log.estimate.iter().map(|m| m.header.tick));
+        let mut commands: Vec<u32> = (0..log.command.len() as u32).collect();
+        commands.sort_by_key(|i| log.command[*i as usize].header.tick);
+        Self { log, index, commands, next_command: 0, current: LoggedTick::default(), asked: None }
+    }
+}
+
+impl TickSource for RecordTicks<'_> {
+    fn logged(&mut self, tick: u64) -> Result<&LoggedTick, ReplayError> {
+        if self.asked == Some(tick) {
+            return Ok(&self.current);
+        }
+        debug_assert!(self.asked.is_none_or(|asked| asked < tick), "ticks are asked in increasing order");
+        self.asked = Some(tick);
+        let log = self.log;
+        let at = self.index.get(tick as usize).copied().unwrap_or([Self::NONE; 4]);
+        let pick = |i: u32| (i != Self::NONE).then_some(i as usize);
+        self.current.tick = tick;
+        self.current.row = pick(at[0]).map(|i| log.ledger[i]);
+        self.current.sensors = pick(at[1]).map(|i| log.sensors[i]);
+        self.current.truth = pick(at[2]).map(|i| log.truth[i]);
+        self.current.estimate = pick(at[3]).map(|i| log.estimate[i]);
+        self.current.commands.clear();
+        while let Some(&i) = self.commands.get(self.next_command) {
+            let command = &log.command[i as usize];
+            if command.header.tick > tick {
+                break;
+            }
+            if command.header.tick == tick {
+                self.current.commands.push(*command);
+            }
+            self.next_command += 1;
+        }
+        Ok(&self.current)
+    }
+}
+
+/// The ticks of a log streamed from its file: a thread reads and decodes its chunks in order
+/// and hands them over a few hundred ticks at a time, a chunk or two ahead of the replay, so
+/// that what is held at once is a few chunks (a chunk is one simulated second) whatever the
+/// flight's length. Tick k is handed over once every chunk whose least tick is k or less has
+/// been read ([`crate::flight_log::ChunkSpan`]): all of its messages, however late the monitor
+/// logged them.
+pub struct StreamedTicks {
+    batches: Option<std::sync::mpsc::Receiver<Result<TickBatch, ReplayError>>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+    /// The ticks handed over last, from `batch.first`.
+    batch: TickBatch,
+    /// A tick after every tick the reader hands over.
+    empty: LoggedTick,
+}
+
+/// Consecutive ticks, from `first`.
+#[derive(Default)]
+struct TickBatch {
+    first: u64,
+    ticks: Vec<LoggedTick>,
+}
+
+impl StreamedTicks {
+    /// Batches handed over ahead of the replay.
+    const AHEAD: usize = 2;
+
+    /// The ticks of the log `index` checked, up to `last` (later messages are left unread).
+    pub fn new(index: &crate::flight_log::LogIndex, last: u64) -> Result<Self, ReplayError> {
+        let chunks = index.chunks().map_err(|e| ReplayError::Unreplayable(e.to_string()))?;
+        let spans = index.chunks.clone();
+        let (send, receive) = std::sync::mpsc::sync_channel(Self::AHEAD);
+        let reader = std::thread::Builder::new()
+            .name("log-reader".into())
+            .spawn(move || {
+                if let Err(e) = Self::read(chunks, &spans, last, &send) {
+                    let _ = send.send(Err(e));
+                }
+            })
+            .map_err(|e| ReplayError::Unreplayable(format!("cannot start the thread that reads the log: {e}")))?;
+        Ok(Self { batches: Some(receive), reader: Some(reader), batch: TickBatch::default(), empty: LoggedTick::default() })
+    }
+
+    /// The reader's thread: each chunk's messages put in their ticks' places, and the ticks no
+    /// later chunk has a message of sent. Stops when nobody receives.
+    fn read(
+        mut chunks: crate::flight_log::Chunks,
+        spans: &[crate::flight_log::ChunkSpan],
+        last: u64,
+        send: &std::sync::mpsc::SyncSender<Result<TickBatch, ReplayError>>,
+    ) -> Result<(), ReplayError> {
+        let mut window = TickBatch::default();
+        let mut read = 0;
+        while let Some((_, messages)) = chunks.next_chunk().map_err(|e| ReplayError::Unreplayable(e.to_string()))? {
+            read += 1;
+            window.take(messages, last);
+            // Every tick before the next chunk's least is whole.
+            let whole = spans[read..].iter().find_map(|span| span.least_tick).unwrap_or(u64::MAX);
+            let n = whole.saturating_sub(window.first).min(window.ticks.len() as u64) as usize;
+            if n > 0 {
+                let rest = TickBatch { first: window.first + n as u64, ticks: window.ticks.split_off(n) };
+                if send.send(Ok(std::mem::replace(&mut window, rest))).is_err() {
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl TickBatch {
+    /// A chunk's messages into their ticks' places, up to tick `last`.
+    fn take(&mut self, messages: FlightRecord, last: u64) {
+        for m in messages.ledger {
+            if let Some(t) = self.at(m.tick, last) {
+                t.row = Some(m);
+            }
+        }
+        for m in messages.sensors {
+            if let Some(t) = self.at(m.header.tick, last) {
+                t.sensors = Some(m);
+            }
+        }
+        for m in messages.truth {
+            if let Some(t) = self.at(m.header.tick, last) {
+                t.truth = Some(m);
+            }
+        }
+        for m in messages.estimate {
+            if let Some(t) = self.at(m.header.tick, last) {
+                t.estimate = Some(m);
+            }
+        }
+        for m in messages.command {
+            if let Some(t) = self.at(m.header.tick, last) {
+                t.commands.push(m);
+            }
+        }
+    }
+
+    /// The place of `tick`, made if it is not yet (None before the batch or after `last`).
+    fn at(&mut self, tick: u64, last: u64) -> Option<&mut LoggedTick> {
+        if tick < self.first || tick > last {
+            return None;
+        }
+        let i = (tick - self.first) as usize;
+        while self.ticks.len() <= i {
+            let tick = self.first + self.ticks.len() as u64;
+            self.ticks.push(LoggedTick { tick, ..LoggedTick::default() });
+        }
+        Some(&mut self.ticks[i])
+    }
+}
+
+impl TickSource for StreamedTicks {
+    fn logged(&mut self, tick: u64) -> Result<&LoggedTick, ReplayError> {
+        if tick < self.batch.first {
+            return Err(ReplayError::Unreplayable(format!("tick {tick} asked after tick {}", self.batch.first)));
+        }
+        while tick >= self.batch.first + self.batch.ticks.len() as u64 {
+            match self.batches.as_ref().and_then(|batches| batches.recv().ok()) {
+                Some(batch) => self.batch = batch?,
+                None => {
+                    // The log holds nothing of this tick or after.
+                    self.empty = LoggedTick { tick, ..LoggedTick::default() };
+                    return Ok(&self.empty);
+                }
+            }
+        }
+        Ok(&self.batch.ticks[(tick - self.batch.first) as usize])
+    }
+}
+
+impl Drop for StreamedTicks {
+    fn drop(&mut self) {
+        // The reader stops at its next send once nobody receives.
+        drop(self.batches.take());
+        if let Some(reader) = self.reader.take() {
+            let _ = reader.join();
+        }
     }
 }
 
@@ -286,6 +510,8 @@ pub struct ReplayTick<'a> {
     /// tick where the divergence rule ends the run: nothing was applied).
     pub applied_thrusts: [f64; 4],
     pub how: Applied,
+    /// What the log holds of the tick.
+    pub logged: &'a LoggedTick,
 }
 
 /// What a replay found.
@@ -293,8 +519,10 @@ pub struct ReplayTick<'a> {
 pub struct ReplayOutcome {
     /// Ticks replayed.
     pub ticks: u64,
-    /// Every replayed truth sample, as the log writes it.
-    pub truth: Vec<pb::Truth>,
+    /// The truth of the sample the plant drew after the last tick replayed and found diverged,
+    /// as the log writes it, when the flight ended so; the log's own is [`Self::logged_end_truth`].
+    pub end_truth: Option<pb::Truth>,
+    pub logged_end_truth: Option<pb::Truth>,
     pub truth_digest: Digest,
     pub command_digest: Digest,
     /// A counterfactual diverged (docs/model.md §14) before the pattern ended.
@@ -340,25 +568,24 @@ fn controllers(pattern: &Pattern, substitute: Option<&Substitute>) -> Vec<Option
         .collect()
 }
 
-/// Re-run the flight of `log` (`config` its configuration) with the timing of `pattern`,
-/// calling `record` at every tick. Without a substitute, every recomputed estimate and command
-/// is set against the logged one; with one, it is a counterfactual. Either ends where the
-/// plant's divergence rule ends the run.
+/// Re-run the flight whose log `ticks` reads (`config` its configuration) with the timing of
+/// `pattern`, calling `record` at every tick. Without a substitute, every recomputed estimate
+/// and command is set against the logged one (and each truth the log holds as a digest against
+/// it); with one, it is a counterfactual. Either ends where the plant's divergence rule ends the
+/// run.
 pub fn replay(
     config: &Config,
-    log: &FlightRecord,
     pattern: &Pattern,
+    ticks: &mut impl TickSource,
     substitute: Option<&Substitute>,
     mut record: impl FnMut(&ReplayTick),
 ) -> Result<ReplayOutcome, ReplayError> {
     let mut sim = SimulatedPlant::new(config, &config.scenario())?;
     let mut observer = build_observer(config);
     let mut controllers = controllers(pattern, substitute);
-    let estimates = logged_estimates(log, pattern.ticks);
     let mut held = HeldCommand::new(config);
     let mut applied_filter_state = [0.0; 4];
     let mut estimate = [0.0; 4];
-    let mut truth = Vec::with_capacity(pattern.ticks as usize);
     let mut first_difference: Option<(u64, String)> = None;
     let mut commands: Vec<(u64, CommandMessage)> = Vec::with_capacity(pattern.generations.len());
     let mut differs = |tick: u64, how: String| {
@@ -371,9 +598,10 @@ pub fn replay(
     // diverged replays to the same end, and a counterfactual ends where it diverges.
     while tick < pattern.ticks {
         let Some(sample) = sim.sample()? else { break };
+        let logged = ticks.logged(tick)?;
         let header = Header { tick, sim_time: sample.time, ..Header::default() };
         let truth_sample = Truth::of(&sample);
-        let digests = pattern.digests[tick as usize];
+        let digests = logged.digests();
         // Where the log holds the tick's samples as digests, each recomputed one is checked
         // against its digest; a logged sample, against itself.
         if let Some(logged) = digests.truth.filter(|_| substitute.is_none()) {
@@ -382,19 +610,19 @@ pub fn replay(
             }
         }
         let mut signals = SignalDigest::new(tick);
-        truth.push(pb::Truth::of(&header, &truth_sample));
         let sensors = Sensors { measured: sample.measured.to_array(), applied_thrusts: sample.applied_thrusts, applied_filter_state };
-        let stepped = pattern.observer_steps[tick as usize];
+        let stepped = logged.observer_stepped();
         if stepped {
             estimate = observer.update(&sample.measured, &sample.applied_thrusts);
-            check_estimate(tick, estimates[tick as usize].as_ref(), &estimate, substitute.is_some(), &mut signals, &mut differs);
+            let logged_estimate = logged.estimate.map(|e| e.to_array());
+            check_estimate(tick, logged_estimate.as_ref(), &estimate, substitute.is_some(), &mut signals, &mut differs);
         }
-        let at = TickInputs { tick, sim_time: sample.time, sensors: &sensors, estimate: &estimate, digests: &digests };
+        let at = TickInputs { tick, sim_time: sample.time, sensors: &sensors, estimate: &estimate, logged, digests: &digests };
         generation_commands(pattern, &mut controllers, substitute.is_some(), &at, &mut signals, &mut differs, &mut commands)?;
         if substitute.is_none() {
             check_signals(tick, &digests, signals, &mut differs);
         }
-        let (applied, how) = match pattern.applied[tick as usize] {
+        let (applied, how) = match pattern.applied(logged)? {
             Ledgered::Served(generation) => {
                 let Some((_, command)) = commands.iter().find(|(g, _)| *g == generation) else {
                     return Err(ReplayError::Unreplayable(format!(
@@ -418,6 +646,7 @@ pub fn replay(
             applied: &applied,
             applied_thrusts: flown.unwrap_or(applied.thrusts),
             how,
+            logged,
         });
         if flown.is_none() {
             break;
@@ -428,13 +657,15 @@ pub fn replay(
     let mut divergence = sim.divergence.take();
     // A flight the divergence rule ended at tick N: its plant drew tick N's sample (logged, and
     // in the truth digest), found the run diverged and applied nothing, so N ticks were flown.
-    let ended_diverged = divergence.is_none() && pattern.short.is_none() && log.truth.iter().any(|t| t.header.tick == pattern.ticks);
+    let ended_diverged = divergence.is_none() && pattern.truth_at_end;
+    let (mut end_truth, mut logged_end_truth) = (None, None);
     if ended_diverged {
         match sim.sample()? {
             None => divergence = sim.divergence.take(),
             Some(sample) => {
                 let header = Header { tick, sim_time: sample.time, ..Header::default() };
-                truth.push(pb::Truth::of(&header, &Truth::of(&sample)));
+                end_truth = Some(pb::Truth::of(&header, &Truth::of(&sample)));
+                logged_end_truth = ticks.logged(tick)?.truth;
                 let last = held.last().copied();
                 let thrusts = last.map_or(sample.applied_thrusts, |c| c.thrusts);
                 divergence = sim.rules.check(&sample, &CommandMessage { thrusts, ..last.unwrap_or_default() }.to_command());
@@ -443,7 +674,8 @@ pub fn replay(
     }
     Ok(ReplayOutcome {
         ticks: tick,
-        truth,
+        end_truth,
+        logged_end_truth,
         truth_digest: sim.plant.truth_digest(),
         command_digest: sim.plant.command_digest(),
         divergence,
@@ -457,16 +689,8 @@ struct TickInputs<'a> {
     sim_time: f64,
     sensors: &'a Sensors,
     estimate: &'a [f64; 4],
+    logged: &'a LoggedTick,
     digests: &'a TickDigests,
-}
-
-/// The logged estimate of every tick up to `ticks`.
-fn logged_estimates(log: &FlightRecord, ticks: u64) -> Vec<Option<[f64; 4]>> {
-    let mut estimates = vec![None; ticks as usize];
-    for e in log.estimate.iter().filter(|e| e.header.tick < ticks) {
-        estimates[e.header.tick as usize] = Some(e.to_array());
-    }
-    estimates
 }
 
 /// The observer's recomputed estimate of `tick` set against the logged one, or fed to
@@ -515,8 +739,8 @@ fn generation_commands(
 ) -> Result<usize, ReplayError> {
     commands.clear();
     let mut rerun = 0;
-    for ((g, controller), logged) in pattern.generations.iter().zip(controllers.iter_mut()).zip(&pattern.commands) {
-        let logged = logged[at.tick as usize].as_ref();
+    for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
+        let logged = at.logged.command(g.generation);
         if logged.is_none() && !at.digests.answered_by(g.generation) {
             continue;
         }
@@ -572,12 +796,7 @@ pub struct ControllerSide {
 /// says each stepped, and every recomputed estimate and command is set against the logged one,
 /// bit for bit. What the plant did — its truth, what it applied — is the log's and is not
 /// checked; a generation that is a program of one's own is taken as logged, as in [`replay`].
-pub fn controller_side(config: &Config, log: &FlightRecord, pattern: &Pattern) -> Result<ControllerSide, ReplayError> {
-    let mut sensors: Vec<Option<&pb::Sensors>> = vec![None; pattern.ticks as usize];
-    for s in log.sensors.iter().filter(|s| s.header.tick < pattern.ticks) {
-        sensors[s.header.tick as usize] = Some(s);
-    }
-    let estimates = logged_estimates(log, pattern.ticks);
+pub fn controller_side(config: &Config, pattern: &Pattern, ticks: &mut impl TickSource) -> Result<ControllerSide, ReplayError> {
     let mut observer = build_observer(config);
     let mut controllers = controllers(pattern, None);
     let mut side = ControllerSide { ticks: pattern.ticks, estimates: 0, commands: 0, first_difference: None };
@@ -588,24 +807,26 @@ pub fn controller_side(config: &Config, log: &FlightRecord, pattern: &Pattern) -
     let mut estimate = [0.0; 4];
     let mut commands = Vec::with_capacity(pattern.generations.len());
     for tick in 0..pattern.ticks {
-        let Some(logged) = sensors[tick as usize] else {
+        let logged = ticks.logged(tick)?;
+        let Some(sensors) = &logged.sensors else {
             return Err(ReplayError::Unreplayable(format!(
                 "the log has no sensors of tick {tick}: a flight whose plant cannot be re-run replays from its logged sensors, and the monitor lost these"
             )));
         };
         let wire = Sensors {
-            measured: logged.measured.to_array(),
-            applied_thrusts: logged.applied_thrusts.to_array(),
-            applied_filter_state: logged.applied_filter_state.to_array(),
+            measured: sensors.measured.to_array(),
+            applied_thrusts: sensors.applied_thrusts.to_array(),
+            applied_filter_state: sensors.applied_filter_state.to_array(),
         };
-        let digests = pattern.digests[tick as usize];
+        let digests = logged.digests();
         let mut signals = SignalDigest::new(tick);
-        if pattern.observer_steps[tick as usize] {
+        if logged.observer_stepped() {
             estimate = observer.update(&wire.state(), &wire.applied_thrusts);
-            check_estimate(tick, estimates[tick as usize].as_ref(), &estimate, false, &mut signals, &mut differs);
+            let logged_estimate = logged.estimate.map(|e| e.to_array());
+            check_estimate(tick, logged_estimate.as_ref(), &estimate, false, &mut signals, &mut differs);
             side.estimates += 1;
         }
-        let at = TickInputs { tick, sim_time: logged.header.sim_time, sensors: &wire, estimate: &estimate, digests: &digests };
+        let at = TickInputs { tick, sim_time: sensors.header.sim_time, sensors: &wire, estimate: &estimate, logged, digests: &digests };
         side.commands += generation_commands(pattern, &mut controllers, false, &at, &mut signals, &mut differs, &mut commands)? as u64;
         check_signals(tick, &digests, signals, &mut differs);
     }
@@ -622,31 +843,20 @@ pub fn controller_side(config: &Config, log: &FlightRecord, pattern: &Pattern) -
 /// Restored messages carry no wall-clock stamps (their headers' times are 0).
 pub fn restore(config: &Config, log: &mut FlightRecord, mut each: impl FnMut(&ReplayTick)) -> Result<(), ReplayError> {
     let pattern = Pattern::of(log, None)?;
-    let ticks_of = |ticks: &mut dyn Iterator<Item = u64>| -> Vec<bool> {
-        let mut held = vec![false; pattern.ticks as usize];
-        for k in ticks.filter(|k| *k < pattern.ticks) {
-            held[k as usize] = true;
-        }
-        held
-    };
-    let held_sensors = ticks_of(&mut log.sensors.iter().map(|m| m.header.tick));
-    let held_truth = ticks_of(&mut log.truth.iter().map(|m| m.header.tick));
-    let held_estimate = ticks_of(&mut log.estimate.iter().map(|m| m.header.tick));
     let (mut sensors, mut truth, mut estimates, mut commands) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let outcome = replay(config, log, &pattern, None, |t| {
+    let outcome = replay(config, &pattern, &mut RecordTicks::new(log), None, |t| {
         each(t);
-        let k = t.header.tick as usize;
-        if !held_sensors[k] {
+        if t.logged.sensors.is_none() {
             sensors.push(pb::Sensors::of(&t.header, t.sensors));
         }
-        if !held_truth[k] {
+        if t.logged.truth.is_none() {
             truth.push(pb::Truth::of(&t.header, &Truth::of(t.sample)));
         }
-        if let (Some(disturbance), false) = (t.estimate, held_estimate[k]) {
+        if let (Some(disturbance), None) = (t.estimate, t.logged.estimate) {
             estimates.push(pb::Estimate::of(&t.header, &controller::wire::Estimate { disturbance }));
         }
         for (generation, command) in t.commands {
-            if pattern.command(t.header.tick, *generation).is_none() {
+            if t.logged.command(*generation).is_none() {
                 commands.push(pb::Command::of(&Header { generation: *generation, ..t.header }, command));
             }
         }
@@ -711,11 +921,16 @@ pub struct OpenLoop {
 
 /// Set each tick's command of `commands` (None: the controller gave none) against the command
 /// the plant applied on time at that tick, if it applied one.
-pub fn against_applied(pattern: &Pattern, mut commands: impl FnMut(u64, u64) -> Option<[f64; 4]>) -> OpenLoop {
+pub fn against_applied(
+    pattern: &Pattern,
+    ticks: &mut impl TickSource,
+    mut commands: impl FnMut(u64, u64) -> Option<[f64; 4]>,
+) -> Result<OpenLoop, ReplayError> {
     let mut result = OpenLoop { compared: 0, differing: 0, largest_difference: 0.0, first: None };
-    for (tick, how) in (0..pattern.ticks).zip(&pattern.applied) {
-        let Ledgered::Served(generation) = *how else { continue };
-        let Some(logged) = pattern.command(tick, generation) else { continue };
+    for tick in 0..pattern.ticks {
+        let logged_tick = ticks.logged(tick)?;
+        let Ledgered::Served(generation) = pattern.applied(logged_tick)? else { continue };
+        let Some(logged) = logged_tick.command(generation) else { continue };
         let logged_thrusts = logged.thrusts.to_array();
         result.compared += 1;
         let Some(thrusts) = commands(tick, generation) else {
@@ -730,38 +945,38 @@ pub fn against_applied(pattern: &Pattern, mut commands: impl FnMut(u64, u64) -> 
             result.first.get_or_insert((tick, how));
         }
     }
-    result
+    Ok(result)
 }
 
 /// Drive `substitute`'s law, in every generation's place and on the ticks it stepped, with the
 /// logged sensors and estimates (no plant), and set its commands against the commands the
 /// plant applied on time.
 pub fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute) -> Result<OpenLoop, ReplayError> {
-    let sensors: HashMap<u64, &pb::Sensors> = log.sensors.iter().map(|s| (s.header.tick, s)).collect();
-    let estimates: HashMap<u64, [f64; 4]> = log.estimate.iter().map(|e| (e.header.tick, e.to_array())).collect();
     let mut controllers = controllers(pattern, Some(substitute));
     let mut computed: HashMap<(u64, u64), [f64; 4]> = HashMap::with_capacity(pattern.ticks as usize);
+    let mut ticks = RecordTicks::new(log);
     for tick in 0..pattern.ticks {
-        let Some(s) = sensors.get(&tick) else {
+        let logged = ticks.logged(tick)?;
+        let Some(s) = &logged.sensors else {
             return Err(ReplayError::Unreplayable(format!("the log lacks sensors[{tick}]")));
         };
         let f = &s.applied_filter_state;
         let wire =
             Sensors { measured: s.measured.to_array(), applied_thrusts: s.applied_thrusts.to_array(), applied_filter_state: f.to_array() };
         for (g, controller) in pattern.generations.iter().zip(controllers.iter_mut()) {
-            if pattern.command(tick, g.generation).is_none() {
+            if logged.command(g.generation).is_none() {
                 continue;
             }
             let Some(controller) = controller else { continue };
-            let Some(estimate) = estimates.get(&tick) else {
+            let Some(estimate) = logged.estimate.map(|e| e.to_array()) else {
                 return Err(ReplayError::Unreplayable(format!(
                     "the log lacks estimate[{tick}], which generation {} stepped on",
                     g.generation
                 )));
             };
-            let command = controller.answer(&pattern.parameters, g, tick, s.header.sim_time, &wire, estimate);
+            let command = controller.answer(&pattern.parameters, g, tick, s.header.sim_time, &wire, &estimate);
             computed.insert((tick, g.generation), command.thrusts);
         }
     }
-    Ok(against_applied(pattern, |tick, generation| computed.get(&(tick, generation)).copied()))
+    against_applied(pattern, &mut RecordTicks::new(log), |tick, generation| computed.get(&(tick, generation)).copied())
 }

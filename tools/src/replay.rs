@@ -20,8 +20,8 @@ use anyhow::{anyhow, Context};
 use clap::Args;
 use controller::wire::Estimate;
 use controller::LawKind;
-use graph::flight_log::{ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightRecord, Source, FLIGHT_METADATA};
-use graph::replay::{Applied, Pattern, ReplayOutcome, Substitute};
+use graph::flight_log::{ControllerInfo, FinishedTick, FlightInfo, FlightLog, FlightRecord, LogIndex, Source, FLIGHT_METADATA};
+use graph::replay::{Applied, Pattern, ReplayOutcome, StreamedTicks, Substitute, TickSource};
 use graph::Config;
 use runtime::ledger::Stage;
 
@@ -66,10 +66,12 @@ fn parse_law(text: &str) -> Result<LawKind, String> {
     LawKind::parse(text).ok_or_else(|| "expected dsmndobc, pd or smc".to_string())
 }
 
-/// A run directory's flight, read back for replay.
+/// A run directory's flight, read back for replay: its log checked whole, and what is small of
+/// it kept; its ticks are streamed from the file ([`Flight::ticks`]), so that a replay holds a
+/// few of them at a time whatever the flight's length.
 pub struct Flight {
     pub dir: PathBuf,
-    pub log: FlightRecord,
+    pub log: LogIndex,
     pub info: FlightInfo,
     pub config: Config,
     /// `report.json`, if the supervisor wrote it.
@@ -82,8 +84,8 @@ impl Flight {
         if !log_path.exists() {
             anyhow::bail!("{} has no flight.mcap: is it a run directory of `kestrel fly`?", dir.display());
         }
-        let log = graph::flight_log::read(&log_path).with_context(|| format!("cannot replay {}", log_path.display()))?;
-        let info = FlightInfo::of(&log).map_err(|e| anyhow!("{}: {e}", log_path.display()))?.ok_or_else(|| {
+        let log = graph::flight_log::index(&log_path).with_context(|| format!("cannot replay {}", log_path.display()))?;
+        let info = FlightInfo::of(&log.facts).map_err(|e| anyhow!("{}: {e}", log_path.display()))?.ok_or_else(|| {
             anyhow!(
                 "{} has no {FLIGHT_METADATA:?} metadata record (written before Kestrel's logs carried their configuration): it cannot be replayed",
                 log_path.display()
@@ -97,7 +99,22 @@ impl Flight {
 
     /// The timing of the flight, as far as the log holds it.
     pub fn pattern(&self) -> anyhow::Result<Pattern> {
-        Ok(Pattern::of(&self.log, self.report.as_ref().and_then(|r| r.plant.as_ref()).map(|p| p.ticks))?)
+        Ok(Pattern::of(&self.log.facts, self.report.as_ref().and_then(|r| r.plant.as_ref()).map(|p| p.ticks))?)
+    }
+
+    /// The log's ticks up to `pattern`'s end, streamed from the file.
+    pub fn ticks(&self, pattern: &Pattern) -> anyhow::Result<StreamedTicks> {
+        Ok(StreamedTicks::new(&self.log, pattern.ticks)?)
+    }
+
+    /// The log read whole, its samples held as digests restored: what the controllers alone
+    /// are driven with (`--open-loop`).
+    pub fn whole(&self) -> anyhow::Result<FlightRecord> {
+        let mut log = graph::flight_log::read(&self.log.path)?;
+        if log.holds_digests() {
+            graph::replay::restore(&self.config, &mut log, |_| {})?;
+        }
+        Ok(log)
     }
 }
 
@@ -132,11 +149,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let reading = std::time::Instant::now();
-    let mut flight = Flight::load(&args.run).map_err(bad_input)?;
-    if args.open_loop && flight.log.holds_digests() {
-        // The controllers alone, on the logged sensors and estimates of every tick.
-        graph::replay::restore(&flight.config, &mut flight.log, |_| {}).map_err(bad_input)?;
-    }
+    let flight = Flight::load(&args.run).map_err(bad_input)?;
     let read_seconds = reading.elapsed().as_secs_f64();
     if let Some(warning) = version_warning(&flight.info) {
         eprintln!("{warning}");
@@ -154,7 +167,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     }
     let own_plant = flight.info.plant.clone().filter(|_| !args.simulate);
     match (args.controller, args.open_loop) {
-        (Some(law), true) => open_loop(&flight, &pattern, &Substitute { law, gains }),
+        (Some(law), true) => {
+            // The controllers alone, on the logged sensors and estimates of every tick.
+            let whole = flight.whole().map_err(bad_input)?;
+            open_loop(&whole, &pattern, &Substitute { law, gains })
+        }
         (Some(_), false) if own_plant.is_some() => Err(failure(
             Exit::BadInput,
             format!(
@@ -186,7 +203,7 @@ pub struct Verdict {
     pub first_difference: Option<(u64, String)>,
     /// Why the replay stops before the flight's end, if it does.
     pub short: Option<String>,
-    /// How long the replay itself took (the log already read), s.
+    /// How long the replay took, its ticks streamed from the log (already checked whole), s.
     pub seconds: f64,
 }
 
@@ -194,13 +211,20 @@ pub struct Verdict {
 /// [`Flight::pattern`]), and set everything against its log.
 pub fn verdict(flight: &Flight, pattern: &Pattern) -> anyhow::Result<Verdict> {
     let started = std::time::Instant::now();
-    let replay = graph::replay::replay(&flight.config, &flight.log, pattern, None, |_| {})?;
-    let seconds = started.elapsed().as_secs_f64();
     // The truth the log holds as messages, against the replay's of the same ticks (the
-    // ledger's digests of the others the replay has checked itself).
-    let logged: Vec<_> = flight.log.truth.iter().filter(|t| t.header.tick < replay.truth.len() as u64).copied().collect();
-    let replayed: Vec<_> = logged.iter().filter_map(|t| replay.truth.get(t.header.tick as usize)).copied().collect();
-    let truth_difference = crate::report::first_difference(&logged, &replayed);
+    // ledger's digests of the others the replay checks itself).
+    let mut truth_difference = None;
+    let mut ticks = flight.ticks(pattern)?;
+    let replay = graph::replay::replay(&flight.config, pattern, &mut ticks, None, |t| {
+        if let (Some(logged), None) = (&t.logged.truth, &truth_difference) {
+            let replayed = graph::messages::Truth::of(&t.header, &graph::channels::Truth::of(t.sample));
+            truth_difference = crate::report::first_difference(std::slice::from_ref(logged), &[replayed]);
+        }
+    })?;
+    if let (Some(logged), Some(replayed), None) = (&replay.logged_end_truth, &replay.end_truth, &truth_difference) {
+        truth_difference = crate::report::first_difference(std::slice::from_ref(logged), std::slice::from_ref(replayed));
+    }
+    let seconds = started.elapsed().as_secs_f64();
     Ok(Verdict {
         ticks: replay.ticks,
         truth_digest: replay.truth_digest.hex(),
@@ -216,7 +240,7 @@ fn faithful(flight: &Flight, pattern: &Pattern, read_seconds: f64) -> anyhow::Re
     let v = verdict(flight, pattern)?;
     // Wall time, measured around the replay, never inside a step.
     println!(
-        "replayed {} ticks in {:.1} ms ({:.0} ticks/s), after {:.1} ms reading and checking the log",
+        "replayed {} ticks in {:.1} ms ({:.0} ticks/s), streaming them from the log, after {:.1} ms checking it",
         v.ticks,
         v.seconds * 1e3,
         v.ticks as f64 / v.seconds.max(1e-9),
@@ -273,11 +297,11 @@ fn on_controller_side(flight: &Flight, pattern: &Pattern, plant: &str, read_seco
         "controller side: the plant was a program of one's own ({plant}), which a replay cannot re-run; the observer and the controllers re-run on its logged sensors (--simulate re-runs Kestrel's simulator in its place)"
     );
     let started = std::time::Instant::now();
-    let side = graph::replay::controller_side(&flight.config, &flight.log, pattern)?;
+    let side = graph::replay::controller_side(&flight.config, pattern, &mut flight.ticks(pattern)?)?;
     let seconds = started.elapsed().as_secs_f64();
     // Wall time, measured around the replay, never inside a step.
     println!(
-        "replayed {} ticks in {:.1} ms ({:.0} ticks/s), after {:.1} ms reading and checking the log",
+        "replayed {} ticks in {:.1} ms ({:.0} ticks/s), streaming them from the log, after {:.1} ms checking it",
         side.ticks,
         seconds * 1e3,
         side.ticks as f64 / seconds.max(1e-9),
@@ -304,8 +328,8 @@ fn on_controller_side(flight: &Flight, pattern: &Pattern, plant: &str, read_seco
 }
 
 /// `kestrel replay RUN --open-loop --controller LAW`.
-fn open_loop(flight: &Flight, pattern: &Pattern, substitute: &Substitute) -> anyhow::Result<()> {
-    let result = graph::replay::open_loop(&flight.log, pattern, substitute)?;
+fn open_loop(log: &FlightRecord, pattern: &Pattern, substitute: &Substitute) -> anyhow::Result<()> {
+    let result = graph::replay::open_loop(log, pattern, substitute)?;
     open_loop_verdict(substitute.law.name(), pattern.ticks, &result)
 }
 
@@ -333,7 +357,14 @@ fn open_loop_verdict(name: &str, ticks: u64, result: &graph::replay::OpenLoop) -
 /// `kestrel replay RUN --open-loop --exec PATH`: the program as the one controller of a lockstep
 /// flight whose plant and observer play the recording; its commands against the applied ones.
 fn open_loop_exec(flight: &Flight, pattern: &Pattern, argv: Vec<String>, out: Option<&Path>) -> anyhow::Result<()> {
-    let holes = (0..pattern.ticks).find(|k| !pattern.observer_steps[*k as usize]);
+    let mut ticks = flight.ticks(pattern)?;
+    let mut holes = None;
+    for k in 0..pattern.ticks {
+        if !ticks.logged(k)?.observer_stepped() {
+            holes = Some(k);
+            break;
+        }
+    }
     if let Some(k) = holes {
         return Err(bad_input(anyhow!(
             "the log has no estimate[{k}]: a program cannot be driven through a tick the recorded observer never answered"
@@ -369,7 +400,7 @@ fn open_loop_exec(flight: &Flight, pattern: &Pattern, argv: Vec<String>, out: Op
         .filter(|c| c.header.generation == runtime::pipeline::FIRST_GENERATION)
         .map(|c| (c.header.tick, c.thrusts.to_array()))
         .collect();
-    let result = graph::replay::against_applied(pattern, |tick, _| commands.get(&tick).copied());
+    let result = graph::replay::against_applied(pattern, &mut flight.ticks(pattern)?, |tick, _| commands.get(&tick).copied())?;
     open_loop_verdict(&name, pattern.ticks, &result)
 }
 
@@ -397,14 +428,12 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
         let info = ControllerInfo { generation: g.generation, program: law.name().into(), setup: setup.to_toml() };
         log.metadata(&graph::flight_log::controller_metadata(g.generation), info.to_entries());
     }
-    let rows: std::collections::HashMap<u64, (bool, bool)> =
-        flight.log.ledger.iter().map(|r| (r.tick, (r.platform_miss, r.host_miss))).collect();
-    let mut events: Vec<&graph::messages::Event> = flight.log.events.iter().collect();
+    let mut events: Vec<&graph::messages::Event> = flight.log.facts.events.iter().collect();
     events.sort_by_key(|e| e.tick);
     let mut next_event = 0;
     let mut any_applied = false;
     let no_latency = [0u64; Stage::COUNT];
-    let replay: ReplayOutcome = graph::replay::replay(&flight.config, &flight.log, pattern, Some(substitute), |t| {
+    let replay: ReplayOutcome = graph::replay::replay(&flight.config, pattern, &mut flight.ticks(pattern)?, Some(substitute), |t| {
         log.sensors(&t.header, t.sensors);
         log.truth(&t.header, &graph::channels::Truth::of(t.sample));
         if let Some(disturbance) = t.estimate {
@@ -423,8 +452,8 @@ fn counterfactual(flight: &Flight, pattern: &Pattern, substitute: &Substitute, o
             sim_time: Some(t.header.sim_time),
             missed: !matches!(t.how, Applied::Served(_)),
             safe_command: matches!(t.how, Applied::Safe),
-            platform_miss: rows.get(&t.header.tick).is_some_and(|r| r.0),
-            host_miss: rows.get(&t.header.tick).is_some_and(|r| r.1),
+            platform_miss: t.logged.row.is_some_and(|r| r.platform_miss),
+            host_miss: t.logged.row.is_some_and(|r| r.host_miss),
             applied_generation: match t.how {
                 Applied::Served(g) => Some(g),
                 _ => None,

@@ -173,13 +173,15 @@ fn a_plant_of_ones_own_flies_the_builtin_digest_and_replays_bit_exact() {
     let said = replay(&["--simulate"]);
     assert!(said.contains(&format!("bit-exact: truth digest {}", own_plant.truth_digest)), "{said}");
     // The check can fail: one logged sensor value one bit off, and the replay names its tick.
-    let mut flight = kestrel::replay::Flight::load(&run).expect("the run loads");
+    let flight = kestrel::replay::Flight::load(&run).expect("the run loads");
     assert_eq!(flight.info.plant.as_deref(), Some(format!("exec {}", external.display()).as_str()), "the log names the plant");
-    assert!(!flight.log.holds_digests(), "a plant that cannot be re-run: every tick whole");
+    assert!(!flight.log.facts.holds_digests(), "a plant that cannot be re-run: every tick whole");
     let pattern = flight.pattern().expect("a pattern");
-    let sensors = flight.log.sensors.iter_mut().find(|s| s.header.tick == 5000).expect("sensors[5000]");
+    let mut log = graph::flight_log::read(&flight.log.path).expect("the log reads whole");
+    let sensors = log.sensors.iter_mut().find(|s| s.header.tick == 5000).expect("sensors[5000]");
     sensors.measured.z = f64::from_bits(sensors.measured.z.to_bits() ^ 1);
-    let side = graph::replay::controller_side(&flight.config, &flight.log, &pattern).expect("replays");
+    let mut ticks = graph::replay::RecordTicks::new(&log);
+    let side = graph::replay::controller_side(&flight.config, &pattern, &mut ticks).expect("replays");
     let (tick, how) = side.first_difference.expect("a difference");
     assert_eq!(tick, 5000, "{how}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -172,8 +172,11 @@ fn a_plant_that_resumes_after_a_stop_holds_m_missed_ticks_then_flies_the_safe_co
     // What flew at each tick, decided from the ledger by the rule the plant flies.
     let mut held = graph::held_command::HeldCommand::new(&graph::Config::default());
     let mut held_in_a_row = 0;
-    for (tick, ledgered) in pattern.applied.iter().enumerate() {
-        let how = match *ledgered {
+    let mut ticks = graph::replay::RecordTicks::new(&log);
+    for tick in 0..pattern.ticks {
+        use graph::replay::TickSource;
+        let ledgered = pattern.applied(ticks.logged(tick).expect("a tick")).expect("what was applied");
+        let how = match ledgered {
             graph::replay::Ledgered::Served(generation) => {
                 held.served(Default::default());
                 graph::replay::Applied::Served(generation)

@@ -43,6 +43,7 @@ mod mcap_writer;
 mod metadata;
 mod reader;
 mod scene;
+mod stream;
 #[cfg(test)]
 mod tests;
 mod validate;
@@ -52,6 +53,7 @@ pub use digests::*;
 pub use metadata::*;
 pub use reader::*;
 use scene::*;
+pub use stream::*;
 use validate::*;
 pub use writer::*;
 

@@ -23,6 +23,9 @@ pub struct FlightRecord {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// The attachments, by name: their media type and bytes (`config.toml`).
     pub attachments: BTreeMap<String, (String, Vec<u8>)>,
+    /// Which ticks each per-tick topic holds in the file, before any restoring of samples held
+    /// as digests.
+    pub coverage: Coverage,
     /// Set when the log is not whole (its writer never finished it: a crash, a full disk, a
     /// power cut): what it holds is every tick up to its last complete chunk, and nothing after.
     pub partial: Option<Partial>,
@@ -32,7 +35,19 @@ impl FlightRecord {
     /// Some ledger row stands for samples the log does not hold ([`TickDigests`]): the record
     /// is whole only once [`crate::replay::restore`]d.
     pub fn holds_digests(&self) -> bool {
-        self.ledger.iter().any(|row| row.truth_digest.is_some() || row.signal_digest.is_some())
+        self.coverage.digests || self.ledger.iter().any(|row| row.truth_digest.is_some() || row.signal_digest.is_some())
+    }
+
+    /// Leave out every message of a tick after `last_tick` (all of them when None): a partial
+    /// log holds its ticks up to its last whole one.
+    pub(super) fn keep_up_to(&mut self, last_tick: Option<u64>) {
+        let held = |tick: u64| last_tick.is_some_and(|last| tick <= last);
+        self.sensors.retain(|m| held(m.header.tick));
+        self.truth.retain(|m| held(m.header.tick));
+        self.estimate.retain(|m| held(m.header.tick));
+        self.command.retain(|m| held(m.header.tick));
+        self.ledger.retain(|m| held(m.tick));
+        self.events.retain(|m| held(m.tick));
     }
 }
 
@@ -84,7 +99,13 @@ pub(super) fn file_kind(file_type: std::fs::FileType) -> &'static str {
 /// refused before it is opened (and the file opened is checked again), so that nothing blocks
 /// on a pipe or reads a device without end. See [`parse`] for what is checked.
 pub fn read(path: &Path) -> Result<FlightRecord, FlightLogError> {
-    use std::io::Read;
+    let (file, len) = open(path)?;
+    Ok(Reading::new(path, Bytes::File { file: &file, len }, true).walk()?.record)
+}
+
+/// The flight log at `path` opened for reading, with its length: a regular file of at most
+/// [`MAX_LOG_BYTES`], checked by its path and again once open.
+pub(super) fn open(path: &Path) -> Result<(File, usize), FlightLogError> {
     use std::os::unix::fs::OpenOptionsExt;
     let open = |source: std::io::Error| FlightLogError::Open { path: path.display().to_string(), source };
     let refuse = |problem: String| FlightLogError::Refused { path: path.display().to_string(), problem };
@@ -108,12 +129,7 @@ pub fn read(path: &Path) -> Result<FlightRecord, FlightLogError> {
     let file = std::fs::OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY).open(path).map_err(open)?;
     let meta = file.metadata().map_err(open)?;
     check(&meta)?;
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
-    file.take(MAX_LOG_BYTES + 1).read_to_end(&mut bytes).map_err(open)?;
-    if bytes.len() as u64 > MAX_LOG_BYTES {
-        return Err(refuse(format!("it grew past {MAX_LOG_BYTES} bytes while being read")));
-    }
-    parse(path, &bytes)
+    Ok((file, meta.len() as usize))
 }
 
 /// [`read`] of a log already in memory; `path` names it in errors.
@@ -133,9 +149,5 @@ pub fn read(path: &Path) -> Result<FlightRecord, FlightLogError> {
 /// closing magic bytes — reads as [`Partial`] up to its last complete chunk; a finished log
 /// (one that ends with the closing magic) with anything missing or different is damaged.
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<FlightRecord, FlightLogError> {
-    let reading = Reading::new(path, bytes);
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(reading.damaged(0, "it does not start with the MCAP magic bytes: not an MCAP file (or empty)".into()));
-    }
-    reading.walk()
+    Ok(Reading::new(path, Bytes::Memory(bytes), true).walk()?.record)
 }

@@ -236,6 +236,104 @@ fn a_log_whose_writer_died_reads_up_to_its_last_closed_chunk() {
     let _ = std::fs::remove_file(&path);
 }
 
+/// A small log with a shadow's command of tick 9 logged after the chunk of ticks 0-9 closed
+/// (a late answer, as a monitor logs it when it comes): it is in the next chunk.
+fn small_log_with_a_late_command(path: &Path) -> Vec<u8> {
+    let mut log = monitor_log(path);
+    log_ticks(&mut log, 0..SMALL_CHUNK_TICKS);
+    let late = Header { tick: SMALL_CHUNK_TICKS - 1, sim_time: 0.009, generation: 2, ..Header::default() };
+    log_ticks(&mut log, SMALL_CHUNK_TICKS..SMALL_CHUNK_TICKS + 1);
+    log.command(&late, &CommandMessage { thrusts: [9.5; 4], ..CommandMessage::default() });
+    log_ticks(&mut log, SMALL_CHUNK_TICKS + 1..SMALL_TICKS);
+    log.finish().expect("finished");
+    let bytes = std::fs::read(path).expect("written");
+    let _ = std::fs::remove_file(path);
+    bytes
+}
+
+/// [`index`] and [`Chunks`] read what [`read`] reads: the same facts (events, metadata,
+/// attachments, topics, counts, coverage, where a partial log ends) and, chunk after chunk, the
+/// same messages in the same order; of a whole log and of one cut at every length; and each
+/// chunk's least tick is the least tick of its messages (the late command's, for the chunk
+/// that holds it).
+#[test]
+fn the_index_and_its_chunks_read_what_a_whole_read_does() {
+    let path = temp("index");
+    let good = small_log_with_a_late_command(&path);
+    let mut spans_of_the_whole = Vec::new();
+    for cut in (MAGIC.len() + 1..=good.len()).step_by(7).chain([good.len()]) {
+        std::fs::write(&path, &good[..cut]).expect("written");
+        let whole = read(&path).expect("reads");
+        let index = index(&path).expect("indexes");
+        let facts = &index.facts;
+        assert_eq!(facts.events, whole.events, "cut at {cut}");
+        assert_eq!(facts.metadata, whole.metadata, "cut at {cut}");
+        assert_eq!(facts.attachments, whole.attachments, "cut at {cut}");
+        assert_eq!(facts.topics, whole.topics, "cut at {cut}");
+        assert_eq!(facts.messages_per_topic, whole.messages_per_topic, "cut at {cut}");
+        assert_eq!(facts.partial, whole.partial, "cut at {cut}");
+        assert_eq!(facts.coverage, whole.coverage, "cut at {cut}");
+        assert!(facts.ledger.is_empty() && facts.truth.is_empty() && facts.command.is_empty(), "cut at {cut}: the index keeps no tick");
+        let mut streamed = FlightRecord::default();
+        for chunk in index.chunks().expect("chunks") {
+            let (span, messages) = chunk.expect("a chunk reads");
+            let ticks = messages.ledger.iter().map(|m| m.tick).chain(messages.command.iter().map(|m| m.header.tick));
+            assert_eq!(
+                span.least_tick,
+                ticks.min().filter(|_| !messages.ledger.is_empty() || !messages.command.is_empty()),
+                "cut at {cut}"
+            );
+            streamed.ledger.extend(messages.ledger);
+            streamed.sensors.extend(messages.sensors);
+            streamed.truth.extend(messages.truth);
+            streamed.estimate.extend(messages.estimate);
+            streamed.command.extend(messages.command);
+            streamed.events.extend(messages.events);
+        }
+        assert_eq!(streamed.ledger, whole.ledger, "cut at {cut}");
+        assert_eq!(streamed.sensors, whole.sensors, "cut at {cut}");
+        assert_eq!(streamed.truth, whole.truth, "cut at {cut}");
+        assert_eq!(streamed.estimate, whole.estimate, "cut at {cut}");
+        assert_eq!(streamed.command, whole.command, "cut at {cut}");
+        assert_eq!(streamed.events, whole.events, "cut at {cut}");
+        if cut == good.len() {
+            spans_of_the_whole = index.chunks.clone();
+        }
+    }
+    let _ = std::fs::remove_file(&path);
+    // The late command of tick 9 is in the chunk of ticks 10-19, which therefore starts at 9.
+    let least: Vec<Option<u64>> = spans_of_the_whole.iter().map(|s| s.least_tick).collect();
+    assert_eq!(least, [None, Some(0), Some(SMALL_CHUNK_TICKS - 1), Some(20), Some(30)], "{spans_of_the_whole:?}");
+}
+
+/// The ticks a replay reads streamed from the file are those it reads from the record read
+/// whole, tick by tick: every message of each, the late command of tick 9 included.
+#[test]
+fn streamed_ticks_are_the_ticks_of_the_record_read_whole() {
+    use crate::replay::{RecordTicks, StreamedTicks, TickSource};
+    let path = temp("streamed-ticks");
+    let good = small_log_with_a_late_command(&path);
+    std::fs::write(&path, &good).expect("written");
+    let whole = read(&path).expect("reads");
+    let index = index(&path).expect("indexes");
+    let mut from_record = RecordTicks::new(&whole);
+    let mut streamed = StreamedTicks::new(&index, SMALL_TICKS).expect("streams");
+    for tick in 0..SMALL_TICKS + 3 {
+        let a = format!("{:?}", from_record.logged(tick).expect("a tick"));
+        let b = format!("{:?}", streamed.logged(tick).expect("a tick"));
+        assert_eq!(a, b, "tick {tick}");
+        // Asked again, the same.
+        assert_eq!(b, format!("{:?}", streamed.logged(tick).expect("a tick")), "tick {tick} again");
+    }
+    let late = streamed.logged(SMALL_TICKS + 3).expect("after the end");
+    assert!(late.row.is_none() && late.commands.is_empty(), "nothing after the log's end");
+    let mut streamed = StreamedTicks::new(&index, SMALL_TICKS).expect("streams");
+    let tick_9 = streamed.logged(SMALL_CHUNK_TICKS - 1).expect("tick 9");
+    assert_eq!(tick_9.commands.iter().map(|c| c.header.generation).collect::<Vec<_>>(), [1, 2], "the late command is tick 9's");
+    assert!(streamed.logged(0).is_err(), "an earlier tick after a later one is refused");
+    let _ = std::fs::remove_file(&path);
+}
+
 #[test]
 fn a_doubled_log_is_refused_at_the_end_of_its_first_copy() {
     let good = small_log(&temp("doubled"));

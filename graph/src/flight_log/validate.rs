@@ -40,10 +40,40 @@ pub(super) struct Owed {
     last_channel: Option<u16>,
 }
 
+/// The bytes a walk reads: a file, read record by record (what a reader of any length holds at
+/// once is one record, a chunk at most), or a log already in memory.
+#[derive(Clone, Copy)]
+pub(super) enum Bytes<'a> {
+    Memory(&'a [u8]),
+    File { file: &'a File, len: usize },
+}
+
+impl Bytes<'_> {
+    pub(super) fn len(&self) -> usize {
+        match self {
+            Bytes::Memory(bytes) => bytes.len(),
+            Bytes::File { len, .. } => *len,
+        }
+    }
+
+    /// Fill `buf` from byte `at`.
+    pub(super) fn read_at(&self, at: usize, buf: &mut [u8]) -> std::io::Result<()> {
+        match self {
+            Bytes::Memory(bytes) => {
+                buf.copy_from_slice(&bytes[at..at + buf.len()]);
+                Ok(())
+            }
+            Bytes::File { file, .. } => std::os::unix::fs::FileExt::read_exact_at(*file, buf, at as u64),
+        }
+    }
+}
+
 /// The state of one walk over a log.
 pub(super) struct Reading<'a> {
     path: &'a Path,
-    bytes: &'a [u8],
+    bytes: Bytes<'a>,
+    /// The record being taken, its header included (one buffer, reused).
+    record: Vec<u8>,
     /// The file ends with MCAP's closing magic bytes: its writer finished it, so a record that
     /// runs past the end is damage, not a cut.
     finished: bool,
@@ -51,14 +81,12 @@ pub(super) struct Reading<'a> {
     /// Bytes handed to the reader.
     fed: usize,
     section: Section,
-    into: FlightRecord,
-    topic_of: BTreeMap<u16, usize>,
-    schemas: BTreeMap<u16, SchemaFacts>,
-    channels: BTreeMap<u16, mcap::records::Channel>,
+    decoder: Decoder,
     /// What each chunk read is, as its chunk index must say.
     chunks: Vec<mcap::records::ChunkIndex>,
+    /// Where each chunk is, and the least tick of its messages, for a reader that streams them.
+    spans: Vec<ChunkSpan>,
     owed: Option<Owed>,
-    message_counts: BTreeMap<u16, u64>,
     message_bounds: Option<(u64, u64)>,
     /// Where the data section ends (and the summary starts).
     data_end: usize,
@@ -81,7 +109,9 @@ pub(super) struct Reading<'a> {
 }
 
 impl<'a> Reading<'a> {
-    pub(super) fn new(path: &'a Path, bytes: &'a [u8]) -> Self {
+    /// A walk over `bytes` that keeps every message (`keep_ticks`), or only what is small
+    /// (the events, the metadata, the attachments) and what ticks each topic holds.
+    pub(super) fn new(path: &'a Path, bytes: Bytes<'a>, keep_ticks: bool) -> Self {
         let options = mcap::sans_io::LinearReaderOptions::default()
             .with_emit_chunks(true)
             .with_validate_data_section_crc(true)
@@ -91,17 +121,15 @@ impl<'a> Reading<'a> {
         Self {
             path,
             bytes,
-            finished: bytes.len() > MAGIC.len() && bytes.ends_with(MAGIC),
+            record: Vec::new(),
+            finished: false,
             reader: mcap::sans_io::LinearReader::new_with_options(options),
             fed: 0,
             section: Section::Start,
-            into: FlightRecord::default(),
-            topic_of: BTreeMap::new(),
-            schemas: BTreeMap::new(),
-            channels: BTreeMap::new(),
+            decoder: Decoder::new(keep_ticks),
             chunks: Vec::new(),
+            spans: Vec::new(),
             owed: None,
-            message_counts: BTreeMap::new(),
             message_bounds: None,
             data_end: 0,
             groups: Vec::new(),
@@ -122,13 +150,35 @@ impl<'a> Reading<'a> {
         FlightLogError::Damaged { path: self.path.display().to_string(), offset: offset as u64, problem }
     }
 
+    /// Fill `buf` from byte `at` of the file.
+    fn read_at(&self, at: usize, buf: &mut [u8]) -> Result<(), FlightLogError> {
+        self.bytes.read_at(at, buf).map_err(|source| FlightLogError::Open { path: self.path.display().to_string(), source })
+    }
+
+    /// Every byte from `at` to the end of the file is zero.
+    fn zeros_from(&self, at: usize) -> Result<bool, FlightLogError> {
+        let mut block = vec![0u8; 64 << 10];
+        let mut offset = at;
+        while offset < self.bytes.len() {
+            let n = block.len().min(self.bytes.len() - offset);
+            self.read_at(offset, &mut block[..n])?;
+            if block[..n].iter().any(|b| *b != 0) {
+                return Ok(false);
+            }
+            offset += n;
+        }
+        Ok(true)
+    }
+
     /// The reader's next record (opcode and length), feeding it the file as it asks.
     fn next_record(&mut self) -> Option<Result<(u8, usize), mcap::McapError>> {
         loop {
             match self.reader.next_event()? {
                 Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
                     let n = need.min(self.bytes.len() - self.fed);
-                    self.reader.insert(n).copy_from_slice(&self.bytes[self.fed..self.fed + n]);
+                    if let Err(e) = self.bytes.read_at(self.fed, self.reader.insert(n)) {
+                        return Some(Err(mcap::McapError::Io(e)));
+                    }
                     self.reader.notify_read(n);
                     self.fed += n;
                 }
@@ -140,7 +190,7 @@ impl<'a> Reading<'a> {
 
     /// The file ends at `at`, before a whole file's end (`what` says how): a partial log when
     /// the writer did not finish it (`why` says where it stopped), damage when it did.
-    fn ran_out(mut self, at: usize, why: String, what: String) -> Result<FlightRecord, FlightLogError> {
+    fn ran_out(mut self, at: usize, why: String, what: String) -> Result<Walked, FlightLogError> {
         if self.finished {
             return Err(self.damaged(
                 at,
@@ -150,41 +200,41 @@ impl<'a> Reading<'a> {
         // A cut may leave the chunk before it owing some of its message indexes: what it holds
         // is whole (its CRC was checked), so it counts.
         self.owed = None;
-        let into = &mut self.into;
+        let into = &self.decoder.into;
+        let last = &self.decoder.coverage.last;
         let last_tick = if into.topics.iter().any(|t| t == TOPICS[LEDGER_TOPIC]) {
-            into.ledger.iter().map(|r| r.tick).max()
+            last[LEDGER_TOPIC]
         } else {
             // Without a ledger, the last tick of which every declared topic has its message.
-            [
-                into.sensors.iter().map(|m| m.header.tick).max(),
-                into.truth.iter().map(|m| m.header.tick).max(),
-                into.estimate.iter().map(|m| m.header.tick).max(),
-                into.command.iter().map(|m| m.header.tick).max(),
-            ]
-            .into_iter()
-            .zip(TOPICS)
-            .filter(|(_, topic)| into.topics.iter().any(|t| t == topic))
-            .map(|(tick, _)| tick)
-            .min()
-            .flatten()
+            TOPICS[..LEDGER_TOPIC]
+                .iter()
+                .zip(last)
+                .filter(|(topic, _)| into.topics.iter().any(|t| t == *topic))
+                .map(|(_, tick)| *tick)
+                .min()
+                .flatten()
         };
-        let held = |tick: u64| last_tick.is_some_and(|last| tick <= last);
-        into.sensors.retain(|m| held(m.header.tick));
-        into.truth.retain(|m| held(m.header.tick));
-        into.estimate.retain(|m| held(m.header.tick));
-        into.command.retain(|m| held(m.header.tick));
-        into.ledger.retain(|m| held(m.tick));
-        into.events.retain(|m| held(m.tick));
-        into.partial = Some(Partial { last_tick, offset: at as u64, why });
+        self.decoder.into.keep_up_to(last_tick);
+        self.decoder.coverage.keep_up_to(last_tick);
+        self.decoder.into.partial = Some(Partial { last_tick, offset: at as u64, why });
         self.count_topics();
-        Ok(self.into)
+        Ok(self.finish())
+    }
+
+    /// What the walk read: the record, and where its chunks are.
+    fn finish(self) -> Walked {
+        let mut record = self.decoder.into;
+        record.coverage = self.decoder.coverage;
+        Walked { record, spans: self.spans }
     }
 
     /// Every declared channel's topic with the messages the file holds on it (0 for a
     /// channel without any), for a reader to tell what the file holds as it is, restored or not.
     fn count_topics(&mut self) {
-        for (id, channel) in &self.channels {
-            *self.into.messages_per_topic.entry(channel.topic.clone()).or_insert(0) += self.message_counts.get(id).copied().unwrap_or(0);
+        let decoder = &mut self.decoder;
+        for (id, channel) in &decoder.channels {
+            *decoder.into.messages_per_topic.entry(channel.topic.clone()).or_insert(0) +=
+                decoder.message_counts.get(id).copied().unwrap_or(0);
         }
     }
 
@@ -204,13 +254,27 @@ impl<'a> Reading<'a> {
         }
     }
 
-    pub(super) fn walk(mut self) -> Result<FlightRecord, FlightLogError> {
+    /// Walk the whole file: what it holds, or where it is damaged.
+    pub(super) fn walk(mut self) -> Result<Walked, FlightLogError> {
+        let len = self.bytes.len();
+        let mut magic = [0u8; MAGIC.len()];
+        if len < MAGIC.len() || self.read_at(0, &mut magic).is_err() || magic != *MAGIC {
+            return Err(self.damaged(0, "it does not start with the MCAP magic bytes: not an MCAP file (or empty)".into()));
+        }
+        if len > MAGIC.len() {
+            self.read_at(len - MAGIC.len(), &mut magic)?;
+            self.finished = magic == *MAGIC;
+        }
         let mut offset = MAGIC.len();
+        let mut header = [0u8; RECORD_HEADER];
         loop {
             let left = self.bytes.len() - offset;
+            if left > 0 {
+                self.read_at(offset, &mut header[..1])?;
+            }
             // A file system's unwritten blocks after a power cut read as zeros; MCAP has no
             // record of kind 0.
-            if left > 0 && self.bytes[offset] == 0 && self.bytes[offset..].iter().all(|b| *b == 0) {
+            if left > 0 && header[0] == 0 && self.zeros_from(offset)? {
                 let why = format!("the writer did not finish (the log ends in {left} zero bytes, blocks never written)");
                 return self.ran_out(offset, why, format!("{left} zero bytes where a record starts"));
             }
@@ -226,8 +290,9 @@ impl<'a> Reading<'a> {
                 let why = format!("cut inside a record's header: {left} of its 9 bytes are in the file");
                 return self.ran_out(offset, why, format!("only {left} bytes left where a record header takes 9"));
             }
-            let opcode = self.bytes[offset];
-            let length = u64::from_le_bytes(self.bytes[offset + 1..offset + RECORD_HEADER].try_into().expect("8 bytes"));
+            self.read_at(offset, &mut header)?;
+            let opcode = header[0];
+            let length = u64::from_le_bytes(header[1..].try_into().expect("8 bytes"));
             let available = (left - RECORD_HEADER) as u64;
             if length > available {
                 let mut why = self.cut_inside(opcode, length);
@@ -240,6 +305,9 @@ impl<'a> Reading<'a> {
             let length = length as usize;
             // The records whose kind no Kestrel log has are refused before the reader sees them.
             self.expect_kind(offset, opcode)?;
+            if length as u64 > MAX_CHUNK {
+                return Err(self.damaged(offset, format!("a record of kind {opcode:#04x} says it is {length} bytes long, more than any record of a Kestrel flight log ({MAX_CHUNK} bytes)")));
+            }
             match self.next_record() {
                 Some(Ok((o, l))) if o == opcode && l == length => {}
                 Some(Ok((o, l))) => {
@@ -248,9 +316,13 @@ impl<'a> Reading<'a> {
                 Some(Err(e)) => return Err(self.damaged(offset, explain(opcode, offset, e))),
                 None => return Err(self.damaged(offset, "the reader found no record where one starts".into())),
             }
-            let body = &self.bytes[offset + RECORD_HEADER..offset + RECORD_HEADER + length];
+            let mut record = std::mem::take(&mut self.record);
+            record.resize(RECORD_HEADER + length, 0);
+            self.read_at(offset, &mut record)?;
             let end = offset + RECORD_HEADER + length;
-            self.take_record(offset, opcode, body)?;
+            let taken = self.take_record(offset, opcode, &record);
+            self.record = record;
+            taken?;
             offset = end;
             if opcode == op::FOOTER {
                 break;
@@ -258,7 +330,8 @@ impl<'a> Reading<'a> {
         }
         // The closing magic bytes, and nothing after them.
         let left = self.bytes.len() - offset;
-        if left < MAGIC.len() && MAGIC.starts_with(&self.bytes[offset..]) {
+        let mut tail = [0u8; MAGIC.len()];
+        if left < MAGIC.len() && self.read_at(offset, &mut tail[..left]).is_ok() && MAGIC.starts_with(&tail[..left]) {
             let why = format!(
                 "cut inside the closing magic bytes, {left} of 8 in the file (the data section and the summary are whole, their CRCs checked)"
             );
@@ -267,7 +340,7 @@ impl<'a> Reading<'a> {
         match self.next_record() {
             None => {
                 self.count_topics();
-                Ok(self.into)
+                Ok(self.finish())
             }
             Some(Ok((opcode, _))) => {
                 Err(self.damaged(offset + MAGIC.len(), format!("a record of kind {opcode:#04x} after the closing magic bytes")))
@@ -302,7 +375,8 @@ impl<'a> Reading<'a> {
     }
 
     /// Check one record of the file and take what it holds.
-    fn take_record(&mut self, offset: usize, opcode: u8, body: &[u8]) -> Result<(), FlightLogError> {
+    fn take_record(&mut self, offset: usize, opcode: u8, record: &[u8]) -> Result<(), FlightLogError> {
+        let body = &record[RECORD_HEADER..];
         let parsed = mcap::parse_record(opcode, body)
             .map_err(|e| self.damaged(offset, format!("a record of kind {opcode:#04x} cannot be parsed: {e}")))?;
         if opcode != op::MESSAGE_INDEX {
@@ -312,12 +386,12 @@ impl<'a> Reading<'a> {
         match parsed {
             Record::Header(_) => self.section = Section::Data,
             Record::Chunk { header, data } => {
-                let records = self.chunk(offset, &header, data.len(), body.len())?;
+                let records = self.chunk(offset, &header, data.len(), record)?;
                 self.chunks.push(records);
             }
             Record::MessageIndex(index) => self.message_index(offset, body.len(), index)?,
             Record::Metadata(metadata) => {
-                if self.into.metadata.contains_key(&metadata.name) {
+                if self.decoder.into.metadata.contains_key(&metadata.name) {
                     return fail(self, format!("a second metadata record named {:?}", metadata.name));
                 }
                 self.metadata_indexes.push(mcap::records::MetadataIndex {
@@ -325,7 +399,7 @@ impl<'a> Reading<'a> {
                     length: (RECORD_HEADER + body.len()) as u64,
                     name: metadata.name.clone(),
                 });
-                self.into.metadata.insert(metadata.name, metadata.metadata);
+                self.decoder.into.metadata.insert(metadata.name, metadata.metadata);
             }
             Record::Attachment { header, data, crc } => self.attachment(offset, body, header, data, crc)?,
             Record::AttachmentIndex(index) => {
@@ -353,7 +427,7 @@ impl<'a> Reading<'a> {
                 self.data_end = offset + RECORD_HEADER + body.len();
             }
             Record::Schema { header, data } => {
-                let known = self.schemas.get(&header.id);
+                let known = self.decoder.schemas.get(&header.id);
                 if known != Some(&(header.name.clone(), header.encoding.clone(), data.to_vec())) {
                     return fail(self, format!("the summary's schema {} ({:?}) is not the data section's", header.id, header.name));
                 }
@@ -363,7 +437,7 @@ impl<'a> Reading<'a> {
                 self.group(offset, opcode, body.len())?;
             }
             Record::Channel(channel) => {
-                if self.channels.get(&channel.id) != Some(&channel) {
+                if self.decoder.channels.get(&channel.id) != Some(&channel) {
                     return fail(self, format!("the summary's channel {} ({:?}) is not the data section's", channel.id, channel.topic));
                 }
                 if !self.summary_channels.insert(channel.id) {
@@ -463,7 +537,7 @@ impl<'a> Reading<'a> {
         if crc32fast::hash(&body[..body.len() - 4]) != crc {
             return fail(self, format!("the attachment {:?} does not match its CRC", header.name));
         }
-        if self.into.attachments.contains_key(&header.name) {
+        if self.decoder.into.attachments.contains_key(&header.name) {
             return fail(self, format!("a second attachment named {:?}", header.name));
         }
         self.attachment_indexes.push(mcap::records::AttachmentIndex {
@@ -475,7 +549,7 @@ impl<'a> Reading<'a> {
             name: header.name.clone(),
             media_type: header.media_type.clone(),
         });
-        self.into.attachments.insert(header.name, (header.media_type, data.into_owned()));
+        self.decoder.into.attachments.insert(header.name, (header.media_type, data.into_owned()));
         Ok(())
     }
 
@@ -490,15 +564,15 @@ impl<'a> Reading<'a> {
         let fail = |this: &Self, problem: String| Err(this.damaged(offset, problem));
         let (start, end) = self.message_bounds.unwrap_or((0, 0));
         let expected = mcap::records::Statistics {
-            message_count: self.message_counts.values().sum(),
-            schema_count: self.schemas.len() as u16,
-            channel_count: self.channels.len() as u32,
+            message_count: self.decoder.message_counts.values().sum(),
+            schema_count: self.decoder.schemas.len() as u16,
+            channel_count: self.decoder.channels.len() as u32,
             attachment_count: self.attachment_indexes.len() as u32,
             metadata_count: self.metadata_indexes.len() as u32,
             chunk_count: self.chunks.len() as u32,
             message_start_time: start,
             message_end_time: end,
-            channel_message_counts: self.message_counts.clone(),
+            channel_message_counts: self.decoder.message_counts.clone(),
         };
         if self.statistics {
             return fail(self, "a second statistics record".into());
@@ -518,8 +592,8 @@ impl<'a> Reading<'a> {
             return fail(self, format!("the footer is {} bytes long where it takes 20", body_len));
         }
         let missing = [
-            (self.summary_schemas.len() != self.schemas.len(), "a schema"),
-            (self.summary_channels.len() != self.channels.len(), "a channel"),
+            (self.summary_schemas.len() != self.decoder.schemas.len(), "a schema"),
+            (self.summary_channels.len() != self.decoder.channels.len(), "a channel"),
             (!self.statistics, "the statistics"),
             (self.chunk_indexes != self.chunks.len(), "a chunk index"),
             (self.summary_metadata_indexes != self.metadata_indexes.len(), "a metadata index"),
@@ -569,15 +643,16 @@ impl<'a> Reading<'a> {
         Ok(())
     }
 
-    /// Inflate the chunk at `offset` (its CRC checked before any record is parsed) and take its
-    /// records; what its chunk index must say about it.
+    /// Inflate the chunk at `offset` (`record`, its header included; its CRC checked before any
+    /// record is parsed) and take its records; what its chunk index must say about it.
     fn chunk(
         &mut self,
         offset: usize,
         header: &mcap::records::ChunkHeader,
         data_length: usize,
-        body_length: usize,
+        record: &[u8],
     ) -> Result<mcap::records::ChunkIndex, FlightLogError> {
+        let body_length = record.len() - RECORD_HEADER;
         let fail = |this: &Self, problem: String| Err(this.damaged(offset, format!("chunk: {problem}")));
         if header.uncompressed_crc == 0 {
             return fail(self, "it has no CRC (a Kestrel flight log always has one)".into());
@@ -594,51 +669,22 @@ impl<'a> Reading<'a> {
                 ),
             );
         }
-        let options = mcap::sans_io::LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_skip_end_magic(true)
-            .with_prevalidate_chunk_crcs(true)
-            .with_record_length_limit(MAX_CHUNK as usize);
-        let mut inner = mcap::sans_io::LinearReader::new_with_options(options);
-        let mut source = &self.bytes[offset..offset + RECORD_HEADER + body_length];
-        let mut at = 0u64;
         let mut expected: BTreeMap<u16, Vec<mcap::records::MessageIndexEntry>> = BTreeMap::new();
         let mut bounds: Option<(u64, u64)> = None;
-        let path = self.path;
-        while let Some(event) = inner.next_event() {
-            let inside = |problem: String| FlightLogError::Damaged {
-                path: path.display().to_string(),
-                offset: offset as u64,
-                problem: format!("inside the chunk, at byte {at} of its data: {problem}"),
-            };
-            match event {
-                Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
-                    let n = need.min(source.len());
-                    inner.insert(n).copy_from_slice(&source[..n]);
-                    inner.notify_read(n);
-                    source = &source[n..];
-                }
-                Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {
-                    if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
-                        return Err(inside(format!("a record of kind {opcode:#04x}, which a chunk of a Kestrel flight log never holds")));
-                    }
-                    let record = mcap::parse_record(opcode, data)
-                        .map_err(|e| inside(format!("a record of kind {opcode:#04x} cannot be parsed: {e}")))?;
-                    if let Record::Message { header, .. } = &record {
-                        expected
-                            .entry(header.channel_id)
-                            .or_default()
-                            .push(mcap::records::MessageIndexEntry { log_time: header.log_time, offset: at });
-                        let t = header.log_time;
-                        bounds = Some(bounds.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
-                    }
-                    take(record, &mut self.into, &mut self.topic_of, &mut self.schemas, &mut self.channels, &mut self.message_counts)
-                        .map_err(inside)?;
-                    at += (RECORD_HEADER + data.len()) as u64;
-                }
-                Err(e) => return fail(self, e.to_string()),
+        let decoder = &mut self.decoder;
+        decoder.least_tick = None;
+        each_chunk_record(self.path, offset, record, |at, record| {
+            if let Record::Message { header, .. } = &record {
+                expected
+                    .entry(header.channel_id)
+                    .or_default()
+                    .push(mcap::records::MessageIndexEntry { log_time: header.log_time, offset: at });
+                let t = header.log_time;
+                bounds = Some(bounds.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
             }
-        }
+            decoder.take(record)
+        })?;
+        let least_tick = self.decoder.least_tick;
         let (start, end) = bounds.unwrap_or((0, 0));
         if (header.message_start_time, header.message_end_time) != (start, end) {
             return fail(
@@ -653,11 +699,12 @@ impl<'a> Reading<'a> {
             self.message_bounds = Some(self.message_bounds.map_or((a, b), |(x, y)| (x.min(a), y.max(b))));
         }
         self.owed = Some(Owed { chunk: self.chunks.len(), expected, last_channel: None });
+        self.spans.push(ChunkSpan { offset: offset as u64, length: record.len() as u64, least_tick });
         Ok(mcap::records::ChunkIndex {
             message_start_time: start,
             message_end_time: end,
             chunk_start_offset: offset as u64,
-            chunk_length: (RECORD_HEADER + body_length) as u64,
+            chunk_length: record.len() as u64,
             message_index_offsets: BTreeMap::new(),
             message_index_length: 0,
             compression: header.compression.clone(),
@@ -665,6 +712,59 @@ impl<'a> Reading<'a> {
             uncompressed_size: header.uncompressed_size,
         })
     }
+}
+
+/// Inflate the chunk record at `offset` of the log at `path` (`record`, its header included),
+/// its CRC checked before any of its records is parsed, and hand `each` every record it holds
+/// with its place in the chunk's data. A chunk of a Kestrel log holds schemas, channels and
+/// messages only. Whatever cannot be read is named with the chunk's offset and the record's place.
+pub(super) fn each_chunk_record(
+    path: &Path,
+    offset: usize,
+    record: &[u8],
+    mut each: impl FnMut(u64, Record<'_>) -> Result<(), String>,
+) -> Result<(), FlightLogError> {
+    let options = mcap::sans_io::LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_prevalidate_chunk_crcs(true)
+        .with_record_length_limit(MAX_CHUNK as usize);
+    let mut inner = mcap::sans_io::LinearReader::new_with_options(options);
+    let mut source = record;
+    let mut at = 0u64;
+    while let Some(event) = inner.next_event() {
+        let inside = |problem: String| FlightLogError::Damaged {
+            path: path.display().to_string(),
+            offset: offset as u64,
+            problem: format!("inside the chunk, at byte {at} of its data: {problem}"),
+        };
+        match event {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(source.len());
+                inner.insert(n).copy_from_slice(&source[..n]);
+                inner.notify_read(n);
+                source = &source[n..];
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {
+                if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                    return Err(inside(format!("a record of kind {opcode:#04x}, which a chunk of a Kestrel flight log never holds")));
+                }
+                let length = data.len();
+                let parsed = mcap::parse_record(opcode, data)
+                    .map_err(|e| inside(format!("a record of kind {opcode:#04x} cannot be parsed: {e}")))?;
+                each(at, parsed).map_err(inside)?;
+                at += (RECORD_HEADER + length) as u64;
+            }
+            Err(e) => {
+                return Err(FlightLogError::Damaged {
+                    path: path.display().to_string(),
+                    offset: offset as u64,
+                    problem: format!("chunk: {e}"),
+                })
+            }
+        }
+    }
+    Ok(())
 }
 
 /// What the `mcap` reader's error at the record of kind `opcode` at `offset` means.
@@ -699,68 +799,139 @@ pub(super) fn next_summary_index<T: PartialEq + std::fmt::Debug>(
     Ok(())
 }
 
-/// A schema, channel or message record of a chunk, decoded into the record of the flight.
-pub(super) fn take(
-    record: Record<'_>,
-    into: &mut FlightRecord,
-    topic_of: &mut BTreeMap<u16, usize>,
-    schemas: &mut BTreeMap<u16, SchemaFacts>,
-    channels: &mut BTreeMap<u16, mcap::records::Channel>,
-    message_counts: &mut BTreeMap<u16, u64>,
-) -> Result<(), String> {
-    match record {
-        Record::Schema { header, data } => {
-            let facts = (header.name.clone(), header.encoding.clone(), data.to_vec());
-            if header.id == 0 || schemas.get(&header.id).is_some_and(|known| *known != facts) {
-                return Err(format!("schema {} ({:?}) declared twice, or with id 0", header.id, header.name));
-            }
-            schemas.insert(header.id, facts);
+/// What a walk hands back: the record (every message, or only what is small), the ticks each
+/// topic holds, and where the chunks are.
+pub(super) struct Walked {
+    pub(super) record: FlightRecord,
+    pub(super) spans: Vec<ChunkSpan>,
+}
+
+/// The decoding of a log's chunks in file order: the schemas and channels they declare, and
+/// each message into the record of the flight.
+pub(super) struct Decoder {
+    pub(super) into: FlightRecord,
+    topic_of: BTreeMap<u16, usize>,
+    pub(super) schemas: BTreeMap<u16, SchemaFacts>,
+    pub(super) channels: BTreeMap<u16, mcap::records::Channel>,
+    pub(super) message_counts: BTreeMap<u16, u64>,
+    /// Each message of a per-tick topic is kept in `into`; else it is decoded (so checked) and
+    /// only its tick noted in `coverage`. Events are always kept.
+    keep_ticks: bool,
+    pub(super) coverage: Coverage,
+    /// The least tick of a per-tick message taken since it was last reset (a chunk's).
+    pub(super) least_tick: Option<u64>,
+}
+
+impl Decoder {
+    pub(super) fn new(keep_ticks: bool) -> Self {
+        Self {
+            into: FlightRecord::default(),
+            topic_of: BTreeMap::new(),
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            message_counts: BTreeMap::new(),
+            keep_ticks,
+            coverage: Coverage::default(),
+            least_tick: None,
         }
-        Record::Channel(channel) => {
-            if !schemas.contains_key(&channel.schema_id) {
-                return Err(format!(
-                    "channel {} ({:?}) of schema {}, which was never declared",
-                    channel.id, channel.topic, channel.schema_id
-                ));
+    }
+
+    /// A schema, channel or message record of a chunk, decoded into the record of the flight.
+    pub(super) fn take(&mut self, record: Record<'_>) -> Result<(), String> {
+        let (schemas, channels) = (&mut self.schemas, &mut self.channels);
+        match record {
+            Record::Schema { header, data } => {
+                let facts = (header.name.clone(), header.encoding.clone(), data.to_vec());
+                if header.id == 0 || schemas.get(&header.id).is_some_and(|known| *known != facts) {
+                    return Err(format!("schema {} ({:?}) declared twice, or with id 0", header.id, header.name));
+                }
+                schemas.insert(header.id, facts);
             }
-            if channels.get(&channel.id).is_some_and(|known| *known != channel) {
-                return Err(format!("channel {} declared twice, differently", channel.id));
-            }
-            let later_generation = channel.topic.strip_prefix("/command/").is_some_and(|g| g.parse::<u64>().is_ok());
-            if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic).or(later_generation.then_some(COMMAND)) {
-                if channel.message_encoding != pb::ENCODING {
+            Record::Channel(channel) => {
+                if !schemas.contains_key(&channel.schema_id) {
                     return Err(format!(
-                        "channel {} ({:?}) has message encoding {:?}, where Kestrel's log is {:?} (a log of an earlier Kestrel, in JSON, is not read)",
-                        channel.id, channel.topic, channel.message_encoding, pb::ENCODING
+                        "channel {} ({:?}) of schema {}, which was never declared",
+                        channel.id, channel.topic, channel.schema_id
                     ));
                 }
-                if topic_of.insert(channel.id, index).is_none() && !later_generation {
-                    into.topics.push(channel.topic.clone());
+                if channels.get(&channel.id).is_some_and(|known| *known != channel) {
+                    return Err(format!("channel {} declared twice, differently", channel.id));
                 }
+                let later_generation = channel.topic.strip_prefix("/command/").is_some_and(|g| g.parse::<u64>().is_ok());
+                if let Some(index) = TOPICS.iter().position(|t| *t == channel.topic).or(later_generation.then_some(COMMAND)) {
+                    if channel.message_encoding != pb::ENCODING {
+                        return Err(format!(
+                            "channel {} ({:?}) has message encoding {:?}, where Kestrel's log is {:?} (a log of an earlier Kestrel, in JSON, is not read)",
+                            channel.id, channel.topic, channel.message_encoding, pb::ENCODING
+                        ));
+                    }
+                    if self.topic_of.insert(channel.id, index).is_none() && !later_generation {
+                        self.into.topics.push(channel.topic.clone());
+                    }
+                }
+                channels.insert(channel.id, channel);
             }
-            channels.insert(channel.id, channel);
+            Record::Message { header, data } => {
+                if !channels.contains_key(&header.channel_id) {
+                    return Err(format!("a message of channel {}, which was never declared", header.channel_id));
+                }
+                *self.message_counts.entry(header.channel_id).or_insert(0) += 1;
+                let Some(&topic) = self.topic_of.get(&header.channel_id) else { return Ok(()) };
+                self.message(topic, &data).map_err(|e| {
+                    format!("message {} on {} is not a valid {} message: {e}", header.sequence, TOPICS[topic], &TOPICS[topic][1..])
+                })?;
+            }
+            _ => {}
         }
-        Record::Message { header, data } => {
-            if !channels.contains_key(&header.channel_id) {
-                return Err(format!("a message of channel {}, which was never declared", header.channel_id));
-            }
-            *message_counts.entry(header.channel_id).or_insert(0) += 1;
-            let Some(&topic) = topic_of.get(&header.channel_id) else { return Ok(()) };
-            fn decode<T: Message + Default>(data: &[u8], target: &mut Vec<T>) -> Result<(), prost::DecodeError> {
-                target.push(T::decode(data)?);
-                Ok(())
-            }
-            match topic {
-                SENSORS => decode(&data, &mut into.sensors),
-                TRUTH => decode(&data, &mut into.truth),
-                ESTIMATE => decode(&data, &mut into.estimate),
-                COMMAND => decode(&data, &mut into.command),
-                LEDGER_TOPIC => decode(&data, &mut into.ledger),
-                _ => decode(&data, &mut into.events),
-            }
-            .map_err(|e| format!("message {} on {} is not a valid {} message: {e}", header.sequence, TOPICS[topic], &TOPICS[topic][1..]))?;
-        }
-        _ => {}
+        Ok(())
     }
-    Ok(())
+
+    /// A message of Kestrel's topic `topic`: decoded, its tick noted, and kept.
+    fn message(&mut self, topic: usize, data: &[u8]) -> Result<(), prost::DecodeError> {
+        fn decode<T: Message + Default>(
+            data: &[u8],
+            keep: bool,
+            target: &mut Vec<T>,
+            tick: impl Fn(&T) -> u64,
+        ) -> Result<u64, prost::DecodeError> {
+            let message = T::decode(data)?;
+            let at = tick(&message);
+            if keep {
+                target.push(message);
+            }
+            Ok(at)
+        }
+        let (keep, into) = (self.keep_ticks, &mut self.into);
+        let tick = match topic {
+            SENSORS => decode(data, keep, &mut into.sensors, |m| m.header.tick)?,
+            TRUTH => {
+                let tick = decode(data, keep, &mut into.truth, |m| m.header.tick)?;
+                self.coverage.truth.insert(tick);
+                tick
+            }
+            ESTIMATE => decode(data, keep, &mut into.estimate, |m| m.header.tick)?,
+            COMMAND => decode(data, keep, &mut into.command, |m| m.header.tick)?,
+            LEDGER_TOPIC => {
+                let row = pb::DeadlineLedger::decode(data)?;
+                self.coverage.ledger.insert(row.tick);
+                if row.truth_digest.is_some() {
+                    self.coverage.truth_digest.insert(row.tick);
+                }
+                self.coverage.digests |= row.truth_digest.is_some() || row.signal_digest.is_some();
+                let tick = row.tick;
+                if keep {
+                    into.ledger.push(row);
+                }
+                tick
+            }
+            _ => {
+                into.events.push(pb::Event::decode(data)?);
+                return Ok(());
+            }
+        };
+        let last = &mut self.coverage.last[topic];
+        *last = Some(last.map_or(tick, |l| l.max(tick)));
+        self.least_tick = Some(self.least_tick.map_or(tick, |l| l.min(tick)));
+        Ok(())
+    }
 }
