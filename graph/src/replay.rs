@@ -468,6 +468,12 @@ impl TickSource for StreamedTicks {
             match self.batches.as_ref().and_then(|batches| batches.recv().ok()) {
                 Some(batch) => self.batch = batch?,
                 None => {
+                    // The reader has ended: it read the whole log, or it panicked.
+                    if let Some(reader) = self.reader.take() {
+                        if reader.join().is_err() {
+                            return Err(ReplayError::Unreplayable("the thread reading the log ended abnormally".into()));
+                        }
+                    }
                     // The log holds nothing of this tick or after.
                     self.empty = LoggedTick { tick, ..LoggedTick::default() };
                     return Ok(&self.empty);

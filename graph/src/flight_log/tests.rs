@@ -306,6 +306,32 @@ fn the_index_and_its_chunks_read_what_a_whole_read_does() {
     assert_eq!(least, [None, Some(0), Some(SMALL_CHUNK_TICKS - 1), Some(20), Some(30)], "{spans_of_the_whole:?}");
 }
 
+/// A log changed on disk after it was indexed (written over in place) is refused when its
+/// chunks are read again, naming the file and the chunk: the second read checks every chunk's
+/// CRC as the first did.
+#[test]
+fn a_log_changed_after_its_index_is_refused_when_its_chunks_are_read() {
+    let path = temp("changed");
+    let good = small_log(&path);
+    std::fs::write(&path, &good).expect("written");
+    let index = index(&path).expect("indexes");
+    let chunk = index.chunks[2];
+    let mut bytes = good.clone();
+    bytes[(chunk.offset + chunk.length / 2) as usize] ^= 0x5a;
+    // In place: the index's descriptor reads the same file.
+    std::fs::OpenOptions::new().write(true).open(&path).and_then(|mut f| std::io::Write::write_all(&mut f, &bytes)).expect("written over");
+    let read: Vec<_> = index.chunks().expect("chunks").collect();
+    let _ = std::fs::remove_file(&path);
+    assert!(read[0].is_ok() && read[1].is_ok(), "the chunks before the change read");
+    match &read[2] {
+        Err(FlightLogError::Damaged { path: named, offset, problem }) => {
+            assert_eq!(named, &path.display().to_string());
+            assert_eq!(*offset, chunk.offset, "{problem}");
+        }
+        other => panic!("the changed chunk: {other:?}"),
+    }
+}
+
 /// The ticks a replay reads streamed from the file are those it reads from the record read
 /// whole, tick by tick: every message of each, the late command of tick 9 included.
 #[test]
