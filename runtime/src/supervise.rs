@@ -90,13 +90,23 @@ impl ChildProcess {
     /// parent hands its children without naming anything in a file system (`kestrel bench`'s
     /// machine floor).
     pub fn spawn_keeping(command: &mut Command, keep: &[RawFd]) -> io::Result<Self> {
+        Self::spawn_on(command, keep, None)
+    }
+
+    /// [`Self::spawn_keeping`], the program starting on `cores` when given (else on the
+    /// caller's, which a child inherits): a flight's start-up spreads its processes' starts over
+    /// the cores the supervisor was given, not only the one its placement pinned it to.
+    pub fn spawn_on(command: &mut Command, keep: &[RawFd], cores: Option<crate::placement::CoreSet>) -> io::Result<Self> {
         use std::os::unix::process::CommandExt;
         command.process_group(0);
         let keep = keep.to_vec();
         // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid,
-        // close_range, fcntl.
+        // close_range, fcntl, sched_setaffinity.
         unsafe {
             command.pre_exec(move || {
+                if let Some(cores) = &cores {
+                    cores.make_current()?;
+                }
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0) != 0 {
                     return Err(io::Error::last_os_error());
                 }

@@ -350,3 +350,45 @@ fn a_flight_whose_reader_has_gone_flies_to_its_end() {
     common::assert_nothing_left(&report.run_id);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The start-up's processes start on every core the supervisor was given, not only on the one
+/// its placement pins it to, so that their starts run side by side (they pin themselves once
+/// ready). A controller started through a shell records the cores it started on before it
+/// becomes `kestrel role controller`.
+#[test]
+fn the_start_ups_processes_start_on_every_core_the_supervisor_was_given() {
+    let given = std::fs::read_to_string("/proc/self/status").expect("/proc/self/status");
+    let given = given.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")).expect("Cpus_allowed_list").trim().to_string();
+    let cores = runtime::placement::available_cores();
+    assert!(
+        cores.len() >= 2,
+        "this test needs two cores or more to tell the supervisor's own core from those it was given ({cores:?} here)"
+    );
+    let dir = temp_dir("start-cores");
+    let record = dir.join("controller.cores");
+    let script =
+        format!("grep '^Cpus_allowed_list:' /proc/self/status > '{}'; exec '{}' role controller \"$@\"", record.display(), common::KESTREL);
+    let report = fly_with(
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.2",
+            "--controller-exec",
+            "/bin/sh",
+            "--controller-arg",
+            "-c",
+            "--controller-arg",
+            &script,
+            "--controller-arg",
+            "sh",
+        ],
+        &dir,
+    );
+    assert_eq!(report.outcome, kestrel::flight::Outcome::Completed, "{report:?}");
+    let started_on = std::fs::read_to_string(&record).expect("the controller recorded its cores");
+    let started_on = started_on.trim().strip_prefix("Cpus_allowed_list:").expect("a Cpus_allowed_list line").trim();
+    let supervisor = report.placement.get("supervisor").expect("the supervisor's placement");
+    assert_eq!(started_on, given, "the controller started on {started_on}, the supervisor was given {given} and pinned to {supervisor:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -259,6 +259,40 @@ pub fn leave_current_cores() {
     }
 }
 
+/// A set of cores a thread may run on, as the kernel's affinity mask holds it.
+#[derive(Clone, Copy)]
+pub struct CoreSet(libc::cpu_set_t);
+
+impl std::fmt::Debug for CoreSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // SAFETY: CPU_ISSET reads an index below CPU_SETSIZE of a valid set.
+        let cores: Vec<usize> = (0..libc::CPU_SETSIZE as usize).filter(|&cpu| unsafe { libc::CPU_ISSET(cpu, &self.0) }).collect();
+        f.debug_tuple("CoreSet").field(&cores).finish()
+    }
+}
+
+impl CoreSet {
+    /// The calling thread's (`sched_getaffinity(0, ..)`).
+    pub fn current() -> io::Result<Self> {
+        // SAFETY: an all-zero cpu_set_t is valid; sched_getaffinity writes at most its size.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        if unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) } != 0 {
+            return Err(io::Error::last_os_error());
+        }
+        Ok(Self(set))
+    }
+
+    /// Make it the calling thread's: one system call and nothing else, so that it may run in a
+    /// child between fork and exec.
+    pub fn make_current(&self) -> io::Result<()> {
+        // SAFETY: pid 0 is the calling thread; the set is valid for its size.
+        match unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.0) } {
+            0 => Ok(()),
+            _ => Err(io::Error::last_os_error()),
+        }
+    }
+}
+
 /// Set the calling thread's affinity to every configured CPU; the kernel keeps those it allows.
 fn allow_every_core() -> io::Result<()> {
     // SAFETY: sysconf takes a name only.

@@ -18,7 +18,7 @@ mod graph;
 mod parse;
 mod role;
 
-pub use apply::{apply, available_cores, host_name, leave_current_cores, vmlck_kb, Granted};
+pub use apply::{apply, available_cores, host_name, leave_current_cores, vmlck_kb, CoreSet, Granted};
 pub use environment::{config_hz, cpu_model, preempt_mode, preemption_from_uname, Environment};
 pub use graph::GraphPlacement;
 pub use parse::PlacementError;

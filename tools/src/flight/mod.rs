@@ -437,8 +437,11 @@ impl Flight {
     pub fn fly(self) -> anyhow::Result<FlightReport> {
         // The run id is fresh and locked: nothing of it can be stale. Dead runs' leftovers go.
         reclaim_dead_runs();
+        // The cores the supervisor may use before its placement pins it: where the start-up's
+        // processes start (each pins itself where its placement says once it is ready).
+        let start_cores = placement::CoreSet::current().ok();
         let supervisor_placement = placement::apply(self.plan.placement.get(Role::Supervisor));
-        let outcome = supervisor::supervise(&self.plan, &self.run_id, &self.run_dir);
+        let outcome = supervisor::supervise(&self.plan, &self.run_id, &self.run_dir, start_cores);
         // Every child is reaped and the supervisor's own ports are gone: nothing of the run is
         // alive, so its namespace can go.
         Namespace::cleanup(&self.run_id);

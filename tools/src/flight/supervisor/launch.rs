@@ -253,7 +253,8 @@ impl Supervisor<'_> {
         member.started_at_tick = self.ports.ticks.tick();
         member.spawned_at = Instant::now();
         let label = member.label();
-        let child = ChildProcess::spawn(&mut command).with_context(|| format!("cannot start the {label} process"))?;
+        let cores = self.start_cores.filter(|_| !self.flying());
+        let child = ChildProcess::spawn_on(&mut command, &[], cores).with_context(|| format!("cannot start the {label} process"))?;
         self.members.push(member);
         self.children.push(child);
         Ok(())

@@ -98,6 +98,11 @@ struct Ports {
 
 struct Supervisor<'a> {
     plan: &'a FlightPlan,
+    /// The cores the supervisor was given before its placement pinned it: the processes of the
+    /// start-up start there, so that their starts run side by side; a process started once the
+    /// clock runs starts on the supervisor's own core, away from the real-time pipeline's, as
+    /// before.
+    start_cores: Option<runtime::placement::CoreSet>,
     run_id: &'a str,
     run_dir: &'a Path,
     ports: Ports,
@@ -152,7 +157,12 @@ struct Supervisor<'a> {
 
 /// Supervise the flight of `plan` as run `run_id` in `run_dir` (its `config.toml` written), to
 /// its end. Every child is reaped when this returns, and the supervisor's ports are gone.
-pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Result<FlightReport> {
+pub fn supervise(
+    plan: &FlightPlan,
+    run_id: &str,
+    run_dir: &Path,
+    start_cores: Option<runtime::placement::CoreSet>,
+) -> anyhow::Result<FlightReport> {
     let node = Namespace::new(run_id)?.node("supervisor")?;
     let ports = Ports {
         control: node.sender(&CONTROL, Delivery::Lossy)?,
@@ -179,6 +189,7 @@ pub fn supervise(plan: &FlightPlan, run_id: &str, run_dir: &Path) -> anyhow::Res
         plan,
         run_id,
         run_dir,
+        start_cores,
         ports,
         members: Vec::new(),
         children: Vec::new(),
