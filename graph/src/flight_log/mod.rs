@@ -10,7 +10,8 @@
 //!
 //! This module writes the log (the monitor of `kestrel fly`, and `kestrel sim --flight-log` from
 //! the in-process loop) and reads it back for `kestrel report`, naming the file and the byte
-//! offset of whatever it cannot read. Writing reuses one buffer and never blocks on the loop:
+//! offset of whatever it cannot read: whole ([`read`]), or checked whole and then streamed chunk
+//! by chunk in bounded memory ([`index`], [`Chunks`]) for `kestrel replay`. Writing reuses one buffer and never blocks on the loop:
 //! the monitor logs each message as it drains it and each ledger row as it finishes a tick,
 //! off the real-time core. Each chunk is closed, pushed to the file and synced to the disk when
 //! its last tick is logged, so a log whose writer died reads up to its last complete chunk
