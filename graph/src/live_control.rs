@@ -105,10 +105,7 @@ impl LiveControl {
     /// The plant acknowledged `change`: the clients' values follow it. Returns the parameter
     /// as a client sees it, for publishing.
     pub fn parameter_set(&self, change: &Change) -> Parameter {
-        let mut values = self.values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        let mut single = [0.0; controller::MAX_TUNABLE];
-        single[change.index] = change.value;
-        values.retune(1 << change.index, &single);
+        retune_one(&mut self.values.lock().unwrap_or_else(|poisoned| poisoned.into_inner()), change.index, change.value);
         let name = self.tunables.get(change.index).map_or_else(|| format!("parameter {}", change.index), |t| t.key.to_string());
         Parameter::float64(name, change.value)
     }
@@ -180,10 +177,12 @@ impl ParameterHandler for LiveParameters {
         let done = move |reply: Result<SwapReply, String>| {
             match reply {
                 Ok(reply) if reply.kind() == Ok(ReplyKind::ParametersSet) => {
-                    // As applied: the plant's acknowledgements have updated the values by now
-                    // or are about to; the request's own are what it set.
-                    let applied = parameters;
-                    return responder.respond(applied);
+                    // As applied: the request's own values are what the plant set. They stand
+                    // from now on: the monitor takes the plant's acknowledgements of them as it
+                    // drains, which may come after the answer to a later request (a refused one
+                    // would then read the values from before).
+                    stand(&values, &tunables, &parameters);
+                    return responder.respond(parameters);
                 }
                 Ok(reply) => tell(&format!("a live set was refused: {}", reply.message())),
                 Err(why) => tell(&format!("a live set got no answer: {why}")),
@@ -195,6 +194,28 @@ impl ParameterHandler for LiveParameters {
             done(Err("the live view is closing".into()));
         }
     }
+}
+
+/// `applied` (parameters a set request set, as the plant acknowledged them) into `values`.
+fn stand(values: &Mutex<ControllerConfig>, tunables: &[Tunable], applied: &[Parameter]) {
+    let mut values = values.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    for parameter in applied {
+        let value = match &parameter.value {
+            Some(ParameterValue::Float64(v)) => *v,
+            Some(ParameterValue::Integer(v)) => *v as f64,
+            _ => continue,
+        };
+        if let Some(index) = tunables.iter().position(|t| t.key == parameter.name) {
+            retune_one(&mut values, index, value);
+        }
+    }
+}
+
+/// Tunable `index` of `values` set to `value`.
+fn retune_one(values: &mut ControllerConfig, index: usize, value: f64) {
+    let mut single = [0.0; controller::MAX_TUNABLE];
+    single[index] = value;
+    values.retune(1 << index, &single);
 }
 
 /// The values of `names` (every parameter when empty) as they stand in `values`.
@@ -343,4 +364,24 @@ fn ask<R: bytemuck::Pod + std::fmt::Debug>(
         AskError::TimedOut => format!("no answer within {} s", timeout.as_secs()),
         error => error.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A set the plant acknowledged stands as soon as it is answered: a request answered after it
+    /// (a refused one, say) reads its value, whether or not the monitor has taken the plant's
+    /// acknowledgement yet.
+    #[test]
+    fn an_answered_set_stands_before_the_monitor_takes_its_acknowledgement() {
+        let config = ControllerConfig::default();
+        let tunables: Vec<Tunable> = config.tunables();
+        let values = Mutex::new(config);
+        let name = "controller.pd.kp_z".to_string();
+        let before = current(&values, &tunables, std::slice::from_ref(&name));
+        assert_eq!(before, [Parameter::float64(name.clone(), 150.0)], "the default kp_z");
+        stand(&values, &tunables, &[Parameter::float64(name.clone(), 30.5)]);
+        assert_eq!(current(&values, &tunables, std::slice::from_ref(&name)), [Parameter::float64(name, 30.5)]);
+    }
 }
