@@ -110,11 +110,7 @@ impl Flight {
     /// The log read whole, its samples held as digests restored: what the controllers alone
     /// are driven with (`--open-loop`).
     pub fn whole(&self) -> anyhow::Result<FlightRecord> {
-        let mut log = graph::flight_log::read(&self.log.path)?;
-        if log.holds_digests() {
-            graph::replay::restore(&self.config, &mut log, |_| {})?;
-        }
-        Ok(log)
+        Ok(graph::replay::read_each_tick(&self.log.path)?)
     }
 }
 
