@@ -53,7 +53,7 @@ pub struct RunOutcome {
     pub tracking: TrackingMetrics,
     /// d_hat_k against the injected disturbance held over the step that led to tick k,
     /// d_{k-1}, per channel z, phi, theta, psi: corr(d̂_k, d_{k-1}), the pairing the
-    /// observer can be asked for (see [`score_observer`]).
+    /// observer can be asked for (the scoring in this module says why).
     pub observer_injected: [EstimateStats; 4],
     /// d_hat_k against the injected disturbance drawn at the same tick, d_k (held over the
     /// step after tick k, which the observer has not seen yet): corr(d̂_k, d_k), shown beside

@@ -52,6 +52,13 @@ pub trait PlantModel {
     fn stop_sensors(&self) -> (f64, Self::Sensors);
     /// After the STOP went out on `sensors` under `header`: the STOP of its own channels.
     fn stop(&mut self, header: &Header) -> Result<(), Self::Error>;
+    /// Connect what it publishes besides `sensors` to every reader there is (Kestrel's
+    /// quadrotor: `truth`, which the monitor reads): called once, when every process of the
+    /// start-up is ready and before the warm-up, so that tick 0 maps no one's memory. Not on
+    /// the real-time path. A plant with no channels of its own has nothing to do.
+    fn connect(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
 }
 
 /// A tick's sample as a [`PlantModel`] draws it.
@@ -213,13 +220,20 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantLoop<S, C> {
         self.endpoint.replay_parameters(acks);
     }
 
-    /// Announce what the process was granted, warm the chain up, fly `model` until its end
-    /// tick, a stop, or the end it calls, send the STOP; what it counted.
+    /// Announce what the process was granted, wait for the supervisor's word that the start-up
+    /// is ready ([`PlantEndpoint::wait_for_start`]), connect the model's own channels, warm the
+    /// chain up, fly `model` until its end tick, a stop, or the end it calls, send the STOP;
+    /// what it counted.
     pub fn run<P>(mut self, model: &mut P, announce: impl FnOnce(&Granted)) -> Result<LoopCounts, P::Error>
     where
         P: PlantModel<Sensors = S, Command = C>,
     {
         announce(&self.endpoint.apply_placement());
+        if !self.endpoint.wait_for_start()? {
+            self.counts.stopped_early = true;
+            return self.finish(model, 0);
+        }
+        model.connect()?;
         if !self.endpoint.warm_up()? {
             self.counts.stopped_early = true;
             return self.finish(model, 0);

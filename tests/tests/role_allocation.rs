@@ -139,16 +139,23 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
     let before = snapshot();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let plant_done = std::sync::atomic::AtomicBool::new(false);
+    let plant_ready = std::sync::atomic::AtomicBool::new(false);
     let (ticks, pauses, resumed) = std::thread::scope(|scope| {
-        // The supervisor's part of a pause: resume each one the plant announces.
-        let (resumer_run, ready, done) = (run_id.clone(), ready_tx.clone(), &plant_done);
+        // The supervisor's part of the start and of a pause: start the clock once the plant is
+        // ready, resume each pause the plant announces.
+        let (resumer_run, ready, done, plant_is_ready) = (run_id.clone(), ready_tx.clone(), &plant_done, &plant_ready);
         let resumer = scope.spawn(move || {
             let node = Namespace::new(&resumer_run).expect("namespace").node("test-resumer").expect("node");
             let control = node.sender(&CONTROL, Delivery::Lossy).expect("control");
             let acks = node.receiver(&CONTROL_ACK).expect("acks");
             ready.send(()).unwrap();
             let mut resumed = 0u64;
+            let mut started = false;
             while !done.load(Ordering::SeqCst) {
+                if !started && plant_is_ready.load(Ordering::SeqCst) {
+                    control.send(Header::default(), ControlRequest::new(RequestKind::StartClock, 0)).expect("start the clock");
+                    started = true;
+                }
                 while let Some((_, ack)) = acks.try_receive().expect("acks") {
                     if ack.kind() == Ok(AckKind::Paused) {
                         control.send(Header::default(), ControlRequest::new(RequestKind::Resume, 0)).expect("resume");
@@ -166,12 +173,15 @@ fn flight(seconds: f64, name: &str) -> (Vec<u64>, u64) {
         // A standby following the applied state: the shadow's per-tick path too.
         let (standby_args, ready) = (args(&standby_setup, 2, true), ready_tx.clone());
         let standby = scope.spawn(move || run_controller(&standby_args, |_| ready.send(()).unwrap()).expect("standby runs"));
-        // As the supervisor does: the plant starts once every other role's ports exist.
+        // The plant starts once every other role's ports exist, and the clock once it is ready.
         for _ in 0..4 {
             ready_rx.recv().unwrap();
         }
         let plant_args = PlantArgs { standby: Some(2), pause_every: Some(400), ..PlantArgs::default() };
-        let plant = PlantRole::new(&args(&config_path, 0, false), &plant_args).expect("plant builds").run(|_| {}).expect("plant runs");
+        let plant = PlantRole::new(&args(&config_path, 0, false), &plant_args)
+            .expect("plant builds")
+            .run(|_| plant_ready.store(true, Ordering::SeqCst))
+            .expect("plant runs");
         plant_done.store(true, Ordering::SeqCst);
         observer.join().unwrap();
         controller.join().unwrap();

@@ -63,7 +63,7 @@ fn lockstep_processes_reproduce_the_inprocess_truth_digest() {
         }
     }
     let first = fly(LawKind::Dsmndobc, 1, "lockstep", &dir);
-    start_up_is_parallel_then_the_plant(&first);
+    start_up_is_parallel_and_the_clock_waits_for_all(&first);
     let again = fly(LawKind::Dsmndobc, 1, "lockstep", &dir);
     let (a, b) = (first.plant.as_ref().unwrap(), again.plant.as_ref().unwrap());
     assert_eq!(a.truth_digest, b.truth_digest, "repeated lockstep flights agree");
@@ -72,22 +72,21 @@ fn lockstep_processes_reproduce_the_inprocess_truth_digest() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The start-up as report.json records it: monitor, observer and controller all started before
-/// any of them said it was ready (at once, none waiting for another), the plant only once all
-/// three had, and the clock started when the plant said it was ready. Orders, never timings.
-fn start_up_is_parallel_then_the_plant(report: &FlightReport) {
+/// The start-up as report.json records it: plant, monitor, observer and controller all started
+/// before any of them said it was ready (at once, none waiting for another), and the clock
+/// started once every one of them, the plant included, had. Orders, never timings.
+fn start_up_is_parallel_and_the_clock_waits_for_all(report: &FlightReport) {
     let start_up = report.start_up.as_ref().expect("report.json records the start-up");
     let labels: Vec<&str> = start_up.processes.iter().map(|p| p.process.as_str()).collect();
-    assert_eq!(labels, ["monitor", "observer", "controller (generation 1, active)", "plant"], "the start-up's processes");
-    let (others, plant) = start_up.processes.split_at(3);
-    let plant = &plant[0];
-    let first_ready = others.iter().map(|p| p.ready_ms.expect("ready")).fold(f64::INFINITY, f64::min);
-    let last_ready = others.iter().map(|p| p.ready_ms.expect("ready")).fold(0.0, f64::max);
-    for p in others {
+    assert_eq!(labels, ["plant", "monitor", "observer", "controller (generation 1, active)"], "the start-up's processes, the plant first");
+    let ready: Vec<f64> = start_up.processes.iter().map(|p| p.ready_ms.expect("ready")).collect();
+    let first_ready = ready.iter().copied().fold(f64::INFINITY, f64::min);
+    let last_ready = ready.iter().copied().fold(0.0, f64::max);
+    for p in &start_up.processes {
         assert!(p.started_ms <= first_ready, "{} started after another was ready: {start_up:?}", p.process);
     }
-    assert!(plant.started_ms >= last_ready, "the plant started before the others were ready: {start_up:?}");
-    assert_eq!(start_up.clock_started_ms, plant.ready_ms, "the clock starts at the plant's ready");
+    let clock = start_up.clock_started_ms.expect("the clock started");
+    assert!(clock >= last_ready, "the clock started before every process was ready: {start_up:?}");
     let text = kestrel::flight::text::render(report);
     assert!(text.contains(kestrel::flight::text::START_UP_TITLE), "report.txt shows the start-up:\n{text}");
 }

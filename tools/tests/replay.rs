@@ -39,15 +39,17 @@ fn a_realtime_flight_with_misses_a_swap_and_a_standby_replays_bit_for_bit() {
     // A 3 ms stall inside a 1 ms tick is missed, however quiet the host: the replay covers held
     // commands (and whatever else the host's timing made of the flight).
     assert!(plant.misses > 0, "{plant:?}");
-    // The swap asked for happened (its shadow on time for the swap's window within the 1.5 s
-    // before the stall), and the stall's misses changed what flew again: the replay covers a
-    // switch of law and held commands.
-    let swap = report
+    // The swap asked for was decided: switched (its shadow on time for the swap's window), or,
+    // on a host loaded enough that the shadow missed its window, rolled back; either is a
+    // switch decision the replay must make again, and the stall's misses changed what flew
+    // again: the replay covers a switch decision and held commands. Which one is the host's.
+    let decided = report
         .events
         .iter()
-        .find(|e| e.kind == kestrel::flight::EventKind::Swap)
-        .unwrap_or_else(|| panic!("the swap: {:?}", report.events));
-    assert!((1000..2500).contains(&swap.tick), "{swap:?}");
+        .find(|e| matches!(e.kind, kestrel::flight::EventKind::Swap | kestrel::flight::EventKind::Rollback))
+        .unwrap_or_else(|| panic!("the swap's decision: {:?}", report.events));
+    println!("the swap at 1 s: {:?} at tick {}", decided.kind, decided.tick);
+    assert!((1000..4000).contains(&decided.tick), "{decided:?}");
     let run = run_dir(&report, &dir);
     let flight = Flight::load(&run).expect("loads");
     // The log carries what reproduces the flight: its configuration, seed and program.

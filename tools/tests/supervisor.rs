@@ -79,6 +79,48 @@ fn a_controller_that_exits_at_once_is_reported_at_once() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The plant starts with the others and, once ready, waits for the rest of the start-up before
+/// it starts the clock: a plant that ends meanwhile fails the start-up at once, named, and the
+/// processes still starting are ended with it. Deterministic: the controller never becomes
+/// ready, so the clock cannot start before the plant's end is seen.
+#[test]
+fn a_plant_that_ends_before_the_clock_starts_fails_the_start_up_at_once() {
+    let dir = temp_dir("plant-ends-early");
+    let ready = r#"ready {"cores":[0],"policy":"SCHED_OTHER","priority":0,"memory_locked":false,"locked_kb":0,"timer_slack_ns":1,"mlockall_result":null,"requested":{"core":null,"priority":"normal","lock_memory":false},"refused":[]}"#;
+    let plant = format!("echo '{ready}'; exit 3");
+    let args = [
+        "--mode",
+        "lockstep",
+        "--duration",
+        "5",
+        "--controller-exec",
+        "/bin/sh",
+        "--controller-arg",
+        "-c",
+        "--controller-arg",
+        "sleep 60",
+        "--plant-exec",
+        "/bin/sh",
+        "--plant-arg",
+        "-c",
+        "--plant-arg",
+        &plant,
+    ];
+    let started = Instant::now();
+    let mut flight = start(&args, &dir, Stdio::piped());
+    let status = flight.child.wait().expect("the supervisor ends");
+    let took = started.elapsed();
+    let mut stderr = String::new();
+    use std::io::Read;
+    flight.child.stderr.take().expect("piped").read_to_string(&mut stderr).expect("stderr");
+    println!("the start-up failed after {:.0} ms: {stderr}", took.as_secs_f64() * 1e3);
+    assert!(!status.success(), "{stderr}");
+    assert!(stderr.contains("the plant process ended before the clock started"), "the plant's end is named: {stderr}");
+    assert!(stderr.contains("exit status: 3"), "with its status: {stderr}");
+    common::assert_nothing_left(&flight.run_id);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// In lockstep the plant waits for the active controller's command: when the controller is
 /// killed, the plant stands at the tick after its last command, and that is the tick the death
 /// is stamped with (or the one before, if the exit is seen before the plant got there). The

@@ -95,6 +95,11 @@ impl PlantModel for Simulated {
         self.truth.send(header.with(Flag::Stop), Truth::default())?;
         Ok(())
     }
+
+    fn connect(&mut self) -> Result<(), Self::Error> {
+        self.truth.update_connections()?;
+        Ok(())
+    }
 }
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {

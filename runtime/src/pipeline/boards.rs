@@ -69,6 +69,23 @@ impl BoardReader {
         Ok(Self { entries, _reader: reader, factory })
     }
 
+    /// Open `board`, which the supervisor created, as another reader; `None` where there is
+    /// none (the flight has not made it yet, or has ended).
+    pub(super) fn open(node: &Node, board: &str, keys: &[u64]) -> Result<Option<Self>, IpcError> {
+        let opened = node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_opener::<u64>().open();
+        let factory = match opened {
+            Ok(factory) => factory,
+            Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(board_error("open a progress board")(&e)),
+        };
+        let reader = factory.reader_builder().create().map_err(|e| board_error("reader of a progress board")(&e))?;
+        let entries = keys
+            .iter()
+            .map(|key| reader.entry::<u64>(key).map_err(|e| board_error("entry of a progress board")(&e)))
+            .collect::<Result<_, _>>()?;
+        Ok(Some(Self { entries, _reader: reader, factory }))
+    }
+
     /// A role's progress board (the supervisor makes it before it starts the role).
     pub fn create_progress(node: &Node, of: ProgressOf) -> Result<Self, IpcError> {
         Self::create(node, &progress_board(of), &[ANSWERED_KEY])
@@ -97,6 +114,13 @@ impl TickReader {
     /// Create the run's tick board (the supervisor does, before the plant starts).
     pub fn create(node: &Node) -> Result<Self, IpcError> {
         Ok(Self { board: BoardReader::create(node, "tick", &[TICK_KEY, PUBLISHED_KEY])? })
+    }
+
+    /// The tick board of a running flight, read beside the supervisor (a program watching the
+    /// flight, or a test waiting for its clock to start); `None` while the supervisor has not
+    /// made it.
+    pub fn open(node: &Node) -> Result<Option<Self>, IpcError> {
+        Ok(BoardReader::open(node, "tick", &[TICK_KEY, PUBLISHED_KEY])?.map(|board| Self { board }))
     }
 
     /// The plant's tick now (0 before the clock starts).

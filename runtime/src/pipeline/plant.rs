@@ -48,6 +48,8 @@ pub struct PlantEndpoint<S: Pod + Debug, C: Pod + Debug + Default> {
     pub(super) tick: TickWriter,
     /// The supervisor asked for the stop.
     pub(super) stop: bool,
+    /// The supervisor said every other process of the start-up is ready (`StartClock`).
+    pub(super) start: bool,
     /// Lockstep: the supervisor holds the clock while a controller joins.
     pub(super) held: bool,
     /// Pause before every tick that is a multiple of this (0: never), until `Resume`.
@@ -90,6 +92,7 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
             acks: node.sender(&CONTROL_ACK, Delivery::Lossy)?,
             tick: TickWriter::open(&node)?,
             stop: false,
+            start: false,
             held: false,
             pause_every: 0,
             resume: false,
@@ -171,6 +174,25 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         self.control.update_connections()
     }
 
+    /// Wait for the supervisor's `StartClock`: the plant starts with the other processes of the
+    /// start-up, and its ports open and its placement applied (its `ready` line said), it
+    /// waits until every other one is ready too — subscribed to what it reads, the monitor
+    /// among them, so that tick 0 is everyone's — before its warm-up. It sleeps on `control`'s
+    /// wake-ups (the supervisor notifies with every request), looking at its requests at least
+    /// every [`PAUSE_WAIT`] in case a wake-up was lost. No deadline of its own: the supervisor
+    /// judges each process's readiness at its own deadline (a role on another host has its
+    /// join time) and stops the plant, or kills it, if the start-up fails; the plant dies with
+    /// the supervisor. False: the supervisor asked for the stop first.
+    pub fn wait_for_start(&mut self) -> Result<bool, RoleError> {
+        self.control.drain_wakeups()?;
+        self.stop_requested()?;
+        while !self.start && !self.stop {
+            self.control.wait(Some(PAUSE_WAIT))?;
+            self.stop_requested()?;
+        }
+        Ok(!self.stop)
+    }
+
     /// Send warm-up sensors through the chain and wait for each warm-up command: the whole
     /// graph is connected before the clock starts. Each role updates all its ports' connections
     /// while it answers, so that tick 0 maps nothing. False: the supervisor asked for the stop
@@ -208,14 +230,16 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
         Ok(true)
     }
 
-    /// Whether a STOP is among the requests waiting. Before the clock starts every other
-    /// request is kept for tick 0's [`PlantEndpoint::take_requests`] (a parameter set the
-    /// supervisor sent as the plant said it was ready, say), up to [`EARLY_REQUESTS`]; one more
-    /// is refused then, as any request the plant cannot take.
+    /// Whether a STOP is among the requests waiting; a `StartClock` is taken too. Before the
+    /// clock starts every other request is kept for tick 0's [`PlantEndpoint::take_requests`]
+    /// (a parameter set the supervisor sent as the clock started, say), up to
+    /// [`EARLY_REQUESTS`]; one more is refused then, as any request the plant cannot take.
     pub(super) fn stop_requested(&mut self) -> Result<bool, IpcError> {
         while let Some((_, request)) = self.control.try_receive()? {
             if request.kind() == Ok(RequestKind::Stop) {
                 self.stop = true;
+            } else if request.kind() == Ok(RequestKind::StartClock) {
+                self.start = true;
             } else if self.early_len < EARLY_REQUESTS {
                 self.early[self.early_len] = request;
                 self.early_len += 1;
@@ -307,8 +331,8 @@ impl<S: Pod + Debug, C: Pod + Debug + Default> PlantEndpoint<S, C> {
                 Err(_) => ControlAck::new(AckKind::Refused, request.generation, tick),
             }),
             // Another generation's stop, the plant's own notice, or a code of no kind: not
-            // the plant's.
-            Ok(RequestKind::StopController | RequestKind::FlightEnded) | Err(_) => None,
+            // the plant's; a start of the clock once it runs: nothing to do.
+            Ok(RequestKind::StopController | RequestKind::FlightEnded | RequestKind::StartClock) | Err(_) => None,
         };
         if let Some(answer) = answer {
             self.ack(tick, answer)?;

@@ -163,12 +163,33 @@ pub fn start_command(mut command: Command, args: &[&str], dir: &Path, stderr: St
 }
 
 impl FlyProcess {
-    /// Wait for the plant, the last role started: a start can take seconds.
+    /// Wait until the plant has published its first sensors: every process of the start-up was
+    /// ready and the clock runs (the tick board says so). A start can take seconds.
     pub fn wait_for_plant(&mut self) {
         wait_for_role(&mut self.child, &self.run_id, "plant", None, Duration::from_secs(30), None);
+        let node = Namespace::new(&self.run_id).expect("namespace").node("test-clock-watch").expect("node");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let mut board = None;
+        loop {
+            if board.is_none() {
+                board = runtime::pipeline::TickReader::open(&node).expect("the tick board opens");
+            }
+            if board.as_ref().is_some_and(|b| b.published() > 0) {
+                return;
+            }
+            let ended = self.child.try_wait().expect("the supervisor can be waited for");
+            assert!(ended.is_none(), "run {}: the flight ended ({ended:?}) before its clock started", self.run_id);
+            assert!(
+                Instant::now() < deadline,
+                "run {}: the clock did not start within 30 s:\n{}",
+                self.run_id,
+                describe_processes(&self.run_id)
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
     }
 
-    /// `after` the plant's start, SIGKILL the run's `role`: timed from the plant's start, so that
+    /// `after` the clock's start, SIGKILL the run's `role`: timed from the clock's start, so that
     /// a slow start moves the kill along.
     pub fn kill_after_start(&mut self, role: &str, after: Duration) {
         self.wait_for_plant();

@@ -165,6 +165,11 @@ impl PlantModel for Quadrotor {
         self.truth.send(header.with(Flag::Stop), Truth::default()).map_err(RoleError::from)?;
         Ok(())
     }
+
+    fn connect(&mut self) -> Result<(), RoleProcessError> {
+        self.truth.update_connections().map_err(RoleError::from)?;
+        Ok(())
+    }
 }
 
 /// The plant role: the runtime's plant loop around Kestrel's quadrotor.

@@ -101,6 +101,9 @@ impl Supervisor<'_> {
             self.members[i].judged = true;
         } else if self.members[i].ready_by.is_some() {
             self.start_failed(i, format!("ended before it was ready ({status})"));
+        } else if self.members[i].role == Role::Plant && !self.flying() && !self.stop_sent {
+            // Ready, waiting for the rest of the start-up: its end is the start-up's failure.
+            self.start_failed(i, format!("ended before the clock started ({status})"));
         } else if !status.success() || self.children[i].closed() {
             // A failure is a death at once; a clean exit is judged once its last line is in.
             self.judge(i);

@@ -87,7 +87,7 @@ impl Supervisor<'_> {
             }
         }
         let plant = self.plant_index();
-        let plant_flying = plant.is_some_and(|p| self.alive(p) && self.members[p].ready_by.is_none());
+        let plant_flying = self.flying() && plant.is_some_and(|p| self.alive(p));
         let unhandled = self.deaths.iter().any(|d| !d.handled);
         let must_stop = self.interrupted || unhandled || self.start_failure.is_some();
         if must_stop && !self.stop_sent {
@@ -97,7 +97,7 @@ impl Supervisor<'_> {
             }
             self.stop_sent = true;
             self.launches.clear();
-            let plant_flew = plant.is_some_and(|p| !self.alive(p) && self.members[p].ready_by.is_none());
+            let plant_flew = self.flying() && plant.is_some_and(|p| !self.alive(p));
             if plant_flying {
                 // Stop the clock first; the plant's STOP then ends every other role.
                 self.send(ControlRequest::new(RequestKind::Stop, 0));
@@ -123,7 +123,9 @@ impl Supervisor<'_> {
             self.next_hang_check = now + HANG_CHECK;
             self.look_for_a_stall(now);
         }
-        if let Some(p) = plant.filter(|p| !self.alive(*p)) {
+        // A plant gone before the clock started is the start-up's failure: everything was
+        // killed with it above, and there is no flight to end.
+        if let Some(p) = plant.filter(|p| self.flying() && !self.alive(*p)) {
             self.after_the_plant(p, now);
             if !self.end_told {
                 // A monitor that missed the plant's STOP (dropped, or started after it) ends on

@@ -24,8 +24,9 @@ use super::{Supervisor, READY_TIMEOUT};
 use crate::flight::{Duty, EventKind, FaultRole, FlightEvent, Program};
 
 impl Supervisor<'_> {
-    /// The start-up: monitor, observer and the controllers, then the plant, which starts the
-    /// clock ([`Self::launch_next`] starts them).
+    /// The start-up: the plant, which starts the clock once every other one is ready, the
+    /// monitor, the observer and the controllers ([`Self::launch_next`] starts them,
+    /// [`Self::start_clock_when_ready`] tells the plant).
     pub(super) fn plan_start_up(&mut self) {
         let plan = self.plan;
         let monitor = self.monitor_args();
@@ -58,7 +59,9 @@ impl Supervisor<'_> {
             self.launches.push_back(Launch::Controller { generation, program: Program::Law(swap.law), duty: Duty::Shadow });
             plant.switches.push(ScheduledSwitch { generation, tick: swap.tick });
         }
-        self.launches.push_back(Launch::Role(Role::Plant, plant.to_args()));
+        // Started first: its start (its simulator, its placement) is the longest of the
+        // start-up's but the monitor's, and the clock waits for it.
+        self.launches.push_front(Launch::Role(Role::Plant, plant.to_args()));
     }
 
     pub(super) fn take_generation(&mut self) -> u64 {
@@ -67,22 +70,18 @@ impl Supervisor<'_> {
         generation
     }
 
-    /// Start what the start-up can start now, if nothing failed: every process but the plant
-    /// at once, since none of them waits for another (each opens or creates the channels it
-    /// uses, and iceoryx2 settles a creation raced by another process's); the plant, which
-    /// starts the clock and whose warm-up needs them all, once every other has said it is
-    /// ready.
+    /// Start the start-up's processes, if nothing failed: all at once, since none waits for
+    /// another to start (each opens or creates the channels it uses, and iceoryx2 settles a
+    /// creation raced by another process's). The plant, whose warm-up needs them all, opens its
+    /// ports, says it is ready and waits for the supervisor's `StartClock`
+    /// ([`Self::start_clock_when_ready`]).
     pub(super) fn launch_next(&mut self) {
-        while let Some(launch) = self.launches.front() {
+        while let Some(launch) = self.launches.pop_front() {
             if self.start_failure.is_some() || self.interrupted {
                 self.launches.clear();
                 return;
             }
-            let waiting = self.members.iter().any(|m| m.on_ready == OnReady::StartNext && m.ready_by.is_some());
-            if matches!(launch, Launch::Role(Role::Plant, _)) && waiting {
-                return;
-            }
-            let started = match self.launches.pop_front().expect("a launch is next") {
+            let started = match launch {
                 Launch::Role(role, extra) => self.start_role(role, &extra),
                 Launch::Controller { generation, program, duty } => {
                     let setup = self.write_setup(generation, &program, &self.plan.config);
@@ -95,6 +94,33 @@ impl Supervisor<'_> {
         }
     }
 
+    /// The clock starts once every process of the start-up, the plant included, has said it is
+    /// ready (each subscribed to what it reads, so that tick 0 is everyone's) and nothing has
+    /// failed or asked for the stop: the plant is told `StartClock`, and the requests that came
+    /// during the start-up are taken now.
+    pub(super) fn start_clock_when_ready(&mut self) {
+        let start_up = || self.members.iter().filter(|m| m.on_ready == OnReady::StartNext);
+        let ready = start_up().all(|m| m.ready_at.is_some()) && start_up().any(|m| m.role == Role::Plant);
+        if self.clock_started.is_some() || !ready || !self.launches.is_empty() {
+            return;
+        }
+        if self.start_failure.is_some() || self.interrupted || self.stop_sent {
+            return;
+        }
+        self.clock_started = Some(Instant::now());
+        self.send(ControlRequest::new(RequestKind::StartClock, 0));
+        if let Err(error) = self.swap_requests() {
+            self.note(&format!("the swap requests could not be read: {error:#}"));
+        }
+        if let Err(error) = self.set_requests() {
+            self.note(&format!("the set requests could not be read: {error:#}"));
+        }
+        if let Err(error) = self.operate_requests() {
+            self.note(&format!("the stop and fault requests could not be read: {error:#}"));
+        }
+        self.read_resources(Instant::now(), false);
+    }
+
     /// The start-up as it went: when each of its processes was started and said it was ready,
     /// from the first one's start; None before anything was started.
     pub(super) fn start_up(&self) -> Option<crate::flight::StartUp> {
@@ -105,7 +131,7 @@ impl Supervisor<'_> {
             .iter()
             .map(|m| crate::flight::StartedProcess { process: m.label(), started_ms: ms(m.spawned_at), ready_ms: m.ready_at.map(ms) })
             .collect();
-        let clock_started_ms = start_up.iter().find(|m| m.role == Role::Plant).and_then(|m| m.ready_at).map(ms);
+        let clock_started_ms = self.clock_started.map(ms);
         Some(crate::flight::StartUp { clock_started_ms, processes })
     }
 
@@ -317,20 +343,7 @@ impl Supervisor<'_> {
         member.granted = Some(granted);
         let generation = member.generation.unwrap_or(0);
         match member.on_ready {
-            OnReady::StartNext if member.role == Role::Plant => {
-                // The clock starts: requests that came during the start-up are taken now.
-                if let Err(error) = self.swap_requests() {
-                    self.note(&format!("the swap requests could not be read: {error:#}"));
-                }
-                if let Err(error) = self.set_requests() {
-                    self.note(&format!("the set requests could not be read: {error:#}"));
-                }
-                if let Err(error) = self.operate_requests() {
-                    self.note(&format!("the stop and fault requests could not be read: {error:#}"));
-                }
-                self.read_resources(Instant::now(), false);
-            }
-            OnReady::StartNext => self.launch_next(),
+            OnReady::StartNext => self.start_clock_when_ready(),
             OnReady::RequestSwap { request_id } => {
                 self.send(ControlRequest::swap_at(generation, AS_SOON_AS_READY, 0));
                 self.pending.insert(generation, request_id);

@@ -110,6 +110,8 @@ struct Supervisor<'a> {
     children: Vec<ChildProcess>,
     launches: VecDeque<Launch>,
     start_failure: Option<String>,
+    /// When the plant was told to start the clock (the start-up was ready).
+    clock_started: Option<Instant>,
     active: u64,
     standby: Option<u64>,
     next_generation: u64,
@@ -195,6 +197,7 @@ pub fn supervise(
         children: Vec::new(),
         launches: VecDeque::new(),
         start_failure: None,
+        clock_started: None,
         active: FIRST_GENERATION,
         standby: None,
         next_generation: FIRST_GENERATION + 1,
@@ -267,9 +270,10 @@ impl Supervisor<'_> {
         self.operate_requests()
     }
 
-    /// Whether the plant has started the clock (it confirmed it is ready).
+    /// Whether the plant was told to start the clock (every process of the start-up was
+    /// ready).
     fn flying(&self) -> bool {
-        self.plant_index().is_some_and(|p| self.members[p].granted.is_some())
+        self.clock_started.is_some()
     }
 
     fn plant_index(&self) -> Option<usize> {

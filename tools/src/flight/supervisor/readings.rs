@@ -26,7 +26,7 @@ impl Supervisor<'_> {
     /// Whether memory and descriptors are still read: the plant flies, nothing has stopped it,
     /// and the end reading is not taken.
     pub(super) fn reading_resources(&self) -> bool {
-        !self.stop_sent && !self.resources.ended() && self.plant_index().is_some_and(|p| self.alive(p) && self.members[p].granted.is_some())
+        !self.stop_sent && !self.resources.ended() && self.flying() && self.plant_index().is_some_and(|p| self.alive(p))
     }
 
     /// When the next reading of memory and descriptors is due: the periodic one, or, in
