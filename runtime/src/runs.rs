@@ -112,8 +112,15 @@ fn not_private(path: &Path) -> Option<String> {
 }
 
 fn refused(path: &Path, why: &str) -> io::Error {
+    not_yours(path, why, "its shared memory", "your flights", "or set XDG_RUNTIME_DIR to a private directory of yours, and try again")
+}
+
+/// The refusal of a directory at `path` that is not private (`why`): Kestrel keeps `what` only
+/// in a directory of the user's that nobody else may enter; another user may have made it to
+/// watch or stop `whose`. How to go on: remove it, or `otherwise`.
+fn not_yours(path: &Path, why: &str, what: &str, whose: &str, otherwise: &str) -> io::Error {
     io::Error::other(format!(
-        "{} {why}: Kestrel keeps its shared memory only in a directory of yours that nobody else may enter, and another user may have made this one to watch or stop your flights. Remove it (`rm -rf {}`, as its owner or root), or set XDG_RUNTIME_DIR to a private directory of yours, and try again",
+        "{} {why}: Kestrel keeps {what} only in a directory of yours that nobody else may enter, and another user may have made this one to watch or stop {whose}. Remove it (`rm -rf {}`, as its owner or root), {otherwise}",
         path.display(),
         path.display()
     ))
@@ -176,11 +183,7 @@ pub fn check_root(run_id: &str) -> io::Result<PathBuf> {
     }
     match not_private(&path) {
         None => Ok(path),
-        Some(why) => Err(io::Error::other(format!(
-            "{} {why}: Kestrel keeps a run's iceoryx2 files only in a directory of yours that nobody else may enter, and another user may have made this one to watch or stop the run. Remove it (`rm -rf {}`, as its owner or root), or start a new run, whose root is another",
-            path.display(),
-            path.display()
-        ))),
+        Some(why) => Err(not_yours(&path, &why, "a run's iceoryx2 files", "the run", "or start a new run, whose root is another")),
     }
 }
 

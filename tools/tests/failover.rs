@@ -61,8 +61,9 @@ fn fly_once(extra: &[&str], duration: f64, kills: &[(f64, u64)], name: &str) -> 
     BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
     let run_id = first.strip_prefix("run ").and_then(|l| l.split(':').next()).expect("run id").to_string();
     common::wait_for_role(&mut child, &run_id, "plant", None, ROLE_START_TIMEOUT, Some(&stderr_log));
+    common::wait_for_clock(&mut child, &run_id);
     let flying = Instant::now();
-    // Every generation to be killed runs before the plant starts (active or standby).
+    // Every generation to be killed runs before the clock starts (active or standby).
     let targets: Vec<(f64, u64, u32)> = kills
         .iter()
         .map(|&(at, generation)| {

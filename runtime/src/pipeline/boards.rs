@@ -45,7 +45,7 @@ pub enum ProgressOf {
 pub struct BoardReader {
     pub(super) entries: Vec<iceoryx2::port::reader::EntryHandle<KestrelService, u64, u64>>,
     pub(super) _reader: Reader<KestrelService, u64>,
-    pub(super) factory: iceoryx2::service::port_factory::blackboard::PortFactory<KestrelService, u64>,
+    pub(super) factory: BoardFactory,
 }
 
 impl Debug for BoardReader {
@@ -54,36 +54,40 @@ impl Debug for BoardReader {
     }
 }
 
+/// The blackboard `board` of the run, which the supervisor created; `None` where there is none
+/// (a role on another host, whose supervisor is not here; a flight not yet started or ended).
+fn open_board(node: &Node, board: &str) -> Result<Option<BoardFactory>, IpcError> {
+    match node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_opener::<u64>().open() {
+        Ok(factory) => Ok(Some(factory)),
+        Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => Ok(None),
+        Err(e) => Err(board_error("open a progress board")(&e)),
+    }
+}
+
+type BoardFactory = iceoryx2::service::port_factory::blackboard::PortFactory<KestrelService, u64>;
+
 impl BoardReader {
     pub(super) fn create(node: &Node, board: &str, keys: &[u64]) -> Result<Self, IpcError> {
         let mut creator = node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_creator::<u64>();
         for &key in keys {
             creator = creator.add::<u64>(key, 0);
         }
-        let factory = creator.create().map_err(|e| board_error("create a progress board")(&e))?;
+        Self::reading(creator.create().map_err(|e| board_error("create a progress board")(&e))?, keys)
+    }
+
+    /// Open `board`, which the supervisor created, as another reader; `None` where there is
+    /// none (the flight has not made it yet, or has ended).
+    pub(super) fn open(node: &Node, board: &str, keys: &[u64]) -> Result<Option<Self>, IpcError> {
+        open_board(node, board)?.map(|factory| Self::reading(factory, keys)).transpose()
+    }
+
+    fn reading(factory: BoardFactory, keys: &[u64]) -> Result<Self, IpcError> {
         let reader = factory.reader_builder().create().map_err(|e| board_error("reader of a progress board")(&e))?;
         let entries = keys
             .iter()
             .map(|key| reader.entry::<u64>(key).map_err(|e| board_error("entry of a progress board")(&e)))
             .collect::<Result<_, _>>()?;
         Ok(Self { entries, _reader: reader, factory })
-    }
-
-    /// Open `board`, which the supervisor created, as another reader; `None` where there is
-    /// none (the flight has not made it yet, or has ended).
-    pub(super) fn open(node: &Node, board: &str, keys: &[u64]) -> Result<Option<Self>, IpcError> {
-        let opened = node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_opener::<u64>().open();
-        let factory = match opened {
-            Ok(factory) => factory,
-            Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => return Ok(None),
-            Err(e) => return Err(board_error("open a progress board")(&e)),
-        };
-        let reader = factory.reader_builder().create().map_err(|e| board_error("reader of a progress board")(&e))?;
-        let entries = keys
-            .iter()
-            .map(|key| reader.entry::<u64>(key).map_err(|e| board_error("entry of a progress board")(&e)))
-            .collect::<Result<_, _>>()?;
-        Ok(Some(Self { entries, _reader: reader, factory }))
     }
 
     /// A role's progress board (the supervisor makes it before it starts the role).
@@ -144,12 +148,7 @@ impl BoardWriter {
     /// Open `board`, which the supervisor created; `None` where there is none (a role on
     /// another host, whose supervisor is not here).
     pub(super) fn open(node: &Node, board: &str, keys: &[u64]) -> Result<Option<Self>, IpcError> {
-        let opened = node.iceoryx2().service_builder(&board_name(node.run_id(), board)?).blackboard_opener::<u64>().open();
-        let factory = match opened {
-            Ok(factory) => factory,
-            Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => return Ok(None),
-            Err(e) => return Err(board_error("open a progress board")(&e)),
-        };
+        let Some(factory) = open_board(node, board)? else { return Ok(None) };
         let writer = factory.writer_builder().create().map_err(|e| board_error("writer of a progress board")(&e))?;
         let entries = keys
             .iter()

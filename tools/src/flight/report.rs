@@ -81,12 +81,13 @@ pub struct FlightReport {
     pub outcome: Outcome,
 }
 
-/// The start-up (docs/architecture.md §8): every process but the plant is started at once, and
-/// the plant, which starts the clock, once they are all ready. Times are wall-clock ms after
-/// the supervisor started the first process.
+/// The start-up (docs/architecture.md §8): every process is started at once, the plant first,
+/// and the plant starts the clock once they are all ready. Times are wall-clock ms after the
+/// supervisor started the first process.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StartUp {
-    /// The plant said it was ready (its warm-up done, its clock about to start), ms.
+    /// Every process was ready: the supervisor told the plant to start the clock (its warm-up
+    /// follows), ms.
     pub clock_started_ms: Option<f64>,
     /// The processes of the start-up, in the order they were started.
     pub processes: Vec<StartedProcess>,

@@ -164,29 +164,10 @@ pub fn start_command(mut command: Command, args: &[&str], dir: &Path, stderr: St
 
 impl FlyProcess {
     /// Wait until the plant has published its first sensors: every process of the start-up was
-    /// ready and the clock runs (the tick board says so). A start can take seconds.
+    /// ready and the clock runs. A start can take seconds.
     pub fn wait_for_plant(&mut self) {
         wait_for_role(&mut self.child, &self.run_id, "plant", None, Duration::from_secs(30), None);
-        let node = Namespace::new(&self.run_id).expect("namespace").node("test-clock-watch").expect("node");
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let mut board = None;
-        loop {
-            if board.is_none() {
-                board = runtime::pipeline::TickReader::open(&node).expect("the tick board opens");
-            }
-            if board.as_ref().is_some_and(|b| b.published() > 0) {
-                return;
-            }
-            let ended = self.child.try_wait().expect("the supervisor can be waited for");
-            assert!(ended.is_none(), "run {}: the flight ended ({ended:?}) before its clock started", self.run_id);
-            assert!(
-                Instant::now() < deadline,
-                "run {}: the clock did not start within 30 s:\n{}",
-                self.run_id,
-                describe_processes(&self.run_id)
-            );
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        wait_for_clock(&mut self.child, &self.run_id);
     }
 
     /// `after` the clock's start, SIGKILL the run's `role`: timed from the clock's start, so that
@@ -357,6 +338,27 @@ pub fn wait_for_role(
             );
         }
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Wait until run `run_id`'s plant has published its first sensors (the tick board says so):
+/// every process of the start-up was ready and the clock runs. Fails if `child`, the
+/// supervisor, ends first, or after 30 s.
+pub fn wait_for_clock(child: &mut Child, run_id: &str) {
+    let node = Namespace::new(run_id).expect("namespace").node("test-clock-watch").expect("node");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut board = None;
+    loop {
+        if board.is_none() {
+            board = runtime::pipeline::TickReader::open(&node).expect("the tick board opens");
+        }
+        if board.as_ref().is_some_and(|b| b.published() > 0) {
+            return;
+        }
+        let ended = child.try_wait().expect("the supervisor can be waited for");
+        assert!(ended.is_none(), "run {run_id}: the flight ended ({ended:?}) before its clock started");
+        assert!(Instant::now() < deadline, "run {run_id}: the clock did not start within 30 s:\n{}", describe_processes(run_id));
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
