@@ -98,8 +98,8 @@ wire_kinds! {
         /// The set `generation` is whole, `count` changes: the plant applies them all at the
         /// next tick boundary, one `ParameterSet` each, or refuses the set.
         ApplyParameters = 12 => "apply the parameters set",
-        /// Every process of the start-up but the plant is ready: the plant, ready too, warms
-        /// the chain up and starts the clock.
+        /// Every process of the start-up, the plant included, is ready: the plant warms the
+        /// chain up and starts the clock.
         StartClock = 13 => "start the clock",
     }
 }

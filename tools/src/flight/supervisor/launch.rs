@@ -25,7 +25,7 @@ use crate::flight::{Duty, EventKind, FaultRole, FlightEvent, Program};
 
 impl Supervisor<'_> {
     /// The start-up: the plant, which starts the clock once every other one is ready, the
-    /// monitor, the observer and the controllers ([`Self::launch_next`] starts them,
+    /// monitor, the observer and the controllers ([`Self::launch_start_up`] starts them,
     /// [`Self::start_clock_when_ready`] tells the plant).
     pub(super) fn plan_start_up(&mut self) {
         let plan = self.plan;
@@ -75,7 +75,7 @@ impl Supervisor<'_> {
     /// creation raced by another process's). The plant, whose warm-up needs them all, opens its
     /// ports, says it is ready and waits for the supervisor's `StartClock`
     /// ([`Self::start_clock_when_ready`]).
-    pub(super) fn launch_next(&mut self) {
+    pub(super) fn launch_start_up(&mut self) {
         while let Some(launch) = self.launches.pop_front() {
             if self.start_failure.is_some() || self.interrupted {
                 self.launches.clear();

@@ -226,7 +226,7 @@ pub fn supervise(
         end_reading_tick: end_reading_tick(plan),
     };
     supervisor.plan_start_up();
-    supervisor.launch_next();
+    supervisor.launch_start_up();
     while !supervisor.finished() {
         let until = supervisor.next_deadline();
         for event in events.wait(&mut supervisor.children, until)? {
